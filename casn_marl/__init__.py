@@ -1,0 +1,44 @@
+"""casn-marl: context-appropriate social navigation among construction workers.
+
+A batched, tensor-native crowd world (:class:`CrowdWorld`) with CrowdNav's protocol and
+the CASN paper's per-type work zones, seen through PettingZoo and TorchRL.
+"""
+
+from .actions import N_ACTIONS, action_table
+from .config import CrowdConfig
+from .core import CrowdWorld, StepResult
+from .geometry import separation_along_step
+from .humans import (
+    CrowdState,
+    HumanPolicy,
+    available_human_policies,
+    make_human_policy,
+    register_human_policy,
+)
+from .metrics import EPISODE_KEYS, SUMMARY_KEYS, Event, summarize
+from .scenarios import sample_crowd
+from .types import DEFAULT_ZONES, ZONE_NAMES, WorkerType
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "CrowdConfig",
+    "CrowdState",
+    "CrowdWorld",
+    "DEFAULT_ZONES",
+    "EPISODE_KEYS",
+    "Event",
+    "HumanPolicy",
+    "N_ACTIONS",
+    "SUMMARY_KEYS",
+    "StepResult",
+    "WorkerType",
+    "ZONE_NAMES",
+    "action_table",
+    "available_human_policies",
+    "make_human_policy",
+    "register_human_policy",
+    "sample_crowd",
+    "separation_along_step",
+    "summarize",
+]

@@ -1,0 +1,436 @@
+"""The batched, tensor-native crowd world: the one simulator every view is built on.
+
+``B`` environments, each with one robot and up to ``N`` worker slots (an active mask lets
+5 and 10 workers share a batch). The world step, the separations, the metrics and the
+reward live here, once; the PettingZoo and TorchRL environments only translate.
+
+The step follows CrowdNav's ``CrowdSim.step``:
+
+1. the workers' commands come from the human policy (or from explicit actions);
+2. separations are the closest approach along the step, using the workers' *current*
+   velocities and the robot's command (:func:`~casn_marl.geometry.separation_along_step`);
+3. success is the robot's new position within its radius of the goal;
+4. outcomes take precedence timeout > collision > success > violation (CrowdNav times
+   out once ``time >= time_limit - timeout_margin``, i.e. at 24 s by default);
+5. everyone moves; a worker that reached its goal keeps running its policy there.
+
+Environments that finished stay frozen until they are reset.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .actions import action_table, robot_velocity
+from .config import CrowdConfig
+from .geometry import separation_along_step
+from .humans import CrowdState, make_human_policy
+from .metrics import EpisodeAccumulator, step_metrics
+from .scenarios import sample_crowd
+
+__all__ = ["CrowdWorld", "StepResult", "robot_reward", "robot_observation", "ROBOT_STATE_DIM", "worker_row_dim",
+           "WORKER_OWN_DIM", "WORKER_OTHER_DIM"]
+
+#: The robot's own state: distance to goal, v_pref, heading, radius, vx, vy (goal frame).
+ROBOT_STATE_DIM = 6
+#: A worker's own state: px, py, vx, vy, gx, gy, radius, v_pref, type one-hot (3), zone.
+WORKER_OWN_DIM = 12
+#: What a worker sees of another agent: px, py, vx, vy, radius.
+WORKER_OTHER_DIM = 5
+
+
+def worker_row_dim(observe_worker_type: bool) -> int:
+    """Columns of the robot's per-worker rows: px, py, vx, vy, r, distance, r + r_h,
+    and, when the type is observed, its one-hot (3) and zone radius."""
+    return 7 + (4 if observe_worker_type else 0)
+
+
+def robot_reward(separation, worker_type, active, collision, success, timeout, reward_zones,
+                 discomfort_factor, config: CrowdConfig) -> torch.Tensor:
+    """Eq. 4 of the paper, with CrowdNav's precedence; the one reward implementation.
+
+    +``success_reward`` on success, ``collision_penalty`` on collision, 0 on timeout, else
+    ``f_type * (d_min - zone) * time_step`` over the violated workers, aggregated by
+    ``config.aggregation`` ("worst": the most negative one; "sum").
+
+    Args:
+        separation: ``[..., N]`` separations (any leading dims, e.g. ``[B, A, N]`` for the
+            81 candidate actions of a lookahead).
+        worker_type, active: ``[..., N]`` broadcastable to ``separation``.
+        collision, success, timeout: ``[...]`` bool.
+        reward_zones: ``[3]`` zone per type used by the reward (per-type, or uniform).
+        discomfort_factor: ``[3]`` f per type.
+        config: the :class:`~casn_marl.config.CrowdConfig`.
+
+    Returns:
+        ``[...]`` rewards.
+    """
+    zone = reward_zones[worker_type]
+    factor = discomfort_factor[worker_type]
+    violated = active & (separation < zone)
+    penalty = torch.where(violated, factor * (separation - zone) * config.time_step,
+                          torch.zeros_like(separation))
+    if penalty.shape[-1] == 0:
+        discomfort = penalty.sum(dim=-1)
+    elif config.aggregation == "worst":
+        discomfort = penalty.min(dim=-1).values
+    else:
+        discomfort = penalty.sum(dim=-1)
+    reward = torch.where(success, torch.full_like(discomfort, config.success_reward), discomfort)
+    reward = torch.where(collision, torch.full_like(reward, config.collision_penalty), reward)
+    return torch.where(timeout, torch.zeros_like(reward), reward)
+
+
+def robot_observation(robot_position, robot_velocity, robot_goal, robot_heading, robot_radius,
+                      robot_v_pref, position, velocity, radius, worker_type, active, zones,
+                      config: CrowdConfig) -> dict[str, torch.Tensor]:
+    """The robot's observation in its goal frame, as CrowdNav's ``rotate()``.
+
+    Leading dims ``[...]`` are free (``[B]`` for the world, ``[B, A]`` for a lookahead over
+    candidate actions).
+
+    Args:
+        robot_position, robot_velocity, robot_goal: ``[..., 2]``.
+        robot_heading, robot_radius, robot_v_pref: ``[...]``.
+        position, velocity: ``[..., N, 2]`` workers.
+        radius, worker_type, active: ``[..., N]``.
+        zones: ``[3]`` zone radius per type.
+        config: decides the heading column (unicycle only) and the type columns.
+
+    Returns:
+        ``robot_state [..., 6]``: distance to goal, v_pref, heading (unicycle, else 0),
+        radius, vx, vy; ``workers [..., N, k]``: relative px, py, vx, vy, radius, distance,
+        radius sum, then (``observe_worker_type``) type one-hot and zone, zero rows for
+        inactive slots; ``worker_mask [..., N]`` bool.
+    """
+    to_goal = robot_goal - robot_position
+    rot = torch.atan2(to_goal[..., 1], to_goal[..., 0])
+    c, s = rot.cos(), rot.sin()
+    rv = robot_velocity
+    theta = robot_heading - rot if config.kinematics == "unicycle" else torch.zeros_like(rot)
+    robot_state = torch.stack([
+        torch.linalg.vector_norm(to_goal, dim=-1), robot_v_pref.expand_as(rot), theta,
+        robot_radius.expand_as(rot), rv[..., 0] * c + rv[..., 1] * s,
+        rv[..., 1] * c - rv[..., 0] * s], dim=-1)
+    c, s = c[..., None], s[..., None]
+    rel = position - robot_position[..., None, :]
+    cols = [rel[..., 0] * c + rel[..., 1] * s, rel[..., 1] * c - rel[..., 0] * s,
+            velocity[..., 0] * c + velocity[..., 1] * s, velocity[..., 1] * c - velocity[..., 0] * s,
+            radius, torch.linalg.vector_norm(rel, dim=-1), radius + robot_radius[..., None]]
+    workers = torch.stack(torch.broadcast_tensors(*cols), dim=-1)
+    if config.observe_worker_type:
+        one_hot = torch.nn.functional.one_hot(worker_type, 3).to(workers.dtype)
+        extra = torch.cat([one_hot, zones[worker_type][..., None]], dim=-1)
+        workers = torch.cat([workers, extra.expand(*workers.shape[:-1], 4)], dim=-1)
+    mask = active.expand(workers.shape[:-1])
+    workers = torch.where(mask[..., None], workers, torch.zeros_like(workers))
+    return {"robot_state": robot_state, "workers": workers, "worker_mask": mask.clone()}
+
+
+@dataclass
+class StepResult:
+    """What one :meth:`CrowdWorld.step` returns; every tensor has leading dim B.
+
+    Attributes:
+        reward: ``[B]`` the robot's reward.
+        worker_reward: ``[B, N]``.
+        terminated: ``[B]`` success or collision.
+        truncated: ``[B]`` timeout.
+        separation: ``[B, N]`` per-worker separation along the step (inf when inactive).
+        info: per-step metrics: ``min_separation [B]``, ``violation [B, 3]``,
+            ``violation_separation [B, 3]``, ``event [B]``, ``collision``, ``success``,
+            ``timeout`` ``[B]``.
+        episode: per-episode entries (:data:`~casn_marl.metrics.EPISODE_KEYS`) as of this
+            step; meaningful where ``done``.
+        live: ``[B]`` envs that actually stepped (those already done did not).
+    """
+
+    reward: torch.Tensor
+    worker_reward: torch.Tensor
+    terminated: torch.Tensor
+    truncated: torch.Tensor
+    separation: torch.Tensor
+    info: dict
+    episode: dict
+    live: torch.Tensor
+
+    @property
+    def done(self) -> torch.Tensor:
+        return self.terminated | self.truncated
+
+
+class CrowdWorld:
+    """B environments of one robot and up to N workers, stepped as tensors.
+
+    Args:
+        config: a :class:`~casn_marl.config.CrowdConfig` (or keyword overrides).
+        batch_size: B.
+        device: torch device of every tensor.
+        dtype: floating dtype of the world.
+        human_policy: a registered name, a :class:`~casn_marl.humans.HumanPolicy`, a
+            callable, a TensorDict module, or None (all worker actions explicit).
+
+    The state tensors are public attributes: ``robot_position [B, 2]``,
+    ``robot_velocity [B, 2]``, ``robot_goal [B, 2]``, ``robot_heading [B]``,
+    ``robot_radius [B]``, ``position/velocity/goal [B, N, 2]``, ``radius/v_pref [B, N]``,
+    ``worker_type [B, N]``, ``active/static [B, N]``, ``time [B]``, ``done [B]``, ``seed [B]``.
+    """
+
+    def __init__(self, config: CrowdConfig | None = None, batch_size: int = 1, *,
+                 device="cpu", dtype=torch.float32, human_policy="orca", **overrides):
+        if config is None:
+            config = CrowdConfig.from_kwargs(**overrides)
+        elif overrides:
+            config = config.replace(**overrides)
+        if not isinstance(batch_size, int) or batch_size < 1:
+            raise ValueError(f"batch_size: expected a positive int, got {batch_size!r}")
+        self.config = config
+        self.batch_size = batch_size
+        self.device = torch.device(device)
+        self.dtype = dtype
+        self.human_policy = make_human_policy(human_policy, config)
+        b, n = batch_size, config.max_humans
+        f = dict(dtype=dtype, device=self.device)
+        self.zones = torch.tensor(config.zones, **f)
+        self.reward_zones = self.zones if config.reward == "casn" else \
+            torch.full((3,), config.uniform_zone, **f)
+        self.discomfort_factor = torch.tensor(config.discomfort_factor, **f)
+        self.actions = action_table(config.kinematics, config.robot_v_pref, **f)
+        self.robot_position = torch.zeros(b, 2, **f)
+        self.robot_velocity = torch.zeros(b, 2, **f)
+        self.robot_goal = torch.zeros(b, 2, **f)
+        self.robot_heading = torch.zeros(b, **f)
+        self.robot_radius = torch.full((b,), config.robot_radius, **f)
+        self.robot_v_pref = torch.full((b,), config.robot_v_pref, **f)
+        self.position = torch.zeros(b, n, 2, **f)
+        self.velocity = torch.zeros(b, n, 2, **f)
+        self.goal = torch.zeros(b, n, 2, **f)
+        self.radius = torch.full((b, n), config.human_radius, **f)
+        self.v_pref = torch.full((b, n), config.human_v_pref, **f)
+        self.worker_type = torch.zeros(b, n, dtype=torch.int64, device=self.device)
+        self.active = torch.zeros(b, n, dtype=torch.bool, device=self.device)
+        self.static = torch.zeros(b, n, dtype=torch.bool, device=self.device)
+        self.reached = torch.zeros(b, n, dtype=torch.bool, device=self.device)
+        self.time = torch.zeros(b, **f)
+        self.done = torch.ones(b, dtype=torch.bool, device=self.device)
+        self.seed = torch.zeros(b, dtype=torch.int64, device=self.device)
+        self.needs_reset = torch.ones(b, dtype=torch.bool, device=self.device)
+        self.episodes = EpisodeAccumulator(
+            b, self.device, dtype, config.gamma ** (config.time_step * config.robot_v_pref))
+
+    # -- reset ------------------------------------------------------------------------------
+    def reset(self, seeds, env_ids=None, n_humans=None) -> None:
+        """Start new episodes.
+
+        Args:
+            seeds: ``[E]`` episode seeds (an int for one env); each seed fixes its crowd.
+            env_ids: ``[E]`` indices of the envs to reset (default: all B).
+            n_humans: ``[E]`` worker counts, or None to draw from ``config.n_humans``.
+        """
+        if env_ids is None:
+            env_ids = torch.arange(self.batch_size, device=self.device)
+        env_ids = torch.as_tensor(env_ids, device=self.device).to(torch.int64).reshape(-1)
+        seeds = torch.as_tensor(seeds, device=self.device).to(torch.int64).reshape(-1)
+        if seeds.numel() == 1 and env_ids.numel() != 1:
+            raise ValueError("seeds: give one seed per reset environment")
+        if seeds.shape != env_ids.shape:
+            raise ValueError(f"seeds: expected shape {list(env_ids.shape)}, got {list(seeds.shape)}")
+        if env_ids.numel() and (int(env_ids.min()) < 0 or int(env_ids.max()) >= self.batch_size):
+            raise ValueError(f"env_ids: indices must lie in [0, {self.batch_size})")
+        if n_humans is not None:
+            n_humans = torch.as_tensor(n_humans, device=self.device).to(torch.int64).expand(
+                env_ids.shape)
+            if env_ids.numel() and (int(n_humans.max()) > self.config.max_humans
+                                    or int(n_humans.min()) < 0):
+                raise ValueError(
+                    f"n_humans: counts must lie in [0, max_humans={self.config.max_humans}]")
+        crowd = sample_crowd(self.config, seeds, n_humans, dtype=self.dtype)  # validates first
+        cfg = self.config
+        self.position[env_ids] = crowd.position
+        self.goal[env_ids] = crowd.goal
+        self.velocity[env_ids] = 0
+        self.radius[env_ids] = crowd.radius
+        self.v_pref[env_ids] = crowd.v_pref
+        self.worker_type[env_ids] = crowd.worker_type
+        self.active[env_ids] = crowd.active
+        self.static[env_ids] = crowd.static
+        self.reached[env_ids] = False
+        self.robot_position[env_ids] = torch.tensor(cfg.robot_start, dtype=self.dtype,
+                                                    device=self.device)
+        self.robot_goal[env_ids] = torch.tensor(cfg.robot_goal, dtype=self.dtype,
+                                                device=self.device)
+        self.robot_velocity[env_ids] = 0
+        self.robot_heading[env_ids] = torch.pi / 2
+        self.time[env_ids] = 0
+        self.done[env_ids] = False
+        self.needs_reset[env_ids] = False
+        self.seed[env_ids] = seeds
+        self.episodes.reset(env_ids)
+        if self.human_policy is not None:
+            self.human_policy.reset(self.crowd_state(), env_ids)
+
+    # -- views of the state ---------------------------------------------------------------
+    def crowd_state(self) -> CrowdState:
+        """The :class:`~casn_marl.humans.CrowdState` human policies read."""
+        return CrowdState(
+            position=self.position, velocity=self.velocity, goal=self.goal, radius=self.radius,
+            v_pref=self.v_pref, worker_type=self.worker_type, active=self.active,
+            static=self.static, robot_position=self.robot_position,
+            robot_velocity=self.robot_velocity, robot_radius=self.robot_radius,
+            robot_visible=self.config.humans_see_robot, time_step=self.config.time_step,
+            config=self.config)
+
+    def worker_zone(self) -> torch.Tensor:
+        """``[B, N]`` each worker's work-zone radius (Table 1 by type)."""
+        return self.zones[self.worker_type]
+
+    # -- actions ----------------------------------------------------------------------------
+    def decode_robot_action(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Robot velocity ``[B, 2]`` and heading ``[B]`` from an action.
+
+        Discrete actions are indices ``[B]`` into the 81 CrowdNav actions; continuous ones
+        are velocities ``[B, 2]`` (holonomic) or ``(speed, rotation)`` rows (unicycle),
+        clipped to v_pref.
+        """
+        if self.config.robot_action == "discrete":
+            rows = self.actions[action.to(torch.int64)]
+        else:
+            rows = action.to(self.dtype)
+            if self.config.kinematics == "holonomic":
+                speed = torch.linalg.vector_norm(rows, dim=-1, keepdim=True)
+                cap = self.robot_v_pref[:, None]
+                rows = torch.where(speed > cap, rows * cap / speed.clamp_min(1e-12), rows)
+            else:
+                rows = torch.stack([rows[:, 0].clamp(0, self.config.robot_v_pref),
+                                    rows[:, 1].clamp(-torch.pi / 4, torch.pi / 4)], dim=-1)
+        return robot_velocity(rows, self.robot_heading, self.config.kinematics)
+
+    def policy_actions(self) -> torch.Tensor:
+        """``[B, N, 2]`` worker commands from the human policy (zeros without one)."""
+        if self.human_policy is None:
+            return torch.zeros_like(self.velocity)
+        v = self.human_policy(self.crowd_state())
+        if v.shape != self.velocity.shape:
+            raise ValueError(f"human_policy: expected velocities of shape "
+                             f"{list(self.velocity.shape)}, got {list(v.shape)}")
+        return v.to(dtype=self.dtype, device=self.device)
+
+    def clip_worker_velocity(self, v: torch.Tensor) -> torch.Tensor:
+        """Cap worker commands ``[B, N, 2]`` at v_pref; static and inactive ones are 0."""
+        speed = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
+        cap = self.v_pref[..., None]
+        v = torch.where(speed > cap, v * cap / speed.clamp_min(1e-12), v)
+        still = (self.static | ~self.active)[..., None]
+        return torch.where(still, torch.zeros_like(v), v)
+
+    # -- the step ---------------------------------------------------------------------------
+    def step(self, robot_action: torch.Tensor, worker_velocity: torch.Tensor | None = None,
+             worker_override: torch.Tensor | None = None) -> StepResult:
+        """Advance every live environment by one ``time_step``.
+
+        Args:
+            robot_action: ``[B]`` discrete indices or ``[B, 2]`` continuous commands.
+            worker_velocity: ``[B, N, 2]`` explicit worker velocities, or None.
+            worker_override: ``[B, N]`` bool, which workers take ``worker_velocity``
+                instead of the human policy (default: all, when velocities are given).
+
+        Returns:
+            A :class:`StepResult`.
+        """
+        if bool(self.needs_reset.any()):
+            missing = self.needs_reset.nonzero().squeeze(1).tolist()
+            raise RuntimeError(f"step() before reset() for env(s) {missing[:8]}")
+        cfg, dt = self.config, self.config.time_step
+        live = ~self.done
+        v_robot, heading = self.decode_robot_action(robot_action)
+        if worker_velocity is None:
+            command = self.policy_actions()
+        else:
+            override = torch.ones_like(self.active) if worker_override is None else worker_override
+            if bool(override.all()):
+                command = worker_velocity.to(self.dtype)
+            else:
+                command = torch.where(override[..., None], worker_velocity.to(self.dtype),
+                                      self.policy_actions())
+        command = self.clip_worker_velocity(command)
+
+        separation = separation_along_step(
+            self.robot_position, v_robot, self.robot_radius, self.position, self.velocity,
+            self.radius, dt)
+        separation = torch.where(self.active, separation, torch.full_like(separation, float("inf")))
+        new_robot_position = self.robot_position + v_robot * dt
+        timeout = self.time >= cfg.time_limit - cfg.timeout_margin - 1e-6
+        collision = (separation < 0).any(dim=1) & ~timeout
+        success = (torch.linalg.vector_norm(new_robot_position - self.robot_goal, dim=-1)
+                   < self.robot_radius) & ~timeout & ~collision
+        metrics = step_metrics(separation, self.worker_type, self.active, self.zones,
+                               collision, success, timeout)
+        reward = self._reward(separation, collision, success, timeout)
+        terminated = (collision | success) & live
+        truncated = timeout & live
+
+        # Move everyone in the live envs; finished envs stay frozen until reset.
+        lv = live[:, None]
+        self.robot_position = torch.where(lv, new_robot_position, self.robot_position)
+        self.robot_velocity = torch.where(lv, v_robot, self.robot_velocity)
+        self.robot_heading = torch.where(live, heading, self.robot_heading)
+        new_position = self.position + command * dt
+        self.position = torch.where(lv[..., None], new_position, self.position)
+        self.velocity = torch.where(lv[..., None], command, self.velocity)
+        self.time = torch.where(live, self.time + dt, self.time)
+        worker_reward = self._worker_reward(live)
+
+        reward = torch.where(live, reward, torch.zeros_like(reward))
+        self.episodes.add(reward, metrics, live)
+        self.done = self.done | terminated | truncated
+        info = dict(metrics, collision=collision & live, success=success & live,
+                    timeout=timeout & live)
+        episode = self.episodes.episode(info["success"], info["collision"], info["timeout"], dt)
+        return StepResult(reward, worker_reward, terminated, truncated, separation, info,
+                          episode, live)
+
+    def _reward(self, separation, collision, success, timeout) -> torch.Tensor:
+        return robot_reward(separation, self.worker_type, self.active, collision, success,
+                            timeout, self.reward_zones, self.discomfort_factor, self.config)
+
+    def _worker_reward(self, live) -> torch.Tensor:
+        at_goal = torch.linalg.vector_norm(self.position - self.goal, dim=-1) < self.radius
+        first = at_goal & ~self.reached & self.active & live[:, None]
+        self.reached |= at_goal & self.active
+        return first.to(self.dtype) * self.config.worker_goal_reward
+
+    # -- observations -----------------------------------------------------------------------
+    def robot_observation(self) -> dict[str, torch.Tensor]:
+        """The robot's observation of every env; see :func:`robot_observation`."""
+        return robot_observation(
+            self.robot_position, self.robot_velocity, self.robot_goal, self.robot_heading,
+            self.robot_radius, self.robot_v_pref, self.position, self.velocity, self.radius,
+            self.worker_type, self.active, self.zones, self.config)
+
+    def worker_observation(self) -> dict[str, torch.Tensor]:
+        """Each worker's own full state and what it sees of the others.
+
+        Returns:
+            ``own [B, N, 12]``: px, py, vx, vy, gx, gy, radius, v_pref, type one-hot, zone;
+            ``others [B, N, N + 1, 5]``: px, py, vx, vy, radius of every worker slot and,
+            last, the robot; ``others_mask [B, N, N + 1]``: active others (never itself),
+            the robot only when ``humans_see_robot``.
+        """
+        b, n = self.active.shape
+        one_hot = torch.nn.functional.one_hot(self.worker_type, 3).to(self.dtype)
+        own = torch.cat([self.position, self.velocity, self.goal, self.radius[..., None],
+                         self.v_pref[..., None], one_hot, self.worker_zone()[..., None]], dim=-1)
+        agents = torch.cat([
+            torch.cat([self.position, self.velocity, self.radius[..., None]], dim=-1),
+            torch.cat([self.robot_position, self.robot_velocity, self.robot_radius[:, None]],
+                      dim=-1)[:, None]], dim=1)  # [B, N + 1, 5]
+        others = agents[:, None].expand(b, n, n + 1, WORKER_OTHER_DIM)
+        seen = torch.cat([self.active, torch.full_like(self.active[:, :1],
+                                                       self.config.humans_see_robot)], dim=1)
+        mask = seen[:, None, :].expand(b, n, n + 1).clone()
+        mask[:, :, :n] &= ~torch.eye(n, dtype=torch.bool, device=self.device)[None]
+        mask &= self.active[..., None]
+        others = torch.where(mask[..., None], others, torch.zeros_like(others))
+        return {"own": own, "others": others, "others_mask": mask}

@@ -1,0 +1,130 @@
+"""The built-in human policies, each one batched call over ``[B, N]`` workers."""
+
+from __future__ import annotations
+
+import torch
+
+from .base import CrowdState, HumanPolicy, preferred_velocity, register_human_policy
+
+__all__ = ["ORCAPolicy", "SocialForcePolicy", "ConstantVelocityPolicy", "LinearPolicy",
+           "StaticPolicy"]
+
+# CrowdNav inflates ORCA radii by 0.01 m so agents keep a hair's breadth apart.
+RADIUS_INFLATION = 0.01
+
+
+def _with_robot(state: CrowdState):
+    """Worker tensors, plus the robot as slot N when humans see it."""
+    pos, vel, radius, active = state.position, state.velocity, state.radius, state.active
+    if not state.robot_visible:
+        return pos, vel, radius, active
+    pos = torch.cat([pos, state.robot_position[:, None]], dim=1)
+    vel = torch.cat([vel, state.robot_velocity[:, None]], dim=1)
+    radius = torch.cat([radius, state.robot_radius[:, None]], dim=1)
+    active = torch.cat([active, torch.ones_like(active[:, :1])], dim=1)
+    return pos, vel, radius, active
+
+
+@register_human_policy("orca")
+class ORCAPolicy(HumanPolicy):
+    """CrowdNav's ORCA humans on :func:`casn_marl.orca.orca_velocities`.
+
+    Radii are inflated by 0.01 m plus ``safety_space``; the preferred velocity points to
+    the goal, capped at v_pref; the robot is a neighbour only when it is visible.
+    """
+
+    name = "orca"
+
+    def __init__(self, config=None, *, safety_space: float | None = None):
+        self.config = config
+        self.safety_space = (config.orca_safety_space if config is not None else 0.0) \
+            if safety_space is None else safety_space
+
+    def act(self, state):
+        from ..orca import orca_velocities
+
+        cfg = state.config
+        pos, vel, radius, active = _with_robot(state)
+        pref = preferred_velocity(state)
+        max_speed = state.v_pref
+        if state.robot_visible:  # the robot's slot only needs to be seen, not solved
+            pref = torch.cat([pref, state.robot_velocity[:, None]], dim=1)
+            max_speed = torch.cat([max_speed, state.robot_velocity.norm(dim=-1)[:, None]], dim=1)
+        new_v = orca_velocities(
+            pos, vel, pref, radius + RADIUS_INFLATION + self.safety_space, max_speed, active,
+            time_step=state.time_step, neighbor_dist=cfg.neighbor_dist,
+            max_neighbors=cfg.max_neighbors, time_horizon=cfg.time_horizon)
+        return new_v[:, : state.position.shape[1]]
+
+
+@register_human_policy("social_force")
+class SocialForcePolicy(HumanPolicy):
+    """Helbing & Molnar's social force model, integrated over one step.
+
+    ``dv/dt = (v_pref * e_goal - v) / tau + sum_j A exp((r_ij - d_ij) / B) n_ij``,
+    the speed capped at v_pref. Defaults (tau 0.5 s, A 2.1, B 0.3 m) are common in
+    social-navigation simulators.
+    """
+
+    name = "social_force"
+
+    def __init__(self, config=None, *, tau: float = 0.5, strength: float = 2.1,
+                 range_: float = 0.3):
+        self.tau, self.strength, self.range = tau, strength, range_
+
+    def act(self, state):
+        pos, vel, radius, active = _with_robot(state)
+        n = state.position.shape[1]
+        desired = (preferred_velocity(state) - state.velocity) / self.tau
+        diff = pos[:, :n, None, :] - pos[:, None, :, :]  # [B, N, M, 2] from j to i
+        dist = torch.linalg.vector_norm(diff, dim=-1)
+        r_sum = radius[:, :n, None] + radius[:, None, :]
+        seen = active[:, None, :] & active[:, :n, None]
+        seen = seen & ~torch.eye(n, pos.shape[1], dtype=torch.bool, device=pos.device)[None]
+        push = self.strength * torch.exp((r_sum - dist) / self.range)
+        unit = diff / dist.clamp_min(1e-6)[..., None]
+        repulsion = torch.where(seen[..., None], push[..., None] * unit, 0.0).sum(dim=2)
+        new_v = state.velocity + (desired + repulsion) * state.time_step
+        speed = torch.linalg.vector_norm(new_v, dim=-1, keepdim=True)
+        cap = state.v_pref[..., None]
+        return torch.where(speed > cap, new_v * cap / speed.clamp_min(1e-12), new_v)
+
+
+@register_human_policy("constant_velocity")
+class ConstantVelocityPolicy(HumanPolicy):
+    """Keep the current velocity; a worker at rest starts with its preferred velocity."""
+
+    name = "constant_velocity"
+
+    def __init__(self, config=None):
+        pass
+
+    def act(self, state):
+        moving = torch.linalg.vector_norm(state.velocity, dim=-1, keepdim=True) > 0
+        return torch.where(moving, state.velocity, preferred_velocity(state))
+
+
+@register_human_policy("linear")
+class LinearPolicy(HumanPolicy):
+    """Straight to the goal at v_pref, ignoring everyone (slowing to stop on it)."""
+
+    name = "linear"
+
+    def __init__(self, config=None):
+        pass
+
+    def act(self, state):
+        return preferred_velocity(state)
+
+
+@register_human_policy("static")
+class StaticPolicy(HumanPolicy):
+    """Nobody moves."""
+
+    name = "static"
+
+    def __init__(self, config=None):
+        pass
+
+    def act(self, state):
+        return torch.zeros_like(state.velocity)

@@ -1,0 +1,85 @@
+"""The RVO2 reference human policy on the ``pyrvo`` binding (``pip install casn-marl[rvo2]``).
+
+It is the ground truth our batched ORCA is tested against, and an ablation choice.
+It loops over environments and agents in Python by nature: one RVO2 simulator per env.
+"""
+
+from __future__ import annotations
+
+import torch
+
+try:
+    import pyrvo
+except ImportError as exc:  # pragma: no cover - exercised only without the extra
+    raise ImportError(
+        "the 'rvo2' human policy needs pyrvo: pip install casn-marl[rvo2]") from exc
+
+from .base import CrowdState, HumanPolicy, preferred_velocity
+from .policies import RADIUS_INFLATION, _with_robot
+
+__all__ = ["RVO2Policy"]
+
+_TIME_HORIZON_OBST = 5.0
+
+
+class RVO2Policy(HumanPolicy):
+    """CrowdNav's ORCA humans computed by RVO2 itself, one simulator per environment.
+
+    Each call re-feeds every simulator with the current positions, velocities and preferred
+    velocities (the world, not RVO2, integrates positions) and runs one ``do_step``.
+    """
+
+    name = "rvo2"
+
+    def __init__(self, config=None, *, safety_space: float | None = None):
+        self.safety_space = (config.orca_safety_space if config is not None else 0.0) \
+            if safety_space is None else safety_space
+        self._sims: dict[int, tuple[object, list[int]]] = {}
+
+    def reset(self, state: CrowdState, env_ids: torch.Tensor) -> None:
+        for b in env_ids.tolist():
+            self._sims.pop(b, None)
+
+    def _sim(self, state, b, slots):
+        sim, known = self._sims.get(b, (None, None))
+        if sim is None or known != slots:
+            cfg = state.config
+            sim = pyrvo.RVOSimulator(state.time_step, cfg.neighbor_dist, cfg.max_neighbors,
+                                     cfg.time_horizon, _TIME_HORIZON_OBST, 0.3, 1.0)
+            for _ in slots:
+                sim.add_agent((0.0, 0.0))
+            self._sims[b] = (sim, slots)
+        return sim
+
+    def act(self, state):
+        cfg = state.config
+        pos, vel, radius, active = _with_robot(state)
+        pref = preferred_velocity(state)
+        n = state.position.shape[1]
+        if state.robot_visible:
+            pref = torch.cat([pref, state.robot_velocity[:, None]], dim=1)
+        speed = torch.cat([state.v_pref, state.robot_velocity.norm(dim=-1)[:, None]], dim=1) \
+            if state.robot_visible else state.v_pref
+        pos_c, vel_c, pref_c = (t.detach().cpu().double() for t in (pos, vel, pref))
+        radius_c, speed_c = radius.detach().cpu().double(), speed.detach().cpu().double()
+        out = torch.zeros(pos.shape[0], n, 2, dtype=torch.float64)
+        for b in range(pos.shape[0]):
+            slots = active[b].nonzero().squeeze(1).tolist()
+            if not slots:
+                continue
+            sim = self._sim(state, b, slots)
+            for k, i in enumerate(slots):
+                sim.set_agent_position(k, tuple(pos_c[b, i].tolist()))
+                sim.set_agent_velocity(k, tuple(vel_c[b, i].tolist()))
+                sim.set_agent_pref_velocity(k, tuple(pref_c[b, i].tolist()))
+                sim.set_agent_radius(k, float(radius_c[b, i]) + RADIUS_INFLATION + self.safety_space)
+                sim.set_agent_max_speed(k, float(speed_c[b, i]))
+                sim.set_agent_neighbor_dist(k, cfg.neighbor_dist)
+                sim.set_agent_max_neighbors(k, cfg.max_neighbors)
+                sim.set_agent_time_horizon(k, cfg.time_horizon)
+            sim.do_step()
+            for k, i in enumerate(slots):
+                if i < n:
+                    v = sim.get_agent_velocity(k)
+                    out[b, i, 0], out[b, i, 1] = v.x, v.y
+        return out.to(dtype=state.position.dtype, device=state.position.device)

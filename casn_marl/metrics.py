@@ -1,0 +1,216 @@
+"""The paper's metrics: per-step flags, per-episode sums, and the table row.
+
+One implementation serves the PettingZoo infos, the TorchRL TensorDicts and
+:func:`summarize`. Definitions follow CrowdNav's explorer:
+
+* duration (``avg_duration_s``) is averaged over **successful** episodes only;
+* a step violates zone *z* when some active worker of type *z* is closer than its zone
+  radius, surface to surface, on a step that did not end in success, collision or timeout
+  (CrowdNav counts "danger" only on such steps);
+* violation frequency is violating steps over all steps of all episodes;
+* violation distance is the mean, over violating steps, of the smallest separation to a
+  worker of that type.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from enum import IntEnum
+
+import torch
+
+__all__ = [
+    "Event",
+    "SUMMARY_KEYS",
+    "EPISODE_KEYS",
+    "step_metrics",
+    "EpisodeAccumulator",
+    "summarize",
+    "format_markdown_row",
+]
+
+
+class Event(IntEnum):
+    """What a step ended in, in CrowdNav's order of precedence (timeout first)."""
+
+    NONE = 0
+    VIOLATION = 1
+    SUCCESS = 2
+    COLLISION = 3
+    TIMEOUT = 4
+
+
+#: The keys of :func:`summarize`, in the paper's column order.
+SUMMARY_KEYS = (
+    "avg_duration_s",
+    "success_rate",
+    "collision_rate",
+    "timeout_rate",
+    "violation_freq_small",
+    "violation_freq_medium",
+    "violation_freq_large",
+    "violation_dist_small",
+    "violation_dist_medium",
+    "violation_dist_large",
+    "episodes",
+)
+
+#: The per-episode entries written on the done step.
+EPISODE_KEYS = (
+    "success",
+    "collision",
+    "timeout",
+    "nav_time",
+    "steps",
+    "violation_steps",
+    "violation_separation_sum",
+    "discounted_return",
+)
+
+
+def step_metrics(
+    separation: torch.Tensor,
+    worker_type: torch.Tensor,
+    active: torch.Tensor,
+    zones: torch.Tensor,
+    collision: torch.Tensor,
+    success: torch.Tensor,
+    timeout: torch.Tensor,
+) -> dict[str, torch.Tensor]:
+    """Per-step figures from the separations of one step.
+
+    Args:
+        separation: ``[B, N]`` from :func:`~casn_marl.geometry.separation_along_step`.
+        worker_type: ``[B, N]`` int64.
+        active: ``[B, N]`` bool.
+        zones: ``[3]`` zone radii per type.
+        collision, success, timeout: ``[B]`` bool outcomes of the step.
+
+    Returns:
+        ``min_separation [B]`` (inf without workers), ``violation [B, 3]`` bool,
+        ``violation_separation [B, 3]`` (0 where not violated), ``event [B]`` int64.
+    """
+    inf = torch.full_like(separation, float("inf"))
+    sep = torch.where(active, separation, inf)
+    min_separation = sep.min(dim=1).values if sep.shape[1] else inf[:, 0] if inf.ndim > 1 else inf
+    one_hot = torch.nn.functional.one_hot(worker_type, 3).bool() & active[..., None]  # [B, N, 3]
+    per_type = torch.where(one_hot, sep[..., None], float("inf")).amin(dim=1) if sep.shape[1] else (
+        torch.full((sep.shape[0], 3), float("inf"), dtype=sep.dtype, device=sep.device))
+    ordinary = ~(collision | success | timeout)
+    violation = (per_type < zones) & ordinary[:, None]
+    violation_separation = torch.where(violation, per_type, torch.zeros_like(per_type))
+    event = torch.full_like(collision, Event.NONE, dtype=torch.int64)
+    event = torch.where(violation.any(dim=1), Event.VIOLATION, event)
+    event = torch.where(success, Event.SUCCESS, event)
+    event = torch.where(collision, Event.COLLISION, event)
+    event = torch.where(timeout, Event.TIMEOUT, event)
+    return {
+        "min_separation": min_separation,
+        "violation": violation,
+        "violation_separation": violation_separation,
+        "event": event,
+    }
+
+
+class EpisodeAccumulator:
+    """Running per-episode sums for ``B`` environments (on the world's device).
+
+    Args:
+        batch_size: B.
+        device, dtype: of the float sums.
+        discount_per_step: ``gamma ** (dt * v_pref)``, CrowdNav's per-step discount.
+    """
+
+    def __init__(self, batch_size: int, device, dtype, discount_per_step: float):
+        self.discount_per_step = discount_per_step
+        z = lambda *s, dt=dtype: torch.zeros(batch_size, *s, dtype=dt, device=device)
+        self.steps = z(dt=torch.int64)
+        self.violation_steps = z(3, dt=torch.int64)
+        self.violation_separation_sum = z(3)
+        self.discounted_return = z()
+
+    def reset(self, env_ids: torch.Tensor) -> None:
+        """Zero the sums of the environments ``env_ids`` ``[E]``."""
+        for t in (self.steps, self.violation_steps, self.violation_separation_sum,
+                  self.discounted_return):
+            t[env_ids] = 0
+
+    def add(self, reward: torch.Tensor, metrics: Mapping[str, torch.Tensor],
+            live: torch.Tensor) -> None:
+        """Add one step's ``reward [B]`` and ``metrics`` for the envs where ``live [B]``."""
+        live_i = live.to(torch.int64)
+        discount = self.discount_per_step ** self.steps.to(self.discounted_return.dtype)
+        self.discounted_return += torch.where(live, discount * reward, 0.0)
+        self.violation_steps += metrics["violation"].to(torch.int64) * live_i[:, None]
+        self.violation_separation_sum += torch.where(
+            live[:, None], metrics["violation_separation"], 0.0)
+        self.steps += live_i
+
+    def episode(self, success, collision, timeout, time_step: float) -> dict[str, torch.Tensor]:
+        """The per-episode entries (``EPISODE_KEYS``) for all B envs as of now."""
+        return {
+            "success": success.clone(),
+            "collision": collision.clone(),
+            "timeout": timeout.clone(),
+            "nav_time": self.steps.to(self.discounted_return.dtype) * time_step,
+            "steps": self.steps.clone(),
+            "violation_steps": self.violation_steps.clone(),
+            "violation_separation_sum": self.violation_separation_sum.clone(),
+            "discounted_return": self.discounted_return.clone(),
+        }
+
+
+def _get(episodes, key):
+    value = episodes[key]
+    return torch.as_tensor(value)
+
+
+def summarize(episodes) -> dict[str, float | int | None]:
+    """Turn finished episodes into the paper's table row.
+
+    Args:
+        episodes: a mapping (dict or TensorDict) with the ``EPISODE_KEYS`` stacked over
+            episodes: ``success/collision/timeout [E]``, ``nav_time [E]``, ``steps [E]``,
+            ``violation_steps [E, 3]``, ``violation_separation_sum [E, 3]``.
+
+    Returns:
+        A dict with exactly ``SUMMARY_KEYS``. Rates are fractions of episodes; a figure
+        with no episode to average over (no success, no violation) is ``None``.
+    """
+    missing = [k for k in ("success", "collision", "timeout", "nav_time", "steps",
+                           "violation_steps", "violation_separation_sum") if k not in episodes]
+    if missing:
+        raise ValueError(f"summarize: episodes lack the key(s) {missing}")
+    success = _get(episodes, "success").reshape(-1).bool()
+    count = int(success.numel())
+    out: dict[str, float | int | None] = {k: None for k in SUMMARY_KEYS}
+    out["episodes"] = count
+    if count == 0:
+        return out
+    collision = _get(episodes, "collision").reshape(-1).bool()
+    timeout = _get(episodes, "timeout").reshape(-1).bool()
+    nav_time = _get(episodes, "nav_time").reshape(-1).double()
+    steps = _get(episodes, "steps").reshape(-1).double()
+    v_steps = _get(episodes, "violation_steps").reshape(-1, 3).double()
+    v_sum = _get(episodes, "violation_separation_sum").reshape(-1, 3).double()
+    out["success_rate"] = float(success.double().mean())
+    out["collision_rate"] = float(collision.double().mean())
+    out["timeout_rate"] = float(timeout.double().mean())
+    out["avg_duration_s"] = float(nav_time[success].mean()) if bool(success.any()) else None
+    total_steps = float(steps.sum())
+    for z, name in enumerate(("small", "medium", "large")):
+        n_v = float(v_steps[:, z].sum())
+        out[f"violation_freq_{name}"] = n_v / total_steps if total_steps > 0 else None
+        out[f"violation_dist_{name}"] = float(v_sum[:, z].sum()) / n_v if n_v > 0 else None
+    return out
+
+
+def format_markdown_row(name: str, summary: Mapping, header: bool = True) -> str:
+    """Render a :func:`summarize` dict as a Markdown table (header optional)."""
+    fmt = lambda v: "—" if v is None else (f"{v:.2f}" if isinstance(v, float) else str(v))
+    lines = []
+    if header:
+        lines.append("| model | " + " | ".join(SUMMARY_KEYS) + " |")
+        lines.append("|---" * (len(SUMMARY_KEYS) + 1) + "|")
+    lines.append(f"| {name} | " + " | ".join(fmt(summary[k]) for k in SUMMARY_KEYS) + " |")
+    return "\n".join(lines)
