@@ -90,12 +90,14 @@ def step_metrics(
         ``min_separation [B]`` (inf without workers), ``violation [B, 3]`` bool,
         ``violation_separation [B, 3]`` (0 where not violated), ``event [B]`` int64.
     """
-    inf = torch.full_like(separation, float("inf"))
-    sep = torch.where(active, separation, inf)
-    min_separation = sep.min(dim=1).values if sep.shape[1] else inf[:, 0] if inf.ndim > 1 else inf
-    one_hot = torch.nn.functional.one_hot(worker_type, 3).bool() & active[..., None]  # [B, N, 3]
-    per_type = torch.where(one_hot, sep[..., None], float("inf")).amin(dim=1) if sep.shape[1] else (
-        torch.full((sep.shape[0], 3), float("inf"), dtype=sep.dtype, device=sep.device))
+    b = separation.shape[0]
+    sep = torch.where(active, separation, float("inf"))
+    # A sentinel column keeps the reductions defined for an env without workers.
+    pad = sep.new_full((b, 1), float("inf"))
+    min_separation = torch.cat([sep, pad], dim=1).amin(dim=1)
+    of_type = torch.nn.functional.one_hot(worker_type, 3).bool() & active[..., None]  # [B, N, 3]
+    per_type = torch.where(of_type, sep[..., None], float("inf"))
+    per_type = torch.cat([per_type, pad[:, :, None].expand(b, 1, 3)], dim=1).amin(dim=1)
     ordinary = ~(collision | success | timeout)
     violation = (per_type < zones) & ordinary[:, None]
     violation_separation = torch.where(violation, per_type, torch.zeros_like(per_type))

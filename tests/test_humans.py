@@ -1,0 +1,123 @@
+"""Human policies: the registry, the built-ins, and user-supplied policies."""
+
+import pytest
+import torch
+from tensordict.nn import TensorDictModule
+
+from casn_marl import CrowdWorld, HumanPolicy, available_human_policies, register_human_policy
+from casn_marl.humans import make_human_policy, preferred_velocity
+
+BUILT_IN = ["orca", "rvo2", "social_force", "constant_velocity", "linear", "static"]
+
+
+def test_registry_lists_the_built_ins():
+    assert set(BUILT_IN) <= set(available_human_policies())
+    with pytest.raises(ValueError, match="unknown 'nope'"):
+        make_human_policy("nope", None)
+
+
+def _world(policy, n=5, seed=11, **kw):
+    w = CrowdWorld(batch_size=2, n_humans=n, human_policy=policy, **kw)
+    w.reset(torch.tensor([seed, seed + 1]))
+    return w
+
+
+def test_linear_heads_straight_for_the_goal():
+    w = _world("linear")
+    v = w.policy_actions()
+    to_goal = w.goal - w.position
+    unit = to_goal / to_goal.norm(dim=-1, keepdim=True)
+    assert torch.allclose(v, unit * w.v_pref[..., None], atol=1e-6)
+
+
+def test_static_and_constant_velocity():
+    assert (_world("static").policy_actions() == 0).all()
+    w = _world("constant_velocity")
+    first = w.policy_actions()
+    state = w.crowd_state()
+    assert torch.allclose(first, preferred_velocity(state))
+    w.step(torch.zeros(2, dtype=torch.int64))
+    assert torch.allclose(w.policy_actions(), first)  # the first command is kept
+
+
+def test_social_force_pushes_close_workers_apart():
+    w = _world("social_force", n=2)
+    # Two workers side by side heading the same way: the repulsion separates them.
+    w.position[:, 0] = torch.tensor([0.0, 0.0])
+    w.position[:, 1] = torch.tensor([0.7, 0.0])
+    w.goal[:, 0] = torch.tensor([0.0, 10.0])
+    w.goal[:, 1] = torch.tensor([0.7, 10.0])
+    v = w.policy_actions()
+    assert (v[:, 0, 0] < 0).all() and (v[:, 1, 0] > 0).all()
+    assert (v.norm(dim=-1) <= w.v_pref + 1e-6).all()
+
+
+def test_a_plain_callable_and_a_registered_class_plug_in():
+    calls = []
+
+    def drift(state):
+        calls.append(state.batch_size)
+        return torch.ones_like(state.velocity) * 0.1
+
+    w = _world(drift)
+    w.step(torch.zeros(2, dtype=torch.int64))
+    assert calls == [2]
+    assert torch.allclose(w.velocity[w.active], torch.full_like(w.velocity[w.active], 0.1))
+
+    @register_human_policy("test_east")
+    class East(HumanPolicy):
+        def __init__(self, config, speed=0.5):
+            self.speed = speed
+
+        def act(self, state):
+            v = torch.zeros_like(state.velocity)
+            v[..., 0] = self.speed
+            return v
+
+    assert "test_east" in available_human_policies()
+    w = _world("test_east")
+    assert torch.allclose(w.policy_actions()[..., 0], torch.full((2, 5), 0.5))
+
+
+def test_a_tensordict_module_plugs_in():
+    class Half(torch.nn.Module):
+        def forward(self, position, goal):
+            return (goal - position) * 0.05
+
+    module = TensorDictModule(Half(), in_keys=[("crowd", "position"), ("crowd", "goal")],
+                              out_keys=[("crowd", "action")])
+    w = _world(module)
+    assert torch.allclose(w.policy_actions(), (w.goal - w.position) * 0.05)
+
+
+def test_a_policy_returning_the_wrong_shape_is_named():
+    w = _world(lambda s: torch.zeros(3, 3))
+    with pytest.raises(ValueError, match="human_policy"):
+        w.step(torch.zeros(2, dtype=torch.int64))
+
+
+def test_inactive_and_static_workers_never_move_whatever_the_policy():
+    w = CrowdWorld(batch_size=2, n_humans=[3, 6], max_humans=6, static_in_activity=True,
+                   human_policy=lambda s: torch.ones_like(s.velocity))
+    w.reset(torch.tensor([4, 5]))
+    still = ~w.active | w.static
+    before = w.position.clone()
+    w.step(torch.zeros(2, dtype=torch.int64))
+    assert torch.equal(w.position[still], before[still])
+
+
+@pytest.mark.parametrize("visible", [False, True])
+def test_orca_policy_matches_the_rvo2_reference_in_the_world(visible):
+    pytest.importorskip("pyrvo")
+    pytest.importorskip("casn_marl.orca")
+    worlds = [CrowdWorld(batch_size=3, n_humans=[5, 10], human_policy=p,
+                         humans_see_robot=visible) for p in ("orca", "rvo2")]
+    for w in worlds:
+        w.reset(torch.tensor([1000, 1001, 1002]))
+    torch.manual_seed(1)
+    for _ in range(30):
+        a = torch.randint(0, 81, (3,))
+        for w in worlds:
+            w.step(a)
+        assert torch.allclose(worlds[0].velocity, worlds[1].velocity, atol=1e-4)
+        assert torch.allclose(worlds[0].position, worlds[1].position, atol=1e-3)
