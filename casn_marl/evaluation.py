@@ -1,0 +1,78 @@
+"""Batched evaluation on CrowdNav's test cases (seeds 1000-1499) into the paper's row."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+from .config import CrowdConfig
+from .core import CrowdWorld
+from .metrics import EPISODE_KEYS, summarize
+
+__all__ = ["TEST_SEED_OFFSET", "VALIDATION_SEED_OFFSET", "TRAIN_SEED_OFFSET", "EvalResult",
+           "evaluate"]
+
+#: CrowdNav's seed offsets: test cases are seeds 1000-1499, validation 0-99, training 2000+.
+TEST_SEED_OFFSET = 1000
+VALIDATION_SEED_OFFSET = 0
+TRAIN_SEED_OFFSET = 2000
+
+
+@dataclass
+class EvalResult:
+    """Attributes:
+    summary: :func:`~casn_marl.metrics.summarize` of the episodes.
+    episodes: per-episode tensors ``[E]`` / ``[E, 3]`` keyed by ``EPISODE_KEYS``,
+        plus ``seed`` ``[E]``.
+    """
+
+    summary: dict
+    episodes: dict
+
+
+@torch.no_grad()
+def evaluate(act: Callable[[CrowdWorld], torch.Tensor], *, n_humans: int = 5,
+             episodes: int = 500, first_seed: int = TEST_SEED_OFFSET,
+             batch_size: int | None = None, device="cpu", human_policy="orca",
+             config: CrowdConfig | None = None, **overrides) -> EvalResult:
+    """Run ``episodes`` test cases, all in parallel, and summarise them.
+
+    Args:
+        act: maps the world (B live envs) to robot actions (``[B]`` indices or ``[B, 2]``).
+        n_humans: workers per episode.
+        episodes: number of test cases; case ``i`` uses seed ``first_seed + i``.
+        first_seed: 1000 for CrowdNav's test split, 0 for validation.
+        batch_size: envs per batch (default: all episodes at once).
+        device: torch device.
+        human_policy: the workers' policy.
+        config: a base config; ``overrides`` apply on top (``n_humans`` always wins).
+
+    Returns:
+        An :class:`EvalResult`.
+    """
+    base = config if config is not None else CrowdConfig()
+    cfg = base.replace(**overrides, n_humans=n_humans,
+                       max_humans=max(n_humans, base.max_humans if config else n_humans))
+    batch_size = batch_size or episodes
+    store: dict[str, list] = {k: [] for k in (*EPISODE_KEYS, "seed")}
+    world = None
+    for first in range(0, episodes, batch_size):
+        b = min(batch_size, episodes - first)
+        if world is None or world.batch_size != b:
+            world = CrowdWorld(cfg, b, device=device, human_policy=human_policy)
+        seeds = torch.arange(first_seed + first, first_seed + first + b, device=device)
+        world.reset(seeds)
+        result = {}
+        while not bool(world.done.all()):
+            step = world.step(act(world))
+            done = step.done
+            for k, v in step.episode.items():
+                result.setdefault(k, torch.zeros_like(v))
+                result[k][done] = v[done]
+        for k in EPISODE_KEYS:
+            store[k].append(result[k].cpu())
+        store["seed"].append(seeds.cpu())
+    out = {k: torch.cat(v) for k, v in store.items()}
+    return EvalResult(summarize(out), out)
