@@ -4,6 +4,7 @@ A batched, tensor-native crowd world (:class:`CrowdWorld`) with CrowdNav's proto
 the CASN paper's per-type work zones, seen through PettingZoo and TorchRL.
 """
 
+from . import gym_env as _gym_env  # noqa: F401  (registers "casn_marl/CASN-v0")
 from .actions import N_ACTIONS, action_table
 from .config import CrowdConfig
 from .core import CrowdWorld, StepResult
@@ -16,12 +17,14 @@ from .humans import (
     register_human_policy,
 )
 from .metrics import EPISODE_KEYS, SUMMARY_KEYS, Event, summarize
+from .pettingzoo_env import CASNParallelEnv, env, parallel_env
 from .scenarios import sample_crowd
 from .types import DEFAULT_ZONES, ZONE_NAMES, WorkerType
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "CASNParallelEnv",
     "CrowdConfig",
     "CrowdState",
     "CrowdWorld",
@@ -36,7 +39,9 @@ __all__ = [
     "ZONE_NAMES",
     "action_table",
     "available_human_policies",
+    "env",
     "make_human_policy",
+    "parallel_env",
     "register_human_policy",
     "sample_crowd",
     "separation_along_step",

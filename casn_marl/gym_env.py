@@ -1,0 +1,114 @@
+"""The Gymnasium single-agent view: only the robot acts, the workers follow the human policy.
+
+A thin layer over :class:`~casn_marl.pettingzoo_env.CASNParallelEnv` (itself a B = 1 view
+of :class:`~casn_marl.core.CrowdWorld`): the same spaces, rewards, infos, seeding and
+rendering as the robot sees them there. Registered on ``import casn_marl``::
+
+    env = gymnasium.make("casn_marl/CASN-v0", n_humans=5)
+    observation, info = env.reset(seed=1000)
+"""
+
+from __future__ import annotations
+
+import gymnasium
+
+from .pettingzoo_env import ROBOT, CASNParallelEnv
+
+__all__ = ["CASNGymEnv", "ENV_ID", "register_gym_env"]
+
+#: The Gymnasium id.
+ENV_ID = "casn_marl/CASN-v0"
+
+
+class CASNGymEnv(gymnasium.Env):
+    """The robot's side of the crowd world as a ``gymnasium.Env``.
+
+    Args:
+        n_humans, scenario, reward, render_mode, **config: as
+            :class:`~casn_marl.pettingzoo_env.CASNParallelEnv`.
+        human_policy: how the workers move; it cannot be None here (nobody would
+            command them).
+
+    Episodes terminate on success or collision and are truncated once
+    ``time >= time_limit - timeout_margin`` (CrowdNav: 24 s). ``reset(seed=S)`` makes S the
+    episode seed; a reset without a seed uses the last seed + 1, or a seed drawn from
+    ``np_random`` when there is none yet.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 4}
+
+    def __init__(
+        self,
+        n_humans=5,
+        scenario="circle_crossing",
+        human_policy="orca",
+        reward="casn",
+        render_mode=None,
+        **config,
+    ):
+        if human_policy is None:
+            raise ValueError(
+                "human_policy: the single-agent view needs a human policy "
+                "(only the robot acts); use parallel_env for explicit workers"
+            )
+        self.view = CASNParallelEnv(
+            n_humans=n_humans,
+            scenario=scenario,
+            human_policy=human_policy,
+            reward=reward,
+            render_mode=render_mode,
+            **config,
+        )
+        self.render_mode = render_mode
+        self.observation_space = self.view.observation_space(ROBOT)
+        self.action_space = self.view.action_space(ROBOT)
+
+    @property
+    def config(self):
+        """The world's :class:`~casn_marl.config.CrowdConfig`."""
+        return self.view.config
+
+    @property
+    def world(self):
+        """The underlying :class:`~casn_marl.core.CrowdWorld` (B = 1)."""
+        return self.view.world
+
+    @property
+    def episode_seed(self) -> int | None:
+        return self.view.episode_seed
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is None and self.view.episode_seed is None:
+            seed = int(self.np_random.integers(2**31))
+        observations, infos = self.view.reset(seed=seed, options=options)
+        return observations[ROBOT], infos[ROBOT]
+
+    def step(self, action):
+        observations, rewards, terminations, truncations, infos = self.view.step({ROBOT: action})
+        return (
+            observations[ROBOT],
+            rewards[ROBOT],
+            terminations[ROBOT],
+            truncations[ROBOT],
+            infos[ROBOT],
+        )
+
+    def render(self):
+        return self.view.render()
+
+    def episode_frames(self):
+        """Every step of the current (or last) episode as frames (for ``save_video``)."""
+        return self.view.episode_frames()
+
+    def close(self):
+        self.view.close()
+
+
+def register_gym_env() -> None:
+    """Register :data:`ENV_ID` with Gymnasium (once; later calls do nothing)."""
+    if ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=ENV_ID, entry_point="casn_marl.gym_env:CASNGymEnv")
+
+
+register_gym_env()

@@ -1,0 +1,521 @@
+"""The PettingZoo view: one environment (B = 1) of :class:`~casn_marl.core.CrowdWorld`.
+
+There is no second simulator here. Each :meth:`CASNParallelEnv.step` validates the whole
+action dict, turns it into the world's batched tensors once, calls
+:meth:`CrowdWorld.step <casn_marl.core.CrowdWorld.step>`, and turns the result back into
+per-agent dicts.
+
+Agents are ``robot_0`` and ``worker_0 ... worker_{N-1}`` (``N = max_humans``). A worker
+without an action in the step's dict moves by the human policy (ORCA by default); an
+explicit action overrides the policy for that worker only.
+
+Episodes follow CrowdNav: they terminate on success or collision and are truncated once
+``time >= time_limit - timeout_margin`` (CrowdNav's code times out at 25 - 1 = 24 s, i.e.
+``config.max_steps`` = 97 steps of 0.25 s); every agent leaves ``agents`` together on that
+step.
+
+Using it from TorchRL (groups ``"robot"`` and ``"worker"`` follow from the agent names; the
+per-step metrics appear under ``("robot", "info", key)`` and ``("worker", "info", key)``)::
+
+    from torchrl.envs import PettingZooWrapper
+    env = PettingZooWrapper(casn_marl.parallel_env(n_humans=5), use_mask=True,
+                            done_on_any=False)
+    # varying crowd sizes: every possible agent must appear at reset and act at each step
+    env = PettingZooWrapper(casn_marl.parallel_env(n_humans=(5, 10), pad_agents=True),
+                            use_mask=True, done_on_any=False)
+
+``done_on_any=False`` keeps TorchRL from ending the episode before every agent is done
+(they all finish together here anyway); ``use_mask=True`` masks the worker slots that are
+absent from an episode.
+"""
+
+from __future__ import annotations
+
+import math
+import secrets
+from collections.abc import Mapping
+
+import gymnasium
+import numpy as np
+import torch
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from .actions import N_ACTIONS
+from .config import CrowdConfig
+from .core import ROBOT_STATE_DIM, WORKER_OTHER_DIM, WORKER_OWN_DIM, CrowdWorld, worker_row_dim
+from .geometry import separation_along_step
+from .metrics import Event
+from .render import Renderer, render_frames, snapshot
+from .types import ZONE_NAMES
+
+__all__ = ["CASNParallelEnv", "parallel_env", "env", "ROBOT", "INFO_KEYS"]
+
+#: The robot's agent name.
+ROBOT = "robot_0"
+#: The info keys every agent has, at reset and at every step (workers also get
+#: ``separation``, their own separation from the robot along the step).
+INFO_KEYS = (
+    "min_separation",
+    *(f"violation_{z}" for z in ZONE_NAMES),
+    *(f"violation_separation_{z}" for z in ZONE_NAMES),
+    "event",
+    "collision",
+    "success",
+    "timeout",
+)
+_MAX_RANDOM_V_PREF = 1.5  # randomize_attributes draws v_pref from U(0.5, 1.5)
+
+
+def _box(*shape: int) -> spaces.Box:
+    return spaces.Box(-np.inf, np.inf, shape=shape, dtype=np.float32)
+
+
+def _mask(n: int) -> spaces.Box:
+    # A 0/1 int8 Box rather than MultiBinary, which rejects n = 0 (a robot alone).
+    return spaces.Box(0, 1, shape=(n,), dtype=np.int8)
+
+
+def _as_number_array(agent: str, value) -> np.ndarray:
+    """A numeric numpy array from an action, or a ValueError naming the agent."""
+    try:
+        array = np.asarray(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{agent}: expected a numeric action, got {value!r}") from exc
+    if array.dtype.kind not in "iuf":
+        raise ValueError(f"{agent}: expected a numeric action, got {value!r}")
+    if not np.isfinite(array).all():
+        raise ValueError(f"{agent}: action contains NaN or inf: {value!r}")
+    return array
+
+
+class CASNParallelEnv(ParallelEnv):
+    """A robot crossing a crowd of construction workers, as a PettingZoo ``ParallelEnv``.
+
+    Args:
+        n_humans: workers per episode: an int, or a sequence of ints from which each reset
+            draws a count (a pure function of the episode seed).
+        scenario: ``"circle_crossing"`` or ``"square_crossing"``.
+        human_policy: how workers without an explicit action move: a registered name
+            (``orca``, ``rvo2``, ``social_force``, ``constant_velocity``, ``linear``,
+            ``static``), a :class:`~casn_marl.humans.HumanPolicy`, a callable or a
+            TensorDict module; None requires an action for every live worker.
+        reward: ``"casn"`` (eq. 4, per-type work zones) or ``"uniform"`` (CrowdNav).
+        render_mode: None, ``"rgb_array"`` or ``"human"``.
+        pad_agents: return observations and infos for every possible agent at reset, and
+            ignore actions for worker slots absent from the episode. TorchRL's
+            ``PettingZooWrapper`` needs this when ``n_humans`` varies; leave it off for
+            PettingZoo's own API (and the AEC conversion).
+        **config: any other :class:`~casn_marl.config.CrowdConfig` field (an unknown one
+            raises ``ValueError`` naming it).
+
+    Spaces (the same objects on every call):
+        * robot action: ``Discrete(81)``, CrowdNav's holonomic set (its unicycle set with
+          ``kinematics="unicycle"``); with ``robot_action="continuous"`` a ``Box`` velocity
+          ``(vx, vy)`` in ``[-v_pref, v_pref]`` (holonomic, the speed capped at v_pref) or
+          ``(speed, rotation)`` in ``[0, v_pref] x [-pi/4, pi/4]`` (unicycle).
+        * worker action: a ``Box(-v, v, (2,))`` velocity command, capped at the worker's
+          v_pref by the world.
+        * robot observation: ``Dict(robot_state [6], workers [N, k], worker_mask [N])``,
+          from :meth:`~casn_marl.core.CrowdWorld.robot_observation` (float32; the masks
+          are 0/1 int8 ``Box`` es, as ``MultiBinary`` cannot hold N = 0).
+        * worker observation: ``Dict(own [12], others [N + 1, 5], others_mask [N + 1])``,
+          from :meth:`~casn_marl.core.CrowdWorld.worker_observation`.
+
+    Rewards: the robot gets the world's reward, each worker its ``worker_reward``. Infos
+    are flat and numeric (:data:`INFO_KEYS`); at reset they hold the current separation and
+    no event.
+
+    Seeding: ``reset(seed=S)`` makes ``S`` the episode seed (the crowd is a pure function
+    of it); a reset without a seed uses the last seed + 1 (CrowdNav's case counter), or a
+    random seed when there is none yet. :attr:`episode_seed` is the current one.
+
+    Bad input (unknown agent, an agent that is done or not in ``agents``, step before
+    reset, NaN/inf, an out-of-range discrete action, a continuous action of the wrong
+    shape) raises ``ValueError`` or ``RuntimeError`` naming it, before anything changes.
+    Continuous actions outside their ``Box`` are not errors: the world caps them.
+    """
+
+    metadata = {
+        "name": "casn_v0",
+        "render_modes": ["human", "rgb_array"],
+        "render_fps": 4,
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        n_humans=5,
+        scenario="circle_crossing",
+        human_policy="orca",
+        reward="casn",
+        render_mode=None,
+        *,
+        pad_agents: bool = False,
+        **config,
+    ):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode: unknown {render_mode!r}; choose one of "
+                f"{self.metadata['render_modes']} or None"
+            )
+        self.config = CrowdConfig.from_kwargs(
+            n_humans=n_humans, scenario=scenario, reward=reward, **config
+        )
+        self.world = CrowdWorld(self.config, batch_size=1, human_policy=human_policy)
+        self.render_mode = render_mode
+        self.pad_agents = bool(pad_agents)
+        n = self.config.max_humans
+        self.worker_agents = [f"worker_{i}" for i in range(n)]
+        self.possible_agents = [ROBOT, *self.worker_agents]
+        self.agents: list[str] = []
+        self._slot = {name: i for i, name in enumerate(self.worker_agents)}
+        self._live: set[str] = set()
+        self._absent: set[str] = set()
+        self.observation_spaces = {ROBOT: self._robot_observation_space()}
+        self.action_spaces = {ROBOT: self._robot_action_space()}
+        for name in self.worker_agents:
+            self.observation_spaces[name] = self._worker_observation_space()
+            self.action_spaces[name] = self._worker_action_space()
+        self.episode_seed: int | None = None
+        self._history = []  # one render.Snapshot per step of the current episode
+        self._renderer: Renderer | None = None
+
+    # -- spaces -----------------------------------------------------------------------------
+    def _robot_action_space(self) -> spaces.Space:
+        cfg = self.config
+        if cfg.robot_action == "discrete":
+            return spaces.Discrete(N_ACTIONS)
+        v = cfg.robot_v_pref
+        if cfg.kinematics == "holonomic":
+            return spaces.Box(-v, v, shape=(2,), dtype=np.float32)
+        return spaces.Box(
+            np.array([0.0, -math.pi / 4], dtype=np.float32),
+            np.array([v, math.pi / 4], dtype=np.float32),
+            dtype=np.float32,
+        )
+
+    def _worker_action_space(self) -> spaces.Box:
+        cfg = self.config
+        v = _MAX_RANDOM_V_PREF if cfg.randomize_attributes else cfg.human_v_pref
+        return spaces.Box(-v, v, shape=(2,), dtype=np.float32)
+
+    def _robot_observation_space(self) -> spaces.Dict:
+        n = self.config.max_humans
+        return spaces.Dict(
+            {
+                "robot_state": _box(ROBOT_STATE_DIM),
+                "workers": _box(n, worker_row_dim(self.config.observe_worker_type)),
+                "worker_mask": _mask(n),
+            }
+        )
+
+    def _worker_observation_space(self) -> spaces.Dict:
+        n = self.config.max_humans
+        return spaces.Dict(
+            {
+                "own": _box(WORKER_OWN_DIM),
+                "others": _box(n + 1, WORKER_OTHER_DIM),
+                "others_mask": _mask(n + 1),
+            }
+        )
+
+    def observation_space(self, agent: str) -> spaces.Space:
+        """The observation space of ``agent`` (the same object on every call)."""
+        try:
+            return self.observation_spaces[agent]
+        except KeyError:
+            raise ValueError(
+                f"unknown agent {agent!r}; possible agents: {self._possible_str()}"
+            ) from None
+
+    def action_space(self, agent: str) -> spaces.Space:
+        """The action space of ``agent`` (the same object on every call)."""
+        try:
+            return self.action_spaces[agent]
+        except KeyError:
+            raise ValueError(
+                f"unknown agent {agent!r}; possible agents: {self._possible_str()}"
+            ) from None
+
+    def _possible_str(self) -> str:
+        n = len(self.worker_agents)
+        return ROBOT + (f", worker_0 ... worker_{n - 1}" if n else "")
+
+    # -- reset ------------------------------------------------------------------------------
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        """Start an episode.
+
+        Args:
+            seed: the episode seed; None continues the case counter (last seed + 1).
+            options: ignored.
+
+        Returns:
+            ``(observations, infos)`` for ``agents`` (every possible agent with
+            ``pad_agents``).
+        """
+        self.episode_seed = self._next_seed(seed)
+        self.world.reset(self.episode_seed)
+        active = self.world.active[0].tolist()
+        self.agents = [ROBOT, *(name for name, a in zip(self.worker_agents, active) if a)]
+        self._live = set(self.agents)
+        self._absent = set(self.possible_agents) - self._live
+        listed = self.possible_agents if self.pad_agents else self.agents
+
+        # No step yet: the separation is the current surface-to-surface distance.
+        w = self.world
+        separation = separation_along_step(
+            w.robot_position,
+            torch.zeros_like(w.robot_position),
+            w.robot_radius,
+            w.position,
+            torch.zeros_like(w.position),
+            w.radius,
+            self.config.time_step,
+        )
+        separation = torch.where(w.active, separation, float("inf"))
+        no = torch.zeros(1, dtype=torch.bool)
+        info = {
+            "min_separation": separation.amin(dim=1)
+            if separation.shape[1]
+            else torch.full((1,), float("inf")),
+            "violation": torch.zeros(1, 3, dtype=torch.bool),
+            "violation_separation": torch.zeros(1, 3),
+            "event": torch.full((1,), int(Event.NONE)),
+            "collision": no,
+            "success": no,
+            "timeout": no,
+        }
+        self._history = [snapshot(w, separation)]
+        observations = self._observe(listed)
+        infos = self._infos(listed, info, separation)
+        if self.render_mode == "human":
+            self.render()
+        return observations, infos
+
+    def _next_seed(self, seed) -> int:
+        if seed is None:
+            seed = secrets.randbits(31) if self.episode_seed is None else self.episode_seed + 1
+        elif isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+            raise ValueError(f"seed: expected an int or None, got {seed!r}")
+        seed = int(seed)
+        if not -(2**63) <= seed < 2**63:
+            raise ValueError(f"seed: {seed} does not fit in int64")
+        return seed
+
+    # -- step -------------------------------------------------------------------------------
+    def step(self, actions: Mapping):
+        """Advance the episode by one ``time_step``.
+
+        Args:
+            actions: agent name -> action; the robot must act, workers may (those that do
+                not follow the human policy).
+
+        Returns:
+            ``(observations, rewards, terminations, truncations, infos)`` for the agents
+            that were live at the start of the step.
+        """
+        robot_action, worker_velocity, override = self._parse_actions(actions)
+        result = self.world.step(robot_action, worker_velocity, override)
+        stepped = self.agents
+        terminated = bool(result.terminated[0])
+        truncated = bool(result.truncated[0])
+        event = int(result.info["event"][0])
+        self._history.append(snapshot(self.world, result.separation, event))
+
+        observations = self._observe(stepped)
+        infos = self._infos(stepped, result.info, result.separation)
+        worker_reward = result.worker_reward[0].cpu().numpy()
+        rewards = {name: float(worker_reward[self._slot[name]]) for name in stepped[1:]}
+        rewards = {ROBOT: float(result.reward[0]), **rewards}
+        terminations = dict.fromkeys(stepped, terminated)
+        truncations = dict.fromkeys(stepped, truncated)
+        if terminated or truncated:
+            self.agents = []
+            self._live = set()
+        if self.render_mode == "human":
+            self.render()
+        return observations, rewards, terminations, truncations, infos
+
+    def _parse_actions(self, actions):
+        """Validate the whole dict, then build the world's tensors; nothing changes on error.
+
+        Returns:
+            ``robot_action`` (``[1]`` int64 or ``[1, 2]``), and ``worker_velocity
+            [1, N, 2]`` with ``worker_override [1, N]``, or None, None when no worker acts.
+        """
+        if bool(self.world.needs_reset[0]):
+            raise RuntimeError("step() before reset(): call reset() first")
+        if not isinstance(actions, Mapping):
+            raise ValueError(
+                f"actions: expected a dict of agent name -> action, got {type(actions).__name__}"
+            )
+        unknown = [a for a in actions if a not in self.observation_spaces]
+        if unknown:
+            raise ValueError(f"unknown agent(s) {unknown}; possible agents: {self._possible_str()}")
+        if self.pad_agents:
+            actions = {a: v for a, v in actions.items() if a not in self._absent}
+        stale = [a for a in actions if a not in self._live]
+        if stale:
+            raise ValueError(
+                f"action(s) for agent(s) {stale} not in agents: done, or absent "
+                f"from this episode (agents: {self.agents})"
+            )
+        if not self.agents:
+            raise RuntimeError("the episode is over: call reset() before step()")
+        if ROBOT not in actions:
+            raise ValueError(f"{ROBOT}: missing action; the robot acts on every step")
+        robot_action = self._robot_action(actions[ROBOT])
+        acting = [a for a in self.agents[1:] if a in actions]
+        if self.world.human_policy is None and len(acting) < len(self.agents) - 1:
+            missing = [a for a in self.agents[1:] if a not in actions]
+            raise ValueError(
+                f"human_policy=None: every live worker needs an action; missing {missing}"
+            )
+        if not acting:
+            return robot_action, None, None
+        values = np.stack([self._worker_action(a, actions[a]) for a in acting])
+        slots = [self._slot[a] for a in acting]
+        n = self.config.max_humans
+        worker_velocity = torch.zeros(1, n, 2, dtype=self.world.dtype)
+        override = torch.zeros(1, n, dtype=torch.bool)
+        worker_velocity[0, slots] = torch.from_numpy(values).to(self.world.dtype)
+        override[0, slots] = True
+        return robot_action, worker_velocity, override
+
+    def _robot_action(self, value) -> torch.Tensor:
+        array = _as_number_array(ROBOT, value)
+        if self.config.robot_action == "continuous":
+            if array.shape != (2,):
+                raise ValueError(
+                    f"{ROBOT}: expected a continuous action of shape (2,), got shape {array.shape}"
+                )
+            return torch.from_numpy(array.astype(np.float32))[None]
+        if array.size != 1 or array.ndim > 1:
+            raise ValueError(f"{ROBOT}: expected one action index, got shape {array.shape}")
+        index = array.reshape(()).item()
+        if index != int(index):
+            raise ValueError(f"{ROBOT}: discrete action {index!r} is not an integer")
+        if not 0 <= index < N_ACTIONS:
+            raise ValueError(f"{ROBOT}: discrete action {index!r} out of range [0, {N_ACTIONS})")
+        return torch.tensor([int(index)], dtype=torch.int64)
+
+    def _worker_action(self, agent: str, value) -> np.ndarray:
+        array = _as_number_array(agent, value)
+        if array.shape != (2,):
+            raise ValueError(f"{agent}: expected a velocity of shape (2,), got shape {array.shape}")
+        return array.astype(np.float32)
+
+    # -- dicts out --------------------------------------------------------------------------
+    def _observe(self, names: list[str]) -> dict:
+        """Per-agent observations for ``names`` from the world's batched observations."""
+        robot = {k: v[0].cpu().numpy() for k, v in self.world.robot_observation().items()}
+        robot["worker_mask"] = robot["worker_mask"].astype(np.int8)
+        observations = {ROBOT: robot} if ROBOT in names else {}
+        workers = [name for name in names if name != ROBOT]
+        if workers:
+            seen = self.world.worker_observation()
+            own = seen["own"][0].cpu().numpy()
+            others = seen["others"][0].cpu().numpy()
+            mask = seen["others_mask"][0].cpu().numpy().astype(np.int8)
+            for name in workers:
+                i = self._slot[name]
+                observations[name] = {"own": own[i], "others": others[i], "others_mask": mask[i]}
+        return observations
+
+    def _infos(self, names: list[str], info: dict, separation: torch.Tensor) -> dict:
+        """Flat numeric infos (:data:`INFO_KEYS`, plus ``separation`` for workers)."""
+        violation = info["violation"][0].cpu().numpy()
+        violation_separation = info["violation_separation"][0].cpu().numpy().astype(np.float32)
+        common = {"min_separation": np.float32(info["min_separation"][0])}
+        for z, zone in enumerate(ZONE_NAMES):
+            common[f"violation_{zone}"] = np.bool_(violation[z])
+        for z, zone in enumerate(ZONE_NAMES):
+            common[f"violation_separation_{zone}"] = violation_separation[z]
+        common["event"] = np.int64(info["event"][0])
+        for key in ("collision", "success", "timeout"):
+            common[key] = np.bool_(info[key][0])
+        per_worker = separation[0].cpu().numpy().astype(np.float32)
+        infos = {ROBOT: common} if ROBOT in names else {}
+        for name in names:
+            if name != ROBOT:
+                infos[name] = {**common, "separation": per_worker[self._slot[name]]}
+        return infos
+
+    # -- rendering --------------------------------------------------------------------------
+    def render(self):
+        """Draw the current state: ``[H, W, 3]`` uint8 in ``rgb_array`` mode, None (a
+        window) in ``human`` mode, None with a warning without a render mode."""
+        if self.render_mode is None:
+            gymnasium.logger.warn(
+                "render() called without a render_mode; pass "
+                "render_mode='rgb_array' or 'human' to the constructor"
+            )
+            return None
+        if not self._history:
+            raise RuntimeError("render() before reset(): call reset() first")
+        if self._renderer is None:
+            self._renderer = Renderer(self.config, self.render_mode)
+        return self._renderer.draw(self._history[-1], self.robot_path())
+
+    def robot_path(self) -> np.ndarray:
+        """``[T, 2]`` the robot's positions since the reset (T = steps + 1)."""
+        return (
+            np.stack([s.robot_position for s in self._history])
+            if self._history
+            else np.zeros((0, 2), dtype=np.float32)
+        )
+
+    def episode_frames(self) -> list[np.ndarray]:
+        """Every step of the current (or just finished) episode as ``[H, W, 3]`` uint8
+        frames, for :func:`~casn_marl.render.save_video`."""
+        return render_frames(self._history, self.config)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def parallel_env(
+    n_humans=5,
+    scenario="circle_crossing",
+    human_policy="orca",
+    reward="casn",
+    render_mode=None,
+    **config,
+) -> CASNParallelEnv:
+    """The CASN crowd as a PettingZoo ``ParallelEnv``; see :class:`CASNParallelEnv`.
+
+    ``**config`` takes :class:`~casn_marl.config.CrowdConfig` fields and ``pad_agents``.
+    """
+    return CASNParallelEnv(
+        n_humans=n_humans,
+        scenario=scenario,
+        human_policy=human_policy,
+        reward=reward,
+        render_mode=render_mode,
+        **config,
+    )
+
+
+def env(
+    n_humans=5,
+    scenario="circle_crossing",
+    human_policy="orca",
+    reward="casn",
+    render_mode=None,
+    **config,
+):
+    """The AEC version of :func:`parallel_env` (``parallel_to_aec``)."""
+    return parallel_to_aec(
+        parallel_env(
+            n_humans=n_humans,
+            scenario=scenario,
+            human_policy=human_policy,
+            reward=reward,
+            render_mode=render_mode,
+            **config,
+        )
+    )
