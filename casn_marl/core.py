@@ -30,7 +30,8 @@ from .humans import CrowdState, make_human_policy
 from .metrics import EpisodeAccumulator, step_metrics
 from .scenarios import sample_crowd
 
-__all__ = ["CrowdWorld", "StepResult", "robot_reward", "robot_observation", "ROBOT_STATE_DIM", "worker_row_dim",
+__all__ = ["CrowdWorld", "StepResult", "robot_reward", "robot_observation",
+           "step_outcomes", "ROBOT_STATE_DIM", "worker_row_dim",
            "WORKER_OWN_DIM", "WORKER_OTHER_DIM"]
 
 #: The robot's own state: distance to goal, v_pref, heading, radius, vx, vy (goal frame).
@@ -45,6 +46,28 @@ def worker_row_dim(observe_worker_type: bool) -> int:
     """Columns of the robot's per-worker rows: px, py, vx, vy, r, distance, r + r_h,
     and, when the type is observed, its one-hot (3) and zone radius."""
     return 7 + (4 if observe_worker_type else 0)
+
+
+def step_outcomes(time, separation, new_robot_position, robot_goal, robot_radius,
+                  config: CrowdConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """CrowdNav's outcome of a step, with its precedence timeout > collision > success.
+
+    Leading dims ``[...]`` are free (``[B]``, or ``[B, A]`` over candidate actions).
+
+    Args:
+        time: ``[...]`` seconds elapsed before the step.
+        separation: ``[..., N]`` separations along the step (inf for inactive slots).
+        new_robot_position, robot_goal: ``[..., 2]``.
+        robot_radius: ``[...]``.
+        config: time limit and CrowdNav's timeout margin.
+
+    Returns:
+        ``(timeout, collision, success)``, each ``[...]`` bool and mutually exclusive.
+    """
+    timeout = time >= config.time_limit - config.timeout_margin - 1e-6
+    collision = (separation < 0).any(dim=-1) & ~timeout
+    at_goal = torch.linalg.vector_norm(new_robot_position - robot_goal, dim=-1) < robot_radius
+    return timeout, collision, at_goal & ~timeout & ~collision
 
 
 def robot_reward(separation, worker_type, active, collision, success, timeout, reward_zones,
@@ -361,10 +384,8 @@ class CrowdWorld:
             self.radius, dt)
         separation = torch.where(self.active, separation, torch.full_like(separation, float("inf")))
         new_robot_position = self.robot_position + v_robot * dt
-        timeout = self.time >= cfg.time_limit - cfg.timeout_margin - 1e-6
-        collision = (separation < 0).any(dim=1) & ~timeout
-        success = (torch.linalg.vector_norm(new_robot_position - self.robot_goal, dim=-1)
-                   < self.robot_radius) & ~timeout & ~collision
+        timeout, collision, success = step_outcomes(
+            self.time, separation, new_robot_position, self.robot_goal, self.robot_radius, cfg)
         metrics = step_metrics(separation, self.worker_type, self.active, self.zones,
                                collision, success, timeout)
         reward = self._reward(separation, collision, success, timeout)

@@ -1,0 +1,14 @@
+"""Training algorithms on TorchRL modules that TorchRL itself does not ship.
+
+- :class:`~casn_marl.algorithms.trpo.TRPO`: natural-gradient trust-region updates
+  (TorchRL 0.15 has no TRPO);
+- :mod:`~casn_marl.algorithms.sarl`: CrowdNav's SARL one-step lookahead over the 81 robot
+  actions, batched over environments and candidates, and its TD target.
+
+DQN, PPO, GAE, collectors and replay buffers come from TorchRL directly.
+"""
+
+from .sarl import LookaheadResult, sarl_lookahead, sarl_value_target
+from .trpo import TRPO, conjugate_gradient
+
+__all__ = ["TRPO", "conjugate_gradient", "LookaheadResult", "sarl_lookahead", "sarl_value_target"]

@@ -1,0 +1,240 @@
+"""CrowdNav's SARL action choice, batched: a one-step lookahead over the 81 robot actions.
+
+TorchRL has value networks, replay buffers and target-network updaters (used as is by
+the trainer), but no model-based action selection: SARL's policy is not an argmax over a
+Q-network but over ``r(s, a) + gamma^(dt v_pref) V(s')`` for every candidate action ``a``,
+with ``s'`` the state the *world* would produce. That is hand-written here, as tensors:
+
+- the workers' next commands are computed **once** per step (they ignore the robot, so
+  they do not depend on the candidate; ``CrowdWorld.policy_actions``), and propagated as
+  CrowdNav's ``get_next_observable_state`` does: position + v dt, velocity v;
+- the robot is propagated under all 81 actions at once (``action_table`` and
+  ``robot_velocity``), its rewards come from the world's own ``separation_along_step``
+  and ``robot_reward`` with ``[B, 81]`` leading dims, and the 81 next observations from
+  ``robot_observation``;
+- the ``B x 81`` candidates go through the value network in **one** call.
+
+CrowdNav's ``MultiHumanRL.predict`` (with ``query_env = true``, its training setting)
+scores every candidate as ``reward + gamma^(dt v_pref) V(next)``, *without* special-casing
+terminal candidates (success, collision, timeout all bootstrap); this module follows it.
+Its training target, by contrast, does treat the last transition as terminal
+(:func:`sarl_value_target`). CrowdNav's ``reach_destination`` shortcut (stop at the goal)
+is not needed: our episodes end on success.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModuleBase
+
+from ..actions import robot_velocity
+from ..core import CrowdWorld, robot_observation, robot_reward, step_outcomes
+from ..geometry import separation_along_step
+from ..models import observation_keys
+
+__all__ = ["LookaheadResult", "sarl_lookahead", "sarl_value_target", "evaluate_value"]
+
+
+@dataclass
+class LookaheadResult:
+    """What :func:`sarl_lookahead` returns.
+
+    Attributes:
+        action: ``[B]`` int64, the chosen action (epsilon-greedy when asked).
+        greedy_action: ``[B]`` int64, the argmax of ``scores``.
+        scores: ``[B, A]`` ``reward + gamma^(dt v_pref) V(next)`` per candidate.
+        reward: ``[B, A]`` each candidate's reward (eq. 4, with CrowdNav's precedence).
+        terminal: ``[B, A]`` bool, candidates that would end the episode.
+        worker_velocity: ``[B, N, 2]`` the workers' commands used; pass them to
+            ``world.step(action, worker_velocity=...)`` so the step matches the lookahead
+            without a second policy call.
+    """
+
+    action: torch.Tensor
+    greedy_action: torch.Tensor
+    scores: torch.Tensor
+    reward: torch.Tensor
+    terminal: torch.Tensor
+    worker_velocity: torch.Tensor
+
+
+def evaluate_value(
+    value_net, observation: dict[str, torch.Tensor], group: str = "robot"
+) -> torch.Tensor:
+    """``V`` of observations with any leading dims ``[...]`` -> ``[...]``.
+
+    Args:
+        value_net: a :class:`~casn_marl.models.SARLValueNet`-like module called as
+            ``net(robot_state, workers, worker_mask) -> [..., 1]``, or a TensorDict module
+            reading ``(group, "observation", ...)`` (e.g. from
+            :func:`~casn_marl.models.make_value_module`).
+        observation: ``robot_state [..., 6]``, ``workers [..., N, k]``, ``worker_mask [..., N]``.
+        group: the TensorDict group, for TensorDict modules.
+    """
+    keys = observation_keys(group)
+    args = [observation[k[-1]] for k in keys]
+    if isinstance(value_net, TensorDictModuleBase):
+        batch = observation["robot_state"].shape[:-1]
+        td = TensorDict(dict(zip(keys, args)), batch_size=batch)
+        return value_net(td).get(value_net.out_keys[0]).squeeze(-1)
+    return value_net(*args).squeeze(-1)
+
+
+def _discount(world: CrowdWorld, gamma: float | None) -> torch.Tensor:
+    """``[B]`` per-step discount ``gamma^(dt v_pref)`` (CrowdNav's time-scaled gamma)."""
+    gamma = world.config.gamma if gamma is None else gamma
+    return torch.pow(
+        torch.as_tensor(gamma, dtype=world.dtype, device=world.device),
+        world.config.time_step * world.robot_v_pref,
+    )
+
+
+@torch.no_grad()
+def sarl_lookahead(
+    world: CrowdWorld,
+    value_net,
+    gamma: float | None = None,
+    *,
+    epsilon: float = 0.0,
+    generator: torch.Generator | None = None,
+    worker_velocity: torch.Tensor | None = None,
+    group: str = "robot",
+) -> LookaheadResult:
+    """Choose each env's robot action by SARL's one-step lookahead, for all B envs at once.
+
+    Args:
+        world: the :class:`~casn_marl.core.CrowdWorld` (B envs), at the start of a step;
+            it is not modified. Discrete robot actions only. Finished envs get scores too
+            (the world will not step them, so they are meaningless there).
+        value_net: see :func:`evaluate_value`; called once, on ``[B, 81]`` observations.
+        gamma: discount (default ``world.config.gamma``), applied as ``gamma^(dt v_pref)``.
+        epsilon: probability of a uniformly random action instead (CrowdNav's training
+            exploration); 0 is greedy.
+        generator: RNG of the exploration.
+        worker_velocity: ``[B, N, 2]`` the workers' commands, if already known (default:
+            ``world.policy_actions()``).
+        group: TensorDict group for TensorDict value modules.
+
+    Returns:
+        A :class:`LookaheadResult`.
+    """
+    cfg, dt = world.config, world.config.time_step
+    if cfg.robot_action != "discrete":
+        raise ValueError("sarl_lookahead: needs robot_action='discrete' (the 81 actions)")
+    b, n = world.active.shape
+    a = world.actions.shape[0]
+
+    # Workers: one policy call for all candidates (they ignore the robot).
+    if worker_velocity is None:
+        worker_velocity = world.policy_actions()
+    command = world.clip_worker_velocity(worker_velocity)  # [B, N, 2]
+    next_position = world.position + command * dt
+
+    # Robot: every candidate, flattened to [B * A] for the [B]-shaped helpers.
+    rows = world.actions.expand(b, a, 2).reshape(b * a, 2)
+    v_robot, heading = robot_velocity(
+        rows, world.robot_heading.repeat_interleave(a), cfg.kinematics
+    )
+
+    def per_candidate(x: torch.Tensor) -> torch.Tensor:  # [B, ...] -> [B * A, ...]
+        return x.repeat_interleave(a, dim=0)
+
+    separation = separation_along_step(
+        per_candidate(world.robot_position),
+        v_robot,
+        per_candidate(world.robot_radius),
+        per_candidate(world.position),
+        per_candidate(world.velocity),
+        per_candidate(world.radius),
+        dt,
+    ).view(b, a, n)
+    v_robot, heading = v_robot.view(b, a, 2), heading.view(b, a)
+    active = world.active[:, None, :]  # [B, 1, N]
+    separation = torch.where(active, separation, torch.full_like(separation, float("inf")))
+    new_robot_position = world.robot_position[:, None, :] + v_robot * dt  # [B, A, 2]
+
+    timeout, collision, success = step_outcomes(
+        world.time[:, None].expand(b, a),
+        separation,
+        new_robot_position,
+        world.robot_goal[:, None],
+        world.robot_radius[:, None],
+        cfg,
+    )
+    reward = robot_reward(
+        separation,
+        world.worker_type[:, None, :],
+        active,
+        collision,
+        success,
+        timeout,
+        world.reward_zones,
+        world.discomfort_factor,
+        cfg,
+    )  # [B, A]
+
+    next_observation = robot_observation(
+        new_robot_position,
+        v_robot,
+        world.robot_goal[:, None],
+        heading,
+        world.robot_radius[:, None],
+        world.robot_v_pref[:, None],
+        next_position[:, None],
+        command[:, None],
+        world.radius[:, None],
+        world.worker_type[:, None],
+        active,
+        world.zones,
+        cfg,
+    )  # leading dims [B, A]
+    value = evaluate_value(value_net, next_observation, group)  # [B, A], one call
+    scores = reward + _discount(world, gamma)[:, None] * value
+
+    greedy = scores.argmax(dim=-1)
+    action = greedy
+    if epsilon > 0:
+        explore = torch.rand(b, generator=generator, device=world.device) < epsilon
+        random = torch.randint(a, (b,), generator=generator, device=world.device)
+        action = torch.where(explore, random, greedy)
+    return LookaheadResult(action, greedy, scores, reward, timeout | collision | success, command)
+
+
+@torch.no_grad()
+def sarl_value_target(
+    reward: torch.Tensor,
+    next_observation: dict[str, torch.Tensor],
+    terminal: torch.Tensor,
+    target_net,
+    *,
+    gamma: float,
+    time_step: float,
+    v_pref: torch.Tensor | float,
+    group: str = "robot",
+) -> torch.Tensor:
+    """CrowdNav's TD target, fixed when the transition is stored.
+
+    ``r + gamma^(dt v_pref) V_target(s')``, and ``r`` on the episode's last transition
+    (CrowdNav's ``update_memory``; it keeps only success and collision episodes, so its
+    terminal transitions are successes and collisions).
+
+    Args:
+        reward: ``[...]``.
+        next_observation: the robot's observation after the step, leading dims ``[...]``.
+        terminal: ``[...]`` bool, no bootstrap where True.
+        target_net: the target value network (see :func:`evaluate_value`).
+        gamma: discount; time_step: dt; v_pref: ``[...]`` or a number, the robot's v_pref.
+        group: TensorDict group for TensorDict value modules.
+
+    Returns:
+        ``[...]`` value targets.
+    """
+    value = evaluate_value(target_net, next_observation, group)
+    discount = torch.pow(
+        torch.as_tensor(gamma, dtype=value.dtype, device=value.device),
+        time_step * torch.as_tensor(v_pref, dtype=value.dtype, device=value.device),
+    )
+    return torch.where(terminal, reward, reward + discount * value)

@@ -1,0 +1,145 @@
+"""SARL's batched one-step lookahead against a naive per-action reference."""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+
+import pytest
+import torch
+
+from casn_marl import CrowdWorld
+from casn_marl.algorithms.sarl import evaluate_value, sarl_lookahead, sarl_value_target
+from casn_marl.models import SARLValueNet, make_value_module
+
+B = 5
+POLICIES = [
+    "linear",
+    pytest.param(
+        "orca",
+        marks=pytest.mark.skipif(
+            importlib.util.find_spec("casn_marl.orca") is None, reason="casn_marl.orca missing"
+        ),
+    ),
+]
+
+
+def fixed_world(policy: str, kinematics: str = "holonomic") -> CrowdWorld:
+    """Five envs a few steps in, then edited so every outcome occurs among the 81 actions:
+    0 plain, 1 next to the goal (successes), 2 a worker at arm's length (collisions and
+    discomfort), 3 at the time limit (timeouts), 4 no active worker."""
+    world = CrowdWorld(
+        batch_size=B, human_policy=policy, n_humans=[3, 5], max_humans=5, kinematics=kinematics
+    )
+    world.reset(torch.arange(B) + 10)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(4):  # random headings, the two slowest speeds
+        world.step(
+            1 + 5 * torch.randint(16, (B,), generator=g) + torch.randint(2, (B,), generator=g)
+        )
+    assert not world.done.any()
+    world.robot_position[1] = world.robot_goal[1] - torch.tensor([0.0, 0.35])
+    world.position[2, 0] = world.robot_position[2] + torch.tensor([0.7, 0.0])
+    world.velocity[2, 0] = 0.0
+    world.active[2, 0] = True
+    world.time[3] = world.config.time_limit - world.config.timeout_margin
+    world.active[4] = False
+    return world
+
+
+def reference(world: CrowdWorld, net, gamma: float):
+    """Per action: copy the world, step it, evaluate the observation it produces."""
+    reward, terminal, scores = (
+        torch.zeros(B, 81),
+        torch.zeros(B, 81, dtype=torch.bool),
+        torch.zeros(B, 81),
+    )
+    discount = gamma ** (world.config.time_step * world.robot_v_pref)
+    for a in range(81):
+        twin = copy.deepcopy(world)
+        out = twin.step(torch.full((B,), a))
+        with torch.no_grad():
+            value = evaluate_value(net, twin.robot_observation())
+        reward[:, a], terminal[:, a] = out.reward, out.done
+        scores[:, a] = out.reward + discount * value
+    return reward, terminal, scores
+
+
+@pytest.mark.parametrize("kinematics", ["holonomic", "unicycle"])
+@pytest.mark.parametrize("policy", POLICIES)
+def test_lookahead_matches_per_action_reference(policy, kinematics):
+    torch.manual_seed(0)
+    world = fixed_world(policy, kinematics)
+    net = SARLValueNet()
+    before = {k: v.clone() for k, v in vars(world).items() if isinstance(v, torch.Tensor)}
+    result = sarl_lookahead(world, net, gamma=0.9)
+    for k, v in before.items():  # the lookahead leaves the world alone
+        assert torch.equal(getattr(world, k), v), k
+
+    reward, terminal, scores = reference(world, net, 0.9)
+    assert result.scores.shape == result.reward.shape == result.terminal.shape == (B, 81)
+    assert result.action.shape == result.greedy_action.shape == (B,)
+    assert result.worker_velocity.shape == world.velocity.shape
+    torch.testing.assert_close(result.reward, reward, rtol=0, atol=1e-5)
+    torch.testing.assert_close(result.scores, scores, rtol=0, atol=1e-5)
+    assert torch.equal(result.terminal, terminal)
+    assert torch.equal(result.action, scores.argmax(-1))
+    # Every branch of the reward was exercised.
+    cfg = world.config
+    assert (reward[1] == cfg.success_reward).any()
+    assert (reward[2] == cfg.collision_penalty).any()
+    assert ((reward[2] < 0) & (reward[2] > cfg.collision_penalty)).any()  # discomfort
+    assert terminal[3].all() and (reward[3] == 0).all()
+    assert not terminal[4].any() and (reward[4] == 0).all()
+
+
+def test_one_network_call_per_decision_and_tensordict_module():
+    world = fixed_world("linear")
+    net = SARLValueNet()
+    calls = []
+    net.register_forward_hook(lambda module, args, out: calls.append(args[0].shape))
+    result = sarl_lookahead(world, net)
+    assert calls == [torch.Size([B, 81, 6])]
+    # The same network as a TorchRL ValueOperator gives the same scores, in one call too.
+    calls.clear()
+    td_result = sarl_lookahead(world, make_value_module(net))
+    assert len(calls) == 1
+    torch.testing.assert_close(td_result.scores, result.scores)
+
+
+def test_stepping_with_the_lookahead_commands_matches_its_reward():
+    world = fixed_world("linear")
+    result = sarl_lookahead(world, SARLValueNet())
+    out = world.step(result.action, worker_velocity=result.worker_velocity)
+    torch.testing.assert_close(out.reward, result.reward[torch.arange(B), result.action])
+
+
+def test_epsilon_greedy():
+    world = fixed_world("linear")
+    net = SARLValueNet()
+    greedy = sarl_lookahead(world, net, epsilon=0.0)
+    assert torch.equal(greedy.action, greedy.greedy_action)
+    g = torch.Generator().manual_seed(3)
+    explored = torch.stack(
+        [sarl_lookahead(world, net, epsilon=1.0, generator=g).action for _ in range(4)]
+    )
+    assert not (explored == greedy.greedy_action).all()
+    again = sarl_lookahead(world, net, epsilon=1.0, generator=torch.Generator().manual_seed(3))
+    assert torch.equal(again.action, explored[0])  # reproducible from the generator
+    assert ((explored >= 0) & (explored < 81)).all()
+
+
+def test_value_target():
+    world = fixed_world("linear")
+    net = SARLValueNet()
+    obs = world.robot_observation()
+    reward = torch.linspace(-0.25, 1.0, B)
+    terminal = torch.tensor([True, False, False, True, False])
+    target = sarl_value_target(
+        reward, obs, terminal, net, gamma=0.9, time_step=0.25, v_pref=world.robot_v_pref
+    )
+    with torch.no_grad():
+        value = net(obs["robot_state"], obs["workers"], obs["worker_mask"]).squeeze(-1)
+    expected = torch.where(terminal, reward, reward + 0.9**0.25 * value)
+    torch.testing.assert_close(target, expected)
+    assert target.shape == (B,)
