@@ -40,6 +40,9 @@ format: dev
 test: dev lint
 	$(PY) -m pytest
 
+docs: dev
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict
+
 bench: install
 	$(PY) benchmarks/crowd_step.py
 

@@ -1,0 +1,111 @@
+# The documentation site: `mkdocs build --strict` (offline: no fonts, scripts or plugins
+# that fetch anything). Tutorials are the tested scripts in docs/tutorials/, included
+# into the pages with pymdownx.snippets; tests/test_docs.py runs them and this build.
+site_name: casn_marl
+site_description: >-
+  Context-appropriate social navigation among construction workers: a batched,
+  tensor-native crowd simulator with PettingZoo and TorchRL views.
+docs_dir: docs
+site_dir: site
+strict: true
+validation:
+  anchors: warn # a broken #anchor in a page link fails the strict build
+  unrecognized_links: warn
+
+theme:
+  name: material
+  font: false # no Google Fonts: the build and the site work offline
+  features:
+    - navigation.sections
+    - navigation.top
+    - content.code.copy
+  palette:
+    primary: amber
+    accent: deep orange
+
+exclude_docs: |
+  __pycache__/
+  /hooks/
+
+hooks:
+  - docs/hooks/crossrefs.py
+
+not_in_nav: |
+  /results.md
+
+markdown_extensions:
+  - admonition
+  - attr_list
+  - def_list
+  - footnotes
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.details
+  - pymdownx.highlight:
+      anchor_linenums: true
+  - pymdownx.inlinehilite
+  - pymdownx.superfences
+  - pymdownx.snippets:
+      base_path: ["."]
+      check_paths: true
+
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: google
+            docstring_options:
+              # The docstrings group related parameters ("a, b: ...") and leave types to
+              # the signatures; griffe would warn about both.
+              warn_unknown_params: false
+              warn_missing_types: false
+            show_source: false
+            show_if_no_docstring: true # constants documented with "#:" comments
+            show_root_heading: true
+            show_root_full_path: true
+            members_order: source
+            merge_init_into_class: true
+            show_signature_annotations: false
+            separate_signature: true
+            filters: ["!^_"]
+
+nav:
+  - Home: index.md
+  - Tutorials:
+      - 1. Quickstart: quickstart.md
+      - 2. The CASN model: model.md
+      - 3. PettingZoo usage: pettingzoo.md
+      - 4. Training with TorchRL: training.md
+      - 5. Swapping human policies for ablations: ablations.md
+      - 6. Writing a curriculum: curriculum.md
+      - 7. Reproducing the paper: reproduce.md
+      - 8. Performance: performance.md
+  - API reference:
+      - casn_marl: api/casn_marl.md
+      - casn_marl.core: api/core.md
+      - casn_marl.config: api/config.md
+      - casn_marl.types: api/types.md
+      - casn_marl.actions: api/actions.md
+      - casn_marl.geometry: api/geometry.md
+      - casn_marl.scenarios: api/scenarios.md
+      - casn_marl.rng: api/rng.md
+      - casn_marl.humans: api/humans.md
+      - casn_marl.orca: api/orca.md
+      - casn_marl.metrics: api/metrics.md
+      - casn_marl.pettingzoo_env: api/pettingzoo_env.md
+      - casn_marl.gym_env: api/gym_env.md
+      - casn_marl.torchrl: api/torchrl.md
+      - casn_marl.render: api/render.md
+      - casn_marl.evaluation: api/evaluation.md
+      - casn_marl.baselines: api/baselines.md
+      - casn_marl.curriculum: api/curriculum.md
+      - casn_marl.models: api/models.md
+      - casn_marl.algorithms: api/algorithms.md
+      - casn_marl.checkpoint: api/checkpoint.md
+      # Being written: add a page (docs/api/<name>.md with `::: casn_marl.<module>`) and
+      # uncomment once the package is finished; tests/test_docs.py imports every page's module.
+      # - casn_marl.training: api/training.md

@@ -1,0 +1,197 @@
+"""The documentation: its tutorials run and print what the pages say, and the site builds.
+
+Each ``docs/tutorials/*.py`` runs as a subprocess with ``CASN_DOCS_FAST=1`` (small
+budgets) and must end with an ``OK <name> ...`` line; the checks below read it. The pages
+may only show Python that comes from those scripts (``--8<--`` includes), and
+``mkdocs build --strict`` must pass (skipped where mkdocs is not installed).
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+TUTORIALS = DOCS / "tutorials"
+SNIPPET = re.compile(r'^\s*--8<--\s+"(?P<path>[^":]+)(?::(?P<section>[\w-]+))?"\s*$', re.M)
+FENCE = re.compile(
+    r"^(?P<indent>[ \t]*)```(?P<lang>\w*)[^\n]*\n(?P<body>.*?)^(?P=indent)```", re.M | re.S
+)
+SUMMARY_COLUMNS = (
+    "| model | avg_duration_s | success_rate | collision_rate | timeout_rate | "
+    "violation_freq_small | violation_freq_medium | violation_freq_large | "
+    "violation_dist_small | violation_dist_medium | violation_dist_large | episodes |"
+)
+
+
+def _env(out: Path) -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    env.update(CASN_DOCS_FAST="1", CASN_DOCS_OUT=str(out), MPLBACKEND="Agg")
+    return env
+
+
+def _run_tutorial(name: str, out: Path) -> tuple[str, dict[str, str]]:
+    """Run ``docs/tutorials/<name>.py``; return its stdout and the fields of its OK line."""
+    proc = subprocess.run(
+        [sys.executable, str(TUTORIALS / f"{name}.py")],
+        cwd=ROOT,
+        env=_env(out),
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert proc.returncode == 0, f"{name}.py failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    last = proc.stdout.strip().splitlines()[-1]
+    assert last.startswith(f"OK {name} "), f"{name}.py: unexpected last line {last!r}"
+    fields = dict(item.split("=", 1) for item in last.split()[2:])
+    return proc.stdout, fields
+
+
+TESTED = ("quickstart", "model", "pettingzoo_usage", "ablations")
+
+
+def test_every_tutorial_is_tested():
+    assert sorted(p.stem for p in TUTORIALS.glob("*.py")) == sorted(TESTED)
+
+
+def test_quickstart(tmp_path):
+    stdout, ok = _run_tutorial("quickstart", tmp_path)
+    assert "Discrete(81)" in stdout and "(5, 11)" in stdout
+    assert ok["outcome"] in ("success", "collision", "timeout")
+    assert 1 <= int(ok["steps"]) <= 97
+    assert ok["frame"] == "480x480"
+    png = Path(ok["png"])
+    assert png.parent == tmp_path and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert int(ok["png_bytes"]) == png.stat().st_size > 10_000  # a drawn frame, not a blank
+    gif = tmp_path / "quickstart.gif"
+    assert gif.read_bytes()[:6] in (b"GIF89a", b"GIF87a")
+    assert int(ok["gif_bytes"]) == gif.stat().st_size > 20_000  # several frames
+    assert ok["straight"] == "collision"  # seed 1000: the blind workers walk into it
+
+
+def test_model(tmp_path):
+    stdout, ok = _run_tutorial("model", tmp_path)
+    assert ok["reward_worst"] == "-0.0375" and ok["reward_sum"] == "-0.0500"
+    assert ok["avg_duration_s"] == "10.0" and ok["violation_freq_small"] == "0.10"
+    assert ok["max_steps"] == "97"
+    assert ok["episode"] in ("success", "collision", "timeout")
+    assert len(ok["violation_steps"].split(",")) == 3  # small, medium, large
+    if importlib.util.find_spec("casn_marl.torchrl") is not None:
+        assert int(ok["torchrl_episodes"]) >= 8
+    assert SUMMARY_COLUMNS in stdout
+    assert "| example | 10.00 | 0.50 | 0.50 | 0.00 | 0.10 |" in stdout
+    assert "NORMAL         small   0.2 m" in stdout and "IN_ACTIVITY    large   0.4 m" in stdout
+
+
+def test_pettingzoo_usage(tmp_path):
+    stdout, ok = _run_tutorial("pettingzoo_usage", tmp_path)
+    policies = ok["policies"].split(",")
+    assert {"orca", "social_force", "constant_velocity", "linear", "static"} <= set(policies)
+    steps = int(ok["no_policy_steps"])
+    assert 1 <= steps <= 97 and int(ok["aec_turns"]) == 6 * (steps + 1)
+    assert 1 <= int(ok["gym_steps"]) <= 97
+    assert "every live worker needs an action" in stdout
+    if importlib.util.find_spec("torchrl") is not None:
+        assert ok["wrapper_groups"] == "robot,worker"
+
+
+def test_ablations(tmp_path):
+    stdout, ok = _run_tutorial("ablations", tmp_path)
+    assert ok["episodes"] == "16" and ok["rows"] == "10"
+    lines = stdout.splitlines()
+    assert lines.count(SUMMARY_COLUMNS) == 3  # the table, the custom policy, static workers
+    rows = [line for line in lines if re.match(r"^\| (ORCA robot|go straight) / \w+ \|", line)]
+    names = [row.split("|")[1].strip() for row in rows]
+    for robot in ("ORCA robot", "go straight"):
+        for policy in ("orca", "social_force", "constant_velocity", "linear", "static"):
+            assert f"{robot} / {policy}" in names
+    for row in rows:
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        assert len(cells) == 12 and cells[-1] == "16"
+    assert float(ok["orca_robot_orca_collision"]) > 0
+    assert ok["orca_robot_static_collision"] == "0.00"
+    assert ok["slow_carriers"] == "16" and ok["static_in_activity"] == "16"
+
+
+def _pages() -> list[Path]:
+    return sorted(DOCS.rglob("*.md"))
+
+
+def test_snippets_point_at_existing_sections():
+    """Every ``--8<--`` include names a file, and a section marked in it (what mkdocs'
+    check_paths also enforces, checked here without mkdocs)."""
+    used: set[tuple[str, str | None]] = set()
+    for page in _pages():
+        for match in SNIPPET.finditer(page.read_text()):
+            path, section = match["path"], match["section"]
+            source = ROOT / path
+            assert source.is_file(), f"{page.name}: includes a missing file {path}"
+            if section:
+                text = source.read_text()
+                assert f"# --8<-- [start:{section}]" in text, f"{page.name}: {path}:{section}"
+                assert f"# --8<-- [end:{section}]" in text, f"{page.name}: {path}:{section}"
+            used.add((path, section))
+    for script in TUTORIALS.glob("*.py"):
+        path = script.relative_to(ROOT).as_posix()
+        for section in re.findall(r"# --8<-- \[start:([\w-]+)\]", script.read_text()):
+            assert (path, section) in used, f"{path}:{section} is not shown on any page"
+
+
+def test_pages_show_only_tested_python():
+    """A Python block on a page is an include from a tested script, nothing else."""
+    for page in _pages():
+        for fence in FENCE.finditer(page.read_text()):
+            if fence["lang"] in ("python", "py", "pycon"):
+                body = fence["body"].strip()
+                assert SNIPPET.fullmatch(body), f"{page.name}: untested Python block:\n{body}"
+                assert body.split('"')[1].startswith("docs/tutorials/"), page.name
+
+
+def test_api_pages_cover_the_package():
+    import casn_marl
+
+    index = (DOCS / "api" / "casn_marl.md").read_text()
+    missing = [name for name in casn_marl.__all__ if f"[`{name}`]" not in index]
+    assert not missing, f"docs/api/casn_marl.md lacks {missing}"
+    for page in (DOCS / "api").glob("*.md"):
+        for module in re.findall(r"^::: ([\w.]+)", page.read_text(), re.M):
+            importlib.import_module(module)
+
+
+def test_mkdocs_build_strict(tmp_path):
+    pytest.importorskip("mkdocs")
+    pytest.importorskip("material")
+    pytest.importorskip("mkdocstrings_handlers.python")
+    site = tmp_path / "site"
+    env = _env(tmp_path)
+    env["NO_MKDOCS_2_WARNING"] = "1"  # mkdocs-material's banner, not a build warning
+    proc = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "-f", str(ROOT / "mkdocs.yml"),
+         "-d", str(site)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-5000:]
+    for page in ("index.html", "quickstart/index.html", "model/index.html",
+                 "api/core/index.html", "api/casn_marl/index.html"):  # fmt: skip
+        assert (site / page).is_file(), page
+    quickstart = re.sub(r"<[^>]+>", "", (site / "quickstart" / "index.html").read_text())
+    assert 'casn_marl.parallel_env(n_humans=5, render_mode="rgb_array")' in quickstart
+    assert "--8&lt;--" not in quickstart and "[start:" not in quickstart  # markers stripped
+    core = (site / "api" / "core" / "index.html").read_text()
+    assert 'id="casn_marl.core.CrowdWorld"' in core and ":class:" not in core
+    for html in site.rglob("*.html"):  # offline: nothing loaded from elsewhere
+        text = html.read_text()
+        assert not re.search(r'<(script|link)[^>]+(src|href)="(https?:)?//', text), html
