@@ -47,3 +47,14 @@ __all__ = [
     "separation_along_step",
     "summarize",
 ]
+
+# The TorchRL view and the curriculum import torchrl, which is slow: load them on first use.
+_LAZY = {"CASNEnv": "torchrl", "DensityCurriculum": "curriculum", "CurriculumHook": "curriculum"}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,0 +1,630 @@
+"""Density curricula: stages of worker counts, promoted on the paper's metrics.
+
+A curriculum is a list of stages, read from TOML (``curricula/*.toml``)::
+
+    name = "density_5_to_10"
+
+    [defaults]                    # any stage key but name / n_humans, for every stage
+    window = 500                  # finished episodes the rule is judged over
+    min_frames = 100_000          # frames in the stage before the rule may promote
+    max_frames = 2_000_000        # promote anyway after this many frames
+    replay = 0.2                  # share of resets drawing from an earlier stage
+    promote = { success_rate = ">= 0.9", collision_rate = "<= 0.05" }
+
+    [[stage]]
+    name = "5 workers"
+    n_humans = 5                  # or [5, 6] (uniform), { min = 5, max = 7 },
+                                  # or { counts = [5, 6], weights = [0.7, 0.3] }
+    type_mix = { normal = 0.5, load_carrying = 0.3, in_activity = 0.2 }   # optional
+    scenario = "circle_crossing"  # optional
+
+A rule's keys are :func:`~casn_marl.metrics.summarize` keys (``success_rate``,
+``collision_rate``, ``timeout_rate``, ``avg_duration_s``, ``violation_freq_*``,
+``violation_dist_*``), each compared with ``>=``, ``<=``, ``>``, ``<`` or ``==``; all
+must hold, over the last ``window`` finished episodes of the stage (episodes that started
+in the stage and were not replays), once ``min_frames`` frames were collected in it. A
+figure :func:`~casn_marl.metrics.summarize` leaves None (no success yet) fails its rule.
+A stage's own ``promote`` table replaces the default one. The last stage never ends.
+
+Where the decision lives: in the trainer process. :meth:`DensityCurriculum.update` reads
+the episode metrics of a collected batch and advances; :meth:`DensityCurriculum.sync`
+tells the env(s) the stage: directly for an env or a ``Collector`` (whose env may share
+the very same curriculum object), and through ``map_fn("env.set_curriculum_stage", ...)``
+for the worker processes of ``MultiSyncCollector`` / ``MultiAsyncCollector``, independent
+of policy-weight updates. An env applies the stage at each env's next reset, so running
+episodes finish as they started. :class:`CurriculumHook` does both for a
+``torchrl.trainers.Trainer``.
+
+Each reset's count is a pure function of the episode seed and the stage, so runs repeat.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from os import PathLike
+from pathlib import Path
+from typing import Any
+
+import torch
+from torchrl.trainers import TrainerHookBase
+
+from .config import SCENARIOS
+from .metrics import SUMMARY_KEYS, summarize
+from .rng import uniform
+
+__all__ = ["Rule", "Stage", "DensityCurriculum", "CurriculumHook", "RULE_METRICS"]
+
+#: Metrics a promotion rule may name (the :func:`~casn_marl.metrics.summarize` figures).
+RULE_METRICS = tuple(k for k in SUMMARY_KEYS if k != "episodes")
+#: Default rolling window of finished episodes.
+DEFAULT_WINDOW = 100
+
+_TOP_KEYS = ("name", "description", "defaults", "stage")
+_STAGE_KEYS = (
+    "name",
+    "n_humans",
+    "type_mix",
+    "scenario",
+    "promote",
+    "window",
+    "min_frames",
+    "max_frames",
+    "replay",
+)
+_TYPE_NAMES = ("normal", "load_carrying", "in_activity")
+_OPS = {
+    ">=": float.__ge__,
+    "<=": float.__le__,
+    ">": float.__gt__,
+    "<": float.__lt__,
+    "==": float.__eq__,
+}
+_RULE = re.compile(r"^\s*(>=|<=|==|>|<)\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*$")
+# Random streams of the count draws, apart from the scenario's (1-5).
+_S_REPLAY, _S_SOURCE, _S_COUNT = 101, 102, 103
+# The per-episode entries summarize() reads, kept for the rolling window.
+_WINDOW_KEYS = (
+    "success",
+    "collision",
+    "timeout",
+    "nav_time",
+    "steps",
+    "violation_steps",
+    "violation_separation_sum",
+)
+
+
+@dataclass(frozen=True)
+class Rule:
+    """One promotion condition, ``metric op threshold`` (e.g. ``success_rate >= 0.9``)."""
+
+    metric: str
+    op: str
+    threshold: float
+
+    def holds(self, summary: Mapping[str, Any]) -> bool:
+        """Whether the :func:`~casn_marl.metrics.summarize` dict meets the rule."""
+        value = summary.get(self.metric)
+        return value is not None and _OPS[self.op](float(value), self.threshold)
+
+    def __str__(self) -> str:
+        return f"{self.metric} {self.op} {self.threshold:g}"
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One curriculum stage.
+
+    Attributes:
+        name: for logs.
+        counts: worker counts the stage draws from.
+        weights: their probabilities (summing to 1).
+        type_mix: NORMAL, LOAD_CARRYING, IN_ACTIVITY probabilities, or None (the env's).
+        scenario: a scenario name, or None (the env's).
+        promote: the rules that must all hold to advance (empty: only ``max_frames``).
+        window: finished episodes the rules are judged over.
+        min_frames: frames in the stage before the rules are judged.
+        max_frames: frames after which the stage ends anyway (None: never).
+        replay: share of resets that draw their count from an earlier stage.
+    """
+
+    name: str
+    counts: tuple[int, ...]
+    weights: tuple[float, ...]
+    type_mix: tuple[float, float, float] | None = None
+    scenario: str | None = None
+    promote: tuple[Rule, ...] = ()
+    window: int = DEFAULT_WINDOW
+    min_frames: int = 0
+    max_frames: int | None = None
+    replay: float = 0.0
+
+    @property
+    def config_overrides(self) -> dict[str, Any]:
+        """The :class:`~casn_marl.config.CrowdConfig` fields this stage changes."""
+        out = {}
+        if self.type_mix is not None:
+            out["type_mix"] = self.type_mix
+        if self.scenario is not None:
+            out["scenario"] = self.scenario
+        return out
+
+    @property
+    def mean_count(self) -> float:
+        """The expected worker count of the stage."""
+        return float(sum(c * w for c, w in zip(self.counts, self.weights)))
+
+
+class DensityCurriculum:
+    """Stages of worker counts and the state of a run through them.
+
+    Args:
+        stages: at least one :class:`Stage`.
+        name: for logs.
+        max_humans: if given, every count must fit in it.
+
+    The trainer-side state (``stage``, ``frames_in_stage``, ``total_frames``, the window
+    of finished episodes, the promotion ``history``) is saved by :meth:`state_dict`.
+    """
+
+    def __init__(
+        self, stages: Sequence[Stage], *, name: str = "curriculum", max_humans: int | None = None
+    ):
+        stages = tuple(stages)
+        if not stages:
+            raise ValueError(f"{name}: stage: expected at least one stage")
+        if max_humans is not None:
+            for i, s in enumerate(stages):
+                if max(s.counts) > max_humans:
+                    raise ValueError(
+                        f"{name}: stage {i} ({s.name!r}): n_humans: "
+                        f"{max(s.counts)} exceeds max_humans={max_humans}"
+                    )
+        self.stages = stages
+        self.name = name
+        self._tables: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
+        self._reset_state(0)
+        self.total_frames = 0
+        self.history: list[dict[str, Any]] = []
+        self._batch_n_humans: float | None = None
+
+    # -- construction -----------------------------------------------------------------------
+    @classmethod
+    def from_file(cls, path: str | PathLike, max_humans: int = 10) -> DensityCurriculum:
+        """Read and validate a TOML curriculum.
+
+        Raises:
+            ValueError: naming the file, the stage and the key, for an unknown key, an
+                empty stage list, a count above ``max_humans``, a rule over an unknown
+                metric or any other invalid value.
+        """
+        path = Path(path)
+        try:
+            with path.open("rb") as f:
+                data = tomllib.load(f)
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"{path}: invalid TOML: {exc}") from exc
+        return cls.from_dict(data, max_humans=max_humans, source=str(path))
+
+    @classmethod
+    def from_dict(
+        cls, data: Mapping[str, Any], max_humans: int = 10, source: str = "<curriculum>"
+    ) -> DensityCurriculum:
+        """Build from the parsed TOML structure (see the module docstring)."""
+        unknown = sorted(set(data) - set(_TOP_KEYS))
+        if unknown:
+            raise ValueError(f"{source}: {unknown[0]}: unknown key; expected {list(_TOP_KEYS)}")
+        defaults = data.get("defaults", {})
+        if not isinstance(defaults, Mapping):
+            raise ValueError(f"{source}: defaults: expected a table")
+        for key in defaults:
+            if key not in _STAGE_KEYS or key in ("name", "n_humans"):
+                raise ValueError(
+                    f"{source}: defaults.{key}: unknown key; expected one of "
+                    f"{[k for k in _STAGE_KEYS if k not in ('name', 'n_humans')]}"
+                )
+        raw = data.get("stage", [])
+        if not isinstance(raw, list) or not raw:
+            raise ValueError(f"{source}: stage: expected at least one [[stage]]")
+        stages = [
+            _parse_stage(
+                dict(defaults, **s) if isinstance(s, Mapping) else s,
+                i,
+                len(raw),
+                max_humans,
+                source,
+            )
+            for i, s in enumerate(raw)
+        ]
+        return cls(stages, name=str(data.get("name", Path(source).stem)), max_humans=max_humans)
+
+    @classmethod
+    def fixed(cls, n_humans: int | Sequence[int]) -> DensityCurriculum:
+        """A one-stage curriculum (no promotion) drawing from ``n_humans``."""
+        counts = (n_humans,) if isinstance(n_humans, int) else tuple(n_humans)
+        stage = Stage(f"{counts}", counts, (1 / len(counts),) * len(counts))
+        return cls([stage], name="fixed")
+
+    # -- what the env reads -----------------------------------------------------------------
+    @property
+    def current(self) -> Stage:
+        """The current :class:`Stage`."""
+        return self.stages[self.stage]
+
+    @property
+    def max_count(self) -> int:
+        """The largest worker count of any stage."""
+        return max(max(s.counts) for s in self.stages)
+
+    @property
+    def has_config_overrides(self) -> bool:
+        """Whether some stage changes the scenario or the type mix."""
+        return any(s.config_overrides for s in self.stages)
+
+    def draw(self, seeds: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Worker counts for new episodes at the current stage.
+
+        Args:
+            seeds: ``[E]`` int64 episode seeds.
+
+        Returns:
+            ``counts [E]`` int64, ``source [E]`` int64 (the stage each count was drawn
+            from: the current one, or an earlier one for a replay), ``replay [E]`` bool.
+        """
+        k = self.stage
+        counts_table, cdf = self._table(seeds.device)
+        replay = (uniform(seeds, _S_REPLAY, dtype=torch.float64) < self.current.replay) & (k > 0)
+        earlier = (uniform(seeds, _S_SOURCE, dtype=torch.float64) * max(k, 1)).long()
+        source = torch.where(replay, earlier.clamp_max(max(k - 1, 0)), torch.full_like(seeds, k))
+        u = uniform(seeds, _S_COUNT, dtype=torch.float64)
+        pick = (u[:, None] >= cdf[source]).sum(1).clamp_max(cdf.shape[1] - 1)
+        return counts_table[source, pick], source, replay
+
+    def _table(self, device) -> tuple[torch.Tensor, torch.Tensor]:
+        """Padded ``counts [S, C]`` and cumulative ``weights [S, C]`` tables on ``device``."""
+        key = str(device)
+        if key not in self._tables:
+            width = max(len(s.counts) for s in self.stages)
+            counts = torch.zeros(len(self.stages), width, dtype=torch.int64)
+            cdf = torch.full((len(self.stages), width), 2.0, dtype=torch.float64)
+            for i, s in enumerate(self.stages):
+                counts[i, : len(s.counts)] = torch.tensor(s.counts)
+                counts[i, len(s.counts) :] = s.counts[-1]
+                cdf[i, : len(s.counts)] = torch.tensor(s.weights, dtype=torch.float64).cumsum(0)
+                cdf[i, len(s.counts) - 1] = 2.0  # u < 1 always lands on a listed count
+            self._tables[key] = counts.to(device), cdf.to(device)
+        return self._tables[key]
+
+    def set_stage(self, stage: int) -> None:
+        """Go to ``stage`` (a no-op if already there); clears the stage's counters."""
+        stage = int(stage)
+        if not 0 <= stage < len(self.stages):
+            raise ValueError(f"stage: expected 0 <= stage < {len(self.stages)}, got {stage}")
+        if stage != self.stage:
+            self._reset_state(stage)
+
+    def _reset_state(self, stage: int) -> None:
+        self.stage = stage
+        self.frames_in_stage = 0
+        self.episodes_in_stage = 0
+        self._window = {k: torch.zeros(0) for k in _WINDOW_KEYS}
+
+    # -- what the trainer does --------------------------------------------------------------
+    def update(self, batch) -> bool:
+        """Consume a collected batch; advance the stage when its rule holds.
+
+        Args:
+            batch: a TensorDict collected from :class:`~casn_marl.torchrl.CASNEnv` (any
+                batch shape), with ``("next", "done")``, ``("next", "robot", "episode")``
+                and ``("next", "curriculum", ...)``; ``("collector", "mask")`` is honoured.
+
+        Returns:
+            Whether the stage changed (then :meth:`sync` the env).
+        """
+        try:
+            done = batch.get(("next", "done"))[..., 0]
+            episodes = batch.get(("next", "robot", "episode"))
+            stage = batch.get(("next", "curriculum", "stage"))
+            replay = batch.get(("next", "curriculum", "replay"))
+            n_humans = batch.get(("curriculum", "n_humans"))
+        except KeyError as exc:
+            raise KeyError(
+                f"{self.name}: update() needs a batch collected from CASNEnv: {exc}"
+            ) from exc
+        mask = batch.get(("collector", "mask"), None)
+        if mask is not None:
+            done = done & mask
+            frames = int(mask.sum())
+            self._batch_n_humans = float(n_humans[mask].double().mean()) if frames else None
+        else:
+            frames = batch.numel()
+            self._batch_n_humans = float(n_humans.double().mean()) if frames else None
+        self.frames_in_stage += frames
+        self.total_frames += frames
+        ours = done & (stage == self.stage) & ~replay
+        if bool(ours.any()):
+            finished = episodes[ours]
+            window = self.current.window
+            for k in _WINDOW_KEYS:
+                new = finished.get(k).reshape(finished.shape[0], -1).squeeze(-1).cpu()
+                old = self._window[k]
+                self._window[k] = (
+                    torch.cat([old.to(new.dtype), new])[-window:] if old.numel() else new[-window:]
+                )
+            self.episodes_in_stage += int(ours.sum())
+        return self._maybe_advance()
+
+    def window_summary(self) -> dict[str, Any] | None:
+        """:func:`~casn_marl.metrics.summarize` of the stage's window (None while empty)."""
+        if not self._window["success"].numel():
+            return None
+        return summarize(self._window)
+
+    def _maybe_advance(self) -> bool:
+        stage = self.current
+        summary = self.window_summary()
+        if self.stage == len(self.stages) - 1:
+            return False
+        ready = (
+            summary is not None
+            and summary["episodes"] >= stage.window
+            and self.frames_in_stage >= stage.min_frames
+        )
+        promoted = bool(stage.promote) and ready and all(r.holds(summary) for r in stage.promote)
+        forced = stage.max_frames is not None and self.frames_in_stage >= stage.max_frames
+        if not (promoted or forced):
+            return False
+        self.history.append(
+            {
+                "stage": self.stage + 1,
+                "total_frames": self.total_frames,
+                "frames_in_stage": self.frames_in_stage,
+                "reason": "rule" if promoted else "max_frames",
+            }
+        )
+        self._reset_state(self.stage + 1)
+        return True
+
+    def sync(self, target) -> None:
+        """Tell ``target`` the current stage (applied at each env's next reset).
+
+        Args:
+            target: a :class:`~casn_marl.torchrl.CASNEnv` (or a TorchRL env wrapping one),
+                a ``Collector`` (its ``env``), or a multi-process collector
+                (``MultiSyncCollector``, ``MultiAsyncCollector``), reached through
+                ``map_fn`` in each worker between batches.
+        """
+        if hasattr(target, "set_curriculum_stage"):
+            target.set_curriculum_stage(self.stage)
+        elif hasattr(target, "map_fn") and hasattr(target, "num_workers"):
+            target.map_fn(
+                "env.set_curriculum_stage", list_of_args=[(self.stage,)] * target.num_workers
+            )
+        elif getattr(target, "env", None) is not None:
+            self.sync(target.env)
+        else:
+            raise TypeError(f"sync: cannot reach a CASNEnv through {type(target).__name__}")
+
+    def log_dict(self) -> dict[str, float]:
+        """Scalars for a logger: stage, counts, frames and the window's rule metrics."""
+        out = {
+            "curriculum/stage": float(self.stage),
+            "curriculum/n_humans": self.current.mean_count,
+            "curriculum/frames_in_stage": float(self.frames_in_stage),
+            "curriculum/episodes_in_stage": float(self.episodes_in_stage),
+            "curriculum/total_frames": float(self.total_frames),
+        }
+        if self._batch_n_humans is not None:
+            out["curriculum/batch_n_humans"] = self._batch_n_humans
+        summary = self.window_summary() or {}
+        for rule in self.current.promote:
+            value = summary.get(rule.metric)
+            if value is not None:
+                out[f"curriculum/window_{rule.metric}"] = float(value)
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        """The run's state: stage, frame and episode counters, window, history."""
+        return {
+            "name": self.name,
+            "num_stages": len(self.stages),
+            "stage": self.stage,
+            "frames_in_stage": self.frames_in_stage,
+            "episodes_in_stage": self.episodes_in_stage,
+            "total_frames": self.total_frames,
+            "window": {k: v.clone() for k, v in self._window.items()},
+            "history": [dict(h) for h in self.history],
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`state_dict` output (the stage list must have the same length)."""
+        if state["num_stages"] != len(self.stages):
+            raise ValueError(
+                f"load_state_dict: {state['num_stages']} stages saved, "
+                f"{len(self.stages)} in {self.name!r}"
+            )
+        self._reset_state(int(state["stage"]))
+        self.frames_in_stage = int(state["frames_in_stage"])
+        self.episodes_in_stage = int(state["episodes_in_stage"])
+        self.total_frames = int(state["total_frames"])
+        self._window = {k: v.clone() for k, v in state["window"].items()}
+        self.history = [dict(h) for h in state["history"]]
+
+    def __repr__(self) -> str:
+        return (
+            f"DensityCurriculum({self.name!r}, stage={self.stage}/{len(self.stages)}, "
+            f"n_humans={self.current.counts})"
+        )
+
+
+class CurriculumHook(TrainerHookBase):
+    """A ``torchrl.trainers.Trainer`` hook: update the curriculum on every batch.
+
+    Registered at ``"pre_steps_log"`` (it sees each collected batch before the
+    optimisation steps): it calls :meth:`DensityCurriculum.update`, syncs the trainer's
+    collector when the stage changed (or was restored), and returns
+    :meth:`DensityCurriculum.log_dict` for the trainer's logger. It is also registered as
+    a trainer module, so trainer checkpoints hold the curriculum's state.
+
+    Args:
+        curriculum: the trainer-side :class:`DensityCurriculum`.
+        collector: what to :meth:`~DensityCurriculum.sync` (default: the trainer's).
+    """
+
+    def __init__(self, curriculum: DensityCurriculum, collector=None):
+        self.curriculum = curriculum
+        self.collector = collector
+        self._trainer = None
+        self._synced_stage: int | None = None
+
+    def __call__(self, batch) -> dict[str, float]:
+        self.curriculum.update(batch)
+        if self.curriculum.stage != self._synced_stage:
+            target = self.collector if self.collector is not None else self._trainer.collector
+            self.curriculum.sync(target)
+            self._synced_stage = self.curriculum.stage
+        return self.curriculum.log_dict()
+
+    def register(self, trainer, name: str = "curriculum") -> None:
+        self._trainer = trainer
+        trainer.register_op("pre_steps_log", self)
+        trainer.register_module(name, self)
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.curriculum.state_dict()
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.curriculum.load_state_dict(state_dict)
+        self._synced_stage = None  # push the restored stage at the next batch
+
+
+# -- parsing ----------------------------------------------------------------------------------
+def _parse_stage(raw, index: int, total: int, max_humans: int | None, source: str) -> Stage:
+    if not isinstance(raw, Mapping):
+        raise ValueError(f"{source}: stage {index}: expected a table")
+    name = str(raw.get("name", f"stage {index}"))
+    where = f"{source}: stage {index} ({name!r})"
+
+    def fail(key, msg):
+        raise ValueError(f"{where}: {key}: {msg}")
+
+    for key in raw:
+        if key not in _STAGE_KEYS:
+            fail(key, f"unknown key; expected one of {list(_STAGE_KEYS)}")
+    if "n_humans" not in raw:
+        fail("n_humans", "missing")
+    counts, weights = _parse_counts(raw["n_humans"], lambda msg: fail("n_humans", msg))
+    if max_humans is not None and max(counts) > max_humans:
+        fail("n_humans", f"{max(counts)} exceeds max_humans={max_humans}")
+
+    type_mix = raw.get("type_mix")
+    if type_mix is not None:
+        if isinstance(type_mix, Mapping):
+            bad = sorted(set(type_mix) - set(_TYPE_NAMES))
+            if bad:
+                fail(f"type_mix.{bad[0]}", f"unknown worker type; expected {list(_TYPE_NAMES)}")
+            type_mix = [type_mix.get(t, 0.0) for t in _TYPE_NAMES]
+        if (
+            not isinstance(type_mix, list)
+            or len(type_mix) != 3
+            or not all(_is_number(p) and p >= 0 for p in type_mix)
+        ):
+            fail(
+                "type_mix",
+                "expected 3 non-negative probabilities (normal, load_carrying, in_activity)",
+            )
+        if abs(sum(type_mix) - 1.0) > 1e-6:
+            fail("type_mix", f"probabilities must sum to 1, got {sum(type_mix):g}")
+        type_mix = tuple(float(p) for p in type_mix)
+
+    scenario = raw.get("scenario")
+    if scenario is not None and scenario not in SCENARIOS:
+        fail("scenario", f"unknown {scenario!r}; choose one of {list(SCENARIOS)}")
+
+    promote = raw.get("promote", {})
+    if not isinstance(promote, Mapping):
+        fail("promote", 'expected a table of metric = "op value"')
+    rules = []
+    for metric, expr in promote.items():
+        if metric not in RULE_METRICS:
+            fail(f"promote.{metric}", f"unknown metric; choose from {list(RULE_METRICS)}")
+        match = _RULE.match(expr) if isinstance(expr, str) else None
+        if match is None:
+            fail(
+                f"promote.{metric}",
+                f'expected "<op> <number>" with op in {list(_OPS)}, got {expr!r}',
+            )
+        rules.append(Rule(metric, match.group(1), float(match.group(2))))
+
+    window = raw.get("window", DEFAULT_WINDOW)
+    if not _is_int(window) or window < 1:
+        fail("window", f"expected a positive int, got {window!r}")
+    min_frames = raw.get("min_frames", 0)
+    if not _is_int(min_frames) or min_frames < 0:
+        fail("min_frames", f"expected a non-negative int, got {min_frames!r}")
+    max_frames = raw.get("max_frames")
+    if max_frames is not None and (not _is_int(max_frames) or max_frames < min_frames):
+        fail("max_frames", f"expected an int >= min_frames ({min_frames}), got {max_frames!r}")
+    replay = raw.get("replay", 0.0)
+    if not _is_number(replay) or not 0 <= replay < 1:
+        fail("replay", f"expected a share in [0, 1), got {replay!r}")
+    if index < total - 1 and not rules and max_frames is None:
+        fail("promote", "the stage can never end: give a promote rule or max_frames")
+    return Stage(
+        name,
+        counts,
+        weights,
+        type_mix,
+        scenario,
+        tuple(rules),
+        int(window),
+        int(min_frames),
+        None if max_frames is None else int(max_frames),
+        float(replay),
+    )
+
+
+def _parse_counts(value, fail) -> tuple[tuple[int, ...], tuple[float, ...]]:
+    """``n_humans`` as an int, a list, ``{min, max}`` or ``{counts, weights}``."""
+    weights = None
+    if _is_int(value):
+        counts = [value]
+    elif isinstance(value, list):
+        counts = value
+    elif isinstance(value, Mapping) and set(value) <= {"min", "max"} and len(value) == 2:
+        lo, hi = value["min"], value["max"]
+        if not (_is_int(lo) and _is_int(hi)) or lo > hi:
+            fail(f"expected integers min <= max, got {dict(value)}")
+        counts = list(range(lo, hi + 1))
+    elif isinstance(value, Mapping) and "counts" in value and set(value) <= {"counts", "weights"}:
+        counts, weights = value["counts"], value.get("weights")
+    else:
+        fail(f"expected an int, a list of ints, {{min, max}} or {{counts, weights}}, got {value!r}")
+    if not isinstance(counts, list) or not counts or not all(_is_int(c) and c >= 0 for c in counts):
+        fail(f"expected non-negative integer counts, got {counts!r}")
+    if weights is None:
+        weights = [1.0] * len(counts)
+    if (
+        not isinstance(weights, list)
+        or len(weights) != len(counts)
+        or not all(_is_number(w) and w >= 0 for w in weights)
+        or not sum(weights) > 0
+    ):
+        fail(
+            f"weights: expected {len(counts)} non-negative numbers with a positive sum, "
+            f"got {weights!r}"
+        )
+    total = float(sum(weights))
+    return tuple(int(c) for c in counts), tuple(float(w) / total for w in weights)
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)

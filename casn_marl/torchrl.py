@@ -1,0 +1,674 @@
+"""The TorchRL view: :class:`CASNEnv`, a natively batched ``EnvBase`` over one CrowdWorld.
+
+``CASNEnv(num_envs)`` steps ``num_envs`` environments as one
+:class:`~casn_marl.core.CrowdWorld`; the world computes everything (motion, separations,
+reward, metrics), this module only lays the tensors out as TensorDicts.
+
+Key layout (``B = num_envs``, ``N = max_humans``, ``k`` columns per worker row). It follows
+``PettingZooWrapper(casn_marl.parallel_env(...), use_mask=True)``'s groups (``"robot"``
+with an agent dim of 1, ``"worker"``) with an env batch dim in front. The infos differ:
+the three zones are one ``[3]`` vector (the PettingZoo infos have ``violation_small``
+etc.), there are no worker infos and no ``("robot", "mask")`` (the robot is always live).
+
+| key | shape | dtype |
+|---|---|---|
+| ``("robot", "observation", "robot_state")`` | ``[B, 1, 6]`` | float |
+| ``("robot", "observation", "workers")`` | ``[B, 1, N, k]`` | float |
+| ``("robot", "observation", "worker_mask")`` | ``[B, 1, N]`` | bool |
+| ``("robot", "action")`` | ``[B, 1]``, one of 81 | int64 |
+| ``("robot", "reward")`` | ``[B, 1, 1]`` | float |
+| ``("robot", "done" / "terminated" / "truncated")`` | ``[B, 1, 1]`` | bool |
+| ``"done" / "terminated" / "truncated"`` | ``[B, 1]`` | bool |
+| ``("robot", "info", name)``, per step (below) | ``[B, 1, ...]`` | |
+| ``("robot", "episode", name)``, on the done step | ``[B, 1, ...]`` | |
+| ``("curriculum", "stage" / "n_humans")`` | ``[B]`` | int64 |
+| ``("curriculum", "replay")`` | ``[B]`` | bool |
+
+With ``robot_action="continuous"`` the robot action is a ``[B, 1, 2]`` velocity (or
+speed and rotation for the unicycle). With ``workers_as_agents=True`` a ``"worker"`` group
+joins: ``("worker", "observation", "own" [B, N, 12] | "others" [B, N, N + 1, 5] |
+"others_mask" [B, N, N + 1])``, ``("worker", "mask") [B, N]`` (active slots),
+``("worker", "action") [B, N, 2]`` velocities that replace the scripted policy,
+``("worker", "reward") [B, N, 1]`` and the worker dones ``[B, N, 1]``.
+:meth:`CASNEnv.human_policy_module` gives the scripted policy as a TensorDict module
+that writes ``("worker", "action")``, for MARL and ablations.
+
+Per-step info (``("robot", "info", ...)``): ``min_separation [B, 1]``,
+``violation [B, 1, 3]`` bool (small, medium, large), ``violation_separation [B, 1, 3]``,
+``collision | success | timeout [B, 1]`` bool, ``event [B, 1]``
+(:class:`~casn_marl.metrics.Event`), ``episode_seed [B, 1]``. Per episode
+(``("robot", "episode", ...)``, :data:`~casn_marl.metrics.EPISODE_KEYS`, zeros except
+on the step that ends the episode): ``success | collision | timeout``, ``nav_time`` (s),
+``steps``, ``violation_steps [3]``, ``violation_separation_sum [3]``,
+``discounted_return``. The paper's table row of a batch of collected data is::
+
+    episodes = data["next", "robot", "episode"][data["next", "done"]]
+    casn_marl.metrics.summarize(episodes)
+
+Seeding: env ``b``'s ``k``-th automatic episode (``k = 0, 1, ...``) gets the episode seed
+``seed + k * num_envs + b``, so every episode of one env object has its own seed and the
+first reset of ``CASNEnv(500, seed=1000)`` plays CrowdNav's test cases 1000-1499.
+``seed=None`` draws the base from torch's global RNG (reproducible under
+``torch.manual_seed``). :meth:`~torchrl.envs.EnvBase.set_seed` restarts the scheme
+from a new base (counters back to 0). Explicit seeds bypass the counters:
+``env.reset_with_seeds(seeds)`` or a root ``"episode_seed" [B]`` entry in the reset
+TensorDict (read where ``"_reset"`` is set). When several collector workers build their
+env with the same ``seed``, give each a different one (e.g. ``create_env_kwargs``) or call
+``collector.set_seed(...)``, else their episodes repeat each other.
+
+Curriculum: pass a :class:`~casn_marl.curriculum.DensityCurriculum` (or a TOML path);
+each reset draws its env's worker count from the curriculum's stage as of that reset, so a
+promotion never touches a running episode. See :mod:`casn_marl.curriculum` for how the
+trainer process decides and tells the env (also through ``MultiSyncCollector``).
+"""
+
+from __future__ import annotations
+
+import math
+from os import PathLike
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from .actions import N_ACTIONS
+from .config import CrowdConfig
+from .core import ROBOT_STATE_DIM, WORKER_OTHER_DIM, WORKER_OWN_DIM, CrowdWorld, worker_row_dim
+from .curriculum import DensityCurriculum
+from .geometry import separation_along_step
+from .humans import CrowdState, make_human_policy
+from .metrics import EPISODE_KEYS
+
+__all__ = ["CASNEnv", "HumanPolicyModule"]
+
+#: Per-step info entries under ``("robot", "info")``, the core's ``StepResult.info`` keys.
+INFO_KEYS = (
+    "min_separation",
+    "violation",
+    "violation_separation",
+    "event",
+    "collision",
+    "success",
+    "timeout",
+)
+_BOOL_INFO = ("violation", "collision", "success", "timeout")
+_BOOL_EPISODE = ("success", "collision", "timeout")
+_INT_EPISODE = ("steps", "violation_steps")
+# 3-vectors (one per zone) among the info and episode entries.
+_ZONE_KEYS = ("violation", "violation_separation", "violation_steps", "violation_separation_sum")
+
+
+class CASNEnv(EnvBase):
+    """CrowdNav's crossing with construction workers, ``num_envs`` at once, for TorchRL.
+
+    Args:
+        num_envs: B, the env batch size.
+        n_humans: workers per env: an int, or a sequence each env draws from (by its
+            episode seed) at every reset. Ignored when a curriculum is given.
+        max_humans: worker slots N (observations are padded to it, with a mask).
+        device: torch device of the world and of every TensorDict.
+        seed: base of the episode seeds (see the module docstring); None draws one.
+        human_policy: the scripted workers (a name from
+            :func:`~casn_marl.humans.available_human_policies`, a policy or a module);
+            it runs inside ``_step`` unless ``workers_as_agents`` gives the actions.
+        reward: ``"casn"`` (eq. 4, per-type zones) or ``"uniform"`` (CrowdNav).
+        workers_as_agents: add the ``"worker"`` group; its ``("worker", "action")``
+            velocities ``[B, N, 2]`` override the human policy for every worker.
+        curriculum: a :class:`~casn_marl.curriculum.DensityCurriculum` or the path of a
+            curriculum TOML file; it then sets each env's worker count at reset.
+        dtype: floating dtype of the world.
+        **config: any other :class:`~casn_marl.config.CrowdConfig` field; an unknown
+            name raises ``ValueError`` naming it.
+    """
+
+    # The world is stateful and batch-locked: one TensorDict row per env.
+    batch_locked = True
+
+    def __init__(
+        self,
+        num_envs: int,
+        n_humans=5,
+        max_humans: int = 10,
+        device="cpu",
+        seed: int | None = None,
+        human_policy="orca",
+        reward: str = "casn",
+        *,
+        workers_as_agents: bool = False,
+        curriculum: DensityCurriculum | str | PathLike | None = None,
+        dtype: torch.dtype = torch.float32,
+        **config,
+    ):
+        if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
+            raise ValueError(f"num_envs: expected a positive int, got {num_envs!r}")
+        if not isinstance(n_humans, int):
+            n_humans = tuple(n_humans)
+        cfg = CrowdConfig.from_kwargs(
+            n_humans=n_humans, max_humans=max_humans, reward=reward, **config
+        )
+        if curriculum is not None and not isinstance(curriculum, DensityCurriculum):
+            curriculum = DensityCurriculum.from_file(curriculum, max_humans=max_humans)
+        if curriculum is not None and curriculum.max_count > cfg.max_humans:
+            raise ValueError(
+                f"curriculum: a stage needs {curriculum.max_count} workers, "
+                f"above max_humans={cfg.max_humans}"
+            )
+        super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        self.num_envs = num_envs
+        self.workers_as_agents = bool(workers_as_agents)
+        self.curriculum = curriculum
+        self.world = CrowdWorld(
+            cfg, num_envs, device=self.device, dtype=dtype, human_policy=human_policy
+        )
+        self.config = cfg
+        self.dtype = dtype
+        # Worker counts come from the curriculum's stage, with its scenario and type mix.
+        self._stage_configs = (
+            None
+            if curriculum is None
+            else [cfg.replace(**stage.config_overrides) for stage in curriculum.stages]
+        )
+        self._set_seed(seed)
+        b = num_envs
+        i64 = dict(dtype=torch.int64, device=self.device)
+        self._terminated = torch.zeros(b, dtype=torch.bool, device=self.device)
+        self._truncated = torch.zeros(b, dtype=torch.bool, device=self.device)
+        self._stage = torch.zeros(b, **i64)
+        self._n_humans = torch.zeros(b, **i64)
+        self._replay = torch.zeros(b, dtype=torch.bool, device=self.device)
+        self._last_output: TensorDictBase | None = None
+        self._make_specs()
+
+    # -- specs ------------------------------------------------------------------------------
+    def _make_specs(self) -> None:
+        cfg, b, n, dev = self.config, self.num_envs, self.config.max_humans, self.device
+        f = self.dtype
+        k = worker_row_dim(cfg.observe_worker_type)
+        one = (b, 1)
+
+        def flag(*shape):
+            return Categorical(2, shape=shape, dtype=torch.bool, device=dev)
+
+        def real(*shape):
+            return Unbounded(shape=shape, dtype=f, device=dev)
+
+        def integer(*shape):
+            return Unbounded(shape=shape, dtype=torch.int64, device=dev)
+
+        info = Composite(
+            {
+                "min_separation": real(*one),
+                "violation": flag(*one, 3),
+                "violation_separation": real(*one, 3),
+                "event": integer(*one),
+                "collision": flag(*one),
+                "success": flag(*one),
+                "timeout": flag(*one),
+                "episode_seed": integer(*one),
+            },
+            shape=one,
+            device=dev,
+        )
+        episode = Composite(
+            {
+                "success": flag(*one),
+                "collision": flag(*one),
+                "timeout": flag(*one),
+                "nav_time": real(*one),
+                "steps": integer(*one),
+                "violation_steps": integer(*one, 3),
+                "violation_separation_sum": real(*one, 3),
+                "discounted_return": real(*one),
+            },
+            shape=one,
+            device=dev,
+        )
+        robot_obs = Composite(
+            {
+                "observation": Composite(
+                    {
+                        "robot_state": real(*one, ROBOT_STATE_DIM),
+                        "workers": real(*one, n, k),
+                        "worker_mask": Binary(n, shape=(*one, n), dtype=torch.bool, device=dev),
+                    },
+                    shape=one,
+                    device=dev,
+                ),
+                "info": info,
+                "episode": episode,
+            },
+            shape=one,
+            device=dev,
+        )
+        observation = Composite(
+            {
+                "robot": robot_obs,
+                "curriculum": Composite(
+                    {"stage": integer(b), "n_humans": integer(b), "replay": flag(b)},
+                    shape=(b,),
+                    device=dev,
+                ),
+            },
+            shape=(b,),
+            device=dev,
+        )
+        if cfg.robot_action == "discrete":
+            robot_action = Categorical(N_ACTIONS, shape=one, dtype=torch.int64, device=dev)
+        elif cfg.kinematics == "holonomic":
+            robot_action = Bounded(
+                -cfg.robot_v_pref, cfg.robot_v_pref, shape=(*one, 2), dtype=f, device=dev
+            )
+        else:
+            low = torch.tensor([0.0, -math.pi / 4]).expand(*one, 2)
+            high = torch.tensor([cfg.robot_v_pref, math.pi / 4]).expand(*one, 2)
+            robot_action = Bounded(low, high, shape=(*one, 2), dtype=f, device=dev)
+        action = Composite(
+            {"robot": Composite({"action": robot_action}, shape=one, device=dev)},
+            shape=(b,),
+            device=dev,
+        )
+        reward = Composite(
+            {"robot": Composite({"reward": real(*one, 1)}, shape=one, device=dev)},
+            shape=(b,),
+            device=dev,
+        )
+        done = Composite(
+            {
+                "done": flag(*one),
+                "terminated": flag(*one),
+                "truncated": flag(*one),
+                "robot": Composite(
+                    {
+                        "done": flag(*one, 1),
+                        "terminated": flag(*one, 1),
+                        "truncated": flag(*one, 1),
+                    },
+                    shape=one,
+                    device=dev,
+                ),
+            },
+            shape=(b,),
+            device=dev,
+        )
+        if self.workers_as_agents:
+            wn = (b, n)
+            observation["worker"] = Composite(
+                {
+                    "observation": Composite(
+                        {
+                            "own": real(*wn, WORKER_OWN_DIM),
+                            "others": real(*wn, n + 1, WORKER_OTHER_DIM),
+                            "others_mask": Binary(
+                                n + 1, shape=(*wn, n + 1), dtype=torch.bool, device=dev
+                            ),
+                        },
+                        shape=wn,
+                        device=dev,
+                    ),
+                    "mask": flag(*wn),
+                },
+                shape=wn,
+                device=dev,
+            )
+            # Randomized workers prefer up to 1.5 m/s; the world caps each at its own v_pref.
+            v_max = 1.5 if cfg.randomize_attributes else cfg.human_v_pref
+            action["worker"] = Composite(
+                {"action": Bounded(-v_max, v_max, shape=(*wn, 2), dtype=f, device=dev)},
+                shape=wn,
+                device=dev,
+            )
+            reward["worker"] = Composite({"reward": real(*wn, 1)}, shape=wn, device=dev)
+            done["worker"] = Composite(
+                {"done": flag(*wn, 1), "terminated": flag(*wn, 1), "truncated": flag(*wn, 1)},
+                shape=wn,
+                device=dev,
+            )
+        self.observation_spec = observation
+        self.action_spec = action
+        self.reward_spec = reward
+        self.done_spec = done
+
+    # -- seeding ----------------------------------------------------------------------------
+    def _set_seed(self, seed: int | None) -> None:
+        """Restart the episode-seed scheme at ``seed`` (None: a base from torch's RNG)."""
+        if seed is None:
+            seed = int(torch.randint(2**31, 2**40, ()))
+        self.seed_base = int(seed)
+        self._episode_counter = torch.zeros(self.num_envs, dtype=torch.int64, device=self.device)
+
+    def next_seeds(self, env_ids: torch.Tensor) -> torch.Tensor:
+        """The next automatic episode seeds ``[E]`` of ``env_ids`` ``[E]`` (advances them)."""
+        seeds = self.seed_base + self._episode_counter[env_ids] * self.num_envs + env_ids
+        self._episode_counter[env_ids] += 1
+        return seeds
+
+    # -- curriculum hook ----------------------------------------------------------------------
+    def set_curriculum_stage(self, stage: int) -> None:
+        """Switch the curriculum to ``stage``; it applies at each env's next reset.
+
+        The trainer calls this (through :meth:`DensityCurriculum.sync
+        <casn_marl.curriculum.DensityCurriculum.sync>`) when its curriculum advances.
+        """
+        if self.curriculum is None:
+            raise RuntimeError("set_curriculum_stage: this env has no curriculum")
+        self.curriculum.set_stage(stage)
+
+    # -- reset ------------------------------------------------------------------------------
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        b = self.num_envs
+        mask = None
+        if tensordict is not None:
+            for key in self.reset_keys:
+                value = tensordict.get(key, None)
+                if value is not None:
+                    value = value.reshape(b, -1).any(-1)
+                    mask = value if mask is None else mask | value
+        if mask is None:
+            env_ids = torch.arange(b, device=self.device)
+        else:
+            env_ids = mask.nonzero().squeeze(1)
+        if env_ids.numel():
+            explicit = None if tensordict is None else tensordict.get("episode_seed", None)
+            if explicit is not None:
+                seeds = explicit.to(self.device, torch.int64).reshape(b)[env_ids]
+            else:
+                seeds = self.next_seeds(env_ids)
+            self._start_episodes(seeds, env_ids)
+        return self._output(None, env_ids)
+
+    def reset_with_seeds(self, seeds, env_ids=None) -> TensorDictBase:
+        """Start episodes with explicit seeds (e.g. CrowdNav's test seeds 1000-1499).
+
+        Args:
+            seeds: ``[E]`` episode seeds (``E = B`` when ``env_ids`` is None).
+            env_ids: ``[E]`` envs to reset; the others keep their running episodes.
+
+        Returns:
+            The reset TensorDict ``[B]`` (every env's current observation).
+        """
+        b = self.num_envs
+        seeds = torch.as_tensor(seeds, device=self.device).to(torch.int64).reshape(-1)
+        if env_ids is None:
+            env_ids = torch.arange(b, device=self.device)
+        env_ids = torch.as_tensor(env_ids, device=self.device).to(torch.int64).reshape(-1)
+        if seeds.shape != env_ids.shape:
+            raise ValueError(
+                f"seeds: expected shape {list(env_ids.shape)}, got {list(seeds.shape)}"
+            )
+        partial = env_ids.numel() < b
+        if partial and self._last_output is None:
+            raise RuntimeError("reset_with_seeds: reset every env once before a partial reset")
+        full = torch.zeros(b, dtype=torch.int64, device=self.device)
+        full[env_ids] = seeds
+        reset = torch.zeros(b, 1, dtype=torch.bool, device=self.device)
+        reset[env_ids] = True
+        # The running envs' last entries travel in the input so that reset keeps them.
+        td = (
+            self._last_output.clone(False)
+            if partial
+            else TensorDict(batch_size=self.batch_size, device=self.device)
+        )
+        td.set("episode_seed", full)
+        td.set("_reset", reset)
+        return self.reset(td)
+
+    def _start_episodes(self, seeds: torch.Tensor, env_ids: torch.Tensor) -> None:
+        """Reset the world for ``env_ids`` ``[E]`` with ``seeds`` ``[E]``."""
+        cur = self.curriculum
+        stage = torch.zeros_like(env_ids)
+        replay = torch.zeros_like(env_ids, dtype=torch.bool)
+        if cur is None:
+            self.world.reset(seeds, env_ids)
+        else:
+            counts, source, replay = cur.draw(seeds)
+            stage = torch.full_like(env_ids, cur.stage)
+            if not cur.has_config_overrides:
+                self.world.reset(seeds, env_ids, n_humans=counts)
+            else:
+                # One world reset per source stage, each sampling with that stage's config
+                # (a loop over at most the number of stages, never over envs).
+                base = self.world.config
+                try:
+                    for s in source.unique().tolist():
+                        pick = source == s
+                        self.world.config = self._stage_configs[s]
+                        self.world.reset(seeds[pick], env_ids[pick], n_humans=counts[pick])
+                finally:
+                    self.world.config = base
+        # Out of place, so that no earlier output can see the new values.
+        self._stage = self._stage.index_put((env_ids,), stage)
+        self._replay = self._replay.index_put((env_ids,), replay)
+        self._n_humans = self._n_humans.index_put((env_ids,), self.world.active[env_ids].sum(1))
+        self._terminated = self._terminated.index_put((env_ids,), torch.zeros_like(replay))
+        self._truncated = self._truncated.index_put((env_ids,), torch.zeros_like(replay))
+
+    # -- step -------------------------------------------------------------------------------
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        b = self.num_envs
+        action = tensordict.get(("robot", "action"))
+        action = (
+            action.reshape(b) if self.config.robot_action == "discrete" else action.reshape(b, 2)
+        )
+        worker_velocity = tensordict.get(("worker", "action")) if self.workers_as_agents else None
+        return self._output(self.world.step(action, worker_velocity))
+
+    def _output(self, result, env_ids: torch.Tensor | None = None) -> TensorDictBase:
+        """The TensorDict of the world's current state after a step's ``result``, or after
+        the reset of ``env_ids`` ``[E]`` (``result`` None).
+
+        Each output owns its tensors: none aliases the env's state (the world updates
+        some of it in place at reset), so collected data never changes afterwards.
+        """
+        b, dev, world = self.num_envs, self.device, self.world
+        obs = world.robot_observation()
+        if result is None:
+            live = torch.zeros(b, dtype=torch.bool, device=dev)
+            terminated, truncated = self._terminated.clone(), self._truncated.clone()
+            reward = worker_reward = None  # TorchRL wants no reward at reset
+            info = self._reset_info(env_ids)
+            episode = None
+        else:
+            live = result.live
+            # Frozen (already finished) envs keep reporting their end.
+            terminated = result.terminated | (~live & self._terminated)
+            truncated = result.truncated | (~live & self._truncated)
+            self._terminated, self._truncated = terminated.clone(), truncated.clone()
+            reward, worker_reward, info = result.reward, result.worker_reward, result.info
+            episode = result.episode
+        done = terminated | truncated
+        ended = done & live
+        info = dict(info, episode_seed=world.seed.clone())
+        if episode is None:
+            episode = self._episode_template()
+        else:
+            episode = {
+                k: torch.where(ended.view(b, *(1,) * (v.ndim - 1)), v, torch.zeros_like(v))
+                for k, v in episode.items()
+            }
+        one = torch.Size([b, 1])
+        robot = TensorDict(
+            {
+                "observation": TensorDict(
+                    {
+                        "robot_state": obs["robot_state"].unsqueeze(1),
+                        "workers": obs["workers"].unsqueeze(1),
+                        "worker_mask": obs["worker_mask"].unsqueeze(1),
+                    },
+                    batch_size=one,
+                    device=dev,
+                ),
+                "info": TensorDict(
+                    {k: info[k].unsqueeze(1) for k in (*INFO_KEYS, "episode_seed")},
+                    batch_size=one,
+                    device=dev,
+                ),
+                "episode": TensorDict(
+                    {k: episode[k].unsqueeze(1) for k in EPISODE_KEYS}, batch_size=one, device=dev
+                ),
+                "done": done.view(b, 1, 1),
+                "terminated": terminated.view(b, 1, 1),
+                "truncated": truncated.view(b, 1, 1),
+            },
+            batch_size=one,
+            device=dev,
+        )
+        if reward is not None:
+            robot.set("reward", reward.view(b, 1, 1))
+        out = {
+            "robot": robot,
+            "done": done.view(b, 1).clone(),
+            "terminated": terminated.view(b, 1).clone(),
+            "truncated": truncated.view(b, 1).clone(),
+            "curriculum": TensorDict(
+                {
+                    "stage": self._stage.clone(),
+                    "n_humans": self._n_humans.clone(),
+                    "replay": self._replay.clone(),
+                },
+                batch_size=self.batch_size,
+                device=dev,
+            ),
+        }
+        if self.workers_as_agents:
+            n = self.config.max_humans
+            wobs = world.worker_observation()
+            wdone = done.view(b, 1, 1).expand(b, n, 1)
+            out["worker"] = TensorDict(
+                {
+                    "observation": TensorDict(wobs, batch_size=(b, n), device=dev),
+                    "mask": world.active.clone(),
+                    "done": wdone.clone(),
+                    "terminated": terminated.view(b, 1, 1).expand(b, n, 1).clone(),
+                    "truncated": truncated.view(b, 1, 1).expand(b, n, 1).clone(),
+                },
+                batch_size=(b, n),
+                device=dev,
+            )
+            if worker_reward is not None:
+                out["worker"].set("reward", worker_reward.unsqueeze(-1))
+        self._last_output = TensorDict(out, batch_size=self.batch_size, device=dev)
+        return self._last_output
+
+    def _reset_info(self, env_ids: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Infos before any step of the envs ``env_ids`` ``[E]``: no event, and (as the
+        PettingZoo view) the current surface-to-surface distance as ``min_separation``.
+
+        Rows of the other envs are zeros: a partial reset keeps their entries.
+        """
+        b, dev, f, w = self.num_envs, self.device, self.dtype, self.world
+        out = {}
+        for k in INFO_KEYS:
+            shape = (b, 3) if k in _ZONE_KEYS else (b,)
+            dtype = torch.bool if k in _BOOL_INFO else torch.int64 if k == "event" else f
+            out[k] = torch.zeros(shape, dtype=dtype, device=dev)
+        robot, position = w.robot_position[env_ids], w.position[env_ids]
+        separation = separation_along_step(
+            robot,
+            torch.zeros_like(robot),
+            w.robot_radius[env_ids],
+            position,
+            torch.zeros_like(position),
+            w.radius[env_ids],
+            self.config.time_step,
+        )
+        separation = torch.where(w.active[env_ids], separation, float("inf"))
+        out["min_separation"][env_ids] = (
+            separation.amin(dim=1) if separation.shape[1] else float("inf")
+        )
+        return out
+
+    def _episode_template(self) -> dict[str, torch.Tensor]:
+        """Zero per-episode entries (steps that end no episode)."""
+        b, dev, f = self.num_envs, self.device, self.dtype
+        out = {}
+        for k in EPISODE_KEYS:
+            shape = (b, 3) if k in _ZONE_KEYS else (b,)
+            dtype = torch.bool if k in _BOOL_EPISODE else torch.int64 if k in _INT_EPISODE else f
+            out[k] = torch.zeros(shape, dtype=dtype, device=dev)
+        return out
+
+    # -- scripted workers as a module -------------------------------------------------------
+    def human_policy_module(self, policy=None) -> HumanPolicyModule:
+        """The scripted worker policy as a TensorDict module, for ``workers_as_agents``.
+
+        Args:
+            policy: a human-policy spec (name, policy, callable); default: this env's.
+
+        Returns:
+            A :class:`HumanPolicyModule` reading the ``"worker"`` observation and writing
+            ``("worker", "action")``; chained after a robot policy it reproduces the
+            default env exactly.
+        """
+        if policy is None:
+            return HumanPolicyModule(self.world.human_policy, self.config)
+        return HumanPolicyModule(make_human_policy(policy, self.config), self.config)
+
+    @property
+    def max_steps(self) -> int:
+        """Steps after which every episode has ended (CrowdNav's 24 s timeout)."""
+        return self.config.max_steps
+
+
+class HumanPolicyModule(TensorDictModuleBase):
+    """A scripted :class:`~casn_marl.humans.HumanPolicy` as a TensorDict module.
+
+    Reads ``("worker", "observation", "own" [*, N, 12] | "others" [*, N, N + 1, 5] |
+    "others_mask" [*, N, N + 1])`` and ``("worker", "mask") [*, N]``; writes
+    ``("worker", "action") [*, N, 2]``. The crowd state is rebuilt from the observation
+    exactly (positions, velocities, goals, radii, v_pref, types; the robot from the
+    workers' "others" rows), so the velocities equal those the env computes inside
+    ``_step``. Policies with per-episode state (``reset``) are not supported here.
+
+    Args:
+        policy: a :class:`~casn_marl.humans.HumanPolicy`.
+        config: the env's :class:`~casn_marl.config.CrowdConfig`.
+    """
+
+    in_keys = [
+        ("worker", "observation", "own"),
+        ("worker", "observation", "others"),
+        ("worker", "observation", "others_mask"),
+        ("worker", "mask"),
+    ]
+    out_keys = [("worker", "action")]
+
+    def __init__(self, policy, config: CrowdConfig):
+        super().__init__()
+        if policy is None:
+            raise ValueError("human_policy_module: the env has no scripted human policy")
+        self.policy = policy
+        self.config = config
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        own = tensordict.get(("worker", "observation", "own"))
+        others = tensordict.get(("worker", "observation", "others"))
+        seen = tensordict.get(("worker", "observation", "others_mask"))
+        active = tensordict.get(("worker", "mask"))
+        lead = own.shape[:-2]
+        n = own.shape[-2]
+        own, others = own.reshape(-1, n, WORKER_OWN_DIM), others.reshape(-1, n, n + 1, 5)
+        seen, active = seen.reshape(-1, n, n + 1), active.reshape(-1, n)
+        # Every worker that sees the robot holds the same row of it: take the first one's.
+        first = seen[:, :, n].to(torch.int8).argmax(dim=1)
+        robot = others[torch.arange(own.shape[0], device=own.device), first, n]  # [B', 5]
+        state = CrowdState(
+            position=own[..., 0:2],
+            velocity=own[..., 2:4],
+            goal=own[..., 4:6],
+            radius=own[..., 6],
+            v_pref=own[..., 7],
+            worker_type=own[..., 8:11].argmax(-1),
+            active=active,
+            static=torch.zeros_like(active),
+            robot_position=robot[:, 0:2],
+            robot_velocity=robot[:, 2:4],
+            robot_radius=robot[:, 4],
+            robot_visible=self.config.humans_see_robot,
+            time_step=self.config.time_step,
+            config=self.config,
+        )
+        action = self.policy(state).to(own.dtype)
+        tensordict.set(("worker", "action"), action.reshape(*lead, n, 2))
+        return tensordict
