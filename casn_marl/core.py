@@ -294,6 +294,40 @@ class CrowdWorld:
         if self.human_policy is not None:
             self.human_policy.reset(self.crowd_state(), env_ids)
 
+    # -- checkpoints ------------------------------------------------------------------------
+    _STATE = ("robot_position", "robot_velocity", "robot_goal", "robot_heading", "robot_radius",
+              "robot_v_pref", "position", "velocity", "goal", "radius", "v_pref", "worker_type",
+              "active", "static", "reached", "time", "done", "seed", "needs_reset")
+    _EPISODE_STATE = ("steps", "violation_steps", "violation_separation_sum",
+                      "discounted_return")
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """Every state tensor (copies), episode sums included, for checkpoints."""
+        state = {k: getattr(self, k).clone() for k in self._STATE}
+        state.update({f"episode.{k}": getattr(self.episodes, k).clone()
+                      for k in self._EPISODE_STATE})
+        return state
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore :meth:`state_dict`; shapes must match this world's ``[B, N]``.
+
+        A stateful human policy (``rvo2``) is reset for every env, since its own
+        simulators are not part of the state.
+        """
+        for k in self._STATE:
+            cur = getattr(self, k)
+            new = state[k]
+            if new.shape != cur.shape:
+                raise ValueError(f"state_dict: {k} has shape {list(new.shape)}, "
+                                 f"this world needs {list(cur.shape)}")
+            setattr(self, k, new.to(device=cur.device, dtype=cur.dtype).clone())
+        for k in self._EPISODE_STATE:
+            cur = getattr(self.episodes, k)
+            setattr(self.episodes, k, state[f"episode.{k}"].to(cur.device, cur.dtype).clone())
+        if self.human_policy is not None:
+            self.human_policy.reset(self.crowd_state(), torch.arange(self.batch_size,
+                                                                     device=self.device))
+
     # -- views of the state ---------------------------------------------------------------
     def crowd_state(self) -> CrowdState:
         """The :class:`~casn_marl.humans.CrowdState` human policies read."""

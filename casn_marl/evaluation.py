@@ -40,7 +40,9 @@ def evaluate(act: Callable[[CrowdWorld], torch.Tensor], *, n_humans: int = 5,
     """Run ``episodes`` test cases, all in parallel, and summarise them.
 
     Args:
-        act: maps the world (B live envs) to robot actions (``[B]`` indices or ``[B, 2]``).
+        act: maps the world (B live envs) to robot actions (``[B]`` indices or ``[B, 2]``),
+            or to ``(actions, worker_velocities [B, N, 2])`` when it already ran the
+            human policy (a lookahead does), so the step does not run it twice.
         n_humans: workers per episode.
         episodes: number of test cases; case ``i`` uses seed ``first_seed + i``.
         first_seed: 1000 for CrowdNav's test split, 0 for validation.
@@ -66,7 +68,11 @@ def evaluate(act: Callable[[CrowdWorld], torch.Tensor], *, n_humans: int = 5,
         world.reset(seeds)
         result = {}
         while not bool(world.done.all()):
-            step = world.step(act(world))
+            action = act(world)
+            if isinstance(action, tuple):  # (action, worker velocities already computed)
+                step = world.step(action[0], worker_velocity=action[1])
+            else:
+                step = world.step(action)
             done = step.done
             for k, v in step.episode.items():
                 result.setdefault(k, torch.zeros_like(v))

@@ -344,6 +344,34 @@ class CASNEnv(EnvBase):
         self._episode_counter[env_ids] += 1
         return seeds
 
+    # -- checkpoints ------------------------------------------------------------------------
+    def state_dict(self, *args, **kwargs) -> dict:
+        """The running episodes, the seed counters and the curriculum, for checkpoints."""
+        return {
+            "world": self.world.state_dict(),
+            "seed_base": self.seed_base,
+            "episode_counter": self._episode_counter.clone(),
+            "stage": self._stage.clone(),
+            "replay": self._replay.clone(),
+            "n_humans": self._n_humans.clone(),
+            "terminated": self._terminated.clone(),
+            "truncated": self._truncated.clone(),
+            "curriculum": None if self.curriculum is None else self.curriculum.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict, strict: bool = True) -> None:
+        """Restore :meth:`state_dict`. The next full ``reset()`` (a collector's first)
+        continues the restored episodes instead of starting new ones, so a resumed run
+        collects exactly what the interrupted one would have."""
+        self.world.load_state_dict(state["world"])
+        self.seed_base = int(state["seed_base"])
+        self._episode_counter = state["episode_counter"].to(self.device).clone()
+        for name in ("stage", "replay", "n_humans", "terminated", "truncated"):
+            setattr(self, f"_{name}", state[name].to(self.device).clone())
+        if self.curriculum is not None and state["curriculum"] is not None:
+            self.curriculum.load_state_dict(state["curriculum"])
+        self._resume_pending = True
+
     # -- curriculum hook ----------------------------------------------------------------------
     def set_curriculum_stage(self, stage: int) -> None:
         """Switch the curriculum to ``stage``; it applies at each env's next reset.
@@ -365,6 +393,9 @@ class CASNEnv(EnvBase):
                 if value is not None:
                     value = value.reshape(b, -1).any(-1)
                     mask = value if mask is None else mask | value
+        if mask is None and getattr(self, "_resume_pending", False):
+            self._resume_pending = False  # continue the episodes load_state_dict restored
+            return self._output(None, torch.zeros(0, dtype=torch.int64, device=self.device))
         if mask is None:
             env_ids = torch.arange(b, device=self.device)
         else:

@@ -1,0 +1,153 @@
+"""Imitation warm start from ORCA demonstrations, as CrowdNav trains before RL.
+
+The robot runs ORCA with a safety space (CrowdNav: 0.15 m, since the workers do not see
+it), its velocity snapped to the nearest of the 81 discrete actions, through the training
+env itself so the demonstrations have exactly the collected TensorDicts' layout. Each
+transition gets its Monte-Carlo return ``sum gamma^(t dt v_pref) r`` (CrowdNav's
+imitation value target). The learners then clone it: the Q head with DQfD's large-margin
+loss plus a regression of the demonstrated action's value to that return; the policy
+head of TRPO and PPO with cross-entropy; the value heads by regression.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModuleBase
+
+from ..baselines import ORCARobot
+
+__all__ = ["ORCADemonstrator", "collect_demonstrations", "monte_carlo_returns",
+           "pretrain_q", "pretrain_policy_value"]
+
+
+class ORCADemonstrator(TensorDictModuleBase):
+    """A TensorDict policy that reads the env's world and writes ORCA's nearest action."""
+
+    def __init__(self, env, safety_space: float = 0.15):
+        super().__init__()
+        self.env = env
+        self.orca = ORCARobot(safety_space)
+        self.in_keys = []
+        self.out_keys = [("robot", "action")]
+
+    def forward(self, tensordict):
+        world = self.env.world
+        v = self.orca(world)  # [B, 2]
+        table = world.actions  # [81, 2] (holonomic velocities)
+        action = torch.cdist(v, table).argmin(dim=-1)
+        tensordict.set(("robot", "action"), action[:, None].to(torch.int64))
+        return tensordict
+
+
+def monte_carlo_returns(reward: torch.Tensor, done: torch.Tensor, gamma: float) -> torch.Tensor:
+    """Discounted reward-to-go ``[B, T]`` of trajectories that reset on ``done [B, T]``.
+
+    The tail of an unfinished trajectory is cut (it contributes what it has).
+    """
+    out = torch.zeros_like(reward)
+    running = torch.zeros_like(reward[:, 0])
+    for t in range(reward.shape[1] - 1, -1, -1):  # a time loop: each step needs the next
+        running = reward[:, t] + gamma * running * (~done[:, t]).to(reward.dtype)
+        out[:, t] = running
+    return out
+
+
+@torch.no_grad()
+def collect_demonstrations(env, episodes: int, gamma: float, safety_space: float = 0.15,
+                           max_steps: int | None = None, success_only: bool = False
+                           ) -> TensorDict:
+    """Roll ORCA demonstrations in ``env`` until ``episodes`` have finished.
+
+    Returns:
+        Flat transitions ``[M]`` in the env's layout, with ``("robot", "mc_return")``
+        ``[M, 1, 1]``, from finished episodes only (successful ones with ``success_only``).
+    """
+    demonstrator = ORCADemonstrator(env, safety_space)
+    steps = max_steps or env.config.max_steps
+    chunks, finished = [], 0
+    while finished < episodes:
+        traj = env.rollout(steps * 2, demonstrator, break_when_any_done=False)  # [B, T]
+        done = traj["next", "done"][..., 0]
+        reward = traj["next", "robot", "reward"][..., 0, 0]
+        traj.set(("robot", "mc_return"), monte_carlo_returns(reward, done, gamma)[..., None, None])
+        # Keep the steps of episodes that ended inside this rollout (successes only if asked).
+        ends_later = done.flip(1).cumsum(1).flip(1) > 0
+        if success_only:
+            ok = done & traj["next", "robot", "episode", "success"][..., 0]
+            # An episode's outcome is the one of the next done step at or after t.
+            index = torch.where(done, torch.arange(done.shape[1]), done.shape[1])
+            next_done = index.flip(1).cummin(1).values.flip(1).clamp_max(done.shape[1] - 1)
+            ends_later &= ok.gather(1, next_done)
+        keep = traj[ends_later]
+        chunks.append(keep.select(("robot", "observation"), ("robot", "action"),
+                                  ("robot", "mc_return"), ("next", "robot", "episode", "success")))
+        finished += int(done.sum())
+    return torch.cat(chunks)
+
+
+def _batches(n: int, batch_size: int, generator):
+    perm = torch.randperm(n, generator=generator)
+    for i in range(0, n, batch_size):
+        yield perm[i:i + batch_size]
+
+
+def pretrain_q(actor, demos: TensorDict, *, epochs: int = 50, lr: float = 0.01,
+               batch_size: int = 100, margin: float = 0.8, seed: int = 0) -> list[float]:
+    """Clone the demonstrations into a Q-actor (DQfD margin + value regression).
+
+    Args:
+        actor: the Q-value actor (writes ``("robot", "action_value")``).
+        demos: from :func:`collect_demonstrations`.
+
+    Returns:
+        The mean loss of each epoch.
+    """
+    params = [p for p in actor.parameters() if p.requires_grad]
+    optim = torch.optim.Adam(params, lr=lr)
+    g = torch.Generator().manual_seed(seed)
+    history = []
+    for _ in range(epochs):
+        total, count = 0.0, 0
+        for idx in _batches(demos.shape[0], batch_size, g):
+            batch = demos[idx]
+            # Read the labels first: the actor writes its own greedy action in place.
+            a = batch.get(("robot", "action"))[:, 0]
+            target = batch.get(("robot", "mc_return"))[:, 0, 0]
+            q = actor(batch.select(("robot", "observation"))).get(("robot", "action_value"))[:, 0]
+            q_demo = q.gather(1, a[:, None])[:, 0]
+            bonus = torch.full_like(q, margin).scatter(1, a[:, None], 0.0)
+            loss = (q + bonus).max(dim=1).values.sub(q_demo).mean() + \
+                torch.nn.functional.smooth_l1_loss(q_demo, target)
+            optim.zero_grad()
+            loss.backward()
+            optim.step()
+            total, count = total + float(loss.detach()) * len(idx), count + len(idx)
+        history.append(total / max(1, count))
+    return history
+
+
+def pretrain_policy_value(actor, value, demos: TensorDict, *, epochs: int = 50,
+                          lr: float = 0.01, batch_size: int = 100, seed: int = 0) -> list[float]:
+    """Clone the demonstrations into a categorical actor (cross-entropy) and fit the value
+    module to the Monte-Carlo returns."""
+    params = [p for m in (actor, value) for p in m.parameters() if p.requires_grad]
+    optim = torch.optim.Adam(params, lr=lr)
+    g = torch.Generator().manual_seed(seed)
+    history = []
+    for _ in range(epochs):
+        total, count = 0.0, 0
+        for idx in _batches(demos.shape[0], batch_size, g):
+            batch = demos[idx]
+            a = batch.get(("robot", "action"))
+            target = batch.get(("robot", "mc_return"))
+            obs = batch.select(("robot", "observation"))
+            nll = -actor.get_dist(obs).log_prob(a).mean()
+            v = value(obs).get(("robot", "state_value"))
+            loss = nll + torch.nn.functional.mse_loss(v, target.reshape(v.shape))
+            optim.zero_grad()
+            loss.backward()
+            optim.step()
+            total, count = total + float(loss.detach()) * len(idx), count + len(idx)
+        history.append(total / max(1, count))
+    return history

@@ -1,0 +1,91 @@
+"""Trainers: each learner runs a few iterations; resume equals an uninterrupted run; CLI."""
+
+import json
+
+import pytest
+import torch
+
+from casn_marl.metrics import SUMMARY_KEYS
+from casn_marl.training.config import RunConfig
+from casn_marl.training.run import train
+
+TINY = dict(curriculum=None, n_humans=3, max_humans=4, num_envs=4, frames_per_batch=32,
+            batch_size=16, optim_steps_per_batch=2, human_policy="linear", eps_decay_episodes=10,
+            target_update_episodes=2, checkpoint_every=1, buffer_size=1000, episodes=10_000,
+            value_epochs=1, ppo_epochs=1, world={"time_limit": 3.0, "timeout_margin": 0.0})
+
+
+def _params(parts):
+    return torch.cat([p.detach().flatten() for p in parts["loss"].parameters()])
+
+
+@pytest.mark.parametrize("algo", ["casn-dqn", "dqn"])
+def test_learner_trains_and_logs_the_metrics(algo, tmp_path):
+    run = RunConfig(algo=algo, frames=32 * 6, **TINY)
+    before = None
+
+    parts = train(run, tmp_path / algo, progress=False)
+    after = _params(parts)
+    assert torch.isfinite(after).all()
+    fresh = train(RunConfig(algo=algo, frames=32, **TINY), tmp_path / "fresh", progress=False)
+    before = _params(fresh)
+    assert not torch.equal(before, after)  # it learned something
+    log = parts["trainer"]._log_dict
+    assert any(k.startswith("loss") for k in log)
+    assert "episodes" in log
+    # The per-zone metrics reach the logs from the collected TensorDicts' episode entries.
+    rows = (tmp_path / algo / "episodes.csv").read_text().splitlines()
+    assert rows[0].startswith("episode,wall_s,stage,n_humans,success")
+    assert len(rows) > 1
+    assert (tmp_path / algo / "policy.pt").exists()
+    assert json.loads((tmp_path / algo / "config.json").read_text())["algo"] == algo
+
+
+def test_resume_gives_the_same_next_update(tmp_path):
+    straight = train(RunConfig(algo="casn-dqn", frames=32 * 3, **TINY), tmp_path / "a",
+                     progress=False)
+    train(RunConfig(algo="casn-dqn", frames=32 * 2, **TINY), tmp_path / "b", progress=False)
+    resumed = train(None, tmp_path / "b", resume=True, progress=False, frames=32 * 3)
+    assert torch.equal(_params(straight), _params(resumed))
+    assert resumed["episode_log"].episodes == straight["episode_log"].episodes
+
+
+def test_checkpoints_load_safely(tmp_path):
+    train(RunConfig(algo="casn-dqn", frames=32, **TINY), tmp_path / "r", progress=False)
+    # weights_only=True refuses anything but tensors and plain containers.
+    state = torch.load(tmp_path / "r" / "checkpoint" / "state.pt", weights_only=True)
+    assert {"loss", "optimizer", "env", "rng", "hooks"} <= set(state)
+    blob = torch.load(tmp_path / "r" / "policy.pt", weights_only=True)
+    assert blob["algo"] == "casn-dqn"
+
+
+def test_cli_evaluate_writes_exactly_the_summary_keys(tmp_path):
+    from casn_marl.cli import main
+
+    out = tmp_path / "orca.json"
+    assert main(["evaluate", "--policy", "orca", "--n-humans", "5", "--episodes", "6",
+                 "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert tuple(data) == SUMMARY_KEYS and data["episodes"] == 6
+
+
+def test_cli_evaluates_a_trained_run(tmp_path, capsys):
+    from casn_marl.cli import main
+
+    train(RunConfig(algo="casn-dqn", frames=32, **TINY), tmp_path / "r", progress=False)
+    assert main(["evaluate", "--policy", str(tmp_path / "r"), "--n-humans", "3",
+                 "--episodes", "4", "--json", str(tmp_path / "e.json")]) == 0
+    assert json.loads((tmp_path / "e.json").read_text())["episodes"] == 4
+    assert main(["evaluate", "--policy", "nope/none"]) == 2
+    assert "policy" in capsys.readouterr().err
+
+
+def test_run_config_errors_name_the_key(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("lr = 0.1\nlearning_rat = 3\n")
+    with pytest.raises(ValueError, match="learning_rat"):
+        RunConfig.from_file(bad)
+    with pytest.raises(ValueError, match="algo"):
+        RunConfig(algo="a3c")
+    with pytest.raises(ValueError, match="frames_per_batch"):
+        RunConfig(num_envs=3, frames_per_batch=32)

@@ -1,0 +1,15 @@
+"""CASN-DQN / DQN on TorchRL (``python trainers/dqn.py [--algo dqn] [--episodes N] ...``).
+
+Thin entry point in the style of TorchRL's sota-implementations: the config is
+``trainers/dqn.toml``; the learner lives in :mod:`casn_marl.training.dqn`.
+"""
+
+import sys
+
+from casn_marl.cli import main
+
+if __name__ == "__main__":
+    args = sys.argv[1:]
+    if "--algo" not in args:
+        args = ["--algo", "casn-dqn", *args]
+    sys.exit(main(["train", "--config", "trainers/dqn.toml", *args]))
