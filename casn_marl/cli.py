@@ -97,7 +97,7 @@ def cmd_render(args) -> int:
 def cmd_train_default(args) -> int:
     """``make train``: a short CASN-DQN through the 5->10 curriculum, then the table."""
     ns = argparse.Namespace(
-        algo="casn-dqn", curriculum=None, episodes=args.episodes, frames=None, logger="csv",
+        algo="casn-dqn", curriculum=args.curriculum, episodes=args.episodes, frames=None, logger="csv",
         num_envs=None, imitation_episodes=None, device="cpu", seed=None, checkpoint_every=None,
         config=_default_config("dqn"), out=args.out, resume=None, quiet=False,
         eval_episodes=args.eval_episodes, n_humans=None)
@@ -156,6 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("train-default", help="what `make train` runs")
     d.add_argument("--episodes", type=int, default=1500)
+    d.add_argument("--curriculum", default="curricula/density_5_to_10_quick.toml")
     d.add_argument("--eval-episodes", type=int, default=200)
     d.add_argument("--out", default="runs/casn-dqn-default")
     d.set_defaults(fn=cmd_train_default)

@@ -81,8 +81,11 @@ class EpisodeLog(TrainerHookBase):
         stop_after: ask the trainer to stop once this many episodes have finished.
     """
 
-    def __init__(self, out: Path, window: int = 500, stop_after: int | None = None):
+    def __init__(self, out: Path, window: int = 500, stop_after: int | None = None,
+                 progress: bool = True):
         self.out = Path(out)
+        self.progress = progress
+        self._bar = None
         self.window = window
         self.stop_after = stop_after
         self.episodes = 0
@@ -112,7 +115,31 @@ class EpisodeLog(TrainerHookBase):
             self.episodes += n
         if self.stop_after is not None and self.episodes >= self.stop_after and self._trainer:
             self._trainer.request_stop(f"{self.episodes} episodes")
-        return self.log_dict()
+        log = self.log_dict()
+        self._show(n, batch, log)
+        return log
+
+    def _show(self, n: int, batch, log: dict) -> None:
+        """A tqdm bar over episodes: curriculum stage, success and per-zone violations."""
+        if not self.progress:
+            return
+        if self._bar is None:
+            from tqdm.auto import tqdm
+
+            self._bar = tqdm(total=self.stop_after, initial=self.episodes - n, unit="ep")
+        self._bar.update(n)
+        stage = batch.get(("next", "curriculum", "stage"), None)
+        n_humans = batch.get(("curriculum", "n_humans"), None)
+        post = {}
+        if stage is not None:
+            post["stage"] = int(stage.max())
+            post["humans"] = f"{float(n_humans.double().mean()):.1f}"
+        if "train/success_rate" in log:
+            post["success"] = f"{log['train/success_rate']:.2f}"
+            post["collision"] = f"{log['train/collision_rate']:.2f}"
+            post["viol s/m/l"] = "/".join(f"{log.get(f'train/violation_freq_{z}', 0):.3f}"
+                                          for z in ("small", "medium", "large"))
+        self._bar.set_postfix(post, refresh=False)
 
     def summary(self) -> dict | None:
         if not self._recent:
@@ -126,7 +153,6 @@ class EpisodeLog(TrainerHookBase):
         if s is not None:
             out.update({f"train/{k}": float(v) for k, v in s.items()
                         if v is not None and k != "episodes"})
-            out["log_pbar"] = True
         return out
 
     COLUMNS = ("episode", "wall_s", "stage", "n_humans", "success", "collision", "timeout",

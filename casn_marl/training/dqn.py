@@ -100,11 +100,11 @@ def build_dqn(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
     trainer = Trainer(collector=collector, total_frames=total_frames, frame_skip=1,
                       optim_steps_per_batch=run.optim_steps_per_batch, loss_module=loss,
                       optimizer=optimizer, logger=make_logger(run, out), clip_grad_norm=True,
-                      clip_norm=10.0, progress_bar=progress_bar, log_interval=0,
+                      clip_norm=10.0, progress_bar=False, log_interval=0,
                       save_trainer_interval=2**62)
     ReplayBufferTrainer(replay_buffer, batch_size=run.batch_size,
                         flatten_tensordicts=True).register(trainer)
-    episode_log = EpisodeLog(out, stop_after=run.episodes)
+    episode_log = EpisodeLog(out, stop_after=run.episodes, progress=progress_bar)
     episode_log.register(trainer)
     if run.tau > 0:
         TargetNetUpdaterHook(SoftUpdate(loss, tau=run.tau)).register(trainer)
