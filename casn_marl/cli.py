@@ -26,7 +26,13 @@ def _evaluate_policy(spec, n_humans, episodes, human_policy="orca", device="cpu"
 
 
 def cmd_train(args) -> int:
+    import torch
+
     from .metrics import format_markdown_row
+
+    # Small networks on small batches: one thread is as fast, and far faster when the
+    # machine's cores are shared (measured: a TRPO update 0.13 s vs 14 s on 2 busy cores).
+    torch.set_num_threads(args.threads)
     from .training.config import RunConfig
     from .training.run import train
 
@@ -100,7 +106,7 @@ def cmd_train_default(args) -> int:
         algo="casn-dqn", curriculum=args.curriculum, episodes=args.episodes, frames=None, logger="csv",
         num_envs=None, imitation_episodes=None, device="cpu", seed=None, checkpoint_every=None,
         config=_default_config("dqn"), out=args.out, resume=None, quiet=False,
-        eval_episodes=args.eval_episodes, n_humans=None)
+        eval_episodes=args.eval_episodes, n_humans=None, threads=1)
     return cmd_train(ns)
 
 
@@ -127,6 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", help="continue the run in this directory")
     t.add_argument("--eval-episodes", type=int, default=500,
                    help="test cases evaluated at 5 and 10 workers afterwards (0: none)")
+    t.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(fn=cmd_train)
 

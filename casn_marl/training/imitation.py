@@ -124,6 +124,7 @@ def pretrain_q(actor, demos: TensorDict, *, epochs: int = 50, lr: float = 0.01,
             optim.step()
             total, count = total + float(loss.detach()) * len(idx), count + len(idx)
         history.append(total / max(1, count))
+    optim.zero_grad(set_to_none=True)  # leave no gradient for the RL optimiser to add
     return history
 
 

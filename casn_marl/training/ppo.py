@@ -17,8 +17,7 @@ from pathlib import Path
 import torch
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector
-from torchrl.objectives import ClipPPOLoss
-from torchrl.objectives.value import ValueEstimators
+from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from torchrl.trainers import DefaultOptimizationStepper, Trainer, TrainerHookBase
 
 from .common import EpisodeLog, make_env, make_logger, step_gamma
@@ -51,8 +50,11 @@ class PPOMinibatches(TrainerHookBase):
     def pre_epoch(self, batch: TensorDictBase) -> TensorDictBase:
         """Advantages with the critic as it is now; a fresh shuffle of ``[B * T]``."""
         with torch.no_grad():
-            self.loss.value_estimator(batch, params=self.loss.critic_network_params,
-                                      target_params=self.loss.target_critic_network_params)
+            self.loss.value_estimator(
+                batch,
+                params=self.loss.critic_network_params,
+                target_params=self.loss.target_critic_network_params,
+            )
         self._flat = batch.reshape(-1)
         self._chunks = list(torch.randperm(self._flat.shape[0]).chunk(self.minibatches))
         return batch
@@ -98,29 +100,59 @@ def build_ppo(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
     env = make_env(run)
     nets = ActorCritic.for_env(env)
     actor, value = nets.actor, nets.value
-    collector = Collector(env, actor, frames_per_batch=run.frames_per_batch, total_frames=-1,
-                          device=run.device, auto_register_policy_transforms=False)
+    collector = Collector(
+        env,
+        actor,
+        frames_per_batch=run.frames_per_batch,
+        total_frames=-1,
+        device=run.device,
+        auto_register_policy_transforms=False,
+    )
 
-    loss = ClipPPOLoss(actor, value, clip_epsilon=run.clip_epsilon,
-                       entropy_coeff=run.entropy_coef, normalize_advantage=True)
-    loss.set_keys(action=("robot", "action"), sample_log_prob=("robot", "action_log_prob"),
-                  value=("robot", "state_value"), reward=("robot", "reward"),
-                  done=("robot", "done"), terminated=("robot", "terminated"),
-                  advantage=("robot", "advantage"), value_target=("robot", "value_target"))
-    loss.make_value_estimator(ValueEstimators.GAE, lmbda=run.lmbda,
-                              gamma=step_gamma(run, env.config.time_step, env.config.robot_v_pref))
+    loss = ClipPPOLoss(
+        actor,
+        value,
+        clip_epsilon=run.clip_epsilon,
+        entropy_coeff=run.entropy_coef,
+        normalize_advantage=True,
+    )
+    loss.set_keys(
+        action=("robot", "action"),
+        sample_log_prob=("robot", "action_log_prob"),
+        value=("robot", "state_value"),
+        reward=("robot", "reward"),
+        done=("robot", "done"),
+        terminated=("robot", "terminated"),
+        advantage=("robot", "advantage"),
+        value_target=("robot", "value_target"),
+    )
+    loss.make_value_estimator(
+        ValueEstimators.GAE,
+        lmbda=run.lmbda,
+        gamma=step_gamma(run, env.config.time_step, env.config.robot_v_pref),
+    )
     optimizer = torch.optim.Adam(loss.parameters(), lr=run.lr)
     minibatches = max(1, run.frames_per_batch // run.batch_size)
 
     total_frames = run.frames if run.frames is not None else 2**62
-    trainer = Trainer(collector=collector, total_frames=total_frames, frame_skip=1,
-                      optim_steps_per_batch=minibatches, num_epochs=run.ppo_epochs,
-                      loss_module=loss, optimizer=optimizer,
-                      optimization_stepper=ScalarStepper(), logger=make_logger(run, out),
-                      clip_grad_norm=True, clip_norm=MAX_GRAD_NORM, progress_bar=progress_bar,
-                      log_interval=0, save_trainer_interval=2**62)
+    trainer = Trainer(
+        collector=collector,
+        total_frames=total_frames,
+        frame_skip=1,
+        optim_steps_per_batch=minibatches,
+        num_epochs=run.ppo_epochs,
+        loss_module=loss,
+        optimizer=optimizer,
+        optimization_stepper=ScalarStepper(),
+        logger=make_logger(run, out),
+        clip_grad_norm=True,
+        clip_norm=MAX_GRAD_NORM,
+        progress_bar=False,
+        log_interval=0,
+        save_trainer_interval=2**62,
+    )
     PPOMinibatches(loss, minibatches).register(trainer)
-    episode_log = EpisodeLog(out, stop_after=run.episodes)
+    episode_log = EpisodeLog(out, stop_after=run.episodes, progress=progress_bar)
     episode_log.register(trainer)
     curriculum = None
     if env.curriculum is not None:
@@ -129,7 +161,18 @@ def build_ppo(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
         curriculum = env.curriculum
         CurriculumHook(curriculum, collector).register(trainer)
 
-    return dict(trainer=trainer, env=env, collector=collector, actor=actor, policy=actor,
-                value=value, loss=loss, optimizer=optimizer, replay_buffer=None,
-                episode_log=episode_log, curriculum=curriculum,
-                warm_start=make_policy_warm_start(actor, value), run=run)
+    return dict(
+        trainer=trainer,
+        env=env,
+        collector=collector,
+        actor=actor,
+        policy=actor,
+        value=value,
+        loss=loss,
+        optimizer=optimizer,
+        replay_buffer=None,
+        episode_log=episode_log,
+        curriculum=curriculum,
+        warm_start=make_policy_warm_start(actor, value),
+        run=run,
+    )

@@ -55,8 +55,21 @@ class ActorCritic(nn.Module):
     def for_env(cls, env) -> ActorCritic:
         """Fresh SARL actor and value networks for ``env``'s observation layout."""
         k = worker_row_dim(env.config.observe_worker_type)
-        return cls(make_categorical_actor(env.full_action_spec_unbatched, worker_dim=k),
-                   make_value_module(worker_dim=k))
+        return cls(
+            make_categorical_actor(env.full_action_spec_unbatched, worker_dim=k),
+            make_value_module(worker_dim=k),
+        )
+
+
+#: The updater's logs that :class:`TRPOStepper` reports under their own names.
+_PASSED_ON = (
+    "kl",
+    "surrogate_before",
+    "step_fraction",
+    "accepted",
+    "expected_improvement",
+    "entropy",
+)
 
 
 class TRPOStepper(OptimizationStepper):
@@ -77,14 +90,14 @@ class TRPOStepper(OptimizationStepper):
     def step(self, trainer: Trainer, sub_batch: TensorDictBase) -> TensorDictBase:
         logs = self.trpo.update(sub_batch)
         out = {"loss_objective": -logs["surrogate_after"], "loss_critic": logs["value_loss"]}
-        out.update({k: logs[k] for k in ("kl", "surrogate_before", "step_fraction", "accepted",
-                                         "expected_improvement", "entropy")})
+        out.update({k: logs[k] for k in _PASSED_ON})
         # Floats throughout: the trainer averages the logs and the CSV logger wants numbers.
         return TensorDict({k: v.detach().float() for k, v in out.items()}, batch_size=[])
 
 
-def make_policy_warm_start(actor: ProbabilisticActor, value: ValueOperator
-                           ) -> Callable[[RunConfig, float], None]:
+def make_policy_warm_start(
+    actor: ProbabilisticActor, value: ValueOperator
+) -> Callable[[RunConfig, float], None]:
     """CrowdNav's imitation phase for a policy learner, as a ``warm_start(run, gamma)``.
 
     ORCA demonstrations are cloned into the actor (cross-entropy) and their Monte-Carlo
@@ -93,13 +106,25 @@ def make_policy_warm_start(actor: ProbabilisticActor, value: ValueOperator
     """
 
     def warm_start(run: RunConfig, gamma: float) -> None:
-        demo_env = make_env(run, num_envs=min(100, run.imitation_episodes),
-                            seed=run.seed + 10_000_000)
-        demos = collect_demonstrations(demo_env, run.imitation_episodes, gamma,
-                                       run.imitation_safety_space,
-                                       success_only=run.imitation_success_only)
-        pretrain_policy_value(actor, value, demos, epochs=run.imitation_epochs,
-                              lr=run.imitation_lr, batch_size=run.batch_size, seed=run.seed)
+        demo_env = make_env(
+            run, num_envs=min(100, run.imitation_episodes), seed=run.seed + 10_000_000
+        )
+        demos = collect_demonstrations(
+            demo_env,
+            run.imitation_episodes,
+            gamma,
+            run.imitation_safety_space,
+            success_only=run.imitation_success_only,
+        )
+        pretrain_policy_value(
+            actor,
+            value,
+            demos,
+            epochs=run.imitation_epochs,
+            lr=run.imitation_lr,
+            batch_size=run.batch_size,
+            seed=run.seed,
+        )
         for p in (*actor.parameters(), *value.parameters()):
             p.grad = None
 
@@ -111,7 +136,7 @@ def build_trpo(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
 
     Returns:
         A dict with ``trainer``, ``env``, ``collector``, ``actor`` (the categorical actor,
-        also the collector's ``policy``), ``loss`` (an :class:`ActorCritic` holding every
+        also the collector's ``policy``), ``value``, ``loss`` (an :class:`ActorCritic` holding every
         trainable parameter), ``optimizer`` (the value function's Adam, inside the TRPO
         updater), ``trpo`` (the updater), ``replay_buffer`` (None: on-policy),
         ``episode_log``, ``curriculum`` (or None), ``warm_start`` and ``run``.
@@ -122,19 +147,40 @@ def build_trpo(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
     env = make_env(run)
     nets = ActorCritic.for_env(env)
     actor, value = nets.actor, nets.value
-    collector = Collector(env, actor, frames_per_batch=run.frames_per_batch, total_frames=-1,
-                          device=run.device, auto_register_policy_transforms=False)
+    collector = Collector(
+        env,
+        actor,
+        frames_per_batch=run.frames_per_batch,
+        total_frames=-1,
+        device=run.device,
+        auto_register_policy_transforms=False,
+    )
 
-    trpo = TRPO(actor, value, max_kl=run.max_kl, value_lr=run.lr,
-                value_epochs=run.value_epochs, lmbda=run.lmbda,
-                gamma=step_gamma(run, env.config.time_step, env.config.robot_v_pref))
+    trpo = TRPO(
+        actor,
+        value,
+        max_kl=run.max_kl,
+        value_lr=run.lr,
+        value_epochs=run.value_epochs,
+        lmbda=run.lmbda,
+        gamma=step_gamma(run, env.config.time_step, env.config.robot_v_pref),
+    )
 
     total_frames = run.frames if run.frames is not None else 2**62
-    trainer = Trainer(collector=collector, total_frames=total_frames, frame_skip=1,
-                      optim_steps_per_batch=1, loss_module=nets, optimizer=None,
-                      optimization_stepper=TRPOStepper(trpo), logger=make_logger(run, out),
-                      progress_bar=progress_bar, log_interval=0, save_trainer_interval=2**62)
-    episode_log = EpisodeLog(out, stop_after=run.episodes)
+    trainer = Trainer(
+        collector=collector,
+        total_frames=total_frames,
+        frame_skip=1,
+        optim_steps_per_batch=1,
+        loss_module=nets,
+        optimizer=None,
+        optimization_stepper=TRPOStepper(trpo),
+        logger=make_logger(run, out),
+        progress_bar=False,
+        log_interval=0,
+        save_trainer_interval=2**62,
+    )
+    episode_log = EpisodeLog(out, stop_after=run.episodes, progress=progress_bar)
     episode_log.register(trainer)
     curriculum = None
     if env.curriculum is not None:
@@ -143,7 +189,19 @@ def build_trpo(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
         curriculum = env.curriculum
         CurriculumHook(curriculum, collector).register(trainer)
 
-    return dict(trainer=trainer, env=env, collector=collector, actor=actor, policy=actor,
-                loss=nets, optimizer=trpo.value_optimizer, trpo=trpo, replay_buffer=None,
-                episode_log=episode_log, curriculum=curriculum,
-                warm_start=make_policy_warm_start(actor, value), run=run)
+    return dict(
+        trainer=trainer,
+        env=env,
+        collector=collector,
+        actor=actor,
+        policy=actor,
+        value=value,
+        loss=nets,
+        optimizer=trpo.value_optimizer,
+        trpo=trpo,
+        replay_buffer=None,
+        episode_log=episode_log,
+        curriculum=curriculum,
+        warm_start=make_policy_warm_start(actor, value),
+        run=run,
+    )
