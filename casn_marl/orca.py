@@ -37,6 +37,7 @@ RVO_EPSILON = 1e-5
 """RVO2's ``RVO_EPSILON`` (``Vector2.cc``): ``|det|`` at or below it means parallel lines."""
 
 _INF = float("inf")
+_BIG = 1e30  # beyond any line parameter t (|numerator| / RVO_EPSILON), finite in float32
 
 
 class OrcaInfo(NamedTuple):
@@ -157,6 +158,13 @@ def _gt(a: Tensor, b) -> Tensor:
     return torch.gt(a, b, out=torch.empty_like(a))
 
 
+def _ge(a: Tensor, b) -> Tensor:
+    """``a >= b`` as a 0/1 tensor of ``a``'s dtype."""
+    if _compiling():
+        return (a >= b).to(a.dtype)
+    return torch.ge(a, b, out=torch.empty_like(a))
+
+
 def _le(a: Tensor, b) -> Tensor:
     """``a <= b`` as a 0/1 tensor of ``a``'s dtype."""
     if _compiling():
@@ -189,23 +197,39 @@ def _neighbors(px: Tensor, py: Tensor, active: Tensor, k: int, range_sq: float):
         range_sq: ``neighbor_dist ** 2`` rounded in the working dtype.
 
     Returns:
-        ``(idx, dist_sq)``, ``[B, N, K]`` each: neighbour index and squared distance by
-        ascending distance, ties by index; ``dist_sq`` is ``inf`` in unused slots.
+        ``(idx, seen)``, ``[K, M]`` each (slot-major): the neighbour's index within its
+        environment by ascending distance (ties by index) and whether the slot holds a
+        neighbour at all.
     """
-    n = px.shape[1]
+    b, n = px.shape
     dx = px[:, None, :] - px[:, :, None]  # [B, N(self), N(other)]
     dy = py[:, None, :] - py[:, :, None]
     dsq = dx * dx + dy * dy  # RVO2's absSq(position_ - other): the same bits
     eye = torch.eye(n, dtype=torch.bool, device=px.device)
     seen = active[:, None, :] & ~eye & (dsq < range_sq)
-    key = torch.where(seen, dsq, _INF)
     # RVO2's insertion sort keeps the K nearest; of equal distances the first visited (the
     # lower index while N <= 10 and its k-d tree is one leaf) stays first: a stable sort.
-    dist_sq, idx = torch.sort(key, dim=-1, stable=True)
-    return idx[..., :k], dist_sq[..., :k]
+    if px.dtype == torch.float32 and n <= 16:
+        # A float32 distance widened to float64 has 29 zero low bits: putting the index
+        # there makes keys unique and ordered by (distance, index), so a plain min/max
+        # sorting network (much cheaper than torch.sort on rows of 10) is exact.
+        far = torch.tensor(2.0**1000, dtype=torch.float64, device=px.device)
+        key = torch.where(seen, dsq.double(), far).view(torch.int64)
+        key = key | torch.arange(n, device=px.device)
+        keys = list(key.view(torch.float64).reshape(b * n, n).t().contiguous().unbind(0))
+        for r in range(n):  # odd-even transposition
+            for a in range(r % 2, n - 1, 2):
+                keys[a], keys[a + 1] = torch.minimum(keys[a], keys[a + 1]), torch.maximum(
+                    keys[a], keys[a + 1]
+                )
+        key = torch.stack(keys[:k])  # [K, M]
+        return (key.view(torch.int64) & 15), key < 2.0**1000
+    dist_sq, idx = torch.sort(torch.where(seen, dsq, _INF), dim=-1, stable=True)
+    return (idx[..., :k].reshape(b * n, k).t(), (dist_sq[..., :k] < _INF).reshape(b * n, k).t())
 
 
-def _orca_line(rx, ry, dist_sq, rvx, rvy, vx, vy, r_comb, inv_th: float, inv_ts: float):
+def _orca_line(rx, ry, dist_sq, rvx, rvy, vx, vy, r_comb, inv_th: float, inv_ts: float,
+               out: Tensor | None = None):
     """ORCA half-plane of ``Agent::computeNewVelocity`` for one neighbour slot of each agent.
 
     The eager path calls it slot by slot so that its ~50 temporaries, ``[M]`` each, stay
@@ -218,11 +242,13 @@ def _orca_line(rx, ry, dist_sq, rvx, rvy, vx, vy, r_comb, inv_th: float, inv_ts:
         vx, vy: ``[M]`` the agent's own velocity.
         r_comb: ``[M]`` combined radius.
         inv_th, inv_ts: ``1 / time_horizon`` and ``1 / time_step`` rounded as RVO2 does.
+        out: optional ``[4, M]`` that receives direction x, y and point x, y.
 
     Returns:
         ``(dx, dy, qx, qy, defined)``, ``[M]`` each: direction and point of the line, and
         ``False`` where it is undefined (coincident agents with identical velocities:
         RVO2 divides 0 by 0 there and gets a NaN line that none of its tests act on).
+        With ``out``, only ``defined``.
     """
     r_comb_sq = r_comb * r_comb
     collision_f = _le(dist_sq, r_comb_sq)  # RVO2: !(distSq > combinedRadiusSq)
@@ -265,14 +291,20 @@ def _orca_line(rx, ry, dist_sq, rvx, rvy, vx, vy, r_comb, inv_th: float, inv_ts:
     l_ux = rv_dot * l_dx - rvx
     l_uy = rv_dot * l_dy - rvy
 
-    dx = _pick(circle_f, uy, l_dx)
-    dy = _pick(circle_f, -ux, l_dy)
-    qx = vx + 0.5 * _pick(circle_f, c_ux, l_ux)  # RVO2: velocity_ + 0.5F * u
-    qy = vy + 0.5 * _pick(circle_f, c_uy, l_uy)
     if any_collision:
         defined = (collision_f == 0.0) | (w_len_sq > 0.0)
     else:
         defined = torch.ones_like(rx, dtype=torch.bool)
+    if out is not None:
+        torch.lerp(l_dx, uy, circle_f, out=out[0])
+        torch.lerp(l_dy, -ux, circle_f, out=out[1])
+        torch.add(vx, 0.5 * _pick(circle_f, c_ux, l_ux), out=out[2])
+        torch.add(vy, 0.5 * _pick(circle_f, c_uy, l_uy), out=out[3])
+        return defined
+    dx = _pick(circle_f, uy, l_dx)
+    dy = _pick(circle_f, -ux, l_dy)
+    qx = vx + 0.5 * _pick(circle_f, c_ux, l_ux)  # RVO2: velocity_ + 0.5F * u
+    qy = vy + 0.5 * _pick(circle_f, c_uy, l_uy)
     return dx, dy, qx, qy, defined
 
 
@@ -313,15 +345,18 @@ def _lp1(lk: Tensor, lj: Tensor, jmask: Tensor, radius_sq: Tensor, opt: Tensor, 
         numer = djx * (pky - pjy) - djy * (pkx - pjx)
         parallel = denom.abs() <= RVO_EPSILON
         ok = ok & ~(jmask & parallel & (numer < 0.0)).any(dim=0)
-        t = numer / torch.where(parallel, 1.0, denom)
-        bounding = jmask & ~parallel
-        right = bounding & (denom >= 0.0)
-        left = bounding & (denom < 0.0)
-        t_right = torch.minimum(t_right, torch.where(right, t, _INF).amin(dim=0))
-        t_left = torch.maximum(t_left, torch.where(left, t, -_INF).amax(dim=0))
+        t = numer / torch.where(parallel, 1.0, denom)  # parallel is rare: a cheap where
+        # Lines that do not bound line k get a finite sentinel beyond any t (lerp with a 0/1
+        # weight is exact; torch.where on these random masks is slow).
+        bounding = (jmask & ~parallel).to(t.dtype)
+        right = bounding * _ge(denom, 0.0)
+        left = bounding - right
+        big = torch.full_like(t, _BIG)
+        t_right = torch.minimum(t_right, torch.lerp(big, t, right).amin(dim=0))
+        t_left = torch.maximum(t_left, torch.lerp(-big, t, left).amax(dim=0))
         ok = ok & (t_left <= t_right)
     if direction:
-        t = torch.where(opt[0] * dkx + opt[1] * dky > 0.0, t_right, t_left)
+        t = _pick(_gt(opt[0] * dkx + opt[1] * dky, 0.0), t_right, t_left)
     else:
         t = dkx * (opt[0] - pkx) + dky * (opt[1] - pky)
         # RVO2: t < tLeft ? tLeft : (t > tRight ? tRight : t); the same when tLeft <= tRight.
@@ -622,28 +657,31 @@ def _dense_rowwise(agents: Tensor, active: Tensor, k: int, range_sq: float, inv_
     px, py, vx, vy, radius, max_speed, optx, opty = agents.unbind(0)
     n = px.shape[0]
     not_self = torch.arange(n, device=px.device)[:, None]
-    # Every other agent j is a candidate; the sort carries only its index (the neighbours'
-    # data is gathered after it, which keeps the sort's materialised output small).
-    keys, idxs = [], []
+    # Every other agent j as a candidate, carrying what its line needs through the sort
+    # (cheaper than gathering by index afterwards: indirect loads do not vectorise).
+    keys, rxs, rys, ovxs, ovys, ors = [], [], [], [], [], []
     for j in range(n):
         rx = px[j] - px  # other - self
         ry = py[j] - py
         dsq = rx * rx + ry * ry  # RVO2's absSq(position_ - other): the same bits
         seen = active[j] & (not_self != j) & (dsq < range_sq)
         keys.append(torch.where(seen, dsq, _INF))
-        idxs.append(torch.full_like(px, j, dtype=torch.long))
+        rxs.append(rx)
+        rys.append(ry)
+        ovxs.append(vx[j].expand_as(px))
+        ovys.append(vy[j].expand_as(px))
+        ors.append(radius[j].expand_as(px))
     # RVO2 keeps the K nearest, ties in visiting order (by index for N <= 10).
-    _sort_network(keys, [idxs])
+    _sort_network(keys, [rxs, rys, ovxs, ovys, ors])
 
     dx, dy, qx, qy, ok_line = [], [], [], [], []
     num_neighbors = torch.zeros_like(px, dtype=torch.long)
     for slot in range(k):
         seen = (keys[slot] < _INF) & active
         num_neighbors = num_neighbors + seen.long()
-        ox, oy, ovx, ovy, o_r = (torch.gather(t, 0, idxs[slot]) for t in (px, py, vx, vy, radius))
         ldx, ldy, lqx, lqy, defined = _orca_line(
-            ox - px, oy - py, keys[slot].clamp(max=range_sq), vx - ovx, vy - ovy, vx, vy,
-            radius + o_r, inv_th, inv_ts,
+            rxs[slot], rys[slot], keys[slot].clamp(max=range_sq), vx - ovxs[slot],
+            vy - ovys[slot], vx, vy, radius + ors[slot], inv_th, inv_ts,
         )  # fmt: skip
         dx.append(ldx)
         dy.append(ldy)
@@ -668,6 +706,10 @@ def _dense_rowwise(agents: Tensor, active: Tensor, k: int, range_sq: float, inv_
 
 
 _COMPILED: dict[str, object] = {}
+# Compiled with dynamic shapes, a batch or row count is padded to at least this: sizes 0 and
+# 1, and (by "duck sizing") sizes equal to a static one (N, K, 8, 4, 2) at first trace,
+# would be specialised and recompile later.
+_MIN_DYNAMIC = 17
 
 
 def _compiled(name: str):
@@ -764,7 +806,7 @@ def _orca(
     """:func:`orca_velocities` on validated inputs; ``mode`` is ``"eager"`` (vectorised,
     row-compacted), ``"rowwise"`` (the compile path's formulation, run eagerly: for tests)
     or ``"compiled"``."""
-    dtype, device = positions.dtype, positions.device
+    dtype = positions.dtype
     b, n, _ = positions.shape
     m = b * n
     k = min(max_neighbors, n - 1) if n > 0 else 0
@@ -775,8 +817,8 @@ def _orca(
     range_sq = float(nd * nd)  # RVO2: neighborDist_ * neighborDist_
     radius = max_speeds.reshape(m)
 
-    if mode != "eager" and n > 16:
-        mode = "eager"  # the sorting network would grow as N^2: not worth compiling
+    if mode != "eager" and (n > 16 or m == 0):
+        mode = "eager"  # the sorting network grows as N^2; nothing to compile when empty
     if mode == "eager":
         lines, valid, res, line_fail, num_neighbors, num_lines = _dense_eager(
             positions, velocities, pref_velocities, radii, max_speeds, active,
@@ -784,7 +826,7 @@ def _orca(
         )  # fmt: skip
         lp3 = _lp3
     else:
-        pad = 2 - b if mode == "compiled" and b < 2 else 0  # keep B symbolic (not 1)
+        pad = _MIN_DYNAMIC - b if mode == "compiled" and b < _MIN_DYNAMIC else 0
         agents = torch.cat(
             (positions, velocities, radii[..., None], max_speeds[..., None], pref_velocities), -1
         )
@@ -803,6 +845,8 @@ def _orca(
 
     needed_lp3 = line_fail < k
     rows3 = torch.nonzero(needed_lp3).squeeze(1)
+    if mode == "compiled" and 0 < rows3.numel() < _MIN_DYNAMIC:  # repeat a row
+        rows3 = torch.cat((rows3, rows3[:1].expand(_MIN_DYNAMIC - rows3.numel())))
     if rows3.numel():
         res3 = lp3(
             _take_rows(lines, rows3), valid.index_select(1, rows3),
@@ -840,31 +884,31 @@ def _dense_eager(
     m = b * n
     if k > 0:
         px, py = positions.unbind(-1)
-        idx, dist_sq = _neighbors(px, py, active, k, range_sq)  # [B, N, K]
-        valid = (dist_sq < _INF) & active[..., None]
-        num_neighbors = valid.sum(-1)
+        idx, seen = _neighbors(px, py, active, k, range_sq)  # [K, M]
+        seen = seen & active.reshape(m)
+        num_neighbors = seen.sum(0).reshape(b, n)
         # Slot by slot (temporaries of [M] stay in cache), gather the neighbours' state.
         state = torch.stack((px, py, velocities[..., 0], velocities[..., 1], radii), 0)
         state = state.reshape(5, m)
         sx, sy, svx, svy, sr = state
-        flat = (idx + torch.arange(0, m, n, device=device)[:, None, None]).reshape(m, k)
-        flat = flat.t().contiguous()
-        dist_sq = dist_sq.reshape(m, k).t().clamp(max=range_sq)
+        idx = idx + torch.arange(0, m, n, device=device).repeat_interleave(n)  # rows in env
         lines = torch.empty((k, 4, m), dtype=dtype, device=device)
-        defined = torch.empty((k, m), dtype=torch.bool, device=device)
+        valid = torch.empty((k, m), dtype=torch.bool, device=device)
         for slot in range(k):
-            ox, oy, ovx, ovy, o_r = state.index_select(1, flat[slot])
-            *line, defined[slot] = _orca_line(
-                ox - sx, oy - sy, dist_sq[slot], svx - ovx, svy - ovy, svx, svy, sr + o_r,
-                inv_th, inv_ts,
+            ox, oy, ovx, ovy, o_r = state.index_select(1, idx[slot])
+            rx = ox - sx
+            ry = oy - sy
+            # |rx, ry|^2 is the sort key's bits for real neighbours (finite anywhere else).
+            defined = _orca_line(
+                rx, ry, rx * rx + ry * ry, svx - ovx, svy - ovy, svx, svy, sr + o_r,
+                inv_th, inv_ts, out=lines[slot],
             )  # fmt: skip
-            torch.stack(line, out=lines[slot])
-        valid = valid.reshape(m, k).t() & defined  # [K, M]
+            torch.logical_and(seen[slot], defined, out=valid[slot])
         num_lines = valid.sum(0).reshape(b, n)
     else:
         lines = torch.zeros((0, 4, m), dtype=dtype, device=device)
         valid = torch.zeros((0, m), dtype=torch.bool, device=device)
         num_neighbors = num_lines = torch.zeros((b, n), dtype=torch.long, device=device)
-    pref = pref_velocities.reshape(m, 2).t()  # [2, M]
+    pref = pref_velocities.reshape(m, 2).t().contiguous()  # [2, M]
     res, line_fail = _lp2_closest(lines, valid, max_speeds.reshape(m), pref, active.reshape(m))
     return lines, valid, res, line_fail, num_neighbors, num_lines

@@ -209,6 +209,29 @@ def test_neighbor_truncation_and_cutoff(kwargs):
     assert (out - ref).abs().max() <= 1e-4
 
 
+def test_exactly_tied_distances_keep_rvo2_order():
+    # Agents on an integer lattice: many neighbour distances are exactly equal, and RVO2
+    # (one k-d tree leaf for N <= 10) keeps tied neighbours in index order.
+    g = torch.Generator().manual_seed(4)
+    b, n = 200, 9
+    cells = torch.stack([torch.randperm(16, generator=g)[:n] for _ in range(b)])
+    pos = torch.stack((cells % 4, cells // 4), -1).float() * 0.8
+    radii = torch.full((b, n), 0.31)
+    speeds = torch.ones(b, n)
+    vel = torch.rand(b, n, 2, generator=g) * 2 - 1
+    pref = torch.rand(b, n, 2, generator=g) * 2 - 1
+    active = torch.ones(b, n, dtype=torch.bool)
+    for max_neighbors in (10, 3):
+        out = orca_velocities(pos, vel, pref, radii, speeds, active, time_step=TIME_STEP,
+                              max_neighbors=max_neighbors)
+        ref, _ = rvo2_velocities(pos, vel, pref, radii, speeds, active,
+                                 max_neighbors=max_neighbors)
+        assert (out - ref).abs().max() <= 1e-4
+    s = [pos, vel, pref, radii, speeds, active]
+    assert torch.equal(orca._orca(*s, TIME_STEP, 10.0, 3, 5.0, False, "rowwise"),
+                       orca._orca(*s, TIME_STEP, 10.0, 3, 5.0, False, "eager"))
+
+
 def test_more_agents_than_a_kd_tree_leaf():
     # N > 10: RVO2 builds a real k-d tree; with random positions there are no exact ties.
     s = random_states(40, 16, box=5.0, seed=9)
