@@ -107,3 +107,13 @@ def test_save_video_errors(tmp_path):
     if importlib.util.find_spec("imageio_ffmpeg") is None:
         with pytest.raises(RuntimeError, match="imageio-ffmpeg"):
             save_video([frame], tmp_path / "x.mp4")
+
+
+def test_render_episode_writes_an_mp4_of_a_whole_episode(tmp_path):
+    pytest.importorskip("imageio_ffmpeg")
+    from casn_marl.render import render_episode
+
+    path = render_episode("orca", seed=1000, n_humans=5, out=tmp_path / "ep.mp4", size_px=160)
+    frames = iio.imread(path, index=None, plugin="FFMPEG")
+    assert frames.ndim == 4 and frames.shape[0] > 5 and frames.shape[-1] == 3
+    assert frames.std() > 0  # not a blank video
