@@ -111,6 +111,8 @@ def test_save_video_errors(tmp_path):
 
 def test_render_episode_writes_an_mp4_of_a_whole_episode(tmp_path):
     pytest.importorskip("imageio_ffmpeg")
+    import imageio.v3 as iio
+
     from casn_marl.render import render_episode
 
     path = render_episode("orca", seed=1000, n_humans=5, out=tmp_path / "ep.mp4", size_px=160)
