@@ -106,6 +106,7 @@ nav:
       - casn_marl.models: api/models.md
       - casn_marl.algorithms: api/algorithms.md
       - casn_marl.checkpoint: api/checkpoint.md
-      # Being written: add a page (docs/api/<name>.md with `::: casn_marl.<module>`) and
-      # uncomment once the package is finished; tests/test_docs.py imports every page's module.
-      # - casn_marl.training: api/training.md
+      - casn_marl.training: api/training.md
+      - casn_marl.cli: api/cli.md
+      # A new module: add a page (docs/api/<name>.md with `::: casn_marl.<module>`) here;
+      # tests/test_docs.py imports every page's module.

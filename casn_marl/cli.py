@@ -40,8 +40,7 @@ def cmd_train(args) -> int:
                      frames=args.frames, logger=args.logger, num_envs=args.num_envs,
                      imitation_episodes=args.imitation_episodes, device=args.device,
                      seed=args.seed, checkpoint_every=args.checkpoint_every)
-    if args.curriculum == "none":
-        overrides["curriculum"] = None
+    if args.curriculum == "none":  # kept as a string: None means "not given" here
         overrides["n_humans"] = args.n_humans
     out = Path(args.resume or args.out or f"runs/{args.algo}")
     if args.resume:

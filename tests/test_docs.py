@@ -56,7 +56,7 @@ def _run_tutorial(name: str, out: Path) -> tuple[str, dict[str, str]]:
     return proc.stdout, fields
 
 
-TESTED = ("quickstart", "model", "pettingzoo_usage", "ablations")
+TESTED = ("quickstart", "model", "pettingzoo_usage", "ablations", "training", "curriculum")
 
 
 def test_every_tutorial_is_tested():
@@ -120,6 +120,41 @@ def test_ablations(tmp_path):
     assert float(ok["orca_robot_orca_collision"]) > 0
     assert ok["orca_robot_static_collision"] == "0.00"
     assert ok["slow_carriers"] == "16" and ok["static_in_activity"] == "16"
+
+
+def test_training(tmp_path):
+    stdout, ok = _run_tutorial("training", tmp_path)
+    assert ok["batches"] == "4" and ok["frames"] == "1024"
+    assert int(ok["finished"]) > 0
+    assert re.search(r"^batch 3: loss [\d.]+, eps 0\.10", stdout, re.M)
+    assert re.search(r"episodes: success [\d.]+, collision [\d.]+, violation freq s/m/l "
+                     r"[\d.]+/[\d.]+/[\d.]+$", stdout, re.M)  # fmt: skip
+    run_dir = Path(ok["run_dir"])
+    assert run_dir.parent.parent == tmp_path
+    assert ok["layout"] == "checkpoint,config.json,episodes.csv,logs,policy.pt"
+    assert (run_dir / "checkpoint" / "state.pt").is_file()
+    assert (run_dir / "checkpoint" / "meta.json").is_file()
+    assert (run_dir / "logs" / "scalars").is_dir()
+    assert int(ok["episodes"]) >= 16
+    assert int(ok["resumed"]) >= int(ok["episodes"]) + 8
+    assert ok["csv_rows"] == ok["resumed"]  # the resumed run appended to episodes.csv
+    assert ok["algo"] == "casn-dqn" and ok["eval_episodes"] == "16"
+    assert "['env', 'hooks', 'loss', 'optimizer', 'policy', 'rng', 'trainer']" in stdout
+
+
+def test_curriculum(tmp_path):
+    stdout, ok = _run_tutorial("curriculum", tmp_path)
+    assert ok["batches"] == "8" and ok["stages"] == "3" and ok["final_stage"] == "2"
+    assert ok["promotions"] == "2" and ok["reasons"] == "rule,max_frames"
+    bad = tmp_path / "bad.toml"
+    assert f"{bad}: stage 1 ('4 or 5 workers'): promote.sucess_rate: unknown metric" in stdout
+    stages = [int(m) for m in re.findall(r"^batch \d+: .*stage now (\d)", stdout, re.M)]
+    assert stages == sorted(stages) and stages[0] < stages[-1] == 2  # promoted, never back
+    assert stdout.count("(promoted)") == 2
+    assert "'curriculum/stage': 2.0" in stdout
+    assert "DensityCurriculum('tutorial', stage=2/3, n_humans=(6, 7, 8))" in stdout
+    assert "DensityCurriculum('density_5_to_10', stage=0/6, n_humans=(5,))" in stdout
+    assert ok["paper_stages"] == "6"
 
 
 def _pages() -> list[Path]:

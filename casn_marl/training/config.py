@@ -99,6 +99,8 @@ class RunConfig:
     extra: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self):
+        if self.curriculum in ("", "none"):  # the CLI's --curriculum none
+            self.curriculum = None
         if self.algo not in ALGORITHMS:
             raise ValueError(f"algo: unknown {self.algo!r}; choose one of {sorted(ALGORITHMS)}")
         for name in ("episodes", "num_envs", "frames_per_batch", "batch_size",

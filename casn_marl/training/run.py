@@ -123,9 +123,10 @@ def load_policy(path: str | Path):
     The actor maps a TensorDict with ``("robot", "observation", ...)`` to
     ``("robot", "action")``.
     """
+    from torchrl.data import Categorical, Composite
+
     from ..core import worker_row_dim
     from ..models import make_categorical_actor, make_qvalue_actor, make_value_module
-    from torchrl.data import Categorical, Composite
 
     blob = torch.load(path, map_location="cpu", weights_only=True)
     spec = Composite(robot=Composite(action=Categorical(81, shape=(1,)), shape=(1,)))
