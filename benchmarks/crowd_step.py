@@ -65,11 +65,14 @@ def circle_crossing(b: int, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
         for i in range(n):
             while True:
                 angle = rng.random() * 2 * math.pi
-                p = (CIRCLE_RADIUS * math.cos(angle) + (rng.random() - 0.5) * V_PREF,
-                     CIRCLE_RADIUS * math.sin(angle) + (rng.random() - 0.5) * V_PREF)
+                p = (
+                    CIRCLE_RADIUS * math.cos(angle) + (rng.random() - 0.5) * V_PREF,
+                    CIRCLE_RADIUS * math.sin(angle) + (rng.random() - 0.5) * V_PREF,
+                )
                 min_dist = 2 * RADIUS + DISCOMFORT
-                if all(math.dist(p, s) >= min_dist and math.dist(p, g) >= min_dist
-                       for s, g in others):
+                if all(
+                    math.dist(p, s) >= min_dist and math.dist(p, g) >= min_dist for s, g in others
+                ):
                     break
             others.append((p, (-p[0], -p[1])))
             start[e, i] = p
@@ -101,9 +104,19 @@ def run_torch(start, goal, steps, *, device, compile):
         d = goal_t - pos
         dist = torch.linalg.vector_norm(d, dim=-1, keepdim=True)
         pref = torch.where(dist > V_PREF, d / dist.clamp_min(1e-12) * V_PREF, d)
-        vel = orca_velocities(pos, vel, pref, radii, speed, active, time_step=TIME_STEP,
-                              neighbor_dist=NEIGHBOR_DIST, max_neighbors=MAX_NEIGHBORS,
-                              time_horizon=TIME_HORIZON, compile=compile)
+        vel = orca_velocities(
+            pos,
+            vel,
+            pref,
+            radii,
+            speed,
+            active,
+            time_step=TIME_STEP,
+            neighbor_dist=NEIGHBOR_DIST,
+            max_neighbors=MAX_NEIGHBORS,
+            time_horizon=TIME_HORIZON,
+            compile=compile,
+        )
         return pos + vel * TIME_STEP, vel
 
     sync = torch.cuda.synchronize if pos.device.type == "cuda" else (lambda: None)
@@ -122,11 +135,16 @@ def agreement(history, device, compile=False) -> float:
         t = [torch.as_tensor(a, dtype=torch.float32, device=device) for a in (pos, vel, pref)]
         b, n, _ = t[0].shape
         ours = orca_velocities(
-            *t, torch.full((b, n), RADIUS + INFLATION, device=device),
+            *t,
+            torch.full((b, n), RADIUS + INFLATION, device=device),
             torch.full((b, n), V_PREF, device=device),
-            torch.ones(b, n, dtype=torch.bool, device=device), time_step=TIME_STEP,
-            neighbor_dist=NEIGHBOR_DIST, max_neighbors=MAX_NEIGHBORS, time_horizon=TIME_HORIZON,
-            compile=compile)
+            torch.ones(b, n, dtype=torch.bool, device=device),
+            time_step=TIME_STEP,
+            neighbor_dist=NEIGHBOR_DIST,
+            max_neighbors=MAX_NEIGHBORS,
+            time_horizon=TIME_HORIZON,
+            compile=compile,
+        )
         worst = max(worst, float((ours.cpu().double() - torch.as_tensor(new)).abs().max()))
     return worst
 
@@ -137,9 +155,16 @@ def agreement(history, device, compile=False) -> float:
 
 
 def _add(sim, p, v, max_speed):
-    return sim.add_agent((float(p[0]), float(p[1])), NEIGHBOR_DIST, MAX_NEIGHBORS, TIME_HORIZON,
-                         TIME_HORIZON_OBST, RADIUS + INFLATION, max_speed,
-                         (float(v[0]), float(v[1])))
+    return sim.add_agent(
+        (float(p[0]), float(p[1])),
+        NEIGHBOR_DIST,
+        MAX_NEIGHBORS,
+        TIME_HORIZON,
+        TIME_HORIZON_OBST,
+        RADIUS + INFLATION,
+        max_speed,
+        (float(v[0]), float(v[1])),
+    )
 
 
 def run_rvo2_shared(start, goal, steps):
@@ -155,8 +180,15 @@ def run_rvo2_shared(start, goal, steps):
     t0 = _clock()
     sims = []
     for e in range(b):
-        sim = pyrvo.RVOSimulator(TIME_STEP, NEIGHBOR_DIST, MAX_NEIGHBORS, TIME_HORIZON,
-                                 TIME_HORIZON_OBST, RADIUS + INFLATION, V_PREF)
+        sim = pyrvo.RVOSimulator(
+            TIME_STEP,
+            NEIGHBOR_DIST,
+            MAX_NEIGHBORS,
+            TIME_HORIZON,
+            TIME_HORIZON_OBST,
+            RADIUS + INFLATION,
+            V_PREF,
+        )
         for i in range(n):
             _add(sim, pos[e, i], vel[e, i], V_PREF)
         sims.append(sim)
@@ -194,9 +226,15 @@ def run_rvo2_crowdnav(start, goal, steps, *, reuse):
                 order = [i] + [j for j in range(n) if j != i]
                 sim = sims.get((e, i)) if reuse else None
                 if sim is None:
-                    sim = pyrvo.RVOSimulator(TIME_STEP, NEIGHBOR_DIST, MAX_NEIGHBORS,
-                                             TIME_HORIZON, TIME_HORIZON_OBST,
-                                             RADIUS + INFLATION, V_PREF)
+                    sim = pyrvo.RVOSimulator(
+                        TIME_STEP,
+                        NEIGHBOR_DIST,
+                        MAX_NEIGHBORS,
+                        TIME_HORIZON,
+                        TIME_HORIZON_OBST,
+                        RADIUS + INFLATION,
+                        V_PREF,
+                    )
                     for j in order:
                         _add(sim, pos[e, j], vel[e, j], V_PREF)
                     if reuse:
@@ -232,14 +270,20 @@ def main(argv=None) -> list[dict]:
     parser.add_argument("--steps", type=int, default=40, help="crowd steps per measurement")
     parser.add_argument("--compile", action="store_true", help="also time compile=True")
     parser.add_argument("--device", default="cpu", help="device of the torch crowd")
-    parser.add_argument("--threads", type=int, default=None,
-                        help="torch CPU threads (default: torch's choice)")
-    parser.add_argument("--clock", choices=("wall", "cpu"), default="wall",
-                        help="wall-clock, or this process's CPU time (steadier on a shared "
-                             "machine; with one thread it is per-core throughput)")
+    parser.add_argument(
+        "--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)"
+    )
+    parser.add_argument(
+        "--clock",
+        choices=("wall", "cpu"),
+        default="wall",
+        help="wall-clock, or this process's CPU time (steadier on a shared "
+        "machine; with one thread it is per-core throughput)",
+    )
     parser.add_argument("--ref-envs", type=int, default=16, help="envs for rvo2-shared")
-    parser.add_argument("--ref-envs-crowdnav", type=int, default=4,
-                        help="envs for the CrowdNav references")
+    parser.add_argument(
+        "--ref-envs-crowdnav", type=int, default=4, help="envs for the CrowdNav references"
+    )
     parser.add_argument("--json", default=None, help="also write the rows to this file")
     args = parser.parse_args(argv)
     if args.threads:
@@ -247,9 +291,11 @@ def main(argv=None) -> list[dict]:
     global _clock
     _clock = time.process_time if args.clock == "cpu" else time.perf_counter
 
-    print(f"# crowd_step: torch {torch.__version__}, {torch.get_num_threads()} threads, "
-          f"device {args.device}, {platform.processor() or platform.machine()}, "
-          f"steps {args.steps}, dt {TIME_STEP}, {args.clock} clock")
+    print(
+        f"# crowd_step: torch {torch.__version__}, {torch.get_num_threads()} threads, "
+        f"device {args.device}, {platform.processor() or platform.machine()}, "
+        f"steps {args.steps}, dt {TIME_STEP}, {args.clock} clock"
+    )
     rows: list[dict] = []
     for n in args.humans:
         refs: dict[str, float] = {}
@@ -257,15 +303,24 @@ def main(argv=None) -> list[dict]:
             start, goal = circle_crossing(args.ref_envs, n, seed=1)
             sec, ref_hist = run_rvo2_shared(start, goal, args.steps)
             refs["rvo2-shared"] = args.ref_envs * args.steps / sec
-            print(f"# N={n}: max |dv| torch vs RVO2 on the {args.ref_envs} x {args.steps} "
-                  f"states of the rvo2-shared rollout: {agreement(ref_hist, args.device):.3g}")
+            print(
+                f"# N={n}: max |dv| torch vs RVO2 on the {args.ref_envs} x {args.steps} "
+                f"states of the rvo2-shared rollout: {agreement(ref_hist, args.device):.3g}"
+            )
             start, goal = circle_crossing(args.ref_envs_crowdnav, n, seed=2)
             for name, reuse in (("rvo2-crowdnav", False), ("rvo2-crowdnav-reuse", True)):
                 sec, _ = run_rvo2_crowdnav(start, goal, args.steps, reuse=reuse)
                 refs[name] = args.ref_envs_crowdnav * args.steps / sec
         for name, eps in refs.items():
-            rows.append(dict(humans=n, batch=None, method=name, env_steps_per_s=eps,
-                             agent_steps_per_s=eps * n))
+            rows.append(
+                dict(
+                    humans=n,
+                    batch=None,
+                    method=name,
+                    env_steps_per_s=eps,
+                    agent_steps_per_s=eps * n,
+                )
+            )
         methods = [("torch", False)] + ([("torch+compile", True)] if args.compile else [])
         for name, compile in methods:
             if compile:  # compile once per N (the batch size is dynamic)
@@ -274,33 +329,40 @@ def main(argv=None) -> list[dict]:
                 run_torch(start, goal, 1, device=args.device, compile=True)
                 print(f"# N={n}: compile (first call) {time.perf_counter() - t0:.1f} s")
                 if pyrvo is not None:
-                    print(f"# N={n}: max |dv| torch+compile vs RVO2 on the same states: "
-                          f"{agreement(ref_hist, args.device, compile=True):.3g}")
+                    print(
+                        f"# N={n}: max |dv| torch+compile vs RVO2 on the same states: "
+                        f"{agreement(ref_hist, args.device, compile=True):.3g}"
+                    )
             for b in args.batch_sizes:
                 start, goal = circle_crossing(b, n, seed=4)
-                run_torch(start[: min(b, 64)], goal[: min(b, 64)], 2, device=args.device,
-                          compile=compile)  # warm-up
+                run_torch(
+                    start[: min(b, 64)], goal[: min(b, 64)], 2, device=args.device, compile=compile
+                )  # warm-up
                 sec = run_torch(start, goal, args.steps, device=args.device, compile=compile)
                 eps = b * args.steps / sec
-                row = dict(humans=n, batch=b, method=name, env_steps_per_s=eps,
-                           agent_steps_per_s=eps * n)
+                row = dict(
+                    humans=n, batch=b, method=name, env_steps_per_s=eps, agent_steps_per_s=eps * n
+                )
                 for ref, ref_eps in refs.items():
                     row[f"x_{ref}"] = eps / ref_eps
                 rows.append(row)
 
-    refs_cols = [r for r in ("rvo2-crowdnav", "rvo2-shared") if any(
-        row["method"] == r for row in rows)]
+    refs_cols = [
+        r for r in ("rvo2-crowdnav", "rvo2-shared") if any(row["method"] == r for row in rows)
+    ]
     header = "| N | B | method | env-steps/s | agent-steps/s |" + "".join(
-        f" vs {r} |" for r in refs_cols)
+        f" vs {r} |" for r in refs_cols
+    )
     print()
     print(header)
     print("|" + "---|" * (5 + len(refs_cols)))
     for row in rows:
         b = "any (per env)" if row["batch"] is None else str(row["batch"])
-        ratios = "".join(f" {row[f'x_{r}']:.1f}x |" if f"x_{r}" in row else " |"
-                         for r in refs_cols)
-        print(f"| {row['humans']} | {b} | {row['method']} | {_fmt(row['env_steps_per_s'])} | "
-              f"{_fmt(row['agent_steps_per_s'])} |{ratios}")
+        ratios = "".join(f" {row[f'x_{r}']:.1f}x |" if f"x_{r}" in row else " |" for r in refs_cols)
+        print(
+            f"| {row['humans']} | {b} | {row['method']} | {_fmt(row['env_steps_per_s'])} | "
+            f"{_fmt(row['agent_steps_per_s'])} |{ratios}"
+        )
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=2)

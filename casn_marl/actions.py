@@ -19,8 +19,9 @@ def speeds(v_pref: float = 1.0) -> list[float]:
     return [(math.exp((i + 1) / N_SPEEDS) - 1) / (math.e - 1) * v_pref for i in range(N_SPEEDS)]
 
 
-def action_table(kinematics: str = "holonomic", v_pref: float = 1.0, *, dtype=torch.float32,
-                 device=None) -> torch.Tensor:
+def action_table(
+    kinematics: str = "holonomic", v_pref: float = 1.0, *, dtype=torch.float32, device=None
+) -> torch.Tensor:
     """The 81 actions as a ``[81, 2]`` table.
 
     Holonomic rows are world-frame velocities ``(vx, vy)`` over ``linspace(0, 2pi, 16)``
@@ -31,7 +32,9 @@ def action_table(kinematics: str = "holonomic", v_pref: float = 1.0, *, dtype=to
     if kinematics == "holonomic":
         rotations = [2 * math.pi * k / N_ROTATIONS for k in range(N_ROTATIONS)]
     elif kinematics == "unicycle":
-        rotations = [-math.pi / 4 + (math.pi / 2) * k / (N_ROTATIONS - 1) for k in range(N_ROTATIONS)]
+        rotations = [
+            -math.pi / 4 + (math.pi / 2) * k / (N_ROTATIONS - 1) for k in range(N_ROTATIONS)
+        ]
     else:
         raise ValueError(f"kinematics: unknown {kinematics!r}")
     rows = [(0.0, 0.0)]
@@ -44,8 +47,9 @@ def action_table(kinematics: str = "holonomic", v_pref: float = 1.0, *, dtype=to
     return torch.tensor(rows, dtype=dtype, device=device)
 
 
-def robot_velocity(action_rows: torch.Tensor, heading: torch.Tensor, kinematics: str
-                   ) -> tuple[torch.Tensor, torch.Tensor]:
+def robot_velocity(
+    action_rows: torch.Tensor, heading: torch.Tensor, kinematics: str
+) -> tuple[torch.Tensor, torch.Tensor]:
     """World velocity ``[B, 2]`` and new heading ``[B]`` from action rows ``[B, 2]``.
 
     Holonomic rows are velocities and keep the heading (as CrowdNav). Unicycle rows are

@@ -39,7 +39,16 @@ class ORCARobot:
         radius[:, -1] += self.safety_space
         speed = torch.cat([world.v_pref, world.robot_v_pref[:, None]], dim=1)
         active = torch.cat([world.active, torch.ones_like(world.active[:, :1])], dim=1)
-        v = orca_velocities(pos, vel, prefs, radius, speed, active, time_step=cfg.time_step,
-                            neighbor_dist=cfg.neighbor_dist, max_neighbors=cfg.max_neighbors,
-                            time_horizon=cfg.time_horizon)
+        v = orca_velocities(
+            pos,
+            vel,
+            prefs,
+            radius,
+            speed,
+            active,
+            time_step=cfg.time_step,
+            neighbor_dist=cfg.neighbor_dist,
+            max_neighbors=cfg.max_neighbors,
+            time_horizon=cfg.time_horizon,
+        )
         return v[:, -1]

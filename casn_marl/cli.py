@@ -13,15 +13,21 @@ __all__ = ["main"]
 PAPER_TABLES = Path(__file__).resolve().parent / "data" / "paper_tables.json"
 
 
-def _evaluate_policy(spec, n_humans, episodes, human_policy="orca", device="cpu",
-                     first_seed=1000):
+def _evaluate_policy(spec, n_humans, episodes, human_policy="orca", device="cpu", first_seed=1000):
     from .evaluation import evaluate
     from .policies import resolve_policy
 
     policy = resolve_policy(spec) if isinstance(spec, str) else spec
     t0 = time.time()
-    res = evaluate(policy, n_humans=n_humans, episodes=episodes, first_seed=first_seed,
-                   human_policy=human_policy, device=device, **policy.world_config())
+    res = evaluate(
+        policy,
+        n_humans=n_humans,
+        episodes=episodes,
+        first_seed=first_seed,
+        human_policy=human_policy,
+        device=device,
+        **policy.world_config(),
+    )
     return policy, res.summary, time.time() - t0
 
 
@@ -36,10 +42,18 @@ def cmd_train(args) -> int:
     from .training.config import RunConfig
     from .training.run import train
 
-    overrides = dict(algo=args.algo, curriculum=args.curriculum, episodes=args.episodes,
-                     frames=args.frames, logger=args.logger, num_envs=args.num_envs,
-                     imitation_episodes=args.imitation_episodes, device=args.device,
-                     seed=args.seed, checkpoint_every=args.checkpoint_every)
+    overrides = dict(
+        algo=args.algo,
+        curriculum=args.curriculum,
+        episodes=args.episodes,
+        frames=args.frames,
+        logger=args.logger,
+        num_envs=args.num_envs,
+        imitation_episodes=args.imitation_episodes,
+        device=args.device,
+        seed=args.seed,
+        checkpoint_every=args.checkpoint_every,
+    )
     if args.curriculum == "none":  # kept as a string: None means "not given" here
         overrides["n_humans"] = args.n_humans
     out = Path(args.resume or args.out or f"runs/{args.algo}")
@@ -49,8 +63,14 @@ def cmd_train(args) -> int:
         config = args.config or _default_config(args.algo)
         run = RunConfig.from_file(config, **{k: v for k, v in overrides.items() if v is not None})
     t0 = time.time()
-    parts = train(run, out, resume=bool(args.resume), progress=not args.quiet,
-                  episodes=args.episodes, frames=args.frames)
+    parts = train(
+        run,
+        out,
+        resume=bool(args.resume),
+        progress=not args.quiet,
+        episodes=args.episodes,
+        frames=args.frames,
+    )
     wall = time.time() - t0
     print(f"trained {out} in {wall:.0f} s ({parts['episode_log'].episodes} episodes)")
     if args.eval_episodes:
@@ -74,8 +94,9 @@ def _default_config(algo: str) -> Path | None:
 def cmd_evaluate(args) -> int:
     from .metrics import SUMMARY_KEYS, format_markdown_row
 
-    policy, summary, secs = _evaluate_policy(args.policy, args.n_humans, args.episodes,
-                                             args.human_policy, args.device, args.first_seed)
+    policy, summary, secs = _evaluate_policy(
+        args.policy, args.n_humans, args.episodes, args.human_policy, args.device, args.first_seed
+    )
     print(format_markdown_row(f"{policy.name} ({args.n_humans} workers)", summary))
     print(f"{args.episodes} episodes in {secs:.1f} s", file=sys.stderr)
     if args.json:
@@ -86,8 +107,11 @@ def cmd_evaluate(args) -> int:
 def cmd_compare(args) -> int:
     from .compare import compare
 
-    print(compare(args.runs, episodes=args.episodes, out=Path(args.out),
-                  include_orca=not args.no_orca))
+    print(
+        compare(
+            args.runs, episodes=args.episodes, out=Path(args.out), include_orca=not args.no_orca
+        )
+    )
     return 0
 
 
@@ -102,10 +126,24 @@ def cmd_render(args) -> int:
 def cmd_train_default(args) -> int:
     """``make train``: a short CASN-DQN through the 5->10 curriculum, then the table."""
     ns = argparse.Namespace(
-        algo="casn-dqn", curriculum=args.curriculum, episodes=args.episodes, frames=None, logger="csv",
-        num_envs=None, imitation_episodes=None, device="cpu", seed=None, checkpoint_every=None,
-        config=_default_config("dqn"), out=args.out, resume=None, quiet=False,
-        eval_episodes=args.eval_episodes, n_humans=None, threads=1)
+        algo="casn-dqn",
+        curriculum=args.curriculum,
+        episodes=args.episodes,
+        frames=None,
+        logger="csv",
+        num_envs=None,
+        imitation_episodes=None,
+        device="cpu",
+        seed=None,
+        checkpoint_every=None,
+        config=_default_config("dqn"),
+        out=args.out,
+        resume=None,
+        quiet=False,
+        eval_episodes=args.eval_episodes,
+        n_humans=None,
+        threads=1,
+    )
     return cmd_train(ns)
 
 
@@ -130,8 +168,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--logger", choices=["csv", "tensorboard", "wandb"])
     t.add_argument("--out", help="run directory (default runs/<algo>)")
     t.add_argument("--resume", help="continue the run in this directory")
-    t.add_argument("--eval-episodes", type=int, default=500,
-                   help="test cases evaluated at 5 and 10 workers afterwards (0: none)")
+    t.add_argument(
+        "--eval-episodes",
+        type=int,
+        default=500,
+        help="test cases evaluated at 5 and 10 workers afterwards (0: none)",
+    )
     t.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(fn=cmd_train)

@@ -11,9 +11,17 @@ from .metrics import SUMMARY_KEYS
 __all__ = ["compare", "paper_tables", "PAPER_COLUMNS"]
 
 #: The paper's columns (``shared/paper/tables.json``), a subset of ``SUMMARY_KEYS``.
-PAPER_COLUMNS = ("avg_duration_s", "success_rate", "collision_rate", "violation_freq_small",
-                 "violation_freq_medium", "violation_freq_large", "violation_dist_small",
-                 "violation_dist_medium", "violation_dist_large")
+PAPER_COLUMNS = (
+    "avg_duration_s",
+    "success_rate",
+    "collision_rate",
+    "violation_freq_small",
+    "violation_freq_medium",
+    "violation_freq_large",
+    "violation_dist_small",
+    "violation_dist_medium",
+    "violation_dist_large",
+)
 _TABLES = {5: "table2_low_density_5_humans", 10: "table3_high_density_10_humans"}
 
 
@@ -21,8 +29,9 @@ def paper_tables() -> dict:
     """The paper's published figures: ``{5: {model: {column: value}}, 10: {...}}``."""
     data = json.loads((Path(__file__).parent / "data" / "paper_tables.json").read_text())
     cols = data["columns"]
-    return {n: {m: dict(zip(cols, row)) for m, row in data[key].items()}
-            for n, key in _TABLES.items()}
+    return {
+        n: {m: dict(zip(cols, row)) for m, row in data[key].items()} for n, key in _TABLES.items()
+    }
 
 
 def _fmt(v) -> str:
@@ -42,8 +51,9 @@ def _label(spec: str) -> str:
     return p.name or spec
 
 
-def compare(runs, *, episodes: int = 500, out: Path | None = None,
-            include_orca: bool = True) -> str:
+def compare(
+    runs, *, episodes: int = 500, out: Path | None = None, include_orca: bool = True
+) -> str:
     """Evaluate each policy at 5 and 10 workers and tabulate beside the paper.
 
     A run directory whose ``eval.json`` already holds ``episodes`` test cases at both
@@ -67,11 +77,17 @@ def compare(runs, *, episodes: int = 500, out: Path | None = None,
                 results[_label(spec)] = {n: data[str(n)] for n in (5, 10)}
                 continue
         results["ORCA" if spec == "orca" else _label(spec)] = {
-            n: _evaluate_policy(spec, n, episodes)[1] for n in (5, 10)}
+            n: _evaluate_policy(spec, n, episodes)[1] for n in (5, 10)
+        }
     paper = paper_tables()
-    header = "| model | " + " | ".join(PAPER_COLUMNS) + " |\n|---" + "|---" * len(PAPER_COLUMNS) + "|"
+    header = (
+        "| model | " + " | ".join(PAPER_COLUMNS) + " |\n|---" + "|---" * len(PAPER_COLUMNS) + "|"
+    )
     lines = []
-    for n, title in ((5, "Table 2: low density (5 workers)"), (10, "Table 3: high density (10 workers)")):
+    for n, title in (
+        (5, "Table 2: low density (5 workers)"),
+        (10, "Table 3: high density (10 workers)"),
+    ):
         lines += [f"### {title}, {episodes} test cases (seeds 1000-{999 + episodes})", "", header]
         lines += [_row(f"**{name}** (ours)", r[n]) for name, r in results.items()]
         lines += [_row(f"{name} (paper)", row) for name, row in paper[n].items()]
@@ -81,8 +97,11 @@ def compare(runs, *, episodes: int = 500, out: Path | None = None,
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "compare.md").write_text(text)
-        (out / "compare.json").write_text(json.dumps(
-            {name: {str(n): s for n, s in r.items()} for name, r in results.items()}, indent=2))
+        (out / "compare.json").write_text(
+            json.dumps(
+                {name: {str(n): s for n, s in r.items()} for name, r in results.items()}, indent=2
+            )
+        )
         _plots(specs, results, out)
     return text
 
@@ -105,8 +124,11 @@ def _plots(specs, results, out: Path) -> None:
             continue
         returns = [float(r["discounted_return"]) for r in rows]
         window = max(1, len(returns) // 50)
-        smooth = [sum(returns[max(0, i - window + 1): i + 1]) / len(returns[max(0, i - window + 1): i + 1])
-                  for i in range(len(returns))]
+        smooth = [
+            sum(returns[max(0, i - window + 1) : i + 1])
+            / len(returns[max(0, i - window + 1) : i + 1])
+            for i in range(len(returns))
+        ]
         ax.plot(range(len(smooth)), smooth, label=_label(spec))
         drawn = True
     ax.set_xlabel("training episode")

@@ -25,7 +25,9 @@ def _as_triple(name: str, value) -> tuple[float, float, float]:
     except TypeError as exc:
         raise ValueError(f"{name}: expected a number or 3 numbers, got {value!r}") from exc
     if len(values) != 3:
-        raise ValueError(f"{name}: expected 3 values (normal, load_carrying, in_activity), got {len(values)}")
+        raise ValueError(
+            f"{name}: expected 3 values (normal, load_carrying, in_activity), got {len(values)}"
+        )
     return values
 
 
@@ -129,11 +131,25 @@ class CrowdConfig:
         if self.kinematics not in KINEMATICS:
             raise ValueError(f"kinematics: unknown {self.kinematics!r}; choose one of {KINEMATICS}")
         if self.robot_action not in ROBOT_ACTIONS:
-            raise ValueError(f"robot_action: unknown {self.robot_action!r}; choose one of {ROBOT_ACTIONS}")
+            raise ValueError(
+                f"robot_action: unknown {self.robot_action!r}; choose one of {ROBOT_ACTIONS}"
+            )
         if self.aggregation not in AGGREGATIONS:
-            raise ValueError(f"aggregation: unknown {self.aggregation!r}; choose one of {AGGREGATIONS}")
-        for name in ("time_step", "time_limit", "circle_radius", "square_width", "robot_radius",
-                     "human_radius", "human_v_pref", "robot_v_pref", "neighbor_dist", "time_horizon"):
+            raise ValueError(
+                f"aggregation: unknown {self.aggregation!r}; choose one of {AGGREGATIONS}"
+            )
+        for name in (
+            "time_step",
+            "time_limit",
+            "circle_radius",
+            "square_width",
+            "robot_radius",
+            "human_radius",
+            "human_v_pref",
+            "robot_v_pref",
+            "neighbor_dist",
+            "time_horizon",
+        ):
             value = getattr(self, name)
             if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
                 raise ValueError(f"{name}: expected a positive finite number, got {value!r}")
@@ -146,13 +162,17 @@ class CrowdConfig:
         if not 0 < self.gamma <= 1:
             raise ValueError(f"gamma: expected 0 < gamma <= 1, got {self.gamma!r}")
         if not isinstance(self.max_neighbors, int) or self.max_neighbors < 0:
-            raise ValueError(f"max_neighbors: expected a non-negative int, got {self.max_neighbors!r}")
+            raise ValueError(
+                f"max_neighbors: expected a non-negative int, got {self.max_neighbors!r}"
+            )
         self.zones = _as_triple("zones", self.zones)
         if any(z < 0 or not math.isfinite(z) for z in self.zones):
             raise ValueError(f"zones: radii must be non-negative, got {self.zones}")
         self.type_mix = _as_triple("type_mix", self.type_mix)
         if any(p < 0 for p in self.type_mix) or abs(sum(self.type_mix) - 1.0) > 1e-6:
-            raise ValueError(f"type_mix: probabilities must be >= 0 and sum to 1, got {self.type_mix}")
+            raise ValueError(
+                f"type_mix: probabilities must be >= 0 and sum to 1, got {self.type_mix}"
+            )
         self.discomfort_factor = _as_triple("discomfort_factor", self.discomfort_factor)
         if any(f < 0 for f in self.discomfort_factor):
             raise ValueError(f"discomfort_factor: must be >= 0, got {self.discomfort_factor}")

@@ -30,9 +30,17 @@ from .humans import CrowdState, make_human_policy
 from .metrics import EpisodeAccumulator, step_metrics
 from .scenarios import sample_crowd
 
-__all__ = ["CrowdWorld", "StepResult", "robot_reward", "robot_observation",
-           "step_outcomes", "ROBOT_STATE_DIM", "worker_row_dim",
-           "WORKER_OWN_DIM", "WORKER_OTHER_DIM"]
+__all__ = [
+    "CrowdWorld",
+    "StepResult",
+    "robot_reward",
+    "robot_observation",
+    "step_outcomes",
+    "ROBOT_STATE_DIM",
+    "worker_row_dim",
+    "WORKER_OWN_DIM",
+    "WORKER_OTHER_DIM",
+]
 
 #: The robot's own state: distance to goal, v_pref, heading, radius, vx, vy (goal frame).
 ROBOT_STATE_DIM = 6
@@ -48,8 +56,9 @@ def worker_row_dim(observe_worker_type: bool) -> int:
     return 7 + (4 if observe_worker_type else 0)
 
 
-def step_outcomes(time, separation, new_robot_position, robot_goal, robot_radius,
-                  config: CrowdConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def step_outcomes(
+    time, separation, new_robot_position, robot_goal, robot_radius, config: CrowdConfig
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """CrowdNav's outcome of a step, with its precedence timeout > collision > success.
 
     Leading dims ``[...]`` are free (``[B]``, or ``[B, A]`` over candidate actions).
@@ -70,8 +79,17 @@ def step_outcomes(time, separation, new_robot_position, robot_goal, robot_radius
     return timeout, collision, at_goal & ~timeout & ~collision
 
 
-def robot_reward(separation, worker_type, active, collision, success, timeout, reward_zones,
-                 discomfort_factor, config: CrowdConfig) -> torch.Tensor:
+def robot_reward(
+    separation,
+    worker_type,
+    active,
+    collision,
+    success,
+    timeout,
+    reward_zones,
+    discomfort_factor,
+    config: CrowdConfig,
+) -> torch.Tensor:
     """Eq. 4 of the paper, with CrowdNav's precedence; the one reward implementation.
 
     +``success_reward`` on success, ``collision_penalty`` on collision, 0 on timeout, else
@@ -93,8 +111,9 @@ def robot_reward(separation, worker_type, active, collision, success, timeout, r
     zone = reward_zones[worker_type]
     factor = discomfort_factor[worker_type]
     violated = active & (separation < zone)
-    penalty = torch.where(violated, factor * (separation - zone) * config.time_step,
-                          torch.zeros_like(separation))
+    penalty = torch.where(
+        violated, factor * (separation - zone) * config.time_step, torch.zeros_like(separation)
+    )
     if penalty.shape[-1] == 0:
         discomfort = penalty.sum(dim=-1)
     elif config.aggregation == "worst":
@@ -106,9 +125,21 @@ def robot_reward(separation, worker_type, active, collision, success, timeout, r
     return torch.where(timeout, torch.zeros_like(reward), reward)
 
 
-def robot_observation(robot_position, robot_velocity, robot_goal, robot_heading, robot_radius,
-                      robot_v_pref, position, velocity, radius, worker_type, active, zones,
-                      config: CrowdConfig) -> dict[str, torch.Tensor]:
+def robot_observation(
+    robot_position,
+    robot_velocity,
+    robot_goal,
+    robot_heading,
+    robot_radius,
+    robot_v_pref,
+    position,
+    velocity,
+    radius,
+    worker_type,
+    active,
+    zones,
+    config: CrowdConfig,
+) -> dict[str, torch.Tensor]:
     """The robot's observation in its goal frame, as CrowdNav's ``rotate()``.
 
     Leading dims ``[...]`` are free (``[B]`` for the world, ``[B, A]`` for a lookahead over
@@ -133,15 +164,28 @@ def robot_observation(robot_position, robot_velocity, robot_goal, robot_heading,
     c, s = rot.cos(), rot.sin()
     rv = robot_velocity
     theta = robot_heading - rot if config.kinematics == "unicycle" else torch.zeros_like(rot)
-    robot_state = torch.stack([
-        torch.linalg.vector_norm(to_goal, dim=-1), robot_v_pref.expand_as(rot), theta,
-        robot_radius.expand_as(rot), rv[..., 0] * c + rv[..., 1] * s,
-        rv[..., 1] * c - rv[..., 0] * s], dim=-1)
+    robot_state = torch.stack(
+        [
+            torch.linalg.vector_norm(to_goal, dim=-1),
+            robot_v_pref.expand_as(rot),
+            theta,
+            robot_radius.expand_as(rot),
+            rv[..., 0] * c + rv[..., 1] * s,
+            rv[..., 1] * c - rv[..., 0] * s,
+        ],
+        dim=-1,
+    )
     c, s = c[..., None], s[..., None]
     rel = position - robot_position[..., None, :]
-    cols = [rel[..., 0] * c + rel[..., 1] * s, rel[..., 1] * c - rel[..., 0] * s,
-            velocity[..., 0] * c + velocity[..., 1] * s, velocity[..., 1] * c - velocity[..., 0] * s,
-            radius, torch.linalg.vector_norm(rel, dim=-1), radius + robot_radius[..., None]]
+    cols = [
+        rel[..., 0] * c + rel[..., 1] * s,
+        rel[..., 1] * c - rel[..., 0] * s,
+        velocity[..., 0] * c + velocity[..., 1] * s,
+        velocity[..., 1] * c - velocity[..., 0] * s,
+        radius,
+        torch.linalg.vector_norm(rel, dim=-1),
+        radius + robot_radius[..., None],
+    ]
     workers = torch.stack(torch.broadcast_tensors(*cols), dim=-1)
     if config.observe_worker_type:
         one_hot = torch.nn.functional.one_hot(worker_type, 3).to(workers.dtype)
@@ -201,8 +245,16 @@ class CrowdWorld:
     ``worker_type [B, N]``, ``active/static [B, N]``, ``time [B]``, ``done [B]``, ``seed [B]``.
     """
 
-    def __init__(self, config: CrowdConfig | None = None, batch_size: int = 1, *,
-                 device="cpu", dtype=torch.float32, human_policy="orca", **overrides):
+    def __init__(
+        self,
+        config: CrowdConfig | None = None,
+        batch_size: int = 1,
+        *,
+        device="cpu",
+        dtype=torch.float32,
+        human_policy="orca",
+        **overrides,
+    ):
         if config is None:
             config = CrowdConfig.from_kwargs(**overrides)
         elif overrides:
@@ -217,8 +269,9 @@ class CrowdWorld:
         b, n = batch_size, config.max_humans
         f = dict(dtype=dtype, device=self.device)
         self.zones = torch.tensor(config.zones, **f)
-        self.reward_zones = self.zones if config.reward == "casn" else \
-            torch.full((3,), config.uniform_zone, **f)
+        self.reward_zones = (
+            self.zones if config.reward == "casn" else torch.full((3,), config.uniform_zone, **f)
+        )
         self.discomfort_factor = torch.tensor(config.discomfort_factor, **f)
         self.actions = action_table(config.kinematics, config.robot_v_pref, **f)
         self.robot_position = torch.zeros(b, 2, **f)
@@ -241,7 +294,8 @@ class CrowdWorld:
         self.seed = torch.zeros(b, dtype=torch.int64, device=self.device)
         self.needs_reset = torch.ones(b, dtype=torch.bool, device=self.device)
         self.episodes = EpisodeAccumulator(
-            b, self.device, dtype, config.gamma ** (config.time_step * config.robot_v_pref))
+            b, self.device, dtype, config.gamma ** (config.time_step * config.robot_v_pref)
+        )
 
     # -- reset ------------------------------------------------------------------------------
     def reset(self, seeds, env_ids=None, n_humans=None) -> None:
@@ -259,16 +313,21 @@ class CrowdWorld:
         if seeds.numel() == 1 and env_ids.numel() != 1:
             raise ValueError("seeds: give one seed per reset environment")
         if seeds.shape != env_ids.shape:
-            raise ValueError(f"seeds: expected shape {list(env_ids.shape)}, got {list(seeds.shape)}")
+            raise ValueError(
+                f"seeds: expected shape {list(env_ids.shape)}, got {list(seeds.shape)}"
+            )
         if env_ids.numel() and (int(env_ids.min()) < 0 or int(env_ids.max()) >= self.batch_size):
             raise ValueError(f"env_ids: indices must lie in [0, {self.batch_size})")
         if n_humans is not None:
-            n_humans = torch.as_tensor(n_humans, device=self.device).to(torch.int64).expand(
-                env_ids.shape)
-            if env_ids.numel() and (int(n_humans.max()) > self.config.max_humans
-                                    or int(n_humans.min()) < 0):
+            n_humans = (
+                torch.as_tensor(n_humans, device=self.device).to(torch.int64).expand(env_ids.shape)
+            )
+            if env_ids.numel() and (
+                int(n_humans.max()) > self.config.max_humans or int(n_humans.min()) < 0
+            ):
                 raise ValueError(
-                    f"n_humans: counts must lie in [0, max_humans={self.config.max_humans}]")
+                    f"n_humans: counts must lie in [0, max_humans={self.config.max_humans}]"
+                )
         crowd = sample_crowd(self.config, seeds, n_humans, dtype=self.dtype)  # validates first
         cfg = self.config
         self.position[env_ids] = crowd.position
@@ -280,10 +339,12 @@ class CrowdWorld:
         self.active[env_ids] = crowd.active
         self.static[env_ids] = crowd.static
         self.reached[env_ids] = False
-        self.robot_position[env_ids] = torch.tensor(cfg.robot_start, dtype=self.dtype,
-                                                    device=self.device)
-        self.robot_goal[env_ids] = torch.tensor(cfg.robot_goal, dtype=self.dtype,
-                                                device=self.device)
+        self.robot_position[env_ids] = torch.tensor(
+            cfg.robot_start, dtype=self.dtype, device=self.device
+        )
+        self.robot_goal[env_ids] = torch.tensor(
+            cfg.robot_goal, dtype=self.dtype, device=self.device
+        )
         self.robot_velocity[env_ids] = 0
         self.robot_heading[env_ids] = torch.pi / 2
         self.time[env_ids] = 0
@@ -295,17 +356,35 @@ class CrowdWorld:
             self.human_policy.reset(self.crowd_state(), env_ids)
 
     # -- checkpoints ------------------------------------------------------------------------
-    _STATE = ("robot_position", "robot_velocity", "robot_goal", "robot_heading", "robot_radius",
-              "robot_v_pref", "position", "velocity", "goal", "radius", "v_pref", "worker_type",
-              "active", "static", "reached", "time", "done", "seed", "needs_reset")
-    _EPISODE_STATE = ("steps", "violation_steps", "violation_separation_sum",
-                      "discounted_return")
+    _STATE = (
+        "robot_position",
+        "robot_velocity",
+        "robot_goal",
+        "robot_heading",
+        "robot_radius",
+        "robot_v_pref",
+        "position",
+        "velocity",
+        "goal",
+        "radius",
+        "v_pref",
+        "worker_type",
+        "active",
+        "static",
+        "reached",
+        "time",
+        "done",
+        "seed",
+        "needs_reset",
+    )
+    _EPISODE_STATE = ("steps", "violation_steps", "violation_separation_sum", "discounted_return")
 
     def state_dict(self) -> dict[str, torch.Tensor]:
         """Every state tensor (copies), episode sums included, for checkpoints."""
         state = {k: getattr(self, k).clone() for k in self._STATE}
-        state.update({f"episode.{k}": getattr(self.episodes, k).clone()
-                      for k in self._EPISODE_STATE})
+        state.update(
+            {f"episode.{k}": getattr(self.episodes, k).clone() for k in self._EPISODE_STATE}
+        )
         return state
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
@@ -318,26 +397,38 @@ class CrowdWorld:
             cur = getattr(self, k)
             new = state[k]
             if new.shape != cur.shape:
-                raise ValueError(f"state_dict: {k} has shape {list(new.shape)}, "
-                                 f"this world needs {list(cur.shape)}")
+                raise ValueError(
+                    f"state_dict: {k} has shape {list(new.shape)}, "
+                    f"this world needs {list(cur.shape)}"
+                )
             setattr(self, k, new.to(device=cur.device, dtype=cur.dtype).clone())
         for k in self._EPISODE_STATE:
             cur = getattr(self.episodes, k)
             setattr(self.episodes, k, state[f"episode.{k}"].to(cur.device, cur.dtype).clone())
         if self.human_policy is not None:
-            self.human_policy.reset(self.crowd_state(), torch.arange(self.batch_size,
-                                                                     device=self.device))
+            self.human_policy.reset(
+                self.crowd_state(), torch.arange(self.batch_size, device=self.device)
+            )
 
     # -- views of the state ---------------------------------------------------------------
     def crowd_state(self) -> CrowdState:
         """The :class:`~casn_marl.humans.CrowdState` human policies read."""
         return CrowdState(
-            position=self.position, velocity=self.velocity, goal=self.goal, radius=self.radius,
-            v_pref=self.v_pref, worker_type=self.worker_type, active=self.active,
-            static=self.static, robot_position=self.robot_position,
-            robot_velocity=self.robot_velocity, robot_radius=self.robot_radius,
-            robot_visible=self.config.humans_see_robot, time_step=self.config.time_step,
-            config=self.config)
+            position=self.position,
+            velocity=self.velocity,
+            goal=self.goal,
+            radius=self.radius,
+            v_pref=self.v_pref,
+            worker_type=self.worker_type,
+            active=self.active,
+            static=self.static,
+            robot_position=self.robot_position,
+            robot_velocity=self.robot_velocity,
+            robot_radius=self.robot_radius,
+            robot_visible=self.config.humans_see_robot,
+            time_step=self.config.time_step,
+            config=self.config,
+        )
 
     def worker_zone(self) -> torch.Tensor:
         """``[B, N]`` each worker's work-zone radius (Table 1 by type)."""
@@ -360,8 +451,13 @@ class CrowdWorld:
                 cap = self.robot_v_pref[:, None]
                 rows = torch.where(speed > cap, rows * cap / speed.clamp_min(1e-12), rows)
             else:
-                rows = torch.stack([rows[:, 0].clamp(0, self.config.robot_v_pref),
-                                    rows[:, 1].clamp(-torch.pi / 4, torch.pi / 4)], dim=-1)
+                rows = torch.stack(
+                    [
+                        rows[:, 0].clamp(0, self.config.robot_v_pref),
+                        rows[:, 1].clamp(-torch.pi / 4, torch.pi / 4),
+                    ],
+                    dim=-1,
+                )
         return robot_velocity(rows, self.robot_heading, self.config.kinematics)
 
     def policy_actions(self) -> torch.Tensor:
@@ -370,8 +466,10 @@ class CrowdWorld:
             return torch.zeros_like(self.velocity)
         v = self.human_policy(self.crowd_state())
         if v.shape != self.velocity.shape:
-            raise ValueError(f"human_policy: expected velocities of shape "
-                             f"{list(self.velocity.shape)}, got {list(v.shape)}")
+            raise ValueError(
+                f"human_policy: expected velocities of shape "
+                f"{list(self.velocity.shape)}, got {list(v.shape)}"
+            )
         return v.to(dtype=self.dtype, device=self.device)
 
     def clip_worker_velocity(self, v: torch.Tensor) -> torch.Tensor:
@@ -383,8 +481,12 @@ class CrowdWorld:
         return torch.where(still, torch.zeros_like(v), v)
 
     # -- the step ---------------------------------------------------------------------------
-    def step(self, robot_action: torch.Tensor, worker_velocity: torch.Tensor | None = None,
-             worker_override: torch.Tensor | None = None) -> StepResult:
+    def step(
+        self,
+        robot_action: torch.Tensor,
+        worker_velocity: torch.Tensor | None = None,
+        worker_override: torch.Tensor | None = None,
+    ) -> StepResult:
         """Advance every live environment by one ``time_step``.
 
         Args:
@@ -409,19 +511,28 @@ class CrowdWorld:
             if bool(override.all()):
                 command = worker_velocity.to(self.dtype)
             else:
-                command = torch.where(override[..., None], worker_velocity.to(self.dtype),
-                                      self.policy_actions())
+                command = torch.where(
+                    override[..., None], worker_velocity.to(self.dtype), self.policy_actions()
+                )
         command = self.clip_worker_velocity(command)
 
         separation = separation_along_step(
-            self.robot_position, v_robot, self.robot_radius, self.position, self.velocity,
-            self.radius, dt)
+            self.robot_position,
+            v_robot,
+            self.robot_radius,
+            self.position,
+            self.velocity,
+            self.radius,
+            dt,
+        )
         separation = torch.where(self.active, separation, torch.full_like(separation, float("inf")))
         new_robot_position = self.robot_position + v_robot * dt
         timeout, collision, success = step_outcomes(
-            self.time, separation, new_robot_position, self.robot_goal, self.robot_radius, cfg)
-        metrics = step_metrics(separation, self.worker_type, self.active, self.zones,
-                               collision, success, timeout)
+            self.time, separation, new_robot_position, self.robot_goal, self.robot_radius, cfg
+        )
+        metrics = step_metrics(
+            separation, self.worker_type, self.active, self.zones, collision, success, timeout
+        )
         reward = self._reward(separation, collision, success, timeout)
         terminated = (collision | success) & live
         truncated = timeout & live
@@ -440,15 +551,26 @@ class CrowdWorld:
         reward = torch.where(live, reward, torch.zeros_like(reward))
         self.episodes.add(reward, metrics, live)
         self.done = self.done | terminated | truncated
-        info = dict(metrics, collision=collision & live, success=success & live,
-                    timeout=timeout & live)
+        info = dict(
+            metrics, collision=collision & live, success=success & live, timeout=timeout & live
+        )
         episode = self.episodes.episode(info["success"], info["collision"], info["timeout"], dt)
-        return StepResult(reward, worker_reward, terminated, truncated, separation, info,
-                          episode, live)
+        return StepResult(
+            reward, worker_reward, terminated, truncated, separation, info, episode, live
+        )
 
     def _reward(self, separation, collision, success, timeout) -> torch.Tensor:
-        return robot_reward(separation, self.worker_type, self.active, collision, success,
-                            timeout, self.reward_zones, self.discomfort_factor, self.config)
+        return robot_reward(
+            separation,
+            self.worker_type,
+            self.active,
+            collision,
+            success,
+            timeout,
+            self.reward_zones,
+            self.discomfort_factor,
+            self.config,
+        )
 
     def _worker_reward(self, live) -> torch.Tensor:
         at_goal = torch.linalg.vector_norm(self.position - self.goal, dim=-1) < self.radius
@@ -460,9 +582,20 @@ class CrowdWorld:
     def robot_observation(self) -> dict[str, torch.Tensor]:
         """The robot's observation of every env; see :func:`robot_observation`."""
         return robot_observation(
-            self.robot_position, self.robot_velocity, self.robot_goal, self.robot_heading,
-            self.robot_radius, self.robot_v_pref, self.position, self.velocity, self.radius,
-            self.worker_type, self.active, self.zones, self.config)
+            self.robot_position,
+            self.robot_velocity,
+            self.robot_goal,
+            self.robot_heading,
+            self.robot_radius,
+            self.robot_v_pref,
+            self.position,
+            self.velocity,
+            self.radius,
+            self.worker_type,
+            self.active,
+            self.zones,
+            self.config,
+        )
 
     def worker_observation(self) -> dict[str, torch.Tensor]:
         """Each worker's own full state and what it sees of the others.
@@ -475,15 +608,31 @@ class CrowdWorld:
         """
         b, n = self.active.shape
         one_hot = torch.nn.functional.one_hot(self.worker_type, 3).to(self.dtype)
-        own = torch.cat([self.position, self.velocity, self.goal, self.radius[..., None],
-                         self.v_pref[..., None], one_hot, self.worker_zone()[..., None]], dim=-1)
-        agents = torch.cat([
-            torch.cat([self.position, self.velocity, self.radius[..., None]], dim=-1),
-            torch.cat([self.robot_position, self.robot_velocity, self.robot_radius[:, None]],
-                      dim=-1)[:, None]], dim=1)  # [B, N + 1, 5]
+        own = torch.cat(
+            [
+                self.position,
+                self.velocity,
+                self.goal,
+                self.radius[..., None],
+                self.v_pref[..., None],
+                one_hot,
+                self.worker_zone()[..., None],
+            ],
+            dim=-1,
+        )
+        agents = torch.cat(
+            [
+                torch.cat([self.position, self.velocity, self.radius[..., None]], dim=-1),
+                torch.cat(
+                    [self.robot_position, self.robot_velocity, self.robot_radius[:, None]], dim=-1
+                )[:, None],
+            ],
+            dim=1,
+        )  # [B, N + 1, 5]
         others = agents[:, None].expand(b, n, n + 1, WORKER_OTHER_DIM)
-        seen = torch.cat([self.active, torch.full_like(self.active[:, :1],
-                                                       self.config.humans_see_robot)], dim=1)
+        seen = torch.cat(
+            [self.active, torch.full_like(self.active[:, :1], self.config.humans_see_robot)], dim=1
+        )
         mask = seen[:, None, :].expand(b, n, n + 1).clone()
         mask[:, :, :n] &= ~torch.eye(n, dtype=torch.bool, device=self.device)[None]
         mask &= self.active[..., None]

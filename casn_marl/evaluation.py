@@ -11,8 +11,13 @@ from .config import CrowdConfig
 from .core import CrowdWorld
 from .metrics import EPISODE_KEYS, summarize
 
-__all__ = ["TEST_SEED_OFFSET", "VALIDATION_SEED_OFFSET", "TRAIN_SEED_OFFSET", "EvalResult",
-           "evaluate"]
+__all__ = [
+    "TEST_SEED_OFFSET",
+    "VALIDATION_SEED_OFFSET",
+    "TRAIN_SEED_OFFSET",
+    "EvalResult",
+    "evaluate",
+]
 
 #: CrowdNav's seed offsets: test cases are seeds 1000-1499, validation 0-99, training 2000+.
 TEST_SEED_OFFSET = 1000
@@ -33,10 +38,18 @@ class EvalResult:
 
 
 @torch.no_grad()
-def evaluate(act: Callable[[CrowdWorld], torch.Tensor], *, n_humans: int = 5,
-             episodes: int = 500, first_seed: int = TEST_SEED_OFFSET,
-             batch_size: int | None = None, device="cpu", human_policy="orca",
-             config: CrowdConfig | None = None, **overrides) -> EvalResult:
+def evaluate(
+    act: Callable[[CrowdWorld], torch.Tensor],
+    *,
+    n_humans: int = 5,
+    episodes: int = 500,
+    first_seed: int = TEST_SEED_OFFSET,
+    batch_size: int | None = None,
+    device="cpu",
+    human_policy="orca",
+    config: CrowdConfig | None = None,
+    **overrides,
+) -> EvalResult:
     """Run ``episodes`` test cases, all in parallel, and summarise them.
 
     Args:
@@ -55,8 +68,11 @@ def evaluate(act: Callable[[CrowdWorld], torch.Tensor], *, n_humans: int = 5,
         An :class:`EvalResult`.
     """
     base = config if config is not None else CrowdConfig()
-    cfg = base.replace(**overrides, n_humans=n_humans,
-                       max_humans=max(n_humans, base.max_humans if config else n_humans))
+    cfg = base.replace(
+        **overrides,
+        n_humans=n_humans,
+        max_humans=max(n_humans, base.max_humans if config else n_humans),
+    )
     batch_size = batch_size or episodes
     store: dict[str, list] = {k: [] for k in (*EPISODE_KEYS, "seed")}
     world = None

@@ -133,19 +133,25 @@ class EpisodeAccumulator:
 
     def reset(self, env_ids: torch.Tensor) -> None:
         """Zero the sums of the environments ``env_ids`` ``[E]``."""
-        for t in (self.steps, self.violation_steps, self.violation_separation_sum,
-                  self.discounted_return):
+        for t in (
+            self.steps,
+            self.violation_steps,
+            self.violation_separation_sum,
+            self.discounted_return,
+        ):
             t[env_ids] = 0
 
-    def add(self, reward: torch.Tensor, metrics: Mapping[str, torch.Tensor],
-            live: torch.Tensor) -> None:
+    def add(
+        self, reward: torch.Tensor, metrics: Mapping[str, torch.Tensor], live: torch.Tensor
+    ) -> None:
         """Add one step's ``reward [B]`` and ``metrics`` for the envs where ``live [B]``."""
         live_i = live.to(torch.int64)
         discount = self.discount_per_step ** self.steps.to(self.discounted_return.dtype)
         self.discounted_return += torch.where(live, discount * reward, 0.0)
         self.violation_steps += metrics["violation"].to(torch.int64) * live_i[:, None]
         self.violation_separation_sum += torch.where(
-            live[:, None], metrics["violation_separation"], 0.0)
+            live[:, None], metrics["violation_separation"], 0.0
+        )
         self.steps += live_i
 
     def episode(self, success, collision, timeout, time_step: float) -> dict[str, torch.Tensor]:
@@ -179,8 +185,19 @@ def summarize(episodes) -> dict[str, float | int | None]:
         A dict with exactly ``SUMMARY_KEYS``. Rates are fractions of episodes; a figure
         with no episode to average over (no success, no violation) is ``None``.
     """
-    missing = [k for k in ("success", "collision", "timeout", "nav_time", "steps",
-                           "violation_steps", "violation_separation_sum") if k not in episodes]
+    missing = [
+        k
+        for k in (
+            "success",
+            "collision",
+            "timeout",
+            "nav_time",
+            "steps",
+            "violation_steps",
+            "violation_separation_sum",
+        )
+        if k not in episodes
+    ]
     if missing:
         raise ValueError(f"summarize: episodes lack the key(s) {missing}")
     success = _get(episodes, "success").reshape(-1).bool()

@@ -219,8 +219,9 @@ def _neighbors(px: Tensor, py: Tensor, active: Tensor, k: int, range_sq: float):
         keys = list(key.view(torch.float64).reshape(b * n, n).t().contiguous().unbind(0))
         for r in range(n):  # odd-even transposition
             for a in range(r % 2, n - 1, 2):
-                keys[a], keys[a + 1] = torch.minimum(keys[a], keys[a + 1]), torch.maximum(
-                    keys[a], keys[a + 1]
+                keys[a], keys[a + 1] = (
+                    torch.minimum(keys[a], keys[a + 1]),
+                    torch.maximum(keys[a], keys[a + 1]),
                 )
         key = torch.stack(keys[:k])  # [K, M]
         return (key.view(torch.int64) & 15), key < 2.0**1000
@@ -228,8 +229,19 @@ def _neighbors(px: Tensor, py: Tensor, active: Tensor, k: int, range_sq: float):
     return (idx[..., :k].reshape(b * n, k).t(), (dist_sq[..., :k] < _INF).reshape(b * n, k).t())
 
 
-def _orca_line(rx, ry, dist_sq, rvx, rvy, vx, vy, r_comb, inv_th: float, inv_ts: float,
-               out: Tensor | None = None):
+def _orca_line(
+    rx,
+    ry,
+    dist_sq,
+    rvx,
+    rvy,
+    vx,
+    vy,
+    r_comb,
+    inv_th: float,
+    inv_ts: float,
+    out: Tensor | None = None,
+):
     """ORCA half-plane of ``Agent::computeNewVelocity`` for one neighbour slot of each agent.
 
     The eager path calls it slot by slot so that its ~50 temporaries, ``[M]`` each, stay
@@ -637,8 +649,9 @@ def _lp3_rowwise(lines: Tensor, valid: Tensor, begin: Tensor, radius: Tensor, re
     return torch.stack((res_x, res_y))
 
 
-def _dense_rowwise(agents: Tensor, active: Tensor, k: int, range_sq: float, inv_th: float,
-                   inv_ts: float):
+def _dense_rowwise(
+    agents: Tensor, active: Tensor, k: int, range_sq: float, inv_th: float, inv_ts: float
+):
     """Neighbours, ORCA lines and ``linearProgram2`` for all rows, row-wise.
 
     Self-major layout, so that every load is contiguous along the batch and vectorises:

@@ -16,8 +16,11 @@ PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
 def observation_td(world) -> TensorDict:
     """The world's robot observation in the TorchRL layout (agent dim of 1)."""
     obs = world.robot_observation()
-    return TensorDict({"robot": {"observation": {k: v[:, None] for k, v in obs.items()}}},
-                      batch_size=[world.batch_size], device=world.device)
+    return TensorDict(
+        {"robot": {"observation": {k: v[:, None] for k, v in obs.items()}}},
+        batch_size=[world.batch_size],
+        device=world.device,
+    )
 
 
 class RobotPolicy:
@@ -60,8 +63,10 @@ def resolve_policy(spec: str) -> RobotPolicy:
         if path.is_dir():
             path = path / "policy.pt"
         if not path.exists():
-            raise ValueError(f"policy: {spec!r} is not 'orca', 'pretrained:NAME', a run "
-                             "directory or a policy.pt file")
+            raise ValueError(
+                f"policy: {spec!r} is not 'orca', 'pretrained:NAME', a run "
+                "directory or a policy.pt file"
+            )
     from .training.run import load_policy
 
     actor, meta = load_policy(path)

@@ -324,8 +324,16 @@ def save_video(env_or_frames, path, fps: int = 4) -> Path:
     return path
 
 
-def render_episode(policy="orca", *, seed: int = 1000, n_humans: int = 5, out="episode.gif",
-                   human_policy="orca", fps: int = 4, size_px: int = 480) -> Path:
+def render_episode(
+    policy="orca",
+    *,
+    seed: int = 1000,
+    n_humans: int = 5,
+    out="episode.gif",
+    human_policy="orca",
+    fps: int = 4,
+    size_px: int = 480,
+) -> Path:
     """Play one episode with a robot policy and write it as a video (``casn render``).
 
     Args:
@@ -343,13 +351,17 @@ def render_episode(policy="orca", *, seed: int = 1000, n_humans: int = 5, out="e
     from .policies import resolve_policy
 
     robot = resolve_policy(policy) if isinstance(policy, str) else policy
-    world = CrowdWorld(None, 1, human_policy=human_policy, n_humans=n_humans,
-                       **robot.world_config())
+    world = CrowdWorld(
+        None, 1, human_policy=human_policy, n_humans=n_humans, **robot.world_config()
+    )
     world.reset(torch.tensor([seed]))
     history = [snapshot(world)]
     while not bool(world.done.all()):
         action = robot(world)
-        step = (world.step(action[0], worker_velocity=action[1]) if isinstance(action, tuple)
-                else world.step(action))
+        step = (
+            world.step(action[0], worker_velocity=action[1])
+            if isinstance(action, tuple)
+            else world.step(action)
+        )
         history.append(snapshot(world, step.separation, int(step.info["event"][0])))
     return save_video(render_frames(history, world.config, size_px), out, fps=fps)

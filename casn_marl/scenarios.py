@@ -122,8 +122,9 @@ def sample_crowd(
                 break
             idx = todo.nonzero().squeeze(1)
             attempts = torch.arange(first, first + _ATTEMPTS_PER_ROUND, device=device)
-            s, g = _candidates(config, seeds[idx], i, attempts, v_pref[idx, i], side[idx, i],
-                               static[idx, i], dtype)  # [E', A, 2]
+            s, g = _candidates(
+                config, seeds[idx], i, attempts, v_pref[idx, i], side[idx, i], static[idx, i], dtype
+            )  # [E', A, 2]
             min_dist = (radius[idx, i, None] + placed_radius[idx] + _SPACING)[:, None]
             d_start = torch.linalg.vector_norm(s[:, :, None] - placed_start[idx, None], dim=-1)
             if config.scenario == "circle_crossing":
@@ -156,8 +157,14 @@ def sample_crowd(
 
 def _candidates(config, seeds, slot, attempts, v_pref, side, static, dtype):
     """Candidate starts and goals ``[E', A, 2]`` for one slot and attempts ``[A]``."""
-    u = uniform(seeds[:, None, None], _S_START, slot, attempts[None, :, None],
-                torch.arange(7, device=seeds.device)[None, None, :], dtype=dtype)  # [E', A, 7]
+    u = uniform(
+        seeds[:, None, None],
+        _S_START,
+        slot,
+        attempts[None, :, None],
+        torch.arange(7, device=seeds.device)[None, None, :],
+        dtype=dtype,
+    )  # [E', A, 7]
     v_pref, side, static = v_pref[:, None], side[:, None], static[:, None, None]
     if config.scenario == "circle_crossing":
         angle = u[..., 0] * (2 * math.pi)

@@ -44,7 +44,12 @@ def test_unknown_config_field_is_named():
 
 def test_config_defaults_follow_crowdnav():
     cfg = CrowdConfig()
-    assert (cfg.time_step, cfg.time_limit, cfg.robot_radius, cfg.human_radius) == (0.25, 25, 0.3, 0.3)
+    assert (cfg.time_step, cfg.time_limit, cfg.robot_radius, cfg.human_radius) == (
+        0.25,
+        25,
+        0.3,
+        0.3,
+    )
     assert cfg.zones == (0.2, 0.3, 0.4)
     assert cfg.max_humans == 5
     assert CrowdConfig(n_humans=[5, 10]).max_humans == 10
@@ -80,7 +85,10 @@ def test_circle_crossing_rules(n):
         # Every start keeps r_i + r_j + 0.2 from every other start and goal, and the robot's.
         assert _min_pair_gap(p[e], p[e], r, r, True) >= 0.2 - 1e-5
         assert _min_pair_gap(p[e], g[e], r, r, True) >= 0.2 - 1e-5
-        assert _min_pair_gap(p[e], robot, r, torch.full((2,), 0.3, dtype=torch.float64), False) >= 0.2 - 1e-5
+        assert (
+            _min_pair_gap(p[e], robot, r, torch.full((2,), 0.3, dtype=torch.float64), False)
+            >= 0.2 - 1e-5
+        )
 
 
 def test_square_crossing_rules():
@@ -133,8 +141,14 @@ def _rollout(world, actions):
     traj = []
     for a in actions:
         r = world.step(a)
-        traj.append((world.robot_position.clone(), world.position.clone(), r.reward.clone(),
-                     r.info["event"].clone()))
+        traj.append(
+            (
+                world.robot_position.clone(),
+                world.position.clone(),
+                r.reward.clone(),
+                r.info["event"].clone(),
+            )
+        )
     return traj
 
 
@@ -237,8 +251,17 @@ def _reward_case(separation, types, **cfg):
     n = len(separation)
     sep = torch.tensor([separation])
     f = torch.zeros(1, dtype=torch.bool)
-    return robot_reward(sep, torch.tensor([types]), torch.ones(1, n, dtype=torch.bool), f, f, f,
-                        w.reward_zones, w.discomfort_factor, config)
+    return robot_reward(
+        sep,
+        torch.tensor([types]),
+        torch.ones(1, n, dtype=torch.bool),
+        f,
+        f,
+        f,
+        w.reward_zones,
+        w.discomfort_factor,
+        config,
+    )
 
 
 def test_casn_reward_is_eq4_over_the_most_violated_worker():
@@ -291,7 +314,7 @@ def test_violation_flags_and_discounted_return():
         assert r.info["violation_separation"][0, 2] == pytest.approx(0.3, abs=1e-6)
         assert r.info["event"][0] == Event.VIOLATION
     assert rewards[0] == pytest.approx(0.5 * (0.3 - 0.4) * 0.25, abs=1e-7)
-    disc = 0.9 ** 0.25
+    disc = 0.9**0.25
     expected = sum(disc**t * x for t, x in enumerate(rewards))
     assert r.episode["discounted_return"][0] == pytest.approx(expected, abs=1e-7)
     assert r.episode["violation_steps"][0].tolist() == [0, 0, 3]
@@ -305,7 +328,9 @@ def test_summarize_follows_crowdnav_definitions():
         "nav_time": torch.tensor([10.0, 12.0, 3.0, 24.25]),
         "steps": torch.tensor([40, 48, 12, 97]),
         "violation_steps": torch.tensor([[1, 0, 2], [0, 0, 0], [3, 0, 0], [0, 0, 0]]),
-        "violation_separation_sum": torch.tensor([[0.1, 0, 0.6], [0, 0, 0], [0.3, 0, 0], [0, 0, 0]]),
+        "violation_separation_sum": torch.tensor(
+            [[0.1, 0, 0.6], [0, 0, 0], [0.3, 0, 0], [0, 0, 0]]
+        ),
     }
     s = summarize(episodes)
     assert tuple(s) == SUMMARY_KEYS

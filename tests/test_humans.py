@@ -84,8 +84,9 @@ def test_a_tensordict_module_plugs_in():
         def forward(self, position, goal):
             return (goal - position) * 0.05
 
-    module = TensorDictModule(Half(), in_keys=[("crowd", "position"), ("crowd", "goal")],
-                              out_keys=[("crowd", "action")])
+    module = TensorDictModule(
+        Half(), in_keys=[("crowd", "position"), ("crowd", "goal")], out_keys=[("crowd", "action")]
+    )
     w = _world(module)
     assert torch.allclose(w.policy_actions(), (w.goal - w.position) * 0.05)
 
@@ -97,8 +98,13 @@ def test_a_policy_returning_the_wrong_shape_is_named():
 
 
 def test_inactive_and_static_workers_never_move_whatever_the_policy():
-    w = CrowdWorld(batch_size=2, n_humans=[3, 6], max_humans=6, static_in_activity=True,
-                   human_policy=lambda s: torch.ones_like(s.velocity))
+    w = CrowdWorld(
+        batch_size=2,
+        n_humans=[3, 6],
+        max_humans=6,
+        static_in_activity=True,
+        human_policy=lambda s: torch.ones_like(s.velocity),
+    )
     w.reset(torch.tensor([4, 5]))
     still = ~w.active | w.static
     before = w.position.clone()
@@ -110,8 +116,10 @@ def test_inactive_and_static_workers_never_move_whatever_the_policy():
 def test_orca_policy_matches_the_rvo2_reference_in_the_world(visible):
     pytest.importorskip("pyrvo")
     pytest.importorskip("casn_marl.orca")
-    worlds = [CrowdWorld(batch_size=3, n_humans=[5, 10], human_policy=p,
-                         humans_see_robot=visible) for p in ("orca", "rvo2")]
+    worlds = [
+        CrowdWorld(batch_size=3, n_humans=[5, 10], human_policy=p, humans_see_robot=visible)
+        for p in ("orca", "rvo2")
+    ]
     for w in worlds:
         w.reset(torch.tensor([1000, 1001, 1002]))
     torch.manual_seed(1)

@@ -20,9 +20,19 @@ TIME_STEP = 0.25
 # --------------------------------------------------------------------------------------
 
 
-def rvo2_velocities(positions, velocities, pref_velocities, radii, max_speeds, active, *,
-                    time_step=TIME_STEP, neighbor_dist=10.0, max_neighbors=10,
-                    time_horizon=5.0):
+def rvo2_velocities(
+    positions,
+    velocities,
+    pref_velocities,
+    radii,
+    max_speeds,
+    active,
+    *,
+    time_step=TIME_STEP,
+    neighbor_dist=10.0,
+    max_neighbors=10,
+    time_horizon=5.0,
+):
     """One RVO2 ``doStep`` per state; only the active agents exist (in index order).
 
     A fresh simulator per state: pyrvo 0.4.3's ``clear_agents`` leaves its k-d tree holding
@@ -34,17 +44,27 @@ def rvo2_velocities(positions, velocities, pref_velocities, radii, max_speeds, a
     b, n, _ = positions.shape
     out = torch.zeros(b, n, 2)
     counts = torch.zeros(b, n, dtype=torch.long)
-    pos, vel, pref = (t.detach().cpu().double().tolist()
-                      for t in (positions, velocities, pref_velocities))
+    pos, vel, pref = (
+        t.detach().cpu().double().tolist() for t in (positions, velocities, pref_velocities)
+    )
     rad, speed = radii.detach().cpu().double().tolist(), max_speeds.detach().cpu().double().tolist()
     act = active.detach().cpu().tolist()
     for s in range(b):
-        sim = pyrvo.RVOSimulator(time_step, neighbor_dist, max_neighbors, time_horizon, 5.0,
-                                 0.3, 1.0)
+        sim = pyrvo.RVOSimulator(
+            time_step, neighbor_dist, max_neighbors, time_horizon, 5.0, 0.3, 1.0
+        )
         slots = [i for i in range(n) if act[s][i]]
         for i in slots:
-            k = sim.add_agent(pos[s][i], neighbor_dist, max_neighbors, time_horizon, 5.0,
-                              rad[s][i], speed[s][i], vel[s][i])
+            k = sim.add_agent(
+                pos[s][i],
+                neighbor_dist,
+                max_neighbors,
+                time_horizon,
+                5.0,
+                rad[s][i],
+                speed[s][i],
+                vel[s][i],
+            )
             sim.set_agent_pref_velocity(k, pref[s][i])
         sim.do_step()
         for k, i in enumerate(slots):
@@ -66,7 +86,11 @@ def random_states(b, n, *, box, seed, overlap=False, max_speed=(1.0, 1.5)):
     if not overlap:  # place agent i where it clears agents 0..i-1, state by state
         for i in range(1, n):
             for _ in range(10_000):
-                gap = (pos[:, :i] - pos[:, i:i + 1]).norm(dim=-1) - radii[:, :i] - radii[:, i:i + 1]
+                gap = (
+                    (pos[:, :i] - pos[:, i : i + 1]).norm(dim=-1)
+                    - radii[:, :i]
+                    - radii[:, i : i + 1]
+                )
                 clash = (gap <= 0.0).any(-1)
                 if not clash.any():
                     break
@@ -93,8 +117,16 @@ def overlapping(pos, radii):
 
 
 # (N, box side in metres, number of states): dense, 12-25% of the box covered by discs.
-DENSE = [(5, 2.6, 250), (6, 2.8, 250), (7, 3.0, 250), (8, 3.2, 250), (9, 3.4, 250),
-         (10, 3.6, 250), (11, 3.8, 250), (12, 4.0, 250)]
+DENSE = [
+    (5, 2.6, 250),
+    (6, 2.8, 250),
+    (7, 3.0, 250),
+    (8, 3.2, 250),
+    (9, 3.4, 250),
+    (10, 3.6, 250),
+    (11, 3.8, 250),
+    (12, 4.0, 250),
+]
 
 
 # --------------------------------------------------------------------------------------
@@ -119,8 +151,10 @@ def test_matches_rvo2_on_dense_random_states():
         lp3_states += int(info.needed_lp3.any(-1).sum())
         assert torch.equal(info.num_neighbors, counts)
         assert torch.isfinite(out).all()
-    print(f"\n{states} states, {lp3_states / states:.1%} with an agent in linearProgram3, "
-          f"max |dv| {worst:.3g}, {exact / agents:.2%} of agents bitwise equal")
+    print(
+        f"\n{states} states, {lp3_states / states:.1%} with an agent in linearProgram3, "
+        f"max |dv| {worst:.3g}, {exact / agents:.2%} of agents bitwise equal"
+    )
     assert states >= 2000
     assert worst <= 1e-4
     # The infeasible case (linearProgram3) must be exercised, not just present.
@@ -132,12 +166,21 @@ def test_orca_lines_match_rvo2():
     pos, vel, pref, radii, speeds, active = random_states(60, 7, box=3.0, seed=7)
     m, k = 60 * 7, 6
     lines, valid, *_ = orca._dense_eager(
-        pos, vel, pref, radii, speeds, active, k, 100.0, 0.2, 1.0 / TIME_STEP)
+        pos, vel, pref, radii, speeds, active, k, 100.0, 0.2, 1.0 / TIME_STEP
+    )
     for s in range(60):
         sim = pyrvo.RVOSimulator(TIME_STEP, 10.0, 10, 5.0, 5.0, 0.3, 1.0)
         for i in range(7):
-            sim.add_agent(pos[s, i].tolist(), 10.0, 10, 5.0, 5.0, float(radii[s, i]),
-                          float(speeds[s, i]), vel[s, i].tolist())
+            sim.add_agent(
+                pos[s, i].tolist(),
+                10.0,
+                10,
+                5.0,
+                5.0,
+                float(radii[s, i]),
+                float(speeds[s, i]),
+                vel[s, i].tolist(),
+            )
             sim.set_agent_pref_velocity(i, pref[s, i].tolist())
         sim.do_step()
         for i in range(7):
@@ -166,8 +209,10 @@ def test_overlapping_and_coincident_agents_stay_finite():
     assert torch.isfinite(out).all()
     ref, _ = rvo2_velocities(*s)
     close = ((out - ref).abs().amax(-1) <= 1e-3).float().mean()
-    print(f"\noverlapping states: {close:.2%} of agents within 1e-3 of RVO2 "
-          f"(RVO2 finite: {bool(torch.isfinite(ref).all())})")
+    print(
+        f"\noverlapping states: {close:.2%} of agents within 1e-3 of RVO2 "
+        f"(RVO2 finite: {bool(torch.isfinite(ref).all())})"
+    )
     assert close >= 0.95
 
 
@@ -181,8 +226,9 @@ def test_inactive_slots_neither_act_nor_are_seen():
     junk = ~active
     pos = torch.where(junk[..., None], pos.roll(1, dims=1), pos)
     vel = torch.where(junk[..., None], torch.full_like(vel, 3.0), vel)
-    out, info = orca_velocities(pos, vel, pref, radii, speeds, active,
-                                time_step=TIME_STEP, return_info=True)
+    out, info = orca_velocities(
+        pos, vel, pref, radii, speeds, active, time_step=TIME_STEP, return_info=True
+    )
     ref, counts = rvo2_velocities(pos, vel, pref, radii, speeds, active)
     assert (out[junk] == 0).all()
     assert (info.num_neighbors[junk] == 0).all()
@@ -192,9 +238,15 @@ def test_inactive_slots_neither_act_nor_are_seen():
 
 @pytest.mark.parametrize(
     "kwargs",
-    [dict(max_neighbors=3), dict(max_neighbors=1), dict(max_neighbors=0),
-     dict(neighbor_dist=1.5), dict(neighbor_dist=1.5, max_neighbors=2),
-     dict(time_horizon=2.0), dict(max_neighbors=20)],
+    [
+        dict(max_neighbors=3),
+        dict(max_neighbors=1),
+        dict(max_neighbors=0),
+        dict(neighbor_dist=1.5),
+        dict(neighbor_dist=1.5, max_neighbors=2),
+        dict(time_horizon=2.0),
+        dict(max_neighbors=20),
+    ],
     ids=lambda kw: ",".join(f"{k}={v}" for k, v in kw.items()),
 )
 def test_neighbor_truncation_and_cutoff(kwargs):
@@ -222,14 +274,16 @@ def test_exactly_tied_distances_keep_rvo2_order():
     pref = torch.rand(b, n, 2, generator=g) * 2 - 1
     active = torch.ones(b, n, dtype=torch.bool)
     for max_neighbors in (10, 3):
-        out = orca_velocities(pos, vel, pref, radii, speeds, active, time_step=TIME_STEP,
-                              max_neighbors=max_neighbors)
-        ref, _ = rvo2_velocities(pos, vel, pref, radii, speeds, active,
-                                 max_neighbors=max_neighbors)
+        out = orca_velocities(
+            pos, vel, pref, radii, speeds, active, time_step=TIME_STEP, max_neighbors=max_neighbors
+        )
+        ref, _ = rvo2_velocities(pos, vel, pref, radii, speeds, active, max_neighbors=max_neighbors)
         assert (out - ref).abs().max() <= 1e-4
     s = [pos, vel, pref, radii, speeds, active]
-    assert torch.equal(orca._orca(*s, TIME_STEP, 10.0, 3, 5.0, False, "rowwise"),
-                       orca._orca(*s, TIME_STEP, 10.0, 3, 5.0, False, "eager"))
+    assert torch.equal(
+        orca._orca(*s, TIME_STEP, 10.0, 3, 5.0, False, "rowwise"),
+        orca._orca(*s, TIME_STEP, 10.0, 3, 5.0, False, "eager"),
+    )
 
 
 def test_more_agents_than_a_kd_tree_leaf():
@@ -278,7 +332,7 @@ def test_rowwise_formulation_matches_rvo2():
     """The torch.compile path's algorithm, run eagerly (no compilation needed)."""
     for n, box, seed, overlap in [(6, 2.8, 31, False), (10, 3.6, 32, False), (7, 2.5, 33, True)]:
         s = list(random_states(120, n, box=box, seed=seed, overlap=overlap))
-        s[5][::3, n // 2:] = False
+        s[5][::3, n // 2 :] = False
         args = (TIME_STEP, 10.0, 10, 5.0, True)
         out, info = orca._orca(*s, *args, "rowwise")
         eager, info_e = orca._orca(*s, *args, "eager")
@@ -288,8 +342,9 @@ def test_rowwise_formulation_matches_rvo2():
         assert (out - ref).abs().max() <= (1e-3 if overlap else 1e-4)
 
 
-@pytest.mark.skipif(not os.environ.get("CASN_TEST_COMPILE"),
-                    reason="compiles for minutes; set CASN_TEST_COMPILE=1")
+@pytest.mark.skipif(
+    not os.environ.get("CASN_TEST_COMPILE"), reason="compiles for minutes; set CASN_TEST_COMPILE=1"
+)
 def test_compiled_matches_eager():
     s = random_states(300, 10, box=3.6, seed=41)
     out = orca_velocities(*s, time_step=TIME_STEP, compile=True)
@@ -315,9 +370,14 @@ def test_cuda_matches_cpu():
 
 
 def _valid_inputs(b=4, n=10):
-    return dict(positions=torch.zeros(b, n, 2), velocities=torch.zeros(b, n, 2),
-                pref_velocities=torch.zeros(b, n, 2), radii=torch.full((b, n), 0.3),
-                max_speeds=torch.ones(b, n), active=torch.ones(b, n, dtype=torch.bool))
+    return dict(
+        positions=torch.zeros(b, n, 2),
+        velocities=torch.zeros(b, n, 2),
+        pref_velocities=torch.zeros(b, n, 2),
+        radii=torch.full((b, n), 0.3),
+        max_speeds=torch.ones(b, n),
+        active=torch.ones(b, n, dtype=torch.bool),
+    )
 
 
 @pytest.mark.parametrize(
@@ -325,11 +385,17 @@ def _valid_inputs(b=4, n=10):
     [
         ("radii", torch.zeros(4, 9), "radii: expected shape [4, 10], got [4, 9]"),
         ("velocities", torch.zeros(4, 10), "velocities: expected shape [4, 10, 2], got [4, 10]"),
-        ("pref_velocities", torch.zeros(3, 10, 2),
-         "pref_velocities: expected shape [4, 10, 2], got [3, 10, 2]"),
+        (
+            "pref_velocities",
+            torch.zeros(3, 10, 2),
+            "pref_velocities: expected shape [4, 10, 2], got [3, 10, 2]",
+        ),
         ("max_speeds", torch.zeros(4, 10, 1), "max_speeds: expected shape [4, 10], got [4, 10, 1]"),
-        ("active", torch.ones(4, 11, dtype=torch.bool),
-         "active: expected shape [4, 10], got [4, 11]"),
+        (
+            "active",
+            torch.ones(4, 11, dtype=torch.bool),
+            "active: expected shape [4, 10], got [4, 11]",
+        ),
         ("positions", torch.zeros(4, 10, 3), "positions: expected shape [B, N, 2], got [4, 10, 3]"),
         ("positions", torch.zeros(10, 2), "positions: expected shape [B, N, 2], got [10, 2]"),
         ("radii", torch.zeros(4, 10, dtype=torch.float64), "radii: expected dtype torch.float32"),
@@ -349,10 +415,16 @@ def test_bad_tensors_name_argument_and_shapes(name, value, message):
 
 @pytest.mark.parametrize(
     "kwargs, name",
-    [(dict(time_step=0.0), "time_step"), (dict(time_step=-1.0), "time_step"),
-     (dict(time_step=float("nan")), "time_step"), (dict(time_horizon=0.0), "time_horizon"),
-     (dict(neighbor_dist=-2.0), "neighbor_dist"), (dict(neighbor_dist=0.0), "neighbor_dist"),
-     (dict(max_neighbors=-1), "max_neighbors"), (dict(max_neighbors=2.5), "max_neighbors")],
+    [
+        (dict(time_step=0.0), "time_step"),
+        (dict(time_step=-1.0), "time_step"),
+        (dict(time_step=float("nan")), "time_step"),
+        (dict(time_horizon=0.0), "time_horizon"),
+        (dict(neighbor_dist=-2.0), "neighbor_dist"),
+        (dict(neighbor_dist=0.0), "neighbor_dist"),
+        (dict(max_neighbors=-1), "max_neighbors"),
+        (dict(max_neighbors=2.5), "max_neighbors"),
+    ],
 )
 def test_bad_parameters_name_argument(kwargs, name):
     kwargs = {"time_step": TIME_STEP, **kwargs}

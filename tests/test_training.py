@@ -9,10 +9,24 @@ from casn_marl.metrics import SUMMARY_KEYS
 from casn_marl.training.config import RunConfig
 from casn_marl.training.run import train
 
-TINY = dict(curriculum=None, n_humans=3, max_humans=4, num_envs=4, frames_per_batch=32,
-            batch_size=16, optim_steps_per_batch=2, human_policy="linear", eps_decay_episodes=10,
-            target_update_episodes=2, checkpoint_every=1, buffer_size=1000, episodes=10_000,
-            value_epochs=1, ppo_epochs=1, world={"time_limit": 3.0, "timeout_margin": 0.0})
+TINY = dict(
+    curriculum=None,
+    n_humans=3,
+    max_humans=4,
+    num_envs=4,
+    frames_per_batch=32,
+    batch_size=16,
+    optim_steps_per_batch=2,
+    human_policy="linear",
+    eps_decay_episodes=10,
+    target_update_episodes=2,
+    checkpoint_every=1,
+    buffer_size=1000,
+    episodes=10_000,
+    value_epochs=1,
+    ppo_epochs=1,
+    world={"time_limit": 3.0, "timeout_margin": 0.0},
+)
 
 
 def _params(parts):
@@ -42,8 +56,9 @@ def test_learner_trains_and_logs_the_metrics(algo, tmp_path):
 
 
 def test_resume_gives_the_same_next_update(tmp_path):
-    straight = train(RunConfig(algo="casn-dqn", frames=32 * 3, **TINY), tmp_path / "a",
-                     progress=False)
+    straight = train(
+        RunConfig(algo="casn-dqn", frames=32 * 3, **TINY), tmp_path / "a", progress=False
+    )
     train(RunConfig(algo="casn-dqn", frames=32 * 2, **TINY), tmp_path / "b", progress=False)
     resumed = train(None, tmp_path / "b", resume=True, progress=False, frames=32 * 3)
     assert torch.equal(_params(straight), _params(resumed))
@@ -63,8 +78,22 @@ def test_cli_evaluate_writes_exactly_the_summary_keys(tmp_path):
     from casn_marl.cli import main
 
     out = tmp_path / "orca.json"
-    assert main(["evaluate", "--policy", "orca", "--n-humans", "5", "--episodes", "6",
-                 "--json", str(out)]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                "--policy",
+                "orca",
+                "--n-humans",
+                "5",
+                "--episodes",
+                "6",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     data = json.loads(out.read_text())
     assert tuple(data) == SUMMARY_KEYS and data["episodes"] == 6
 
@@ -73,8 +102,22 @@ def test_cli_evaluates_a_trained_run(tmp_path, capsys):
     from casn_marl.cli import main
 
     train(RunConfig(algo="casn-dqn", frames=32, **TINY), tmp_path / "r", progress=False)
-    assert main(["evaluate", "--policy", str(tmp_path / "r"), "--n-humans", "3",
-                 "--episodes", "4", "--json", str(tmp_path / "e.json")]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                "--policy",
+                str(tmp_path / "r"),
+                "--n-humans",
+                "3",
+                "--episodes",
+                "4",
+                "--json",
+                str(tmp_path / "e.json"),
+            ]
+        )
+        == 0
+    )
     assert json.loads((tmp_path / "e.json").read_text())["episodes"] == 4
     assert main(["evaluate", "--policy", "nope/none"]) == 2
     assert "policy" in capsys.readouterr().err

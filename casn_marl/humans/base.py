@@ -105,15 +105,28 @@ class TensorDictHumanPolicy(HumanPolicy):
         from tensordict import TensorDict
 
         td = TensorDict(
-            {"crowd": crowd_tensordict(state)}, batch_size=[state.batch_size],
-            device=state.position.device)
+            {"crowd": crowd_tensordict(state)},
+            batch_size=[state.batch_size],
+            device=state.position.device,
+        )
         return self.module(td).get(("crowd", "action"))
 
 
 def crowd_tensordict(state: CrowdState) -> dict[str, torch.Tensor]:
     """The tensors of a :class:`CrowdState` as a flat dict (for TensorDict modules)."""
-    keys = ("position", "velocity", "goal", "radius", "v_pref", "worker_type", "active",
-            "static", "robot_position", "robot_velocity", "robot_radius")
+    keys = (
+        "position",
+        "velocity",
+        "goal",
+        "radius",
+        "v_pref",
+        "worker_type",
+        "active",
+        "static",
+        "robot_position",
+        "robot_velocity",
+        "robot_radius",
+    )
     return {k: getattr(state, k) for k in keys}
 
 
@@ -149,7 +162,8 @@ def make_human_policy(spec, config, **kwargs) -> HumanPolicy | None:
     if isinstance(spec, str):
         if spec not in _REGISTRY:
             raise ValueError(
-                f"human_policy: unknown {spec!r}; registered: {available_human_policies()}")
+                f"human_policy: unknown {spec!r}; registered: {available_human_policies()}"
+            )
         policy = _REGISTRY[spec](config, **kwargs)
     else:
         policy = spec
@@ -170,6 +184,9 @@ def preferred_velocity(state: CrowdState) -> torch.Tensor:
     """Towards the goal, capped at ``v_pref`` (CrowdNav's ORCA humans): ``[B, N, 2]``."""
     to_goal = state.goal - state.position
     dist = torch.linalg.vector_norm(to_goal, dim=-1, keepdim=True)
-    scale = torch.where(dist > state.v_pref[..., None],
-                        state.v_pref[..., None] / dist.clamp_min(1e-12), torch.ones_like(dist))
+    scale = torch.where(
+        dist > state.v_pref[..., None],
+        state.v_pref[..., None] / dist.clamp_min(1e-12),
+        torch.ones_like(dist),
+    )
     return to_goal * scale

@@ -6,8 +6,13 @@ import torch
 
 from .base import CrowdState, HumanPolicy, preferred_velocity, register_human_policy
 
-__all__ = ["ORCAPolicy", "SocialForcePolicy", "ConstantVelocityPolicy", "LinearPolicy",
-           "StaticPolicy"]
+__all__ = [
+    "ORCAPolicy",
+    "SocialForcePolicy",
+    "ConstantVelocityPolicy",
+    "LinearPolicy",
+    "StaticPolicy",
+]
 
 # CrowdNav inflates ORCA radii by 0.01 m so agents keep a hair's breadth apart.
 RADIUS_INFLATION = 0.01
@@ -37,8 +42,11 @@ class ORCAPolicy(HumanPolicy):
 
     def __init__(self, config=None, *, safety_space: float | None = None):
         self.config = config
-        self.safety_space = (config.orca_safety_space if config is not None else 0.0) \
-            if safety_space is None else safety_space
+        self.safety_space = (
+            (config.orca_safety_space if config is not None else 0.0)
+            if safety_space is None
+            else safety_space
+        )
 
     def act(self, state):
         from ..orca import orca_velocities
@@ -51,9 +59,17 @@ class ORCAPolicy(HumanPolicy):
             pref = torch.cat([pref, state.robot_velocity[:, None]], dim=1)
             max_speed = torch.cat([max_speed, state.robot_velocity.norm(dim=-1)[:, None]], dim=1)
         new_v = orca_velocities(
-            pos, vel, pref, radius + RADIUS_INFLATION + self.safety_space, max_speed, active,
-            time_step=state.time_step, neighbor_dist=cfg.neighbor_dist,
-            max_neighbors=cfg.max_neighbors, time_horizon=cfg.time_horizon)
+            pos,
+            vel,
+            pref,
+            radius + RADIUS_INFLATION + self.safety_space,
+            max_speed,
+            active,
+            time_step=state.time_step,
+            neighbor_dist=cfg.neighbor_dist,
+            max_neighbors=cfg.max_neighbors,
+            time_horizon=cfg.time_horizon,
+        )
         return new_v[:, : state.position.shape[1]]
 
 
@@ -68,8 +84,9 @@ class SocialForcePolicy(HumanPolicy):
 
     name = "social_force"
 
-    def __init__(self, config=None, *, tau: float = 0.5, strength: float = 2.1,
-                 range_: float = 0.3):
+    def __init__(
+        self, config=None, *, tau: float = 0.5, strength: float = 2.1, range_: float = 0.3
+    ):
         self.tau, self.strength, self.range = tau, strength, range_
 
     def act(self, state):

@@ -11,8 +11,7 @@ import torch
 try:
     import pyrvo
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
-    raise ImportError(
-        "the 'rvo2' human policy needs pyrvo: pip install casn-marl[rvo2]") from exc
+    raise ImportError("the 'rvo2' human policy needs pyrvo: pip install casn-marl[rvo2]") from exc
 
 from .base import CrowdState, HumanPolicy, preferred_velocity
 from .policies import RADIUS_INFLATION, _with_robot
@@ -32,8 +31,11 @@ class RVO2Policy(HumanPolicy):
     name = "rvo2"
 
     def __init__(self, config=None, *, safety_space: float | None = None):
-        self.safety_space = (config.orca_safety_space if config is not None else 0.0) \
-            if safety_space is None else safety_space
+        self.safety_space = (
+            (config.orca_safety_space if config is not None else 0.0)
+            if safety_space is None
+            else safety_space
+        )
         self._sims: dict[int, tuple[object, list[int]]] = {}
 
     def reset(self, state: CrowdState, env_ids: torch.Tensor) -> None:
@@ -44,8 +46,15 @@ class RVO2Policy(HumanPolicy):
         sim, known = self._sims.get(b, (None, None))
         if sim is None or known != slots:
             cfg = state.config
-            sim = pyrvo.RVOSimulator(state.time_step, cfg.neighbor_dist, cfg.max_neighbors,
-                                     cfg.time_horizon, _TIME_HORIZON_OBST, 0.3, 1.0)
+            sim = pyrvo.RVOSimulator(
+                state.time_step,
+                cfg.neighbor_dist,
+                cfg.max_neighbors,
+                cfg.time_horizon,
+                _TIME_HORIZON_OBST,
+                0.3,
+                1.0,
+            )
             for _ in slots:
                 sim.add_agent((0.0, 0.0))
             self._sims[b] = (sim, slots)
@@ -58,8 +67,11 @@ class RVO2Policy(HumanPolicy):
         n = state.position.shape[1]
         if state.robot_visible:
             pref = torch.cat([pref, state.robot_velocity[:, None]], dim=1)
-        speed = torch.cat([state.v_pref, state.robot_velocity.norm(dim=-1)[:, None]], dim=1) \
-            if state.robot_visible else state.v_pref
+        speed = (
+            torch.cat([state.v_pref, state.robot_velocity.norm(dim=-1)[:, None]], dim=1)
+            if state.robot_visible
+            else state.v_pref
+        )
         pos_c, vel_c, pref_c = (t.detach().cpu().double() for t in (pos, vel, pref))
         radius_c, speed_c = radius.detach().cpu().double(), speed.detach().cpu().double()
         out = torch.zeros(pos.shape[0], n, 2, dtype=torch.float64)
@@ -72,7 +84,9 @@ class RVO2Policy(HumanPolicy):
                 sim.set_agent_position(k, tuple(pos_c[b, i].tolist()))
                 sim.set_agent_velocity(k, tuple(vel_c[b, i].tolist()))
                 sim.set_agent_pref_velocity(k, tuple(pref_c[b, i].tolist()))
-                sim.set_agent_radius(k, float(radius_c[b, i]) + RADIUS_INFLATION + self.safety_space)
+                sim.set_agent_radius(
+                    k, float(radius_c[b, i]) + RADIUS_INFLATION + self.safety_space
+                )
                 sim.set_agent_max_speed(k, float(speed_c[b, i]))
                 sim.set_agent_neighbor_dist(k, cfg.neighbor_dist)
                 sim.set_agent_max_neighbors(k, cfg.max_neighbors)

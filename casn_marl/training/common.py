@@ -42,13 +42,20 @@ def make_env(run: RunConfig, num_envs: int | None = None, seed: int | None = Non
 
     curriculum = None
     if run.curriculum is not None:
-        curriculum = DensityCurriculum.from_file(resolve_path(run.curriculum),
-                                                 max_humans=run.max_humans)
+        curriculum = DensityCurriculum.from_file(
+            resolve_path(run.curriculum), max_humans=run.max_humans
+        )
     return CASNEnv(
-        num_envs or run.num_envs, n_humans=run.n_humans, max_humans=run.max_humans,
-        device=run.device, seed=run.seed if seed is None else seed,
-        human_policy=run.human_policy, reward=run.reward, curriculum=curriculum,
-        **{**run.world, **kwargs})
+        num_envs or run.num_envs,
+        n_humans=run.n_humans,
+        max_humans=run.max_humans,
+        device=run.device,
+        seed=run.seed if seed is None else seed,
+        human_policy=run.human_policy,
+        reward=run.reward,
+        curriculum=curriculum,
+        **{**run.world, **kwargs},
+    )
 
 
 def make_logger(run: RunConfig, out: Path):
@@ -81,8 +88,9 @@ class EpisodeLog(TrainerHookBase):
         stop_after: ask the trainer to stop once this many episodes have finished.
     """
 
-    def __init__(self, out: Path, window: int = 500, stop_after: int | None = None,
-                 progress: bool = True):
+    def __init__(
+        self, out: Path, window: int = 500, stop_after: int | None = None, progress: bool = True
+    ):
         self.out = Path(out)
         self.progress = progress
         self._bar = None
@@ -111,7 +119,7 @@ class EpisodeLog(TrainerHookBase):
             self._write(flat, stage.cpu(), n_humans.cpu())
             for k, v in flat.items():
                 old = self._recent.get(k)
-                self._recent[k] = (v if old is None else torch.cat([old, v]))[-self.window:]
+                self._recent[k] = (v if old is None else torch.cat([old, v]))[-self.window :]
             self.episodes += n
         if self.stop_after is not None and self.episodes >= self.stop_after and self._trainer:
             self._trainer.request_stop(f"{self.episodes} episodes")
@@ -137,28 +145,46 @@ class EpisodeLog(TrainerHookBase):
         if "train/success_rate" in log:
             post["success"] = f"{log['train/success_rate']:.2f}"
             post["collision"] = f"{log['train/collision_rate']:.2f}"
-            post["viol s/m/l"] = "/".join(f"{log.get(f'train/violation_freq_{z}', 0):.3f}"
-                                          for z in ("small", "medium", "large"))
+            post["viol s/m/l"] = "/".join(
+                f"{log.get(f'train/violation_freq_{z}', 0):.3f}"
+                for z in ("small", "medium", "large")
+            )
         self._bar.set_postfix(post, refresh=False)
 
     def summary(self) -> dict | None:
         if not self._recent:
             return None
-        return summarize({k: v.squeeze(-1) if v.shape[-1] == 1 else v
-                          for k, v in self._recent.items()})
+        return summarize(
+            {k: v.squeeze(-1) if v.shape[-1] == 1 else v for k, v in self._recent.items()}
+        )
 
     def log_dict(self) -> dict:
         out = {"episodes": float(self.episodes), "frames_seen": float(self.frames)}
         s = self.summary()
         if s is not None:
-            out.update({f"train/{k}": float(v) for k, v in s.items()
-                        if v is not None and k != "episodes"})
+            out.update(
+                {f"train/{k}": float(v) for k, v in s.items() if v is not None and k != "episodes"}
+            )
         return out
 
-    COLUMNS = ("episode", "wall_s", "stage", "n_humans", "success", "collision", "timeout",
-               "nav_time", "steps", "discounted_return", "violation_steps_small",
-               "violation_steps_medium", "violation_steps_large", "violation_sep_small",
-               "violation_sep_medium", "violation_sep_large")
+    COLUMNS = (
+        "episode",
+        "wall_s",
+        "stage",
+        "n_humans",
+        "success",
+        "collision",
+        "timeout",
+        "nav_time",
+        "steps",
+        "discounted_return",
+        "violation_steps_small",
+        "violation_steps_medium",
+        "violation_steps_large",
+        "violation_sep_small",
+        "violation_sep_medium",
+        "violation_sep_large",
+    )
 
     def _write(self, flat: Mapping[str, torch.Tensor], stage, n_humans) -> None:
         self.elapsed = time.time() - self._t0
@@ -166,12 +192,22 @@ class EpisodeLog(TrainerHookBase):
             w = csv.writer(fh)
             for i in range(stage.shape[0]):
                 vs, vsep = flat["violation_steps"][i].tolist(), flat["violation_separation_sum"][i]
-                w.writerow([self.episodes + i, f"{self.elapsed:.1f}", int(stage[i]),
-                            int(n_humans[i]), int(flat["success"][i]),
-                            int(flat["collision"][i]), int(flat["timeout"][i]),
-                            f"{float(flat['nav_time'][i]):.2f}", int(flat["steps"][i]),
-                            f"{float(flat['discounted_return'][i]):.5f}", *vs,
-                            *(f"{float(x):.5f}" for x in vsep.tolist())])
+                w.writerow(
+                    [
+                        self.episodes + i,
+                        f"{self.elapsed:.1f}",
+                        int(stage[i]),
+                        int(n_humans[i]),
+                        int(flat["success"][i]),
+                        int(flat["collision"][i]),
+                        int(flat["timeout"][i]),
+                        f"{float(flat['nav_time'][i]):.2f}",
+                        int(flat["steps"][i]),
+                        f"{float(flat['discounted_return'][i]):.5f}",
+                        *vs,
+                        *(f"{float(x):.5f}" for x in vsep.tolist()),
+                    ]
+                )
 
     def register(self, trainer, name: str = "episode_log") -> None:
         self._trainer = trainer
@@ -183,9 +219,12 @@ class EpisodeLog(TrainerHookBase):
         trainer.register_module(name, self)
 
     def state_dict(self) -> dict:
-        return {"episodes": self.episodes, "frames": self.frames,
-                "recent": {k: v.clone() for k, v in self._recent.items()},
-                "elapsed": self.elapsed}
+        return {
+            "episodes": self.episodes,
+            "frames": self.frames,
+            "recent": {k: v.clone() for k, v in self._recent.items()},
+            "elapsed": self.elapsed,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         self.episodes = int(state["episodes"])

@@ -103,14 +103,23 @@ class RunConfig:
             self.curriculum = None
         if self.algo not in ALGORITHMS:
             raise ValueError(f"algo: unknown {self.algo!r}; choose one of {sorted(ALGORITHMS)}")
-        for name in ("episodes", "num_envs", "frames_per_batch", "batch_size",
-                     "optim_steps_per_batch", "buffer_size", "checkpoint_every"):
+        for name in (
+            "episodes",
+            "num_envs",
+            "frames_per_batch",
+            "batch_size",
+            "optim_steps_per_batch",
+            "buffer_size",
+            "checkpoint_every",
+        ):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name}: expected a positive int, got {value!r}")
         if self.frames_per_batch % self.num_envs:
-            raise ValueError(f"frames_per_batch: {self.frames_per_batch} is not a multiple of "
-                             f"num_envs={self.num_envs}")
+            raise ValueError(
+                f"frames_per_batch: {self.frames_per_batch} is not a multiple of "
+                f"num_envs={self.num_envs}"
+            )
         if not 0 < self.gamma <= 1:
             raise ValueError(f"gamma: expected 0 < gamma <= 1, got {self.gamma!r}")
         if self.logger not in ("csv", "tensorboard", "wandb"):

@@ -36,8 +36,13 @@ class EpisodeSchedule(TrainerHookBase):
     then stays; every ``target_update_episodes`` the target network is copied.
     """
 
-    def __init__(self, run: RunConfig, egreedy: EGreedyModule, episode_log: EpisodeLog,
-                 target_updater: HardUpdate | None):
+    def __init__(
+        self,
+        run: RunConfig,
+        egreedy: EGreedyModule,
+        episode_log: EpisodeLog,
+        target_updater: HardUpdate | None,
+    ):
         self.run, self.egreedy, self.log = run, egreedy, episode_log
         self.target_updater = target_updater
         self.copied_at = 0
@@ -79,31 +84,64 @@ def build_dqn(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
     torch.manual_seed(run.seed)
     env = make_env(run)
     action_spec = env.full_action_spec_unbatched
-    actor = make_qvalue_actor(action_spec, worker_dim=worker_row_dim(env.config.observe_worker_type))
-    egreedy = EGreedyModule(env.full_action_spec["robot", "action"], eps_init=run.eps_start,
-                            eps_end=run.eps_end, action_key=("robot", "action"))
+    actor = make_qvalue_actor(
+        action_spec, worker_dim=worker_row_dim(env.config.observe_worker_type)
+    )
+    egreedy = EGreedyModule(
+        env.full_action_spec["robot", "action"],
+        eps_init=run.eps_start,
+        eps_end=run.eps_end,
+        action_key=("robot", "action"),
+    )
     policy = TensorDictSequential(actor, egreedy)
-    collector = Collector(env, policy, frames_per_batch=run.frames_per_batch, total_frames=-1,
-                          device=run.device, auto_register_policy_transforms=False)
+    collector = Collector(
+        env,
+        policy,
+        frames_per_batch=run.frames_per_batch,
+        total_frames=-1,
+        device=run.device,
+        auto_register_policy_transforms=False,
+    )
 
-    loss = DQNLoss(actor, loss_function="smooth_l1", delay_value=True,
-                   double_dqn=run.double_dqn, action_space=action_spec["robot", "action"])
-    loss.set_keys(action=("robot", "action"), action_value=("robot", "action_value"),
-                  value=("robot", "chosen_action_value"), reward=("robot", "reward"),
-                  done=("robot", "done"), terminated=("robot", "terminated"))
+    loss = DQNLoss(
+        actor,
+        loss_function="smooth_l1",
+        delay_value=True,
+        double_dqn=run.double_dqn,
+        action_space=action_spec["robot", "action"],
+    )
+    loss.set_keys(
+        action=("robot", "action"),
+        action_value=("robot", "action_value"),
+        value=("robot", "chosen_action_value"),
+        reward=("robot", "reward"),
+        done=("robot", "done"),
+        terminated=("robot", "terminated"),
+    )
     loss.make_value_estimator(gamma=step_gamma(run, env.config.time_step, env.config.robot_v_pref))
     optimizer = torch.optim.Adam(loss.parameters(), lr=run.lr)
-    replay_buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(run.buffer_size),
-                                           batch_size=run.batch_size)
+    replay_buffer = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(run.buffer_size), batch_size=run.batch_size
+    )
 
     total_frames = run.frames if run.frames is not None else 2**62
-    trainer = Trainer(collector=collector, total_frames=total_frames, frame_skip=1,
-                      optim_steps_per_batch=run.optim_steps_per_batch, loss_module=loss,
-                      optimizer=optimizer, logger=make_logger(run, out), clip_grad_norm=True,
-                      clip_norm=10.0, progress_bar=False, log_interval=0,
-                      save_trainer_interval=2**62)
-    ReplayBufferTrainer(replay_buffer, batch_size=run.batch_size,
-                        flatten_tensordicts=True).register(trainer)
+    trainer = Trainer(
+        collector=collector,
+        total_frames=total_frames,
+        frame_skip=1,
+        optim_steps_per_batch=run.optim_steps_per_batch,
+        loss_module=loss,
+        optimizer=optimizer,
+        logger=make_logger(run, out),
+        clip_grad_norm=True,
+        clip_norm=10.0,
+        progress_bar=False,
+        log_interval=0,
+        save_trainer_interval=2**62,
+    )
+    ReplayBufferTrainer(
+        replay_buffer, batch_size=run.batch_size, flatten_tensordicts=True
+    ).register(trainer)
     episode_log = EpisodeLog(out, stop_after=run.episodes, progress=progress_bar)
     episode_log.register(trainer)
     if run.tau > 0:
@@ -121,16 +159,37 @@ def build_dqn(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
 
     def warm_start(run: RunConfig, gamma: float) -> None:
         """CrowdNav's imitation phase: clone ORCA demonstrations, then sync the target."""
-        demo_env = make_env(run, num_envs=min(100, run.imitation_episodes),
-                            seed=run.seed + 10_000_000)
-        demos = collect_demonstrations(demo_env, run.imitation_episodes, gamma,
-                                       run.imitation_safety_space,
-                                       success_only=run.imitation_success_only)
-        pretrain_q(actor, demos, epochs=run.imitation_epochs, lr=run.imitation_lr,
-                   batch_size=run.batch_size, seed=run.seed)
+        demo_env = make_env(
+            run, num_envs=min(100, run.imitation_episodes), seed=run.seed + 10_000_000
+        )
+        demos = collect_demonstrations(
+            demo_env,
+            run.imitation_episodes,
+            gamma,
+            run.imitation_safety_space,
+            success_only=run.imitation_success_only,
+        )
+        pretrain_q(
+            actor,
+            demos,
+            epochs=run.imitation_epochs,
+            lr=run.imitation_lr,
+            batch_size=run.batch_size,
+            seed=run.seed,
+        )
         loss.target_value_network_params.update_(loss.value_network_params)
 
-    return dict(trainer=trainer, env=env, collector=collector, actor=actor, policy=policy,
-                loss=loss, replay_buffer=replay_buffer, optimizer=optimizer,
-                episode_log=episode_log, curriculum=curriculum, warm_start=warm_start,
-                run=run)
+    return dict(
+        trainer=trainer,
+        env=env,
+        collector=collector,
+        actor=actor,
+        policy=policy,
+        loss=loss,
+        replay_buffer=replay_buffer,
+        optimizer=optimizer,
+        episode_log=episode_log,
+        curriculum=curriculum,
+        warm_start=warm_start,
+        run=run,
+    )

@@ -17,8 +17,13 @@ from tensordict.nn import TensorDictModuleBase
 
 from ..baselines import ORCARobot
 
-__all__ = ["ORCADemonstrator", "collect_demonstrations", "monte_carlo_returns",
-           "pretrain_q", "pretrain_policy_value"]
+__all__ = [
+    "ORCADemonstrator",
+    "collect_demonstrations",
+    "monte_carlo_returns",
+    "pretrain_q",
+    "pretrain_policy_value",
+]
 
 
 class ORCADemonstrator(TensorDictModuleBase):
@@ -54,9 +59,14 @@ def monte_carlo_returns(reward: torch.Tensor, done: torch.Tensor, gamma: float) 
 
 
 @torch.no_grad()
-def collect_demonstrations(env, episodes: int, gamma: float, safety_space: float = 0.15,
-                           max_steps: int | None = None, success_only: bool = False
-                           ) -> TensorDict:
+def collect_demonstrations(
+    env,
+    episodes: int,
+    gamma: float,
+    safety_space: float = 0.15,
+    max_steps: int | None = None,
+    success_only: bool = False,
+) -> TensorDict:
     """Roll ORCA demonstrations in ``env`` until ``episodes`` have finished.
 
     Returns:
@@ -80,8 +90,14 @@ def collect_demonstrations(env, episodes: int, gamma: float, safety_space: float
             next_done = index.flip(1).cummin(1).values.flip(1).clamp_max(done.shape[1] - 1)
             ends_later &= ok.gather(1, next_done)
         keep = traj[ends_later]
-        chunks.append(keep.select(("robot", "observation"), ("robot", "action"),
-                                  ("robot", "mc_return"), ("next", "robot", "episode", "success")))
+        chunks.append(
+            keep.select(
+                ("robot", "observation"),
+                ("robot", "action"),
+                ("robot", "mc_return"),
+                ("next", "robot", "episode", "success"),
+            )
+        )
         finished += int(done.sum())
     return torch.cat(chunks)
 
@@ -89,11 +105,19 @@ def collect_demonstrations(env, episodes: int, gamma: float, safety_space: float
 def _batches(n: int, batch_size: int, generator):
     perm = torch.randperm(n, generator=generator)
     for i in range(0, n, batch_size):
-        yield perm[i:i + batch_size]
+        yield perm[i : i + batch_size]
 
 
-def pretrain_q(actor, demos: TensorDict, *, epochs: int = 50, lr: float = 0.01,
-               batch_size: int = 100, margin: float = 0.8, seed: int = 0) -> list[float]:
+def pretrain_q(
+    actor,
+    demos: TensorDict,
+    *,
+    epochs: int = 50,
+    lr: float = 0.01,
+    batch_size: int = 100,
+    margin: float = 0.8,
+    seed: int = 0,
+) -> list[float]:
     """Clone the demonstrations into a Q-actor (DQfD margin + value regression).
 
     Args:
@@ -117,8 +141,9 @@ def pretrain_q(actor, demos: TensorDict, *, epochs: int = 50, lr: float = 0.01,
             q = actor(batch.select(("robot", "observation"))).get(("robot", "action_value"))[:, 0]
             q_demo = q.gather(1, a[:, None])[:, 0]
             bonus = torch.full_like(q, margin).scatter(1, a[:, None], 0.0)
-            loss = (q + bonus).max(dim=1).values.sub(q_demo).mean() + \
-                torch.nn.functional.smooth_l1_loss(q_demo, target)
+            loss = (q + bonus).max(dim=1).values.sub(
+                q_demo
+            ).mean() + torch.nn.functional.smooth_l1_loss(q_demo, target)
             optim.zero_grad()
             loss.backward()
             optim.step()
@@ -128,8 +153,16 @@ def pretrain_q(actor, demos: TensorDict, *, epochs: int = 50, lr: float = 0.01,
     return history
 
 
-def pretrain_policy_value(actor, value, demos: TensorDict, *, epochs: int = 50,
-                          lr: float = 0.01, batch_size: int = 100, seed: int = 0) -> list[float]:
+def pretrain_policy_value(
+    actor,
+    value,
+    demos: TensorDict,
+    *,
+    epochs: int = 50,
+    lr: float = 0.01,
+    batch_size: int = 100,
+    seed: int = 0,
+) -> list[float]:
     """Clone the demonstrations into a categorical actor (cross-entropy) and fit the value
     module to the Monte-Carlo returns."""
     params = [p for m in (actor, value) for p in m.parameters() if p.requires_grad]

@@ -64,22 +64,32 @@ class Checkpointer:
 
     def state(self) -> dict:
         p, trainer = self.parts, self.parts["trainer"]
-        hooks = {name: m.state_dict() for name, m in trainer._modules.items()
-                 if hasattr(m, "state_dict") and name not in ("optimizer",)}
+        hooks = {
+            name: m.state_dict()
+            for name, m in trainer._modules.items()
+            if hasattr(m, "state_dict") and name not in ("optimizer",)
+        }
         return {
             "loss": p["loss"].state_dict(),
             "optimizer": p["optimizer"].state_dict() if p.get("optimizer") else {},
             "policy": p["policy"].state_dict(),
-            "trainer": {"collected_frames": trainer.collected_frames,
-                        "optim_count": trainer._optim_count, "batches": self.batches},
+            "trainer": {
+                "collected_frames": trainer.collected_frames,
+                "optim_count": trainer._optim_count,
+                "batches": self.batches,
+            },
             "hooks": hooks,
             "env": p["env"].state_dict(),
             "rng": rng_state(),
         }
 
     def save(self) -> Path:
-        return save_checkpoint(self.out / "checkpoint", self.state(), self.run.to_dict(),
-                               replay_buffer=self.parts.get("replay_buffer"))
+        return save_checkpoint(
+            self.out / "checkpoint",
+            self.state(),
+            self.run.to_dict(),
+            replay_buffer=self.parts.get("replay_buffer"),
+        )
 
     def restore(self) -> None:
         p, trainer = self.parts, self.parts["trainer"]
@@ -110,10 +120,16 @@ class Checkpointer:
 def save_policy(parts: dict, run: RunConfig, path: Path) -> Path:
     """The greedy policy's weights plus how to rebuild it (``weights_only`` safe)."""
     env = parts["env"]
-    torch.save({"algo": run.algo, "learner": run.learner,
-                "observe_worker_type": bool(env.config.observe_worker_type),
-                "state_dict": parts["actor"].state_dict(),
-                "run": json.dumps(run.to_dict())}, path)
+    torch.save(
+        {
+            "algo": run.algo,
+            "learner": run.learner,
+            "observe_worker_type": bool(env.config.observe_worker_type),
+            "state_dict": parts["actor"].state_dict(),
+            "run": json.dumps(run.to_dict()),
+        },
+        path,
+    )
     return path
 
 
@@ -141,8 +157,9 @@ def load_policy(path: str | Path):
     return actor, blob
 
 
-def train(run: RunConfig | None, out: str | Path, *, resume: bool = False,
-          progress: bool = True, **extend) -> dict:
+def train(
+    run: RunConfig | None, out: str | Path, *, resume: bool = False, progress: bool = True, **extend
+) -> dict:
     """Train ``run`` into ``out``; with ``resume``, continue from ``out/checkpoint``.
 
     On resume the saved configuration is used; ``extend`` may raise its budget
