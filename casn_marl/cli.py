@@ -53,6 +53,7 @@ def cmd_train(args) -> int:
         device=args.device,
         seed=args.seed,
         checkpoint_every=args.checkpoint_every,
+        max_humans=args.max_humans,
     )
     if args.curriculum == "none":  # kept as a string: None means "not given" here
         overrides["n_humans"] = args.n_humans
@@ -143,6 +144,7 @@ def cmd_train_default(args) -> int:
         eval_episodes=args.eval_episodes,
         n_humans=None,
         threads=1,
+        max_humans=None,
     )
     return cmd_train(ns)
 
@@ -158,6 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--config", help="trainer TOML (default trainers/<learner>.toml)")
     t.add_argument("--curriculum", help="curriculum TOML, or 'none' with --n-humans")
     t.add_argument("--n-humans", type=int, default=5)
+    t.add_argument("--max-humans", type=int, help="worker slots (the largest stage must fit)")
     t.add_argument("--episodes", type=int)
     t.add_argument("--frames", type=int)
     t.add_argument("--num-envs", type=int)

@@ -48,6 +48,7 @@ class RunConfig:
         imitation_episodes: ORCA demonstrations for the warm start (CrowdNav 3000; 0 = off).
         imitation_epochs, imitation_lr, imitation_safety_space: the warm start's settings;
             ``imitation_success_only`` clones successful demonstrations only.
+        drop_timeouts: SARL keeps only success and collision episodes in memory (CrowdNav).
         max_kl, lmbda, value_epochs: TRPO; clip_epsilon, ppo_epochs, entropy_coef: PPO.
         checkpoint_every: checkpoint period in collected batches.
         eval_episodes: test cases evaluated at the end (CrowdNav 500), at 5 and 10 workers.
@@ -83,6 +84,7 @@ class RunConfig:
     imitation_lr: float = 0.01
     imitation_safety_space: float = 0.15
     imitation_success_only: bool = False
+    drop_timeouts: bool = True
     max_kl: float = 0.01
     lmbda: float = 0.95
     value_epochs: int = 5
