@@ -132,3 +132,17 @@ def test_run_config_errors_name_the_key(tmp_path):
         RunConfig(algo="a3c")
     with pytest.raises(ValueError, match="frames_per_batch"):
         RunConfig(num_envs=3, frames_per_batch=32)
+
+
+def test_shipped_pretrained_policies_load_and_act():
+    from casn_marl.evaluation import evaluate
+    from casn_marl.policies import PRETRAINED_DIR, resolve_policy
+
+    shipped = sorted(p.stem for p in PRETRAINED_DIR.glob("*.pt"))
+    assert "sarl" in shipped
+    for name in shipped:
+        policy = resolve_policy(f"pretrained:{name}")
+        res = evaluate(policy, n_humans=5, episodes=3, **policy.world_config())
+        assert res.summary["episodes"] == 3
+    with pytest.raises(ValueError, match="pretrained"):
+        resolve_policy("pretrained:nope")
