@@ -364,6 +364,8 @@ class CASNParallelEnv(ParallelEnv):
             )
         if not self.agents:
             raise RuntimeError("the episode is over: call reset() before step()")
+        # A live worker's None defers to the human policy (the AEC view passes one per turn).
+        actions = {a: v for a, v in actions.items() if v is not None or a == ROBOT}
         if ROBOT not in actions:
             raise ValueError(f"{ROBOT}: missing action; the robot acts on every step")
         robot_action = self._robot_action(actions[ROBOT])

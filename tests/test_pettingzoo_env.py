@@ -380,11 +380,14 @@ _invalid_robot = st.one_of(
     st.integers(-(10**6), -1),
     st.sampled_from([float("nan"), float("inf"), -float("inf"), 0.5, "x", None, [0, 1]]),
 ).map(lambda a: (a, False))
-_valid_worker = st.tuples(st.floats(-3, 3), st.floats(-3, 3)).map(
-    lambda v: (np.array(v, dtype=np.float32), True)
+_valid_worker = st.one_of(
+    st.tuples(st.floats(-3, 3), st.floats(-3, 3)).map(
+        lambda v: (np.array(v, dtype=np.float32), True)
+    ),
+    st.just((None, True)),  # None defers to the human policy
 )
 _invalid_worker = st.one_of(
-    st.sampled_from([[np.nan, 0.0], [0.0, np.inf], [0.0], [0.0, 0.0, 0.0], "v", None, 1.0]),
+    st.sampled_from([[np.nan, 0.0], [0.0, np.inf], [0.0], [0.0, 0.0, 0.0], "v", 1.0]),
 ).map(lambda a: (a, False))
 _workers = ["worker_0", "worker_1", "worker_2", "worker_3"]
 
@@ -424,7 +427,8 @@ def test_fuzz_step(seed, steps):
             and set(actions) <= live
             and ROBOT in actions
             and all(
-                ok and (name == ROBOT) == isinstance(v, int) for name, (v, ok) in tagged.items()
+                ok and ((name == ROBOT) == isinstance(v, int) or (name != ROBOT and v is None))
+                for name, (v, ok) in tagged.items()
             )
         )
         before = world_state(env)
@@ -466,3 +470,18 @@ def test_torchrl_varying_crowd():
     robot_mask = td["robot", "observation", "worker_mask"][:, 0].bool()
     assert torch.equal(mask, robot_mask)  # TorchRL's mask is the crowd's active slots
     assert {int(n) for n in mask.sum(-1)} <= {2, 4}
+
+
+def test_a_workers_none_action_defers_to_the_policy_also_in_aec():
+    env = casn_marl.parallel_env(n_humans=2)
+    env.reset(seed=5)
+    obs, *_ = env.step({ROBOT: 0, "worker_0": None, "worker_1": None})
+    twin = casn_marl.parallel_env(n_humans=2)
+    twin.reset(seed=5)
+    obs2, *_ = twin.step({ROBOT: 0})
+    assert np.array_equal(obs["worker_0"]["own"], obs2["worker_0"]["own"])
+    aec = casn_marl.env(n_humans=2)
+    aec.reset(seed=5)
+    for agent in aec.agent_iter(max_iter=9):
+        *_, terminated, truncated, _ = aec.last()
+        aec.step(None if terminated or truncated or agent != ROBOT else 0)
