@@ -14,7 +14,14 @@ from torchrl.trainers import TrainerHookBase
 from ..metrics import EPISODE_KEYS, summarize
 from .config import RunConfig
 
-__all__ = ["make_env", "make_logger", "EpisodeLog", "step_gamma", "resolve_path"]
+__all__ = [
+    "make_env",
+    "make_logger",
+    "register_curriculum",
+    "EpisodeLog",
+    "step_gamma",
+    "resolve_path",
+]
 
 _PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 
@@ -56,6 +63,16 @@ def make_env(run: RunConfig, num_envs: int | None = None, seed: int | None = Non
         curriculum=curriculum,
         **{**run.world, **kwargs},
     )
+
+
+def register_curriculum(trainer, env, collector):
+    """Hook the env's curriculum (if any) into ``trainer``; returns it or None."""
+    if env.curriculum is None:
+        return None
+    from ..curriculum import CurriculumHook
+
+    CurriculumHook(env.curriculum, collector).register(trainer)
+    return env.curriculum
 
 
 def make_logger(run: RunConfig, out: Path):

@@ -22,9 +22,9 @@ from torchrl.trainers import ReplayBufferTrainer, TargetNetUpdaterHook, Trainer,
 
 from ..core import worker_row_dim
 from ..models import make_qvalue_actor
-from .common import EpisodeLog, make_env, make_logger, step_gamma
+from .common import EpisodeLog, make_env, make_logger, register_curriculum, step_gamma
 from .config import RunConfig
-from .imitation import collect_demonstrations, pretrain_q
+from .imitation import demonstrations_for, pretrain_q
 
 __all__ = ["build_dqn", "EpisodeSchedule"]
 
@@ -150,25 +150,11 @@ def build_dqn(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
     else:
         hard = HardUpdate(loss, value_network_update_interval=1)
     EpisodeSchedule(run, egreedy, episode_log, hard).register(trainer)
-    curriculum = None
-    if env.curriculum is not None:
-        from ..curriculum import CurriculumHook
-
-        curriculum = env.curriculum
-        CurriculumHook(curriculum, collector).register(trainer)
+    curriculum = register_curriculum(trainer, env, collector)
 
     def warm_start(run: RunConfig, gamma: float) -> None:
         """CrowdNav's imitation phase: clone ORCA demonstrations, then sync the target."""
-        demo_env = make_env(
-            run, num_envs=min(100, run.imitation_episodes), seed=run.seed + 10_000_000
-        )
-        demos = collect_demonstrations(
-            demo_env,
-            run.imitation_episodes,
-            gamma,
-            run.imitation_safety_space,
-            success_only=run.imitation_success_only,
-        )
+        demos = demonstrations_for(run, gamma)
         pretrain_q(
             actor,
             demos,

@@ -102,6 +102,25 @@ def collect_demonstrations(
     return torch.cat(chunks)
 
 
+def demonstrations_for(run, gamma: float) -> TensorDict:
+    """The warm start's demonstrations for a run: its env, on seeds of their own.
+
+    Args:
+        run: the :class:`~casn_marl.training.config.RunConfig` (``imitation_*`` fields).
+        gamma: the per-step discount of the Monte-Carlo returns.
+    """
+    from .common import make_env
+
+    demo_env = make_env(run, num_envs=min(100, run.imitation_episodes), seed=run.seed + 10_000_000)
+    return collect_demonstrations(
+        demo_env,
+        run.imitation_episodes,
+        gamma,
+        run.imitation_safety_space,
+        success_only=run.imitation_success_only,
+    )
+
+
 def _batches(n: int, batch_size: int, generator):
     perm = torch.randperm(n, generator=generator)
     for i in range(0, n, batch_size):

@@ -20,7 +20,7 @@ from torchrl.collectors import Collector
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from torchrl.trainers import DefaultOptimizationStepper, Trainer, TrainerHookBase
 
-from .common import EpisodeLog, make_env, make_logger, step_gamma
+from .common import EpisodeLog, make_env, make_logger, register_curriculum, step_gamma
 from .config import RunConfig
 from .trpo import ActorCritic, make_policy_warm_start
 
@@ -154,12 +154,7 @@ def build_ppo(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
     PPOMinibatches(loss, minibatches).register(trainer)
     episode_log = EpisodeLog(out, stop_after=run.episodes, progress=progress_bar)
     episode_log.register(trainer)
-    curriculum = None
-    if env.curriculum is not None:
-        from ..curriculum import CurriculumHook
-
-        curriculum = env.curriculum
-        CurriculumHook(curriculum, collector).register(trainer)
+    curriculum = register_curriculum(trainer, env, collector)
 
     return dict(
         trainer=trainer,

@@ -49,10 +49,10 @@ from torchrl.trainers import TargetNetUpdaterHook, Trainer, TrainerHookBase
 from ..algorithms.sarl import sarl_lookahead, sarl_value_target
 from ..core import worker_row_dim
 from ..models import make_value_module, observation_keys
-from .common import EpisodeLog, make_env, make_logger
+from .common import EpisodeLog, make_env, make_logger, register_curriculum
 from .config import RunConfig
 from .dqn import EpisodeSchedule
-from .imitation import collect_demonstrations
+from .imitation import demonstrations_for
 
 __all__ = [
     "build_sarl",
@@ -422,12 +422,7 @@ def build_sarl(
     else:
         hard = HardUpdate(loss, value_network_update_interval=1)
     EpisodeSchedule(run, policy, episode_log, hard).register(trainer)
-    curriculum = None
-    if env.curriculum is not None:
-        from ..curriculum import CurriculumHook
-
-        curriculum = env.curriculum
-        CurriculumHook(curriculum, collector).register(trainer)
+    curriculum = register_curriculum(trainer, env, collector)
 
     def warm_start(run: RunConfig, gamma: float) -> None:
         """CrowdNav's imitation phase: ORCA demonstrations, V regressed to their returns,
@@ -437,16 +432,7 @@ def build_sarl(
             run: the configuration.
             gamma: the *per-step* discount of the Monte-Carlo returns (``step_gamma``).
         """
-        demo_env = make_env(
-            run, num_envs=min(100, run.imitation_episodes), seed=run.seed + 10_000_000
-        )
-        demos = collect_demonstrations(
-            demo_env,
-            run.imitation_episodes,
-            gamma,
-            run.imitation_safety_space,
-            success_only=run.imitation_success_only,
-        )
+        demos = demonstrations_for(run, gamma)
         pretrain_value(
             actor,
             demos,

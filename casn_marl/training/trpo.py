@@ -28,9 +28,9 @@ from torchrl.trainers import OptimizationStepper, Trainer
 from ..algorithms.trpo import TRPO
 from ..core import worker_row_dim
 from ..models import make_categorical_actor, make_value_module
-from .common import EpisodeLog, make_env, make_logger, step_gamma
+from .common import EpisodeLog, make_env, make_logger, register_curriculum, step_gamma
 from .config import RunConfig
-from .imitation import collect_demonstrations, pretrain_policy_value
+from .imitation import demonstrations_for, pretrain_policy_value
 
 __all__ = ["build_trpo", "ActorCritic", "TRPOStepper", "make_policy_warm_start"]
 
@@ -106,16 +106,7 @@ def make_policy_warm_start(
     """
 
     def warm_start(run: RunConfig, gamma: float) -> None:
-        demo_env = make_env(
-            run, num_envs=min(100, run.imitation_episodes), seed=run.seed + 10_000_000
-        )
-        demos = collect_demonstrations(
-            demo_env,
-            run.imitation_episodes,
-            gamma,
-            run.imitation_safety_space,
-            success_only=run.imitation_success_only,
-        )
+        demos = demonstrations_for(run, gamma)
         pretrain_policy_value(
             actor,
             value,
@@ -182,12 +173,7 @@ def build_trpo(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
     )
     episode_log = EpisodeLog(out, stop_after=run.episodes, progress=progress_bar)
     episode_log.register(trainer)
-    curriculum = None
-    if env.curriculum is not None:
-        from ..curriculum import CurriculumHook
-
-        curriculum = env.curriculum
-        CurriculumHook(curriculum, collector).register(trainer)
+    curriculum = register_curriculum(trainer, env, collector)
 
     return dict(
         trainer=trainer,
