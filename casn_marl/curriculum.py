@@ -53,7 +53,7 @@ import torch
 from torchrl.trainers import TrainerHookBase
 
 from .config import SCENARIOS
-from .metrics import SUMMARY_KEYS, summarize
+from .metrics import SUMMARY_INPUT_KEYS, SUMMARY_KEYS, summarize
 from .rng import uniform
 
 __all__ = ["Rule", "Stage", "DensityCurriculum", "CurriculumHook", "RULE_METRICS"]
@@ -87,15 +87,7 @@ _RULE = re.compile(r"^\s*(>=|<=|==|>|<)\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\
 # Random streams of the count draws, apart from the scenario's (1-5).
 _S_REPLAY, _S_SOURCE, _S_COUNT = 101, 102, 103
 # The per-episode entries summarize() reads, kept for the rolling window.
-_WINDOW_KEYS = (
-    "success",
-    "collision",
-    "timeout",
-    "nav_time",
-    "steps",
-    "violation_steps",
-    "violation_separation_sum",
-)
+_WINDOW_KEYS = SUMMARY_INPUT_KEYS
 
 
 @dataclass(frozen=True)

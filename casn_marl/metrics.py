@@ -22,6 +22,7 @@ import torch
 __all__ = [
     "Event",
     "SUMMARY_KEYS",
+    "SUMMARY_INPUT_KEYS",
     "EPISODE_KEYS",
     "step_metrics",
     "EpisodeAccumulator",
@@ -53,6 +54,17 @@ SUMMARY_KEYS = (
     "violation_dist_medium",
     "violation_dist_large",
     "episodes",
+)
+
+#: The per-episode entries :func:`summarize` reads (all of ``EPISODE_KEYS`` but the return).
+SUMMARY_INPUT_KEYS = (
+    "success",
+    "collision",
+    "timeout",
+    "nav_time",
+    "steps",
+    "violation_steps",
+    "violation_separation_sum",
 )
 
 #: The per-episode entries written on the done step.
@@ -185,19 +197,7 @@ def summarize(episodes) -> dict[str, float | int | None]:
         A dict with exactly ``SUMMARY_KEYS``. Rates are fractions of episodes; a figure
         with no episode to average over (no success, no violation) is ``None``.
     """
-    missing = [
-        k
-        for k in (
-            "success",
-            "collision",
-            "timeout",
-            "nav_time",
-            "steps",
-            "violation_steps",
-            "violation_separation_sum",
-        )
-        if k not in episodes
-    ]
+    missing = [k for k in SUMMARY_INPUT_KEYS if k not in episodes]
     if missing:
         raise ValueError(f"summarize: episodes lack the key(s) {missing}")
     success = _get(episodes, "success").reshape(-1).bool()

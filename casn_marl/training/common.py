@@ -65,6 +65,24 @@ def make_env(run: RunConfig, num_envs: int | None = None, seed: int | None = Non
     )
 
 
+def make_collector(run: RunConfig, env, policy):
+    """TorchRL's ``Collector`` as every learner uses it: endless, ``frames_per_batch`` a batch.
+
+    The policies handle their own exploration and keys, so TorchRL's automatic policy
+    transforms (an ``InitTracker`` it would add) stay off.
+    """
+    from torchrl.collectors import Collector
+
+    return Collector(
+        env,
+        policy,
+        frames_per_batch=run.frames_per_batch,
+        total_frames=-1,
+        device=run.device,
+        auto_register_policy_transforms=False,
+    )
+
+
 def register_curriculum(trainer, env, collector):
     """Hook the env's curriculum (if any) into ``trainer``; returns it or None."""
     if env.curriculum is None:

@@ -14,7 +14,6 @@ from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictSequential
-from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import EGreedyModule
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
@@ -22,7 +21,14 @@ from torchrl.trainers import ReplayBufferTrainer, TargetNetUpdaterHook, Trainer,
 
 from ..core import worker_row_dim
 from ..models import make_qvalue_actor
-from .common import EpisodeLog, make_env, make_logger, register_curriculum, step_gamma
+from .common import (
+    EpisodeLog,
+    make_collector,
+    make_env,
+    make_logger,
+    register_curriculum,
+    step_gamma,
+)
 from .config import RunConfig
 from .imitation import demonstrations_for, pretrain_q
 
@@ -94,14 +100,7 @@ def build_dqn(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
         action_key=("robot", "action"),
     )
     policy = TensorDictSequential(actor, egreedy)
-    collector = Collector(
-        env,
-        policy,
-        frames_per_batch=run.frames_per_batch,
-        total_frames=-1,
-        device=run.device,
-        auto_register_policy_transforms=False,
-    )
+    collector = make_collector(run, env, policy)
 
     loss = DQNLoss(
         actor,

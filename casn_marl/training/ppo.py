@@ -16,11 +16,17 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.collectors import Collector
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from torchrl.trainers import DefaultOptimizationStepper, Trainer, TrainerHookBase
 
-from .common import EpisodeLog, make_env, make_logger, register_curriculum, step_gamma
+from .common import (
+    EpisodeLog,
+    make_collector,
+    make_env,
+    make_logger,
+    register_curriculum,
+    step_gamma,
+)
 from .config import RunConfig
 from .trpo import ActorCritic, make_policy_warm_start
 
@@ -100,14 +106,7 @@ def build_ppo(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
     env = make_env(run)
     nets = ActorCritic.for_env(env)
     actor, value = nets.actor, nets.value
-    collector = Collector(
-        env,
-        actor,
-        frames_per_batch=run.frames_per_batch,
-        total_frames=-1,
-        device=run.device,
-        auto_register_policy_transforms=False,
-    )
+    collector = make_collector(run, env, actor)
 
     loss = ClipPPOLoss(
         actor,

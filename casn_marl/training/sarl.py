@@ -40,7 +40,6 @@ import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey
-from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.objectives import HardUpdate, LossModule, SoftUpdate
@@ -49,7 +48,7 @@ from torchrl.trainers import TargetNetUpdaterHook, Trainer, TrainerHookBase
 from ..algorithms.sarl import sarl_lookahead, sarl_value_target
 from ..core import worker_row_dim
 from ..models import make_value_module, observation_keys
-from .common import EpisodeLog, make_env, make_logger, register_curriculum
+from .common import EpisodeLog, make_collector, make_env, make_logger, register_curriculum
 from .config import RunConfig
 from .dqn import EpisodeSchedule
 from .imitation import demonstrations_for
@@ -375,14 +374,7 @@ def build_sarl(
     env = make_env(run)
     actor = make_value_module(worker_dim=worker_row_dim(env.config.observe_worker_type))
     policy = SARLLookaheadPolicy(env, actor, run.gamma, run.eps_start)
-    collector = Collector(
-        env,
-        policy,
-        frames_per_batch=run.frames_per_batch,
-        total_frames=-1,
-        device=run.device,
-        auto_register_policy_transforms=False,
-    )
+    collector = make_collector(run, env, policy)
 
     loss = SARLValueLoss(actor)
     # CrowdNav's optimiser for both phases; Adam would change the learning dynamics.

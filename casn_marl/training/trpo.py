@@ -21,14 +21,20 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
-from torchrl.collectors import Collector
 from torchrl.modules import ProbabilisticActor, ValueOperator
 from torchrl.trainers import OptimizationStepper, Trainer
 
 from ..algorithms.trpo import TRPO
 from ..core import worker_row_dim
 from ..models import make_categorical_actor, make_value_module
-from .common import EpisodeLog, make_env, make_logger, register_curriculum, step_gamma
+from .common import (
+    EpisodeLog,
+    make_collector,
+    make_env,
+    make_logger,
+    register_curriculum,
+    step_gamma,
+)
 from .config import RunConfig
 from .imitation import demonstrations_for, pretrain_policy_value
 
@@ -138,14 +144,7 @@ def build_trpo(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
     env = make_env(run)
     nets = ActorCritic.for_env(env)
     actor, value = nets.actor, nets.value
-    collector = Collector(
-        env,
-        actor,
-        frames_per_batch=run.frames_per_batch,
-        total_frames=-1,
-        device=run.device,
-        auto_register_policy_transforms=False,
-    )
+    collector = make_collector(run, env, actor)
 
     trpo = TRPO(
         actor,
