@@ -8,12 +8,13 @@ from dataclasses import asdict, dataclass, field, fields
 
 from .types import DEFAULT_ZONES
 
-__all__ = ["CrowdConfig", "SCENARIOS", "REWARDS", "KINEMATICS", "ROBOT_ACTIONS"]
+__all__ = ["CrowdConfig", "SCENARIOS", "REWARDS", "KINEMATICS", "ROBOT_ACTIONS", "ACTION_FRAMES"]
 
 SCENARIOS = ("circle_crossing", "square_crossing")
 REWARDS = ("casn", "uniform")
 KINEMATICS = ("holonomic", "unicycle")
 ROBOT_ACTIONS = ("discrete", "continuous")
+ACTION_FRAMES = ("world", "goal")
 AGGREGATIONS = ("worst", "sum")
 
 
@@ -64,6 +65,10 @@ class CrowdConfig:
         worker_goal_reward: reward a worker receives on reaching its goal (0 = none).
         kinematics: ``"holonomic"`` or ``"unicycle"``.
         robot_action: ``"discrete"`` (81 CrowdNav actions) or ``"continuous"`` (a velocity).
+        action_frame: ``"world"`` (CrowdNav: holonomic action rotations are world angles) or
+            ``"goal"`` (rotation 0 points at the robot's goal, the frame of its observation).
+            A Q-network or policy head over the goal-frame observation cannot tell which
+            world-frame action leads to the goal, so the model-free learners use ``"goal"``.
         observe_worker_type: include the type one-hot and zone columns in the robot's rows.
         gamma: discount of CrowdNav's return, applied as gamma**(t * dt * v_pref).
     """
@@ -100,6 +105,7 @@ class CrowdConfig:
     worker_goal_reward: float = 0.0
     kinematics: str = "holonomic"
     robot_action: str = "discrete"
+    action_frame: str = "world"
     observe_worker_type: bool = True
     gamma: float = 0.9
     extra: dict = field(default_factory=dict, repr=False)
@@ -126,6 +132,15 @@ class CrowdConfig:
             raise ValueError(f"n_humans: {max(counts)} exceeds max_humans={self.max_humans}")
         if self.scenario not in SCENARIOS:
             raise ValueError(f"scenario: unknown {self.scenario!r}; choose one of {SCENARIOS}")
+        if self.action_frame not in ACTION_FRAMES:
+            raise ValueError(
+                f"action_frame: unknown {self.action_frame!r}; choose one of {ACTION_FRAMES}"
+            )
+        if self.action_frame == "goal" and self.kinematics != "holonomic":
+            raise ValueError(
+                "action_frame: 'goal' applies to holonomic kinematics only (unicycle actions "
+                "are already relative to the heading)"
+            )
         if self.reward not in REWARDS:
             raise ValueError(f"reward: unknown {self.reward!r}; choose one of {REWARDS}")
         if self.kinematics not in KINEMATICS:

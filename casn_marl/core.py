@@ -440,7 +440,8 @@ class CrowdWorld:
 
         Discrete actions are indices ``[B]`` into the 81 CrowdNav actions; continuous ones
         are velocities ``[B, 2]`` (holonomic) or ``(speed, rotation)`` rows (unicycle),
-        clipped to v_pref.
+        clipped to v_pref. With ``action_frame="goal"`` holonomic velocities are in the
+        goal frame (x toward the goal) and are rotated to the world here.
         """
         if self.config.robot_action == "discrete":
             rows = self.actions[action.to(torch.int64)]
@@ -458,7 +459,34 @@ class CrowdWorld:
                     ],
                     dim=-1,
                 )
-        return robot_velocity(rows, self.robot_heading, self.config.kinematics)
+        return robot_velocity(
+            self._to_world(rows[:, None])[:, 0], self.robot_heading, self.config.kinematics
+        )
+
+    def candidate_actions(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """World velocity ``[B, A, 2]`` and heading ``[B, A]`` of every discrete action.
+
+        The one decoding of the 81 actions that the lookahead and the ORCA demonstrator
+        share with :meth:`step`.
+        """
+        b, a = self.batch_size, self.actions.shape[0]
+        rows = self._to_world(self.actions.expand(b, a, 2))
+        v, heading = robot_velocity(
+            rows.reshape(b * a, 2),
+            self.robot_heading.repeat_interleave(a),
+            self.config.kinematics,
+        )
+        return v.reshape(b, a, 2), heading.reshape(b, a)
+
+    def _to_world(self, rows: torch.Tensor) -> torch.Tensor:
+        """Holonomic action rows ``[B, K, 2]`` rotated from the goal frame when asked."""
+        if self.config.action_frame != "goal":
+            return rows
+        to_goal = self.robot_goal - self.robot_position
+        rot = torch.atan2(to_goal[:, 1], to_goal[:, 0])
+        c, s = rot.cos()[:, None], rot.sin()[:, None]
+        x, y = rows[..., 0], rows[..., 1]
+        return torch.stack([x * c - y * s, x * s + y * c], dim=-1)
 
     def policy_actions(self) -> torch.Tensor:
         """``[B, N, 2]`` worker commands from the human policy (zeros without one)."""

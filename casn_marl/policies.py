@@ -30,12 +30,16 @@ class RobotPolicy:
         name: for tables.
         robot_action: the world's ``robot_action`` it needs ("discrete" or "continuous").
         observe_worker_type: whether it reads the worker type columns.
+        action_frame: the world's ``action_frame`` its action indices mean.
     """
 
-    def __init__(self, name, fn, robot_action="discrete", observe_worker_type=True):
+    def __init__(
+        self, name, fn, robot_action="discrete", observe_worker_type=True, action_frame="world"
+    ):
         self.name, self.fn = name, fn
         self.robot_action = robot_action
         self.observe_worker_type = observe_worker_type
+        self.action_frame = action_frame
 
     @torch.no_grad()
     def __call__(self, world):
@@ -43,7 +47,11 @@ class RobotPolicy:
 
     def world_config(self) -> dict:
         """The config overrides a world must have for this policy."""
-        return {"robot_action": self.robot_action, "observe_worker_type": self.observe_worker_type}
+        return {
+            "robot_action": self.robot_action,
+            "observe_worker_type": self.observe_worker_type,
+            "action_frame": self.action_frame,
+        }
 
 
 def resolve_policy(spec: str) -> RobotPolicy:
@@ -84,4 +92,6 @@ def resolve_policy(spec: str) -> RobotPolicy:
             with set_exploration_type(ExplorationType.DETERMINISTIC):  # greedy / mode
                 return actor(observation_td(world)).get(("robot", "action"))[:, 0]
 
-    return RobotPolicy(meta["algo"].upper(), act, "discrete", meta["observe_worker_type"])
+    # Checkpoints from before action_frame existed used CrowdNav's world frame.
+    frame = meta.get("action_frame", "world")
+    return RobotPolicy(meta["algo"].upper(), act, "discrete", meta["observe_worker_type"], frame)

@@ -365,6 +365,36 @@ def test_robot_observation_is_goal_frame():
     assert torch.allclose(row[:2], torch.tensor([2.0, -1.0]), atol=1e-6)
 
 
+def test_goal_frame_actions_turn_with_the_goal():
+    """action_frame="goal": rotation 0 heads at the goal from anywhere; "world" does not."""
+    from casn_marl.actions import action_table
+
+    table = action_table()
+    straight = 5  # rotation 0, full speed: (1, 0) in the table's own frame
+    assert torch.allclose(table[straight], torch.tensor([1.0, 0.0]))
+    starts = torch.tensor([[0.0, -4.0], [3.0, 1.0], [-2.0, 2.0]])
+    for frame in ("world", "goal"):
+        w = CrowdWorld(batch_size=3, n_humans=0, human_policy="static", action_frame=frame)
+        w.reset(torch.arange(3))
+        w.robot_position[:] = starts
+        to_goal = w.robot_goal - starts
+        unit = to_goal / to_goal.norm(dim=-1, keepdim=True)
+        w.step(torch.full((3,), straight))
+        moved = (w.robot_position - starts) / w.config.time_step
+        expected = unit if frame == "goal" else table[straight].expand(3, 2)
+        torch.testing.assert_close(moved, expected, atol=1e-5, rtol=0)
+        # The lookahead's candidates decode the same way as step().
+        v, _ = w.candidate_actions()
+        assert v.shape == (3, 81, 2)
+        torch.testing.assert_close(v[:, straight], w.robot_velocity, atol=1e-6, rtol=0)
+        # Speeds are the table's whatever the frame.
+        torch.testing.assert_close(v.norm(dim=-1), table.norm(dim=-1).expand(3, 81))
+    with pytest.raises(ValueError, match="action_frame"):
+        CrowdWorld(batch_size=1, action_frame="goal", kinematics="unicycle")
+    with pytest.raises(ValueError, match="action_frame"):
+        CrowdWorld(batch_size=1, action_frame="robot")
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
 def test_cuda_world_matches_cpu():
     actions = [torch.randint(0, 81, (4,)) for _ in range(20)]

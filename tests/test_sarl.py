@@ -24,12 +24,19 @@ POLICIES = [
 ]
 
 
-def fixed_world(policy: str, kinematics: str = "holonomic") -> CrowdWorld:
+def fixed_world(
+    policy: str, kinematics: str = "holonomic", action_frame: str = "world"
+) -> CrowdWorld:
     """Five envs a few steps in, then edited so every outcome occurs among the 81 actions:
     0 plain, 1 next to the goal (successes), 2 a worker at arm's length (collisions and
     discomfort), 3 at the time limit (timeouts), 4 no active worker."""
     world = CrowdWorld(
-        batch_size=B, human_policy=policy, n_humans=[3, 5], max_humans=5, kinematics=kinematics
+        batch_size=B,
+        human_policy=policy,
+        n_humans=[3, 5],
+        max_humans=5,
+        kinematics=kinematics,
+        action_frame=action_frame,
     )
     world.reset(torch.arange(B) + 10)
     g = torch.Generator().manual_seed(0)
@@ -65,11 +72,14 @@ def reference(world: CrowdWorld, net, gamma: float):
     return reward, terminal, scores
 
 
-@pytest.mark.parametrize("kinematics", ["holonomic", "unicycle"])
+@pytest.mark.parametrize(
+    "kinematics, action_frame",
+    [("holonomic", "world"), ("holonomic", "goal"), ("unicycle", "world")],
+)
 @pytest.mark.parametrize("policy", POLICIES)
-def test_lookahead_matches_per_action_reference(policy, kinematics):
+def test_lookahead_matches_per_action_reference(policy, kinematics, action_frame):
     torch.manual_seed(0)
-    world = fixed_world(policy, kinematics)
+    world = fixed_world(policy, kinematics, action_frame)
     net = SARLValueNet()
     before = {k: v.clone() for k, v in vars(world).items() if isinstance(v, torch.Tensor)}
     result = sarl_lookahead(world, net, gamma=0.9)

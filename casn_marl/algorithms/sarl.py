@@ -8,8 +8,8 @@ with ``s'`` the state the *world* would produce. That is hand-written here, as t
 - the workers' next commands are computed **once** per step (they ignore the robot, so
   they do not depend on the candidate; ``CrowdWorld.policy_actions``), and propagated as
   CrowdNav's ``get_next_observable_state`` does: position + v dt, velocity v;
-- the robot is propagated under all 81 actions at once (``action_table`` and
-  ``robot_velocity``), its rewards come from the world's own ``separation_along_step``
+- the robot is propagated under all 81 actions at once
+  (``CrowdWorld.candidate_actions``), its rewards come from the world's own ``separation_along_step``
   and ``robot_reward`` with ``[B, 81]`` leading dims, and the 81 next observations from
   ``robot_observation``;
 - the ``B x 81`` candidates go through the value network in **one** call.
@@ -30,7 +30,6 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
-from ..actions import robot_velocity
 from ..core import CrowdWorld, robot_observation, robot_reward, step_outcomes
 from ..geometry import separation_along_step
 from ..models import observation_keys
@@ -134,10 +133,8 @@ def sarl_lookahead(
     next_position = world.position + command * dt
 
     # Robot: every candidate, flattened to [B * A] for the [B]-shaped helpers.
-    rows = world.actions.expand(b, a, 2).reshape(b * a, 2)
-    v_robot, heading = robot_velocity(
-        rows, world.robot_heading.repeat_interleave(a), cfg.kinematics
-    )
+    v_robot, heading = world.candidate_actions()  # [B, A, 2], [B, A]
+    v_robot, heading = v_robot.reshape(b * a, 2), heading.reshape(b * a)
 
     def per_candidate(x: torch.Tensor) -> torch.Tensor:  # [B, ...] -> [B * A, ...]
         return x.repeat_interleave(a, dim=0)

@@ -61,7 +61,7 @@ def make_env(run: RunConfig, num_envs: int | None = None, seed: int | None = Non
         human_policy=run.human_policy,
         reward=run.reward,
         curriculum=curriculum,
-        **{**run.world, **kwargs},
+        **{"action_frame": run.action_frame, **run.world, **kwargs},
     )
 
 

@@ -39,8 +39,8 @@ class ORCADemonstrator(TensorDictModuleBase):
     def forward(self, tensordict):
         world = self.env.world
         v = self.orca(world)  # [B, 2]
-        table = world.actions  # [81, 2] (holonomic velocities)
-        action = torch.cdist(v, table).argmin(dim=-1)
+        table, _ = world.candidate_actions()  # [B, 81, 2] world velocities
+        action = torch.cdist(v[:, None], table)[:, 0].argmin(dim=-1)
         tensordict.set(("robot", "action"), action[:, None].to(torch.int64))
         return tensordict
 

@@ -125,6 +125,7 @@ def save_policy(parts: dict, run: RunConfig, path: Path) -> Path:
             "algo": run.algo,
             "learner": run.learner,
             "observe_worker_type": bool(env.config.observe_worker_type),
+            "action_frame": env.config.action_frame,
             "state_dict": parts["actor"].state_dict(),
             "run": json.dumps(run.to_dict()),
         },
