@@ -57,6 +57,7 @@ def cmd_train(args) -> int:
     )
     if args.curriculum == "none":  # kept as a string: None means "not given" here
         overrides["n_humans"] = args.n_humans
+    overrides.update(_parse_sets(args.set or []))
     out = Path(args.resume or args.out or f"runs/{args.algo}")
     if args.resume:
         run = None
@@ -84,11 +85,27 @@ def cmd_train(args) -> int:
     return 0
 
 
+def _parse_sets(items: list[str]) -> dict:
+    """``--set key=value`` pairs, each value read as TOML (``0.05``, ``true``, ``"orca"``)."""
+    import tomllib
+
+    out = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise SystemExit(f"--set: expected KEY=VALUE, got {item!r}")
+        try:
+            out[key.strip()] = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[key.strip()] = raw  # a bare string
+    return out
+
+
 def _default_config(algo: str) -> Path | None:
     from .training.common import resolve_path
-    from .training.config import ALGORITHMS
+    from .training.config import TRAINER_CONFIGS
 
-    path = resolve_path(f"trainers/{ALGORITHMS[algo][0]}.toml")
+    path = resolve_path(f"trainers/{TRAINER_CONFIGS[algo]}.toml")
     return path if path is not None and path.exists() else None
 
 
@@ -133,11 +150,11 @@ def cmd_train_default(args) -> int:
         frames=None,
         logger="csv",
         num_envs=None,
-        imitation_episodes=None,
+        imitation_episodes=args.imitation_episodes,
         device="cpu",
         seed=None,
         checkpoint_every=None,
-        config=_default_config("dqn"),
+        config=_default_config("casn-dqn"),
         out=args.out,
         resume=None,
         quiet=False,
@@ -145,6 +162,7 @@ def cmd_train_default(args) -> int:
         n_humans=None,
         threads=1,
         max_humans=None,
+        set=None,
     )
     return cmd_train(ns)
 
@@ -178,6 +196,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="test cases evaluated at 5 and 10 workers afterwards (0: none)",
     )
     t.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    t.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override any trainer TOML field, e.g. --set eps_decay_episodes=1500 (repeatable)",
+    )
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(fn=cmd_train)
 
@@ -206,7 +230,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(fn=cmd_render)
 
     d = sub.add_parser("train-default", help="what `make train` runs")
-    d.add_argument("--episodes", type=int, default=1500)
+    d.add_argument("--episodes", type=int, default=300)
+    d.add_argument("--imitation-episodes", type=int, default=300)
     d.add_argument("--curriculum", default="curricula/density_5_to_10_quick.toml")
     d.add_argument("--eval-episodes", type=int, default=200)
     d.add_argument("--out", default="runs/casn-dqn-default")

@@ -138,7 +138,7 @@ def test_training(tmp_path):
     assert int(ok["episodes"]) >= 16
     assert int(ok["resumed"]) >= int(ok["episodes"]) + 8
     assert ok["csv_rows"] == ok["resumed"]  # the resumed run appended to episodes.csv
-    assert ok["algo"] == "casn-dqn" and ok["eval_episodes"] == "16"
+    assert ok["algo"] == "casn-dqn-q" and ok["eval_episodes"] == "16"
     assert "['env', 'hooks', 'loss', 'optimizer', 'policy', 'rng', 'trainer']" in stdout
 
 

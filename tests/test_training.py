@@ -33,7 +33,7 @@ def _params(parts):
     return torch.cat([p.detach().flatten() for p in parts["loss"].parameters()])
 
 
-@pytest.mark.parametrize("algo", ["casn-dqn", "dqn"])
+@pytest.mark.parametrize("algo", ["casn-dqn-q", "dqn-q"])
 def test_learner_trains_and_logs_the_metrics(algo, tmp_path):
     run = RunConfig(algo=algo, frames=32 * 6, **TINY)
     before = None
@@ -57,21 +57,45 @@ def test_learner_trains_and_logs_the_metrics(algo, tmp_path):
 
 def test_resume_gives_the_same_next_update(tmp_path):
     straight = train(
-        RunConfig(algo="casn-dqn", frames=32 * 3, **TINY), tmp_path / "a", progress=False
+        RunConfig(algo="casn-dqn-q", frames=32 * 3, **TINY), tmp_path / "a", progress=False
     )
-    train(RunConfig(algo="casn-dqn", frames=32 * 2, **TINY), tmp_path / "b", progress=False)
+    train(RunConfig(algo="casn-dqn-q", frames=32 * 2, **TINY), tmp_path / "b", progress=False)
     resumed = train(None, tmp_path / "b", resume=True, progress=False, frames=32 * 3)
     assert torch.equal(_params(straight), _params(resumed))
     assert resumed["episode_log"].episodes == straight["episode_log"].episodes
 
 
 def test_checkpoints_load_safely(tmp_path):
-    train(RunConfig(algo="casn-dqn", frames=32, **TINY), tmp_path / "r", progress=False)
+    train(RunConfig(algo="casn-dqn-q", frames=32, **TINY), tmp_path / "r", progress=False)
     # weights_only=True refuses anything but tensors and plain containers.
     state = torch.load(tmp_path / "r" / "checkpoint" / "state.pt", weights_only=True)
     assert {"loss", "optimizer", "env", "rng", "hooks"} <= set(state)
     blob = torch.load(tmp_path / "r" / "policy.pt", weights_only=True)
-    assert blob["algo"] == "casn-dqn"
+    assert blob["algo"] == "casn-dqn-q"
+    # A Q head acts in the goal frame, and evaluation rebuilds the world that way.
+    assert blob["action_frame"] == "goal"
+    from casn_marl.policies import resolve_policy
+
+    assert resolve_policy(str(tmp_path / "r")).world_config()["action_frame"] == "goal"
+    # Policies saved before action_frame existed meant CrowdNav's world frame.
+    old = tmp_path / "old.pt"
+    torch.save({k: v for k, v in blob.items() if k != "action_frame"}, old)
+    assert resolve_policy(str(old)).world_config()["action_frame"] == "world"
+
+
+def test_cli_set_reads_toml_values():
+    from casn_marl.cli import _parse_sets
+
+    assert _parse_sets(["eps_decay_episodes=1500", "tau=0.05", "double_dqn=false", "x=orca"]) == {
+        "eps_decay_episodes": 1500,
+        "tau": 0.05,
+        "double_dqn": False,
+        "x": "orca",
+    }
+    with pytest.raises(SystemExit, match="KEY=VALUE"):
+        _parse_sets(["eps_decay_episodes"])
+    with pytest.raises(ValueError, match="unknown run option"):
+        RunConfig.from_file(None, **_parse_sets(["eps_decay=3"]))
 
 
 def test_cli_evaluate_writes_exactly_the_summary_keys(tmp_path):
@@ -101,7 +125,7 @@ def test_cli_evaluate_writes_exactly_the_summary_keys(tmp_path):
 def test_cli_evaluates_a_trained_run(tmp_path, capsys):
     from casn_marl.cli import main
 
-    train(RunConfig(algo="casn-dqn", frames=32, **TINY), tmp_path / "r", progress=False)
+    train(RunConfig(algo="casn-dqn-q", frames=32, **TINY), tmp_path / "r", progress=False)
     assert (
         main(
             [

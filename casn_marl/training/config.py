@@ -6,19 +6,43 @@ import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
-__all__ = ["RunConfig", "ALGORITHMS"]
+__all__ = ["RunConfig", "ALGORITHMS", "TRAINER_CONFIGS"]
 
 #: Each ``--algo`` name: (learner, reward). "casn-*" use eq. 4's per-type zones, the
 #: others CrowdNav's uniform 0.2 m zone (the paper's "DQN" baseline).
+#:
+#: The paper's DQN is CrowdNav's value-based DQN: its equation is the state value
+#: ``V*(s) = sum gamma^(t v_pref) R``, learned with a value network and a one-step lookahead
+#: (its CASN-DQN time at 5 humans, 10.55 s, is CrowdNav's published SARL figure). So
+#: ``casn-dqn`` and ``dqn`` run the ``"sarl"`` learner (deep V-learning with the SARL
+#: network); ``sarl`` / ``casn-sarl`` are the same learner under its baseline name.
+#: ``casn-dqn-q`` / ``dqn-q`` are model-free DQN on TorchRL's ``DQNLoss`` over the 81-way Q
+#: head, which does not learn to reach the goal in our budgets (docs/results.md).
 ALGORITHMS = {
-    "casn-dqn": ("dqn", "casn"),
-    "dqn": ("dqn", "uniform"),
-    "casn-trpo": ("trpo", "casn"),
-    "trpo": ("trpo", "uniform"),
+    "casn-dqn": ("sarl", "casn"),
+    "dqn": ("sarl", "uniform"),
     "sarl": ("sarl", "uniform"),
     "casn-sarl": ("sarl", "casn"),
+    "casn-dqn-q": ("dqn", "casn"),
+    "dqn-q": ("dqn", "uniform"),
+    "casn-trpo": ("trpo", "casn"),
+    "trpo": ("trpo", "uniform"),
     "ppo": ("ppo", "casn"),
     "casn-ppo": ("ppo", "casn"),
+}
+
+#: The trainer TOML (``trainers/<name>.toml``) each ``--algo`` reads by default.
+TRAINER_CONFIGS = {
+    "casn-dqn": "dqn",
+    "dqn": "dqn",
+    "sarl": "sarl",
+    "casn-sarl": "sarl",
+    "casn-dqn-q": "dqn_q",
+    "dqn-q": "dqn_q",
+    "casn-trpo": "trpo",
+    "trpo": "trpo",
+    "ppo": "ppo",
+    "casn-ppo": "ppo",
 }
 
 
@@ -56,6 +80,9 @@ class RunConfig:
         device: torch device.
         human_policy: the workers' policy.
         logger: "csv", "tensorboard" or "wandb".
+        action_frame: the robot's action frame (``CrowdConfig.action_frame``): ``"goal"``,
+            so that a Q or policy head over the goal-frame observation can tell which action
+            leads to the goal (CrowdNav's world frame only suits the lookahead of SARL).
         world: extra :class:`~casn_marl.config.CrowdConfig` fields for the training env
             (a ``[world]`` table in TOML), e.g. ``static_in_activity = true``.
     """
@@ -97,6 +124,7 @@ class RunConfig:
     device: str = "cpu"
     human_policy: str = "orca"
     logger: str = "csv"
+    action_frame: str = "goal"
     world: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict, repr=False)
 

@@ -157,14 +157,15 @@ assert torch.isfinite(losses["loss"])
 # ## The packaged trainer
 #
 # ``casn train`` builds the same pieces (plus TorchRL's ``Trainer``, hooks, the
-# curriculum, checkpoints) from a ``RunConfig``: ``trainers/dqn.toml`` and overrides.
+# curriculum, checkpoints) from a ``RunConfig``: ``trainers/dqn_q.toml`` (this page's
+# model-free DQN; ``trainers/dqn.toml`` is the paper's value-based CASN-DQN) and overrides.
 # From Python, with a tiny budget:
 
 # %%
 # --8<-- [start:packaged]
 run = RunConfig.from_file(
-    "trainers/dqn.toml",
-    algo="casn-dqn",  # its TOML's curriculum: curricula/density_5_to_10.toml
+    "trainers/dqn_q.toml",
+    algo="casn-dqn-q",  # its TOML's curriculum: curricula/density_5_to_10.toml
     episodes=16 if FAST else 100,
     num_envs=8,
     frames_per_batch=64,
@@ -172,7 +173,7 @@ run = RunConfig.from_file(
     buffer_size=10_000,  # the checkpoint saves the replay buffer too
     human_policy=HUMAN_POLICY,
 )
-run_dir = OUT / "runs" / "casn-dqn"
+run_dir = OUT / "runs" / "casn-dqn-q"
 parts = train(run, run_dir, progress=False)
 print(sorted(p.name for p in run_dir.iterdir()))
 # ['checkpoint', 'config.json', 'episodes.csv', 'logs', 'policy.pt']
@@ -209,7 +210,7 @@ assert csv_rows == resumed_episodes, (csv_rows, resumed_episodes)
 # %%
 # --8<-- [start:policy]
 blob = torch.load(run_dir / "policy.pt", weights_only=True)
-print(blob["algo"], blob["learner"], len(blob["state_dict"]))  # casn-dqn dqn ...
+print(blob["algo"], blob["learner"], len(blob["state_dict"]))  # casn-dqn-q dqn ...
 state = torch.load(run_dir / "checkpoint" / "state.pt", weights_only=True)
 print(sorted(state))  # loss, optimizer, policy, trainer, hooks, env, rng
 
@@ -217,7 +218,7 @@ greedy = resolve_policy(str(run_dir))  # what `casn evaluate --policy RUN_DIR` p
 result = evaluate(greedy, n_humans=5, episodes=16 if FAST else 500, human_policy=HUMAN_POLICY)
 print(result.summary["success_rate"], result.summary["collision_rate"])
 # --8<-- [end:policy]
-assert blob["algo"] == "casn-dqn" and blob["learner"] == "dqn"
+assert blob["algo"] == "casn-dqn-q" and blob["learner"] == "dqn"
 assert {"loss", "optimizer", "policy", "trainer", "hooks", "env", "rng"} <= set(state)
 assert result.summary["episodes"] == (16 if FAST else 500)
 
