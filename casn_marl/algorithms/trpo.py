@@ -9,7 +9,7 @@ What is hand-written, and why: the natural-gradient step, which no TorchRL objec
 expresses as a loss to minimise. :meth:`TRPO.update` takes the surrogate's gradient ``g``,
 solves ``F s = g`` by conjugate gradient, where ``F`` is the Hessian of the mean
 ``KL(old || new)`` (the Fisher matrix) applied through a double ``torch.autograd.grad``,
-scales the step to the trust region, ``sqrt(2 max_kl / s^T F s)`` (undamped ``F``), and backtracks until the
+scales the step to the trust region, ``sqrt(2 max_kl / s^T F s)``, and backtracks until the
 measured KL is within ``max_kl`` *and* the surrogate improves; then it regresses the value
 function on the GAE targets with Adam.
 
@@ -243,14 +243,9 @@ class TRPO:
         grad_kl = self._flat_grad(kl, create_graph=True)
 
         def fisher_vector(v: torch.Tensor) -> torch.Tensor:
-            return self._flat_grad(grad_kl @ v, retain_graph=True)
+            return self._flat_grad(grad_kl @ v, retain_graph=True) + self.damping * v
 
-        step_dir = conjugate_gradient(
-            lambda v: fisher_vector(v) + self.damping * v, g, self.cg_iters
-        )
-        # Damping conditions the solve only: scaling by the damped curvature shrank every
-        # step to about a quarter of the trust region (measured KL ~0.27 max_kl). With the
-        # true curvature the quadratic model lands on max_kl; the line search checks it.
+        step_dir = conjugate_gradient(fisher_vector, g, self.cg_iters)
         shs = step_dir @ fisher_vector(step_dir)
         full_step = torch.sqrt(2 * self.max_kl / shs.clamp_min(1e-12)) * step_dir
         expected = g @ full_step
