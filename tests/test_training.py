@@ -170,3 +170,22 @@ def test_shipped_pretrained_policies_load_and_act():
         assert res.summary["episodes"] == 3
     with pytest.raises(ValueError, match="pretrained"):
         resolve_policy("pretrained:nope")
+
+
+def test_every_algo_has_a_trainer_file_and_the_paper_dqn_is_value_based():
+    from casn_marl.cli import _default_config
+    from casn_marl.training.config import ALGORITHMS, TRAINER_CONFIGS
+
+    assert set(TRAINER_CONFIGS) == set(ALGORITHMS)
+    for algo in ALGORITHMS:
+        path = _default_config(algo)
+        assert path is not None and path.name == f"{TRAINER_CONFIGS[algo]}.toml", algo
+        run = RunConfig.from_file(path, algo=algo)
+        assert (run.learner, run.reward) == ALGORITHMS[algo]
+    # The paper's DQN rows: CrowdNav's value network with lookahead, per-type or uniform zones.
+    assert ALGORITHMS["casn-dqn"] == ("sarl", "casn") and ALGORITHMS["dqn"] == ("sarl", "uniform")
+    assert ALGORITHMS["casn-dqn-q"] == ("dqn", "casn")
+    paper = RunConfig.from_file(_default_config("casn-dqn"), algo="casn-dqn")
+    assert paper.curriculum == "curricula/density_5_to_10.toml"
+    assert (paper.episodes, paper.batch_size, paper.lr, paper.gamma) == (10_000, 100, 1e-3, 0.9)
+    assert (paper.eps_start, paper.eps_end, paper.eps_decay_episodes) == (0.5, 0.1, 5000)
