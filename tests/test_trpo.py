@@ -155,3 +155,25 @@ def test_trpo_on_robot_group_layout(group_done):
     assert not torch.equal(parameters_to_vector(actor.parameters()), start)
     assert batch["robot", "advantage"].shape == (b, t, 1, 1)
     assert batch["next", "robot", "done"].shape == (b, t, 1, 1)
+
+
+def test_mean_kl_stays_finite_for_peaked_categoricals():
+    """torch's Categorical KL is inf once a ~1e-45 mass underflows; TRPO's must not be."""
+    from torch.distributions import Categorical, OneHotCategorical, kl_divergence
+
+    from casn_marl.algorithms.trpo import mean_kl
+
+    g = torch.Generator().manual_seed(0)
+    a, b = torch.randn(6, 81, generator=g), torch.randn(6, 81, generator=g)
+    for cls in (Categorical, OneHotCategorical):
+        expected = kl_divergence(cls(logits=a), cls(logits=b)).mean()
+        torch.testing.assert_close(mean_kl(cls(logits=a), cls(logits=b)), expected)
+    # A cloned policy: one action at ~1, the rest at logits near -103 (mass ~1e-45).
+    peaked = torch.full((1, 81), -103.5)
+    peaked[0, 0] = 0.0
+    moved = peaked.clone()
+    moved[0, 1:] = -110.0  # those masses underflow to exactly 0
+    old, new = Categorical(logits=peaked), Categorical(logits=moved)
+    assert torch.isinf(kl_divergence(old, new)).all()
+    kl = mean_kl(old, new)
+    assert torch.isfinite(kl) and 0 <= kl < 1e-40

@@ -34,7 +34,25 @@ from torch.nn.utils import parameters_to_vector
 from torchrl.modules import ProbabilisticActor
 from torchrl.objectives.value import GAE
 
-__all__ = ["TRPO", "conjugate_gradient"]
+__all__ = ["TRPO", "conjugate_gradient", "mean_kl"]
+
+
+def mean_kl(old, new) -> torch.Tensor:
+    """Mean ``KL(old || new)`` over the batch, finite for peaked categoricals.
+
+    ``torch.distributions.kl_divergence`` of two Categoricals is ``inf`` wherever a
+    probability underflows to exactly 0 in ``new`` but not in ``old`` (a 1e-40 mass moving
+    to 1e-46), although that term is ~0. Cloned policies have logits down to -1e3, so
+    every TRPO step looked infinitely far and the line search shrank it 64-fold (measured
+    on CASN-TRPO). From the normalised logits the sum stays finite:
+    ``sum p_old (log p_old - log p_new)``. Other distributions use ``kl_divergence``.
+    """
+    categorical = (torch.distributions.Categorical, torch.distributions.OneHotCategorical)
+    if isinstance(old, categorical) and isinstance(new, categorical):
+        # OneHotCategorical keeps its normalised logits on an inner Categorical.
+        p, q = (getattr(d, "_categorical", d) for d in (old, new))
+        return (p.probs * (p.logits - q.logits)).sum(-1).mean()
+    return kl_divergence(old, new).mean()
 
 
 def conjugate_gradient(
@@ -239,7 +257,7 @@ class TRPO:
 
         surrogate, dist = self._surrogate(flat, old_log_prob, advantage)
         g = self._flat_grad(surrogate, retain_graph=True)
-        kl = kl_divergence(old_dist, dist).mean()
+        kl = mean_kl(old_dist, dist)
         grad_kl = self._flat_grad(kl, create_graph=True)
 
         def fisher_vector(v: torch.Tensor) -> torch.Tensor:
@@ -258,7 +276,7 @@ class TRPO:
                 fraction = self.backtrack_coeff**i
                 self._set_params(old_params + fraction * full_step)
                 new_surrogate, new_dist = self._surrogate(flat, old_log_prob, advantage)
-                new_kl = kl_divergence(old_dist, new_dist).mean()
+                new_kl = mean_kl(old_dist, new_dist)
                 if (
                     bool(torch.isfinite(new_surrogate))
                     and new_kl <= self.max_kl
@@ -270,7 +288,7 @@ class TRPO:
                 fraction = 0.0
                 self._set_params(old_params)
             after, final_dist = self._surrogate(flat, old_log_prob, advantage)
-            measured_kl = kl_divergence(old_dist, final_dist).mean()
+            measured_kl = mean_kl(old_dist, final_dist)
 
         value_loss = self._fit_value(flat)
         return TensorDict(
