@@ -163,11 +163,13 @@ def test_shipped_pretrained_policies_load_and_act():
     from casn_marl.policies import PRETRAINED_DIR, resolve_policy
 
     shipped = sorted(p.stem for p in PRETRAINED_DIR.glob("*.pt"))
-    assert "sarl" in shipped
+    assert {"sarl", "casn-dqn", "casn-trpo"} <= set(shipped)
     for name in shipped:
         policy = resolve_policy(f"pretrained:{name}")
         res = evaluate(policy, n_humans=5, episodes=3, **policy.world_config())
         assert res.summary["episodes"] == 3
+    # The policy head acts in the goal frame it was trained in; the lookahead ones in any.
+    assert resolve_policy("pretrained:casn-trpo").world_config()["action_frame"] == "goal"
     with pytest.raises(ValueError, match="pretrained"):
         resolve_policy("pretrained:nope")
 
