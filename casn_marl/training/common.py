@@ -16,6 +16,8 @@ from .config import RunConfig
 
 __all__ = [
     "make_env",
+    "make_collector",
+    "make_trainer",
     "make_logger",
     "register_curriculum",
     "EpisodeLog",
@@ -80,6 +82,29 @@ def make_collector(run: RunConfig, env, policy):
         total_frames=-1,
         device=run.device,
         auto_register_policy_transforms=False,
+    )
+
+
+def make_trainer(run: RunConfig, out: Path, collector, loss, optimizer, **kwargs):
+    """TorchRL's ``Trainer`` as every learner builds it; ``kwargs`` are the learner's own.
+
+    The run ends by ``run.frames`` (or never: :class:`EpisodeLog` stops it by episodes),
+    logs through :func:`make_logger`, draws no bar of its own (EpisodeLog draws one, in
+    episodes) and never saves itself (the run's checkpoints do).
+    """
+    from torchrl.trainers import Trainer
+
+    return Trainer(
+        collector=collector,
+        total_frames=run.frames if run.frames is not None else 2**62,
+        frame_skip=1,
+        loss_module=loss,
+        optimizer=optimizer,
+        logger=make_logger(run, out),
+        progress_bar=False,
+        log_interval=0,
+        save_trainer_interval=2**62,
+        **kwargs,
     )
 
 

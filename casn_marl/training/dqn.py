@@ -17,7 +17,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import EGreedyModule
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
-from torchrl.trainers import ReplayBufferTrainer, TargetNetUpdaterHook, Trainer, TrainerHookBase
+from torchrl.trainers import ReplayBufferTrainer, TargetNetUpdaterHook, TrainerHookBase
 
 from ..core import worker_row_dim
 from ..models import make_qvalue_actor
@@ -25,7 +25,7 @@ from .common import (
     EpisodeLog,
     make_collector,
     make_env,
-    make_logger,
+    make_trainer,
     register_curriculum,
     step_gamma,
 )
@@ -123,20 +123,15 @@ def build_dqn(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
         storage=LazyTensorStorage(run.buffer_size), batch_size=run.batch_size
     )
 
-    total_frames = run.frames if run.frames is not None else 2**62
-    trainer = Trainer(
-        collector=collector,
-        total_frames=total_frames,
-        frame_skip=1,
+    trainer = make_trainer(
+        run,
+        out,
+        collector,
+        loss,
+        optimizer,
         optim_steps_per_batch=run.optim_steps_per_batch,
-        loss_module=loss,
-        optimizer=optimizer,
-        logger=make_logger(run, out),
         clip_grad_norm=True,
         clip_norm=10.0,
-        progress_bar=False,
-        log_interval=0,
-        save_trainer_interval=2**62,
     )
     ReplayBufferTrainer(
         replay_buffer, batch_size=run.batch_size, flatten_tensordicts=True

@@ -23,7 +23,7 @@ from .common import (
     EpisodeLog,
     make_collector,
     make_env,
-    make_logger,
+    make_trainer,
     register_curriculum,
     step_gamma,
 )
@@ -133,22 +133,17 @@ def build_ppo(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
     optimizer = torch.optim.Adam(loss.parameters(), lr=run.lr)
     minibatches = max(1, run.frames_per_batch // run.batch_size)
 
-    total_frames = run.frames if run.frames is not None else 2**62
-    trainer = Trainer(
-        collector=collector,
-        total_frames=total_frames,
-        frame_skip=1,
+    trainer = make_trainer(
+        run,
+        out,
+        collector,
+        loss,
+        optimizer,
         optim_steps_per_batch=minibatches,
         num_epochs=run.ppo_epochs,
-        loss_module=loss,
-        optimizer=optimizer,
         optimization_stepper=ScalarStepper(),
-        logger=make_logger(run, out),
         clip_grad_norm=True,
         clip_norm=MAX_GRAD_NORM,
-        progress_bar=False,
-        log_interval=0,
-        save_trainer_interval=2**62,
     )
     PPOMinibatches(loss, minibatches).register(trainer)
     episode_log = EpisodeLog(out, stop_after=run.episodes, progress=progress_bar)

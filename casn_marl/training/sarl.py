@@ -43,12 +43,12 @@ from tensordict.utils import NestedKey
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.objectives import HardUpdate, LossModule, SoftUpdate
-from torchrl.trainers import TargetNetUpdaterHook, Trainer, TrainerHookBase
+from torchrl.trainers import TargetNetUpdaterHook, TrainerHookBase
 
 from ..algorithms.sarl import sarl_lookahead, sarl_value_target
 from ..core import worker_row_dim
 from ..models import make_value_module, observation_keys
-from .common import EpisodeLog, make_collector, make_env, make_logger, register_curriculum
+from .common import EpisodeLog, make_collector, make_env, make_trainer, register_curriculum
 from .config import RunConfig
 from .dqn import EpisodeSchedule
 from .imitation import demonstrations_for
@@ -388,21 +388,16 @@ def build_sarl(
     replay_buffer.extend(memory_entries(template, torch.zeros(1)))
     replay_buffer.empty()
 
-    total_frames = run.frames if run.frames is not None else 2**62
     # CrowdNav does not clip gradients (clip_norm=None: the norm is only logged).
-    trainer = Trainer(
-        collector=collector,
-        total_frames=total_frames,
-        frame_skip=1,
+    trainer = make_trainer(
+        run,
+        out,
+        collector,
+        loss,
+        optimizer,
         optim_steps_per_batch=run.optim_steps_per_batch,
-        loss_module=loss,
-        optimizer=optimizer,
-        logger=make_logger(run, out),
         clip_grad_norm=False,
         clip_norm=None,
-        progress_bar=False,  # EpisodeLog draws the bar, in episodes
-        log_interval=0,
-        save_trainer_interval=2**62,
     )
     memory = SARLMemory(replay_buffer, loss, run.gamma, env.config.time_step, drop_timeouts)
     memory.register(trainer)

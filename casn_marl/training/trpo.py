@@ -31,7 +31,7 @@ from .common import (
     EpisodeLog,
     make_collector,
     make_env,
-    make_logger,
+    make_trainer,
     register_curriculum,
     step_gamma,
 )
@@ -156,19 +156,14 @@ def build_trpo(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
         gamma=step_gamma(run, env.config.time_step, env.config.robot_v_pref),
     )
 
-    total_frames = run.frames if run.frames is not None else 2**62
-    trainer = Trainer(
-        collector=collector,
-        total_frames=total_frames,
-        frame_skip=1,
+    trainer = make_trainer(
+        run,
+        out,
+        collector,
+        nets,
+        None,
         optim_steps_per_batch=1,
-        loss_module=nets,
-        optimizer=None,
         optimization_stepper=TRPOStepper(trpo),
-        logger=make_logger(run, out),
-        progress_bar=False,
-        log_interval=0,
-        save_trainer_interval=2**62,
     )
     episode_log = EpisodeLog(out, stop_after=run.episodes, progress=progress_bar)
     episode_log.register(trainer)
