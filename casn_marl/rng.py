@@ -4,6 +4,9 @@ Why not ``torch.Generator``: every environment's crowd must follow from its own
 seed alone, whatever batch it sits in, whichever env is reset alongside it, and on
 CPU or CUDA alike. A stateless integer hash gives exactly that, fully vectorised.
 All arithmetic stays below 2**63 so int64 never overflows on any device.
+
+Every int64 seed, negative ones included, names its own stream: two seeds that differ
+give different numbers (no two seeds of ``[-2**63, 2**63)`` alias).
 """
 
 from __future__ import annotations
@@ -34,18 +37,22 @@ def uniform(seed: torch.Tensor, *counters: torch.Tensor | int, dtype=torch.float
     """Uniform numbers in [0, 1) that depend only on ``seed`` and ``counters``.
 
     Args:
-        seed: integer tensor (any shape, broadcastable with the counters).
+        seed: integer tensor (any shape, broadcastable with the counters), any int64.
         *counters: integer tensors or ints naming the stream (slot, attempt, component...).
         dtype: floating dtype of the result.
 
     Returns:
         A tensor of the broadcast shape of ``seed`` and ``counters``.
     """
-    seed = torch.as_tensor(seed)
-    x = _mix32(seed.to(torch.int64) ^ (seed.to(torch.int64) >> 32))
+    seed = torch.as_tensor(seed).to(torch.int64)
+    high = (seed >> 32) & _MASK32
+    x = _mix32(seed ^ high)
     for c in counters:
         c = torch.as_tensor(c, device=seed.device).to(torch.int64)
         x = _mix32(x ^ _mix32(c + _GOLDEN))
-    x = _mix32(x + _GOLDEN)
+    # The high word enters again at the end: seeds whose 32-bit fold above coincides
+    # (0, -1, 2**32 + 1...) still differ at every number, since _mix32 is a bijection.
+    # It is 0 for seeds in [0, 2**32), whose numbers are unchanged by it.
+    x = _mix32((x + _GOLDEN) ^ high)
     # 24 random bits: exact in float32, uniform on [0, 1).
     return ((x >> 8).to(torch.float64) / float(1 << 24)).to(dtype)
