@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import numbers
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 
+import numpy as np
+
 from .types import DEFAULT_ZONES
+
+_np_bool = np.bool_
 
 __all__ = ["CrowdConfig", "SCENARIOS", "REWARDS", "KINEMATICS", "ROBOT_ACTIONS", "ACTION_FRAMES"]
 
@@ -18,18 +23,56 @@ ACTION_FRAMES = ("world", "goal")
 AGGREGATIONS = ("worst", "sum")
 
 
+def _is_real(value) -> bool:
+    """A real number (Python or numpy), not a bool."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool | _np_bool)
+
+
+def _is_int(value) -> bool:
+    """An integer (Python or numpy), not a bool."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool | _np_bool)
+
+
+def _real(name: str, value, *, low: float | None = None, strict: bool = False) -> float:
+    """``value`` as a finite number ``>= low`` (``> low`` when ``strict``), or a ValueError
+    naming ``name``. Python numbers are returned as given, numpy ones as Python floats."""
+    if low is None:
+        what = "a finite number"
+    else:
+        what = f"a finite number {'>' if strict else '>='} {low:g}"
+        if low == 0:
+            what = "a positive finite number" if strict else "a non-negative finite number"
+    if not _is_real(value) or not math.isfinite(value):
+        raise ValueError(f"{name}: expected {what}, got {value!r}")
+    if low is not None and (value <= low if strict else value < low):
+        raise ValueError(f"{name}: expected {what}, got {value!r}")
+    return value if isinstance(value, int | float) else float(value)
+
+
 def _as_triple(name: str, value) -> tuple[float, float, float]:
-    if isinstance(value, int | float):
+    if _is_real(value):
+        if not math.isfinite(value):
+            raise ValueError(f"{name}: expected a finite number or 3 finite numbers, got {value!r}")
         return (float(value),) * 3
-    try:
-        values = tuple(float(v) for v in value)
-    except TypeError as exc:
-        raise ValueError(f"{name}: expected a number or 3 numbers, got {value!r}") from exc
-    if len(values) != 3:
+    if isinstance(value, str | bytes | bool) or not isinstance(value, Iterable):
+        raise ValueError(f"{name}: expected a number or 3 numbers, got {value!r}")
+    items = tuple(value)
+    if len(items) != 3:
         raise ValueError(
-            f"{name}: expected 3 values (normal, load_carrying, in_activity), got {len(values)}"
+            f"{name}: expected 3 values (normal, load_carrying, in_activity), got {len(items)}"
         )
-    return values
+    if not all(_is_real(v) and math.isfinite(v) for v in items):
+        raise ValueError(f"{name}: expected 3 finite numbers, got {value!r}")
+    return tuple(float(v) for v in items)
+
+
+def _as_point(name: str, value) -> tuple[float, float]:
+    if isinstance(value, str | bytes) or not isinstance(value, Iterable):
+        raise ValueError(f"{name}: expected (x, y), got {value!r}")
+    items = tuple(value)
+    if len(items) != 2 or not all(_is_real(v) and math.isfinite(v) for v in items):
+        raise ValueError(f"{name}: expected (x, y) of 2 finite numbers, got {value!r}")
+    return tuple(float(v) for v in items)
 
 
 @dataclass
@@ -115,44 +158,42 @@ class CrowdConfig:
 
     # -- validation -------------------------------------------------------------------------
     def validate(self) -> None:
-        """Raise ``ValueError`` naming the first invalid field."""
+        """Raise ``ValueError`` naming the first invalid field.
+
+        Numbers must be finite and of a number type (Python or numpy; bools are not
+        numbers here), flags must be bools, names must be among the listed choices.
+        numpy scalars are stored as Python ones.
+        """
         if self.extra:
             raise ValueError(f"unknown config field(s): {sorted(self.extra)}")
-        counts = self.human_counts
-        if not counts:
-            raise ValueError("n_humans: expected at least one count")
-        for n in counts:
-            if not isinstance(n, int) or isinstance(n, bool) or n < 0:
-                raise ValueError(f"n_humans: expected non-negative ints, got {n!r}")
-        if self.max_humans is None:
-            self.max_humans = max(counts)
-        if not isinstance(self.max_humans, int) or self.max_humans < 0:
-            raise ValueError(f"max_humans: expected a non-negative int, got {self.max_humans!r}")
-        if max(counts) > self.max_humans:
-            raise ValueError(f"n_humans: {max(counts)} exceeds max_humans={self.max_humans}")
-        if self.scenario not in SCENARIOS:
-            raise ValueError(f"scenario: unknown {self.scenario!r}; choose one of {SCENARIOS}")
-        if self.action_frame not in ACTION_FRAMES:
-            raise ValueError(
-                f"action_frame: unknown {self.action_frame!r}; choose one of {ACTION_FRAMES}"
-            )
+        self._validate_counts()
+        for name, choices in (
+            ("scenario", SCENARIOS),
+            ("action_frame", ACTION_FRAMES),
+            ("reward", REWARDS),
+            ("kinematics", KINEMATICS),
+            ("robot_action", ROBOT_ACTIONS),
+            ("aggregation", AGGREGATIONS),
+        ):
+            value = getattr(self, name)
+            if not isinstance(value, str) or value not in choices:
+                raise ValueError(f"{name}: unknown {value!r}; choose one of {choices}")
+            setattr(self, name, str(value))
         if self.action_frame == "goal" and self.kinematics != "holonomic":
             raise ValueError(
                 "action_frame: 'goal' applies to holonomic kinematics only (unicycle actions "
                 "are already relative to the heading)"
             )
-        if self.reward not in REWARDS:
-            raise ValueError(f"reward: unknown {self.reward!r}; choose one of {REWARDS}")
-        if self.kinematics not in KINEMATICS:
-            raise ValueError(f"kinematics: unknown {self.kinematics!r}; choose one of {KINEMATICS}")
-        if self.robot_action not in ROBOT_ACTIONS:
-            raise ValueError(
-                f"robot_action: unknown {self.robot_action!r}; choose one of {ROBOT_ACTIONS}"
-            )
-        if self.aggregation not in AGGREGATIONS:
-            raise ValueError(
-                f"aggregation: unknown {self.aggregation!r}; choose one of {AGGREGATIONS}"
-            )
+        for name in (
+            "randomize_attributes",
+            "static_in_activity",
+            "humans_see_robot",
+            "observe_worker_type",
+        ):
+            value = getattr(self, name)
+            if not isinstance(value, bool | _np_bool):
+                raise ValueError(f"{name}: expected True or False, got {value!r}")
+            setattr(self, name, bool(value))
         for name in (
             "time_step",
             "time_limit",
@@ -165,23 +206,23 @@ class CrowdConfig:
             "neighbor_dist",
             "time_horizon",
         ):
-            value = getattr(self, name)
-            if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
-                raise ValueError(f"{name}: expected a positive finite number, got {value!r}")
+            setattr(self, name, _real(name, getattr(self, name), low=0, strict=True))
         for name in ("timeout_margin", "orca_safety_space", "uniform_zone"):
-            value = getattr(self, name)
-            if not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
-                raise ValueError(f"{name}: expected a non-negative finite number, got {value!r}")
+            setattr(self, name, _real(name, getattr(self, name), low=0))
+        for name in ("success_reward", "collision_penalty", "worker_goal_reward"):
+            setattr(self, name, _real(name, getattr(self, name)))
         if self.timeout_margin >= self.time_limit:
             raise ValueError("timeout_margin: must be smaller than time_limit")
-        if not 0 < self.gamma <= 1:
+        self.gamma = _real("gamma", self.gamma, low=0, strict=True)
+        if self.gamma > 1:
             raise ValueError(f"gamma: expected 0 < gamma <= 1, got {self.gamma!r}")
-        if not isinstance(self.max_neighbors, int) or self.max_neighbors < 0:
+        if not _is_int(self.max_neighbors) or self.max_neighbors < 0:
             raise ValueError(
                 f"max_neighbors: expected a non-negative int, got {self.max_neighbors!r}"
             )
+        self.max_neighbors = int(self.max_neighbors)
         self.zones = _as_triple("zones", self.zones)
-        if any(z < 0 or not math.isfinite(z) for z in self.zones):
+        if any(z < 0 for z in self.zones):
             raise ValueError(f"zones: radii must be non-negative, got {self.zones}")
         self.type_mix = _as_triple("type_mix", self.type_mix)
         if any(p < 0 for p in self.type_mix) or abs(sum(self.type_mix) - 1.0) > 1e-6:
@@ -192,18 +233,42 @@ class CrowdConfig:
         if any(f < 0 for f in self.discomfort_factor):
             raise ValueError(f"discomfort_factor: must be >= 0, got {self.discomfort_factor}")
         for name in ("robot_start", "robot_goal"):
-            value = tuple(float(v) for v in getattr(self, name))
-            if len(value) != 2:
-                raise ValueError(f"{name}: expected (x, y), got {getattr(self, name)!r}")
-            setattr(self, name, value)
+            setattr(self, name, _as_point(name, getattr(self, name)))
+
+    def _validate_counts(self) -> None:
+        """``n_humans`` (an int or a non-empty sequence of ints >= 0) and ``max_humans``."""
+        value = self.n_humans
+        if _is_int(value):
+            counts = (int(value),)
+            if not isinstance(value, int):
+                self.n_humans = counts[0]
+        elif isinstance(value, str | bytes | Mapping) or not isinstance(value, Iterable):
+            raise ValueError(f"n_humans: expected an int or a sequence of ints, got {value!r}")
+        else:
+            counts = tuple(value)
+            if not counts:
+                raise ValueError("n_humans: expected at least one count")
+            for n in counts:
+                if not _is_int(n) or n < 0:
+                    raise ValueError(f"n_humans: expected non-negative ints, got {n!r}")
+            if not all(isinstance(n, int) for n in counts) or not isinstance(value, list | tuple):
+                self.n_humans = tuple(int(n) for n in counts)
+        counts = self.human_counts
+        if self.max_humans is None:
+            self.max_humans = max(counts)
+        if not _is_int(self.max_humans) or self.max_humans < 0:
+            raise ValueError(f"max_humans: expected a non-negative int, got {self.max_humans!r}")
+        self.max_humans = int(self.max_humans)
+        if max(counts) > self.max_humans:
+            raise ValueError(f"n_humans: {max(counts)} exceeds max_humans={self.max_humans}")
 
     # -- derived ----------------------------------------------------------------------------
     @property
     def human_counts(self) -> tuple[int, ...]:
         """The worker counts environments draw from at reset."""
-        if isinstance(self.n_humans, int):
-            return (self.n_humans,)
-        return tuple(self.n_humans)
+        if _is_int(self.n_humans):
+            return (int(self.n_humans),)
+        return tuple(int(n) for n in self.n_humans)
 
     @property
     def max_steps(self) -> int:

@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
+import pytest
 import torch
 
+from casn_marl.config import CrowdConfig
 from casn_marl.core import CrowdWorld
 
 
@@ -27,3 +32,47 @@ def test_seeds_below_2_32_keep_their_crowds():
     got = uniform(torch.tensor([0, 1, 5, 1000, 2**32 - 1]), 1).tolist()
     assert got == [0.33246368169784546, 0.3466615080833435, 0.43116700649261475,
                    0.39387351274490356, 0.05145001411437988]  # fmt: skip
+
+
+# -- CrowdConfig ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("type_mix", (math.nan, 0.5, 0.5)),
+        ("discomfort_factor", math.nan),
+        ("discomfort_factor", (0.5, math.inf, 0.5)),
+        ("humans_see_robot", "False"),
+        ("randomize_attributes", 1),
+        ("robot_start", (math.nan, 0.0)),
+        ("robot_goal", "ab"),
+        ("time_step", True),
+        ("gamma", True),
+        ("max_humans", True),
+        ("zones", True),
+        ("n_humans", 5.0),
+        ("n_humans", "5"),
+        ("success_reward", math.inf),
+        ("collision_penalty", math.nan),
+        ("worker_goal_reward", "1"),
+        ("scenario", ["circle_crossing"]),
+        ("max_neighbors", 2.0),
+    ],
+)
+def test_crowd_config_refuses_naming_the_field(field, value):
+    with pytest.raises(ValueError, match=f"^{field}: "):
+        CrowdConfig(**{field: value})
+
+
+def test_crowd_config_accepts_numpy_scalars_as_python_numbers():
+    cfg = CrowdConfig(
+        n_humans=np.int64(5),
+        max_humans=np.int64(7),
+        time_step=np.float32(0.25),
+        humans_see_robot=np.bool_(True),
+    )
+    assert (cfg.n_humans, cfg.max_humans, cfg.time_step) == (5, 7, 0.25)
+    assert type(cfg.n_humans) is int and type(cfg.time_step) is float
+    assert cfg.humans_see_robot is True
+    assert CrowdConfig(n_humans=np.array([5, 10])).human_counts == (5, 10)
