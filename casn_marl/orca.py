@@ -124,6 +124,48 @@ def _validate(positions, velocities, pref_velocities, radii, max_speeds, active)
     _check_tensor("active", active, (b, n), positions, is_bool=True)
 
 
+def _check_values(positions, velocities, pref_velocities, radii, max_speeds, active) -> None:
+    """Active agents' inputs are finite and their radii and max speeds non-negative.
+
+    Inactive slots are never read, so they may hold anything (padding). The fast path is
+    one sum per argument and one host sync: a finite total and non-negative minima mean
+    every slot is valid. Otherwise the exact check (active slots only) names the argument,
+    the first offending ``[b, i]`` and its value.
+    """
+    if positions.numel() == 0:
+        return
+    total = positions.sum() + velocities.sum() + pref_velocities.sum() + radii.sum()
+    total = total + max_speeds.sum()
+    if bool(torch.isfinite(total) & (torch.minimum(radii.amin(), max_speeds.amin()) >= 0)):
+        return
+    act = active[..., None]
+    bad = [
+        (~torch.isfinite(positions) & act).flatten(1).any(1),
+        (~torch.isfinite(velocities) & act).flatten(1).any(1),
+        (~torch.isfinite(pref_velocities) & act).flatten(1).any(1),
+        (~((radii >= 0) & (radii < _INF)) & active).any(1),
+        (~((max_speeds >= 0) & (max_speeds < _INF)) & active).any(1),
+    ]
+    if not bool(torch.stack(bad).any()):
+        return  # only inactive slots (never read) or a finite sum that overflowed
+    names = ("positions", "velocities", "pref_velocities", "radii", "max_speeds")
+    tensors = (positions, velocities, pref_velocities, radii, max_speeds)
+    for name, t, rows in zip(names, tensors, bad):
+        if not bool(rows.any()):
+            continue
+        b = int(rows.nonzero()[0])
+        if t.dim() == 3:
+            agents = (~torch.isfinite(t[b]).any(-1)) & active[b]
+            what = "finite values"
+        else:
+            agents = ~((t[b] >= 0) & (t[b] < _INF)) & active[b]
+            what = "finite values >= 0"
+        i = int(agents.nonzero()[0])
+        raise ValueError(
+            f"{name}: expected {what} for active agents, got {t[b, i].tolist()} at [{b}, {i}]"
+        )
+
+
 def _in_dtype(x: float, dtype: torch.dtype) -> float:
     """``x`` rounded to ``dtype``: Python-scalar arithmetic on tensors then matches C++."""
     return float(torch.tensor(x, dtype=dtype))
@@ -797,10 +839,14 @@ def orca_velocities(
 
     Raises:
         ValueError: a wrong shape, dtype or device (the message names the argument and
-            the expected and actual shapes), a non-positive ``time_step``,
+            the expected and actual shapes), a NaN or infinite input of an active agent,
+            a negative radius or max speed of an active agent (the message names the
+            argument, the ``[b, i]`` and the value), a non-positive ``time_step``,
             ``time_horizon`` or ``neighbor_dist``, or a negative ``max_neighbors``.
+            Inactive slots are not checked: they are never read.
     """
     _validate(positions, velocities, pref_velocities, radii, max_speeds, active)
+    _check_values(positions, velocities, pref_velocities, radii, max_speeds, active)
     time_step = _check_positive("time_step", time_step)
     time_horizon = _check_positive("time_horizon", time_horizon)
     neighbor_dist = _check_positive("neighbor_dist", neighbor_dist)

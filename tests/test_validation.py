@@ -76,3 +76,51 @@ def test_crowd_config_accepts_numpy_scalars_as_python_numbers():
     assert type(cfg.n_humans) is int and type(cfg.time_step) is float
     assert cfg.humans_see_robot is True
     assert CrowdConfig(n_humans=np.array([5, 10])).human_counts == (5, 10)
+
+
+# -- orca_velocities --------------------------------------------------------------------------
+def _orca_args(b=2, n=3):
+    torch.manual_seed(0)
+    return dict(
+        positions=torch.randn(b, n, 2) * 2,
+        velocities=torch.randn(b, n, 2) * 0.5,
+        pref_velocities=torch.randn(b, n, 2),
+        radii=torch.full((b, n), 0.3),
+        max_speeds=torch.ones(b, n),
+        active=torch.ones(b, n, dtype=torch.bool),
+    )
+
+
+@pytest.mark.parametrize(
+    "name", ["positions", "velocities", "pref_velocities", "radii", "max_speeds"]
+)
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+def test_orca_refuses_non_finite_inputs_naming_the_argument(name, value):
+    from casn_marl.orca import orca_velocities
+
+    args = _orca_args()
+    args[name][1, 2] = value
+    with pytest.raises(ValueError, match=rf"^{name}: expected finite .* at \[1, 2\]"):
+        orca_velocities(**args, time_step=0.25)
+
+
+@pytest.mark.parametrize("name", ["radii", "max_speeds"])
+def test_orca_refuses_negative_radii_and_speeds(name):
+    from casn_marl.orca import orca_velocities
+
+    args = _orca_args()
+    args[name][0, 1] = -0.1
+    with pytest.raises(ValueError, match=rf"^{name}: expected finite values >= 0 .*-0\.1"):
+        orca_velocities(**args, time_step=0.25)
+
+
+def test_orca_ignores_whatever_inactive_slots_hold():
+    from casn_marl.orca import orca_velocities
+
+    args = _orca_args()
+    args["active"][0, 1] = False
+    expected = orca_velocities(**args, time_step=0.25)
+    for name in ("positions", "velocities", "pref_velocities", "radii", "max_speeds"):
+        args[name][0, 1] = math.nan
+    args["radii"][0, 1] = -1.0
+    assert torch.equal(orca_velocities(**args, time_step=0.25), expected)
