@@ -62,6 +62,8 @@ __all__ = ["Rule", "Stage", "DensityCurriculum", "CurriculumHook", "RULE_METRICS
 RULE_METRICS = tuple(k for k in SUMMARY_KEYS if k != "episodes")
 #: Default rolling window of finished episodes.
 DEFAULT_WINDOW = 100
+#: The most counts a ``{min, max}`` range may span when no ``max_humans`` bounds it.
+MAX_RANGE_COUNTS = 10_000
 
 _TOP_KEYS = ("name", "description", "defaults", "stage")
 _STAGE_KEYS = (
@@ -509,7 +511,7 @@ def _parse_stage(raw, index: int, total: int, max_humans: int | None, source: st
             fail(key, f"unknown key; expected one of {list(_STAGE_KEYS)}")
     if "n_humans" not in raw:
         fail("n_humans", "missing")
-    counts, weights = _parse_counts(raw["n_humans"], lambda msg: fail("n_humans", msg))
+    counts, weights = _parse_counts(raw["n_humans"], lambda msg: fail("n_humans", msg), max_humans)
     if max_humans is not None and max(counts) > max_humans:
         fail("n_humans", f"{max(counts)} exceeds max_humans={max_humans}")
 
@@ -580,8 +582,14 @@ def _parse_stage(raw, index: int, total: int, max_humans: int | None, source: st
     )
 
 
-def _parse_counts(value, fail) -> tuple[tuple[int, ...], tuple[float, ...]]:
-    """``n_humans`` as an int, a list, ``{min, max}`` or ``{counts, weights}``."""
+def _parse_counts(
+    value, fail, max_humans: int | None = None
+) -> tuple[tuple[int, ...], tuple[float, ...]]:
+    """``n_humans`` as an int, a list, ``{min, max}`` or ``{counts, weights}``.
+
+    A ``{min, max}`` range is checked against ``max_humans`` (or, without one, against
+    :data:`MAX_RANGE_COUNTS` counts) before it is expanded into its counts.
+    """
     weights = None
     if _is_int(value):
         counts = [value]
@@ -591,6 +599,12 @@ def _parse_counts(value, fail) -> tuple[tuple[int, ...], tuple[float, ...]]:
         lo, hi = value["min"], value["max"]
         if not (_is_int(lo) and _is_int(hi)) or lo > hi:
             fail(f"expected integers min <= max, got {dict(value)}")
+        if lo < 0:
+            fail(f"expected non-negative integer counts, got min = {lo}")
+        if max_humans is not None and hi > max_humans:
+            fail(f"{hi} exceeds max_humans={max_humans}")
+        if hi - lo >= MAX_RANGE_COUNTS:
+            fail(f"{{min = {lo}, max = {hi}}} spans more than {MAX_RANGE_COUNTS} counts")
         counts = list(range(lo, hi + 1))
     elif isinstance(value, Mapping) and "counts" in value and set(value) <= {"counts", "weights"}:
         counts, weights = value["counts"], value.get("weights")
