@@ -124,3 +124,25 @@ def test_orca_ignores_whatever_inactive_slots_hold():
         args[name][0, 1] = math.nan
     args["radii"][0, 1] = -1.0
     assert torch.equal(orca_velocities(**args, time_step=0.25), expected)
+
+
+# -- curricula --------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "n_humans, max_humans, message",
+    [
+        ({"min": 0, "max": 10**12}, 10, r"n_humans: 1000000000000 exceeds max_humans=10"),
+        ({"min": 0, "max": 20_000_000}, 10, r"n_humans: 20000000 exceeds max_humans=10"),
+        ({"min": 0, "max": 10**12}, None, r"n_humans: \{min = 0, max = 1000000000000\} spans"),
+        ({"min": -(10**12), "max": 3}, None, r"n_humans: expected non-negative .* min = -"),
+    ],
+)
+def test_curriculum_range_bounds_are_checked_before_expanding(n_humans, max_humans, message):
+    import time
+
+    from casn_marl.curriculum import DensityCurriculum
+
+    data = {"stage": [{"n_humans": n_humans}]}
+    start = time.perf_counter()
+    with pytest.raises(ValueError, match=message):
+        DensityCurriculum.from_dict(data, max_humans=max_humans)
+    assert time.perf_counter() - start < 1.0
