@@ -66,6 +66,9 @@ INFO_KEYS = (
     "timeout",
 )
 _MAX_RANDOM_V_PREF = 1.5  # randomize_attributes draws v_pref from U(0.5, 1.5)
+# Velocity commands longer than this are shortened to it before the float32 cast (their
+# float32 norm would overflow); far above any v_pref, so the world's cap is unchanged.
+_MAX_COMMAND = 1e18
 
 
 def _box(*shape: int) -> spaces.Box:
@@ -85,9 +88,22 @@ def _as_number_array(agent: str, value) -> np.ndarray:
         raise ValueError(f"{agent}: expected a numeric action, got {value!r}") from exc
     if array.dtype.kind not in "iuf":
         raise ValueError(f"{agent}: expected a numeric action, got {value!r}")
+    if array.dtype.kind == "f":
+        array = array.astype(np.float64)  # float128 beyond float64's range becomes inf
     if not np.isfinite(array).all():
         raise ValueError(f"{agent}: action contains NaN or inf: {value!r}")
     return array
+
+
+def _capped_velocity(array: np.ndarray) -> np.ndarray:
+    """A ``(2,)`` velocity as float32, scaled (in float64, keeping its direction) to a
+    length of at most :data:`_MAX_COMMAND`, so that no component or norm overflows
+    float32; the world then caps it at v_pref along the same direction."""
+    array = array.astype(np.float64)
+    norm = float(np.hypot(array[0], array[1]))
+    if norm > _MAX_COMMAND:
+        array = array * (_MAX_COMMAND / norm)
+    return array.astype(np.float32)
 
 
 class CASNParallelEnv(ParallelEnv):
@@ -134,7 +150,9 @@ class CASNParallelEnv(ParallelEnv):
     Bad input (unknown agent, an agent that is done or not in ``agents``, step before
     reset, NaN/inf, an out-of-range discrete action, a continuous action of the wrong
     shape) raises ``ValueError`` or ``RuntimeError`` naming it, before anything changes.
-    Continuous actions outside their ``Box`` are not errors: the world caps them.
+    Continuous actions outside their ``Box`` are not errors: the world caps them (a
+    velocity at v_pref along its direction, however large and finite it is; unicycle
+    speed and rotation component-wise).
     """
 
     metadata = {
@@ -393,7 +411,11 @@ class CASNParallelEnv(ParallelEnv):
                 raise ValueError(
                     f"{ROBOT}: expected a continuous action of shape (2,), got shape {array.shape}"
                 )
-            return torch.from_numpy(array.astype(np.float32))[None]
+            if self.config.kinematics == "holonomic":
+                return torch.from_numpy(_capped_velocity(array))[None]
+            # (speed, rotation): the world clamps each component; clip first to float32 range.
+            clipped = np.clip(array.astype(np.float64), -_MAX_COMMAND, _MAX_COMMAND)
+            return torch.from_numpy(clipped.astype(np.float32))[None]
         if array.size != 1 or array.ndim > 1:
             raise ValueError(f"{ROBOT}: expected one action index, got shape {array.shape}")
         index = array.reshape(()).item()
@@ -407,7 +429,7 @@ class CASNParallelEnv(ParallelEnv):
         array = _as_number_array(agent, value)
         if array.shape != (2,):
             raise ValueError(f"{agent}: expected a velocity of shape (2,), got shape {array.shape}")
-        return array.astype(np.float32)
+        return _capped_velocity(array)
 
     # -- dicts out --------------------------------------------------------------------------
     def _observe(self, names: list[str]) -> dict:

@@ -146,3 +146,31 @@ def test_curriculum_range_bounds_are_checked_before_expanding(n_humans, max_huma
     with pytest.raises(ValueError, match=message):
         DensityCurriculum.from_dict(data, max_humans=max_humans)
     assert time.perf_counter() - start < 1.0
+
+
+# -- PettingZoo view: float32 overflow ---------------------------------------------------------
+@pytest.mark.parametrize("value", [[1e39, 0.0], [1.85e19, 0.0], [3e19, -3e19], [-1e300, 1e300]])
+def test_pettingzoo_huge_worker_velocity_is_capped_along_its_direction(value):
+    import casn_marl
+
+    env = casn_marl.parallel_env(n_humans=2)
+    env.reset(seed=3)
+    env.step({"robot_0": 0, "worker_0": value})
+    w = env.world
+    v = w.velocity[0, 0].double()
+    expected = torch.tensor(value, dtype=torch.float64)
+    expected = expected / float(np.hypot(*value)) * float(w.v_pref[0, 0])
+    assert torch.allclose(v, expected, atol=1e-6), (v, expected)
+    assert bool(w.position.isfinite().all()) and bool(w.velocity.isfinite().all())
+
+
+@pytest.mark.parametrize("kinematics", ["holonomic", "unicycle"])
+def test_pettingzoo_huge_continuous_robot_action_is_capped(kinematics):
+    import casn_marl
+
+    env = casn_marl.parallel_env(n_humans=2, robot_action="continuous", kinematics=kinematics)
+    env.reset(seed=3)
+    env.step({"robot_0": [1e39, 1e39]})
+    v = env.world.robot_velocity[0]
+    assert bool(v.isfinite().all())
+    assert float(v.norm()) == pytest.approx(env.config.robot_v_pref, rel=1e-5)
