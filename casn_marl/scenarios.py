@@ -20,6 +20,12 @@ __all__ = ["Crowd", "sample_crowd", "MAX_ATTEMPTS"]
 MAX_ATTEMPTS = 1024
 # Attempts drawn at once; vectorising the retries keeps the per-env sequential semantics.
 _ATTEMPTS_PER_ROUND = 16
+# Attempts per worker of the all-workers-at-once first pass (a multiple of the round): at 10
+# circle-crossing workers ~1/2 of the envs need more than 16 for some worker, few more
+# than 64.
+_FIRST_PASS_ATTEMPTS = 32
+# Above this many envs the first pass draws one round only (hashing volume dominates).
+_FIRST_PASS_MAX_ENVS = 512
 
 # Stream ids keep the random numbers of different purposes independent.
 _S_COUNT, _S_TYPE, _S_ATTR, _S_SIDE, _S_START = range(1, 6)
@@ -105,81 +111,143 @@ def sample_crowd(
         v_pref = torch.full((e, n), config.human_v_pref, dtype=dtype, device=device)
         radius = torch.full((e, n), config.human_radius, dtype=dtype, device=device)
 
-    position = torch.zeros(e, n, 2, dtype=dtype, device=device)
-    goal = torch.zeros(e, n, 2, dtype=dtype, device=device)
-    # The robot occupies its start and goal first, as in CrowdNav.
-    placed_start = torch.tensor(config.robot_start, dtype=dtype, device=device).expand(e, 1, 2)
-    placed_goal = torch.tensor(config.robot_goal, dtype=dtype, device=device).expand(e, 1, 2)
-    placed_radius = torch.full((e, 1), config.robot_radius, dtype=dtype, device=device)
-    side = torch.where(uniform(seeds, _S_SIDE, slots[:, None]).T > 0.5, -1.0, 1.0).to(dtype)
+    side = _side_of(seeds, n, dtype)
+    position, goal = _place(config, seeds, active, radius, v_pref, side, static, dtype)
+    return Crowd(position, goal, radius, v_pref, worker_type, static, active)
 
-    for i in range(n):  # workers are placed one after another: each depends on the earlier ones
-        todo = active[:, i].clone()
-        start_i = torch.zeros(e, 2, dtype=dtype, device=device)
-        goal_i = torch.zeros(e, 2, dtype=dtype, device=device)
-        for first in range(0, MAX_ATTEMPTS, _ATTEMPTS_PER_ROUND):
+
+def _side_of(seeds, n, dtype):
+    """``[E, N]`` +-1: the side of x = 0 each square_crossing worker starts on."""
+    slots = torch.arange(n, device=seeds.device)
+    return torch.where(uniform(seeds, _S_SIDE, slots[:, None]).T > 0.5, -1.0, 1.0).to(dtype)
+
+
+def _robot_placed(config, e, dtype, device):
+    """The robot's start, goal ``[E, 1, 2]`` and radius ``[E, 1]``, placed first (CrowdNav)."""
+    start = torch.tensor(config.robot_start, dtype=dtype, device=device).expand(e, 1, 2)
+    goal = torch.tensor(config.robot_goal, dtype=dtype, device=device).expand(e, 1, 2)
+    return start, goal, torch.full((e, 1), config.robot_radius, dtype=dtype, device=device)
+
+
+def _accept(config, s, g, r_i, placed_start, placed_goal, placed_radius):
+    """``[E', A]`` bool: candidates ``s, g [E', A, 2]`` of radius ``r_i [E']`` clear of the
+    placed agents ``[E', P, 2]`` (radii ``[E', P]``) by CrowdNav's rule."""
+    min_dist = (r_i[:, None] + placed_radius + _SPACING)[:, None]
+    # circle_crossing checks the start against starts and goals; square_crossing checks
+    # starts against starts and goals against goals. One norm call for both.
+    other = s if config.scenario == "circle_crossing" else g
+    diff = torch.cat(
+        [s[:, :, None] - placed_start[:, None], other[:, :, None] - placed_goal[:, None]], 2
+    )
+    d = torch.linalg.vector_norm(diff, dim=-1)  # [E', A, 2P]
+    return (d >= min_dist.repeat(1, 1, 2)).all(dim=2)
+
+
+def _place(config, seeds, active, radius, v_pref, side, static, dtype):
+    """Starts and goals ``[E, N, 2]`` by CrowdNav's rejection sampling, per env exactly
+    the sequential retry loop: worker after worker, the first acceptable attempt wins.
+
+    The first attempts of every worker are drawn at once (64 for a few envs, 16 for many:
+    hashing the candidates is most of the cost there); only the acceptance test is
+    sequential over the N workers (each depends on the earlier ones). Where a worker finds
+    nothing among them, further rounds of ``_ATTEMPTS_PER_ROUND`` run for those envs only.
+
+    Raises:
+        ValueError: a worker not placed after ``MAX_ATTEMPTS`` attempts.
+    """
+    e, n = active.shape
+    device = seeds.device
+    first = _FIRST_PASS_ATTEMPTS if e <= _FIRST_PASS_MAX_ENVS else _ATTEMPTS_PER_ROUND
+    slots = torch.arange(n, device=device)
+    s_all, g_all = _candidates(
+        config, seeds, slots, torch.arange(first, device=device), v_pref, side, static, dtype
+    )  # [E, N, A, 2]
+    # The robot occupies its start and goal first, as in CrowdNav.
+    start0, goal0, radius0 = _robot_placed(config, e, dtype, device)
+    placed_start = torch.cat([start0, torch.zeros(e, n, 2, dtype=dtype, device=device)], 1)
+    placed_goal = torch.cat([goal0, torch.zeros(e, n, 2, dtype=dtype, device=device)], 1)
+    placed_radius = torch.cat([radius0, torch.zeros(e, n, dtype=dtype, device=device)], 1)
+    rows = torch.arange(e, device=device)
+    for i in range(n):
+        p = i + 1  # agents placed so far: the robot and workers 0 .. i-1
+        s, g = s_all[:, i], g_all[:, i]
+        ok = _accept(
+            config, s, g, radius[:, i], placed_start[:, :p], placed_goal[:, :p],
+            placed_radius[:, :p],
+        )  # fmt: skip
+        pick = ok.to(torch.int8).argmax(dim=1)
+        here = active[:, i]
+        start_i = torch.where(here[:, None], s[rows, pick], 0.0)
+        goal_i = torch.where(here[:, None], g[rows, pick], 0.0)
+        todo = here & ~ok.any(dim=1)
+        for start in range(first, MAX_ATTEMPTS, _ATTEMPTS_PER_ROUND):
             if not bool(todo.any()):
                 break
             idx = todo.nonzero().squeeze(1)
-            attempts = torch.arange(first, first + _ATTEMPTS_PER_ROUND, device=device)
+            attempts = torch.arange(start, start + _ATTEMPTS_PER_ROUND, device=device)
             s, g = _candidates(
-                config, seeds[idx], i, attempts, v_pref[idx, i], side[idx, i], static[idx, i], dtype
-            )  # [E', A, 2]
-            min_dist = (radius[idx, i, None] + placed_radius[idx] + _SPACING)[:, None]
-            d_start = torch.linalg.vector_norm(s[:, :, None] - placed_start[idx, None], dim=-1)
-            if config.scenario == "circle_crossing":
-                d_goal = torch.linalg.vector_norm(s[:, :, None] - placed_goal[idx, None], dim=-1)
-            else:  # square_crossing checks starts against starts and goals against goals
-                d_goal = torch.linalg.vector_norm(g[:, :, None] - placed_goal[idx, None], dim=-1)
-            ok = ((d_start >= min_dist) & (d_goal >= min_dist)).all(dim=2)  # [E', A]
-            # The first acceptable attempt wins, exactly as a sequential retry loop.
+                config, seeds[idx], slots[i : i + 1], attempts, v_pref[idx, i : i + 1],
+                side[idx, i : i + 1], static[idx, i : i + 1], dtype,
+            )  # fmt: skip
+            s, g = s[:, 0], g[:, 0]  # [E', A, 2]
+            ok = _accept(
+                config, s, g, radius[idx, i], placed_start[idx, :p], placed_goal[idx, :p],
+                placed_radius[idx, :p],
+            )  # fmt: skip
             found = ok.any(dim=1)
             pick = ok.to(torch.int8).argmax(dim=1)
-            rows = torch.arange(idx.shape[0], device=device)
-            start_i[idx[found]] = s[rows, pick][found]
-            goal_i[idx[found]] = g[rows, pick][found]
+            sub = torch.arange(idx.shape[0], device=device)
+            start_i[idx[found]] = s[sub, pick][found]
+            goal_i[idx[found]] = g[sub, pick][found]
             todo[idx[found]] = False
         if bool(todo.any()):
             raise ValueError(
                 f"n_humans: could not place worker {i} in {config.scenario!r} after "
                 f"{MAX_ATTEMPTS} attempts; the crowd is too dense for the scenario"
             )
-        position[:, i] = start_i
-        goal[:, i] = goal_i
+        placed_start[:, p] = start_i
+        placed_goal[:, p] = goal_i
         # Inactive slots are placed nowhere: a far-away, unreachable radius keeps them out.
-        r_i = torch.where(active[:, i], radius[:, i], torch.full_like(radius[:, i], -1e6))
-        placed_start = torch.cat([placed_start, start_i[:, None]], dim=1)
-        placed_goal = torch.cat([placed_goal, goal_i[:, None]], dim=1)
-        placed_radius = torch.cat([placed_radius, r_i[:, None]], dim=1)
-
-    return Crowd(position, goal, radius, v_pref, worker_type, static, active)
+        placed_radius[:, p] = torch.where(here, radius[:, i], -1e6)
+    return placed_start[:, 1:].clone(), placed_goal[:, 1:].clone()
 
 
-def _candidates(config, seeds, slot, attempts, v_pref, side, static, dtype):
-    """Candidate starts and goals ``[E', A, 2]`` for one slot and attempts ``[A]``."""
-    u = uniform(
-        seeds[:, None, None],
+def _candidates(config, seeds, slots, attempts, v_pref, side, static, dtype):
+    """Candidate starts and goals ``[E', S, A, 2]`` for slots ``[S]`` and attempts ``[A]``
+    of ``seeds [E']`` (``v_pref``, ``side``, ``static``: ``[E', S]``).
+
+    Each attempt has 7 uniform components (a pure function of seed, slot, attempt and
+    component); only those the scenario reads are hashed, which is most of the cost.
+    """
+    spots = config.static_in_activity  # without static workers no work spot is read
+    comps = (0, 1, 2) if config.scenario == "circle_crossing" else (1, 2, 3, 4)
+    comps = comps + ((5, 6) if spots else ())
+    drawn = uniform(
+        seeds[:, None, None, None],
         _S_START,
-        slot,
-        attempts[None, :, None],
-        torch.arange(7, device=seeds.device)[None, None, :],
+        slots[None, :, None, None],
+        attempts[None, None, :, None],
+        torch.tensor(comps, device=seeds.device)[None, None, None, :],
         dtype=dtype,
-    )  # [E', A, 7]
-    v_pref, side, static = v_pref[:, None], side[:, None], static[:, None, None]
+    )  # [E', S, A, len(comps)]
+    u = dict(zip(comps, drawn.unbind(-1), strict=True))
+    v_pref, side, static = v_pref[..., None], side[..., None], static[..., None, None]
     if config.scenario == "circle_crossing":
-        angle = u[..., 0] * (2 * math.pi)
-        noise = torch.stack([(u[..., 1] - 0.5) * v_pref, (u[..., 2] - 0.5) * v_pref], dim=-1)
+        angle = u[0] * (2 * math.pi)
+        noise = torch.stack([(u[1] - 0.5) * v_pref, (u[2] - 0.5) * v_pref], dim=-1)
         start = config.circle_radius * torch.stack([angle.cos(), angle.sin()], dim=-1) + noise
         goal = -start
-        # A static worker's work spot lies inside the crossing area: start == goal.
-        spot_r = 0.75 * config.circle_radius * u[..., 5].sqrt()
-        spot_a = u[..., 6] * (2 * math.pi)
-        spot = spot_r[..., None] * torch.stack([spot_a.cos(), spot_a.sin()], dim=-1)
+        if spots:  # a static worker's work spot lies inside the crossing area
+            spot_r = 0.75 * config.circle_radius * u[5].sqrt()
+            spot_a = u[6] * (2 * math.pi)
+            spot = spot_r[..., None] * torch.stack([spot_a.cos(), spot_a.sin()], dim=-1)
     else:
         w = config.square_width
-        start = torch.stack([u[..., 1] * w * 0.5 * side, (u[..., 2] - 0.5) * w], dim=-1)
-        goal = torch.stack([u[..., 3] * w * 0.5 * -side, (u[..., 4] - 0.5) * w], dim=-1)
-        spot = (u[..., 5:7] - 0.5) * (0.75 * w)
-    start = torch.where(static, spot, start)
-    goal = torch.where(static, spot, goal)
+        start = torch.stack([u[1] * w * 0.5 * side, (u[2] - 0.5) * w], dim=-1)
+        goal = torch.stack([u[3] * w * 0.5 * -side, (u[4] - 0.5) * w], dim=-1)
+        if spots:
+            spot = (torch.stack([u[5], u[6]], dim=-1) - 0.5) * (0.75 * w)
+    if spots:  # start == goal == the work spot
+        start = torch.where(static, spot, start)
+        goal = torch.where(static, spot, goal)
     return start, goal
