@@ -65,8 +65,10 @@ trainer process decides and tells the env (also through ``MultiSyncCollector``).
 from __future__ import annotations
 
 import math
+import numbers
 from os import PathLike
 
+import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -98,6 +100,62 @@ _BOOL_EPISODE = ("success", "collision", "timeout")
 _INT_EPISODE = ("steps", "violation_steps")
 # 3-vectors (one per zone) among the info and episode entries.
 _ZONE_KEYS = ("violation", "violation_separation", "violation_steps", "violation_separation_sum")
+# Velocity rows whose largest component exceeds this are scaled down to it (keeping their
+# direction) before the world's float32 speed cap, whose norm would overflow; far above
+# any v_pref, so the cap itself is unchanged.
+_MAX_COMMAND = 1e18
+_INT_DTYPES = (torch.int64, torch.int32, torch.int16, torch.int8, torch.uint8)
+
+
+# -- input validation ----------------------------------------------------------------------
+def _check_int(name: str, value, low: int = -(2**63), high: int = 2**63) -> int:
+    """A Python or numpy int (not a bool) in ``[low, high)``, or a ValueError naming it."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{name}: expected an int, got {value!r}")
+    if not low <= int(value) < high:
+        where = f">= {low}" if high == 2**63 and low != -(2**63) else f"in [{low}, {high})"
+        where = where.replace("-9223372036854775808", "-2**63").replace(
+            "9223372036854775808", "2**63"
+        )
+        raise ValueError(f"{name}: expected an int {where}, got {value!r}")
+    return int(value)
+
+
+def _check_flag(name: str, value) -> bool:
+    if not isinstance(value, bool | np.bool_):
+        raise ValueError(f"{name}: expected True or False, got {value!r}")
+    return bool(value)
+
+
+def _int_tensor(name: str, value, device) -> torch.Tensor:
+    """``value`` (a tensor, array, list or int) as a flat int64 tensor, refusing bools,
+    floats and ints outside int64 with a ValueError naming ``name``."""
+    if isinstance(value, torch.Tensor):
+        if value.dtype not in _INT_DTYPES:
+            raise ValueError(f"{name}: expected integers, got a {value.dtype} tensor")
+        if value.device.type == "meta":
+            raise ValueError(f"{name}: a tensor on the meta device holds no values")
+        return value.to(device, torch.int64).reshape(-1)
+    try:
+        array = np.asarray(value)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise ValueError(f"{name}: expected integers, got {value!r}") from exc
+    if array.dtype.kind == "O" and all(
+        isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in array.reshape(-1)
+    ):
+        raise ValueError(f"{name}: {value!r} does not fit in int64")
+    if array.dtype.kind not in "iu" or (
+        array.dtype.kind == "u" and array.size and int(array.max()) >= 2**63
+    ):
+        raise ValueError(f"{name}: expected integers in int64, got {value!r}")
+    return torch.as_tensor(array.astype(np.int64), device=device).reshape(-1)
+
+
+def _first_bad(key, bad: torch.Tensor, value: torch.Tensor, what: str):
+    """Raise a ValueError naming ``key``, the first env where ``bad`` ``[B]`` holds and the
+    value there."""
+    i = int(bad.nonzero()[0])
+    raise ValueError(f"{key}: env {i}: {what}, got {value[i].tolist()}")
 
 
 class CASNEnv(EnvBase):
@@ -118,9 +176,23 @@ class CASNEnv(EnvBase):
             velocities ``[B, N, 2]`` override the human policy for every worker.
         curriculum: a :class:`~casn_marl.curriculum.DensityCurriculum` or the path of a
             curriculum TOML file; it then sets each env's worker count at reset.
-        dtype: floating dtype of the world.
+        dtype: floating dtype of the world (``torch.float32`` or ``torch.float64``).
+        validate_inputs: check, before anything changes, every step's actions (present,
+            on the env's device, of a numeric dtype and the spec's shape; discrete
+            indices in ``[0, 81)``; continuous and worker velocities finite) and every
+            reset's ``"_reset"`` masks (bool, of the done spec's shape) and
+            ``"episode_seed"`` (integers, ``[B]``); a ``ValueError`` names the key, the
+            env index and the value. One reduction per key: 0.06 % of a B = 4096 step
+            (0.4 % with worker actions; ``benchmarks/validation.py``); set False (or the
+            attribute ``validate_inputs``) in trusted loops.
         **config: any other :class:`~casn_marl.config.CrowdConfig` field; an unknown
             name raises ``ValueError`` naming it.
+
+    Clipping: continuous velocities and worker velocities of any finite size are capped at
+    v_pref along their direction (unicycle speed and rotation component-wise); this is
+    their meaning, not an error. ``seed`` is an int of ``[-2**63, 2**63)``; every seed gives
+    its own crowd, and the automatic seeds ``seed + k * num_envs + b`` wrap around within
+    int64.
     """
 
     # The world is stateful and batch-locked: one TensorDict row per env.
@@ -139,11 +211,13 @@ class CASNEnv(EnvBase):
         workers_as_agents: bool = False,
         curriculum: DensityCurriculum | str | PathLike | None = None,
         dtype: torch.dtype = torch.float32,
+        validate_inputs: bool = True,
         **config,
     ):
-        if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
-            raise ValueError(f"num_envs: expected a positive int, got {num_envs!r}")
-        if not isinstance(n_humans, int):
+        num_envs, device = self._check_arguments(
+            num_envs, device, seed, workers_as_agents, curriculum, dtype, validate_inputs
+        )
+        if isinstance(n_humans, list):
             n_humans = tuple(n_humans)
         cfg = CrowdConfig.from_kwargs(
             n_humans=n_humans, max_humans=max_humans, reward=reward, **config
@@ -158,6 +232,9 @@ class CASNEnv(EnvBase):
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.num_envs = num_envs
         self.workers_as_agents = bool(workers_as_agents)
+        #: Check each step's actions and each reset's masks and seeds before anything
+        #: changes (see the class docstring); False skips the checks in trusted loops.
+        self.validate_inputs = bool(validate_inputs)
         self.curriculum = curriculum
         self.world = CrowdWorld(
             cfg, num_envs, device=self.device, dtype=dtype, human_policy=human_policy
@@ -180,6 +257,33 @@ class CASNEnv(EnvBase):
         self._replay = torch.zeros(b, dtype=torch.bool, device=self.device)
         self._last_output: TensorDictBase | None = None
         self._make_specs()
+
+    @staticmethod
+    def _check_arguments(
+        num_envs, device, seed, workers_as_agents, curriculum, dtype, validate_inputs
+    ):
+        """The constructor's own arguments (CrowdConfig checks the rest); returns
+        ``num_envs`` as an int and ``device`` as a ``torch.device``."""
+        num_envs = _check_int("num_envs", num_envs, low=1)
+        try:
+            device = torch.device(device)
+        except (RuntimeError, TypeError) as exc:
+            raise ValueError(f"device: not a torch device: {device!r}") from exc
+        if device.type == "meta":
+            raise ValueError("device: the meta device holds no values; use cpu or cuda")
+        if seed is not None:
+            _check_int("seed", seed)
+        _check_flag("workers_as_agents", workers_as_agents)
+        _check_flag("validate_inputs", validate_inputs)
+        if dtype not in (torch.float32, torch.float64):
+            raise ValueError(f"dtype: expected torch.float32 or torch.float64, got {dtype!r}")
+        if curriculum is not None and not isinstance(
+            curriculum, DensityCurriculum | str | PathLike
+        ):
+            raise ValueError(
+                f"curriculum: expected a DensityCurriculum or a TOML path, got {curriculum!r}"
+            )
+        return num_envs, device
 
     # -- specs ------------------------------------------------------------------------------
     def _make_specs(self) -> None:
@@ -335,7 +439,7 @@ class CASNEnv(EnvBase):
         """Restart the episode-seed scheme at ``seed`` (None: a base from torch's RNG)."""
         if seed is None:
             seed = int(torch.randint(2**31, 2**40, ()))
-        self.seed_base = int(seed)
+        self.seed_base = _check_int("seed", seed)
         self._episode_counter = torch.zeros(self.num_envs, dtype=torch.int64, device=self.device)
 
     def next_seeds(self, env_ids: torch.Tensor) -> torch.Tensor:
@@ -385,6 +489,8 @@ class CASNEnv(EnvBase):
 
     # -- reset ------------------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        if tensordict is not None and self.validate_inputs:
+            self._check_reset_input(tensordict)
         b = self.num_envs
         mask = None
         if tensordict is not None:
@@ -420,10 +526,15 @@ class CASNEnv(EnvBase):
             The reset TensorDict ``[B]`` (every env's current observation).
         """
         b = self.num_envs
-        seeds = torch.as_tensor(seeds, device=self.device).to(torch.int64).reshape(-1)
+        seeds = _int_tensor("seeds", seeds, self.device)
         if env_ids is None:
             env_ids = torch.arange(b, device=self.device)
-        env_ids = torch.as_tensor(env_ids, device=self.device).to(torch.int64).reshape(-1)
+        env_ids = _int_tensor("env_ids", env_ids, self.device)
+        if env_ids.numel() and (int(env_ids.min()) < 0 or int(env_ids.max()) >= b):
+            bad = ((env_ids < 0) | (env_ids >= b)).nonzero()[0]
+            raise ValueError(f"env_ids: expected indices in [0, {b}), got {int(env_ids[bad])}")
+        if env_ids.unique().numel() != env_ids.numel():
+            raise ValueError(f"env_ids: each env may be reset once, got {env_ids.tolist()}")
         if seeds.shape != env_ids.shape:
             raise ValueError(
                 f"seeds: expected shape {list(env_ids.shape)}, got {list(seeds.shape)}"
@@ -476,7 +587,115 @@ class CASNEnv(EnvBase):
         self._truncated = self._truncated.index_put((env_ids,), torch.zeros_like(replay))
 
     # -- step -------------------------------------------------------------------------------
+    def _check_reset_input(self, tensordict: TensorDictBase) -> None:
+        """``"_reset"`` masks and ``"episode_seed"`` of a reset, before anything changes."""
+        for key in self.reset_keys:
+            value = tensordict.get(key, None)
+            if value is None:
+                continue
+            done_key = "done" if isinstance(key, str) else (*key[:-1], "done")
+            shape = self.full_done_spec[done_key].shape
+            if (
+                not isinstance(value, torch.Tensor)
+                or value.dtype != torch.bool
+                or value.shape != shape
+                or value.device != self.device
+            ):
+                got = (
+                    f"{value.dtype} {list(value.shape)} on {value.device}"
+                    if isinstance(value, torch.Tensor)
+                    else repr(value)
+                )
+                raise ValueError(
+                    f"{key}: expected a torch.bool mask of shape {list(shape)} on "
+                    f"{self.device}, got {got}"
+                )
+        seeds = tensordict.get("episode_seed", None)
+        if seeds is not None:
+            b = self.num_envs
+            if (
+                not isinstance(seeds, torch.Tensor)
+                or seeds.dtype not in _INT_DTYPES
+                or seeds.shape not in ((b,), (b, 1))
+                or seeds.device != self.device
+            ):
+                got = (
+                    f"{seeds.dtype} {list(seeds.shape)} on {seeds.device}"
+                    if isinstance(seeds, torch.Tensor)
+                    else repr(seeds)
+                )
+                raise ValueError(
+                    f"episode_seed: expected integer seeds of shape [{b}] on {self.device}, "
+                    f"got {got}"
+                )
+
+    def _checked_actions(self, tensordict: TensorDictBase):
+        """The step's robot action (``[B]`` or ``[B, 2]``) and worker velocities
+        (``[B, N, 2]`` or None), checked before anything changes (one reduction per key),
+        with huge finite velocities shortened (see :data:`_MAX_COMMAND`)."""
+        b, cfg = self.num_envs, self.config
+        key = ("robot", "action")
+        action = self._checked_tensor(tensordict, key)
+        if cfg.robot_action == "discrete":
+            if action.dtype not in _INT_DTYPES:
+                raise ValueError(
+                    f"{key}: expected integer indices in [0, {N_ACTIONS}), got dtype {action.dtype}"
+                )
+            if action.shape[:1] != (b,) or action.numel() != b:
+                raise ValueError(f"{key}: expected shape [{b}, 1], got {list(action.shape)}")
+            action = action.reshape(b)
+            lo, hi = torch.aminmax(action)
+            if bool((lo < 0) | (hi >= N_ACTIONS)):
+                bad = (action < 0) | (action >= N_ACTIONS)
+                _first_bad(key, bad, action, f"expected an index in [0, {N_ACTIONS})")
+        else:
+            if action.shape[:1] != (b,) or action.numel() != 2 * b or action.shape[-1] != 2:
+                raise ValueError(f"{key}: expected shape [{b}, 1, 2], got {list(action.shape)}")
+            action = self._finite_velocity(
+                key, action.reshape(b, 2), keep_direction=cfg.kinematics == "holonomic"
+            )
+        if not self.workers_as_agents:
+            return action, None
+        key = ("worker", "action")
+        velocity = self._checked_tensor(tensordict, key)
+        expected = (b, cfg.max_humans, 2)
+        if velocity.shape != expected:
+            raise ValueError(f"{key}: expected shape {list(expected)}, got {list(velocity.shape)}")
+        return action, self._finite_velocity(key, velocity, keep_direction=True)
+
+    def _checked_tensor(self, tensordict: TensorDictBase, key) -> torch.Tensor:
+        value = tensordict.get(key, None)
+        if value is None:
+            raise ValueError(f"{key}: missing from the step's input; every step needs it")
+        if not isinstance(value, torch.Tensor):
+            raise ValueError(f"{key}: expected a tensor, got {type(value).__name__}")
+        if value.device != self.device:
+            raise ValueError(f"{key}: expected a tensor on {self.device}, got {value.device}")
+        if value.dtype == torch.bool or value.is_complex():
+            raise ValueError(f"{key}: expected a real number dtype, got {value.dtype}")
+        return value
+
+    def _finite_velocity(self, key, v: torch.Tensor, keep_direction: bool) -> torch.Tensor:
+        """``v`` ``[B, ..., 2]``, refused where NaN or inf; rows with a component beyond
+        :data:`_MAX_COMMAND` are shortened to it (along their direction when
+        ``keep_direction``, else component-wise)."""
+        if not v.is_floating_point() or v.numel() == 0:
+            return v
+        m = v.abs().amax()
+        if bool(m <= _MAX_COMMAND):  # False for NaN and inf too
+            return v
+        b = v.shape[0]
+        bad = ~torch.isfinite(v).reshape(b, -1).all(1)
+        if bool(bad.any()):
+            _first_bad(key, bad, v, "expected finite values")
+        if not keep_direction:
+            return v.clamp(-_MAX_COMMAND, _MAX_COMMAND)
+        top = v.abs().amax(-1, keepdim=True)
+        return torch.where(top > _MAX_COMMAND, v * (_MAX_COMMAND / top), v)
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self.validate_inputs:
+            return self._output(self.world.step(*self._checked_actions(tensordict)))
         b = self.num_envs
         action = tensordict.get(("robot", "action"))
         action = (
