@@ -681,7 +681,7 @@ class CASNEnv(EnvBase):
         ``keep_direction``, else component-wise)."""
         if not v.is_floating_point() or v.numel() == 0:
             return v
-        m = v.abs().amax()
+        m = v.abs().amax().double()  # _MAX_COMMAND is inf in float16
         if bool(m <= _MAX_COMMAND):  # False for NaN and inf too
             return v
         b = v.shape[0]
