@@ -212,7 +212,10 @@ class CrowdConfig:
         for name in ("success_reward", "collision_penalty", "worker_goal_reward"):
             setattr(self, name, _real(name, getattr(self, name)))
         if self.timeout_margin >= self.time_limit:
-            raise ValueError("timeout_margin: must be smaller than time_limit")
+            raise ValueError(
+                f"timeout_margin: must be smaller than time_limit, got "
+                f"{self.timeout_margin!r} >= time_limit={self.time_limit!r}"
+            )
         self.gamma = _real("gamma", self.gamma, low=0, strict=True)
         if self.gamma > 1:
             raise ValueError(f"gamma: expected 0 < gamma <= 1, got {self.gamma!r}")
@@ -239,6 +242,8 @@ class CrowdConfig:
         """``n_humans`` (an int or a non-empty sequence of ints >= 0) and ``max_humans``."""
         value = self.n_humans
         if _is_int(value):
+            if value < 0:
+                raise ValueError(f"n_humans: expected a non-negative int, got {value!r}")
             counts = (int(value),)
             if not isinstance(value, int):
                 self.n_humans = counts[0]

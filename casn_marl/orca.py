@@ -26,6 +26,7 @@ of magnitude slower on unpredictable masks.
 
 from __future__ import annotations
 
+import numbers
 from typing import NamedTuple
 
 import torch
@@ -86,6 +87,8 @@ def _check_tensor(name: str, t, expected: tuple, ref: Tensor, *, is_bool: bool =
 
 
 def _check_positive(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name}: expected a positive number, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -100,7 +103,7 @@ def _check_max_neighbors(value) -> int:
         raise ValueError(f"max_neighbors: expected an int >= 0, got {value!r}")
     try:
         as_int = int(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ValueError(f"max_neighbors: expected an int >= 0, got {value!r}") from None
     if as_int != value or as_int < 0:
         raise ValueError(f"max_neighbors: expected an int >= 0, got {value!r}")
@@ -155,7 +158,7 @@ def _check_values(positions, velocities, pref_velocities, radii, max_speeds, act
             continue
         b = int(rows.nonzero()[0])
         if t.dim() == 3:
-            agents = (~torch.isfinite(t[b]).any(-1)) & active[b]
+            agents = (~torch.isfinite(t[b])).any(-1) & active[b]
             what = "finite values"
         else:
             agents = ~((t[b] >= 0) & (t[b] < _INF)) & active[b]

@@ -99,7 +99,10 @@ def test_orca_refuses_non_finite_inputs_naming_the_argument(name, value):
     from casn_marl.orca import orca_velocities
 
     args = _orca_args()
-    args[name][1, 2] = value
+    if args[name].dim() == 3:
+        args[name][1, 2, 1] = value  # one component only
+    else:
+        args[name][1, 2] = value
     with pytest.raises(ValueError, match=rf"^{name}: expected finite .* at \[1, 2\]"):
         orca_velocities(**args, time_step=0.25)
 
