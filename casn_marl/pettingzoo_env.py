@@ -183,6 +183,8 @@ class CASNParallelEnv(ParallelEnv):
         )
         self.world = CrowdWorld(self.config, batch_size=1, human_policy=human_policy)
         self.render_mode = render_mode
+        if not isinstance(pad_agents, bool | np.bool_):
+            raise ValueError(f"pad_agents: expected True or False, got {pad_agents!r}")
         self.pad_agents = bool(pad_agents)
         n = self.config.max_humans
         self.worker_agents = [f"worker_{i}" for i in range(n)]
