@@ -364,3 +364,10 @@ def test_casn_env_accepts_numpy_ints_and_the_whole_int64_seed_range():
     env.reset()
     env.reset()  # the automatic seeds wrap around within int64
     assert env.world.seed.tolist() == [-(2**63) + 1, -(2**63) + 2]
+
+
+def test_pettingzoo_pad_agents_must_be_a_bool():
+    import casn_marl
+
+    with pytest.raises(ValueError, match="^pad_agents: expected True or False, got 'False'"):
+        casn_marl.parallel_env(pad_agents="False")
