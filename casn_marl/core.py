@@ -24,11 +24,12 @@ from dataclasses import dataclass
 import torch
 
 from .actions import action_table, robot_velocity
+from .bank import CrowdBank, banks_trajectories, clip_worker_velocity
 from .config import CrowdConfig
 from .geometry import separation_along_step
 from .humans import CrowdState, make_human_policy
 from .metrics import EpisodeAccumulator, step_metrics
-from .scenarios import sample_crowd
+from .scenarios import Crowd, sample_crowd
 
 __all__ = [
     "CrowdWorld",
@@ -296,6 +297,12 @@ class CrowdWorld:
         self.episodes = EpisodeAccumulator(
             b, self.device, dtype, config.gamma ** (config.time_step * config.robot_v_pref)
         )
+        #: Prefetched crowds (:meth:`prefetch`), None until a view prefetches.
+        self.bank: CrowdBank | None = None
+        # Each env's banked crowd: chunk id (-1: live policy) and row in that chunk.
+        self._bank_chunk = torch.full((b,), -1, dtype=torch.int64, device=self.device)
+        self._bank_row = torch.zeros(b, dtype=torch.int64, device=self.device)
+        self._bank_ids: set[int] = set()
 
     # -- reset ------------------------------------------------------------------------------
     def reset(self, seeds, env_ids=None, n_humans=None) -> None:
@@ -328,7 +335,7 @@ class CrowdWorld:
                 raise ValueError(
                     f"n_humans: counts must lie in [0, max_humans={self.config.max_humans}]"
                 )
-        crowd = sample_crowd(self.config, seeds, n_humans, dtype=self.dtype)  # validates first
+        crowd, banked = self._initial_crowd(seeds, n_humans)  # validates first
         cfg = self.config
         self.position[env_ids] = crowd.position
         self.goal[env_ids] = crowd.goal
@@ -352,8 +359,90 @@ class CrowdWorld:
         self.needs_reset[env_ids] = False
         self.seed[env_ids] = seeds
         self.episodes.reset(env_ids)
+        if self.bank is not None:
+            self._bank_chunk[env_ids], self._bank_row[env_ids] = banked
+            self._bank_ids = set(self._bank_chunk.unique().tolist()) - {-1}
         if self.human_policy is not None:
             self.human_policy.reset(self.crowd_state(), env_ids)
+
+    def prefetch(self, seeds, n_humans=None, *, simulate: bool = True) -> None:
+        """Prepare the crowds of episodes to come, in one batch.
+
+        Their starts are sampled now; where the crowd is a pure function of the seed (it
+        does not see the robot and follows a stateless built-in policy, see
+        :mod:`casn_marl.bank`) their trajectories are simulated ahead too, block by block
+        as the episodes reach them. A later :meth:`reset` with one of these seeds (and the
+        same config and counts) then takes its crowd from the bank, and :meth:`step` its
+        worker velocities: the same bits as the live policy, at the cost of a large batch.
+
+        Args:
+            seeds: ``[K]`` episode seeds.
+            n_humans: ``[K]`` worker counts, or None to draw them from the seeds (as
+                :meth:`reset` does without counts).
+            simulate: also bank the trajectories where exact (False: the starts only,
+                for batches large enough that the live policy is as cheap per env).
+        """
+        seeds = torch.as_tensor(seeds, device=self.device).to(torch.int64).reshape(-1)
+        seeds, order = seeds.sort()  # the bank keeps its seeds sorted and unique
+        keep = torch.ones_like(seeds, dtype=torch.bool)
+        keep[1:] = seeds[1:] != seeds[:-1]
+        seeds = seeds[keep]
+        if n_humans is not None:
+            n_humans = torch.as_tensor(n_humans, device=self.device).to(torch.int64)
+            n_humans = n_humans.expand(order.shape)[order][keep]
+        if self.bank is None:
+            self.bank = CrowdBank()
+        self.bank.drop_unused(self._bank_ids)
+        exact = simulate and banks_trajectories(self.config, self.human_policy)
+        self.bank.add(
+            self.config, seeds, n_humans, self.dtype, self.config.max_steps if exact else None
+        )
+
+    def prefetched(self, seeds, n_humans=None) -> torch.Tensor:
+        """``[E]`` bool: whether :meth:`reset` would take these seeds' crowds from the bank."""
+        seeds = torch.as_tensor(seeds, device=self.device).to(torch.int64).reshape(-1)
+        if self.bank is None:
+            return torch.zeros_like(seeds, dtype=torch.bool)
+        if n_humans is not None:
+            n_humans = torch.as_tensor(n_humans, device=self.device).to(torch.int64)
+        if n_humans is not None:
+            n_humans = n_humans.expand(seeds.shape)
+        return self.bank.lookup(self.config, seeds, n_humans)[0] >= 0
+
+    def _initial_crowd(self, seeds: torch.Tensor, n_humans):
+        """The crowds of ``seeds [E]``: from the bank where prefetched, else sampled.
+
+        Returns:
+            ``(crowd, banked)``: ``banked`` is None without a bank, else ``(chunk id
+            [E], row [E])`` of each env's banked trajectory (chunk -1: live policy).
+        """
+        if self.bank is None or not self.bank.chunks:
+            crowd = sample_crowd(self.config, seeds, n_humans, dtype=self.dtype)
+            return crowd, None if self.bank is None else (torch.full_like(seeds, -1), seeds * 0)
+        cid, row, simulated = self.bank.lookup(self.config, seeds, n_humans)
+        hit = cid >= 0
+        ids, counts = cid[hit].unique(return_counts=True)
+        for c, count in zip(ids.tolist(), counts.tolist(), strict=True):
+            self.bank.chunks[c].taken += count
+        if bool(hit.all()) and ids.numel() == 1:
+            crowd = self.bank.chunks[int(ids)].crowd
+            crowd = Crowd(*(getattr(crowd, k)[row] for k in Crowd.__dataclass_fields__))
+        else:
+            miss = (~hit).nonzero().squeeze(1)
+            counts = None if n_humans is None else n_humans.expand(seeds.shape)[miss]
+            fresh = sample_crowd(self.config, seeds[miss], counts, dtype=self.dtype)
+            fields = {}
+            for k in Crowd.__dataclass_fields__:
+                part = getattr(fresh, k)
+                out = part.new_zeros((seeds.shape[0], *part.shape[1:]))
+                out[miss] = part
+                for c in ids.tolist():
+                    pick = cid == c
+                    out[pick] = getattr(self.bank.chunks[c].crowd, k)[row[pick]]
+                fields[k] = out
+            crowd = Crowd(**fields)
+        # Crowds banked as starts only move by the live policy.
+        return crowd, (torch.where(simulated, cid, -1), row)
 
     # -- checkpoints ------------------------------------------------------------------------
     _STATE = (
@@ -405,6 +494,8 @@ class CrowdWorld:
         for k in self._EPISODE_STATE:
             cur = getattr(self.episodes, k)
             setattr(self.episodes, k, state[f"episode.{k}"].to(cur.device, cur.dtype).clone())
+        self._bank_chunk.fill_(-1)  # restored episodes move by the live policy
+        self._bank_ids = set()
         if self.human_policy is not None:
             self.human_policy.reset(
                 self.crowd_state(), torch.arange(self.batch_size, device=self.device)
@@ -502,11 +593,7 @@ class CrowdWorld:
 
     def clip_worker_velocity(self, v: torch.Tensor) -> torch.Tensor:
         """Cap worker commands ``[B, N, 2]`` at v_pref; static and inactive ones are 0."""
-        speed = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
-        cap = self.v_pref[..., None]
-        v = torch.where(speed > cap, v * cap / speed.clamp_min(1e-12), v)
-        still = (self.static | ~self.active)[..., None]
-        return torch.where(still, torch.zeros_like(v), v)
+        return clip_worker_velocity(v, self.v_pref, self.static, self.active)
 
     # -- the step ---------------------------------------------------------------------------
     def step(
@@ -532,17 +619,7 @@ class CrowdWorld:
         cfg, dt = self.config, self.config.time_step
         live = ~self.done
         v_robot, heading = self.decode_robot_action(robot_action)
-        if worker_velocity is None:
-            command = self.policy_actions()
-        else:
-            override = torch.ones_like(self.active) if worker_override is None else worker_override
-            if bool(override.all()):
-                command = worker_velocity.to(self.dtype)
-            else:
-                command = torch.where(
-                    override[..., None], worker_velocity.to(self.dtype), self.policy_actions()
-                )
-        command = self.clip_worker_velocity(command)
+        command = self._worker_commands(live, worker_velocity, worker_override)
 
         separation = separation_along_step(
             self.robot_position,
@@ -587,6 +664,86 @@ class CrowdWorld:
             reward, worker_reward, terminated, truncated, separation, info, episode, live
         )
 
+    def _worker_commands(self, live, worker_velocity, worker_override) -> torch.Tensor:
+        """``[B, N, 2]`` capped worker velocities of this step: explicit ones where given,
+        else the human policy's, read from the bank for envs that play a banked crowd."""
+        banked = on_bank = None
+        if self._bank_ids:
+            banked, on_bank = self._banked_commands(live)
+        if worker_velocity is None:
+            if on_bank is not None and bool(on_bank.all()):
+                return banked
+            command = self.clip_worker_velocity(self._policy_rows(on_bank))
+        else:
+            override = torch.ones_like(self.active) if worker_override is None else worker_override
+            if on_bank is not None:  # explicit actions take an env off its banked crowd
+                touched = override.any(dim=1)
+                on_bank = on_bank & ~touched
+                self._bank_chunk = torch.where(touched, -1, self._bank_chunk)
+            if bool(override.all()):
+                command = worker_velocity.to(self.dtype)
+            else:
+                command = torch.where(
+                    override[..., None], worker_velocity.to(self.dtype), self._policy_rows(on_bank)
+                )
+            command = self.clip_worker_velocity(command)
+        if on_bank is not None:
+            command = torch.where(on_bank[:, None, None], banked, command)
+        return command
+
+    def _policy_rows(self, skip: torch.Tensor | None) -> torch.Tensor:
+        """The human policy's ``[B, N, 2]`` velocities, computed only for the envs not in
+        ``skip [B]`` (zeros there); exact for the policies the bank admits, whose rows are
+        independent of each other."""
+        if skip is None or not bool(skip.any()):
+            return self.policy_actions()
+        rows = (~skip).nonzero().squeeze(1)
+        out = torch.zeros_like(self.velocity)
+        if rows.numel():
+            state = self.crowd_state()
+            sub = {
+                k: getattr(state, k)[rows]
+                for k in CrowdState.__dataclass_fields__
+                if isinstance(getattr(state, k), torch.Tensor)
+            }
+            v = self.human_policy(
+                CrowdState(
+                    **sub,
+                    robot_visible=state.robot_visible,
+                    time_step=state.time_step,
+                    config=state.config,
+                )
+            )
+            out[rows] = v.to(dtype=self.dtype, device=self.device)
+        return out
+
+    def _banked_commands(self, live: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(commands [B, N, 2], on_bank [B])`` for the envs playing a banked crowd,
+        whose trajectory is simulated further when an episode reaches its end so far.
+
+        An env whose position or velocity is not the bank's (edited from outside) leaves
+        the bank for the rest of its episode.
+        """
+        t = self.episodes.steps  # [B] the step index within each episode
+        now = torch.cat([self.position, self.velocity], dim=-1)  # [B, N, 4]
+        several = len(self._bank_ids) > 1
+        out = on_bank = None
+        for cid in sorted(self._bank_ids):
+            chunk = self.bank.chunks[cid]
+            mine = self._bank_chunk == cid
+            need = int(torch.where(mine & live, t, -1).max()) + 1
+            if need > chunk.t_done:
+                chunk.extend(need, self.human_policy, self.config.time_step)
+            step = t.clamp(max=max(chunk.t_done - 1, 0))
+            row = self._bank_row.clamp(max=chunk.seeds.shape[0] - 1) if several else self._bank_row
+            command = chunk.commands[row, step]
+            same = (chunk.state[row, step] == now).flatten(1).all(dim=1)
+            mine_ok = mine & same
+            out = command if out is None else torch.where(mine_ok[:, None, None], command, out)
+            on_bank = mine_ok if on_bank is None else on_bank | mine_ok
+        self._bank_chunk = torch.where(on_bank | ~live, self._bank_chunk, -1)
+        return out, on_bank
+
     def _reward(self, separation, collision, success, timeout) -> torch.Tensor:
         return robot_reward(
             separation,
@@ -625,6 +782,38 @@ class CrowdWorld:
             self.config,
         )
 
+    def _worker_observation_constants(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """What :meth:`worker_observation` shares across the steps of an episode: the own
+        columns after velocity ``[B, N, 8]`` and the mask ``[B, N, N + 1]``. Cached while
+        the tensors it reads are the same objects at the same version (any in-place edit,
+        e.g. a reset, bumps the version)."""
+        parts = (self.goal, self.radius, self.v_pref, self.worker_type, self.active)
+        key = (tuple((id(t), t._version) for t in parts), self.config.humans_see_robot)
+        cached = getattr(self, "_worker_obs_cache", None)
+        if cached is not None and cached[0] == key:
+            return cached[2]
+        b, n = self.active.shape
+        one_hot = torch.nn.functional.one_hot(self.worker_type, 3).to(self.dtype)
+        own_fixed = torch.cat(
+            [
+                self.goal,
+                self.radius[..., None],
+                self.v_pref[..., None],
+                one_hot,
+                self.worker_zone()[..., None],
+            ],
+            dim=-1,
+        )
+        seen = torch.cat(
+            [self.active, torch.full_like(self.active[:, :1], self.config.humans_see_robot)], dim=1
+        )
+        mask = seen[:, None, :].expand(b, n, n + 1).clone()
+        mask[:, :, :n] &= ~torch.eye(n, dtype=torch.bool, device=self.device)[None]
+        mask &= self.active[..., None]
+        # The tensors stay referenced with their key, so no other tensor can take their ids.
+        self._worker_obs_cache = (key, parts, (own_fixed, mask))
+        return own_fixed, mask
+
     def worker_observation(self) -> dict[str, torch.Tensor]:
         """Each worker's own full state and what it sees of the others.
 
@@ -635,19 +824,8 @@ class CrowdWorld:
             the robot only when ``humans_see_robot``.
         """
         b, n = self.active.shape
-        one_hot = torch.nn.functional.one_hot(self.worker_type, 3).to(self.dtype)
-        own = torch.cat(
-            [
-                self.position,
-                self.velocity,
-                self.goal,
-                self.radius[..., None],
-                self.v_pref[..., None],
-                one_hot,
-                self.worker_zone()[..., None],
-            ],
-            dim=-1,
-        )
+        own_fixed, mask = self._worker_observation_constants()
+        own = torch.cat([self.position, self.velocity, own_fixed], dim=-1)
         agents = torch.cat(
             [
                 torch.cat([self.position, self.velocity, self.radius[..., None]], dim=-1),
@@ -658,11 +836,6 @@ class CrowdWorld:
             dim=1,
         )  # [B, N + 1, 5]
         others = agents[:, None].expand(b, n, n + 1, WORKER_OTHER_DIM)
-        seen = torch.cat(
-            [self.active, torch.full_like(self.active[:, :1], self.config.humans_see_robot)], dim=1
-        )
-        mask = seen[:, None, :].expand(b, n, n + 1).clone()
-        mask[:, :, :n] &= ~torch.eye(n, dtype=torch.bool, device=self.device)[None]
-        mask &= self.active[..., None]
-        others = torch.where(mask[..., None], others, torch.zeros_like(others))
+        others = torch.where(mask[..., None], others, 0.0)
+        mask = mask.clone()
         return {"own": own, "others": others, "others_mask": mask}

@@ -31,6 +31,7 @@ absent from an episode.
 
 from __future__ import annotations
 
+import copy
 import math
 import secrets
 from collections.abc import Mapping
@@ -66,6 +67,9 @@ INFO_KEYS = (
     "timeout",
 )
 _MAX_RANDOM_V_PREF = 1.5  # randomize_attributes draws v_pref from U(0.5, 1.5)
+# Consecutive seeds banked at once (casn_marl.bank): the first run, and the most.
+_FIRST_PREFETCH = 32
+_MAX_PREFETCH = 512
 # Velocity commands longer than this are shortened to it before the float32 cast (their
 # float32 norm would overflow); far above any v_pref, so the world's cap is unchanged.
 _MAX_COMMAND = 1e18
@@ -199,7 +203,12 @@ class CASNParallelEnv(ParallelEnv):
             self.observation_spaces[name] = self._worker_observation_space()
             self.action_spaces[name] = self._worker_action_space()
         self.episode_seed: int | None = None
-        self._history = []  # one render.Snapshot per step of the current episode
+        self._bank_next: int | None = None  # the seed after the last prefetched run
+        self._bank_run = _FIRST_PREFETCH
+        # One entry per step of the current episode, turned into render.Snapshots only
+        # when drawn (building them costs more than a step): see _snapshots().
+        self._records = []
+        self._episode_constants = None
         self._renderer: Renderer | None = None
 
     # -- spaces -----------------------------------------------------------------------------
@@ -276,6 +285,7 @@ class CASNParallelEnv(ParallelEnv):
             ``pad_agents``).
         """
         self.episode_seed = self._next_seed(seed)
+        self._prefetch(self.episode_seed)
         self.world.reset(self.episode_seed)
         active = self.world.active[0].tolist()
         self.agents = [ROBOT, *(name for name, a in zip(self.worker_agents, active) if a)]
@@ -307,12 +317,29 @@ class CASNParallelEnv(ParallelEnv):
             "success": no,
             "timeout": no,
         }
-        self._history = [snapshot(w, separation)]
+        self._episode_constants = _EpisodeConstants(w)
+        self._records = [(w.time, w.robot_position, w.position, separation, int(Event.NONE))]
         observations = self._observe(listed)
         infos = self._infos(listed, info, separation)
         if self.render_mode == "human":
             self.render()
         return observations, infos
+
+    def _prefetch(self, seed: int) -> None:
+        """Bank the crowds of this seed and the next ones (the case counter plays them in
+        order): one large batch instead of a tiny ORCA call per step. The run grows while
+        the seeds stay consecutive (32, 128, then 512 episodes), so scattered seeds cost
+        little."""
+        w = self.world
+        if w.bank is not None and bool(w.prefetched(seed)):
+            return
+        if seed == self._bank_next:
+            self._bank_run = min(4 * self._bank_run, _MAX_PREFETCH)
+        else:
+            self._bank_run = _FIRST_PREFETCH
+        k = min(self._bank_run, 2**63 - seed)
+        w.prefetch(torch.arange(seed, seed + k, dtype=torch.int64))
+        self._bank_next = seed + k
 
     def _next_seed(self, seed) -> int:
         if seed is None:
@@ -342,7 +369,9 @@ class CASNParallelEnv(ParallelEnv):
         terminated = bool(result.terminated[0])
         truncated = bool(result.truncated[0])
         event = int(result.info["event"][0])
-        self._history.append(snapshot(self.world, result.separation, event))
+        # The world replaces these tensors at every step (never edits them in place).
+        w = self.world
+        self._records.append((w.time, w.robot_position, w.position, result.separation, event))
 
         observations = self._observe(stepped)
         infos = self._infos(stepped, result.info, result.separation)
@@ -479,29 +508,64 @@ class CASNParallelEnv(ParallelEnv):
                 "render_mode='rgb_array' or 'human' to the constructor"
             )
             return None
-        if not self._history:
+        if not self._records:
             raise RuntimeError("render() before reset(): call reset() first")
         if self._renderer is None:
             self._renderer = Renderer(self.config, self.render_mode)
-        return self._renderer.draw(self._history[-1], self.robot_path())
+        return self._renderer.draw(self._snapshots(-1)[0], self.robot_path())
 
     def robot_path(self) -> np.ndarray:
         """``[T, 2]`` the robot's positions since the reset (T = steps + 1)."""
         return (
-            np.stack([s.robot_position for s in self._history])
-            if self._history
+            np.stack([h[1][0].cpu().numpy() for h in self._records])
+            if self._records
             else np.zeros((0, 2), dtype=np.float32)
         )
 
     def episode_frames(self) -> list[np.ndarray]:
         """Every step of the current (or just finished) episode as ``[H, W, 3]`` uint8
         frames, for :func:`~casn_marl.render.save_video`."""
-        return render_frames(self._history, self.config)
+        return render_frames(self._snapshots(), self.config)
+
+    @property
+    def _history(self) -> list:
+        """Every recorded step of the episode as a render.Snapshot."""
+        return self._snapshots()
+
+    def _snapshots(self, start: int = 0) -> list:
+        """The render.Snapshots of the recorded steps from ``start`` on."""
+        frames = []
+        for time, robot_position, position, separation, event in self._records[start:]:
+            world = self._episode_constants.at(time, robot_position, position)
+            frames.append(snapshot(world, separation, event))
+        return frames
 
     def close(self) -> None:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+class _EpisodeConstants:
+    """What render.snapshot reads of the world that stays fixed within an episode (copied
+    at reset), with :meth:`at` supplying the moving parts of one recorded step."""
+
+    def __init__(self, world):
+        self.config = world.config
+        self.robot_goal = world.robot_goal.clone()
+        self.robot_radius = world.robot_radius.clone()
+        self.radius = world.radius.clone()
+        self.worker_type = world.worker_type.clone()
+        self.active = world.active.clone()
+        self._zone = world.worker_zone().clone()
+
+    def worker_zone(self):
+        return self._zone
+
+    def at(self, time, robot_position, position):
+        frame = copy.copy(self)
+        frame.time, frame.robot_position, frame.position = time, robot_position, position
+        return frame
 
 
 def parallel_env(

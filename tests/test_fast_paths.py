@@ -2,13 +2,21 @@
 
 * :func:`~casn_marl.scenarios.sample_crowd` (all workers' first attempts drawn at once)
   against the plain sequential rejection loop below;
+* the crowd bank (:mod:`casn_marl.bank`: trajectories simulated ahead for prefetched
+  seeds) against the live policy, in the core, the PettingZoo view and ``CASNEnv``: the
+  live side runs the same ORCA through a subclass, which the world never banks.
 """
 
+import numpy as np
 import pytest
 import torch
 
-from casn_marl import CrowdConfig, sample_crowd
+import casn_marl
+from casn_marl import CrowdConfig, CrowdWorld, sample_crowd
 from casn_marl import scenarios as sc
+from casn_marl.humans import ORCAPolicy, make_human_policy
+from casn_marl.pettingzoo_env import ROBOT
+from casn_marl.torchrl import CASNEnv
 
 
 def sequential_placement(config, crowd, seeds):
@@ -89,3 +97,133 @@ def test_sampling_is_batch_independent_across_first_pass_sizes():
         rows = slice(int((seeds == part[0]).nonzero()), None)
         assert torch.equal(few.position, many.position[rows][: len(part)])
         assert torch.equal(few.goal, many.goal[rows][: len(part)])
+
+
+# -- the crowd bank: banked trajectories against the live policy ----------------------------
+class LiveORCA(ORCAPolicy):
+    """The ORCA humans, but not a built-in type: the world never banks them."""
+
+
+def _pair(config, b, policy="orca"):
+    live_policy = {"orca": LiveORCA(config)}.get(policy, policy)
+    banked = CrowdWorld(config, b, human_policy=policy)
+    live = CrowdWorld(config, b, human_policy=live_policy)
+    if policy != "orca":  # a subclass of a built-in is live; so is a plain callable
+        base = make_human_policy(policy, config)
+        live.human_policy = make_human_policy(lambda s: base(s), config)
+    return banked, live
+
+
+def _play_both(banked, live, steps, seed, *, simulate=True, edit=None):
+    """Step both worlds with the same random robot actions, resetting finished envs with
+    the next seeds (all prefetched in ``banked``); compare every step bit for bit."""
+    b = banked.batch_size
+    g = torch.Generator().manual_seed(seed)
+    banked.prefetch(torch.arange(seed, seed + 4 * b), simulate=simulate)
+    seeds = torch.arange(seed, seed + b)
+    for w in (banked, live):
+        w.reset(seeds)
+        if edit is not None:
+            edit(w)
+    used = 0
+    next_seed = seed + b
+    for _ in range(steps):
+        used += int((banked._bank_chunk >= 0).sum())
+        action = torch.randint(0, 81, (b,), generator=g)
+        ra, rb = banked.step(action), live.step(action)
+        for x, y in [
+            (banked.position, live.position),
+            (banked.velocity, live.velocity),
+            (banked.robot_position, live.robot_position),
+            (ra.reward, rb.reward),
+            (ra.separation, rb.separation),
+            (ra.done, rb.done),
+        ]:
+            assert torch.equal(x, y)
+        done = ra.done.nonzero().squeeze(1)
+        if done.numel():
+            fresh = torch.arange(next_seed, next_seed + done.numel())
+            next_seed += done.numel()
+            for w in (banked, live):
+                w.reset(fresh, done)
+    return used
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "policy"),
+    [
+        ({"n_humans": 10}, "orca"),
+        ({"n_humans": (5, 10), "max_humans": 10}, "orca"),
+        ({"n_humans": 6, "randomize_attributes": True, "static_in_activity": True}, "orca"),
+        ({"n_humans": 8, "scenario": "square_crossing"}, "orca"),
+        ({"n_humans": 5}, "linear"),
+        ({"n_humans": 5}, "constant_velocity"),
+    ],
+)
+def test_banked_crowds_are_the_live_ones(kwargs, policy):
+    config = CrowdConfig(**kwargs)
+    banked, live = _pair(config, 3, policy)
+    used = _play_both(banked, live, 120, seed=1000)
+    assert used > 100  # the bank served most env-steps, resets included
+
+
+def test_starts_only_bank_and_edited_crowds_stay_exact():
+    config = CrowdConfig(n_humans=10)
+    banked, live = _pair(config, 2)
+    assert _play_both(banked, live, 40, seed=7, simulate=False) == 0
+
+    def inject(w):  # a crowd edited from outside (e.g. CrowdNav's own test crowds)
+        w.position[0, 3] += 0.25
+
+    banked, live = _pair(config, 2)
+    _play_both(banked, live, 40, seed=7, edit=inject)
+    assert int(banked._bank_chunk[1]) >= 0  # the untouched env stays banked
+
+
+def test_bank_is_off_where_the_crowd_sees_the_robot_or_is_users():
+    config = CrowdConfig(n_humans=5, humans_see_robot=True)
+    banked, live = _pair(config, 2)
+    assert _play_both(banked, live, 30, seed=3) == 0
+    world = CrowdWorld(CrowdConfig(n_humans=5), 2, human_policy=LiveORCA())
+    world.prefetch(torch.arange(4))
+    world.reset(torch.arange(2))
+    assert not bool((world._bank_chunk >= 0).any())
+
+
+def test_pettingzoo_view_equals_the_live_view_with_worker_overrides():
+    fast = casn_marl.parallel_env(n_humans=10)
+    slow = casn_marl.parallel_env(n_humans=10, human_policy=LiveORCA())
+    rng = np.random.default_rng(0)
+    for env in (fast, slow):
+        env.reset(seed=500)
+    steps = 0
+    for step in range(400):
+        action = {ROBOT: int(rng.integers(81))}
+        if step % 37 == 5:  # an explicit worker action takes this episode off the bank
+            action[fast.agents[1]] = np.array([0.3, -0.2], dtype=np.float32)
+        a, b = fast.step(action), slow.step(action)
+        for x, y in zip(a, b, strict=True):
+            assert x.keys() == y.keys()
+            for agent in x:
+                if isinstance(x[agent], dict):
+                    for k in x[agent]:
+                        np.testing.assert_array_equal(x[agent][k], y[agent][k])
+                else:
+                    assert x[agent] == y[agent]
+        steps += 1
+        if not fast.agents:
+            oa, ob = fast.reset(), slow.reset()
+            np.testing.assert_array_equal(oa[0][ROBOT]["workers"], ob[0][ROBOT]["workers"])
+    assert fast.world.bank is not None and steps == 400
+
+
+def test_casn_env_rollout_equals_the_live_env():
+    kw = dict(num_envs=4, n_humans=(5, 10), max_humans=10, seed=77)
+    fast, slow = CASNEnv(**kw), CASNEnv(**kw, human_policy=LiveORCA())
+    torch.manual_seed(0)
+    a = fast.rollout(150, break_when_any_done=False)
+    torch.manual_seed(0)
+    b = slow.rollout(150, break_when_any_done=False)
+    assert (a == b).all()
+    assert int(a["next", "done"].sum()) >= 4  # automatic resets happened
+    assert fast.world.bank.chunks
