@@ -92,13 +92,18 @@ def run_case(cls: str, tag: str, call, snapshot, names, accepted_ok) -> str:
         message = f"{type(exc).__name__}: {exc}"
         if not _same(before, snapshot()):
             outcome, detail = "corruption", f"state changed before {message}"
-        elif isinstance(exc, ValueError | RuntimeError) and any(n in str(exc) for n in names):
+        elif isinstance(exc, ValueError | RuntimeError | OSError) and any(
+            n in str(exc) for n in names
+        ):
             outcome = "clear error" if tag == "bad" else "crash"
             detail = f"refused a {tag} input: {message}"
         else:
             outcome, detail = "crash", f"{message} (expected one of {names} named)"
     else:
-        problem = accepted_ok(result)
+        try:
+            problem = accepted_ok(result)
+        except Exception as exc:  # noqa: BLE001
+            problem = f"accepted, then failed later: {type(exc).__name__}: {exc}"
         if problem:
             outcome, detail = "corruption", problem
         elif tag == "bad":
@@ -611,7 +616,10 @@ CTOR_FIELDS = {
     ),
     "workers_as_agents": (st.booleans(), st.sampled_from([1, 0, "yes", None, "False"])),
     "validate_inputs": (st.booleans(), st.sampled_from([1, "no", None])),
-    "curriculum": (st.none(), st.sampled_from([5, 1.5, ["5"], {"stage": []}])),
+    "curriculum": (
+        st.sampled_from([None, "curricula/density_5_to_10.toml"]),
+        st.sampled_from([5, 1.5, ["5"], {"stage": []}, "no_such_file.toml", "curricula"]),
+    ),
     "max_humans": (st.integers(3, 6), st.sampled_from([-1, 2, 3.0, True, "5", None])),
 }
 
@@ -619,14 +627,22 @@ CTOR_FIELDS = {
 @st.composite
 def ctor_inputs(draw):
     kwargs = {"num_envs": 2, "n_humans": 3, "max_humans": 3}
-    field = draw(st.sampled_from(sorted(CTOR_FIELDS)))
-    good, bad = CTOR_FIELDS[field]
+    # The constructor's own arguments, or a CrowdConfig field passed through it.
+    config_fields = sorted(set(CONFIG_FIELDS) - {"n_humans", "max_humans"})
+    field = draw(st.sampled_from(sorted(CTOR_FIELDS) * 2 + config_fields))
+    good, bad = CTOR_FIELDS[field] if field in CTOR_FIELDS else CONFIG_FIELDS[field]
     is_bad = draw(st.integers(0, 3)) > 0
     kwargs[field] = draw(bad if is_bad else good)
+    if field == "curriculum" and kwargs[field] == "curricula/density_5_to_10.toml":
+        kwargs["max_humans"] = 10  # its last stage has 10 workers
+    if field == "action_frame" and kwargs[field] == "goal":
+        kwargs["kinematics"] = "holonomic"
     # n_humans=3 needs max_humans >= 3; max_humans=None means "the largest count" (valid).
     if field == "max_humans" and kwargs[field] is None:
         is_bad = False
     names = [field, "n_humans"] if field == "max_humans" else [field]
+    if field == "curriculum":
+        names.append(str(kwargs[field]))  # a missing file or a directory is named
     return kwargs, "bad" if is_bad else "valid", names
 
 
@@ -637,7 +653,12 @@ def test_casn_env_constructor(case):
 
     def accepted(env):
         td = env.reset()
-        td.set(("robot", "action"), torch.zeros(env.num_envs, 1, dtype=torch.int64))
+        if env.config.robot_action == "discrete":
+            td.set(("robot", "action"), torch.zeros(env.num_envs, 1, dtype=torch.int64))
+        else:
+            td.set(("robot", "action"), torch.zeros(env.num_envs, 1, 2))
+        if env.workers_as_agents:
+            td.set(("worker", "action"), torch.zeros(env.num_envs, env.config.max_humans, 2))
         out = env.step(td)
         return None if _finite(out["next", "robot", "reward"], env.world.position) else "NaN"
 
