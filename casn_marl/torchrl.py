@@ -98,6 +98,8 @@ INFO_KEYS = (
 _BOOL_INFO = ("violation", "collision", "success", "timeout")
 _BOOL_EPISODE = ("success", "collision", "timeout")
 _INT_EPISODE = ("steps", "violation_steps")
+# Crowds prefetched (casn_marl.bank): every env's next max(4, ceil(1024 / B)) episodes.
+_PREFETCH_ENVS = 1024
 # 3-vectors (one per zone) among the info and episode entries.
 _ZONE_KEYS = ("violation", "violation_separation", "violation_steps", "violation_separation_sum")
 # Velocity rows whose largest component exceeds this are scaled down to it (keeping their
@@ -562,6 +564,7 @@ class CASNEnv(EnvBase):
         stage = torch.zeros_like(env_ids)
         replay = torch.zeros_like(env_ids, dtype=torch.bool)
         if cur is None:
+            self._prefetch(seeds)
             self.world.reset(seeds, env_ids)
         else:
             counts, source, replay = cur.draw(seeds)
@@ -585,6 +588,25 @@ class CASNEnv(EnvBase):
         self._n_humans = self._n_humans.index_put((env_ids,), self.world.active[env_ids].sum(1))
         self._terminated = self._terminated.index_put((env_ids,), torch.zeros_like(replay))
         self._truncated = self._truncated.index_put((env_ids,), torch.zeros_like(replay))
+
+    def _prefetch(self, seeds: torch.Tensor) -> None:
+        """Bank the crowds of ``seeds [E]`` and of every env's next automatic episodes, in
+        one batch of about ``_PREFETCH_ENVS`` (:meth:`CrowdWorld.prefetch
+        <casn_marl.core.CrowdWorld.prefetch>`): at small B each ORCA call then serves many
+        episodes; at large B it is as cheap live, so only the starts are banked."""
+        world = self.world
+        if world.bank is not None and bool(world.prefetched(seeds).all()):
+            return
+        b = self.num_envs
+        ahead = max(4, -(-_PREFETCH_ENVS // b))
+        k = torch.arange(ahead, device=self.device)
+        envs = torch.arange(b, device=self.device)
+        future = self.seed_base + (self._episode_counter[:, None] + k) * b + envs[:, None]
+        future = future.reshape(-1)
+        if world.bank is not None:  # only what is not banked yet
+            future = future[~world.prefetched(future)]
+        simulate = b <= _PREFETCH_ENVS // 2 and not self.workers_as_agents
+        world.prefetch(torch.cat([seeds, future]), simulate=simulate)
 
     # -- step -------------------------------------------------------------------------------
     def _check_reset_input(self, tensordict: TensorDictBase) -> None:
