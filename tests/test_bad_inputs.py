@@ -671,7 +671,7 @@ ORCA_ARGS = ("positions", "velocities", "pref_velocities", "radii", "max_speeds"
 
 @st.composite
 def orca_inputs(draw):
-    b, n = draw(st.integers(1, 3)), draw(st.integers(1, 4))
+    b, n = draw(st.integers(0, 3)), draw(st.integers(0, 4))
     gen = torch.Generator().manual_seed(draw(st.integers(0, 999)))
     dtype = draw(st.sampled_from([torch.float32, torch.float64]))
     args = {
@@ -684,6 +684,8 @@ def orca_inputs(draw):
     }
     scalars = {"time_step": 0.25, "neighbor_dist": 10.0, "max_neighbors": 10, "time_horizon": 5.0}
     kind = draw(st.sampled_from(["none", "value", "value", "value", "dtype", "shape", "scalar"]))
+    if kind == "value" and b * n == 0:
+        kind = "none"  # no slot to write
     tag, names = "valid", []
     if kind == "value":
         name = draw(st.sampled_from(ORCA_ARGS))
