@@ -18,8 +18,9 @@ class ORCARobot:
     ``robot_action="continuous"`` and holonomic kinematics.
 
     Args:
-        safety_space: added to the robot's ORCA radius (CrowdNav tests with 0; its
-            imitation demonstrations use 0.15).
+        safety_space: added to every agent's ORCA radius, the robot's and each worker's,
+            as CrowdNav's ``policy/orca.py`` does (it tests with 0; its imitation
+            demonstrations use 0.15, so the robot keeps about 0.3 m more clearance).
     """
 
     def __init__(self, safety_space: float = 0.0):
@@ -35,8 +36,8 @@ class ORCARobot:
         pos = torch.cat([world.position, world.robot_position[:, None]], dim=1)
         vel = torch.cat([world.velocity, world.robot_velocity[:, None]], dim=1)
         prefs = torch.cat([torch.zeros_like(world.velocity), pref[:, None]], dim=1)
-        radius = torch.cat([world.radius, world.robot_radius[:, None]], dim=1) + RADIUS_INFLATION
-        radius[:, -1] += self.safety_space
+        radius = torch.cat([world.radius, world.robot_radius[:, None]], dim=1)
+        radius = radius + (RADIUS_INFLATION + self.safety_space)
         speed = torch.cat([world.v_pref, world.robot_v_pref[:, None]], dim=1)
         active = torch.cat([world.active, torch.ones_like(world.active[:, :1])], dim=1)
         v = orca_velocities(

@@ -31,3 +31,34 @@ def test_a_stopped_robot_times_out_at_crowdnavs_limit():
     res = evaluate(lambda w: torch.zeros(w.batch_size, dtype=torch.int64), n_humans=0, episodes=3)
     assert res.summary["timeout_rate"] == 1.0 and res.summary["avg_duration_s"] is None
     assert torch.allclose(res.episodes["nav_time"], torch.full((3,), 24.25))
+
+
+def test_demonstrator_inflates_every_agent_as_crowdnav():
+    """CrowdNav's ORCA demonstrator (safety space 0.15 on every agent's radius) succeeds
+    on 0.904 of its 500 test crowds at 5 humans; inflating the robot alone gave 0.80-0.85."""
+    from casn_marl.baselines import ORCARobot
+    from casn_marl.orca import orca_velocities
+
+    world_kwargs = dict(n_humans=5, episodes=500, robot_action="continuous")
+    demo = evaluate(ORCARobot(0.15), **world_kwargs).summary
+    assert 0.88 <= demo["success_rate"] <= 0.95, demo
+    # The robot's own ORCA sees radius + 0.01 + 0.15 on every agent.
+    seen = {}
+
+    def spy(*args, **kwargs):
+        seen["radius"] = args[3].clone()
+        return orca_velocities(*args, **kwargs)
+
+    import casn_marl.orca as orca_module
+
+    original, orca_module.orca_velocities = orca_module.orca_velocities, spy
+    try:
+        from casn_marl.core import CrowdWorld
+
+        world = CrowdWorld(n_humans=5, max_humans=5, robot_action="continuous")
+        world.reset(torch.tensor([1000]))
+        ORCARobot(0.15)(world)
+    finally:
+        orca_module.orca_velocities = original
+    expected = torch.cat([world.radius, world.robot_radius[:, None]], dim=1) + 0.16
+    torch.testing.assert_close(seen["radius"], expected)
