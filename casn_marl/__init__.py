@@ -49,7 +49,7 @@ __all__ = [
 ]
 
 # The TorchRL view and the curriculum import torchrl, which is slow: load them on first use.
-_LAZY = {"CASNEnv": "torchrl", "DensityCurriculum": "curriculum", "CurriculumHook": "curriculum"}
+_LAZY = {"CASNEnv": "torchrl", "DensityCurriculum": "curriculum"}
 
 
 def __getattr__(name):

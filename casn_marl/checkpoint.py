@@ -1,14 +1,19 @@
-"""Safe checkpoints: tensors and plain containers only, loaded with ``weights_only=True``.
+"""Safe checkpoints: one checksummed file of tensors and plain containers.
 
-A checkpoint is a directory: ``state.pt`` (model, optimiser, curriculum and RNG states as
-tensors, numbers, strings, lists and dicts), ``meta.json`` (the run's configuration) and,
-where a replay buffer is saved, ``replay/`` in TorchRL's own memmap format. Nothing is
-ever unpickled: ``torch.load(..., weights_only=True)`` refuses arbitrary objects.
+A checkpoint is a single file, written aside and renamed into place (atomic as a whole):
+a header line ``casn-checkpoint 1 <sha256 of the payload>`` and the payload, what
+``torch.save`` writes of a dict of tensors, numbers, strings, lists and dicts. Loading
+checks the checksum first and then reads the payload with ``torch.load(...,
+weights_only=True)``, which refuses any object that is not such data, so no file in a run
+directory can run code when loaded. Replay buffers enter the state through TorchRL's own
+``state_dict()`` (tensors and plain containers), never through its pickling
+``dumps``/``loads``.
 """
 
 from __future__ import annotations
 
-import json
+import hashlib
+import io
 import os
 import random
 from pathlib import Path
@@ -16,7 +21,22 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["save_checkpoint", "load_checkpoint", "rng_state", "set_rng_state"]
+__all__ = [
+    "CheckpointError",
+    "save_checkpoint",
+    "load_checkpoint",
+    "rng_state",
+    "set_rng_state",
+    "FORMAT_VERSION",
+]
+
+#: The checkpoint format's version (the header's second word).
+FORMAT_VERSION = 1
+_MAGIC = b"casn-checkpoint"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint or policy file that is missing, truncated, corrupted or not ours."""
 
 
 def rng_state() -> dict:
@@ -52,39 +72,52 @@ def set_rng_state(state: dict) -> None:
     random.setstate((p["version"], tuple(p["state"]), p["gauss"]))
 
 
-def save_checkpoint(
-    path: str | os.PathLike, state: dict, meta: dict | None = None, replay_buffer=None
-) -> Path:
-    """Write ``state`` (tensors and plain containers) and ``meta`` (JSON) to ``path/``.
+def save_checkpoint(path: str | os.PathLike, state: dict) -> Path:
+    """Write ``state`` to ``path`` atomically, with its checksum.
 
-    The write is atomic per file (written aside, then renamed), so an interrupted save
-    never leaves a half-written checkpoint in place of a good one.
+    The bytes go to ``path.tmp``, are flushed to disk, then renamed over ``path``: a crash
+    at any moment leaves either the previous checkpoint or the new one, never a mix.
     """
     path = Path(path)
-    path.mkdir(parents=True, exist_ok=True)
-    tmp = path / "state.pt.tmp"
-    torch.save(state, tmp)
-    os.replace(tmp, path / "state.pt")
-    if meta is not None:
-        tmp = path / "meta.json.tmp"
-        tmp.write_text(json.dumps(meta, indent=2, sort_keys=True, default=str))
-        os.replace(tmp, path / "meta.json")
-    if replay_buffer is not None:
-        replay_buffer.dumps(path / "replay")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    payload = buffer.getvalue()
+    header = b"%s %d %s\n" % (_MAGIC, FORMAT_VERSION, hashlib.sha256(payload).hexdigest().encode())
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        fh.write(header)
+        fh.write(payload)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
     return path
 
 
-def load_checkpoint(path: str | os.PathLike, replay_buffer=None) -> tuple[dict, dict]:
-    """Read a checkpoint written by :func:`save_checkpoint`: ``(state, meta)``.
+def load_checkpoint(path: str | os.PathLike) -> dict:
+    """Read a file written by :func:`save_checkpoint`.
 
     Raises:
-        FileNotFoundError: ``path`` holds no ``state.pt``.
+        CheckpointError: one line naming the file: missing, not a checkpoint, another
+            format version, truncated or corrupted (checksum mismatch), or holding
+            anything but tensors and plain containers.
     """
     path = Path(path)
-    if not (path / "state.pt").exists():
-        raise FileNotFoundError(f"no checkpoint at {path} (missing state.pt)")
-    state = torch.load(path / "state.pt", map_location="cpu", weights_only=True)
-    meta = json.loads((path / "meta.json").read_text()) if (path / "meta.json").exists() else {}
-    if replay_buffer is not None and (path / "replay").exists():
-        replay_buffer.loads(path / "replay")
-    return state, meta
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no checkpoint file")
+    data = path.read_bytes()
+    header, sep, payload = data.partition(b"\n")
+    words = header.split(b" ")
+    if not sep or len(words) != 3 or words[0] != _MAGIC:
+        raise CheckpointError(f"{path}: not a casn-marl checkpoint")
+    if words[1] != str(FORMAT_VERSION).encode():
+        raise CheckpointError(
+            f"{path}: checkpoint format {words[1].decode(errors='replace')}, "
+            f"this casn-marl reads {FORMAT_VERSION}"
+        )
+    if hashlib.sha256(payload).hexdigest().encode() != words[2]:
+        raise CheckpointError(f"{path}: checksum mismatch: the file is truncated or corrupted")
+    try:
+        return torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
+    except Exception as exc:  # weights_only refusals and malformed payloads alike
+        raise CheckpointError(f"{path}: unreadable checkpoint ({type(exc).__name__})") from None

@@ -10,8 +10,6 @@ from pathlib import Path
 
 __all__ = ["main"]
 
-PAPER_TABLES = Path(__file__).resolve().parent / "data" / "paper_tables.json"
-
 
 def _evaluate_policy(spec, n_humans, episodes, human_policy="orca", device="cpu", first_seed=1000):
     from .evaluation import evaluate
@@ -35,78 +33,76 @@ def cmd_train(args) -> int:
     import torch
 
     from .metrics import format_markdown_row
+    from .training import train
+    from .training.config import ALGORITHMS, load_config, parse_overrides
 
-    # Small networks on small batches: one thread is as fast, and far faster when the
-    # machine's cores are shared (measured: a TRPO update 0.13 s vs 14 s on 2 busy cores).
+    if args.threads < 1:
+        raise ValueError(f"--threads: expected a positive count, got {args.threads}")
+    # Small networks: one thread is as fast per core, and far faster when the machine's
+    # cores are shared (measured: a TRPO update 0.13 s vs 14 s on 2 busy cores).
     torch.set_num_threads(args.threads)
-    from .training.config import RunConfig
-    from .training.run import train
-
-    overrides = dict(
-        algo=args.algo,
-        curriculum=args.curriculum,
-        episodes=args.episodes,
-        frames=args.frames,
-        logger=args.logger,
-        num_envs=args.num_envs,
-        imitation_episodes=args.imitation_episodes,
-        device=args.device,
-        seed=args.seed,
-        checkpoint_every=args.checkpoint_every,
-        max_humans=args.max_humans,
-    )
-    if args.curriculum == "none":  # kept as a string: None means "not given" here
-        overrides["n_humans"] = args.n_humans
-    overrides.update(_parse_sets(args.set or []))
-    out = Path(args.resume or args.out or f"runs/{args.algo}")
+    if args.device and args.device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"--device: {args.device!r} asked for, but torch sees no CUDA device")
     if args.resume:
-        run = None
+        out = Path(args.resume)
+        result = train(
+            None,
+            out,
+            resume=True,
+            progress=not args.quiet,
+            episodes=args.episodes,
+            frames=args.frames,
+        )
     else:
-        config = args.config or _default_config(args.algo)
-        run = RunConfig.from_file(config, **{k: v for k, v in overrides.items() if v is not None})
-    t0 = time.time()
-    parts = train(
-        run,
-        out,
-        resume=bool(args.resume),
-        progress=not args.quiet,
-        episodes=args.episodes,
-        frames=args.frames,
+        config = Path(args.config) if args.config else _default_config(args.algo or "casn-dqn")
+        overrides = {
+            "episodes": args.episodes,
+            "frames": args.frames,
+            "seed": args.seed,
+            "logger": args.logger,
+            "checkpoint_every": args.checkpoint_every,
+            "env.curriculum": args.curriculum,
+            "env.max_humans": args.max_humans,
+            "collector.num_envs": args.num_envs,
+            "collector.device": args.device,
+            "imitation.episodes": args.imitation_episodes,
+        }
+        if args.curriculum == "none":  # --n-humans applies without a curriculum only
+            overrides["env.n_humans"] = args.n_humans
+        overrides = {k: v for k, v in overrides.items() if v is not None}
+        overrides.update(parse_overrides(args.set or []))
+        if args.algo:
+            learner, reward = ALGORITHMS[args.algo]
+            overrides.update(learner=learner, reward=reward, algo=args.algo)
+        cfg = load_config(config, {k: v for k, v in overrides.items() if k != "algo"})
+        if args.algo:
+            cfg.algo = args.algo
+        out = Path(args.out or f"runs/{cfg.algo}")
+        result = train(cfg, out, progress=not args.quiet)
+    cfg = result.cfg
+    print(
+        f"trained {out} in {result.wall_s:.0f} s ({result.episodes} episodes, {result.frames} frames)"
     )
-    wall = time.time() - t0
-    print(f"trained {out} in {wall:.0f} s ({parts['episode_log'].episodes} episodes)")
-    if args.eval_episodes:
-        results = {"wall_s": wall}
-        for n in (5, 10):
-            _, summary, secs = _evaluate_policy(str(out), n, args.eval_episodes)
-            results[str(n)] = summary
-            print(format_markdown_row(f"{out.name} ({n} workers)", summary, header=n == 5))
+    episodes = cfg.eval.episodes if args.eval_episodes is None else args.eval_episodes
+    if episodes:
+        results = {"wall_s": result.wall_s}
+        for i, n in enumerate(cfg.eval.n_humans):
+            _, summary, secs = _evaluate_policy(str(out), n, episodes, cfg.env.human_policy)
+            results[str(n)] = dict(summary, eval_s=secs)
+            print(format_markdown_row(f"{out.name} ({n} workers)", summary, header=i == 0))
         (out / "eval.json").write_text(json.dumps(results, indent=2))
     return 0
 
 
-def _parse_sets(items: list[str]) -> dict:
-    """``--set key=value`` pairs, each value read as TOML (``0.05``, ``true``, ``"orca"``)."""
-    import tomllib
-
-    out = {}
-    for item in items:
-        key, sep, raw = item.partition("=")
-        if not sep or not key.strip():
-            raise SystemExit(f"--set: expected KEY=VALUE, got {item!r}")
-        try:
-            out[key.strip()] = tomllib.loads(f"v = {raw}")["v"]
-        except tomllib.TOMLDecodeError:
-            out[key.strip()] = raw  # a bare string
-    return out
-
-
-def _default_config(algo: str) -> Path | None:
+def _default_config(algo: str) -> Path:
+    """``trainers/<learner>.toml`` of an ``--algo`` name."""
     from .training.common import resolve_path
-    from .training.config import TRAINER_CONFIGS
+    from .training.config import ALGORITHMS
 
-    path = resolve_path(f"trainers/{TRAINER_CONFIGS[algo]}.toml")
-    return path if path is not None and path.exists() else None
+    path = resolve_path(f"trainers/{ALGORITHMS[algo][0]}.toml")
+    if path is None or not path.is_file():
+        raise ValueError(f"--config: trainers/{ALGORITHMS[algo][0]}.toml not found; pass --config")
+    return path
 
 
 def cmd_evaluate(args) -> int:
@@ -142,20 +138,20 @@ def cmd_render(args) -> int:
 
 
 def cmd_train_default(args) -> int:
-    """``make train``: a short CASN-DQN through the 5->10 curriculum, then the table."""
+    """``make train``: a short CASN-PPO through the 5->10 curriculum, then the table."""
     ns = argparse.Namespace(
-        algo="casn-dqn",
+        algo=args.algo,
+        config=None,
         curriculum=args.curriculum,
-        episodes=args.episodes,
-        frames=None,
-        logger="csv",
+        episodes=None,
+        frames=args.frames,
+        logger=None,
         num_envs=None,
         imitation_episodes=args.imitation_episodes,
-        device="cpu",
+        device=None,
         seed=None,
         checkpoint_every=None,
-        config=_default_config("casn-dqn"),
-        out=args.out,
+        out=args.out or time.strftime("runs/make-train-%Y%m%d-%H%M%S"),
         resume=None,
         quiet=False,
         eval_episodes=args.eval_episodes,
@@ -174,8 +170,16 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser("train", help="train a robot policy on CASNEnv")
-    t.add_argument("--algo", choices=sorted(ALGORITHMS), default="casn-dqn")
-    t.add_argument("--config", help="trainer TOML (default trainers/<learner>.toml)")
+    t.add_argument(
+        "--algo",
+        choices=sorted(ALGORITHMS),
+        help="the paper's name of a (learner, reward) pair (default casn-dqn, or --config's)",
+    )
+    t.add_argument(
+        "--config",
+        help="trainer TOML (default trainers/<learner>.toml: value.toml for casn-dqn/dqn, "
+        "trpo.toml, ppo.toml, dqn.toml for the -q names)",
+    )
     t.add_argument("--curriculum", help="curriculum TOML, or 'none' with --n-humans")
     t.add_argument("--n-humans", type=int, default=5)
     t.add_argument("--max-humans", type=int, help="worker slots (the largest stage must fit)")
@@ -192,15 +196,15 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--eval-episodes",
         type=int,
-        default=500,
-        help="test cases evaluated at 5 and 10 workers afterwards (0: none)",
+        help="test cases evaluated afterwards at eval.n_humans (default eval.episodes; 0: none)",
     )
     t.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     t.add_argument(
         "--set",
         action="append",
         metavar="KEY=VALUE",
-        help="override any trainer TOML field, e.g. --set eps_decay_episodes=1500 (repeatable)",
+        help="override any trainer TOML field by its dotted name, e.g. --set optim.lr=1e-4 "
+        "(repeatable)",
     )
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(fn=cmd_train)
@@ -230,13 +234,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(fn=cmd_render)
 
     d = sub.add_parser("train-default", help="what `make train` runs")
-    # Measured: the ORCA warm start is what a short run learns most from (1,000
-    # demonstrations: 0.94 success at 5 workers for SARL); the RL episodes cost ~2-3 s each.
-    d.add_argument("--episodes", type=int, default=100)
+    d.add_argument("--algo", default="casn-ppo", choices=sorted(ALGORITHMS))
+    d.add_argument("--frames", type=int, default=3_000_000)
     d.add_argument("--imitation-episodes", type=int, default=1000)
     d.add_argument("--curriculum", default="curricula/density_5_to_10_quick.toml")
     d.add_argument("--eval-episodes", type=int, default=200)
-    d.add_argument("--out", default="runs/casn-dqn-default")
+    d.add_argument("--out", help="run directory (default runs/make-train-<date-time>)")
     d.set_defaults(fn=cmd_train_default)
     return p
 

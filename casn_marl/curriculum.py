@@ -32,8 +32,8 @@ tells the env(s) the stage: directly for an env or a ``Collector`` (whose env ma
 the very same curriculum object), and through ``map_fn("env.set_curriculum_stage", ...)``
 for the worker processes of ``MultiSyncCollector`` / ``MultiAsyncCollector``, independent
 of policy-weight updates. An env applies the stage at each env's next reset, so running
-episodes finish as they started. :class:`CurriculumHook` does both for a
-``torchrl.trainers.Trainer``.
+episodes finish as they started. The training loops call both with each batch
+(:func:`casn_marl.training.common.advance_curriculum`).
 
 Each reset's count is a pure function of the episode seed and the stage, so runs repeat.
 """
@@ -50,13 +50,12 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from torchrl.trainers import TrainerHookBase
 
 from .config import SCENARIOS
 from .metrics import SUMMARY_INPUT_KEYS, SUMMARY_KEYS, summarize
 from .rng import uniform
 
-__all__ = ["Rule", "Stage", "DensityCurriculum", "CurriculumHook", "RULE_METRICS"]
+__all__ = ["Rule", "Stage", "DensityCurriculum", "RULE_METRICS"]
 
 #: Metrics a promotion rule may name (the :func:`~casn_marl.metrics.summarize` figures).
 RULE_METRICS = tuple(k for k in SUMMARY_KEYS if k != "episodes")
@@ -453,47 +452,6 @@ class DensityCurriculum:
             f"DensityCurriculum({self.name!r}, stage={self.stage}/{len(self.stages)}, "
             f"n_humans={self.current.counts})"
         )
-
-
-class CurriculumHook(TrainerHookBase):
-    """A ``torchrl.trainers.Trainer`` hook: update the curriculum on every batch.
-
-    Registered at ``"pre_steps_log"`` (it sees each collected batch before the
-    optimisation steps): it calls :meth:`DensityCurriculum.update`, syncs the trainer's
-    collector when the stage changed (or was restored), and returns
-    :meth:`DensityCurriculum.log_dict` for the trainer's logger. It is also registered as
-    a trainer module, so trainer checkpoints hold the curriculum's state.
-
-    Args:
-        curriculum: the trainer-side :class:`DensityCurriculum`.
-        collector: what to :meth:`~DensityCurriculum.sync` (default: the trainer's).
-    """
-
-    def __init__(self, curriculum: DensityCurriculum, collector=None):
-        self.curriculum = curriculum
-        self.collector = collector
-        self._trainer = None
-        self._synced_stage: int | None = None
-
-    def __call__(self, batch) -> dict[str, float]:
-        self.curriculum.update(batch)
-        if self.curriculum.stage != self._synced_stage:
-            target = self.collector if self.collector is not None else self._trainer.collector
-            self.curriculum.sync(target)
-            self._synced_stage = self.curriculum.stage
-        return self.curriculum.log_dict()
-
-    def register(self, trainer, name: str = "curriculum") -> None:
-        self._trainer = trainer
-        trainer.register_op("pre_steps_log", self)
-        trainer.register_module(name, self)
-
-    def state_dict(self) -> dict[str, Any]:
-        return self.curriculum.state_dict()
-
-    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        self.curriculum.load_state_dict(state_dict)
-        self._synced_stage = None  # push the restored stage at the next batch
 
 
 # -- parsing ----------------------------------------------------------------------------------

@@ -44,6 +44,7 @@ __all__ = [
     "make_qvalue_actor",
     "make_policy_module",
     "make_categorical_actor",
+    "make_actor_critic",
 ]
 
 
@@ -124,18 +125,27 @@ class SARLEncoder(nn.Module):
             when none is active, so the pooled feature is then 0).
         """
         mask = worker_mask.to(torch.bool)
-        joint = torch.cat(
-            [robot_state.unsqueeze(-2).expand(*workers.shape[:-1], -1), workers], dim=-1
-        )
-        embedding = self.mlp1(joint)  # [..., N, 100]
+        # mlp1's first layer on [robot_state, worker] splits into a per-frame and a
+        # per-worker product, so the robot part is computed once per frame, not N times.
+        first = self.mlp1[0]
+        r = robot_state.shape[-1]
+        embedding = torch.nn.functional.linear(workers, first.weight[:, r:], first.bias)
+        embedding = embedding + torch.nn.functional.linear(
+            robot_state, first.weight[:, :r]
+        ).unsqueeze(-2)
+        embedding = self.mlp1[1:](embedding)  # [..., N, 100]
         feature = self.mlp2(embedding)  # [..., N, 50]
         weight = mask.unsqueeze(-1).to(embedding.dtype)
+        att = self.attention[0]
+        d = embedding.shape[-1]
+        hidden = torch.nn.functional.linear(embedding, att.weight[:, :d], att.bias)
         if self.with_global_state:
             # Mean over the active workers only; clamp so an empty crowd gives 0, not NaN.
+            # Its share of the first attention layer is per frame, added to every worker.
             count = weight.sum(dim=-2, keepdim=True).clamp_min(1.0)
             mean = (embedding * weight).sum(dim=-2, keepdim=True) / count
-            embedding = torch.cat([embedding, mean.expand_as(embedding)], dim=-1)
-        scores = self.attention(embedding).squeeze(-1)  # [..., N]
+            hidden = hidden + torch.nn.functional.linear(mean, att.weight[:, d:])
+        scores = self.attention[1:](hidden).squeeze(-1)  # [..., N]
         # A finite fill, not -inf: with no active worker the softmax stays finite
         # (uniform), and the mask below then zeroes every weight.
         scores = scores.masked_fill(~mask, torch.finfo(scores.dtype).min)
@@ -338,4 +348,14 @@ def make_categorical_actor(
         distribution_class=OneHotCategorical if one_hot else torch.distributions.Categorical,
         return_log_prob=return_log_prob,
         log_prob_key=(group, "action_log_prob"),
+    )
+
+
+def make_actor_critic(
+    action_spec: TensorSpec, *, worker_dim: int = worker_row_dim(True), group: str = "robot"
+) -> tuple[ProbabilisticActor, ValueOperator]:
+    """A fresh SARL categorical actor and SARL value module (PPO, TRPO)."""
+    return (
+        make_categorical_actor(action_spec, worker_dim=worker_dim, group=group),
+        make_value_module(worker_dim=worker_dim, group=group),
     )

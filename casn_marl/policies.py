@@ -7,7 +7,18 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
-__all__ = ["PRETRAINED_DIR", "resolve_policy", "observation_td", "RobotPolicy"]
+__all__ = [
+    "PRETRAINED_DIR",
+    "resolve_policy",
+    "observation_td",
+    "RobotPolicy",
+    "save_policy",
+    "load_policy",
+]
+
+#: ``policy.pt`` learners: the lookahead's value network ("value"; "sarl" in files from
+#: before the rename), a Q actor ("dqn") or a categorical actor ("ppo", "trpo").
+_LEARNERS = ("value", "sarl", "dqn", "ppo", "trpo")
 
 #: Where the shipped pretrained policies live (``pretrained:<algo>``).
 PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
@@ -75,11 +86,9 @@ def resolve_policy(spec: str) -> RobotPolicy:
                 f"policy: {spec!r} is not 'orca', 'pretrained:NAME', a run "
                 "directory or a policy.pt file"
             )
-    from .training.run import load_policy
-
     actor, meta = load_policy(path)
     actor.eval()
-    if meta["learner"] == "sarl":
+    if meta["learner"] in ("value", "sarl"):
         from .algorithms.sarl import sarl_lookahead
 
         def act(world):
@@ -95,3 +104,82 @@ def resolve_policy(spec: str) -> RobotPolicy:
     # Checkpoints from before action_frame existed used CrowdNav's world frame.
     frame = meta.get("action_frame", "world")
     return RobotPolicy(meta["algo"].upper(), act, "discrete", meta["observe_worker_type"], frame)
+
+
+def save_policy(path: Path, cfg, env, actor) -> Path:
+    """The greedy policy's weights plus how to rebuild it (loads with ``weights_only``).
+
+    Args:
+        path: the file to write.
+        cfg: the run's :class:`~casn_marl.training.config.TrainConfig`.
+        env: the training env (its observation layout and action frame).
+        actor: the trained module (see :func:`load_policy`).
+    """
+    import json
+
+    tmp = Path(path).with_name(Path(path).name + ".tmp")
+    torch.save(
+        {
+            "format": 1,
+            "algo": cfg.algo,
+            "learner": cfg.learner,
+            "observe_worker_type": bool(env.config.observe_worker_type),
+            "action_frame": env.config.action_frame,
+            "state_dict": actor.state_dict(),
+            "run": json.dumps(cfg.to_dict()),
+        },
+        tmp,
+    )
+    tmp.replace(path)
+    return Path(path)
+
+
+def load_policy(path: str | Path):
+    """Rebuild a saved greedy policy; returns ``(actor, meta)``.
+
+    The actor maps a TensorDict with ``("robot", "observation", ...)`` to
+    ``("robot", "action")`` (the value network of the lookahead learner writes
+    ``("robot", "state_value")``).
+
+    Raises:
+        ValueError: one line naming the file, for a missing, truncated or foreign file,
+            an unknown learner, or weights that do not fit the network.
+    """
+    from torchrl.data import Categorical, Composite
+
+    from .core import worker_row_dim
+    from .models import make_categorical_actor, make_qvalue_actor, make_value_module
+
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ValueError(f"policy: {path}: no such file") from None
+    except Exception as exc:  # truncated, random bytes, or a pickled object
+        raise ValueError(
+            f"policy: {path}: not a casn-marl policy file ({type(exc).__name__})"
+        ) from None
+    if not isinstance(blob, dict) or not {"learner", "state_dict", "algo"} <= set(blob):
+        raise ValueError(f"policy: {path}: not a casn-marl policy file (missing entries)")
+    if blob["learner"] not in _LEARNERS:
+        raise ValueError(
+            f"policy: {path}: unknown learner {blob['learner']!r}; expected one of {list(_LEARNERS)}"
+        )
+    spec = Composite(robot=Composite(action=Categorical(81, shape=(1,)), shape=(1,)))
+    k = worker_row_dim(bool(blob.get("observe_worker_type", True)))
+    if blob["learner"] == "dqn":
+        actor = make_qvalue_actor(spec, worker_dim=k)
+    elif blob["learner"] in ("value", "sarl"):
+        actor = make_value_module(worker_dim=k)
+    else:
+        actor = make_categorical_actor(spec, worker_dim=k)
+    try:
+        actor.load_state_dict(blob["state_dict"])
+    except (RuntimeError, KeyError, TypeError) as exc:
+        raise ValueError(
+            f"policy: {path}: weights do not fit the {blob['learner']} network"
+        ) from exc
+    if not all(
+        torch.isfinite(v).all() for v in blob["state_dict"].values() if v.is_floating_point()
+    ):
+        raise ValueError(f"policy: {path}: the weights hold NaN or inf")
+    return actor, blob

@@ -8,7 +8,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from casn_marl.curriculum import CurriculumHook, DensityCurriculum
+from casn_marl.curriculum import DensityCurriculum
 from casn_marl.torchrl import CASNEnv
 
 CURRICULA = Path(__file__).resolve().parents[1] / "curricula"
@@ -289,47 +289,29 @@ def test_log_dict():
     assert all(isinstance(v, float) for v in log.values())
 
 
-# -- the Trainer hook ---------------------------------------------------------------------------
-def test_curriculum_hook_in_a_trainer():
+# -- in a training loop -------------------------------------------------------------------------
+def test_advance_curriculum_in_a_collector_loop():
     from torchrl.collectors import Collector
-    from torchrl.trainers import Trainer
+
+    from casn_marl.training.common import advance_curriculum
 
     cur = DensityCurriculum.from_dict(
         {"stage": [{"n_humans": 2, "max_frames": 300}, {"n_humans": 6}]}, max_humans=6
     )
     env = CASNEnv(2, max_humans=6, seed=0, human_policy="linear", curriculum=cur)
     collector = Collector(env, None, frames_per_batch=200, total_frames=800)
-
-    class Loss(torch.nn.Module):
-        def __init__(self):
-            super().__init__()
-            self.p = torch.nn.Parameter(torch.zeros(1))
-
-        def forward(self, td):
-            return TensorDict({"loss_p": (self.p**2).sum()}, [])
-
-    loss = Loss()
-    trainer = Trainer(
-        collector=collector,
-        total_frames=800,
-        frame_skip=1,
-        optim_steps_per_batch=1,
-        loss_module=loss,
-        optimizer=torch.optim.SGD(loss.parameters(), lr=0.1),
-        progress_bar=False,
-        log_interval=1,
-    )
-    hook = CurriculumHook(cur)
-    hook.register(trainer)
-    assert trainer._modules["curriculum"] is hook
-    trainer.train()
-    assert cur.stage == 1 and cur.history[0]["reason"] == "max_frames"
-    assert trainer._log_dict["curriculum/stage"] == [0.0, 1.0, 1.0, 1.0]
-    state = hook.state_dict()
-    other = CurriculumHook(
-        DensityCurriculum.from_dict(
-            {"stage": [{"n_humans": 2, "max_frames": 300}, {"n_humans": 6}]}, max_humans=6
-        )
+    stages, counts = [], []
+    for batch in collector:
+        counts.append(int(batch["curriculum", "n_humans"].max()))
+        stages.append(advance_curriculum(env, collector, batch)["curriculum/stage"])
+    collector.shutdown()
+    # Promoted once 300 frames were collected in stage 0; new episodes then draw 6 workers.
+    assert stages == [0.0, 1.0, 1.0, 1.0]
+    assert cur.history[0]["reason"] == "max_frames" and cur.history[0]["total_frames"] == 400
+    assert counts[0] == 2 and counts[-1] == 6
+    state = cur.state_dict()
+    other = DensityCurriculum.from_dict(
+        {"stage": [{"n_humans": 2, "max_frames": 300}, {"n_humans": 6}]}, max_humans=6
     )
     other.load_state_dict(state)
-    assert other.curriculum.stage == 1 and other.curriculum.total_frames == 800
+    assert other.stage == 1 and other.total_frames == 800

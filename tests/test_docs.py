@@ -131,15 +131,14 @@ def test_training(tmp_path):
                      r"[\d.]+/[\d.]+/[\d.]+$", stdout, re.M)  # fmt: skip
     run_dir = Path(ok["run_dir"])
     assert run_dir.parent.parent == tmp_path
-    assert ok["layout"] == "checkpoint,config.json,episodes.csv,logs,policy.pt"
-    assert (run_dir / "checkpoint" / "state.pt").is_file()
-    assert (run_dir / "checkpoint" / "meta.json").is_file()
+    assert ok["layout"] == "checkpoint.pt,config.json,episodes.csv,logs,policy.pt"
+    assert (run_dir / "checkpoint.pt").read_bytes().startswith(b"casn-checkpoint 1 ")
     assert (run_dir / "logs" / "scalars").is_dir()
     assert int(ok["episodes"]) >= 16
     assert int(ok["resumed"]) >= int(ok["episodes"]) + 8
     assert ok["csv_rows"] == ok["resumed"]  # the resumed run appended to episodes.csv
-    assert ok["algo"] == "casn-dqn-q" and ok["eval_episodes"] == "16"
-    assert "['env', 'hooks', 'loss', 'optimizer', 'policy', 'rng', 'trainer']" in stdout
+    assert ok["algo"] == "casn-ppo" and ok["eval_episodes"] == "16"
+    assert "['batches', 'config', 'env', 'log', 'loss', 'optim', 'rng']" in stdout
 
 
 def test_curriculum(tmp_path):

@@ -1,161 +1,280 @@
-"""Trainers: each learner runs a few iterations; resume equals an uninterrupted run; CLI."""
+"""The four training loops: they run, log the paper's metrics, resume exactly; the CLI."""
 
 import json
+import math
 
 import pytest
 import torch
+from tiny_runs import TINY_BATCH, tiny_config
+from torch.distributions import kl_divergence
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from casn_marl.metrics import SUMMARY_KEYS
-from casn_marl.training.config import RunConfig
-from casn_marl.training.run import train
+from casn_marl.policies import load_policy
+from casn_marl.training import train
+from casn_marl.training.config import ALGORITHMS, ConfigError, load_config, parse_overrides
 
-TINY = dict(
-    curriculum=None,
-    n_humans=3,
-    max_humans=4,
-    num_envs=4,
-    frames_per_batch=32,
-    batch_size=16,
-    optim_steps_per_batch=2,
-    human_policy="linear",
-    eps_decay_episodes=10,
-    target_update_episodes=2,
-    checkpoint_every=1,
-    buffer_size=1000,
-    episodes=10_000,
-    value_epochs=1,
-    ppo_epochs=1,
-    world={"time_limit": 3.0, "timeout_margin": 0.0},
-)
+ALGOS = ["casn-ppo", "casn-trpo", "casn-dqn", "casn-dqn-q"]
 
 
-def _params(parts):
-    return torch.cat([p.detach().flatten() for p in parts["loss"].parameters()])
+def _flat(module):
+    return torch.cat([p.detach().flatten() for p in module.parameters()])
 
 
-@pytest.mark.parametrize("algo", ["casn-dqn-q", "dqn-q"])
-def test_learner_trains_and_logs_the_metrics(algo, tmp_path):
-    run = RunConfig(algo=algo, frames=32 * 6, **TINY)
-    before = None
+def _trainable(result):
+    """Every trained parameter of a run (critic included)."""
+    parts = [result.actor, result.parts.get("critic")]
+    return torch.cat([_flat(m) for m in parts if m is not None])
 
-    parts = train(run, tmp_path / algo, progress=False)
-    after = _params(parts)
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """One 3-batch run per algorithm, shared by the tests that only read it."""
+    runs = {}
+
+    def get(algo):
+        if algo not in runs:
+            out = tmp_path_factory.mktemp(algo) / "run"
+            runs[algo] = train(tiny_config(algo, frames=TINY_BATCH * 3), out, progress=False), out
+        return runs[algo]
+
+    return get
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_loop_trains_and_logs_the_metrics(algo, trained, tmp_path):
+    result, out = trained(algo)
+    fresh = train(tiny_config(algo, frames=TINY_BATCH), tmp_path / "fresh", progress=False)
+    after = _trainable(result)
     assert torch.isfinite(after).all()
-    fresh = train(RunConfig(algo=algo, frames=32, **TINY), tmp_path / "fresh", progress=False)
-    before = _params(fresh)
-    assert not torch.equal(before, after)  # it learned something
-    log = parts["trainer"]._log_dict
-    assert any(k.startswith("loss") for k in log)
-    assert "episodes" in log
-    # The per-zone metrics reach the logs from the collected TensorDicts' episode entries.
-    rows = (tmp_path / algo / "episodes.csv").read_text().splitlines()
-    assert rows[0].startswith("episode,wall_s,stage,n_humans,success")
-    assert len(rows) > 1
-    assert (tmp_path / algo / "policy.pt").exists()
-    assert json.loads((tmp_path / algo / "config.json").read_text())["algo"] == algo
+    assert not torch.equal(_trainable(fresh), after)  # it learned something
+    assert result.frames == TINY_BATCH * 3
+    # The per-zone metrics reach episodes.csv and TorchRL's CSV logs from the TensorDicts.
+    rows = (out / "episodes.csv").read_text().splitlines()
+    assert rows[0].startswith("episode,wall_s,stage,n_humans,episode_seed,success")
+    assert len(rows) == 1 + result.episodes and result.episodes > 0
+    scalars = {p.stem for p in (out / "logs").rglob("*.csv")}
+    assert {"episodes", "frames", "success_rate", "violation_freq_large"} <= scalars, scalars
+    for p in (out / "logs").rglob("*.csv"):
+        for line in p.read_text().splitlines():
+            assert math.isfinite(float(line.split(",")[-1])), (p, line)
+    assert json.loads((out / "config.json").read_text())["algo"] == algo
+    assert sorted(p.name for p in out.iterdir()) == [
+        "checkpoint.pt",
+        "config.json",
+        "episodes.csv",
+        "logs",
+        "policy.pt",
+    ]
 
 
-def test_resume_gives_the_same_next_update(tmp_path):
-    straight = train(
-        RunConfig(algo="casn-dqn-q", frames=32 * 3, **TINY), tmp_path / "a", progress=False
+@pytest.mark.parametrize("algo", ALGOS)
+def test_resume_gives_the_same_next_update(algo, trained, tmp_path):
+    straight, out = trained(algo)
+    train(tiny_config(algo, frames=TINY_BATCH * 2), tmp_path / "b", progress=False)
+    resumed = train(None, tmp_path / "b", resume=True, progress=False, frames=TINY_BATCH * 3)
+    assert torch.equal(_trainable(straight), _trainable(resumed))
+    assert resumed.episodes == straight.episodes and resumed.frames == straight.frames
+
+    def rows(path):  # every column but the wall time
+        return [r.split(",")[:1] + r.split(",")[2:] for r in path.read_text().splitlines()]
+
+    assert rows(out / "episodes.csv") == rows(tmp_path / "b" / "episodes.csv")
+
+
+def test_trpo_step_stays_in_the_trust_region(tmp_path):
+    """KL(old || new) measured outside the updater, on real CASNEnv batches."""
+    from casn_marl.training.trpo import TRPO
+
+    cfg = tiny_config("casn-trpo", frames=TINY_BATCH * 3, **{"loss.max_kl": 0.002})
+    kls, original = [], TRPO.update
+
+    def update(self, batch):
+        with torch.no_grad():
+            old = self.actor.get_dist(batch.reshape(-1)).logits.clone()
+        logs = original(self, batch)
+        with torch.no_grad():
+            new = self.actor.get_dist(batch.reshape(-1))
+            kl = kl_divergence(torch.distributions.Categorical(logits=old), new).mean()
+        kls.append((float(kl), float(logs["kl"])))
+        return logs
+
+    TRPO.update = update
+    try:
+        train(cfg, tmp_path / "r", progress=False)
+    finally:
+        TRPO.update = original
+    assert len(kls) == 3
+    assert all(measured <= 0.002 + 1e-6 for measured, _ in kls), kls
+    assert max(m for m, _ in kls) > 0  # the policy did move
+    torch.testing.assert_close(torch.tensor([a for a, _ in kls]), torch.tensor([b for _, b in kls]))
+
+
+@pytest.mark.parametrize("algo", ["casn-ppo", "casn-trpo", "casn-dqn-q"])
+def test_saved_policy_is_the_trained_greedy_actor(algo, trained):
+    result, out = trained(algo)
+    actor, meta = load_policy(out / "policy.pt")
+    assert meta["learner"] == ALGORITHMS[algo][0] and meta["action_frame"] == "goal"
+    env = result.env
+    td = env.reset()
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        action = actor(td.clone()).get(("robot", "action"))
+        expected = result.actor(td.clone()).get(("robot", "action"))
+    assert action.shape == (4, 1) and action.dtype == torch.int64
+    assert torch.equal(action, expected)
+
+
+@pytest.mark.parametrize("algo", ["casn-ppo", "casn-trpo"])
+def test_warm_start_clones_orca_into_policy_and_value(algo, tmp_path):
+    from casn_marl.core import worker_row_dim
+    from casn_marl.models import make_actor_critic
+    from casn_marl.training.common import make_env
+    from casn_marl.training.imitation import warm_start_policy
+
+    cfg = tiny_config(algo, **{"imitation.episodes": 4, "imitation.epochs": 1})
+    env = make_env(cfg)
+    torch.manual_seed(0)
+    actor, value = make_actor_critic(
+        env.full_action_spec_unbatched, worker_dim=worker_row_dim(True)
     )
-    train(RunConfig(algo="casn-dqn-q", frames=32 * 2, **TINY), tmp_path / "b", progress=False)
-    resumed = train(None, tmp_path / "b", resume=True, progress=False, frames=32 * 3)
-    assert torch.equal(_params(straight), _params(resumed))
-    assert resumed["episode_log"].episodes == straight["episode_log"].episodes
+    before = (_flat(actor), _flat(value))
+    history = warm_start_policy(cfg, actor, value)
+    assert len(history) == 1 and math.isfinite(history[0])
+    assert not torch.equal(before[0], _flat(actor)) and not torch.equal(before[1], _flat(value))
+    assert all(p.grad is None for p in (*actor.parameters(), *value.parameters()))
 
 
-def test_checkpoints_load_safely(tmp_path):
-    train(RunConfig(algo="casn-dqn-q", frames=32, **TINY), tmp_path / "r", progress=False)
-    # weights_only=True refuses anything but tensors and plain containers.
-    state = torch.load(tmp_path / "r" / "checkpoint" / "state.pt", weights_only=True)
-    assert {"loss", "optimizer", "env", "rng", "hooks"} <= set(state)
-    blob = torch.load(tmp_path / "r" / "policy.pt", weights_only=True)
-    assert blob["algo"] == "casn-dqn-q"
-    # A Q head acts in the goal frame, and evaluation rebuilds the world that way.
-    assert blob["action_frame"] == "goal"
-    from casn_marl.policies import resolve_policy
+# -- configuration ------------------------------------------------------------------------------
+def test_every_algo_reads_its_learners_file():
+    from casn_marl.cli import _default_config
 
-    assert resolve_policy(str(tmp_path / "r")).world_config()["action_frame"] == "goal"
-    # Policies saved before action_frame existed meant CrowdNav's world frame.
-    old = tmp_path / "old.pt"
-    torch.save({k: v for k, v in blob.items() if k != "action_frame"}, old)
-    assert resolve_policy(str(old)).world_config()["action_frame"] == "world"
+    for algo, (learner, reward) in ALGORITHMS.items():
+        path = _default_config(algo)
+        assert path.name == f"{learner}.toml", algo
+        cfg = load_config(path, {"learner": learner, "algo": algo})
+        assert (cfg.learner, cfg.reward, cfg.algo) == (learner, reward, algo)
+        assert cfg.collector.num_envs >= 1024  # batched by default
+    # The paper's DQN rows: CrowdNav's value network with lookahead, per-type or uniform.
+    assert ALGORITHMS["casn-dqn"] == ("value", "casn") and ALGORITHMS["dqn"] == ("value", "uniform")
+    paper = load_config(_default_config("casn-dqn"))
+    assert paper.env.curriculum == "curricula/density_5_to_10.toml"
+    assert (paper.episodes, paper.optim.lr, paper.gamma) == (10_000, 1e-3, 0.9)
+    assert (paper.optim.eps_start, paper.optim.eps_end, paper.optim.eps_decay_episodes) == (
+        0.5,
+        0.1,
+        5000,
+    )
 
 
-def test_cli_set_reads_toml_values():
-    from casn_marl.cli import _parse_sets
-
-    assert _parse_sets(["eps_decay_episodes=1500", "tau=0.05", "double_dqn=false", "x=orca"]) == {
-        "eps_decay_episodes": 1500,
-        "tau": 0.05,
-        "double_dqn": False,
-        "x": "orca",
+def test_config_errors_name_the_file_and_field(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('learner = "ppo"\n[optim]\nlearning_rat = 3\n')
+    with pytest.raises(ConfigError, match=r"bad.toml: optim.learning_rat: unknown key"):
+        load_config(bad)
+    cases = {
+        "optim.lr": (-1, "optim.lr"),
+        "optim.epochs": ("fast", "optim.epochs"),
+        "gamma": (float("inf"), "gamma"),
+        "frames": (-1, "frames"),
+        "episodes": (True, "episodes"),
+        "loss.clip_epsilon": (0, "loss.clip_epsilon"),
+        "collector.num_envs": (0, "collector.num_envs"),
+        "imitation.success_only": ("yes", "imitation.success_only"),
+        "env.action_frame": ("robot", "env.action_frame"),
     }
-    with pytest.raises(SystemExit, match="KEY=VALUE"):
-        _parse_sets(["eps_decay_episodes"])
-    with pytest.raises(ValueError, match="unknown run option"):
-        RunConfig.from_file(None, **_parse_sets(["eps_decay=3"]))
+    for key, (value, name) in cases.items():
+        with pytest.raises(ConfigError, match=rf"ppo.toml: {name}:"):
+            load_config("trainers/ppo.toml", {key: value})
+    with pytest.raises(ConfigError, match="optim.batch_size: 1000 exceeds buffer_size"):
+        load_config("trainers/value.toml", {"optim.batch_size": 1000, "optim.buffer_size": 10})
+    with pytest.raises(ConfigError, match="not 'trpo'"):
+        load_config("trainers/ppo.toml", {"learner": "trpo"})
+    with pytest.raises(ConfigError, match="not a file"):
+        load_config(tmp_path)
+
+
+def test_num_envs_alone_always_works():
+    cfg = load_config("trainers/value.toml", {"collector.num_envs": 1000})
+    assert cfg.collector.frames % 1000 == 0 and cfg.collector.frames >= 4096
+
+
+def test_one_discount_reaches_the_env():
+    from casn_marl.training.common import make_env
+
+    cfg = tiny_config("casn-ppo", gamma=0.5)
+    assert make_env(cfg).config.gamma == 0.5
+    assert cfg.step_gamma == pytest.approx(0.5**0.25)
+
+
+def test_set_reads_toml_values():
+    assert parse_overrides(["optim.lr=1e-4", "loss.double_dqn=false", "env.human_policy=orca"]) == {
+        "optim.lr": 1e-4,
+        "loss.double_dqn": False,
+        "env.human_policy": "orca",
+    }
+    with pytest.raises(ConfigError, match="KEY=VALUE"):
+        parse_overrides(["optim.lr"])
+
+
+# -- the command line ---------------------------------------------------------------------------
+def test_cli_trains_evaluates_and_resumes(tmp_path, capsys):
+    from casn_marl.cli import main
+
+    out = tmp_path / "r"
+    args = [
+        "train", "--algo", "casn-ppo", "--curriculum", "none", "--n-humans", "3",
+        "--max-humans", "4", "--frames", "64", "--num-envs", "4", "--imitation-episodes", "0",
+        "--eval-episodes", "3", "--threads", "1", "--quiet", "--out", str(out),
+        "--set", "collector.frames_per_batch=32", "--set", "optim.minibatch_size=16",
+        "--set", "env.human_policy=linear", "--set", "eval.n_humans=[3]",
+    ]  # fmt: skip
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "trained" in printed and "r (3 workers)" in printed
+    assert json.loads((out / "eval.json").read_text())["3"]["episodes"] == 3
+    # The same --out again refuses instead of appending to the old log.
+    assert main(args) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert (
+        main(["train", "--resume", str(out), "--frames", "96", "--quiet", "--eval-episodes", "0"])
+        == 0
+    )
+    assert "96 frames" in capsys.readouterr().out
+
+
+def test_cli_user_errors_are_one_line(tmp_path, capsys):
+    from casn_marl.cli import main
+
+    for argv, needle in [
+        (["train", "--set", "optim.lr=fast", "--algo", "casn-ppo"], "optim.lr"),
+        (["train", "--config", str(tmp_path)], "not a file"),
+        (["train", "--threads", "0"], "--threads"),
+        (["train", "--resume", str(tmp_path / "none")], "no checkpoint"),
+        (["evaluate", "--policy", "nope/none"], "policy"),
+    ]:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert needle in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
 def test_cli_evaluate_writes_exactly_the_summary_keys(tmp_path):
     from casn_marl.cli import main
 
     out = tmp_path / "orca.json"
-    assert (
-        main(
-            [
-                "evaluate",
-                "--policy",
-                "orca",
-                "--n-humans",
-                "5",
-                "--episodes",
-                "6",
-                "--json",
-                str(out),
-            ]
-        )
-        == 0
-    )
+    argv = [
+        "evaluate",
+        "--policy",
+        "orca",
+        "--n-humans",
+        "5",
+        "--episodes",
+        "6",
+        "--json",
+        str(out),
+    ]
+    assert main(argv) == 0
     data = json.loads(out.read_text())
     assert tuple(data) == SUMMARY_KEYS and data["episodes"] == 6
-
-
-def test_cli_evaluates_a_trained_run(tmp_path, capsys):
-    from casn_marl.cli import main
-
-    train(RunConfig(algo="casn-dqn-q", frames=32, **TINY), tmp_path / "r", progress=False)
-    assert (
-        main(
-            [
-                "evaluate",
-                "--policy",
-                str(tmp_path / "r"),
-                "--n-humans",
-                "3",
-                "--episodes",
-                "4",
-                "--json",
-                str(tmp_path / "e.json"),
-            ]
-        )
-        == 0
-    )
-    assert json.loads((tmp_path / "e.json").read_text())["episodes"] == 4
-    assert main(["evaluate", "--policy", "nope/none"]) == 2
-    assert "policy" in capsys.readouterr().err
-
-
-def test_run_config_errors_name_the_key(tmp_path):
-    bad = tmp_path / "bad.toml"
-    bad.write_text("lr = 0.1\nlearning_rat = 3\n")
-    with pytest.raises(ValueError, match="learning_rat"):
-        RunConfig.from_file(bad)
-    with pytest.raises(ValueError, match="algo"):
-        RunConfig(algo="a3c")
-    with pytest.raises(ValueError, match="frames_per_batch"):
-        RunConfig(num_envs=3, frames_per_batch=32)
 
 
 def test_shipped_pretrained_policies_load_and_act():
@@ -168,26 +287,6 @@ def test_shipped_pretrained_policies_load_and_act():
         policy = resolve_policy(f"pretrained:{name}")
         res = evaluate(policy, n_humans=5, episodes=3, **policy.world_config())
         assert res.summary["episodes"] == 3
-    # The policy head acts in the goal frame it was trained in; the lookahead ones in any.
     assert resolve_policy("pretrained:casn-trpo").world_config()["action_frame"] == "goal"
     with pytest.raises(ValueError, match="pretrained"):
         resolve_policy("pretrained:nope")
-
-
-def test_every_algo_has_a_trainer_file_and_the_paper_dqn_is_value_based():
-    from casn_marl.cli import _default_config
-    from casn_marl.training.config import ALGORITHMS, TRAINER_CONFIGS
-
-    assert set(TRAINER_CONFIGS) == set(ALGORITHMS)
-    for algo in ALGORITHMS:
-        path = _default_config(algo)
-        assert path is not None and path.name == f"{TRAINER_CONFIGS[algo]}.toml", algo
-        run = RunConfig.from_file(path, algo=algo)
-        assert (run.learner, run.reward) == ALGORITHMS[algo]
-    # The paper's DQN rows: CrowdNav's value network with lookahead, per-type or uniform zones.
-    assert ALGORITHMS["casn-dqn"] == ("sarl", "casn") and ALGORITHMS["dqn"] == ("sarl", "uniform")
-    assert ALGORITHMS["casn-dqn-q"] == ("dqn", "casn")
-    paper = RunConfig.from_file(_default_config("casn-dqn"), algo="casn-dqn")
-    assert paper.curriculum == "curricula/density_5_to_10.toml"
-    assert (paper.episodes, paper.batch_size, paper.lr, paper.gamma) == (10_000, 100, 1e-3, 0.9)
-    assert (paper.eps_start, paper.eps_end, paper.eps_decay_episodes) == (0.5, 0.1, 5000)

@@ -61,7 +61,7 @@ def test_trpo_cartpole_respects_trust_region_and_improves():
         backtrack_coeff=0.5,
         value_lr=3e-3,
         value_epochs=5,
-        value_minibatches=4,
+        value_minibatch_size=256,
         gamma=0.99,
         lmbda=0.95,
     )
@@ -92,7 +92,7 @@ def test_trpo_cartpole_respects_trust_region_and_improves():
 def test_rejected_step_restores_the_policy():
     torch.manual_seed(0)
     actor, value = cartpole_agents()
-    trpo = TRPO(actor, value, max_kl=MAX_KL, value_epochs=1, value_minibatches=1)
+    trpo = TRPO(actor, value, max_kl=MAX_KL, value_epochs=1, value_minibatch_size=100_000)
     t = 16
     batch = TensorDict(
         {

@@ -112,7 +112,10 @@ class TRPO:
         backtrack_coeff: step shrink factor of the line search.
         value_lr: Adam learning rate of the value function.
         value_epochs: passes over the batch per update.
-        value_minibatches: minibatches per pass.
+        value_minibatch_size: frames per value minibatch.
+        fisher_fraction: share of the batch (drawn anew each update) on which the
+            Fisher-vector products run; Schulman et al. use 10 %. The surrogate's
+            gradient and the line search always use the whole batch.
         gamma, lmbda: GAE's discount and lambda.
         normalize_advantage: standardise advantages over the batch.
         action_key, reward_key, done_key, terminated_key, advantage_key, value_target_key:
@@ -131,7 +134,8 @@ class TRPO:
         backtrack_coeff: float = 0.5,
         value_lr: float = 1e-3,
         value_epochs: int = 5,
-        value_minibatches: int = 4,
+        value_minibatch_size: int = 4096,
+        fisher_fraction: float = 1.0,
         gamma: float = 0.99,
         lmbda: float = 0.95,
         normalize_advantage: bool = True,
@@ -154,7 +158,10 @@ class TRPO:
         self.backtrack_iters = backtrack_iters
         self.backtrack_coeff = backtrack_coeff
         self.value_epochs = value_epochs
-        self.value_minibatches = value_minibatches
+        if not 0 < fisher_fraction <= 1:
+            raise ValueError(f"fisher_fraction: expected in (0, 1], got {fisher_fraction!r}")
+        self.value_minibatch_size = value_minibatch_size
+        self.fisher_fraction = fisher_fraction
         self.normalize_advantage = normalize_advantage
 
         self.value_key = value.out_keys[0]
@@ -255,10 +262,17 @@ class TRPO:
         # One value per log-prob: groups add dims (e.g. [M, 1] log-probs, [M, 1, 1] values).
         advantage = advantage.reshape(old_log_prob.shape)
 
-        surrogate, dist = self._surrogate(flat, old_log_prob, advantage)
-        g = self._flat_grad(surrogate, retain_graph=True)
-        kl = mean_kl(old_dist, dist)
-        grad_kl = self._flat_grad(kl, create_graph=True)
+        surrogate, _ = self._surrogate(flat, old_log_prob, advantage)
+        g = self._flat_grad(surrogate)
+
+        # The Fisher (Hessian of the mean KL at the old policy) on a subsample.
+        sub = flat
+        m = max(1, round(self.fisher_fraction * flat.shape[0]))
+        if m < flat.shape[0]:
+            sub = flat[torch.randperm(flat.shape[0], device=flat.device)[:m]]
+        with torch.no_grad():
+            sub_old = self.actor.get_dist(sub)
+        grad_kl = self._flat_grad(mean_kl(sub_old, self.actor.get_dist(sub)), create_graph=True)
 
         def fisher_vector(v: torch.Tensor) -> torch.Tensor:
             return self._flat_grad(grad_kl @ v, retain_graph=True) + self.damping * v
@@ -271,10 +285,12 @@ class TRPO:
         old_params = parameters_to_vector(self.policy_params).detach().clone()
         before = surrogate.detach()
         fraction, accepted = 0.0, False
+        after, measured_kl = before, torch.zeros(())
         with torch.no_grad():
             for i in range(self.backtrack_iters):
                 fraction = self.backtrack_coeff**i
                 self._set_params(old_params + fraction * full_step)
+                # One forward per candidate: it gives both the surrogate and the KL.
                 new_surrogate, new_dist = self._surrogate(flat, old_log_prob, advantage)
                 new_kl = mean_kl(old_dist, new_dist)
                 if (
@@ -282,13 +298,11 @@ class TRPO:
                     and new_kl <= self.max_kl
                     and new_surrogate > before
                 ):
-                    accepted = True
+                    accepted, after, measured_kl = True, new_surrogate, new_kl
                     break
             if not accepted:
                 fraction = 0.0
                 self._set_params(old_params)
-            after, final_dist = self._surrogate(flat, old_log_prob, advantage)
-            measured_kl = mean_kl(old_dist, final_dist)
 
         value_loss = self._fit_value(flat)
         return TensorDict(
@@ -307,11 +321,12 @@ class TRPO:
 
     def _fit_value(self, flat: TensorDictBase) -> torch.Tensor:
         """Adam regression of the value on the GAE targets: ``value_epochs`` shuffled passes
-        of ``value_minibatches`` minibatches. Returns the mean minibatch MSE."""
+        in minibatches of ``value_minibatch_size``. Returns the mean minibatch MSE."""
         target = flat.get(self.value_target_key).detach()
         losses = []
         for _ in range(self.value_epochs):
-            for idx in torch.randperm(flat.shape[0]).chunk(self.value_minibatches):
+            perm = torch.randperm(flat.shape[0], device=flat.device)
+            for idx in perm.split(self.value_minibatch_size):
                 prediction = self.value(flat[idx]).get(self.value_key)
                 loss = torch.nn.functional.mse_loss(prediction, target[idx])
                 self.value_optimizer.zero_grad()

@@ -1,18 +1,13 @@
-"""Training the robot with TorchRL: run configuration, learners, checkpoints.
+"""Training the robot with TorchRL: one explicit loop per learner.
 
-:func:`~casn_marl.training.run.train` runs one :class:`~casn_marl.training.config.RunConfig`
-(what ``casn train`` calls); the learners are in :mod:`~casn_marl.training.dqn`,
-:mod:`~casn_marl.training.trpo`, :mod:`~casn_marl.training.ppo` and
-:mod:`~casn_marl.training.sarl`.
+:func:`train` runs a configuration (what ``casn train`` calls) into a run directory; the
+loops are :func:`casn_marl.training.ppo.train`, :func:`casn_marl.training.trpo.train`,
+:func:`casn_marl.training.value.train` (the paper's value-based DQN) and
+:func:`casn_marl.training.dqn.train` (model-free DQN). Configurations are dataclasses
+(:mod:`casn_marl.training.config`), read from the trainer TOML files.
 """
 
-from .config import ALGORITHMS, RunConfig
+from .config import ALGORITHMS, LEARNERS, TrainConfig, load_config
+from .run import train
 
-__all__ = ["ALGORITHMS", "RunConfig", "train"]
-
-
-def train(*args, **kwargs):
-    """See :func:`casn_marl.training.run.train`."""
-    from .run import train as _train
-
-    return _train(*args, **kwargs)
+__all__ = ["ALGORITHMS", "LEARNERS", "TrainConfig", "load_config", "train"]

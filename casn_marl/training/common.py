@@ -1,28 +1,43 @@
-"""What every trainer shares: the env, logging, episode metrics, checkpoints, evaluation."""
+"""The pieces every training loop uses: run directory, env, collector, logger, episode log.
+
+Each learner's ``train(cfg, out)`` calls these in the same order, top to bottom::
+
+    run = RunDir.create(out, cfg) | RunDir.open(out)   # refuses to mix two runs
+    env = make_env(cfg)                                 # CASNEnv, curriculum included
+    ...                                                 # networks, loss, optimiser
+    state = run.load()  (resume)                        # checkpoint into the modules
+    collector = make_collector(cfg, env, policy)
+    log = EpisodeLog(run, ...)                          # episodes.csv, rolling metrics
+    for batch in collector:
+        stats = log.add(batch); advance_curriculum(env, collector, batch)
+        ...update...
+        run.save(state) every cfg.checkpoint_every batches
+        if log.done(cfg): break
+    run.finish(...)
+"""
 
 from __future__ import annotations
 
 import csv
 import json
 import time
-from collections.abc import Mapping
 from pathlib import Path
 
 import torch
-from torchrl.trainers import TrainerHookBase
 
+from ..checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from ..metrics import EPISODE_KEYS, summarize
-from .config import RunConfig
+from .config import TrainConfig, config_from_dict
 
 __all__ = [
+    "RunDir",
+    "EpisodeLog",
     "make_env",
     "make_collector",
-    "make_trainer",
     "make_logger",
-    "register_curriculum",
-    "EpisodeLog",
-    "step_gamma",
+    "advance_curriculum",
     "resolve_path",
+    "log_scalars",
 ]
 
 _PACKAGE_ROOT = Path(__file__).resolve().parents[2]
@@ -39,92 +54,129 @@ def resolve_path(path: str | Path | None) -> Path | None:
     return alt if alt.exists() else p
 
 
-def step_gamma(run: RunConfig, time_step: float = 0.25, v_pref: float = 1.0) -> float:
-    """CrowdNav's per-step discount ``gamma ** (dt * v_pref)``."""
-    return run.gamma ** (time_step * v_pref)
+# -- the run directory ------------------------------------------------------------------------
+class RunDir:
+    """A run directory: ``config.json``, ``episodes.csv``, ``logs/``, ``checkpoint.pt``,
+    ``policy.pt``.
+
+    Use :meth:`create` for a new run (it refuses a directory that already holds one) and
+    :meth:`open` to resume (it reads the configuration from the checkpoint).
+    """
+
+    CHECKPOINT = "checkpoint.pt"
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+
+    @classmethod
+    def create(cls, path: str | Path, cfg: TrainConfig) -> RunDir:
+        path = Path(path)
+        if path.exists() and not path.is_dir():
+            raise ValueError(f"--out: {path} is a file, not a run directory")
+        if path.exists() and any(path.iterdir()):
+            raise ValueError(
+                f"--out: {path} already holds files; continue it with --resume {path} "
+                "or choose another --out"
+            )
+        path.mkdir(parents=True, exist_ok=True)
+        (path / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+        return cls(path)
+
+    @classmethod
+    def open(cls, path: str | Path) -> tuple[RunDir, TrainConfig, dict]:
+        """The run at ``path``, its configuration and its last checkpoint.
+
+        Raises:
+            CheckpointError: no, or an unreadable, ``checkpoint.pt``.
+        """
+        run = cls(Path(path))
+        state = load_checkpoint(run.path / cls.CHECKPOINT)
+        try:
+            cfg = config_from_dict(json.loads(state["config"]), f"{run.path / cls.CHECKPOINT}")
+        except (KeyError, TypeError, json.JSONDecodeError):
+            raise CheckpointError(f"{run.path / cls.CHECKPOINT}: no configuration inside") from None
+        return run, cfg, state
+
+    @property
+    def checkpoint(self) -> Path:
+        return self.path / self.CHECKPOINT
+
+    def save(self, cfg: TrainConfig, state: dict) -> Path:
+        """Write the checkpoint (config included, so ``--resume`` needs nothing else)."""
+        return save_checkpoint(self.checkpoint, dict(state, config=json.dumps(cfg.to_dict())))
 
 
-def make_env(run: RunConfig, num_envs: int | None = None, seed: int | None = None, **kwargs):
+# -- env and collector -----------------------------------------------------------------------
+def make_env(cfg: TrainConfig, num_envs: int | None = None, seed: int | None = None, **kwargs):
     """The training :class:`~casn_marl.torchrl.CASNEnv` of a run (curriculum included)."""
     from ..curriculum import DensityCurriculum
     from ..torchrl import CASNEnv
 
+    e = cfg.env
     curriculum = None
-    if run.curriculum is not None:
+    if e.curriculum is not None:
         curriculum = DensityCurriculum.from_file(
-            resolve_path(run.curriculum), max_humans=run.max_humans
+            resolve_path(e.curriculum), max_humans=e.max_humans
         )
+    world = {"action_frame": e.action_frame, "gamma": cfg.gamma, **e.world, **kwargs}
     return CASNEnv(
-        num_envs or run.num_envs,
-        n_humans=run.n_humans,
-        max_humans=run.max_humans,
-        device=run.device,
-        seed=run.seed if seed is None else seed,
-        human_policy=run.human_policy,
-        reward=run.reward,
+        num_envs or cfg.collector.num_envs,
+        n_humans=e.n_humans,
+        max_humans=e.max_humans,
+        device=cfg.collector.device,
+        seed=cfg.seed if seed is None else seed,
+        human_policy=e.human_policy,
+        reward=cfg.reward,
         curriculum=curriculum,
-        **{"action_frame": run.action_frame, **run.world, **kwargs},
+        **world,
     )
 
 
-def make_collector(run: RunConfig, env, policy):
-    """TorchRL's ``Collector`` as every learner uses it: endless, ``frames_per_batch`` a batch.
+def make_collector(cfg: TrainConfig, env, policy):
+    """TorchRL's ``Collector``: endless, ``cfg.collector.frames`` frames a batch.
 
     The policies handle their own exploration and keys, so TorchRL's automatic policy
-    transforms (an ``InitTracker`` it would add) stay off.
+    transforms stay off.
     """
     from torchrl.collectors import Collector
 
     return Collector(
         env,
         policy,
-        frames_per_batch=run.frames_per_batch,
+        frames_per_batch=cfg.collector.frames,
         total_frames=-1,
-        device=run.device,
+        device=cfg.collector.device,
         auto_register_policy_transforms=False,
     )
 
 
-def make_trainer(run: RunConfig, out: Path, collector, loss, optimizer, **kwargs):
-    """TorchRL's ``Trainer`` as every learner builds it; ``kwargs`` are the learner's own.
+def advance_curriculum(env, collector, batch) -> dict[str, float]:
+    """Feed the batch to the env's curriculum; tell the collector's env(s) a promotion.
 
-    The run ends by ``run.frames`` (or never: :class:`EpisodeLog` stops it by episodes),
-    logs through :func:`make_logger`, draws no bar of its own (EpisodeLog draws one, in
-    episodes) and never saves itself (the run's checkpoints do).
+    Returns the curriculum's scalars for the logger (empty without a curriculum).
     """
-    from torchrl.trainers import Trainer
-
-    return Trainer(
-        collector=collector,
-        total_frames=run.frames if run.frames is not None else 2**62,
-        frame_skip=1,
-        loss_module=loss,
-        optimizer=optimizer,
-        logger=make_logger(run, out),
-        progress_bar=False,
-        log_interval=0,
-        save_trainer_interval=2**62,
-        **kwargs,
-    )
+    curriculum = env.curriculum
+    if curriculum is None:
+        return {}
+    if curriculum.update(batch):
+        curriculum.sync(collector)
+    return curriculum.log_dict()
 
 
-def register_curriculum(trainer, env, collector):
-    """Hook the env's curriculum (if any) into ``trainer``; returns it or None."""
-    if env.curriculum is None:
-        return None
-    from ..curriculum import CurriculumHook
-
-    CurriculumHook(env.curriculum, collector).register(trainer)
-    return env.curriculum
-
-
-def make_logger(run: RunConfig, out: Path):
-    """TorchRL's CSVLogger by default; tensorboard or wandb when asked (and installed)."""
+def make_logger(cfg: TrainConfig, out: Path):
+    """TorchRL's CSVLogger by default; tensorboard or wandb when asked and installed."""
     from torchrl.record.loggers import CSVLogger
 
-    if run.logger == "csv":
+    if cfg.logger == "csv":
         return CSVLogger(exp_name="logs", log_dir=str(out))
-    if run.logger == "tensorboard":
+    module = {"tensorboard": "tensorboard", "wandb": "wandb"}[cfg.logger]
+    try:
+        __import__(module)
+    except ImportError:
+        raise ValueError(
+            f"logger: {cfg.logger!r} needs the {module!r} package (pip install {module})"
+        ) from None
+    if cfg.logger == "tensorboard":
         from torchrl.record.loggers import TensorboardLogger
 
         return TensorboardLogger(exp_name="logs", log_dir=str(out))
@@ -133,105 +185,38 @@ def make_logger(run: RunConfig, out: Path):
     return WandbLogger(exp_name=out.name, save_dir=str(out))
 
 
-class EpisodeLog(TrainerHookBase):
-    """Read finished episodes from each collected batch; log the paper's metrics.
+def log_scalars(logger, scalars: dict, step: int) -> None:
+    """Every finite float of ``scalars`` to the logger at ``step`` (frames)."""
+    for k, v in scalars.items():
+        if v is not None:
+            logger.log_scalar(k, float(v), step=step)
 
-    Registered at ``"pre_steps_log"``. Every finished episode (``("next", "done")``) is
-    appended to ``episodes.csv`` (its index, curriculum stage and worker count, and the
-    per-episode entries from ``("next", "robot", "episode")``), which ``casn compare``
-    reads for the learning curves. The returned dict (rolling :func:`summarize` over the
-    last ``window`` episodes) goes to the logger and the progress bar.
+
+# -- the episode log --------------------------------------------------------------------------
+class EpisodeLog:
+    """Finished episodes of each batch into ``episodes.csv`` and a rolling summary.
+
+    Every finished episode (``("next", "done")``) becomes one row: its index, wall time,
+    curriculum stage, worker count, episode seed and the per-episode entries of
+    ``("next", "robot", "episode")``. :meth:`summary` is :func:`summarize` over the last
+    ``window`` episodes. On resume the file is cut back to the checkpoint's episode
+    count, so rows written after the last checkpoint (by a run that was killed) are
+    neither lost nor doubled: the resumed run writes them again, identically.
 
     Args:
-        out: the run directory.
+        run: the run directory.
         window: episodes in the rolling summary.
-        stop_after: ask the trainer to stop once this many episodes have finished.
+        total: episodes the run will train (the progress bar's length).
+        progress: draw a tqdm bar over episodes.
+        state: :meth:`state_dict` of the checkpoint being resumed, or None.
     """
-
-    def __init__(
-        self, out: Path, window: int = 500, stop_after: int | None = None, progress: bool = True
-    ):
-        self.out = Path(out)
-        self.progress = progress
-        self._bar = None
-        self.window = window
-        self.stop_after = stop_after
-        self.episodes = 0
-        self.frames = 0
-        self._recent: dict[str, torch.Tensor] = {}
-        self._trainer = None
-        self._file = self.out / "episodes.csv"
-        self._t0 = time.time()
-        self.elapsed = 0.0
-
-    def __call__(self, batch) -> dict:
-        mask = batch.get(("collector", "mask"), None)
-        self.frames += int(mask.sum()) if mask is not None else batch.numel()
-        done = batch.get(("next", "done"))[..., 0]
-        if mask is not None:
-            done = done & mask
-        finished = batch.get(("next", "robot", "episode"))[done]
-        n = finished.shape[0]
-        if n:
-            stage = batch.get(("next", "curriculum", "stage"))[done]
-            n_humans = batch.get(("curriculum", "n_humans"))[done]
-            flat = {k: finished.get(k).reshape(n, -1).cpu() for k in EPISODE_KEYS}
-            self._write(flat, stage.cpu(), n_humans.cpu())
-            for k, v in flat.items():
-                old = self._recent.get(k)
-                self._recent[k] = (v if old is None else torch.cat([old, v]))[-self.window :]
-            self.episodes += n
-        if self.stop_after is not None and self.episodes >= self.stop_after and self._trainer:
-            self._trainer.request_stop(f"{self.episodes} episodes")
-        log = self.log_dict()
-        self._show(n, batch, log)
-        return log
-
-    def _show(self, n: int, batch, log: dict) -> None:
-        """A tqdm bar over episodes: curriculum stage, success and per-zone violations."""
-        if not self.progress:
-            return
-        if self._bar is None:
-            from tqdm.auto import tqdm
-
-            self._bar = tqdm(total=self.stop_after, initial=self.episodes - n, unit="ep")
-        self._bar.update(n)
-        stage = batch.get(("next", "curriculum", "stage"), None)
-        n_humans = batch.get(("curriculum", "n_humans"), None)
-        post = {}
-        if stage is not None:
-            post["stage"] = int(stage.max())
-            post["humans"] = f"{float(n_humans.double().mean()):.1f}"
-        if "train/success_rate" in log:
-            post["success"] = f"{log['train/success_rate']:.2f}"
-            post["collision"] = f"{log['train/collision_rate']:.2f}"
-            post["viol s/m/l"] = "/".join(
-                f"{log.get(f'train/violation_freq_{z}', 0):.3f}"
-                for z in ("small", "medium", "large")
-            )
-        self._bar.set_postfix(post, refresh=False)
-
-    def summary(self) -> dict | None:
-        if not self._recent:
-            return None
-        return summarize(
-            {k: v.squeeze(-1) if v.shape[-1] == 1 else v for k, v in self._recent.items()}
-        )
-
-    def log_dict(self) -> dict:
-        out = {"episodes": float(self.episodes), "frames_seen": float(self.frames)}
-        s = self.summary()
-        if s is not None:
-            out.update(
-                {f"train/{k}": float(v) for k, v in s.items() if v is not None and k != "episodes"}
-            )
-        return out
 
     COLUMNS = (
         "episode",
         "wall_s",
         "stage",
         "n_humans",
+        "episode_seed",
         "success",
         "collision",
         "timeout",
@@ -246,53 +231,143 @@ class EpisodeLog(TrainerHookBase):
         "violation_sep_large",
     )
 
-    def _write(self, flat: Mapping[str, torch.Tensor], stage, n_humans) -> None:
+    def __init__(
+        self,
+        run: RunDir,
+        window: int = 500,
+        total: int | None = None,
+        progress: bool = True,
+        state: dict | None = None,
+    ):
+        self.file = run.path / "episodes.csv"
+        self.window = window
+        self.episodes = 0
+        self.frames = 0
+        self.elapsed = 0.0
+        self._recent: dict[str, torch.Tensor] = {}
+        if state is not None:
+            self.episodes = int(state["episodes"])
+            self.frames = int(state["frames"])
+            self.elapsed = float(state["elapsed"])
+            self._recent = {k: v.clone() for k, v in state["recent"].items()}
+            self._truncate(self.episodes)
+        else:
+            with open(self.file, "w", newline="") as fh:
+                csv.writer(fh).writerow(self.COLUMNS)
+        self._t0 = time.time() - self.elapsed
+        self._bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            self._bar = tqdm(total=total, initial=self.episodes, unit="ep")
+
+    def _truncate(self, rows: int) -> None:
+        """Keep the header and the first ``rows`` complete rows of ``episodes.csv``."""
+        if not self.file.exists():
+            raise CheckpointError(f"{self.file}: missing; cannot resume this run's episode log")
+        lines = self.file.read_text().splitlines(keepends=True)
+        complete = [line for line in lines if line.endswith("\n")]
+        if len(complete) < rows + 1:
+            raise CheckpointError(
+                f"{self.file}: {len(complete) - 1} rows, the checkpoint needs {rows}"
+            )
+        tmp = self.file.with_name(self.file.name + ".tmp")
+        tmp.write_text("".join(complete[: rows + 1]))
+        tmp.replace(self.file)
+
+    def add(self, batch) -> int:
+        """Read a collected batch; returns how many episodes it finished."""
+        mask = batch.get(("collector", "mask"), None)
+        self.frames += int(mask.sum()) if mask is not None else batch.numel()
+        done = batch.get(("next", "done"))[..., 0]
+        if mask is not None:
+            done = done & mask
+        finished = batch.get(("next", "robot", "episode"))[done]
+        n = finished.shape[0]
+        if n:
+            flat = {k: finished.get(k).reshape(n, -1).cpu() for k in EPISODE_KEYS}
+            self._write(
+                flat,
+                batch.get(("next", "curriculum", "stage"))[done].cpu(),
+                batch.get(("curriculum", "n_humans"))[done].cpu(),
+                batch.get(("next", "robot", "info", "episode_seed"))[done].reshape(n).cpu(),
+            )
+            for k, v in flat.items():
+                old = self._recent.get(k)
+                self._recent[k] = (v if old is None else torch.cat([old, v]))[-self.window :]
+            self.episodes += n
+        if self._bar is not None:
+            self._bar.update(n)
+            self._bar.set_postfix(self._postfix(batch), refresh=False)
+        return n
+
+    def _postfix(self, batch) -> dict:
+        post = {"stage": int(batch.get(("next", "curriculum", "stage")).max())}
+        post["humans"] = f"{float(batch.get(('curriculum', 'n_humans')).double().mean()):.1f}"
+        s = self.summary()
+        if s is not None:
+            post["success"] = f"{s['success_rate']:.2f}"
+            post["collision"] = f"{s['collision_rate']:.2f}"
+            post["viol s/m/l"] = "/".join(
+                f"{s[f'violation_freq_{z}']:.3f}" for z in ("small", "medium", "large")
+            )
+        return post
+
+    def summary(self) -> dict | None:
+        """:func:`summarize` of the last ``window`` finished episodes (None before any)."""
+        if not self._recent:
+            return None
+        return summarize(
+            {k: v.squeeze(-1) if v.shape[-1] == 1 else v for k, v in self._recent.items()}
+        )
+
+    def scalars(self) -> dict[str, float]:
+        """``episodes``, ``frames`` and the rolling summary as ``train/<key>``."""
+        out = {"episodes": float(self.episodes), "frames": float(self.frames)}
+        for k, v in (self.summary() or {}).items():
+            if v is not None and k != "episodes":
+                out[f"train/{k}"] = float(v)
+        return out
+
+    def done(self, cfg: TrainConfig) -> bool:
+        """Whether the run's budget (episodes, or frames) is spent."""
+        return self.episodes >= cfg.episodes or (
+            cfg.frames is not None and self.frames >= cfg.frames
+        )
+
+    def _write(self, flat, stage, n_humans, seeds) -> None:
         self.elapsed = time.time() - self._t0
-        with open(self._file, "a", newline="") as fh:
+        vs = flat["violation_steps"].tolist()
+        vsep = flat["violation_separation_sum"].tolist()
+        with open(self.file, "a", newline="") as fh:
             w = csv.writer(fh)
             for i in range(stage.shape[0]):
-                vs, vsep = flat["violation_steps"][i].tolist(), flat["violation_separation_sum"][i]
                 w.writerow(
                     [
                         self.episodes + i,
                         f"{self.elapsed:.1f}",
                         int(stage[i]),
                         int(n_humans[i]),
+                        int(seeds[i]),
                         int(flat["success"][i]),
                         int(flat["collision"][i]),
                         int(flat["timeout"][i]),
                         f"{float(flat['nav_time'][i]):.2f}",
                         int(flat["steps"][i]),
                         f"{float(flat['discounted_return'][i]):.5f}",
-                        *vs,
-                        *(f"{float(x):.5f}" for x in vsep.tolist()),
+                        *vs[i],
+                        *(f"{x:.5f}" for x in vsep[i]),
                     ]
                 )
-
-    def register(self, trainer, name: str = "episode_log") -> None:
-        self._trainer = trainer
-        if not self._file.exists():
-            self.out.mkdir(parents=True, exist_ok=True)
-            with open(self._file, "w", newline="") as fh:
-                csv.writer(fh).writerow(self.COLUMNS)
-        trainer.register_op("pre_steps_log", self)
-        trainer.register_module(name, self)
 
     def state_dict(self) -> dict:
         return {
             "episodes": self.episodes,
             "frames": self.frames,
+            "elapsed": time.time() - self._t0,
             "recent": {k: v.clone() for k, v in self._recent.items()},
-            "elapsed": self.elapsed,
         }
 
-    def load_state_dict(self, state: dict) -> None:
-        self.episodes = int(state["episodes"])
-        self.frames = int(state["frames"])
-        self._recent = dict(state["recent"])
-        self.elapsed = float(state.get("elapsed", 0.0))
-        self._t0 = time.time() - self.elapsed
-
-
-def write_json(path: Path, data) -> None:
-    path.write_text(json.dumps(data, indent=2, sort_keys=True))
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()

@@ -1,112 +1,70 @@
-"""DQN (and CASN-DQN) on TorchRL: Collector, replay buffer, DQNLoss, Trainer and hooks.
+"""Model-free DQN (CASN-DQN-Q / DQN-Q): one explicit loop on TorchRL's DQNLoss.
 
-TorchRL provides everything here; the module only wires it: the SARL Q-network behind
-``QValueModule`` and ``EGreedyModule`` (epsilon annealed by *episodes*, as the paper
-states it), a ``TensorDictReplayBuffer`` filled by ``ReplayBufferTrainer``, double DQN
-through ``DQNLoss`` with CrowdNav's per-step discount, and the target network copied every
-``target_update_episodes`` finished episodes by ``HardUpdate`` (CrowdNav copies every 50),
-or ``SoftUpdate`` when ``tau`` > 0.
+For each collected ``[B, T]`` batch: the transitions into a ``TensorDictReplayBuffer``,
+``optim.updates_per_frame`` gradient steps per collected frame of double DQN
+(``DQNLoss``, CrowdNav's per-step discount) on minibatches of ``optim.batch_size``,
+epsilon (``EGreedyModule``) annealed by finished episodes, the target network copied
+every ``loss.target_update_episodes`` episodes by ``HardUpdate`` (or ``SoftUpdate`` each
+batch when ``loss.tau`` > 0). The paper's CASN-DQN is the value-based learner
+(:mod:`casn_marl.training.value`); this one is kept as an ablation.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
+import time
 
 import torch
 from tensordict.nn import TensorDictSequential
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import EGreedyModule
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
-from torchrl.trainers import ReplayBufferTrainer, TargetNetUpdaterHook, TrainerHookBase
 
+from ..checkpoint import rng_state, set_rng_state
 from ..core import worker_row_dim
 from ..models import make_qvalue_actor
 from .common import (
     EpisodeLog,
+    RunDir,
+    advance_curriculum,
+    log_scalars,
     make_collector,
     make_env,
-    make_trainer,
-    register_curriculum,
-    step_gamma,
+    make_logger,
 )
-from .config import RunConfig
+from .config import DQNConfig
 from .imitation import demonstrations_for, pretrain_q
+from .result import finish
+from .value import UpdateCounter, epsilon_at
 
-__all__ = ["build_dqn", "EpisodeSchedule"]
-
-
-class EpisodeSchedule(TrainerHookBase):
-    """Epsilon and hard target updates scheduled in finished episodes (``"post_steps"``).
-
-    Epsilon falls linearly from ``eps_start`` to ``eps_end`` over ``eps_decay_episodes``,
-    then stays; every ``target_update_episodes`` the target network is copied.
-    """
-
-    def __init__(
-        self,
-        run: RunConfig,
-        egreedy: EGreedyModule,
-        episode_log: EpisodeLog,
-        target_updater: HardUpdate | None,
-    ):
-        self.run, self.egreedy, self.log = run, egreedy, episode_log
-        self.target_updater = target_updater
-        self.copied_at = 0
-
-    def epsilon(self, episodes: int) -> float:
-        run = self.run
-        frac = min(1.0, episodes / max(1, run.eps_decay_episodes))
-        return run.eps_start + frac * (run.eps_end - run.eps_start)
-
-    def __call__(self) -> None:
-        episodes = self.log.episodes
-        self.egreedy.eps.fill_(self.epsilon(episodes))
-        period = self.run.target_update_episodes
-        if self.target_updater is not None and episodes // period > self.copied_at // period:
-            self.target_updater.step()
-            self.copied_at = episodes
-
-    def register(self, trainer, name: str = "episode_schedule") -> None:
-        trainer.register_op("post_steps", self)
-        trainer.register_module(name, self)
-
-    def state_dict(self) -> dict:
-        return {"copied_at": self.copied_at}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.copied_at = int(state["copied_at"])
+__all__ = ["train"]
 
 
-def build_dqn(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
-    """Assemble a DQN run: env, collector, policy, loss, replay buffer, trainer, hooks.
+def train(cfg: DQNConfig, run: RunDir, state: dict | None = None, progress: bool = True):
+    """Train model-free DQN into ``run``; ``state`` continues an earlier run.
 
     Returns:
-        A dict with ``trainer``, ``env``, ``collector``, ``actor`` (greedy),
-        ``policy`` (epsilon-greedy), ``loss``, ``replay_buffer``, ``optimizer``,
-        ``episode_log`` and ``curriculum`` (or None).
+        A :class:`~casn_marl.training.result.TrainResult`; its ``actor`` is the greedy
+        Q actor.
     """
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(run.seed)
-    env = make_env(run)
+    t0 = time.time()
+    torch.manual_seed(cfg.seed)
+    env = make_env(cfg)
     action_spec = env.full_action_spec_unbatched
     actor = make_qvalue_actor(
         action_spec, worker_dim=worker_row_dim(env.config.observe_worker_type)
     )
     egreedy = EGreedyModule(
         env.full_action_spec["robot", "action"],
-        eps_init=run.eps_start,
-        eps_end=run.eps_end,
+        eps_init=cfg.optim.eps_start,
+        eps_end=cfg.optim.eps_end,
         action_key=("robot", "action"),
     )
     policy = TensorDictSequential(actor, egreedy)
-    collector = make_collector(run, env, policy)
-
     loss = DQNLoss(
         actor,
-        loss_function="smooth_l1",
+        loss_function=cfg.loss.loss_function,
         delay_value=True,
-        double_dqn=run.double_dqn,
+        double_dqn=cfg.loss.double_dqn,
         action_space=action_spec["robot", "action"],
     )
     loss.set_keys(
@@ -117,59 +75,94 @@ def build_dqn(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
         done=("robot", "done"),
         terminated=("robot", "terminated"),
     )
-    loss.make_value_estimator(gamma=step_gamma(run, env.config.time_step, env.config.robot_v_pref))
-    optimizer = torch.optim.Adam(loss.parameters(), lr=run.lr)
-    replay_buffer = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(run.buffer_size), batch_size=run.batch_size
+    loss.make_value_estimator(gamma=cfg.step_gamma)
+    optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
+    soft = cfg.loss.tau > 0
+    target_update = (
+        SoftUpdate(loss, tau=cfg.loss.tau)
+        if soft
+        else HardUpdate(loss, value_network_update_interval=1)
     )
-
-    trainer = make_trainer(
-        run,
-        out,
-        collector,
-        loss,
-        optimizer,
-        optim_steps_per_batch=run.optim_steps_per_batch,
-        clip_grad_norm=True,
-        clip_norm=10.0,
+    replay = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(cfg.optim.buffer_size, device=cfg.collector.device),
+        batch_size=cfg.optim.batch_size,
     )
-    ReplayBufferTrainer(
-        replay_buffer, batch_size=run.batch_size, flatten_tensordicts=True
-    ).register(trainer)
-    episode_log = EpisodeLog(out, stop_after=run.episodes, progress=progress_bar)
-    episode_log.register(trainer)
-    if run.tau > 0:
-        TargetNetUpdaterHook(SoftUpdate(loss, tau=run.tau)).register(trainer)
-        hard = None
-    else:
-        hard = HardUpdate(loss, value_network_update_interval=1)
-    EpisodeSchedule(run, egreedy, episode_log, hard).register(trainer)
-    curriculum = register_curriculum(trainer, env, collector)
+    updates = UpdateCounter(cfg.optim.updates_per_frame)
+    copied_at = 0
 
-    def warm_start(run: RunConfig, gamma: float) -> None:
-        """CrowdNav's imitation phase: clone ORCA demonstrations, then sync the target."""
-        demos = demonstrations_for(run, gamma)
+    if state is not None:
+        loss.load_state_dict(state["loss"])
+        optim.load_state_dict(state["optim"])
+        replay.load_state_dict(state["replay"])
+        env.load_state_dict(state["env"])
+        egreedy.eps.fill_(float(state["eps"]))
+        updates.carry, copied_at = float(state["update_carry"]), int(state["copied_at"])
+    elif cfg.imitation.episodes > 0:
+        im = cfg.imitation
         pretrain_q(
             actor,
-            demos,
-            epochs=run.imitation_epochs,
-            lr=run.imitation_lr,
-            batch_size=run.batch_size,
-            seed=run.seed,
+            demonstrations_for(cfg),
+            epochs=im.epochs,
+            lr=im.lr,
+            batch_size=im.batch_size,
+            seed=cfg.seed,
         )
         loss.target_value_network_params.update_(loss.value_network_params)
 
-    return dict(
-        trainer=trainer,
-        env=env,
-        collector=collector,
-        actor=actor,
-        policy=policy,
-        loss=loss,
-        replay_buffer=replay_buffer,
-        optimizer=optimizer,
-        episode_log=episode_log,
-        curriculum=curriculum,
-        warm_start=warm_start,
-        run=run,
-    )
+    collector = make_collector(cfg, env, policy)
+    logger = make_logger(cfg, run.path)
+    log = EpisodeLog(run, total=cfg.episodes, progress=progress, state=state and state["log"])
+    batches = 0 if state is None else int(state["batches"])
+    if state is not None:
+        set_rng_state(state["rng"])
+
+    for batch in collector:
+        batches += 1
+        log.add(batch)
+        scalars = advance_curriculum(env, collector, batch)
+        replay.extend(batch.reshape(-1))
+
+        losses = []
+        for _ in range(updates(batch.numel())):
+            out = loss(replay.sample())
+            out["loss"].backward()
+            torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.optim.max_grad_norm)
+            optim.step()
+            optim.zero_grad(set_to_none=True)
+            losses.append(out["loss"].detach())
+            if soft:
+                target_update.step()
+        o = cfg.optim
+        egreedy.eps.fill_(epsilon_at(log.episodes, o.eps_start, o.eps_end, o.eps_decay_episodes))
+        period = cfg.loss.target_update_episodes
+        if not soft and log.episodes // period > copied_at // period:
+            target_update.step()
+            copied_at = log.episodes
+        collector.update_policy_weights_()
+
+        if losses:
+            scalars["loss"] = float(torch.stack(losses).mean())
+        scalars.update(epsilon=float(egreedy.eps), **log.scalars())
+        log_scalars(logger, scalars, step=log.frames)
+        stop = log.done(cfg)
+        if stop or batches % cfg.checkpoint_every == 0:
+            run.save(
+                cfg,
+                {
+                    "loss": loss.state_dict(),
+                    "optim": optim.state_dict(),
+                    "replay": replay.state_dict(),
+                    "env": env.state_dict(),
+                    "log": log.state_dict(),
+                    "batches": batches,
+                    "update_carry": updates.carry,
+                    "copied_at": copied_at,
+                    "eps": float(egreedy.eps),
+                    "rng": rng_state(),
+                },
+            )
+        if stop:
+            break
+    collector.shutdown()
+    log.close()
+    return finish(cfg, run, env, actor, log, t0, loss=loss, replay=replay, policy=policy)

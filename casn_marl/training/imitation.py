@@ -19,6 +19,8 @@ from ..baselines import ORCARobot
 
 __all__ = [
     "ORCADemonstrator",
+    "demonstrations_for",
+    "warm_start_policy",
     "collect_demonstrations",
     "monte_carlo_returns",
     "pretrain_q",
@@ -77,7 +79,7 @@ def collect_demonstrations(
     steps = max_steps or env.config.max_steps
     chunks, finished = [], 0
     while finished < episodes:
-        traj = env.rollout(steps * 2, demonstrator, break_when_any_done=False)  # [B, T]
+        traj = env.rollout(steps + 1, demonstrator, break_when_any_done=False)  # [B, T]
         done = traj["next", "done"][..., 0]
         reward = traj["next", "robot", "reward"][..., 0, 0]
         traj.set(("robot", "mc_return"), monte_carlo_returns(reward, done, gamma)[..., None, None])
@@ -102,23 +104,39 @@ def collect_demonstrations(
     return torch.cat(chunks)
 
 
-def demonstrations_for(run, gamma: float) -> TensorDict:
+def demonstrations_for(cfg) -> TensorDict:
     """The warm start's demonstrations for a run: its env, on seeds of their own.
 
     Args:
-        run: the :class:`~casn_marl.training.config.RunConfig` (``imitation_*`` fields).
-        gamma: the per-step discount of the Monte-Carlo returns.
+        cfg: the :class:`~casn_marl.training.config.TrainConfig` (``cfg.imitation``);
+            the Monte-Carlo returns use its per-step discount.
     """
     from .common import make_env
 
-    demo_env = make_env(run, num_envs=min(100, run.imitation_episodes), seed=run.seed + 10_000_000)
+    im = cfg.imitation
+    demo_env = make_env(cfg, num_envs=min(1024, im.episodes), seed=cfg.seed + 10_000_000)
     return collect_demonstrations(
-        demo_env,
-        run.imitation_episodes,
-        gamma,
-        run.imitation_safety_space,
-        success_only=run.imitation_success_only,
+        demo_env, im.episodes, cfg.step_gamma, im.safety_space, success_only=im.success_only
     )
+
+
+def warm_start_policy(cfg, actor, value) -> list[float]:
+    """CrowdNav's imitation phase for a policy learner (PPO, TRPO): ORCA demonstrations
+    cloned into the actor, their Monte-Carlo returns into the value network. The gradients
+    the cloning leaves behind are cleared, so the learner's first step does not add them."""
+    im = cfg.imitation
+    history = pretrain_policy_value(
+        actor,
+        value,
+        demonstrations_for(cfg),
+        epochs=im.epochs,
+        lr=im.lr,
+        batch_size=im.batch_size,
+        seed=cfg.seed,
+    )
+    for p in (*actor.parameters(), *value.parameters()):
+        p.grad = None
+    return history
 
 
 def _batches(n: int, batch_size: int, generator):

@@ -1,167 +1,147 @@
-"""PPO (and CASN-PPO) on TorchRL: Collector, ClipPPOLoss, GAE, Trainer and hooks.
+"""PPO (and CASN-PPO): one explicit loop on TorchRL's Collector, ClipPPOLoss and GAE.
 
-TorchRL provides everything here; the module only wires it. ``ClipPPOLoss`` reads the
-robot group's keys (set explicitly: TorchRL 0.15 keeps log-probs per group, since
-``composite_lp_aggregate()`` is False), its ``GAE`` value estimator (CrowdNav's per-step
-discount ``gamma ** (dt * v_pref)``) runs at the start of every epoch with the current
-critic, as TorchRL's own PPO does, and each epoch walks the collected batch in shuffled
-minibatches of about ``batch_size`` frames: ``ppo_epochs`` epochs of
-``frames_per_batch // batch_size`` Adam steps per batch (``optim_steps_per_batch`` is an
-off-policy setting and is not read).
+``train(cfg, run)`` reads top to bottom, like TorchRL's sota-implementations: for each
+collected ``[B, T]`` batch, GAE (CrowdNav's per-step discount ``gamma ** (dt v_pref)``)
+with the critic as it is, the batch into a replay buffer with
+``SamplerWithoutReplacement``, ``optim.epochs`` passes of minibatches of
+``optim.minibatch_size`` frames through ``ClipPPOLoss`` and Adam, then the policy
+weights to the collector, the logs and a checkpoint every ``checkpoint_every`` batches.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
+import time
 
 import torch
-from tensordict import TensorDictBase
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
-from torchrl.trainers import DefaultOptimizationStepper, Trainer, TrainerHookBase
 
+from ..checkpoint import rng_state, set_rng_state
+from ..core import worker_row_dim
+from ..models import make_actor_critic
 from .common import (
     EpisodeLog,
+    RunDir,
+    advance_curriculum,
+    log_scalars,
     make_collector,
     make_env,
-    make_trainer,
-    register_curriculum,
-    step_gamma,
+    make_logger,
 )
-from .config import RunConfig
-from .trpo import ActorCritic, make_policy_warm_start
+from .config import PPOConfig
+from .imitation import warm_start_policy
+from .result import finish
 
-__all__ = ["build_ppo", "PPOMinibatches", "ScalarStepper"]
+__all__ = ["train", "make_ppo_loss"]
 
-#: Gradient-norm clip of the PPO step (TorchRL's and Stable-Baselines3's PPO default).
-MAX_GRAD_NORM = 0.5
-
-
-class PPOMinibatches(TrainerHookBase):
-    """GAE at each epoch's start (``"pre_epoch"``), then its shuffled minibatches
-    (``"process_optim_batch"``).
-
-    Args:
-        loss: the PPO loss; its value estimator writes ``("robot", "advantage")`` and
-            ``("robot", "value_target")`` ``[B, T, 1, 1]`` into the batch.
-        minibatches: minibatches per epoch; register the trainer with
-            ``optim_steps_per_batch=minibatches`` so each epoch takes every one once.
-    """
-
-    def __init__(self, loss: ClipPPOLoss, minibatches: int):
-        self.loss = loss
-        self.minibatches = minibatches
-        self._flat: TensorDictBase | None = None
-        self._chunks: list[torch.Tensor] = []
-
-    def pre_epoch(self, batch: TensorDictBase) -> TensorDictBase:
-        """Advantages with the critic as it is now; a fresh shuffle of ``[B * T]``."""
-        with torch.no_grad():
-            self.loss.value_estimator(
-                batch,
-                params=self.loss.critic_network_params,
-                target_params=self.loss.target_critic_network_params,
-            )
-        self._flat = batch.reshape(-1)
-        self._chunks = list(torch.randperm(self._flat.shape[0]).chunk(self.minibatches))
-        return batch
-
-    def next_minibatch(self, batch: TensorDictBase) -> TensorDictBase:
-        """The next ``[M]`` minibatch of the current epoch (``batch`` is already read)."""
-        return self._flat[self._chunks.pop(0)]
-
-    def register(self, trainer: Trainer, name: str = "ppo_minibatches") -> None:
-        trainer.register_op("pre_epoch", self.pre_epoch)
-        trainer.register_op("process_optim_batch", self.next_minibatch)
-        trainer.register_module(name, self)
-
-    # Nothing carries over between batches: each epoch reshuffles from the RNG.
-    def state_dict(self) -> dict:
-        return {}
-
-    def load_state_dict(self, state: dict) -> None:
-        pass
+#: The robot group's keys of TorchRL's losses (log-probs are per group in TorchRL 0.15).
+ROBOT_KEYS = dict(
+    action=("robot", "action"),
+    sample_log_prob=("robot", "action_log_prob"),
+    value=("robot", "state_value"),
+    reward=("robot", "reward"),
+    done=("robot", "done"),
+    terminated=("robot", "terminated"),
+    advantage=("robot", "advantage"),
+    value_target=("robot", "value_target"),
+)
 
 
-class ScalarStepper(DefaultOptimizationStepper):
-    """TorchRL's default loss-and-Adam step, with every log reduced to a float scalar
-    (``ClipPPOLoss`` reports ``ESS`` and ``explained_variance`` with the group dims,
-    which the scalar loggers skip)."""
-
-    def step(self, trainer: Trainer, sub_batch: TensorDictBase) -> TensorDictBase:
-        return super().step(trainer, sub_batch).apply(lambda v: v.float().mean())
-
-
-def build_ppo(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
-    """Assemble a PPO run: env, collector, actor and value, ClipPPOLoss, trainer, hooks.
-
-    Returns:
-        A dict with ``trainer``, ``env``, ``collector``, ``actor`` (the categorical actor,
-        also the collector's ``policy``), ``value``, ``loss`` (the ``ClipPPOLoss``, holding
-        the actor's and the critic's parameters), ``optimizer``, ``replay_buffer`` (None:
-        on-policy), ``episode_log``, ``curriculum`` (or None), ``warm_start`` and ``run``.
-    """
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(run.seed)
-    env = make_env(run)
-    nets = ActorCritic.for_env(env)
-    actor, value = nets.actor, nets.value
-    collector = make_collector(run, env, actor)
-
+def make_ppo_loss(cfg: PPOConfig, actor, critic) -> ClipPPOLoss:
+    """``ClipPPOLoss`` on the robot group's keys, with GAE at the run's per-step gamma."""
     loss = ClipPPOLoss(
         actor,
-        value,
-        clip_epsilon=run.clip_epsilon,
-        entropy_coeff=run.entropy_coef,
+        critic,
+        clip_epsilon=cfg.loss.clip_epsilon,
+        entropy_coeff=cfg.loss.entropy_coef,
+        critic_coeff=cfg.loss.critic_coef,
         normalize_advantage=True,
     )
-    loss.set_keys(
-        action=("robot", "action"),
-        sample_log_prob=("robot", "action_log_prob"),
-        value=("robot", "state_value"),
-        reward=("robot", "reward"),
-        done=("robot", "done"),
-        terminated=("robot", "terminated"),
-        advantage=("robot", "advantage"),
-        value_target=("robot", "value_target"),
-    )
-    loss.make_value_estimator(
-        ValueEstimators.GAE,
-        lmbda=run.lmbda,
-        gamma=step_gamma(run, env.config.time_step, env.config.robot_v_pref),
-    )
-    optimizer = torch.optim.Adam(loss.parameters(), lr=run.lr)
-    minibatches = max(1, run.frames_per_batch // run.batch_size)
+    loss.set_keys(**ROBOT_KEYS)
+    loss.make_value_estimator(ValueEstimators.GAE, lmbda=cfg.loss.lmbda, gamma=cfg.step_gamma)
+    return loss
 
-    trainer = make_trainer(
-        run,
-        out,
-        collector,
-        loss,
-        optimizer,
-        optim_steps_per_batch=minibatches,
-        num_epochs=run.ppo_epochs,
-        optimization_stepper=ScalarStepper(),
-        clip_grad_norm=True,
-        clip_norm=MAX_GRAD_NORM,
-    )
-    PPOMinibatches(loss, minibatches).register(trainer)
-    episode_log = EpisodeLog(out, stop_after=run.episodes, progress=progress_bar)
-    episode_log.register(trainer)
-    curriculum = register_curriculum(trainer, env, collector)
 
-    return dict(
-        trainer=trainer,
-        env=env,
-        collector=collector,
-        actor=actor,
-        policy=actor,
-        value=value,
-        loss=loss,
-        optimizer=optimizer,
-        replay_buffer=None,
-        episode_log=episode_log,
-        curriculum=curriculum,
-        warm_start=make_policy_warm_start(actor, value),
-        run=run,
+def train(cfg: PPOConfig, run: RunDir, state: dict | None = None, progress: bool = True):
+    """Train PPO into ``run``; ``state``, a checkpoint, continues an earlier run.
+
+    Returns:
+        A :class:`~casn_marl.training.result.TrainResult`.
+    """
+    t0 = time.time()
+    torch.manual_seed(cfg.seed)
+    env = make_env(cfg)
+    actor, critic = make_actor_critic(
+        env.full_action_spec_unbatched, worker_dim=worker_row_dim(env.config.observe_worker_type)
     )
+    loss = make_ppo_loss(cfg, actor, critic)
+    optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
+
+    if state is not None:
+        loss.load_state_dict(state["loss"])
+        optim.load_state_dict(state["optim"])
+        env.load_state_dict(state["env"])
+    elif cfg.imitation.episodes > 0:
+        warm_start_policy(cfg, actor, critic)
+
+    collector = make_collector(cfg, env, actor)
+    frames = cfg.collector.frames
+    minibatch = min(cfg.optim.minibatch_size, frames)
+    buffer = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(frames, device=cfg.collector.device),
+        sampler=SamplerWithoutReplacement(drop_last=True),
+        batch_size=minibatch,
+    )
+    logger = make_logger(cfg, run.path)
+    log = EpisodeLog(run, total=cfg.episodes, progress=progress, state=state and state["log"])
+    batches = 0 if state is None else int(state["batches"])
+    if state is not None:
+        set_rng_state(state["rng"])
+
+    for batch in collector:
+        batches += 1
+        log.add(batch)
+        scalars = advance_curriculum(env, collector, batch)
+
+        with torch.no_grad():
+            loss.value_estimator(
+                batch,
+                params=loss.critic_network_params,
+                target_params=loss.target_critic_network_params,
+            )
+        buffer.empty()
+        buffer.extend(batch.reshape(-1))
+        losses = []
+        for _ in range(cfg.optim.epochs):
+            for _ in range(frames // minibatch):
+                out = loss(buffer.sample())
+                total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+                total.backward()
+                torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.optim.max_grad_norm)
+                optim.step()
+                optim.zero_grad(set_to_none=True)
+                losses.append({k: float(v.detach().float().mean()) for k, v in out.items()})
+        collector.update_policy_weights_()
+
+        scalars.update({k: sum(d[k] for d in losses) / len(losses) for k in losses[0]})
+        scalars.update(log.scalars())
+        log_scalars(logger, scalars, step=log.frames)
+        stop = log.done(cfg)
+        if stop or batches % cfg.checkpoint_every == 0:
+            run.save(
+                cfg,
+                {
+                    "loss": loss.state_dict(),
+                    "optim": optim.state_dict(),
+                    "env": env.state_dict(),
+                    "log": log.state_dict(),
+                    "batches": batches,
+                    "rng": rng_state(),
+                },
+            )
+        if stop:
+            break
+    collector.shutdown()
+    log.close()
+    return finish(cfg, run, env, actor, log, t0, critic=critic)

@@ -1,187 +1,107 @@
-"""TRPO (and CASN-TRPO) on TorchRL: Collector, Trainer, and the TRPO update as its step.
+"""TRPO (and CASN-TRPO): one explicit loop on TorchRL's Collector and GAE.
 
-TorchRL provides the collection, the trainer loop, its hooks and logging; the update is
-:class:`~casn_marl.algorithms.trpo.TRPO` (TorchRL has no TRPO loss). A natural-gradient
-step is not "a loss and an optimiser", so it runs as the trainer's
-:class:`~torchrl.trainers.OptimizationStepper`: one step per collected batch, on the whole
-``[B, T]`` batch, which :meth:`TRPO.update` turns into GAE advantages itself (CrowdNav's
-per-step discount ``gamma ** (dt * v_pref)``), then a trust-region policy step and an Adam
-regression of the value function (``lr``, ``value_epochs``).
-
-The sampled categorical policy collects the data (the collector's exploration is
-``RANDOM``); its mode is the greedy policy that ``policy.pt`` stores. The actor/critic
-pair and the warm start are shared with :mod:`casn_marl.training.ppo`.
+TorchRL has no TRPO; the update is :class:`~casn_marl.algorithms.trpo.TRPO`. For each
+collected ``[B, T]`` batch: GAE advantages (CrowdNav's per-step discount), one natural
+gradient step of the policy (Fisher-vector products on ``loss.fisher_fraction`` of the
+batch, conjugate gradient, a line search within ``loss.max_kl``), an Adam regression of
+the value on the GAE targets, then the policy weights to the collector, the logs and a
+checkpoint every ``checkpoint_every`` batches.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from pathlib import Path
+import time
 
 import torch
-from tensordict import TensorDict, TensorDictBase
-from torch import nn
-from torchrl.modules import ProbabilisticActor, ValueOperator
-from torchrl.trainers import OptimizationStepper, Trainer
 
 from ..algorithms.trpo import TRPO
+from ..checkpoint import rng_state, set_rng_state
 from ..core import worker_row_dim
-from ..models import make_categorical_actor, make_value_module
+from ..models import make_actor_critic
 from .common import (
     EpisodeLog,
+    RunDir,
+    advance_curriculum,
+    log_scalars,
     make_collector,
     make_env,
-    make_trainer,
-    register_curriculum,
-    step_gamma,
+    make_logger,
 )
-from .config import RunConfig
-from .imitation import demonstrations_for, pretrain_policy_value
+from .config import TRPOConfig
+from .imitation import warm_start_policy
+from .result import finish
 
-__all__ = ["build_trpo", "ActorCritic", "TRPOStepper", "make_policy_warm_start"]
-
-
-class ActorCritic(nn.Module):
-    """The trainable networks of an on-policy run as one module.
-
-    It is the trainer's ``loss_module`` for TRPO, so that ``state_dict()`` (what the
-    run's checkpoints save) holds the policy *and* the value network.
-
-    Args:
-        actor: the categorical actor (writes ``("robot", "action")``).
-        value: the value module (writes ``("robot", "state_value")`` ``[..., 1, 1]``).
-    """
-
-    def __init__(self, actor: ProbabilisticActor, value: ValueOperator):
-        super().__init__()
-        self.actor = actor
-        self.value = value
-
-    @classmethod
-    def for_env(cls, env) -> ActorCritic:
-        """Fresh SARL actor and value networks for ``env``'s observation layout."""
-        k = worker_row_dim(env.config.observe_worker_type)
-        return cls(
-            make_categorical_actor(env.full_action_spec_unbatched, worker_dim=k),
-            make_value_module(worker_dim=k),
-        )
+__all__ = ["train"]
 
 
-#: The updater's logs that :class:`TRPOStepper` reports under their own names.
-_PASSED_ON = (
-    "kl",
-    "surrogate_before",
-    "step_fraction",
-    "accepted",
-    "expected_improvement",
-    "entropy",
-)
-
-
-class TRPOStepper(OptimizationStepper):
-    """The trainer's optimisation step: one :meth:`TRPO.update` on the collected batch.
-
-    Register the trainer with ``optim_steps_per_batch=1`` and no ``process_optim_batch``
-    hook, so ``sub_batch`` is the collector's whole ``[B, T]`` batch.
-
-    Returns (from :meth:`step`) float scalars: ``loss_objective`` (minus the surrogate at
-    the accepted parameters), ``loss_critic`` (the value regression's mean MSE), ``kl``
-    (mean ``KL(old || new)`` measured after the step), ``surrogate_before``,
-    ``step_fraction``, ``accepted``, ``expected_improvement`` and ``entropy``.
-    """
-
-    def __init__(self, trpo: TRPO):
-        self.trpo = trpo
-
-    def step(self, trainer: Trainer, sub_batch: TensorDictBase) -> TensorDictBase:
-        logs = self.trpo.update(sub_batch)
-        out = {"loss_objective": -logs["surrogate_after"], "loss_critic": logs["value_loss"]}
-        out.update({k: logs[k] for k in _PASSED_ON})
-        # Floats throughout: the trainer averages the logs and the CSV logger wants numbers.
-        return TensorDict({k: v.detach().float() for k, v in out.items()}, batch_size=[])
-
-
-def make_policy_warm_start(
-    actor: ProbabilisticActor, value: ValueOperator
-) -> Callable[[RunConfig, float], None]:
-    """CrowdNav's imitation phase for a policy learner, as a ``warm_start(run, gamma)``.
-
-    ORCA demonstrations are cloned into the actor (cross-entropy) and their Monte-Carlo
-    returns into the value network; the gradients the cloning leaves behind are cleared,
-    so the learner's first step does not add them to its own.
-    """
-
-    def warm_start(run: RunConfig, gamma: float) -> None:
-        demos = demonstrations_for(run, gamma)
-        pretrain_policy_value(
-            actor,
-            value,
-            demos,
-            epochs=run.imitation_epochs,
-            lr=run.imitation_lr,
-            batch_size=run.batch_size,
-            seed=run.seed,
-        )
-        for p in (*actor.parameters(), *value.parameters()):
-            p.grad = None
-
-    return warm_start
-
-
-def build_trpo(run: RunConfig, out: Path, *, progress_bar: bool = True) -> dict:
-    """Assemble a TRPO run: env, collector, actor and value, TRPO updater, trainer, hooks.
+def train(cfg: TRPOConfig, run: RunDir, state: dict | None = None, progress: bool = True):
+    """Train TRPO into ``run``; ``state``, a checkpoint, continues an earlier run.
 
     Returns:
-        A dict with ``trainer``, ``env``, ``collector``, ``actor`` (the categorical actor,
-        also the collector's ``policy``), ``value``, ``loss`` (an :class:`ActorCritic` holding every
-        trainable parameter), ``optimizer`` (the value function's Adam, inside the TRPO
-        updater), ``trpo`` (the updater), ``replay_buffer`` (None: on-policy),
-        ``episode_log``, ``curriculum`` (or None), ``warm_start`` and ``run``.
+        A :class:`~casn_marl.training.result.TrainResult`.
     """
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(run.seed)
-    env = make_env(run)
-    nets = ActorCritic.for_env(env)
-    actor, value = nets.actor, nets.value
-    collector = make_collector(run, env, actor)
-
+    t0 = time.time()
+    torch.manual_seed(cfg.seed)
+    env = make_env(cfg)
+    actor, critic = make_actor_critic(
+        env.full_action_spec_unbatched, worker_dim=worker_row_dim(env.config.observe_worker_type)
+    )
     trpo = TRPO(
         actor,
-        value,
-        max_kl=run.max_kl,
-        value_lr=run.lr,
-        value_epochs=run.value_epochs,
-        lmbda=run.lmbda,
-        gamma=step_gamma(run, env.config.time_step, env.config.robot_v_pref),
+        critic,
+        max_kl=cfg.loss.max_kl,
+        damping=cfg.loss.damping,
+        cg_iters=cfg.loss.cg_iters,
+        fisher_fraction=cfg.loss.fisher_fraction,
+        value_lr=cfg.optim.value_lr,
+        value_epochs=cfg.optim.value_epochs,
+        value_minibatch_size=cfg.optim.value_minibatch_size,
+        lmbda=cfg.loss.lmbda,
+        gamma=cfg.step_gamma,
     )
 
-    trainer = make_trainer(
-        run,
-        out,
-        collector,
-        nets,
-        None,
-        optim_steps_per_batch=1,
-        optimization_stepper=TRPOStepper(trpo),
-    )
-    episode_log = EpisodeLog(out, stop_after=run.episodes, progress=progress_bar)
-    episode_log.register(trainer)
-    curriculum = register_curriculum(trainer, env, collector)
+    if state is not None:
+        actor.load_state_dict(state["actor"])
+        critic.load_state_dict(state["critic"])
+        trpo.value_optimizer.load_state_dict(state["optim"])
+        env.load_state_dict(state["env"])
+    elif cfg.imitation.episodes > 0:
+        warm_start_policy(cfg, actor, critic)
 
-    return dict(
-        trainer=trainer,
-        env=env,
-        collector=collector,
-        actor=actor,
-        policy=actor,
-        value=value,
-        loss=nets,
-        optimizer=trpo.value_optimizer,
-        trpo=trpo,
-        replay_buffer=None,
-        episode_log=episode_log,
-        curriculum=curriculum,
-        warm_start=make_policy_warm_start(actor, value),
-        run=run,
-    )
+    collector = make_collector(cfg, env, actor)
+    logger = make_logger(cfg, run.path)
+    log = EpisodeLog(run, total=cfg.episodes, progress=progress, state=state and state["log"])
+    batches = 0 if state is None else int(state["batches"])
+    if state is not None:
+        set_rng_state(state["rng"])
+
+    for batch in collector:
+        batches += 1
+        log.add(batch)
+        scalars = advance_curriculum(env, collector, batch)
+
+        stats = trpo.update(batch)
+        collector.update_policy_weights_()
+
+        scalars.update({k: float(v) for k, v in stats.items()})
+        scalars.update(log.scalars())
+        log_scalars(logger, scalars, step=log.frames)
+        stop = log.done(cfg)
+        if stop or batches % cfg.checkpoint_every == 0:
+            run.save(
+                cfg,
+                {
+                    "actor": actor.state_dict(),
+                    "critic": critic.state_dict(),
+                    "optim": trpo.value_optimizer.state_dict(),
+                    "env": env.state_dict(),
+                    "log": log.state_dict(),
+                    "batches": batches,
+                    "rng": rng_state(),
+                },
+            )
+        if stop:
+            break
+    collector.shutdown()
+    log.close()
+    return finish(cfg, run, env, actor, log, t0, critic=critic, trpo=trpo)

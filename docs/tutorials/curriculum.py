@@ -21,7 +21,7 @@ from tensordict.nn import TensorDictModule
 from torchrl.collectors import Collector
 
 from casn_marl import action_table
-from casn_marl.curriculum import CurriculumHook, DensityCurriculum
+from casn_marl.curriculum import DensityCurriculum
 from casn_marl.torchrl import CASNEnv
 
 # --8<-- [end:imports]
@@ -143,19 +143,18 @@ assert [h["reason"] for h in history] == ["rule", "max_frames"], history
 assert curriculum.stage == 2 and history[1]["frames_in_stage"] >= 768
 
 # %% [markdown]
-# ## In a TorchRL ``Trainer``
+# ## In a training loop
 #
-# ``CurriculumHook`` does the same for ``torchrl.trainers.Trainer`` (``update``, ``sync``
-# when the stage changed, ``log_dict()`` for the logger, on every batch) and puts the
-# curriculum's state in the trainer's checkpoints; a resumed run goes on at its stage.
+# The packaged loops call ``update`` and, when the stage changed, ``sync`` with every
+# batch (``casn_marl.training.common.advance_curriculum``), log ``log_dict()``, and keep
+# the curriculum's state in their checkpoints; a resumed run goes on at its stage.
 
 # %%
 # --8<-- [start:hook]
-hook = CurriculumHook(curriculum)  # hook.register(trainer): runs at "pre_steps_log"
-state = hook.state_dict()  # stage, counters, rolling window, history
+state = curriculum.state_dict()  # stage, counters, rolling window, history
 
 resumed = DensityCurriculum.from_file(path)
-CurriculumHook(resumed).load_state_dict(state)
+resumed.load_state_dict(state)
 print(resumed)  # DensityCurriculum('tutorial', stage=2/3, n_humans=(6, 7, 8))
 # --8<-- [end:hook]
 assert resumed.stage == 2 and resumed.history == curriculum.history

@@ -26,13 +26,13 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import EGreedyModule
 from torchrl.objectives import DQNLoss, SoftUpdate
 
+from casn_marl.checkpoint import load_checkpoint
 from casn_marl.evaluation import evaluate
 from casn_marl.metrics import summarize
 from casn_marl.models import make_qvalue_actor
 from casn_marl.policies import resolve_policy
 from casn_marl.torchrl import CASNEnv
-from casn_marl.training.config import RunConfig
-from casn_marl.training.run import train
+from casn_marl.training import load_config, train
 
 # --8<-- [end:imports]
 FAST = os.environ.get("CASN_DOCS_FAST") == "1"
@@ -154,48 +154,52 @@ assert finished > 0  # the robot ends episodes within a few batches (collisions 
 assert torch.isfinite(losses["loss"])
 
 # %% [markdown]
-# ## The packaged trainer
+# ## The packaged trainers
 #
-# ``casn train`` builds the same pieces (plus TorchRL's ``Trainer``, hooks, the
-# curriculum, checkpoints) from a ``RunConfig``: ``trainers/dqn_q.toml`` (this page's
-# model-free DQN; ``trainers/dqn.toml`` is the paper's value-based CASN-DQN) and overrides.
-# From Python, with a tiny budget:
+# ``casn train`` runs one explicit loop per learner, built from the same pieces: this
+# page's loop is ``casn_marl.training.dqn.train`` (``--algo casn-dqn-q``); PPO, TRPO and
+# the paper's value-based DQN sit beside it. A configuration is a dataclass read from a
+# trainer TOML file (``trainers/<learner>.toml``) with dotted overrides. From Python, with
+# a tiny budget:
 
 # %%
 # --8<-- [start:packaged]
-run = RunConfig.from_file(
-    "trainers/dqn_q.toml",
-    algo="casn-dqn-q",  # its TOML's curriculum: curricula/density_5_to_10.toml
-    episodes=16 if FAST else 100,
-    num_envs=8,
-    frames_per_batch=64,
-    optim_steps_per_batch=2,
-    buffer_size=10_000,  # the checkpoint saves the replay buffer too
-    human_policy=HUMAN_POLICY,
+cfg = load_config(
+    "trainers/ppo.toml",  # CASN-PPO: its curriculum is curricula/density_5_to_10.toml
+    {
+        "episodes": 16 if FAST else 300,
+        "collector.num_envs": 64,
+        "collector.frames_per_batch": 2048,
+        "optim.minibatch_size": 1024,
+        "imitation.episodes": 0,
+        "env.human_policy": HUMAN_POLICY,
+    },
 )
-run_dir = OUT / "runs" / "casn-dqn-q"
-parts = train(run, run_dir, progress=False)
+run_dir = OUT / "runs" / "casn-ppo"
+result = train(cfg, run_dir, progress=False)
 print(sorted(p.name for p in run_dir.iterdir()))
-# ['checkpoint', 'config.json', 'episodes.csv', 'logs', 'policy.pt']
+# ['checkpoint.pt', 'config.json', 'episodes.csv', 'logs', 'policy.pt']
 # --8<-- [end:packaged]
 layout = sorted(p.name for p in run_dir.iterdir())
-assert layout == ["checkpoint", "config.json", "episodes.csv", "logs", "policy.pt"], layout
-first_episodes = parts["episode_log"].episodes
-assert first_episodes >= run.episodes
+assert layout == ["checkpoint.pt", "config.json", "episodes.csv", "logs", "policy.pt"], layout
+first_episodes = result.episodes
+assert first_episodes >= cfg.episodes
 
 # %% [markdown]
 # ## Resume
 #
 # ``train(None, run_dir, resume=True)`` (``casn train --resume RUN_DIR``) restores
-# everything from ``checkpoint/`` and may raise the budget.
+# everything from ``checkpoint.pt`` and may raise the budget. ``episodes.csv`` is cut
+# back to the checkpoint's episodes first, so a run killed between two checkpoints
+# resumes with no row lost or doubled.
 
 # %%
 # --8<-- [start:resume]
 more = first_episodes + (8 if FAST else 50)
-parts = train(None, run_dir, resume=True, progress=False, episodes=more)
-print(parts["episode_log"].episodes >= more)  # True: it went on from the checkpoint
+result = train(None, run_dir, resume=True, progress=False, episodes=more)
+print(result.episodes >= more)  # True: it went on from the checkpoint
 # --8<-- [end:resume]
-resumed_episodes = parts["episode_log"].episodes
+resumed_episodes = result.episodes
 assert resumed_episodes >= more
 csv_rows = len((run_dir / "episodes.csv").read_text().splitlines()) - 1
 assert csv_rows == resumed_episodes, (csv_rows, resumed_episodes)
@@ -203,23 +207,24 @@ assert csv_rows == resumed_episodes, (csv_rows, resumed_episodes)
 # %% [markdown]
 # ## The saved policy
 #
-# ``policy.pt`` and ``checkpoint/state.pt`` hold tensors and plain containers only:
-# ``torch.load(..., weights_only=True)`` reads them, nothing is unpickled.
-# ``casn evaluate --policy RUN_DIR`` plays the greedy policy on the test cases.
+# ``policy.pt`` holds tensors and plain containers only, and ``checkpoint.pt`` is the
+# same kind of data behind a checksum: ``torch.load(..., weights_only=True)`` reads them,
+# nothing is unpickled. ``casn evaluate --policy RUN_DIR`` plays the greedy policy on the
+# test cases.
 
 # %%
 # --8<-- [start:policy]
 blob = torch.load(run_dir / "policy.pt", weights_only=True)
-print(blob["algo"], blob["learner"], len(blob["state_dict"]))  # casn-dqn-q dqn ...
-state = torch.load(run_dir / "checkpoint" / "state.pt", weights_only=True)
-print(sorted(state))  # loss, optimizer, policy, trainer, hooks, env, rng
+print(blob["algo"], blob["learner"], len(blob["state_dict"]))  # casn-ppo ppo ...
+state = load_checkpoint(run_dir / "checkpoint.pt")  # checksum checked, weights_only
+print(sorted(state))  # batches, config, env, log, loss (actor and critic), optim, rng
 
 greedy = resolve_policy(str(run_dir))  # what `casn evaluate --policy RUN_DIR` plays
 result = evaluate(greedy, n_humans=5, episodes=16 if FAST else 500, human_policy=HUMAN_POLICY)
 print(result.summary["success_rate"], result.summary["collision_rate"])
 # --8<-- [end:policy]
-assert blob["algo"] == "casn-dqn-q" and blob["learner"] == "dqn"
-assert {"loss", "optimizer", "policy", "trainer", "hooks", "env", "rng"} <= set(state)
+assert blob["algo"] == "casn-ppo" and blob["learner"] == "ppo"
+assert {"loss", "optim", "env", "log", "rng", "config"} <= set(state)
 assert result.summary["episodes"] == (16 if FAST else 500)
 
 print(

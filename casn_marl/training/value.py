@@ -1,40 +1,37 @@
-"""SARL (and CASN-SARL) as CrowdNav trains it, on TorchRL: value learning with a lookahead.
+"""The paper's DQN (CASN-DQN / DQN): CrowdNav's deep V-learning, one explicit loop.
 
-SARL learns a state value ``V(s)``, not Q-values; its policy is the one-step lookahead
+The learner fits a state value ``V(s)``; its policy is the one-step lookahead
 ``argmax_a r(s, a) + gamma^(dt v_pref) V(s')`` over the 81 actions
-(:func:`~casn_marl.algorithms.sarl.sarl_lookahead`). CrowdNav's recipe, followed here:
+(:func:`~casn_marl.algorithms.sarl.sarl_lookahead`), for all B envs at once. CrowdNav's
+recipe, followed here:
 
 - collection: the lookahead on the env's own world, epsilon-greedy, epsilon falling
-  linearly over *episodes* (0.5 -> 0.1 over 4000 in CrowdNav's config);
+  linearly over *episodes* (0.5 -> 0.1 over 5000 in the paper);
 - memory: ``(s, y)`` pairs whose TD target ``y = r + gamma^(dt v_pref) V_target(s')``
-  (``r`` on the episode's last transition) is **fixed when the transition is stored**;
-  only success and collision episodes are stored (timeouts are dropped);
-- update: MSE(V(s), y) over minibatches of 100, SGD with momentum 0.9;
-- target network: a hard copy every 50 episodes (``run.target_update_episodes``; a soft
-  update when ``run.tau`` > 0, as in :func:`~casn_marl.training.dqn.build_dqn`);
-- warm start: ORCA demonstrations (safety space 0.15) whose Monte-Carlo returns V is
-  regressed to (50 epochs, lr 0.01); they stay in the replay memory, which CrowdNav
-  shares between imitation and RL.
+  (``r`` on the episode's last transition) is **fixed when the episode ends**; only
+  success and collision episodes are stored (timeouts are dropped);
+- update: MSE(V(s), y) over replay minibatches, SGD with momentum 0.9,
+  ``optim.updates_per_frame`` gradient steps per collected frame;
+- target network: a hard copy every ``loss.target_update_episodes`` finished episodes;
+- warm start: ORCA demonstrations whose Monte-Carlo returns V is regressed to; they stay
+  in the replay memory, which CrowdNav shares between imitation and RL.
 
-TorchRL provides the collector, the trainer and its hook points, the replay buffer
-(``TensorDictReplayBuffer`` over ``LazyTensorStorage``), the functional loss base
-(``LossModule`` with target parameters) and ``HardUpdate``. Hand-written here: the
-collector policy (TorchRL has no model-based action selection), the 20-line MSE loss on a
-*stored* target (TorchRL's value estimators recompute targets at every update), and the
-memory hook that fixes the targets and drops timeouts.
+TorchRL provides the collector, the replay buffer (``TensorDictReplayBuffer`` over
+``LazyTensorStorage``), the functional loss base (``LossModule`` with target parameters)
+and ``HardUpdate``. Hand-written here: the collector policy (TorchRL has no model-based
+action selection), the MSE loss on a *stored* target (TorchRL's value estimators
+recompute targets at every update), and the memory that fixes the targets.
 
-Batched collection differs from CrowdNav's one-episode-at-a-time loop in one respect:
-``num_envs`` episodes run at once and a collected batch holds ``frames_per_batch`` steps,
-so episodes span batches. An episode's transitions therefore wait in the memory hook
-(checkpointed with it) until the episode ends; then their targets are computed with the
-target network of that moment, as CrowdNav's ``update_memory`` does after each episode.
+Episodes span batches (B envs run at once), so an episode's transitions wait in
+:class:`SARLMemory` (checkpointed with it) until it ends; their targets then come from
+the target network of that moment, as CrowdNav's ``update_memory`` does after each episode.
 """
 
 from __future__ import annotations
 
+import time
 from contextlib import contextmanager
 from dataclasses import dataclass
-from pathlib import Path
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
@@ -42,19 +39,28 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs.utils import ExplorationType, exploration_type
-from torchrl.objectives import HardUpdate, LossModule, SoftUpdate
-from torchrl.trainers import TargetNetUpdaterHook, TrainerHookBase
+from torchrl.objectives import HardUpdate, LossModule
 
 from ..algorithms.sarl import sarl_lookahead, sarl_value_target
+from ..checkpoint import rng_state, set_rng_state
 from ..core import worker_row_dim
 from ..models import make_value_module, observation_keys
-from .common import EpisodeLog, make_collector, make_env, make_trainer, register_curriculum
-from .config import RunConfig
-from .dqn import EpisodeSchedule
+from .common import (
+    EpisodeLog,
+    RunDir,
+    advance_curriculum,
+    log_scalars,
+    make_collector,
+    make_env,
+    make_logger,
+)
+from .config import ValueConfig
 from .imitation import demonstrations_for
+from .result import finish
 
 __all__ = [
-    "build_sarl",
+    "train",
+    "epsilon_at",
     "SARLLookaheadPolicy",
     "SARLValueLoss",
     "SARLMemory",
@@ -99,7 +105,7 @@ class SARLLookaheadPolicy(TensorDictModuleBase):
         value: the value module (:func:`~casn_marl.models.make_value_module`).
         gamma: discount per second, applied as ``gamma^(dt v_pref)``.
         eps_init: initial exploration probability (the ``eps`` buffer, which
-            :class:`~casn_marl.training.dqn.EpisodeSchedule` anneals).
+            training loop anneals by :func:`epsilon_at`).
     """
 
     def __init__(self, env, value: TensorDictModuleBase, gamma: float, eps_init: float):
@@ -187,8 +193,8 @@ def memory_entries(observation: TensorDictBase, value_target: torch.Tensor) -> T
     return TensorDict(rows, batch_size=[m])
 
 
-class SARLMemory(TrainerHookBase):
-    """The ``"batch_process"`` hook that fills the replay memory as CrowdNav does.
+class SARLMemory:
+    """The replay memory filled as CrowdNav fills it (:meth:`add`, once per batch).
 
     For each collected batch ``[B, T]``: the transitions join those of episodes still
     running; every episode that ended in the batch is resolved: if it ended in success or
@@ -200,7 +206,6 @@ class SARLMemory(TrainerHookBase):
     terminated (success or collision: ``("next", "robot", "terminated")``). A kept
     timeout step (``drop_timeouts`` off) is truncated, not terminated, so it bootstraps.
 
-    The hook returns nothing, so later hooks (the episode log) still see the whole batch.
     Episodes are told apart by their episode seed (unique per episode of one env object;
     see :class:`~casn_marl.torchrl.CASNEnv`).
 
@@ -227,7 +232,8 @@ class SARLMemory(TrainerHookBase):
         self.stored = 0
         self.dropped = 0
 
-    def __call__(self, batch: TensorDictBase) -> None:
+    def add(self, batch: TensorDictBase) -> None:
+        """Take a collected ``[B, T]`` batch."""
         new = batch.select(*_TRANSITION_KEYS).reshape(-1).flatten_keys(".")
         mask = batch.get(("collector", "mask"), None)
         if mask is not None:
@@ -269,17 +275,6 @@ class SARLMemory(TrainerHookBase):
         target = self.value_targets(transitions)
         self.replay_buffer.extend(memory_entries(transitions.get(("robot", "observation")), target))
         self.stored += flat.shape[0]
-
-    def sample(self, batch: TensorDictBase) -> TensorDictBase:
-        """The ``"process_optim_batch"`` op: a minibatch, or no update while memory is empty."""
-        if len(self.replay_buffer) == 0:
-            raise StopIteration  # the trainer ends this batch's optimisation loop
-        return self.replay_buffer.sample()
-
-    def register(self, trainer, name: str = "sarl_memory") -> None:
-        trainer.register_op("batch_process", self)
-        trainer.register_op("process_optim_batch", self.sample)
-        trainer.register_module(name, self)
 
     def state_dict(self) -> dict:
         pending = {} if self.pending is None else self.pending.to_dict()
@@ -338,116 +333,134 @@ def pretrain_value(
     return history
 
 
-def build_sarl(
-    run: RunConfig,
-    out: Path,
-    *,
-    progress_bar: bool = True,
-    drop_timeouts: bool | None = None,
-    keep_demonstrations: bool = True,
-) -> dict:
-    """Assemble a SARL run: env, lookahead collector, memory hook, value loss, trainer.
+def epsilon_at(episodes: int, start: float, end: float, decay_episodes: int) -> float:
+    """Epsilon after ``episodes`` finished episodes: linear from ``start`` to ``end`` over
+    ``decay_episodes``, then ``end``."""
+    frac = min(1.0, episodes / max(1, decay_episodes))
+    return start + frac * (end - start)
 
-    Args:
-        run: the configuration (``run.lr`` for SGD with momentum 0.9, ``run.batch_size``,
-            ``run.optim_steps_per_batch`` minibatches per collected batch, the epsilon and
-            target schedules in episodes, ``run.buffer_size``).
-        out: the run directory.
-        progress_bar: TorchRL's progress bar.
-        drop_timeouts: drop the transitions of timeout episodes (CrowdNav); default
-            ``run.drop_timeouts`` where the config has it, else True.
-        keep_demonstrations: the warm start's demonstrations, with their Monte-Carlo
-            returns as targets, stay in the replay memory (CrowdNav's shared memory).
+
+class UpdateCounter:
+    """Gradient steps per batch at ``updates_per_frame``, the fraction carried over."""
+
+    def __init__(self, updates_per_frame: float, carry: float = 0.0):
+        self.rate, self.carry = updates_per_frame, carry
+
+    def __call__(self, frames: int) -> int:
+        due = self.carry + frames * self.rate
+        steps = int(due)
+        self.carry = due - steps
+        return steps
+
+
+def train(cfg: ValueConfig, run: RunDir, state: dict | None = None, progress: bool = True):
+    """Train the value-based learner into ``run``; ``state`` continues an earlier run.
 
     Returns:
-        The same parts as :func:`~casn_marl.training.dqn.build_dqn`: ``trainer``, ``env``,
-        ``collector``, ``actor`` (the value module; the greedy policy is the lookahead
-        over it), ``policy`` (the epsilon-greedy collector policy), ``loss``,
-        ``replay_buffer``, ``optimizer``, ``episode_log``, ``curriculum`` (or None),
-        ``warm_start`` and ``run``; plus ``memory`` (the :class:`SARLMemory` hook).
+        A :class:`~casn_marl.training.result.TrainResult`; its ``actor`` is the value
+        network (the greedy policy is the lookahead over it).
     """
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    if drop_timeouts is None:
-        drop_timeouts = bool(getattr(run, "drop_timeouts", True))
-    torch.manual_seed(run.seed)
-    env = make_env(run)
-    actor = make_value_module(worker_dim=worker_row_dim(env.config.observe_worker_type))
-    policy = SARLLookaheadPolicy(env, actor, run.gamma, run.eps_start)
-    collector = make_collector(run, env, policy)
-
-    loss = SARLValueLoss(actor)
+    t0 = time.time()
+    torch.manual_seed(cfg.seed)
+    env = make_env(cfg)
+    value = make_value_module(worker_dim=worker_row_dim(env.config.observe_worker_type))
+    policy = SARLLookaheadPolicy(env, value, cfg.gamma, cfg.optim.eps_start)
+    loss = SARLValueLoss(value)
     # CrowdNav's optimiser for both phases; Adam would change the learning dynamics.
-    optimizer = torch.optim.SGD(loss.parameters(), lr=run.lr, momentum=0.9)
-    replay_buffer = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(run.buffer_size), batch_size=run.batch_size
+    optim = torch.optim.SGD(loss.parameters(), lr=cfg.optim.lr, momentum=cfg.optim.momentum)
+    target_update = HardUpdate(loss, value_network_update_interval=1)
+    replay = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(cfg.optim.buffer_size, device=cfg.collector.device),
+        batch_size=cfg.optim.batch_size,
     )
-    # Allocate the storage now (one zero row, then emptied): the first checkpoint may come
-    # before any episode has ended, and TorchRL cannot save an unallocated storage.
+    # Allocate the storage now (one zero row, then emptied): a checkpoint may come before
+    # any episode has ended, and TorchRL cannot save an unallocated storage.
     template = env.observation_spec["robot", "observation"].zero()[:1]
-    replay_buffer.extend(memory_entries(template, torch.zeros(1)))
-    replay_buffer.empty()
-
-    # CrowdNav does not clip gradients (clip_norm=None: the norm is only logged).
-    trainer = make_trainer(
-        run,
-        out,
-        collector,
-        loss,
-        optimizer,
-        optim_steps_per_batch=run.optim_steps_per_batch,
-        clip_grad_norm=False,
-        clip_norm=None,
+    replay.extend(memory_entries(template, torch.zeros(1)))
+    replay.empty()
+    memory = SARLMemory(
+        replay, loss, cfg.gamma, env.config.time_step, drop_timeouts=cfg.loss.drop_timeouts
     )
-    memory = SARLMemory(replay_buffer, loss, run.gamma, env.config.time_step, drop_timeouts)
-    memory.register(trainer)
-    episode_log = EpisodeLog(out, stop_after=run.episodes, progress=progress_bar)
-    episode_log.register(trainer)
-    if run.tau > 0:  # not CrowdNav's; as build_dqn, for ablations
-        TargetNetUpdaterHook(SoftUpdate(loss, tau=run.tau)).register(trainer)
-        hard = None
-    else:
-        hard = HardUpdate(loss, value_network_update_interval=1)
-    EpisodeSchedule(run, policy, episode_log, hard).register(trainer)
-    curriculum = register_curriculum(trainer, env, collector)
+    updates = UpdateCounter(cfg.optim.updates_per_frame)
+    copied_at = 0
 
-    def warm_start(run: RunConfig, gamma: float) -> None:
-        """CrowdNav's imitation phase: ORCA demonstrations, V regressed to their returns,
-        target synced; the demonstrations stay in memory (``keep_demonstrations``).
-
-        Args:
-            run: the configuration.
-            gamma: the *per-step* discount of the Monte-Carlo returns (``step_gamma``).
-        """
-        demos = demonstrations_for(run, gamma)
+    if state is not None:
+        loss.load_state_dict(state["loss"])
+        optim.load_state_dict(state["optim"])
+        replay.load_state_dict(state["replay"])
+        memory.load_state_dict(state["memory"])
+        env.load_state_dict(state["env"])
+        updates.carry, copied_at = float(state["update_carry"]), int(state["copied_at"])
+        policy.eps.fill_(float(state["eps"]))
+    elif cfg.imitation.episodes > 0:
+        im = cfg.imitation
+        demos = demonstrations_for(cfg)
         pretrain_value(
-            actor,
-            demos,
-            epochs=run.imitation_epochs,
-            lr=run.imitation_lr,
-            batch_size=run.batch_size,
-            seed=run.seed,
+            value, demos, epochs=im.epochs, lr=im.lr, batch_size=im.batch_size, seed=cfg.seed
         )
         loss.target_value_network_params.update_(loss.value_network_params)
-        if keep_demonstrations:
-            replay_buffer.extend(
+        if cfg.optim.keep_demonstrations:
+            replay.extend(
                 memory_entries(
                     demos.get(("robot", "observation")), demos.get(("robot", "mc_return"))
                 )
             )
 
-    return dict(
-        trainer=trainer,
-        env=env,
-        collector=collector,
-        actor=actor,
-        policy=policy,
-        loss=loss,
-        replay_buffer=replay_buffer,
-        optimizer=optimizer,
-        episode_log=episode_log,
-        curriculum=curriculum,
-        warm_start=warm_start,
-        run=run,
-        memory=memory,
+    collector = make_collector(cfg, env, policy)
+    logger = make_logger(cfg, run.path)
+    log = EpisodeLog(run, total=cfg.episodes, progress=progress, state=state and state["log"])
+    batches = 0 if state is None else int(state["batches"])
+    if state is not None:
+        set_rng_state(state["rng"])
+
+    for batch in collector:
+        batches += 1
+        log.add(batch)
+        scalars = advance_curriculum(env, collector, batch)
+        memory.add(batch)
+
+        losses = []
+        for _ in range(updates(batch.numel())):
+            if len(replay) == 0:
+                break
+            out = loss(replay.sample())
+            out["loss_value"].backward()
+            optim.step()
+            optim.zero_grad(set_to_none=True)
+            losses.append(out["loss_value"].detach())
+        o = cfg.optim
+        policy.eps.fill_(epsilon_at(log.episodes, o.eps_start, o.eps_end, o.eps_decay_episodes))
+        period = cfg.loss.target_update_episodes
+        if log.episodes // period > copied_at // period:
+            target_update.step()
+            copied_at = log.episodes
+
+        if losses:
+            scalars["loss_value"] = float(torch.stack(losses).mean())
+        scalars.update(epsilon=float(policy.eps), replay=float(len(replay)), **log.scalars())
+        log_scalars(logger, scalars, step=log.frames)
+        stop = log.done(cfg)
+        if stop or batches % cfg.checkpoint_every == 0:
+            run.save(
+                cfg,
+                {
+                    "loss": loss.state_dict(),
+                    "optim": optim.state_dict(),
+                    "replay": replay.state_dict(),
+                    "memory": memory.state_dict(),
+                    "env": env.state_dict(),
+                    "log": log.state_dict(),
+                    "batches": batches,
+                    "update_carry": updates.carry,
+                    "copied_at": copied_at,
+                    "eps": float(policy.eps),
+                    "rng": rng_state(),
+                },
+            )
+        if stop:
+            break
+    collector.shutdown()
+    log.close()
+    return finish(
+        cfg, run, env, value, log, t0, loss=loss, replay=replay, memory=memory, policy=policy
     )

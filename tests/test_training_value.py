@@ -1,62 +1,34 @@
-"""SARL trained as CrowdNav: stored TD targets, dropped timeouts, resume, evaluation."""
+"""The paper's value-based DQN trained as CrowdNav: stored TD targets, dropped timeouts,
+resume, the lookahead as the collector policy, the warm start, evaluation."""
 
 import json
 
 import pytest
 import torch
 from tensordict import TensorDict
+from tiny_runs import TINY_BATCH as BATCH
+from tiny_runs import tiny_config
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from casn_marl.algorithms.sarl import sarl_lookahead, sarl_value_target
 from casn_marl.models import make_value_module
-from casn_marl.training.common import step_gamma
-from casn_marl.training.config import RunConfig
-from casn_marl.training.run import load_policy, train
-from casn_marl.training.sarl import SARLMemory, build_sarl
-
-# tests/test_training.py's TINY, with the robot's goal 1.5 m away: every episode would
-# otherwise time out within 3 s, and SARL stores no timeout episode.
-TINY = dict(
-    curriculum=None,
-    n_humans=3,
-    max_humans=4,
-    num_envs=4,
-    frames_per_batch=32,
-    batch_size=16,
-    optim_steps_per_batch=2,
-    human_policy="linear",
-    eps_decay_episodes=10,
-    target_update_episodes=2,
-    checkpoint_every=1,
-    buffer_size=1000,
-    episodes=10_000,
-    world={"time_limit": 3.0, "timeout_margin": 0.0, "robot_goal": [0.0, -2.5]},
-)
-BATCH = 32
+from casn_marl.policies import load_policy
+from casn_marl.training import train
+from casn_marl.training.value import SARLMemory
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """One intra-op thread: on these tiny batches a second one only contends (a busy
-    2-core machine then runs them tens of times slower)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+def _params(result):
+    return torch.cat([p.detach().flatten() for p in result.parts["loss"].parameters()])
 
 
-def _params(parts):
-    return torch.cat([p.detach().flatten() for p in parts["loss"].parameters()])
-
-
-def _target(parts):
+def _target(result):
     return torch.cat(
-        [p.flatten() for p in parts["loss"].target_value_network_params.values(True, True)]
+        [p.flatten() for p in result.parts["loss"].target_value_network_params.values(True, True)]
     )
 
 
-def _memory(parts):
-    rb = parts["replay_buffer"]
+def _memory(result):
+    rb = result.parts["replay"]
     return rb.storage.get(torch.arange(len(rb)))
 
 
@@ -81,28 +53,21 @@ def stores(monkeypatch):
     return records
 
 
-def test_sarl_trains_and_logs(tmp_path, stores):
-    run = RunConfig(algo="sarl", frames=BATCH * 6, **TINY)
-    before = _params(build_sarl(run, tmp_path / "fresh", progress_bar=False))
-    parts = train(run, tmp_path / "r", progress=False)
-    after = _params(parts)
-    assert torch.isfinite(after).all() and not torch.equal(before, after)
-    log = parts["trainer"]._log_dict
-    assert torch.isfinite(torch.as_tensor(log["loss_value"])).all()
-    rows = (tmp_path / "r" / "episodes.csv").read_text().splitlines()
-    assert rows[0].startswith("episode,wall_s,stage,n_humans,success") and len(rows) > 1
+def test_value_learner_trains_and_stores_as_crowdnav(tmp_path, stores):
+    cfg = tiny_config("sarl", frames=BATCH * 6)
+    result = train(cfg, tmp_path / "r", progress=False)
+    loss_log = (tmp_path / "r" / "logs" / "scalars" / "loss_value.csv").read_text().splitlines()
+    assert loss_log and all(torch.isfinite(torch.tensor(float(r.split(",")[-1]))) for r in loss_log)
     assert json.loads((tmp_path / "r" / "config.json").read_text())["algo"] == "sarl"
     # The exploration rate follows the episode schedule (10 episodes to 0.1).
-    assert float(parts["policy"].eps) == pytest.approx(0.1)
+    assert float(result.parts["policy"].eps) == pytest.approx(0.1)
 
     # Every collected transition is stored, dropped (a timeout episode) or still pending.
-    memory = parts["memory"]
+    memory = result.parts["memory"]
     pending = 0 if memory.pending is None else memory.pending.shape[0]
     assert memory.stored > 0 and memory.dropped > 0
-    assert (
-        memory.stored + memory.dropped + pending == BATCH * 6 == parts["trainer"].collected_frames
-    )
-    assert len(parts["replay_buffer"]) == memory.stored
+    assert memory.stored + memory.dropped + pending == BATCH * 6 == result.frames
+    assert len(result.parts["replay"]) == memory.stored
     stored = torch.cat([flat for flat, _, _ in stores])
     assert not stored.get("next.truncated").any()  # CrowdNav keeps no timeout
     # Only whole episodes enter memory: each stored episode has its last step.
@@ -113,8 +78,8 @@ def test_sarl_trains_and_logs(tmp_path, stores):
 
 def test_td_target_is_fixed_at_store_time_with_the_target_net(tmp_path, stores):
     # A copy every 10 episodes (about 3 batches), so some stores see a lagging target.
-    run = RunConfig(algo="sarl", frames=BATCH * 6, **{**TINY, "target_update_episodes": 10})
-    parts = train(run, tmp_path / "r", progress=False)
+    cfg = tiny_config("sarl", frames=BATCH * 6, **{"loss.target_update_episodes": 10})
+    parts = train(cfg, tmp_path / "r", progress=False)
     assert len(stores) > 1
     net = make_value_module(worker_dim=11)
     expected = []
@@ -157,63 +122,62 @@ def test_td_target_is_fixed_at_store_time_with_the_target_net(tmp_path, stores):
 
 
 def test_resume_gives_the_same_next_update(tmp_path):
-    straight = train(
-        RunConfig(algo="sarl", frames=BATCH * 5, **TINY), tmp_path / "a", progress=False
-    )
-    train(RunConfig(algo="sarl", frames=BATCH * 3, **TINY), tmp_path / "b", progress=False)
-    state = torch.load(tmp_path / "b" / "checkpoint" / "state.pt", weights_only=True)
-    assert state["hooks"]["sarl_memory"]["pending"]  # episodes spanned the checkpoint
+    from casn_marl.checkpoint import load_checkpoint
+
+    straight = train(tiny_config("sarl", frames=BATCH * 5), tmp_path / "a", progress=False)
+    train(tiny_config("sarl", frames=BATCH * 3), tmp_path / "b", progress=False)
+    state = load_checkpoint(tmp_path / "b" / "checkpoint.pt")
+    assert state["memory"]["pending"]  # episodes spanned the checkpoint
     resumed = train(None, tmp_path / "b", resume=True, progress=False, frames=BATCH * 5)
     assert torch.equal(_params(straight), _params(resumed))
     assert torch.equal(_target(straight), _target(resumed))
-    assert resumed["episode_log"].episodes == straight["episode_log"].episodes
+    assert resumed.episodes == straight.episodes
     a, b = _memory(straight), _memory(resumed)
     assert torch.equal(a.get(("robot", "value_target")), b.get(("robot", "value_target")))
 
 
 def test_memory_without_dropping_stores_every_transition(tmp_path):
-    run = RunConfig(algo="sarl", frames=BATCH, **TINY)
-    parts = build_sarl(run, tmp_path, progress_bar=False, drop_timeouts=False)
-    batch = next(iter(parts["collector"]))
-    parts["memory"](batch)
-    assert len(parts["replay_buffer"]) == batch.numel() and parts["memory"].pending is None
+    cfg = tiny_config("sarl", frames=BATCH, **{"loss.drop_timeouts": False})
+    result = train(cfg, tmp_path / "r", progress=False)
+    assert len(result.parts["replay"]) == BATCH and result.parts["memory"].pending is None
 
 
 def test_collector_policy_is_the_lookahead(tmp_path):
-    parts = build_sarl(RunConfig(algo="sarl", frames=BATCH, **TINY), tmp_path, progress_bar=False)
-    env, policy = parts["env"], parts["policy"]
+    result = train(tiny_config("sarl", frames=BATCH), tmp_path / "r", progress=False)
+    env, policy = result.env, result.parts["policy"]
     td = env.reset()
     policy.eps.fill_(1.0)
     with set_exploration_type(ExplorationType.DETERMINISTIC):  # greedy: epsilon ignored
         action = policy(td.clone()).get(("robot", "action"))
-    greedy = sarl_lookahead(env.world, parts["actor"], 0.9).greedy_action
+    greedy = sarl_lookahead(env.world, result.actor, 0.9).greedy_action
     assert action.shape == (4, 1) and torch.equal(action[:, 0], greedy)
     torch.manual_seed(0)
     explored = policy(td.clone()).get(("robot", "action"))[:, 0]  # eps = 1: uniform
     torch.manual_seed(0)
-    assert torch.equal(explored, sarl_lookahead(env.world, parts["actor"], 0.9, epsilon=1.0).action)
+    assert torch.equal(explored, sarl_lookahead(env.world, result.actor, 0.9, epsilon=1.0).action)
 
 
 def test_warm_start_regresses_the_returns_and_keeps_the_demonstrations(tmp_path):
-    run = RunConfig(algo="sarl", frames=BATCH, imitation_episodes=4, imitation_epochs=3, **TINY)
-    parts = build_sarl(run, tmp_path, progress_bar=False)
-    before = _params(parts)
-    parts["warm_start"](run, step_gamma(run))
-    after = _params(parts)
-    assert not torch.equal(before, after)
-    assert torch.equal(_target(parts), after)  # the target starts from the clone
-    memory = _memory(parts)
-    assert len(parts["replay_buffer"]) > 0
+    # frames=BATCH: one batch, with no gradient step (updates_per_frame 0), so the saved
+    # value network is the clone itself.
+    changes = {"imitation.episodes": 4, "imitation.epochs": 3, "optim.updates_per_frame": 0.0}
+    fresh = train(tiny_config("sarl", frames=BATCH, **{"optim.updates_per_frame": 0.0}),
+                  tmp_path / "f", progress=False)  # fmt: skip
+    result = train(tiny_config("sarl", frames=BATCH, **changes), tmp_path / "r", progress=False)
+    assert not torch.equal(_params(fresh), _params(result))
+    assert torch.equal(_target(result), _params(result))  # the target starts from the clone
+    memory = _memory(result)
+    assert len(result.parts["replay"]) > result.parts["memory"].stored  # demonstrations in
     assert memory.get(("robot", "value_target")).abs().max() <= 1.0  # returns in [-0.25, 1]
 
 
 def test_trained_run_round_trips_and_evaluates(tmp_path):
     from casn_marl.cli import main
 
-    parts = train(RunConfig(algo="sarl", frames=BATCH * 2, **TINY), tmp_path / "r", progress=False)
+    result = train(tiny_config("sarl", frames=BATCH * 2), tmp_path / "r", progress=False)
     actor, meta = load_policy(tmp_path / "r" / "policy.pt")
-    assert meta["learner"] == "sarl"
-    saved = TensorDict.from_module(parts["actor"])
+    assert meta["learner"] == "value"
+    saved = TensorDict.from_module(result.actor)
     loaded = TensorDict.from_module(actor)
     assert all(torch.equal(saved.get(k), loaded.get(k)) for k in saved.keys(True, True))
     assert (
