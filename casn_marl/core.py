@@ -176,24 +176,24 @@ def robot_observation(
         ],
         dim=-1,
     )
-    c, s = c[..., None], s[..., None]
+    # Relative positions and velocities rotated together: one pass per operation.
+    cc, ss = c[..., None, None], s[..., None, None]
     rel = position - robot_position[..., None, :]
-    cols = [
-        rel[..., 0] * c + rel[..., 1] * s,
-        rel[..., 1] * c - rel[..., 0] * s,
-        velocity[..., 0] * c + velocity[..., 1] * s,
-        velocity[..., 1] * c - velocity[..., 0] * s,
-        radius,
-        torch.linalg.vector_norm(rel, dim=-1),
-        radius + robot_radius[..., None],
-    ]
-    workers = torch.stack(torch.broadcast_tensors(*cols), dim=-1)
+    pv = torch.stack(torch.broadcast_tensors(rel, velocity), dim=-2)  # [..., N, 2, 2]
+    x, y = pv[..., 0], pv[..., 1]  # [..., N, 2]: (position, velocity)
+    rotated = torch.stack([x * cc + y * ss, y * cc - x * ss], dim=-1).flatten(-2)
+    rest = torch.broadcast_tensors(
+        radius, torch.linalg.vector_norm(rel, dim=-1), radius + robot_radius[..., None]
+    )
+    columns = [rotated, torch.stack(rest, dim=-1)]  # px, py, vx, vy | r, distance, r + r_h
     if config.observe_worker_type:
-        one_hot = torch.nn.functional.one_hot(worker_type, 3).to(workers.dtype)
-        extra = torch.cat([one_hot, zones[worker_type][..., None]], dim=-1)
-        workers = torch.cat([workers, extra.expand(*workers.shape[:-1], 4)], dim=-1)
+        # One-hot type and zone, as rows of a [3, 4] table.
+        eye = torch.eye(3, dtype=zones.dtype, device=zones.device)
+        columns.append(torch.cat([eye, zones[:, None]], dim=1)[worker_type])
+    lead = torch.broadcast_shapes(*(col.shape[:-1] for col in columns))
+    workers = torch.cat([col.expand(*lead, col.shape[-1]) for col in columns], dim=-1)
     mask = active.expand(workers.shape[:-1])
-    workers = torch.where(mask[..., None], workers, torch.zeros_like(workers))
+    workers = torch.where(mask[..., None], workers, 0.0)
     return {"robot_state": robot_state, "workers": workers, "worker_mask": mask.clone()}
 
 

@@ -160,6 +160,12 @@ def _first_bad(key, bad: torch.Tensor, value: torch.Tensor, what: str):
     raise ValueError(f"{key}: env {i}: {what}, got {value[i].tolist()}")
 
 
+def _new_td(source, batch_size, device) -> TensorDict:
+    """A TensorDict of tensors already on ``device`` with the right leading dims (the
+    world's outputs): built without TensorDict's per-entry checks, a third of the cost."""
+    return TensorDict._new_unsafe(source, batch_size=torch.Size(batch_size), device=device)
+
+
 class CASNEnv(EnvBase):
     """CrowdNav's crossing with construction workers, ``num_envs`` at once, for TorchRL.
 
@@ -760,9 +766,9 @@ class CASNEnv(EnvBase):
                 for k, v in episode.items()
             }
         one = torch.Size([b, 1])
-        robot = TensorDict(
+        robot = _new_td(
             {
-                "observation": TensorDict(
+                "observation": _new_td(
                     {
                         "robot_state": obs["robot_state"].unsqueeze(1),
                         "workers": obs["workers"].unsqueeze(1),
@@ -771,12 +777,12 @@ class CASNEnv(EnvBase):
                     batch_size=one,
                     device=dev,
                 ),
-                "info": TensorDict(
+                "info": _new_td(
                     {k: info[k].unsqueeze(1) for k in (*INFO_KEYS, "episode_seed")},
                     batch_size=one,
                     device=dev,
                 ),
-                "episode": TensorDict(
+                "episode": _new_td(
                     {k: episode[k].unsqueeze(1) for k in EPISODE_KEYS}, batch_size=one, device=dev
                 ),
                 "done": done.view(b, 1, 1),
@@ -793,7 +799,7 @@ class CASNEnv(EnvBase):
             "done": done.view(b, 1).clone(),
             "terminated": terminated.view(b, 1).clone(),
             "truncated": truncated.view(b, 1).clone(),
-            "curriculum": TensorDict(
+            "curriculum": _new_td(
                 {
                     "stage": self._stage.clone(),
                     "n_humans": self._n_humans.clone(),
@@ -807,9 +813,9 @@ class CASNEnv(EnvBase):
             n = self.config.max_humans
             wobs = world.worker_observation()
             wdone = done.view(b, 1, 1).expand(b, n, 1)
-            out["worker"] = TensorDict(
+            out["worker"] = _new_td(
                 {
-                    "observation": TensorDict(wobs, batch_size=(b, n), device=dev),
+                    "observation": _new_td(wobs, batch_size=(b, n), device=dev),
                     "mask": world.active.clone(),
                     "done": wdone.clone(),
                     "terminated": terminated.view(b, 1, 1).expand(b, n, 1).clone(),
@@ -820,7 +826,7 @@ class CASNEnv(EnvBase):
             )
             if worker_reward is not None:
                 out["worker"].set("reward", worker_reward.unsqueeze(-1))
-        self._last_output = TensorDict(out, batch_size=self.batch_size, device=dev)
+        self._last_output = _new_td(out, batch_size=self.batch_size, device=dev)
         return self._last_output
 
     def _reset_info(self, env_ids: torch.Tensor) -> dict[str, torch.Tensor]:
