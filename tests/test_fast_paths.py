@@ -227,3 +227,65 @@ def test_casn_env_rollout_equals_the_live_env():
     assert (a == b).all()
     assert int(a["next", "done"].sum()) >= 4  # automatic resets happened
     assert fast.world.bank.chunks
+
+
+# -- observations: the batched formulas against the column-by-column ones -------------------
+def reference_robot_workers(rp, rg, position, velocity, radius, rr, worker_type, active, zones):
+    """The robot's per-worker rows column by column (goal frame), as CrowdNav's rotate()."""
+    to_goal = rg - rp
+    rot = torch.atan2(to_goal[..., 1], to_goal[..., 0])
+    c, s = rot.cos()[..., None], rot.sin()[..., None]
+    rel = position - rp[..., None, :]
+    cols = [
+        rel[..., 0] * c + rel[..., 1] * s,
+        rel[..., 1] * c - rel[..., 0] * s,
+        velocity[..., 0] * c + velocity[..., 1] * s,
+        velocity[..., 1] * c - velocity[..., 0] * s,
+        radius,
+        torch.linalg.vector_norm(rel, dim=-1),
+        radius + rr[..., None],
+    ]
+    workers = torch.stack(torch.broadcast_tensors(*cols), dim=-1)
+    one_hot = torch.nn.functional.one_hot(worker_type, 3).to(workers.dtype)
+    extra = torch.cat([one_hot, zones[worker_type][..., None]], dim=-1)
+    workers = torch.cat([workers, extra.expand(*workers.shape[:-1], 4)], dim=-1)
+    mask = active.expand(workers.shape[:-1])
+    return torch.where(mask[..., None], workers, torch.zeros_like(workers))
+
+
+def test_robot_observation_rows_are_the_column_formula():
+    world = CrowdWorld(CrowdConfig(n_humans=(5, 10), max_humans=10), 16)
+    world.reset(torch.arange(16))
+    for _ in range(15):
+        world.step(torch.randint(0, 81, (16,)))
+    w = world
+    ours = w.robot_observation()["workers"]
+    ref = reference_robot_workers(
+        w.robot_position, w.robot_goal, w.position, w.velocity, w.radius, w.robot_radius,
+        w.worker_type, w.active, w.zones,
+    )  # fmt: skip
+    assert torch.equal(ours, ref)
+    # The lookahead's leading dims [B, A]: 81 candidate robot positions per env.
+    v, heading = w.candidate_actions()
+    rp = w.robot_position[:, None] + v * w.config.time_step
+    ours = casn_marl.core.robot_observation(
+        rp, v, w.robot_goal[:, None], heading, w.robot_radius[:, None], w.robot_v_pref[:, None],
+        w.position[:, None], w.velocity[:, None], w.radius[:, None], w.worker_type[:, None],
+        w.active[:, None], w.zones, w.config,
+    )["workers"]  # fmt: skip
+    ref = reference_robot_workers(
+        rp, w.robot_goal[:, None], w.position[:, None], w.velocity[:, None], w.radius[:, None],
+        w.robot_radius[:, None], w.worker_type[:, None], w.active[:, None], w.zones,
+    )  # fmt: skip
+    assert torch.equal(ours, ref)
+
+
+def test_worker_observation_cache_follows_edits():
+    world = CrowdWorld(CrowdConfig(n_humans=5), 2)
+    world.reset(torch.arange(2))
+    first = world.worker_observation()
+    world.radius[0, 1] = 0.45  # an in-place edit bumps the version: the cache is rebuilt
+    again = world.worker_observation()
+    assert float(again["own"][0, 1, 6]) == pytest.approx(0.45)
+    assert float(again["others"][0, 0, 1, 4]) == pytest.approx(0.45)
+    assert not torch.equal(first["own"], again["own"])
