@@ -284,9 +284,10 @@ class CASNParallelEnv(ParallelEnv):
             ``(observations, infos)`` for ``agents`` (every possible agent with
             ``pad_agents``).
         """
-        self.episode_seed = self._next_seed(seed)
-        self._prefetch(self.episode_seed)
-        self.world.reset(self.episode_seed)
+        seed = self._next_seed(seed)
+        self._prefetch(seed)
+        self.world.reset(seed)
+        self.episode_seed = seed  # only once the world took it
         active = self.world.active[0].tolist()
         self.agents = [ROBOT, *(name for name, a in zip(self.worker_agents, active) if a)]
         self._live = set(self.agents)
@@ -338,7 +339,7 @@ class CASNParallelEnv(ParallelEnv):
         else:
             self._bank_run = _FIRST_PREFETCH
         k = min(self._bank_run, 2**63 - seed)
-        w.prefetch(torch.arange(seed, seed + k, dtype=torch.int64))
+        w.prefetch(seed + torch.arange(k, dtype=torch.int64))  # no int64 end past 2**63 - 1
         self._bank_next = seed + k
 
     def _next_seed(self, seed) -> int:

@@ -371,3 +371,18 @@ def test_pettingzoo_pad_agents_must_be_a_bool():
 
     with pytest.raises(ValueError, match="^pad_agents: expected True or False, got 'False'"):
         casn_marl.parallel_env(pad_agents="False")
+
+
+@pytest.mark.parametrize("seed", [2**63 - 22, 2**63 - 1, -(2**63)])
+def test_pettingzoo_accepts_seeds_at_the_ends_of_int64(seed):
+    import casn_marl
+
+    env = casn_marl.parallel_env(n_humans=3)
+    env.reset(seed=1)
+    env.reset(seed=seed)  # the bank's run of following seeds stops at 2**63 - 1
+    assert env.episode_seed == seed
+    assert bool(env.world.position.isfinite().all())
+    if seed == 2**63 - 1:
+        with pytest.raises(ValueError, match="^seed: .* does not fit in int64"):
+            env.reset()  # the case counter would pass 2**63 - 1
+        assert env.episode_seed == seed
