@@ -121,9 +121,9 @@ def robot_reward(
         discomfort = penalty.min(dim=-1).values
     else:
         discomfort = penalty.sum(dim=-1)
-    reward = torch.where(success, torch.full_like(discomfort, config.success_reward), discomfort)
-    reward = torch.where(collision, torch.full_like(reward, config.collision_penalty), reward)
-    return torch.where(timeout, torch.zeros_like(reward), reward)
+    reward = torch.where(success, config.success_reward, discomfort)
+    reward = torch.where(collision, config.collision_penalty, reward)
+    return torch.where(timeout, 0.0, reward)
 
 
 def robot_observation(
@@ -630,7 +630,7 @@ class CrowdWorld:
             self.radius,
             dt,
         )
-        separation = torch.where(self.active, separation, torch.full_like(separation, float("inf")))
+        separation = torch.where(self.active, separation, float("inf"))
         new_robot_position = self.robot_position + v_robot * dt
         timeout, collision, success = step_outcomes(
             self.time, separation, new_robot_position, self.robot_goal, self.robot_radius, cfg
@@ -639,26 +639,33 @@ class CrowdWorld:
             separation, self.worker_type, self.active, self.zones, collision, success, timeout
         )
         reward = self._reward(separation, collision, success, timeout)
-        terminated = (collision | success) & live
-        truncated = timeout & live
+        # Usually every env is live (views reset finished ones): then no masking is needed.
+        all_live = not bool(self.done.any())
+        if not all_live:
+            collision, success, timeout = collision & live, success & live, timeout & live
+            reward = torch.where(live, reward, 0.0)
+        terminated = collision | success
+        truncated = timeout
 
         # Move everyone in the live envs; finished envs stay frozen until reset.
-        lv = live[:, None]
-        self.robot_position = torch.where(lv, new_robot_position, self.robot_position)
-        self.robot_velocity = torch.where(lv, v_robot, self.robot_velocity)
-        self.robot_heading = torch.where(live, heading, self.robot_heading)
         new_position = self.position + command * dt
-        self.position = torch.where(lv[..., None], new_position, self.position)
-        self.velocity = torch.where(lv[..., None], command, self.velocity)
-        self.time = torch.where(live, self.time + dt, self.time)
+        if all_live:  # every operand below is a fresh tensor: nothing aliases
+            self.robot_position, self.robot_velocity = new_robot_position, v_robot
+            self.robot_heading, self.position, self.velocity = heading, new_position, command
+            self.time = self.time + dt
+        else:
+            lv = live[:, None]
+            self.robot_position = torch.where(lv, new_robot_position, self.robot_position)
+            self.robot_velocity = torch.where(lv, v_robot, self.robot_velocity)
+            self.robot_heading = torch.where(live, heading, self.robot_heading)
+            self.position = torch.where(lv[..., None], new_position, self.position)
+            self.velocity = torch.where(lv[..., None], command, self.velocity)
+            self.time = torch.where(live, self.time + dt, self.time)
         worker_reward = self._worker_reward(live)
 
-        reward = torch.where(live, reward, torch.zeros_like(reward))
         self.episodes.add(reward, metrics, live)
         self.done = self.done | terminated | truncated
-        info = dict(
-            metrics, collision=collision & live, success=success & live, timeout=timeout & live
-        )
+        info = dict(metrics, collision=collision, success=success, timeout=timeout)
         episode = self.episodes.episode(info["success"], info["collision"], info["timeout"], dt)
         return StepResult(
             reward, worker_reward, terminated, truncated, separation, info, episode, live
