@@ -182,15 +182,17 @@ def robot_observation(
     pv = torch.stack(torch.broadcast_tensors(rel, velocity), dim=-2)  # [..., N, 2, 2]
     x, y = pv[..., 0], pv[..., 1]  # [..., N, 2]: (position, velocity)
     rotated = torch.stack([x * cc + y * ss, y * cc - x * ss], dim=-1).flatten(-2)
-    rest = torch.broadcast_tensors(
-        radius, torch.linalg.vector_norm(rel, dim=-1), radius + robot_radius[..., None]
-    )
+    # Broadcast with velocity's leading dims too: every column then expands to ``lead``.
+    *rest, vel = torch.broadcast_tensors(
+        radius, torch.linalg.vector_norm(rel, dim=-1), radius + robot_radius[..., None],
+        velocity[..., 0],
+    )  # fmt: skip
+    lead = vel.shape
     columns = [rotated, torch.stack(rest, dim=-1)]  # px, py, vx, vy | r, distance, r + r_h
     if config.observe_worker_type:
         # One-hot type and zone, as rows of a [3, 4] table.
         eye = torch.eye(3, dtype=zones.dtype, device=zones.device)
         columns.append(torch.cat([eye, zones[:, None]], dim=1)[worker_type])
-    lead = torch.broadcast_shapes(*(col.shape[:-1] for col in columns))
     workers = torch.cat([col.expand(*lead, col.shape[-1]) for col in columns], dim=-1)
     mask = active.expand(workers.shape[:-1])
     workers = torch.where(mask[..., None], workers, 0.0)

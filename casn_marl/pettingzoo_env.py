@@ -466,15 +466,16 @@ class CASNParallelEnv(ParallelEnv):
     # -- dicts out --------------------------------------------------------------------------
     def _observe(self, names: list[str]) -> dict:
         """Per-agent observations for ``names`` from the world's batched observations."""
-        robot = {k: v[0].cpu().numpy() for k, v in self.world.robot_observation().items()}
+        # Row 0 taken in numpy: cheaper than a torch index per tensor.
+        robot = {k: v.cpu().numpy()[0] for k, v in self.world.robot_observation().items()}
         robot["worker_mask"] = robot["worker_mask"].astype(np.int8)
         observations = {ROBOT: robot} if ROBOT in names else {}
         workers = [name for name in names if name != ROBOT]
         if workers:
             seen = self.world.worker_observation()
-            own = seen["own"][0].cpu().numpy()
-            others = seen["others"][0].cpu().numpy()
-            mask = seen["others_mask"][0].cpu().numpy().astype(np.int8)
+            own = seen["own"].cpu().numpy()[0]
+            others = seen["others"].cpu().numpy()[0]
+            mask = seen["others_mask"].cpu().numpy()[0].astype(np.int8)
             for name in workers:
                 i = self._slot[name]
                 observations[name] = {"own": own[i], "others": others[i], "others_mask": mask[i]}
@@ -482,17 +483,18 @@ class CASNParallelEnv(ParallelEnv):
 
     def _infos(self, names: list[str], info: dict, separation: torch.Tensor) -> dict:
         """Flat numeric infos (:data:`INFO_KEYS`, plus ``separation`` for workers)."""
-        violation = info["violation"][0].cpu().numpy()
-        violation_separation = info["violation_separation"][0].cpu().numpy().astype(np.float32)
-        common = {"min_separation": np.float32(info["min_separation"][0])}
+        host = lambda t: t.cpu().numpy()[0]  # env 0, indexed in numpy (cheaper than torch)
+        violation = host(info["violation"])
+        violation_separation = host(info["violation_separation"]).astype(np.float32)
+        common = {"min_separation": np.float32(host(info["min_separation"]))}
         for z, zone in enumerate(ZONE_NAMES):
             common[f"violation_{zone}"] = np.bool_(violation[z])
         for z, zone in enumerate(ZONE_NAMES):
             common[f"violation_separation_{zone}"] = violation_separation[z]
-        common["event"] = np.int64(info["event"][0])
+        common["event"] = np.int64(host(info["event"]))
         for key in ("collision", "success", "timeout"):
-            common[key] = np.bool_(info[key][0])
-        per_worker = separation[0].cpu().numpy().astype(np.float32)
+            common[key] = np.bool_(host(info[key]))
+        per_worker = host(separation).astype(np.float32)
         infos = {ROBOT: common} if ROBOT in names else {}
         for name in names:
             if name != ROBOT:
