@@ -1,39 +1,96 @@
-"""Env-steps per second of CASNEnv beside PettingZooWrapper and the bare core.
+"""Env-steps per second of every path of the simulator beside CrowdNav's, in one run.
 
-Three ways to step N workers with a random robot policy, automatic resets included:
+Rows (10 ORCA workers, random robot actions, automatic resets, one torch thread):
 
-* ``CASNEnv(B)`` for each batch size B, in the loop TorchRL's ``rollout`` and collectors
-  run (``rand_action``, ``step_and_maybe_reset``; storing the steps is left out);
-* ``PettingZooWrapper(casn_marl.parallel_env(...))`` (B = 1, fewer steps), in the same
-  loop. The wrapper sends an action for every agent; the workers' ones are dropped so that
-  the workers run the scripted human policy, as in the other two rows;
-* the bare core: a ``CrowdWorld.step`` loop that reads the robot observation (what any
-  policy needs) and resets finished envs, for reference.
+* ``CrowdNav CrowdSim pattern``: :mod:`crowdnav_reference`, CrowdNav's ``CrowdSim`` step
+  (one RVO2 simulator per human, Python agent objects) on ``pyrvo``: the 1x of the ratios;
+* ``parallel_env`` (B = 1): the PettingZoo view stepped as a PettingZoo user does
+  (``step({robot: a})``, ``reset()`` when ``agents`` is empty; the case counter plays
+  consecutive seeds);
+* ``PettingZooWrapper(parallel_env)`` (B = 1): TorchRL's wrapper around it, in
+  TorchRL's loop;
+* ``CASNEnv(B)``: ``rand_action`` then ``step_and_maybe_reset``, the loop of TorchRL's
+  ``rollout`` and collectors (storing the steps left out).
 
-The CASNEnv and core loops of one batch size run in alternating chunks of steps, so that
-a shared, busy machine slows both alike; their ratio is then meaningful even when the
-absolute figures are not. Usage::
+Every timed row starts after construction and the first reset, so one-off costs that
+come later (the crowd bank simulating prefetched episodes, resets) are included. The rows
+run in interleaved slices of about ``--slice`` seconds, round after round, so that load
+from elsewhere on a shared machine hits all of them alike: the ratios are what to read.
+For ``CASNEnv`` at the largest B the share of the time spent starting episodes (partial
+resets and prefetching) is reported too. Usage::
 
-    python benchmarks/env_step.py --batch-sizes 1 64 1024 4096 --steps 60 --human-policy orca
-    python benchmarks/env_step.py --json results.json   # also write the figures
+    python benchmarks/env_step.py                      # the table of docs/performance.md
+    python benchmarks/env_step.py --batch-sizes 32 1024 4096 --rounds 4 --json out.json
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
 
+import numpy as np
 import torch
-from torchrl.envs import PettingZooWrapper
 
-from casn_marl.core import CrowdWorld
-from casn_marl.pettingzoo_env import ROBOT, CASNParallelEnv
-from casn_marl.torchrl import CASNEnv
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-WARMUP = 3
+from crowdnav_reference import CrowdSimPattern, holonomic_actions  # noqa: E402
+
+from casn_marl.pettingzoo_env import ROBOT, CASNParallelEnv  # noqa: E402
+from casn_marl.torchrl import CASNEnv  # noqa: E402
+
+
+class Row:
+    """A loop to time in slices: ``run(k)`` advances ``k`` steps of ``b`` envs."""
+
+    def __init__(self, name: str, b: int, run, steps_per_call: int):
+        self.name, self.b, self.run, self.k = name, b, run, steps_per_call
+        self.seconds = 0.0
+        self.env_steps = 0
+
+    def slice(self, seconds: float) -> None:
+        start = time.perf_counter()
+        while time.perf_counter() - start < seconds:
+            self.run(self.k)
+            self.env_steps += self.b * self.k
+        self.seconds += time.perf_counter() - start
+
+    @property
+    def rate(self) -> float:
+        return self.env_steps / self.seconds
+
+
+def crowdnav_row(n: int) -> Row:
+    env, actions = CrowdSimPattern(n), holonomic_actions()
+    rng = np.random.default_rng(0)
+    state = {"case": 0}
+    env.reset(0)
+
+    def run(k):
+        for _ in range(k):
+            _, _, done, _ = env.step(actions[rng.integers(81)])
+            if done:
+                state["case"] += 1
+                env.reset(state["case"])
+
+    return Row("CrowdNav `CrowdSim` pattern (pyrvo)", 1, run, 20)
+
+
+def pettingzoo_row(n: int) -> Row:
+    env = CASNParallelEnv(n_humans=n, max_humans=n)
+    rng = np.random.default_rng(0)
+    env.reset(seed=1000)
+
+    def run(k):
+        for _ in range(k):
+            if not env.agents:
+                env.reset()
+            env.step({ROBOT: int(rng.integers(81))})
+
+    return Row("`parallel_env` (PettingZoo view)", 1, run, 20)
 
 
 class _ScriptedWorkers(CASNParallelEnv):
@@ -44,7 +101,6 @@ class _ScriptedWorkers(CASNParallelEnv):
 
 
 def _torchrl_loop(env):
-    """A function running ``k`` steps of ``env`` as TorchRL's rollout does."""
     state = {"td": env.reset()}
 
     def run(k: int) -> None:
@@ -57,119 +113,83 @@ def _torchrl_loop(env):
     return run
 
 
-def _core_loop(b: int, n: int, policy: str):
-    """A function running ``k`` steps of a bare ``CrowdWorld``."""
-    world = CrowdWorld(batch_size=b, n_humans=n, max_humans=n, human_policy=policy)
-    world.reset(torch.arange(b))
-    state = {"next_seed": b}
+def wrapper_row(n: int) -> Row:
+    from torchrl.envs import PettingZooWrapper
 
-    def run(k: int) -> None:
-        for _ in range(k):
-            world.robot_observation()
-            result = world.step(torch.randint(0, 81, (b,)))
-            if bool(result.done.any()):
-                ids = result.done.nonzero().squeeze(1)
-                seed = state["next_seed"]
-                world.reset(torch.arange(seed, seed + ids.numel()), ids)
-                state["next_seed"] = seed + ids.numel()
-
-    return run
+    pz = _ScriptedWorkers(n_humans=n, max_humans=n)
+    env = PettingZooWrapper(pz, use_mask=True, done_on_any=False, seed=0)
+    return Row("`PettingZooWrapper(parallel_env)`", 1, _torchrl_loop(env), 5)
 
 
-def _timed(run, k: int) -> float:
-    start = time.perf_counter()
-    run(k)
-    return time.perf_counter() - start
+def casn_row(b: int, n: int) -> tuple[Row, dict]:
+    env = CASNEnv(b, n_humans=n, max_humans=n, seed=0, validate_inputs=False)
+    run = _torchrl_loop(env)  # constructs and resets (the first prefetch) here
+    spent = {"starts": 0.0}
+    start_episodes = env._start_episodes
 
+    def timed_start(*args, **kwargs):  # partial resets, prefetching included
+        t0 = time.perf_counter()
+        start_episodes(*args, **kwargs)
+        spent["starts"] += time.perf_counter() - t0
 
-def bench_pair(b: int, steps: int, chunk: int, n: int, policy: str) -> tuple[float, float]:
-    """Env-steps/s of ``CASNEnv(b)`` and of the bare core, run in alternating chunks."""
-    env = _torchrl_loop(CASNEnv(b, n_humans=n, max_humans=n, seed=0, human_policy=policy))
-    core = _core_loop(b, n, policy)
-    env(WARMUP)
-    core(WARMUP)
-    t_env = t_core = 0.0
-    done = 0
-    while done < steps:
-        k = min(chunk, steps - done)
-        t_core += _timed(core, k)
-        t_env += _timed(env, k)
-        done += k
-    return b * steps / t_env, b * steps / t_core
-
-
-def bench_wrapper(steps: int, n: int, policy: str) -> float:
-    """Env-steps/s of ``PettingZooWrapper(parallel_env(...))``, one env."""
-    pz = _ScriptedWorkers(n_humans=n, max_humans=n, human_policy=policy)
-    run = _torchrl_loop(PettingZooWrapper(pz, use_mask=True, done_on_any=False, seed=0))
-    run(WARMUP)
-    return steps / _timed(run, steps)
+    env._start_episodes = timed_start
+    return Row("`CASNEnv`", b, run, max(1, 256 // b) if b < 256 else 1), spent
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 64, 1024, 4096])
-    parser.add_argument("--steps", type=int, default=60, help="steps per CASNEnv/core run")
-    parser.add_argument("--chunk", type=int, default=10, help="steps per alternating chunk")
-    parser.add_argument("--wrapper-steps", type=int, default=30, help="steps of the wrapper run")
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[32, 4096])
     parser.add_argument("--n-humans", type=int, default=10)
-    parser.add_argument("--human-policy", default="orca")
-    parser.add_argument("--threads", type=int, default=None, help="torch threads")
-    parser.add_argument(
-        "--json",
-        nargs="?",
-        const="-",
-        default=None,
-        metavar="PATH",
-        help="also write the figures as JSON to PATH (stdout without PATH)",
-    )
+    parser.add_argument("--rounds", type=int, default=6, help="interleaved rounds")
+    parser.add_argument("--slice", type=float, default=2.0, help="seconds per row and round")
+    parser.add_argument("--no-wrapper", action="store_true", help="skip PettingZooWrapper")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--json", default=None, metavar="PATH", help="also write JSON here")
     args = parser.parse_args(argv)
-    if args.threads is not None:
-        torch.set_num_threads(args.threads)
-    n, policy = args.n_humans, args.human_policy
+    torch.set_num_threads(args.threads)
+    n = args.n_humans
 
-    wrapper = bench_wrapper(args.wrapper_steps, n, policy)
-    rows = []
+    rows = [crowdnav_row(n), pettingzoo_row(n)]
+    if not args.no_wrapper:
+        rows.append(wrapper_row(n))
+    spent, by_b = {}, {}
     for b in args.batch_sizes:
-        casn, core = bench_pair(b, args.steps, args.chunk, n, policy)
-        rows.append(
-            {
-                "batch_size": b,
-                "casn_env": casn,
-                "core": core,
-                "vs_wrapper": casn / wrapper,
-                "core_over_env": core / casn,
-            }
-        )
+        by_b[b], spent[b] = casn_row(b, n)
+        rows.append(by_b[b])
+    for _ in range(args.rounds):
+        for row in rows:
+            row.slice(args.slice)
 
+    ref = rows[0].rate
     print(
-        f"N = {n} workers, human policy {policy!r}, {args.steps} steps (wrapper "
-        f"{args.wrapper_steps}); torch {torch.__version__}, {torch.get_num_threads()} "
-        f"threads, {platform.machine()}\n"
+        f"{n} ORCA workers, random robot, {args.rounds} rounds x {args.slice:g} s per row; "
+        f"torch {torch.__version__}, {torch.get_num_threads()} thread(s), "
+        f"{platform.machine()}, {os.cpu_count()} CPUs\n"
     )
-    print("| what | B | env-steps/s | x wrapper | core / CASNEnv speed |")
-    print("|---|---:|---:|---:|---:|")
-    print(f"| PettingZooWrapper(parallel_env) | 1 | {wrapper:,.0f} | 1.0 | |")
+    print("| path | B | env-steps/s | vs CrowdNav |")
+    print("|---|---:|---:|---:|")
     for row in rows:
-        b, casn, core = row["batch_size"], row["casn_env"], row["core"]
-        print(f"| CASNEnv | {b} | {casn:,.0f} | {casn / wrapper:,.1f} | {core / casn:.2f} |")
-        print(f"| bare core | {b} | {core:,.0f} | {core / wrapper:,.1f} | |")
-    if args.json is not None:
+        print(f"| {row.name} | {row.b} | {row.rate:,.0f} | {row.rate / ref:,.2f}x |")
+    big = max(args.batch_sizes)
+    share = spent[big]["starts"] / by_b[big].seconds
+    print(f"\nCASNEnv B = {big}: {share:.1%} of the time in starting episodes (resets, prefetch)")
+    if args.json:
         data = {
             "n_humans": n,
-            "human_policy": policy,
-            "steps": args.steps,
-            "wrapper_steps": args.wrapper_steps,
             "threads": torch.get_num_threads(),
-            "wrapper": wrapper,
-            "rows": rows,
+            "rows": [
+                {
+                    "path": r.name,
+                    "batch_size": r.b,
+                    "env_steps_per_s": r.rate,
+                    "vs_crowdnav": r.rate / ref,
+                }
+                for r in rows
+            ],
+            "start_share_at_largest_b": share,
         }
-        text = json.dumps(data, indent=2)
-        if args.json == "-":
-            print(text)
-        else:
-            with open(args.json, "w") as f:
-                f.write(text + "\n")
+        with open(args.json, "w") as f:
+            f.write(json.dumps(data, indent=2) + "\n")
     return 0
 
 

@@ -98,7 +98,8 @@ INFO_KEYS = (
 _BOOL_INFO = ("violation", "collision", "success", "timeout")
 _BOOL_EPISODE = ("success", "collision", "timeout")
 _INT_EPISODE = ("steps", "violation_steps")
-# Crowds prefetched (casn_marl.bank): every env's next max(4, ceil(1024 / B)) episodes.
+# Crowds prefetched (casn_marl.bank): every env's next ceil(rows / B) episodes (at least
+# a few), rows growing 128, 512, then this.
 _PREFETCH_ENVS = 1024
 # 3-vectors (one per zone) among the info and episode entries.
 _ZONE_KEYS = ("violation", "violation_separation", "violation_steps", "violation_separation_sum")
@@ -597,21 +598,25 @@ class CASNEnv(EnvBase):
 
     def _prefetch(self, seeds: torch.Tensor) -> None:
         """Bank the crowds of ``seeds [E]`` and of every env's next automatic episodes, in
-        one batch of about ``_PREFETCH_ENVS`` (:meth:`CrowdWorld.prefetch
-        <casn_marl.core.CrowdWorld.prefetch>`): at small B each ORCA call then serves many
-        episodes; at large B it is as cheap live, so only the starts are banked."""
+        one batch (:meth:`CrowdWorld.prefetch <casn_marl.core.CrowdWorld.prefetch>`): at
+        small B each ORCA call then serves many episodes; at large B it is as cheap live,
+        so only the starts are banked. The batch grows from 128 crowds to
+        ``_PREFETCH_ENVS`` (x4 per prefetch), so that a short run pays little ahead."""
         world = self.world
         if world.bank is not None and bool(world.prefetched(seeds).all()):
             return
         b = self.num_envs
-        ahead = max(4, -(-_PREFETCH_ENVS // b))
+        rows = getattr(self, "_prefetch_rows", _PREFETCH_ENVS // 8)
+        self._prefetch_rows = min(4 * rows, _PREFETCH_ENVS)
+        simulate = b <= _PREFETCH_ENVS // 2 and not self.workers_as_agents
+        # At least a few episodes ahead, so that prefetches (of what is new) stay rare.
+        ahead = max(4 if simulate else 2, -(-rows // b))
         k = torch.arange(ahead, device=self.device)
         envs = torch.arange(b, device=self.device)
         future = self.seed_base + (self._episode_counter[:, None] + k) * b + envs[:, None]
         future = future.reshape(-1)
         if world.bank is not None:  # only what is not banked yet
             future = future[~world.prefetched(future)]
-        simulate = b <= _PREFETCH_ENVS // 2 and not self.workers_as_agents
         world.prefetch(torch.cat([seeds, future]), simulate=simulate)
 
     # -- step -------------------------------------------------------------------------------

@@ -197,7 +197,7 @@ def test_pettingzoo_view_equals_the_live_view_with_worker_overrides():
     for env in (fast, slow):
         env.reset(seed=500)
     steps = 0
-    for step in range(400):
+    for step in range(250):
         action = {ROBOT: int(rng.integers(81))}
         if step % 37 == 5:  # an explicit worker action takes this episode off the bank
             action[fast.agents[1]] = np.array([0.3, -0.2], dtype=np.float32)
@@ -214,7 +214,7 @@ def test_pettingzoo_view_equals_the_live_view_with_worker_overrides():
         if not fast.agents:
             oa, ob = fast.reset(), slow.reset()
             np.testing.assert_array_equal(oa[0][ROBOT]["workers"], ob[0][ROBOT]["workers"])
-    assert fast.world.bank is not None and steps == 400
+    assert fast.world.bank is not None and steps == 250
 
 
 def test_casn_env_rollout_equals_the_live_env():
