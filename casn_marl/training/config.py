@@ -139,6 +139,8 @@ class ImitationConfig:
         epochs, lr, batch_size: the cloning's passes, rate and minibatch.
         safety_space: added to every agent's ORCA radius in the robot's ORCA (0.15).
         success_only: clone successful demonstrations only.
+        fit_value: policy learners also regress their critic to the demonstrations'
+            returns (it doubles the cloning's cost; the critic otherwise learns in RL).
     """
 
     episodes: int = 0
@@ -147,6 +149,7 @@ class ImitationConfig:
     batch_size: int = 100
     safety_space: float = 0.15
     success_only: bool = False
+    fit_value: bool = False
 
     def check(self, where: str) -> None:
         _int(self, where, "episodes", low=0)
@@ -155,6 +158,7 @@ class ImitationConfig:
         _float(self, where, "lr", low=0, open_low=True)
         _float(self, where, "safety_space", low=0)
         _bool(self, where, "success_only")
+        _bool(self, where, "fit_value")
 
 
 @dataclass

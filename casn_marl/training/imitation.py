@@ -127,7 +127,7 @@ def warm_start_policy(cfg, actor, value) -> list[float]:
     im = cfg.imitation
     history = pretrain_policy_value(
         actor,
-        value,
+        value if im.fit_value else None,
         demonstrations_for(cfg),
         epochs=im.epochs,
         lr=im.lr,
@@ -201,8 +201,9 @@ def pretrain_policy_value(
     seed: int = 0,
 ) -> list[float]:
     """Clone the demonstrations into a categorical actor (cross-entropy) and fit the value
-    module to the Monte-Carlo returns."""
-    params = [p for m in (actor, value) for p in m.parameters() if p.requires_grad]
+    module (None: leave it to RL) to the Monte-Carlo returns."""
+    modules = (actor,) if value is None else (actor, value)
+    params = [p for m in modules for p in m.parameters() if p.requires_grad]
     optim = torch.optim.Adam(params, lr=lr)
     g = torch.Generator().manual_seed(seed)
     history = []
@@ -213,9 +214,10 @@ def pretrain_policy_value(
             a = batch.get(("robot", "action"))
             target = batch.get(("robot", "mc_return"))
             obs = batch.select(("robot", "observation"))
-            nll = -actor.get_dist(obs).log_prob(a).mean()
-            v = value(obs).get(("robot", "state_value"))
-            loss = nll + torch.nn.functional.mse_loss(v, target.reshape(v.shape))
+            loss = -actor.get_dist(obs).log_prob(a).mean()
+            if value is not None:
+                v = value(obs).get(("robot", "state_value"))
+                loss = loss + torch.nn.functional.mse_loss(v, target.reshape(v.shape))
             optim.zero_grad()
             loss.backward()
             optim.step()

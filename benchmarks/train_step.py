@@ -1,0 +1,95 @@
+"""End-to-end training frames/s of every learner beside a random-policy rollout, one run.
+
+    python benchmarks/train_step.py [--num-envs 1024] [--batches 3] [--threads 1]
+
+Each learner runs its real loop (``casn_marl.training.<learner>.train``: collection,
+targets, updates, logging, checkpoints) at 10 ORCA workers without a curriculum or a warm
+start; its rate is measured over the batches after the first (which pays start-up). The
+reference is ``CASNEnv(num_envs).rollout`` under a uniformly random robot at the same B,
+in the same process, so the ratio holds on a noisy, shared machine where absolute
+figures do not.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from casn_marl.torchrl import CASNEnv
+from casn_marl.training import train
+from casn_marl.training.config import config_from_dict
+
+#: Per-learner batch sizes as their trainer files set them (frames per collected batch).
+LEARNERS = {
+    "casn-ppo": {"collector": {"frames_per_batch": 16384}},
+    "casn-trpo": {"collector": {"frames_per_batch": 16384}},
+    "casn-dqn": {"collector": {"frames_per_batch": 4096}},
+    "casn-dqn-q": {"collector": {"frames_per_batch": 4096}},
+}
+
+
+def rollout_rate(num_envs: int, steps: int) -> float:
+    """Random-policy ``CASNEnv`` env-steps/s at B = ``num_envs`` (after one warm-up)."""
+    env = CASNEnv(num_envs, n_humans=10, max_humans=10, seed=0)
+    env.rollout(2, break_when_any_done=False)
+    t = time.perf_counter()
+    env.rollout(steps, break_when_any_done=False)
+    return num_envs * steps / (time.perf_counter() - t)
+
+
+def training_rate(algo: str, num_envs: int, batches: int, out: Path) -> float:
+    """Frames/s of ``algo``'s loop, over its batches after the first."""
+    data = {
+        "algo": algo,
+        "episodes": 10**9,
+        "checkpoint_every": 10,  # as the trainer files: the timed batches end in one save
+        "env": {"curriculum": None, "n_humans": 10, "max_humans": 10},
+        "collector": {"num_envs": num_envs, **LEARNERS[algo]["collector"]},
+        "imitation": {"episodes": 0},
+        "eval": {"episodes": 0},
+    }
+    cfg = config_from_dict(data, algo)
+    frames = cfg.collector.frames
+    cfg.frames = frames
+    train(cfg, out / algo, progress=False)  # batch 1: start-up
+    t = time.perf_counter()
+    train(None, out / algo, resume=True, progress=False, frames=frames * (batches + 1))
+    return frames * batches / (time.perf_counter() - t)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--num-envs", type=int, default=1024)
+    p.add_argument("--batches", type=int, default=2, help="timed batches per learner")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--algos", nargs="*", default=list(LEARNERS))
+    p.add_argument("--csv", help="also write the table here")
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    b = args.num_envs
+    print(
+        f"# {platform.processor() or platform.machine()}, {torch.get_num_threads()} torch thread(s), B={b}"
+    )
+    reference = rollout_rate(b, 32)
+    rows = [("random-policy CASNEnv rollout", reference, 1.0)]
+    with tempfile.TemporaryDirectory() as tmp:
+        for algo in args.algos:
+            rate = training_rate(algo, b, args.batches, Path(tmp))
+            rows.append((f"{algo} training", rate, rate / reference))
+    print("| path | frames/s | vs rollout |")
+    print("|---|---:|---:|")
+    for name, rate, ratio in rows:
+        print(f"| {name} | {rate:,.0f} | {ratio:.1%} |")
+    if args.csv:
+        with open(args.csv, "w", newline="") as fh:
+            csv.writer(fh).writerows([("path", "frames_per_s", "ratio"), *rows])
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,102 @@
+"""Each learner solves a small crossing within the suite's budget.
+
+The task: one ORCA worker, the goal 1.5 m (3 m for the value learner) ahead, an 8 s
+limit, 64 envs. An untrained policy fails it; each trained one must reach >= 0.9 success
+on 100 test cases, in well under a minute of training on one core.
+"""
+
+import pytest
+import torch
+from tiny_runs import tiny_config
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from casn_marl.evaluation import evaluate
+from casn_marl.policies import observation_td, resolve_policy
+from casn_marl.training import train
+
+
+def _task(goal_y: float) -> dict:
+    return {"time_limit": 8.0, "timeout_margin": 0.0, "robot_goal": [0.0, goal_y]}
+
+
+#: algo -> (goal y, batches of 1,024 frames, extra config)
+CASES = {
+    "casn-ppo": (-2.5, 15, {"optim.lr": 1e-3, "optim.minibatch_size": 256}),
+    "casn-trpo": (-2.5, 10, {"loss.max_kl": 0.02}),
+    "casn-dqn-q": (
+        -2.5,
+        10,
+        {"optim.batch_size": 256, "optim.updates_per_frame": 0.05, "optim.eps_decay_episodes": 500},
+    ),
+    # The value learner warm-starts on 64 ORCA demonstrations (CrowdNav's protocol): its
+    # memory keeps no timeout, so without them nothing would enter it on a 3 m crossing.
+    "casn-dqn": (
+        -1.0,
+        10,
+        {
+            "optim.batch_size": 64,
+            "optim.lr": 0.01,
+            "optim.eps_decay_episodes": 200,
+            "imitation.episodes": 64,
+            "imitation.epochs": 10,
+            "imitation.batch_size": 64,
+        },
+    ),
+}
+
+
+def _config(algo: str, batches: int):
+    goal, _, extra = CASES[algo]
+    return tiny_config(
+        algo,
+        frames=1024 * batches,
+        **{
+            "env.n_humans": 1,
+            "env.max_humans": 1,
+            "env.human_policy": "orca",
+            "env.world": _task(goal),
+            "collector.num_envs": 64,
+            "collector.frames_per_batch": 1024,
+            "checkpoint_every": 1000,
+            **extra,
+        },
+    )
+
+
+def _success(policy, goal: float) -> float:
+    res = evaluate(policy, n_humans=1, episodes=100, **policy.world_config(), **_task(goal))
+    return res.summary["success_rate"]
+
+
+def _untrained_success(algo: str) -> float:
+    """The same networks as the run starts them (its seed), before any update."""
+    from casn_marl.algorithms.sarl import sarl_lookahead
+    from casn_marl.models import make_actor_critic, make_qvalue_actor, make_value_module
+    from casn_marl.policies import RobotPolicy
+    from casn_marl.training.common import make_env
+
+    cfg = _config(algo, 1)
+    env = make_env(cfg, num_envs=1)
+    torch.manual_seed(cfg.seed)
+    if cfg.learner == "value":
+        value = make_value_module()
+        policy = RobotPolicy("untrained", lambda w: sarl_lookahead(w, value).action)
+    else:
+        spec = env.full_action_spec_unbatched
+        actor = make_qvalue_actor(spec) if cfg.learner == "dqn" else make_actor_critic(spec)[0]
+
+        def act(world):
+            with set_exploration_type(ExplorationType.DETERMINISTIC):
+                return actor(observation_td(world)).get(("robot", "action"))[:, 0]
+
+        policy = RobotPolicy("untrained", act)
+    policy.action_frame = "goal"
+    return _success(policy, CASES[algo][0])
+
+
+@pytest.mark.parametrize("algo", list(CASES))
+def test_learner_solves_a_small_crossing(algo, tmp_path):
+    goal, batches, _ = CASES[algo]
+    assert _untrained_success(algo) < 0.5  # the task is not solved by chance
+    train(_config(algo, batches), tmp_path / algo, progress=False)
+    assert _success(resolve_policy(str(tmp_path / algo)), goal) >= 0.9
