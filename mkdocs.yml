@@ -92,6 +92,7 @@ nav:
       - casn_marl.actions: api/actions.md
       - casn_marl.geometry: api/geometry.md
       - casn_marl.scenarios: api/scenarios.md
+      - casn_marl.bank: api/bank.md
       - casn_marl.rng: api/rng.md
       - casn_marl.humans: api/humans.md
       - casn_marl.orca: api/orca.md
