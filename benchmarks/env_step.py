@@ -12,10 +12,11 @@ Rows (10 ORCA workers, random robot actions, automatic resets, one torch thread)
 * ``CASNEnv(B)``: ``rand_action`` then ``step_and_maybe_reset``, the loop of TorchRL's
   ``rollout`` and collectors (storing the steps left out).
 
-Every timed row starts after construction and the first reset, so one-off costs that
-come later (the crowd bank simulating prefetched episodes, resets) are included. The rows
-run in interleaved slices of about ``--slice`` seconds, round after round, so that load
-from elsewhere on a shared machine hits all of them alike: the ratios are what to read.
+Each row first runs ``--warmup`` seconds untimed (0 times from right after construction
+and the first reset), then the rows run in interleaved slices of about ``--slice``
+seconds, round after round, so that load from elsewhere on a shared machine hits all of
+them alike: the ratios are what to read. Everything inside the timed slices counts: the
+crowd bank simulating prefetched episodes as they are reached, resets, prefetching.
 For ``CASNEnv`` at the largest B the share of the time spent starting episodes (partial
 resets and prefetching) is reported too. Usage::
 
@@ -142,6 +143,7 @@ def main(argv=None) -> int:
     parser.add_argument("--n-humans", type=int, default=10)
     parser.add_argument("--rounds", type=int, default=6, help="interleaved rounds")
     parser.add_argument("--slice", type=float, default=2.0, help="seconds per row and round")
+    parser.add_argument("--warmup", type=float, default=0.0, help="untimed seconds per row")
     parser.add_argument("--no-wrapper", action="store_true", help="skip PettingZooWrapper")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--json", default=None, metavar="PATH", help="also write JSON here")
@@ -156,13 +158,20 @@ def main(argv=None) -> int:
     for b in args.batch_sizes:
         by_b[b], spent[b] = casn_row(b, n)
         rows.append(by_b[b])
+    for row in rows:
+        row.slice(args.warmup)
+        row.seconds = row.env_steps = 0
+    if spent:
+        for s in spent.values():
+            s["starts"] = 0.0
     for _ in range(args.rounds):
         for row in rows:
             row.slice(args.slice)
 
     ref = rows[0].rate
     print(
-        f"{n} ORCA workers, random robot, {args.rounds} rounds x {args.slice:g} s per row; "
+        f"{n} ORCA workers, random robot, {args.warmup:g} s warm-up, then {args.rounds} "
+        f"rounds x {args.slice:g} s per row; "
         f"torch {torch.__version__}, {torch.get_num_threads()} thread(s), "
         f"{platform.machine()}, {os.cpu_count()} CPUs\n"
     )
