@@ -103,6 +103,7 @@ nav:
       - casn_marl.render: api/render.md
       - casn_marl.evaluation: api/evaluation.md
       - casn_marl.baselines: api/baselines.md
+      - casn_marl.policies: api/policies.md
       - casn_marl.curriculum: api/curriculum.md
       - casn_marl.models: api/models.md
       - casn_marl.algorithms: api/algorithms.md

@@ -108,6 +108,14 @@ def _default_config(algo: str) -> Path:
 def cmd_evaluate(args) -> int:
     from .metrics import SUMMARY_KEYS, format_markdown_row
 
+    if args.episodes < 1:
+        raise ValueError(f"--episodes: expected 1 or more test cases, got {args.episodes}")
+    if args.n_humans < 1:
+        raise ValueError(f"--n-humans: expected 1 or more workers, got {args.n_humans}")
+    if not -(2**63) <= args.first_seed <= 2**63 - args.episodes:
+        raise ValueError(
+            f"--first-seed: {args.first_seed} + {args.episodes} episodes leaves the int64 seeds"
+        )
     policy, summary, secs = _evaluate_policy(
         args.policy, args.n_humans, args.episodes, args.human_policy, args.device, args.first_seed
     )
@@ -245,12 +253,32 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """Run ``casn``; user errors exit 2 with one line naming the option or file, never a
+    traceback (``CASN_DEBUG=1`` shows one for anything unexpected)."""
+    import os
+
     args = build_parser().parse_args(argv)
     try:
         return args.fn(args)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"casn: error: {exc}", file=sys.stderr)
+    except (ValueError, OSError) as exc:
+        print(f"casn: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("casn: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        if os.environ.get("CASN_DEBUG"):
+            raise
+        print(
+            f"casn: internal error: {type(exc).__name__}: {_one_line(exc)} "
+            "(CASN_DEBUG=1 shows the traceback)",
+            file=sys.stderr,
+        )
+        return 1
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 if __name__ == "__main__":

@@ -250,11 +250,41 @@ def test_cli_user_errors_are_one_line(tmp_path, capsys):
         (["train", "--config", str(tmp_path)], "not a file"),
         (["train", "--threads", "0"], "--threads"),
         (["train", "--resume", str(tmp_path / "none")], "no checkpoint"),
+        (["train", "--curriculum", str(tmp_path), "--out", str(tmp_path / "o")], "env.curriculum"),
+        (["train", "--episodes", "0", "--out", str(tmp_path / "o")], "episodes"),
         (["evaluate", "--policy", "nope/none"], "policy"),
+        (["evaluate", "--episodes", "0"], "--episodes"),
+        (["evaluate", "--n-humans", "0"], "--n-humans"),
+        (["evaluate", "--first-seed", str(2**63 - 1)], "--first-seed"),
     ]:
         assert main(argv) == 2, argv
         err = capsys.readouterr().err
         assert needle in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()  # a failed start leaves no run directory behind
+
+
+def test_bad_policy_files_are_named(tmp_path):
+    from casn_marl.policies import load_policy
+
+    cfg = tiny_config("casn-ppo", frames=TINY_BATCH)
+    train(cfg, tmp_path / "r", progress=False)
+    blob = torch.load(tmp_path / "r" / "policy.pt", weights_only=True)
+    cases = {
+        "truncated": (tmp_path / "r" / "policy.pt").read_bytes()[:100],
+        "random": bytes(range(256)) * 4,
+        "empty": b"",
+    }
+    for name, data in cases.items():
+        (tmp_path / f"{name}.pt").write_bytes(data)
+        with pytest.raises(ValueError, match=f"{name}.pt: not a casn-marl policy file"):
+            load_policy(tmp_path / f"{name}.pt")
+    torch.save(dict(blob, learner="a3c"), tmp_path / "learner.pt")
+    with pytest.raises(ValueError, match="unknown learner 'a3c'"):
+        load_policy(tmp_path / "learner.pt")
+    nan = {k: torch.full_like(v, float("nan")) for k, v in blob["state_dict"].items()}
+    torch.save(dict(blob, state_dict=nan), tmp_path / "nan.pt")
+    with pytest.raises(ValueError, match="NaN or inf"):
+        load_policy(tmp_path / "nan.pt")
 
 
 def test_cli_evaluate_writes_exactly_the_summary_keys(tmp_path):

@@ -115,9 +115,10 @@ def make_env(cfg: TrainConfig, num_envs: int | None = None, seed: int | None = N
     e = cfg.env
     curriculum = None
     if e.curriculum is not None:
-        curriculum = DensityCurriculum.from_file(
-            resolve_path(e.curriculum), max_humans=e.max_humans
-        )
+        path = resolve_path(e.curriculum)
+        if not path.is_file():
+            raise ValueError(f"env.curriculum: {e.curriculum}: not a curriculum file")
+        curriculum = DensityCurriculum.from_file(path, max_humans=e.max_humans)
     world = {"action_frame": e.action_frame, "gamma": cfg.gamma, **e.world, **kwargs}
     return CASNEnv(
         num_envs or cfg.collector.num_envs,

@@ -64,5 +64,9 @@ def train(
     else:
         if cfg is None:
             raise ValueError("train: give a configuration, or resume=True")
+        # Build one env first: a bad env field or curriculum fails before any file exists.
+        from .common import make_env
+
+        make_env(cfg, num_envs=1)
         run = RunDir.create(out, cfg)
     return LOOPS[cfg.learner](cfg, run, state, progress)
