@@ -431,13 +431,18 @@ class CrowdWorld:
             crowd = Crowd(*(getattr(crowd, k)[row] for k in Crowd.__dataclass_fields__))
         else:
             miss = (~hit).nonzero().squeeze(1)
-            counts = None if n_humans is None else n_humans.expand(seeds.shape)[miss]
-            fresh = sample_crowd(self.config, seeds[miss], counts, dtype=self.dtype)
+            fresh = None
+            if miss.numel():
+                counts = None if n_humans is None else n_humans.expand(seeds.shape)[miss]
+                fresh = sample_crowd(self.config, seeds[miss], counts, dtype=self.dtype)
             fields = {}
             for k in Crowd.__dataclass_fields__:
-                part = getattr(fresh, k)
+                part = getattr(
+                    fresh if fresh is not None else self.bank.chunks[int(ids[0])].crowd, k
+                )
                 out = part.new_zeros((seeds.shape[0], *part.shape[1:]))
-                out[miss] = part
+                if fresh is not None:
+                    out[miss] = part
                 for c in ids.tolist():
                     pick = cid == c
                     out[pick] = getattr(self.bank.chunks[c].crowd, k)[row[pick]]
