@@ -32,7 +32,6 @@ def _evaluate_policy(spec, n_humans, episodes, human_policy="orca", device="cpu"
 def cmd_train(args) -> int:
     import torch
 
-    from .metrics import format_markdown_row
     from .training import train
     from .training.config import ALGORITHMS, load_config, parse_overrides
 
@@ -85,12 +84,18 @@ def cmd_train(args) -> int:
     )
     episodes = cfg.eval.episodes if args.eval_episodes is None else args.eval_episodes
     if episodes:
-        results = {"wall_s": result.wall_s}
-        for i, n in enumerate(cfg.eval.n_humans):
+        from .compare import beside_paper
+
+        results, rows = {"wall_s": result.wall_s}, {}
+        for n in cfg.eval.n_humans:
             _, summary, secs = _evaluate_policy(str(out), n, episodes, cfg.env.human_policy)
             results[str(n)] = dict(summary, eval_s=secs)
-            print(format_markdown_row(f"{out.name} ({n} workers)", summary, header=i == 0))
+            rows[n] = summary
+            print(
+                f"evaluated {episodes} test cases at {n} workers in {secs:.0f} s", file=sys.stderr
+            )
         (out / "eval.json").write_text(json.dumps(results, indent=2))
+        print(beside_paper(out.name, cfg.algo, rows))
     return 0
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from .metrics import SUMMARY_KEYS
 
-__all__ = ["compare", "paper_tables", "PAPER_COLUMNS"]
+__all__ = ["compare", "paper_tables", "beside_paper", "PAPER_COLUMNS"]
 
 #: The paper's columns (``shared/paper/tables.json``), a subset of ``SUMMARY_KEYS``.
 PAPER_COLUMNS = (
@@ -32,6 +32,22 @@ def paper_tables() -> dict:
     return {
         n: {m: dict(zip(cols, row)) for m, row in data[key].items()} for n, key in _TABLES.items()
     }
+
+
+def beside_paper(name: str, algo: str, results: dict) -> str:
+    """A Markdown table of one model's rows ``{n_humans: summary}`` beside the paper's
+    row of the same algorithm (``algo``, e.g. ``casn-trpo``) where the paper has one."""
+    paper = paper_tables()
+    header = (
+        "| model | " + " | ".join(PAPER_COLUMNS) + " |\n|---" + "|---" * len(PAPER_COLUMNS) + "|"
+    )
+    lines = [header]
+    for n, summary in results.items():
+        lines.append(_row(f"**{name}** ({n} workers)", summary))
+        published = paper.get(int(n), {}).get(algo.upper())
+        if published is not None:
+            lines.append(_row(f"{algo.upper()} (paper, {n} workers)", published))
+    return "\n".join(lines)
 
 
 def _fmt(v) -> str:

@@ -230,7 +230,7 @@ def test_cli_trains_evaluates_and_resumes(tmp_path, capsys):
     ]  # fmt: skip
     assert main(args) == 0
     printed = capsys.readouterr().out
-    assert "trained" in printed and "r (3 workers)" in printed
+    assert "trained" in printed and "| **r** (3 workers) |" in printed
     assert json.loads((out / "eval.json").read_text())["3"]["episodes"] == 3
     # The same --out again refuses instead of appending to the old log.
     assert main(args) == 2
@@ -320,3 +320,13 @@ def test_shipped_pretrained_policies_load_and_act():
     assert resolve_policy("pretrained:casn-trpo").world_config()["action_frame"] == "goal"
     with pytest.raises(ValueError, match="pretrained"):
         resolve_policy("pretrained:nope")
+
+
+def test_beside_paper_adds_the_papers_row_of_the_same_algorithm():
+    from casn_marl.compare import beside_paper, paper_tables
+
+    ours = {k: 0.5 for k in SUMMARY_KEYS}
+    table = beside_paper("run", "casn-trpo", {10: ours, 3: ours})
+    paper = paper_tables()[10]["CASN-TRPO"]
+    assert f"| CASN-TRPO (paper, 10 workers) | {paper['avg_duration_s']:.2f} |" in table
+    assert "| **run** (3 workers) | 0.50 |" in table and "paper, 3 workers" not in table
