@@ -11,24 +11,6 @@ from pathlib import Path
 __all__ = ["main"]
 
 
-def _evaluate_policy(spec, n_humans, episodes, human_policy="orca", device="cpu", first_seed=1000):
-    from .evaluation import evaluate
-    from .policies import resolve_policy
-
-    policy = resolve_policy(spec) if isinstance(spec, str) else spec
-    t0 = time.time()
-    res = evaluate(
-        policy,
-        n_humans=n_humans,
-        episodes=episodes,
-        first_seed=first_seed,
-        human_policy=human_policy,
-        device=device,
-        **policy.world_config(),
-    )
-    return policy, res.summary, time.time() - t0
-
-
 def cmd_train(args) -> int:
     import torch
 
@@ -85,10 +67,11 @@ def cmd_train(args) -> int:
     episodes = cfg.eval.episodes if args.eval_episodes is None else args.eval_episodes
     if episodes:
         from .compare import beside_paper
+        from .evaluation import evaluate_policy
 
         results, rows = {"wall_s": result.wall_s}, {}
         for n in cfg.eval.n_humans:
-            _, summary, secs = _evaluate_policy(str(out), n, episodes, cfg.env.human_policy)
+            _, summary, secs = evaluate_policy(str(out), n, episodes, cfg.env.human_policy)
             results[str(n)] = dict(summary, eval_s=secs)
             rows[n] = summary
             print(
@@ -111,6 +94,7 @@ def _default_config(algo: str) -> Path:
 
 
 def cmd_evaluate(args) -> int:
+    from .evaluation import evaluate_policy
     from .metrics import SUMMARY_KEYS, format_markdown_row
 
     if args.episodes < 1:
@@ -121,7 +105,7 @@ def cmd_evaluate(args) -> int:
         raise ValueError(
             f"--first-seed: {args.first_seed} + {args.episodes} episodes leaves the int64 seeds"
         )
-    policy, summary, secs = _evaluate_policy(
+    policy, summary, secs = evaluate_policy(
         args.policy, args.n_humans, args.episodes, args.human_policy, args.device, args.first_seed
     )
     print(format_markdown_row(f"{policy.name} ({args.n_humans} workers)", summary))

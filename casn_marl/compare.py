@@ -81,7 +81,7 @@ def compare(
         ``reward_curves.png`` (cumulative discounted reward against training episodes,
         the paper's Figure 2) and ``violations.png`` (violation frequency by zone).
     """
-    from .cli import _evaluate_policy
+    from .evaluation import evaluate_policy
 
     specs = (["orca"] if include_orca else []) + list(runs)
     results: dict[str, dict] = {}
@@ -93,7 +93,7 @@ def compare(
                 results[_label(spec)] = {n: data[str(n)] for n in (5, 10)}
                 continue
         results["ORCA" if spec == "orca" else _label(spec)] = {
-            n: _evaluate_policy(spec, n, episodes)[1] for n in (5, 10)
+            n: evaluate_policy(spec, n, episodes)[1] for n in (5, 10)
         }
     paper = paper_tables()
     header = (

@@ -17,6 +17,7 @@ __all__ = [
     "TRAIN_SEED_OFFSET",
     "EvalResult",
     "evaluate",
+    "evaluate_policy",
 ]
 
 #: CrowdNav's seed offsets: test cases are seeds 1000-1499, validation 0-99, training 2000+.
@@ -98,3 +99,31 @@ def evaluate(
         store["seed"].append(seeds.cpu())
     out = {k: torch.cat(v) for k, v in store.items()}
     return EvalResult(summarize(out), out)
+
+
+def evaluate_policy(
+    spec, n_humans: int, episodes: int, human_policy="orca", device="cpu", first_seed: int = 1000
+):
+    """Evaluate a policy spec (``"orca"``, a run directory, a ``policy.pt``,
+    ``"pretrained:NAME"``, or a :class:`~casn_marl.policies.RobotPolicy`) in the world it
+    needs; what ``casn evaluate``, ``casn train`` and ``casn compare`` run.
+
+    Returns:
+        ``(policy, summary, seconds)``.
+    """
+    import time
+
+    from .policies import resolve_policy
+
+    policy = resolve_policy(spec) if isinstance(spec, str) else spec
+    t0 = time.time()
+    res = evaluate(
+        policy,
+        n_humans=n_humans,
+        episodes=episodes,
+        first_seed=first_seed,
+        human_policy=human_policy,
+        device=device,
+        **policy.world_config(),
+    )
+    return policy, res.summary, time.time() - t0
