@@ -71,6 +71,7 @@ class _Chunk:
         self.cid, self.config, self.seeds, self.crowd = cid, config, seeds, crowd
         self.t_done = 0
         self.taken = 0  # rows an env has started an episode from
+        self.policy = None  # the human policy that simulates the trajectories
         self.simulated = horizon is not None
         if horizon is not None:
             k, n = crowd.active.shape
@@ -86,7 +87,8 @@ class _Chunk:
         return self.seeds[row] == seeds, row
 
     def extend(self, until: int, policy, time_step: float) -> None:
-        """Simulate the crowds up to step ``until`` (exclusive), all K rows at once."""
+        """Simulate the crowds up to step ``until`` (exclusive), all K rows at once, with
+        ``policy`` (the one the chunk was prefetched for)."""
         c, dt = self.crowd, time_step
         horizon = self.commands.shape[1]
         until = min(

@@ -396,9 +396,10 @@ class CrowdWorld:
             self.bank = CrowdBank()
         self.bank.drop_unused(self._bank_ids)
         exact = simulate and banks_trajectories(self.config, self.human_policy)
-        self.bank.add(
+        chunk = self.bank.add(
             self.config, seeds, n_humans, self.dtype, self.config.max_steps if exact else None
         )
+        chunk.policy = self.human_policy
 
     def prefetched(self, seeds, n_humans=None) -> torch.Tensor:
         """``[E]`` bool: whether :meth:`reset` would take these seeds' crowds from the bank."""
@@ -682,7 +683,8 @@ class CrowdWorld:
         """``[B, N, 2]`` capped worker velocities of this step: explicit ones where given,
         else the human policy's, read from the bank for envs that play a banked crowd."""
         banked = on_bank = None
-        if self._bank_ids:
+        # The policy or config may have been swapped since the prefetch: then live.
+        if self._bank_ids and banks_trajectories(self.config, self.human_policy):
             banked, on_bank = self._banked_commands(live)
         if worker_velocity is None:
             if on_bank is not None and bool(on_bank.all()):
@@ -745,6 +747,8 @@ class CrowdWorld:
         for cid in sorted(self._bank_ids):
             chunk = self.bank.chunks[cid]
             mine = self._bank_chunk == cid
+            if chunk.policy is not self.human_policy:  # banked under another policy
+                mine = torch.zeros_like(mine)
             need = int(torch.where(mine & live, t, -1).max()) + 1
             if need > chunk.t_done:
                 chunk.extend(need, self.human_policy, self.config.time_step)

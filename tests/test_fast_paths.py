@@ -188,6 +188,21 @@ def test_bank_is_off_where_the_crowd_sees_the_robot_or_is_users():
     world.prefetch(torch.arange(4))
     world.reset(torch.arange(2))
     assert not bool((world._bank_chunk >= 0).any())
+    # A policy swapped in after the prefetch is run live, not read from the bank.
+    config = CrowdConfig(n_humans=5)
+    banked, live = _pair(config, 2, "linear")
+    banked.prefetch(torch.arange(3, 7))
+    for w in (banked, live):
+        w.reset(torch.arange(3, 5))
+    for step in range(20):
+        if step == 3:  # the bank has simulated its first block with the linear policy
+            banked.human_policy = make_human_policy("constant_velocity", config)
+            cv = make_human_policy("constant_velocity", config)
+            live.human_policy = make_human_policy(lambda s, cv=cv: cv(s), config)
+        action = torch.randint(0, 81, (2,))
+        banked.step(action), live.step(action)
+        assert torch.equal(banked.position, live.position)
+    assert banked.bank.chunks[0].t_done > 0
 
 
 def test_pettingzoo_view_equals_the_live_view_with_worker_overrides():
