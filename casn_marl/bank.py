@@ -13,7 +13,8 @@ tests pin this.
 The world falls back to the live policy, env by env, for seeds it has not prefetched,
 for a worker given an explicit action, for a crowd whose state was edited from outside (it
 compares position and velocity with the bank at every step), after ``load_state_dict``,
-and always for ``humans_see_robot=True``, user and stateful (``rvo2``) policies.
+for a human policy swapped in after the prefetch, and always for ``humans_see_robot=True``,
+user and stateful (``rvo2``) policies.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from .humans import CrowdState
 from .humans.policies import ConstantVelocityPolicy, LinearPolicy, ORCAPolicy, StaticPolicy
 from .scenarios import Crowd, sample_crowd
 
-__all__ = ["CrowdBank", "banks_trajectories"]
+__all__ = ["CrowdBank", "banks_trajectories", "clip_worker_velocity"]
 
 # Stateless built-in policies whose output for an env depends on that env's crowd alone.
 _EXACT_POLICIES = (ORCAPolicy, LinearPolicy, StaticPolicy, ConstantVelocityPolicy)
