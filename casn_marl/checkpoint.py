@@ -40,11 +40,13 @@ class CheckpointError(ValueError):
 
 
 def rng_state() -> dict:
-    """Python, NumPy and torch RNG states as tensors and plain lists."""
+    """Python, NumPy, torch (and CUDA, where there is one) RNG states as tensors and
+    plain lists."""
     np_state = np.random.get_state()
     py_state = random.getstate()
     return {
         "torch": torch.get_rng_state(),
+        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
         "numpy": {
             "key": torch.from_numpy(np_state[1].astype(np.int64)),
             "pos": int(np_state[2]),
@@ -58,6 +60,8 @@ def rng_state() -> dict:
 def set_rng_state(state: dict) -> None:
     """Restore what :func:`rng_state` captured."""
     torch.set_rng_state(state["torch"])
+    if state.get("cuda") and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
     n = state["numpy"]
     np.random.set_state(
         (

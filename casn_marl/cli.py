@@ -135,7 +135,7 @@ def cmd_render(args) -> int:
 
 
 def cmd_train_default(args) -> int:
-    """``make train``: a short CASN-PPO through the 5->10 curriculum, then the table."""
+    """``make train``: a short CASN-TRPO through the 5->10 curriculum, then the table."""
     ns = argparse.Namespace(
         algo=args.algo,
         config=None,
@@ -231,8 +231,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(fn=cmd_render)
 
     d = sub.add_parser("train-default", help="what `make train` runs")
-    d.add_argument("--algo", default="casn-ppo", choices=sorted(ALGORITHMS))
-    d.add_argument("--frames", type=int, default=3_000_000)
+    # CASN-TRPO: its warm start is a good robot within minutes, and its evaluation takes
+    # seconds (the value learner's lookahead needs minutes for 200 cases at 10 workers).
+    d.add_argument("--algo", default="casn-trpo", choices=sorted(ALGORITHMS))
+    d.add_argument("--frames", type=int, default=300_000)
     d.add_argument("--imitation-episodes", type=int, default=1000)
     d.add_argument("--curriculum", default="curricula/density_5_to_10_quick.toml")
     d.add_argument("--eval-episodes", type=int, default=200)

@@ -330,3 +330,13 @@ def test_beside_paper_adds_the_papers_row_of_the_same_algorithm():
     paper = paper_tables()[10]["CASN-TRPO"]
     assert f"| CASN-TRPO (paper, 10 workers) | {paper['avg_duration_s']:.2f} |" in table
     assert "| **run** (3 workers) | 0.50 |" in table and "paper, 3 workers" not in table
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+@pytest.mark.parametrize("algo", ALGOS)
+def test_cuda_is_a_flag_away(algo, tmp_path):
+    cfg = tiny_config(algo, frames=TINY_BATCH * 2, **{"collector.device": "cuda"})
+    result = train(cfg, tmp_path / "r", progress=False)
+    assert all(p.device.type == "cuda" for p in result.actor.parameters())
+    resumed = train(None, tmp_path / "r", resume=True, progress=False, frames=TINY_BATCH * 3)
+    assert resumed.frames == TINY_BATCH * 3

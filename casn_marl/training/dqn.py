@@ -53,6 +53,7 @@ def train(cfg: DQNConfig, run: RunDir, state: dict | None = None, progress: bool
     actor = make_qvalue_actor(
         action_spec, worker_dim=worker_row_dim(env.config.observe_worker_type)
     )
+    actor = actor.to(env.device)
     egreedy = EGreedyModule(
         env.full_action_spec["robot", "action"],
         eps_init=cfg.optim.eps_start,

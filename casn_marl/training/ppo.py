@@ -75,6 +75,7 @@ def train(cfg: PPOConfig, run: RunDir, state: dict | None = None, progress: bool
     actor, critic = make_actor_critic(
         env.full_action_spec_unbatched, worker_dim=worker_row_dim(env.config.observe_worker_type)
     )
+    actor, critic = actor.to(env.device), critic.to(env.device)
     loss = make_ppo_loss(cfg, actor, critic)
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
 

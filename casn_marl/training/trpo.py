@@ -46,6 +46,7 @@ def train(cfg: TRPOConfig, run: RunDir, state: dict | None = None, progress: boo
     actor, critic = make_actor_critic(
         env.full_action_spec_unbatched, worker_dim=worker_row_dim(env.config.observe_worker_type)
     )
+    actor, critic = actor.to(env.device), critic.to(env.device)
     trpo = TRPO(
         actor,
         critic,

@@ -364,6 +364,7 @@ def train(cfg: ValueConfig, run: RunDir, state: dict | None = None, progress: bo
     torch.manual_seed(cfg.seed)
     env = make_env(cfg)
     value = make_value_module(worker_dim=worker_row_dim(env.config.observe_worker_type))
+    value = value.to(env.device)
     policy = SARLLookaheadPolicy(env, value, cfg.gamma, cfg.optim.eps_start)
     loss = SARLValueLoss(value)
     # CrowdNav's optimiser for both phases; Adam would change the learning dynamics.
