@@ -26,7 +26,7 @@ from .humans import CrowdState
 from .humans.policies import ConstantVelocityPolicy, LinearPolicy, ORCAPolicy, StaticPolicy
 from .scenarios import Crowd, sample_crowd
 
-__all__ = ["CrowdBank", "banks_trajectories", "clip_worker_velocity"]
+__all__ = ["CrowdBank", "banks_trajectories", "clip_worker_velocity", "pack_crowd", "unpack_crowd"]
 
 # Stateless built-in policies whose output for an env depends on that env's crowd alone.
 _EXACT_POLICIES = (ORCAPolicy, LinearPolicy, StaticPolicy, ConstantVelocityPolicy)
@@ -57,6 +57,37 @@ def clip_worker_velocity(v, v_pref, static, active) -> torch.Tensor:
     return torch.where(still, torch.zeros_like(v), v)
 
 
+def pack_crowd(crowd: Crowd) -> torch.Tensor:
+    """A crowd ``[K, ...]`` as one ``[K, N, 9]`` tensor of its dtype: position, goal,
+    radius, v_pref, type, static, active (small integers and flags are exact in floats)."""
+    f = crowd.position.dtype
+    return torch.cat(
+        [
+            crowd.position,
+            crowd.goal,
+            crowd.radius[..., None],
+            crowd.v_pref[..., None],
+            crowd.worker_type[..., None].to(f),
+            crowd.static[..., None].to(f),
+            crowd.active[..., None].to(f),
+        ],
+        dim=-1,
+    )
+
+
+def unpack_crowd(packed: torch.Tensor) -> Crowd:
+    """The :class:`~casn_marl.scenarios.Crowd` of :func:`pack_crowd` (views of ``packed``)."""
+    return Crowd(
+        position=packed[..., 0:2],
+        goal=packed[..., 2:4],
+        radius=packed[..., 4],
+        v_pref=packed[..., 5],
+        worker_type=packed[..., 6].to(torch.int64),
+        static=packed[..., 7] != 0,
+        active=packed[..., 8] != 0,
+    )
+
+
 class _Chunk:
     """The crowds of ``K`` seeds: their initial state and, when banked, their commands.
 
@@ -70,6 +101,7 @@ class _Chunk:
 
     def __init__(self, cid: int, config, seeds, crowd: Crowd, horizon: int | None):
         self.cid, self.config, self.seeds, self.crowd = cid, config, seeds, crowd
+        self.packed = pack_crowd(crowd)  # [K, N, 9], what a reset gathers
         self.t_done = 0
         self.taken = 0  # rows an env has started an episode from
         self.policy = None  # the human policy that simulates the trajectories

@@ -24,12 +24,12 @@ from dataclasses import dataclass
 import torch
 
 from .actions import action_table, robot_velocity
-from .bank import CrowdBank, banks_trajectories, clip_worker_velocity
+from .bank import CrowdBank, banks_trajectories, clip_worker_velocity, pack_crowd, unpack_crowd
 from .config import CrowdConfig
 from .geometry import separation_along_step
 from .humans import CrowdState, make_human_policy
 from .metrics import EpisodeAccumulator, step_metrics
-from .scenarios import Crowd, sample_crowd
+from .scenarios import sample_crowd
 
 __all__ = [
     "CrowdWorld",
@@ -427,28 +427,21 @@ class CrowdWorld:
         ids, counts = cid[hit].unique(return_counts=True)
         for c, count in zip(ids.tolist(), counts.tolist(), strict=True):
             self.bank.chunks[c].taken += count
+        # Each chunk keeps its crowds packed as one [K, N, 9] tensor: one gather per chunk.
         if bool(hit.all()) and ids.numel() == 1:
-            crowd = self.bank.chunks[int(ids)].crowd
-            crowd = Crowd(*(getattr(crowd, k)[row] for k in Crowd.__dataclass_fields__))
+            packed = self.bank.chunks[int(ids)].packed[row]
         else:
             miss = (~hit).nonzero().squeeze(1)
-            fresh = None
+            packed = self.position.new_zeros((seeds.shape[0], self.config.max_humans, 9))
             if miss.numel():
                 counts = None if n_humans is None else n_humans.expand(seeds.shape)[miss]
-                fresh = sample_crowd(self.config, seeds[miss], counts, dtype=self.dtype)
-            fields = {}
-            for k in Crowd.__dataclass_fields__:
-                part = getattr(
-                    fresh if fresh is not None else self.bank.chunks[int(ids[0])].crowd, k
+                packed[miss] = pack_crowd(
+                    sample_crowd(self.config, seeds[miss], counts, dtype=self.dtype)
                 )
-                out = part.new_zeros((seeds.shape[0], *part.shape[1:]))
-                if fresh is not None:
-                    out[miss] = part
-                for c in ids.tolist():
-                    pick = cid == c
-                    out[pick] = getattr(self.bank.chunks[c].crowd, k)[row[pick]]
-                fields[k] = out
-            crowd = Crowd(**fields)
+            for c in ids.tolist():
+                pick = cid == c
+                packed[pick] = self.bank.chunks[c].packed[row[pick]]
+        crowd = unpack_crowd(packed)
         # Crowds banked as starts only move by the live policy.
         return crowd, (torch.where(simulated, cid, -1), row)
 

@@ -571,7 +571,7 @@ class CASNEnv(EnvBase):
         stage = torch.zeros_like(env_ids)
         replay = torch.zeros_like(env_ids, dtype=torch.bool)
         if cur is None:
-            self._prefetch(seeds)
+            self._prefetch(seeds, env_ids)
             self.world.reset(seeds, env_ids)
         else:
             counts, source, replay = cur.draw(seeds)
@@ -596,21 +596,27 @@ class CASNEnv(EnvBase):
         self._terminated = self._terminated.index_put((env_ids,), torch.zeros_like(replay))
         self._truncated = self._truncated.index_put((env_ids,), torch.zeros_like(replay))
 
-    def _prefetch(self, seeds: torch.Tensor) -> None:
+    def _prefetch(self, seeds: torch.Tensor, env_ids: torch.Tensor) -> None:
         """Bank the crowds of ``seeds [E]`` and of every env's next automatic episodes, in
         one batch (:meth:`CrowdWorld.prefetch <casn_marl.core.CrowdWorld.prefetch>`): at
         small B each ORCA call then serves many episodes; at large B it is as cheap live,
         so only the starts are banked. The batch grows from 128 crowds to
-        ``_PREFETCH_ENVS`` (x4 per prefetch), so that a short run pays little ahead."""
+        ``_PREFETCH_ENVS`` (x4 per prefetch), so that a short run pays little ahead.
+        Explicit seeds (``reset_with_seeds``) bank only themselves: what follows them is
+        not known."""
         world = self.world
         if world.bank is not None and bool(world.prefetched(seeds).all()):
             return
         b = self.num_envs
+        simulate = b <= _PREFETCH_ENVS // 2 and not self.workers_as_agents
+        automatic = self.seed_base + (self._episode_counter[env_ids] - 1) * b + env_ids
+        if not bool((seeds == automatic).all()):
+            world.prefetch(seeds, simulate=simulate)
+            return
         rows = getattr(self, "_prefetch_rows", _PREFETCH_ENVS // 8)
         self._prefetch_rows = min(4 * rows, _PREFETCH_ENVS)
-        simulate = b <= _PREFETCH_ENVS // 2 and not self.workers_as_agents
-        # At least a few episodes ahead, so that prefetches (of what is new) stay rare.
-        ahead = max(4 if simulate else 2, -(-rows // b))
+        # A few episodes ahead at least, so that prefetches (of what is new) stay rare.
+        ahead = max(4 if simulate else 3, -(-rows // b))
         k = torch.arange(ahead, device=self.device)
         envs = torch.arange(b, device=self.device)
         future = self.seed_base + (self._episode_counter[:, None] + k) * b + envs[:, None]
