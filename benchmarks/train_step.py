@@ -23,15 +23,11 @@ import torch
 
 from casn_marl.torchrl import CASNEnv
 from casn_marl.training import train
-from casn_marl.training.config import config_from_dict
+from casn_marl.training.config import ALGORITHMS, load_config
 
-#: Per-learner batch sizes as their trainer files set them (frames per collected batch).
-LEARNERS = {
-    "casn-ppo": {"collector": {"frames_per_batch": 16384}},
-    "casn-trpo": {"collector": {"frames_per_batch": 16384}},
-    "casn-dqn": {"collector": {"frames_per_batch": 4096}},
-    "casn-dqn-q": {"collector": {"frames_per_batch": 4096}},
-}
+#: The learners timed, each with its trainer file's settings (``trainers/<learner>.toml``).
+ALGOS = ("casn-ppo", "casn-trpo", "casn-dqn", "casn-dqn-q")
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def rollout_rate(num_envs: int, steps: int) -> float:
@@ -45,16 +41,20 @@ def rollout_rate(num_envs: int, steps: int) -> float:
 
 def training_rate(algo: str, num_envs: int, batches: int, out: Path) -> float:
     """Frames/s of ``algo``'s loop, over its batches after the first."""
-    data = {
+    learner = ALGORITHMS[algo][0]
+    overrides = {
+        "learner": learner,
         "algo": algo,
         "episodes": 10**9,
         "checkpoint_every": 10,  # as the trainer files: the timed batches end in one save
-        "env": {"curriculum": None, "n_humans": 10, "max_humans": 10},
-        "collector": {"num_envs": num_envs, **LEARNERS[algo]["collector"]},
-        "imitation": {"episodes": 0},
-        "eval": {"episodes": 0},
+        "env.curriculum": None,
+        "env.n_humans": 10,
+        "env.max_humans": 10,
+        "collector.num_envs": num_envs,
+        "imitation.episodes": 0,
+        "eval.episodes": 0,
     }
-    cfg = config_from_dict(data, algo)
+    cfg = load_config(ROOT / "trainers" / f"{learner}.toml", overrides)
     frames = cfg.collector.frames
     cfg.frames = frames
     train(cfg, out / algo, progress=False)  # batch 1: start-up
@@ -68,7 +68,7 @@ def main() -> None:
     p.add_argument("--num-envs", type=int, default=1024)
     p.add_argument("--batches", type=int, default=2, help="timed batches per learner")
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--algos", nargs="*", default=list(LEARNERS))
+    p.add_argument("--algos", nargs="*", default=list(ALGOS))
     p.add_argument("--csv", help="also write the table here")
     args = p.parse_args()
     torch.set_num_threads(args.threads)

@@ -131,17 +131,20 @@ def test_warm_start_clones_orca_into_policy_and_value(algo, tmp_path):
     from casn_marl.training.common import make_env
     from casn_marl.training.imitation import warm_start_policy
 
-    cfg = tiny_config(algo, **{"imitation.episodes": 4, "imitation.epochs": 1})
-    env = make_env(cfg)
-    torch.manual_seed(0)
-    actor, value = make_actor_critic(
-        env.full_action_spec_unbatched, worker_dim=worker_row_dim(True)
-    )
-    before = (_flat(actor), _flat(value))
-    history = warm_start_policy(cfg, actor, value)
-    assert len(history) == 1 and math.isfinite(history[0])
-    assert not torch.equal(before[0], _flat(actor)) and not torch.equal(before[1], _flat(value))
-    assert all(p.grad is None for p in (*actor.parameters(), *value.parameters()))
+    for fit_value in (True, False):
+        changes = {"imitation.episodes": 4, "imitation.epochs": 1, "imitation.fit_value": fit_value}
+        cfg = tiny_config(algo, **changes)
+        env = make_env(cfg)
+        torch.manual_seed(0)
+        actor, value = make_actor_critic(
+            env.full_action_spec_unbatched, worker_dim=worker_row_dim(True)
+        )
+        before = (_flat(actor), _flat(value))
+        history = warm_start_policy(cfg, actor, value)
+        assert len(history) == 1 and math.isfinite(history[0])
+        assert not torch.equal(before[0], _flat(actor))  # the policy is cloned
+        assert torch.equal(before[1], _flat(value)) is not fit_value  # the critic if asked
+        assert all(p.grad is None for p in (*actor.parameters(), *value.parameters()))
 
 
 # -- configuration ------------------------------------------------------------------------------

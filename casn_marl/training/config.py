@@ -360,7 +360,7 @@ class ValueOptim:
         lr, momentum: CrowdNav's SGD (0.001, 0.9).
         batch_size: replay minibatch.
         updates_per_frame: gradient steps per collected frame (CrowdNav: 100 minibatches
-            per ~45-frame episode, about 2).
+            per ~45-frame episode, about 2; ours 0.01, ten replayed frames per frame).
         buffer_size: replay capacity (CrowdNav 100,000).
         eps_start, eps_end, eps_decay_episodes: epsilon-greedy, linear in episodes.
         keep_demonstrations: the warm start's demonstrations stay in the replay memory.
@@ -368,8 +368,8 @@ class ValueOptim:
 
     lr: float = 1e-3
     momentum: float = 0.9
-    batch_size: int = 100
-    updates_per_frame: float = 0.05
+    batch_size: int = 1024
+    updates_per_frame: float = 0.01
     buffer_size: int = 100_000
     eps_start: float = 0.5
     eps_end: float = 0.1
@@ -423,7 +423,7 @@ class DQNOptim(ValueOptim):
     """Adam on replay minibatches (``[optim]``); the fields of :class:`ValueOptim` but
     ``momentum``, plus gradient clipping."""
 
-    batch_size: int = 1024
+    updates_per_frame: float = 0.0025
     max_grad_norm: float = 10.0
 
     def check(self, where: str) -> None:
