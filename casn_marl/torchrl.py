@@ -167,6 +167,13 @@ def _new_td(source, batch_size, device) -> TensorDict:
     return TensorDict._new_unsafe(source, batch_size=torch.Size(batch_size), device=device)
 
 
+def _describe(value) -> str:
+    """A value for an error message: a tensor's dtype, shape and device, else its repr."""
+    if isinstance(value, torch.Tensor):
+        return f"{value.dtype} {list(value.shape)} on {value.device}"
+    return repr(value)
+
+
 class CASNEnv(EnvBase):
     """CrowdNav's crossing with construction workers, ``num_envs`` at once, for TorchRL.
 
@@ -640,14 +647,9 @@ class CASNEnv(EnvBase):
                 or value.shape != shape
                 or value.device != self.device
             ):
-                got = (
-                    f"{value.dtype} {list(value.shape)} on {value.device}"
-                    if isinstance(value, torch.Tensor)
-                    else repr(value)
-                )
                 raise ValueError(
                     f"{key}: expected a torch.bool mask of shape {list(shape)} on "
-                    f"{self.device}, got {got}"
+                    f"{self.device}, got {_describe(value)}"
                 )
         seeds = tensordict.get("episode_seed", None)
         if seeds is not None:
@@ -658,14 +660,9 @@ class CASNEnv(EnvBase):
                 or seeds.shape not in ((b,), (b, 1))
                 or seeds.device != self.device
             ):
-                got = (
-                    f"{seeds.dtype} {list(seeds.shape)} on {seeds.device}"
-                    if isinstance(seeds, torch.Tensor)
-                    else repr(seeds)
-                )
                 raise ValueError(
                     f"episode_seed: expected integer seeds of shape [{b}] on {self.device}, "
-                    f"got {got}"
+                    f"got {_describe(seeds)}"
                 )
 
     def _checked_actions(self, tensordict: TensorDictBase):

@@ -36,6 +36,7 @@ __all__ = [
     "make_collector",
     "make_logger",
     "advance_curriculum",
+    "start_collection",
     "resolve_path",
     "log_scalars",
 ]
@@ -149,6 +150,26 @@ def make_collector(cfg: TrainConfig, env, policy):
         device=cfg.collector.device,
         auto_register_policy_transforms=False,
     )
+
+
+def start_collection(cfg: TrainConfig, run: RunDir, env, policy, state, progress: bool):
+    """The collector, logger, episode log and batch count a loop starts from.
+
+    On resume (``state``, a checkpoint) the RNG states are restored last, after everything
+    that is built here, so the next batch draws exactly what the interrupted run's would.
+
+    Returns:
+        ``(collector, logger, log, batches)``.
+    """
+    from ..checkpoint import set_rng_state
+
+    collector = make_collector(cfg, env, policy)
+    logger = make_logger(cfg, run.path)
+    log = EpisodeLog(run, total=cfg.episodes, progress=progress, state=state and state["log"])
+    batches = 0 if state is None else int(state["batches"])
+    if state is not None:
+        set_rng_state(state["rng"])
+    return collector, logger, log, batches
 
 
 def advance_curriculum(env, collector, batch) -> dict[str, float]:

@@ -19,17 +19,15 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import EGreedyModule
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
-from ..checkpoint import rng_state, set_rng_state
+from ..checkpoint import rng_state
 from ..core import worker_row_dim
 from ..models import make_qvalue_actor
 from .common import (
-    EpisodeLog,
     RunDir,
     advance_curriculum,
     log_scalars,
-    make_collector,
     make_env,
-    make_logger,
+    start_collection,
 )
 from .config import DQNConfig
 from .imitation import demonstrations_for, pretrain_q
@@ -110,12 +108,7 @@ def train(cfg: DQNConfig, run: RunDir, state: dict | None = None, progress: bool
         )
         loss.target_value_network_params.update_(loss.value_network_params)
 
-    collector = make_collector(cfg, env, policy)
-    logger = make_logger(cfg, run.path)
-    log = EpisodeLog(run, total=cfg.episodes, progress=progress, state=state and state["log"])
-    batches = 0 if state is None else int(state["batches"])
-    if state is not None:
-        set_rng_state(state["rng"])
+    collector, logger, log, batches = start_collection(cfg, run, env, policy, state, progress)
 
     for batch in collector:
         batches += 1

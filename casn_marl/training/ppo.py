@@ -17,17 +17,15 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
-from ..checkpoint import rng_state, set_rng_state
+from ..checkpoint import rng_state
 from ..core import worker_row_dim
 from ..models import make_actor_critic
 from .common import (
-    EpisodeLog,
     RunDir,
     advance_curriculum,
     log_scalars,
-    make_collector,
     make_env,
-    make_logger,
+    start_collection,
 )
 from .config import PPOConfig
 from .imitation import warm_start_policy
@@ -86,7 +84,6 @@ def train(cfg: PPOConfig, run: RunDir, state: dict | None = None, progress: bool
     elif cfg.imitation.episodes > 0:
         warm_start_policy(cfg, actor, critic)
 
-    collector = make_collector(cfg, env, actor)
     frames = cfg.collector.frames
     minibatch = min(cfg.optim.minibatch_size, frames)
     buffer = TensorDictReplayBuffer(
@@ -94,11 +91,7 @@ def train(cfg: PPOConfig, run: RunDir, state: dict | None = None, progress: bool
         sampler=SamplerWithoutReplacement(drop_last=True),
         batch_size=minibatch,
     )
-    logger = make_logger(cfg, run.path)
-    log = EpisodeLog(run, total=cfg.episodes, progress=progress, state=state and state["log"])
-    batches = 0 if state is None else int(state["batches"])
-    if state is not None:
-        set_rng_state(state["rng"])
+    collector, logger, log, batches = start_collection(cfg, run, env, actor, state, progress)
 
     for batch in collector:
         batches += 1

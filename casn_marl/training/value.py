@@ -42,17 +42,15 @@ from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.objectives import HardUpdate, LossModule
 
 from ..algorithms.sarl import sarl_lookahead, sarl_value_target
-from ..checkpoint import rng_state, set_rng_state
+from ..checkpoint import rng_state
 from ..core import worker_row_dim
 from ..models import make_value_module, observation_keys
 from .common import (
-    EpisodeLog,
     RunDir,
     advance_curriculum,
     log_scalars,
-    make_collector,
     make_env,
-    make_logger,
+    start_collection,
 )
 from .config import ValueConfig
 from .imitation import demonstrations_for
@@ -407,12 +405,7 @@ def train(cfg: ValueConfig, run: RunDir, state: dict | None = None, progress: bo
                 )
             )
 
-    collector = make_collector(cfg, env, policy)
-    logger = make_logger(cfg, run.path)
-    log = EpisodeLog(run, total=cfg.episodes, progress=progress, state=state and state["log"])
-    batches = 0 if state is None else int(state["batches"])
-    if state is not None:
-        set_rng_state(state["rng"])
+    collector, logger, log, batches = start_collection(cfg, run, env, policy, state, progress)
 
     for batch in collector:
         batches += 1
