@@ -31,8 +31,10 @@ class CASNGymEnv(gymnasium.Env):
 
     Episodes terminate on success or collision and are truncated once
     ``time >= time_limit - timeout_margin`` (CrowdNav: 24 s). ``reset(seed=S)`` makes S the
-    episode seed; a reset without a seed uses the last seed + 1, or a seed drawn from
-    ``np_random`` when there is none yet.
+    episode seed; resets without a seed play the next seeds of S's stream (``S + k *
+    2**32``, as the PettingZoo view), disjoint from every other seed's of ``[0, 2**32)``:
+    ``gymnasium.make_vec`` sub-envs (seeded ``seed + i``) play distinct crowds. The first
+    reset without any seed draws S from ``np_random``.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 4}

@@ -48,10 +48,18 @@ from .config import CrowdConfig
 from .core import ROBOT_STATE_DIM, WORKER_OTHER_DIM, WORKER_OWN_DIM, CrowdWorld, worker_row_dim
 from .geometry import separation_along_step
 from .metrics import Event
+from .observations import (
+    ROBOT_PARTS,
+    WORKER_PARTS,
+    check_observation_mode,
+    flatten,
+    robot_flat_dim,
+    worker_flat_dim,
+)
 from .render import Renderer, render_frames, snapshot
 from .types import ZONE_NAMES
 
-__all__ = ["CASNParallelEnv", "parallel_env", "env", "ROBOT", "INFO_KEYS"]
+__all__ = ["CASNParallelEnv", "parallel_env", "env", "ROBOT", "INFO_KEYS", "SEED_STREAM_STRIDE"]
 
 #: The robot's agent name.
 ROBOT = "robot_0"
@@ -66,6 +74,8 @@ INFO_KEYS = (
     "success",
     "timeout",
 )
+#: Seeds between consecutive episodes of one seed's stream (see :class:`CASNParallelEnv`).
+SEED_STREAM_STRIDE = 2**32
 _MAX_RANDOM_V_PREF = 1.5  # randomize_attributes draws v_pref from U(0.5, 1.5)
 # Consecutive seeds banked at once (casn_marl.bank): the first run, and the most.
 _FIRST_PREFETCH = 32
@@ -127,6 +137,9 @@ class CASNParallelEnv(ParallelEnv):
             ignore actions for worker slots absent from the episode. TorchRL's
             ``PettingZooWrapper`` needs this when ``n_humans`` varies; leave it off for
             PettingZoo's own API (and the AEC conversion).
+        observation_mode: ``"dict"`` (named parts, below) or ``"flat"``: one float32
+            ``Box`` vector per agent, the parts concatenated
+            (:mod:`casn_marl.observations`), for MLP-only clients (CleanRL, SuperSuit).
         **config: any other :class:`~casn_marl.config.CrowdConfig` field (an unknown one
             raises ``ValueError`` naming it).
 
@@ -142,14 +155,20 @@ class CASNParallelEnv(ParallelEnv):
           are 0/1 int8 ``Box`` es, as ``MultiBinary`` cannot hold N = 0).
         * worker observation: ``Dict(own [12], others [N + 1, 5], others_mask [N + 1])``,
           from :meth:`~casn_marl.core.CrowdWorld.worker_observation`.
+        * flat observations: ``Box((6 + N * (k + 1),))`` for the robot,
+          ``Box((12 + (N + 1) * 6,))`` for a worker, float32.
 
     Rewards: the robot gets the world's reward, each worker its ``worker_reward``. Infos
     are flat and numeric (:data:`INFO_KEYS`); at reset they hold the current separation and
     no event.
 
     Seeding: ``reset(seed=S)`` makes ``S`` the episode seed (the crowd is a pure function
-    of it); a reset without a seed uses the last seed + 1 (CrowdNav's case counter), or a
-    random seed when there is none yet. :attr:`episode_seed` is the current one.
+    of it) and starts S's stream: the ``k``-th reset without a seed after it plays
+    ``S + k * 2**32`` (:data:`SEED_STREAM_STRIDE`). The streams of two seeds of
+    ``[0, 2**32)`` never share a seed, so envs seeded ``seed + i`` (``gymnasium.make_vec``,
+    SuperSuit) never replay each other's crowds. A first reset without any seed starts
+    the stream of a random seed of ``[0, 2**31)``. :attr:`episode_seed` is the current one;
+    play CrowdNav's test cases with explicit seeds (1000, 1001, ...).
 
     Bad input (unknown agent, an agent that is done or not in ``agents``, step before
     reset, NaN/inf, an out-of-range discrete action, a continuous action of the wrong
@@ -175,8 +194,10 @@ class CASNParallelEnv(ParallelEnv):
         render_mode=None,
         *,
         pad_agents: bool = False,
+        observation_mode: str = "dict",
         **config,
     ):
+        self.observation_mode = check_observation_mode(observation_mode)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode: unknown {render_mode!r}; choose one of "
@@ -203,7 +224,10 @@ class CASNParallelEnv(ParallelEnv):
             self.observation_spaces[name] = self._worker_observation_space()
             self.action_spaces[name] = self._worker_action_space()
         self.episode_seed: int | None = None
-        self._bank_next: int | None = None  # the seed after the last prefetched run
+        # The explicit seed that started the current stream, and the episodes played in it.
+        self._stream_seed: int | None = None
+        self._stream_index = 0
+        self._bank_next: int | None = None  # the stream index after the last prefetched run
         self._bank_run = _FIRST_PREFETCH
         # One entry per step of the current episode, turned into render.Snapshots only
         # when drawn (building them costs more than a step): see _snapshots().
@@ -230,8 +254,10 @@ class CASNParallelEnv(ParallelEnv):
         v = _MAX_RANDOM_V_PREF if cfg.randomize_attributes else cfg.human_v_pref
         return spaces.Box(-v, v, shape=(2,), dtype=np.float32)
 
-    def _robot_observation_space(self) -> spaces.Dict:
+    def _robot_observation_space(self) -> spaces.Space:
         n = self.config.max_humans
+        if self.observation_mode == "flat":
+            return _box(robot_flat_dim(self.config))
         return spaces.Dict(
             {
                 "robot_state": _box(ROBOT_STATE_DIM),
@@ -240,8 +266,10 @@ class CASNParallelEnv(ParallelEnv):
             }
         )
 
-    def _worker_observation_space(self) -> spaces.Dict:
+    def _worker_observation_space(self) -> spaces.Space:
         n = self.config.max_humans
+        if self.observation_mode == "flat":
+            return _box(worker_flat_dim(self.config))
         return spaces.Dict(
             {
                 "own": _box(WORKER_OWN_DIM),
@@ -277,17 +305,19 @@ class CASNParallelEnv(ParallelEnv):
         """Start an episode.
 
         Args:
-            seed: the episode seed; None continues the case counter (last seed + 1).
+            seed: the episode seed (it starts a new stream); None plays the next seed of
+                the current stream.
             options: ignored.
 
         Returns:
             ``(observations, infos)`` for ``agents`` (every possible agent with
             ``pad_agents``).
         """
-        seed = self._next_seed(seed)
-        self._prefetch(seed)
+        stream_seed, index, seed = self._next_seed(seed)
+        self._prefetch(stream_seed, index)
         self.world.reset(seed)
-        self.episode_seed = seed  # only once the world took it
+        # Only once the world took it.
+        self.episode_seed, self._stream_seed, self._stream_index = seed, stream_seed, index
         active = self.world.active[0].tolist()
         self.agents = [ROBOT, *(name for name, a in zip(self.worker_agents, active) if a)]
         self._live = set(self.agents)
@@ -326,31 +356,43 @@ class CASNParallelEnv(ParallelEnv):
             self.render()
         return observations, infos
 
-    def _prefetch(self, seed: int) -> None:
-        """Bank the crowds of this seed and the next ones (the case counter plays them in
-        order): one large batch instead of a tiny ORCA call per step. The run grows while
-        the seeds stay consecutive (32, 128, then 512 episodes), so scattered seeds cost
-        little."""
+    def _prefetch(self, stream_seed: int, index: int) -> None:
+        """Bank the crowds of episode ``index`` of ``stream_seed``'s stream and of the next
+        ones (unseeded resets play them in order): one large batch instead of a tiny ORCA
+        call per step. The run grows while the episodes stay consecutive (32, 128, then
+        512 episodes), so scattered seeds cost little."""
         w = self.world
+        seed = stream_seed + index * SEED_STREAM_STRIDE
         if w.bank is not None and bool(w.prefetched(seed)):
             return
-        if seed == self._bank_next:
+        if (stream_seed, index) == self._bank_next:
             self._bank_run = min(4 * self._bank_run, _MAX_PREFETCH)
         else:
             self._bank_run = _FIRST_PREFETCH
-        k = min(self._bank_run, 2**63 - seed)
-        w.prefetch(seed + torch.arange(k, dtype=torch.int64))  # no int64 end past 2**63 - 1
-        self._bank_next = seed + k
+        # No seed past 2**63 - 1: the run stops at the end of int64.
+        k = min(self._bank_run, (2**63 - 1 - seed) // SEED_STREAM_STRIDE + 1)
+        w.prefetch(seed + SEED_STREAM_STRIDE * torch.arange(k, dtype=torch.int64))
+        self._bank_next = (stream_seed, index + k)
 
-    def _next_seed(self, seed) -> int:
+    def _next_seed(self, seed) -> tuple[int, int, int]:
+        """``(stream seed, index in its stream, episode seed)`` of the next reset."""
         if seed is None:
-            seed = secrets.randbits(31) if self.episode_seed is None else self.episode_seed + 1
-        elif isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+            if self._stream_seed is None:
+                return self._next_seed(secrets.randbits(31))
+            stream_seed, index = self._stream_seed, self._stream_index + 1
+            seed = stream_seed + index * SEED_STREAM_STRIDE
+            if seed >= 2**63:
+                raise ValueError(
+                    f"seed: {stream_seed} + {index} * 2**32 (the next seed of the stream of "
+                    f"seed {stream_seed}) does not fit in int64; reset with a seed"
+                )
+            return stream_seed, index, seed
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
             raise ValueError(f"seed: expected an int or None, got {seed!r}")
         seed = int(seed)
         if not -(2**63) <= seed < 2**63:
             raise ValueError(f"seed: {seed} does not fit in int64")
-        return seed
+        return seed, 0, seed
 
     # -- step -------------------------------------------------------------------------------
     def step(self, actions: Mapping):
@@ -466,6 +508,8 @@ class CASNParallelEnv(ParallelEnv):
     # -- dicts out --------------------------------------------------------------------------
     def _observe(self, names: list[str]) -> dict:
         """Per-agent observations for ``names`` from the world's batched observations."""
+        if self.observation_mode == "flat":
+            return self._observe_flat(names)
         # Row 0 taken in numpy: cheaper than a torch index per tensor.
         robot = {k: v.cpu().numpy()[0] for k, v in self.world.robot_observation().items()}
         robot["worker_mask"] = robot["worker_mask"].astype(np.int8)
@@ -479,6 +523,18 @@ class CASNParallelEnv(ParallelEnv):
             for name in workers:
                 i = self._slot[name]
                 observations[name] = {"own": own[i], "others": others[i], "others_mask": mask[i]}
+        return observations
+
+    def _observe_flat(self, names: list[str]) -> dict:
+        """Flat float32 observations for ``names`` (:mod:`casn_marl.observations`)."""
+        robot = flatten(self.world.robot_observation(), ROBOT_PARTS, lead=1)
+        observations = {ROBOT: robot.cpu().numpy()[0]} if ROBOT in names else {}
+        workers = [name for name in names if name != ROBOT]
+        if workers:
+            rows = flatten(self.world.worker_observation(), WORKER_PARTS, lead=2)
+            rows = rows.cpu().numpy()[0]  # [N, D]
+            for name in workers:
+                observations[name] = rows[self._slot[name]]
         return observations
 
     def _infos(self, names: list[str], info: dict, separation: torch.Tensor) -> dict:

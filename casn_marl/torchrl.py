@@ -82,6 +82,14 @@ from .curriculum import DensityCurriculum
 from .geometry import separation_along_step
 from .humans import CrowdState, make_human_policy
 from .metrics import EPISODE_KEYS
+from .observations import (
+    ROBOT_PARTS,
+    WORKER_PARTS,
+    check_observation_mode,
+    flatten,
+    robot_flat_dim,
+    worker_flat_dim,
+)
 
 __all__ = ["CASNEnv", "HumanPolicyModule"]
 
@@ -201,6 +209,10 @@ class CASNEnv(EnvBase):
             env index and the value. One reduction per key: 0.06 % of a B = 4096 step
             (0.4 % with worker actions; ``benchmarks/validation.py``); set False (or the
             attribute ``validate_inputs``) in trusted loops.
+        observation_mode: ``"dict"`` (the nested parts above) or ``"flat"``:
+            ``("robot", "observation") [B, 1, 6 + N * (k + 1)]`` and ``("worker",
+            "observation") [B, N, 12 + (N + 1) * 6]``, the parts concatenated
+            (:mod:`casn_marl.observations`), for ``MultiAgentMLP`` and other MLP clients.
         **config: any other :class:`~casn_marl.config.CrowdConfig` field; an unknown
             name raises ``ValueError`` naming it.
 
@@ -228,8 +240,10 @@ class CASNEnv(EnvBase):
         curriculum: DensityCurriculum | str | PathLike | None = None,
         dtype: torch.dtype = torch.float32,
         validate_inputs: bool = True,
+        observation_mode: str = "dict",
         **config,
     ):
+        self.observation_mode = check_observation_mode(observation_mode)
         num_envs, device = self._check_arguments(
             num_envs, device, seed, workers_as_agents, curriculum, dtype, validate_inputs
         )
@@ -345,9 +359,12 @@ class CASNEnv(EnvBase):
             shape=one,
             device=dev,
         )
+        flat = self.observation_mode == "flat"
         robot_obs = Composite(
             {
-                "observation": Composite(
+                "observation": real(*one, robot_flat_dim(cfg))
+                if flat
+                else Composite(
                     {
                         "robot_state": real(*one, ROBOT_STATE_DIM),
                         "workers": real(*one, n, k),
@@ -416,7 +433,9 @@ class CASNEnv(EnvBase):
             wn = (b, n)
             observation["worker"] = Composite(
                 {
-                    "observation": Composite(
+                    "observation": real(*wn, worker_flat_dim(cfg))
+                    if flat
+                    else Composite(
                         {
                             "own": real(*wn, WORKER_OWN_DIM),
                             "others": real(*wn, n + 1, WORKER_OTHER_DIM),
@@ -482,7 +501,28 @@ class CASNEnv(EnvBase):
     def load_state_dict(self, state: dict, strict: bool = True) -> None:
         """Restore :meth:`state_dict`. The next full ``reset()`` (a collector's first)
         continues the restored episodes instead of starting new ones, so a resumed run
-        collects exactly what the interrupted one would have."""
+        collects exactly what the interrupted one would have.
+
+        The state is one whole: with ``strict=True`` a missing or unknown key raises a
+        ``ValueError`` naming it; with ``strict=False`` an incomplete state (TorchRL's
+        ``EnvCreator`` hands each ``ParallelEnv`` worker its template env's state with the
+        tensors stripped) is ignored whole, so that every worker keeps its own crowds and
+        seeds. Nothing changes before the checks pass.
+        """
+        expected = set(self.state_dict_keys())
+        if not isinstance(state, dict):
+            raise ValueError(
+                f"state: expected a dict from state_dict(), got {type(state).__name__}"
+            )
+        missing = sorted(expected - set(state))
+        unknown = sorted(set(state) - expected)
+        if missing or unknown:
+            if not strict:
+                return
+            raise ValueError(
+                f"state: missing key(s) {missing}, unknown key(s) {unknown}; "
+                f"expected those of CASNEnv.state_dict()"
+            )
         self.world.load_state_dict(state["world"])
         self.seed_base = int(state["seed_base"])
         self._episode_counter = state["episode_counter"].to(self.device).clone()
@@ -491,6 +531,21 @@ class CASNEnv(EnvBase):
         if self.curriculum is not None and state["curriculum"] is not None:
             self.curriculum.load_state_dict(state["curriculum"])
         self._resume_pending = True
+
+    @staticmethod
+    def state_dict_keys() -> tuple[str, ...]:
+        """The keys of :meth:`state_dict`."""
+        return (
+            "world",
+            "seed_base",
+            "episode_counter",
+            "stage",
+            "replay",
+            "n_humans",
+            "terminated",
+            "truncated",
+            "curriculum",
+        )
 
     # -- curriculum hook ----------------------------------------------------------------------
     def set_curriculum_stage(self, stage: int) -> None:
@@ -776,7 +831,9 @@ class CASNEnv(EnvBase):
         one = torch.Size([b, 1])
         robot = _new_td(
             {
-                "observation": _new_td(
+                "observation": flatten(obs, ROBOT_PARTS, lead=1).unsqueeze(1)
+                if self.observation_mode == "flat"
+                else _new_td(
                     {
                         "robot_state": obs["robot_state"].unsqueeze(1),
                         "workers": obs["workers"].unsqueeze(1),
@@ -823,7 +880,9 @@ class CASNEnv(EnvBase):
             wdone = done.view(b, 1, 1).expand(b, n, 1)
             out["worker"] = _new_td(
                 {
-                    "observation": _new_td(wobs, batch_size=(b, n), device=dev),
+                    "observation": flatten(wobs, WORKER_PARTS, lead=2)
+                    if self.observation_mode == "flat"
+                    else _new_td(wobs, batch_size=(b, n), device=dev),
                     "mask": world.active.clone(),
                     "done": wdone.clone(),
                     "terminated": terminated.view(b, 1, 1).expand(b, n, 1).clone(),

@@ -61,7 +61,7 @@ def test_seeding():
     env = CASNGymEnv()
     env.reset(seed=1000)
     env.reset()
-    assert env.episode_seed == 1001
+    assert env.episode_seed == 1000 + 2**32  # the seed's stream (issue #12)
     fresh = CASNGymEnv()
     fresh.reset()  # a base seed drawn from np_random
     assert fresh.episode_seed is not None

@@ -154,24 +154,28 @@ def test_robot_action_variants():
 
 
 # -- seeding and determinism -------------------------------------------------------------------
-def test_seed_counter():
+def test_seed_stream():
+    # Unseeded resets play the seed's stream S + k * 2**32 (issue #12: not S + 1, which
+    # replays the neighbouring seed's crowds).
+    step = casn_marl.pettingzoo_env.SEED_STREAM_STRIDE
     env = casn_marl.parallel_env(human_policy="static")
     env.reset(seed=1000)
     assert env.episode_seed == 1000
     env.reset()
-    assert env.episode_seed == 1001
+    assert env.episode_seed == 1000 + step
     first, _ = env.reset()
-    assert env.episode_seed == 1002
+    assert env.episode_seed == 1000 + 2 * step
     fresh = casn_marl.parallel_env(human_policy="static")
-    again, _ = fresh.reset(seed=1002)  # the crowd is a pure function of the seed
+    again, _ = fresh.reset(seed=1000 + 2 * step)  # the crowd is a pure function of the seed
     assert data_equivalence(first, again)
     fresh.reset()
-    assert fresh.episode_seed == 1003
+    assert fresh.episode_seed == 1000 + 3 * step
     other = casn_marl.parallel_env(human_policy="static")
     other.reset()  # no seed yet: a random base
     base = other.episode_seed
+    assert 0 <= base < 2**31
     other.reset()
-    assert other.episode_seed == base + 1
+    assert other.episode_seed == base + step
     with pytest.raises(ValueError, match="seed"):
         other.reset(seed=1.5)
 

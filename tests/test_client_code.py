@@ -1,0 +1,151 @@
+"""Client code runs on the envs as it would on others' (issue #12): vector envs play
+distinct crowds, ParallelEnv workers their own, flat observations for MLP-only clients."""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+from torchrl.envs.utils import check_env_specs
+
+import casn_marl
+from casn_marl.observations import ROBOT_PARTS, WORKER_PARTS
+from casn_marl.pettingzoo_env import ROBOT, SEED_STREAM_STRIDE
+from casn_marl.torchrl import CASNEnv
+
+FAST = "linear"  # a cheap human policy where the test is not about the crowd's motion
+SHORT = dict(time_limit=3.0)  # 8 steps an episode: many episodes in little time
+
+
+def _crowd(env) -> np.ndarray:
+    """The current episode's worker starts and goals ``[N, 4]`` (B = 1 views)."""
+    w = env.unwrapped.world if hasattr(env, "unwrapped") else env.world
+    return torch.cat([w.position[0], w.goal[0]], -1).numpy().copy()
+
+
+# -- defect 1: unseeded resets -------------------------------------------------------------
+def test_make_vec_sub_envs_play_distinct_crowds_in_every_episode():
+    envs = gymnasium.make_vec(
+        casn_marl.gym_env.ENV_ID, num_envs=4, vectorization_mode="sync", n_humans=3, **SHORT
+    )
+    envs.reset(seed=0)
+    seen = {i: [e.unwrapped.episode_seed] for i, e in enumerate(envs.envs)}
+    crowds = [_crowd(e) for e in envs.envs]
+    for _ in range(30):  # 8-step episodes: about 3 more episodes per sub-env
+        envs.step(np.zeros(4, dtype=np.int64))
+        for i, e in enumerate(envs.envs):
+            if e.unwrapped.episode_seed != seen[i][-1]:
+                seen[i].append(e.unwrapped.episode_seed)
+                crowds.append(_crowd(e))
+    seeds = [s for per_env in seen.values() for s in per_env]
+    assert min(len(v) for v in seen.values()) >= 3
+    assert len(set(seeds)) == len(seeds)  # before: sub-env 1 replayed sub-env 0's seeds
+    assert len({c.tobytes() for c in crowds}) == len(crowds)
+    assert [v[0] for v in seen.values()] == [0, 1, 2, 3]  # make_vec's seed + i
+    envs.close()
+
+
+def test_a_seeds_stream_is_reproducible_and_never_meets_a_neighbours():
+    a, b, again = (casn_marl.parallel_env(n_humans=2, human_policy=FAST) for _ in range(3))
+    streams = []
+    for env, seed in ((a, 7), (b, 8), (again, 7)):
+        env.reset(seed=seed)
+        streams.append([env.episode_seed] + [(env.reset(), env.episode_seed)[1] for _ in range(5)])
+    assert streams[0] == [7 + k * SEED_STREAM_STRIDE for k in range(6)]
+    assert streams[2] == streams[0]  # the stream is a pure function of its seed
+    assert not set(streams[0]) & set(streams[1])
+    again.reset(seed=7)
+    assert again.episode_seed == 7  # an explicit seed restarts its stream
+
+
+def test_gym_env_continues_its_seeds_stream():
+    env = gymnasium.make(casn_marl.gym_env.ENV_ID, n_humans=2, human_policy=FAST)
+    env.reset(seed=1000)
+    env.reset()
+    assert env.unwrapped.episode_seed == 1000 + SEED_STREAM_STRIDE
+
+
+# -- defect 2: EnvCreator / ParallelEnv ----------------------------------------------------
+def test_parallel_env_workers_built_by_env_creator_play_their_own_crowds():
+    from torchrl.envs import EnvCreator, ParallelEnv
+
+    env = ParallelEnv(
+        2, EnvCreator(lambda: CASNEnv(2, n_humans=3, max_humans=3, human_policy=FAST, **SHORT))
+    )
+    try:
+        td = env.rollout(10, break_when_any_done=False)  # resets inside the rollout too
+    finally:
+        env.close()
+    seeds = td["next", "robot", "info", "episode_seed"].reshape(2, 2, -1)
+    workers_seeds = [set(seeds[w].reshape(-1).tolist()) for w in range(2)]
+    assert not workers_seeds[0] & workers_seeds[1]
+    first = td["robot", "observation", "workers"][:, :, 0]  # [worker, env, 1, N, k]
+    assert not torch.equal(first[0], first[1])
+
+
+def test_load_state_dict_checks_the_whole_state_before_changing_anything():
+    env = CASNEnv(2, n_humans=3, max_humans=3, human_policy=FAST, seed=0)
+    env.reset()
+    state = env.state_dict()
+    other = CASNEnv(2, n_humans=3, max_humans=3, human_policy=FAST, seed=5)
+    other.reset()
+    before = other.state_dict()
+    partial = {k: v for k, v in state.items() if k != "episode_counter"}
+    with pytest.raises(ValueError, match=r"missing key\(s\) \['episode_counter'\]"):
+        other.load_state_dict(partial)
+    other.load_state_dict(partial, strict=False)  # ignored whole: EnvCreator's template
+    for k in ("episode_counter", "seed_base"):
+        assert torch.equal(torch.as_tensor(other.state_dict()[k]), torch.as_tensor(before[k]))
+    assert torch.equal(other.world.position, torch.as_tensor(before["world"]["position"]))
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['extra'\]"):
+        other.load_state_dict({**state, "extra": 1})
+    other.load_state_dict(state, strict=False)  # a whole state loads
+    assert other.seed_base == 0 and torch.equal(other.world.position, env.world.position)
+
+
+# -- flat observations ---------------------------------------------------------------------
+def test_flat_pettingzoo_observations_are_the_dict_parts_concatenated():
+    flat = casn_marl.parallel_env(n_humans=3, observation_mode="flat")
+    named = casn_marl.parallel_env(n_humans=3)
+    obs, _ = flat.reset(seed=3)
+    ref, _ = named.reset(seed=3)
+    for agent in flat.possible_agents:
+        space = flat.observation_space(agent)
+        assert isinstance(space, gymnasium.spaces.Box) and space.dtype == np.float32
+        assert obs[agent].shape == space.shape and space.contains(obs[agent])
+        parts = ROBOT_PARTS if agent == ROBOT else WORKER_PARTS
+        expected = np.concatenate([np.asarray(ref[agent][p], np.float32).ravel() for p in parts])
+        np.testing.assert_array_equal(obs[agent], expected)
+    assert flat.observation_space(ROBOT).shape == (6 + 3 * 12,)
+    assert flat.observation_space("worker_0").shape == (12 + 4 * 6,)
+    obs, *_ = flat.step({ROBOT: 0})
+    assert obs[ROBOT].dtype == np.float32
+
+
+def test_flat_observations_through_the_aec_env_and_the_gym_id():
+    aec = casn_marl.env(n_humans=2, observation_mode="flat")
+    aec.reset(seed=0)
+    assert aec.observe(ROBOT).shape == (6 + 2 * 12,)
+    env = gymnasium.make(casn_marl.gym_env.ENV_ID, n_humans=2, observation_mode="flat")
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.shape == obs.shape == (30,)
+    with pytest.raises(ValueError, match="observation_mode: expected 'dict' or 'flat'"):
+        casn_marl.parallel_env(observation_mode="vector")
+
+
+def test_flat_casn_env_specs_have_the_true_shape():
+    env = CASNEnv(
+        3, n_humans=3, max_humans=4, seed=0, human_policy=FAST, workers_as_agents=True,
+        observation_mode="flat",
+    )  # fmt: skip
+    assert env.observation_spec["robot", "observation"].shape == (3, 1, 6 + 4 * 12)
+    assert env.observation_spec["worker", "observation"].shape == (3, 4, 12 + 5 * 6)
+    named = CASNEnv(3, n_humans=3, max_humans=4, seed=0, human_policy=FAST)
+    td, ref = env.reset(), named.reset()
+    check_env_specs(env)
+    robot = ref["robot", "observation"]
+    expected = torch.cat([robot[p].reshape(3, 1, -1).float() for p in ROBOT_PARTS], -1)
+    assert torch.equal(td["robot", "observation"], expected)
+    with pytest.raises(ValueError, match="observation_mode"):
+        CASNEnv(1, observation_mode=None)
