@@ -177,3 +177,84 @@ def test_mean_kl_stays_finite_for_peaked_categoricals():
     assert torch.isinf(kl_divergence(old, new)).all()
     kl = mean_kl(old, new)
     assert torch.isfinite(kl) and 0 <= kl < 1e-40
+
+
+def test_bootstrap_values_match_torchrl_two_passes():
+    """One value pass (shifted, plus the true next observations where an episode was
+    truncated or the batch ends) gives GAE exactly what TorchRL's two passes give."""
+    from torchrl.objectives.value import GAE
+
+    from casn_marl.algorithms.values import bootstrap_values
+    from casn_marl.models import make_actor_critic
+    from casn_marl.torchrl import CASNEnv
+
+    torch.manual_seed(0)
+    # A 3 s time limit: timeouts (truncations) and collisions (terminations) in 40 steps.
+    env = CASNEnv(16, n_humans=5, max_humans=5, seed=3, time_limit=3.0)
+    actor, critic = make_actor_critic(env.full_action_spec_unbatched)
+    batch = Collector(
+        env,
+        actor,
+        frames_per_batch=16 * 40,
+        total_frames=-1,
+        auto_register_policy_transforms=False,
+    ).next()
+    keys = dict(
+        value=("robot", "state_value"),
+        reward=("robot", "reward"),
+        done=("robot", "done"),
+        terminated=("robot", "terminated"),
+        advantage=("robot", "advantage"),
+        value_target=("robot", "value_target"),
+    )
+    truncated = batch["next", "robot", "done"] & ~batch["next", "robot", "terminated"]
+    assert truncated.any() and batch["next", "robot", "terminated"].any()
+
+    reference = batch.clone()
+    two_passes = GAE(gamma=0.9, lmbda=0.95, value_network=critic)
+    two_passes.set_keys(**keys)
+    with torch.no_grad():
+        two_passes(reference)
+
+    one_pass = GAE(gamma=0.9, lmbda=0.95, value_network=None)
+    one_pass.set_keys(**keys)
+    bootstrap_values(critic, batch, done_key=keys["done"], terminated_key=keys["terminated"])
+    one_pass(batch)
+    for key in [("robot", "advantage"), ("robot", "value_target"), ("robot", "state_value")]:
+        torch.testing.assert_close(batch[key], reference[key], atol=1e-5, rtol=1e-5)
+    live = ~batch["next", "robot", "terminated"]
+    torch.testing.assert_close(
+        batch["next", "robot", "state_value"][live],
+        reference["next", "robot", "state_value"][live],
+        atol=1e-5,
+        rtol=1e-5,
+    )
+
+
+def test_trpo_old_policy_from_collected_logits_matches_forward():
+    """The "old" distribution is rebuilt from the logits in the batch; it equals the
+    actor's forward on the same observations, so the update is unchanged by skipping it."""
+    from casn_marl.models import make_actor_critic
+    from casn_marl.torchrl import CASNEnv
+
+    torch.manual_seed(0)
+    env = CASNEnv(8, n_humans=5, max_humans=5, seed=4)
+    actor, critic = make_actor_critic(env.full_action_spec_unbatched)
+    batch = (
+        Collector(
+            env,
+            actor,
+            frames_per_batch=8 * 6,
+            total_frames=-1,
+            auto_register_policy_transforms=False,
+        )
+        .next()
+        .reshape(-1)
+    )
+    trpo = TRPO(actor, critic)
+    collected = trpo._collected_dist(batch)
+    with torch.no_grad():
+        forward = actor.get_dist(batch.exclude(("robot", "logits")))
+    torch.testing.assert_close(collected.logits, forward.logits, atol=1e-5, rtol=1e-5)
+    missing = trpo._collected_dist(batch.exclude(("robot", "logits")))
+    torch.testing.assert_close(missing.logits, forward.logits)

@@ -34,6 +34,8 @@ from torch.nn.utils import parameters_to_vector
 from torchrl.modules import ProbabilisticActor
 from torchrl.objectives.value import GAE
 
+from .values import bootstrap_values
+
 __all__ = ["TRPO", "conjugate_gradient", "mean_kl"]
 
 
@@ -177,7 +179,8 @@ class TRPO:
         self.advantage_key = key(advantage_key, "advantage")
         self.value_target_key = key(value_target_key, "value_target")
 
-        self.gae = GAE(gamma=gamma, lmbda=lmbda, value_network=value, average_gae=False)
+        # The values come from bootstrap_values (one pass, not GAE's two).
+        self.gae = GAE(gamma=gamma, lmbda=lmbda, value_network=None, average_gae=False)
         self.gae.set_keys(
             value=self.value_key,
             reward=self.reward_key,
@@ -203,6 +206,17 @@ class TRPO:
             while flag.dim() < len(reward_shape):
                 flag = flag.unsqueeze(-1)
             batch.set(("next", *key), flag.expand(reward_shape).clone())
+
+    def _collected_dist(self, flat: TensorDictBase):
+        """The distribution the batch was collected with, from the parameters the actor
+        wrote into it (``logits``...); the actor's forward only when they are missing.
+
+        On-policy, that is the actor as it is now, without a pass over the batch.
+        """
+        head = self.actor[-1]
+        if all(key in flat.keys(True) for key in head.in_keys):
+            return head.get_dist(flat)
+        return self.actor.get_dist(flat)
 
     def _surrogate(
         self, batch: TensorDictBase, old_log_prob: torch.Tensor, advantage: torch.Tensor
@@ -237,7 +251,8 @@ class TRPO:
             batch: a collector's batch, ``[T]`` or ``[B, T]`` (time last), with the
                 observations, ``action`` and the ``("next", ...)`` reward and done flags.
                 GAE writes its advantage and value target into it. On-policy: the "old"
-                policy is the actor as it is now, so the stored log-probs are not read.
+                policy is the one that collected the batch, rebuilt from the distribution
+                parameters (logits) it wrote there, or by the actor's forward without them.
 
         Returns:
             Scalar logs: ``surrogate_before``, ``surrogate_after`` (at the accepted
@@ -249,6 +264,9 @@ class TRPO:
         """
         self._fill_group_flags(batch)
         with torch.no_grad():
+            bootstrap_values(
+                self.value, batch, done_key=self.done_key, terminated_key=self.terminated_key
+            )
             self.gae(batch)
         flat = batch.reshape(-1)
         advantage = flat.get(self.advantage_key)
@@ -256,7 +274,7 @@ class TRPO:
             advantage = (advantage - advantage.mean()) / advantage.std().clamp_min(1e-8)
 
         with torch.no_grad():
-            old_dist = self.actor.get_dist(flat)
+            old_dist = self._collected_dist(flat)
             old_log_prob = old_dist.log_prob(flat.get(self.action_key))
             entropy = old_dist.entropy().mean()
         # One value per log-prob: groups add dims (e.g. [M, 1] log-probs, [M, 1, 1] values).
