@@ -1,22 +1,24 @@
 """Density curricula: stages of worker counts, promoted on the paper's metrics.
 
-A curriculum is a list of stages, read from TOML (``curricula/*.toml``)::
+A curriculum is a list of stages, read from TOML (``curricula/*.toml``):
 
-    name = "density_5_to_10"
+```toml
+name = "density_5_to_10"
 
-    [defaults]                    # any stage key but name / n_humans, for every stage
-    window = 500                  # finished episodes the rule is judged over
-    min_frames = 100_000          # frames in the stage before the rule may promote
-    max_frames = 2_000_000        # promote anyway after this many frames
-    replay = 0.2                  # share of resets drawing from an earlier stage
-    promote = { success_rate = ">= 0.9", collision_rate = "<= 0.05" }
+[defaults]                    # any stage key but name / n_humans, for every stage
+window = 500                  # finished episodes the rule is judged over
+min_frames = 100_000          # frames in the stage before the rule may promote
+max_frames = 2_000_000        # promote anyway after this many frames
+replay = 0.2                  # share of resets drawing from an earlier stage
+promote = { success_rate = ">= 0.9", collision_rate = "<= 0.05" }
 
-    [[stage]]
-    name = "5 workers"
-    n_humans = 5                  # or [5, 6] (uniform), { min = 5, max = 7 },
-                                  # or { counts = [5, 6], weights = [0.7, 0.3] }
-    type_mix = { normal = 0.5, load_carrying = 0.3, in_activity = 0.2 }   # optional
-    scenario = "circle_crossing"  # optional
+[[stage]]
+name = "5 workers"
+n_humans = 5                  # or [5, 6] (uniform), { min = 5, max = 7 },
+                              # or { counts = [5, 6], weights = [0.7, 0.3] }
+type_mix = { normal = 0.5, load_carrying = 0.3, in_activity = 0.2 }   # optional
+scenario = "circle_crossing"  # optional
+```
 
 A rule's keys are :func:`~casn_marl.metrics.summarize` keys (``success_rate``,
 ``collision_rate``, ``timeout_rate``, ``avg_duration_s``, ``violation_freq_*``,

@@ -2,10 +2,12 @@
 
 A thin layer over :class:`~casn_marl.pettingzoo_env.CASNParallelEnv` (itself a B = 1 view
 of :class:`~casn_marl.core.CrowdWorld`): the same spaces, rewards, infos, seeding and
-rendering as the robot sees them there. Registered on ``import casn_marl``::
+rendering as the robot sees them there. Registered on ``import casn_marl``:
 
-    env = gymnasium.make("casn_marl/CASN-v0", n_humans=5)
-    observation, info = env.reset(seed=1000)
+```python
+env = gymnasium.make("casn_marl/CASN-v0", n_humans=5)
+observation, info = env.reset(seed=1000)
+```
 """
 
 from __future__ import annotations
