@@ -15,14 +15,16 @@ Episodes follow CrowdNav: they terminate on success or collision and are truncat
 step.
 
 Using it from TorchRL (groups ``"robot"`` and ``"worker"`` follow from the agent names; the
-per-step metrics appear under ``("robot", "info", key)`` and ``("worker", "info", key)``)::
+per-step metrics appear under ``("robot", "info", key)`` and ``("worker", "info", key)``):
 
-    from torchrl.envs import PettingZooWrapper
-    env = PettingZooWrapper(casn_marl.parallel_env(n_humans=5), use_mask=True,
-                            done_on_any=False)
-    # varying crowd sizes: every possible agent must appear at reset and act at each step
-    env = PettingZooWrapper(casn_marl.parallel_env(n_humans=(5, 10), pad_agents=True),
-                            use_mask=True, done_on_any=False)
+```python
+from torchrl.envs import PettingZooWrapper
+env = PettingZooWrapper(casn_marl.parallel_env(n_humans=5), use_mask=True,
+                        done_on_any=False)
+# varying crowd sizes: every possible agent must appear at reset and act at each step
+env = PettingZooWrapper(casn_marl.parallel_env(n_humans=(5, 10), pad_agents=True),
+                        use_mask=True, done_on_any=False)
+```
 
 ``done_on_any=False`` keeps TorchRL from ending the episode before every agent is done
 (they all finish together here anyway); ``use_mask=True`` masks the worker slots that are
@@ -140,6 +142,9 @@ class CASNParallelEnv(ParallelEnv):
         observation_mode: ``"dict"`` (named parts, below) or ``"flat"``: one float32
             ``Box`` vector per agent, the parts concatenated
             (:mod:`casn_marl.observations`), for MLP-only clients (CleanRL, SuperSuit).
+        max_cycles: PettingZoo's episode length in steps: every agent is truncated after
+            ``max_cycles`` steps (if nothing ended the episode before); None keeps
+            CrowdNav's timeout (``config.max_steps``, 97 steps), which still applies.
         **config: any other :class:`~casn_marl.config.CrowdConfig` field (an unknown one
             raises ``ValueError`` naming it).
 
@@ -195,9 +200,16 @@ class CASNParallelEnv(ParallelEnv):
         *,
         pad_agents: bool = False,
         observation_mode: str = "dict",
+        max_cycles: int | None = None,
         **config,
     ):
         self.observation_mode = check_observation_mode(observation_mode)
+        if max_cycles is not None and (
+            isinstance(max_cycles, bool) or not isinstance(max_cycles, int | np.integer)
+            or max_cycles < 1
+        ):  # fmt: skip
+            raise ValueError(f"max_cycles: expected an int >= 1 or None, got {max_cycles!r}")
+        self.max_cycles = None if max_cycles is None else int(max_cycles)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode: unknown {render_mode!r}; choose one of "
@@ -318,6 +330,7 @@ class CASNParallelEnv(ParallelEnv):
         self.world.reset(seed)
         # Only once the world took it.
         self.episode_seed, self._stream_seed, self._stream_index = seed, stream_seed, index
+        self._cycles = 0  # steps of this episode (max_cycles)
         active = self.world.active[0].tolist()
         self.agents = [ROBOT, *(name for name, a in zip(self.worker_agents, active) if a)]
         self._live = set(self.agents)
@@ -410,7 +423,9 @@ class CASNParallelEnv(ParallelEnv):
         result = self.world.step(robot_action, worker_velocity, override)
         stepped = self.agents
         terminated = bool(result.terminated[0])
-        truncated = bool(result.truncated[0])
+        self._cycles += 1
+        cut = self.max_cycles is not None and self._cycles >= self.max_cycles
+        truncated = bool(result.truncated[0]) or (cut and not terminated)
         event = int(result.info["event"][0])
         # The world replaces these tensors at every step (never edits them in place).
         w = self.world

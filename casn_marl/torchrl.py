@@ -40,10 +40,12 @@ Per-step info (``("robot", "info", ...)``): ``min_separation [B, 1]``,
 (``("robot", "episode", ...)``, :data:`~casn_marl.metrics.EPISODE_KEYS`, zeros except
 on the step that ends the episode): ``success | collision | timeout``, ``nav_time`` (s),
 ``steps``, ``violation_steps [3]``, ``violation_separation_sum [3]``,
-``discounted_return``. The paper's table row of a batch of collected data is::
+``discounted_return``. The paper's table row of a batch of collected data is:
 
-    episodes = data["next", "robot", "episode"][data["next", "done"]]
-    casn_marl.metrics.summarize(episodes)
+```python
+episodes = data["next", "robot", "episode"][data["next", "done"]]
+casn_marl.metrics.summarize(episodes)
+```
 
 Seeding: env ``b``'s ``k``-th automatic episode (``k = 0, 1, ...``) gets the episode seed
 ``seed + k * num_envs + b``, so every episode of one env object has its own seed and the
@@ -182,6 +184,43 @@ def _describe(value) -> str:
     return repr(value)
 
 
+def _scripted_robot(spec, config: CrowdConfig, workers_as_agents: bool):
+    """``(robot policy or None, config)`` from ``robot_policy`` (see :class:`CASNEnv`);
+    the ORCA robot switches a discrete robot to continuous velocities."""
+    if spec is None:
+        return None, config
+    if not workers_as_agents:
+        raise ValueError(
+            "robot_policy: a scripted robot needs workers_as_agents=True (otherwise "
+            "nobody would act); leave it None to learn the robot"
+        )
+    if isinstance(spec, str):
+        if spec == "orca":
+            from .baselines import ORCARobot
+
+            if config.kinematics != "holonomic":
+                raise ValueError(
+                    "robot_policy: 'orca' commands holonomic velocities; "
+                    f"kinematics={config.kinematics!r} needs a callable"
+                )
+            return ORCARobot(), config.replace(robot_action="continuous")
+        if spec == "static":
+            discrete = config.robot_action == "discrete"
+            # Discrete row 0 is the stop action.
+            return (lambda world: world.robot_velocity.new_zeros(
+                (world.batch_size,) if discrete else (world.batch_size, 2),
+                dtype=torch.int64 if discrete else world.dtype,
+            )), config  # fmt: skip
+        raise ValueError(
+            f"robot_policy: unknown {spec!r}; choose 'orca', 'static', a callable or None"
+        )
+    if not callable(spec):
+        raise ValueError(
+            f"robot_policy: expected 'orca', 'static', a callable or None, got {spec!r}"
+        )
+    return spec, config
+
+
 class CASNEnv(EnvBase):
     """CrowdNav's crossing with construction workers, ``num_envs`` at once, for TorchRL.
 
@@ -213,6 +252,19 @@ class CASNEnv(EnvBase):
             ``("robot", "observation") [B, 1, 6 + N * (k + 1)]`` and ``("worker",
             "observation") [B, N, 12 + (N + 1) * 6]``, the parts concatenated
             (:mod:`casn_marl.observations`), for ``MultiAgentMLP`` and other MLP clients.
+        robot_policy: with ``workers_as_agents``, a scripted robot for worker-only
+            learning: ``"orca"`` (:class:`~casn_marl.baselines.ORCARobot`; the robot
+            then commands continuous velocities), ``"static"`` (it stands still) or a
+            callable mapping the :class:`~casn_marl.core.CrowdWorld` to robot actions
+            (``[B]`` indices or ``[B, 2]``, as :func:`~casn_marl.evaluation.evaluate`'s
+            ``act``). The robot's action and reward then leave the specs; only the
+            ``"worker"`` group acts. None: the step's input holds the robot's action.
+        info_dtype: None (bool flags, int64 counts and events, the world's float dtype
+            for distances) or ``torch.float32`` / ``torch.float64``: every
+            ``("robot", "info")`` and ``("robot", "episode")`` entry in that dtype, as
+            ``PettingZooWrapper`` gives infos (loggers that average every entry, e.g.
+            TorchRL's MAPPO example, need it). ``episode_seed`` then moves to
+            ``("robot", "episode_seed")`` (int64: a float cannot hold every seed).
         **config: any other :class:`~casn_marl.config.CrowdConfig` field; an unknown
             name raises ``ValueError`` naming it.
 
@@ -241,17 +293,26 @@ class CASNEnv(EnvBase):
         dtype: torch.dtype = torch.float32,
         validate_inputs: bool = True,
         observation_mode: str = "dict",
+        robot_policy=None,
+        info_dtype: torch.dtype | None = None,
         **config,
     ):
         self.observation_mode = check_observation_mode(observation_mode)
         num_envs, device = self._check_arguments(
             num_envs, device, seed, workers_as_agents, curriculum, dtype, validate_inputs
         )
+        if info_dtype is not None and info_dtype not in (torch.float32, torch.float64):
+            raise ValueError(
+                f"info_dtype: expected None, torch.float32 or torch.float64, got {info_dtype!r}"
+            )
+        #: The dtype of every info and episode entry, or None (bool flags, int64 counts).
+        self.info_dtype = info_dtype
         if isinstance(n_humans, list):
             n_humans = tuple(n_humans)
         cfg = CrowdConfig.from_kwargs(
             n_humans=n_humans, max_humans=max_humans, reward=reward, **config
         )
+        self.robot_policy, cfg = _scripted_robot(robot_policy, cfg, workers_as_agents)
         if curriculum is not None and not isinstance(curriculum, DensityCurriculum):
             curriculum = DensityCurriculum.from_file(curriculum, max_humans=max_humans)
         if curriculum is not None and curriculum.max_count > cfg.max_humans:
@@ -331,30 +392,38 @@ class CASNEnv(EnvBase):
         def integer(*shape):
             return Unbounded(shape=shape, dtype=torch.int64, device=dev)
 
+        m = self.info_dtype
+        if m is None:
+            metric_flag, metric_int, metric_real = flag, integer, real
+        else:  # every metric one float dtype (info_dtype)
+            metric_flag = metric_int = metric_real = lambda *shape: Unbounded(
+                shape=shape, dtype=m, device=dev
+            )
         info = Composite(
             {
-                "min_separation": real(*one),
-                "violation": flag(*one, 3),
-                "violation_separation": real(*one, 3),
-                "event": integer(*one),
-                "collision": flag(*one),
-                "success": flag(*one),
-                "timeout": flag(*one),
-                "episode_seed": integer(*one),
+                "min_separation": metric_real(*one),
+                "violation": metric_flag(*one, 3),
+                "violation_separation": metric_real(*one, 3),
+                "event": metric_int(*one),
+                "collision": metric_flag(*one),
+                "success": metric_flag(*one),
+                "timeout": metric_flag(*one),
             },
             shape=one,
             device=dev,
         )
+        if m is None:
+            info["episode_seed"] = integer(*one)
         episode = Composite(
             {
-                "success": flag(*one),
-                "collision": flag(*one),
-                "timeout": flag(*one),
-                "nav_time": real(*one),
-                "steps": integer(*one),
-                "violation_steps": integer(*one, 3),
-                "violation_separation_sum": real(*one, 3),
-                "discounted_return": real(*one),
+                "success": metric_flag(*one),
+                "collision": metric_flag(*one),
+                "timeout": metric_flag(*one),
+                "nav_time": metric_real(*one),
+                "steps": metric_int(*one),
+                "violation_steps": metric_int(*one, 3),
+                "violation_separation_sum": metric_real(*one, 3),
+                "discounted_return": metric_real(*one),
             },
             shape=one,
             device=dev,
@@ -379,6 +448,8 @@ class CASNEnv(EnvBase):
             shape=one,
             device=dev,
         )
+        if m is not None:
+            robot_obs["episode_seed"] = integer(*one)
         observation = Composite(
             {
                 "robot": robot_obs,
@@ -401,13 +472,18 @@ class CASNEnv(EnvBase):
             low = torch.tensor([0.0, -math.pi / 4]).expand(*one, 2)
             high = torch.tensor([cfg.robot_v_pref, math.pi / 4]).expand(*one, 2)
             robot_action = Bounded(low, high, shape=(*one, 2), dtype=f, device=dev)
+        scripted = self.robot_policy is not None  # the robot neither acts nor learns
         action = Composite(
-            {"robot": Composite({"action": robot_action}, shape=one, device=dev)},
+            {}
+            if scripted
+            else {"robot": Composite({"action": robot_action}, shape=one, device=dev)},
             shape=(b,),
             device=dev,
         )
         reward = Composite(
-            {"robot": Composite({"reward": real(*one, 1)}, shape=one, device=dev)},
+            {}
+            if scripted
+            else {"robot": Composite({"reward": real(*one, 1)}, shape=one, device=dev)},
             shape=(b,),
             device=dev,
         )
@@ -721,9 +797,26 @@ class CASNEnv(EnvBase):
                 )
 
     def _checked_actions(self, tensordict: TensorDictBase):
-        """The step's robot action (``[B]`` or ``[B, 2]``) and worker velocities
-        (``[B, N, 2]`` or None), checked before anything changes (one reduction per key),
-        with huge finite velocities shortened (see :data:`_MAX_COMMAND`)."""
+        """The step's robot action (``[B]`` or ``[B, 2]``; the scripted robot's with
+        ``robot_policy``) and worker velocities (``[B, N, 2]`` or None), checked before
+        anything changes (one reduction per key), with huge finite velocities shortened
+        (see :data:`_MAX_COMMAND`)."""
+        b, cfg = self.num_envs, self.config
+        if self.robot_policy is not None:
+            action = self._scripted_robot_action()
+        else:
+            action = self._checked_robot_action(tensordict)
+        if not self.workers_as_agents:
+            return action, None
+        key = ("worker", "action")
+        velocity = self._checked_tensor(tensordict, key)
+        expected = (b, cfg.max_humans, 2)
+        if velocity.shape != expected:
+            raise ValueError(f"{key}: expected shape {list(expected)}, got {list(velocity.shape)}")
+        return action, self._finite_velocity(key, velocity, keep_direction=True)
+
+    def _checked_robot_action(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The step's ``("robot", "action")`` as ``[B]`` indices or ``[B, 2]``, checked."""
         b, cfg = self.num_envs, self.config
         key = ("robot", "action")
         action = self._checked_tensor(tensordict, key)
@@ -745,19 +838,12 @@ class CASNEnv(EnvBase):
             action = self._finite_velocity(
                 key, action.reshape(b, 2), keep_direction=cfg.kinematics == "holonomic"
             )
-        if not self.workers_as_agents:
-            return action, None
-        key = ("worker", "action")
-        velocity = self._checked_tensor(tensordict, key)
-        expected = (b, cfg.max_humans, 2)
-        if velocity.shape != expected:
-            raise ValueError(f"{key}: expected shape {list(expected)}, got {list(velocity.shape)}")
-        return action, self._finite_velocity(key, velocity, keep_direction=True)
+        return action
 
     def _checked_tensor(self, tensordict: TensorDictBase, key) -> torch.Tensor:
         value = tensordict.get(key, None)
         if value is None:
-            raise ValueError(f"{key}: missing from the step's input; every step needs it")
+            raise ValueError(self._missing_message(key))
         if not isinstance(value, torch.Tensor):
             raise ValueError(f"{key}: expected a tensor, got {type(value).__name__}")
         if value.device != self.device:
@@ -784,16 +870,48 @@ class CASNEnv(EnvBase):
         top = v.abs().amax(-1, keepdim=True)
         return torch.where(top > _MAX_COMMAND, v * (_MAX_COMMAND / top), v)
 
+    def _scripted_robot_action(self) -> torch.Tensor:
+        """The scripted robot's action of this step: ``[B]`` indices or ``[B, 2]``."""
+        b = self.num_envs
+        action = self.robot_policy(self.world)
+        discrete = self.config.robot_action == "discrete"
+        shape = (b,) if discrete else (b, 2)
+        if not isinstance(action, torch.Tensor) or action.shape != shape:
+            raise ValueError(
+                f"robot_policy: expected a tensor of shape {list(shape)}, got {_describe(action)}"
+            )
+        return action.to(self.device)
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.validate_inputs:
             return self._output(self.world.step(*self._checked_actions(tensordict)))
         b = self.num_envs
-        action = tensordict.get(("robot", "action"))
-        action = (
-            action.reshape(b) if self.config.robot_action == "discrete" else action.reshape(b, 2)
+        if self.robot_policy is not None:
+            action = self._scripted_robot_action()
+        else:
+            action = self._required(tensordict, ("robot", "action"))
+            discrete = self.config.robot_action == "discrete"
+            action = action.reshape(b) if discrete else action.reshape(b, 2)
+        worker_velocity = (
+            self._required(tensordict, ("worker", "action")) if self.workers_as_agents else None
         )
-        worker_velocity = tensordict.get(("worker", "action")) if self.workers_as_agents else None
         return self._output(self.world.step(action, worker_velocity))
+
+    def _required(self, tensordict: TensorDictBase, key) -> torch.Tensor:
+        """``tensordict[key]``, or a ValueError naming the missing key (unchecked steps)."""
+        value = tensordict.get(key, None)
+        if value is None:
+            raise ValueError(self._missing_message(key))
+        return value
+
+    def _missing_message(self, key) -> str:
+        hint = ""
+        if key == ("robot", "action") and self.workers_as_agents:
+            hint = (
+                "; for worker-only learning give the env a scripted robot "
+                "(robot_policy='orca', 'static' or a callable)"
+            )
+        return f"{key}: missing from the step's input; every step needs it{hint}"
 
     def _output(self, result, env_ids: torch.Tensor | None = None) -> TensorDictBase:
         """The TensorDict of the world's current state after a step's ``result``, or after
@@ -820,7 +938,7 @@ class CASNEnv(EnvBase):
             episode = result.episode
         done = terminated | truncated
         ended = done & live
-        info = dict(info, episode_seed=world.seed.clone())
+        info_keys = INFO_KEYS
         if episode is None:
             episode = self._episode_template()
         else:
@@ -828,6 +946,13 @@ class CASNEnv(EnvBase):
                 k: torch.where(ended.view(b, *(1,) * (v.ndim - 1)), v, torch.zeros_like(v))
                 for k, v in episode.items()
             }
+        if self.info_dtype is None:
+            info = dict(info, episode_seed=world.seed.clone())
+            info_keys = (*INFO_KEYS, "episode_seed")
+        else:
+            m = self.info_dtype
+            info = {k: info[k].to(m) for k in INFO_KEYS}
+            episode = {k: v.to(m) for k, v in episode.items()}
         one = torch.Size([b, 1])
         robot = _new_td(
             {
@@ -843,7 +968,7 @@ class CASNEnv(EnvBase):
                     device=dev,
                 ),
                 "info": _new_td(
-                    {k: info[k].unsqueeze(1) for k in (*INFO_KEYS, "episode_seed")},
+                    {k: info[k].unsqueeze(1) for k in info_keys},
                     batch_size=one,
                     device=dev,
                 ),
@@ -857,8 +982,10 @@ class CASNEnv(EnvBase):
             batch_size=one,
             device=dev,
         )
-        if reward is not None:
+        if reward is not None and self.robot_policy is None:
             robot.set("reward", reward.view(b, 1, 1))
+        if self.info_dtype is not None:
+            robot.set("episode_seed", world.seed.view(b, 1).clone())
         out = {
             "robot": robot,
             "done": done.view(b, 1).clone(),
@@ -946,6 +1073,11 @@ class CASNEnv(EnvBase):
             ``("worker", "action")``; chained after a robot policy it reproduces the
             default env exactly.
         """
+        if self.observation_mode == "flat":
+            raise ValueError(
+                "human_policy_module: it reads the named observation parts; build the env "
+                "with observation_mode='dict'"
+            )
         if policy is None:
             return HumanPolicyModule(self.world.human_policy, self.config)
         return HumanPolicyModule(make_human_policy(policy, self.config), self.config)
@@ -954,6 +1086,31 @@ class CASNEnv(EnvBase):
     def max_steps(self) -> int:
         """Steps after which every episode has ended (CrowdNav's 24 s timeout)."""
         return self.config.max_steps
+
+    # -- multi-agent conventions ------------------------------------------------------------
+    @property
+    def group_map(self) -> dict[str, list[str]]:
+        """The acting groups and their agents, as ``PettingZooWrapper.group_map``:
+        ``{"robot": ["robot_0"]}`` and, with ``workers_as_agents``, ``"worker":
+        ["worker_0", ...]`` (N names); a scripted robot (``robot_policy``) is no group."""
+        groups = {} if self.robot_policy is not None else {"robot": ["robot_0"]}
+        if self.workers_as_agents:
+            groups["worker"] = [f"worker_{i}" for i in range(self.config.max_humans)]
+        return groups
+
+    @property
+    def n_agents(self) -> int:
+        """The number of acting agents over :attr:`group_map` (N for worker-only
+        learning, so that ``MultiAgentMLP(n_agents=env.n_agents)`` fits the group)."""
+        return sum(len(names) for names in self.group_map.values())
+
+    def render(self) -> np.ndarray:
+        """``[H, W, 3]`` uint8: env 0 as it is now (the PettingZoo view's drawing)."""
+        from .render import Renderer, snapshot
+
+        if getattr(self, "_renderer", None) is None:
+            self._renderer = Renderer(self.config, "rgb_array")
+        return self._renderer.draw(snapshot(self.world, env=0))
 
 
 class HumanPolicyModule(TensorDictModuleBase):

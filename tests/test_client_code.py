@@ -149,3 +149,133 @@ def test_flat_casn_env_specs_have_the_true_shape():
     assert torch.equal(td["robot", "observation"], expected)
     with pytest.raises(ValueError, match="observation_mode"):
         CASNEnv(1, observation_mode=None)
+
+
+# -- float metrics, groups, rendering ------------------------------------------------------
+def test_float_info_and_episode_entries_masks_stay_bool():
+    env = CASNEnv(
+        2, n_humans=3, max_humans=3, seed=0, human_policy=FAST, info_dtype=torch.float32,
+        workers_as_agents=True, robot_policy="static", **SHORT,
+    )  # fmt: skip
+    td = env.rollout(10, break_when_any_done=False)
+    for group in ("info", "episode"):
+        entries = td["next", "robot", group]
+        assert {v.dtype for v in entries.values()} == {torch.float32}
+        assert {k: v.mean().item() for k, v in entries.items()}  # what MAPPO's logging does
+    assert td["robot", "observation", "worker_mask"].dtype == torch.bool
+    assert td["worker", "mask"].dtype == torch.bool
+    # The seeds stay exact int64, beside the floats.
+    seeds = td["next", "robot", "episode_seed"]
+    assert seeds.dtype == torch.int64 and seeds[0, 0, 0] == 0
+    ended = td["next", "done"][..., 0]
+    assert (td["next", "robot", "episode", "steps"][ended] == 9).all()  # 8 steps + timeout
+    default = CASNEnv(1, n_humans=2, max_humans=2, human_policy=FAST).reset()
+    assert default["robot", "info", "success"].dtype == torch.bool
+    with pytest.raises(ValueError, match="info_dtype"):
+        CASNEnv(1, info_dtype=torch.int32)
+
+
+def test_group_map_and_n_agents_follow_the_acting_groups():
+    robot_only = CASNEnv(1, n_humans=2, max_humans=4, human_policy=FAST)
+    assert robot_only.group_map == {"robot": ["robot_0"]} and robot_only.n_agents == 1
+    both = CASNEnv(1, n_humans=2, max_humans=4, human_policy=FAST, workers_as_agents=True)
+    assert both.group_map["worker"] == [f"worker_{i}" for i in range(4)]
+    assert both.n_agents == 5
+    workers = CASNEnv(
+        1, n_humans=2, max_humans=4, human_policy=FAST, workers_as_agents=True,
+        robot_policy="static",
+    )  # fmt: skip
+    assert list(workers.group_map) == ["worker"] and workers.n_agents == 4
+    assert workers.action_keys == [("worker", "action")]
+    assert workers.reward_key == ("worker", "reward")
+
+
+def test_render_draws_env_0():
+    env = CASNEnv(2, n_humans=3, max_humans=3, seed=0, human_policy=FAST)
+    env.reset()
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.shape == (480, 480, 3)
+    assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 3  # something is drawn
+
+
+# -- a scripted robot ----------------------------------------------------------------------
+def _worker_only(policy, **kwargs):
+    return CASNEnv(
+        2, n_humans=3, max_humans=3, seed=0, human_policy=FAST, workers_as_agents=True,
+        robot_policy=policy, **SHORT, **kwargs,
+    )  # fmt: skip
+
+
+def test_scripted_robots_move_as_their_policy_says():
+    from casn_marl.baselines import ORCARobot
+
+    still = _worker_only("static")
+    check_env_specs(still)
+    td = still.rollout(5, policy=still.human_policy_module())
+    start = td["robot", "observation", "robot_state"][:, :, 0, 0]  # distance to the goal
+    assert torch.equal(start, start[:, :1].expand_as(start))  # it never moves
+
+    orca = _worker_only("orca")
+    assert orca.config.robot_action == "continuous"
+    ref = casn_marl.core.CrowdWorld(orca.config, 2, human_policy=FAST)
+    orca.reset_with_seeds([0, 1])
+    ref.reset(torch.tensor([0, 1]))
+    td = orca.reset_with_seeds([0, 1])
+    td["worker", "action"] = ref.policy_actions()
+    orca.step(td)
+    ref.step(ORCARobot()(ref), ref.policy_actions())
+    assert torch.equal(orca.world.robot_position, ref.robot_position)
+
+    calls = []
+    own = _worker_only(lambda world: calls.append(1) or torch.full((2,), 5))
+    own.rollout(3, policy=own.human_policy_module())
+    assert len(calls) == 3
+
+
+def test_scripted_robot_errors_name_the_field():
+    with pytest.raises(ValueError, match="robot_policy: a scripted robot needs workers_as_agents"):
+        CASNEnv(1, robot_policy="orca")
+    with pytest.raises(ValueError, match="robot_policy: unknown 'walk'"):
+        _worker_only("walk")
+    with pytest.raises(ValueError, match="robot_policy: 'orca' commands holonomic"):
+        _worker_only("orca", kinematics="unicycle")
+    bad = _worker_only(lambda world: torch.zeros(3))
+    td = bad.reset()
+    td["worker", "action"] = torch.zeros(2, 3, 2)
+    with pytest.raises(ValueError, match=r"robot_policy: expected a tensor of shape \[2\]"):
+        bad.step(td)
+
+
+@pytest.mark.parametrize("validate", [True, False])
+def test_a_missing_robot_action_names_the_key_and_the_fix(validate):
+    env = CASNEnv(
+        2, n_humans=3, max_humans=3, human_policy=FAST, workers_as_agents=True,
+        validate_inputs=validate,
+    )  # fmt: skip
+    td = env.reset()
+    td["worker", "action"] = torch.zeros(2, 3, 2)
+    with pytest.raises(ValueError, match=r"\('robot', 'action'\): missing .* \(robot_policy="):
+        env.step(td)
+
+
+# -- PettingZoo conventions ----------------------------------------------------------------
+def test_max_cycles_truncates_every_agent_after_n_steps():
+    import types
+
+    from pettingzoo.test import max_cycles_test
+
+    far = dict(robot_start=(0.0, -9.0), robot_goal=(0.0, 9.0), human_policy=FAST)
+    mod = types.SimpleNamespace(
+        parallel_env=lambda max_cycles: casn_marl.parallel_env(max_cycles=max_cycles, **far),
+        env=lambda max_cycles: casn_marl.env(max_cycles=max_cycles, **far),
+    )
+    max_cycles_test(mod)
+    env = casn_marl.parallel_env(n_humans=2, max_cycles=3, **far)
+    env.reset(seed=0)
+    for _ in range(2):
+        *_, trunc, _ = env.step({ROBOT: 0})
+        assert not any(trunc.values())
+    *_, trunc, _ = env.step({ROBOT: 0})
+    assert all(trunc.values()) and env.agents == []
+    with pytest.raises(ValueError, match="max_cycles: expected an int >= 1"):
+        casn_marl.parallel_env(max_cycles=0)
