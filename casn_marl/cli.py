@@ -163,7 +163,11 @@ def cmd_train_default(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from .training.config import ALGORITHMS
 
-    p = argparse.ArgumentParser(prog="casn", description=__doc__)
+    p = argparse.ArgumentParser(
+        prog="casn",
+        description="Train, evaluate, compare and render CASN robot policies "
+        "(casn <command> --help lists its options).",
+    )
     sub = p.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser("train", help="train a robot policy on CASNEnv")
@@ -177,17 +181,46 @@ def build_parser() -> argparse.ArgumentParser:
         help="trainer TOML (default trainers/<learner>.toml: value.toml for casn-dqn/dqn, "
         "trpo.toml, ppo.toml, dqn.toml for the -q names)",
     )
-    t.add_argument("--curriculum", help="curriculum TOML, or 'none' with --n-humans")
-    t.add_argument("--n-humans", type=int, default=5)
+    t.add_argument(
+        "--curriculum",
+        help="curriculum TOML (default the trainer file's env.curriculum), or 'none': "
+        "a fixed crowd of --n-humans workers",
+    )
+    t.add_argument(
+        "--n-humans",
+        type=int,
+        default=5,
+        help="workers per episode; read only with --curriculum none (default 5)",
+    )
     t.add_argument("--max-humans", type=int, help="worker slots (the largest stage must fit)")
-    t.add_argument("--episodes", type=int)
-    t.add_argument("--frames", type=int)
-    t.add_argument("--num-envs", type=int)
-    t.add_argument("--imitation-episodes", type=int)
-    t.add_argument("--checkpoint-every", type=int)
-    t.add_argument("--seed", type=int)
-    t.add_argument("--device")
-    t.add_argument("--logger", choices=["csv", "tensorboard", "wandb"])
+    t.add_argument(
+        "--episodes",
+        type=int,
+        help="training episodes (default the trainer file's episodes); the budget is "
+        "checked after each collected batch, so a run may finish a few more",
+    )
+    t.add_argument(
+        "--frames",
+        type=int,
+        help="stop after this many collected frames too (default none), checked after each batch",
+    )
+    t.add_argument("--num-envs", type=int, help="batched envs (default collector.num_envs)")
+    t.add_argument(
+        "--imitation-episodes",
+        type=int,
+        help="ORCA demonstrations cloned first (default imitation.episodes)",
+    )
+    t.add_argument(
+        "--checkpoint-every", type=int, help="batches between checkpoints (default the file's)"
+    )
+    t.add_argument("--seed", type=int, help="run seed (default the trainer file's)")
+    t.add_argument("--device", help="torch device (default collector.device)")
+    t.add_argument(
+        "--logger",
+        choices=["csv", "tensorboard", "wandb"],
+        help="TorchRL logger (default the file's); tensorboard and wandb need their "
+        "packages installed",
+    )
     t.add_argument("--out", help="run directory (default runs/<algo>)")
     t.add_argument("--resume", help="continue the run in this directory")
     t.add_argument(
@@ -208,36 +241,54 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("evaluate", help="evaluate on CrowdNav's test seeds 1000-1499")
     e.add_argument("--policy", default="orca", help="orca | RUN_DIR | policy.pt | pretrained:NAME")
-    e.add_argument("--n-humans", type=int, default=5)
-    e.add_argument("--episodes", type=int, default=500)
-    e.add_argument("--first-seed", type=int, default=1000)
-    e.add_argument("--human-policy", default="orca")
-    e.add_argument("--device", default="cpu")
+    e.add_argument("--n-humans", type=int, default=5, help="workers (default 5)")
+    e.add_argument("--episodes", type=int, default=500, help="test cases (default 500)")
+    e.add_argument("--first-seed", type=int, default=1000, help="first seed (default 1000)")
+    e.add_argument("--human-policy", default="orca", help="workers' policy (default orca)")
+    e.add_argument("--device", default="cpu", help="torch device (default cpu)")
     e.add_argument("--json", help="write the summary here")
     e.set_defaults(fn=cmd_evaluate)
 
     c = sub.add_parser("compare", help="Tables 2 and 3 beside the paper's, with plots")
     c.add_argument("runs", nargs="*", help="run directories, policy.pt files or pretrained:NAME")
-    c.add_argument("--episodes", type=int, default=500)
-    c.add_argument("--out", default="runs/compare")
+    c.add_argument("--episodes", type=int, default=500, help="test cases (default 500)")
+    c.add_argument("--out", default="runs/compare", help="output folder (default runs/compare)")
     c.add_argument("--no-orca", action="store_true", help="leave out the ORCA baseline row")
     c.set_defaults(fn=cmd_compare)
 
     r = sub.add_parser("render", help="render one test episode to MP4 or GIF")
     r.add_argument("policy", help="orca | RUN_DIR | policy.pt | pretrained:NAME")
-    r.add_argument("--seed", type=int, default=1000)
-    r.add_argument("--n-humans", type=int, default=5)
-    r.add_argument("--out", default="episode.gif")
+    r.add_argument("--seed", type=int, default=1000, help="episode seed (default 1000)")
+    r.add_argument("--n-humans", type=int, default=5, help="workers (default 5)")
+    r.add_argument("--out", default="episode.gif", help="a .gif or .mp4 path (default episode.gif)")
     r.set_defaults(fn=cmd_render)
 
     d = sub.add_parser("train-default", help="what `make train` runs")
     # CASN-TRPO: its warm start is a good robot within minutes, and its evaluation takes
     # seconds (the value learner's lookahead needs minutes for 200 cases at 10 workers).
-    d.add_argument("--algo", default="casn-trpo", choices=sorted(ALGORITHMS))
-    d.add_argument("--frames", type=int, default=300_000)
-    d.add_argument("--imitation-episodes", type=int, default=1000)
-    d.add_argument("--curriculum", default="curricula/density_5_to_10_quick.toml")
-    d.add_argument("--eval-episodes", type=int, default=200)
+    d.add_argument(
+        "--algo", default="casn-trpo", choices=sorted(ALGORITHMS), help="(default %(default)s)"
+    )
+    d.add_argument(
+        "--frames", type=int, default=300_000, help="training frames (default %(default)s)"
+    )
+    d.add_argument(
+        "--imitation-episodes",
+        type=int,
+        default=1000,
+        help="ORCA demonstrations cloned first (default %(default)s)",
+    )
+    d.add_argument(
+        "--curriculum",
+        default="curricula/density_5_to_10_quick.toml",
+        help="curriculum TOML (default %(default)s)",
+    )
+    d.add_argument(
+        "--eval-episodes",
+        type=int,
+        default=200,
+        help="test cases at 5 and 10 workers afterwards (default %(default)s)",
+    )
     d.add_argument("--out", help="run directory (default runs/make-train-<date-time>)")
     d.set_defaults(fn=cmd_train_default)
     return p
