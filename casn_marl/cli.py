@@ -236,7 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="override any trainer TOML field by its dotted name, e.g. --set optim.lr=1e-4 "
         "(repeatable)",
     )
-    t.add_argument("--quiet", action="store_true")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(fn=cmd_train)
 
     e = sub.add_parser("evaluate", help="evaluate on CrowdNav's test seeds 1000-1499")
