@@ -43,8 +43,12 @@ test: dev lint
 docs: dev
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict
 
-bench: install
-	$(PY) benchmarks/crowd_step.py
+# The benchmarks' tables, with the flags the docs quote; dev brings pyrvo (RVO2, CrowdNav's
+# ORCA) for the reference columns, which are skipped without it.
+bench: dev
+	$(PY) benchmarks/env_step.py --warmup 8 --rounds 8 --slice 2
+	$(PY) benchmarks/crowd_step.py --compile --threads 1 --clock cpu
+	$(PY) benchmarks/train_step.py
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info
