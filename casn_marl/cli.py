@@ -25,6 +25,13 @@ def cmd_train(args) -> int:
     if args.device and args.device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"--device: {args.device!r} asked for, but torch sees no CUDA device")
     if args.resume:
+        for flag, value in (
+            ("--collector", args.collector),
+            ("--collector-workers", args.collector_workers),
+            ("--ray-address", args.ray_address),
+        ):
+            if value is not None:
+                raise ValueError(f"{flag}: a resumed run keeps its collector; leave {flag} out")
         out = Path(args.resume)
         result = train(
             None,
@@ -46,6 +53,9 @@ def cmd_train(args) -> int:
             "env.max_humans": args.max_humans,
             "collector.num_envs": args.num_envs,
             "collector.device": args.device,
+            "collector.backend": args.collector,
+            "collector.workers": args.collector_workers,
+            "collector.ray_address": args.ray_address,
             "imitation.episodes": args.imitation_episodes,
         }
         if args.curriculum == "none":  # --n-humans applies without a curriculum only
@@ -105,13 +115,35 @@ def cmd_evaluate(args) -> int:
         raise ValueError(
             f"--first-seed: {args.first_seed} + {args.episodes} episodes leaves the int64 seeds"
         )
+    crowds = None
+    if args.crowds is not None:
+        from .evaluation import load_crowds
+
+        crowds = load_crowds(args.crowds)
+    elif args.per_episode:
+        raise ValueError("--per-episode: needs --crowds FILE.json")
+    out: list = []
     policy, summary, secs = evaluate_policy(
-        args.policy, args.n_humans, args.episodes, args.human_policy, args.device, args.first_seed
-    )
-    print(format_markdown_row(f"{policy.name} ({args.n_humans} workers)", summary))
-    print(f"{args.episodes} episodes in {secs:.1f} s", file=sys.stderr)
+        args.policy, args.n_humans, args.episodes, args.human_policy, args.device,
+        args.first_seed, crowds=crowds, result=out,
+    )  # fmt: skip
+    episodes = args.episodes if crowds is None else len(crowds)
+    where = "given crowds" if crowds is not None else f"{args.n_humans} workers"
+    # With the JSON on stdout, the table row goes to stderr.
+    row_to = sys.stderr if args.json == "-" else sys.stdout
+    print(format_markdown_row(f"{policy.name} ({where})", summary), file=row_to)
+    print(f"{episodes} episodes in {secs:.1f} s", file=sys.stderr)
+    if args.per_episode:
+        from .evaluation import episode_records
+
+        lines = [json.dumps(r) for r in episode_records(out[0].episodes)]
+        Path(args.per_episode).write_text("\n".join(lines) + "\n")
     if args.json:
-        Path(args.json).write_text(json.dumps({k: summary[k] for k in SUMMARY_KEYS}, indent=2))
+        text = json.dumps({k: summary[k] for k in SUMMARY_KEYS}, indent=2)
+        if args.json == "-":
+            print(text)
+        else:
+            Path(args.json).write_text(text)
     return 0
 
 
@@ -148,6 +180,9 @@ def cmd_train_default(args) -> int:
         device=None,
         seed=None,
         checkpoint_every=None,
+        collector=None,
+        collector_workers=None,
+        ray_address=None,
         out=args.out or time.strftime("runs/make-train-%Y%m%d-%H%M%S"),
         resume=None,
         quiet=False,
@@ -216,6 +251,25 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, help="run seed (default the trainer file's)")
     t.add_argument("--device", help="torch device (default collector.device)")
     t.add_argument(
+        "--collector",
+        choices=["single", "multi", "ray"],
+        help="who collects: this process, K processes on this machine (TorchRL's "
+        "MultiSyncCollector) or K Ray actors (RayCollector; pip install 'casn-marl[ray]') "
+        "(default collector.backend, single)",
+    )
+    t.add_argument(
+        "--collector-workers",
+        type=int,
+        metavar="K",
+        help="processes or Ray actors, each with --num-envs envs (default collector.workers, 1)",
+    )
+    t.add_argument(
+        "--ray-address",
+        metavar="ADDR",
+        help="with --collector ray: join this cluster, 'auto' or host:port (default: start "
+        "a local Ray of K CPUs)",
+    )
+    t.add_argument(
         "--logger",
         choices=["csv", "tensorboard", "wandb"],
         help="TorchRL logger (default the file's); tensorboard and wandb need their "
@@ -246,7 +300,24 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--first-seed", type=int, default=1000, help="first seed (default 1000)")
     e.add_argument("--human-policy", default="orca", help="workers' policy (default orca)")
     e.add_argument("--device", default="cpu", help="torch device (default cpu)")
-    e.add_argument("--json", help="write the summary here")
+    e.add_argument(
+        "--json",
+        nargs="?",
+        const="-",
+        help="write the summary as JSON to this file (no file: to stdout)",
+    )
+    e.add_argument(
+        "--crowds",
+        metavar="FILE.json",
+        help="play the crowds of this JSON list (one episode each, seeds from --first-seed) "
+        "instead of sampled test cases",
+    )
+    e.add_argument(
+        "--per-episode",
+        metavar="OUT.jsonl",
+        help="with --crowds: one JSON line per crowd, in order (outcome, nav_time, steps, "
+        "violation counts per zone)",
+    )
     e.set_defaults(fn=cmd_evaluate)
 
     c = sub.add_parser("compare", help="Tables 2 and 3 beside the paper's, with plots")

@@ -338,6 +338,38 @@ class CrowdWorld:
                     f"n_humans: counts must lie in [0, max_humans={self.config.max_humans}]"
                 )
         crowd, banked = self._initial_crowd(seeds, n_humans)  # validates first
+        self._start(seeds, env_ids, crowd, banked)
+
+    def reset_with_crowds(self, crowds, seeds, env_ids=None) -> None:
+        """Start episodes from given crowds instead of sampled ones.
+
+        Args:
+            crowds: ``E`` crowd dicts (see :func:`~casn_marl.scenarios.given_crowds`,
+                which validates them, naming the crowd's index and the field).
+            seeds: ``[E]`` episode seeds (reported, and drawing absent worker types).
+            env_ids: ``[E]`` envs to reset (default: all B).
+        """
+        from .scenarios import given_crowds
+
+        if env_ids is None:
+            env_ids = torch.arange(self.batch_size, device=self.device)
+        env_ids = torch.as_tensor(env_ids, device=self.device).to(torch.int64).reshape(-1)
+        seeds = torch.as_tensor(seeds, device=self.device).to(torch.int64).reshape(-1)
+        if seeds.shape != env_ids.shape:
+            raise ValueError(
+                f"seeds: expected shape {list(env_ids.shape)}, got {list(seeds.shape)}"
+            )
+        if env_ids.numel() and (int(env_ids.min()) < 0 or int(env_ids.max()) >= self.batch_size):
+            raise ValueError(f"env_ids: indices must lie in [0, {self.batch_size})")
+        if len(crowds) != env_ids.numel():
+            raise ValueError(f"crowds: expected {env_ids.numel()} crowds, got {len(crowds)}")
+        crowd, robot = given_crowds(self.config, list(crowds), seeds, dtype=self.dtype)
+        live = None if self.bank is None else (torch.full_like(seeds, -1), seeds * 0)
+        self._start(seeds, env_ids, crowd, live, robot)
+
+    def _start(self, seeds, env_ids, crowd, banked, robot=None) -> None:
+        """Write the starts of ``env_ids`` ``[E]``: ``crowd``, and ``robot`` (a
+        :class:`~casn_marl.scenarios.RobotStart`, or None for the config's robot)."""
         cfg = self.config
         self.position[env_ids] = crowd.position
         self.goal[env_ids] = crowd.goal
@@ -348,12 +380,17 @@ class CrowdWorld:
         self.active[env_ids] = crowd.active
         self.static[env_ids] = crowd.static
         self.reached[env_ids] = False
-        self.robot_position[env_ids] = torch.tensor(
-            cfg.robot_start, dtype=self.dtype, device=self.device
-        )
-        self.robot_goal[env_ids] = torch.tensor(
-            cfg.robot_goal, dtype=self.dtype, device=self.device
-        )
+        if robot is None:
+            f = dict(dtype=self.dtype, device=self.device)
+            self.robot_position[env_ids] = torch.tensor(cfg.robot_start, **f)
+            self.robot_goal[env_ids] = torch.tensor(cfg.robot_goal, **f)
+            self.robot_radius[env_ids] = cfg.robot_radius
+            self.robot_v_pref[env_ids] = cfg.robot_v_pref
+        else:
+            self.robot_position[env_ids] = robot.position
+            self.robot_goal[env_ids] = robot.goal
+            self.robot_radius[env_ids] = robot.radius
+            self.robot_v_pref[env_ids] = robot.v_pref
         self.robot_velocity[env_ids] = 0
         self.robot_heading[env_ids] = torch.pi / 2
         self.time[env_ids] = 0

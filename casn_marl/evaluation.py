@@ -18,6 +18,8 @@ __all__ = [
     "EvalResult",
     "evaluate",
     "evaluate_policy",
+    "episode_records",
+    "load_crowds",
 ]
 
 #: CrowdNav's seed offsets: test cases are seeds 1000-1499, validation 0-99, training 2000+.
@@ -49,6 +51,7 @@ def evaluate(
     device="cpu",
     human_policy="orca",
     config: CrowdConfig | None = None,
+    crowds: list | None = None,
     **overrides,
 ) -> EvalResult:
     """Run ``episodes`` test cases, all in parallel, and summarise them.
@@ -64,15 +67,25 @@ def evaluate(
         device: torch device.
         human_policy: the workers' policy.
         config: a base config; ``overrides`` apply on top (``n_humans`` always wins).
+        crowds: given crowds to play instead of sampled ones (dicts as
+            :func:`~casn_marl.scenarios.given_crowds` takes, validated there): episode
+            ``i`` plays ``crowds[i]`` with seed ``first_seed + i``; ``episodes`` is then
+            ``len(crowds)`` and the slots fit the largest crowd.
 
     Returns:
         An :class:`EvalResult`.
     """
     base = config if config is not None else CrowdConfig()
+    largest = 0
+    if crowds is not None:
+        if not isinstance(crowds, list) or not crowds:
+            raise ValueError("crowds: expected a non-empty list of crowd dicts")
+        episodes = len(crowds)
+        largest = max(len(c.get("workers", [])) if isinstance(c, dict) else 0 for c in crowds)
     cfg = base.replace(
         **overrides,
         n_humans=n_humans,
-        max_humans=max(n_humans, base.max_humans if config else n_humans),
+        max_humans=max(n_humans, largest, base.max_humans if config else n_humans),
     )
     batch_size = batch_size or episodes
     store: dict[str, list] = {k: [] for k in (*EPISODE_KEYS, "seed")}
@@ -82,7 +95,10 @@ def evaluate(
         if world is None or world.batch_size != b:
             world = CrowdWorld(cfg, b, device=device, human_policy=human_policy)
         seeds = torch.arange(first_seed + first, first_seed + first + b, device=device)
-        world.reset(seeds)
+        if crowds is None:
+            world.reset(seeds)
+        else:
+            world.reset_with_crowds(crowds[first : first + b], seeds)
         result = {}
         while not bool(world.done.all()):
             action = act(world)
@@ -102,11 +118,20 @@ def evaluate(
 
 
 def evaluate_policy(
-    spec, n_humans: int, episodes: int, human_policy="orca", device="cpu", first_seed: int = 1000
+    spec,
+    n_humans: int,
+    episodes: int,
+    human_policy="orca",
+    device="cpu",
+    first_seed: int = 1000,
+    crowds: list | None = None,
+    result: list | None = None,
 ):
     """Evaluate a policy spec (``"orca"``, a run directory, a ``policy.pt``,
     ``"pretrained:NAME"``, or a :class:`~casn_marl.policies.RobotPolicy`) in the world it
-    needs; what ``casn evaluate``, ``casn train`` and ``casn compare`` run.
+    needs; what ``casn evaluate``, ``casn train`` and ``casn compare`` run. ``crowds``
+    plays given crowds (see :func:`evaluate`); ``result``, a list, receives the
+    :class:`EvalResult`.
 
     Returns:
         ``(policy, summary, seconds)``.
@@ -124,6 +149,48 @@ def evaluate_policy(
         first_seed=first_seed,
         human_policy=human_policy,
         device=device,
+        crowds=crowds,
         **policy.world_config(),
     )
+    if result is not None:
+        result.append(res)
     return policy, res.summary, time.time() - t0
+
+
+def load_crowds(path) -> list:
+    """The list of crowds in the JSON file ``path``, or a ValueError naming the file."""
+    import json
+    from pathlib import Path
+
+    try:
+        crowds = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not JSON ({exc})") from None
+    if not isinstance(crowds, list) or not crowds:
+        raise ValueError(f"{path}: expected a non-empty JSON list of crowds")
+    return crowds
+
+
+def episode_records(episodes: dict) -> list[dict]:
+    """One JSON-ready dict per episode of :attr:`EvalResult.episodes`, in order:
+    ``outcome`` (``"success" | "collision" | "timeout"``), ``nav_time`` (s), ``steps``,
+    ``violation_steps_{small,medium,large}`` (steps inside each zone),
+    ``violation_separation_sum_{...}``, ``discounted_return`` and ``seed``."""
+    from .types import ZONE_NAMES
+
+    outcome = torch.full_like(episodes["steps"], 2)  # timeout unless it ended otherwise
+    outcome = torch.where(episodes["collision"].bool(), 1, outcome)
+    outcome = torch.where(episodes["success"].bool(), 0, outcome)
+    columns = {
+        "outcome": [("success", "collision", "timeout")[i] for i in outcome.tolist()],
+        "nav_time": episodes["nav_time"].tolist(),
+        "steps": episodes["steps"].tolist(),
+        "discounted_return": episodes["discounted_return"].tolist(),
+        "seed": episodes["seed"].tolist(),
+    }
+    for z, zone in enumerate(ZONE_NAMES):
+        columns[f"violation_steps_{zone}"] = episodes["violation_steps"][:, z].tolist()
+        columns[f"violation_separation_sum_{zone}"] = episodes["violation_separation_sum"][
+            :, z
+        ].tolist()
+    return [dict(zip(columns, row, strict=True)) for row in zip(*columns.values(), strict=True)]

@@ -319,15 +319,22 @@ class CASNParallelEnv(ParallelEnv):
         Args:
             seed: the episode seed (it starts a new stream); None plays the next seed of
                 the current stream.
-            options: ignored.
+            options: None, or ``{"crowd": crowd}`` to play a given crowd (a dict as
+                :func:`~casn_marl.scenarios.given_crowds` takes: ``{"robot": {...},
+                "workers": [...]}``; an error names the field). The seed (or the stream's
+                next) then only draws the worker types a crowd leaves out.
 
         Returns:
             ``(observations, infos)`` for ``agents`` (every possible agent with
             ``pad_agents``).
         """
+        crowd = self._crowd_option(options)
         stream_seed, index, seed = self._next_seed(seed)
-        self._prefetch(stream_seed, index)
-        self.world.reset(seed)
+        if crowd is None:
+            self._prefetch(stream_seed, index)
+            self.world.reset(seed)
+        else:
+            self.world.reset_with_crowds([crowd], [seed])
         # Only once the world took it.
         self.episode_seed, self._stream_seed, self._stream_index = seed, stream_seed, index
         self._cycles = 0  # steps of this episode (max_cycles)
@@ -386,6 +393,18 @@ class CASNParallelEnv(ParallelEnv):
         k = min(self._bank_run, (2**63 - 1 - seed) // SEED_STREAM_STRIDE + 1)
         w.prefetch(seed + SEED_STREAM_STRIDE * torch.arange(k, dtype=torch.int64))
         self._bank_next = (stream_seed, index + k)
+
+    @staticmethod
+    def _crowd_option(options):
+        """The ``"crowd"`` of ``reset``'s options, or None; other keys are refused."""
+        if options is None:
+            return None
+        if not isinstance(options, Mapping):
+            raise ValueError(f"options: expected a dict or None, got {type(options).__name__}")
+        unknown = sorted(set(options) - {"crowd"})
+        if unknown:
+            raise ValueError(f"options: unknown key(s) {unknown}; the only option is 'crowd'")
+        return options.get("crowd")
 
     def _next_seed(self, seed) -> tuple[int, int, int]:
         """``(stream seed, index in its stream, episode seed)`` of the next reset."""

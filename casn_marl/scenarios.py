@@ -14,7 +14,7 @@ import torch
 from .config import CrowdConfig
 from .rng import uniform
 
-__all__ = ["Crowd", "sample_crowd", "MAX_ATTEMPTS"]
+__all__ = ["Crowd", "RobotStart", "sample_crowd", "given_crowds", "TYPE_NAMES", "MAX_ATTEMPTS"]
 
 #: Rejection-sampling attempts per worker before the scenario is declared infeasible.
 MAX_ATTEMPTS = 1024
@@ -251,3 +251,135 @@ def _candidates(config, seeds, slots, attempts, v_pref, side, static, dtype):
         start = torch.where(static, spot, start)
         goal = torch.where(static, spot, goal)
     return start, goal
+
+
+# -- given crowds ----------------------------------------------------------------------------
+#: A crowd's ``type`` names, in :class:`~casn_marl.types.WorkerType` order.
+TYPE_NAMES = ("normal", "load_carrying", "in_activity")
+
+
+@dataclass
+class RobotStart:
+    """The robot of ``E`` given crowds: ``position``, ``goal`` ``[E, 2]``; ``v_pref``,
+    ``radius`` ``[E]``."""
+
+    position: torch.Tensor
+    goal: torch.Tensor
+    v_pref: torch.Tensor
+    radius: torch.Tensor
+
+
+def _point(where: str, value) -> list[float]:
+    ok = isinstance(value, list | tuple) and len(value) == 2
+    ok = ok and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+    if not ok or not all(math.isfinite(v) for v in value):
+        raise ValueError(f"{where}: expected [x, y], two finite numbers, got {value!r}")
+    return [float(v) for v in value]
+
+
+def _positive(where: str, value) -> float:
+    ok = isinstance(value, int | float) and not isinstance(value, bool)
+    if not ok or not math.isfinite(value) or value <= 0:
+        raise ValueError(f"{where}: expected a finite number > 0, got {value!r}")
+    return float(value)
+
+
+def _fields(where: str, spec, required: tuple[str, ...], optional: tuple[str, ...]) -> dict:
+    if not isinstance(spec, dict):
+        raise ValueError(f"{where}: expected a dict, got {type(spec).__name__}")
+    missing = [k for k in required if k not in spec]
+    if missing:
+        raise ValueError(f"{where}: missing field(s) {missing}")
+    unknown = sorted(set(spec) - set(required) - set(optional))
+    if unknown:
+        raise ValueError(f"{where}: unknown field(s) {unknown}; expected {[*required, *optional]}")
+    return spec
+
+
+def given_crowds(
+    config: CrowdConfig, crowds, seeds: torch.Tensor, *, dtype=torch.float32
+) -> tuple[Crowd, RobotStart]:
+    """The :class:`Crowd` and :class:`RobotStart` of ``E`` given crowds, validated.
+
+    Each crowd is ``{"robot": {"position": [x, y], "goal": [x, y], "v_pref": v,
+    "radius": r}, "workers": [{"position", "goal", "v_pref", "radius", "type"?}, ...]}``
+    (JSON's shape). ``v_pref`` and ``radius`` default to the config's; a worker's
+    ``type`` (one of :data:`TYPE_NAMES`) is drawn from its env's seed as usual when
+    absent. Workers fill slots ``0 .. len - 1``; ``in_activity`` workers stand still when
+    ``config.static_in_activity``.
+
+    Args:
+        config: the world's configuration (``max_humans`` slots, defaults).
+        crowds: a list of ``E`` crowd dicts.
+        seeds: ``[E]`` int64 episode seeds (the types drawn where absent).
+        dtype: floating dtype of the result.
+
+    Raises:
+        ValueError: naming the crowd's index and the field (``crowds[2].workers[0].goal``).
+    """
+    if not isinstance(crowds, list | tuple):
+        raise ValueError(f"crowds: expected a list of crowd dicts, got {type(crowds).__name__}")
+    e, n, device = len(crowds), config.max_humans, seeds.device
+    if seeds.shape != (e,):
+        raise ValueError(f"seeds: expected shape [{e}], one per crowd, got {list(seeds.shape)}")
+    robot = {"position": [], "goal": [], "v_pref": [], "radius": []}
+    workers = {"position": [], "goal": [], "v_pref": [], "radius": [], "type": []}
+    counts = []
+    for c, crowd in enumerate(crowds):
+        where = f"crowds[{c}]"
+        _fields(where, crowd, ("robot", "workers"), ())
+        r = _fields(f"{where}.robot", crowd["robot"], ("position", "goal"), ("v_pref", "radius"))
+        robot["position"].append(_point(f"{where}.robot.position", r["position"]))
+        robot["goal"].append(_point(f"{where}.robot.goal", r["goal"]))
+        robot["v_pref"].append(
+            _positive(f"{where}.robot.v_pref", r.get("v_pref", config.robot_v_pref))
+        )
+        robot["radius"].append(
+            _positive(f"{where}.robot.radius", r.get("radius", config.robot_radius))
+        )
+        rows = crowd["workers"]
+        if not isinstance(rows, list | tuple):
+            raise ValueError(f"{where}.workers: expected a list, got {type(rows).__name__}")
+        if len(rows) > n:
+            raise ValueError(f"{where}.workers: {len(rows)} workers, above max_humans={n} slots")
+        counts.append(len(rows))
+        pad = [[0.0, 0.0]] * (n - len(rows))
+        position, goal, v_pref, radius, kind = [], [], [], [], []
+        for i, w in enumerate(rows):
+            at = f"{where}.workers[{i}]"
+            _fields(at, w, ("position", "goal"), ("v_pref", "radius", "type"))
+            position.append(_point(f"{at}.position", w["position"]))
+            goal.append(_point(f"{at}.goal", w["goal"]))
+            v_pref.append(_positive(f"{at}.v_pref", w.get("v_pref", config.human_v_pref)))
+            radius.append(_positive(f"{at}.radius", w.get("radius", config.human_radius)))
+            t = w.get("type")
+            if t is not None and t not in TYPE_NAMES:
+                raise ValueError(f"{at}.type: expected one of {list(TYPE_NAMES)}, got {t!r}")
+            kind.append(-1 if t is None else TYPE_NAMES.index(t))
+        workers["position"].append(position + pad)
+        workers["goal"].append(goal + pad)
+        workers["v_pref"].append(v_pref + [config.human_v_pref] * (n - len(rows)))
+        workers["radius"].append(radius + [config.human_radius] * (n - len(rows)))
+        workers["type"].append(kind + [-1] * (n - len(rows)))
+    f = dict(dtype=dtype, device=device)
+    shaped = lambda rows, *shape: torch.tensor(rows, **f).reshape(e, *shape)
+    active = torch.arange(n, device=device)[None] < torch.tensor(counts, device=device)[:, None]
+    given = torch.tensor(workers["type"], dtype=torch.int64, device=device).reshape(e, n)
+    worker_type = torch.where(given >= 0, given, _draw_types(config, seeds, n))
+    static = (worker_type == 2) & active if config.static_in_activity else torch.zeros_like(active)
+    crowd = Crowd(
+        position=shaped(workers["position"], n, 2),
+        goal=shaped(workers["goal"], n, 2),
+        radius=shaped(workers["radius"], n),
+        v_pref=shaped(workers["v_pref"], n),
+        worker_type=worker_type,
+        static=static,
+        active=active,
+    )
+    start = RobotStart(
+        position=shaped(robot["position"], 2),
+        goal=shaped(robot["goal"], 2),
+        v_pref=shaped(robot["v_pref"]),
+        radius=shaped(robot["radius"]),
+    )
+    return crowd, start

@@ -703,12 +703,55 @@ class CASNEnv(EnvBase):
         td.set("_reset", reset)
         return self.reset(td)
 
+    def reset_with_crowds(self, crowds, env_ids=None, seeds=None) -> TensorDictBase:
+        """Start episodes from given crowds (a dataset's scenario, another simulator's
+        test case, a hand-made corner case) instead of sampled ones.
+
+        Args:
+            crowds: ``E`` crowd dicts, as :func:`~casn_marl.scenarios.given_crowds` takes
+                (``{"robot": {"position", "goal", "v_pref", "radius"}, "workers": [...]}``);
+                an error names the crowd's index and the field, before anything changes.
+            env_ids: ``[E]`` envs to reset (default: all B, ``E = B``).
+            seeds: ``[E]`` episode seeds, reported and drawing the worker types a crowd
+                leaves out (default: the envs' next automatic seeds).
+
+        Returns:
+            The reset TensorDict ``[B]``. The curriculum does not apply to given crowds.
+        """
+        from .scenarios import given_crowds
+
+        ids = (
+            torch.arange(self.num_envs)
+            if env_ids is None
+            else _int_tensor("env_ids", env_ids, "cpu")
+        )
+        probe = torch.zeros(
+            len(crowds) if isinstance(crowds, list | tuple) else 0, dtype=torch.int64
+        )
+        given_crowds(self.config, crowds, probe)  # validate before anything changes
+        if len(crowds) != ids.numel():
+            raise ValueError(
+                f"crowds: expected {ids.numel()} crowds (one per env), got {len(crowds)}"
+            )
+        if seeds is None:
+            seeds = self.next_seeds(ids.to(self.device))
+        # The reset visits its envs in ascending order: the crowds follow them there.
+        self._pending_crowds = [crowds[i] for i in ids.argsort().tolist()]
+        try:
+            return self.reset_with_seeds(seeds, env_ids)
+        finally:
+            self._pending_crowds = None
+
     def _start_episodes(self, seeds: torch.Tensor, env_ids: torch.Tensor) -> None:
-        """Reset the world for ``env_ids`` ``[E]`` with ``seeds`` ``[E]``."""
+        """Reset the world for ``env_ids`` ``[E]`` with ``seeds`` ``[E]`` (from the crowds
+        of :meth:`reset_with_crowds` when it is the caller)."""
         cur = self.curriculum
         stage = torch.zeros_like(env_ids)
         replay = torch.zeros_like(env_ids, dtype=torch.bool)
-        if cur is None:
+        crowds = getattr(self, "_pending_crowds", None)
+        if crowds is not None:
+            self.world.reset_with_crowds(crowds, seeds, env_ids)
+        elif cur is None:
             self._prefetch(seeds, env_ids)
             self.world.reset(seeds, env_ids)
         else:

@@ -279,3 +279,102 @@ def test_max_cycles_truncates_every_agent_after_n_steps():
     assert all(trunc.values()) and env.agents == []
     with pytest.raises(ValueError, match="max_cycles: expected an int >= 1"):
         casn_marl.parallel_env(max_cycles=0)
+
+
+# -- starting from a given crowd -----------------------------------------------------------
+CROWD = {
+    "robot": {"position": [0.0, -4.0], "goal": [0.0, 4.0], "v_pref": 1.0, "radius": 0.3},
+    "workers": [
+        {"position": [1.0, 0.0], "goal": [-1.0, 0.0], "type": "in_activity"},
+        {"position": [-2.0, 1.0], "goal": [2.0, 1.0], "v_pref": 0.5, "radius": 0.25},
+    ],
+}
+LONE = {"robot": {"position": [1.0, -3.0], "goal": [1.0, 3.0], "radius": 0.2}, "workers": []}
+
+
+def test_pettingzoo_reset_plays_the_given_crowd():
+    env = casn_marl.parallel_env(n_humans=3)
+    env.reset(seed=3, options={"crowd": {**CROWD, "robot": {**CROWD["robot"], "radius": 0.2}}})
+    w = env.world
+    assert w.robot_radius[0].item() == pytest.approx(0.2)
+    assert env.agents == [ROBOT, "worker_0", "worker_1"] and env.episode_seed == 3
+    assert w.position[0, :2].tolist() == [[1.0, 0.0], [-2.0, 1.0]]
+    assert w.goal[0, :2].tolist() == [[-1.0, 0.0], [2.0, 1.0]]
+    assert w.v_pref[0, 1].item() == 0.5 and w.radius[0, 1].item() == 0.25
+    assert w.worker_type[0, 0].item() == 2
+    assert w.robot_position[0].tolist() == [0.0, -4.0]
+    env.reset(seed=3)  # a sampled crowd again, with the config's robot
+    assert len(env.agents) == 4
+    assert w.robot_radius[0].item() == pytest.approx(env.config.robot_radius)
+    with pytest.raises(ValueError, match="options: unknown key"):
+        env.reset(options={"crowds": CROWD})
+
+
+def test_casn_env_and_world_reset_with_crowds():
+    env = CASNEnv(2, n_humans=3, max_humans=3, seed=0, human_policy=FAST)
+    td = env.reset_with_crowds([CROWD, LONE], env_ids=[1, 0])  # crowd i goes to env_ids[i]
+    assert env.world.robot_position.tolist() == [[1.0, -3.0], [0.0, -4.0]]
+    assert env.world.robot_radius.tolist() == pytest.approx([0.2, 0.3])
+    assert td["curriculum", "n_humans"].tolist() == [0, 2]
+    assert td["robot", "info", "episode_seed"][:, 0].tolist() == [0, 1]  # automatic seeds
+    td = env.reset_with_crowds([LONE], env_ids=[1], seeds=[77])
+    assert env.world.seed.tolist() == [0, 77] and env.world.active[0].sum() == 0
+    world = casn_marl.core.CrowdWorld(env.config, 1, human_policy=FAST)
+    world.reset_with_crowds([CROWD], [5])
+    assert torch.equal(world.position[0], env.world.position.new_tensor([[1, 0], [-2, 1], [0, 0]]))
+
+
+@pytest.mark.parametrize(
+    "crowd, message",
+    [
+        ({"workers": []}, r"crowds\[1\]: missing field\(s\) \['robot'\]"),
+        (
+            {**LONE, "robot": {"position": [0, "a"], "goal": [0, 1]}},
+            r"crowds\[1\]\.robot\.position",
+        ),
+        ({**LONE, "robot": {**LONE["robot"], "v_pref": -1}}, r"crowds\[1\]\.robot\.v_pref: .* > 0"),
+        ({**LONE, "workers": [{"position": [0, 0]}]}, r"crowds\[1\]\.workers\[0\]: missing .*goal"),
+        (
+            {**LONE, "workers": [{"position": [0, 0], "goal": [1, 1], "type": "boss"}]},
+            r"crowds\[1\]\.workers\[0\]\.type: expected one of",
+        ),
+        ({**LONE, "workers": [CROWD["workers"][0]] * 4}, r"crowds\[1\]\.workers: 4 workers"),
+        ({**LONE, "colour": 1}, r"crowds\[1\]: unknown field\(s\) \['colour'\]"),
+    ],
+)
+def test_bad_crowds_are_refused_naming_the_index_and_field(crowd, message):
+    env = CASNEnv(2, n_humans=3, max_humans=3, seed=0, human_policy=FAST)
+    env.reset()
+    before = env.world.position.clone()
+    with pytest.raises(ValueError, match=message):
+        env.reset_with_crowds([CROWD, crowd])
+    assert torch.equal(env.world.position, before)  # nothing changed
+    assert env._episode_counter.tolist() == [1, 1]
+
+
+def test_casn_evaluate_crowds_writes_one_line_per_crowd(tmp_path, capsys):
+    import json
+
+    from casn_marl.cli import main
+
+    crowds = tmp_path / "crowds.json"
+    blocked = {**LONE, "workers": [{"position": [1.0, -3.1], "goal": [1.0, -3.1]}]}
+    crowds.write_text(json.dumps([LONE, blocked, CROWD]))
+    out = tmp_path / "out.jsonl"
+    code = main(
+        ["evaluate", "--policy", "orca", "--crowds", str(crowds), "--per-episode", str(out),
+         "--json"]
+    )  # fmt: skip
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out)  # --json without a path: stdout
+    assert summary["episodes"] == 3
+    lines = [json.loads(line) for line in out.read_text().splitlines()]
+    assert [r["seed"] for r in lines] == [1000, 1001, 1002]
+    assert lines[0]["outcome"] == "success" and lines[0]["nav_time"] == pytest.approx(
+        0.25 * lines[0]["steps"]
+    )
+    assert lines[0]["violation_steps_small"] == 0
+    assert lines[1]["outcome"] == "collision"  # the worker overlaps the robot at the start
+    assert {"violation_steps_medium", "violation_steps_large"} <= set(lines[2])
+    assert main(["evaluate", "--crowds", str(tmp_path / "missing.json")]) == 2
+    assert main(["evaluate", "--per-episode", str(out)]) == 2
