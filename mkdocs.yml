@@ -84,6 +84,8 @@ nav:
       - 6. Writing a curriculum: curriculum.md
       - 7. Reproducing the paper: reproduce.md
       - 8. Performance: performance.md
+      - 10. Train with TorchRL's MAPPO: mappo.md
+      - 11. Use with Gymnasium vector envs and CleanRL-style loops: gym_vector.md
   - API reference:
       - casn_marl: api/casn_marl.md
       - casn_marl.core: api/core.md

@@ -56,7 +56,16 @@ def _run_tutorial(name: str, out: Path) -> tuple[str, dict[str, str]]:
     return proc.stdout, fields
 
 
-TESTED = ("quickstart", "model", "pettingzoo_usage", "ablations", "training", "curriculum")
+TESTED = (
+    "quickstart",
+    "model",
+    "pettingzoo_usage",
+    "ablations",
+    "training",
+    "curriculum",
+    "mappo",
+    "gym_vector",
+)
 
 
 def test_every_tutorial_is_tested():
@@ -102,6 +111,22 @@ def test_pettingzoo_usage(tmp_path):
     assert "every live worker needs an action" in stdout
     if importlib.util.find_spec("torchrl") is not None:
         assert ok["wrapper_groups"] == "robot,worker"
+
+
+def test_mappo(tmp_path):
+    stdout, ok = _run_tutorial("mappo", tmp_path)
+    assert int(ok["iterations"]) == 2 and ok["frame"] == "480x480"
+    assert int(ok["info"]) == 7  # every info entry averaged: all floats
+    assert "{'worker': ['worker_0'" in stdout
+
+
+def test_gym_vector(tmp_path):
+    stdout, ok = _run_tutorial("gym_vector", tmp_path)
+    assert int(ok["episodes"]) > 0
+    assert int(ok["started"]) == int(ok["distinct"]) > 4  # no sub-env replayed another's
+    if importlib.util.find_spec("supersuit") is not None:
+        assert int(ok["supersuit_agents"]) == 12
+    assert "Box(-inf, inf, (66,), float32)" in stdout
 
 
 def test_ablations(tmp_path):
