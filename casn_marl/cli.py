@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -188,7 +189,7 @@ def cmd_train_default(args) -> int:
         quiet=False,
         eval_episodes=args.eval_episodes,
         n_humans=None,
-        threads=1,
+        threads=args.threads,
         max_humans=None,
         set=None,
     )
@@ -360,6 +361,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=200,
         help="test cases at 5 and 10 workers afterwards (default %(default)s)",
     )
+    d.add_argument(
+        "--threads",
+        type=int,
+        # Both cores of a 2-core box: the updates run 1.6x faster on two threads, the env
+        # step (small ops) no slower.
+        default=min(2, os.cpu_count() or 1),
+        help="torch CPU threads (default: 2, or 1 on a 1-core machine)",
+    )
     d.add_argument("--out", help="run directory (default runs/make-train-<date-time>)")
     d.set_defaults(fn=cmd_train_default)
     return p
@@ -368,8 +377,6 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     """Run ``casn``; user errors exit 2 with one line naming the option or file, never a
     traceback (``CASN_DEBUG=1`` shows one for anything unexpected)."""
-    import os
-
     args = build_parser().parse_args(argv)
     try:
         return args.fn(args)
