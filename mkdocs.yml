@@ -29,6 +29,7 @@ exclude_docs: |
 
 hooks:
   - docs/hooks/crossrefs.py
+  - docs/hooks/cli_reference.py # the CLI reference page, from casn's argparse parser
 
 not_in_nav: |
   /results.md
@@ -84,8 +85,14 @@ nav:
       - 6. Writing a curriculum: curriculum.md
       - 7. Reproducing the paper: reproduce.md
       - 8. Performance: performance.md
+      - 9. Workers as agents (MARL): marl.md
       - 10. Train with TorchRL's MAPPO: mappo.md
       - 11. Use with Gymnasium vector envs and CleanRL-style loops: gym_vector.md
+  - Reference:
+      - Environment cards: environments.md
+      - Command line: cli.md
+      - FAQ and troubleshooting: faq.md
+      - Changelog: changelog.md
   - API reference:
       - casn_marl: api/casn_marl.md
       - casn_marl.core: api/core.md

@@ -63,6 +63,7 @@ TESTED = (
     "ablations",
     "training",
     "curriculum",
+    "marl",
     "mappo",
     "gym_vector",
 )
@@ -181,6 +182,112 @@ def test_curriculum(tmp_path):
     assert ok["paper_stages"] == "6"
 
 
+def test_marl(tmp_path):
+    stdout, ok = _run_tutorial("marl", tmp_path)
+    assert "{'robot': ['robot_0'], 'worker': ['worker_0', 'worker_1', 'worker_2', " in stdout
+    for line in ("worker action (8, 5, 2)", "own (8, 5, 12)", "others (8, 5, 6, 5)",
+                 "others_mask (8, 5, 6)", "worker mask (8, 5)", "worker reward (8, 5, 1)",
+                 "worker done (8, 5, 1)"):  # fmt: skip
+        assert line in stdout, line
+    assert ok["same_rewards"] == "True" and ok["groups"] == "worker"
+    assert ok["worker_steps"] == "1600"  # 8 envs x 40 steps x 5 workers, all active
+    assert int(ok["orca_goals"]) > int(ok["learned_goals"])
+
+
+def _cli_reference():
+    spec = importlib.util.spec_from_file_location(
+        "cli_reference", DOCS / "hooks" / "cli_reference.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_cli_reference_lists_every_option():
+    """The generated page has a section per subcommand, naming each of its argparse
+    options (every flag spelling) with its default."""
+    import argparse
+
+    from casn_marl.cli import build_parser
+
+    hook = _cli_reference()
+    page = (DOCS / "cli.md").read_text()
+    assert hook.MARKER in page
+    text = hook.on_page_markdown(page, None, None, None)
+    assert hook.MARKER not in text
+    parser = build_parser()
+    subs = hook.subcommands(parser)
+    assert set(subs) >= {"train", "evaluate", "compare", "render", "train-default"}
+    sections = dict(re.findall(r"^## `casn ([\w-]+)`\n(.*?)(?=^## |\Z)", text, re.M | re.S))
+    assert list(sections) == list(subs)
+    for name, sub in subs.items():
+        rows = [line for line in sections[name].splitlines() if line.startswith("| <code>")]
+        for action in sub._actions:
+            if isinstance(action, argparse._HelpAction):
+                continue
+            names = action.option_strings or [action.metavar or action.dest]
+            row = [r for r in rows if re.match(rf"\| <code>{re.escape(names[0])}[ <]", r)]
+            assert len(row) == 1, f"casn {name}: no row for {names}"
+            cells = [c.strip() for c in row[0].strip("|").split("|")]
+            assert all(n in cells[0] for n in names), (name, names)
+            if action.required:
+                assert cells[1] == "required"
+            elif action.default not in (None, False, [], argparse.SUPPRESS):
+                assert cells[1] == f"<code>{action.default}</code>", (name, names, cells[1])
+            for choice in action.choices or ():
+                assert f"<code>{choice}</code>" in cells[2], (name, names, choice)
+        assert len(rows) == len(
+            [a for a in sub._actions if not isinstance(a, argparse._HelpAction)]
+        )
+
+
+def test_environment_cards_match_the_code():
+    """The shapes and spaces the environment cards state are the views' own."""
+    import gymnasium
+
+    import casn_marl
+
+    card = (DOCS / "environments.md").read_text()
+    env = casn_marl.parallel_env(n_humans=5)
+    robot, worker = env.observation_space("robot_0"), env.observation_space("worker_0")
+    n, k = 5, robot["workers"].shape[1]
+    assert k == 11 and "`k = 11`" in card
+    assert str(env.action_space("robot_0")) == "Discrete(81)" and "`Discrete(81)`" in card
+    assert str(env.action_space("worker_0")) in card  # Box(-1.0, 1.0, (2,), float32)
+    cont = casn_marl.parallel_env(n_humans=5, robot_action="continuous")
+    assert str(cont.action_space("robot_0")) in card
+    assert robot["robot_state"].shape == (6,) and worker["own"].shape == (12,)
+    assert worker["others"].shape == (n + 1, 5) and worker["others_mask"].shape == (n + 1,)
+    assert "robot_state: Box((6,)), workers: Box((N, 11))" in card
+    assert "own: Box((12,)), others: Box((N + 1, 5))" in card
+    flat = casn_marl.parallel_env(n_humans=5, observation_mode="flat")
+    r, w = flat.observation_space("robot_0").shape[0], flat.observation_space("worker_0").shape[0]
+    assert (r, w) == (6 + n * (k + 1), 12 + (n + 1) * 6)
+    assert f"`({r},)` at 5 workers" in card and f"`({w},)`" in card
+    assert env.possible_agents == ["robot_0"] + [f"worker_{i}" for i in range(5)]
+    assert env.metadata["name"] == "casn_v0" and env.metadata["render_fps"] == 4
+    assert env.config.max_steps == 97 and "97 steps" in card
+    assert gymnasium.spec("casn_marl/CASN-v0").max_episode_steps is None
+    if importlib.util.find_spec("torchrl") is not None:
+        from casn_marl.torchrl import CASNEnv
+
+        tenv = CASNEnv(2, n_humans=5, seed=0, workers_as_agents=True)
+        shape = lambda key: list(tenv.full_observation_spec[key].shape)  # noqa: E731
+        assert tenv.config.max_humans == 10 and "default 10" in card
+        assert shape(("robot", "observation", "workers")) == [2, 1, 10, 11]
+        assert shape(("worker", "observation", "others")) == [2, 10, 11, 5]
+        assert list(tenv.full_action_spec["robot", "action"].shape) == [2, 1]
+        assert list(tenv.full_action_spec["worker", "action"].shape) == [2, 10, 2]
+        assert list(tenv.full_reward_spec["worker", "reward"].shape) == [2, 10, 1]
+        assert list(tenv.full_done_spec["robot", "done"].shape) == [2, 1, 1]
+    # every test the cards cite exists
+    for path, name in re.findall(r"`(tests/\w+\.py)::(\w+)`", card):
+        assert re.search(rf"^def {name}\(", (ROOT / path).read_text(), re.M), name
+    for tail in re.findall(r", `::(\w+)`", card):
+        assert any(re.search(rf"^def {tail}\(", t.read_text(), re.M)
+                   for t in (ROOT / "tests").glob("test_*.py")), tail  # fmt: skip
+
+
 def _pages() -> list[Path]:
     return sorted(DOCS.rglob("*.md"))
 
@@ -249,6 +356,13 @@ def test_mkdocs_build_strict(tmp_path):
     quickstart = re.sub(r"<[^>]+>", "", (site / "quickstart" / "index.html").read_text())
     assert 'casn_marl.parallel_env(n_humans=5, render_mode="rgb_array")' in quickstart
     assert "--8&lt;--" not in quickstart and "[start:" not in quickstart  # markers stripped
+    cli = re.sub(r"<[^>]+>", "", (site / "cli" / "index.html").read_text())
+    for option in ("--n-humans", "--eval-episodes", "--imitation-episodes", "--no-orca"):
+        assert option in cli, option  # the generated CLI reference
+    assert "casn-cli-reference" not in cli
+    for page in ("torchrl", "curriculum", "gym_env", "pettingzoo_env"):  # no reST "::" left
+        text = (site / "api" / page / "index.html").read_text()
+        assert not re.search(r"::\s*</p>", text), page
     core = (site / "api" / "core" / "index.html").read_text()
     assert 'id="casn_marl.core.CrowdWorld"' in core and ":class:" not in core
     for html in site.rglob("*.html"):  # offline: nothing loaded from elsewhere

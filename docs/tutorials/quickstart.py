@@ -29,7 +29,7 @@ OUT.mkdir(parents=True, exist_ok=True)
 # %%
 # --8<-- [start:make_env]
 env = casn_marl.parallel_env(n_humans=5, render_mode="rgb_array")
-observations, infos = env.reset(seed=1000)  # CrowdNav's first test case
+observations, infos = env.reset(seed=1000)  # the first test seed (1000-1499)
 
 print(env.agents)  # ['robot_0', 'worker_0', ..., 'worker_4']
 print(env.action_space("robot_0"))  # Discrete(81): CrowdNav's holonomic actions
