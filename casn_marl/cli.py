@@ -214,8 +214,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument(
         "--config",
-        help="trainer TOML (default trainers/<learner>.toml: value.toml for casn-dqn/dqn, "
-        "trpo.toml, ppo.toml, dqn.toml for the -q names)",
+        help="trainer TOML (default trainers/<learner>.toml of --algo: value.toml for "
+        "casn-dqn, dqn, sarl and casn-sarl, trpo.toml for casn-trpo and trpo, ppo.toml for "
+        "casn-ppo and ppo, dqn.toml for casn-dqn-q and dqn-q)",
     )
     t.add_argument(
         "--curriculum",

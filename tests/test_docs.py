@@ -241,6 +241,23 @@ def test_cli_reference_lists_every_option():
         )
 
 
+def test_train_help_names_each_algos_trainer_file():
+    """``casn train --help`` says which trainers/*.toml each --algo reads by default."""
+    from casn_marl.cli import build_parser
+    from casn_marl.training.config import ALGORITHMS
+
+    hook = _cli_reference()
+    train = hook.subcommands(build_parser())["train"]
+    (config,) = [a for a in train._actions if "--config" in a.option_strings]
+    named = {}
+    for learner, algos in re.findall(
+        r"(\w+)\.toml for ([\w\s,-]+?)(?=, \w+\.toml|\)$)", config.help
+    ):
+        for algo in re.split(r",\s*|\s+and\s+", algos.strip()):
+            named[algo] = learner
+    assert named == {algo: learner for algo, (learner, _) in ALGORITHMS.items()}
+
+
 def test_environment_cards_match_the_code():
     """The shapes and spaces the environment cards state are the views' own."""
     import gymnasium
