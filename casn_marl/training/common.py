@@ -6,20 +6,21 @@ Each learner's ``train(cfg, out)`` calls these in the same order, top to bottom:
     env = make_env(cfg)                                 # CASNEnv, curriculum included
     ...                                                 # networks, loss, optimiser
     state = run.load()  (resume)                        # checkpoint into the modules
-    collector = make_collector(cfg, env, policy)
-    log = EpisodeLog(run, ...)                          # episodes.csv, rolling metrics
+    collector, logger, log, batches = start_collection(...)  # single, multi or ray
     for batch in collector:
         stats = log.add(batch); advance_curriculum(env, collector, batch)
         ...update...
-        run.save(state) every cfg.checkpoint_every batches
+        run.save(state | collection_state(collector)) every cfg.checkpoint_every batches
         if log.done(cfg): break
     run.finish(...)
 """
 
 from __future__ import annotations
 
+import copy
 import csv
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -37,6 +38,8 @@ __all__ = [
     "make_logger",
     "advance_curriculum",
     "start_collection",
+    "collection_state",
+    "WorkerEnv",
     "resolve_path",
     "log_scalars",
 ]
@@ -134,36 +137,179 @@ def make_env(cfg: TrainConfig, num_envs: int | None = None, seed: int | None = N
     )
 
 
-def make_collector(cfg: TrainConfig, env, policy):
-    """TorchRL's ``Collector``: endless, ``cfg.collector.frames`` frames a batch.
+def make_collector(cfg: TrainConfig, env, policy, worker_states: list | None = None):
+    """The run's TorchRL collector, endless, ``cfg.collector.frames`` frames a batch.
+
+    ``cfg.collector.backend`` picks it: ``"single"``, TorchRL's ``Collector`` over ``env``
+    in this process; ``"multi"``, ``MultiSyncCollector`` over ``workers`` processes;
+    ``"ray"``, ``RayCollector`` over ``workers`` Ray actors (a local Ray of ``workers``
+    CPUs without its dashboard, or the cluster at ``ray_address``). Each worker builds its
+    own env of ``num_envs`` envs (:class:`WorkerEnv`); the batch is ``[K * B, T]`` either
+    way, the workers' envs one after another, so the loops see one collector. The
+    workers collect in step: the trainer's curriculum and weights reach them between
+    batches (``update_policy_weights_``, the collector's own weight sync).
+
+    A policy that reads its env's world (the value learner's lookahead keeps it as
+    ``policy.env``) reads, in each worker, the world of that worker's env.
 
     The policies handle their own exploration and keys, so TorchRL's automatic policy
     transforms stay off.
+
+    Args:
+        worker_states: each worker env's :meth:`~casn_marl.torchrl.CASNEnv.state_dict`
+            to continue from (:func:`collection_state` of a checkpoint), or None.
     """
+    c = cfg.collector
+    if c.backend == "single":
+        from torchrl.collectors import Collector
+
+        return Collector(
+            env,
+            policy,
+            frames_per_batch=c.frames,
+            total_frames=-1,
+            device=c.device,
+            auto_register_policy_transforms=False,
+        )
+    states = worker_states or [None] * c.workers
+    if len(states) != c.workers:
+        raise CheckpointError(
+            f"checkpoint: {len(states)} worker envs saved, the run has {c.workers}"
+        )
+    makers = [WorkerEnv(cfg, w, states[w]) for w in range(c.workers)]
+    policy = _for_workers(policy)
+    if c.backend == "multi":
+        from torchrl.collectors import MultiSyncCollector
+        from torchrl.weight_update import SharedMemWeightSyncScheme
+
+        collector = MultiSyncCollector(
+            makers,
+            policy,
+            frames_per_batch=c.frames,
+            total_frames=-1,
+            device=c.device,
+            cat_results=0,
+            use_buffers=True,
+            weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
+            auto_register_policy_transforms=False,
+        )
+    else:
+        collector = _ray_collector(cfg, makers, policy)
+    collector.update_policy_weights_()  # the workers start from the trainer's weights
+    if env.curriculum is not None:
+        env.curriculum.sync(collector)  # and from its stage (on resume too)
+    return collector
+
+
+def _ray_collector(cfg: TrainConfig, makers: list, policy):
+    """``RayCollector``: one TorchRL ``Collector`` per actor, synchronous batches."""
+    from torchrl.collectors import Collector
+    from torchrl.collectors.distributed import RayCollector
+
+    c = cfg.collector
+    # The actors' own prints (TorchRL's collector summaries) stay in Ray's logs.
+    if c.ray_address is None:
+        ray_init = {"num_cpus": c.workers, "include_dashboard": False, "log_to_driver": False}
+    else:
+        ray_init = {"address": c.ray_address, "log_to_driver": False}
+    on_gpu = c.device.startswith("cuda")
+    return RayCollector(
+        makers,
+        policy,
+        frames_per_batch=c.frames,
+        total_frames=sys.maxsize,  # endless: RayCollector takes no -1
+        device=c.device,
+        collector_class=Collector,
+        collector_kwargs={"auto_register_policy_transforms": False},
+        ray_init_config=ray_init,
+        remote_configs={"num_cpus": 1, "num_gpus": 1 if on_gpu else 0},
+        sync=True,
+        postproc=_workers_into_envs,
+    )
+
+
+def _workers_into_envs(batch):
+    """Ray's ``[K, B, T]`` stack of the workers' batches as ``[K * B, T]``."""
+    return batch.reshape(-1, batch.shape[-1])
+
+
+#: The env this process's worker built (:class:`WorkerEnv`), for policies that read it.
+_WORKER_ENV: dict = {}
+
+
+class WorkerEnv:
+    """Builds worker ``w``'s :class:`~casn_marl.torchrl.CASNEnv` in its own process.
+
+    Its episode seeds start at ``cfg.seed + w * WORKER_SEED_STRIDE`` (worker 0 plays
+    the single collector's seeds), so no two workers play the same crowd, and ``state``
+    (its env's state in a checkpoint) continues its episodes and seed counters after a
+    restart. It also seeds the worker process's torch RNG (the policy's sampling) from
+    ``cfg.seed`` and ``w``: the workers do not draw the same exploration.
+    """
+
+    def __init__(self, cfg: TrainConfig, worker: int, state: dict | None = None):
+        self.cfg, self.worker, self.state = cfg, worker, state
+
+    def __call__(self):
+        from .config import WORKER_SEED_STRIDE
+
+        seed = self.cfg.seed + self.worker * WORKER_SEED_STRIDE
+        torch.manual_seed(seed + 1)
+        env = make_env(self.cfg, seed=seed)
+        if self.state is not None:
+            env.load_state_dict(self.state)
+        _WORKER_ENV["env"] = env
+        return env
+
+
+class _WorkerEnvRef:
+    """Stands for the env of the worker process it is unpickled in (:class:`WorkerEnv`)."""
+
+    def __getattr__(self, name):
+        if name.startswith("__"):  # pickle's and copy's probes
+            raise AttributeError(name)
+        env = _WORKER_ENV.get("env")
+        if env is None:
+            raise RuntimeError(f"this process built no worker env; cannot read env.{name}")
+        return getattr(env, name)
+
+
+def _for_workers(policy):
+    """``policy`` as the workers get it: one keeping its env as ``policy.env`` reads the
+    worker's env instead. The copy shares the parameters and buffers, so the collector's
+    weight sync sends what the trainer updates."""
+    if "env" not in getattr(policy, "__dict__", {}):
+        return policy
+    shared = copy.copy(policy)
+    shared.__dict__["env"] = _WorkerEnvRef()
+    return shared
+
+
+def collection_state(collector) -> dict:
+    """What a checkpoint keeps of the collector: each worker env's state (``"workers"``,
+    a list; empty for the single collector, whose env the loop saves itself)."""
     from torchrl.collectors import Collector
 
-    return Collector(
-        env,
-        policy,
-        frames_per_batch=cfg.collector.frames,
-        total_frames=-1,
-        device=cfg.collector.device,
-        auto_register_policy_transforms=False,
-    )
+    if isinstance(collector, Collector):
+        return {}
+    return {"workers": collector.map_fn("env.state_dict")}
 
 
 def start_collection(cfg: TrainConfig, run: RunDir, env, policy, state, progress: bool):
     """The collector, logger, episode log and batch count a loop starts from.
 
-    On resume (``state``, a checkpoint) the RNG states are restored last, after everything
-    that is built here, so the next batch draws exactly what the interrupted run's would.
+    On resume (``state``, a checkpoint) the workers' envs continue from the checkpoint's
+    ``"collector"`` entry (:func:`collection_state`), and the RNG states are restored
+    last, after everything that is built here, so the next batch draws what the
+    interrupted run's would.
 
     Returns:
         ``(collector, logger, log, batches)``.
     """
     from ..checkpoint import set_rng_state
 
-    collector = make_collector(cfg, env, policy)
+    saved = None if state is None else state.get("collector", {}).get("workers")
+    collector = make_collector(cfg, env, policy, saved)
     logger = make_logger(cfg, run.path)
     log = EpisodeLog(run, total=cfg.episodes, progress=progress, state=state and state["log"])
     batches = 0 if state is None else int(state["batches"])
@@ -174,6 +320,10 @@ def start_collection(cfg: TrainConfig, run: RunDir, env, policy, state, progress
 
 def advance_curriculum(env, collector, batch) -> dict[str, float]:
     """Feed the batch to the env's curriculum; tell the collector's env(s) a promotion.
+
+    ``env`` is the trainer's env: the collecting one for the single collector, else the
+    one whose curriculum decides for every worker (:meth:`~casn_marl.curriculum.
+    DensityCurriculum.sync` reaches the workers' envs through ``map_fn``).
 
     Returns the curriculum's scalars for the logger (empty without a curriculum).
     """

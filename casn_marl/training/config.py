@@ -26,6 +26,7 @@ Errors name the file and the dotted field (``trainers/ppo.toml: optim.lr: ...``)
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import math
 import tomllib
 from dataclasses import dataclass, field, fields
@@ -37,6 +38,8 @@ __all__ = [
     "LEARNERS",
     "EnvConfig",
     "CollectorConfig",
+    "BACKENDS",
+    "WORKER_SEED_STRIDE",
     "ImitationConfig",
     "EvalConfig",
     "TrainConfig",
@@ -103,31 +106,82 @@ class EnvConfig:
         _choice(self, where, "action_frame", ("goal", "world"))
 
 
+#: Collector backends: this process, K processes on this machine, or K Ray actors.
+BACKENDS = ("single", "multi", "ray")
+#: Worker ``w`` plays the episode seeds from ``seed + w * WORKER_SEED_STRIDE`` on, so the
+#: workers' crowds never meet (each env's ``k``-th episode: ``+ k * num_envs + b``).
+WORKER_SEED_STRIDE = 2**40
+#: The most workers one run may have (their seed blocks stay within int64).
+MAX_WORKERS = 1024
+
+
 @dataclass
 class CollectorConfig:
-    """TorchRL's ``Collector`` over the env (``[collector]``).
+    """TorchRL's collector over the env (``[collector]``).
 
     Attributes:
-        num_envs: B, environments stepped together.
-        frames_per_batch: frames per collected batch; rounded up to a multiple of
-            ``num_envs`` (:attr:`frames`), so ``--num-envs`` alone always works.
+        num_envs: B, environments stepped together by each worker.
+        frames_per_batch: frames per collected batch, all workers together; rounded up
+            to a multiple of ``workers * num_envs`` (:attr:`frames`), so ``--num-envs``
+            alone always works.
         device: torch device of the env, the networks and the updates.
+        backend: ``"single"`` (TorchRL's ``Collector`` in this process), ``"multi"``
+            (``MultiSyncCollector``: ``workers`` processes on this machine) or ``"ray"``
+            (``RayCollector``: ``workers`` Ray actors).
+        workers: K, collecting processes or actors (1 for ``"single"``).
+        ray_address: the Ray cluster to join (``"auto"`` or ``"host:port"``); None
+            starts a local Ray of ``workers`` CPUs, without its dashboard.
     """
 
     num_envs: int = 1024
     frames_per_batch: int = 16384
     device: str = "cpu"
+    backend: str = "single"
+    workers: int = 1
+    ray_address: str | None = None
 
     def check(self, where: str) -> None:
         _positive(self, where, "num_envs")
         _positive(self, where, "frames_per_batch")
         if not isinstance(self.device, str):
             raise ConfigError(f"{where}device: expected a string, got {self.device!r}")
+        _choice(self, where, "backend", BACKENDS)
+        _int(self, where, "workers", low=1, high=MAX_WORKERS)
+        if self.backend == "single" and self.workers != 1:
+            raise ConfigError(
+                f"{where}workers: the single collector has 1 worker, got {self.workers}; "
+                "choose backend 'multi' or 'ray' for more"
+            )
+        if self.ray_address is not None:
+            if self.backend != "ray":
+                raise ConfigError(
+                    f"{where}ray_address: only the 'ray' backend joins a cluster, "
+                    f"not {self.backend!r}"
+                )
+            if not _is_ray_address(self.ray_address):
+                raise ConfigError(
+                    f"{where}ray_address: expected 'auto' or 'host:port', got {self.ray_address!r}"
+                )
+        if self.backend == "ray" and importlib.util.find_spec("ray") is None:
+            raise ConfigError(
+                f"{where}backend: 'ray' needs the ray package: pip install 'casn-marl[ray]'"
+            )
 
     @property
     def frames(self) -> int:
-        """Frames per batch actually collected: ``num_envs * steps``."""
-        return self.num_envs * -(-self.frames_per_batch // self.num_envs)
+        """Frames per batch actually collected: ``workers * num_envs * steps``."""
+        step = self.workers * self.num_envs
+        return step * -(-self.frames_per_batch // step)
+
+
+def _is_ray_address(value) -> bool:
+    """``"auto"``, or ``host:port`` with a port in 1-65535."""
+    if value == "auto":
+        return True
+    if not isinstance(value, str):
+        return False
+    host, sep, port = value.rpartition(":")
+    return bool(sep and host and port.isdigit() and 0 < int(port) < 65536)
 
 
 @dataclass

@@ -25,6 +25,7 @@ from ..models import make_qvalue_actor
 from .common import (
     RunDir,
     advance_curriculum,
+    collection_state,
     log_scalars,
     make_env,
     start_collection,
@@ -147,6 +148,7 @@ def train(cfg: DQNConfig, run: RunDir, state: dict | None = None, progress: bool
                     "optim": optim.state_dict(),
                     "replay": replay.state_dict(),
                     "env": env.state_dict(),
+                    "collector": collection_state(collector),
                     "log": log.state_dict(),
                     "batches": batches,
                     "update_carry": updates.carry,

@@ -21,6 +21,7 @@ from ..models import make_actor_critic
 from .common import (
     RunDir,
     advance_curriculum,
+    collection_state,
     log_scalars,
     make_env,
     start_collection,
@@ -89,6 +90,7 @@ def train(cfg: TRPOConfig, run: RunDir, state: dict | None = None, progress: boo
                     "critic": critic.state_dict(),
                     "optim": trpo.value_optimizer.state_dict(),
                     "env": env.state_dict(),
+                    "collector": collection_state(collector),
                     "log": log.state_dict(),
                     "batches": batches,
                     "rng": rng_state(),

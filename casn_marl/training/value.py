@@ -48,6 +48,7 @@ from ..models import make_value_module, observation_keys
 from .common import (
     RunDir,
     advance_curriculum,
+    collection_state,
     log_scalars,
     make_env,
     start_collection,
@@ -428,6 +429,7 @@ def train(cfg: ValueConfig, run: RunDir, state: dict | None = None, progress: bo
         if log.episodes // period > copied_at // period:
             target_update.step()
             copied_at = log.episodes
+        collector.update_policy_weights_()
 
         if losses:
             scalars["loss_value"] = float(torch.stack(losses).mean())
@@ -443,6 +445,7 @@ def train(cfg: ValueConfig, run: RunDir, state: dict | None = None, progress: bo
                     "replay": replay.state_dict(),
                     "memory": memory.state_dict(),
                     "env": env.state_dict(),
+                    "collector": collection_state(collector),
                     "log": log.state_dict(),
                     "batches": batches,
                     "update_carry": updates.carry,
