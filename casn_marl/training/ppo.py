@@ -23,6 +23,7 @@ from ..models import make_actor_critic
 from .common import (
     RunDir,
     advance_curriculum,
+    collection_state,
     log_scalars,
     make_env,
     start_collection,
@@ -129,6 +130,7 @@ def train(cfg: PPOConfig, run: RunDir, state: dict | None = None, progress: bool
                     "loss": loss.state_dict(),
                     "optim": optim.state_dict(),
                     "env": env.state_dict(),
+                    "collector": collection_state(collector),
                     "log": log.state_dict(),
                     "batches": batches,
                     "rng": rng_state(),
