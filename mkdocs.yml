@@ -106,6 +106,7 @@ nav:
       - casn_marl.humans: api/humans.md
       - casn_marl.orca: api/orca.md
       - casn_marl.metrics: api/metrics.md
+      - casn_marl.observations: api/observations.md
       - casn_marl.pettingzoo_env: api/pettingzoo_env.md
       - casn_marl.gym_env: api/gym_env.md
       - casn_marl.torchrl: api/torchrl.md
