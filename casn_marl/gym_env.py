@@ -8,6 +8,10 @@ rendering as the robot sees them there. Registered on ``import casn_marl``:
 env = gymnasium.make("casn_marl/CASN-v0", n_humans=5)
 observation, info = env.reset(seed=1000)
 ```
+
+``casn_marl/CASN-flat-v0`` is the same env with ``observation_mode="flat"``: one float32
+``Box`` vector, so that a client written for ``Box`` observations (CleanRL's ``ppo.py``)
+changes only the id.
 """
 
 from __future__ import annotations
@@ -16,10 +20,12 @@ import gymnasium
 
 from .pettingzoo_env import ROBOT, CASNParallelEnv
 
-__all__ = ["CASNGymEnv", "ENV_ID", "register_gym_env"]
+__all__ = ["CASNGymEnv", "ENV_ID", "FLAT_ENV_ID", "register_gym_env"]
 
 #: The Gymnasium id.
 ENV_ID = "casn_marl/CASN-v0"
+#: The Gymnasium id of the flat view: :data:`ENV_ID` with ``observation_mode="flat"``.
+FLAT_ENV_ID = "casn_marl/CASN-flat-v0"
 
 
 class CASNGymEnv(gymnasium.Env):
@@ -110,9 +116,16 @@ class CASNGymEnv(gymnasium.Env):
 
 
 def register_gym_env() -> None:
-    """Register :data:`ENV_ID` with Gymnasium (once; later calls do nothing)."""
+    """Register :data:`ENV_ID` and :data:`FLAT_ENV_ID` with Gymnasium (once; later calls
+    do nothing). The flat id's ``observation_mode`` can still be given, as any keyword."""
     if ENV_ID not in gymnasium.registry:
         gymnasium.register(id=ENV_ID, entry_point="casn_marl.gym_env:CASNGymEnv")
+    if FLAT_ENV_ID not in gymnasium.registry:
+        gymnasium.register(
+            id=FLAT_ENV_ID,
+            entry_point="casn_marl.gym_env:CASNGymEnv",
+            kwargs={"observation_mode": "flat"},
+        )
 
 
 register_gym_env()
