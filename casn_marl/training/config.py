@@ -1,22 +1,24 @@
 """Training configuration: one dataclass per learner on a shared base, read from TOML.
 
 A trainer file (``trainers/<learner>.toml``) holds the run's top-level fields and one
-table per part::
+table per part:
 
-    learner = "ppo"          # what runs: ppo | trpo | value | dqn
-    reward = "casn"          # eq. 4's per-type zones, or "uniform" (CrowdNav's 0.2 m)
-    episodes = 10000
-    gamma = 0.9
+```toml
+learner = "ppo"          # what runs: ppo | trpo | value | dqn
+reward = "casn"          # eq. 4's per-type zones, or "uniform" (CrowdNav's 0.2 m)
+episodes = 10000
+gamma = 0.9
 
-    [env]                    # EnvConfig: the training CASNEnv
-    curriculum = "curricula/density_5_to_10.toml"
-    [collector]              # CollectorConfig: TorchRL's Collector
-    num_envs = 1024
-    frames_per_batch = 16384
-    [loss]                   # the learner's own LossConfig
-    [optim]                  # the learner's own OptimConfig
-    [imitation]              # ImitationConfig: the ORCA warm start
-    [eval]                   # EvalConfig: the test cases after training
+[env]                    # EnvConfig: the training CASNEnv
+curriculum = "curricula/density_5_to_10.toml"
+[collector]              # CollectorConfig: TorchRL's Collector
+num_envs = 1024
+frames_per_batch = 16384
+[loss]                   # the learner's own LossConfig
+[optim]                  # the learner's own OptimConfig
+[imitation]              # ImitationConfig: the ORCA warm start
+[eval]                   # EvalConfig: the test cases after training
+```
 
 Every field has one meaning in every learner. The paper's names (``--algo casn-dqn``,
 ``casn-trpo``, ``dqn``...) are pairs of ``(learner, reward)`` in :data:`ALGORITHMS`.
