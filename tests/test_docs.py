@@ -258,6 +258,29 @@ def test_train_help_names_each_algos_trainer_file():
     assert named == {algo: learner for algo, (learner, _) in ALGORITHMS.items()}
 
 
+def test_changelog_and_citation_name_the_current_versions():
+    """Bumping CASN-v0, the checkpoint format or the package version needs an entry."""
+    import tomllib
+
+    from casn_marl.checkpoint import FORMAT_VERSION
+    from casn_marl.gym_env import ENV_ID
+
+    changelog = (ROOT / "CHANGELOG.md").read_text()
+    version = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    assert f"`{ENV_ID.split('/')[1]}`" in changelog and f"`{ENV_ID}`" in changelog
+    assert f"`casn-checkpoint {FORMAT_VERSION}`" in changelog
+    assert re.search(rf"^## .*{re.escape(version)}$", changelog, re.M)
+    yaml = pytest.importorskip("yaml")
+    cff = yaml.safe_load((ROOT / "CITATION.cff").read_text())
+    assert {"cff-version", "message", "title", "authors"} <= set(cff)
+    assert cff["version"] == version
+    paper = cff["preferred-citation"]
+    title = " ".join(paper["title"].split())
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    assert title in readme  # the BibTeX entry's title
+    assert [a["family-names"] for a in paper["authors"]] == ["Kim", "Lee", "Murphy", "Ahn"]
+
+
 def test_environment_cards_match_the_code():
     """The shapes and spaces the environment cards state are the views' own."""
     import gymnasium
