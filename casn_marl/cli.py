@@ -160,8 +160,19 @@ def cmd_compare(args) -> int:
 
 
 def cmd_render(args) -> int:
+    import importlib.util
+
     from .render import render_episode
 
+    if (
+        Path(args.out).suffix.lower() == ".mp4"
+        and importlib.util.find_spec("imageio_ffmpeg") is None
+    ):
+        # Before playing the episode, and as a user error (exit 2), not an internal one.
+        raise ValueError(
+            "--out: writing .mp4 needs the imageio-ffmpeg package "
+            "(pip install imageio-ffmpeg, or the render extra); write a .gif instead"
+        )
     path = render_episode(args.policy, seed=args.seed, n_humans=args.n_humans, out=args.out)
     print(f"wrote {path}")
     return 0

@@ -119,3 +119,18 @@ def test_render_episode_writes_an_mp4_of_a_whole_episode(tmp_path):
     frames = iio.imread(path, index=None, plugin="FFMPEG")
     assert frames.ndim == 4 and frames.shape[0] > 5 and frames.shape[-1] == 3
     assert frames.std() > 0  # not a blank video
+
+
+def test_casn_render_mp4_without_imageio_ffmpeg_is_a_user_error(tmp_path, monkeypatch, capsys):
+    from casn_marl.cli import main
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(  # as if imageio-ffmpeg were not installed
+        importlib.util,
+        "find_spec",
+        lambda name, *a: None if name == "imageio_ffmpeg" else real(name, *a),
+    )
+    assert main(["render", "orca", "--out", str(tmp_path / "ep.mp4")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("casn: error: --out: writing .mp4 needs the imageio-ffmpeg package")
+    assert not (tmp_path / "ep.mp4").exists()
