@@ -60,7 +60,13 @@ def cmd_train(args) -> int:
             "imitation.episodes": args.imitation_episodes,
         }
         if args.curriculum == "none":  # --n-humans applies without a curriculum only
-            overrides["env.n_humans"] = args.n_humans
+            overrides["env.n_humans"] = 5 if args.n_humans is None else args.n_humans
+        elif args.n_humans is not None:
+            print(
+                "casn: warning: --n-humans is read only with --curriculum none; ignored "
+                "(the curriculum, or the trainer file's env.n_humans, sets the crowd)",
+                file=sys.stderr,
+            )
         overrides = {k: v for k, v in overrides.items() if v is not None}
         overrides.update(parse_overrides(args.set or []))
         if args.algo:
@@ -237,8 +243,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--n-humans",
         type=int,
-        default=5,
-        help="workers per episode; read only with --curriculum none (default 5)",
+        help="workers per episode with --curriculum none (default 5); ignored, with a "
+        "warning, otherwise",
     )
     t.add_argument("--max-humans", type=int, help="worker slots (the largest stage must fit)")
     t.add_argument(
