@@ -343,3 +343,20 @@ def test_cuda_is_a_flag_away(algo, tmp_path):
     assert all(p.device.type == "cuda" for p in result.actor.parameters())
     resumed = train(None, tmp_path / "r", resume=True, progress=False, frames=TINY_BATCH * 3)
     assert resumed.frames == TINY_BATCH * 3
+
+
+def test_demonstrations_are_exactly_the_episodes_asked_for():
+    """ORCA demonstrations: exactly ``episodes`` whole episodes (each env's first one per
+    rollout), over several rollouts when there are more episodes than envs."""
+    from casn_marl.torchrl import CASNEnv
+    from casn_marl.training.imitation import collect_demonstrations
+
+    env = CASNEnv(4, n_humans=2, max_humans=2, seed=5, time_limit=4.0)
+    demos = collect_demonstrations(env, 6, gamma=0.9)
+    done = demos["next", "done"].reshape(-1)
+    assert int(done.sum()) == 6 and bool(done[-1])
+    # Monte-Carlo return at an episode's last step is its last reward (success or
+    # collision or 0 at a timeout), so it is never above the success reward.
+    assert float(demos["robot", "mc_return"].max()) <= env.config.success_reward + 1e-6
+    only = collect_demonstrations(env, 6, gamma=0.9, success_only=True)
+    assert bool(only["next", "robot", "episode", "success"][only["next", "done"]].all())

@@ -69,38 +69,42 @@ def collect_demonstrations(
     max_steps: int | None = None,
     success_only: bool = False,
 ) -> TensorDict:
-    """Roll ORCA demonstrations in ``env`` until ``episodes`` have finished.
+    """Roll exactly ``episodes`` ORCA demonstrations in ``env``: each env's first episode of
+    each rollout, over as many rollouts as it takes.
 
     Returns:
         Flat transitions ``[M]`` in the env's layout, with ``("robot", "mc_return")``
-        ``[M, 1, 1]``, from finished episodes only (successful ones with ``success_only``).
+        ``[M, 1, 1]``, from those episodes (the successful ones with ``success_only``).
     """
     demonstrator = ORCADemonstrator(env, safety_space)
     steps = max_steps or env.config.max_steps
     chunks, finished = [], 0
     while finished < episodes:
+        # steps + 1: every env finishes its first episode (a timeout at the latest).
         traj = env.rollout(steps + 1, demonstrator, break_when_any_done=False)  # [B, T]
         done = traj["next", "done"][..., 0]
         reward = traj["next", "robot", "reward"][..., 0, 0]
         traj.set(("robot", "mc_return"), monte_carlo_returns(reward, done, gamma)[..., None, None])
-        # Keep the steps of episodes that ended inside this rollout (successes only if asked).
-        ends_later = done.flip(1).cumsum(1).flip(1) > 0
+        # Each env's first episode: the steps up to and including its first done, in the
+        # first ``episodes - finished`` envs.
+        keep = (done.cumsum(1) - done.long()) == 0
+        ended = done.any(1)
+        take = ended & (ended.cumsum(0) <= episodes - finished)
+        keep &= take[:, None]
         if success_only:
-            ok = done & traj["next", "robot", "episode", "success"][..., 0]
-            # An episode's outcome is the one of the next done step at or after t.
-            index = torch.where(done, torch.arange(done.shape[1]), done.shape[1])
-            next_done = index.flip(1).cummin(1).values.flip(1).clamp_max(done.shape[1] - 1)
-            ends_later &= ok.gather(1, next_done)
-        keep = traj[ends_later]
+            first_done = done.long().argmax(1)
+            success = traj["next", "robot", "episode", "success"][..., 0]
+            keep &= success.gather(1, first_done[:, None])
         chunks.append(
-            keep.select(
+            traj[keep].select(
                 ("robot", "observation"),
                 ("robot", "action"),
                 ("robot", "mc_return"),
+                ("next", "done"),
                 ("next", "robot", "episode", "success"),
             )
         )
-        finished += int(done.sum())
+        finished += int(take.sum())
     return torch.cat(chunks)
 
 
