@@ -88,6 +88,7 @@ nav:
       - 9. Workers as agents (MARL): marl.md
       - 10. Train with TorchRL's MAPPO: mappo.md
       - 11. Use with Gymnasium vector envs and CleanRL-style loops: gym_vector.md
+      - 12. Scaling out: scaling.md
   - Reference:
       - Environment cards: environments.md
       - Command line: cli.md

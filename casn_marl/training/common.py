@@ -1,18 +1,20 @@
 """The pieces every training loop uses: run directory, env, collector, logger, episode log.
 
-Each learner's ``train(cfg, out)`` calls these in the same order, top to bottom::
+Each learner's ``train(cfg, out)`` calls these in the same order, top to bottom:
 
-    run = RunDir.create(out, cfg) | RunDir.open(out)   # refuses to mix two runs
-    env = make_env(cfg)                                 # CASNEnv, curriculum included
-    ...                                                 # networks, loss, optimiser
-    state = run.load()  (resume)                        # checkpoint into the modules
-    collector, logger, log, batches = start_collection(...)  # single, multi or ray
-    for batch in collector:
-        stats = log.add(batch); advance_curriculum(env, collector, batch)
-        ...update...
-        run.save(state | collection_state(collector)) every cfg.checkpoint_every batches
-        if log.done(cfg): break
-    run.finish(...)
+```text
+run = RunDir.create(out, cfg) | RunDir.open(out)   # refuses to mix two runs
+env = make_env(cfg)                                 # CASNEnv, curriculum included
+...                                                 # networks, loss, optimiser
+state = run.load()  (resume)                        # checkpoint into the modules
+collector, logger, log, batches = start_collection(...)  # single, multi or ray
+for batch in collector:
+    stats = log.add(batch); advance_curriculum(env, collector, batch)
+    ...update...
+    run.save(state | collection_state(collector)) every cfg.checkpoint_every batches
+    if log.done(cfg): break
+run.finish(...)
+```
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from __future__ import annotations
 import copy
 import csv
 import json
+import logging
 import sys
 import time
 from pathlib import Path
@@ -34,6 +37,7 @@ __all__ = [
     "RunDir",
     "EpisodeLog",
     "make_env",
+    "load_curriculum",
     "make_collector",
     "make_logger",
     "advance_curriculum",
@@ -111,18 +115,38 @@ class RunDir:
 
 
 # -- env and collector -----------------------------------------------------------------------
-def make_env(cfg: TrainConfig, num_envs: int | None = None, seed: int | None = None, **kwargs):
-    """The training :class:`~casn_marl.torchrl.CASNEnv` of a run (curriculum included)."""
+def load_curriculum(cfg: TrainConfig):
+    """The run's :class:`~casn_marl.curriculum.DensityCurriculum` (``env.curriculum``), or
+    None without one."""
     from ..curriculum import DensityCurriculum
+
+    e = cfg.env
+    if e.curriculum is None:
+        return None
+    path = resolve_path(e.curriculum)
+    if not path.is_file():
+        raise ValueError(f"env.curriculum: {e.curriculum}: not a curriculum file")
+    return DensityCurriculum.from_file(path, max_humans=e.max_humans)
+
+
+def make_env(
+    cfg: TrainConfig,
+    num_envs: int | None = None,
+    seed: int | None = None,
+    curriculum=None,
+    **kwargs,
+):
+    """The training :class:`~casn_marl.torchrl.CASNEnv` of a run (curriculum included).
+
+    Args:
+        curriculum: a curriculum already read (a worker's copy, which needs no file on
+            the worker's machine); None reads ``env.curriculum``.
+    """
     from ..torchrl import CASNEnv
 
     e = cfg.env
-    curriculum = None
-    if e.curriculum is not None:
-        path = resolve_path(e.curriculum)
-        if not path.is_file():
-            raise ValueError(f"env.curriculum: {e.curriculum}: not a curriculum file")
-        curriculum = DensityCurriculum.from_file(path, max_humans=e.max_humans)
+    if curriculum is None:
+        curriculum = load_curriculum(cfg)
     world = {"action_frame": e.action_frame, "gamma": cfg.gamma, **e.world, **kwargs}
     return CASNEnv(
         num_envs or cfg.collector.num_envs,
@@ -209,7 +233,12 @@ def _ray_collector(cfg: TrainConfig, makers: list, policy):
     c = cfg.collector
     # The actors' own prints (TorchRL's collector summaries) stay in Ray's logs.
     if c.ray_address is None:
-        ray_init = {"num_cpus": c.workers, "include_dashboard": False, "log_to_driver": False}
+        ray_init = {
+            "num_cpus": c.workers,
+            "include_dashboard": False,
+            "log_to_driver": False,
+            "logging_level": logging.ERROR,  # a private Ray: no start-up notices
+        }
     else:
         ray_init = {"address": c.ray_address, "log_to_driver": False}
     on_gpu = c.device.startswith("cuda")
@@ -249,13 +278,14 @@ class WorkerEnv:
 
     def __init__(self, cfg: TrainConfig, worker: int, state: dict | None = None):
         self.cfg, self.worker, self.state = cfg, worker, state
+        self.curriculum = load_curriculum(cfg)  # read here: workers need no curriculum file
 
     def __call__(self):
         from .config import WORKER_SEED_STRIDE
 
         seed = self.cfg.seed + self.worker * WORKER_SEED_STRIDE
         torch.manual_seed(seed + 1)
-        env = make_env(self.cfg, seed=seed)
+        env = make_env(self.cfg, seed=seed, curriculum=self.curriculum)
         if self.state is not None:
             env.load_state_dict(self.state)
         _WORKER_ENV["env"] = env
