@@ -11,6 +11,11 @@ up for the whole run and their timed batches alternate (``--rounds`` rounds of
 ``--batches`` each, after one untimed batch), so a change in the machine's load falls on
 both; an idle collector's workers wait on their pipe and take no CPU. The figure is
 frames/s over the timed batches, and the ratio K workers / 1 worker.
+
+Beside it, for ``multi`` on Linux, the CPU time the collector's processes (the workers
+and this one) spent per 1,000 frames, read from ``/proc``: it does not depend on what
+else runs on the machine, so equal figures for 1 and K workers say that K workers would
+collect K times as fast on K free cores.
 """
 
 from __future__ import annotations
@@ -61,6 +66,19 @@ def start(backend: str, workers: int, num_envs: int, steps: int):
     return collector, iterator, cfg.collector.frames
 
 
+def cpu_seconds(collector) -> float | None:
+    """User + system CPU seconds of this process and ``collector``'s worker processes
+    (``multi`` on Linux; None elsewhere)."""
+    procs = getattr(collector, "procs", None)
+    if procs is None or not Path("/proc/self/stat").exists():
+        return None
+    total = 0.0
+    for pid in [os.getpid(), *(p.pid for p in procs)]:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return total
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--workers", type=int, default=2, help="K, against 1 (default 2)")
@@ -83,13 +101,15 @@ def main() -> None:
         runs[k] = start(args.backend, k, args.num_envs, args.steps)
         torch.set_num_threads(threads)  # MultiSyncCollector lowers this process's count
     seconds = dict.fromkeys(runs, 0.0)
+    cpu = dict.fromkeys(runs, 0.0)
     frames = dict.fromkeys(runs, 0)
     for _ in range(args.rounds):
-        for k, (_, iterator, batch_frames) in runs.items():
-            t = time.perf_counter()
+        for k, (collector, iterator, batch_frames) in runs.items():
+            c, t = cpu_seconds(collector), time.perf_counter()
             for _ in range(args.batches):
                 next(iterator)
             seconds[k] += time.perf_counter() - t
+            cpu[k] = None if c is None else cpu[k] + cpu_seconds(collector) - c
             frames[k] += args.batches * batch_frames
     for collector, _, _ in runs.values():
         collector.shutdown()
@@ -100,10 +120,11 @@ def main() -> None:
         f"torch {torch.__version__}, backend {args.backend}, B = {args.num_envs} per worker, "
         f"{args.steps} steps a batch, 10 ORCA workers, CASN-TRPO actor"
     )
-    print("| workers | frames/s | vs 1 worker |")
-    print("|---:|---:|---:|")
+    print("| workers | frames/s | vs 1 worker | CPU s per 1k frames |")
+    print("|---:|---:|---:|---:|")
     for k in runs:
-        print(f"| {k} | {rate[k]:,.0f} | {rate[k] / rate[1]:.2f}x |")
+        per_k = "n/a" if cpu[k] is None else f"{1000 * cpu[k] / frames[k]:.3f}"
+        print(f"| {k} | {rate[k]:,.0f} | {rate[k] / rate[1]:.2f}x | {per_k} |")
 
 
 if __name__ == "__main__":
