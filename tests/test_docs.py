@@ -400,9 +400,8 @@ def test_mkdocs_build_strict(tmp_path):
     for option in ("--n-humans", "--eval-episodes", "--imitation-episodes", "--no-orca"):
         assert option in cli, option  # the generated CLI reference
     assert "casn-cli-reference" not in cli
-    for page in ("torchrl", "curriculum", "gym_env", "pettingzoo_env"):  # no reST "::" left
-        text = (site / "api" / page / "index.html").read_text()
-        assert not re.search(r"::\s*</p>", text), page
+    for page in (site / "api").glob("*/index.html"):  # no reST "::" left on an API page
+        assert not re.search(r"::\s*</p>", page.read_text()), page.parent.name
     core = (site / "api" / "core" / "index.html").read_text()
     assert 'id="casn_marl.core.CrowdWorld"' in core and ":class:" not in core
     for html in site.rglob("*.html"):  # offline: nothing loaded from elsewhere
