@@ -8,6 +8,11 @@ masks as 0.0 / 1.0:
   ``6 + N * (k + 1)`` floats (``k`` from :func:`~casn_marl.core.worker_row_dim`);
 * worker: ``own [12]``, ``others [(N + 1) * 5]``, ``others_mask [N + 1]``;
   ``12 + (N + 1) * 6`` floats.
+
+The global state (PettingZoo's ``state()``, for centralised critics) is one row per
+agent, the robot first and then the ``N`` worker slots, each row the parts of
+:data:`STATE_PARTS` in the world frame (:data:`STATE_ROW_DIM` floats; see
+:func:`global_state`): ``(N + 1) * 14`` floats.
 """
 
 from __future__ import annotations
@@ -25,6 +30,10 @@ __all__ = [
     "robot_flat_dim",
     "worker_flat_dim",
     "flatten",
+    "STATE_PARTS",
+    "STATE_ROW_DIM",
+    "state_dim",
+    "global_state",
 ]
 
 #: The accepted ``observation_mode`` values.
@@ -33,6 +42,22 @@ OBSERVATION_MODES = ("dict", "flat")
 ROBOT_PARTS = ("robot_state", "workers", "worker_mask")
 #: A worker's parts in flat order.
 WORKER_PARTS = ("own", "others", "others_mask")
+#: The parts of one agent's row of the global state, in order, with their widths: position
+#: (2), velocity (2), goal (2), radius, v_pref, heading (the robot's; 0 for workers), type
+#: one-hot (3; zeros for the robot), work-zone radius (0 for the robot), active (1.0 / 0.0).
+STATE_PARTS = (
+    ("position", 2),
+    ("velocity", 2),
+    ("goal", 2),
+    ("radius", 1),
+    ("v_pref", 1),
+    ("heading", 1),
+    ("type", 3),
+    ("zone", 1),
+    ("active", 1),
+)
+#: Floats per agent row of the global state.
+STATE_ROW_DIM = sum(width for _, width in STATE_PARTS)
 
 
 def check_observation_mode(mode) -> str:
@@ -59,3 +84,41 @@ def flatten(parts: dict[str, torch.Tensor], order: tuple[str, ...], lead: int) -
     first = parts[order[0]]
     shape = first.shape[:lead]
     return torch.cat([parts[k].reshape(*shape, -1).to(first.dtype) for k in order], dim=-1)
+
+
+def state_dim(config: CrowdConfig) -> int:
+    """Length of the global state: ``(N + 1) * 14``, the robot's row and ``N`` slots."""
+    return (config.max_humans + 1) * STATE_ROW_DIM
+
+
+def global_state(world) -> torch.Tensor:
+    """The global state ``[B, (N + 1) * 14]`` of a :class:`~casn_marl.core.CrowdWorld`, in
+    its float dtype: the robot's row, then each worker slot's (:data:`STATE_PARTS`, world
+    frame). A slot absent from its episode is a row of zeros (``active`` 0.0 included)."""
+    b, n, f, dev = world.batch_size, world.config.max_humans, world.dtype, world.device
+    robot = {
+        "position": world.robot_position[:, None],
+        "velocity": world.robot_velocity[:, None],
+        "goal": world.robot_goal[:, None],
+        "radius": world.robot_radius[:, None],
+        "v_pref": world.robot_v_pref[:, None],
+        "heading": world.robot_heading[:, None],
+        "type": torch.zeros(b, 1, 3, dtype=f, device=dev),
+        "zone": torch.zeros(b, 1, dtype=f, device=dev),
+        "active": torch.ones(b, 1, dtype=f, device=dev),
+    }
+    workers = {
+        "position": world.position,
+        "velocity": world.velocity,
+        "goal": world.goal,
+        "radius": world.radius,
+        "v_pref": world.v_pref,
+        "heading": torch.zeros(b, n, dtype=f, device=dev),
+        "type": torch.nn.functional.one_hot(world.worker_type, 3),
+        "zone": world.worker_zone(),
+        "active": world.active,
+    }
+    order = tuple(name for name, _ in STATE_PARTS)
+    rows = flatten(workers, order, lead=2) * world.active[..., None]  # [B, N, 14]
+    rows = torch.cat([flatten(robot, order, lead=2), rows], dim=1)  # [B, N + 1, 14]
+    return rows.reshape(b, -1)

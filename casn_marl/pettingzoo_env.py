@@ -36,6 +36,7 @@ from __future__ import annotations
 import copy
 import math
 import secrets
+import warnings
 from collections.abc import Mapping
 
 import gymnasium
@@ -55,7 +56,9 @@ from .observations import (
     WORKER_PARTS,
     check_observation_mode,
     flatten,
+    global_state,
     robot_flat_dim,
+    state_dim,
     worker_flat_dim,
 )
 from .render import Renderer, render_frames, snapshot
@@ -85,10 +88,12 @@ _MAX_PREFETCH = 512
 # Velocity commands longer than this are shortened to it before the float32 cast (their
 # float32 norm would overflow); far above any v_pref, so the world's cap is unchanged.
 _MAX_COMMAND = 1e18
+# The world's float dtypes (``dtype=``, ``info_dtype=``) and their numpy types.
+_NUMPY_FLOAT = {torch.float32: np.float32, torch.float64: np.float64}
 
 
-def _box(*shape: int) -> spaces.Box:
-    return spaces.Box(-np.inf, np.inf, shape=shape, dtype=np.float32)
+def _box(*shape: int, dtype=np.float32) -> spaces.Box:
+    return spaces.Box(-np.inf, np.inf, shape=shape, dtype=dtype)
 
 
 def _mask(n: int) -> spaces.Box:
@@ -111,15 +116,15 @@ def _as_number_array(agent: str, value) -> np.ndarray:
     return array
 
 
-def _capped_velocity(array: np.ndarray) -> np.ndarray:
-    """A ``(2,)`` velocity as float32, scaled (in float64, keeping its direction) to a
-    length of at most :data:`_MAX_COMMAND`, so that no component or norm overflows
-    float32; the world then caps it at v_pref along the same direction."""
+def _capped_velocity(array: np.ndarray, dtype=np.float32) -> np.ndarray:
+    """A ``(2,)`` velocity in ``dtype`` (the world's), scaled (in float64, keeping its
+    direction) to a length of at most :data:`_MAX_COMMAND`, so that no component or norm
+    overflows float32; the world then caps it at v_pref along the same direction."""
     array = array.astype(np.float64)
     norm = float(np.hypot(array[0], array[1]))
     if norm > _MAX_COMMAND:
         array = array * (_MAX_COMMAND / norm)
-    return array.astype(np.float32)
+    return array.astype(dtype)
 
 
 class CASNParallelEnv(ParallelEnv):
@@ -145,6 +150,13 @@ class CASNParallelEnv(ParallelEnv):
         max_cycles: PettingZoo's episode length in steps: every agent is truncated after
             ``max_cycles`` steps (if nothing ended the episode before); None keeps
             CrowdNav's timeout (``config.max_steps``, 97 steps), which still applies.
+        info_dtype: None (bool flags, an int64 ``event``, distances in the world's float
+            dtype) or ``torch.float32`` / ``torch.float64``: every info entry a numpy
+            scalar of that dtype, as TorchRL's ``PettingZooWrapper`` gives them (as
+            :class:`~casn_marl.torchrl.CASNEnv`'s ``info_dtype``). Observation masks stay
+            0/1 int8.
+        dtype: the world's floating dtype, ``torch.float32`` or ``torch.float64`` (exact
+            replay of float64 simulators); observation and state spaces follow it.
         **config: any other :class:`~casn_marl.config.CrowdConfig` field (an unknown one
             raises ``ValueError`` naming it).
 
@@ -156,16 +168,22 @@ class CASNParallelEnv(ParallelEnv):
         * worker action: a ``Box(-v, v, (2,))`` velocity command, capped at the worker's
           v_pref by the world.
         * robot observation: ``Dict(robot_state [6], workers [N, k], worker_mask [N])``,
-          from :meth:`~casn_marl.core.CrowdWorld.robot_observation` (float32; the masks
+          from :meth:`~casn_marl.core.CrowdWorld.robot_observation` (float32, or the
+          world's ``dtype``; the masks
           are 0/1 int8 ``Box`` es, as ``MultiBinary`` cannot hold N = 0).
         * worker observation: ``Dict(own [12], others [N + 1, 5], others_mask [N + 1])``,
           from :meth:`~casn_marl.core.CrowdWorld.worker_observation`.
         * flat observations: ``Box((6 + N * (k + 1),))`` for the robot,
-          ``Box((12 + (N + 1) * 6,))`` for a worker, float32.
+          ``Box((12 + (N + 1) * 6,))`` for a worker, float32 (or the world's ``dtype``).
 
     Rewards: the robot gets the world's reward, each worker its ``worker_reward``. Infos
     are flat and numeric (:data:`INFO_KEYS`); at reset they hold the current separation and
     no event.
+
+    Global state: :meth:`state` and :attr:`state_space`, PettingZoo's optional API (for
+    centralised critics): ``Box(((N + 1) * 14,))`` in the world's dtype, every agent's
+    position, velocity, goal, radius, v_pref, heading, type one-hot, zone radius and active
+    flag in the world frame (:func:`~casn_marl.observations.global_state`).
 
     Seeding: ``reset(seed=S)`` makes ``S`` the episode seed (the crowd is a pure function
     of it) and starts S's stream: the ``k``-th reset without a seed after it plays
@@ -201,9 +219,20 @@ class CASNParallelEnv(ParallelEnv):
         pad_agents: bool = False,
         observation_mode: str = "dict",
         max_cycles: int | None = None,
+        info_dtype: torch.dtype | None = None,
+        dtype: torch.dtype = torch.float32,
         **config,
     ):
         self.observation_mode = check_observation_mode(observation_mode)
+        if info_dtype is not None and info_dtype not in _NUMPY_FLOAT:
+            raise ValueError(
+                f"info_dtype: expected None, torch.float32 or torch.float64, got {info_dtype!r}"
+            )
+        if dtype not in _NUMPY_FLOAT:
+            raise ValueError(f"dtype: expected torch.float32 or torch.float64, got {dtype!r}")
+        #: The dtype of every info entry, or None (bool flags, int64 event).
+        self.info_dtype = info_dtype
+        self._float = _NUMPY_FLOAT[dtype]  # the world's numpy float type
         if max_cycles is not None and (
             isinstance(max_cycles, bool) or not isinstance(max_cycles, int | np.integer)
             or max_cycles < 1
@@ -218,7 +247,7 @@ class CASNParallelEnv(ParallelEnv):
         self.config = CrowdConfig.from_kwargs(
             n_humans=n_humans, scenario=scenario, reward=reward, **config
         )
-        self.world = CrowdWorld(self.config, batch_size=1, human_policy=human_policy)
+        self.world = CrowdWorld(self.config, batch_size=1, dtype=dtype, human_policy=human_policy)
         self.render_mode = render_mode
         if not isinstance(pad_agents, bool | np.bool_):
             raise ValueError(f"pad_agents: expected True or False, got {pad_agents!r}")
@@ -235,6 +264,8 @@ class CASNParallelEnv(ParallelEnv):
         for name in self.worker_agents:
             self.observation_spaces[name] = self._worker_observation_space()
             self.action_spaces[name] = self._worker_action_space()
+        #: The global state's space (see :meth:`state`).
+        self.state_space = _box(state_dim(self.config), dtype=self._float)
         self.episode_seed: int | None = None
         # The explicit seed that started the current stream, and the episodes played in it.
         self._stream_seed: int | None = None
@@ -268,24 +299,26 @@ class CASNParallelEnv(ParallelEnv):
 
     def _robot_observation_space(self) -> spaces.Space:
         n = self.config.max_humans
+        f = self._float
         if self.observation_mode == "flat":
-            return _box(robot_flat_dim(self.config))
+            return _box(robot_flat_dim(self.config), dtype=f)
         return spaces.Dict(
             {
-                "robot_state": _box(ROBOT_STATE_DIM),
-                "workers": _box(n, worker_row_dim(self.config.observe_worker_type)),
+                "robot_state": _box(ROBOT_STATE_DIM, dtype=f),
+                "workers": _box(n, worker_row_dim(self.config.observe_worker_type), dtype=f),
                 "worker_mask": _mask(n),
             }
         )
 
     def _worker_observation_space(self) -> spaces.Space:
         n = self.config.max_humans
+        f = self._float
         if self.observation_mode == "flat":
-            return _box(worker_flat_dim(self.config))
+            return _box(worker_flat_dim(self.config), dtype=f)
         return spaces.Dict(
             {
-                "own": _box(WORKER_OWN_DIM),
-                "others": _box(n + 1, WORKER_OTHER_DIM),
+                "own": _box(WORKER_OWN_DIM, dtype=f),
+                "others": _box(n + 1, WORKER_OTHER_DIM, dtype=f),
                 "others_mask": _mask(n + 1),
             }
         )
@@ -308,6 +341,13 @@ class CASNParallelEnv(ParallelEnv):
                 f"unknown agent {agent!r}; possible agents: {self._possible_str()}"
             ) from None
 
+    def state(self) -> np.ndarray:
+        """The global state ``[(N + 1) * 14]`` (:attr:`state_space`): the robot's row, then
+        every worker slot's, absent slots zeros (:func:`~casn_marl.observations.global_state`)."""
+        if bool(self.world.needs_reset[0]):
+            raise RuntimeError("state() before reset(): call reset() first")
+        return global_state(self.world).cpu().numpy()[0]
+
     def _possible_str(self) -> str:
         n = len(self.worker_agents)
         return ROBOT + (f", worker_0 ... worker_{n - 1}" if n else "")
@@ -322,7 +362,8 @@ class CASNParallelEnv(ParallelEnv):
             options: None, or ``{"crowd": crowd}`` to play a given crowd (a dict as
                 :func:`~casn_marl.scenarios.given_crowds` takes: ``{"robot": {...},
                 "workers": [...]}``; an error names the field). The seed (or the stream's
-                next) then only draws the worker types a crowd leaves out.
+                next) then only draws the worker types a crowd leaves out. Other keys
+                are ignored, with a warning naming them.
 
         Returns:
             ``(observations, infos)`` for ``agents`` (every possible agent with
@@ -396,14 +437,19 @@ class CASNParallelEnv(ParallelEnv):
 
     @staticmethod
     def _crowd_option(options):
-        """The ``"crowd"`` of ``reset``'s options, or None; other keys are refused."""
+        """The ``"crowd"`` of ``reset``'s options, or None. Other keys are ignored with a
+        warning naming them, as Gymnasium envs ignore options they do not read (PettingZoo's
+        ``parallel_api_test`` resets with ``options={"options": 1}``)."""
         if options is None:
             return None
         if not isinstance(options, Mapping):
             raise ValueError(f"options: expected a dict or None, got {type(options).__name__}")
-        unknown = sorted(set(options) - {"crowd"})
+        unknown = sorted(map(str, set(options) - {"crowd"}))
         if unknown:
-            raise ValueError(f"options: unknown key(s) {unknown}; the only option is 'crowd'")
+            warnings.warn(
+                f"options: ignored key(s) {unknown}; the only option read is 'crowd'",
+                stacklevel=3,
+            )
         return options.get("crowd")
 
     def _next_seed(self, seed) -> tuple[int, int, int]:
@@ -520,10 +566,10 @@ class CASNParallelEnv(ParallelEnv):
                     f"{ROBOT}: expected a continuous action of shape (2,), got shape {array.shape}"
                 )
             if self.config.kinematics == "holonomic":
-                return torch.from_numpy(_capped_velocity(array))[None]
+                return torch.from_numpy(_capped_velocity(array, self._float))[None]
             # (speed, rotation): the world clamps each component; clip first to float32 range.
             clipped = np.clip(array.astype(np.float64), -_MAX_COMMAND, _MAX_COMMAND)
-            return torch.from_numpy(clipped.astype(np.float32))[None]
+            return torch.from_numpy(clipped.astype(self._float))[None]
         if array.size != 1 or array.ndim > 1:
             raise ValueError(f"{ROBOT}: expected one action index, got shape {array.shape}")
         index = array.reshape(()).item()
@@ -537,7 +583,7 @@ class CASNParallelEnv(ParallelEnv):
         array = _as_number_array(agent, value)
         if array.shape != (2,):
             raise ValueError(f"{agent}: expected a velocity of shape (2,), got shape {array.shape}")
-        return _capped_velocity(array)
+        return _capped_velocity(array, self._float)
 
     # -- dicts out --------------------------------------------------------------------------
     def _observe(self, names: list[str]) -> dict:
@@ -560,7 +606,7 @@ class CASNParallelEnv(ParallelEnv):
         return observations
 
     def _observe_flat(self, names: list[str]) -> dict:
-        """Flat float32 observations for ``names`` (:mod:`casn_marl.observations`)."""
+        """Flat observations (the world's dtype) for ``names`` (:mod:`casn_marl.observations`)."""
         robot = flatten(self.world.robot_observation(), ROBOT_PARTS, lead=1)
         observations = {ROBOT: robot.cpu().numpy()[0]} if ROBOT in names else {}
         workers = [name for name in names if name != ROBOT]
@@ -572,19 +618,23 @@ class CASNParallelEnv(ParallelEnv):
         return observations
 
     def _infos(self, names: list[str], info: dict, separation: torch.Tensor) -> dict:
-        """Flat numeric infos (:data:`INFO_KEYS`, plus ``separation`` for workers)."""
+        """Flat numeric infos (:data:`INFO_KEYS`, plus ``separation`` for workers): flags
+        bool, ``event`` int64 and distances in the world's dtype, or all in ``info_dtype``."""
         host = lambda t: t.cpu().numpy()[0]  # env 0, indexed in numpy (cheaper than torch)
+        m = self.info_dtype
+        real = self._float if m is None else _NUMPY_FLOAT[m]
+        flag, count = (np.bool_, np.int64) if m is None else (real, real)
         violation = host(info["violation"])
-        violation_separation = host(info["violation_separation"]).astype(np.float32)
-        common = {"min_separation": np.float32(host(info["min_separation"]))}
+        violation_separation = host(info["violation_separation"]).astype(real)
+        common = {"min_separation": real(host(info["min_separation"]))}
         for z, zone in enumerate(ZONE_NAMES):
-            common[f"violation_{zone}"] = np.bool_(violation[z])
+            common[f"violation_{zone}"] = flag(violation[z])
         for z, zone in enumerate(ZONE_NAMES):
             common[f"violation_separation_{zone}"] = violation_separation[z]
-        common["event"] = np.int64(host(info["event"]))
+        common["event"] = count(host(info["event"]))
         for key in ("collision", "success", "timeout"):
-            common[key] = np.bool_(host(info[key]))
-        per_worker = host(separation).astype(np.float32)
+            common[key] = flag(host(info[key]))
+        per_worker = host(separation).astype(real)
         infos = {ROBOT: common} if ROBOT in names else {}
         for name in names:
             if name != ROBOT:

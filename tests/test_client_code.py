@@ -306,8 +306,9 @@ def test_pettingzoo_reset_plays_the_given_crowd():
     env.reset(seed=3)  # a sampled crowd again, with the config's robot
     assert len(env.agents) == 4
     assert w.robot_radius[0].item() == pytest.approx(env.config.robot_radius)
-    with pytest.raises(ValueError, match="options: unknown key"):
-        env.reset(options={"crowds": CROWD})
+    with pytest.warns(UserWarning, match=r"options: ignored key\(s\) \['crowds'\]"):
+        env.reset(seed=3, options={"crowds": CROWD})  # a typo: warned, the crowd not played
+    assert len(env.agents) == 4 and w.position[0, 0].tolist() != [1.0, 0.0]
 
 
 def test_casn_env_and_world_reset_with_crowds():

@@ -6,9 +6,13 @@ from __future__ import annotations
 
 import gymnasium
 import numpy as np
+import pytest
 import torch
 
+import casn_marl
 from casn_marl.gym_env import ENV_ID, FLAT_ENV_ID
+from casn_marl.pettingzoo_env import ROBOT
+from casn_marl.torchrl import CASNEnv
 
 FAST = "linear"  # a cheap human policy where the test is not about the crowd's motion
 SHORT = dict(time_limit=3.0)  # 8 steps an episode
@@ -47,3 +51,110 @@ def test_cleanrl_sync_vector_env_runs_on_the_flat_id_alone():
     assert isinstance(gymnasium.make(FLAT_ENV_ID, observation_mode="dict").observation_space,
                       gymnasium.spaces.Dict)  # fmt: skip
     assert isinstance(gymnasium.make(ENV_ID).observation_space, gymnasium.spaces.Dict)
+
+
+# -- float metrics in the PettingZoo view --------------------------------------------------
+def test_pettingzoo_info_dtype_makes_every_info_entry_a_float():
+    plain = casn_marl.parallel_env(n_humans=2, human_policy=FAST, **SHORT)
+    floats = casn_marl.parallel_env(
+        n_humans=2, human_policy=FAST, info_dtype=torch.float32, **SHORT
+    )
+    obs, ref = plain.reset(seed=5)
+    obs_f, got = floats.reset(seed=5)
+    assert obs_f[ROBOT]["worker_mask"].dtype == np.int8  # masks stay 0/1
+    for _ in range(20):
+        for agent in got:
+            assert got[agent].keys() == ref[agent].keys()
+            for key, value in got[agent].items():
+                assert type(value) is np.float32, (agent, key, type(value))
+                assert value == np.float32(ref[agent][key])  # flags 0/1, event as its code
+        assert type(ref[ROBOT]["success"]) is np.bool_ and type(ref[ROBOT]["event"]) is np.int64
+        if not plain.agents:
+            break
+        *_, ref = plain.step({ROBOT: 0})
+        *_, got = floats.step({ROBOT: 0})
+    assert not plain.agents and got[ROBOT]["timeout"] == np.float32(1.0)  # stood still
+    doubles = casn_marl.parallel_env(n_humans=2, human_policy=FAST, info_dtype=torch.float64)
+    assert all(type(v) is np.float64 for v in doubles.reset(seed=5)[1]["worker_1"].values())
+    with pytest.raises(ValueError, match="info_dtype: expected None, torch.float32"):
+        casn_marl.parallel_env(info_dtype=torch.int64)
+
+
+def test_gym_vector_infos_are_float_with_info_dtype():
+    envs = gymnasium.make_vec(
+        FLAT_ENV_ID, num_envs=2, vectorization_mode="sync", n_humans=2, human_policy=FAST,
+        info_dtype=torch.float32,
+    )  # fmt: skip
+    envs.reset(seed=0)
+    *_, infos = envs.step(np.zeros(2, dtype=np.int64))
+    for key in ("success", "collision", "event", "violation_small", "min_separation"):
+        assert infos[key].dtype == np.float32 and infos[key].shape == (2,), key
+    envs.close()
+
+
+# -- the global state ----------------------------------------------------------------------
+def test_state_passes_pettingzoos_state_test_and_holds_every_agent():
+    import warnings
+
+    from pettingzoo.test import state_test
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        state_test(
+            casn_marl.env(n_humans=3, human_policy=FAST, **SHORT),
+            casn_marl.parallel_env(n_humans=3, human_policy=FAST, **SHORT),
+        )
+    bad = [
+        str(w.message)
+        for w in caught
+        if "State" in str(w.message) and "space" not in str(w.message)
+    ]
+    assert not bad  # no inf/NaN, one shape, not all zeros, a NumPy array
+    env = casn_marl.parallel_env(n_humans=(1, 3), max_humans=3, human_policy=FAST)
+    with pytest.raises(RuntimeError, match=r"state\(\) before reset\(\)"):
+        env.state()
+    assert env.state_space.shape == (4 * 14,) and env.state_space.dtype == np.float32
+    for seed in range(6):
+        env.reset(seed=seed)
+        if len(env.agents) < 4:
+            break
+    env.step({ROBOT: 3})
+    w, state = env.world, env.state()
+    assert env.state_space.contains(state)
+    rows = state.reshape(4, 14)
+    np.testing.assert_array_equal(rows[0, :9], torch.cat(
+        [w.robot_position[0], w.robot_velocity[0], w.robot_goal[0], w.robot_radius[:1],
+         w.robot_v_pref[:1], w.robot_heading[:1]]).numpy())  # fmt: skip
+    assert rows[0, 9:].tolist() == [0, 0, 0, 0, 1]  # no type, no zone, present
+    n = len(env.agents) - 1
+    assert n < 3 and not rows[1 + n :].any()  # absent slots are zero rows
+    np.testing.assert_array_equal(rows[1 : 1 + n, 0:2], w.position[0, :n].numpy())
+    np.testing.assert_array_equal(rows[1 : 1 + n, 4:6], w.goal[0, :n].numpy())
+    types = w.worker_type[0, :n]
+    np.testing.assert_array_equal(rows[1 : 1 + n, 9:12].argmax(1), types.numpy())
+    np.testing.assert_allclose(rows[1 : 1 + n, 12], w.zones[types].numpy())
+    assert (rows[1 : 1 + n, 13] == 1).all()
+
+
+# -- a float64 world -----------------------------------------------------------------------
+def test_float64_pettingzoo_episode_matches_a_float64_casn_env():
+    f64 = torch.float64
+    env = casn_marl.parallel_env(n_humans=4, dtype=f64, observation_mode="flat", **SHORT)
+    ref = CASNEnv(1, n_humans=4, max_humans=4, seed=11, dtype=f64, **SHORT)
+    obs, _ = env.reset(seed=11)
+    td = ref.reset()
+    assert obs[ROBOT].dtype == np.float64 and env.observation_space(ROBOT).dtype == np.float64
+    assert env.state().dtype == np.float64 and env.world.position.dtype == f64
+    actions = [40, 41, 12, 77, 5, 30, 30, 60, 1, 2]
+    for step, a in enumerate(actions):
+        assert torch.equal(env.world.position, ref.world.position), step
+        assert torch.equal(env.world.robot_position, ref.world.robot_position), step
+        _, rewards, terminated, truncated, _ = env.step({ROBOT: a})
+        td = ref.step(td.set(("robot", "action"), torch.tensor([[a]])))["next"]
+        assert rewards[ROBOT] == td["robot", "reward"].item(), step  # float64: bit for bit
+        assert terminated[ROBOT] == td["robot", "terminated"].item()
+        if terminated[ROBOT] or truncated[ROBOT]:
+            break
+    assert step >= 7  # the episode ran to its end together
+    with pytest.raises(ValueError, match="dtype: expected torch.float32 or torch.float64"):
+        casn_marl.parallel_env(dtype=torch.float16)
