@@ -2,10 +2,11 @@
 
 ``train(cfg, run)`` reads top to bottom, like TorchRL's sota-implementations: for each
 collected ``[B, T]`` batch, GAE (CrowdNav's per-step discount ``gamma ** (dt v_pref)``)
-with the critic as it is, the batch into a replay buffer with
-``SamplerWithoutReplacement``, ``optim.epochs`` passes of minibatches of
-``optim.minibatch_size`` frames through ``ClipPPOLoss`` and Adam, then the policy
-weights to the collector, the logs and a checkpoint every ``checkpoint_every`` batches.
+with the critic as it is (one pass: :func:`~casn_marl.algorithms.values.bootstrap_values`),
+the batch into a replay buffer with ``SamplerWithoutReplacement``, ``optim.epochs``
+passes of minibatches of ``optim.minibatch_size`` frames through ``ClipPPOLoss`` and
+Adam, then the policy weights to the collector, the logs and a checkpoint every
+``checkpoint_every`` batches.
 """
 
 from __future__ import annotations
@@ -16,7 +17,9 @@ import torch
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
+from torchrl.objectives.value import GAE
 
+from ..algorithms.values import bootstrap_values
 from ..checkpoint import rng_state
 from ..core import worker_row_dim
 from ..models import make_actor_critic
@@ -48,7 +51,11 @@ ROBOT_KEYS = dict(
 
 
 def make_ppo_loss(cfg: PPOConfig, actor, critic) -> ClipPPOLoss:
-    """``ClipPPOLoss`` on the robot group's keys, with GAE at the run's per-step gamma."""
+    """``ClipPPOLoss`` on the robot group's keys, with GAE at the run's per-step gamma.
+
+    The loss reads the advantage that :func:`make_gae` wrote into the batch; its own
+    estimator (same settings) only serves callers that pass batches without one.
+    """
     loss = ClipPPOLoss(
         actor,
         critic,
@@ -60,6 +67,14 @@ def make_ppo_loss(cfg: PPOConfig, actor, critic) -> ClipPPOLoss:
     loss.set_keys(**ROBOT_KEYS)
     loss.make_value_estimator(ValueEstimators.GAE, lmbda=cfg.loss.lmbda, gamma=cfg.step_gamma)
     return loss
+
+
+def make_gae(cfg: PPOConfig) -> GAE:
+    """TorchRL's GAE on the robot group's keys, reading the values that
+    :func:`~casn_marl.algorithms.values.bootstrap_values` wrote (one critic pass, not two)."""
+    gae = GAE(gamma=cfg.step_gamma, lmbda=cfg.loss.lmbda, value_network=None)
+    gae.set_keys(**{k: v for k, v in ROBOT_KEYS.items() if k not in ("action", "sample_log_prob")})
+    return gae
 
 
 def train(cfg: PPOConfig, run: RunDir, state: dict | None = None, progress: bool = True):
@@ -76,6 +91,7 @@ def train(cfg: PPOConfig, run: RunDir, state: dict | None = None, progress: bool
     )
     actor, critic = actor.to(env.device), critic.to(env.device)
     loss = make_ppo_loss(cfg, actor, critic)
+    gae = make_gae(cfg)
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
 
     if state is not None:
@@ -100,11 +116,10 @@ def train(cfg: PPOConfig, run: RunDir, state: dict | None = None, progress: bool
         scalars = advance_curriculum(env, collector, batch)
 
         with torch.no_grad():
-            loss.value_estimator(
-                batch,
-                params=loss.critic_network_params,
-                target_params=loss.target_critic_network_params,
+            bootstrap_values(
+                critic, batch, done_key=ROBOT_KEYS["done"], terminated_key=ROBOT_KEYS["terminated"]
             )
+            gae(batch)
         buffer.empty()
         buffer.extend(batch.reshape(-1))
         losses = []
