@@ -164,7 +164,7 @@ def test_training(tmp_path):
     assert int(ok["resumed"]) >= int(ok["episodes"]) + 8
     assert ok["csv_rows"] == ok["resumed"]  # the resumed run appended to episodes.csv
     assert ok["algo"] == "casn-ppo" and ok["eval_episodes"] == "16"
-    assert "['batches', 'config', 'env', 'log', 'loss', 'optim', 'rng']" in stdout
+    assert "['batches', 'collector', 'config', 'env', 'log', 'loss', 'optim', 'rng']" in stdout
 
 
 def test_curriculum(tmp_path):

@@ -217,7 +217,7 @@ assert csv_rows == resumed_episodes, (csv_rows, resumed_episodes)
 blob = torch.load(run_dir / "policy.pt", weights_only=True)
 print(blob["algo"], blob["learner"], len(blob["state_dict"]))  # casn-ppo ppo ...
 state = load_checkpoint(run_dir / "checkpoint.pt")  # checksum checked, weights_only
-print(sorted(state))  # batches, config, env, log, loss (actor and critic), optim, rng
+print(sorted(state))  # batches, collector, config, env, log, loss (actor and critic), optim, rng
 
 greedy = resolve_policy(str(run_dir))  # what `casn evaluate --policy RUN_DIR` plays
 result = evaluate(greedy, n_humans=5, episodes=16 if FAST else 500, human_policy=HUMAN_POLICY)
