@@ -15,7 +15,9 @@ _np_bool = np.bool_
 
 __all__ = ["CrowdConfig", "SCENARIOS", "REWARDS", "KINEMATICS", "ROBOT_ACTIONS", "ACTION_FRAMES"]
 
-SCENARIOS = ("circle_crossing", "square_crossing")
+SCENARIOS = ("circle_crossing", "square_crossing", "mixed")
+# "mixed" draws up to this many workers an episode (casn_marl.scenarios.MIXED_MAX_HUMANS).
+_MIXED_MAX_HUMANS = 5
 REWARDS = ("casn", "uniform")
 KINEMATICS = ("holonomic", "unicycle")
 ROBOT_ACTIONS = ("discrete", "continuous")
@@ -83,7 +85,9 @@ class CrowdConfig:
         n_humans: workers per environment: an int, or a sequence of ints from which each
             environment draws its count (uniformly, from its episode seed) at every reset.
         max_humans: worker slots per environment (N); defaults to the largest ``n_humans``.
-        scenario: ``"circle_crossing"`` or ``"square_crossing"`` (CrowdNav's two).
+        scenario: ``"circle_crossing"``, ``"square_crossing"`` or ``"mixed"`` (CrowdNav's
+            three; ``mixed`` draws each episode's worker count itself, 0 to 5, and needs
+            ``max_humans >= 5``: see :mod:`casn_marl.scenarios`).
         time_step: seconds per step (CrowdNav 0.25).
         time_limit: episode limit in seconds (25).
         timeout_margin: CrowdNav times out once ``time >= time_limit - timeout_margin``
@@ -179,6 +183,12 @@ class CrowdConfig:
             if not isinstance(value, str) or value not in choices:
                 raise ValueError(f"{name}: unknown {value!r}; choose one of {choices}")
             setattr(self, name, str(value))
+        if self.scenario == "mixed" and self.max_humans < _MIXED_MAX_HUMANS:
+            raise ValueError(
+                f"max_humans: scenario 'mixed' draws up to {_MIXED_MAX_HUMANS} workers an "
+                f"episode (CrowdNav's rule); need max_humans >= {_MIXED_MAX_HUMANS}, got "
+                f"{self.max_humans}"
+            )
         if self.action_frame == "goal" and self.kinematics != "holonomic":
             raise ValueError(
                 "action_frame: 'goal' applies to holonomic kinematics only (unicycle actions "

@@ -133,7 +133,8 @@ class CASNParallelEnv(ParallelEnv):
     Args:
         n_humans: workers per episode: an int, or a sequence of ints from which each reset
             draws a count (a pure function of the episode seed).
-        scenario: ``"circle_crossing"`` or ``"square_crossing"``.
+        scenario: ``"circle_crossing"``, ``"square_crossing"`` or ``"mixed"`` (CrowdNav's
+            three; :mod:`casn_marl.scenarios`).
         human_policy: how workers without an explicit action move: a registered name
             (``orca``, ``rvo2``, ``social_force``, ``constant_velocity``, ``linear``,
             ``static``), a :class:`~casn_marl.humans.HumanPolicy`, a callable or a

@@ -1,5 +1,15 @@
 """CrowdNav's scenarios, vectorised over environments and driven by per-env seeds.
 
+``circle_crossing`` and ``square_crossing`` place ``n_humans`` workers by CrowdNav's rules;
+``mixed`` is CrowdNav's third rule (its ``generate_random_human_position(rule="mixed")``):
+each episode is *static* with probability 0.2, or *dynamic*, and draws its own worker count
+from CrowdNav's tables (:data:`MIXED_STATIC_COUNTS`, :data:`MIXED_DYNAMIC_COUNTS`: 0 to 5
+static workers, 1 to 5 dynamic ones). Static workers stand still in a 4 m x 8 m area
+around the crossing (one side of x = 0 each, drawn as in square_crossing), clear of the
+robot's start and of each other; a dynamic episode's first two workers cross the circle
+and the others the square. Unlike CrowdNav, a static episode of 0 workers has none
+(CrowdNav places one dummy worker at (0, -10) because its policies need a human).
+
 Each environment's crowd is a pure function of its episode seed (see :mod:`casn_marl.rng`),
 so a seed reproduces the whole crowd in any batch and on any device.
 """
@@ -14,7 +24,18 @@ import torch
 from .config import CrowdConfig
 from .rng import uniform
 
-__all__ = ["Crowd", "RobotStart", "sample_crowd", "given_crowds", "TYPE_NAMES", "MAX_ATTEMPTS"]
+__all__ = [
+    "Crowd",
+    "RobotStart",
+    "sample_crowd",
+    "given_crowds",
+    "TYPE_NAMES",
+    "MAX_ATTEMPTS",
+    "MIXED_STATIC_PROBABILITY",
+    "MIXED_STATIC_COUNTS",
+    "MIXED_DYNAMIC_COUNTS",
+    "MIXED_MAX_HUMANS",
+]
 
 #: Rejection-sampling attempts per worker before the scenario is declared infeasible.
 MAX_ATTEMPTS = 1024
@@ -28,9 +49,24 @@ _FIRST_PASS_ATTEMPTS = 32
 _FIRST_PASS_MAX_ENVS = 512
 
 # Stream ids keep the random numbers of different purposes independent.
-_S_COUNT, _S_TYPE, _S_ATTR, _S_SIDE, _S_START = range(1, 6)
+_S_COUNT, _S_TYPE, _S_ATTR, _S_SIDE, _S_START, _S_MIXED = range(1, 7)
 # CrowdNav's discomfort distance, used as the spacing margin of its rejection sampling.
 _SPACING = 0.2
+
+#: ``mixed``: the probability that an episode is static (CrowdNav: 0.2).
+MIXED_STATIC_PROBABILITY = 0.2
+#: ``mixed``: probabilities of 0, 1, ..., 5 workers in a static episode (CrowdNav's table).
+MIXED_STATIC_COUNTS = (0.05, 0.2, 0.2, 0.3, 0.1, 0.15)
+#: ``mixed``: probabilities of 0, 1, ..., 5 workers in a dynamic episode (CrowdNav's table).
+MIXED_DYNAMIC_COUNTS = (0.0, 0.3, 0.3, 0.2, 0.1, 0.1)
+#: ``mixed``: the most workers an episode draws (the slots it needs).
+MIXED_MAX_HUMANS = len(MIXED_STATIC_COUNTS) - 1
+# mixed: the static workers' area (width along x, height along y, m), and how many of a
+# dynamic episode's workers cross the circle (the rest cross the square).
+_MIXED_AREA = (4.0, 8.0)
+_MIXED_CIRCLE_WORKERS = 2
+# Layouts of a worker slot: where its candidates come from and which rule accepts them.
+_CIRCLE, _SQUARE, _AREA = 0, 1, 2
 
 
 @dataclass
@@ -70,6 +106,31 @@ def _draw_types(config: CrowdConfig, seeds: torch.Tensor, n: int) -> torch.Tenso
     return torch.searchsorted(cdf, u.contiguous(), right=True).clamp_max(2)
 
 
+def _draw_mixed(seeds: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``mixed``: ``still [E]`` bool (a static episode) and its count ``[E]`` int64,
+    drawn by inverse CDF from CrowdNav's tables."""
+    u = uniform(seeds[:, None], _S_MIXED, torch.arange(2, device=seeds.device), dtype=torch.float64)
+    still = u[:, 0] < MIXED_STATIC_PROBABILITY
+    tables = torch.tensor(
+        [MIXED_DYNAMIC_COUNTS, MIXED_STATIC_COUNTS], dtype=torch.float64, device=seeds.device
+    )
+    cdf = tables.cumsum(1)[still.long()]  # [E, 6], each env's table
+    cdf[:, -1] = 1.0 + 1e-12
+    count = torch.searchsorted(cdf, u[:, 1:].contiguous(), right=True)[:, 0]
+    return still, count.clamp_max(MIXED_MAX_HUMANS)
+
+
+def _layout(config: CrowdConfig, still: torch.Tensor, n: int) -> torch.Tensor:
+    """``[E, N]`` int64 layout of each slot (_CIRCLE, _SQUARE or _AREA)."""
+    e, device = still.shape[0], still.device
+    if config.scenario != "mixed":
+        kind = _CIRCLE if config.scenario == "circle_crossing" else _SQUARE
+        return torch.full((e, n), kind, dtype=torch.int64, device=device)
+    slots = torch.arange(n, device=device)
+    dynamic = torch.where(slots < _MIXED_CIRCLE_WORKERS, _CIRCLE, _SQUARE).expand(e, n)
+    return torch.where(still[:, None], _AREA, dynamic)
+
+
 def sample_crowd(
     config: CrowdConfig,
     seeds: torch.Tensor,
@@ -89,12 +150,21 @@ def sample_crowd(
         A :class:`Crowd` with ``N = config.max_humans`` slots.
 
     Raises:
-        ValueError: a count above ``max_humans``, or a crowd that rejection sampling
-            cannot place (too many workers for the scenario's space).
+        ValueError: a count above ``max_humans``, counts given to ``mixed`` (which draws
+            its own), or a crowd that rejection sampling cannot place (too many workers
+            for the scenario's space).
     """
     seeds = seeds.to(torch.int64)
     device, e, n = seeds.device, seeds.shape[0], config.max_humans
-    if n_humans is None:
+    still = torch.zeros(e, dtype=torch.bool, device=device)
+    if config.scenario == "mixed":
+        if n_humans is not None:
+            raise ValueError(
+                "n_humans: scenario 'mixed' draws each episode's worker count (CrowdNav's "
+                "rule); counts cannot be given (a curriculum of counts needs another scenario)"
+            )
+        still, n_humans = _draw_mixed(seeds)
+    elif n_humans is None:
         n_humans = _draw_counts(config, seeds)
     n_humans = torch.as_tensor(n_humans, device=device).to(torch.int64).expand(e)
     if e and int(n_humans.max()) > n:
@@ -103,6 +173,7 @@ def sample_crowd(
     active = slots[None, :] < n_humans[:, None]
     worker_type = _draw_types(config, seeds, n)
     static = (worker_type == 2) & active if config.static_in_activity else torch.zeros_like(active)
+    static = static | (still[:, None] & active)  # mixed: a static episode's workers
 
     if config.randomize_attributes:
         v_pref = 0.5 + uniform(seeds[:, None], _S_ATTR, slots[None, :], 0, dtype=dtype)
@@ -112,7 +183,8 @@ def sample_crowd(
         radius = torch.full((e, n), config.human_radius, dtype=dtype, device=device)
 
     side = _side_of(seeds, n, dtype)
-    position, goal = _place(config, seeds, active, radius, v_pref, side, static, dtype)
+    kind = _layout(config, still, n)
+    position, goal = _place(config, seeds, active, radius, v_pref, side, static, kind, dtype)
     return Crowd(position, goal, radius, v_pref, worker_type, static, active)
 
 
@@ -129,21 +201,26 @@ def _robot_placed(config, e, dtype, device):
     return start, goal, torch.full((e, 1), config.robot_radius, dtype=dtype, device=device)
 
 
-def _accept(config, s, g, r_i, placed_start, placed_goal, placed_radius):
-    """``[E', A]`` bool: candidates ``s, g [E', A, 2]`` of radius ``r_i [E']`` clear of the
-    placed agents ``[E', P, 2]`` (radii ``[E', P]``) by CrowdNav's rule."""
+def _accept(s, g, r_i, kind_i, placed_start, placed_goal, placed_radius):
+    """``[E', A]`` bool: candidates ``s, g [E', A, 2]`` of radius ``r_i [E']`` and layout
+    ``kind_i [E']`` clear of the placed agents ``[E', P, 2]`` (radii ``[E', P]``) by
+    CrowdNav's rule for the layout."""
     min_dist = (r_i[:, None] + placed_radius + _SPACING)[:, None]
     # circle_crossing checks the start against starts and goals; square_crossing checks
-    # starts against starts and goals against goals. One norm call for both.
-    other = s if config.scenario == "circle_crossing" else g
+    # starts against starts and goals against goals; mixed's static area starts against
+    # starts only. One norm call for all.
+    other = torch.where((kind_i == _CIRCLE)[:, None, None], s, g)
     diff = torch.cat(
         [s[:, :, None] - placed_start[:, None], other[:, :, None] - placed_goal[:, None]], 2
     )
     d = torch.linalg.vector_norm(diff, dim=-1)  # [E', A, 2P]
-    return (d >= min_dist.repeat(1, 1, 2)).all(dim=2)
+    p = placed_radius.shape[1]
+    clear = d >= min_dist.repeat(1, 1, 2)
+    clear[..., p:] |= (kind_i == _AREA)[:, None, None]
+    return clear.all(dim=2)
 
 
-def _place(config, seeds, active, radius, v_pref, side, static, dtype):
+def _place(config, seeds, active, radius, v_pref, side, static, kind, dtype):
     """Starts and goals ``[E, N, 2]`` by CrowdNav's rejection sampling, per env exactly
     the sequential retry loop: worker after worker, the first acceptable attempt wins.
 
@@ -160,8 +237,9 @@ def _place(config, seeds, active, radius, v_pref, side, static, dtype):
     first = _FIRST_PASS_ATTEMPTS if e <= _FIRST_PASS_MAX_ENVS else _ATTEMPTS_PER_ROUND
     slots = torch.arange(n, device=device)
     s_all, g_all = _candidates(
-        config, seeds, slots, torch.arange(first, device=device), v_pref, side, static, dtype
-    )  # [E, N, A, 2]
+        config, seeds, slots, torch.arange(first, device=device), v_pref, side, static, kind,
+        dtype,
+    )  # fmt: skip  # [E, N, A, 2]
     # The robot occupies its start and goal first, as in CrowdNav.
     start0, goal0, radius0 = _robot_placed(config, e, dtype, device)
     placed_start = torch.cat([start0, torch.zeros(e, n, 2, dtype=dtype, device=device)], 1)
@@ -172,7 +250,7 @@ def _place(config, seeds, active, radius, v_pref, side, static, dtype):
         p = i + 1  # agents placed so far: the robot and workers 0 .. i-1
         s, g = s_all[:, i], g_all[:, i]
         ok = _accept(
-            config, s, g, radius[:, i], placed_start[:, :p], placed_goal[:, :p],
+            s, g, radius[:, i], kind[:, i], placed_start[:, :p], placed_goal[:, :p],
             placed_radius[:, :p],
         )  # fmt: skip
         pick = ok.to(torch.int8).argmax(dim=1)
@@ -187,11 +265,11 @@ def _place(config, seeds, active, radius, v_pref, side, static, dtype):
             attempts = torch.arange(start, start + _ATTEMPTS_PER_ROUND, device=device)
             s, g = _candidates(
                 config, seeds[idx], slots[i : i + 1], attempts, v_pref[idx, i : i + 1],
-                side[idx, i : i + 1], static[idx, i : i + 1], dtype,
+                side[idx, i : i + 1], static[idx, i : i + 1], kind[idx, i : i + 1], dtype,
             )  # fmt: skip
             s, g = s[:, 0], g[:, 0]  # [E', A, 2]
             ok = _accept(
-                config, s, g, radius[idx, i], placed_start[idx, :p], placed_goal[idx, :p],
+                s, g, radius[idx, i], kind[idx, i], placed_start[idx, :p], placed_goal[idx, :p],
                 placed_radius[idx, :p],
             )  # fmt: skip
             found = ok.any(dim=1)
@@ -212,15 +290,19 @@ def _place(config, seeds, active, radius, v_pref, side, static, dtype):
     return placed_start[:, 1:].clone(), placed_goal[:, 1:].clone()
 
 
-def _candidates(config, seeds, slots, attempts, v_pref, side, static, dtype):
+def _candidates(config, seeds, slots, attempts, v_pref, side, static, kind, dtype):
     """Candidate starts and goals ``[E', S, A, 2]`` for slots ``[S]`` and attempts ``[A]``
-    of ``seeds [E']`` (``v_pref``, ``side``, ``static``: ``[E', S]``).
+    of ``seeds [E']`` (``v_pref``, ``side``, ``static``, ``kind``: ``[E', S]``).
 
     Each attempt has 7 uniform components (a pure function of seed, slot, attempt and
-    component); only those the scenario reads are hashed, which is most of the cost.
+    component); only those the scenario's layouts read are hashed, which is most of the
+    cost. A slot takes the candidates of its layout (``kind``).
     """
+    layouts = {"circle_crossing": (_CIRCLE,), "square_crossing": (_SQUARE,)}.get(
+        config.scenario, (_CIRCLE, _SQUARE, _AREA)
+    )
     spots = config.static_in_activity  # without static workers no work spot is read
-    comps = (0, 1, 2) if config.scenario == "circle_crossing" else (1, 2, 3, 4)
+    comps = {(_CIRCLE,): (0, 1, 2), (_SQUARE,): (1, 2, 3, 4)}.get(layouts, (0, 1, 2, 3, 4))
     comps = comps + ((5, 6) if spots else ())
     drawn = uniform(
         seeds[:, None, None, None],
@@ -232,7 +314,9 @@ def _candidates(config, seeds, slots, attempts, v_pref, side, static, dtype):
     )  # [E', S, A, len(comps)]
     u = dict(zip(comps, drawn.unbind(-1), strict=True))
     v_pref, side, static = v_pref[..., None], side[..., None], static[..., None, None]
-    if config.scenario == "circle_crossing":
+    kind = kind[..., None, None]  # [E', S, 1, 1]
+    start = goal = spot = None
+    if _CIRCLE in layouts:
         angle = u[0] * (2 * math.pi)
         noise = torch.stack([(u[1] - 0.5) * v_pref, (u[2] - 0.5) * v_pref], dim=-1)
         start = config.circle_radius * torch.stack([angle.cos(), angle.sin()], dim=-1) + noise
@@ -241,15 +325,26 @@ def _candidates(config, seeds, slots, attempts, v_pref, side, static, dtype):
             spot_r = 0.75 * config.circle_radius * u[5].sqrt()
             spot_a = u[6] * (2 * math.pi)
             spot = spot_r[..., None] * torch.stack([spot_a.cos(), spot_a.sin()], dim=-1)
-    else:
+    if _SQUARE in layouts:
         w = config.square_width
-        start = torch.stack([u[1] * w * 0.5 * side, (u[2] - 0.5) * w], dim=-1)
-        goal = torch.stack([u[3] * w * 0.5 * -side, (u[4] - 0.5) * w], dim=-1)
-        if spots:
-            spot = (torch.stack([u[5], u[6]], dim=-1) - 0.5) * (0.75 * w)
+        square_start = torch.stack([u[1] * w * 0.5 * side, (u[2] - 0.5) * w], dim=-1)
+        square_goal = torch.stack([u[3] * w * 0.5 * -side, (u[4] - 0.5) * w], dim=-1)
+        square_spot = (torch.stack([u[5], u[6]], dim=-1) - 0.5) * (0.75 * w) if spots else None
+        if start is None:
+            start, goal, spot = square_start, square_goal, square_spot
+        else:
+            square = kind == _SQUARE
+            start = torch.where(square, square_start, start)
+            goal = torch.where(square, square_goal, goal)
+            spot = torch.where(square, square_spot, spot) if spots else None
     if spots:  # start == goal == the work spot
         start = torch.where(static, spot, start)
         goal = torch.where(static, spot, goal)
+    if _AREA in layouts:  # mixed's static workers: start == goal, in the 4 m x 8 m area
+        width, height = _MIXED_AREA
+        area = torch.stack([u[1] * width * 0.5 * side, (u[2] - 0.5) * height], dim=-1)
+        start = torch.where(kind == _AREA, area, start)
+        goal = torch.where(kind == _AREA, area, goal)
     return start, goal
 
 

@@ -158,3 +158,78 @@ def test_float64_pettingzoo_episode_matches_a_float64_casn_env():
     assert step >= 7  # the episode ran to its end together
     with pytest.raises(ValueError, match="dtype: expected torch.float32 or torch.float64"):
         casn_marl.parallel_env(dtype=torch.float16)
+
+
+# -- CrowdNav's "mixed" scenario -----------------------------------------------------------
+def test_mixed_scenario_follows_crowdnavs_rule():
+    from casn_marl.config import CrowdConfig
+    from casn_marl.scenarios import (
+        MIXED_DYNAMIC_COUNTS,
+        MIXED_STATIC_COUNTS,
+        MIXED_STATIC_PROBABILITY,
+        sample_crowd,
+    )
+
+    config = CrowdConfig(scenario="mixed")  # n_humans=5: five slots
+    e = 4000
+    crowd = sample_crowd(config, torch.arange(e))
+    count = crowd.active.sum(1)
+    still = (crowd.static | ~crowd.active).all(1)  # a static episode (0 workers: static)
+    assert not (crowd.static & ~crowd.active).any()
+    # Every (static?, count) share is CrowdNav's, within 4 standard deviations.
+    for is_still, table, p in ((True, MIXED_STATIC_COUNTS, MIXED_STATIC_PROBABILITY),
+                               (False, MIXED_DYNAMIC_COUNTS, 1 - MIXED_STATIC_PROBABILITY)):  # fmt: skip
+        for k, q in enumerate(table):
+            expected = p * q
+            share = ((still == is_still) & (count == k)).float().mean().item()
+            assert abs(share - expected) <= 4 * (expected * (1 - expected) / e) ** 0.5 + 1e-9
+    # Static workers stand in the 4 m x 8 m area, goal = start, clear of the robot's start.
+    at = crowd.active & still[:, None]
+    pos = crowd.position[at]
+    assert torch.equal(crowd.goal[at], pos)
+    assert (pos[:, 0].abs() <= 2).all() and (pos[:, 1].abs() <= 4).all()
+    robot = torch.tensor(config.robot_start)
+    assert ((pos - robot).norm(dim=-1) >= 0.3 + 0.3 + 0.2 - 1e-6).all()
+    # Dynamic: two circle crossers (goal = -start, on the 4 m circle up to the noise),
+    # then square crossers (start and goal on opposite sides of x = 0).
+    dyn = crowd.active & ~still[:, None]
+    circle, square = dyn.clone(), dyn.clone()
+    circle[:, 2:], square[:, :2] = False, False
+    assert torch.equal(crowd.goal[circle], -crowd.position[circle])
+    radius = crowd.position[circle].norm(dim=-1)
+    assert ((radius - 4).abs() <= 0.5 * 2**0.5 + 1e-6).all()
+    s, g = crowd.position[square], crowd.goal[square]
+    assert (s[:, 0] * g[:, 0] <= 0).all() and (s.abs() <= 5).all() and (g.abs() <= 5).all()
+    assert not crowd.static[dyn].any()
+    # Starts keep CrowdNav's spacing from each other in every episode.
+    gap = (crowd.position[:, :, None] - crowd.position[:, None]).norm(dim=-1)
+    pairs = crowd.active[:, :, None] & crowd.active[:, None] & ~torch.eye(5, dtype=torch.bool)
+    assert (gap[pairs] >= 0.8 - 1e-5).all()
+
+
+def test_mixed_scenario_is_a_pure_function_of_the_seed_and_runs_in_the_views():
+    from casn_marl.config import CrowdConfig
+    from casn_marl.scenarios import sample_crowd
+
+    config = CrowdConfig(scenario="mixed")
+    a = sample_crowd(config, torch.arange(200))
+    b = sample_crowd(config, torch.arange(200).flip(0)[::3].contiguous())  # other batch
+    for field in ("position", "goal", "active", "static", "worker_type"):
+        assert torch.equal(getattr(a, field)[torch.arange(200).flip(0)[::3]], getattr(b, field))
+    other = sample_crowd(config, torch.arange(200, 400))
+    assert not torch.equal(a.position, other.position)
+    env = casn_marl.parallel_env(scenario="mixed", human_policy="orca")
+    sizes = set()
+    for seed in range(30):
+        env.reset(seed=seed)
+        sizes.add(len(env.agents) - 1)
+        w = env.world
+        if w.static[0].any():
+            before = w.position.clone()
+            env.step({ROBOT: 0})
+            assert torch.equal(w.position[w.static], before[w.static])  # they stand still
+    assert len(sizes) >= 3  # the count is the scenario's, not n_humans'
+    with pytest.raises(ValueError, match="max_humans: scenario 'mixed' draws up to 5"):
+        CrowdConfig(scenario="mixed", n_humans=3)
+    with pytest.raises(ValueError, match="n_humans: scenario 'mixed' draws each episode"):
+        sample_crowd(config, torch.arange(3), torch.tensor([2, 2, 2]))
