@@ -93,7 +93,9 @@ def main() -> None:
     if args.backend == "ray":
         import ray
 
-        ray.init(num_cpus=args.workers, include_dashboard=False, log_to_driver=False)
+        # Both collectors' actors at once: 1 + K CPUs of Ray's (an idle actor takes none
+        # of the machine's).
+        ray.init(num_cpus=1 + args.workers, include_dashboard=False, log_to_driver=False)
 
     threads = torch.get_num_threads()
     runs = {}

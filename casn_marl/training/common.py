@@ -241,7 +241,10 @@ def _ray_collector(cfg: TrainConfig, makers: list, policy):
         }
     else:
         ray_init = {"address": c.ray_address, "log_to_driver": False}
-    on_gpu = c.device.startswith("cuda")
+    # On CUDA each actor asks for a GPU; a local Ray shares this machine's among them.
+    gpus = 0.0
+    if c.device.startswith("cuda"):
+        gpus = 1.0 if c.ray_address is not None else min(1.0, torch.cuda.device_count() / c.workers)
     return RayCollector(
         makers,
         policy,
@@ -251,7 +254,7 @@ def _ray_collector(cfg: TrainConfig, makers: list, policy):
         collector_class=Collector,
         collector_kwargs={"auto_register_policy_transforms": False},
         ray_init_config=ray_init,
-        remote_configs={"num_cpus": 1, "num_gpus": 1 if on_gpu else 0},
+        remote_configs={"num_cpus": 1, "num_gpus": gpus},
         sync=True,
         postproc=_workers_into_envs,
     )
