@@ -264,7 +264,14 @@ class CASNEnv(EnvBase):
             ``("robot", "info")`` and ``("robot", "episode")`` entry in that dtype, as
             ``PettingZooWrapper`` gives infos (loggers that average every entry, e.g.
             TorchRL's MAPPO example, need it). ``episode_seed`` then moves to
-            ``("robot", "episode_seed")`` (int64: a float cannot hold every seed).
+            ``("robot", "episode_seed")`` (int64: a float cannot hold every seed). With
+            ``workers_as_agents``, the same info entries also come as ``("worker",
+            "info")`` ``[B, N, ...]`` (each env's values for each of its workers), where
+            that example's logging reads its group's infos.
+        max_steps: VMAS's horizon (``VmasEnv(max_steps=...)``): every episode times out
+            (is truncated) after at most this many steps (an int >= 2), CrowdNav's
+            timeout (``config.max_steps``, 97 steps) still applying; it shortens
+            ``config.time_limit`` to fit, and :attr:`max_steps` gives the result.
         **config: any other :class:`~casn_marl.config.CrowdConfig` field; an unknown
             name raises ``ValueError`` naming it.
 
@@ -295,6 +302,7 @@ class CASNEnv(EnvBase):
         observation_mode: str = "dict",
         robot_policy=None,
         info_dtype: torch.dtype | None = None,
+        max_steps: int | None = None,
         **config,
     ):
         self.observation_mode = check_observation_mode(observation_mode)
@@ -309,9 +317,15 @@ class CASNEnv(EnvBase):
         self.info_dtype = info_dtype
         if isinstance(n_humans, list):
             n_humans = tuple(n_humans)
+        if max_steps is not None:
+            max_steps = _check_int("max_steps", max_steps, low=2)
         cfg = CrowdConfig.from_kwargs(
             n_humans=n_humans, max_humans=max_humans, reward=reward, **config
         )
+        if max_steps is not None and max_steps < cfg.max_steps:
+            # A timeout at step max_steps: time (k - 1) * time_step reaches the limit at
+            # k = max_steps, half a step from either side of float rounding.
+            cfg = cfg.replace(time_limit=cfg.timeout_margin + (max_steps - 1.5) * cfg.time_step)
         self.robot_policy, cfg = _scripted_robot(robot_policy, cfg, workers_as_agents)
         if curriculum is not None and not isinstance(curriculum, DensityCurriculum):
             curriculum = DensityCurriculum.from_file(curriculum, max_humans=max_humans)
@@ -527,6 +541,15 @@ class CASNEnv(EnvBase):
                 shape=wn,
                 device=dev,
             )
+            if m is not None:  # the env's infos as every worker sees them
+                observation["worker", "info"] = Composite(
+                    {
+                        key: Unbounded(shape=(*wn, *spec.shape[2:]), dtype=m, device=dev)
+                        for key, spec in info.items()
+                    },
+                    shape=wn,
+                    device=dev,
+                )
             # Randomized workers prefer up to 1.5 m/s; the world caps each at its own v_pref.
             v_max = 1.5 if cfg.randomize_attributes else cfg.human_v_pref
             action["worker"] = Composite(
@@ -1063,6 +1086,15 @@ class CASNEnv(EnvBase):
             )
             if worker_reward is not None:
                 out["worker"].set("reward", worker_reward.unsqueeze(-1))
+            if self.info_dtype is not None:
+                out["worker"].set(
+                    "info",
+                    _new_td(
+                        {k: v.expand(b, n, *v.shape[2:]).clone() for k, v in robot["info"].items()},
+                        batch_size=(b, n),
+                        device=dev,
+                    ),
+                )
         self._last_output = _new_td(out, batch_size=self.batch_size, device=dev)
         return self._last_output
 
@@ -1147,13 +1179,26 @@ class CASNEnv(EnvBase):
         learning, so that ``MultiAgentMLP(n_agents=env.n_agents)`` fits the group)."""
         return sum(len(names) for names in self.group_map.values())
 
-    def render(self) -> np.ndarray:
-        """``[H, W, 3]`` uint8: env 0 as it is now (the PettingZoo view's drawing)."""
+    def render(
+        self, mode: str = "rgb_array", env_index: int = 0, agent_index_focus=None
+    ) -> np.ndarray:
+        """``[H, W, 3]`` uint8: env ``env_index`` as it is now (the PettingZoo view's
+        drawing). The keywords are ``VmasEnv.render``'s, so that VMAS scripts'
+        ``env.render(mode="rgb_array", agent_index_focus=None)`` works: ``mode`` must be
+        ``"rgb_array"`` and ``agent_index_focus`` None (the whole scene is drawn)."""
         from .render import Renderer, snapshot
 
+        if mode != "rgb_array":
+            raise ValueError(f"mode: only 'rgb_array' is drawn, got {mode!r}")
+        env_index = _check_int("env_index", env_index, low=0, high=self.num_envs)
+        if agent_index_focus is not None:
+            raise ValueError(
+                f"agent_index_focus: only None (the whole scene) is drawn, "
+                f"got {agent_index_focus!r}"
+            )
         if getattr(self, "_renderer", None) is None:
             self._renderer = Renderer(self.config, "rgb_array")
-        return self._renderer.draw(snapshot(self.world, env=0))
+        return self._renderer.draw(snapshot(self.world, env=env_index))
 
 
 class HumanPolicyModule(TensorDictModuleBase):

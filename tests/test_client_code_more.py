@@ -233,3 +233,96 @@ def test_mixed_scenario_is_a_pure_function_of_the_seed_and_runs_in_the_views():
         CrowdConfig(scenario="mixed", n_humans=3)
     with pytest.raises(ValueError, match="n_humans: scenario 'mixed' draws each episode"):
         sample_crowd(config, torch.arange(3), torch.tensor([2, 2, 2]))
+
+
+# -- TorchRL's mappo_ippo.py and multi-agent PPO tutorial: what they read from the env ----
+def _mappo_env(num_envs=4, max_steps=6, **kwargs):
+    """The env as docs/mappo.md tells a user of TorchRL's MAPPO script to build it."""
+    options = dict(
+        device="cpu",
+        seed=0,
+        workers_as_agents=True,
+        robot_policy="orca",
+        observation_mode="flat",
+        info_dtype=torch.float32,
+        n_humans=3,
+        max_humans=3,
+        human_policy=FAST,
+    )
+    return CASNEnv(num_envs=num_envs, max_steps=max_steps, **{**options, **kwargs})
+
+
+def test_mappo_script_finds_every_key_and_shape_it_reads():
+    from torchrl.envs import RewardSum, TransformedEnv
+
+    from casn_marl.observations import worker_flat_dim
+
+    base = _mappo_env()
+    assert base.group_map == {"worker": ["worker_0", "worker_1", "worker_2"]}
+    assert base.n_agents == 3
+    assert base.observation_spec["worker", "observation"].shape == (
+        4,
+        3,
+        worker_flat_dim(base.config),
+    )
+    assert base.action_key == ("worker", "action") and base.reward_key == ("worker", "reward")
+    space = base.full_action_spec_unbatched[("worker", "action")].space
+    assert space.low.shape == space.high.shape == (3, 2)
+    assert {("worker", "done"), ("worker", "terminated")} <= set(base.done_keys)
+    env = TransformedEnv(
+        base, RewardSum(in_keys=[base.reward_key], out_keys=[("worker", "episode_reward")])
+    )
+    data = env.rollout(8, break_when_any_done=False)  # past max_steps: autoreset inside
+    # The loss keys and its value estimator: group dones of the reward's shape.
+    reward_shape = data["next", "worker", "reward"].shape
+    assert reward_shape == (4, 8, 3, 1)
+    for key in ("done", "terminated"):
+        group = data["next", "worker", key]
+        assert group.shape == reward_shape and group.dtype == torch.bool
+        # The tutorial's expansion of the shared flag rewrites the same values.
+        shared = data["next", key].unsqueeze(-1).expand(reward_shape)
+        assert torch.equal(group, shared)
+    # utils/logging.py: the mean of every ("worker", "info") entry, read at the root.
+    info = data["worker", "info"]
+    assert set(info.keys()) == set(data["robot", "info"].keys())
+    for key, value in info.items():
+        assert value.dtype == torch.float32, key
+        robot = data["robot", "info", key]
+        assert torch.equal(value, robot.expand(*robot.shape[:2], 3, *robot.shape[3:])), key
+        value.mean().item()
+    # ... and episode rewards where the shared done is set (max_steps ended some).
+    done = data["next", "done"]
+    assert done.any()
+    episode_reward = data["next", "worker", "episode_reward"].mean(-2)[done]
+    assert episode_reward.numel() == int(done.sum())
+
+
+def test_max_steps_truncates_every_episode_like_vmas():
+    env = _mappo_env(num_envs=2, max_steps=5, robot_policy="static")
+    assert env.max_steps == 5
+    data = env.rollout(20, break_when_any_done=True)
+    assert data.shape == (2, 5)
+    last = data["next", "robot", "info"][:, -1]
+    assert data["next", "truncated"][:, -1].all() and last["timeout"].eq(1).all()
+    assert not data["next", "done"][:, :-1].any()
+    # CrowdNav's timeout still applies above it; time_limit stays as it was.
+    assert _mappo_env(max_steps=100).max_steps == 97
+    assert _mappo_env(max_steps=100).config.time_limit == 25.0
+    for bad in (1, 2.5, True, "5"):
+        with pytest.raises(ValueError, match="max_steps"):
+            _mappo_env(max_steps=bad)
+
+
+def test_render_takes_vmas_keywords():
+    env = _mappo_env(num_envs=2)
+    env.reset()
+    frame = env.render(mode="rgb_array", agent_index_focus=None)  # mappo_ippo.py's call
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[-1] == 3
+    assert env.render(env_index=1).shape == frame.shape
+    for kwargs, key in [
+        ({"mode": "human"}, "mode"),
+        ({"agent_index_focus": 0}, "agent_index_focus"),
+        ({"env_index": 2}, "env_index"),
+    ]:
+        with pytest.raises(ValueError, match=key):
+            env.render(**kwargs)
