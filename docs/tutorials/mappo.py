@@ -38,8 +38,9 @@ n_iters = 2 if FAST else 20
 #
 # `workers_as_agents=True` makes the workers one group, `robot_policy="orca"` scripts the
 # robot (its action and reward leave the specs), `observation_mode="flat"` gives one vector
-# per agent for `MultiAgentMLP`, and `info_dtype=torch.float32` makes every info entry a
-# float that a logger can average.
+# per agent for `MultiAgentMLP`, `info_dtype=torch.float32` makes every info entry a
+# float that a logger can average, and `worker_goal_reward` gives each worker a reward for
+# reaching its goal (0 by default: the workers' reward would be 0 everywhere).
 
 # %%
 # --8<-- [start:env]
@@ -52,6 +53,7 @@ env = CASNEnv(
     robot_policy="orca",
     observation_mode="flat",
     info_dtype=torch.float32,
+    worker_goal_reward=1.0,
     seed=0,
 )
 env = TransformedEnv(env, RewardSum(in_keys=[env.reward_key], out_keys=[(group, "episode_reward")]))
