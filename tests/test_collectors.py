@@ -173,6 +173,17 @@ def test_bad_collector_fields_name_the_field(changes, field):
         tiny_config("casn-ppo", **changes)
 
 
+def test_ray_backend_without_ray_names_the_extra(monkeypatch):
+    import importlib.util
+
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "ray" else find_spec(name, *a)
+    )
+    with pytest.raises(ConfigError, match=r"collector.backend: 'ray' needs .*casn-marl\[ray\]"):
+        tiny_config("casn-ppo", **{"collector.backend": "ray", "collector.workers": 2})
+
+
 def test_frames_per_batch_rounds_up_to_all_workers_envs():
     cfg = tiny_config(
         "casn-ppo",
