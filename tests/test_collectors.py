@@ -184,6 +184,25 @@ def test_ray_backend_without_ray_names_the_extra(monkeypatch):
         tiny_config("casn-ppo", **{"collector.backend": "ray", "collector.workers": 2})
 
 
+def test_an_unreachable_ray_cluster_is_a_one_line_error_before_any_file(
+    tmp_path, capsys, monkeypatch
+):
+    ray = pytest.importorskip("ray")
+
+    def no_cluster(**kwargs):
+        raise ConnectionError("Could not find any running Ray instance.")
+
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", no_cluster)
+    out = tmp_path / "run"
+    argv = ["--collector", "ray", "--collector-workers", "2", "--ray-address", "auto"]
+    code = main(["train", "--algo", "casn-ppo", "--out", str(out), "--quiet", *argv])
+    err = capsys.readouterr().err
+    assert code == 2 and "collector.ray_address: 'auto'" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1, err
+    assert not out.exists()
+
+
 def test_frames_per_batch_rounds_up_to_all_workers_envs():
     cfg = tiny_config(
         "casn-ppo",

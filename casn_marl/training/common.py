@@ -39,6 +39,7 @@ __all__ = [
     "make_env",
     "load_curriculum",
     "make_collector",
+    "join_ray_cluster",
     "make_logger",
     "advance_curriculum",
     "start_collection",
@@ -225,12 +226,33 @@ def make_collector(cfg: TrainConfig, env, policy, worker_states: list | None = N
     return collector
 
 
+def join_ray_cluster(cfg: TrainConfig) -> None:
+    """Connect to the Ray cluster at ``collector.ray_address`` (a no-op without one, or
+    when Ray is already up), so a wrong address fails before the run writes anything.
+
+    Raises:
+        ValueError: no cluster answers at the address (``auto``: none runs here).
+    """
+    c = cfg.collector
+    if c.backend != "ray" or c.ray_address is None:
+        return
+    import ray
+
+    if ray.is_initialized():
+        return
+    try:
+        ray.init(address=c.ray_address, log_to_driver=False)
+    except ConnectionError as exc:
+        raise ValueError(f"collector.ray_address: {c.ray_address!r}: {exc}") from None
+
+
 def _ray_collector(cfg: TrainConfig, makers: list, policy):
     """``RayCollector``: one TorchRL ``Collector`` per actor, synchronous batches."""
     from torchrl.collectors import Collector
     from torchrl.collectors.distributed import RayCollector
 
     c = cfg.collector
+    join_ray_cluster(cfg)
     # The actors' own prints (TorchRL's collector summaries) stay in Ray's logs.
     if c.ray_address is None:
         ray_init = {

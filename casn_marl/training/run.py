@@ -64,9 +64,11 @@ def train(
     else:
         if cfg is None:
             raise ValueError("train: give a configuration, or resume=True")
-        # Build one env first: a bad env field or curriculum fails before any file exists.
-        from .common import make_env
+        # Build one env first: a bad env field or curriculum fails before any file exists;
+        # so does a Ray cluster that does not answer.
+        from .common import join_ray_cluster, make_env
 
         make_env(cfg, num_envs=1)
+        join_ray_cluster(cfg)
         run = RunDir.create(out, cfg)
     return LOOPS[cfg.learner](cfg, run, state, progress)
