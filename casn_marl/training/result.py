@@ -19,7 +19,9 @@ class TrainResult:
     Attributes:
         cfg: its configuration.
         run: its directory.
-        env: the training env, as the last batch left it.
+        env: the trainer's env, as the last batch left it (with ``--collector multi`` or
+            ``ray`` the workers collect in envs of their own; this one holds the
+            curriculum the trainer decided).
         actor: the trained module that ``policy.pt`` holds (a categorical or Q actor, or
             the value network of the lookahead learner).
         episodes, frames: training episodes finished and frames collected, in all.
