@@ -360,3 +360,22 @@ def test_demonstrations_are_exactly_the_episodes_asked_for():
     assert float(demos["robot", "mc_return"].max()) <= env.config.success_reward + 1e-6
     only = collect_demonstrations(env, 6, gamma=0.9, success_only=True)
     assert bool(only["next", "robot", "episode", "success"][only["next", "done"]].all())
+
+
+def test_casn_reward_uses_the_per_type_discomfort_factor_and_uniform_keeps_crowdnavs():
+    """eq. 4's f per type reaches the training env under reward "casn" only; an explicit
+    [env.world] discomfort_factor wins; a bad triple names the field."""
+    from pathlib import Path
+
+    from casn_marl.training.common import make_env
+
+    trpo = Path(__file__).resolve().parents[1] / "trainers" / "trpo.toml"
+    base = {"collector.num_envs": 2, "env.curriculum": None}
+    casn = make_env(load_config(trpo, base))
+    assert casn.world.discomfort_factor.tolist() == [0.5, 1.5, 2.5]
+    uniform = make_env(load_config(trpo, {**base, "reward": "uniform"}))
+    assert uniform.world.discomfort_factor.tolist() == [0.5, 0.5, 0.5]
+    explicit = {**base, "env.world": {"discomfort_factor": [1.0, 1.0, 1.0]}}
+    assert make_env(load_config(trpo, explicit)).world.discomfort_factor.tolist() == [1.0] * 3
+    with pytest.raises(ConfigError, match="env.casn_discomfort_factor"):
+        load_config(trpo, {"env.casn_discomfort_factor": [1.0, 2.0]})

@@ -148,7 +148,10 @@ def make_env(
     e = cfg.env
     if curriculum is None:
         curriculum = load_curriculum(cfg)
-    world = {"action_frame": e.action_frame, "gamma": cfg.gamma, **e.world, **kwargs}
+    world = {"action_frame": e.action_frame, "gamma": cfg.gamma}
+    if cfg.reward == "casn":
+        world["discomfort_factor"] = tuple(e.casn_discomfort_factor)
+    world.update(**e.world, **kwargs)
     return CASNEnv(
         num_envs or cfg.collector.num_envs,
         n_humans=e.n_humans,

@@ -88,6 +88,14 @@ class EnvConfig:
         human_policy: the workers' policy.
         action_frame: ``"goal"`` (x toward the goal: a policy head can tell which action
             leads there) or CrowdNav's ``"world"``.
+        casn_discomfort_factor: eq. 4's penalty factor f per worker type (normal,
+            load-carrying, in-activity) under ``reward = "casn"``. The paper "tried
+            different reward factors" and gives none, only that the zones of the two
+            special groups are "enforced greatly" compared to normal workers: CrowdNav's 0.5
+            for normal workers, 1.5 and 2.5 for the others (at 2.5, the deepest intrusion
+            into a 0.4 m zone costs a step what a collision costs). ``reward = "uniform"``
+            keeps CrowdNav's 0.5 for everyone; ``[env.world] discomfort_factor`` overrides
+            both.
         world: extra :class:`~casn_marl.config.CrowdConfig` fields (``[env.world]``).
     """
 
@@ -96,6 +104,7 @@ class EnvConfig:
     max_humans: int = 10
     human_policy: str = "orca"
     action_frame: str = "goal"
+    casn_discomfort_factor: list = field(default_factory=lambda: [0.5, 1.5, 2.5])
     world: dict = field(default_factory=dict)
 
     def check(self, where: str) -> None:
@@ -106,6 +115,18 @@ class EnvConfig:
         if self.n_humans > self.max_humans:
             raise ConfigError(f"{where}n_humans: {self.n_humans} exceeds max_humans")
         _choice(self, where, "action_frame", ("goal", "world"))
+        f = self.casn_discomfort_factor
+        if (
+            not isinstance(f, list | tuple)
+            or len(f) != 3
+            or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in f)
+            or not all(math.isfinite(x) and x >= 0 for x in f)
+        ):
+            raise ConfigError(
+                f"{where}casn_discomfort_factor: expected 3 finite numbers >= 0 "
+                f"(normal, load-carrying, in-activity), got {f!r}"
+            )
+        self.casn_discomfort_factor = [float(x) for x in f]
 
 
 #: Collector backends: this process, K processes on this machine, or K Ray actors.
