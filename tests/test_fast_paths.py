@@ -28,6 +28,8 @@ def sequential_placement(config, crowd, seeds):
     e, n = crowd.active.shape
     dtype = crowd.radius.dtype
     side = sc._side_of(seeds, n, dtype)
+    # Circle and square crossings: one layout for every slot (no static "mixed" episodes).
+    kind = sc._layout(config, torch.zeros(e, dtype=torch.bool), n)
     position = torch.zeros(e, n, 2, dtype=dtype)
     goal = torch.zeros(e, n, 2, dtype=dtype)
     for env in range(e):
@@ -41,7 +43,8 @@ def sequential_placement(config, crowd, seeds):
                 s, g = sc._candidates(
                     config, seeds[env : env + 1], torch.tensor([i]),
                     torch.arange(first, first + 16), crowd.v_pref[env : env + 1, i : i + 1],
-                    side[env : env + 1, i : i + 1], crowd.static[env : env + 1, i : i + 1], dtype,
+                    side[env : env + 1, i : i + 1], crowd.static[env : env + 1, i : i + 1],
+                    kind[env : env + 1, i : i + 1], dtype,
                 )  # fmt: skip
                 hit = None
                 for a in range(16):
