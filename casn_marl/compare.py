@@ -6,8 +6,6 @@ import csv
 import json
 from pathlib import Path
 
-from .metrics import SUMMARY_KEYS
-
 __all__ = ["compare", "paper_tables", "beside_paper", "PAPER_COLUMNS"]
 
 #: The paper's columns (``shared/paper/tables.json``), a subset of ``SUMMARY_KEYS``.
@@ -171,6 +169,3 @@ def _plots(specs, results, out: Path) -> None:
     fig.tight_layout()
     fig.savefig(out / "violations.png", dpi=100)
     plt.close(fig)
-
-
-assert set(PAPER_COLUMNS) <= set(SUMMARY_KEYS)

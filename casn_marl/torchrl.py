@@ -340,6 +340,8 @@ class CASNEnv(EnvBase):
         #: Check each step's actions and each reset's masks and seeds before anything
         #: changes (see the class docstring); False skips the checks in trusted loops.
         self.validate_inputs = bool(validate_inputs)
+        # Set by load_state_dict: the next reset continues the restored episodes.
+        self._resume_pending = False
         self.curriculum = curriculum
         self.world = CrowdWorld(
             cfg, num_envs, device=self.device, dtype=dtype, human_policy=human_policy
@@ -669,7 +671,7 @@ class CASNEnv(EnvBase):
                 if value is not None:
                     value = value.reshape(b, -1).any(-1)
                     mask = value if mask is None else mask | value
-        if mask is None and getattr(self, "_resume_pending", False):
+        if mask is None and self._resume_pending:
             self._resume_pending = False  # continue the episodes load_state_dict restored
             return self._output(None, torch.zeros(0, dtype=torch.int64, device=self.device))
         if mask is None:

@@ -1,12 +1,9 @@
 """Batched evaluation and the ORCA robot baseline."""
 
-import pytest
 import torch
 
 from casn_marl.evaluation import evaluate
 from casn_marl.metrics import SUMMARY_KEYS
-
-pytest.importorskip("casn_marl.orca")
 
 
 def test_orca_robot_evaluation_is_batched_and_chunk_invariant():
@@ -62,3 +59,10 @@ def test_demonstrator_inflates_every_agent_as_crowdnav():
         orca_module.orca_velocities = original
     expected = torch.cat([world.radius, world.robot_radius[:, None]], dim=1) + 0.16
     torch.testing.assert_close(seen["radius"], expected)
+
+
+def test_paper_columns_are_summary_keys():
+    """Every column of the paper's tables is a metric that summarize() reports."""
+    from casn_marl.compare import PAPER_COLUMNS
+
+    assert set(PAPER_COLUMNS) <= set(SUMMARY_KEYS)

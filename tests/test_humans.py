@@ -115,7 +115,6 @@ def test_inactive_and_static_workers_never_move_whatever_the_policy():
 @pytest.mark.parametrize("visible", [False, True])
 def test_orca_policy_matches_the_rvo2_reference_in_the_world(visible):
     pytest.importorskip("pyrvo")
-    pytest.importorskip("casn_marl.orca")
     worlds = [
         CrowdWorld(batch_size=3, n_humans=[5, 10], human_policy=p, humans_see_robot=visible)
         for p in ("orca", "rvo2")

@@ -217,8 +217,9 @@ def test_categorical_actor_one_hot():
 
 
 def test_on_casn_env():
-    tr = pytest.importorskip("casn_marl.torchrl")
-    env = tr.CASNEnv(2, n_humans=[3, 5], max_humans=5, human_policy="linear", seed=0)
+    from casn_marl.torchrl import CASNEnv
+
+    env = CASNEnv(2, n_humans=[3, 5], max_humans=5, human_policy="linear", seed=0)
     for actor in (
         make_qvalue_actor(env.full_action_spec_unbatched),
         make_categorical_actor(env.full_action_spec_unbatched),
