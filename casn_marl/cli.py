@@ -186,31 +186,14 @@ def cmd_render(args) -> int:
 
 def cmd_train_default(args) -> int:
     """``make train``: a short CASN-TRPO through the 5->10 curriculum, then the table."""
-    ns = argparse.Namespace(
-        algo=args.algo,
-        config=None,
-        curriculum=args.curriculum,
-        episodes=None,
-        frames=args.frames,
-        logger=None,
-        num_envs=None,
-        imitation_episodes=args.imitation_episodes,
-        device=None,
-        seed=None,
-        checkpoint_every=None,
-        collector=None,
-        collector_workers=None,
-        ray_address=None,
-        out=args.out or time.strftime("runs/make-train-%Y%m%d-%H%M%S"),
-        resume=None,
-        quiet=False,
-        eval_episodes=args.eval_episodes,
-        n_humans=None,
-        threads=args.threads,
-        max_humans=None,
-        set=None,
+    # Through the train parser, so every other option keeps `casn train`'s default.
+    out = args.out or time.strftime("runs/make-train-%Y%m%d-%H%M%S")
+    train_args = build_parser().parse_args(
+        ["train", "--algo", args.algo, "--curriculum", args.curriculum, "--out", out]
+        + ["--frames", str(args.frames), "--imitation-episodes", str(args.imitation_episodes)]
+        + ["--eval-episodes", str(args.eval_episodes), "--threads", str(args.threads)]
     )
-    return cmd_train(ns)
+    return cmd_train(train_args)
 
 
 def build_parser() -> argparse.ArgumentParser:

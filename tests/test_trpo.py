@@ -199,14 +199,9 @@ def test_bootstrap_values_match_torchrl_two_passes():
         total_frames=-1,
         auto_register_policy_transforms=False,
     ).next()
-    keys = dict(
-        value=("robot", "state_value"),
-        reward=("robot", "reward"),
-        done=("robot", "done"),
-        terminated=("robot", "terminated"),
-        advantage=("robot", "advantage"),
-        value_target=("robot", "value_target"),
-    )
+    from casn_marl.training.ppo import ROBOT_KEYS
+
+    keys = {k: v for k, v in ROBOT_KEYS.items() if k not in ("action", "sample_log_prob")}
     truncated = batch["next", "robot", "done"] & ~batch["next", "robot", "terminated"]
     assert truncated.any() and batch["next", "robot", "terminated"].any()
 
