@@ -116,6 +116,7 @@ nav:
       - casn_marl.baselines: api/baselines.md
       - casn_marl.policies: api/policies.md
       - casn_marl.curriculum: api/curriculum.md
+      - casn_marl.shipped: api/shipped.md
       - casn_marl.models: api/models.md
       - casn_marl.algorithms: api/algorithms.md
       - casn_marl.checkpoint: api/checkpoint.md

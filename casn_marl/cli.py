@@ -101,11 +101,11 @@ def cmd_train(args) -> int:
 
 def _default_config(algo: str) -> Path:
     """``trainers/<learner>.toml`` of an ``--algo`` name."""
-    from .training.common import resolve_path
+    from .shipped import shipped_file
     from .training.config import ALGORITHMS
 
-    path = resolve_path(f"trainers/{ALGORITHMS[algo][0]}.toml")
-    if path is None or not path.is_file():
+    path = shipped_file(f"trainers/{ALGORITHMS[algo][0]}.toml")
+    if not path.is_file():
         raise ValueError(f"--config: trainers/{ALGORITHMS[algo][0]}.toml not found; pass --config")
     return path
 

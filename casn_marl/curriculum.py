@@ -1,6 +1,7 @@
 """Density curricula: stages of worker counts, promoted on the paper's metrics.
 
-A curriculum is a list of stages, read from TOML (``curricula/*.toml``):
+A curriculum is a list of stages, read from TOML (the shipped ones are
+``casn_marl/data/curricula/*.toml``, linked from the repository's ``curricula/``):
 
 ```toml
 name = "density_5_to_10"
@@ -56,6 +57,7 @@ import torch
 from .config import SCENARIOS
 from .metrics import SUMMARY_INPUT_KEYS, SUMMARY_KEYS, summarize
 from .rng import uniform
+from .shipped import shipped_file
 
 __all__ = ["Rule", "Stage", "DensityCurriculum", "RULE_METRICS"]
 
@@ -190,14 +192,15 @@ class DensityCurriculum:
     # -- construction -----------------------------------------------------------------------
     @classmethod
     def from_file(cls, path: str | PathLike, max_humans: int = 10) -> DensityCurriculum:
-        """Read and validate a TOML curriculum.
+        """Read and validate a TOML curriculum (``path`` may name a shipped one,
+        ``curricula/density_5_to_10.toml``, from any directory).
 
         Raises:
             ValueError: naming the file, the stage and the key, for an unknown key, an
                 empty stage list, a count above ``max_humans``, a rule over an unknown
                 metric or any other invalid value.
         """
-        path = Path(path)
+        path = shipped_file(path)
         try:
             with path.open("rb") as f:
                 data = tomllib.load(f)

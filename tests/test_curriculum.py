@@ -9,9 +9,10 @@ import torch
 from tensordict import TensorDict
 
 from casn_marl.curriculum import DensityCurriculum
+from casn_marl.shipped import DATA_DIR
 from casn_marl.torchrl import CASNEnv
 
-CURRICULA = Path(__file__).resolve().parents[1] / "curricula"
+CURRICULA = DATA_DIR / "curricula"
 
 
 def _batch(success, stage=0, replay=False, frames_per_episode=10) -> TensorDict:

@@ -31,6 +31,7 @@ import torch
 
 from ..checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from ..metrics import EPISODE_KEYS, summarize
+from ..shipped import shipped_file
 from .config import TrainConfig, config_from_dict
 
 __all__ = [
@@ -45,22 +46,8 @@ __all__ = [
     "start_collection",
     "collection_state",
     "WorkerEnv",
-    "resolve_path",
     "log_scalars",
 ]
-
-_PACKAGE_ROOT = Path(__file__).resolve().parents[2]
-
-
-def resolve_path(path: str | Path | None) -> Path | None:
-    """A path as given, or relative to the repository (for ``curricula/...`` defaults)."""
-    if path is None:
-        return None
-    p = Path(path)
-    if p.exists() or p.is_absolute():
-        return p
-    alt = _PACKAGE_ROOT / p
-    return alt if alt.exists() else p
 
 
 # -- the run directory ------------------------------------------------------------------------
@@ -124,7 +111,7 @@ def load_curriculum(cfg: TrainConfig):
     e = cfg.env
     if e.curriculum is None:
         return None
-    path = resolve_path(e.curriculum)
+    path = shipped_file(e.curriculum)
     if not path.is_file():
         raise ValueError(f"env.curriculum: {e.curriculum}: not a curriculum file")
     return DensityCurriculum.from_file(path, max_humans=e.max_humans)

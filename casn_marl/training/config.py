@@ -35,6 +35,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import get_type_hints
 
+from ..shipped import shipped_file
+
 __all__ = [
     "ALGORITHMS",
     "LEARNERS",
@@ -557,13 +559,16 @@ def config_from_dict(data: dict, source: str = "<config>") -> TrainConfig:
 def load_config(path: str | Path | None, overrides: dict | None = None) -> TrainConfig:
     """Read a trainer TOML file, apply dotted ``overrides`` (``{"optim.lr": 1e-4}``).
 
+    ``path`` may name a shipped file (``trainers/trpo.toml``) from any directory; see
+    :func:`~casn_marl.shipped.shipped_file`.
+
     Raises:
         ConfigError: a missing or unreadable file, invalid TOML, or a bad field.
     """
     data: dict = {}
     source = "<defaults>"
     if path is not None:
-        path = Path(path)
+        path = shipped_file(path)
         source = str(path)
         if not path.is_file():
             raise ConfigError(f"{source}: not a file")
