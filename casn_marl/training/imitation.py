@@ -15,7 +15,7 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
-from ..baselines import ORCARobot
+from ..policies import ORCARobot
 
 __all__ = [
     "ORCADemonstrator",
