@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import torch
 
 from .config import CrowdConfig
-from .core import CrowdWorld
+from .core import CrowdWorld, StepResult
 from .metrics import EPISODE_KEYS, summarize
 
 __all__ = [
@@ -16,6 +16,7 @@ __all__ = [
     "VALIDATION_SEED_OFFSET",
     "TRAIN_SEED_OFFSET",
     "EvalResult",
+    "rollout",
     "evaluate",
     "evaluate_policy",
     "episode_records",
@@ -40,6 +41,26 @@ class EvalResult:
     episodes: dict
 
 
+def rollout(world: CrowdWorld, act: Callable) -> Iterator[StepResult]:
+    """Step a reset world with a robot policy until every env is done.
+
+    Args:
+        world: a :class:`~casn_marl.core.CrowdWorld` just reset.
+        act: maps the world (B envs) to robot actions (``[B]`` indices or ``[B, 2]``), or
+            to ``(actions, worker_velocities [B, N, 2])`` when it already ran the human
+            policy (a lookahead does), so the step does not run it twice.
+
+    Yields:
+        Each step's :class:`~casn_marl.core.StepResult`, the world already advanced.
+    """
+    while not bool(world.done.all()):
+        action = act(world)
+        if isinstance(action, tuple):
+            yield world.step(action[0], worker_velocity=action[1])
+        else:
+            yield world.step(action)
+
+
 @torch.no_grad()
 def evaluate(
     act: Callable[[CrowdWorld], torch.Tensor],
@@ -57,9 +78,7 @@ def evaluate(
     """Run ``episodes`` test cases, all in parallel, and summarise them.
 
     Args:
-        act: maps the world (B live envs) to robot actions (``[B]`` indices or ``[B, 2]``),
-            or to ``(actions, worker_velocities [B, N, 2])`` when it already ran the
-            human policy (a lookahead does), so the step does not run it twice.
+        act: a robot policy, as :func:`rollout` takes.
         n_humans: workers per episode.
         episodes: number of test cases; case ``i`` uses seed ``first_seed + i``.
         first_seed: 1000 for CrowdNav's test split, 0 for validation.
@@ -100,12 +119,7 @@ def evaluate(
         else:
             world.reset_with_crowds(crowds[first : first + b], seeds)
         result = {}
-        while not bool(world.done.all()):
-            action = act(world)
-            if isinstance(action, tuple):  # (action, worker velocities already computed)
-                step = world.step(action[0], worker_velocity=action[1])
-            else:
-                step = world.step(action)
+        for step in rollout(world, act):
             done = step.done
             for k, v in step.episode.items():
                 result.setdefault(k, torch.zeros_like(v))

@@ -348,6 +348,7 @@ def render_episode(
         The path written.
     """
     from .core import CrowdWorld
+    from .evaluation import rollout
     from .policies import resolve_policy
 
     robot = resolve_policy(policy) if isinstance(policy, str) else policy
@@ -356,12 +357,6 @@ def render_episode(
     )
     world.reset(torch.tensor([seed]))
     history = [snapshot(world)]
-    while not bool(world.done.all()):
-        action = robot(world)
-        step = (
-            world.step(action[0], worker_velocity=action[1])
-            if isinstance(action, tuple)
-            else world.step(action)
-        )
+    for step in rollout(world, robot):
         history.append(snapshot(world, step.separation, int(step.info["event"][0])))
     return save_video(render_frames(history, world.config, size_px), out, fps=fps)

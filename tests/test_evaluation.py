@@ -2,7 +2,8 @@
 
 import torch
 
-from casn_marl.evaluation import evaluate
+from casn_marl import CrowdWorld
+from casn_marl.evaluation import evaluate, rollout
 from casn_marl.metrics import SUMMARY_KEYS
 
 
@@ -28,6 +29,21 @@ def test_a_stopped_robot_times_out_at_crowdnavs_limit():
     res = evaluate(lambda w: torch.zeros(w.batch_size, dtype=torch.int64), n_humans=0, episodes=3)
     assert res.summary["timeout_rate"] == 1.0 and res.summary["avg_duration_s"] is None
     assert torch.allclose(res.episodes["nav_time"], torch.full((3,), 24.25))
+
+
+def test_rollout_steps_with_the_worker_velocities_a_policy_returns():
+    """An ``act`` returning ``(actions, worker velocities)`` moves the workers by those
+    velocities instead of the human policy's; a bare action leaves them to the policy."""
+    world = CrowdWorld(None, 3, n_humans=3, robot_action="continuous")
+    world.reset(torch.arange(3))
+    start = world.position.clone()
+    hold = lambda w: (torch.zeros(w.batch_size, 2), torch.zeros_like(w.velocity))
+    steps = list(rollout(world, hold))
+    assert bool(world.done.all()) and bool(steps[-1].episode["timeout"].all())
+    assert torch.equal(world.position, start)
+    world.reset(torch.arange(3))
+    again = list(rollout(world, lambda w: torch.zeros(w.batch_size, 2)))
+    assert len(again) == len(steps) and not torch.equal(world.position, start)
 
 
 def test_demonstrator_inflates_every_agent_as_crowdnav():
