@@ -7,7 +7,7 @@ the CASN paper's per-type work zones, seen through PettingZoo and TorchRL.
 from . import gym_env as _gym_env  # noqa: F401  (registers "casn_marl/CASN-v0")
 from .actions import N_ACTIONS, action_table
 from .config import CrowdConfig
-from .core import CrowdWorld, StepResult
+from .core import CrowdWorld, StepResult, Transition, WorldState, transition
 from .geometry import separation_along_step
 from .humans import (
     CrowdState,
@@ -35,7 +35,9 @@ __all__ = [
     "N_ACTIONS",
     "SUMMARY_KEYS",
     "StepResult",
+    "Transition",
     "WorkerType",
+    "WorldState",
     "ZONE_NAMES",
     "action_table",
     "available_human_policies",
@@ -46,6 +48,7 @@ __all__ = [
     "sample_crowd",
     "separation_along_step",
     "summarize",
+    "transition",
 ]
 
 # The TorchRL view and the curriculum import torchrl, which is slow: load them on first use.

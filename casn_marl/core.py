@@ -14,12 +14,17 @@ The step follows CrowdNav's ``CrowdSim.step``:
    out once ``time >= time_limit - timeout_margin``, i.e. at 24 s by default);
 5. everyone moves; a worker that reached its goal keeps running its policy there.
 
+Steps 2-5 are :func:`transition`, a pure function of a :class:`WorldState` with free
+leading dims: the world's step calls it with ``[B]``, and the SARL lookahead
+(:mod:`casn_marl.algorithms.sarl`) with ``[B, A]`` over the 81 candidate actions.
+
 Environments that finished stay frozen until they are reset.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import torch
 
@@ -34,6 +39,10 @@ from .scenarios import sample_crowd
 __all__ = [
     "CrowdWorld",
     "StepResult",
+    "WorldState",
+    "Outcome",
+    "Transition",
+    "transition",
     "robot_reward",
     "robot_observation",
     "step_outcomes",
@@ -57,39 +66,89 @@ def worker_row_dim(observe_worker_type: bool) -> int:
     return 7 + (4 if observe_worker_type else 0)
 
 
+@dataclass(frozen=True, slots=True)
+class WorldState:
+    """The world's state as one object: what the rules read (references, not copies).
+
+    Leading dims ``[...]`` are free and broadcast: ``[B]`` for the world
+    (:meth:`CrowdWorld.state`); in the SARL lookahead the robot's fields are ``[B, A]``,
+    one per candidate action, and the workers' ``[B, 1]`` (:meth:`unsqueeze`).
+
+    A plain dataclass, not a tensorclass: one is built every step, so it must cost
+    nothing (here a tensorclass took 28 us to build and 1.4 us per field read, this 1 us
+    and 30 ns), and its fields broadcast instead of sharing one batch size.
+
+    Attributes:
+        robot_position, robot_velocity, robot_goal: ``[..., 2]``.
+        robot_heading, robot_radius, robot_v_pref: ``[...]``.
+        position, velocity, goal: ``[..., N, 2]`` workers.
+        radius, v_pref: ``[..., N]``.
+        worker_type: ``[..., N]`` int64 :class:`~casn_marl.types.WorkerType`.
+        active: ``[..., N]`` bool; inactive slots take no part in any rule.
+        time: ``[...]`` seconds elapsed in the episode.
+    """
+
+    robot_position: torch.Tensor
+    robot_velocity: torch.Tensor
+    robot_goal: torch.Tensor
+    robot_heading: torch.Tensor
+    robot_radius: torch.Tensor
+    robot_v_pref: torch.Tensor
+    position: torch.Tensor
+    velocity: torch.Tensor
+    goal: torch.Tensor
+    radius: torch.Tensor
+    v_pref: torch.Tensor
+    worker_type: torch.Tensor
+    active: torch.Tensor
+    time: torch.Tensor
+
+    def unsqueeze(self, dim: int) -> WorldState:
+        """Every field with a new leading dim of size 1 at ``dim`` (``0 <= dim <=`` the
+        number of leading dims), e.g. ``[B] -> [B, 1]`` to broadcast against candidates."""
+        return WorldState(*(getattr(self, k).unsqueeze(dim) for k in self.__slots__))
+
+
+class Outcome(NamedTuple):
+    """A step's outcome, each ``[...]`` bool, mutually exclusive (CrowdNav's precedence
+    timeout > collision > success)."""
+
+    timeout: torch.Tensor
+    collision: torch.Tensor
+    success: torch.Tensor
+
+
 def step_outcomes(
-    time, separation, new_robot_position, robot_goal, robot_radius, config: CrowdConfig
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    state: WorldState, separation, new_robot_position, config: CrowdConfig
+) -> Outcome:
     """CrowdNav's outcome of a step, with its precedence timeout > collision > success.
 
-    Leading dims ``[...]`` are free (``[B]``, or ``[B, A]`` over candidate actions).
+    CrowdNav times out once ``time >= time_limit - timeout_margin``.
 
     Args:
-        time: ``[...]`` seconds elapsed before the step.
+        state: the state before the step (its time, robot goal and radius).
         separation: ``[..., N]`` separations along the step (inf for inactive slots).
-        new_robot_position, robot_goal: ``[..., 2]``.
-        robot_radius: ``[...]``.
+        new_robot_position: ``[..., 2]``.
         config: time limit and CrowdNav's timeout margin.
 
     Returns:
-        ``(timeout, collision, success)``, each ``[...]`` bool and mutually exclusive.
+        An :class:`Outcome`, each entry with the broadcast leading dims ``[...]``.
     """
-    timeout = time >= config.time_limit - config.timeout_margin - 1e-6
+    timeout = state.time >= config.time_limit - config.timeout_margin - 1e-6
     collision = (separation < 0).any(dim=-1) & ~timeout
-    at_goal = torch.linalg.vector_norm(new_robot_position - robot_goal, dim=-1) < robot_radius
-    return timeout, collision, at_goal & ~timeout & ~collision
+    timeout = timeout.expand(collision.shape)
+    distance = torch.linalg.vector_norm(new_robot_position - state.robot_goal, dim=-1)
+    at_goal = distance < state.robot_radius
+    return Outcome(timeout, collision, at_goal & ~timeout & ~collision)
 
 
 def robot_reward(
+    state: WorldState,
     separation,
-    worker_type,
-    active,
-    collision,
-    success,
-    timeout,
+    outcome: Outcome,
+    config: CrowdConfig,
     reward_zones,
     discomfort_factor,
-    config: CrowdConfig,
 ) -> torch.Tensor:
     """Eq. 4 of the paper, with CrowdNav's precedence; the one reward implementation.
 
@@ -98,20 +157,20 @@ def robot_reward(
     ``config.aggregation`` ("worst": the most negative one; "sum").
 
     Args:
-        separation: ``[..., N]`` separations (any leading dims, e.g. ``[B, A, N]`` for the
-            81 candidate actions of a lookahead).
-        worker_type, active: ``[..., N]`` broadcastable to ``separation``.
-        collision, success, timeout: ``[...]`` bool.
+        state: the state before the step (its worker types and active slots).
+        separation: ``[..., N]`` separations (e.g. ``[B, A, N]`` for the 81 candidate
+            actions of a lookahead).
+        outcome: the step's :class:`Outcome`, ``[...]``.
+        config: the :class:`~casn_marl.config.CrowdConfig`.
         reward_zones: ``[3]`` zone per type used by the reward (per-type, or uniform).
         discomfort_factor: ``[3]`` f per type.
-        config: the :class:`~casn_marl.config.CrowdConfig`.
 
     Returns:
         ``[...]`` rewards.
     """
-    zone = reward_zones[worker_type]
-    factor = discomfort_factor[worker_type]
-    violated = active & (separation < zone)
+    zone = reward_zones[state.worker_type]
+    factor = discomfort_factor[state.worker_type]
+    violated = state.active & (separation < zone)
     penalty = torch.where(
         violated, factor * (separation - zone) * config.time_step, torch.zeros_like(separation)
     )
@@ -121,36 +180,91 @@ def robot_reward(
         discomfort = penalty.min(dim=-1).values
     else:
         discomfort = penalty.sum(dim=-1)
-    reward = torch.where(success, config.success_reward, discomfort)
-    reward = torch.where(collision, config.collision_penalty, reward)
-    return torch.where(timeout, 0.0, reward)
+    reward = torch.where(outcome.success, config.success_reward, discomfort)
+    reward = torch.where(outcome.collision, config.collision_penalty, reward)
+    return torch.where(outcome.timeout, 0.0, reward)
 
 
-def robot_observation(
-    robot_position,
+@dataclass(frozen=True, slots=True)
+class Transition:
+    """What :func:`transition` returns; leading dims ``[...]`` as its inputs broadcast.
+
+    Attributes:
+        separation: ``[..., N]`` closest approach along the step (inf when inactive).
+        outcome: the step's :class:`Outcome`.
+        reward: ``[...]`` the robot's reward (eq. 4).
+        next: the :class:`WorldState` after the step (workers' goals, radii, types and
+            slots unchanged).
+    """
+
+    separation: torch.Tensor
+    outcome: Outcome
+    reward: torch.Tensor
+    next: WorldState
+
+
+def transition(
+    state: WorldState,
     robot_velocity,
-    robot_goal,
     robot_heading,
-    robot_radius,
-    robot_v_pref,
-    position,
-    velocity,
-    radius,
-    worker_type,
-    active,
-    zones,
+    worker_velocity,
     config: CrowdConfig,
-) -> dict[str, torch.Tensor]:
-    """The robot's observation in its goal frame, as CrowdNav's ``rotate()``.
+    reward_zones,
+    discomfort_factor,
+) -> Transition:
+    """One step of the world from ``state``: the one transition that :meth:`CrowdWorld.step`
+    (leading dims ``[B]``) and the SARL lookahead (``[B, A]`` over candidate actions) share,
+    as CrowdNav's lookahead is its ``step`` with ``update=False``.
 
-    Leading dims ``[...]`` are free (``[B]`` for the world, ``[B, A]`` for a lookahead over
-    candidate actions).
+    Follows CrowdNav's ``CrowdSim.step``: separations are the closest approach along the
+    step, with the workers' *current* velocities and the robot's command
+    (:func:`~casn_marl.geometry.separation_along_step`); success is the robot's new
+    position within its radius of the goal; then everyone moves.
 
     Args:
-        robot_position, robot_velocity, robot_goal: ``[..., 2]``.
-        robot_heading, robot_radius, robot_v_pref: ``[...]``.
-        position, velocity: ``[..., N, 2]`` workers.
-        radius, worker_type, active: ``[..., N]``.
+        state: the state before the step.
+        robot_velocity: ``[..., 2]`` the robot's command (world frame).
+        robot_heading: ``[...]`` its heading after the step.
+        worker_velocity: ``[..., N, 2]`` the workers' commands, already capped
+            (:meth:`CrowdWorld.clip_worker_velocity`).
+        config: the :class:`~casn_marl.config.CrowdConfig`.
+        reward_zones, discomfort_factor: ``[3]`` each, see :func:`robot_reward`.
+
+    Returns:
+        A :class:`Transition`.
+    """
+    dt = config.time_step
+    separation = separation_along_step(
+        state.robot_position,
+        robot_velocity,
+        state.robot_radius,
+        state.position,
+        state.velocity,
+        state.radius,
+        dt,
+    )
+    separation = torch.where(state.active, separation, float("inf"))
+    new_robot_position = state.robot_position + robot_velocity * dt
+    outcome = step_outcomes(state, separation, new_robot_position, config)
+    reward = robot_reward(state, separation, outcome, config, reward_zones, discomfort_factor)
+    next_state = replace(
+        state,
+        robot_position=new_robot_position,
+        robot_velocity=robot_velocity,
+        robot_heading=robot_heading,
+        position=state.position + worker_velocity * dt,
+        velocity=worker_velocity,
+        time=state.time + dt,
+    )
+    return Transition(separation, outcome, reward, next_state)
+
+
+def robot_observation(state: WorldState, zones, config: CrowdConfig) -> dict[str, torch.Tensor]:
+    """The robot's observation in its goal frame, as CrowdNav's ``rotate()``.
+
+    Args:
+        state: leading dims ``[...]`` (``[B]`` for the world, ``[B, A]`` for a lookahead
+            over candidate actions: robot fields ``[B, A]``, workers ``[B, 1]``).
         zones: ``[3]`` zone radius per type.
         config: decides the heading column (unicycle only) and the type columns.
 
@@ -160,15 +274,17 @@ def robot_observation(
         radius sum, then (``observe_worker_type``) type one-hot and zone, zero rows for
         inactive slots; ``worker_mask [..., N]`` bool.
     """
-    to_goal = robot_goal - robot_position
+    robot_position, robot_radius = state.robot_position, state.robot_radius
+    position, velocity, radius = state.position, state.velocity, state.radius
+    to_goal = state.robot_goal - robot_position
     rot = torch.atan2(to_goal[..., 1], to_goal[..., 0])
     c, s = rot.cos(), rot.sin()
-    rv = robot_velocity
-    theta = robot_heading - rot if config.kinematics == "unicycle" else torch.zeros_like(rot)
+    rv = state.robot_velocity
+    theta = state.robot_heading - rot if config.kinematics == "unicycle" else torch.zeros_like(rot)
     robot_state = torch.stack(
         [
             torch.linalg.vector_norm(to_goal, dim=-1),
-            robot_v_pref.expand_as(rot),
+            state.robot_v_pref.expand_as(rot),
             theta,
             robot_radius.expand_as(rot),
             rv[..., 0] * c + rv[..., 1] * s,
@@ -192,9 +308,9 @@ def robot_observation(
     if config.observe_worker_type:
         # One-hot type and zone, as rows of a [3, 4] table.
         eye = torch.eye(3, dtype=zones.dtype, device=zones.device)
-        columns.append(torch.cat([eye, zones[:, None]], dim=1)[worker_type])
+        columns.append(torch.cat([eye, zones[:, None]], dim=1)[state.worker_type])
     workers = torch.cat([col.expand(*lead, col.shape[-1]) for col in columns], dim=-1)
-    mask = active.expand(workers.shape[:-1])
+    mask = state.active.expand(workers.shape[:-1])
     workers = torch.where(mask[..., None], workers, 0.0)
     return {"robot_state": robot_state, "workers": workers, "worker_mask": mask.clone()}
 
@@ -540,6 +656,25 @@ class CrowdWorld:
             )
 
     # -- views of the state ---------------------------------------------------------------
+    def state(self) -> WorldState:
+        """The :class:`WorldState` the rules read, ``[B]`` leading dims (references)."""
+        return WorldState(
+            self.robot_position,
+            self.robot_velocity,
+            self.robot_goal,
+            self.robot_heading,
+            self.robot_radius,
+            self.robot_v_pref,
+            self.position,
+            self.velocity,
+            self.goal,
+            self.radius,
+            self.v_pref,
+            self.worker_type,
+            self.active,
+            self.time,
+        )
+
     def crowd_state(self) -> CrowdState:
         """The :class:`~casn_marl.humans.CrowdState` human policies read."""
         return CrowdState(
@@ -658,25 +793,14 @@ class CrowdWorld:
         live = ~self.done
         v_robot, heading = self.decode_robot_action(robot_action)
         command = self._worker_commands(live, worker_velocity, worker_override)
-
-        separation = separation_along_step(
-            self.robot_position,
-            v_robot,
-            self.robot_radius,
-            self.position,
-            self.velocity,
-            self.radius,
-            dt,
+        step = transition(
+            self.state(), v_robot, heading, command, cfg, self.reward_zones, self.discomfort_factor
         )
-        separation = torch.where(self.active, separation, float("inf"))
-        new_robot_position = self.robot_position + v_robot * dt
-        timeout, collision, success = step_outcomes(
-            self.time, separation, new_robot_position, self.robot_goal, self.robot_radius, cfg
-        )
+        separation, reward, new = step.separation, step.reward, step.next
+        timeout, collision, success = step.outcome
         metrics = step_metrics(
             separation, self.worker_type, self.active, self.zones, collision, success, timeout
         )
-        reward = self._reward(separation, collision, success, timeout)
         # Usually every env is live (views reset finished ones): then no masking is needed.
         all_live = not bool(self.done.any())
         if not all_live:
@@ -686,19 +810,18 @@ class CrowdWorld:
         truncated = timeout
 
         # Move everyone in the live envs; finished envs stay frozen until reset.
-        new_position = self.position + command * dt
         if all_live:  # every operand below is a fresh tensor: nothing aliases
-            self.robot_position, self.robot_velocity = new_robot_position, v_robot
-            self.robot_heading, self.position, self.velocity = heading, new_position, command
-            self.time = self.time + dt
+            self.robot_position, self.robot_velocity = new.robot_position, new.robot_velocity
+            self.robot_heading, self.position = new.robot_heading, new.position
+            self.velocity, self.time = new.velocity, new.time
         else:
             lv = live[:, None]
-            self.robot_position = torch.where(lv, new_robot_position, self.robot_position)
-            self.robot_velocity = torch.where(lv, v_robot, self.robot_velocity)
-            self.robot_heading = torch.where(live, heading, self.robot_heading)
-            self.position = torch.where(lv[..., None], new_position, self.position)
-            self.velocity = torch.where(lv[..., None], command, self.velocity)
-            self.time = torch.where(live, self.time + dt, self.time)
+            self.robot_position = torch.where(lv, new.robot_position, self.robot_position)
+            self.robot_velocity = torch.where(lv, new.robot_velocity, self.robot_velocity)
+            self.robot_heading = torch.where(live, new.robot_heading, self.robot_heading)
+            self.position = torch.where(lv[..., None], new.position, self.position)
+            self.velocity = torch.where(lv[..., None], new.velocity, self.velocity)
+            self.time = torch.where(live, new.time, self.time)
         worker_reward = self._worker_reward(live)
 
         self.episodes.add(reward, metrics, live)
@@ -792,19 +915,6 @@ class CrowdWorld:
         self._bank_chunk = torch.where(on_bank | ~live, self._bank_chunk, -1)
         return out, on_bank
 
-    def _reward(self, separation, collision, success, timeout) -> torch.Tensor:
-        return robot_reward(
-            separation,
-            self.worker_type,
-            self.active,
-            collision,
-            success,
-            timeout,
-            self.reward_zones,
-            self.discomfort_factor,
-            self.config,
-        )
-
     def _worker_reward(self, live) -> torch.Tensor:
         at_goal = torch.linalg.vector_norm(self.position - self.goal, dim=-1) < self.radius
         first = at_goal & ~self.reached & self.active & live[:, None]
@@ -814,21 +924,7 @@ class CrowdWorld:
     # -- observations -----------------------------------------------------------------------
     def robot_observation(self) -> dict[str, torch.Tensor]:
         """The robot's observation of every env; see :func:`robot_observation`."""
-        return robot_observation(
-            self.robot_position,
-            self.robot_velocity,
-            self.robot_goal,
-            self.robot_heading,
-            self.robot_radius,
-            self.robot_v_pref,
-            self.position,
-            self.velocity,
-            self.radius,
-            self.worker_type,
-            self.active,
-            self.zones,
-            self.config,
-        )
+        return robot_observation(self.state(), self.zones, self.config)
 
     def _worker_observation_constants(self) -> tuple[torch.Tensor, torch.Tensor]:
         """What :meth:`worker_observation` shares across the steps of an episode: the own

@@ -24,21 +24,24 @@ def separation_along_step(
     Negative means a collision.
 
     Args:
-        robot_position: ``[B, 2]``.
-        robot_velocity: ``[B, 2]`` the robot's action for this step.
-        robot_radius: ``[B]``.
-        human_position: ``[B, N, 2]``.
-        human_velocity: ``[B, N, 2]`` the workers' velocities before the step.
-        human_radius: ``[B, N]``.
+        robot_position: ``[..., 2]``.
+        robot_velocity: ``[..., 2]`` the robot's action for this step.
+        robot_radius: ``[...]``.
+        human_position: ``[..., N, 2]``.
+        human_velocity: ``[..., N, 2]`` the workers' velocities before the step.
+        human_radius: ``[..., N]``.
         time_step: seconds.
 
+    Leading dims ``[...]`` broadcast (``[B]``, or the robot's ``[B, A]`` candidates
+    against the workers' ``[B, 1]``).
+
     Returns:
-        ``[B, N]`` separations in metres.
+        ``[..., N]`` separations in metres.
     """
-    p = human_position - robot_position[:, None, :]
-    d = (human_velocity - robot_velocity[:, None, :]) * time_step
+    p = human_position - robot_position[..., None, :]
+    d = (human_velocity - robot_velocity[..., None, :]) * time_step
     # Point-to-segment distance from the origin to p + s*d, s in [0, 1].
     dd = (d * d).sum(-1)
     s = torch.where(dd > 0, -(p * d).sum(-1) / dd.clamp_min(1e-12), torch.zeros_like(dd))
     closest = p + s.clamp(0.0, 1.0)[..., None] * d
-    return torch.linalg.vector_norm(closest, dim=-1) - robot_radius[:, None] - human_radius
+    return torch.linalg.vector_norm(closest, dim=-1) - robot_radius[..., None] - human_radius

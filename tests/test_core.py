@@ -1,12 +1,13 @@
 """The batched core: config validation, scenarios, determinism, separation, reward, metrics."""
 
 import math
+from dataclasses import replace
 
 import pytest
 import torch
 
 from casn_marl import CrowdConfig, CrowdWorld, WorkerType, sample_crowd, summarize
-from casn_marl.core import robot_reward
+from casn_marl.core import Outcome, robot_reward
 from casn_marl.geometry import separation_along_step
 from casn_marl.metrics import SUMMARY_KEYS, Event
 
@@ -249,18 +250,13 @@ def _reward_case(separation, types, **cfg):
     config = CrowdConfig(**cfg)
     w = CrowdWorld(config, batch_size=1, human_policy="static")
     n = len(separation)
-    sep = torch.tensor([separation])
+    state = replace(
+        w.state(), worker_type=torch.tensor([types]), active=torch.ones(1, n, dtype=torch.bool)
+    )
     f = torch.zeros(1, dtype=torch.bool)
+    outcome = Outcome(timeout=f, collision=f, success=f)
     return robot_reward(
-        sep,
-        torch.tensor([types]),
-        torch.ones(1, n, dtype=torch.bool),
-        f,
-        f,
-        f,
-        w.reward_zones,
-        w.discomfort_factor,
-        config,
+        state, torch.tensor([separation]), outcome, config, w.reward_zones, w.discomfort_factor
     )
 
 

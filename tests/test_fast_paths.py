@@ -7,6 +7,8 @@
   live side runs the same ORCA through a subclass, which the world never banks.
 """
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -286,11 +288,10 @@ def test_robot_observation_rows_are_the_column_formula():
     # The lookahead's leading dims [B, A]: 81 candidate robot positions per env.
     v, heading = w.candidate_actions()
     rp = w.robot_position[:, None] + v * w.config.time_step
-    ours = casn_marl.core.robot_observation(
-        rp, v, w.robot_goal[:, None], heading, w.robot_radius[:, None], w.robot_v_pref[:, None],
-        w.position[:, None], w.velocity[:, None], w.radius[:, None], w.worker_type[:, None],
-        w.active[:, None], w.zones, w.config,
-    )["workers"]  # fmt: skip
+    state = replace(
+        w.state().unsqueeze(1), robot_position=rp, robot_velocity=v, robot_heading=heading
+    )
+    ours = casn_marl.core.robot_observation(state, w.zones, w.config)["workers"]
     ref = reference_robot_workers(
         rp, w.robot_goal[:, None], w.position[:, None], w.velocity[:, None], w.radius[:, None],
         w.robot_radius[:, None], w.worker_type[:, None], w.active[:, None], w.zones,

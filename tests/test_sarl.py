@@ -90,7 +90,8 @@ def test_lookahead_matches_per_action_reference(policy, kinematics, action_frame
     assert result.scores.shape == result.reward.shape == result.terminal.shape == (B, 81)
     assert result.action.shape == result.greedy_action.shape == (B,)
     assert result.worker_velocity.shape == world.velocity.shape
-    torch.testing.assert_close(result.reward, reward, rtol=0, atol=1e-5)
+    # The lookahead runs the world's own transition: its rewards are the step's bits.
+    assert torch.equal(result.reward, reward)
     torch.testing.assert_close(result.scores, scores, rtol=0, atol=1e-5)
     assert torch.equal(result.terminal, terminal)
     assert torch.equal(result.action, scores.argmax(-1))
@@ -121,7 +122,7 @@ def test_stepping_with_the_lookahead_commands_matches_its_reward():
     world = fixed_world("linear")
     result = sarl_lookahead(world, SARLValueNet())
     out = world.step(result.action, worker_velocity=result.worker_velocity)
-    torch.testing.assert_close(out.reward, result.reward[torch.arange(B), result.action])
+    assert torch.equal(out.reward, result.reward[torch.arange(B), result.action])
 
 
 def test_epsilon_greedy():

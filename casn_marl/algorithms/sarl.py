@@ -9,8 +9,9 @@ with ``s'`` the state the *world* would produce. That is hand-written here, as t
   they do not depend on the candidate; ``CrowdWorld.policy_actions``), and propagated as
   CrowdNav's ``get_next_observable_state`` does: position + v dt, velocity v;
 - the robot is propagated under all 81 actions at once
-  (``CrowdWorld.candidate_actions``), its rewards come from the world's own ``separation_along_step``
-  and ``robot_reward`` with ``[B, 81]`` leading dims, and the 81 next observations from
+  (``CrowdWorld.candidate_actions``) by the world's own step,
+  :func:`~casn_marl.core.transition`, with ``[B, 81]`` leading dims (CrowdNav's lookahead
+  is its ``step`` with ``update=False``), and the 81 next observations come from
   ``robot_observation``;
 - the ``B x 81`` candidates go through the value network in **one** call.
 
@@ -30,8 +31,7 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
-from ..core import CrowdWorld, robot_observation, robot_reward, step_outcomes
-from ..geometry import separation_along_step
+from ..core import CrowdWorld, robot_observation, transition
 from ..models import observation_keys
 
 __all__ = ["LookaheadResult", "sarl_lookahead", "sarl_value_target", "evaluate_value"]
@@ -120,74 +120,31 @@ def sarl_lookahead(
     Returns:
         A :class:`LookaheadResult`.
     """
-    cfg, dt = world.config, world.config.time_step
+    cfg = world.config
     if cfg.robot_action != "discrete":
         raise ValueError("sarl_lookahead: needs robot_action='discrete' (the 81 actions)")
-    b, n = world.active.shape
+    b = world.batch_size
     a = world.actions.shape[0]
 
     # Workers: one policy call for all candidates (they ignore the robot).
     if worker_velocity is None:
         worker_velocity = world.policy_actions()
     command = world.clip_worker_velocity(worker_velocity)  # [B, N, 2]
-    next_position = world.position + command * dt
 
-    # Robot: every candidate, flattened to [B * A] for the [B]-shaped helpers.
+    # The world's own transition, the robot under all 81 actions at once: the robot's
+    # fields are [B, A], the workers' [B, 1] and broadcast.
     v_robot, heading = world.candidate_actions()  # [B, A, 2], [B, A]
-    v_robot, heading = v_robot.reshape(b * a, 2), heading.reshape(b * a)
-
-    def per_candidate(x: torch.Tensor) -> torch.Tensor:  # [B, ...] -> [B * A, ...]
-        return x.repeat_interleave(a, dim=0)
-
-    separation = separation_along_step(
-        per_candidate(world.robot_position),
+    step = transition(
+        world.state().unsqueeze(1),
         v_robot,
-        per_candidate(world.robot_radius),
-        per_candidate(world.position),
-        per_candidate(world.velocity),
-        per_candidate(world.radius),
-        dt,
-    ).view(b, a, n)
-    v_robot, heading = v_robot.view(b, a, 2), heading.view(b, a)
-    active = world.active[:, None, :]  # [B, 1, N]
-    separation = torch.where(active, separation, torch.full_like(separation, float("inf")))
-    new_robot_position = world.robot_position[:, None, :] + v_robot * dt  # [B, A, 2]
-
-    timeout, collision, success = step_outcomes(
-        world.time[:, None].expand(b, a),
-        separation,
-        new_robot_position,
-        world.robot_goal[:, None],
-        world.robot_radius[:, None],
+        heading,
+        command[:, None],
         cfg,
-    )
-    reward = robot_reward(
-        separation,
-        world.worker_type[:, None, :],
-        active,
-        collision,
-        success,
-        timeout,
         world.reward_zones,
         world.discomfort_factor,
-        cfg,
-    )  # [B, A]
-
-    next_observation = robot_observation(
-        new_robot_position,
-        v_robot,
-        world.robot_goal[:, None],
-        heading,
-        world.robot_radius[:, None],
-        world.robot_v_pref[:, None],
-        next_position[:, None],
-        command[:, None],
-        world.radius[:, None],
-        world.worker_type[:, None],
-        active,
-        world.zones,
-        cfg,
-    )  # leading dims [B, A]
+    )
+    reward = step.reward  # [B, A]
+    next_observation = robot_observation(step.next, world.zones, cfg)  # leading dims [B, A]
     value = evaluate_value(value_net, next_observation, group)  # [B, A], one call
     scores = reward + _discount(world, gamma)[:, None] * value
 
@@ -197,7 +154,8 @@ def sarl_lookahead(
         explore = torch.rand(b, generator=generator, device=world.device) < epsilon
         random = torch.randint(a, (b,), generator=generator, device=world.device)
         action = torch.where(explore, random, greedy)
-    return LookaheadResult(action, greedy, scores, reward, timeout | collision | success, command)
+    terminal = step.outcome.timeout | step.outcome.collision | step.outcome.success
+    return LookaheadResult(action, greedy, scores, reward, terminal, command)
 
 
 @torch.no_grad()

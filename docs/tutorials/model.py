@@ -12,12 +12,13 @@
 import importlib.util
 import math
 import os
+from dataclasses import replace
 
 import torch
 
 import casn_marl
 from casn_marl import DEFAULT_ZONES, ZONE_NAMES, CrowdConfig, CrowdWorld, WorkerType
-from casn_marl.core import robot_reward
+from casn_marl.core import Outcome, robot_reward
 from casn_marl.evaluation import (
     TEST_SEED_OFFSET,
     TRAIN_SEED_OFFSET,
@@ -60,9 +61,9 @@ def reward(config, separation=separation, collision=no, success=no, timeout=no):
     """The world's reward for one step, with the world's own zones and factors."""
     world = CrowdWorld(config, human_policy=None)
     zones, factors = world.reward_zones, world.discomfort_factor  # per type: [3] each
-    outcome = (collision, success, timeout)
-    rewards = robot_reward(separation, worker_type, active, *outcome, zones, factors, config)
-    return float(rewards[0])
+    state = replace(world.state(), worker_type=worker_type, active=active)
+    outcome = Outcome(timeout=timeout, collision=collision, success=success)
+    return float(robot_reward(state, separation, outcome, config, zones, factors)[0])
 
 
 # --8<-- [end:reward_setup]
