@@ -59,7 +59,7 @@ from .metrics import SUMMARY_INPUT_KEYS, SUMMARY_KEYS, summarize
 from .rng import uniform
 from .shipped import shipped_file
 
-__all__ = ["Rule", "Stage", "DensityCurriculum", "RULE_METRICS"]
+__all__ = ["Rule", "Stage", "DensityCurriculum", "EpisodeWindow", "RULE_METRICS"]
 
 #: Metrics a promotion rule may name (the :func:`~casn_marl.metrics.summarize` figures).
 RULE_METRICS = tuple(k for k in SUMMARY_KEYS if k != "episodes")
@@ -91,8 +91,46 @@ _OPS = {
 _RULE = re.compile(r"^\s*(>=|<=|==|>|<)\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*$")
 # Random streams of the count draws, apart from the scenario's (1-5).
 _S_REPLAY, _S_SOURCE, _S_COUNT = 101, 102, 103
-# The per-episode entries summarize() reads, kept for the rolling window.
-_WINDOW_KEYS = SUMMARY_INPUT_KEYS
+
+
+class EpisodeWindow:
+    """The last ``size`` finished episodes, summarised by
+    :func:`~casn_marl.metrics.summarize`: what a promotion rule is judged over, and the
+    training log's rolling figures.
+
+    Keeps the entries ``summarize`` reads (``SUMMARY_INPUT_KEYS``), on the CPU:
+    ``[E]`` for the flags, times and counts, ``[E, 3]`` for the per-zone ones, ``E <= size``.
+    """
+
+    def __init__(self, size: int):
+        self.size = size
+        self.episodes: dict[str, torch.Tensor] = {}
+
+    def add(self, finished) -> None:
+        """Append finished episodes (a TensorDict ``[n]`` of ``("robot", "episode")``
+        entries, or a dict of ``[n]`` / ``[n, 1]`` / ``[n, 3]`` tensors); the oldest drop out."""
+        for k in SUMMARY_INPUT_KEYS:
+            v = finished.get(k)
+            new = v.reshape(v.shape[0], -1).squeeze(-1).cpu()
+            old = self.episodes.get(k)
+            self.episodes[k] = (new if old is None else torch.cat([old, new]))[-self.size :]
+
+    def __len__(self) -> int:
+        return 0 if not self.episodes else int(self.episodes["success"].shape[0])
+
+    def summary(self) -> dict[str, Any] | None:
+        """:func:`~casn_marl.metrics.summarize` of the window (None while empty)."""
+        return summarize(self.episodes) if len(self) else None
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {k: v.clone() for k, v in self.episodes.items()}
+
+    def load_state_dict(self, state: Mapping[str, torch.Tensor]) -> None:
+        """Restore :meth:`state_dict` output; also reads the older layouts (the training
+        log's ``[E, 1]`` columns with the return, a curriculum's empty ``[0]`` ones)."""
+        self.episodes = {}
+        if all(k in state and state[k].numel() for k in SUMMARY_INPUT_KEYS):
+            self.add(state)
 
 
 @dataclass(frozen=True)
@@ -309,7 +347,7 @@ class DensityCurriculum:
         self.stage = stage
         self.frames_in_stage = 0
         self.episodes_in_stage = 0
-        self._window = {k: torch.zeros(0) for k in _WINDOW_KEYS}
+        self.window = EpisodeWindow(self.current.window)
 
     # -- what the trainer does --------------------------------------------------------------
     def update(self, batch) -> bool:
@@ -345,22 +383,13 @@ class DensityCurriculum:
         self.total_frames += frames
         ours = done & (stage == self.stage) & ~replay
         if bool(ours.any()):
-            finished = episodes[ours]
-            window = self.current.window
-            for k in _WINDOW_KEYS:
-                new = finished.get(k).reshape(finished.shape[0], -1).squeeze(-1).cpu()
-                old = self._window[k]
-                self._window[k] = (
-                    torch.cat([old.to(new.dtype), new])[-window:] if old.numel() else new[-window:]
-                )
+            self.window.add(episodes[ours])
             self.episodes_in_stage += int(ours.sum())
         return self._maybe_advance()
 
     def window_summary(self) -> dict[str, Any] | None:
         """:func:`~casn_marl.metrics.summarize` of the stage's window (None while empty)."""
-        if not self._window["success"].numel():
-            return None
-        return summarize(self._window)
+        return self.window.summary()
 
     def _maybe_advance(self) -> bool:
         stage = self.current
@@ -434,7 +463,7 @@ class DensityCurriculum:
             "frames_in_stage": self.frames_in_stage,
             "episodes_in_stage": self.episodes_in_stage,
             "total_frames": self.total_frames,
-            "window": {k: v.clone() for k, v in self._window.items()},
+            "window": self.window.state_dict(),
             "history": [dict(h) for h in self.history],
         }
 
@@ -449,7 +478,7 @@ class DensityCurriculum:
         self.frames_in_stage = int(state["frames_in_stage"])
         self.episodes_in_stage = int(state["episodes_in_stage"])
         self.total_frames = int(state["total_frames"])
-        self._window = {k: v.clone() for k, v in state["window"].items()}
+        self.window.load_state_dict(state["window"])
         self.history = [dict(h) for h in state["history"]]
 
     def __repr__(self) -> str:

@@ -8,7 +8,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from casn_marl.curriculum import DensityCurriculum
+from casn_marl.curriculum import DensityCurriculum, EpisodeWindow
+from casn_marl.metrics import summarize
 from casn_marl.shipped import DATA_DIR
 from casn_marl.torchrl import CASNEnv
 
@@ -277,6 +278,39 @@ def test_state_dict_round_trip(tmp_path):
     assert restored.log_dict() == {k: v for k, v in cur.log_dict().items() if k != transient}
     with pytest.raises(ValueError, match="stages"):
         DensityCurriculum.fixed(5).load_state_dict(cur.state_dict())
+
+
+def _episodes(success, steps):
+    """``len(success)`` finished episodes as CASNEnv reports them (``[n, 1]`` columns)."""
+    n = len(success)
+    column = lambda values, dtype: torch.tensor(values, dtype=dtype)[:, None]
+    return {
+        "success": column(success, torch.bool),
+        "collision": column([not x for x in success], torch.bool),
+        "timeout": torch.zeros(n, 1, dtype=torch.bool),
+        "nav_time": column(steps, torch.float32) * 0.25,
+        "steps": column(steps, torch.int64),
+        "violation_steps": torch.ones(n, 3, dtype=torch.int64),
+        "violation_separation_sum": torch.full((n, 3), 0.1),
+        "discounted_return": torch.zeros(n, 1),
+    }
+
+
+def test_episode_window_summarises_the_last_episodes():
+    window = EpisodeWindow(4)
+    assert len(window) == 0 and window.summary() is None
+    window.add(_episodes([False, False, True], [10, 20, 30]))
+    window.add(_episodes([True, True, False], [40, 50, 60]))
+    last = _episodes([True, True, True, False], [30, 40, 50, 60])
+    assert len(window) == 4
+    assert window.summary() == summarize({k: v.squeeze(-1) for k, v in last.items()})
+    assert window.summary()["success_rate"] == 0.75
+    # The training log's checkpoints held [E, 1] columns and the return: they load as one.
+    restored = EpisodeWindow(4)
+    restored.load_state_dict(last)
+    assert restored.summary() == window.summary()
+    restored.load_state_dict(window.state_dict())
+    assert restored.summary() == window.summary()
 
 
 def test_log_dict():

@@ -30,7 +30,8 @@ from pathlib import Path
 import torch
 
 from ..checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from ..metrics import EPISODE_KEYS, summarize
+from ..curriculum import DensityCurriculum, EpisodeWindow
+from ..metrics import EPISODE_KEYS
 from ..shipped import shipped_file
 from .config import TrainConfig, config_from_dict
 
@@ -106,8 +107,6 @@ class RunDir:
 def load_curriculum(cfg: TrainConfig):
     """The run's :class:`~casn_marl.curriculum.DensityCurriculum` (``env.curriculum``), or
     None without one."""
-    from ..curriculum import DensityCurriculum
-
     e = cfg.env
     if e.curriculum is None:
         return None
@@ -415,10 +414,12 @@ class EpisodeLog:
 
     Every finished episode (``("next", "done")``) becomes one row: its index, wall time,
     curriculum stage, worker count, episode seed and the per-episode entries of
-    ``("next", "robot", "episode")``. :meth:`summary` is :func:`summarize` over the last
-    ``window`` episodes. On resume the file is cut back to the checkpoint's episode
-    count, so rows written after the last checkpoint (by a run that was killed) are
-    neither lost nor doubled: the resumed run writes them again, identically.
+    ``("next", "robot", "episode")``. :meth:`summary` is
+    :func:`~casn_marl.metrics.summarize` over the last ``window`` episodes (an
+    :class:`~casn_marl.curriculum.EpisodeWindow`, as a curriculum stage judges). On
+    resume the file is cut back to the checkpoint's episode count, so rows written after
+    the last checkpoint (by a run that was killed) are neither lost nor doubled: the
+    resumed run writes them again, identically.
 
     Args:
         run: the run directory.
@@ -457,16 +458,15 @@ class EpisodeLog:
         state: dict | None = None,
     ):
         self.file = run.path / "episodes.csv"
-        self.window = window
         self.episodes = 0
         self.frames = 0
         self.elapsed = 0.0
-        self._recent: dict[str, torch.Tensor] = {}
+        self._window = EpisodeWindow(window)
         if state is not None:
             self.episodes = int(state["episodes"])
             self.frames = int(state["frames"])
             self.elapsed = float(state["elapsed"])
-            self._recent = {k: v.clone() for k, v in state["recent"].items()}
+            self._window.load_state_dict(state["recent"])
             self._truncate(self.episodes)
         else:
             with open(self.file, "w", newline="") as fh:
@@ -509,9 +509,7 @@ class EpisodeLog:
                 batch.get(("curriculum", "n_humans"))[done].cpu(),
                 batch.get(("next", "robot", "info", "episode_seed"))[done].reshape(n).cpu(),
             )
-            for k, v in flat.items():
-                old = self._recent.get(k)
-                self._recent[k] = (v if old is None else torch.cat([old, v]))[-self.window :]
+            self._window.add(flat)
             self.episodes += n
         if self._bar is not None:
             self._bar.update(n)
@@ -531,12 +529,9 @@ class EpisodeLog:
         return post
 
     def summary(self) -> dict | None:
-        """:func:`summarize` of the last ``window`` finished episodes (None before any)."""
-        if not self._recent:
-            return None
-        return summarize(
-            {k: v.squeeze(-1) if v.shape[-1] == 1 else v for k, v in self._recent.items()}
-        )
+        """:func:`~casn_marl.metrics.summarize` of the last ``window`` finished episodes
+        (None before any)."""
+        return self._window.summary()
 
     def scalars(self) -> dict[str, float]:
         """``episodes``, ``frames`` and the rolling summary as ``train/<key>``."""
@@ -582,7 +577,7 @@ class EpisodeLog:
             "episodes": self.episodes,
             "frames": self.frames,
             "elapsed": time.time() - self._t0,
-            "recent": {k: v.clone() for k, v in self._recent.items()},
+            "recent": self._window.state_dict(),
         }
 
     def close(self) -> None:
