@@ -115,7 +115,7 @@ def test_ray_collector_trains_ppo_and_resumes(tmp_path, local_ray):
     _check_run(head, n_head, resumed, out, 16, 32)
 
 
-def test_multi_collector_runs_the_lookahead_on_each_workers_env_and_syncs_it(tmp_path):
+def test_multi_collector_runs_the_lookahead_on_each_workers_env_and_syncs_it():
     """The value learner's policy reads its env's world: in each worker, that worker's;
     its weights and epsilon reach the workers at ``update_policy_weights_`` only."""
     from casn_marl.core import worker_row_dim

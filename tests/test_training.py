@@ -125,7 +125,7 @@ def test_saved_policy_is_the_trained_greedy_actor(algo, trained):
 
 
 @pytest.mark.parametrize("algo", ["casn-ppo", "casn-trpo"])
-def test_warm_start_clones_orca_into_policy_and_value(algo, tmp_path):
+def test_warm_start_clones_orca_into_policy_and_value(algo):
     from casn_marl.core import worker_row_dim
     from casn_marl.models import make_actor_critic
     from casn_marl.training.common import make_env

@@ -169,10 +169,8 @@ def make_human_policy(spec, config, **kwargs) -> HumanPolicy | None:
         policy = spec
     if isinstance(policy, HumanPolicy):
         return policy
-    try:
-        from tensordict.nn import TensorDictModuleBase
-    except ImportError:  # pragma: no cover - tensordict is a core dependency
-        TensorDictModuleBase = ()
+    from tensordict.nn import TensorDictModuleBase  # late: `import casn_marl` skips tensordict
+
     if isinstance(policy, TensorDictModuleBase):
         return TensorDictHumanPolicy(policy)
     if callable(policy):

@@ -41,7 +41,6 @@ class ORCAPolicy(HumanPolicy):
     name = "orca"
 
     def __init__(self, config=None, *, safety_space: float | None = None):
-        self.config = config
         self.safety_space = (
             (config.orca_safety_space if config is not None else 0.0)
             if safety_space is None
