@@ -5,7 +5,7 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from casn_marl import CrowdWorld, HumanPolicy, available_human_policies, register_human_policy
-from casn_marl.humans import make_human_policy, preferred_velocity
+from casn_marl.humans import make_human_policy
 
 BUILT_IN = ["orca", "rvo2", "social_force", "constant_velocity", "linear", "static"]
 
@@ -22,22 +22,51 @@ def _world(policy, n=5, seed=11, **kw):
     return w
 
 
-def test_linear_heads_straight_for_the_goal():
-    w = _world("linear")
-    v = w.policy_actions()
-    to_goal = w.goal - w.position
-    unit = to_goal / to_goal.norm(dim=-1, keepdim=True)
-    assert torch.allclose(v, unit * w.v_pref[..., None], atol=1e-6)
+def _walk(policy, steps=12):
+    """Two crowds of 5 walking ``steps`` steps (the robot stands still): the world and
+    the workers' positions and velocities ``[steps + 1, B, N, 2]``."""
+    w = _world(policy)
+    pos, vel = [w.position.clone()], [w.velocity.clone()]
+    for _ in range(steps):
+        w.step(torch.zeros(2, dtype=torch.int64))
+        pos.append(w.position.clone())
+        vel.append(w.velocity.clone())
+    return w, torch.stack(pos), torch.stack(vel)
 
 
-def test_static_and_constant_velocity():
-    assert (_world("static").policy_actions() == 0).all()
-    w = _world("constant_velocity")
-    first = w.policy_actions()
-    state = w.crowd_state()
-    assert torch.allclose(first, preferred_velocity(state))
-    w.step(torch.zeros(2, dtype=torch.int64))
-    assert torch.allclose(w.policy_actions(), first)  # the first command is kept
+def _min_gap(w, pos) -> float:
+    """The smallest distance between two workers' discs over the walk (< 0: overlap)."""
+    centres = torch.linalg.vector_norm(pos[:, :, :, None] - pos[:, :, None], dim=-1)
+    gap = centres - (w.radius[:, :, None] + w.radius[:, None])
+    return float(gap.masked_fill(torch.eye(pos.shape[2], dtype=torch.bool), torch.inf).min())
+
+
+@pytest.mark.parametrize("policy", BUILT_IN)
+def test_each_human_policy_moves_its_workers_as_it_says(policy):
+    w, pos, vel = _walk(policy)
+    dt = w.config.time_step
+    moved = pos[1:] - pos[:-1]
+    to_goal = w.goal - pos[:-1]
+    heading = to_goal / torch.linalg.vector_norm(to_goal, dim=-1, keepdim=True)
+    assert (torch.linalg.vector_norm(vel, dim=-1) <= w.v_pref + 1e-5).all()
+    if policy == "static":
+        assert torch.equal(pos[-1], pos[0]) and (vel == 0).all()
+    elif policy == "linear":  # straight at the goal at v_pref (every goal is > 3 m away)
+        assert torch.allclose(moved, heading * w.v_pref[..., None] * dt, atol=1e-5)
+    elif policy == "constant_velocity":  # starts at the preferred velocity and keeps it
+        assert torch.allclose(vel[1], heading[0] * w.v_pref[..., None], atol=1e-6)
+        assert torch.allclose(vel[1:], vel[1].expand_as(vel[1:]))
+        assert torch.allclose(moved, vel[1:] * dt, atol=1e-6)
+    else:  # orca, rvo2, social_force: every worker nears its goal, and nobody touches
+        progress = torch.linalg.vector_norm(w.goal - pos[0], dim=-1) - torch.linalg.vector_norm(
+            w.goal - pos[-1], dim=-1
+        )
+        assert (progress > 0.5).all()
+        assert _min_gap(w, pos) > 0
+    if policy in ("linear", "constant_velocity"):
+        # They ignore one another, and on these crowds walk through each other: the gap
+        # check on the reactive policies is not vacuous.
+        assert _min_gap(w, pos) < 0
 
 
 def test_social_force_pushes_close_workers_apart():
