@@ -73,10 +73,16 @@ def test_a_crafted_pickle_never_runs(tmp_path):
 
 def test_run_directory_holds_no_pickle_to_load(tmp_path):
     """Every file a resume or an evaluation reads loads with weights_only (or is text)."""
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
     out = tmp_path / "r"
-    train(tiny_config("casn-dqn-q", frames=TINY_BATCH * 2), out, progress=False)
+    cfg = tiny_config("casn-dqn-q", frames=TINY_BATCH * 2)
+    train(cfg, out, progress=False)
     state = load_checkpoint(out / "checkpoint.pt")
-    assert len(state["replay"]["_storage"]) > 0  # the replay lives once, inside it
+    # The replay lives once, inside the checkpoint: a fresh buffer loads every frame.
+    replay = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.optim.buffer_size))
+    replay.load_state_dict(state["replay"])
+    assert len(replay) == min(state["log"]["frames"], cfg.optim.buffer_size) > 0
     torch.load(out / "policy.pt", weights_only=True)
     names = {p.relative_to(out).parts[0] for p in out.rglob("*")}
     assert names == {"checkpoint.pt", "config.json", "episodes.csv", "logs", "policy.pt"}

@@ -350,7 +350,7 @@ def test_bad_crowds_are_refused_naming_the_index_and_field(crowd, message):
     with pytest.raises(ValueError, match=message):
         env.reset_with_crowds([CROWD, crowd])
     assert torch.equal(env.world.position, before)  # nothing changed
-    assert env._episode_counter.tolist() == [1, 1]
+    assert env.state_dict()["episode_counter"].tolist() == [1, 1]
 
 
 def test_casn_evaluate_crowds_writes_one_line_per_crowd(tmp_path, capsys):

@@ -182,7 +182,7 @@ def test_pettingzoo_huge_continuous_robot_action_is_capped(kinematics):
 # -- CASNEnv ------------------------------------------------------------------------------------
 def _env_state(env) -> dict[str, torch.Tensor]:
     state = {k: v.clone() for k, v in env.world.state_dict().items()}
-    state["episode_counter"] = env._episode_counter.clone()
+    state["episode_counter"] = env.state_dict()["episode_counter"]
     state["seed_base"] = torch.tensor(env.seed_base)
     return state
 
