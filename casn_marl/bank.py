@@ -26,10 +26,17 @@ from .humans import CrowdState
 from .humans.policies import ConstantVelocityPolicy, LinearPolicy, ORCAPolicy, StaticPolicy
 from .scenarios import Crowd, sample_crowd
 
-__all__ = ["CrowdBank", "banks_trajectories", "clip_worker_velocity", "pack_crowd", "unpack_crowd"]
+__all__ = [
+    "STATELESS_POLICIES",
+    "CrowdBank",
+    "banks_trajectories",
+    "clip_worker_velocity",
+    "pack_crowd",
+    "unpack_crowd",
+]
 
-# Stateless built-in policies whose output for an env depends on that env's crowd alone.
-_EXACT_POLICIES = (ORCAPolicy, LinearPolicy, StaticPolicy, ConstantVelocityPolicy)
+#: Stateless built-in policies: their output for an env depends on that env's state alone.
+STATELESS_POLICIES = (ORCAPolicy, LinearPolicy, StaticPolicy, ConstantVelocityPolicy)
 # Steps simulated per extension: small at first (a short-lived env pays little), then
 # doubling up to this.
 _MAX_BLOCK = 32
@@ -43,7 +50,7 @@ def banks_trajectories(config: CrowdConfig, human_policy) -> bool:
     return (
         not config.humans_see_robot
         and human_policy is not None
-        and type(human_policy) in _EXACT_POLICIES
+        and type(human_policy) in STATELESS_POLICIES
     )
 
 

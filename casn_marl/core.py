@@ -29,7 +29,14 @@ from typing import NamedTuple
 import torch
 
 from .actions import action_table, robot_velocity
-from .bank import CrowdBank, banks_trajectories, clip_worker_velocity, pack_crowd, unpack_crowd
+from .bank import (
+    STATELESS_POLICIES,
+    CrowdBank,
+    banks_trajectories,
+    clip_worker_velocity,
+    pack_crowd,
+    unpack_crowd,
+)
 from .config import CrowdConfig
 from .geometry import separation_along_step
 from .humans import CrowdState, make_human_policy
@@ -421,6 +428,7 @@ class CrowdWorld:
         self._bank_chunk = torch.full((b,), -1, dtype=torch.int64, device=self.device)
         self._bank_row = torch.zeros(b, dtype=torch.int64, device=self.device)
         self._bank_ids: set[int] = set()
+        self._policy_memo: tuple | None = None  # see policy_actions
 
     # -- reset ------------------------------------------------------------------------------
     def reset(self, seeds, env_ids=None, n_humans=None) -> None:
@@ -753,16 +761,51 @@ class CrowdWorld:
         return torch.stack([x * c - y * s, x * s + y * c], dim=-1)
 
     def policy_actions(self) -> torch.Tensor:
-        """``[B, N, 2]`` worker commands from the human policy (zeros without one)."""
+        """``[B, N, 2]`` worker commands from the human policy (zeros without one).
+
+        A stateless built-in policy's answer is a function of the state alone, so it is
+        kept until the state changes: the step that follows a SARL lookahead reuses the
+        lookahead's call instead of running ORCA a second time.
+        """
         if self.human_policy is None:
             return torch.zeros_like(self.velocity)
+        key = self._policy_key()
+        memo = self._policy_memo
+        if key is not None and memo is not None and memo[0] == key and memo[2]._version == memo[3]:
+            return memo[2]
         v = self.human_policy(self.crowd_state())
         if v.shape != self.velocity.shape:
             raise ValueError(
                 f"human_policy: expected velocities of shape "
                 f"{list(self.velocity.shape)}, got {list(v.shape)}"
             )
-        return v.to(dtype=self.dtype, device=self.device)
+        v = v.to(dtype=self.dtype, device=self.device)
+        # The key's tensors stay referenced with it, so no other tensor can take their ids.
+        self._policy_memo = None if key is None else (key, self._policy_inputs(), v, v._version)
+        return v
+
+    def _policy_inputs(self) -> tuple[torch.Tensor, ...]:
+        return (
+            self.position,
+            self.velocity,
+            self.goal,
+            self.radius,
+            self.v_pref,
+            self.worker_type,
+            self.active,
+            self.static,
+            self.robot_position,
+            self.robot_velocity,
+            self.robot_radius,
+        )
+
+    def _policy_key(self) -> tuple | None:
+        """What a stateless built-in policy's answer depends on (every input tensor, at
+        its version: in-place edits bump it), or None for any other policy."""
+        if type(self.human_policy) not in STATELESS_POLICIES:
+            return None
+        inputs = tuple((id(t), t._version) for t in self._policy_inputs())
+        return inputs, id(self.human_policy), id(self.config)
 
     def clip_worker_velocity(self, v: torch.Tensor) -> torch.Tensor:
         """Cap worker commands ``[B, N, 2]`` at v_pref; static and inactive ones are 0."""
@@ -831,6 +874,12 @@ class CrowdWorld:
         return StepResult(
             reward, worker_reward, terminated, truncated, separation, info, episode, live
         )
+
+    def worker_commands(self) -> torch.Tensor:
+        """``[B, N, 2]`` the capped commands the workers take in the next :meth:`step`
+        without explicit actions: the bank's where the env plays a banked crowd, else the
+        human policy's (kept for that step, see :meth:`policy_actions`)."""
+        return self._worker_commands(~self.done, None, None)
 
     def _worker_commands(self, live, worker_velocity, worker_override) -> torch.Tensor:
         """``[B, N, 2]`` capped worker velocities of this step: explicit ones where given,

@@ -154,3 +154,33 @@ def test_value_target():
     expected = torch.where(terminal, reward, reward + 0.9**0.25 * value)
     torch.testing.assert_close(target, expected)
     assert target.shape == (B,)
+
+
+def test_the_step_after_a_lookahead_reuses_its_orca_call(monkeypatch):
+    import casn_marl.orca
+
+    calls = []
+    orca = casn_marl.orca.orca_velocities
+    monkeypatch.setattr(
+        casn_marl.orca, "orca_velocities", lambda *a, **k: calls.append(1) or orca(*a, **k)
+    )
+    world, twin = fixed_world("orca"), fixed_world("orca")
+    net = SARLValueNet()
+    for _ in range(3):
+        calls.clear()
+        action = sarl_lookahead(world, net).action
+        out = world.step(action)
+        assert len(calls) == 1  # the step took the lookahead's commands
+        ref = twin.step(action)  # no lookahead: the step calls ORCA itself
+        assert torch.equal(out.reward, ref.reward)
+        assert torch.equal(world.position, twin.position)
+        assert torch.equal(world.velocity, twin.velocity)
+    # An edit in place between the lookahead and the step is seen: ORCA runs again.
+    calls.clear()
+    sarl_lookahead(world, net)
+    world.position[0, 0] += 0.5
+    twin.position[0, 0] += 0.5
+    world.step(action)
+    assert len(calls) == 2  # the lookahead's and the step's own
+    twin.step(action)
+    assert torch.equal(world.velocity, twin.velocity)

@@ -6,7 +6,8 @@ Q-network but over ``r(s, a) + gamma^(dt v_pref) V(s')`` for every candidate act
 with ``s'`` the state the *world* would produce. That is hand-written here, as tensors:
 
 - the workers' next commands are computed **once** per step (they ignore the robot, so
-  they do not depend on the candidate; ``CrowdWorld.policy_actions``), and propagated as
+  they do not depend on the candidate; ``CrowdWorld.worker_commands``, which the world's
+  next step reuses instead of running ORCA again), and propagated as
   CrowdNav's ``get_next_observable_state`` does: position + v dt, velocity v;
 - the robot is propagated under all 81 actions at once
   (``CrowdWorld.candidate_actions``) by the world's own step,
@@ -114,7 +115,7 @@ def sarl_lookahead(
             exploration); 0 is greedy.
         generator: RNG of the exploration.
         worker_velocity: ``[B, N, 2]`` the workers' commands, if already known (default:
-            ``world.policy_actions()``).
+            ``world.worker_commands()``, the next step's).
         group: TensorDict group for TensorDict value modules.
 
     Returns:
@@ -126,10 +127,12 @@ def sarl_lookahead(
     b = world.batch_size
     a = world.actions.shape[0]
 
-    # Workers: one policy call for all candidates (they ignore the robot).
+    # Workers: one policy call for all candidates (they ignore the robot), which the
+    # world keeps for its next step (or the bank's commands, which it reads anyway).
     if worker_velocity is None:
-        worker_velocity = world.policy_actions()
-    command = world.clip_worker_velocity(worker_velocity)  # [B, N, 2]
+        command = world.worker_commands()  # [B, N, 2]
+    else:
+        command = world.clip_worker_velocity(worker_velocity)
 
     # The world's own transition, the robot under all 81 actions at once: the robot's
     # fields are [B, A], the workers' [B, 1] and broadcast.

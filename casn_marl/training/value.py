@@ -91,12 +91,10 @@ class SARLLookaheadPolicy(TensorDictModuleBase):
     TorchRL's ``EGreedyModule``, it explores only under ``ExplorationType.RANDOM`` (the
     collector's default) and is greedy under ``DETERMINISTIC``.
 
-    The workers' commands are computed by the lookahead and again by the env's step:
-    :class:`~casn_marl.torchrl.CASNEnv` takes explicit worker velocities only with
-    ``workers_as_agents``, so they cannot be handed over (the two calls agree: the
-    policies are deterministic functions of the world's state). The second batched ORCA
-    call costs about 4-5 ms per step at 8-32 envs, ~10% of a collection step and ~2% of a
-    training iteration, which the 100 minibatch updates dominate.
+    The workers' commands are computed once, by the lookahead
+    (``CrowdWorld.worker_commands``): the world keeps a stateless policy's answer until
+    its state changes, so the env's step that follows reuses it instead of running ORCA
+    a second time.
 
     Args:
         env: the :class:`~casn_marl.torchrl.CASNEnv` being collected from (not registered
