@@ -325,11 +325,12 @@ def _casn(mode: str) -> CASNEnv:
 
 
 def _casn_state(env: CASNEnv):
+    state = env.state_dict()
     return {
-        "world": env.world.state_dict(),
-        "counter": env._episode_counter.clone(),
-        "base": env.seed_base,
-        "done": (env._terminated.clone(), env._truncated.clone()),
+        "world": state["world"],
+        "counter": state["episode_counter"],
+        "base": state["seed_base"],
+        "done": (state["terminated"], state["truncated"]),
     }
 
 
