@@ -13,7 +13,15 @@ from .types import DEFAULT_ZONES
 
 _np_bool = np.bool_
 
-__all__ = ["CrowdConfig", "SCENARIOS", "REWARDS", "KINEMATICS", "ROBOT_ACTIONS", "ACTION_FRAMES"]
+__all__ = [
+    "CrowdConfig",
+    "RANDOM_V_PREF",
+    "SCENARIOS",
+    "REWARDS",
+    "KINEMATICS",
+    "ROBOT_ACTIONS",
+    "ACTION_FRAMES",
+]
 
 SCENARIOS = ("circle_crossing", "square_crossing", "mixed")
 # "mixed" draws up to this many workers an episode (casn_marl.scenarios.MIXED_MAX_HUMANS).
@@ -23,6 +31,9 @@ KINEMATICS = ("holonomic", "unicycle")
 ROBOT_ACTIONS = ("discrete", "continuous")
 ACTION_FRAMES = ("world", "goal")
 AGGREGATIONS = ("worst", "sum")
+#: ``randomize_attributes`` draws each worker's v_pref (m/s) uniformly in this range, as
+#: CrowdNav does; its top is the fastest a worker can then be commanded.
+RANDOM_V_PREF = (0.5, 1.5)
 
 
 def _is_real(value) -> bool:

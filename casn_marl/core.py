@@ -54,6 +54,8 @@ __all__ = [
     "robot_observation",
     "step_outcomes",
     "ROBOT_STATE_DIM",
+    "WORKER_OWN_COLUMNS",
+    "read_worker_own",
     "worker_row_dim",
     "WORKER_OWN_DIM",
     "WORKER_OTHER_DIM",
@@ -61,10 +63,32 @@ __all__ = [
 
 #: The robot's own state: distance to goal, v_pref, heading, radius, vx, vy (goal frame).
 ROBOT_STATE_DIM = 6
+#: The columns of a worker's own row (``worker_observation()["own"]``), written by
+#: :meth:`CrowdWorld.worker_observation` and read back by :func:`read_worker_own`.
+WORKER_OWN_COLUMNS = {
+    "position": slice(0, 2),
+    "velocity": slice(2, 4),
+    "goal": slice(4, 6),
+    "radius": slice(6, 7),
+    "v_pref": slice(7, 8),
+    "type_one_hot": slice(8, 11),
+    "zone": slice(11, 12),
+}
 #: A worker's own state: px, py, vx, vy, gx, gy, radius, v_pref, type one-hot (3), zone.
 WORKER_OWN_DIM = 12
 #: What a worker sees of another agent: px, py, vx, vy, radius.
 WORKER_OTHER_DIM = 5
+
+
+def read_worker_own(own: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The fields of workers' own rows ``[..., 12]`` (:data:`WORKER_OWN_COLUMNS`):
+    ``position, velocity, goal [..., 2]``, ``radius, v_pref, zone [...]`` and
+    ``worker_type [...]`` int64 (from the one-hot)."""
+    col = {k: own[..., c] for k, c in WORKER_OWN_COLUMNS.items()}
+    for k in ("radius", "v_pref", "zone"):
+        col[k] = col[k][..., 0]
+    col["worker_type"] = col.pop("type_one_hot").argmax(-1)
+    return col
 
 
 def worker_row_dim(observe_worker_type: bool) -> int:
@@ -702,6 +726,26 @@ class CrowdWorld:
             config=self.config,
         )
 
+    def separation_now(self, env_ids: torch.Tensor | None = None) -> torch.Tensor:
+        """``[E, N]`` each worker's current surface-to-surface distance from the robot
+        (inf for inactive slots): the separation before any step, at a reset.
+
+        Args:
+            env_ids: ``[E]`` the envs (default: all B).
+        """
+        pick = slice(None) if env_ids is None else env_ids
+        robot, position = self.robot_position[pick], self.position[pick]
+        separation = separation_along_step(
+            robot,
+            torch.zeros_like(robot),
+            self.robot_radius[pick],
+            position,
+            torch.zeros_like(position),
+            self.radius[pick],
+            self.config.time_step,
+        )
+        return torch.where(self.active[pick], separation, float("inf"))
+
     def worker_zone(self) -> torch.Tensor:
         """``[B, N]`` each worker's work-zone radius (Table 1 by type)."""
         return self.zones[self.worker_type]
@@ -987,6 +1031,7 @@ class CrowdWorld:
             return cached[2]
         b, n = self.active.shape
         one_hot = torch.nn.functional.one_hot(self.worker_type, 3).to(self.dtype)
+        # WORKER_OWN_COLUMNS from goal on; position and velocity go first at each step.
         own_fixed = torch.cat(
             [
                 self.goal,

@@ -24,7 +24,10 @@ __all__ = [
     "SUMMARY_KEYS",
     "SUMMARY_INPUT_KEYS",
     "EPISODE_KEYS",
+    "STEP_INFO_KEYS",
+    "ZONE_KEYS",
     "step_metrics",
+    "start_metrics",
     "EpisodeAccumulator",
     "summarize",
     "format_markdown_row",
@@ -80,6 +83,21 @@ EPISODE_KEYS = (
 )
 
 
+#: The per-step info of every view, in this order: :func:`step_metrics`'s entries, then
+#: the step's outcome flags.
+STEP_INFO_KEYS = (
+    "min_separation",
+    "violation",
+    "violation_separation",
+    "event",
+    "collision",
+    "success",
+    "timeout",
+)
+#: Entries with one column per work zone, ``[..., 3]`` (small, medium, large).
+ZONE_KEYS = ("violation", "violation_separation", "violation_steps", "violation_separation_sum")
+
+
 def step_metrics(
     separation: torch.Tensor,
     worker_type: torch.Tensor,
@@ -123,6 +141,28 @@ def step_metrics(
         "violation": violation,
         "violation_separation": violation_separation,
         "event": event,
+    }
+
+
+def start_metrics(separation: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The per-step info (:data:`STEP_INFO_KEYS`) of envs that just started, before any
+    step: the current distance as ``min_separation``, no violation, no event.
+
+    Args:
+        separation: ``[E, N]`` current surface-to-surface distances (inf when inactive;
+            :meth:`CrowdWorld.separation_now <casn_marl.core.CrowdWorld.separation_now>`).
+    """
+    e = separation.shape[0]
+    pad = separation.new_full((e, 1), float("inf"))  # defined without workers
+    no = torch.zeros(e, dtype=torch.bool, device=separation.device)
+    return {
+        "min_separation": torch.cat([separation, pad], dim=1).amin(dim=1),
+        "violation": torch.zeros(e, 3, dtype=torch.bool, device=separation.device),
+        "violation_separation": separation.new_zeros(e, 3),
+        "event": torch.full((e,), int(Event.NONE), dtype=torch.int64, device=separation.device),
+        "collision": no,
+        "success": no.clone(),
+        "timeout": no.clone(),
     }
 
 

@@ -47,10 +47,9 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from .actions import N_ACTIONS
-from .config import CrowdConfig
+from .config import RANDOM_V_PREF, CrowdConfig
 from .core import ROBOT_STATE_DIM, WORKER_OTHER_DIM, WORKER_OWN_DIM, CrowdWorld, worker_row_dim
-from .geometry import separation_along_step
-from .metrics import Event
+from .metrics import STEP_INFO_KEYS, ZONE_KEYS, Event, start_metrics
 from .observations import (
     ROBOT_PARTS,
     WORKER_PARTS,
@@ -70,18 +69,13 @@ __all__ = ["CASNParallelEnv", "parallel_env", "env", "ROBOT", "INFO_KEYS", "SEED
 ROBOT = "robot_0"
 #: The info keys every agent has, at reset and at every step (workers also get
 #: ``separation``, their own separation from the robot along the step).
-INFO_KEYS = (
-    "min_separation",
-    *(f"violation_{z}" for z in ZONE_NAMES),
-    *(f"violation_separation_{z}" for z in ZONE_NAMES),
-    "event",
-    "collision",
-    "success",
-    "timeout",
+INFO_KEYS = tuple(
+    flat
+    for key in STEP_INFO_KEYS
+    for flat in ((f"{key}_{z}" for z in ZONE_NAMES) if key in ZONE_KEYS else (key,))
 )
 #: Seeds between consecutive episodes of one seed's stream (see :class:`CASNParallelEnv`).
 SEED_STREAM_STRIDE = 2**32
-_MAX_RANDOM_V_PREF = 1.5  # randomize_attributes draws v_pref from U(0.5, 1.5)
 # Consecutive seeds banked at once (casn_marl.bank): the first run, and the most.
 _FIRST_PREFETCH = 32
 _MAX_PREFETCH = 512
@@ -295,7 +289,7 @@ class CASNParallelEnv(ParallelEnv):
 
     def _worker_action_space(self) -> spaces.Box:
         cfg = self.config
-        v = _MAX_RANDOM_V_PREF if cfg.randomize_attributes else cfg.human_v_pref
+        v = RANDOM_V_PREF[1] if cfg.randomize_attributes else cfg.human_v_pref
         return spaces.Box(-v, v, shape=(2,), dtype=np.float32)
 
     def _robot_observation_space(self) -> spaces.Space:
@@ -388,28 +382,8 @@ class CASNParallelEnv(ParallelEnv):
 
         # No step yet: the separation is the current surface-to-surface distance.
         w = self.world
-        separation = separation_along_step(
-            w.robot_position,
-            torch.zeros_like(w.robot_position),
-            w.robot_radius,
-            w.position,
-            torch.zeros_like(w.position),
-            w.radius,
-            self.config.time_step,
-        )
-        separation = torch.where(w.active, separation, float("inf"))
-        no = torch.zeros(1, dtype=torch.bool)
-        info = {
-            "min_separation": separation.amin(dim=1)
-            if separation.shape[1]
-            else torch.full((1,), float("inf")),
-            "violation": torch.zeros(1, 3, dtype=torch.bool),
-            "violation_separation": torch.zeros(1, 3),
-            "event": torch.full((1,), int(Event.NONE)),
-            "collision": no,
-            "success": no,
-            "timeout": no,
-        }
+        separation = w.separation_now()
+        info = start_metrics(separation)
         self._episode_constants = _EpisodeConstants(w)
         self._records = [(w.time, w.robot_position, w.position, separation, int(Event.NONE))]
         observations = self._observe(listed)

@@ -28,7 +28,6 @@ import numpy as np
 import torch
 
 from .config import CrowdConfig
-from .geometry import separation_along_step
 from .metrics import Event
 from .types import WorkerType
 
@@ -83,16 +82,7 @@ def snapshot(
         env: which of the B environments.
     """
     if separation is None:
-        still = torch.zeros_like(world.robot_position)
-        separation = separation_along_step(
-            world.robot_position,
-            still,
-            world.robot_radius,
-            world.position,
-            torch.zeros_like(world.position),
-            world.radius,
-            world.config.time_step,
-        )
+        separation = world.separation_now()
     zone = world.worker_zone()[env]
     active = world.active[env]
     numpy = lambda t: t.detach().to("cpu", torch.float32).numpy()

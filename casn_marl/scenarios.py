@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .config import CrowdConfig
+from .config import RANDOM_V_PREF, CrowdConfig
 from .rng import uniform
 
 __all__ = [
@@ -176,7 +176,9 @@ def sample_crowd(
     static = static | (still[:, None] & active)  # mixed: a static episode's workers
 
     if config.randomize_attributes:
-        v_pref = 0.5 + uniform(seeds[:, None], _S_ATTR, slots[None, :], 0, dtype=dtype)
+        v_low, v_high = RANDOM_V_PREF  # v_high - v_low is exactly 1.0: the bits of U(0, 1)
+        u = uniform(seeds[:, None], _S_ATTR, slots[None, :], 0, dtype=dtype)
+        v_pref = v_low + (v_high - v_low) * u
         radius = 0.3 + 0.2 * uniform(seeds[:, None], _S_ATTR, slots[None, :], 1, dtype=dtype)
     else:
         v_pref = torch.full((e, n), config.human_v_pref, dtype=dtype, device=device)

@@ -78,12 +78,18 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from .actions import N_ACTIONS
-from .config import CrowdConfig
-from .core import ROBOT_STATE_DIM, WORKER_OTHER_DIM, WORKER_OWN_DIM, CrowdWorld, worker_row_dim
+from .config import RANDOM_V_PREF, CrowdConfig
+from .core import (
+    ROBOT_STATE_DIM,
+    WORKER_OTHER_DIM,
+    WORKER_OWN_DIM,
+    CrowdWorld,
+    read_worker_own,
+    worker_row_dim,
+)
 from .curriculum import DensityCurriculum
-from .geometry import separation_along_step
 from .humans import CrowdState, make_human_policy
-from .metrics import EPISODE_KEYS
+from .metrics import EPISODE_KEYS, STEP_INFO_KEYS, ZONE_KEYS, start_metrics
 from .observations import (
     ROBOT_PARTS,
     WORKER_PARTS,
@@ -95,24 +101,14 @@ from .observations import (
 
 __all__ = ["CASNEnv", "HumanPolicyModule"]
 
-#: Per-step info entries under ``("robot", "info")``, the core's ``StepResult.info`` keys.
-INFO_KEYS = (
-    "min_separation",
-    "violation",
-    "violation_separation",
-    "event",
-    "collision",
-    "success",
-    "timeout",
-)
+#: Per-step info entries under ``("robot", "info")``: the core's ``StepResult.info`` keys.
+INFO_KEYS = STEP_INFO_KEYS
 _BOOL_INFO = ("violation", "collision", "success", "timeout")
 _BOOL_EPISODE = ("success", "collision", "timeout")
 _INT_EPISODE = ("steps", "violation_steps")
 # Crowds prefetched (casn_marl.bank): every env's next ceil(rows / B) episodes (at least
 # a few), rows growing 128, 512, then this.
 _PREFETCH_ENVS = 1024
-# 3-vectors (one per zone) among the info and episode entries.
-_ZONE_KEYS = ("violation", "violation_separation", "violation_steps", "violation_separation_sum")
 # Velocity rows whose largest component exceeds this are scaled down to it (keeping their
 # direction) before the world's float32 speed cap, whose norm would overflow; far above
 # any v_pref, so the cap itself is unchanged.
@@ -552,8 +548,8 @@ class CASNEnv(EnvBase):
                     shape=wn,
                     device=dev,
                 )
-            # Randomized workers prefer up to 1.5 m/s; the world caps each at its own v_pref.
-            v_max = 1.5 if cfg.randomize_attributes else cfg.human_v_pref
+            # Randomized workers prefer up to RANDOM_V_PREF[1]; the world caps each at its own.
+            v_max = RANDOM_V_PREF[1] if cfg.randomize_attributes else cfg.human_v_pref
             action["worker"] = Composite(
                 {"action": Bounded(-v_max, v_max, shape=(*wn, 2), dtype=f, device=dev)},
                 shape=wn,
@@ -1101,31 +1097,19 @@ class CASNEnv(EnvBase):
         return self._last_output
 
     def _reset_info(self, env_ids: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Infos before any step of the envs ``env_ids`` ``[E]``: no event, and (as the
-        PettingZoo view) the current surface-to-surface distance as ``min_separation``.
+        """Infos before any step of the envs ``env_ids`` ``[E]``
+        (:func:`~casn_marl.metrics.start_metrics`, as the PettingZoo view).
 
         Rows of the other envs are zeros: a partial reset keeps their entries.
         """
-        b, dev, f, w = self.num_envs, self.device, self.dtype, self.world
+        b, dev, f = self.num_envs, self.device, self.dtype
+        start = start_metrics(self.world.separation_now(env_ids))
         out = {}
         for k in INFO_KEYS:
-            shape = (b, 3) if k in _ZONE_KEYS else (b,)
+            shape = (b, 3) if k in ZONE_KEYS else (b,)
             dtype = torch.bool if k in _BOOL_INFO else torch.int64 if k == "event" else f
             out[k] = torch.zeros(shape, dtype=dtype, device=dev)
-        robot, position = w.robot_position[env_ids], w.position[env_ids]
-        separation = separation_along_step(
-            robot,
-            torch.zeros_like(robot),
-            w.robot_radius[env_ids],
-            position,
-            torch.zeros_like(position),
-            w.radius[env_ids],
-            self.config.time_step,
-        )
-        separation = torch.where(w.active[env_ids], separation, float("inf"))
-        out["min_separation"][env_ids] = (
-            separation.amin(dim=1) if separation.shape[1] else float("inf")
-        )
+            out[k][env_ids] = start[k]
         return out
 
     def _episode_template(self) -> dict[str, torch.Tensor]:
@@ -1133,7 +1117,7 @@ class CASNEnv(EnvBase):
         b, dev, f = self.num_envs, self.device, self.dtype
         out = {}
         for k in EPISODE_KEYS:
-            shape = (b, 3) if k in _ZONE_KEYS else (b,)
+            shape = (b, 3) if k in ZONE_KEYS else (b,)
             dtype = torch.bool if k in _BOOL_EPISODE else torch.int64 if k in _INT_EPISODE else f
             out[k] = torch.zeros(shape, dtype=dtype, device=dev)
         return out
@@ -1245,13 +1229,14 @@ class HumanPolicyModule(TensorDictModuleBase):
         # Every worker that sees the robot holds the same row of it: take the first one's.
         first = seen[:, :, n].to(torch.int8).argmax(dim=1)
         robot = others[torch.arange(own.shape[0], device=own.device), first, n]  # [B', 5]
+        col = read_worker_own(own)
         state = CrowdState(
-            position=own[..., 0:2],
-            velocity=own[..., 2:4],
-            goal=own[..., 4:6],
-            radius=own[..., 6],
-            v_pref=own[..., 7],
-            worker_type=own[..., 8:11].argmax(-1),
+            position=col["position"],
+            velocity=col["velocity"],
+            goal=col["goal"],
+            radius=col["radius"],
+            v_pref=col["v_pref"],
+            worker_type=col["worker_type"],
             active=active,
             static=torch.zeros_like(active),
             robot_position=robot[:, 0:2],

@@ -402,3 +402,34 @@ def test_cuda_world_matches_cpu():
             w.step(a.to(device))
         out.append(w.position.cpu())
     assert torch.allclose(out[0], out[1], atol=1e-4)
+
+
+def test_worker_own_rows_read_back_through_their_one_layout():
+    from casn_marl.core import WORKER_OWN_COLUMNS, WORKER_OWN_DIM, read_worker_own
+
+    assert max(c.stop for c in WORKER_OWN_COLUMNS.values()) == WORKER_OWN_DIM
+    w = CrowdWorld(CrowdConfig(n_humans=5, max_humans=7, randomize_attributes=True), 3)
+    w.reset(torch.arange(3) + 40)
+    w.step(torch.zeros(3, dtype=torch.int64))
+    col = read_worker_own(w.worker_observation()["own"])
+    for k in ("position", "velocity", "goal", "radius", "v_pref", "worker_type"):
+        assert torch.equal(col[k], getattr(w, k)), k
+    assert torch.equal(col["zone"], w.worker_zone())
+
+
+def test_reset_separation_is_the_surface_distance_now():
+    from casn_marl.metrics import STEP_INFO_KEYS, start_metrics
+
+    w = CrowdWorld(CrowdConfig(n_humans=4, max_humans=6), 2)
+    w.reset(torch.tensor([3, 4]))
+    sep = w.separation_now()
+    centre = torch.linalg.vector_norm(w.position - w.robot_position[:, None], dim=-1)
+    brute = torch.where(w.active, centre - w.radius - w.robot_radius[:, None], float("inf"))
+    torch.testing.assert_close(sep, brute)
+    assert torch.equal(w.separation_now(torch.tensor([1])), sep[1:])
+    info = start_metrics(sep)
+    assert tuple(info) == STEP_INFO_KEYS
+    assert torch.equal(info["min_separation"], brute.amin(dim=1))
+    assert not info["violation"].any() and not info["collision"].any()
+    assert (info["event"] == Event.NONE).all()
+    assert start_metrics(sep[:, :0])["min_separation"].isinf().all()  # no workers
