@@ -6,26 +6,20 @@ import csv
 import json
 from pathlib import Path
 
+from .metrics import SUMMARY_KEYS
+from .shipped import DATA_DIR
+
 __all__ = ["compare", "paper_tables", "beside_paper", "PAPER_COLUMNS"]
 
-#: The paper's columns (``shared/paper/tables.json``), a subset of ``SUMMARY_KEYS``.
-PAPER_COLUMNS = (
-    "avg_duration_s",
-    "success_rate",
-    "collision_rate",
-    "violation_freq_small",
-    "violation_freq_medium",
-    "violation_freq_large",
-    "violation_dist_small",
-    "violation_dist_medium",
-    "violation_dist_large",
-)
+#: The paper's columns (``casn_marl/data/paper_tables.json``): our summary's, but for the
+#: timeout rate and the episode count, which its tables do not give.
+PAPER_COLUMNS = tuple(k for k in SUMMARY_KEYS if k not in ("timeout_rate", "episodes"))
 _TABLES = {5: "table2_low_density_5_humans", 10: "table3_high_density_10_humans"}
 
 
 def paper_tables() -> dict:
     """The paper's published figures: ``{5: {model: {column: value}}, 10: {...}}``."""
-    data = json.loads((Path(__file__).parent / "data" / "paper_tables.json").read_text())
+    data = json.loads((DATA_DIR / "paper_tables.json").read_text())
     cols = data["columns"]
     return {
         n: {m: dict(zip(cols, row)) for m, row in data[key].items()} for n, key in _TABLES.items()
@@ -36,16 +30,17 @@ def beside_paper(name: str, algo: str, results: dict) -> str:
     """A Markdown table of one model's rows ``{n_humans: summary}`` beside the paper's
     row of the same algorithm (``algo``, e.g. ``casn-trpo``) where the paper has one."""
     paper = paper_tables()
-    header = (
-        "| model | " + " | ".join(PAPER_COLUMNS) + " |\n|---" + "|---" * len(PAPER_COLUMNS) + "|"
-    )
-    lines = [header]
+    lines = [_header()]
     for n, summary in results.items():
         lines.append(_row(f"**{name}** ({n} workers)", summary))
         published = paper.get(int(n), {}).get(algo.upper())
         if published is not None:
             lines.append(_row(f"{algo.upper()} (paper, {n} workers)", published))
     return "\n".join(lines)
+
+
+def _header() -> str:
+    return "| model | " + " | ".join(PAPER_COLUMNS) + " |\n|---" + "|---" * len(PAPER_COLUMNS) + "|"
 
 
 def _fmt(v) -> str:
@@ -94,15 +89,16 @@ def compare(
             n: evaluate_policy(spec, n, episodes)[1] for n in (5, 10)
         }
     paper = paper_tables()
-    header = (
-        "| model | " + " | ".join(PAPER_COLUMNS) + " |\n|---" + "|---" * len(PAPER_COLUMNS) + "|"
-    )
     lines = []
     for n, title in (
         (5, "Table 2: low density (5 workers)"),
         (10, "Table 3: high density (10 workers)"),
     ):
-        lines += [f"### {title}, {episodes} test cases (seeds 1000-{999 + episodes})", "", header]
+        lines += [
+            f"### {title}, {episodes} test cases (seeds 1000-{999 + episodes})",
+            "",
+            _header(),
+        ]
         lines += [_row(f"**{name}** (ours)", r[n]) for name, r in results.items()]
         lines += [_row(f"{name} (paper)", row) for name, row in paper[n].items()]
         lines.append("")

@@ -77,8 +77,32 @@ def test_demonstrator_inflates_every_agent_as_crowdnav():
     torch.testing.assert_close(seen["radius"], expected)
 
 
-def test_paper_columns_are_summary_keys():
-    """Every column of the paper's tables is a metric that summarize() reports."""
-    from casn_marl.compare import PAPER_COLUMNS
+def test_paper_columns_are_the_shipped_tables_columns():
+    """The columns ``casn compare`` prints are those of the paper's tables, in order."""
+    import json
 
-    assert set(PAPER_COLUMNS) <= set(SUMMARY_KEYS)
+    from casn_marl.compare import PAPER_COLUMNS
+    from casn_marl.shipped import DATA_DIR
+
+    tables = json.loads((DATA_DIR / "paper_tables.json").read_text())
+    assert list(PAPER_COLUMNS) == tables["columns"]
+
+
+def test_compare_prints_ours_beside_the_papers_rows_per_density():
+    from casn_marl.compare import PAPER_COLUMNS, compare, paper_tables
+    from casn_marl.evaluation import evaluate_policy
+
+    text = compare([], episodes=4)
+    tables = text.split("### ")[1:]
+    assert [t.split(",")[0] for t in tables] == [
+        "Table 2: low density (5 workers)",
+        "Table 3: high density (10 workers)",
+    ]
+    for n, table in zip((5, 10), tables, strict=True):
+        rows = [[c.strip() for c in line.strip("|").split("|")] for line in table.splitlines()]
+        rows = [r for r in rows if len(r) == 1 + len(PAPER_COLUMNS)]
+        assert rows[0] == ["model", *PAPER_COLUMNS]
+        ours = evaluate_policy("orca", n, 4)[1]
+        cells = ["—" if ours[k] is None else f"{ours[k]:.2f}" for k in PAPER_COLUMNS]
+        assert rows[1] == ["---"] * len(rows[0]) and rows[2] == ["**ORCA** (ours)", *cells]
+        assert [r[0] for r in rows[3:]] == [f"{m} (paper)" for m in paper_tables()[n]]
