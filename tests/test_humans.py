@@ -157,3 +157,13 @@ def test_orca_policy_matches_the_rvo2_reference_in_the_world(visible):
             w.step(a)
         assert torch.allclose(worlds[0].velocity, worlds[1].velocity, atol=1e-4)
         assert torch.allclose(worlds[0].position, worlds[1].position, atol=1e-3)
+
+
+@pytest.mark.parametrize("name", ["orca", "rvo2"])
+def test_orca_humans_take_the_configs_safety_space_unless_given(name):
+    from casn_marl import CrowdConfig
+
+    config = CrowdConfig(orca_safety_space=0.2)
+    assert make_human_policy(name, config).safety_space == 0.2
+    assert make_human_policy(name, config, safety_space=0.05).safety_space == 0.05
+    assert make_human_policy(name, None).safety_space == 0.0

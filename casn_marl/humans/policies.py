@@ -30,6 +30,14 @@ def _with_robot(state: CrowdState):
     return pos, vel, radius, active
 
 
+def _safety_space(config, given: float | None) -> float:
+    """The ORCA radius margin: ``given``, else the config's ``orca_safety_space`` (0
+    without a config)."""
+    if given is not None:
+        return given
+    return config.orca_safety_space if config is not None else 0.0
+
+
 @register_human_policy("orca")
 class ORCAPolicy(HumanPolicy):
     """CrowdNav's ORCA humans on :func:`casn_marl.orca.orca_velocities`.
@@ -41,11 +49,7 @@ class ORCAPolicy(HumanPolicy):
     name = "orca"
 
     def __init__(self, config=None, *, safety_space: float | None = None):
-        self.safety_space = (
-            (config.orca_safety_space if config is not None else 0.0)
-            if safety_space is None
-            else safety_space
-        )
+        self.safety_space = _safety_space(config, safety_space)
 
     def act(self, state):
         from ..orca import orca_velocities

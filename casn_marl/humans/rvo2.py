@@ -14,7 +14,7 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
     raise ImportError("the 'rvo2' human policy needs pyrvo: pip install casn-marl[rvo2]") from exc
 
 from .base import CrowdState, HumanPolicy, preferred_velocity
-from .policies import RADIUS_INFLATION, _with_robot
+from .policies import RADIUS_INFLATION, _safety_space, _with_robot
 
 __all__ = ["RVO2Policy"]
 
@@ -31,11 +31,7 @@ class RVO2Policy(HumanPolicy):
     name = "rvo2"
 
     def __init__(self, config=None, *, safety_space: float | None = None):
-        self.safety_space = (
-            (config.orca_safety_space if config is not None else 0.0)
-            if safety_space is None
-            else safety_space
-        )
+        self.safety_space = _safety_space(config, safety_space)
         self._sims: dict[int, tuple[object, list[int]]] = {}
 
     def reset(self, state: CrowdState, env_ids: torch.Tensor) -> None:
