@@ -455,14 +455,18 @@ class CrowdWorld:
         self._policy_memo: tuple | None = None  # see policy_actions
 
     # -- reset ------------------------------------------------------------------------------
-    def reset(self, seeds, env_ids=None, n_humans=None) -> None:
+    def reset(self, seeds, env_ids=None, n_humans=None, *, config: CrowdConfig | None = None):
         """Start new episodes.
 
         Args:
             seeds: ``[E]`` episode seeds (an int for one env); each seed fixes its crowd.
             env_ids: ``[E]`` indices of the envs to reset (default: all B).
             n_humans: ``[E]`` worker counts, or None to draw from ``config.n_humans``.
+            config: the config these episodes start from (their crowd and the robot's
+                start), e.g. a curriculum stage's; default the world's. The world's own
+                config still governs every step.
         """
+        config = self.config if config is None else config
         if env_ids is None:
             env_ids = torch.arange(self.batch_size, device=self.device)
         env_ids = torch.as_tensor(env_ids, device=self.device).to(torch.int64).reshape(-1)
@@ -485,8 +489,13 @@ class CrowdWorld:
                 raise ValueError(
                     f"n_humans: counts must lie in [0, max_humans={self.config.max_humans}]"
                 )
-        crowd, banked = self._initial_crowd(seeds, n_humans)  # validates first
-        self._start(seeds, env_ids, crowd, banked)
+        if config.max_humans != self.config.max_humans:
+            raise ValueError(
+                f"config: max_humans={config.max_humans}, this world has "
+                f"{self.config.max_humans} worker slots"
+            )
+        crowd, banked = self._initial_crowd(seeds, n_humans, config)  # validates first
+        self._start(seeds, env_ids, crowd, banked, config=config)
 
     def reset_with_crowds(self, crowds, seeds, env_ids=None) -> None:
         """Start episodes from given crowds instead of sampled ones.
@@ -515,10 +524,10 @@ class CrowdWorld:
         live = None if self.bank is None else (torch.full_like(seeds, -1), seeds * 0)
         self._start(seeds, env_ids, crowd, live, robot)
 
-    def _start(self, seeds, env_ids, crowd, banked, robot=None) -> None:
+    def _start(self, seeds, env_ids, crowd, banked, robot=None, config=None) -> None:
         """Write the starts of ``env_ids`` ``[E]``: ``crowd``, and ``robot`` (a
-        :class:`~casn_marl.scenarios.RobotStart`, or None for the config's robot)."""
-        cfg = self.config
+        :class:`~casn_marl.scenarios.RobotStart`, or None for ``config``'s robot)."""
+        cfg = self.config if config is None else config
         self.position[env_ids] = crowd.position
         self.goal[env_ids] = crowd.goal
         self.velocity[env_ids] = 0
@@ -597,7 +606,7 @@ class CrowdWorld:
             n_humans = n_humans.expand(seeds.shape)
         return self.bank.lookup(self.config, seeds, n_humans)[0] >= 0
 
-    def _initial_crowd(self, seeds: torch.Tensor, n_humans):
+    def _initial_crowd(self, seeds: torch.Tensor, n_humans, config: CrowdConfig):
         """The crowds of ``seeds [E]``: from the bank where prefetched, else sampled.
 
         Returns:
@@ -605,9 +614,9 @@ class CrowdWorld:
             [E], row [E])`` of each env's banked trajectory (chunk -1: live policy).
         """
         if self.bank is None or not self.bank.chunks:
-            crowd = sample_crowd(self.config, seeds, n_humans, dtype=self.dtype)
+            crowd = sample_crowd(config, seeds, n_humans, dtype=self.dtype)
             return crowd, None if self.bank is None else (torch.full_like(seeds, -1), seeds * 0)
-        cid, row, simulated = self.bank.lookup(self.config, seeds, n_humans)
+        cid, row, simulated = self.bank.lookup(config, seeds, n_humans)
         hit = cid >= 0
         ids, counts = cid[hit].unique(return_counts=True)
         for c, count in zip(ids.tolist(), counts.tolist(), strict=True):
@@ -617,11 +626,11 @@ class CrowdWorld:
             packed = self.bank.chunks[int(ids)].packed[row]
         else:
             miss = (~hit).nonzero().squeeze(1)
-            packed = self.position.new_zeros((seeds.shape[0], self.config.max_humans, 9))
+            packed = self.position.new_zeros((seeds.shape[0], config.max_humans, 9))
             if miss.numel():
                 counts = None if n_humans is None else n_humans.expand(seeds.shape)[miss]
                 packed[miss] = pack_crowd(
-                    sample_crowd(self.config, seeds[miss], counts, dtype=self.dtype)
+                    sample_crowd(config, seeds[miss], counts, dtype=self.dtype)
                 )
             for c in ids.tolist():
                 pick = cid == c

@@ -89,7 +89,7 @@ from .core import (
 )
 from .curriculum import DensityCurriculum
 from .humans import CrowdState, make_human_policy
-from .metrics import EPISODE_KEYS, STEP_INFO_KEYS, ZONE_KEYS, start_metrics
+from .metrics import EPISODE_KEYS, STEP_INFO_KEYS, start_metrics
 from .observations import (
     ROBOT_PARTS,
     WORKER_PARTS,
@@ -103,9 +103,6 @@ __all__ = ["CASNEnv", "HumanPolicyModule"]
 
 #: Per-step info entries under ``("robot", "info")``: the core's ``StepResult.info`` keys.
 INFO_KEYS = STEP_INFO_KEYS
-_BOOL_INFO = ("violation", "collision", "success", "timeout")
-_BOOL_EPISODE = ("success", "collision", "timeout")
-_INT_EPISODE = ("steps", "violation_steps")
 # Crowds prefetched (casn_marl.bank): every env's next ceil(rows / B) episodes (at least
 # a few), rows growing 128, 512, then this.
 _PREFETCH_ENVS = 1024
@@ -338,6 +335,10 @@ class CASNEnv(EnvBase):
         self.validate_inputs = bool(validate_inputs)
         # Set by load_state_dict: the next reset continues the restored episodes.
         self._resume_pending = False
+        # Set by reset_with_crowds for the reset it runs through TorchRL's reset().
+        self._pending_crowds: list | None = None
+        # Crowds the next automatic prefetch asks for (grows x4 up to _PREFETCH_ENVS).
+        self._prefetch_rows = _PREFETCH_ENVS // 8
         self.curriculum = curriculum
         self.world = CrowdWorld(
             cfg, num_envs, device=self.device, dtype=dtype, human_policy=human_policy
@@ -390,10 +391,12 @@ class CASNEnv(EnvBase):
 
     # -- specs ------------------------------------------------------------------------------
     def _make_specs(self) -> None:
-        cfg, b, n, dev = self.config, self.num_envs, self.config.max_humans, self.device
+        """The specs of one env, unbatched (TorchRL expands them to ``[B]``, as its own
+        VMAS and PettingZoo wrappers do), and the zero templates of a reset."""
+        cfg, n, dev = self.config, self.config.max_humans, self.device
         f = self.dtype
         k = worker_row_dim(cfg.observe_worker_type)
-        one = (b, 1)
+        one = (1,)  # the robot group: one agent
 
         def flag(*shape):
             return Categorical(2, shape=shape, dtype=torch.bool, device=dev)
@@ -466,12 +469,12 @@ class CASNEnv(EnvBase):
             {
                 "robot": robot_obs,
                 "curriculum": Composite(
-                    {"stage": integer(b), "n_humans": integer(b), "replay": flag(b)},
-                    shape=(b,),
+                    {"stage": integer(), "n_humans": integer(), "replay": flag()},
+                    shape=(),
                     device=dev,
                 ),
             },
-            shape=(b,),
+            shape=(),
             device=dev,
         )
         if cfg.robot_action == "discrete":
@@ -489,14 +492,14 @@ class CASNEnv(EnvBase):
             {}
             if scripted
             else {"robot": Composite({"action": robot_action}, shape=one, device=dev)},
-            shape=(b,),
+            shape=(),
             device=dev,
         )
         reward = Composite(
             {}
             if scripted
             else {"robot": Composite({"reward": real(*one, 1)}, shape=one, device=dev)},
-            shape=(b,),
+            shape=(),
             device=dev,
         )
         done = Composite(
@@ -514,11 +517,11 @@ class CASNEnv(EnvBase):
                     device=dev,
                 ),
             },
-            shape=(b,),
+            shape=(),
             device=dev,
         )
         if self.workers_as_agents:
-            wn = (b, n)
+            wn = (n,)
             observation["worker"] = Composite(
                 {
                     "observation": real(*wn, worker_flat_dim(cfg))
@@ -542,7 +545,7 @@ class CASNEnv(EnvBase):
             if m is not None:  # the env's infos as every worker sees them
                 observation["worker", "info"] = Composite(
                     {
-                        key: Unbounded(shape=(*wn, *spec.shape[2:]), dtype=m, device=dev)
+                        key: Unbounded(shape=(*wn, *spec.shape[1:]), dtype=m, device=dev)
                         for key, spec in info.items()
                     },
                     shape=wn,
@@ -561,10 +564,14 @@ class CASNEnv(EnvBase):
                 shape=wn,
                 device=dev,
             )
-        self.observation_spec = observation
-        self.action_spec = action
-        self.reward_spec = reward
-        self.done_spec = done
+        self.full_observation_spec_unbatched = observation
+        self.full_action_spec_unbatched = action
+        self.full_reward_spec_unbatched = reward
+        self.full_done_spec_unbatched = done
+        # Zero entries of a reset's output, from the specs ([B] leading dims, no agent dim).
+        robot = self.full_observation_spec["robot"]
+        self._info_zero = {k: robot["info"][k].zero().squeeze(1) for k in INFO_KEYS}
+        self._episode_zero = {k: v.squeeze(1) for k, v in robot["episode"].zero().items()}
 
     # -- seeding ----------------------------------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:
@@ -769,7 +776,7 @@ class CASNEnv(EnvBase):
         cur = self.curriculum
         stage = torch.zeros_like(env_ids)
         replay = torch.zeros_like(env_ids, dtype=torch.bool)
-        crowds = getattr(self, "_pending_crowds", None)
+        crowds = self._pending_crowds
         if crowds is not None:
             self.world.reset_with_crowds(crowds, seeds, env_ids)
         elif cur is None:
@@ -781,16 +788,16 @@ class CASNEnv(EnvBase):
             if not cur.has_config_overrides:
                 self.world.reset(seeds, env_ids, n_humans=counts)
             else:
-                # One world reset per source stage, each sampling with that stage's config
+                # One world reset per source stage, each starting from that stage's config
                 # (a loop over at most the number of stages, never over envs).
-                base = self.world.config
-                try:
-                    for s in source.unique().tolist():
-                        pick = source == s
-                        self.world.config = self._stage_configs[s]
-                        self.world.reset(seeds[pick], env_ids[pick], n_humans=counts[pick])
-                finally:
-                    self.world.config = base
+                for s in source.unique().tolist():
+                    pick = source == s
+                    self.world.reset(
+                        seeds[pick],
+                        env_ids[pick],
+                        n_humans=counts[pick],
+                        config=self._stage_configs[s],
+                    )
         # Out of place, so that no earlier output can see the new values.
         self._stage = self._stage.index_put((env_ids,), stage)
         self._replay = self._replay.index_put((env_ids,), replay)
@@ -815,7 +822,7 @@ class CASNEnv(EnvBase):
         if not bool((seeds == automatic).all()):
             world.prefetch(seeds, simulate=simulate)
             return
-        rows = getattr(self, "_prefetch_rows", _PREFETCH_ENVS // 8)
+        rows = self._prefetch_rows
         self._prefetch_rows = min(4 * rows, _PREFETCH_ENVS)
         # A few episodes ahead at least, so that prefetches (of what is new) stay rare.
         ahead = max(4 if simulate else 3, -(-rows // b))
@@ -1102,25 +1109,15 @@ class CASNEnv(EnvBase):
 
         Rows of the other envs are zeros: a partial reset keeps their entries.
         """
-        b, dev, f = self.num_envs, self.device, self.dtype
         start = start_metrics(self.world.separation_now(env_ids))
-        out = {}
+        out = {k: v.clone() for k, v in self._info_zero.items()}
         for k in INFO_KEYS:
-            shape = (b, 3) if k in ZONE_KEYS else (b,)
-            dtype = torch.bool if k in _BOOL_INFO else torch.int64 if k == "event" else f
-            out[k] = torch.zeros(shape, dtype=dtype, device=dev)
-            out[k][env_ids] = start[k]
+            out[k][env_ids] = start[k].to(out[k].dtype)
         return out
 
     def _episode_template(self) -> dict[str, torch.Tensor]:
         """Zero per-episode entries (steps that end no episode)."""
-        b, dev, f = self.num_envs, self.device, self.dtype
-        out = {}
-        for k in EPISODE_KEYS:
-            shape = (b, 3) if k in ZONE_KEYS else (b,)
-            dtype = torch.bool if k in _BOOL_EPISODE else torch.int64 if k in _INT_EPISODE else f
-            out[k] = torch.zeros(shape, dtype=dtype, device=dev)
-        return out
+        return {k: v.clone() for k, v in self._episode_zero.items()}
 
     # -- scripted workers as a module -------------------------------------------------------
     def human_policy_module(self, policy=None) -> HumanPolicyModule:
