@@ -60,6 +60,174 @@ class OrcaInfo(NamedTuple):
 
 
 # --------------------------------------------------------------------------------------
+# public API and dispatch (eager, or the compiled row-wise path)
+# --------------------------------------------------------------------------------------
+
+
+def orca_velocities(
+    positions: Tensor,
+    velocities: Tensor,
+    pref_velocities: Tensor,
+    radii: Tensor,
+    max_speeds: Tensor,
+    active: Tensor,
+    *,
+    time_step: float,
+    neighbor_dist: float = 10.0,
+    max_neighbors: int = 10,
+    time_horizon: float = 5.0,
+    return_info: bool = False,
+    compile: bool = False,
+) -> Tensor | tuple[Tensor, OrcaInfo]:
+    """New velocities of one RVO2 ``doStep`` (agent-agent ORCA, no obstacles), batched.
+
+    For every active agent this computes what RVO2's ``Agent::computeNewVelocity`` stores
+    as ``newVelocity_``: the ``max_neighbors`` nearest other active agents closer than
+    ``neighbor_dist`` each give an ORCA half-plane (time horizon ``time_horizon``, or
+    ``time_step`` when already overlapping); the velocity closest to the preferred one
+    inside all of them and the ``max_speeds`` disc is chosen (``linearProgram2``), or, when
+    they are infeasible, the one violating them least (``linearProgram3``). Positions are
+    not advanced.
+
+    In float32 the arithmetic follows RVO2 operation by operation, so results agree with
+    RVO2 to rounding (in practice bit for bit). Two documented departures, both
+    measure-zero: with more than 10 agents RVO2's k-d tree may order exactly tied
+    neighbour distances differently (here the lower index comes first); and where RVO2
+    would divide by an exactly zero length (a coincident neighbour with identical
+    velocity) its NaN line, which RVO2's comparisons never act on, is dropped. Outputs are
+    finite for finite inputs.
+
+    Args:
+        positions: ``[B, N, 2]`` agent positions, float32 or float64; sets dtype and device.
+        velocities: ``[B, N, 2]`` current velocities.
+        pref_velocities: ``[B, N, 2]`` preferred velocities.
+        radii: ``[B, N]`` agent radii.
+        max_speeds: ``[B, N]`` maximum speeds.
+        active: ``[B, N]`` bool. Inactive slots are not seen as neighbours and get a zero
+            velocity.
+        time_step: RVO2 ``timeStep`` (s), > 0; used for overlapping agents.
+        neighbor_dist: RVO2 ``neighborDist``, > 0.
+        max_neighbors: RVO2 ``maxNeighbors``, >= 0.
+        time_horizon: RVO2 ``timeHorizon`` (s), > 0.
+        return_info: also return an :class:`OrcaInfo`.
+        compile: use the ``torch.compile``'d row-wise formulation (same results; several
+            times faster for large batches, but the first call for each ``N``,
+            ``max_neighbors``, dtype and device compiles for a minute or more; later
+            processes reuse inductor's on-disk cache).
+
+    Returns:
+        ``[B, N, 2]`` new velocities in the dtype of ``positions``; with ``return_info``,
+        a tuple ``(velocities, OrcaInfo)``.
+
+    Raises:
+        ValueError: a wrong shape, dtype or device (the message names the argument and
+            the expected and actual shapes), a NaN or infinite input of an active agent,
+            a negative radius or max speed of an active agent (the message names the
+            argument, the ``[b, i]`` and the value), a non-positive ``time_step``,
+            ``time_horizon`` or ``neighbor_dist``, or a negative ``max_neighbors``.
+            Inactive slots are not checked: they are never read.
+    """
+    _validate(positions, velocities, pref_velocities, radii, max_speeds, active)
+    _check_values(positions, velocities, pref_velocities, radii, max_speeds, active)
+    time_step = _check_positive("time_step", time_step)
+    time_horizon = _check_positive("time_horizon", time_horizon)
+    neighbor_dist = _check_positive("neighbor_dist", neighbor_dist)
+    max_neighbors = _check_max_neighbors(max_neighbors)
+    return _orca(
+        positions, velocities, pref_velocities, radii, max_speeds, active, time_step,
+        neighbor_dist, max_neighbors, time_horizon, return_info,
+        "compiled" if compile else "eager",
+    )  # fmt: skip
+
+
+def _orca(
+    positions, velocities, pref_velocities, radii, max_speeds, active, time_step,
+    neighbor_dist, max_neighbors, time_horizon, return_info, mode,
+):  # fmt: skip
+    """:func:`orca_velocities` on validated inputs; ``mode`` is ``"eager"`` (vectorised,
+    row-compacted), ``"rowwise"`` (the compile path's formulation, run eagerly: for tests)
+    or ``"compiled"``."""
+    dtype = positions.dtype
+    b, n, _ = positions.shape
+    m = b * n
+    k = min(max_neighbors, n - 1) if n > 0 else 0
+    one = torch.tensor(1.0, dtype=dtype)
+    inv_th = float(one / _in_dtype(time_horizon, dtype))  # RVO2: 1.0F / timeHorizon_
+    inv_ts = float(one / _in_dtype(time_step, dtype))
+    nd = torch.tensor(neighbor_dist, dtype=dtype)
+    range_sq = float(nd * nd)  # RVO2: neighborDist_ * neighborDist_
+    radius = max_speeds.reshape(m)
+
+    if mode != "eager" and (n > 16 or m == 0):
+        mode = "eager"  # the sorting network grows as N^2; nothing to compile when empty
+    if mode == "eager":
+        lines, valid, res, line_fail, num_neighbors, num_lines = _dense_eager(
+            positions, velocities, pref_velocities, radii, max_speeds, active,
+            k, range_sq, inv_th, inv_ts,
+        )  # fmt: skip
+        lp3 = _lp3
+    else:
+        pad = _MIN_DYNAMIC - b if mode == "compiled" and b < _MIN_DYNAMIC else 0
+        agents = torch.cat(
+            (positions, velocities, radii[..., None], max_speeds[..., None], pref_velocities), -1
+        )
+        active_t = active
+        if pad:
+            agents = torch.cat((agents, agents.new_zeros((pad, n, 8))))
+            active_t = torch.cat((active, active.new_zeros((pad, n))))
+        agents = agents.permute(2, 1, 0).contiguous()  # [8, N, B]
+        active_t = active_t.t().contiguous()
+        dense = _compiled("dense") if mode == "compiled" else _dense_rowwise
+        lines, valid, res, line_fail, num_neighbors, num_lines = dense(
+            agents, active_t, k, range_sq, inv_th, inv_ts
+        )
+        radius = agents[5].reshape(-1)
+        lp3 = _compiled("lp3") if mode == "compiled" else _lp3_rowwise
+
+    needed_lp3 = line_fail < k
+    rows3 = torch.nonzero(needed_lp3).squeeze(1)
+    if mode == "compiled" and 0 < rows3.numel() < _MIN_DYNAMIC:  # repeat a row
+        rows3 = torch.cat((rows3, rows3[:1].expand(_MIN_DYNAMIC - rows3.numel())))
+    if rows3.numel():
+        res3 = lp3(
+            _take_rows(lines, rows3), valid.index_select(1, rows3),
+            line_fail.index_select(0, rows3), radius.index_select(0, rows3),
+            res.index_select(1, rows3),
+        )  # fmt: skip
+        res = res.index_copy(1, rows3, res3)
+
+    if mode == "eager":
+        out = res.t().reshape(b, n, 2)
+    else:  # rows were self-major, [N, B + pad]
+        out = res.reshape(2, n, -1).permute(2, 1, 0)[:b]
+        line_fail = line_fail.reshape(n, -1).t()[:b].reshape(-1)
+        needed_lp3 = line_fail < k
+        num_neighbors = num_neighbors.t()[:b]
+        num_lines = num_lines.t()[:b]
+    out = torch.where(active[..., None], out, 0.0)
+    if return_info:
+        return out, OrcaInfo(num_neighbors, num_lines, needed_lp3.reshape(b, n))
+    return out
+
+
+_COMPILED: dict[str, object] = {}
+# Compiled with dynamic shapes, a batch or row count is padded to at least this: sizes 0 and
+# 1, and (by "duck sizing") sizes equal to a static one (N, K, 8, 4, 2) at first trace,
+# would be specialised and recompile later.
+_MIN_DYNAMIC = 17
+
+
+def _compiled(name: str):
+    """The torch.compile'd row-wise functions, built on first use."""
+    if name not in _COMPILED:
+        # One fused loop per linear program needs fusion groups far above the default 64.
+        options = {"max_fusion_size": 100_000}
+        fn = {"dense": _dense_rowwise, "lp3": _lp3_rowwise}[name]
+        _COMPILED[name] = torch.compile(fn, dynamic=True, options=options)
+    return _COMPILED[name]
+
+
+# --------------------------------------------------------------------------------------
 # input validation
 # --------------------------------------------------------------------------------------
 
@@ -566,6 +734,52 @@ def _lp3(lines: Tensor, valid: Tensor, begin: Tensor, radius: Tensor, res: Tenso
     return res
 
 
+# The eager path's whole call: neighbours, lines and linearProgram2 for every row.
+def _dense_eager(
+    positions, velocities, pref_velocities, radii, max_speeds, active,
+    k: int, range_sq: float, inv_th: float, inv_ts: float,
+):  # fmt: skip
+    """Neighbours, ORCA lines and ``linearProgram2`` for all rows (eager, vectorised).
+
+    Returns:
+        ``(lines [K, 4, M], valid [K, M], res [2, M], line_fail [M], num_neighbors [B, N],
+        num_lines [B, N])``.
+    """
+    dtype, device = positions.dtype, positions.device
+    b, n, _ = positions.shape
+    m = b * n
+    if k > 0:
+        px, py = positions.unbind(-1)
+        idx, seen = _neighbors(px, py, active, k, range_sq)  # [K, M]
+        seen = seen & active.reshape(m)
+        num_neighbors = seen.sum(0).reshape(b, n)
+        # Slot by slot (temporaries of [M] stay in cache), gather the neighbours' state.
+        state = torch.stack((px, py, velocities[..., 0], velocities[..., 1], radii), 0)
+        state = state.reshape(5, m)
+        sx, sy, svx, svy, sr = state
+        idx = idx + torch.arange(0, m, n, device=device).repeat_interleave(n)  # rows in env
+        lines = torch.empty((k, 4, m), dtype=dtype, device=device)
+        valid = torch.empty((k, m), dtype=torch.bool, device=device)
+        for slot in range(k):
+            ox, oy, ovx, ovy, o_r = state.index_select(1, idx[slot])
+            rx = ox - sx
+            ry = oy - sy
+            # |rx, ry|^2 is the sort key's bits for real neighbours (finite anywhere else).
+            defined = _orca_line(
+                rx, ry, rx * rx + ry * ry, svx - ovx, svy - ovy, svx, svy, sr + o_r,
+                inv_th, inv_ts, out=lines[slot],
+            )  # fmt: skip
+            torch.logical_and(seen[slot], defined, out=valid[slot])
+        num_lines = valid.sum(0).reshape(b, n)
+    else:
+        lines = torch.zeros((0, 4, m), dtype=dtype, device=device)
+        valid = torch.zeros((0, m), dtype=torch.bool, device=device)
+        num_neighbors = num_lines = torch.zeros((b, n), dtype=torch.long, device=device)
+    pref = pref_velocities.reshape(m, 2).t().contiguous()  # [2, M]
+    res, line_fail = _lp2_closest(lines, valid, max_speeds.reshape(m), pref, active.reshape(m))
+    return lines, valid, res, line_fail, num_neighbors, num_lines
+
+
 # --------------------------------------------------------------------------------------
 # row-wise formulation (the torch.compile path)
 # --------------------------------------------------------------------------------------
@@ -761,216 +975,3 @@ def _dense_rowwise(
         num_lines = num_neighbors
     res = torch.stack((res_x, res_y)).reshape(2, m)
     return lines, valid, res, line_fail.reshape(m), num_neighbors, num_lines
-
-
-_COMPILED: dict[str, object] = {}
-# Compiled with dynamic shapes, a batch or row count is padded to at least this: sizes 0 and
-# 1, and (by "duck sizing") sizes equal to a static one (N, K, 8, 4, 2) at first trace,
-# would be specialised and recompile later.
-_MIN_DYNAMIC = 17
-
-
-def _compiled(name: str):
-    """The torch.compile'd row-wise functions, built on first use."""
-    if name not in _COMPILED:
-        # One fused loop per linear program needs fusion groups far above the default 64.
-        options = {"max_fusion_size": 100_000}
-        fn = {"dense": _dense_rowwise, "lp3": _lp3_rowwise}[name]
-        _COMPILED[name] = torch.compile(fn, dynamic=True, options=options)
-    return _COMPILED[name]
-
-
-# --------------------------------------------------------------------------------------
-# public API
-# --------------------------------------------------------------------------------------
-
-
-def orca_velocities(
-    positions: Tensor,
-    velocities: Tensor,
-    pref_velocities: Tensor,
-    radii: Tensor,
-    max_speeds: Tensor,
-    active: Tensor,
-    *,
-    time_step: float,
-    neighbor_dist: float = 10.0,
-    max_neighbors: int = 10,
-    time_horizon: float = 5.0,
-    return_info: bool = False,
-    compile: bool = False,
-) -> Tensor | tuple[Tensor, OrcaInfo]:
-    """New velocities of one RVO2 ``doStep`` (agent-agent ORCA, no obstacles), batched.
-
-    For every active agent this computes what RVO2's ``Agent::computeNewVelocity`` stores
-    as ``newVelocity_``: the ``max_neighbors`` nearest other active agents closer than
-    ``neighbor_dist`` each give an ORCA half-plane (time horizon ``time_horizon``, or
-    ``time_step`` when already overlapping); the velocity closest to the preferred one
-    inside all of them and the ``max_speeds`` disc is chosen (``linearProgram2``), or, when
-    they are infeasible, the one violating them least (``linearProgram3``). Positions are
-    not advanced.
-
-    In float32 the arithmetic follows RVO2 operation by operation, so results agree with
-    RVO2 to rounding (in practice bit for bit). Two documented departures, both
-    measure-zero: with more than 10 agents RVO2's k-d tree may order exactly tied
-    neighbour distances differently (here the lower index comes first); and where RVO2
-    would divide by an exactly zero length (a coincident neighbour with identical
-    velocity) its NaN line, which RVO2's comparisons never act on, is dropped. Outputs are
-    finite for finite inputs.
-
-    Args:
-        positions: ``[B, N, 2]`` agent positions, float32 or float64; sets dtype and device.
-        velocities: ``[B, N, 2]`` current velocities.
-        pref_velocities: ``[B, N, 2]`` preferred velocities.
-        radii: ``[B, N]`` agent radii.
-        max_speeds: ``[B, N]`` maximum speeds.
-        active: ``[B, N]`` bool. Inactive slots are not seen as neighbours and get a zero
-            velocity.
-        time_step: RVO2 ``timeStep`` (s), > 0; used for overlapping agents.
-        neighbor_dist: RVO2 ``neighborDist``, > 0.
-        max_neighbors: RVO2 ``maxNeighbors``, >= 0.
-        time_horizon: RVO2 ``timeHorizon`` (s), > 0.
-        return_info: also return an :class:`OrcaInfo`.
-        compile: use the ``torch.compile``'d row-wise formulation (same results; several
-            times faster for large batches, but the first call for each ``N``,
-            ``max_neighbors``, dtype and device compiles for a minute or more; later
-            processes reuse inductor's on-disk cache).
-
-    Returns:
-        ``[B, N, 2]`` new velocities in the dtype of ``positions``; with ``return_info``,
-        a tuple ``(velocities, OrcaInfo)``.
-
-    Raises:
-        ValueError: a wrong shape, dtype or device (the message names the argument and
-            the expected and actual shapes), a NaN or infinite input of an active agent,
-            a negative radius or max speed of an active agent (the message names the
-            argument, the ``[b, i]`` and the value), a non-positive ``time_step``,
-            ``time_horizon`` or ``neighbor_dist``, or a negative ``max_neighbors``.
-            Inactive slots are not checked: they are never read.
-    """
-    _validate(positions, velocities, pref_velocities, radii, max_speeds, active)
-    _check_values(positions, velocities, pref_velocities, radii, max_speeds, active)
-    time_step = _check_positive("time_step", time_step)
-    time_horizon = _check_positive("time_horizon", time_horizon)
-    neighbor_dist = _check_positive("neighbor_dist", neighbor_dist)
-    max_neighbors = _check_max_neighbors(max_neighbors)
-    return _orca(
-        positions, velocities, pref_velocities, radii, max_speeds, active, time_step,
-        neighbor_dist, max_neighbors, time_horizon, return_info,
-        "compiled" if compile else "eager",
-    )  # fmt: skip
-
-
-def _orca(
-    positions, velocities, pref_velocities, radii, max_speeds, active, time_step,
-    neighbor_dist, max_neighbors, time_horizon, return_info, mode,
-):  # fmt: skip
-    """:func:`orca_velocities` on validated inputs; ``mode`` is ``"eager"`` (vectorised,
-    row-compacted), ``"rowwise"`` (the compile path's formulation, run eagerly: for tests)
-    or ``"compiled"``."""
-    dtype = positions.dtype
-    b, n, _ = positions.shape
-    m = b * n
-    k = min(max_neighbors, n - 1) if n > 0 else 0
-    one = torch.tensor(1.0, dtype=dtype)
-    inv_th = float(one / _in_dtype(time_horizon, dtype))  # RVO2: 1.0F / timeHorizon_
-    inv_ts = float(one / _in_dtype(time_step, dtype))
-    nd = torch.tensor(neighbor_dist, dtype=dtype)
-    range_sq = float(nd * nd)  # RVO2: neighborDist_ * neighborDist_
-    radius = max_speeds.reshape(m)
-
-    if mode != "eager" and (n > 16 or m == 0):
-        mode = "eager"  # the sorting network grows as N^2; nothing to compile when empty
-    if mode == "eager":
-        lines, valid, res, line_fail, num_neighbors, num_lines = _dense_eager(
-            positions, velocities, pref_velocities, radii, max_speeds, active,
-            k, range_sq, inv_th, inv_ts,
-        )  # fmt: skip
-        lp3 = _lp3
-    else:
-        pad = _MIN_DYNAMIC - b if mode == "compiled" and b < _MIN_DYNAMIC else 0
-        agents = torch.cat(
-            (positions, velocities, radii[..., None], max_speeds[..., None], pref_velocities), -1
-        )
-        active_t = active
-        if pad:
-            agents = torch.cat((agents, agents.new_zeros((pad, n, 8))))
-            active_t = torch.cat((active, active.new_zeros((pad, n))))
-        agents = agents.permute(2, 1, 0).contiguous()  # [8, N, B]
-        active_t = active_t.t().contiguous()
-        dense = _compiled("dense") if mode == "compiled" else _dense_rowwise
-        lines, valid, res, line_fail, num_neighbors, num_lines = dense(
-            agents, active_t, k, range_sq, inv_th, inv_ts
-        )
-        radius = agents[5].reshape(-1)
-        lp3 = _compiled("lp3") if mode == "compiled" else _lp3_rowwise
-
-    needed_lp3 = line_fail < k
-    rows3 = torch.nonzero(needed_lp3).squeeze(1)
-    if mode == "compiled" and 0 < rows3.numel() < _MIN_DYNAMIC:  # repeat a row
-        rows3 = torch.cat((rows3, rows3[:1].expand(_MIN_DYNAMIC - rows3.numel())))
-    if rows3.numel():
-        res3 = lp3(
-            _take_rows(lines, rows3), valid.index_select(1, rows3),
-            line_fail.index_select(0, rows3), radius.index_select(0, rows3),
-            res.index_select(1, rows3),
-        )  # fmt: skip
-        res = res.index_copy(1, rows3, res3)
-
-    if mode == "eager":
-        out = res.t().reshape(b, n, 2)
-    else:  # rows were self-major, [N, B + pad]
-        out = res.reshape(2, n, -1).permute(2, 1, 0)[:b]
-        line_fail = line_fail.reshape(n, -1).t()[:b].reshape(-1)
-        needed_lp3 = line_fail < k
-        num_neighbors = num_neighbors.t()[:b]
-        num_lines = num_lines.t()[:b]
-    out = torch.where(active[..., None], out, 0.0)
-    if return_info:
-        return out, OrcaInfo(num_neighbors, num_lines, needed_lp3.reshape(b, n))
-    return out
-
-
-def _dense_eager(
-    positions, velocities, pref_velocities, radii, max_speeds, active,
-    k: int, range_sq: float, inv_th: float, inv_ts: float,
-):  # fmt: skip
-    """Neighbours, ORCA lines and ``linearProgram2`` for all rows (eager, vectorised).
-
-    Returns:
-        ``(lines [K, 4, M], valid [K, M], res [2, M], line_fail [M], num_neighbors [B, N],
-        num_lines [B, N])``.
-    """
-    dtype, device = positions.dtype, positions.device
-    b, n, _ = positions.shape
-    m = b * n
-    if k > 0:
-        px, py = positions.unbind(-1)
-        idx, seen = _neighbors(px, py, active, k, range_sq)  # [K, M]
-        seen = seen & active.reshape(m)
-        num_neighbors = seen.sum(0).reshape(b, n)
-        # Slot by slot (temporaries of [M] stay in cache), gather the neighbours' state.
-        state = torch.stack((px, py, velocities[..., 0], velocities[..., 1], radii), 0)
-        state = state.reshape(5, m)
-        sx, sy, svx, svy, sr = state
-        idx = idx + torch.arange(0, m, n, device=device).repeat_interleave(n)  # rows in env
-        lines = torch.empty((k, 4, m), dtype=dtype, device=device)
-        valid = torch.empty((k, m), dtype=torch.bool, device=device)
-        for slot in range(k):
-            ox, oy, ovx, ovy, o_r = state.index_select(1, idx[slot])
-            rx = ox - sx
-            ry = oy - sy
-            # |rx, ry|^2 is the sort key's bits for real neighbours (finite anywhere else).
-            defined = _orca_line(
-                rx, ry, rx * rx + ry * ry, svx - ovx, svy - ovy, svx, svy, sr + o_r,
-                inv_th, inv_ts, out=lines[slot],
-            )  # fmt: skip
-            torch.logical_and(seen[slot], defined, out=valid[slot])
-        num_lines = valid.sum(0).reshape(b, n)
-    else:
-        lines = torch.zeros((0, 4, m), dtype=dtype, device=device)
-        valid = torch.zeros((0, m), dtype=torch.bool, device=device)
-        num_neighbors = num_lines = torch.zeros((b, n), dtype=torch.long, device=device)
-    pref = pref_velocities.reshape(m, 2).t().contiguous()  # [2, M]
-    res, line_fail = _lp2_closest(lines, valid, max_speeds.reshape(m), pref, active.reshape(m))
-    return lines, valid, res, line_fail, num_neighbors, num_lines
