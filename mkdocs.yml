@@ -98,7 +98,7 @@ nav:
       - casn_marl: api/casn_marl.md
       - casn_marl.core: api/core.md
       - casn_marl.config: api/config.md
-      - casn_marl.types: api/types.md
+      - casn_marl.worker_types: api/worker_types.md
       - casn_marl.actions: api/actions.md
       - casn_marl.geometry: api/geometry.md
       - casn_marl.scenarios: api/scenarios.md
@@ -113,7 +113,6 @@ nav:
       - casn_marl.torchrl: api/torchrl.md
       - casn_marl.render: api/render.md
       - casn_marl.evaluation: api/evaluation.md
-      - casn_marl.baselines: api/baselines.md
       - casn_marl.policies: api/policies.md
       - casn_marl.curriculum: api/curriculum.md
       - casn_marl.shipped: api/shipped.md

@@ -19,7 +19,7 @@ from .humans import (
 from .metrics import EPISODE_KEYS, SUMMARY_KEYS, Event, summarize
 from .pettingzoo_env import CASNParallelEnv, env, parallel_env
 from .scenarios import sample_crowd
-from .types import DEFAULT_ZONES, ZONE_NAMES, WorkerType
+from .worker_types import DEFAULT_ZONES, ZONE_NAMES, WorkerType
 
 __version__ = "0.1.0"
 

@@ -9,7 +9,7 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
-from .types import DEFAULT_ZONES
+from .worker_types import DEFAULT_ZONES
 
 _np_bool = np.bool_
 

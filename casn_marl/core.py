@@ -39,7 +39,7 @@ from .bank import (
 )
 from .config import CrowdConfig
 from .geometry import separation_along_step
-from .humans import CrowdState, make_human_policy
+from .humans import CROWD_STATE_TENSORS, CrowdState, make_human_policy
 from .metrics import EpisodeAccumulator, step_metrics
 from .scenarios import sample_crowd
 
@@ -114,7 +114,7 @@ class WorldState:
         robot_heading, robot_radius, robot_v_pref: ``[...]``.
         position, velocity, goal: ``[..., N, 2]`` workers.
         radius, v_pref: ``[..., N]``.
-        worker_type: ``[..., N]`` int64 :class:`~casn_marl.types.WorkerType`.
+        worker_type: ``[..., N]`` int64 :class:`~casn_marl.worker_types.WorkerType`.
         active: ``[..., N]`` bool; inactive slots take no part in any rule.
         time: ``[...]`` seconds elapsed in the episode.
     """
@@ -699,37 +699,12 @@ class CrowdWorld:
     # -- views of the state ---------------------------------------------------------------
     def state(self) -> WorldState:
         """The :class:`WorldState` the rules read, ``[B]`` leading dims (references)."""
-        return WorldState(
-            self.robot_position,
-            self.robot_velocity,
-            self.robot_goal,
-            self.robot_heading,
-            self.robot_radius,
-            self.robot_v_pref,
-            self.position,
-            self.velocity,
-            self.goal,
-            self.radius,
-            self.v_pref,
-            self.worker_type,
-            self.active,
-            self.time,
-        )
+        return WorldState(*(getattr(self, k) for k in WorldState.__slots__))
 
     def crowd_state(self) -> CrowdState:
         """The :class:`~casn_marl.humans.CrowdState` human policies read."""
         return CrowdState(
-            position=self.position,
-            velocity=self.velocity,
-            goal=self.goal,
-            radius=self.radius,
-            v_pref=self.v_pref,
-            worker_type=self.worker_type,
-            active=self.active,
-            static=self.static,
-            robot_position=self.robot_position,
-            robot_velocity=self.robot_velocity,
-            robot_radius=self.robot_radius,
+            **{k: getattr(self, k) for k in CROWD_STATE_TENSORS},
             robot_visible=self.config.humans_see_robot,
             time_step=self.config.time_step,
             config=self.config,
@@ -838,19 +813,7 @@ class CrowdWorld:
         return v
 
     def _policy_inputs(self) -> tuple[torch.Tensor, ...]:
-        return (
-            self.position,
-            self.velocity,
-            self.goal,
-            self.radius,
-            self.v_pref,
-            self.worker_type,
-            self.active,
-            self.static,
-            self.robot_position,
-            self.robot_velocity,
-            self.robot_radius,
-        )
+        return tuple(getattr(self, k) for k in CROWD_STATE_TENSORS)
 
     def _policy_key(self) -> tuple | None:
         """What a stateless built-in policy's answer depends on (every input tensor, at
@@ -972,11 +935,7 @@ class CrowdWorld:
         out = torch.zeros_like(self.velocity)
         if rows.numel():
             state = self.crowd_state()
-            sub = {
-                k: getattr(state, k)[rows]
-                for k in CrowdState.__dataclass_fields__
-                if isinstance(getattr(state, k), torch.Tensor)
-            }
+            sub = {k: getattr(state, k)[rows] for k in CROWD_STATE_TENSORS}
             v = self.human_policy(
                 CrowdState(
                     **sub,

@@ -190,7 +190,7 @@ def episode_records(episodes: dict) -> list[dict]:
     ``outcome`` (``"success" | "collision" | "timeout"``), ``nav_time`` (s), ``steps``,
     ``violation_steps_{small,medium,large}`` (steps inside each zone),
     ``violation_separation_sum_{...}``, ``discounted_return`` and ``seed``."""
-    from .types import ZONE_NAMES
+    from .worker_types import ZONE_NAMES
 
     outcome = torch.full_like(episodes["steps"], 2)  # timeout unless it ended otherwise
     outcome = torch.where(episodes["collision"].bool(), 1, outcome)

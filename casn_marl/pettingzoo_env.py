@@ -61,7 +61,7 @@ from .observations import (
     worker_flat_dim,
 )
 from .render import Renderer, render_frames, snapshot
-from .types import ZONE_NAMES
+from .worker_types import ZONE_NAMES
 
 __all__ = ["CASNParallelEnv", "parallel_env", "env", "ROBOT", "INFO_KEYS", "SEED_STREAM_STRIDE"]
 

@@ -29,11 +29,11 @@ import torch
 
 from .config import CrowdConfig
 from .metrics import Event
-from .types import WorkerType
+from .worker_types import WorkerType
 
 __all__ = ["Snapshot", "snapshot", "Renderer", "render_frames", "save_video", "TYPE_COLORS"]
 
-#: Fill colour of each worker type (indexed by :class:`~casn_marl.types.WorkerType`).
+#: Fill colour of each worker type (indexed by :class:`~casn_marl.worker_types.WorkerType`).
 TYPE_COLORS = ("tab:blue", "tab:orange", "tab:green")
 _TYPE_LABELS = ("normal", "load-carrying", "in-activity")
 _VIOLATION_COLOR = "red"

@@ -78,7 +78,7 @@ class Crowd:
         goal: ``[E, N, 2]`` goals (a static worker's goal is its work spot).
         radius: ``[E, N]``.
         v_pref: ``[E, N]`` preferred speeds.
-        worker_type: ``[E, N]`` int64 :class:`~casn_marl.types.WorkerType` values.
+        worker_type: ``[E, N]`` int64 :class:`~casn_marl.worker_types.WorkerType` values.
         static: ``[E, N]`` bool, workers that stay at their work spot.
         active: ``[E, N]`` bool, the first ``n_humans`` slots.
     """
@@ -351,7 +351,7 @@ def _candidates(config, seeds, slots, attempts, v_pref, side, static, kind, dtyp
 
 
 # -- given crowds ----------------------------------------------------------------------------
-#: A crowd's ``type`` names, in :class:`~casn_marl.types.WorkerType` order.
+#: A crowd's ``type`` names, in :class:`~casn_marl.worker_types.WorkerType` order.
 TYPE_NAMES = ("normal", "load_carrying", "in_activity")
 
 

@@ -433,3 +433,17 @@ def test_reset_separation_is_the_surface_distance_now():
     assert not info["violation"].any() and not info["collision"].any()
     assert (info["event"] == Event.NONE).all()
     assert start_metrics(sep[:, :0])["min_separation"].isinf().all()  # no workers
+
+
+def test_reset_with_a_stage_config_starts_from_it_and_keeps_the_worlds():
+    base = CrowdConfig(n_humans=5, max_humans=6)
+    stage = base.replace(scenario="square_crossing", n_humans=6)
+    w = CrowdWorld(base, 2)
+    w.reset(torch.tensor([7, 8]), config=stage)
+    ref = sample_crowd(stage, torch.tensor([7, 8]))
+    assert torch.equal(w.position, ref.position) and torch.equal(w.goal, ref.goal)
+    assert w.config is base  # the step still runs under the world's config
+    w.reset(torch.tensor([7, 8]))
+    assert torch.equal(w.position, sample_crowd(base, torch.tensor([7, 8])).position)
+    with pytest.raises(ValueError, match="config: max_humans=9"):
+        w.reset(torch.tensor([7, 8]), config=base.replace(max_humans=9))

@@ -16,7 +16,7 @@ from pettingzoo.utils.conversions import parallel_to_aec
 import casn_marl
 from casn_marl.metrics import Event
 from casn_marl.pettingzoo_env import INFO_KEYS, ROBOT
-from casn_marl.types import WorkerType
+from casn_marl.worker_types import WorkerType
 
 # Dict observations are what the spec asks for; PettingZoo's checker prefers flat arrays.
 pytestmark = [
@@ -232,12 +232,21 @@ def test_human_policy_none_needs_every_worker():
 
 
 @pytest.mark.parametrize("policy", casn_marl.available_human_policies())
-def test_each_human_policy_runs(policy):
+def test_each_human_policy_moves_the_views_workers_as_the_world_does(policy):
+    # How each policy moves workers is tested in test_humans.py; here, that the view
+    # passes it through: its workers' observations follow a bare world under that policy.
     env = casn_marl.parallel_env(n_humans=4, human_policy=policy)
-    env.reset(seed=2)
+    obs, _ = env.reset(seed=2)
+    world = casn_marl.CrowdWorld(env.config, 1, human_policy=policy)
+    world.reset(env.world.seed.clone())
+    start = np.stack([obs[f"worker_{i}"]["own"][:2] for i in range(4)])
     for _ in range(3):
-        env.step({ROBOT: 5})
-    assert env.world.time[0] == pytest.approx(0.75)
+        obs, *_ = env.step({ROBOT: 5})
+        world.step(torch.tensor([5]))
+        own = np.stack([obs[f"worker_{i}"]["own"] for i in range(4)])
+        np.testing.assert_array_equal(own[:, :4], world.worker_observation()["own"][0, :, :4])
+    moved = np.abs(own[:, :2] - start).max()
+    assert moved == 0 if policy == "static" else moved > 0.1
 
 
 # -- rewards and episode ends ------------------------------------------------------------------

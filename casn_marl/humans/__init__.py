@@ -6,6 +6,7 @@ your own with :func:`register_human_policy`, or pass a callable or TensorDict mo
 """
 
 from .base import (
+    CROWD_STATE_TENSORS,
     CrowdState,
     HumanPolicy,
     TensorDictHumanPolicy,
@@ -43,6 +44,7 @@ def __getattr__(name):
 
 
 __all__ = [
+    "CROWD_STATE_TENSORS",
     "CrowdState",
     "HumanPolicy",
     "TensorDictHumanPolicy",

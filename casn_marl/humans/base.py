@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import torch
 
 __all__ = [
+    "CROWD_STATE_TENSORS",
     "CrowdState",
     "HumanPolicy",
     "register_human_policy",
@@ -25,7 +26,7 @@ class CrowdState:
     Attributes:
         position, velocity, goal: ``[B, N, 2]`` workers.
         radius, v_pref: ``[B, N]``.
-        worker_type: ``[B, N]`` int64 :class:`~casn_marl.types.WorkerType`.
+        worker_type: ``[B, N]`` int64 :class:`~casn_marl.worker_types.WorkerType`.
         active: ``[B, N]`` bool; inactive slots must be ignored.
         static: ``[B, N]`` bool; the world holds these workers still whatever is returned.
         robot_position, robot_velocity: ``[B, 2]``.
@@ -53,6 +54,12 @@ class CrowdState:
     @property
     def batch_size(self) -> int:
         return self.position.shape[0]
+
+
+#: The tensor fields of :class:`CrowdState`, in order (the rest are settings).
+CROWD_STATE_TENSORS = tuple(
+    f.name for f in fields(CrowdState) if f.type in ("torch.Tensor", torch.Tensor)
+)
 
 
 class HumanPolicy:
@@ -114,20 +121,7 @@ class TensorDictHumanPolicy(HumanPolicy):
 
 def crowd_tensordict(state: CrowdState) -> dict[str, torch.Tensor]:
     """The tensors of a :class:`CrowdState` as a flat dict (for TensorDict modules)."""
-    keys = (
-        "position",
-        "velocity",
-        "goal",
-        "radius",
-        "v_pref",
-        "worker_type",
-        "active",
-        "static",
-        "robot_position",
-        "robot_velocity",
-        "robot_radius",
-    )
-    return {k: getattr(state, k) for k in keys}
+    return {k: getattr(state, k) for k in CROWD_STATE_TENSORS}
 
 
 _REGISTRY: dict[str, Callable[..., HumanPolicy]] = {}

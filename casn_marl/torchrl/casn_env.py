@@ -77,9 +77,9 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from .actions import N_ACTIONS
-from .config import RANDOM_V_PREF, CrowdConfig
-from .core import (
+from ..actions import N_ACTIONS
+from ..config import RANDOM_V_PREF, CrowdConfig
+from ..core import (
     ROBOT_STATE_DIM,
     WORKER_OTHER_DIM,
     WORKER_OWN_DIM,
@@ -87,10 +87,10 @@ from .core import (
     read_worker_own,
     worker_row_dim,
 )
-from .curriculum import DensityCurriculum
-from .humans import CrowdState, make_human_policy
-from .metrics import EPISODE_KEYS, STEP_INFO_KEYS, start_metrics
-from .observations import (
+from ..curriculum import DensityCurriculum
+from ..humans import CrowdState, make_human_policy
+from ..metrics import EPISODE_KEYS, STEP_INFO_KEYS, start_metrics
+from ..observations import (
     ROBOT_PARTS,
     WORKER_PARTS,
     check_observation_mode,
@@ -189,7 +189,7 @@ def _scripted_robot(spec, config: CrowdConfig, workers_as_agents: bool):
         )
     if isinstance(spec, str):
         if spec == "orca":
-            from .baselines import ORCARobot
+            from ..policies import ORCARobot
 
             if config.kinematics != "holonomic":
                 raise ValueError(
@@ -246,7 +246,7 @@ class CASNEnv(EnvBase):
             "observation") [B, N, 12 + (N + 1) * 6]``, the parts concatenated
             (:mod:`casn_marl.observations`), for ``MultiAgentMLP`` and other MLP clients.
         robot_policy: with ``workers_as_agents``, a scripted robot for worker-only
-            learning: ``"orca"`` (:class:`~casn_marl.baselines.ORCARobot`; the robot
+            learning: ``"orca"`` (:class:`~casn_marl.policies.ORCARobot`; the robot
             then commands continuous velocities), ``"static"`` (it stands still) or a
             callable mapping the :class:`~casn_marl.core.CrowdWorld` to robot actions
             (``[B]`` indices or ``[B, 2]``, as :func:`~casn_marl.evaluation.evaluate`'s
@@ -746,7 +746,7 @@ class CASNEnv(EnvBase):
         Returns:
             The reset TensorDict ``[B]``. The curriculum does not apply to given crowds.
         """
-        from .scenarios import given_crowds
+        from ..scenarios import given_crowds
 
         ids = (
             torch.arange(self.num_envs)
@@ -1169,7 +1169,7 @@ class CASNEnv(EnvBase):
         drawing). The keywords are ``VmasEnv.render``'s, so that VMAS scripts'
         ``env.render(mode="rgb_array", agent_index_focus=None)`` works: ``mode`` must be
         ``"rgb_array"`` and ``agent_index_focus`` None (the whole scene is drawn)."""
-        from .render import Renderer, snapshot
+        from ..render import Renderer, snapshot
 
         if mode != "rgb_array":
             raise ValueError(f"mode: only 'rgb_array' is drawn, got {mode!r}")
