@@ -40,6 +40,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from crowdnav_reference import CrowdSimPattern, holonomic_actions  # noqa: E402
 
+from casn_marl import CrowdConfig  # noqa: E402
+from casn_marl.humans import ORCAPolicy  # noqa: E402
 from casn_marl.pettingzoo_env import ROBOT, CASNParallelEnv  # noqa: E402
 from casn_marl.torchrl import CASNEnv  # noqa: E402
 
@@ -122,8 +124,12 @@ def wrapper_row(n: int) -> Row:
     return Row("`PettingZooWrapper(parallel_env)`", 1, _torchrl_loop(env), 5)
 
 
-def casn_row(b: int, n: int) -> tuple[Row, dict]:
-    env = CASNEnv(b, n_humans=n, max_humans=n, seed=0, validate_inputs=False)
+def casn_row(b: int, n: int, compile: bool = False) -> tuple[Row, dict]:
+    kwargs = {}
+    if compile:
+        config = CrowdConfig(n_humans=n, max_humans=n)
+        kwargs["human_policy"] = ORCAPolicy(config, compile=True)
+    env = CASNEnv(b, n_humans=n, max_humans=n, seed=0, validate_inputs=False, **kwargs)
     run = _torchrl_loop(env)  # constructs and resets (the first prefetch) here
     spent = {"starts": 0.0}
     start_episodes = env._start_episodes
@@ -134,7 +140,8 @@ def casn_row(b: int, n: int) -> tuple[Row, dict]:
         spent["starts"] += time.perf_counter() - t0
 
     env._start_episodes = timed_start
-    return Row("`CASNEnv`", b, run, max(1, 256 // b) if b < 256 else 1), spent
+    name = "`CASNEnv`, ORCA `compile=True`" if compile else "`CASNEnv`"
+    return Row(name, b, run, max(1, 256 // b) if b < 256 else 1), spent
 
 
 def main(argv=None) -> int:
@@ -145,6 +152,12 @@ def main(argv=None) -> int:
     parser.add_argument("--slice", type=float, default=2.0, help="seconds per row and round")
     parser.add_argument("--warmup", type=float, default=0.0, help="untimed seconds per row")
     parser.add_argument("--no-wrapper", action="store_true", help="skip PettingZooWrapper")
+    parser.add_argument(
+        "--compile",
+        action="store_true",
+        help="also CASNEnv at the largest B with the torch.compile'd ORCA (compiled, and "
+        "its first steps run, before the timed slices; the time is printed)",
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--json", default=None, metavar="PATH", help="also write JSON here")
     args = parser.parse_args(argv)
@@ -158,6 +171,13 @@ def main(argv=None) -> int:
     for b in args.batch_sizes:
         by_b[b], spent[b] = casn_row(b, n)
         rows.append(by_b[b])
+    compile_seconds = None
+    if args.compile:
+        t0 = time.perf_counter()
+        compiled, _ = casn_row(max(args.batch_sizes), n, compile=True)
+        compiled.run(3)  # compiles, and past the first reset's shapes
+        compile_seconds = time.perf_counter() - t0
+        rows.append(compiled)
     for row in rows:
         row.slice(args.warmup)
         row.seconds = row.env_steps = 0
@@ -182,6 +202,8 @@ def main(argv=None) -> int:
     big = max(args.batch_sizes)
     share = spent[big]["starts"] / by_b[big].seconds
     print(f"\nCASNEnv B = {big}: {share:.1%} of the time in starting episodes (resets, prefetch)")
+    if compile_seconds is not None:
+        print(f"compile=True: {compile_seconds:.0f} s to compile and take 3 steps, untimed")
     if args.json:
         data = {
             "n_humans": n,

@@ -4,7 +4,13 @@ import pytest
 import torch
 from tensordict.nn import TensorDictModule
 
-from casn_marl import CrowdWorld, HumanPolicy, available_human_policies, register_human_policy
+from casn_marl import (
+    CrowdConfig,
+    CrowdWorld,
+    HumanPolicy,
+    available_human_policies,
+    register_human_policy,
+)
 from casn_marl.humans import make_human_policy
 
 BUILT_IN = ["orca", "rvo2", "social_force", "constant_velocity", "linear", "static"]
@@ -167,3 +173,27 @@ def test_orca_humans_take_the_configs_safety_space_unless_given(name):
     assert make_human_policy(name, config).safety_space == 0.2
     assert make_human_policy(name, config, safety_space=0.05).safety_space == 0.05
     assert make_human_policy(name, None).safety_space == 0.0
+
+
+def test_orca_policy_compile_selects_the_compiled_solver_and_keeps_the_bank(monkeypatch):
+    import casn_marl.orca
+    from casn_marl.bank import banks_trajectories
+    from casn_marl.humans import ORCAPolicy
+
+    seen = []
+    eager = casn_marl.orca.orca_velocities
+
+    def spy(*args, compile=False, **kwargs):
+        seen.append(compile)
+        return eager(*args, **kwargs)  # the compiled path gives these bits (test_orca)
+
+    monkeypatch.setattr(casn_marl.orca, "orca_velocities", spy)
+    config = CrowdConfig(n_humans=4)
+    compiled = ORCAPolicy(config, compile=True)
+    world = CrowdWorld(config, 2, human_policy=compiled)
+    twin = CrowdWorld(config, 2)
+    for w in (world, twin):
+        w.reset(torch.tensor([5, 6]))
+    v = world.policy_actions()
+    assert seen[-1] is True and torch.equal(v, twin.policy_actions()) and seen[-1] is False
+    assert banks_trajectories(config, compiled)  # still banked and memoised: same bits

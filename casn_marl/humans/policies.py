@@ -44,12 +44,21 @@ class ORCAPolicy(HumanPolicy):
 
     Radii are inflated by 0.01 m plus ``safety_space``; the preferred velocity points to
     the goal, capped at v_pref; the robot is a neighbour only when it is visible.
+
+    Args:
+        config: the :class:`~casn_marl.config.CrowdConfig` (its ORCA safety space).
+        safety_space: an explicit radius margin instead.
+        compile: solve with the ``torch.compile``'d ORCA (the same bits; about 3x the
+            eager rate at B = 4096). It pays for long runs at large B only: the first
+            call compiles for minutes, later processes about 20 s with inductor's on-disk
+            cache (``TORCHINDUCTOR_CACHE_DIR``).
     """
 
     name = "orca"
 
-    def __init__(self, config=None, *, safety_space: float | None = None):
+    def __init__(self, config=None, *, safety_space: float | None = None, compile: bool = False):
         self.safety_space = _safety_space(config, safety_space)
+        self.compile = bool(compile)
 
     def act(self, state):
         from ..orca import orca_velocities
@@ -72,6 +81,7 @@ class ORCAPolicy(HumanPolicy):
             neighbor_dist=cfg.neighbor_dist,
             max_neighbors=cfg.max_neighbors,
             time_horizon=cfg.time_horizon,
+            compile=self.compile,
         )
         return new_v[:, : state.position.shape[1]]
 
