@@ -114,6 +114,7 @@ nav:
       - casn_marl.render: api/render.md
       - casn_marl.evaluation: api/evaluation.md
       - casn_marl.policies: api/policies.md
+      - casn_marl.ablation: api/ablation.md
       - casn_marl.curriculum: api/curriculum.md
       - casn_marl.shipped: api/shipped.md
       - casn_marl.models: api/models.md

@@ -165,6 +165,30 @@ def cmd_compare(args) -> int:
     return 0
 
 
+def cmd_ablate(args) -> int:
+    from .ablation import ablate, ablation_table, plot_ablation, write_csv
+
+    def progress(row):
+        print(
+            f"{row['policy']} / {row['human_policy']} ({row['n_humans']} workers): "
+            f"success {row['success_rate']:.2f} in {row['seconds']:.1f} s",
+            file=sys.stderr,
+        )
+
+    rows = ablate(
+        args.policy, args.human_policy, args.n_humans, args.episodes, args.device, progress
+    )
+    table = ablation_table(rows)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "ablation.md").write_text(table + "\n")
+    write_csv(rows, out / "ablation.csv")
+    plot_ablation(rows, out / "ablation.png")
+    print(table)
+    print(f"wrote {out / 'ablation.md'}, ablation.csv and ablation.png", file=sys.stderr)
+    return 0
+
+
 def cmd_render(args) -> int:
     import importlib.util
 
@@ -328,6 +352,33 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", default="runs/compare", help="output folder (default runs/compare)")
     c.add_argument("--no-orca", action="store_true", help="leave out the ORCA baseline row")
     c.set_defaults(fn=cmd_compare)
+
+    a = sub.add_parser(
+        "ablate", help="robot policies against each worker policy, on the same test cases"
+    )
+    a.add_argument(
+        "--policy",
+        nargs="+",
+        default=["orca"],
+        help="robot policies: orca | RUN_DIR | policy.pt | pretrained:NAME (default orca)",
+    )
+    a.add_argument(
+        "--human-policy",
+        nargs="+",
+        default=["orca", "social_force", "constant_velocity", "linear", "static"],
+        help="worker policies (default orca social_force constant_velocity linear static)",
+    )
+    a.add_argument(
+        "--n-humans", type=int, nargs="+", default=[10], help="worker counts (default 10)"
+    )
+    a.add_argument("--episodes", type=int, default=500, help="test cases per row (default 500)")
+    a.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    a.add_argument(
+        "--out",
+        default="runs/ablation",
+        help="folder for ablation.md, .csv and .png (default runs/ablation)",
+    )
+    a.set_defaults(fn=cmd_ablate)
 
     r = sub.add_parser("render", help="render one test episode to MP4 or GIF")
     r.add_argument("policy", help="orca | RUN_DIR | policy.pt | pretrained:NAME")

@@ -25,3 +25,32 @@ def test_n_humans_without_curriculum_none_is_ignored_with_a_warning(tmp_path, ca
     assert env["curriculum"] == "curricula/density_5_to_10.toml" and env["n_humans"] == 5
     err = capsys.readouterr().err
     assert "casn: warning: --n-humans is read only with --curriculum none; ignored" in err
+
+
+def test_ablate_plays_each_pair_on_the_same_cases_as_evaluate(tmp_path, capsys):
+    import csv
+
+    out = tmp_path / "abl"
+    args = ["--policy", "orca", "--human-policy", "orca", "static", "--n-humans", "3"]
+    assert main(["ablate", *args, "--episodes", "4", "--out", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert "| orca / orca (3 workers) |" in table and "| orca / static (3 workers) |" in table
+    rows = list(csv.DictReader((out / "ablation.csv").open()))
+    assert [(r["human_policy"], r["n_humans"]) for r in rows] == [("orca", "3"), ("static", "3")]
+    assert (out / "ablation.md").read_text().strip() == table.strip()
+    assert (out / "ablation.png").stat().st_size > 0
+    # Each row is what `casn evaluate` gives for that pair.
+    for row in rows:
+        ev = tmp_path / f"{row['human_policy']}.json"
+        evaluate = ["--n-humans", "3", "--episodes", "4", "--human-policy", row["human_policy"]]
+        assert main(["evaluate", *evaluate, "--json", str(ev)]) == 0
+        summary = json.loads(ev.read_text())
+        assert float(row["success_rate"]) == summary["success_rate"]
+        assert float(row["violation_freq_large"]) == summary["violation_freq_large"]
+
+
+def test_ablate_names_a_bad_worker_policy_before_it_runs(tmp_path, capsys):
+    assert main(["ablate", "--human-policy", "orca", "walkers", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--human-policy: unknown ['walkers']" in err
+    assert not (tmp_path / "ablation.md").exists()
