@@ -1,4 +1,4 @@
-"""``casn``: train, evaluate, compare and render (``casn --help``)."""
+"""``casn``: train, evaluate, compare, ablate and render (``casn --help``)."""
 
 from __future__ import annotations
 
@@ -225,7 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = argparse.ArgumentParser(
         prog="casn",
-        description="Train, evaluate, compare and render CASN robot policies "
+        description="Train, evaluate, compare, ablate and render CASN robot policies "
         "(casn <command> --help lists its options).",
     )
     sub = p.add_subparsers(dest="command", required=True)
