@@ -12,17 +12,29 @@ from pathlib import Path
 __all__ = ["main"]
 
 
+def _use_threads(args) -> None:
+    """``--threads``: torch's CPU threads for this command."""
+    import torch
+
+    if args.threads < 1:
+        raise ValueError(f"--threads: expected a positive count, got {args.threads}")
+    # Small networks: one thread is as fast per core, and far faster when the machine's
+    # cores are shared (measured: a TRPO update 0.13 s vs 14 s on 2 busy cores; 200 test
+    # cases of casn-trpo 12 s vs 95 s).
+    torch.set_num_threads(args.threads)
+
+
+def _threads_option(parser) -> None:
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+
+
 def cmd_train(args) -> int:
     import torch
 
     from .training import train
     from .training.config import ALGORITHMS, load_config, parse_overrides
 
-    if args.threads < 1:
-        raise ValueError(f"--threads: expected a positive count, got {args.threads}")
-    # Small networks: one thread is as fast per core, and far faster when the machine's
-    # cores are shared (measured: a TRPO update 0.13 s vs 14 s on 2 busy cores).
-    torch.set_num_threads(args.threads)
+    _use_threads(args)
     if args.device and args.device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"--device: {args.device!r} asked for, but torch sees no CUDA device")
     if args.resume:
@@ -111,6 +123,7 @@ def _default_config(algo: str) -> Path:
 
 
 def cmd_evaluate(args) -> int:
+    _use_threads(args)
     from .evaluation import evaluate_policy
     from .metrics import SUMMARY_KEYS, format_markdown_row
 
@@ -155,6 +168,7 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_compare(args) -> int:
+    _use_threads(args)
     from .compare import compare
 
     print(
@@ -166,6 +180,7 @@ def cmd_compare(args) -> int:
 
 
 def cmd_ablate(args) -> int:
+    _use_threads(args)
     from .ablation import ablate, ablation_table, plot_ablation, write_csv
 
     def progress(row):
@@ -190,6 +205,7 @@ def cmd_ablate(args) -> int:
 
 
 def cmd_render(args) -> int:
+    _use_threads(args)
     import importlib.util
 
     from .render import render_episode
@@ -308,7 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         help="test cases evaluated afterwards at eval.n_humans (default eval.episodes; 0: none)",
     )
-    t.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    _threads_option(t)
     t.add_argument(
         "--set",
         action="append",
@@ -344,6 +360,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --crowds: one JSON line per crowd, in order (outcome, nav_time, steps, "
         "violation counts per zone)",
     )
+    _threads_option(e)
     e.set_defaults(fn=cmd_evaluate)
 
     c = sub.add_parser("compare", help="Tables 2 and 3 beside the paper's, with plots")
@@ -351,6 +368,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--episodes", type=int, default=500, help="test cases (default 500)")
     c.add_argument("--out", default="runs/compare", help="output folder (default runs/compare)")
     c.add_argument("--no-orca", action="store_true", help="leave out the ORCA baseline row")
+    _threads_option(c)
     c.set_defaults(fn=cmd_compare)
 
     a = sub.add_parser(
@@ -378,6 +396,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="runs/ablation",
         help="folder for ablation.md, .csv and .png (default runs/ablation)",
     )
+    _threads_option(a)
     a.set_defaults(fn=cmd_ablate)
 
     r = sub.add_parser("render", help="render one test episode to MP4 or GIF")
@@ -385,6 +404,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, default=1000, help="episode seed (default 1000)")
     r.add_argument("--n-humans", type=int, default=5, help="workers (default 5)")
     r.add_argument("--out", default="episode.gif", help="a .gif or .mp4 path (default episode.gif)")
+    _threads_option(r)
     r.set_defaults(fn=cmd_render)
 
     d = sub.add_parser("train-default", help="what `make train` runs")

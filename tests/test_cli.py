@@ -54,3 +54,23 @@ def test_ablate_names_a_bad_worker_policy_before_it_runs(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--human-policy: unknown ['walkers']" in err
     assert not (tmp_path / "ablation.md").exists()
+
+
+def test_every_evaluating_command_takes_threads(tmp_path, capsys):
+    import torch
+
+    before = torch.get_num_threads()
+    try:
+        for command in (
+            ["evaluate"],
+            ["ablate", "--out", str(tmp_path)],
+            ["compare"],
+            ["render", "orca"],
+        ):
+            assert main([*command, "--threads", "0"]) == 2
+            assert "--threads: expected a positive count, got 0" in capsys.readouterr().err
+        torch.set_num_threads(2)
+        assert main(["evaluate", "--episodes", "2", "--n-humans", "2", "--threads", "1"]) == 0
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
