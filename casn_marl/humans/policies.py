@@ -50,7 +50,7 @@ class ORCAPolicy(HumanPolicy):
         safety_space: an explicit radius margin instead.
         compile: solve with the ``torch.compile``'d ORCA (the same bits; about 3x the
             eager rate at B = 4096). It pays for long runs at large B only: the first
-            call compiles for minutes, later processes about 20 s with inductor's on-disk
+            call compiles for minutes, later processes 20-60 s with inductor's on-disk
             cache (``TORCHINDUCTOR_CACHE_DIR``).
     """
 
