@@ -797,10 +797,19 @@ class CrowdWorld:
         """
         if self.human_policy is None:
             return torch.zeros_like(self.velocity)
-        key = self._policy_key()
-        memo = self._policy_memo
-        if key is not None and memo is not None and memo[0] == key and memo[2]._version == memo[3]:
-            return memo[2]
+        # What a stateless policy's answer depends on: every input tensor at its version
+        # (in-place edits bump it), the policy and the config.
+        memoised = type(self.human_policy) in STATELESS_POLICIES
+        if memoised:
+            inputs = tuple(getattr(self, k) for k in CROWD_STATE_TENSORS)
+            key = (
+                tuple((id(t), t._version) for t in inputs),
+                id(self.human_policy),
+                id(self.config),
+            )
+            memo = self._policy_memo
+            if memo is not None and memo[0] == key and memo[2]._version == memo[3]:
+                return memo[2]
         v = self.human_policy(self.crowd_state())
         if v.shape != self.velocity.shape:
             raise ValueError(
@@ -808,20 +817,9 @@ class CrowdWorld:
                 f"{list(self.velocity.shape)}, got {list(v.shape)}"
             )
         v = v.to(dtype=self.dtype, device=self.device)
-        # The key's tensors stay referenced with it, so no other tensor can take their ids.
-        self._policy_memo = None if key is None else (key, self._policy_inputs(), v, v._version)
+        if memoised:  # the inputs stay referenced with the key: no other tensor takes their ids
+            self._policy_memo = (key, inputs, v, v._version)
         return v
-
-    def _policy_inputs(self) -> tuple[torch.Tensor, ...]:
-        return tuple(getattr(self, k) for k in CROWD_STATE_TENSORS)
-
-    def _policy_key(self) -> tuple | None:
-        """What a stateless built-in policy's answer depends on (every input tensor, at
-        its version: in-place edits bump it), or None for any other policy."""
-        if type(self.human_policy) not in STATELESS_POLICIES:
-            return None
-        inputs = tuple((id(t), t._version) for t in self._policy_inputs())
-        return inputs, id(self.human_policy), id(self.config)
 
     def clip_worker_velocity(self, v: torch.Tensor) -> torch.Tensor:
         """Cap worker commands ``[B, N, 2]`` at v_pref; static and inactive ones are 0."""
