@@ -16,7 +16,7 @@ from casn_marl.cli import main
 from casn_marl.metrics import SUMMARY_KEYS
 from casn_marl.training import train
 from casn_marl.training.common import make_collector, make_env
-from casn_marl.training.config import WORKER_SEED_STRIDE, ConfigError
+from casn_marl.training.config import WORKER_SEED_STRIDE, ConfigError, episode_seed_base
 
 # Stage 0 (2 workers) ends after the first batch of 32 frames; stage 1 has 3 workers.
 _CURRICULUM = """
@@ -71,10 +71,13 @@ def _check_run(head, n_head, resumed, out, first, total):
     seeds = [int(r["episode_seed"]) for r in rows]
     assert len(set(seeds)) == len(seeds), "a crowd was played twice"
     # Worker w plays the seeds of its own block: both workers' episodes are logged.
-    assert {s // WORKER_SEED_STRIDE for s in seeds} == {0, 1}
+    base = episode_seed_base(head.cfg.seed)
+    assert {(s - base) // WORKER_SEED_STRIDE for s in seeds} == {0, 1}
     assert {(int(r["stage"]), int(r["n_humans"])) for r in rows} == {(0, 2), (1, 3)}
     # The trainer's promotion reached both workers' envs.
-    promoted = {int(r["episode_seed"]) // WORKER_SEED_STRIDE for r in rows if r["stage"] == "1"}
+    promoted = {
+        (int(r["episode_seed"]) - base) // WORKER_SEED_STRIDE for r in rows if r["stage"] == "1"
+    }
     assert promoted == {0, 1}
     # Resumed in stage 1 everywhere: no worker came back at stage 0.
     assert head.env.curriculum.stage == resumed.env.curriculum.stage == 1
@@ -135,8 +138,8 @@ def test_multi_collector_runs_the_lookahead_on_each_workers_env_and_syncs_it():
         before = [_eps_and_first_weight(p) for p in collector.get_distant_attr("policy")]
         # the workers' lookahead read their own envs' worlds: each plays its seed block
         seeds = batch["next", "robot", "info", "episode_seed"]
-        assert (seeds[:4] // WORKER_SEED_STRIDE == 0).all()
-        assert (seeds[4:] // WORKER_SEED_STRIDE == 1).all()
+        block = (seeds - episode_seed_base(cfg.seed)) // WORKER_SEED_STRIDE
+        assert (block[:4] == 0).all() and (block[4:] == 1).all()
         policy.eps.fill_(0.125)
         with torch.no_grad():
             next(value.parameters()).add_(1.0)

@@ -379,3 +379,34 @@ def test_casn_reward_uses_the_per_type_discomfort_factor_and_uniform_keeps_crowd
     assert make_env(load_config(trpo, explicit)).world.discomfort_factor.tolist() == [1.0] * 3
     with pytest.raises(ConfigError, match="env.casn_discomfort_factor"):
         load_config(trpo, {"env.casn_discomfort_factor": [1.0, 2.0]})
+
+
+def test_training_never_plays_a_test_or_validation_crowd_and_seeds_keep_apart(trained):
+    """Episode seeds of a run: above CrowdNav's validation (0-99) and test (1000-1499)
+    cases whatever the run seed (``--seed 1`` used to train on seeds 1, 2, ... and so on
+    the test crowds), one block per run seed, per worker, and for the demonstrations."""
+    from casn_marl.evaluation import TRAIN_SEED_OFFSET
+    from casn_marl.training.common import make_env
+    from casn_marl.training.config import (
+        DEMONSTRATION_STREAM,
+        MAX_RUN_SEED,
+        MAX_WORKERS,
+        episode_seed_base,
+    )
+
+    for seed in (0, 1, 2):
+        td = make_env(tiny_config("casn-ppo", seed=seed)).reset()
+        assert int(td["robot", "info", "episode_seed"].min()) >= TRAIN_SEED_OFFSET
+    # The logged seeds of a real run.
+    result, out = trained("casn-ppo")
+    rows = (out / "episodes.csv").read_text().splitlines()[1:]
+    seeds = [int(r.split(",")[4]) for r in rows]
+    assert min(seeds) >= episode_seed_base(result.cfg.seed) >= TRAIN_SEED_OFFSET
+    blocks = [
+        episode_seed_base(s, w)
+        for s in (0, 1, MAX_RUN_SEED - 1)
+        for w in (0, MAX_WORKERS - 1, DEMONSTRATION_STREAM)
+    ]
+    assert len(set(blocks)) == len(blocks) and max(blocks) < 2**62
+    with pytest.raises(ConfigError, match="seed"):
+        tiny_config("casn-ppo", seed=MAX_RUN_SEED)

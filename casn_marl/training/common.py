@@ -33,7 +33,7 @@ from ..checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from ..curriculum import DensityCurriculum, EpisodeWindow
 from ..metrics import EPISODE_KEYS
 from ..shipped import shipped_file
-from .config import TrainConfig, config_from_dict
+from .config import TrainConfig, config_from_dict, episode_seed_base
 
 __all__ = [
     "RunDir",
@@ -143,7 +143,7 @@ def make_env(
         n_humans=e.n_humans,
         max_humans=e.max_humans,
         device=cfg.collector.device,
-        seed=cfg.seed if seed is None else seed,
+        seed=episode_seed_base(cfg.seed) if seed is None else seed,
         human_policy=e.human_policy,
         reward=cfg.reward,
         curriculum=curriculum,
@@ -283,8 +283,8 @@ _WORKER_ENV: dict = {}
 class WorkerEnv:
     """Builds worker ``w``'s :class:`~casn_marl.torchrl.CASNEnv` in its own process.
 
-    Its episode seeds start at ``cfg.seed + w * WORKER_SEED_STRIDE`` (worker 0 plays
-    the single collector's seeds), so no two workers play the same crowd, and ``state``
+    Its episode seeds start at ``episode_seed_base(cfg.seed, w)`` (worker 0 plays the
+    single collector's seeds), so no two workers play the same crowd, and ``state``
     (its env's state in a checkpoint) continues its episodes and seed counters after a
     restart. It also seeds the worker process's torch RNG (the policy's sampling) from
     ``cfg.seed`` and ``w``: the workers do not draw the same exploration.
@@ -295,9 +295,7 @@ class WorkerEnv:
         self.curriculum = load_curriculum(cfg)  # read here: workers need no curriculum file
 
     def __call__(self):
-        from .config import WORKER_SEED_STRIDE
-
-        seed = self.cfg.seed + self.worker * WORKER_SEED_STRIDE
+        seed = episode_seed_base(self.cfg.seed, self.worker)
         torch.manual_seed(seed + 1)
         env = make_env(self.cfg, seed=seed, curriculum=self.curriculum)
         if self.state is not None:

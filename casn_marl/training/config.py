@@ -35,6 +35,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import get_type_hints
 
+from ..evaluation import TRAIN_SEED_OFFSET
 from ..shipped import shipped_file
 
 __all__ = [
@@ -133,11 +134,27 @@ class EnvConfig:
 
 #: Collector backends: this process, K processes on this machine, or K Ray actors.
 BACKENDS = ("single", "multi", "ray")
-#: Worker ``w`` plays the episode seeds from ``seed + w * WORKER_SEED_STRIDE`` on, so the
-#: workers' crowds never meet (each env's ``k``-th episode: ``+ k * num_envs + b``).
-WORKER_SEED_STRIDE = 2**40
 #: The most workers one run may have (their seed blocks stay within int64).
 MAX_WORKERS = 1024
+#: Episode seeds of a run (see :func:`episode_seed_base`): above CrowdNav's validation
+#: (0-99) and test (1000-1499) seeds, one block per run seed, in it one block per
+#: collector worker and one for the imitation demonstrations.
+WORKER_SEED_STRIDE = 2**29
+DEMONSTRATION_STREAM = MAX_WORKERS
+RUN_SEED_STRIDE = (MAX_WORKERS + 1) * WORKER_SEED_STRIDE
+#: Run seeds are below this, so that every episode seed fits in int64.
+MAX_RUN_SEED = 2**22
+
+
+def episode_seed_base(seed: int, worker: int = 0) -> int:
+    """The first episode seed of collector ``worker`` of the run seeded ``seed``
+    (``worker = DEMONSTRATION_STREAM``: the imitation demonstrations).
+
+    Every env's ``k``-th episode adds ``k * num_envs + b``, so runs with different seeds,
+    the workers of one run and its demonstrations never play the same crowd (each block
+    holds 2**29 episodes), and none plays a validation or test case.
+    """
+    return TRAIN_SEED_OFFSET + seed * RUN_SEED_STRIDE + worker * WORKER_SEED_STRIDE
 
 
 @dataclass
@@ -272,7 +289,8 @@ class TrainConfig:
         frames: optional frame budget (env steps over all envs).
         gamma: discount per second, applied per step as ``gamma ** (dt * v_pref)``; also
             the env's, so the logged ``discounted_return`` uses it.
-        seed: base of the training episode seeds and of torch's RNG (CrowdNav: 2000).
+        seed: the run's seed: torch's RNG and the block of training episode seeds
+            (:func:`episode_seed_base`; 0 <= seed < 2**22).
         checkpoint_every: checkpoint period in collected batches.
         logger: TorchRL logger: ``"csv"``, ``"tensorboard"`` or ``"wandb"``.
     """
@@ -297,7 +315,7 @@ class TrainConfig:
         if self.frames is not None:
             _positive(self, where, "frames")
         _float(self, where, "gamma", low=0, high=1, open_low=True)
-        _int(self, where, "seed", low=0, high=2**62)
+        _int(self, where, "seed", low=0, high=MAX_RUN_SEED - 1)
         _positive(self, where, "checkpoint_every")
         _choice(self, where, "logger", ("csv", "tensorboard", "wandb"))
         if not self.algo:

@@ -16,6 +16,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
 from ..policies import ORCARobot
+from .config import DEMONSTRATION_STREAM, episode_seed_base
 
 __all__ = [
     "ORCADemonstrator",
@@ -118,7 +119,8 @@ def demonstrations_for(cfg) -> TensorDict:
     from .common import make_env
 
     im = cfg.imitation
-    demo_env = make_env(cfg, num_envs=min(1024, im.episodes), seed=cfg.seed + 10_000_000)
+    seed = episode_seed_base(cfg.seed, DEMONSTRATION_STREAM)
+    demo_env = make_env(cfg, num_envs=min(1024, im.episodes), seed=seed)
     return collect_demonstrations(
         demo_env, im.episodes, cfg.step_gamma, im.safety_space, success_only=im.success_only
     )
