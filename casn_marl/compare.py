@@ -9,7 +9,14 @@ from pathlib import Path
 from .metrics import SUMMARY_KEYS
 from .shipped import DATA_DIR
 
-__all__ = ["compare", "paper_tables", "beside_paper", "PAPER_COLUMNS"]
+__all__ = [
+    "compare",
+    "paper_tables",
+    "beside_paper",
+    "seed_groups",
+    "seed_summary",
+    "PAPER_COLUMNS",
+]
 
 #: The paper's columns (``casn_marl/data/paper_tables.json``): our summary's, but for the
 #: timeout rate and the episode count, which its tables do not give.
@@ -48,7 +55,58 @@ def _fmt(v) -> str:
 
 
 def _row(name, summary) -> str:
-    return f"| {name} | " + " | ".join(_fmt(summary.get(k)) for k in PAPER_COLUMNS) + " |"
+    spread = summary.get("seed_range", {})
+
+    def cell(k):
+        if k not in spread or summary.get(k) is None:
+            return _fmt(summary.get(k))
+        low, high = spread[k]
+        return f"{summary[k]:.2f} ({low:.2f}–{high:.2f})"
+
+    return f"| {name} | " + " | ".join(cell(k) for k in PAPER_COLUMNS) + " |"
+
+
+def _run_key(spec: str) -> str | None:
+    """What a run directory was trained with, its seed left out (None: not a run
+    directory). Runs with the same key are seeds of one row."""
+    path = Path(spec) / "config.json"
+    if not path.is_file():
+        return None
+    try:
+        cfg = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if not isinstance(cfg, dict):
+        return None
+    cfg.pop("seed", None)
+    return json.dumps(cfg, sort_keys=True)
+
+
+def seed_groups(specs) -> list[list[str]]:
+    """``specs`` in groups of one row each, in order of first appearance: the run
+    directories whose ``config.json`` differ only in ``seed`` share a group; anything
+    else (``orca``, ``policy.pt``, ``pretrained:NAME``, a lone run) is a group of one."""
+    groups: dict[str, list[str]] = {}
+    for spec in specs:
+        key = _run_key(spec)
+        groups.setdefault(spec if key is None else key, []).append(spec)
+    return list(groups.values())
+
+
+def seed_summary(summaries: list[dict]) -> dict:
+    """The mean of several seeds' summaries, with ``seed_range`` ``{key: (min, max)}`` and
+    ``seeds`` (their count); keys missing from a seed (None) are left out of both."""
+    out: dict = {"seeds": len(summaries)}
+    spread = {}
+    for k in summaries[0]:
+        values = [s.get(k) for s in summaries]
+        if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
+            out[k] = summaries[0][k] if len(set(map(repr, values))) == 1 else None
+            continue
+        out[k] = sum(values) / len(values)
+        spread[k] = (min(values), max(values))
+    out["seed_range"] = spread
+    return out
 
 
 def _label(spec: str) -> str:
@@ -68,26 +126,42 @@ def compare(
     A run directory whose ``eval.json`` already holds ``episodes`` test cases at both
     densities is not evaluated again.
 
+    Run directories trained alike but for their seed (:func:`seed_groups`) make one row:
+    the mean over the seeds, each figure followed by the lowest and highest seed's, and
+    one training curve, the seeds' mean inside the band of their lowest and highest.
+
     Returns:
         Markdown: Table 2 (5 workers) and Table 3 (10 workers), ours then the paper's.
-        With ``out``, also writes ``compare.md``, ``compare.json`` and the plots
-        ``reward_curves.png`` (cumulative discounted reward against training episodes,
-        the paper's Figure 2) and ``violations.png`` (violation frequency by zone).
+        With ``out``, also writes ``compare.md``, ``compare.json`` (per row; a seed
+        group's also per seed) and the plots ``reward_curves.png`` (cumulative
+        discounted reward against training episodes, the paper's Figure 2) and
+        ``violations.png`` (violation frequency by zone).
     """
     from .evaluation import evaluate_policy
 
     specs = (["orca"] if include_orca else []) + list(runs)
-    results: dict[str, dict] = {}
+    per_spec: dict[str, dict] = {}
     for spec in specs:
         cached = Path(spec) / "eval.json"
         if cached.exists():
             data = json.loads(cached.read_text())
             if all(str(n) in data and data[str(n)]["episodes"] == episodes for n in (5, 10)):
-                results[_label(spec)] = {n: data[str(n)] for n in (5, 10)}
+                per_spec[spec] = {n: data[str(n)] for n in (5, 10)}
                 continue
-        results["ORCA" if spec == "orca" else _label(spec)] = {
-            n: evaluate_policy(spec, n, episodes)[1] for n in (5, 10)
-        }
+        per_spec[spec] = {n: evaluate_policy(spec, n, episodes)[1] for n in (5, 10)}
+    groups = seed_groups(specs)
+    results: dict[str, dict] = {}
+    seeds_of: dict[str, dict] = {}
+    for group in groups:
+        if len(group) == 1:
+            results["ORCA" if group[0] == "orca" else _label(group[0])] = per_spec[group[0]]
+            continue
+        algo = json.loads((Path(group[0]) / "config.json").read_text()).get("algo", "")
+        name = f"{(algo or _label(group[0])).upper()}, {len(group)} seeds"
+        while name in results:
+            name += "'"
+        results[name] = {n: seed_summary([per_spec[g][n] for g in group]) for n in (5, 10)}
+        seeds_of[name] = {_label(g): {str(n): per_spec[g][n] for n in (5, 10)} for g in group}
     paper = paper_tables()
     lines = []
     for n, title in (
@@ -107,16 +181,36 @@ def compare(
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "compare.md").write_text(text)
-        (out / "compare.json").write_text(
-            json.dumps(
-                {name: {str(n): s for n, s in r.items()} for name, r in results.items()}, indent=2
-            )
-        )
-        _plots(specs, results, out)
+        rows = {}
+        for name, r in results.items():
+            rows[name] = {str(n): s for n, s in r.items()}
+            if name in seeds_of:
+                rows[name]["per_seed"] = seeds_of[name]
+        (out / "compare.json").write_text(json.dumps(rows, indent=2))
+        _plots(groups, results, out)
     return text
 
 
-def _plots(specs, results, out: Path) -> None:
+def _curve(spec) -> list[float] | None:
+    """A run's discounted return per training episode, smoothed over 1/50 of the run."""
+    path = Path(spec) / "episodes.csv"
+    if not path.exists():
+        return None
+    with open(path) as fh:
+        returns = [float(r["discounted_return"]) for r in csv.DictReader(fh)]
+    if not returns:
+        return None
+    window = max(1, len(returns) // 50)
+    sums = [0.0]
+    for r in returns:
+        sums.append(sums[-1] + r)
+    return [
+        (sums[i + 1] - sums[max(0, i - window + 1)]) / (i + 1 - max(0, i - window + 1))
+        for i in range(len(returns))
+    ]
+
+
+def _plots(groups, results, out: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -124,22 +218,27 @@ def _plots(specs, results, out: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(6, 4))
     drawn = False
-    for spec in specs:
-        path = Path(spec) / "episodes.csv"
-        if not path.exists():
+    for group, name in zip(groups, results, strict=True):
+        curves = [c for c in map(_curve, group) if c is not None]
+        if not curves:
             continue
-        with open(path) as fh:
-            rows = list(csv.DictReader(fh))
-        if not rows:
-            continue
-        returns = [float(r["discounted_return"]) for r in rows]
-        window = max(1, len(returns) // 50)
-        smooth = [
-            sum(returns[max(0, i - window + 1) : i + 1])
-            / len(returns[max(0, i - window + 1) : i + 1])
-            for i in range(len(returns))
-        ]
-        ax.plot(range(len(smooth)), smooth, label=_label(spec))
+        # Seeds run different episode counts (a frame budget): the common stretch.
+        length = min(map(len, curves))
+        x = range(length)
+        if len(curves) == 1:
+            ax.plot(x, curves[0][:length], label=name)
+        else:
+            at = list(zip(*(c[:length] for c in curves)))
+            mean = [sum(v) / len(v) for v in at]
+            (line,) = ax.plot(x, mean, label=f"{name} (mean, min-max band)")
+            ax.fill_between(
+                x,
+                [min(v) for v in at],
+                [max(v) for v in at],
+                color=line.get_color(),
+                alpha=0.25,
+                linewidth=0,
+            )
         drawn = True
     ax.set_xlabel("training episode")
     ax.set_ylabel("cumulative discounted reward")

@@ -1,5 +1,6 @@
 """Batched evaluation and the ORCA robot baseline."""
 
+import pytest
 import torch
 
 from casn_marl import CrowdWorld
@@ -106,3 +107,53 @@ def test_compare_prints_ours_beside_the_papers_rows_per_density():
         cells = ["—" if ours[k] is None else f"{ours[k]:.2f}" for k in PAPER_COLUMNS]
         assert rows[1] == ["---"] * len(rows[0]) and rows[2] == ["**ORCA** (ours)", *cells]
         assert [r[0] for r in rows[3:]] == [f"{m} (paper)" for m in paper_tables()[n]]
+
+
+def _fake_run(path, seed, reward="casn", success=(1.0, 0.9), returns=(0.1, 0.2, 0.3)):
+    """A run directory as ``casn train`` leaves it, enough for ``casn compare``: its
+    config, its evaluation at 5 and 10 workers (4 cases) and its episode log."""
+    import json
+
+    from casn_marl.metrics import SUMMARY_KEYS
+
+    path.mkdir()
+    cfg = {"algo": f"{'casn-' if reward == 'casn' else ''}trpo", "reward": reward, "seed": seed}
+    (path / "config.json").write_text(json.dumps(cfg))
+    ev = {}
+    for n, s in zip(("5", "10"), success, strict=True):
+        ev[n] = {k: 0.0 for k in SUMMARY_KEYS}
+        ev[n].update(success_rate=s, collision_rate=1 - s, episodes=4)
+    (path / "eval.json").write_text(json.dumps(ev))
+    lines = ["episode,discounted_return"] + [f"{i},{r}" for i, r in enumerate(returns)]
+    (path / "episodes.csv").write_text("\n".join(lines) + "\n")
+    return str(path)
+
+
+def test_compare_makes_one_row_of_the_seeds_of_a_run_with_their_range(tmp_path):
+    """Runs that differ only in their seed are one row: the mean, then the lowest and
+    highest seed; a run trained otherwise keeps a row of its own; the JSON keeps every
+    seed and the training curves get drawn (the band of the seeds)."""
+    import json
+
+    from casn_marl.compare import PAPER_COLUMNS, compare, seed_groups
+
+    a = _fake_run(tmp_path / "a", 1, success=(1.0, 0.96))
+    b = _fake_run(tmp_path / "b", 2, success=(0.98, 0.90), returns=(0.0, 0.1))
+    c = _fake_run(tmp_path / "c", 1, reward="uniform", success=(0.5, 0.25))
+    assert seed_groups(["orca", a, c, b]) == [["orca"], [a, b], [c]]
+    text = compare([a, c, b], episodes=4, out=tmp_path / "out", include_orca=False)
+    table3 = text.split("### ")[2]
+    rows = {r.split("|")[1].strip(): r.split("|")[2:] for r in table3.splitlines() if "ours" in r}
+    assert set(rows) == {"**CASN-TRPO, 2 seeds** (ours)", "**c** (ours)"}
+    col = PAPER_COLUMNS.index("success_rate")
+    assert rows["**CASN-TRPO, 2 seeds** (ours)"][col].strip() == "0.93 (0.90–0.96)"
+    assert rows["**c** (ours)"][col].strip() == "0.25"
+    data = json.loads((tmp_path / "out" / "compare.json").read_text())
+    group = data["CASN-TRPO, 2 seeds"]
+    assert group["10"]["success_rate"] == pytest.approx(0.93)
+    assert group["10"]["seed_range"]["success_rate"] == [0.90, 0.96]
+    assert {k: v["10"]["success_rate"] for k, v in group["per_seed"].items()} == {
+        "a": 0.96,
+        "b": 0.90,
+    }
+    assert (tmp_path / "out" / "reward_curves.png").stat().st_size > 0
