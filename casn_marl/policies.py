@@ -49,15 +49,24 @@ class RobotPolicy:
         robot_action: the world's ``robot_action`` it needs ("discrete" or "continuous").
         observe_worker_type: whether it reads the worker type columns.
         action_frame: the world's ``action_frame`` its action indices mean.
+        static_in_activity: whether it was trained among in-activity workers that stand
+            still (then it is tested among them too).
     """
 
     def __init__(
-        self, name, fn, robot_action="discrete", observe_worker_type=True, action_frame="world"
+        self,
+        name,
+        fn,
+        robot_action="discrete",
+        observe_worker_type=True,
+        action_frame="world",
+        static_in_activity=False,
     ):
         self.name, self.fn = name, fn
         self.robot_action = robot_action
         self.observe_worker_type = observe_worker_type
         self.action_frame = action_frame
+        self.static_in_activity = static_in_activity
 
     @torch.no_grad()
     def __call__(self, world):
@@ -69,6 +78,7 @@ class RobotPolicy:
             "robot_action": self.robot_action,
             "observe_worker_type": self.observe_worker_type,
             "action_frame": self.action_frame,
+            "static_in_activity": self.static_in_activity,
         }
 
 
@@ -156,7 +166,14 @@ def resolve_policy(spec: str) -> RobotPolicy:
 
     # Checkpoints from before action_frame existed used CrowdNav's world frame.
     frame = meta.get("action_frame", "world")
-    return RobotPolicy(meta["algo"].upper(), act, "discrete", meta["observe_worker_type"], frame)
+    return RobotPolicy(
+        meta["algo"].upper(),
+        act,
+        "discrete",
+        meta["observe_worker_type"],
+        frame,
+        bool(meta.get("static_in_activity", False)),  # absent from earlier policy files
+    )
 
 
 def save_policy(path: Path, cfg, env, actor) -> Path:
@@ -178,6 +195,7 @@ def save_policy(path: Path, cfg, env, actor) -> Path:
             "learner": cfg.learner,
             "observe_worker_type": bool(env.config.observe_worker_type),
             "action_frame": env.config.action_frame,
+            "static_in_activity": bool(env.config.static_in_activity),
             "state_dict": actor.state_dict(),
             "run": json.dumps(cfg.to_dict()),
         },

@@ -410,3 +410,24 @@ def test_training_never_plays_a_test_or_validation_crowd_and_seeds_keep_apart(tr
     assert len(set(blocks)) == len(blocks) and max(blocks) < 2**62
     with pytest.raises(ConfigError, match="seed"):
         tiny_config("casn-ppo", seed=MAX_RUN_SEED)
+
+
+def test_a_policy_trained_among_static_in_activity_workers_is_tested_among_them(tmp_path):
+    """``static_in_activity`` is part of the world a policy file asks for (the unknown-type
+    experiment's motion cue); files written before it existed ask for moving workers."""
+    from casn_marl.core import worker_row_dim
+    from casn_marl.models import make_actor_critic
+    from casn_marl.policies import resolve_policy, save_policy
+    from casn_marl.training.common import make_env
+
+    world = {"static_in_activity": True, "observe_worker_type": False}
+    cfg = tiny_config("casn-ppo", **{"env.world": world})
+    env = make_env(cfg)
+    actor, _ = make_actor_critic(env.full_action_spec_unbatched, worker_dim=worker_row_dim(False))
+    save_policy(tmp_path / "policy.pt", cfg, env, actor)
+    wanted = resolve_policy(str(tmp_path)).world_config()
+    assert wanted["static_in_activity"] is True and wanted["observe_worker_type"] is False
+    blob = torch.load(tmp_path / "policy.pt", weights_only=True)
+    del blob["static_in_activity"]
+    torch.save(blob, tmp_path / "old.pt")
+    assert resolve_policy(str(tmp_path / "old.pt")).world_config()["static_in_activity"] is False
