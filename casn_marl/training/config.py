@@ -392,6 +392,8 @@ class TRPOLoss:
         cg_iters: conjugate-gradient iterations.
         fisher_fraction: share of the batch the Fisher-vector products use (Schulman
             et al.: 10 %).
+        backtrack_coeff: the line search's shrink factor, from the full natural step
+            down (Schulman et al.: 0.5).
     """
 
     max_kl: float = 0.01
@@ -399,6 +401,7 @@ class TRPOLoss:
     damping: float = 0.1
     cg_iters: int = 10
     fisher_fraction: float = 0.1
+    backtrack_coeff: float = 0.5
 
     def check(self, where: str) -> None:
         _float(self, where, "max_kl", low=0, open_low=True)
@@ -406,6 +409,9 @@ class TRPOLoss:
         _float(self, where, "damping", low=0)
         _positive(self, where, "cg_iters")
         _float(self, where, "fisher_fraction", low=0, high=1, open_low=True)
+        _float(self, where, "backtrack_coeff", low=0, high=1, open_low=True)
+        if self.backtrack_coeff == 1:
+            raise ConfigError(f"{where}backtrack_coeff: expected < 1, got 1")
 
 
 @dataclass

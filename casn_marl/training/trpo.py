@@ -53,6 +53,7 @@ def train(cfg: TRPOConfig, run: RunDir, state: dict | None = None, progress: boo
         damping=cfg.loss.damping,
         cg_iters=cfg.loss.cg_iters,
         fisher_fraction=cfg.loss.fisher_fraction,
+        backtrack_coeff=cfg.loss.backtrack_coeff,
         value_lr=cfg.optim.value_lr,
         value_epochs=cfg.optim.value_epochs,
         value_minibatch_size=cfg.optim.value_minibatch_size,
