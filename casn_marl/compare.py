@@ -139,7 +139,8 @@ def compare(
     """
     from .evaluation import evaluate_policy
 
-    specs = (["orca"] if include_orca else []) + list(runs)
+    # A run named twice is one run, not two seeds.
+    specs = list(dict.fromkeys((["orca"] if include_orca else []) + list(runs)))
     per_spec: dict[str, dict] = {}
     for spec in specs:
         cached = Path(spec) / "eval.json"
@@ -154,12 +155,15 @@ def compare(
     seeds_of: dict[str, dict] = {}
     for group in groups:
         if len(group) == 1:
-            results["ORCA" if group[0] == "orca" else _label(group[0])] = per_spec[group[0]]
-            continue
-        algo = json.loads((Path(group[0]) / "config.json").read_text()).get("algo", "")
-        name = f"{(algo or _label(group[0])).upper()}, {len(group)} seeds"
-        while name in results:
+            name = "ORCA" if group[0] == "orca" else _label(group[0])
+        else:
+            algo = json.loads((Path(group[0]) / "config.json").read_text()).get("algo", "")
+            name = f"{(algo or _label(group[0])).upper()}, {len(group)} seeds"
+        while name in results:  # two runs/<x>/policy.pt, say: one row each
             name += "'"
+        if len(group) == 1:
+            results[name] = per_spec[group[0]]
+            continue
         results[name] = {n: seed_summary([per_spec[g][n] for g in group]) for n in (5, 10)}
         seeds_of[name] = {_label(g): {str(n): per_spec[g][n] for n in (5, 10)} for g in group}
     paper = paper_tables()

@@ -141,7 +141,7 @@ def test_compare_makes_one_row_of_the_seeds_of_a_run_with_their_range(tmp_path):
     b = _fake_run(tmp_path / "b", 2, success=(0.98, 0.90), returns=(0.0, 0.1))
     c = _fake_run(tmp_path / "c", 1, reward="uniform", success=(0.5, 0.25))
     assert seed_groups(["orca", a, c, b]) == [["orca"], [a, b], [c]]
-    text = compare([a, c, b], episodes=4, out=tmp_path / "out", include_orca=False)
+    text = compare([a, c, b, a], episodes=4, out=tmp_path / "out", include_orca=False)
     table3 = text.split("### ")[2]
     rows = {r.split("|")[1].strip(): r.split("|")[2:] for r in table3.splitlines() if "ours" in r}
     assert set(rows) == {"**CASN-TRPO, 2 seeds** (ours)", "**c** (ours)"}
