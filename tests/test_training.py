@@ -431,3 +431,18 @@ def test_a_policy_trained_among_static_in_activity_workers_is_tested_among_them(
     del blob["static_in_activity"]
     torch.save(blob, tmp_path / "old.pt")
     assert resolve_policy(str(tmp_path / "old.pt")).world_config()["static_in_activity"] is False
+
+
+def test_a_stage_its_scenario_cannot_hold_fails_before_the_run(tmp_path):
+    """CrowdNav's 4 m circle cannot place 16 workers under its spacing rule: the run
+    refuses at once, naming the stage, and writes nothing (it used to fail when the
+    curriculum first reached that stage, 40 minutes in); a 6 m circle holds 20."""
+    from casn_marl.training.common import check_crowds_fit, make_env
+
+    changes = {"env.curriculum": "curricula/density_5_to_20.toml", "env.max_humans": 20}
+    cfg = tiny_config("casn-ppo", **changes)
+    with pytest.raises(ConfigError, match=r"^env.curriculum: stage 8 \('16 workers'\): n_humans"):
+        train(cfg, tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()
+    wide = tiny_config("casn-ppo", **changes, **{"env.world": {"circle_radius": 6.0}})
+    check_crowds_fit(make_env(wide, num_envs=1))

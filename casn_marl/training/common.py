@@ -151,6 +151,44 @@ def make_env(
     )
 
 
+def check_crowds_fit(env, samples: int = 1024) -> None:
+    """Sample ``samples`` crowds of every curriculum stage at its largest count (or the
+    env's crowd without a curriculum), so that a density its scenario cannot hold fails
+    now, naming the stage, not when a run first reaches it (about 0.5 s a stage here;
+    a density that fails on fewer than about one draw in a thousand can still pass).
+
+    Raises:
+        ConfigError: ``env.curriculum: stage i ('name'): ...`` or ``env: ...``.
+    """
+    from ..scenarios import sample_crowd
+    from .config import ConfigError
+
+    seeds = torch.arange(samples, dtype=torch.int64)
+    cur = env.curriculum
+    if cur is None:
+        checks = [("env", env.config, None)]
+    else:
+        checks = [
+            (f"env.curriculum: stage {i} ({stage.name!r})", env.config, stage)
+            for i, stage in enumerate(cur.stages)
+        ]
+    seen = set()
+    for where, config, stage in checks:
+        if stage is not None:
+            config = config.replace(**stage.config_overrides)
+            counts = torch.full_like(seeds, max(stage.counts))
+        else:
+            counts = None
+        key = (repr(config), None if stage is None else max(stage.counts))
+        if key in seen:
+            continue
+        seen.add(key)
+        try:
+            sample_crowd(config, seeds, counts)
+        except ValueError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+
+
 def make_collector(cfg: TrainConfig, env, policy, worker_states: list | None = None):
     """The run's TorchRL collector, endless, ``cfg.collector.frames`` frames a batch.
 

@@ -66,9 +66,9 @@ def train(
             raise ValueError("train: give a configuration, or resume=True")
         # Build one env first: a bad env field or curriculum fails before any file exists;
         # so does a Ray cluster that does not answer.
-        from .common import join_ray_cluster, make_env
+        from .common import check_crowds_fit, join_ray_cluster, make_env
 
-        make_env(cfg, num_envs=1)
+        check_crowds_fit(make_env(cfg, num_envs=1))
         join_ray_cluster(cfg)
         run = RunDir.create(out, cfg)
     return LOOPS[cfg.learner](cfg, run, state, progress)
