@@ -414,7 +414,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--algo", default="casn-trpo", choices=sorted(ALGORITHMS), help="(default %(default)s)"
     )
     d.add_argument(
-        "--frames", type=int, default=420_000, help="training frames (default %(default)s)"
+        "--frames", type=int, default=480_000, help="training frames (default %(default)s)"
     )
     d.add_argument(
         "--imitation-episodes",
