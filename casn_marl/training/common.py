@@ -164,27 +164,24 @@ def check_crowds_fit(env, samples: int = 1024) -> None:
     from .config import ConfigError
 
     seeds = torch.arange(samples, dtype=torch.int64)
-    cur = env.curriculum
-    if cur is None:
+    if env.curriculum is None:
         checks = [("env", env.config, None)]
     else:
         checks = [
-            (f"env.curriculum: stage {i} ({stage.name!r})", env.config, stage)
-            for i, stage in enumerate(cur.stages)
+            (
+                f"env.curriculum: stage {i} ({s.name!r})",
+                env.config.replace(**s.config_overrides),
+                max(s.counts),
+            )
+            for i, s in enumerate(env.curriculum.stages)
         ]
     seen = set()
-    for where, config, stage in checks:
-        if stage is not None:
-            config = config.replace(**stage.config_overrides)
-            counts = torch.full_like(seeds, max(stage.counts))
-        else:
-            counts = None
-        key = (repr(config), None if stage is None else max(stage.counts))
-        if key in seen:
+    for where, config, count in checks:
+        if (repr(config), count) in seen:  # stages that differ only in their rule
             continue
-        seen.add(key)
+        seen.add((repr(config), count))
         try:
-            sample_crowd(config, seeds, counts)
+            sample_crowd(config, seeds, None if count is None else torch.full_like(seeds, count))
         except ValueError as exc:
             raise ConfigError(f"{where}: {exc}") from None
 
