@@ -69,6 +69,22 @@ def mlp(in_features: int, dims: Sequence[int], last_relu: bool = False) -> nn.Se
     return nn.Sequential(*layers)
 
 
+def _slots_in_use(mask: torch.Tensor) -> int:
+    """Slots up to the last one active anywhere in ``mask [..., N]``; ``N`` where the
+    batch cannot be read (under ``vmap``, as TorchRL's two-pass GAE runs, or
+    ``torch.compile``), since slicing by a data-dependent size is impossible there."""
+    n_slots = mask.shape[-1]
+    if (
+        n_slots == 0
+        or mask.numel() == 0
+        or torch.compiler.is_compiling()
+        or torch._C._functorch.is_batchedtensor(mask)
+    ):
+        return n_slots
+    used = mask.reshape(-1, n_slots).any(0).nonzero()  # [n_used, 1], ascending
+    return int(used[-1]) + 1 if len(used) else 0
+
+
 class SARLEncoder(nn.Module):
     """SARL's crowd encoder: pairwise embeddings, masked attention pooling.
 
@@ -125,6 +141,13 @@ class SARLEncoder(nn.Module):
             when none is active, so the pooled feature is then 0).
         """
         mask = worker_mask.to(torch.bool)
+        n_slots = mask.shape[-1]
+        # Slots past the last worker active anywhere in the batch add nothing to the
+        # output or the gradients (active workers fill the first slots), so a 5-worker
+        # curriculum stage with room for 20 pays for 5 slots, not 20.
+        n = _slots_in_use(mask)
+        if n < n_slots:
+            workers, mask = workers[..., :n, :], mask[..., :n]
         # mlp1's first layer on [robot_state, worker] splits into a per-frame and a
         # per-worker product, so the robot part is computed once per frame, not N times.
         first = self.mlp1[0]
@@ -152,7 +175,9 @@ class SARLEncoder(nn.Module):
         weights = torch.softmax(scores, dim=-1) * mask
         pooled = (weights.unsqueeze(-1) * feature).sum(dim=-2)  # [..., 50]
         out = torch.cat([robot_state, pooled], dim=-1)
-        return (out, weights) if return_weights else out
+        if not return_weights:
+            return out
+        return out, torch.nn.functional.pad(weights, (0, n_slots - n))
 
 
 class SARLNet(nn.Module):

@@ -110,6 +110,47 @@ def test_same_weights_any_crowd_size_and_padding_is_invisible():
     )
 
 
+def test_trailing_empty_slots_are_skipped_without_changing_values_or_gradients():
+    # The encoder drops the slots past the last worker active anywhere in the batch. Row 0
+    # fills all 20 slots, so nothing is dropped there: that batch is the reference for
+    # rows 1-64, which alone have 5 workers and run on 5 slots.
+    torch.manual_seed(0)
+    net = SARLPolicyNet()
+    robot_state, workers, _ = crowd(65, n=20)
+    mask = torch.zeros(65, 20, dtype=torch.bool)
+    mask[:, :5] = True
+    mask[0] = True
+    workers = torch.where(mask[..., None], workers, 0.0)
+    c = torch.linspace(-1, 1, 81)
+
+    def rows_1_on(robot_state, workers, mask):
+        net.zero_grad()
+        out = net(robot_state, workers, mask)[-64:]
+        (out * c).sum().backward()
+        return out.detach(), [p.grad.clone() for p in net.parameters()]
+
+    slots = []  # how many slots reach mlp1's second layer
+    net.encoder.mlp1[2].register_forward_hook(lambda m, args, out: slots.append(out.shape[-2]))
+    reference, reference_grads = rows_1_on(robot_state, workers, mask)
+    trimmed, trimmed_grads = rows_1_on(robot_state[1:], workers[1:], mask[1:])
+    assert slots == [20, 5]
+    torch.testing.assert_close(trimmed, reference, rtol=1e-5, atol=1e-6)
+    for got, want in zip(trimmed_grads, reference_grads):
+        torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-5)
+    # The attention weights keep every slot, zero past the last active one.
+    _, weights = net.encoder(robot_state[1:], workers[1:], mask[1:], return_weights=True)
+    assert weights.shape == (64, 20)
+    assert torch.all(weights[:, 5:] == 0)
+    torch.testing.assert_close(weights.sum(-1), torch.ones(64))
+
+
+def test_runs_under_vmap_keeping_every_slot():
+    # TorchRL's two-pass GAE vmaps the value network; the slot count cannot be read there.
+    net = SARLValueNet()
+    args = crowd(3, 4, n=6)
+    torch.testing.assert_close(torch.vmap(net)(*args), net(*args), rtol=1e-5, atol=1e-6)
+
+
 def test_attention_respects_mask():
     enc = SARLEncoder()
     robot_state, workers, mask = crowd(6, n=7)
