@@ -7,7 +7,10 @@ targets, updates, logging, checkpoints) at 10 ORCA workers without a curriculum 
 start; its rate is measured over the batches after the first (which pays start-up). The
 reference is ``CASNEnv(num_envs).rollout`` under a uniformly random robot at the same B,
 in the same process, so the ratio holds on a noisy, shared machine where absolute
-figures do not.
+figures do not. Two more rows say what bounds the learners: one pass of a SARL network
+over a batch (each forward, backward or line-search pass of an update costs about that
+per frame), and an 81st of it, the most the value learner's lookahead (81 candidate next
+states scored per frame it collects) could reach.
 """
 
 from __future__ import annotations
@@ -21,6 +24,8 @@ from pathlib import Path
 
 import torch
 
+from casn_marl.actions import N_ACTIONS
+from casn_marl.models import make_value_module
 from casn_marl.torchrl import CASNEnv
 from casn_marl.training import train
 from casn_marl.training.config import ALGORITHMS, load_config
@@ -37,6 +42,21 @@ def rollout_rate(num_envs: int, steps: int) -> float:
     t = time.perf_counter()
     env.rollout(steps, break_when_any_done=False)
     return num_envs * steps / (time.perf_counter() - t)
+
+
+def network_rate(num_envs: int, repeats: int = 3) -> float:
+    """Frames/s of one SARL value-network forward pass at 10 workers, ``8 * num_envs``
+    frames at a time (a TRPO batch): what every pass of a learner over its batch costs."""
+    env = CASNEnv(num_envs, n_humans=10, max_humans=10, seed=0)
+    obs = env.reset()
+    batch = obs.expand(8, num_envs).reshape(-1).clone()
+    value = make_value_module()
+    with torch.no_grad():
+        value(batch)
+        t = time.perf_counter()
+        for _ in range(repeats):
+            value(batch)
+    return repeats * batch.shape[0] / (time.perf_counter() - t)
 
 
 def training_rate(algo: str, num_envs: int, batches: int, out: Path) -> float:
@@ -78,6 +98,16 @@ def main() -> None:
     )
     reference = rollout_rate(b, 32)
     rows = [("random-policy CASNEnv rollout", reference, 1.0)]
+    # What bounds the learners: every pass over a batch costs about one env step per
+    # frame, and the value learner's lookahead makes 81 passes per frame it collects.
+    forward = network_rate(b)
+    rows.append(
+        ("one SARL network pass over the batch (no gradient)", forward, forward / reference)
+    )
+    rows.append(
+        (f"value learner's bound ({N_ACTIONS} lookahead passes per frame)", forward / N_ACTIONS,
+         forward / N_ACTIONS / reference)
+    )  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         for algo in args.algos:
             rate = training_rate(algo, b, args.batches, Path(tmp))
