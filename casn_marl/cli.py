@@ -37,6 +37,8 @@ def cmd_train(args) -> int:
     _use_threads(args)
     if args.device and args.device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"--device: {args.device!r} asked for, but torch sees no CUDA device")
+    # --eval-episodes 0 skips the evaluation, so its worker counts need not fit.
+    evaluate = None if args.eval_episodes is None else args.eval_episodes > 0
     if args.resume:
         for flag, value in (
             ("--collector", args.collector),
@@ -53,6 +55,7 @@ def cmd_train(args) -> int:
             progress=not args.quiet,
             episodes=args.episodes,
             frames=args.frames,
+            evaluate=evaluate,
         )
     else:
         config = Path(args.config) if args.config else _default_config(args.algo or "casn-dqn")
@@ -88,7 +91,7 @@ def cmd_train(args) -> int:
         if args.algo:
             cfg.algo = args.algo
         out = Path(args.out or f"runs/{cfg.algo}")
-        result = train(cfg, out, progress=not args.quiet)
+        result = train(cfg, out, progress=not args.quiet, evaluate=evaluate)
     cfg = result.cfg
     print(
         f"trained {out} in {result.wall_s:.0f} s ({result.episodes} episodes, {result.frames} frames)"

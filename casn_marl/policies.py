@@ -51,6 +51,9 @@ class RobotPolicy:
         action_frame: the world's ``action_frame`` its action indices mean.
         static_in_activity: whether it was trained among in-activity workers that stand
             still (then it is tested among them too).
+        world: the other :class:`~casn_marl.config.CrowdConfig` fields its run set
+            (``[env.world]``: a larger circle, another time limit...), so that it is
+            tested in the world it was trained in.
     """
 
     def __init__(
@@ -61,12 +64,19 @@ class RobotPolicy:
         observe_worker_type=True,
         action_frame="world",
         static_in_activity=False,
+        world=None,
     ):
         self.name, self.fn = name, fn
         self.robot_action = robot_action
         self.observe_worker_type = observe_worker_type
         self.action_frame = action_frame
         self.static_in_activity = static_in_activity
+        # The evaluation sets the crowd's size and policy itself.
+        self.world = {
+            k: v
+            for k, v in (world or {}).items()
+            if k not in ("n_humans", "max_humans", "human_policy")
+        }
 
     @torch.no_grad()
     def __call__(self, world):
@@ -75,6 +85,7 @@ class RobotPolicy:
     def world_config(self) -> dict:
         """The config overrides a world must have for this policy."""
         return {
+            **self.world,
             "robot_action": self.robot_action,
             "observe_worker_type": self.observe_worker_type,
             "action_frame": self.action_frame,
@@ -173,7 +184,20 @@ def resolve_policy(spec: str) -> RobotPolicy:
         meta["observe_worker_type"],
         frame,
         bool(meta.get("static_in_activity", False)),  # absent from earlier policy files
+        _run_world(meta),
     )
+
+
+def _run_world(meta: dict) -> dict:
+    """``env.world`` of the run a policy file records (``{}`` when it records none)."""
+    import json
+
+    try:
+        run = json.loads(meta.get("run") or "{}")
+    except (TypeError, ValueError):
+        return {}
+    world = run.get("env", {}).get("world", {}) if isinstance(run, dict) else {}
+    return dict(world) if isinstance(world, dict) else {}
 
 
 def save_policy(path: Path, cfg, env, actor) -> Path:

@@ -445,4 +445,40 @@ def test_a_stage_its_scenario_cannot_hold_fails_before_the_run(tmp_path):
         train(cfg, tmp_path / "run", progress=False)
     assert not (tmp_path / "run").exists()
     wide = tiny_config("casn-ppo", **changes, **{"env.world": {"circle_radius": 6.0}})
-    check_crowds_fit(make_env(wide, num_envs=1))
+    check_crowds_fit(make_env(wide, num_envs=1), eval_counts=(10, 20))
+
+
+def test_an_evaluation_its_world_cannot_hold_fails_before_the_run(tmp_path):
+    """``casn train`` tests the policy at ``eval.n_humans`` after training; 20 workers on
+    CrowdNav's 4 m circle used to fail there, after the whole run. Now the run refuses
+    first, naming the field, unless the evaluation is skipped."""
+    from casn_marl.training.common import check_crowds_fit, make_env
+
+    cfg = tiny_config("casn-ppo", **{"eval.n_humans": [5, 20], "eval.episodes": 4})
+    with pytest.raises(ConfigError, match=r"^eval.n_humans: 20: n_humans: could not place"):
+        train(cfg, tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()
+    with pytest.raises(ConfigError, match="eval.n_humans: 20"):
+        train(cfg, tmp_path / "run", progress=False, evaluate=True)
+    check_crowds_fit(make_env(cfg, num_envs=1), eval_counts=(5,))  # what evaluate=False checks
+
+
+def test_a_policy_is_tested_in_the_world_its_run_set(tmp_path):
+    """A run's ``env.world`` (here CrowdNav's circle widened to 6 m) is part of the world
+    its policy file asks for, so it is evaluated where it was trained."""
+    from casn_marl.core import worker_row_dim
+    from casn_marl.evaluation import evaluate_policy
+    from casn_marl.models import make_actor_critic
+    from casn_marl.policies import resolve_policy, save_policy
+    from casn_marl.training.common import make_env
+
+    cfg = tiny_config("casn-ppo", **{"env.world": {"circle_radius": 6.0}})
+    env = make_env(cfg)
+    actor, _ = make_actor_critic(env.full_action_spec_unbatched, worker_dim=worker_row_dim(True))
+    save_policy(tmp_path / "policy.pt", cfg, env, actor)
+    assert resolve_policy(str(tmp_path)).world_config()["circle_radius"] == 6.0
+    results = []
+    evaluate_policy(str(tmp_path), 20, 4, result=results)  # 20 workers fit 6 m, not 4 m
+    assert results[0].summary["episodes"] == 4
+    with pytest.raises(ValueError, match="could not place"):
+        evaluate_policy("pretrained:casn-trpo", 20, 4)

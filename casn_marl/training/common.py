@@ -151,14 +151,16 @@ def make_env(
     )
 
 
-def check_crowds_fit(env, samples: int = 1024) -> None:
+def check_crowds_fit(env, samples: int = 1024, eval_counts=()) -> None:
     """Sample ``samples`` crowds of every curriculum stage at its largest count (or the
-    env's crowd without a curriculum), so that a density its scenario cannot hold fails
+    env's crowd without a curriculum), and of every count in ``eval_counts`` (the
+    evaluation's, in the same world), so that a density its scenario cannot hold fails
     now, naming the stage, not when a run first reaches it (about 0.5 s a stage here;
     a density that fails on fewer than about one draw in a thousand can still pass).
 
     Raises:
-        ConfigError: ``env.curriculum: stage i ('name'): ...`` or ``env: ...``.
+        ConfigError: ``env.curriculum: stage i ('name'): ...``, ``env: ...`` or
+            ``eval.n_humans: n: ...``.
     """
     from ..scenarios import sample_crowd
     from .config import ConfigError
@@ -175,6 +177,11 @@ def check_crowds_fit(env, samples: int = 1024) -> None:
             )
             for i, s in enumerate(env.curriculum.stages)
         ]
+    slots = env.config.max_humans or 0
+    checks += [
+        (f"eval.n_humans: {n}", env.config.replace(n_humans=n, max_humans=max(n, slots)), n)
+        for n in eval_counts
+    ]
     seen = set()
     for where, config, count in checks:
         if (repr(config), count) in seen:  # stages that differ only in their rule

@@ -34,6 +34,7 @@ def train(
     progress: bool = True,
     episodes: int | None = None,
     frames: int | None = None,
+    evaluate: bool | None = None,
 ):
     """Train ``cfg`` into the new directory ``out``, or continue the run in ``out``.
 
@@ -43,6 +44,9 @@ def train(
         resume: continue from ``out/checkpoint.pt``.
         progress: draw the episode progress bar.
         episodes, frames: on resume, a new (larger) budget.
+        evaluate: whether the caller will test the policy at ``eval.n_humans`` workers
+            afterwards, as ``casn train`` does (None: when ``eval.episodes > 0``). Those
+            counts must fit the run's world too, and are checked before training.
 
     Returns:
         The learner's :class:`~casn_marl.training.result.TrainResult`.
@@ -54,6 +58,12 @@ def train(
     if not LOOPS:
         LOOPS.update(_loops())
     state = None
+    from .common import check_crowds_fit, join_ray_cluster, make_env
+
+    def check_densities(cfg):
+        tested = cfg.eval.episodes > 0 if evaluate is None else evaluate
+        check_crowds_fit(make_env(cfg, num_envs=1), eval_counts=cfg.eval.n_humans if tested else ())
+
     if resume:
         run, cfg, state = RunDir.open(out)
         if episodes is not None:
@@ -61,14 +71,14 @@ def train(
         if frames is not None:
             cfg.frames = frames
         cfg.check()
+        check_densities(cfg)
     else:
         if cfg is None:
             raise ValueError("train: give a configuration, or resume=True")
-        # Build one env first: a bad env field or curriculum fails before any file exists;
-        # so does a Ray cluster that does not answer.
-        from .common import check_crowds_fit, join_ray_cluster, make_env
-
-        check_crowds_fit(make_env(cfg, num_envs=1))
+        # Build one env first: a bad env field or curriculum, or a density the scenario
+        # cannot hold, fails before any file exists; so does a Ray cluster that does not
+        # answer.
+        check_densities(cfg)
         join_ray_cluster(cfg)
         run = RunDir.create(out, cfg)
     return LOOPS[cfg.learner](cfg, run, state, progress)
