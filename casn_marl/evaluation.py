@@ -164,7 +164,7 @@ def evaluate_policy(
         human_policy=human_policy,
         device=device,
         crowds=crowds,
-        **policy.world_config(),
+        **policy.trained_world(),
     )
     if result is not None:
         result.append(res)

@@ -85,12 +85,16 @@ class RobotPolicy:
     def world_config(self) -> dict:
         """The config overrides a world must have for this policy."""
         return {
-            **self.world,
             "robot_action": self.robot_action,
             "observe_worker_type": self.observe_worker_type,
             "action_frame": self.action_frame,
             "static_in_activity": self.static_in_activity,
         }
+
+    def trained_world(self) -> dict:
+        """:meth:`world_config` on top of the rest of the world its run set
+        (:attr:`world`): the world it is evaluated and rendered in."""
+        return {**self.world, **self.world_config()}
 
 
 class ORCARobot:

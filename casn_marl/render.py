@@ -343,7 +343,7 @@ def render_episode(
 
     robot = resolve_policy(policy) if isinstance(policy, str) else policy
     world = CrowdWorld(
-        None, 1, human_policy=human_policy, n_humans=n_humans, **robot.world_config()
+        None, 1, human_policy=human_policy, n_humans=n_humans, **robot.trained_world()
     )
     world.reset(torch.tensor([seed]))
     history = [snapshot(world)]

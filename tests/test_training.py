@@ -461,6 +461,13 @@ def test_an_evaluation_its_world_cannot_hold_fails_before_the_run(tmp_path):
     with pytest.raises(ConfigError, match="eval.n_humans: 20"):
         train(cfg, tmp_path / "run", progress=False, evaluate=True)
     check_crowds_fit(make_env(cfg, num_envs=1), eval_counts=(5,))  # what evaluate=False checks
+    # A run made without the evaluation refuses to resume into one.
+    train(cfg, tmp_path / "run", progress=False, evaluate=False)
+    frames = tmp_path / "run" / "checkpoint.pt"
+    before = frames.read_bytes()
+    with pytest.raises(ConfigError, match="eval.n_humans: 20"):
+        train(None, tmp_path / "run", resume=True, progress=False, frames=10**6, evaluate=True)
+    assert frames.read_bytes() == before
 
 
 def test_a_policy_is_tested_in_the_world_its_run_set(tmp_path):
@@ -476,7 +483,7 @@ def test_a_policy_is_tested_in_the_world_its_run_set(tmp_path):
     env = make_env(cfg)
     actor, _ = make_actor_critic(env.full_action_spec_unbatched, worker_dim=worker_row_dim(True))
     save_policy(tmp_path / "policy.pt", cfg, env, actor)
-    assert resolve_policy(str(tmp_path)).world_config()["circle_radius"] == 6.0
+    assert resolve_policy(str(tmp_path)).trained_world()["circle_radius"] == 6.0
     results = []
     evaluate_policy(str(tmp_path), 20, 4, result=results)  # 20 workers fit 6 m, not 4 m
     assert results[0].summary["episodes"] == 4

@@ -151,12 +151,13 @@ def make_env(
     )
 
 
-def check_crowds_fit(env, samples: int = 1024, eval_counts=()) -> None:
+def check_crowds_fit(env, samples: int = 1024, eval_counts=(), stages: bool = True) -> None:
     """Sample ``samples`` crowds of every curriculum stage at its largest count (or the
-    env's crowd without a curriculum), and of every count in ``eval_counts`` (the
-    evaluation's, in the same world), so that a density its scenario cannot hold fails
-    now, naming the stage, not when a run first reaches it (about 0.5 s a stage here;
-    a density that fails on fewer than about one draw in a thousand can still pass).
+    env's crowd without a curriculum; unless ``stages`` is False), and of every count in
+    ``eval_counts`` (the evaluation's, in the same world), so that a density its scenario
+    cannot hold fails now, naming the stage, not when a run first reaches it (about 0.5 s
+    a stage here; a density that fails on fewer than about one draw in a thousand can
+    still pass).
 
     Raises:
         ConfigError: ``env.curriculum: stage i ('name'): ...``, ``env: ...`` or
@@ -166,7 +167,9 @@ def check_crowds_fit(env, samples: int = 1024, eval_counts=()) -> None:
     from .config import ConfigError
 
     seeds = torch.arange(samples, dtype=torch.int64)
-    if env.curriculum is None:
+    if not stages:
+        checks = []
+    elif env.curriculum is None:
         checks = [("env", env.config, None)]
     else:
         checks = [

@@ -60,9 +60,9 @@ def train(
     state = None
     from .common import check_crowds_fit, join_ray_cluster, make_env
 
-    def check_densities(cfg):
+    def eval_counts(cfg):
         tested = cfg.eval.episodes > 0 if evaluate is None else evaluate
-        check_crowds_fit(make_env(cfg, num_envs=1), eval_counts=cfg.eval.n_humans if tested else ())
+        return cfg.eval.n_humans if tested else ()
 
     if resume:
         run, cfg, state = RunDir.open(out)
@@ -71,14 +71,16 @@ def train(
         if frames is not None:
             cfg.frames = frames
         cfg.check()
-        check_densities(cfg)
+        counts = eval_counts(cfg)
+        if counts:  # its stages were checked when it began; this evaluation may be new
+            check_crowds_fit(make_env(cfg, num_envs=1), stages=False, eval_counts=counts)
     else:
         if cfg is None:
             raise ValueError("train: give a configuration, or resume=True")
         # Build one env first: a bad env field or curriculum, or a density the scenario
         # cannot hold, fails before any file exists; so does a Ray cluster that does not
         # answer.
-        check_densities(cfg)
+        check_crowds_fit(make_env(cfg, num_envs=1), eval_counts=eval_counts(cfg))
         join_ray_cluster(cfg)
         run = RunDir.create(out, cfg)
     return LOOPS[cfg.learner](cfg, run, state, progress)
