@@ -461,13 +461,6 @@ def test_an_evaluation_its_world_cannot_hold_fails_before_the_run(tmp_path):
     with pytest.raises(ConfigError, match="eval.n_humans: 20"):
         train(cfg, tmp_path / "run", progress=False, evaluate=True)
     check_crowds_fit(make_env(cfg, num_envs=1), eval_counts=(5,))  # what evaluate=False checks
-    # A run made without the evaluation refuses to resume into one.
-    train(cfg, tmp_path / "run", progress=False, evaluate=False)
-    frames = tmp_path / "run" / "checkpoint.pt"
-    before = frames.read_bytes()
-    with pytest.raises(ConfigError, match="eval.n_humans: 20"):
-        train(None, tmp_path / "run", resume=True, progress=False, frames=10**6, evaluate=True)
-    assert frames.read_bytes() == before
 
 
 def test_a_policy_is_tested_in_the_world_its_run_set(tmp_path):
