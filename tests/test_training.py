@@ -454,13 +454,29 @@ def test_an_evaluation_its_world_cannot_hold_fails_before_the_run(tmp_path):
     first, naming the field, unless the evaluation is skipped."""
     from casn_marl.training.common import check_crowds_fit, make_env
 
-    cfg = tiny_config("casn-ppo", **{"eval.n_humans": [5, 20], "eval.episodes": 4})
+    cfg = tiny_config(
+        "casn-ppo", frames=2 * TINY_BATCH, **{"eval.n_humans": [5, 20], "eval.episodes": 4}
+    )
     with pytest.raises(ConfigError, match=r"^eval.n_humans: 20: n_humans: could not place"):
         train(cfg, tmp_path / "run", progress=False)
     assert not (tmp_path / "run").exists()
     with pytest.raises(ConfigError, match="eval.n_humans: 20"):
         train(cfg, tmp_path / "run", progress=False, evaluate=True)
     check_crowds_fit(make_env(cfg, num_envs=1), eval_counts=(5,))  # what evaluate=False checks
+
+    # A run trained without its evaluation, then resumed with it, is checked again.
+    train(cfg, tmp_path / "run", progress=False, evaluate=False)
+    checkpoint = (tmp_path / "run" / "checkpoint.pt").read_bytes()
+    with pytest.raises(ConfigError, match="eval.n_humans: 20"):
+        train(
+            None,
+            tmp_path / "run",
+            resume=True,
+            frames=3 * TINY_BATCH,
+            progress=False,
+            evaluate=True,
+        )
+    assert (tmp_path / "run" / "checkpoint.pt").read_bytes() == checkpoint
 
 
 def test_a_policy_is_tested_in_the_world_its_run_set(tmp_path):
