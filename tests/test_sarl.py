@@ -110,12 +110,31 @@ def test_one_network_call_per_decision_and_tensordict_module():
     calls = []
     net.register_forward_hook(lambda module, args, out: calls.append(args[0].shape))
     result = sarl_lookahead(world, net)
-    assert calls == [torch.Size([B, 81, 6])]
+    assert calls == [torch.Size([B * 81, 6])]
     # The same network as a TorchRL ValueOperator gives the same scores, in one call too.
     calls.clear()
     td_result = sarl_lookahead(world, make_value_module(net))
     assert len(calls) == 1
     torch.testing.assert_close(td_result.scores, result.scores)
+
+
+@pytest.mark.parametrize("wrap", [False, True], ids=["net", "tensordict-module"])
+def test_evaluate_value_in_chunks_gives_the_values_of_one_call(wrap):
+    """The lookahead's B x 81 candidates go through the network in chunks of
+    ``chunk_frames`` (to stay in cache); the chunks change the calls, not the values."""
+    world = fixed_world("linear")
+    net = SARLValueNet()
+    calls = []
+    net.register_forward_hook(lambda module, args, out: calls.append(args[0].shape[0]))
+    candidates = world.robot_observation()
+    candidates = {k: v[:, None].expand(-1, 3, *v.shape[1:]) for k, v in candidates.items()}
+    module = make_value_module(net) if wrap else net
+    whole = evaluate_value(module, candidates)  # [B, 3]
+    assert whole.shape == (B, 3) and calls == [B * 3]
+    calls.clear()
+    chunked = evaluate_value(module, candidates, chunk_frames=7)
+    assert calls == [7] * (B * 3 // 7) + [B * 3 % 7] * (B * 3 % 7 > 0)
+    torch.testing.assert_close(chunked, whole, rtol=0, atol=1e-6)
 
 
 def test_stepping_with_the_lookahead_commands_matches_its_reward():

@@ -61,8 +61,18 @@ class LookaheadResult:
     worker_velocity: torch.Tensor
 
 
+#: Frames per value-network call in :func:`evaluate_value`. The lookahead scores B x 81
+#: candidate states; one call over all of them streams activations of hundreds of MB
+#: through memory (B = 1,024, 10 workers: 500 MB a layer), while chunks this size stay in
+#: cache. The results are the same; see docs/training.md for the gain.
+VALUE_CHUNK_FRAMES = 4096
+
+
 def evaluate_value(
-    value_net, observation: dict[str, torch.Tensor], group: str = "robot"
+    value_net,
+    observation: dict[str, torch.Tensor],
+    group: str = "robot",
+    chunk_frames: int = VALUE_CHUNK_FRAMES,
 ) -> torch.Tensor:
     """``V`` of observations with any leading dims ``[...]`` -> ``[...]``.
 
@@ -73,14 +83,24 @@ def evaluate_value(
             :func:`~casn_marl.models.make_value_module`).
         observation: ``robot_state [..., 6]``, ``workers [..., N, k]``, ``worker_mask [..., N]``.
         group: the TensorDict group, for TensorDict modules.
+        chunk_frames: at most this many observations per network call.
     """
     keys = observation_keys(group)
     args = [observation[k[-1]] for k in keys]
-    if isinstance(value_net, TensorDictModuleBase):
-        batch = observation["robot_state"].shape[:-1]
-        td = TensorDict(dict(zip(keys, args)), batch_size=batch)
-        return value_net(td).get(value_net.out_keys[0]).squeeze(-1)
-    return value_net(*args).squeeze(-1)
+    lead = args[0].shape[:-1]
+    flat = [a.reshape(-1, *a.shape[len(lead) :]) for a in args]  # [M, ...]
+
+    def call(robot_state, workers, worker_mask):  # -> [m]
+        if isinstance(value_net, TensorDictModuleBase):
+            rows = (robot_state, workers, worker_mask)
+            td = TensorDict(dict(zip(keys, rows)), batch_size=robot_state.shape[:1])
+            return value_net(td).get(value_net.out_keys[0]).squeeze(-1)
+        return value_net(robot_state, workers, worker_mask).squeeze(-1)
+
+    if flat[0].shape[0] <= chunk_frames:
+        return call(*flat).reshape(lead)
+    chunks = zip(*(a.split(chunk_frames) for a in flat))
+    return torch.cat([call(*chunk) for chunk in chunks]).reshape(lead)
 
 
 def _discount(world: CrowdWorld, gamma: float | None) -> torch.Tensor:
