@@ -9,8 +9,8 @@ reference is ``CASNEnv(num_envs).rollout`` under a uniformly random robot at the
 in the same process, so the ratio holds on a noisy, shared machine where absolute
 figures do not. Two more rows say what bounds the learners: one pass of a SARL network
 over a batch (each forward, backward or line-search pass of an update costs about that
-per frame), and an 81st of it, the most the value learner's lookahead (81 candidate next
-states scored per frame it collects) could reach.
+per frame), and the value learner's lookahead alone (81 candidate next states built and
+scored per frame it collects), the most that learner could reach.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from pathlib import Path
 import torch
 
 from casn_marl.actions import N_ACTIONS
+from casn_marl.algorithms.sarl import sarl_lookahead
 from casn_marl.models import make_value_module
 from casn_marl.torchrl import CASNEnv
 from casn_marl.training import train
@@ -35,21 +36,18 @@ ALGOS = ("casn-ppo", "casn-trpo", "casn-dqn", "casn-dqn-q")
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def rollout_rate(num_envs: int, steps: int) -> float:
-    """Random-policy ``CASNEnv`` env-steps/s at B = ``num_envs`` (after one warm-up)."""
-    env = CASNEnv(num_envs, n_humans=10, max_humans=10, seed=0)
+def rollout_rate(env: CASNEnv, steps: int) -> float:
+    """Random-policy env-steps/s of ``env`` (after one warm-up)."""
     env.rollout(2, break_when_any_done=False)
     t = time.perf_counter()
     env.rollout(steps, break_when_any_done=False)
-    return num_envs * steps / (time.perf_counter() - t)
+    return env.batch_size[0] * steps / (time.perf_counter() - t)
 
 
-def network_rate(num_envs: int, repeats: int = 3) -> float:
-    """Frames/s of one SARL value-network forward pass at 10 workers, ``8 * num_envs``
-    frames at a time (a TRPO batch): what every pass of a learner over its batch costs."""
-    env = CASNEnv(num_envs, n_humans=10, max_humans=10, seed=0)
-    obs = env.reset()
-    batch = obs.expand(8, num_envs).reshape(-1).clone()
+def network_rate(env: CASNEnv, repeats: int = 3) -> float:
+    """Frames/s of one SARL value-network forward pass at 10 workers, in one call over
+    ``8 * B`` frames (a TRPO batch): what every pass of a learner over its batch costs."""
+    batch = env.reset().expand(8, env.batch_size[0]).reshape(-1).clone()
     value = make_value_module()
     with torch.no_grad():
         value(batch)
@@ -57,6 +55,18 @@ def network_rate(num_envs: int, repeats: int = 3) -> float:
         for _ in range(repeats):
             value(batch)
     return repeats * batch.shape[0] / (time.perf_counter() - t)
+
+
+def lookahead_rate(env: CASNEnv, repeats: int = 2) -> float:
+    """Frames/s of the value learner's action choice alone: SARL's lookahead on the
+    env's world, 81 candidate next states built and scored per frame."""
+    env.reset()
+    value = make_value_module()
+    sarl_lookahead(env.world, value)
+    t = time.perf_counter()
+    for _ in range(repeats):
+        sarl_lookahead(env.world, value)
+    return repeats * env.batch_size[0] / (time.perf_counter() - t)
 
 
 def training_rate(algo: str, num_envs: int, batches: int, out: Path) -> float:
@@ -96,17 +106,19 @@ def main() -> None:
     print(
         f"# {platform.processor() or platform.machine()}, {torch.get_num_threads()} torch thread(s), B={b}"
     )
-    reference = rollout_rate(b, 32)
+    env = CASNEnv(b, n_humans=10, max_humans=10, seed=0)
+    reference = rollout_rate(env, 32)
     rows = [("random-policy CASNEnv rollout", reference, 1.0)]
     # What bounds the learners: every pass over a batch costs about one env step per
-    # frame, and the value learner's lookahead makes 81 passes per frame it collects.
-    forward = network_rate(b)
+    # frame, and the value learner's lookahead scores 81 candidates per frame it collects.
+    forward = network_rate(env)
     rows.append(
         ("one SARL network pass over the batch (no gradient)", forward, forward / reference)
     )
+    look = lookahead_rate(env)
     rows.append(
-        (f"value learner's bound ({N_ACTIONS} lookahead passes per frame)", forward / N_ACTIONS,
-         forward / N_ACTIONS / reference)
+        (f"value learner's bound: the lookahead alone ({N_ACTIONS} candidates a frame)", look,
+         look / reference)
     )  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         for algo in args.algos:
