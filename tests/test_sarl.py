@@ -135,6 +135,8 @@ def test_evaluate_value_in_chunks_gives_the_values_of_one_call(wrap):
     chunked = evaluate_value(module, candidates, chunk_frames=7)
     assert calls == [7] * (B * 3 // 7) + [B * 3 % 7] * (B * 3 % 7 > 0)
     torch.testing.assert_close(chunked, whole, rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match="chunk_frames must be >= 1, got 0"):
+        evaluate_value(module, candidates, chunk_frames=0)
 
 
 def test_stepping_with_the_lookahead_commands_matches_its_reward():

@@ -83,8 +83,10 @@ def evaluate_value(
             :func:`~casn_marl.models.make_value_module`).
         observation: ``robot_state [..., 6]``, ``workers [..., N, k]``, ``worker_mask [..., N]``.
         group: the TensorDict group, for TensorDict modules.
-        chunk_frames: at most this many observations per network call.
+        chunk_frames: at most this many observations per network call (>= 1).
     """
+    if chunk_frames < 1:
+        raise ValueError(f"evaluate_value: chunk_frames must be >= 1, got {chunk_frames}")
     keys = observation_keys(group)
     args = [observation[k[-1]] for k in keys]
     lead = args[0].shape[:-1]
