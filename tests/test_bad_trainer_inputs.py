@@ -27,6 +27,7 @@ BAD = [
     ("trpo", "loss.backtrack_coeff", st.one_of(st.floats(1.0, 10), _NEGATIVE, st.just(0))),
     ("value", "optim.eps_start", st.one_of(st.floats(1.0001, 1e6), _NEGATIVE, _NON_FINITE)),
     ("value", "optim.buffer_size", _NOT_POSITIVE_INT),
+    ("value", "optim.optimizer", st.sampled_from(["SGD", "rmsprop", "", 1, None])),
     ("value", "loss.drop_timeouts", _NOT_BOOL),
     ("dqn", "loss.tau", st.one_of(_NEGATIVE, st.floats(1.0001, 10), _NON_FINITE)),
     ("dqn", "loss.double_dqn", _NOT_BOOL),

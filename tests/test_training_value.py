@@ -197,3 +197,19 @@ def test_trained_run_round_trips_and_evaluates(tmp_path):
         == 0
     )
     assert json.loads((tmp_path / "e.json").read_text())["episodes"] == 4
+
+
+def test_adam_optimizer_is_used_and_resumes(tmp_path):
+    from casn_marl.checkpoint import load_checkpoint
+
+    adam = {"optim.optimizer": "adam", "optim.lr": 1e-3}
+    straight = train(tiny_config("sarl", frames=BATCH * 4, **adam), tmp_path / "a", progress=False)
+    train(tiny_config("sarl", frames=BATCH * 2, **adam), tmp_path / "b", progress=False)
+    optim = load_checkpoint(tmp_path / "b" / "checkpoint.pt")["optim"]
+    moments = [s for s in optim["state"].values()]
+    assert moments and all({"exp_avg", "exp_avg_sq"} <= set(s) for s in moments)
+    assert "momentum" not in optim["param_groups"][0]  # not SGD's
+    resumed = train(None, tmp_path / "b", resume=True, progress=False, frames=BATCH * 4)
+    assert torch.equal(_params(straight), _params(resumed))
+    sgd = train(tiny_config("sarl", frames=BATCH * 4), tmp_path / "s", progress=False)
+    assert not torch.equal(_params(straight), _params(sgd))

@@ -461,9 +461,11 @@ class ValueLoss:
 
 @dataclass
 class ValueOptim:
-    """SGD with momentum on the stored targets (``[optim]``), and the exploration.
+    """The optimiser on the stored targets (``[optim]``), and the exploration.
 
     Attributes:
+        optimizer: ``"sgd"`` (CrowdNav's: SGD with ``momentum``) or ``"adam"`` (ours;
+            ``momentum`` unused).
         lr, momentum: CrowdNav's SGD (0.001, 0.9).
         batch_size: replay minibatch.
         updates_per_frame: gradient steps per collected frame (CrowdNav: 100 minibatches
@@ -473,6 +475,7 @@ class ValueOptim:
         keep_demonstrations: the warm start's demonstrations stay in the replay memory.
     """
 
+    optimizer: str = "sgd"
     lr: float = 1e-3
     momentum: float = 0.9
     batch_size: int = 1024
@@ -484,6 +487,7 @@ class ValueOptim:
     keep_demonstrations: bool = True
 
     def check(self, where: str) -> None:
+        _choice(self, where, "optimizer", ("sgd", "adam"))
         _float(self, where, "lr", low=0, open_low=True)
         _float(self, where, "momentum", low=0, high=1)
         _positive(self, where, "batch_size")

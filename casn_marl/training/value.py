@@ -364,8 +364,11 @@ def train(cfg: ValueConfig, run: RunDir, state: dict | None = None, progress: bo
     value = value.to(env.device)
     policy = SARLLookaheadPolicy(env, value, cfg.gamma, cfg.optim.eps_start)
     loss = SARLValueLoss(value)
-    # CrowdNav's optimiser for both phases; Adam would change the learning dynamics.
-    optim = torch.optim.SGD(loss.parameters(), lr=cfg.optim.lr, momentum=cfg.optim.momentum)
+    # CrowdNav's SGD by default (its imitation phase always uses it, see pretrain_value).
+    if cfg.optim.optimizer == "adam":
+        optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
+    else:
+        optim = torch.optim.SGD(loss.parameters(), lr=cfg.optim.lr, momentum=cfg.optim.momentum)
     target_update = HardUpdate(loss, value_network_update_interval=1)
     replay = TensorDictReplayBuffer(
         storage=LazyTensorStorage(cfg.optim.buffer_size, device=cfg.collector.device),
