@@ -142,6 +142,35 @@ def test_memory_without_dropping_stores_every_transition(tmp_path):
     assert len(result.parts["replay"]) == BATCH and result.parts["memory"].pending is None
 
 
+@pytest.mark.parametrize("timeout_target", ["bootstrap", "zero"])
+def test_kept_timeouts_bootstrap_or_end_at_zero(tmp_path, stores, timeout_target):
+    # The goal out of reach in 3 s: every episode times out (12 steps of 4 envs).
+    changes = {
+        "loss.drop_timeouts": False,
+        "loss.timeout_target": timeout_target,
+        "env.world": {"time_limit": 3.0, "timeout_margin": 0.0},
+        "optim.updates_per_frame": 0.0,
+    }
+    result = train(tiny_config("sarl", frames=BATCH * 2, **changes), tmp_path / "r", progress=False)
+    flat = torch.cat([r[0] for r in stores])
+    truncated = flat.get("next.truncated").reshape(-1)
+    reward = flat.get("next.robot.reward").reshape(-1)
+    target = _memory(result).get(("robot", "value_target")).reshape(-1)
+    assert truncated.sum() == 4 and not flat.get("next.robot.terminated").any()
+    at_timeout = (target[truncated] - reward[truncated]).abs()
+    if timeout_target == "zero":
+        assert torch.equal(target[truncated], reward[truncated])
+    else:
+        assert (at_timeout > 1e-6).all()  # r + gamma V(s'), V of an untrained net
+
+
+def test_timeout_target_needs_kept_timeouts():
+    from casn_marl.training.config import ConfigError
+
+    with pytest.raises(ConfigError, match="loss.timeout_target: 'zero' needs drop_timeouts"):
+        tiny_config("sarl", **{"loss.timeout_target": "zero"})
+
+
 def test_collector_policy_is_the_lookahead(tmp_path):
     result = train(tiny_config("sarl", frames=BATCH), tmp_path / "r", progress=False)
     env, policy = result.env, result.parts["policy"]

@@ -448,14 +448,23 @@ class ValueLoss:
 
     Attributes:
         drop_timeouts: store only success and collision episodes (CrowdNav).
+        timeout_target: with ``drop_timeouts = false``, a timeout's last step bootstraps
+            (``"bootstrap"``) or is terminal, target its reward (``"zero"``; ours).
         target_update_episodes: hard target copy period in finished episodes (CrowdNav 50).
     """
 
     drop_timeouts: bool = True
+    timeout_target: str = "bootstrap"
     target_update_episodes: int = 50
 
     def check(self, where: str) -> None:
         _bool(self, where, "drop_timeouts")
+        _choice(self, where, "timeout_target", ("bootstrap", "zero"))
+        if self.drop_timeouts and self.timeout_target != "bootstrap":
+            raise ConfigError(
+                f"{where}timeout_target: {self.timeout_target!r} needs drop_timeouts = false"
+                " (dropped timeouts have no target)"
+            )
         _positive(self, where, "target_update_episodes")
 
 

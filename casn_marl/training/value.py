@@ -201,7 +201,10 @@ class SARLMemory:
 
     The target is ``r + gamma^(dt v_pref) V_target(s')``, and ``r`` where the step
     terminated (success or collision: ``("next", "robot", "terminated")``). A kept
-    timeout step (``drop_timeouts`` off) is truncated, not terminated, so it bootstraps.
+    timeout step (``drop_timeouts`` off) is truncated, not terminated, so it bootstraps;
+    with ``timeout_target="zero"`` it is a terminal step instead (target ``r``): the
+    observation has no clock, so this tells V that where the robot ran out of time is
+    worth nothing, where bootstrapping there values stalling as much as what follows it.
 
     Episodes are told apart by their episode seed (unique per episode of one env object;
     see :class:`~casn_marl.torchrl.CASNEnv`).
@@ -212,6 +215,7 @@ class SARLMemory:
         gamma: discount per second; ``time_step``: dt. ``v_pref`` is read from the next
             observation's ``robot_state[..., 1]``.
         drop_timeouts: CrowdNav's rule (default).
+        timeout_target: ``"bootstrap"`` (default) or ``"zero"``, for kept timeouts.
     """
 
     def __init__(
@@ -221,10 +225,14 @@ class SARLMemory:
         gamma: float,
         time_step: float,
         drop_timeouts: bool = True,
+        timeout_target: str = "bootstrap",
     ):
         self.replay_buffer, self.loss = replay_buffer, loss
         self.gamma, self.time_step = gamma, time_step
         self.drop_timeouts = drop_timeouts
+        if timeout_target not in ("bootstrap", "zero"):
+            raise ValueError(f"timeout_target: 'bootstrap' or 'zero', got {timeout_target!r}")
+        self.timeout_target = timeout_target
         self.pending: TensorDict | None = None  # [P], flat keys
         self.stored = 0
         self.dropped = 0
@@ -253,11 +261,14 @@ class SARLMemory:
         """``[M, 1]`` TD targets of flat transitions ``[M]``, with the current target net."""
         nxt = transitions.get("next").get("robot").get("observation")
         observation = {k: nxt.get(k) for k in ("robot_state", "workers", "worker_mask")}
+        terminal = transitions.get(("next", "robot", "terminated"))[..., 0]
+        if self.timeout_target == "zero":
+            terminal = terminal | transitions.get(("next", "truncated")).reshape(terminal.shape)
         with self.loss.target_network() as target:
             return sarl_value_target(
                 transitions.get(("next", "robot", "reward"))[..., 0],
                 observation,
-                transitions.get(("next", "robot", "terminated"))[..., 0],
+                terminal,
                 target,
                 gamma=self.gamma,
                 time_step=self.time_step,
@@ -380,7 +391,12 @@ def train(cfg: ValueConfig, run: RunDir, state: dict | None = None, progress: bo
     replay.extend(memory_entries(template, torch.zeros(1)))
     replay.empty()
     memory = SARLMemory(
-        replay, loss, cfg.gamma, env.config.time_step, drop_timeouts=cfg.loss.drop_timeouts
+        replay,
+        loss,
+        cfg.gamma,
+        env.config.time_step,
+        drop_timeouts=cfg.loss.drop_timeouts,
+        timeout_target=cfg.loss.timeout_target,
     )
     updates = UpdateCounter(cfg.optim.updates_per_frame)
     copied_at = 0
