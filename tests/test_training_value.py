@@ -157,11 +157,10 @@ def test_kept_timeouts_bootstrap_or_end_at_zero(tmp_path, stores, timeout_target
     reward = flat.get("next.robot.reward").reshape(-1)
     target = _memory(result).get(("robot", "value_target")).reshape(-1)
     assert truncated.sum() == 4 and not flat.get("next.robot.terminated").any()
-    at_timeout = (target[truncated] - reward[truncated]).abs()
     if timeout_target == "zero":
         assert torch.equal(target[truncated], reward[truncated])
-    else:
-        assert (at_timeout > 1e-6).all()  # r + gamma V(s'), V of an untrained net
+    else:  # r + gamma V(s'), V of an untrained net
+        assert ((target[truncated] - reward[truncated]).abs() > 1e-6).all()
 
 
 def test_timeout_target_needs_kept_timeouts():
@@ -235,7 +234,7 @@ def test_adam_optimizer_is_used_and_resumes(tmp_path):
     straight = train(tiny_config("sarl", frames=BATCH * 4, **adam), tmp_path / "a", progress=False)
     train(tiny_config("sarl", frames=BATCH * 2, **adam), tmp_path / "b", progress=False)
     optim = load_checkpoint(tmp_path / "b" / "checkpoint.pt")["optim"]
-    moments = [s for s in optim["state"].values()]
+    moments = list(optim["state"].values())
     assert moments and all({"exp_avg", "exp_avg_sq"} <= set(s) for s in moments)
     assert "momentum" not in optim["param_groups"][0]  # not SGD's
     resumed = train(None, tmp_path / "b", resume=True, progress=False, frames=BATCH * 4)

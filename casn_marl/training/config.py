@@ -442,6 +442,10 @@ class TRPOConfig(TrainConfig):
 
 
 # -- value-based (the paper's DQN: CrowdNav's deep V-learning) -------------------------------
+#: What a kept timeout's last step targets (``[loss] timeout_target``).
+TIMEOUT_TARGETS = ("bootstrap", "zero")
+
+
 @dataclass
 class ValueLoss:
     """CrowdNav's value learning (``[loss]``).
@@ -459,7 +463,7 @@ class ValueLoss:
 
     def check(self, where: str) -> None:
         _bool(self, where, "drop_timeouts")
-        _choice(self, where, "timeout_target", ("bootstrap", "zero"))
+        _choice(self, where, "timeout_target", TIMEOUT_TARGETS)
         if self.drop_timeouts and self.timeout_target != "bootstrap":
             raise ConfigError(
                 f"{where}timeout_target: {self.timeout_target!r} needs drop_timeouts = false"

@@ -53,7 +53,7 @@ from .common import (
     make_env,
     start_collection,
 )
-from .config import ValueConfig
+from .config import TIMEOUT_TARGETS, ValueConfig
 from .imitation import demonstrations_for
 from .result import finish
 
@@ -230,8 +230,8 @@ class SARLMemory:
         self.replay_buffer, self.loss = replay_buffer, loss
         self.gamma, self.time_step = gamma, time_step
         self.drop_timeouts = drop_timeouts
-        if timeout_target not in ("bootstrap", "zero"):
-            raise ValueError(f"timeout_target: 'bootstrap' or 'zero', got {timeout_target!r}")
+        if timeout_target not in TIMEOUT_TARGETS:
+            raise ValueError(f"timeout_target: one of {TIMEOUT_TARGETS}, got {timeout_target!r}")
         self.timeout_target = timeout_target
         self.pending: TensorDict | None = None  # [P], flat keys
         self.stored = 0
