@@ -16,6 +16,7 @@ from .humans.policies import RADIUS_INFLATION
 __all__ = [
     "ORCARobot",
     "PRETRAINED_DIR",
+    "policy_file",
     "resolve_policy",
     "observation_td",
     "RobotPolicy",
@@ -145,10 +146,9 @@ class ORCARobot:
         return v[:, -1]
 
 
-def resolve_policy(spec: str) -> RobotPolicy:
-    """``"orca"``, a run directory, a ``policy.pt`` path, or ``"pretrained:<algo>"``."""
-    if spec == "orca":
-        return RobotPolicy("ORCA", ORCARobot(0.0), robot_action="continuous")
+def policy_file(spec: str) -> Path:
+    """The ``policy.pt`` that a run directory, a ``policy.pt`` path or
+    ``"pretrained:<algo>"`` names; a ValueError naming ``spec`` if there is none."""
     if spec.startswith("pretrained:"):
         name = spec.split(":", 1)[1]
         path = PRETRAINED_DIR / f"{name}.pt"
@@ -164,7 +164,14 @@ def resolve_policy(spec: str) -> RobotPolicy:
                 f"policy: {spec!r} is not 'orca', 'pretrained:NAME', a run "
                 "directory or a policy.pt file"
             )
-    actor, meta = load_policy(path)
+    return path
+
+
+def resolve_policy(spec: str) -> RobotPolicy:
+    """``"orca"``, a run directory, a ``policy.pt`` path, or ``"pretrained:<algo>"``."""
+    if spec == "orca":
+        return RobotPolicy("ORCA", ORCARobot(0.0), robot_action="continuous")
+    actor, meta = load_policy(policy_file(spec))
     actor.eval()
     if meta["learner"] in ("value", "sarl"):
         from .algorithms.sarl import sarl_lookahead
