@@ -3,8 +3,9 @@
 Plays CrowdNav's test cases with a value policy's greedy lookahead and, at every step
 where the chosen action collides, asks whether any of the 81 candidate actions would
 not have collided in that step. Also plays the same cases with the lookahead scoring a
-terminal candidate by its reward alone (the rule of the TD targets), where CrowdNav's
-lookahead, and ours by default, adds ``gamma * V`` of the state it ends in. Usage::
+candidate that collides or reaches the goal by its reward alone (``terminal_scores=
+"reward"``, the rule of the TD targets), where CrowdNav's lookahead, and ours by default,
+adds ``gamma * V`` of the state it ends in. Usage::
 
     python benchmarks/lookahead_collisions.py runs/casn-dqn --n-humans 10 --episodes 500
 """
@@ -30,11 +31,8 @@ def play(value_net, world: dict, n_humans: int, episodes: int, terminal_scores: 
     counts = {"collisions_with_a_safe_action": 0, "collisions_trapped": 0, "steps": 0}
 
     def act(world):
-        r = sarl_lookahead(world, value_net)
-        scores = r.scores
-        if terminal_scores == "reward":
-            scores = torch.where(r.terminal, r.reward, scores)
-        action = scores.argmax(dim=-1)  # [B]
+        r = sarl_lookahead(world, value_net, terminal_scores=terminal_scores)
+        action = r.greedy_action  # [B]
         colliding = r.terminal & (r.reward < 0)  # [B, A]: timeouts score 0, successes 1
         live = ~world.done
         chosen = colliding.gather(1, action[:, None])[:, 0] & live

@@ -176,8 +176,10 @@ def resolve_policy(spec: str) -> RobotPolicy:
     if meta["learner"] in ("value", "sarl"):
         from .algorithms.sarl import sarl_lookahead
 
+        terminal_scores = _run_record(meta).get("loss", {}).get("lookahead_terminal", "bootstrap")
+
         def act(world):
-            r = sarl_lookahead(world, actor)
+            r = sarl_lookahead(world, actor, terminal_scores=terminal_scores)
             return r.action, r.worker_velocity
     else:
         from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -199,15 +201,20 @@ def resolve_policy(spec: str) -> RobotPolicy:
     )
 
 
-def _run_world(meta: dict) -> dict:
-    """``env.world`` of the run a policy file records (``{}`` when it records none)."""
+def _run_record(meta: dict) -> dict:
+    """The run configuration a policy file records (``{}`` when it records none)."""
     import json
 
     try:
         run = json.loads(meta.get("run") or "{}")
     except (TypeError, ValueError):
         return {}
-    world = run.get("env", {}).get("world", {}) if isinstance(run, dict) else {}
+    return run if isinstance(run, dict) else {}
+
+
+def _run_world(meta: dict) -> dict:
+    """``env.world`` of the run a policy file records (``{}`` when it records none)."""
+    world = _run_record(meta).get("env", {}).get("world", {})
     return dict(world) if isinstance(world, dict) else {}
 
 

@@ -205,3 +205,30 @@ def test_the_step_after_a_lookahead_reuses_its_orca_call(monkeypatch):
     assert len(calls) == 2  # the lookahead's and the step's own
     twin.step(action)
     assert torch.equal(world.velocity, twin.velocity)
+
+
+class ConstantValue(torch.nn.Module):
+    """V = 5 for every state, the states after a collision or at the goal included."""
+
+    def forward(self, robot_state, workers, worker_mask):
+        return torch.full((*robot_state.shape[:-1], 1), 5.0)
+
+
+def test_terminal_scores_reward_scores_collisions_and_goals_by_their_reward():
+    world = fixed_world("linear")
+    boot = sarl_lookahead(world, ConstantValue())
+    ours = sarl_lookahead(world, ConstantValue(), terminal_scores="reward")
+    discount = 0.9 ** (world.config.time_step * world.robot_v_pref)  # [B]
+    torch.testing.assert_close(boot.scores, boot.reward + 5.0 * discount[:, None])
+    collision = boot.terminal & (boot.reward == world.config.collision_penalty)
+    success = boot.terminal & (boot.reward == world.config.success_reward)
+    assert collision[2].any() and success[1].any() and boot.terminal[3].all()
+    ending = collision | success
+    assert torch.equal(ours.scores[ending], ours.reward[ending])
+    assert torch.equal(ours.scores[~ending], boot.scores[~ending])  # timeouts bootstrap
+    assert torch.equal(ours.reward, boot.reward) and torch.equal(ours.terminal, boot.terminal)
+    # Every env has a safe action, so none chooses a collision (env 2: a worker at arm's length).
+    assert (~collision).any(dim=1).all()
+    assert not collision[torch.arange(B), ours.greedy_action].any()
+    with pytest.raises(ValueError, match="terminal_scores must be one of"):
+        sarl_lookahead(world, ConstantValue(), terminal_scores="zero")

@@ -185,6 +185,30 @@ def test_collector_policy_is_the_lookahead(tmp_path):
     assert torch.equal(explored, sarl_lookahead(env.world, result.actor, 0.9, epsilon=1.0).action)
 
 
+@pytest.mark.parametrize("rule", ["bootstrap", "reward"])
+def test_lookahead_terminal_reaches_collection_and_the_saved_policy(tmp_path, monkeypatch, rule):
+    import casn_marl.algorithms.sarl
+    import casn_marl.training.value
+    from casn_marl.policies import resolve_policy
+
+    seen = []
+    original = casn_marl.algorithms.sarl.sarl_lookahead
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get("terminal_scores", "bootstrap"))
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(casn_marl.training.value, "sarl_lookahead", spy)
+    cfg = tiny_config("sarl", frames=BATCH, **{"loss.lookahead_terminal": rule})
+    result = train(cfg, tmp_path / "r", progress=False)
+    assert seen and set(seen) == {rule}  # every collection step
+    seen.clear()
+    monkeypatch.setattr(casn_marl.algorithms.sarl, "sarl_lookahead", spy)
+    policy = resolve_policy(str(tmp_path / "r"))
+    action, _ = policy(result.env.world)
+    assert seen == [rule] and action.shape == (result.env.world.batch_size,)
+
+
 def test_warm_start_regresses_the_returns_and_keeps_the_demonstrations(tmp_path):
     # frames=BATCH: one batch, with no gradient step (updates_per_frame 0), so the saved
     # value network is the clone itself.

@@ -35,7 +35,16 @@ from tensordict.nn import TensorDictModuleBase
 from ..core import CrowdWorld, robot_observation, transition
 from ..models import observation_keys
 
-__all__ = ["LookaheadResult", "sarl_lookahead", "sarl_value_target", "evaluate_value"]
+__all__ = [
+    "LookaheadResult",
+    "TERMINAL_SCORES",
+    "sarl_lookahead",
+    "sarl_value_target",
+    "evaluate_value",
+]
+
+#: How :func:`sarl_lookahead` scores a candidate that ends the episode.
+TERMINAL_SCORES = ("bootstrap", "reward")
 
 
 @dataclass
@@ -45,7 +54,8 @@ class LookaheadResult:
     Attributes:
         action: ``[B]`` int64, the chosen action (epsilon-greedy when asked).
         greedy_action: ``[B]`` int64, the argmax of ``scores``.
-        scores: ``[B, A]`` ``reward + gamma^(dt v_pref) V(next)`` per candidate.
+        scores: ``[B, A]`` ``reward + gamma^(dt v_pref) V(next)`` per candidate (the
+            reward alone for an ending candidate under ``terminal_scores="reward"``).
         reward: ``[B, A]`` each candidate's reward (eq. 4, with CrowdNav's precedence).
         terminal: ``[B, A]`` bool, candidates that would end the episode.
         worker_velocity: ``[B, N, 2]`` the workers' commands used; pass them to
@@ -124,6 +134,7 @@ def sarl_lookahead(
     generator: torch.Generator | None = None,
     worker_velocity: torch.Tensor | None = None,
     group: str = "robot",
+    terminal_scores: str = "bootstrap",
 ) -> LookaheadResult:
     """Choose each env's robot action by SARL's one-step lookahead, for all B envs at once.
 
@@ -139,10 +150,21 @@ def sarl_lookahead(
         worker_velocity: ``[B, N, 2]`` the workers' commands, if already known (default:
             ``world.worker_commands()``, the next step's).
         group: TensorDict group for TensorDict value modules.
+        terminal_scores: how a candidate that ends the episode (a collision, the goal)
+            scores: ``"bootstrap"``, ``reward + gamma * V`` of the state it ends in, as
+            CrowdNav's lookahead and every other candidate; or ``"reward"``, its reward
+            alone, the rule of the TD targets (V is never fitted on such states, so a
+            collision can otherwise outscore a safe action). Timeouts always bootstrap:
+            they truncate, they do not end the task.
 
     Returns:
         A :class:`LookaheadResult`.
     """
+    if terminal_scores not in TERMINAL_SCORES:
+        raise ValueError(
+            f"sarl_lookahead: terminal_scores must be one of {TERMINAL_SCORES}, "
+            f"got {terminal_scores!r}"
+        )
     cfg = world.config
     if cfg.robot_action != "discrete":
         raise ValueError("sarl_lookahead: needs robot_action='discrete' (the 81 actions)")
@@ -172,6 +194,8 @@ def sarl_lookahead(
     next_observation = robot_observation(step.next, world.zones, cfg)  # leading dims [B, A]
     value = evaluate_value(value_net, next_observation, group)  # [B, A], one call
     scores = reward + _discount(world, gamma)[:, None] * value
+    if terminal_scores == "reward":
+        scores = torch.where(step.outcome.collision | step.outcome.success, reward, scores)
 
     greedy = scores.argmax(dim=-1)
     action = greedy

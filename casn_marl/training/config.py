@@ -35,6 +35,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import get_type_hints
 
+from ..algorithms.sarl import TERMINAL_SCORES
 from ..evaluation import TRAIN_SEED_OFFSET
 from ..shipped import shipped_file
 
@@ -455,11 +456,17 @@ class ValueLoss:
         timeout_target: with ``drop_timeouts = false``, a timeout's last step bootstraps
             (``"bootstrap"``) or is terminal, target its reward (``"zero"``; ours).
         target_update_episodes: hard target copy period in finished episodes (CrowdNav 50).
+        lookahead_terminal: how the policy's lookahead scores a candidate that collides or
+            reaches the goal (:func:`~casn_marl.algorithms.sarl.sarl_lookahead`'s
+            ``terminal_scores``), in collection and in the saved policy: ``"bootstrap"``
+            (CrowdNav's ``reward + gamma * V``) or ``"reward"`` (ours: the reward alone,
+            as the TD target of that transition).
     """
 
     drop_timeouts: bool = True
     timeout_target: str = "bootstrap"
     target_update_episodes: int = 50
+    lookahead_terminal: str = "bootstrap"
 
     def check(self, where: str) -> None:
         _bool(self, where, "drop_timeouts")
@@ -470,6 +477,7 @@ class ValueLoss:
                 " (dropped timeouts have no target)"
             )
         _positive(self, where, "target_update_episodes")
+        _choice(self, where, "lookahead_terminal", TERMINAL_SCORES)
 
 
 @dataclass

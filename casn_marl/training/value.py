@@ -103,13 +103,22 @@ class SARLLookaheadPolicy(TensorDictModuleBase):
         gamma: discount per second, applied as ``gamma^(dt v_pref)``.
         eps_init: initial exploration probability (the ``eps`` buffer, which
             training loop anneals by :func:`epsilon_at`).
+        terminal_scores: the lookahead's rule for ending candidates (``loss.lookahead_terminal``).
     """
 
-    def __init__(self, env, value: TensorDictModuleBase, gamma: float, eps_init: float):
+    def __init__(
+        self,
+        env,
+        value: TensorDictModuleBase,
+        gamma: float,
+        eps_init: float,
+        terminal_scores: str = "bootstrap",
+    ):
         super().__init__()
         self.__dict__["env"] = env
         self.value = value
         self.gamma = gamma
+        self.terminal_scores = terminal_scores
         self.register_buffer("eps", torch.tensor(float(eps_init)))
         self.in_keys = []
         self.out_keys = [("robot", "action")]
@@ -117,7 +126,11 @@ class SARLLookaheadPolicy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         explore = exploration_type() in (ExplorationType.RANDOM, None)
         result = sarl_lookahead(
-            self.env.world, self.value, self.gamma, epsilon=float(self.eps) if explore else 0.0
+            self.env.world,
+            self.value,
+            self.gamma,
+            epsilon=float(self.eps) if explore else 0.0,
+            terminal_scores=self.terminal_scores,
         )
         tensordict.set(("robot", "action"), result.action[:, None])
         return tensordict
@@ -373,7 +386,9 @@ def train(cfg: ValueConfig, run: RunDir, state: dict | None = None, progress: bo
     env = make_env(cfg)
     value = make_value_module(worker_dim=worker_row_dim(env.config.observe_worker_type))
     value = value.to(env.device)
-    policy = SARLLookaheadPolicy(env, value, cfg.gamma, cfg.optim.eps_start)
+    policy = SARLLookaheadPolicy(
+        env, value, cfg.gamma, cfg.optim.eps_start, cfg.loss.lookahead_terminal
+    )
     loss = SARLValueLoss(value)
     # CrowdNav's SGD by default (its imitation phase always uses it, see pretrain_value).
     if cfg.optim.optimizer == "adam":
