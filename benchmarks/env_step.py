@@ -4,6 +4,9 @@ Rows (10 ORCA workers, random robot actions, automatic resets, one torch thread)
 
 * ``CrowdNav CrowdSim pattern``: :mod:`crowdnav_reference`, CrowdNav's ``CrowdSim`` step
   (one RVO2 simulator per human, Python agent objects) on ``pyrvo``: the 1x of the ratios;
+* ``CrowdNav CrowdSim`` (with ``--crowdnav CHECKOUT``): CrowdNav's own, unmodified
+  (:mod:`crowdnav_crowdsim`), beside the pattern, which is also checked against it (the
+  same human positions, rewards and ends under the same actions);
 * ``parallel_env`` (B = 1): the PettingZoo view stepped as a PettingZoo user does
   (``step({robot: a})``, ``reset()`` when ``agents`` is empty; the case counter plays
   consecutive seeds);
@@ -38,6 +41,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+from crowdnav_crowdsim import crowdsim  # noqa: E402
 from crowdnav_reference import CrowdSimPattern, holonomic_actions  # noqa: E402
 
 from casn_marl import CrowdConfig  # noqa: E402
@@ -80,6 +84,45 @@ def crowdnav_row(n: int) -> Row:
                 env.reset(state["case"])
 
     return Row("CrowdNav `CrowdSim` pattern (pyrvo)", 1, run, 20)
+
+
+def crowdsim_row(checkout: str, n: int) -> Row:
+    """CrowdNav's own CrowdSim (:mod:`crowdnav_crowdsim`), stepped as the pattern row."""
+    env, action_xy = crowdsim(checkout, n)
+    actions = [action_xy(*a) for a in holonomic_actions()]
+    rng = np.random.default_rng(0)
+    state = {"case": 0}
+
+    def run(k):
+        for _ in range(k):
+            _, _, done, _ = env.step(actions[rng.integers(81)])
+            if done:
+                state["case"] = (state["case"] + 1) % 500  # CrowdNav's test_size
+                env.reset("test", state["case"])
+
+    return Row("CrowdNav `CrowdSim` (vita-epfl/CrowdNav)", 1, run, 20)
+
+
+def crowdsim_agreement(checkout: str, n: int, cases: int = 10) -> tuple[float, int, int]:
+    """The pattern against the real CrowdSim on test cases ``0..cases-1`` under the same
+    random actions: ``(max |position difference| of any human, steps, steps whose reward
+    or end differ)``."""
+    env, action_xy = crowdsim(checkout, n)
+    pattern, actions = CrowdSimPattern(n), holonomic_actions()
+    worst, steps, differ = 0.0, 0, 0
+    for case in range(cases):
+        env.reset("test", case)
+        pattern.reset(case)
+        for i in np.random.default_rng(case).integers(81, size=100):
+            _, r_real, done_real, _ = env.step(action_xy(*actions[i]))
+            _, r_pattern, done_pattern, _ = pattern.step(actions[i])
+            steps += 1
+            differ += (r_real != r_pattern) or (done_real != done_pattern)
+            for a, b in zip(env.humans, pattern.humans):
+                worst = max(worst, abs(a.px - b.px), abs(a.py - b.py))
+            if done_real or done_pattern:
+                break
+    return worst, steps, differ
 
 
 def pettingzoo_row(n: int) -> Row:
@@ -158,13 +201,24 @@ def main(argv=None) -> int:
         help="also CASNEnv at the largest B with the torch.compile'd ORCA (compiled, and "
         "its first steps run, before the timed slices; the time is printed)",
     )
+    parser.add_argument(
+        "--crowdnav",
+        default=None,
+        metavar="CHECKOUT",
+        help="a checkout of vita-epfl/CrowdNav: adds its own CrowdSim as a row (the ratios "
+        "stay against the pattern) and checks the pattern against it",
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--json", default=None, metavar="PATH", help="also write JSON here")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     n = args.n_humans
 
-    rows = [crowdnav_row(n), pettingzoo_row(n)]
+    rows = [crowdnav_row(n)]
+    if args.crowdnav:
+        agreement = crowdsim_agreement(args.crowdnav, n)
+        rows.append(crowdsim_row(args.crowdnav, n))
+    rows.append(pettingzoo_row(n))
     if not args.no_wrapper:
         rows.append(wrapper_row(n))
     spent, by_b = {}, {}
@@ -204,6 +258,13 @@ def main(argv=None) -> int:
     print(f"\nCASNEnv B = {big}: {share:.1%} of the time in starting episodes (resets, prefetch)")
     if compile_seconds is not None:
         print(f"compile=True: {compile_seconds:.0f} s to compile and take 3 steps, untimed")
+    if args.crowdnav:
+        worst, steps, differ = agreement
+        print(
+            f"The pattern against CrowdNav's CrowdSim, same actions, test cases 0-9: {steps} "
+            f"steps, max |human position difference| {worst:.3g} m, {differ} steps with "
+            "another reward or end"
+        )
     if args.json:
         data = {
             "n_humans": n,
@@ -219,6 +280,10 @@ def main(argv=None) -> int:
             ],
             "start_share_at_largest_b": share,
         }
+        if args.crowdnav:
+            data["crowdsim_agreement"] = dict(
+                zip(("max_position_diff", "steps", "differ"), agreement)
+            )
         with open(args.json, "w") as f:
             f.write(json.dumps(data, indent=2) + "\n")
     return 0
