@@ -315,7 +315,7 @@ def test_shipped_pretrained_policies_load_and_act():
     from casn_marl.policies import PRETRAINED_DIR, resolve_policy
 
     shipped = sorted(p.stem for p in PRETRAINED_DIR.glob("*.pt"))
-    assert {"sarl", "casn-dqn", "casn-trpo"} <= set(shipped)
+    assert {"sarl", "casn-dqn", "casn-trpo", "dqn", "casn-20"} <= set(shipped)
     for name in shipped:
         policy = resolve_policy(f"pretrained:{name}")
         res = evaluate(policy, n_humans=5, episodes=3, **policy.world_config())
