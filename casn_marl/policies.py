@@ -174,9 +174,17 @@ def resolve_policy(spec: str) -> RobotPolicy:
     actor, meta = load_policy(policy_file(spec))
     actor.eval()
     if meta["learner"] in ("value", "sarl"):
-        from .algorithms.sarl import sarl_lookahead
+        from .algorithms.sarl import TERMINAL_SCORES, sarl_lookahead
 
-        terminal_scores = _run_record(meta).get("loss", {}).get("lookahead_terminal", "bootstrap")
+        loss = _run_record(meta).get("loss")
+        terminal_scores = (
+            loss.get("lookahead_terminal", "bootstrap") if isinstance(loss, dict) else "bootstrap"
+        )
+        if terminal_scores not in TERMINAL_SCORES:
+            raise ValueError(
+                f"policy: {spec!r} records loss.lookahead_terminal = {terminal_scores!r}; "
+                f"expected one of {TERMINAL_SCORES}"
+            )
 
         def act(world):
             r = sarl_lookahead(world, actor, terminal_scores=terminal_scores)

@@ -265,3 +265,16 @@ def test_adam_optimizer_is_used_and_resumes(tmp_path):
     assert torch.equal(_params(straight), _params(resumed))
     sgd = train(tiny_config("sarl", frames=BATCH * 4), tmp_path / "s", progress=False)
     assert not torch.equal(_params(straight), _params(sgd))
+
+
+def test_a_policy_file_with_an_unknown_lookahead_rule_is_refused(tmp_path):
+    from casn_marl.policies import resolve_policy
+
+    train(tiny_config("sarl", frames=BATCH), tmp_path / "r", progress=False)
+    blob = torch.load(tmp_path / "r" / "policy.pt", weights_only=True)
+    run = json.loads(blob["run"])
+    run["loss"]["lookahead_terminal"] = "zero"
+    blob["run"] = json.dumps(run)
+    torch.save(blob, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="loss.lookahead_terminal = 'zero'"):
+        resolve_policy(str(tmp_path / "bad.pt"))
