@@ -73,7 +73,8 @@ def crowdsim(checkout: str | Path, human_num: int):
         sys.modules["rvo2"] = _rvo2_module()
     for name, module in _gym_module().items():
         sys.modules.setdefault(name, module)
-    sys.path.insert(0, str(root))
+    if str(root) not in sys.path:  # called once per row and once for the agreement check
+        sys.path.insert(0, str(root))
     from crowd_sim.envs.crowd_sim import CrowdSim
     from crowd_sim.envs.policy.orca import ORCA
     from crowd_sim.envs.utils.action import ActionXY

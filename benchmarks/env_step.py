@@ -70,19 +70,26 @@ class Row:
         return self.env_steps / self.seconds
 
 
-def crowdnav_row(n: int) -> Row:
-    env, actions = CrowdSimPattern(n), holonomic_actions()
+def _random_walk(env, actions, reset):
+    """``run(k)``: ``k`` steps of a CrowdSim-style ``env`` under uniformly random
+    ``actions``; an ended episode starts the next case by ``reset(case)``."""
     rng = np.random.default_rng(0)
     state = {"case": 0}
-    env.reset(0)
 
     def run(k):
         for _ in range(k):
             _, _, done, _ = env.step(actions[rng.integers(81)])
             if done:
                 state["case"] += 1
-                env.reset(state["case"])
+                reset(state["case"])
 
+    return run
+
+
+def crowdnav_row(n: int) -> Row:
+    env = CrowdSimPattern(n)
+    env.reset(0)
+    run = _random_walk(env, holonomic_actions(), env.reset)
     return Row("CrowdNav `CrowdSim` pattern (pyrvo)", 1, run, 20)
 
 
@@ -90,16 +97,7 @@ def crowdsim_row(checkout: str, n: int) -> Row:
     """CrowdNav's own CrowdSim (:mod:`crowdnav_crowdsim`), stepped as the pattern row."""
     env, action_xy = crowdsim(checkout, n)
     actions = [action_xy(*a) for a in holonomic_actions()]
-    rng = np.random.default_rng(0)
-    state = {"case": 0}
-
-    def run(k):
-        for _ in range(k):
-            _, _, done, _ = env.step(actions[rng.integers(81)])
-            if done:
-                state["case"] = (state["case"] + 1) % 500  # CrowdNav's test_size
-                env.reset("test", state["case"])
-
+    run = _random_walk(env, actions, lambda case: env.reset("test", case % 500))  # test_size
     return Row("CrowdNav `CrowdSim` (vita-epfl/CrowdNav)", 1, run, 20)
 
 
