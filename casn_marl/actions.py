@@ -6,6 +6,8 @@ import math
 
 import torch
 
+from .arrays import namespace
+
 __all__ = ["N_SPEEDS", "N_ROTATIONS", "N_ACTIONS", "action_table", "robot_velocity"]
 
 N_SPEEDS = 5
@@ -54,9 +56,11 @@ def robot_velocity(
 
     Holonomic rows are velocities and keep the heading (as CrowdNav). Unicycle rows are
     ``(speed, rotation)``: the heading turns first, then the robot moves along it.
+    Torch tensors or numpy arrays (:mod:`casn_marl.arrays`).
     """
     if kinematics == "holonomic":
         return action_rows, heading
-    new_heading = torch.remainder(heading + action_rows[:, 1], 2 * math.pi)
-    v = action_rows[:, 0:1] * torch.stack([new_heading.cos(), new_heading.sin()], dim=-1)
+    xp = namespace(action_rows)
+    new_heading = xp.remainder(heading + action_rows[:, 1], 2 * math.pi)
+    v = action_rows[:, 0:1] * xp.stack([xp.cos(new_heading), xp.sin(new_heading)], -1)
     return v, new_heading

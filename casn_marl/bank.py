@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import torch
 
+from .arrays import TORCH
 from .config import CrowdConfig
 from .humans import CrowdState
 from .humans.policies import ConstantVelocityPolicy, LinearPolicy, ORCAPolicy, StaticPolicy
@@ -120,6 +121,15 @@ class _Chunk:
             self.state = torch.zeros(k, horizon, n, 4, **f)
             self.position = crowd.position.clone()
             self.velocity = torch.zeros_like(crowd.position)
+
+    def trajectories(self, xp=TORCH) -> tuple:
+        """``(commands, state)``: the tensors, or numpy views of them (kept: the chunk
+        writes its steps into them in place)."""
+        if xp is TORCH:
+            return self.commands, self.state
+        if getattr(self, "_host", None) is None:
+            self._host = (self.commands.numpy(), self.state.numpy())
+        return self._host
 
     def rows(self, seeds: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(hit [E] bool, row [E])`` of ``seeds [E]`` in this chunk."""

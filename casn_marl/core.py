@@ -23,12 +23,14 @@ Environments that finished stay frozen until they are reset.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import torch
 
 from .actions import action_table, robot_velocity
+from .arrays import NUMPY, TORCH, namespace
 from .bank import (
     STATELESS_POLICIES,
     CrowdBank,
@@ -165,10 +167,11 @@ def step_outcomes(
     Returns:
         An :class:`Outcome`, each entry with the broadcast leading dims ``[...]``.
     """
+    xp = namespace(separation)
     timeout = state.time >= config.time_limit - config.timeout_margin - 1e-6
-    collision = (separation < 0).any(dim=-1) & ~timeout
-    timeout = timeout.expand(collision.shape)
-    distance = torch.linalg.vector_norm(new_robot_position - state.robot_goal, dim=-1)
+    collision = xp.any(separation < 0, -1) & ~timeout
+    timeout = xp.expand(timeout, collision.shape)
+    distance = xp.norm(new_robot_position - state.robot_goal)
     at_goal = distance < state.robot_radius
     return Outcome(timeout, collision, at_goal & ~timeout & ~collision)
 
@@ -199,21 +202,20 @@ def robot_reward(
     Returns:
         ``[...]`` rewards.
     """
+    xp = namespace(separation)
     zone = reward_zones[state.worker_type]
     factor = discomfort_factor[state.worker_type]
     violated = state.active & (separation < zone)
-    penalty = torch.where(
-        violated, factor * (separation - zone) * config.time_step, torch.zeros_like(separation)
-    )
+    penalty = xp.where(violated, factor * (separation - zone) * config.time_step, 0.0)
     if penalty.shape[-1] == 0:
-        discomfort = penalty.sum(dim=-1)
+        discomfort = xp.sum(penalty, -1)
     elif config.aggregation == "worst":
-        discomfort = penalty.min(dim=-1).values
+        discomfort = xp.amin(penalty, -1)
     else:
-        discomfort = penalty.sum(dim=-1)
-    reward = torch.where(outcome.success, config.success_reward, discomfort)
-    reward = torch.where(outcome.collision, config.collision_penalty, reward)
-    return torch.where(outcome.timeout, 0.0, reward)
+        discomfort = xp.sum(penalty, -1)
+    reward = xp.where(outcome.success, config.success_reward, discomfort)
+    reward = xp.where(outcome.collision, config.collision_penalty, reward)
+    return xp.where(outcome.timeout, 0.0, reward)
 
 
 @dataclass(frozen=True, slots=True)
@@ -274,7 +276,7 @@ def transition(
         state.radius,
         dt,
     )
-    separation = torch.where(state.active, separation, float("inf"))
+    separation = namespace(separation).where(state.active, separation, float("inf"))
     new_robot_position = state.robot_position + robot_velocity * dt
     outcome = step_outcomes(state, separation, new_robot_position, config)
     reward = robot_reward(state, separation, outcome, config, reward_zones, discomfort_factor)
@@ -305,45 +307,51 @@ def robot_observation(state: WorldState, zones, config: CrowdConfig) -> dict[str
         radius sum, then (``observe_worker_type``) type one-hot and zone, zero rows for
         inactive slots; ``worker_mask [..., N]`` bool.
     """
+    xp = namespace(state.position)
     robot_position, robot_radius = state.robot_position, state.robot_radius
     position, velocity, radius = state.position, state.velocity, state.radius
     to_goal = state.robot_goal - robot_position
-    rot = torch.atan2(to_goal[..., 1], to_goal[..., 0])
-    c, s = rot.cos(), rot.sin()
+    rot = xp.atan2(to_goal[..., 1], to_goal[..., 0])
+    c, s = xp.cos(rot), xp.sin(rot)
     rv = state.robot_velocity
-    theta = state.robot_heading - rot if config.kinematics == "unicycle" else torch.zeros_like(rot)
-    robot_state = torch.stack(
+    theta = state.robot_heading - rot if config.kinematics == "unicycle" else xp.zeros_like(rot)
+    robot_state = xp.stack(
         [
-            torch.linalg.vector_norm(to_goal, dim=-1),
-            state.robot_v_pref.expand_as(rot),
+            xp.norm(to_goal),
+            xp.expand(state.robot_v_pref, rot.shape),
             theta,
-            robot_radius.expand_as(rot),
+            xp.expand(robot_radius, rot.shape),
             rv[..., 0] * c + rv[..., 1] * s,
             rv[..., 1] * c - rv[..., 0] * s,
         ],
-        dim=-1,
+        -1,
     )
     # Relative positions and velocities rotated together: one pass per operation.
     cc, ss = c[..., None, None], s[..., None, None]
     rel = position - robot_position[..., None, :]
-    pv = torch.stack(torch.broadcast_tensors(rel, velocity), dim=-2)  # [..., N, 2, 2]
+    pv = xp.stack(xp.broadcast(rel, velocity), -2)  # [..., N, 2, 2]
     x, y = pv[..., 0], pv[..., 1]  # [..., N, 2]: (position, velocity)
-    rotated = torch.stack([x * cc + y * ss, y * cc - x * ss], dim=-1).flatten(-2)
+    rotated = xp.stack([x * cc + y * ss, y * cc - x * ss], -1)
+    rotated = rotated.reshape(*rotated.shape[:-2], 4)  # px, py, vx, vy
     # Broadcast with velocity's leading dims too: every column then expands to ``lead``.
-    *rest, vel = torch.broadcast_tensors(
-        radius, torch.linalg.vector_norm(rel, dim=-1), radius + robot_radius[..., None],
-        velocity[..., 0],
-    )  # fmt: skip
-    lead = vel.shape
-    columns = [rotated, torch.stack(rest, dim=-1)]  # px, py, vx, vy | r, distance, r + r_h
+    *rest, vel = xp.broadcast(
+        radius, xp.norm(rel), radius + robot_radius[..., None], velocity[..., 0]
+    )
+    lead = tuple(vel.shape)
+    columns = [rotated, xp.stack(rest, -1)]  # px, py, vx, vy | r, distance, r + r_h
     if config.observe_worker_type:
         # One-hot type and zone, as rows of a [3, 4] table.
-        eye = torch.eye(3, dtype=zones.dtype, device=zones.device)
-        columns.append(torch.cat([eye, zones[:, None]], dim=1)[state.worker_type])
-    workers = torch.cat([col.expand(*lead, col.shape[-1]) for col in columns], dim=-1)
-    mask = state.active.expand(workers.shape[:-1])
-    workers = torch.where(mask[..., None], workers, 0.0)
-    return {"robot_state": robot_state, "workers": workers, "worker_mask": mask.clone()}
+        columns.append(_type_table(zones)[state.worker_type])
+    workers = xp.cat([xp.expand(col, (*lead, col.shape[-1])) for col in columns], -1)
+    mask = xp.expand(state.active, workers.shape[:-1])
+    workers = xp.where(mask[..., None], workers, 0.0)
+    return {"robot_state": robot_state, "workers": workers, "worker_mask": xp.copy(mask)}
+
+
+def _type_table(zones):
+    """``[3, 4]``: each type's one-hot row and its zone radius."""
+    xp = namespace(zones)
+    return xp.cat([xp.eye(3, zones), zones[:, None]], 1)
 
 
 @dataclass
@@ -376,6 +384,18 @@ class StepResult:
     @property
     def done(self) -> torch.Tensor:
         return self.terminated | self.truncated
+
+
+_HOST_DTYPES = (torch.float32, torch.float64)
+# What the host step reads besides the WorldState (see CrowdWorld._host).
+_CONSTANTS = ("actions", "reward_zones", "discomfort_factor", "zones")
+_REWARD_FIELDS = ("goal", "radius", "active", "reached")
+_BANK_FIELDS = ("position", "velocity", "_bank_chunk", "_bank_row")
+
+
+def _tensors(*arrays) -> list[torch.Tensor]:
+    """Host arrays as tensors on their memory (read-only broadcast views copied first)."""
+    return [torch.from_numpy(a if a.flags.writeable else a.copy()) for a in arrays]
 
 
 class CrowdWorld:
@@ -453,6 +473,11 @@ class CrowdWorld:
         self._bank_row = torch.zeros(b, dtype=torch.int64, device=self.device)
         self._bank_ids: set[int] = set()
         self._policy_memo: tuple | None = None  # see policy_actions
+        self._host_views: dict = {}  # see _host
+        #: Whether :meth:`step` runs on numpy views of the tensors when every env is live
+        #: (:mod:`casn_marl.arrays`: the same rules and bits): by default for one env on
+        #: the CPU, where torch's cost per call dominates.
+        self.host_step = b == 1 and self.device.type == "cpu" and dtype in _HOST_DTYPES
 
     # -- reset ------------------------------------------------------------------------------
     def reset(self, seeds, env_ids=None, n_humans=None, *, config: CrowdConfig | None = None):
@@ -697,9 +722,29 @@ class CrowdWorld:
             )
 
     # -- views of the state ---------------------------------------------------------------
-    def state(self) -> WorldState:
-        """The :class:`WorldState` the rules read, ``[B]`` leading dims (references)."""
-        return WorldState(*(getattr(self, k) for k in WorldState.__slots__))
+    def state(self, xp=TORCH) -> WorldState:
+        """The :class:`WorldState` the rules read, ``[B]`` leading dims: references to the
+        tensors, or (``xp`` :data:`~casn_marl.arrays.NUMPY`) numpy views of them."""
+        if xp is TORCH:
+            return WorldState(*(getattr(self, k) for k in WorldState.__slots__))
+        return WorldState(*(self._host(k) for k in WorldState.__slots__))
+
+    def _host(self, name: str):
+        """A numpy view of the tensor attribute ``name``, kept while it is the same tensor
+        (in-place edits show through a view; a replaced tensor gets a new one)."""
+        tensor = getattr(self, name)
+        cached = self._host_views.get(name)
+        if cached is not None and cached[0] is tensor:
+            return cached[1]
+        view = tensor.detach().numpy()
+        self._host_views[name] = (tensor, view)
+        return view
+
+    def _set_host(self, name: str, array) -> None:
+        """Set the tensor attribute ``name`` to a tensor on ``array``'s memory."""
+        tensor = torch.from_numpy(array)
+        setattr(self, name, tensor)
+        self._host_views[name] = (tensor, array)
 
     def crowd_state(self) -> CrowdState:
         """The :class:`~casn_marl.humans.CrowdState` human policies read."""
@@ -743,25 +788,29 @@ class CrowdWorld:
         clipped to v_pref. With ``action_frame="goal"`` holonomic velocities are in the
         goal frame (x toward the goal) and are rotated to the world here.
         """
+        return self._decode(action, self.state(), self.actions)
+
+    def _decode(self, action, state: WorldState, actions):
+        """:meth:`decode_robot_action` on ``state``'s arrays (tensors or numpy views)."""
+        xp = namespace(state.robot_position)
         if self.config.robot_action == "discrete":
-            rows = self.actions[action.to(torch.int64)]
+            rows = actions[xp.int64(action)]
         else:
-            rows = action.to(self.dtype)
+            rows = xp.like_float(action, state.robot_position)
             if self.config.kinematics == "holonomic":
-                speed = torch.linalg.vector_norm(rows, dim=-1, keepdim=True)
-                cap = self.robot_v_pref[:, None]
-                rows = torch.where(speed > cap, rows * cap / speed.clamp_min(1e-12), rows)
+                speed = xp.norm(rows)[:, None]
+                cap = state.robot_v_pref[:, None]
+                rows = xp.where(speed > cap, rows * cap / xp.clamp_min(speed, 1e-12), rows)
             else:
-                rows = torch.stack(
+                rows = xp.stack(
                     [
-                        rows[:, 0].clamp(0, self.config.robot_v_pref),
-                        rows[:, 1].clamp(-torch.pi / 4, torch.pi / 4),
+                        xp.clip(rows[:, 0], 0, self.config.robot_v_pref),
+                        xp.clip(rows[:, 1], -math.pi / 4, math.pi / 4),
                     ],
-                    dim=-1,
+                    -1,
                 )
-        return robot_velocity(
-            self._to_world(rows[:, None])[:, 0], self.robot_heading, self.config.kinematics
-        )
+        rows = self._to_world(rows[:, None], state)[:, 0]
+        return robot_velocity(rows, state.robot_heading, self.config.kinematics)
 
     def candidate_actions(self) -> tuple[torch.Tensor, torch.Tensor]:
         """World velocity ``[B, A, 2]`` and heading ``[B, A]`` of every discrete action.
@@ -770,7 +819,7 @@ class CrowdWorld:
         share with :meth:`step`.
         """
         b, a = self.batch_size, self.actions.shape[0]
-        rows = self._to_world(self.actions.expand(b, a, 2))
+        rows = self._to_world(self.actions.expand(b, a, 2), self.state())
         v, heading = robot_velocity(
             rows.reshape(b * a, 2),
             self.robot_heading.repeat_interleave(a),
@@ -778,15 +827,17 @@ class CrowdWorld:
         )
         return v.reshape(b, a, 2), heading.reshape(b, a)
 
-    def _to_world(self, rows: torch.Tensor) -> torch.Tensor:
-        """Holonomic action rows ``[B, K, 2]`` rotated from the goal frame when asked."""
+    def _to_world(self, rows, state: WorldState):
+        """Holonomic action rows ``[B, K, 2]`` rotated from ``state``'s goal frame when
+        asked."""
         if self.config.action_frame != "goal":
             return rows
-        to_goal = self.robot_goal - self.robot_position
-        rot = torch.atan2(to_goal[:, 1], to_goal[:, 0])
-        c, s = rot.cos()[:, None], rot.sin()[:, None]
+        xp = namespace(rows)
+        to_goal = state.robot_goal - state.robot_position
+        rot = xp.atan2(to_goal[:, 1], to_goal[:, 0])
+        c, s = xp.cos(rot)[:, None], xp.sin(rot)[:, None]
         x, y = rows[..., 0], rows[..., 1]
-        return torch.stack([x * c - y * s, x * s + y * c], dim=-1)
+        return xp.stack([x * c - y * s, x * s + y * c], -1)
 
     def policy_actions(self) -> torch.Tensor:
         """``[B, N, 2]`` worker commands from the human policy (zeros without one).
@@ -843,23 +894,41 @@ class CrowdWorld:
         Returns:
             A :class:`StepResult`.
         """
-        if bool(self.needs_reset.any()):
+        host = self.host_step
+        needs_reset, done = (
+            (self._host(k) for k in ("needs_reset", "done"))
+            if host
+            else (self.needs_reset, self.done)
+        )
+        if bool(needs_reset.any()):
             missing = self.needs_reset.nonzero().squeeze(1).tolist()
             raise RuntimeError(f"step() before reset() for env(s) {missing[:8]}")
         cfg, dt = self.config, self.config.time_step
-        live = ~self.done
-        v_robot, heading = self.decode_robot_action(robot_action)
-        command = self._worker_commands(live, worker_velocity, worker_override)
+        # Usually every env is live (views reset finished ones): then no masking is needed.
+        all_live = not bool(done.any())
+        # One env on the CPU steps on numpy views of its tensors: the same rules, with the
+        # same bits (casn_marl.arrays), at a fraction of torch's cost per call.
+        xp = NUMPY if host and all_live else TORCH
+        live = ~done if xp is NUMPY else ~self.done
+        command = self._worker_commands(live, worker_velocity, worker_override, xp)
+        constants = (self.actions, self.reward_zones, self.discomfort_factor, self.zones)
+        worker_velocity = command
+        if xp is NUMPY:
+            robot_action = robot_action.detach().numpy()
+            if isinstance(command, torch.Tensor):  # from the policy, not the bank
+                worker_velocity = command.detach().numpy()
+            constants = [self._host(k) for k in _CONSTANTS]
+        actions, reward_zones, discomfort_factor, zones = constants
+        state = self.state(xp)
+        v_robot, heading = self._decode(robot_action, state, actions)
         step = transition(
-            self.state(), v_robot, heading, command, cfg, self.reward_zones, self.discomfort_factor
+            state, v_robot, heading, worker_velocity, cfg, reward_zones, discomfort_factor
         )
         separation, reward, new = step.separation, step.reward, step.next
         timeout, collision, success = step.outcome
         metrics = step_metrics(
-            separation, self.worker_type, self.active, self.zones, collision, success, timeout
+            separation, state.worker_type, state.active, zones, collision, success, timeout
         )
-        # Usually every env is live (views reset finished ones): then no masking is needed.
-        all_live = not bool(self.done.any())
         if not all_live:
             collision, success, timeout = collision & live, success & live, timeout & live
             reward = torch.where(live, reward, 0.0)
@@ -867,7 +936,16 @@ class CrowdWorld:
         truncated = timeout
 
         # Move everyone in the live envs; finished envs stay frozen until reset.
-        if all_live:  # every operand below is a fresh tensor: nothing aliases
+        if xp is NUMPY:  # fresh arrays, but for the command and an unchanged heading
+            for k in ("robot_position", "robot_velocity", "position", "time"):
+                self._set_host(k, getattr(new, k))
+            if new.robot_heading is not state.robot_heading:
+                self._set_host("robot_heading", new.robot_heading)
+            if isinstance(command, torch.Tensor):
+                self.velocity = command
+            else:
+                self._set_host("velocity", command)
+        elif all_live:  # every operand below is a fresh tensor: nothing aliases
             self.robot_position, self.robot_velocity = new.robot_position, new.robot_velocity
             self.robot_heading, self.position = new.robot_heading, new.position
             self.velocity, self.time = new.velocity, new.time
@@ -879,12 +957,21 @@ class CrowdWorld:
             self.position = torch.where(lv[..., None], new.position, self.position)
             self.velocity = torch.where(lv[..., None], new.velocity, self.velocity)
             self.time = torch.where(live, new.time, self.time)
-        worker_reward = self._worker_reward(live)
+        worker_reward = self._worker_reward(live, new.position if xp is NUMPY else self.position)
 
         self.episodes.add(reward, metrics, live)
-        self.done = self.done | terminated | truncated
         info = dict(metrics, collision=collision, success=success, timeout=timeout)
         episode = self.episodes.episode(info["success"], info["collision"], info["timeout"], dt)
+        if xp is NUMPY:  # back to tensors, sharing the arrays' memory
+            reward, worker_reward, separation, live, terminated = _tensors(
+                reward, worker_reward, separation, live, terminated
+            )
+            info = dict(zip(info, _tensors(*info.values())))
+            episode = dict(zip(episode, _tensors(*episode.values())))
+            self._set_host("done", done | terminated.numpy() | info["timeout"].numpy())
+            truncated = info["timeout"]
+        else:
+            self.done = self.done | terminated | truncated
         return StepResult(
             reward, worker_reward, terminated, truncated, separation, info, episode, live
         )
@@ -895,13 +982,19 @@ class CrowdWorld:
         human policy's (kept for that step, see :meth:`policy_actions`)."""
         return self._worker_commands(~self.done, None, None)
 
-    def _worker_commands(self, live, worker_velocity, worker_override) -> torch.Tensor:
+    def _worker_commands(self, live, worker_velocity, worker_override, xp=TORCH):
         """``[B, N, 2]`` capped worker velocities of this step: explicit ones where given,
-        else the human policy's, read from the bank for envs that play a banked crowd."""
+        else the human policy's, read from the bank for envs that play a banked crowd.
+        With ``xp`` :data:`~casn_marl.arrays.NUMPY` (``live`` a numpy array), a command
+        read from the bank alone is a numpy array; any other is a tensor."""
         banked = on_bank = None
         # The policy or config may have been swapped since the prefetch: then live.
         if self._bank_ids and banks_trajectories(self.config, self.human_policy):
-            banked, on_bank = self._banked_commands(live)
+            banked, on_bank = self._banked_commands(live, xp)
+            if worker_velocity is None and bool(on_bank.all()):
+                return banked
+            if xp is NUMPY:  # the rest runs on tensors
+                banked, on_bank = _tensors(banked, on_bank)
         if worker_velocity is None:
             if on_bank is not None and bool(on_bank.all()):
                 return banked
@@ -945,45 +1038,65 @@ class CrowdWorld:
             out[rows] = v.to(dtype=self.dtype, device=self.device)
         return out
 
-    def _banked_commands(self, live: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _banked_commands(self, live, xp=TORCH) -> tuple:
         """``(commands [B, N, 2], on_bank [B])`` for the envs playing a banked crowd,
         whose trajectory is simulated further when an episode reaches its end so far.
+        Tensors, or with ``xp`` :data:`~casn_marl.arrays.NUMPY` numpy arrays.
 
         An env whose position or velocity is not the bank's (edited from outside) leaves
         the bank for the rest of its episode.
         """
-        t = self.episodes.steps  # [B] the step index within each episode
-        now = torch.cat([self.position, self.velocity], dim=-1)  # [B, N, 4]
+        t = self.episodes.sums(xp)["steps"]  # [B] the step index within each episode
+        if xp is TORCH:
+            position, velocity, bank_chunk, bank_row = (getattr(self, k) for k in _BANK_FIELDS)
+        else:
+            position, velocity, bank_chunk, bank_row = (self._host(k) for k in _BANK_FIELDS)
+        now = xp.cat([position, velocity], -1)  # [B, N, 4]
         several = len(self._bank_ids) > 1
         out = on_bank = None
         for cid in sorted(self._bank_ids):
             chunk = self.bank.chunks[cid]
-            mine = self._bank_chunk == cid
+            mine = bank_chunk == cid
             if chunk.policy is not self.human_policy:  # banked under another policy
-                mine = torch.zeros_like(mine)
-            need = int(torch.where(mine & live, t, -1).max()) + 1
+                mine = xp.zeros_like(mine)
+            need = int(xp.where(mine & live, t, -1).max()) + 1
             if need > chunk.t_done:
                 chunk.extend(need, self.human_policy, self.config.time_step)
-            step = t.clamp(max=max(chunk.t_done - 1, 0))
-            row = self._bank_row.clamp(max=chunk.seeds.shape[0] - 1) if several else self._bank_row
-            command = chunk.commands[row, step]
-            same = (chunk.state[row, step] == now).flatten(1).all(dim=1)
+            step = xp.clip(t, None, max(chunk.t_done - 1, 0))
+            row = xp.clip(bank_row, None, chunk.seeds.shape[0] - 1) if several else bank_row
+            commands, states = chunk.trajectories(xp)
+            command = commands[row, step]
+            same = xp.all(xp.reshape(states[row, step] == now, (now.shape[0], -1)), 1)
             mine_ok = mine & same
-            out = command if out is None else torch.where(mine_ok[:, None, None], command, out)
+            out = command if out is None else xp.where(mine_ok[:, None, None], command, out)
             on_bank = mine_ok if on_bank is None else on_bank | mine_ok
-        self._bank_chunk = torch.where(on_bank | ~live, self._bank_chunk, -1)
+        bank_chunk = xp.where(on_bank | ~live, bank_chunk, -1)
+        if xp is TORCH:
+            self._bank_chunk = bank_chunk
+        else:
+            self._set_host("_bank_chunk", bank_chunk)
         return out, on_bank
 
-    def _worker_reward(self, live) -> torch.Tensor:
-        at_goal = torch.linalg.vector_norm(self.position - self.goal, dim=-1) < self.radius
-        first = at_goal & ~self.reached & self.active & live[:, None]
-        self.reached |= at_goal & self.active
-        return first.to(self.dtype) * self.config.worker_goal_reward
+    def _worker_reward(self, live, position):
+        """``[B, N]`` the goal reward of the workers that reach their goal at ``position``
+        (after the step) for the first time; tensors, or numpy arrays."""
+        xp = namespace(position)
+        if xp is TORCH:
+            goal, radius, active, reached = self.goal, self.radius, self.active, self.reached
+        else:
+            goal, radius, active, reached = (self._host(k) for k in _REWARD_FIELDS)
+        at_goal = xp.norm(position - goal) < radius
+        first = at_goal & ~reached & active & live[:, None]
+        reached |= at_goal & active  # in place: on the tensor, or through its numpy view
+        return xp.like_float(first, position) * self.config.worker_goal_reward
 
     # -- observations -----------------------------------------------------------------------
-    def robot_observation(self) -> dict[str, torch.Tensor]:
-        """The robot's observation of every env; see :func:`robot_observation`."""
-        return robot_observation(self.state(), self.zones, self.config)
+    def robot_observation(self, xp=TORCH) -> dict:
+        """The robot's observation of every env; see :func:`robot_observation`. Tensors,
+        or with ``xp`` :data:`~casn_marl.arrays.NUMPY` numpy arrays (for one env on the
+        host: the same values, computed there)."""
+        zones = self.zones if xp is TORCH else self._host("zones")
+        return robot_observation(self.state(xp), zones, self.config)
 
     def _worker_observation_constants(self) -> tuple[torch.Tensor, torch.Tensor]:
         """What :meth:`worker_observation` shares across the steps of an episode: the own
@@ -1015,11 +1128,12 @@ class CrowdWorld:
         mask[:, :, :n] &= ~torch.eye(n, dtype=torch.bool, device=self.device)[None]
         mask &= self.active[..., None]
         # The tensors stay referenced with their key, so no other tensor can take their ids.
-        self._worker_obs_cache = (key, parts, (own_fixed, mask))
+        self._worker_obs_cache = (key, parts, (own_fixed, mask), (own_fixed.numpy(), mask.numpy()))
         return own_fixed, mask
 
-    def worker_observation(self) -> dict[str, torch.Tensor]:
-        """Each worker's own full state and what it sees of the others.
+    def worker_observation(self, xp=TORCH) -> dict:
+        """Each worker's own full state and what it sees of the others: tensors, or with
+        ``xp`` :data:`~casn_marl.arrays.NUMPY` numpy arrays (see :meth:`robot_observation`).
 
         Returns:
             ``own [B, N, 12]``: px, py, vx, vy, gx, gy, radius, v_pref, type one-hot, zone;
@@ -1029,17 +1143,16 @@ class CrowdWorld:
         """
         b, n = self.active.shape
         own_fixed, mask = self._worker_observation_constants()
-        own = torch.cat([self.position, self.velocity, own_fixed], dim=-1)
-        agents = torch.cat(
-            [
-                torch.cat([self.position, self.velocity, self.radius[..., None]], dim=-1),
-                torch.cat(
-                    [self.robot_position, self.robot_velocity, self.robot_radius[:, None]], dim=-1
-                )[:, None],
-            ],
-            dim=1,
+        state = self.state(xp)
+        if xp is NUMPY:
+            own_fixed, mask = self._worker_obs_cache[3]
+        position, velocity = state.position, state.velocity
+        own = xp.cat([position, velocity, own_fixed], -1)
+        robot = [state.robot_position, state.robot_velocity, state.robot_radius[:, None]]
+        agents = xp.cat(
+            [xp.cat([position, velocity, state.radius[..., None]], -1), xp.cat(robot, -1)[:, None]],
+            1,
         )  # [B, N + 1, 5]
-        others = agents[:, None].expand(b, n, n + 1, WORKER_OTHER_DIM)
-        others = torch.where(mask[..., None], others, 0.0)
-        mask = mask.clone()
-        return {"own": own, "others": others, "others_mask": mask}
+        others = xp.expand(agents[:, None], (b, n, n + 1, WORKER_OTHER_DIM))
+        others = xp.where(mask[..., None], others, 0.0)
+        return {"own": own, "others": others, "others_mask": xp.copy(mask)}

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import torch
 
+from .arrays import namespace
+
 __all__ = ["separation_along_step"]
 
 
@@ -33,15 +35,17 @@ def separation_along_step(
         time_step: seconds.
 
     Leading dims ``[...]`` broadcast (``[B]``, or the robot's ``[B, A]`` candidates
-    against the workers' ``[B, 1]``).
+    against the workers' ``[B, 1]``). Torch tensors or numpy arrays
+    (:mod:`casn_marl.arrays`).
 
     Returns:
         ``[..., N]`` separations in metres.
     """
+    xp = namespace(human_position)
     p = human_position - robot_position[..., None, :]
     d = (human_velocity - robot_velocity[..., None, :]) * time_step
     # Point-to-segment distance from the origin to p + s*d, s in [0, 1].
     dd = (d * d).sum(-1)
-    s = torch.where(dd > 0, -(p * d).sum(-1) / dd.clamp_min(1e-12), torch.zeros_like(dd))
-    closest = p + s.clamp(0.0, 1.0)[..., None] * d
-    return torch.linalg.vector_norm(closest, dim=-1) - robot_radius[..., None] - human_radius
+    s = xp.where(dd > 0, -(p * d).sum(-1) / xp.clamp_min(dd, 1e-12), 0.0)
+    closest = p + xp.clip(s, 0.0, 1.0)[..., None] * d
+    return xp.norm(closest) - robot_radius[..., None] - human_radius

@@ -19,6 +19,8 @@ from enum import IntEnum
 
 import torch
 
+from .arrays import TORCH, namespace
+
 __all__ = [
     "Event",
     "SUMMARY_KEYS",
@@ -109,6 +111,8 @@ def step_metrics(
 ) -> dict[str, torch.Tensor]:
     """Per-step figures from the separations of one step.
 
+    Torch tensors or numpy arrays (:mod:`casn_marl.arrays`).
+
     Args:
         separation: ``[B, N]`` from :func:`~casn_marl.geometry.separation_along_step`.
         worker_type: ``[B, N]`` int64.
@@ -120,22 +124,22 @@ def step_metrics(
         ``min_separation [B]`` (inf without workers), ``violation [B, 3]`` bool,
         ``violation_separation [B, 3]`` (0 where not violated), ``event [B]`` int64.
     """
+    xp = namespace(separation)
     b = separation.shape[0]
-    sep = torch.where(active, separation, float("inf"))
+    sep = xp.where(active, separation, float("inf"))
     # A sentinel column keeps the reductions defined for an env without workers.
-    pad = sep.new_full((b, 1), float("inf"))
-    min_separation = torch.cat([sep, pad], dim=1).amin(dim=1)
-    of_type = torch.nn.functional.one_hot(worker_type, 3).bool() & active[..., None]  # [B, N, 3]
-    per_type = torch.where(of_type, sep[..., None], float("inf"))
-    per_type = torch.cat([per_type, pad[:, :, None].expand(b, 1, 3)], dim=1).amin(dim=1)
+    pad = xp.full((b, 1), float("inf"), sep)
+    min_separation = xp.amin(xp.cat([sep, pad], 1), 1)
+    of_type = xp.one_hot(worker_type, 3) & active[..., None]  # [B, N, 3]
+    per_type = xp.where(of_type, sep[..., None], float("inf"))
+    per_type = xp.amin(xp.cat([per_type, xp.full((b, 1, 3), float("inf"), sep)], 1), 1)
     ordinary = ~(collision | success | timeout)
     violation = (per_type < zones) & ordinary[:, None]
-    violation_separation = torch.where(violation, per_type, torch.zeros_like(per_type))
-    event = torch.full_like(collision, Event.NONE, dtype=torch.int64)
-    event = torch.where(violation.any(dim=1), Event.VIOLATION, event)
-    event = torch.where(success, Event.SUCCESS, event)
-    event = torch.where(collision, Event.COLLISION, event)
-    event = torch.where(timeout, Event.TIMEOUT, event)
+    violation_separation = xp.where(violation, per_type, 0.0)
+    event = xp.where(xp.any(violation, 1), int(Event.VIOLATION), int(Event.NONE))
+    event = xp.where(success, int(Event.SUCCESS), event)
+    event = xp.where(collision, int(Event.COLLISION), event)
+    event = xp.where(timeout, int(Event.TIMEOUT), event)
     return {
         "min_separation": min_separation,
         "violation": violation,
@@ -193,30 +197,47 @@ class EpisodeAccumulator:
         ):
             t[env_ids] = 0
 
-    def add(
-        self, reward: torch.Tensor, metrics: Mapping[str, torch.Tensor], live: torch.Tensor
-    ) -> None:
-        """Add one step's ``reward [B]`` and ``metrics`` for the envs where ``live [B]``."""
-        live_i = live.to(torch.int64)
-        discount = self.discount_per_step ** self.steps.to(self.discounted_return.dtype)
-        self.discounted_return += torch.where(live, discount * reward, 0.0)
-        self.violation_steps += metrics["violation"].to(torch.int64) * live_i[:, None]
-        self.violation_separation_sum += torch.where(
+    _SUMS = ("steps", "violation_steps", "violation_separation_sum", "discounted_return")
+
+    def sums(self, xp=TORCH) -> dict:
+        """The running sums, as tensors or (``xp`` :data:`~casn_marl.arrays.NUMPY`) as
+        numpy views of the same memory, which in-place numpy operations update."""
+        if xp is TORCH:
+            return {k: getattr(self, k) for k in self._SUMS}
+        tensors = tuple(getattr(self, k) for k in self._SUMS)
+        cached = getattr(self, "_views", None)
+        if cached is None or any(a is not b for a, b in zip(cached[0], tensors)):
+            cached = self._views = (tensors, {k: t.numpy() for k, t in zip(self._SUMS, tensors)})
+        return cached[1]
+
+    def add(self, reward, metrics: Mapping, live) -> None:
+        """Add one step's ``reward [B]`` and ``metrics`` for the envs where ``live [B]``
+        (tensors, or numpy arrays: :meth:`sums`)."""
+        xp = namespace(reward)
+        s = self.sums(xp)
+        live_i = xp.int64(live)
+        discount = xp.pow(self.discount_per_step, xp.like_float(s["steps"], s["discounted_return"]))
+        s["discounted_return"] += xp.where(live, discount * reward, 0.0)
+        s["violation_steps"] += xp.int64(metrics["violation"]) * live_i[:, None]
+        s["violation_separation_sum"] += xp.where(
             live[:, None], metrics["violation_separation"], 0.0
         )
-        self.steps += live_i
+        s["steps"] += live_i
 
-    def episode(self, success, collision, timeout, time_step: float) -> dict[str, torch.Tensor]:
-        """The per-episode entries (``EPISODE_KEYS``) for all B envs as of now."""
+    def episode(self, success, collision, timeout, time_step: float) -> dict:
+        """The per-episode entries (``EPISODE_KEYS``) for all B envs as of now, in the
+        array type of ``success``."""
+        xp = namespace(success)
+        s = self.sums(xp)
         return {
-            "success": success.clone(),
-            "collision": collision.clone(),
-            "timeout": timeout.clone(),
-            "nav_time": self.steps.to(self.discounted_return.dtype) * time_step,
-            "steps": self.steps.clone(),
-            "violation_steps": self.violation_steps.clone(),
-            "violation_separation_sum": self.violation_separation_sum.clone(),
-            "discounted_return": self.discounted_return.clone(),
+            "success": xp.copy(success),
+            "collision": xp.copy(collision),
+            "timeout": xp.copy(timeout),
+            "nav_time": xp.like_float(s["steps"], s["discounted_return"]) * time_step,
+            "steps": xp.copy(s["steps"]),
+            "violation_steps": xp.copy(s["violation_steps"]),
+            "violation_separation_sum": xp.copy(s["violation_separation_sum"]),
+            "discounted_return": xp.copy(s["discounted_return"]),
         }
 
 

@@ -47,6 +47,7 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from .actions import N_ACTIONS
+from .arrays import NUMPY, TORCH
 from .config import RANDOM_V_PREF, CrowdConfig
 from .core import ROBOT_STATE_DIM, WORKER_OTHER_DIM, WORKER_OWN_DIM, CrowdWorld, worker_row_dim
 from .metrics import STEP_INFO_KEYS, ZONE_KEYS, Event, start_metrics
@@ -93,6 +94,11 @@ def _box(*shape: int, dtype=np.float32) -> spaces.Box:
 def _mask(n: int) -> spaces.Box:
     # A 0/1 int8 Box rather than MultiBinary, which rejects n = 0 (a robot alone).
     return spaces.Box(0, 1, shape=(n,), dtype=np.int8)
+
+
+def _host(array) -> np.ndarray:
+    """A numpy array of a tensor (or the array itself)."""
+    return array if isinstance(array, np.ndarray) else array.cpu().numpy()
 
 
 def _as_number_array(agent: str, value) -> np.ndarray:
@@ -565,20 +571,25 @@ class CASNParallelEnv(ParallelEnv):
         """Per-agent observations for ``names`` from the world's batched observations."""
         if self.observation_mode == "flat":
             return self._observe_flat(names)
+        xp = self._xp()
         # Row 0 taken in numpy: cheaper than a torch index per tensor.
-        robot = {k: v.cpu().numpy()[0] for k, v in self.world.robot_observation().items()}
+        robot = {k: _host(v)[0] for k, v in self.world.robot_observation(xp).items()}
         robot["worker_mask"] = robot["worker_mask"].astype(np.int8)
         observations = {ROBOT: robot} if ROBOT in names else {}
         workers = [name for name in names if name != ROBOT]
         if workers:
-            seen = self.world.worker_observation()
-            own = seen["own"].cpu().numpy()[0]
-            others = seen["others"].cpu().numpy()[0]
-            mask = seen["others_mask"].cpu().numpy()[0].astype(np.int8)
+            seen = self.world.worker_observation(xp)
+            own = _host(seen["own"])[0]
+            others = _host(seen["others"])[0]
+            mask = _host(seen["others_mask"])[0].astype(np.int8)
             for name in workers:
                 i = self._slot[name]
                 observations[name] = {"own": own[i], "others": others[i], "others_mask": mask[i]}
         return observations
+
+    def _xp(self):
+        """The world's host arrays for observations when it steps on the host."""
+        return NUMPY if self.world.host_step else TORCH
 
     def _observe_flat(self, names: list[str]) -> dict:
         """Flat observations (the world's dtype) for ``names`` (:mod:`casn_marl.observations`)."""

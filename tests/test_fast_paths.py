@@ -4,7 +4,10 @@
   against the plain sequential rejection loop below;
 * the crowd bank (:mod:`casn_marl.bank`: trajectories simulated ahead for prefetched
   seeds) against the live policy, in the core, the PettingZoo view and ``CASNEnv``: the
-  live side runs the same ORCA through a subclass, which the world never banks.
+  live side runs the same ORCA through a subclass, which the world never banks;
+* the host step (one env stepped on numpy views, :mod:`casn_marl.arrays`) against the
+  torch step (``world.host_step = False``), in the core, the PettingZoo view and
+  ``CASNEnv(1)``.
 """
 
 from dataclasses import replace
@@ -308,3 +311,127 @@ def test_worker_observation_cache_follows_edits():
     assert float(again["own"][0, 1, 6]) == pytest.approx(0.45)
     assert float(again["others"][0, 0, 1, 4]) == pytest.approx(0.45)
     assert not torch.equal(first["own"], again["own"])
+
+
+# -- the host step: one env on numpy views against the torch step ---------------------------
+def _assert_same(x, y, path="") -> None:
+    """Nested dicts / sequences of arrays, tensors and numbers: equal keys, types, dtypes,
+    shapes and bits (NaN equal to NaN)."""
+    if isinstance(x, dict):
+        assert isinstance(y, dict) and x.keys() == y.keys(), path
+        for k in x:
+            _assert_same(x[k], y[k], f"{path}/{k}")
+    elif isinstance(x, (tuple, list)):
+        assert type(x) is type(y) and len(x) == len(y), path
+        for i, (u, v) in enumerate(zip(x, y)):
+            _assert_same(u, v, f"{path}[{i}]")
+    else:
+        assert type(x) is type(y), (path, type(x), type(y))
+        if isinstance(x, torch.Tensor):
+            x, y = x.numpy(), y.numpy()
+        a, b = np.asarray(x), np.asarray(y)
+        assert a.dtype == b.dtype and a.shape == b.shape, (path, a.dtype, b.dtype)
+        np.testing.assert_array_equal(a, b, err_msg=path, strict=True)
+
+
+def _play_view(host: bool, steps: int, edit_at: int | None = None, **kwargs):
+    """Every output of ``steps`` PettingZoo steps (resets included) under random actions,
+    with an explicit worker action every 37 steps and, at ``edit_at``, a worker moved
+    from outside (in place) and the robot's position replaced by a new tensor."""
+    env = casn_marl.parallel_env(**kwargs)
+    env.world.host_step = host
+    rng = np.random.default_rng(0)
+    outputs = [env.reset(seed=500)]
+    for step in range(steps):
+        if env.world.config.robot_action == "continuous":
+            action = {ROBOT: rng.uniform(-1.2, 1.2, 2).astype(np.float32)}
+        else:
+            action = {ROBOT: int(rng.integers(81))}
+        if step % 37 == 5:
+            action[env.agents[1]] = np.array([0.3, -0.2], dtype=np.float32)
+        if step == edit_at:
+            env.world.position[0, 1] += 0.05
+            env.world.robot_position = env.world.robot_position + 0.01
+        outputs.append(env.step(action))
+        if not env.agents:
+            outputs.append(env.reset())
+    world = env.world
+    state = {k: getattr(world, k) for k in ("robot_position", "position", "velocity", "time")}
+    return outputs, state, world
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"n_humans": 10},
+        {"n_humans": (5, 10), "max_humans": 10},
+        {"n_humans": 6, "robot_action": "continuous"},
+        {"n_humans": 5, "kinematics": "unicycle"},
+        {"n_humans": 5, "kinematics": "unicycle", "robot_action": "continuous"},
+        {
+            "n_humans": 5,
+            "action_frame": "world",
+            "observe_worker_type": False,
+            "reward": "uniform",
+            "aggregation": "sum",
+            "worker_goal_reward": 0.5,
+        },
+        {"n_humans": 5, "humans_see_robot": True},
+        {"n_humans": 6, "static_in_activity": True, "randomize_attributes": True},
+        {"n_humans": 5, "dtype": torch.float64, "info_dtype": torch.float32},
+        {"n_humans": 5, "observation_mode": "flat"},
+    ],
+)
+def test_host_step_is_the_torch_step_in_the_pettingzoo_view(kwargs):
+    host, host_state, world = _play_view(True, 160, edit_at=50, **kwargs)
+    torch_, torch_state, _ = _play_view(False, 160, edit_at=50, **kwargs)
+    _assert_same(host, torch_)
+    _assert_same(host_state, torch_state)
+    assert world.host_step and len(host) > 160  # resets happened
+
+
+def test_host_step_is_the_torch_step_in_the_world():
+    config = CrowdConfig(n_humans=(5, 10), max_humans=10)
+    worlds = [CrowdWorld(config, 1), CrowdWorld(config, 1, dtype=torch.float64)]
+    assert all(w.host_step for w in worlds)
+    assert not CrowdWorld(config, 2).host_step  # batches step on torch
+    for world in worlds:
+        reference = CrowdWorld(config, 1, dtype=world.dtype)
+        reference.host_step = False
+        g = torch.Generator().manual_seed(3)
+        seed = 40
+        for w in (world, reference):
+            w.prefetch(torch.arange(seed, seed + 20))
+            w.reset(torch.tensor([seed]))
+        for step in range(200):
+            action = torch.randint(0, 81, (1,), generator=g)
+            a, b = world.step(action), reference.step(action)
+            _assert_same(
+                [a.reward, a.worker_reward, a.terminated, a.truncated, a.separation, a.live],
+                [b.reward, b.worker_reward, b.terminated, b.truncated, b.separation, b.live],
+            )
+            _assert_same(a.info, b.info)
+            _assert_same(a.episode, b.episode)
+            _assert_same(world.state_dict(), reference.state_dict())
+            if step % 50 == 49:  # a finished env is stepped too: it stays frozen
+                a, b = world.step(action), reference.step(action)
+                _assert_same(a.episode, b.episode)
+            if bool(a.done[0]):
+                seed += 1
+                for w in (world, reference):
+                    w.reset(torch.tensor([seed]))
+
+
+def test_host_step_is_the_torch_step_in_casn_env():
+    host, reference = (
+        CASNEnv(num_envs=1, n_humans=5, seed=9),
+        CASNEnv(num_envs=1, n_humans=5, seed=9),
+    )
+    reference.world.host_step = False
+    assert host.world.host_step
+    torch.manual_seed(0)
+    a = host.rollout(200, break_when_any_done=False)
+    torch.manual_seed(0)
+    b = reference.rollout(200, break_when_any_done=False)
+    assert (a == b).all()
+    assert int(a["next", "done"].sum()) >= 2

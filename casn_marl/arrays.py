@@ -1,0 +1,246 @@
+"""The array namespaces the rules run on: torch for tensors, numpy for one env on the host.
+
+Every rule of the world (the transition, the separations, the reward, the metrics, the
+observations) is written once, against the few operations below, and runs on whichever
+arrays it is given: torch tensors (the batched world, the SARL lookahead), or numpy
+arrays, which :class:`~casn_marl.core.CrowdWorld` uses to step a single environment on
+the CPU. At B = 1 a torch call costs about 5-10 us of dispatch for a handful of numbers
+and numpy about 1 us, and a step is a few hundred such calls.
+
+The numpy namespace gives the bits of the torch one. Element-wise arithmetic, square
+roots, comparisons, ``where`` and min/max reductions are exact in both. The rest is
+delegated to torch on zero-copy views of the same memory: the trigonometric functions
+and ``pow`` (numpy's own differ from torch's in the last place, here in about 1 % of
+values), and the 2-norm (torch's is ``sqrt(fma(y, y, x * x))``, not a plain sum).
+Array API libraries (``array-api-compat``) cover the naming but not those bits, which is
+why this is hand-written.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+__all__ = ["TORCH", "NUMPY", "namespace"]
+
+
+class _Torch:
+    """The rules' operations on torch tensors (the reference: plain torch calls)."""
+
+    where = staticmethod(torch.where)
+    atan2 = staticmethod(torch.atan2)
+    zeros_like = staticmethod(torch.zeros_like)
+
+    @staticmethod
+    def norm(x):
+        return torch.linalg.vector_norm(x, dim=-1)
+
+    @staticmethod
+    def cos(x):
+        return x.cos()
+
+    @staticmethod
+    def sin(x):
+        return x.sin()
+
+    @staticmethod
+    def pow(base: float, exponent):
+        return base**exponent
+
+    @staticmethod
+    def remainder(x, m: float):
+        return torch.remainder(x, m)
+
+    @staticmethod
+    def stack(xs, dim: int):
+        return torch.stack(xs, dim=dim)
+
+    @staticmethod
+    def cat(xs, dim: int):
+        return torch.cat(xs, dim=dim)
+
+    @staticmethod
+    def broadcast(*xs):
+        return torch.broadcast_tensors(*xs)
+
+    @staticmethod
+    def expand(x, shape):
+        return x.expand(*shape)
+
+    @staticmethod
+    def any(x, dim: int):
+        return x.any(dim=dim)
+
+    @staticmethod
+    def all(x, dim: int):
+        return x.all(dim=dim)
+
+    @staticmethod
+    def reshape(x, shape):
+        return x.reshape(shape)
+
+    @staticmethod
+    def amin(x, dim: int):
+        return x.amin(dim=dim)
+
+    @staticmethod
+    def sum(x, dim: int):
+        return x.sum(dim=dim)
+
+    @staticmethod
+    def clip(x, low, high):
+        return x.clamp(low, high)
+
+    @staticmethod
+    def clamp_min(x, low: float):
+        return x.clamp_min(low)
+
+    @staticmethod
+    def full(shape, value, like):
+        return torch.full(shape, value, dtype=like.dtype, device=like.device)
+
+    @staticmethod
+    def eye(n: int, like):
+        return torch.eye(n, dtype=like.dtype, device=like.device)
+
+    @staticmethod
+    def one_hot(x, n: int):
+        return torch.nn.functional.one_hot(x, n).bool()
+
+    @staticmethod
+    def int64(x):
+        return x.to(torch.int64)
+
+    @staticmethod
+    def like_float(x, like):
+        return x.to(like.dtype)
+
+    @staticmethod
+    def copy(x):
+        return x.clone()
+
+
+def _t(x):
+    return torch.from_numpy(np.ascontiguousarray(x))
+
+
+class _Numpy:
+    """The same operations on numpy arrays, with the bits of :class:`_Torch`."""
+
+    where = staticmethod(np.where)
+    zeros_like = staticmethod(np.zeros_like)
+
+    @staticmethod
+    def atan2(y, x):
+        return torch.atan2(_t(y), _t(x)).numpy()
+
+    @staticmethod
+    def norm(x):
+        return torch.linalg.vector_norm(_t(x), dim=-1).numpy()
+
+    @staticmethod
+    def cos(x):
+        return _t(x).cos().numpy()
+
+    @staticmethod
+    def sin(x):
+        return _t(x).sin().numpy()
+
+    @staticmethod
+    def pow(base: float, exponent):
+        return (base ** _t(exponent)).numpy()
+
+    @staticmethod
+    def remainder(x, m: float):
+        return torch.remainder(_t(x), m).numpy()
+
+    @staticmethod
+    def stack(xs, dim: int):
+        # np.stack's checks cost microseconds; the rules stack arrays of one shape.
+        if dim == -1:
+            return np.concatenate([x[..., None] for x in xs], axis=-1)
+        if dim == -2:
+            return np.concatenate([x[..., None, :] for x in xs], axis=-2)
+        return np.stack(xs, axis=dim)
+
+    @staticmethod
+    def cat(xs, dim: int):
+        return np.concatenate(xs, axis=dim)
+
+    @staticmethod
+    def broadcast(*xs):
+        shape = xs[0].shape
+        if all(x.shape == shape for x in xs):  # np.broadcast_arrays costs microseconds
+            return xs
+        return np.broadcast_arrays(*xs)
+
+    @staticmethod
+    def expand(x, shape):
+        # np.broadcast_to costs microseconds: skip it when the shape is already right.
+        return x if x.shape == tuple(shape) else np.broadcast_to(x, shape)
+
+    @staticmethod
+    def any(x, dim: int):
+        return x.any(axis=dim)
+
+    @staticmethod
+    def all(x, dim: int):
+        return x.all(axis=dim)
+
+    @staticmethod
+    def reshape(x, shape):
+        return x.reshape(shape)
+
+    @staticmethod
+    def amin(x, dim: int):
+        return x.min(axis=dim)
+
+    @staticmethod
+    def sum(x, dim: int):
+        return x.sum(axis=dim)
+
+    @staticmethod
+    def clip(x, low, high):
+        # torch's clamp, min(max(x, low), high), without np.clip's dispatch cost.
+        if low is not None:
+            x = np.maximum(x, low)
+        return x if high is None else np.minimum(x, high)
+
+    @staticmethod
+    def clamp_min(x, low: float):
+        return np.maximum(x, x.dtype.type(low))
+
+    @staticmethod
+    def full(shape, value, like):
+        return np.full(shape, value, dtype=like.dtype)
+
+    @staticmethod
+    def eye(n: int, like):
+        return np.eye(n, dtype=like.dtype)
+
+    @staticmethod
+    def one_hot(x, n: int):
+        return x[..., None] == np.arange(n)
+
+    @staticmethod
+    def int64(x):
+        return x.astype(np.int64)
+
+    @staticmethod
+    def like_float(x, like):
+        return x.astype(like.dtype)
+
+    @staticmethod
+    def copy(x):
+        return x.copy()
+
+
+#: The torch namespace (tensors).
+TORCH = _Torch()
+#: The numpy namespace (host arrays), bit for bit the torch one.
+NUMPY = _Numpy()
+
+
+def namespace(x) -> _Torch | _Numpy:
+    """:data:`NUMPY` for a numpy array, else :data:`TORCH`."""
+    return NUMPY if isinstance(x, np.ndarray) else TORCH
