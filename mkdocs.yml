@@ -101,6 +101,7 @@ nav:
       - casn_marl.worker_types: api/worker_types.md
       - casn_marl.actions: api/actions.md
       - casn_marl.geometry: api/geometry.md
+      - casn_marl.arrays: api/arrays.md
       - casn_marl.scenarios: api/scenarios.md
       - casn_marl.bank: api/bank.md
       - casn_marl.rng: api/rng.md

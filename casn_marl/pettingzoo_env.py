@@ -468,11 +468,11 @@ class CASNParallelEnv(ParallelEnv):
         robot_action, worker_velocity, override = self._parse_actions(actions)
         result = self.world.step(robot_action, worker_velocity, override)
         stepped = self.agents
-        terminated = bool(result.terminated[0])
+        terminated = bool(result.terminated.item())  # one env: .item() is the cheapest read
         self._cycles += 1
         cut = self.max_cycles is not None and self._cycles >= self.max_cycles
-        truncated = bool(result.truncated[0]) or (cut and not terminated)
-        event = int(result.info["event"][0])
+        truncated = bool(result.truncated.item()) or (cut and not terminated)
+        event = int(result.info["event"].item())
         # The world replaces these tensors at every step (never edits them in place).
         w = self.world
         self._records.append((w.time, w.robot_position, w.position, result.separation, event))
@@ -481,7 +481,7 @@ class CASNParallelEnv(ParallelEnv):
         infos = self._infos(stepped, result.info, result.separation)
         worker_reward = result.worker_reward[0].cpu().numpy()
         rewards = {name: float(worker_reward[self._slot[name]]) for name in stepped[1:]}
-        rewards = {ROBOT: float(result.reward[0]), **rewards}
+        rewards = {ROBOT: float(result.reward.item()), **rewards}
         terminations = dict.fromkeys(stepped, terminated)
         truncations = dict.fromkeys(stepped, truncated)
         if terminated or truncated:
