@@ -9,7 +9,9 @@ and numpy about 1 us, and a step is a few hundred such calls.
 
 The numpy namespace gives the bits of the torch one. Element-wise arithmetic, square
 roots, comparisons, ``where`` and min/max reductions are exact in both. The rest is
-delegated to torch on zero-copy views of the same memory: the trigonometric functions
+delegated to torch on zero-copy views of the same memory, with the same strides (torch
+itself can give other last bits for a strided operand than for a contiguous one): the
+trigonometric functions
 and ``pow`` (numpy's own differ from torch's in the last place, here in about 1 % of
 values), and the 2-norm (torch's is ``sqrt(fma(y, y, x * x))``, not a plain sum).
 Array API libraries (``array-api-compat``) cover the naming but not those bits, which is
@@ -121,7 +123,9 @@ class _Torch:
 
 
 def _t(x):
-    return torch.from_numpy(np.ascontiguousarray(x))
+    # The same strides as the torch path's operand: torch picks its kernel (vectorised or
+    # not, with different last bits) by layout, so a contiguous copy could change them.
+    return torch.from_numpy(x if x.flags.writeable else x.copy())
 
 
 class _Numpy:

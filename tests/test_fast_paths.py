@@ -10,15 +10,19 @@
   ``CASNEnv(1)``.
 """
 
+import math
 from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import casn_marl
 from casn_marl import CrowdConfig, CrowdWorld, sample_crowd
 from casn_marl import scenarios as sc
+from casn_marl.arrays import NUMPY, TORCH
 from casn_marl.humans import ORCAPolicy, make_human_policy
 from casn_marl.pettingzoo_env import ROBOT
 from casn_marl.torchrl import CASNEnv
@@ -435,3 +439,33 @@ def test_host_step_is_the_torch_step_in_casn_env():
     b = reference.rollout(200, break_when_any_done=False)
     assert (a == b).all()
     assert int(a["next", "done"].sum()) >= 2
+
+
+_finite32 = st.floats(-1e4, 1e4, width=32, allow_subnormal=True)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.tuples(_finite32, _finite32), min_size=1, max_size=24),
+    st.sampled_from([np.float32, np.float64]),
+)
+def test_numpy_namespace_has_the_torch_bits(pairs, dtype):
+    """Every operation of casn_marl.arrays on numpy arrays against the torch one."""
+    x = np.array(pairs, dtype=dtype)  # [K, 2]
+    t = torch.from_numpy(x.copy())
+    same = lambda a, b: np.testing.assert_array_equal(a, b.numpy(), strict=True)
+    same(NUMPY.norm(x), TORCH.norm(t))
+    same(NUMPY.atan2(x[:, 1], x[:, 0]), TORCH.atan2(t[:, 1], t[:, 0]))
+    for f in ("cos", "sin"):
+        same(getattr(NUMPY, f)(x), getattr(TORCH, f)(t))
+    same(NUMPY.remainder(x, 2 * math.pi), TORCH.remainder(t, 2 * math.pi))
+    steps = np.arange(x.shape[0]).astype(dtype)
+    same(NUMPY.pow(0.9**0.25, steps), TORCH.pow(0.9**0.25, torch.from_numpy(steps)))
+    same(NUMPY.clip(x, 0.0, 1.0), TORCH.clip(t, 0.0, 1.0))
+    same(NUMPY.clip(x, None, 2.5), TORCH.clip(t, None, 2.5))
+    same(NUMPY.clamp_min(x, 1e-12), TORCH.clamp_min(t, 1e-12))
+    for dim in (-1, -2):
+        same(NUMPY.stack([x, -x], dim), TORCH.stack([t, -t], dim))
+    same(NUMPY.amin(x, -1), TORCH.amin(t, -1))
+    same(NUMPY.where(x > 0, x, float("inf")), TORCH.where(t > 0, t, float("inf")))
+    same(NUMPY.one_hot(np.arange(3), 3), TORCH.one_hot(torch.arange(3), 3))
