@@ -469,3 +469,37 @@ def test_numpy_namespace_has_the_torch_bits(pairs, dtype):
     same(NUMPY.amin(x, -1), TORCH.amin(t, -1))
     same(NUMPY.where(x > 0, x, float("inf")), TORCH.where(t > 0, t, float("inf")))
     same(NUMPY.one_hot(np.arange(3), 3), TORCH.one_hot(torch.arange(3), 3))
+
+
+@pytest.mark.parametrize("kwargs", [{"n_humans": 10}, {"n_humans": (5, 10), "max_humans": 10}])
+def test_one_env_on_the_host_is_its_env_of_a_batch(kwargs):
+    """The issue's promise: one env (host step, banked crowd) plays the same episode as
+    that seed's env inside a batch of 64 (torch, live ORCA), whole episodes, every bit."""
+    config = CrowdConfig(**kwargs)
+    batch = CrowdWorld(config, 64)
+    seeds = torch.arange(1000, 1064)
+    batch.reset(seeds)
+    g = torch.Generator().manual_seed(0)
+    actions = torch.randint(0, 81, (200, 64), generator=g)
+    for k in (0, 17, 63):
+        one = CrowdWorld(config, 1)
+        one.prefetch(seeds[k : k + 1])
+        one.reset(seeds[k : k + 1])
+        assert one.host_step and bool((one._bank_chunk >= 0).all())
+        batch.reset(seeds)
+        for t in range(200):
+            a, b = one.step(actions[t, k : k + 1]), batch.step(actions[t])
+            for x, y in [
+                (one.position[0], batch.position[k]),
+                (one.robot_position[0], batch.robot_position[k]),
+                (a.reward[0], b.reward[k]),
+                (a.separation[0], b.separation[k]),
+                (a.done[0], b.done[k]),
+            ]:
+                assert torch.equal(x, y), (k, t)
+            obs_one, obs_batch = one.robot_observation(), batch.robot_observation()
+            for key in obs_one:
+                assert torch.equal(obs_one[key][0], obs_batch[key][k]), (key, k, t)
+            if bool(a.done[0]):
+                break
+        assert bool(a.done[0])  # whole episodes
