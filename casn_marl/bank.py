@@ -114,6 +114,7 @@ class _Chunk:
         self.taken = 0  # rows an env has started an episode from
         self.policy = None  # the human policy that simulates the trajectories
         self.simulated = horizon is not None
+        self._host = None  # numpy views of commands and state (see trajectories)
         if horizon is not None:
             k, n = crowd.active.shape
             f = dict(dtype=crowd.position.dtype, device=seeds.device)
@@ -127,7 +128,7 @@ class _Chunk:
         writes its steps into them in place)."""
         if xp is TORCH:
             return self.commands, self.state
-        if getattr(self, "_host", None) is None:
+        if self._host is None:
             self._host = (self.commands.numpy(), self.state.numpy())
         return self._host
 

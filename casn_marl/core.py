@@ -895,11 +895,8 @@ class CrowdWorld:
             A :class:`StepResult`.
         """
         host = self.host_step
-        needs_reset, done = (
-            (self._host(k) for k in ("needs_reset", "done"))
-            if host
-            else (self.needs_reset, self.done)
-        )
+        needs_reset = self._host("needs_reset") if host else self.needs_reset
+        done = self._host("done") if host else self.done
         if bool(needs_reset.any()):
             missing = self.needs_reset.nonzero().squeeze(1).tolist()
             raise RuntimeError(f"step() before reset() for env(s) {missing[:8]}")
@@ -963,12 +960,12 @@ class CrowdWorld:
         info = dict(metrics, collision=collision, success=success, timeout=timeout)
         episode = self.episodes.episode(info["success"], info["collision"], info["timeout"], dt)
         if xp is NUMPY:  # back to tensors, sharing the arrays' memory
+            self._set_host("done", done | terminated | truncated)
             reward, worker_reward, separation, live, terminated = _tensors(
                 reward, worker_reward, separation, live, terminated
             )
             info = dict(zip(info, _tensors(*info.values())))
             episode = dict(zip(episode, _tensors(*episode.values())))
-            self._set_host("done", done | terminated.numpy() | info["timeout"].numpy())
             truncated = info["timeout"]
         else:
             self.done = self.done | terminated | truncated
@@ -996,8 +993,6 @@ class CrowdWorld:
             if xp is NUMPY:  # the rest runs on tensors
                 banked, on_bank = _tensors(banked, on_bank)
         if worker_velocity is None:
-            if on_bank is not None and bool(on_bank.all()):
-                return banked
             command = self.clip_worker_velocity(self._policy_rows(on_bank))
         else:
             override = torch.ones_like(self.active) if worker_override is None else worker_override
@@ -1128,7 +1123,7 @@ class CrowdWorld:
         mask[:, :, :n] &= ~torch.eye(n, dtype=torch.bool, device=self.device)[None]
         mask &= self.active[..., None]
         # The tensors stay referenced with their key, so no other tensor can take their ids.
-        self._worker_obs_cache = (key, parts, (own_fixed, mask), (own_fixed.numpy(), mask.numpy()))
+        self._worker_obs_cache = (key, parts, (own_fixed, mask))
         return own_fixed, mask
 
     def worker_observation(self, xp=TORCH) -> dict:
@@ -1145,7 +1140,7 @@ class CrowdWorld:
         own_fixed, mask = self._worker_observation_constants()
         state = self.state(xp)
         if xp is NUMPY:
-            own_fixed, mask = self._worker_obs_cache[3]
+            own_fixed, mask = own_fixed.numpy(), mask.numpy()
         position, velocity = state.position, state.velocity
         own = xp.cat([position, velocity, own_fixed], -1)
         robot = [state.robot_position, state.robot_velocity, state.robot_radius[:, None]]

@@ -186,6 +186,7 @@ class EpisodeAccumulator:
         self.violation_steps = z(3, dt=torch.int64)
         self.violation_separation_sum = z(3)
         self.discounted_return = z()
+        self._views = None  # (tensors, their numpy views), see sums
 
     def reset(self, env_ids: torch.Tensor) -> None:
         """Zero the sums of the environments ``env_ids`` ``[E]``."""
@@ -205,7 +206,7 @@ class EpisodeAccumulator:
         if xp is TORCH:
             return {k: getattr(self, k) for k in self._SUMS}
         tensors = tuple(getattr(self, k) for k in self._SUMS)
-        cached = getattr(self, "_views", None)
+        cached = self._views
         if cached is None or any(a is not b for a, b in zip(cached[0], tensors)):
             cached = self._views = (tensors, {k: t.numpy() for k, t in zip(self._SUMS, tensors)})
         return cached[1]
