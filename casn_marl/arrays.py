@@ -13,7 +13,8 @@ delegated to torch on zero-copy views of the same memory, with the same strides 
 itself can give other last bits for a strided operand than for a contiguous one): the
 trigonometric functions
 and ``pow`` (numpy's own differ from torch's in the last place, here in about 1 % of
-values), and the 2-norm (torch's is ``sqrt(fma(y, y, x * x))``, not a plain sum).
+values), the 2-norm (torch's is ``sqrt(fma(y, y, x * x))``, not a plain sum), and float
+sums of five or more terms (the two libraries add in other orders).
 Array API libraries (``array-api-compat``) cover the naming but not those bits, which is
 why this is hand-written.
 """
@@ -183,13 +184,14 @@ class _Numpy:
         # np.broadcast_to costs microseconds: skip it when the shape is already right.
         return x if x.shape == tuple(shape) else np.broadcast_to(x, shape)
 
+    # The ufuncs' own reductions: the methods (x.any, x.min) add a wrapper's microsecond.
     @staticmethod
     def any(x, dim: int):
-        return x.any(axis=dim)
+        return np.logical_or.reduce(x, axis=dim)
 
     @staticmethod
     def all(x, dim: int):
-        return x.all(axis=dim)
+        return np.logical_and.reduce(x, axis=dim)
 
     @staticmethod
     def reshape(x, shape):
@@ -197,10 +199,14 @@ class _Numpy:
 
     @staticmethod
     def amin(x, dim: int):
-        return x.min(axis=dim)
+        return np.minimum.reduce(x, axis=dim)
 
     @staticmethod
     def sum(x, dim: int):
+        # A float sum's order (numpy's pairwise blocks, torch's vector lanes) sets its last
+        # bits, and torch's depends on the layout too: torch sums, on the same strides.
+        if x.dtype.kind == "f":
+            return _t(x).sum(dim=dim).numpy()
         return x.sum(axis=dim)
 
     @staticmethod

@@ -373,7 +373,7 @@ def _play_view(host: bool, steps: int, edit_at: int | None = None, **kwargs):
         {"n_humans": 5, "kinematics": "unicycle"},
         {"n_humans": 5, "kinematics": "unicycle", "robot_action": "continuous"},
         {
-            "n_humans": 5,
+            "n_humans": 10,
             "action_frame": "world",
             "observe_worker_type": False,
             "reward": "uniform",
@@ -426,6 +426,30 @@ def test_host_step_is_the_torch_step_in_the_world():
                     w.reset(torch.tensor([seed]))
 
 
+def test_host_step_sums_a_crowd_of_violations_as_torch_does():
+    """aggregation="sum" over ten violated work zones: a float sum whose order sets its
+    last bits (numpy's and torch's differ), so the host step must sum as torch does."""
+    config = CrowdConfig(n_humans=10, aggregation="sum", reward="casn")
+    worlds = [CrowdWorld(config, 1), CrowdWorld(config, 1)]
+    worlds[1].host_step = False
+    rewards = []
+    for world in worlds:
+        world.reset(torch.tensor([7]))
+        # Every worker on a ring just outside collision, each at its own separation.
+        angle = torch.linspace(0, 2 * math.pi, 11)[:10]
+        ring = world.robot_radius[0] + world.radius[0] + 0.05 + 0.013 * torch.arange(10)
+        ring = ring.to(world.dtype)
+        world.position[0] = world.robot_position[0] + torch.stack(
+            [ring * angle.cos(), ring * angle.sin()], -1
+        ).to(world.dtype)
+        world.velocity.zero_()
+        result = world.step(torch.tensor([0]))  # action 0: stand still
+        assert int(result.info["violation"].sum()) == 3  # every zone violated
+        rewards.append(result.reward)
+    assert float(rewards[0]) < 0
+    assert torch.equal(rewards[0], rewards[1])
+
+
 def test_host_step_is_the_torch_step_in_casn_env():
     host, reference = (
         CASNEnv(num_envs=1, n_humans=5, seed=9),
@@ -467,6 +491,13 @@ def test_numpy_namespace_has_the_torch_bits(pairs, dtype):
     for dim in (-1, -2):
         same(NUMPY.stack([x, -x], dim), TORCH.stack([t, -t], dim))
     same(NUMPY.amin(x, -1), TORCH.amin(t, -1))
+    # Reductions over K terms, as over a crowd's N workers: contiguous, and along a stride.
+    rows, columns = np.ascontiguousarray(x.T), x.T
+    same(NUMPY.sum(rows, -1), TORCH.sum(torch.from_numpy(rows.copy()), -1))
+    same(NUMPY.sum(columns, -1), TORCH.sum(t.T, -1))
+    same(NUMPY.amin(rows, -1), TORCH.amin(torch.from_numpy(rows.copy()), -1))
+    same(NUMPY.any(x > 0, 0), TORCH.any(t > 0, 0))
+    same(NUMPY.all(x > 0, 0), TORCH.all(t > 0, 0))
     same(NUMPY.where(x > 0, x, float("inf")), TORCH.where(t > 0, t, float("inf")))
     same(NUMPY.one_hot(np.arange(3), 3), TORCH.one_hot(torch.arange(3), 3))
 
