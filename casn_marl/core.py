@@ -24,7 +24,6 @@ Environments that finished stay frozen until they are reset.
 from __future__ import annotations
 
 import math
-import operator
 from dataclasses import dataclass, replace
 from typing import NamedTuple
 
@@ -475,7 +474,6 @@ class CrowdWorld:
         self._bank_ids: set[int] = set()
         self._policy_memo: tuple | None = None  # see policy_actions
         self._host_views: dict = {}  # see _host
-        self._host_state = None  # see state
         #: Whether :meth:`step` runs on numpy views of the tensors when every env is live
         #: (:mod:`casn_marl.arrays`: the same rules and bits): by default for one env on
         #: the CPU, where torch's cost per call dominates.
@@ -727,22 +725,14 @@ class CrowdWorld:
     def state(self, xp=TORCH) -> WorldState:
         """The :class:`WorldState` the rules read, ``[B]`` leading dims: references to the
         tensors, or (``xp`` :data:`~casn_marl.arrays.NUMPY`) numpy views of them."""
-        tensors = tuple(map(self.__dict__.__getitem__, WorldState.__slots__))
         if xp is TORCH:
-            return WorldState(*tensors)
-        # A step reads the host state several times (the rules, then the observations):
-        # kept while every field is the same tensor, as _host keeps each view.
-        cached = self._host_state
-        if cached is not None and all(map(operator.is_, tensors, cached[0])):
-            return cached[1]
-        state = WorldState(*(self._host(k) for k in WorldState.__slots__))
-        self._host_state = (tensors, state)
-        return state
+            return WorldState(*(getattr(self, k) for k in WorldState.__slots__))
+        return WorldState(*(self._host(k) for k in WorldState.__slots__))
 
     def _host(self, name: str):
         """A numpy view of the tensor attribute ``name``, kept while it is the same tensor
         (in-place edits show through a view; a replaced tensor gets a new one)."""
-        tensor = self.__dict__[name]
+        tensor = getattr(self, name)
         cached = self._host_views.get(name)
         if cached is not None and cached[0] is tensor:
             return cached[1]

@@ -558,7 +558,7 @@ class CASNParallelEnv(ParallelEnv):
             raise ValueError(f"{ROBOT}: discrete action {index!r} is not an integer")
         if not 0 <= index < N_ACTIONS:
             raise ValueError(f"{ROBOT}: discrete action {index!r} out of range [0, {N_ACTIONS})")
-        return torch.from_numpy(np.array([int(index)], dtype=np.int64))  # torch.tensor: ~10 us
+        return torch.tensor([int(index)], dtype=torch.int64)
 
     def _worker_action(self, agent: str, value) -> np.ndarray:
         array = _as_number_array(agent, value)
