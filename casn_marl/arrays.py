@@ -11,10 +11,9 @@ The numpy namespace gives the bits of the torch one. Element-wise arithmetic, sq
 roots, comparisons, ``where`` and min/max reductions are exact in both. The rest is
 delegated to torch on zero-copy views of the same memory, with the same strides (torch
 itself can give other last bits for a strided operand than for a contiguous one): the
-trigonometric functions
-and ``pow`` (numpy's own differ from torch's in the last place, here in about 1 % of
-values), the 2-norm (torch's is ``sqrt(fma(y, y, x * x))``, not a plain sum), and float
-sums of five or more terms (the two libraries add in other orders).
+trigonometric functions and ``pow`` (numpy's own differ from torch's in the last place,
+here in about 1 % of values), the 2-norm (torch's is ``sqrt(fma(y, y, x * x))``, not a
+plain sum), and float sums of five or more terms (the two libraries add in other orders).
 Array API libraries (``array-api-compat``) cover the naming but not those bits, which is
 why this is hand-written.
 """

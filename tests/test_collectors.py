@@ -118,7 +118,8 @@ def test_ray_collector_trains_ppo_and_resumes(tmp_path, local_ray, monkeypatch):
     # TorchRL's driver waits 60 s for the Ray workers to join its weight-sync group; on
     # two loaded cores their start (importing torch in new processes) took longer, and the
     # test failed with DistStoreError. The wait, not the behaviour, is what is relaxed.
-    ray_sync = pytest.importorskip("torchrl.weight_update._ray")
+    from torchrl.weight_update import _ray as ray_sync  # imports without Ray itself
+
     monkeypatch.setattr(ray_sync, "_DIST_TIMEOUT", datetime.timedelta(seconds=600))
     head, n_head, resumed, out = _train_and_resume(tmp_path, "casn-ppo", "ray", 16, 32)
     _check_run(head, n_head, resumed, out, 16, 32)

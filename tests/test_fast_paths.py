@@ -509,7 +509,6 @@ def test_one_env_on_the_host_is_its_env_of_a_batch(kwargs):
     config = CrowdConfig(**kwargs)
     batch = CrowdWorld(config, 64)
     seeds = torch.arange(1000, 1064)
-    batch.reset(seeds)
     g = torch.Generator().manual_seed(0)
     actions = torch.randint(0, 81, (200, 64), generator=g)
     for k in (0, 17, 63):
