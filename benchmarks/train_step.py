@@ -1,6 +1,6 @@
 """End-to-end training frames/s of every learner beside a random-policy rollout, one run.
 
-    python benchmarks/train_step.py [--num-envs 1024] [--batches 3] [--threads 1]
+    python benchmarks/train_step.py [--num-envs 1024] [--batches 3] [--threads 1] [--compile-lookahead]
 
 Each learner runs its real loop (``casn_marl.training.<learner>.train``: collection,
 targets, updates, logging, checkpoints) at 10 ORCA workers without a curriculum or a warm
@@ -10,7 +10,9 @@ in the same process, so the ratio holds on a noisy, shared machine where absolut
 figures do not. Two more rows say what bounds the learners: one pass of a SARL network
 over a batch (each forward, backward or line-search pass of an update costs about that
 per frame), and the value learner's lookahead alone (81 candidate next states built and
-scored per frame it collects), the most that learner could reach.
+scored per frame it collects), the most that learner could reach. ``--compile-lookahead``
+adds both value-learner rows again with the ``torch.compile``'d scoring
+(``loss.compile_lookahead``), its compile untimed.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from pathlib import Path
 import torch
 
 from casn_marl.actions import N_ACTIONS
-from casn_marl.algorithms.sarl import sarl_lookahead
+from casn_marl.algorithms.sarl import CompiledValue, sarl_lookahead
 from casn_marl.models import make_value_module
 from casn_marl.torchrl import CASNEnv
 from casn_marl.training import train
@@ -57,11 +59,13 @@ def network_rate(env: CASNEnv, repeats: int = 3) -> float:
     return repeats * batch.shape[0] / (time.perf_counter() - t)
 
 
-def lookahead_rate(env: CASNEnv, repeats: int = 2) -> float:
+def lookahead_rate(env: CASNEnv, repeats: int = 2, compile: bool = False) -> float:
     """Frames/s of the value learner's action choice alone: SARL's lookahead on the
     env's world, 81 candidate next states built and scored per frame."""
     env.reset()
     value = make_value_module()
+    if compile:
+        value = CompiledValue(value)
     sarl_lookahead(env.world, value)
     t = time.perf_counter()
     for _ in range(repeats):
@@ -69,8 +73,11 @@ def lookahead_rate(env: CASNEnv, repeats: int = 2) -> float:
     return repeats * env.batch_size[0] / (time.perf_counter() - t)
 
 
-def training_rate(algo: str, num_envs: int, batches: int, out: Path) -> float:
-    """Frames/s of ``algo``'s loop, over its batches after the first."""
+def training_rate(
+    algo: str, num_envs: int, batches: int, out: Path, compile: bool = False
+) -> float:
+    """Frames/s of ``algo``'s loop, over its batches after the first (which compiles,
+    with ``compile``: the value learner's ``loss.compile_lookahead``)."""
     learner = ALGORITHMS[algo][0]
     overrides = {
         "learner": learner,
@@ -84,6 +91,8 @@ def training_rate(algo: str, num_envs: int, batches: int, out: Path) -> float:
         "imitation.episodes": 0,
         "eval.episodes": 0,
     }
+    if compile:
+        overrides["loss.compile_lookahead"] = True
     cfg = load_config(ROOT / "trainers" / f"{learner}.toml", overrides)
     frames = cfg.collector.frames
     cfg.frames = frames
@@ -99,6 +108,11 @@ def main() -> None:
     p.add_argument("--batches", type=int, default=2, help="timed batches per learner")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--algos", nargs="*", default=list(ALGOS))
+    p.add_argument(
+        "--compile-lookahead",
+        action="store_true",
+        help="add the value learner's rows with its torch.compile'd scoring",
+    )
     p.add_argument("--csv", help="also write the table here")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
@@ -120,10 +134,16 @@ def main() -> None:
         (f"value learner's bound: the lookahead alone ({N_ACTIONS} candidates a frame)", look,
          look / reference)
     )  # fmt: skip
+    if args.compile_lookahead:
+        look = lookahead_rate(env, compile=True)
+        rows.append(("the lookahead alone, compiled scoring", look, look / reference))
     with tempfile.TemporaryDirectory() as tmp:
         for algo in args.algos:
             rate = training_rate(algo, b, args.batches, Path(tmp))
             rows.append((f"{algo} training", rate, rate / reference))
+            if args.compile_lookahead and ALGORITHMS[algo][0] == "value":
+                rate = training_rate(algo, b, args.batches, Path(tmp) / "compiled", compile=True)
+                rows.append((f"{algo} training, loss.compile_lookahead", rate, rate / reference))
     print("| path | frames/s | vs rollout |")
     print("|---|---:|---:|")
     for name, rate, ratio in rows:

@@ -39,6 +39,7 @@ __all__ = [
     "SARLQNet",
     "SARLPolicyNet",
     "mlp",
+    "slots_in_use",
     "make_value_module",
     "make_qvalue_module",
     "make_qvalue_actor",
@@ -69,7 +70,7 @@ def mlp(in_features: int, dims: Sequence[int], last_relu: bool = False) -> nn.Se
     return nn.Sequential(*layers)
 
 
-def _slots_in_use(mask: torch.Tensor) -> int:
+def slots_in_use(mask: torch.Tensor) -> int:
     """Slots up to the last one active anywhere in ``mask [..., N]``; ``N`` where the
     batch cannot be read (under ``vmap``, as TorchRL's two-pass GAE runs, or
     ``torch.compile``), since slicing by a data-dependent size is impossible there."""
@@ -145,7 +146,7 @@ class SARLEncoder(nn.Module):
         # Slots past the last worker active anywhere in the batch add nothing to the
         # output or the gradients (active workers fill the first slots), so a 5-worker
         # curriculum stage with room for 20 pays for 5 slots, not 20.
-        n = _slots_in_use(mask)
+        n = slots_in_use(mask)
         if n < n_slots:
             workers, mask = workers[..., :n, :], mask[..., :n]
         # mlp1's first layer on [robot_state, worker] splits into a per-frame and a

@@ -28,12 +28,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import warnings
+
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
 from ..core import CrowdWorld, robot_observation, transition
-from ..models import observation_keys
+from ..models import observation_keys, slots_in_use
 
 __all__ = [
     "LookaheadResult",
@@ -41,6 +43,7 @@ __all__ = [
     "sarl_lookahead",
     "sarl_value_target",
     "evaluate_value",
+    "CompiledValue",
 ]
 
 #: How :func:`sarl_lookahead` scores a candidate that ends the episode.
@@ -113,6 +116,57 @@ def evaluate_value(
         return call(*flat).reshape(lead)
     chunks = zip(*(a.split(chunk_frames) for a in flat))
     return torch.cat([call(*chunk) for chunk in chunks]).reshape(lead)
+
+
+class CompiledValue:
+    """A value network's forward under ``torch.compile``, for the lookahead's scoring.
+
+    Called as ``net(robot_state [M, 6], workers [M, N, k], worker_mask [M, N]) -> [M, 1]``
+    (what :func:`evaluate_value` calls), on the same parameters as ``value_net``, so
+    updates to them are seen at once. Inductor fuses the bias, ReLU and attention
+    arithmetic that eager torch runs as separate passes over ``M x N`` activations: on
+    the 2-core CPU here the lookahead's chunks of 4,096 candidates scored 1.2-1.9 times
+    as fast (the more so at two threads), after a compile of about 12 s. Compiled with
+    dynamic shapes, so the chunk sizes and worker counts of a run share one graph. The
+    values agree with eager torch to float rounding (about 1e-8), not to the bit.
+
+    The slots past the last active worker are dropped here, before the compiled call,
+    since the compiled encoder cannot slice by a data-dependent size. If compiling fails
+    (no C++ compiler for inductor, say), it warns once and runs ``value_net`` eagerly.
+
+    Args:
+        value_net: a :class:`~casn_marl.models.SARLValueNet`, or a TensorDict module
+            wrapping one (:func:`~casn_marl.models.make_value_module`).
+    """
+
+    def __init__(self, value_net):
+        self.net = value_net.module if isinstance(value_net, TensorDictModuleBase) else value_net
+        self.compiled = torch.compile(self.net, dynamic=True)
+        self.failed: Exception | None = None
+
+    # Collector workers receive the policy pickled: send the network, compile there.
+    def __getstate__(self) -> dict:
+        return {"net": self.net}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["net"])
+
+    def __call__(self, robot_state, workers, worker_mask):
+        n = slots_in_use(worker_mask)
+        if n < worker_mask.shape[-1]:
+            workers, worker_mask = workers[..., :n, :], worker_mask[..., :n]
+        if self.failed is None:
+            try:
+                return self.compiled(robot_state, workers, worker_mask)
+            except Exception as exc:  # noqa: BLE001 - eager below raises what is not compile's
+                self.failed = exc
+                warnings.warn(
+                    f"CompiledValue: torch.compile failed ({type(exc).__name__}: "
+                    f"{str(exc).splitlines()[0] if str(exc) else ''}); scoring eagerly",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+        return self.net(robot_state, workers, worker_mask)
 
 
 def _discount(world: CrowdWorld, gamma: float | None) -> torch.Tensor:

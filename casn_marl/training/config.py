@@ -461,12 +461,18 @@ class ValueLoss:
             ``terminal_scores``), in collection and in the saved policy: ``"bootstrap"``
             (CrowdNav's ``reward + gamma * V``) or ``"reward"`` (ours: the reward alone,
             as the TD target of that transition).
+        compile_lookahead: score collection's 81 candidates a frame with the
+            ``torch.compile``'d value network
+            (:class:`~casn_marl.algorithms.sarl.CompiledValue`): 1.2-1.9 times the
+            lookahead's speed on CPU after a compile of about 12 s, values equal to float
+            rounding; eager if compiling fails (inductor needs a C++ compiler).
     """
 
     drop_timeouts: bool = True
     timeout_target: str = "bootstrap"
     target_update_episodes: int = 50
     lookahead_terminal: str = "bootstrap"
+    compile_lookahead: bool = False
 
     def check(self, where: str) -> None:
         _bool(self, where, "drop_timeouts")
@@ -478,6 +484,7 @@ class ValueLoss:
             )
         _positive(self, where, "target_update_episodes")
         _choice(self, where, "lookahead_terminal", TERMINAL_SCORES)
+        _bool(self, where, "compile_lookahead")
 
 
 @dataclass

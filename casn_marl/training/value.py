@@ -41,7 +41,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.objectives import HardUpdate, LossModule
 
-from ..algorithms.sarl import sarl_lookahead, sarl_value_target
+from ..algorithms.sarl import CompiledValue, sarl_lookahead, sarl_value_target
 from ..checkpoint import rng_state
 from ..core import worker_row_dim
 from ..models import make_value_module, observation_keys
@@ -104,6 +104,8 @@ class SARLLookaheadPolicy(TensorDictModuleBase):
         eps_init: initial exploration probability (the ``eps`` buffer, which
             training loop anneals by :func:`epsilon_at`).
         terminal_scores: the lookahead's rule for ending candidates (``loss.lookahead_terminal``).
+        compile: score the candidates with the ``torch.compile``'d value network
+            (:class:`~casn_marl.algorithms.sarl.CompiledValue`; ``loss.compile_lookahead``).
     """
 
     def __init__(
@@ -113,10 +115,13 @@ class SARLLookaheadPolicy(TensorDictModuleBase):
         gamma: float,
         eps_init: float,
         terminal_scores: str = "bootstrap",
+        compile: bool = False,
     ):
         super().__init__()
         self.__dict__["env"] = env
         self.value = value
+        # Kept out of the registered modules: the state_dict stays the value network's.
+        self.__dict__["scorer"] = CompiledValue(value) if compile else value
         self.gamma = gamma
         self.terminal_scores = terminal_scores
         self.register_buffer("eps", torch.tensor(float(eps_init)))
@@ -127,7 +132,7 @@ class SARLLookaheadPolicy(TensorDictModuleBase):
         explore = exploration_type() in (ExplorationType.RANDOM, None)
         result = sarl_lookahead(
             self.env.world,
-            self.value,
+            self.scorer,
             self.gamma,
             epsilon=float(self.eps) if explore else 0.0,
             terminal_scores=self.terminal_scores,
@@ -387,7 +392,12 @@ def train(cfg: ValueConfig, run: RunDir, state: dict | None = None, progress: bo
     value = make_value_module(worker_dim=worker_row_dim(env.config.observe_worker_type))
     value = value.to(env.device)
     policy = SARLLookaheadPolicy(
-        env, value, cfg.gamma, cfg.optim.eps_start, cfg.loss.lookahead_terminal
+        env,
+        value,
+        cfg.gamma,
+        cfg.optim.eps_start,
+        cfg.loss.lookahead_terminal,
+        compile=cfg.loss.compile_lookahead,
     )
     loss = SARLValueLoss(value)
     # CrowdNav's SGD by default (its imitation phase always uses it, see pretrain_value).
