@@ -174,20 +174,22 @@ def resolve_policy(spec: str) -> RobotPolicy:
     actor, meta = load_policy(policy_file(spec))
     actor.eval()
     if meta["learner"] in ("value", "sarl"):
-        from .algorithms.sarl import TERMINAL_SCORES, sarl_lookahead
+        from .algorithms.sarl import TERMINAL_SCORES, CompiledValue, sarl_lookahead
 
         loss = _run_record(meta).get("loss")
-        terminal_scores = (
-            loss.get("lookahead_terminal", "bootstrap") if isinstance(loss, dict) else "bootstrap"
-        )
+        loss = loss if isinstance(loss, dict) else {}
+        terminal_scores = loss.get("lookahead_terminal", "bootstrap")
         if terminal_scores not in TERMINAL_SCORES:
             raise ValueError(
                 f"policy: {spec!r} records loss.lookahead_terminal = {terminal_scores!r}; "
                 f"expected one of {TERMINAL_SCORES}"
             )
 
+        # A run that trained with the compiled scoring is evaluated with it too.
+        scorer = CompiledValue(actor) if loss.get("compile_lookahead") is True else actor
+
         def act(world):
-            r = sarl_lookahead(world, actor, terminal_scores=terminal_scores)
+            r = sarl_lookahead(world, scorer, terminal_scores=terminal_scores)
             return r.action, r.worker_velocity
     else:
         from torchrl.envs.utils import ExplorationType, set_exploration_type

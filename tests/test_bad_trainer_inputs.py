@@ -31,6 +31,7 @@ BAD = [
     ("value", "loss.drop_timeouts", _NOT_BOOL),
     ("value", "loss.timeout_target", st.sampled_from(["zero", "Zero", "terminal", "", 0])),
     ("value", "loss.lookahead_terminal", st.sampled_from(["Reward", "zero", "", 0, None])),
+    ("value", "loss.compile_lookahead", _NOT_BOOL),
     ("dqn", "loss.tau", st.one_of(_NEGATIVE, st.floats(1.0001, 10), _NON_FINITE)),
     ("dqn", "loss.double_dqn", _NOT_BOOL),
     ("ppo", "frames", _NOT_POSITIVE_INT),

@@ -4,12 +4,18 @@ from __future__ import annotations
 
 import copy
 import importlib.util
+import warnings
 
 import pytest
 import torch
 
 from casn_marl import CrowdWorld
-from casn_marl.algorithms.sarl import evaluate_value, sarl_lookahead, sarl_value_target
+from casn_marl.algorithms.sarl import (
+    CompiledValue,
+    evaluate_value,
+    sarl_lookahead,
+    sarl_value_target,
+)
 from casn_marl.models import SARLValueNet, make_value_module
 
 B = 5
@@ -159,6 +165,70 @@ def test_epsilon_greedy():
     again = sarl_lookahead(world, net, epsilon=1.0, generator=torch.Generator().manual_seed(3))
     assert torch.equal(again.action, explored[0])  # reproducible from the generator
     assert ((explored >= 0) & (explored < 81)).all()
+
+
+def test_unscored_explorers_keep_every_action():
+    """score_explored=False skips the value network on the envs that explore, and
+    changes neither the RNG draws nor any action; the scored envs keep their scores."""
+    world = fixed_world("linear")
+    net = SARLValueNet()
+    full = sarl_lookahead(world, net, epsilon=0.5, generator=torch.Generator().manual_seed(1))
+    lean = sarl_lookahead(
+        world, net, epsilon=0.5, generator=torch.Generator().manual_seed(1), score_explored=False
+    )
+    explored = lean.scores.isnan().all(-1)
+    assert 0 < int(explored.sum()) < B  # both kinds occur with this seed
+    assert torch.equal(lean.action, full.action)
+    assert torch.equal(lean.greedy_action[explored], torch.full_like(lean.action[explored], -1))
+    assert torch.equal(lean.greedy_action[~explored], full.greedy_action[~explored])
+    torch.testing.assert_close(lean.scores[~explored], full.scores[~explored])
+    assert not lean.scores[~explored].isnan().any()
+    assert torch.equal(lean.reward, full.reward) and torch.equal(lean.terminal, full.terminal)
+
+
+def test_compiled_value_scores_as_the_eager_network():
+    """CompiledValue: the same lookahead, to float rounding, on envs whose active slots
+    differ (env 4 has none); it follows parameter updates and survives pickling."""
+    import pickle
+
+    world = fixed_world("linear")
+    net = SARLValueNet()
+    compiled = CompiledValue(make_value_module(net))
+    eager = sarl_lookahead(world, net)
+    fast = sarl_lookahead(world, compiled)
+    assert compiled.failed is None
+    torch.testing.assert_close(fast.scores, eager.scores, rtol=1e-5, atol=1e-6)
+    assert torch.equal(fast.action, eager.action)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.mul_(1.5)
+    updated = sarl_lookahead(world, net).scores
+    assert not torch.allclose(updated, eager.scores)
+    close = {"rtol": 1e-5, "atol": 1e-6}
+    torch.testing.assert_close(sarl_lookahead(world, compiled).scores, updated, **close)
+    again = pickle.loads(pickle.dumps(compiled))
+    torch.testing.assert_close(sarl_lookahead(world, again).scores, updated, **close)
+
+
+def test_compiled_value_falls_back_to_eager(monkeypatch):
+    def broken(module, **kwargs):
+        def call(*args):
+            raise RuntimeError("no C++ compiler\nmore lines")
+
+        return call
+
+    monkeypatch.setattr(torch, "compile", broken)
+    world = fixed_world("linear")
+    net = SARLValueNet()
+    compiled = CompiledValue(net)
+    match = r"torch.compile failed \(RuntimeError: no C\+\+ compiler\); scoring eagerly"
+    with pytest.warns(RuntimeWarning, match=match):
+        fast = sarl_lookahead(world, compiled)
+    assert isinstance(compiled.failed, RuntimeError)
+    assert torch.equal(fast.scores, sarl_lookahead(world, net).scores)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # once: later calls go eager without a word
+        assert torch.equal(sarl_lookahead(world, compiled).scores, fast.scores)
 
 
 def test_value_target():

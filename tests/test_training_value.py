@@ -10,7 +10,7 @@ from tiny_runs import TINY_BATCH as BATCH
 from tiny_runs import tiny_config
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from casn_marl.algorithms.sarl import sarl_lookahead, sarl_value_target
+from casn_marl.algorithms.sarl import CompiledValue, sarl_lookahead, sarl_value_target
 from casn_marl.models import make_value_module
 from casn_marl.policies import load_policy
 from casn_marl.training import train
@@ -183,6 +183,41 @@ def test_collector_policy_is_the_lookahead(tmp_path):
     explored = policy(td.clone()).get(("robot", "action"))[:, 0]  # eps = 1: uniform
     torch.manual_seed(0)
     assert torch.equal(explored, sarl_lookahead(env.world, result.actor, 0.9, epsilon=1.0).action)
+
+
+def test_compile_lookahead_reaches_collection_and_the_saved_policy(tmp_path, monkeypatch):
+    import casn_marl.algorithms.sarl
+    from casn_marl.policies import resolve_policy
+
+    cfg = tiny_config("sarl", frames=2 * BATCH, **{"loss.compile_lookahead": True})
+    result = train(cfg, tmp_path / "r", progress=False)
+    policy = result.parts["policy"]
+    assert isinstance(policy.scorer, CompiledValue) and policy.scorer.failed is None
+    assert policy.scorer.net is result.actor.module  # the trained parameters, not a copy
+    plain = train(tiny_config("sarl", frames=BATCH), tmp_path / "plain", progress=False)
+    assert not isinstance(plain.parts["policy"].scorer, CompiledValue)
+    assert policy.state_dict().keys() == plain.parts["policy"].state_dict().keys()
+    from casn_marl.checkpoint import load_checkpoint
+
+    saved = list(_keys(load_checkpoint(tmp_path / "r" / "checkpoint.pt")))
+    assert saved and not any("_orig_mod" in k for k in saved)  # no compiled module saved
+    scorers = []
+    original = casn_marl.algorithms.sarl.sarl_lookahead
+    monkeypatch.setattr(
+        casn_marl.algorithms.sarl,
+        "sarl_lookahead",
+        lambda world, net, **kw: scorers.append(net) or original(world, net, **kw),
+    )
+    for run, compiled in (("r", True), ("plain", False)):  # evaluated as it trained
+        resolve_policy(str(tmp_path / run))(result.env.world)
+        assert isinstance(scorers.pop(), CompiledValue) is compiled
+
+
+def _keys(tree, prefix=""):
+    if isinstance(tree, dict):
+        for k, v in tree.items():
+            yield f"{prefix}{k}"
+            yield from _keys(v, f"{prefix}{k}.")
 
 
 @pytest.mark.parametrize("rule", ["bootstrap", "reward"])

@@ -56,8 +56,10 @@ class LookaheadResult:
 
     Attributes:
         action: ``[B]`` int64, the chosen action (epsilon-greedy when asked).
-        greedy_action: ``[B]`` int64, the argmax of ``scores``.
-        scores: ``[B, A]`` ``reward + gamma^(dt v_pref) V(next)`` per candidate (the
+        greedy_action: ``[B]`` int64, the argmax of ``scores`` (-1 for an env left
+            unscored under ``score_explored=False``).
+        scores: ``[B, A]`` ``reward + gamma^(dt v_pref) V(next)`` per candidate, NaN in
+            an env left unscored (the
             reward alone for an ending candidate under ``terminal_scores="reward"``).
         reward: ``[B, A]`` each candidate's reward (eq. 4, with CrowdNav's precedence).
         terminal: ``[B, A]`` bool, candidates that would end the episode.
@@ -189,6 +191,7 @@ def sarl_lookahead(
     worker_velocity: torch.Tensor | None = None,
     group: str = "robot",
     terminal_scores: str = "bootstrap",
+    score_explored: bool = True,
 ) -> LookaheadResult:
     """Choose each env's robot action by SARL's one-step lookahead, for all B envs at once.
 
@@ -210,6 +213,11 @@ def sarl_lookahead(
             alone, the rule of the TD targets (V is never fitted on such states, so a
             collision can otherwise outscore a safe action). Timeouts always bootstrap:
             they truncate, they do not end the task.
+        score_explored: also score the envs that explore. With False, those envs (whose
+            action is the random one whatever the scores) skip the value network: at
+            epsilon 0.1 a tenth of the lookahead's cost. The RNG draws and every action
+            are those of the default; only their ``scores`` and ``greedy_action`` are
+            left out (NaN, -1).
 
     Returns:
         A :class:`LookaheadResult`.
@@ -232,6 +240,12 @@ def sarl_lookahead(
     else:
         command = world.clip_worker_velocity(worker_velocity)
 
+    # Drawn before the scoring, which draws nothing: the envs that explore need none.
+    explore = random = None
+    if epsilon > 0:
+        explore = torch.rand(b, generator=generator, device=world.device) < epsilon
+        random = torch.randint(a, (b,), generator=generator, device=world.device)
+
     # The world's own transition, the robot under all 81 actions at once: the robot's
     # fields are [B, A], the workers' [B, 1] and broadcast.
     v_robot, heading = world.candidate_actions()  # [B, A, 2], [B, A]
@@ -246,17 +260,25 @@ def sarl_lookahead(
     )
     reward = step.reward  # [B, A]
     next_observation = robot_observation(step.next, world.zones, cfg)  # leading dims [B, A]
-    value = evaluate_value(value_net, next_observation, group)  # [B, A], one call
+    if explore is not None and not score_explored:
+        scored = (~explore).nonzero().squeeze(1)
+        value = torch.full_like(reward, float("nan"))
+        if len(scored):
+            value[scored] = evaluate_value(
+                value_net, {k: v[scored] for k, v in next_observation.items()}, group
+            )
+    else:
+        value = evaluate_value(value_net, next_observation, group)  # [B, A], one call
     scores = reward + _discount(world, gamma)[:, None] * value
     if terminal_scores == "reward":
         scores = torch.where(step.outcome.collision | step.outcome.success, reward, scores)
 
     greedy = scores.argmax(dim=-1)
     action = greedy
-    if epsilon > 0:
-        explore = torch.rand(b, generator=generator, device=world.device) < epsilon
-        random = torch.randint(a, (b,), generator=generator, device=world.device)
+    if explore is not None:
         action = torch.where(explore, random, greedy)
+        if not score_explored:
+            greedy = torch.where(explore, -1, greedy)
     terminal = step.outcome.timeout | step.outcome.collision | step.outcome.success
     return LookaheadResult(action, greedy, scores, reward, terminal, command)
 

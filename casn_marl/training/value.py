@@ -136,6 +136,7 @@ class SARLLookaheadPolicy(TensorDictModuleBase):
             self.gamma,
             epsilon=float(self.eps) if explore else 0.0,
             terminal_scores=self.terminal_scores,
+            score_explored=False,  # only the action is used
         )
         tensordict.set(("robot", "action"), result.action[:, None])
         return tensordict
