@@ -26,9 +26,8 @@ is not needed: our episodes end on success.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import warnings
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict
@@ -58,9 +57,9 @@ class LookaheadResult:
         action: ``[B]`` int64, the chosen action (epsilon-greedy when asked).
         greedy_action: ``[B]`` int64, the argmax of ``scores`` (-1 for an env left
             unscored under ``score_explored=False``).
-        scores: ``[B, A]`` ``reward + gamma^(dt v_pref) V(next)`` per candidate, NaN in
-            an env left unscored (the
-            reward alone for an ending candidate under ``terminal_scores="reward"``).
+        scores: ``[B, A]`` ``reward + gamma^(dt v_pref) V(next)`` per candidate (the
+            reward alone for an ending candidate under ``terminal_scores="reward"``; NaN
+            in an env left unscored).
         reward: ``[B, A]`` each candidate's reward (eq. 4, with CrowdNav's precedence).
         terminal: ``[B, A]`` bool, candidates that would end the episode.
         worker_velocity: ``[B, N, 2]`` the workers' commands used; pass them to

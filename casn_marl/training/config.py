@@ -463,9 +463,11 @@ class ValueLoss:
             as the TD target of that transition).
         compile_lookahead: score collection's 81 candidates a frame with the
             ``torch.compile``'d value network
-            (:class:`~casn_marl.algorithms.sarl.CompiledValue`): 1.2-1.9 times the
-            lookahead's speed on CPU after a compile of about 12 s, values equal to float
-            rounding; eager if compiling fails (inductor needs a C++ compiler).
+            (:class:`~casn_marl.algorithms.sarl.CompiledValue`): about 1.5 times the
+            lookahead's speed and 1.2 times the training's on the 2-core CPU here, after
+            a compile of about 12 s; values equal to float rounding, not to the bit;
+            eager if compiling fails (inductor needs a C++ compiler). A run that used it
+            is evaluated with it.
     """
 
     drop_timeouts: bool = True
