@@ -1,6 +1,6 @@
 """The shipped files: the defaults load from a wheel install, outside the repository."""
 
-import importlib.util
+import importlib.metadata
 import json
 import os
 import shutil
@@ -58,9 +58,14 @@ print(json.dumps(out))
 
 
 def test_defaults_load_from_a_wheel(tmp_path):
-    for module in ("setuptools", "pip"):  # setuptools builds wheels itself (>= 70.1)
-        if importlib.util.find_spec(module) is None:
-            pytest.skip(f"cannot build a wheel offline: {module} is not installed")
+    # setuptools builds wheels itself (>= 70.1). Asked by distribution, not find_spec:
+    # find_spec("pip") makes setuptools' distutils shim give up for the whole process,
+    # and torch.compile's later import of setuptools then fails.
+    for dist in ("setuptools", "pip"):
+        try:
+            importlib.metadata.distribution(dist)
+        except importlib.metadata.PackageNotFoundError:
+            pytest.skip(f"cannot build a wheel offline: {dist} is not installed")
     src = tmp_path / "src"
     src.mkdir()
     for name in ("pyproject.toml", "README.md"):

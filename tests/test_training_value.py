@@ -187,6 +187,7 @@ def test_collector_policy_is_the_lookahead(tmp_path):
 
 def test_compile_lookahead_reaches_collection_and_the_saved_policy(tmp_path, monkeypatch):
     import casn_marl.algorithms.sarl
+    from casn_marl.checkpoint import load_checkpoint
     from casn_marl.policies import resolve_policy
 
     cfg = tiny_config("sarl", frames=2 * BATCH, **{"loss.compile_lookahead": True})
@@ -197,8 +198,6 @@ def test_compile_lookahead_reaches_collection_and_the_saved_policy(tmp_path, mon
     plain = train(tiny_config("sarl", frames=BATCH), tmp_path / "plain", progress=False)
     assert not isinstance(plain.parts["policy"].scorer, CompiledValue)
     assert policy.state_dict().keys() == plain.parts["policy"].state_dict().keys()
-    from casn_marl.checkpoint import load_checkpoint
-
     saved = list(_keys(load_checkpoint(tmp_path / "r" / "checkpoint.pt")))
     assert saved and not any("_orig_mod" in k for k in saved)  # no compiled module saved
     scorers = []
