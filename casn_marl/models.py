@@ -39,7 +39,7 @@ __all__ = [
     "SARLQNet",
     "SARLPolicyNet",
     "mlp",
-    "slots_in_use",
+    "drop_empty_slots",
     "make_value_module",
     "make_qvalue_module",
     "make_qvalue_actor",
@@ -70,7 +70,7 @@ def mlp(in_features: int, dims: Sequence[int], last_relu: bool = False) -> nn.Se
     return nn.Sequential(*layers)
 
 
-def slots_in_use(mask: torch.Tensor) -> int:
+def _slots_in_use(mask: torch.Tensor) -> int:
     """Slots up to the last one active anywhere in ``mask [..., N]``; ``N`` where the
     batch cannot be read (under ``vmap``, as TorchRL's two-pass GAE runs, or
     ``torch.compile``), since slicing by a data-dependent size is impossible there."""
@@ -84,6 +84,17 @@ def slots_in_use(mask: torch.Tensor) -> int:
         return n_slots
     used = mask.reshape(-1, n_slots).any(0).nonzero()  # [n_used, 1], ascending
     return int(used[-1]) + 1 if len(used) else 0
+
+
+def drop_empty_slots(workers: torch.Tensor, mask: torch.Tensor):
+    """``workers [..., N, k]`` and ``mask [..., N]`` without the slots past the last worker
+    active anywhere in the batch (active workers fill the first slots), which add nothing
+    to a SARL encoder's output or gradients. Unchanged where the batch cannot be read
+    (under ``vmap`` or ``torch.compile``)."""
+    n = _slots_in_use(mask)
+    if n < mask.shape[-1]:
+        return workers[..., :n, :], mask[..., :n]
+    return workers, mask
 
 
 class SARLEncoder(nn.Module):
@@ -143,12 +154,9 @@ class SARLEncoder(nn.Module):
         """
         mask = worker_mask.to(torch.bool)
         n_slots = mask.shape[-1]
-        # Slots past the last worker active anywhere in the batch add nothing to the
-        # output or the gradients (active workers fill the first slots), so a 5-worker
-        # curriculum stage with room for 20 pays for 5 slots, not 20.
-        n = slots_in_use(mask)
-        if n < n_slots:
-            workers, mask = workers[..., :n, :], mask[..., :n]
+        # A 5-worker curriculum stage with room for 20 pays for 5 slots, not 20.
+        workers, mask = drop_empty_slots(workers, mask)
+        n = mask.shape[-1]
         # mlp1's first layer on [robot_state, worker] splits into a per-frame and a
         # per-worker product, so the robot part is computed once per frame, not N times.
         first = self.mlp1[0]

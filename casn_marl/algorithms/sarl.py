@@ -34,7 +34,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
 from ..core import CrowdWorld, robot_observation, transition
-from ..models import observation_keys, slots_in_use
+from ..models import drop_empty_slots, observation_keys
 
 __all__ = [
     "LookaheadResult",
@@ -153,17 +153,16 @@ class CompiledValue:
         self.__init__(state["net"])
 
     def __call__(self, robot_state, workers, worker_mask):
-        n = slots_in_use(worker_mask)
-        if n < worker_mask.shape[-1]:
-            workers, worker_mask = workers[..., :n, :], worker_mask[..., :n]
+        workers, worker_mask = drop_empty_slots(workers, worker_mask)
         if self.failed is None:
             try:
                 return self.compiled(robot_state, workers, worker_mask)
             except Exception as exc:  # noqa: BLE001 - eager below raises what is not compile's
                 self.failed = exc
+                first_line = (str(exc).splitlines() or [""])[0]
                 warnings.warn(
                     f"CompiledValue: torch.compile failed ({type(exc).__name__}: "
-                    f"{str(exc).splitlines()[0] if str(exc) else ''}); scoring eagerly",
+                    f"{first_line}); scoring eagerly",
                     RuntimeWarning,
                     stacklevel=2,
                 )
