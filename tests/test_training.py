@@ -201,6 +201,32 @@ def test_num_envs_alone_always_works():
     assert cfg.collector.frames % 1000 == 0 and cfg.collector.frames >= 4096
 
 
+#: docs/results.md's 10-worker CASN-DQN recipe as flags on trainers/value.toml.
+AT10_RECIPE = {
+    "env.curriculum": "none",
+    "env.n_humans": 10,
+    "optim.optimizer": "adam",
+    "optim.lr": 0.0003,
+    "optim.eps_start": 0.1,
+    "imitation.epochs": 10,
+    "loss.drop_timeouts": False,
+    "loss.timeout_target": "zero",
+    "loss.compile_lookahead": True,
+}
+
+
+def test_value_at10_is_value_toml_with_the_recipe():
+    """trainers/value_at10.toml trains what the documented flags on value.toml train, and
+    only those differ from value.toml."""
+    at10 = load_config("trainers/value_at10.toml")
+    assert at10 == load_config("trainers/value.toml", AT10_RECIPE)
+    assert (at10.learner, at10.reward, at10.env.curriculum) == ("value", "casn", None)
+    for key, value in AT10_RECIPE.items():
+        section, field = key.split(".")
+        default = getattr(getattr(load_config("trainers/value.toml"), section), field)
+        assert default != (None if value == "none" else value), key
+
+
 def test_one_discount_reaches_the_env():
     from casn_marl.training.common import make_env
 
