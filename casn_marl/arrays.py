@@ -86,6 +86,13 @@ class _Torch:
         return x.amin(dim=dim)
 
     @staticmethod
+    def amin_inf(x, dim: int):
+        # inf where the dim is empty (an env without workers): a sentinel slice.
+        pad = list(x.shape)
+        pad[dim] = 1
+        return torch.cat([x, x.new_full(pad, float("inf"))], dim=dim).amin(dim=dim)
+
+    @staticmethod
     def sum(x, dim: int):
         return x.sum(dim=dim)
 
@@ -96,10 +103,6 @@ class _Torch:
     @staticmethod
     def clamp_min(x, low: float):
         return x.clamp_min(low)
-
-    @staticmethod
-    def full(shape, value, like):
-        return torch.full(shape, value, dtype=like.dtype, device=like.device)
 
     @staticmethod
     def eye(n: int, like):
@@ -120,6 +123,10 @@ class _Torch:
     @staticmethod
     def copy(x):
         return x.clone()
+
+
+_POW_MEMO: dict = {}
+_POW_MEMO_SIZE = 4096
 
 
 def _t(x):
@@ -152,6 +159,16 @@ class _Numpy:
 
     @staticmethod
     def pow(base: float, exponent):
+        # One env's exponent is a step count: memoised (torch's own result, read-only).
+        if exponent.size == 1:
+            key = (base, exponent.dtype.char, exponent.shape, exponent.tobytes())
+            out = _POW_MEMO.get(key)
+            if out is None:
+                if len(_POW_MEMO) >= _POW_MEMO_SIZE:
+                    _POW_MEMO.clear()
+                out = _POW_MEMO[key] = (base ** _t(exponent)).numpy()
+                out.flags.writeable = False
+            return out
         return (base ** _t(exponent)).numpy()
 
     @staticmethod
@@ -201,6 +218,10 @@ class _Numpy:
         return np.minimum.reduce(x, axis=dim)
 
     @staticmethod
+    def amin_inf(x, dim: int):
+        return np.minimum.reduce(x, axis=dim, initial=np.inf)
+
+    @staticmethod
     def sum(x, dim: int):
         # A float sum's order (numpy's pairwise blocks, torch's vector lanes) sets its last
         # bits, and torch's depends on the layout too: torch sums, on the same strides.
@@ -218,10 +239,6 @@ class _Numpy:
     @staticmethod
     def clamp_min(x, low: float):
         return np.maximum(x, x.dtype.type(low))
-
-    @staticmethod
-    def full(shape, value, like):
-        return np.full(shape, value, dtype=like.dtype)
 
     @staticmethod
     def eye(n: int, like):

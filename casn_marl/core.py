@@ -24,7 +24,8 @@ Environments that finished stay frozen until they are reset.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+import operator
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import torch
@@ -280,13 +281,21 @@ def transition(
     new_robot_position = state.robot_position + robot_velocity * dt
     outcome = step_outcomes(state, separation, new_robot_position, config)
     reward = robot_reward(state, separation, outcome, config, reward_zones, discomfort_factor)
-    next_state = replace(
-        state,
+    # Built field by field: dataclasses.replace costs several times as much, every step.
+    next_state = WorldState(
         robot_position=new_robot_position,
         robot_velocity=robot_velocity,
+        robot_goal=state.robot_goal,
         robot_heading=robot_heading,
+        robot_radius=state.robot_radius,
+        robot_v_pref=state.robot_v_pref,
         position=state.position + worker_velocity * dt,
         velocity=worker_velocity,
+        goal=state.goal,
+        radius=state.radius,
+        v_pref=state.v_pref,
+        worker_type=state.worker_type,
+        active=state.active,
         time=state.time + dt,
     )
     return Transition(separation, outcome, reward, next_state)
@@ -349,9 +358,20 @@ def robot_observation(state: WorldState, zones, config: CrowdConfig) -> dict[str
 
 
 def _type_table(zones):
-    """``[3, 4]``: each type's one-hot row and its zone radius."""
+    """``[3, 4]``: each type's one-hot row and its zone radius (kept per zone values on
+    the host, where building it costs more than the lookup)."""
     xp = namespace(zones)
-    return xp.cat([xp.eye(3, zones), zones[:, None]], 1)
+    if xp is TORCH:
+        return xp.cat([xp.eye(3, zones), zones[:, None]], 1)
+    key = (zones.dtype.char, zones.tobytes())
+    table = _TYPE_TABLES.get(key)
+    if table is None:
+        table = _TYPE_TABLES[key] = xp.cat([xp.eye(3, zones), zones[:, None]], 1)
+        table.flags.writeable = False
+    return table
+
+
+_TYPE_TABLES: dict = {}
 
 
 @dataclass
@@ -474,6 +494,7 @@ class CrowdWorld:
         self._bank_ids: set[int] = set()
         self._policy_memo: tuple | None = None  # see policy_actions
         self._host_views: dict = {}  # see _host
+        self._host_state: tuple | None = None  # see state
         #: Whether :meth:`step` runs on numpy views of the tensors when every env is live
         #: (:mod:`casn_marl.arrays`: the same rules and bits): by default for one env on
         #: the CPU, where torch's cost per call dominates.
@@ -727,7 +748,15 @@ class CrowdWorld:
         tensors, or (``xp`` :data:`~casn_marl.arrays.NUMPY`) numpy views of them."""
         if xp is TORCH:
             return WorldState(*(getattr(self, k) for k in WorldState.__slots__))
-        return WorldState(*(self._host(k) for k in WorldState.__slots__))
+        # Kept while every field is the same tensor (a step replaces several): building it
+        # costs a view lookup per field, and a host step reads it three times.
+        tensors = tuple(map(self.__dict__.get, WorldState.__slots__))
+        cached = self._host_state
+        if cached is not None and all(map(operator.is_, cached[0], tensors)):
+            return cached[1]
+        state = WorldState(*(self._host(k) for k in WorldState.__slots__))
+        self._host_state = (tensors, state)
+        return state
 
     def _host(self, name: str):
         """A numpy view of the tensor attribute ``name``, kept while it is the same tensor
@@ -1148,6 +1177,5 @@ class CrowdWorld:
             [xp.cat([position, velocity, state.radius[..., None]], -1), xp.cat(robot, -1)[:, None]],
             1,
         )  # [B, N + 1, 5]
-        others = xp.expand(agents[:, None], (b, n, n + 1, WORKER_OTHER_DIM))
-        others = xp.where(mask[..., None], others, 0.0)
+        others = xp.where(mask[..., None], agents[:, None], 0.0)  # [B, N, N + 1, 5]
         return {"own": own, "others": others, "others_mask": xp.copy(mask)}

@@ -125,14 +125,11 @@ def step_metrics(
         ``violation_separation [B, 3]`` (0 where not violated), ``event [B]`` int64.
     """
     xp = namespace(separation)
-    b = separation.shape[0]
     sep = xp.where(active, separation, float("inf"))
-    # A sentinel column keeps the reductions defined for an env without workers.
-    pad = xp.full((b, 1), float("inf"), sep)
-    min_separation = xp.amin(xp.cat([sep, pad], 1), 1)
+    # inf for an env without workers (of a type)
+    min_separation = xp.amin_inf(sep, 1)
     of_type = xp.one_hot(worker_type, 3) & active[..., None]  # [B, N, 3]
-    per_type = xp.where(of_type, sep[..., None], float("inf"))
-    per_type = xp.amin(xp.cat([per_type, xp.full((b, 1, 3), float("inf"), sep)], 1), 1)
+    per_type = xp.amin_inf(xp.where(of_type, sep[..., None], float("inf")), 1)
     ordinary = ~(collision | success | timeout)
     violation = (per_type < zones) & ordinary[:, None]
     violation_separation = xp.where(violation, per_type, 0.0)

@@ -540,6 +540,12 @@ class CASNParallelEnv(ParallelEnv):
         return robot_action, worker_velocity, override
 
     def _robot_action(self, value) -> torch.Tensor:
+        if type(value) is int and self.config.robot_action == "discrete":
+            if not 0 <= value < N_ACTIONS:  # a plain int, the common case: no array
+                raise ValueError(
+                    f"{ROBOT}: discrete action {value!r} out of range [0, {N_ACTIONS})"
+                )
+            return torch.tensor([value], dtype=torch.int64)
         array = _as_number_array(ROBOT, value)
         if self.config.robot_action == "continuous":
             if array.shape != (2,):

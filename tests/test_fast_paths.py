@@ -485,12 +485,18 @@ def test_numpy_namespace_has_the_torch_bits(pairs, dtype):
     same(NUMPY.remainder(x, 2 * math.pi), TORCH.remainder(t, 2 * math.pi))
     steps = np.arange(x.shape[0]).astype(dtype)
     same(NUMPY.pow(0.9**0.25, steps), TORCH.pow(0.9**0.25, torch.from_numpy(steps)))
+    for k in (steps[-1:], steps[-1:].copy()):  # one env's step count: memoised, the same bits
+        same(NUMPY.pow(0.9**0.25, k), TORCH.pow(0.9**0.25, torch.from_numpy(k.copy())))
     same(NUMPY.clip(x, 0.0, 1.0), TORCH.clip(t, 0.0, 1.0))
     same(NUMPY.clip(x, None, 2.5), TORCH.clip(t, None, 2.5))
     same(NUMPY.clamp_min(x, 1e-12), TORCH.clamp_min(t, 1e-12))
     for dim in (-1, -2):
         same(NUMPY.stack([x, -x], dim), TORCH.stack([t, -t], dim))
     same(NUMPY.amin(x, -1), TORCH.amin(t, -1))
+    for dim in (0, 1):
+        same(NUMPY.amin_inf(x, dim), TORCH.amin_inf(t, dim))
+        empty = x[:0] if dim == 0 else x[:, :0]  # no workers: inf
+        same(NUMPY.amin_inf(empty, dim), TORCH.amin_inf(torch.from_numpy(empty.copy()), dim))
     # Reductions over K terms, as over a crowd's N workers: contiguous, and along a stride.
     rows, columns = np.ascontiguousarray(x.T), x.T
     same(NUMPY.sum(rows, -1), TORCH.sum(torch.from_numpy(rows.copy()), -1))
