@@ -754,7 +754,7 @@ class CrowdWorld:
         cached = self._host_state
         if cached is not None and all(map(operator.is_, cached[0], tensors)):
             return cached[1]
-        state = WorldState(*(self._host(k) for k in WorldState.__slots__))
+        state = WorldState(*map(self._host, WorldState.__slots__))
         self._host_state = (tensors, state)
         return state
 
@@ -943,7 +943,7 @@ class CrowdWorld:
             robot_action = robot_action.detach().numpy()
             if isinstance(command, torch.Tensor):  # from the policy, not the bank
                 worker_velocity = command.detach().numpy()
-            constants = [self._host(k) for k in _CONSTANTS]
+            constants = list(map(self._host, _CONSTANTS))
         actions, reward_zones, discomfort_factor, zones = constants
         state = self.state(xp)
         v_robot, heading = self._decode(robot_action, state, actions)
@@ -1074,7 +1074,7 @@ class CrowdWorld:
         if xp is TORCH:
             position, velocity, bank_chunk, bank_row = (getattr(self, k) for k in _BANK_FIELDS)
         else:
-            position, velocity, bank_chunk, bank_row = (self._host(k) for k in _BANK_FIELDS)
+            position, velocity, bank_chunk, bank_row = map(self._host, _BANK_FIELDS)
         now = xp.cat([position, velocity], -1)  # [B, N, 4]
         several = len(self._bank_ids) > 1
         out = on_bank = None
@@ -1108,7 +1108,7 @@ class CrowdWorld:
         if xp is TORCH:
             goal, radius, active, reached = self.goal, self.radius, self.active, self.reached
         else:
-            goal, radius, active, reached = (self._host(k) for k in _REWARD_FIELDS)
+            goal, radius, active, reached = map(self._host, _REWARD_FIELDS)
         at_goal = xp.norm(position - goal) < radius
         first = at_goal & ~reached & active & live[:, None]
         reached |= at_goal & active  # in place: on the tensor, or through its numpy view

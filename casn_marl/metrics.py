@@ -14,6 +14,7 @@ One implementation serves the PettingZoo infos, the TorchRL TensorDicts and
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Mapping
 from enum import IntEnum
 
@@ -196,15 +197,16 @@ class EpisodeAccumulator:
             t[env_ids] = 0
 
     _SUMS = ("steps", "violation_steps", "violation_separation_sum", "discounted_return")
+    _sum_tensors = staticmethod(operator.attrgetter(*_SUMS))  # the tuple, in one call
 
     def sums(self, xp=TORCH) -> dict:
         """The running sums, as tensors or (``xp`` :data:`~casn_marl.arrays.NUMPY`) as
         numpy views of the same memory, which in-place numpy operations update."""
         if xp is TORCH:
             return {k: getattr(self, k) for k in self._SUMS}
-        tensors = tuple(getattr(self, k) for k in self._SUMS)
+        tensors = self._sum_tensors(self)
         cached = self._views
-        if cached is None or any(a is not b for a, b in zip(cached[0], tensors)):
+        if cached is None or not all(map(operator.is_, cached[0], tensors)):
             cached = self._views = (tensors, {k: t.numpy() for k, t in zip(self._SUMS, tensors)})
         return cached[1]
 

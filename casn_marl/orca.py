@@ -457,8 +457,9 @@ def _orca_line(
 ):
     """ORCA half-plane of ``Agent::computeNewVelocity`` for one neighbour slot of each agent.
 
-    The eager path calls it slot by slot so that its ~50 temporaries, ``[M]`` each, stay
-    in cache.
+    The eager path calls it once for every slot of a small batch (the op count is the
+    cost there) and slot by slot for a large one (its ~50 temporaries, ``[M]`` each, then
+    stay in cache).
 
     Args:
         rx, ry: ``[M]`` relative position (other - self).
@@ -734,6 +735,11 @@ def _lp3(lines: Tensor, valid: Tensor, begin: Tensor, radius: Tensor, res: Tenso
     return res
 
 
+# The eager path computes the ORCA lines of all neighbour slots in one call up to this many
+# (slot, agent) pairs, and slot by slot beyond (see _dense_eager).
+_ALL_SLOTS_AT_ONCE = 65536
+
+
 # The eager path's whole call: neighbours, lines and linearProgram2 for every row.
 def _dense_eager(
     positions, velocities, pref_velocities, radii, max_speeds, active,
@@ -758,18 +764,33 @@ def _dense_eager(
         state = state.reshape(5, m)
         sx, sy, svx, svy, sr = state
         idx = idx + torch.arange(0, m, n, device=device).repeat_interleave(n)  # rows in env
-        lines = torch.empty((k, 4, m), dtype=dtype, device=device)
-        valid = torch.empty((k, m), dtype=torch.bool, device=device)
-        for slot in range(k):
-            ox, oy, ovx, ovy, o_r = state.index_select(1, idx[slot])
+        if k * m <= _ALL_SLOTS_AT_ONCE:
+            # Small batches: every slot in one call (the op count, not the cache, is the
+            # cost there). Elementwise, so the bits are those of the slot-by-slot loop.
+            ox, oy, ovx, ovy, o_r = state.index_select(1, idx.reshape(-1))  # [K * M] each
+            sx, sy, svx, svy, sr = state.repeat(1, k)
             rx = ox - sx
             ry = oy - sy
-            # |rx, ry|^2 is the sort key's bits for real neighbours (finite anywhere else).
+            by_part = torch.empty((4, k * m), dtype=dtype, device=device)
             defined = _orca_line(
                 rx, ry, rx * rx + ry * ry, svx - ovx, svy - ovy, svx, svy, sr + o_r,
-                inv_th, inv_ts, out=lines[slot],
+                inv_th, inv_ts, out=by_part,
             )  # fmt: skip
-            torch.logical_and(seen[slot], defined, out=valid[slot])
+            lines = by_part.view(4, k, m).transpose(0, 1).contiguous()  # [K, 4, M]
+            valid = seen & defined.view(k, m)
+        else:
+            lines = torch.empty((k, 4, m), dtype=dtype, device=device)
+            valid = torch.empty((k, m), dtype=torch.bool, device=device)
+            for slot in range(k):
+                ox, oy, ovx, ovy, o_r = state.index_select(1, idx[slot])
+                rx = ox - sx
+                ry = oy - sy
+                # |rx, ry|^2 is the sort key's bits for real neighbours (finite elsewhere).
+                defined = _orca_line(
+                    rx, ry, rx * rx + ry * ry, svx - ovx, svy - ovy, svx, svy, sr + o_r,
+                    inv_th, inv_ts, out=lines[slot],
+                )  # fmt: skip
+                torch.logical_and(seen[slot], defined, out=valid[slot])
         num_lines = valid.sum(0).reshape(b, n)
     else:
         lines = torch.zeros((0, 4, m), dtype=dtype, device=device)

@@ -7,7 +7,9 @@
   live side runs the same ORCA through a subclass, which the world never banks;
 * the host step (one env stepped on numpy views, :mod:`casn_marl.arrays`) against the
   torch step (``world.host_step = False``), in the core, the PettingZoo view and
-  ``CASNEnv(1)``.
+  ``CASNEnv(1)``;
+* the eager ORCA's lines of every neighbour slot in one call (small batches) against its
+  slot-by-slot loop (large ones).
 """
 
 import math
@@ -20,7 +22,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import casn_marl
-from casn_marl import CrowdConfig, CrowdWorld, sample_crowd
+from casn_marl import CrowdConfig, CrowdWorld, orca, sample_crowd
 from casn_marl import scenarios as sc
 from casn_marl.arrays import NUMPY, TORCH
 from casn_marl.humans import ORCAPolicy, make_human_policy
@@ -539,3 +541,34 @@ def test_one_env_on_the_host_is_its_env_of_a_batch(kwargs):
             if bool(a.done[0]):
                 break
         assert bool(a.done[0])  # whole episodes
+
+
+@pytest.mark.parametrize("n, box, overlap", [(10, 3.6, False), (8, 2.5, True), (3, 30.0, False)])
+def test_orca_lines_at_once_are_the_slot_by_slot_loop(monkeypatch, n, box, overlap):
+    """Small batches compute every neighbour slot's ORCA line in one call, large ones slot
+    by slot: the same lines, validity and velocities, bit for bit (overlapping and
+    coincident agents, the collision branch, included; inactive slots and out-of-range
+    neighbours too)."""
+    g = torch.Generator().manual_seed(n)
+    b = 300
+    radii = 0.3 + 0.2 * torch.rand(b, n, generator=g)
+    pos = torch.rand(b, n, 2, generator=g) * box
+    if overlap:
+        pos[:50, 1] = pos[:50, 0]  # coincident
+    vel = torch.randn(b, n, 2, generator=g)
+    if overlap:
+        vel[:25, 1] = vel[:25, 0]  # coincident with identical velocities: undefined lines
+    pref = torch.randn(b, n, 2, generator=g)
+    speeds = 1.0 + 0.5 * torch.rand(b, n, generator=g)
+    active = torch.rand(b, n, generator=g) > 0.15
+    args = (pos, vel, pref, radii, speeds, active, n - 1, 100.0, 0.2, 4.0)
+    monkeypatch.setattr(orca, "_ALL_SLOTS_AT_ONCE", 10**9)
+    at_once = orca._dense_eager(*args)
+    v_at_once, info = orca.orca_velocities(*args[:6], time_step=0.25, return_info=True)
+    monkeypatch.setattr(orca, "_ALL_SLOTS_AT_ONCE", 0)
+    by_slot = orca._dense_eager(*args)
+    v_by_slot = orca.orca_velocities(*args[:6], time_step=0.25)
+    for x, y in zip(at_once, by_slot, strict=True):
+        assert x.shape == y.shape and torch.equal(x, y)
+    assert torch.equal(v_at_once, v_by_slot)
+    assert bool(info.needed_lp3.any()) or not overlap  # the infeasible case is exercised
