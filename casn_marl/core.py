@@ -1165,7 +1165,6 @@ class CrowdWorld:
             last, the robot; ``others_mask [B, N, N + 1]``: active others (never itself),
             the robot only when ``humans_see_robot``.
         """
-        b, n = self.active.shape
         own_fixed, mask = self._worker_observation_constants()
         state = self.state(xp)
         if xp is NUMPY:
