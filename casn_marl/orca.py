@@ -653,15 +653,10 @@ def _lp3(lines: Tensor, valid: Tensor, begin: Tensor, radius: Tensor, res: Tenso
 
     RVO2 loops over the lines ``i >= begin``; for each line still violated by more than the
     current ``distance`` it solves a direction-mode ``linearProgram2`` over the lines
-    ``j < i`` projected onto line ``i`` (:func:`_lp3_candidates`). That program's result
-    does not depend on the incoming result (it starts from ``optVelocity * radius``).
-
-    Few rows: the candidate of every ``(i, row)`` the scan may reach is computed in one
-    batch, and only the cheap acceptance scan over ``i`` is sequential (the cost there is
-    the number of torch calls). Many rows (``_LP3_LAZY_ROWS``): the scan computes, line by
-    line, the candidates of the rows that act there only. RVO2 accepts about 1.5 per row
-    of the 4.3 the batch would solve, and at that size the cost is the elements. The
-    candidates are the same, so both give the same bits.
+    ``j < i`` projected onto line ``i``. That program's result does not depend on the
+    incoming result (it starts from ``optVelocity * radius``), so the candidate of every
+    ``(i, row)`` is computed in one batch and only the cheap acceptance scan over ``i``
+    is sequential.
 
     Args:
         lines: ``[K, 4, R]`` ORCA lines of those rows.
@@ -676,51 +671,9 @@ def _lp3(lines: Tensor, valid: Tensor, begin: Tensor, radius: Tensor, res: Tenso
     k_slots, _, r_rows = lines.shape
     slot = torch.arange(k_slots, device=lines.device)[:, None]
     later = valid & (slot >= begin)  # [K, R]: lines the scan may act on
-    first = int(begin.min())
-    distance = torch.zeros_like(res[0])
-    if r_rows >= _LP3_LAZY_ROWS:
-        res = res.clone()
-        for i in range(first, k_slots):
-            rows = torch.nonzero(later[i] & (_violation(lines[i], res) > distance)).squeeze(1)
-            if rows.numel() == 0:
-                continue
-            cand, ok = _lp3_candidates(lines, valid, torch.full_like(rows, i), rows, radius)
-            new = torch.where(ok, cand, res.index_select(1, rows))
-            res.index_copy_(1, rows, new)
-            distance.index_copy_(0, rows, _violation(_take_rows(lines[i], rows), new))
-        return res
-
     pi, pr = torch.nonzero(later, as_tuple=True)  # (i, row) pairs, P of them
-    cand, ok = _lp3_candidates(lines, valid, pi, pr, radius)
-    # Candidates per (i, row); a failed program keeps the previous result (RVO2: "should
-    # in principle not happen", floating-point error).
-    cand_all = torch.zeros((k_slots, r_rows, 2), dtype=res.dtype, device=res.device)
-    cand_all[pi, pr] = cand.t()
-    cand_ok = torch.zeros((k_slots, r_rows), dtype=torch.bool, device=res.device)
-    cand_ok[pi, pr] = ok
-    cand_all = cand_all.permute(0, 2, 1)  # [K, 2, R]
-    for i in range(first, k_slots):
-        act = later[i] & (_violation(lines[i], res) > distance)
-        res = torch.where(act & cand_ok[i], cand_all[i], res)
-        distance = torch.where(act, _violation(lines[i], res), distance)
-    return res
-
-
-def _lp3_candidates(lines: Tensor, valid: Tensor, pi: Tensor, pr: Tensor, radius: Tensor):
-    """The direction-mode ``linearProgram2`` of ``linearProgram3`` for ``P`` pairs
-    ``(line i = pi, row = pr)``: over the lines ``j < i`` projected onto line ``i``,
-    maximising along its left normal.
-
-    Args:
-        lines: ``[K, 4, R]``; valid: ``[K, R]``; radius: ``[R]`` (as :func:`_lp3`).
-        pi, pr: ``[P]`` int64 line and row of each pair.
-
-    Returns:
-        ``(cand [2, P], ok [P])``: the program's result and whether it succeeded.
-    """
-    k_slots = lines.shape[0]
     p = pi.numel()
-    slot = torch.arange(k_slots, device=lines.device)[:, None]
+
     # Projected lines [K(j), 4, P]: where lines i and j meet, along the bisector direction.
     lj = _take_rows(lines, pr)
     li = torch.gather(lj, 0, pi.view(1, 1, p).expand(1, 4, p))[0]  # [4, P]
@@ -747,12 +700,13 @@ def _lp3_candidates(lines: Tensor, valid: Tensor, pi: Tensor, pr: Tensor, radius
         dim=1,
     )
 
+    # linearProgram2 in direction mode: maximise along the left normal of line i.
     rad = radius.index_select(0, pr)
     rad_sq = rad * rad
     opt = torch.stack((-diy, dix))
     cand = opt * rad
     failed = torch.zeros_like(pr, dtype=torch.bool)
-    for k in range(int(pi.max()) if p else 0):  # keep[k] is False from k = i on
+    for k in range(k_slots - 1):
         viol = (_violation(proj[k], cand) > 0.0) & keep[k] & ~failed
         sub = torch.nonzero(viol).squeeze(1)
         if sub.numel() == 0:
@@ -764,12 +718,21 @@ def _lp3_candidates(lines: Tensor, valid: Tensor, pi: Tensor, pr: Tensor, radius
         )  # fmt: skip
         cand.index_copy_(1, sub, torch.where(ok, new, cand.index_select(1, sub)))
         failed.index_copy_(0, sub, ~ok)
-    return cand, ~failed
 
+    # Candidates per (i, row); a failed program keeps the previous result (RVO2: "should
+    # in principle not happen", floating-point error).
+    cand_all = torch.zeros((k_slots, r_rows, 2), dtype=res.dtype, device=res.device)
+    cand_all[pi, pr] = cand.t()
+    cand_ok = torch.zeros((k_slots, r_rows), dtype=torch.bool, device=res.device)
+    cand_ok[pi, pr] = ~failed
+    cand_all = cand_all.permute(0, 2, 1)  # [K, 2, R]
 
-# linearProgram3 solves the candidates the scan accepts only, line by line, from this many
-# rows on (see _lp3).
-_LP3_LAZY_ROWS = 4096
+    distance = torch.zeros_like(res[0])
+    for i in range(int(begin.min()), k_slots):
+        act = later[i] & (_violation(lines[i], res) > distance)
+        res = torch.where(act & cand_ok[i], cand_all[i], res)
+        distance = torch.where(act, _violation(lines[i], res), distance)
+    return res
 
 
 # The eager path computes the ORCA lines of all neighbour slots in one call up to this many

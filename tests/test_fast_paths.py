@@ -9,8 +9,7 @@
   torch step (``world.host_step = False``), in the core, the PettingZoo view and
   ``CASNEnv(1)``;
 * the eager ORCA's lines of every neighbour slot in one call (small batches) against its
-  slot-by-slot loop (large ones), and its ``linearProgram3`` solving only the candidates
-  the scan accepts (many rows) against the batch of every candidate (few rows).
+  slot-by-slot loop (large ones).
 """
 
 import math
@@ -544,11 +543,14 @@ def test_one_env_on_the_host_is_its_env_of_a_batch(kwargs):
         assert bool(a.done[0])  # whole episodes
 
 
-def _orca_states(n, box, overlap, b=300):
-    """``b`` random float32 ORCA inputs of ``n`` agents in a ``box``-metre square: a
-    crowded box gives many infeasible programs (linearProgram3); with ``overlap``,
-    coincident agents, some with identical velocities (undefined lines)."""
+@pytest.mark.parametrize("n, box, overlap", [(10, 3.6, False), (8, 2.5, True), (3, 30.0, False)])
+def test_orca_lines_at_once_are_the_slot_by_slot_loop(monkeypatch, n, box, overlap):
+    """Small batches compute every neighbour slot's ORCA line in one call, large ones slot
+    by slot: the same lines, validity and velocities, bit for bit (overlapping and
+    coincident agents, the collision branch, included; inactive slots and out-of-range
+    neighbours too)."""
     g = torch.Generator().manual_seed(n)
+    b = 300
     radii = 0.3 + 0.2 * torch.rand(b, n, generator=g)
     pos = torch.rand(b, n, 2, generator=g) * box
     if overlap:
@@ -559,16 +561,7 @@ def _orca_states(n, box, overlap, b=300):
     pref = torch.randn(b, n, 2, generator=g)
     speeds = 1.0 + 0.5 * torch.rand(b, n, generator=g)
     active = torch.rand(b, n, generator=g) > 0.15
-    return pos, vel, pref, radii, speeds, active
-
-
-@pytest.mark.parametrize("n, box, overlap", [(10, 3.6, False), (8, 2.5, True), (3, 30.0, False)])
-def test_orca_lines_at_once_are_the_slot_by_slot_loop(monkeypatch, n, box, overlap):
-    """Small batches compute every neighbour slot's ORCA line in one call, large ones slot
-    by slot: the same lines, validity and velocities, bit for bit (overlapping and
-    coincident agents, the collision branch, included; inactive slots and out-of-range
-    neighbours too)."""
-    args = (*_orca_states(n, box, overlap), n - 1, 100.0, 0.2, 4.0)
+    args = (pos, vel, pref, radii, speeds, active, n - 1, 100.0, 0.2, 4.0)
     monkeypatch.setattr(orca, "_ALL_SLOTS_AT_ONCE", 10**9)
     at_once = orca._dense_eager(*args)
     v_at_once, info = orca.orca_velocities(*args[:6], time_step=0.25, return_info=True)
@@ -579,17 +572,3 @@ def test_orca_lines_at_once_are_the_slot_by_slot_loop(monkeypatch, n, box, overl
         assert x.shape == y.shape and torch.equal(x, y)
     assert torch.equal(v_at_once, v_by_slot)
     assert bool(info.needed_lp3.any()) or not overlap  # the infeasible case is exercised
-
-
-@pytest.mark.parametrize("n, box, overlap", [(10, 3.6, False), (8, 2.5, True), (6, 2.0, False)])
-def test_orca_lp3_of_accepted_candidates_is_the_batch_of_all(monkeypatch, n, box, overlap):
-    """Many infeasible rows solve, line by line, only the candidates RVO2's scan accepts;
-    few rows solve every candidate at once and then scan: the same velocities, bit for
-    bit."""
-    states = _orca_states(n, box, overlap, b=600)
-    monkeypatch.setattr(orca, "_LP3_LAZY_ROWS", 10**9)
-    batch, info = orca.orca_velocities(*states, time_step=0.25, return_info=True)
-    monkeypatch.setattr(orca, "_LP3_LAZY_ROWS", 0)
-    accepted = orca.orca_velocities(*states, time_step=0.25)
-    assert int(info.needed_lp3.sum()) >= 100  # the infeasible case, many times over
-    assert torch.equal(batch, accepted)

@@ -161,21 +161,6 @@ def test_matches_rvo2_on_dense_random_states():
     assert lp3_states >= states / 5
 
 
-@pytest.mark.parametrize("lazy_rows", [0, 10**9])
-def test_both_linear_program_3_paths_match_rvo2(monkeypatch, lazy_rows):
-    """linearProgram3 solving only the candidates RVO2's scan accepts (the path of many
-    infeasible rows, forced here with ``lazy_rows=0``) and solving all of them at once."""
-    monkeypatch.setattr(orca, "_LP3_LAZY_ROWS", lazy_rows)
-    lp3 = 0
-    for n, box, b in DENSE[-3:]:
-        s = random_states(b, n, box=box, seed=200 + n)
-        out, info = orca_velocities(*s, time_step=TIME_STEP, return_info=True)
-        ref, _ = rvo2_velocities(*s)
-        assert float((out - ref).abs().max()) <= 1e-4
-        lp3 += int(info.needed_lp3.sum())
-    assert lp3 >= 100
-
-
 def test_orca_lines_match_rvo2():
     """The half-planes themselves, in RVO2's order, before any linear program."""
     pos, vel, pref, radii, speeds, active = random_states(60, 7, box=3.0, seed=7)
