@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["TORCH", "NUMPY", "namespace"]
+__all__ = ["TORCH", "NUMPY", "namespace", "host_memo"]
 
 
 class _Torch:
@@ -125,8 +125,21 @@ class _Torch:
         return x.clone()
 
 
-_POW_MEMO: dict = {}
-_POW_MEMO_SIZE = 4096
+_HOST_MEMO: dict = {}
+_HOST_MEMO_SIZE = 4096
+
+
+def host_memo(key, build):
+    """The numpy array ``build()`` returns, kept read-only under ``key`` (values, never
+    identities: a key is built from the inputs' bytes), for host arrays a step rebuilds
+    from the same few inputs."""
+    out = _HOST_MEMO.get(key)
+    if out is None:
+        if len(_HOST_MEMO) >= _HOST_MEMO_SIZE:
+            _HOST_MEMO.clear()
+        out = _HOST_MEMO[key] = build()
+        out.flags.writeable = False
+    return out
 
 
 def _t(x):
@@ -159,17 +172,11 @@ class _Numpy:
 
     @staticmethod
     def pow(base: float, exponent):
-        # One env's exponent is a step count: memoised (torch's own result, read-only).
-        if exponent.size == 1:
-            key = (base, exponent.dtype.char, exponent.shape, exponent.tobytes())
-            out = _POW_MEMO.get(key)
-            if out is None:
-                if len(_POW_MEMO) >= _POW_MEMO_SIZE:
-                    _POW_MEMO.clear()
-                out = _POW_MEMO[key] = (base ** _t(exponent)).numpy()
-                out.flags.writeable = False
-            return out
-        return (base ** _t(exponent)).numpy()
+        compute = lambda: (base ** _t(exponent)).numpy()
+        if exponent.size == 1:  # one env's step count: torch's own result, memoised
+            key = ("pow", base, exponent.dtype.char, exponent.shape, exponent.tobytes())
+            return host_memo(key, compute)
+        return compute()
 
     @staticmethod
     def remainder(x, m: float):

@@ -31,7 +31,7 @@ from typing import NamedTuple
 import torch
 
 from .actions import action_table, robot_velocity
-from .arrays import NUMPY, TORCH, namespace
+from .arrays import NUMPY, TORCH, host_memo, namespace
 from .bank import (
     STATELESS_POLICIES,
     CrowdBank,
@@ -361,17 +361,10 @@ def _type_table(zones):
     """``[3, 4]``: each type's one-hot row and its zone radius (kept per zone values on
     the host, where building it costs more than the lookup)."""
     xp = namespace(zones)
+    build = lambda: xp.cat([xp.eye(3, zones), zones[:, None]], 1)
     if xp is TORCH:
-        return xp.cat([xp.eye(3, zones), zones[:, None]], 1)
-    key = (zones.dtype.char, zones.tobytes())
-    table = _TYPE_TABLES.get(key)
-    if table is None:
-        table = _TYPE_TABLES[key] = xp.cat([xp.eye(3, zones), zones[:, None]], 1)
-        table.flags.writeable = False
-    return table
-
-
-_TYPE_TABLES: dict = {}
+        return build()
+    return host_memo(("type_table", zones.dtype.char, zones.tobytes()), build)
 
 
 @dataclass

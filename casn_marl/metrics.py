@@ -155,10 +155,9 @@ def start_metrics(separation: torch.Tensor) -> dict[str, torch.Tensor]:
             :meth:`CrowdWorld.separation_now <casn_marl.core.CrowdWorld.separation_now>`).
     """
     e = separation.shape[0]
-    pad = separation.new_full((e, 1), float("inf"))  # defined without workers
     no = torch.zeros(e, dtype=torch.bool, device=separation.device)
     return {
-        "min_separation": torch.cat([separation, pad], dim=1).amin(dim=1),
+        "min_separation": TORCH.amin_inf(separation, 1),  # inf without workers
         "violation": torch.zeros(e, 3, dtype=torch.bool, device=separation.device),
         "violation_separation": separation.new_zeros(e, 3),
         "event": torch.full((e,), int(Event.NONE), dtype=torch.int64, device=separation.device),

@@ -759,38 +759,33 @@ def _dense_eager(
         idx, seen = _neighbors(px, py, active, k, range_sq)  # [K, M]
         seen = seen & active.reshape(m)
         num_neighbors = seen.sum(0).reshape(b, n)
-        # Slot by slot (temporaries of [M] stay in cache), gather the neighbours' state.
+        # What each neighbour slot gathers: position, velocity and radius of the other.
         state = torch.stack((px, py, velocities[..., 0], velocities[..., 1], radii), 0)
         state = state.reshape(5, m)
-        sx, sy, svx, svy, sr = state
         idx = idx + torch.arange(0, m, n, device=device).repeat_interleave(n)  # rows in env
-        if k * m <= _ALL_SLOTS_AT_ONCE:
-            # Small batches: every slot in one call (the op count, not the cache, is the
-            # cost there). Elementwise, so the bits are those of the slot-by-slot loop.
-            ox, oy, ovx, ovy, o_r = state.index_select(1, idx.reshape(-1))  # [K * M] each
-            sx, sy, svx, svy, sr = state.repeat(1, k)
+        # Small batches: every slot in one call (the op count, not the cache, is the cost
+        # there); large ones slot by slot, whose ~50 temporaries of [M] stay in cache. The
+        # lines are elementwise, so both give the same bits.
+        per_call = k if k * m <= _ALL_SLOTS_AT_ONCE else 1
+        like = dict(dtype=dtype, device=device)
+        lines = torch.empty((k, 4, m), **like)
+        defined = torch.empty((k, m), dtype=torch.bool, device=device)
+        for first in range(0, k, per_call):
+            slots = slice(first, first + per_call)
+            ox, oy, ovx, ovy, o_r = state.index_select(1, idx[slots].reshape(-1))  # [C * M]
+            sx, sy, svx, svy, sr = state if per_call == 1 else state.repeat(1, per_call)
             rx = ox - sx
             ry = oy - sy
-            by_part = torch.empty((4, k * m), dtype=dtype, device=device)
-            defined = _orca_line(
+            # One slot writes its rows of lines in place; all slots write [4, K * M] first.
+            part = lines[first] if per_call == 1 else torch.empty((4, k * m), **like)
+            # |rx, ry|^2 is the sort key's bits for real neighbours (finite anywhere else).
+            defined[slots] = _orca_line(
                 rx, ry, rx * rx + ry * ry, svx - ovx, svy - ovy, svx, svy, sr + o_r,
-                inv_th, inv_ts, out=by_part,
-            )  # fmt: skip
-            lines = by_part.view(4, k, m).transpose(0, 1).contiguous()  # [K, 4, M]
-            valid = seen & defined.view(k, m)
-        else:
-            lines = torch.empty((k, 4, m), dtype=dtype, device=device)
-            valid = torch.empty((k, m), dtype=torch.bool, device=device)
-            for slot in range(k):
-                ox, oy, ovx, ovy, o_r = state.index_select(1, idx[slot])
-                rx = ox - sx
-                ry = oy - sy
-                # |rx, ry|^2 is the sort key's bits for real neighbours (finite elsewhere).
-                defined = _orca_line(
-                    rx, ry, rx * rx + ry * ry, svx - ovx, svy - ovy, svx, svy, sr + o_r,
-                    inv_th, inv_ts, out=lines[slot],
-                )  # fmt: skip
-                torch.logical_and(seen[slot], defined, out=valid[slot])
+                inv_th, inv_ts, out=part,
+            ).view(per_call, m)  # fmt: skip
+            if per_call > 1:
+                lines[:] = part.view(4, k, m).transpose(0, 1)
+        valid = seen & defined
         num_lines = valid.sum(0).reshape(b, n)
     else:
         lines = torch.zeros((0, 4, m), dtype=dtype, device=device)

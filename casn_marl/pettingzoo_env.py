@@ -541,11 +541,7 @@ class CASNParallelEnv(ParallelEnv):
 
     def _robot_action(self, value) -> torch.Tensor:
         if type(value) is int and self.config.robot_action == "discrete":
-            if not 0 <= value < N_ACTIONS:  # a plain int, the common case: no array
-                raise ValueError(
-                    f"{ROBOT}: discrete action {value!r} out of range [0, {N_ACTIONS})"
-                )
-            return torch.tensor([value], dtype=torch.int64)
+            return self._action_index(value)  # a plain int, the common case: no array
         array = _as_number_array(ROBOT, value)
         if self.config.robot_action == "continuous":
             if array.shape != (2,):
@@ -562,6 +558,11 @@ class CASNParallelEnv(ParallelEnv):
         index = array.reshape(()).item()
         if index != int(index):
             raise ValueError(f"{ROBOT}: discrete action {index!r} is not an integer")
+        return self._action_index(index)
+
+    @staticmethod
+    def _action_index(index) -> torch.Tensor:
+        """``[1]`` int64 of a whole-number ``index``, or a ValueError if out of range."""
         if not 0 <= index < N_ACTIONS:
             raise ValueError(f"{ROBOT}: discrete action {index!r} out of range [0, {N_ACTIONS})")
         return torch.tensor([int(index)], dtype=torch.int64)
