@@ -5,8 +5,11 @@ Rows (10 ORCA workers, random robot actions, automatic resets, one torch thread)
 * ``CrowdNav CrowdSim pattern``: :mod:`crowdnav_reference`, CrowdNav's ``CrowdSim`` step
   (one RVO2 simulator per human, Python agent objects) on ``pyrvo``: the 1x of the ratios;
 * ``CrowdNav CrowdSim`` (with ``--crowdnav CHECKOUT``): CrowdNav's own, unmodified
-  (:mod:`crowdnav_crowdsim`), beside the pattern, which is also checked against it (the
-  same human positions, rewards and ends under the same actions);
+  (:mod:`crowdnav_crowdsim`), on Python-RVO2 where one is given (``--rvo2``) or
+  installed, and on the ``pyrvo`` stand-in, beside the pattern, which is also checked
+  against each (the same human positions, rewards and ends under the same actions). Our
+  rows are then also given as ratios to CrowdNav's own: on Python-RVO2 where it ran,
+  else on the stand-in;
 * ``parallel_env`` (B = 1): the PettingZoo view stepped as a PettingZoo user does
   (``step({robot: a})``, ``reset()`` when ``agents`` is empty; the case counter plays
   consecutive seeds);
@@ -41,7 +44,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from crowdnav_crowdsim import crowdsim  # noqa: E402
+from crowdnav_crowdsim import crowdsim, python_rvo2  # noqa: E402
 from crowdnav_reference import CrowdSimPattern, holonomic_actions  # noqa: E402
 
 from casn_marl import CrowdConfig  # noqa: E402
@@ -93,19 +96,32 @@ def crowdnav_row(n: int) -> Row:
     return Row("CrowdNav `CrowdSim` pattern (pyrvo)", 1, run, 20)
 
 
-def crowdsim_row(checkout: str, n: int) -> Row:
-    """CrowdNav's own CrowdSim (:mod:`crowdnav_crowdsim`), stepped as the pattern row."""
-    env, action_xy = crowdsim(checkout, n)
+def crowdsim_row(checkout: str, n: int, rvo2=None) -> Row:
+    """CrowdNav's own CrowdSim (:mod:`crowdnav_crowdsim`) on Python-RVO2 ``rvo2`` (None:
+    the pyrvo stand-in), stepped as the pattern row."""
+    env, action_xy, use = crowdsim(checkout, n, rvo2)
     actions = [action_xy(*a) for a in holonomic_actions()]
-    run = _random_walk(env, actions, lambda case: env.reset("test", case % 500))  # test_size
-    return Row("CrowdNav `CrowdSim` (vita-epfl/CrowdNav)", 1, run, 20)
+    walk = _random_walk(env, actions, lambda case: env.reset("test", case % 500))  # test_size
+
+    def run(k):
+        use()
+        walk(k)
+
+    binding = "Python-RVO2" if rvo2 is not None else "pyrvo stand-in"
+    return Row(f"CrowdNav `CrowdSim` (vita-epfl/CrowdNav, {binding})", 1, run, 20)
 
 
-def crowdsim_agreement(checkout: str, n: int, cases: int = 10) -> tuple[float, int, int]:
-    """The pattern against the real CrowdSim on test cases ``0..cases-1`` under the same
-    random actions: ``(max |position difference| of any human, steps, steps whose reward
-    or end differ)``."""
-    env, action_xy = crowdsim(checkout, n)
+def _short(name: str) -> str:
+    """``CrowdSim on <binding>`` for a CrowdSim row's name."""
+    return "CrowdSim on " + name.rsplit(", ", 1)[1].rstrip(")")
+
+
+def crowdsim_agreement(checkout: str, n: int, rvo2=None, cases: int = 10):
+    """The pattern against the real CrowdSim (on ``rvo2``, as :func:`crowdsim_row`) on
+    test cases ``0..cases-1`` under the same random actions: ``(max |position
+    difference| of any human, steps, steps whose reward or end differ)``."""
+    env, action_xy, use = crowdsim(checkout, n, rvo2)
+    use()
     pattern, actions = CrowdSimPattern(n), holonomic_actions()
     worst, steps, differ = 0.0, 0, 0
     for case in range(cases):
@@ -204,7 +220,16 @@ def main(argv=None) -> int:
         default=None,
         metavar="CHECKOUT",
         help="a checkout of vita-epfl/CrowdNav: adds its own CrowdSim as a row (the ratios "
-        "stay against the pattern) and checks the pattern against it",
+        "stay against the pattern, and a column gives them against CrowdSim) and checks the "
+        "pattern against it",
+    )
+    parser.add_argument(
+        "--rvo2",
+        default=None,
+        metavar="PATH",
+        help="with --crowdnav: Python-RVO2's extension, or the directory its in-place build "
+        "left it in, to run CrowdSim on as CrowdNav's users do (default: an installed "
+        "rvo2, if any; CrowdSim always runs on the pyrvo stand-in too)",
     )
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--json", default=None, metavar="PATH", help="also write JSON here")
@@ -212,10 +237,19 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     n = args.n_humans
 
-    rows = [crowdnav_row(n)]
+    if args.rvo2 and not args.crowdnav:
+        parser.error("--rvo2 needs --crowdnav")
+    rows, agreement, own = [crowdnav_row(n)], {}, None
     if args.crowdnav:
-        agreement = crowdsim_agreement(args.crowdnav, n)
-        rows.append(crowdsim_row(args.crowdnav, n))
+        try:
+            bindings = [python_rvo2(args.rvo2), None]  # Python-RVO2 first, if any
+        except (FileNotFoundError, ImportError) as error:
+            parser.error(str(error))
+        for rvo2 in bindings[: 1 if bindings[0] is None else 2][::-1]:
+            row = crowdsim_row(args.crowdnav, n, rvo2)
+            agreement[row.name] = crowdsim_agreement(args.crowdnav, n, rvo2)
+            rows.append(row)
+        own = rows[-1]  # on Python-RVO2 where it ran
     rows.append(pettingzoo_row(n))
     if not args.no_wrapper:
         rows.append(wrapper_row(n))
@@ -247,19 +281,27 @@ def main(argv=None) -> int:
         f"torch {torch.__version__}, {torch.get_num_threads()} thread(s), "
         f"{platform.machine()}, {os.cpu_count()} CPUs\n"
     )
-    print("| path | B | env-steps/s | vs CrowdNav |")
-    print("|---|---:|---:|---:|")
-    for row in rows:
-        print(f"| {row.name} | {row.b} | {row.rate:,.0f} | {row.rate / ref:,.2f}x |")
+    if own is None:
+        print("| path | B | env-steps/s | vs CrowdNav |")
+        print("|---|---:|---:|---:|")
+        for row in rows:
+            print(f"| {row.name} | {row.b} | {row.rate:,.0f} | {row.rate / ref:,.2f}x |")
+    else:
+        print(f"| path | B | env-steps/s | vs the pattern | vs {_short(own.name)} |")
+        print("|---|---:|---:|---:|---:|")
+        for row in rows:
+            print(
+                f"| {row.name} | {row.b} | {row.rate:,.0f} | {row.rate / ref:,.2f}x "
+                f"| {row.rate / own.rate:,.2f}x |"
+            )
     big = max(args.batch_sizes)
     share = spent[big]["starts"] / by_b[big].seconds
     print(f"\nCASNEnv B = {big}: {share:.1%} of the time in starting episodes (resets, prefetch)")
     if compile_seconds is not None:
         print(f"compile=True: {compile_seconds:.0f} s to compile and take 3 steps, untimed")
-    if args.crowdnav:
-        worst, steps, differ = agreement
+    for name, (worst, steps, differ) in agreement.items():
         print(
-            f"The pattern against CrowdNav's CrowdSim, same actions, test cases 0-9: {steps} "
+            f"The pattern against {_short(name)}, same actions, test cases 0-9: {steps} "
             f"steps, max |human position difference| {worst:.3g} m, {differ} steps with "
             "another reward or end"
         )
@@ -273,15 +315,18 @@ def main(argv=None) -> int:
                     "batch_size": r.b,
                     "env_steps_per_s": r.rate,
                     "vs_crowdnav": r.rate / ref,
+                    **({"vs_crowdsim": r.rate / own.rate} if own is not None else {}),
                 }
                 for r in rows
             ],
             "start_share_at_largest_b": share,
         }
-        if args.crowdnav:
-            data["crowdsim_agreement"] = dict(
-                zip(("max_position_diff", "steps", "differ"), agreement)
-            )
+        if own is not None:
+            data["crowdsim"] = own.name
+            data["crowdsim_agreement"] = {
+                name: dict(zip(("max_position_diff", "steps", "differ"), values))
+                for name, values in agreement.items()
+            }
         with open(args.json, "w") as f:
             f.write(json.dumps(data, indent=2) + "\n")
     return 0
