@@ -8,7 +8,7 @@ tested at 20d6780), and nothing of CrowdNav is copied here.
 CrowdNav imports two packages that this project does not install:
 
 * ``rvo2``, Python-RVO2 (sybrenstuvel/Python-RVO2), which CrowdNav's README has its users
-  build from source. Given one (:func:`python_rvo2`: installed, or built in place by its
+  install, and which is built from source by its own ``setup.py``. Given one (:func:`python_rvo2`: installed, or built in place by its
   own ``setup.py``), CrowdSim runs on it, as CrowdNav's users run it. Its ``setup.py``
   builds the RVO2 library with CMake and no build type, so without optimisation, and
   CrowdSim is slower on it than on an optimised build of the same C++. Without one,
