@@ -8,14 +8,14 @@ tested at 20d6780), and nothing of CrowdNav is copied here.
 CrowdNav imports two packages that this project does not install:
 
 * ``rvo2``, Python-RVO2 (sybrenstuvel/Python-RVO2), which CrowdNav's README has its users
-  install, and which is built from source by its own ``setup.py``. Given one (:func:`python_rvo2`: installed, or built in place by its
-  own ``setup.py``), CrowdSim runs on it, as CrowdNav's users run it. Its ``setup.py``
-  builds the RVO2 library with CMake and no build type, so without optimisation, and
-  CrowdSim is slower on it than on an optimised build of the same C++. Without one,
-  CrowdSim gets a stand-in (:func:`pyrvo_standin`): ``pyrvo``'s simulator of the same
-  C++ library, optimised, its camelCase methods bound straight to pyrvo's; only
-  ``getAgentVelocity`` passes through Python, to return a tuple as Python-RVO2 does (one
-  call per human per step). The two give the same trajectories.
+  install and which its own ``setup.py`` builds from source. Given one
+  (:func:`python_rvo2`: installed, or built in place), CrowdSim runs on it, as CrowdNav's
+  users run it. That ``setup.py`` builds the RVO2 library with CMake and no build type,
+  so without optimisation, and CrowdSim is slower on it than on an optimised build of the
+  same C++. Without one, CrowdSim gets a stand-in (:func:`pyrvo_standin`): ``pyrvo``'s
+  simulator of the same C++ library, optimised, its camelCase methods bound straight to
+  pyrvo's; only ``getAgentVelocity`` passes through Python, to return a tuple as
+  Python-RVO2 does (one call per human per step). The two give the same trajectories.
 * ``gym``: CrowdSim subclasses ``gym.Env`` and registers itself; neither does anything
   on a step, so an empty stand-in serves.
 

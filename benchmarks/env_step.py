@@ -96,6 +96,10 @@ def crowdnav_row(n: int) -> Row:
     return Row("CrowdNav `CrowdSim` pattern (pyrvo)", 1, run, 20)
 
 
+def _binding(rvo2) -> str:
+    return "Python-RVO2" if rvo2 is not None else "pyrvo stand-in"
+
+
 def crowdsim_row(checkout: str, n: int, rvo2=None) -> Row:
     """CrowdNav's own CrowdSim (:mod:`crowdnav_crowdsim`) on Python-RVO2 ``rvo2`` (None:
     the pyrvo stand-in), stepped as the pattern row."""
@@ -107,21 +111,14 @@ def crowdsim_row(checkout: str, n: int, rvo2=None) -> Row:
         use()
         walk(k)
 
-    binding = "Python-RVO2" if rvo2 is not None else "pyrvo stand-in"
-    return Row(f"CrowdNav `CrowdSim` (vita-epfl/CrowdNav, {binding})", 1, run, 20)
-
-
-def _short(name: str) -> str:
-    """``CrowdSim on <binding>`` for a CrowdSim row's name."""
-    return "CrowdSim on " + name.rsplit(", ", 1)[1].rstrip(")")
+    return Row(f"CrowdNav `CrowdSim` (vita-epfl/CrowdNav, {_binding(rvo2)})", 1, run, 20)
 
 
 def crowdsim_agreement(checkout: str, n: int, rvo2=None, cases: int = 10):
     """The pattern against the real CrowdSim (on ``rvo2``, as :func:`crowdsim_row`) on
     test cases ``0..cases-1`` under the same random actions: ``(max |position
     difference| of any human, steps, steps whose reward or end differ)``."""
-    env, action_xy, use = crowdsim(checkout, n, rvo2)
-    use()
+    env, action_xy, _ = crowdsim(checkout, n, rvo2)  # bound to rvo2 until the next env
     pattern, actions = CrowdSimPattern(n), holonomic_actions()
     worst, steps, differ = 0.0, 0, 0
     for case in range(cases):
@@ -242,14 +239,14 @@ def main(argv=None) -> int:
     rows, agreement, own = [crowdnav_row(n)], {}, None
     if args.crowdnav:
         try:
-            bindings = [python_rvo2(args.rvo2), None]  # Python-RVO2 first, if any
+            real = python_rvo2(args.rvo2)
         except (FileNotFoundError, ImportError) as error:
             parser.error(str(error))
-        for rvo2 in bindings[: 1 if bindings[0] is None else 2][::-1]:
-            row = crowdsim_row(args.crowdnav, n, rvo2)
-            agreement[row.name] = crowdsim_agreement(args.crowdnav, n, rvo2)
-            rows.append(row)
-        own = rows[-1]  # on Python-RVO2 where it ran
+        for rvo2 in [None] if real is None else [None, real]:
+            own = crowdsim_row(args.crowdnav, n, rvo2)  # the last: on Python-RVO2, if any
+            agreement[f"CrowdSim on {_binding(rvo2)}"] = crowdsim_agreement(args.crowdnav, n, rvo2)
+            rows.append(own)
+        own_label = f"CrowdSim on {_binding(real)}"
     rows.append(pettingzoo_row(n))
     if not args.no_wrapper:
         rows.append(wrapper_row(n))
@@ -281,19 +278,15 @@ def main(argv=None) -> int:
         f"torch {torch.__version__}, {torch.get_num_threads()} thread(s), "
         f"{platform.machine()}, {os.cpu_count()} CPUs\n"
     )
-    if own is None:
-        print("| path | B | env-steps/s | vs CrowdNav |")
-        print("|---|---:|---:|---:|")
-        for row in rows:
-            print(f"| {row.name} | {row.b} | {row.rate:,.0f} | {row.rate / ref:,.2f}x |")
-    else:
-        print(f"| path | B | env-steps/s | vs the pattern | vs {_short(own.name)} |")
-        print("|---|---:|---:|---:|---:|")
-        for row in rows:
-            print(
-                f"| {row.name} | {row.b} | {row.rate:,.0f} | {row.rate / ref:,.2f}x "
-                f"| {row.rate / own.rate:,.2f}x |"
-            )
+    # Every row against the pattern, and against CrowdNav's own CrowdSim where it ran.
+    refs = [("CrowdNav" if own is None else "the pattern", ref)]
+    if own is not None:
+        refs.append((own_label, own.rate))
+    print("| path | B | env-steps/s | " + " | ".join(f"vs {label}" for label, _ in refs) + " |")
+    print("|---|---:|---:|" + "---:|" * len(refs))
+    for row in rows:
+        ratios = " | ".join(f"{row.rate / rate:,.2f}x" for _, rate in refs)
+        print(f"| {row.name} | {row.b} | {row.rate:,.0f} | {ratios} |")
     big = max(args.batch_sizes)
     share = spent[big]["starts"] / by_b[big].seconds
     print(f"\nCASNEnv B = {big}: {share:.1%} of the time in starting episodes (resets, prefetch)")
@@ -301,7 +294,7 @@ def main(argv=None) -> int:
         print(f"compile=True: {compile_seconds:.0f} s to compile and take 3 steps, untimed")
     for name, (worst, steps, differ) in agreement.items():
         print(
-            f"The pattern against {_short(name)}, same actions, test cases 0-9: {steps} "
+            f"The pattern against {name}, same actions, test cases 0-9: {steps} "
             f"steps, max |human position difference| {worst:.3g} m, {differ} steps with "
             "another reward or end"
         )
