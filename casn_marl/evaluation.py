@@ -10,6 +10,7 @@ import torch
 from .config import CrowdConfig
 from .core import CrowdWorld, StepResult
 from .metrics import EPISODE_KEYS, summarize
+from .seeds import TEST_SEED_OFFSET, TRAIN_SEED_OFFSET, VALIDATION_SEED_OFFSET, case_seeds
 
 __all__ = [
     "TEST_SEED_OFFSET",
@@ -22,11 +23,6 @@ __all__ = [
     "episode_records",
     "load_crowds",
 ]
-
-#: CrowdNav's seed offsets: test cases are seeds 1000-1499, validation 0-99, training 2000+.
-TEST_SEED_OFFSET = 1000
-VALIDATION_SEED_OFFSET = 0
-TRAIN_SEED_OFFSET = 2000
 
 
 @dataclass
@@ -113,7 +109,7 @@ def evaluate(
         b = min(batch_size, episodes - first)
         if world is None or world.batch_size != b:
             world = CrowdWorld(cfg, b, device=device, human_policy=human_policy)
-        seeds = torch.arange(first_seed + first, first_seed + first + b, device=device)
+        seeds = case_seeds(first_seed, first, b, device)
         if crowds is None:
             world.reset(seeds)
         else:

@@ -62,6 +62,8 @@ from .observations import (
     worker_flat_dim,
 )
 from .render import Renderer, render_frames, snapshot
+from .seeds import SEED_STREAM_STRIDE
+from .seeds import stream_seed as stream_seed_of
 from .worker_types import ZONE_NAMES
 
 __all__ = ["CASNParallelEnv", "parallel_env", "env", "ROBOT", "INFO_KEYS", "SEED_STREAM_STRIDE"]
@@ -75,8 +77,6 @@ INFO_KEYS = tuple(
     for key in STEP_INFO_KEYS
     for flat in ((f"{key}_{z}" for z in ZONE_NAMES) if key in ZONE_KEYS else (key,))
 )
-#: Seeds between consecutive episodes of one seed's stream (see :class:`CASNParallelEnv`).
-SEED_STREAM_STRIDE = 2**32
 # Consecutive seeds banked at once (casn_marl.bank): the first run, and the most.
 _FIRST_PREFETCH = 32
 _MAX_PREFETCH = 512
@@ -404,7 +404,7 @@ class CASNParallelEnv(ParallelEnv):
         call per step. The run grows while the episodes stay consecutive (32, 128, then
         512 episodes), so scattered seeds cost little."""
         w = self.world
-        seed = stream_seed + index * SEED_STREAM_STRIDE
+        seed = stream_seed_of(stream_seed, index)
         if w.bank is not None and bool(w.prefetched(seed)):
             return
         if (stream_seed, index) == self._bank_next:
@@ -413,7 +413,7 @@ class CASNParallelEnv(ParallelEnv):
             self._bank_run = _FIRST_PREFETCH
         # No seed past 2**63 - 1: the run stops at the end of int64.
         k = min(self._bank_run, (2**63 - 1 - seed) // SEED_STREAM_STRIDE + 1)
-        w.prefetch(seed + SEED_STREAM_STRIDE * torch.arange(k, dtype=torch.int64))
+        w.prefetch(stream_seed_of(seed, torch.arange(k, dtype=torch.int64)))
         self._bank_next = (stream_seed, index + k)
 
     @staticmethod
@@ -439,7 +439,7 @@ class CASNParallelEnv(ParallelEnv):
             if self._stream_seed is None:
                 return self._next_seed(secrets.randbits(31))
             stream_seed, index = self._stream_seed, self._stream_index + 1
-            seed = stream_seed + index * SEED_STREAM_STRIDE
+            seed = stream_seed_of(stream_seed, index)
             if seed >= 2**63:
                 raise ValueError(
                     f"seed: {stream_seed} + {index} * 2**32 (the next seed of the stream of "

@@ -98,6 +98,7 @@ from ..observations import (
     robot_flat_dim,
     worker_flat_dim,
 )
+from ..seeds import batch_seeds
 
 __all__ = ["CASNEnv", "HumanPolicyModule"]
 
@@ -583,7 +584,7 @@ class CASNEnv(EnvBase):
 
     def next_seeds(self, env_ids: torch.Tensor) -> torch.Tensor:
         """The next automatic episode seeds ``[E]`` of ``env_ids`` ``[E]`` (advances them)."""
-        seeds = self.seed_base + self._episode_counter[env_ids] * self.num_envs + env_ids
+        seeds = batch_seeds(self.seed_base, self._episode_counter[env_ids], self.num_envs, env_ids)
         self._episode_counter[env_ids] += 1
         return seeds
 
@@ -818,7 +819,7 @@ class CASNEnv(EnvBase):
             return
         b = self.num_envs
         simulate = b <= _PREFETCH_ENVS // 2 and not self.workers_as_agents
-        automatic = self.seed_base + (self._episode_counter[env_ids] - 1) * b + env_ids
+        automatic = batch_seeds(self.seed_base, self._episode_counter[env_ids] - 1, b, env_ids)
         if not bool((seeds == automatic).all()):
             world.prefetch(seeds, simulate=simulate)
             return
@@ -828,7 +829,7 @@ class CASNEnv(EnvBase):
         ahead = max(4 if simulate else 3, -(-rows // b))
         k = torch.arange(ahead, device=self.device)
         envs = torch.arange(b, device=self.device)
-        future = self.seed_base + (self._episode_counter[:, None] + k) * b + envs[:, None]
+        future = batch_seeds(self.seed_base, self._episode_counter[:, None] + k, b, envs[:, None])
         future = future.reshape(-1)
         if world.bank is not None:  # only what is not banked yet
             future = future[~world.prefetched(future)]

@@ -36,7 +36,14 @@ from pathlib import Path
 from typing import get_type_hints
 
 from ..algorithms.sarl import TERMINAL_SCORES
-from ..evaluation import TRAIN_SEED_OFFSET
+from ..seeds import (
+    DEMONSTRATION_STREAM,
+    MAX_RUN_SEED,
+    MAX_WORKERS,
+    RUN_SEED_STRIDE,
+    WORKER_SEED_STRIDE,
+    run_seed_base,
+)
 from ..shipped import shipped_file
 
 __all__ = [
@@ -139,27 +146,8 @@ class EnvConfig:
 
 #: Collector backends: this process, K processes on this machine, or K Ray actors.
 BACKENDS = ("single", "multi", "ray")
-#: The most workers one run may have (their seed blocks stay within int64).
-MAX_WORKERS = 1024
-#: Episode seeds of a run (see :func:`episode_seed_base`): above CrowdNav's validation
-#: (0-99) and test (1000-1499) seeds, one block per run seed, in it one block per
-#: collector worker and one for the imitation demonstrations.
-WORKER_SEED_STRIDE = 2**29
-DEMONSTRATION_STREAM = MAX_WORKERS
-RUN_SEED_STRIDE = (MAX_WORKERS + 1) * WORKER_SEED_STRIDE
-#: Run seeds are below this, so that every episode seed fits in int64.
-MAX_RUN_SEED = 2**22
-
-
-def episode_seed_base(seed: int, worker: int = 0) -> int:
-    """The first episode seed of collector ``worker`` of the run seeded ``seed``
-    (``worker = DEMONSTRATION_STREAM``: the imitation demonstrations).
-
-    Every env's ``k``-th episode adds ``k * num_envs + b``, so runs with different seeds,
-    the workers of one run and its demonstrations never play the same crowd (each block
-    holds 2**29 episodes), and none plays a validation or test case.
-    """
-    return TRAIN_SEED_OFFSET + seed * RUN_SEED_STRIDE + worker * WORKER_SEED_STRIDE
+#: The first episode seed of a run's collector worker (see :mod:`casn_marl.seeds`).
+episode_seed_base = run_seed_base
 
 
 @dataclass
