@@ -4,7 +4,7 @@
                                          [--rounds 3] [--backend multi|ray]
 
 Both collectors are the ones ``casn train --collector multi|ray`` builds
-(:func:`casn_marl.training.common.make_collector`): the CASN-TRPO actor (the SARL
+(:func:`casn_marl.training.collectors.make_collector`): the CASN-TRPO actor (the SARL
 categorical policy, at its initial weights, sampling) over ``--num-envs`` envs of 10 ORCA
 workers in each worker, ``--steps`` steps a batch, one torch thread a worker. Both stay
 up for the whole run and their timed batches alternate (``--rounds`` rounds of
@@ -30,8 +30,9 @@ import torch
 
 from casn_marl.core import worker_row_dim
 from casn_marl.models import make_actor_critic
-from casn_marl.training.common import make_collector, make_env
+from casn_marl.training.collectors import make_collector
 from casn_marl.training.config import load_config
+from casn_marl.training.envs import make_env
 
 ROOT = Path(__file__).resolve().parents[1]
 

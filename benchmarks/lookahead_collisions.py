@@ -20,7 +20,7 @@ import torch
 
 from casn_marl.algorithms.sarl import sarl_lookahead
 from casn_marl.evaluation import evaluate
-from casn_marl.policies import load_policy, policy_file, resolve_policy
+from casn_marl.robot_policies import load_policy, policy_file, resolve_policy
 
 SUMMARY = ("success_rate", "collision_rate", "timeout_rate", "violation_freq_large")
 

@@ -45,7 +45,7 @@ def ablate(
     """
     from .evaluation import evaluate_policy
     from .humans import available_human_policies
-    from .policies import resolve_policy
+    from .robot_policies import resolve_policy
 
     if not policies:
         raise ValueError("--policy: give at least one robot policy")

@@ -32,7 +32,8 @@ def cmd_train(args) -> int:
     import torch
 
     from .training import train
-    from .training.config import ALGORITHMS, load_config, parse_overrides
+    from .training.base import ALGORITHMS, DEFAULT_ALGO
+    from .training.loading import load_config, parse_overrides
 
     _use_threads(args)
     if args.device and args.device.startswith("cuda") and not torch.cuda.is_available():
@@ -58,7 +59,7 @@ def cmd_train(args) -> int:
             evaluate=evaluate,
         )
     else:
-        config = Path(args.config) if args.config else _default_config(args.algo or "casn-dqn")
+        config = Path(args.config) if args.config else _default_config(args.algo or DEFAULT_ALGO)
         overrides = {
             "episodes": args.episodes,
             "frames": args.frames,
@@ -117,7 +118,7 @@ def cmd_train(args) -> int:
 def _default_config(algo: str) -> Path:
     """``trainers/<learner>.toml`` of an ``--algo`` name."""
     from .shipped import shipped_file
-    from .training.config import ALGORITHMS
+    from .training.base import ALGORITHMS
 
     path = shipped_file(f"trainers/{ALGORITHMS[algo][0]}.toml")
     if not path.is_file():
@@ -240,7 +241,7 @@ def cmd_train_default(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .training.config import ALGORITHMS
+    from .training.base import ALGORITHMS, DEFAULT_ALGO
 
     p = argparse.ArgumentParser(
         prog="casn",
@@ -253,7 +254,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--algo",
         choices=sorted(ALGORITHMS),
-        help="the paper's name of a (learner, reward) pair (default casn-dqn, or --config's)",
+        help=f"the paper's name of a (learner, reward) pair (default {DEFAULT_ALGO}, or "
+        "--config's)",
     )
     t.add_argument(
         "--config",
@@ -414,7 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
     # CASN-TRPO: its warm start is a good robot within minutes, and its evaluation takes
     # seconds (the value learner's lookahead needs minutes for 200 cases at 10 workers).
     d.add_argument(
-        "--algo", default="casn-trpo", choices=sorted(ALGORITHMS), help="(default %(default)s)"
+        "--algo", default=DEFAULT_ALGO, choices=sorted(ALGORITHMS), help="(default %(default)s)"
     )
     d.add_argument(
         "--frames", type=int, default=480_000, help="training frames (default %(default)s)"

@@ -138,7 +138,7 @@ def evaluate_policy(
     result: list | None = None,
 ):
     """Evaluate a policy spec (``"orca"``, a run directory, a ``policy.pt``,
-    ``"pretrained:NAME"``, or a :class:`~casn_marl.policies.RobotPolicy`) in the world it
+    ``"pretrained:NAME"``, or a :class:`~casn_marl.robot_policies.RobotPolicy`) in the world it
     needs; what ``casn evaluate``, ``casn train`` and ``casn compare`` run. ``crowds``
     plays given crowds (see :func:`evaluate`); ``result``, a list, receives the
     :class:`EvalResult`.
@@ -148,7 +148,7 @@ def evaluate_policy(
     """
     import time
 
-    from .policies import resolve_policy
+    from .robot_policies import resolve_policy
 
     policy = resolve_policy(spec) if isinstance(spec, str) else spec
     t0 = time.time()

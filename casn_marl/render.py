@@ -328,7 +328,7 @@ def render_episode(
 
     Args:
         policy: ``"orca"``, a run directory, a ``policy.pt`` or ``"pretrained:NAME"``
-            (see :func:`casn_marl.policies.resolve_policy`), or a resolved RobotPolicy.
+            (see :func:`casn_marl.robot_policies.resolve_policy`), or a resolved RobotPolicy.
         seed: the episode seed (CrowdNav's test cases are 1000-1499).
         n_humans: workers.
         out: ``.gif`` or ``.mp4`` path.
@@ -339,7 +339,7 @@ def render_episode(
     """
     from .core import CrowdWorld
     from .evaluation import rollout
-    from .policies import resolve_policy
+    from .robot_policies import resolve_policy
 
     robot = resolve_policy(policy) if isinstance(policy, str) else policy
     world = CrowdWorld(

@@ -207,7 +207,7 @@ def _worker_only(policy, **kwargs):
 
 
 def test_scripted_robots_move_as_their_policy_says():
-    from casn_marl.policies import ORCARobot
+    from casn_marl.robot_policies import ORCARobot
 
     still = _worker_only("static")
     check_env_specs(still)

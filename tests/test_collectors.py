@@ -16,8 +16,9 @@ from tiny_runs import TINY_BATCH, tiny_config
 from casn_marl.cli import main
 from casn_marl.metrics import SUMMARY_KEYS
 from casn_marl.training import train
-from casn_marl.training.common import make_collector, make_env
+from casn_marl.training.collectors import make_collector
 from casn_marl.training.config import WORKER_SEED_STRIDE, ConfigError, episode_seed_base
+from casn_marl.training.envs import make_env
 
 # Stage 0 (2 workers) ends after the first batch of 32 frames; stage 1 has 3 workers.
 _CURRICULUM = """
@@ -130,7 +131,7 @@ def test_multi_collector_runs_the_lookahead_on_each_workers_env_and_syncs_it():
     its weights and epsilon reach the workers at ``update_policy_weights_`` only."""
     from casn_marl.core import worker_row_dim
     from casn_marl.models import make_value_module
-    from casn_marl.training.value import SARLLookaheadPolicy
+    from casn_marl.training.v_learning import SARLLookaheadPolicy
 
     cfg = tiny_config("casn-dqn", **{"collector.backend": "multi", "collector.workers": 2})
     env = make_env(cfg)

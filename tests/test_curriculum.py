@@ -328,7 +328,7 @@ def test_log_dict():
 def test_advance_curriculum_in_a_collector_loop():
     from torchrl.collectors import Collector
 
-    from casn_marl.training.common import advance_curriculum
+    from casn_marl.training.loop import advance_curriculum
 
     cur = DensityCurriculum.from_dict(
         {"stage": [{"n_humans": 2, "max_frames": 300}, {"n_humans": 6}]}, max_humans=6

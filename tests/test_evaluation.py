@@ -9,7 +9,7 @@ from casn_marl.metrics import SUMMARY_KEYS
 
 
 def test_orca_robot_evaluation_is_batched_and_chunk_invariant():
-    from casn_marl.policies import ORCARobot
+    from casn_marl.robot_policies import ORCARobot
 
     whole = evaluate(ORCARobot(), n_humans=5, episodes=24, robot_action="continuous")
     chunks = evaluate(ORCARobot(), n_humans=5, episodes=24, batch_size=7, robot_action="continuous")
@@ -51,7 +51,7 @@ def test_demonstrator_inflates_every_agent_as_crowdnav():
     """CrowdNav's ORCA demonstrator (safety space 0.15 on every agent's radius) succeeds
     on 0.904 of its 500 test crowds at 5 humans; inflating the robot alone gave 0.80-0.85."""
     from casn_marl.orca import orca_velocities
-    from casn_marl.policies import ORCARobot
+    from casn_marl.robot_policies import ORCARobot
 
     world_kwargs = dict(n_humans=5, episodes=500, robot_action="continuous")
     demo = evaluate(ORCARobot(0.15), **world_kwargs).summary

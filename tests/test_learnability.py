@@ -12,7 +12,7 @@ from tiny_runs import tiny_config
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from casn_marl.evaluation import evaluate
-from casn_marl.policies import observation_td, resolve_policy
+from casn_marl.robot_policies import observation_td, resolve_policy
 from casn_marl.training import train
 
 
@@ -73,8 +73,8 @@ def _untrained_success(algo: str) -> float:
     """The same networks as the run starts them (its seed), before any update."""
     from casn_marl.algorithms.sarl import sarl_lookahead
     from casn_marl.models import make_actor_critic, make_qvalue_actor, make_value_module
-    from casn_marl.policies import RobotPolicy
-    from casn_marl.training.common import make_env
+    from casn_marl.robot_policies import RobotPolicy
+    from casn_marl.training.envs import make_env
 
     cfg = _config(algo, 1)
     env = make_env(cfg, num_envs=1)

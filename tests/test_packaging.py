@@ -43,7 +43,7 @@ import json, sys
 import casn_marl
 from casn_marl.cli import _default_config
 from casn_marl.curriculum import DensityCurriculum
-from casn_marl.training.common import load_curriculum
+from casn_marl.training.envs import load_curriculum
 from casn_marl.training.config import ALGORITHMS, load_config
 
 out = {"package": casn_marl.__file__, "algos": {}}

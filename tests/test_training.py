@@ -10,7 +10,7 @@ from torch.distributions import kl_divergence
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from casn_marl.metrics import SUMMARY_KEYS
-from casn_marl.policies import load_policy
+from casn_marl.robot_policies import load_policy
 from casn_marl.training import train
 from casn_marl.training.config import ALGORITHMS, ConfigError, load_config, parse_overrides
 
@@ -128,7 +128,7 @@ def test_saved_policy_is_the_trained_greedy_actor(algo, trained):
 def test_warm_start_clones_orca_into_policy_and_value(algo):
     from casn_marl.core import worker_row_dim
     from casn_marl.models import make_actor_critic
-    from casn_marl.training.common import make_env
+    from casn_marl.training.envs import make_env
     from casn_marl.training.imitation import warm_start_policy
 
     for fit_value in (True, False):
@@ -228,7 +228,7 @@ def test_value_at10_is_value_toml_with_the_recipe():
 
 
 def test_one_discount_reaches_the_env():
-    from casn_marl.training.common import make_env
+    from casn_marl.training.envs import make_env
 
     cfg = tiny_config("casn-ppo", gamma=0.5)
     assert make_env(cfg).config.gamma == 0.5
@@ -293,7 +293,7 @@ def test_cli_user_errors_are_one_line(tmp_path, capsys):
 
 
 def test_bad_policy_files_are_named(tmp_path):
-    from casn_marl.policies import load_policy
+    from casn_marl.robot_policies import load_policy
 
     cfg = tiny_config("casn-ppo", frames=TINY_BATCH)
     train(cfg, tmp_path / "r", progress=False)
@@ -338,7 +338,7 @@ def test_cli_evaluate_writes_exactly_the_summary_keys(tmp_path):
 
 def test_shipped_pretrained_policies_load_and_act():
     from casn_marl.evaluation import evaluate
-    from casn_marl.policies import PRETRAINED_DIR, resolve_policy
+    from casn_marl.robot_policies import PRETRAINED_DIR, resolve_policy
 
     shipped = sorted(p.stem for p in PRETRAINED_DIR.glob("*.pt"))
     assert {"sarl", "casn-dqn", "casn-trpo", "dqn", "casn-20"} <= set(shipped)
@@ -393,7 +393,7 @@ def test_casn_reward_uses_the_per_type_discomfort_factor_and_uniform_keeps_crowd
     [env.world] discomfort_factor wins; a bad triple names the field."""
     from pathlib import Path
 
-    from casn_marl.training.common import make_env
+    from casn_marl.training.envs import make_env
 
     trpo = Path(__file__).resolve().parents[1] / "trainers" / "trpo.toml"
     base = {"collector.num_envs": 2, "env.curriculum": None}
@@ -412,13 +412,13 @@ def test_training_never_plays_a_test_or_validation_crowd_and_seeds_keep_apart(tr
     cases whatever the run seed (``--seed 1`` used to train on seeds 1, 2, ... and so on
     the test crowds), one block per run seed, per worker, and for the demonstrations."""
     from casn_marl.evaluation import TRAIN_SEED_OFFSET
-    from casn_marl.training.common import make_env
     from casn_marl.training.config import (
         DEMONSTRATION_STREAM,
         MAX_RUN_SEED,
         MAX_WORKERS,
         episode_seed_base,
     )
+    from casn_marl.training.envs import make_env
 
     for seed in (0, 1, 2):
         td = make_env(tiny_config("casn-ppo", seed=seed)).reset()
@@ -443,8 +443,8 @@ def test_a_policy_trained_among_static_in_activity_workers_is_tested_among_them(
     experiment's motion cue); files written before it existed ask for moving workers."""
     from casn_marl.core import worker_row_dim
     from casn_marl.models import make_actor_critic
-    from casn_marl.policies import resolve_policy, save_policy
-    from casn_marl.training.common import make_env
+    from casn_marl.robot_policies import resolve_policy, save_policy
+    from casn_marl.training.envs import make_env
 
     world = {"static_in_activity": True, "observe_worker_type": False}
     cfg = tiny_config("casn-ppo", **{"env.world": world})
@@ -463,7 +463,7 @@ def test_a_stage_its_scenario_cannot_hold_fails_before_the_run(tmp_path):
     """CrowdNav's 4 m circle cannot place 16 workers under its spacing rule: the run
     refuses at once, naming the stage, and writes nothing (it used to fail when the
     curriculum first reached that stage, 40 minutes in); a 6 m circle holds 20."""
-    from casn_marl.training.common import check_crowds_fit, make_env
+    from casn_marl.training.envs import check_crowds_fit, make_env
 
     changes = {"env.curriculum": "curricula/density_5_to_20.toml", "env.max_humans": 20}
     cfg = tiny_config("casn-ppo", **changes)
@@ -478,7 +478,7 @@ def test_an_evaluation_its_world_cannot_hold_fails_before_the_run(tmp_path):
     """``casn train`` tests the policy at ``eval.n_humans`` after training; 20 workers on
     CrowdNav's 4 m circle used to fail there, after the whole run. Now the run refuses
     first, naming the field, unless the evaluation is skipped."""
-    from casn_marl.training.common import check_crowds_fit, make_env
+    from casn_marl.training.envs import check_crowds_fit, make_env
 
     cfg = tiny_config(
         "casn-ppo", frames=2 * TINY_BATCH, **{"eval.n_humans": [5, 20], "eval.episodes": 4}
@@ -511,8 +511,8 @@ def test_a_policy_is_tested_in_the_world_its_run_set(tmp_path):
     from casn_marl.core import worker_row_dim
     from casn_marl.evaluation import evaluate_policy
     from casn_marl.models import make_actor_critic
-    from casn_marl.policies import resolve_policy, save_policy
-    from casn_marl.training.common import make_env
+    from casn_marl.robot_policies import resolve_policy, save_policy
+    from casn_marl.training.envs import make_env
 
     cfg = tiny_config("casn-ppo", **{"env.world": {"circle_radius": 6.0}})
     env = make_env(cfg)

@@ -12,9 +12,9 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from casn_marl.algorithms.sarl import CompiledValue, sarl_lookahead, sarl_value_target
 from casn_marl.models import make_value_module
-from casn_marl.policies import load_policy
+from casn_marl.robot_policies import load_policy
 from casn_marl.training import train
-from casn_marl.training.value import SARLMemory
+from casn_marl.training.v_learning import SARLMemory
 
 
 def _params(result):
@@ -188,7 +188,7 @@ def test_collector_policy_is_the_lookahead(tmp_path):
 def test_compile_lookahead_reaches_collection_and_the_saved_policy(tmp_path, monkeypatch):
     import casn_marl.algorithms.sarl
     from casn_marl.checkpoint import load_checkpoint
-    from casn_marl.policies import resolve_policy
+    from casn_marl.robot_policies import resolve_policy
 
     cfg = tiny_config("sarl", frames=2 * BATCH, **{"loss.compile_lookahead": True})
     result = train(cfg, tmp_path / "r", progress=False)
@@ -222,8 +222,8 @@ def _keys(tree, prefix=""):
 @pytest.mark.parametrize("rule", ["bootstrap", "reward"])
 def test_lookahead_terminal_reaches_collection_and_the_saved_policy(tmp_path, monkeypatch, rule):
     import casn_marl.algorithms.sarl
-    import casn_marl.training.value
-    from casn_marl.policies import resolve_policy
+    import casn_marl.training.v_learning
+    from casn_marl.robot_policies import resolve_policy
 
     seen = []
     original = casn_marl.algorithms.sarl.sarl_lookahead
@@ -232,7 +232,7 @@ def test_lookahead_terminal_reaches_collection_and_the_saved_policy(tmp_path, mo
         seen.append(kwargs.get("terminal_scores", "bootstrap"))
         return original(*args, **kwargs)
 
-    monkeypatch.setattr(casn_marl.training.value, "sarl_lookahead", spy)
+    monkeypatch.setattr(casn_marl.training.v_learning, "sarl_lookahead", spy)
     cfg = tiny_config("sarl", frames=BATCH, **{"loss.lookahead_terminal": rule})
     result = train(cfg, tmp_path / "r", progress=False)
     assert seen and set(seen) == {rule}  # every collection step
@@ -302,7 +302,7 @@ def test_adam_optimizer_is_used_and_resumes(tmp_path):
 
 
 def test_a_policy_file_with_an_unknown_lookahead_rule_is_refused(tmp_path):
-    from casn_marl.policies import resolve_policy
+    from casn_marl.robot_policies import resolve_policy
 
     train(tiny_config("sarl", frames=BATCH), tmp_path / "r", progress=False)
     blob = torch.load(tmp_path / "r" / "policy.pt", weights_only=True)

@@ -15,8 +15,10 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
-from ..policies import ORCARobot
-from .config import DEMONSTRATION_STREAM, episode_seed_base
+from ..models import observation_keys
+from ..robot_policies import ORCARobot
+from ..seeds import DEMONSTRATION_STREAM
+from .base import episode_seed_base, step_discount
 
 __all__ = [
     "ORCADemonstrator",
@@ -24,8 +26,10 @@ __all__ = [
     "warm_start_policy",
     "collect_demonstrations",
     "monte_carlo_returns",
+    "fit",
     "pretrain_q",
     "pretrain_policy_value",
+    "pretrain_value",
 ]
 
 
@@ -114,15 +118,16 @@ def demonstrations_for(cfg) -> TensorDict:
 
     Args:
         cfg: the :class:`~casn_marl.training.config.TrainConfig` (``cfg.imitation``);
-            the Monte-Carlo returns use its per-step discount.
+            the Monte-Carlo returns use the per-step discount of the env's world.
     """
-    from .common import make_env
+    from .envs import make_env
 
     im = cfg.imitation
     seed = episode_seed_base(cfg.seed, DEMONSTRATION_STREAM)
     demo_env = make_env(cfg, num_envs=min(1024, im.episodes), seed=seed)
+    gamma = step_discount(cfg.gamma, demo_env.config)
     return collect_demonstrations(
-        demo_env, im.episodes, cfg.step_gamma, im.safety_space, success_only=im.success_only
+        demo_env, im.episodes, gamma, im.safety_space, success_only=im.success_only
     )
 
 
@@ -145,10 +150,47 @@ def warm_start_policy(cfg, actor, value) -> list[float]:
     return history
 
 
-def _batches(n: int, batch_size: int, generator):
-    perm = torch.randperm(n, generator=generator)
-    for i in range(0, n, batch_size):
-        yield perm[i : i + batch_size]
+def fit(
+    modules,
+    demos: TensorDict,
+    loss_fn,
+    *,
+    epochs: int = 50,
+    lr: float = 0.01,
+    batch_size: int = 100,
+    seed: int = 0,
+    optimizer: str = "adam",
+) -> list[float]:
+    """Behaviour cloning: minimise ``loss_fn(batch)`` over shuffled minibatches of ``demos``.
+
+    Args:
+        modules: the modules trained (their parameters that require grad).
+        demos: flat demonstrations ``[M]`` (:func:`collect_demonstrations`).
+        loss_fn: ``batch [m] -> scalar loss``.
+        epochs, lr, batch_size: passes over ``demos``, the rate and the minibatch.
+        seed: of the shuffling generator (not the global RNG).
+        optimizer: ``"adam"``, or ``"sgd"`` (momentum 0.9, CrowdNav's ``Trainer``).
+
+    Returns:
+        The mean loss of each epoch.
+    """
+    params = [p for m in modules for p in m.parameters() if p.requires_grad]
+    if optimizer == "sgd":
+        optim = torch.optim.SGD(params, lr=lr, momentum=0.9)
+    else:
+        optim = torch.optim.Adam(params, lr=lr)
+    g = torch.Generator().manual_seed(seed)
+    n, history = demos.shape[0], []
+    for _ in range(epochs):
+        total = 0.0
+        for idx in torch.randperm(n, generator=g).split(batch_size):
+            loss = loss_fn(demos[idx])
+            optim.zero_grad()
+            loss.backward()
+            optim.step()
+            total += float(loss.detach()) * len(idx)
+        history.append(total / max(1, n))
+    return history
 
 
 def pretrain_q(
@@ -161,38 +203,30 @@ def pretrain_q(
     margin: float = 0.8,
     seed: int = 0,
 ) -> list[float]:
-    """Clone the demonstrations into a Q-actor (DQfD margin + value regression).
+    """Clone the demonstrations into a Q-actor: DQfD's large-margin loss (``margin``) plus
+    a smooth-L1 regression of the demonstrated action's value to its return; Adam.
 
     Args:
-        actor: the Q-value actor (writes ``("robot", "action_value")``).
+        actor: the Q-value actor (writes ``("robot", "action_value")`` ``[m, 1, 81]``).
         demos: from :func:`collect_demonstrations`.
 
     Returns:
         The mean loss of each epoch.
     """
-    params = [p for p in actor.parameters() if p.requires_grad]
-    optim = torch.optim.Adam(params, lr=lr)
-    g = torch.Generator().manual_seed(seed)
-    history = []
-    for _ in range(epochs):
-        total, count = 0.0, 0
-        for idx in _batches(demos.shape[0], batch_size, g):
-            batch = demos[idx]
-            # Read the labels first: the actor writes its own greedy action in place.
-            a = batch.get(("robot", "action"))[:, 0]
-            target = batch.get(("robot", "mc_return"))[:, 0, 0]
-            q = actor(batch.select(("robot", "observation"))).get(("robot", "action_value"))[:, 0]
-            q_demo = q.gather(1, a[:, None])[:, 0]
-            bonus = torch.full_like(q, margin).scatter(1, a[:, None], 0.0)
-            loss = (q + bonus).max(dim=1).values.sub(
-                q_demo
-            ).mean() + torch.nn.functional.smooth_l1_loss(q_demo, target)
-            optim.zero_grad()
-            loss.backward()
-            optim.step()
-            total, count = total + float(loss.detach()) * len(idx), count + len(idx)
-        history.append(total / max(1, count))
-    optim.zero_grad(set_to_none=True)  # leave no gradient for the RL optimiser to add
+
+    def loss_fn(batch):
+        # Read the labels first: the actor writes its own greedy action in place.
+        a = batch.get(("robot", "action"))[:, 0]
+        target = batch.get(("robot", "mc_return"))[:, 0, 0]
+        q = actor(batch.select(("robot", "observation"))).get(("robot", "action_value"))[:, 0]
+        q_demo = q.gather(1, a[:, None])[:, 0]
+        bonus = torch.full_like(q, margin).scatter(1, a[:, None], 0.0)
+        margin_loss = (q + bonus).max(dim=1).values.sub(q_demo).mean()
+        return margin_loss + torch.nn.functional.smooth_l1_loss(q_demo, target)
+
+    history = fit([actor], demos, loss_fn, epochs=epochs, lr=lr, batch_size=batch_size, seed=seed)
+    for p in actor.parameters():  # leave no gradient for the RL optimiser to add
+        p.grad = None
     return history
 
 
@@ -207,26 +241,58 @@ def pretrain_policy_value(
     seed: int = 0,
 ) -> list[float]:
     """Clone the demonstrations into a categorical actor (cross-entropy) and fit the value
-    module (None: leave it to RL) to the Monte-Carlo returns."""
-    modules = (actor,) if value is None else (actor, value)
-    params = [p for m in modules for p in m.parameters() if p.requires_grad]
-    optim = torch.optim.Adam(params, lr=lr)
-    g = torch.Generator().manual_seed(seed)
-    history = []
-    for _ in range(epochs):
-        total, count = 0.0, 0
-        for idx in _batches(demos.shape[0], batch_size, g):
-            batch = demos[idx]
-            a = batch.get(("robot", "action"))
+    module (None: leave it to RL) to the Monte-Carlo returns (MSE); Adam."""
+
+    def loss_fn(batch):
+        a = batch.get(("robot", "action"))
+        obs = batch.select(("robot", "observation"))
+        loss = -actor.get_dist(obs).log_prob(a).mean()
+        if value is not None:
+            v = value(obs).get(("robot", "state_value"))
             target = batch.get(("robot", "mc_return"))
-            obs = batch.select(("robot", "observation"))
-            loss = -actor.get_dist(obs).log_prob(a).mean()
-            if value is not None:
-                v = value(obs).get(("robot", "state_value"))
-                loss = loss + torch.nn.functional.mse_loss(v, target.reshape(v.shape))
-            optim.zero_grad()
-            loss.backward()
-            optim.step()
-            total, count = total + float(loss.detach()) * len(idx), count + len(idx)
-        history.append(total / max(1, count))
-    return history
+            loss = loss + torch.nn.functional.mse_loss(v, target.reshape(v.shape))
+        return loss
+
+    modules = [actor] if value is None else [actor, value]
+    return fit(modules, demos, loss_fn, epochs=epochs, lr=lr, batch_size=batch_size, seed=seed)
+
+
+def pretrain_value(
+    value: TensorDictModuleBase,
+    demos: TensorDict,
+    *,
+    epochs: int = 50,
+    lr: float = 0.01,
+    batch_size: int = 100,
+    seed: int = 0,
+) -> list[float]:
+    """CrowdNav's imitation phase of the value learner: regress V to the demonstrations'
+    Monte-Carlo returns (MSE, SGD with momentum 0.9 as CrowdNav's ``Trainer``).
+
+    Args:
+        value: the value module (writes ``("robot", "state_value")`` ``[m, 1, 1]``).
+        demos: :func:`collect_demonstrations` output ``[M]``
+            (``("robot", "observation")`` and ``("robot", "mc_return")`` ``[M, 1, 1]``).
+        epochs, lr, batch_size: CrowdNav: 50, 0.01, 100.
+        seed: of the shuffling generator (not the global RNG).
+
+    Returns:
+        The mean loss of each epoch.
+    """
+    obs_keys = observation_keys()
+
+    def loss_fn(batch):
+        target = batch.get(("robot", "mc_return"))
+        v = value(batch.select(*obs_keys)).get(("robot", "state_value"))
+        return torch.nn.functional.mse_loss(v, target.reshape(v.shape))
+
+    return fit(
+        [value],
+        demos,
+        loss_fn,
+        epochs=epochs,
+        lr=lr,
+        batch_size=batch_size,
+        seed=seed,
+        optimizer="sgd",
+    )

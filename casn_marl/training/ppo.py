@@ -1,7 +1,8 @@
 """PPO (and CASN-PPO): one explicit loop on TorchRL's Collector, ClipPPOLoss and GAE.
 
 ``train(cfg, run)`` reads top to bottom, like TorchRL's sota-implementations: for each
-collected ``[B, T]`` batch, GAE (CrowdNav's per-step discount ``gamma ** (dt v_pref)``)
+collected ``[B, T]`` batch, GAE (CrowdNav's per-step discount ``gamma ** (dt v_pref)`` of
+the env's world)
 with the critic as it is (one pass: :func:`~casn_marl.algorithms.values.bootstrap_values`),
 the batch into a replay buffer with ``SamplerWithoutReplacement``, ``optim.epochs``
 passes of minibatches of ``optim.minibatch_size`` frames through ``ClipPPOLoss`` and
@@ -12,6 +13,7 @@ Adam, then the policy weights to the collector, the logs and a checkpoint every
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
 
 import torch
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -20,22 +22,52 @@ from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from torchrl.objectives.value import GAE
 
 from ..algorithms.values import bootstrap_values
-from ..checkpoint import rng_state
+from ..checks import Float, Positive, check
 from ..core import worker_row_dim
 from ..models import make_actor_critic
-from .common import (
-    RunDir,
-    advance_curriculum,
-    collection_state,
-    log_scalars,
-    make_env,
-    start_collection,
-)
-from .config import PPOConfig
+from .base import TrainConfig, step_discount
+from .envs import make_env
 from .imitation import warm_start_policy
-from .result import finish
+from .loop import Loop
+from .rundir import RunDir
 
-__all__ = ["train", "make_ppo_loss"]
+__all__ = ["PPOLoss", "PPOOptim", "PPOConfig", "Config", "train", "make_ppo_loss", "make_gae"]
+
+_POSITIVE = Float(low=0, open_low=True)
+
+
+@dataclass
+class PPOLoss:
+    """``ClipPPOLoss`` and GAE (``[loss]``)."""
+
+    clip_epsilon: float = field(default=0.2, metadata=check(_POSITIVE))
+    entropy_coef: float = field(default=0.01, metadata=check(Float(low=0)))
+    critic_coef: float = field(default=1.0, metadata=check(Float(low=0)))
+    lmbda: float = field(default=0.95, metadata=check(Float(low=0, high=1)))
+
+
+@dataclass
+class PPOOptim:
+    """Adam over the actor and the critic (``[optim]``): ``epochs`` passes over each
+    batch in minibatches of ``minibatch_size`` frames drawn without replacement."""
+
+    lr: float = field(default=3e-4, metadata=check(_POSITIVE))
+    epochs: int = field(default=2, metadata=check(Positive()))
+    minibatch_size: int = field(default=4096, metadata=check(Positive()))
+    max_grad_norm: float = field(default=0.5, metadata=check(_POSITIVE))
+
+
+@dataclass
+class PPOConfig(TrainConfig):
+    """PPO (``learner = "ppo"``)."""
+
+    learner: str = "ppo"
+    loss: PPOLoss = field(default_factory=PPOLoss)
+    optim: PPOOptim = field(default_factory=PPOOptim)
+
+
+#: This learner's configuration (:data:`~casn_marl.training.loading.LEARNERS`).
+Config = PPOConfig
 
 #: The robot group's keys of TorchRL's losses (log-probs are per group in TorchRL 0.15).
 ROBOT_KEYS = dict(
@@ -50,8 +82,9 @@ ROBOT_KEYS = dict(
 )
 
 
-def make_ppo_loss(cfg: PPOConfig, actor, critic) -> ClipPPOLoss:
-    """``ClipPPOLoss`` on the robot group's keys, with GAE at the run's per-step gamma.
+def make_ppo_loss(cfg: PPOConfig, actor, critic, gamma: float | None = None) -> ClipPPOLoss:
+    """``ClipPPOLoss`` on the robot group's keys, with GAE at the per-step ``gamma``
+    (None: :attr:`~casn_marl.training.base.TrainConfig.step_gamma`).
 
     The loss reads the advantage that :func:`make_gae` wrote into the batch; its own
     estimator (same settings) only serves callers that pass batches without one.
@@ -65,14 +98,18 @@ def make_ppo_loss(cfg: PPOConfig, actor, critic) -> ClipPPOLoss:
         normalize_advantage=True,
     )
     loss.set_keys(**ROBOT_KEYS)
-    loss.make_value_estimator(ValueEstimators.GAE, lmbda=cfg.loss.lmbda, gamma=cfg.step_gamma)
+    loss.make_value_estimator(
+        ValueEstimators.GAE, lmbda=cfg.loss.lmbda, gamma=cfg.step_gamma if gamma is None else gamma
+    )
     return loss
 
 
-def make_gae(cfg: PPOConfig) -> GAE:
-    """TorchRL's GAE on the robot group's keys, reading the values that
-    :func:`~casn_marl.algorithms.values.bootstrap_values` wrote (one critic pass, not two)."""
-    gae = GAE(gamma=cfg.step_gamma, lmbda=cfg.loss.lmbda, value_network=None)
+def make_gae(cfg: PPOConfig, gamma: float | None = None) -> GAE:
+    """TorchRL's GAE at the per-step ``gamma`` on the robot group's keys, reading the
+    values that :func:`~casn_marl.algorithms.values.bootstrap_values` wrote (one critic
+    pass, not two)."""
+    gamma = cfg.step_gamma if gamma is None else gamma
+    gae = GAE(gamma=gamma, lmbda=cfg.loss.lmbda, value_network=None)
     gae.set_keys(**{k: v for k, v in ROBOT_KEYS.items() if k not in ("action", "sample_log_prob")})
     return gae
 
@@ -90,8 +127,9 @@ def train(cfg: PPOConfig, run: RunDir, state: dict | None = None, progress: bool
         env.full_action_spec_unbatched, worker_dim=worker_row_dim(env.config.observe_worker_type)
     )
     actor, critic = actor.to(env.device), critic.to(env.device)
-    loss = make_ppo_loss(cfg, actor, critic)
-    gae = make_gae(cfg)
+    gamma = step_discount(cfg.gamma, env.config)
+    loss = make_ppo_loss(cfg, actor, critic, gamma)
+    gae = make_gae(cfg, gamma)
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
 
     if state is not None:
@@ -108,12 +146,18 @@ def train(cfg: PPOConfig, run: RunDir, state: dict | None = None, progress: bool
         sampler=SamplerWithoutReplacement(drop_last=True),
         batch_size=minibatch,
     )
-    collector, logger, log, batches = start_collection(cfg, run, env, actor, state, progress)
 
-    for batch in collector:
-        batches += 1
-        log.add(batch)
-        scalars = advance_curriculum(env, collector, batch)
+    def learner_state() -> dict:
+        """This learner's part of a checkpoint."""
+        return {
+            "loss": loss.state_dict(),
+            "optim": optim.state_dict(),
+        }
+
+    loop = Loop(cfg, run, env, actor, state, progress)
+
+    for batch in loop.collector:
+        scalars = loop.start_batch(batch)
 
         with torch.no_grad():
             bootstrap_values(
@@ -132,27 +176,8 @@ def train(cfg: PPOConfig, run: RunDir, state: dict | None = None, progress: bool
                 optim.step()
                 optim.zero_grad(set_to_none=True)
                 losses.append({k: float(v.detach().float().mean()) for k, v in out.items()})
-        collector.update_policy_weights_()
 
         scalars.update({k: sum(d[k] for d in losses) / len(losses) for k in losses[0]})
-        scalars.update(log.scalars())
-        log_scalars(logger, scalars, step=log.frames)
-        stop = log.done(cfg)
-        if stop or batches % cfg.checkpoint_every == 0:
-            run.save(
-                cfg,
-                {
-                    "loss": loss.state_dict(),
-                    "optim": optim.state_dict(),
-                    "env": env.state_dict(),
-                    "collector": collection_state(collector),
-                    "log": log.state_dict(),
-                    "batches": batches,
-                    "rng": rng_state(),
-                },
-            )
-        if stop:
+        if loop.end_batch(scalars, learner_state):
             break
-    collector.shutdown()
-    log.close()
-    return finish(cfg, run, env, actor, log, t0, critic=critic)
+    return loop.finish(actor, t0, critic=critic)

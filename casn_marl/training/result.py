@@ -5,9 +5,10 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
-from ..policies import save_policy
-from .common import EpisodeLog, RunDir
-from .config import TrainConfig
+from ..robot_policies import save_policy
+from .base import TrainConfig
+from .episode_log import EpisodeLog
+from .rundir import RunDir
 
 __all__ = ["TrainResult", "finish"]
 

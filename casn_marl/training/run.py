@@ -10,20 +10,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .common import RunDir
-from .config import TrainConfig
+from .base import TrainConfig
+from .loading import learner_module
+from .rundir import RunDir
 
-__all__ = ["train", "LOOPS"]
-
-
-def _loops() -> dict:
-    from . import dqn, ppo, trpo, value
-
-    return {"ppo": ppo.train, "trpo": trpo.train, "value": value.train, "dqn": dqn.train}
-
-
-#: The training loop of each learner (``learner -> train(cfg, run, state, progress)``).
-LOOPS: dict = {}
+__all__ = ["train"]
 
 
 def train(
@@ -55,10 +46,9 @@ def train(
         ValueError: ``out`` already holds a run (without ``resume``), or a bad budget.
         CheckpointError: a missing or unreadable checkpoint (with ``resume``).
     """
-    if not LOOPS:
-        LOOPS.update(_loops())
     state = None
-    from .common import check_crowds_fit, join_ray_cluster, make_env
+    from .collectors import join_ray_cluster
+    from .envs import check_crowds_fit, make_env
 
     def eval_counts(cfg):
         tested = cfg.eval.episodes > 0 if evaluate is None else evaluate
@@ -83,4 +73,4 @@ def train(
         check_crowds_fit(make_env(cfg, num_envs=1), eval_counts=eval_counts(cfg))
         join_ray_cluster(cfg)
         run = RunDir.create(out, cfg)
-    return LOOPS[cfg.learner](cfg, run, state, progress)
+    return learner_module(cfg.learner).train(cfg, run, state, progress)

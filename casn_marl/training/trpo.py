@@ -11,26 +11,73 @@ checkpoint every ``checkpoint_every`` batches.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
 
 import torch
 
 from ..algorithms.trpo import TRPO
-from ..checkpoint import rng_state
+from ..checks import ConfigError, Float, Positive, check
 from ..core import worker_row_dim
 from ..models import make_actor_critic
-from .common import (
-    RunDir,
-    advance_curriculum,
-    collection_state,
-    log_scalars,
-    make_env,
-    start_collection,
-)
-from .config import TRPOConfig
+from .base import TrainConfig, step_discount
+from .envs import make_env
 from .imitation import warm_start_policy
-from .result import finish
+from .loop import Loop
+from .rundir import RunDir
 
-__all__ = ["train"]
+__all__ = ["TRPOLoss", "TRPOOptim", "TRPOConfig", "Config", "train"]
+
+_POSITIVE = Float(low=0, open_low=True)
+_SHARE = Float(low=0, high=1, open_low=True)
+
+
+@dataclass
+class TRPOLoss:
+    """The trust-region step (``[loss]``).
+
+    Attributes:
+        max_kl: bound on the mean ``KL(old || new)``.
+        lmbda: GAE lambda.
+        damping: added to the Fisher-vector product.
+        cg_iters: conjugate-gradient iterations.
+        fisher_fraction: share of the batch the Fisher-vector products use (Schulman
+            et al.: 10 %).
+        backtrack_coeff: the line search's shrink factor, from the full natural step
+            down (Schulman et al.: 0.5); in (0, 1).
+    """
+
+    max_kl: float = field(default=0.01, metadata=check(_POSITIVE))
+    lmbda: float = field(default=0.95, metadata=check(Float(low=0, high=1)))
+    damping: float = field(default=0.1, metadata=check(Float(low=0)))
+    cg_iters: int = field(default=10, metadata=check(Positive()))
+    fisher_fraction: float = field(default=0.1, metadata=check(_SHARE))
+    backtrack_coeff: float = field(default=0.5, metadata=check(_SHARE))
+
+    def check_rules(self, where: str) -> None:
+        if self.backtrack_coeff == 1:
+            raise ConfigError(f"{where}backtrack_coeff: expected < 1, got 1")
+
+
+@dataclass
+class TRPOOptim:
+    """The value function's Adam regression (``[optim]``)."""
+
+    value_lr: float = field(default=1e-3, metadata=check(_POSITIVE))
+    value_epochs: int = field(default=2, metadata=check(Positive()))
+    value_minibatch_size: int = field(default=4096, metadata=check(Positive()))
+
+
+@dataclass
+class TRPOConfig(TrainConfig):
+    """TRPO (``learner = "trpo"``)."""
+
+    learner: str = "trpo"
+    loss: TRPOLoss = field(default_factory=TRPOLoss)
+    optim: TRPOOptim = field(default_factory=TRPOOptim)
+
+
+#: This learner's configuration (:data:`~casn_marl.training.loading.LEARNERS`).
+Config = TRPOConfig
 
 
 def train(cfg: TRPOConfig, run: RunDir, state: dict | None = None, progress: bool = True):
@@ -58,7 +105,7 @@ def train(cfg: TRPOConfig, run: RunDir, state: dict | None = None, progress: boo
         value_epochs=cfg.optim.value_epochs,
         value_minibatch_size=cfg.optim.value_minibatch_size,
         lmbda=cfg.loss.lmbda,
-        gamma=cfg.step_gamma,
+        gamma=step_discount(cfg.gamma, env.config),
     )
 
     if state is not None:
@@ -69,36 +116,22 @@ def train(cfg: TRPOConfig, run: RunDir, state: dict | None = None, progress: boo
     elif cfg.imitation.episodes > 0:
         warm_start_policy(cfg, actor, critic)
 
-    collector, logger, log, batches = start_collection(cfg, run, env, actor, state, progress)
+    def learner_state() -> dict:
+        """This learner's part of a checkpoint."""
+        return {
+            "actor": actor.state_dict(),
+            "critic": critic.state_dict(),
+            "optim": trpo.value_optimizer.state_dict(),
+        }
 
-    for batch in collector:
-        batches += 1
-        log.add(batch)
-        scalars = advance_curriculum(env, collector, batch)
+    loop = Loop(cfg, run, env, actor, state, progress)
+
+    for batch in loop.collector:
+        scalars = loop.start_batch(batch)
 
         stats = trpo.update(batch)
-        collector.update_policy_weights_()
 
         scalars.update({k: float(v) for k, v in stats.items()})
-        scalars.update(log.scalars())
-        log_scalars(logger, scalars, step=log.frames)
-        stop = log.done(cfg)
-        if stop or batches % cfg.checkpoint_every == 0:
-            run.save(
-                cfg,
-                {
-                    "actor": actor.state_dict(),
-                    "critic": critic.state_dict(),
-                    "optim": trpo.value_optimizer.state_dict(),
-                    "env": env.state_dict(),
-                    "collector": collection_state(collector),
-                    "log": log.state_dict(),
-                    "batches": batches,
-                    "rng": rng_state(),
-                },
-            )
-        if stop:
+        if loop.end_batch(scalars, learner_state):
             break
-    collector.shutdown()
-    log.close()
-    return finish(cfg, run, env, actor, log, t0, critic=critic, trpo=trpo)
+    return loop.finish(actor, t0, critic=critic, trpo=trpo)

@@ -18,7 +18,7 @@ from casn_marl import CrowdState, HumanPolicy
 from casn_marl.evaluation import evaluate
 from casn_marl.humans import preferred_velocity
 from casn_marl.metrics import SUMMARY_KEYS, format_markdown_row
-from casn_marl.policies import ORCARobot
+from casn_marl.robot_policies import ORCARobot
 
 FAST = os.environ.get("CASN_DOCS_FAST") == "1"
 EPISODES = 16 if FAST else 500

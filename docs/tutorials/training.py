@@ -30,7 +30,7 @@ from casn_marl.checkpoint import load_checkpoint
 from casn_marl.evaluation import evaluate
 from casn_marl.metrics import summarize
 from casn_marl.models import make_qvalue_actor
-from casn_marl.policies import resolve_policy
+from casn_marl.robot_policies import resolve_policy
 from casn_marl.torchrl import CASNEnv
 from casn_marl.training import load_config, train
 

@@ -1,0 +1,308 @@
+"""The robot's policies, for evaluation and rendering: CrowdNav's ORCA robot, trained
+checkpoints (``policy.pt``) and the pretrained ones shipped with the package.
+
+The workers' policies are :mod:`casn_marl.humans`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+from .humans.policies import RADIUS_INFLATION
+
+__all__ = [
+    "ORCARobot",
+    "PRETRAINED_DIR",
+    "policy_file",
+    "resolve_policy",
+    "observation_td",
+    "RobotPolicy",
+    "save_policy",
+    "load_policy",
+]
+
+#: ``policy.pt`` learners: the lookahead's value network ("value"; "sarl" in files from
+#: before the rename), a Q actor ("dqn") or a categorical actor ("ppo", "trpo").
+_LEARNERS = ("value", "sarl", "dqn", "ppo", "trpo")
+
+#: Where the shipped pretrained policies live (``pretrained:<algo>``).
+PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
+
+
+def observation_td(world) -> TensorDict:
+    """The world's robot observation in the TorchRL layout (agent dim of 1)."""
+    obs = world.robot_observation()
+    return TensorDict(
+        {"robot": {"observation": {k: v[:, None] for k, v in obs.items()}}},
+        batch_size=[world.batch_size],
+        device=world.device,
+    )
+
+
+class RobotPolicy:
+    """A robot policy usable by :func:`~casn_marl.evaluation.evaluate`: ``act(world)``.
+
+    Attributes:
+        name: for tables.
+        robot_action: the world's ``robot_action`` it needs ("discrete" or "continuous").
+        observe_worker_type: whether it reads the worker type columns.
+        action_frame: the world's ``action_frame`` its action indices mean.
+        static_in_activity: whether it was trained among in-activity workers that stand
+            still (then it is tested among them too).
+        world: the other :class:`~casn_marl.config.CrowdConfig` fields its run set
+            (``[env.world]``: a larger circle, another time limit...), so that it is
+            tested in the world it was trained in.
+    """
+
+    def __init__(
+        self,
+        name,
+        fn,
+        robot_action="discrete",
+        observe_worker_type=True,
+        action_frame="world",
+        static_in_activity=False,
+        world=None,
+    ):
+        self.name, self.fn = name, fn
+        self.robot_action = robot_action
+        self.observe_worker_type = observe_worker_type
+        self.action_frame = action_frame
+        self.static_in_activity = static_in_activity
+        # The evaluation sets the crowd's size and policy itself.
+        self.world = {
+            k: v
+            for k, v in (world or {}).items()
+            if k not in ("n_humans", "max_humans", "human_policy")
+        }
+
+    @torch.no_grad()
+    def __call__(self, world):
+        return self.fn(world)
+
+    def world_config(self) -> dict:
+        """The config overrides a world must have for this policy."""
+        return {
+            "robot_action": self.robot_action,
+            "observe_worker_type": self.observe_worker_type,
+            "action_frame": self.action_frame,
+            "static_in_activity": self.static_in_activity,
+        }
+
+    def trained_world(self) -> dict:
+        """:meth:`world_config` on top of the rest of the world its run set
+        (:attr:`world`): the world it is evaluated and rendered in."""
+        return {**self.world, **self.world_config()}
+
+
+class ORCARobot:
+    """CrowdNav's ORCA robot: velocities ``[B, 2]`` from one batched ORCA call with the
+    robot as slot N.
+
+    The baseline runs ORCA towards its goal among workers that do not see it (CrowdNav's
+    test setting, safety space 0), so it gets hit. It sees every active worker with its
+    current velocity; its preferred
+    velocity points to the goal capped at unit length (CrowdNav's ORCA policy). Use with
+    ``robot_action="continuous"`` and holonomic kinematics.
+
+    Args:
+        safety_space: added to every agent's ORCA radius, the robot's and each worker's,
+            as CrowdNav's ``policy/orca.py`` does (it tests with 0; its imitation
+            demonstrations use 0.15, so the robot keeps about 0.3 m more clearance).
+    """
+
+    def __init__(self, safety_space: float = 0.0):
+        self.safety_space = safety_space
+
+    def __call__(self, world) -> torch.Tensor:
+        from .orca import orca_velocities
+
+        cfg = world.config
+        to_goal = world.robot_goal - world.robot_position
+        dist = torch.linalg.vector_norm(to_goal, dim=-1, keepdim=True)
+        pref = torch.where(dist > 1, to_goal / dist.clamp_min(1e-12), to_goal)
+        pos = torch.cat([world.position, world.robot_position[:, None]], dim=1)
+        vel = torch.cat([world.velocity, world.robot_velocity[:, None]], dim=1)
+        prefs = torch.cat([torch.zeros_like(world.velocity), pref[:, None]], dim=1)
+        radius = torch.cat([world.radius, world.robot_radius[:, None]], dim=1)
+        radius = radius + (RADIUS_INFLATION + self.safety_space)
+        speed = torch.cat([world.v_pref, world.robot_v_pref[:, None]], dim=1)
+        active = torch.cat([world.active, torch.ones_like(world.active[:, :1])], dim=1)
+        v = orca_velocities(
+            pos,
+            vel,
+            prefs,
+            radius,
+            speed,
+            active,
+            time_step=cfg.time_step,
+            neighbor_dist=cfg.neighbor_dist,
+            max_neighbors=cfg.max_neighbors,
+            time_horizon=cfg.time_horizon,
+        )
+        return v[:, -1]
+
+
+def policy_file(spec: str) -> Path:
+    """The ``policy.pt`` that a run directory, a ``policy.pt`` path or
+    ``"pretrained:<algo>"`` names; a ValueError naming ``spec`` if there is none."""
+    if spec.startswith("pretrained:"):
+        name = spec.split(":", 1)[1]
+        path = PRETRAINED_DIR / f"{name}.pt"
+        if not path.exists():
+            available = sorted(p.stem for p in PRETRAINED_DIR.glob("*.pt"))
+            raise ValueError(f"policy: no pretrained {name!r}; shipped: {available}")
+    else:
+        path = Path(spec)
+        if path.is_dir():
+            path = path / "policy.pt"
+        if not path.exists():
+            raise ValueError(
+                f"policy: {spec!r} is not 'orca', 'pretrained:NAME', a run "
+                "directory or a policy.pt file"
+            )
+    return path
+
+
+def resolve_policy(spec: str) -> RobotPolicy:
+    """``"orca"``, a run directory, a ``policy.pt`` path, or ``"pretrained:<algo>"``."""
+    if spec == "orca":
+        return RobotPolicy("ORCA", ORCARobot(0.0), robot_action="continuous")
+    actor, meta = load_policy(policy_file(spec))
+    actor.eval()
+    if meta["learner"] in ("value", "sarl"):
+        from .algorithms.sarl import TERMINAL_SCORES, CompiledValue, sarl_lookahead
+
+        loss = _run_record(meta).get("loss")
+        loss = loss if isinstance(loss, dict) else {}
+        terminal_scores = loss.get("lookahead_terminal", "bootstrap")
+        if terminal_scores not in TERMINAL_SCORES:
+            raise ValueError(
+                f"policy: {spec!r} records loss.lookahead_terminal = {terminal_scores!r}; "
+                f"expected one of {TERMINAL_SCORES}"
+            )
+
+        # A run that trained with the compiled scoring is evaluated with it too.
+        scorer = CompiledValue(actor) if loss.get("compile_lookahead") is True else actor
+
+        def act(world):
+            r = sarl_lookahead(world, scorer, terminal_scores=terminal_scores)
+            return r.action, r.worker_velocity
+    else:
+        from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+        def act(world):
+            with set_exploration_type(ExplorationType.DETERMINISTIC):  # greedy / mode
+                return actor(observation_td(world)).get(("robot", "action"))[:, 0]
+
+    # Checkpoints from before action_frame existed used CrowdNav's world frame.
+    frame = meta.get("action_frame", "world")
+    return RobotPolicy(
+        meta["algo"].upper(),
+        act,
+        "discrete",
+        meta["observe_worker_type"],
+        frame,
+        bool(meta.get("static_in_activity", False)),  # absent from earlier policy files
+        _run_world(meta),
+    )
+
+
+def _run_record(meta: dict) -> dict:
+    """The run configuration a policy file records (``{}`` when it records none)."""
+    import json
+
+    try:
+        run = json.loads(meta.get("run") or "{}")
+    except (TypeError, ValueError):
+        return {}
+    return run if isinstance(run, dict) else {}
+
+
+def _run_world(meta: dict) -> dict:
+    """``env.world`` of the run a policy file records (``{}`` when it records none)."""
+    world = _run_record(meta).get("env", {}).get("world", {})
+    return dict(world) if isinstance(world, dict) else {}
+
+
+def save_policy(path: Path, cfg, env, actor) -> Path:
+    """The greedy policy's weights plus how to rebuild it (loads with ``weights_only``).
+
+    Args:
+        path: the file to write.
+        cfg: the run's :class:`~casn_marl.training.config.TrainConfig`.
+        env: the training env (its observation layout and action frame).
+        actor: the trained module (see :func:`load_policy`).
+    """
+    import json
+
+    tmp = Path(path).with_name(Path(path).name + ".tmp")
+    torch.save(
+        {
+            "format": 1,
+            "algo": cfg.algo,
+            "learner": cfg.learner,
+            "observe_worker_type": bool(env.config.observe_worker_type),
+            "action_frame": env.config.action_frame,
+            "static_in_activity": bool(env.config.static_in_activity),
+            "state_dict": actor.state_dict(),
+            "run": json.dumps(cfg.to_dict()),
+        },
+        tmp,
+    )
+    tmp.replace(path)
+    return Path(path)
+
+
+def load_policy(path: str | Path):
+    """Rebuild a saved greedy policy; returns ``(actor, meta)``.
+
+    The actor maps a TensorDict with ``("robot", "observation", ...)`` to
+    ``("robot", "action")`` (the value network of the lookahead learner writes
+    ``("robot", "state_value")``).
+
+    Raises:
+        ValueError: one line naming the file, for a missing, truncated or foreign file,
+            an unknown learner, or weights that do not fit the network.
+    """
+    from torchrl.data import Categorical, Composite
+
+    from .core import worker_row_dim
+    from .models import make_categorical_actor, make_qvalue_actor, make_value_module
+
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ValueError(f"policy: {path}: no such file") from None
+    except Exception as exc:  # truncated, random bytes, or a pickled object
+        raise ValueError(
+            f"policy: {path}: not a casn-marl policy file ({type(exc).__name__})"
+        ) from None
+    if not isinstance(blob, dict) or not {"learner", "state_dict", "algo"} <= set(blob):
+        raise ValueError(f"policy: {path}: not a casn-marl policy file (missing entries)")
+    if blob["learner"] not in _LEARNERS:
+        raise ValueError(
+            f"policy: {path}: unknown learner {blob['learner']!r}; expected one of {list(_LEARNERS)}"
+        )
+    spec = Composite(robot=Composite(action=Categorical(81, shape=(1,)), shape=(1,)))
+    k = worker_row_dim(bool(blob.get("observe_worker_type", True)))
+    if blob["learner"] == "dqn":
+        actor = make_qvalue_actor(spec, worker_dim=k)
+    elif blob["learner"] in ("value", "sarl"):
+        actor = make_value_module(worker_dim=k)
+    else:
+        actor = make_categorical_actor(spec, worker_dim=k)
+    try:
+        actor.load_state_dict(blob["state_dict"])
+    except (RuntimeError, KeyError, TypeError) as exc:
+        raise ValueError(
+            f"policy: {path}: weights do not fit the {blob['learner']} network"
+        ) from exc
+    if not all(
+        torch.isfinite(v).all() for v in blob["state_dict"].values() if v.is_floating_point()
+    ):
+        raise ValueError(f"policy: {path}: the weights hold NaN or inf")
+    return actor, blob
