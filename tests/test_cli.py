@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from casn_marl.cli import main
 
 TINY = ["--algo", "casn-trpo", "--frames", "32", "--num-envs", "4", "--imitation-episodes", "0",
@@ -74,3 +76,21 @@ def test_every_evaluating_command_takes_threads(tmp_path, capsys):
         assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
+
+
+def test_train_without_algo_runs_what_make_train_runs(monkeypatch, tmp_path):
+    import casn_marl.training
+    from casn_marl.cli import build_parser
+
+    class Ran(BaseException):  # main() reports every Exception
+        pass
+
+    def spy(cfg, out, **kwargs):
+        raise Ran(cfg)
+
+    monkeypatch.setattr(casn_marl.training, "train", spy)
+    with pytest.raises(Ran) as ran:
+        main(["train", "--out", str(tmp_path / "run"), "--quiet"])
+    cfg = ran.value.args[0]
+    assert (cfg.learner, cfg.reward, cfg.algo) == ("trpo", "casn", "casn-trpo")
+    assert build_parser().parse_args(["train-default"]).algo == cfg.algo

@@ -235,6 +235,68 @@ def test_one_discount_reaches_the_env():
     assert cfg.step_gamma == pytest.approx(0.5**0.25)
 
 
+def _step_gammas(result) -> list[float]:
+    """The per-step discounts a finished run's learner used (GAE's, or the TD target's)."""
+    parts = result.parts
+    if "gae" in parts:  # PPO: the GAE it runs, and its loss's own estimator
+        estimators = [parts["gae"], parts["loss"]._value_estimator]
+    elif "trpo" in parts:
+        estimators = [parts["trpo"].gae]
+    else:  # model-free DQN: DQNLoss's TD(0) estimator
+        estimators = [parts["loss"]._value_estimator]
+    return [float(e.gamma) for e in estimators]
+
+
+@pytest.mark.parametrize("algo", ["casn-ppo", "casn-trpo", "casn-dqn-q"])
+def test_the_learners_discount_follows_time_step_and_v_pref(algo, tmp_path):
+    """CrowdNav's per-step discount is gamma ** (time_step * robot_v_pref) of the world the
+    env runs, not of the default 0.25 s at 1 m/s."""
+    default = train(tiny_config(algo, frames=TINY_BATCH), tmp_path / "a", progress=False)
+    assert _step_gammas(default) == pytest.approx([0.9**0.25] * len(_step_gammas(default)))
+    world = {"time_limit": 3.0, "timeout_margin": 0.0, "time_step": 0.1, "robot_v_pref": 0.5}
+    cfg = tiny_config(algo, frames=TINY_BATCH, **{"env.world": world})
+    assert cfg.step_gamma == pytest.approx(0.9 ** (0.1 * 0.5))
+    result = train(cfg, tmp_path / "b", progress=False)
+    assert result.env.config.time_step == 0.1 and result.env.config.robot_v_pref == 0.5
+    gammas = _step_gammas(result)
+    assert gammas == pytest.approx([0.9 ** (0.1 * 0.5)] * len(gammas), rel=1e-6)
+
+
+def test_set_time_step_changes_the_discount():
+    cfg = load_config("trainers/trpo.toml", parse_overrides(["env.world.time_step=0.1"]))
+    assert cfg.step_gamma == pytest.approx(cfg.gamma**0.1)
+
+
+def test_the_dqn_optimizer_is_the_one_asked_for(tmp_path):
+    from casn_marl.checkpoint import load_checkpoint, save_checkpoint
+
+    def optim_of(run):
+        return load_checkpoint(run / "checkpoint.pt")["optim"]
+
+    adam = tiny_config("casn-dqn-q", frames=TINY_BATCH)
+    assert adam.optim.optimizer == "adam"  # what dqn.toml always ran
+    train(adam, tmp_path / "adam", progress=False)
+    state = optim_of(tmp_path / "adam")
+    assert "betas" in state["param_groups"][0] and "momentum" not in state["param_groups"][0]
+
+    sgd = {"optim.optimizer": "sgd", "optim.momentum": 0.5, "optim.lr": 0.01}
+    train(tiny_config("casn-dqn-q", frames=TINY_BATCH, **sgd), tmp_path / "sgd", progress=False)
+    group = optim_of(tmp_path / "sgd")["param_groups"][0]
+    assert (group["momentum"], group["lr"]) == (0.5, 0.01) and "betas" not in group
+
+    # A checkpoint from before: its config said "sgd" (the old default) while Adam ran.
+    path = tmp_path / "adam" / "checkpoint.pt"
+    old = load_checkpoint(path)
+    del old["optimizer"]
+    config = json.loads(old["config"])
+    config["optim"]["optimizer"] = "sgd"
+    old["config"] = json.dumps(config)
+    save_checkpoint(path, old)
+    resumed = train(None, tmp_path / "adam", resume=True, progress=False, frames=TINY_BATCH * 2)
+    assert resumed.cfg.optim.optimizer == "adam"
+    assert "betas" in optim_of(tmp_path / "adam")["param_groups"][0]
+
+
 def test_set_reads_toml_values():
     assert parse_overrides(["optim.lr=1e-4", "loss.double_dqn=false", "env.human_policy=orca"]) == {
         "optim.lr": 1e-4,

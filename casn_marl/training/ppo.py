@@ -180,4 +180,4 @@ def train(cfg: PPOConfig, run: RunDir, state: dict | None = None, progress: bool
         scalars.update({k: sum(d[k] for d in losses) / len(losses) for k in losses[0]})
         if loop.end_batch(scalars, learner_state):
             break
-    return loop.finish(actor, t0, critic=critic)
+    return loop.finish(actor, t0, critic=critic, loss=loss, gae=gae)
