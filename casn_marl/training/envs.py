@@ -9,7 +9,19 @@ from ..curriculum import DensityCurriculum
 from ..shipped import shipped_file
 from .base import TrainConfig, episode_seed_base
 
-__all__ = ["load_curriculum", "make_env", "check_crowds_fit"]
+__all__ = ["ROBOT_KEYS", "load_curriculum", "make_env", "actor_critic_for", "check_crowds_fit"]
+
+#: The robot group's keys of TorchRL's losses (log-probs are per group in TorchRL 0.15).
+ROBOT_KEYS = dict(
+    action=("robot", "action"),
+    sample_log_prob=("robot", "action_log_prob"),
+    value=("robot", "state_value"),
+    reward=("robot", "reward"),
+    done=("robot", "done"),
+    terminated=("robot", "terminated"),
+    advantage=("robot", "advantage"),
+    value_target=("robot", "value_target"),
+)
 
 
 def load_curriculum(cfg: TrainConfig):
@@ -57,6 +69,19 @@ def make_env(
         curriculum=curriculum,
         **world,
     )
+
+
+def actor_critic_for(env):
+    """The policy learners' categorical actor and critic
+    (:func:`~casn_marl.models.make_actor_critic`) for ``env``'s action spec and worker rows,
+    on its device."""
+    from ..core import worker_row_dim
+    from ..models import make_actor_critic
+
+    actor, critic = make_actor_critic(
+        env.full_action_spec_unbatched, worker_dim=worker_row_dim(env.config.observe_worker_type)
+    )
+    return actor.to(env.device), critic.to(env.device)
 
 
 def check_crowds_fit(env, samples: int = 1024, eval_counts=(), stages: bool = True) -> None:

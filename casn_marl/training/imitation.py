@@ -193,22 +193,14 @@ def fit(
     return history
 
 
-def pretrain_q(
-    actor,
-    demos: TensorDict,
-    *,
-    epochs: int = 50,
-    lr: float = 0.01,
-    batch_size: int = 100,
-    margin: float = 0.8,
-    seed: int = 0,
-) -> list[float]:
+def pretrain_q(actor, demos: TensorDict, *, margin: float = 0.8, **settings) -> list[float]:
     """Clone the demonstrations into a Q-actor: DQfD's large-margin loss (``margin``) plus
     a smooth-L1 regression of the demonstrated action's value to its return; Adam.
 
     Args:
         actor: the Q-value actor (writes ``("robot", "action_value")`` ``[m, 1, 81]``).
         demos: from :func:`collect_demonstrations`.
+        settings: :func:`fit`'s ``epochs``, ``lr``, ``batch_size`` and ``seed``.
 
     Returns:
         The mean loss of each epoch.
@@ -224,24 +216,16 @@ def pretrain_q(
         margin_loss = (q + bonus).max(dim=1).values.sub(q_demo).mean()
         return margin_loss + torch.nn.functional.smooth_l1_loss(q_demo, target)
 
-    history = fit([actor], demos, loss_fn, epochs=epochs, lr=lr, batch_size=batch_size, seed=seed)
+    history = fit([actor], demos, loss_fn, **settings)
     for p in actor.parameters():  # leave no gradient for the RL optimiser to add
         p.grad = None
     return history
 
 
-def pretrain_policy_value(
-    actor,
-    value,
-    demos: TensorDict,
-    *,
-    epochs: int = 50,
-    lr: float = 0.01,
-    batch_size: int = 100,
-    seed: int = 0,
-) -> list[float]:
+def pretrain_policy_value(actor, value, demos: TensorDict, **settings) -> list[float]:
     """Clone the demonstrations into a categorical actor (cross-entropy) and fit the value
-    module (None: leave it to RL) to the Monte-Carlo returns (MSE); Adam."""
+    module (None: leave it to RL) to the Monte-Carlo returns (MSE); Adam, with
+    :func:`fit`'s ``settings`` (``epochs``, ``lr``, ``batch_size``, ``seed``)."""
 
     def loss_fn(batch):
         a = batch.get(("robot", "action"))
@@ -254,18 +238,10 @@ def pretrain_policy_value(
         return loss
 
     modules = [actor] if value is None else [actor, value]
-    return fit(modules, demos, loss_fn, epochs=epochs, lr=lr, batch_size=batch_size, seed=seed)
+    return fit(modules, demos, loss_fn, **settings)
 
 
-def pretrain_value(
-    value: TensorDictModuleBase,
-    demos: TensorDict,
-    *,
-    epochs: int = 50,
-    lr: float = 0.01,
-    batch_size: int = 100,
-    seed: int = 0,
-) -> list[float]:
+def pretrain_value(value: TensorDictModuleBase, demos: TensorDict, **settings) -> list[float]:
     """CrowdNav's imitation phase of the value learner: regress V to the demonstrations'
     Monte-Carlo returns (MSE, SGD with momentum 0.9 as CrowdNav's ``Trainer``).
 
@@ -273,8 +249,8 @@ def pretrain_value(
         value: the value module (writes ``("robot", "state_value")`` ``[m, 1, 1]``).
         demos: :func:`collect_demonstrations` output ``[M]``
             (``("robot", "observation")`` and ``("robot", "mc_return")`` ``[M, 1, 1]``).
-        epochs, lr, batch_size: CrowdNav: 50, 0.01, 100.
-        seed: of the shuffling generator (not the global RNG).
+        settings: :func:`fit`'s ``epochs``, ``lr``, ``batch_size`` (CrowdNav: 50, 0.01,
+            100) and ``seed``.
 
     Returns:
         The mean loss of each epoch.
@@ -286,13 +262,4 @@ def pretrain_value(
         v = value(batch.select(*obs_keys)).get(("robot", "state_value"))
         return torch.nn.functional.mse_loss(v, target.reshape(v.shape))
 
-    return fit(
-        [value],
-        demos,
-        loss_fn,
-        epochs=epochs,
-        lr=lr,
-        batch_size=batch_size,
-        seed=seed,
-        optimizer="sgd",
-    )
+    return fit([value], demos, loss_fn, optimizer="sgd", **settings)

@@ -31,22 +31,13 @@ __all__ = [
     "parse_overrides",
 ]
 
-#: The module of each learner (``learner = "..."`` in a trainer file): its ``Config``
-#: dataclass and its ``train(cfg, run, state, progress)`` loop.
-LEARNER_MODULES = {
-    "ppo": "casn_marl.training.ppo",
-    "trpo": "casn_marl.training.trpo",
-    "value": "casn_marl.training.v_learning",
-    "dqn": "casn_marl.training.q_learning",
-}
-
 
 class _Learners(Mapping):
     """``learner -> config class``, importing a learner's module (torchrl and all) only
     when its class is asked for."""
 
     def __getitem__(self, learner: str) -> type[TrainConfig]:
-        return learner_module(learner).Config
+        return config_class(learner)
 
     def __iter__(self) -> Iterator[str]:
         return iter(LEARNER_MODULES)
@@ -67,12 +58,22 @@ def learner_module(learner: str):
     """
     if learner not in LEARNER_MODULES:
         raise ConfigError(f"learner: unknown {learner!r}; choose one of {sorted(LEARNERS)}")
-    return importlib.import_module(LEARNER_MODULES[learner])
+    return importlib.import_module(LEARNER_MODULES[learner][0])
 
 
 def config_class(learner: str) -> type[TrainConfig]:
     """The configuration dataclass of ``learner``."""
-    return learner_module(learner).Config
+    return getattr(learner_module(learner), LEARNER_MODULES[learner][1])
+
+
+#: The module of each learner (``learner = "..."`` in a trainer file), with its
+#: ``train(cfg, run, state, progress)`` loop, and the name of its configuration class.
+LEARNER_MODULES = {
+    "ppo": ("casn_marl.training.ppo", "PPOConfig"),
+    "trpo": ("casn_marl.training.trpo", "TRPOConfig"),
+    "value": ("casn_marl.training.v_learning", "ValueConfig"),
+    "dqn": ("casn_marl.training.q_learning", "DQNConfig"),
+}
 
 
 def config_from_dict(data: dict, source: str = "<config>") -> TrainConfig:

@@ -23,15 +23,21 @@ from torchrl.objectives.value import GAE
 
 from ..algorithms.values import bootstrap_values
 from ..checks import Float, Positive, check
-from ..core import worker_row_dim
-from ..models import make_actor_critic
 from .base import TrainConfig, step_discount
-from .envs import make_env
+from .envs import ROBOT_KEYS, actor_critic_for, make_env
 from .imitation import warm_start_policy
 from .loop import Loop
 from .rundir import RunDir
 
-__all__ = ["PPOLoss", "PPOOptim", "PPOConfig", "Config", "train", "make_ppo_loss", "make_gae"]
+__all__ = [
+    "PPOLoss",
+    "PPOOptim",
+    "PPOConfig",
+    "ROBOT_KEYS",
+    "train",
+    "make_ppo_loss",
+    "make_gae",
+]
 
 _POSITIVE = Float(low=0, open_low=True)
 
@@ -59,27 +65,12 @@ class PPOOptim:
 
 @dataclass
 class PPOConfig(TrainConfig):
-    """PPO (``learner = "ppo"``)."""
+    """PPO (``learner = "ppo"``): the shared tables, ``[loss]`` (:class:`PPOLoss`) and
+    ``[optim]`` (:class:`PPOOptim`)."""
 
     learner: str = "ppo"
     loss: PPOLoss = field(default_factory=PPOLoss)
     optim: PPOOptim = field(default_factory=PPOOptim)
-
-
-#: This learner's configuration (:data:`~casn_marl.training.loading.LEARNERS`).
-Config = PPOConfig
-
-#: The robot group's keys of TorchRL's losses (log-probs are per group in TorchRL 0.15).
-ROBOT_KEYS = dict(
-    action=("robot", "action"),
-    sample_log_prob=("robot", "action_log_prob"),
-    value=("robot", "state_value"),
-    reward=("robot", "reward"),
-    done=("robot", "done"),
-    terminated=("robot", "terminated"),
-    advantage=("robot", "advantage"),
-    value_target=("robot", "value_target"),
-)
 
 
 def make_ppo_loss(cfg: PPOConfig, actor, critic, gamma: float | None = None) -> ClipPPOLoss:
@@ -115,18 +106,15 @@ def make_gae(cfg: PPOConfig, gamma: float | None = None) -> GAE:
 
 
 def train(cfg: PPOConfig, run: RunDir, state: dict | None = None, progress: bool = True):
-    """Train PPO into ``run``; ``state``, a checkpoint, continues an earlier run.
+    """Train PPO into ``run`` until ``cfg``'s budget is spent (``state``: the checkpoint
+    of a stopped run, continued from its next batch).
 
-    Returns:
-        A :class:`~casn_marl.training.result.TrainResult`.
-    """
+    Returns the :class:`~casn_marl.training.result.TrainResult` (``actor``: the categorical
+    actor; ``parts``: ``critic``, ``loss`` and ``gae``)."""
     t0 = time.time()
     torch.manual_seed(cfg.seed)
     env = make_env(cfg)
-    actor, critic = make_actor_critic(
-        env.full_action_spec_unbatched, worker_dim=worker_row_dim(env.config.observe_worker_type)
-    )
-    actor, critic = actor.to(env.device), critic.to(env.device)
+    actor, critic = actor_critic_for(env)
     gamma = step_discount(cfg.gamma, env.config)
     loss = make_ppo_loss(cfg, actor, critic, gamma)
     gae = make_gae(cfg, gamma)

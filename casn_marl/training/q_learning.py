@@ -25,14 +25,14 @@ from ..checks import Bool, Float, OneOf, Positive, check
 from ..core import worker_row_dim
 from ..models import make_qvalue_actor
 from .base import TrainConfig, step_discount
-from .envs import make_env
+from .envs import ROBOT_KEYS, make_env
 from .imitation import demonstrations_for, pretrain_q
 from .loop import Loop
 from .rundir import RunDir
-from .schedules import UpdateCounter, epsilon_at
+from .schedules import EpisodePeriod, UpdateCounter, epsilon_at, schedule_state
 from .v_learning import ValueOptim
 
-__all__ = ["DQNLossConfig", "DQNOptim", "DQNConfig", "Config", "train"]
+__all__ = ["DQNLossConfig", "DQNOptim", "DQNConfig", "train"]
 
 
 @dataclass
@@ -60,15 +60,13 @@ class DQNOptim(ValueOptim):
 
 @dataclass
 class DQNConfig(TrainConfig):
-    """Model-free DQN (``learner = "dqn"``)."""
+    """Model-free DQN (``learner = "dqn"``): the shared tables, ``[loss]``
+    (:class:`DQNLossConfig`: TorchRL's ``DQNLoss`` and the target updates) and ``[optim]``
+    (:class:`DQNOptim`: the optimiser, the replay memory and epsilon-greedy)."""
 
     learner: str = "dqn"
     loss: DQNLossConfig = field(default_factory=DQNLossConfig)
     optim: DQNOptim = field(default_factory=DQNOptim)
-
-
-#: This learner's configuration (:data:`~casn_marl.training.loading.LEARNERS`).
-Config = DQNConfig
 
 
 def train(cfg: DQNConfig, run: RunDir, state: dict | None = None, progress: bool = True):
@@ -101,12 +99,9 @@ def train(cfg: DQNConfig, run: RunDir, state: dict | None = None, progress: bool
         action_space=action_spec["robot", "action"],
     )
     loss.set_keys(
-        action=("robot", "action"),
         action_value=("robot", "action_value"),
         value=("robot", "chosen_action_value"),
-        reward=("robot", "reward"),
-        done=("robot", "done"),
-        terminated=("robot", "terminated"),
+        **{k: ROBOT_KEYS[k] for k in ("action", "reward", "done", "terminated")},
     )
     loss.make_value_estimator(gamma=step_discount(cfg.gamma, env.config))
     if state is not None:
@@ -125,15 +120,13 @@ def train(cfg: DQNConfig, run: RunDir, state: dict | None = None, progress: bool
         batch_size=cfg.optim.batch_size,
     )
     updates = UpdateCounter(cfg.optim.updates_per_frame)
-    copied_at = 0
+    copies = EpisodePeriod(cfg.loss.target_update_episodes)
 
     if state is not None:
-        loss.load_state_dict(state["loss"])
-        optim.load_state_dict(state["optim"])
-        replay.load_state_dict(state["replay"])
-        env.load_state_dict(state["env"])
+        for part, module in (("loss", loss), ("optim", optim), ("replay", replay), ("env", env)):
+            module.load_state_dict(state[part])
         egreedy.eps.fill_(float(state["eps"]))
-        updates.carry, copied_at = float(state["update_carry"]), int(state["copied_at"])
+        updates.carry, copies.last = float(state["update_carry"]), int(state["copied_at"])
     elif cfg.imitation.episodes > 0:
         im = cfg.imitation
         pretrain_q(
@@ -153,9 +146,7 @@ def train(cfg: DQNConfig, run: RunDir, state: dict | None = None, progress: bool
             "optim": optim.state_dict(),
             "optimizer": cfg.optim.optimizer,
             "replay": replay.state_dict(),
-            "update_carry": updates.carry,
-            "copied_at": copied_at,
-            "eps": float(egreedy.eps),
+            **schedule_state(updates, copies, float(egreedy.eps)),
         }
 
     loop = Loop(cfg, run, env, policy, state, progress)
@@ -177,10 +168,8 @@ def train(cfg: DQNConfig, run: RunDir, state: dict | None = None, progress: bool
         o = cfg.optim
         episodes = loop.log.episodes
         egreedy.eps.fill_(epsilon_at(episodes, o.eps_start, o.eps_end, o.eps_decay_episodes))
-        period = cfg.loss.target_update_episodes
-        if not soft and episodes // period > copied_at // period:
+        if not soft and copies.due(episodes):
             target_update.step()
-            copied_at = episodes
 
         if losses:
             scalars["loss"] = float(torch.stack(losses).mean())

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["epsilon_at", "UpdateCounter"]
+__all__ = ["epsilon_at", "UpdateCounter", "EpisodePeriod", "schedule_state"]
 
 
 def epsilon_at(episodes: int, start: float, end: float, decay_episodes: int) -> float:
@@ -25,3 +25,28 @@ class UpdateCounter:
         steps = int(due)
         self.carry = due - steps
         return steps
+
+
+class EpisodePeriod:
+    """A period in finished episodes (a target network's hard copy): :meth:`due` once each
+    time the episode count crosses a multiple of ``period``.
+
+    Attributes:
+        last: the episode count at the last time it was due (checkpointed).
+    """
+
+    def __init__(self, period: int, last: int = 0):
+        self.period, self.last = period, last
+
+    def due(self, episodes: int) -> bool:
+        """Whether ``episodes`` finished episodes crossed a multiple since :attr:`last`."""
+        if episodes // self.period > self.last // self.period:
+            self.last = episodes
+            return True
+        return False
+
+
+def schedule_state(updates: UpdateCounter, copies: EpisodePeriod, eps: float) -> dict:
+    """The off-policy schedules' part of a checkpoint (``update_carry``, ``copied_at``,
+    ``eps``: the exploration probability now)."""
+    return {"update_carry": updates.carry, "copied_at": copies.last, "eps": eps}

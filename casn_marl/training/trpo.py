@@ -10,6 +10,7 @@ checkpoint every ``checkpoint_every`` batches.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -17,15 +18,13 @@ import torch
 
 from ..algorithms.trpo import TRPO
 from ..checks import ConfigError, Float, Positive, check
-from ..core import worker_row_dim
-from ..models import make_actor_critic
 from .base import TrainConfig, step_discount
-from .envs import make_env
+from .envs import actor_critic_for, make_env
 from .imitation import warm_start_policy
 from .loop import Loop
 from .rundir import RunDir
 
-__all__ = ["TRPOLoss", "TRPOOptim", "TRPOConfig", "Config", "train"]
+__all__ = ["TRPOLoss", "TRPOOptim", "TRPOConfig", "train"]
 
 _POSITIVE = Float(low=0, open_low=True)
 _SHARE = Float(low=0, high=1, open_low=True)
@@ -76,36 +75,21 @@ class TRPOConfig(TrainConfig):
     optim: TRPOOptim = field(default_factory=TRPOOptim)
 
 
-#: This learner's configuration (:data:`~casn_marl.training.loading.LEARNERS`).
-Config = TRPOConfig
-
-
 def train(cfg: TRPOConfig, run: RunDir, state: dict | None = None, progress: bool = True):
     """Train TRPO into ``run``; ``state``, a checkpoint, continues an earlier run.
-
-    Returns:
-        A :class:`~casn_marl.training.result.TrainResult`.
-    """
+    Returns the :class:`~casn_marl.training.result.TrainResult`, ``parts`` holding the
+    ``critic`` and the ``trpo`` update."""
     t0 = time.time()
     torch.manual_seed(cfg.seed)
     env = make_env(cfg)
-    actor, critic = make_actor_critic(
-        env.full_action_spec_unbatched, worker_dim=worker_row_dim(env.config.observe_worker_type)
-    )
-    actor, critic = actor.to(env.device), critic.to(env.device)
+    actor, critic = actor_critic_for(env)
+    # TRPO's keywords are the [loss] and [optim] tables' fields.
     trpo = TRPO(
         actor,
         critic,
-        max_kl=cfg.loss.max_kl,
-        damping=cfg.loss.damping,
-        cg_iters=cfg.loss.cg_iters,
-        fisher_fraction=cfg.loss.fisher_fraction,
-        backtrack_coeff=cfg.loss.backtrack_coeff,
-        value_lr=cfg.optim.value_lr,
-        value_epochs=cfg.optim.value_epochs,
-        value_minibatch_size=cfg.optim.value_minibatch_size,
-        lmbda=cfg.loss.lmbda,
         gamma=step_discount(cfg.gamma, env.config),
+        **dataclasses.asdict(cfg.loss),
+        **dataclasses.asdict(cfg.optim),
     )
 
     if state is not None:

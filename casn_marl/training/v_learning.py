@@ -50,13 +50,12 @@ from .envs import make_env
 from .imitation import demonstrations_for, pretrain_value
 from .loop import Loop
 from .rundir import RunDir
-from .schedules import UpdateCounter, epsilon_at
+from .schedules import EpisodePeriod, UpdateCounter, epsilon_at, schedule_state
 
 __all__ = [
     "ValueLoss",
     "ValueOptim",
     "ValueConfig",
-    "Config",
     "TIMEOUT_TARGETS",
     "train",
     "epsilon_at",
@@ -158,9 +157,6 @@ class ValueConfig(TrainConfig):
     loss: ValueLoss = field(default_factory=ValueLoss)
     optim: ValueOptim = field(default_factory=ValueOptim)
 
-
-#: This learner's configuration (:data:`~casn_marl.training.loading.LEARNERS`).
-Config = ValueConfig
 
 # What the memory hook reads of each collected transition (flattened to "a.b.c" keys
 # while an episode is pending, so that the pending store is a flat, checkpointable dict).
@@ -454,7 +450,7 @@ def train(cfg: ValueConfig, run: RunDir, state: dict | None = None, progress: bo
         timeout_target=cfg.loss.timeout_target,
     )
     updates = UpdateCounter(cfg.optim.updates_per_frame)
-    copied_at = 0
+    copies = EpisodePeriod(cfg.loss.target_update_episodes)
 
     if state is not None:
         loss.load_state_dict(state["loss"])
@@ -462,7 +458,7 @@ def train(cfg: ValueConfig, run: RunDir, state: dict | None = None, progress: bo
         replay.load_state_dict(state["replay"])
         memory.load_state_dict(state["memory"])
         env.load_state_dict(state["env"])
-        updates.carry, copied_at = float(state["update_carry"]), int(state["copied_at"])
+        updates.carry, copies.last = float(state["update_carry"]), int(state["copied_at"])
         policy.eps.fill_(float(state["eps"]))
     elif cfg.imitation.episodes > 0:
         im = cfg.imitation
@@ -485,9 +481,7 @@ def train(cfg: ValueConfig, run: RunDir, state: dict | None = None, progress: bo
             "optim": optim.state_dict(),
             "replay": replay.state_dict(),
             "memory": memory.state_dict(),
-            "update_carry": updates.carry,
-            "copied_at": copied_at,
-            "eps": float(policy.eps),
+            **schedule_state(updates, copies, float(policy.eps)),
         }
 
     loop = Loop(cfg, run, env, policy, state, progress)
@@ -508,10 +502,8 @@ def train(cfg: ValueConfig, run: RunDir, state: dict | None = None, progress: bo
         o = cfg.optim
         episodes = loop.log.episodes
         policy.eps.fill_(epsilon_at(episodes, o.eps_start, o.eps_end, o.eps_decay_episodes))
-        period = cfg.loss.target_update_episodes
-        if episodes // period > copied_at // period:
+        if copies.due(episodes):
             target_update.step()
-            copied_at = episodes
 
         if losses:
             scalars["loss_value"] = float(torch.stack(losses).mean())
