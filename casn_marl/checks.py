@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, fields, is_dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -41,6 +41,7 @@ __all__ = [
     "Positive",
     "Float",
     "Real",
+    "Count",
     "Bool",
     "OneOf",
     "Optional",
@@ -53,6 +54,10 @@ CHECK = "casn_marl.check"
 
 class ConfigError(ValueError):
     """A bad configuration value; the message names the file and the field."""
+
+
+#: Each dataclass's ``(field name, check or None)``, in declaration order.
+_RULES: dict[type, list] = {}
 
 
 def check(rule: Callable) -> dict:
@@ -69,17 +74,19 @@ def validate(obj, where: str = "", error: type[Exception] = ValueError) -> None:
         where: prefix of every field name (``"env."`` for a nested table).
         error: the exception raised, with ``where`` + the check's message.
     """
-    for f in fields(obj):
-        rule = f.metadata.get(CHECK)
+    names = _RULES.get(type(obj))
+    if names is None:
+        names = _RULES[type(obj)] = [(f.name, f.metadata.get(CHECK)) for f in fields(obj)]
+    for name, rule in names:
         if rule is not None:
             try:
-                setattr(obj, f.name, rule(f.name, getattr(obj, f.name)))
+                setattr(obj, name, rule(name, getattr(obj, name)))
             except ValueError as exc:
                 raise error(f"{where}{exc}") from None
-    for f in fields(obj):
-        value = getattr(obj, f.name)
-        if is_dataclass(value) and not isinstance(value, type):
-            validate(value, f"{where}{f.name}.", error)
+    for name, _ in names:
+        value = getattr(obj, name)
+        if hasattr(type(value), "__dataclass_fields__") and not isinstance(value, type):
+            validate(value, f"{where}{name}.", error)
     rules = getattr(obj, "check_rules", None)
     if rules is not None:
         rules(where)  # raises ``error`` itself, naming ``where`` + the field
@@ -210,6 +217,21 @@ class Real:
                 f"got {value!r}"
             )
         return value
+
+
+@dataclass(frozen=True)
+class Count:
+    """An integer >= ``low`` (0 or 1), stored as a Python int; ``numpy`` accepts numpy
+    integers too."""
+
+    low: int = 0
+    numpy: bool = False
+
+    def __call__(self, name: str, value):
+        if not is_int(value, numpy=self.numpy) or value < self.low:
+            what = "a non-negative int" if self.low == 0 else "a positive int"
+            raise ValueError(f"{name}: expected {what}, got {value!r}")
+        return int(value)
 
 
 # -- combinators ------------------------------------------------------------------------------

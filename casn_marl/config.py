@@ -9,6 +9,7 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
+from .checks import Apply, Bool, Count, OneOf, Real, check, is_int, validate
 from .worker_types import DEFAULT_ZONES
 
 _np_bool = np.bool_
@@ -43,23 +44,7 @@ def _is_real(value) -> bool:
 
 def _is_int(value) -> bool:
     """An integer (Python or numpy), not a bool."""
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool | _np_bool)
-
-
-def _real(name: str, value, *, low: float | None = None, strict: bool = False) -> float:
-    """``value`` as a finite number ``>= low`` (``> low`` when ``strict``), or a ValueError
-    naming ``name``. Python numbers are returned as given, numpy ones as Python floats."""
-    if low is None:
-        what = "a finite number"
-    else:
-        what = f"a finite number {'>' if strict else '>='} {low:g}"
-        if low == 0:
-            what = "a positive finite number" if strict else "a non-negative finite number"
-    if not _is_real(value) or not math.isfinite(value):
-        raise ValueError(f"{name}: expected {what}, got {value!r}")
-    if low is not None and (value <= low if strict else value < low):
-        raise ValueError(f"{name}: expected {what}, got {value!r}")
-    return value if isinstance(value, int | float) else float(value)
+    return is_int(value, numpy=True)
 
 
 def _as_triple(name: str, value) -> tuple[float, float, float]:
@@ -86,6 +71,39 @@ def _as_point(name: str, value) -> tuple[float, float]:
     if len(items) != 2 or not all(_is_real(v) and math.isfinite(v) for v in items):
         raise ValueError(f"{name}: expected (x, y) of 2 finite numbers, got {value!r}")
     return tuple(float(v) for v in items)
+
+
+def _zones(name: str, value) -> tuple[float, float, float]:
+    zones = _as_triple(name, value)
+    if any(z < 0 for z in zones):
+        raise ValueError(f"{name}: radii must be non-negative, got {zones}")
+    return zones
+
+
+def _type_mix(name: str, value) -> tuple[float, float, float]:
+    mix = _as_triple(name, value)
+    if any(p < 0 for p in mix) or abs(sum(mix) - 1.0) > 1e-6:
+        raise ValueError(f"{name}: probabilities must be >= 0 and sum to 1, got {mix}")
+    return mix
+
+
+def _factors(name: str, value) -> tuple[float, float, float]:
+    factors = _as_triple(name, value)
+    if any(f < 0 for f in factors):
+        raise ValueError(f"{name}: must be >= 0, got {factors}")
+    return factors
+
+
+def _spec(default, rule):
+    """A field with an immutable ``default``, checked by ``rule``."""
+    return field(default=default, metadata=check(rule))
+
+
+_FLAG = Bool(python=True)
+_POSITIVE = Real(low=0, strict=True)
+_NON_NEGATIVE = Real(low=0)
+_ANY = Real()
+_POINT = Apply(_as_point)
 
 
 @dataclass
@@ -133,39 +151,39 @@ class CrowdConfig:
 
     n_humans: int | Sequence[int] = 5
     max_humans: int | None = None
-    scenario: str = "circle_crossing"
-    time_step: float = 0.25
-    time_limit: float = 25.0
-    timeout_margin: float = 1.0
-    circle_radius: float = 4.0
-    square_width: float = 10.0
-    robot_radius: float = 0.3
-    robot_v_pref: float = 1.0
-    robot_start: tuple[float, float] = (0.0, -4.0)
-    robot_goal: tuple[float, float] = (0.0, 4.0)
-    human_radius: float = 0.3
-    human_v_pref: float = 1.0
-    randomize_attributes: bool = False
-    zones: Sequence[float] = DEFAULT_ZONES
-    type_mix: Sequence[float] = (1 / 3, 1 / 3, 1 / 3)
-    static_in_activity: bool = False
-    humans_see_robot: bool = False
-    orca_safety_space: float = 0.0
-    neighbor_dist: float = 10.0
-    max_neighbors: int = 10
-    time_horizon: float = 5.0
-    reward: str = "casn"
-    success_reward: float = 1.0
-    collision_penalty: float = -0.25
-    discomfort_factor: float | Sequence[float] = 0.5
-    uniform_zone: float = 0.2
-    aggregation: str = "worst"
-    worker_goal_reward: float = 0.0
-    kinematics: str = "holonomic"
-    robot_action: str = "discrete"
-    action_frame: str = "world"
-    observe_worker_type: bool = True
-    gamma: float = 0.9
+    scenario: str = _spec("circle_crossing", OneOf(SCENARIOS))
+    time_step: float = _spec(0.25, _POSITIVE)
+    time_limit: float = _spec(25.0, _POSITIVE)
+    timeout_margin: float = _spec(1.0, _NON_NEGATIVE)
+    circle_radius: float = _spec(4.0, _POSITIVE)
+    square_width: float = _spec(10.0, _POSITIVE)
+    robot_radius: float = _spec(0.3, _POSITIVE)
+    robot_v_pref: float = _spec(1.0, _POSITIVE)
+    robot_start: tuple[float, float] = _spec((0.0, -4.0), _POINT)
+    robot_goal: tuple[float, float] = _spec((0.0, 4.0), _POINT)
+    human_radius: float = _spec(0.3, _POSITIVE)
+    human_v_pref: float = _spec(1.0, _POSITIVE)
+    randomize_attributes: bool = _spec(False, _FLAG)
+    zones: Sequence[float] = _spec(DEFAULT_ZONES, Apply(_zones))
+    type_mix: Sequence[float] = _spec((1 / 3, 1 / 3, 1 / 3), Apply(_type_mix))
+    static_in_activity: bool = _spec(False, _FLAG)
+    humans_see_robot: bool = _spec(False, _FLAG)
+    orca_safety_space: float = _spec(0.0, _NON_NEGATIVE)
+    neighbor_dist: float = _spec(10.0, _POSITIVE)
+    max_neighbors: int = _spec(10, Count(numpy=True))
+    time_horizon: float = _spec(5.0, _POSITIVE)
+    reward: str = _spec("casn", OneOf(REWARDS))
+    success_reward: float = _spec(1.0, _ANY)
+    collision_penalty: float = _spec(-0.25, _ANY)
+    discomfort_factor: float | Sequence[float] = _spec(0.5, Apply(_factors))
+    uniform_zone: float = _spec(0.2, _NON_NEGATIVE)
+    aggregation: str = _spec("worst", OneOf(AGGREGATIONS))
+    worker_goal_reward: float = _spec(0.0, _ANY)
+    kinematics: str = _spec("holonomic", OneOf(KINEMATICS))
+    robot_action: str = _spec("discrete", OneOf(ROBOT_ACTIONS))
+    action_frame: str = _spec("world", OneOf(ACTION_FRAMES))
+    observe_worker_type: bool = _spec(True, _FLAG)
+    gamma: float = _spec(0.9, Real(low=0, strict=True, high=1))
     extra: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -177,23 +195,16 @@ class CrowdConfig:
 
         Numbers must be finite and of a number type (Python or numpy; bools are not
         numbers here), flags must be bools, names must be among the listed choices.
-        numpy scalars are stored as Python ones.
+        numpy scalars are stored as Python ones. Each field's check is declared on it
+        (:mod:`casn_marl.checks`); :meth:`check_rules` relates the fields.
         """
         if self.extra:
             raise ValueError(f"unknown config field(s): {sorted(self.extra)}")
         self._validate_counts()
-        for name, choices in (
-            ("scenario", SCENARIOS),
-            ("action_frame", ACTION_FRAMES),
-            ("reward", REWARDS),
-            ("kinematics", KINEMATICS),
-            ("robot_action", ROBOT_ACTIONS),
-            ("aggregation", AGGREGATIONS),
-        ):
-            value = getattr(self, name)
-            if not isinstance(value, str) or value not in choices:
-                raise ValueError(f"{name}: unknown {value!r}; choose one of {choices}")
-            setattr(self, name, str(value))
+        validate(self)
+
+    def check_rules(self, where: str = "") -> None:
+        """The rules between fields (after each field's own check)."""
         if self.scenario == "mixed" and self.max_humans < _MIXED_MAX_HUMANS:
             raise ValueError(
                 f"max_humans: scenario 'mixed' draws up to {_MIXED_MAX_HUMANS} workers an "
@@ -205,59 +216,11 @@ class CrowdConfig:
                 "action_frame: 'goal' applies to holonomic kinematics only (unicycle actions "
                 "are already relative to the heading)"
             )
-        for name in (
-            "randomize_attributes",
-            "static_in_activity",
-            "humans_see_robot",
-            "observe_worker_type",
-        ):
-            value = getattr(self, name)
-            if not isinstance(value, bool | _np_bool):
-                raise ValueError(f"{name}: expected True or False, got {value!r}")
-            setattr(self, name, bool(value))
-        for name in (
-            "time_step",
-            "time_limit",
-            "circle_radius",
-            "square_width",
-            "robot_radius",
-            "human_radius",
-            "human_v_pref",
-            "robot_v_pref",
-            "neighbor_dist",
-            "time_horizon",
-        ):
-            setattr(self, name, _real(name, getattr(self, name), low=0, strict=True))
-        for name in ("timeout_margin", "orca_safety_space", "uniform_zone"):
-            setattr(self, name, _real(name, getattr(self, name), low=0))
-        for name in ("success_reward", "collision_penalty", "worker_goal_reward"):
-            setattr(self, name, _real(name, getattr(self, name)))
         if self.timeout_margin >= self.time_limit:
             raise ValueError(
                 f"timeout_margin: must be smaller than time_limit, got "
                 f"{self.timeout_margin!r} >= time_limit={self.time_limit!r}"
             )
-        self.gamma = _real("gamma", self.gamma, low=0, strict=True)
-        if self.gamma > 1:
-            raise ValueError(f"gamma: expected 0 < gamma <= 1, got {self.gamma!r}")
-        if not _is_int(self.max_neighbors) or self.max_neighbors < 0:
-            raise ValueError(
-                f"max_neighbors: expected a non-negative int, got {self.max_neighbors!r}"
-            )
-        self.max_neighbors = int(self.max_neighbors)
-        self.zones = _as_triple("zones", self.zones)
-        if any(z < 0 for z in self.zones):
-            raise ValueError(f"zones: radii must be non-negative, got {self.zones}")
-        self.type_mix = _as_triple("type_mix", self.type_mix)
-        if any(p < 0 for p in self.type_mix) or abs(sum(self.type_mix) - 1.0) > 1e-6:
-            raise ValueError(
-                f"type_mix: probabilities must be >= 0 and sum to 1, got {self.type_mix}"
-            )
-        self.discomfort_factor = _as_triple("discomfort_factor", self.discomfort_factor)
-        if any(f < 0 for f in self.discomfort_factor):
-            raise ValueError(f"discomfort_factor: must be >= 0, got {self.discomfort_factor}")
-        for name in ("robot_start", "robot_goal"):
-            setattr(self, name, _as_point(name, getattr(self, name)))
 
     def _validate_counts(self) -> None:
         """``n_humans`` (an int or a non-empty sequence of ints >= 0) and ``max_humans``."""
@@ -282,9 +245,7 @@ class CrowdConfig:
         counts = self.human_counts
         if self.max_humans is None:
             self.max_humans = max(counts)
-        if not _is_int(self.max_humans) or self.max_humans < 0:
-            raise ValueError(f"max_humans: expected a non-negative int, got {self.max_humans!r}")
-        self.max_humans = int(self.max_humans)
+        self.max_humans = Count(numpy=True)("max_humans", self.max_humans)
         if max(counts) > self.max_humans:
             raise ValueError(f"n_humans: {max(counts)} exceeds max_humans={self.max_humans}")
 

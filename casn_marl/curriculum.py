@@ -43,7 +43,6 @@ Each reset's count is a pure function of the episode seed and the stage, so runs
 
 from __future__ import annotations
 
-import math
 import re
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -54,6 +53,7 @@ from typing import Any
 
 import torch
 
+from .checks import Count, is_int, is_real
 from .config import SCENARIOS
 from .metrics import SUMMARY_INPUT_KEYS, SUMMARY_KEYS, summarize
 from .rng import uniform
@@ -517,7 +517,7 @@ def _parse_stage(raw, index: int, total: int, max_humans: int | None, source: st
         if (
             not isinstance(type_mix, list)
             or len(type_mix) != 3
-            or not all(_is_number(p) and p >= 0 for p in type_mix)
+            or not all(is_real(p) and p >= 0 for p in type_mix)
         ):
             fail(
                 "type_mix",
@@ -546,17 +546,16 @@ def _parse_stage(raw, index: int, total: int, max_humans: int | None, source: st
             )
         rules.append(Rule(metric, match.group(1), float(match.group(2))))
 
-    window = raw.get("window", DEFAULT_WINDOW)
-    if not _is_int(window) or window < 1:
-        fail("window", f"expected a positive int, got {window!r}")
-    min_frames = raw.get("min_frames", 0)
-    if not _is_int(min_frames) or min_frames < 0:
-        fail("min_frames", f"expected a non-negative int, got {min_frames!r}")
+    try:
+        window = Count(low=1)("window", raw.get("window", DEFAULT_WINDOW))
+        min_frames = Count()("min_frames", raw.get("min_frames", 0))
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
     max_frames = raw.get("max_frames")
-    if max_frames is not None and (not _is_int(max_frames) or max_frames < min_frames):
+    if max_frames is not None and (not is_int(max_frames) or max_frames < min_frames):
         fail("max_frames", f"expected an int >= min_frames ({min_frames}), got {max_frames!r}")
     replay = raw.get("replay", 0.0)
-    if not _is_number(replay) or not 0 <= replay < 1:
+    if not is_real(replay) or not 0 <= replay < 1:
         fail("replay", f"expected a share in [0, 1), got {replay!r}")
     if index < total - 1 and not rules and max_frames is None:
         fail("promote", "the stage can never end: give a promote rule or max_frames")
@@ -583,13 +582,13 @@ def _parse_counts(
     :data:`MAX_RANGE_COUNTS` counts) before it is expanded into its counts.
     """
     weights = None
-    if _is_int(value):
+    if is_int(value):
         counts = [value]
     elif isinstance(value, list):
         counts = value
     elif isinstance(value, Mapping) and set(value) <= {"min", "max"} and len(value) == 2:
         lo, hi = value["min"], value["max"]
-        if not (_is_int(lo) and _is_int(hi)) or lo > hi:
+        if not (is_int(lo) and is_int(hi)) or lo > hi:
             fail(f"expected integers min <= max, got {dict(value)}")
         if lo < 0:
             fail(f"expected non-negative integer counts, got min = {lo}")
@@ -602,14 +601,14 @@ def _parse_counts(
         counts, weights = value["counts"], value.get("weights")
     else:
         fail(f"expected an int, a list of ints, {{min, max}} or {{counts, weights}}, got {value!r}")
-    if not isinstance(counts, list) or not counts or not all(_is_int(c) and c >= 0 for c in counts):
+    if not isinstance(counts, list) or not counts or not all(is_int(c) and c >= 0 for c in counts):
         fail(f"expected non-negative integer counts, got {counts!r}")
     if weights is None:
         weights = [1.0] * len(counts)
     if (
         not isinstance(weights, list)
         or len(weights) != len(counts)
-        or not all(_is_number(w) and w >= 0 for w in weights)
+        or not all(is_real(w) and w >= 0 for w in weights)
         or not sum(weights) > 0
     ):
         fail(
@@ -618,11 +617,3 @@ def _parse_counts(
         )
     total = float(sum(weights))
     return tuple(int(c) for c in counts), tuple(float(w) / total for w in weights)
-
-
-def _is_int(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_number(value) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
