@@ -98,6 +98,7 @@ nav:
       - casn_marl: api/casn_marl.md
       - casn_marl.core: api/core.md
       - casn_marl.config: api/config.md
+      - casn_marl.checks: api/checks.md
       - casn_marl.worker_types: api/worker_types.md
       - casn_marl.actions: api/actions.md
       - casn_marl.geometry: api/geometry.md
@@ -114,7 +115,7 @@ nav:
       - casn_marl.torchrl: api/torchrl.md
       - casn_marl.render: api/render.md
       - casn_marl.evaluation: api/evaluation.md
-      - casn_marl.policies: api/policies.md
+      - casn_marl.robot_policies: api/robot_policies.md
       - casn_marl.ablation: api/ablation.md
       - casn_marl.curriculum: api/curriculum.md
       - casn_marl.shipped: api/shipped.md

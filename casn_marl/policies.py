@@ -5,6 +5,7 @@ import sys
 import warnings
 
 from . import robot_policies
+from .robot_policies import *  # noqa: F403 (the names, for readers and documentation tools)
 
 warnings.warn(
     "casn_marl.policies is renamed casn_marl.robot_policies; the old name goes in the next release",

@@ -12,6 +12,7 @@ their modules (torchrl) on first use.
 from __future__ import annotations
 
 import importlib
+from typing import TYPE_CHECKING
 
 from ..checks import ConfigError
 from ..seeds import (
@@ -53,15 +54,21 @@ __all__ = [
     "ImitationConfig",
     "EvalConfig",
     "TrainConfig",
-    "PPOConfig",  # noqa: F822 (loaded on first use: __getattr__)
-    "TRPOConfig",  # noqa: F822 (loaded on first use: __getattr__)
-    "ValueConfig",  # noqa: F822 (loaded on first use: __getattr__)
-    "DQNConfig",  # noqa: F822 (loaded on first use: __getattr__)
+    "PPOConfig",
+    "TRPOConfig",
+    "ValueConfig",
+    "DQNConfig",
     "config_class",
     "load_config",
     "config_from_dict",
     "parse_overrides",
 ]
+
+if TYPE_CHECKING:  # what documentation tools resolve; at run time, __getattr__ below
+    from .ppo import PPOConfig
+    from .q_learning import DQNConfig
+    from .trpo import TRPOConfig
+    from .v_learning import ValueConfig
 
 #: The learners' own tables, by the module that defines them (imported on first use).
 _LEARNER_NAMES = {

@@ -5,6 +5,7 @@ import sys
 import warnings
 
 from . import q_learning
+from .q_learning import *  # noqa: F403 (the names, for readers and documentation tools)
 
 warnings.warn(
     "casn_marl.training.dqn is renamed casn_marl.training.q_learning; the old name goes "

@@ -5,6 +5,7 @@ import sys
 import warnings
 
 from . import v_learning
+from .v_learning import *  # noqa: F403 (the names, for readers and documentation tools)
 
 warnings.warn(
     "casn_marl.training.value is renamed casn_marl.training.v_learning; the old name goes "
