@@ -2,9 +2,9 @@
 
     python benchmarks/train_step.py [--num-envs 1024] [--batches 3] [--threads 1] [--compile-lookahead]
 
-Each learner runs its real loop (``casn_marl.training.<learner>.train``: collection,
-targets, updates, logging, checkpoints) at 10 ORCA workers without a curriculum or a warm
-start; its rate is measured over the batches after the first (which pays start-up). The
+Each learner runs its real loop (its module's ``train``, e.g. ``casn_marl.training.ppo``:
+collection, targets, updates, logging, checkpoints) at 10 ORCA workers without a
+curriculum or a warm start; its rate is measured over the batches after the first (which pays start-up). The
 reference is ``CASNEnv(num_envs).rollout`` under a uniformly random robot at the same B,
 in the same process, so the ratio holds on a noisy, shared machine where absolute
 figures do not. Two more rows say what bounds the learners: one pass of a SARL network

@@ -19,8 +19,7 @@ def _use_threads(args) -> None:
     if args.threads < 1:
         raise ValueError(f"--threads: expected a positive count, got {args.threads}")
     # Small networks: one thread is as fast per core, and far faster when the machine's
-    # cores are shared (measured: a TRPO update 0.13 s vs 14 s on 2 busy cores; 200 test
-    # cases of casn-trpo 12 s vs 95 s).
+    # cores are shared (docs/performance.md).
     torch.set_num_threads(args.threads)
 
 
@@ -441,8 +440,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument(
         "--threads",
         type=int,
-        # Both cores of a 2-core box: the updates run 1.6x faster on two threads, the env
-        # step (small ops) no slower.
+        # Both cores of a 2-core box: the updates gain from a second thread, the env step
+        # (small ops) does not lose (docs/performance.md).
         default=min(2, os.cpu_count() or 1),
         help="torch CPU threads (default: 2, or 1 on a 1-core machine)",
     )

@@ -1,7 +1,7 @@
 """The dqn learner (``python trainers/dqn.py [--algo ALGO] [--episodes N] ...``).
 
 Thin entry point in the style of TorchRL's sota-implementations: the config is
-``trainers/dqn.toml``; the loop is :func:`casn_marl.training.dqn.train`.
+``trainers/dqn.toml``; the loop is :func:`casn_marl.training.q_learning.train`.
 """
 
 import sys

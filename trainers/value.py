@@ -1,7 +1,7 @@
 """The value learner (``python trainers/value.py [--algo ALGO] [--episodes N] ...``).
 
 Thin entry point in the style of TorchRL's sota-implementations: the config is
-``trainers/value.toml``; the loop is :func:`casn_marl.training.value.train`.
+``trainers/value.toml``; the loop is :func:`casn_marl.training.v_learning.train`.
 """
 
 import sys
