@@ -1,20 +1,21 @@
 """Declarative validation: checks declared on dataclass fields, one function that runs them.
 
-A field carries its check in its metadata::
+A field carries its check in its metadata:
 
-    @dataclass
-    class Optim:
-        lr: float = field(default=3e-4, metadata=check(Float(low=0, open_low=True)))
-        epochs: int = field(default=2, metadata=check(Positive()))
+```python
+@dataclass
+class Optim:
+    lr: float = field(default=3e-4, metadata=check(Float(low=0, open_low=True)))
+    epochs: int = field(default=2, metadata=check(Positive()))
 
-        def check_rules(self, where: str) -> None:  # optional: rules between fields
-            ...
+    def check_rules(self, where: str) -> None:  # optional: rules between fields
+        ...
+```
 
 :func:`validate` checks every field of an instance in declaration order (storing what a
 check normalises, e.g. an int as a float), descends into fields that hold dataclasses
-(prefixing their names: ``optim.lr``), then calls the instance's ``check_rules(where)`` (which raises its own errors, each
-beginning with ``where``).
-Every error names the dotted field: ``optim.lr: expected > 0, got -1``; the caller adds
+(prefixing their names: ``optim.lr``), then calls the instance's ``check_rules(where)``
+(which raises its own errors, each beginning with ``where``). Every error names the dotted field: ``optim.lr: expected > 0, got -1``; the caller adds
 the file (``trainers/ppo.toml: optim.lr: ...``).
 
 A check is a callable ``(name, value) -> value`` that raises ``ValueError`` naming

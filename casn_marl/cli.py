@@ -84,12 +84,10 @@ def cmd_train(args) -> int:
             )
         overrides = {k: v for k, v in overrides.items() if v is not None}
         overrides.update(parse_overrides(args.set or []))
-        if args.algo:
+        if args.algo:  # the paper's name of a (learner, reward) pair, kept for the tables
             learner, reward = ALGORITHMS[args.algo]
             overrides.update(learner=learner, reward=reward, algo=args.algo)
-        cfg = load_config(config, {k: v for k, v in overrides.items() if k != "algo"})
-        if args.algo:
-            cfg.algo = args.algo
+        cfg = load_config(config, overrides)
         out = Path(args.out or f"runs/{cfg.algo}")
         result = train(cfg, out, progress=not args.quiet, evaluate=evaluate)
     cfg = result.cfg

@@ -1,16 +1,18 @@
 """What every learner's loop does around its update: collect, log, checkpoint, stop.
 
-Each learner's ``train(cfg, run, state, progress)`` reads top to bottom::
+Each learner's ``train(cfg, run, state, progress)`` reads top to bottom:
 
-    env = make_env(cfg)                                  # CASNEnv, curriculum included
-    ...                                                  # networks, loss, optimiser
-    loop = Loop(cfg, run, env, policy, state, progress)  # collector, logger, episode log
-    for batch in loop.collector:
-        scalars = loop.start_batch(batch)                # episode log, curriculum
-        ...                                              # the learner's update
-        if loop.end_batch(scalars, lambda: {...}):       # weights, log, checkpoint, stop
-            break
-    return loop.finish(actor, t0, ...)                   # policy.pt, TrainResult
+```python
+env = make_env(cfg)                                  # CASNEnv, curriculum included
+...                                                  # networks, loss, optimiser
+loop = Loop(cfg, run, env, policy, state, progress)  # collector, logger, episode log
+for batch in loop.collector:
+    scalars = loop.start_batch(batch)                # episode log, curriculum
+    ...                                              # the learner's update
+    if loop.end_batch(scalars, learner_state):       # weights, log, checkpoint, stop
+        break
+return loop.finish(actor, t0, ...)                   # policy.pt, TrainResult
+```
 """
 
 from __future__ import annotations
