@@ -28,10 +28,10 @@ from pathlib import Path
 
 import torch
 
-from casn_marl.core import worker_row_dim
 from casn_marl.models import make_actor_critic
 from casn_marl.training.common import make_collector, make_env
 from casn_marl.training.config import load_config
+from casn_marl.world import worker_row_dim
 
 ROOT = Path(__file__).resolve().parents[1]
 

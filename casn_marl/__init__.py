@@ -7,7 +7,6 @@ the CASN paper's per-type work zones, seen through PettingZoo and TorchRL.
 from . import gym_env as _gym_env  # noqa: F401  (registers "casn_marl/CASN-v0")
 from .actions import N_ACTIONS, action_table
 from .config import CrowdConfig
-from .core import CrowdWorld, StepResult, Transition, WorldState, transition
 from .geometry import separation_along_step
 from .humans import (
     CrowdState,
@@ -20,6 +19,7 @@ from .metrics import EPISODE_KEYS, SUMMARY_KEYS, Event, summarize
 from .pettingzoo_env import CASNParallelEnv, env, parallel_env
 from .scenarios import sample_crowd
 from .worker_types import DEFAULT_ZONES, ZONE_NAMES, WorkerType
+from .world import CrowdWorld, StepResult, Transition, WorldState, transition
 
 __version__ = "0.1.0"
 

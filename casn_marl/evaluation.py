@@ -8,8 +8,8 @@ from dataclasses import dataclass
 import torch
 
 from .config import CrowdConfig
-from .core import CrowdWorld, StepResult
 from .metrics import EPISODE_KEYS, summarize
+from .world import CrowdWorld, StepResult
 
 __all__ = [
     "TEST_SEED_OFFSET",

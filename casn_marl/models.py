@@ -27,7 +27,7 @@ from torchrl.data import Categorical, Composite, OneHot, TensorSpec
 from torchrl.modules import OneHotCategorical, ProbabilisticActor, QValueModule, ValueOperator
 
 from .actions import N_ACTIONS
-from .core import ROBOT_STATE_DIM, worker_row_dim
+from .world import ROBOT_STATE_DIM, worker_row_dim
 
 __all__ = [
     "OBSERVATION_KEYS",

@@ -20,7 +20,7 @@ from __future__ import annotations
 import torch
 
 from .config import CrowdConfig
-from .core import ROBOT_STATE_DIM, WORKER_OTHER_DIM, WORKER_OWN_DIM, worker_row_dim
+from .world import ROBOT_STATE_DIM, WORKER_OTHER_DIM, WORKER_OWN_DIM, worker_row_dim
 
 __all__ = [
     "OBSERVATION_MODES",

@@ -49,7 +49,6 @@ from pettingzoo.utils.conversions import parallel_to_aec
 from .actions import N_ACTIONS
 from .arrays import NUMPY, TORCH
 from .config import RANDOM_V_PREF, CrowdConfig
-from .core import ROBOT_STATE_DIM, WORKER_OTHER_DIM, WORKER_OWN_DIM, CrowdWorld, worker_row_dim
 from .metrics import STEP_INFO_KEYS, ZONE_KEYS, Event, start_metrics
 from .observations import (
     ROBOT_PARTS,
@@ -63,6 +62,7 @@ from .observations import (
 )
 from .render import Renderer, render_frames, snapshot
 from .worker_types import ZONE_NAMES
+from .world import ROBOT_STATE_DIM, WORKER_OTHER_DIM, WORKER_OWN_DIM, HostCrowdWorld, worker_row_dim
 
 __all__ = ["CASNParallelEnv", "parallel_env", "env", "ROBOT", "INFO_KEYS", "SEED_STREAM_STRIDE"]
 
@@ -248,7 +248,10 @@ class CASNParallelEnv(ParallelEnv):
         self.config = CrowdConfig.from_kwargs(
             n_humans=n_humans, scenario=scenario, reward=reward, **config
         )
-        self.world = CrowdWorld(self.config, batch_size=1, dtype=dtype, human_policy=human_policy)
+        # One env on the CPU: the host stepper (casn_marl.world.host), the same bits.
+        self.world = HostCrowdWorld(
+            self.config, batch_size=1, dtype=dtype, human_policy=human_policy
+        )
         self.render_mode = render_mode
         if not isinstance(pad_agents, bool | np.bool_):
             raise ValueError(f"pad_agents: expected True or False, got {pad_agents!r}")

@@ -270,8 +270,8 @@ def load_policy(path: str | Path):
     """
     from torchrl.data import Categorical, Composite
 
-    from .core import worker_row_dim
     from .models import make_categorical_actor, make_qvalue_actor, make_value_module
+    from .world import worker_row_dim
 
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)

@@ -337,9 +337,9 @@ def render_episode(
     Returns:
         The path written.
     """
-    from .core import CrowdWorld
     from .evaluation import rollout
     from .policies import resolve_policy
+    from .world import CrowdWorld
 
     robot = resolve_policy(policy) if isinstance(policy, str) else policy
     world = CrowdWorld(

@@ -30,10 +30,10 @@ from tensordict import TensorDict
 
 import casn_marl
 from casn_marl.config import CrowdConfig
-from casn_marl.core import CrowdWorld
 from casn_marl.curriculum import DensityCurriculum
 from casn_marl.orca import orca_velocities
 from casn_marl.torchrl import CASNEnv
+from casn_marl.world import CrowdWorld
 
 FULL = os.environ.get("CASN_FUZZ", "ci") == "full"
 #: Outcome columns of the tally; a passing run has none in the last three.

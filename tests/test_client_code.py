@@ -217,7 +217,7 @@ def test_scripted_robots_move_as_their_policy_says():
 
     orca = _worker_only("orca")
     assert orca.config.robot_action == "continuous"
-    ref = casn_marl.core.CrowdWorld(orca.config, 2, human_policy=FAST)
+    ref = casn_marl.world.CrowdWorld(orca.config, 2, human_policy=FAST)
     orca.reset_with_seeds([0, 1])
     ref.reset(torch.tensor([0, 1]))
     td = orca.reset_with_seeds([0, 1])
@@ -320,7 +320,7 @@ def test_casn_env_and_world_reset_with_crowds():
     assert td["robot", "info", "episode_seed"][:, 0].tolist() == [0, 1]  # automatic seeds
     td = env.reset_with_crowds([LONE], env_ids=[1], seeds=[77])
     assert env.world.seed.tolist() == [0, 77] and env.world.active[0].sum() == 0
-    world = casn_marl.core.CrowdWorld(env.config, 1, human_policy=FAST)
+    world = casn_marl.world.CrowdWorld(env.config, 1, human_policy=FAST)
     world.reset_with_crowds([CROWD], [5])
     assert torch.equal(world.position[0], env.world.position.new_tensor([[1, 0], [-2, 1], [0, 0]]))
 

@@ -128,9 +128,9 @@ def test_ray_collector_trains_ppo_and_resumes(tmp_path, local_ray, monkeypatch):
 def test_multi_collector_runs_the_lookahead_on_each_workers_env_and_syncs_it():
     """The value learner's policy reads its env's world: in each worker, that worker's;
     its weights and epsilon reach the workers at ``update_policy_weights_`` only."""
-    from casn_marl.core import worker_row_dim
     from casn_marl.models import make_value_module
     from casn_marl.training.value import SARLLookaheadPolicy
+    from casn_marl.world import worker_row_dim
 
     cfg = tiny_config("casn-dqn", **{"collector.backend": "multi", "collector.workers": 2})
     env = make_env(cfg)

@@ -7,9 +7,9 @@ import pytest
 import torch
 
 from casn_marl import CrowdConfig, CrowdWorld, WorkerType, sample_crowd, summarize
-from casn_marl.core import Outcome, robot_reward
 from casn_marl.geometry import separation_along_step
 from casn_marl.metrics import SUMMARY_KEYS, Event
+from casn_marl.world import Outcome, robot_reward
 
 
 # -- configuration --------------------------------------------------------------------------
@@ -405,7 +405,7 @@ def test_cuda_world_matches_cpu():
 
 
 def test_worker_own_rows_read_back_through_their_one_layout():
-    from casn_marl.core import WORKER_OWN_COLUMNS, WORKER_OWN_DIM, read_worker_own
+    from casn_marl.world import WORKER_OWN_COLUMNS, WORKER_OWN_DIM, read_worker_own
 
     assert max(c.stop for c in WORKER_OWN_COLUMNS.values()) == WORKER_OWN_DIM
     w = CrowdWorld(CrowdConfig(n_humans=5, max_humans=7, randomize_attributes=True), 3)
@@ -447,3 +447,50 @@ def test_reset_with_a_stage_config_starts_from_it_and_keeps_the_worlds():
     assert torch.equal(w.position, sample_crowd(base, torch.tensor([7, 8])).position)
     with pytest.raises(ValueError, match="config: max_humans=9"):
         w.reset(torch.tensor([7, 8]), config=base.replace(max_humans=9))
+
+
+@pytest.mark.parametrize(
+    ("module", "names"),
+    [
+        ("casn_marl.core", ["CrowdWorld", "WorldState", "transition", "robot_observation"]),
+        ("casn_marl.bank", ["CrowdBank", "clip_worker_velocity", "banks_trajectories"]),
+    ],
+)
+def test_old_world_modules_still_import_and_warn(module, names):
+    """casn_marl.core and casn_marl.bank moved to casn_marl.world: the old paths are aliases
+    that warn on import and give the same objects (old function names included)."""
+    import importlib
+    import sys
+
+    import casn_marl.world as world
+
+    sys.modules.pop(module, None)
+    with pytest.warns(DeprecationWarning, match="casn_marl.world"):
+        old = importlib.import_module(module)
+    renamed = {"robot_observation": "observe_robot", "clip_worker_velocity": "cap_worker_velocity"}
+    for name in names:
+        assert getattr(old, name) is getattr(world, renamed.get(name, name)), name
+
+
+def test_state_dict_keys_and_dtypes_are_the_checkpoint_format():
+    """The keys and dtypes old checkpoints hold: the state's fields, then the episode sums."""
+    world = CrowdWorld(CrowdConfig(n_humans=5), 2, dtype=torch.float64)
+    world.reset(torch.arange(2))
+    state = world.state_dict()
+    floats = {"robot_position", "robot_velocity", "robot_goal", "robot_heading", "robot_radius",
+              "robot_v_pref", "position", "velocity", "goal", "radius", "v_pref", "time",
+              "episode.violation_separation_sum", "episode.discounted_return"}  # fmt: skip
+    ints = {"worker_type", "seed", "episode.steps", "episode.violation_steps"}
+    bools = {"active", "static", "reached", "done", "needs_reset"}
+    assert set(state) == floats | ints | bools
+    for key, value in state.items():
+        want = torch.float64 if key in floats else torch.int64 if key in ints else torch.bool
+        assert value.dtype == want, key
+    other = CrowdWorld(CrowdConfig(n_humans=5), 2, dtype=torch.float64)
+    broken = {k: v for k, v in state.items() if k != "episode.steps"}
+    with pytest.raises(ValueError, match="episode.steps"):
+        other.load_state_dict(broken)
+    assert bool(other.needs_reset.all())  # nothing was written
+    other.load_state_dict(state)
+    for key, value in other.state_dict().items():
+        assert torch.equal(value, state[key]), key

@@ -67,7 +67,7 @@ def test_demonstrator_inflates_every_agent_as_crowdnav():
 
     original, orca_module.orca_velocities = orca_module.orca_velocities, spy
     try:
-        from casn_marl.core import CrowdWorld
+        from casn_marl.world import CrowdWorld
 
         world = CrowdWorld(n_humans=5, max_humans=5, robot_action="continuous")
         world.reset(torch.tensor([1000]))

@@ -2,10 +2,10 @@
 
 * :func:`~casn_marl.scenarios.sample_crowd` (all workers' first attempts drawn at once)
   against the plain sequential rejection loop below;
-* the crowd bank (:mod:`casn_marl.bank`: trajectories simulated ahead for prefetched
+* the crowd bank (:mod:`casn_marl.world.bank`: trajectories simulated ahead for prefetched
   seeds) against the live policy, in the core, the PettingZoo view and ``CASNEnv``: the
   live side runs the same ORCA through a subclass, which the world never banks;
-* the host step (one env stepped on numpy views, :mod:`casn_marl.arrays`) against the
+* the host step (one env stepped on numpy views, :mod:`casn_marl.world.host`) against the
   torch step (``world.host_step = False``), in the core, the PettingZoo view and
   ``CASNEnv(1)``;
 * the eager ORCA's lines of every neighbour slot in one call (small batches) against its
@@ -28,6 +28,7 @@ from casn_marl.arrays import NUMPY, TORCH
 from casn_marl.humans import ORCAPolicy, make_human_policy
 from casn_marl.pettingzoo_env import ROBOT
 from casn_marl.torchrl import CASNEnv
+from casn_marl.world import HostCrowdWorld
 
 
 def sequential_placement(config, crowd, seeds):
@@ -300,7 +301,7 @@ def test_robot_observation_rows_are_the_column_formula():
     state = replace(
         w.state().unsqueeze(1), robot_position=rp, robot_velocity=v, robot_heading=heading
     )
-    ours = casn_marl.core.robot_observation(state, w.zones, w.config)["workers"]
+    ours = casn_marl.world.observe_robot(state, w.zones, w.config)["workers"]
     ref = reference_robot_workers(
         rp, w.robot_goal[:, None], w.position[:, None], w.velocity[:, None], w.radius[:, None],
         w.robot_radius[:, None], w.worker_type[:, None], w.active[:, None], w.zones,
@@ -398,11 +399,11 @@ def test_host_step_is_the_torch_step_in_the_pettingzoo_view(kwargs):
 
 def test_host_step_is_the_torch_step_in_the_world():
     config = CrowdConfig(n_humans=(5, 10), max_humans=10)
-    worlds = [CrowdWorld(config, 1), CrowdWorld(config, 1, dtype=torch.float64)]
+    worlds = [HostCrowdWorld(config, 1), HostCrowdWorld(config, 1, dtype=torch.float64)]
     assert all(w.host_step for w in worlds)
-    assert not CrowdWorld(config, 2).host_step  # batches step on torch
+    assert not HostCrowdWorld(config, 2).host_step  # batches step on torch
     for world in worlds:
-        reference = CrowdWorld(config, 1, dtype=world.dtype)
+        reference = HostCrowdWorld(config, 1, dtype=world.dtype)
         reference.host_step = False
         g = torch.Generator().manual_seed(3)
         seed = 40
@@ -432,7 +433,7 @@ def test_host_step_sums_a_crowd_of_violations_as_torch_does():
     """aggregation="sum" over ten violated work zones: a float sum whose order sets its
     last bits (numpy's and torch's differ), so the host step must sum as torch does."""
     config = CrowdConfig(n_humans=10, aggregation="sum", reward="casn")
-    worlds = [CrowdWorld(config, 1), CrowdWorld(config, 1)]
+    worlds = [HostCrowdWorld(config, 1), HostCrowdWorld(config, 1)]
     worlds[1].host_step = False
     rewards = []
     for world in worlds:
@@ -520,7 +521,7 @@ def test_one_env_on_the_host_is_its_env_of_a_batch(kwargs):
     g = torch.Generator().manual_seed(0)
     actions = torch.randint(0, 81, (200, 64), generator=g)
     for k in (0, 17, 63):
-        one = CrowdWorld(config, 1)
+        one = HostCrowdWorld(config, 1)
         one.prefetch(seeds[k : k + 1])
         one.reset(seeds[k : k + 1])
         assert one.host_step and bool((one._bank_chunk >= 0).all())

@@ -177,8 +177,8 @@ def test_orca_humans_take_the_configs_safety_space_unless_given(name):
 
 def test_orca_policy_compile_selects_the_compiled_solver_and_keeps_the_bank(monkeypatch):
     import casn_marl.orca
-    from casn_marl.bank import banks_trajectories
     from casn_marl.humans import ORCAPolicy
+    from casn_marl.world.bank import banks_trajectories
 
     seen = []
     eager = casn_marl.orca.orca_velocities

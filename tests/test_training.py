@@ -126,10 +126,10 @@ def test_saved_policy_is_the_trained_greedy_actor(algo, trained):
 
 @pytest.mark.parametrize("algo", ["casn-ppo", "casn-trpo"])
 def test_warm_start_clones_orca_into_policy_and_value(algo):
-    from casn_marl.core import worker_row_dim
     from casn_marl.models import make_actor_critic
     from casn_marl.training.common import make_env
     from casn_marl.training.imitation import warm_start_policy
+    from casn_marl.world import worker_row_dim
 
     for fit_value in (True, False):
         changes = {"imitation.episodes": 4, "imitation.epochs": 1, "imitation.fit_value": fit_value}
@@ -441,10 +441,10 @@ def test_training_never_plays_a_test_or_validation_crowd_and_seeds_keep_apart(tr
 def test_a_policy_trained_among_static_in_activity_workers_is_tested_among_them(tmp_path):
     """``static_in_activity`` is part of the world a policy file asks for (the unknown-type
     experiment's motion cue); files written before it existed ask for moving workers."""
-    from casn_marl.core import worker_row_dim
     from casn_marl.models import make_actor_critic
     from casn_marl.policies import resolve_policy, save_policy
     from casn_marl.training.common import make_env
+    from casn_marl.world import worker_row_dim
 
     world = {"static_in_activity": True, "observe_worker_type": False}
     cfg = tiny_config("casn-ppo", **{"env.world": world})
@@ -508,11 +508,11 @@ def test_an_evaluation_its_world_cannot_hold_fails_before_the_run(tmp_path):
 def test_a_policy_is_tested_in_the_world_its_run_set(tmp_path):
     """A run's ``env.world`` (here CrowdNav's circle widened to 6 m) is part of the world
     its policy file asks for, so it is evaluated where it was trained."""
-    from casn_marl.core import worker_row_dim
     from casn_marl.evaluation import evaluate_policy
     from casn_marl.models import make_actor_critic
     from casn_marl.policies import resolve_policy, save_policy
     from casn_marl.training.common import make_env
+    from casn_marl.world import worker_row_dim
 
     cfg = tiny_config("casn-ppo", **{"env.world": {"circle_radius": 6.0}})
     env = make_env(cfg)

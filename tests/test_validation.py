@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from casn_marl.config import CrowdConfig
-from casn_marl.core import CrowdWorld
+from casn_marl.world import CrowdWorld
 
 
 def _crowd(seed: int) -> torch.Tensor:

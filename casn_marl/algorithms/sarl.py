@@ -33,8 +33,9 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
-from ..core import CrowdWorld, robot_observation, transition
 from ..models import drop_empty_slots, observation_keys
+from ..world import CrowdWorld, transition
+from ..world import observe_robot as robot_observation
 
 __all__ = [
     "LookaheadResult",

@@ -8,6 +8,8 @@ from typing import Any
 
 import torch
 
+from ..world.state import WorkerFields
+
 __all__ = [
     "CROWD_STATE_TENSORS",
     "CrowdState",
@@ -20,8 +22,11 @@ __all__ = [
 
 
 @dataclass(frozen=True)
-class CrowdState:
+class CrowdState(WorkerFields):
     """What a human policy may read: the world as of the start of a step.
+
+    The workers' fields (:class:`~casn_marl.world.state.WorkerFields`, shared with the
+    world's state), then the robot's as they see it and the crowd's settings.
 
     Attributes:
         position, velocity, goal: ``[B, N, 2]`` workers.
@@ -36,13 +41,6 @@ class CrowdState:
         config: the :class:`~casn_marl.config.CrowdConfig`.
     """
 
-    position: torch.Tensor
-    velocity: torch.Tensor
-    goal: torch.Tensor
-    radius: torch.Tensor
-    v_pref: torch.Tensor
-    worker_type: torch.Tensor
-    active: torch.Tensor
     static: torch.Tensor
     robot_position: torch.Tensor
     robot_velocity: torch.Tensor

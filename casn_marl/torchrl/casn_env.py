@@ -79,14 +79,6 @@ from torchrl.envs import EnvBase
 
 from ..actions import N_ACTIONS
 from ..config import RANDOM_V_PREF, CrowdConfig
-from ..core import (
-    ROBOT_STATE_DIM,
-    WORKER_OTHER_DIM,
-    WORKER_OWN_DIM,
-    CrowdWorld,
-    read_worker_own,
-    worker_row_dim,
-)
 from ..curriculum import DensityCurriculum
 from ..humans import CrowdState, make_human_policy
 from ..metrics import EPISODE_KEYS, STEP_INFO_KEYS, start_metrics
@@ -97,6 +89,14 @@ from ..observations import (
     flatten,
     robot_flat_dim,
     worker_flat_dim,
+)
+from ..world import (
+    ROBOT_STATE_DIM,
+    WORKER_OTHER_DIM,
+    WORKER_OWN_DIM,
+    HostCrowdWorld,
+    read_worker_own,
+    worker_row_dim,
 )
 
 __all__ = ["CASNEnv", "HumanPolicyModule"]
@@ -340,7 +340,8 @@ class CASNEnv(EnvBase):
         # Crowds the next automatic prefetch asks for (grows x4 up to _PREFETCH_ENVS).
         self._prefetch_rows = _PREFETCH_ENVS // 8
         self.curriculum = curriculum
-        self.world = CrowdWorld(
+        # A batch steps on torch; one CPU env on the host (casn_marl.world.host), same bits.
+        self.world = HostCrowdWorld(
             cfg, num_envs, device=self.device, dtype=dtype, human_policy=human_policy
         )
         self.config = cfg

@@ -20,8 +20,8 @@ from torchrl.modules import EGreedyModule
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
 from ..checkpoint import rng_state
-from ..core import worker_row_dim
 from ..models import make_qvalue_actor
+from ..world import worker_row_dim
 from .common import (
     RunDir,
     advance_curriculum,

@@ -21,8 +21,8 @@ from torchrl.objectives.value import GAE
 
 from ..algorithms.values import bootstrap_values
 from ..checkpoint import rng_state
-from ..core import worker_row_dim
 from ..models import make_actor_critic
+from ..world import worker_row_dim
 from .common import (
     RunDir,
     advance_curriculum,

@@ -16,8 +16,8 @@ import torch
 
 from ..algorithms.trpo import TRPO
 from ..checkpoint import rng_state
-from ..core import worker_row_dim
 from ..models import make_actor_critic
+from ..world import worker_row_dim
 from .common import (
     RunDir,
     advance_curriculum,

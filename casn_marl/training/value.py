@@ -43,8 +43,8 @@ from torchrl.objectives import HardUpdate, LossModule
 
 from ..algorithms.sarl import CompiledValue, sarl_lookahead, sarl_value_target
 from ..checkpoint import rng_state
-from ..core import worker_row_dim
 from ..models import make_value_module, observation_keys
+from ..world import worker_row_dim
 from .common import (
     RunDir,
     advance_curriculum,

@@ -18,7 +18,6 @@ import torch
 
 import casn_marl
 from casn_marl import DEFAULT_ZONES, ZONE_NAMES, CrowdConfig, CrowdWorld, WorkerType
-from casn_marl.core import Outcome, robot_reward
 from casn_marl.evaluation import (
     TEST_SEED_OFFSET,
     TRAIN_SEED_OFFSET,
@@ -26,6 +25,7 @@ from casn_marl.evaluation import (
     evaluate,
 )
 from casn_marl.metrics import summarize
+from casn_marl.world import Outcome, robot_reward
 
 FAST = os.environ.get("CASN_DOCS_FAST") == "1"
 

@@ -1,0 +1,76 @@
+"""The crowd world: its state, its rules, the torch world that applies them, and the
+opt-in accelerators (the host stepper, the crowd bank).
+
+* :mod:`casn_marl.world.state`: the state's fields, declared once
+  (:class:`WorldState`, :class:`CrowdWorldState`);
+* :mod:`casn_marl.world.rules`: the rules, pure functions of a state (:func:`transition`,
+  :func:`robot_reward`, :func:`step_outcomes`, :func:`observe_robot`, ...);
+* :mod:`casn_marl.world.world`: :class:`CrowdWorld`, B environments stepped as tensors;
+* :mod:`casn_marl.world.host`: :class:`HostCrowdWorld`, one CPU env stepped on numpy views;
+* :mod:`casn_marl.world.bank`: :class:`CrowdBank`, crowds simulated ahead for prefetched seeds;
+* :mod:`casn_marl.world.memo`: :class:`TensorMemo`, results kept while their tensors are unchanged.
+"""
+
+# state first: casn_marl.humans reads its field declarations.
+from .state import CrowdWorldState, WorkerFields, WorldState  # isort: skip
+from .bank import STATELESS_POLICIES, CrowdBank, banks_trajectories, pack_crowd, unpack_crowd
+from .host import HostCrowdWorld
+from .memo import TensorMemo
+from .rules import (
+    ROBOT_STATE_DIM,
+    WORKER_OTHER_DIM,
+    WORKER_OWN_COLUMNS,
+    WORKER_OWN_DIM,
+    Outcome,
+    Tables,
+    Transition,
+    candidate_velocities,
+    cap_worker_velocity,
+    decode_action,
+    observe_robot,
+    observe_workers,
+    read_worker_own,
+    robot_reward,
+    step_outcomes,
+    transition,
+    worker_goal_reward,
+    worker_observation_tables,
+    worker_row_dim,
+    world_step,
+)
+from .world import CrowdWorld, StepResult
+
+__all__ = [
+    "CrowdWorld",
+    "HostCrowdWorld",
+    "StepResult",
+    "WorkerFields",
+    "WorldState",
+    "CrowdWorldState",
+    "CrowdBank",
+    "STATELESS_POLICIES",
+    "banks_trajectories",
+    "pack_crowd",
+    "unpack_crowd",
+    "TensorMemo",
+    "Tables",
+    "Outcome",
+    "Transition",
+    "transition",
+    "world_step",
+    "robot_reward",
+    "step_outcomes",
+    "decode_action",
+    "candidate_velocities",
+    "cap_worker_velocity",
+    "worker_goal_reward",
+    "observe_robot",
+    "observe_workers",
+    "worker_observation_tables",
+    "ROBOT_STATE_DIM",
+    "WORKER_OWN_COLUMNS",
+    "WORKER_OWN_DIM",
+    "WORKER_OTHER_DIM",
+    "read_worker_own",
+    "worker_row_dim",
+]

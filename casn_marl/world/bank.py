@@ -1,0 +1,312 @@
+"""Crowds of episodes to come, computed ahead in large batches (exactly the live ones).
+
+A crowd that ignores the robot (the paper's setting, ``humans_see_robot=False``) under a
+stateless built-in policy moves independently of the robot: its whole trajectory is a pure
+function of the episode seed and the config. A :class:`CrowdBank` therefore samples the
+crowds of the seeds a view will play next (:meth:`CrowdWorld.prefetch
+<casn_marl.world.CrowdWorld.prefetch>`) and simulates them block by block, as one batch,
+with the very functions the live step calls: the world's human policy, its velocity cap
+and its position update. Every row is computed independently of the others (the batched
+ORCA is elementwise over agents), so a banked command has the bits of the live one; the
+tests pin this.
+
+The world falls back to the live policy, env by env, for seeds it has not prefetched,
+for a worker given an explicit action, for a crowd whose state was edited from outside (it
+compares position and velocity with the bank at every step), after ``load_state_dict``,
+for a human policy swapped in after the prefetch, and always for ``humans_see_robot=True``,
+user and stateful (``rvo2``) policies.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ..arrays import TORCH, namespace
+from ..config import CrowdConfig
+from ..humans import CrowdState
+from ..humans.policies import ConstantVelocityPolicy, LinearPolicy, ORCAPolicy, StaticPolicy
+from ..scenarios import Crowd, sample_crowd
+from .rules import cap_worker_velocity
+
+__all__ = [
+    "STATELESS_POLICIES",
+    "CrowdBank",
+    "banks_trajectories",
+    "pack_crowd",
+    "unpack_crowd",
+]
+
+#: Stateless built-in policies: their output for an env depends on that env's state alone.
+STATELESS_POLICIES = (ORCAPolicy, LinearPolicy, StaticPolicy, ConstantVelocityPolicy)
+# Steps simulated per extension: small at first (a short-lived env pays little), then
+# doubling up to this.
+_MAX_BLOCK = 32
+_FIRST_BLOCK = 4
+# Chunks kept at most (besides those running envs play).
+_MAX_CHUNKS = 16
+
+
+def banks_trajectories(config: CrowdConfig, human_policy) -> bool:
+    """Whether a crowd under ``human_policy`` is a pure function of seed and config."""
+    return (
+        not config.humans_see_robot
+        and human_policy is not None
+        and type(human_policy) in STATELESS_POLICIES
+    )
+
+
+def pack_crowd(crowd: Crowd) -> torch.Tensor:
+    """A crowd ``[K, ...]`` as one ``[K, N, 9]`` tensor of its dtype: position, goal,
+    radius, v_pref, type, static, active (small integers and flags are exact in floats)."""
+    f = crowd.position.dtype
+    return torch.cat(
+        [
+            crowd.position,
+            crowd.goal,
+            crowd.radius[..., None],
+            crowd.v_pref[..., None],
+            crowd.worker_type[..., None].to(f),
+            crowd.static[..., None].to(f),
+            crowd.active[..., None].to(f),
+        ],
+        dim=-1,
+    )
+
+
+def unpack_crowd(packed: torch.Tensor) -> Crowd:
+    """The :class:`~casn_marl.scenarios.Crowd` of :func:`pack_crowd` (views of ``packed``)."""
+    return Crowd(
+        position=packed[..., 0:2],
+        goal=packed[..., 2:4],
+        radius=packed[..., 4],
+        v_pref=packed[..., 5],
+        worker_type=packed[..., 6].to(torch.int64),
+        static=packed[..., 7] != 0,
+        active=packed[..., 8] != 0,
+    )
+
+
+class _Chunk:
+    """The crowds of ``K`` seeds: their initial state and, when banked, their commands.
+
+    Attributes:
+        seeds: ``[K]`` int64, sorted ascending.
+        crowd: the initial :class:`~casn_marl.scenarios.Crowd` ``[K, ...]``.
+        commands: ``[K, T, N, 2]`` capped worker velocities of steps ``0 .. t_done - 1``.
+        state: ``[K, T, N, 4]`` position and velocity before each of those steps.
+        t_done: steps simulated so far.
+    """
+
+    def __init__(self, cid: int, config, seeds, crowd: Crowd, horizon: int | None):
+        self.cid, self.config, self.seeds, self.crowd = cid, config, seeds, crowd
+        self.packed = pack_crowd(crowd)  # [K, N, 9], what a reset gathers
+        self.t_done = 0
+        self.taken = 0  # rows an env has started an episode from
+        self.policy = None  # the human policy that simulates the trajectories
+        self.simulated = horizon is not None
+        self._host = None  # numpy views of commands and state (see trajectories)
+        if horizon is not None:
+            k, n = crowd.active.shape
+            f = dict(dtype=crowd.position.dtype, device=seeds.device)
+            self.commands = torch.zeros(k, horizon, n, 2, **f)
+            self.state = torch.zeros(k, horizon, n, 4, **f)
+            self.position = crowd.position.clone()
+            self.velocity = torch.zeros_like(crowd.position)
+
+    def trajectories(self, xp=TORCH) -> tuple:
+        """``(commands, state)``: the tensors, or numpy views of them (kept: the chunk
+        writes its steps into them in place)."""
+        if xp is TORCH:
+            return self.commands, self.state
+        if self._host is None:
+            self._host = (self.commands.numpy(), self.state.numpy())
+        return self._host
+
+    def rows(self, seeds: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(hit [E] bool, row [E])`` of ``seeds [E]`` in this chunk."""
+        row = torch.searchsorted(self.seeds, seeds).clamp_max(self.seeds.shape[0] - 1)
+        return self.seeds[row] == seeds, row
+
+    def extend(self, until: int, policy, time_step: float) -> None:
+        """Simulate the crowds up to step ``until`` (exclusive), all K rows at once, with
+        ``policy`` (the one the chunk was prefetched for)."""
+        c, dt = self.crowd, time_step
+        horizon = self.commands.shape[1]
+        until = min(
+            horizon, max(until, self.t_done + min(_MAX_BLOCK, max(_FIRST_BLOCK, self.t_done)))
+        )
+        k = c.position.shape[0]
+        zeros2, zeros1 = c.position.new_zeros(k, 2), c.position.new_zeros(k)
+        for t in range(self.t_done, until):
+            state = CrowdState(
+                position=self.position,
+                velocity=self.velocity,
+                goal=c.goal,
+                radius=c.radius,
+                v_pref=c.v_pref,
+                worker_type=c.worker_type,
+                active=c.active,
+                static=c.static,
+                robot_position=zeros2,
+                robot_velocity=zeros2,
+                robot_radius=zeros1,
+                robot_visible=False,
+                time_step=dt,
+                config=self.config,
+            )
+            command = cap_worker_velocity(
+                policy(state).to(c.position.dtype), c.v_pref, c.static, c.active
+            )
+            self.state[:, t, :, :2] = self.position
+            self.state[:, t, :, 2:] = self.velocity
+            self.commands[:, t] = command
+            self.position = self.position + command * dt  # the live step's update
+            self.velocity = command
+        self.t_done = max(self.t_done, until)
+
+
+class CrowdBank:
+    """Prefetched crowds for one :class:`~casn_marl.world.CrowdWorld`, in chunks of seeds.
+
+    The world calls it at three moments: :meth:`prefetch` (the crowds of seeds to come),
+    :meth:`take` (at a reset: the banked crowds of its seeds) and :meth:`commands` (at a
+    step: the banked commands of the envs that play a banked crowd).
+    """
+
+    def __init__(self):
+        self.chunks: dict[int, _Chunk] = {}
+        self._next_id = 0
+
+    def add(self, config: CrowdConfig, seeds, n_humans, dtype, horizon: int | None) -> _Chunk:
+        """Sample the crowds of ``seeds [K]`` (sorted, unique; ``n_humans [K]`` or None to
+        draw them by seed) and, with a ``horizon`` (steps per episode), bank their
+        trajectories, simulated lazily; None keeps the starts only."""
+        crowd = sample_crowd(config, seeds, n_humans, dtype=dtype)
+        chunk = _Chunk(self._next_id, config, seeds, crowd, horizon)
+        chunk.counts_by_seed = n_humans is None
+        self.chunks[chunk.cid] = chunk
+        self._next_id += 1
+        return chunk
+
+    def drop_unused(self, referenced: set[int], max_chunks: int = _MAX_CHUNKS) -> None:
+        """Forget the chunks no env plays whose every seed was taken, then the oldest
+        unplayed ones beyond ``max_chunks``."""
+        for cid, chunk in list(self.chunks.items()):
+            if cid not in referenced and chunk.taken >= chunk.seeds.shape[0]:
+                del self.chunks[cid]
+        for cid in sorted(self.chunks)[: max(0, len(self.chunks) - max_chunks)]:
+            if cid not in referenced:
+                del self.chunks[cid]
+
+    def lookup(self, config: CrowdConfig, seeds: torch.Tensor, n_humans):
+        """Where ``seeds [E]`` are banked for ``config``: ``(chunk id [E] (-1 if not),
+        row [E], simulated [E])``, the last True where the trajectory is banked too.
+        ``n_humans [E]``, when given, must match the banked counts; without, the counts
+        must have been drawn by seed."""
+        cid = torch.full_like(seeds, -1)
+        row = torch.zeros_like(seeds)
+        simulated = torch.zeros_like(seeds, dtype=torch.bool)
+        for chunk in reversed(self.chunks.values()):
+            if chunk.config != config or (n_humans is None and not chunk.counts_by_seed):
+                continue
+            hit, r = chunk.rows(seeds)
+            if n_humans is not None:
+                hit &= chunk.crowd.active[r].sum(1) == n_humans
+            hit &= cid < 0
+            cid = torch.where(hit, chunk.cid, cid)
+            row = torch.where(hit, r, row)
+            simulated |= hit & chunk.simulated
+        return cid, row, simulated
+
+    def prefetch(
+        self, config: CrowdConfig, seeds, n_humans, dtype, policy, horizon: int | None, in_use
+    ) -> None:
+        """Bank the crowds of ``seeds [K]`` (int64, in any order, repeats ignored;
+        ``n_humans [K]`` or None) under ``policy``, with their trajectories up to
+        ``horizon`` steps (None: starts only); first forget the chunks no env of
+        ``in_use`` (chunk ids) plays that are used up (:meth:`drop_unused`)."""
+        seeds, order = seeds.sort()  # a chunk keeps its seeds sorted and unique
+        keep = torch.ones_like(seeds, dtype=torch.bool)
+        keep[1:] = seeds[1:] != seeds[:-1]
+        seeds = seeds[keep]
+        if n_humans is not None:
+            n_humans = torch.as_tensor(n_humans, device=seeds.device).to(torch.int64)
+            n_humans = n_humans.expand(order.shape)[order][keep]
+        self.drop_unused(in_use)
+        self.add(config, seeds, n_humans, dtype, horizon).policy = policy
+
+    def take(self, config: CrowdConfig, seeds: torch.Tensor, n_humans, dtype) -> tuple:
+        """The crowds of ``seeds [E]`` for a reset: the banked ones where prefetched, the
+        others sampled (:func:`~casn_marl.scenarios.sample_crowd`).
+
+        Returns:
+            ``(crowd, (chunk id [E], row [E]))``: each env's banked trajectory, chunk -1
+            where it moves by the live policy (not banked, or banked as a start only).
+        """
+        if not self.chunks:
+            crowd = sample_crowd(config, seeds, n_humans, dtype=dtype)
+            return crowd, (torch.full_like(seeds, -1), seeds * 0)
+        cid, row, simulated = self.lookup(config, seeds, n_humans)
+        hit = cid >= 0
+        ids, counts = cid[hit].unique(return_counts=True)
+        for c, count in zip(ids.tolist(), counts.tolist(), strict=True):
+            self.chunks[c].taken += count
+        # Each chunk keeps its crowds packed as one [K, N, 9] tensor: one gather per chunk.
+        if bool(hit.all()) and ids.numel() == 1:
+            packed = self.chunks[int(ids)].packed[row]
+        else:
+            miss = (~hit).nonzero().squeeze(1)
+            packed = torch.zeros(
+                (seeds.shape[0], config.max_humans, 9), dtype=dtype, device=seeds.device
+            )
+            if miss.numel():
+                counts = None if n_humans is None else n_humans.expand(seeds.shape)[miss]
+                packed[miss] = pack_crowd(sample_crowd(config, seeds[miss], counts, dtype=dtype))
+            for c in ids.tolist():
+                pick = cid == c
+                packed[pick] = self.chunks[c].packed[row[pick]]
+        # Crowds banked as starts only move by the live policy.
+        return unpack_crowd(packed), (torch.where(simulated, cid, -1), row)
+
+    def commands(self, playing: set[int], chunk, row, t, live, position, velocity, policy, dt):
+        """The banked commands of a step, for the envs that play a banked crowd; every
+        array a tensor, or every one a numpy array (:mod:`casn_marl.world.host`).
+
+        A chunk's trajectories are simulated further when an episode reaches their end so
+        far. An env whose position or velocity is not the bank's (edited from outside), or
+        whose chunk was banked under another policy than ``policy``, leaves the bank.
+
+        Args:
+            playing: the ids of the chunks the envs play.
+            chunk, row: ``[B]`` each env's chunk id (-1: live policy) and row there.
+            t: ``[B]`` each env's step index within its episode.
+            live: ``[B]`` bool, the envs that step.
+            position, velocity: ``[B, N, 2]`` the workers' now.
+            policy: the world's human policy.
+            dt: the time step (s).
+
+        Returns:
+            ``(commands [B, N, 2], on_bank [B], chunk [B])``: the commands (meaningful
+            where ``on_bank``) and the envs' chunk ids, -1 for those that left the bank.
+        """
+        xp = namespace(position)
+        now = xp.cat([position, velocity], -1)  # [B, N, 4]
+        several = len(playing) > 1
+        out = on_bank = None
+        for cid in sorted(playing):
+            banked = self.chunks[cid]
+            mine = chunk == cid
+            if banked.policy is not policy:  # banked under another policy
+                mine = xp.zeros_like(mine)
+            need = int(xp.where(mine & live, t, -1).max()) + 1
+            if need > banked.t_done:
+                banked.extend(need, policy, dt)
+            step = xp.clip(t, None, max(banked.t_done - 1, 0))
+            rows = xp.clip(row, None, banked.seeds.shape[0] - 1) if several else row
+            commands, states = banked.trajectories(xp)
+            command = commands[rows, step]
+            same = xp.all(xp.reshape(states[rows, step] == now, (now.shape[0], -1)), 1)
+            mine_ok = mine & same
+            out = command if out is None else xp.where(mine_ok[:, None, None], command, out)
+            on_bank = mine_ok if on_bank is None else on_bank | mine_ok
+        return out, on_bank, xp.where(on_bank | ~live, chunk, -1)

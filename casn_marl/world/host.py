@@ -1,0 +1,167 @@
+"""The host stepper: an opt-in accelerator that steps one environment on numpy views.
+
+At B = 1 a torch call costs more dispatch than the handful of numbers it computes, and a
+step is a few hundred such calls. :class:`HostCrowdWorld` is a :class:`~casn_marl.world.CrowdWorld`
+whose :meth:`~HostCrowdWorld.step` and observations run the same rules
+(:mod:`casn_marl.world.rules`) on numpy views of its tensors, through the numpy namespace
+of :mod:`casn_marl.arrays`, which gives the bits of the torch one; the tests in
+``tests/test_fast_paths.py`` pin it to the torch world bit for bit. The tensors stay the
+state: the host step writes fresh arrays back as tensors sharing their memory, and every
+other method is the torch world's.
+
+The PettingZoo and Gymnasium views and ``CASNEnv`` build a ``HostCrowdWorld``; it steps on
+the host when :attr:`~HostCrowdWorld.host_step` is true (by default for one env on the
+CPU in float32 or float64), and on torch otherwise (a batch, a finished env, a GPU).
+"""
+
+from __future__ import annotations
+
+import operator
+
+import torch
+
+from ..arrays import NUMPY, TORCH
+from .bank import banks_trajectories
+from .rules import Tables, observe_robot, observe_workers, worker_goal_reward, world_step
+from .state import WORLD_STATE_FIELDS, WorldState
+from .world import CrowdWorld, StepResult
+
+__all__ = ["HostCrowdWorld"]
+
+_HOST_DTYPES = (torch.float32, torch.float64)
+
+
+def _tensors(*arrays) -> list[torch.Tensor]:
+    """Host arrays as tensors on their memory (read-only broadcast views copied first)."""
+    return [torch.from_numpy(a if a.flags.writeable else a.copy()) for a in arrays]
+
+
+class HostCrowdWorld(CrowdWorld):
+    """A :class:`~casn_marl.world.CrowdWorld` that steps one CPU env on numpy views.
+
+    Takes the arguments of :class:`~casn_marl.world.CrowdWorld`. ``robot_observation``
+    and ``worker_observation`` also take ``xp=``:data:`~casn_marl.arrays.NUMPY`, for the
+    same values as numpy arrays.
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._views: dict = {}  # name -> (tensor, its numpy view); see _host
+        self._host_state: tuple | None = None  # see state
+        #: Whether :meth:`step` runs on numpy views when every env is live (the same rules
+        #: and bits): by default for one env on the CPU. Set False for the torch step.
+        self.host_step = (
+            self.batch_size == 1 and self.device.type == "cpu" and self.dtype in _HOST_DTYPES
+        )
+
+    # -- numpy views of the tensors ---------------------------------------------------------
+    def _host(self, name: str):
+        """A numpy view of the tensor attribute ``name``, kept while it is the same tensor
+        (in-place edits show through a view; a replaced tensor gets a new one)."""
+        tensor = getattr(self, name)
+        cached = self._views.get(name)
+        if cached is not None and cached[0] is tensor:
+            return cached[1]
+        view = tensor.detach().numpy()
+        self._views[name] = (tensor, view)
+        return view
+
+    def _set_host(self, name: str, array) -> None:
+        """Set the tensor attribute ``name`` to a tensor on ``array``'s memory."""
+        tensor = torch.from_numpy(array)
+        setattr(self, name, tensor)
+        self._views[name] = (tensor, array)
+
+    def state(self, xp=TORCH) -> WorldState:
+        """The :class:`~casn_marl.world.state.WorldState`: references to the tensors, or
+        (``xp`` :data:`~casn_marl.arrays.NUMPY`) numpy views of them."""
+        if xp is TORCH:
+            return super().state()
+        # Kept while every field is the same tensor (a step replaces several): building it
+        # costs a view lookup per field, and a host step reads it three times.
+        tensors = tuple(map(self.__dict__.get, WORLD_STATE_FIELDS))
+        cached = self._host_state
+        if cached is not None and all(map(operator.is_, cached[0], tensors)):
+            return cached[1]
+        state = WorldState(*map(self._host, WORLD_STATE_FIELDS))
+        self._host_state = (tensors, state)
+        return state
+
+    # -- the step ---------------------------------------------------------------------------
+    def step(self, robot_action, worker_velocity=None, worker_override=None) -> StepResult:
+        """:meth:`CrowdWorld.step <casn_marl.world.CrowdWorld.step>`, on numpy views when
+        :attr:`host_step` and every env is live (else the torch step)."""
+        if not self.host_step:
+            return super().step(robot_action, worker_velocity, worker_override)
+        done = self._host("done")
+        if bool(self._host("needs_reset").any()) or bool(done.any()):
+            return super().step(robot_action, worker_velocity, worker_override)
+        live = ~done
+        command = self._host_commands(live, worker_velocity, worker_override)
+        velocity = command.detach().numpy() if isinstance(command, torch.Tensor) else command
+        state = self.state(NUMPY)
+        tables = Tables(*map(self._host, Tables._fields))
+        step, metrics = world_step(
+            state, robot_action.detach().numpy(), velocity, tables, self.config
+        )
+        new = step.next
+        # Fresh arrays, but for the command and an unchanged heading.
+        for k in ("robot_position", "robot_velocity", "position", "time"):
+            self._set_host(k, getattr(new, k))
+        if new.robot_heading is not state.robot_heading:
+            self._set_host("robot_heading", new.robot_heading)
+        if isinstance(command, torch.Tensor):
+            self.velocity = command
+        else:
+            self._set_host("velocity", command)
+        worker_reward, at_goal = worker_goal_reward(
+            new.position, *map(self._host, ("goal", "radius", "active", "reached")), live,
+            self.config.worker_goal_reward,
+        )  # fmt: skip
+        self._host("reached")[...] |= at_goal  # in place, through the view
+        timeout, collision, success = step.outcome
+        terminated = collision | success
+        info, episode = self._account(step.reward, metrics, collision, success, timeout, live)
+        self._set_host("done", done | terminated | timeout)
+        # Back to tensors, sharing the arrays' memory.
+        reward, worker_reward, separation, live, terminated = _tensors(
+            step.reward, worker_reward, step.separation, live, terminated
+        )
+        info = dict(zip(info, _tensors(*info.values()), strict=True))
+        episode = dict(zip(episode, _tensors(*episode.values()), strict=True))
+        return StepResult(
+            reward, worker_reward, terminated, info["timeout"], separation, info, episode, live
+        )
+
+    def _host_commands(self, live, worker_velocity, worker_override):
+        """The step's worker commands: a numpy array when read from the bank alone, else
+        the torch world's tensor (``live``: a numpy ``[B]``)."""
+        banked = None
+        if self._bank_ids and banks_trajectories(self.config, self.human_policy):
+            commands, on_bank, chunk = self.bank.commands(
+                self._bank_ids, self._host("_bank_chunk"), self._host("_bank_row"),
+                self.episodes.sums(NUMPY)["steps"], live, self._host("position"),
+                self._host("velocity"), self.human_policy, self.config.time_step,
+            )  # fmt: skip
+            self._set_host("_bank_chunk", chunk)
+            if worker_velocity is None and bool(on_bank.all()):
+                return commands
+            banked = tuple(_tensors(commands, on_bank))  # the rest runs on tensors
+        live = torch.from_numpy(live)
+        return self._worker_commands(live, worker_velocity, worker_override, banked)
+
+    # -- observations -----------------------------------------------------------------------
+    def robot_observation(self, xp=TORCH) -> dict:
+        """:meth:`CrowdWorld.robot_observation <casn_marl.world.CrowdWorld.robot_observation>`;
+        numpy arrays with ``xp`` :data:`~casn_marl.arrays.NUMPY` (the same values)."""
+        if xp is TORCH:
+            return super().robot_observation()
+        return observe_robot(self.state(NUMPY), self._host("zones"), self.config)
+
+    def worker_observation(self, xp=TORCH) -> dict:
+        """:meth:`CrowdWorld.worker_observation <casn_marl.world.CrowdWorld.worker_observation>`;
+        numpy arrays with ``xp`` :data:`~casn_marl.arrays.NUMPY` (the same values)."""
+        if xp is TORCH:
+            return super().worker_observation()
+        own_fixed, mask = self._worker_observation_tables()
+        return observe_workers(self.state(NUMPY), own_fixed.numpy(), mask.numpy())

@@ -1,0 +1,56 @@
+"""A memo for results computed from a world's tensors, kept while those tensors are unchanged.
+
+The world uses it twice, for speed only (each result is recomputed, with the same bits,
+whenever it is dropped):
+
+* the human policy's answer (:meth:`CrowdWorld.policy_actions
+  <casn_marl.world.CrowdWorld.policy_actions>`), so that the step after a SARL lookahead
+  reuses the lookahead's call instead of running ORCA again;
+* the workers' observation tables, fixed within an episode
+  (:func:`~casn_marl.world.rules.worker_observation_tables`).
+
+"Unchanged" means the same objects, tensors at the same version: torch bumps a tensor's
+``_version`` at every in-place edit (``world.position[0] += 1``, a reset's indexed
+writes), and a replaced tensor is another object. The memo holds references to its
+inputs with its key, so no other object can take their ids while the entry lives.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import torch
+
+__all__ = ["TensorMemo"]
+
+
+class TensorMemo:
+    """One cached value, valid while its inputs are the same objects, tensors among them
+    at the same version.
+
+    Args:
+        guard_result: also drop the value once the result tensor itself was edited in
+            place (for results handed out to callers that may write into them).
+    """
+
+    def __init__(self, guard_result: bool = False):
+        self.guard_result = guard_result
+        self._entry: tuple | None = None  # (key, inputs, value, result version)
+
+    def get(self, inputs: Sequence, build: Callable[[], torch.Tensor | tuple]):
+        """The value for ``inputs`` (tensors, and other objects compared by identity):
+        the kept one if still valid, else ``build()`` (kept in its place)."""
+        key = tuple((id(x), x._version if isinstance(x, torch.Tensor) else None) for x in inputs)
+        entry = self._entry
+        if entry is not None and entry[0] == key:
+            value = entry[2]
+            if not self.guard_result or value._version == entry[3]:
+                return value
+        value = build()
+        version = value._version if self.guard_result else None
+        self._entry = (key, tuple(inputs), value, version)
+        return value
+
+    def clear(self) -> None:
+        """Forget the kept value."""
+        self._entry = None

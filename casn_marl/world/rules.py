@@ -1,0 +1,503 @@
+"""The rules of the world: pure functions of a state, written once.
+
+The step follows CrowdNav's ``CrowdSim.step``:
+
+1. the workers' commands come from the human policy (or from explicit actions), capped
+   by :func:`cap_worker_velocity`;
+2. separations are the closest approach along the step, using the workers' *current*
+   velocities and the robot's command (:func:`~casn_marl.geometry.separation_along_step`);
+3. success is the robot's new position within its radius of the goal;
+4. outcomes take precedence timeout > collision > success > violation (CrowdNav times
+   out once ``time >= time_limit - timeout_margin``, i.e. at 24 s by default);
+5. everyone moves; a worker that reached its goal keeps running its policy there.
+
+Steps 2-5 are :func:`transition`, a function of a :class:`~casn_marl.world.WorldState`
+with free leading dims: the world's step calls it with ``[B]``, and the SARL lookahead
+(:mod:`casn_marl.algorithms.sarl`) with ``[B, A]`` over the 81 candidate actions. The
+robot's and the workers' observations are :func:`observe_robot` and
+:func:`observe_workers`.
+
+Every function runs on the arrays it is given (:mod:`casn_marl.arrays`): torch tensors,
+or numpy arrays with the same bits (:mod:`casn_marl.world.host`), except those marked
+torch-only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import torch
+
+from ..actions import robot_velocity
+from ..arrays import TORCH, host_memo, namespace
+from ..config import CrowdConfig
+from ..geometry import separation_along_step
+from ..metrics import step_metrics
+from .state import WorldState
+
+__all__ = [
+    "ROBOT_STATE_DIM",
+    "WORKER_OWN_COLUMNS",
+    "WORKER_OWN_DIM",
+    "WORKER_OTHER_DIM",
+    "read_worker_own",
+    "worker_row_dim",
+    "Tables",
+    "Outcome",
+    "Transition",
+    "step_outcomes",
+    "robot_reward",
+    "transition",
+    "decode_action",
+    "candidate_velocities",
+    "world_step",
+    "cap_worker_velocity",
+    "worker_goal_reward",
+    "observe_robot",
+    "worker_observation_tables",
+    "observe_workers",
+]
+
+#: The robot's own state: distance to goal, v_pref, heading, radius, vx, vy (goal frame).
+ROBOT_STATE_DIM = 6
+#: The columns of a worker's own row (``worker_observation()["own"]``), written by
+#: :func:`observe_workers` and read back by :func:`read_worker_own`.
+WORKER_OWN_COLUMNS = {
+    "position": slice(0, 2),
+    "velocity": slice(2, 4),
+    "goal": slice(4, 6),
+    "radius": slice(6, 7),
+    "v_pref": slice(7, 8),
+    "type_one_hot": slice(8, 11),
+    "zone": slice(11, 12),
+}
+#: A worker's own state: px, py, vx, vy, gx, gy, radius, v_pref, type one-hot (3), zone.
+WORKER_OWN_DIM = 12
+#: What a worker sees of another agent: px, py, vx, vy, radius.
+WORKER_OTHER_DIM = 5
+
+
+def read_worker_own(own: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The fields of workers' own rows ``[..., 12]`` (:data:`WORKER_OWN_COLUMNS`):
+    ``position, velocity, goal [..., 2]``, ``radius, v_pref, zone [...]`` and
+    ``worker_type [...]`` int64 (from the one-hot)."""
+    col = {k: own[..., c] for k, c in WORKER_OWN_COLUMNS.items()}
+    for k in ("radius", "v_pref", "zone"):
+        col[k] = col[k][..., 0]
+    col["worker_type"] = col.pop("type_one_hot").argmax(-1)
+    return col
+
+
+def worker_row_dim(observe_worker_type: bool) -> int:
+    """Columns of the robot's per-worker rows: px, py, vx, vy, r, distance, r + r_h,
+    and, when the type is observed, its one-hot (3) and zone radius."""
+    return 7 + (4 if observe_worker_type else 0)
+
+
+class Outcome(NamedTuple):
+    """A step's outcome, each ``[...]`` bool, mutually exclusive (CrowdNav's precedence
+    timeout > collision > success)."""
+
+    timeout: torch.Tensor
+    collision: torch.Tensor
+    success: torch.Tensor
+
+
+def step_outcomes(
+    state: WorldState, separation, new_robot_position, config: CrowdConfig
+) -> Outcome:
+    """CrowdNav's outcome of a step, with its precedence timeout > collision > success.
+
+    CrowdNav times out once ``time >= time_limit - timeout_margin``.
+
+    Args:
+        state: the state before the step (its time, robot goal and radius).
+        separation: ``[..., N]`` separations along the step (inf for inactive slots).
+        new_robot_position: ``[..., 2]``.
+        config: time limit and CrowdNav's timeout margin.
+
+    Returns:
+        An :class:`Outcome`, each entry with the broadcast leading dims ``[...]``.
+    """
+    xp = namespace(separation)
+    timeout = state.time >= config.time_limit - config.timeout_margin - 1e-6
+    collision = xp.any(separation < 0, -1) & ~timeout
+    timeout = xp.expand(timeout, collision.shape)
+    distance = xp.norm(new_robot_position - state.robot_goal)
+    at_goal = distance < state.robot_radius
+    return Outcome(timeout, collision, at_goal & ~timeout & ~collision)
+
+
+def robot_reward(
+    state: WorldState,
+    separation,
+    outcome: Outcome,
+    config: CrowdConfig,
+    reward_zones,
+    discomfort_factor,
+) -> torch.Tensor:
+    """Eq. 4 of the paper, with CrowdNav's precedence; the one reward implementation.
+
+    +``success_reward`` on success, ``collision_penalty`` on collision, 0 on timeout, else
+    ``f_type * (d_min - zone) * time_step`` over the violated workers, aggregated by
+    ``config.aggregation`` ("worst": the most negative one; "sum").
+
+    Args:
+        state: the state before the step (its worker types and active slots).
+        separation: ``[..., N]`` separations (e.g. ``[B, A, N]`` for the 81 candidate
+            actions of a lookahead).
+        outcome: the step's :class:`Outcome`, ``[...]``.
+        config: the :class:`~casn_marl.config.CrowdConfig`.
+        reward_zones: ``[3]`` zone per type used by the reward (per-type, or uniform).
+        discomfort_factor: ``[3]`` f per type.
+
+    Returns:
+        ``[...]`` rewards.
+    """
+    xp = namespace(separation)
+    zone = reward_zones[state.worker_type]
+    factor = discomfort_factor[state.worker_type]
+    violated = state.active & (separation < zone)
+    penalty = xp.where(violated, factor * (separation - zone) * config.time_step, 0.0)
+    if penalty.shape[-1] == 0:
+        discomfort = xp.sum(penalty, -1)
+    elif config.aggregation == "worst":
+        discomfort = xp.amin(penalty, -1)
+    else:
+        discomfort = xp.sum(penalty, -1)
+    reward = xp.where(outcome.success, config.success_reward, discomfort)
+    reward = xp.where(outcome.collision, config.collision_penalty, reward)
+    return xp.where(outcome.timeout, 0.0, reward)
+
+
+@dataclass(frozen=True, slots=True)
+class Transition:
+    """What :func:`transition` returns; leading dims ``[...]`` as its inputs broadcast.
+
+    Attributes:
+        separation: ``[..., N]`` closest approach along the step (inf when inactive).
+        outcome: the step's :class:`Outcome`.
+        reward: ``[...]`` the robot's reward (eq. 4).
+        next: the :class:`WorldState` after the step (workers' goals, radii, types and
+            slots unchanged).
+    """
+
+    separation: torch.Tensor
+    outcome: Outcome
+    reward: torch.Tensor
+    next: WorldState
+
+
+def transition(
+    state: WorldState,
+    robot_velocity,
+    robot_heading,
+    worker_velocity,
+    config: CrowdConfig,
+    reward_zones,
+    discomfort_factor,
+) -> Transition:
+    """One step of the world from ``state``: the one transition that :meth:`CrowdWorld.step <casn_marl.world.CrowdWorld.step>`
+    (leading dims ``[B]``) and the SARL lookahead (``[B, A]`` over candidate actions) share,
+    as CrowdNav's lookahead is its ``step`` with ``update=False``.
+
+    Follows CrowdNav's ``CrowdSim.step``: separations are the closest approach along the
+    step, with the workers' *current* velocities and the robot's command
+    (:func:`~casn_marl.geometry.separation_along_step`); success is the robot's new
+    position within its radius of the goal; then everyone moves.
+
+    Args:
+        state: the state before the step.
+        robot_velocity: ``[..., 2]`` the robot's command (world frame).
+        robot_heading: ``[...]`` its heading after the step.
+        worker_velocity: ``[..., N, 2]`` the workers' commands, already capped
+            (:func:`cap_worker_velocity`).
+        config: the :class:`~casn_marl.config.CrowdConfig`.
+        reward_zones, discomfort_factor: ``[3]`` each, see :func:`robot_reward`.
+
+    Returns:
+        A :class:`Transition`.
+    """
+    dt = config.time_step
+    separation = separation_along_step(
+        state.robot_position,
+        robot_velocity,
+        state.robot_radius,
+        state.position,
+        state.velocity,
+        state.radius,
+        dt,
+    )
+    separation = namespace(separation).where(state.active, separation, float("inf"))
+    new_robot_position = state.robot_position + robot_velocity * dt
+    outcome = step_outcomes(state, separation, new_robot_position, config)
+    reward = robot_reward(state, separation, outcome, config, reward_zones, discomfort_factor)
+    # Built field by field: dataclasses.replace costs several times as much, every step.
+    next_state = WorldState(
+        robot_position=new_robot_position,
+        robot_velocity=robot_velocity,
+        robot_goal=state.robot_goal,
+        robot_heading=robot_heading,
+        robot_radius=state.robot_radius,
+        robot_v_pref=state.robot_v_pref,
+        position=state.position + worker_velocity * dt,
+        velocity=worker_velocity,
+        goal=state.goal,
+        radius=state.radius,
+        v_pref=state.v_pref,
+        worker_type=state.worker_type,
+        active=state.active,
+        time=state.time + dt,
+    )
+    return Transition(separation, outcome, reward, next_state)
+
+
+def observe_robot(state: WorldState, zones, config: CrowdConfig) -> dict[str, torch.Tensor]:
+    """The robot's observation in its goal frame, as CrowdNav's ``rotate()``.
+
+    Args:
+        state: leading dims ``[...]`` (``[B]`` for the world, ``[B, A]`` for a lookahead
+            over candidate actions: robot fields ``[B, A]``, workers ``[B, 1]``).
+        zones: ``[3]`` zone radius per type.
+        config: decides the heading column (unicycle only) and the type columns.
+
+    Returns:
+        ``robot_state [..., 6]``: distance to goal, v_pref, heading (unicycle, else 0),
+        radius, vx, vy; ``workers [..., N, k]``: relative px, py, vx, vy, radius, distance,
+        radius sum, then (``observe_worker_type``) type one-hot and zone, zero rows for
+        inactive slots; ``worker_mask [..., N]`` bool.
+    """
+    xp = namespace(state.position)
+    robot_position, robot_radius = state.robot_position, state.robot_radius
+    position, velocity, radius = state.position, state.velocity, state.radius
+    to_goal = state.robot_goal - robot_position
+    rot = xp.atan2(to_goal[..., 1], to_goal[..., 0])
+    c, s = xp.cos(rot), xp.sin(rot)
+    rv = state.robot_velocity
+    theta = state.robot_heading - rot if config.kinematics == "unicycle" else xp.zeros_like(rot)
+    robot_state = xp.stack(
+        [
+            xp.norm(to_goal),
+            xp.expand(state.robot_v_pref, rot.shape),
+            theta,
+            xp.expand(robot_radius, rot.shape),
+            rv[..., 0] * c + rv[..., 1] * s,
+            rv[..., 1] * c - rv[..., 0] * s,
+        ],
+        -1,
+    )
+    # Relative positions and velocities rotated together: one pass per operation.
+    cc, ss = c[..., None, None], s[..., None, None]
+    rel = position - robot_position[..., None, :]
+    pv = xp.stack(xp.broadcast(rel, velocity), -2)  # [..., N, 2, 2]
+    x, y = pv[..., 0], pv[..., 1]  # [..., N, 2]: (position, velocity)
+    rotated = xp.stack([x * cc + y * ss, y * cc - x * ss], -1)
+    rotated = rotated.reshape(*rotated.shape[:-2], 4)  # px, py, vx, vy
+    # Broadcast with velocity's leading dims too: every column then expands to ``lead``.
+    *rest, vel = xp.broadcast(
+        radius, xp.norm(rel), radius + robot_radius[..., None], velocity[..., 0]
+    )
+    lead = tuple(vel.shape)
+    columns = [rotated, xp.stack(rest, -1)]  # px, py, vx, vy | r, distance, r + r_h
+    if config.observe_worker_type:
+        # One-hot type and zone, as rows of a [3, 4] table.
+        columns.append(type_table(zones)[state.worker_type])
+    workers = xp.cat([xp.expand(col, (*lead, col.shape[-1])) for col in columns], -1)
+    mask = xp.expand(state.active, workers.shape[:-1])
+    workers = xp.where(mask[..., None], workers, 0.0)
+    return {"robot_state": robot_state, "workers": workers, "worker_mask": xp.copy(mask)}
+
+
+def type_table(zones):
+    """``[3, 4]``: each type's one-hot row and its zone radius (kept per zone values on
+    the host, where building it costs more than the lookup)."""
+    xp = namespace(zones)
+    build = lambda: xp.cat([xp.eye(3, zones), zones[:, None]], 1)
+    if xp is TORCH:
+        return build()
+    return host_memo(("type_table", zones.dtype.char, zones.tobytes()), build)
+
+
+class Tables(NamedTuple):
+    """The constant tables the rules read, as tensors or numpy arrays.
+
+    Attributes:
+        actions: ``[81, 2]`` CrowdNav's discrete actions (:func:`~casn_marl.actions.action_table`).
+        reward_zones: ``[3]`` metres, the zone per type the reward uses (per type, or uniform).
+        discomfort_factor: ``[3]`` f per type.
+        zones: ``[3]`` metres, each type's work-zone radius (Table 1).
+    """
+
+    actions: torch.Tensor
+    reward_zones: torch.Tensor
+    discomfort_factor: torch.Tensor
+    zones: torch.Tensor
+
+
+def to_world_frame(rows, state: WorldState, config: CrowdConfig):
+    """Holonomic action rows ``[B, K, 2]`` rotated from ``state``'s goal frame when
+    ``config.action_frame == "goal"`` (else unchanged)."""
+    if config.action_frame != "goal":
+        return rows
+    xp = namespace(rows)
+    to_goal = state.robot_goal - state.robot_position
+    rot = xp.atan2(to_goal[:, 1], to_goal[:, 0])
+    c, s = xp.cos(rot)[:, None], xp.sin(rot)[:, None]
+    x, y = rows[..., 0], rows[..., 1]
+    return xp.stack([x * c - y * s, x * s + y * c], -1)
+
+
+def decode_action(action, state: WorldState, actions, config: CrowdConfig):
+    """The robot's world velocity ``[B, 2]`` and heading ``[B]`` from an action.
+
+    Discrete actions are indices ``[B]`` into the 81 CrowdNav ``actions [81, 2]``;
+    continuous ones are velocities ``[B, 2]`` (holonomic) or ``(speed, rotation)`` rows
+    (unicycle), clipped to v_pref. With ``action_frame="goal"`` holonomic velocities are
+    in the goal frame (x toward the goal) and are rotated to the world here.
+    """
+    xp = namespace(state.robot_position)
+    if config.robot_action == "discrete":
+        rows = actions[xp.int64(action)]
+    else:
+        rows = xp.like_float(action, state.robot_position)
+        if config.kinematics == "holonomic":
+            speed = xp.norm(rows)[:, None]
+            cap = state.robot_v_pref[:, None]
+            rows = xp.where(speed > cap, rows * cap / xp.clamp_min(speed, 1e-12), rows)
+        else:
+            rows = xp.stack(
+                [
+                    xp.clip(rows[:, 0], 0, config.robot_v_pref),
+                    xp.clip(rows[:, 1], -math.pi / 4, math.pi / 4),
+                ],
+                -1,
+            )
+    rows = to_world_frame(rows[:, None], state, config)[:, 0]
+    return robot_velocity(rows, state.robot_heading, config.kinematics)
+
+
+def candidate_velocities(state: WorldState, actions, config: CrowdConfig):
+    """World velocity ``[B, A, 2]`` and heading ``[B, A]`` of every discrete action of
+    ``actions [A, 2]`` from ``state`` ``[B]`` (torch-only): the decoding of
+    :func:`decode_action`, for all candidates at once."""
+    b, a = state.robot_position.shape[0], actions.shape[0]
+    rows = to_world_frame(actions.expand(b, a, 2), state, config)
+    v, heading = robot_velocity(
+        rows.reshape(b * a, 2), state.robot_heading.repeat_interleave(a), config.kinematics
+    )
+    return v.reshape(b, a, 2), heading.reshape(b, a)
+
+
+def world_step(
+    state: WorldState, robot_action, worker_velocity, tables: Tables, config: CrowdConfig
+) -> tuple[Transition, dict]:
+    """One step of every env of ``state`` ``[B]``: the robot's action decoded, the
+    :func:`transition`, and the step's metrics (:func:`~casn_marl.metrics.step_metrics`).
+
+    Args:
+        state: the state before the step.
+        robot_action: ``[B]`` discrete indices or ``[B, 2]`` continuous commands.
+        worker_velocity: ``[B, N, 2]`` the workers' capped commands.
+        tables: the :class:`Tables`.
+        config: the world's config.
+
+    Returns:
+        ``(transition, metrics)``; neither is masked by which envs are live.
+    """
+    v_robot, heading = decode_action(robot_action, state, tables.actions, config)
+    step = transition(
+        state,
+        v_robot,
+        heading,
+        worker_velocity,
+        config,
+        tables.reward_zones,
+        tables.discomfort_factor,
+    )
+    timeout, collision, success = step.outcome
+    metrics = step_metrics(
+        step.separation, state.worker_type, state.active, tables.zones, collision, success, timeout
+    )
+    return step, metrics
+
+
+def cap_worker_velocity(v, v_pref, static, active) -> torch.Tensor:
+    """Cap worker commands ``[..., N, 2]`` (m/s) at ``v_pref [..., N]``; static and
+    inactive workers get 0 (torch-only). The one velocity cap of the live step and the
+    crowd bank."""
+    speed = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
+    cap = v_pref[..., None]
+    v = torch.where(speed > cap, v * cap / speed.clamp_min(1e-12), v)
+    still = (static | ~active)[..., None]
+    return torch.where(still, torch.zeros_like(v), v)
+
+
+def worker_goal_reward(position, goal, radius, active, reached, live, reward: float):
+    """The workers' goal reward of a step.
+
+    Args:
+        position: ``[B, N, 2]`` the workers' positions after the step.
+        goal, radius, active: ``[B, N, 2]``, ``[B, N]``, ``[B, N]`` the workers'.
+        reached: ``[B, N]`` bool, who had reached their goal before this step.
+        live: ``[B]`` bool, the envs that stepped.
+        reward: the reward of reaching the goal (``config.worker_goal_reward``).
+
+    Returns:
+        ``(worker_reward [B, N], at_goal [B, N])``: ``reward`` for the active workers of
+        live envs that are at their goal for the first time, and who is at the goal now
+        (to merge into ``reached``).
+    """
+    xp = namespace(position)
+    at_goal = (xp.norm(position - goal) < radius) & active
+    first = at_goal & ~reached & live[:, None]
+    return xp.like_float(first, position) * reward, at_goal
+
+
+def worker_observation_tables(state: WorldState, zones, humans_see_robot: bool) -> tuple:
+    """What :func:`observe_workers` reads that stays fixed within an episode
+    (torch-only): the own columns after velocity ``[B, N, 8]`` (:data:`WORKER_OWN_COLUMNS`
+    from ``goal`` on) and the mask of what each worker sees ``[B, N, N + 1]``."""
+    b, n = state.active.shape
+    one_hot = torch.nn.functional.one_hot(state.worker_type, 3).to(state.radius.dtype)
+    own_fixed = torch.cat(
+        [
+            state.goal,
+            state.radius[..., None],
+            state.v_pref[..., None],
+            one_hot,
+            zones[state.worker_type][..., None],
+        ],
+        dim=-1,
+    )
+    seen = torch.cat([state.active, torch.full_like(state.active[:, :1], humans_see_robot)], 1)
+    mask = seen[:, None, :].expand(b, n, n + 1).clone()
+    mask[:, :, :n] &= ~torch.eye(n, dtype=torch.bool, device=mask.device)[None]
+    mask &= state.active[..., None]
+    return own_fixed, mask
+
+
+def observe_workers(state: WorldState, own_fixed, mask) -> dict:
+    """Each worker's own full state and what it sees of the others.
+
+    Args:
+        state: ``[B]`` leading dims.
+        own_fixed, mask: :func:`worker_observation_tables` of that state.
+
+    Returns:
+        ``own [B, N, 12]``: px, py, vx, vy, gx, gy, radius, v_pref, type one-hot, zone;
+        ``others [B, N, N + 1, 5]``: px, py, vx, vy, radius of every worker slot and,
+        last, the robot; ``others_mask [B, N, N + 1]``: active others (never itself),
+        the robot only when ``humans_see_robot``.
+    """
+    xp = namespace(state.position)
+    position, velocity = state.position, state.velocity
+    own = xp.cat([position, velocity, own_fixed], -1)
+    robot = [state.robot_position, state.robot_velocity, state.robot_radius[:, None]]
+    agents = xp.cat(
+        [xp.cat([position, velocity, state.radius[..., None]], -1), xp.cat(robot, -1)[:, None]],
+        1,
+    )  # [B, N + 1, 5]
+    others = xp.where(mask[..., None], agents[:, None], 0.0)  # [B, N, N + 1, 5]
+    return {"own": own, "others": others, "others_mask": xp.copy(mask)}

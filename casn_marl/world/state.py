@@ -1,0 +1,137 @@
+"""The world's state, each field declared once.
+
+Three dataclasses share the field declarations by inheritance:
+
+* :class:`WorkerFields`: the workers' tensors, shared by the two views below;
+* :class:`WorldState` (``WorkerFields`` + the robot + the clock): what the rules of
+  :mod:`casn_marl.world.rules` read, with free leading dims;
+* :class:`CrowdWorldState` (``WorldState`` + the bookkeeping): every state tensor of a
+  :class:`~casn_marl.world.CrowdWorld`, which allocates its attributes from it and builds
+  its ``state_dict`` from its :func:`~dataclasses.fields`.
+
+:class:`~casn_marl.humans.CrowdState`, what a human policy reads, is ``WorkerFields`` plus
+the robot's position, velocity and radius and the crowd's settings.
+
+Each field carries its shape after ``[B]`` (``()``, ``(2,)``, ``("N",)`` or
+``("N", 2)``), its dtype (``"float"``: the world's) and its initial value (a number, or
+the name of a :class:`~casn_marl.config.CrowdConfig` attribute) in its metadata.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+import torch
+
+__all__ = [
+    "WorkerFields",
+    "WorldState",
+    "CrowdWorldState",
+    "STATE_FIELDS",
+    "WORLD_STATE_FIELDS",
+    "EPISODE_FIELDS",
+]
+
+_DTYPES = {"float": None, "int64": torch.int64, "bool": torch.bool}
+
+
+def _tensor(*shape, dtype: str = "float", fill: float | bool | str = 0):
+    """A state field: ``[B, *shape]`` (``"N"``: the worker slots) of ``dtype``, starting
+    at ``fill`` (a number, or the name of a config attribute)."""
+    return field(metadata={"shape": shape, "dtype": dtype, "fill": fill})
+
+
+@dataclass(frozen=True, slots=True)
+class WorkerFields:
+    """The workers' tensors (leading dims ``[...]``, ``[B]`` in the world).
+
+    Attributes:
+        position, velocity, goal: ``[..., N, 2]`` metres, metres per second.
+        radius, v_pref: ``[..., N]`` metres, metres per second.
+        worker_type: ``[..., N]`` int64 :class:`~casn_marl.worker_types.WorkerType`.
+        active: ``[..., N]`` bool; inactive slots take no part in any rule.
+    """
+
+    position: torch.Tensor = _tensor("N", 2)
+    velocity: torch.Tensor = _tensor("N", 2)
+    goal: torch.Tensor = _tensor("N", 2)
+    radius: torch.Tensor = _tensor("N", fill="human_radius")
+    v_pref: torch.Tensor = _tensor("N", fill="human_v_pref")
+    worker_type: torch.Tensor = _tensor("N", dtype="int64")
+    active: torch.Tensor = _tensor("N", dtype="bool", fill=False)
+
+
+@dataclass(frozen=True, slots=True)
+class WorldState(WorkerFields):
+    """The world's state as one object: what the rules read (references, not copies).
+
+    Leading dims ``[...]`` are free and broadcast: ``[B]`` for the world
+    (:meth:`CrowdWorld.state <casn_marl.world.CrowdWorld.state>`); in the SARL lookahead
+    the robot's fields are ``[B, A]``, one per candidate action, and the workers'
+    ``[B, 1]`` (:meth:`unsqueeze`).
+
+    A plain dataclass, not a tensorclass: one is built every step, so it must be cheap to
+    build and read, and its fields broadcast instead of sharing one batch size.
+
+    Attributes:
+        robot_position, robot_velocity, robot_goal: ``[..., 2]``.
+        robot_heading: ``[...]`` radians; robot_radius, robot_v_pref: ``[...]``.
+        time: ``[...]`` seconds elapsed in the episode.
+
+    The workers' fields are those of :class:`WorkerFields`.
+    """
+
+    robot_position: torch.Tensor = _tensor(2)
+    robot_velocity: torch.Tensor = _tensor(2)
+    robot_goal: torch.Tensor = _tensor(2)
+    robot_heading: torch.Tensor = _tensor()
+    robot_radius: torch.Tensor = _tensor(fill="robot_radius")
+    robot_v_pref: torch.Tensor = _tensor(fill="robot_v_pref")
+    time: torch.Tensor = _tensor()
+
+    def unsqueeze(self, dim: int) -> WorldState:
+        """Every field with a new leading dim of size 1 at ``dim`` (``0 <= dim <=`` the
+        number of leading dims), e.g. ``[B] -> [B, 1]`` to broadcast against candidates."""
+        return WorldState(**{k: getattr(self, k).unsqueeze(dim) for k in WORLD_STATE_FIELDS})
+
+
+@dataclass(frozen=True, slots=True)
+class CrowdWorldState(WorldState):
+    """Every state tensor of a :class:`~casn_marl.world.CrowdWorld`, ``[B]`` leading dims.
+
+    Attributes:
+        static: ``[B, N]`` bool, workers held still whatever their policy says.
+        reached: ``[B, N]`` bool, workers that reached their goal this episode.
+        done: ``[B]`` bool, envs whose episode ended (frozen until reset).
+        seed: ``[B]`` int64, each env's episode seed.
+        needs_reset: ``[B]`` bool, envs never reset (or restored without a reset).
+    """
+
+    static: torch.Tensor = _tensor("N", dtype="bool", fill=False)
+    reached: torch.Tensor = _tensor("N", dtype="bool", fill=False)
+    done: torch.Tensor = _tensor(dtype="bool", fill=True)
+    seed: torch.Tensor = _tensor(dtype="int64")
+    needs_reset: torch.Tensor = _tensor(dtype="bool", fill=True)
+
+    @classmethod
+    def allocate(cls, batch_size: int, config, dtype, device) -> CrowdWorldState:
+        """The initial state of ``batch_size`` envs of ``config`` (float fields ``dtype``)."""
+        sizes = {"N": config.max_humans}
+        tensors = {}
+        for f in fields(cls):
+            spec = f.metadata
+            shape = (batch_size, *(sizes.get(d, d) for d in spec["shape"]))
+            fill = spec["fill"]
+            fill = getattr(config, fill) if isinstance(fill, str) else fill
+            kind = _DTYPES[spec["dtype"]] or dtype
+            tensors[f.name] = torch.full(shape, fill, dtype=kind, device=device)
+        return cls(**tensors)
+
+
+#: Every state tensor of a world, in ``state_dict`` order.
+STATE_FIELDS = tuple(f.name for f in fields(CrowdWorldState))
+#: The fields of :class:`WorldState`.
+WORLD_STATE_FIELDS = tuple(f.name for f in fields(WorldState))
+#: The running episode sums (:class:`~casn_marl.metrics.EpisodeAccumulator`), saved under
+#: ``episode.<name>`` in a world's ``state_dict``.
+EPISODE_FIELDS = ("steps", "violation_steps", "violation_separation_sum", "discounted_return")

@@ -1,0 +1,572 @@
+"""The batched, tensor-native crowd world: the one simulator every view is built on.
+
+``B`` environments, each with one robot and up to ``N`` worker slots (an active mask lets
+5 and 10 workers share a batch). :class:`CrowdWorld` holds the state
+(:class:`~casn_marl.world.state.CrowdWorldState`'s fields, as attributes), asks the human
+policy (or the crowd bank) for the workers' commands, and applies the rules of
+:mod:`casn_marl.world.rules`; the views (PettingZoo, Gymnasium, TorchRL) only translate.
+
+Environments that finished stay frozen until they are reset.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from ..actions import action_table
+from ..arrays import TORCH
+from ..config import CrowdConfig
+from ..geometry import separation_along_step
+from ..humans import CROWD_STATE_TENSORS, CrowdState, make_human_policy
+from ..metrics import EpisodeAccumulator
+from ..scenarios import sample_crowd
+from .bank import STATELESS_POLICIES, CrowdBank, banks_trajectories
+from .memo import TensorMemo
+from .rules import (
+    Tables,
+    candidate_velocities,
+    cap_worker_velocity,
+    decode_action,
+    observe_robot,
+    observe_workers,
+    worker_goal_reward,
+    worker_observation_tables,
+    world_step,
+)
+from .state import EPISODE_FIELDS, STATE_FIELDS, WORLD_STATE_FIELDS, CrowdWorldState, WorldState
+
+__all__ = ["CrowdWorld", "StepResult"]
+
+# What a step moves, in the envs that are live.
+_MOVED = ("robot_position", "robot_velocity", "robot_heading", "position", "velocity", "time")
+
+
+@dataclass
+class StepResult:
+    """What one :meth:`CrowdWorld.step` returns; every tensor has leading dim B.
+
+    Attributes:
+        reward: ``[B]`` the robot's reward.
+        worker_reward: ``[B, N]``.
+        terminated: ``[B]`` success or collision.
+        truncated: ``[B]`` timeout.
+        separation: ``[B, N]`` per-worker separation along the step (inf when inactive).
+        info: per-step metrics: ``min_separation [B]``, ``violation [B, 3]``,
+            ``violation_separation [B, 3]``, ``event [B]``, ``collision``, ``success``,
+            ``timeout`` ``[B]``.
+        episode: per-episode entries (:data:`~casn_marl.metrics.EPISODE_KEYS`) as of this
+            step; meaningful where ``done``.
+        live: ``[B]`` envs that actually stepped (those already done did not).
+    """
+
+    reward: torch.Tensor
+    worker_reward: torch.Tensor
+    terminated: torch.Tensor
+    truncated: torch.Tensor
+    separation: torch.Tensor
+    info: dict
+    episode: dict
+    live: torch.Tensor
+
+    @property
+    def done(self) -> torch.Tensor:
+        return self.terminated | self.truncated
+
+
+def _check_torch(xp) -> None:
+    if xp is not TORCH:
+        raise ValueError(
+            "xp: a CrowdWorld computes on torch; numpy arrays come from a HostCrowdWorld "
+            "(casn_marl.world.host)"
+        )
+
+
+class CrowdWorld:
+    """B environments of one robot and up to N workers, stepped as tensors.
+
+    Args:
+        config: a :class:`~casn_marl.config.CrowdConfig` (or keyword overrides).
+        batch_size: B.
+        device: torch device of every tensor.
+        dtype: floating dtype of the world.
+        human_policy: a registered name, a :class:`~casn_marl.humans.HumanPolicy`, a
+            callable, a TensorDict module, or None (all worker actions explicit).
+
+    The state tensors are public attributes, one per field of
+    :class:`~casn_marl.world.state.CrowdWorldState`: ``robot_position [B, 2]``,
+    ``robot_velocity [B, 2]``, ``robot_goal [B, 2]``, ``robot_heading [B]``,
+    ``robot_radius [B]``, ``position/velocity/goal [B, N, 2]``, ``radius/v_pref [B, N]``,
+    ``worker_type [B, N]``, ``active/static/reached [B, N]``, ``time [B]``, ``done [B]``,
+    ``seed [B]``, ``needs_reset [B]``. The constant tables are ``zones``,
+    ``reward_zones``, ``discomfort_factor`` and ``actions`` (:class:`~casn_marl.world.rules.Tables`).
+    """
+
+    #: Whether :meth:`step` runs on numpy views: never here; see
+    #: :class:`~casn_marl.world.host.HostCrowdWorld`.
+    host_step = False
+
+    def __init__(
+        self,
+        config: CrowdConfig | None = None,
+        batch_size: int = 1,
+        *,
+        device="cpu",
+        dtype=torch.float32,
+        human_policy="orca",
+        **overrides,
+    ):
+        if config is None:
+            config = CrowdConfig.from_kwargs(**overrides)
+        elif overrides:
+            config = config.replace(**overrides)
+        if not isinstance(batch_size, int) or batch_size < 1:
+            raise ValueError(f"batch_size: expected a positive int, got {batch_size!r}")
+        self.config = config
+        self.batch_size = batch_size
+        self.device = torch.device(device)
+        self.dtype = dtype
+        self.human_policy = make_human_policy(human_policy, config)
+        f = dict(dtype=dtype, device=self.device)
+        self.zones = torch.tensor(config.zones, **f)
+        self.reward_zones = (
+            self.zones if config.reward == "casn" else torch.full((3,), config.uniform_zone, **f)
+        )
+        self.discomfort_factor = torch.tensor(config.discomfort_factor, **f)
+        self.actions = action_table(config.kinematics, config.robot_v_pref, **f)
+        initial = CrowdWorldState.allocate(batch_size, config, dtype, self.device)
+        for k in STATE_FIELDS:
+            setattr(self, k, getattr(initial, k))
+        self.episodes = EpisodeAccumulator(
+            batch_size, self.device, dtype, config.gamma ** (config.time_step * config.robot_v_pref)
+        )
+        #: Prefetched crowds (:meth:`prefetch`), None until a view prefetches.
+        self.bank: CrowdBank | None = None
+        # Each env's banked crowd: chunk id (-1: live policy) and row in that chunk.
+        self._bank_chunk = torch.full((batch_size,), -1, dtype=torch.int64, device=self.device)
+        self._bank_row = torch.zeros(batch_size, dtype=torch.int64, device=self.device)
+        self._bank_ids: set[int] = set()
+        # The policy's answer, reused until the state changes (see policy_actions).
+        self._policy_memo = TensorMemo(guard_result=True)
+        self._worker_tables = TensorMemo()  # see worker_observation
+
+    # -- reset ------------------------------------------------------------------------------
+    def _env_ids_and_seeds(self, seeds, env_ids) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(env_ids [E], seeds [E])`` int64, checked (default: every env)."""
+        if env_ids is None:
+            env_ids = torch.arange(self.batch_size, device=self.device)
+        env_ids = torch.as_tensor(env_ids, device=self.device).to(torch.int64).reshape(-1)
+        seeds = torch.as_tensor(seeds, device=self.device).to(torch.int64).reshape(-1)
+        if seeds.numel() == 1 and env_ids.numel() != 1:
+            raise ValueError("seeds: give one seed per reset environment")
+        if seeds.shape != env_ids.shape:
+            raise ValueError(
+                f"seeds: expected shape {list(env_ids.shape)}, got {list(seeds.shape)}"
+            )
+        if env_ids.numel() and (int(env_ids.min()) < 0 or int(env_ids.max()) >= self.batch_size):
+            raise ValueError(f"env_ids: indices must lie in [0, {self.batch_size})")
+        return env_ids, seeds
+
+    def reset(self, seeds, env_ids=None, n_humans=None, *, config: CrowdConfig | None = None):
+        """Start new episodes.
+
+        Args:
+            seeds: ``[E]`` episode seeds (an int for one env); each seed fixes its crowd.
+            env_ids: ``[E]`` indices of the envs to reset (default: all B).
+            n_humans: ``[E]`` worker counts, or None to draw from ``config.n_humans``.
+            config: the config these episodes start from (their crowd and the robot's
+                start), e.g. a curriculum stage's; default the world's. The world's own
+                config still governs every step.
+        """
+        config = self.config if config is None else config
+        env_ids, seeds = self._env_ids_and_seeds(seeds, env_ids)
+        if n_humans is not None:
+            n_humans = (
+                torch.as_tensor(n_humans, device=self.device).to(torch.int64).expand(env_ids.shape)
+            )
+            if env_ids.numel() and (
+                int(n_humans.max()) > self.config.max_humans or int(n_humans.min()) < 0
+            ):
+                raise ValueError(
+                    f"n_humans: counts must lie in [0, max_humans={self.config.max_humans}]"
+                )
+        if config.max_humans != self.config.max_humans:
+            raise ValueError(
+                f"config: max_humans={config.max_humans}, this world has "
+                f"{self.config.max_humans} worker slots"
+            )
+        if self.bank is None:
+            crowd, banked = sample_crowd(config, seeds, n_humans, dtype=self.dtype), None
+        else:
+            crowd, banked = self.bank.take(config, seeds, n_humans, self.dtype)
+        self._start(seeds, env_ids, crowd, banked, config=config)
+
+    def reset_with_crowds(self, crowds, seeds, env_ids=None) -> None:
+        """Start episodes from given crowds instead of sampled ones.
+
+        Args:
+            crowds: ``E`` crowd dicts (see :func:`~casn_marl.scenarios.given_crowds`,
+                which validates them, naming the crowd's index and the field).
+            seeds: ``[E]`` episode seeds (reported, and drawing absent worker types).
+            env_ids: ``[E]`` envs to reset (default: all B).
+        """
+        from ..scenarios import given_crowds
+
+        env_ids, seeds = self._env_ids_and_seeds(seeds, env_ids)
+        if len(crowds) != env_ids.numel():
+            raise ValueError(f"crowds: expected {env_ids.numel()} crowds, got {len(crowds)}")
+        crowd, robot = given_crowds(self.config, list(crowds), seeds, dtype=self.dtype)
+        live = None if self.bank is None else (torch.full_like(seeds, -1), seeds * 0)
+        self._start(seeds, env_ids, crowd, live, robot)
+
+    def _start(self, seeds, env_ids, crowd, banked, robot=None, config=None) -> None:
+        """Write the starts of ``env_ids`` ``[E]``: ``crowd``, and ``robot`` (a
+        :class:`~casn_marl.scenarios.RobotStart`, or None for ``config``'s robot);
+        ``banked``: each env's ``(chunk id [E], row [E])`` in the bank, or None."""
+        cfg = self.config if config is None else config
+        self.position[env_ids] = crowd.position
+        self.goal[env_ids] = crowd.goal
+        self.velocity[env_ids] = 0
+        self.radius[env_ids] = crowd.radius
+        self.v_pref[env_ids] = crowd.v_pref
+        self.worker_type[env_ids] = crowd.worker_type
+        self.active[env_ids] = crowd.active
+        self.static[env_ids] = crowd.static
+        self.reached[env_ids] = False
+        if robot is None:
+            f = dict(dtype=self.dtype, device=self.device)
+            self.robot_position[env_ids] = torch.tensor(cfg.robot_start, **f)
+            self.robot_goal[env_ids] = torch.tensor(cfg.robot_goal, **f)
+            self.robot_radius[env_ids] = cfg.robot_radius
+            self.robot_v_pref[env_ids] = cfg.robot_v_pref
+        else:
+            self.robot_position[env_ids] = robot.position
+            self.robot_goal[env_ids] = robot.goal
+            self.robot_radius[env_ids] = robot.radius
+            self.robot_v_pref[env_ids] = robot.v_pref
+        self.robot_velocity[env_ids] = 0
+        self.robot_heading[env_ids] = torch.pi / 2
+        self.time[env_ids] = 0
+        self.done[env_ids] = False
+        self.needs_reset[env_ids] = False
+        self.seed[env_ids] = seeds
+        self.episodes.reset(env_ids)
+        if self.bank is not None:
+            self._bank_chunk[env_ids], self._bank_row[env_ids] = banked
+            self._bank_ids = set(self._bank_chunk.unique().tolist()) - {-1}
+        if self.human_policy is not None:
+            self.human_policy.reset(self.crowd_state(), env_ids)
+
+    def prefetch(self, seeds, n_humans=None, *, simulate: bool = True) -> None:
+        """Prepare the crowds of episodes to come, in one batch.
+
+        Their starts are sampled now; where the crowd is a pure function of the seed (it
+        does not see the robot and follows a stateless built-in policy, see
+        :mod:`casn_marl.world.bank`) their trajectories are simulated ahead too, block by
+        block as the episodes reach them. A later :meth:`reset` with one of these seeds
+        (and the same config and counts) then takes its crowd from the bank, and
+        :meth:`step` its worker velocities: the same bits as the live policy, at the cost
+        of a large batch.
+
+        Args:
+            seeds: ``[K]`` episode seeds.
+            n_humans: ``[K]`` worker counts, or None to draw them from the seeds (as
+                :meth:`reset` does without counts).
+            simulate: also bank the trajectories where exact (False: the starts only,
+                for batches large enough that the live policy is as cheap per env).
+        """
+        seeds = torch.as_tensor(seeds, device=self.device).to(torch.int64).reshape(-1)
+        if self.bank is None:
+            self.bank = CrowdBank()
+        exact = simulate and banks_trajectories(self.config, self.human_policy)
+        horizon = self.config.max_steps if exact else None
+        self.bank.prefetch(
+            self.config, seeds, n_humans, self.dtype, self.human_policy, horizon, self._bank_ids
+        )
+
+    def prefetched(self, seeds, n_humans=None) -> torch.Tensor:
+        """``[E]`` bool: whether :meth:`reset` would take these seeds' crowds from the bank."""
+        seeds = torch.as_tensor(seeds, device=self.device).to(torch.int64).reshape(-1)
+        if self.bank is None:
+            return torch.zeros_like(seeds, dtype=torch.bool)
+        if n_humans is not None:
+            n_humans = torch.as_tensor(n_humans, device=self.device).to(torch.int64)
+            n_humans = n_humans.expand(seeds.shape)
+        return self.bank.lookup(self.config, seeds, n_humans)[0] >= 0
+
+    # -- checkpoints ------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """Every state tensor (copies; :data:`~casn_marl.world.state.STATE_FIELDS`), and the
+        episode sums under ``episode.<name>``, for checkpoints."""
+        state = {k: getattr(self, k).clone() for k in STATE_FIELDS}
+        state.update({f"episode.{k}": getattr(self.episodes, k).clone() for k in EPISODE_FIELDS})
+        return state
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore :meth:`state_dict`; shapes must match this world's ``[B, N]``. Every
+        entry is checked before any is written.
+
+        A stateful human policy (``rvo2``) is reset for every env, since its own
+        simulators are not part of the state.
+        """
+        owners = [(k, k, self) for k in STATE_FIELDS]
+        owners += [(f"episode.{k}", k, self.episodes) for k in EPISODE_FIELDS]
+        for key, name, owner in owners:
+            if key not in state:
+                raise ValueError(f"state_dict: missing {key!r}")
+            cur, new = getattr(owner, name), state[key]
+            if not isinstance(new, torch.Tensor) or new.shape != cur.shape:
+                shape = list(new.shape) if isinstance(new, torch.Tensor) else type(new).__name__
+                raise ValueError(
+                    f"state_dict: {key} has shape {shape}, this world needs {list(cur.shape)}"
+                )
+        for key, name, owner in owners:
+            cur = getattr(owner, name)
+            setattr(owner, name, state[key].to(device=cur.device, dtype=cur.dtype).clone())
+        self._bank_chunk.fill_(-1)  # restored episodes move by the live policy
+        self._bank_ids = set()
+        if self.human_policy is not None:
+            self.human_policy.reset(
+                self.crowd_state(), torch.arange(self.batch_size, device=self.device)
+            )
+
+    # -- views of the state ---------------------------------------------------------------
+    @property
+    def tables(self) -> Tables:
+        """The constant :class:`~casn_marl.world.rules.Tables` the rules read."""
+        return Tables(self.actions, self.reward_zones, self.discomfort_factor, self.zones)
+
+    def state(self, xp=TORCH) -> WorldState:
+        """The :class:`~casn_marl.world.state.WorldState` the rules read, ``[B]`` leading
+        dims: references to the tensors (``xp``: torch only; see
+        :class:`~casn_marl.world.host.HostCrowdWorld` for numpy views)."""
+        _check_torch(xp)
+        return WorldState(*map(self.__getattribute__, WORLD_STATE_FIELDS))
+
+    def crowd_state(self) -> CrowdState:
+        """The :class:`~casn_marl.humans.CrowdState` human policies read."""
+        return CrowdState(
+            **{k: getattr(self, k) for k in CROWD_STATE_TENSORS},
+            robot_visible=self.config.humans_see_robot,
+            time_step=self.config.time_step,
+            config=self.config,
+        )
+
+    def separation_now(self, env_ids: torch.Tensor | None = None) -> torch.Tensor:
+        """``[E, N]`` each worker's current surface-to-surface distance from the robot
+        (inf for inactive slots): the separation before any step, at a reset.
+
+        Args:
+            env_ids: ``[E]`` the envs (default: all B).
+        """
+        pick = slice(None) if env_ids is None else env_ids
+        robot, position = self.robot_position[pick], self.position[pick]
+        separation = separation_along_step(
+            robot,
+            torch.zeros_like(robot),
+            self.robot_radius[pick],
+            position,
+            torch.zeros_like(position),
+            self.radius[pick],
+            self.config.time_step,
+        )
+        return torch.where(self.active[pick], separation, float("inf"))
+
+    def worker_zone(self) -> torch.Tensor:
+        """``[B, N]`` each worker's work-zone radius (Table 1 by type)."""
+        return self.zones[self.worker_type]
+
+    # -- actions ----------------------------------------------------------------------------
+    def decode_robot_action(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Robot velocity ``[B, 2]`` and heading ``[B]`` from an action; see
+        :func:`~casn_marl.world.rules.decode_action`."""
+        return decode_action(action, self.state(), self.actions, self.config)
+
+    def candidate_actions(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """World velocity ``[B, A, 2]`` and heading ``[B, A]`` of every discrete action.
+
+        The one decoding of the 81 actions that the lookahead and the ORCA demonstrator
+        share with :meth:`step`.
+        """
+        return candidate_velocities(self.state(), self.actions, self.config)
+
+    def policy_actions(self) -> torch.Tensor:
+        """``[B, N, 2]`` worker commands from the human policy (zeros without one).
+
+        A stateless built-in policy's answer is a function of the state alone, so it is
+        kept until the state changes (:class:`~casn_marl.world.memo.TensorMemo`): the step
+        that follows a SARL lookahead reuses the lookahead's call instead of running ORCA a
+        second time.
+        """
+        if self.human_policy is None:
+            return torch.zeros_like(self.velocity)
+        if type(self.human_policy) not in STATELESS_POLICIES:
+            return self._call_policy()
+        inputs = [getattr(self, k) for k in CROWD_STATE_TENSORS]
+        return self._policy_memo.get([*inputs, self.human_policy, self.config], self._call_policy)
+
+    def _call_policy(self) -> torch.Tensor:
+        v = self.human_policy(self.crowd_state())
+        if v.shape != self.velocity.shape:
+            raise ValueError(
+                f"human_policy: expected velocities of shape "
+                f"{list(self.velocity.shape)}, got {list(v.shape)}"
+            )
+        return v.to(dtype=self.dtype, device=self.device)
+
+    def clip_worker_velocity(self, v: torch.Tensor) -> torch.Tensor:
+        """Cap worker commands ``[B, N, 2]`` at v_pref; static and inactive ones are 0
+        (:func:`~casn_marl.world.rules.cap_worker_velocity`)."""
+        return cap_worker_velocity(v, self.v_pref, self.static, self.active)
+
+    def worker_commands(self) -> torch.Tensor:
+        """``[B, N, 2]`` the capped commands the workers take in the next :meth:`step`
+        without explicit actions: the bank's where the env plays a banked crowd, else the
+        human policy's (kept for that step, see :meth:`policy_actions`)."""
+        return self._worker_commands(~self.done, None, None)
+
+    def _worker_commands(self, live, worker_velocity, worker_override, banked=None):
+        """``[B, N, 2]`` capped worker velocities of this step: explicit ones where given,
+        else the human policy's, read from the bank for envs that play a banked crowd.
+        ``banked``: the bank's ``(commands, on_bank)`` if already read."""
+        # The policy or config may have been swapped since the prefetch: then live.
+        if banked is None and self._bank_ids and banks_trajectories(self.config, self.human_policy):
+            banked = self._bank_commands(live)
+            if worker_velocity is None and bool(banked[1].all()):
+                return banked[0]
+        banked, on_bank = (None, None) if banked is None else banked
+        if worker_velocity is None:
+            command = self.clip_worker_velocity(self._policy_rows(on_bank))
+        else:
+            override = torch.ones_like(self.active) if worker_override is None else worker_override
+            if on_bank is not None:  # explicit actions take an env off its banked crowd
+                touched = override.any(dim=1)
+                on_bank = on_bank & ~touched
+                self._bank_chunk = torch.where(touched, -1, self._bank_chunk)
+            if bool(override.all()):
+                command = worker_velocity.to(self.dtype)
+            else:
+                command = torch.where(
+                    override[..., None], worker_velocity.to(self.dtype), self._policy_rows(on_bank)
+                )
+            command = self.clip_worker_velocity(command)
+        if on_bank is not None:
+            command = torch.where(on_bank[:, None, None], banked, command)
+        return command
+
+    def _bank_commands(self, live) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(commands [B, N, 2], on_bank [B])`` the bank's commands of this step
+        (:meth:`CrowdBank.commands <casn_marl.world.bank.CrowdBank.commands>`)."""
+        commands, on_bank, self._bank_chunk = self.bank.commands(
+            self._bank_ids, self._bank_chunk, self._bank_row, self.episodes.sums()["steps"],
+            live, self.position, self.velocity, self.human_policy, self.config.time_step,
+        )  # fmt: skip
+        return commands, on_bank
+
+    def _policy_rows(self, skip: torch.Tensor | None) -> torch.Tensor:
+        """The human policy's ``[B, N, 2]`` velocities, computed only for the envs not in
+        ``skip [B]`` (zeros there); exact for the policies the bank admits, whose rows are
+        independent of each other."""
+        if skip is None or not bool(skip.any()):
+            return self.policy_actions()
+        rows = (~skip).nonzero().squeeze(1)
+        out = torch.zeros_like(self.velocity)
+        if rows.numel():
+            state = self.crowd_state()
+            sub = {k: getattr(state, k)[rows] for k in CROWD_STATE_TENSORS}
+            v = self.human_policy(
+                CrowdState(
+                    **sub,
+                    robot_visible=state.robot_visible,
+                    time_step=state.time_step,
+                    config=state.config,
+                )
+            )
+            out[rows] = v.to(dtype=self.dtype, device=self.device)
+        return out
+
+    # -- the step ---------------------------------------------------------------------------
+    def _check_started(self, needs_reset) -> None:
+        if bool(needs_reset.any()):
+            missing = self.needs_reset.nonzero().squeeze(1).tolist()
+            raise RuntimeError(f"step() before reset() for env(s) {missing[:8]}")
+
+    def step(
+        self,
+        robot_action: torch.Tensor,
+        worker_velocity: torch.Tensor | None = None,
+        worker_override: torch.Tensor | None = None,
+    ) -> StepResult:
+        """Advance every live environment by one ``time_step``.
+
+        Args:
+            robot_action: ``[B]`` discrete indices or ``[B, 2]`` continuous commands.
+            worker_velocity: ``[B, N, 2]`` explicit worker velocities, or None.
+            worker_override: ``[B, N]`` bool, which workers take ``worker_velocity``
+                instead of the human policy (default: all, when velocities are given).
+
+        Returns:
+            A :class:`StepResult`.
+        """
+        self._check_started(self.needs_reset)
+        live = ~self.done
+        # Usually every env is live (views reset finished ones): then nothing is masked.
+        all_live = bool(live.all())
+        command = self._worker_commands(live, worker_velocity, worker_override)
+        step, metrics = world_step(self.state(), robot_action, command, self.tables, self.config)
+        timeout, collision, success = step.outcome
+        reward = step.reward
+        if not all_live:  # finished envs stay frozen until reset, and report nothing
+            collision, success, timeout = collision & live, success & live, timeout & live
+            reward = torch.where(live, reward, 0.0)
+        for k in _MOVED:
+            new = getattr(step.next, k)
+            if not all_live:
+                new = torch.where(live.view(-1, *(1,) * (new.dim() - 1)), new, getattr(self, k))
+            setattr(self, k, new)
+        worker_reward, at_goal = worker_goal_reward(
+            self.position, self.goal, self.radius, self.active, self.reached, live,
+            self.config.worker_goal_reward,
+        )  # fmt: skip
+        self.reached |= at_goal
+        info, episode = self._account(reward, metrics, collision, success, timeout, live)
+        terminated = collision | success
+        self.done = self.done | terminated | timeout
+        return StepResult(
+            reward, worker_reward, terminated, timeout, step.separation, info, episode, live
+        )
+
+    def _account(self, reward, metrics, collision, success, timeout, live) -> tuple[dict, dict]:
+        """Add a step to the episode sums: ``(info, episode)`` of :class:`StepResult`."""
+        self.episodes.add(reward, metrics, live)
+        info = dict(metrics, collision=collision, success=success, timeout=timeout)
+        episode = self.episodes.episode(success, collision, timeout, self.config.time_step)
+        return info, episode
+
+    # -- observations -----------------------------------------------------------------------
+    def robot_observation(self, xp=TORCH) -> dict:
+        """The robot's observation of every env; see
+        :func:`~casn_marl.world.rules.observe_robot` (``xp``: torch only here)."""
+        return observe_robot(self.state(xp), self.zones, self.config)
+
+    def worker_observation(self, xp=TORCH) -> dict:
+        """Each worker's own full state and what it sees of the others; see
+        :func:`~casn_marl.world.rules.observe_workers` (``xp``: torch only here).
+
+        Returns:
+            ``own [B, N, 12]``, ``others [B, N, N + 1, 5]``, ``others_mask [B, N, N + 1]``.
+        """
+        state = self.state(xp)
+        return observe_workers(state, *self._worker_observation_tables())
+
+    def _worker_observation_tables(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """:func:`~casn_marl.world.rules.worker_observation_tables`, kept while the
+        tensors it reads are unchanged (:class:`~casn_marl.world.memo.TensorMemo`)."""
+        inputs = (self.goal, self.radius, self.v_pref, self.worker_type, self.active)
+        return self._worker_tables.get(
+            [*inputs, self.zones, self.config],
+            lambda: worker_observation_tables(
+                self.state(), self.zones, self.config.humans_see_robot
+            ),
+        )
