@@ -96,14 +96,19 @@ nav:
       - Changelog: changelog.md
   - API reference:
       - casn_marl: api/casn_marl.md
-      - casn_marl.core: api/core.md
+      - casn_marl.world: api/world.md
+      - casn_marl.world.world: api/world_world.md
+      - casn_marl.world.state: api/world_state.md
+      - casn_marl.world.rules: api/world_rules.md
+      - casn_marl.world.host: api/world_host.md
+      - casn_marl.world.bank: api/world_bank.md
+      - casn_marl.world.memo: api/world_memo.md
       - casn_marl.config: api/config.md
       - casn_marl.worker_types: api/worker_types.md
       - casn_marl.actions: api/actions.md
       - casn_marl.geometry: api/geometry.md
       - casn_marl.arrays: api/arrays.md
       - casn_marl.scenarios: api/scenarios.md
-      - casn_marl.bank: api/bank.md
       - casn_marl.rng: api/rng.md
       - casn_marl.humans: api/humans.md
       - casn_marl.orca: api/orca.md

@@ -391,7 +391,7 @@ def test_mkdocs_build_strict(tmp_path):
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-5000:]
     for page in ("index.html", "quickstart/index.html", "model/index.html",
-                 "api/core/index.html", "api/casn_marl/index.html"):  # fmt: skip
+                 "api/world_world/index.html", "api/casn_marl/index.html"):  # fmt: skip
         assert (site / page).is_file(), page
     quickstart = re.sub(r"<[^>]+>", "", (site / "quickstart" / "index.html").read_text())
     assert 'casn_marl.parallel_env(n_humans=5, render_mode="rgb_array")' in quickstart
@@ -402,8 +402,8 @@ def test_mkdocs_build_strict(tmp_path):
     assert "casn-cli-reference" not in cli
     for page in (site / "api").glob("*/index.html"):  # no reST "::" left on an API page
         assert not re.search(r"::\s*</p>", page.read_text()), page.parent.name
-    core = (site / "api" / "core" / "index.html").read_text()
-    assert 'id="casn_marl.core.CrowdWorld"' in core and ":class:" not in core
+    world = (site / "api" / "world_world" / "index.html").read_text()
+    assert 'id="casn_marl.world.world.CrowdWorld"' in world and ":class:" not in world
     for html in site.rglob("*.html"):  # offline: nothing loaded from elsewhere
         text = html.read_text()
         assert not re.search(r'<(script|link)[^>]+(src|href)="(https?:)?//', text), html

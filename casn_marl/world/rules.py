@@ -303,14 +303,14 @@ def observe_robot(state: WorldState, zones, config: CrowdConfig) -> dict[str, to
     columns = [rotated, xp.stack(rest, -1)]  # px, py, vx, vy | r, distance, r + r_h
     if config.observe_worker_type:
         # One-hot type and zone, as rows of a [3, 4] table.
-        columns.append(type_table(zones)[state.worker_type])
+        columns.append(_type_table(zones)[state.worker_type])
     workers = xp.cat([xp.expand(col, (*lead, col.shape[-1])) for col in columns], -1)
     mask = xp.expand(state.active, workers.shape[:-1])
     workers = xp.where(mask[..., None], workers, 0.0)
     return {"robot_state": robot_state, "workers": workers, "worker_mask": xp.copy(mask)}
 
 
-def type_table(zones):
+def _type_table(zones):
     """``[3, 4]``: each type's one-hot row and its zone radius (kept per zone values on
     the host, where building it costs more than the lookup)."""
     xp = namespace(zones)

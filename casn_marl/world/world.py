@@ -11,7 +11,7 @@ Environments that finished stay frozen until they are reset.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 
@@ -83,6 +83,21 @@ def _check_torch(xp) -> None:
         )
 
 
+def _env_ids_and_seeds(seeds, env_ids, batch_size: int, device) -> tuple:
+    """``(env_ids [E], seeds [E])`` int64 of a reset, checked (default: every env)."""
+    if env_ids is None:
+        env_ids = torch.arange(batch_size, device=device)
+    env_ids = torch.as_tensor(env_ids, device=device).to(torch.int64).reshape(-1)
+    seeds = torch.as_tensor(seeds, device=device).to(torch.int64).reshape(-1)
+    if seeds.numel() == 1 and env_ids.numel() != 1:
+        raise ValueError("seeds: give one seed per reset environment")
+    if seeds.shape != env_ids.shape:
+        raise ValueError(f"seeds: expected shape {list(env_ids.shape)}, got {list(seeds.shape)}")
+    if env_ids.numel() and (int(env_ids.min()) < 0 or int(env_ids.max()) >= batch_size):
+        raise ValueError(f"env_ids: indices must lie in [0, {batch_size})")
+    return env_ids, seeds
+
+
 class CrowdWorld:
     """B environments of one robot and up to N workers, stepped as tensors.
 
@@ -152,22 +167,6 @@ class CrowdWorld:
         self._worker_tables = TensorMemo()  # see worker_observation
 
     # -- reset ------------------------------------------------------------------------------
-    def _env_ids_and_seeds(self, seeds, env_ids) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(env_ids [E], seeds [E])`` int64, checked (default: every env)."""
-        if env_ids is None:
-            env_ids = torch.arange(self.batch_size, device=self.device)
-        env_ids = torch.as_tensor(env_ids, device=self.device).to(torch.int64).reshape(-1)
-        seeds = torch.as_tensor(seeds, device=self.device).to(torch.int64).reshape(-1)
-        if seeds.numel() == 1 and env_ids.numel() != 1:
-            raise ValueError("seeds: give one seed per reset environment")
-        if seeds.shape != env_ids.shape:
-            raise ValueError(
-                f"seeds: expected shape {list(env_ids.shape)}, got {list(seeds.shape)}"
-            )
-        if env_ids.numel() and (int(env_ids.min()) < 0 or int(env_ids.max()) >= self.batch_size):
-            raise ValueError(f"env_ids: indices must lie in [0, {self.batch_size})")
-        return env_ids, seeds
-
     def reset(self, seeds, env_ids=None, n_humans=None, *, config: CrowdConfig | None = None):
         """Start new episodes.
 
@@ -180,7 +179,7 @@ class CrowdWorld:
                 config still governs every step.
         """
         config = self.config if config is None else config
-        env_ids, seeds = self._env_ids_and_seeds(seeds, env_ids)
+        env_ids, seeds = _env_ids_and_seeds(seeds, env_ids, self.batch_size, self.device)
         if n_humans is not None:
             n_humans = (
                 torch.as_tensor(n_humans, device=self.device).to(torch.int64).expand(env_ids.shape)
@@ -213,7 +212,7 @@ class CrowdWorld:
         """
         from ..scenarios import given_crowds
 
-        env_ids, seeds = self._env_ids_and_seeds(seeds, env_ids)
+        env_ids, seeds = _env_ids_and_seeds(seeds, env_ids, self.batch_size, self.device)
         if len(crowds) != env_ids.numel():
             raise ValueError(f"crowds: expected {env_ids.numel()} crowds, got {len(crowds)}")
         crowd, robot = given_crowds(self.config, list(crowds), seeds, dtype=self.dtype)
@@ -225,14 +224,9 @@ class CrowdWorld:
         :class:`~casn_marl.scenarios.RobotStart`, or None for ``config``'s robot);
         ``banked``: each env's ``(chunk id [E], row [E])`` in the bank, or None."""
         cfg = self.config if config is None else config
-        self.position[env_ids] = crowd.position
-        self.goal[env_ids] = crowd.goal
+        for k in ("position", "goal", "radius", "v_pref", "worker_type", "active", "static"):
+            getattr(self, k)[env_ids] = getattr(crowd, k)
         self.velocity[env_ids] = 0
-        self.radius[env_ids] = crowd.radius
-        self.v_pref[env_ids] = crowd.v_pref
-        self.worker_type[env_ids] = crowd.worker_type
-        self.active[env_ids] = crowd.active
-        self.static[env_ids] = crowd.static
         self.reached[env_ids] = False
         if robot is None:
             f = dict(dtype=self.dtype, device=self.device)
@@ -474,16 +468,8 @@ class CrowdWorld:
         out = torch.zeros_like(self.velocity)
         if rows.numel():
             state = self.crowd_state()
-            sub = {k: getattr(state, k)[rows] for k in CROWD_STATE_TENSORS}
-            v = self.human_policy(
-                CrowdState(
-                    **sub,
-                    robot_visible=state.robot_visible,
-                    time_step=state.time_step,
-                    config=state.config,
-                )
-            )
-            out[rows] = v.to(dtype=self.dtype, device=self.device)
+            sub = replace(state, **{k: getattr(state, k)[rows] for k in CROWD_STATE_TENSORS})
+            out[rows] = self.human_policy(sub).to(dtype=self.dtype, device=self.device)
         return out
 
     # -- the step ---------------------------------------------------------------------------

@@ -8,13 +8,17 @@ link, or, when no page documents the target, into a plain code span (so it can n
 produce a strict-mode warning).
 
 Resolution tries, in order: the name as written; ``casn_marl.<name>``; the name relative
-to the module (and its parents) the page documents.
+to the module (and its parents) the page documents; then, for each of those that names an
+importable object, the path where the object is defined (a name re-exported by a package,
+``casn_marl.world.CrowdWorld``, or by a deprecated alias module, is documented there).
 """
 
 from __future__ import annotations
 
 import html
+import importlib
 import re
+import warnings
 
 from mkdocs.plugins import event_priority
 
@@ -37,6 +41,27 @@ def _candidates(target: str, module: str | None) -> list[str]:
     return names
 
 
+def _defined_at(name: str) -> str | None:
+    """The path where the object ``name`` names is defined (``module.qualname``), or None."""
+    parts = name.split(".")
+    for i in range(len(parts), 0, -1):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)  # the alias modules
+                obj = importlib.import_module(".".join(parts[:i]))
+        except ImportError:
+            continue
+        for attr in parts[i:]:
+            obj = getattr(obj, attr, None)
+        if obj is None:
+            return None
+        if i == len(parts):  # a module
+            return obj.__name__
+        module, qualname = getattr(obj, "__module__", None), getattr(obj, "__qualname__", None)
+        return f"{module}.{qualname}" if module and qualname else None
+    return None
+
+
 @event_priority(0)  # before mkdocs-autorefs (-50) resolves the <autoref> tags
 def on_env(env, config, files):
     pages = [f.page for f in files if f.page is not None and f.page.content]
@@ -56,7 +81,9 @@ def on_env(env, config, files):
             else:
                 target = body.lstrip("~").rstrip("()")
                 title = target.rpartition(".")[2] if body.startswith("~") else target
-            for name in _candidates(target.lstrip("."), module):
+            names = _candidates(target.lstrip("."), module)
+            names += [_defined_at(name) for name in names if name.startswith("casn_marl.")]
+            for name in names:
                 if name in anchors:
                     return (
                         f'<autoref identifier="{html.escape(name)}"><code>{title}</code></autoref>'
