@@ -450,26 +450,39 @@ def test_reset_with_a_stage_config_starts_from_it_and_keeps_the_worlds():
 
 
 @pytest.mark.parametrize(
-    ("module", "names"),
+    ("module", "moved"),
     [
-        ("casn_marl.core", ["CrowdWorld", "WorldState", "transition", "robot_observation"]),
-        ("casn_marl.bank", ["CrowdBank", "clip_worker_velocity", "banks_trajectories"]),
+        (
+            "casn_marl.core",
+            {
+                "CrowdWorld": "casn_marl.world.CrowdWorld",
+                "WorldState": "casn_marl.world.WorldState",
+                "transition": "casn_marl.world.transition",
+                "robot_observation": "casn_marl.world.rules.observe_robot",
+            },
+        ),
+        (
+            "casn_marl.bank",
+            {
+                "CrowdBank": "casn_marl.world.bank.CrowdBank",
+                "banks_trajectories": "casn_marl.world.bank.banks_trajectories",
+                "clip_worker_velocity": "casn_marl.world.rules.cap_worker_velocity",
+            },
+        ),
     ],
 )
-def test_old_world_modules_still_import_and_warn(module, names):
+def test_old_world_modules_still_import_and_warn(module, moved):
     """casn_marl.core and casn_marl.bank moved to casn_marl.world: the old paths are aliases
     that warn on import and give the same objects (old function names included)."""
     import importlib
     import sys
 
-    import casn_marl.world as world
-
     sys.modules.pop(module, None)
     with pytest.warns(DeprecationWarning, match="casn_marl.world"):
         old = importlib.import_module(module)
-    renamed = {"robot_observation": "observe_robot", "clip_worker_velocity": "cap_worker_velocity"}
-    for name in names:
-        assert getattr(old, name) is getattr(world, renamed.get(name, name)), name
+    for name, new in moved.items():
+        where, _, attr = new.rpartition(".")
+        assert getattr(old, name) is getattr(importlib.import_module(where), attr), name
 
 
 def test_state_dict_keys_and_dtypes_are_the_checkpoint_format():

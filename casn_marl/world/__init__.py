@@ -13,7 +13,7 @@ opt-in accelerators (the host stepper, the crowd bank).
 
 # state first: casn_marl.humans reads its field declarations.
 from .state import CrowdWorldState, WorkerFields, WorldState  # isort: skip
-from .bank import STATELESS_POLICIES, CrowdBank, banks_trajectories, pack_crowd, unpack_crowd
+from .bank import CrowdBank
 from .host import HostCrowdWorld
 from .memo import TensorMemo
 from .rules import (
@@ -22,24 +22,18 @@ from .rules import (
     WORKER_OWN_COLUMNS,
     WORKER_OWN_DIM,
     Outcome,
-    Tables,
     Transition,
-    candidate_velocities,
     cap_worker_velocity,
-    decode_action,
     observe_robot,
-    observe_workers,
     read_worker_own,
     robot_reward,
     step_outcomes,
     transition,
-    worker_goal_reward,
-    worker_observation_tables,
     worker_row_dim,
-    world_step,
 )
 from .world import CrowdWorld, StepResult
 
+# The rest of each module (the step's pieces, the bank's helpers) is imported from it.
 __all__ = [
     "CrowdWorld",
     "HostCrowdWorld",
@@ -48,29 +42,18 @@ __all__ = [
     "WorldState",
     "CrowdWorldState",
     "CrowdBank",
-    "STATELESS_POLICIES",
-    "banks_trajectories",
-    "pack_crowd",
-    "unpack_crowd",
     "TensorMemo",
-    "Tables",
-    "Outcome",
-    "Transition",
     "transition",
-    "world_step",
-    "robot_reward",
+    "Transition",
+    "Outcome",
     "step_outcomes",
-    "decode_action",
-    "candidate_velocities",
-    "cap_worker_velocity",
-    "worker_goal_reward",
+    "robot_reward",
     "observe_robot",
-    "observe_workers",
-    "worker_observation_tables",
+    "cap_worker_velocity",
     "ROBOT_STATE_DIM",
-    "WORKER_OWN_COLUMNS",
     "WORKER_OWN_DIM",
     "WORKER_OTHER_DIM",
+    "WORKER_OWN_COLUMNS",
     "read_worker_own",
     "worker_row_dim",
 ]

@@ -137,15 +137,12 @@ class _Chunk:
         )
         k = c.position.shape[0]
         zeros2, zeros1 = c.position.new_zeros(k, 2), c.position.new_zeros(k)
+        fixed = {f: getattr(c, f) for f in ("goal", "radius", "v_pref", "worker_type", "active")}
         for t in range(self.t_done, until):
             state = CrowdState(
                 position=self.position,
                 velocity=self.velocity,
-                goal=c.goal,
-                radius=c.radius,
-                v_pref=c.v_pref,
-                worker_type=c.worker_type,
-                active=c.active,
+                **fixed,
                 static=c.static,
                 robot_position=zeros2,
                 robot_velocity=zeros2,
