@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 TORCH_VERSION := 2.13.0
 
-.PHONY: install dev train test lint format bench docs clean
+.PHONY: install dev train test test-fast lint format bench docs clean
 
 $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
@@ -39,6 +39,10 @@ format: dev
 
 test: dev lint
 	$(PY) -m pytest
+
+# Everything but the tests marked slow: a check in under two minutes while working.
+test-fast: dev
+	$(PY) -m pytest -m "not slow"
 
 docs: dev
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict

@@ -401,6 +401,7 @@ def test_collector_with_curriculum_promotes_and_shows_stage():
     assert 1 in seen[-1][0] and 6 in seen[-1][1]
 
 
+@pytest.mark.slow
 def test_multisync_collector_with_curriculum():
     cur = _two_stage(max_frames=50)
     make_env = functools.partial(CASNEnv, 2, max_humans=6, human_policy=FAST, curriculum=cur)

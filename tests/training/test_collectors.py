@@ -97,6 +97,7 @@ def _check_run(head, n_head, resumed, out, first, total):
     } <= _scalar_names(out)
 
 
+@pytest.mark.slow
 def test_multi_collector_trains_the_lookahead_learner_and_resumes(tmp_path):
     # The value learner's policy reads its env's world: in each worker, that worker's.
     head, n_head, resumed, out = _train_and_resume(tmp_path, "casn-dqn", "multi", 24, 48)
@@ -114,6 +115,7 @@ def local_ray():
         ray.shutdown()
 
 
+@pytest.mark.slow
 def test_ray_collector_trains_ppo_and_resumes(tmp_path, local_ray, monkeypatch):
     # TorchRL's driver waits 60 s for the Ray workers to join its weight-sync group; on
     # two loaded cores their start (importing torch in new processes) took longer, and the
@@ -125,6 +127,7 @@ def test_ray_collector_trains_ppo_and_resumes(tmp_path, local_ray, monkeypatch):
     _check_run(head, n_head, resumed, out, 16, 32)
 
 
+@pytest.mark.slow
 def test_multi_collector_runs_the_lookahead_on_each_workers_env_and_syncs_it():
     """The value learner's policy reads its env's world: in each worker, that worker's;
     its weights and epsilon reach the workers at ``update_policy_weights_`` only."""

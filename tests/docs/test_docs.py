@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DOCS = ROOT / "docs"
 TUTORIALS = DOCS / "tutorials"
 SNIPPET = re.compile(r'^\s*--8<--\s+"(?P<path>[^":]+)(?::(?P<section>[\w-]+))?"\s*$', re.M)
@@ -73,6 +73,7 @@ def test_every_tutorial_is_tested():
     assert sorted(p.stem for p in TUTORIALS.glob("*.py")) == sorted(TESTED)
 
 
+@pytest.mark.slow
 def test_quickstart(tmp_path):
     stdout, ok = _run_tutorial("quickstart", tmp_path)
     assert "Discrete(81)" in stdout and "(5, 11)" in stdout
@@ -88,6 +89,7 @@ def test_quickstart(tmp_path):
     assert ok["straight"] == "collision"  # seed 1000: the blind workers walk into it
 
 
+@pytest.mark.slow
 def test_model(tmp_path):
     stdout, ok = _run_tutorial("model", tmp_path)
     assert ok["reward_worst"] == "-0.0375" and ok["reward_sum"] == "-0.0500"
@@ -102,6 +104,7 @@ def test_model(tmp_path):
     assert "NORMAL         small   0.2 m" in stdout and "IN_ACTIVITY    large   0.4 m" in stdout
 
 
+@pytest.mark.slow
 def test_pettingzoo_usage(tmp_path):
     stdout, ok = _run_tutorial("pettingzoo_usage", tmp_path)
     policies = ok["policies"].split(",")
@@ -114,6 +117,7 @@ def test_pettingzoo_usage(tmp_path):
         assert ok["wrapper_groups"] == "robot,worker"
 
 
+@pytest.mark.slow
 def test_mappo(tmp_path):
     stdout, ok = _run_tutorial("mappo", tmp_path)
     assert int(ok["iterations"]) == 2 and ok["frame"] == "480x480"
@@ -121,6 +125,7 @@ def test_mappo(tmp_path):
     assert "{'worker': ['worker_0'" in stdout
 
 
+@pytest.mark.slow
 def test_gym_vector(tmp_path):
     stdout, ok = _run_tutorial("gym_vector", tmp_path)
     assert int(ok["episodes"]) > 0
@@ -130,6 +135,7 @@ def test_gym_vector(tmp_path):
     assert "Box(-inf, inf, (66,), float32)" in stdout
 
 
+@pytest.mark.slow
 def test_ablations(tmp_path):
     stdout, ok = _run_tutorial("ablations", tmp_path)
     assert ok["episodes"] == "16" and ok["rows"] == "10"
@@ -148,6 +154,7 @@ def test_ablations(tmp_path):
     assert ok["slow_carriers"] == "16" and ok["static_in_activity"] == "16"
 
 
+@pytest.mark.slow
 def test_training(tmp_path):
     stdout, ok = _run_tutorial("training", tmp_path)
     assert ok["batches"] == "4" and ok["frames"] == "1024"
@@ -167,6 +174,7 @@ def test_training(tmp_path):
     assert "['batches', 'collector', 'config', 'env', 'log', 'loss', 'optim', 'rng']" in stdout
 
 
+@pytest.mark.slow
 def test_curriculum(tmp_path):
     stdout, ok = _run_tutorial("curriculum", tmp_path)
     assert ok["batches"] == "8" and ok["stages"] == "3" and ok["final_stage"] == "2"
@@ -182,6 +190,7 @@ def test_curriculum(tmp_path):
     assert ok["paper_stages"] == "6"
 
 
+@pytest.mark.slow
 def test_marl(tmp_path):
     stdout, ok = _run_tutorial("marl", tmp_path)
     assert "{'robot': ['robot_0'], 'worker': ['worker_0', 'worker_1', 'worker_2', " in stdout
@@ -325,7 +334,7 @@ def test_environment_cards_match_the_code():
         assert re.search(rf"^def {name}\(", (ROOT / path).read_text(), re.M), name
     for tail in re.findall(r", `::(\w+)`", card):
         assert any(re.search(rf"^def {tail}\(", t.read_text(), re.M)
-                   for t in (ROOT / "tests").glob("test_*.py")), tail  # fmt: skip
+                   for t in (ROOT / "tests").rglob("test_*.py")), tail  # fmt: skip
 
 
 def _pages() -> list[Path]:
@@ -373,6 +382,7 @@ def test_api_pages_cover_the_package():
             importlib.import_module(module)
 
 
+@pytest.mark.slow
 def test_mkdocs_build_strict(tmp_path):
     pytest.importorskip("mkdocs")
     pytest.importorskip("material")

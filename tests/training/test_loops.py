@@ -395,7 +395,7 @@ def test_casn_reward_uses_the_per_type_discomfort_factor_and_uniform_keeps_crowd
 
     from casn_marl.training.common import make_env
 
-    trpo = Path(__file__).resolve().parents[1] / "trainers" / "trpo.toml"
+    trpo = Path(__file__).resolve().parents[2] / "trainers" / "trpo.toml"
     base = {"collector.num_envs": 2, "env.curriculum": None}
     casn = make_env(load_config(trpo, base))
     assert casn.world.discomfort_factor.tolist() == [0.5, 1.5, 2.5]
@@ -459,6 +459,7 @@ def test_a_policy_trained_among_static_in_activity_workers_is_tested_among_them(
     assert resolve_policy(str(tmp_path / "old.pt")).world_config()["static_in_activity"] is False
 
 
+@pytest.mark.slow
 def test_a_stage_its_scenario_cannot_hold_fails_before_the_run(tmp_path):
     """CrowdNav's 4 m circle cannot place 16 workers under its spacing rule: the run
     refuses at once, naming the stage, and writes nothing (it used to fail when the

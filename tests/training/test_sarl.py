@@ -186,6 +186,7 @@ def test_unscored_explorers_keep_every_action():
     assert torch.equal(lean.reward, full.reward) and torch.equal(lean.terminal, full.terminal)
 
 
+@pytest.mark.slow
 def test_compiled_value_scores_as_the_eager_network():
     """CompiledValue: the same lookahead, to float rounding, on envs whose active slots
     differ (env 4 has none); it follows parameter updates and survives pickling."""

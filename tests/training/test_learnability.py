@@ -15,6 +15,8 @@ from casn_marl.evaluation import evaluate
 from casn_marl.policies import observation_td, resolve_policy
 from casn_marl.training import train
 
+pytestmark = pytest.mark.slow
+
 
 def _task(goal_y: float) -> dict:
     return {"time_limit": 8.0, "timeout_margin": 0.0, "robot_goal": [0.0, goal_y]}

@@ -13,7 +13,7 @@ import pytest
 
 from casn_marl.shipped import DATA_DIR, shipped_file
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_repository_paths_are_the_shipped_files():
@@ -57,6 +57,7 @@ print(json.dumps(out))
 """
 
 
+@pytest.mark.slow
 def test_defaults_load_from_a_wheel(tmp_path):
     # setuptools builds wheels itself (>= 70.1). Asked by distribution, not find_spec:
     # find_spec("pip") makes setuptools' distutils shim give up for the whole process,

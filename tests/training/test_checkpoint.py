@@ -117,10 +117,11 @@ def _rows(path: Path) -> list[list[str]]:
     return [r.split(",")[:1] + r.split(",")[2:] for r in path.read_text().splitlines()]
 
 
+@pytest.mark.slow
 def test_resume_after_sigkill_loses_and_doubles_no_episode(tmp_path):
     frames = TINY_BATCH * 400  # far more than the run lives
     out = tmp_path / "killed"
-    code = _KILLED_RUN.format(tests=str(Path(__file__).parent), frames=frames, out=str(out))
+    code = _KILLED_RUN.format(tests=str(Path(__file__).parents[1]), frames=frames, out=str(out))
     proc = subprocess.Popen([sys.executable, "-c", code])
     try:
         deadline = time.time() + 120

@@ -67,6 +67,7 @@ def test_gym_env_continues_its_seeds_stream():
 
 
 # -- defect 2: EnvCreator / ParallelEnv ----------------------------------------------------
+@pytest.mark.slow
 def test_parallel_env_workers_built_by_env_creator_play_their_own_crowds():
     from torchrl.envs import EnvCreator, ParallelEnv
 

@@ -185,6 +185,7 @@ def test_collector_policy_is_the_lookahead(tmp_path):
     assert torch.equal(explored, sarl_lookahead(env.world, result.actor, 0.9, epsilon=1.0).action)
 
 
+@pytest.mark.slow
 def test_compile_lookahead_reaches_collection_and_the_saved_policy(tmp_path, monkeypatch):
     import casn_marl.algorithms.sarl
     from casn_marl.checkpoint import load_checkpoint

@@ -46,6 +46,7 @@ def cartpole_agents():
     return actor, value
 
 
+@pytest.mark.slow
 def test_trpo_cartpole_respects_trust_region_and_improves():
     torch.manual_seed(0)
     env = TransformedEnv(GymEnv("CartPole-v1", categorical_action_encoding=True), RewardSum())
