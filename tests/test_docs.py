@@ -258,6 +258,28 @@ def test_train_help_names_each_algos_trainer_file():
     assert named == {algo: learner for algo, (learner, _) in ALGORITHMS.items()}
 
 
+def test_readme_quickstart_runs(tmp_path):
+    """The README's Python block runs, and the keys it says the first line prints are real."""
+    readme = (ROOT / "README.md").read_text()
+    quickstart = readme.split("## Quickstart", 1)[1]
+    (code,) = re.findall(r"^```python\n(.*?)^```", quickstart.split("\n## ", 1)[0], re.M | re.S)
+    script = tmp_path / "readme_quickstart.py"
+    script.write_text(code)
+    proc = subprocess.run(
+        [sys.executable, str(script)],
+        cwd=tmp_path,
+        env=_env(tmp_path),
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    first = proc.stdout.splitlines()[0]
+    stated = re.search(r"The first line prints `(\[.*?\])`", " ".join(quickstart.split()))
+    assert stated and first == stated[1].replace("[ ", "[")
+    assert "'violation'" in first and "torch.Size([" in proc.stdout
+
+
 def test_changelog_and_citation_name_the_current_versions():
     """Bumping CASN-v0, the checkpoint format or the package version needs an entry."""
     import tomllib
