@@ -31,9 +31,6 @@ hooks:
   - docs/hooks/crossrefs.py
   - docs/hooks/cli_reference.py # the CLI reference page, from casn's argparse parser
 
-not_in_nav: |
-  /results.md
-
 markdown_extensions:
   - admonition
   - attr_list
@@ -76,6 +73,7 @@ plugins:
 
 nav:
   - Home: index.md
+  - Installation: installation.md
   - Tutorials:
       - 1. Quickstart: quickstart.md
       - 2. The CASN model: model.md
@@ -89,7 +87,10 @@ nav:
       - 10. Train with TorchRL's MAPPO: mappo.md
       - 11. Use with Gymnasium vector envs and CleanRL-style loops: gym_vector.md
       - 12. Scaling out: scaling.md
+      - 13. Explicit crowds: crowds.md
+      - 14. Human policies in training: human_policies.md
   - Reference:
+      - Results: results.md
       - Environment cards: environments.md
       - Command line: cli.md
       - FAQ and troubleshooting: faq.md

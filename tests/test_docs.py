@@ -66,6 +66,8 @@ TESTED = (
     "marl",
     "mappo",
     "gym_vector",
+    "crowds",
+    "human_policies",
 )
 
 
@@ -192,6 +194,29 @@ def test_marl(tmp_path):
     assert ok["same_rewards"] == "True" and ok["groups"] == "worker"
     assert ok["worker_steps"] == "1600"  # 8 envs x 40 steps x 5 workers, all active
     assert int(ok["orca_goals"]) > int(ok["learned_goals"])
+
+
+def test_crowds(tmp_path):
+    stdout, ok = _run_tutorial("crowds", tmp_path)
+    assert ok["records"] == "2" and ok["pettingzoo"] == "collision"
+    assert ok["agents"] == "robot_0,worker_0,worker_1"  # two slots, one worker in the crowd
+    assert "['robot_0', 'worker_0']\n" in stdout
+    assert ok["casnenv_success"] == "1" and ok["casnenv_collision"] == "1"
+    assert "| ORCA (given crowds) |" in stdout and "tensor([1000, 1001])" in stdout
+    assert "crowds[1].robot: missing field(s) ['goal']" in stdout
+    assert [line.split()[0] for line in stdout.splitlines() if line.startswith("100")] == [
+        "1000",
+        "1001",
+    ]  # --per-episode: one line per crowd, in the file's order
+
+
+def test_human_policies(tmp_path):
+    stdout, ok = _run_tutorial("human_policies", tmp_path)
+    names = ok["names"].split(",")
+    assert {"orca", "social_force", "constant_velocity", "linear", "static", "rvo2"} <= set(names)
+    assert ok["trained"] == "hurried" and ok["evaluated"] == "10,5"
+    assert "0 hurried\n" in stdout and "2 False\n" in stdout
+    assert "| **casn-trpo-hurried** (10 workers) |" in stdout
 
 
 def _cli_reference():
