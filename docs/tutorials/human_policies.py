@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 
 import casn_marl
-from casn_marl import CrowdState, HumanPolicy
+from casn_marl import CrowdState
 from casn_marl.cli import main as casn
 from casn_marl.humans import preferred_velocity
 
@@ -47,18 +47,15 @@ assert {"orca", "social_force", "constant_velocity", "linear", "static", "rvo2"}
 # %%
 # --8<-- [start:register]
 @casn_marl.register_human_policy("hurried")
-class Hurried(HumanPolicy):
-    """Straight to the goal; normal workers 20 % over their preferred speed."""
+def hurried(config=None, factor: float = 1.2):
+    """A factory: normal workers straight to the goal at 1.2 v_pref, the others at v_pref."""
 
-    name = "hurried"
-
-    def __init__(self, config=None, factor: float = 1.2):
-        self.factor = factor
-
-    def act(self, state: CrowdState) -> torch.Tensor:
-        velocity = preferred_velocity(state)  # [B, N, 2], towards the goal at v_pref
+    def act(state: CrowdState) -> torch.Tensor:  # velocities [B, N, 2]
         normal = state.worker_type == casn_marl.WorkerType.NORMAL  # [B, N]
-        return torch.where(normal[..., None], velocity * self.factor, velocity)
+        velocity = preferred_velocity(state)  # towards the goal at v_pref
+        return torch.where(normal[..., None], factor * velocity, velocity)
+
+    return act  # a HumanPolicy, or a callable as here
 
 
 # --8<-- [end:register]
