@@ -66,6 +66,8 @@ TESTED = (
     "marl",
     "mappo",
     "gym_vector",
+    "crowds",
+    "human_policies",
 )
 
 
@@ -203,6 +205,29 @@ def test_marl(tmp_path):
     assert int(ok["orca_goals"]) > int(ok["learned_goals"])
 
 
+def test_crowds(tmp_path):
+    stdout, ok = _run_tutorial("crowds", tmp_path)
+    assert ok["records"] == "2" and ok["pettingzoo"] == "collision"
+    assert ok["agents"] == "robot_0,worker_0,worker_1"  # two slots, one worker in the crowd
+    assert "['robot_0', 'worker_0']\n" in stdout
+    assert ok["casnenv_success"] == "1" and ok["casnenv_collision"] == "1"
+    assert "| ORCA (given crowds) |" in stdout and "tensor([1000, 1001])" in stdout
+    assert "crowds[1].robot: missing field(s) ['goal']" in stdout
+    assert [line.split()[0] for line in stdout.splitlines() if line.startswith("100")] == [
+        "1000",
+        "1001",
+    ]  # --per-episode: one line per crowd, in the file's order
+
+
+def test_human_policies(tmp_path):
+    stdout, ok = _run_tutorial("human_policies", tmp_path)
+    names = ok["names"].split(",")
+    assert {"orca", "social_force", "constant_velocity", "linear", "static", "rvo2"} <= set(names)
+    assert ok["trained"] == "hurried" and ok["evaluated"] == "10,5"
+    assert "0 hurried\n" in stdout and "2 False\n" in stdout
+    assert "| **casn-trpo-hurried** (10 workers) |" in stdout
+
+
 def _cli_reference():
     spec = importlib.util.spec_from_file_location(
         "cli_reference", DOCS / "hooks" / "cli_reference.py"
@@ -265,6 +290,28 @@ def test_train_help_names_each_algos_trainer_file():
         for algo in re.split(r",\s*|\s+and\s+", algos.strip()):
             named[algo] = learner
     assert named == {algo: learner for algo, (learner, _) in ALGORITHMS.items()}
+
+
+def test_readme_quickstart_runs(tmp_path):
+    """The README's Python block runs, and the keys it says the first line prints are real."""
+    readme = (ROOT / "README.md").read_text()
+    quickstart = readme.split("## Quickstart", 1)[1]
+    (code,) = re.findall(r"^```python\n(.*?)^```", quickstart.split("\n## ", 1)[0], re.M | re.S)
+    script = tmp_path / "readme_quickstart.py"
+    script.write_text(code)
+    proc = subprocess.run(
+        [sys.executable, str(script)],
+        cwd=tmp_path,
+        env=_env(tmp_path),
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    first = proc.stdout.splitlines()[0]
+    stated = re.search(r"The first line prints `(\[.*?\])`", " ".join(quickstart.split()))
+    assert stated and first == stated[1].replace("[ ", "[")
+    assert "'violation'" in first and "torch.Size([" in proc.stdout
 
 
 def test_changelog_and_citation_name_the_current_versions():
