@@ -1,4 +1,4 @@
-"""Shared pytest set-up: the bad-input suite's size and its tally (tests/test_bad_inputs.py).
+"""Shared pytest set-up: the bad-input suite's size and its tally (tests/inputs/test_bad_inputs.py).
 
 ``CASN_FUZZ=full`` runs that suite at full size (over 10,000 generated bad inputs); the
 default is a CI size. ``CASN_FUZZ_TALLY=path.json`` also writes the tally there.

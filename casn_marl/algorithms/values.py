@@ -12,7 +12,7 @@ steps get a next value of 0, which GAE multiplies by ``1 - terminated`` anyway.
 TorchRL's own ``shifted=True`` does the same with a fixed budget of inserted next
 observations and drops the samples it displaces (a ``"shifted_valid"`` mask the loss must
 then honour); here no sample is dropped. GAE then runs with ``value_network=None`` and
-reads both values from the batch. ``tests/test_trpo.py`` pins the result to TorchRL's two
+reads both values from the batch. ``tests/training/test_trpo.py`` pins the result to TorchRL's two
 passes.
 """
 

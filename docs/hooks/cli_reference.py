@@ -3,7 +3,7 @@
 A page holding the line ``<!-- casn-cli-reference -->`` gets, in its place, one section
 per ``casn`` subcommand: its usage line and a table of every option (flags, default,
 choices, help) as :func:`casn_marl.cli.build_parser` defines them at build time, so the
-page follows new flags without anyone editing it. ``tests/test_docs.py`` checks that the
+page follows new flags without anyone editing it. ``tests/docs/test_docs.py`` checks that the
 generated text names every option of every subcommand.
 """
 

@@ -205,6 +205,7 @@ def test_marl(tmp_path):
     assert int(ok["orca_goals"]) > int(ok["learned_goals"])
 
 
+@pytest.mark.slow
 def test_crowds(tmp_path):
     stdout, ok = _run_tutorial("crowds", tmp_path)
     assert ok["records"] == "2" and ok["pettingzoo"] == "collision"
@@ -219,6 +220,7 @@ def test_crowds(tmp_path):
     ]  # --per-episode: one line per crowd, in the file's order
 
 
+@pytest.mark.slow
 def test_human_policies(tmp_path):
     stdout, ok = _run_tutorial("human_policies", tmp_path)
     names = ok["names"].split(",")
@@ -292,6 +294,7 @@ def test_train_help_names_each_algos_trainer_file():
     assert named == {algo: learner for algo, (learner, _) in ALGORITHMS.items()}
 
 
+@pytest.mark.slow
 def test_readme_quickstart_runs(tmp_path):
     """The README's Python block runs, and the keys it says the first line prints are real."""
     readme = (ROOT / "README.md").read_text()

@@ -10,8 +10,8 @@ is tallied per class of API (the table ``conftest.py`` prints at the end of the 
 Sizes: the default (CI) run adds a few seconds to ``make test``; the full run, over 10,000
 generated bad inputs, is::
 
-    CASN_FUZZ=full .venv/bin/pytest tests/test_bad_inputs.py -p no:randomly
-    CASN_FUZZ=full CASN_FUZZ_TALLY=tally.json .venv/bin/pytest tests/test_bad_inputs.py
+    CASN_FUZZ=full .venv/bin/pytest tests/inputs/test_bad_inputs.py -p no:randomly
+    CASN_FUZZ=full CASN_FUZZ_TALLY=tally.json .venv/bin/pytest tests/inputs/test_bad_inputs.py
 """
 
 from __future__ import annotations
