@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DOCS = ROOT / "docs"
 TUTORIALS = DOCS / "tutorials"
 SNIPPET = re.compile(r'^\s*--8<--\s+"(?P<path>[^":]+)(?::(?P<section>[\w-]+))?"\s*$', re.M)
@@ -66,6 +66,8 @@ TESTED = (
     "marl",
     "mappo",
     "gym_vector",
+    "crowds",
+    "human_policies",
 )
 
 
@@ -73,6 +75,7 @@ def test_every_tutorial_is_tested():
     assert sorted(p.stem for p in TUTORIALS.glob("*.py")) == sorted(TESTED)
 
 
+@pytest.mark.slow
 def test_quickstart(tmp_path):
     stdout, ok = _run_tutorial("quickstart", tmp_path)
     assert "Discrete(81)" in stdout and "(5, 11)" in stdout
@@ -88,6 +91,7 @@ def test_quickstart(tmp_path):
     assert ok["straight"] == "collision"  # seed 1000: the blind workers walk into it
 
 
+@pytest.mark.slow
 def test_model(tmp_path):
     stdout, ok = _run_tutorial("model", tmp_path)
     assert ok["reward_worst"] == "-0.0375" and ok["reward_sum"] == "-0.0500"
@@ -102,6 +106,7 @@ def test_model(tmp_path):
     assert "NORMAL         small   0.2 m" in stdout and "IN_ACTIVITY    large   0.4 m" in stdout
 
 
+@pytest.mark.slow
 def test_pettingzoo_usage(tmp_path):
     stdout, ok = _run_tutorial("pettingzoo_usage", tmp_path)
     policies = ok["policies"].split(",")
@@ -114,6 +119,7 @@ def test_pettingzoo_usage(tmp_path):
         assert ok["wrapper_groups"] == "robot,worker"
 
 
+@pytest.mark.slow
 def test_mappo(tmp_path):
     stdout, ok = _run_tutorial("mappo", tmp_path)
     assert int(ok["iterations"]) == 2 and ok["frame"] == "480x480"
@@ -121,6 +127,7 @@ def test_mappo(tmp_path):
     assert "{'worker': ['worker_0'" in stdout
 
 
+@pytest.mark.slow
 def test_gym_vector(tmp_path):
     stdout, ok = _run_tutorial("gym_vector", tmp_path)
     assert int(ok["episodes"]) > 0
@@ -130,6 +137,7 @@ def test_gym_vector(tmp_path):
     assert "Box(-inf, inf, (66,), float32)" in stdout
 
 
+@pytest.mark.slow
 def test_ablations(tmp_path):
     stdout, ok = _run_tutorial("ablations", tmp_path)
     assert ok["episodes"] == "16" and ok["rows"] == "10"
@@ -148,6 +156,7 @@ def test_ablations(tmp_path):
     assert ok["slow_carriers"] == "16" and ok["static_in_activity"] == "16"
 
 
+@pytest.mark.slow
 def test_training(tmp_path):
     stdout, ok = _run_tutorial("training", tmp_path)
     assert ok["batches"] == "4" and ok["frames"] == "1024"
@@ -167,6 +176,7 @@ def test_training(tmp_path):
     assert "['batches', 'collector', 'config', 'env', 'log', 'loss', 'optim', 'rng']" in stdout
 
 
+@pytest.mark.slow
 def test_curriculum(tmp_path):
     stdout, ok = _run_tutorial("curriculum", tmp_path)
     assert ok["batches"] == "8" and ok["stages"] == "3" and ok["final_stage"] == "2"
@@ -182,6 +192,7 @@ def test_curriculum(tmp_path):
     assert ok["paper_stages"] == "6"
 
 
+@pytest.mark.slow
 def test_marl(tmp_path):
     stdout, ok = _run_tutorial("marl", tmp_path)
     assert "{'robot': ['robot_0'], 'worker': ['worker_0', 'worker_1', 'worker_2', " in stdout
@@ -192,6 +203,31 @@ def test_marl(tmp_path):
     assert ok["same_rewards"] == "True" and ok["groups"] == "worker"
     assert ok["worker_steps"] == "1600"  # 8 envs x 40 steps x 5 workers, all active
     assert int(ok["orca_goals"]) > int(ok["learned_goals"])
+
+
+@pytest.mark.slow
+def test_crowds(tmp_path):
+    stdout, ok = _run_tutorial("crowds", tmp_path)
+    assert ok["records"] == "2" and ok["pettingzoo"] == "collision"
+    assert ok["agents"] == "robot_0,worker_0,worker_1"  # two slots, one worker in the crowd
+    assert "['robot_0', 'worker_0']\n" in stdout
+    assert ok["casnenv_success"] == "1" and ok["casnenv_collision"] == "1"
+    assert "| ORCA (given crowds) |" in stdout and "tensor([1000, 1001])" in stdout
+    assert "crowds[1].robot: missing field(s) ['goal']" in stdout
+    assert [line.split()[0] for line in stdout.splitlines() if line.startswith("100")] == [
+        "1000",
+        "1001",
+    ]  # --per-episode: one line per crowd, in the file's order
+
+
+@pytest.mark.slow
+def test_human_policies(tmp_path):
+    stdout, ok = _run_tutorial("human_policies", tmp_path)
+    names = ok["names"].split(",")
+    assert {"orca", "social_force", "constant_velocity", "linear", "static", "rvo2"} <= set(names)
+    assert ok["trained"] == "hurried" and ok["evaluated"] == "10,5"
+    assert "0 hurried\n" in stdout and "2 False\n" in stdout
+    assert "| **casn-trpo-hurried** (10 workers) |" in stdout
 
 
 def _cli_reference():
@@ -256,6 +292,29 @@ def test_train_help_names_each_algos_trainer_file():
         for algo in re.split(r",\s*|\s+and\s+", algos.strip()):
             named[algo] = learner
     assert named == {algo: learner for algo, (learner, _) in ALGORITHMS.items()}
+
+
+@pytest.mark.slow
+def test_readme_quickstart_runs(tmp_path):
+    """The README's Python block runs, and the keys it says the first line prints are real."""
+    readme = (ROOT / "README.md").read_text()
+    quickstart = readme.split("## Quickstart", 1)[1]
+    (code,) = re.findall(r"^```python\n(.*?)^```", quickstart.split("\n## ", 1)[0], re.M | re.S)
+    script = tmp_path / "readme_quickstart.py"
+    script.write_text(code)
+    proc = subprocess.run(
+        [sys.executable, str(script)],
+        cwd=tmp_path,
+        env=_env(tmp_path),
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    first = proc.stdout.splitlines()[0]
+    stated = re.search(r"The first line prints `(\[.*?\])`", " ".join(quickstart.split()))
+    assert stated and first == stated[1].replace("[ ", "[")
+    assert "'violation'" in first and "torch.Size([" in proc.stdout
 
 
 def test_changelog_and_citation_name_the_current_versions():
@@ -325,7 +384,7 @@ def test_environment_cards_match_the_code():
         assert re.search(rf"^def {name}\(", (ROOT / path).read_text(), re.M), name
     for tail in re.findall(r", `::(\w+)`", card):
         assert any(re.search(rf"^def {tail}\(", t.read_text(), re.M)
-                   for t in (ROOT / "tests").glob("test_*.py")), tail  # fmt: skip
+                   for t in (ROOT / "tests").rglob("test_*.py")), tail  # fmt: skip
 
 
 def _pages() -> list[Path]:
@@ -373,6 +432,7 @@ def test_api_pages_cover_the_package():
             importlib.import_module(module)
 
 
+@pytest.mark.slow
 def test_mkdocs_build_strict(tmp_path):
     pytest.importorskip("mkdocs")
     pytest.importorskip("material")
