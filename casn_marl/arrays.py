@@ -3,16 +3,16 @@
 Every rule of the world (the transition, the separations, the reward, the metrics, the
 observations) is written once, against the few operations below, and runs on whichever
 arrays it is given: torch tensors (the batched world, the SARL lookahead), or numpy
-arrays, which :class:`~casn_marl.core.CrowdWorld` uses to step a single environment on
-the CPU. At B = 1 a torch call costs about 5-10 us of dispatch for a handful of numbers
-and numpy about 1 us, and a step is a few hundred such calls.
+arrays, on which :class:`~casn_marl.world.host.HostCrowdWorld` steps a single environment
+on the CPU: at B = 1 a torch call's dispatch costs more than the handful of numbers it
+computes, a numpy call's less, and a step is a few hundred such calls.
 
 The numpy namespace gives the bits of the torch one. Element-wise arithmetic, square
 roots, comparisons, ``where`` and min/max reductions are exact in both. The rest is
 delegated to torch on zero-copy views of the same memory, with the same strides (torch
 itself can give other last bits for a strided operand than for a contiguous one): the
 trigonometric functions and ``pow`` (numpy's own differ from torch's in the last place,
-here in about 1 % of values), the 2-norm (torch's is ``sqrt(fma(y, y, x * x))``, not a
+for some values), the 2-norm (torch's is ``sqrt(fma(y, y, x * x))``, not a
 plain sum), and float sums of five or more terms (the two libraries add in other orders).
 Array API libraries (``array-api-compat``) cover the naming but not those bits, which is
 why this is hand-written.

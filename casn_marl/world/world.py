@@ -98,6 +98,21 @@ def _env_ids_and_seeds(seeds, env_ids, batch_size: int, device) -> tuple:
     return env_ids, seeds
 
 
+def _worker_counts(n_humans, env_ids, config, max_humans: int):
+    """A reset's ``n_humans`` as ``[E]`` int64 (or None), checked, and its ``config``'s
+    worker slots checked against the world's ``max_humans``."""
+    if n_humans is not None:
+        n_humans = torch.as_tensor(n_humans, device=env_ids.device).to(torch.int64)
+        n_humans = n_humans.expand(env_ids.shape)
+        if env_ids.numel() and (int(n_humans.max()) > max_humans or int(n_humans.min()) < 0):
+            raise ValueError(f"n_humans: counts must lie in [0, max_humans={max_humans}]")
+    if config.max_humans != max_humans:
+        raise ValueError(
+            f"config: max_humans={config.max_humans}, this world has {max_humans} worker slots"
+        )
+    return n_humans
+
+
 class CrowdWorld:
     """B environments of one robot and up to N workers, stepped as tensors.
 
@@ -180,21 +195,7 @@ class CrowdWorld:
         """
         config = self.config if config is None else config
         env_ids, seeds = _env_ids_and_seeds(seeds, env_ids, self.batch_size, self.device)
-        if n_humans is not None:
-            n_humans = (
-                torch.as_tensor(n_humans, device=self.device).to(torch.int64).expand(env_ids.shape)
-            )
-            if env_ids.numel() and (
-                int(n_humans.max()) > self.config.max_humans or int(n_humans.min()) < 0
-            ):
-                raise ValueError(
-                    f"n_humans: counts must lie in [0, max_humans={self.config.max_humans}]"
-                )
-        if config.max_humans != self.config.max_humans:
-            raise ValueError(
-                f"config: max_humans={config.max_humans}, this world has "
-                f"{self.config.max_humans} worker slots"
-            )
+        n_humans = _worker_counts(n_humans, env_ids, config, self.config.max_humans)
         if self.bank is None:
             crowd, banked = sample_crowd(config, seeds, n_humans, dtype=self.dtype), None
         else:
@@ -473,11 +474,6 @@ class CrowdWorld:
         return out
 
     # -- the step ---------------------------------------------------------------------------
-    def _check_started(self, needs_reset) -> None:
-        if bool(needs_reset.any()):
-            missing = self.needs_reset.nonzero().squeeze(1).tolist()
-            raise RuntimeError(f"step() before reset() for env(s) {missing[:8]}")
-
     def step(
         self,
         robot_action: torch.Tensor,
@@ -495,7 +491,9 @@ class CrowdWorld:
         Returns:
             A :class:`StepResult`.
         """
-        self._check_started(self.needs_reset)
+        if bool(self.needs_reset.any()):
+            missing = self.needs_reset.nonzero().squeeze(1).tolist()
+            raise RuntimeError(f"step() before reset() for env(s) {missing[:8]}")
         live = ~self.done
         # Usually every env is live (views reset finished ones): then nothing is masked.
         all_live = bool(live.all())
