@@ -14,7 +14,7 @@ import time
 
 import torch
 
-from casn_marl.torchrl import CASNEnv
+from casn_marl.torchrl import CASNEnv, checks
 
 
 def measure(batch_size: int, steps: int, **config) -> dict[str, float]:
@@ -42,7 +42,7 @@ def measure(batch_size: int, steps: int, **config) -> dict[str, float]:
     td = act(td)
     start = time.perf_counter()
     for _ in range(50):
-        env._checked_actions(td)
+        checks.checked_actions(env, td)
     check = (time.perf_counter() - start) / 50
     step = sorted(times[False])[len(times[False]) // 2]
     return {"step_s": step, "check_s": check, "share": check / step}

@@ -67,7 +67,6 @@ trainer process decides and tells the env (also through ``MultiSyncCollector``).
 from __future__ import annotations
 
 import math
-import numbers
 from os import PathLike
 
 import numpy as np
@@ -99,6 +98,7 @@ from ..observations import (
     worker_flat_dim,
 )
 from ..seeds import batch_seeds
+from . import checks
 
 __all__ = ["CASNEnv", "HumanPolicyModule"]
 
@@ -107,112 +107,12 @@ INFO_KEYS = STEP_INFO_KEYS
 # Crowds prefetched (casn_marl.bank): every env's next ceil(rows / B) episodes (at least
 # a few), rows growing 128, 512, then this.
 _PREFETCH_ENVS = 1024
-# Velocity rows whose largest component exceeds this are scaled down to it (keeping their
-# direction) before the world's float32 speed cap, whose norm would overflow; far above
-# any v_pref, so the cap itself is unchanged.
-_MAX_COMMAND = 1e18
-_INT_DTYPES = (torch.int64, torch.int32, torch.int16, torch.int8, torch.uint8)
-
-
-# -- input validation ----------------------------------------------------------------------
-def _check_int(name: str, value, low: int = -(2**63), high: int = 2**63) -> int:
-    """A Python or numpy int (not a bool) in ``[low, high)``, or a ValueError naming it."""
-    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Integral):
-        raise ValueError(f"{name}: expected an int, got {value!r}")
-    if not low <= int(value) < high:
-        where = f">= {low}" if high == 2**63 and low != -(2**63) else f"in [{low}, {high})"
-        where = where.replace("-9223372036854775808", "-2**63").replace(
-            "9223372036854775808", "2**63"
-        )
-        raise ValueError(f"{name}: expected an int {where}, got {value!r}")
-    return int(value)
-
-
-def _check_flag(name: str, value) -> bool:
-    if not isinstance(value, bool | np.bool_):
-        raise ValueError(f"{name}: expected True or False, got {value!r}")
-    return bool(value)
-
-
-def _int_tensor(name: str, value, device) -> torch.Tensor:
-    """``value`` (a tensor, array, list or int) as a flat int64 tensor, refusing bools,
-    floats and ints outside int64 with a ValueError naming ``name``."""
-    if isinstance(value, torch.Tensor):
-        if value.dtype not in _INT_DTYPES:
-            raise ValueError(f"{name}: expected integers, got a {value.dtype} tensor")
-        if value.device.type == "meta":
-            raise ValueError(f"{name}: a tensor on the meta device holds no values")
-        return value.to(device, torch.int64).reshape(-1)
-    try:
-        array = np.asarray(value)
-    except (TypeError, ValueError, OverflowError) as exc:
-        raise ValueError(f"{name}: expected integers, got {value!r}") from exc
-    if array.dtype.kind == "O" and all(
-        isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in array.reshape(-1)
-    ):
-        raise ValueError(f"{name}: {value!r} does not fit in int64")
-    if array.dtype.kind not in "iu" or (
-        array.dtype.kind == "u" and array.size and int(array.max()) >= 2**63
-    ):
-        raise ValueError(f"{name}: expected integers in int64, got {value!r}")
-    return torch.as_tensor(array.astype(np.int64), device=device).reshape(-1)
-
-
-def _first_bad(key, bad: torch.Tensor, value: torch.Tensor, what: str):
-    """Raise a ValueError naming ``key``, the first env where ``bad`` ``[B]`` holds and the
-    value there."""
-    i = int(bad.nonzero()[0])
-    raise ValueError(f"{key}: env {i}: {what}, got {value[i].tolist()}")
 
 
 def _new_td(source, batch_size, device) -> TensorDict:
     """A TensorDict of tensors already on ``device`` with the right leading dims (the
     world's outputs): built without TensorDict's per-entry checks, a third of the cost."""
     return TensorDict._new_unsafe(source, batch_size=torch.Size(batch_size), device=device)
-
-
-def _describe(value) -> str:
-    """A value for an error message: a tensor's dtype, shape and device, else its repr."""
-    if isinstance(value, torch.Tensor):
-        return f"{value.dtype} {list(value.shape)} on {value.device}"
-    return repr(value)
-
-
-def _scripted_robot(spec, config: CrowdConfig, workers_as_agents: bool):
-    """``(robot policy or None, config)`` from ``robot_policy`` (see :class:`CASNEnv`);
-    the ORCA robot switches a discrete robot to continuous velocities."""
-    if spec is None:
-        return None, config
-    if not workers_as_agents:
-        raise ValueError(
-            "robot_policy: a scripted robot needs workers_as_agents=True (otherwise "
-            "nobody would act); leave it None to learn the robot"
-        )
-    if isinstance(spec, str):
-        if spec == "orca":
-            from ..policies import ORCARobot
-
-            if config.kinematics != "holonomic":
-                raise ValueError(
-                    "robot_policy: 'orca' commands holonomic velocities; "
-                    f"kinematics={config.kinematics!r} needs a callable"
-                )
-            return ORCARobot(), config.replace(robot_action="continuous")
-        if spec == "static":
-            discrete = config.robot_action == "discrete"
-            # Discrete row 0 is the stop action.
-            return (lambda world: world.robot_velocity.new_zeros(
-                (world.batch_size,) if discrete else (world.batch_size, 2),
-                dtype=torch.int64 if discrete else world.dtype,
-            )), config  # fmt: skip
-        raise ValueError(
-            f"robot_policy: unknown {spec!r}; choose 'orca', 'static', a callable or None"
-        )
-    if not callable(spec):
-        raise ValueError(
-            f"robot_policy: expected 'orca', 'static', a callable or None, got {spec!r}"
-        )
-    return spec, config
 
 
 class CASNEnv(EnvBase):
@@ -300,19 +200,22 @@ class CASNEnv(EnvBase):
         **config,
     ):
         self.observation_mode = check_observation_mode(observation_mode)
-        num_envs, device = self._check_arguments(
-            num_envs, device, seed, workers_as_agents, curriculum, dtype, validate_inputs
+        num_envs, device = checks.check_arguments(
+            num_envs,
+            device,
+            seed,
+            workers_as_agents,
+            curriculum,
+            dtype,
+            validate_inputs,
+            info_dtype,
         )
-        if info_dtype is not None and info_dtype not in (torch.float32, torch.float64):
-            raise ValueError(
-                f"info_dtype: expected None, torch.float32 or torch.float64, got {info_dtype!r}"
-            )
         #: The dtype of every info and episode entry, or None (bool flags, int64 counts).
         self.info_dtype = info_dtype
         if isinstance(n_humans, list):
             n_humans = tuple(n_humans)
         if max_steps is not None:
-            max_steps = _check_int("max_steps", max_steps, low=2)
+            max_steps = checks.check_int("max_steps", max_steps, low=2)
         cfg = CrowdConfig.from_kwargs(
             n_humans=n_humans, max_humans=max_humans, reward=reward, **config
         )
@@ -320,7 +223,7 @@ class CASNEnv(EnvBase):
             # A timeout at step max_steps: time (k - 1) * time_step reaches the limit at
             # k = max_steps, half a step from either side of float rounding.
             cfg = cfg.replace(time_limit=cfg.timeout_margin + (max_steps - 1.5) * cfg.time_step)
-        self.robot_policy, cfg = _scripted_robot(robot_policy, cfg, workers_as_agents)
+        self.robot_policy, cfg = checks.scripted_robot(robot_policy, cfg, workers_as_agents)
         if curriculum is not None and not isinstance(curriculum, DensityCurriculum):
             curriculum = DensityCurriculum.from_file(curriculum, max_humans=max_humans)
         if curriculum is not None and curriculum.max_count > cfg.max_humans:
@@ -362,33 +265,6 @@ class CASNEnv(EnvBase):
         self._replay = torch.zeros(b, dtype=torch.bool, device=self.device)
         self._last_output: TensorDictBase | None = None
         self._make_specs()
-
-    @staticmethod
-    def _check_arguments(
-        num_envs, device, seed, workers_as_agents, curriculum, dtype, validate_inputs
-    ):
-        """The constructor's own arguments (CrowdConfig checks the rest); returns
-        ``num_envs`` as an int and ``device`` as a ``torch.device``."""
-        num_envs = _check_int("num_envs", num_envs, low=1)
-        try:
-            device = torch.device(device)
-        except (RuntimeError, TypeError) as exc:
-            raise ValueError(f"device: not a torch device: {device!r}") from exc
-        if device.type == "meta":
-            raise ValueError("device: the meta device holds no values; use cpu or cuda")
-        if seed is not None:
-            _check_int("seed", seed)
-        _check_flag("workers_as_agents", workers_as_agents)
-        _check_flag("validate_inputs", validate_inputs)
-        if dtype not in (torch.float32, torch.float64):
-            raise ValueError(f"dtype: expected torch.float32 or torch.float64, got {dtype!r}")
-        if curriculum is not None and not isinstance(
-            curriculum, DensityCurriculum | str | PathLike
-        ):
-            raise ValueError(
-                f"curriculum: expected a DensityCurriculum or a TOML path, got {curriculum!r}"
-            )
-        return num_envs, device
 
     # -- specs ------------------------------------------------------------------------------
     def _make_specs(self) -> None:
@@ -579,7 +455,7 @@ class CASNEnv(EnvBase):
         """Restart the episode-seed scheme at ``seed`` (None: a base from torch's RNG)."""
         if seed is None:
             seed = int(torch.randint(2**31, 2**40, ()))
-        self.seed_base = _check_int("seed", seed)
+        self.seed_base = checks.check_int("seed", seed)
         self._episode_counter = torch.zeros(self.num_envs, dtype=torch.int64, device=self.device)
 
     def next_seeds(self, env_ids: torch.Tensor) -> torch.Tensor:
@@ -666,7 +542,7 @@ class CASNEnv(EnvBase):
     # -- reset ------------------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         if tensordict is not None and self.validate_inputs:
-            self._check_reset_input(tensordict)
+            checks.check_reset_input(self, tensordict)
         b = self.num_envs
         mask = None
         if tensordict is not None:
@@ -702,15 +578,11 @@ class CASNEnv(EnvBase):
             The reset TensorDict ``[B]`` (every env's current observation).
         """
         b = self.num_envs
-        seeds = _int_tensor("seeds", seeds, self.device)
+        seeds = checks.int_tensor("seeds", seeds, self.device)
         if env_ids is None:
             env_ids = torch.arange(b, device=self.device)
-        env_ids = _int_tensor("env_ids", env_ids, self.device)
-        if env_ids.numel() and (int(env_ids.min()) < 0 or int(env_ids.max()) >= b):
-            bad = ((env_ids < 0) | (env_ids >= b)).nonzero()[0]
-            raise ValueError(f"env_ids: expected indices in [0, {b}), got {int(env_ids[bad])}")
-        if env_ids.unique().numel() != env_ids.numel():
-            raise ValueError(f"env_ids: each env may be reset once, got {env_ids.tolist()}")
+        env_ids = checks.int_tensor("env_ids", env_ids, self.device)
+        checks.checked_env_ids(env_ids, b)
         if seeds.shape != env_ids.shape:
             raise ValueError(
                 f"seeds: expected shape {list(env_ids.shape)}, got {list(seeds.shape)}"
@@ -747,21 +619,12 @@ class CASNEnv(EnvBase):
         Returns:
             The reset TensorDict ``[B]``. The curriculum does not apply to given crowds.
         """
-        from ..scenarios import given_crowds
-
         ids = (
             torch.arange(self.num_envs)
             if env_ids is None
-            else _int_tensor("env_ids", env_ids, "cpu")
+            else checks.int_tensor("env_ids", env_ids, "cpu")
         )
-        probe = torch.zeros(
-            len(crowds) if isinstance(crowds, list | tuple) else 0, dtype=torch.int64
-        )
-        given_crowds(self.config, crowds, probe)  # validate before anything changes
-        if len(crowds) != ids.numel():
-            raise ValueError(
-                f"crowds: expected {ids.numel()} crowds (one per env), got {len(crowds)}"
-            )
+        checks.check_crowds(self.config, crowds, ids.numel())  # before anything changes
         if seeds is None:
             seeds = self.next_seeds(ids.to(self.device))
         # The reset visits its envs in ascending order: the crowds follow them there.
@@ -836,154 +699,22 @@ class CASNEnv(EnvBase):
         world.prefetch(torch.cat([seeds, future]), simulate=simulate)
 
     # -- step -------------------------------------------------------------------------------
-    def _check_reset_input(self, tensordict: TensorDictBase) -> None:
-        """``"_reset"`` masks and ``"episode_seed"`` of a reset, before anything changes."""
-        for key in self.reset_keys:
-            value = tensordict.get(key, None)
-            if value is None:
-                continue
-            done_key = "done" if isinstance(key, str) else (*key[:-1], "done")
-            shape = self.full_done_spec[done_key].shape
-            if (
-                not isinstance(value, torch.Tensor)
-                or value.dtype != torch.bool
-                or value.shape != shape
-                or value.device != self.device
-            ):
-                raise ValueError(
-                    f"{key}: expected a torch.bool mask of shape {list(shape)} on "
-                    f"{self.device}, got {_describe(value)}"
-                )
-        seeds = tensordict.get("episode_seed", None)
-        if seeds is not None:
-            b = self.num_envs
-            if (
-                not isinstance(seeds, torch.Tensor)
-                or seeds.dtype not in _INT_DTYPES
-                or seeds.shape not in ((b,), (b, 1))
-                or seeds.device != self.device
-            ):
-                raise ValueError(
-                    f"episode_seed: expected integer seeds of shape [{b}] on {self.device}, "
-                    f"got {_describe(seeds)}"
-                )
-
-    def _checked_actions(self, tensordict: TensorDictBase):
-        """The step's robot action (``[B]`` or ``[B, 2]``; the scripted robot's with
-        ``robot_policy``) and worker velocities (``[B, N, 2]`` or None), checked before
-        anything changes (one reduction per key), with huge finite velocities shortened
-        (see :data:`_MAX_COMMAND`)."""
-        b, cfg = self.num_envs, self.config
-        if self.robot_policy is not None:
-            action = self._scripted_robot_action()
-        else:
-            action = self._checked_robot_action(tensordict)
-        if not self.workers_as_agents:
-            return action, None
-        key = ("worker", "action")
-        velocity = self._checked_tensor(tensordict, key)
-        expected = (b, cfg.max_humans, 2)
-        if velocity.shape != expected:
-            raise ValueError(f"{key}: expected shape {list(expected)}, got {list(velocity.shape)}")
-        return action, self._finite_velocity(key, velocity, keep_direction=True)
-
-    def _checked_robot_action(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """The step's ``("robot", "action")`` as ``[B]`` indices or ``[B, 2]``, checked."""
-        b, cfg = self.num_envs, self.config
-        key = ("robot", "action")
-        action = self._checked_tensor(tensordict, key)
-        if cfg.robot_action == "discrete":
-            if action.dtype not in _INT_DTYPES:
-                raise ValueError(
-                    f"{key}: expected integer indices in [0, {N_ACTIONS}), got dtype {action.dtype}"
-                )
-            if action.shape[:1] != (b,) or action.numel() != b:
-                raise ValueError(f"{key}: expected shape [{b}, 1], got {list(action.shape)}")
-            action = action.reshape(b)
-            lo, hi = torch.aminmax(action)
-            if bool((lo < 0) | (hi >= N_ACTIONS)):
-                bad = (action < 0) | (action >= N_ACTIONS)
-                _first_bad(key, bad, action, f"expected an index in [0, {N_ACTIONS})")
-        else:
-            if action.shape[:1] != (b,) or action.numel() != 2 * b or action.shape[-1] != 2:
-                raise ValueError(f"{key}: expected shape [{b}, 1, 2], got {list(action.shape)}")
-            action = self._finite_velocity(
-                key, action.reshape(b, 2), keep_direction=cfg.kinematics == "holonomic"
-            )
-        return action
-
-    def _checked_tensor(self, tensordict: TensorDictBase, key) -> torch.Tensor:
-        value = tensordict.get(key, None)
-        if value is None:
-            raise ValueError(self._missing_message(key))
-        if not isinstance(value, torch.Tensor):
-            raise ValueError(f"{key}: expected a tensor, got {type(value).__name__}")
-        if value.device != self.device:
-            raise ValueError(f"{key}: expected a tensor on {self.device}, got {value.device}")
-        if value.dtype == torch.bool or value.is_complex():
-            raise ValueError(f"{key}: expected a real number dtype, got {value.dtype}")
-        return value
-
-    def _finite_velocity(self, key, v: torch.Tensor, keep_direction: bool) -> torch.Tensor:
-        """``v`` ``[B, ..., 2]``, refused where NaN or inf; rows with a component beyond
-        :data:`_MAX_COMMAND` are shortened to it (along their direction when
-        ``keep_direction``, else component-wise)."""
-        if not v.is_floating_point() or v.numel() == 0:
-            return v
-        m = v.abs().amax().double()  # _MAX_COMMAND is inf in float16
-        if bool(m <= _MAX_COMMAND):  # False for NaN and inf too
-            return v
-        b = v.shape[0]
-        bad = ~torch.isfinite(v).reshape(b, -1).all(1)
-        if bool(bad.any()):
-            _first_bad(key, bad, v, "expected finite values")
-        if not keep_direction:
-            return v.clamp(-_MAX_COMMAND, _MAX_COMMAND)
-        top = v.abs().amax(-1, keepdim=True)
-        return torch.where(top > _MAX_COMMAND, v * (_MAX_COMMAND / top), v)
-
-    def _scripted_robot_action(self) -> torch.Tensor:
-        """The scripted robot's action of this step: ``[B]`` indices or ``[B, 2]``."""
-        b = self.num_envs
-        action = self.robot_policy(self.world)
-        discrete = self.config.robot_action == "discrete"
-        shape = (b,) if discrete else (b, 2)
-        if not isinstance(action, torch.Tensor) or action.shape != shape:
-            raise ValueError(
-                f"robot_policy: expected a tensor of shape {list(shape)}, got {_describe(action)}"
-            )
-        return action.to(self.device)
-
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.validate_inputs:
-            return self._output(self.world.step(*self._checked_actions(tensordict)))
+            return self._output(self.world.step(*checks.checked_actions(self, tensordict)))
         b = self.num_envs
         if self.robot_policy is not None:
-            action = self._scripted_robot_action()
+            action = checks.scripted_robot_action(self)
         else:
-            action = self._required(tensordict, ("robot", "action"))
+            action = checks.required(self, tensordict, ("robot", "action"))
             discrete = self.config.robot_action == "discrete"
             action = action.reshape(b) if discrete else action.reshape(b, 2)
         worker_velocity = (
-            self._required(tensordict, ("worker", "action")) if self.workers_as_agents else None
+            checks.required(self, tensordict, ("worker", "action"))
+            if self.workers_as_agents
+            else None
         )
         return self._output(self.world.step(action, worker_velocity))
-
-    def _required(self, tensordict: TensorDictBase, key) -> torch.Tensor:
-        """``tensordict[key]``, or a ValueError naming the missing key (unchecked steps)."""
-        value = tensordict.get(key, None)
-        if value is None:
-            raise ValueError(self._missing_message(key))
-        return value
-
-    def _missing_message(self, key) -> str:
-        hint = ""
-        if key == ("robot", "action") and self.workers_as_agents:
-            hint = (
-                "; for worker-only learning give the env a scripted robot "
-                "(robot_policy='orca', 'static' or a callable)"
-            )
-        return f"{key}: missing from the step's input; every step needs it{hint}"
 
     def _output(self, result, env_ids: torch.Tensor | None = None) -> TensorDictBase:
         """The TensorDict of the world's current state after a step's ``result``, or after
@@ -1174,7 +905,7 @@ class CASNEnv(EnvBase):
 
         if mode != "rgb_array":
             raise ValueError(f"mode: only 'rgb_array' is drawn, got {mode!r}")
-        env_index = _check_int("env_index", env_index, low=0, high=self.num_envs)
+        env_index = checks.check_int("env_index", env_index, low=0, high=self.num_envs)
         if agent_index_focus is not None:
             raise ValueError(
                 f"agent_index_focus: only None (the whole scene) is drawn, "
