@@ -66,39 +66,29 @@ trainer process decides and tells the env (also through ``MultiSyncCollector``).
 
 from __future__ import annotations
 
-import math
 from os import PathLike
 
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from ..actions import N_ACTIONS
-from ..config import RANDOM_V_PREF, CrowdConfig
+from ..config import CrowdConfig
 from ..core import (
-    ROBOT_STATE_DIM,
-    WORKER_OTHER_DIM,
     WORKER_OWN_DIM,
     CrowdWorld,
     read_worker_own,
-    worker_row_dim,
 )
 from ..curriculum import DensityCurriculum
 from ..humans import CrowdState, make_human_policy
-from ..metrics import EPISODE_KEYS, STEP_INFO_KEYS, start_metrics
+from ..metrics import STEP_INFO_KEYS, start_metrics
 from ..observations import (
-    ROBOT_PARTS,
-    WORKER_PARTS,
     check_observation_mode,
-    flatten,
-    robot_flat_dim,
-    worker_flat_dim,
 )
 from ..seeds import batch_seeds
 from . import checks
+from .keys import Frame, Layout, key_table
 
 __all__ = ["CASNEnv", "HumanPolicyModule"]
 
@@ -269,182 +259,14 @@ class CASNEnv(EnvBase):
     # -- specs ------------------------------------------------------------------------------
     def _make_specs(self) -> None:
         """The specs of one env, unbatched (TorchRL expands them to ``[B]``, as its own
-        VMAS and PettingZoo wrappers do), and the zero templates of a reset."""
-        cfg, n, dev = self.config, self.config.max_humans, self.device
-        f = self.dtype
-        k = worker_row_dim(cfg.observe_worker_type)
-        one = (1,)  # the robot group: one agent
-
-        def flag(*shape):
-            return Categorical(2, shape=shape, dtype=torch.bool, device=dev)
-
-        def real(*shape):
-            return Unbounded(shape=shape, dtype=f, device=dev)
-
-        def integer(*shape):
-            return Unbounded(shape=shape, dtype=torch.int64, device=dev)
-
-        m = self.info_dtype
-        if m is None:
-            metric_flag, metric_int, metric_real = flag, integer, real
-        else:  # every metric one float dtype (info_dtype)
-            metric_flag = metric_int = metric_real = lambda *shape: Unbounded(
-                shape=shape, dtype=m, device=dev
-            )
-        info = Composite(
-            {
-                "min_separation": metric_real(*one),
-                "violation": metric_flag(*one, 3),
-                "violation_separation": metric_real(*one, 3),
-                "event": metric_int(*one),
-                "collision": metric_flag(*one),
-                "success": metric_flag(*one),
-                "timeout": metric_flag(*one),
-            },
-            shape=one,
-            device=dev,
-        )
-        if m is None:
-            info["episode_seed"] = integer(*one)
-        episode = Composite(
-            {
-                "success": metric_flag(*one),
-                "collision": metric_flag(*one),
-                "timeout": metric_flag(*one),
-                "nav_time": metric_real(*one),
-                "steps": metric_int(*one),
-                "violation_steps": metric_int(*one, 3),
-                "violation_separation_sum": metric_real(*one, 3),
-                "discounted_return": metric_real(*one),
-            },
-            shape=one,
-            device=dev,
-        )
-        flat = self.observation_mode == "flat"
-        robot_obs = Composite(
-            {
-                "observation": real(*one, robot_flat_dim(cfg))
-                if flat
-                else Composite(
-                    {
-                        "robot_state": real(*one, ROBOT_STATE_DIM),
-                        "workers": real(*one, n, k),
-                        "worker_mask": Binary(n, shape=(*one, n), dtype=torch.bool, device=dev),
-                    },
-                    shape=one,
-                    device=dev,
-                ),
-                "info": info,
-                "episode": episode,
-            },
-            shape=one,
-            device=dev,
-        )
-        if m is not None:
-            robot_obs["episode_seed"] = integer(*one)
-        observation = Composite(
-            {
-                "robot": robot_obs,
-                "curriculum": Composite(
-                    {"stage": integer(), "n_humans": integer(), "replay": flag()},
-                    shape=(),
-                    device=dev,
-                ),
-            },
-            shape=(),
-            device=dev,
-        )
-        if cfg.robot_action == "discrete":
-            robot_action = Categorical(N_ACTIONS, shape=one, dtype=torch.int64, device=dev)
-        elif cfg.kinematics == "holonomic":
-            robot_action = Bounded(
-                -cfg.robot_v_pref, cfg.robot_v_pref, shape=(*one, 2), dtype=f, device=dev
-            )
-        else:
-            low = torch.tensor([0.0, -math.pi / 4]).expand(*one, 2)
-            high = torch.tensor([cfg.robot_v_pref, math.pi / 4]).expand(*one, 2)
-            robot_action = Bounded(low, high, shape=(*one, 2), dtype=f, device=dev)
-        scripted = self.robot_policy is not None  # the robot neither acts nor learns
-        action = Composite(
-            {}
-            if scripted
-            else {"robot": Composite({"action": robot_action}, shape=one, device=dev)},
-            shape=(),
-            device=dev,
-        )
-        reward = Composite(
-            {}
-            if scripted
-            else {"robot": Composite({"reward": real(*one, 1)}, shape=one, device=dev)},
-            shape=(),
-            device=dev,
-        )
-        done = Composite(
-            {
-                "done": flag(*one),
-                "terminated": flag(*one),
-                "truncated": flag(*one),
-                "robot": Composite(
-                    {
-                        "done": flag(*one, 1),
-                        "terminated": flag(*one, 1),
-                        "truncated": flag(*one, 1),
-                    },
-                    shape=one,
-                    device=dev,
-                ),
-            },
-            shape=(),
-            device=dev,
-        )
-        if self.workers_as_agents:
-            wn = (n,)
-            observation["worker"] = Composite(
-                {
-                    "observation": real(*wn, worker_flat_dim(cfg))
-                    if flat
-                    else Composite(
-                        {
-                            "own": real(*wn, WORKER_OWN_DIM),
-                            "others": real(*wn, n + 1, WORKER_OTHER_DIM),
-                            "others_mask": Binary(
-                                n + 1, shape=(*wn, n + 1), dtype=torch.bool, device=dev
-                            ),
-                        },
-                        shape=wn,
-                        device=dev,
-                    ),
-                    "mask": flag(*wn),
-                },
-                shape=wn,
-                device=dev,
-            )
-            if m is not None:  # the env's infos as every worker sees them
-                observation["worker", "info"] = Composite(
-                    {
-                        key: Unbounded(shape=(*wn, *spec.shape[1:]), dtype=m, device=dev)
-                        for key, spec in info.items()
-                    },
-                    shape=wn,
-                    device=dev,
-                )
-            # Randomized workers prefer up to RANDOM_V_PREF[1]; the world caps each at its own.
-            v_max = RANDOM_V_PREF[1] if cfg.randomize_attributes else cfg.human_v_pref
-            action["worker"] = Composite(
-                {"action": Bounded(-v_max, v_max, shape=(*wn, 2), dtype=f, device=dev)},
-                shape=wn,
-                device=dev,
-            )
-            reward["worker"] = Composite({"reward": real(*wn, 1)}, shape=wn, device=dev)
-            done["worker"] = Composite(
-                {"done": flag(*wn, 1), "terminated": flag(*wn, 1), "truncated": flag(*wn, 1)},
-                shape=wn,
-                device=dev,
-            )
-        self.full_observation_spec_unbatched = observation
-        self.full_action_spec_unbatched = action
-        self.full_reward_spec_unbatched = reward
-        self.full_done_spec_unbatched = done
+        VMAS and PettingZoo wrappers do), from the key table (:mod:`.keys`) that also
+        builds every output, and the zero templates of a reset."""
+        self._layout = Layout(*key_table(self), self.batch_size, self.device)
+        specs = self._layout.specs()
+        self.full_observation_spec_unbatched = specs["observation"]
+        self.full_action_spec_unbatched = specs["action"]
+        self.full_reward_spec_unbatched = specs["reward"]
+        self.full_done_spec_unbatched = specs["done"]
         # Zero entries of a reset's output, from the specs ([B] leading dims, no agent dim).
         robot = self.full_observation_spec["robot"]
         self._info_zero = {k: robot["info"][k].zero().squeeze(1) for k in INFO_KEYS}
@@ -718,121 +540,51 @@ class CASNEnv(EnvBase):
 
     def _output(self, result, env_ids: torch.Tensor | None = None) -> TensorDictBase:
         """The TensorDict of the world's current state after a step's ``result``, or after
-        the reset of ``env_ids`` ``[E]`` (``result`` None).
+        the reset of ``env_ids`` ``[E]`` (``result`` None), laid out by the key table.
 
         Each output owns its tensors: none aliases the env's state (the world updates
         some of it in place at reset), so collected data never changes afterwards.
         """
-        b, dev, world = self.num_envs, self.device, self.world
-        obs = world.robot_observation()
+        b, world = self.num_envs, self.world
+        frame = Frame()
+        frame.env = self
+        frame.obs = world.robot_observation()
+        frame.wobs = world.worker_observation() if self.workers_as_agents else None
         if result is None:
-            live = torch.zeros(b, dtype=torch.bool, device=dev)
+            live = torch.zeros(b, dtype=torch.bool, device=self.device)
             terminated, truncated = self._terminated.clone(), self._truncated.clone()
-            reward = worker_reward = None  # TorchRL wants no reward at reset
+            frame.reward = frame.worker_reward = None  # TorchRL wants no reward at reset
             info = self._reset_info(env_ids)
-            episode = None
+            episode = self._episode_template()
         else:
             live = result.live
             # Frozen (already finished) envs keep reporting their end.
             terminated = result.terminated | (~live & self._terminated)
             truncated = result.truncated | (~live & self._truncated)
             self._terminated, self._truncated = terminated.clone(), truncated.clone()
-            reward, worker_reward, info = result.reward, result.worker_reward, result.info
-            episode = result.episode
-        done = terminated | truncated
-        ended = done & live
-        info_keys = INFO_KEYS
-        if episode is None:
-            episode = self._episode_template()
-        else:
+            frame.reward, frame.worker_reward, info = (
+                result.reward,
+                result.worker_reward,
+                result.info,
+            )
+            ended = (terminated | truncated) & live
             episode = {
                 k: torch.where(ended.view(b, *(1,) * (v.ndim - 1)), v, torch.zeros_like(v))
-                for k, v in episode.items()
+                for k, v in result.episode.items()
             }
         if self.info_dtype is None:
             info = dict(info, episode_seed=world.seed.clone())
-            info_keys = (*INFO_KEYS, "episode_seed")
         else:
             m = self.info_dtype
             info = {k: info[k].to(m) for k in INFO_KEYS}
             episode = {k: v.to(m) for k, v in episode.items()}
-        one = torch.Size([b, 1])
-        robot = _new_td(
-            {
-                "observation": flatten(obs, ROBOT_PARTS, lead=1).unsqueeze(1)
-                if self.observation_mode == "flat"
-                else _new_td(
-                    {
-                        "robot_state": obs["robot_state"].unsqueeze(1),
-                        "workers": obs["workers"].unsqueeze(1),
-                        "worker_mask": obs["worker_mask"].unsqueeze(1),
-                    },
-                    batch_size=one,
-                    device=dev,
-                ),
-                "info": _new_td(
-                    {k: info[k].unsqueeze(1) for k in info_keys},
-                    batch_size=one,
-                    device=dev,
-                ),
-                "episode": _new_td(
-                    {k: episode[k].unsqueeze(1) for k in EPISODE_KEYS}, batch_size=one, device=dev
-                ),
-                "done": done.view(b, 1, 1),
-                "terminated": terminated.view(b, 1, 1),
-                "truncated": truncated.view(b, 1, 1),
-            },
-            batch_size=one,
-            device=dev,
+        frame.done, frame.terminated, frame.truncated = (
+            terminated | truncated,
+            terminated,
+            truncated,
         )
-        if reward is not None and self.robot_policy is None:
-            robot.set("reward", reward.view(b, 1, 1))
-        if self.info_dtype is not None:
-            robot.set("episode_seed", world.seed.view(b, 1).clone())
-        out = {
-            "robot": robot,
-            "done": done.view(b, 1).clone(),
-            "terminated": terminated.view(b, 1).clone(),
-            "truncated": truncated.view(b, 1).clone(),
-            "curriculum": _new_td(
-                {
-                    "stage": self._stage.clone(),
-                    "n_humans": self._n_humans.clone(),
-                    "replay": self._replay.clone(),
-                },
-                batch_size=self.batch_size,
-                device=dev,
-            ),
-        }
-        if self.workers_as_agents:
-            n = self.config.max_humans
-            wobs = world.worker_observation()
-            wdone = done.view(b, 1, 1).expand(b, n, 1)
-            out["worker"] = _new_td(
-                {
-                    "observation": flatten(wobs, WORKER_PARTS, lead=2)
-                    if self.observation_mode == "flat"
-                    else _new_td(wobs, batch_size=(b, n), device=dev),
-                    "mask": world.active.clone(),
-                    "done": wdone.clone(),
-                    "terminated": terminated.view(b, 1, 1).expand(b, n, 1).clone(),
-                    "truncated": truncated.view(b, 1, 1).expand(b, n, 1).clone(),
-                },
-                batch_size=(b, n),
-                device=dev,
-            )
-            if worker_reward is not None:
-                out["worker"].set("reward", worker_reward.unsqueeze(-1))
-            if self.info_dtype is not None:
-                out["worker"].set(
-                    "info",
-                    _new_td(
-                        {k: v.expand(b, n, *v.shape[2:]).clone() for k, v in robot["info"].items()},
-                        batch_size=(b, n),
-                        device=dev,
-                    ),
-                )
-        self._last_output = _new_td(out, batch_size=self.batch_size, device=dev)
+        frame.info, frame.episode = info, episode
+        self._last_output = self._layout.output(frame)
         return self._last_output
 
     def _reset_info(self, env_ids: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -1,0 +1,307 @@
+"""The key layout of :class:`~casn_marl.torchrl.CASNEnv`: one table of (key, spec, getter).
+
+:func:`key_table` lists every TensorDict key the env reads or writes for its options
+(``observation_mode``, ``workers_as_agents``, ``robot_policy``, ``info_dtype``), each with
+its unbatched spec and, for outputs, the getter that reads its value from a step's
+:class:`Frame`. :class:`Layout` builds both the env's specs and every reset's and step's
+output TensorDict from that one table, so a key cannot be declared in one and missed in
+the other. The table is built once, at construction; a step calls one getter per key.
+
+Spec shapes are unbatched (TorchRL expands them to ``[B]``): the ``"robot"`` group has an
+agent dim of 1, the ``"worker"`` group one of N (``max_humans``), ``"curriculum"`` none.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import Binary, Bounded, Categorical, Composite, TensorSpec, Unbounded
+
+from ..actions import N_ACTIONS
+from ..config import RANDOM_V_PREF
+from ..core import ROBOT_STATE_DIM, WORKER_OTHER_DIM, WORKER_OWN_DIM, worker_row_dim
+from ..metrics import STEP_INFO_KEYS
+from ..observations import ROBOT_PARTS, WORKER_PARTS, flatten, robot_flat_dim, worker_flat_dim
+
+__all__ = ["Entry", "Frame", "Layout", "key_table"]
+
+#: The spec kinds, one ``full_<kind>_spec`` each.
+KINDS = ("observation", "action", "reward", "done")
+
+
+@dataclass(frozen=True, slots=True)
+class Entry:
+    """One key of the layout.
+
+    Attributes:
+        key: the nested TensorDict key.
+        kind: one of :data:`KINDS`: the spec it belongs to.
+        spec: its unbatched leaf spec.
+        get: ``frame -> tensor`` of the value with its ``[B, ...]`` dims, or None where
+            it has no value in this frame (a reset's reward); None for the inputs
+            (actions).
+    """
+
+    key: tuple[str, ...]
+    kind: str
+    spec: TensorSpec
+    get: Callable[[Frame], torch.Tensor | None] | None = None
+
+
+class Frame:
+    """What the getters read: the world's outputs of one reset or step, already in the
+    env's layout (``B`` envs, ``N`` worker slots).
+
+    Attributes:
+        obs: the world's robot observation parts (``[B, ...]`` each).
+        wobs: the worker observation parts (``[B, N, ...]`` each) or None.
+        done, terminated, truncated: ``[B]`` bool.
+        reward: ``[B]`` or None (at reset); worker_reward: ``[B, N]`` or None.
+        info: the ``("robot", "info")`` entries, ``[B, ...]`` each.
+        episode: the ``("robot", "episode")`` entries, ``[B, ...]`` each.
+        env: the :class:`~casn_marl.torchrl.CASNEnv` (its world and curriculum state).
+    """
+
+    __slots__ = (
+        "obs",
+        "wobs",
+        "done",
+        "terminated",
+        "truncated",
+        "reward",
+        "worker_reward",
+        "info",
+        "episode",
+        "env",
+    )
+
+
+def key_table(env) -> tuple[list[Entry], dict[tuple[str, ...], tuple[int, ...]]]:
+    """``(entries, groups)`` of ``env`` (a :class:`~casn_marl.torchrl.CASNEnv` whose
+    ``config``, ``observation_mode``, ``workers_as_agents``, ``robot_policy``,
+    ``info_dtype``, ``dtype``, ``num_envs`` and ``device`` are set): every key in output
+    order, and the unbatched shape of every group (``("robot",) -> (1,)``, ...)."""
+    cfg, n, b, dev, f = env.config, env.config.max_humans, env.num_envs, env.device, env.dtype
+    m = env.info_dtype
+    flat = env.observation_mode == "flat"
+    one = (1,)  # the robot group: one agent
+
+    def flag(*shape):
+        return Categorical(2, shape=shape, dtype=torch.bool, device=dev)
+
+    def real(*shape):
+        return Unbounded(shape=shape, dtype=f, device=dev)
+
+    def integer(*shape):
+        return Unbounded(shape=shape, dtype=torch.int64, device=dev)
+
+    def metric(default):  # every metric in one float dtype with info_dtype
+        return default if m is None else (lambda *s: Unbounded(shape=s, dtype=m, device=dev))
+
+    metric_flag, metric_int, metric_real = metric(flag), metric(integer), metric(real)
+
+    groups = {
+        ("robot",): one,
+        ("robot", "observation"): one,
+        ("robot", "info"): one,
+        ("robot", "episode"): one,
+        ("curriculum",): (),
+    }
+    rows: list[Entry] = []
+
+    def add(key, kind, spec, get=None):
+        rows.append(Entry(key, kind, spec, get))
+
+    for key in ("done", "terminated", "truncated"):
+        add((key,), "done", flag(*one), lambda fr, key=key: getattr(fr, key).view(b, 1).clone())
+
+    # -- the robot group ----------------------------------------------------------------
+    if flat:
+        add(("robot", "observation"), "observation", real(*one, robot_flat_dim(cfg)),
+            lambda fr: flatten(fr.obs, ROBOT_PARTS, lead=1).unsqueeze(1))  # fmt: skip
+    else:
+        k = worker_row_dim(cfg.observe_worker_type)
+        for name, spec in (
+            ("robot_state", real(*one, ROBOT_STATE_DIM)),
+            ("workers", real(*one, n, k)),
+            ("worker_mask", Binary(n, shape=(*one, n), dtype=torch.bool, device=dev)),
+        ):
+            add(("robot", "observation", name), "observation", spec,
+                lambda fr, name=name: fr.obs[name].unsqueeze(1))  # fmt: skip
+    info_specs = {
+        "min_separation": metric_real(*one),
+        "violation": metric_flag(*one, 3),
+        "violation_separation": metric_real(*one, 3),
+        "event": metric_int(*one),
+        "collision": metric_flag(*one),
+        "success": metric_flag(*one),
+        "timeout": metric_flag(*one),
+    }
+    assert tuple(info_specs) == STEP_INFO_KEYS
+    if m is None:  # an int64 seed among the infos; a float could not hold every seed
+        info_specs["episode_seed"] = integer(*one)
+    for name, spec in info_specs.items():
+        add(("robot", "info", name), "observation", spec,
+            lambda fr, name=name: fr.info[name].unsqueeze(1))  # fmt: skip
+    for name, spec in (
+        ("success", metric_flag(*one)),
+        ("collision", metric_flag(*one)),
+        ("timeout", metric_flag(*one)),
+        ("nav_time", metric_real(*one)),
+        ("steps", metric_int(*one)),
+        ("violation_steps", metric_int(*one, 3)),
+        ("violation_separation_sum", metric_real(*one, 3)),
+        ("discounted_return", metric_real(*one)),
+    ):
+        add(("robot", "episode", name), "observation", spec,
+            lambda fr, name=name: fr.episode[name].unsqueeze(1))  # fmt: skip
+    for key in ("done", "terminated", "truncated"):
+        add(("robot", key), "done", flag(*one, 1),
+            lambda fr, key=key: getattr(fr, key).view(b, 1, 1))  # fmt: skip
+    if env.robot_policy is None:  # a scripted robot neither acts nor learns
+        add(("robot", "action"), "action", _robot_action_spec(cfg, f, dev))
+        add(("robot", "reward"), "reward", real(*one, 1),
+            lambda fr: None if fr.reward is None else fr.reward.view(b, 1, 1))  # fmt: skip
+    if m is not None:
+        add(("robot", "episode_seed"), "observation", integer(*one),
+            lambda fr: fr.env.world.seed.view(b, 1).clone())  # fmt: skip
+
+    add(("curriculum", "stage"), "observation", integer(), lambda fr: fr.env._stage.clone())
+    add(("curriculum", "n_humans"), "observation", integer(),
+        lambda fr: fr.env._n_humans.clone())  # fmt: skip
+    add(("curriculum", "replay"), "observation", flag(), lambda fr: fr.env._replay.clone())
+    if env.workers_as_agents:
+        _worker_rows(add, groups, env, info_specs if m is not None else None)
+    return rows, groups
+
+
+def _robot_action_spec(cfg, f: torch.dtype, dev) -> TensorSpec:
+    """``("robot", "action")``: one of 81 indices, or a velocity (speed and rotation for
+    the unicycle) ``[1, 2]``."""
+    one = (1,)
+    if cfg.robot_action == "discrete":
+        return Categorical(N_ACTIONS, shape=one, dtype=torch.int64, device=dev)
+    if cfg.kinematics == "holonomic":
+        v = cfg.robot_v_pref
+        return Bounded(-v, v, shape=(*one, 2), dtype=f, device=dev)
+    low = torch.tensor([0.0, -math.pi / 4]).expand(*one, 2)
+    high = torch.tensor([cfg.robot_v_pref, math.pi / 4]).expand(*one, 2)
+    return Bounded(low, high, shape=(*one, 2), dtype=f, device=dev)
+
+
+def _worker_rows(add, groups, env, info_specs) -> None:
+    """The ``"worker"`` group's keys (``workers_as_agents``); ``info_specs``: the robot's
+    info specs when they are repeated for every worker (``info_dtype``), else None."""
+    cfg, n, b, dev, f = env.config, env.config.max_humans, env.num_envs, env.device, env.dtype
+    wn = (n,)
+    groups[("worker",)] = wn
+    groups[("worker", "observation")] = wn
+
+    def flag(*shape):
+        return Categorical(2, shape=shape, dtype=torch.bool, device=dev)
+
+    if env.observation_mode == "flat":
+        add(("worker", "observation"), "observation", Unbounded(
+            shape=(*wn, worker_flat_dim(cfg)), dtype=f, device=dev),
+            lambda fr: flatten(fr.wobs, WORKER_PARTS, lead=2))  # fmt: skip
+    else:
+        for name, spec in (
+            ("own", Unbounded(shape=(*wn, WORKER_OWN_DIM), dtype=f, device=dev)),
+            ("others", Unbounded(shape=(*wn, n + 1, WORKER_OTHER_DIM), dtype=f, device=dev)),
+            ("others_mask", Binary(n + 1, shape=(*wn, n + 1), dtype=torch.bool, device=dev)),
+        ):
+            add(("worker", "observation", name), "observation", spec,
+                lambda fr, name=name: fr.wobs[name])  # fmt: skip
+    add(("worker", "mask"), "observation", flag(*wn), lambda fr: fr.env.world.active.clone())
+    # Randomized workers prefer up to RANDOM_V_PREF[1]; the world caps each at its own.
+    v_max = RANDOM_V_PREF[1] if cfg.randomize_attributes else cfg.human_v_pref
+    add(("worker", "action"), "action",
+        Bounded(-v_max, v_max, shape=(*wn, 2), dtype=f, device=dev))  # fmt: skip
+    for key in ("done", "terminated", "truncated"):
+        add(("worker", key), "done", flag(*wn, 1),
+            lambda fr, key=key: getattr(fr, key).view(b, 1, 1).expand(b, n, 1).clone())  # fmt: skip
+    add(("worker", "reward"), "reward", Unbounded(shape=(*wn, 1), dtype=f, device=dev),
+        lambda fr: None if fr.worker_reward is None else fr.worker_reward.unsqueeze(-1))  # fmt: skip
+    if info_specs is not None:  # the env's infos as every worker sees them
+        groups[("worker", "info")] = wn
+        for name, spec in info_specs.items():
+            rest = tuple(spec.shape[1:])
+            add(("worker", "info", name), "observation",
+                Unbounded(shape=(*wn, *rest), dtype=spec.dtype, device=dev),
+                lambda fr, name=name, rest=rest: fr.info[name].unsqueeze(1)
+                .expand(b, n, *rest).clone())  # fmt: skip
+
+
+class Layout:
+    """The specs and the outputs of one table (:func:`key_table`).
+
+    Args:
+        entries: the table, in output order.
+        groups: the unbatched shape of every group key.
+        batch_size: ``[B]``, the env batch.
+        device: the env's device.
+    """
+
+    def __init__(self, entries, groups, batch_size: torch.Size, device):
+        self.entries = tuple(entries)
+        self.groups = dict(groups)
+        self.batch_size = torch.Size(batch_size)
+        self.device = device
+        # The output tree: (batch size, [(name, getter or subtree)]), inputs left out.
+        self._tree = self._subtree((), [e for e in self.entries if e.get is not None])
+
+    def specs(self) -> dict[str, Composite]:
+        """``kind -> Composite`` (unbatched) for every kind of :data:`KINDS`."""
+        out = {}
+        for kind in KINDS:
+            root = Composite({}, shape=(), device=self.device)
+            for entry in self.entries:
+                if entry.kind != kind:
+                    continue
+                node = root
+                for i in range(1, len(entry.key)):
+                    prefix = entry.key[:i]
+                    if prefix[-1] not in node.keys():
+                        shape = self.groups[prefix]
+                        node[prefix[-1]] = Composite({}, shape=shape, device=self.device)
+                    node = node[prefix[-1]]
+                node[entry.key[-1]] = entry.spec
+            out[kind] = root
+        return out
+
+    def _subtree(self, prefix: tuple[str, ...], entries: list[Entry]):
+        depth = len(prefix)
+        children: dict[str, list[Entry] | Entry] = {}
+        for entry in entries:
+            name = entry.key[depth]
+            if len(entry.key) == depth + 1:
+                children[name] = entry
+            else:
+                children.setdefault(name, []).append(entry)
+        shape = torch.Size((*self.batch_size, *self.groups.get(prefix, ())))
+        return shape, [
+            (name, c.get if isinstance(c, Entry) else self._subtree((*prefix, name), c))
+            for name, c in children.items()
+        ]
+
+    def output(self, frame: Frame) -> TensorDict:
+        """The output TensorDict ``[B]`` of ``frame``: every entry's getter, nested."""
+        return self._build(self._tree, frame)
+
+    def _build(self, tree, frame: Frame) -> TensorDict:
+        shape, children = tree
+        out = {}
+        for name, child in children:
+            if type(child) is tuple:
+                out[name] = self._build(child, frame)
+            else:
+                value = child(frame)
+                if value is not None:
+                    out[name] = value
+        # Tensors already on the device with the right leading dims: built without
+        # TensorDict's per-entry checks.
+        return TensorDict._new_unsafe(out, batch_size=shape, device=self.device)
