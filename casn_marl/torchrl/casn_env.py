@@ -71,38 +71,25 @@ from os import PathLike
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
 from ..config import CrowdConfig
-from ..core import (
-    WORKER_OWN_DIM,
-    CrowdWorld,
-    read_worker_own,
-)
+from ..core import CrowdWorld
 from ..curriculum import DensityCurriculum
-from ..humans import CrowdState, make_human_policy
+from ..humans import make_human_policy
 from ..metrics import STEP_INFO_KEYS, start_metrics
-from ..observations import (
-    check_observation_mode,
-)
+from ..observations import check_observation_mode
 from ..seeds import batch_seeds
 from . import checks
+from .env_state import STATE_KEYS, env_state, load_env_state
+from .human_policy import HumanPolicyModule
 from .keys import Frame, Layout, key_table
+from .prefetch import Prefetcher
 
 __all__ = ["CASNEnv", "HumanPolicyModule"]
 
 #: Per-step info entries under ``("robot", "info")``: the core's ``StepResult.info`` keys.
 INFO_KEYS = STEP_INFO_KEYS
-# Crowds prefetched (casn_marl.bank): every env's next ceil(rows / B) episodes (at least
-# a few), rows growing 128, 512, then this.
-_PREFETCH_ENVS = 1024
-
-
-def _new_td(source, batch_size, device) -> TensorDict:
-    """A TensorDict of tensors already on ``device`` with the right leading dims (the
-    world's outputs): built without TensorDict's per-entry checks, a third of the cost."""
-    return TensorDict._new_unsafe(source, batch_size=torch.Size(batch_size), device=device)
 
 
 class CASNEnv(EnvBase):
@@ -129,9 +116,9 @@ class CASNEnv(EnvBase):
             indices in ``[0, 81)``; continuous and worker velocities finite) and every
             reset's ``"_reset"`` masks (bool, of the done spec's shape) and
             ``"episode_seed"`` (integers, ``[B]``); a ``ValueError`` names the key, the
-            env index and the value. One reduction per key: 0.06 % of a B = 4096 step
-            (0.4 % with worker actions; ``benchmarks/validation.py``); set False (or the
-            attribute ``validate_inputs``) in trusted loops.
+            env index and the value (:mod:`.checks`; one reduction per key, its cost
+            measured by ``benchmarks/validation.py``); set False (or the attribute
+            ``validate_inputs``) in trusted loops.
         observation_mode: ``"dict"`` (the nested parts above) or ``"flat"``:
             ``("robot", "observation") [B, 1, 6 + N * (k + 1)]`` and ``("worker",
             "observation") [B, N, 12 + (N + 1) * 6]``, the parts concatenated
@@ -231,13 +218,13 @@ class CASNEnv(EnvBase):
         self._resume_pending = False
         # Set by reset_with_crowds for the reset it runs through TorchRL's reset().
         self._pending_crowds: list | None = None
-        # Crowds the next automatic prefetch asks for (grows x4 up to _PREFETCH_ENVS).
-        self._prefetch_rows = _PREFETCH_ENVS // 8
         self.curriculum = curriculum
         self.world = CrowdWorld(
             cfg, num_envs, device=self.device, dtype=dtype, human_policy=human_policy
         )
         self.config = cfg
+        # Banks the crowds of the coming automatic episodes (:mod:`.prefetch`).
+        self._prefetch = Prefetcher(self.world, num_envs, self.workers_as_agents)
         self.dtype = dtype
         # Worker counts come from the curriculum's stage, with its scenario and type mix.
         self._stage_configs = (
@@ -288,18 +275,9 @@ class CASNEnv(EnvBase):
 
     # -- checkpoints ------------------------------------------------------------------------
     def state_dict(self, *args, **kwargs) -> dict:
-        """The running episodes, the seed counters and the curriculum, for checkpoints."""
-        return {
-            "world": self.world.state_dict(),
-            "seed_base": self.seed_base,
-            "episode_counter": self._episode_counter.clone(),
-            "stage": self._stage.clone(),
-            "replay": self._replay.clone(),
-            "n_humans": self._n_humans.clone(),
-            "terminated": self._terminated.clone(),
-            "truncated": self._truncated.clone(),
-            "curriculum": None if self.curriculum is None else self.curriculum.state_dict(),
-        }
+        """The running episodes, the seed counters and the curriculum, for checkpoints
+        (:mod:`.env_state`)."""
+        return env_state(self)
 
     def load_state_dict(self, state: dict, strict: bool = True) -> None:
         """Restore :meth:`state_dict`. The next full ``reset()`` (a collector's first)
@@ -312,43 +290,12 @@ class CASNEnv(EnvBase):
         tensors stripped) is ignored whole, so that every worker keeps its own crowds and
         seeds. Nothing changes before the checks pass.
         """
-        expected = set(self.state_dict_keys())
-        if not isinstance(state, dict):
-            raise ValueError(
-                f"state: expected a dict from state_dict(), got {type(state).__name__}"
-            )
-        missing = sorted(expected - set(state))
-        unknown = sorted(set(state) - expected)
-        if missing or unknown:
-            if not strict:
-                return
-            raise ValueError(
-                f"state: missing key(s) {missing}, unknown key(s) {unknown}; "
-                f"expected those of CASNEnv.state_dict()"
-            )
-        self.world.load_state_dict(state["world"])
-        self.seed_base = int(state["seed_base"])
-        self._episode_counter = state["episode_counter"].to(self.device).clone()
-        for name in ("stage", "replay", "n_humans", "terminated", "truncated"):
-            setattr(self, f"_{name}", state[name].to(self.device).clone())
-        if self.curriculum is not None and state["curriculum"] is not None:
-            self.curriculum.load_state_dict(state["curriculum"])
-        self._resume_pending = True
+        load_env_state(self, state, strict)
 
     @staticmethod
     def state_dict_keys() -> tuple[str, ...]:
         """The keys of :meth:`state_dict`."""
-        return (
-            "world",
-            "seed_base",
-            "episode_counter",
-            "stage",
-            "replay",
-            "n_humans",
-            "terminated",
-            "truncated",
-            "curriculum",
-        )
+        return STATE_KEYS
 
     # -- curriculum hook ----------------------------------------------------------------------
     def set_curriculum_stage(self, stage: int) -> None:
@@ -466,7 +413,7 @@ class CASNEnv(EnvBase):
         if crowds is not None:
             self.world.reset_with_crowds(crowds, seeds, env_ids)
         elif cur is None:
-            self._prefetch(seeds, env_ids)
+            self._prefetch(seeds, env_ids, self.seed_base, self._episode_counter)
             self.world.reset(seeds, env_ids)
         else:
             counts, source, replay = cur.draw(seeds)
@@ -490,35 +437,6 @@ class CASNEnv(EnvBase):
         self._n_humans = self._n_humans.index_put((env_ids,), self.world.active[env_ids].sum(1))
         self._terminated = self._terminated.index_put((env_ids,), torch.zeros_like(replay))
         self._truncated = self._truncated.index_put((env_ids,), torch.zeros_like(replay))
-
-    def _prefetch(self, seeds: torch.Tensor, env_ids: torch.Tensor) -> None:
-        """Bank the crowds of ``seeds [E]`` and of every env's next automatic episodes, in
-        one batch (:meth:`CrowdWorld.prefetch <casn_marl.core.CrowdWorld.prefetch>`): at
-        small B each ORCA call then serves many episodes; at large B it is as cheap live,
-        so only the starts are banked. The batch grows from 128 crowds to
-        ``_PREFETCH_ENVS`` (x4 per prefetch), so that a short run pays little ahead.
-        Explicit seeds (``reset_with_seeds``) bank only themselves: what follows them is
-        not known."""
-        world = self.world
-        if world.bank is not None and bool(world.prefetched(seeds).all()):
-            return
-        b = self.num_envs
-        simulate = b <= _PREFETCH_ENVS // 2 and not self.workers_as_agents
-        automatic = batch_seeds(self.seed_base, self._episode_counter[env_ids] - 1, b, env_ids)
-        if not bool((seeds == automatic).all()):
-            world.prefetch(seeds, simulate=simulate)
-            return
-        rows = self._prefetch_rows
-        self._prefetch_rows = min(4 * rows, _PREFETCH_ENVS)
-        # A few episodes ahead at least, so that prefetches (of what is new) stay rare.
-        ahead = max(4 if simulate else 3, -(-rows // b))
-        k = torch.arange(ahead, device=self.device)
-        envs = torch.arange(b, device=self.device)
-        future = batch_seeds(self.seed_base, self._episode_counter[:, None] + k, b, envs[:, None])
-        future = future.reshape(-1)
-        if world.bank is not None:  # only what is not banked yet
-            future = future[~world.prefetched(future)]
-        world.prefetch(torch.cat([seeds, future]), simulate=simulate)
 
     # -- step -------------------------------------------------------------------------------
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -666,67 +584,3 @@ class CASNEnv(EnvBase):
         if getattr(self, "_renderer", None) is None:
             self._renderer = Renderer(self.config, "rgb_array")
         return self._renderer.draw(snapshot(self.world, env=env_index))
-
-
-class HumanPolicyModule(TensorDictModuleBase):
-    """A scripted :class:`~casn_marl.humans.HumanPolicy` as a TensorDict module.
-
-    Reads ``("worker", "observation", "own" [*, N, 12] | "others" [*, N, N + 1, 5] |
-    "others_mask" [*, N, N + 1])`` and ``("worker", "mask") [*, N]``; writes
-    ``("worker", "action") [*, N, 2]``. The crowd state is rebuilt from the observation
-    exactly (positions, velocities, goals, radii, v_pref, types; the robot from the
-    workers' "others" rows), so the velocities equal those the env computes inside
-    ``_step``. Policies with per-episode state (``reset``) are not supported here.
-
-    Args:
-        policy: a :class:`~casn_marl.humans.HumanPolicy`.
-        config: the env's :class:`~casn_marl.config.CrowdConfig`.
-    """
-
-    in_keys = [
-        ("worker", "observation", "own"),
-        ("worker", "observation", "others"),
-        ("worker", "observation", "others_mask"),
-        ("worker", "mask"),
-    ]
-    out_keys = [("worker", "action")]
-
-    def __init__(self, policy, config: CrowdConfig):
-        super().__init__()
-        if policy is None:
-            raise ValueError("human_policy_module: the env has no scripted human policy")
-        self.policy = policy
-        self.config = config
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        own = tensordict.get(("worker", "observation", "own"))
-        others = tensordict.get(("worker", "observation", "others"))
-        seen = tensordict.get(("worker", "observation", "others_mask"))
-        active = tensordict.get(("worker", "mask"))
-        lead = own.shape[:-2]
-        n = own.shape[-2]
-        own, others = own.reshape(-1, n, WORKER_OWN_DIM), others.reshape(-1, n, n + 1, 5)
-        seen, active = seen.reshape(-1, n, n + 1), active.reshape(-1, n)
-        # Every worker that sees the robot holds the same row of it: take the first one's.
-        first = seen[:, :, n].to(torch.int8).argmax(dim=1)
-        robot = others[torch.arange(own.shape[0], device=own.device), first, n]  # [B', 5]
-        col = read_worker_own(own)
-        state = CrowdState(
-            position=col["position"],
-            velocity=col["velocity"],
-            goal=col["goal"],
-            radius=col["radius"],
-            v_pref=col["v_pref"],
-            worker_type=col["worker_type"],
-            active=active,
-            static=torch.zeros_like(active),
-            robot_position=robot[:, 0:2],
-            robot_velocity=robot[:, 2:4],
-            robot_radius=robot[:, 4],
-            robot_visible=self.config.humans_see_robot,
-            time_step=self.config.time_step,
-            config=self.config,
-        )
-        action = self.policy(state).to(own.dtype)
-        tensordict.set(("worker", "action"), action.reshape(*lead, n, 2))
-        return tensordict

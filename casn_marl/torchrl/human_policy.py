@@ -1,0 +1,78 @@
+"""The scripted workers as a TensorDict module: :class:`HumanPolicyModule`, what
+:meth:`CASNEnv.human_policy_module <casn_marl.torchrl.CASNEnv.human_policy_module>` gives."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from ..config import CrowdConfig
+from ..core import WORKER_OWN_DIM, read_worker_own
+from ..humans import CrowdState
+
+__all__ = ["HumanPolicyModule"]
+
+
+class HumanPolicyModule(TensorDictModuleBase):
+    """A scripted :class:`~casn_marl.humans.HumanPolicy` as a TensorDict module.
+
+    Reads ``("worker", "observation", "own" [*, N, 12] | "others" [*, N, N + 1, 5] |
+    "others_mask" [*, N, N + 1])`` and ``("worker", "mask") [*, N]``; writes
+    ``("worker", "action") [*, N, 2]``. The crowd state is rebuilt from the observation
+    exactly (positions, velocities, goals, radii, v_pref, types; the robot from the
+    workers' "others" rows), so the velocities equal those the env computes inside
+    ``_step``. Policies with per-episode state (``reset``) are not supported here.
+
+    Args:
+        policy: a :class:`~casn_marl.humans.HumanPolicy`.
+        config: the env's :class:`~casn_marl.config.CrowdConfig`.
+    """
+
+    in_keys = [
+        ("worker", "observation", "own"),
+        ("worker", "observation", "others"),
+        ("worker", "observation", "others_mask"),
+        ("worker", "mask"),
+    ]
+    out_keys = [("worker", "action")]
+
+    def __init__(self, policy, config: CrowdConfig):
+        super().__init__()
+        if policy is None:
+            raise ValueError("human_policy_module: the env has no scripted human policy")
+        self.policy = policy
+        self.config = config
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        own = tensordict.get(("worker", "observation", "own"))
+        others = tensordict.get(("worker", "observation", "others"))
+        seen = tensordict.get(("worker", "observation", "others_mask"))
+        active = tensordict.get(("worker", "mask"))
+        lead = own.shape[:-2]
+        n = own.shape[-2]
+        own, others = own.reshape(-1, n, WORKER_OWN_DIM), others.reshape(-1, n, n + 1, 5)
+        seen, active = seen.reshape(-1, n, n + 1), active.reshape(-1, n)
+        # Every worker that sees the robot holds the same row of it: take the first one's.
+        first = seen[:, :, n].to(torch.int8).argmax(dim=1)
+        robot = others[torch.arange(own.shape[0], device=own.device), first, n]  # [B', 5]
+        col = read_worker_own(own)
+        state = CrowdState(
+            position=col["position"],
+            velocity=col["velocity"],
+            goal=col["goal"],
+            radius=col["radius"],
+            v_pref=col["v_pref"],
+            worker_type=col["worker_type"],
+            active=active,
+            static=torch.zeros_like(active),
+            robot_position=robot[:, 0:2],
+            robot_velocity=robot[:, 2:4],
+            robot_radius=robot[:, 4],
+            robot_visible=self.config.humans_see_robot,
+            time_step=self.config.time_step,
+            config=self.config,
+        )
+        action = self.policy(state).to(own.dtype)
+        tensordict.set(("worker", "action"), action.reshape(*lead, n, 2))
+        return tensordict
