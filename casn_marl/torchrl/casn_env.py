@@ -116,9 +116,9 @@ class CASNEnv(EnvBase):
             indices in ``[0, 81)``; continuous and worker velocities finite) and every
             reset's ``"_reset"`` masks (bool, of the done spec's shape) and
             ``"episode_seed"`` (integers, ``[B]``); a ``ValueError`` names the key, the
-            env index and the value (:mod:`.checks`; one reduction per key, its cost
-            measured by ``benchmarks/validation.py``); set False (or the attribute
-            ``validate_inputs``) in trusted loops.
+            env index and the value (``casn_marl.torchrl.checks``; one reduction per
+            key, its cost measured by ``benchmarks/validation.py``); set False (or the
+            attribute ``validate_inputs``) in trusted loops.
         observation_mode: ``"dict"`` (the nested parts above) or ``"flat"``:
             ``("robot", "observation") [B, 1, 6 + N * (k + 1)]`` and ``("worker",
             "observation") [B, N, 12 + (N + 1) * 6]``, the parts concatenated
@@ -223,7 +223,7 @@ class CASNEnv(EnvBase):
             cfg, num_envs, device=self.device, dtype=dtype, human_policy=human_policy
         )
         self.config = cfg
-        # Banks the crowds of the coming automatic episodes (:mod:`.prefetch`).
+        # Banks the crowds of the coming automatic episodes (torchrl/prefetch.py).
         self._prefetch = Prefetcher(self.world, num_envs, self.workers_as_agents)
         self.dtype = dtype
         # Worker counts come from the curriculum's stage, with its scenario and type mix.
@@ -246,8 +246,8 @@ class CASNEnv(EnvBase):
     # -- specs ------------------------------------------------------------------------------
     def _make_specs(self) -> None:
         """The specs of one env, unbatched (TorchRL expands them to ``[B]``, as its own
-        VMAS and PettingZoo wrappers do), from the key table (:mod:`.keys`) that also
-        builds every output, and the zero templates of a reset."""
+        VMAS and PettingZoo wrappers do), from the key table (``casn_marl.torchrl.keys``)
+        that also builds every output, and the zero templates of a reset."""
         self._layout = Layout(*key_table(self), self.batch_size, self.device)
         specs = self._layout.specs()
         self.full_observation_spec_unbatched = specs["observation"]
@@ -276,7 +276,7 @@ class CASNEnv(EnvBase):
     # -- checkpoints ------------------------------------------------------------------------
     def state_dict(self, *args, **kwargs) -> dict:
         """The running episodes, the seed counters and the curriculum, for checkpoints
-        (:mod:`.env_state`)."""
+        (``casn_marl.torchrl.env_state``)."""
         return env_state(self)
 
     def load_state_dict(self, state: dict, strict: bool = True) -> None:
