@@ -24,7 +24,7 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, TensorSpec, Un
 from ..actions import N_ACTIONS
 from ..config import RANDOM_V_PREF
 from ..core import ROBOT_STATE_DIM, WORKER_OTHER_DIM, WORKER_OWN_DIM, worker_row_dim
-from ..metrics import STEP_INFO_KEYS
+from ..metrics import EPISODE_KEYS, STEP_INFO_KEYS
 from ..observations import ROBOT_PARTS, WORKER_PARTS, flatten, robot_flat_dim, worker_flat_dim
 
 __all__ = ["Entry", "Frame", "Layout", "key_table"]
@@ -121,8 +121,12 @@ def key_table(env) -> tuple[list[Entry], dict[tuple[str, ...], tuple[int, ...]]]
 
     # -- the robot group ----------------------------------------------------------------
     if flat:
-        add(("robot", "observation"), "observation", real(*one, robot_flat_dim(cfg)),
-            lambda fr: flatten(fr.obs, ROBOT_PARTS, lead=1).unsqueeze(1))  # fmt: skip
+        add(
+            ("robot", "observation"),
+            "observation",
+            real(*one, robot_flat_dim(cfg)),
+            lambda fr: flatten(fr.obs, ROBOT_PARTS, lead=1).unsqueeze(1),
+        )
     else:
         k = worker_row_dim(cfg.observe_worker_type)
         for name, spec in (
@@ -130,8 +134,12 @@ def key_table(env) -> tuple[list[Entry], dict[tuple[str, ...], tuple[int, ...]]]
             ("workers", real(*one, n, k)),
             ("worker_mask", Binary(n, shape=(*one, n), dtype=torch.bool, device=dev)),
         ):
-            add(("robot", "observation", name), "observation", spec,
-                lambda fr, name=name: fr.obs[name].unsqueeze(1))  # fmt: skip
+            add(
+                ("robot", "observation", name),
+                "observation",
+                spec,
+                lambda fr, name=name: fr.obs[name].unsqueeze(1),
+            )
     info_specs = {
         "min_separation": metric_real(*one),
         "violation": metric_flag(*one, 3),
@@ -145,34 +153,55 @@ def key_table(env) -> tuple[list[Entry], dict[tuple[str, ...], tuple[int, ...]]]
     if m is None:  # an int64 seed among the infos; a float could not hold every seed
         info_specs["episode_seed"] = integer(*one)
     for name, spec in info_specs.items():
-        add(("robot", "info", name), "observation", spec,
-            lambda fr, name=name: fr.info[name].unsqueeze(1))  # fmt: skip
-    for name, spec in (
-        ("success", metric_flag(*one)),
-        ("collision", metric_flag(*one)),
-        ("timeout", metric_flag(*one)),
-        ("nav_time", metric_real(*one)),
-        ("steps", metric_int(*one)),
-        ("violation_steps", metric_int(*one, 3)),
-        ("violation_separation_sum", metric_real(*one, 3)),
-        ("discounted_return", metric_real(*one)),
-    ):
-        add(("robot", "episode", name), "observation", spec,
-            lambda fr, name=name: fr.episode[name].unsqueeze(1))  # fmt: skip
+        add(
+            ("robot", "info", name),
+            "observation",
+            spec,
+            lambda fr, name=name: fr.info[name].unsqueeze(1),
+        )
+    episode_specs = {
+        "success": metric_flag(*one),
+        "collision": metric_flag(*one),
+        "timeout": metric_flag(*one),
+        "nav_time": metric_real(*one),
+        "steps": metric_int(*one),
+        "violation_steps": metric_int(*one, 3),
+        "violation_separation_sum": metric_real(*one, 3),
+        "discounted_return": metric_real(*one),
+    }
+    assert tuple(episode_specs) == EPISODE_KEYS
+    for name, spec in episode_specs.items():
+        add(
+            ("robot", "episode", name),
+            "observation",
+            spec,
+            lambda fr, name=name: fr.episode[name].unsqueeze(1),
+        )
     for key in ("done", "terminated", "truncated"):
-        add(("robot", key), "done", flag(*one, 1),
-            lambda fr, key=key: getattr(fr, key).view(b, 1, 1))  # fmt: skip
+        add(
+            ("robot", key),
+            "done",
+            flag(*one, 1),
+            lambda fr, key=key: getattr(fr, key).view(b, 1, 1),
+        )
     if env.robot_policy is None:  # a scripted robot neither acts nor learns
         add(("robot", "action"), "action", _robot_action_spec(cfg, f, dev))
-        add(("robot", "reward"), "reward", real(*one, 1),
-            lambda fr: None if fr.reward is None else fr.reward.view(b, 1, 1))  # fmt: skip
+        add(
+            ("robot", "reward"),
+            "reward",
+            real(*one, 1),
+            lambda fr: None if fr.reward is None else fr.reward.view(b, 1, 1),
+        )
     if m is not None:
-        add(("robot", "episode_seed"), "observation", integer(*one),
-            lambda fr: fr.env.world.seed.view(b, 1).clone())  # fmt: skip
+        add(
+            ("robot", "episode_seed"),
+            "observation",
+            integer(*one),
+            lambda fr: fr.env.world.seed.view(b, 1).clone(),
+        )
 
     add(("curriculum", "stage"), "observation", integer(), lambda fr: fr.env._stage.clone())
-    add(("curriculum", "n_humans"), "observation", integer(),
-        lambda fr: fr.env._n_humans.clone())  # fmt: skip
+    add(("curriculum", "n_humans"), "observation", integer(), lambda fr: fr.env._n_humans.clone())
     add(("curriculum", "replay"), "observation", flag(), lambda fr: fr.env._replay.clone())
     if env.workers_as_agents:
         _worker_rows(add, groups, env, info_specs if m is not None else None)
@@ -205,35 +234,53 @@ def _worker_rows(add, groups, env, info_specs) -> None:
         return Categorical(2, shape=shape, dtype=torch.bool, device=dev)
 
     if env.observation_mode == "flat":
-        add(("worker", "observation"), "observation", Unbounded(
-            shape=(*wn, worker_flat_dim(cfg)), dtype=f, device=dev),
-            lambda fr: flatten(fr.wobs, WORKER_PARTS, lead=2))  # fmt: skip
+        add(
+            ("worker", "observation"),
+            "observation",
+            Unbounded(shape=(*wn, worker_flat_dim(cfg)), dtype=f, device=dev),
+            lambda fr: flatten(fr.wobs, WORKER_PARTS, lead=2),
+        )
     else:
         for name, spec in (
             ("own", Unbounded(shape=(*wn, WORKER_OWN_DIM), dtype=f, device=dev)),
             ("others", Unbounded(shape=(*wn, n + 1, WORKER_OTHER_DIM), dtype=f, device=dev)),
             ("others_mask", Binary(n + 1, shape=(*wn, n + 1), dtype=torch.bool, device=dev)),
         ):
-            add(("worker", "observation", name), "observation", spec,
-                lambda fr, name=name: fr.wobs[name])  # fmt: skip
+            add(
+                ("worker", "observation", name),
+                "observation",
+                spec,
+                lambda fr, name=name: fr.wobs[name],
+            )
     add(("worker", "mask"), "observation", flag(*wn), lambda fr: fr.env.world.active.clone())
     # Randomized workers prefer up to RANDOM_V_PREF[1]; the world caps each at its own.
     v_max = RANDOM_V_PREF[1] if cfg.randomize_attributes else cfg.human_v_pref
-    add(("worker", "action"), "action",
-        Bounded(-v_max, v_max, shape=(*wn, 2), dtype=f, device=dev))  # fmt: skip
+    add(("worker", "action"), "action", Bounded(-v_max, v_max, shape=(*wn, 2), dtype=f, device=dev))
     for key in ("done", "terminated", "truncated"):
-        add(("worker", key), "done", flag(*wn, 1),
-            lambda fr, key=key: getattr(fr, key).view(b, 1, 1).expand(b, n, 1).clone())  # fmt: skip
-    add(("worker", "reward"), "reward", Unbounded(shape=(*wn, 1), dtype=f, device=dev),
-        lambda fr: None if fr.worker_reward is None else fr.worker_reward.unsqueeze(-1))  # fmt: skip
+        add(
+            ("worker", key),
+            "done",
+            flag(*wn, 1),
+            lambda fr, key=key: getattr(fr, key).view(b, 1, 1).expand(b, n, 1).clone(),
+        )
+    add(
+        ("worker", "reward"),
+        "reward",
+        Unbounded(shape=(*wn, 1), dtype=f, device=dev),
+        lambda fr: None if fr.worker_reward is None else fr.worker_reward.unsqueeze(-1),
+    )
     if info_specs is not None:  # the env's infos as every worker sees them
         groups[("worker", "info")] = wn
         for name, spec in info_specs.items():
             rest = tuple(spec.shape[1:])
-            add(("worker", "info", name), "observation",
+            add(
+                ("worker", "info", name),
+                "observation",
                 Unbounded(shape=(*wn, *rest), dtype=spec.dtype, device=dev),
-                lambda fr, name=name, rest=rest: fr.info[name].unsqueeze(1)
-                .expand(b, n, *rest).clone())  # fmt: skip
+                lambda fr, name=name, rest=rest: (
+                    fr.info[name].unsqueeze(1).expand(b, n, *rest).clone()
+                ),
+            )
 
 
 class Layout:
