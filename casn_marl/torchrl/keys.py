@@ -80,6 +80,32 @@ class Frame:
     )
 
 
+class _Rows:
+    """The table being built: its entries in output order and its groups' shapes."""
+
+    def __init__(self, groups: dict[tuple[str, ...], tuple[int, ...]]):
+        self.entries: list[Entry] = []
+        self.groups = groups
+
+    def add(self, key, kind, spec, get=None) -> None:
+        self.entries.append(Entry(key, kind, spec, get))
+
+    def each(self, prefix, kind, specs: dict, getter) -> None:
+        """One entry per ``name -> spec`` of ``specs`` under ``prefix``, read by
+        ``getter(name)``."""
+        for name, spec in specs.items():
+            self.add((*prefix, name), kind, spec, getter(name))
+
+
+def _per_robot(field: str):
+    """A getter factory: ``name -> (frame -> frame.<field>[name])`` with the robot
+    group's agent dim (``[B, ...] -> [B, 1, ...]``)."""
+    return lambda name: lambda fr: getattr(fr, field)[name].unsqueeze(1)
+
+
+_DONE = ("done", "terminated", "truncated")
+
+
 def key_table(env) -> tuple[list[Entry], dict[tuple[str, ...], tuple[int, ...]]]:
     """``(entries, groups)`` of ``env`` (a :class:`~casn_marl.torchrl.CASNEnv` whose
     ``config``, ``observation_mode``, ``workers_as_agents``, ``robot_policy``,
@@ -87,7 +113,6 @@ def key_table(env) -> tuple[list[Entry], dict[tuple[str, ...], tuple[int, ...]]]
     order, and the unbatched shape of every group (``("robot",) -> (1,)``, ...)."""
     cfg, n, b, dev, f = env.config, env.config.max_humans, env.num_envs, env.device, env.dtype
     m = env.info_dtype
-    flat = env.observation_mode == "flat"
     one = (1,)  # the robot group: one agent
 
     def flag(*shape):
@@ -103,25 +128,26 @@ def key_table(env) -> tuple[list[Entry], dict[tuple[str, ...], tuple[int, ...]]]
         return default if m is None else (lambda *s: Unbounded(shape=s, dtype=m, device=dev))
 
     metric_flag, metric_int, metric_real = metric(flag), metric(integer), metric(real)
-
-    groups = {
-        ("robot",): one,
-        ("robot", "observation"): one,
-        ("robot", "info"): one,
-        ("robot", "episode"): one,
-        ("curriculum",): (),
-    }
-    rows: list[Entry] = []
-
-    def add(key, kind, spec, get=None):
-        rows.append(Entry(key, kind, spec, get))
-
-    for key in ("done", "terminated", "truncated"):
-        add((key,), "done", flag(*one), lambda fr, key=key: getattr(fr, key).view(b, 1).clone())
+    rows = _Rows(
+        {
+            ("robot",): one,
+            ("robot", "observation"): one,
+            ("robot", "info"): one,
+            ("robot", "episode"): one,
+            ("curriculum",): (),
+        }
+    )
+    rows.each(
+        (),
+        "done",
+        {key: flag(*one) for key in _DONE},
+        lambda key: lambda fr: getattr(fr, key).view(b, 1).clone(),
+    )
 
     # -- the robot group ----------------------------------------------------------------
-    if flat:
-        add(
+    robot = ("robot",)
+    if env.observation_mode == "flat":
+        rows.add(
             ("robot", "observation"),
             "observation",
             real(*one, robot_flat_dim(cfg)),
@@ -129,17 +155,12 @@ def key_table(env) -> tuple[list[Entry], dict[tuple[str, ...], tuple[int, ...]]]
         )
     else:
         k = worker_row_dim(cfg.observe_worker_type)
-        for name, spec in (
-            ("robot_state", real(*one, ROBOT_STATE_DIM)),
-            ("workers", real(*one, n, k)),
-            ("worker_mask", Binary(n, shape=(*one, n), dtype=torch.bool, device=dev)),
-        ):
-            add(
-                ("robot", "observation", name),
-                "observation",
-                spec,
-                lambda fr, name=name: fr.obs[name].unsqueeze(1),
-            )
+        parts = {
+            "robot_state": real(*one, ROBOT_STATE_DIM),
+            "workers": real(*one, n, k),
+            "worker_mask": Binary(n, shape=(*one, n), dtype=torch.bool, device=dev),
+        }
+        rows.each((*robot, "observation"), "observation", parts, _per_robot("obs"))
     info_specs = {
         "min_separation": metric_real(*one),
         "violation": metric_flag(*one, 3),
@@ -150,15 +171,10 @@ def key_table(env) -> tuple[list[Entry], dict[tuple[str, ...], tuple[int, ...]]]
         "timeout": metric_flag(*one),
     }
     assert tuple(info_specs) == STEP_INFO_KEYS
+    worker_info = dict(info_specs) if m is not None else None
     if m is None:  # an int64 seed among the infos; a float could not hold every seed
         info_specs["episode_seed"] = integer(*one)
-    for name, spec in info_specs.items():
-        add(
-            ("robot", "info", name),
-            "observation",
-            spec,
-            lambda fr, name=name: fr.info[name].unsqueeze(1),
-        )
+    rows.each((*robot, "info"), "observation", info_specs, _per_robot("info"))
     episode_specs = {
         "success": metric_flag(*one),
         "collision": metric_flag(*one),
@@ -170,42 +186,39 @@ def key_table(env) -> tuple[list[Entry], dict[tuple[str, ...], tuple[int, ...]]]
         "discounted_return": metric_real(*one),
     }
     assert tuple(episode_specs) == EPISODE_KEYS
-    for name, spec in episode_specs.items():
-        add(
-            ("robot", "episode", name),
-            "observation",
-            spec,
-            lambda fr, name=name: fr.episode[name].unsqueeze(1),
-        )
-    for key in ("done", "terminated", "truncated"):
-        add(
-            ("robot", key),
-            "done",
-            flag(*one, 1),
-            lambda fr, key=key: getattr(fr, key).view(b, 1, 1),
-        )
+    rows.each((*robot, "episode"), "observation", episode_specs, _per_robot("episode"))
+    rows.each(
+        robot,
+        "done",
+        {key: flag(*one, 1) for key in _DONE},
+        lambda key: lambda fr: getattr(fr, key).view(b, 1, 1),
+    )
     if env.robot_policy is None:  # a scripted robot neither acts nor learns
-        add(("robot", "action"), "action", _robot_action_spec(cfg, f, dev))
-        add(
+        rows.add(("robot", "action"), "action", _robot_action_spec(cfg, f, dev))
+        rows.add(
             ("robot", "reward"),
             "reward",
             real(*one, 1),
             lambda fr: None if fr.reward is None else fr.reward.view(b, 1, 1),
         )
     if m is not None:
-        add(
+        rows.add(
             ("robot", "episode_seed"),
             "observation",
             integer(*one),
             lambda fr: fr.env.world.seed.view(b, 1).clone(),
         )
 
-    add(("curriculum", "stage"), "observation", integer(), lambda fr: fr.env._stage.clone())
-    add(("curriculum", "n_humans"), "observation", integer(), lambda fr: fr.env._n_humans.clone())
-    add(("curriculum", "replay"), "observation", flag(), lambda fr: fr.env._replay.clone())
+    curriculum = {"stage": integer(), "n_humans": integer(), "replay": flag()}
+    rows.each(
+        ("curriculum",),
+        "observation",
+        curriculum,
+        lambda name: lambda fr: getattr(fr.env, f"_{name}").clone(),
+    )
     if env.workers_as_agents:
-        _worker_rows(add, groups, env, info_specs if m is not None else None)
-    return rows, groups
+        _worker_rows(rows, env, worker_info)
+    return rows.entries, rows.groups
 
 
 def _robot_action_spec(cfg, f: torch.dtype, dev) -> TensorSpec:
@@ -222,65 +235,65 @@ def _robot_action_spec(cfg, f: torch.dtype, dev) -> TensorSpec:
     return Bounded(low, high, shape=(*one, 2), dtype=f, device=dev)
 
 
-def _worker_rows(add, groups, env, info_specs) -> None:
+def _worker_rows(rows: _Rows, env, info_specs) -> None:
     """The ``"worker"`` group's keys (``workers_as_agents``); ``info_specs``: the robot's
     info specs when they are repeated for every worker (``info_dtype``), else None."""
     cfg, n, b, dev, f = env.config, env.config.max_humans, env.num_envs, env.device, env.dtype
     wn = (n,)
-    groups[("worker",)] = wn
-    groups[("worker", "observation")] = wn
+    worker = ("worker",)
+    rows.groups[worker] = rows.groups[(*worker, "observation")] = wn
 
     def flag(*shape):
         return Categorical(2, shape=shape, dtype=torch.bool, device=dev)
 
+    def real(*shape):
+        return Unbounded(shape=shape, dtype=f, device=dev)
+
     if env.observation_mode == "flat":
-        add(
+        rows.add(
             ("worker", "observation"),
             "observation",
-            Unbounded(shape=(*wn, worker_flat_dim(cfg)), dtype=f, device=dev),
+            real(*wn, worker_flat_dim(cfg)),
             lambda fr: flatten(fr.wobs, WORKER_PARTS, lead=2),
         )
     else:
-        for name, spec in (
-            ("own", Unbounded(shape=(*wn, WORKER_OWN_DIM), dtype=f, device=dev)),
-            ("others", Unbounded(shape=(*wn, n + 1, WORKER_OTHER_DIM), dtype=f, device=dev)),
-            ("others_mask", Binary(n + 1, shape=(*wn, n + 1), dtype=torch.bool, device=dev)),
-        ):
-            add(
-                ("worker", "observation", name),
-                "observation",
-                spec,
-                lambda fr, name=name: fr.wobs[name],
-            )
-    add(("worker", "mask"), "observation", flag(*wn), lambda fr: fr.env.world.active.clone())
+        parts = {
+            "own": real(*wn, WORKER_OWN_DIM),
+            "others": real(*wn, n + 1, WORKER_OTHER_DIM),
+            "others_mask": Binary(n + 1, shape=(*wn, n + 1), dtype=torch.bool, device=dev),
+        }
+        rows.each(
+            (*worker, "observation"), "observation", parts, lambda name: lambda fr: fr.wobs[name]
+        )
+    rows.add(("worker", "mask"), "observation", flag(*wn), lambda fr: fr.env.world.active.clone())
     # Randomized workers prefer up to RANDOM_V_PREF[1]; the world caps each at its own.
     v_max = RANDOM_V_PREF[1] if cfg.randomize_attributes else cfg.human_v_pref
-    add(("worker", "action"), "action", Bounded(-v_max, v_max, shape=(*wn, 2), dtype=f, device=dev))
-    for key in ("done", "terminated", "truncated"):
-        add(
-            ("worker", key),
-            "done",
-            flag(*wn, 1),
-            lambda fr, key=key: getattr(fr, key).view(b, 1, 1).expand(b, n, 1).clone(),
-        )
-    add(
+    velocity = Bounded(-v_max, v_max, shape=(*wn, 2), dtype=f, device=dev)
+    rows.add(("worker", "action"), "action", velocity)
+    rows.each(
+        worker,
+        "done",
+        {key: flag(*wn, 1) for key in _DONE},
+        lambda key: lambda fr: getattr(fr, key).view(b, 1, 1).expand(b, n, 1).clone(),
+    )
+    rows.add(
         ("worker", "reward"),
         "reward",
-        Unbounded(shape=(*wn, 1), dtype=f, device=dev),
+        real(*wn, 1),
         lambda fr: None if fr.worker_reward is None else fr.worker_reward.unsqueeze(-1),
     )
     if info_specs is not None:  # the env's infos as every worker sees them
-        groups[("worker", "info")] = wn
-        for name, spec in info_specs.items():
-            rest = tuple(spec.shape[1:])
-            add(
-                ("worker", "info", name),
-                "observation",
-                Unbounded(shape=(*wn, *rest), dtype=spec.dtype, device=dev),
-                lambda fr, name=name, rest=rest: (
-                    fr.info[name].unsqueeze(1).expand(b, n, *rest).clone()
-                ),
-            )
+        rows.groups[(*worker, "info")] = wn
+        specs = {
+            name: Unbounded(shape=(*wn, *spec.shape[1:]), dtype=spec.dtype, device=dev)
+            for name, spec in info_specs.items()
+        }
+
+        def seen_by_every_worker(name):
+            rest = specs[name].shape[1:]
+            return lambda fr: fr.info[name].unsqueeze(1).expand(b, n, *rest).clone()
+
+        rows.each((*worker, "info"), "observation", specs, seen_by_every_worker)
 
 
 class Layout:
