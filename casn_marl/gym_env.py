@@ -16,6 +16,8 @@ changes only the id.
 
 from __future__ import annotations
 
+import inspect
+
 import gymnasium
 
 from .pettingzoo_env import ROBOT, CASNParallelEnv
@@ -31,11 +33,9 @@ FLAT_ENV_ID = "casn_marl/CASN-flat-v0"
 class CASNGymEnv(gymnasium.Env):
     """The robot's side of the crowd world as a ``gymnasium.Env``.
 
-    Args:
-        n_humans, scenario, reward, render_mode, **config: as
-            :class:`~casn_marl.pettingzoo_env.CASNParallelEnv`.
-        human_policy: how the workers move; it cannot be None here (nobody would
-            command them).
+    Takes the arguments of :class:`~casn_marl.pettingzoo_env.CASNParallelEnv`
+    (``n_humans``, ``scenario``, ``human_policy``, ``reward``, ``render_mode``, ...),
+    except that ``human_policy`` cannot be None here (nobody would command the workers).
 
     Episodes terminate on success or collision and are truncated once
     ``time >= time_limit - timeout_margin`` (CrowdNav: 24 s). ``reset(seed=S)`` makes S the
@@ -47,29 +47,16 @@ class CASNGymEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 4}
 
-    def __init__(
-        self,
-        n_humans=5,
-        scenario="circle_crossing",
-        human_policy="orca",
-        reward="casn",
-        render_mode=None,
-        **config,
-    ):
-        if human_policy is None:
+    def __init__(self, *args, **kwargs):
+        # CASNParallelEnv's arguments, bound (and refused) as that class binds them.
+        bound = inspect.signature(CASNParallelEnv).bind(*args, **kwargs)
+        if bound.arguments.get("human_policy", "orca") is None:
             raise ValueError(
                 "human_policy: the single-agent view needs a human policy "
                 "(only the robot acts); use parallel_env for explicit workers"
             )
-        self.view = CASNParallelEnv(
-            n_humans=n_humans,
-            scenario=scenario,
-            human_policy=human_policy,
-            reward=reward,
-            render_mode=render_mode,
-            **config,
-        )
-        self.render_mode = render_mode
+        self.view = CASNParallelEnv(*args, **kwargs)
+        self.render_mode = self.view.render_mode
         self.observation_space = self.view.observation_space(ROBOT)
         self.action_space = self.view.action_space(ROBOT)
 
@@ -113,6 +100,10 @@ class CASNGymEnv(gymnasium.Env):
 
     def close(self):
         self.view.close()
+
+
+# It takes the view's arguments: say so to inspect.signature (help, IDEs).
+CASNGymEnv.__init__.__signature__ = inspect.signature(CASNParallelEnv.__init__)
 
 
 def register_gym_env() -> None:

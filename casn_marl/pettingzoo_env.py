@@ -33,7 +33,7 @@ absent from an episode.
 
 from __future__ import annotations
 
-import copy
+import inspect
 import math
 import secrets
 import warnings
@@ -50,6 +50,7 @@ from .actions import N_ACTIONS
 from .arrays import NUMPY, TORCH
 from .config import RANDOM_V_PREF, CrowdConfig
 from .core import ROBOT_STATE_DIM, WORKER_OTHER_DIM, WORKER_OWN_DIM, CrowdWorld, worker_row_dim
+from .episode_record import EpisodeRecord
 from .metrics import STEP_INFO_KEYS, ZONE_KEYS, Event, start_metrics
 from .observations import (
     ROBOT_PARTS,
@@ -61,7 +62,7 @@ from .observations import (
     state_dim,
     worker_flat_dim,
 )
-from .render import Renderer, render_frames, snapshot
+from .render import Renderer, render_frames
 from .seeds import SEED_STREAM_STRIDE
 from .seeds import stream_seed as stream_seed_of
 from .worker_types import ZONE_NAMES
@@ -273,10 +274,8 @@ class CASNParallelEnv(ParallelEnv):
         self._stream_index = 0
         self._bank_next: int | None = None  # the stream index after the last prefetched run
         self._bank_run = _FIRST_PREFETCH
-        # One entry per step of the current episode, turned into render.Snapshots only
-        # when drawn (building them costs more than a step): see _snapshots().
-        self._records = []
-        self._episode_constants = None
+        # The current episode's steps, for render() and episode_frames().
+        self._record = EpisodeRecord()
         self._renderer: Renderer | None = None
 
     # -- spaces -----------------------------------------------------------------------------
@@ -299,44 +298,42 @@ class CASNParallelEnv(ParallelEnv):
         return spaces.Box(-v, v, shape=(2,), dtype=np.float32)
 
     def _robot_observation_space(self) -> spaces.Space:
-        n = self.config.max_humans
-        f = self._float
-        if self.observation_mode == "flat":
-            return _box(robot_flat_dim(self.config), dtype=f)
-        return spaces.Dict(
-            {
-                "robot_state": _box(ROBOT_STATE_DIM, dtype=f),
-                "workers": _box(n, worker_row_dim(self.config.observe_worker_type), dtype=f),
-                "worker_mask": _mask(n),
-            }
-        )
+        n, k = self.config.max_humans, worker_row_dim(self.config.observe_worker_type)
+        parts = {"robot_state": (ROBOT_STATE_DIM,), "workers": (n, k), "worker_mask": n}
+        return self._observation_space(robot_flat_dim(self.config), parts)
 
     def _worker_observation_space(self) -> spaces.Space:
         n = self.config.max_humans
-        f = self._float
+        parts = {
+            "own": (WORKER_OWN_DIM,),
+            "others": (n + 1, WORKER_OTHER_DIM),
+            "others_mask": n + 1,
+        }
+        return self._observation_space(worker_flat_dim(self.config), parts)
+
+    def _observation_space(self, flat_dim: int, parts: dict) -> spaces.Space:
+        """A flat ``Box`` of ``flat_dim`` or a ``Dict`` of ``parts`` (name -> a shape, or
+        an int: a mask of that length), in the world's float dtype."""
         if self.observation_mode == "flat":
-            return _box(worker_flat_dim(self.config), dtype=f)
+            return _box(flat_dim, dtype=self._float)
         return spaces.Dict(
             {
-                "own": _box(WORKER_OWN_DIM, dtype=f),
-                "others": _box(n + 1, WORKER_OTHER_DIM, dtype=f),
-                "others_mask": _mask(n + 1),
+                name: _mask(shape) if isinstance(shape, int) else _box(*shape, dtype=self._float)
+                for name, shape in parts.items()
             }
         )
 
     def observation_space(self, agent: str) -> spaces.Space:
         """The observation space of ``agent`` (the same object on every call)."""
-        try:
-            return self.observation_spaces[agent]
-        except KeyError:
-            raise ValueError(
-                f"unknown agent {agent!r}; possible agents: {self._possible_str()}"
-            ) from None
+        return self._space(self.observation_spaces, agent)
 
     def action_space(self, agent: str) -> spaces.Space:
         """The action space of ``agent`` (the same object on every call)."""
+        return self._space(self.action_spaces, agent)
+
+    def _space(self, table: dict, agent: str) -> spaces.Space:
         try:
-            return self.action_spaces[agent]
+            return table[agent]
         except KeyError:
             raise ValueError(
                 f"unknown agent {agent!r}; possible agents: {self._possible_str()}"
@@ -390,8 +387,7 @@ class CASNParallelEnv(ParallelEnv):
         w = self.world
         separation = w.separation_now()
         info = start_metrics(separation)
-        self._episode_constants = _EpisodeConstants(w)
-        self._records = [(w.time, w.robot_position, w.position, separation, int(Event.NONE))]
+        self._record.start(w, separation, int(Event.NONE))
         observations = self._observe(listed)
         infos = self._infos(listed, info, separation)
         if self.render_mode == "human":
@@ -473,9 +469,7 @@ class CASNParallelEnv(ParallelEnv):
         cut = self.max_cycles is not None and self._cycles >= self.max_cycles
         truncated = bool(result.truncated.item()) or (cut and not terminated)
         event = int(result.info["event"].item())
-        # The world replaces these tensors at every step (never edits them in place).
-        w = self.world
-        self._records.append((w.time, w.robot_position, w.position, result.separation, event))
+        self._record.append(self.world, result.separation, event)
 
         observations = self._observe(stepped)
         infos = self._infos(stepped, result.info, result.separation)
@@ -644,37 +638,25 @@ class CASNParallelEnv(ParallelEnv):
                 "render_mode='rgb_array' or 'human' to the constructor"
             )
             return None
-        if not self._records:
+        if not len(self._record):
             raise RuntimeError("render() before reset(): call reset() first")
         if self._renderer is None:
             self._renderer = Renderer(self.config, self.render_mode)
-        return self._renderer.draw(self._snapshots(-1)[0], self.robot_path())
+        return self._renderer.draw(self._record.snapshots(-1)[0], self.robot_path())
 
     def robot_path(self) -> np.ndarray:
         """``[T, 2]`` the robot's positions since the reset (T = steps + 1)."""
-        return (
-            np.stack([h[1][0].cpu().numpy() for h in self._records])
-            if self._records
-            else np.zeros((0, 2), dtype=np.float32)
-        )
+        return self._record.robot_path()
 
     def episode_frames(self) -> list[np.ndarray]:
         """Every step of the current (or just finished) episode as ``[H, W, 3]`` uint8
         frames, for :func:`~casn_marl.render.save_video`."""
-        return render_frames(self._snapshots(), self.config)
+        return render_frames(self._record.snapshots(), self.config)
 
     @property
     def _history(self) -> list:
         """Every recorded step of the episode as a render.Snapshot."""
-        return self._snapshots()
-
-    def _snapshots(self, start: int = 0) -> list:
-        """The render.Snapshots of the recorded steps from ``start`` on."""
-        frames = []
-        for time, robot_position, position, separation, event in self._records[start:]:
-            world = self._episode_constants.at(time, robot_position, position)
-            frames.append(snapshot(world, separation, event))
-        return frames
+        return self._record.snapshots()
 
     def close(self) -> None:
         if self._renderer is not None:
@@ -682,66 +664,17 @@ class CASNParallelEnv(ParallelEnv):
             self._renderer = None
 
 
-class _EpisodeConstants:
-    """What render.snapshot reads of the world that stays fixed within an episode (copied
-    at reset), with :meth:`at` supplying the moving parts of one recorded step."""
-
-    def __init__(self, world):
-        self.config = world.config
-        self.robot_goal = world.robot_goal.clone()
-        self.robot_radius = world.robot_radius.clone()
-        self.radius = world.radius.clone()
-        self.worker_type = world.worker_type.clone()
-        self.active = world.active.clone()
-        self._zone = world.worker_zone().clone()
-
-    def worker_zone(self):
-        return self._zone
-
-    def at(self, time, robot_position, position):
-        frame = copy.copy(self)
-        frame.time, frame.robot_position, frame.position = time, robot_position, position
-        return frame
+def parallel_env(*args, **kwargs) -> CASNParallelEnv:
+    """The CASN crowd as a PettingZoo ``ParallelEnv``: ``CASNParallelEnv(*args,
+    **kwargs)`` (its arguments: :class:`CASNParallelEnv`)."""
+    return CASNParallelEnv(*args, **kwargs)
 
 
-def parallel_env(
-    n_humans=5,
-    scenario="circle_crossing",
-    human_policy="orca",
-    reward="casn",
-    render_mode=None,
-    **config,
-) -> CASNParallelEnv:
-    """The CASN crowd as a PettingZoo ``ParallelEnv``; see :class:`CASNParallelEnv`.
-
-    ``**config`` takes :class:`~casn_marl.config.CrowdConfig` fields and ``pad_agents``.
-    """
-    return CASNParallelEnv(
-        n_humans=n_humans,
-        scenario=scenario,
-        human_policy=human_policy,
-        reward=reward,
-        render_mode=render_mode,
-        **config,
-    )
+def env(*args, **kwargs):
+    """The AEC version of :func:`parallel_env` (``parallel_to_aec``), with its
+    arguments."""
+    return parallel_to_aec(CASNParallelEnv(*args, **kwargs))
 
 
-def env(
-    n_humans=5,
-    scenario="circle_crossing",
-    human_policy="orca",
-    reward="casn",
-    render_mode=None,
-    **config,
-):
-    """The AEC version of :func:`parallel_env` (``parallel_to_aec``)."""
-    return parallel_to_aec(
-        parallel_env(
-            n_humans=n_humans,
-            scenario=scenario,
-            human_policy=human_policy,
-            reward=reward,
-            render_mode=render_mode,
-            **config,
-        )
-    )
+# The factories take the class's arguments: say so to inspect.signature (help, IDEs).
+parallel_env.__signature__ = env.__signature__ = inspect.signature(CASNParallelEnv)
