@@ -62,6 +62,7 @@ from .observations import (
     state_dim,
     worker_flat_dim,
 )
+from .pettingzoo_actions import ROBOT, parse_actions
 from .render import Renderer, render_frames
 from .seeds import SEED_STREAM_STRIDE
 from .seeds import stream_seed as stream_seed_of
@@ -69,8 +70,6 @@ from .worker_types import ZONE_NAMES
 
 __all__ = ["CASNParallelEnv", "parallel_env", "env", "ROBOT", "INFO_KEYS", "SEED_STREAM_STRIDE"]
 
-#: The robot's agent name.
-ROBOT = "robot_0"
 #: The info keys every agent has, at reset and at every step (workers also get
 #: ``separation``, their own separation from the robot along the step).
 INFO_KEYS = tuple(
@@ -81,9 +80,6 @@ INFO_KEYS = tuple(
 # Consecutive seeds banked at once (casn_marl.bank): the first run, and the most.
 _FIRST_PREFETCH = 32
 _MAX_PREFETCH = 512
-# Velocity commands longer than this are shortened to it before the float32 cast (their
-# float32 norm would overflow); far above any v_pref, so the world's cap is unchanged.
-_MAX_COMMAND = 1e18
 # The world's float dtypes (``dtype=``, ``info_dtype=``) and their numpy types.
 _NUMPY_FLOAT = {torch.float32: np.float32, torch.float64: np.float64}
 
@@ -100,32 +96,6 @@ def _mask(n: int) -> spaces.Box:
 def _host(array) -> np.ndarray:
     """A numpy array of a tensor (or the array itself)."""
     return array if isinstance(array, np.ndarray) else array.cpu().numpy()
-
-
-def _as_number_array(agent: str, value) -> np.ndarray:
-    """A numeric numpy array from an action, or a ValueError naming the agent."""
-    try:
-        array = np.asarray(value)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{agent}: expected a numeric action, got {value!r}") from exc
-    if array.dtype.kind not in "iuf":
-        raise ValueError(f"{agent}: expected a numeric action, got {value!r}")
-    if array.dtype.kind == "f":
-        array = array.astype(np.float64)  # float128 beyond float64's range becomes inf
-    if not np.isfinite(array).all():
-        raise ValueError(f"{agent}: action contains NaN or inf: {value!r}")
-    return array
-
-
-def _capped_velocity(array: np.ndarray, dtype=np.float32) -> np.ndarray:
-    """A ``(2,)`` velocity in ``dtype`` (the world's), scaled (in float64, keeping its
-    direction) to a length of at most :data:`_MAX_COMMAND`, so that no component or norm
-    overflows float32; the world then caps it at v_pref along the same direction."""
-    array = array.astype(np.float64)
-    norm = float(np.hypot(array[0], array[1]))
-    if norm > _MAX_COMMAND:
-        array = array * (_MAX_COMMAND / norm)
-    return array.astype(dtype)
 
 
 class CASNParallelEnv(ParallelEnv):
@@ -461,7 +431,7 @@ class CASNParallelEnv(ParallelEnv):
             ``(observations, rewards, terminations, truncations, infos)`` for the agents
             that were live at the start of the step.
         """
-        robot_action, worker_velocity, override = self._parse_actions(actions)
+        robot_action, worker_velocity, override = parse_actions(self, actions)
         result = self.world.step(robot_action, worker_velocity, override)
         stepped = self.agents
         terminated = bool(result.terminated.item())  # one env: .item() is the cheapest read
@@ -484,88 +454,6 @@ class CASNParallelEnv(ParallelEnv):
         if self.render_mode == "human":
             self.render()
         return observations, rewards, terminations, truncations, infos
-
-    def _parse_actions(self, actions):
-        """Validate the whole dict, then build the world's tensors; nothing changes on error.
-
-        Returns:
-            ``robot_action`` (``[1]`` int64 or ``[1, 2]``), and ``worker_velocity
-            [1, N, 2]`` with ``worker_override [1, N]``, or None, None when no worker acts.
-        """
-        if bool(self.world.needs_reset[0]):
-            raise RuntimeError("step() before reset(): call reset() first")
-        if not isinstance(actions, Mapping):
-            raise ValueError(
-                f"actions: expected a dict of agent name -> action, got {type(actions).__name__}"
-            )
-        unknown = [a for a in actions if a not in self.observation_spaces]
-        if unknown:
-            raise ValueError(f"unknown agent(s) {unknown}; possible agents: {self._possible_str()}")
-        if self.pad_agents:
-            actions = {a: v for a, v in actions.items() if a not in self._absent}
-        stale = [a for a in actions if a not in self._live]
-        if stale:
-            raise ValueError(
-                f"action(s) for agent(s) {stale} not in agents: done, or absent "
-                f"from this episode (agents: {self.agents})"
-            )
-        if not self.agents:
-            raise RuntimeError("the episode is over: call reset() before step()")
-        # A live worker's None defers to the human policy (the AEC view passes one per turn).
-        actions = {a: v for a, v in actions.items() if v is not None or a == ROBOT}
-        if ROBOT not in actions:
-            raise ValueError(f"{ROBOT}: missing action; the robot acts on every step")
-        robot_action = self._robot_action(actions[ROBOT])
-        acting = [a for a in self.agents[1:] if a in actions]
-        if self.world.human_policy is None and len(acting) < len(self.agents) - 1:
-            missing = [a for a in self.agents[1:] if a not in actions]
-            raise ValueError(
-                f"human_policy=None: every live worker needs an action; missing {missing}"
-            )
-        if not acting:
-            return robot_action, None, None
-        values = np.stack([self._worker_action(a, actions[a]) for a in acting])
-        slots = [self._slot[a] for a in acting]
-        n = self.config.max_humans
-        worker_velocity = torch.zeros(1, n, 2, dtype=self.world.dtype)
-        override = torch.zeros(1, n, dtype=torch.bool)
-        worker_velocity[0, slots] = torch.from_numpy(values).to(self.world.dtype)
-        override[0, slots] = True
-        return robot_action, worker_velocity, override
-
-    def _robot_action(self, value) -> torch.Tensor:
-        if type(value) is int and self.config.robot_action == "discrete":
-            return self._action_index(value)  # a plain int, the common case: no array
-        array = _as_number_array(ROBOT, value)
-        if self.config.robot_action == "continuous":
-            if array.shape != (2,):
-                raise ValueError(
-                    f"{ROBOT}: expected a continuous action of shape (2,), got shape {array.shape}"
-                )
-            if self.config.kinematics == "holonomic":
-                return torch.from_numpy(_capped_velocity(array, self._float))[None]
-            # (speed, rotation): the world clamps each component; clip first to float32 range.
-            clipped = np.clip(array.astype(np.float64), -_MAX_COMMAND, _MAX_COMMAND)
-            return torch.from_numpy(clipped.astype(self._float))[None]
-        if array.size != 1 or array.ndim > 1:
-            raise ValueError(f"{ROBOT}: expected one action index, got shape {array.shape}")
-        index = array.reshape(()).item()
-        if index != int(index):
-            raise ValueError(f"{ROBOT}: discrete action {index!r} is not an integer")
-        return self._action_index(index)
-
-    @staticmethod
-    def _action_index(index) -> torch.Tensor:
-        """``[1]`` int64 of a whole-number ``index``, or a ValueError if out of range."""
-        if not 0 <= index < N_ACTIONS:
-            raise ValueError(f"{ROBOT}: discrete action {index!r} out of range [0, {N_ACTIONS})")
-        return torch.tensor([int(index)], dtype=torch.int64)
-
-    def _worker_action(self, agent: str, value) -> np.ndarray:
-        array = _as_number_array(agent, value)
-        if array.shape != (2,):
-            raise ValueError(f"{agent}: expected a velocity of shape (2,), got shape {array.shape}")
-        return _capped_velocity(array, self._float)
 
     # -- dicts out --------------------------------------------------------------------------
     def _observe(self, names: list[str]) -> dict:
