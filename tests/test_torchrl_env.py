@@ -55,6 +55,9 @@ def _replay_policy(actions):
         {"workers_as_agents": True},
         {"robot_action": "continuous"},
         {"robot_action": "continuous", "kinematics": "unicycle", "n_humans": [0, 3]},
+        # the options the key table branches on (keys.py): specs and outputs agree
+        {"workers_as_agents": True, "observation_mode": "flat", "info_dtype": torch.float32},
+        {"workers_as_agents": True, "robot_policy": "static", "info_dtype": torch.float64},
     ],
 )
 def test_check_env_specs_cpu(kwargs):
