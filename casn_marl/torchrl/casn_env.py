@@ -66,153 +66,30 @@ trainer process decides and tells the env (also through ``MultiSyncCollector``).
 
 from __future__ import annotations
 
-import math
-import numbers
 from os import PathLike
 
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModuleBase
-from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from ..actions import N_ACTIONS
-from ..config import RANDOM_V_PREF, CrowdConfig
+from ..config import CrowdConfig
 from ..curriculum import DensityCurriculum
-from ..humans import CrowdState, make_human_policy
-from ..metrics import EPISODE_KEYS, STEP_INFO_KEYS, start_metrics
-from ..observations import (
-    ROBOT_PARTS,
-    WORKER_PARTS,
-    check_observation_mode,
-    flatten,
-    robot_flat_dim,
-    worker_flat_dim,
-)
+from ..humans import make_human_policy
+from ..metrics import STEP_INFO_KEYS, start_metrics
+from ..observations import check_observation_mode
 from ..seeds import batch_seeds
-from ..world import (
-    ROBOT_STATE_DIM,
-    WORKER_OTHER_DIM,
-    WORKER_OWN_DIM,
-    HostCrowdWorld,
-    read_worker_own,
-    worker_row_dim,
-)
+from ..world import HostCrowdWorld
+from . import checks
+from .env_state import STATE_KEYS, env_state, load_env_state
+from .human_policy import HumanPolicyModule
+from .keys import Frame, Layout, key_table
+from .prefetch import Prefetcher
 
 __all__ = ["CASNEnv", "HumanPolicyModule"]
 
 #: Per-step info entries under ``("robot", "info")``: the core's ``StepResult.info`` keys.
 INFO_KEYS = STEP_INFO_KEYS
-# Crowds prefetched (casn_marl.bank): every env's next ceil(rows / B) episodes (at least
-# a few), rows growing 128, 512, then this.
-_PREFETCH_ENVS = 1024
-# Velocity rows whose largest component exceeds this are scaled down to it (keeping their
-# direction) before the world's float32 speed cap, whose norm would overflow; far above
-# any v_pref, so the cap itself is unchanged.
-_MAX_COMMAND = 1e18
-_INT_DTYPES = (torch.int64, torch.int32, torch.int16, torch.int8, torch.uint8)
-
-
-# -- input validation ----------------------------------------------------------------------
-def _check_int(name: str, value, low: int = -(2**63), high: int = 2**63) -> int:
-    """A Python or numpy int (not a bool) in ``[low, high)``, or a ValueError naming it."""
-    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Integral):
-        raise ValueError(f"{name}: expected an int, got {value!r}")
-    if not low <= int(value) < high:
-        where = f">= {low}" if high == 2**63 and low != -(2**63) else f"in [{low}, {high})"
-        where = where.replace("-9223372036854775808", "-2**63").replace(
-            "9223372036854775808", "2**63"
-        )
-        raise ValueError(f"{name}: expected an int {where}, got {value!r}")
-    return int(value)
-
-
-def _check_flag(name: str, value) -> bool:
-    if not isinstance(value, bool | np.bool_):
-        raise ValueError(f"{name}: expected True or False, got {value!r}")
-    return bool(value)
-
-
-def _int_tensor(name: str, value, device) -> torch.Tensor:
-    """``value`` (a tensor, array, list or int) as a flat int64 tensor, refusing bools,
-    floats and ints outside int64 with a ValueError naming ``name``."""
-    if isinstance(value, torch.Tensor):
-        if value.dtype not in _INT_DTYPES:
-            raise ValueError(f"{name}: expected integers, got a {value.dtype} tensor")
-        if value.device.type == "meta":
-            raise ValueError(f"{name}: a tensor on the meta device holds no values")
-        return value.to(device, torch.int64).reshape(-1)
-    try:
-        array = np.asarray(value)
-    except (TypeError, ValueError, OverflowError) as exc:
-        raise ValueError(f"{name}: expected integers, got {value!r}") from exc
-    if array.dtype.kind == "O" and all(
-        isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in array.reshape(-1)
-    ):
-        raise ValueError(f"{name}: {value!r} does not fit in int64")
-    if array.dtype.kind not in "iu" or (
-        array.dtype.kind == "u" and array.size and int(array.max()) >= 2**63
-    ):
-        raise ValueError(f"{name}: expected integers in int64, got {value!r}")
-    return torch.as_tensor(array.astype(np.int64), device=device).reshape(-1)
-
-
-def _first_bad(key, bad: torch.Tensor, value: torch.Tensor, what: str):
-    """Raise a ValueError naming ``key``, the first env where ``bad`` ``[B]`` holds and the
-    value there."""
-    i = int(bad.nonzero()[0])
-    raise ValueError(f"{key}: env {i}: {what}, got {value[i].tolist()}")
-
-
-def _new_td(source, batch_size, device) -> TensorDict:
-    """A TensorDict of tensors already on ``device`` with the right leading dims (the
-    world's outputs): built without TensorDict's per-entry checks, a third of the cost."""
-    return TensorDict._new_unsafe(source, batch_size=torch.Size(batch_size), device=device)
-
-
-def _describe(value) -> str:
-    """A value for an error message: a tensor's dtype, shape and device, else its repr."""
-    if isinstance(value, torch.Tensor):
-        return f"{value.dtype} {list(value.shape)} on {value.device}"
-    return repr(value)
-
-
-def _scripted_robot(spec, config: CrowdConfig, workers_as_agents: bool):
-    """``(robot policy or None, config)`` from ``robot_policy`` (see :class:`CASNEnv`);
-    the ORCA robot switches a discrete robot to continuous velocities."""
-    if spec is None:
-        return None, config
-    if not workers_as_agents:
-        raise ValueError(
-            "robot_policy: a scripted robot needs workers_as_agents=True (otherwise "
-            "nobody would act); leave it None to learn the robot"
-        )
-    if isinstance(spec, str):
-        if spec == "orca":
-            from ..policies import ORCARobot
-
-            if config.kinematics != "holonomic":
-                raise ValueError(
-                    "robot_policy: 'orca' commands holonomic velocities; "
-                    f"kinematics={config.kinematics!r} needs a callable"
-                )
-            return ORCARobot(), config.replace(robot_action="continuous")
-        if spec == "static":
-            discrete = config.robot_action == "discrete"
-            # Discrete row 0 is the stop action.
-            return (lambda world: world.robot_velocity.new_zeros(
-                (world.batch_size,) if discrete else (world.batch_size, 2),
-                dtype=torch.int64 if discrete else world.dtype,
-            )), config  # fmt: skip
-        raise ValueError(
-            f"robot_policy: unknown {spec!r}; choose 'orca', 'static', a callable or None"
-        )
-    if not callable(spec):
-        raise ValueError(
-            f"robot_policy: expected 'orca', 'static', a callable or None, got {spec!r}"
-        )
-    return spec, config
 
 
 class CASNEnv(EnvBase):
@@ -239,8 +116,8 @@ class CASNEnv(EnvBase):
             indices in ``[0, 81)``; continuous and worker velocities finite) and every
             reset's ``"_reset"`` masks (bool, of the done spec's shape) and
             ``"episode_seed"`` (integers, ``[B]``); a ``ValueError`` names the key, the
-            env index and the value. One reduction per key: 0.06 % of a B = 4096 step
-            (0.4 % with worker actions; ``benchmarks/validation.py``); set False (or the
+            env index and the value (``casn_marl.torchrl.checks``; one reduction per
+            key, its cost measured by ``benchmarks/validation.py``); set False (or the
             attribute ``validate_inputs``) in trusted loops.
         observation_mode: ``"dict"`` (the nested parts above) or ``"flat"``:
             ``("robot", "observation") [B, 1, 6 + N * (k + 1)]`` and ``("worker",
@@ -300,19 +177,22 @@ class CASNEnv(EnvBase):
         **config,
     ):
         self.observation_mode = check_observation_mode(observation_mode)
-        num_envs, device = self._check_arguments(
-            num_envs, device, seed, workers_as_agents, curriculum, dtype, validate_inputs
+        num_envs, device = checks.check_arguments(
+            num_envs,
+            device,
+            seed,
+            workers_as_agents,
+            curriculum,
+            dtype,
+            validate_inputs,
+            info_dtype,
         )
-        if info_dtype is not None and info_dtype not in (torch.float32, torch.float64):
-            raise ValueError(
-                f"info_dtype: expected None, torch.float32 or torch.float64, got {info_dtype!r}"
-            )
         #: The dtype of every info and episode entry, or None (bool flags, int64 counts).
         self.info_dtype = info_dtype
         if isinstance(n_humans, list):
             n_humans = tuple(n_humans)
         if max_steps is not None:
-            max_steps = _check_int("max_steps", max_steps, low=2)
+            max_steps = checks.check_int("max_steps", max_steps, low=2)
         cfg = CrowdConfig.from_kwargs(
             n_humans=n_humans, max_humans=max_humans, reward=reward, **config
         )
@@ -320,7 +200,7 @@ class CASNEnv(EnvBase):
             # A timeout at step max_steps: time (k - 1) * time_step reaches the limit at
             # k = max_steps, half a step from either side of float rounding.
             cfg = cfg.replace(time_limit=cfg.timeout_margin + (max_steps - 1.5) * cfg.time_step)
-        self.robot_policy, cfg = _scripted_robot(robot_policy, cfg, workers_as_agents)
+        self.robot_policy, cfg = checks.scripted_robot(robot_policy, cfg, workers_as_agents)
         if curriculum is not None and not isinstance(curriculum, DensityCurriculum):
             curriculum = DensityCurriculum.from_file(curriculum, max_humans=max_humans)
         if curriculum is not None and curriculum.max_count > cfg.max_humans:
@@ -338,14 +218,14 @@ class CASNEnv(EnvBase):
         self._resume_pending = False
         # Set by reset_with_crowds for the reset it runs through TorchRL's reset().
         self._pending_crowds: list | None = None
-        # Crowds the next automatic prefetch asks for (grows x4 up to _PREFETCH_ENVS).
-        self._prefetch_rows = _PREFETCH_ENVS // 8
         self.curriculum = curriculum
         # A batch steps on torch; one CPU env on the host (casn_marl.world.host), same bits.
         self.world = HostCrowdWorld(
             cfg, num_envs, device=self.device, dtype=dtype, human_policy=human_policy
         )
         self.config = cfg
+        # Banks the crowds of the coming automatic episodes (torchrl/prefetch.py).
+        self._prefetch = Prefetcher(self.world, num_envs, self.workers_as_agents)
         self.dtype = dtype
         # Worker counts come from the curriculum's stage, with its scenario and type mix.
         self._stage_configs = (
@@ -364,212 +244,17 @@ class CASNEnv(EnvBase):
         self._last_output: TensorDictBase | None = None
         self._make_specs()
 
-    @staticmethod
-    def _check_arguments(
-        num_envs, device, seed, workers_as_agents, curriculum, dtype, validate_inputs
-    ):
-        """The constructor's own arguments (CrowdConfig checks the rest); returns
-        ``num_envs`` as an int and ``device`` as a ``torch.device``."""
-        num_envs = _check_int("num_envs", num_envs, low=1)
-        try:
-            device = torch.device(device)
-        except (RuntimeError, TypeError) as exc:
-            raise ValueError(f"device: not a torch device: {device!r}") from exc
-        if device.type == "meta":
-            raise ValueError("device: the meta device holds no values; use cpu or cuda")
-        if seed is not None:
-            _check_int("seed", seed)
-        _check_flag("workers_as_agents", workers_as_agents)
-        _check_flag("validate_inputs", validate_inputs)
-        if dtype not in (torch.float32, torch.float64):
-            raise ValueError(f"dtype: expected torch.float32 or torch.float64, got {dtype!r}")
-        if curriculum is not None and not isinstance(
-            curriculum, DensityCurriculum | str | PathLike
-        ):
-            raise ValueError(
-                f"curriculum: expected a DensityCurriculum or a TOML path, got {curriculum!r}"
-            )
-        return num_envs, device
-
     # -- specs ------------------------------------------------------------------------------
     def _make_specs(self) -> None:
         """The specs of one env, unbatched (TorchRL expands them to ``[B]``, as its own
-        VMAS and PettingZoo wrappers do), and the zero templates of a reset."""
-        cfg, n, dev = self.config, self.config.max_humans, self.device
-        f = self.dtype
-        k = worker_row_dim(cfg.observe_worker_type)
-        one = (1,)  # the robot group: one agent
-
-        def flag(*shape):
-            return Categorical(2, shape=shape, dtype=torch.bool, device=dev)
-
-        def real(*shape):
-            return Unbounded(shape=shape, dtype=f, device=dev)
-
-        def integer(*shape):
-            return Unbounded(shape=shape, dtype=torch.int64, device=dev)
-
-        m = self.info_dtype
-        if m is None:
-            metric_flag, metric_int, metric_real = flag, integer, real
-        else:  # every metric one float dtype (info_dtype)
-            metric_flag = metric_int = metric_real = lambda *shape: Unbounded(
-                shape=shape, dtype=m, device=dev
-            )
-        info = Composite(
-            {
-                "min_separation": metric_real(*one),
-                "violation": metric_flag(*one, 3),
-                "violation_separation": metric_real(*one, 3),
-                "event": metric_int(*one),
-                "collision": metric_flag(*one),
-                "success": metric_flag(*one),
-                "timeout": metric_flag(*one),
-            },
-            shape=one,
-            device=dev,
-        )
-        if m is None:
-            info["episode_seed"] = integer(*one)
-        episode = Composite(
-            {
-                "success": metric_flag(*one),
-                "collision": metric_flag(*one),
-                "timeout": metric_flag(*one),
-                "nav_time": metric_real(*one),
-                "steps": metric_int(*one),
-                "violation_steps": metric_int(*one, 3),
-                "violation_separation_sum": metric_real(*one, 3),
-                "discounted_return": metric_real(*one),
-            },
-            shape=one,
-            device=dev,
-        )
-        flat = self.observation_mode == "flat"
-        robot_obs = Composite(
-            {
-                "observation": real(*one, robot_flat_dim(cfg))
-                if flat
-                else Composite(
-                    {
-                        "robot_state": real(*one, ROBOT_STATE_DIM),
-                        "workers": real(*one, n, k),
-                        "worker_mask": Binary(n, shape=(*one, n), dtype=torch.bool, device=dev),
-                    },
-                    shape=one,
-                    device=dev,
-                ),
-                "info": info,
-                "episode": episode,
-            },
-            shape=one,
-            device=dev,
-        )
-        if m is not None:
-            robot_obs["episode_seed"] = integer(*one)
-        observation = Composite(
-            {
-                "robot": robot_obs,
-                "curriculum": Composite(
-                    {"stage": integer(), "n_humans": integer(), "replay": flag()},
-                    shape=(),
-                    device=dev,
-                ),
-            },
-            shape=(),
-            device=dev,
-        )
-        if cfg.robot_action == "discrete":
-            robot_action = Categorical(N_ACTIONS, shape=one, dtype=torch.int64, device=dev)
-        elif cfg.kinematics == "holonomic":
-            robot_action = Bounded(
-                -cfg.robot_v_pref, cfg.robot_v_pref, shape=(*one, 2), dtype=f, device=dev
-            )
-        else:
-            low = torch.tensor([0.0, -math.pi / 4]).expand(*one, 2)
-            high = torch.tensor([cfg.robot_v_pref, math.pi / 4]).expand(*one, 2)
-            robot_action = Bounded(low, high, shape=(*one, 2), dtype=f, device=dev)
-        scripted = self.robot_policy is not None  # the robot neither acts nor learns
-        action = Composite(
-            {}
-            if scripted
-            else {"robot": Composite({"action": robot_action}, shape=one, device=dev)},
-            shape=(),
-            device=dev,
-        )
-        reward = Composite(
-            {}
-            if scripted
-            else {"robot": Composite({"reward": real(*one, 1)}, shape=one, device=dev)},
-            shape=(),
-            device=dev,
-        )
-        done = Composite(
-            {
-                "done": flag(*one),
-                "terminated": flag(*one),
-                "truncated": flag(*one),
-                "robot": Composite(
-                    {
-                        "done": flag(*one, 1),
-                        "terminated": flag(*one, 1),
-                        "truncated": flag(*one, 1),
-                    },
-                    shape=one,
-                    device=dev,
-                ),
-            },
-            shape=(),
-            device=dev,
-        )
-        if self.workers_as_agents:
-            wn = (n,)
-            observation["worker"] = Composite(
-                {
-                    "observation": real(*wn, worker_flat_dim(cfg))
-                    if flat
-                    else Composite(
-                        {
-                            "own": real(*wn, WORKER_OWN_DIM),
-                            "others": real(*wn, n + 1, WORKER_OTHER_DIM),
-                            "others_mask": Binary(
-                                n + 1, shape=(*wn, n + 1), dtype=torch.bool, device=dev
-                            ),
-                        },
-                        shape=wn,
-                        device=dev,
-                    ),
-                    "mask": flag(*wn),
-                },
-                shape=wn,
-                device=dev,
-            )
-            if m is not None:  # the env's infos as every worker sees them
-                observation["worker", "info"] = Composite(
-                    {
-                        key: Unbounded(shape=(*wn, *spec.shape[1:]), dtype=m, device=dev)
-                        for key, spec in info.items()
-                    },
-                    shape=wn,
-                    device=dev,
-                )
-            # Randomized workers prefer up to RANDOM_V_PREF[1]; the world caps each at its own.
-            v_max = RANDOM_V_PREF[1] if cfg.randomize_attributes else cfg.human_v_pref
-            action["worker"] = Composite(
-                {"action": Bounded(-v_max, v_max, shape=(*wn, 2), dtype=f, device=dev)},
-                shape=wn,
-                device=dev,
-            )
-            reward["worker"] = Composite({"reward": real(*wn, 1)}, shape=wn, device=dev)
-            done["worker"] = Composite(
-                {"done": flag(*wn, 1), "terminated": flag(*wn, 1), "truncated": flag(*wn, 1)},
-                shape=wn,
-                device=dev,
-            )
-        self.full_observation_spec_unbatched = observation
-        self.full_action_spec_unbatched = action
-        self.full_reward_spec_unbatched = reward
-        self.full_done_spec_unbatched = done
+        VMAS and PettingZoo wrappers do), from the key table (``casn_marl.torchrl.keys``)
+        that also builds every output, and the zero templates of a reset."""
+        self._layout = Layout(*key_table(self), self.batch_size, self.device)
+        specs = self._layout.specs()
+        self.full_observation_spec_unbatched = specs["observation"]
+        self.full_action_spec_unbatched = specs["action"]
+        self.full_reward_spec_unbatched = specs["reward"]
+        self.full_done_spec_unbatched = specs["done"]
         # Zero entries of a reset's output, from the specs ([B] leading dims, no agent dim).
         robot = self.full_observation_spec["robot"]
         self._info_zero = {k: robot["info"][k].zero().squeeze(1) for k in INFO_KEYS}
@@ -580,7 +265,7 @@ class CASNEnv(EnvBase):
         """Restart the episode-seed scheme at ``seed`` (None: a base from torch's RNG)."""
         if seed is None:
             seed = int(torch.randint(2**31, 2**40, ()))
-        self.seed_base = _check_int("seed", seed)
+        self.seed_base = checks.check_int("seed", seed)
         self._episode_counter = torch.zeros(self.num_envs, dtype=torch.int64, device=self.device)
 
     def next_seeds(self, env_ids: torch.Tensor) -> torch.Tensor:
@@ -591,18 +276,9 @@ class CASNEnv(EnvBase):
 
     # -- checkpoints ------------------------------------------------------------------------
     def state_dict(self, *args, **kwargs) -> dict:
-        """The running episodes, the seed counters and the curriculum, for checkpoints."""
-        return {
-            "world": self.world.state_dict(),
-            "seed_base": self.seed_base,
-            "episode_counter": self._episode_counter.clone(),
-            "stage": self._stage.clone(),
-            "replay": self._replay.clone(),
-            "n_humans": self._n_humans.clone(),
-            "terminated": self._terminated.clone(),
-            "truncated": self._truncated.clone(),
-            "curriculum": None if self.curriculum is None else self.curriculum.state_dict(),
-        }
+        """The running episodes, the seed counters and the curriculum, for checkpoints
+        (``casn_marl.torchrl.env_state``)."""
+        return env_state(self)
 
     def load_state_dict(self, state: dict, strict: bool = True) -> None:
         """Restore :meth:`state_dict`. The next full ``reset()`` (a collector's first)
@@ -615,43 +291,12 @@ class CASNEnv(EnvBase):
         tensors stripped) is ignored whole, so that every worker keeps its own crowds and
         seeds. Nothing changes before the checks pass.
         """
-        expected = set(self.state_dict_keys())
-        if not isinstance(state, dict):
-            raise ValueError(
-                f"state: expected a dict from state_dict(), got {type(state).__name__}"
-            )
-        missing = sorted(expected - set(state))
-        unknown = sorted(set(state) - expected)
-        if missing or unknown:
-            if not strict:
-                return
-            raise ValueError(
-                f"state: missing key(s) {missing}, unknown key(s) {unknown}; "
-                f"expected those of CASNEnv.state_dict()"
-            )
-        self.world.load_state_dict(state["world"])
-        self.seed_base = int(state["seed_base"])
-        self._episode_counter = state["episode_counter"].to(self.device).clone()
-        for name in ("stage", "replay", "n_humans", "terminated", "truncated"):
-            setattr(self, f"_{name}", state[name].to(self.device).clone())
-        if self.curriculum is not None and state["curriculum"] is not None:
-            self.curriculum.load_state_dict(state["curriculum"])
-        self._resume_pending = True
+        load_env_state(self, state, strict)
 
     @staticmethod
     def state_dict_keys() -> tuple[str, ...]:
         """The keys of :meth:`state_dict`."""
-        return (
-            "world",
-            "seed_base",
-            "episode_counter",
-            "stage",
-            "replay",
-            "n_humans",
-            "terminated",
-            "truncated",
-            "curriculum",
-        )
+        return STATE_KEYS
 
     # -- curriculum hook ----------------------------------------------------------------------
     def set_curriculum_stage(self, stage: int) -> None:
@@ -667,7 +312,7 @@ class CASNEnv(EnvBase):
     # -- reset ------------------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         if tensordict is not None and self.validate_inputs:
-            self._check_reset_input(tensordict)
+            checks.check_reset_input(self, tensordict)
         b = self.num_envs
         mask = None
         if tensordict is not None:
@@ -703,15 +348,11 @@ class CASNEnv(EnvBase):
             The reset TensorDict ``[B]`` (every env's current observation).
         """
         b = self.num_envs
-        seeds = _int_tensor("seeds", seeds, self.device)
+        seeds = checks.int_tensor("seeds", seeds, self.device)
         if env_ids is None:
             env_ids = torch.arange(b, device=self.device)
-        env_ids = _int_tensor("env_ids", env_ids, self.device)
-        if env_ids.numel() and (int(env_ids.min()) < 0 or int(env_ids.max()) >= b):
-            bad = ((env_ids < 0) | (env_ids >= b)).nonzero()[0]
-            raise ValueError(f"env_ids: expected indices in [0, {b}), got {int(env_ids[bad])}")
-        if env_ids.unique().numel() != env_ids.numel():
-            raise ValueError(f"env_ids: each env may be reset once, got {env_ids.tolist()}")
+        env_ids = checks.int_tensor("env_ids", env_ids, self.device)
+        checks.checked_env_ids(env_ids, b)
         if seeds.shape != env_ids.shape:
             raise ValueError(
                 f"seeds: expected shape {list(env_ids.shape)}, got {list(seeds.shape)}"
@@ -748,21 +389,12 @@ class CASNEnv(EnvBase):
         Returns:
             The reset TensorDict ``[B]``. The curriculum does not apply to given crowds.
         """
-        from ..scenarios import given_crowds
-
         ids = (
             torch.arange(self.num_envs)
             if env_ids is None
-            else _int_tensor("env_ids", env_ids, "cpu")
+            else checks.int_tensor("env_ids", env_ids, "cpu")
         )
-        probe = torch.zeros(
-            len(crowds) if isinstance(crowds, list | tuple) else 0, dtype=torch.int64
-        )
-        given_crowds(self.config, crowds, probe)  # validate before anything changes
-        if len(crowds) != ids.numel():
-            raise ValueError(
-                f"crowds: expected {ids.numel()} crowds (one per env), got {len(crowds)}"
-            )
+        checks.check_crowds(self.config, crowds, ids.numel())  # before anything changes
         if seeds is None:
             seeds = self.next_seeds(ids.to(self.device))
         # The reset visits its envs in ascending order: the crowds follow them there.
@@ -782,7 +414,7 @@ class CASNEnv(EnvBase):
         if crowds is not None:
             self.world.reset_with_crowds(crowds, seeds, env_ids)
         elif cur is None:
-            self._prefetch(seeds, env_ids)
+            self._prefetch(seeds, env_ids, self.seed_base, self._episode_counter)
             self.world.reset(seeds, env_ids)
         else:
             counts, source, replay = cur.draw(seeds)
@@ -807,302 +439,71 @@ class CASNEnv(EnvBase):
         self._terminated = self._terminated.index_put((env_ids,), torch.zeros_like(replay))
         self._truncated = self._truncated.index_put((env_ids,), torch.zeros_like(replay))
 
-    def _prefetch(self, seeds: torch.Tensor, env_ids: torch.Tensor) -> None:
-        """Bank the crowds of ``seeds [E]`` and of every env's next automatic episodes, in
-        one batch (:meth:`CrowdWorld.prefetch <casn_marl.core.CrowdWorld.prefetch>`): at
-        small B each ORCA call then serves many episodes; at large B it is as cheap live,
-        so only the starts are banked. The batch grows from 128 crowds to
-        ``_PREFETCH_ENVS`` (x4 per prefetch), so that a short run pays little ahead.
-        Explicit seeds (``reset_with_seeds``) bank only themselves: what follows them is
-        not known."""
-        world = self.world
-        if world.bank is not None and bool(world.prefetched(seeds).all()):
-            return
-        b = self.num_envs
-        simulate = b <= _PREFETCH_ENVS // 2 and not self.workers_as_agents
-        automatic = batch_seeds(self.seed_base, self._episode_counter[env_ids] - 1, b, env_ids)
-        if not bool((seeds == automatic).all()):
-            world.prefetch(seeds, simulate=simulate)
-            return
-        rows = self._prefetch_rows
-        self._prefetch_rows = min(4 * rows, _PREFETCH_ENVS)
-        # A few episodes ahead at least, so that prefetches (of what is new) stay rare.
-        ahead = max(4 if simulate else 3, -(-rows // b))
-        k = torch.arange(ahead, device=self.device)
-        envs = torch.arange(b, device=self.device)
-        future = batch_seeds(self.seed_base, self._episode_counter[:, None] + k, b, envs[:, None])
-        future = future.reshape(-1)
-        if world.bank is not None:  # only what is not banked yet
-            future = future[~world.prefetched(future)]
-        world.prefetch(torch.cat([seeds, future]), simulate=simulate)
-
     # -- step -------------------------------------------------------------------------------
-    def _check_reset_input(self, tensordict: TensorDictBase) -> None:
-        """``"_reset"`` masks and ``"episode_seed"`` of a reset, before anything changes."""
-        for key in self.reset_keys:
-            value = tensordict.get(key, None)
-            if value is None:
-                continue
-            done_key = "done" if isinstance(key, str) else (*key[:-1], "done")
-            shape = self.full_done_spec[done_key].shape
-            if (
-                not isinstance(value, torch.Tensor)
-                or value.dtype != torch.bool
-                or value.shape != shape
-                or value.device != self.device
-            ):
-                raise ValueError(
-                    f"{key}: expected a torch.bool mask of shape {list(shape)} on "
-                    f"{self.device}, got {_describe(value)}"
-                )
-        seeds = tensordict.get("episode_seed", None)
-        if seeds is not None:
-            b = self.num_envs
-            if (
-                not isinstance(seeds, torch.Tensor)
-                or seeds.dtype not in _INT_DTYPES
-                or seeds.shape not in ((b,), (b, 1))
-                or seeds.device != self.device
-            ):
-                raise ValueError(
-                    f"episode_seed: expected integer seeds of shape [{b}] on {self.device}, "
-                    f"got {_describe(seeds)}"
-                )
-
-    def _checked_actions(self, tensordict: TensorDictBase):
-        """The step's robot action (``[B]`` or ``[B, 2]``; the scripted robot's with
-        ``robot_policy``) and worker velocities (``[B, N, 2]`` or None), checked before
-        anything changes (one reduction per key), with huge finite velocities shortened
-        (see :data:`_MAX_COMMAND`)."""
-        b, cfg = self.num_envs, self.config
-        if self.robot_policy is not None:
-            action = self._scripted_robot_action()
-        else:
-            action = self._checked_robot_action(tensordict)
-        if not self.workers_as_agents:
-            return action, None
-        key = ("worker", "action")
-        velocity = self._checked_tensor(tensordict, key)
-        expected = (b, cfg.max_humans, 2)
-        if velocity.shape != expected:
-            raise ValueError(f"{key}: expected shape {list(expected)}, got {list(velocity.shape)}")
-        return action, self._finite_velocity(key, velocity, keep_direction=True)
-
-    def _checked_robot_action(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """The step's ``("robot", "action")`` as ``[B]`` indices or ``[B, 2]``, checked."""
-        b, cfg = self.num_envs, self.config
-        key = ("robot", "action")
-        action = self._checked_tensor(tensordict, key)
-        if cfg.robot_action == "discrete":
-            if action.dtype not in _INT_DTYPES:
-                raise ValueError(
-                    f"{key}: expected integer indices in [0, {N_ACTIONS}), got dtype {action.dtype}"
-                )
-            if action.shape[:1] != (b,) or action.numel() != b:
-                raise ValueError(f"{key}: expected shape [{b}, 1], got {list(action.shape)}")
-            action = action.reshape(b)
-            lo, hi = torch.aminmax(action)
-            if bool((lo < 0) | (hi >= N_ACTIONS)):
-                bad = (action < 0) | (action >= N_ACTIONS)
-                _first_bad(key, bad, action, f"expected an index in [0, {N_ACTIONS})")
-        else:
-            if action.shape[:1] != (b,) or action.numel() != 2 * b or action.shape[-1] != 2:
-                raise ValueError(f"{key}: expected shape [{b}, 1, 2], got {list(action.shape)}")
-            action = self._finite_velocity(
-                key, action.reshape(b, 2), keep_direction=cfg.kinematics == "holonomic"
-            )
-        return action
-
-    def _checked_tensor(self, tensordict: TensorDictBase, key) -> torch.Tensor:
-        value = tensordict.get(key, None)
-        if value is None:
-            raise ValueError(self._missing_message(key))
-        if not isinstance(value, torch.Tensor):
-            raise ValueError(f"{key}: expected a tensor, got {type(value).__name__}")
-        if value.device != self.device:
-            raise ValueError(f"{key}: expected a tensor on {self.device}, got {value.device}")
-        if value.dtype == torch.bool or value.is_complex():
-            raise ValueError(f"{key}: expected a real number dtype, got {value.dtype}")
-        return value
-
-    def _finite_velocity(self, key, v: torch.Tensor, keep_direction: bool) -> torch.Tensor:
-        """``v`` ``[B, ..., 2]``, refused where NaN or inf; rows with a component beyond
-        :data:`_MAX_COMMAND` are shortened to it (along their direction when
-        ``keep_direction``, else component-wise)."""
-        if not v.is_floating_point() or v.numel() == 0:
-            return v
-        m = v.abs().amax().double()  # _MAX_COMMAND is inf in float16
-        if bool(m <= _MAX_COMMAND):  # False for NaN and inf too
-            return v
-        b = v.shape[0]
-        bad = ~torch.isfinite(v).reshape(b, -1).all(1)
-        if bool(bad.any()):
-            _first_bad(key, bad, v, "expected finite values")
-        if not keep_direction:
-            return v.clamp(-_MAX_COMMAND, _MAX_COMMAND)
-        top = v.abs().amax(-1, keepdim=True)
-        return torch.where(top > _MAX_COMMAND, v * (_MAX_COMMAND / top), v)
-
-    def _scripted_robot_action(self) -> torch.Tensor:
-        """The scripted robot's action of this step: ``[B]`` indices or ``[B, 2]``."""
-        b = self.num_envs
-        action = self.robot_policy(self.world)
-        discrete = self.config.robot_action == "discrete"
-        shape = (b,) if discrete else (b, 2)
-        if not isinstance(action, torch.Tensor) or action.shape != shape:
-            raise ValueError(
-                f"robot_policy: expected a tensor of shape {list(shape)}, got {_describe(action)}"
-            )
-        return action.to(self.device)
-
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.validate_inputs:
-            return self._output(self.world.step(*self._checked_actions(tensordict)))
+            return self._output(self.world.step(*checks.checked_actions(self, tensordict)))
         b = self.num_envs
         if self.robot_policy is not None:
-            action = self._scripted_robot_action()
+            action = checks.scripted_robot_action(self)
         else:
-            action = self._required(tensordict, ("robot", "action"))
+            action = checks.required(self, tensordict, ("robot", "action"))
             discrete = self.config.robot_action == "discrete"
             action = action.reshape(b) if discrete else action.reshape(b, 2)
         worker_velocity = (
-            self._required(tensordict, ("worker", "action")) if self.workers_as_agents else None
+            checks.required(self, tensordict, ("worker", "action"))
+            if self.workers_as_agents
+            else None
         )
         return self._output(self.world.step(action, worker_velocity))
 
-    def _required(self, tensordict: TensorDictBase, key) -> torch.Tensor:
-        """``tensordict[key]``, or a ValueError naming the missing key (unchecked steps)."""
-        value = tensordict.get(key, None)
-        if value is None:
-            raise ValueError(self._missing_message(key))
-        return value
-
-    def _missing_message(self, key) -> str:
-        hint = ""
-        if key == ("robot", "action") and self.workers_as_agents:
-            hint = (
-                "; for worker-only learning give the env a scripted robot "
-                "(robot_policy='orca', 'static' or a callable)"
-            )
-        return f"{key}: missing from the step's input; every step needs it{hint}"
-
     def _output(self, result, env_ids: torch.Tensor | None = None) -> TensorDictBase:
         """The TensorDict of the world's current state after a step's ``result``, or after
-        the reset of ``env_ids`` ``[E]`` (``result`` None).
+        the reset of ``env_ids`` ``[E]`` (``result`` None), laid out by the key table.
 
         Each output owns its tensors: none aliases the env's state (the world updates
         some of it in place at reset), so collected data never changes afterwards.
         """
-        b, dev, world = self.num_envs, self.device, self.world
-        obs = world.robot_observation()
+        b, world = self.num_envs, self.world
+        frame = Frame()
+        frame.env = self
+        frame.obs = world.robot_observation()
+        frame.wobs = world.worker_observation() if self.workers_as_agents else None
         if result is None:
-            live = torch.zeros(b, dtype=torch.bool, device=dev)
+            live = torch.zeros(b, dtype=torch.bool, device=self.device)
             terminated, truncated = self._terminated.clone(), self._truncated.clone()
-            reward = worker_reward = None  # TorchRL wants no reward at reset
+            frame.reward = frame.worker_reward = None  # TorchRL wants no reward at reset
             info = self._reset_info(env_ids)
-            episode = None
+            episode = self._episode_template()
         else:
             live = result.live
             # Frozen (already finished) envs keep reporting their end.
             terminated = result.terminated | (~live & self._terminated)
             truncated = result.truncated | (~live & self._truncated)
             self._terminated, self._truncated = terminated.clone(), truncated.clone()
-            reward, worker_reward, info = result.reward, result.worker_reward, result.info
-            episode = result.episode
-        done = terminated | truncated
-        ended = done & live
-        info_keys = INFO_KEYS
-        if episode is None:
-            episode = self._episode_template()
-        else:
+            frame.reward, frame.worker_reward, info = (
+                result.reward,
+                result.worker_reward,
+                result.info,
+            )
+            ended = (terminated | truncated) & live
             episode = {
                 k: torch.where(ended.view(b, *(1,) * (v.ndim - 1)), v, torch.zeros_like(v))
-                for k, v in episode.items()
+                for k, v in result.episode.items()
             }
         if self.info_dtype is None:
             info = dict(info, episode_seed=world.seed.clone())
-            info_keys = (*INFO_KEYS, "episode_seed")
         else:
             m = self.info_dtype
             info = {k: info[k].to(m) for k in INFO_KEYS}
             episode = {k: v.to(m) for k, v in episode.items()}
-        one = torch.Size([b, 1])
-        robot = _new_td(
-            {
-                "observation": flatten(obs, ROBOT_PARTS, lead=1).unsqueeze(1)
-                if self.observation_mode == "flat"
-                else _new_td(
-                    {
-                        "robot_state": obs["robot_state"].unsqueeze(1),
-                        "workers": obs["workers"].unsqueeze(1),
-                        "worker_mask": obs["worker_mask"].unsqueeze(1),
-                    },
-                    batch_size=one,
-                    device=dev,
-                ),
-                "info": _new_td(
-                    {k: info[k].unsqueeze(1) for k in info_keys},
-                    batch_size=one,
-                    device=dev,
-                ),
-                "episode": _new_td(
-                    {k: episode[k].unsqueeze(1) for k in EPISODE_KEYS}, batch_size=one, device=dev
-                ),
-                "done": done.view(b, 1, 1),
-                "terminated": terminated.view(b, 1, 1),
-                "truncated": truncated.view(b, 1, 1),
-            },
-            batch_size=one,
-            device=dev,
+        frame.done, frame.terminated, frame.truncated = (
+            terminated | truncated,
+            terminated,
+            truncated,
         )
-        if reward is not None and self.robot_policy is None:
-            robot.set("reward", reward.view(b, 1, 1))
-        if self.info_dtype is not None:
-            robot.set("episode_seed", world.seed.view(b, 1).clone())
-        out = {
-            "robot": robot,
-            "done": done.view(b, 1).clone(),
-            "terminated": terminated.view(b, 1).clone(),
-            "truncated": truncated.view(b, 1).clone(),
-            "curriculum": _new_td(
-                {
-                    "stage": self._stage.clone(),
-                    "n_humans": self._n_humans.clone(),
-                    "replay": self._replay.clone(),
-                },
-                batch_size=self.batch_size,
-                device=dev,
-            ),
-        }
-        if self.workers_as_agents:
-            n = self.config.max_humans
-            wobs = world.worker_observation()
-            wdone = done.view(b, 1, 1).expand(b, n, 1)
-            out["worker"] = _new_td(
-                {
-                    "observation": flatten(wobs, WORKER_PARTS, lead=2)
-                    if self.observation_mode == "flat"
-                    else _new_td(wobs, batch_size=(b, n), device=dev),
-                    "mask": world.active.clone(),
-                    "done": wdone.clone(),
-                    "terminated": terminated.view(b, 1, 1).expand(b, n, 1).clone(),
-                    "truncated": truncated.view(b, 1, 1).expand(b, n, 1).clone(),
-                },
-                batch_size=(b, n),
-                device=dev,
-            )
-            if worker_reward is not None:
-                out["worker"].set("reward", worker_reward.unsqueeze(-1))
-            if self.info_dtype is not None:
-                out["worker"].set(
-                    "info",
-                    _new_td(
-                        {k: v.expand(b, n, *v.shape[2:]).clone() for k, v in robot["info"].items()},
-                        batch_size=(b, n),
-                        device=dev,
-                    ),
-                )
-        self._last_output = _new_td(out, batch_size=self.batch_size, device=dev)
+        frame.info, frame.episode = info, episode
+        self._last_output = self._layout.output(frame)
         return self._last_output
 
     def _reset_info(self, env_ids: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -1175,7 +576,7 @@ class CASNEnv(EnvBase):
 
         if mode != "rgb_array":
             raise ValueError(f"mode: only 'rgb_array' is drawn, got {mode!r}")
-        env_index = _check_int("env_index", env_index, low=0, high=self.num_envs)
+        env_index = checks.check_int("env_index", env_index, low=0, high=self.num_envs)
         if agent_index_focus is not None:
             raise ValueError(
                 f"agent_index_focus: only None (the whole scene) is drawn, "
@@ -1184,67 +585,3 @@ class CASNEnv(EnvBase):
         if getattr(self, "_renderer", None) is None:
             self._renderer = Renderer(self.config, "rgb_array")
         return self._renderer.draw(snapshot(self.world, env=env_index))
-
-
-class HumanPolicyModule(TensorDictModuleBase):
-    """A scripted :class:`~casn_marl.humans.HumanPolicy` as a TensorDict module.
-
-    Reads ``("worker", "observation", "own" [*, N, 12] | "others" [*, N, N + 1, 5] |
-    "others_mask" [*, N, N + 1])`` and ``("worker", "mask") [*, N]``; writes
-    ``("worker", "action") [*, N, 2]``. The crowd state is rebuilt from the observation
-    exactly (positions, velocities, goals, radii, v_pref, types; the robot from the
-    workers' "others" rows), so the velocities equal those the env computes inside
-    ``_step``. Policies with per-episode state (``reset``) are not supported here.
-
-    Args:
-        policy: a :class:`~casn_marl.humans.HumanPolicy`.
-        config: the env's :class:`~casn_marl.config.CrowdConfig`.
-    """
-
-    in_keys = [
-        ("worker", "observation", "own"),
-        ("worker", "observation", "others"),
-        ("worker", "observation", "others_mask"),
-        ("worker", "mask"),
-    ]
-    out_keys = [("worker", "action")]
-
-    def __init__(self, policy, config: CrowdConfig):
-        super().__init__()
-        if policy is None:
-            raise ValueError("human_policy_module: the env has no scripted human policy")
-        self.policy = policy
-        self.config = config
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        own = tensordict.get(("worker", "observation", "own"))
-        others = tensordict.get(("worker", "observation", "others"))
-        seen = tensordict.get(("worker", "observation", "others_mask"))
-        active = tensordict.get(("worker", "mask"))
-        lead = own.shape[:-2]
-        n = own.shape[-2]
-        own, others = own.reshape(-1, n, WORKER_OWN_DIM), others.reshape(-1, n, n + 1, 5)
-        seen, active = seen.reshape(-1, n, n + 1), active.reshape(-1, n)
-        # Every worker that sees the robot holds the same row of it: take the first one's.
-        first = seen[:, :, n].to(torch.int8).argmax(dim=1)
-        robot = others[torch.arange(own.shape[0], device=own.device), first, n]  # [B', 5]
-        col = read_worker_own(own)
-        state = CrowdState(
-            position=col["position"],
-            velocity=col["velocity"],
-            goal=col["goal"],
-            radius=col["radius"],
-            v_pref=col["v_pref"],
-            worker_type=col["worker_type"],
-            active=active,
-            static=torch.zeros_like(active),
-            robot_position=robot[:, 0:2],
-            robot_velocity=robot[:, 2:4],
-            robot_radius=robot[:, 4],
-            robot_visible=self.config.humans_see_robot,
-            time_step=self.config.time_step,
-            config=self.config,
-        )
-        action = self.policy(state).to(own.dtype)
-        tensordict.set(("worker", "action"), action.reshape(*lead, n, 2))
-        return tensordict
