@@ -114,11 +114,12 @@ class HostCrowdWorld(CrowdWorld):
             self.velocity = command
         else:
             self._set_host("velocity", command)
+        reached = self._host("reached")
         worker_reward, at_goal = worker_goal_reward(
-            new.position, *map(self._host, ("goal", "radius", "active", "reached")), live,
-            self.config.worker_goal_reward,
+            new.position, self._host("goal"), self._host("radius"), self._host("active"),
+            reached, live, self.config.worker_goal_reward,
         )  # fmt: skip
-        self._host("reached")[...] |= at_goal  # in place, through the view
+        reached |= at_goal  # in place: the tensor's memory
         timeout, collision, success = step.outcome
         terminated = collision | success
         info, episode = self._account(step.reward, metrics, collision, success, timeout, live)

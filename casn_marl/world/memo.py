@@ -37,10 +37,11 @@ class TensorMemo:
         self.guard_result = guard_result
         self._entry: tuple | None = None  # (key, inputs, value, result version)
 
-    def get(self, inputs: Sequence, build: Callable[[], torch.Tensor | tuple]):
-        """The value for ``inputs`` (tensors, and other objects compared by identity):
-        the kept one if still valid, else ``build()`` (kept in its place)."""
-        key = tuple((id(x), x._version if isinstance(x, torch.Tensor) else None) for x in inputs)
+    def get(self, tensors: Sequence[torch.Tensor], build: Callable, others: Sequence = ()):
+        """The value for ``tensors`` (compared by identity and version) and ``others``
+        (compared by identity): the kept one if still valid, else ``build()`` (kept in
+        its place)."""
+        key = ([(id(t), t._version) for t in tensors], [id(x) for x in others])
         entry = self._entry
         if entry is not None and entry[0] == key:
             value = entry[2]
@@ -48,7 +49,7 @@ class TensorMemo:
                 return value
         value = build()
         version = value._version if self.guard_result else None
-        self._entry = (key, tuple(inputs), value, version)
+        self._entry = (key, (tuple(tensors), tuple(others)), value, version)
         return value
 
     def clear(self) -> None:

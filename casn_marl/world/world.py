@@ -399,7 +399,7 @@ class CrowdWorld:
         if type(self.human_policy) not in STATELESS_POLICIES:
             return self._call_policy()
         inputs = [getattr(self, k) for k in CROWD_STATE_TENSORS]
-        return self._policy_memo.get([*inputs, self.human_policy, self.config], self._call_policy)
+        return self._policy_memo.get(inputs, self._call_policy, (self.human_policy, self.config))
 
     def _call_policy(self) -> torch.Tensor:
         v = self.human_policy(self.crowd_state())
@@ -547,10 +547,8 @@ class CrowdWorld:
     def _worker_observation_tables(self) -> tuple[torch.Tensor, torch.Tensor]:
         """:func:`~casn_marl.world.rules.worker_observation_tables`, kept while the
         tensors it reads are unchanged (:class:`~casn_marl.world.memo.TensorMemo`)."""
-        inputs = (self.goal, self.radius, self.v_pref, self.worker_type, self.active)
-        return self._worker_tables.get(
-            [*inputs, self.zones, self.config],
-            lambda: worker_observation_tables(
-                self.state(), self.zones, self.config.humans_see_robot
-            ),
+        inputs = (self.goal, self.radius, self.v_pref, self.worker_type, self.active, self.zones)
+        build = lambda: worker_observation_tables(
+            self.state(), self.zones, self.config.humans_see_robot
         )
+        return self._worker_tables.get(inputs, build, (self.config,))
