@@ -31,9 +31,6 @@ hooks:
   - docs/hooks/crossrefs.py
   - docs/hooks/cli_reference.py # the CLI reference page, from casn's argparse parser
 
-not_in_nav: |
-  /results.md
-
 markdown_extensions:
   - admonition
   - attr_list
@@ -76,6 +73,7 @@ plugins:
 
 nav:
   - Home: index.md
+  - Installation: installation.md
   - Tutorials:
       - 1. Quickstart: quickstart.md
       - 2. The CASN model: model.md
@@ -89,14 +87,23 @@ nav:
       - 10. Train with TorchRL's MAPPO: mappo.md
       - 11. Use with Gymnasium vector envs and CleanRL-style loops: gym_vector.md
       - 12. Scaling out: scaling.md
+      - 13. Explicit crowds: crowds.md
+      - 14. Human policies in training: human_policies.md
   - Reference:
+      - Results: results.md
       - Environment cards: environments.md
       - Command line: cli.md
       - FAQ and troubleshooting: faq.md
       - Changelog: changelog.md
   - API reference:
       - casn_marl: api/casn_marl.md
-      - casn_marl.core: api/core.md
+      - casn_marl.world: api/world.md
+      - casn_marl.world.world: api/world_world.md
+      - casn_marl.world.state: api/world_state.md
+      - casn_marl.world.rules: api/world_rules.md
+      - casn_marl.world.host: api/world_host.md
+      - casn_marl.world.bank: api/world_bank.md
+      - casn_marl.world.memo: api/world_memo.md
       - casn_marl.config: api/config.md
       - casn_marl.checks: api/checks.md
       - casn_marl.worker_types: api/worker_types.md
@@ -104,7 +111,6 @@ nav:
       - casn_marl.geometry: api/geometry.md
       - casn_marl.arrays: api/arrays.md
       - casn_marl.scenarios: api/scenarios.md
-      - casn_marl.bank: api/bank.md
       - casn_marl.rng: api/rng.md
       - casn_marl.humans: api/humans.md
       - casn_marl.orca: api/orca.md

@@ -8,9 +8,9 @@ from dataclasses import dataclass
 import torch
 
 from .config import CrowdConfig
-from .core import CrowdWorld, StepResult
 from .metrics import EPISODE_KEYS, summarize
 from .seeds import TEST_SEED_OFFSET, TRAIN_SEED_OFFSET, VALIDATION_SEED_OFFSET, case_seeds
+from .world import CrowdWorld, StepResult
 
 __all__ = [
     "TEST_SEED_OFFSET",

@@ -33,7 +33,7 @@ absent from an episode.
 
 from __future__ import annotations
 
-import copy
+import inspect
 import math
 import secrets
 import warnings
@@ -49,7 +49,7 @@ from pettingzoo.utils.conversions import parallel_to_aec
 from .actions import N_ACTIONS
 from .arrays import NUMPY, TORCH
 from .config import RANDOM_V_PREF, CrowdConfig
-from .core import ROBOT_STATE_DIM, WORKER_OTHER_DIM, WORKER_OWN_DIM, CrowdWorld, worker_row_dim
+from .episode_record import EpisodeRecord
 from .metrics import STEP_INFO_KEYS, ZONE_KEYS, Event, start_metrics
 from .observations import (
     ROBOT_PARTS,
@@ -61,15 +61,15 @@ from .observations import (
     state_dim,
     worker_flat_dim,
 )
-from .render import Renderer, render_frames, snapshot
+from .pettingzoo_actions import ROBOT, parse_actions
+from .render import Renderer, render_frames
 from .seeds import SEED_STREAM_STRIDE
 from .seeds import stream_seed as stream_seed_of
 from .worker_types import ZONE_NAMES
+from .world import ROBOT_STATE_DIM, WORKER_OTHER_DIM, WORKER_OWN_DIM, HostCrowdWorld, worker_row_dim
 
 __all__ = ["CASNParallelEnv", "parallel_env", "env", "ROBOT", "INFO_KEYS", "SEED_STREAM_STRIDE"]
 
-#: The robot's agent name.
-ROBOT = "robot_0"
 #: The info keys every agent has, at reset and at every step (workers also get
 #: ``separation``, their own separation from the robot along the step).
 INFO_KEYS = tuple(
@@ -80,9 +80,6 @@ INFO_KEYS = tuple(
 # Consecutive seeds banked at once (casn_marl.bank): the first run, and the most.
 _FIRST_PREFETCH = 32
 _MAX_PREFETCH = 512
-# Velocity commands longer than this are shortened to it before the float32 cast (their
-# float32 norm would overflow); far above any v_pref, so the world's cap is unchanged.
-_MAX_COMMAND = 1e18
 # The world's float dtypes (``dtype=``, ``info_dtype=``) and their numpy types.
 _NUMPY_FLOAT = {torch.float32: np.float32, torch.float64: np.float64}
 
@@ -99,32 +96,6 @@ def _mask(n: int) -> spaces.Box:
 def _host(array) -> np.ndarray:
     """A numpy array of a tensor (or the array itself)."""
     return array if isinstance(array, np.ndarray) else array.cpu().numpy()
-
-
-def _as_number_array(agent: str, value) -> np.ndarray:
-    """A numeric numpy array from an action, or a ValueError naming the agent."""
-    try:
-        array = np.asarray(value)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{agent}: expected a numeric action, got {value!r}") from exc
-    if array.dtype.kind not in "iuf":
-        raise ValueError(f"{agent}: expected a numeric action, got {value!r}")
-    if array.dtype.kind == "f":
-        array = array.astype(np.float64)  # float128 beyond float64's range becomes inf
-    if not np.isfinite(array).all():
-        raise ValueError(f"{agent}: action contains NaN or inf: {value!r}")
-    return array
-
-
-def _capped_velocity(array: np.ndarray, dtype=np.float32) -> np.ndarray:
-    """A ``(2,)`` velocity in ``dtype`` (the world's), scaled (in float64, keeping its
-    direction) to a length of at most :data:`_MAX_COMMAND`, so that no component or norm
-    overflows float32; the world then caps it at v_pref along the same direction."""
-    array = array.astype(np.float64)
-    norm = float(np.hypot(array[0], array[1]))
-    if norm > _MAX_COMMAND:
-        array = array * (_MAX_COMMAND / norm)
-    return array.astype(dtype)
 
 
 class CASNParallelEnv(ParallelEnv):
@@ -248,7 +219,10 @@ class CASNParallelEnv(ParallelEnv):
         self.config = CrowdConfig.from_kwargs(
             n_humans=n_humans, scenario=scenario, reward=reward, **config
         )
-        self.world = CrowdWorld(self.config, batch_size=1, dtype=dtype, human_policy=human_policy)
+        # One env on the CPU: the host stepper (casn_marl.world.host), the same bits.
+        self.world = HostCrowdWorld(
+            self.config, batch_size=1, dtype=dtype, human_policy=human_policy
+        )
         self.render_mode = render_mode
         if not isinstance(pad_agents, bool | np.bool_):
             raise ValueError(f"pad_agents: expected True or False, got {pad_agents!r}")
@@ -273,10 +247,8 @@ class CASNParallelEnv(ParallelEnv):
         self._stream_index = 0
         self._bank_next: int | None = None  # the stream index after the last prefetched run
         self._bank_run = _FIRST_PREFETCH
-        # One entry per step of the current episode, turned into render.Snapshots only
-        # when drawn (building them costs more than a step): see _snapshots().
-        self._records = []
-        self._episode_constants = None
+        # The current episode's steps, for render() and episode_frames().
+        self._record = EpisodeRecord()
         self._renderer: Renderer | None = None
 
     # -- spaces -----------------------------------------------------------------------------
@@ -299,44 +271,42 @@ class CASNParallelEnv(ParallelEnv):
         return spaces.Box(-v, v, shape=(2,), dtype=np.float32)
 
     def _robot_observation_space(self) -> spaces.Space:
-        n = self.config.max_humans
-        f = self._float
-        if self.observation_mode == "flat":
-            return _box(robot_flat_dim(self.config), dtype=f)
-        return spaces.Dict(
-            {
-                "robot_state": _box(ROBOT_STATE_DIM, dtype=f),
-                "workers": _box(n, worker_row_dim(self.config.observe_worker_type), dtype=f),
-                "worker_mask": _mask(n),
-            }
-        )
+        n, k = self.config.max_humans, worker_row_dim(self.config.observe_worker_type)
+        parts = {"robot_state": (ROBOT_STATE_DIM,), "workers": (n, k), "worker_mask": n}
+        return self._observation_space(robot_flat_dim(self.config), parts)
 
     def _worker_observation_space(self) -> spaces.Space:
         n = self.config.max_humans
-        f = self._float
+        parts = {
+            "own": (WORKER_OWN_DIM,),
+            "others": (n + 1, WORKER_OTHER_DIM),
+            "others_mask": n + 1,
+        }
+        return self._observation_space(worker_flat_dim(self.config), parts)
+
+    def _observation_space(self, flat_dim: int, parts: dict) -> spaces.Space:
+        """A flat ``Box`` of ``flat_dim`` or a ``Dict`` of ``parts`` (name -> a shape, or
+        an int: a mask of that length), in the world's float dtype."""
         if self.observation_mode == "flat":
-            return _box(worker_flat_dim(self.config), dtype=f)
+            return _box(flat_dim, dtype=self._float)
         return spaces.Dict(
             {
-                "own": _box(WORKER_OWN_DIM, dtype=f),
-                "others": _box(n + 1, WORKER_OTHER_DIM, dtype=f),
-                "others_mask": _mask(n + 1),
+                name: _mask(shape) if isinstance(shape, int) else _box(*shape, dtype=self._float)
+                for name, shape in parts.items()
             }
         )
 
     def observation_space(self, agent: str) -> spaces.Space:
         """The observation space of ``agent`` (the same object on every call)."""
-        try:
-            return self.observation_spaces[agent]
-        except KeyError:
-            raise ValueError(
-                f"unknown agent {agent!r}; possible agents: {self._possible_str()}"
-            ) from None
+        return self._space(self.observation_spaces, agent)
 
     def action_space(self, agent: str) -> spaces.Space:
         """The action space of ``agent`` (the same object on every call)."""
+        return self._space(self.action_spaces, agent)
+
+    def _space(self, table: dict, agent: str) -> spaces.Space:
         try:
-            return self.action_spaces[agent]
+            return table[agent]
         except KeyError:
             raise ValueError(
                 f"unknown agent {agent!r}; possible agents: {self._possible_str()}"
@@ -390,8 +360,7 @@ class CASNParallelEnv(ParallelEnv):
         w = self.world
         separation = w.separation_now()
         info = start_metrics(separation)
-        self._episode_constants = _EpisodeConstants(w)
-        self._records = [(w.time, w.robot_position, w.position, separation, int(Event.NONE))]
+        self._record.start(w, separation, int(Event.NONE))
         observations = self._observe(listed)
         infos = self._infos(listed, info, separation)
         if self.render_mode == "human":
@@ -465,7 +434,7 @@ class CASNParallelEnv(ParallelEnv):
             ``(observations, rewards, terminations, truncations, infos)`` for the agents
             that were live at the start of the step.
         """
-        robot_action, worker_velocity, override = self._parse_actions(actions)
+        robot_action, worker_velocity, override = parse_actions(self, actions)
         result = self.world.step(robot_action, worker_velocity, override)
         stepped = self.agents
         terminated = bool(result.terminated.item())  # one env: .item() is the cheapest read
@@ -473,9 +442,7 @@ class CASNParallelEnv(ParallelEnv):
         cut = self.max_cycles is not None and self._cycles >= self.max_cycles
         truncated = bool(result.truncated.item()) or (cut and not terminated)
         event = int(result.info["event"].item())
-        # The world replaces these tensors at every step (never edits them in place).
-        w = self.world
-        self._records.append((w.time, w.robot_position, w.position, result.separation, event))
+        self._record.append(self.world, result.separation, event)
 
         observations = self._observe(stepped)
         infos = self._infos(stepped, result.info, result.separation)
@@ -490,88 +457,6 @@ class CASNParallelEnv(ParallelEnv):
         if self.render_mode == "human":
             self.render()
         return observations, rewards, terminations, truncations, infos
-
-    def _parse_actions(self, actions):
-        """Validate the whole dict, then build the world's tensors; nothing changes on error.
-
-        Returns:
-            ``robot_action`` (``[1]`` int64 or ``[1, 2]``), and ``worker_velocity
-            [1, N, 2]`` with ``worker_override [1, N]``, or None, None when no worker acts.
-        """
-        if bool(self.world.needs_reset[0]):
-            raise RuntimeError("step() before reset(): call reset() first")
-        if not isinstance(actions, Mapping):
-            raise ValueError(
-                f"actions: expected a dict of agent name -> action, got {type(actions).__name__}"
-            )
-        unknown = [a for a in actions if a not in self.observation_spaces]
-        if unknown:
-            raise ValueError(f"unknown agent(s) {unknown}; possible agents: {self._possible_str()}")
-        if self.pad_agents:
-            actions = {a: v for a, v in actions.items() if a not in self._absent}
-        stale = [a for a in actions if a not in self._live]
-        if stale:
-            raise ValueError(
-                f"action(s) for agent(s) {stale} not in agents: done, or absent "
-                f"from this episode (agents: {self.agents})"
-            )
-        if not self.agents:
-            raise RuntimeError("the episode is over: call reset() before step()")
-        # A live worker's None defers to the human policy (the AEC view passes one per turn).
-        actions = {a: v for a, v in actions.items() if v is not None or a == ROBOT}
-        if ROBOT not in actions:
-            raise ValueError(f"{ROBOT}: missing action; the robot acts on every step")
-        robot_action = self._robot_action(actions[ROBOT])
-        acting = [a for a in self.agents[1:] if a in actions]
-        if self.world.human_policy is None and len(acting) < len(self.agents) - 1:
-            missing = [a for a in self.agents[1:] if a not in actions]
-            raise ValueError(
-                f"human_policy=None: every live worker needs an action; missing {missing}"
-            )
-        if not acting:
-            return robot_action, None, None
-        values = np.stack([self._worker_action(a, actions[a]) for a in acting])
-        slots = [self._slot[a] for a in acting]
-        n = self.config.max_humans
-        worker_velocity = torch.zeros(1, n, 2, dtype=self.world.dtype)
-        override = torch.zeros(1, n, dtype=torch.bool)
-        worker_velocity[0, slots] = torch.from_numpy(values).to(self.world.dtype)
-        override[0, slots] = True
-        return robot_action, worker_velocity, override
-
-    def _robot_action(self, value) -> torch.Tensor:
-        if type(value) is int and self.config.robot_action == "discrete":
-            return self._action_index(value)  # a plain int, the common case: no array
-        array = _as_number_array(ROBOT, value)
-        if self.config.robot_action == "continuous":
-            if array.shape != (2,):
-                raise ValueError(
-                    f"{ROBOT}: expected a continuous action of shape (2,), got shape {array.shape}"
-                )
-            if self.config.kinematics == "holonomic":
-                return torch.from_numpy(_capped_velocity(array, self._float))[None]
-            # (speed, rotation): the world clamps each component; clip first to float32 range.
-            clipped = np.clip(array.astype(np.float64), -_MAX_COMMAND, _MAX_COMMAND)
-            return torch.from_numpy(clipped.astype(self._float))[None]
-        if array.size != 1 or array.ndim > 1:
-            raise ValueError(f"{ROBOT}: expected one action index, got shape {array.shape}")
-        index = array.reshape(()).item()
-        if index != int(index):
-            raise ValueError(f"{ROBOT}: discrete action {index!r} is not an integer")
-        return self._action_index(index)
-
-    @staticmethod
-    def _action_index(index) -> torch.Tensor:
-        """``[1]`` int64 of a whole-number ``index``, or a ValueError if out of range."""
-        if not 0 <= index < N_ACTIONS:
-            raise ValueError(f"{ROBOT}: discrete action {index!r} out of range [0, {N_ACTIONS})")
-        return torch.tensor([int(index)], dtype=torch.int64)
-
-    def _worker_action(self, agent: str, value) -> np.ndarray:
-        array = _as_number_array(agent, value)
-        if array.shape != (2,):
-            raise ValueError(f"{agent}: expected a velocity of shape (2,), got shape {array.shape}")
-        return _capped_velocity(array, self._float)
 
     # -- dicts out --------------------------------------------------------------------------
     def _observe(self, names: list[str]) -> dict:
@@ -644,37 +529,25 @@ class CASNParallelEnv(ParallelEnv):
                 "render_mode='rgb_array' or 'human' to the constructor"
             )
             return None
-        if not self._records:
+        if not len(self._record):
             raise RuntimeError("render() before reset(): call reset() first")
         if self._renderer is None:
             self._renderer = Renderer(self.config, self.render_mode)
-        return self._renderer.draw(self._snapshots(-1)[0], self.robot_path())
+        return self._renderer.draw(self._record.snapshots(-1)[0], self.robot_path())
 
     def robot_path(self) -> np.ndarray:
         """``[T, 2]`` the robot's positions since the reset (T = steps + 1)."""
-        return (
-            np.stack([h[1][0].cpu().numpy() for h in self._records])
-            if self._records
-            else np.zeros((0, 2), dtype=np.float32)
-        )
+        return self._record.robot_path()
 
     def episode_frames(self) -> list[np.ndarray]:
         """Every step of the current (or just finished) episode as ``[H, W, 3]`` uint8
         frames, for :func:`~casn_marl.render.save_video`."""
-        return render_frames(self._snapshots(), self.config)
+        return render_frames(self._record.snapshots(), self.config)
 
     @property
     def _history(self) -> list:
         """Every recorded step of the episode as a render.Snapshot."""
-        return self._snapshots()
-
-    def _snapshots(self, start: int = 0) -> list:
-        """The render.Snapshots of the recorded steps from ``start`` on."""
-        frames = []
-        for time, robot_position, position, separation, event in self._records[start:]:
-            world = self._episode_constants.at(time, robot_position, position)
-            frames.append(snapshot(world, separation, event))
-        return frames
+        return self._record.snapshots()
 
     def close(self) -> None:
         if self._renderer is not None:
@@ -682,66 +555,17 @@ class CASNParallelEnv(ParallelEnv):
             self._renderer = None
 
 
-class _EpisodeConstants:
-    """What render.snapshot reads of the world that stays fixed within an episode (copied
-    at reset), with :meth:`at` supplying the moving parts of one recorded step."""
-
-    def __init__(self, world):
-        self.config = world.config
-        self.robot_goal = world.robot_goal.clone()
-        self.robot_radius = world.robot_radius.clone()
-        self.radius = world.radius.clone()
-        self.worker_type = world.worker_type.clone()
-        self.active = world.active.clone()
-        self._zone = world.worker_zone().clone()
-
-    def worker_zone(self):
-        return self._zone
-
-    def at(self, time, robot_position, position):
-        frame = copy.copy(self)
-        frame.time, frame.robot_position, frame.position = time, robot_position, position
-        return frame
+def parallel_env(*args, **kwargs) -> CASNParallelEnv:
+    """The CASN crowd as a PettingZoo ``ParallelEnv``: ``CASNParallelEnv(*args,
+    **kwargs)`` (its arguments: :class:`CASNParallelEnv`)."""
+    return CASNParallelEnv(*args, **kwargs)
 
 
-def parallel_env(
-    n_humans=5,
-    scenario="circle_crossing",
-    human_policy="orca",
-    reward="casn",
-    render_mode=None,
-    **config,
-) -> CASNParallelEnv:
-    """The CASN crowd as a PettingZoo ``ParallelEnv``; see :class:`CASNParallelEnv`.
-
-    ``**config`` takes :class:`~casn_marl.config.CrowdConfig` fields and ``pad_agents``.
-    """
-    return CASNParallelEnv(
-        n_humans=n_humans,
-        scenario=scenario,
-        human_policy=human_policy,
-        reward=reward,
-        render_mode=render_mode,
-        **config,
-    )
+def env(*args, **kwargs):
+    """The AEC version of :func:`parallel_env` (``parallel_to_aec``), with its
+    arguments."""
+    return parallel_to_aec(CASNParallelEnv(*args, **kwargs))
 
 
-def env(
-    n_humans=5,
-    scenario="circle_crossing",
-    human_policy="orca",
-    reward="casn",
-    render_mode=None,
-    **config,
-):
-    """The AEC version of :func:`parallel_env` (``parallel_to_aec``)."""
-    return parallel_to_aec(
-        parallel_env(
-            n_humans=n_humans,
-            scenario=scenario,
-            human_policy=human_policy,
-            reward=reward,
-            render_mode=render_mode,
-            **config,
-        )
-    )
+# The factories take the class's arguments: say so to inspect.signature (help, IDEs).
+parallel_env.__signature__ = env.__signature__ = inspect.signature(CASNParallelEnv)

@@ -75,8 +75,8 @@ def actor_critic_for(env):
     """The policy learners' categorical actor and critic
     (:func:`~casn_marl.models.make_actor_critic`) for ``env``'s action spec and worker rows,
     on its device."""
-    from ..core import worker_row_dim
     from ..models import make_actor_critic
+    from ..world import worker_row_dim
 
     actor, critic = make_actor_critic(
         env.full_action_spec_unbatched, worker_dim=worker_row_dim(env.config.observe_worker_type)

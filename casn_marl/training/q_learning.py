@@ -22,8 +22,8 @@ from torchrl.modules import EGreedyModule
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
 from ..checks import Bool, Float, OneOf, Positive, check
-from ..core import worker_row_dim
 from ..models import make_qvalue_actor
+from ..world import worker_row_dim
 from .base import TrainConfig, step_discount
 from .envs import ROBOT_KEYS, make_env
 from .imitation import demonstrations_for, pretrain_q

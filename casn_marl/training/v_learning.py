@@ -43,8 +43,8 @@ from torchrl.objectives import HardUpdate, LossModule
 
 from ..algorithms.sarl import TERMINAL_SCORES, CompiledValue, sarl_lookahead, sarl_value_target
 from ..checks import Bool, ConfigError, Float, OneOf, Positive, check
-from ..core import worker_row_dim
 from ..models import make_value_module, observation_keys
+from ..world import worker_row_dim
 from .base import TrainConfig
 from .envs import make_env
 from .imitation import demonstrations_for, pretrain_value
