@@ -91,6 +91,7 @@ nav:
       - 14. Human policies in training: human_policies.md
   - Reference:
       - Results: results.md
+      - Architecture: architecture.md
       - Environment cards: environments.md
       - Command line: cli.md
       - FAQ and troubleshooting: faq.md

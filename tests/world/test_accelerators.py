@@ -573,3 +573,40 @@ def test_orca_lines_at_once_are_the_slot_by_slot_loop(monkeypatch, n, box, overl
         assert x.shape == y.shape and torch.equal(x, y)
     assert torch.equal(v_at_once, v_by_slot)
     assert bool(info.needed_lp3.any()) or not overlap  # the infeasible case is exercised
+
+
+def test_tensor_memo_keeps_a_value_only_while_its_inputs_are_unchanged():
+    from casn_marl.world import TensorMemo
+
+    calls = []
+    x, y = torch.zeros(3), torch.ones(3)
+
+    def build():
+        calls.append(1)
+        return x + y
+
+    memo = TensorMemo(guard_result=True)
+    first = memo.get([x, y], build)
+    assert memo.get([x, y], build) is first and len(calls) == 1
+    x[0] = 5.0  # an in-place edit bumps the version
+    assert memo.get([x, y], build)[0] == 6.0 and len(calls) == 2
+    assert memo.get([x, torch.ones(3)], build) is not None and len(calls) == 3  # replaced
+    kept = memo.get([x, y], build)
+    kept += 1  # a caller writing into the result drops it
+    assert memo.get([x, y], build)[0] == 6.0
+
+
+def test_policy_memo_is_the_policy_after_any_edit():
+    """The world's memoised policy answer equals a fresh call of the policy, before and
+    after an in-place edit of the state and after a step."""
+    world = CrowdWorld(CrowdConfig(n_humans=5), 3)
+    world.reset(torch.arange(3) + 1000)
+
+    def fresh():
+        return world.human_policy(world.crowd_state()).to(world.dtype)
+
+    assert torch.equal(world.policy_actions(), fresh())
+    world.position[1, 0] += 0.3
+    assert torch.equal(world.policy_actions(), fresh())
+    world.step(torch.zeros(3, dtype=torch.int64))
+    assert torch.equal(world.policy_actions(), fresh())
