@@ -1,4 +1,4 @@
-"""Property-based bad input (issue 13): every generated input is valid, has a documented
+"""Property-based bad input: every generated input is valid, has a documented
 clipping meaning with every state finite, or raises a clear error (a ``ValueError`` or
 ``RuntimeError`` naming the field) with the state unchanged.
 

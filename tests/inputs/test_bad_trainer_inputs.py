@@ -1,5 +1,5 @@
 """Bad trainer configurations and CLI input: refused on load, naming the field, the file
-or the option, in one line, before any run directory exists (issue: trainer config and
+or the option, in one line, before any run directory exists (trainer config and
 ``--set``, the CLI's tracebacks)."""
 
 import math

@@ -1,4 +1,4 @@
-"""Bad input raises a clear error before any state changes (issue 13, items 1-7)."""
+"""Bad input raises a clear error before any state changes."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Rendering (issue #3): rgb_array frames, the human window headless, and save_video."""
+"""Rendering: rgb_array frames, the human window headless, and save_video."""
 
 from __future__ import annotations
 

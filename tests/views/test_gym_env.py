@@ -1,4 +1,4 @@
-"""The Gymnasium single-agent view (issue #3)."""
+"""The Gymnasium single-agent view."""
 
 from __future__ import annotations
 
@@ -61,7 +61,7 @@ def test_seeding():
     env = CASNGymEnv()
     env.reset(seed=1000)
     env.reset()
-    assert env.episode_seed == 1000 + 2**32  # the seed's stream (issue #12)
+    assert env.episode_seed == 1000 + 2**32  # the seed's stream
     fresh = CASNGymEnv()
     fresh.reset()  # a base seed drawn from np_random
     assert fresh.episode_seed is not None

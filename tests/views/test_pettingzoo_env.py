@@ -1,4 +1,4 @@
-"""The PettingZoo view (issue #3): API conformance, seeding, semantics, bad input, TorchRL."""
+"""The PettingZoo view: API conformance, seeding, semantics, bad input, TorchRL."""
 
 from __future__ import annotations
 
@@ -155,7 +155,7 @@ def test_robot_action_variants():
 
 # -- seeding and determinism -------------------------------------------------------------------
 def test_seed_stream():
-    # Unseeded resets play the seed's stream S + k * 2**32 (issue #12: not S + 1, which
+    # Unseeded resets play the seed's stream S + k * 2**32 (not S + 1, which
     # replays the neighbouring seed's crowds).
     step = casn_marl.pettingzoo_env.SEED_STREAM_STRIDE
     env = casn_marl.parallel_env(human_policy="static")

@@ -1,4 +1,4 @@
-"""Client code runs on the envs as it would on others' (issue #12): vector envs play
+"""Client code runs on the envs as it would on others': vector envs play
 distinct crowds, ParallelEnv workers their own, flat observations for MLP-only clients."""
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ def _crowd(env) -> np.ndarray:
     return torch.cat([w.position[0], w.goal[0]], -1).numpy().copy()
 
 
-# -- defect 1: unseeded resets -------------------------------------------------------------
+# -- unseeded resets play distinct crowds --------------------------------------------------
 def test_make_vec_sub_envs_play_distinct_crowds_in_every_episode():
     envs = gymnasium.make_vec(
         casn_marl.gym_env.ENV_ID, num_envs=4, vectorization_mode="sync", n_humans=3, **SHORT
@@ -66,7 +66,7 @@ def test_gym_env_continues_its_seeds_stream():
     assert env.unwrapped.episode_seed == 1000 + SEED_STREAM_STRIDE
 
 
-# -- defect 2: EnvCreator / ParallelEnv ----------------------------------------------------
+# -- EnvCreator / ParallelEnv workers -------------------------------------------------------
 @pytest.mark.slow
 def test_parallel_env_workers_built_by_env_creator_play_their_own_crowds():
     from torchrl.envs import EnvCreator, ParallelEnv

@@ -1,4 +1,4 @@
-"""Client code runs on the envs unmodified (issue #12, continued): CleanRL with only the
+"""Client code runs on the envs unmodified (continued): CleanRL with only the
 env id changed, float infos and a global state in the PettingZoo view, CrowdNav's
 "mixed" scenario, a float64 PettingZoo world."""
 
