@@ -52,6 +52,10 @@ from casn_marl.humans import ORCAPolicy  # noqa: E402
 from casn_marl.pettingzoo_env import ROBOT, CASNParallelEnv  # noqa: E402
 from casn_marl.torchrl import CASNEnv  # noqa: E402
 
+#: The clock of the timed slices: wall time, or with ``--clock cpu`` this process's CPU time
+#: (every row runs on one thread), which load from other processes disturbs far less.
+CLOCK = time.perf_counter
+
 
 class Row:
     """A loop to time in slices: ``run(k)`` advances ``k`` steps of ``b`` envs."""
@@ -62,11 +66,11 @@ class Row:
         self.env_steps = 0
 
     def slice(self, seconds: float) -> None:
-        start = time.perf_counter()
-        while time.perf_counter() - start < seconds:
+        start = CLOCK()
+        while CLOCK() - start < seconds:
             self.run(self.k)
             self.env_steps += self.b * self.k
-        self.seconds += time.perf_counter() - start
+        self.seconds += CLOCK() - start
 
     @property
     def rate(self) -> float:
@@ -189,9 +193,9 @@ def casn_row(b: int, n: int, compile: bool = False) -> tuple[Row, dict]:
     start_episodes = env._start_episodes
 
     def timed_start(*args, **kwargs):  # partial resets, prefetching included
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         start_episodes(*args, **kwargs)
-        spent["starts"] += time.perf_counter() - t0
+        spent["starts"] += CLOCK() - t0
 
     env._start_episodes = timed_start
     name = "`CASNEnv`, ORCA `compile=True`" if compile else "`CASNEnv`"
@@ -229,9 +233,17 @@ def main(argv=None) -> int:
         "rvo2, if any; CrowdSim always runs on the pyrvo stand-in too)",
     )
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument(
+        "--clock",
+        choices=("wall", "cpu"),
+        default="wall",
+        help="time the slices by wall time or by this process's CPU time (on a shared machine)",
+    )
     parser.add_argument("--json", default=None, metavar="PATH", help="also write JSON here")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
+    global CLOCK
+    CLOCK = time.process_time if args.clock == "cpu" else time.perf_counter
     n = args.n_humans
 
     if args.rvo2 and not args.crowdnav:
@@ -274,7 +286,7 @@ def main(argv=None) -> int:
     ref = rows[0].rate
     print(
         f"{n} ORCA workers, random robot, {args.warmup:g} s warm-up, then {args.rounds} "
-        f"rounds x {args.slice:g} s per row; "
+        f"rounds x {args.slice:g} s per row ({args.clock} clock); "
         f"torch {torch.__version__}, {torch.get_num_threads()} thread(s), "
         f"{platform.machine()}, {os.cpu_count()} CPUs\n"
     )
