@@ -7,7 +7,12 @@ checks the checksum first and then reads the payload with ``torch.load(...,
 weights_only=True)``, which refuses any object that is not such data, so no file in a run
 directory can run code when loaded. Replay buffers enter the state through TorchRL's own
 ``state_dict()`` (tensors and plain containers), never through its pickling
-``dumps``/``loads``.
+``dumps``/``loads``. ``policy.pt`` files are written the same way
+(:func:`casn_marl.robot_policies.save_policy`).
+
+Before ``torch.load`` sees the payload, the archive's declared sizes are bounded: every
+entry must be stored (``torch.save`` never compresses), and together they cannot exceed
+the payload, so a small file cannot expand into a large one in memory.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import hashlib
 import io
 import os
 import random
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +31,9 @@ __all__ = [
     "CheckpointError",
     "save_checkpoint",
     "load_checkpoint",
+    "is_sealed",
+    "unseal",
+    "load_payload",
     "rng_state",
     "set_rng_state",
     "FORMAT_VERSION",
@@ -103,25 +112,74 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
 
     Raises:
         CheckpointError: one line naming the file: missing, not a checkpoint, another
-            format version, truncated or corrupted (checksum mismatch), or holding
-            anything but tensors and plain containers.
+            format version, truncated or corrupted (checksum mismatch), an archive that
+            would expand beyond its size, or holding anything but tensors and plain
+            containers.
     """
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no checkpoint file")
-    data = path.read_bytes()
+    try:
+        return load_payload(unseal(path.read_bytes()))
+    except CheckpointError as exc:
+        raise CheckpointError(f"{path}: {exc}") from None
+
+
+def is_sealed(data: bytes) -> bool:
+    """Whether ``data`` starts with a checkpoint header (a checksummed file)."""
+    return data.startswith(_MAGIC + b" ")
+
+
+def unseal(data: bytes) -> bytes:
+    """The payload of a file written by :func:`save_checkpoint`, its checksum verified.
+
+    Raises:
+        CheckpointError: the reason, without the file's name: no header, another format
+            version, or a checksum mismatch (truncated or corrupted).
+    """
     header, sep, payload = data.partition(b"\n")
     words = header.split(b" ")
     if not sep or len(words) != 3 or words[0] != _MAGIC:
-        raise CheckpointError(f"{path}: not a casn-marl checkpoint")
+        raise CheckpointError("not a casn-marl checkpoint")
     if words[1] != str(FORMAT_VERSION).encode():
         raise CheckpointError(
-            f"{path}: checkpoint format {words[1].decode(errors='replace')}, "
+            f"checkpoint format {words[1].decode(errors='replace')}, "
             f"this casn-marl reads {FORMAT_VERSION}"
         )
     if hashlib.sha256(payload).hexdigest().encode() != words[2]:
-        raise CheckpointError(f"{path}: checksum mismatch: the file is truncated or corrupted")
+        raise CheckpointError("checksum mismatch: the file is truncated or corrupted")
+    return payload
+
+
+def load_payload(payload: bytes):
+    """``torch.load(..., weights_only=True)`` of what ``torch.save`` wrote, once its
+    archive is known not to expand (every entry stored, their sizes within the payload).
+
+    Raises:
+        CheckpointError: the reason, without the file's name.
+    """
+    _check_archive(payload)
     try:
         return torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
     except Exception as exc:  # weights_only refusals and malformed payloads alike
-        raise CheckpointError(f"{path}: unreadable checkpoint ({type(exc).__name__})") from None
+        raise CheckpointError(f"unreadable checkpoint ({type(exc).__name__})") from None
+
+
+def _check_archive(payload: bytes) -> None:
+    """Refuse an archive whose entries would take more memory than the payload does."""
+    try:
+        entries = zipfile.ZipFile(io.BytesIO(payload)).infolist()
+    except (zipfile.BadZipFile, ValueError, OSError):  # torch.save writes zip archives only
+        raise CheckpointError("unreadable checkpoint (not a torch archive)") from None
+    for entry in entries:
+        if entry.compress_type != zipfile.ZIP_STORED:
+            raise CheckpointError(
+                f"archive entry {entry.filename!r} is compressed; torch.save stores its "
+                "entries, so this file was not written by casn-marl"
+            )
+    declared = sum(entry.file_size for entry in entries)
+    if declared > len(payload):
+        raise CheckpointError(
+            f"archive entries declare {declared} bytes, more than the {len(payload)} "
+            "bytes of the file"
+        )

@@ -1,16 +1,28 @@
 """The robot's policies, for evaluation and rendering: CrowdNav's ORCA robot, trained
 checkpoints (``policy.pt``) and the pretrained ones shipped with the package.
 
+A ``policy.pt`` is written as a checkpoint is (:mod:`casn_marl.checkpoint`): a checksum
+header, then ``torch.save``'s archive, read with ``weights_only``. Loading one checks, in
+order: its size (:data:`MAX_POLICY_BYTES`), its checksum, that its archive cannot expand,
+its entries, the run record (validated as a trainer file is, and its world as the
+evaluation will build it), then the weights (their shapes, all finite). The rule for files
+without the checksum header, written before policy files carried one: only the shipped
+pretrained policies load so (their SHA-256 is :data:`SHIPPED_POLICY_SHA256`); any other
+such file is refused, and :func:`seal_policy_file` re-writes one you trust with a header.
+
 The workers' policies are :mod:`casn_marl.humans`.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 from pathlib import Path
 
 import torch
 from tensordict import TensorDict
 
+from .checkpoint import CheckpointError, is_sealed, load_payload, save_checkpoint, unseal
 from .humans.policies import RADIUS_INFLATION
 
 __all__ = [
@@ -22,6 +34,9 @@ __all__ = [
     "RobotPolicy",
     "save_policy",
     "load_policy",
+    "seal_policy_file",
+    "SHIPPED_POLICY_SHA256",
+    "MAX_POLICY_BYTES",
 ]
 
 #: ``policy.pt`` learners: the lookahead's value network ("value"; "sarl" in files from
@@ -30,6 +45,19 @@ _LEARNERS = ("value", "sarl", "dqn", "ppo", "trpo")
 
 #: Where the shipped pretrained policies live (``pretrained:<algo>``).
 PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
+
+#: SHA-256 of each shipped pretrained file. They predate checksummed policy files: a file
+#: without the checksum header loads only when its bytes are one of these.
+SHIPPED_POLICY_SHA256 = {
+    "casn-20.pt": "0fd797fb1b1db77f70d2483367761241e5c27465aaa621b48d854aca468311ee",
+    "casn-dqn.pt": "469c25ac478ecab39430263ef28140a6f83bd3766eaec63a64a20092aa073d4e",
+    "casn-trpo.pt": "71237333fa4ea10bb7affd357606af245f6a806110ddfcccb917796d35c72511",
+    "dqn.pt": "0c1aa8b288ab207d1733e2de2764e025e70e568b60d413bf041d9179503a7748",
+    "sarl.pt": "4eab93e2394b3ac0ab9fdb9fa27ed371771693d6f7aefe95e4d0e98fd03dcf8b",
+}
+
+#: The largest policy file read, in bytes (the networks' weights take under 1 MB).
+MAX_POLICY_BYTES = 64 << 20
 
 
 def observation_td(world) -> TensorDict:
@@ -213,8 +241,6 @@ def resolve_policy(spec: str) -> RobotPolicy:
 
 def _run_record(meta: dict) -> dict:
     """The run configuration a policy file records (``{}`` when it records none)."""
-    import json
-
     try:
         run = json.loads(meta.get("run") or "{}")
     except (TypeError, ValueError):
@@ -229,7 +255,8 @@ def _run_world(meta: dict) -> dict:
 
 
 def save_policy(path: Path, cfg, env, actor) -> Path:
-    """The greedy policy's weights plus how to rebuild it (loads with ``weights_only``).
+    """The greedy policy's weights plus how to rebuild it, written as a checkpoint is
+    (atomic, checksummed, loads with ``weights_only``).
 
     Args:
         path: the file to write.
@@ -237,24 +264,17 @@ def save_policy(path: Path, cfg, env, actor) -> Path:
         env: the training env (its observation layout and action frame).
         actor: the trained module (see :func:`load_policy`).
     """
-    import json
-
-    tmp = Path(path).with_name(Path(path).name + ".tmp")
-    torch.save(
-        {
-            "format": 1,
-            "algo": cfg.algo,
-            "learner": cfg.learner,
-            "observe_worker_type": bool(env.config.observe_worker_type),
-            "action_frame": env.config.action_frame,
-            "static_in_activity": bool(env.config.static_in_activity),
-            "state_dict": actor.state_dict(),
-            "run": json.dumps(cfg.to_dict()),
-        },
-        tmp,
-    )
-    tmp.replace(path)
-    return Path(path)
+    blob = {
+        "format": 1,
+        "algo": cfg.algo,
+        "learner": cfg.learner,
+        "observe_worker_type": bool(env.config.observe_worker_type),
+        "action_frame": env.config.action_frame,
+        "static_in_activity": bool(env.config.static_in_activity),
+        "state_dict": actor.state_dict(),
+        "run": json.dumps(cfg.to_dict()),
+    }
+    return save_checkpoint(path, blob)
 
 
 def load_policy(path: str | Path):
@@ -262,31 +282,136 @@ def load_policy(path: str | Path):
 
     The actor maps a TensorDict with ``("robot", "observation", ...)`` to
     ``("robot", "action")`` (the value network of the lookahead learner writes
-    ``("robot", "state_value")``).
+    ``("robot", "state_value")``). See the module's docstring for what is checked.
 
     Raises:
-        ValueError: one line naming the file, for a missing, truncated or foreign file,
-            an unknown learner, or weights that do not fit the network.
+        ValueError: one line naming the file, for a missing, oversized, truncated,
+            corrupted or foreign file, one without a checksum that is not a shipped
+            policy, an unknown learner, a bad run record, or weights that do not fit the
+            network or are not finite.
     """
-    from torchrl.data import Categorical, Composite
-
-    from .models import make_categorical_actor, make_qvalue_actor, make_value_module
-    from .world import worker_row_dim
-
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise ValueError(f"policy: {path}: no such file") from None
-    except Exception as exc:  # truncated, random bytes, or a pickled object
+    path = Path(path)
+    data = _policy_bytes(path)
+    if is_sealed(data):
+        blob = _policy_blob(path, lambda: load_payload(unseal(data)))
+        _check_run_record(path, blob)
+    elif hashlib.sha256(data).hexdigest() in SHIPPED_POLICY_SHA256.values():
+        blob = _policy_blob(path, lambda: load_payload(data))  # ours, byte for byte
+    else:
         raise ValueError(
-            f"policy: {path}: not a casn-marl policy file ({type(exc).__name__})"
-        ) from None
+            f"policy: {path}: not a casn-marl policy file (no checksum header, and not a "
+            "shipped policy; seal_policy_file re-writes an older policy.pt you trust)"
+        )
+    return _policy_actor(path, blob), blob
+
+
+def seal_policy_file(path: str | Path, out: str | Path | None = None) -> Path:
+    """Re-write a ``policy.pt`` written before policy files carried a checksum (by an
+    earlier casn-marl) with its header, to ``out`` (default: in place), once it passes
+    every check :func:`load_policy` makes. Run it only on a file you trust: the checksum
+    then vouches for these bytes.
+
+    Returns:
+        The sealed file's path.
+    """
+    path = Path(path)
+    data = _policy_bytes(path)
+    blob = _policy_blob(path, lambda: load_payload(unseal(data) if is_sealed(data) else data))
+    _check_run_record(path, blob)
+    _policy_actor(path, blob)
+    return save_checkpoint(path if out is None else out, blob)
+
+
+def _policy_bytes(path: Path) -> bytes:
+    """The file's bytes, once it is known to be a regular file of a policy's size."""
+    if not path.exists():
+        raise ValueError(f"policy: {path}: no such file")
+    if not path.is_file():  # a FIFO or a device would block or never end
+        raise ValueError(f"policy: {path}: not a regular file")
+    size = path.stat().st_size
+    if size > MAX_POLICY_BYTES:
+        raise ValueError(
+            f"policy: {path}: not a casn-marl policy file ({size} bytes; policy files "
+            f"hold at most {MAX_POLICY_BYTES})"
+        )
+    return path.read_bytes()
+
+
+def _policy_blob(path: Path, read) -> dict:
+    """``read()``'s dict, with the entries :func:`load_policy` reads checked."""
+    try:
+        blob = read()
+    except CheckpointError as exc:  # checksum, archive and weights_only refusals
+        raise ValueError(f"policy: {path}: not a casn-marl policy file ({exc})") from None
     if not isinstance(blob, dict) or not {"learner", "state_dict", "algo"} <= set(blob):
         raise ValueError(f"policy: {path}: not a casn-marl policy file (missing entries)")
     if blob["learner"] not in _LEARNERS:
         raise ValueError(
             f"policy: {path}: unknown learner {blob['learner']!r}; expected one of {list(_LEARNERS)}"
         )
+    if not isinstance(blob["algo"], str) or not blob["algo"]:
+        raise ValueError(f"policy: {path}: algo: expected a name, got {blob['algo']!r}")
+    for key in ("observe_worker_type", "static_in_activity"):
+        if not isinstance(blob.get(key, False), bool):
+            raise ValueError(f"policy: {path}: {key}: expected true or false, got {blob[key]!r}")
+    if blob.get("action_frame", "world") not in ("world", "goal"):
+        raise ValueError(
+            f"policy: {path}: action_frame: expected 'world' or 'goal', got {blob['action_frame']!r}"
+        )
+    state = blob["state_dict"]
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise ValueError(f"policy: {path}: state_dict: expected a table of tensors")
+    return blob
+
+
+def _check_run_record(path: Path, blob: dict) -> None:
+    """The run record (``"run"``, the trainer's configuration as JSON) validated as a
+    trainer file is, and the world it asks for (:meth:`RobotPolicy.trained_world`) as the
+    evaluation builds it. Its ``collector`` table is not read: an evaluation collects
+    nothing, and joins no cluster."""
+    from .config import CrowdConfig
+    from .training.loading import config_from_dict
+
+    raw = blob.get("run")
+    if raw is None:  # files written before the record
+        return
+    try:
+        run = json.loads(raw) if isinstance(raw, str) else None
+    except ValueError:
+        run = None
+    if not isinstance(run, dict):
+        raise ValueError(f"policy: {path}: run: expected a JSON table of the run's configuration")
+    source = f"policy: {path}: run"
+    try:
+        cfg = config_from_dict({k: v for k, v in run.items() if k != "collector"}, source)
+    except (TypeError, AttributeError) as exc:
+        raise ValueError(f"{source}: not a trainer configuration ({exc})") from None
+    learner = "value" if blob["learner"] == "sarl" else blob["learner"]
+    if cfg.learner != learner:
+        raise ValueError(
+            f"{source}: learner: {cfg.learner!r}, but the file holds a {learner!r} network"
+        )
+    world = RobotPolicy(
+        blob["algo"],
+        None,
+        observe_worker_type=blob.get("observe_worker_type", True),
+        action_frame=blob.get("action_frame", "world"),
+        static_in_activity=blob.get("static_in_activity", False),
+        world=cfg.env.world,
+    ).trained_world()
+    try:
+        CrowdConfig.from_kwargs(**world)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{source}: env.world: {exc}") from None
+
+
+def _policy_actor(path: Path, blob: dict):
+    """The network ``blob`` describes, its weights loaded and checked finite."""
+    from torchrl.data import Categorical, Composite
+
+    from .models import make_categorical_actor, make_qvalue_actor, make_value_module
+    from .world import worker_row_dim
+
     spec = Composite(robot=Composite(action=Categorical(81, shape=(1,)), shape=(1,)))
     k = worker_row_dim(bool(blob.get("observe_worker_type", True)))
     if blob["learner"] == "dqn":
@@ -305,4 +430,4 @@ def load_policy(path: str | Path):
         torch.isfinite(v).all() for v in blob["state_dict"].values() if v.is_floating_point()
     ):
         raise ValueError(f"policy: {path}: the weights hold NaN or inf")
-    return actor, blob
+    return actor

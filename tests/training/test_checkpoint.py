@@ -83,7 +83,7 @@ def test_run_directory_holds_no_pickle_to_load(tmp_path):
     replay = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.optim.buffer_size))
     replay.load_state_dict(state["replay"])
     assert len(replay) == min(state["log"]["frames"], cfg.optim.buffer_size) > 0
-    torch.load(out / "policy.pt", weights_only=True)
+    load_checkpoint(out / "policy.pt")  # weights_only, as every checkpoint
     names = {p.relative_to(out).parts[0] for p in out.rglob("*")}
     assert names == {"checkpoint.pt", "config.json", "episodes.csv", "logs", "policy.pt"}
     assert not list(out.rglob("*.pkl"))
@@ -148,3 +148,41 @@ def test_resume_after_sigkill_loses_and_doubles_no_episode(tmp_path):
     rows = _rows(out / "episodes.csv")
     assert rows == _rows(tmp_path / "straight" / "episodes.csv")
     assert [int(r[0]) for r in rows[1:]] == list(range(resumed.episodes))  # none lost, none twice
+
+
+def _sealed(payload: bytes) -> bytes:
+    """``payload`` behind a valid header: what anyone who recomputes the checksum writes."""
+    import hashlib
+
+    return b"casn-checkpoint 1 " + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
+
+
+def _deflated(payload: bytes, extra: int = 0) -> bytes:
+    """``payload``'s archive rewritten with compressed entries (and ``extra`` zero bytes
+    in one more entry): a few KB on disk that expand to ``extra`` bytes in memory."""
+    import io
+    import zipfile
+
+    src = zipfile.ZipFile(io.BytesIO(payload))
+    out = io.BytesIO()
+    with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
+        prefix = src.namelist()[0].split("/")[0]
+        for name in src.namelist():
+            dst.writestr(name, src.read(name))
+        if extra:
+            dst.writestr(f"{prefix}/data/bomb", bytes(extra))
+    return out.getvalue()
+
+
+def test_an_archive_that_would_expand_is_refused_before_loading(tmp_path):
+    """A payload of compressed entries (torch.save writes stored ones) is refused before
+    torch.load expands it, even behind a valid checksum."""
+    import io
+
+    buffer = io.BytesIO()
+    torch.save({"w": torch.zeros(1000)}, buffer)
+    bomb = _deflated(buffer.getvalue(), extra=32 << 20)
+    assert len(bomb) < 1 << 20  # 32 MiB of zeros in well under 1 MiB
+    (tmp_path / "c.pt").write_bytes(_sealed(bomb))
+    with pytest.raises(CheckpointError, match=r"c\.pt: archive entry .* is compressed"):
+        load_checkpoint(tmp_path / "c.pt")

@@ -355,11 +355,12 @@ def test_cli_user_errors_are_one_line(tmp_path, capsys):
 
 
 def test_bad_policy_files_are_named(tmp_path):
+    from casn_marl.checkpoint import load_checkpoint, save_checkpoint
     from casn_marl.robot_policies import load_policy
 
     cfg = tiny_config("casn-ppo", frames=TINY_BATCH)
     train(cfg, tmp_path / "r", progress=False)
-    blob = torch.load(tmp_path / "r" / "policy.pt", weights_only=True)
+    blob = load_checkpoint(tmp_path / "r" / "policy.pt")
     cases = {
         "truncated": (tmp_path / "r" / "policy.pt").read_bytes()[:100],
         "random": bytes(range(256)) * 4,
@@ -369,11 +370,11 @@ def test_bad_policy_files_are_named(tmp_path):
         (tmp_path / f"{name}.pt").write_bytes(data)
         with pytest.raises(ValueError, match=f"{name}.pt: not a casn-marl policy file"):
             load_policy(tmp_path / f"{name}.pt")
-    torch.save(dict(blob, learner="a3c"), tmp_path / "learner.pt")
+    save_checkpoint(tmp_path / "learner.pt", dict(blob, learner="a3c"))
     with pytest.raises(ValueError, match="unknown learner 'a3c'"):
         load_policy(tmp_path / "learner.pt")
     nan = {k: torch.full_like(v, float("nan")) for k, v in blob["state_dict"].items()}
-    torch.save(dict(blob, state_dict=nan), tmp_path / "nan.pt")
+    save_checkpoint(tmp_path / "nan.pt", dict(blob, state_dict=nan))
     with pytest.raises(ValueError, match="NaN or inf"):
         load_policy(tmp_path / "nan.pt")
 
@@ -503,6 +504,7 @@ def test_training_never_plays_a_test_or_validation_crowd_and_seeds_keep_apart(tr
 def test_a_policy_trained_among_static_in_activity_workers_is_tested_among_them(tmp_path):
     """``static_in_activity`` is part of the world a policy file asks for (the unknown-type
     experiment's motion cue); files written before it existed ask for moving workers."""
+    from casn_marl.checkpoint import load_checkpoint, save_checkpoint
     from casn_marl.models import make_actor_critic
     from casn_marl.robot_policies import resolve_policy, save_policy
     from casn_marl.training.envs import make_env
@@ -515,9 +517,9 @@ def test_a_policy_trained_among_static_in_activity_workers_is_tested_among_them(
     save_policy(tmp_path / "policy.pt", cfg, env, actor)
     wanted = resolve_policy(str(tmp_path)).world_config()
     assert wanted["static_in_activity"] is True and wanted["observe_worker_type"] is False
-    blob = torch.load(tmp_path / "policy.pt", weights_only=True)
+    blob = load_checkpoint(tmp_path / "policy.pt")
     del blob["static_in_activity"]
-    torch.save(blob, tmp_path / "old.pt")
+    save_checkpoint(tmp_path / "old.pt", blob)
     assert resolve_policy(str(tmp_path / "old.pt")).world_config()["static_in_activity"] is False
 
 

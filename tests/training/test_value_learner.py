@@ -303,13 +303,15 @@ def test_adam_optimizer_is_used_and_resumes(tmp_path):
 
 
 def test_a_policy_file_with_an_unknown_lookahead_rule_is_refused(tmp_path):
+    from casn_marl.checkpoint import load_checkpoint, save_checkpoint
     from casn_marl.robot_policies import resolve_policy
 
     train(tiny_config("sarl", frames=BATCH), tmp_path / "r", progress=False)
-    blob = torch.load(tmp_path / "r" / "policy.pt", weights_only=True)
+    blob = load_checkpoint(tmp_path / "r" / "policy.pt")
     run = json.loads(blob["run"])
     run["loss"]["lookahead_terminal"] = "zero"
     blob["run"] = json.dumps(run)
-    torch.save(blob, tmp_path / "bad.pt")
-    with pytest.raises(ValueError, match="loss.lookahead_terminal = 'zero'"):
+    save_checkpoint(tmp_path / "bad.pt", blob)
+    # The run record is validated as a trainer file: the field and the value are named.
+    with pytest.raises(ValueError, match=r"bad\.pt: run: loss\.lookahead_terminal: unknown 'zero'"):
         resolve_policy(str(tmp_path / "bad.pt"))
