@@ -43,7 +43,6 @@ def cmd_train(args) -> int:
         for flag, value in (
             ("--collector", args.collector),
             ("--collector-workers", args.collector_workers),
-            ("--ray-address", args.ray_address),
         ):
             if value is not None:
                 raise ValueError(f"{flag}: a resumed run keeps its collector; leave {flag} out")
@@ -56,6 +55,7 @@ def cmd_train(args) -> int:
             episodes=args.episodes,
             frames=args.frames,
             evaluate=evaluate,
+            ray_address=args.ray_address,  # never the checkpoint's
         )
     else:
         config = Path(args.config) if args.config else _default_config(args.algo or DEFAULT_ALGO)
@@ -311,7 +311,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--ray-address",
         metavar="ADDR",
         help="with --collector ray: join this cluster, 'auto' or host:port (default: start "
-        "a local Ray of K CPUs)",
+        "a local Ray of K CPUs); with --resume, the cluster to join again (never the "
+        "checkpoint's)",
     )
     t.add_argument(
         "--logger",

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import logging
+import socket
 import sys
 
 import torch
@@ -16,7 +17,18 @@ from ..checkpoint import CheckpointError
 from .base import TrainConfig, episode_seed_base
 from .envs import load_curriculum, make_env
 
-__all__ = ["make_collector", "join_ray_cluster", "collection_state", "WorkerEnv"]
+__all__ = [
+    "make_collector",
+    "join_ray_cluster",
+    "resume_cluster",
+    "collection_state",
+    "WorkerEnv",
+    "RAY_PROBE_TIMEOUT_S",
+]
+
+#: Seconds a ``host:port`` Ray address has to accept a TCP connection before ``ray.init``
+#: is tried (which waits minutes on an address where nothing answers).
+RAY_PROBE_TIMEOUT_S = 3.0
 
 
 def make_collector(cfg: TrainConfig, env, policy, worker_states: list | None = None):
@@ -87,6 +99,9 @@ def join_ray_cluster(cfg: TrainConfig) -> None:
     """Connect to the Ray cluster at ``collector.ray_address`` (a no-op without one, or
     when Ray is already up), so a wrong address fails before the run writes anything.
 
+    A ``host:port`` address must first accept a TCP connection within
+    :data:`RAY_PROBE_TIMEOUT_S` seconds (``ray.init`` would wait minutes).
+
     Raises:
         ValueError: no cluster answers at the address (``auto``: none runs here).
     """
@@ -97,10 +112,47 @@ def join_ray_cluster(cfg: TrainConfig) -> None:
 
     if ray.is_initialized():
         return
+    if c.ray_address != "auto":
+        _probe(c.ray_address)
     try:
         ray.init(address=c.ray_address, log_to_driver=False)
     except ConnectionError as exc:
         raise ValueError(f"collector.ray_address: {c.ray_address!r}: {exc}") from None
+
+
+def _probe(address: str) -> None:
+    """Raise a ValueError naming ``address`` (``host:port``) unless it accepts a TCP
+    connection within :data:`RAY_PROBE_TIMEOUT_S` seconds."""
+    host, _, port = address.rpartition(":")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), RAY_PROBE_TIMEOUT_S).close()
+    except OSError as exc:
+        if isinstance(exc, TimeoutError):
+            reason = f"no answer within {RAY_PROBE_TIMEOUT_S:g} s"
+        else:
+            reason = exc.strerror or str(exc)
+        raise ValueError(
+            f"collector.ray_address: {address!r}: no Ray cluster answers there ({reason})"
+        ) from None
+
+
+def resume_cluster(cfg: TrainConfig, ray_address: str | None) -> None:
+    """Give a resumed run the Ray cluster its caller names, never one its checkpoint names.
+
+    A checksum tells a damaged checkpoint from a good one, not who wrote it, and Ray
+    exchanges pickles with its cluster: a checkpoint that could choose the address could
+    point the run at anyone's. ``cfg`` (read from the checkpoint) gets ``ray_address``;
+    the checkpoint's backend and worker count stay (a local Ray starts without an address).
+
+    Raises:
+        ValueError: the run joined a cluster and ``ray_address`` is None.
+    """
+    saved, cfg.collector.ray_address = cfg.collector.ray_address, ray_address
+    if saved is not None and ray_address is None:
+        raise ValueError(
+            f"--ray-address: the run joined the Ray cluster at {saved!r}; a resumed run joins "
+            "only the cluster its command line names: pass --ray-address again"
+        )
 
 
 def _ray_collector(cfg: TrainConfig, makers: list, policy):

@@ -26,6 +26,7 @@ def train(
     episodes: int | None = None,
     frames: int | None = None,
     evaluate: bool | None = None,
+    ray_address: str | None = None,
 ):
     """Train ``cfg`` into the new directory ``out``, or continue the run in ``out``.
 
@@ -35,6 +36,8 @@ def train(
         resume: continue from ``out/checkpoint.pt``.
         progress: draw the episode progress bar.
         episodes, frames: on resume, a new (larger) budget.
+        ray_address: on resume, the Ray cluster to join (a checkpoint never chooses one:
+            :func:`~casn_marl.training.collectors.resume_cluster`).
         evaluate: whether the caller will test the policy at ``eval.n_humans`` workers
             afterwards, as ``casn train`` does (None: when ``eval.episodes > 0``). Those
             counts must fit the run's world too, and are checked before training.
@@ -47,7 +50,7 @@ def train(
         CheckpointError: a missing or unreadable checkpoint (with ``resume``).
     """
     state = None
-    from .collectors import join_ray_cluster
+    from .collectors import join_ray_cluster, resume_cluster
     from .envs import check_crowds_fit, make_env
 
     def eval_counts(cfg):
@@ -56,6 +59,7 @@ def train(
 
     if resume:
         run, cfg, state = RunDir.open(out)
+        resume_cluster(cfg, ray_address)
         if episodes is not None:
             cfg.episodes = episodes
         if frames is not None:
@@ -64,6 +68,7 @@ def train(
         counts = eval_counts(cfg)
         if counts:  # its stages were checked when it began; this evaluation may be new
             check_crowds_fit(make_env(cfg, num_envs=1), stages=False, eval_counts=counts)
+        join_ray_cluster(cfg)
     else:
         if cfg is None:
             raise ValueError("train: give a configuration, or resume=True")
