@@ -13,12 +13,20 @@ for batch in loop.collector:
         break
 return loop.finish(actor, t0, ...)                   # policy.pt, TrainResult
 ```
+
+A run that diverges stops: :meth:`Loop.end_batch` raises :class:`TrainingDiverged` at
+the first batch whose scalars (losses) are not finite, whose update left a NaN or inf in
+the policy's weights, or whose checkpoint would hold one, before it sends those weights
+or writes anything of the batch; the last finite checkpoint stays.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from pathlib import Path
+
+import torch
 
 from ..checkpoint import rng_state, set_rng_state
 from .base import TrainConfig
@@ -27,7 +35,16 @@ from .episode_log import EpisodeLog
 from .result import TrainResult, finish
 from .rundir import RunDir
 
-__all__ = ["Loop", "advance_curriculum", "make_logger", "log_scalars"]
+__all__ = ["Loop", "TrainingDiverged", "advance_curriculum", "make_logger", "log_scalars"]
+
+#: Checkpoint entries that hold collected data, not weights (the replay buffers): the
+#: divergence check does not scan them.
+_DATA_ENTRIES = ("replay", "memory")
+
+
+class TrainingDiverged(ValueError):
+    """A loss or a weight of the run turned NaN or inf; the run stopped before writing
+    that batch's checkpoint or ``policy.pt`` (``casn train`` exits 2)."""
 
 
 class Loop:
@@ -51,10 +68,12 @@ class Loop:
         collector, logger, log: TorchRL's collector and logger, the
             :class:`~casn_marl.training.episode_log.EpisodeLog`.
         batches: collected batches, over every resumed part of the run.
+        saved: the batch of the last checkpoint written (or resumed from); None before
+            the first.
     """
 
     def __init__(self, cfg: TrainConfig, run: RunDir, env, policy, state, progress: bool):
-        self.cfg, self.run, self.env = cfg, run, env
+        self.cfg, self.run, self.env, self.policy = cfg, run, env, policy
         saved = None if state is None else state.get("collector", {}).get("workers")
         self.collector = make_collector(cfg, env, policy, saved)
         self.logger = make_logger(cfg, run.path)
@@ -62,6 +81,7 @@ class Loop:
             run, total=cfg.episodes, progress=progress, state=state and state["log"]
         )
         self.batches = 0 if state is None else int(state["batches"])
+        self.saved = None if state is None else self.batches
         if state is not None:
             set_rng_state(state["rng"])
 
@@ -86,14 +106,31 @@ class Loop:
 
         Returns:
             Whether the run's budget is spent (the loop stops).
+
+        Raises:
+            TrainingDiverged: a scalar is not finite, or a weight of the policy or of
+                the checkpoint due is NaN or inf; the collector is shut down and nothing
+                of the batch is saved.
         """
         cfg = self.cfg
+        bad = next((k for k, v in scalars.items() if v is not None and not math.isfinite(v)), None)
+        if bad is not None:
+            self._diverged(f"{bad} is {scalars[bad]}")
+        # The update just made: NaN weights would fail the next collection's sampling.
+        params = getattr(self.policy, "named_parameters", None)
+        bad = None if params is None else _non_finite(dict(params()))
+        if bad is not None:
+            self._diverged(f"the policy's {bad} holds NaN or inf")
         self.collector.update_policy_weights_()
         scalars.update(self.log.scalars())
         log_scalars(self.logger, scalars, step=self.log.frames)
         stop = self.log.done(cfg)
         if stop or self.batches % cfg.checkpoint_every == 0:
             state = learner_state()
+            weights = {k: v for k, v in state.items() if k not in _DATA_ENTRIES}
+            bad = _non_finite(weights)
+            if bad is not None:
+                self._diverged(f"{bad} holds NaN or inf")
             state.update(
                 env=self.env.state_dict(),
                 collector=collection_state(self.collector),
@@ -102,7 +139,21 @@ class Loop:
                 rng=rng_state(),
             )
             self.run.save(cfg, state)
+            self.saved = self.batches
         return stop
+
+    def _diverged(self, what: str):
+        """Stop the collector and raise :class:`TrainingDiverged` naming ``what``."""
+        self.collector.shutdown()
+        self.log.close()
+        if self.saved is None:
+            kept = "no checkpoint was written before it"
+        else:
+            kept = f"{self.run.checkpoint} keeps batch {self.saved}, the last finite state"
+        raise TrainingDiverged(
+            f"training diverged at batch {self.batches}: {what} (a learning rate too "
+            f"large?); stopped without saving it, {kept}"
+        )
 
     def finish(self, actor, t0: float, **parts) -> TrainResult:
         """Stop the collector, close the log, write ``policy.pt`` (``actor``'s greedy
@@ -111,6 +162,24 @@ class Loop:
         self.collector.shutdown()
         self.log.close()
         return finish(self.cfg, self.run, self.env, actor, self.log, t0, **parts)
+
+
+def _non_finite(tree, name: str = "") -> str | None:
+    """The dotted name of the first floating tensor in ``tree`` (nested dicts, lists and
+    tuples) holding NaN or inf, or None."""
+    if isinstance(tree, torch.Tensor):
+        return name if tree.is_floating_point() and not torch.isfinite(tree).all() else None
+    if isinstance(tree, dict):
+        items = tree.items()
+    elif isinstance(tree, list | tuple):
+        items = enumerate(tree)
+    else:
+        return None
+    for key, value in items:
+        found = _non_finite(value, f"{name}.{key}" if name else str(key))
+        if found is not None:
+            return found
+    return None
 
 
 def advance_curriculum(env, collector, batch) -> dict[str, float]:
