@@ -207,14 +207,14 @@ assert csv_rows == resumed_episodes, (csv_rows, resumed_episodes)
 # %% [markdown]
 # ## The saved policy
 #
-# ``policy.pt`` holds tensors and plain containers only, and ``checkpoint.pt`` is the
-# same kind of data behind a checksum: ``torch.load(..., weights_only=True)`` reads them,
-# nothing is unpickled. ``casn evaluate --policy RUN_DIR`` plays the greedy policy on the
-# test cases.
+# ``policy.pt`` and ``checkpoint.pt`` hold tensors and plain containers only, behind a
+# checksum: ``load_checkpoint`` checks it and reads them with
+# ``torch.load(..., weights_only=True)``, nothing is unpickled. ``casn evaluate --policy
+# RUN_DIR`` plays the greedy policy on the test cases.
 
 # %%
 # --8<-- [start:policy]
-blob = torch.load(run_dir / "policy.pt", weights_only=True)
+blob = load_checkpoint(run_dir / "policy.pt")  # the same format as checkpoint.pt
 print(blob["algo"], blob["learner"], len(blob["state_dict"]))  # casn-ppo ppo ...
 state = load_checkpoint(run_dir / "checkpoint.pt")  # checksum checked, weights_only
 print(sorted(state))  # batches, collector, config, env, log, loss (actor and critic), optim, rng
