@@ -140,7 +140,9 @@ _BOUNDED = pytest.mark.skipif(
         ({"run": _world(no_such_field=1)}, r"run: env\.world: unknown config field"),
         ({"run": {"learner": "dqn"}}, r"run: learner: 'dqn', but the file holds a 'ppo'"),
         ({"run": lambda run: run["optim"].update(lr=-1)}, r"run: optim\.lr"),
-        pytest.param({"run": _world(time_limit=1e308)}, r"time_limit", marks=_BOUNDED),
+        pytest.param(
+            {"run": _world(time_limit=1e308)}, r"run: env\.world: time_limit", marks=_BOUNDED
+        ),
     ],
 )
 def test_a_bad_policy_file_is_one_clear_error(trained, tmp_path, changes, needle):
