@@ -27,16 +27,98 @@ def _threads_option(parser) -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
 
 
-def cmd_train(args) -> int:
+def _check_device(device: str | None) -> None:
+    """``--device``: a torch device name, and one this machine has (None: the default)."""
     import torch
 
+    if device is None:
+        return
+    try:
+        kind = torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise ValueError(
+            f"--device: {device!r} is not a torch device (cpu, cuda, cuda:1...)"
+        ) from None
+    if kind.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"--device: {device!r} asked for, but torch sees no CUDA device")
+    if kind.type == "cuda" and (kind.index or 0) >= torch.cuda.device_count():
+        raise ValueError(
+            f"--device: {device!r} asked for, but torch sees {torch.cuda.device_count()} "
+            "CUDA device(s)"
+        )
+
+
+def _device_option(parser, default: str | None = "cpu", what: str = "") -> None:
+    shown = f"default {default}" if default else what
+    parser.add_argument("--device", default=default, help=f"torch device ({shown})")
+
+
+def _human_policy_option(parser, default: str | None = "orca", what: str = "") -> None:
+    shown = f"default {default}" if default else what
+    parser.add_argument(
+        "--human-policy",
+        default=default,
+        help=f"the workers' policy: orca, social_force, constant_velocity, linear, static, "
+        f"or a registered name ({shown})",
+    )
+
+
+def _warn(message: str) -> None:
+    print(f"casn: warning: {message}", file=sys.stderr)
+
+
+class _Renamed(argparse._StoreAction):
+    """An option whose first spelling is its name; the others are deprecated spellings that
+    still work and warn."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        if option_string != self.option_strings[0]:
+            _warn(f"{option_string} is deprecated here; use {self.option_strings[0]}")
+        setattr(namespace, self.dest, values)
+
+
+def _renamed(parser, name: str, *old: str, help: str, **kwargs) -> None:
+    """``name``, also spelled ``old`` (deprecated)."""
+    spellings = " and ".join(old)
+    parser.add_argument(
+        name, *old, action=_Renamed, help=f"{help}; {spellings}: deprecated spelling", **kwargs
+    )
+
+
+def _cases_option(parser, help: str = "test cases (default 500)") -> None:
+    _renamed(parser, "--cases", "--episodes", type=int, default=500, metavar="N", help=help)
+
+
+def _policies(args, many: bool):
+    """``--policy``, or the positional robot policy of earlier releases (deprecated)."""
+    old = args.old_policy
+    if old in (None, []):
+        return (args.policy or []) if many else (args.policy or "orca")
+    _warn(f"the positional robot policy of casn {args.command} is deprecated; use --policy")
+    if not many:
+        if args.policy is not None:
+            raise ValueError("--policy: give the robot policy once (--policy or positional)")
+        return old
+    return (args.policy or []) + list(old)
+
+
+def _command(sub, name: str, help: str, description: str, examples: str):
+    """A subcommand whose ``--help`` shows its description and examples as written."""
+    return sub.add_parser(
+        name,
+        help=help,
+        description=description,
+        epilog="examples:\n" + examples,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+
+
+def cmd_train(args) -> int:
     from .training import train
     from .training.base import ALGORITHMS, DEFAULT_ALGO
     from .training.loading import load_config, parse_overrides
 
     _use_threads(args)
-    if args.device and args.device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"--device: {args.device!r} asked for, but torch sees no CUDA device")
     # --eval-episodes 0 skips the evaluation, so its worker counts need not fit.
     evaluate = None if args.eval_episodes is None else args.eval_episodes > 0
     if args.resume:
@@ -67,6 +149,7 @@ def cmd_train(args) -> int:
             "checkpoint_every": args.checkpoint_every,
             "env.curriculum": args.curriculum,
             "env.max_humans": args.max_humans,
+            "env.human_policy": args.human_policy,
             "collector.num_envs": args.num_envs,
             "collector.device": args.device,
             "collector.backend": args.collector,
@@ -128,13 +211,13 @@ def cmd_evaluate(args) -> int:
     from .evaluation import evaluate_policy
     from .metrics import SUMMARY_KEYS, format_markdown_row
 
-    if args.episodes < 1:
-        raise ValueError(f"--episodes: expected 1 or more test cases, got {args.episodes}")
+    if args.cases < 1:
+        raise ValueError(f"--cases: expected 1 or more test cases, got {args.cases}")
     if args.n_humans < 1:
         raise ValueError(f"--n-humans: expected 1 or more workers, got {args.n_humans}")
-    if not -(2**63) <= args.first_seed <= 2**63 - args.episodes:
+    if not -(2**63) <= args.first_seed <= 2**63 - args.cases:
         raise ValueError(
-            f"--first-seed: {args.first_seed} + {args.episodes} episodes leaves the int64 seeds"
+            f"--first-seed: {args.first_seed} + {args.cases} test cases leaves the int64 seeds"
         )
     crowds = None
     if args.crowds is not None:
@@ -145,10 +228,10 @@ def cmd_evaluate(args) -> int:
         raise ValueError("--per-episode: needs --crowds FILE.json")
     out: list = []
     policy, summary, secs = evaluate_policy(
-        args.policy, args.n_humans, args.episodes, args.human_policy, args.device,
+        args.policy, args.n_humans, args.cases, args.human_policy, args.device,
         args.first_seed, crowds=crowds, result=out,
     )  # fmt: skip
-    episodes = args.episodes if crowds is None else len(crowds)
+    episodes = args.cases if crowds is None else len(crowds)
     where = "given crowds" if crowds is not None else f"{args.n_humans} workers"
     # With the JSON on stdout, the table row goes to stderr.
     row_to = sys.stderr if args.json == "-" else sys.stdout
@@ -172,11 +255,15 @@ def cmd_compare(args) -> int:
     _use_threads(args)
     from .compare import compare
 
-    print(
-        compare(
-            args.runs, episodes=args.episodes, out=Path(args.out), include_orca=not args.no_orca
-        )
+    table = compare(
+        _policies(args, many=True),
+        episodes=args.cases,
+        out=Path(args.out),
+        include_orca=not args.no_orca,
+        human_policy=args.human_policy,
+        device=args.device,
     )
+    print(table)
     return 0
 
 
@@ -191,9 +278,7 @@ def cmd_ablate(args) -> int:
             file=sys.stderr,
         )
 
-    rows = ablate(
-        args.policy, args.human_policy, args.n_humans, args.episodes, args.device, progress
-    )
+    rows = ablate(args.policy, args.human_policy, args.n_humans, args.cases, args.device, progress)
     table = ablation_table(rows)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -220,7 +305,14 @@ def cmd_render(args) -> int:
             "--out: writing .mp4 needs the imageio-ffmpeg package "
             "(pip install imageio-ffmpeg, or the render extra); write a .gif instead"
         )
-    path = render_episode(args.policy, seed=args.seed, n_humans=args.n_humans, out=args.out)
+    path = render_episode(
+        _policies(args, many=False),
+        seed=args.first_seed,
+        n_humans=args.n_humans,
+        out=args.out,
+        human_policy=args.human_policy,
+        device=args.device,
+    )
     print(f"wrote {path}")
     return 0
 
@@ -233,8 +325,14 @@ def cmd_train_default(args) -> int:
         ["train", "--algo", args.algo, "--curriculum", args.curriculum, "--out", out]
         + ["--frames", str(args.frames), "--imitation-episodes", str(args.imitation_episodes)]
         + ["--eval-episodes", str(args.eval_episodes), "--threads", str(args.threads)]
+        + [f"--{k.replace('_', '-')}={v}" for k, v in _passed(args, "device", "human_policy")]
     )
     return cmd_train(train_args)
+
+
+def _passed(args, *names: str) -> list:
+    """``(name, value)`` of the options among ``names`` that were given."""
+    return [(n, getattr(args, n)) for n in names if getattr(args, n) is not None]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -247,7 +345,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", required=True)
 
-    t = sub.add_parser("train", help="train a robot policy on CASNEnv")
+    t = _command(
+        sub,
+        "train",
+        help="train a robot policy on CASNEnv",
+        description="Train a robot policy on CASNEnv into a new run directory (or continue one "
+        "with --resume),\nthen evaluate it at the trainer file's eval.n_humans and print its rows "
+        "beside the paper's.\nEvery option left out takes the trainer file's value.",
+        examples="  casn train --algo casn-trpo --out runs/casn-trpo\n"
+        "  casn train --algo casn-dqn --curriculum none --n-humans 10 --seed 2001\n"
+        "  casn train --config trainers/ppo.toml --set optim.lr=1e-4 --device cuda\n"
+        "  casn train --resume runs/casn-trpo --frames 2000000",
+    )
     t.add_argument(
         "--algo",
         choices=sorted(ALGORITHMS),
@@ -272,6 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
         "warning, otherwise",
     )
     t.add_argument("--max-humans", type=int, help="worker slots (the largest stage must fit)")
+    _human_policy_option(t, None, "default the trainer file's env.human_policy, orca")
     t.add_argument(
         "--episodes",
         type=int,
@@ -292,14 +402,16 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--checkpoint-every", type=int, help="batches between checkpoints (default the file's)"
     )
-    t.add_argument("--seed", type=int, help="run seed (default the trainer file's)")
-    t.add_argument("--device", help="torch device (default collector.device)")
+    t.add_argument(
+        "--seed", type=int, help="run seed (default the trainer file's); not an episode seed"
+    )
+    _device_option(t, None, "default collector.device")
     t.add_argument(
         "--collector",
         choices=["single", "multi", "ray"],
         help="who collects: this process, K processes on this machine (TorchRL's "
-        "MultiSyncCollector) or K Ray actors (RayCollector; pip install 'casn-marl[ray]') "
-        "(default collector.backend, single)",
+        "MultiSyncCollector) or K Ray actors (RayCollector; needs the ray extra: "
+        'pip install -e ".[ray]" in a clone) (default collector.backend, single)',
     )
     t.add_argument(
         "--collector-workers",
@@ -337,13 +449,28 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(fn=cmd_train)
 
-    e = sub.add_parser("evaluate", help="evaluate on CrowdNav's test seeds 1000-1499")
-    e.add_argument("--policy", default="orca", help="orca | RUN_DIR | policy.pt | pretrained:NAME")
+    e = _command(
+        sub,
+        "evaluate",
+        help="evaluate on CrowdNav's test seeds 1000-1499",
+        description="Play CrowdNav's test cases (seeds from --first-seed), or the crowds of a "
+        "JSON file,\nwith one robot policy, and print the paper's row (Tables 2 and 3).",
+        examples="  casn evaluate --policy orca --n-humans 5\n"
+        "  casn evaluate --policy pretrained:casn-trpo --n-humans 10 --cases 100 --json -\n"
+        "  casn evaluate --policy runs/casn-trpo --human-policy social_force --device cuda\n"
+        "  casn evaluate --policy orca --crowds crowds.json --per-episode per_episode.jsonl",
+    )
+    e.add_argument(
+        "--policy", default="orca", help="robot policy: orca | RUN_DIR | policy.pt | "
+        "pretrained:NAME (default orca)"
+    )  # fmt: skip
     e.add_argument("--n-humans", type=int, default=5, help="workers (default 5)")
-    e.add_argument("--episodes", type=int, default=500, help="test cases (default 500)")
-    e.add_argument("--first-seed", type=int, default=1000, help="first seed (default 1000)")
-    e.add_argument("--human-policy", default="orca", help="workers' policy (default orca)")
-    e.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    _cases_option(e)
+    e.add_argument(
+        "--first-seed", type=int, default=1000, help="the first test case's seed (default 1000)"
+    )
+    _human_policy_option(e)
+    _device_option(e)
     e.add_argument(
         "--json",
         nargs="?",
@@ -365,16 +492,46 @@ def build_parser() -> argparse.ArgumentParser:
     _threads_option(e)
     e.set_defaults(fn=cmd_evaluate)
 
-    c = sub.add_parser("compare", help="Tables 2 and 3 beside the paper's, with plots")
-    c.add_argument("runs", nargs="*", help="run directories, policy.pt files or pretrained:NAME")
-    c.add_argument("--episodes", type=int, default=500, help="test cases (default 500)")
+    c = _command(
+        sub,
+        "compare",
+        help="Tables 2 and 3 beside the paper's, with plots",
+        description="Evaluate robot policies at 5 and 10 workers (the ORCA robot too, unless "
+        "--no-orca) and\nwrite Tables 2 and 3 beside the paper's, with the training curves and "
+        "violations plots.\nRuns trained alike but for their seed make one row.",
+        examples="  casn compare --policy pretrained:casn-trpo pretrained:casn-dqn\n"
+        "  casn compare --policy runs/casn-trpo-s* --cases 100 --out runs/compare-seeds\n"
+        "  casn compare --policy runs/trpo-social-force --human-policy social_force",
+    )
+    c.add_argument(
+        "--policy",
+        nargs="+",
+        help="robot policies: run directories, policy.pt files or pretrained:NAME "
+        "(default none: the ORCA row alone)",
+    )
+    c.add_argument(
+        "old_policy",
+        nargs="*",
+        default=[],
+        metavar="runs",
+        help="deprecated: the robot policies as positionals; use --policy",
+    )
+    _cases_option(c)
+    _human_policy_option(c)
+    _device_option(c)
     c.add_argument("--out", default="runs/compare", help="output folder (default runs/compare)")
     c.add_argument("--no-orca", action="store_true", help="leave out the ORCA baseline row")
     _threads_option(c)
     c.set_defaults(fn=cmd_compare)
 
-    a = sub.add_parser(
-        "ablate", help="robot policies against each worker policy, on the same test cases"
+    a = _command(
+        sub,
+        "ablate",
+        help="robot policies against each worker policy, on the same test cases",
+        description="Evaluate every (robot policy, worker policy, worker count) triple on the "
+        "same test cases,\nand write the table, a CSV and a plot.",
+        examples="  casn ablate --policy orca pretrained:casn-trpo --n-humans 10\n"
+        "  casn ablate --policy pretrained:casn-dqn --human-policy orca static --cases 100",
     )
     a.add_argument(
         "--policy",
@@ -391,8 +548,8 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument(
         "--n-humans", type=int, nargs="+", default=[10], help="worker counts (default 10)"
     )
-    a.add_argument("--episodes", type=int, default=500, help="test cases per row (default 500)")
-    a.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    _cases_option(a, "test cases per row (default 500)")
+    _device_option(a)
     a.add_argument(
         "--out",
         default="runs/ablation",
@@ -401,15 +558,46 @@ def build_parser() -> argparse.ArgumentParser:
     _threads_option(a)
     a.set_defaults(fn=cmd_ablate)
 
-    r = sub.add_parser("render", help="render one test episode to MP4 or GIF")
-    r.add_argument("policy", help="orca | RUN_DIR | policy.pt | pretrained:NAME")
-    r.add_argument("--seed", type=int, default=1000, help="episode seed (default 1000)")
+    r = _command(
+        sub,
+        "render",
+        help="render one test episode to MP4 or GIF",
+        description="Play one test case with a robot policy and draw it, each worker's zone "
+        "included,\nto a GIF (or an MP4, with imageio-ffmpeg).",
+        examples="  casn render --policy pretrained:casn-trpo --n-humans 10 --out casn.gif\n"
+        "  casn render --policy orca --first-seed 1007 --human-policy social_force",
+    )
+    r.add_argument(
+        "--policy", help="robot policy: orca | RUN_DIR | policy.pt | pretrained:NAME "
+        "(default orca)"
+    )  # fmt: skip
+    r.add_argument(
+        "old_policy",
+        nargs="?",
+        metavar="policy",
+        help="deprecated: the robot policy as a positional; use --policy",
+    )
+    _renamed(
+        r, "--first-seed", "--seed", type=int, default=1000, help="the episode's seed (default "
+        "1000, the first test case)"
+    )  # fmt: skip
     r.add_argument("--n-humans", type=int, default=5, help="workers (default 5)")
+    _human_policy_option(r)
+    _device_option(r)
     r.add_argument("--out", default="episode.gif", help="a .gif or .mp4 path (default episode.gif)")
     _threads_option(r)
     r.set_defaults(fn=cmd_render)
 
-    d = sub.add_parser("train-default", help="what `make train` runs")
+    d = _command(
+        sub,
+        "train-default",
+        help="what make train runs: a short CASN-TRPO, then its evaluation",
+        description="What make train runs: casn train --algo casn-trpo for 480,000 frames "
+        "through the 5-to-10\nworker curriculum, then a 200-case evaluation at 5 and 10 workers "
+        "beside the paper's rows.",
+        examples="  casn train-default\n"
+        "  casn train-default --frames 100000 --eval-episodes 50 --out runs/quick",
+    )
     # CASN-TRPO: its warm start is a good robot within minutes, and its evaluation takes
     # seconds (the value learner's lookahead needs minutes for 200 cases at 10 workers).
     d.add_argument(
@@ -443,6 +631,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=min(2, os.cpu_count() or 1),
         help="torch CPU threads (default: 2, or 1 on a 1-core machine)",
     )
+    _human_policy_option(d, None, "default the trainer file's, orca")
+    _device_option(d, None, "default the trainer file's collector.device, cpu")
     d.add_argument("--out", help="run directory (default runs/make-train-<date-time>)")
     d.set_defaults(fn=cmd_train_default)
     return p
@@ -453,6 +643,7 @@ def main(argv=None) -> int:
     traceback (``CASN_DEBUG=1`` shows one for anything unexpected)."""
     args = build_parser().parse_args(argv)
     try:
+        _check_device(getattr(args, "device", None))
         return args.fn(args)
     except (ValueError, OSError) as exc:
         print(f"casn: error: {_one_line(exc)}", file=sys.stderr)

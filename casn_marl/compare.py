@@ -82,6 +82,15 @@ def _run_key(spec: str) -> str | None:
     return json.dumps(cfg, sort_keys=True)
 
 
+def _run_human_policy(spec: str) -> str | None:
+    """The workers' policy a run directory trained and evaluated among (None: unknown)."""
+    try:
+        env = json.loads((Path(spec) / "config.json").read_text()).get("env", {})
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return None
+    return env.get("human_policy", "orca") if isinstance(env, dict) else None
+
+
 def seed_groups(specs) -> list[list[str]]:
     """``specs`` in groups of one row each, in order of first appearance: the run
     directories whose ``config.json`` differ only in ``seed`` share a group; anything
@@ -119,12 +128,19 @@ def _label(spec: str) -> str:
 
 
 def compare(
-    runs, *, episodes: int = 500, out: Path | None = None, include_orca: bool = True
+    runs,
+    *,
+    episodes: int = 500,
+    out: Path | None = None,
+    include_orca: bool = True,
+    human_policy: str = "orca",
+    device="cpu",
 ) -> str:
     """Evaluate each policy at 5 and 10 workers and tabulate beside the paper.
 
     A run directory whose ``eval.json`` already holds ``episodes`` test cases at both
-    densities is not evaluated again.
+    densities, played among the workers' ``human_policy`` (its ``env.human_policy``), is
+    not evaluated again. ``device`` is the torch device of the evaluation's worlds.
 
     Run directories trained alike but for their seed (:func:`seed_groups`) make one row:
     the mean over the seeds, each figure followed by the lowest and highest seed's, and
@@ -144,12 +160,14 @@ def compare(
     per_spec: dict[str, dict] = {}
     for spec in specs:
         cached = Path(spec) / "eval.json"
-        if cached.exists():
+        if cached.exists() and _run_human_policy(spec) == human_policy:
             data = json.loads(cached.read_text())
             if all(str(n) in data and data[str(n)]["episodes"] == episodes for n in (5, 10)):
                 per_spec[spec] = {n: data[str(n)] for n in (5, 10)}
                 continue
-        per_spec[spec] = {n: evaluate_policy(spec, n, episodes)[1] for n in (5, 10)}
+        per_spec[spec] = {
+            n: evaluate_policy(spec, n, episodes, human_policy, device)[1] for n in (5, 10)
+        }
     groups = seed_groups(specs)
     results: dict[str, dict] = {}
     seeds_of: dict[str, dict] = {}

@@ -9,7 +9,7 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
-from .checks import Apply, Bool, Count, OneOf, Real, check, is_int, validate
+from .checks import Apply, Bool, Count, OneOf, Optional, Real, check, is_int, validate
 from .worker_types import DEFAULT_ZONES
 
 _np_bool = np.bool_
@@ -22,6 +22,7 @@ __all__ = [
     "KINEMATICS",
     "ROBOT_ACTIONS",
     "ACTION_FRAMES",
+    "DISCOMFORT_FACTORS",
 ]
 
 SCENARIOS = ("circle_crossing", "square_crossing", "mixed")
@@ -32,6 +33,14 @@ KINEMATICS = ("holonomic", "unicycle")
 ROBOT_ACTIONS = ("discrete", "continuous")
 ACTION_FRAMES = ("world", "goal")
 AGGREGATIONS = ("worst", "sum")
+#: eq. 4's discomfort factor f per WorkerType (normal, load-carrying, in-activity) that each
+#: ``reward`` uses unless ``discomfort_factor`` is given. The paper "tried different reward
+#: factors" and gives none, only that the zones of the two special groups are "enforced
+#: greatly": CrowdNav's 0.5 for normal workers, 1.5 and 2.5 for the others (at 2.5, the
+#: deepest intrusion into a 0.4 m zone costs a step what a collision costs). ``"uniform"``
+#: is CrowdNav's reward: 0.5 for everyone. The one definition: the training env and every
+#: view take it from here.
+DISCOMFORT_FACTORS = {"casn": (0.5, 1.5, 2.5), "uniform": (0.5, 0.5, 0.5)}
 #: ``randomize_attributes`` draws each worker's v_pref (m/s) uniformly in this range, as
 #: CrowdNav does; its top is the fastest a worker can then be commanded.
 RANDOM_V_PREF = (0.5, 1.5)
@@ -135,7 +144,9 @@ class CrowdConfig:
         neighbor_dist, max_neighbors, time_horizon: ORCA (CrowdNav: 10, 10, 5).
         reward: ``"casn"`` (eq. 4, per-type zones) or ``"uniform"`` (CrowdNav, 0.2 m for all).
         success_reward, collision_penalty: +1 and -0.25.
-        discomfort_factor: f of eq. 4 per WorkerType (a number applies to all; CrowdNav 0.5).
+        discomfort_factor: f of eq. 4 per WorkerType (a number applies to all); None (the
+            default) takes the reward's :data:`DISCOMFORT_FACTORS`: (0.5, 1.5, 2.5) under
+            ``"casn"``, CrowdNav's 0.5 under ``"uniform"``.
         uniform_zone: the single zone of ``reward="uniform"`` (0.2 m).
         aggregation: ``"worst"`` (the most violated worker) or ``"sum"`` over workers.
         worker_goal_reward: reward a worker receives on reaching its goal (0 = none).
@@ -175,7 +186,7 @@ class CrowdConfig:
     reward: str = _spec("casn", OneOf(REWARDS))
     success_reward: float = _spec(1.0, _ANY)
     collision_penalty: float = _spec(-0.25, _ANY)
-    discomfort_factor: float | Sequence[float] = _spec(0.5, Apply(_factors))
+    discomfort_factor: float | Sequence[float] | None = _spec(None, Optional(Apply(_factors)))
     uniform_zone: float = _spec(0.2, _NON_NEGATIVE)
     aggregation: str = _spec("worst", OneOf(AGGREGATIONS))
     worker_goal_reward: float = _spec(0.0, _ANY)
@@ -205,6 +216,9 @@ class CrowdConfig:
 
     def check_rules(self, where: str = "") -> None:
         """The rules between fields (after each field's own check)."""
+        if self.discomfort_factor is None:  # the reward's own; it follows the reward in replace
+            self.discomfort_factor = DISCOMFORT_FACTORS[self.reward]
+            self._reward_factor = self.discomfort_factor
         if self.scenario == "mixed" and self.max_humans < _MIXED_MAX_HUMANS:
             raise ValueError(
                 f"max_humans: scenario 'mixed' draws up to {_MIXED_MAX_HUMANS} workers an "
@@ -272,7 +286,10 @@ class CrowdConfig:
         return cls(**kwargs)
 
     def replace(self, **changes) -> CrowdConfig:
-        """A validated copy with ``changes`` applied."""
+        """A validated copy with ``changes`` applied. A ``discomfort_factor`` that came
+        from the reward (none was given) follows a changed ``reward``."""
         data = {k: v for k, v in asdict(self).items() if k != "extra"}
+        if getattr(self, "_reward_factor", None) == self.discomfort_factor:
+            data["discomfort_factor"] = None
         data.update(changes)
         return CrowdConfig.from_kwargs(**data)

@@ -323,6 +323,7 @@ def render_episode(
     human_policy="orca",
     fps: int = 4,
     size_px: int = 480,
+    device="cpu",
 ) -> Path:
     """Play one episode with a robot policy and write it as a video (``casn render``).
 
@@ -333,6 +334,7 @@ def render_episode(
         n_humans: workers.
         out: ``.gif`` or ``.mp4`` path.
         human_policy: the workers' policy.
+        device: torch device of the world (the frames are drawn on the CPU).
 
     Returns:
         The path written.
@@ -343,7 +345,12 @@ def render_episode(
 
     robot = resolve_policy(policy) if isinstance(policy, str) else policy
     world = CrowdWorld(
-        None, 1, human_policy=human_policy, n_humans=n_humans, **robot.trained_world()
+        None,
+        1,
+        device=device,
+        human_policy=human_policy,
+        n_humans=n_humans,
+        **robot.trained_world(),
     )
     world.reset(torch.tensor([seed]))
     history = [snapshot(world)]

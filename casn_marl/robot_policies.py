@@ -207,7 +207,7 @@ def resolve_policy(spec: str) -> RobotPolicy:
         meta["observe_worker_type"],
         frame,
         bool(meta.get("static_in_activity", False)),  # absent from earlier policy files
-        _run_world(meta),
+        {"discomfort_factor": _discomfort_factor(meta), **_run_world(meta)},
     )
 
 
@@ -226,6 +226,15 @@ def _run_world(meta: dict) -> dict:
     """``env.world`` of the run a policy file records (``{}`` when it records none)."""
     world = _run_record(meta).get("env", {}).get("world", {})
     return dict(world) if isinstance(world, dict) else {}
+
+
+def _discomfort_factor(meta: dict):
+    """The discomfort factor of the world a policy is tested in (the lookahead learners'
+    one-step reward reads it). Files from before it was recorded were tested with
+    CrowdNav's 0.5 for every type, whatever they trained with: their published rows keep
+    it."""
+    factor = meta.get("discomfort_factor", 0.5)
+    return tuple(factor) if isinstance(factor, list | tuple) else factor
 
 
 def save_policy(path: Path, cfg, env, actor) -> Path:
@@ -248,6 +257,7 @@ def save_policy(path: Path, cfg, env, actor) -> Path:
             "observe_worker_type": bool(env.config.observe_worker_type),
             "action_frame": env.config.action_frame,
             "static_in_activity": bool(env.config.static_in_activity),
+            "discomfort_factor": [float(f) for f in env.config.discomfort_factor],
             "state_dict": actor.state_dict(),
             "run": json.dumps(cfg.to_dict()),
         },

@@ -33,7 +33,7 @@ import importlib.util
 from dataclasses import dataclass, field
 
 from ..checks import Bool, ConfigError, Float, Int, OneOf, Optional, Positive, check, validate
-from ..config import CrowdConfig
+from ..config import DISCOMFORT_FACTORS, CrowdConfig
 from ..seeds import MAX_RUN_SEED, MAX_WORKERS, run_seed_base
 
 __all__ = [
@@ -132,13 +132,10 @@ class EnvConfig:
         action_frame: ``"goal"`` (x toward the goal: a policy head can tell which action
             leads there) or CrowdNav's ``"world"``.
         casn_discomfort_factor: eq. 4's penalty factor f per worker type (normal,
-            load-carrying, in-activity) under ``reward = "casn"``. The paper "tried
-            different reward factors" and gives none, only that the zones of the two
-            special groups are "enforced greatly" compared to normal workers: CrowdNav's 0.5
-            for normal workers, 1.5 and 2.5 for the others (at 2.5, the deepest intrusion
-            into a 0.4 m zone costs a step what a collision costs). ``reward = "uniform"``
-            keeps CrowdNav's 0.5 for everyone; ``[env.world] discomfort_factor`` overrides
-            both.
+            load-carrying, in-activity) under ``reward = "casn"``; default the world's
+            (:data:`~casn_marl.config.DISCOMFORT_FACTORS`: 0.5, 1.5, 2.5).
+            ``reward = "uniform"`` keeps CrowdNav's 0.5 for everyone; ``[env.world]
+            discomfort_factor`` overrides both.
         world: extra :class:`~casn_marl.config.CrowdConfig` fields (``[env.world]``).
     """
 
@@ -148,7 +145,7 @@ class EnvConfig:
     human_policy: str = "orca"
     action_frame: str = field(default="goal", metadata=check(OneOf(["goal", "world"])))
     casn_discomfort_factor: list = field(
-        default_factory=lambda: [0.5, 1.5, 2.5], metadata=check(_factors)
+        default_factory=lambda: list(DISCOMFORT_FACTORS["casn"]), metadata=check(_factors)
     )
     world: dict = field(default_factory=dict, metadata=check(_table))
 

@@ -42,8 +42,14 @@ def _code(text: str) -> str:
     return f"<code>{_cell(text)}</code>"
 
 
+def required(action: argparse.Action) -> bool:
+    """Whether the command needs ``action``: argparse marks a ``nargs="*"`` positional
+    without a default required, yet it takes none."""
+    return action.required and action.nargs not in ("?", "*")
+
+
 def _default(action: argparse.Action) -> str:
-    if action.required:
+    if required(action):
         return "required"
     if isinstance(action, argparse._StoreTrueAction | argparse._StoreFalseAction):
         return "off" if action.default is False else "on"
@@ -85,9 +91,8 @@ def reference(parser: argparse.ArgumentParser | None = None) -> str:
             if isinstance(action, argparse._HelpAction):
                 continue
             if action.option_strings:
-                flags = ", ".join(action.option_strings)
-                if action.nargs != 0:
-                    flags += f" {action.metavar or action.dest.upper()}"
+                value = "" if action.nargs == 0 else f" {action.metavar or action.dest.upper()}"
+                flags = ", ".join(f"{flag}{value}" for flag in action.option_strings)
             else:
                 flags = action.metavar or action.dest
                 if action.nargs in ("*", "+"):

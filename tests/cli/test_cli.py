@@ -34,7 +34,7 @@ def test_ablate_plays_each_pair_on_the_same_cases_as_evaluate(tmp_path, capsys):
 
     out = tmp_path / "abl"
     args = ["--policy", "orca", "--human-policy", "orca", "static", "--n-humans", "3"]
-    assert main(["ablate", *args, "--episodes", "4", "--out", str(out)]) == 0
+    assert main(["ablate", *args, "--cases", "4", "--out", str(out)]) == 0
     table = capsys.readouterr().out
     assert "| orca / orca (3 workers) |" in table and "| orca / static (3 workers) |" in table
     rows = list(csv.DictReader((out / "ablation.csv").open()))
@@ -44,7 +44,7 @@ def test_ablate_plays_each_pair_on_the_same_cases_as_evaluate(tmp_path, capsys):
     # Each row is what `casn evaluate` gives for that pair.
     for row in rows:
         ev = tmp_path / f"{row['human_policy']}.json"
-        evaluate = ["--n-humans", "3", "--episodes", "4", "--human-policy", row["human_policy"]]
+        evaluate = ["--n-humans", "3", "--cases", "4", "--human-policy", row["human_policy"]]
         assert main(["evaluate", *evaluate, "--json", str(ev)]) == 0
         summary = json.loads(ev.read_text())
         assert float(row["success_rate"]) == summary["success_rate"]
@@ -67,12 +67,12 @@ def test_every_evaluating_command_takes_threads(tmp_path, capsys):
             ["evaluate"],
             ["ablate", "--out", str(tmp_path)],
             ["compare"],
-            ["render", "orca"],
+            ["render", "--policy", "orca"],
         ):
             assert main([*command, "--threads", "0"]) == 2
             assert "--threads: expected a positive count, got 0" in capsys.readouterr().err
         torch.set_num_threads(2)
-        assert main(["evaluate", "--episodes", "2", "--n-humans", "2", "--threads", "1"]) == 0
+        assert main(["evaluate", "--cases", "2", "--n-humans", "2", "--threads", "1"]) == 0
         assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)

@@ -266,8 +266,11 @@ def test_cli_reference_lists_every_option():
             assert len(row) == 1, f"casn {name}: no row for {names}"
             cells = [c.strip() for c in row[0].strip("|").split("|")]
             assert all(n in cells[0] for n in names), (name, names)
-            if action.required:
+            # A positional that may be left out (nargs "?" or "*") is not required.
+            if action.required and action.nargs not in ("?", "*"):
                 assert cells[1] == "required"
+            elif not action.option_strings:
+                assert cells[1] != "required", (name, names)
             elif action.default not in (None, False, [], argparse.SUPPRESS):
                 assert cells[1] == f"<code>{action.default}</code>", (name, names, cells[1])
             for choice in action.choices or ():
@@ -275,6 +278,25 @@ def test_cli_reference_lists_every_option():
         assert len(rows) == len(
             [a for a in sub._actions if not isinstance(a, argparse._HelpAction)]
         )
+
+
+def test_cli_reference_shows_positionals_that_may_be_left_out_as_optional():
+    """argparse marks a ``nargs="*"`` positional without a default required; the page
+    says it is not (zero are accepted), and a plain positional stays required."""
+    import argparse
+
+    hook = _cli_reference()
+    parser = argparse.ArgumentParser(prog="casn")
+    sub = parser.add_subparsers(dest="command").add_parser("toy", help="a toy")
+    sub.add_argument("runs", nargs="*", help="zero or more")
+    sub.add_argument("maybe", nargs="?", help="zero or one")
+    sub.add_argument("needed", help="exactly one")
+    assert sub._actions[1].required  # what argparse says of runs
+    rows = {r.split("|")[1].strip(): r.split("|")[2].strip() for r in
+            hook.reference(parser).splitlines() if r.startswith("| <code>")}  # fmt: skip
+    assert rows["<code>runs ...</code>"] == "not set"
+    assert rows["<code>maybe</code>"] == "not set"
+    assert rows["<code>needed</code>"] == "required"
 
 
 def test_train_help_names_each_algos_trainer_file():

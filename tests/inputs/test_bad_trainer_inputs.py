@@ -80,8 +80,8 @@ _CLI_BAD = [
     (["train", "--device", "cuda:3"], "--device"),
     (["train", "--config", "/nonexistent.toml"], "not a file"),
     (["train", "--algo", "casn-trpo", "--config", "trainers/ppo.toml"], "not 'trpo'"),
-    (["evaluate", "--episodes", "-1"], "--episodes"),
-    (["render", "nope/none", "--out", "/dev/null"], "policy"),
+    (["evaluate", "--cases", "-1"], "--cases"),
+    (["render", "--policy", "nope/none", "--out", "/dev/null"], "policy"),
 ]
 
 

@@ -130,7 +130,7 @@ def test_casn_render_mp4_without_imageio_ffmpeg_is_a_user_error(tmp_path, monkey
         "find_spec",
         lambda name, *a: None if name == "imageio_ffmpeg" else real(name, *a),
     )
-    assert main(["render", "orca", "--out", str(tmp_path / "ep.mp4")]) == 2
+    assert main(["render", "--policy", "orca", "--out", str(tmp_path / "ep.mp4")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("casn: error: --out: writing .mp4 needs the imageio-ffmpeg package")
     assert not (tmp_path / "ep.mp4").exists()

@@ -344,7 +344,7 @@ def test_cli_user_errors_are_one_line(tmp_path, capsys):
         (["train", "--curriculum", str(tmp_path), "--out", str(tmp_path / "o")], "env.curriculum"),
         (["train", "--episodes", "0", "--out", str(tmp_path / "o")], "episodes"),
         (["evaluate", "--policy", "nope/none"], "policy"),
-        (["evaluate", "--episodes", "0"], "--episodes"),
+        (["evaluate", "--cases", "0"], "--cases"),
         (["evaluate", "--n-humans", "0"], "--n-humans"),
         (["evaluate", "--first-seed", str(2**63 - 1)], "--first-seed"),
     ]:
@@ -388,7 +388,7 @@ def test_cli_evaluate_writes_exactly_the_summary_keys(tmp_path):
         "orca",
         "--n-humans",
         "5",
-        "--episodes",
+        "--cases",
         "6",
         "--json",
         str(out),

@@ -275,7 +275,7 @@ def test_success_reward():
 
 
 def test_zone_violation_penalises_the_worst_worker():
-    env = casn_marl.parallel_env(human_policy="static")
+    env = casn_marl.parallel_env(human_policy="static", discomfort_factor=0.5)
     env.reset(seed=0)
     park_workers(env, keep=(0, 1))
     w, robot = env.world, env.world.robot_position[0]

@@ -262,13 +262,36 @@ def _reward_case(separation, types, **cfg):
 
 def test_casn_reward_is_eq4_over_the_most_violated_worker():
     # normal at 0.15 (zone 0.2), in-activity at 0.25 (zone 0.4): the latter is worse.
-    r = _reward_case([0.15, 0.25, 1.0], [0, 2, 1], n_humans=3)
+    r = _reward_case([0.15, 0.25, 1.0], [0, 2, 1], n_humans=3, discomfort_factor=0.5)
     assert r.item() == pytest.approx(0.5 * (0.25 - 0.4) * 0.25)
-    r = _reward_case([0.15, 0.25, 1.0], [0, 2, 1], n_humans=3, aggregation="sum")
+    r = _reward_case(
+        [0.15, 0.25, 1.0], [0, 2, 1], n_humans=3, aggregation="sum", discomfort_factor=0.5
+    )
     assert r.item() == pytest.approx(0.5 * 0.25 * ((0.15 - 0.2) + (0.25 - 0.4)))
     r = _reward_case([0.15, 0.25], [0, 2], n_humans=2, discomfort_factor=(1.0, 1.0, 2.0))
     assert r.item() == pytest.approx(2.0 * (0.25 - 0.4) * 0.25)
     assert _reward_case([0.45, 0.35], [2, 1], n_humans=2).item() == 0.0
+
+
+def test_casn_rewards_default_factor_is_the_trainer_files_per_type_one():
+    """reward="casn" without a factor: 0.5, 1.5, 2.5 by type (what every trainer file
+    trains with); "uniform": CrowdNav's 0.5; the factor follows a replaced reward unless
+    one was given."""
+    from casn_marl.config import DISCOMFORT_FACTORS
+    from casn_marl.training.base import EnvConfig
+
+    casn = CrowdConfig()
+    assert casn.discomfort_factor == DISCOMFORT_FACTORS["casn"] == (0.5, 1.5, 2.5)
+    assert tuple(EnvConfig().casn_discomfort_factor) == DISCOMFORT_FACTORS["casn"]
+    # in-activity at 0.25 (zone 0.4), normal at 0.15 (zone 0.2): f = 2.5 and 0.5.
+    r = _reward_case([0.15, 0.25], [0, 2], n_humans=2)
+    assert r.item() == pytest.approx(2.5 * (0.25 - 0.4) * 0.25)
+    assert CrowdConfig(reward="uniform").discomfort_factor == (0.5, 0.5, 0.5)
+    assert casn.replace(reward="uniform").discomfort_factor == (0.5, 0.5, 0.5)
+    assert casn.replace(reward="uniform").replace(reward="casn") == casn
+    given = CrowdConfig(discomfort_factor=(1.0, 1.5, 2.5))
+    assert given.replace(reward="uniform").discomfort_factor == (1.0, 1.5, 2.5)
+    assert CrowdConfig(discomfort_factor=0.5).replace(n_humans=3).discomfort_factor == (0.5,) * 3
 
 
 def test_uniform_reward_is_crowdnavs_single_zone():
@@ -296,7 +319,9 @@ def test_success_timeout_and_episode_sums():
 
 
 def test_violation_flags_and_discounted_return():
-    w = CrowdWorld(batch_size=1, n_humans=2, human_policy="static", gamma=0.9)
+    w = CrowdWorld(
+        batch_size=1, n_humans=2, human_policy="static", gamma=0.9, discomfort_factor=0.5
+    )
     w.reset(torch.tensor([9]))
     w.worker_type[0] = torch.tensor([2, 0])
     rp = w.robot_position[0]
