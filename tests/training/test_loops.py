@@ -469,6 +469,22 @@ def test_casn_reward_uses_the_per_type_discomfort_factor_and_uniform_keeps_crowd
         load_config(trpo, {"env.casn_discomfort_factor": [1.0, 2.0]})
 
 
+def test_policies_are_tested_with_the_discomfort_factor_of_their_rows(trained, tmp_path):
+    """A new policy file records its world's factor (the lookahead reads it, so the test
+    world keeps it); files from before the record keep the 0.5 their published rows were
+    measured with, whatever they trained with."""
+    from casn_marl.robot_policies import resolve_policy
+
+    _, out = trained("casn-dqn")
+    assert resolve_policy(str(out)).trained_world()["discomfort_factor"] == (0.5, 1.5, 2.5)
+    shipped = resolve_policy("pretrained:casn-dqn")
+    assert shipped.trained_world()["discomfort_factor"] == 0.5
+    blob = torch.load(out / "policy.pt", weights_only=True)
+    del blob["discomfort_factor"]
+    torch.save(blob, tmp_path / "old.pt")
+    assert resolve_policy(str(tmp_path / "old.pt")).trained_world()["discomfort_factor"] == 0.5
+
+
 def test_training_never_plays_a_test_or_validation_crowd_and_seeds_keep_apart(trained):
     """Episode seeds of a run: above CrowdNav's validation (0-99) and test (1000-1499)
     cases whatever the run seed (``--seed 1`` used to train on seeds 1, 2, ... and so on
