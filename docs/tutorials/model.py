@@ -70,17 +70,23 @@ def reward(config, separation=separation, collision=no, success=no, timeout=no):
 
 # %%
 # --8<-- [start:reward]
-casn = CrowdConfig()  # reward="casn", aggregation="worst", f = 0.5 for every type, dt 0.25 s
-print(f"{reward(casn):.5f}")  # 0.5 * (0.10 - 0.40) * 0.25 = -0.0375: the most violated
-print(f"{reward(casn.replace(aggregation='sum')):.5f}")  # -0.00625 - 0.00625 - 0.0375 = -0.05
-print(f"{reward(casn.replace(discomfort_factor=(0.5, 1.0, 2.0))):.5f}")  # 2 * -0.3 * 0.25 = -0.15
-print(f"{reward(casn.replace(reward='uniform')):.5f}")  # CrowdNav: 0.2 m for all, -0.0125
+casn = CrowdConfig()  # reward="casn", aggregation="worst", f = 0.5, 1.5, 2.5 by type, dt 0.25 s
+print(f"{reward(casn):.5f}")  # 2.5 * (0.10 - 0.40) * 0.25 = -0.1875: the most violated
+print(f"{reward(casn.replace(aggregation='sum')):.5f}")  # -0.00625 - 0.01875 - 0.1875 = -0.2125
+crowdnav_f = casn.replace(discomfort_factor=0.5)  # CrowdNav's 0.5 for every type
+print(f"{reward(crowdnav_f):.5f}")  # 0.5 * (0.10 - 0.40) * 0.25 = -0.0375
+print(f"{reward(crowdnav_f.replace(aggregation='sum')):.5f}")  # -0.00625 - 0.00625 - 0.0375 = -0.05
+print(
+    f"{reward(casn.replace(reward='uniform')):.5f}"
+)  # CrowdNav: 0.2 m and f = 0.5 for all, -0.0125
 yes = torch.ones(1, dtype=torch.bool)
 print(reward(casn, success=yes), reward(casn, collision=yes), reward(casn, timeout=yes))
 # 1.0 -0.25 0.0: outcomes replace the discomfort term (timeout > collision > success)
 # --8<-- [end:reward]
-assert math.isclose(reward(casn), -0.0375, rel_tol=1e-5)
-assert math.isclose(reward(casn.replace(aggregation="sum")), -0.05, rel_tol=1e-5)
+assert math.isclose(reward(casn), -0.1875, rel_tol=1e-5)
+assert math.isclose(reward(casn.replace(aggregation="sum")), -0.2125, rel_tol=1e-5)
+assert math.isclose(reward(crowdnav_f), -0.0375, rel_tol=1e-5)
+assert math.isclose(reward(crowdnav_f.replace(aggregation="sum")), -0.05, rel_tol=1e-5)
 assert math.isclose(reward(casn.replace(discomfort_factor=(0.5, 1.0, 2.0))), -0.15, rel_tol=1e-5)
 # Uniform: only workers 0 (0.15 m) and 2 (0.10 m) are inside 0.2 m; the worst is worker 2.
 assert math.isclose(reward(casn.replace(reward="uniform")), 0.5 * (0.10 - 0.2) * 0.25, rel_tol=1e-5)
@@ -214,7 +220,9 @@ assert torch.equal(alone.position[0], in_a_batch.position[1])
 assert torch.equal(alone.worker_type[0], in_a_batch.worker_type[1])
 
 print(
-    f"OK model reward_worst={reward(casn):.4f} reward_sum={reward(casn.replace(aggregation='sum')):.4f} "
+    f"OK model reward_worst={reward(crowdnav_f):.4f} "
+    f"reward_sum={reward(crowdnav_f.replace(aggregation='sum')):.4f} "
+    f"default_worst={reward(casn):.4f} default_sum={reward(casn.replace(aggregation='sum')):.4f} "
     f"avg_duration_s={row['avg_duration_s']} violation_freq_small={row['violation_freq_small']:.2f} "
     f"episode={event.name.lower()} violation_steps={','.join(map(str, violation_steps))} "
     f"max_steps={config.max_steps} torchrl_episodes={torchrl_episodes}"

@@ -95,6 +95,8 @@ def test_quickstart(tmp_path):
 def test_model(tmp_path):
     stdout, ok = _run_tutorial("model", tmp_path)
     assert ok["reward_worst"] == "-0.0375" and ok["reward_sum"] == "-0.0500"
+    # The default reward="casn": f = 0.5, 1.5, 2.5 by type.
+    assert ok["default_worst"] == "-0.1875" and ok["default_sum"] == "-0.2125"
     assert ok["avg_duration_s"] == "10.0" and ok["violation_freq_small"] == "0.10"
     assert ok["max_steps"] == "97"
     assert ok["episode"] in ("success", "collision", "timeout")
@@ -389,6 +391,17 @@ def test_environment_cards_match_the_code():
     assert env.metadata["name"] == "casn_v0" and env.metadata["render_fps"] == 4
     assert env.config.max_steps == 97 and "97 steps" in card
     assert gymnasium.spec("casn_marl/CASN-v0").max_episode_steps is None
+    # The card's discomfort factors are every view's default, and the trainer files'.
+    from casn_marl.config import DISCOMFORT_FACTORS
+    from casn_marl.training.base import EnvConfig
+
+    casn, uniform = DISCOMFORT_FACTORS["casn"], DISCOMFORT_FACTORS["uniform"]
+    assert "`f_k` = " + ", ".join(map(str, casn)) + " by worker" in " ".join(card.split())
+    assert f"`f` = {uniform[0]} for every" in " ".join(card.split()) and len(set(uniform)) == 1
+    assert env.config.discomfort_factor == casn == tuple(EnvConfig().casn_discomfort_factor)
+    gym = gymnasium.make("casn_marl/CASN-v0").unwrapped
+    assert gym.config.discomfort_factor == casn
+    assert casn_marl.parallel_env(reward="uniform").config.discomfort_factor == uniform
     if importlib.util.find_spec("torchrl") is not None:
         from casn_marl.torchrl import CASNEnv
 

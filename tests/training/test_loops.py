@@ -467,6 +467,12 @@ def test_casn_reward_uses_the_per_type_discomfort_factor_and_uniform_keeps_crowd
     assert make_env(load_config(trpo, explicit)).world.discomfort_factor.tolist() == [1.0] * 3
     with pytest.raises(ConfigError, match="env.casn_discomfort_factor"):
         load_config(trpo, {"env.casn_discomfort_factor": [1.0, 2.0]})
+    # Every trainer file's factors are the world's default for reward "casn".
+    from casn_marl.config import DISCOMFORT_FACTORS
+
+    for path in sorted(trpo.parent.glob("*.toml")):
+        factors = tuple(load_config(path).env.casn_discomfort_factor)
+        assert factors == DISCOMFORT_FACTORS["casn"], path.name
 
 
 def test_policies_are_tested_with_the_discomfort_factor_of_their_rows(trained, tmp_path):
