@@ -122,6 +122,7 @@ nav:
       - casn_marl.render: api/render.md
       - casn_marl.evaluation: api/evaluation.md
       - casn_marl.robot_policies: api/robot_policies.md
+      - casn_marl.compare: api/compare.md
       - casn_marl.ablation: api/ablation.md
       - casn_marl.curriculum: api/curriculum.md
       - casn_marl.shipped: api/shipped.md

@@ -41,13 +41,13 @@ def rollout(world: CrowdWorld, act: Callable) -> Iterator[StepResult]:
     """Step a reset world with a robot policy until every env is done.
 
     Args:
-        world: a :class:`~casn_marl.core.CrowdWorld` just reset.
+        world: a :class:`~casn_marl.world.world.CrowdWorld` just reset.
         act: maps the world (B envs) to robot actions (``[B]`` indices or ``[B, 2]``), or
             to ``(actions, worker_velocities [B, N, 2])`` when it already ran the human
             policy (a lookahead does), so the step does not run it twice.
 
     Yields:
-        Each step's :class:`~casn_marl.core.StepResult`, the world already advanced.
+        Each step's :class:`~casn_marl.world.world.StepResult`, the world already advanced.
     """
     while not bool(world.done.all()):
         action = act(world)

@@ -1,7 +1,7 @@
 """The Gymnasium single-agent view: only the robot acts, the workers follow the human policy.
 
 A thin layer over :class:`~casn_marl.pettingzoo_env.CASNParallelEnv` (itself a B = 1 view
-of :class:`~casn_marl.core.CrowdWorld`): the same spaces, rewards, infos, seeding and
+of :class:`~casn_marl.world.world.CrowdWorld`): the same spaces, rewards, infos, seeding and
 rendering as the robot sees them there. Registered on ``import casn_marl``:
 
 ```python
@@ -67,7 +67,7 @@ class CASNGymEnv(gymnasium.Env):
 
     @property
     def world(self):
-        """The underlying :class:`~casn_marl.core.CrowdWorld` (B = 1)."""
+        """The underlying :class:`~casn_marl.world.world.CrowdWorld` (B = 1)."""
         return self.view.world
 
     @property

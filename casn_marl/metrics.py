@@ -152,7 +152,7 @@ def start_metrics(separation: torch.Tensor) -> dict[str, torch.Tensor]:
 
     Args:
         separation: ``[E, N]`` current surface-to-surface distances (inf when inactive;
-            :meth:`CrowdWorld.separation_now <casn_marl.core.CrowdWorld.separation_now>`).
+            :meth:`CrowdWorld.separation_now <casn_marl.world.world.CrowdWorld.separation_now>`).
     """
     e = separation.shape[0]
     no = torch.zeros(e, dtype=torch.bool, device=separation.device)

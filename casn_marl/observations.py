@@ -5,7 +5,7 @@ A flat observation is the dict's parts, each flattened, concatenated in a fixed 
 masks as 0.0 / 1.0:
 
 * robot: ``robot_state [6]``, ``workers [N * k]`` (row by row), ``worker_mask [N]``;
-  ``6 + N * (k + 1)`` floats (``k`` from :func:`~casn_marl.core.worker_row_dim`);
+  ``6 + N * (k + 1)`` floats (``k`` from :func:`~casn_marl.world.rules.worker_row_dim`);
 * worker: ``own [12]``, ``others [(N + 1) * 5]``, ``others_mask [N + 1]``;
   ``12 + (N + 1) * 6`` floats.
 
@@ -92,7 +92,7 @@ def state_dim(config: CrowdConfig) -> int:
 
 
 def global_state(world) -> torch.Tensor:
-    """The global state ``[B, (N + 1) * 14]`` of a :class:`~casn_marl.core.CrowdWorld`, in
+    """The global state ``[B, (N + 1) * 14]`` of a :class:`~casn_marl.world.world.CrowdWorld`, in
     its float dtype: the robot's row, then each worker slot's (:data:`STATE_PARTS`, world
     frame). A slot absent from its episode is a row of zeros (``active`` 0.0 included)."""
     b, n, f, dev = world.batch_size, world.config.max_humans, world.dtype, world.device

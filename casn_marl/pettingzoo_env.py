@@ -1,8 +1,8 @@
-"""The PettingZoo view: one environment (B = 1) of :class:`~casn_marl.core.CrowdWorld`.
+"""The PettingZoo view: one environment (B = 1) of :class:`~casn_marl.world.world.CrowdWorld`.
 
 There is no second simulator here. Each :meth:`CASNParallelEnv.step` validates the whole
 action dict, turns it into the world's batched tensors once, calls
-:meth:`CrowdWorld.step <casn_marl.core.CrowdWorld.step>`, and turns the result back into
+:meth:`CrowdWorld.step <casn_marl.world.world.CrowdWorld.step>`, and turns the result back into
 per-agent dicts.
 
 Agents are ``robot_0`` and ``worker_0 ... worker_{N-1}`` (``N = max_humans``). A worker
@@ -77,7 +77,7 @@ INFO_KEYS = tuple(
     for key in STEP_INFO_KEYS
     for flat in ((f"{key}_{z}" for z in ZONE_NAMES) if key in ZONE_KEYS else (key,))
 )
-# Consecutive seeds banked at once (casn_marl.bank): the first run, and the most.
+# Consecutive seeds banked at once (casn_marl.world.bank): the first run, and the most.
 _FIRST_PREFETCH = 32
 _MAX_PREFETCH = 512
 # The world's float dtypes (``dtype=``, ``info_dtype=``) and their numpy types.
@@ -140,11 +140,11 @@ class CASNParallelEnv(ParallelEnv):
         * worker action: a ``Box(-v, v, (2,))`` velocity command, capped at the worker's
           v_pref by the world.
         * robot observation: ``Dict(robot_state [6], workers [N, k], worker_mask [N])``,
-          from :meth:`~casn_marl.core.CrowdWorld.robot_observation` (float32, or the
+          from :meth:`~casn_marl.world.world.CrowdWorld.robot_observation` (float32, or the
           world's ``dtype``; the masks
           are 0/1 int8 ``Box`` es, as ``MultiBinary`` cannot hold N = 0).
         * worker observation: ``Dict(own [12], others [N + 1, 5], others_mask [N + 1])``,
-          from :meth:`~casn_marl.core.CrowdWorld.worker_observation`.
+          from :meth:`~casn_marl.world.world.CrowdWorld.worker_observation`.
         * flat observations: ``Box((6 + N * (k + 1),))`` for the robot,
           ``Box((12 + (N + 1) * 6,))`` for a worker, float32 (or the world's ``dtype``).
 

@@ -72,7 +72,7 @@ class Snapshot:
 def snapshot(
     world, separation: torch.Tensor | None = None, event: int = Event.NONE, env: int = 0
 ) -> Snapshot:
-    """Capture environment ``env`` of a :class:`~casn_marl.core.CrowdWorld`.
+    """Capture environment ``env`` of a :class:`~casn_marl.world.world.CrowdWorld`.
 
     Args:
         world: the world, after a reset or a step.

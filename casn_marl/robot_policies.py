@@ -242,7 +242,7 @@ def save_policy(path: Path, cfg, env, actor) -> Path:
 
     Args:
         path: the file to write.
-        cfg: the run's :class:`~casn_marl.training.config.TrainConfig`.
+        cfg: the run's :class:`~casn_marl.training.base.TrainConfig`.
         env: the training env (its observation layout and action frame).
         actor: the trained module (see :func:`load_policy`).
     """

@@ -11,7 +11,7 @@ with ``s'`` the state the *world* would produce. That is hand-written here, as t
   CrowdNav's ``get_next_observable_state`` does: position + v dt, velocity v;
 - the robot is propagated under all 81 actions at once
   (``CrowdWorld.candidate_actions``) by the world's own step,
-  :func:`~casn_marl.core.transition`, with ``[B, 81]`` leading dims (CrowdNav's lookahead
+  :func:`~casn_marl.world.rules.transition`, with ``[B, 81]`` leading dims (CrowdNav's lookahead
   is its ``step`` with ``update=False``), and the 81 next observations come from
   ``robot_observation``;
 - the ``B x 81`` candidates go through the value network in **one** call.
@@ -195,7 +195,7 @@ def sarl_lookahead(
     """Choose each env's robot action by SARL's one-step lookahead, for all B envs at once.
 
     Args:
-        world: the :class:`~casn_marl.core.CrowdWorld` (B envs), at the start of a step;
+        world: the :class:`~casn_marl.world.world.CrowdWorld` (B envs), at the start of a step;
             it is not modified. Discrete robot actions only. Finished envs get scores too
             (the world will not step them, so they are meaningless there).
         value_net: see :func:`evaluate_value`; called once, on ``[B, 81]`` observations.

@@ -1,7 +1,7 @@
 """The TorchRL view: :class:`CASNEnv`, a natively batched ``EnvBase`` over one CrowdWorld.
 
 ``CASNEnv(num_envs)`` steps ``num_envs`` environments as one
-:class:`~casn_marl.core.CrowdWorld`; the world computes everything (motion, separations,
+:class:`~casn_marl.world.world.CrowdWorld`; the world computes everything (motion, separations,
 reward, metrics), this module only lays the tensors out as TensorDicts.
 
 Key layout (``B = num_envs``, ``N = max_humans``, ``k`` columns per worker row). It follows
@@ -124,9 +124,9 @@ class CASNEnv(EnvBase):
             "observation") [B, N, 12 + (N + 1) * 6]``, the parts concatenated
             (:mod:`casn_marl.observations`), for ``MultiAgentMLP`` and other MLP clients.
         robot_policy: with ``workers_as_agents``, a scripted robot for worker-only
-            learning: ``"orca"`` (:class:`~casn_marl.policies.ORCARobot`; the robot
+            learning: ``"orca"`` (:class:`~casn_marl.robot_policies.ORCARobot`; the robot
             then commands continuous velocities), ``"static"`` (it stands still) or a
-            callable mapping the :class:`~casn_marl.core.CrowdWorld` to robot actions
+            callable mapping the :class:`~casn_marl.world.world.CrowdWorld` to robot actions
             (``[B]`` indices or ``[B, 2]``, as :func:`~casn_marl.evaluation.evaluate`'s
             ``act``). The robot's action and reward then leave the specs; only the
             ``"worker"`` group acts. None: the step's input holds the robot's action.

@@ -1,7 +1,7 @@
 """Crowd prefetching of :class:`~casn_marl.torchrl.CASNEnv`: the bank glue.
 
 The env's automatic episode seeds are known ahead (:func:`~casn_marl.seeds.batch_seeds`),
-so their crowds can be banked (:mod:`casn_marl.bank`) in one large batch instead of one
+so their crowds can be banked (:mod:`casn_marl.world.bank`) in one large batch instead of one
 ORCA call per reset. :class:`Prefetcher` decides what to bank at each reset.
 """
 
@@ -27,7 +27,7 @@ class Prefetcher:
     (x4 per prefetch), so that a short run pays little ahead.
 
     Args:
-        world: the env's :class:`~casn_marl.core.CrowdWorld`.
+        world: the env's :class:`~casn_marl.world.world.CrowdWorld`.
         num_envs: B.
         workers_as_agents: whether the workers' actions come from the step's input (their
             crowds then cannot be simulated ahead).

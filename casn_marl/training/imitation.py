@@ -117,7 +117,7 @@ def demonstrations_for(cfg) -> TensorDict:
     """The warm start's demonstrations for a run: its env, on seeds of their own.
 
     Args:
-        cfg: the :class:`~casn_marl.training.config.TrainConfig` (``cfg.imitation``);
+        cfg: the :class:`~casn_marl.training.base.TrainConfig` (``cfg.imitation``);
             the Monte-Carlo returns use the per-step discount of the env's world.
     """
     from .envs import make_env

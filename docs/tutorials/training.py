@@ -157,7 +157,7 @@ assert torch.isfinite(losses["loss"])
 # ## The packaged trainers
 #
 # ``casn train`` runs one explicit loop per learner, built from the same pieces: this
-# page's loop is ``casn_marl.training.dqn.train`` (``--algo casn-dqn-q``); PPO, TRPO and
+# page's loop is ``casn_marl.training.q_learning.train`` (``--algo casn-dqn-q``); PPO, TRPO and
 # the paper's value-based DQN sit beside it. A configuration is a dataclass read from a
 # trainer TOML file (``trainers/<learner>.toml``) with dotted overrides. From Python, with
 # a tiny budget:
