@@ -1,8 +1,8 @@
 """MkDocs hook: the CLI reference page, generated from ``casn``'s argparse parser.
 
 A page holding the line ``<!-- casn-cli-reference -->`` gets, in its place, one section
-per ``casn`` subcommand: its usage line and a table of every option (flags, default,
-choices, help) as :func:`casn_marl.cli.build_parser` defines them at build time, so the
+per ``casn`` subcommand: its description, usage line and examples, and a table of every
+option (flags, default, choices, help) as :func:`casn_marl.cli.build_parser` defines them at build time, so the
 page follows new flags without anyone editing it. ``tests/docs/test_docs.py`` checks that the
 generated text names every option of every subcommand.
 """
@@ -84,8 +84,11 @@ def reference(parser: argparse.ArgumentParser | None = None) -> str:
             helps = {a.dest: a.help for a in action._choices_actions}
     out = []
     for name, sub in subcommands(parser).items():
-        out += [f"## `casn {name}`", "", helps.get(name) or sub.description or "", ""]
+        about = " ".join((sub.description or helps.get(name) or "").split())
+        out += [f"## `casn {name}`", "", html.escape(about, quote=False), ""]
         out += ["```text", _usage(name, sub), "```", ""]
+        if sub.epilog:  # the examples of its --help
+            out += ["```text", sub.epilog.strip(), "```", ""]
         out += ["| option | default | choices | what it sets |", "|---|---|---|---|"]
         for action in sub._actions:
             if isinstance(action, argparse._HelpAction):
