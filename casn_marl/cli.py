@@ -126,9 +126,10 @@ def cmd_train(args) -> int:
             ("--collector", args.collector),
             ("--collector-workers", args.collector_workers),
             ("--ray-address", args.ray_address),
+            ("--human-policy", args.human_policy),
         ):
             if value is not None:
-                raise ValueError(f"{flag}: a resumed run keeps its collector; leave {flag} out")
+                raise ValueError(f"{flag}: a resumed run keeps its setup; leave {flag} out")
         out = Path(args.resume)
         result = train(
             None,

@@ -104,6 +104,8 @@ def test_train_human_policy_sets_the_runs_workers(tmp_path):
     out = tmp_path / "linear"
     assert main(["train", *TINY, "--human-policy", "linear", "--out", str(out)]) == 0
     assert json.loads((out / "config.json").read_text())["env"]["human_policy"] == "linear"
+    # A resumed run keeps its workers: the flag is refused, not ignored.
+    assert main(["train", "--resume", str(out), "--human-policy", "orca", "--quiet"]) == 2
 
 
 @pytest.mark.parametrize(
