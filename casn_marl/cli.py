@@ -9,6 +9,16 @@ import sys
 import time
 from pathlib import Path
 
+from .cli_options import (
+    cases_option,
+    check_device,
+    device_option,
+    human_policy_option,
+    policy_args,
+    renamed_option,
+    subcommand,
+)
+
 __all__ = ["main"]
 
 
@@ -25,92 +35,6 @@ def _use_threads(args) -> None:
 
 def _threads_option(parser) -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
-
-
-def _check_device(device: str | None) -> None:
-    """``--device``: a torch device name, and one this machine has (None: the default)."""
-    import torch
-
-    if device is None:
-        return
-    try:
-        kind = torch.device(device)
-    except (RuntimeError, TypeError, ValueError):
-        raise ValueError(
-            f"--device: {device!r} is not a torch device (cpu, cuda, cuda:1...)"
-        ) from None
-    if kind.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"--device: {device!r} asked for, but torch sees no CUDA device")
-    if kind.type == "cuda" and (kind.index or 0) >= torch.cuda.device_count():
-        raise ValueError(
-            f"--device: {device!r} asked for, but torch sees {torch.cuda.device_count()} "
-            "CUDA device(s)"
-        )
-
-
-def _device_option(parser, default: str | None = "cpu", what: str = "") -> None:
-    shown = f"default {default}" if default else what
-    parser.add_argument("--device", default=default, help=f"torch device ({shown})")
-
-
-def _human_policy_option(parser, default: str | None = "orca", what: str = "") -> None:
-    shown = f"default {default}" if default else what
-    parser.add_argument(
-        "--human-policy",
-        default=default,
-        help=f"the workers' policy: orca, social_force, constant_velocity, linear, static, "
-        f"or a registered name ({shown})",
-    )
-
-
-def _warn(message: str) -> None:
-    print(f"casn: warning: {message}", file=sys.stderr)
-
-
-class _Renamed(argparse._StoreAction):
-    """An option whose first spelling is its name; the others are deprecated spellings that
-    still work and warn."""
-
-    def __call__(self, parser, namespace, values, option_string=None):
-        if option_string != self.option_strings[0]:
-            _warn(f"{option_string} is deprecated here; use {self.option_strings[0]}")
-        setattr(namespace, self.dest, values)
-
-
-def _renamed(parser, name: str, *old: str, help: str, **kwargs) -> None:
-    """``name``, also spelled ``old`` (deprecated)."""
-    spellings = " and ".join(old)
-    parser.add_argument(
-        name, *old, action=_Renamed, help=f"{help}; {spellings}: deprecated spelling", **kwargs
-    )
-
-
-def _cases_option(parser, help: str = "test cases (default 500)") -> None:
-    _renamed(parser, "--cases", "--episodes", type=int, default=500, metavar="N", help=help)
-
-
-def _policies(args, many: bool):
-    """``--policy``, or the positional robot policy of earlier releases (deprecated)."""
-    old = args.old_policy
-    if old in (None, []):
-        return (args.policy or []) if many else (args.policy or "orca")
-    _warn(f"the positional robot policy of casn {args.command} is deprecated; use --policy")
-    if not many:
-        if args.policy is not None:
-            raise ValueError("--policy: give the robot policy once (--policy or positional)")
-        return old
-    return (args.policy or []) + list(old)
-
-
-def _command(sub, name: str, help: str, description: str, examples: str):
-    """A subcommand whose ``--help`` shows its description and examples as written."""
-    return sub.add_parser(
-        name,
-        help=help,
-        description=description,
-        epilog="examples:\n" + examples,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
 
 
 def cmd_train(args) -> int:
@@ -257,7 +181,7 @@ def cmd_compare(args) -> int:
     from .compare import compare
 
     table = compare(
-        _policies(args, many=True),
+        policy_args(args, many=True),
         episodes=args.cases,
         out=Path(args.out),
         include_orca=not args.no_orca,
@@ -307,7 +231,7 @@ def cmd_render(args) -> int:
             "(pip install imageio-ffmpeg, or the render extra); write a .gif instead"
         )
     path = render_episode(
-        _policies(args, many=False),
+        policy_args(args, many=False),
         seed=args.first_seed,
         n_humans=args.n_humans,
         out=args.out,
@@ -346,7 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", required=True)
 
-    t = _command(
+    t = subcommand(
         sub,
         "train",
         help="train a robot policy on CASNEnv",
@@ -382,7 +306,7 @@ def build_parser() -> argparse.ArgumentParser:
         "warning, otherwise",
     )
     t.add_argument("--max-humans", type=int, help="worker slots (the largest stage must fit)")
-    _human_policy_option(t, None, "default the trainer file's env.human_policy, orca")
+    human_policy_option(t, None, "default the trainer file's env.human_policy, orca")
     t.add_argument(
         "--episodes",
         type=int,
@@ -406,7 +330,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--seed", type=int, help="run seed (default the trainer file's); not an episode seed"
     )
-    _device_option(t, None, "default collector.device")
+    device_option(t, None, "default collector.device")
     t.add_argument(
         "--collector",
         choices=["single", "multi", "ray"],
@@ -450,7 +374,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(fn=cmd_train)
 
-    e = _command(
+    e = subcommand(
         sub,
         "evaluate",
         help="evaluate on CrowdNav's test seeds 1000-1499",
@@ -466,12 +390,12 @@ def build_parser() -> argparse.ArgumentParser:
         "pretrained:NAME (default orca)"
     )  # fmt: skip
     e.add_argument("--n-humans", type=int, default=5, help="workers (default 5)")
-    _cases_option(e)
+    cases_option(e)
     e.add_argument(
         "--first-seed", type=int, default=1000, help="the first test case's seed (default 1000)"
     )
-    _human_policy_option(e)
-    _device_option(e)
+    human_policy_option(e)
+    device_option(e)
     e.add_argument(
         "--json",
         nargs="?",
@@ -493,7 +417,7 @@ def build_parser() -> argparse.ArgumentParser:
     _threads_option(e)
     e.set_defaults(fn=cmd_evaluate)
 
-    c = _command(
+    c = subcommand(
         sub,
         "compare",
         help="Tables 2 and 3 beside the paper's, with plots",
@@ -517,15 +441,15 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="runs",
         help="deprecated: the robot policies as positionals; use --policy",
     )
-    _cases_option(c)
-    _human_policy_option(c)
-    _device_option(c)
+    cases_option(c)
+    human_policy_option(c)
+    device_option(c)
     c.add_argument("--out", default="runs/compare", help="output folder (default runs/compare)")
     c.add_argument("--no-orca", action="store_true", help="leave out the ORCA baseline row")
     _threads_option(c)
     c.set_defaults(fn=cmd_compare)
 
-    a = _command(
+    a = subcommand(
         sub,
         "ablate",
         help="robot policies against each worker policy, on the same test cases",
@@ -549,8 +473,8 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument(
         "--n-humans", type=int, nargs="+", default=[10], help="worker counts (default 10)"
     )
-    _cases_option(a, "test cases per row (default 500)")
-    _device_option(a)
+    cases_option(a, "test cases per row (default 500)")
+    device_option(a)
     a.add_argument(
         "--out",
         default="runs/ablation",
@@ -559,7 +483,7 @@ def build_parser() -> argparse.ArgumentParser:
     _threads_option(a)
     a.set_defaults(fn=cmd_ablate)
 
-    r = _command(
+    r = subcommand(
         sub,
         "render",
         help="render one test episode to MP4 or GIF",
@@ -578,18 +502,18 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="policy",
         help="deprecated: the robot policy as a positional; use --policy",
     )
-    _renamed(
+    renamed_option(
         r, "--first-seed", "--seed", type=int, default=1000, help="the episode's seed (default "
         "1000, the first test case)"
     )  # fmt: skip
     r.add_argument("--n-humans", type=int, default=5, help="workers (default 5)")
-    _human_policy_option(r)
-    _device_option(r)
+    human_policy_option(r)
+    device_option(r)
     r.add_argument("--out", default="episode.gif", help="a .gif or .mp4 path (default episode.gif)")
     _threads_option(r)
     r.set_defaults(fn=cmd_render)
 
-    d = _command(
+    d = subcommand(
         sub,
         "train-default",
         help="what make train runs: a short CASN-TRPO, then its evaluation",
@@ -632,8 +556,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=min(2, os.cpu_count() or 1),
         help="torch CPU threads (default: 2, or 1 on a 1-core machine)",
     )
-    _human_policy_option(d, None, "default the trainer file's, orca")
-    _device_option(d, None, "default the trainer file's collector.device, cpu")
+    human_policy_option(d, None, "default the trainer file's, orca")
+    device_option(d, None, "default the trainer file's collector.device, cpu")
     d.add_argument("--out", help="run directory (default runs/make-train-<date-time>)")
     d.set_defaults(fn=cmd_train_default)
     return p
@@ -644,7 +568,7 @@ def main(argv=None) -> int:
     traceback (``CASN_DEBUG=1`` shows one for anything unexpected)."""
     args = build_parser().parse_args(argv)
     try:
-        _check_device(getattr(args, "device", None))
+        check_device(getattr(args, "device", None))
         return args.fn(args)
     except (ValueError, OSError) as exc:
         print(f"casn: error: {_one_line(exc)}", file=sys.stderr)
