@@ -1,7 +1,7 @@
 """MkDocs hook: turn the Sphinx roles of the docstrings into links.
 
 The library's docstrings are Google style with Sphinx cross-reference roles
-(``:class:`~casn_marl.core.CrowdWorld```). Rendered as Markdown, such a role becomes the
+(``:class:`~casn_marl.world.world.CrowdWorld```). Rendered as Markdown, such a role becomes the
 text ``:class:`` followed by a code span. Once every page is rendered (all anchors known),
 this hook rewrites each role into an ``<autoref>`` that mkdocs-autorefs resolves into a
 link, or, when no page documents the target, into a plain code span (so it can never
