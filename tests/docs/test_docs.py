@@ -95,6 +95,8 @@ def test_quickstart(tmp_path):
 def test_model(tmp_path):
     stdout, ok = _run_tutorial("model", tmp_path)
     assert ok["reward_worst"] == "-0.0375" and ok["reward_sum"] == "-0.0500"
+    # The default reward="casn": f = 0.5, 1.5, 2.5 by type.
+    assert ok["default_worst"] == "-0.1875" and ok["default_sum"] == "-0.2125"
     assert ok["avg_duration_s"] == "10.0" and ok["violation_freq_small"] == "0.10"
     assert ok["max_steps"] == "97"
     assert ok["episode"] in ("success", "collision", "timeout")
@@ -266,8 +268,11 @@ def test_cli_reference_lists_every_option():
             assert len(row) == 1, f"casn {name}: no row for {names}"
             cells = [c.strip() for c in row[0].strip("|").split("|")]
             assert all(n in cells[0] for n in names), (name, names)
-            if action.required:
+            # A positional that may be left out (nargs "?" or "*") is not required.
+            if action.required and action.nargs not in ("?", "*"):
                 assert cells[1] == "required"
+            elif not action.option_strings:
+                assert cells[1] != "required", (name, names)
             elif action.default not in (None, False, [], argparse.SUPPRESS):
                 assert cells[1] == f"<code>{action.default}</code>", (name, names, cells[1])
             for choice in action.choices or ():
@@ -275,6 +280,25 @@ def test_cli_reference_lists_every_option():
         assert len(rows) == len(
             [a for a in sub._actions if not isinstance(a, argparse._HelpAction)]
         )
+
+
+def test_cli_reference_shows_positionals_that_may_be_left_out_as_optional():
+    """argparse marks a ``nargs="*"`` positional without a default required; the page
+    says it is not (zero are accepted), and a plain positional stays required."""
+    import argparse
+
+    hook = _cli_reference()
+    parser = argparse.ArgumentParser(prog="casn")
+    sub = parser.add_subparsers(dest="command").add_parser("toy", help="a toy")
+    sub.add_argument("runs", nargs="*", help="zero or more")
+    sub.add_argument("maybe", nargs="?", help="zero or one")
+    sub.add_argument("needed", help="exactly one")
+    assert sub._actions[1].required  # what argparse says of runs
+    rows = {r.split("|")[1].strip(): r.split("|")[2].strip() for r in
+            hook.reference(parser).splitlines() if r.startswith("| <code>")}  # fmt: skip
+    assert rows["<code>runs ...</code>"] == "not set"
+    assert rows["<code>maybe</code>"] == "not set"
+    assert rows["<code>needed</code>"] == "required"
 
 
 def test_train_help_names_each_algos_trainer_file():
@@ -367,6 +391,17 @@ def test_environment_cards_match_the_code():
     assert env.metadata["name"] == "casn_v0" and env.metadata["render_fps"] == 4
     assert env.config.max_steps == 97 and "97 steps" in card
     assert gymnasium.spec("casn_marl/CASN-v0").max_episode_steps is None
+    # The card's discomfort factors are every view's default, and the trainer files'.
+    from casn_marl.config import DISCOMFORT_FACTORS
+    from casn_marl.training.base import EnvConfig
+
+    casn, uniform = DISCOMFORT_FACTORS["casn"], DISCOMFORT_FACTORS["uniform"]
+    assert "`f_k` = " + ", ".join(map(str, casn)) + " by worker" in " ".join(card.split())
+    assert f"`f` = {uniform[0]} for every" in " ".join(card.split()) and len(set(uniform)) == 1
+    assert env.config.discomfort_factor == casn == tuple(EnvConfig().casn_discomfort_factor)
+    gym = gymnasium.make("casn_marl/CASN-v0").unwrapped
+    assert gym.config.discomfort_factor == casn
+    assert casn_marl.parallel_env(reward="uniform").config.discomfort_factor == uniform
     if importlib.util.find_spec("torchrl") is not None:
         from casn_marl.torchrl import CASNEnv
 

@@ -344,7 +344,7 @@ def test_cli_user_errors_are_one_line(tmp_path, capsys):
         (["train", "--curriculum", str(tmp_path), "--out", str(tmp_path / "o")], "env.curriculum"),
         (["train", "--episodes", "0", "--out", str(tmp_path / "o")], "episodes"),
         (["evaluate", "--policy", "nope/none"], "policy"),
-        (["evaluate", "--episodes", "0"], "--episodes"),
+        (["evaluate", "--cases", "0"], "--cases"),
         (["evaluate", "--n-humans", "0"], "--n-humans"),
         (["evaluate", "--first-seed", str(2**63 - 1)], "--first-seed"),
     ]:
@@ -389,7 +389,7 @@ def test_cli_evaluate_writes_exactly_the_summary_keys(tmp_path):
         "orca",
         "--n-humans",
         "5",
-        "--episodes",
+        "--cases",
         "6",
         "--json",
         str(out),
@@ -468,6 +468,28 @@ def test_casn_reward_uses_the_per_type_discomfort_factor_and_uniform_keeps_crowd
     assert make_env(load_config(trpo, explicit)).world.discomfort_factor.tolist() == [1.0] * 3
     with pytest.raises(ConfigError, match="env.casn_discomfort_factor"):
         load_config(trpo, {"env.casn_discomfort_factor": [1.0, 2.0]})
+    # Every trainer file's factors are the world's default for reward "casn".
+    from casn_marl.config import DISCOMFORT_FACTORS
+
+    for path in sorted(trpo.parent.glob("*.toml")):
+        factors = tuple(load_config(path).env.casn_discomfort_factor)
+        assert factors == DISCOMFORT_FACTORS["casn"], path.name
+
+
+def test_policies_are_tested_with_the_discomfort_factor_of_their_rows(trained, tmp_path):
+    """A new policy file records its world's factor (the lookahead reads it, so the test
+    world keeps it); files from before the record keep the 0.5 their published rows were
+    measured with, whatever they trained with."""
+    from casn_marl.robot_policies import resolve_policy
+
+    _, out = trained("casn-dqn")
+    assert resolve_policy(str(out)).trained_world()["discomfort_factor"] == (0.5, 1.5, 2.5)
+    shipped = resolve_policy("pretrained:casn-dqn")
+    assert shipped.trained_world()["discomfort_factor"] == 0.5
+    blob = torch.load(out / "policy.pt", weights_only=True)
+    del blob["discomfort_factor"]
+    torch.save(blob, tmp_path / "old.pt")
+    assert resolve_policy(str(tmp_path / "old.pt")).trained_world()["discomfort_factor"] == 0.5
 
 
 def test_training_never_plays_a_test_or_validation_crowd_and_seeds_keep_apart(trained):
