@@ -486,9 +486,11 @@ def test_policies_are_tested_with_the_discomfort_factor_of_their_rows(trained, t
     assert resolve_policy(str(out)).trained_world()["discomfort_factor"] == (0.5, 1.5, 2.5)
     shipped = resolve_policy("pretrained:casn-dqn")
     assert shipped.trained_world()["discomfort_factor"] == 0.5
-    blob = torch.load(out / "policy.pt", weights_only=True)
+    from casn_marl.checkpoint import load_checkpoint, save_checkpoint
+
+    blob = load_checkpoint(out / "policy.pt")
     del blob["discomfort_factor"]
-    torch.save(blob, tmp_path / "old.pt")
+    save_checkpoint(tmp_path / "old.pt", blob)
     assert resolve_policy(str(tmp_path / "old.pt")).trained_world()["discomfort_factor"] == 0.5
 
 
