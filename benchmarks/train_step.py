@@ -36,14 +36,17 @@ from casn_marl.training.config import ALGORITHMS, load_config
 #: The learners timed, each with its trainer file's settings (``trainers/<learner>.toml``).
 ALGOS = ("casn-ppo", "casn-trpo", "casn-dqn", "casn-dqn-q")
 ROOT = Path(__file__).resolve().parents[1]
+#: Wall time, or with ``--clock cpu`` this process's CPU time (for a shared machine; the
+#: rows run on ``--threads`` torch threads, so read CPU-time rates with one).
+CLOCK = time.perf_counter
 
 
 def rollout_rate(env: CASNEnv, steps: int) -> float:
     """Random-policy env-steps/s of ``env`` (after one warm-up)."""
     env.rollout(2, break_when_any_done=False)
-    t = time.perf_counter()
+    t = CLOCK()
     env.rollout(steps, break_when_any_done=False)
-    return env.batch_size[0] * steps / (time.perf_counter() - t)
+    return env.batch_size[0] * steps / (CLOCK() - t)
 
 
 def network_rate(env: CASNEnv, repeats: int = 3) -> float:
@@ -53,10 +56,10 @@ def network_rate(env: CASNEnv, repeats: int = 3) -> float:
     value = make_value_module()
     with torch.no_grad():
         value(batch)
-        t = time.perf_counter()
+        t = CLOCK()
         for _ in range(repeats):
             value(batch)
-    return repeats * batch.shape[0] / (time.perf_counter() - t)
+    return repeats * batch.shape[0] / (CLOCK() - t)
 
 
 def lookahead_rate(env: CASNEnv, repeats: int = 2, compile: bool = False) -> float:
@@ -67,10 +70,10 @@ def lookahead_rate(env: CASNEnv, repeats: int = 2, compile: bool = False) -> flo
     if compile:
         value = CompiledValue(value)
     sarl_lookahead(env.world, value)
-    t = time.perf_counter()
+    t = CLOCK()
     for _ in range(repeats):
         sarl_lookahead(env.world, value)
-    return repeats * env.batch_size[0] / (time.perf_counter() - t)
+    return repeats * env.batch_size[0] / (CLOCK() - t)
 
 
 def training_rate(
@@ -97,9 +100,9 @@ def training_rate(
     frames = cfg.collector.frames
     cfg.frames = frames
     train(cfg, out / algo, progress=False)  # batch 1: start-up
-    t = time.perf_counter()
+    t = CLOCK()
     train(None, out / algo, resume=True, progress=False, frames=frames * (batches + 1))
-    return frames * batches / (time.perf_counter() - t)
+    return frames * batches / (CLOCK() - t)
 
 
 def main() -> None:
@@ -113,9 +116,12 @@ def main() -> None:
         action="store_true",
         help="add the value learner's rows with its torch.compile'd scoring",
     )
+    p.add_argument("--clock", choices=("wall", "cpu"), default="wall", help="what times the rows")
     p.add_argument("--csv", help="also write the table here")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
+    global CLOCK
+    CLOCK = time.process_time if args.clock == "cpu" else time.perf_counter
     b = args.num_envs
     print(
         f"# {platform.processor() or platform.machine()}, {torch.get_num_threads()} torch thread(s), B={b}"
