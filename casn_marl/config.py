@@ -31,6 +31,11 @@ KINEMATICS = ("holonomic", "unicycle")
 ROBOT_ACTIONS = ("discrete", "continuous")
 ACTION_FRAMES = ("world", "goal")
 AGGREGATIONS = ("worst", "sum")
+WORKER_REWARDS = ("goal", "progress")
+#: ``"robot"``: CrowdNav's rule, the robot's success, collision or timeout ends the
+#: episode; ``"workers"``: each worker is done at its goal, and the episode ends when every
+#: worker is done or at the timeout (the multi-agent mode).
+EPISODE_ENDS = ("robot", "workers")
 #: ``randomize_attributes`` draws each worker's v_pref (m/s) uniformly in this range, as
 #: CrowdNav does; its top is the fastest a worker can then be commanded.
 RANDOM_V_PREF = (0.5, 1.5)
@@ -129,6 +134,16 @@ class CrowdConfig:
             world-frame action leads to the goal, so the model-free learners use ``"goal"``.
         observe_worker_type: include the type one-hot and zone columns in the robot's rows.
         gamma: discount of CrowdNav's return, applied as gamma**(t * dt * v_pref).
+        worker_reward: ``"goal"`` (``worker_goal_reward`` on arrival, else 0) or
+            ``"progress"`` (dense, for learning workers; see
+            :func:`~casn_marl.world.rules.worker_step`).
+        worker_progress_weight: ``"progress"``: reward per metre gained toward the goal.
+        worker_goal_bonus: ``"progress"``: reward on reaching the goal.
+        worker_collision_penalty: ``"progress"``: reward of a step overlapping another worker.
+        worker_robot_collision_penalty: ``"progress"``: reward of a collision with the robot.
+        worker_comfort_weight: ``"progress"``: penalty per m/s of velocity change (0: none).
+        episode_end: ``"robot"`` (CrowdNav) or ``"workers"`` (per-worker termination, the
+            multi-agent mode; :data:`EPISODE_ENDS`).
     """
 
     n_humans: int | Sequence[int] = 5
@@ -166,6 +181,13 @@ class CrowdConfig:
     action_frame: str = "world"
     observe_worker_type: bool = True
     gamma: float = 0.9
+    worker_reward: str = "goal"
+    worker_progress_weight: float = 1.0
+    worker_goal_bonus: float = 1.0
+    worker_collision_penalty: float = -0.25
+    worker_robot_collision_penalty: float = -0.25
+    worker_comfort_weight: float = 0.0
+    episode_end: str = "robot"
     extra: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -189,6 +211,8 @@ class CrowdConfig:
             ("kinematics", KINEMATICS),
             ("robot_action", ROBOT_ACTIONS),
             ("aggregation", AGGREGATIONS),
+            ("worker_reward", WORKER_REWARDS),
+            ("episode_end", EPISODE_ENDS),
         ):
             value = getattr(self, name)
             if not isinstance(value, str) or value not in choices:
@@ -230,8 +254,19 @@ class CrowdConfig:
             setattr(self, name, _real(name, getattr(self, name), low=0, strict=True))
         for name in ("timeout_margin", "orca_safety_space", "uniform_zone"):
             setattr(self, name, _real(name, getattr(self, name), low=0))
-        for name in ("success_reward", "collision_penalty", "worker_goal_reward"):
+        for name in (
+            "success_reward",
+            "collision_penalty",
+            "worker_goal_reward",
+            "worker_progress_weight",
+            "worker_goal_bonus",
+            "worker_collision_penalty",
+            "worker_robot_collision_penalty",
+        ):
             setattr(self, name, _real(name, getattr(self, name)))
+        self.worker_comfort_weight = _real(
+            "worker_comfort_weight", self.worker_comfort_weight, low=0
+        )
         if self.timeout_margin >= self.time_limit:
             raise ValueError(
                 f"timeout_margin: must be smaller than time_limit, got "

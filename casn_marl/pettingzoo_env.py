@@ -129,6 +129,11 @@ class CASNParallelEnv(ParallelEnv):
             0/1 int8.
         dtype: the world's floating dtype, ``torch.float32`` or ``torch.float64`` (exact
             replay of float64 simulators); observation and state spaces follow it.
+        workers_as_agents: the multi-agent mode: defaults ``episode_end="workers"`` (a
+            worker at its goal is terminated and leaves ``agents``; the robot's success or
+            collision no longer ends the episode, which ends when every worker is done or
+            at the timeout) and ``worker_reward="progress"`` (a dense worker reward); pass
+            either field to override it. The robot still acts on every step.
         **config: any other :class:`~casn_marl.config.CrowdConfig` field (an unknown one
             raises ``ValueError`` naming it).
 
@@ -193,8 +198,15 @@ class CASNParallelEnv(ParallelEnv):
         max_cycles: int | None = None,
         info_dtype: torch.dtype | None = None,
         dtype: torch.dtype = torch.float32,
+        workers_as_agents: bool = False,
         **config,
     ):
+        if not isinstance(workers_as_agents, bool | np.bool_):
+            raise ValueError(
+                f"workers_as_agents: expected True or False, got {workers_as_agents!r}"
+            )
+        if workers_as_agents:
+            config = {"episode_end": "workers", "worker_reward": "progress", **config}
         self.observation_mode = check_observation_mode(observation_mode)
         if info_dtype is not None and info_dtype not in _NUMPY_FLOAT:
             raise ValueError(
@@ -451,9 +463,18 @@ class CASNParallelEnv(ParallelEnv):
         rewards = {ROBOT: float(result.reward.item()), **rewards}
         terminations = dict.fromkeys(stepped, terminated)
         truncations = dict.fromkeys(stepped, truncated)
+        arrived = []
+        if self.config.episode_end == "workers":  # a worker at its goal is done alone
+            at_goal = result.worker_terminated[0].numpy()
+            arrived = [name for name in stepped[1:] if at_goal[self._slot[name]]]
+            for name in arrived:
+                terminations[name], truncations[name] = True, False
         if terminated or truncated:
             self.agents = []
             self._live = set()
+        elif arrived:
+            self.agents = [name for name in stepped if name not in arrived]
+            self._live = set(self.agents)
         if self.render_mode == "human":
             self.render()
         return observations, rewards, terminations, truncations, infos

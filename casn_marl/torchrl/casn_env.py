@@ -92,6 +92,29 @@ __all__ = ["CASNEnv", "HumanPolicyModule"]
 INFO_KEYS = STEP_INFO_KEYS
 
 
+def _default_slots(max_humans, n_humans, curriculum, workers_as_agents: bool):
+    """The worker slots N when ``max_humans`` is None: the largest count asked for (the
+    curriculum's, else ``n_humans``'), at least 10 for the robot alone (its default)."""
+    if max_humans is not None:
+        return max_humans
+    if curriculum is not None:
+        largest = curriculum.max_count
+    else:
+        counts = n_humans if isinstance(n_humans, tuple | list) else (n_humans,)
+        # A bad count is named by the config's own checks.
+        largest = max((n for n in counts if isinstance(n, int)), default=0)
+    return largest if workers_as_agents else max(10, largest)
+
+
+def _group_name(name) -> str:
+    """The workers' group name, checked: a non-empty string other than the env's own
+    groups and keys."""
+    taken = ("robot", "curriculum", "done", "terminated", "truncated", "next")
+    if not isinstance(name, str) or not name or name in taken:
+        raise ValueError(f"worker_group: expected a non-empty name not in {taken}, got {name!r}")
+    return name
+
+
 class CASNEnv(EnvBase):
     """CrowdNav's crossing with construction workers, ``num_envs`` at once, for TorchRL.
 
@@ -99,7 +122,11 @@ class CASNEnv(EnvBase):
         num_envs: B, the env batch size.
         n_humans: workers per env: an int, or a sequence each env draws from (by its
             episode seed) at every reset. Ignored when a curriculum is given.
-        max_humans: worker slots N (observations are padded to it, with a mask).
+        max_humans: worker slots N (observations are padded to it, with a mask). None
+            (default): with ``workers_as_agents``, the largest count of ``n_humans`` (or
+            of the curriculum's stages), so the ``"worker"`` group holds exactly the
+            agents asked for; robot-only, 10 (or that count, if larger). Padded slots
+            (a larger ``max_humans``) are inactive: ``("worker", "mask")`` says which.
         device: torch device of the world and of every TensorDict.
         seed: base of the episode seeds (see the module docstring); None draws one.
         human_policy: the scripted workers (a name from
@@ -107,7 +134,15 @@ class CASNEnv(EnvBase):
             it runs inside ``_step`` unless ``workers_as_agents`` gives the actions.
         reward: ``"casn"`` (eq. 4, per-type zones) or ``"uniform"`` (CrowdNav).
         workers_as_agents: add the ``"worker"`` group; its ``("worker", "action")``
-            velocities ``[B, N, 2]`` override the human policy for every worker.
+            velocities ``[B, N, 2]`` override the human policy for every worker. It also
+            defaults two config fields to the multi-agent mode (pass them to override):
+            ``episode_end="workers"`` (each worker is done at its goal, the episode ends
+            when all are or at the timeout; the robot's success or collision no longer
+            ends it) and ``worker_reward="progress"`` (a dense worker reward, see
+            :func:`~casn_marl.world.rules.worker_step`).
+        worker_group: the name of the workers' group (``"worker"``); ``"agents"`` gives
+            the keys of VMAS scripts (TorchRL's ``mappo_ippo.py``): ``("agents",
+            "observation")``, ``("agents", "action")``, ...
         curriculum: a :class:`~casn_marl.curriculum.DensityCurriculum` or the path of a
             curriculum TOML file; it then sets each env's worker count at reset.
         dtype: floating dtype of the world (``torch.float32`` or ``torch.float64``).
@@ -160,7 +195,7 @@ class CASNEnv(EnvBase):
         self,
         num_envs: int,
         n_humans=5,
-        max_humans: int = 10,
+        max_humans: int | None = None,
         device="cpu",
         seed: int | None = None,
         human_policy="orca",
@@ -174,6 +209,7 @@ class CASNEnv(EnvBase):
         robot_policy=None,
         info_dtype: torch.dtype | None = None,
         max_steps: int | None = None,
+        worker_group: str = "worker",
         **config,
     ):
         self.observation_mode = check_observation_mode(observation_mode)
@@ -193,6 +229,12 @@ class CASNEnv(EnvBase):
             n_humans = tuple(n_humans)
         if max_steps is not None:
             max_steps = checks.check_int("max_steps", max_steps, low=2)
+        if curriculum is not None and not isinstance(curriculum, DensityCurriculum):
+            curriculum = DensityCurriculum.from_file(curriculum, max_humans=max_humans)
+        max_humans = _default_slots(max_humans, n_humans, curriculum, workers_as_agents)
+        if workers_as_agents:
+            config = {"episode_end": "workers", "worker_reward": "progress", **config}
+        self.worker_group = _group_name(worker_group)
         cfg = CrowdConfig.from_kwargs(
             n_humans=n_humans, max_humans=max_humans, reward=reward, **config
         )
@@ -201,8 +243,6 @@ class CASNEnv(EnvBase):
             # k = max_steps, half a step from either side of float rounding.
             cfg = cfg.replace(time_limit=cfg.timeout_margin + (max_steps - 1.5) * cfg.time_step)
         self.robot_policy, cfg = checks.scripted_robot(robot_policy, cfg, workers_as_agents)
-        if curriculum is not None and not isinstance(curriculum, DensityCurriculum):
-            curriculum = DensityCurriculum.from_file(curriculum, max_humans=max_humans)
         if curriculum is not None and curriculum.max_count > cfg.max_humans:
             raise ValueError(
                 f"curriculum: a stage needs {curriculum.max_count} workers, "
@@ -451,7 +491,7 @@ class CASNEnv(EnvBase):
             discrete = self.config.robot_action == "discrete"
             action = action.reshape(b) if discrete else action.reshape(b, 2)
         worker_velocity = (
-            checks.required(self, tensordict, ("worker", "action"))
+            checks.required(self, tensordict, (self.worker_group, "action"))
             if self.workers_as_agents
             else None
         )
@@ -473,6 +513,7 @@ class CASNEnv(EnvBase):
             live = torch.zeros(b, dtype=torch.bool, device=self.device)
             terminated, truncated = self._terminated.clone(), self._truncated.clone()
             frame.reward = frame.worker_reward = None  # TorchRL wants no reward at reset
+            frame.worker_info = None
             info = self._reset_info(env_ids)
             episode = self._episode_template()
         else:
@@ -486,6 +527,7 @@ class CASNEnv(EnvBase):
                 result.worker_reward,
                 result.info,
             )
+            frame.worker_info = result.worker_info
             ended = (terminated | truncated) & live
             episode = {
                 k: torch.where(ended.view(b, *(1,) * (v.ndim - 1)), v, torch.zeros_like(v))
@@ -540,8 +582,9 @@ class CASNEnv(EnvBase):
                 "with observation_mode='dict'"
             )
         if policy is None:
-            return HumanPolicyModule(self.world.human_policy, self.config)
-        return HumanPolicyModule(make_human_policy(policy, self.config), self.config)
+            return HumanPolicyModule(self.world.human_policy, self.config, self.worker_group)
+        policy = make_human_policy(policy, self.config)
+        return HumanPolicyModule(policy, self.config, self.worker_group)
 
     @property
     def max_steps(self) -> int:
@@ -556,7 +599,7 @@ class CASNEnv(EnvBase):
         ["worker_0", ...]`` (N names); a scripted robot (``robot_policy``) is no group."""
         groups = {} if self.robot_policy is not None else {"robot": ["robot_0"]}
         if self.workers_as_agents:
-            groups["worker"] = [f"worker_{i}" for i in range(self.config.max_humans)]
+            groups[self.worker_group] = [f"worker_{i}" for i in range(self.config.max_humans)]
         return groups
 
     @property

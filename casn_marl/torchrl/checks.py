@@ -214,7 +214,7 @@ def checked_actions(env, tensordict: TensorDictBase):
         action = checked_robot_action(env, tensordict)
     if not env.workers_as_agents:
         return action, None
-    key = ("worker", "action")
+    key = (env.worker_group, "action")
     velocity = checked_tensor(env, tensordict, key)
     expected = (b, cfg.max_humans, 2)
     if velocity.shape != expected:

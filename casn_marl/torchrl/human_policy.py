@@ -27,6 +27,7 @@ class HumanPolicyModule(TensorDictModuleBase):
     Args:
         policy: a :class:`~casn_marl.humans.HumanPolicy`.
         config: the env's :class:`~casn_marl.config.CrowdConfig`.
+        group: the workers' group name (the env's ``worker_group``; ``"worker"`` above).
     """
 
     in_keys = [
@@ -37,18 +38,22 @@ class HumanPolicyModule(TensorDictModuleBase):
     ]
     out_keys = [("worker", "action")]
 
-    def __init__(self, policy, config: CrowdConfig):
+    def __init__(self, policy, config: CrowdConfig, group: str = "worker"):
         super().__init__()
         if policy is None:
             raise ValueError("human_policy_module: the env has no scripted human policy")
         self.policy = policy
         self.config = config
+        self.group = group
+        if group != "worker":  # the class's keys, renamed for this instance
+            self.in_keys = [(group, *key[1:]) for key in type(self).in_keys]
+            self.out_keys = [(group, "action")]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        own = tensordict.get(("worker", "observation", "own"))
-        others = tensordict.get(("worker", "observation", "others"))
-        seen = tensordict.get(("worker", "observation", "others_mask"))
-        active = tensordict.get(("worker", "mask"))
+        own = tensordict.get((self.group, "observation", "own"))
+        others = tensordict.get((self.group, "observation", "others"))
+        seen = tensordict.get((self.group, "observation", "others_mask"))
+        active = tensordict.get((self.group, "mask"))
         lead = own.shape[:-2]
         n = own.shape[-2]
         own, others = own.reshape(-1, n, WORKER_OWN_DIM), others.reshape(-1, n, n + 1, 5)
@@ -74,5 +79,5 @@ class HumanPolicyModule(TensorDictModuleBase):
             config=self.config,
         )
         action = self.policy(state).to(own.dtype)
-        tensordict.set(("worker", "action"), action.reshape(*lead, n, 2))
+        tensordict.set((self.group, "action"), action.reshape(*lead, n, 2))
         return tensordict

@@ -63,6 +63,8 @@ class Frame:
         reward: ``[B]`` or None (at reset); worker_reward: ``[B, N]`` or None.
         info: the ``("robot", "info")`` entries, ``[B, ...]`` each.
         episode: the ``("robot", "episode")`` entries, ``[B, ...]`` each.
+        worker_info: the workers' per-step events (``StepResult.worker_info``,
+            ``[B, N]`` bool each), or None (a reset: none happened).
         env: the :class:`~casn_marl.torchrl.CASNEnv` (its world and curriculum state).
     """
 
@@ -76,6 +78,7 @@ class Frame:
         "worker_reward",
         "info",
         "episode",
+        "worker_info",
         "env",
     )
 
@@ -240,7 +243,8 @@ def _worker_rows(rows: _Rows, env, info_specs) -> None:
     info specs when they are repeated for every worker (``info_dtype``), else None."""
     cfg, n, b, dev, f = env.config, env.config.max_humans, env.num_envs, env.device, env.dtype
     wn = (n,)
-    worker = ("worker",)
+    g = env.worker_group
+    worker = (g,)
     rows.groups[worker] = rows.groups[(*worker, "observation")] = wn
 
     def flag(*shape):
@@ -251,7 +255,7 @@ def _worker_rows(rows: _Rows, env, info_specs) -> None:
 
     if env.observation_mode == "flat":
         rows.add(
-            ("worker", "observation"),
+            (g, "observation"),
             "observation",
             real(*wn, worker_flat_dim(cfg)),
             lambda fr: flatten(fr.wobs, WORKER_PARTS, lead=2),
@@ -265,25 +269,20 @@ def _worker_rows(rows: _Rows, env, info_specs) -> None:
         rows.each(
             (*worker, "observation"), "observation", parts, lambda name: lambda fr: fr.wobs[name]
         )
-    rows.add(("worker", "mask"), "observation", flag(*wn), lambda fr: fr.env.world.active.clone())
+    rows.add((g, "mask"), "observation", flag(*wn), lambda fr: fr.env.world.active.clone())
     # Randomized workers prefer up to RANDOM_V_PREF[1]; the world caps each at its own.
     v_max = RANDOM_V_PREF[1] if cfg.randomize_attributes else cfg.human_v_pref
     velocity = Bounded(-v_max, v_max, shape=(*wn, 2), dtype=f, device=dev)
-    rows.add(("worker", "action"), "action", velocity)
-    rows.each(
-        worker,
-        "done",
-        {key: flag(*wn, 1) for key in _DONE},
-        lambda key: lambda fr: getattr(fr, key).view(b, 1, 1).expand(b, n, 1).clone(),
-    )
+    rows.add((g, "action"), "action", velocity)
+    rows.each(worker, "done", {key: flag(*wn, 1) for key in _DONE}, _worker_done(env))
     rows.add(
-        ("worker", "reward"),
+        (g, "reward"),
         "reward",
         real(*wn, 1),
         lambda fr: None if fr.worker_reward is None else fr.worker_reward.unsqueeze(-1),
     )
+    rows.groups[(*worker, "info")] = wn
     if info_specs is not None:  # the env's infos as every worker sees them
-        rows.groups[(*worker, "info")] = wn
         specs = {
             name: Unbounded(shape=(*wn, *spec.shape[1:]), dtype=spec.dtype, device=dev)
             for name, spec in info_specs.items()
@@ -294,6 +293,39 @@ def _worker_rows(rows: _Rows, env, info_specs) -> None:
             return lambda fr: fr.info[name].unsqueeze(1).expand(b, n, *rest).clone()
 
         rows.each((*worker, "info"), "observation", specs, seen_by_every_worker)
+    # Each worker's own events of the step (a logger averages them: rates per worker-step).
+    m = env.info_dtype
+    event = (lambda: flag(*wn)) if m is None else (lambda: Unbounded(wn, dtype=m, device=dev))
+    cast = (lambda t: t) if m is None else (lambda t: t.to(m))
+
+    def own_event(name):
+        def get(fr):
+            if fr.worker_info is None:
+                return cast(torch.zeros(b, n, dtype=torch.bool, device=dev))
+            return cast(fr.worker_info[name].clone())
+
+        return get
+
+    names = ("at_goal", "arrived", "collision_worker", "collision_robot")
+    rows.each((*worker, "info"), "observation", {k: event() for k in names}, own_event)
+
+
+def _worker_done(env):
+    """The getter factory of the workers' ``done / terminated / truncated`` ``[B, N, 1]``:
+    the env's flags for every worker (``episode_end="robot"``), or each worker's own
+    (``"workers"``): terminated at its goal (inactive slots when the env terminates),
+    truncated at the timeout if not terminated."""
+    b, n = env.num_envs, env.config.max_humans
+    if env.config.episode_end == "robot":
+        return lambda key: lambda fr: getattr(fr, key).view(b, 1, 1).expand(b, n, 1).clone()
+
+    def flags(fr):
+        world = fr.env.world
+        terminated = (world.reached & world.active) | fr.terminated[:, None]
+        truncated = fr.truncated[:, None] & ~terminated
+        return {"terminated": terminated, "truncated": truncated, "done": terminated | truncated}
+
+    return lambda key: lambda fr: flags(fr)[key].unsqueeze(-1)
 
 
 class Layout:

@@ -47,9 +47,11 @@ _MAX_CHUNKS = 16
 
 
 def banks_trajectories(config: CrowdConfig, human_policy) -> bool:
-    """Whether a crowd under ``human_policy`` is a pure function of seed and config."""
+    """Whether a crowd under ``human_policy`` is a pure function of seed and config (not
+    with ``episode_end="workers"``, where a worker at its goal stops)."""
     return (
         not config.humans_see_robot
+        and config.episode_end == "robot"
         and human_policy is not None
         and type(human_policy) in STATELESS_POLICIES
     )

@@ -18,13 +18,14 @@ from __future__ import annotations
 
 import operator
 
+import numpy as np
 import torch
 
 from ..arrays import NUMPY, TORCH
 from .bank import banks_trajectories
-from .rules import Tables, observe_robot, observe_workers, worker_goal_reward, world_step
+from .rules import Tables, observe_robot, observe_workers, worker_step, world_step
 from .state import WORLD_STATE_FIELDS, WorldState
-from .world import CrowdWorld, StepResult
+from .world import CrowdWorld, StepResult, _worker_info, ended
 
 __all__ = ["HostCrowdWorld"]
 
@@ -99,6 +100,10 @@ class HostCrowdWorld(CrowdWorld):
         live = ~done
         command = self._host_commands(live, worker_velocity, worker_override)
         velocity = command.detach().numpy() if isinstance(command, torch.Tensor) else command
+        if self.config.episode_end == "workers":  # a worker done at its goal stands there
+            velocity = np.where(self._host("reached")[..., None], 0.0, velocity)
+            velocity = velocity.astype(self._host("position").dtype, copy=False)
+            command = velocity
         state = self.state(NUMPY)
         tables = Tables(*map(self._host, Tables._fields))
         step, metrics = world_step(
@@ -115,24 +120,29 @@ class HostCrowdWorld(CrowdWorld):
         else:
             self._set_host("velocity", command)
         reached = self._host("reached")
-        worker_reward, at_goal = worker_goal_reward(
-            new.position, self._host("goal"), self._host("radius"), self._host("active"),
-            reached, live, self.config.worker_goal_reward,
-        )  # fmt: skip
-        reached |= at_goal  # in place: the tensor's memory
+        workers = worker_step(
+            state, new.position, velocity, step.separation, reached, live, self.config
+        )
+        reached |= workers.at_goal  # in place: the tensor's memory
         timeout, collision, success = step.outcome
-        terminated = collision | success
-        info, episode = self._account(step.reward, metrics, collision, success, timeout, live)
-        self._set_host("done", done | terminated | timeout)
+        active = self._host("active")
+        terminated, truncated = ended(
+            reached, active, collision, success, timeout, live, self.config
+        )
+        info, episode = self._account(step.reward, metrics, collision, success, truncated, live)
+        self._set_host("done", done | terminated | truncated)
         # Back to tensors, sharing the arrays' memory.
-        reward, worker_reward, separation, live, terminated = _tensors(
-            step.reward, worker_reward, step.separation, live, terminated
+        reward, worker_reward, separation, live, terminated, worker_terminated = _tensors(
+            step.reward, workers.reward, step.separation, live, terminated, reached & active
         )
         info = dict(zip(info, _tensors(*info.values()), strict=True))
         episode = dict(zip(episode, _tensors(*episode.values()), strict=True))
+        worker_info = _worker_info(workers)
+        worker_info = dict(zip(worker_info, _tensors(*worker_info.values()), strict=True))
         return StepResult(
-            reward, worker_reward, terminated, info["timeout"], separation, info, episode, live
-        )
+            reward, worker_reward, terminated, info["timeout"], separation, info, episode, live,
+            worker_terminated, worker_info,
+        )  # fmt: skip
 
     def _host_commands(self, live, worker_velocity, worker_override):
         """The step's worker commands: a numpy array when read from the bank alone, else

@@ -55,6 +55,8 @@ __all__ = [
     "world_step",
     "cap_worker_velocity",
     "worker_goal_reward",
+    "WorkerStep",
+    "worker_step",
     "observe_robot",
     "worker_observation_tables",
     "observe_workers",
@@ -453,6 +455,84 @@ def worker_goal_reward(position, goal, radius, active, reached, live, reward: fl
     at_goal = (xp.norm(position - goal) < radius) & active
     first = at_goal & ~reached & live[:, None]
     return xp.like_float(first, position) * reward, at_goal
+
+
+class WorkerStep(NamedTuple):
+    """The workers' side of a step (:func:`worker_step`), each ``[B, N]``.
+
+    Attributes:
+        reward: each worker's reward (0 for inactive slots, envs that did not step and,
+            under ``worker_reward="progress"``, workers already at their goal).
+        at_goal: who is at the goal now (to merge into ``reached``).
+        arrived: who reached the goal for the first time in this step.
+        collision_worker: who overlaps another active worker after the step.
+        collision_robot: who collided with the robot along the step.
+
+    The two collisions are computed only where they matter (``worker_reward="progress"``
+    or ``episode_end="workers"``), else all False.
+    """
+
+    reward: torch.Tensor
+    at_goal: torch.Tensor
+    arrived: torch.Tensor
+    collision_worker: torch.Tensor
+    collision_robot: torch.Tensor
+
+
+def worker_step(state: WorldState, position, velocity, separation, reached, live, config):
+    """The workers' reward and events of one step: the one worker reward rule.
+
+    ``config.worker_reward`` picks the reward: ``"goal"`` (:func:`worker_goal_reward`:
+    ``worker_goal_reward`` on the first arrival, else 0; the default) or ``"progress"``, a
+    dense reward for multi-agent learners: per step, ``worker_progress_weight`` times the
+    distance gained toward the goal (m), ``worker_goal_bonus`` on the first arrival,
+    ``worker_collision_penalty`` when overlapping another worker after the step,
+    ``worker_robot_collision_penalty`` on a collision with the robot along the step, and
+    ``-worker_comfort_weight`` times the change of velocity (m/s). A worker already at its
+    goal before the step gets 0.
+
+    Args:
+        state: ``[B]`` the world before the step.
+        position, velocity: ``[B, N, 2]`` the workers' after the step.
+        separation: ``[B, N]`` each worker's separation from the robot along the step.
+        reached: ``[B, N]`` bool, who had reached the goal before the step.
+        live: ``[B]`` bool, the envs that stepped.
+        config: the :class:`~casn_marl.config.CrowdConfig`.
+
+    Returns:
+        A :class:`WorkerStep`.
+    """
+    xp = namespace(separation)
+    active = state.active
+    live_slot = active & live[:, None]
+    reward, at_goal = worker_goal_reward(
+        position, state.goal, state.radius, active, reached, live, config.worker_goal_reward
+    )
+    arrived = at_goal & ~reached & live[:, None]
+    if config.worker_reward == "goal" and config.episode_end == "robot":
+        # CrowdNav's mode reads no worker event: none is computed in its hot path.
+        none = xp.zeros_like(arrived)
+        return WorkerStep(reward, at_goal, arrived, none, none)
+    # Pairs overlapping after the step: [B, N, N], a worker's own pair excluded.
+    gap = xp.norm(position[:, :, None, :] - position[:, None, :, :])
+    touching = gap < state.radius[:, :, None] + state.radius[:, None, :]
+    touching = touching & active[:, :, None] & active[:, None, :]
+    others = xp.sum(xp.like_float(touching, position), -1) - xp.like_float(active, position)
+    collision_worker = (others > 0.5) & live_slot
+    collision_robot = (separation < 0) & live_slot
+    if config.worker_reward == "progress":
+        progress = xp.norm(state.position - state.goal) - xp.norm(position - state.goal)
+        dense = config.worker_progress_weight * progress
+        dense = dense + config.worker_goal_bonus * xp.like_float(arrived, position)
+        dense = dense + config.worker_collision_penalty * xp.like_float(collision_worker, position)
+        dense = dense + config.worker_robot_collision_penalty * xp.like_float(
+            collision_robot, position
+        )
+        if config.worker_comfort_weight:
+            change = xp.norm(velocity - state.velocity)
+            dense = dense - config.worker_comfort_weight * change
+        reward = xp.where(live_slot & ~reached, dense, 0.0)
+    return WorkerStep(reward, at_goal, arrived, collision_worker, collision_robot)
 
 
 def worker_observation_tables(state: WorldState, zones, humans_see_robot: bool) -> tuple:

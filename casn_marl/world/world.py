@@ -31,8 +31,8 @@ from .rules import (
     decode_action,
     observe_robot,
     observe_workers,
-    worker_goal_reward,
     worker_observation_tables,
+    worker_step,
     world_step,
 )
 from .state import EPISODE_FIELDS, STATE_FIELDS, WORLD_STATE_FIELDS, CrowdWorldState, WorldState
@@ -59,6 +59,10 @@ class StepResult:
         episode: per-episode entries (:data:`~casn_marl.metrics.EPISODE_KEYS`) as of this
             step; meaningful where ``done``.
         live: ``[B]`` envs that actually stepped (those already done did not).
+        worker_terminated: ``[B, N]`` bool, each worker at its goal (its own end under
+            ``config.episode_end="workers"``; never for inactive slots).
+        worker_info: per-step ``[B, N]`` bool worker events: ``at_goal``, ``arrived``
+            (first arrival in this step), ``collision_worker``, ``collision_robot``.
     """
 
     reward: torch.Tensor
@@ -69,10 +73,22 @@ class StepResult:
     info: dict
     episode: dict
     live: torch.Tensor
+    worker_terminated: torch.Tensor | None = None
+    worker_info: dict | None = None
 
     @property
     def done(self) -> torch.Tensor:
         return self.terminated | self.truncated
+
+
+def ended(reached, active, collision, success, timeout, live, config) -> tuple:
+    """``(terminated [B], truncated [B])`` of a step from its outcome: CrowdNav's rule (the
+    robot's collision or success, the timeout), or with ``config.episode_end="workers"``
+    every active worker at its goal (``reached``, after the step), else the timeout."""
+    if config.episode_end == "robot":
+        return collision | success, timeout
+    terminated = (reached | ~active).all(-1) & live
+    return terminated, timeout & ~terminated
 
 
 def _check_torch(xp) -> None:
@@ -111,6 +127,12 @@ def _worker_counts(n_humans, env_ids, config, max_humans: int):
             f"config: max_humans={config.max_humans}, this world has {max_humans} worker slots"
         )
     return n_humans
+
+
+def _worker_info(workers) -> dict:
+    """The :class:`StepResult` ``worker_info`` of a :class:`~casn_marl.world.rules.WorkerStep`."""
+    names = ("at_goal", "arrived", "collision_worker", "collision_robot")
+    return {k: getattr(workers, k) for k in names}
 
 
 class CrowdWorld:
@@ -498,7 +520,10 @@ class CrowdWorld:
         # Usually every env is live (views reset finished ones): then nothing is masked.
         all_live = bool(live.all())
         command = self._worker_commands(live, worker_velocity, worker_override)
-        step, metrics = world_step(self.state(), robot_action, command, self.tables, self.config)
+        if self.config.episode_end == "workers":  # a worker done at its goal stands there
+            command = torch.where(self.reached[..., None], 0.0, command)
+        before = self.state()
+        step, metrics = world_step(before, robot_action, command, self.tables, self.config)
         timeout, collision, success = step.outcome
         reward = step.reward
         if not all_live:  # finished envs stay frozen until reset, and report nothing
@@ -509,17 +534,19 @@ class CrowdWorld:
             if not all_live:
                 new = torch.where(live.view(-1, *(1,) * (new.dim() - 1)), new, getattr(self, k))
             setattr(self, k, new)
-        worker_reward, at_goal = worker_goal_reward(
-            self.position, self.goal, self.radius, self.active, self.reached, live,
-            self.config.worker_goal_reward,
-        )  # fmt: skip
-        self.reached |= at_goal
-        info, episode = self._account(reward, metrics, collision, success, timeout, live)
-        terminated = collision | success
-        self.done = self.done | terminated | timeout
-        return StepResult(
-            reward, worker_reward, terminated, timeout, step.separation, info, episode, live
+        workers = worker_step(
+            before, self.position, self.velocity, step.separation, self.reached, live, self.config
         )
+        self.reached |= workers.at_goal
+        terminated, truncated = ended(
+            self.reached, self.active, collision, success, timeout, live, self.config
+        )
+        info, episode = self._account(reward, metrics, collision, success, truncated, live)
+        self.done = self.done | terminated | truncated
+        return StepResult(
+            reward, workers.reward, terminated, truncated, step.separation, info, episode, live,
+            self.reached & self.active, _worker_info(workers),
+        )  # fmt: skip
 
     def _account(self, reward, metrics, collision, success, timeout, live) -> tuple[dict, dict]:
         """Add a step to the episode sums: ``(info, episode)`` of :class:`StepResult`."""

@@ -297,7 +297,9 @@ def test_human_policy_module_reproduces_the_scripted_workers():
     b, steps, seed = 3, 30, 21
     actions = _random_actions(steps, b, seed=2)
     scripted = CASNEnv(b, n_humans=[3, 6], max_humans=6, seed=seed)
-    marl = CASNEnv(b, n_humans=[3, 6], max_humans=6, seed=seed, workers_as_agents=True)
+    marl = CASNEnv(
+        b, n_humans=[3, 6], max_humans=6, seed=seed, workers_as_agents=True, episode_end="robot"
+    )
     policy = TensorDictSequential(_replay_policy(actions), marl.human_policy_module())
     a = scripted.rollout(steps, _replay_policy(actions), break_when_any_done=False)
     m = marl.rollout(steps, policy, break_when_any_done=False)

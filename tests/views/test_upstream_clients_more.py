@@ -279,17 +279,21 @@ def test_mappo_script_finds_every_key_and_shape_it_reads():
     for key in ("done", "terminated"):
         group = data["next", "worker", key]
         assert group.shape == reward_shape and group.dtype == torch.bool
-        # The tutorial's expansion of the shared flag rewrites the same values.
+        # Per-agent: a worker is done where the env is, and alone at its goal.
         shared = data["next", key].unsqueeze(-1).expand(reward_shape)
-        assert torch.equal(group, shared)
-    # utils/logging.py: the mean of every ("worker", "info") entry, read at the root.
+        assert bool((group | ~shared).all())
+    # utils/logging.py: the mean of every ("worker", "info") entry, read at the root: the
+    # env's infos as each worker sees them, and each worker's own events.
     info = data["worker", "info"]
-    assert set(info.keys()) == set(data["robot", "info"].keys())
+    own = {"at_goal", "arrived", "collision_worker", "collision_robot"}
+    assert set(info.keys()) == set(data["robot", "info"].keys()) | own
     for key, value in info.items():
         assert value.dtype == torch.float32, key
+        value.mean().item()
+        if key in own:
+            continue
         robot = data["robot", "info", key]
         assert torch.equal(value, robot.expand(*robot.shape[:2], 3, *robot.shape[3:])), key
-        value.mean().item()
     # ... and episode rewards where the shared done is set (max_steps ended some).
     done = data["next", "done"]
     assert done.any()

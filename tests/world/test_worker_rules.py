@@ -1,0 +1,134 @@
+"""The multi-agent rules of the world: the dense worker reward and per-worker termination
+(``worker_reward="progress"``, ``episode_end="workers"``), on torch and on the host."""
+
+import pytest
+import torch
+
+from casn_marl.config import CrowdConfig
+from casn_marl.world import CrowdWorld, HostCrowdWorld
+
+MARL = dict(worker_reward="progress", episode_end="workers")
+ROBOT = {"position": [0.0, -4.0], "goal": [0.0, 4.0]}
+
+
+def _random_worker_steps(world, steps, seed=0):
+    """``(non-zero, counted)``: worker-steps with a non-zero reward among the active
+    workers of live envs not yet at their goal, under uniform random commands."""
+    g = torch.Generator().manual_seed(seed)
+    b, n = world.batch_size, world.config.max_humans
+    world.reset(torch.arange(b))
+    nonzero = counted = 0
+    for t in range(steps):
+        counting = world.active & ~world.reached & ~world.done[:, None]
+        v = torch.rand(b, n, 2, generator=g) * 2 - 1
+        robot = torch.randint(0, 81, (b,), generator=g)
+        r = world.step(robot, v)
+        nonzero += int(((r.worker_reward != 0) & counting).sum())
+        counted += int(counting.sum())
+        if bool(world.done.any()):
+            ids = world.done.nonzero().squeeze(1)
+            world.reset(1000 + t * b + ids, ids)
+    return nonzero, counted
+
+
+def test_progress_reward_is_dense_under_random_actions():
+    nonzero, counted = _random_worker_steps(CrowdWorld(batch_size=16, n_humans=5, **MARL), 100)
+    assert counted > 1000 and nonzero / counted >= 0.5
+    # The goal-only reward is sparse: random workers almost never reach their goals.
+    nonzero, counted = _random_worker_steps(CrowdWorld(batch_size=16, n_humans=5), 100)
+    assert nonzero / counted < 0.05
+
+
+def test_progress_reward_terms():
+    cfg = dict(MARL, worker_goal_bonus=2.0, worker_collision_penalty=-0.5)
+    w = CrowdWorld(batch_size=1, n_humans=3, human_policy=None, **cfg)
+    crowd = {
+        "robot": ROBOT,
+        "workers": [
+            {"position": [-3.0, 0.0], "goal": [3.0, 0.0]},  # walks toward its goal
+            {"position": [2.0, 2.0], "goal": [2.0, 2.1]},  # arrives in one step
+            {"position": [2.0, -2.0], "goal": [-2.0, -2.0]},  # stands still
+        ],
+    }
+    w.reset_with_crowds([crowd], [0])
+    v = torch.tensor([[[1.0, 0.0], [0.0, 0.0], [0.0, 0.0]]])
+    r = w.step(torch.zeros(1, dtype=torch.int64), v)
+    assert r.worker_reward[0, 0] == pytest.approx(0.25)  # 1 m/s toward the goal for 0.25 s
+    assert r.worker_reward[0, 1] == pytest.approx(2.0)  # within its radius: the bonus
+    assert r.worker_reward[0, 2] == pytest.approx(0.0)
+    assert r.worker_info["arrived"][0].tolist() == [False, True, False]
+    assert bool(r.worker_terminated[0, 1]) and not bool(r.terminated[0])
+    r = w.step(torch.zeros(1, dtype=torch.int64), v)
+    assert r.worker_reward[0, 1] == 0.0  # done: nothing more
+    assert torch.equal(w.velocity[0, 1], torch.zeros(2))  # a done worker stands
+
+    two = {
+        "robot": ROBOT,
+        "workers": [
+            {"position": [0.0, 0.0], "goal": [3.0, 0.0]},
+            {"position": [0.5, 0.0], "goal": [-3.0, 0.0]},
+        ],
+    }
+    w = CrowdWorld(batch_size=1, n_humans=2, human_policy=None, **cfg)
+    w.reset_with_crowds([two], [0])
+    r = w.step(torch.zeros(1, dtype=torch.int64), torch.zeros(1, 2, 2))
+    assert r.worker_info["collision_worker"][0].tolist() == [True, True]
+    assert r.worker_reward[0].tolist() == pytest.approx([-0.5, -0.5])
+
+
+def test_robot_collision_is_penalised_and_does_not_end_the_episode():
+    w = CrowdWorld(batch_size=1, n_humans=1, human_policy=None, **MARL)
+    crowd = {"robot": ROBOT, "workers": [{"position": [0.0, -3.7], "goal": [3.0, -3.7]}]}
+    w.reset_with_crowds([crowd], [0])
+    r = w.step(torch.zeros(1, dtype=torch.int64), torch.zeros(1, 1, 2))
+    assert bool(r.info["collision"][0]) and bool(r.worker_info["collision_robot"][0, 0])
+    assert r.worker_reward[0, 0] == pytest.approx(-0.25)
+    assert not bool(r.done[0]) and not bool(w.done[0])
+    # CrowdNav's rule: the same collision ends the episode.
+    w = CrowdWorld(batch_size=1, n_humans=1, human_policy=None)
+    w.reset_with_crowds([crowd], [0])
+    assert bool(w.step(torch.zeros(1, dtype=torch.int64), torch.zeros(1, 1, 2)).terminated[0])
+
+
+def test_episode_ends_when_every_worker_is_at_its_goal():
+    w = CrowdWorld(batch_size=4, n_humans=[2, 4], max_humans=4, human_policy="linear", **MARL)
+    w.reset(torch.arange(4))
+    for _ in range(w.config.max_steps):
+        r = w.step(torch.zeros(4, dtype=torch.int64))  # the robot stands
+        ended = r.done & r.live
+        assert torch.equal(
+            r.terminated[ended], (w.reached | ~w.active)[ended].all(-1)
+        )  # terminated only when all arrived
+        if bool(w.done.all()):
+            break
+    assert bool(w.done.all()) and bool(r.worker_terminated.any())
+    assert torch.equal(w.reached, w.active)  # linear workers all arrive in 24 s
+
+
+def test_host_stepper_has_the_torch_bits_in_the_multi_agent_mode():
+    g = torch.Generator().manual_seed(1)
+    kwargs = dict(batch_size=1, n_humans=5, worker_comfort_weight=0.1, **MARL)
+    host, ref = HostCrowdWorld(**kwargs), CrowdWorld(**kwargs)
+    assert host.host_step
+    for w in (host, ref):
+        w.reset(torch.tensor([7]))
+    for _ in range(60):
+        v = torch.rand(1, 5, 2, generator=g) * 2 - 1
+        a = torch.randint(0, 81, (1,), generator=g)
+        x, y = host.step(a, v), ref.step(a, v)
+        for k in ("reward", "worker_reward", "terminated", "truncated", "worker_terminated"):
+            assert torch.equal(getattr(x, k), getattr(y, k)), k
+        for k in x.worker_info:
+            assert torch.equal(x.worker_info[k], y.worker_info[k]), k
+        assert torch.equal(host.position, ref.position)
+        if bool(ref.done[0]):
+            break
+
+
+def test_worker_fields_are_validated():
+    with pytest.raises(ValueError, match="worker_reward"):
+        CrowdConfig(worker_reward="dense")
+    with pytest.raises(ValueError, match="episode_end"):
+        CrowdConfig(episode_end="never")
+    with pytest.raises(ValueError, match="worker_comfort_weight"):
+        CrowdConfig(worker_comfort_weight=-1.0)
