@@ -109,6 +109,7 @@ nav:
       - casn_marl.actions: api/actions.md
       - casn_marl.geometry: api/geometry.md
       - casn_marl.arrays: api/arrays.md
+      - casn_marl.forking: api/forking.md
       - casn_marl.scenarios: api/scenarios.md
       - casn_marl.rng: api/rng.md
       - casn_marl.humans: api/humans.md
