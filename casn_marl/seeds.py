@@ -14,6 +14,9 @@ a test case. Every part of the package draws its seeds from the functions below:
   demonstrations never play the same crowd.
 - **A batched env** (:class:`~casn_marl.torchrl.CASNEnv`) with base ``s`` gives env ``b``'s
   ``k``-th automatic episode the seed :func:`batch_seeds` ``= s + k * num_envs + b``.
+- **A TorchRL ``ParallelEnv`` worker** ``w`` that builds its env with base ``s`` (the
+  same ``EnvCreator`` or function in every worker) plays the base :func:`worker_stream`
+  ``= s + w * WORKER_SEED_STRIDE``: workers never replay each other, worker 0 plays ``s``.
 - **The PettingZoo view** reset with seed ``S`` plays the stream ``S + k * 2**32``
   (:func:`stream_seed`, ``k = 0, 1, ...``) on its unseeded resets; two streams of seeds
   in ``[0, 2**32)`` never meet.
@@ -37,6 +40,7 @@ __all__ = [
     "run_seed_base",
     "batch_seeds",
     "stream_seed",
+    "worker_stream",
 ]
 
 #: CrowdNav's seed offsets: validation cases 0-99, test cases 1000-1499, training 2000+.
@@ -82,3 +86,10 @@ def stream_seed(seed: int, index) -> int | torch.Tensor:
     """Episode ``index`` (an int or an int64 tensor) of the stream of ``seed``:
     ``seed + index * 2**32``."""
     return seed + index * SEED_STREAM_STRIDE
+
+
+def worker_stream(base: int, worker: int) -> int:
+    """The base of episode seeds of process worker ``worker`` (0, 1, ...) whose env was
+    built with ``base``: ``base + worker * WORKER_SEED_STRIDE``, wrapped into int64."""
+    seed = base + worker * WORKER_SEED_STRIDE
+    return (seed + 2**63) % 2**64 - 2**63

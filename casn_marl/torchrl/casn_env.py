@@ -54,8 +54,12 @@ first reset of ``CASNEnv(500, seed=1000)`` plays CrowdNav's test cases 1000-1499
 ``torch.manual_seed``). :meth:`~torchrl.envs.EnvBase.set_seed` restarts the scheme
 from a new base (counters back to 0). Explicit seeds bypass the counters:
 ``env.reset_with_seeds(seeds)`` or a root ``"episode_seed" [B]`` entry in the reset
-TensorDict (read where ``"_reset"`` is set). When several collector workers build their
-env with the same ``seed``, give each a different one (e.g. ``create_env_kwargs``) or call
+TensorDict (read where ``"_reset"`` is set). An env built inside worker ``w`` of a
+TorchRL ``ParallelEnv`` (e.g. ``ParallelEnv(4, EnvCreator(lambda: CASNEnv(8, seed=0)))``)
+starts from :func:`~casn_marl.seeds.worker_stream` ``(seed, w) = seed + w * 2**29``
+instead (:attr:`parallel_worker`), so the workers never replay each other's crowds;
+worker 0 plays ``seed``'s. When several collector workers build their env with the same
+``seed``, give each a different one (e.g. ``create_env_kwargs``) or call
 ``collector.set_seed(...)``, else their episodes repeat each other.
 
 Curriculum: pass a :class:`~casn_marl.curriculum.DensityCurriculum` (or a TOML path);
@@ -66,6 +70,7 @@ trainer process decides and tells the env (also through ``MultiSyncCollector``).
 
 from __future__ import annotations
 
+import sys
 from os import PathLike
 
 import numpy as np
@@ -78,7 +83,7 @@ from ..curriculum import DensityCurriculum
 from ..humans import make_human_policy
 from ..metrics import STEP_INFO_KEYS, start_metrics
 from ..observations import check_observation_mode
-from ..seeds import batch_seeds
+from ..seeds import batch_seeds, worker_stream
 from ..world import HostCrowdWorld
 from . import checks
 from .env_state import STATE_KEYS, env_state, load_env_state
@@ -104,6 +109,24 @@ def _default_slots(max_humans, n_humans, curriculum, workers_as_agents: bool):
         # A bad count is named by the config's own checks.
         largest = max((n for n in counts if isinstance(n, int)), default=0)
     return largest if workers_as_agents else max(10, largest)
+
+
+# The functions in which TorchRL's ParallelEnv workers build their env (worker_idx local).
+_PARALLEL_WORKERS = ("_run_worker_pipe_shared_mem", "_run_worker_pipe_direct")
+
+
+def parallel_worker_index(depth: int = 40) -> int | None:
+    """The index of the TorchRL ``ParallelEnv`` worker whose env is being built on this
+    call stack (its ``worker_idx``), or None outside one."""
+    frame = sys._getframe(1)
+    for _ in range(depth):
+        if frame is None:
+            return None
+        if frame.f_code.co_name in _PARALLEL_WORKERS and "torchrl" in frame.f_code.co_filename:
+            index = frame.f_locals.get("worker_idx")
+            return int(index) if isinstance(index, int) else None
+        frame = frame.f_back
+    return None
 
 
 def _group_name(name) -> str:
@@ -274,6 +297,11 @@ class CASNEnv(EnvBase):
             else [cfg.replace(**stage.config_overrides) for stage in curriculum.stages]
         )
         self._set_seed(seed)
+        #: The TorchRL ``ParallelEnv`` worker this env was built in, or None; its episode
+        #: seeds then follow :func:`~casn_marl.seeds.worker_stream`.
+        self.parallel_worker = parallel_worker_index()
+        if self.parallel_worker:
+            self.seed_base = worker_stream(self.seed_base, self.parallel_worker)
         b = num_envs
         i64 = dict(dtype=torch.int64, device=self.device)
         self._terminated = torch.zeros(b, dtype=torch.bool, device=self.device)
