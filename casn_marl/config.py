@@ -184,8 +184,8 @@ class CrowdConfig:
     worker_reward: str = "goal"
     worker_progress_weight: float = 1.0
     worker_goal_bonus: float = 1.0
-    worker_collision_penalty: float = -0.25
-    worker_robot_collision_penalty: float = -0.25
+    worker_collision_penalty: float = -1.0
+    worker_robot_collision_penalty: float = -1.0
     worker_comfort_weight: float = 0.0
     episode_end: str = "robot"
     extra: dict = field(default_factory=dict, repr=False)

@@ -14,6 +14,15 @@ from ..world import WORKER_OWN_DIM, read_worker_own
 __all__ = ["HumanPolicyModule"]
 
 
+# What the module reads, under the workers' group.
+_READ = (
+    ("observation", "own"),
+    ("observation", "others"),
+    ("observation", "others_mask"),
+    ("mask",),
+)
+
+
 class HumanPolicyModule(TensorDictModuleBase):
     """A scripted :class:`~casn_marl.humans.HumanPolicy` as a TensorDict module.
 
@@ -46,7 +55,7 @@ class HumanPolicyModule(TensorDictModuleBase):
         self.config = config
         self.group = group
         if group != "worker":  # the class's keys, renamed for this instance
-            self.in_keys = [(group, *key[1:]) for key in type(self).in_keys]
+            self.in_keys = [(group, *key) for key in _READ]
             self.out_keys = [(group, "action")]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

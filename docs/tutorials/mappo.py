@@ -1,11 +1,11 @@
 # %% [markdown]
-# # Train with TorchRL's MAPPO
+# # Train the workers with TorchRL's MAPPO
 #
 # A MAPPO loop in the shape of TorchRL's multi-agent PPO example (MultiAgentMLP actor
 # and centralised critic, ClipPPOLoss with GAE, a Collector), written against
 # TorchRL's public pieces. The workers learn to cross while an ORCA robot is scripted:
-# besides the group name, only the env construction is specific to casn-marl. Run it from
-# the repository root:
+# only the env construction is specific to casn-marl (the group is named ``"agents"``,
+# as in TorchRL's VMAS examples). Run it from the repository root:
 #
 #     python docs/tutorials/mappo.py
 #
@@ -13,6 +13,8 @@
 
 # %%
 import os
+import time
+from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictModule
@@ -21,7 +23,7 @@ from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
 from torchrl.envs import RewardSum, TransformedEnv
-from torchrl.envs.utils import check_env_specs
+from torchrl.envs.utils import ExplorationType, RandomPolicy, check_env_specs, set_exploration_type
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
@@ -30,35 +32,44 @@ from casn_marl.torchrl import CASNEnv
 FAST = os.environ.get("CASN_DOCS_FAST") == "1"
 torch.manual_seed(0)
 torch.set_num_threads(1)
-frames_per_batch = 512 if FAST else 6_000
-n_iters = 2 if FAST else 20
+num_envs = 16 if FAST else 64
+frames_per_batch = 512 if FAST else 6_400
+n_iters = 2 if FAST else int(os.environ.get("CASN_MAPPO_ITERS", "60"))
+test_envs = 16 if FAST else 200
 
 # %% [markdown]
 # ## The env: the only casn-marl lines
 #
-# `workers_as_agents=True` makes the workers one group, `robot_policy="orca"` scripts the
-# robot (its action and reward leave the specs), `observation_mode="flat"` gives one vector
-# per agent for `MultiAgentMLP`, `info_dtype=torch.float32` makes every info entry a
-# float that a logger can average, and `worker_goal_reward` gives each worker a reward for
-# reaching its goal (0 by default: the workers' reward would be 0 everywhere).
+# `workers_as_agents=True` makes the workers one group of agents (`worker_group="agents"`
+# names it as VMAS does), each done at its own goal, with a dense reward: progress toward
+# the goal, a bonus there, penalties for collisions with other workers and with the robot.
+# `robot_policy="orca"` scripts the robot (its action and reward leave the specs),
+# `observation_mode="flat"` gives one vector per agent for `MultiAgentMLP`, and
+# `info_dtype=torch.float32` makes every info entry a float that a logger can average.
+
 
 # %%
 # --8<-- [start:env]
-group = "worker"  # TorchRL's examples call their group "agents"
-env = CASNEnv(
-    num_envs=32 if FAST else 64,
-    n_humans=5,
-    max_humans=5,
-    workers_as_agents=True,
-    robot_policy="orca",
-    observation_mode="flat",
-    info_dtype=torch.float32,
-    worker_goal_reward=1.0,
-    seed=0,
+def make_env(num_envs, seed):
+    return CASNEnv(
+        num_envs=num_envs,
+        n_humans=5,  # 5 worker agents: max_humans follows n_humans
+        workers_as_agents=True,
+        worker_group="agents",
+        robot_policy="orca",
+        observation_mode="flat",
+        info_dtype=torch.float32,
+        seed=seed,
+    )
+
+
+group = "agents"
+base = make_env(num_envs, seed=0)
+env = TransformedEnv(
+    base, RewardSum(in_keys=[base.reward_key], out_keys=[(group, "episode_reward")])
 )
-env = TransformedEnv(env, RewardSum(in_keys=[env.reward_key], out_keys=[(group, "episode_reward")]))
 check_env_specs(env)
-print(env.group_map)  # {'worker': ['worker_0', ..., 'worker_4']}
+print(env.group_map)  # {'agents': ['worker_0', ..., 'worker_4']}
 print(env.observation_spec[group, "observation"].shape)  # [num_envs, 5, 48]
 # --8<-- [end:env]
 assert env.n_agents == 5 and env.reward_key == (group, "reward")
@@ -79,7 +90,7 @@ actor_net = nn.Sequential(
         centralised=False,
         share_params=True,
         depth=2,
-        num_cells=64,
+        num_cells=128,
         activation_class=nn.Tanh,
     ),
     NormalParamExtractor(),
@@ -103,7 +114,7 @@ critic = ValueOperator(
         centralised=True,  # MAPPO: every worker's value sees the whole group
         share_params=True,
         depth=2,
-        num_cells=64,
+        num_cells=128,
         activation_class=nn.Tanh,
     ),
     in_keys=[(group, "observation")],
@@ -124,21 +135,63 @@ loss.set_keys(
     terminated=(group, "terminated"),
 )
 loss.make_value_estimator(ValueEstimators.GAE, gamma=0.99, lmbda=0.95)
-optim = torch.optim.Adam(loss.parameters(), 3e-4)
+optim = torch.optim.Adam(loss.parameters(), 5e-4)
 # --8<-- [end:model]
+
+
+# %% [markdown]
+# ## Goal rate and collisions
+#
+# Every worker carries its own events under `(group, "info")`: `at_goal`, `arrived`,
+# `collision_worker`, `collision_robot`. The goal rate of an episode is the share of its
+# workers at their goal on its last step (a worker at its goal is done and stays there).
+
+
+# %%
+# --8<-- [start:evaluate]
+def evaluate(actor=None, seed=10**6):
+    """Goal rate and worker-worker collisions (steps overlapping another worker, per worker
+    and episode) over the first episode of each of ``test_envs`` fresh envs (seeds no
+    training episode played); ``actor`` None: uniform random actions."""
+    test = make_env(test_envs, seed)
+    actor = RandomPolicy(test.full_action_spec) if actor is None else actor
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        data = test.rollout(test.max_steps, actor, break_when_any_done=False)
+    done = data["next", "done"][..., 0]  # [E, T]
+    first = done.int().argmax(1)  # every first episode ends by the timeout
+    mask = data[group, "mask"]  # [E, T, N]
+    info = data["next", group, "info"]
+    last = torch.arange(test_envs)
+    at_goal = info["at_goal"][last, first].bool() & mask[last, first]
+    # The worker-steps of those episodes, until each worker is done.
+    playing = (torch.arange(done.shape[1]) <= first[:, None])[..., None] & mask
+    playing &= ~data[group, "done"][..., 0]
+    workers = mask[last, first].sum().item()
+    # Steps spent overlapping another worker, per worker and episode.
+    collisions = info["collision_worker"][playing].sum().item() / workers
+    return at_goal.sum().item() / workers, collisions
+
+
+random_rate, random_collisions = evaluate()
+print(f"random workers: goal rate {random_rate:.3f}, collisions {random_collisions:.3f}")
+# --8<-- [end:evaluate]
 
 # %% [markdown]
 # ## The loop, with a logger that averages every info entry
 
 # %%
 # --8<-- [start:loop]
+curve = []  # (frames, goal rate of the episodes that ended in the batch)
+start = time.perf_counter()
 for i, data in enumerate(collector):
     with torch.no_grad():
         loss.value_estimator(
             data, params=loss.critic_network_params, target_params=loss.target_critic_network_params
         )
+    # A worker done before the step (at its goal) acts for nothing: no advantage to learn.
+    data["advantage"] = data["advantage"].masked_fill(data[group, "done"], 0.0)
     buffer.extend(data.reshape(-1))
-    for _ in range(2):  # epochs
+    for _ in range(4):  # epochs
         for _ in range(4):  # minibatches
             terms = loss(buffer.sample())
             total = terms["loss_objective"] + terms["loss_critic"] + terms["loss_entropy"]
@@ -148,21 +201,50 @@ for i, data in enumerate(collector):
             optim.zero_grad()
     collector.update_policy_weights_()
     # What TorchRL's multi-agent logging does: the mean of every info entry.
-    info = {k: v.mean().item() for k, v in data["next", "robot", "info"].items()}
+    info = {k: v.mean().item() for k, v in data["next", group, "info"].items()}
     done = data["next", "done"][..., 0]
-    episode_reward = data["next", group, "episode_reward"].mean(-2)[done]
+    ended = data["next", group, "info", "at_goal"][done].bool() & data[group, "mask"][done]
+    rate = ended.sum().item() / max(data[group, "mask"][done].sum().item(), 1)
+    curve.append(((i + 1) * frames_per_batch, rate))
     print(
         f"iteration {i}: worker reward {data['next', group, 'reward'].mean():.3f}, "
-        f"episodes {int(done.sum())}, episode reward "
-        f"{episode_reward.mean().item() if done.any() else float('nan'):.2f}, "
-        f"robot collisions {info['collision']:.3f}, violations {info['violation']:.3f}"
+        f"episodes {int(done.sum())}, goal rate {rate:.3f}, "
+        f"worker collisions {info['collision_worker']:.4f}, "
+        f"{time.perf_counter() - start:.0f} s"
     )
 # --8<-- [end:loop]
 collector.shutdown()
+wall = time.perf_counter() - start
+goal_rate, collisions = evaluate(policy)
+print(f"trained workers: goal rate {goal_rate:.3f}, collisions {collisions:.3f}")
+print(f"frames {n_iters * frames_per_batch}, wall time {wall:.0f} s")
 
 # %% [markdown]
-# ## A frame of env 0
+# ## The learning curve, and a frame of env 0
 
 # %%
+out = os.environ.get("CASN_DOCS_OUT")
+picture = Path(out) / "mappo_curve.png" if out else Path("docs/assets/mappo_curve.png")
+if out or not FAST:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot([f for f, _ in curve], [r for _, r in curve], label="MAPPO workers (training episodes)")
+    ax.axhline(random_rate, color="grey", ls="--", label="random workers")
+    ax.axhline(goal_rate, color="green", ls=":", label=f"trained, evaluation: {goal_rate:.2f}")
+    ax.set_xlabel("frames")
+    ax.set_ylabel("goal rate")
+    ax.set_ylim(0, 1.02)
+    ax.legend(loc="lower right")
+    ax.set_title("5 workers, scripted ORCA robot")
+    fig.tight_layout()
+    fig.savefig(picture, dpi=100)
 frame = env.render()
-print(f"OK mappo iterations={i + 1} frame={frame.shape[1]}x{frame.shape[0]} info={len(info)}")
+print(
+    f"OK mappo iterations={i + 1} frame={frame.shape[1]}x{frame.shape[0]} info={len(info)} "
+    f"goal_rate={goal_rate:.3f} random_goal_rate={random_rate:.3f} "
+    f"collisions={collisions:.3f} random_collisions={random_collisions:.3f}"
+)

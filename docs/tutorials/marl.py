@@ -31,10 +31,9 @@ STEPS = 40
 env = CASNEnv(
     B,
     n_humans=[3, 5],  # each episode draws 3 or 5 workers
-    max_humans=5,  # N worker slots; absent workers are masked
+    max_humans=5,  # N worker slots (the default: the largest count); absent ones masked
     seed=1000,
-    workers_as_agents=True,
-    worker_goal_reward=1.0,  # a worker's reward on reaching its goal (default 0)
+    workers_as_agents=True,  # dense worker rewards, each worker done at its goal
 )
 print(env.group_map)
 print("robot action", tuple(env.full_action_spec["robot", "action"].shape))
@@ -52,11 +51,15 @@ assert tuple(env.full_action_spec["worker", "action"].shape) == (B, 5, 2)
 # ## The scripted workers as a module
 #
 # ``env.human_policy_module()`` is the env's own human policy (ORCA) as a TensorDict
-# module writing ``("worker", "action")``. Chained after a robot policy, it plays exactly
-# the episodes of the env without worker agents.
+# module writing ``("worker", "action")``. Chained after a robot policy, in an env that
+# keeps CrowdNav's episode end (``episode_end="robot"``: the robot's success or collision
+# ends the episode), it plays exactly the episodes of the env without worker agents.
 
 # %%
 # --8<-- [start:scripted]
+env = CASNEnv(
+    B, n_humans=[3, 5], max_humans=5, seed=1000, workers_as_agents=True, episode_end="robot"
+)
 straight = int((casn_marl.action_table() - torch.tensor([0.0, 1.0])).norm(dim=1).argmin())
 robot = TensorDictModule(
     lambda state: torch.full(state.shape[:-1], straight),  # 1 m/s along +y, every env
@@ -66,7 +69,7 @@ robot = TensorDictModule(
 scripted = TensorDictSequential(robot, env.human_policy_module())
 marl = env.rollout(STEPS, scripted, break_when_any_done=False)
 
-plain = CASNEnv(B, n_humans=[3, 5], max_humans=5, seed=1000, worker_goal_reward=1.0)
+plain = CASNEnv(B, n_humans=[3, 5], max_humans=5, seed=1000)
 single = plain.rollout(STEPS, robot, break_when_any_done=False)
 same = torch.equal(marl["next", "robot", "reward"], single["next", "robot", "reward"])
 print("same robot rewards as the single-agent env:", same)
@@ -84,10 +87,7 @@ assert same
 
 # %%
 # --8<-- [start:learned]
-env = CASNEnv(
-    B, n_humans=5, max_humans=5, seed=1000, workers_as_agents=True,
-    worker_goal_reward=1.0, robot_policy="orca",
-)  # fmt: skip
+env = CASNEnv(B, n_humans=5, seed=1000, workers_as_agents=True, robot_policy="orca")
 print(env.group_map, env.n_agents)
 torch.manual_seed(0)
 net = MultiAgentMLP(
@@ -109,10 +109,10 @@ with torch.no_grad():  # acting needs no graph (TorchRL's collectors do the same
     data = env.rollout(STEPS, workers, break_when_any_done=False)
     orca = env.rollout(STEPS, env.human_policy_module(), break_when_any_done=False)
 mask = data["worker", "mask"]
-learned_goals = float(data["next", "worker", "reward"].squeeze(-1)[mask].sum())
-orca_goals = float(orca["next", "worker", "reward"].sum())
+learned_goals = float(data["next", "worker", "info", "arrived"][mask].sum())
+orca_goals = float(orca["next", "worker", "info", "arrived"].sum())
 print("worker steps", int(mask.sum()))
-print("goal rewards: untrained network", learned_goals, "scripted ORCA workers", orca_goals)
+print("arrivals: untrained network", learned_goals, "scripted ORCA workers", orca_goals)
 # --8<-- [end:learned]
 assert ("robot", "action") not in env.full_action_spec.keys(True)
 assert data["next", "worker", "reward"].shape == (B, STEPS, 5, 1)

@@ -123,8 +123,20 @@ def test_pettingzoo_usage(tmp_path):
 def test_mappo(tmp_path):
     stdout, ok = _run_tutorial("mappo", tmp_path)
     assert int(ok["iterations"]) == 2 and ok["frame"] == "480x480"
-    assert int(ok["info"]) == 7  # every info entry averaged: all floats
-    assert "{'worker': ['worker_0'" in stdout
+    assert int(ok["info"]) == 11  # every info entry averaged: all floats
+    assert "{'agents': ['worker_0'" in stdout
+    assert 0 <= float(ok["goal_rate"]) <= 1 and float(ok["random_goal_rate"]) < 0.1
+    assert (tmp_path / "mappo_curve.png").stat().st_size > 1000
+    # The full run's numbers, recorded on docs/mappo.md, meet the targets.
+    page = (DOCS / "mappo.md").read_text()
+    rate, trained, random = re.search(
+        r"goal rate \*\*([0-9.]+)\*\*.*?collisions \*\*([0-9.]+)\*\* .*?random .*?"
+        r"\*\*([0-9.]+)\*\*",
+        page,
+        re.S,
+    ).groups()
+    assert float(rate) >= 0.9 and float(trained) < float(random)
+    assert (DOCS / "assets" / "mappo_curve.png").exists()
 
 
 @pytest.mark.slow
@@ -370,9 +382,9 @@ def test_environment_cards_match_the_code():
     if importlib.util.find_spec("torchrl") is not None:
         from casn_marl.torchrl import CASNEnv
 
-        tenv = CASNEnv(2, n_humans=5, seed=0, workers_as_agents=True)
+        assert CASNEnv(2, n_humans=5, seed=0).config.max_humans == 10 and "default 10" in card
+        tenv = CASNEnv(2, n_humans=5, max_humans=10, seed=0, workers_as_agents=True)
         shape = lambda key: list(tenv.full_observation_spec[key].shape)  # noqa: E731
-        assert tenv.config.max_humans == 10 and "default 10" in card
         assert shape(("robot", "observation", "workers")) == [2, 1, 10, 11]
         assert shape(("worker", "observation", "others")) == [2, 10, 11, 5]
         assert list(tenv.full_action_spec["robot", "action"].shape) == [2, 1]

@@ -82,7 +82,7 @@ def test_robot_collision_is_penalised_and_does_not_end_the_episode():
     w.reset_with_crowds([crowd], [0])
     r = w.step(torch.zeros(1, dtype=torch.int64), torch.zeros(1, 1, 2))
     assert bool(r.info["collision"][0]) and bool(r.worker_info["collision_robot"][0, 0])
-    assert r.worker_reward[0, 0] == pytest.approx(-0.25)
+    assert r.worker_reward[0, 0] == pytest.approx(-1.0)
     assert not bool(r.done[0]) and not bool(w.done[0])
     # CrowdNav's rule: the same collision ends the episode.
     w = CrowdWorld(batch_size=1, n_humans=1, human_policy=None)
