@@ -12,7 +12,9 @@ explicit action overrides the policy for that worker only.
 Episodes follow CrowdNav: they terminate on success or collision and are truncated once
 ``time >= time_limit - timeout_margin`` (CrowdNav's code times out at 25 - 1 = 24 s, i.e.
 ``config.max_steps`` = 97 steps of 0.25 s); every agent leaves ``agents`` together on that
-step.
+step. With ``workers_as_agents=True`` (``episode_end="workers"``) a worker at its goal is
+terminated and leaves ``agents`` alone, and the episode ends when every worker is done or
+at the timeout.
 
 Using it from TorchRL (groups ``"robot"`` and ``"worker"`` follow from the agent names; the
 per-step metrics appear under ``("robot", "info", key)`` and ``("worker", "info", key)``):

@@ -34,7 +34,7 @@ torch.manual_seed(0)
 torch.set_num_threads(1)
 num_envs = 16 if FAST else 64
 frames_per_batch = 512 if FAST else 6_400
-n_iters = 2 if FAST else int(os.environ.get("CASN_MAPPO_ITERS", "60"))
+n_iters = 2 if FAST else int(os.environ.get("CASN_MAPPO_ITERS", "110"))
 test_envs = 16 if FAST else 200
 
 # %% [markdown]
@@ -79,10 +79,40 @@ assert obs_dim == 12 + 6 * 6
 # %% [markdown]
 # ## Policy, critic, collector and loss: TorchRL's pieces, unchanged
 
+
+# %%
+# --8<-- [start:relative]
+class Relative(nn.Module):
+    """The flat worker observation ``[*, 12 + (N + 1) * 6]`` with positions made relative
+    to the worker (its goal and the others' rows; absent rows stay 0), the same size: a
+    small MLP then learns to avoid the others far sooner than from world coordinates."""
+
+    def __init__(self, n_others: int):
+        super().__init__()
+        self.k = n_others
+
+    def forward(self, x):
+        own, rows = x[..., :12], x[..., 12 : 12 + 5 * self.k]
+        seen = x[..., 12 + 5 * self.k :]
+        rows = rows.unflatten(-1, (self.k, 5))
+        position, velocity = own[..., None, 0:2], own[..., None, 2:4]
+        others = torch.cat(
+            [rows[..., 0:2] - position, rows[..., 2:4] - velocity, rows[..., 4:]], -1
+        )
+        others = others * seen[..., None]
+        goal = own[..., 4:6] - own[..., 0:2]
+        return torch.cat([goal, own[..., 2:], others.flatten(-2), seen], -1)
+
+
+# --8<-- [end:relative]
+
+
 # %%
 # --8<-- [start:model]
 action_spec = env.full_action_spec_unbatched[env.action_key]
+relative = Relative(env.n_agents + 1)  # the other workers and the robot
 actor_net = nn.Sequential(
+    relative,
     MultiAgentMLP(
         n_agent_inputs=obs_dim,
         n_agent_outputs=2 * action_spec.shape[-1],
@@ -107,15 +137,18 @@ policy = ProbabilisticActor(
     return_log_prob=True,
 )
 critic = ValueOperator(
-    MultiAgentMLP(
-        n_agent_inputs=obs_dim,
-        n_agent_outputs=1,
-        n_agents=env.n_agents,
-        centralised=True,  # MAPPO: every worker's value sees the whole group
-        share_params=True,
-        depth=2,
-        num_cells=128,
-        activation_class=nn.Tanh,
+    nn.Sequential(
+        relative,
+        MultiAgentMLP(
+            n_agent_inputs=obs_dim,
+            n_agent_outputs=1,
+            n_agents=env.n_agents,
+            centralised=True,  # MAPPO: every worker's value sees the whole group
+            share_params=True,
+            depth=2,
+            num_cells=128,
+            activation_class=nn.Tanh,
+        ),
     ),
     in_keys=[(group, "observation")],
 )
@@ -149,13 +182,13 @@ optim = torch.optim.Adam(loss.parameters(), 5e-4)
 
 # %%
 # --8<-- [start:evaluate]
-def evaluate(actor=None, seed=10**6):
+def evaluate(actor=None, seed=10**6, exploration=ExplorationType.DETERMINISTIC):
     """Goal rate and worker-worker collisions (steps overlapping another worker, per worker
     and episode) over the first episode of each of ``test_envs`` fresh envs (seeds no
     training episode played); ``actor`` None: uniform random actions."""
     test = make_env(test_envs, seed)
     actor = RandomPolicy(test.full_action_spec) if actor is None else actor
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+    with torch.no_grad(), set_exploration_type(exploration):
         data = test.rollout(test.max_steps, actor, break_when_any_done=False)
     done = data["next", "done"][..., 0]  # [E, T]
     first = done.int().argmax(1)  # every first episode ends by the timeout
@@ -217,6 +250,12 @@ collector.shutdown()
 wall = time.perf_counter() - start
 goal_rate, collisions = evaluate(policy)
 print(f"trained workers: goal rate {goal_rate:.3f}, collisions {collisions:.3f}")
+sampled_rate, sampled_collisions = evaluate(policy, exploration=ExplorationType.RANDOM)
+print(
+    f"trained, sampled actions: goal rate {sampled_rate:.3f}, collisions {sampled_collisions:.3f}"
+)
+if os.environ.get("CASN_MAPPO_SAVE"):
+    torch.save(policy.state_dict(), os.environ["CASN_MAPPO_SAVE"])
 print(f"frames {n_iters * frames_per_batch}, wall time {wall:.0f} s")
 
 # %% [markdown]
