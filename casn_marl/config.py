@@ -142,6 +142,9 @@ class CrowdConfig:
         worker_collision_penalty: ``"progress"``: reward of a step overlapping another worker.
         worker_robot_collision_penalty: ``"progress"``: reward of a collision with the robot.
         worker_comfort_weight: ``"progress"``: penalty per m/s of velocity change (0: none).
+        worker_personal_space: ``"progress"``: metres of surface gap to the other workers
+            below which a worker is penalised (0: none).
+        worker_personal_space_weight: ``"progress"``: penalty per metre inside that space.
         episode_end: ``"robot"`` (CrowdNav) or ``"workers"`` (per-worker termination, the
             multi-agent mode; :data:`EPISODE_ENDS`).
     """
@@ -187,6 +190,8 @@ class CrowdConfig:
     worker_collision_penalty: float = -1.0
     worker_robot_collision_penalty: float = -1.0
     worker_comfort_weight: float = 0.0
+    worker_personal_space: float = 0.0
+    worker_personal_space_weight: float = 1.0
     episode_end: str = "robot"
     extra: dict = field(default_factory=dict, repr=False)
 
@@ -264,8 +269,10 @@ class CrowdConfig:
             "worker_robot_collision_penalty",
         ):
             setattr(self, name, _real(name, getattr(self, name)))
-        self.worker_comfort_weight = _real(
-            "worker_comfort_weight", self.worker_comfort_weight, low=0
+        for name in ("worker_comfort_weight", "worker_personal_space"):
+            setattr(self, name, _real(name, getattr(self, name), low=0))
+        self.worker_personal_space_weight = _real(
+            "worker_personal_space_weight", self.worker_personal_space_weight, low=0
         )
         if self.timeout_margin >= self.time_limit:
             raise ValueError(

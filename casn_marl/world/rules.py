@@ -531,6 +531,14 @@ def worker_step(state: WorldState, position, velocity, separation, reached, live
         if config.worker_comfort_weight:
             change = xp.norm(velocity - state.velocity)
             dense = dense - config.worker_comfort_weight * change
+        if config.worker_personal_space:
+            # Metres inside the others' personal space (surface gap below it), summed.
+            surface = gap - (state.radius[:, :, None] + state.radius[:, None, :])
+            inside = xp.clamp_min(config.worker_personal_space - surface, 0.0)
+            others = xp.eye(gap.shape[-1], gap) < 0.5
+            pair = active[:, :, None] & active[:, None, :] & others
+            inside = xp.sum(xp.where(pair, inside, 0.0), -1)
+            dense = dense - config.worker_personal_space_weight * inside
         reward = xp.where(live_slot & ~reached, dense, 0.0)
     return WorkerStep(reward, at_goal, arrived, collision_worker, collision_robot)
 

@@ -107,7 +107,9 @@ def test_episode_ends_when_every_worker_is_at_its_goal():
 
 def test_host_stepper_has_the_torch_bits_in_the_multi_agent_mode():
     g = torch.Generator().manual_seed(1)
-    kwargs = dict(batch_size=1, n_humans=5, worker_comfort_weight=0.1, **MARL)
+    kwargs = dict(
+        batch_size=1, n_humans=5, worker_comfort_weight=0.1, worker_personal_space=0.5, **MARL
+    )
     host, ref = HostCrowdWorld(**kwargs), CrowdWorld(**kwargs)
     assert host.host_step
     for w in (host, ref):
@@ -132,3 +134,23 @@ def test_worker_fields_are_validated():
         CrowdConfig(episode_end="never")
     with pytest.raises(ValueError, match="worker_comfort_weight"):
         CrowdConfig(worker_comfort_weight=-1.0)
+
+
+def test_personal_space_penalty_grows_as_workers_come_closer():
+    def reward(gap):
+        w = CrowdWorld(
+            batch_size=1, n_humans=2, human_policy=None, worker_personal_space=0.5, **MARL
+        )
+        two = {
+            "robot": ROBOT,
+            "workers": [
+                {"position": [0.0, 0.0], "goal": [0.0, 3.0]},
+                {"position": [0.6 + gap, 0.0], "goal": [0.6 + gap, 3.0]},
+            ],
+        }
+        w.reset_with_crowds([two], [0])
+        return w.step(torch.zeros(1, dtype=torch.int64), torch.zeros(1, 2, 2)).worker_reward[0]
+
+    assert reward(1.0).tolist() == [0.0, 0.0]  # outside: no penalty
+    assert reward(0.3).tolist() == pytest.approx([-0.2, -0.2])
+    assert reward(0.1).tolist() == pytest.approx([-0.4, -0.4])
