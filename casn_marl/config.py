@@ -41,6 +41,11 @@ AGGREGATIONS = ("worst", "sum")
 #: is CrowdNav's reward: 0.5 for everyone. The one definition: the training env and every
 #: view take it from here.
 DISCOMFORT_FACTORS = {"casn": (0.5, 1.5, 2.5), "uniform": (0.5, 0.5, 0.5)}
+WORKER_REWARDS = ("goal", "progress")
+#: ``"robot"``: CrowdNav's rule, the robot's success, collision or timeout ends the
+#: episode; ``"workers"``: each worker is done at its goal, and the episode ends when every
+#: worker is done or at the timeout (the multi-agent mode).
+EPISODE_ENDS = ("robot", "workers")
 #: ``randomize_attributes`` draws each worker's v_pref (m/s) uniformly in this range, as
 #: CrowdNav does; its top is the fastest a worker can then be commanded.
 RANDOM_V_PREF = (0.5, 1.5)
@@ -158,6 +163,19 @@ class CrowdConfig:
             world-frame action leads to the goal, so the model-free learners use ``"goal"``.
         observe_worker_type: include the type one-hot and zone columns in the robot's rows.
         gamma: discount of CrowdNav's return, applied as gamma**(t * dt * v_pref).
+        worker_reward: ``"goal"`` (``worker_goal_reward`` on arrival, else 0) or
+            ``"progress"`` (dense, for learning workers; see
+            :func:`~casn_marl.world.rules.worker_step`).
+        worker_progress_weight: ``"progress"``: reward per metre gained toward the goal.
+        worker_goal_bonus: ``"progress"``: reward on reaching the goal.
+        worker_collision_penalty: ``"progress"``: reward of a step overlapping another worker.
+        worker_robot_collision_penalty: ``"progress"``: reward of a collision with the robot.
+        worker_comfort_weight: ``"progress"``: penalty per m/s of velocity change (0: none).
+        worker_personal_space: ``"progress"``: metres of surface gap to the other workers
+            below which a worker is penalised (0: none).
+        worker_personal_space_weight: ``"progress"``: penalty per metre inside that space.
+        episode_end: ``"robot"`` (CrowdNav) or ``"workers"`` (per-worker termination, the
+            multi-agent mode; :data:`EPISODE_ENDS`).
     """
 
     n_humans: int | Sequence[int] = 5
@@ -195,6 +213,15 @@ class CrowdConfig:
     action_frame: str = _spec("world", OneOf(ACTION_FRAMES))
     observe_worker_type: bool = _spec(True, _FLAG)
     gamma: float = _spec(0.9, Real(low=0, strict=True, high=1))
+    worker_reward: str = _spec("goal", OneOf(WORKER_REWARDS))
+    worker_progress_weight: float = _spec(1.0, _ANY)
+    worker_goal_bonus: float = _spec(1.0, _ANY)
+    worker_collision_penalty: float = _spec(-1.0, _ANY)
+    worker_robot_collision_penalty: float = _spec(-1.0, _ANY)
+    worker_comfort_weight: float = _spec(0.0, _NON_NEGATIVE)
+    worker_personal_space: float = _spec(0.0, _NON_NEGATIVE)
+    worker_personal_space_weight: float = _spec(1.0, _NON_NEGATIVE)
+    episode_end: str = _spec("robot", OneOf(EPISODE_ENDS))
     extra: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
