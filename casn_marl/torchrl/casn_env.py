@@ -138,6 +138,35 @@ def _group_name(name) -> str:
     return name
 
 
+def _world_config(
+    n_humans, max_humans, reward, curriculum, workers_as_agents, max_steps, robot_policy, config
+):
+    """The world's :class:`~casn_marl.config.CrowdConfig` from :class:`CASNEnv`'s arguments,
+    with the curriculum loaded and the scripted robot resolved: ``(config, curriculum,
+    robot_policy)``. The multi-agent mode defaults ``episode_end`` and ``worker_reward``."""
+    if isinstance(n_humans, list):
+        n_humans = tuple(n_humans)
+    if max_steps is not None:
+        max_steps = checks.check_int("max_steps", max_steps, low=2)
+    if curriculum is not None and not isinstance(curriculum, DensityCurriculum):
+        curriculum = DensityCurriculum.from_file(curriculum, max_humans=max_humans)
+    max_humans = _default_slots(max_humans, n_humans, curriculum, workers_as_agents)
+    if workers_as_agents:
+        config = {"episode_end": "workers", "worker_reward": "progress", **config}
+    cfg = CrowdConfig.from_kwargs(n_humans=n_humans, max_humans=max_humans, reward=reward, **config)
+    if max_steps is not None and max_steps < cfg.max_steps:
+        # A timeout at step max_steps: time (k - 1) * time_step reaches the limit at
+        # k = max_steps, half a step from either side of float rounding.
+        cfg = cfg.replace(time_limit=cfg.timeout_margin + (max_steps - 1.5) * cfg.time_step)
+    robot_policy, cfg = checks.scripted_robot(robot_policy, cfg, workers_as_agents)
+    if curriculum is not None and curriculum.max_count > cfg.max_humans:
+        raise ValueError(
+            f"curriculum: a stage needs {curriculum.max_count} workers, "
+            f"above max_humans={cfg.max_humans}"
+        )
+    return cfg, curriculum, robot_policy
+
+
 class CASNEnv(EnvBase):
     """CrowdNav's crossing with construction workers, ``num_envs`` at once, for TorchRL.
 
@@ -248,29 +277,17 @@ class CASNEnv(EnvBase):
         )
         #: The dtype of every info and episode entry, or None (bool flags, int64 counts).
         self.info_dtype = info_dtype
-        if isinstance(n_humans, list):
-            n_humans = tuple(n_humans)
-        if max_steps is not None:
-            max_steps = checks.check_int("max_steps", max_steps, low=2)
-        if curriculum is not None and not isinstance(curriculum, DensityCurriculum):
-            curriculum = DensityCurriculum.from_file(curriculum, max_humans=max_humans)
-        max_humans = _default_slots(max_humans, n_humans, curriculum, workers_as_agents)
-        if workers_as_agents:
-            config = {"episode_end": "workers", "worker_reward": "progress", **config}
         self.worker_group = _group_name(worker_group)
-        cfg = CrowdConfig.from_kwargs(
-            n_humans=n_humans, max_humans=max_humans, reward=reward, **config
+        cfg, curriculum, self.robot_policy = _world_config(
+            n_humans,
+            max_humans,
+            reward,
+            curriculum,
+            workers_as_agents,
+            max_steps,
+            robot_policy,
+            config,
         )
-        if max_steps is not None and max_steps < cfg.max_steps:
-            # A timeout at step max_steps: time (k - 1) * time_step reaches the limit at
-            # k = max_steps, half a step from either side of float rounding.
-            cfg = cfg.replace(time_limit=cfg.timeout_margin + (max_steps - 1.5) * cfg.time_step)
-        self.robot_policy, cfg = checks.scripted_robot(robot_policy, cfg, workers_as_agents)
-        if curriculum is not None and curriculum.max_count > cfg.max_humans:
-            raise ValueError(
-                f"curriculum: a stage needs {curriculum.max_count} workers, "
-                f"above max_humans={cfg.max_humans}"
-            )
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.num_envs = num_envs
         self.workers_as_agents = bool(workers_as_agents)
@@ -645,14 +662,7 @@ class CASNEnv(EnvBase):
         ``"rgb_array"`` and ``agent_index_focus`` None (the whole scene is drawn)."""
         from ..render import Renderer, snapshot
 
-        if mode != "rgb_array":
-            raise ValueError(f"mode: only 'rgb_array' is drawn, got {mode!r}")
-        env_index = checks.check_int("env_index", env_index, low=0, high=self.num_envs)
-        if agent_index_focus is not None:
-            raise ValueError(
-                f"agent_index_focus: only None (the whole scene) is drawn, "
-                f"got {agent_index_focus!r}"
-            )
+        env_index = checks.render_arguments(mode, env_index, agent_index_focus, self.num_envs)
         if getattr(self, "_renderer", None) is None:
             self._renderer = Renderer(self.config, "rgb_array")
         return self._renderer.draw(snapshot(self.world, env=env_index))

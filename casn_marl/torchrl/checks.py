@@ -322,3 +322,16 @@ def check_crowds(config: CrowdConfig, crowds, expected: int) -> None:
     given_crowds(config, crowds, probe)
     if len(crowds) != expected:
         raise ValueError(f"crowds: expected {expected} crowds (one per env), got {len(crowds)}")
+
+
+def render_arguments(mode, env_index, agent_index_focus, num_envs: int) -> int:
+    """``CASNEnv.render``'s arguments, checked (VMAS's keywords, with the one drawing this
+    env makes): the env index."""
+    if mode != "rgb_array":
+        raise ValueError(f"mode: only 'rgb_array' is drawn, got {mode!r}")
+    env_index = check_int("env_index", env_index, low=0, high=num_envs)
+    if agent_index_focus is not None:
+        raise ValueError(
+            f"agent_index_focus: only None (the whole scene) is drawn, got {agent_index_focus!r}"
+        )
+    return env_index
