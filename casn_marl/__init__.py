@@ -5,7 +5,7 @@ the CASN paper's per-type work zones, seen through PettingZoo and TorchRL.
 """
 
 from . import forking as _forking  # noqa: F401  (one torch thread in forked children)
-from . import gym_env as _gym_env  # noqa: F401  (registers "casn_marl/CASN-v0")
+from . import gym_env as _gym_env  # noqa: F401  (registers "casn_marl/CASN-v1")
 from .actions import N_ACTIONS, action_table
 from .config import CrowdConfig
 from .geometry import separation_along_step

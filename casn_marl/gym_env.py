@@ -5,11 +5,11 @@ of :class:`~casn_marl.world.world.CrowdWorld`): the same spaces, rewards, infos,
 rendering as the robot sees them there. Registered on ``import casn_marl``:
 
 ```python
-env = gymnasium.make("casn_marl/CASN-v0", n_humans=5)
+env = gymnasium.make("casn_marl/CASN-v1", n_humans=5)
 observation, info = env.reset(seed=1000)
 ```
 
-``casn_marl/CASN-flat-v0`` is the same env with ``observation_mode="flat"``: one float32
+``casn_marl/CASN-flat-v1`` is the same env with ``observation_mode="flat"``: one float32
 ``Box`` vector, so that a client written for ``Box`` observations (CleanRL's ``ppo.py``)
 changes only the id.
 """
@@ -25,9 +25,9 @@ from .pettingzoo_env import ROBOT, CASNParallelEnv
 __all__ = ["CASNGymEnv", "ENV_ID", "FLAT_ENV_ID", "register_gym_env"]
 
 #: The Gymnasium id.
-ENV_ID = "casn_marl/CASN-v0"
+ENV_ID = "casn_marl/CASN-v1"
 #: The Gymnasium id of the flat view: :data:`ENV_ID` with ``observation_mode="flat"``.
-FLAT_ENV_ID = "casn_marl/CASN-flat-v0"
+FLAT_ENV_ID = "casn_marl/CASN-flat-v1"
 
 
 class CASNGymEnv(gymnasium.Env):
@@ -106,17 +106,19 @@ class CASNGymEnv(gymnasium.Env):
 CASNGymEnv.__init__.__signature__ = inspect.signature(CASNParallelEnv.__init__)
 
 
+#: The earlier version's ids, kept so that its results stay reproducible: ``CASN-v0``'s
+#: reward gave every worker type CrowdNav's discomfort factor 0.5.
+V0_IDS = {"casn_marl/CASN-v0": {}, "casn_marl/CASN-flat-v0": {"observation_mode": "flat"}}
+
+
 def register_gym_env() -> None:
-    """Register :data:`ENV_ID` and :data:`FLAT_ENV_ID` with Gymnasium (once; later calls
-    do nothing). The flat id's ``observation_mode`` can still be given, as any keyword."""
-    if ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=ENV_ID, entry_point="casn_marl.gym_env:CASNGymEnv")
-    if FLAT_ENV_ID not in gymnasium.registry:
-        gymnasium.register(
-            id=FLAT_ENV_ID,
-            entry_point="casn_marl.gym_env:CASNGymEnv",
-            kwargs={"observation_mode": "flat"},
-        )
+    """Register :data:`ENV_ID`, :data:`FLAT_ENV_ID` and the earlier :data:`V0_IDS` with
+    Gymnasium (once; later calls do nothing). Their preset keywords can still be given."""
+    ids = {ENV_ID: {}, FLAT_ENV_ID: {"observation_mode": "flat"}}
+    ids.update({k: {"discomfort_factor": 0.5, **v} for k, v in V0_IDS.items()})
+    for env_id, kwargs in ids.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point="casn_marl.gym_env:CASNGymEnv", kwargs=kwargs)
 
 
 register_gym_env()

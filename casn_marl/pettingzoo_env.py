@@ -181,7 +181,7 @@ class CASNParallelEnv(ParallelEnv):
     """
 
     metadata = {
-        "name": "casn_v0",
+        "name": "casn_v1",
         "render_modes": ["human", "rgb_array"],
         "render_fps": 4,
         "is_parallelizable": True,

@@ -38,7 +38,7 @@ short = {"time_limit": 6.0} if FAST else {}  # 21-step episodes in the test suit
 # --8<-- [start:vector]
 num_envs = 4
 envs = gymnasium.make_vec(
-    "casn_marl/CASN-v0",
+    "casn_marl/CASN-v1",
     num_envs=num_envs,
     vectorization_mode="sync",
     n_humans=5,

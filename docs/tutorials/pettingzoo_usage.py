@@ -158,7 +158,7 @@ assert turns == 6 * (no_policy_steps + 1)  # the same episode as with human_poli
 
 # %%
 # --8<-- [start:gymnasium]
-genv = gymnasium.make("casn_marl/CASN-v0", n_humans=5, human_policy="orca")
+genv = gymnasium.make("casn_marl/CASN-v1", n_humans=5, human_policy="orca")
 observation, info = genv.reset(seed=1000)
 done, steps = False, 0
 while not done:

@@ -355,7 +355,7 @@ def test_readme_quickstart_runs(tmp_path):
 
 
 def test_changelog_and_citation_name_the_current_versions():
-    """Bumping CASN-v0, the checkpoint format or the package version needs an entry."""
+    """Bumping CASN-v1, the checkpoint format or the package version needs an entry."""
     import tomllib
 
     from casn_marl.checkpoint import FORMAT_VERSION
@@ -401,9 +401,9 @@ def test_environment_cards_match_the_code():
     assert (r, w) == (6 + n * (k + 1), 12 + (n + 1) * 6)
     assert f"`({r},)` at 5 workers" in card and f"`({w},)`" in card
     assert env.possible_agents == ["robot_0"] + [f"worker_{i}" for i in range(5)]
-    assert env.metadata["name"] == "casn_v0" and env.metadata["render_fps"] == 4
+    assert env.metadata["name"] == "casn_v1" and env.metadata["render_fps"] == 4
     assert env.config.max_steps == 97 and "97 steps" in card
-    assert gymnasium.spec("casn_marl/CASN-v0").max_episode_steps is None
+    assert gymnasium.spec("casn_marl/CASN-v1").max_episode_steps is None
     # The card's discomfort factors are every view's default, and the trainer files'.
     from casn_marl.config import DISCOMFORT_FACTORS
     from casn_marl.training.base import EnvConfig
@@ -412,7 +412,7 @@ def test_environment_cards_match_the_code():
     assert "`f_k` = " + ", ".join(map(str, casn)) + " by worker" in " ".join(card.split())
     assert f"`f` = {uniform[0]} for every" in " ".join(card.split()) and len(set(uniform)) == 1
     assert env.config.discomfort_factor == casn == tuple(EnvConfig().casn_discomfort_factor)
-    gym = gymnasium.make("casn_marl/CASN-v0").unwrapped
+    gym = gymnasium.make("casn_marl/CASN-v1").unwrapped
     assert gym.config.discomfort_factor == casn
     assert casn_marl.parallel_env(reward="uniform").config.discomfort_factor == uniform
     if importlib.util.find_spec("torchrl") is not None:

@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[2]
 # The parent steps an env and runs a parallel kernel: torch's pool is then started.
 PARENT_USED_THE_ENV = """
 import numpy as np, torch, gymnasium, casn_marl
-env = gymnasium.make("casn_marl/CASN-v0")
+env = gymnasium.make("casn_marl/CASN-v1")
 env.reset(seed=0)
 for _ in range(5):
     env.step(env.action_space.sample())
@@ -46,7 +46,7 @@ def test_async_vector_env_with_fork_steps_after_the_parent_used_the_env():
         import time
         t = time.perf_counter()
         venv = gymnasium.vector.AsyncVectorEnv(
-            [lambda: gymnasium.make("casn_marl/CASN-v0")] * 2, context="fork"
+            [lambda: gymnasium.make("casn_marl/CASN-v1")] * 2, context="fork"
         )
         venv.reset(seed=0)
         for _ in range(10):

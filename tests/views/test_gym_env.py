@@ -72,3 +72,18 @@ def test_needs_a_human_policy():
         CASNGymEnv(human_policy=None)
     with pytest.raises(ValueError, match="nonsense"):
         gymnasium.make(ENV_ID, nonsense=1)
+
+
+def test_the_earlier_version_stays_registered_with_its_reward():
+    """CASN-v1 weighs the zones by type (0.5, 1.5, 2.5); CASN-v0, kept for reproducing
+    earlier results, gives every type CrowdNav's 0.5, and Gymnasium says it is out of date."""
+    current = gymnasium.make(casn_marl.gym_env.ENV_ID).unwrapped
+    assert casn_marl.gym_env.ENV_ID == "casn_marl/CASN-v1"
+    assert current.config.discomfort_factor == (0.5, 1.5, 2.5)
+    with pytest.warns(DeprecationWarning, match="out of date"):
+        old = gymnasium.make("casn_marl/CASN-v0").unwrapped
+    assert old.config.discomfort_factor == (0.5, 0.5, 0.5)
+    with pytest.warns(DeprecationWarning):
+        flat = gymnasium.make("casn_marl/CASN-flat-v0", n_humans=3).unwrapped
+    assert flat.config.discomfort_factor == (0.5, 0.5, 0.5)
+    assert flat.observation_space.shape == (6 + 3 * 12,)  # the flat twin, 3 worker rows
