@@ -78,8 +78,11 @@ def orca_velocities(
     time_horizon: float = 5.0,
     return_info: bool = False,
     compile: bool = False,
+    obstacles=None,
+    time_horizon_obst: float = 5.0,
 ) -> Tensor | tuple[Tensor, OrcaInfo]:
-    """New velocities of one RVO2 ``doStep`` (agent-agent ORCA, no obstacles), batched.
+    """New velocities of one RVO2 ``doStep`` (agent-agent ORCA, optionally with static
+    polygon obstacles), batched.
 
     For every active agent this computes what RVO2's ``Agent::computeNewVelocity`` stores
     as ``newVelocity_``: the ``max_neighbors`` nearest other active agents closer than
@@ -133,11 +136,38 @@ def orca_velocities(
     time_horizon = _check_positive("time_horizon", time_horizon)
     neighbor_dist = _check_positive("neighbor_dist", neighbor_dist)
     max_neighbors = _check_max_neighbors(max_neighbors)
+    if obstacles is not None:
+        return _orca_obstacles(
+            obstacles, positions, velocities, pref_velocities, radii, max_speeds, active,
+            time_step, neighbor_dist, max_neighbors, time_horizon, time_horizon_obst,
+            return_info, compile,
+        )  # fmt: skip
     return _orca(
         positions, velocities, pref_velocities, radii, max_speeds, active, time_step,
         neighbor_dist, max_neighbors, time_horizon, return_info,
         "compiled" if compile else "eager",
     )  # fmt: skip
+
+
+def _orca_obstacles(
+    obstacles, positions, velocities, pref_velocities, radii, max_speeds, active,
+    time_step, neighbor_dist, max_neighbors, time_horizon, time_horizon_obst, return_info,
+    compile,
+):  # fmt: skip
+    """:func:`orca_velocities` with obstacles (eager only)."""
+    from .orca_obstacles import check_obstacles, orca_with_obstacles
+
+    if compile:
+        raise ValueError("compile: the compiled ORCA has no obstacles; use compile=False")
+    obstacles = check_obstacles(obstacles, positions)
+    time_horizon_obst = _check_positive("time_horizon_obst", time_horizon_obst)
+    out, _, needed_lp3, num_neighbors, num_lines = orca_with_obstacles(
+        obstacles, positions, velocities, pref_velocities, radii, max_speeds, active,
+        time_step, neighbor_dist, max_neighbors, time_horizon, time_horizon_obst,
+    )  # fmt: skip
+    if return_info:
+        return out, OrcaInfo(num_neighbors, num_lines, needed_lp3)
+    return out
 
 
 def _orca(
@@ -751,6 +781,18 @@ def _dense_eager(
         ``(lines [K, 4, M], valid [K, M], res [2, M], line_fail [M], num_neighbors [B, N],
         num_lines [B, N])``.
     """
+    lines, valid, num_neighbors, num_lines = _agent_lines_eager(
+        positions, velocities, radii, active, k, range_sq, inv_th, inv_ts
+    )
+    m = positions.shape[0] * positions.shape[1]
+    pref = pref_velocities.reshape(m, 2).t().contiguous()  # [2, M]
+    res, line_fail = _lp2_closest(lines, valid, max_speeds.reshape(m), pref, active.reshape(m))
+    return lines, valid, res, line_fail, num_neighbors, num_lines
+
+
+def _agent_lines_eager(positions, velocities, radii, active, k, range_sq, inv_th, inv_ts):
+    """The agent-agent ORCA lines of :func:`_dense_eager`: ``(lines [K, 4, M], valid
+    [K, M], num_neighbors [B, N], num_lines [B, N])``."""
     dtype, device = positions.dtype, positions.device
     b, n, _ = positions.shape
     m = b * n
@@ -791,9 +833,7 @@ def _dense_eager(
         lines = torch.zeros((0, 4, m), dtype=dtype, device=device)
         valid = torch.zeros((0, m), dtype=torch.bool, device=device)
         num_neighbors = num_lines = torch.zeros((b, n), dtype=torch.long, device=device)
-    pref = pref_velocities.reshape(m, 2).t().contiguous()  # [2, M]
-    res, line_fail = _lp2_closest(lines, valid, max_speeds.reshape(m), pref, active.reshape(m))
-    return lines, valid, res, line_fail, num_neighbors, num_lines
+    return lines, valid, num_neighbors, num_lines
 
 
 # --------------------------------------------------------------------------------------
