@@ -29,7 +29,17 @@ from torch import Tensor
 
 from .orca import RVO_EPSILON, _lp1, _sqrt, _violation
 
-__all__ = ["ObstacleSet", "build_obstacles", "obstacle_lines", "lp3_with_obstacles"]
+__all__ = [
+    "ObstacleSet",
+    "build_obstacles",
+    "shared_polygons",
+    "obstacle_lines",
+    "lp3_with_obstacles",
+    "TIME_HORIZON_OBST",
+]
+
+TIME_HORIZON_OBST = 5.0
+"""CrowdNav's humans' RVO2 ``timeHorizonObst`` (s)."""
 
 # Base-3 digits of a tree-order key (left subtree, node, right subtree) that fit in int64.
 _MAX_DEPTH = 39
@@ -208,6 +218,7 @@ def build_obstacles(
     *,
     dtype: torch.dtype = torch.float32,
     device=None,
+    name: str = "layouts",
 ) -> ObstacleSet:
     """RVO2's processed obstacles (``add_obstacle`` each polygon, ``process_obstacles``) of
     ``B`` environments.
@@ -218,29 +229,34 @@ def build_obstacles(
             vertices for a segment seen from both sides. An env may have none.
         dtype: float32 (RVO2's own arithmetic) or float64.
         device: of the returned tensors.
+        name: what error messages call ``layouts``.
 
     Returns:
         an :class:`ObstacleSet` of batch ``B`` padded to the largest env's vertex count.
 
     Raises:
         ValueError: a polygon of fewer than two vertices, non-finite or repeated
-            consecutive vertices (the message names ``layouts[b][p]``).
+            consecutive vertices (the message names ``layouts[b][p]``, after ``name``).
     """
+    if isinstance(layouts, (str, bytes)) or not isinstance(layouts, Sequence):
+        raise ValueError(f"{name}: expected a list (per env) of lists of polygons")
     if dtype not in (torch.float32, torch.float64):
         raise ValueError(f"dtype: expected torch.float32 or torch.float64, got {dtype}")
     f = np.float32 if dtype == torch.float32 else np.float64
     rings = []
     for b, polygons in enumerate(layouts):
+        if isinstance(polygons, (str, bytes)) or not isinstance(polygons, Sequence):
+            raise ValueError(f"{name}[{b}]: expected a list of polygons, got {polygons!r}")
         r = _Rings(f)
         for p, polygon in enumerate(polygons):
-            r.add(polygon, f"layouts[{b}][{p}]")
+            r.add(polygon, f"{name}[{b}][{p}]")
         r.build(list(range(len(r.x))), [])
         rings.append(r)
     b = len(rings)
     v = max([len(r.x) for r in rings] + [1])
     d = max([len(p) for r in rings for p in r.path.values()] + [1])
     if d > _MAX_DEPTH:
-        raise ValueError(f"layouts: the obstacle tree is {d} deep, more than {_MAX_DEPTH}")
+        raise ValueError(f"{name}: the obstacle tree is {d} deep, more than {_MAX_DEPTH}")
     point = np.zeros((b, v, 2), dtype=f)
     direction = np.zeros((b, v, 2), dtype=f)
     nxt = np.tile(np.arange(v), (b, 1))
@@ -264,6 +280,19 @@ def build_obstacles(
         as_t(point), as_t(nxt), as_t(prv), as_t(direction), as_t(convex), as_t(valid),
         as_t(path_node), as_t(path_side),
     )  # fmt: skip
+
+
+def shared_polygons(obstacles, name: str = "obstacles") -> list[list[tuple[float, float]]]:
+    """Polygons shared by every environment (a human policy's ``obstacles=``): a list of
+    vertex lists, checked as :func:`build_obstacles` does (errors name ``obstacles[p]``)."""
+    if obstacles is None:
+        return []
+    if isinstance(obstacles, (str, bytes)) or not isinstance(obstacles, Sequence):
+        raise ValueError(f"{name}: expected a list of polygons, got {obstacles!r}")
+    rings = _Rings(np.float64)
+    for p, polygon in enumerate(obstacles):
+        rings.add(polygon, f"{name}[{p}]")
+    return [[(float(p[0]), float(p[1])) for p in polygon] for polygon in obstacles]
 
 
 # --------------------------------------------------------------------------------------

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 
+from ..orca_obstacles import TIME_HORIZON_OBST, ObstacleSet, build_obstacles, shared_polygons
 from .base import CrowdState, HumanPolicy, preferred_velocity, register_human_policy
 
 __all__ = [
@@ -51,14 +52,42 @@ class ORCAPolicy(HumanPolicy):
         compile: solve with the ``torch.compile``'d ORCA (the same bits; about 3x the
             eager rate at B = 4096). It pays for long runs at large B only: the first
             call compiles for minutes, later processes 20-60 s with inductor's on-disk
-            cache (``TORCHINDUCTOR_CACHE_DIR``).
+            cache (``TORCHINDUCTOR_CACHE_DIR``). Not with ``obstacles``.
+        obstacles: static polygons every env's workers avoid, RVO2's way: a list of
+            vertex lists ``[(x, y), ...]`` in metres, counter-clockwise (two vertices: a
+            wall segment). None or empty: none, and the solver is the one without.
+        time_horizon_obst: RVO2's ``timeHorizonObst`` (s) for the obstacles.
     """
 
     name = "orca"
 
-    def __init__(self, config=None, *, safety_space: float | None = None, compile: bool = False):
+    def __init__(
+        self,
+        config=None,
+        *,
+        safety_space: float | None = None,
+        compile: bool = False,
+        obstacles=None,
+        time_horizon_obst: float = TIME_HORIZON_OBST,
+    ):
         self.safety_space = _safety_space(config, safety_space)
         self.compile = bool(compile)
+        self.obstacles = shared_polygons(obstacles)
+        self.time_horizon_obst = float(time_horizon_obst)
+        if self.obstacles and self.compile:
+            raise ValueError("compile: the compiled ORCA has no obstacles; use compile=False")
+        self._built: dict = {}  # (dtype, device) -> the ObstacleSet of batch 1
+
+    def obstacle_set(self, dtype: torch.dtype, device) -> ObstacleSet | None:
+        """The obstacles processed as RVO2 does, in ``dtype`` on ``device`` (None if none)."""
+        if not self.obstacles:
+            return None
+        key = (dtype, str(device))
+        if key not in self._built:
+            self._built[key] = build_obstacles(
+                [self.obstacles], dtype=dtype, device=device, name="obstacles"
+            )
+        return self._built[key]
 
     def act(self, state):
         from ..orca import orca_velocities
@@ -82,6 +111,8 @@ class ORCAPolicy(HumanPolicy):
             max_neighbors=cfg.max_neighbors,
             time_horizon=cfg.time_horizon,
             compile=self.compile,
+            obstacles=self.obstacle_set(pos.dtype, pos.device),
+            time_horizon_obst=self.time_horizon_obst,
         )
         return new_v[:, : state.position.shape[1]]
 

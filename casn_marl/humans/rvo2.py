@@ -13,12 +13,11 @@ try:
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
     raise ImportError("the 'rvo2' human policy needs pyrvo: pip install casn-marl[rvo2]") from exc
 
+from ..orca_obstacles import TIME_HORIZON_OBST, shared_polygons
 from .base import CrowdState, HumanPolicy, preferred_velocity
 from .policies import RADIUS_INFLATION, _safety_space, _with_robot
 
 __all__ = ["RVO2Policy"]
-
-_TIME_HORIZON_OBST = 5.0
 
 
 class RVO2Policy(HumanPolicy):
@@ -26,12 +25,27 @@ class RVO2Policy(HumanPolicy):
 
     Each call re-feeds every simulator with the current positions, velocities and preferred
     velocities (the world, not RVO2, integrates positions) and runs one ``do_step``.
+
+    Args:
+        config, safety_space: as :class:`~casn_marl.humans.ORCAPolicy`.
+        obstacles: polygons every simulator holds (``add_obstacle`` each, then
+            ``process_obstacles``), as :class:`~casn_marl.humans.ORCAPolicy` takes them.
+        time_horizon_obst: RVO2's ``timeHorizonObst`` (s).
     """
 
     name = "rvo2"
 
-    def __init__(self, config=None, *, safety_space: float | None = None):
+    def __init__(
+        self,
+        config=None,
+        *,
+        safety_space: float | None = None,
+        obstacles=None,
+        time_horizon_obst: float = TIME_HORIZON_OBST,
+    ):
         self.safety_space = _safety_space(config, safety_space)
+        self.obstacles = shared_polygons(obstacles)
+        self.time_horizon_obst = float(time_horizon_obst)
         self._sims: dict[int, tuple[object, list[int]]] = {}
 
     def reset(self, state: CrowdState, env_ids: torch.Tensor) -> None:
@@ -47,10 +61,14 @@ class RVO2Policy(HumanPolicy):
                 cfg.neighbor_dist,
                 cfg.max_neighbors,
                 cfg.time_horizon,
-                _TIME_HORIZON_OBST,
+                self.time_horizon_obst,
                 0.3,
                 1.0,
             )
+            for polygon in self.obstacles:
+                sim.add_obstacle(polygon)
+            if self.obstacles:
+                sim.process_obstacles()
             for _ in slots:
                 sim.add_agent((0.0, 0.0))
             self._sims[b] = (sim, slots)
