@@ -113,6 +113,7 @@ nav:
       - casn_marl.rng: api/rng.md
       - casn_marl.humans: api/humans.md
       - casn_marl.orca: api/orca.md
+      - casn_marl.orca_obstacles: api/orca_obstacles.md
       - casn_marl.metrics: api/metrics.md
       - casn_marl.observations: api/observations.md
       - casn_marl.pettingzoo_env: api/pettingzoo_env.md
