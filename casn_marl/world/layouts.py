@@ -1,0 +1,506 @@
+"""Site layouts as data: obstacles, spawn and goal regions, waypoints, read from TOML.
+
+The shipped layouts are ``casn_marl/data/layouts/*.toml``, linked from the repository's
+``layouts/``; :func:`load_layout` takes a shipped name (``"corridor"``) or a path. Units
+are metres, in the world's frame (the open world's robot goes from ``(0, -4)`` to
+``(0, 4)``):
+
+```toml
+name = "corridor"                 # optional, default: the file's stem
+description = "..."               # optional
+bounds = [-5.0, -6.0, 5.0, 6.0]   # optional x0, y0, x1, y1: the site's extent
+
+[[obstacle]]                      # a solid polygon, counter-clockwise (agents stay
+kind = "wall"                     # outside); two vertices: a thin wall seen from both
+vertices = [[-1.55, -5.0], [-1.25, -5.0], [-1.25, 5.0], [-1.55, 5.0]]   # sides
+                                  # kind: wall, column, stack, work_face or block
+
+[robot]                           # where the robot starts and where it goes
+start = { rect = [-0.3, -4.3, 0.3, -3.7] }     # a region: rect = [x0, y0, x1, y1]
+goal = { circle = [0.0, 4.0, 0.3] }            # or circle = [cx, cy, r], or a list
+
+[[workers.normal]]                # routes of a worker type (normal, load_carrying,
+spawn = { rect = [-1.0, -4.8, 1.0, -3.0] }     # in_activity): where it starts, where
+goal = { rect = [-1.0, 3.0, 1.0, 4.8] }        # it goes, optional waypoints on the way,
+waypoints = [[0.0, 0.0]]                       # optional weight (default 1)
+weight = 1.0
+```
+
+A layout without obstacles, robot or workers (``open``) leaves the placement to the
+config's scenario: the open world of today, bit for bit. Every error names the file and
+the field (``corridor.toml: obstacle[1].vertices: ...``). The tensors a batched world
+reads come from :meth:`Layout.tensors`.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from os import PathLike
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import torch
+
+from ..orca_obstacles import ObstacleSet, build_obstacles
+from ..shipped import DATA_DIR, shipped_file
+from ..worker_types import WorkerType
+
+__all__ = [
+    "OBSTACLE_KINDS",
+    "Region",
+    "Route",
+    "Layout",
+    "LayoutTensors",
+    "available_layouts",
+    "load_layout",
+    "layout_from_dict",
+]
+
+LAYOUT_DIR = DATA_DIR / "layouts"
+
+#: What an obstacle may be (for drawing and the docs; ORCA treats them alike).
+OBSTACLE_KINDS = ("wall", "column", "stack", "work_face", "block")
+#: Worker type names, in :class:`~casn_marl.worker_types.WorkerType` order.
+WORKER_TYPE_NAMES = tuple(t.name.lower() for t in WorkerType)
+
+_TOP_KEYS = ("name", "description", "bounds", "obstacle", "robot", "workers")
+_OBSTACLE_KEYS = ("kind", "vertices", "name")
+_ROBOT_KEYS = ("start", "goal")
+_ROUTE_KEYS = ("spawn", "goal", "waypoints", "weight")
+_SHAPES = {"rect": 4, "circle": 3}
+# Region kinds in the region table of LayoutTensors.
+RECT, CIRCLE = 0, 1
+# Points per side of the grid that checks a region is not all inside obstacles.
+_PROBE = 24
+
+
+@dataclass(frozen=True)
+class Region:
+    """An axis-aligned box (``kind == "rect"``, ``params = (x0, y0, x1, y1)``) or a disc
+    (``"circle"``, ``params = (cx, cy, r)``), in metres."""
+
+    kind: str
+    params: tuple[float, ...]
+
+    @property
+    def area(self) -> float:
+        if self.kind == "rect":
+            x0, y0, x1, y1 = self.params
+            return (x1 - x0) * (y1 - y0)
+        return math.pi * self.params[2] ** 2
+
+    def probe(self) -> torch.Tensor:
+        """``[P, 2]`` float64 points spread over the region (a grid, clipped to a disc)."""
+        u = (torch.arange(_PROBE, dtype=torch.float64) + 0.5) / _PROBE
+        gx, gy = torch.meshgrid(u, u, indexing="ij")
+        if self.kind == "rect":
+            x0, y0, x1, y1 = self.params
+            return torch.stack((x0 + (x1 - x0) * gx, y0 + (y1 - y0) * gy), -1).reshape(-1, 2)
+        cx, cy, r = self.params
+        pts = torch.stack((2 * gx - 1, 2 * gy - 1), -1).reshape(-1, 2)
+        pts = pts[(pts * pts).sum(-1) <= 1.0]
+        return torch.tensor([cx, cy], dtype=torch.float64) + r * pts
+
+
+@dataclass(frozen=True)
+class Route:
+    """Where a worker of a type starts (one of ``spawn``, weighted by area), where it goes
+    and the waypoints it passes in order; routes of a type are drawn by ``weight``."""
+
+    spawn: tuple[Region, ...]
+    goal: tuple[Region, ...]
+    waypoints: tuple[tuple[float, float], ...] = ()
+    weight: float = 1.0
+
+
+@dataclass(frozen=True)
+class Layout:
+    """A parsed, validated layout (see the module docstring for the fields)."""
+
+    name: str
+    description: str = ""
+    source: str = "<layout>"
+    bounds: tuple[float, float, float, float] | None = None
+    polygons: tuple[tuple[tuple[float, float], ...], ...] = ()
+    kinds: tuple[str, ...] = ()
+    robot_start: tuple[Region, ...] = ()
+    robot_goal: tuple[Region, ...] = ()
+    routes: dict[str, tuple[Route, ...]] = field(default_factory=dict)
+
+    @property
+    def is_open(self) -> bool:
+        """No obstacles and no regions: the config's scenario places everyone."""
+        return not self.polygons and not self.robot_start and not self.routes
+
+    def obstacles(self, dtype=torch.float32, device=None) -> ObstacleSet | None:
+        """The polygons processed as RVO2 does, batch 1 (None without obstacles)."""
+        if not self.polygons:
+            return None
+        return build_obstacles([self.polygons], dtype=dtype, device=device, name=self.source)
+
+    def tensors(self, dtype=torch.float32, device=None) -> LayoutTensors:
+        """The layout as padded tensors (see :class:`LayoutTensors`)."""
+        return _tensors(self, dtype, device)
+
+
+class LayoutTensors(NamedTuple):
+    """A layout as tensors, for batched sampling and drawing.
+
+    Attributes:
+        obstacles: the processed :class:`~casn_marl.orca_obstacles.ObstacleSet`, batch 1,
+            or None without obstacles.
+        vertices: ``[P, V, 2]`` the polygons as given, padded; ``vertex_mask`` ``[P, V]``.
+        kind: ``[P]`` int64 index into :data:`OBSTACLE_KINDS`.
+        regions: ``[R, 5]`` region kind (``RECT`` 0 or ``CIRCLE`` 1) then its parameters
+            (a circle's fourth is 0).
+        region_area: ``[R]`` m².
+        region_role: ``[R]`` int64: 0 a robot start, 1 a robot goal, ``2 + 2 * r`` a
+            spawn and ``3 + 2 * r`` a goal of route ``r`` (``route_type``).
+        route_type: ``[Q]`` int64 worker type of each route; ``route_weight`` ``[Q]``.
+        waypoints: ``[Q, W, 2]`` each route's waypoints, padded; ``waypoint_count`` ``[Q]``.
+    """
+
+    obstacles: ObstacleSet | None
+    vertices: torch.Tensor
+    vertex_mask: torch.Tensor
+    kind: torch.Tensor
+    regions: torch.Tensor
+    region_area: torch.Tensor
+    region_role: torch.Tensor
+    route_type: torch.Tensor
+    route_weight: torch.Tensor
+    waypoints: torch.Tensor
+    waypoint_count: torch.Tensor
+
+
+# --------------------------------------------------------------------------------------
+# finding and reading
+# --------------------------------------------------------------------------------------
+
+
+def available_layouts() -> list[str]:
+    """The shipped layouts' names."""
+    return sorted(p.stem for p in LAYOUT_DIR.glob("*.toml"))
+
+
+def load_layout(spec: str | PathLike | Layout) -> Layout:
+    """A layout by shipped name (``"site"``), by path (``"my_site.toml"``,
+    ``"layouts/room.toml"`` from any directory), or a :class:`Layout` as is.
+
+    Raises:
+        ValueError: an unknown name or missing file (the message lists the shipped
+            names), invalid TOML, or an invalid field (naming the file and the field).
+    """
+    if isinstance(spec, Layout):
+        return spec
+    if not isinstance(spec, str | PathLike):
+        raise ValueError(f"layout: expected a name or a path, got {spec!r}")
+    text = str(spec)
+    if text in available_layouts():
+        path = LAYOUT_DIR / f"{text}.toml"
+    else:
+        path = shipped_file(spec)
+        if not path.is_file():
+            raise ValueError(
+                f"layout: {text!r} is neither a shipped layout {available_layouts()} nor a file"
+            )
+    try:
+        with path.open("rb") as f:
+            data = tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: invalid TOML: {exc}") from exc
+    return layout_from_dict(data, source=str(path))
+
+
+# --------------------------------------------------------------------------------------
+# validation (each error: "<file>: <field>: ...")
+# --------------------------------------------------------------------------------------
+
+
+class _Fields:
+    """Error wording for one file."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, name: str, message: str):
+        raise ValueError(f"{self.source}: {name}: {message}")
+
+    def keys(self, table, allowed, name: str) -> Mapping:
+        if not isinstance(table, Mapping):
+            self.fail(name, f"expected a table, got {table!r}")
+        unknown = sorted(set(table) - set(allowed))
+        if unknown:
+            where = f"{name}.{unknown[0]}" if name else unknown[0]
+            self.fail(where, f"unknown key; expected one of {list(allowed)}")
+        return table
+
+    def number(self, value, name: str) -> float:
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int | float)
+            or not math.isfinite(value)
+        ):
+            self.fail(name, f"expected a finite number, got {value!r}")
+        return float(value)
+
+    def point(self, value, name: str) -> tuple[float, float]:
+        if not isinstance(value, list) or len(value) != 2:
+            self.fail(name, f"expected [x, y], got {value!r}")
+        return self.number(value[0], name), self.number(value[1], name)
+
+    def string(self, value, name: str) -> str:
+        if not isinstance(value, str):
+            self.fail(name, f"expected a string, got {value!r}")
+        return value
+
+    def region(self, value, name: str) -> Region:
+        if not isinstance(value, Mapping) or len(value) != 1 or next(iter(value)) not in _SHAPES:
+            self.fail(
+                name,
+                f"expected {{ rect = [x0, y0, x1, y1] }} or {{ circle = [cx, cy, r] }}, got {value!r}",
+            )
+        kind, raw = next(iter(value.items()))
+        where = f"{name}.{kind}"
+        if not isinstance(raw, list) or len(raw) != _SHAPES[kind]:
+            self.fail(where, f"expected {_SHAPES[kind]} numbers, got {raw!r}")
+        params = tuple(self.number(v, where) for v in raw)
+        if kind == "rect" and not (params[0] < params[2] and params[1] < params[3]):
+            self.fail(where, f"expected x0 < x1 and y0 < y1, got {list(params)}")
+        if kind == "circle" and not params[2] > 0:
+            self.fail(where, f"expected a radius > 0, got {params[2]}")
+        return Region(kind, params)
+
+    def regions(self, value, name: str) -> tuple[Region, ...]:
+        if isinstance(value, list):
+            if not value:
+                self.fail(name, "expected at least one region")
+            return tuple(self.region(v, f"{name}[{i}]") for i, v in enumerate(value))
+        return (self.region(value, name),)
+
+
+def _polygon(f: _Fields, raw, name: str) -> tuple[tuple[float, float], ...]:
+    where = f"{name}.vertices"
+    if not isinstance(raw, list) or len(raw) < 2:
+        f.fail(where, f"expected a list of at least 2 [x, y] vertices, got {raw!r}")
+    pts = tuple(f.point(v, f"{where}[{i}]") for i, v in enumerate(raw))
+    n = len(pts)
+    for i in range(n):
+        if pts[i] == pts[(i + 1) % n]:
+            f.fail(where, f"vertices {i} and {(i + 1) % n} coincide")
+    if n > 2:
+        area2 = sum(
+            pts[i][0] * pts[(i + 1) % n][1] - pts[(i + 1) % n][0] * pts[i][1] for i in range(n)
+        )
+        if area2 <= 0:
+            f.fail(where, f"expected counter-clockwise vertices (signed area {area2 / 2:g} m²)")
+        for i in range(n):  # a simple polygon: no two non-adjacent edges meet
+            for j in range(i + 2, n):
+                if (j + 1) % n == i:
+                    continue
+                if _segments_meet(pts[i], pts[(i + 1) % n], pts[j], pts[(j + 1) % n]):
+                    f.fail(where, f"edges {i} and {j} cross (a polygon must be simple)")
+    return pts
+
+
+def _segments_meet(a, b, c, d) -> bool:
+    def orient(p, q, r):
+        v = (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
+        return (v > 0) - (v < 0)
+
+    def on(p, q, r):  # r on segment pq, given collinear
+        return min(p[0], q[0]) <= r[0] <= max(p[0], q[0]) and min(p[1], q[1]) <= r[1] <= max(
+            p[1], q[1]
+        )
+
+    o1, o2, o3, o4 = orient(a, b, c), orient(a, b, d), orient(c, d, a), orient(c, d, b)
+    if o1 != o2 and o3 != o4:
+        return True
+    return (
+        (o1 == 0 and on(a, b, c))
+        or (o2 == 0 and on(a, b, d))
+        or (o3 == 0 and on(c, d, a))
+        or (o4 == 0 and on(c, d, b))
+    )
+
+
+def inside_obstacles(polygons, points: torch.Tensor) -> torch.Tensor:
+    """``[P]`` bool: ``points`` ``[P, 2]`` lie inside (or on) a solid polygon.
+
+    Even-odd crossings per polygon of three or more vertices; a point on an edge counts
+    as inside. Two-vertex walls have no inside.
+    """
+    pts = points.double()
+    out = torch.zeros(pts.shape[0], dtype=torch.bool)
+    for poly in polygons:
+        if len(poly) < 3:
+            continue
+        a = torch.tensor(poly, dtype=torch.float64)
+        b = a.roll(-1, 0)
+        x, y = pts[:, None, 0], pts[:, None, 1]
+        dy = b[:, 1] - a[:, 1]
+        straddle = (a[:, 1] > y) != (b[:, 1] > y)
+        x_cross = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / torch.where(dy == 0, 1.0, dy)
+        inside = ((straddle & (x < x_cross)).sum(-1) % 2) == 1
+        d = b - a
+        t = (((pts[:, None] - a) * d).sum(-1) / (d * d).sum(-1)).clamp(0, 1)
+        on_edge = ((pts[:, None] - (a + t[..., None] * d)).norm(dim=-1) < 1e-9).any(-1)
+        out |= inside | on_edge
+    return out
+
+
+def _free(f: _Fields, polygons, regions, name: str) -> None:
+    for i, r in enumerate(regions):
+        if bool(inside_obstacles(polygons, r.probe()).all()):
+            where = name if len(regions) == 1 else f"{name}[{i}]"
+            f.fail(where, "the region lies inside obstacles")
+
+
+def layout_from_dict(data: Mapping[str, Any], source: str = "<layout>") -> Layout:
+    """Validate the parsed TOML of a layout (see the module docstring).
+
+    Raises:
+        ValueError: naming ``source`` and the field: an unknown key, a bad number or
+            region, a polygon that is not simple or counter-clockwise, a region wholly
+            inside obstacles, a waypoint inside one, or a robot without start or goal.
+    """
+    f = _Fields(source)
+    f.keys(data, _TOP_KEYS, "")
+    name = f.string(data.get("name", Path(source).stem), "name")
+    description = f.string(data.get("description", ""), "description")
+    bounds = None
+    if "bounds" in data:
+        raw = data["bounds"]
+        if not isinstance(raw, list) or len(raw) != 4:
+            f.fail("bounds", f"expected [x0, y0, x1, y1], got {raw!r}")
+        bounds = tuple(f.number(v, "bounds") for v in raw)
+        if not (bounds[0] < bounds[2] and bounds[1] < bounds[3]):
+            f.fail("bounds", f"expected x0 < x1 and y0 < y1, got {list(bounds)}")
+
+    raw_obst = data.get("obstacle", [])
+    if not isinstance(raw_obst, list):
+        f.fail("obstacle", "expected [[obstacle]] tables")
+    polygons, kinds = [], []
+    for i, o in enumerate(raw_obst):
+        where = f"obstacle[{i}]"
+        f.keys(o, _OBSTACLE_KEYS, where)
+        if "vertices" not in o:
+            f.fail(f"{where}.vertices", "missing")
+        kind = f.string(o.get("kind", "block"), f"{where}.kind")
+        if kind not in OBSTACLE_KINDS:
+            f.fail(f"{where}.kind", f"unknown {kind!r}; choose one of {list(OBSTACLE_KINDS)}")
+        if "name" in o:
+            f.string(o["name"], f"{where}.name")
+        polygons.append(_polygon(f, o["vertices"], where))
+        kinds.append(kind)
+
+    robot_start = robot_goal = ()
+    if "robot" in data:
+        robot = f.keys(data["robot"], _ROBOT_KEYS, "robot")
+        for key in _ROBOT_KEYS:
+            if key not in robot:
+                f.fail(f"robot.{key}", "missing")
+        robot_start = f.regions(robot["start"], "robot.start")
+        robot_goal = f.regions(robot["goal"], "robot.goal")
+        _free(f, polygons, robot_start, "robot.start")
+        _free(f, polygons, robot_goal, "robot.goal")
+
+    routes: dict[str, tuple[Route, ...]] = {}
+    workers = f.keys(data.get("workers", {}), WORKER_TYPE_NAMES, "workers")
+    for type_name, raw in workers.items():
+        if isinstance(raw, Mapping):
+            raw = [raw]
+        if not isinstance(raw, list) or not raw:
+            f.fail(f"workers.{type_name}", "expected [[workers.<type>]] routes")
+        routes[type_name] = tuple(
+            _route(f, polygons, r, f"workers.{type_name}[{i}]") for i, r in enumerate(raw)
+        )
+    return Layout(
+        name=name, description=description, source=source, bounds=bounds,
+        polygons=tuple(polygons), kinds=tuple(kinds), robot_start=robot_start,
+        robot_goal=robot_goal, routes=routes,
+    )  # fmt: skip
+
+
+def _route(f: _Fields, polygons, raw, where: str) -> Route:
+    f.keys(raw, _ROUTE_KEYS, where)
+    for key in ("spawn", "goal"):
+        if key not in raw:
+            f.fail(f"{where}.{key}", "missing")
+    spawn = f.regions(raw["spawn"], f"{where}.spawn")
+    goal = f.regions(raw["goal"], f"{where}.goal")
+    _free(f, polygons, spawn, f"{where}.spawn")
+    _free(f, polygons, goal, f"{where}.goal")
+    wps = raw.get("waypoints", [])
+    if not isinstance(wps, list):
+        f.fail(f"{where}.waypoints", f"expected a list of [x, y], got {wps!r}")
+    waypoints = tuple(f.point(p, f"{where}.waypoints[{i}]") for i, p in enumerate(wps))
+    if waypoints:
+        bad = inside_obstacles(polygons, torch.tensor(waypoints, dtype=torch.float64))
+        if bool(bad.any()):
+            i = int(bad.nonzero()[0])
+            f.fail(f"{where}.waypoints[{i}]", f"{list(waypoints[i])} lies inside an obstacle")
+    weight = f.number(raw.get("weight", 1.0), f"{where}.weight")
+    if not weight > 0:
+        f.fail(f"{where}.weight", f"expected > 0, got {weight}")
+    return Route(spawn, goal, waypoints, weight)
+
+
+# --------------------------------------------------------------------------------------
+# tensors
+# --------------------------------------------------------------------------------------
+
+
+def _tensors(layout: Layout, dtype, device) -> LayoutTensors:
+    like = dict(dtype=dtype, device=device)
+    p = len(layout.polygons)
+    v = max([len(poly) for poly in layout.polygons] + [0])
+    vertices = torch.zeros((p, v, 2), **like)
+    vertex_mask = torch.zeros((p, v), dtype=torch.bool, device=device)
+    for i, poly in enumerate(layout.polygons):
+        vertices[i, : len(poly)] = torch.tensor(poly, **like)
+        vertex_mask[i, : len(poly)] = True
+    kind = torch.tensor(
+        [OBSTACLE_KINDS.index(k) for k in layout.kinds], dtype=torch.long, device=device
+    )
+
+    rows, roles = [], []
+
+    def add(regions, role):
+        for r in regions:
+            params = list(r.params) + [0.0] * (4 - len(r.params))
+            rows.append([float(RECT if r.kind == "rect" else CIRCLE), *params])
+            roles.append((role, r.area))
+
+    add(layout.robot_start, 0)
+    add(layout.robot_goal, 1)
+    route_type, route_weight, waypoints = [], [], []
+    for type_name, type_routes in layout.routes.items():
+        for route in type_routes:
+            q = len(route_type)
+            add(route.spawn, 2 + 2 * q)
+            add(route.goal, 3 + 2 * q)
+            route_type.append(WORKER_TYPE_NAMES.index(type_name))
+            route_weight.append(route.weight)
+            waypoints.append(route.waypoints)
+    w = max([len(x) for x in waypoints] + [0])
+    wp = torch.zeros((len(waypoints), w, 2), **like)
+    for q, x in enumerate(waypoints):
+        if x:
+            wp[q, : len(x)] = torch.tensor(x, **like)
+    return LayoutTensors(
+        obstacles=layout.obstacles(dtype, device),
+        vertices=vertices,
+        vertex_mask=vertex_mask,
+        kind=kind,
+        regions=torch.tensor(rows, **like).reshape(-1, 5),
+        region_area=torch.tensor([a for _, a in roles], **like),
+        region_role=torch.tensor([r for r, _ in roles], dtype=torch.long, device=device),
+        route_type=torch.tensor(route_type, dtype=torch.long, device=device),
+        route_weight=torch.tensor(route_weight, **like),
+        waypoints=wp,
+        waypoint_count=torch.tensor([len(x) for x in waypoints], dtype=torch.long, device=device),
+    )
