@@ -104,6 +104,7 @@ nav:
       - casn_marl.world.host: api/world_host.md
       - casn_marl.world.bank: api/world_bank.md
       - casn_marl.world.memo: api/world_memo.md
+      - casn_marl.world.layouts: api/world_layouts.md
       - casn_marl.config: api/config.md
       - casn_marl.worker_types: api/worker_types.md
       - casn_marl.actions: api/actions.md
