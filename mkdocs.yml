@@ -104,7 +104,6 @@ nav:
       - casn_marl.world.host: api/world_host.md
       - casn_marl.world.bank: api/world_bank.md
       - casn_marl.world.memo: api/world_memo.md
-      - casn_marl.world.layouts: api/world_layouts.md
       - casn_marl.config: api/config.md
       - casn_marl.worker_types: api/worker_types.md
       - casn_marl.actions: api/actions.md
@@ -115,6 +114,7 @@ nav:
       - casn_marl.humans: api/humans.md
       - casn_marl.orca: api/orca.md
       - casn_marl.orca_obstacles: api/orca_obstacles.md
+      - casn_marl.layouts: api/layouts.md
       - casn_marl.metrics: api/metrics.md
       - casn_marl.observations: api/observations.md
       - casn_marl.pettingzoo_env: api/pettingzoo_env.md

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from casn_marl.shipped import DATA_DIR
-from casn_marl.world.layouts import (
+from casn_marl.layouts import (
     OBSTACLE_KINDS,
     Layout,
     available_layouts,

@@ -44,9 +44,9 @@ from typing import Any, NamedTuple
 
 import torch
 
-from ..orca_obstacles import ObstacleSet, build_obstacles
-from ..shipped import DATA_DIR, shipped_file
-from ..worker_types import WorkerType
+from .orca_obstacles import ObstacleSet, build_obstacles
+from .shipped import DATA_DIR, shipped_file
+from .worker_types import WorkerType
 
 __all__ = [
     "OBSTACLE_KINDS",
