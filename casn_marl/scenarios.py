@@ -155,6 +155,20 @@ def sample_crowd(
             for the scenario's space).
     """
     seeds = seeds.to(torch.int64)
+    active, worker_type, static, v_pref, radius, still = crowd_attributes(
+        config, seeds, n_humans, dtype
+    )
+    n = config.max_humans
+    side = _side_of(seeds, n, dtype)
+    kind = _layout(config, still, n)
+    position, goal = _place(config, seeds, active, radius, v_pref, side, static, kind, dtype)
+    return Crowd(position, goal, radius, v_pref, worker_type, static, active)
+
+
+def crowd_attributes(config: CrowdConfig, seeds: torch.Tensor, n_humans, dtype):
+    """Everything of :func:`sample_crowd` but the places, by seed: ``(active, worker_type,
+    static, v_pref, radius)`` ``[E, N]`` each and ``still`` ``[E]`` (a static ``mixed``
+    episode)."""
     device, e, n = seeds.device, seeds.shape[0], config.max_humans
     still = torch.zeros(e, dtype=torch.bool, device=device)
     if config.scenario == "mixed":
@@ -183,11 +197,7 @@ def sample_crowd(
     else:
         v_pref = torch.full((e, n), config.human_v_pref, dtype=dtype, device=device)
         radius = torch.full((e, n), config.human_radius, dtype=dtype, device=device)
-
-    side = _side_of(seeds, n, dtype)
-    kind = _layout(config, still, n)
-    position, goal = _place(config, seeds, active, radius, v_pref, side, static, kind, dtype)
-    return Crowd(position, goal, radius, v_pref, worker_type, static, active)
+    return active, worker_type, static, v_pref, radius, still
 
 
 def _side_of(seeds, n, dtype):

@@ -8,7 +8,6 @@ from pathlib import Path
 import pytest
 import torch
 
-from casn_marl.shipped import DATA_DIR
 from casn_marl.layouts import (
     OBSTACLE_KINDS,
     Layout,
@@ -17,6 +16,7 @@ from casn_marl.layouts import (
     layout_from_dict,
     load_layout,
 )
+from casn_marl.shipped import DATA_DIR
 
 REPO = Path(__file__).resolve().parents[2]
 SHIPPED = ["corridor", "open", "room", "site"]

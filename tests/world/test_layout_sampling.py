@@ -1,0 +1,136 @@
+"""Starts and goals sampled in a layout's regions: by seed, never inside an obstacle."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import casn_marl.layout_sampling as sampling
+from casn_marl import CrowdConfig
+from casn_marl.layout_sampling import sample_layout_crowd, sample_robot
+from casn_marl.layouts import CIRCLE, inside_obstacles, layout_from_dict, load_layout
+
+
+def edge_distance(polygons, pts):
+    """``[P]`` float64 distance from ``pts`` ``[P, 2]`` to the nearest obstacle edge."""
+    best = torch.full((pts.shape[0],), torch.inf, dtype=torch.float64)
+    x = pts.double()
+    for poly in polygons:
+        a = torch.tensor(poly, dtype=torch.float64)
+        b = a.roll(-1, 0)
+        d = b - a
+        t = (((x[:, None] - a) * d).sum(-1) / (d * d).sum(-1)).clamp(0, 1)
+        best = torch.minimum(best, (x[:, None] - (a + t[..., None] * d)).norm(dim=-1).amin(-1))
+    return best
+
+
+def in_regions(t, rows, pts):
+    """``[P]`` bool: ``pts`` ``[P, 2]`` lie in the region rows ``rows`` ``[P, K]`` (-1 pad)."""
+    ok = torch.zeros(pts.shape[0], dtype=torch.bool)
+    for k in range(rows.shape[1]):
+        r = rows[:, k]
+        kind, p0, p1, p2, p3 = t.regions[r.clamp_min(0)].double().unbind(-1)
+        x, y = pts.double().unbind(-1)
+        box = (x >= p0 - 1e-5) & (x <= p2 + 1e-5) & (y >= p1 - 1e-5) & (y <= p3 + 1e-5)
+        disc = (x - p0) ** 2 + (y - p1) ** 2 <= p2**2 + 1e-5
+        ok |= (r >= 0) & torch.where(kind == CIRCLE, disc, box)
+    return ok
+
+
+def route_rows(t, route, role):
+    """``[P, K]`` the region rows of role ``role + 2 * route`` of each route (-1 pad)."""
+    want = role + 2 * route
+    member = t.region_role[None] == want[:, None]
+    idx = torch.arange(t.regions.shape[0]).expand_as(member)
+    return torch.where(member, idx, -1)
+
+
+@pytest.mark.parametrize("name", ["corridor", "room", "site"])
+@pytest.mark.parametrize("static", [False, True])
+def test_workers_start_and_go_inside_their_routes_never_inside_an_obstacle(name, static):
+    layout = load_layout(name)
+    t = layout.tensors()
+    config = CrowdConfig(n_humans=[6, 10], static_in_activity=static)
+    out = sample_layout_crowd(t, config, torch.arange(100))
+    c = out.crowd
+    act = c.active
+    assert act.sum(-1).unique().tolist() == [6, 10]
+    route = out.route[act]
+    assert (out.route[~act] == -1).all() and (route >= 0).all()
+    assert torch.equal(t.route_type[route], c.worker_type[act])  # each type its own routes
+    for pts, role in ((c.position[act], 2), (c.goal[act], 3)):
+        radius = c.radius[act].double()
+        assert not inside_obstacles(layout.polygons, pts).any()
+        assert (edge_distance(layout.polygons, pts) > radius).all()
+        assert in_regions(t, route_rows(t, route, role), pts).all()
+    if static:
+        still = c.static & act
+        assert still.any() and torch.equal(c.goal[still], c.position[still])
+    # Spaced as CrowdNav spaces them: no two workers' discs overlap at the start.
+    d = (c.position[:, :, None] - c.position[:, None]).norm(dim=-1)
+    gap = d - c.radius[:, :, None] - c.radius[:, None]
+    pair = act[:, :, None] & act[:, None] & ~torch.eye(10, dtype=torch.bool)
+    assert float(gap[pair].min()) > 0.0
+
+
+def test_each_crowd_is_a_pure_function_of_its_seed_in_any_batch():
+    t = load_layout("site").tensors()
+    config = CrowdConfig(n_humans=[5, 8])
+    seeds = torch.tensor([40, 7, 1234, 99, 7])
+    whole = sample_layout_crowd(t, config, seeds)
+    again = sample_layout_crowd(t, config, seeds.flip(0))
+    one = sample_layout_crowd(t, config, seeds[2:3])
+    assert torch.equal(whole.crowd.position, again.crowd.position.flip(0))
+    assert torch.equal(whole.crowd.goal[2:3], one.crowd.goal)
+    assert torch.equal(whole.crowd.position[1], whole.crowd.position[4])
+    assert not torch.equal(whole.crowd.position[0], whole.crowd.position[1])
+
+
+def test_candidates_are_drawn_once_however_crowded(monkeypatch):
+    """No rejection loop: one draw of all candidates, sparse or too dense alike; a crowd
+    too dense for its regions still keeps out of the obstacles."""
+    calls = []
+    real = sampling.uniform
+
+    def counting(*args, **kwargs):
+        calls.append(args[1])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(sampling, "uniform", counting)
+    layout = load_layout("corridor")
+    t = layout.tensors()
+    for n in (2, 24):
+        calls.clear()
+        c = sample_layout_crowd(t, CrowdConfig(n_humans=n), torch.arange(64)).crowd
+        assert calls == [sampling._S_LAYOUT_WORKER]
+        pts = torch.cat((c.position[c.active], c.goal[c.active]))
+        r = torch.cat((c.radius[c.active], c.radius[c.active])).double()
+        assert (edge_distance(layout.polygons, pts) > r).all()
+
+
+def test_the_robot_is_placed_in_its_regions_clear_of_obstacles():
+    layout = load_layout("room")
+    t = layout.tensors()
+    start, goal = sample_robot(t, torch.arange(50), 0.3)
+    for pts, role in ((start, 0), (goal, 1)):
+        rows = torch.where(t.region_role == role, torch.arange(t.regions.shape[0]), -1)
+        assert in_regions(t, rows.expand(50, -1), pts).all()
+        assert (edge_distance(layout.polygons, pts) > 0.3).all()
+    assert start.unique(dim=0).shape[0] == 50  # spread, by seed
+    with pytest.raises(ValueError, match="no \\[robot\\] start and goal regions"):
+        sample_robot(load_layout("open").tensors(), torch.arange(2), 0.3)
+
+
+def test_layouts_that_cannot_place_workers_are_named():
+    with pytest.raises(ValueError, match="has no \\[\\[workers.<type>\\]\\] routes"):
+        sample_layout_crowd(load_layout("open"), CrowdConfig(), torch.arange(2))
+    # A route whose regions are all but covered by a block: no candidate clears it.
+    data = {
+        "obstacle": [{"vertices": [[-2, -2], [2, -2], [2, 2], [-2, 2]]}],
+        "workers": {
+            "normal": [{"spawn": {"rect": [1.9, -1, 2.05, 1]}, "goal": {"rect": [3, 3, 4, 4]}}]
+        },
+    }
+    tight = layout_from_dict(data, source="tight.toml")
+    with pytest.raises(ValueError, match="none of 48 candidates of worker 0 clears the obstacles"):
+        sample_layout_crowd(tight, CrowdConfig(n_humans=1), torch.arange(4))
