@@ -6,6 +6,7 @@ import math
 import numbers
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
+from os import PathLike, fspath
 
 import numpy as np
 
@@ -79,6 +80,19 @@ def _as_triple(name: str, value) -> tuple[float, float, float]:
     return tuple(float(v) for v in items)
 
 
+def _layout_spec(value) -> str:
+    """A layout name or path as a string, checked by loading it (errors name the file)."""
+    if isinstance(value, PathLike):
+        value = fspath(value)
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"layout: expected a layout name or a TOML path, got {value!r}")
+    if value != "open":
+        from .layouts import load_layout  # the layouts are data beside the config
+
+        load_layout(value)
+    return value
+
+
 def _as_point(name: str, value) -> tuple[float, float]:
     if isinstance(value, str | bytes) or not isinstance(value, Iterable):
         raise ValueError(f"{name}: expected (x, y), got {value!r}")
@@ -129,6 +143,10 @@ class CrowdConfig:
             world-frame action leads to the goal, so the model-free learners use ``"goal"``.
         observe_worker_type: include the type one-hot and zone columns in the robot's rows.
         gamma: discount of CrowdNav's return, applied as gamma**(t * dt * v_pref).
+        layout: the site (:mod:`casn_marl.layouts`): a shipped name (``"open"``,
+            ``"corridor"``, ``"room"``, ``"site"``) or a layout TOML file. ``"open"`` is
+            today's world; any other places the robot and the workers in its regions
+            (``scenario`` aside) and the ORCA humans avoid its obstacles.
     """
 
     n_humans: int | Sequence[int] = 5
@@ -166,6 +184,7 @@ class CrowdConfig:
     action_frame: str = "world"
     observe_worker_type: bool = True
     gamma: float = 0.9
+    layout: str = "open"
     extra: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -258,6 +277,7 @@ class CrowdConfig:
             raise ValueError(f"discomfort_factor: must be >= 0, got {self.discomfort_factor}")
         for name in ("robot_start", "robot_goal"):
             setattr(self, name, _as_point(name, getattr(self, name)))
+        self.layout = _layout_spec(self.layout)
 
     def _validate_counts(self) -> None:
         """``n_humans`` (an int or a non-empty sequence of ints >= 0) and ``max_humans``."""

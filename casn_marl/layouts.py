@@ -38,6 +38,7 @@ import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import lru_cache
 from os import PathLike
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -129,6 +130,7 @@ class Layout:
     robot_start: tuple[Region, ...] = ()
     robot_goal: tuple[Region, ...] = ()
     routes: dict[str, tuple[Route, ...]] = field(default_factory=dict)
+    _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def is_open(self) -> bool:
@@ -144,6 +146,13 @@ class Layout:
     def tensors(self, dtype=torch.float32, device=None) -> LayoutTensors:
         """The layout as padded tensors (see :class:`LayoutTensors`)."""
         return _tensors(self, dtype, device)
+
+    def cached_tensors(self, dtype=torch.float32, device=None) -> LayoutTensors:
+        """:meth:`tensors`, built once per dtype and device (do not modify them)."""
+        key = (dtype, str(device))
+        if key not in self._cache:
+            self._cache[key] = self.tensors(dtype, device)
+        return self._cache[key]
 
 
 class LayoutTensors(NamedTuple):
@@ -207,12 +216,18 @@ def load_layout(spec: str | PathLike | Layout) -> Layout:
             raise ValueError(
                 f"layout: {text!r} is neither a shipped layout {available_layouts()} nor a file"
             )
+    return _load(str(path), path.stat().st_mtime_ns)
+
+
+@lru_cache(maxsize=64)
+def _load(path: str, mtime_ns: int) -> Layout:
+    """A file's layout, read once per modification (configs name layouts often)."""
     try:
-        with path.open("rb") as f:
+        with open(path, "rb") as f:
             data = tomllib.load(f)
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{path}: invalid TOML: {exc}") from exc
-    return layout_from_dict(data, source=str(path))
+    return layout_from_dict(data, source=path)
 
 
 # --------------------------------------------------------------------------------------

@@ -155,6 +155,15 @@ def sample_crowd(
             for the scenario's space).
     """
     seeds = seeds.to(torch.int64)
+    if config.layout != "open":  # a site: its regions and obstacles place the crowd
+        from .layout_sampling import sample_layout_crowd
+        from .layouts import load_layout
+
+        t = load_layout(config.layout).cached_tensors(dtype, seeds.device)
+        start, goal = layout_robot(t, config, seeds, dtype)
+        return sample_layout_crowd(
+            t, config, seeds, n_humans, robot_start=start, robot_goal=goal, dtype=dtype
+        ).crowd
     active, worker_type, static, v_pref, radius, still = crowd_attributes(
         config, seeds, n_humans, dtype
     )
@@ -163,6 +172,34 @@ def sample_crowd(
     kind = _layout(config, still, n)
     position, goal = _place(config, seeds, active, radius, v_pref, side, static, kind, dtype)
     return Crowd(position, goal, radius, v_pref, worker_type, static, active)
+
+
+def layout_robot(t, config: CrowdConfig, seeds: torch.Tensor, dtype):
+    """The robot's start and goal ``[E, 2]`` in a layout (its tensors ``t``): drawn in its
+    robot regions by seed, or the config's where it has none."""
+    from .layout_sampling import sample_robot
+
+    if bool((t.region_role == 0).any()):
+        return sample_robot(t, seeds, config.robot_radius, dtype=dtype)
+    e = seeds.shape[0]
+    like = dict(dtype=dtype, device=seeds.device)
+    start = torch.tensor(config.robot_start, **like).expand(e, 2)
+    return start, torch.tensor(config.robot_goal, **like).expand(e, 2)
+
+
+def layout_robot_start(config: CrowdConfig, seeds: torch.Tensor, dtype) -> RobotStart:
+    """The robot of ``E`` episodes in the config's (non-open) layout, by seed: the start
+    and goal :func:`sample_crowd` kept the workers clear of."""
+    from .layouts import load_layout
+
+    t = load_layout(config.layout).cached_tensors(dtype, seeds.device)
+    start, goal = layout_robot(t, config, seeds.to(torch.int64), dtype)
+    e = seeds.shape[0]
+    like = dict(dtype=dtype, device=seeds.device)
+    return RobotStart(
+        start, goal, torch.full((e,), config.robot_v_pref, **like),
+        torch.full((e,), config.robot_radius, **like),
+    )  # fmt: skip
 
 
 def crowd_attributes(config: CrowdConfig, seeds: torch.Tensor, n_humans, dtype):

@@ -39,6 +39,18 @@ def _safety_space(config, given: float | None) -> float:
     return config.orca_safety_space if config is not None else 0.0
 
 
+def policy_polygons(policy, config) -> list | tuple:
+    """The polygons an ORCA-type policy avoids: its own ``obstacles``, else those of the
+    config's ``layout`` (none without a config or for ``open``)."""
+    if policy.obstacles is not None:
+        return policy.obstacles
+    if config is None or getattr(config, "layout", "open") == "open":
+        return ()
+    from ..layouts import load_layout
+
+    return load_layout(config.layout).polygons
+
+
 @register_human_policy("orca")
 class ORCAPolicy(HumanPolicy):
     """CrowdNav's ORCA humans on :func:`casn_marl.orca.orca_velocities`.
@@ -55,7 +67,8 @@ class ORCAPolicy(HumanPolicy):
             cache (``TORCHINDUCTOR_CACHE_DIR``). Not with ``obstacles``.
         obstacles: static polygons every env's workers avoid, RVO2's way: a list of
             vertex lists ``[(x, y), ...]`` in metres, counter-clockwise (two vertices: a
-            wall segment). None or empty: none, and the solver is the one without.
+            wall segment). None: those of the config's ``layout`` (none for ``open``);
+            empty: none. Without obstacles the solver is the one without.
         time_horizon_obst: RVO2's ``timeHorizonObst`` (s) for the obstacles.
     """
 
@@ -72,22 +85,23 @@ class ORCAPolicy(HumanPolicy):
     ):
         self.safety_space = _safety_space(config, safety_space)
         self.compile = bool(compile)
-        self.obstacles = shared_polygons(obstacles)
+        self.obstacles = None if obstacles is None else shared_polygons(obstacles)
         self.time_horizon_obst = float(time_horizon_obst)
-        if self.obstacles and self.compile:
+        if self.compile and policy_polygons(self, config):
             raise ValueError("compile: the compiled ORCA has no obstacles; use compile=False")
-        self._built: dict = {}  # (dtype, device) -> the ObstacleSet of batch 1
+        self._built: dict = {}  # (polygons, dtype, device) -> the ObstacleSet of batch 1
 
-    def obstacle_set(self, dtype: torch.dtype, device) -> ObstacleSet | None:
-        """The obstacles processed as RVO2 does, in ``dtype`` on ``device`` (None if none)."""
-        if not self.obstacles:
+    def obstacle_set(self, dtype: torch.dtype, device, config=None) -> ObstacleSet | None:
+        """The obstacles (:func:`policy_polygons`) processed as RVO2 does, in ``dtype`` on
+        ``device``; None without any."""
+        polygons = policy_polygons(self, config)
+        if not polygons:
             return None
-        key = (dtype, str(device))
+        key = (id(polygons), dtype, str(device))
         if key not in self._built:
-            self._built[key] = build_obstacles(
-                [self.obstacles], dtype=dtype, device=device, name="obstacles"
-            )
-        return self._built[key]
+            built = build_obstacles([polygons], dtype=dtype, device=device, name="obstacles")
+            self._built[key] = (polygons, built)  # keeps the polygons (and their id) alive
+        return self._built[key][1]
 
     def act(self, state):
         from ..orca import orca_velocities
@@ -111,7 +125,7 @@ class ORCAPolicy(HumanPolicy):
             max_neighbors=cfg.max_neighbors,
             time_horizon=cfg.time_horizon,
             compile=self.compile,
-            obstacles=self.obstacle_set(pos.dtype, pos.device),
+            obstacles=self.obstacle_set(pos.dtype, pos.device, cfg),
             time_horizon_obst=self.time_horizon_obst,
         )
         return new_v[:, : state.position.shape[1]]

@@ -15,7 +15,7 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
 
 from ..orca_obstacles import TIME_HORIZON_OBST, shared_polygons
 from .base import CrowdState, HumanPolicy, preferred_velocity
-from .policies import RADIUS_INFLATION, _safety_space, _with_robot
+from .policies import RADIUS_INFLATION, _safety_space, _with_robot, policy_polygons
 
 __all__ = ["RVO2Policy"]
 
@@ -29,7 +29,8 @@ class RVO2Policy(HumanPolicy):
     Args:
         config, safety_space: as :class:`~casn_marl.humans.ORCAPolicy`.
         obstacles: polygons every simulator holds (``add_obstacle`` each, then
-            ``process_obstacles``), as :class:`~casn_marl.humans.ORCAPolicy` takes them.
+            ``process_obstacles``), as :class:`~casn_marl.humans.ORCAPolicy` takes them
+            (None: the config's ``layout``'s).
         time_horizon_obst: RVO2's ``timeHorizonObst`` (s).
     """
 
@@ -44,7 +45,7 @@ class RVO2Policy(HumanPolicy):
         time_horizon_obst: float = TIME_HORIZON_OBST,
     ):
         self.safety_space = _safety_space(config, safety_space)
-        self.obstacles = shared_polygons(obstacles)
+        self.obstacles = None if obstacles is None else shared_polygons(obstacles)
         self.time_horizon_obst = float(time_horizon_obst)
         self._sims: dict[int, tuple[object, list[int]]] = {}
 
@@ -65,9 +66,10 @@ class RVO2Policy(HumanPolicy):
                 0.3,
                 1.0,
             )
-            for polygon in self.obstacles:
+            polygons = policy_polygons(self, cfg)
+            for polygon in polygons:
                 sim.add_obstacle(polygon)
-            if self.obstacles:
+            if polygons:
                 sim.process_obstacles()
             for _ in slots:
                 sim.add_agent((0.0, 0.0))

@@ -21,7 +21,7 @@ from ..config import CrowdConfig
 from ..geometry import separation_along_step
 from ..humans import CROWD_STATE_TENSORS, CrowdState, make_human_policy
 from ..metrics import EpisodeAccumulator
-from ..scenarios import sample_crowd
+from ..scenarios import layout_robot_start, sample_crowd
 from .bank import STATELESS_POLICIES, CrowdBank, banks_trajectories
 from .memo import TensorMemo
 from .rules import (
@@ -225,6 +225,8 @@ class CrowdWorld:
         :class:`~casn_marl.scenarios.RobotStart`, or None for ``config``'s robot);
         ``banked``: each env's ``(chunk id [E], row [E])`` in the bank, or None."""
         cfg = self.config if config is None else config
+        if robot is None and cfg.layout != "open":  # a site places the robot by seed
+            robot = layout_robot_start(cfg, seeds, self.dtype)
         for k in ("position", "goal", "radius", "v_pref", "worker_type", "active", "static"):
             getattr(self, k)[env_ids] = getattr(crowd, k)
         self.velocity[env_ids] = 0
