@@ -115,6 +115,7 @@ nav:
       - casn_marl.orca: api/orca.md
       - casn_marl.orca_obstacles: api/orca_obstacles.md
       - casn_marl.layouts: api/layouts.md
+      - casn_marl.layout_sampling: api/layout_sampling.md
       - casn_marl.metrics: api/metrics.md
       - casn_marl.observations: api/observations.md
       - casn_marl.pettingzoo_env: api/pettingzoo_env.md

@@ -2,7 +2,8 @@
 
 A vectorised re-implementation of one RVO2 ``doStep`` velocity computation
 (``snape/RVO2``, ``src/Agent.cpp``: ``computeNeighbors`` then ``computeNewVelocity``) for
-agent-agent ORCA without obstacles. The arithmetic follows RVO2 operation by operation (same
+agent-agent ORCA, and (eager only) with RVO2's static polygon obstacles, whose geometry and
+lines :mod:`casn_marl.orca_obstacles` computes. The arithmetic follows RVO2 operation by operation (same
 association, reciprocal-then-multiply where RVO2 divides a vector by a scalar, correctly
 rounded square roots, no fused multiply-adds), so float32 results reproduce RVO2's float32
 results, in practice bit for bit.
@@ -155,8 +156,6 @@ def _orca_obstacles(
     compile,
 ):  # fmt: skip
     """:func:`orca_velocities` with obstacles (eager only)."""
-    from .orca_obstacles import check_obstacles, orca_with_obstacles
-
     if compile:
         raise ValueError("compile: the compiled ORCA has no obstacles; use compile=False")
     obstacles = check_obstacles(obstacles, positions)
@@ -1031,3 +1030,85 @@ def _dense_rowwise(
         num_lines = num_neighbors
     res = torch.stack((res_x, res_y)).reshape(2, m)
     return lines, valid, res, line_fail.reshape(m), num_neighbors, num_lines
+
+
+# --------------------------------------------------------------------------------------
+# with static obstacles (eager): RVO2's obstacle lines from casn_marl.orca_obstacles
+# --------------------------------------------------------------------------------------
+
+
+def check_obstacles(obstacles, positions: Tensor):
+    """``obstacles`` as an :class:`~casn_marl.orca_obstacles.ObstacleSet` for
+    ``positions`` ``[B, N, 2]``, or a ValueError naming what is wrong."""
+    from .orca_obstacles import ObstacleSet
+
+    if not isinstance(obstacles, ObstacleSet):
+        raise ValueError(
+            f"obstacles: expected an ObstacleSet (build_obstacles), got {type(obstacles).__name__}"
+        )
+    b = positions.shape[0]
+    if obstacles.batch_size not in (1, b):
+        raise ValueError(f"obstacles: expected a batch of 1 or {b}, got {obstacles.batch_size}")
+    if obstacles.point.dtype != positions.dtype:
+        raise ValueError(
+            f"obstacles: expected dtype {positions.dtype} (that of positions), "
+            f"got {obstacles.point.dtype}"
+        )
+    if obstacles.point.device != positions.device:
+        raise ValueError(
+            f"obstacles: expected device {positions.device} (that of positions), "
+            f"got {obstacles.point.device}"
+        )
+    return obstacles.expand(b)
+
+
+def orca_with_obstacles(
+    obstacles,
+    positions, velocities, pref_velocities, radii, max_speeds, active,
+    time_step: float, neighbor_dist: float, max_neighbors: int, time_horizon: float,
+    time_horizon_obst: float,
+):  # fmt: skip
+    """:func:`casn_marl.orca.orca_velocities` with obstacles, on validated inputs.
+
+    Obstacle lines first, then the agent lines (computed as without obstacles), then
+    ``linearProgram2`` over all of them and, where it fails, ``linearProgram3`` with the
+    obstacle lines hard.
+
+    Returns:
+        ``(velocities [B, N, 2], num_obstacle_neighbors [B, N], needed_lp3 [B, N],
+        num_agent_neighbors [B, N], num_agent_lines [B, N])``.
+    """
+    from .orca_obstacles import lp3_with_obstacles, obstacle_lines
+
+    dtype = positions.dtype
+    b, n, _ = positions.shape
+    m = b * n
+    k = min(max_neighbors, n - 1) if n > 0 else 0
+    one = torch.tensor(1.0, dtype=dtype)
+    inv_th = float(one / _in_dtype(time_horizon, dtype))
+    inv_ts = float(one / _in_dtype(time_step, dtype))
+    nd = torch.tensor(neighbor_dist, dtype=dtype)
+    range_sq = float(nd * nd)
+    o_lines, o_valid, num_obst = obstacle_lines(
+        obstacles, positions, velocities, radii, max_speeds, active,
+        time_horizon_obst=time_horizon_obst,
+    )  # fmt: skip
+    a_lines, a_valid, num_neighbors, num_lines = _agent_lines_eager(
+        positions, velocities, radii, active, k, range_sq, inv_th, inv_ts
+    )
+    lines = torch.cat((o_lines, a_lines)).contiguous()
+    valid = torch.cat((o_valid, a_valid))
+    radius = max_speeds.reshape(m)
+    pref = pref_velocities.reshape(m, 2).t().contiguous()
+    res, line_fail = _lp2_closest(lines, valid, radius, pref, active.reshape(m))
+    needed = line_fail < lines.shape[0]
+    rows = torch.nonzero(needed).squeeze(1)
+    if rows.numel():
+        res3 = lp3_with_obstacles(
+            lines.index_select(2, rows), valid.index_select(1, rows),
+            line_fail.index_select(0, rows), radius.index_select(0, rows),
+            res.index_select(1, rows), o_lines.shape[0],
+        )  # fmt: skip
+        res = res.index_copy(1, rows, res3)
+    out = torch.where(active[..., None], res.t().reshape(b, n, 2), 0.0)
+    return out, num_obst, needed.reshape(b, n), num_neighbors, num_lines
