@@ -91,6 +91,7 @@ nav:
       - 14. Human policies in training: human_policies.md
   - Reference:
       - Results: results.md
+      - Architecture: architecture.md
       - Environment cards: environments.md
       - Command line: cli.md
       - FAQ and troubleshooting: faq.md
@@ -105,6 +106,7 @@ nav:
       - casn_marl.world.bank: api/world_bank.md
       - casn_marl.world.memo: api/world_memo.md
       - casn_marl.config: api/config.md
+      - casn_marl.checks: api/checks.md
       - casn_marl.worker_types: api/worker_types.md
       - casn_marl.actions: api/actions.md
       - casn_marl.geometry: api/geometry.md
@@ -123,7 +125,7 @@ nav:
       - casn_marl.torchrl: api/torchrl.md
       - casn_marl.render: api/render.md
       - casn_marl.evaluation: api/evaluation.md
-      - casn_marl.policies: api/policies.md
+      - casn_marl.robot_policies: api/robot_policies.md
       - casn_marl.ablation: api/ablation.md
       - casn_marl.curriculum: api/curriculum.md
       - casn_marl.shipped: api/shipped.md

@@ -19,8 +19,7 @@ def _use_threads(args) -> None:
     if args.threads < 1:
         raise ValueError(f"--threads: expected a positive count, got {args.threads}")
     # Small networks: one thread is as fast per core, and far faster when the machine's
-    # cores are shared (measured: a TRPO update 0.13 s vs 14 s on 2 busy cores; 200 test
-    # cases of casn-trpo 12 s vs 95 s).
+    # cores are shared (docs/performance.md).
     torch.set_num_threads(args.threads)
 
 
@@ -32,7 +31,8 @@ def cmd_train(args) -> int:
     import torch
 
     from .training import train
-    from .training.config import ALGORITHMS, load_config, parse_overrides
+    from .training.base import ALGORITHMS, DEFAULT_ALGO
+    from .training.loading import load_config, parse_overrides
 
     _use_threads(args)
     if args.device and args.device.startswith("cuda") and not torch.cuda.is_available():
@@ -58,7 +58,7 @@ def cmd_train(args) -> int:
             evaluate=evaluate,
         )
     else:
-        config = Path(args.config) if args.config else _default_config(args.algo or "casn-dqn")
+        config = Path(args.config) if args.config else _default_config(args.algo or DEFAULT_ALGO)
         overrides = {
             "episodes": args.episodes,
             "frames": args.frames,
@@ -84,12 +84,10 @@ def cmd_train(args) -> int:
             )
         overrides = {k: v for k, v in overrides.items() if v is not None}
         overrides.update(parse_overrides(args.set or []))
-        if args.algo:
+        if args.algo:  # the paper's name of a (learner, reward) pair, kept for the tables
             learner, reward = ALGORITHMS[args.algo]
             overrides.update(learner=learner, reward=reward, algo=args.algo)
-        cfg = load_config(config, {k: v for k, v in overrides.items() if k != "algo"})
-        if args.algo:
-            cfg.algo = args.algo
+        cfg = load_config(config, overrides)
         out = Path(args.out or f"runs/{cfg.algo}")
         result = train(cfg, out, progress=not args.quiet, evaluate=evaluate)
     cfg = result.cfg
@@ -117,7 +115,7 @@ def cmd_train(args) -> int:
 def _default_config(algo: str) -> Path:
     """``trainers/<learner>.toml`` of an ``--algo`` name."""
     from .shipped import shipped_file
-    from .training.config import ALGORITHMS
+    from .training.base import ALGORITHMS
 
     path = shipped_file(f"trainers/{ALGORITHMS[algo][0]}.toml")
     if not path.is_file():
@@ -240,7 +238,7 @@ def cmd_train_default(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .training.config import ALGORITHMS
+    from .training.base import ALGORITHMS, DEFAULT_ALGO
 
     p = argparse.ArgumentParser(
         prog="casn",
@@ -253,7 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--algo",
         choices=sorted(ALGORITHMS),
-        help="the paper's name of a (learner, reward) pair (default casn-dqn, or --config's)",
+        help=f"the paper's name of a (learner, reward) pair (default {DEFAULT_ALGO}, or "
+        "--config's)",
     )
     t.add_argument(
         "--config",
@@ -414,7 +413,7 @@ def build_parser() -> argparse.ArgumentParser:
     # CASN-TRPO: its warm start is a good robot within minutes, and its evaluation takes
     # seconds (the value learner's lookahead needs minutes for 200 cases at 10 workers).
     d.add_argument(
-        "--algo", default="casn-trpo", choices=sorted(ALGORITHMS), help="(default %(default)s)"
+        "--algo", default=DEFAULT_ALGO, choices=sorted(ALGORITHMS), help="(default %(default)s)"
     )
     d.add_argument(
         "--frames", type=int, default=480_000, help="training frames (default %(default)s)"
@@ -439,8 +438,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument(
         "--threads",
         type=int,
-        # Both cores of a 2-core box: the updates run 1.6x faster on two threads, the env
-        # step (small ops) no slower.
+        # Both cores of a 2-core box: the updates gain from a second thread, the env step
+        # (small ops) does not lose (docs/performance.md).
         default=min(2, os.cpu_count() or 1),
         help="torch CPU threads (default: 2, or 1 on a 1-core machine)",
     )

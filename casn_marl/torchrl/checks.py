@@ -132,7 +132,7 @@ def scripted_robot(spec, config: CrowdConfig, workers_as_agents: bool):
         )
     if isinstance(spec, str):
         if spec == "orca":
-            from ..policies import ORCARobot
+            from ..robot_policies import ORCARobot
 
             if config.kinematics != "holonomic":
                 raise ValueError(

@@ -10,7 +10,7 @@ from torch.distributions import kl_divergence
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from casn_marl.metrics import SUMMARY_KEYS
-from casn_marl.policies import load_policy
+from casn_marl.robot_policies import load_policy
 from casn_marl.training import train
 from casn_marl.training.config import ALGORITHMS, ConfigError, load_config, parse_overrides
 
@@ -127,7 +127,7 @@ def test_saved_policy_is_the_trained_greedy_actor(algo, trained):
 @pytest.mark.parametrize("algo", ["casn-ppo", "casn-trpo"])
 def test_warm_start_clones_orca_into_policy_and_value(algo):
     from casn_marl.models import make_actor_critic
-    from casn_marl.training.common import make_env
+    from casn_marl.training.envs import make_env
     from casn_marl.training.imitation import warm_start_policy
     from casn_marl.world import worker_row_dim
 
@@ -228,11 +228,73 @@ def test_value_at10_is_value_toml_with_the_recipe():
 
 
 def test_one_discount_reaches_the_env():
-    from casn_marl.training.common import make_env
+    from casn_marl.training.envs import make_env
 
     cfg = tiny_config("casn-ppo", gamma=0.5)
     assert make_env(cfg).config.gamma == 0.5
     assert cfg.step_gamma == pytest.approx(0.5**0.25)
+
+
+def _step_gammas(result) -> list[float]:
+    """The per-step discounts a finished run's learner used (GAE's, or the TD target's)."""
+    parts = result.parts
+    if "gae" in parts:  # PPO: the GAE it runs, and its loss's own estimator
+        estimators = [parts["gae"], parts["loss"]._value_estimator]
+    elif "trpo" in parts:
+        estimators = [parts["trpo"].gae]
+    else:  # model-free DQN: DQNLoss's TD(0) estimator
+        estimators = [parts["loss"]._value_estimator]
+    return [float(e.gamma) for e in estimators]
+
+
+@pytest.mark.parametrize("algo", ["casn-ppo", "casn-trpo", "casn-dqn-q"])
+def test_the_learners_discount_follows_time_step_and_v_pref(algo, tmp_path):
+    """CrowdNav's per-step discount is gamma ** (time_step * robot_v_pref) of the world the
+    env runs, not of the default 0.25 s at 1 m/s."""
+    default = train(tiny_config(algo, frames=TINY_BATCH), tmp_path / "a", progress=False)
+    assert _step_gammas(default) == pytest.approx([0.9**0.25] * len(_step_gammas(default)))
+    world = {"time_limit": 3.0, "timeout_margin": 0.0, "time_step": 0.1, "robot_v_pref": 0.5}
+    cfg = tiny_config(algo, frames=TINY_BATCH, **{"env.world": world})
+    assert cfg.step_gamma == pytest.approx(0.9 ** (0.1 * 0.5))
+    result = train(cfg, tmp_path / "b", progress=False)
+    assert result.env.config.time_step == 0.1 and result.env.config.robot_v_pref == 0.5
+    gammas = _step_gammas(result)
+    assert gammas == pytest.approx([0.9 ** (0.1 * 0.5)] * len(gammas), rel=1e-6)
+
+
+def test_set_time_step_changes_the_discount():
+    cfg = load_config("trainers/trpo.toml", parse_overrides(["env.world.time_step=0.1"]))
+    assert cfg.step_gamma == pytest.approx(cfg.gamma**0.1)
+
+
+def test_the_dqn_optimizer_is_the_one_asked_for(tmp_path):
+    from casn_marl.checkpoint import load_checkpoint, save_checkpoint
+
+    def optim_of(run):
+        return load_checkpoint(run / "checkpoint.pt")["optim"]
+
+    adam = tiny_config("casn-dqn-q", frames=TINY_BATCH)
+    assert adam.optim.optimizer == "adam"  # what dqn.toml always ran
+    train(adam, tmp_path / "adam", progress=False)
+    state = optim_of(tmp_path / "adam")
+    assert "betas" in state["param_groups"][0] and "momentum" not in state["param_groups"][0]
+
+    sgd = {"optim.optimizer": "sgd", "optim.momentum": 0.5, "optim.lr": 0.01}
+    train(tiny_config("casn-dqn-q", frames=TINY_BATCH, **sgd), tmp_path / "sgd", progress=False)
+    group = optim_of(tmp_path / "sgd")["param_groups"][0]
+    assert (group["momentum"], group["lr"]) == (0.5, 0.01) and "betas" not in group
+
+    # A checkpoint from before: its config said "sgd" (the old default) while Adam ran.
+    path = tmp_path / "adam" / "checkpoint.pt"
+    old = load_checkpoint(path)
+    del old["optimizer"]
+    config = json.loads(old["config"])
+    config["optim"]["optimizer"] = "sgd"
+    old["config"] = json.dumps(config)
+    save_checkpoint(path, old)
+    resumed = train(None, tmp_path / "adam", resume=True, progress=False, frames=TINY_BATCH * 2)
+    assert resumed.cfg.optim.optimizer == "adam"
+    assert "betas" in optim_of(tmp_path / "adam")["param_groups"][0]
 
 
 def test_set_reads_toml_values():
@@ -293,7 +355,7 @@ def test_cli_user_errors_are_one_line(tmp_path, capsys):
 
 
 def test_bad_policy_files_are_named(tmp_path):
-    from casn_marl.policies import load_policy
+    from casn_marl.robot_policies import load_policy
 
     cfg = tiny_config("casn-ppo", frames=TINY_BATCH)
     train(cfg, tmp_path / "r", progress=False)
@@ -338,7 +400,7 @@ def test_cli_evaluate_writes_exactly_the_summary_keys(tmp_path):
 
 def test_shipped_pretrained_policies_load_and_act():
     from casn_marl.evaluation import evaluate
-    from casn_marl.policies import PRETRAINED_DIR, resolve_policy
+    from casn_marl.robot_policies import PRETRAINED_DIR, resolve_policy
 
     shipped = sorted(p.stem for p in PRETRAINED_DIR.glob("*.pt"))
     assert {"sarl", "casn-dqn", "casn-trpo", "dqn", "casn-20"} <= set(shipped)
@@ -393,7 +455,7 @@ def test_casn_reward_uses_the_per_type_discomfort_factor_and_uniform_keeps_crowd
     [env.world] discomfort_factor wins; a bad triple names the field."""
     from pathlib import Path
 
-    from casn_marl.training.common import make_env
+    from casn_marl.training.envs import make_env
 
     trpo = Path(__file__).resolve().parents[2] / "trainers" / "trpo.toml"
     base = {"collector.num_envs": 2, "env.curriculum": None}
@@ -412,13 +474,13 @@ def test_training_never_plays_a_test_or_validation_crowd_and_seeds_keep_apart(tr
     cases whatever the run seed (``--seed 1`` used to train on seeds 1, 2, ... and so on
     the test crowds), one block per run seed, per worker, and for the demonstrations."""
     from casn_marl.evaluation import TRAIN_SEED_OFFSET
-    from casn_marl.training.common import make_env
     from casn_marl.training.config import (
         DEMONSTRATION_STREAM,
         MAX_RUN_SEED,
         MAX_WORKERS,
         episode_seed_base,
     )
+    from casn_marl.training.envs import make_env
 
     for seed in (0, 1, 2):
         td = make_env(tiny_config("casn-ppo", seed=seed)).reset()
@@ -442,8 +504,8 @@ def test_a_policy_trained_among_static_in_activity_workers_is_tested_among_them(
     """``static_in_activity`` is part of the world a policy file asks for (the unknown-type
     experiment's motion cue); files written before it existed ask for moving workers."""
     from casn_marl.models import make_actor_critic
-    from casn_marl.policies import resolve_policy, save_policy
-    from casn_marl.training.common import make_env
+    from casn_marl.robot_policies import resolve_policy, save_policy
+    from casn_marl.training.envs import make_env
     from casn_marl.world import worker_row_dim
 
     world = {"static_in_activity": True, "observe_worker_type": False}
@@ -464,7 +526,7 @@ def test_a_stage_its_scenario_cannot_hold_fails_before_the_run(tmp_path):
     """CrowdNav's 4 m circle cannot place 16 workers under its spacing rule: the run
     refuses at once, naming the stage, and writes nothing (it used to fail when the
     curriculum first reached that stage, 40 minutes in); a 6 m circle holds 20."""
-    from casn_marl.training.common import check_crowds_fit, make_env
+    from casn_marl.training.envs import check_crowds_fit, make_env
 
     changes = {"env.curriculum": "curricula/density_5_to_20.toml", "env.max_humans": 20}
     cfg = tiny_config("casn-ppo", **changes)
@@ -479,7 +541,7 @@ def test_an_evaluation_its_world_cannot_hold_fails_before_the_run(tmp_path):
     """``casn train`` tests the policy at ``eval.n_humans`` after training; 20 workers on
     CrowdNav's 4 m circle used to fail there, after the whole run. Now the run refuses
     first, naming the field, unless the evaluation is skipped."""
-    from casn_marl.training.common import check_crowds_fit, make_env
+    from casn_marl.training.envs import check_crowds_fit, make_env
 
     cfg = tiny_config(
         "casn-ppo", frames=2 * TINY_BATCH, **{"eval.n_humans": [5, 20], "eval.episodes": 4}
@@ -511,8 +573,8 @@ def test_a_policy_is_tested_in_the_world_its_run_set(tmp_path):
     its policy file asks for, so it is evaluated where it was trained."""
     from casn_marl.evaluation import evaluate_policy
     from casn_marl.models import make_actor_critic
-    from casn_marl.policies import resolve_policy, save_policy
-    from casn_marl.training.common import make_env
+    from casn_marl.robot_policies import resolve_policy, save_policy
+    from casn_marl.training.envs import make_env
     from casn_marl.world import worker_row_dim
 
     cfg = tiny_config("casn-ppo", **{"env.world": {"circle_radius": 6.0}})
