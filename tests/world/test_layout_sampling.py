@@ -4,24 +4,12 @@ from __future__ import annotations
 
 import pytest
 import torch
+from site_helpers import edge_distance
 
 import casn_marl.layout_sampling as sampling
 from casn_marl import CrowdConfig
 from casn_marl.layout_sampling import sample_layout_crowd, sample_robot
 from casn_marl.layouts import CIRCLE, inside_obstacles, layout_from_dict, load_layout
-
-
-def edge_distance(polygons, pts):
-    """``[P]`` float64 distance from ``pts`` ``[P, 2]`` to the nearest obstacle edge."""
-    best = torch.full((pts.shape[0],), torch.inf, dtype=torch.float64)
-    x = pts.double()
-    for poly in polygons:
-        a = torch.tensor(poly, dtype=torch.float64)
-        b = a.roll(-1, 0)
-        d = b - a
-        t = (((x[:, None] - a) * d).sum(-1) / (d * d).sum(-1)).clamp(0, 1)
-        best = torch.minimum(best, (x[:, None] - (a + t[..., None] * d)).norm(dim=-1).amin(-1))
-    return best
 
 
 def in_regions(t, rows, pts):

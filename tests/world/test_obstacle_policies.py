@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from site_helpers import obstacle_gap, whole_episodes
 
 from casn_marl import CrowdConfig, CrowdWorld
 from casn_marl.humans import ORCAPolicy, make_human_policy
@@ -30,30 +31,7 @@ def _episodes(policy, visible, steps=110):
     world = CrowdWorld(
         batch_size=3, n_humans=[5, 10], human_policy=policy, humans_see_robot=visible
     )
-    world.reset(torch.tensor([1000, 1001, 1002]))
-    pos = [world.position.clone()]
-    for _ in range(steps):
-        if bool(world.done.all()):
-            break
-        world.step(torch.zeros(3, dtype=torch.int64))
-        pos.append(world.position.clone())
-    return torch.stack(pos), world
-
-
-def _gap_to_obstacles(pos, radius):
-    """The smallest distance from a worker's disc to an obstacle edge over ``pos``."""
-    edges = []
-    for poly in SITE:
-        ring = poly if len(poly) > 2 else poly[:1] + poly[1:]
-        for a, b in zip(ring, ring[1:] + ring[:1]):
-            edges.append((a, b))
-    a = torch.tensor([e[0] for e in edges], dtype=torch.float64)
-    b = torch.tensor([e[1] for e in edges], dtype=torch.float64)
-    x = pos.double()[..., None, :]
-    d = b - a
-    t = (((x - a) * d).sum(-1) / (d * d).sum(-1)).clamp(0, 1)
-    dist = (x - (a + t[..., None] * d)).norm(dim=-1).amin(-1)
-    return float((dist - radius.double()).min())
+    return whole_episodes(world, torch.tensor([1000, 1001, 1002]), steps), world
 
 
 @pytest.mark.parametrize("visible", [False, True])
@@ -70,8 +48,8 @@ def test_orca_and_rvo2_episodes_around_obstacles_agree(visible):
     # The obstacles were in play: workers came near them, never into them, and walked
     # otherwise than in the open.
     active = world.active[None].expand(ours.shape[0], -1, -1)
-    gap = _gap_to_obstacles(ours[active], world.radius[None].expand_as(active)[active])
-    assert -1e-3 < gap < 0.1
+    gap = obstacle_gap(SITE, ours[active], world.radius[None].expand_as(active)[active])
+    assert -1e-3 < float(gap.min()) < 0.1
     open_pos, _ = _episodes("orca", visible)
     assert float((open_pos - ours).abs().amax()) > 0.5
 

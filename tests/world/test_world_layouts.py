@@ -5,27 +5,11 @@ from __future__ import annotations
 
 import pytest
 import torch
+from site_helpers import obstacle_gap, whole_episodes
 
 from casn_marl import CrowdConfig, CrowdWorld
 from casn_marl.humans import ORCAPolicy, make_human_policy
 from casn_marl.layouts import DATA_DIR, load_layout
-
-
-def obstacle_gap(polygons, pos, radius):
-    """``[...]`` distance from each disc (``pos [..., 2]``, ``radius [...]``) to the
-    nearest obstacle edge, negative inside a solid polygon."""
-    from casn_marl.layouts import inside_obstacles
-
-    x = pos.double().reshape(-1, 2)
-    best = torch.full((x.shape[0],), torch.inf, dtype=torch.float64)
-    for poly in polygons:
-        a = torch.tensor(poly, dtype=torch.float64)
-        b = a.roll(-1, 0)
-        d = b - a
-        t = (((x[:, None] - a) * d).sum(-1) / (d * d).sum(-1)).clamp(0, 1)
-        best = torch.minimum(best, (x[:, None] - (a + t[..., None] * d)).norm(dim=-1).amin(-1))
-    best = torch.where(inside_obstacles(polygons, x), -best, best)
-    return best.reshape(pos.shape[:-1]) - radius.double()
 
 
 def episodes(layout, policy, steps=110, visible=False):
@@ -33,14 +17,7 @@ def episodes(layout, policy, steps=110, visible=False):
     N, 2]`` and the world."""
     config = CrowdConfig(n_humans=[6, 10], layout=layout, humans_see_robot=visible)
     world = CrowdWorld(config, 3, human_policy=make_human_policy(policy, config))
-    world.reset(torch.tensor([500, 501, 502]))
-    pos = [world.position.clone()]
-    for _ in range(steps):
-        if bool(world.done.all()):
-            break
-        world.step(torch.zeros(3, dtype=torch.int64))
-        pos.append(world.position.clone())
-    return torch.stack(pos), world
+    return whole_episodes(world, torch.tensor([500, 501, 502]), steps), world
 
 
 def test_open_is_the_default_and_todays_world_bit_for_bit():
