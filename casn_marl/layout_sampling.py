@@ -22,7 +22,7 @@ from typing import NamedTuple
 import torch
 
 from .config import CrowdConfig
-from .layouts import CIRCLE, Layout, LayoutTensors
+from .layouts import CIRCLE, Layout, LayoutTensors, clearance
 from .rng import uniform
 from .scenarios import Crowd, crowd_attributes
 
@@ -45,33 +45,6 @@ class LayoutCrowd(NamedTuple):
 
     crowd: Crowd
     route: torch.Tensor
-
-
-def clearance(t: LayoutTensors, points: torch.Tensor) -> torch.Tensor:
-    """Signed distance (m) from ``points`` ``[..., 2]`` to the obstacles: the distance to
-    the nearest edge, negated inside a solid polygon (``+inf`` without obstacles)."""
-    if t.vertices.shape[0] == 0:
-        return torch.full(points.shape[:-1], torch.inf, dtype=points.dtype, device=points.device)
-    a = t.vertices.to(points.dtype)  # [P, V, 2]
-    mask = t.vertex_mask
-    count = mask.sum(-1, keepdim=True)  # [P, 1]
-    nxt = (torch.arange(a.shape[1], device=a.device) + 1) % count  # [P, V]: ring successor
-    b = torch.gather(a, 1, nxt[..., None].expand_as(a))
-    x = points[..., None, None, :]  # [..., 1, 1, 2]
-    d = b - a
-    len_sq = (d * d).sum(-1)
-    t_ = (((x - a) * d).sum(-1) / torch.where(len_sq > 0, len_sq, 1.0)).clamp(0, 1)
-    dist = torch.linalg.vector_norm(x - (a + t_[..., None] * d), dim=-1)
-    dist = torch.where(mask, dist, torch.inf).amin(-1)  # [..., P]
-    # Even-odd crossings: inside a polygon of three or more vertices.
-    px, py = points[..., None, None, 0], points[..., None, None, 1]
-    ay, by = a[..., 1], b[..., 1]
-    straddle = (ay > py) != (by > py)
-    dy = by - ay
-    x_cross = a[..., 0] + (py - ay) * d[..., 0] / torch.where(dy == 0, 1.0, dy)
-    crossings = (straddle & (px < x_cross) & mask).sum(-1)
-    inside = (crossings % 2 == 1) & (count[..., 0] > 2)
-    return torch.where(inside, -dist, dist).amin(-1)
 
 
 def _in_region(t: LayoutTensors, region: torch.Tensor, u: torch.Tensor, v: torch.Tensor):

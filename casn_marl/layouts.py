@@ -27,7 +27,9 @@ weight = 1.0
 ```
 
 A layout without obstacles, robot or workers (``open``) leaves the placement to the
-config's scenario: the open world of today, bit for bit. Every error names the file and
+config's scenario: the open world of today, bit for bit. A layout with obstacles must
+let a 0.3 m disc get from each start region to its goal region (and its waypoints)
+inside its bounds: a flood fill on a 0.1 m grid checks it. Every error names the file and
 the field (``corridor.toml: obstacle[1].vertices: ...``). The tensors a batched world
 reads come from :meth:`Layout.tensors`.
 """
@@ -56,6 +58,7 @@ __all__ = [
     "Layout",
     "LayoutTensors",
     "available_layouts",
+    "clearance",
     "load_layout",
     "layout_from_dict",
 ]
@@ -76,6 +79,9 @@ _SHAPES = {"rect": 4, "circle": 3}
 RECT, CIRCLE = 0, 1
 # Points per side of the grid that checks a region is not all inside obstacles.
 _PROBE = 24
+#: The path check's grid step (m) and the disc (m) that must get through.
+PATH_RESOLUTION = 0.1
+PATH_RADIUS = 0.3
 
 
 @dataclass(frozen=True)
@@ -367,6 +373,33 @@ def inside_obstacles(polygons, points: torch.Tensor) -> torch.Tensor:
     return out
 
 
+def clearance(t: LayoutTensors, points: torch.Tensor) -> torch.Tensor:
+    """Signed distance (m) from ``points`` ``[..., 2]`` to the obstacles: the distance to
+    the nearest edge, negated inside a solid polygon (``+inf`` without obstacles)."""
+    if t.vertices.shape[0] == 0:
+        return torch.full(points.shape[:-1], torch.inf, dtype=points.dtype, device=points.device)
+    a = t.vertices.to(points.dtype)  # [P, V, 2]
+    mask = t.vertex_mask
+    count = mask.sum(-1, keepdim=True)  # [P, 1]
+    nxt = (torch.arange(a.shape[1], device=a.device) + 1) % count  # [P, V]: ring successor
+    b = torch.gather(a, 1, nxt[..., None].expand_as(a))
+    x = points[..., None, None, :]  # [..., 1, 1, 2]
+    d = b - a
+    len_sq = (d * d).sum(-1)
+    t_ = (((x - a) * d).sum(-1) / torch.where(len_sq > 0, len_sq, 1.0)).clamp(0, 1)
+    dist = torch.linalg.vector_norm(x - (a + t_[..., None] * d), dim=-1)
+    dist = torch.where(mask, dist, torch.inf).amin(-1)  # [..., P]
+    # Even-odd crossings: inside a polygon of three or more vertices.
+    px, py = points[..., None, None, 0], points[..., None, None, 1]
+    ay, by = a[..., 1], b[..., 1]
+    straddle = (ay > py) != (by > py)
+    dy = by - ay
+    x_cross = a[..., 0] + (py - ay) * d[..., 0] / torch.where(dy == 0, 1.0, dy)
+    crossings = (straddle & (px < x_cross) & mask).sum(-1)
+    inside = (crossings % 2 == 1) & (count[..., 0] > 2)
+    return torch.where(inside, -dist, dist).amin(-1)
+
+
 def _free(f: _Fields, polygons, regions, name: str) -> None:
     for i, r in enumerate(regions):
         if bool(inside_obstacles(polygons, r.probe()).all()):
@@ -380,7 +413,8 @@ def layout_from_dict(data: Mapping[str, Any], source: str = "<layout>") -> Layou
     Raises:
         ValueError: naming ``source`` and the field: an unknown key, a bad number or
             region, a polygon that is not simple or counter-clockwise, a region wholly
-            inside obstacles, a waypoint inside one, or a robot without start or goal.
+            inside obstacles, a waypoint inside one, a robot without start or goal, or a
+            start with no way to its goal (``robot``, ``workers.<type>[i]``).
     """
     f = _Fields(source)
     f.keys(data, _TOP_KEYS, "")
@@ -433,11 +467,76 @@ def layout_from_dict(data: Mapping[str, Any], source: str = "<layout>") -> Layou
         routes[type_name] = tuple(
             _route(f, polygons, r, f"workers.{type_name}[{i}]") for i, r in enumerate(raw)
         )
-    return Layout(
+    layout = Layout(
         name=name, description=description, source=source, bounds=bounds,
         polygons=tuple(polygons), kinds=tuple(kinds), robot_start=robot_start,
         robot_goal=robot_goal, routes=routes,
     )  # fmt: skip
+    _check_paths(f, layout)
+    return layout
+
+
+def _cells(layout: Layout):
+    """The path check's grid: cell centres ``[H, W, 2]`` (float64) over the bounds, or
+    over everything the layout names with a 1 m margin."""
+    if layout.bounds is not None:
+        x0, y0, x1, y1 = layout.bounds
+    else:
+        pts = [p for poly in layout.polygons for p in poly]
+        regions = [*layout.robot_start, *layout.robot_goal]
+        regions += [g for rs in layout.routes.values() for r in rs for g in (*r.spawn, *r.goal)]
+        for r in regions:
+            pr = r.probe()
+            pts += [tuple(pr.amin(0).tolist()), tuple(pr.amax(0).tolist())]
+        x0, y0 = (min(p[k] for p in pts) - 1.0 for k in (0, 1))
+        x1, y1 = (max(p[k] for p in pts) + 1.0 for k in (0, 1))
+    xs = torch.arange(x0 + PATH_RESOLUTION / 2, x1, PATH_RESOLUTION, dtype=torch.float64)
+    ys = torch.arange(y0 + PATH_RESOLUTION / 2, y1, PATH_RESOLUTION, dtype=torch.float64)
+    gx, gy = torch.meshgrid(xs, ys, indexing="ij")
+    return torch.stack((gx, gy), -1)
+
+
+def _in_any(regions, cells: torch.Tensor) -> torch.Tensor:
+    """``[H, W]`` bool: cell centres inside one of ``regions``."""
+    out = torch.zeros(cells.shape[:-1], dtype=torch.bool)
+    x, y = cells.unbind(-1)
+    for r in regions:
+        if r.kind == "rect":
+            a, b, c, d = r.params
+            out |= (x >= a) & (x <= c) & (y >= b) & (y <= d)
+        else:
+            cx, cy, rad = r.params
+            out |= (x - cx) ** 2 + (y - cy) ** 2 <= rad * rad
+    return out
+
+
+def _check_paths(f: _Fields, layout: Layout) -> None:
+    """Every route, and the robot, can get from its start to its goal (by its waypoints)
+    as a disc of ``PATH_RADIUS``: a flood fill over a ``PATH_RESOLUTION`` grid."""
+    if not layout.polygons:
+        return
+    cells = _cells(layout)
+    free = clearance(layout.tensors(torch.float64), cells) > PATH_RADIUS
+    trips = []
+    if layout.robot_start:
+        trips.append(("robot", layout.robot_start, layout.robot_goal, ()))
+    for type_name, routes in layout.routes.items():
+        for i, r in enumerate(routes):
+            trips.append((f"workers.{type_name}[{i}]", r.spawn, r.goal, r.waypoints))
+    for name, starts, goals, waypoints in trips:
+        reach = _in_any(starts, cells) & free
+        while True:  # grow through free cells to a fixed point
+            grown = torch.nn.functional.max_pool2d(reach[None, None].double(), 3, 1, 1)
+            grown = (grown[0, 0] > 0) & free
+            if torch.equal(grown, reach):
+                break
+            reach = grown
+        if not bool((reach & _in_any(goals, cells)).any()):
+            f.fail(name, f"no path from its start to its goal for a {PATH_RADIUS} m disc")
+        for k, (x, y) in enumerate(waypoints):
+            near = (cells[..., 0] - x) ** 2 + (cells[..., 1] - y) ** 2 <= PATH_RESOLUTION**2
+            if not bool((reach & near).any()):
+                f.fail(f"{name}.waypoints[{k}]", f"{[x, y]} cannot be reached from its start")
 
 
 def _route(f: _Fields, polygons, raw, where: str) -> Route:

@@ -9,7 +9,7 @@ from site_helpers import edge_distance
 import casn_marl.layout_sampling as sampling
 from casn_marl import CrowdConfig
 from casn_marl.layout_sampling import sample_layout_crowd, sample_robot
-from casn_marl.layouts import CIRCLE, inside_obstacles, layout_from_dict, load_layout
+from casn_marl.layouts import CIRCLE, Layout, Region, Route, inside_obstacles, load_layout
 
 
 def in_regions(t, rows, pts):
@@ -112,13 +112,12 @@ def test_the_robot_is_placed_in_its_regions_clear_of_obstacles():
 def test_layouts_that_cannot_place_workers_are_named():
     with pytest.raises(ValueError, match="has no \\[\\[workers.<type>\\]\\] routes"):
         sample_layout_crowd(load_layout("open"), CrowdConfig(), torch.arange(2))
-    # A route whose regions are all but covered by a block: no candidate clears it.
-    data = {
-        "obstacle": [{"vertices": [[-2, -2], [2, -2], [2, 2], [-2, 2]]}],
-        "workers": {
-            "normal": [{"spawn": {"rect": [1.9, -1, 2.05, 1]}, "goal": {"rect": [3, 3, 4, 4]}}]
-        },
-    }
-    tight = layout_from_dict(data, source="tight.toml")
+    # A route whose regions are all but covered by a block: no candidate clears it (a
+    # file would not pass the path check: the Layout is built unchecked).
+    block = ((-2.0, -2.0), (2.0, -2.0), (2.0, 2.0), (-2.0, 2.0))
+    route = Route(
+        (Region("rect", (1.9, -1.0, 2.05, 1.0)),), (Region("rect", (3.0, 3.0, 4.0, 4.0)),)
+    )
+    tight = Layout("tight", polygons=(block,), kinds=("block",), routes={"normal": (route,)})
     with pytest.raises(ValueError, match="none of 48 candidates of worker 0 clears the obstacles"):
         sample_layout_crowd(tight, CrowdConfig(n_humans=1), torch.arange(4))

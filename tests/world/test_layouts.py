@@ -162,6 +162,32 @@ def test_bad_layouts_name_the_file_and_the_field(path, value, match):
         layout_from_dict(_with(path, value), source="mine.toml")
 
 
+@pytest.mark.parametrize(
+    ("wall", "gapped", "match"),
+    [
+        (
+            [[-6, 0], [6, 0]],
+            [[[-6, 0], [-2.5, 0]], [[-1.5, 0], [6, 0]]],
+            r"robot: no path from its start to its goal for a 0\.3 m disc",
+        ),
+        (
+            [[1.5, -7], [1.5, 7]],
+            [[[1.5, -7], [1.5, -2.5]], [[1.5, -1.5], [1.5, 7]]],
+            r"workers\.normal\[0\]: no path from its start to its goal",
+        ),
+    ],
+)
+def test_layouts_without_a_way_through_are_named(wall, gapped, match):
+    def site(walls):
+        data = _with(("obstacle",), [*GOOD["obstacle"], *({"vertices": w} for w in walls)])
+        data["bounds"] = [-5.0, -6.0, 5.0, 6.0]  # the walls cross the whole site
+        return layout_from_dict(data, source="mine.toml")
+
+    with pytest.raises(ValueError, match=r"^mine\.toml: " + match):
+        site([wall])
+    assert site(gapped).polygons  # a 1 m gap lets a 0.3 m disc through
+
+
 def test_bad_files_and_names_are_named(tmp_path):
     bad = tmp_path / "broken.toml"
     bad.write_text("name = [")
