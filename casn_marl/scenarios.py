@@ -147,7 +147,10 @@ def sample_crowd(
         dtype: floating dtype of the result.
 
     Returns:
-        A :class:`Crowd` with ``N = config.max_humans`` slots.
+        A :class:`Crowd` with ``N = config.max_humans`` slots. On a site (``config.layout``
+        not ``"open"``) the layout's routes place it instead of the scenario
+        (:func:`~casn_marl.layout_sampling.sample_layout_crowd`), clear of the robot's
+        start and goal of :func:`layout_robot`.
 
     Raises:
         ValueError: a count above ``max_humans``, counts given to ``mixed`` (which draws

@@ -222,7 +222,8 @@ class CrowdWorld:
 
     def _start(self, seeds, env_ids, crowd, banked, robot=None, config=None) -> None:
         """Write the starts of ``env_ids`` ``[E]``: ``crowd``, and ``robot`` (a
-        :class:`~casn_marl.scenarios.RobotStart`, or None for ``config``'s robot);
+        :class:`~casn_marl.scenarios.RobotStart`, or None for ``config``'s robot: its
+        ``robot_start`` and ``robot_goal``, or on a site its layout's, by seed);
         ``banked``: each env's ``(chunk id [E], row [E])`` in the bank, or None."""
         cfg = self.config if config is None else config
         if robot is None and cfg.layout != "open":  # a site places the robot by seed
