@@ -111,6 +111,7 @@ nav:
       - casn_marl.actions: api/actions.md
       - casn_marl.geometry: api/geometry.md
       - casn_marl.arrays: api/arrays.md
+      - casn_marl.forking: api/forking.md
       - casn_marl.scenarios: api/scenarios.md
       - casn_marl.rng: api/rng.md
       - casn_marl.humans: api/humans.md
@@ -126,6 +127,7 @@ nav:
       - casn_marl.render: api/render.md
       - casn_marl.evaluation: api/evaluation.md
       - casn_marl.robot_policies: api/robot_policies.md
+      - casn_marl.compare: api/compare.md
       - casn_marl.ablation: api/ablation.md
       - casn_marl.curriculum: api/curriculum.md
       - casn_marl.shipped: api/shipped.md

@@ -10,7 +10,7 @@ from os import PathLike, fspath
 
 import numpy as np
 
-from .checks import Apply, Bool, Count, OneOf, Real, check, is_int, validate
+from .checks import Apply, Bool, Count, OneOf, Optional, Real, check, is_int, validate
 from .worker_types import DEFAULT_ZONES
 
 _np_bool = np.bool_
@@ -23,6 +23,7 @@ __all__ = [
     "KINEMATICS",
     "ROBOT_ACTIONS",
     "ACTION_FRAMES",
+    "DISCOMFORT_FACTORS",
 ]
 
 SCENARIOS = ("circle_crossing", "square_crossing", "mixed")
@@ -33,6 +34,19 @@ KINEMATICS = ("holonomic", "unicycle")
 ROBOT_ACTIONS = ("discrete", "continuous")
 ACTION_FRAMES = ("world", "goal")
 AGGREGATIONS = ("worst", "sum")
+#: eq. 4's discomfort factor f per WorkerType (normal, load-carrying, in-activity) that each
+#: ``reward`` uses unless ``discomfort_factor`` is given. The paper "tried different reward
+#: factors" and gives none, only that the zones of the two special groups are "enforced
+#: greatly": CrowdNav's 0.5 for normal workers, 1.5 and 2.5 for the others (at 2.5, the
+#: deepest intrusion into a 0.4 m zone costs a step what a collision costs). ``"uniform"``
+#: is CrowdNav's reward: 0.5 for everyone. The one definition: the training env and every
+#: view take it from here.
+DISCOMFORT_FACTORS = {"casn": (0.5, 1.5, 2.5), "uniform": (0.5, 0.5, 0.5)}
+WORKER_REWARDS = ("goal", "progress")
+#: ``"robot"``: CrowdNav's rule, the robot's success, collision or timeout ends the
+#: episode; ``"workers"``: each worker is done at its goal, and the episode ends when every
+#: worker is done or at the timeout (the multi-agent mode).
+EPISODE_ENDS = ("robot", "workers")
 #: ``randomize_attributes`` draws each worker's v_pref (m/s) uniformly in this range, as
 #: CrowdNav does; its top is the fastest a worker can then be commanded.
 RANDOM_V_PREF = (0.5, 1.5)
@@ -149,7 +163,9 @@ class CrowdConfig:
         neighbor_dist, max_neighbors, time_horizon: ORCA (CrowdNav: 10, 10, 5).
         reward: ``"casn"`` (eq. 4, per-type zones) or ``"uniform"`` (CrowdNav, 0.2 m for all).
         success_reward, collision_penalty: +1 and -0.25.
-        discomfort_factor: f of eq. 4 per WorkerType (a number applies to all; CrowdNav 0.5).
+        discomfort_factor: f of eq. 4 per WorkerType (a number applies to all); None (the
+            default) takes the reward's :data:`DISCOMFORT_FACTORS`: (0.5, 1.5, 2.5) under
+            ``"casn"``, CrowdNav's 0.5 under ``"uniform"``.
         uniform_zone: the single zone of ``reward="uniform"`` (0.2 m).
         aggregation: ``"worst"`` (the most violated worker) or ``"sum"`` over workers.
         worker_goal_reward: reward a worker receives on reaching its goal (0 = none).
@@ -161,6 +177,19 @@ class CrowdConfig:
             world-frame action leads to the goal, so the model-free learners use ``"goal"``.
         observe_worker_type: include the type one-hot and zone columns in the robot's rows.
         gamma: discount of CrowdNav's return, applied as gamma**(t * dt * v_pref).
+        worker_reward: ``"goal"`` (``worker_goal_reward`` on arrival, else 0) or
+            ``"progress"`` (dense, for learning workers; see
+            :func:`~casn_marl.world.rules.worker_step`).
+        worker_progress_weight: ``"progress"``: reward per metre gained toward the goal.
+        worker_goal_bonus: ``"progress"``: reward on reaching the goal.
+        worker_collision_penalty: ``"progress"``: reward of a step overlapping another worker.
+        worker_robot_collision_penalty: ``"progress"``: reward of a collision with the robot.
+        worker_comfort_weight: ``"progress"``: penalty per m/s of velocity change (0: none).
+        worker_personal_space: ``"progress"``: metres of surface gap to the other workers
+            below which a worker is penalised (0: none).
+        worker_personal_space_weight: ``"progress"``: penalty per metre inside that space.
+        episode_end: ``"robot"`` (CrowdNav) or ``"workers"`` (per-worker termination, the
+            multi-agent mode; :data:`EPISODE_ENDS`).
         layout: the site (:mod:`casn_marl.layouts`): a shipped name (``"open"``,
             ``"corridor"``, ``"room"``, ``"site"``) or a layout TOML file. ``"open"`` is
             today's world; any other places the robot and the workers in its regions
@@ -193,7 +222,7 @@ class CrowdConfig:
     reward: str = _spec("casn", OneOf(REWARDS))
     success_reward: float = _spec(1.0, _ANY)
     collision_penalty: float = _spec(-0.25, _ANY)
-    discomfort_factor: float | Sequence[float] = _spec(0.5, Apply(_factors))
+    discomfort_factor: float | Sequence[float] | None = _spec(None, Optional(Apply(_factors)))
     uniform_zone: float = _spec(0.2, _NON_NEGATIVE)
     aggregation: str = _spec("worst", OneOf(AGGREGATIONS))
     worker_goal_reward: float = _spec(0.0, _ANY)
@@ -202,6 +231,15 @@ class CrowdConfig:
     action_frame: str = _spec("world", OneOf(ACTION_FRAMES))
     observe_worker_type: bool = _spec(True, _FLAG)
     gamma: float = _spec(0.9, Real(low=0, strict=True, high=1))
+    worker_reward: str = _spec("goal", OneOf(WORKER_REWARDS))
+    worker_progress_weight: float = _spec(1.0, _ANY)
+    worker_goal_bonus: float = _spec(1.0, _ANY)
+    worker_collision_penalty: float = _spec(-1.0, _ANY)
+    worker_robot_collision_penalty: float = _spec(-1.0, _ANY)
+    worker_comfort_weight: float = _spec(0.0, _NON_NEGATIVE)
+    worker_personal_space: float = _spec(0.0, _NON_NEGATIVE)
+    worker_personal_space_weight: float = _spec(1.0, _NON_NEGATIVE)
+    episode_end: str = _spec("robot", OneOf(EPISODE_ENDS))
     layout: str = _spec("open", Apply(_layout_spec))
     extra: dict = field(default_factory=dict, repr=False)
 
@@ -224,6 +262,9 @@ class CrowdConfig:
 
     def check_rules(self, where: str = "") -> None:
         """The rules between fields (after each field's own check)."""
+        if self.discomfort_factor is None:  # the reward's own; it follows the reward in replace
+            self.discomfort_factor = DISCOMFORT_FACTORS[self.reward]
+            self._reward_factor = self.discomfort_factor
         if self.scenario == "mixed" and self.max_humans < _MIXED_MAX_HUMANS:
             raise ValueError(
                 f"max_humans: scenario 'mixed' draws up to {_MIXED_MAX_HUMANS} workers an "
@@ -291,7 +332,10 @@ class CrowdConfig:
         return cls(**kwargs)
 
     def replace(self, **changes) -> CrowdConfig:
-        """A validated copy with ``changes`` applied."""
+        """A validated copy with ``changes`` applied. A ``discomfort_factor`` that came
+        from the reward (none was given) follows a changed ``reward``."""
         data = {k: v for k, v in asdict(self).items() if k != "extra"}
+        if getattr(self, "_reward_factor", None) == self.discomfort_factor:
+            data["discomfort_factor"] = None
         data.update(changes)
         return CrowdConfig.from_kwargs(**data)

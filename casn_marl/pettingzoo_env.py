@@ -1,8 +1,8 @@
-"""The PettingZoo view: one environment (B = 1) of :class:`~casn_marl.core.CrowdWorld`.
+"""The PettingZoo view: one environment (B = 1) of :class:`~casn_marl.world.world.CrowdWorld`.
 
 There is no second simulator here. Each :meth:`CASNParallelEnv.step` validates the whole
 action dict, turns it into the world's batched tensors once, calls
-:meth:`CrowdWorld.step <casn_marl.core.CrowdWorld.step>`, and turns the result back into
+:meth:`CrowdWorld.step <casn_marl.world.world.CrowdWorld.step>`, and turns the result back into
 per-agent dicts.
 
 Agents are ``robot_0`` and ``worker_0 ... worker_{N-1}`` (``N = max_humans``). A worker
@@ -12,7 +12,9 @@ explicit action overrides the policy for that worker only.
 Episodes follow CrowdNav: they terminate on success or collision and are truncated once
 ``time >= time_limit - timeout_margin`` (CrowdNav's code times out at 25 - 1 = 24 s, i.e.
 ``config.max_steps`` = 97 steps of 0.25 s); every agent leaves ``agents`` together on that
-step.
+step. With ``workers_as_agents=True`` (``episode_end="workers"``) a worker at its goal is
+terminated and leaves ``agents`` alone, and the episode ends when every worker is done or
+at the timeout.
 
 Using it from TorchRL (groups ``"robot"`` and ``"worker"`` follow from the agent names; the
 per-step metrics appear under ``("robot", "info", key)`` and ``("worker", "info", key)``):
@@ -77,7 +79,7 @@ INFO_KEYS = tuple(
     for key in STEP_INFO_KEYS
     for flat in ((f"{key}_{z}" for z in ZONE_NAMES) if key in ZONE_KEYS else (key,))
 )
-# Consecutive seeds banked at once (casn_marl.bank): the first run, and the most.
+# Consecutive seeds banked at once (casn_marl.world.bank): the first run, and the most.
 _FIRST_PREFETCH = 32
 _MAX_PREFETCH = 512
 # The world's float dtypes (``dtype=``, ``info_dtype=``) and their numpy types.
@@ -129,6 +131,11 @@ class CASNParallelEnv(ParallelEnv):
             0/1 int8.
         dtype: the world's floating dtype, ``torch.float32`` or ``torch.float64`` (exact
             replay of float64 simulators); observation and state spaces follow it.
+        workers_as_agents: the multi-agent mode: defaults ``episode_end="workers"`` (a
+            worker at its goal is terminated and leaves ``agents``; the robot's success or
+            collision no longer ends the episode, which ends when every worker is done or
+            at the timeout) and ``worker_reward="progress"`` (a dense worker reward); pass
+            either field to override it. The robot still acts on every step.
         **config: any other :class:`~casn_marl.config.CrowdConfig` field (an unknown one
             raises ``ValueError`` naming it).
 
@@ -140,11 +147,11 @@ class CASNParallelEnv(ParallelEnv):
         * worker action: a ``Box(-v, v, (2,))`` velocity command, capped at the worker's
           v_pref by the world.
         * robot observation: ``Dict(robot_state [6], workers [N, k], worker_mask [N])``,
-          from :meth:`~casn_marl.core.CrowdWorld.robot_observation` (float32, or the
+          from :meth:`~casn_marl.world.world.CrowdWorld.robot_observation` (float32, or the
           world's ``dtype``; the masks
           are 0/1 int8 ``Box`` es, as ``MultiBinary`` cannot hold N = 0).
         * worker observation: ``Dict(own [12], others [N + 1, 5], others_mask [N + 1])``,
-          from :meth:`~casn_marl.core.CrowdWorld.worker_observation`.
+          from :meth:`~casn_marl.world.world.CrowdWorld.worker_observation`.
         * flat observations: ``Box((6 + N * (k + 1),))`` for the robot,
           ``Box((12 + (N + 1) * 6,))`` for a worker, float32 (or the world's ``dtype``).
 
@@ -193,8 +200,15 @@ class CASNParallelEnv(ParallelEnv):
         max_cycles: int | None = None,
         info_dtype: torch.dtype | None = None,
         dtype: torch.dtype = torch.float32,
+        workers_as_agents: bool = False,
         **config,
     ):
+        if not isinstance(workers_as_agents, bool | np.bool_):
+            raise ValueError(
+                f"workers_as_agents: expected True or False, got {workers_as_agents!r}"
+            )
+        if workers_as_agents:
+            config = {"episode_end": "workers", "worker_reward": "progress", **config}
         self.observation_mode = check_observation_mode(observation_mode)
         if info_dtype is not None and info_dtype not in _NUMPY_FLOAT:
             raise ValueError(
@@ -451,9 +465,18 @@ class CASNParallelEnv(ParallelEnv):
         rewards = {ROBOT: float(result.reward.item()), **rewards}
         terminations = dict.fromkeys(stepped, terminated)
         truncations = dict.fromkeys(stepped, truncated)
+        arrived = []
+        if self.config.episode_end == "workers":  # a worker at its goal is done alone
+            at_goal = result.worker_terminated[0].numpy()
+            arrived = [name for name in stepped[1:] if at_goal[self._slot[name]]]
+            for name in arrived:
+                terminations[name], truncations[name] = True, False
         if terminated or truncated:
             self.agents = []
             self._live = set()
+        elif arrived:
+            self.agents = [name for name in stepped if name not in arrived]
+            self._live = set(self.agents)
         if self.render_mode == "human":
             self.render()
         return observations, rewards, terminations, truncations, infos

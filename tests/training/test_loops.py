@@ -344,7 +344,7 @@ def test_cli_user_errors_are_one_line(tmp_path, capsys):
         (["train", "--curriculum", str(tmp_path), "--out", str(tmp_path / "o")], "env.curriculum"),
         (["train", "--episodes", "0", "--out", str(tmp_path / "o")], "episodes"),
         (["evaluate", "--policy", "nope/none"], "policy"),
-        (["evaluate", "--episodes", "0"], "--episodes"),
+        (["evaluate", "--cases", "0"], "--cases"),
         (["evaluate", "--n-humans", "0"], "--n-humans"),
         (["evaluate", "--first-seed", str(2**63 - 1)], "--first-seed"),
     ]:
@@ -355,11 +355,12 @@ def test_cli_user_errors_are_one_line(tmp_path, capsys):
 
 
 def test_bad_policy_files_are_named(tmp_path):
+    from casn_marl.checkpoint import load_checkpoint, save_checkpoint
     from casn_marl.robot_policies import load_policy
 
     cfg = tiny_config("casn-ppo", frames=TINY_BATCH)
     train(cfg, tmp_path / "r", progress=False)
-    blob = torch.load(tmp_path / "r" / "policy.pt", weights_only=True)
+    blob = load_checkpoint(tmp_path / "r" / "policy.pt")
     cases = {
         "truncated": (tmp_path / "r" / "policy.pt").read_bytes()[:100],
         "random": bytes(range(256)) * 4,
@@ -369,11 +370,11 @@ def test_bad_policy_files_are_named(tmp_path):
         (tmp_path / f"{name}.pt").write_bytes(data)
         with pytest.raises(ValueError, match=f"{name}.pt: not a casn-marl policy file"):
             load_policy(tmp_path / f"{name}.pt")
-    torch.save(dict(blob, learner="a3c"), tmp_path / "learner.pt")
+    save_checkpoint(tmp_path / "learner.pt", dict(blob, learner="a3c"))
     with pytest.raises(ValueError, match="unknown learner 'a3c'"):
         load_policy(tmp_path / "learner.pt")
     nan = {k: torch.full_like(v, float("nan")) for k, v in blob["state_dict"].items()}
-    torch.save(dict(blob, state_dict=nan), tmp_path / "nan.pt")
+    save_checkpoint(tmp_path / "nan.pt", dict(blob, state_dict=nan))
     with pytest.raises(ValueError, match="NaN or inf"):
         load_policy(tmp_path / "nan.pt")
 
@@ -388,7 +389,7 @@ def test_cli_evaluate_writes_exactly_the_summary_keys(tmp_path):
         "orca",
         "--n-humans",
         "5",
-        "--episodes",
+        "--cases",
         "6",
         "--json",
         str(out),
@@ -467,6 +468,30 @@ def test_casn_reward_uses_the_per_type_discomfort_factor_and_uniform_keeps_crowd
     assert make_env(load_config(trpo, explicit)).world.discomfort_factor.tolist() == [1.0] * 3
     with pytest.raises(ConfigError, match="env.casn_discomfort_factor"):
         load_config(trpo, {"env.casn_discomfort_factor": [1.0, 2.0]})
+    # Every trainer file's factors are the world's default for reward "casn".
+    from casn_marl.config import DISCOMFORT_FACTORS
+
+    for path in sorted(trpo.parent.glob("*.toml")):
+        factors = tuple(load_config(path).env.casn_discomfort_factor)
+        assert factors == DISCOMFORT_FACTORS["casn"], path.name
+
+
+def test_policies_are_tested_with_the_discomfort_factor_of_their_rows(trained, tmp_path):
+    """A new policy file records its world's factor (the lookahead reads it, so the test
+    world keeps it); files from before the record keep the 0.5 their published rows were
+    measured with, whatever they trained with."""
+    from casn_marl.robot_policies import resolve_policy
+
+    _, out = trained("casn-dqn")
+    assert resolve_policy(str(out)).trained_world()["discomfort_factor"] == (0.5, 1.5, 2.5)
+    shipped = resolve_policy("pretrained:casn-dqn")
+    assert shipped.trained_world()["discomfort_factor"] == 0.5
+    from casn_marl.checkpoint import load_checkpoint, save_checkpoint
+
+    blob = load_checkpoint(out / "policy.pt")
+    del blob["discomfort_factor"]
+    save_checkpoint(tmp_path / "old.pt", blob)
+    assert resolve_policy(str(tmp_path / "old.pt")).trained_world()["discomfort_factor"] == 0.5
 
 
 def test_training_never_plays_a_test_or_validation_crowd_and_seeds_keep_apart(trained):
@@ -503,6 +528,7 @@ def test_training_never_plays_a_test_or_validation_crowd_and_seeds_keep_apart(tr
 def test_a_policy_trained_among_static_in_activity_workers_is_tested_among_them(tmp_path):
     """``static_in_activity`` is part of the world a policy file asks for (the unknown-type
     experiment's motion cue); files written before it existed ask for moving workers."""
+    from casn_marl.checkpoint import load_checkpoint, save_checkpoint
     from casn_marl.models import make_actor_critic
     from casn_marl.robot_policies import resolve_policy, save_policy
     from casn_marl.training.envs import make_env
@@ -515,9 +541,9 @@ def test_a_policy_trained_among_static_in_activity_workers_is_tested_among_them(
     save_policy(tmp_path / "policy.pt", cfg, env, actor)
     wanted = resolve_policy(str(tmp_path)).world_config()
     assert wanted["static_in_activity"] is True and wanted["observe_worker_type"] is False
-    blob = torch.load(tmp_path / "policy.pt", weights_only=True)
+    blob = load_checkpoint(tmp_path / "policy.pt")
     del blob["static_in_activity"]
-    torch.save(blob, tmp_path / "old.pt")
+    save_checkpoint(tmp_path / "old.pt", blob)
     assert resolve_policy(str(tmp_path / "old.pt")).world_config()["static_in_activity"] is False
 
 
