@@ -16,6 +16,11 @@ Two halves:
 
 :func:`lp3_with_obstacles` is ``linearProgram3`` with the first ``K_o`` lines hard.
 Obstacle sets are per env, of varying size, padded and masked (:class:`ObstacleSet`).
+
+One departure, measure-zero: RVO2 skips the far side of a kd-tree node whose split line
+is out of range, and tests an edge's line distance before its segment distance; here
+every edge is tested by both, so only an edge whose distance rounds across the range
+boundary, or one within ``RVO_EPSILON`` of a split line, could be seen differently.
 """
 
 from __future__ import annotations
