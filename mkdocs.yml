@@ -116,6 +116,9 @@ nav:
       - casn_marl.rng: api/rng.md
       - casn_marl.humans: api/humans.md
       - casn_marl.orca: api/orca.md
+      - casn_marl.orca_obstacles: api/orca_obstacles.md
+      - casn_marl.layouts: api/layouts.md
+      - casn_marl.layout_sampling: api/layout_sampling.md
       - casn_marl.metrics: api/metrics.md
       - casn_marl.observations: api/observations.md
       - casn_marl.pettingzoo_env: api/pettingzoo_env.md

@@ -6,6 +6,7 @@ import math
 import numbers
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
+from os import PathLike, fspath
 
 import numpy as np
 
@@ -76,6 +77,19 @@ def _as_triple(name: str, value) -> tuple[float, float, float]:
     if not all(_is_real(v) and math.isfinite(v) for v in items):
         raise ValueError(f"{name}: expected 3 finite numbers, got {value!r}")
     return tuple(float(v) for v in items)
+
+
+def _layout_spec(name: str, value) -> str:
+    """A layout name or path as a string, checked by loading it (errors name the file)."""
+    if isinstance(value, PathLike):
+        value = fspath(value)
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"{name}: expected a layout name or a TOML path, got {value!r}")
+    if value != "open":
+        from .layouts import load_layout  # the layouts are data beside the config
+
+        load_layout(value)
+    return value
 
 
 def _as_point(name: str, value) -> tuple[float, float]:
@@ -176,6 +190,10 @@ class CrowdConfig:
         worker_personal_space_weight: ``"progress"``: penalty per metre inside that space.
         episode_end: ``"robot"`` (CrowdNav) or ``"workers"`` (per-worker termination, the
             multi-agent mode; :data:`EPISODE_ENDS`).
+        layout: the site (:mod:`casn_marl.layouts`): a shipped name (``"open"``,
+            ``"corridor"``, ``"room"``, ``"site"``) or a layout TOML file. ``"open"`` is
+            today's world; any other places the robot and the workers in its regions
+            (``scenario`` aside) and the ORCA humans avoid its obstacles.
     """
 
     n_humans: int | Sequence[int] = 5
@@ -222,6 +240,7 @@ class CrowdConfig:
     worker_personal_space: float = _spec(0.0, _NON_NEGATIVE)
     worker_personal_space_weight: float = _spec(1.0, _NON_NEGATIVE)
     episode_end: str = _spec("robot", OneOf(EPISODE_ENDS))
+    layout: str = _spec("open", Apply(_layout_spec))
     extra: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:

@@ -21,7 +21,7 @@ from ..config import CrowdConfig
 from ..geometry import separation_along_step
 from ..humans import CROWD_STATE_TENSORS, CrowdState, make_human_policy
 from ..metrics import EpisodeAccumulator
-from ..scenarios import sample_crowd
+from ..scenarios import layout_robot_start, sample_crowd
 from .bank import STATELESS_POLICIES, CrowdBank, banks_trajectories
 from .memo import TensorMemo
 from .rules import (
@@ -244,9 +244,12 @@ class CrowdWorld:
 
     def _start(self, seeds, env_ids, crowd, banked, robot=None, config=None) -> None:
         """Write the starts of ``env_ids`` ``[E]``: ``crowd``, and ``robot`` (a
-        :class:`~casn_marl.scenarios.RobotStart`, or None for ``config``'s robot);
+        :class:`~casn_marl.scenarios.RobotStart`, or None for ``config``'s robot: its
+        ``robot_start`` and ``robot_goal``, or on a site its layout's, by seed);
         ``banked``: each env's ``(chunk id [E], row [E])`` in the bank, or None."""
         cfg = self.config if config is None else config
+        if robot is None and cfg.layout != "open":  # a site places the robot by seed
+            robot = layout_robot_start(cfg, seeds, self.dtype)
         for k in ("position", "goal", "radius", "v_pref", "worker_type", "active", "static"):
             getattr(self, k)[env_ids] = getattr(crowd, k)
         self.velocity[env_ids] = 0
