@@ -74,16 +74,7 @@ SUMMARY_INPUT_KEYS = (
 )
 
 #: The per-episode entries written on the done step.
-EPISODE_KEYS = (
-    "success",
-    "collision",
-    "timeout",
-    "nav_time",
-    "steps",
-    "violation_steps",
-    "violation_separation_sum",
-    "discounted_return",
-)
+EPISODE_KEYS = (*SUMMARY_INPUT_KEYS, "discounted_return")
 
 
 #: The per-step info of every view, in this order: :func:`step_metrics`'s entries, then
