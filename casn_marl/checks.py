@@ -222,16 +222,19 @@ class Real:
 
 @dataclass(frozen=True)
 class Count:
-    """An integer >= ``low`` (0 or 1), stored as a Python int; ``numpy`` accepts numpy
-    integers too."""
+    """An integer >= ``low`` (0 or 1) and ``<= high`` (if given), stored as a Python int;
+    ``numpy`` accepts numpy integers too."""
 
     low: int = 0
     numpy: bool = False
+    high: int | None = None
 
     def __call__(self, name: str, value):
         if not is_int(value, numpy=self.numpy) or value < self.low:
             what = "a non-negative int" if self.low == 0 else "a positive int"
             raise ValueError(f"{name}: expected {what}, got {value!r}")
+        if self.high is not None and value > self.high:
+            raise ValueError(f"{name}: expected at most {self.high}, got {value!r}")
         return int(value)
 
 

@@ -16,6 +16,7 @@ _np_bool = np.bool_
 
 __all__ = [
     "CrowdConfig",
+    "LIMITS",
     "RANDOM_V_PREF",
     "SCENARIOS",
     "REWARDS",
@@ -35,6 +36,24 @@ AGGREGATIONS = ("worst", "sum")
 #: ``randomize_attributes`` draws each worker's v_pref (m/s) uniformly in this range, as
 #: CrowdNav does; its top is the fastest a worker can then be commanded.
 RANDOM_V_PREF = (0.5, 1.5)
+
+
+#: The physical ranges of the world's settings, each field's documented bound (meters,
+#: seconds, m/s, reward units). Within them every sum and product the world forms (squared
+#: distances, returns, step counts) stays finite in float32, so a value the config accepts
+#: cannot turn into inf or NaN in an observation, a reward or an info.
+LIMITS = {
+    "coordinate": 1e3,  # |x|, |y| of a start or goal (the robot's, a given worker's), m
+    "size": 1e3,  # circle_radius, square_width, neighbor_dist, m
+    "radius": 10.0,  # a robot's or worker's radius, zone radii, safety space, m
+    "speed": 10.0,  # v_pref of the robot and of the workers, m/s
+    "time_step": (1e-3, 10.0),  # seconds per step
+    "time": 1e4,  # time_limit, time_horizon, s
+    "steps": 10**6,  # max_steps, the steps of the longest episode
+    "reward": 1e6,  # |success_reward|, |collision_penalty|, |worker_goal_reward|, factors
+    "humans": 1024,  # max_humans, worker slots per environment
+    "neighbors": 1024,  # max_neighbors
+}
 
 
 def _is_real(value) -> bool:
@@ -70,13 +89,16 @@ def _as_point(name: str, value) -> tuple[float, float]:
     items = tuple(value)
     if len(items) != 2 or not all(_is_real(v) and math.isfinite(v) for v in items):
         raise ValueError(f"{name}: expected (x, y) of 2 finite numbers, got {value!r}")
+    bound = LIMITS["coordinate"]
+    if any(abs(v) > bound for v in items):
+        raise ValueError(f"{name}: expected |x|, |y| <= {bound:g} m, got {value!r}")
     return tuple(float(v) for v in items)
 
 
 def _zones(name: str, value) -> tuple[float, float, float]:
     zones = _as_triple(name, value)
-    if any(z < 0 for z in zones):
-        raise ValueError(f"{name}: radii must be non-negative, got {zones}")
+    if any(z < 0 or z > LIMITS["radius"] for z in zones):
+        raise ValueError(f"{name}: radii must be in [0, {LIMITS['radius']:g}] m, got {zones}")
     return zones
 
 
@@ -89,8 +111,8 @@ def _type_mix(name: str, value) -> tuple[float, float, float]:
 
 def _factors(name: str, value) -> tuple[float, float, float]:
     factors = _as_triple(name, value)
-    if any(f < 0 for f in factors):
-        raise ValueError(f"{name}: must be >= 0, got {factors}")
+    if any(f < 0 or f > LIMITS["reward"] for f in factors):
+        raise ValueError(f"{name}: must be in [0, {LIMITS['reward']:g}], got {factors}")
     return factors
 
 
@@ -100,10 +122,13 @@ def _spec(default, rule):
 
 
 _FLAG = Bool(python=True)
-_POSITIVE = Real(low=0, strict=True)
-_NON_NEGATIVE = Real(low=0)
-_ANY = Real()
 _POINT = Apply(_as_point)
+_SIZE = Real(low=0, strict=True, high=LIMITS["size"])
+_RADIUS = Real(low=0, strict=True, high=LIMITS["radius"])
+_MARGIN = Real(low=0, high=LIMITS["radius"])
+_SPEED = Real(low=0, strict=True, high=LIMITS["speed"])
+_TIME = Real(low=0, strict=True, high=LIMITS["time"])
+_REWARD = Real(low=-LIMITS["reward"], high=LIMITS["reward"])
 
 
 @dataclass
@@ -147,38 +172,44 @@ class CrowdConfig:
             world-frame action leads to the goal, so the model-free learners use ``"goal"``.
         observe_worker_type: include the type one-hot and zone columns in the robot's rows.
         gamma: discount of CrowdNav's return, applied as gamma**(t * dt * v_pref).
+
+    Every number is bounded by its physical range in :data:`LIMITS`: coordinates within
+    1 km of the origin, sizes up to 1 km, radii and zones up to 10 m, speeds up to 10 m/s,
+    time steps of 1 ms to 10 s, times up to 10,000 s and episodes up to 10**6 steps, rewards
+    and discomfort factors up to 10**6 in size, up to 1024 worker slots and neighbors. A
+    value outside its range raises ``ValueError`` naming the field and the bound.
     """
 
     n_humans: int | Sequence[int] = 5
     max_humans: int | None = None
     scenario: str = _spec("circle_crossing", OneOf(SCENARIOS))
-    time_step: float = _spec(0.25, _POSITIVE)
-    time_limit: float = _spec(25.0, _POSITIVE)
-    timeout_margin: float = _spec(1.0, _NON_NEGATIVE)
-    circle_radius: float = _spec(4.0, _POSITIVE)
-    square_width: float = _spec(10.0, _POSITIVE)
-    robot_radius: float = _spec(0.3, _POSITIVE)
-    robot_v_pref: float = _spec(1.0, _POSITIVE)
+    time_step: float = _spec(0.25, Real(low=LIMITS["time_step"][0], high=LIMITS["time_step"][1]))
+    time_limit: float = _spec(25.0, _TIME)
+    timeout_margin: float = _spec(1.0, Real(low=0, high=LIMITS["time"]))
+    circle_radius: float = _spec(4.0, _SIZE)
+    square_width: float = _spec(10.0, _SIZE)
+    robot_radius: float = _spec(0.3, _RADIUS)
+    robot_v_pref: float = _spec(1.0, _SPEED)
     robot_start: tuple[float, float] = _spec((0.0, -4.0), _POINT)
     robot_goal: tuple[float, float] = _spec((0.0, 4.0), _POINT)
-    human_radius: float = _spec(0.3, _POSITIVE)
-    human_v_pref: float = _spec(1.0, _POSITIVE)
+    human_radius: float = _spec(0.3, _RADIUS)
+    human_v_pref: float = _spec(1.0, _SPEED)
     randomize_attributes: bool = _spec(False, _FLAG)
     zones: Sequence[float] = _spec(DEFAULT_ZONES, Apply(_zones))
     type_mix: Sequence[float] = _spec((1 / 3, 1 / 3, 1 / 3), Apply(_type_mix))
     static_in_activity: bool = _spec(False, _FLAG)
     humans_see_robot: bool = _spec(False, _FLAG)
-    orca_safety_space: float = _spec(0.0, _NON_NEGATIVE)
-    neighbor_dist: float = _spec(10.0, _POSITIVE)
-    max_neighbors: int = _spec(10, Count(numpy=True))
-    time_horizon: float = _spec(5.0, _POSITIVE)
+    orca_safety_space: float = _spec(0.0, _MARGIN)
+    neighbor_dist: float = _spec(10.0, _SIZE)
+    max_neighbors: int = _spec(10, Count(numpy=True, high=LIMITS["neighbors"]))
+    time_horizon: float = _spec(5.0, _TIME)
     reward: str = _spec("casn", OneOf(REWARDS))
-    success_reward: float = _spec(1.0, _ANY)
-    collision_penalty: float = _spec(-0.25, _ANY)
+    success_reward: float = _spec(1.0, _REWARD)
+    collision_penalty: float = _spec(-0.25, _REWARD)
     discomfort_factor: float | Sequence[float] = _spec(0.5, Apply(_factors))
-    uniform_zone: float = _spec(0.2, _NON_NEGATIVE)
+    uniform_zone: float = _spec(0.2, _MARGIN)
     aggregation: str = _spec("worst", OneOf(AGGREGATIONS))
-    worker_goal_reward: float = _spec(0.0, _ANY)
+    worker_goal_reward: float = _spec(0.0, _REWARD)
     kinematics: str = _spec("holonomic", OneOf(KINEMATICS))
     robot_action: str = _spec("discrete", OneOf(ROBOT_ACTIONS))
     action_frame: str = _spec("world", OneOf(ACTION_FRAMES))
@@ -221,6 +252,11 @@ class CrowdConfig:
                 f"timeout_margin: must be smaller than time_limit, got "
                 f"{self.timeout_margin!r} >= time_limit={self.time_limit!r}"
             )
+        if self.max_steps > LIMITS["steps"]:
+            raise ValueError(
+                f"time_step: time_limit={self.time_limit!r} s in steps of {self.time_step!r} s "
+                f"is {self.max_steps} steps, above the limit of {LIMITS['steps']}"
+            )
 
     def _validate_counts(self) -> None:
         """``n_humans`` (an int or a non-empty sequence of ints >= 0) and ``max_humans``."""
@@ -245,7 +281,7 @@ class CrowdConfig:
         counts = self.human_counts
         if self.max_humans is None:
             self.max_humans = max(counts)
-        self.max_humans = Count(numpy=True)("max_humans", self.max_humans)
+        self.max_humans = Count(numpy=True, high=LIMITS["humans"])("max_humans", self.max_humans)
         if max(counts) > self.max_humans:
             raise ValueError(f"n_humans: {max(counts)} exceeds max_humans={self.max_humans}")
 

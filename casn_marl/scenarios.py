@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .config import RANDOM_V_PREF, CrowdConfig
+from .config import LIMITS, RANDOM_V_PREF, CrowdConfig
 from .rng import uniform
 
 __all__ = [
@@ -29,6 +29,8 @@ __all__ = [
     "RobotStart",
     "sample_crowd",
     "given_crowds",
+    "crowd_sizes",
+    "MAX_CROWDS",
     "TYPE_NAMES",
     "MAX_ATTEMPTS",
     "MIXED_STATIC_PROBABILITY",
@@ -366,19 +368,58 @@ class RobotStart:
     radius: torch.Tensor
 
 
+#: The most crowds one call (or one crowd file) may give: each plays one episode at once.
+MAX_CROWDS = 10_000
+
+
+def _number(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
 def _point(where: str, value) -> list[float]:
-    ok = isinstance(value, list | tuple) and len(value) == 2
-    ok = ok and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
-    if not ok or not all(math.isfinite(v) for v in value):
-        raise ValueError(f"{where}: expected [x, y], two finite numbers, got {value!r}")
+    # Bounded before the float conversion: a 400-digit int is refused, not overflowed.
+    bound = LIMITS["coordinate"]
+    ok = isinstance(value, list | tuple) and len(value) == 2 and all(map(_number, value))
+    if not ok or not all(-bound <= v <= bound for v in value):  # NaN fails too
+        raise ValueError(
+            f"{where}: expected [x, y], two finite numbers with |x|, |y| <= {bound:g} m, "
+            f"got {value!r}"
+        )
     return [float(v) for v in value]
 
 
-def _positive(where: str, value) -> float:
-    ok = isinstance(value, int | float) and not isinstance(value, bool)
-    if not ok or not math.isfinite(value) or value <= 0:
-        raise ValueError(f"{where}: expected a finite number > 0, got {value!r}")
+def _positive(where: str, value, limit: str) -> float:
+    bound = LIMITS[limit]
+    if not _number(value) or not 0 < value <= bound:
+        raise ValueError(f"{where}: expected a finite number > 0 and <= {bound:g}, got {value!r}")
     return float(value)
+
+
+def crowd_sizes(crowds, where: str = "crowds") -> list[int]:
+    """Each crowd's number of workers, after checking the outer shape of ``crowds``: a
+    list of at most :data:`MAX_CROWDS` dicts whose ``workers`` are lists of at
+    most ``LIMITS["humans"]`` (1024) entries. What :func:`given_crowds` checks first, and
+    what an evaluation sizes its worker slots from before any allocation.
+
+    Raises:
+        ValueError: naming ``where``, the crowd's index and the limit.
+    """
+    if not isinstance(crowds, list | tuple):
+        raise ValueError(f"{where}: expected a list of crowd dicts, got {type(crowds).__name__}")
+    if len(crowds) > MAX_CROWDS:
+        raise ValueError(f"{where}: {len(crowds)} crowds, above the limit of {MAX_CROWDS}")
+    sizes, most = [], LIMITS["humans"]
+    for c, crowd in enumerate(crowds):
+        rows = crowd.get("workers") if isinstance(crowd, dict) else None
+        if not isinstance(rows, list | tuple):
+            _fields(f"{where}[{c}]", crowd, ("robot", "workers"), ())  # names what is missing
+            raise ValueError(f"{where}[{c}].workers: expected a list, got {type(rows).__name__}")
+        if len(rows) > most:
+            raise ValueError(
+                f"{where}[{c}].workers: {len(rows)} workers, above the limit of {most} (max_humans)"
+            )
+        sizes.append(len(rows))
+    return sizes
 
 
 def _fields(where: str, spec, required: tuple[str, ...], optional: tuple[str, ...]) -> dict:
@@ -414,8 +455,7 @@ def given_crowds(
     Raises:
         ValueError: naming the crowd's index and the field (``crowds[2].workers[0].goal``).
     """
-    if not isinstance(crowds, list | tuple):
-        raise ValueError(f"crowds: expected a list of crowd dicts, got {type(crowds).__name__}")
+    crowd_sizes(crowds)
     e, n, device = len(crowds), config.max_humans, seeds.device
     if seeds.shape != (e,):
         raise ValueError(f"seeds: expected shape [{e}], one per crowd, got {list(seeds.shape)}")
@@ -429,10 +469,10 @@ def given_crowds(
         robot["position"].append(_point(f"{where}.robot.position", r["position"]))
         robot["goal"].append(_point(f"{where}.robot.goal", r["goal"]))
         robot["v_pref"].append(
-            _positive(f"{where}.robot.v_pref", r.get("v_pref", config.robot_v_pref))
+            _positive(f"{where}.robot.v_pref", r.get("v_pref", config.robot_v_pref), "speed")
         )
         robot["radius"].append(
-            _positive(f"{where}.robot.radius", r.get("radius", config.robot_radius))
+            _positive(f"{where}.robot.radius", r.get("radius", config.robot_radius), "radius")
         )
         rows = crowd["workers"]
         if not isinstance(rows, list | tuple):
@@ -447,10 +487,10 @@ def given_crowds(
             _fields(at, w, ("position", "goal"), ("v_pref", "radius", "type"))
             position.append(_point(f"{at}.position", w["position"]))
             goal.append(_point(f"{at}.goal", w["goal"]))
-            v_pref.append(_positive(f"{at}.v_pref", w.get("v_pref", config.human_v_pref)))
-            radius.append(_positive(f"{at}.radius", w.get("radius", config.human_radius)))
+            v_pref.append(_positive(f"{at}.v_pref", w.get("v_pref", config.human_v_pref), "speed"))
+            radius.append(_positive(f"{at}.radius", w.get("radius", config.human_radius), "radius"))
             t = w.get("type")
-            if t is not None and t not in TYPE_NAMES:
+            if t is not None and not (isinstance(t, str) and t in TYPE_NAMES):
                 raise ValueError(f"{at}.type: expected one of {list(TYPE_NAMES)}, got {t!r}")
             kind.append(-1 if t is None else TYPE_NAMES.index(t))
         workers["position"].append(position + pad)
@@ -479,4 +519,8 @@ def given_crowds(
         v_pref=shaped(robot["v_pref"]),
         radius=shaped(robot["radius"]),
     )
+    # The bounds keep every value finite in float32; this holds them to it in ``dtype``.
+    for name, value in (*vars(crowd).items(), *vars(start).items()):
+        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            raise ValueError(f"crowds: a {name} is not finite in {dtype}")
     return crowd, start
