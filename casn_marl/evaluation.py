@@ -9,6 +9,7 @@ import torch
 
 from .config import CrowdConfig
 from .metrics import EPISODE_KEYS, summarize
+from .scenarios import crowd_sizes, given_crowds
 from .seeds import TEST_SEED_OFFSET, TRAIN_SEED_OFFSET, VALIDATION_SEED_OFFSET, case_seeds
 from .world import CrowdWorld, StepResult
 
@@ -96,12 +97,14 @@ def evaluate(
         if not isinstance(crowds, list) or not crowds:
             raise ValueError("crowds: expected a non-empty list of crowd dicts")
         episodes = len(crowds)
-        largest = max(len(c.get("workers", [])) if isinstance(c, dict) else 0 for c in crowds)
+        largest = max(crowd_sizes(crowds))  # checked before any slot is allocated
     cfg = base.replace(
         **overrides,
         n_humans=n_humans,
         max_humans=max(n_humans, largest, base.max_humans if config else n_humans),
     )
+    if batch_size is None and crowds is not None:
+        batch_size = max(1, min(episodes, _MAX_PAIRS // max(1, cfg.max_humans) ** 2))
     batch_size = batch_size or episodes
     store: dict[str, list] = {k: [] for k in (*EPISODE_KEYS, "seed")}
     world = None
@@ -167,17 +170,56 @@ def evaluate_policy(
     return policy, res.summary, time.time() - t0
 
 
+#: The largest crowd file :func:`load_crowds` reads (bytes): 10,000 crowds of 20 workers
+#: fit within it.
+MAX_CROWD_FILE_BYTES = 16 * 2**20
+#: Given crowds play in batches of at most this many worker pairs (envs x slots**2), so a
+#: large crowd among many small ones does not allocate every env's pairs at its size.
+_MAX_PAIRS = 2**24
+
+
 def load_crowds(path) -> list:
-    """The list of crowds in the JSON file ``path``, or a ValueError naming the file."""
+    """The list of crowds in the JSON file ``path`` (a regular file of at most
+    :data:`MAX_CROWD_FILE_BYTES`, UTF-8, at most :data:`~casn_marl.scenarios.MAX_CROWDS`
+    crowds of at most 1024 workers each), or a ValueError naming the file and the limit.
+    The crowds' fields are checked where they are played
+    (:func:`~casn_marl.scenarios.given_crowds`)."""
     import json
-    from pathlib import Path
+    import os
 
     try:
-        crowds = json.loads(Path(path).read_text())
-    except json.JSONDecodeError as exc:
+        info = os.stat(path)
+        if not os.path.isfile(path):
+            raise ValueError(f"{path}: not a regular file")
+        if info.st_size > MAX_CROWD_FILE_BYTES:
+            raise ValueError(
+                f"{path}: {info.st_size} bytes, above the limit of {MAX_CROWD_FILE_BYTES} "
+                f"for a crowd file"
+            )
+        with open(path, "rb") as f:
+            data = f.read(MAX_CROWD_FILE_BYTES + 1)  # a file grown since the stat stops here
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if len(data) > MAX_CROWD_FILE_BYTES:
+        raise ValueError(f"{path}: above the limit of {MAX_CROWD_FILE_BYTES} bytes")
+    try:
+        crowds = json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except RecursionError:
+        raise ValueError(f"{path}: not JSON a crowd file can hold (nested too deeply)") from None
+    except ValueError as exc:  # JSONDecodeError, or an integer of over 4300 digits
         raise ValueError(f"{path}: not JSON ({exc})") from None
     if not isinstance(crowds, list) or not crowds:
         raise ValueError(f"{path}: expected a non-empty JSON list of crowds")
+    try:  # every field, with the default config's slots: the error names the file
+        given_crowds(
+            CrowdConfig(n_humans=0, max_humans=max(crowd_sizes(crowds))),
+            crowds,
+            torch.zeros(len(crowds), dtype=torch.int64),
+        )
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
     return crowds
 
 

@@ -372,6 +372,12 @@ class RobotStart:
 MAX_CROWDS = 10_000
 
 
+def _show(value) -> str:
+    """``repr(value)``, cut to 80 characters (a 400-digit number stays one readable line)."""
+    text = repr(value)
+    return text if len(text) <= 80 else f"{text[:60]}...({len(text)} characters)"
+
+
 def _number(value) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
 
@@ -383,7 +389,7 @@ def _point(where: str, value) -> list[float]:
     if not ok or not all(-bound <= v <= bound for v in value):  # NaN fails too
         raise ValueError(
             f"{where}: expected [x, y], two finite numbers with |x|, |y| <= {bound:g} m, "
-            f"got {value!r}"
+            f"got {_show(value)}"
         )
     return [float(v) for v in value]
 
@@ -391,7 +397,9 @@ def _point(where: str, value) -> list[float]:
 def _positive(where: str, value, limit: str) -> float:
     bound = LIMITS[limit]
     if not _number(value) or not 0 < value <= bound:
-        raise ValueError(f"{where}: expected a finite number > 0 and <= {bound:g}, got {value!r}")
+        raise ValueError(
+            f"{where}: expected a finite number > 0 and <= {bound:g}, got {_show(value)}"
+        )
     return float(value)
 
 
@@ -491,7 +499,7 @@ def given_crowds(
             radius.append(_positive(f"{at}.radius", w.get("radius", config.human_radius), "radius"))
             t = w.get("type")
             if t is not None and not (isinstance(t, str) and t in TYPE_NAMES):
-                raise ValueError(f"{at}.type: expected one of {list(TYPE_NAMES)}, got {t!r}")
+                raise ValueError(f"{at}.type: expected one of {list(TYPE_NAMES)}, got {_show(t)}")
             kind.append(-1 if t is None else TYPE_NAMES.index(t))
         workers["position"].append(position + pad)
         workers["goal"].append(goal + pad)

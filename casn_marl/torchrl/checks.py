@@ -316,9 +316,8 @@ def missing_message(env, key) -> str:
 def check_crowds(config: CrowdConfig, crowds, expected: int) -> None:
     """Refuse ``crowds`` that :func:`~casn_marl.scenarios.given_crowds` refuses (naming the
     crowd's index and field) or that are not ``expected`` crowds, one per env."""
-    from ..scenarios import given_crowds
+    from ..scenarios import crowd_sizes, given_crowds
 
-    probe = torch.zeros(len(crowds) if isinstance(crowds, list | tuple) else 0, dtype=torch.int64)
-    given_crowds(config, crowds, probe)
-    if len(crowds) != expected:
+    if len(crowd_sizes(crowds)) != expected:  # counted before any crowd is read
         raise ValueError(f"crowds: expected {expected} crowds (one per env), got {len(crowds)}")
+    given_crowds(config, crowds, torch.zeros(len(crowds), dtype=torch.int64))

@@ -211,10 +211,10 @@ class CrowdWorld:
             seeds: ``[E]`` episode seeds (reported, and drawing absent worker types).
             env_ids: ``[E]`` envs to reset (default: all B).
         """
-        from ..scenarios import given_crowds
+        from ..scenarios import crowd_sizes, given_crowds
 
         env_ids, seeds = _env_ids_and_seeds(seeds, env_ids, self.batch_size, self.device)
-        if len(crowds) != env_ids.numel():
+        if len(crowd_sizes(crowds)) != env_ids.numel():  # a list first, then its length
             raise ValueError(f"crowds: expected {env_ids.numel()} crowds, got {len(crowds)}")
         crowd, robot = given_crowds(self.config, list(crowds), seeds, dtype=self.dtype)
         live = None if self.bank is None else (torch.full_like(seeds, -1), seeds * 0)
