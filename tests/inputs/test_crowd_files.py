@@ -4,7 +4,7 @@ anything is allocated or changed."""
 
 from __future__ import annotations
 
-import json
+import re
 import time
 
 import pytest
@@ -68,7 +68,7 @@ def test_bad_crowd_files_exit_2_naming_the_file(tmp_path, capsys, data, message)
     assert str(path) in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     if message is None:  # the 400-digit coordinate: refused as out of range, not overflowed
         message = r"robot\.position: expected \[x, y\]"
-    assert __import__("re").search(message, err), err
+    assert re.search(message, err), err
 
 
 def test_a_large_file_is_refused_by_its_size_before_reading(tmp_path):
