@@ -47,6 +47,8 @@ __all__ = [
     "OneOf",
     "Optional",
     "Apply",
+    "Device",
+    "check_device",
 ]
 
 #: The metadata key a field's check is stored under.
@@ -236,6 +238,41 @@ class Count:
         if self.high is not None and value > self.high:
             raise ValueError(f"{name}: expected at most {self.high}, got {value!r}")
         return int(value)
+
+
+def check_device(name: str, value):
+    """``value`` as a ``torch.device`` this process can allocate on, or a ValueError naming
+    ``name`` (not a device, the meta device, a CUDA device torch does not see)."""
+    import torch
+
+    try:
+        device = torch.device(value)
+    except (RuntimeError, TypeError, ValueError):
+        raise ValueError(f"{name}: not a torch device: {value!r}") from None
+    if device.type == "meta":
+        raise ValueError(f"{name}: the meta device holds no values; use cpu or cuda")
+    if device.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if (device.index or 0) >= count:
+            raise ValueError(f"{name}: {value!r} asked for, but torch sees {count} CUDA device(s)")
+    if device.type != "cpu":
+        try:
+            torch.empty(0, device=device)
+        except Exception as exc:  # noqa: BLE001 - each backend fails its own way
+            raise ValueError(f"{name}: {value!r} is not available here ({exc})") from None
+    return device
+
+
+@dataclass(frozen=True)
+class Device:
+    """A torch device name this process can allocate on (:func:`check_device`), kept as
+    the string given."""
+
+    def __call__(self, name: str, value):
+        if not isinstance(value, str):
+            raise ValueError(f"{name}: expected a device name such as 'cpu', got {value!r}")
+        check_device(name, value)
+        return value
 
 
 # -- combinators ------------------------------------------------------------------------------

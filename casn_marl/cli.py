@@ -132,6 +132,9 @@ def cmd_evaluate(args) -> int:
         raise ValueError(f"--episodes: expected 1 or more test cases, got {args.episodes}")
     if args.n_humans < 1:
         raise ValueError(f"--n-humans: expected 1 or more workers, got {args.n_humans}")
+    from .checks import check_device
+
+    check_device("--device", args.device)
     if not -(2**63) <= args.first_seed <= 2**63 - args.episodes:
         raise ValueError(
             f"--first-seed: {args.first_seed} + {args.episodes} episodes leaves the int64 seeds"

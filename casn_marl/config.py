@@ -52,6 +52,8 @@ LIMITS = {
     "steps": 10**6,  # max_steps, the steps of the longest episode
     "reward": 1e6,  # |success_reward|, |collision_penalty|, |worker_goal_reward|, factors
     "humans": 1024,  # max_humans, worker slots per environment
+    "envs": 2**20,  # environments stepped together (a world's batch size)
+    "slots": 2**24,  # worker slots of one world, envs x max(1, max_humans)
     "neighbors": 1024,  # max_neighbors
 }
 
@@ -284,6 +286,17 @@ class CrowdConfig:
         self.max_humans = Count(numpy=True, high=LIMITS["humans"])("max_humans", self.max_humans)
         if max(counts) > self.max_humans:
             raise ValueError(f"n_humans: {max(counts)} exceeds max_humans={self.max_humans}")
+
+    def check_batch(self, name: str, batch_size: int) -> None:
+        """Refuse a world of ``batch_size`` envs beyond ``LIMITS["envs"]`` or with more than
+        ``LIMITS["slots"]`` worker slots (envs x max_humans), naming ``name``, before
+        anything is allocated."""
+        slots = batch_size * max(1, self.max_humans)
+        if batch_size > LIMITS["envs"] or slots > LIMITS["slots"]:
+            raise ValueError(
+                f"{name}: {batch_size} envs x {self.max_humans} worker slots is above the "
+                f"limits of {LIMITS['envs']} envs and {LIMITS['slots']} slots"
+            )
 
     # -- derived ----------------------------------------------------------------------------
     @property

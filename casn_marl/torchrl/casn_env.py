@@ -208,6 +208,7 @@ class CASNEnv(EnvBase):
                 f"curriculum: a stage needs {curriculum.max_count} workers, "
                 f"above max_humans={cfg.max_humans}"
             )
+        cfg.check_batch("num_envs", num_envs)
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.num_envs = num_envs
         self.workers_as_agents = bool(workers_as_agents)
@@ -394,6 +395,7 @@ class CASNEnv(EnvBase):
             if env_ids is None
             else checks.int_tensor("env_ids", env_ids, "cpu")
         )
+        checks.checked_env_ids(ids, self.num_envs)
         checks.check_crowds(self.config, crowds, ids.numel())  # before anything changes
         if seeds is None:
             seeds = self.next_seeds(ids.to(self.device))

@@ -19,7 +19,8 @@ import torch
 from tensordict import TensorDictBase
 
 from ..actions import N_ACTIONS
-from ..config import CrowdConfig
+from ..checks import check_device
+from ..config import LIMITS, CrowdConfig
 from ..curriculum import DensityCurriculum
 
 # Velocity rows whose largest component exceeds this are scaled down to it (keeping their
@@ -96,12 +97,9 @@ def check_arguments(
     """The constructor's own arguments (CrowdConfig checks the rest); returns
     ``num_envs`` as an int and ``device`` as a ``torch.device``."""
     num_envs = check_int("num_envs", num_envs, low=1)
-    try:
-        device = torch.device(device)
-    except (RuntimeError, TypeError) as exc:
-        raise ValueError(f"device: not a torch device: {device!r}") from exc
-    if device.type == "meta":
-        raise ValueError("device: the meta device holds no values; use cpu or cuda")
+    if num_envs > LIMITS["envs"]:
+        raise ValueError(f"num_envs: expected at most {LIMITS['envs']} envs, got {num_envs}")
+    device = check_device("device", device)
     if seed is not None:
         check_int("seed", seed)
     check_flag("workers_as_agents", workers_as_agents)

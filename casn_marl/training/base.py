@@ -32,7 +32,18 @@ import dataclasses
 import importlib.util
 from dataclasses import dataclass, field
 
-from ..checks import Bool, ConfigError, Float, Int, OneOf, Optional, Positive, check, validate
+from ..checks import (
+    Bool,
+    ConfigError,
+    Device,
+    Float,
+    Int,
+    OneOf,
+    Optional,
+    Positive,
+    check,
+    validate,
+)
 from ..config import CrowdConfig
 from ..seeds import MAX_RUN_SEED, MAX_WORKERS, run_seed_base
 
@@ -184,14 +195,12 @@ class CollectorConfig:
 
     num_envs: int = field(default=1024, metadata=check(Positive()))
     frames_per_batch: int = field(default=16384, metadata=check(Positive()))
-    device: str = "cpu"
+    device: str = field(default="cpu", metadata=check(Device()))
     backend: str = field(default="single", metadata=check(OneOf(list(BACKENDS))))
     workers: int = field(default=1, metadata=check(Int(low=1, high=MAX_WORKERS)))
     ray_address: str | None = None
 
     def check_rules(self, where: str) -> None:
-        if not isinstance(self.device, str):
-            raise ConfigError(f"{where}device: expected a string, got {self.device!r}")
         if self.backend == "single" and self.workers != 1:
             raise ConfigError(
                 f"{where}workers: the single collector has 1 worker, got {self.workers}; "

@@ -17,6 +17,7 @@ import torch
 
 from ..actions import action_table
 from ..arrays import TORCH
+from ..checks import check_device
 from ..config import CrowdConfig
 from ..geometry import separation_along_step
 from ..humans import CROWD_STATE_TENSORS, CrowdState, make_human_policy
@@ -153,9 +154,10 @@ class CrowdWorld:
             config = config.replace(**overrides)
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size: expected a positive int, got {batch_size!r}")
+        config.check_batch("batch_size", batch_size)
         self.config = config
         self.batch_size = batch_size
-        self.device = torch.device(device)
+        self.device = check_device("device", device)
         self.dtype = dtype
         self.human_policy = make_human_policy(human_policy, config)
         f = dict(dtype=dtype, device=self.device)
