@@ -132,11 +132,15 @@ class Int:
 
 @dataclass(frozen=True)
 class Positive:
-    """An integer >= 1."""
+    """An integer >= 1 (and ``<= high`` if given)."""
+
+    high: int | None = None
 
     def __call__(self, name: str, value):
         if not is_int(value) or value < 1:
             raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+        if self.high is not None and value > self.high:
+            raise ValueError(f"{name}: expected a positive integer <= {self.high}, got {value!r}")
         return value
 
 

@@ -35,6 +35,11 @@ def cmd_train(args) -> int:
     from .training.loading import load_config, parse_overrides
 
     _use_threads(args)
+    if args.eval_episodes is not None:  # checked now, not once the run has trained
+        from .checks import Int
+        from .training.base import MAX_EVAL_EPISODES
+
+        Int(low=0, high=MAX_EVAL_EPISODES)("--eval-episodes", args.eval_episodes)
     if args.device and args.device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"--device: {args.device!r} asked for, but torch sees no CUDA device")
     # --eval-episodes 0 skips the evaluation, so its worker counts need not fit.

@@ -79,7 +79,8 @@ def evaluate(
         n_humans: workers per episode.
         episodes: number of test cases; case ``i`` uses seed ``first_seed + i``.
         first_seed: 1000 for CrowdNav's test split, 0 for validation.
-        batch_size: envs per batch (default: all episodes at once).
+        batch_size: envs per batch (default: all episodes at once, in batches of at most
+            2**24 worker pairs, envs x max_humans**2).
         device: torch device.
         human_policy: the workers' policy.
         config: a base config; ``overrides`` apply on top (``n_humans`` always wins).
@@ -103,9 +104,8 @@ def evaluate(
         n_humans=n_humans,
         max_humans=max(n_humans, largest, base.max_humans if config else n_humans),
     )
-    if batch_size is None and crowds is not None:
+    if batch_size is None:
         batch_size = max(1, min(episodes, _MAX_PAIRS // max(1, cfg.max_humans) ** 2))
-    batch_size = batch_size or episodes
     store: dict[str, list] = {k: [] for k in (*EPISODE_KEYS, "seed")}
     world = None
     for first in range(0, episodes, batch_size):
@@ -173,8 +173,9 @@ def evaluate_policy(
 #: The largest crowd file :func:`load_crowds` reads (bytes): 10,000 crowds of 20 workers
 #: fit within it.
 MAX_CROWD_FILE_BYTES = 16 * 2**20
-#: Given crowds play in batches of at most this many worker pairs (envs x slots**2), so a
-#: large crowd among many small ones does not allocate every env's pairs at its size.
+#: Episodes play in batches of at most this many worker pairs (envs x slots**2) unless a
+#: batch size is given: a large crowd (or many given small ones beside one large one)
+#: does not allocate every env's pairs at once.
 _MAX_PAIRS = 2**24
 
 

@@ -62,7 +62,8 @@ SEED_STREAM_STRIDE = 2**32
 def case_seeds(first_seed: int, start: int, count: int, device=None) -> torch.Tensor:
     """``[count]`` int64 seeds of test cases ``start, ..., start + count - 1`` of the split
     that begins at ``first_seed`` (1000 for CrowdNav's test split, 0 for validation)."""
-    return torch.arange(first_seed + start, first_seed + start + count, device=device)
+    # The offset after the arange: its end, one past the last seed, may not fit in int64.
+    return torch.arange(count, device=device) + (first_seed + start)
 
 
 def run_seed_base(seed: int, worker: int = 0) -> int:

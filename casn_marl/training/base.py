@@ -33,6 +33,7 @@ import importlib.util
 from dataclasses import dataclass, field
 
 from ..checks import (
+    Apply,
     Bool,
     ConfigError,
     Device,
@@ -44,8 +45,8 @@ from ..checks import (
     check,
     validate,
 )
-from ..config import CrowdConfig
-from ..seeds import MAX_RUN_SEED, MAX_WORKERS, run_seed_base
+from ..config import LIMITS, CrowdConfig
+from ..seeds import MAX_RUN_SEED, MAX_WORKERS, WORKER_SEED_STRIDE, run_seed_base
 
 __all__ = [
     "ALGORITHMS",
@@ -59,6 +60,7 @@ __all__ = [
     "TrainConfig",
     "episode_seed_base",
     "step_discount",
+    "world_settings",
 ]
 
 #: The paper's ``--algo`` names: ``(learner, reward)``. The paper's DQN is CrowdNav's
@@ -101,6 +103,18 @@ def step_discount(gamma: float, world: CrowdConfig) -> float:
     return gamma ** (world.time_step * world.robot_v_pref)
 
 
+def world_settings(cfg) -> dict:
+    """The :class:`~casn_marl.config.CrowdConfig` fields a run's env sets besides its
+    worker counts: the action frame, the discount, the reward (eq. 4's factors under
+    ``"casn"``), then ``[env.world]``'s own."""
+    e = cfg.env
+    world = {"action_frame": e.action_frame, "gamma": cfg.gamma, "reward": cfg.reward}
+    if cfg.reward == "casn":
+        world["discomfort_factor"] = tuple(e.casn_discomfort_factor)
+    world.update(e.world)
+    return world
+
+
 def _factors(name: str, value):
     """eq. 4's three penalty factors (normal, load-carrying, in-activity), as floats."""
     from ..checks import is_real
@@ -115,6 +129,23 @@ def _factors(name: str, value):
             f"(normal, load-carrying, in-activity), got {value!r}"
         )
     return [float(x) for x in value]
+
+
+#: Upper bounds of a run's sizes, so a typo fails on load and not hours into a run:
+#: training episodes fit one worker's block of seeds (:mod:`casn_marl.seeds`); the rest
+#: bound what is held in memory at once (demonstrations, test cases, batches).
+MAX_EPISODES = WORKER_SEED_STRIDE
+MAX_FRAMES = 2**50
+MAX_BATCH = 2**24  # frames per batch, minibatches, replay buffers
+MAX_DEMONSTRATIONS = 100_000  # CrowdNav 3000
+MAX_EVAL_EPISODES = 100_000  # CrowdNav 500
+MAX_EPOCHS = 10_000
+
+
+def _text(name: str, value):
+    if not isinstance(value, str):
+        raise ValueError(f"{name}: expected a string, got {value!r}")
+    return value
 
 
 def _table(name: str, value):
@@ -153,10 +184,12 @@ class EnvConfig:
         world: extra :class:`~casn_marl.config.CrowdConfig` fields (``[env.world]``).
     """
 
-    curriculum: str | None = "curricula/density_5_to_10.toml"
-    n_humans: int = field(default=5, metadata=check(Int(low=0)))
-    max_humans: int = field(default=10, metadata=check(Positive()))
-    human_policy: str = "orca"
+    curriculum: str | None = field(
+        default="curricula/density_5_to_10.toml", metadata=check(Optional(Apply(_text)))
+    )
+    n_humans: int = field(default=5, metadata=check(Int(low=0, high=LIMITS["humans"])))
+    max_humans: int = field(default=10, metadata=check(Positive(high=LIMITS["humans"])))
+    human_policy: str = field(default="orca", metadata=check(Apply(_text)))
     action_frame: str = field(default="goal", metadata=check(OneOf(["goal", "world"])))
     casn_discomfort_factor: list = field(
         default_factory=lambda: [0.5, 1.5, 2.5], metadata=check(_factors)
@@ -193,8 +226,8 @@ class CollectorConfig:
             starts a local Ray of ``workers`` CPUs, without its dashboard.
     """
 
-    num_envs: int = field(default=1024, metadata=check(Positive()))
-    frames_per_batch: int = field(default=16384, metadata=check(Positive()))
+    num_envs: int = field(default=1024, metadata=check(Positive(high=LIMITS["envs"])))
+    frames_per_batch: int = field(default=16384, metadata=check(Positive(high=MAX_BATCH)))
     device: str = field(default="cpu", metadata=check(Device()))
     backend: str = field(default="single", metadata=check(OneOf(list(BACKENDS))))
     workers: int = field(default=1, metadata=check(Int(low=1, high=MAX_WORKERS)))
@@ -241,10 +274,10 @@ class ImitationConfig:
             returns (it doubles the cloning's cost; the critic otherwise learns in RL).
     """
 
-    episodes: int = field(default=0, metadata=check(Int(low=0)))
-    epochs: int = field(default=50, metadata=check(Positive()))
+    episodes: int = field(default=0, metadata=check(Int(low=0, high=MAX_DEMONSTRATIONS)))
+    epochs: int = field(default=50, metadata=check(Positive(high=MAX_EPOCHS)))
     lr: float = field(default=0.01, metadata=check(Float(low=0, open_low=True)))
-    batch_size: int = field(default=100, metadata=check(Positive()))
+    batch_size: int = field(default=100, metadata=check(Positive(high=MAX_BATCH)))
     safety_space: float = field(default=0.15, metadata=check(Float(low=0)))
     success_only: bool = field(default=False, metadata=check(Bool()))
     fit_value: bool = field(default=False, metadata=check(Bool()))
@@ -253,8 +286,9 @@ class ImitationConfig:
 def _counts(name: str, value):
     from ..checks import is_int
 
-    if not isinstance(value, list) or not all(is_int(n) and n >= 0 for n in value):
-        raise ValueError(f"{name}: expected a list of counts, got {value!r}")
+    top = LIMITS["humans"]
+    if not isinstance(value, list) or not all(is_int(n) and 0 <= n <= top for n in value):
+        raise ValueError(f"{name}: expected a list of counts in [0, {top}], got {value!r}")
     return value
 
 
@@ -267,7 +301,7 @@ class EvalConfig:
         n_humans: the worker counts evaluated.
     """
 
-    episodes: int = field(default=500, metadata=check(Int(low=0)))
+    episodes: int = field(default=500, metadata=check(Int(low=0, high=MAX_EVAL_EPISODES)))
     n_humans: list = field(default_factory=lambda: [5, 10], metadata=check(_counts))
 
 
@@ -290,11 +324,11 @@ class TrainConfig:
         logger: TorchRL logger: ``"csv"``, ``"tensorboard"`` or ``"wandb"``.
     """
 
-    learner: str = "ppo"
+    learner: str = field(default="ppo", metadata=check(Apply(_text)))
     reward: str = field(default="casn", metadata=check(OneOf(["casn", "uniform"])))
-    algo: str = ""
-    episodes: int = field(default=10_000, metadata=check(Positive()))
-    frames: int | None = field(default=None, metadata=check(Optional(Positive())))
+    algo: str = field(default="", metadata=check(Apply(_text)))
+    episodes: int = field(default=10_000, metadata=check(Positive(high=MAX_EPISODES)))
+    frames: int | None = field(default=None, metadata=check(Optional(Positive(high=MAX_FRAMES))))
     gamma: float = field(default=0.9, metadata=check(Float(low=0, high=1, open_low=True)))
     seed: int = field(default=2000, metadata=check(Int(low=0, high=MAX_RUN_SEED - 1)))
     checkpoint_every: int = field(default=10, metadata=check(Positive()))
@@ -313,6 +347,26 @@ class TrainConfig:
         validate(self, where, ConfigError)
 
     def check_rules(self, where: str) -> None:
+        # The env's world as make_env builds it, checked now rather than after the run
+        # directory exists: env.world's fields, the counts, the batch's worker slots.
+        e = self.env
+        for name in ("n_humans", "max_humans", "reward"):
+            if name in e.world:
+                source = "reward" if name == "reward" else f"env.{name}"
+                raise ConfigError(
+                    f"{where}env.world.{name}: set by {source}; leave it out of [env.world]"
+                )
+        try:
+            world = CrowdConfig.from_kwargs(
+                n_humans=e.n_humans, max_humans=e.max_humans, **world_settings(self)
+            )
+            world.check_batch("collector.num_envs", self.collector.num_envs)
+        except ValueError as exc:
+            field_name = str(exc).partition(":")[0]
+            prefix = "env.world." if field_name in e.world else ""
+            if field_name in ("n_humans", "max_humans"):
+                prefix = "env."
+            raise ConfigError(f"{where}{prefix}{exc}") from None
         if not self.algo:
             self.algo = next(
                 (a for a, pair in ALGORITHMS.items() if pair == (self.learner, self.reward)),

@@ -7,7 +7,7 @@ import torch
 from ..checks import ConfigError
 from ..curriculum import DensityCurriculum
 from ..shipped import shipped_file
-from .base import TrainConfig, episode_seed_base
+from .base import TrainConfig, episode_seed_base, world_settings
 
 __all__ = ["ROBOT_KEYS", "load_curriculum", "make_env", "actor_critic_for", "check_crowds_fit"]
 
@@ -54,10 +54,8 @@ def make_env(
     e = cfg.env
     if curriculum is None:
         curriculum = load_curriculum(cfg)
-    world = {"action_frame": e.action_frame, "gamma": cfg.gamma}
-    if cfg.reward == "casn":
-        world["discomfort_factor"] = tuple(e.casn_discomfort_factor)
-    world.update(**e.world, **kwargs)
+    world = world_settings(cfg)
+    world.update(**kwargs)
     return CASNEnv(
         num_envs or cfg.collector.num_envs,
         n_humans=e.n_humans,
@@ -65,7 +63,6 @@ def make_env(
         device=cfg.collector.device,
         seed=episode_seed_base(cfg.seed) if seed is None else seed,
         human_policy=e.human_policy,
-        reward=cfg.reward,
         curriculum=curriculum,
         **world,
     )

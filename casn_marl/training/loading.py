@@ -85,9 +85,13 @@ def config_from_dict(data: dict, source: str = "<config>") -> TrainConfig:
     """
     data = dict(data)
     learner = data.get("learner", "ppo")
+    if not isinstance(learner, str) or learner not in LEARNER_MODULES:
+        raise ConfigError(
+            f"{source}: learner: unknown {learner!r}; choose one of {sorted(LEARNER_MODULES)}"
+        )
     if "algo" in data and data["algo"]:
         algo = data["algo"]
-        if algo not in ALGORITHMS:
+        if not isinstance(algo, str) or algo not in ALGORITHMS:
             raise ConfigError(
                 f"{source}: algo: unknown {algo!r}; choose one of {sorted(ALGORITHMS)}"
             )

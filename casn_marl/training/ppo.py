@@ -23,7 +23,7 @@ from torchrl.objectives.value import GAE
 
 from ..algorithms.values import bootstrap_values
 from ..checks import Float, Positive, check
-from .base import TrainConfig, step_discount
+from .base import MAX_BATCH, MAX_EPOCHS, TrainConfig, step_discount
 from .envs import ROBOT_KEYS, actor_critic_for, make_env
 from .imitation import warm_start_policy
 from .loop import Loop
@@ -58,8 +58,8 @@ class PPOOptim:
     batch in minibatches of ``minibatch_size`` frames drawn without replacement."""
 
     lr: float = field(default=3e-4, metadata=check(_POSITIVE))
-    epochs: int = field(default=2, metadata=check(Positive()))
-    minibatch_size: int = field(default=4096, metadata=check(Positive()))
+    epochs: int = field(default=2, metadata=check(Positive(high=MAX_EPOCHS)))
+    minibatch_size: int = field(default=4096, metadata=check(Positive(high=MAX_BATCH)))
     max_grad_norm: float = field(default=0.5, metadata=check(_POSITIVE))
 
 

@@ -18,7 +18,7 @@ import torch
 
 from ..algorithms.trpo import TRPO
 from ..checks import ConfigError, Float, Positive, check
-from .base import TrainConfig, step_discount
+from .base import MAX_BATCH, MAX_EPOCHS, TrainConfig, step_discount
 from .envs import actor_critic_for, make_env
 from .imitation import warm_start_policy
 from .loop import Loop
@@ -48,7 +48,7 @@ class TRPOLoss:
     max_kl: float = field(default=0.01, metadata=check(_POSITIVE))
     lmbda: float = field(default=0.95, metadata=check(Float(low=0, high=1)))
     damping: float = field(default=0.1, metadata=check(Float(low=0)))
-    cg_iters: int = field(default=10, metadata=check(Positive()))
+    cg_iters: int = field(default=10, metadata=check(Positive(high=MAX_EPOCHS)))
     fisher_fraction: float = field(default=0.1, metadata=check(_SHARE))
     backtrack_coeff: float = field(default=0.5, metadata=check(_SHARE))
 
@@ -62,8 +62,8 @@ class TRPOOptim:
     """The value function's Adam regression (``[optim]``)."""
 
     value_lr: float = field(default=1e-3, metadata=check(_POSITIVE))
-    value_epochs: int = field(default=2, metadata=check(Positive()))
-    value_minibatch_size: int = field(default=4096, metadata=check(Positive()))
+    value_epochs: int = field(default=2, metadata=check(Positive(high=MAX_EPOCHS)))
+    value_minibatch_size: int = field(default=4096, metadata=check(Positive(high=MAX_BATCH)))
 
 
 @dataclass

@@ -45,7 +45,7 @@ from ..algorithms.sarl import TERMINAL_SCORES, CompiledValue, sarl_lookahead, sa
 from ..checks import Bool, ConfigError, Float, OneOf, Positive, check
 from ..models import make_value_module, observation_keys
 from ..world import worker_row_dim
-from .base import TrainConfig
+from .base import MAX_BATCH, TrainConfig
 from .envs import make_env
 from .imitation import demonstrations_for, pretrain_value
 from .loop import Loop
@@ -128,9 +128,9 @@ class ValueOptim:
     optimizer: str = field(default="sgd", metadata=check(OneOf(["sgd", "adam"])))
     lr: float = field(default=1e-3, metadata=check(Float(low=0, open_low=True)))
     momentum: float = field(default=0.9, metadata=check(_SHARE))
-    batch_size: int = field(default=1024, metadata=check(Positive()))
+    batch_size: int = field(default=1024, metadata=check(Positive(high=MAX_BATCH)))
     updates_per_frame: float = field(default=0.01, metadata=check(Float(low=0)))
-    buffer_size: int = field(default=100_000, metadata=check(Positive()))
+    buffer_size: int = field(default=100_000, metadata=check(Positive(high=MAX_BATCH)))
     eps_start: float = field(default=0.5, metadata=check(_SHARE))
     eps_end: float = field(default=0.1, metadata=check(_SHARE))
     eps_decay_episodes: int = field(default=5000, metadata=check(Positive()))

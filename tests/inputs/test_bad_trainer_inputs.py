@@ -94,3 +94,72 @@ def test_cli_user_errors_exit_2_in_one_line(tmp_path, capsys):
         assert needle in err and "Traceback" not in err, (argv, err)
         assert len(err.strip().splitlines()) == 1, (argv, err)
         assert not out.exists(), argv
+
+
+# -- issue 38, defect 4: trainer configs that crashed (exit 1) or failed only later ----------
+_TOML_BAD = [
+    ("learner = [1]", "learner: unknown [1]"),
+    ('algo = ["x"]', "algo: unknown ['x']"),
+    ("[env]\ncurriculum = 5", "env.curriculum: expected a string"),
+    ("[env]\nhuman_policy = 3", "env.human_policy: expected a string"),
+    ("[env.world]\nn_humans = 7", "env.world.n_humans: set by env.n_humans"),
+    ("[env.world]\nreward = 'casn'", "env.world.reward: set by reward"),
+    ("[env.world]\ntime_step = 1e-300", "env.world.time_step: "),
+    ("[env.world]\ncircle_radius = 1e30", "env.world.circle_radius: "),
+    ("[env.world]\nwalls = 1", "unknown config field(s): ['walls']"),
+    ("[env]\nmax_humans = 100000", "env.max_humans: expected a positive integer <= 1024"),
+    ("[collector]\nnum_envs = 1000000\n[env]\nmax_humans = 20", "collector.num_envs: 1000000 envs"),
+    ("[eval]\nn_humans = [100000]", "eval.n_humans: expected a list of counts in [0, 1024]"),
+    ("[eval]\nepisodes = 10000000", "eval.episodes: "),
+    ("[imitation]\nepisodes = 1000000000000", "imitation.episodes: "),
+    ("episodes = 1000000000000", "episodes: expected a positive integer <= 536870912"),
+    ("[optim]\nminibatch_size = 1000000000000", "optim.minibatch_size: "),
+]
+
+
+def test_bad_trainer_files_exit_2_in_one_line_before_the_run_directory(tmp_path, capsys):
+    for text, needle in _TOML_BAD:
+        path = tmp_path / "bad.toml"
+        path.write_text(text + "\n")
+        out = tmp_path / "run"
+        code = main(["train", "--config", str(path), "--out", str(out)])
+        err = capsys.readouterr().err
+        assert code == 2, (text, err)
+        assert f"{path}: " in err and needle in err and "Traceback" not in err, (text, err)
+        assert len(err.strip().splitlines()) == 1, (text, err)
+        assert not out.exists(), text
+
+
+_CLI_BOUNDS = [
+    (["train", "--set", "eval.n_humans=[100000]"], "eval.n_humans"),
+    (["train", "--imitation-episodes", str(10**12)], "imitation.episodes"),
+    (["train", "--eval-episodes", "-1"], "--eval-episodes"),
+    (["train", "--eval-episodes", str(10**9)], "--eval-episodes"),
+    (["train", "--num-envs", str(10**9)], "collector.num_envs"),
+    (["train", "--set", "algo=5"], "algo"),
+    (["train", "--set", "learner=[1]"], "learner"),
+    (["evaluate", "--first-seed", str(2**63), "--episodes", "1"], "--first-seed"),
+]
+
+
+def test_cli_upper_bounds_exit_2_before_any_run(tmp_path, capsys):
+    import time
+
+    for argv, needle in _CLI_BOUNDS:
+        out = tmp_path / "run"
+        start = time.perf_counter()
+        code = main([*argv, "--out", str(out)] if argv[0] == "train" else argv)
+        err = capsys.readouterr().err
+        assert code == 2, (argv, err)
+        assert needle in err and "Traceback" not in err, (argv, err)
+        assert len(err.strip().splitlines()) == 1, (argv, err)
+        assert not out.exists(), argv
+        assert time.perf_counter() - start < 10, argv
+
+
+def test_the_last_int64_seed_evaluates(capsys):
+    code = main(["evaluate", "--policy", "orca", "--first-seed", str(2**63 - 1), "--episodes", "1"])
+    assert code == 0, capsys.readouterr().err
+    from casn_marl.seeds import case_seeds
+
+    assert case_seeds(2**63 - 3, 1, 2).tolist() == [2**63 - 2, 2**63 - 1]
