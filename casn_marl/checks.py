@@ -109,7 +109,10 @@ def is_real(value, numpy: bool = False) -> bool:
         kind = isinstance(value, numbers.Real) and not isinstance(value, bool | np.bool_)
     else:
         kind = isinstance(value, int | float) and not isinstance(value, bool)
-    return kind and math.isfinite(value)
+    try:
+        return kind and math.isfinite(value)
+    except OverflowError:  # an int past any float (10**400): no finite float holds it
+        return False
 
 
 # -- the checks (the trainer files' wording) ---------------------------------------------------

@@ -9,7 +9,7 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
-from .checks import Apply, Bool, Count, OneOf, Real, check, is_int, validate
+from .checks import Apply, Bool, Count, OneOf, Real, check, is_int, is_real, validate
 from .worker_types import DEFAULT_ZONES
 
 _np_bool = np.bool_
@@ -70,7 +70,7 @@ def _is_int(value) -> bool:
 
 def _as_triple(name: str, value) -> tuple[float, float, float]:
     if _is_real(value):
-        if not math.isfinite(value):
+        if not is_real(value, numpy=True):  # NaN, inf, or an int past any float
             raise ValueError(f"{name}: expected a finite number or 3 finite numbers, got {value!r}")
         return (float(value),) * 3
     if isinstance(value, str | bytes | bool) or not isinstance(value, Iterable):
@@ -80,7 +80,7 @@ def _as_triple(name: str, value) -> tuple[float, float, float]:
         raise ValueError(
             f"{name}: expected 3 values (normal, load_carrying, in_activity), got {len(items)}"
         )
-    if not all(_is_real(v) and math.isfinite(v) for v in items):
+    if not all(is_real(v, numpy=True) for v in items):
         raise ValueError(f"{name}: expected 3 finite numbers, got {value!r}")
     return tuple(float(v) for v in items)
 
@@ -89,7 +89,7 @@ def _as_point(name: str, value) -> tuple[float, float]:
     if isinstance(value, str | bytes) or not isinstance(value, Iterable):
         raise ValueError(f"{name}: expected (x, y), got {value!r}")
     items = tuple(value)
-    if len(items) != 2 or not all(_is_real(v) and math.isfinite(v) for v in items):
+    if len(items) != 2 or not all(is_real(v, numpy=True) for v in items):
         raise ValueError(f"{name}: expected (x, y) of 2 finite numbers, got {value!r}")
     bound = LIMITS["coordinate"]
     if any(abs(v) > bound for v in items):
