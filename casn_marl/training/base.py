@@ -148,6 +148,17 @@ def _text(name: str, value):
     return value
 
 
+def _human_policy(name: str, value):
+    """A registered human policy's name (:func:`~casn_marl.humans.available_human_policies`,
+    read when the file is)."""
+    from ..humans import available_human_policies
+
+    registered = available_human_policies()
+    if not isinstance(value, str) or value not in registered:
+        raise ValueError(f"{name}: unknown {value!r}; registered: {registered}")
+    return value
+
+
 def _table(name: str, value):
     if not isinstance(value, dict):
         raise ValueError(f"{name}: expected a table, got {value!r}")
@@ -189,7 +200,7 @@ class EnvConfig:
     )
     n_humans: int = field(default=5, metadata=check(Int(low=0, high=LIMITS["humans"])))
     max_humans: int = field(default=10, metadata=check(Positive(high=LIMITS["humans"])))
-    human_policy: str = field(default="orca", metadata=check(Apply(_text)))
+    human_policy: str = field(default="orca", metadata=check(Apply(_human_policy)))
     action_frame: str = field(default="goal", metadata=check(OneOf(["goal", "world"])))
     casn_discomfort_factor: list = field(
         default_factory=lambda: [0.5, 1.5, 2.5], metadata=check(_factors)

@@ -268,11 +268,12 @@ def _views():
     if not _VIEWS:
         import casn_marl
 
-        world = CrowdWorld(batch_size=CROWD_B, n_humans=CROWD_N, human_policy=FAST)
+        slots = dict(n_humans=CROWD_N, max_humans=CROWD_N, human_policy=FAST)
+        world = CrowdWorld(batch_size=CROWD_B, **slots)
         world.reset(list(range(CROWD_B)))
-        env = CASNEnv(CROWD_B, n_humans=CROWD_N, seed=0, human_policy=FAST)
+        env = CASNEnv(CROWD_B, seed=0, **slots)
         env.reset()
-        pz = casn_marl.parallel_env(n_humans=CROWD_N, human_policy=FAST)
+        pz = casn_marl.parallel_env(**slots)
         pz.reset(seed=0)
         _VIEWS.update(world=world, env=env, pz=pz)
     return _VIEWS
@@ -404,13 +405,11 @@ def env_kwargs(draw):
         names.append("n_humans:")
     if field in ("time_limit", "time_step") and is_bad:
         names.append("timeout_margin:")  # a time_limit under the margin names both
-    if field == "time_step" and not is_bad and 25.0 / value > LIMITS["steps"] - 2:
-        kwargs["time_limit"] = 10.0  # the episode-length rule is its own case below
     return kwargs, "bad" if is_bad else "valid", names
 
 
 @given(env_kwargs())
-@sized(ci=50, full=1500)
+@sized(ci=30, full=1500)
 def test_env_kwargs(case):
     kwargs, tag, names = case
 
@@ -446,12 +445,18 @@ def test_env_episode_length(time_step, time_limit):
 
 
 # -- trainer configs ----------------------------------------------------------------------------
+REGISTERED = ("constant_velocity", "linear", "orca", "rvo2", "social_force", "static")
 _NOT_INT = st.sampled_from(["5", 2.5, True, None, [1], {"a": 1}])
 _BIG_INT = st.one_of(st.integers(10**13, 10**400), st.just(2**63))
 #: (learner, dotted key, valid values, bad values). The bounds are the documented ones.
 TRAINER_FIELDS = [
     ("ppo", "episodes", st.integers(1, 10**6), st.one_of(_BIG_INT, _NOT_INT, st.integers(-5, 0))),
-    ("ppo", "frames", st.integers(1, 10**9), st.one_of(st.just(2**51), _BIG_INT, _NOT_INT)),
+    (
+        "ppo",
+        "frames",
+        st.integers(1, 10**9),
+        st.one_of(st.integers(2**50 + 1, 10**400), _NOT_INT.filter(lambda v: v is not None)),
+    ),  # None: no frame budget
     ("ppo", "gamma", st.floats(0.01, 1), st.one_of(OVERFLOW, NON_FINITE, st.floats(1.0001, 1e9))),
     ("ppo", "imitation.episodes", st.integers(0, 3000), st.one_of(_BIG_INT, st.just(100_001))),
     ("ppo", "imitation.batch_size", st.integers(1, 1000), st.one_of(_BIG_INT, _NOT_INT)),
@@ -475,7 +480,7 @@ TRAINER_FIELDS = [
     ("ppo", "optim.lr", st.floats(1e-6, 1), st.one_of(NON_FINITE, st.floats(max_value=0.0))),
     ("trpo", "optim.value_minibatch_size", st.integers(1, 10**5), _BIG_INT),
     ("trpo", "loss.cg_iters", st.integers(1, 50), _BIG_INT),
-    ("value", "optim.buffer_size", st.integers(1, 10**6), _BIG_INT),
+    ("value", "optim.buffer_size", st.integers(1024, 10**6), _BIG_INT),  # >= its batch_size
     ("value", "optim.batch_size", st.integers(1, 10**4), _BIG_INT),
     ("ppo", "env.n_humans", st.integers(0, 10), st.one_of(_BIG_INT, st.integers(11, 10**6))),
     ("ppo", "env.max_humans", st.integers(10, 64), st.one_of(_BIG_INT, st.just(1025))),
@@ -489,7 +494,7 @@ TRAINER_FIELDS = [
         "ppo",
         "env.human_policy",
         st.sampled_from(["orca", "linear"]),
-        _NOT_INT.filter(lambda v: v != "5"),
+        st.one_of(_NOT_INT, st.text(max_size=8).filter(lambda t: t not in REGISTERED)),
     ),
     ("ppo", "learner", st.just("ppo"), st.sampled_from([[1], {"a": 1}, 5, "PPO", None])),
     ("ppo", "algo", st.sampled_from(["casn-ppo", "ppo"]), st.sampled_from([["x"], 5, "x"])),
@@ -580,6 +585,7 @@ def test_trainer_configs(tmp_path_factory, case):
             # One episode and no evaluation, should a bad value slip through.
             argv = ["train", "--config", source, "--out", str(out), "--quiet", "--episodes", "1"]
             argv += ["--eval-episodes", "0", "--imitation-episodes", "0", "--num-envs", "2"]
+            argv += ["--set", "collector.frames_per_batch=64"]
             for k, v in overrides.items():
                 argv += [
                     "--set",

@@ -82,6 +82,15 @@ _CLI_BAD = [
     (["train", "--algo", "casn-trpo", "--config", "trainers/ppo.toml"], "not 'trpo'"),
     (["evaluate", "--episodes", "-1"], "--episodes"),
     (["render", "nope/none", "--out", "/dev/null"], "policy"),
+    # issue 38, defect 4: sizes past their upper bounds, refused before anything runs
+    (["train", "--set", "eval.n_humans=[100000]"], "eval.n_humans"),
+    (["train", "--imitation-episodes", str(10**12)], "imitation.episodes"),
+    (["train", "--eval-episodes", "-1"], "--eval-episodes"),
+    (["train", "--eval-episodes", str(10**9)], "--eval-episodes"),
+    (["train", "--num-envs", str(10**9)], "collector.num_envs"),
+    (["train", "--set", "algo=5"], "algo"),
+    (["train", "--set", "learner=[1]"], "learner"),
+    (["evaluate", "--first-seed", str(2**63), "--episodes", "1"], "--first-seed"),
 ]
 
 
@@ -101,7 +110,8 @@ _TOML_BAD = [
     ("learner = [1]", "learner: unknown [1]"),
     ('algo = ["x"]', "algo: unknown ['x']"),
     ("[env]\ncurriculum = 5", "env.curriculum: expected a string"),
-    ("[env]\nhuman_policy = 3", "env.human_policy: expected a string"),
+    ("[env]\nhuman_policy = 3", "env.human_policy: unknown 3"),
+    ("[env]\nhuman_policy = 'crowd'", "env.human_policy: unknown 'crowd'; registered"),
     ("[env.world]\nn_humans = 7", "env.world.n_humans: set by env.n_humans"),
     ("[env.world]\nreward = 'casn'", "env.world.reward: set by reward"),
     ("[env.world]\ntime_step = 1e-300", "env.world.time_step: "),
@@ -128,33 +138,6 @@ def test_bad_trainer_files_exit_2_in_one_line_before_the_run_directory(tmp_path,
         assert f"{path}: " in err and needle in err and "Traceback" not in err, (text, err)
         assert len(err.strip().splitlines()) == 1, (text, err)
         assert not out.exists(), text
-
-
-_CLI_BOUNDS = [
-    (["train", "--set", "eval.n_humans=[100000]"], "eval.n_humans"),
-    (["train", "--imitation-episodes", str(10**12)], "imitation.episodes"),
-    (["train", "--eval-episodes", "-1"], "--eval-episodes"),
-    (["train", "--eval-episodes", str(10**9)], "--eval-episodes"),
-    (["train", "--num-envs", str(10**9)], "collector.num_envs"),
-    (["train", "--set", "algo=5"], "algo"),
-    (["train", "--set", "learner=[1]"], "learner"),
-    (["evaluate", "--first-seed", str(2**63), "--episodes", "1"], "--first-seed"),
-]
-
-
-def test_cli_upper_bounds_exit_2_before_any_run(tmp_path, capsys):
-    import time
-
-    for argv, needle in _CLI_BOUNDS:
-        out = tmp_path / "run"
-        start = time.perf_counter()
-        code = main([*argv, "--out", str(out)] if argv[0] == "train" else argv)
-        err = capsys.readouterr().err
-        assert code == 2, (argv, err)
-        assert needle in err and "Traceback" not in err, (argv, err)
-        assert len(err.strip().splitlines()) == 1, (argv, err)
-        assert not out.exists(), argv
-        assert time.perf_counter() - start < 10, argv
 
 
 def test_the_last_int64_seed_evaluates(capsys):
