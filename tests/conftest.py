@@ -1,4 +1,5 @@
-"""Shared pytest set-up: the bad-input suite's size and its tally (tests/inputs/test_bad_inputs.py).
+"""Shared pytest set-up: the bad-input suite's size and its tally (tests/inputs/test_bad_inputs.py;
+tests/inputs/test_bad_inputs_more.py, issue 38's surfaces, adds its rows to the same tally).
 
 ``CASN_FUZZ=full`` runs that suite at full size (over 10,000 generated bad inputs); the
 default is a CI size. ``CASN_FUZZ_TALLY=path.json`` also writes the tally there.
