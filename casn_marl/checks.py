@@ -47,6 +47,8 @@ __all__ = [
     "OneOf",
     "Optional",
     "Apply",
+    "Device",
+    "check_device",
 ]
 
 #: The metadata key a field's check is stored under.
@@ -107,7 +109,10 @@ def is_real(value, numpy: bool = False) -> bool:
         kind = isinstance(value, numbers.Real) and not isinstance(value, bool | np.bool_)
     else:
         kind = isinstance(value, int | float) and not isinstance(value, bool)
-    return kind and math.isfinite(value)
+    try:
+        return kind and math.isfinite(value)
+    except OverflowError:  # an int past any float (10**400): no finite float holds it
+        return False
 
 
 # -- the checks (the trainer files' wording) ---------------------------------------------------
@@ -130,11 +135,15 @@ class Int:
 
 @dataclass(frozen=True)
 class Positive:
-    """An integer >= 1."""
+    """An integer >= 1 (and ``<= high`` if given)."""
+
+    high: int | None = None
 
     def __call__(self, name: str, value):
         if not is_int(value) or value < 1:
             raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+        if self.high is not None and value > self.high:
+            raise ValueError(f"{name}: expected a positive integer <= {self.high}, got {value!r}")
         return value
 
 
@@ -222,17 +231,59 @@ class Real:
 
 @dataclass(frozen=True)
 class Count:
-    """An integer >= ``low`` (0 or 1), stored as a Python int; ``numpy`` accepts numpy
-    integers too."""
+    """An integer >= ``low`` (0 or 1) and ``<= high`` (if given), stored as a Python int;
+    ``numpy`` accepts numpy integers too."""
 
     low: int = 0
     numpy: bool = False
+    high: int | None = None
 
     def __call__(self, name: str, value):
         if not is_int(value, numpy=self.numpy) or value < self.low:
             what = "a non-negative int" if self.low == 0 else "a positive int"
             raise ValueError(f"{name}: expected {what}, got {value!r}")
+        if self.high is not None and value > self.high:
+            raise ValueError(f"{name}: expected at most {self.high}, got {value!r}")
         return int(value)
+
+
+def check_device(name: str, value):
+    """``value`` as a ``torch.device`` this process can allocate on, or a ValueError naming
+    ``name`` (not a device, the meta device, a CUDA device torch does not see)."""
+    import torch
+
+    try:
+        device = torch.device(value)
+    except (RuntimeError, TypeError, ValueError):
+        raise ValueError(
+            f"{name}: {value!r} is not a torch device (cpu, cuda, cuda:1...)"
+        ) from None
+    if device.type == "meta":
+        raise ValueError(f"{name}: the meta device holds no values; use cpu or cuda")
+    if device.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise ValueError(f"{name}: {value!r} asked for, but torch sees no CUDA device")
+        if (device.index or 0) >= count:
+            raise ValueError(f"{name}: {value!r} asked for, but torch sees {count} CUDA device(s)")
+    if device.type != "cpu":
+        try:
+            torch.empty(0, device=device)
+        except Exception as exc:  # noqa: BLE001 - each backend fails its own way
+            raise ValueError(f"{name}: {value!r} is not available here ({exc})") from None
+    return device
+
+
+@dataclass(frozen=True)
+class Device:
+    """A torch device name this process can allocate on (:func:`check_device`), kept as
+    the string given."""
+
+    def __call__(self, name: str, value):
+        if not isinstance(value, str):
+            raise ValueError(f"{name}: expected a device name such as 'cpu', got {value!r}")
+        check_device(name, value)
+        return value
 
 
 # -- combinators ------------------------------------------------------------------------------

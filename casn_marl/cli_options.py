@@ -21,24 +21,12 @@ __all__ = [
 
 
 def check_device(device: str | None) -> None:
-    """``--device``: a torch device name, and one this machine has (None: the default)."""
-    import torch
+    """``--device``: a torch device this machine has (None: the default), checked as every
+    device is (:func:`casn_marl.checks.check_device`)."""
+    if device is not None:
+        from .checks import check_device as check
 
-    if device is None:
-        return
-    try:
-        kind = torch.device(device)
-    except (RuntimeError, TypeError, ValueError):
-        raise ValueError(
-            f"--device: {device!r} is not a torch device (cpu, cuda, cuda:1...)"
-        ) from None
-    if kind.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"--device: {device!r} asked for, but torch sees no CUDA device")
-    if kind.type == "cuda" and (kind.index or 0) >= torch.cuda.device_count():
-        raise ValueError(
-            f"--device: {device!r} asked for, but torch sees {torch.cuda.device_count()} "
-            "CUDA device(s)"
-        )
+        check("--device", device)
 
 
 def device_option(parser, default: str | None = "cpu", what: str = "") -> None:

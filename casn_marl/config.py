@@ -10,13 +10,14 @@ from os import PathLike, fspath
 
 import numpy as np
 
-from .checks import Apply, Bool, Count, OneOf, Optional, Real, check, is_int, validate
+from .checks import Apply, Bool, Count, OneOf, Optional, Real, check, is_int, is_real, validate
 from .worker_types import DEFAULT_ZONES
 
 _np_bool = np.bool_
 
 __all__ = [
     "CrowdConfig",
+    "LIMITS",
     "RANDOM_V_PREF",
     "SCENARIOS",
     "REWARDS",
@@ -52,6 +53,26 @@ EPISODE_ENDS = ("robot", "workers")
 RANDOM_V_PREF = (0.5, 1.5)
 
 
+#: The physical ranges of the world's settings, each field's documented bound (meters,
+#: seconds, m/s, reward units). Within them every sum and product the world forms (squared
+#: distances, returns, step counts) stays finite in float32, so a value the config accepts
+#: cannot turn into inf or NaN in an observation, a reward or an info.
+LIMITS = {
+    "coordinate": 1e3,  # |x|, |y| of a start or goal (the robot's, a given worker's), m
+    "size": 1e3,  # circle_radius, square_width, neighbor_dist, m
+    "radius": 10.0,  # a robot's or worker's radius, zone radii, safety space, m
+    "speed": 10.0,  # v_pref of the robot and of the workers, m/s
+    "time_step": (1e-3, 10.0),  # seconds per step
+    "time": 1e4,  # time_limit, time_horizon, s
+    "steps": 10**6,  # max_steps, the steps of the longest episode
+    "reward": 1e6,  # |success_reward|, |collision_penalty|, |worker_goal_reward|, factors
+    "humans": 1024,  # max_humans, worker slots per environment
+    "envs": 2**20,  # environments stepped together (a world's batch size)
+    "slots": 2**24,  # worker slots of one world, envs x max(1, max_humans)
+    "neighbors": 1024,  # max_neighbors
+}
+
+
 def _is_real(value) -> bool:
     """A real number (Python or numpy), not a bool."""
     return isinstance(value, numbers.Real) and not isinstance(value, bool | _np_bool)
@@ -64,7 +85,7 @@ def _is_int(value) -> bool:
 
 def _as_triple(name: str, value) -> tuple[float, float, float]:
     if _is_real(value):
-        if not math.isfinite(value):
+        if not is_real(value, numpy=True):  # NaN, inf, or an int past any float
             raise ValueError(f"{name}: expected a finite number or 3 finite numbers, got {value!r}")
         return (float(value),) * 3
     if isinstance(value, str | bytes | bool) or not isinstance(value, Iterable):
@@ -74,7 +95,7 @@ def _as_triple(name: str, value) -> tuple[float, float, float]:
         raise ValueError(
             f"{name}: expected 3 values (normal, load_carrying, in_activity), got {len(items)}"
         )
-    if not all(_is_real(v) and math.isfinite(v) for v in items):
+    if not all(is_real(v, numpy=True) for v in items):
         raise ValueError(f"{name}: expected 3 finite numbers, got {value!r}")
     return tuple(float(v) for v in items)
 
@@ -96,15 +117,18 @@ def _as_point(name: str, value) -> tuple[float, float]:
     if isinstance(value, str | bytes) or not isinstance(value, Iterable):
         raise ValueError(f"{name}: expected (x, y), got {value!r}")
     items = tuple(value)
-    if len(items) != 2 or not all(_is_real(v) and math.isfinite(v) for v in items):
+    if len(items) != 2 or not all(is_real(v, numpy=True) for v in items):
         raise ValueError(f"{name}: expected (x, y) of 2 finite numbers, got {value!r}")
+    bound = LIMITS["coordinate"]
+    if any(abs(v) > bound for v in items):
+        raise ValueError(f"{name}: expected |x|, |y| <= {bound:g} m, got {value!r}")
     return tuple(float(v) for v in items)
 
 
 def _zones(name: str, value) -> tuple[float, float, float]:
     zones = _as_triple(name, value)
-    if any(z < 0 for z in zones):
-        raise ValueError(f"{name}: radii must be non-negative, got {zones}")
+    if any(z < 0 or z > LIMITS["radius"] for z in zones):
+        raise ValueError(f"{name}: radii must be in [0, {LIMITS['radius']:g}] m, got {zones}")
     return zones
 
 
@@ -117,8 +141,8 @@ def _type_mix(name: str, value) -> tuple[float, float, float]:
 
 def _factors(name: str, value) -> tuple[float, float, float]:
     factors = _as_triple(name, value)
-    if any(f < 0 for f in factors):
-        raise ValueError(f"{name}: must be >= 0, got {factors}")
+    if any(f < 0 or f > LIMITS["reward"] for f in factors):
+        raise ValueError(f"{name}: must be in [0, {LIMITS['reward']:g}], got {factors}")
     return factors
 
 
@@ -128,10 +152,14 @@ def _spec(default, rule):
 
 
 _FLAG = Bool(python=True)
-_POSITIVE = Real(low=0, strict=True)
-_NON_NEGATIVE = Real(low=0)
-_ANY = Real()
 _POINT = Apply(_as_point)
+_SIZE = Real(low=0, strict=True, high=LIMITS["size"])
+_RADIUS = Real(low=0, strict=True, high=LIMITS["radius"])
+_MARGIN = Real(low=0, high=LIMITS["radius"])
+_SPEED = Real(low=0, strict=True, high=LIMITS["speed"])
+_TIME = Real(low=0, strict=True, high=LIMITS["time"])
+_REWARD = Real(low=-LIMITS["reward"], high=LIMITS["reward"])
+_WEIGHT = Real(low=0, high=LIMITS["reward"])
 
 
 @dataclass
@@ -194,51 +222,57 @@ class CrowdConfig:
             ``"corridor"``, ``"room"``, ``"site"``) or a layout TOML file. ``"open"`` is
             today's world; any other places the robot and the workers in its regions
             (``scenario`` aside) and the ORCA humans avoid its obstacles.
+
+    Every number is bounded by its physical range in :data:`LIMITS`: coordinates within
+    1 km of the origin, sizes up to 1 km, radii and zones up to 10 m, speeds up to 10 m/s,
+    time steps of 1 ms to 10 s, times up to 10,000 s and episodes up to 10**6 steps, rewards
+    and discomfort factors up to 10**6 in size, up to 1024 worker slots and neighbors. A
+    value outside its range raises ``ValueError`` naming the field and the bound.
     """
 
     n_humans: int | Sequence[int] = 5
     max_humans: int | None = None
     scenario: str = _spec("circle_crossing", OneOf(SCENARIOS))
-    time_step: float = _spec(0.25, _POSITIVE)
-    time_limit: float = _spec(25.0, _POSITIVE)
-    timeout_margin: float = _spec(1.0, _NON_NEGATIVE)
-    circle_radius: float = _spec(4.0, _POSITIVE)
-    square_width: float = _spec(10.0, _POSITIVE)
-    robot_radius: float = _spec(0.3, _POSITIVE)
-    robot_v_pref: float = _spec(1.0, _POSITIVE)
+    time_step: float = _spec(0.25, Real(low=LIMITS["time_step"][0], high=LIMITS["time_step"][1]))
+    time_limit: float = _spec(25.0, _TIME)
+    timeout_margin: float = _spec(1.0, Real(low=0, high=LIMITS["time"]))
+    circle_radius: float = _spec(4.0, _SIZE)
+    square_width: float = _spec(10.0, _SIZE)
+    robot_radius: float = _spec(0.3, _RADIUS)
+    robot_v_pref: float = _spec(1.0, _SPEED)
     robot_start: tuple[float, float] = _spec((0.0, -4.0), _POINT)
     robot_goal: tuple[float, float] = _spec((0.0, 4.0), _POINT)
-    human_radius: float = _spec(0.3, _POSITIVE)
-    human_v_pref: float = _spec(1.0, _POSITIVE)
+    human_radius: float = _spec(0.3, _RADIUS)
+    human_v_pref: float = _spec(1.0, _SPEED)
     randomize_attributes: bool = _spec(False, _FLAG)
     zones: Sequence[float] = _spec(DEFAULT_ZONES, Apply(_zones))
     type_mix: Sequence[float] = _spec((1 / 3, 1 / 3, 1 / 3), Apply(_type_mix))
     static_in_activity: bool = _spec(False, _FLAG)
     humans_see_robot: bool = _spec(False, _FLAG)
-    orca_safety_space: float = _spec(0.0, _NON_NEGATIVE)
-    neighbor_dist: float = _spec(10.0, _POSITIVE)
-    max_neighbors: int = _spec(10, Count(numpy=True))
-    time_horizon: float = _spec(5.0, _POSITIVE)
+    orca_safety_space: float = _spec(0.0, _MARGIN)
+    neighbor_dist: float = _spec(10.0, _SIZE)
+    max_neighbors: int = _spec(10, Count(numpy=True, high=LIMITS["neighbors"]))
+    time_horizon: float = _spec(5.0, _TIME)
     reward: str = _spec("casn", OneOf(REWARDS))
-    success_reward: float = _spec(1.0, _ANY)
-    collision_penalty: float = _spec(-0.25, _ANY)
+    success_reward: float = _spec(1.0, _REWARD)
+    collision_penalty: float = _spec(-0.25, _REWARD)
     discomfort_factor: float | Sequence[float] | None = _spec(None, Optional(Apply(_factors)))
-    uniform_zone: float = _spec(0.2, _NON_NEGATIVE)
+    uniform_zone: float = _spec(0.2, _MARGIN)
     aggregation: str = _spec("worst", OneOf(AGGREGATIONS))
-    worker_goal_reward: float = _spec(0.0, _ANY)
+    worker_goal_reward: float = _spec(0.0, _REWARD)
     kinematics: str = _spec("holonomic", OneOf(KINEMATICS))
     robot_action: str = _spec("discrete", OneOf(ROBOT_ACTIONS))
     action_frame: str = _spec("world", OneOf(ACTION_FRAMES))
     observe_worker_type: bool = _spec(True, _FLAG)
     gamma: float = _spec(0.9, Real(low=0, strict=True, high=1))
     worker_reward: str = _spec("goal", OneOf(WORKER_REWARDS))
-    worker_progress_weight: float = _spec(1.0, _ANY)
-    worker_goal_bonus: float = _spec(1.0, _ANY)
-    worker_collision_penalty: float = _spec(-1.0, _ANY)
-    worker_robot_collision_penalty: float = _spec(-1.0, _ANY)
-    worker_comfort_weight: float = _spec(0.0, _NON_NEGATIVE)
-    worker_personal_space: float = _spec(0.0, _NON_NEGATIVE)
-    worker_personal_space_weight: float = _spec(1.0, _NON_NEGATIVE)
+    worker_progress_weight: float = _spec(1.0, _REWARD)
+    worker_goal_bonus: float = _spec(1.0, _REWARD)
+    worker_collision_penalty: float = _spec(-1.0, _REWARD)
+    worker_robot_collision_penalty: float = _spec(-1.0, _REWARD)
+    worker_comfort_weight: float = _spec(0.0, _WEIGHT)
+    worker_personal_space: float = _spec(0.0, _MARGIN)
+    worker_personal_space_weight: float = _spec(1.0, _WEIGHT)
     episode_end: str = _spec("robot", OneOf(EPISODE_ENDS))
     layout: str = _spec("open", Apply(_layout_spec))
     extra: dict = field(default_factory=dict, repr=False)
@@ -281,6 +315,11 @@ class CrowdConfig:
                 f"timeout_margin: must be smaller than time_limit, got "
                 f"{self.timeout_margin!r} >= time_limit={self.time_limit!r}"
             )
+        if self.max_steps > LIMITS["steps"]:
+            raise ValueError(
+                f"time_step: time_limit={self.time_limit!r} s in steps of {self.time_step!r} s "
+                f"is {self.max_steps} steps, above the limit of {LIMITS['steps']}"
+            )
 
     def _validate_counts(self) -> None:
         """``n_humans`` (an int or a non-empty sequence of ints >= 0) and ``max_humans``."""
@@ -305,9 +344,20 @@ class CrowdConfig:
         counts = self.human_counts
         if self.max_humans is None:
             self.max_humans = max(counts)
-        self.max_humans = Count(numpy=True)("max_humans", self.max_humans)
+        self.max_humans = Count(numpy=True, high=LIMITS["humans"])("max_humans", self.max_humans)
         if max(counts) > self.max_humans:
             raise ValueError(f"n_humans: {max(counts)} exceeds max_humans={self.max_humans}")
+
+    def check_batch(self, name: str, batch_size: int) -> None:
+        """Refuse a world of ``batch_size`` envs beyond ``LIMITS["envs"]`` or with more than
+        ``LIMITS["slots"]`` worker slots (envs x max_humans), naming ``name``, before
+        anything is allocated."""
+        slots = batch_size * max(1, self.max_humans)
+        if batch_size > LIMITS["envs"] or slots > LIMITS["slots"]:
+            raise ValueError(
+                f"{name}: {batch_size} envs x {self.max_humans} worker slots is above the "
+                f"limits of {LIMITS['envs']} envs and {LIMITS['slots']} slots"
+            )
 
     # -- derived ----------------------------------------------------------------------------
     @property

@@ -19,7 +19,8 @@ import torch
 from tensordict import TensorDictBase
 
 from ..actions import N_ACTIONS
-from ..config import CrowdConfig
+from ..checks import check_device
+from ..config import LIMITS, CrowdConfig
 from ..curriculum import DensityCurriculum
 
 # Velocity rows whose largest component exceeds this are scaled down to it (keeping their
@@ -96,12 +97,9 @@ def check_arguments(
     """The constructor's own arguments (CrowdConfig checks the rest); returns
     ``num_envs`` as an int and ``device`` as a ``torch.device``."""
     num_envs = check_int("num_envs", num_envs, low=1)
-    try:
-        device = torch.device(device)
-    except (RuntimeError, TypeError) as exc:
-        raise ValueError(f"device: not a torch device: {device!r}") from exc
-    if device.type == "meta":
-        raise ValueError("device: the meta device holds no values; use cpu or cuda")
+    if num_envs > LIMITS["envs"]:
+        raise ValueError(f"num_envs: expected at most {LIMITS['envs']} envs, got {num_envs}")
+    device = check_device("device", device)
     if seed is not None:
         check_int("seed", seed)
     check_flag("workers_as_agents", workers_as_agents)
@@ -316,12 +314,11 @@ def missing_message(env, key) -> str:
 def check_crowds(config: CrowdConfig, crowds, expected: int) -> None:
     """Refuse ``crowds`` that :func:`~casn_marl.scenarios.given_crowds` refuses (naming the
     crowd's index and field) or that are not ``expected`` crowds, one per env."""
-    from ..scenarios import given_crowds
+    from ..scenarios import crowd_sizes, given_crowds
 
-    probe = torch.zeros(len(crowds) if isinstance(crowds, list | tuple) else 0, dtype=torch.int64)
-    given_crowds(config, crowds, probe)
-    if len(crowds) != expected:
+    if len(crowd_sizes(crowds)) != expected:  # counted before any crowd is read
         raise ValueError(f"crowds: expected {expected} crowds (one per env), got {len(crowds)}")
+    given_crowds(config, crowds, torch.zeros(len(crowds), dtype=torch.int64))
 
 
 def render_arguments(mode, env_index, agent_index_focus, num_envs: int) -> int:

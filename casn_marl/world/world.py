@@ -17,6 +17,7 @@ import torch
 
 from ..actions import action_table
 from ..arrays import TORCH
+from ..checks import check_device
 from ..config import CrowdConfig
 from ..geometry import separation_along_step
 from ..humans import CROWD_STATE_TENSORS, CrowdState, make_human_policy
@@ -175,9 +176,10 @@ class CrowdWorld:
             config = config.replace(**overrides)
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size: expected a positive int, got {batch_size!r}")
+        config.check_batch("batch_size", batch_size)
         self.config = config
         self.batch_size = batch_size
-        self.device = torch.device(device)
+        self.device = check_device("device", device)
         self.dtype = dtype
         self.human_policy = make_human_policy(human_policy, config)
         f = dict(dtype=dtype, device=self.device)
@@ -233,10 +235,10 @@ class CrowdWorld:
             seeds: ``[E]`` episode seeds (reported, and drawing absent worker types).
             env_ids: ``[E]`` envs to reset (default: all B).
         """
-        from ..scenarios import given_crowds
+        from ..scenarios import crowd_sizes, given_crowds
 
         env_ids, seeds = _env_ids_and_seeds(seeds, env_ids, self.batch_size, self.device)
-        if len(crowds) != env_ids.numel():
+        if len(crowd_sizes(crowds)) != env_ids.numel():  # a list first, then its length
             raise ValueError(f"crowds: expected {env_ids.numel()} crowds, got {len(crowds)}")
         crowd, robot = given_crowds(self.config, list(crowds), seeds, dtype=self.dtype)
         live = None if self.bank is None else (torch.full_like(seeds, -1), seeds * 0)
