@@ -139,11 +139,20 @@ def _group_name(name) -> str:
 
 
 def _world_config(
-    n_humans, max_humans, reward, curriculum, workers_as_agents, max_steps, robot_policy, config
+    num_envs,
+    n_humans,
+    max_humans,
+    reward,
+    curriculum,
+    workers_as_agents,
+    max_steps,
+    robot_policy,
+    config,
 ):
     """The world's :class:`~casn_marl.config.CrowdConfig` from :class:`CASNEnv`'s arguments,
-    with the curriculum loaded and the scripted robot resolved: ``(config, curriculum,
-    robot_policy)``. The multi-agent mode defaults ``episode_end`` and ``worker_reward``."""
+    with the curriculum loaded, the scripted robot resolved and each curriculum stage's
+    config: ``(config, curriculum, robot_policy, stage configs or None)``. The multi-agent
+    mode defaults ``episode_end`` and ``worker_reward``."""
     if isinstance(n_humans, list):
         n_humans = tuple(n_humans)
     if max_steps is not None:
@@ -164,7 +173,12 @@ def _world_config(
             f"curriculum: a stage needs {curriculum.max_count} workers, "
             f"above max_humans={cfg.max_humans}"
         )
-    return cfg, curriculum, robot_policy
+    cfg.check_batch("num_envs", num_envs)
+    # Worker counts come from the curriculum's stage, with its scenario and type mix.
+    stages = None
+    if curriculum is not None:
+        stages = [cfg.replace(**stage.config_overrides) for stage in curriculum.stages]
+    return cfg, curriculum, robot_policy, stages
 
 
 class CASNEnv(EnvBase):
@@ -278,7 +292,8 @@ class CASNEnv(EnvBase):
         #: The dtype of every info and episode entry, or None (bool flags, int64 counts).
         self.info_dtype = info_dtype
         self.worker_group = _group_name(worker_group)
-        cfg, curriculum, self.robot_policy = _world_config(
+        cfg, curriculum, self.robot_policy, self._stage_configs = _world_config(
+            num_envs,
             n_humans,
             max_humans,
             reward,
@@ -288,7 +303,6 @@ class CASNEnv(EnvBase):
             robot_policy,
             config,
         )
-        cfg.check_batch("num_envs", num_envs)
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.num_envs = num_envs
         self.workers_as_agents = bool(workers_as_agents)
@@ -308,12 +322,6 @@ class CASNEnv(EnvBase):
         # Banks the crowds of the coming automatic episodes (torchrl/prefetch.py).
         self._prefetch = Prefetcher(self.world, num_envs, self.workers_as_agents)
         self.dtype = dtype
-        # Worker counts come from the curriculum's stage, with its scenario and type mix.
-        self._stage_configs = (
-            None
-            if curriculum is None
-            else [cfg.replace(**stage.config_overrides) for stage in curriculum.stages]
-        )
         self._set_seed(seed)
         #: The TorchRL ``ParallelEnv`` worker this env was built in, or None; its episode
         #: seeds then follow :func:`~casn_marl.seeds.worker_stream`.

@@ -372,6 +372,8 @@ class TrainConfig:
         except ValueError as exc:
             field_name = str(exc).partition(":")[0]
             prefix = "env.world." if field_name in e.world else ""
+            if field_name.startswith("unknown config field"):
+                prefix = "env.world: "
             if field_name in ("n_humans", "max_humans"):
                 prefix = "env."
             raise ConfigError(f"{where}{prefix}{exc}") from None

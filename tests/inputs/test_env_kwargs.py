@@ -33,7 +33,7 @@ def test_bad_env_kwargs_raise_a_value_error_naming_them(kwargs, message):
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
 def test_cuda_without_cuda_is_refused_by_the_env_and_the_world():
-    with pytest.raises(ValueError, match=r"^device: 'cuda' asked for, but torch sees 0 CUDA"):
+    with pytest.raises(ValueError, match=r"^device: 'cuda' asked for, but torch sees no CUDA"):
         CASNEnv(2, device="cuda")
     with pytest.raises(ValueError, match=r"^device: 'cuda' asked for"):
         CrowdWorld(batch_size=2, device="cuda")
@@ -62,7 +62,7 @@ def test_evaluate_and_trainer_devices_are_checked(tmp_path, capsys, device):
     from casn_marl.cli import main
     from casn_marl.training.loading import ConfigError, load_config
 
-    assert main(["evaluate", "--policy", "orca", "--episodes", "1", "--device", device]) == 2
+    assert main(["evaluate", "--policy", "orca", "--cases", "1", "--device", device]) == 2
     err = capsys.readouterr().err
     assert "--device: " in err and len(err.strip().splitlines()) == 1, err
     with pytest.raises(ConfigError, match=r"trainers/ppo.toml: collector.device: "):

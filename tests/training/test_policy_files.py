@@ -136,12 +136,12 @@ _BOUNDED = pytest.mark.skipif(
         ({"action_frame": 3}, r"action_frame: expected 'world' or 'goal'"),
         ({"run": "[1, 2]"}, r"run: expected a JSON table"),
         ({"run": "{not json"}, r"run: expected a JSON table"),
-        ({"run": _world(time_limit=-1.0)}, r"run: env\.world: time_limit"),
+        ({"run": _world(time_limit=-1.0)}, r"run: env\.world\.time_limit"),
         ({"run": _world(no_such_field=1)}, r"run: env\.world: unknown config field"),
         ({"run": {"learner": "dqn"}}, r"run: learner: 'dqn', but the file holds a 'ppo'"),
         ({"run": lambda run: run["optim"].update(lr=-1)}, r"run: optim\.lr"),
         pytest.param(
-            {"run": _world(time_limit=1e308)}, r"run: env\.world: time_limit", marks=_BOUNDED
+            {"run": _world(time_limit=1e308)}, r"run: env\.world\.time_limit", marks=_BOUNDED
         ),
     ],
 )
