@@ -3,7 +3,9 @@ how ``load_state_dict`` restores it."""
 
 from __future__ import annotations
 
-__all__ = ["STATE_KEYS", "env_state", "load_env_state"]
+import torch
+
+__all__ = ["STATE_KEYS", "OPTIONAL_KEYS", "env_state", "load_env_state"]
 
 #: The keys of ``CASNEnv.state_dict()`` (checkpoints written before keep loading).
 STATE_KEYS = (
@@ -16,7 +18,11 @@ STATE_KEYS = (
     "terminated",
     "truncated",
     "curriculum",
+    "last_step",
 )
+#: Keys a checkpoint may lack (written before they existed): the last output's ``info``
+#: and ``episode`` entries, which the resumed run's first output repeats.
+OPTIONAL_KEYS = ("last_step",)
 # The per-env tensors, each the env's attribute of the same name with a leading "_".
 _PER_ENV = ("stage", "replay", "n_humans", "terminated", "truncated")
 
@@ -29,7 +35,40 @@ def env_state(env) -> dict:
         "episode_counter": env._episode_counter.clone(),
         **{name: getattr(env, f"_{name}").clone() for name in _PER_ENV},
         "curriculum": None if env.curriculum is None else env.curriculum.state_dict(),
+        "last_step": _cloned(env._last_step),
     }
+
+
+def _cloned(step: dict | None) -> dict | None:
+    """``{"info": {k: [B, ...]}, "episode": {k: [B, ...]}}`` copied (None stays None)."""
+    if step is None:
+        return None
+    return {part: {k: v.clone() for k, v in step[part].items()} for part in ("info", "episode")}
+
+
+def _checked_step(env, step) -> dict | None:
+    """A saved ``last_step`` on ``env``'s device and dtypes, checked against the shapes
+    of its outputs' entries (the specs' zeros)."""
+    if step is None:
+        return None
+    info = dict(env._info_zero)
+    if env.info_dtype is None:
+        info["episode_seed"] = env.world.seed
+    want = {"info": info, "episode": env._episode_zero}
+    if not isinstance(step, dict) or set(step) != set(want):
+        raise ValueError("state: last_step must hold 'info' and 'episode'")
+    out = {}
+    for part, entries in want.items():
+        got = step[part]
+        if not isinstance(got, dict) or set(got) != set(entries):
+            raise ValueError(f"state: last_step.{part} must hold {sorted(entries)}")
+        for k, v in got.items():
+            if not isinstance(v, torch.Tensor) or v.shape != entries[k].shape:
+                raise ValueError(
+                    f"state: last_step.{part}.{k}: expected shape {list(entries[k].shape)}"
+                )
+        out[part] = {k: v.to(entries[k].device, entries[k].dtype).clone() for k, v in got.items()}
+    return out
 
 
 def load_env_state(env, state: dict, strict: bool = True) -> None:
@@ -38,7 +77,7 @@ def load_env_state(env, state: dict, strict: bool = True) -> None:
     expected = set(STATE_KEYS)
     if not isinstance(state, dict):
         raise ValueError(f"state: expected a dict from state_dict(), got {type(state).__name__}")
-    missing = sorted(expected - set(state))
+    missing = sorted(expected - set(state) - set(OPTIONAL_KEYS))
     unknown = sorted(set(state) - expected)
     if missing or unknown:
         if not strict:
@@ -47,7 +86,9 @@ def load_env_state(env, state: dict, strict: bool = True) -> None:
             f"state: missing key(s) {missing}, unknown key(s) {unknown}; "
             f"expected those of CASNEnv.state_dict()"
         )
+    resumed = _checked_step(env, state.get("last_step"))
     env.world.load_state_dict(state["world"])
+    env._resumed_step = resumed
     env.seed_base = int(state["seed_base"])
     env._episode_counter = state["episode_counter"].to(env.device).clone()
     for name in _PER_ENV:

@@ -19,7 +19,13 @@ from .envs import load_curriculum, make_env
 __all__ = ["make_collector", "join_ray_cluster", "collection_state", "WorkerEnv"]
 
 
-def make_collector(cfg: TrainConfig, env, policy, worker_states: list | None = None):
+def make_collector(
+    cfg: TrainConfig,
+    env,
+    policy,
+    worker_states: list | None = None,
+    worker_rngs: list | None = None,
+):
     """The run's TorchRL collector, endless, ``cfg.collector.frames`` frames a batch.
 
     ``cfg.collector.backend`` picks it: ``"single"``, TorchRL's ``Collector`` over ``env``
@@ -40,6 +46,8 @@ def make_collector(cfg: TrainConfig, env, policy, worker_states: list | None = N
     Args:
         worker_states: each worker env's :meth:`~casn_marl.torchrl.CASNEnv.state_dict`
             to continue from (:func:`collection_state` of a checkpoint), or None.
+        worker_rngs: each worker process's torch RNG state (:func:`collection_state`'s
+            ``"rngs"``), restored once the workers are built, or None.
     """
     c = cfg.collector
     if c.backend == "single":
@@ -77,6 +85,8 @@ def make_collector(cfg: TrainConfig, env, policy, worker_states: list | None = N
         )
     else:
         collector = _ray_collector(cfg, makers, policy)
+    if worker_rngs:  # each worker's sampling continues where the checkpoint left it
+        collector.map_fn("env.set_process_rng_state", [(r,) for r in worker_rngs])
     collector.update_policy_weights_()  # the workers start from the trainer's weights
     if env.curriculum is not None:
         env.curriculum.sync(collector)  # and from its stage (on resume too)
@@ -168,8 +178,17 @@ class WorkerEnv:
         env = make_env(self.cfg, seed=seed, curriculum=self.curriculum)
         if self.state is not None:
             env.load_state_dict(self.state)
+        # The process's torch RNG (the policy's sampling here), for checkpoints (map_fn).
+        env.process_rng_state, env.set_process_rng_state = torch.get_rng_state, _set_torch_rng
         _WORKER_ENV["env"] = env
         return env
+
+
+def _set_torch_rng(state: torch.Tensor) -> None:
+    """Restore a worker process's torch RNG (a checkpoint's ``collector.rngs`` entry)."""
+    if not isinstance(state, torch.Tensor) or state.dtype != torch.uint8:
+        raise CheckpointError("checkpoint: collector.rngs holds no torch RNG state")
+    torch.set_rng_state(state)
 
 
 class _WorkerEnvRef:
@@ -197,9 +216,14 @@ def _for_workers(policy):
 
 def collection_state(collector) -> dict:
     """What a checkpoint keeps of the collector: each worker env's state (``"workers"``,
-    a list; empty for the single collector, whose env the loop saves itself)."""
+    a list) and each worker process's torch RNG state (``"rngs"``, a list: the policy's
+    sampling there); empty for the single collector, whose env and RNG the loop saves
+    itself."""
     from torchrl.collectors import Collector
 
     if isinstance(collector, Collector):
         return {}
-    return {"workers": collector.map_fn("env.state_dict")}
+    return {
+        "workers": collector.map_fn("env.state_dict"),
+        "rngs": collector.map_fn("env.process_rng_state"),
+    }

@@ -4,7 +4,12 @@ summary for the logger and the progress bar."""
 from __future__ import annotations
 
 import csv
+import math
+import os
+import stat
 import time
+
+import torch
 
 from ..checkpoint import CheckpointError
 from ..curriculum import EpisodeWindow
@@ -12,7 +17,10 @@ from ..metrics import EPISODE_KEYS
 from .base import TrainConfig
 from .rundir import RunDir
 
-__all__ = ["EpisodeLog"]
+__all__ = ["EpisodeLog", "MAX_ROW_BYTES"]
+
+#: The longest line of ``episodes.csv`` a resume reads (a row is about 100 bytes).
+MAX_ROW_BYTES = 4096
 
 
 class EpisodeLog:
@@ -69,9 +77,7 @@ class EpisodeLog:
         self.elapsed = 0.0
         self._window = EpisodeWindow(window)
         if state is not None:
-            self.episodes = int(state["episodes"])
-            self.frames = int(state["frames"])
-            self.elapsed = float(state["elapsed"])
+            self.episodes, self.frames, self.elapsed = _checked_counts(state)
             self._window.load_state_dict(state["recent"])
             self._truncate(self.episodes)
         else:
@@ -85,17 +91,39 @@ class EpisodeLog:
             self._bar = tqdm(total=total, initial=self.episodes, unit="ep")
 
     def _truncate(self, rows: int) -> None:
-        """Keep the header and the first ``rows`` complete rows of ``episodes.csv``."""
-        if not self.file.exists():
-            raise CheckpointError(f"{self.file}: missing; cannot resume this run's episode log")
-        lines = self.file.read_text().splitlines(keepends=True)
-        complete = [line for line in lines if line.endswith("\n")]
-        if len(complete) < rows + 1:
+        """Keep the header and the first ``rows`` complete rows of ``episodes.csv``.
+
+        The bytes are kept as written (CSV's CRLF line ends), so a resumed run's file is
+        the uninterrupted run's. Only a regular file is read (a FIFO would block, a link
+        to a device never end), and no more than its ``rows + 1`` lines of at most
+        :data:`MAX_ROW_BYTES` each.
+        """
+        try:
+            info = os.lstat(self.file)
+        except FileNotFoundError:
             raise CheckpointError(
-                f"{self.file}: {len(complete) - 1} rows, the checkpoint needs {rows}"
+                f"{self.file}: missing; cannot resume this run's episode log"
+            ) from None
+        if not stat.S_ISREG(info.st_mode):
+            raise CheckpointError(f"{self.file}: not a regular file; cannot resume this run")
+        kept = []
+        with open(self.file, "rb") as fh:
+            while len(kept) < rows + 1:
+                line = fh.readline(MAX_ROW_BYTES + 1)
+                if not line.endswith(b"\n"):  # the end of the file, or a torn last row
+                    if len(line) > MAX_ROW_BYTES:
+                        raise CheckpointError(
+                            f"{self.file}: line {len(kept) + 1} is over {MAX_ROW_BYTES} "
+                            "bytes; not this run's episode log"
+                        )
+                    break
+                kept.append(line)
+        if len(kept) < rows + 1:
+            raise CheckpointError(
+                f"{self.file}: {max(len(kept) - 1, 0)} rows, the checkpoint needs {rows}"
             )
         tmp = self.file.with_name(self.file.name + ".tmp")
-        tmp.write_text("".join(complete[: rows + 1]))
+        tmp.write_bytes(b"".join(kept))
         tmp.replace(self.file)
 
     def add(self, batch) -> int:
@@ -189,3 +217,28 @@ class EpisodeLog:
     def close(self) -> None:
         if self._bar is not None:
             self._bar.close()
+
+
+def _checked_counts(state) -> tuple[int, int, float]:
+    """The episode log's ``(episodes, frames, elapsed)`` of a checkpoint's ``"log"``,
+    checked: counts are non-negative ints, the wall time a finite non-negative float.
+
+    Raises:
+        CheckpointError: naming the entry (``log.episodes``, ...).
+    """
+    if not isinstance(state, dict):
+        raise CheckpointError(f"checkpoint: log is {type(state).__name__}, not a dict")
+    out = []
+    for key, kind in (("episodes", int), ("frames", int), ("elapsed", float)):
+        value = state.get(key)
+        if isinstance(value, torch.Tensor) and value.numel() == 1:
+            value = value.item()
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        ok = ok and math.isfinite(value) and value >= 0 and (kind is float or value == int(value))
+        if not ok:
+            raise CheckpointError(
+                f"checkpoint: log.{key} = {value!r}; expected a non-negative "
+                f"{'number' if kind is float else 'integer'}"
+            )
+        out.append(kind(value))
+    return tuple(out)

@@ -55,8 +55,8 @@ class Loop:
 
     def __init__(self, cfg: TrainConfig, run: RunDir, env, policy, state, progress: bool):
         self.cfg, self.run, self.env = cfg, run, env
-        saved = None if state is None else state.get("collector", {}).get("workers")
-        self.collector = make_collector(cfg, env, policy, saved)
+        saved = {} if state is None else state.get("collector", {})
+        self.collector = make_collector(cfg, env, policy, saved.get("workers"), saved.get("rngs"))
         self.logger = make_logger(cfg, run.path)
         self.log = EpisodeLog(
             run, total=cfg.episodes, progress=progress, state=state and state["log"]
