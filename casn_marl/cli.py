@@ -40,13 +40,7 @@ def cmd_train(args) -> int:
     # --eval-episodes 0 skips the evaluation, so its worker counts need not fit.
     evaluate = None if args.eval_episodes is None else args.eval_episodes > 0
     if args.resume:
-        for flag, value in (
-            ("--collector", args.collector),
-            ("--collector-workers", args.collector_workers),
-            ("--ray-address", args.ray_address),
-        ):
-            if value is not None:
-                raise ValueError(f"{flag}: a resumed run keeps its collector; leave {flag} out")
+        _check_resume_flags(args)
         out = Path(args.resume)
         result = train(
             None,
@@ -110,6 +104,38 @@ def cmd_train(args) -> int:
         (out / "eval.json").write_text(json.dumps(results, indent=2))
         print(beside_paper(out.name, cfg.algo, rows))
     return 0
+
+
+#: ``casn train`` options a resumed run cannot take: its configuration is the
+#: checkpoint's (only the budget, ``--episodes`` and ``--frames``, may grow).
+_NOT_ON_RESUME = (
+    ("--collector", "collector", "its collector"),
+    ("--collector-workers", "collector_workers", "its collector"),
+    ("--ray-address", "ray_address", "its collector"),
+    ("--algo", "algo", "its learner"),
+    ("--config", "config", "its configuration"),
+    ("--set", "set", "its configuration"),
+    ("--seed", "seed", "its seeds"),
+    ("--num-envs", "num_envs", "its envs"),
+    ("--device", "device", "its device"),
+    ("--curriculum", "curriculum", "its curriculum"),
+    ("--n-humans", "n_humans", "its crowds"),
+    ("--max-humans", "max_humans", "its crowds"),
+    ("--imitation-episodes", "imitation_episodes", "its warm start"),
+    ("--checkpoint-every", "checkpoint_every", "its checkpoints"),
+    ("--logger", "logger", "its logger"),
+    ("--out", "out", "its directory (--resume's)"),
+)
+
+
+def _check_resume_flags(args) -> None:
+    """Refuse, in one line, an option ``--resume`` would otherwise ignore."""
+    for flag, name, kept in _NOT_ON_RESUME:
+        if getattr(args, name, None) is not None:
+            raise ValueError(
+                f"{flag}: a resumed run keeps {kept} from its checkpoint; leave {flag} out "
+                "(--episodes and --frames may raise its budget)"
+            )
 
 
 def _default_config(algo: str) -> Path:

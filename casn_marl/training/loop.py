@@ -27,7 +27,7 @@ from .episode_log import EpisodeLog
 from .result import TrainResult, finish
 from .rundir import RunDir
 
-__all__ = ["Loop", "advance_curriculum", "make_logger", "log_scalars"]
+__all__ = ["Loop", "advance_curriculum", "check_logger", "make_logger", "log_scalars"]
 
 
 class Loop:
@@ -130,12 +130,11 @@ def advance_curriculum(env, collector, batch) -> dict[str, float]:
     return curriculum.log_dict()
 
 
-def make_logger(cfg: TrainConfig, out: Path):
-    """TorchRL's CSVLogger by default; tensorboard or wandb when asked and installed."""
-    from torchrl.record.loggers import CSVLogger
-
+def check_logger(cfg: TrainConfig) -> None:
+    """Raise ``ValueError`` when ``cfg.logger`` needs a package that is not installed
+    (checked before a run directory is made, so a failure leaves none)."""
     if cfg.logger == "csv":
-        return CSVLogger(exp_name="logs", log_dir=str(out))
+        return
     module = {"tensorboard": "tensorboard", "wandb": "wandb"}[cfg.logger]
     try:
         __import__(module)
@@ -143,6 +142,15 @@ def make_logger(cfg: TrainConfig, out: Path):
         raise ValueError(
             f"logger: {cfg.logger!r} needs the {module!r} package (pip install {module})"
         ) from None
+
+
+def make_logger(cfg: TrainConfig, out: Path):
+    """TorchRL's CSVLogger by default; tensorboard or wandb when asked and installed."""
+    from torchrl.record.loggers import CSVLogger
+
+    if cfg.logger == "csv":
+        return CSVLogger(exp_name="logs", log_dir=str(out))
+    check_logger(cfg)
     if cfg.logger == "tensorboard":
         from torchrl.record.loggers import TensorboardLogger
 

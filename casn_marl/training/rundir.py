@@ -38,28 +38,50 @@ class RunDir:
         if path.exists() and not path.is_dir():
             raise ValueError(f"--out: {path} is a file, not a run directory")
         if path.exists() and any(path.iterdir()):
-            raise ValueError(
-                f"--out: {path} already holds files; continue it with --resume {path} "
-                "or choose another --out"
-            )
+            if (path / cls.CHECKPOINT).exists() or (path / "config.json").exists():
+                raise ValueError(
+                    f"--out: {path} already holds a run; continue it with --resume {path} "
+                    "or choose another --out"
+                )
+            raise ValueError(f"--out: {path} already holds other files; choose another --out")
         path.mkdir(parents=True, exist_ok=True)
         (path / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
         return cls(path)
 
     @classmethod
-    def open(cls, path: str | Path) -> tuple[RunDir, TrainConfig, dict]:
+    def open(cls, path: str | Path) -> tuple[RunDir, TrainConfig, dict | None]:
         """The run at ``path``, its configuration and its last checkpoint.
 
+        A run stopped before its first checkpoint (killed, or failed) has only its
+        ``config.json``: it is returned with the state None, and starts again from there.
+
         Raises:
-            CheckpointError: no, or an unreadable, ``checkpoint.pt``.
+            CheckpointError: no ``checkpoint.pt`` nor ``config.json``, or an unreadable
+                one.
         """
         run = cls(Path(path))
+        if not run.checkpoint.exists() and not run.checkpoint.is_symlink():
+            config = run.path / "config.json"
+            if config.is_file() and not config.is_symlink():
+                return run, run._config_file(config), None
         state = load_checkpoint(run.path / cls.CHECKPOINT)
         try:
             cfg = config_from_dict(json.loads(state["config"]), f"{run.path / cls.CHECKPOINT}")
         except (KeyError, TypeError, json.JSONDecodeError):
             raise CheckpointError(f"{run.path / cls.CHECKPOINT}: no configuration inside") from None
         return run, cfg, state
+
+    def _config_file(self, config: Path) -> TrainConfig:
+        """The configuration of ``config.json`` (at most 1 MiB), as one line of error."""
+        if config.stat().st_size > 1 << 20:
+            raise CheckpointError(f"{config}: over 1 MiB; not this run's configuration")
+        try:
+            data = json.loads(config.read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+            raise CheckpointError(f"{config}: not a run configuration (bad JSON)") from None
+        if not isinstance(data, dict):
+            raise CheckpointError(f"{config}: not a run configuration (not an object)")
+        return config_from_dict(data, str(config))
 
     @property
     def checkpoint(self) -> Path:
