@@ -143,12 +143,10 @@ def compare(
     specs = list(dict.fromkeys((["orca"] if include_orca else []) + list(runs)))
     per_spec: dict[str, dict] = {}
     for spec in specs:
-        cached = Path(spec) / "eval.json"
-        if cached.exists():
-            data = json.loads(cached.read_text())
-            if all(str(n) in data and data[str(n)]["episodes"] == episodes for n in (5, 10)):
-                per_spec[spec] = {n: data[str(n)] for n in (5, 10)}
-                continue
+        cached = _cached_eval(Path(spec) / "eval.json", episodes)
+        if cached is not None:
+            per_spec[spec] = cached
+            continue
         per_spec[spec] = {n: evaluate_policy(spec, n, episodes)[1] for n in (5, 10)}
     groups = seed_groups(specs)
     results: dict[str, dict] = {}
@@ -195,13 +193,79 @@ def compare(
     return text
 
 
-def _curve(spec) -> list[float] | None:
-    """A run's discounted return per training episode, smoothed over 1/50 of the run."""
-    path = Path(spec) / "episodes.csv"
-    if not path.exists():
+#: The largest ``eval.json`` and ``episodes.csv`` :func:`compare` reads.
+MAX_RUN_FILE_BYTES = 1 << 30
+
+
+def _regular_file(path: Path) -> bool:
+    """Whether ``path`` is a regular file compare may read (not a FIFO, a device or a
+    link to one; not over :data:`MAX_RUN_FILE_BYTES`). False where it does not exist.
+
+    Raises:
+        ValueError: it exists but is no such file.
+    """
+    if not path.exists() and not path.is_symlink():
+        return False
+    if not path.is_file():
+        raise ValueError(f"{path}: not a regular file")
+    if path.stat().st_size > MAX_RUN_FILE_BYTES:
+        raise ValueError(f"{path}: over {MAX_RUN_FILE_BYTES >> 20} MiB")
+    return True
+
+
+def _cached_eval(path: Path, episodes: int) -> dict | None:
+    """The summaries ``{5: ..., 10: ...}`` of a run's ``eval.json`` when it holds
+    ``episodes`` test cases at both densities, else None.
+
+    Raises:
+        ValueError: a malformed file, naming it and the entry.
+    """
+    if not _regular_file(path):
         return None
-    with open(path) as fh:
-        returns = [float(r["discounted_return"]) for r in csv.DictReader(fh)]
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise ValueError(f"{path}: not JSON ({type(exc).__name__})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected an object of summaries by worker count")
+    if not all(isinstance(data.get(str(n)), dict) for n in (5, 10)):
+        return None  # not evaluated at both densities: evaluate again
+    out = {}
+    for n in (5, 10):
+        summary = data[str(n)]
+        for key in (*PAPER_COLUMNS, "episodes"):
+            value = summary.get(key)
+            if value is not None and (
+                isinstance(value, bool) or not isinstance(value, int | float)
+            ):
+                raise ValueError(f"{path}: {n}.{key} = {value!r}; expected a number")
+        if summary.get("episodes") != episodes:
+            return None
+        out[n] = summary
+    return out
+
+
+def _curve(spec) -> list[float] | None:
+    """A run's discounted return per training episode, smoothed over 1/50 of the run.
+
+    Raises:
+        ValueError: a malformed ``episodes.csv``, naming it and the row.
+    """
+    path = Path(spec) / "episodes.csv"
+    if not _regular_file(path):
+        return None
+    returns = []
+    with open(path, newline="", encoding="utf-8", errors="replace") as fh:
+        reader = csv.DictReader(fh)
+        if "discounted_return" not in (reader.fieldnames or ()):
+            raise ValueError(f"{path}: no discounted_return column")
+        try:
+            for row in reader:
+                returns.append(float(row["discounted_return"]))
+        except (TypeError, ValueError, csv.Error):
+            raise ValueError(
+                f"{path}: row {reader.line_num}: discounted_return is not a number"
+            ) from None
     if not returns:
         return None
     window = max(1, len(returns) // 50)

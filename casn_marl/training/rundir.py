@@ -12,11 +12,24 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import torch
+
 from ..checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .base import TrainConfig
 from .loading import config_from_dict
 
-__all__ = ["RunDir"]
+__all__ = ["RunDir", "check_state"]
+
+#: The entries a resume reads of every checkpoint, and of each learner's part.
+STATE_ENTRIES = ("env", "log", "batches", "rng")
+LEARNER_ENTRIES = {
+    "trpo": ("actor", "critic", "optim"),
+    "ppo": ("loss", "optim"),
+    "value": ("loss", "optim", "replay", "memory", "eps", "update_carry", "copied_at"),
+    "dqn": ("loss", "optim", "replay", "eps", "update_carry", "copied_at"),
+}
+#: The learner's modules (weights, optimiser moments): every float in them is finite.
+_MODULES = ("actor", "critic", "loss", "optim")
 
 
 class RunDir:
@@ -69,6 +82,7 @@ class RunDir:
             cfg = config_from_dict(json.loads(state["config"]), f"{run.path / cls.CHECKPOINT}")
         except (KeyError, TypeError, json.JSONDecodeError):
             raise CheckpointError(f"{run.path / cls.CHECKPOINT}: no configuration inside") from None
+        check_state(state, cfg.learner, run.checkpoint)
         return run, cfg, state
 
     def _config_file(self, config: Path) -> TrainConfig:
@@ -90,3 +104,40 @@ class RunDir:
     def save(self, cfg: TrainConfig, state: dict) -> Path:
         """Write the checkpoint (config included, so ``--resume`` needs nothing else)."""
         return save_checkpoint(self.checkpoint, dict(state, config=json.dumps(cfg.to_dict())))
+
+
+def check_state(state, learner: str, path: Path) -> None:
+    """Check what a resume reads of a checkpoint before any of it is used.
+
+    Raises:
+        CheckpointError: one line naming the file and the entry: a missing entry, an RNG
+            state that is not one, or a non-finite weight or optimiser value.
+    """
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{path}: not a checkpoint of a run")
+    for key in (*STATE_ENTRIES, *LEARNER_ENTRIES.get(learner, ())):
+        if key not in state:
+            raise CheckpointError(f"{path}: no {key!r} entry; not a complete checkpoint")
+    rng = state["rng"]
+    torch_rng = rng.get("torch") if isinstance(rng, dict) else None
+    if not isinstance(torch_rng, torch.Tensor) or torch_rng.dtype != torch.uint8:
+        raise CheckpointError(f"{path}: rng holds no torch RNG state")
+    if not all(isinstance(rng.get(k), dict) for k in ("numpy", "python")):
+        raise CheckpointError(f"{path}: rng holds no NumPy and Python RNG states")
+    for key in _MODULES:
+        where = _non_finite(state.get(key), key)
+        if where is not None:
+            raise CheckpointError(f"{path}: {where} is not finite (NaN or inf weights)")
+
+
+def _non_finite(value, where: str) -> str | None:
+    """The dotted name of the first float tensor in ``value`` with a NaN or inf, or None."""
+    if isinstance(value, torch.Tensor):
+        bad = value.is_floating_point() and not bool(torch.isfinite(value).all())
+        return where if bad else None
+    if isinstance(value, list | tuple | dict):
+        for k, v in value.items() if isinstance(value, dict) else enumerate(value):
+            found = _non_finite(v, f"{where}.{k}")
+            if found is not None:
+                return found
+    return None
