@@ -81,7 +81,7 @@ from ..observations import check_observation_mode
 from ..seeds import batch_seeds
 from ..world import HostCrowdWorld
 from . import checks
-from .env_state import STATE_KEYS, env_state, load_env_state
+from .env_state import STATE_KEYS, carried_step, env_state, load_env_state
 from .human_policy import HumanPolicyModule
 from .keys import Frame, Layout, key_table
 from .prefetch import Prefetcher
@@ -242,10 +242,7 @@ class CASNEnv(EnvBase):
         self._n_humans = torch.zeros(b, **i64)
         self._replay = torch.zeros(b, dtype=torch.bool, device=self.device)
         self._last_output: TensorDictBase | None = None
-        # The last output's info and episode entries (checkpointed, see env_state), and
-        # those restored by load_state_dict for the resumed first output.
-        self._last_step: dict | None = None
-        self._resumed_step: dict | None = None
+        self._last_step = self._resumed_step = None  # see env_state's last_step
         self._make_specs()
 
     # -- specs ------------------------------------------------------------------------------
@@ -327,8 +324,7 @@ class CASNEnv(EnvBase):
                     mask = value if mask is None else mask | value
         if mask is None and self._resume_pending:
             self._resume_pending = False  # continue the episodes load_state_dict restored
-            none = torch.zeros(0, dtype=torch.int64, device=self.device)
-            return self._output(None, none, resumed=self._resumed_step)
+            return self._output(None, torch.arange(0, device=self.device), self._resumed_step)
         if mask is None:
             env_ids = torch.arange(b, device=self.device)
         else:
@@ -462,14 +458,10 @@ class CASNEnv(EnvBase):
         )
         return self._output(self.world.step(action, worker_velocity))
 
-    def _output(
-        self, result, env_ids: torch.Tensor | None = None, resumed: dict | None = None
-    ) -> TensorDictBase:
+    def _output(self, result, env_ids=None, resumed=None) -> TensorDictBase:
         """The TensorDict of the world's current state after a step's ``result``, or after
         the reset of ``env_ids`` ``[E]`` (``result`` None), laid out by the key table.
-        ``resumed``: the ``info`` and ``episode`` entries of the last step before a
-        checkpoint (``load_state_dict``), which a resumed run's first output repeats, as
-        the interrupted run's next step would have read them.
+        ``resumed``: the info and episode entries to repeat (``env_state.last_step``).
 
         Each output owns its tensors: none aliases the env's state (the world updates
         some of it in place at reset), so collected data never changes afterwards.
@@ -515,29 +507,10 @@ class CASNEnv(EnvBase):
         if resumed is not None:
             info, episode = resumed["info"], resumed["episode"]
         frame.info, frame.episode = info, episode
-        fresh = result is not None or resumed is not None
-        self._last_step = self._carried(info, episode, None if fresh else env_ids)
+        partial = None if result is not None or resumed is not None else env_ids
+        self._last_step = carried_step(self._last_step, info, episode, partial)
         self._last_output = self._layout.output(frame)
         return self._last_output
-
-    def _carried(self, info: dict, episode: dict, env_ids) -> dict:
-        """The ``info`` and ``episode`` entries a collector now holds for every env: this
-        output's, or after a partial reset of ``env_ids`` ``[E]`` (TorchRL keeps the
-        other envs' entries of the step before) this output's rows of ``env_ids`` over
-        the last ones. What a checkpoint keeps, so a resumed run's first output is the
-        interrupted run's (see ``load_state_dict``)."""
-        new = {"info": info, "episode": episode}
-        last = self._last_step
-        if env_ids is None or last is None or env_ids.numel() == self.num_envs:
-            return new
-        out = {}
-        for part, entries in new.items():
-            out[part] = {}
-            for k, v in entries.items():
-                merged = last[part][k].clone()
-                merged[env_ids] = v[env_ids]
-                out[part][k] = merged
-        return out
 
     def _reset_info(self, env_ids: torch.Tensor) -> dict[str, torch.Tensor]:
         """Infos before any step of the envs ``env_ids`` ``[E]``

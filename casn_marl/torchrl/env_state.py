@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["STATE_KEYS", "OPTIONAL_KEYS", "env_state", "load_env_state"]
+__all__ = ["STATE_KEYS", "OPTIONAL_KEYS", "carried_step", "env_state", "load_env_state"]
 
 #: The keys of ``CASNEnv.state_dict()`` (checkpoints written before keep loading).
 STATE_KEYS = (
@@ -96,3 +96,23 @@ def load_env_state(env, state: dict, strict: bool = True) -> None:
     if env.curriculum is not None and state["curriculum"] is not None:
         env.curriculum.load_state_dict(state["curriculum"])
     env._resume_pending = True
+
+
+def carried_step(last: dict | None, info: dict, episode: dict, env_ids) -> dict:
+    """The ``info`` and ``episode`` entries ``[B, ...]`` a collector holds for every env
+    after an output: that output's, or after a partial reset of ``env_ids`` ``[E]``
+    (TorchRL keeps the other envs' entries of the step before, ``last``) its rows of
+    ``env_ids`` over ``last``'s. What ``last_step`` keeps, so that a resumed run's first
+    output is the one the interrupted run's next step would have read.
+    """
+    new = {"info": info, "episode": episode}
+    if env_ids is None or last is None:
+        return new
+    out = {}
+    for part, entries in new.items():
+        out[part] = {}
+        for k, v in entries.items():
+            merged = last[part][k].clone()
+            merged[env_ids] = v[env_ids]
+            out[part][k] = merged
+    return out
