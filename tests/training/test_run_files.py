@@ -46,14 +46,21 @@ def test_a_fifo_episode_log_is_refused_not_waited_on(run):
     log = run / "episodes.csv"
     log.unlink()
     os.mkfifo(log)
+    stop = threading.Event()
 
-    def unblock():  # a reader stuck on the FIFO gets its end of file
-        fd = os.open(log, os.O_WRONLY)
-        os.close(fd)
+    def unblock():  # a reader stuck on the FIFO (the defect) gets its end of file
+        while not stop.wait(0.5):
+            try:
+                os.close(os.open(log, os.O_WRONLY | os.O_NONBLOCK))
+            except OSError:  # no reader (yet): nothing waits on it
+                continue
 
-    threading.Timer(3.0, unblock).start()
-    with pytest.raises(CheckpointError, match="not a regular file"):
-        _resume(run)
+    threading.Thread(target=unblock, daemon=True).start()
+    try:
+        with pytest.raises(CheckpointError, match="not a regular file"):
+            _resume(run)
+    finally:
+        stop.set()
 
 
 def test_a_linked_or_endless_episode_log_is_refused(run):
