@@ -86,7 +86,7 @@ from ..observations import check_observation_mode
 from ..seeds import batch_seeds, worker_stream
 from ..world import HostCrowdWorld
 from . import checks
-from .env_state import STATE_KEYS, env_state, load_env_state
+from .env_state import STATE_KEYS, carried_step, env_state, load_env_state
 from .human_policy import HumanPolicyModule
 from .keys import Frame, Layout, key_table
 from .prefetch import Prefetcher
@@ -138,21 +138,13 @@ def _group_name(name) -> str:
     return name
 
 
-def _world_config(
-    num_envs,
-    n_humans,
-    max_humans,
-    reward,
-    curriculum,
-    workers_as_agents,
-    max_steps,
-    robot_policy,
-    config,
-):
+def _world_config(num_envs, workers_as_agents, robot_policy, curriculum, max_steps, world):
     """The world's :class:`~casn_marl.config.CrowdConfig` from :class:`CASNEnv`'s arguments,
     with the curriculum loaded, the scripted robot resolved and each curriculum stage's
-    config: ``(config, curriculum, robot_policy, stage configs or None)``. The multi-agent
-    mode defaults ``episode_end`` and ``worker_reward``."""
+    config: ``(config, curriculum, robot_policy, stage configs or None)``. ``world`` holds
+    the config's fields (``n_humans``, ``max_humans``, ``reward`` and the rest); the
+    multi-agent mode defaults ``episode_end`` and ``worker_reward``."""
+    n_humans, max_humans = world.pop("n_humans"), world.pop("max_humans")
     if isinstance(n_humans, list):
         n_humans = tuple(n_humans)
     if max_steps is not None:
@@ -161,8 +153,8 @@ def _world_config(
         curriculum = DensityCurriculum.from_file(curriculum, max_humans=max_humans)
     max_humans = _default_slots(max_humans, n_humans, curriculum, workers_as_agents)
     if workers_as_agents:
-        config = {"episode_end": "workers", "worker_reward": "progress", **config}
-    cfg = CrowdConfig.from_kwargs(n_humans=n_humans, max_humans=max_humans, reward=reward, **config)
+        world = {"episode_end": "workers", "worker_reward": "progress", **world}
+    cfg = CrowdConfig.from_kwargs(n_humans=n_humans, max_humans=max_humans, **world)
     if max_steps is not None and max_steps < cfg.max_steps:
         # A timeout at step max_steps: time (k - 1) * time_step reaches the limit at
         # k = max_steps, half a step from either side of float rounding.
@@ -292,16 +284,9 @@ class CASNEnv(EnvBase):
         #: The dtype of every info and episode entry, or None (bool flags, int64 counts).
         self.info_dtype = info_dtype
         self.worker_group = _group_name(worker_group)
+        world = dict(config, n_humans=n_humans, max_humans=max_humans, reward=reward)
         cfg, curriculum, self.robot_policy, self._stage_configs = _world_config(
-            num_envs,
-            n_humans,
-            max_humans,
-            reward,
-            curriculum,
-            workers_as_agents,
-            max_steps,
-            robot_policy,
-            config,
+            num_envs, workers_as_agents, robot_policy, curriculum, max_steps, world
         )
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.num_envs = num_envs
@@ -336,6 +321,7 @@ class CASNEnv(EnvBase):
         self._n_humans = torch.zeros(b, **i64)
         self._replay = torch.zeros(b, dtype=torch.bool, device=self.device)
         self._last_output: TensorDictBase | None = None
+        self._last_step = self._resumed_step = None  # see env_state's last_step
         self._make_specs()
 
     # -- specs ------------------------------------------------------------------------------
@@ -417,7 +403,7 @@ class CASNEnv(EnvBase):
                     mask = value if mask is None else mask | value
         if mask is None and self._resume_pending:
             self._resume_pending = False  # continue the episodes load_state_dict restored
-            return self._output(None, torch.zeros(0, dtype=torch.int64, device=self.device))
+            return self._output(None, torch.arange(0, device=self.device), self._resumed_step)
         if mask is None:
             env_ids = torch.arange(b, device=self.device)
         else:
@@ -552,9 +538,10 @@ class CASNEnv(EnvBase):
         )
         return self._output(self.world.step(action, worker_velocity))
 
-    def _output(self, result, env_ids: torch.Tensor | None = None) -> TensorDictBase:
+    def _output(self, result, env_ids=None, resumed=None) -> TensorDictBase:
         """The TensorDict of the world's current state after a step's ``result``, or after
         the reset of ``env_ids`` ``[E]`` (``result`` None), laid out by the key table.
+        ``resumed``: the info and episode entries to repeat (``env_state.last_step``).
 
         Each output owns its tensors: none aliases the env's state (the world updates
         some of it in place at reset), so collected data never changes afterwards.
@@ -599,7 +586,11 @@ class CASNEnv(EnvBase):
             terminated,
             truncated,
         )
+        if resumed is not None:
+            info, episode = resumed["info"], resumed["episode"]
         frame.info, frame.episode = info, episode
+        partial = None if result is not None or resumed is not None else env_ids
+        self._last_step = carried_step(self._last_step, info, episode, partial)
         self._last_output = self._layout.output(frame)
         return self._last_output
 

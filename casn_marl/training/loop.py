@@ -35,7 +35,14 @@ from .episode_log import EpisodeLog
 from .result import TrainResult, finish
 from .rundir import RunDir
 
-__all__ = ["Loop", "TrainingDiverged", "advance_curriculum", "make_logger", "log_scalars"]
+__all__ = [
+    "Loop",
+    "TrainingDiverged",
+    "advance_curriculum",
+    "check_logger",
+    "make_logger",
+    "log_scalars",
+]
 
 #: Checkpoint entries that hold collected data, not weights (the replay buffers): the
 #: divergence check does not scan them.
@@ -74,8 +81,8 @@ class Loop:
 
     def __init__(self, cfg: TrainConfig, run: RunDir, env, policy, state, progress: bool):
         self.cfg, self.run, self.env, self.policy = cfg, run, env, policy
-        saved = None if state is None else state.get("collector", {}).get("workers")
-        self.collector = make_collector(cfg, env, policy, saved)
+        saved = {} if state is None else state.get("collector", {})
+        self.collector = make_collector(cfg, env, policy, saved.get("workers"), saved.get("rngs"))
         self.logger = make_logger(cfg, run.path)
         self.log = EpisodeLog(
             run, total=cfg.episodes, progress=progress, state=state and state["log"]
@@ -199,12 +206,11 @@ def advance_curriculum(env, collector, batch) -> dict[str, float]:
     return curriculum.log_dict()
 
 
-def make_logger(cfg: TrainConfig, out: Path):
-    """TorchRL's CSVLogger by default; tensorboard or wandb when asked and installed."""
-    from torchrl.record.loggers import CSVLogger
-
+def check_logger(cfg: TrainConfig) -> None:
+    """Raise ``ValueError`` when ``cfg.logger`` needs a package that is not installed
+    (checked before a run directory is made, so a failure leaves none)."""
     if cfg.logger == "csv":
-        return CSVLogger(exp_name="logs", log_dir=str(out))
+        return
     module = {"tensorboard": "tensorboard", "wandb": "wandb"}[cfg.logger]
     try:
         __import__(module)
@@ -212,6 +218,15 @@ def make_logger(cfg: TrainConfig, out: Path):
         raise ValueError(
             f"logger: {cfg.logger!r} needs the {module!r} package (pip install {module})"
         ) from None
+
+
+def make_logger(cfg: TrainConfig, out: Path):
+    """TorchRL's CSVLogger by default; tensorboard or wandb when asked and installed."""
+    from torchrl.record.loggers import CSVLogger
+
+    if cfg.logger == "csv":
+        return CSVLogger(exp_name="logs", log_dir=str(out))
+    check_logger(cfg)
     if cfg.logger == "tensorboard":
         from torchrl.record.loggers import TensorboardLogger
 
