@@ -118,7 +118,18 @@ def _summary(episodes):
 )
 def test_compare_names_a_malformed_eval_json(run, tmp_path, capsys, eval_json, needle):
     (run / "eval.json").write_text(eval_json)
-    argv = ["compare", str(run), "--episodes", "1", "--no-orca", "--out", str(tmp_path / "c")]
+    argv = [
+        "compare",
+        "--policy",
+        str(run),
+        "--cases",
+        "1",
+        "--human-policy",
+        "linear",
+        "--no-orca",
+        "--out",
+        str(tmp_path / "c"),
+    ]
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert str(run / "eval.json") in err and needle in err and len(err.strip().splitlines()) == 1
@@ -133,7 +144,18 @@ def test_compare_names_a_malformed_eval_json(run, tmp_path, capsys, eval_json, n
 def test_compare_names_a_malformed_episode_log(run, tmp_path, capsys, csv_text, needle):
     (run / "eval.json").write_text(json.dumps({"5": _summary(1), "10": _summary(1)}))
     (run / "episodes.csv").write_text(csv_text)
-    argv = ["compare", str(run), "--episodes", "1", "--no-orca", "--out", str(tmp_path / "c")]
+    argv = [
+        "compare",
+        "--policy",
+        str(run),
+        "--cases",
+        "1",
+        "--human-policy",
+        "linear",
+        "--no-orca",
+        "--out",
+        str(tmp_path / "c"),
+    ]
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert str(run / "episodes.csv") in err and needle in err, err
