@@ -148,6 +148,11 @@ def test_resume_after_sigkill_loses_and_doubles_no_episode(tmp_path):
     rows = _rows(out / "episodes.csv")
     assert rows == _rows(tmp_path / "straight" / "episodes.csv")
     assert [int(r[0]) for r in rows[1:]] == list(range(resumed.episodes))  # none lost, none twice
+    # ... and the killed-and-resumed run ends with the uninterrupted run's weights, bit for bit.
+    killed = load_checkpoint(out / "policy.pt")["state_dict"]
+    whole = load_checkpoint(tmp_path / "straight" / "policy.pt")["state_dict"]
+    assert killed.keys() == whole.keys()
+    assert all(torch.equal(killed[k], whole[k]) for k in whole)
 
 
 def _sealed(payload: bytes) -> bytes:
