@@ -129,15 +129,6 @@ def parallel_worker_index(depth: int = 40) -> int | None:
     return None
 
 
-def _group_name(name) -> str:
-    """The workers' group name, checked: a non-empty string other than the env's own
-    groups and keys."""
-    taken = ("robot", "curriculum", "done", "terminated", "truncated", "next")
-    if not isinstance(name, str) or not name or name in taken:
-        raise ValueError(f"worker_group: expected a non-empty name not in {taken}, got {name!r}")
-    return name
-
-
 def _world_config(num_envs, workers_as_agents, robot_policy, curriculum, max_steps, world):
     """The world's :class:`~casn_marl.config.CrowdConfig` from :class:`CASNEnv`'s arguments,
     with the curriculum loaded, the scripted robot resolved and each curriculum stage's
@@ -283,7 +274,7 @@ class CASNEnv(EnvBase):
         )
         #: The dtype of every info and episode entry, or None (bool flags, int64 counts).
         self.info_dtype = info_dtype
-        self.worker_group = _group_name(worker_group)
+        self.worker_group = checks.group_name(worker_group)
         world = dict(config, n_humans=n_humans, max_humans=max_humans, reward=reward)
         cfg, curriculum, self.robot_policy, self._stage_configs = _world_config(
             num_envs, workers_as_agents, robot_policy, curriculum, max_steps, world

@@ -332,3 +332,12 @@ def render_arguments(mode, env_index, agent_index_focus, num_envs: int) -> int:
             f"agent_index_focus: only None (the whole scene) is drawn, got {agent_index_focus!r}"
         )
     return env_index
+
+
+def group_name(name) -> str:
+    """The workers' group name, checked: a non-empty string other than the env's own
+    groups and keys."""
+    taken = ("robot", "curriculum", "done", "terminated", "truncated", "next")
+    if not isinstance(name, str) or not name or name in taken:
+        raise ValueError(f"worker_group: expected a non-empty name not in {taken}, got {name!r}")
+    return name

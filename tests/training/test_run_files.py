@@ -100,6 +100,13 @@ def test_a_crafted_checkpoint_is_one_line_exit_2(run, capsys, change, needle):
     assert needle in err and "checkpoint" in err, err
 
 
+def _compare_argv(run, tmp_path) -> list[str]:
+    """``casn compare`` of the tiny run alone, among its own (linear) workers."""
+    out = str(tmp_path / "c")
+    return ["compare", "--policy", str(run), "--cases", "1", "--human-policy", "linear",
+            "--no-orca", "--out", out]  # fmt: skip
+
+
 def _summary(episodes):
     keys = ("success_rate", "collision_rate", "timeout_rate", "nav_time")
     return {"episodes": episodes, **dict.fromkeys(keys, 0.5)}
@@ -118,19 +125,7 @@ def _summary(episodes):
 )
 def test_compare_names_a_malformed_eval_json(run, tmp_path, capsys, eval_json, needle):
     (run / "eval.json").write_text(eval_json)
-    argv = [
-        "compare",
-        "--policy",
-        str(run),
-        "--cases",
-        "1",
-        "--human-policy",
-        "linear",
-        "--no-orca",
-        "--out",
-        str(tmp_path / "c"),
-    ]
-    assert main(argv) == 2
+    assert main(_compare_argv(run, tmp_path)) == 2
     err = capsys.readouterr().err
     assert str(run / "eval.json") in err and needle in err and len(err.strip().splitlines()) == 1
 
@@ -144,18 +139,6 @@ def test_compare_names_a_malformed_eval_json(run, tmp_path, capsys, eval_json, n
 def test_compare_names_a_malformed_episode_log(run, tmp_path, capsys, csv_text, needle):
     (run / "eval.json").write_text(json.dumps({"5": _summary(1), "10": _summary(1)}))
     (run / "episodes.csv").write_text(csv_text)
-    argv = [
-        "compare",
-        "--policy",
-        str(run),
-        "--cases",
-        "1",
-        "--human-policy",
-        "linear",
-        "--no-orca",
-        "--out",
-        str(tmp_path / "c"),
-    ]
-    assert main(argv) == 2
+    assert main(_compare_argv(run, tmp_path)) == 2
     err = capsys.readouterr().err
     assert str(run / "episodes.csv") in err and needle in err, err
