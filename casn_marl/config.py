@@ -222,6 +222,10 @@ class CrowdConfig:
             ``"corridor"``, ``"room"``, ``"site"``) or a layout TOML file. ``"open"`` is
             today's world; any other places the robot and the workers in its regions
             (``scenario`` aside) and the ORCA humans avoid its obstacles.
+        equipment_zone: the zone radius (m) of the layout's moving equipment
+            (:mod:`casn_marl.world.equipment`): eq. 4 penalises the robot inside it as
+            inside a worker's zone, and the ``*_equipment`` metrics count it (1.0 m).
+        equipment_discomfort_factor: f of eq. 4 for the equipment's zone (2.5).
 
     Every number is bounded by its physical range in :data:`LIMITS`: coordinates within
     1 km of the origin, sizes up to 1 km, radii and zones up to 10 m, speeds up to 10 m/s,
@@ -275,6 +279,8 @@ class CrowdConfig:
     worker_personal_space_weight: float = _spec(1.0, _WEIGHT)
     episode_end: str = _spec("robot", OneOf(EPISODE_ENDS))
     layout: str = _spec("open", Apply(_layout_spec))
+    equipment_zone: float = _spec(1.0, _MARGIN)
+    equipment_discomfort_factor: float = _spec(2.5, _WEIGHT)
     extra: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:

@@ -10,6 +10,10 @@ One implementation serves the PettingZoo infos, the TorchRL TensorDicts and
 * violation frequency is violating steps over all steps of all episodes;
 * violation distance is the mean, over violating steps, of the smallest separation to a
   worker of that type.
+
+Moving equipment (:mod:`casn_marl.world.equipment`) has its own zone, ``equipment_zone``,
+counted the same way under its own keys (``violation_equipment``, ...,
+``violation_freq_equipment``): not a fourth column of the three zone columns.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ __all__ = [
     "SUMMARY_KEYS",
     "SUMMARY_INPUT_KEYS",
     "EPISODE_KEYS",
+    "EQUIPMENT_EPISODE_KEYS",
     "STEP_INFO_KEYS",
     "ZONE_KEYS",
     "step_metrics",
@@ -59,6 +64,8 @@ SUMMARY_KEYS = (
     "violation_dist_small",
     "violation_dist_medium",
     "violation_dist_large",
+    "violation_freq_equipment",
+    "violation_dist_equipment",
     "episodes",
 )
 
@@ -73,8 +80,17 @@ SUMMARY_INPUT_KEYS = (
     "violation_separation_sum",
 )
 
+#: The equipment's per-episode entries: whether it ended in a collision with a vehicle,
+#: the steps that violated a vehicle's zone, and the sum of their smallest separations
+#: (:func:`summarize` reads them where given; episodes recorded before have none).
+EQUIPMENT_EPISODE_KEYS = (
+    "collision_equipment",
+    "violation_steps_equipment",
+    "violation_separation_sum_equipment",
+)
+
 #: The per-episode entries written on the done step.
-EPISODE_KEYS = (*SUMMARY_INPUT_KEYS, "discounted_return")
+EPISODE_KEYS = (*SUMMARY_INPUT_KEYS, "discounted_return", *EQUIPMENT_EPISODE_KEYS)
 
 
 #: The per-step info of every view, in this order: :func:`step_metrics`'s entries, then
@@ -87,6 +103,9 @@ STEP_INFO_KEYS = (
     "collision",
     "success",
     "timeout",
+    "violation_equipment",
+    "violation_separation_equipment",
+    "collision_equipment",
 )
 #: Entries with one column per work zone, ``[..., 3]`` (small, medium, large).
 ZONE_KEYS = ("violation", "violation_separation", "violation_steps", "violation_separation_sum")
@@ -155,6 +174,9 @@ def start_metrics(separation: torch.Tensor) -> dict[str, torch.Tensor]:
         "collision": no,
         "success": no.clone(),
         "timeout": no.clone(),
+        "violation_equipment": no.clone(),
+        "violation_separation_equipment": separation.new_zeros(e),
+        "collision_equipment": no.clone(),
     }
 
 
@@ -174,19 +196,23 @@ class EpisodeAccumulator:
         self.violation_steps = z(3, dt=torch.int64)
         self.violation_separation_sum = z(3)
         self.discounted_return = z()
+        self.violation_steps_equipment = z(dt=torch.int64)
+        self.violation_separation_sum_equipment = z()
         self._views = None  # (tensors, their numpy views), see sums
 
     def reset(self, env_ids: torch.Tensor) -> None:
         """Zero the sums of the environments ``env_ids`` ``[E]``."""
-        for t in (
-            self.steps,
-            self.violation_steps,
-            self.violation_separation_sum,
-            self.discounted_return,
-        ):
+        for t in self._sum_tensors(self):
             t[env_ids] = 0
 
-    _SUMS = ("steps", "violation_steps", "violation_separation_sum", "discounted_return")
+    _SUMS = (
+        "steps",
+        "violation_steps",
+        "violation_separation_sum",
+        "discounted_return",
+        "violation_steps_equipment",
+        "violation_separation_sum_equipment",
+    )
     _sum_tensors = staticmethod(operator.attrgetter(*_SUMS))  # the tuple, in one call
 
     def sums(self, xp=TORCH) -> dict:
@@ -212,11 +238,17 @@ class EpisodeAccumulator:
         s["violation_separation_sum"] += xp.where(
             live[:, None], metrics["violation_separation"], 0.0
         )
+        s["violation_steps_equipment"] += xp.int64(metrics["violation_equipment"]) * live_i
+        s["violation_separation_sum_equipment"] += xp.where(
+            live, metrics["violation_separation_equipment"], 0.0
+        )
         s["steps"] += live_i
 
-    def episode(self, success, collision, timeout, time_step: float) -> dict:
+    def episode(
+        self, success, collision, timeout, time_step: float, collision_equipment=None
+    ) -> dict:
         """The per-episode entries (``EPISODE_KEYS``) for all B envs as of now, in the
-        array type of ``success``."""
+        array type of ``success`` (``collision_equipment``: the step's, default none)."""
         xp = namespace(success)
         s = self.sums(xp)
         return {
@@ -228,6 +260,13 @@ class EpisodeAccumulator:
             "violation_steps": xp.copy(s["violation_steps"]),
             "violation_separation_sum": xp.copy(s["violation_separation_sum"]),
             "discounted_return": xp.copy(s["discounted_return"]),
+            "collision_equipment": (
+                xp.zeros_like(collision)
+                if collision_equipment is None
+                else xp.copy(collision_equipment)
+            ),
+            "violation_steps_equipment": xp.copy(s["violation_steps_equipment"]),
+            "violation_separation_sum_equipment": xp.copy(s["violation_separation_sum_equipment"]),
         }
 
 
@@ -242,7 +281,9 @@ def summarize(episodes) -> dict[str, float | int | None]:
     Args:
         episodes: a mapping (dict or TensorDict) with the ``EPISODE_KEYS`` stacked over
             episodes: ``success/collision/timeout [E]``, ``nav_time [E]``, ``steps [E]``,
-            ``violation_steps [E, 3]``, ``violation_separation_sum [E, 3]``.
+            ``violation_steps [E, 3]``, ``violation_separation_sum [E, 3]``, and
+            optionally the equipment's ``violation_steps_equipment [E]`` and
+            ``violation_separation_sum_equipment [E]`` (without them its figures are None).
 
     Returns:
         A dict with exactly ``SUMMARY_KEYS``. Rates are fractions of episodes; a figure
@@ -272,6 +313,11 @@ def summarize(episodes) -> dict[str, float | int | None]:
         n_v = float(v_steps[:, z].sum())
         out[f"violation_freq_{name}"] = n_v / total_steps if total_steps > 0 else None
         out[f"violation_dist_{name}"] = float(v_sum[:, z].sum()) / n_v if n_v > 0 else None
+    if "violation_steps_equipment" in episodes and "violation_separation_sum_equipment" in episodes:
+        n_v = float(_get(episodes, "violation_steps_equipment").double().sum())
+        v_sum = float(_get(episodes, "violation_separation_sum_equipment").double().sum())
+        out["violation_freq_equipment"] = n_v / total_steps if total_steps > 0 else None
+        out["violation_dist_equipment"] = v_sum / n_v if n_v > 0 else None
     return out
 
 

@@ -27,6 +27,7 @@ from torchrl.data import Categorical, Composite, OneHot, TensorSpec
 from torchrl.modules import OneHotCategorical, ProbabilisticActor, QValueModule, ValueOperator
 
 from .actions import N_ACTIONS
+from .observations import join_rows
 from .world import ROBOT_STATE_DIM, worker_row_dim
 
 __all__ = [
@@ -49,9 +50,13 @@ __all__ = [
 ]
 
 
-def observation_keys(group: str = "robot") -> list[tuple[str, str, str]]:
-    """The three observation entries of ``group``, in the networks' argument order."""
-    return [(group, "observation", k) for k in ("robot_state", "workers", "worker_mask")]
+def observation_keys(group: str = "robot", extra: Sequence[str] = ()) -> list[tuple[str, str, str]]:
+    """The observation entries of ``group``, in the networks' argument order: the three of
+    every world, then ``extra``, the optional row groups' keys (e.g. ``("equipment",
+    "equipment_mask")``: :func:`~casn_marl.observations.extra_row_keys` of the env's
+    observation spec)."""
+    names = ("robot_state", "workers", "worker_mask", *extra)
+    return [(group, "observation", k) for k in names]
 
 
 #: The robot's observation keys in a TorchRL TensorDict.
@@ -212,10 +217,19 @@ class SARLNet(nn.Module):
         self.out_features = out_features
 
     def forward(
-        self, robot_state: torch.Tensor, workers: torch.Tensor, worker_mask: torch.Tensor
+        self,
+        robot_state: torch.Tensor,
+        workers: torch.Tensor,
+        worker_mask: torch.Tensor,
+        *extra: torch.Tensor,
     ) -> torch.Tensor:
         """``robot_state [..., 6]``, ``workers [..., N, k]``, ``worker_mask [..., N]`` ->
-        ``[..., out_features]``."""
+        ``[..., out_features]``; ``extra``: the optional row groups' rows ``[..., R, k]``
+        and masks ``[..., R]`` in turn (the moving equipment's), pooled as more rows
+        (:func:`~casn_marl.observations.join_rows`)."""
+        if extra:
+            workers, worker_mask = drop_empty_slots(workers, worker_mask.to(torch.bool))
+            workers, worker_mask = join_rows(workers, worker_mask, *extra)
         return self.mlp3(self.encoder(robot_state, workers, worker_mask))
 
 
@@ -246,7 +260,11 @@ class SARLPolicyNet(SARLNet):
 
 # -- TorchRL wrappers --------------------------------------------------------------------------
 def make_value_module(
-    net: nn.Module | None = None, *, worker_dim: int = worker_row_dim(True), group: str = "robot"
+    net: nn.Module | None = None,
+    *,
+    worker_dim: int = worker_row_dim(True),
+    group: str = "robot",
+    extra: Sequence[str] = (),
 ) -> ValueOperator:
     """A :class:`~torchrl.modules.ValueOperator` writing ``(group, "state_value")`` ``[..., 1]``.
 
@@ -254,27 +272,40 @@ def make_value_module(
         net: the value network (default: a fresh :class:`SARLValueNet`).
         worker_dim: k, when ``net`` is built here.
         group: the TensorDict group holding the observation.
+        extra: the optional row groups' keys it reads too (:func:`observation_keys`).
     """
     net = SARLValueNet(worker_dim) if net is None else net
-    return ValueOperator(net, in_keys=observation_keys(group), out_keys=[(group, "state_value")])
+    keys = observation_keys(group, extra)
+    return ValueOperator(net, in_keys=keys, out_keys=[(group, "state_value")])
 
 
 def make_qvalue_module(
-    net: nn.Module | None = None, *, worker_dim: int = worker_row_dim(True), group: str = "robot"
+    net: nn.Module | None = None,
+    *,
+    worker_dim: int = worker_row_dim(True),
+    group: str = "robot",
+    extra: Sequence[str] = (),
 ) -> TensorDictModule:
-    """A module writing ``(group, "action_value")`` ``[..., 81]`` from a :class:`SARLQNet`."""
+    """A module writing ``(group, "action_value")`` ``[..., 81]`` from a :class:`SARLQNet`
+    (``extra``: as :func:`make_value_module`)."""
     net = SARLQNet(worker_dim) if net is None else net
     return TensorDictModule(
-        net, in_keys=observation_keys(group), out_keys=[(group, "action_value")]
+        net, in_keys=observation_keys(group, extra), out_keys=[(group, "action_value")]
     )
 
 
 def make_policy_module(
-    net: nn.Module | None = None, *, worker_dim: int = worker_row_dim(True), group: str = "robot"
+    net: nn.Module | None = None,
+    *,
+    worker_dim: int = worker_row_dim(True),
+    group: str = "robot",
+    extra: Sequence[str] = (),
 ) -> TensorDictModule:
-    """A module writing ``(group, "logits")`` ``[..., 81]`` from a :class:`SARLPolicyNet`."""
+    """A module writing ``(group, "logits")`` ``[..., 81]`` from a :class:`SARLPolicyNet`
+    (``extra``: as :func:`make_value_module`)."""
     net = SARLPolicyNet(worker_dim) if net is None else net
-    return TensorDictModule(net, in_keys=observation_keys(group), out_keys=[(group, "logits")])
+    keys = observation_keys(group, extra)
+    return TensorDictModule(net, in_keys=keys, out_keys=[(group, "logits")])
 
 
 def group_action_spec(action_spec: TensorSpec, group: str = "robot") -> Composite:
@@ -314,6 +345,7 @@ def make_qvalue_actor(
     *,
     worker_dim: int = worker_row_dim(True),
     group: str = "robot",
+    extra: Sequence[str] = (),
 ) -> TensorDictSequential:
     """Greedy Q-value actor: SARL Q-network then :class:`~torchrl.modules.QValueModule`.
 
@@ -322,6 +354,7 @@ def make_qvalue_actor(
         net: a Q-network (default: a fresh :class:`SARLQNet` with ``action_spec.n`` outputs).
         worker_dim: k, when ``net`` is built here.
         group: the TensorDict group.
+        extra: the optional row groups' keys it reads too (:func:`observation_keys`).
 
     Returns:
         A module writing ``(group, "action_value")`` ``[..., 81]``, ``(group, "action")``
@@ -333,7 +366,7 @@ def make_qvalue_actor(
     leaf = spec[group, "action"]
     if net is None:
         net = SARLQNet(worker_dim, n_actions=leaf.space.n)
-    qnet = make_qvalue_module(net, group=group)
+    qnet = make_qvalue_module(net, group=group, extra=extra)
     greedy = QValueModule(
         action_space="one_hot" if isinstance(leaf, OneHot) else "categorical",
         action_value_key=(group, "action_value"),
@@ -350,6 +383,7 @@ def make_categorical_actor(
     worker_dim: int = worker_row_dim(True),
     group: str = "robot",
     return_log_prob: bool = True,
+    extra: Sequence[str] = (),
 ) -> ProbabilisticActor:
     """Sampled categorical policy for TRPO/PPO: SARL logits and a
     :class:`~torchrl.modules.ProbabilisticActor`.
@@ -364,6 +398,7 @@ def make_categorical_actor(
         group: the TensorDict group.
         return_log_prob: write ``(group, "action_log_prob")`` (TorchRL 0.15 keeps
             log-probs per group: ``composite_lp_aggregate()`` is False by default).
+        extra: the optional row groups' keys it reads too (:func:`observation_keys`).
 
     Returns:
         An actor writing ``(group, "logits")`` ``[..., 81]``, ``(group, "action")`` and
@@ -375,7 +410,7 @@ def make_categorical_actor(
         net = SARLPolicyNet(worker_dim, n_actions=leaf.space.n)
     one_hot = isinstance(leaf, OneHot)
     return ProbabilisticActor(
-        make_policy_module(net, group=group),
+        make_policy_module(net, group=group, extra=extra),
         in_keys={"logits": (group, "logits")},
         out_keys=[(group, "action")],
         spec=spec,
@@ -386,10 +421,15 @@ def make_categorical_actor(
 
 
 def make_actor_critic(
-    action_spec: TensorSpec, *, worker_dim: int = worker_row_dim(True), group: str = "robot"
+    action_spec: TensorSpec,
+    *,
+    worker_dim: int = worker_row_dim(True),
+    group: str = "robot",
+    extra: Sequence[str] = (),
 ) -> tuple[ProbabilisticActor, ValueOperator]:
-    """A fresh SARL categorical actor and SARL value module (PPO, TRPO)."""
+    """A fresh SARL categorical actor and SARL value module (PPO, TRPO); ``extra``: the
+    optional row groups' keys they read too (:func:`observation_keys`)."""
     return (
-        make_categorical_actor(action_spec, worker_dim=worker_dim, group=group),
-        make_value_module(worker_dim=worker_dim, group=group),
+        make_categorical_actor(action_spec, worker_dim=worker_dim, group=group, extra=extra),
+        make_value_module(worker_dim=worker_dim, group=group, extra=extra),
     )

@@ -6,6 +6,8 @@ masks as 0.0 / 1.0:
 
 * robot: ``robot_state [6]``, ``workers [N * k]`` (row by row), ``worker_mask [N]``;
   ``6 + N * (k + 1)`` floats (``k`` from :func:`~casn_marl.world.rules.worker_row_dim`);
+  in a world with ``Q`` equipment slots then ``equipment [Q * k]`` and
+  ``equipment_mask [Q]`` (:func:`robot_parts`), ``Q * (k + 1)`` floats more;
 * worker: ``own [12]``, ``others [(N + 1) * 5]``, ``others_mask [N + 1]``;
   ``12 + (N + 1) * 6`` floats.
 
@@ -21,10 +23,16 @@ import torch
 
 from .config import CrowdConfig
 from .world import ROBOT_STATE_DIM, WORKER_OTHER_DIM, WORKER_OWN_DIM, worker_row_dim
+from .world.equipment import equipment_slots
 
 __all__ = [
     "OBSERVATION_MODES",
     "ROBOT_PARTS",
+    "EQUIPMENT_PARTS",
+    "robot_parts",
+    "EXTRA_ROW_GROUPS",
+    "extra_row_keys",
+    "join_rows",
     "WORKER_PARTS",
     "check_observation_mode",
     "robot_flat_dim",
@@ -40,6 +48,8 @@ __all__ = [
 OBSERVATION_MODES = ("dict", "flat")
 #: The robot's parts in flat order.
 ROBOT_PARTS = ("robot_state", "workers", "worker_mask")
+#: The robot's parts of the moving equipment, after :data:`ROBOT_PARTS` where there is some.
+EQUIPMENT_PARTS = ("equipment", "equipment_mask")
 #: A worker's parts in flat order.
 WORKER_PARTS = ("own", "others", "others_mask")
 #: The parts of one agent's row of the global state, in order, with their widths: position
@@ -60,6 +70,30 @@ STATE_PARTS = (
 STATE_ROW_DIM = sum(width for _, width in STATE_PARTS)
 
 
+#: The robot observation's optional row groups beside its worker rows, each ``(rows key,
+#: mask key)`` in the column format of the worker rows, present only where the world has
+#: them: a SARL network pools over them with the workers (:func:`join_rows`).
+EXTRA_ROW_GROUPS = (("equipment", "equipment_mask"),)
+
+
+def extra_row_keys(keys) -> tuple[str, ...]:
+    """The optional row groups' keys found among ``keys`` (an observation dict, its keys,
+    or a spec's), rows then mask of each group in :data:`EXTRA_ROW_GROUPS` order."""
+    present = set(keys)
+    return tuple(k for group in EXTRA_ROW_GROUPS if group[0] in present for k in group)
+
+
+def join_rows(workers: torch.Tensor, worker_mask: torch.Tensor, *extra: torch.Tensor):
+    """``(rows [..., N + R, k], mask [..., N + R])``: the worker rows ``[..., N, k]`` and
+    mask ``[..., N]`` followed by each extra group's rows and mask (``extra``: rows, mask,
+    rows, mask, ... as :func:`extra_row_keys` orders them). Unchanged without any."""
+    if not extra:
+        return workers, worker_mask
+    rows = torch.cat([workers, *(r.to(workers.dtype) for r in extra[0::2])], dim=-2)
+    mask = torch.cat([worker_mask.to(torch.bool), *(m.to(torch.bool) for m in extra[1::2])], -1)
+    return rows, mask
+
+
 def check_observation_mode(mode) -> str:
     """``mode`` if it is one of :data:`OBSERVATION_MODES`, else a ValueError naming it."""
     if not isinstance(mode, str) or mode not in OBSERVATION_MODES:
@@ -67,10 +101,22 @@ def check_observation_mode(mode) -> str:
     return mode
 
 
-def robot_flat_dim(config: CrowdConfig) -> int:
-    """Length of the robot's flat observation: ``6 + N * (k + 1)``."""
-    n = config.max_humans
-    return ROBOT_STATE_DIM + n * (worker_row_dim(config.observe_worker_type) + 1)
+def _equipment(config: CrowdConfig, equipment: int | None) -> int:
+    return equipment_slots(config)[0] if equipment is None else equipment
+
+
+def robot_parts(config: CrowdConfig, equipment: int | None = None) -> tuple[str, ...]:
+    """The robot's parts in flat order: :data:`ROBOT_PARTS`, then :data:`EQUIPMENT_PARTS`
+    in a world with equipment slots (``equipment``: their count, default ``config``'s
+    layout's)."""
+    return ROBOT_PARTS + EQUIPMENT_PARTS if _equipment(config, equipment) else ROBOT_PARTS
+
+
+def robot_flat_dim(config: CrowdConfig, equipment: int | None = None) -> int:
+    """Length of the robot's flat observation: ``6 + (N + Q) * (k + 1)`` (``Q``: the
+    equipment slots, ``equipment`` or ``config``'s layout's)."""
+    rows = config.max_humans + _equipment(config, equipment)
+    return ROBOT_STATE_DIM + rows * (worker_row_dim(config.observe_worker_type) + 1)
 
 
 def worker_flat_dim(config: CrowdConfig) -> int:

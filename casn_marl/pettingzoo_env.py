@@ -54,12 +54,12 @@ from .config import RANDOM_V_PREF, CrowdConfig
 from .episode_record import EpisodeRecord
 from .metrics import STEP_INFO_KEYS, ZONE_KEYS, Event, start_metrics
 from .observations import (
-    ROBOT_PARTS,
     WORKER_PARTS,
     check_observation_mode,
     flatten,
     global_state,
     robot_flat_dim,
+    robot_parts,
     state_dim,
     worker_flat_dim,
 )
@@ -287,7 +287,10 @@ class CASNParallelEnv(ParallelEnv):
     def _robot_observation_space(self) -> spaces.Space:
         n, k = self.config.max_humans, worker_row_dim(self.config.observe_worker_type)
         parts = {"robot_state": (ROBOT_STATE_DIM,), "workers": (n, k), "worker_mask": n}
-        return self._observation_space(robot_flat_dim(self.config), parts)
+        q = self.world.equipment_radius.shape[1]
+        if q:  # a world with equipment: its rows (casn_marl.world.equipment)
+            parts.update(equipment=(q, k), equipment_mask=q)
+        return self._observation_space(robot_flat_dim(self.config, q), parts)
 
     def _worker_observation_space(self) -> spaces.Space:
         n = self.config.max_humans
@@ -490,6 +493,8 @@ class CASNParallelEnv(ParallelEnv):
         # Row 0 taken in numpy: cheaper than a torch index per tensor.
         robot = {k: _host(v)[0] for k, v in self.world.robot_observation(xp).items()}
         robot["worker_mask"] = robot["worker_mask"].astype(np.int8)
+        if "equipment_mask" in robot:
+            robot["equipment_mask"] = robot["equipment_mask"].astype(np.int8)
         observations = {ROBOT: robot} if ROBOT in names else {}
         workers = [name for name in names if name != ROBOT]
         if workers:
@@ -508,7 +513,8 @@ class CASNParallelEnv(ParallelEnv):
 
     def _observe_flat(self, names: list[str]) -> dict:
         """Flat observations (the world's dtype) for ``names`` (:mod:`casn_marl.observations`)."""
-        robot = flatten(self.world.robot_observation(), ROBOT_PARTS, lead=1)
+        order = robot_parts(self.config, self.world.equipment_radius.shape[1])
+        robot = flatten(self.world.robot_observation(), order, lead=1)
         observations = {ROBOT: robot.cpu().numpy()[0]} if ROBOT in names else {}
         workers = [name for name in names if name != ROBOT]
         if workers:
@@ -535,6 +541,11 @@ class CASNParallelEnv(ParallelEnv):
         common["event"] = count(host(info["event"]))
         for key in ("collision", "success", "timeout"):
             common[key] = flag(host(info[key]))
+        common["violation_equipment"] = flag(host(info["violation_equipment"]))
+        common["violation_separation_equipment"] = real(
+            host(info["violation_separation_equipment"])
+        )
+        common["collision_equipment"] = flag(host(info["collision_equipment"]))
         per_worker = host(separation).astype(real)
         infos = {ROBOT: common} if ROBOT in names else {}
         for name in names:

@@ -34,6 +34,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
 from ..models import drop_empty_slots, observation_keys
+from ..observations import extra_row_keys
 from ..world import CrowdWorld, transition
 from ..world import observe_robot as robot_observation
 
@@ -102,17 +103,16 @@ def evaluate_value(
     """
     if chunk_frames < 1:
         raise ValueError(f"evaluate_value: chunk_frames must be >= 1, got {chunk_frames}")
-    keys = observation_keys(group)
+    keys = observation_keys(group, extra_row_keys(observation))  # + the equipment's rows
     args = [observation[k[-1]] for k in keys]
     lead = args[0].shape[:-1]
     flat = [a.reshape(-1, *a.shape[len(lead) :]) for a in args]  # [M, ...]
 
-    def call(robot_state, workers, worker_mask):  # -> [m]
+    def call(robot_state, *rows):  # -> [m]
         if isinstance(value_net, TensorDictModuleBase):
-            rows = (robot_state, workers, worker_mask)
-            td = TensorDict(dict(zip(keys, rows)), batch_size=robot_state.shape[:1])
+            td = TensorDict(dict(zip(keys, (robot_state, *rows))), batch_size=robot_state.shape[:1])
             return value_net(td).get(value_net.out_keys[0]).squeeze(-1)
-        return value_net(robot_state, workers, worker_mask).squeeze(-1)
+        return value_net(robot_state, *rows).squeeze(-1)
 
     if flat[0].shape[0] <= chunk_frames:
         return call(*flat).reshape(lead)
@@ -153,11 +153,11 @@ class CompiledValue:
     def __setstate__(self, state: dict) -> None:
         self.__init__(state["net"])
 
-    def __call__(self, robot_state, workers, worker_mask):
+    def __call__(self, robot_state, workers, worker_mask, *extra):
         workers, worker_mask = drop_empty_slots(workers, worker_mask)
         if self.failed is None:
             try:
-                return self.compiled(robot_state, workers, worker_mask)
+                return self.compiled(robot_state, workers, worker_mask, *extra)
             except Exception as exc:  # noqa: BLE001 - eager below raises what is not compile's
                 self.failed = exc
                 first_line = (str(exc).splitlines() or [""])[0]
@@ -167,7 +167,7 @@ class CompiledValue:
                     RuntimeWarning,
                     stacklevel=2,
                 )
-        return self.net(robot_state, workers, worker_mask)
+        return self.net(robot_state, workers, worker_mask, *extra)
 
 
 def _discount(world: CrowdWorld, gamma: float | None) -> torch.Tensor:

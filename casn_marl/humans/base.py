@@ -39,6 +39,10 @@ class CrowdState(WorkerFields):
         robot_visible: whether humans may react to the robot (``humans_see_robot``).
         time_step: seconds.
         config: the :class:`~casn_marl.config.CrowdConfig`.
+        equipment_position, equipment_velocity: ``[B, Q, 2]`` the moving equipment
+            (:mod:`casn_marl.world.equipment`), which yields to no one: the velocity is
+            the one it drives in the coming step. None (or ``Q = 0``): no equipment.
+        equipment_radius: ``[B, Q]``; equipment_active: ``[B, Q]`` bool.
     """
 
     static: torch.Tensor
@@ -48,15 +52,26 @@ class CrowdState(WorkerFields):
     robot_visible: bool
     time_step: float
     config: Any
+    equipment_position: torch.Tensor | None = None
+    equipment_velocity: torch.Tensor | None = None
+    equipment_radius: torch.Tensor | None = None
+    equipment_active: torch.Tensor | None = None
 
     @property
     def batch_size(self) -> int:
         return self.position.shape[0]
 
+    @property
+    def has_equipment(self) -> bool:
+        """Whether there is an equipment slot (``Q > 0``)."""
+        return self.equipment_radius is not None and self.equipment_radius.shape[-1] > 0
+
 
 #: The tensor fields of :class:`CrowdState`, in order (the rest are settings).
 CROWD_STATE_TENSORS = tuple(
-    f.name for f in fields(CrowdState) if f.type in ("torch.Tensor", torch.Tensor)
+    f.name
+    for f in fields(CrowdState)
+    if f.type in ("torch.Tensor", torch.Tensor, "torch.Tensor | None")
 )
 
 

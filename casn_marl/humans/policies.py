@@ -13,6 +13,7 @@ __all__ = [
     "ConstantVelocityPolicy",
     "LinearPolicy",
     "StaticPolicy",
+    "orca_agents",
 ]
 
 # CrowdNav inflates ORCA radii by 0.01 m so agents keep a hair's breadth apart.
@@ -29,6 +30,28 @@ def _with_robot(state: CrowdState):
     radius = torch.cat([radius, state.robot_radius[:, None]], dim=1)
     active = torch.cat([active, torch.ones_like(active[:, :1])], dim=1)
     return pos, vel, radius, active
+
+
+def orca_agents(state: CrowdState):
+    """The agents an ORCA-type policy sees: ``(position, velocity, pref, radius,
+    max_speed, active)``, ``[B, N + M, ...]``: the workers (preferring their goal), then
+    agents that only need to be seen, not solved (their rows of the result are discarded):
+    the robot when humans see it, then the moving equipment, each preferring its own
+    velocity at its own speed (as CrowdNav's ORCA sees the visible robot)."""
+    pos, vel, radius, active = _with_robot(state)
+    pref, max_speed = preferred_velocity(state), state.v_pref
+    if state.robot_visible:
+        pref = torch.cat([pref, state.robot_velocity[:, None]], dim=1)
+        max_speed = torch.cat([max_speed, state.robot_velocity.norm(dim=-1)[:, None]], dim=1)
+    if state.has_equipment:
+        e_vel = state.equipment_velocity.to(vel.dtype)
+        pos = torch.cat([pos, state.equipment_position.to(pos.dtype)], dim=1)
+        vel = torch.cat([vel, e_vel], dim=1)
+        pref = torch.cat([pref, e_vel], dim=1)
+        radius = torch.cat([radius, state.equipment_radius.to(radius.dtype)], dim=1)
+        max_speed = torch.cat([max_speed, e_vel.norm(dim=-1)], dim=1)
+        active = torch.cat([active, state.equipment_active], dim=1)
+    return pos, vel, pref, radius, max_speed, active
 
 
 def _safety_space(config, given: float | None) -> float:
@@ -107,12 +130,7 @@ class ORCAPolicy(HumanPolicy):
         from ..orca import orca_velocities
 
         cfg = state.config
-        pos, vel, radius, active = _with_robot(state)
-        pref = preferred_velocity(state)
-        max_speed = state.v_pref
-        if state.robot_visible:  # the robot's slot only needs to be seen, not solved
-            pref = torch.cat([pref, state.robot_velocity[:, None]], dim=1)
-            max_speed = torch.cat([max_speed, state.robot_velocity.norm(dim=-1)[:, None]], dim=1)
+        pos, vel, pref, radius, max_speed, active = orca_agents(state)
         new_v = orca_velocities(
             pos,
             vel,

@@ -14,8 +14,8 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
     raise ImportError("the 'rvo2' human policy needs pyrvo: pip install casn-marl[rvo2]") from exc
 
 from ..orca_obstacles import TIME_HORIZON_OBST, shared_polygons
-from .base import CrowdState, HumanPolicy, preferred_velocity
-from .policies import RADIUS_INFLATION, _safety_space, _with_robot, policy_polygons
+from .base import CrowdState, HumanPolicy
+from .policies import RADIUS_INFLATION, _safety_space, orca_agents, policy_polygons
 
 __all__ = ["RVO2Policy"]
 
@@ -78,16 +78,10 @@ class RVO2Policy(HumanPolicy):
 
     def act(self, state):
         cfg = state.config
-        pos, vel, radius, active = _with_robot(state)
-        pref = preferred_velocity(state)
+        # The workers, then the visible robot and the equipment: agents whose position,
+        # velocity and preferred velocity are set each step like the workers'.
+        pos, vel, pref, radius, speed, active = orca_agents(state)
         n = state.position.shape[1]
-        if state.robot_visible:
-            pref = torch.cat([pref, state.robot_velocity[:, None]], dim=1)
-        speed = (
-            torch.cat([state.v_pref, state.robot_velocity.norm(dim=-1)[:, None]], dim=1)
-            if state.robot_visible
-            else state.v_pref
-        )
         pos_c, vel_c, pref_c = (t.detach().cpu().double() for t in (pos, vel, pref))
         radius_c, speed_c = radius.detach().cpu().double(), speed.detach().cpu().double()
         out = torch.zeros(pos.shape[0], n, 2, dtype=torch.float64)

@@ -24,7 +24,7 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, TensorSpec, Un
 from ..actions import N_ACTIONS
 from ..config import RANDOM_V_PREF
 from ..metrics import EPISODE_KEYS, STEP_INFO_KEYS
-from ..observations import ROBOT_PARTS, WORKER_PARTS, flatten, robot_flat_dim, worker_flat_dim
+from ..observations import WORKER_PARTS, flatten, robot_flat_dim, robot_parts, worker_flat_dim
 from ..world import ROBOT_STATE_DIM, WORKER_OTHER_DIM, WORKER_OWN_DIM, worker_row_dim
 
 __all__ = ["Entry", "Frame", "Layout", "key_table"]
@@ -149,12 +149,14 @@ def key_table(env) -> tuple[list[Entry], dict[tuple[str, ...], tuple[int, ...]]]
 
     # -- the robot group ----------------------------------------------------------------
     robot = ("robot",)
+    q = env.world.equipment_radius.shape[1]  # equipment slots: their rows after the workers'
     if env.observation_mode == "flat":
+        order = robot_parts(cfg, q)
         rows.add(
             ("robot", "observation"),
             "observation",
-            real(*one, robot_flat_dim(cfg)),
-            lambda fr: flatten(fr.obs, ROBOT_PARTS, lead=1).unsqueeze(1),
+            real(*one, robot_flat_dim(cfg, q)),
+            lambda fr: flatten(fr.obs, order, lead=1).unsqueeze(1),
         )
     else:
         k = worker_row_dim(cfg.observe_worker_type)
@@ -163,6 +165,9 @@ def key_table(env) -> tuple[list[Entry], dict[tuple[str, ...], tuple[int, ...]]]
             "workers": real(*one, n, k),
             "worker_mask": Binary(n, shape=(*one, n), dtype=torch.bool, device=dev),
         }
+        if q:  # a world with equipment: its rows (casn_marl.world.equipment)
+            parts["equipment"] = real(*one, q, k)
+            parts["equipment_mask"] = Binary(q, shape=(*one, q), dtype=torch.bool, device=dev)
         rows.each((*robot, "observation"), "observation", parts, _per_robot("obs"))
     info_specs = {
         "min_separation": metric_real(*one),
@@ -172,6 +177,9 @@ def key_table(env) -> tuple[list[Entry], dict[tuple[str, ...], tuple[int, ...]]]
         "collision": metric_flag(*one),
         "success": metric_flag(*one),
         "timeout": metric_flag(*one),
+        "violation_equipment": metric_flag(*one),
+        "violation_separation_equipment": metric_real(*one),
+        "collision_equipment": metric_flag(*one),
     }
     assert tuple(info_specs) == STEP_INFO_KEYS
     worker_info = dict(info_specs) if m is not None else None
@@ -187,6 +195,9 @@ def key_table(env) -> tuple[list[Entry], dict[tuple[str, ...], tuple[int, ...]]]
         "violation_steps": metric_int(*one, 3),
         "violation_separation_sum": metric_real(*one, 3),
         "discounted_return": metric_real(*one),
+        "collision_equipment": metric_flag(*one),
+        "violation_steps_equipment": metric_int(*one),
+        "violation_separation_sum_equipment": metric_real(*one),
     }
     assert tuple(episode_specs) == EPISODE_KEYS
     rows.each((*robot, "episode"), "observation", episode_specs, _per_robot("episode"))

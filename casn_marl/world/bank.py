@@ -26,6 +26,7 @@ from ..config import CrowdConfig
 from ..humans import CrowdState
 from ..humans.policies import ConstantVelocityPolicy, LinearPolicy, ORCAPolicy, StaticPolicy
 from ..scenarios import Crowd, sample_crowd
+from .equipment import equipment_slots
 from .rules import cap_worker_velocity
 
 __all__ = [
@@ -48,12 +49,14 @@ _MAX_CHUNKS = 16
 
 def banks_trajectories(config: CrowdConfig, human_policy) -> bool:
     """Whether a crowd under ``human_policy`` is a pure function of seed and config (not
-    with ``episode_end="workers"``, where a worker at its goal stops)."""
+    with ``episode_end="workers"``, where a worker at its goal stops). Not banked either
+    on a layout with moving equipment: the bank's crowds are simulated without it."""
     return (
         not config.humans_see_robot
         and config.episode_end == "robot"
         and human_policy is not None
         and type(human_policy) in STATELESS_POLICIES
+        and equipment_slots(config)[0] == 0
     )
 
 

@@ -11,7 +11,8 @@ other method is the torch world's.
 
 The PettingZoo and Gymnasium views and ``CASNEnv`` build a ``HostCrowdWorld``; it steps on
 the host when :attr:`~HostCrowdWorld.host_step` is true (by default for one env on the
-CPU in float32 or float64), and on torch otherwise (a batch, a finished env, a GPU).
+CPU in float32 or float64), and on torch otherwise (a batch, a finished env, a GPU, a
+world with moving equipment, whose motion is torch-only: :mod:`casn_marl.world.equipment`).
 """
 
 from __future__ import annotations
@@ -50,9 +51,13 @@ class HostCrowdWorld(CrowdWorld):
         self._views: dict = {}  # name -> (tensor, its numpy view); see _host
         self._host_state: tuple | None = None  # see state
         #: Whether :meth:`step` runs on numpy views when every env is live (the same rules
-        #: and bits): by default for one env on the CPU. Set False for the torch step.
+        #: and bits): by default for one env on the CPU without equipment. Set False for
+        #: the torch step.
         self.host_step = (
-            self.batch_size == 1 and self.device.type == "cpu" and self.dtype in _HOST_DTYPES
+            self.batch_size == 1
+            and self.device.type == "cpu"
+            and self.dtype in _HOST_DTYPES
+            and self.equipment_radius.shape[1] == 0
         )
 
     # -- numpy views of the tensors ---------------------------------------------------------
@@ -167,6 +172,8 @@ class HostCrowdWorld(CrowdWorld):
         numpy arrays with ``xp`` :data:`~casn_marl.arrays.NUMPY` (the same values)."""
         if xp is TORCH:
             return super().robot_observation()
+        if self.equipment_radius.shape[1]:  # the torch world's, as numpy arrays
+            return {k: v.numpy() for k, v in super().robot_observation().items()}
         return observe_robot(self.state(NUMPY), self._host("zones"), self.config)
 
     def worker_observation(self, xp=TORCH) -> dict:

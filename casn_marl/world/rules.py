@@ -35,6 +35,13 @@ from ..arrays import TORCH, host_memo, namespace
 from ..config import CrowdConfig
 from ..geometry import separation_along_step
 from ..metrics import step_metrics
+from .equipment import (
+    equipment_metrics,
+    equipment_penalty,
+    equipment_separation,
+    has_equipment,
+    observe_equipment,
+)
 from .state import WorldState
 
 __all__ = [
@@ -108,7 +115,7 @@ class Outcome(NamedTuple):
 
 
 def step_outcomes(
-    state: WorldState, separation, new_robot_position, config: CrowdConfig
+    state: WorldState, separation, new_robot_position, config: CrowdConfig, equipment=None
 ) -> Outcome:
     """CrowdNav's outcome of a step, with its precedence timeout > collision > success.
 
@@ -119,6 +126,7 @@ def step_outcomes(
         separation: ``[..., N]`` separations along the step (inf for inactive slots).
         new_robot_position: ``[..., 2]``.
         config: time limit and CrowdNav's timeout margin.
+        equipment: ``[..., Q]`` separations to the vehicles (a collision too), or None.
 
     Returns:
         An :class:`Outcome`, each entry with the broadcast leading dims ``[...]``.
@@ -126,6 +134,8 @@ def step_outcomes(
     xp = namespace(separation)
     timeout = state.time >= config.time_limit - config.timeout_margin - 1e-6
     collision = xp.any(separation < 0, -1) & ~timeout
+    if equipment is not None:
+        collision = collision | (xp.any(equipment < 0, -1) & ~timeout)
     timeout = xp.expand(timeout, collision.shape)
     distance = xp.norm(new_robot_position - state.robot_goal)
     at_goal = distance < state.robot_radius
@@ -139,6 +149,7 @@ def robot_reward(
     config: CrowdConfig,
     reward_zones,
     discomfort_factor,
+    equipment=None,
 ) -> torch.Tensor:
     """Eq. 4 of the paper, with CrowdNav's precedence; the one reward implementation.
 
@@ -154,6 +165,8 @@ def robot_reward(
         config: the :class:`~casn_marl.config.CrowdConfig`.
         reward_zones: ``[3]`` zone per type used by the reward (per-type, or uniform).
         discomfort_factor: ``[3]`` f per type.
+        equipment: ``[..., Q]`` separations to the vehicles, or None: each vehicle's zone
+            is one more term (:func:`~casn_marl.world.equipment.equipment_penalty`).
 
     Returns:
         ``[...]`` rewards.
@@ -163,6 +176,9 @@ def robot_reward(
     factor = discomfort_factor[state.worker_type]
     violated = state.active & (separation < zone)
     penalty = xp.where(violated, factor * (separation - zone) * config.time_step, 0.0)
+    if equipment is not None:
+        vehicles = equipment_penalty(state, equipment, config)
+        penalty = xp.cat([penalty, vehicles], -1)
     if penalty.shape[-1] == 0:
         discomfort = xp.sum(penalty, -1)
     elif config.aggregation == "worst":
@@ -183,13 +199,16 @@ class Transition:
         outcome: the step's :class:`Outcome`.
         reward: ``[...]`` the robot's reward (eq. 4).
         next: the :class:`WorldState` after the step (workers' goals, radii, types and
-            slots unchanged).
+            slots unchanged; the vehicles moved by their velocities).
+        equipment_separation: ``[..., Q]`` the closest approach to each vehicle along the
+            step (inf when inactive), or None in a world without equipment.
     """
 
     separation: torch.Tensor
     outcome: Outcome
     reward: torch.Tensor
     next: WorldState
+    equipment_separation: torch.Tensor | None = None
 
 
 def transition(
@@ -234,8 +253,11 @@ def transition(
     )
     separation = namespace(separation).where(state.active, separation, float("inf"))
     new_robot_position = state.robot_position + robot_velocity * dt
-    outcome = step_outcomes(state, separation, new_robot_position, config)
-    reward = robot_reward(state, separation, outcome, config, reward_zones, discomfort_factor)
+    equipment = equipment_separation(state, robot_velocity, dt) if has_equipment(state) else None
+    outcome = step_outcomes(state, separation, new_robot_position, config, equipment)
+    reward = robot_reward(
+        state, separation, outcome, config, reward_zones, discomfort_factor, equipment
+    )
     # Built field by field: dataclasses.replace costs several times as much, every step.
     next_state = WorldState(
         robot_position=new_robot_position,
@@ -252,8 +274,14 @@ def transition(
         worker_type=state.worker_type,
         active=state.active,
         time=state.time + dt,
+        # The vehicles' velocity is their chord of this step: where it takes them (the
+        # world writes their exact point of the loop, casn_marl.world.equipment).
+        equipment_position=state.equipment_position + state.equipment_velocity * dt,
+        equipment_velocity=state.equipment_velocity,
+        equipment_radius=state.equipment_radius,
+        equipment_active=state.equipment_active,
     )
-    return Transition(separation, outcome, reward, next_state)
+    return Transition(separation, outcome, reward, next_state, equipment)
 
 
 def observe_robot(state: WorldState, zones, config: CrowdConfig) -> dict[str, torch.Tensor]:
@@ -269,7 +297,9 @@ def observe_robot(state: WorldState, zones, config: CrowdConfig) -> dict[str, to
         ``robot_state [..., 6]``: distance to goal, v_pref, heading (unicycle, else 0),
         radius, vx, vy; ``workers [..., N, k]``: relative px, py, vx, vy, radius, distance,
         radius sum, then (``observe_worker_type``) type one-hot and zone, zero rows for
-        inactive slots; ``worker_mask [..., N]`` bool.
+        inactive slots; ``worker_mask [..., N]`` bool; and, in a world with equipment
+        only, its rows ``equipment [..., Q, k]`` and ``equipment_mask [..., Q]``
+        (:func:`~casn_marl.world.equipment.observe_equipment`).
     """
     xp = namespace(state.position)
     robot_position, robot_radius = state.robot_position, state.robot_radius
@@ -309,7 +339,10 @@ def observe_robot(state: WorldState, zones, config: CrowdConfig) -> dict[str, to
     workers = xp.cat([xp.expand(col, (*lead, col.shape[-1])) for col in columns], -1)
     mask = xp.expand(state.active, workers.shape[:-1])
     workers = xp.where(mask[..., None], workers, 0.0)
-    return {"robot_state": robot_state, "workers": workers, "worker_mask": xp.copy(mask)}
+    obs = {"robot_state": robot_state, "workers": workers, "worker_mask": xp.copy(mask)}
+    if has_equipment(state):
+        obs.update(observe_equipment(state, config))
+    return obs
 
 
 def _type_table(zones):
@@ -422,6 +455,24 @@ def world_step(
     metrics = step_metrics(
         step.separation, state.worker_type, state.active, tables.zones, collision, success, timeout
     )
+    if step.equipment_separation is not None:
+        metrics.update(
+            equipment_metrics(
+                step.equipment_separation,
+                state.equipment_active,
+                config,
+                collision,
+                success,
+                timeout,
+            )  # fmt: skip
+        )
+    else:  # no equipment: its entries are all False / 0
+        xp = namespace(step.separation)
+        metrics.update(
+            violation_equipment=xp.zeros_like(collision),
+            violation_separation_equipment=xp.zeros_like(step.reward),
+            collision_equipment=xp.zeros_like(collision),
+        )
     return step, metrics
 
 

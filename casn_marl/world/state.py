@@ -13,7 +13,8 @@ Three dataclasses share the field declarations by inheritance:
 the robot's position, velocity and radius and the crowd's settings.
 
 Each field carries its shape after ``[B]`` (``()``, ``(2,)``, ``("N",)`` or
-``("N", 2)``), its dtype (``"float"``: the world's) and its initial value (a number, or
+``("N", 2)``; ``"Q"``: the equipment slots, ``"W"``: their route legs, see
+:mod:`casn_marl.world.equipment`), its dtype (``"float"``: the world's) and its initial value (a number, or
 the name of a :class:`~casn_marl.config.CrowdConfig` attribute) in its metadata.
 """
 
@@ -30,6 +31,7 @@ __all__ = [
     "STATE_FIELDS",
     "WORLD_STATE_FIELDS",
     "EPISODE_FIELDS",
+    "EQUIPMENT_STATE_KEYS",
 ]
 
 _DTYPES = {"float": None, "int64": torch.int64, "bool": torch.bool}
@@ -77,6 +79,9 @@ class WorldState(WorkerFields):
         robot_position, robot_velocity, robot_goal: ``[..., 2]``.
         robot_heading: ``[...]`` radians; robot_radius, robot_v_pref: ``[...]``.
         time: ``[...]`` seconds elapsed in the episode.
+        equipment_position, equipment_velocity: ``[..., Q, 2]`` the vehicles' (m, m/s;
+            the velocity is that of the coming step); ``Q`` is 0 without equipment.
+        equipment_radius: ``[..., Q]`` m; equipment_active: ``[..., Q]`` bool.
 
     The workers' fields are those of :class:`WorkerFields`.
     """
@@ -88,6 +93,11 @@ class WorldState(WorkerFields):
     robot_radius: torch.Tensor = _tensor(fill="robot_radius")
     robot_v_pref: torch.Tensor = _tensor(fill="robot_v_pref")
     time: torch.Tensor = _tensor()
+    # Moving equipment (casn_marl.world.equipment): zero-size without it.
+    equipment_position: torch.Tensor = _tensor("Q", 2)
+    equipment_velocity: torch.Tensor = _tensor("Q", 2)
+    equipment_radius: torch.Tensor = _tensor("Q")
+    equipment_active: torch.Tensor = _tensor("Q", dtype="bool", fill=False)
 
     def unsqueeze(self, dim: int) -> WorldState:
         """Every field with a new leading dim of size 1 at ``dim`` (``0 <= dim <=`` the
@@ -105,6 +115,11 @@ class CrowdWorldState(WorldState):
         done: ``[B]`` bool, envs whose episode ended (frozen until reset).
         seed: ``[B]`` int64, each env's episode seed.
         needs_reset: ``[B]`` bool, envs never reset (or restored without a reset).
+        equipment_speed, equipment_loop, equipment_phase: ``[B, Q]`` each vehicle's speed
+            (m/s), loop length (m) and metres along the loop at time 0.
+        equipment_leg_start, equipment_leg: ``[B, Q, W, 2]`` each route leg's first point
+            and vector; equipment_leg_arc: ``[B, Q, W]`` where along the loop each leg
+            starts (inf past the route).
     """
 
     static: torch.Tensor = _tensor("N", dtype="bool", fill=False)
@@ -112,11 +127,21 @@ class CrowdWorldState(WorldState):
     done: torch.Tensor = _tensor(dtype="bool", fill=True)
     seed: torch.Tensor = _tensor(dtype="int64")
     needs_reset: torch.Tensor = _tensor(dtype="bool", fill=True)
+    # The equipment's routes (casn_marl.world.equipment).
+    equipment_speed: torch.Tensor = _tensor("Q")
+    equipment_loop: torch.Tensor = _tensor("Q", fill=1)
+    equipment_phase: torch.Tensor = _tensor("Q")
+    equipment_leg_start: torch.Tensor = _tensor("Q", "W", 2)
+    equipment_leg: torch.Tensor = _tensor("Q", "W", 2)
+    equipment_leg_arc: torch.Tensor = _tensor("Q", "W", fill=float("inf"))
 
     @classmethod
-    def allocate(cls, batch_size: int, config, dtype, device) -> CrowdWorldState:
-        """The initial state of ``batch_size`` envs of ``config`` (float fields ``dtype``)."""
-        sizes = {"N": config.max_humans}
+    def allocate(
+        cls, batch_size: int, config, dtype, device, equipment: tuple[int, int] = (0, 0)
+    ) -> CrowdWorldState:
+        """The initial state of ``batch_size`` envs of ``config`` (float fields ``dtype``),
+        with ``equipment = (Q, W)`` equipment slots of W route points."""
+        sizes = {"N": config.max_humans, "Q": equipment[0], "W": equipment[1]}
         tensors = {}
         for f in fields(cls):
             spec = f.metadata
@@ -134,4 +159,17 @@ STATE_FIELDS = tuple(f.name for f in fields(CrowdWorldState))
 WORLD_STATE_FIELDS = tuple(f.name for f in fields(WorldState))
 #: The running episode sums (:class:`~casn_marl.metrics.EpisodeAccumulator`), saved under
 #: ``episode.<name>`` in a world's ``state_dict``.
-EPISODE_FIELDS = ("steps", "violation_steps", "violation_separation_sum", "discounted_return")
+EPISODE_FIELDS = (
+    "steps",
+    "violation_steps",
+    "violation_separation_sum",
+    "discounted_return",
+    "violation_steps_equipment",
+    "violation_separation_sum_equipment",
+)
+#: The ``state_dict`` entries a world saved before the equipment lacks: a world without
+#: equipment loads them as their initial values.
+EQUIPMENT_STATE_KEYS = (
+    *(f.name for f in fields(CrowdWorldState) if f.name.startswith("equipment_")),
+    *(f"episode.{k}" for k in EPISODE_FIELDS if k.endswith("_equipment")),
+)

@@ -24,6 +24,7 @@ from ..humans import CROWD_STATE_TENSORS, CrowdState, make_human_policy
 from ..metrics import EpisodeAccumulator
 from ..scenarios import layout_robot_start, sample_crowd
 from .bank import STATELESS_POLICIES, CrowdBank, banks_trajectories
+from .equipment import EQUIPMENT_INFO_KEYS, equipment_motion, equipment_slots, place_equipment
 from .memo import TensorMemo
 from .rules import (
     Tables,
@@ -36,7 +37,14 @@ from .rules import (
     worker_step,
     world_step,
 )
-from .state import EPISODE_FIELDS, STATE_FIELDS, WORLD_STATE_FIELDS, CrowdWorldState, WorldState
+from .state import (
+    EPISODE_FIELDS,
+    EQUIPMENT_STATE_KEYS,
+    STATE_FIELDS,
+    WORLD_STATE_FIELDS,
+    CrowdWorldState,
+    WorldState,
+)
 
 __all__ = ["CrowdWorld", "StepResult"]
 
@@ -56,7 +64,9 @@ class StepResult:
         separation: ``[B, N]`` per-worker separation along the step (inf when inactive).
         info: per-step metrics: ``min_separation [B]``, ``violation [B, 3]``,
             ``violation_separation [B, 3]``, ``event [B]``, ``collision``, ``success``,
-            ``timeout`` ``[B]``.
+            ``timeout`` ``[B]``, and the equipment's ``violation_equipment``,
+            ``violation_separation_equipment``, ``collision_equipment`` ``[B]``
+            (:data:`~casn_marl.world.equipment.EQUIPMENT_INFO_KEYS`).
         episode: per-episode entries (:data:`~casn_marl.metrics.EPISODE_KEYS`) as of this
             step; meaningful where ``done``.
         live: ``[B]`` envs that actually stepped (those already done did not).
@@ -189,7 +199,9 @@ class CrowdWorld:
         )
         self.discomfort_factor = torch.tensor(config.discomfort_factor, **f)
         self.actions = action_table(config.kinematics, config.robot_v_pref, **f)
-        initial = CrowdWorldState.allocate(batch_size, config, dtype, self.device)
+        initial = CrowdWorldState.allocate(
+            batch_size, config, dtype, self.device, equipment_slots(config)
+        )
         for k in STATE_FIELDS:
             setattr(self, k, getattr(initial, k))
         self.episodes = EpisodeAccumulator(
@@ -270,6 +282,7 @@ class CrowdWorld:
         self.robot_velocity[env_ids] = 0
         self.robot_heading[env_ids] = torch.pi / 2
         self.time[env_ids] = 0
+        place_equipment(self, env_ids, seeds, cfg)
         self.done[env_ids] = False
         self.needs_reset[env_ids] = False
         self.seed[env_ids] = seeds
@@ -320,9 +333,14 @@ class CrowdWorld:
     # -- checkpoints ------------------------------------------------------------------------
     def state_dict(self) -> dict[str, torch.Tensor]:
         """Every state tensor (copies; :data:`~casn_marl.world.state.STATE_FIELDS`), and the
-        episode sums under ``episode.<name>``, for checkpoints."""
+        episode sums under ``episode.<name>``, for checkpoints; a world without equipment
+        leaves out the equipment's (:data:`~casn_marl.world.state.EQUIPMENT_STATE_KEYS`), so
+        its checkpoints keep their format."""
         state = {k: getattr(self, k).clone() for k in STATE_FIELDS}
         state.update({f"episode.{k}": getattr(self.episodes, k).clone() for k in EPISODE_FIELDS})
+        if self.equipment_radius.shape[1] == 0:
+            for k in EQUIPMENT_STATE_KEYS:
+                del state[k]
         return state
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
@@ -334,6 +352,11 @@ class CrowdWorld:
         """
         owners = [(k, k, self) for k in STATE_FIELDS]
         owners += [(f"episode.{k}", k, self.episodes) for k in EPISODE_FIELDS]
+        if self.equipment_radius.shape[1] == 0:  # saved before the equipment: none to load
+            state = dict(state)
+            for key, name, owner in owners:
+                if key in EQUIPMENT_STATE_KEYS and key not in state:
+                    state[key] = torch.zeros_like(getattr(owner, name))
         for key, name, owner in owners:
             if key not in state:
                 raise ValueError(f"state_dict: missing {key!r}")
@@ -369,7 +392,7 @@ class CrowdWorld:
     def crowd_state(self) -> CrowdState:
         """The :class:`~casn_marl.humans.CrowdState` human policies read."""
         return CrowdState(
-            **{k: getattr(self, k) for k in CROWD_STATE_TENSORS},
+            **{k: getattr(self, k) for k in CROWD_STATE_TENSORS},  # the equipment's too
             robot_visible=self.config.humans_see_robot,
             time_step=self.config.time_step,
             config=self.config,
@@ -539,6 +562,8 @@ class CrowdWorld:
             if not all_live:
                 new = torch.where(live.view(-1, *(1,) * (new.dim() - 1)), new, getattr(self, k))
             setattr(self, k, new)
+        if self.equipment_radius.shape[1]:  # the vehicles' exact point of their loop
+            self.equipment_position, self.equipment_velocity = equipment_motion(self, self.time)
         workers = worker_step(
             before, self.position, self.velocity, step.separation, self.reached, live, self.config
         )
@@ -557,7 +582,12 @@ class CrowdWorld:
         """Add a step to the episode sums: ``(info, episode)`` of :class:`StepResult`."""
         self.episodes.add(reward, metrics, live)
         info = dict(metrics, collision=collision, success=success, timeout=timeout)
-        episode = self.episodes.episode(success, collision, timeout, self.config.time_step)
+        for k in EQUIPMENT_INFO_KEYS:  # after the outcome flags (STEP_INFO_KEYS' order)
+            info[k] = info.pop(k)
+        info["collision_equipment"] = info["collision_equipment"] & live
+        episode = self.episodes.episode(
+            success, collision, timeout, self.config.time_step, info["collision_equipment"]
+        )
         return info, episode
 
     # -- observations -----------------------------------------------------------------------

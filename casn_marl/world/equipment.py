@@ -1,0 +1,325 @@
+"""Moving equipment: scripted vehicles on closed waypoint loops that yield to no one.
+
+A layout's ``[[equipment]]`` tables (:class:`~casn_marl.layouts.Equipment`) give each
+vehicle a radius, a speed and a loop. A world of ``Q`` equipment slots (the most vehicles
+its layout has; 0 for ``open``, whose world is then unchanged) keeps, per env, the loop of
+each vehicle as padded segments and its phase, written at reset from that reset's config
+(:func:`place_equipment`). A vehicle's position is a pure function of the env's seed (its
+phase) and the time (:func:`equipment_motion`): the crowd and the robot never move it.
+
+The rules here are the equipment's side of the step, called from
+:mod:`casn_marl.world.rules`: the robot's separation to each vehicle along the step
+(:func:`equipment_separation`, the rule of the workers), the zone penalty of eq. 4
+(:func:`equipment_penalty`, zone ``config.equipment_zone``, factor
+``config.equipment_discomfort_factor``), the step's metrics (:func:`equipment_metrics`)
+and the robot's rows of the vehicles (:func:`observe_equipment`). They run on torch
+tensors or numpy arrays (:mod:`casn_marl.arrays`); the motion and the reset are torch-only.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from ..arrays import namespace
+from ..geometry import separation_along_step
+from ..rng import uniform
+
+__all__ = [
+    "EQUIPMENT_INFO_KEYS",
+    "EquipmentTensors",
+    "equipment_slots",
+    "equipment_tensors",
+    "equipment_phase",
+    "place_equipment",
+    "equipment_motion",
+    "equipment_separation",
+    "equipment_penalty",
+    "equipment_metrics",
+    "observe_equipment",
+]
+
+#: The per-step info entries of the equipment, each ``[B]``: whether the step violated a
+#: vehicle's zone, the smallest separation to a vehicle on such a step (else 0), and
+#: whether the robot hit a vehicle.
+EQUIPMENT_INFO_KEYS = (
+    "violation_equipment",
+    "violation_separation_equipment",
+    "collision_equipment",
+)
+
+# The counter stream of the per-seed phases (casn_marl.rng; the layout streams are 11, 12).
+_S_EQUIPMENT = 21
+
+
+class EquipmentTensors(NamedTuple):
+    """A layout's vehicles as tensors, ``Q`` vehicles, routes padded to ``W`` legs.
+
+    Attributes:
+        radius, speed: ``[Q]`` m, m/s.
+        start_offset: ``[Q]`` m along the loop at time 0; random_start: ``[Q]`` bool.
+        loop: ``[Q]`` each loop's length (m).
+        leg_start: ``[Q, W, 2]`` each leg's first point; leg: ``[Q, W, 2]`` its vector.
+        leg_arc: ``[Q, W]`` metres along the loop where each leg starts (inf past the
+            vehicle's legs).
+    """
+
+    radius: torch.Tensor
+    speed: torch.Tensor
+    start_offset: torch.Tensor
+    random_start: torch.Tensor
+    loop: torch.Tensor
+    leg_start: torch.Tensor
+    leg: torch.Tensor
+    leg_arc: torch.Tensor
+
+
+def _layout(config):
+    if config.layout == "open":
+        return None
+    from ..layouts import load_layout  # late: the layouts read TOML files
+
+    return load_layout(config.layout)
+
+
+def equipment_slots(config) -> tuple[int, int]:
+    """``(Q, W)``: the vehicles of ``config``'s layout and their most route legs (0, 0
+    without equipment)."""
+    layout = _layout(config)
+    if layout is None or not layout.equipment:
+        return 0, 0
+    return len(layout.equipment), max(len(e.route) for e in layout.equipment)
+
+
+def equipment_tensors(config, dtype, device) -> EquipmentTensors:
+    """The vehicles of ``config``'s layout (:class:`EquipmentTensors`), built once per
+    layout, dtype and device (do not modify them)."""
+    layout = _layout(config)
+    vehicles = () if layout is None else layout.equipment
+    cache = {} if layout is None else layout._cache
+    key = ("equipment", dtype, str(device))
+    if key not in cache:
+        cache[key] = _build(vehicles, dtype, device)
+    return cache[key]
+
+
+def _build(vehicles, dtype, device) -> EquipmentTensors:
+    q = len(vehicles)
+    w = max([len(e.route) for e in vehicles] + [0])
+    f64 = dict(dtype=torch.float64)
+    leg_start = torch.zeros(q, w, 2, **f64)
+    leg = torch.zeros(q, w, 2, **f64)
+    leg_arc = torch.full((q, w), torch.inf, **f64)
+    for i, e in enumerate(vehicles):
+        points = torch.tensor(e.route, **f64)
+        step = points.roll(-1, 0) - points
+        n = points.shape[0]
+        leg_start[i, :n], leg[i, :n] = points, step
+        lengths = torch.linalg.vector_norm(step, dim=-1)
+        leg_arc[i, :n] = torch.cat([lengths.new_zeros(1), lengths.cumsum(0)[:-1]])
+    like = dict(dtype=dtype, device=device)
+    col = lambda name: torch.tensor([float(getattr(e, name)) for e in vehicles], **like)
+    return EquipmentTensors(
+        radius=col("radius"),
+        speed=col("speed"),
+        start_offset=col("start_offset"),
+        random_start=torch.tensor(
+            [e.random_start for e in vehicles], dtype=torch.bool, device=device
+        ),
+        loop=torch.tensor([e.loop_length for e in vehicles], **like),
+        leg_start=leg_start.to(**like),
+        leg=leg.to(**like),
+        leg_arc=leg_arc.to(**like),
+    )
+
+
+def equipment_phase(t: EquipmentTensors, seeds: torch.Tensor) -> torch.Tensor:
+    """``[E, Q]`` each vehicle's metres along its loop at time 0 in the episodes of
+    ``seeds [E]``: its ``start_offset``, plus (``random_start``) a uniform draw in
+    ``[0, loop)`` that depends only on the seed and the vehicle's index."""
+    q = t.loop.shape[0]
+    u = uniform(
+        seeds.to(torch.int64)[:, None], _S_EQUIPMENT, torch.arange(q, device=seeds.device)[None],
+        dtype=torch.float64,
+    )  # fmt: skip
+    loop = t.loop.double()
+    phase = t.start_offset.double() + torch.where(t.random_start, u * loop, 0.0)
+    return torch.remainder(phase, loop).to(t.loop.dtype)
+
+
+def place_equipment(world, env_ids: torch.Tensor, seeds: torch.Tensor, config) -> None:
+    """Write the vehicles of ``config``'s layout into the envs ``env_ids [E]`` of
+    ``world`` (at time 0, phases by ``seeds [E]``); slots past them are inactive.
+
+    Raises:
+        ValueError: the layout has more vehicles, or longer routes, than the world's slots.
+    """
+    q_max, w_max = world.equipment_leg_arc.shape[1:]
+    t = equipment_tensors(config, world.dtype, world.device)
+    q, w = t.leg_arc.shape
+    if q > q_max or w > w_max:
+        raise ValueError(
+            f"config: layout {config.layout!r} has {q} vehicles with up to {w} route points; "
+            f"this world has {q_max} equipment slots of {w_max} points"
+        )
+    if q_max == 0:
+        return
+    rows = env_ids[:, None]
+    world.equipment_active[env_ids] = False
+    world.equipment_leg_arc[env_ids] = torch.inf
+    world.equipment_leg_start[env_ids] = 0
+    world.equipment_leg[env_ids] = 0
+    world.equipment_speed[env_ids] = 0
+    world.equipment_loop[env_ids] = 1  # inactive slots: any positive loop
+    world.equipment_phase[env_ids] = 0
+    world.equipment_radius[env_ids] = 0
+    if q:
+        slots = torch.arange(q, device=world.device)[None]
+        world.equipment_active[rows, slots] = True
+        world.equipment_radius[rows, slots] = t.radius
+        world.equipment_speed[rows, slots] = t.speed
+        world.equipment_loop[rows, slots] = t.loop
+        world.equipment_phase[rows, slots] = equipment_phase(t, seeds)
+        world.equipment_leg_start[rows, slots, :w] = t.leg_start
+        world.equipment_leg[rows, slots, :w] = t.leg
+        world.equipment_leg_arc[rows, slots, :w] = t.leg_arc
+    position, velocity = equipment_motion(world, world.time[env_ids], env_ids)
+    world.equipment_position[env_ids] = position
+    world.equipment_velocity[env_ids] = velocity
+
+
+def _point(world, arc: torch.Tensor, pick) -> torch.Tensor:
+    """``[E, Q, 2]`` the point ``arc [E, Q]`` metres along each loop of the envs ``pick``."""
+    leg_arc = world.equipment_leg_arc[pick]
+    k = ((leg_arc <= arc[..., None]).sum(-1) - 1).clamp_min(0)  # [E, Q]: the leg it is on
+    start = world.equipment_leg_start[pick].gather(2, k[..., None, None].expand(-1, -1, 1, 2))
+    leg = world.equipment_leg[pick].gather(2, k[..., None, None].expand(-1, -1, 1, 2))
+    start, leg = start[:, :, 0], leg[:, :, 0]
+    length = torch.linalg.vector_norm(leg, dim=-1)
+    along = arc - leg_arc.gather(2, k[..., None])[..., 0]
+    s = (along / length.clamp_min(1e-12)).clamp(0.0, 1.0)
+    return start + s[..., None] * leg
+
+
+def equipment_motion(world, time: torch.Tensor, env_ids=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(position, velocity)`` ``[E, Q, 2]`` of the vehicles of the envs ``env_ids``
+    (default: all) at ``time [E]`` seconds (torch-only).
+
+    The position is the point ``phase + speed * time`` metres along the loop (modulo
+    its length): a pure function of the seed and the time. The velocity is the chord of
+    the coming step, ``(p(time + dt) - p(time)) / dt``, so that a vehicle moves from one
+    step to the next exactly as its velocity says (what the separation along the step and
+    the workers' ORCA assume), also where the step rounds a corner of the loop. Inactive
+    slots are 0.
+    """
+    pick = slice(None) if env_ids is None else env_ids
+    dt = world.config.time_step
+    speed, loop = world.equipment_speed[pick], world.equipment_loop[pick]
+    phase, active = world.equipment_phase[pick], world.equipment_active[pick]
+    now = _point(world, torch.remainder(phase + speed * time[:, None], loop), pick)
+    nxt = _point(world, torch.remainder(phase + speed * (time[:, None] + dt), loop), pick)
+    keep = active[..., None]
+    return torch.where(keep, now, 0.0), torch.where(keep, (nxt - now) / dt, 0.0)
+
+
+# -- the rules ---------------------------------------------------------------------------
+
+
+def has_equipment(state) -> bool:
+    """Whether ``state``'s world has equipment slots (``Q > 0``)."""
+    return state.equipment_radius.shape[-1] > 0
+
+
+def equipment_separation(state, robot_velocity, time_step: float):
+    """``[..., Q]`` the robot's closest surface-to-surface approach to each vehicle along
+    the step (:func:`~casn_marl.geometry.separation_along_step`, the workers' rule, with
+    the vehicles' velocities), inf for inactive slots; negative is a collision."""
+    separation = separation_along_step(
+        state.robot_position,
+        robot_velocity,
+        state.robot_radius,
+        state.equipment_position,
+        state.equipment_velocity,
+        state.equipment_radius,
+        time_step,
+    )
+    return namespace(separation).where(state.equipment_active, separation, float("inf"))
+
+
+def equipment_penalty(state, separation, config):
+    """``[..., Q]`` eq. 4's term of each vehicle: ``equipment_discomfort_factor *
+    (d_min - equipment_zone) * time_step`` where the robot is inside its zone, else 0."""
+    xp = namespace(separation)
+    zone = config.equipment_zone
+    violated = state.equipment_active & (separation < zone)
+    return xp.where(
+        violated, config.equipment_discomfort_factor * (separation - zone) * config.time_step, 0.0
+    )
+
+
+def equipment_metrics(separation, active, config, collision, success, timeout) -> dict:
+    """The step's equipment entries (:data:`EQUIPMENT_INFO_KEYS`), each ``[B]``.
+
+    Args:
+        separation: ``[B, Q]`` from :func:`equipment_separation` (inf when inactive).
+        active: ``[B, Q]`` bool.
+        config: its ``equipment_zone``.
+        collision, success, timeout: ``[B]`` bool outcomes of the step (all causes).
+
+    Returns:
+        ``violation_equipment`` (a vehicle closer than its zone on a step that did not end
+        in success, collision or timeout, as for workers), ``violation_separation_equipment``
+        (the smallest separation to a vehicle on such a step, else 0),
+        ``collision_equipment`` (the robot hit a vehicle; not on a timeout).
+    """
+    xp = namespace(separation)
+    nearest = xp.amin_inf(xp.where(active, separation, float("inf")), 1)
+    ordinary = ~(collision | success | timeout)
+    violation = (nearest < config.equipment_zone) & ordinary
+    return {
+        "violation_equipment": violation,
+        "violation_separation_equipment": xp.where(violation, nearest, 0.0),
+        "collision_equipment": (nearest < 0) & ~timeout,
+    }
+
+
+def observe_equipment(state, config) -> dict:
+    """The robot's rows of the vehicles, in the column format of its worker rows
+    (:func:`~casn_marl.world.rules.observe_robot`, goal frame): relative px, py, vx, vy,
+    radius, distance between centres, radius sum, then (``observe_worker_type``) a zero
+    type one-hot and the zone ``equipment_zone``.
+
+    Returns:
+        ``equipment [..., Q, k]`` (zero rows for inactive slots) and
+        ``equipment_mask [..., Q]`` bool.
+    """
+    xp = namespace(state.equipment_position)
+    to_goal = state.robot_goal - state.robot_position
+    rot = xp.atan2(to_goal[..., 1], to_goal[..., 0])
+    c, s = xp.cos(rot)[..., None], xp.sin(rot)[..., None]
+    rel = state.equipment_position - state.robot_position[..., None, :]
+    velocity = state.equipment_velocity
+    rel, velocity = xp.broadcast(rel, velocity)
+    radius = state.equipment_radius
+    columns = [
+        rel[..., 0] * c + rel[..., 1] * s,
+        rel[..., 1] * c - rel[..., 0] * s,
+        velocity[..., 0] * c + velocity[..., 1] * s,
+        velocity[..., 1] * c - velocity[..., 0] * s,
+    ]
+    lead = columns[0].shape
+    columns += [
+        xp.expand(radius, lead),
+        xp.norm(rel),
+        xp.expand(radius + state.robot_radius[..., None], lead),
+    ]
+    if config.observe_worker_type:
+        zero = xp.zeros_like(columns[0])
+        columns += [zero, zero, zero, zero + config.equipment_zone]
+    rows = xp.stack(columns, -1)
+    mask = xp.expand(state.equipment_active, lead)
+    return {
+        "equipment": xp.where(mask[..., None], rows, 0.0),
+        "equipment_mask": xp.copy(mask),
+    }
