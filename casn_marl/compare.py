@@ -19,8 +19,10 @@ __all__ = [
 ]
 
 #: The paper's columns (``casn_marl/data/paper_tables.json``): our summary's, but for the
-#: timeout rate and the episode count, which its tables do not give.
-PAPER_COLUMNS = tuple(k for k in SUMMARY_KEYS if k not in ("timeout_rate", "episodes"))
+#: timeout rate, the episode count and the moving equipment's, which its tables do not give.
+PAPER_COLUMNS = tuple(
+    k for k in SUMMARY_KEYS if k not in ("timeout_rate", "episodes") and "equipment" not in k
+)
 _TABLES = {5: "table2_low_density_5_humans", 10: "table3_high_density_10_humans"}
 
 

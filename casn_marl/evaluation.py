@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import torch
 
 from .config import CrowdConfig
-from .metrics import EPISODE_KEYS, summarize
+from .metrics import EPISODE_KEYS, EQUIPMENT_EPISODE_KEYS, summarize
 from .scenarios import crowd_sizes, given_crowds
 from .seeds import TEST_SEED_OFFSET, TRAIN_SEED_OFFSET, VALIDATION_SEED_OFFSET, case_seeds
 from .world import CrowdWorld, StepResult
@@ -106,7 +106,7 @@ def evaluate(
     )
     if batch_size is None:
         batch_size = max(1, min(episodes, _MAX_PAIRS // max(1, cfg.max_humans) ** 2))
-    store: dict[str, list] = {k: [] for k in (*EPISODE_KEYS, "seed")}
+    store: dict[str, list] = {k: [] for k in (*EPISODE_KEYS, *EQUIPMENT_EPISODE_KEYS, "seed")}
     world = None
     for first in range(0, episodes, batch_size):
         b = min(batch_size, episodes - first)
@@ -123,10 +123,11 @@ def evaluate(
             for k, v in step.episode.items():
                 result.setdefault(k, torch.zeros_like(v))
                 result[k][done] = v[done]
-        for k in EPISODE_KEYS:
-            store[k].append(result[k].cpu())
+        for k in (*EPISODE_KEYS, *EQUIPMENT_EPISODE_KEYS):
+            if k in result:  # the equipment's sums only in a world with equipment
+                store[k].append(result[k].cpu())
         store["seed"].append(seeds.cpu())
-    out = {k: torch.cat(v) for k, v in store.items()}
+    out = {k: torch.cat(v) for k, v in store.items() if v}
     return EvalResult(summarize(out), out)
 
 

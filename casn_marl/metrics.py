@@ -80,17 +80,13 @@ SUMMARY_INPUT_KEYS = (
     "violation_separation_sum",
 )
 
-#: The equipment's per-episode entries: whether it ended in a collision with a vehicle,
-#: the steps that violated a vehicle's zone, and the sum of their smallest separations
-#: (:func:`summarize` reads them where given; episodes recorded before have none).
-EQUIPMENT_EPISODE_KEYS = (
-    "collision_equipment",
-    "violation_steps_equipment",
-    "violation_separation_sum_equipment",
-)
-
-#: The per-episode entries written on the done step.
-EPISODE_KEYS = (*SUMMARY_INPUT_KEYS, "discounted_return", *EQUIPMENT_EPISODE_KEYS)
+#: The per-episode entries written on the done step (``collision_equipment``: it ended
+#: in a collision with moving equipment; False without any).
+EPISODE_KEYS = (*SUMMARY_INPUT_KEYS, "discounted_return", "collision_equipment")
+#: The per-episode entries of a world with moving equipment only (its ``Q > 0``): the
+#: steps that violated a vehicle's zone, and the sum of their smallest separations.
+#: :func:`summarize` reads them where given; without them its equipment figures are None.
+EQUIPMENT_EPISODE_KEYS = ("violation_steps_equipment", "violation_separation_sum_equipment")
 
 
 #: The per-step info of every view, in this order: :func:`step_metrics`'s entries, then
@@ -248,7 +244,8 @@ class EpisodeAccumulator:
         self, success, collision, timeout, time_step: float, collision_equipment=None
     ) -> dict:
         """The per-episode entries (``EPISODE_KEYS``) for all B envs as of now, in the
-        array type of ``success`` (``collision_equipment``: the step's, default none)."""
+        array type of ``success`` (``collision_equipment``: the step's, default none), and
+        the :data:`EQUIPMENT_EPISODE_KEYS` (a world without equipment drops them)."""
         xp = namespace(success)
         s = self.sums(xp)
         return {

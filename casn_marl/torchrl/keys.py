@@ -196,10 +196,11 @@ def key_table(env) -> tuple[list[Entry], dict[tuple[str, ...], tuple[int, ...]]]
         "violation_separation_sum": metric_real(*one, 3),
         "discounted_return": metric_real(*one),
         "collision_equipment": metric_flag(*one),
-        "violation_steps_equipment": metric_int(*one),
-        "violation_separation_sum_equipment": metric_real(*one),
     }
     assert tuple(episode_specs) == EPISODE_KEYS
+    if q:  # the equipment's sums, in a world with equipment only
+        episode_specs["violation_steps_equipment"] = metric_int(*one)
+        episode_specs["violation_separation_sum_equipment"] = metric_real(*one)
     rows.each((*robot, "episode"), "observation", episode_specs, _per_robot("episode"))
     rows.each(
         robot,

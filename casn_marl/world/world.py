@@ -21,7 +21,7 @@ from ..checks import check_device
 from ..config import CrowdConfig
 from ..geometry import separation_along_step
 from ..humans import CROWD_STATE_TENSORS, CrowdState, make_human_policy
-from ..metrics import EpisodeAccumulator
+from ..metrics import EQUIPMENT_EPISODE_KEYS, EpisodeAccumulator
 from ..scenarios import layout_robot_start, sample_crowd
 from .bank import STATELESS_POLICIES, CrowdBank, banks_trajectories
 from .equipment import EQUIPMENT_INFO_KEYS, equipment_motion, equipment_slots, place_equipment
@@ -67,8 +67,9 @@ class StepResult:
             ``timeout`` ``[B]``, and the equipment's ``violation_equipment``,
             ``violation_separation_equipment``, ``collision_equipment`` ``[B]``
             (:data:`~casn_marl.world.equipment.EQUIPMENT_INFO_KEYS`).
-        episode: per-episode entries (:data:`~casn_marl.metrics.EPISODE_KEYS`) as of this
-            step; meaningful where ``done``.
+        episode: per-episode entries (:data:`~casn_marl.metrics.EPISODE_KEYS`, and with
+            equipment :data:`~casn_marl.metrics.EQUIPMENT_EPISODE_KEYS`) as of this step;
+            meaningful where ``done``.
         live: ``[B]`` envs that actually stepped (those already done did not).
         worker_terminated: ``[B, N]`` bool, each worker at its goal (its own end under
             ``config.episode_end="workers"``; never for inactive slots).
@@ -588,6 +589,9 @@ class CrowdWorld:
         episode = self.episodes.episode(
             success, collision, timeout, self.config.time_step, info["collision_equipment"]
         )
+        if self.equipment_radius.shape[1] == 0:  # its sums only where there is equipment
+            for k in EQUIPMENT_EPISODE_KEYS:
+                del episode[k]
         return info, episode
 
     # -- observations -----------------------------------------------------------------------
