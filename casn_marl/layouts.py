@@ -56,6 +56,7 @@ from typing import Any, NamedTuple
 
 import torch
 
+from .layout_equipment import EQUIPMENT_KINDS, Equipment, parse_equipment
 from .orca_obstacles import ObstacleSet, build_obstacles
 from .shipped import DATA_DIR, shipped_file
 from .worker_types import WorkerType
@@ -78,8 +79,6 @@ LAYOUT_DIR = DATA_DIR / "layouts"
 
 #: What an obstacle may be (for drawing and the docs; ORCA treats them alike).
 OBSTACLE_KINDS = ("wall", "column", "stack", "work_face", "block")
-#: What a vehicle may be (for drawing and the docs; the world treats them alike).
-EQUIPMENT_KINDS = ("forklift", "excavator", "loader", "truck", "vehicle")
 #: Worker type names, in :class:`~casn_marl.worker_types.WorkerType` order.
 WORKER_TYPE_NAMES = tuple(t.name.lower() for t in WorkerType)
 
@@ -87,11 +86,6 @@ _TOP_KEYS = ("name", "description", "bounds", "obstacle", "robot", "workers", "e
 _OBSTACLE_KEYS = ("kind", "vertices", "name")
 _ROBOT_KEYS = ("start", "goal")
 _ROUTE_KEYS = ("spawn", "goal", "waypoints", "weight")
-_EQUIPMENT_KEYS = ("kind", "name", "radius", "speed", "route", "start_offset", "random_start")
-#: The largest vehicle radius (m) and speed (m/s) a layout may give (the config's LIMITS).
-_EQUIPMENT_RADIUS, _EQUIPMENT_SPEED = 10.0, 10.0
-#: The spacing (m) of the points at which a route is checked clear of the obstacles.
-_ROUTE_PROBE = 0.02
 _SHAPES = {"rect": 4, "circle": 3}
 # Region kinds in the region table of LayoutTensors.
 RECT, CIRCLE = 0, 1
@@ -139,35 +133,6 @@ class Route:
     goal: tuple[Region, ...]
     waypoints: tuple[tuple[float, float], ...] = ()
     weight: float = 1.0
-
-
-@dataclass(frozen=True)
-class Equipment:
-    """A scripted vehicle: it drives its closed ``route`` (``route[-1]`` back to
-    ``route[0]``) at a constant ``speed`` (m/s) and yields to no one.
-
-    Attributes:
-        kind: one of :data:`EQUIPMENT_KINDS` (for drawing and the docs).
-        radius: its disc (m). speed: m/s along the loop.
-        route: the loop's waypoints ``((x, y), ...)``, at least two (two: back and forth).
-        start_offset: metres along the loop from ``route[0]`` where it is at time 0.
-        random_start: add a uniform offset in ``[0, loop_length)`` drawn per episode seed.
-        name: optional label.
-    """
-
-    kind: str
-    radius: float
-    speed: float
-    route: tuple[tuple[float, float], ...]
-    start_offset: float = 0.0
-    random_start: bool = True
-    name: str = ""
-
-    @property
-    def loop_length(self) -> float:
-        """The closed loop's length (m)."""
-        n = len(self.route)
-        return sum(math.dist(self.route[i], self.route[(i + 1) % n]) for i in range(n))
 
 
 @dataclass(frozen=True)
@@ -519,7 +484,7 @@ def layout_from_dict(data: Mapping[str, Any], source: str = "<layout>") -> Layou
         name=name, description=description, source=source, bounds=bounds,
         polygons=tuple(polygons), kinds=tuple(kinds), robot_start=robot_start,
         robot_goal=robot_goal, routes=routes,
-        equipment=_equipment_tables(f, data.get("equipment", []), polygons, bounds),
+        equipment=parse_equipment(f, data.get("equipment", []), polygons, bounds),
     )  # fmt: skip
     _check_paths(f, layout)
     return layout
@@ -667,81 +632,3 @@ def _tensors(layout: Layout, dtype, device) -> LayoutTensors:
         waypoints=wp,
         waypoint_count=torch.tensor([len(x) for x in waypoints], dtype=torch.long, device=device),
     )
-
-
-# --------------------------------------------------------------------------------------
-# equipment: [[equipment]] tables
-# --------------------------------------------------------------------------------------
-
-
-def _equipment_tables(f: _Fields, raw, polygons, bounds) -> tuple[Equipment, ...]:
-    """The ``[[equipment]]`` tables, validated (each error names ``equipment[i].<field>``)."""
-    if not isinstance(raw, list):
-        f.fail("equipment", "expected [[equipment]] tables")
-    return tuple(_vehicle(f, e, polygons, bounds, f"equipment[{i}]") for i, e in enumerate(raw))
-
-
-def _vehicle(f: _Fields, raw, polygons, bounds, where: str) -> Equipment:
-    f.keys(raw, _EQUIPMENT_KEYS, where)
-    for key in ("radius", "speed", "route"):
-        if key not in raw:
-            f.fail(f"{where}.{key}", "missing")
-    kind = f.string(raw.get("kind", "vehicle"), f"{where}.kind")
-    if kind not in EQUIPMENT_KINDS:
-        f.fail(f"{where}.kind", f"unknown {kind!r}; choose one of {list(EQUIPMENT_KINDS)}")
-    name = f.string(raw.get("name", ""), f"{where}.name")
-    radius = f.number(raw["radius"], f"{where}.radius")
-    if not 0 < radius <= _EQUIPMENT_RADIUS:
-        f.fail(
-            f"{where}.radius", f"expected a radius in (0, {_EQUIPMENT_RADIUS:g}] m, got {radius}"
-        )
-    speed = f.number(raw["speed"], f"{where}.speed")
-    if not 0 < speed <= _EQUIPMENT_SPEED:
-        f.fail(f"{where}.speed", f"expected a speed in (0, {_EQUIPMENT_SPEED:g}] m/s, got {speed}")
-    route = raw["route"]
-    if not isinstance(route, list) or len(route) < 2:
-        f.fail(f"{where}.route", f"expected a list of at least 2 [x, y] points, got {route!r}")
-    route = tuple(f.point(p, f"{where}.route[{i}]") for i, p in enumerate(route))
-    n = len(route)
-    for i in range(n):
-        if route[i] == route[(i + 1) % n]:
-            f.fail(f"{where}.route", f"points {i} and {(i + 1) % n} coincide")
-    if bounds is not None:
-        x0, y0, x1, y1 = bounds
-        for i, (x, y) in enumerate(route):
-            if not (x0 + radius <= x <= x1 - radius and y0 + radius <= y <= y1 - radius):
-                f.fail(
-                    f"{where}.route[{i}]",
-                    f"{[x, y]}: a vehicle of radius {radius} m leaves the bounds {list(bounds)}",
-                )
-    if polygons:
-        _route_clear(f, route, radius, polygons, f"{where}.route")
-    offset = f.number(raw.get("start_offset", 0.0), f"{where}.start_offset")
-    random_start = raw.get("random_start", True)
-    if not isinstance(random_start, bool):
-        f.fail(f"{where}.random_start", f"expected true or false, got {random_start!r}")
-    return Equipment(kind, radius, speed, route, offset, random_start, name)
-
-
-def _route_clear(f: _Fields, route, radius: float, polygons, where: str) -> None:
-    """Fail unless a disc of ``radius`` driving the closed ``route`` clears ``polygons``
-    (checked at points every ``_ROUTE_PROBE`` m along each leg)."""
-    t = Layout(name="route", polygons=tuple(polygons)).tensors(torch.float64)
-    n = len(route)
-    for i in range(n):
-        a, b = route[i], route[(i + 1) % n]
-        count = max(2, math.ceil(math.dist(a, b) / _ROUTE_PROBE) + 1)
-        s = torch.linspace(0.0, 1.0, count, dtype=torch.float64)[:, None]
-        pts = (
-            torch.tensor(a, dtype=torch.float64) * (1 - s)
-            + torch.tensor(b, dtype=torch.float64) * s
-        )
-        gap = clearance(t, pts)
-        if bool((gap <= radius).any()):
-            k = int((gap <= radius).nonzero()[0])
-            at = [round(v, 3) for v in pts[k].tolist()]
-            f.fail(
-                f"{where}[{i}]",
-                f"the leg to point {(i + 1) % n} passes {float(gap[k]):.3f} m from an obstacle "
-                f"at {at}, within the vehicle's radius {radius} m",
-            )
