@@ -19,13 +19,10 @@ vertices = [[-1.55, -5.0], [-1.25, -5.0], [-1.25, 5.0], [-1.55, 5.0]]   # sides
 start = { rect = [-0.3, -4.3, 0.3, -3.7] }     # a region: rect = [x0, y0, x1, y1]
 goal = { circle = [0.0, 4.0, 0.3] }            # or circle = [cx, cy, r], or a list
 
-[[equipment]]                     # a vehicle driving a closed loop at constant speed,
-kind = "forklift"                 # yielding to no one: forklift, excavator, loader,
-radius = 0.6                      # truck or vehicle; radius (m), speed (m/s)
+[[equipment]]                     # moving equipment on a closed loop: see
+radius = 0.6                      # casn_marl.layout_equipment for its fields
 speed = 0.8
-route = [[-3.0, -2.0], [3.0, -2.0], [3.0, 2.0], [-3.0, 2.0]]   # last back to first
-start_offset = 0.0                # optional: metres along the loop at time 0, plus
-random_start = true               # (default) a uniform offset drawn per episode seed
+route = [[-3.0, -2.0], [3.0, -2.0], [3.0, 2.0], [-3.0, 2.0]]
 
 [[workers.normal]]                # routes of a worker type (normal, load_carrying,
 spawn = { rect = [-1.0, -4.8, 1.0, -3.0] }     # in_activity): where it starts, where

@@ -32,6 +32,7 @@ __all__ = [
     "SUMMARY_INPUT_KEYS",
     "EPISODE_KEYS",
     "EQUIPMENT_EPISODE_KEYS",
+    "EPISODE_SUMS",
     "STEP_INFO_KEYS",
     "ZONE_KEYS",
     "step_metrics",
@@ -176,6 +177,17 @@ def start_metrics(separation: torch.Tensor) -> dict[str, torch.Tensor]:
     }
 
 
+#: The running per-episode sums of :class:`EpisodeAccumulator`, in ``state_dict`` order.
+EPISODE_SUMS = (
+    "steps",
+    "violation_steps",
+    "violation_separation_sum",
+    "discounted_return",
+    "violation_steps_equipment",
+    "violation_separation_sum_equipment",
+)
+
+
 class EpisodeAccumulator:
     """Running per-episode sums for ``B`` environments (on the world's device).
 
@@ -201,14 +213,7 @@ class EpisodeAccumulator:
         for t in self._sum_tensors(self):
             t[env_ids] = 0
 
-    _SUMS = (
-        "steps",
-        "violation_steps",
-        "violation_separation_sum",
-        "discounted_return",
-        "violation_steps_equipment",
-        "violation_separation_sum_equipment",
-    )
+    _SUMS = EPISODE_SUMS
     _sum_tensors = staticmethod(operator.attrgetter(*_SUMS))  # the tuple, in one call
 
     def sums(self, xp=TORCH) -> dict:

@@ -24,6 +24,8 @@ from dataclasses import dataclass, field, fields
 
 import torch
 
+from ..metrics import EPISODE_SUMS
+
 __all__ = [
     "WorkerFields",
     "WorldState",
@@ -159,14 +161,7 @@ STATE_FIELDS = tuple(f.name for f in fields(CrowdWorldState))
 WORLD_STATE_FIELDS = tuple(f.name for f in fields(WorldState))
 #: The running episode sums (:class:`~casn_marl.metrics.EpisodeAccumulator`), saved under
 #: ``episode.<name>`` in a world's ``state_dict``.
-EPISODE_FIELDS = (
-    "steps",
-    "violation_steps",
-    "violation_separation_sum",
-    "discounted_return",
-    "violation_steps_equipment",
-    "violation_separation_sum_equipment",
-)
+EPISODE_FIELDS = EPISODE_SUMS
 #: The ``state_dict`` entries a world saved before the equipment lacks: a world without
 #: equipment loads them as their initial values.
 EQUIPMENT_STATE_KEYS = (

@@ -27,7 +27,7 @@ def test_casn_env_specs_state_the_equipment_rows(mode):
         assert obs["equipment"].shape == (2, 3, 1, 2, 11)
         assert obs["equipment_mask"].all()
     else:
-        assert obs.shape[-1] == robot_flat_dim(env.config) == 6 + (3 + 2) * 12
+        assert obs.shape[-1] == robot_flat_dim(env.config) == 6 + (env.config.max_humans + 2) * 12
     for key in EQUIPMENT_INFO_KEYS:
         assert td["next", "robot", "info", key].shape == (2, 3, 1)
     for key in EQUIPMENT_EPISODE_KEYS:
