@@ -10,6 +10,7 @@ from os import PathLike, fspath
 
 import numpy as np
 
+from .behaviours import check_worker_behaviour
 from .checks import Apply, Bool, Count, OneOf, Optional, Real, check, is_int, is_real, validate
 from .worker_types import DEFAULT_ZONES
 
@@ -222,6 +223,11 @@ class CrowdConfig:
             ``"corridor"``, ``"room"``, ``"site"``) or a layout TOML file. ``"open"`` is
             today's world; any other places the robot and the workers in its regions
             (``scenario`` aside) and the ORCA humans avoid its obstacles.
+        worker_behaviour: on a site, what each worker type does, overriding the layout's
+            routes: ``{"in_activity": "wander", "load_carrying": "cross"}`` (types
+            ``normal``, ``load_carrying``, ``in_activity``; behaviours ``cross``,
+            ``shuttle``, ``stand``, ``wander``: :mod:`casn_marl.behaviours`). None (the
+            default): each route's ``behaviour``, else the type's default.
 
     Every number is bounded by its physical range in :data:`LIMITS`: coordinates within
     1 km of the origin, sizes up to 1 km, radii and zones up to 10 m, speeds up to 10 m/s,
@@ -275,6 +281,9 @@ class CrowdConfig:
     worker_personal_space_weight: float = _spec(1.0, _WEIGHT)
     episode_end: str = _spec("robot", OneOf(EPISODE_ENDS))
     layout: str = _spec("open", Apply(_layout_spec))
+    worker_behaviour: Mapping[str, str] | None = _spec(
+        None, Optional(Apply(check_worker_behaviour))
+    )
     extra: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:

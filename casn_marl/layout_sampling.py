@@ -17,21 +17,33 @@ The robot is placed the same way in the layout's robot regions (:func:`sample_ro
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import NamedTuple
 
 import torch
 
+from .behaviours import BEHAVIOURS, SHUTTLE, STAND, WANDER, WANDER_POINTS, behaviour_codes
 from .config import CrowdConfig
 from .layouts import CIRCLE, Layout, LayoutTensors, clearance
 from .rng import uniform
 from .scenarios import Crowd, crowd_attributes
 
-__all__ = ["ATTEMPTS", "LayoutCrowd", "sample_layout_crowd", "sample_robot", "clearance"]
+__all__ = [
+    "ATTEMPTS",
+    "LayoutCrowd",
+    "sample_layout_crowd",
+    "sample_robot",
+    "clearance",
+    "plan_width",
+    "worker_plans",
+]
 
 #: Candidates drawn per worker.
 ATTEMPTS = 48
 # Streams of casn_marl.rng (those of casn_marl.scenarios are 1-6).
 _S_LAYOUT_WORKER, _S_LAYOUT_ROBOT = 11, 12
+# The wander points' stream, and the candidates drawn per point.
+_S_WANDER, _WANDER_ATTEMPTS = 21, 8
 # CrowdNav's discomfort distance: the spacing between placed agents.
 _SPACING = 0.2
 # Elements of the largest obstacle test per chunk of envs (candidates x edges).
@@ -156,7 +168,12 @@ def sample_layout_crowd(
         for a in range(0, e, chunk)
     ] or [_sample_chunk(t, config, seeds, n_humans, robot_start, robot_goal, dtype)]
     crowd = Crowd(
-        *(torch.cat([getattr(p.crowd, f) for p in parts]) for f in Crowd.__dataclass_fields__)
+        *(
+            None
+            if getattr(parts[0].crowd, f) is None
+            else torch.cat([getattr(p.crowd, f) for p in parts])
+            for f in Crowd.__dataclass_fields__
+        )
     )
     return LayoutCrowd(crowd, torch.cat([p.route for p in parts]))
 
@@ -239,3 +256,110 @@ def _sample_chunk(t, config, seeds, n_humans, robot_start, robot_goal, dtype) ->
         placed_r.append(torch.where(here, radius[:, i], -1e6))
     crowd = Crowd(pos, goals, radius, v_pref, worker_type, static, active)
     return LayoutCrowd(crowd, taken)
+
+
+# --------------------------------------------------------------------------------------
+# what the workers do there (casn_marl.behaviours)
+# --------------------------------------------------------------------------------------
+
+
+def plan_width(layout: Layout) -> int:
+    """W, the longest plan a worker of ``layout`` can take: a shuttle over the most
+    waypoints of a route (there and back, ``2 k + 2``), or a wander (0 without routes)."""
+    routes = [r for rs in layout.routes.values() for r in rs]
+    if not routes:
+        return 0
+    k = max(len(r.waypoints) for r in routes)
+    return max(2 * k + 2, WANDER_POINTS + 1)
+
+
+def worker_plans(layout: Layout, config: CrowdConfig, seeds, placed: LayoutCrowd) -> Crowd:
+    """The crowd of ``placed`` with each worker's behaviour (:mod:`casn_marl.behaviours`)
+    made into a plan, a pure function of the seeds ``[E]`` and the config.
+
+    Per worker: ``cross`` takes its route's waypoints then its goal (no plan without
+    waypoints: the crowd of today); ``shuttle`` the waypoints, the goal, the waypoints
+    back and its start, looped; ``wander`` :data:`~casn_marl.behaviours.WANDER_POINTS`
+    points within its route's ``wander_radius`` of its start (each clear of the obstacles
+    by its radius, else the start itself) then the start, looped, at most at
+    ``wander_speed``; ``stand`` (and every static worker) stands at its start.
+
+    Returns:
+        the :class:`~casn_marl.scenarios.Crowd` with ``goal`` its plan's first point,
+        ``static`` set for standing workers, and ``waypoints [E, N, W, 2]``
+        (:func:`plan_width`), ``waypoint_count [E, N]`` and ``waypoint_loop [E, N]``.
+    """
+    c, route = placed.crowd, placed.route
+    dtype, device = c.position.dtype, c.position.device
+    t = layout.cached_tensors(dtype, device)
+    routes = [r for rs in layout.routes.values() for r in rs]  # LayoutTensors' route order
+    q = route.clamp_min(0)  # [E, N]
+    per_route = lambda xs, **kw: torch.tensor(xs, device=device, **kw)[q]
+    own = per_route([-1 if r.behaviour is None else BEHAVIOURS.index(r.behaviour) for r in routes])
+    override, default = (
+        torch.tensor(x, device=device) for x in behaviour_codes(config.worker_behaviour)
+    )
+    kind = override[c.worker_type]
+    kind = torch.where(kind >= 0, kind, torch.where(own >= 0, own, default[c.worker_type]))
+    kind = torch.where(c.active & ~c.static, kind, STAND)  # [E, N]
+
+    # Every point a plan may take: the route's waypoints (K), the goal, the start, and
+    # the wander points; each plan is a row of indices into them.
+    k_max = t.waypoints.shape[1]
+    k = t.waypoint_count[q][..., None]  # [E, N, 1]
+    wander = _wander_points(t, seeds, c, per_route([r.wander_radius for r in routes], dtype=dtype))
+    points = torch.cat([t.waypoints[q], c.goal[:, :, None], c.position[:, :, None], wander], 2)
+    goal_at, start_at = k_max, k_max + 1
+    j = torch.arange(plan_width(layout), device=device)  # [W]
+    there = torch.where(j < k, j, goal_at)
+    back = torch.where(j <= 2 * k, 2 * k - j, start_at)
+    shuttle = torch.where(j <= k, there, back)
+    roam = torch.where(j < WANDER_POINTS, start_at + 1 + j, start_at)
+    index = torch.where((kind == SHUTTLE)[..., None], shuttle, there)
+    index = torch.where((kind == WANDER)[..., None], roam, index)
+    waypoints = points.gather(2, index[..., None].expand(*index.shape, 2))
+    count = torch.where(k[..., 0] > 0, k[..., 0] + 1, 0)  # cross
+    count = torch.where(kind == SHUTTLE, 2 * k[..., 0] + 2, count)
+    count = torch.where(kind == WANDER, WANDER_POINTS + 1, count)
+    count = torch.where(kind == STAND, 0, count)
+    loop = ((kind == SHUTTLE) | (kind == WANDER)) & (count > 0)
+
+    stand = (kind == STAND) & c.active
+    goal = torch.where((count > 0)[..., None], waypoints[:, :, 0], c.goal)
+    goal = torch.where(stand[..., None], c.position, goal)
+    slow = torch.minimum(c.v_pref, per_route([r.wander_speed for r in routes], dtype=dtype))
+    return replace(
+        c, goal=goal, static=c.static | stand,
+        v_pref=torch.where(kind == WANDER, slow, c.v_pref),
+        waypoints=waypoints, waypoint_count=count, waypoint_loop=loop,
+    )  # fmt: skip
+
+
+def _wander_points(t: LayoutTensors, seeds, c: Crowd, reach: torch.Tensor) -> torch.Tensor:
+    """``[E, N, P, 2]`` wander points within ``reach`` ``[E, N]`` (m) of each worker's
+    start, uniform in the disc: the first of ``_WANDER_ATTEMPTS`` candidates whose disc
+    clears the obstacles, else the start."""
+    e, n = c.active.shape
+    device = seeds.device
+    edges = max(1, t.vertices.shape[0] * t.vertices.shape[1])
+    chunk = max(1, _CHUNK_ELEMENTS // (max(n, 1) * WANDER_POINTS * _WANDER_ATTEMPTS * edges))
+    out = []
+    for a in range(0, max(e, 1), chunk):
+        rows = slice(a, a + chunk)
+        u = uniform(
+            seeds[rows].to(torch.int64)[:, None, None, None, None], _S_WANDER,
+            torch.arange(n, device=device)[None, :, None, None, None],
+            torch.arange(WANDER_POINTS, device=device)[None, None, :, None, None],
+            torch.arange(_WANDER_ATTEMPTS, device=device)[None, None, None, :, None],
+            torch.arange(2, device=device), dtype=c.position.dtype,
+        )  # fmt: skip  # [E, N, P, A, 2]
+        r = reach[rows][..., None, None] * u[..., 0].sqrt()
+        angle = u[..., 1] * (2 * math.pi)
+        start = c.position[rows][:, :, None, None]
+        cand = start + torch.stack((r * angle.cos(), r * angle.sin()), -1)
+        ok = clearance(t, cand) > c.radius[rows][..., None, None]  # [E, N, P, A]
+        first = cand.gather(
+            3, ok.to(torch.int8).argmax(-1)[..., None, None].expand(*ok.shape[:3], 1, 2)
+        )
+        out.append(torch.where(ok.any(-1)[..., None], first[..., 0, :], start[..., 0, :]))
+    return torch.cat(out)[:e]

@@ -24,6 +24,12 @@ spawn = { rect = [-1.0, -4.8, 1.0, -3.0] }     # in_activity): where it starts, 
 goal = { rect = [-1.0, 3.0, 1.0, 4.8] }        # it goes, optional waypoints on the way,
 waypoints = [[0.0, 0.0]]                       # optional weight (default 1)
 weight = 1.0
+behaviour = "cross"               # optional: cross, shuttle, stand or wander (default
+                                  # by type: casn_marl.behaviours.DEFAULT_BEHAVIOURS)
+
+[[workers.in_activity]]           # work spots stand for spawn and goal: discs of 0.1 m
+work_spots = [[3.5, -2.0], [3.5, 2.0]]         # around each spot
+behaviour = "wander"              # wander_radius = 0.5 (m), wander_speed = 0.3 (m/s)
 ```
 
 A layout without obstacles, robot or workers (``open``) leaves the placement to the
@@ -47,6 +53,7 @@ from typing import Any, NamedTuple
 
 import torch
 
+from .behaviours import ROUTE_BEHAVIOUR_KEYS, WORK_SPOT_RADIUS, parse_route_behaviour
 from .orca_obstacles import ObstacleSet, build_obstacles
 from .shipped import DATA_DIR, shipped_file
 from .worker_types import WorkerType
@@ -73,7 +80,7 @@ WORKER_TYPE_NAMES = tuple(t.name.lower() for t in WorkerType)
 _TOP_KEYS = ("name", "description", "bounds", "obstacle", "robot", "workers")
 _OBSTACLE_KEYS = ("kind", "vertices", "name")
 _ROBOT_KEYS = ("start", "goal")
-_ROUTE_KEYS = ("spawn", "goal", "waypoints", "weight")
+_ROUTE_KEYS = ("spawn", "goal", "waypoints", "weight", *ROUTE_BEHAVIOUR_KEYS)
 _SHAPES = {"rect": 4, "circle": 3}
 # Region kinds in the region table of LayoutTensors.
 RECT, CIRCLE = 0, 1
@@ -121,6 +128,11 @@ class Route:
     goal: tuple[Region, ...]
     waypoints: tuple[tuple[float, float], ...] = ()
     weight: float = 1.0
+    # What its workers do (casn_marl.behaviours): None takes the type's default.
+    behaviour: str | None = None
+    work_spots: tuple[tuple[float, float], ...] = ()
+    wander_radius: float = 0.5
+    wander_speed: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -541,11 +553,21 @@ def _check_paths(f: _Fields, layout: Layout) -> None:
 
 def _route(f: _Fields, polygons, raw, where: str) -> Route:
     f.keys(raw, _ROUTE_KEYS, where)
+    behaviour = parse_route_behaviour(f, raw, where)
+    # Work spots, where given, are the spawn and goal regions (small discs).
+    spots = tuple(Region("circle", (x, y, WORK_SPOT_RADIUS)) for x, y in behaviour["work_spots"])
     for key in ("spawn", "goal"):
-        if key not in raw:
-            f.fail(f"{where}.{key}", "missing")
-    spawn = f.regions(raw["spawn"], f"{where}.spawn")
-    goal = f.regions(raw["goal"], f"{where}.goal")
+        if key not in raw and not spots:
+            f.fail(f"{where}.{key}", "missing (give it, or work_spots)")
+    spawn = f.regions(raw["spawn"], f"{where}.spawn") if "spawn" in raw else spots
+    goal = f.regions(raw["goal"], f"{where}.goal") if "goal" in raw else spots
+    if spots:
+        bad = inside_obstacles(polygons, torch.tensor(behaviour["work_spots"], dtype=torch.float64))
+        if bool(bad.any()):
+            i = int(bad.nonzero()[0])
+            f.fail(
+                f"{where}.work_spots[{i}]", f"{list(spots[i].params[:2])} lies inside an obstacle"
+            )
     _free(f, polygons, spawn, f"{where}.spawn")
     _free(f, polygons, goal, f"{where}.goal")
     wps = raw.get("waypoints", [])
@@ -560,7 +582,7 @@ def _route(f: _Fields, polygons, raw, where: str) -> Route:
     weight = f.number(raw.get("weight", 1.0), f"{where}.weight")
     if not weight > 0:
         f.fail(f"{where}.weight", f"expected > 0, got {weight}")
-    return Route(spawn, goal, waypoints, weight)
+    return Route(spawn, goal, waypoints, weight, **behaviour)
 
 
 # --------------------------------------------------------------------------------------

@@ -83,6 +83,11 @@ class Crowd:
         worker_type: ``[E, N]`` int64 :class:`~casn_marl.worker_types.WorkerType` values.
         static: ``[E, N]`` bool, workers that stay at their work spot.
         active: ``[E, N]`` bool, the first ``n_humans`` slots.
+        waypoints: ``[E, N, W, 2]`` each worker's plan on a site, the goals it takes in
+            turn (``goal`` is the first), or None without plans
+            (:func:`~casn_marl.layout_sampling.worker_plans`).
+        waypoint_count: ``[E, N]`` int64 plan lengths (0: no plan), or None.
+        waypoint_loop: ``[E, N]`` bool, plans walked again and again, or None.
     """
 
     position: torch.Tensor
@@ -92,6 +97,9 @@ class Crowd:
     worker_type: torch.Tensor
     static: torch.Tensor
     active: torch.Tensor
+    waypoints: torch.Tensor | None = None
+    waypoint_count: torch.Tensor | None = None
+    waypoint_loop: torch.Tensor | None = None
 
 
 def _draw_counts(config: CrowdConfig, seeds: torch.Tensor) -> torch.Tensor:
@@ -161,14 +169,16 @@ def sample_crowd(
     """
     seeds = seeds.to(torch.int64)
     if config.layout != "open":  # a site: its regions and obstacles place the crowd
-        from .layout_sampling import sample_layout_crowd
+        from .layout_sampling import sample_layout_crowd, worker_plans
         from .layouts import load_layout
 
-        t = load_layout(config.layout).cached_tensors(dtype, seeds.device)
+        layout = load_layout(config.layout)
+        t = layout.cached_tensors(dtype, seeds.device)
         start, goal = layout_robot(t, config, seeds, dtype)
-        return sample_layout_crowd(
+        placed = sample_layout_crowd(
             t, config, seeds, n_humans, robot_start=start, robot_goal=goal, dtype=dtype
-        ).crowd
+        )
+        return worker_plans(layout, config, seeds, placed)  # what each worker does there
     active, worker_type, static, v_pref, radius, still = crowd_attributes(
         config, seeds, n_humans, dtype
     )
