@@ -26,7 +26,7 @@ from ..config import CrowdConfig
 from ..humans import CrowdState
 from ..humans.policies import ConstantVelocityPolicy, LinearPolicy, ORCAPolicy, StaticPolicy
 from ..scenarios import Crowd, sample_crowd
-from .rules import cap_worker_velocity
+from .rules import advance_waypoints, cap_worker_velocity
 
 __all__ = [
     "STATELESS_POLICIES",
@@ -59,24 +59,36 @@ def banks_trajectories(config: CrowdConfig, human_policy) -> bool:
 
 def pack_crowd(crowd: Crowd) -> torch.Tensor:
     """A crowd ``[K, ...]`` as one ``[K, N, 9]`` tensor of its dtype: position, goal,
-    radius, v_pref, type, static, active (small integers and flags are exact in floats)."""
+    radius, v_pref, type, static, active (small integers and flags are exact in floats);
+    with plans ``[K, N, 11 + 2 W]``: then their count, loop flag and ``W`` points."""
     f = crowd.position.dtype
-    return torch.cat(
-        [
-            crowd.position,
-            crowd.goal,
-            crowd.radius[..., None],
-            crowd.v_pref[..., None],
-            crowd.worker_type[..., None].to(f),
-            crowd.static[..., None].to(f),
-            crowd.active[..., None].to(f),
-        ],
-        dim=-1,
-    )
+    columns = [
+        crowd.position,
+        crowd.goal,
+        crowd.radius[..., None],
+        crowd.v_pref[..., None],
+        crowd.worker_type[..., None].to(f),
+        crowd.static[..., None].to(f),
+        crowd.active[..., None].to(f),
+    ]
+    if crowd.waypoints is not None:
+        columns += [
+            crowd.waypoint_count[..., None].to(f),
+            crowd.waypoint_loop[..., None].to(f),
+            crowd.waypoints.flatten(-2),
+        ]
+    return torch.cat(columns, dim=-1)
 
 
 def unpack_crowd(packed: torch.Tensor) -> Crowd:
     """The :class:`~casn_marl.scenarios.Crowd` of :func:`pack_crowd` (views of ``packed``)."""
+    plans = {}
+    if packed.shape[-1] > 9:
+        plans = dict(
+            waypoint_count=packed[..., 9].to(torch.int64),
+            waypoint_loop=packed[..., 10] != 0,
+            waypoints=packed[..., 11:].unflatten(-1, (-1, 2)),
+        )
     return Crowd(
         position=packed[..., 0:2],
         goal=packed[..., 2:4],
@@ -85,6 +97,7 @@ def unpack_crowd(packed: torch.Tensor) -> Crowd:
         worker_type=packed[..., 6].to(torch.int64),
         static=packed[..., 7] != 0,
         active=packed[..., 8] != 0,
+        **plans,
     )
 
 
@@ -114,6 +127,8 @@ class _Chunk:
             self.state = torch.zeros(k, horizon, n, 4, **f)
             self.position = crowd.position.clone()
             self.velocity = torch.zeros_like(crowd.position)
+            self.goal = crowd.goal  # replaced as the workers' plans advance
+            self.index = torch.zeros_like(crowd.active, dtype=torch.int64)
 
     def trajectories(self, xp=TORCH) -> tuple:
         """``(commands, state)``: the tensors, or numpy views of them (kept: the chunk
@@ -139,11 +154,13 @@ class _Chunk:
         )
         k = c.position.shape[0]
         zeros2, zeros1 = c.position.new_zeros(k, 2), c.position.new_zeros(k)
-        fixed = {f: getattr(c, f) for f in ("goal", "radius", "v_pref", "worker_type", "active")}
+        fixed = {f: getattr(c, f) for f in ("radius", "v_pref", "worker_type", "active")}
+        every = torch.ones(k, dtype=torch.bool, device=c.position.device)
         for t in range(self.t_done, until):
             state = CrowdState(
                 position=self.position,
                 velocity=self.velocity,
+                goal=self.goal,
                 **fixed,
                 static=c.static,
                 robot_position=zeros2,
@@ -161,6 +178,11 @@ class _Chunk:
             self.commands[:, t] = command
             self.position = self.position + command * dt  # the live step's update
             self.velocity = command
+            if c.waypoints is not None:  # the live step's goal switch
+                self.goal, self.index = advance_waypoints(
+                    self.position, c.radius, self.goal, c.waypoints, c.waypoint_count,
+                    self.index, c.waypoint_loop, every,
+                )[:2]  # fmt: skip
         self.t_done = max(self.t_done, until)
 
 
@@ -255,12 +277,20 @@ class CrowdBank:
             packed = self.chunks[int(ids)].packed[row]
         else:
             miss = (~hit).nonzero().squeeze(1)
-            packed = torch.zeros(
-                (seeds.shape[0], config.max_humans, 9), dtype=dtype, device=seeds.device
-            )
+            fresh = None
             if miss.numel():
                 counts = None if n_humans is None else n_humans.expand(seeds.shape)[miss]
-                packed[miss] = pack_crowd(sample_crowd(config, seeds[miss], counts, dtype=dtype))
+                fresh = pack_crowd(sample_crowd(config, seeds[miss], counts, dtype=dtype))
+            # Plans make the rows wider; every crowd of one config packs to one width.
+            like = (
+                fresh if fresh is not None or not ids.numel() else self.chunks[int(ids[0])].packed
+            )
+            width = 9 if like is None else like.shape[-1]
+            packed = torch.zeros(
+                (seeds.shape[0], config.max_humans, width), dtype=dtype, device=seeds.device
+            )
+            if fresh is not None:
+                packed[miss] = fresh
             for c in ids.tolist():
                 pick = cid == c
                 packed[pick] = self.chunks[c].packed[row[pick]]

@@ -11,7 +11,8 @@ other method is the torch world's.
 
 The PettingZoo and Gymnasium views and ``CASNEnv`` build a ``HostCrowdWorld``; it steps on
 the host when :attr:`~HostCrowdWorld.host_step` is true (by default for one env on the
-CPU in float32 or float64), and on torch otherwise (a batch, a finished env, a GPU).
+CPU in float32 or float64), and on torch otherwise (a batch, a finished env, a GPU, a
+site whose workers follow plans: :mod:`casn_marl.world.plans`).
 """
 
 from __future__ import annotations
@@ -92,7 +93,7 @@ class HostCrowdWorld(CrowdWorld):
     def step(self, robot_action, worker_velocity=None, worker_override=None) -> StepResult:
         """:meth:`CrowdWorld.step <casn_marl.world.CrowdWorld.step>`, on numpy views when
         :attr:`host_step` and every env is live (else the torch step)."""
-        if not self.host_step:
+        if not self.host_step or self._plans:  # workers' plans advance on the torch step
             return super().step(robot_action, worker_velocity, worker_override)
         done = self._host("done")
         if bool(self._host("needs_reset").any()) or bool(done.any()):

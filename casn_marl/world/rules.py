@@ -55,6 +55,7 @@ __all__ = [
     "world_step",
     "cap_worker_velocity",
     "worker_goal_reward",
+    "advance_waypoints",
     "WorkerStep",
     "worker_step",
     "observe_robot",
@@ -436,7 +437,38 @@ def cap_worker_velocity(v, v_pref, static, active) -> torch.Tensor:
     return torch.where(still, torch.zeros_like(v), v)
 
 
-def worker_goal_reward(position, goal, radius, active, reached, live, reward: float):
+def advance_waypoints(position, radius, goal, waypoints, count, index, loop, live):
+    """The workers' plans after a step: the one goal switch (torch-only).
+
+    A worker with a plan (``count > 0``) that is at its goal (within its radius, the rule
+    of :func:`worker_goal_reward`) takes the plan's next point as its goal; at the last
+    point a looped plan starts again, and a one-way plan stays there.
+
+    Args:
+        position: ``[B, N, 2]`` the workers' positions after the step.
+        radius: ``[B, N]``; goal ``[B, N, 2]`` the goals of the step.
+        waypoints: ``[B, N, W, 2]`` the plans; count ``[B, N]`` int64 their lengths;
+            index ``[B, N]`` int64 the point each worker walks to; loop ``[B, N]`` bool.
+        live: ``[B]`` bool, the envs that stepped (the others keep their plans).
+
+    Returns:
+        ``(goal [B, N, 2], index [B, N], final [B, N], moved [B, N])``: the goals and
+        indices of the next step, whether being at the goal of this step ends the worker's
+        trip (no plan, or the last point of a one-way plan: a looped plan never ends), and
+        who took a new goal.
+    """
+    has = count > 0
+    last = index >= count - 1
+    final = ~has | (last & ~loop)
+    at_goal = torch.linalg.vector_norm(position - goal, dim=-1) < radius
+    moved = at_goal & has & ~final & live[:, None]
+    index = torch.where(moved, torch.where(last, 0, index + 1), index)
+    pick = index.clamp(0, max(waypoints.shape[2] - 1, 0))[..., None, None]
+    ahead = waypoints.gather(2, pick.expand(*index.shape, 1, 2))[..., 0, :]
+    return torch.where(moved[..., None], ahead, goal), index, final, moved
+
+
+def worker_goal_reward(position, goal, radius, active, reached, live, reward: float, final=None):
     """The workers' goal reward of a step.
 
     Args:
@@ -445,6 +477,9 @@ def worker_goal_reward(position, goal, radius, active, reached, live, reward: fl
         reached: ``[B, N]`` bool, who had reached their goal before this step.
         live: ``[B]`` bool, the envs that stepped.
         reward: the reward of reaching the goal (``config.worker_goal_reward``).
+        final: ``[B, N]`` bool, whose goal ends their trip (:func:`advance_waypoints`;
+            None: everyone's): a worker at a point of its plan short of the end is not at
+            its goal.
 
     Returns:
         ``(worker_reward [B, N], at_goal [B, N])``: ``reward`` for the active workers of
@@ -453,6 +488,8 @@ def worker_goal_reward(position, goal, radius, active, reached, live, reward: fl
     """
     xp = namespace(position)
     at_goal = (xp.norm(position - goal) < radius) & active
+    if final is not None:
+        at_goal = at_goal & final
     first = at_goal & ~reached & live[:, None]
     return xp.like_float(first, position) * reward, at_goal
 
@@ -479,7 +516,9 @@ class WorkerStep(NamedTuple):
     collision_robot: torch.Tensor
 
 
-def worker_step(state: WorldState, position, velocity, separation, reached, live, config):
+def worker_step(
+    state: WorldState, position, velocity, separation, reached, live, config, final=None
+):
     """The workers' reward and events of one step: the one worker reward rule.
 
     ``config.worker_reward`` picks the reward: ``"goal"`` (:func:`worker_goal_reward`:
@@ -498,6 +537,7 @@ def worker_step(state: WorldState, position, velocity, separation, reached, live
         reached: ``[B, N]`` bool, who had reached the goal before the step.
         live: ``[B]`` bool, the envs that stepped.
         config: the :class:`~casn_marl.config.CrowdConfig`.
+        final: ``[B, N]`` bool, whose goal ends their trip (see :func:`worker_goal_reward`).
 
     Returns:
         A :class:`WorkerStep`.
@@ -506,8 +546,9 @@ def worker_step(state: WorldState, position, velocity, separation, reached, live
     active = state.active
     live_slot = active & live[:, None]
     reward, at_goal = worker_goal_reward(
-        position, state.goal, state.radius, active, reached, live, config.worker_goal_reward
-    )
+        position, state.goal, state.radius, active, reached, live, config.worker_goal_reward,
+        final,
+    )  # fmt: skip
     arrived = at_goal & ~reached & live[:, None]
     if config.worker_reward == "goal" and config.episode_end == "robot":
         # CrowdNav's mode reads no worker event: none is computed in its hot path.

@@ -28,6 +28,7 @@ __all__ = [
     "WorldState",
     "CrowdWorldState",
     "STATE_FIELDS",
+    "OPTIONAL_STATE_FIELDS",
     "WORLD_STATE_FIELDS",
     "EPISODE_FIELDS",
 ]
@@ -35,10 +36,12 @@ __all__ = [
 _DTYPES = {"float": None, "int64": torch.int64, "bool": torch.bool}
 
 
-def _tensor(*shape, dtype: str = "float", fill: float | bool | str = 0):
-    """A state field: ``[B, *shape]`` (``"N"``: the worker slots) of ``dtype``, starting
-    at ``fill`` (a number, or the name of a config attribute)."""
-    return field(metadata={"shape": shape, "dtype": dtype, "fill": fill})
+def _tensor(*shape, dtype: str = "float", fill: float | bool | str = 0, optional: bool = False):
+    """A state field: ``[B, *shape]`` (``"N"``: the worker slots, ``"W"``: the plans'
+    points) of ``dtype``, starting at ``fill`` (a number, or the name of a config
+    attribute); ``optional``: a ``state_dict`` without it (an older one) loads, the field
+    at its initial value."""
+    return field(metadata={"shape": shape, "dtype": dtype, "fill": fill, "optional": optional})
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,6 +108,11 @@ class CrowdWorldState(WorldState):
         done: ``[B]`` bool, envs whose episode ended (frozen until reset).
         seed: ``[B]`` int64, each env's episode seed.
         needs_reset: ``[B]`` bool, envs never reset (or restored without a reset).
+        waypoints: ``[B, N, W, 2]`` each worker's plan on a site, the goals it takes in
+            turn (:mod:`casn_marl.behaviours`); W is 0 in the open world.
+        waypoint_count: ``[B, N]`` int64 plan lengths (0: no plan, the goal is fixed).
+        waypoint_index: ``[B, N]`` int64 the point of the plan that is the goal now.
+        waypoint_loop: ``[B, N]`` bool, plans walked again and again (shuttle, wander).
     """
 
     static: torch.Tensor = _tensor("N", dtype="bool", fill=False)
@@ -112,11 +120,18 @@ class CrowdWorldState(WorldState):
     done: torch.Tensor = _tensor(dtype="bool", fill=True)
     seed: torch.Tensor = _tensor(dtype="int64")
     needs_reset: torch.Tensor = _tensor(dtype="bool", fill=True)
+    waypoints: torch.Tensor = _tensor("N", "W", 2, optional=True)
+    waypoint_count: torch.Tensor = _tensor("N", dtype="int64", optional=True)
+    waypoint_index: torch.Tensor = _tensor("N", dtype="int64", optional=True)
+    waypoint_loop: torch.Tensor = _tensor("N", dtype="bool", fill=False, optional=True)
 
     @classmethod
-    def allocate(cls, batch_size: int, config, dtype, device) -> CrowdWorldState:
-        """The initial state of ``batch_size`` envs of ``config`` (float fields ``dtype``)."""
-        sizes = {"N": config.max_humans}
+    def allocate(
+        cls, batch_size: int, config, dtype, device, plan_width: int = 0
+    ) -> CrowdWorldState:
+        """The initial state of ``batch_size`` envs of ``config`` (float fields ``dtype``;
+        plans of ``plan_width`` points)."""
+        sizes = {"N": config.max_humans, "W": plan_width}
         tensors = {}
         for f in fields(cls):
             spec = f.metadata
@@ -130,6 +145,8 @@ class CrowdWorldState(WorldState):
 
 #: Every state tensor of a world, in ``state_dict`` order.
 STATE_FIELDS = tuple(f.name for f in fields(CrowdWorldState))
+#: The fields an older ``state_dict`` may lack (loaded at their initial values).
+OPTIONAL_STATE_FIELDS = tuple(f.name for f in fields(CrowdWorldState) if f.metadata["optional"])
 #: The fields of :class:`WorldState`.
 WORLD_STATE_FIELDS = tuple(f.name for f in fields(WorldState))
 #: The running episode sums (:class:`~casn_marl.metrics.EpisodeAccumulator`), saved under

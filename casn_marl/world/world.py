@@ -25,8 +25,10 @@ from ..metrics import EpisodeAccumulator
 from ..scenarios import layout_robot_start, sample_crowd
 from .bank import STATELESS_POLICIES, CrowdBank, banks_trajectories
 from .memo import TensorMemo
+from .plans import plan_width_of, write_plans
 from .rules import (
     Tables,
+    advance_waypoints,
     candidate_velocities,
     cap_worker_velocity,
     decode_action,
@@ -36,7 +38,14 @@ from .rules import (
     worker_step,
     world_step,
 )
-from .state import EPISODE_FIELDS, STATE_FIELDS, WORLD_STATE_FIELDS, CrowdWorldState, WorldState
+from .state import (
+    EPISODE_FIELDS,
+    OPTIONAL_STATE_FIELDS,
+    STATE_FIELDS,
+    WORLD_STATE_FIELDS,
+    CrowdWorldState,
+    WorldState,
+)
 
 __all__ = ["CrowdWorld", "StepResult"]
 
@@ -189,9 +198,12 @@ class CrowdWorld:
         )
         self.discomfort_factor = torch.tensor(config.discomfort_factor, **f)
         self.actions = action_table(config.kinematics, config.robot_v_pref, **f)
-        initial = CrowdWorldState.allocate(batch_size, config, dtype, self.device)
+        initial = CrowdWorldState.allocate(
+            batch_size, config, dtype, self.device, plan_width_of(config)
+        )
         for k in STATE_FIELDS:
             setattr(self, k, getattr(initial, k))
+        self._plans = False  # whether some worker may follow a plan (world/plans.py)
         self.episodes = EpisodeAccumulator(
             batch_size, self.device, dtype, config.gamma ** (config.time_step * config.robot_v_pref)
         )
@@ -256,6 +268,7 @@ class CrowdWorld:
             getattr(self, k)[env_ids] = getattr(crowd, k)
         self.velocity[env_ids] = 0
         self.reached[env_ids] = False
+        self._plans = write_plans(self, env_ids, crowd)
         if robot is None:
             f = dict(dtype=self.dtype, device=self.device)
             self.robot_position[env_ids] = torch.tensor(cfg.robot_start, **f)
@@ -334,10 +347,14 @@ class CrowdWorld:
         """
         owners = [(k, k, self) for k in STATE_FIELDS]
         owners += [(f"episode.{k}", k, self.episodes) for k in EPISODE_FIELDS]
+        # Fields an older state_dict lacks load at their initial values; plans of any W.
+        state = {k: torch.zeros_like(getattr(self, k)) for k in OPTIONAL_STATE_FIELDS} | dict(state)
         for key, name, owner in owners:
             if key not in state:
                 raise ValueError(f"state_dict: missing {key!r}")
             cur, new = getattr(owner, name), state[key]
+            if key == "waypoints" and isinstance(new, torch.Tensor) and new.dim() == 4:
+                cur = cur[:, :, :0].expand(*cur.shape[:2], new.shape[2], 2)
             if not isinstance(new, torch.Tensor) or new.shape != cur.shape:
                 shape = list(new.shape) if isinstance(new, torch.Tensor) else type(new).__name__
                 raise ValueError(
@@ -346,6 +363,7 @@ class CrowdWorld:
         for key, name, owner in owners:
             cur = getattr(owner, name)
             setattr(owner, name, state[key].to(device=cur.device, dtype=cur.dtype).clone())
+        self._plans = bool(self.waypoint_count.any())
         self._bank_chunk.fill_(-1)  # restored episodes move by the live policy
         self._bank_ids = set()
         if self.human_policy is not None:
@@ -539,9 +557,18 @@ class CrowdWorld:
             if not all_live:
                 new = torch.where(live.view(-1, *(1,) * (new.dim() - 1)), new, getattr(self, k))
             setattr(self, k, new)
+        final = None
+        if self._plans:  # workers at a point of their plan take the next one
+            goal, index, final, moved = advance_waypoints(
+                self.position, self.radius, self.goal, self.waypoints, self.waypoint_count,
+                self.waypoint_index, self.waypoint_loop, live,
+            )  # fmt: skip
+            if bool(moved.any()):  # else the goals keep their tensor (and the memos)
+                self.goal, self.waypoint_index = goal, index
         workers = worker_step(
-            before, self.position, self.velocity, step.separation, self.reached, live, self.config
-        )
+            before, self.position, self.velocity, step.separation, self.reached, live,
+            self.config, final,
+        )  # fmt: skip
         self.reached |= workers.at_goal
         terminated, truncated = ended(
             self.reached, self.active, collision, success, timeout, live, self.config
