@@ -37,7 +37,7 @@ DEFAULT_BEHAVIOURS = {"normal": "cross", "load_carrying": "shuttle", "in_activit
 #: Points a wandering worker walks between (besides its spot).
 WANDER_POINTS = 3
 #: A route's ``work_spots`` become spawn regions of this radius (m) around each spot.
-WORK_SPOT_RADIUS = 0.1
+WORK_SPOT_RADIUS = 0.2
 #: Defaults of a route's ``wander_radius`` (m) and ``wander_speed`` (m/s).
 WANDER_RADIUS = 0.5
 WANDER_SPEED = 0.3

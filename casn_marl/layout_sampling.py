@@ -35,6 +35,7 @@ __all__ = [
     "sample_robot",
     "clearance",
     "plan_width",
+    "behaviour_table",
     "worker_plans",
 ]
 
@@ -120,6 +121,7 @@ def sample_layout_crowd(
     robot_start: torch.Tensor | None = None,
     robot_goal: torch.Tensor | None = None,
     dtype: torch.dtype = torch.float32,
+    behaviours: torch.Tensor | None = None,
 ) -> LayoutCrowd:
     """Workers of ``E`` environments placed in the layout's routes (module docstring).
 
@@ -132,6 +134,9 @@ def sample_layout_crowd(
         robot_start, robot_goal: ``[E, 2]`` the robot's (the config's by default), which
             the workers' starts and goals keep clear of.
         dtype: floating dtype of the result.
+        behaviours: ``[3, Q]`` int64 what a worker of each type does on each route
+            (:func:`behaviour_table`), or None: workers that stand or wander take their
+            start as their goal (their work spot), as static ones do.
 
     Returns:
         a :class:`LayoutCrowd` with ``N = config.max_humans`` slots.
@@ -164,9 +169,10 @@ def sample_layout_crowd(
             robot_start[a : a + chunk],
             robot_goal[a : a + chunk],
             dtype,
+            behaviours,
         )  # fmt: skip
         for a in range(0, e, chunk)
-    ] or [_sample_chunk(t, config, seeds, n_humans, robot_start, robot_goal, dtype)]
+    ] or [_sample_chunk(t, config, seeds, n_humans, robot_start, robot_goal, dtype, behaviours)]
     crowd = Crowd(
         *(
             None
@@ -190,7 +196,9 @@ def _route_regions(t: LayoutTensors, role_of_route: int):
     return order, area
 
 
-def _sample_chunk(t, config, seeds, n_humans, robot_start, robot_goal, dtype) -> LayoutCrowd:
+def _sample_chunk(
+    t, config, seeds, n_humans, robot_start, robot_goal, dtype, behaviours=None
+) -> LayoutCrowd:
     """:func:`sample_layout_crowd` for one chunk of envs."""
     device, e, n = seeds.device, seeds.shape[0], config.max_humans
     active, worker_type, static, v_pref, radius, _ = crowd_attributes(
@@ -217,7 +225,11 @@ def _sample_chunk(t, config, seeds, n_humans, robot_start, robot_goal, dtype) ->
     goal_region = goal_idx[route].gather(-1, k[..., None])[..., 0]
     start = _in_region(t, spawn, u[..., 2], u[..., 3])  # [E, N, A, 2]
     goal = _in_region(t, goal_region, u[..., 5], u[..., 6])
-    goal = torch.where(static[..., None, None], start, goal)
+    stays = static[..., None]
+    if behaviours is not None:  # standing and wandering workers stay at their spot
+        kind = behaviours[worker_type[..., None], route]  # [E, N, A]
+        stays = stays | (kind == STAND) | (kind == WANDER)
+    goal = torch.where(stays[..., None], start, goal)
     r = radius[..., None]
     fits = (clearance(t, start) > r) & (clearance(t, goal) > r)  # [E, N, A]
 
@@ -273,6 +285,20 @@ def plan_width(layout: Layout) -> int:
     return max(2 * k + 2, WANDER_POINTS + 1)
 
 
+def behaviour_table(layout: Layout, config: CrowdConfig, device=None) -> torch.Tensor:
+    """``[3, Q]`` int64: the behaviour code (:data:`~casn_marl.behaviours.BEHAVIOURS`) of a
+    worker of each type on each route of ``layout``: ``config.worker_behaviour``'s for
+    its type, else the route's ``behaviour``, else the type's default."""
+    routes = [r for rs in layout.routes.values() for r in rs]
+    own = [-1 if r.behaviour is None else BEHAVIOURS.index(r.behaviour) for r in routes]
+    override, default = behaviour_codes(config.worker_behaviour)
+    table = [
+        [o if o >= 0 else (r if r >= 0 else d) for r in own]
+        for o, d in zip(override, default, strict=True)
+    ]
+    return torch.tensor(table, dtype=torch.int64, device=device).reshape(3, len(routes))
+
+
 def worker_plans(layout: Layout, config: CrowdConfig, seeds, placed: LayoutCrowd) -> Crowd:
     """The crowd of ``placed`` with each worker's behaviour (:mod:`casn_marl.behaviours`)
     made into a plan, a pure function of the seeds ``[E]`` and the config.
@@ -295,12 +321,7 @@ def worker_plans(layout: Layout, config: CrowdConfig, seeds, placed: LayoutCrowd
     routes = [r for rs in layout.routes.values() for r in rs]  # LayoutTensors' route order
     q = route.clamp_min(0)  # [E, N]
     per_route = lambda xs, **kw: torch.tensor(xs, device=device, **kw)[q]
-    own = per_route([-1 if r.behaviour is None else BEHAVIOURS.index(r.behaviour) for r in routes])
-    override, default = (
-        torch.tensor(x, device=device) for x in behaviour_codes(config.worker_behaviour)
-    )
-    kind = override[c.worker_type]
-    kind = torch.where(kind >= 0, kind, torch.where(own >= 0, own, default[c.worker_type]))
+    kind = behaviour_table(layout, config, device)[c.worker_type, q]
     kind = torch.where(c.active & ~c.static, kind, STAND)  # [E, N]
 
     # Every point a plan may take: the route's waypoints (K), the goal, the start, and

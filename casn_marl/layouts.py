@@ -27,7 +27,7 @@ weight = 1.0
 behaviour = "cross"               # optional: cross, shuttle, stand or wander (default
                                   # by type: casn_marl.behaviours.DEFAULT_BEHAVIOURS)
 
-[[workers.in_activity]]           # work spots stand for spawn and goal: discs of 0.1 m
+[[workers.in_activity]]           # work spots stand for spawn and goal: discs of 0.2 m
 work_spots = [[3.5, -2.0], [3.5, 2.0]]         # around each spot
 behaviour = "wander"              # wander_radius = 0.5 (m), wander_speed = 0.3 (m/s)
 ```

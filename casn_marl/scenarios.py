@@ -169,15 +169,16 @@ def sample_crowd(
     """
     seeds = seeds.to(torch.int64)
     if config.layout != "open":  # a site: its regions and obstacles place the crowd
-        from .layout_sampling import sample_layout_crowd, worker_plans
+        from .layout_sampling import behaviour_table, sample_layout_crowd, worker_plans
         from .layouts import load_layout
 
         layout = load_layout(config.layout)
         t = layout.cached_tensors(dtype, seeds.device)
         start, goal = layout_robot(t, config, seeds, dtype)
         placed = sample_layout_crowd(
-            t, config, seeds, n_humans, robot_start=start, robot_goal=goal, dtype=dtype
-        )
+            t, config, seeds, n_humans, robot_start=start, robot_goal=goal, dtype=dtype,
+            behaviours=behaviour_table(layout, config, seeds.device),
+        )  # fmt: skip
         return worker_plans(layout, config, seeds, placed)  # what each worker does there
     active, worker_type, static, v_pref, radius, still = crowd_attributes(
         config, seeds, n_humans, dtype
