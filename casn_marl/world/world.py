@@ -353,13 +353,12 @@ class CrowdWorld:
             if key not in state:
                 raise ValueError(f"state_dict: missing {key!r}")
             cur, new = getattr(owner, name), state[key]
+            need = list(cur.shape)
             if key == "waypoints" and isinstance(new, torch.Tensor) and new.dim() == 4:
-                cur = cur[:, :, :0].expand(*cur.shape[:2], new.shape[2], 2)
-            if not isinstance(new, torch.Tensor) or new.shape != cur.shape:
+                need[2] = new.shape[2]  # plans of any length
+            if not isinstance(new, torch.Tensor) or list(new.shape) != need:
                 shape = list(new.shape) if isinstance(new, torch.Tensor) else type(new).__name__
-                raise ValueError(
-                    f"state_dict: {key} has shape {shape}, this world needs {list(cur.shape)}"
-                )
+                raise ValueError(f"state_dict: {key} has shape {shape}, this world needs {need}")
         for key, name, owner in owners:
             cur = getattr(owner, name)
             setattr(owner, name, state[key].to(device=cur.device, dtype=cur.dtype).clone())
