@@ -15,7 +15,10 @@ import torch
 
 from ..config import CrowdConfig
 
-__all__ = ["plan_width_of", "write_plans"]
+__all__ = ["PLAN_FIELDS", "plan_width_of", "write_plans"]
+
+#: The plans' state fields (optional in a ``state_dict``: the open world saves none).
+PLAN_FIELDS = ("waypoints", "waypoint_count", "waypoint_index", "waypoint_loop")
 
 
 def plan_width_of(config: CrowdConfig) -> int:

@@ -25,7 +25,7 @@ from ..metrics import EpisodeAccumulator
 from ..scenarios import layout_robot_start, sample_crowd
 from .bank import STATELESS_POLICIES, CrowdBank, banks_trajectories
 from .memo import TensorMemo
-from .plans import plan_width_of, write_plans
+from .plans import PLAN_FIELDS, plan_width_of, write_plans
 from .rules import (
     Tables,
     advance_waypoints,
@@ -333,8 +333,11 @@ class CrowdWorld:
     # -- checkpoints ------------------------------------------------------------------------
     def state_dict(self) -> dict[str, torch.Tensor]:
         """Every state tensor (copies; :data:`~casn_marl.world.state.STATE_FIELDS`), and the
-        episode sums under ``episode.<name>``, for checkpoints."""
-        state = {k: getattr(self, k).clone() for k in STATE_FIELDS}
+        episode sums under ``episode.<name>``, for checkpoints. The workers' plans are
+        saved where the world has room for them (W > 0): the open world's keys are those
+        of older checkpoints."""
+        skip = () if self.waypoints.shape[2] else PLAN_FIELDS
+        state = {k: getattr(self, k).clone() for k in STATE_FIELDS if k not in skip}
         state.update({f"episode.{k}": getattr(self.episodes, k).clone() for k in EPISODE_FIELDS})
         return state
 
