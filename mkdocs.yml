@@ -105,6 +105,7 @@ nav:
       - casn_marl.world.host: api/world_host.md
       - casn_marl.world.bank: api/world_bank.md
       - casn_marl.world.memo: api/world_memo.md
+      - casn_marl.world.plans: api/world_plans.md
       - casn_marl.config: api/config.md
       - casn_marl.checks: api/checks.md
       - casn_marl.worker_types: api/worker_types.md
@@ -119,6 +120,7 @@ nav:
       - casn_marl.orca_obstacles: api/orca_obstacles.md
       - casn_marl.layouts: api/layouts.md
       - casn_marl.layout_sampling: api/layout_sampling.md
+      - casn_marl.behaviours: api/behaviours.md
       - casn_marl.metrics: api/metrics.md
       - casn_marl.observations: api/observations.md
       - casn_marl.pettingzoo_env: api/pettingzoo_env.md
