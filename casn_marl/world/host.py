@@ -11,8 +11,9 @@ other method is the torch world's.
 
 The PettingZoo and Gymnasium views and ``CASNEnv`` build a ``HostCrowdWorld``; it steps on
 the host when :attr:`~HostCrowdWorld.host_step` is true (by default for one env on the
-CPU in float32 or float64), and on torch otherwise (a batch, a finished env, a GPU, a
-site whose workers follow plans: :mod:`casn_marl.world.plans`).
+CPU in float32 or float64), and on torch otherwise (a batch, a finished env, a GPU). The
+workers' plans (:mod:`casn_marl.world.plans`) advance by the torch rule on tensors that
+share the host arrays' memory.
 """
 
 from __future__ import annotations
@@ -24,7 +25,14 @@ import torch
 
 from ..arrays import NUMPY, TORCH
 from .bank import banks_trajectories
-from .rules import Tables, observe_robot, observe_workers, worker_step, world_step
+from .rules import (
+    Tables,
+    advance_waypoints,
+    observe_robot,
+    observe_workers,
+    worker_step,
+    world_step,
+)
 from .state import WORLD_STATE_FIELDS, WorldState
 from .world import CrowdWorld, StepResult, _worker_info, ended
 
@@ -93,7 +101,7 @@ class HostCrowdWorld(CrowdWorld):
     def step(self, robot_action, worker_velocity=None, worker_override=None) -> StepResult:
         """:meth:`CrowdWorld.step <casn_marl.world.CrowdWorld.step>`, on numpy views when
         :attr:`host_step` and every env is live (else the torch step)."""
-        if not self.host_step or self._plans:  # workers' plans advance on the torch step
+        if not self.host_step:
             return super().step(robot_action, worker_velocity, worker_override)
         done = self._host("done")
         if bool(self._host("needs_reset").any()) or bool(done.any()):
@@ -121,8 +129,17 @@ class HostCrowdWorld(CrowdWorld):
         else:
             self._set_host("velocity", command)
         reached = self._host("reached")
+        final = None
+        if self._plans:  # the torch world's goal switch, on tensors sharing these arrays
+            goal, index, final, moved = advance_waypoints(
+                self.position, self.radius, self.goal, self.waypoints, self.waypoint_count,
+                self.waypoint_index, self.waypoint_loop, torch.from_numpy(live),
+            )  # fmt: skip
+            if bool(moved.any()):
+                self.goal, self.waypoint_index = goal, index
+            final = final.numpy()
         workers = worker_step(
-            state, new.position, velocity, step.separation, reached, live, self.config
+            state, new.position, velocity, step.separation, reached, live, self.config, final
         )
         reached |= workers.at_goal  # in place: the tensor's memory
         timeout, collision, success = step.outcome

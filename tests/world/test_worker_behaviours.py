@@ -318,3 +318,26 @@ def test_orca_and_rvo2_agree_over_whole_episodes_on_site_with_behaviours_on():
     assert bool((idx > 0).any())  # goals switched along the way
     assert torch.equal(idx, ref_idx)
     assert float((ours - ref).abs().amax()) <= 1e-4
+
+
+def test_the_host_step_ends_one_way_plans_as_the_torch_world_does():
+    config = CrowdConfig(
+        n_humans=4, layout="site", type_mix=(0.3, 0.7, 0.0), episode_end="workers",
+        worker_behaviour={"load_carrying": "cross"}, worker_reward="progress",
+    )  # fmt: skip
+    host, torch_world = HostCrowdWorld(config, 1), CrowdWorld(config, 1)
+    assert host.host_step
+    for w in (host, torch_world):
+        w.reset(torch.tensor([2]))
+    rewards = []
+    for _ in range(120):
+        a = host.step(torch.zeros(1, dtype=torch.int64))
+        b = torch_world.step(torch.zeros(1, dtype=torch.int64))
+        assert torch.equal(a.worker_reward, b.worker_reward)
+        assert torch.equal(a.worker_terminated, b.worker_terminated)
+        rewards.append(a.worker_reward)
+        if bool(b.done.all()):
+            break
+    assert torch.equal(host.position, torch_world.position)
+    assert torch.equal(host.waypoint_index, torch_world.waypoint_index)
+    assert bool(torch_world.reached.any())
