@@ -227,7 +227,9 @@ class CrowdConfig:
             routes: ``{"in_activity": "wander", "load_carrying": "cross"}`` (types
             ``normal``, ``load_carrying``, ``in_activity``; behaviours ``cross``,
             ``shuttle``, ``stand``, ``wander``: :mod:`casn_marl.behaviours`). None (the
-            default): each route's ``behaviour``, else the type's default.
+            default): each route's ``behaviour``, else the type's default. Under
+            ``episode_end="workers"`` a worker with a plan is done at its last point
+            only: a shuttling or wandering one never is (its episode ends at the timeout).
 
     Every number is bounded by its physical range in :data:`LIMITS`: coordinates within
     1 km of the origin, sizes up to 1 km, radii and zones up to 10 m, speeds up to 10 m/s,

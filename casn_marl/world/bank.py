@@ -5,8 +5,9 @@ stateless built-in policy moves independently of the robot: its whole trajectory
 function of the episode seed and the config. A :class:`CrowdBank` therefore samples the
 crowds of the seeds a view will play next (:meth:`CrowdWorld.prefetch
 <casn_marl.world.CrowdWorld.prefetch>`) and simulates them block by block, as one batch,
-with the very functions the live step calls: the world's human policy, its velocity cap
-and its position update. Every row is computed independently of the others (the batched
+with the very functions the live step calls: the world's human policy, its velocity cap,
+its position update and its goal switch (the workers' plans on a site:
+:func:`~casn_marl.world.rules.advance_waypoints`). Every row is computed independently of the others (the batched
 ORCA is elementwise over agents), so a banked command has the bits of the live one; the
 tests pin this.
 

@@ -161,7 +161,9 @@ class CrowdWorld:
     ``robot_velocity [B, 2]``, ``robot_goal [B, 2]``, ``robot_heading [B]``,
     ``robot_radius [B]``, ``position/velocity/goal [B, N, 2]``, ``radius/v_pref [B, N]``,
     ``worker_type [B, N]``, ``active/static/reached [B, N]``, ``time [B]``, ``done [B]``,
-    ``seed [B]``, ``needs_reset [B]``. The constant tables are ``zones``,
+    ``seed [B]``, ``needs_reset [B]``, and the workers' plans ``waypoints [B, N, W, 2]``,
+    ``waypoint_count/waypoint_index [B, N]``, ``waypoint_loop [B, N]``
+    (:mod:`casn_marl.world.plans`). The constant tables are ``zones``,
     ``reward_zones``, ``discomfort_factor`` and ``actions`` (:class:`~casn_marl.world.rules.Tables`).
     """
 
