@@ -341,3 +341,19 @@ def test_the_host_step_ends_one_way_plans_as_the_torch_world_does():
     assert torch.equal(host.position, torch_world.position)
     assert torch.equal(host.waypoint_index, torch_world.waypoint_index)
     assert bool(torch_world.reached.any())
+
+
+@pytest.mark.parametrize(
+    ("value", "match"),
+    [
+        ("wander", r"worker_behaviour: expected a table of worker type -> behaviour"),
+        ({"forklift": "cross"}, r"worker_behaviour\.forklift: unknown worker type"),
+        ({"normal": "run"}, r"worker_behaviour\.normal: unknown behaviour 'run'"),
+    ],
+)
+def test_bad_worker_behaviours_name_the_field(value, match):
+    with pytest.raises(ValueError, match=match):
+        CrowdConfig(layout="site", worker_behaviour=value)
+    config = CrowdConfig(worker_behaviour={"in_activity": "wander", "normal": "cross"})
+    assert config.worker_behaviour == {"normal": "cross", "in_activity": "wander"}
+    assert config.replace(n_humans=3).worker_behaviour == config.worker_behaviour
