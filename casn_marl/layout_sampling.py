@@ -328,7 +328,11 @@ def worker_plans(layout: Layout, config: CrowdConfig, seeds, placed: LayoutCrowd
     # the wander points; each plan is a row of indices into them.
     k_max = t.waypoints.shape[1]
     k = t.waypoint_count[q][..., None]  # [E, N, 1]
-    wander = _wander_points(t, seeds, c, per_route([r.wander_radius for r in routes], dtype=dtype))
+    if bool((kind == WANDER).any()):
+        reach = per_route([r.wander_radius for r in routes], dtype=dtype)
+        wander = _wander_points(t, seeds, c, reach)
+    else:  # nobody wanders: no candidates to test against the obstacles
+        wander = c.position[:, :, None].expand(-1, -1, WANDER_POINTS, -1)
     points = torch.cat([t.waypoints[q], c.goal[:, :, None], c.position[:, :, None], wander], 2)
     goal_at, start_at = k_max, k_max + 1
     j = torch.arange(plan_width(layout), device=device)  # [W]

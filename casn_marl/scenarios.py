@@ -590,6 +590,8 @@ def given_crowds(
     )
     # The bounds keep every value finite in float32; this holds them to it in ``dtype``.
     for name, value in (*vars(crowd).items(), *vars(start).items()):
+        if value is None:  # a given crowd carries no plans
+            continue
         if value.is_floating_point() and not bool(torch.isfinite(value).all()):
             raise ValueError(f"crowds: a {name} is not finite in {dtype}")
     return crowd, start
