@@ -10,6 +10,7 @@ from os import PathLike, fspath
 
 import numpy as np
 
+from .behaviours import check_worker_behaviour
 from .checks import Apply, Bool, Count, OneOf, Optional, Real, check, is_int, is_real, validate
 from .worker_types import DEFAULT_ZONES
 
@@ -226,6 +227,13 @@ class CrowdConfig:
             (:mod:`casn_marl.world.equipment`): eq. 4 penalises the robot inside it as
             inside a worker's zone, and the ``*_equipment`` metrics count it (1.0 m).
         equipment_discomfort_factor: f of eq. 4 for the equipment's zone (2.5).
+        worker_behaviour: on a site, what each worker type does, overriding the layout's
+            routes: ``{"in_activity": "wander", "load_carrying": "cross"}`` (types
+            ``normal``, ``load_carrying``, ``in_activity``; behaviours ``cross``,
+            ``shuttle``, ``stand``, ``wander``: :mod:`casn_marl.behaviours`). None (the
+            default): each route's ``behaviour``, else the type's default. Under
+            ``episode_end="workers"`` a worker with a plan is done at its last point
+            only: a shuttling or wandering one never is (its episode ends at the timeout).
 
     Every number is bounded by its physical range in :data:`LIMITS`: coordinates within
     1 km of the origin, sizes up to 1 km, radii and zones up to 10 m, speeds up to 10 m/s,
@@ -281,6 +289,9 @@ class CrowdConfig:
     layout: str = _spec("open", Apply(_layout_spec))
     equipment_zone: float = _spec(1.0, _MARGIN)
     equipment_discomfort_factor: float = _spec(2.5, _WEIGHT)
+    worker_behaviour: Mapping[str, str] | None = _spec(
+        None, Optional(Apply(check_worker_behaviour))
+    )
     extra: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:

@@ -3,9 +3,26 @@ the library's own clearance code), whole episodes of a world."""
 
 from __future__ import annotations
 
+import functools
+import re
+import tempfile
+from pathlib import Path
+
 import torch
 
-from casn_marl.layouts import inside_obstacles
+from casn_marl.layouts import LAYOUT_DIR, inside_obstacles
+
+
+@functools.cache
+def site_without_equipment() -> str:
+    """The path of the shipped ``site`` layout without its moving equipment (a copy in a
+    temporary directory): for tests of the workers alone, whom the vehicles would push."""
+    text = (LAYOUT_DIR / "site.toml").read_text()
+    text, count = re.subn(r"\[\[equipment\]\].*?\n\n", "", text, flags=re.S)
+    assert count == 2 and "[[equipment]]" not in text
+    path = Path(tempfile.mkdtemp(prefix="casn-site-")) / "site_without_equipment.toml"
+    path.write_text(text)
+    return str(path)
 
 
 def edge_distance(polygons, pts: torch.Tensor) -> torch.Tensor:

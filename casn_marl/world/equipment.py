@@ -54,14 +54,14 @@ _S_EQUIPMENT = 21
 
 
 class EquipmentTensors(NamedTuple):
-    """A layout's vehicles as tensors, ``Q`` vehicles, routes padded to ``W`` legs.
+    """A layout's vehicles as tensors, ``Q`` vehicles, routes padded to ``L`` legs.
 
     Attributes:
         radius, speed: ``[Q]`` m, m/s.
         start_offset: ``[Q]`` m along the loop at time 0; random_start: ``[Q]`` bool.
         loop: ``[Q]`` each loop's length (m).
-        leg_start: ``[Q, W, 2]`` each leg's first point; leg: ``[Q, W, 2]`` its vector.
-        leg_arc: ``[Q, W]`` metres along the loop where each leg starts (inf past the
+        leg_start: ``[Q, L, 2]`` each leg's first point; leg: ``[Q, L, 2]`` its vector.
+        leg_arc: ``[Q, L]`` metres along the loop where each leg starts (inf past the
             vehicle's legs).
     """
 
@@ -84,7 +84,7 @@ def _layout(config):
 
 
 def equipment_slots(config) -> tuple[int, int]:
-    """``(Q, W)``: the vehicles of ``config``'s layout and their most route legs (0, 0
+    """``(Q, L)``: the vehicles of ``config``'s layout and their most route legs (0, 0
     without equipment)."""
     layout = _layout(config)
     if layout is None or not layout.equipment:

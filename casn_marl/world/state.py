@@ -13,9 +13,10 @@ Three dataclasses share the field declarations by inheritance:
 the robot's position, velocity and radius and the crowd's settings.
 
 Each field carries its shape after ``[B]`` (``()``, ``(2,)``, ``("N",)`` or
-``("N", 2)``; ``"Q"``: the equipment slots, ``"W"``: their route legs, see
-:mod:`casn_marl.world.equipment`), its dtype (``"float"``: the world's) and its initial value (a number, or
-the name of a :class:`~casn_marl.config.CrowdConfig` attribute) in its metadata.
+``("N", 2)``; ``"W"``: the plans' points, ``"Q"``: the equipment slots, ``"L"``: their
+route legs, see :mod:`casn_marl.world.equipment`), its dtype (``"float"``: the world's)
+and its initial value (a number, or the name of a :class:`~casn_marl.config.CrowdConfig`
+attribute) in its metadata.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ __all__ = [
     "WorldState",
     "CrowdWorldState",
     "STATE_FIELDS",
+    "OPTIONAL_STATE_FIELDS",
     "WORLD_STATE_FIELDS",
     "EPISODE_FIELDS",
     "EQUIPMENT_STATE_KEYS",
@@ -39,10 +41,12 @@ __all__ = [
 _DTYPES = {"float": None, "int64": torch.int64, "bool": torch.bool}
 
 
-def _tensor(*shape, dtype: str = "float", fill: float | bool | str = 0):
-    """A state field: ``[B, *shape]`` (``"N"``: the worker slots) of ``dtype``, starting
-    at ``fill`` (a number, or the name of a config attribute)."""
-    return field(metadata={"shape": shape, "dtype": dtype, "fill": fill})
+def _tensor(*shape, dtype: str = "float", fill: float | bool | str = 0, optional: bool = False):
+    """A state field: ``[B, *shape]`` (``"N"``: the worker slots, ``"W"``: the plans'
+    points) of ``dtype``, starting at ``fill`` (a number, or the name of a config
+    attribute); ``optional``: a ``state_dict`` without it (an older one) loads, the field
+    at its initial value."""
+    return field(metadata={"shape": shape, "dtype": dtype, "fill": fill, "optional": optional})
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,9 +123,14 @@ class CrowdWorldState(WorldState):
         needs_reset: ``[B]`` bool, envs never reset (or restored without a reset).
         equipment_speed, equipment_loop, equipment_phase: ``[B, Q]`` each vehicle's speed
             (m/s), loop length (m) and metres along the loop at time 0.
-        equipment_leg_start, equipment_leg: ``[B, Q, W, 2]`` each route leg's first point
-            and vector; equipment_leg_arc: ``[B, Q, W]`` where along the loop each leg
+        equipment_leg_start, equipment_leg: ``[B, Q, L, 2]`` each route leg's first point
+            and vector; equipment_leg_arc: ``[B, Q, L]`` where along the loop each leg
             starts (inf past the route).
+        waypoints: ``[B, N, W, 2]`` each worker's plan on a site, the goals it takes in
+            turn (:mod:`casn_marl.behaviours`); W is 0 in the open world.
+        waypoint_count: ``[B, N]`` int64 plan lengths (0: no plan, the goal is fixed).
+        waypoint_index: ``[B, N]`` int64 the point of the plan that is the goal now.
+        waypoint_loop: ``[B, N]`` bool, plans walked again and again (shuttle, wander).
     """
 
     static: torch.Tensor = _tensor("N", dtype="bool", fill=False)
@@ -133,17 +142,28 @@ class CrowdWorldState(WorldState):
     equipment_speed: torch.Tensor = _tensor("Q")
     equipment_loop: torch.Tensor = _tensor("Q", fill=1)
     equipment_phase: torch.Tensor = _tensor("Q")
-    equipment_leg_start: torch.Tensor = _tensor("Q", "W", 2)
-    equipment_leg: torch.Tensor = _tensor("Q", "W", 2)
-    equipment_leg_arc: torch.Tensor = _tensor("Q", "W", fill=float("inf"))
+    equipment_leg_start: torch.Tensor = _tensor("Q", "L", 2)
+    equipment_leg: torch.Tensor = _tensor("Q", "L", 2)
+    equipment_leg_arc: torch.Tensor = _tensor("Q", "L", fill=float("inf"))
+    waypoints: torch.Tensor = _tensor("N", "W", 2, optional=True)
+    waypoint_count: torch.Tensor = _tensor("N", dtype="int64", optional=True)
+    waypoint_index: torch.Tensor = _tensor("N", dtype="int64", optional=True)
+    waypoint_loop: torch.Tensor = _tensor("N", dtype="bool", fill=False, optional=True)
 
     @classmethod
     def allocate(
-        cls, batch_size: int, config, dtype, device, equipment: tuple[int, int] = (0, 0)
+        cls,
+        batch_size: int,
+        config,
+        dtype,
+        device,
+        plan_width: int = 0,
+        equipment: tuple[int, int] = (0, 0),
     ) -> CrowdWorldState:
-        """The initial state of ``batch_size`` envs of ``config`` (float fields ``dtype``),
-        with ``equipment = (Q, W)`` equipment slots of W route points."""
-        sizes = {"N": config.max_humans, "Q": equipment[0], "W": equipment[1]}
+        """The initial state of ``batch_size`` envs of ``config`` (float fields ``dtype``;
+        plans of ``plan_width`` points; ``equipment = (Q, L)`` equipment slots of routes of
+        L legs)."""
+        sizes = {"N": config.max_humans, "W": plan_width, "Q": equipment[0], "L": equipment[1]}
         tensors = {}
         for f in fields(cls):
             spec = f.metadata
@@ -157,6 +177,8 @@ class CrowdWorldState(WorldState):
 
 #: Every state tensor of a world, in ``state_dict`` order.
 STATE_FIELDS = tuple(f.name for f in fields(CrowdWorldState))
+#: The fields an older ``state_dict`` may lack (loaded at their initial values).
+OPTIONAL_STATE_FIELDS = tuple(f.name for f in fields(CrowdWorldState) if f.metadata["optional"])
 #: The fields of :class:`WorldState`.
 WORLD_STATE_FIELDS = tuple(f.name for f in fields(WorldState))
 #: The running episode sums (:class:`~casn_marl.metrics.EpisodeAccumulator`), saved under

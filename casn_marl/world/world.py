@@ -26,8 +26,10 @@ from ..scenarios import layout_robot_start, sample_crowd
 from .bank import STATELESS_POLICIES, CrowdBank, banks_trajectories
 from .equipment import EQUIPMENT_INFO_KEYS, equipment_motion, equipment_slots, place_equipment
 from .memo import TensorMemo
+from .plans import PLAN_FIELDS, plan_width_of, write_plans
 from .rules import (
     Tables,
+    advance_waypoints,
     candidate_velocities,
     cap_worker_velocity,
     decode_action,
@@ -40,6 +42,7 @@ from .rules import (
 from .state import (
     EPISODE_FIELDS,
     EQUIPMENT_STATE_KEYS,
+    OPTIONAL_STATE_FIELDS,
     STATE_FIELDS,
     WORLD_STATE_FIELDS,
     CrowdWorldState,
@@ -163,7 +166,9 @@ class CrowdWorld:
     ``robot_velocity [B, 2]``, ``robot_goal [B, 2]``, ``robot_heading [B]``,
     ``robot_radius [B]``, ``position/velocity/goal [B, N, 2]``, ``radius/v_pref [B, N]``,
     ``worker_type [B, N]``, ``active/static/reached [B, N]``, ``time [B]``, ``done [B]``,
-    ``seed [B]``, ``needs_reset [B]``. The constant tables are ``zones``,
+    ``seed [B]``, ``needs_reset [B]``, and the workers' plans ``waypoints [B, N, W, 2]``,
+    ``waypoint_count/waypoint_index [B, N]``, ``waypoint_loop [B, N]``
+    (:mod:`casn_marl.world.plans`). The constant tables are ``zones``,
     ``reward_zones``, ``discomfort_factor`` and ``actions`` (:class:`~casn_marl.world.rules.Tables`).
     """
 
@@ -201,10 +206,11 @@ class CrowdWorld:
         self.discomfort_factor = torch.tensor(config.discomfort_factor, **f)
         self.actions = action_table(config.kinematics, config.robot_v_pref, **f)
         initial = CrowdWorldState.allocate(
-            batch_size, config, dtype, self.device, equipment_slots(config)
+            batch_size, config, dtype, self.device, plan_width_of(config), equipment_slots(config)
         )
         for k in STATE_FIELDS:
             setattr(self, k, getattr(initial, k))
+        self._plans = False  # whether some worker may follow a plan (world/plans.py)
         self.episodes = EpisodeAccumulator(
             batch_size, self.device, dtype, config.gamma ** (config.time_step * config.robot_v_pref)
         )
@@ -269,6 +275,7 @@ class CrowdWorld:
             getattr(self, k)[env_ids] = getattr(crowd, k)
         self.velocity[env_ids] = 0
         self.reached[env_ids] = False
+        self._plans = write_plans(self, env_ids, crowd)
         if robot is None:
             f = dict(dtype=self.dtype, device=self.device)
             self.robot_position[env_ids] = torch.tensor(cfg.robot_start, **f)
@@ -334,10 +341,12 @@ class CrowdWorld:
     # -- checkpoints ------------------------------------------------------------------------
     def state_dict(self) -> dict[str, torch.Tensor]:
         """Every state tensor (copies; :data:`~casn_marl.world.state.STATE_FIELDS`), and the
-        episode sums under ``episode.<name>``, for checkpoints; a world without equipment
-        leaves out the equipment's (:data:`~casn_marl.world.state.EQUIPMENT_STATE_KEYS`), so
-        its checkpoints keep their format."""
-        state = {k: getattr(self, k).clone() for k in STATE_FIELDS}
+        episode sums under ``episode.<name>``, for checkpoints. The workers' plans are
+        saved where the world has room for them (W > 0), the equipment's where it has
+        equipment slots (:data:`~casn_marl.world.state.EQUIPMENT_STATE_KEYS`): the open
+        world's keys are those of older checkpoints."""
+        skip = () if self.waypoints.shape[2] else PLAN_FIELDS
+        state = {k: getattr(self, k).clone() for k in STATE_FIELDS if k not in skip}
         state.update({f"episode.{k}": getattr(self.episodes, k).clone() for k in EPISODE_FIELDS})
         if self.equipment_radius.shape[1] == 0:
             for k in EQUIPMENT_STATE_KEYS:
@@ -358,18 +367,22 @@ class CrowdWorld:
             for key, name, owner in owners:
                 if key in EQUIPMENT_STATE_KEYS and key not in state:
                     state[key] = torch.zeros_like(getattr(owner, name))
+        # Fields an older state_dict lacks load at their initial values; plans of any W.
+        state = {k: torch.zeros_like(getattr(self, k)) for k in OPTIONAL_STATE_FIELDS} | dict(state)
         for key, name, owner in owners:
             if key not in state:
                 raise ValueError(f"state_dict: missing {key!r}")
             cur, new = getattr(owner, name), state[key]
-            if not isinstance(new, torch.Tensor) or new.shape != cur.shape:
+            need = list(cur.shape)
+            if key == "waypoints" and isinstance(new, torch.Tensor) and new.dim() == 4:
+                need[2] = new.shape[2]  # plans of any length
+            if not isinstance(new, torch.Tensor) or list(new.shape) != need:
                 shape = list(new.shape) if isinstance(new, torch.Tensor) else type(new).__name__
-                raise ValueError(
-                    f"state_dict: {key} has shape {shape}, this world needs {list(cur.shape)}"
-                )
+                raise ValueError(f"state_dict: {key} has shape {shape}, this world needs {need}")
         for key, name, owner in owners:
             cur = getattr(owner, name)
             setattr(owner, name, state[key].to(device=cur.device, dtype=cur.dtype).clone())
+        self._plans = bool(self.waypoint_count.any())
         self._bank_chunk.fill_(-1)  # restored episodes move by the live policy
         self._bank_ids = set()
         if self.human_policy is not None:
@@ -565,9 +578,18 @@ class CrowdWorld:
             setattr(self, k, new)
         if self.equipment_radius.shape[1]:  # the vehicles' exact point of their loop
             self.equipment_position, self.equipment_velocity = equipment_motion(self, self.time)
+        final = None
+        if self._plans:  # workers at a point of their plan take the next one
+            goal, index, final, moved = advance_waypoints(
+                self.position, self.radius, self.goal, self.waypoints, self.waypoint_count,
+                self.waypoint_index, self.waypoint_loop, live,
+            )  # fmt: skip
+            if bool(moved.any()):  # else the goals keep their tensor (and the memos)
+                self.goal, self.waypoint_index = goal, index
         workers = worker_step(
-            before, self.position, self.velocity, step.separation, self.reached, live, self.config
-        )
+            before, self.position, self.velocity, step.separation, self.reached, live,
+            self.config, final,
+        )  # fmt: skip
         self.reached |= workers.at_goal
         terminated, truncated = ended(
             self.reached, self.active, collision, success, timeout, live, self.config
