@@ -284,6 +284,12 @@ def save_policy(path: Path, cfg, env, actor) -> Path:
         "state_dict": actor.state_dict(),
         "run": json.dumps(cfg.to_dict()),
     }
+    from .observations import extra_row_keys
+
+    obs = env.observation_spec["robot", "observation"]
+    extra = extra_row_keys(obs.keys()) if hasattr(obs, "keys") else ()
+    if extra:  # the moving equipment's rows, read beside the workers'
+        blob["extra_rows"] = list(extra)
     return save_checkpoint(path, blob)
 
 
@@ -424,12 +430,13 @@ def _policy_actor(path: Path, blob: dict):
 
     spec = Composite(robot=Composite(action=Categorical(81, shape=(1,)), shape=(1,)))
     k = worker_row_dim(bool(blob.get("observe_worker_type", True)))
+    extra = tuple(blob.get("extra_rows", ()))  # the row groups it read beside the workers'
     if blob["learner"] == "dqn":
-        actor = make_qvalue_actor(spec, worker_dim=k)
+        actor = make_qvalue_actor(spec, worker_dim=k, extra=extra)
     elif blob["learner"] in ("value", "sarl"):
-        actor = make_value_module(worker_dim=k)
+        actor = make_value_module(worker_dim=k, extra=extra)
     else:
-        actor = make_categorical_actor(spec, worker_dim=k)
+        actor = make_categorical_actor(spec, worker_dim=k, extra=extra)
     try:
         actor.load_state_dict(blob["state_dict"])
     except (RuntimeError, KeyError, TypeError) as exc:

@@ -9,7 +9,14 @@ from ..curriculum import DensityCurriculum
 from ..shipped import shipped_file
 from .base import TrainConfig, episode_seed_base, world_settings
 
-__all__ = ["ROBOT_KEYS", "load_curriculum", "make_env", "actor_critic_for", "check_crowds_fit"]
+__all__ = [
+    "ROBOT_KEYS",
+    "load_curriculum",
+    "make_env",
+    "actor_critic_for",
+    "extra_row_keys_of",
+    "check_crowds_fit",
+]
 
 #: The robot group's keys of TorchRL's losses (log-probs are per group in TorchRL 0.15).
 ROBOT_KEYS = dict(
@@ -68,15 +75,29 @@ def make_env(
     )
 
 
+def extra_row_keys_of(env) -> tuple[str, ...]:
+    """The optional row groups' keys of ``env``'s robot observation (the moving equipment's
+    rows on a site with vehicles; :func:`~casn_marl.observations.extra_row_keys`), which
+    its networks read beside the worker rows; none in flat mode or in the open world."""
+    from torchrl.data import Composite
+
+    from ..observations import extra_row_keys
+
+    obs = env.observation_spec["robot", "observation"]
+    return extra_row_keys(obs.keys()) if isinstance(obs, Composite) else ()
+
+
 def actor_critic_for(env):
     """The policy learners' categorical actor and critic
-    (:func:`~casn_marl.models.make_actor_critic`) for ``env``'s action spec and worker rows,
-    on its device."""
+    (:func:`~casn_marl.models.make_actor_critic`) for ``env``'s action spec and worker rows
+    (and its extra row groups, :func:`extra_row_keys_of`), on its device."""
     from ..models import make_actor_critic
     from ..world import worker_row_dim
 
     actor, critic = make_actor_critic(
-        env.full_action_spec_unbatched, worker_dim=worker_row_dim(env.config.observe_worker_type)
+        env.full_action_spec_unbatched,
+        worker_dim=worker_row_dim(env.config.observe_worker_type),
+        extra=extra_row_keys_of(env),
     )
     return actor.to(env.device), critic.to(env.device)
 

@@ -255,7 +255,7 @@ def pretrain_value(value: TensorDictModuleBase, demos: TensorDict, **settings) -
     Returns:
         The mean loss of each epoch.
     """
-    obs_keys = observation_keys()
+    obs_keys = [k for k in value.in_keys if k[0] == "robot"] or observation_keys()
 
     def loss_fn(batch):
         target = batch.get(("robot", "mc_return"))

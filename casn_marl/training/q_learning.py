@@ -25,7 +25,7 @@ from ..checks import Bool, Float, OneOf, Positive, check
 from ..models import make_qvalue_actor
 from ..world import worker_row_dim
 from .base import TrainConfig, step_discount
-from .envs import ROBOT_KEYS, make_env
+from .envs import ROBOT_KEYS, extra_row_keys_of, make_env
 from .imitation import demonstrations_for, pretrain_q
 from .loop import Loop
 from .rundir import RunDir
@@ -81,7 +81,9 @@ def train(cfg: DQNConfig, run: RunDir, state: dict | None = None, progress: bool
     env = make_env(cfg)
     action_spec = env.full_action_spec_unbatched
     actor = make_qvalue_actor(
-        action_spec, worker_dim=worker_row_dim(env.config.observe_worker_type)
+        action_spec,
+        worker_dim=worker_row_dim(env.config.observe_worker_type),
+        extra=extra_row_keys_of(env),
     )
     actor = actor.to(env.device)
     egreedy = EGreedyModule(

@@ -44,9 +44,10 @@ from torchrl.objectives import HardUpdate, LossModule
 from ..algorithms.sarl import TERMINAL_SCORES, CompiledValue, sarl_lookahead, sarl_value_target
 from ..checks import Bool, ConfigError, Float, OneOf, Positive, check
 from ..models import make_value_module, observation_keys
+from ..observations import extra_row_keys
 from ..world import worker_row_dim
 from .base import MAX_BATCH, TrainConfig
-from .envs import make_env
+from .envs import extra_row_keys_of, make_env
 from .imitation import demonstrations_for, pretrain_value
 from .loop import Loop
 from .rundir import RunDir
@@ -261,7 +262,10 @@ class SARLValueLoss(LossModule):
     def __init__(self, value_network: TensorDictModuleBase, group: str = "robot"):
         super().__init__()
         self.convert_to_functional(value_network, "value_network", create_target_params=True)
-        self.observation_keys = observation_keys(group)
+        # The network's own keys: the three of every world, and any extra row groups.
+        self.observation_keys = [k for k in value_network.in_keys if k[0] == group]
+        if not self.observation_keys:
+            self.observation_keys = observation_keys(group)
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass  # no value estimator: the targets are stored with the data
@@ -370,7 +374,8 @@ class SARLMemory:
     def value_targets(self, transitions: TensorDictBase) -> torch.Tensor:
         """``[M, 1]`` TD targets of flat transitions ``[M]``, with the current target net."""
         nxt = transitions.get("next").get("robot").get("observation")
-        observation = {k: nxt.get(k) for k in ("robot_state", "workers", "worker_mask")}
+        names = ("robot_state", "workers", "worker_mask", *extra_row_keys(nxt.keys()))
+        observation = {k: nxt.get(k) for k in names}
         terminal = transitions.get(("next", "robot", "terminated"))[..., 0]
         if self.timeout_target == "zero":
             terminal = terminal | transitions.get(("next", "truncated")).reshape(terminal.shape)
@@ -418,7 +423,9 @@ def train(cfg: ValueConfig, run: RunDir, state: dict | None = None, progress: bo
     t0 = time.time()
     torch.manual_seed(cfg.seed)
     env = make_env(cfg)
-    value = make_value_module(worker_dim=worker_row_dim(env.config.observe_worker_type))
+    value = make_value_module(
+        worker_dim=worker_row_dim(env.config.observe_worker_type), extra=extra_row_keys_of(env)
+    )
     value = value.to(env.device)
     policy = SARLLookaheadPolicy(
         env,
