@@ -146,7 +146,10 @@ class ORCAPolicy(HumanPolicy):
             obstacles=self.obstacle_set(pos.dtype, pos.device, cfg),
             time_horizon_obst=self.time_horizon_obst,
         )
-        return new_v[:, : state.position.shape[1]]
+        # Contiguous, as RVO2's answer is: the world's velocity cap takes a 2-norm, whose
+        # last bits torch computes otherwise for a strided operand (the rows of the seen
+        # agents past the workers' would make this one strided).
+        return new_v[:, : state.position.shape[1]].contiguous()
 
 
 @register_human_policy("social_force")
