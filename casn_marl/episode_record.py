@@ -1,8 +1,8 @@
 """The steps of one episode of a B = 1 view, kept for drawing it afterwards.
 
 The PettingZoo (and so the Gymnasium) view records each step's moving parts (time, the
-robot's and the workers' positions, the separations, the event) and the episode's fixed
-parts once at reset; :class:`EpisodeRecord` turns them into
+robot's and the workers' positions, the separations, the event, and on a site the moving
+equipment) and the episode's fixed parts (its layout among them) once at reset; :class:`EpisodeRecord` turns them into
 :class:`~casn_marl.render.Snapshot` s only when drawn (building them costs more than
 recording a step).
 """
@@ -13,7 +13,7 @@ import copy
 
 import numpy as np
 
-from .render import snapshot
+from .render import layout_spec, snapshot
 
 __all__ = ["EpisodeRecord"]
 
@@ -36,7 +36,10 @@ class EpisodeRecord:
     def append(self, world, separation, event: int) -> None:
         """Record ``world``'s state after a step, its ``separation`` ``[1, N]`` and
         ``event``."""
-        self.steps.append((world.time, world.robot_position, world.position, separation, event))
+        equipment = _moving_equipment(world)
+        self.steps.append(
+            (world.time, world.robot_position, world.position, separation, event, equipment)
+        )
 
     def __len__(self) -> int:
         return len(self.steps)
@@ -53,10 +56,23 @@ class EpisodeRecord:
         """The :class:`~casn_marl.render.Snapshot` s of the recorded steps from ``start``
         on."""
         frames = []
-        for time, robot_position, position, separation, event in self.steps[start:]:
-            world = self._constants.at(time, robot_position, position)
-            frames.append(snapshot(world, separation, event))
+        layout = self._constants.layout
+        for time, robot_position, position, separation, event, equipment in self.steps[start:]:
+            world = self._constants.at(time, robot_position, position, equipment)
+            frames.append(snapshot(world, separation, event, layout=layout))
         return frames
+
+
+# The equipment state a frame draws, copied each step (the world may update it in place).
+_EQUIPMENT_FIELDS = ("equipment_position", "equipment_velocity", "equipment_active")
+
+
+def _moving_equipment(world) -> dict:
+    """``world``'s moving equipment state (empty without any)."""
+    position = getattr(world, "equipment_position", None)
+    if position is None or position.shape[-2] == 0:
+        return {}
+    return {k: getattr(world, k).clone() for k in _EQUIPMENT_FIELDS if hasattr(world, k)}
 
 
 class _EpisodeConstants:
@@ -71,11 +87,16 @@ class _EpisodeConstants:
         self.worker_type = world.worker_type.clone()
         self.active = world.active.clone()
         self._zone = world.worker_zone().clone()
+        self.layout = layout_spec(world, 0)  # loaded when drawn
+        if hasattr(world, "equipment_radius"):
+            self.equipment_radius = world.equipment_radius.clone()
 
     def worker_zone(self):
         return self._zone
 
-    def at(self, time, robot_position, position):
+    def at(self, time, robot_position, position, equipment):
         frame = copy.copy(self)
         frame.time, frame.robot_position, frame.position = time, robot_position, position
+        for k, v in equipment.items():
+            setattr(frame, k, v)
         return frame

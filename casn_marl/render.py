@@ -3,7 +3,9 @@
 The views (:class:`~casn_marl.pettingzoo_env.CASNParallelEnv`, the Gymnasium env) keep one
 small :class:`Snapshot` per step; a :class:`Renderer` draws a snapshot with the robot's
 path so far. Each worker is a disc coloured by its type inside a ring showing its work
-zone; a zone the robot is inside gets a red edge.
+zone; a zone the robot is inside gets a red edge. On a site (:mod:`casn_marl.layouts`)
+the frame also shows the layout's obstacles, coloured by kind (:func:`draw_layout`, usable
+on its own axes), and each vehicle of moving equipment inside its equipment zone.
 
 ``rgb_array`` rendering uses an off-screen Agg canvas (no pyplot, no window, whatever the
 session's backend); ``human`` rendering uses one pyplot window updated with
@@ -21,23 +23,50 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from .config import CrowdConfig
+from .layouts import WORKER_TYPE_NAMES, Layout, load_layout
 from .metrics import Event
 from .worker_types import WorkerType
 
-__all__ = ["Snapshot", "snapshot", "Renderer", "render_frames", "save_video", "TYPE_COLORS"]
+__all__ = [
+    "Snapshot",
+    "snapshot",
+    "Renderer",
+    "render_frames",
+    "save_video",
+    "draw_layout",
+    "layout_limits",
+    "layout_spec",
+    "TYPE_COLORS",
+    "KIND_COLORS",
+    "EQUIPMENT_COLOR",
+]
 
 #: Fill colour of each worker type (indexed by :class:`~casn_marl.worker_types.WorkerType`).
 TYPE_COLORS = ("tab:blue", "tab:orange", "tab:green")
 _TYPE_LABELS = ("normal", "load-carrying", "in-activity")
 _VIOLATION_COLOR = "red"
 _ROBOT_COLOR = "gold"
+#: Fill colour of each obstacle kind (:data:`~casn_marl.layouts.OBSTACLE_KINDS`).
+KIND_COLORS = {
+    "wall": "#4d4d4d",
+    "column": "#8c8c8c",
+    "stack": "#a0522d",
+    "work_face": "#6b8e23",
+    "block": "#2f4f4f",
+}
+#: Colour of moving equipment (the vehicle and its zone).
+EQUIPMENT_COLOR = "tab:purple"
+#: The equipment zone (m) where the config has none.
+DEFAULT_EQUIPMENT_ZONE = 1.0
+_EMPTY2 = np.zeros((0, 2), dtype=np.float32)
+_EMPTY = np.zeros(0, dtype=np.float32)
 
 
 @dataclass(frozen=True)
@@ -54,6 +83,12 @@ class Snapshot:
         active: ``[N]`` bool.
         violated: ``[N]`` bool, the robot came within the worker's zone on the last step.
         event: the last step's :class:`~casn_marl.metrics.Event` code.
+        layout: the env's :class:`~casn_marl.layouts.Layout`, or None in the open world.
+        equipment_position, equipment_velocity: ``[Q, 2]`` moving equipment (Q = 0
+            without any).
+        equipment_radius, equipment_zone: ``[Q]`` body and zone radii (m).
+        equipment_active, equipment_violated: ``[Q]`` bool: the vehicle is on the site;
+            the robot is within its zone.
     """
 
     time: float
@@ -67,10 +102,69 @@ class Snapshot:
     active: np.ndarray
     violated: np.ndarray
     event: int
+    layout: Layout | None = None
+    equipment_position: np.ndarray = field(default_factory=lambda: _EMPTY2)
+    equipment_velocity: np.ndarray = field(default_factory=lambda: _EMPTY2)
+    equipment_radius: np.ndarray = field(default_factory=lambda: _EMPTY)
+    equipment_zone: np.ndarray = field(default_factory=lambda: _EMPTY)
+    equipment_active: np.ndarray = field(default_factory=lambda: _EMPTY.astype(bool))
+    equipment_violated: np.ndarray = field(default_factory=lambda: _EMPTY.astype(bool))
+
+
+def _numpy(t: torch.Tensor) -> np.ndarray:
+    return t.detach().to("cpu", torch.float32).numpy()
+
+
+def layout_spec(world, env: int = 0):
+    """The layout env ``env`` of ``world`` was reset on, as the config names it (a name, a
+    path or a :class:`~casn_marl.layouts.Layout`).
+
+    A world that keeps a layout per env (a curriculum's stages may change it) names it
+    with ``world.env_layout(env)``; otherwise the world's config names it.
+    """
+    per_env = getattr(world, "env_layout", None)
+    return per_env(env) if callable(per_env) else world.config.layout
+
+
+def _site(spec) -> Layout | None:
+    """A layout by name, path or as is; None for None or a layout without anything to draw."""
+    if spec is None:
+        return None
+    layout = load_layout(spec)
+    return None if layout.is_open else layout
+
+
+def _equipment(world, env: int) -> dict:
+    """The :class:`Snapshot` fields of env ``env``'s moving equipment (none without the
+    world's ``equipment_*`` state)."""
+    position = getattr(world, "equipment_position", None)
+    if position is None or position.shape[-2] == 0:
+        return {}
+    position = position[env]
+    radius = world.equipment_radius[env]
+    active = world.equipment_active[env]
+    velocity = getattr(world, "equipment_velocity", None)
+    velocity = torch.zeros_like(position) if velocity is None else velocity[env]
+    zone = getattr(world.config, "equipment_zone", DEFAULT_EQUIPMENT_ZONE)
+    zone = torch.full_like(radius, float(zone))
+    gap = (position - world.robot_position[env]).norm(dim=-1) - radius - world.robot_radius[env]
+    return dict(
+        equipment_position=_numpy(position),
+        equipment_velocity=_numpy(velocity),
+        equipment_radius=_numpy(radius),
+        equipment_zone=_numpy(zone),
+        equipment_active=active.cpu().numpy(),
+        equipment_violated=(active & (gap < zone)).cpu().numpy(),
+    )
 
 
 def snapshot(
-    world, separation: torch.Tensor | None = None, event: int = Event.NONE, env: int = 0
+    world,
+    separation: torch.Tensor | None = None,
+    event: int = Event.NONE,
+    env: int = 0,
+    *,
+    layout: Layout | None | str = "auto",
 ) -> Snapshot:
     """Capture environment ``env`` of a :class:`~casn_marl.world.world.CrowdWorld`.
 
@@ -80,25 +174,161 @@ def snapshot(
             current surface-to-surface distances.
         event: the last step's event code.
         env: which of the B environments.
+        layout: the env's layout (a :class:`~casn_marl.layouts.Layout`, a name or a
+            path; None: open), or ``"auto"`` for :func:`layout_spec`'s.
     """
     if separation is None:
         separation = world.separation_now()
     zone = world.worker_zone()[env]
     active = world.active[env]
-    numpy = lambda t: t.detach().to("cpu", torch.float32).numpy()
     return Snapshot(
         time=float(world.time[env]),
-        robot_position=numpy(world.robot_position[env]),
-        robot_goal=numpy(world.robot_goal[env]),
+        robot_position=_numpy(world.robot_position[env]),
+        robot_goal=_numpy(world.robot_goal[env]),
         robot_radius=float(world.robot_radius[env]),
-        position=numpy(world.position[env]),
-        radius=numpy(world.radius[env]),
-        zone=numpy(zone),
+        position=_numpy(world.position[env]),
+        radius=_numpy(world.radius[env]),
+        zone=_numpy(zone),
         worker_type=world.worker_type[env].cpu().numpy(),
         active=active.cpu().numpy(),
         violated=(active & (separation[env] < zone)).cpu().numpy(),
         event=int(event),
+        layout=_site(layout_spec(world, env) if layout == "auto" else layout),
+        **_equipment(world, env),
     )
+
+
+# --------------------------------------------------------------------------------------
+# the site: obstacles, regions, equipment
+# --------------------------------------------------------------------------------------
+
+
+def layout_limits(layout, margin: float = 0.3) -> tuple[float, float, float, float]:
+    """``(x0, y0, x1, y1)`` a frame of ``layout`` shows: its ``bounds``, or the box around
+    its polygons and regions widened by ``margin`` (m)."""
+    layout = load_layout(layout)
+    if layout.bounds is not None:
+        return layout.bounds
+    points = [np.asarray(poly, dtype=np.float64) for poly in layout.polygons]
+    for region in _regions(layout):
+        points.append(region.probe().numpy())
+    if not points:
+        raise ValueError(f"layout: {layout.name!r} has no bounds, obstacles or regions")
+    points = np.concatenate(points)
+    (x0, y0), (x1, y1) = points.min(0) - margin, points.max(0) + margin
+    return float(x0), float(y0), float(x1), float(y1)
+
+
+def _regions(layout: Layout):
+    """Every region of ``layout``: the robot's, then each route's spawns and goals."""
+    yield from layout.robot_start
+    yield from layout.robot_goal
+    for routes in layout.routes.values():
+        for route in routes:
+            yield from route.spawn
+            yield from route.goal
+
+
+def _region_patch(region, colour, alpha: float):
+    from matplotlib.colors import to_rgba
+    from matplotlib.patches import Circle, Rectangle
+
+    style = dict(facecolor=to_rgba(colour, alpha), edgecolor=to_rgba(colour, 0.5),
+                 linewidth=0.6, linestyle=":", zorder=0.2)  # fmt: skip
+    if region.kind == "rect":
+        x0, y0, x1, y1 = region.params
+        return Rectangle((x0, y0), x1 - x0, y1 - y0, **style)
+    cx, cy, r = region.params
+    return Circle((cx, cy), r, **style)
+
+
+def draw_layout(ax, layout, *, regions: bool = True, legend: bool = False) -> list:
+    """Draw a layout's obstacles (and, faintly, its regions) on matplotlib axes ``ax``.
+
+    Polygons are filled in their kind's colour (:data:`KIND_COLORS`); a two-vertex wall
+    is a thick line. With ``regions``, the robot's start and goal regions are drawn in its
+    colour and each worker type's spawn and goal regions in the type's
+    (:data:`TYPE_COLORS`), with the routes' waypoints as crosses.
+
+    Args:
+        ax: matplotlib axes (their limits are left as they are: see
+            :func:`layout_limits`).
+        layout: a :class:`~casn_marl.layouts.Layout`, a shipped name or a TOML path.
+        regions: also draw the spawn and goal regions and the waypoints.
+        legend: add a legend of the obstacle kinds drawn.
+
+    Returns:
+        The artists added (patches and lines), obstacles first.
+    """
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Polygon
+
+    layout = load_layout(layout)
+    artists = []
+    for vertices, kind in zip(layout.polygons, layout.kinds, strict=True):
+        colour = KIND_COLORS[kind]
+        points = np.asarray(vertices, dtype=np.float64)
+        if len(points) == 2:  # a thin wall, seen from both sides
+            line = Line2D(*points.T, color=colour, linewidth=3.0, solid_capstyle="butt", zorder=0.5)
+            artists.append(ax.add_line(line))
+        else:
+            patch = Polygon(points, closed=True, facecolor=colour, edgecolor="black",
+                            linewidth=0.5, zorder=0.5)  # fmt: skip
+            artists.append(ax.add_patch(patch))
+    if regions:
+        for region in (*layout.robot_start, *layout.robot_goal):
+            artists.append(ax.add_patch(_region_patch(region, _ROBOT_COLOR, 0.12)))
+        for type_name, routes in layout.routes.items():
+            colour = TYPE_COLORS[WORKER_TYPE_NAMES.index(type_name)]
+            for route in routes:
+                for region in (*route.spawn, *route.goal):
+                    artists.append(ax.add_patch(_region_patch(region, colour, 0.05)))
+                if route.waypoints:
+                    x, y = np.asarray(route.waypoints).T
+                    artists += ax.plot(x, y, marker="x", markersize=5, linestyle="none",
+                                       color=colour, zorder=0.3)  # fmt: skip
+    if legend:
+        kinds = dict.fromkeys(layout.kinds)
+        handles = [_kind_handle(kind) for kind in kinds]
+        if handles:
+            ax.legend(handles=handles, loc="upper right", fontsize=6, framealpha=0.8)
+    return artists
+
+
+def _kind_handle(kind: str):
+    from matplotlib.patches import Patch
+
+    return Patch(facecolor=KIND_COLORS[kind], edgecolor="black", linewidth=0.5,
+                 label=kind.replace("_", " "))  # fmt: skip
+
+
+def _draw_equipment(ax, frame: Snapshot) -> None:
+    """Each active vehicle: a disc inside its zone ring, an arrow along its velocity."""
+    from matplotlib.colors import to_rgba
+    from matplotlib.patches import Circle
+
+    for q in np.flatnonzero(frame.equipment_active):
+        centre = tuple(frame.equipment_position[q])
+        radius = float(frame.equipment_radius[q])
+        violated = bool(frame.equipment_violated[q])
+        ax.add_patch(
+            Circle(
+                centre,
+                radius + float(frame.equipment_zone[q]),
+                facecolor=to_rgba(EQUIPMENT_COLOR, 0.10),
+                edgecolor=_VIOLATION_COLOR if violated else EQUIPMENT_COLOR,
+                linewidth=2.5 if violated else 0.8,
+                linestyle="-" if violated else "-.",
+            )
+        )
+        ax.add_patch(Circle(centre, radius, facecolor=EQUIPMENT_COLOR, edgecolor="black",
+                            linewidth=0.8))  # fmt: skip
+        vx, vy = frame.equipment_velocity[q]
+        speed = float(np.hypot(vx, vy))
+        if speed > 0:
+            dx, dy = vx / speed * radius, vy / speed * radius
+            ax.annotate("", xy=(centre[0] + dx, centre[1] + dy), xytext=centre,
+                        arrowprops=dict(arrowstyle="->", color="white", lw=1.2))  # fmt: skip
 
 
 def _extent(config: CrowdConfig) -> float:
@@ -115,19 +345,31 @@ def _extent(config: CrowdConfig) -> float:
 class Renderer:
     """Draws :class:`Snapshot` frames on one reused matplotlib figure.
 
+    The axes show the square around the scenario (the open world) or around the frame's
+    layout (:func:`layout_limits`).
+
     Args:
-        config: the world's configuration (fixes the axes' extent).
+        config: the world's configuration (fixes the open world's extent).
         mode: ``"rgb_array"`` (off-screen, :meth:`draw` returns an ``[H, W, 3]`` uint8
             array) or ``"human"`` (a pyplot window, :meth:`draw` returns None).
         size_px: the square image's side in pixels.
+        regions: also draw a site's spawn and goal regions and waypoints, faintly.
     """
 
-    def __init__(self, config: CrowdConfig, mode: str = "rgb_array", size_px: int = 480):
+    def __init__(
+        self,
+        config: CrowdConfig,
+        mode: str = "rgb_array",
+        size_px: int = 480,
+        *,
+        regions: bool = False,
+    ):
         if mode not in ("rgb_array", "human"):
             raise ValueError(f"render_mode: unknown {mode!r}; choose 'rgb_array' or 'human'")
         self.config = config
         self.mode = mode
         self.size_px = size_px
+        self.regions = regions
         self.extent = _extent(config)
         self._figure = None
         self._axes = None
@@ -167,10 +409,14 @@ class Renderer:
         self._ensure_figure()
         ax = self._axes
         ax.clear()
-        ax.set_xlim(-self.extent, self.extent)
-        ax.set_ylim(-self.extent, self.extent)
+        x0, y0, x1, y1 = self._limits(frame.layout)
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
         ax.set_aspect("equal")
         ax.tick_params(labelsize=7)
+        if frame.layout is not None:
+            draw_layout(ax, frame.layout, regions=self.regions)
+        _draw_equipment(ax, frame)
 
         for i in np.flatnonzero(frame.active):
             colour = TYPE_COLORS[int(frame.worker_type[i])]
@@ -222,6 +468,11 @@ class Renderer:
             ),
             Line2D([], [], color=_VIOLATION_COLOR, label="zone violated"),
         ]
+        if frame.equipment_active.any():
+            handles.append(Line2D([], [], marker="o", linestyle="none", color=EQUIPMENT_COLOR,
+                                  markeredgecolor="black", label="equipment"))  # fmt: skip
+        if frame.layout is not None:
+            handles += [_kind_handle(kind) for kind in dict.fromkeys(frame.layout.kinds)]
         ax.legend(handles=handles, loc="upper right", fontsize=6, framealpha=0.8)
         ax.set_title(f"t = {frame.time:5.2f} s   {Event(frame.event).name.lower()}", fontsize=9)
 
@@ -237,6 +488,14 @@ class Renderer:
         canvas = self._figure.canvas
         canvas.draw()
         return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+    def _limits(self, layout: Layout | None) -> tuple[float, float, float, float]:
+        """The axes' ``(x0, y0, x1, y1)``: a square, so that every frame has one scale."""
+        if layout is None:
+            return -self.extent, -self.extent, self.extent, self.extent
+        x0, y0, x1, y1 = layout_limits(layout)
+        cx, cy, half = (x0 + x1) / 2, (y0 + y1) / 2, max(x1 - x0, y1 - y0) / 2
+        return cx - half, cy - half, cx + half, cy + half
 
     def close(self) -> None:
         """Release the figure."""
@@ -324,6 +583,7 @@ def render_episode(
     fps: int = 4,
     size_px: int = 480,
     device="cpu",
+    layout: str | None = None,
 ) -> Path:
     """Play one episode with a robot policy and write it as a video (``casn render``).
 
@@ -335,6 +595,8 @@ def render_episode(
         out: ``.gif`` or ``.mp4`` path.
         human_policy: the workers' policy.
         device: torch device of the world (the frames are drawn on the CPU).
+        layout: the site (a shipped layout's name or a TOML path), or None for the
+            world the policy was trained in (the open world unless its run set one).
 
     Returns:
         The path written.
@@ -344,13 +606,11 @@ def render_episode(
     from .world import CrowdWorld
 
     robot = resolve_policy(policy) if isinstance(policy, str) else policy
+    world_fields = robot.trained_world()
+    if layout is not None:
+        world_fields["layout"] = layout
     world = CrowdWorld(
-        None,
-        1,
-        device=device,
-        human_policy=human_policy,
-        n_humans=n_humans,
-        **robot.trained_world(),
+        None, 1, device=device, human_policy=human_policy, n_humans=n_humans, **world_fields
     )
     world.reset(torch.tensor([seed]))
     history = [snapshot(world)]
