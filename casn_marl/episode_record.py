@@ -64,7 +64,12 @@ class EpisodeRecord:
 
 
 # The equipment state a frame draws, copied each step (the world may update it in place).
-_EQUIPMENT_FIELDS = ("equipment_position", "equipment_velocity", "equipment_active")
+_EQUIPMENT_FIELDS = (
+    "equipment_position",
+    "equipment_velocity",
+    "equipment_radius",
+    "equipment_active",
+)
 
 
 def _moving_equipment(world) -> dict:
@@ -88,8 +93,6 @@ class _EpisodeConstants:
         self.active = world.active.clone()
         self._zone = world.worker_zone().clone()
         self.layout = layout_spec(world, 0)  # loaded when drawn
-        if hasattr(world, "equipment_radius"):
-            self.equipment_radius = world.equipment_radius.clone()
 
     def worker_zone(self):
         return self._zone

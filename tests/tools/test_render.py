@@ -134,3 +134,145 @@ def test_casn_render_mp4_without_imageio_ffmpeg_is_a_user_error(tmp_path, monkey
     err = capsys.readouterr().err
     assert err.startswith("casn: error: --out: writing .mp4 needs the imageio-ffmpeg package")
     assert not (tmp_path / "ep.mp4").exists()
+
+
+# -- sites: obstacles, regions, equipment ------------------------------------------------
+
+
+def _colour_pixels(frame: np.ndarray, colour: str, tol: int = 12) -> int:
+    from matplotlib.colors import to_rgb
+
+    target = np.array([round(255 * c) for c in to_rgb(colour)])
+    return int((np.abs(frame.astype(int) - target).max(-1) <= tol).sum())
+
+
+def _site_frame(layout: str, **kwargs) -> np.ndarray:
+    env = casn_marl.parallel_env(render_mode="rgb_array", layout=layout, n_humans=4, **kwargs)
+    env.reset(seed=3)
+    env.step({ROBOT: 3})
+    return env.render()
+
+
+def test_site_frame_draws_each_obstacle_kind():
+    from casn_marl.render import KIND_COLORS
+
+    site, open_world = _site_frame("site"), _site_frame("open")
+    assert site.shape == open_world.shape
+    for kind in ("work_face", "stack", "column"):  # site.toml's kinds, none in the open world
+        # (grey text and edges have a few pixels of a kind's colour in any frame)
+        assert (
+            _colour_pixels(site, KIND_COLORS[kind])
+            > _colour_pixels(open_world, KIND_COLORS[kind]) + 100
+        ), kind
+    corridor = _site_frame("corridor")
+    walls = _colour_pixels(corridor, KIND_COLORS["wall"])
+    assert walls > _colour_pixels(open_world, KIND_COLORS["wall"]) + 1000  # two 11 m walls
+
+
+def test_draw_layout_adds_an_artist_per_obstacle_and_region():
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Polygon
+
+    from casn_marl.layouts import layout_from_dict, load_layout
+    from casn_marl.render import draw_layout, layout_limits
+
+    site = load_layout("site")
+    ax = Figure().add_subplot()
+    bare = draw_layout(ax, site, regions=False)
+    assert len(bare) == len(site.polygons) == 9
+    assert all(isinstance(a, Polygon) for a in bare)
+    n_regions = 2 + sum(len(r.spawn) + len(r.goal) for rs in site.routes.values() for r in rs)
+    n_waypoints = sum(1 for rs in site.routes.values() for r in rs if r.waypoints)
+    assert len(draw_layout(Figure().add_subplot(), "site")) == 9 + n_regions + n_waypoints
+    assert layout_limits("site") == site.bounds
+
+    thin = layout_from_dict(
+        {
+            "obstacle": [
+                {"kind": "wall", "vertices": [[0, 0], [2, 0]]},
+                {"kind": "block", "vertices": [[0, 1], [1, 1], [1, 2]]},
+            ]
+        }  # fmt: skip
+    )
+    wall, block = draw_layout(Figure().add_subplot(), thin)
+    assert isinstance(wall, Line2D) and isinstance(block, Polygon)
+    x0, y0, x1, y1 = layout_limits(thin, margin=0.5)  # no bounds: the polygons' box
+    assert (x0, y0, x1, y1) == (-0.5, -0.5, 2.5, 2.5)
+
+
+def test_renderer_regions_option_shades_the_spawn_regions():
+    from casn_marl.render import Renderer, snapshot
+
+    env = casn_marl.parallel_env(layout="site", n_humans=2)
+    env.reset(seed=0)
+    frame = snapshot(env.world)
+    assert frame.layout is not None and frame.layout.name == "site"
+    plain = Renderer(env.config).draw(frame)
+    shaded = Renderer(env.config, regions=True).draw(frame)
+    assert (np.abs(plain.astype(int) - shaded).max(-1) > 0).mean() > 0.05
+    open_frame = snapshot(casn_marl.parallel_env(n_humans=2).world, layout="open")
+    assert open_frame.layout is None
+
+
+def _with_equipment(world, x: float, y: float) -> None:
+    """Give env 0 of ``world`` one vehicle at ``(x, y)`` (as the world's equipment state)."""
+    world.equipment_position = torch.tensor([[[x, y]]])
+    world.equipment_velocity = torch.tensor([[[0.5, 0.0]]])
+    world.equipment_radius = torch.tensor([[0.5]])
+    world.equipment_active = torch.tensor([[True]])
+
+
+def test_equipment_is_drawn_with_its_zone_and_violation():
+    from casn_marl.render import EQUIPMENT_COLOR, Renderer, snapshot
+
+    env = casn_marl.parallel_env(n_humans=1, human_policy="static")
+    env.reset(seed=0)
+    w = env.world
+    w.position[0, 0] = torch.tensor([3.5, 3.5])
+    renderer = Renderer(env.config)
+    none = renderer.draw(snapshot(w))
+    assert snapshot(w).equipment_position.shape == (0, 2)
+    _with_equipment(w, -2.0, 2.0)
+    far = snapshot(w)
+    assert far.equipment_zone.tolist() == [1.0] and not far.equipment_violated.any()
+    far_px = renderer.draw(far)
+    assert _colour_pixels(far_px, EQUIPMENT_COLOR) > 200
+    assert _colour_pixels(none, EQUIPMENT_COLOR) == 0
+    robot = w.robot_position[0]
+    _with_equipment(w, float(robot[0]) + 1.2, float(robot[1]))  # gap 0.4 m < the 1 m zone
+    near = snapshot(w)
+    assert near.equipment_violated.all()
+    assert _red_pixels(renderer.draw(near)) > _red_pixels(far_px) + 50
+
+
+def test_episode_record_keeps_each_steps_equipment(tmp_path):
+    import imageio.v3 as iio
+
+    env = casn_marl.parallel_env(render_mode="rgb_array", layout="corridor", n_humans=2)
+    env.reset(seed=0)
+    for k in range(3):
+        _with_equipment(env.world, 0.0, 2.0 - k)  # the world moves it; here by hand
+        env.step({ROBOT: 3})
+    frames = env._history
+    assert [f.equipment_position.shape for f in frames] == [(0, 2)] + [(1, 2)] * 3
+    assert [float(f.equipment_position[0, 1]) for f in frames[1:]] == [2.0, 1.0, 0.0]
+    assert all(f.layout.name == "corridor" for f in frames)
+    path = save_video(env, tmp_path / "corridor.gif")
+    assert iio.imread(path, index=None).shape[0] == 4
+
+
+@pytest.mark.slow
+def test_render_episode_on_a_layout(tmp_path):
+    import imageio.v3 as iio
+
+    from casn_marl.render import KIND_COLORS, render_episode
+
+    walls = {}
+    for layout in ("open", "corridor"):
+        path = render_episode("orca", seed=1000, n_humans=2, layout=layout,
+                              out=tmp_path / f"{layout}.gif", size_px=160)  # fmt: skip
+        frames = iio.imread(path, index=None)
+        assert frames.shape[0] > 5
+        walls[layout] = _colour_pixels(frames[0][..., :3], KIND_COLORS["wall"], tol=20)
+    assert walls["corridor"] > walls["open"] + 200  # the corridor's walls, in 160 px frames
