@@ -40,6 +40,7 @@ __all__ = [
     "Renderer",
     "render_frames",
     "save_video",
+    "draw_frame",
     "draw_layout",
     "layout_limits",
     "layout_spec",
@@ -331,6 +332,110 @@ def _draw_equipment(ax, frame: Snapshot) -> None:
                         arrowprops=dict(arrowstyle="->", color="white", lw=1.2))  # fmt: skip
 
 
+def _square(layout: Layout | None, extent: float) -> tuple[float, float, float, float]:
+    """A frame's ``(x0, y0, x1, y1)``: the open world's ``extent`` square, or the square
+    around ``layout``'s :func:`layout_limits` (every frame of a layout has one scale)."""
+    if layout is None:
+        return -extent, -extent, extent, extent
+    x0, y0, x1, y1 = layout_limits(layout)
+    cx, cy, half = (x0 + x1) / 2, (y0 + y1) / 2, max(x1 - x0, y1 - y0) / 2
+    return cx - half, cy - half, cx + half, cy + half
+
+
+def draw_frame(
+    ax,
+    frame: Snapshot,
+    path: np.ndarray | None = None,
+    *,
+    limits: tuple[float, float, float, float] | None = None,
+    regions: bool = False,
+) -> None:
+    """Draw a :class:`Snapshot` on matplotlib axes ``ax`` (cleared first).
+
+    The layout's obstacles (:func:`draw_layout`) and its moving equipment, then each active
+    worker (a disc coloured by type inside its dashed work-zone ring; red when the robot
+    is inside), the robot's path, goal (a red star) and the robot (gold); a legend and a
+    title with the time and the last step's event.
+
+    Args:
+        ax: matplotlib axes.
+        frame: what to draw.
+        path: ``[T, 2]`` the robot's positions so far, or None.
+        limits: ``(x0, y0, x1, y1)`` in metres; default the square around the frame's
+            layout, or a 5 m half-width square in the open world.
+        regions: also draw the layout's spawn and goal regions and waypoints, faintly.
+    """
+    from matplotlib.colors import to_rgba
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Circle
+
+    x0, y0, x1, y1 = _square(frame.layout, 5.0) if limits is None else limits
+    ax.clear()
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal")
+    ax.tick_params(labelsize=7)
+    if frame.layout is not None:
+        draw_layout(ax, frame.layout, regions=regions)
+    _draw_equipment(ax, frame)
+
+    for i in np.flatnonzero(frame.active):
+        colour = TYPE_COLORS[int(frame.worker_type[i])]
+        centre = tuple(frame.position[i])
+        violated = bool(frame.violated[i])
+        ax.add_patch(
+            Circle(
+                centre,
+                frame.radius[i] + frame.zone[i],
+                facecolor=to_rgba(colour, 0.15),  # a faint zone, a solid edge
+                edgecolor=_VIOLATION_COLOR if violated else colour,
+                linewidth=2.5 if violated else 0.8,
+                linestyle="-" if violated else "--",
+            )
+        )
+        ax.add_patch(
+            Circle(centre, frame.radius[i], facecolor=colour, edgecolor="black", linewidth=0.6)
+        )
+        ax.text(*centre, str(i), fontsize=7, ha="center", va="center")
+
+    if path is not None and len(path) > 1:
+        ax.plot(path[:, 0], path[:, 1], color="black", linewidth=1.0, linestyle=":")
+    ax.plot(*frame.robot_goal, marker="*", markersize=14, color="red", linestyle="none")
+    ax.add_patch(
+        Circle(
+            tuple(frame.robot_position),
+            frame.robot_radius,
+            facecolor=_ROBOT_COLOR,
+            edgecolor="black",
+            linewidth=1.2,
+        )
+    )
+
+    handles = [
+        Line2D([], [], marker="o", linestyle="none", color=TYPE_COLORS[t], label=_TYPE_LABELS[t])
+        for t in WorkerType
+    ]
+    handles += [
+        Line2D(
+            [],
+            [],
+            marker="o",
+            linestyle="none",
+            color=_ROBOT_COLOR,
+            markeredgecolor="black",
+            label="robot",
+        ),
+        Line2D([], [], color=_VIOLATION_COLOR, label="zone violated"),
+    ]
+    if frame.equipment_active.any():
+        handles.append(Line2D([], [], marker="o", linestyle="none", color=EQUIPMENT_COLOR,
+                              markeredgecolor="black", label="equipment"))  # fmt: skip
+    if frame.layout is not None:
+        handles += [_kind_handle(kind) for kind in dict.fromkeys(frame.layout.kinds)]
+    ax.legend(handles=handles, loc="upper right", fontsize=6, framealpha=0.8)
+    ax.set_title(f"t = {frame.time:5.2f} s   {Event(frame.event).name.lower()}", fontsize=9)
+
+
 def _extent(config: CrowdConfig) -> float:
     """Half-width of the square the scenario lives in, with a margin."""
     half = (
@@ -393,7 +498,7 @@ class Renderer:
         self._axes = self._figure.add_axes((0.08, 0.06, 0.9, 0.88))
 
     def draw(self, frame: Snapshot, path: np.ndarray | None = None) -> np.ndarray | None:
-        """Draw one frame.
+        """Draw one frame (see :func:`draw_frame`).
 
         Args:
             frame: what to draw.
@@ -402,79 +507,9 @@ class Renderer:
         Returns:
             ``[H, W, 3]`` uint8 in ``rgb_array`` mode, None in ``human`` mode.
         """
-        from matplotlib.colors import to_rgba
-        from matplotlib.lines import Line2D
-        from matplotlib.patches import Circle
-
         self._ensure_figure()
-        ax = self._axes
-        ax.clear()
-        x0, y0, x1, y1 = self._limits(frame.layout)
-        ax.set_xlim(x0, x1)
-        ax.set_ylim(y0, y1)
-        ax.set_aspect("equal")
-        ax.tick_params(labelsize=7)
-        if frame.layout is not None:
-            draw_layout(ax, frame.layout, regions=self.regions)
-        _draw_equipment(ax, frame)
-
-        for i in np.flatnonzero(frame.active):
-            colour = TYPE_COLORS[int(frame.worker_type[i])]
-            centre = tuple(frame.position[i])
-            violated = bool(frame.violated[i])
-            ax.add_patch(
-                Circle(
-                    centre,
-                    frame.radius[i] + frame.zone[i],
-                    facecolor=to_rgba(colour, 0.15),  # a faint zone, a solid edge
-                    edgecolor=_VIOLATION_COLOR if violated else colour,
-                    linewidth=2.5 if violated else 0.8,
-                    linestyle="-" if violated else "--",
-                )
-            )
-            ax.add_patch(
-                Circle(centre, frame.radius[i], facecolor=colour, edgecolor="black", linewidth=0.6)
-            )
-            ax.text(*centre, str(i), fontsize=7, ha="center", va="center")
-
-        if path is not None and len(path) > 1:
-            ax.plot(path[:, 0], path[:, 1], color="black", linewidth=1.0, linestyle=":")
-        ax.plot(*frame.robot_goal, marker="*", markersize=14, color="red", linestyle="none")
-        ax.add_patch(
-            Circle(
-                tuple(frame.robot_position),
-                frame.robot_radius,
-                facecolor=_ROBOT_COLOR,
-                edgecolor="black",
-                linewidth=1.2,
-            )
-        )
-
-        handles = [
-            Line2D(
-                [], [], marker="o", linestyle="none", color=TYPE_COLORS[t], label=_TYPE_LABELS[t]
-            )
-            for t in WorkerType
-        ]
-        handles += [
-            Line2D(
-                [],
-                [],
-                marker="o",
-                linestyle="none",
-                color=_ROBOT_COLOR,
-                markeredgecolor="black",
-                label="robot",
-            ),
-            Line2D([], [], color=_VIOLATION_COLOR, label="zone violated"),
-        ]
-        if frame.equipment_active.any():
-            handles.append(Line2D([], [], marker="o", linestyle="none", color=EQUIPMENT_COLOR,
-                                  markeredgecolor="black", label="equipment"))  # fmt: skip
-        if frame.layout is not None:
-            handles += [_kind_handle(kind) for kind in dict.fromkeys(frame.layout.kinds)]
-        ax.legend(handles=handles, loc="upper right", fontsize=6, framealpha=0.8)
-        ax.set_title(f"t = {frame.time:5.2f} s   {Event(frame.event).name.lower()}", fontsize=9)
+        limits = _square(frame.layout, self.extent)
+        draw_frame(self._axes, frame, path, limits=limits, regions=self.regions)
 
         if self.mode == "human":
             import matplotlib.pyplot as plt
@@ -488,14 +523,6 @@ class Renderer:
         canvas = self._figure.canvas
         canvas.draw()
         return np.asarray(canvas.buffer_rgba())[..., :3].copy()
-
-    def _limits(self, layout: Layout | None) -> tuple[float, float, float, float]:
-        """The axes' ``(x0, y0, x1, y1)``: a square, so that every frame has one scale."""
-        if layout is None:
-            return -self.extent, -self.extent, self.extent, self.extent
-        x0, y0, x1, y1 = layout_limits(layout)
-        cx, cy, half = (x0 + x1) / 2, (y0 + y1) / 2, max(x1 - x0, y1 - y0) / 2
-        return cx - half, cy - half, cx + half, cy + half
 
     def close(self) -> None:
         """Release the figure."""
