@@ -68,6 +68,7 @@ TESTED = (
     "gym_vector",
     "crowds",
     "human_policies",
+    "custom_layout",
 )
 
 
@@ -243,6 +244,21 @@ def test_human_policies(tmp_path):
     assert ok["trained"] == "hurried" and ok["evaluated"] == "10,5"
     assert "0 hurried\n" in stdout and "2 False\n" in stdout
     assert "| **casn-trpo-hurried** (10 workers) |" in stdout
+
+
+@pytest.mark.slow
+def test_custom_layout(tmp_path):
+    stdout, ok = _run_tutorial("custom_layout", tmp_path)
+    assert ok["name"] == "loading_bay" and ok["obstacles"] == "4"
+    assert (
+        f"{tmp_path / 'bad_bay.toml'}: obstacle[0].vertices: expected counter-clockwise" in stdout
+    )
+    outcomes = ok["outcomes"].split(",")
+    assert len(outcomes) == 2 and set(outcomes) <= {"success", "collision", "timeout"}
+    assert ok["frame"] == "480x480" and ok["episodes"] == "8"
+    assert (tmp_path / "loading_bay_frame.png").stat().st_size > 10_000  # a drawn frame
+    assert (tmp_path / "loading_bay.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert SUMMARY_COLUMNS in stdout and "| ORCA robot, loading bay |" in stdout
 
 
 def _cli_reference():
