@@ -89,6 +89,8 @@ nav:
       - 12. Scaling out: scaling.md
       - 13. Explicit crowds: crowds.md
       - 14. Human policies in training: human_policies.md
+      - 15. Construction sites: sites.md
+      - 16. A custom layout: custom_layout.md
   - Reference:
       - Results: results.md
       - Architecture: architecture.md
