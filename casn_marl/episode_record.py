@@ -1,8 +1,8 @@
 """The steps of one episode of a B = 1 view, kept for drawing it afterwards.
 
 The PettingZoo (and so the Gymnasium) view records each step's moving parts (time, the
-robot's and the workers' positions, the separations, the event, and on a site the moving
-equipment) and the episode's fixed parts (its layout among them) once at reset; :class:`EpisodeRecord` turns them into
+robot's and the workers' positions, the separations, the event) and the episode's fixed
+parts once at reset; :class:`EpisodeRecord` turns them into
 :class:`~casn_marl.render.Snapshot` s only when drawn (building them costs more than
 recording a step).
 """
@@ -13,7 +13,7 @@ import copy
 
 import numpy as np
 
-from .render import layout_spec, snapshot
+from .render import snapshot
 
 __all__ = ["EpisodeRecord"]
 
@@ -35,7 +35,7 @@ class EpisodeRecord:
 
     def append(self, world, separation, event: int) -> None:
         """Record ``world``'s state after a step, its ``separation`` ``[1, N]`` and
-        ``event``."""
+        ``event`` (and its moving equipment, where it has any)."""
         equipment = _moving_equipment(world)
         self.steps.append(
             (world.time, world.robot_position, world.position, separation, event, equipment)
@@ -86,13 +86,13 @@ class _EpisodeConstants:
 
     def __init__(self, world):
         self.config = world.config
+        self.layout = world.config.layout
         self.robot_goal = world.robot_goal.clone()
         self.robot_radius = world.robot_radius.clone()
         self.radius = world.radius.clone()
         self.worker_type = world.worker_type.clone()
         self.active = world.active.clone()
         self._zone = world.worker_zone().clone()
-        self.layout = layout_spec(world, 0)  # loaded when drawn
 
     def worker_zone(self):
         return self._zone

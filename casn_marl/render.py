@@ -117,14 +117,21 @@ def _numpy(t: torch.Tensor) -> np.ndarray:
 
 
 def layout_spec(world, env: int = 0):
-    """The layout env ``env`` of ``world`` was reset on, as the config names it (a name, a
+    """The layout env ``env`` of ``world`` was reset on, as its config names it (a name, a
     path or a :class:`~casn_marl.layouts.Layout`).
 
-    A world that keeps a layout per env (a curriculum's stages may change it) names it
-    with ``world.env_layout(env)``; otherwise the world's config names it.
+    That is ``world.env_layout(env)`` where the world has it; else the row of env ``env``
+    in the world's obstacle table (``world.obstacles``: ``names`` and ``index [B]``), which
+    follows each reset's config (a curriculum's stages may change the layout); else the
+    world's config's.
     """
     per_env = getattr(world, "env_layout", None)
-    return per_env(env) if callable(per_env) else world.config.layout
+    if callable(per_env):
+        return per_env(env)
+    table = getattr(world, "obstacles", None)
+    if hasattr(table, "names") and hasattr(table, "index"):
+        return table.names[int(table.index[env])]
+    return world.config.layout
 
 
 def _site(spec) -> Layout | None:
@@ -249,13 +256,15 @@ def draw_layout(ax, layout, *, regions: bool = True, legend: bool = False) -> li
     Polygons are filled in their kind's colour (:data:`KIND_COLORS`); a two-vertex wall
     is a thick line. With ``regions``, the robot's start and goal regions are drawn in its
     colour and each worker type's spawn and goal regions in the type's
-    (:data:`TYPE_COLORS`), with the routes' waypoints as crosses.
+    (:data:`TYPE_COLORS`), with the routes' waypoints as crosses, and each vehicle's loop
+    (a layout's moving equipment) as a dashed line.
 
     Args:
         ax: matplotlib axes (their limits are left as they are: see
             :func:`layout_limits`).
         layout: a :class:`~casn_marl.layouts.Layout`, a shipped name or a TOML path.
-        regions: also draw the spawn and goal regions and the waypoints.
+        regions: also draw the spawn and goal regions, the waypoints and the vehicles'
+            loops.
         legend: add a legend of the obstacle kinds drawn.
 
     Returns:
@@ -288,6 +297,10 @@ def draw_layout(ax, layout, *, regions: bool = True, legend: bool = False) -> li
                     x, y = np.asarray(route.waypoints).T
                     artists += ax.plot(x, y, marker="x", markersize=5, linestyle="none",
                                        color=colour, zorder=0.3)  # fmt: skip
+        for vehicle in getattr(layout, "equipment", ()):  # each vehicle's closed loop
+            x, y = np.asarray((*vehicle.route, vehicle.route[0])).T
+            artists += ax.plot(x, y, color=EQUIPMENT_COLOR, alpha=0.4, linewidth=1.0,
+                               linestyle="--", zorder=0.3)  # fmt: skip
     if legend:
         kinds = dict.fromkeys(layout.kinds)
         handles = [_kind_handle(kind) for kind in kinds]

@@ -276,3 +276,18 @@ def test_render_episode_on_a_layout(tmp_path):
         assert frames.shape[0] > 5
         walls[layout] = _colour_pixels(frames[0][..., :3], KIND_COLORS["wall"], tol=20)
     assert walls["corridor"] > walls["open"] + 200  # the corridor's walls, in 160 px frames
+
+
+def test_layout_spec_follows_each_envs_layout():
+    from types import SimpleNamespace
+
+    from casn_marl.render import layout_spec
+
+    config = SimpleNamespace(layout="open")
+    assert layout_spec(SimpleNamespace(config=config)) == "open"
+    table = SimpleNamespace(names=["open", "corridor"], index=torch.tensor([0, 1, 1]))
+    world = SimpleNamespace(config=config, obstacles=table)  # a world whose resets differ
+    assert [layout_spec(world, env) for env in range(3)] == ["open", "corridor", "corridor"]
+    world.env_layout = lambda env: "room"  # a world that names each env's layout wins
+    assert layout_spec(world, 0) == "room"
+    assert layout_spec(casn_marl.parallel_env(layout="site").world) == "site"
