@@ -623,7 +623,7 @@ def render_episode(
     fps: int = 4,
     size_px: int = 480,
     device="cpu",
-    layout: str | None = None,
+    layout=None,
 ) -> Path:
     """Play one episode with a robot policy and write it as a video (``casn render``).
 
@@ -635,8 +635,8 @@ def render_episode(
         out: ``.gif`` or ``.mp4`` path.
         human_policy: the workers' policy.
         device: torch device of the world (the frames are drawn on the CPU).
-        layout: the site (a shipped layout's name or a TOML path), or None for the
-            world the policy was trained in (the open world unless its run set one).
+        layout: a layout name or file replacing the one the policy trained in (None
+            keeps it).
 
     Returns:
         The path written.
@@ -646,11 +646,11 @@ def render_episode(
     from .world import CrowdWorld
 
     robot = resolve_policy(policy) if isinstance(policy, str) else policy
-    world_fields = robot.trained_world()
+    trained = robot.trained_world()
     if layout is not None:
-        world_fields["layout"] = layout
+        trained["layout"] = layout
     world = CrowdWorld(
-        None, 1, device=device, human_policy=human_policy, n_humans=n_humans, **world_fields
+        None, 1, device=device, human_policy=human_policy, n_humans=n_humans, **trained
     )
     world.reset(torch.tensor([seed]))
     history = [snapshot(world)]

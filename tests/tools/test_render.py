@@ -184,7 +184,9 @@ def test_draw_layout_adds_an_artist_per_obstacle_and_region():
     assert all(isinstance(a, Polygon) for a in bare)
     n_regions = 2 + sum(len(r.spawn) + len(r.goal) for rs in site.routes.values() for r in rs)
     n_waypoints = sum(1 for rs in site.routes.values() for r in rs if r.waypoints)
-    assert len(draw_layout(Figure().add_subplot(), "site")) == 9 + n_regions + n_waypoints
+    n_loops = len(getattr(site, "equipment", ()))  # each vehicle's loop, where it has any
+    drawn = draw_layout(Figure().add_subplot(), "site")
+    assert len(drawn) == 9 + n_regions + n_waypoints + n_loops
     assert layout_limits("site") == site.bounds
 
     thin = layout_from_dict(
