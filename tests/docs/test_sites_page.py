@@ -32,7 +32,8 @@ def test_the_page_names_every_field_kind_and_worker_type():
     words = {w for q in quoted for w in re.findall(r"[\w]+", q)}
     fields = _field_names()
     assert {"vertices", "spawn", "waypoints", "bounds"} <= fields  # the tuples were found
-    missing = sorted((fields | set(OBSTACLE_KINDS) | set(WORKER_TYPE_NAMES)) - words)
+    kinds = set(OBSTACLE_KINDS) | set(getattr(layouts, "EQUIPMENT_KINDS", ()))
+    missing = sorted((fields | kinds | set(WORKER_TYPE_NAMES)) - words)
     assert not missing, f"docs/sites.md does not name {missing}"
 
 
