@@ -155,9 +155,13 @@ for seed in (1000, 1001):
         steps += 1
         if seed == 1000 and steps == 6:
             frame = env.render()  # [H, W, 3] uint8: obstacles, workers, zones, the robot
-    outcome = casn_marl.Event(infos["robot_0"]["event"]).name.lower()
+    info = infos["robot_0"]
+    outcome = casn_marl.Event(info["event"]).name.lower()
     outcomes.append(outcome)
-    print(f"seed {seed}: {outcome} after {steps} steps")
+    hit = [
+        k for k in ("collision_worker", "collision_equipment", "collision_obstacle") if info.get(k)
+    ]
+    print(f"seed {seed}: {outcome} after {steps} steps", *hit)  # hit: what the robot touched
 iio.imwrite(OUT / "loading_bay_frame.png", frame)
 # --8<-- [end:pettingzoo]
 assert all(o in ("success", "collision", "timeout") for o in outcomes), outcomes
@@ -174,6 +178,7 @@ assert frame.ndim == 3 and frame.shape[2] == 3
 result = evaluate(robot, n_humans=4, episodes=EPISODES, human_policy="orca",
                   layout=str(path), robot_action="continuous")  # fmt: skip
 print(format_markdown_row("ORCA robot, loading bay", result.summary, header=True))
+print({k: v for k, v in result.summary.items() if k.startswith("collision_rate")})
 # --8<-- [end:evaluate]
 summary = result.summary
 assert summary["episodes"] == EPISODES
