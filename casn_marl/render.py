@@ -72,7 +72,7 @@ _EMPTY = np.zeros(0, dtype=np.float32)
 
 @dataclass(frozen=True)
 class Snapshot:
-    """What one frame shows: environment 0 of a world at one instant (numpy, float32).
+    """What one frame shows: one environment of a world at one instant (numpy, float32).
 
     Attributes:
         time: seconds since the reset.
