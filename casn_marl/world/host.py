@@ -11,7 +11,9 @@ other method is the torch world's.
 
 The PettingZoo and Gymnasium views and ``CASNEnv`` build a ``HostCrowdWorld``; it steps on
 the host when :attr:`~HostCrowdWorld.host_step` is true (by default for one env on the
-CPU in float32 or float64), and on torch otherwise (a batch, a finished env, a GPU).
+CPU in float32 or float64), and on torch otherwise (a batch, a finished env, a GPU). The
+workers' plans (:mod:`casn_marl.world.plans`) advance by the torch rule on tensors that
+share the host arrays' memory.
 """
 
 from __future__ import annotations
@@ -23,7 +25,14 @@ import torch
 
 from ..arrays import NUMPY, TORCH
 from .bank import banks_trajectories
-from .rules import Tables, observe_robot, observe_workers, worker_step, world_step
+from .rules import (
+    Tables,
+    advance_waypoints,
+    observe_robot,
+    observe_workers,
+    worker_step,
+    world_step,
+)
 from .state import WORLD_STATE_FIELDS, WorldState
 from .world import CrowdWorld, StepResult, _worker_info, ended
 
@@ -120,8 +129,17 @@ class HostCrowdWorld(CrowdWorld):
         else:
             self._set_host("velocity", command)
         reached = self._host("reached")
+        final = None
+        if self._plans:  # the torch world's goal switch, on tensors sharing these arrays
+            goal, index, final, moved = advance_waypoints(
+                self.position, self.radius, self.goal, self.waypoints, self.waypoint_count,
+                self.waypoint_index, self.waypoint_loop, torch.from_numpy(live),
+            )  # fmt: skip
+            if bool(moved.any()):
+                self.goal, self.waypoint_index = goal, index
+            final = final.numpy()
         workers = worker_step(
-            state, new.position, velocity, step.separation, reached, live, self.config
+            state, new.position, velocity, step.separation, reached, live, self.config, final
         )
         reached |= workers.at_goal  # in place: the tensor's memory
         timeout, collision, success = step.outcome
