@@ -3,6 +3,8 @@ shipped layout, and its example errors are the loader's own."""
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 import re
 import subprocess
 import sys
@@ -17,12 +19,22 @@ ROOT = Path(__file__).resolve().parents[2]
 PAGE = ROOT / "docs" / "sites.md"
 
 
+def _loader_modules() -> list:
+    """The modules that parse a layout file: ``layouts`` and, where present, the module
+    its ``[[equipment]]`` tables are read in."""
+    found = [layouts]
+    if importlib.util.find_spec("casn_marl.layout_equipment") is not None:
+        found.append(importlib.import_module("casn_marl.layout_equipment"))
+    return found
+
+
 def _field_names() -> set[str]:
     """Every key the loader accepts: its ``_*_KEYS`` tuples."""
     names = set()
-    for attr, value in vars(layouts).items():
-        if re.fullmatch(r"_[A-Z_]+_KEYS", attr) and isinstance(value, tuple):
-            names.update(value)
+    for module in _loader_modules():
+        for attr, value in vars(module).items():
+            if re.fullmatch(r"_[A-Z_]+_KEYS", attr) and isinstance(value, tuple):
+                names.update(value)
     return names
 
 
@@ -32,7 +44,9 @@ def test_the_page_names_every_field_kind_and_worker_type():
     words = {w for q in quoted for w in re.findall(r"[\w]+", q)}
     fields = _field_names()
     assert {"vertices", "spawn", "waypoints", "bounds"} <= fields  # the tuples were found
-    kinds = set(OBSTACLE_KINDS) | set(getattr(layouts, "EQUIPMENT_KINDS", ()))
+    kinds = set(OBSTACLE_KINDS)
+    for module in _loader_modules():
+        kinds |= set(getattr(module, "EQUIPMENT_KINDS", ()))
     missing = sorted((fields | kinds | set(WORKER_TYPE_NAMES)) - words)
     assert not missing, f"docs/sites.md does not name {missing}"
 
