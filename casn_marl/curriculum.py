@@ -19,7 +19,15 @@ n_humans = 5                  # or [5, 6] (uniform), { min = 5, max = 7 },
                               # or { counts = [5, 6], weights = [0.7, 0.3] }
 type_mix = { normal = 0.5, load_carrying = 0.3, in_activity = 0.2 }   # optional
 scenario = "circle_crossing"  # optional
+layout = "corridor"           # optional: a shipped layout or a layout TOML file
 ```
+
+A stage's ``layout`` (:mod:`casn_marl.layouts`) is a shipped name (``open``, ``corridor``,
+``room``, ``site``) or a path: relative to the curriculum file's folder if a file is
+there, else as :func:`~casn_marl.layouts.load_layout` finds it (the working directory,
+then the package's ``layouts/``). It is read and validated when the curriculum is; like
+the count, it applies at each env's next reset, and a replay plays its source stage's
+layout, so the earlier layouts stay in the mix.
 
 A rule's keys are :func:`~casn_marl.metrics.summarize` keys (``success_rate``,
 ``collision_rate``, ``timeout_rate``, ``avg_duration_s``, ``violation_freq_*``,
@@ -74,6 +82,7 @@ _STAGE_KEYS = (
     "n_humans",
     "type_mix",
     "scenario",
+    "layout",
     "promote",
     "window",
     "min_frames",
@@ -165,6 +174,7 @@ class Stage:
         min_frames: frames in the stage before the rules are judged.
         max_frames: frames after which the stage ends anyway (None: never).
         replay: share of resets that draw their count from an earlier stage.
+        layout: a layout name or file (:mod:`casn_marl.layouts`), or None (the env's).
     """
 
     name: str
@@ -177,6 +187,7 @@ class Stage:
     min_frames: int = 0
     max_frames: int | None = None
     replay: float = 0.0
+    layout: str | None = None
 
     @property
     def config_overrides(self) -> dict[str, Any]:
@@ -186,6 +197,8 @@ class Stage:
             out["type_mix"] = self.type_mix
         if self.scenario is not None:
             out["scenario"] = self.scenario
+        if self.layout is not None:
+            out["layout"] = self.layout
         return out
 
     @property
@@ -298,8 +311,12 @@ class DensityCurriculum:
 
     @property
     def has_config_overrides(self) -> bool:
-        """Whether some stage changes the scenario or the type mix."""
+        """Whether some stage changes the scenario, the type mix or the layout."""
         return any(s.config_overrides for s in self.stages)
+
+    def layouts(self, default: str = "open") -> tuple[str, ...]:
+        """Each stage's layout (``default``, the env's, where a stage names none)."""
+        return tuple(default if s.layout is None else s.layout for s in self.stages)
 
     def draw(self, seeds: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Worker counts for new episodes at the current stage.
@@ -530,6 +547,12 @@ def _parse_stage(raw, index: int, total: int, max_humans: int | None, source: st
     scenario = raw.get("scenario")
     if scenario is not None and scenario not in SCENARIOS:
         fail("scenario", f"unknown {scenario!r}; choose one of {list(SCENARIOS)}")
+    layout = raw.get("layout")
+    if layout is not None:
+        try:
+            layout = _stage_layout(layout, source)
+        except ValueError as exc:
+            fail("layout", str(exc))
 
     promote = raw.get("promote", {})
     if not isinstance(promote, Mapping):
@@ -570,7 +593,24 @@ def _parse_stage(raw, index: int, total: int, max_humans: int | None, source: st
         int(min_frames),
         None if max_frames is None else int(max_frames),
         float(replay),
+        layout,
     )
+
+
+def _stage_layout(value, source: str) -> str:
+    """A stage's ``layout``, loaded once to check it: a shipped name as is, a path
+    relative to the curriculum's folder (``source``) if a file is there, else as
+    :func:`~casn_marl.layouts.load_layout` finds it."""
+    from .layouts import available_layouts, load_layout
+
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"expected a layout name or a TOML path, got {value!r}")
+    if value not in available_layouts():
+        beside = Path(source).parent / value
+        if not Path(value).is_absolute() and beside.is_file():
+            value = str(beside)
+    load_layout(value)  # errors name the layout file and its field
+    return value
 
 
 def _parse_counts(

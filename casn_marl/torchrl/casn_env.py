@@ -164,6 +164,26 @@ def _world_config(num_envs, workers_as_agents, robot_policy, curriculum, max_ste
     return cfg, curriculum, robot_policy, stages
 
 
+def _reset_from_curriculum(env, seeds: torch.Tensor, env_ids: torch.Tensor):
+    """Reset ``env_ids`` ``[E]`` with ``seeds`` ``[E]`` at ``env.curriculum``'s stage: each
+    env's count (and, where stages change it, its config: scenario, type mix, layout) from
+    the stage it draws from. Returns ``(stage, source, replay)`` ``[E]``."""
+    cur = env.curriculum
+    counts, source, replay = cur.draw(seeds)
+    stage = torch.full_like(env_ids, cur.stage)
+    if not cur.has_config_overrides:
+        env.world.reset(seeds, env_ids, n_humans=counts)
+        return stage, source, replay
+    # One world reset per source stage, each starting from that stage's config (a loop
+    # over at most the number of stages, never over envs).
+    for s in source.unique().tolist():
+        pick = source == s
+        env.world.reset(
+            seeds[pick], env_ids[pick], n_humans=counts[pick], config=env._stage_configs[s]
+        )
+    return stage, source, replay
+
+
 class CASNEnv(EnvBase):
     """CrowdNav's crossing with construction workers, ``num_envs`` at once, for TorchRL.
 
@@ -227,6 +247,11 @@ class CASNEnv(EnvBase):
             (is truncated) after at most this many steps (an int >= 2), CrowdNav's
             timeout (``config.max_steps``, 97 steps) still applying; it shortens
             ``config.time_limit`` to fit, and :attr:`max_steps` gives the result.
+        layout: the site (:mod:`casn_marl.layouts`): a shipped name (``"open"``, the
+            default, CrowdNav's circle; ``"corridor"``, ``"room"``, ``"site"``) or a layout
+            TOML file; a bad one raises ``ValueError`` naming ``layout`` and the file. A
+            curriculum stage's ``layout`` replaces it for the episodes drawn from that
+            stage (:attr:`episode_layouts`).
         **config: any other :class:`~casn_marl.config.CrowdConfig` field; an unknown
             name raises ``ValueError`` naming it.
 
@@ -259,6 +284,7 @@ class CASNEnv(EnvBase):
         info_dtype: torch.dtype | None = None,
         max_steps: int | None = None,
         worker_group: str = "worker",
+        layout: str | PathLike = "open",
         **config,
     ):
         self.observation_mode = check_observation_mode(observation_mode)
@@ -276,6 +302,7 @@ class CASNEnv(EnvBase):
         self.info_dtype = info_dtype
         self.worker_group = checks.group_name(worker_group)
         world = dict(config, n_humans=n_humans, max_humans=max_humans, reward=reward)
+        world["layout"] = layout
         cfg, curriculum, self.robot_policy, self._stage_configs = _world_config(
             num_envs, workers_as_agents, robot_policy, curriculum, max_steps, world
         )
@@ -309,6 +336,7 @@ class CASNEnv(EnvBase):
         self._terminated = torch.zeros(b, dtype=torch.bool, device=self.device)
         self._truncated = torch.zeros(b, dtype=torch.bool, device=self.device)
         self._stage = torch.zeros(b, **i64)
+        self._source = torch.full((b,), -1, **i64)  # each episode's stage config (-1: none)
         self._n_humans = torch.zeros(b, **i64)
         self._replay = torch.zeros(b, dtype=torch.bool, device=self.device)
         self._last_output: TensorDictBase | None = None
@@ -479,33 +507,19 @@ class CASNEnv(EnvBase):
     def _start_episodes(self, seeds: torch.Tensor, env_ids: torch.Tensor) -> None:
         """Reset the world for ``env_ids`` ``[E]`` with ``seeds`` ``[E]`` (from the crowds
         of :meth:`reset_with_crowds` when it is the caller)."""
-        cur = self.curriculum
-        stage = torch.zeros_like(env_ids)
+        stage, source = torch.zeros_like(env_ids), torch.full_like(env_ids, -1)
         replay = torch.zeros_like(env_ids, dtype=torch.bool)
         crowds = self._pending_crowds
         if crowds is not None:
             self.world.reset_with_crowds(crowds, seeds, env_ids)
-        elif cur is None:
+        elif self.curriculum is None:
             self._prefetch(seeds, env_ids, self.seed_base, self._episode_counter)
             self.world.reset(seeds, env_ids)
         else:
-            counts, source, replay = cur.draw(seeds)
-            stage = torch.full_like(env_ids, cur.stage)
-            if not cur.has_config_overrides:
-                self.world.reset(seeds, env_ids, n_humans=counts)
-            else:
-                # One world reset per source stage, each starting from that stage's config
-                # (a loop over at most the number of stages, never over envs).
-                for s in source.unique().tolist():
-                    pick = source == s
-                    self.world.reset(
-                        seeds[pick],
-                        env_ids[pick],
-                        n_humans=counts[pick],
-                        config=self._stage_configs[s],
-                    )
+            stage, source, replay = _reset_from_curriculum(self, seeds, env_ids)
         # Out of place, so that no earlier output can see the new values.
         self._stage = self._stage.index_put((env_ids,), stage)
+        self._source = self._source.index_put((env_ids,), source)
         self._replay = self._replay.index_put((env_ids,), replay)
         self._n_humans = self._n_humans.index_put((env_ids,), self.world.active[env_ids].sum(1))
         self._terminated = self._terminated.index_put((env_ids,), torch.zeros_like(replay))
@@ -622,6 +636,13 @@ class CASNEnv(EnvBase):
             return HumanPolicyModule(self.world.human_policy, self.config, self.worker_group)
         policy = make_human_policy(policy, self.config)
         return HumanPolicyModule(policy, self.config, self.worker_group)
+
+    @property
+    def episode_layouts(self) -> list[str]:
+        """``[B]`` the layout each env's episode started in: its curriculum stage's (the
+        stage it drew from), else :attr:`config`'s."""
+        stages = self.curriculum.layouts(self.config.layout) if self.curriculum else ()
+        return [stages[s] if s >= 0 else self.config.layout for s in self._source.tolist()]
 
     @property
     def max_steps(self) -> int:

@@ -19,12 +19,14 @@ STATE_KEYS = (
     "truncated",
     "curriculum",
     "last_step",
+    "source",
 )
 #: Keys a checkpoint may lack (written before they existed): the last output's ``info``
-#: and ``episode`` entries, which the resumed run's first output repeats.
-OPTIONAL_KEYS = ("last_step",)
+#: and ``episode`` entries, which the resumed run's first output repeats, and the
+#: curriculum stage each episode's config came from (``CASNEnv.episode_layouts``).
+OPTIONAL_KEYS = ("last_step", "source")
 # The per-env tensors, each the env's attribute of the same name with a leading "_".
-_PER_ENV = ("stage", "replay", "n_humans", "terminated", "truncated")
+_PER_ENV = ("stage", "replay", "n_humans", "terminated", "truncated", "source")
 
 
 def env_state(env) -> dict:
@@ -92,7 +94,8 @@ def load_env_state(env, state: dict, strict: bool = True) -> None:
     env.seed_base = int(state["seed_base"])
     env._episode_counter = state["episode_counter"].to(env.device).clone()
     for name in _PER_ENV:
-        setattr(env, f"_{name}", state[name].to(env.device).clone())
+        if name in state:  # "source" is absent from older checkpoints: "none" (-1)
+            setattr(env, f"_{name}", state[name].to(env.device).clone())
     if env.curriculum is not None and state["curriculum"] is not None:
         env.curriculum.load_state_dict(state["curriculum"])
     env._resume_pending = True
