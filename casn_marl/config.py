@@ -109,7 +109,11 @@ def _layout_spec(name: str, value) -> str:
     if value != "open":
         from .layouts import load_layout  # the layouts are data beside the config
 
-        load_layout(value)
+        try:
+            load_layout(value)
+        except ValueError as exc:  # "<file>: <field>: ..." also names the field
+            text = str(exc)
+            raise ValueError(text if text.startswith(f"{name}:") else f"{name}: {text}") from None
     return value
 
 

@@ -4,7 +4,8 @@ The PettingZoo (and so the Gymnasium) view records each step's moving parts (tim
 robot's and the workers' positions, the separations, the event) and the episode's fixed
 parts once at reset; :class:`EpisodeRecord` turns them into
 :class:`~casn_marl.render.Snapshot` s only when drawn (building them costs more than
-recording a step).
+recording a step). A record also keeps the name (or file) of the layout its episode plays
+in (:attr:`EpisodeRecord.layout`).
 """
 
 from __future__ import annotations
@@ -41,6 +42,12 @@ class EpisodeRecord:
     def __len__(self) -> int:
         return len(self.steps)
 
+    @property
+    def layout(self) -> str | None:
+        """The layout of the recorded episode: its config's ``layout``, a shipped name or a
+        layout file (None before the first :meth:`start`)."""
+        return None if self._constants is None else self._constants.layout
+
     def robot_path(self) -> np.ndarray:
         """``[T, 2]`` the robot's positions since the reset (T = steps + 1)."""
         return (
@@ -65,6 +72,7 @@ class _EpisodeConstants:
 
     def __init__(self, world):
         self.config = world.config
+        self.layout = world.config.layout
         self.robot_goal = world.robot_goal.clone()
         self.robot_radius = world.robot_radius.clone()
         self.radius = world.radius.clone()

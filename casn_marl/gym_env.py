@@ -7,6 +7,7 @@ rendering as the robot sees them there. Registered on ``import casn_marl``:
 ```python
 env = gymnasium.make("casn_marl/CASN-v1", n_humans=5)
 observation, info = env.reset(seed=1000)
+site = gymnasium.make("casn_marl/CASN-v1", n_humans=10, layout="site")  # or a layout file
 ```
 
 ``casn_marl/CASN-flat-v1`` is the same env with ``observation_mode="flat"``: one float32
@@ -34,7 +35,8 @@ class CASNGymEnv(gymnasium.Env):
     """The robot's side of the crowd world as a ``gymnasium.Env``.
 
     Takes the arguments of :class:`~casn_marl.pettingzoo_env.CASNParallelEnv`
-    (``n_humans``, ``scenario``, ``human_policy``, ``reward``, ``render_mode``, ...),
+    (``n_humans``, ``scenario``, ``human_policy``, ``reward``, ``render_mode``,
+    ``layout``, ...),
     except that ``human_policy`` cannot be None here (nobody would command the workers).
 
     Episodes terminate on success or collision and are truncated once

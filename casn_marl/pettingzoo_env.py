@@ -136,6 +136,10 @@ class CASNParallelEnv(ParallelEnv):
             collision no longer ends the episode, which ends when every worker is done or
             at the timeout) and ``worker_reward="progress"`` (a dense worker reward); pass
             either field to override it. The robot still acts on every step.
+        layout: the site (:mod:`casn_marl.layouts`): a shipped name (``"open"``, the
+            default, CrowdNav's circle; ``"corridor"``, ``"room"``, ``"site"``) or a layout
+            TOML file; it places the robot and the workers, and the ORCA workers avoid its
+            obstacles. A bad one raises ``ValueError`` naming ``layout`` and the file.
         **config: any other :class:`~casn_marl.config.CrowdConfig` field (an unknown one
             raises ``ValueError`` naming it).
 
@@ -201,6 +205,7 @@ class CASNParallelEnv(ParallelEnv):
         info_dtype: torch.dtype | None = None,
         dtype: torch.dtype = torch.float32,
         workers_as_agents: bool = False,
+        layout="open",
         **config,
     ):
         if not isinstance(workers_as_agents, bool | np.bool_):
@@ -231,7 +236,7 @@ class CASNParallelEnv(ParallelEnv):
                 f"{self.metadata['render_modes']} or None"
             )
         self.config = CrowdConfig.from_kwargs(
-            n_humans=n_humans, scenario=scenario, reward=reward, **config
+            n_humans=n_humans, scenario=scenario, reward=reward, layout=layout, **config
         )
         # One env on the CPU: the host stepper (casn_marl.world.host), the same bits.
         self.world = HostCrowdWorld(
