@@ -608,7 +608,7 @@ def _stage_layout(value, source: str) -> str:
     if value not in available_layouts():
         beside = Path(source).parent / value
         if not Path(value).is_absolute() and beside.is_file():
-            value = str(beside)
+            value = str(beside.resolve())  # the same file from any directory
     load_layout(value)  # errors name the layout file and its field
     return value
 
