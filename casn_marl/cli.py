@@ -12,8 +12,10 @@ from pathlib import Path
 from .cli_options import (
     cases_option,
     check_device,
+    check_layout,
     device_option,
     human_policy_option,
+    layout_option,
     policy_args,
     renamed_option,
     subcommand,
@@ -53,6 +55,7 @@ def cmd_train(args) -> int:
     if args.resume:
         _check_resume_flags(args)
         out = Path(args.resume)
+        _check_resume_layout(args.layout, out)
         result = train(
             None,
             out,
@@ -74,6 +77,7 @@ def cmd_train(args) -> int:
             "env.curriculum": args.curriculum,
             "env.max_humans": args.max_humans,
             "env.human_policy": args.human_policy,
+            "env.world.layout": args.layout,
             "collector.num_envs": args.num_envs,
             "collector.device": args.device,
             "collector.backend": args.collector,
@@ -151,6 +155,28 @@ def _check_resume_flags(args) -> None:
             )
 
 
+def _check_resume_layout(layout: str | None, out: Path) -> None:
+    """``--layout`` on ``--resume``: only the run's own layout (``env.world.layout`` of
+    its ``config.json``, ``open`` by default) is accepted."""
+    if layout is None:
+        return
+    from .layouts import same_layout
+
+    try:
+        env = json.loads((out / "config.json").read_text(encoding="utf-8")).get("env", {})
+        run_layout = env.get("world", {}).get("layout", "open")
+    except (OSError, ValueError, AttributeError):
+        raise ValueError(
+            f"--layout: cannot read the layout of the run in {out} (its config.json); "
+            "leave --layout out"
+        ) from None
+    if not same_layout(layout, run_layout):
+        raise ValueError(
+            f"--layout: a resumed run keeps its layout {run_layout!r} from its checkpoint, "
+            f"not {layout!r}; leave --layout out"
+        )
+
+
 def _default_config(algo: str) -> Path:
     """``trainers/<learner>.toml`` of an ``--algo`` name."""
     from .shipped import shipped_file
@@ -175,20 +201,30 @@ def cmd_evaluate(args) -> int:
         raise ValueError(
             f"--first-seed: {args.first_seed} + {args.cases} test cases leaves the int64 seeds"
         )
-    crowds = None
+    crowds, layout = None, args.layout
     if args.crowds is not None:
-        from .evaluation import load_crowds
+        from .evaluation import load_crowd_file
+        from .layouts import same_layout
 
-        crowds = load_crowds(args.crowds)
+        crowds, file_layout = load_crowd_file(args.crowds)
+        if layout is not None and not same_layout(layout, file_layout):
+            raise ValueError(
+                f"--layout: {layout!r}, but the crowds of {args.crowds} are for layout "
+                f"{file_layout!r} (the file's 'layout'); leave --layout out or give that one"
+            )
+        layout = file_layout
     elif args.per_episode:
         raise ValueError("--per-episode: needs --crowds FILE.json")
     out: list = []
     policy, summary, secs = evaluate_policy(
         args.policy, args.n_humans, args.cases, args.human_policy, args.device,
-        args.first_seed, crowds=crowds, result=out,
+        args.first_seed, crowds=crowds, result=out, layout=layout,
     )  # fmt: skip
     episodes = args.cases if crowds is None else len(crowds)
     where = "given crowds" if crowds is not None else f"{args.n_humans} workers"
+    played = layout or policy.trained_world().get("layout", "open")
+    if played != "open":
+        where += f", layout {played}"
     # With the JSON on stdout, the table row goes to stderr.
     row_to = sys.stderr if args.json == "-" else sys.stdout
     print(format_markdown_row(f"{policy.name} ({where})", summary), file=row_to)
@@ -218,6 +254,7 @@ def cmd_compare(args) -> int:
         include_orca=not args.no_orca,
         human_policy=args.human_policy,
         device=args.device,
+        layout=args.layout,
     )
     print(table)
     return 0
@@ -268,6 +305,7 @@ def cmd_render(args) -> int:
         out=args.out,
         human_policy=args.human_policy,
         device=args.device,
+        layout=args.layout,
     )
     print(f"wrote {path}")
     return 0
@@ -311,6 +349,8 @@ def build_parser() -> argparse.ArgumentParser:
         examples="  casn train --algo casn-trpo --out runs/casn-trpo\n"
         "  casn train --algo casn-dqn --curriculum none --n-humans 10 --seed 2001\n"
         "  casn train --config trainers/ppo.toml --set optim.lr=1e-4 --device cuda\n"
+        "  casn train --config trainers/casn-site.toml --out runs/casn-site\n"
+        "  casn train --algo casn-trpo --layout corridor --out runs/casn-trpo-corridor\n"
         "  casn train --resume runs/casn-trpo --frames 2000000",
     )
     t.add_argument(
@@ -337,6 +377,8 @@ def build_parser() -> argparse.ArgumentParser:
         "warning, otherwise",
     )
     t.add_argument("--max-humans", type=int, help="worker slots (the largest stage must fit)")
+    layout_option(t, "sets env.world.layout; default the trainer file's, open; a curriculum "
+                  "stage's layout replaces it in that stage")  # fmt: skip
     human_policy_option(t, None, "default the trainer file's env.human_policy, orca")
     t.add_argument(
         "--episodes",
@@ -415,13 +457,17 @@ def build_parser() -> argparse.ArgumentParser:
         examples="  casn evaluate --policy orca --n-humans 5\n"
         "  casn evaluate --policy pretrained:casn-trpo --n-humans 10 --cases 100 --json -\n"
         "  casn evaluate --policy runs/casn-trpo --human-policy social_force --device cuda\n"
-        "  casn evaluate --policy orca --crowds crowds.json --per-episode per_episode.jsonl",
+        "  casn evaluate --policy orca --crowds crowds.json --per-episode per_episode.jsonl\n"
+        "  casn evaluate --policy pretrained:casn-trpo --layout corridor --n-humans 10\n"
+        "  casn evaluate --policy orca --layout my_site.toml --cases 100",
     )
     e.add_argument(
         "--policy", default="orca", help="robot policy: orca | RUN_DIR | policy.pt | "
         "pretrained:NAME (default orca)"
     )  # fmt: skip
     e.add_argument("--n-humans", type=int, default=5, help="workers (default 5)")
+    layout_option(e, "default the one the policy trained in, open; with --crowds, the "
+                  "file's, which --layout must then name")  # fmt: skip
     cases_option(e)
     e.add_argument(
         "--first-seed", type=int, default=1000, help="the first test case's seed (default 1000)"
@@ -458,7 +504,8 @@ def build_parser() -> argparse.ArgumentParser:
         "violations plots.\nRuns trained alike but for their seed make one row.",
         examples="  casn compare --policy pretrained:casn-trpo pretrained:casn-dqn\n"
         "  casn compare --policy runs/casn-trpo-s* --cases 100 --out runs/compare-seeds\n"
-        "  casn compare --policy runs/trpo-social-force --human-policy social_force",
+        "  casn compare --policy runs/trpo-social-force --human-policy social_force\n"
+        "  casn compare --policy pretrained:casn-trpo runs/casn-site --layout site",
     )
     c.add_argument(
         "--policy",
@@ -478,6 +525,7 @@ def build_parser() -> argparse.ArgumentParser:
     device_option(c)
     c.add_argument("--out", default="runs/compare", help="output folder (default runs/compare)")
     c.add_argument("--no-orca", action="store_true", help="leave out the ORCA baseline row")
+    layout_option(c, "every policy in the same one; default each policy's own, open")
     _threads_option(c)
     c.set_defaults(fn=cmd_compare)
 
@@ -522,7 +570,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Play one test case with a robot policy and draw it, each worker's zone "
         "included,\nto a GIF (or an MP4, with imageio-ffmpeg).",
         examples="  casn render --policy pretrained:casn-trpo --n-humans 10 --out casn.gif\n"
-        "  casn render --policy orca --first-seed 1007 --human-policy social_force",
+        "  casn render --policy orca --first-seed 1007 --human-policy social_force\n"
+        "  casn render --policy orca --layout site --n-humans 10 --out site.gif",
     )
     r.add_argument(
         "--policy", help="robot policy: orca | RUN_DIR | policy.pt | pretrained:NAME "
@@ -539,6 +588,7 @@ def build_parser() -> argparse.ArgumentParser:
         "1000, the first test case)"
     )  # fmt: skip
     r.add_argument("--n-humans", type=int, default=5, help="workers (default 5)")
+    layout_option(r, "default the one the policy trained in, open")
     human_policy_option(r)
     device_option(r)
     r.add_argument("--out", default="episode.gif", help="a .gif or .mp4 path (default episode.gif)")
@@ -601,6 +651,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         check_device(getattr(args, "device", None))
+        check_layout(getattr(args, "layout", None))
         return args.fn(args)
     except (ValueError, OSError) as exc:
         print(f"casn: error: {_one_line(exc)}", file=sys.stderr)

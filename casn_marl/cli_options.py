@@ -1,5 +1,5 @@
 """The options several ``casn`` subcommands share, checked one way: ``--device``,
-``--human-policy``, ``--cases`` and ``--policy``, the old spellings kept as deprecated
+``--human-policy``, ``--cases``, ``--layout`` and ``--policy``, the old spellings kept as deprecated
 aliases that still work and warn, and the subcommands' ``--help`` layout (a description
 and examples)."""
 
@@ -10,7 +10,9 @@ import sys
 
 __all__ = [
     "check_device",
+    "check_layout",
     "device_option",
+    "layout_option",
     "human_policy_option",
     "cases_option",
     "renamed_option",
@@ -33,6 +35,29 @@ def device_option(parser, default: str | None = "cpu", what: str = "") -> None:
     """``--device`` (``what`` words a None default); :func:`check_device` checks it."""
     shown = f"default {default}" if default else what
     parser.add_argument("--device", default=default, help=f"torch device ({shown})")
+
+
+def check_layout(layout: str | None) -> None:
+    """``--layout``: a shipped layout's name or a layout file, read to check it (None: the
+    default); a bad one raises a ``ValueError`` naming ``--layout`` and the file."""
+    if layout is not None:
+        from .layouts import load_layout
+
+        try:
+            load_layout(layout)
+        except ValueError as exc:
+            text = str(exc).removeprefix("layout: ")
+            raise ValueError(f"--layout: {text}") from None
+
+
+def layout_option(parser, what: str) -> None:
+    """``--layout NAME|FILE`` (``what`` words its default); :func:`check_layout` checks it."""
+    parser.add_argument(
+        "--layout",
+        metavar="NAME|FILE",
+        help=f"the site: a shipped layout (open, corridor, room, site) or a layout TOML "
+        f"file ({what})",
+    )
 
 
 def human_policy_option(parser, default: str | None = "orca", what: str = "") -> None:

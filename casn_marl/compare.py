@@ -94,6 +94,23 @@ def _run_human_policy(spec: str) -> str | None:
     return env.get("human_policy", "orca") if isinstance(env, dict) else None
 
 
+def _run_in_layout(spec: str, layout) -> bool:
+    """Whether a run directory's own evaluation played in ``layout`` (its
+    ``env.world.layout``, ``open`` by default; any with ``layout`` None)."""
+    if layout is None:
+        return True
+    from .layouts import same_layout
+
+    path = Path(spec) / "config.json"
+    if not _regular_file(path):
+        return False
+    try:
+        world = json.loads(path.read_text()).get("env", {}).get("world", {})
+        return same_layout(layout, world.get("layout", "open"))
+    except (OSError, ValueError, AttributeError):
+        return False  # unknown: evaluate it again
+
+
 def seed_groups(specs) -> list[list[str]]:
     """``specs`` in groups of one row each, in order of first appearance: the run
     directories whose ``config.json`` differ only in ``seed`` share a group; anything
@@ -138,12 +155,15 @@ def compare(
     include_orca: bool = True,
     human_policy: str = "orca",
     device="cpu",
+    layout=None,
 ) -> str:
     """Evaluate each policy at 5 and 10 workers and tabulate beside the paper.
 
     A run directory whose ``eval.json`` already holds ``episodes`` test cases at both
-    densities, played among the workers' ``human_policy`` (its ``env.human_policy``), is
-    not evaluated again. ``device`` is the torch device of the evaluation's worlds.
+    densities, played among the workers' ``human_policy`` (its ``env.human_policy``) and
+    in the ``layout`` asked for, is not evaluated again. ``device`` is the torch device of
+    the evaluation's worlds. ``layout`` (a layout name or file) plays every policy in that
+    site; None plays each in the one it trained in (``open`` for the ORCA robot).
 
     Run directories trained alike but for their seed (:func:`seed_groups`) make one row:
     the mean over the seeds, each figure followed by the lowest and highest seed's, and
@@ -163,13 +183,14 @@ def compare(
     per_spec: dict[str, dict] = {}
     for spec in specs:
         cached = None
-        if _run_human_policy(spec) == human_policy:
+        if _run_human_policy(spec) == human_policy and _run_in_layout(spec, layout):
             cached = _cached_eval(Path(spec) / "eval.json", episodes)
         if cached is not None:
             per_spec[spec] = cached
             continue
         per_spec[spec] = {
-            n: evaluate_policy(spec, n, episodes, human_policy, device)[1] for n in (5, 10)
+            n: evaluate_policy(spec, n, episodes, human_policy, device, layout=layout)[1]
+            for n in (5, 10)
         }
     groups = seed_groups(specs)
     results: dict[str, dict] = {}
@@ -193,8 +214,9 @@ def compare(
         (5, "Table 2: low density (5 workers)"),
         (10, "Table 3: high density (10 workers)"),
     ):
+        where = "" if layout is None else f", layout {layout}"
         lines += [
-            f"### {title}, {episodes} test cases (seeds 1000-{999 + episodes})",
+            f"### {title}{where}, {episodes} test cases (seeds 1000-{999 + episodes})",
             "",
             _header(),
         ]

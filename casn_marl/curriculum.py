@@ -598,17 +598,11 @@ def _parse_stage(raw, index: int, total: int, max_humans: int | None, source: st
 
 
 def _stage_layout(value, source: str) -> str:
-    """A stage's ``layout``, loaded once to check it: a shipped name as is, a path
-    relative to the curriculum's folder (``source``) if a file is there, else as
-    :func:`~casn_marl.layouts.load_layout` finds it."""
-    from .layouts import available_layouts, load_layout
+    """A stage's ``layout`` (:func:`~casn_marl.layouts.layout_beside` the curriculum
+    file ``source``), loaded once to check it."""
+    from .layouts import layout_beside, load_layout
 
-    if not isinstance(value, str) or not value:
-        raise ValueError(f"expected a layout name or a TOML path, got {value!r}")
-    if value not in available_layouts():
-        beside = Path(source).parent / value
-        if not Path(value).is_absolute() and beside.is_file():
-            value = str(beside.resolve())  # the same file from any directory
+    value = layout_beside(value, source)
     load_layout(value)  # errors name the layout file and its field
     return value
 

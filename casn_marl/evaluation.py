@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import torch
 
 from .config import CrowdConfig
+from .layouts import layout_beside
 from .metrics import EPISODE_KEYS, summarize
 from .scenarios import crowd_sizes, given_crowds
 from .seeds import TEST_SEED_OFFSET, TRAIN_SEED_OFFSET, VALIDATION_SEED_OFFSET, case_seeds
@@ -23,6 +24,7 @@ __all__ = [
     "evaluate_policy",
     "episode_records",
     "load_crowds",
+    "load_crowd_file",
 ]
 
 
@@ -139,12 +141,14 @@ def evaluate_policy(
     first_seed: int = 1000,
     crowds: list | None = None,
     result: list | None = None,
+    layout=None,
 ):
     """Evaluate a policy spec (``"orca"``, a run directory, a ``policy.pt``,
     ``"pretrained:NAME"``, or a :class:`~casn_marl.robot_policies.RobotPolicy`) in the world it
     needs; what ``casn evaluate``, ``casn train`` and ``casn compare`` run. ``crowds``
     plays given crowds (see :func:`evaluate`); ``result``, a list, receives the
-    :class:`EvalResult`.
+    :class:`EvalResult`; ``layout`` (a layout name or file) replaces the layout the policy
+    trained in (None keeps it: ``"open"`` for a policy from before layouts).
 
     Returns:
         ``(policy, summary, seconds)``.
@@ -154,6 +158,9 @@ def evaluate_policy(
     from .robot_policies import resolve_policy
 
     policy = resolve_policy(spec) if isinstance(spec, str) else spec
+    world = policy.trained_world()
+    if layout is not None:
+        world["layout"] = layout
     t0 = time.time()
     res = evaluate(
         policy,
@@ -163,7 +170,7 @@ def evaluate_policy(
         human_policy=human_policy,
         device=device,
         crowds=crowds,
-        **policy.trained_world(),
+        **world,
     )
     if result is not None:
         result.append(res)
@@ -180,11 +187,27 @@ _MAX_PAIRS = 2**24
 
 
 def load_crowds(path) -> list:
-    """The list of crowds in the JSON file ``path`` (a regular file of at most
-    :data:`MAX_CROWD_FILE_BYTES`, UTF-8, at most :data:`~casn_marl.scenarios.MAX_CROWDS`
-    crowds of at most 1024 workers each), or a ValueError naming the file and the limit.
-    The crowds' fields are checked where they are played
-    (:func:`~casn_marl.scenarios.given_crowds`)."""
+    """The list of crowds of the crowd file ``path`` (:func:`load_crowd_file`)."""
+    return load_crowd_file(path)[0]
+
+
+def load_crowd_file(path) -> tuple[list, str]:
+    """The crowds of the JSON file ``path`` and the layout they are for.
+
+    The file holds a list of crowds (the open world's), or ``{"layout": NAME_OR_FILE,
+    "crowds": [...]}`` (a layout file's relative path is read beside the crowd file). It
+    must be a regular file of at most :data:`MAX_CROWD_FILE_BYTES`, UTF-8, with at most
+    :data:`~casn_marl.scenarios.MAX_CROWDS` crowds of at most 1024 workers each; every
+    crowd's fields are checked, against the layout too (no start inside an obstacle), as
+    :func:`~casn_marl.scenarios.given_crowds` checks them where they are played.
+
+    Returns:
+        ``(crowds, layout)``: the list of crowd dicts, and the layout spec (``"open"``
+        for a plain list).
+
+    Raises:
+        ValueError: naming the file and the limit, key or field.
+    """
     import json
     import os
 
@@ -211,17 +234,30 @@ def load_crowds(path) -> list:
         raise ValueError(f"{path}: not JSON a crowd file can hold (nested too deeply)") from None
     except ValueError as exc:  # JSONDecodeError, or an integer of over 4300 digits
         raise ValueError(f"{path}: not JSON ({exc})") from None
+    layout = "open"
+    if isinstance(crowds, dict):  # {"layout": ..., "crowds": [...]}
+        unknown = sorted(map(str, set(crowds) - {"layout", "crowds"}))
+        if unknown or "crowds" not in crowds:
+            raise ValueError(
+                f"{path}: expected the keys 'layout' and 'crowds', got {sorted(map(str, crowds))}"
+            )
+        layout = crowds.get("layout", layout)
+        try:
+            layout = layout_beside(layout, path)
+        except ValueError as exc:
+            raise ValueError(f"{path}: layout: {exc}") from None
+        crowds = crowds["crowds"]
     if not isinstance(crowds, list) or not crowds:
         raise ValueError(f"{path}: expected a non-empty JSON list of crowds")
     try:  # every field, with the default config's slots: the error names the file
         given_crowds(
-            CrowdConfig(n_humans=0, max_humans=max(crowd_sizes(crowds))),
+            CrowdConfig(n_humans=0, max_humans=max(crowd_sizes(crowds)), layout=layout),
             crowds,
             torch.zeros(len(crowds), dtype=torch.int64),
         )
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from None
-    return crowds
+    return crowds, layout
 
 
 def episode_records(episodes: dict) -> list[dict]:

@@ -618,3 +618,38 @@ def _tensors(layout: Layout, dtype, device) -> LayoutTensors:
         waypoints=wp,
         waypoint_count=torch.tensor([len(x) for x in waypoints], dtype=torch.long, device=device),
     )
+
+
+# --------------------------------------------------------------------------------------
+# layout specs named in other files (curricula, crowd files) and compared
+# --------------------------------------------------------------------------------------
+
+__all__ += ["layout_beside", "same_layout"]
+
+
+def layout_beside(value, source: str | PathLike) -> str:
+    """A layout spec named inside the file ``source`` (a curriculum, a crowd file): a
+    shipped name as is; a relative path to a file beside ``source`` as that file's
+    absolute path (so it reads from any directory); else ``value`` for
+    :func:`load_layout` to find (the working directory, then the package's).
+
+    Raises:
+        ValueError: ``value`` is not a non-empty string.
+    """
+    if isinstance(value, PathLike):
+        value = str(value)
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"expected a layout name or a TOML path, got {value!r}")
+    if value in available_layouts() or Path(value).is_absolute():
+        return value
+    beside = Path(source).parent / value
+    return str(beside.resolve()) if beside.is_file() else value
+
+
+def same_layout(a, b) -> bool:
+    """Whether two layout specs (names, paths or :class:`Layout` s) name the same file
+    (``"corridor"`` and ``"layouts/corridor.toml"`` do). An invalid spec raises as
+    :func:`load_layout` does."""
+    if a == b:
+        return True
+    return Path(load_layout(a).source).resolve() == Path(load_layout(b).source).resolve()

@@ -324,6 +324,7 @@ def render_episode(
     fps: int = 4,
     size_px: int = 480,
     device="cpu",
+    layout=None,
 ) -> Path:
     """Play one episode with a robot policy and write it as a video (``casn render``).
 
@@ -335,6 +336,8 @@ def render_episode(
         out: ``.gif`` or ``.mp4`` path.
         human_policy: the workers' policy.
         device: torch device of the world (the frames are drawn on the CPU).
+        layout: a layout name or file replacing the one the policy trained in (None
+            keeps it).
 
     Returns:
         The path written.
@@ -344,13 +347,11 @@ def render_episode(
     from .world import CrowdWorld
 
     robot = resolve_policy(policy) if isinstance(policy, str) else policy
+    trained = robot.trained_world()
+    if layout is not None:
+        trained["layout"] = layout
     world = CrowdWorld(
-        None,
-        1,
-        device=device,
-        human_policy=human_policy,
-        n_humans=n_humans,
-        **robot.trained_world(),
+        None, 1, device=device, human_policy=human_policy, n_humans=n_humans, **trained
     )
     world.reset(torch.tensor([seed]))
     history = [snapshot(world)]

@@ -498,11 +498,13 @@ def given_crowds(
     """The :class:`Crowd` and :class:`RobotStart` of ``E`` given crowds, validated.
 
     Each crowd is ``{"robot": {"position": [x, y], "goal": [x, y], "v_pref": v,
-    "radius": r}, "workers": [{"position", "goal", "v_pref", "radius", "type"?}, ...]}``
-    (JSON's shape). ``v_pref`` and ``radius`` default to the config's; a worker's
-    ``type`` (one of :data:`TYPE_NAMES`) is drawn from its env's seed as usual when
-    absent. Workers fill slots ``0 .. len - 1``; ``in_activity`` workers stand still when
-    ``config.static_in_activity``.
+    "radius": r}, "workers": [{"position", "goal", "v_pref", "radius", "type"?}, ...],
+    "layout"?: name}`` (JSON's shape). ``v_pref`` and ``radius`` default to the config's;
+    a worker's ``type`` (one of :data:`TYPE_NAMES`) is drawn from its env's seed as usual
+    when absent. Workers fill slots ``0 .. len - 1``; ``in_activity`` workers stand still
+    when ``config.static_in_activity``. A crowd's ``layout``, if given, must be the
+    config's (the same file). On a layout with obstacles, no robot or worker may start
+    with its disc overlapping an obstacle, nor have its goal inside one.
 
     Args:
         config: the world's configuration (``max_humans`` slots, defaults).
@@ -522,7 +524,9 @@ def given_crowds(
     counts = []
     for c, crowd in enumerate(crowds):
         where = f"crowds[{c}]"
-        _fields(where, crowd, ("robot", "workers"), ())
+        _fields(where, crowd, ("robot", "workers"), ("layout",))
+        if "layout" in crowd:
+            _same_layout(f"{where}.layout", crowd["layout"], config.layout)
         r = _fields(f"{where}.robot", crowd["robot"], ("position", "goal"), ("v_pref", "radius"))
         robot["position"].append(_point(f"{where}.robot.position", r["position"]))
         robot["goal"].append(_point(f"{where}.robot.goal", r["goal"]))
@@ -581,4 +585,54 @@ def given_crowds(
     for name, value in (*vars(crowd).items(), *vars(start).items()):
         if value.is_floating_point() and not bool(torch.isfinite(value).all()):
             raise ValueError(f"crowds: a {name} is not finite in {dtype}")
+    if config.layout != "open":
+        _clear_of_obstacles(config.layout, crowd, start)
     return crowd, start
+
+
+def _same_layout(where: str, value, layout: str) -> None:
+    """A given crowd's ``layout`` must name the world's."""
+    from .layouts import same_layout
+
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"{where}: expected a layout name or a TOML path, got {_show(value)}")
+    try:
+        same = same_layout(value, layout)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+    if not same:
+        raise ValueError(f"{where}: the crowd is for layout {value!r}, the world's is {layout!r}")
+
+
+def _clear_of_obstacles(layout: str, crowd: Crowd, robot: RobotStart) -> None:
+    """Refuse a start whose disc overlaps an obstacle of ``layout``, or a goal inside
+    one, naming the first such crowd and field (one clearance call for every point)."""
+    from .layouts import clearance, load_layout
+
+    t = load_layout(layout).cached_tensors(torch.float64)
+    if t.vertices.shape[0] == 0:
+        return
+    e, n = crowd.active.shape
+    points = torch.cat(  # [E, 1 + N, 2, 2]: (robot, workers) x (position, goal)
+        [
+            torch.stack((robot.position, robot.goal), 1)[:, None],
+            torch.stack((crowd.position, crowd.goal), 2),
+        ],
+        1,
+    ).double()
+    radius = torch.cat((robot.radius[:, None], crowd.radius), 1).double().cpu()
+    gap = clearance(t, points.cpu())  # [E, 1 + N, 2] m
+    live = torch.cat((torch.ones(e, 1, dtype=torch.bool), crowd.active.cpu()), 1)
+    bad = torch.stack((gap[..., 0] < radius, gap[..., 1] < 0), -1) & live[..., None]
+    if not bool(bad.any()):
+        return
+    c, i, k = (int(v) for v in bad.nonzero()[0])
+    who = f"crowds[{c}].robot" if i == 0 else f"crowds[{c}].workers[{i - 1}]"
+    what = ("position", "goal")[k]
+    point = [round(v, 6) for v in points[c, i, k].tolist()]
+    if k == 0 and float(gap[c, i, 0]) >= 0:
+        raise ValueError(
+            f"{who}.{what}: {point} is {float(gap[c, i, 0]):.3f} m from an obstacle of layout "
+            f"{layout!r}, closer than its radius {float(radius[c, i]):g} m"
+        )
+    raise ValueError(f"{who}.{what}: {point} lies inside an obstacle of layout {layout!r}")
