@@ -254,7 +254,7 @@ def cmd_compare(args) -> int:
         include_orca=not args.no_orca,
         human_policy=args.human_policy,
         device=args.device,
-        layout=args.layout,
+        **_passed(args, "layout"),
     )
     print(table)
     return 0
@@ -305,7 +305,7 @@ def cmd_render(args) -> int:
         out=args.out,
         human_policy=args.human_policy,
         device=args.device,
-        layout=args.layout,
+        **_passed(args, "layout"),
     )
     print(f"wrote {path}")
     return 0
@@ -319,14 +319,17 @@ def cmd_train_default(args) -> int:
         ["train", "--algo", args.algo, "--curriculum", args.curriculum, "--out", out]
         + ["--frames", str(args.frames), "--imitation-episodes", str(args.imitation_episodes)]
         + ["--eval-episodes", str(args.eval_episodes), "--threads", str(args.threads)]
-        + [f"--{k.replace('_', '-')}={v}" for k, v in _passed(args, "device", "human_policy")]
+        + [
+            f"--{k.replace('_', '-')}={v}"
+            for k, v in _passed(args, "device", "human_policy").items()
+        ]
     )
     return cmd_train(train_args)
 
 
-def _passed(args, *names: str) -> list:
-    """``(name, value)`` of the options among ``names`` that were given."""
-    return [(n, getattr(args, n)) for n in names if getattr(args, n) is not None]
+def _passed(args, *names: str) -> dict:
+    """``{name: value}`` of the options among ``names`` that were given."""
+    return {n: getattr(args, n) for n in names if getattr(args, n) is not None}
 
 
 def build_parser() -> argparse.ArgumentParser:

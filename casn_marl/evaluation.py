@@ -239,7 +239,8 @@ def load_crowd_file(path) -> tuple[list, str]:
         unknown = sorted(map(str, set(crowds) - {"layout", "crowds"}))
         if unknown or "crowds" not in crowds:
             raise ValueError(
-                f"{path}: expected the keys 'layout' and 'crowds', got {sorted(map(str, crowds))}"
+                f"{path}: expected a non-empty JSON list of crowds, or an object of 'layout' "
+                f"and 'crowds'; got the keys {sorted(map(str, crowds))}"
             )
         layout = crowds.get("layout", layout)
         try:
