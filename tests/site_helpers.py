@@ -42,3 +42,19 @@ def whole_episodes(world, seeds, steps: int = 110) -> torch.Tensor:
         world.step(stand)
         pos.append(world.position.clone())
     return torch.stack(pos)
+
+
+def in_regions(regions, point) -> bool:
+    """Whether ``point`` (x, y) lies in one of a layout's ``regions``
+    (:class:`~casn_marl.layouts.Region` boxes and discs)."""
+    x, y = point
+    for r in regions:
+        if r.kind == "rect":
+            x0, y0, x1, y1 = r.params
+            if x0 <= x <= x1 and y0 <= y <= y1:
+                return True
+        else:
+            cx, cy, rad = r.params
+            if (x - cx) ** 2 + (y - cy) ** 2 <= rad * rad:
+                return True
+    return False

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from site_helpers import in_regions
 
 from casn_marl.curriculum import DensityCurriculum
 from casn_marl.layouts import load_layout
@@ -34,20 +35,6 @@ def _two_stages(first: str, second: str, replay: float = 0.0, n_humans: int = 0)
         },
         max_humans=10,
     )
-
-
-def _in_regions(regions, point) -> bool:
-    x, y = point
-    for r in regions:
-        if r.kind == "rect":
-            x0, y0, x1, y1 = r.params
-            if x0 <= x <= x1 and y0 <= y <= y1:
-                return True
-        else:
-            cx, cy, rad = r.params
-            if (x - cx) ** 2 + (y - cy) ** 2 <= rad * rad:
-                return True
-    return False
 
 
 # -- the shipped file -------------------------------------------------------------------------
@@ -138,7 +125,7 @@ def test_each_env_records_its_episodes_layout_and_a_promotion_waits_for_the_rese
     for b, layout in enumerate(layouts):
         point = env.world.robot_position[b].tolist()
         if layout == "corridor":
-            assert _in_regions(corridor.robot_start, point), (b, point)
+            assert in_regions(corridor.robot_start, point), (b, point)
         else:
             assert point == [0.0, -4.0]
     # A checkpoint keeps the record; one from before it had none loads as "the env's".

@@ -11,6 +11,7 @@ import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
 from pettingzoo.test import parallel_api_test
+from site_helpers import in_regions
 from torchrl.envs.utils import check_env_specs
 
 import casn_marl
@@ -21,27 +22,12 @@ from casn_marl.torchrl import CASNEnv
 SITES = ("corridor", "room", "site")
 
 
-def _in_regions(regions, point) -> bool:
-    """Whether ``point`` (x, y) lies in one of the layout ``regions``."""
-    x, y = point
-    for r in regions:
-        if r.kind == "rect":
-            x0, y0, x1, y1 = r.params
-            if x0 <= x <= x1 and y0 <= y <= y1:
-                return True
-        else:
-            cx, cy, rad = r.params
-            if (x - cx) ** 2 + (y - cy) ** 2 <= rad * rad:
-                return True
-    return False
-
-
 def _check_placed(world, layout: str) -> None:
     """The robot of env 0 starts and aims in the layout's regions; no active worker
     starts inside an obstacle."""
     site = load_layout(layout)
-    assert _in_regions(site.robot_start, world.robot_position[0].tolist())
-    assert _in_regions(site.robot_goal, world.robot_goal[0].tolist())
+    assert in_regions(site.robot_start, world.robot_position[0].tolist())
+    assert in_regions(site.robot_goal, world.robot_goal[0].tolist())
     active = world.active[0]
     starts = world.position[0][active].double()
     assert not bool(inside_obstacles(site.polygons, starts).any())
