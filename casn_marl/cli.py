@@ -380,8 +380,11 @@ def build_parser() -> argparse.ArgumentParser:
         "warning, otherwise",
     )
     t.add_argument("--max-humans", type=int, help="worker slots (the largest stage must fit)")
-    layout_option(t, "sets env.world.layout; default the trainer file's, open; a curriculum "
-                  "stage's layout replaces it in that stage")  # fmt: skip
+    layout_option(
+        t,
+        "sets env.world.layout; default the trainer file's, open; a curriculum stage's "
+        "layout replaces it in that stage",
+    )
     human_policy_option(t, None, "default the trainer file's env.human_policy, orca")
     t.add_argument(
         "--episodes",
@@ -469,8 +472,11 @@ def build_parser() -> argparse.ArgumentParser:
         "pretrained:NAME (default orca)"
     )  # fmt: skip
     e.add_argument("--n-humans", type=int, default=5, help="workers (default 5)")
-    layout_option(e, "default the one the policy trained in, open; with --crowds, the "
-                  "file's, which --layout must then name")  # fmt: skip
+    layout_option(
+        e,
+        "default the one the policy trained in, open; with --crowds, the file's, which "
+        "--layout must then name",
+    )
     cases_option(e)
     e.add_argument(
         "--first-seed", type=int, default=1000, help="the first test case's seed (default 1000)"
@@ -486,8 +492,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument(
         "--crowds",
         metavar="FILE.json",
-        help="play the crowds of this JSON list (one episode each, seeds from --first-seed) "
-        "instead of sampled test cases",
+        help="play the crowds of this JSON file (one episode each, seeds from --first-seed) "
+        'instead of sampled test cases: a list, or {"layout": NAME|FILE, "crowds": [...]}',
     )
     e.add_argument(
         "--per-episode",
