@@ -66,8 +66,9 @@ Curriculum: pass a :class:`~casn_marl.curriculum.DensityCurriculum` (or a TOML p
 each reset draws its env's worker count from the curriculum's stage as of that reset, so a
 promotion never touches a running episode. A stage may also change the scenario, the type
 mix and the layout: the env's episode then starts from that stage's config (a replay from
-the earlier stage's), and :attr:`CASNEnv.episode_layouts` says which layout each env plays. See :mod:`casn_marl.curriculum` for how the
-trainer process decides and tells the env (also through ``MultiSyncCollector``).
+the earlier stage's), and :attr:`CASNEnv.episode_layouts` says which layout each env
+plays. See :mod:`casn_marl.curriculum` for how the trainer process decides and tells the
+env (also through ``MultiSyncCollector``).
 """
 
 from __future__ import annotations
