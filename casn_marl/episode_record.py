@@ -4,7 +4,8 @@ The PettingZoo (and so the Gymnasium) view records each step's moving parts (tim
 robot's and the workers' positions, the separations, the event) and the episode's fixed
 parts once at reset; :class:`EpisodeRecord` turns them into
 :class:`~casn_marl.render.Snapshot` s only when drawn (building them costs more than
-recording a step).
+recording a step). A record also keeps the name (or file) of the layout its episode plays
+in (:attr:`EpisodeRecord.layout`).
 """
 
 from __future__ import annotations
@@ -43,6 +44,12 @@ class EpisodeRecord:
 
     def __len__(self) -> int:
         return len(self.steps)
+
+    @property
+    def layout(self) -> str | None:
+        """The layout of the recorded episode: its config's ``layout``, a shipped name or a
+        layout file (None before the first :meth:`start`)."""
+        return None if self._constants is None else self._constants.layout
 
     def robot_path(self) -> np.ndarray:
         """``[T, 2]`` the robot's positions since the reset (T = steps + 1)."""
