@@ -165,7 +165,7 @@ def _default_config(algo: str) -> Path:
 def cmd_evaluate(args) -> int:
     _use_threads(args)
     from .evaluation import evaluate_policy
-    from .metrics import SUMMARY_KEYS, format_markdown_row
+    from .metrics import SUMMARY_KEYS, collision_line, format_markdown_row
 
     if args.cases < 1:
         raise ValueError(f"--cases: expected 1 or more test cases, got {args.cases}")
@@ -192,6 +192,7 @@ def cmd_evaluate(args) -> int:
     # With the JSON on stdout, the table row goes to stderr.
     row_to = sys.stderr if args.json == "-" else sys.stdout
     print(format_markdown_row(f"{policy.name} ({where})", summary), file=row_to)
+    print(collision_line(summary), file=sys.stderr)
     print(f"{episodes} episodes in {secs:.1f} s", file=sys.stderr)
     if args.per_episode:
         from .evaluation import episode_records

@@ -6,7 +6,7 @@ import csv
 import json
 from pathlib import Path
 
-from .metrics import SUMMARY_KEYS
+from .metrics import TABLE_KEYS
 from .shipped import DATA_DIR
 
 __all__ = [
@@ -20,7 +20,7 @@ __all__ = [
 
 #: The paper's columns (``casn_marl/data/paper_tables.json``): our summary's, but for the
 #: timeout rate and the episode count, which its tables do not give.
-PAPER_COLUMNS = tuple(k for k in SUMMARY_KEYS if k not in ("timeout_rate", "episodes"))
+PAPER_COLUMNS = tuple(k for k in TABLE_KEYS if k not in ("timeout_rate", "episodes"))
 _TABLES = {5: "table2_low_density_5_humans", 10: "table3_high_density_10_humans"}
 
 

@@ -25,6 +25,8 @@ __all__ = [
     "ROBOT_ACTIONS",
     "ACTION_FRAMES",
     "DISCOMFORT_FACTORS",
+    "ROBOT_OBSTACLE_VIEWS",
+    "layout_spec",
 ]
 
 SCENARIOS = ("circle_crossing", "square_crossing", "mixed")
@@ -51,6 +53,9 @@ EPISODE_ENDS = ("robot", "workers")
 #: ``randomize_attributes`` draws each worker's v_pref (m/s) uniformly in this range, as
 #: CrowdNav does; its top is the fastest a worker can then be commanded.
 RANDOM_V_PREF = (0.5, 1.5)
+#: What the robot sees of the obstacles (``robot_obstacle_view``); see
+#: :mod:`casn_marl.world.obstacles`.
+ROBOT_OBSTACLE_VIEWS = ("segments", "lidar", "both", "none")
 
 
 #: The physical ranges of the world's settings, each field's documented bound (meters,
@@ -70,6 +75,8 @@ LIMITS = {
     "envs": 2**20,  # environments stepped together (a world's batch size)
     "slots": 2**24,  # worker slots of one world, envs x max(1, max_humans)
     "neighbors": 1024,  # max_neighbors
+    "obstacle_rows": 1024,  # obstacle segments the robot sees
+    "lidar_beams": 4096,  # beams of the robot's lidar
 }
 
 
@@ -100,7 +107,7 @@ def _as_triple(name: str, value) -> tuple[float, float, float]:
     return tuple(float(v) for v in items)
 
 
-def _layout_spec(name: str, value) -> str:
+def layout_spec(name: str, value) -> str:
     """A layout name or path as a string, checked by loading it (errors name the file)."""
     if isinstance(value, PathLike):
         value = fspath(value)
@@ -222,6 +229,12 @@ class CrowdConfig:
             ``"corridor"``, ``"room"``, ``"site"``) or a layout TOML file. ``"open"`` is
             today's world; any other places the robot and the workers in its regions
             (``scenario`` aside) and the ORCA humans avoid its obstacles.
+        obstacle_rows: K, the nearest obstacle segments the robot sees as rows (8).
+        robot_obstacle_view: what the robot sees of the obstacles, in a world that has
+            some: ``"segments"`` (the K nearest as rows), ``"lidar"``, ``"both"`` or
+            ``"none"`` (:data:`ROBOT_OBSTACLE_VIEWS`).
+        lidar_beams: L, the lidar's beams (16).
+        lidar_range: the lidar's range (4 m).
 
     Every number is bounded by its physical range in :data:`LIMITS`: coordinates within
     1 km of the origin, sizes up to 1 km, radii and zones up to 10 m, speeds up to 10 m/s,
@@ -274,7 +287,12 @@ class CrowdConfig:
     worker_personal_space: float = _spec(0.0, _MARGIN)
     worker_personal_space_weight: float = _spec(1.0, _WEIGHT)
     episode_end: str = _spec("robot", OneOf(EPISODE_ENDS))
-    layout: str = _spec("open", Apply(_layout_spec))
+    layout: str = _spec("open", Apply(layout_spec))
+    # -- the robot's view of the obstacles (casn_marl.world.obstacles) --
+    obstacle_rows: int = _spec(8, Count(low=1, numpy=True, high=LIMITS["obstacle_rows"]))
+    robot_obstacle_view: str = _spec("segments", OneOf(ROBOT_OBSTACLE_VIEWS))
+    lidar_beams: int = _spec(16, Count(low=1, numpy=True, high=LIMITS["lidar_beams"]))
+    lidar_range: float = _spec(4.0, _SIZE)
     extra: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:

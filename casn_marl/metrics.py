@@ -25,6 +25,10 @@ from .arrays import TORCH, namespace
 __all__ = [
     "Event",
     "SUMMARY_KEYS",
+    "TABLE_KEYS",
+    "COLLISION_KINDS",
+    "COLLISION_KEYS",
+    "COLLISION_RATE_KEYS",
     "SUMMARY_INPUT_KEYS",
     "EPISODE_KEYS",
     "STEP_INFO_KEYS",
@@ -33,6 +37,7 @@ __all__ = [
     "start_metrics",
     "EpisodeAccumulator",
     "summarize",
+    "collision_line",
     "format_markdown_row",
 ]
 
@@ -47,8 +52,8 @@ class Event(IntEnum):
     TIMEOUT = 4
 
 
-#: The keys of :func:`summarize`, in the paper's column order.
-SUMMARY_KEYS = (
+#: The paper's table columns (:func:`format_markdown_row`), in its order.
+TABLE_KEYS = (
     "avg_duration_s",
     "success_rate",
     "collision_rate",
@@ -62,6 +67,18 @@ SUMMARY_KEYS = (
     "episodes",
 )
 
+#: What a collision hit: each is a per-step info and episode key ``collision_<name>``
+#: (bool; the step's ``collision`` is their OR) and a summary rate ``collision_rate_<name>``.
+COLLISION_KINDS = ("worker", "equipment", "obstacle")
+#: The per-step info and per-episode entries of :data:`COLLISION_KINDS`.
+COLLISION_KEYS = tuple(f"collision_{k}" for k in COLLISION_KINDS)
+#: The summary's collision rates by what was hit.
+COLLISION_RATE_KEYS = tuple(f"collision_rate_{k}" for k in COLLISION_KINDS)
+
+#: The keys of :func:`summarize`: the table's (:data:`TABLE_KEYS`), then the collision
+#: rates by what was hit.
+SUMMARY_KEYS = (*TABLE_KEYS, *COLLISION_RATE_KEYS)
+
 #: The per-episode entries :func:`summarize` reads (all of ``EPISODE_KEYS`` but the return).
 SUMMARY_INPUT_KEYS = (
     "success",
@@ -74,7 +91,7 @@ SUMMARY_INPUT_KEYS = (
 )
 
 #: The per-episode entries written on the done step.
-EPISODE_KEYS = (*SUMMARY_INPUT_KEYS, "discounted_return")
+EPISODE_KEYS = (*SUMMARY_INPUT_KEYS, "discounted_return", *COLLISION_KEYS)
 
 
 #: The per-step info of every view, in this order: :func:`step_metrics`'s entries, then
@@ -87,6 +104,7 @@ STEP_INFO_KEYS = (
     "collision",
     "success",
     "timeout",
+    *COLLISION_KEYS,
 )
 #: Entries with one column per work zone, ``[..., 3]`` (small, medium, large).
 ZONE_KEYS = ("violation", "violation_separation", "violation_steps", "violation_separation_sum")
@@ -155,6 +173,7 @@ def start_metrics(separation: torch.Tensor) -> dict[str, torch.Tensor]:
         "collision": no,
         "success": no.clone(),
         "timeout": no.clone(),
+        **{k: no.clone() for k in COLLISION_KEYS},
     }
 
 
@@ -214,9 +233,9 @@ class EpisodeAccumulator:
         )
         s["steps"] += live_i
 
-    def episode(self, success, collision, timeout, time_step: float) -> dict:
+    def episode(self, success, collision, timeout, time_step: float, split: Mapping) -> dict:
         """The per-episode entries (``EPISODE_KEYS``) for all B envs as of now, in the
-        array type of ``success``."""
+        array type of ``success`` (``split``: the :data:`COLLISION_KEYS` of the step)."""
         xp = namespace(success)
         s = self.sums(xp)
         return {
@@ -228,6 +247,7 @@ class EpisodeAccumulator:
             "violation_steps": xp.copy(s["violation_steps"]),
             "violation_separation_sum": xp.copy(s["violation_separation_sum"]),
             "discounted_return": xp.copy(s["discounted_return"]),
+            **{k: xp.copy(split[k]) for k in COLLISION_KEYS},
         }
 
 
@@ -247,6 +267,9 @@ def summarize(episodes) -> dict[str, float | int | None]:
     Returns:
         A dict with exactly ``SUMMARY_KEYS``. Rates are fractions of episodes; a figure
         with no episode to average over (no success, no violation) is ``None``.
+        Episodes without the ``collision_<kind>`` entries (recorded before the world
+        told what a collision hit, when only workers could be hit) count every
+        collision as a worker's.
     """
     missing = [k for k in SUMMARY_INPUT_KEYS if k not in episodes]
     if missing:
@@ -266,6 +289,11 @@ def summarize(episodes) -> dict[str, float | int | None]:
     out["success_rate"] = float(success.double().mean())
     out["collision_rate"] = float(collision.double().mean())
     out["timeout_rate"] = float(timeout.double().mean())
+    for key, rate in zip(COLLISION_KEYS, COLLISION_RATE_KEYS, strict=True):
+        if key in episodes:
+            out[rate] = float(_get(episodes, key).reshape(-1).double().mean())
+        else:  # episodes from before the split: only workers could be hit
+            out[rate] = out["collision_rate"] if key == "collision_worker" else 0.0
     out["avg_duration_s"] = float(nav_time[success].mean()) if bool(success.any()) else None
     total_steps = float(steps.sum())
     for z, name in enumerate(("small", "medium", "large")):
@@ -275,12 +303,22 @@ def summarize(episodes) -> dict[str, float | int | None]:
     return out
 
 
+def collision_line(summary: Mapping) -> str:
+    """One line of a :func:`summarize` dict's collision rates by what was hit
+    (:data:`COLLISION_RATE_KEYS`), e.g. ``collisions: workers 0.02, equipment 0.00,
+    obstacles 0.01``."""
+    fmt = lambda v: "—" if v is None else f"{v:.2f}"
+    parts = [f"{k}s {fmt(summary.get(f'collision_rate_{k}'))}" for k in COLLISION_KINDS]
+    return "collisions: " + ", ".join(parts)
+
+
 def format_markdown_row(name: str, summary: Mapping, header: bool = True) -> str:
-    """Render a :func:`summarize` dict as a Markdown table (header optional)."""
+    """Render a :func:`summarize` dict as a Markdown table of the paper's columns
+    (:data:`TABLE_KEYS`; header optional)."""
     fmt = lambda v: "—" if v is None else (f"{v:.2f}" if isinstance(v, float) else str(v))
     lines = []
     if header:
-        lines.append("| model | " + " | ".join(SUMMARY_KEYS) + " |")
-        lines.append("|---" * (len(SUMMARY_KEYS) + 1) + "|")
-    lines.append(f"| {name} | " + " | ".join(fmt(summary[k]) for k in SUMMARY_KEYS) + " |")
+        lines.append("| model | " + " | ".join(TABLE_KEYS) + " |")
+        lines.append("|---" * (len(TABLE_KEYS) + 1) + "|")
+    lines.append(f"| {name} | " + " | ".join(fmt(summary[k]) for k in TABLE_KEYS) + " |")
     return "\n".join(lines)

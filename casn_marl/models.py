@@ -14,6 +14,11 @@ group agent dim of 1 as PettingZoo-style TorchRL envs carry).
 
 The per-worker input is CrowdNav's joint state, ``[robot_state (6), worker row (k)]``, with
 ``k = 11`` when the worker type and zone are observed (7 otherwise, CrowdNav's 13 in all).
+
+On a site the robot also observes the nearest obstacle segments as rows of the same
+columns (``obstacles [..., K, k]`` + ``obstacle_mask [..., K]``, :data:`EXTRA_ROW_PARTS`):
+the networks take them as extra rows after the workers', so one set of weights runs in the
+open world (no such rows) and on a site, and learns from them there.
 """
 
 from __future__ import annotations
@@ -32,6 +37,9 @@ from .world import ROBOT_STATE_DIM, worker_row_dim
 __all__ = [
     "OBSERVATION_KEYS",
     "observation_keys",
+    "EXTRA_ROW_PARTS",
+    "network_keys",
+    "merge_rows",
     "group_action_spec",
     "SARLEncoder",
     "SARLNet",
@@ -52,6 +60,31 @@ __all__ = [
 def observation_keys(group: str = "robot") -> list[tuple[str, str, str]]:
     """The three observation entries of ``group``, in the networks' argument order."""
     return [(group, "observation", k) for k in ("robot_state", "workers", "worker_mask")]
+
+
+#: Further row groups the networks take after the workers' rows where present, as
+#: ``(rows, mask)`` observation names: rows ``[..., K, k]`` of the workers' columns.
+EXTRA_ROW_PARTS = (("obstacles", "obstacle_mask"),)
+
+
+def network_keys(group: str = "robot") -> list[tuple[str, str, str]]:
+    """Every observation entry the networks read, in their argument order: the three of
+    :func:`observation_keys`, then the optional :data:`EXTRA_ROW_PARTS` (None where an
+    observation lacks them: the open world)."""
+    extra = [(group, "observation", k) for pair in EXTRA_ROW_PARTS for k in pair]
+    return [*observation_keys(group), *extra]
+
+
+def merge_rows(workers: torch.Tensor, worker_mask: torch.Tensor, *extra):
+    """``(rows [..., N + K, k], mask [..., N + K])``: the workers' rows and mask followed
+    by each present ``(rows [..., K, k], mask [..., K])`` pair of ``extra`` (flattened
+    pairs; None entries are absent groups). Unchanged without any."""
+    pairs = [(extra[i], extra[i + 1]) for i in range(0, len(extra), 2) if extra[i] is not None]
+    if not pairs:
+        return workers, worker_mask
+    rows = torch.cat([workers, *(r.to(workers.dtype) for r, _ in pairs)], dim=-2)
+    mask = torch.cat([worker_mask.to(torch.bool), *(m.to(torch.bool) for _, m in pairs)], -1)
+    return rows, mask
 
 
 #: The robot's observation keys in a TorchRL TensorDict.
@@ -137,6 +170,7 @@ class SARLEncoder(nn.Module):
         robot_state: torch.Tensor,
         workers: torch.Tensor,
         worker_mask: torch.Tensor,
+        *extra: torch.Tensor | None,
         return_weights: bool = False,
     ):
         """Encode a crowd.
@@ -145,6 +179,9 @@ class SARLEncoder(nn.Module):
             robot_state: ``[..., 6]``.
             workers: ``[..., N, k]`` rows (any N, including 0).
             worker_mask: ``[..., N]`` bool, the active workers.
+            *extra: further ``rows [..., K, k], mask [..., K]`` pairs taken as extra rows
+                (:data:`EXTRA_ROW_PARTS`: the obstacles); None for an absent pair. The
+                weights then cover ``N + K`` rows.
             return_weights: also return the attention weights.
 
         Returns:
@@ -152,6 +189,7 @@ class SARLEncoder(nn.Module):
             ``return_weights``, also ``[..., N]`` weights (0 on inactive workers, all 0
             when none is active, so the pooled feature is then 0).
         """
+        workers, worker_mask = merge_rows(workers, worker_mask, *extra)
         mask = worker_mask.to(torch.bool)
         n_slots = mask.shape[-1]
         # A 5-worker curriculum stage with room for 20 pays for 5 slots, not 20.
@@ -212,11 +250,16 @@ class SARLNet(nn.Module):
         self.out_features = out_features
 
     def forward(
-        self, robot_state: torch.Tensor, workers: torch.Tensor, worker_mask: torch.Tensor
+        self,
+        robot_state: torch.Tensor,
+        workers: torch.Tensor,
+        worker_mask: torch.Tensor,
+        *extra: torch.Tensor | None,
     ) -> torch.Tensor:
-        """``robot_state [..., 6]``, ``workers [..., N, k]``, ``worker_mask [..., N]`` ->
+        """``robot_state [..., 6]``, ``workers [..., N, k]``, ``worker_mask [..., N]``
+        (and optional extra row groups, :meth:`SARLEncoder.forward`) ->
         ``[..., out_features]``."""
-        return self.mlp3(self.encoder(robot_state, workers, worker_mask))
+        return self.mlp3(self.encoder(robot_state, workers, worker_mask, *extra))
 
 
 class SARLValueNet(SARLNet):
@@ -256,7 +299,7 @@ def make_value_module(
         group: the TensorDict group holding the observation.
     """
     net = SARLValueNet(worker_dim) if net is None else net
-    return ValueOperator(net, in_keys=observation_keys(group), out_keys=[(group, "state_value")])
+    return ValueOperator(net, in_keys=network_keys(group), out_keys=[(group, "state_value")])
 
 
 def make_qvalue_module(
@@ -264,9 +307,7 @@ def make_qvalue_module(
 ) -> TensorDictModule:
     """A module writing ``(group, "action_value")`` ``[..., 81]`` from a :class:`SARLQNet`."""
     net = SARLQNet(worker_dim) if net is None else net
-    return TensorDictModule(
-        net, in_keys=observation_keys(group), out_keys=[(group, "action_value")]
-    )
+    return TensorDictModule(net, in_keys=network_keys(group), out_keys=[(group, "action_value")])
 
 
 def make_policy_module(
@@ -274,7 +315,7 @@ def make_policy_module(
 ) -> TensorDictModule:
     """A module writing ``(group, "logits")`` ``[..., 81]`` from a :class:`SARLPolicyNet`."""
     net = SARLPolicyNet(worker_dim) if net is None else net
-    return TensorDictModule(net, in_keys=observation_keys(group), out_keys=[(group, "logits")])
+    return TensorDictModule(net, in_keys=network_keys(group), out_keys=[(group, "logits")])
 
 
 def group_action_spec(action_spec: TensorSpec, group: str = "robot") -> Composite:

@@ -6,6 +6,8 @@ masks as 0.0 / 1.0:
 
 * robot: ``robot_state [6]``, ``workers [N * k]`` (row by row), ``worker_mask [N]``;
   ``6 + N * (k + 1)`` floats (``k`` from :func:`~casn_marl.world.rules.worker_row_dim`);
+  in a world with obstacles then the obstacle parts (:func:`robot_part_shapes`):
+  ``obstacles [K * k]``, ``obstacle_mask [K]`` and/or ``lidar [L]``;
 * worker: ``own [12]``, ``others [(N + 1) * 5]``, ``others_mask [N + 1]``;
   ``12 + (N + 1) * 6`` floats.
 
@@ -17,6 +19,8 @@ agent, the robot first and then the ``N`` worker slots, each row the parts of
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from .config import CrowdConfig
@@ -27,6 +31,8 @@ __all__ = [
     "ROBOT_PARTS",
     "WORKER_PARTS",
     "check_observation_mode",
+    "robot_part_shapes",
+    "robot_parts",
     "robot_flat_dim",
     "worker_flat_dim",
     "flatten",
@@ -67,10 +73,29 @@ def check_observation_mode(mode) -> str:
     return mode
 
 
-def robot_flat_dim(config: CrowdConfig) -> int:
-    """Length of the robot's flat observation: ``6 + N * (k + 1)``."""
-    n = config.max_humans
-    return ROBOT_STATE_DIM + n * (worker_row_dim(config.observe_worker_type) + 1)
+def robot_part_shapes(config: CrowdConfig, obstacles: bool = False) -> dict[str, tuple]:
+    """The robot's observation parts, name -> unbatched shape, in flat order: the
+    :data:`ROBOT_PARTS`, then in a world with ``obstacles`` (its
+    :attr:`~casn_marl.world.CrowdWorld.obstacles` is not None) the obstacle parts of
+    ``config.robot_obstacle_view`` (:func:`~casn_marl.world.obstacles.obstacle_parts`)."""
+    from .world.obstacles import obstacle_parts
+
+    n, k = config.max_humans, worker_row_dim(config.observe_worker_type)
+    shapes = {"robot_state": (ROBOT_STATE_DIM,), "workers": (n, k), "worker_mask": (n,)}
+    if obstacles:
+        shapes.update(obstacle_parts(config, k))
+    return shapes
+
+
+def robot_parts(config: CrowdConfig, obstacles: bool = False) -> tuple[str, ...]:
+    """The robot's parts in flat order (:func:`robot_part_shapes`)."""
+    return tuple(robot_part_shapes(config, obstacles))
+
+
+def robot_flat_dim(config: CrowdConfig, obstacles: bool = False) -> int:
+    """Length of the robot's flat observation: ``6 + N * (k + 1)``, plus the obstacle
+    parts' in a world with ``obstacles``."""
+    return sum(math.prod(shape) for shape in robot_part_shapes(config, obstacles).values())
 
 
 def worker_flat_dim(config: CrowdConfig) -> int:

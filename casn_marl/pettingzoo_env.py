@@ -52,14 +52,15 @@ from .actions import N_ACTIONS
 from .arrays import NUMPY, TORCH
 from .config import RANDOM_V_PREF, CrowdConfig
 from .episode_record import EpisodeRecord
-from .metrics import STEP_INFO_KEYS, ZONE_KEYS, Event, start_metrics
+from .metrics import COLLISION_KEYS, STEP_INFO_KEYS, ZONE_KEYS, Event, start_metrics
 from .observations import (
-    ROBOT_PARTS,
     WORKER_PARTS,
     check_observation_mode,
     flatten,
     global_state,
     robot_flat_dim,
+    robot_part_shapes,
+    robot_parts,
     state_dim,
     worker_flat_dim,
 )
@@ -68,7 +69,7 @@ from .render import Renderer, render_frames
 from .seeds import SEED_STREAM_STRIDE
 from .seeds import stream_seed as stream_seed_of
 from .worker_types import ZONE_NAMES
-from .world import ROBOT_STATE_DIM, WORKER_OTHER_DIM, WORKER_OWN_DIM, HostCrowdWorld, worker_row_dim
+from .world import WORKER_OTHER_DIM, WORKER_OWN_DIM, HostCrowdWorld
 
 __all__ = ["CASNParallelEnv", "parallel_env", "env", "ROBOT", "INFO_KEYS", "SEED_STREAM_STRIDE"]
 
@@ -79,6 +80,8 @@ INFO_KEYS = tuple(
     for key in STEP_INFO_KEYS
     for flat in ((f"{key}_{z}" for z in ZONE_NAMES) if key in ZONE_KEYS else (key,))
 )
+# The robot's masks, int8 in dict observations.
+_ROBOT_MASKS = frozenset({"worker_mask", "obstacle_mask"})
 # Consecutive seeds banked at once (casn_marl.world.bank): the first run, and the most.
 _FIRST_PREFETCH = 32
 _MAX_PREFETCH = 512
@@ -285,9 +288,13 @@ class CASNParallelEnv(ParallelEnv):
         return spaces.Box(-v, v, shape=(2,), dtype=np.float32)
 
     def _robot_observation_space(self) -> spaces.Space:
-        n, k = self.config.max_humans, worker_row_dim(self.config.observe_worker_type)
-        parts = {"robot_state": (ROBOT_STATE_DIM,), "workers": (n, k), "worker_mask": n}
-        return self._observation_space(robot_flat_dim(self.config), parts)
+        # Masks are given by their length (int): an int8 MultiBinary-like Box.
+        obstacles = self.world.obstacles is not None
+        parts = {
+            name: shape[0] if name.endswith("_mask") else shape
+            for name, shape in robot_part_shapes(self.config, obstacles).items()
+        }
+        return self._observation_space(robot_flat_dim(self.config, obstacles), parts)
 
     def _worker_observation_space(self) -> spaces.Space:
         n = self.config.max_humans
@@ -489,7 +496,8 @@ class CASNParallelEnv(ParallelEnv):
         xp = self._xp()
         # Row 0 taken in numpy: cheaper than a torch index per tensor.
         robot = {k: _host(v)[0] for k, v in self.world.robot_observation(xp).items()}
-        robot["worker_mask"] = robot["worker_mask"].astype(np.int8)
+        for name in _ROBOT_MASKS.intersection(robot):
+            robot[name] = robot[name].astype(np.int8)
         observations = {ROBOT: robot} if ROBOT in names else {}
         workers = [name for name in names if name != ROBOT]
         if workers:
@@ -508,7 +516,8 @@ class CASNParallelEnv(ParallelEnv):
 
     def _observe_flat(self, names: list[str]) -> dict:
         """Flat observations (the world's dtype) for ``names`` (:mod:`casn_marl.observations`)."""
-        robot = flatten(self.world.robot_observation(), ROBOT_PARTS, lead=1)
+        parts = robot_parts(self.config, self.world.obstacles is not None)
+        robot = flatten(self.world.robot_observation(), parts, lead=1)
         observations = {ROBOT: robot.cpu().numpy()[0]} if ROBOT in names else {}
         workers = [name for name in names if name != ROBOT]
         if workers:
@@ -533,7 +542,7 @@ class CASNParallelEnv(ParallelEnv):
         for z, zone in enumerate(ZONE_NAMES):
             common[f"violation_separation_{zone}"] = violation_separation[z]
         common["event"] = count(host(info["event"]))
-        for key in ("collision", "success", "timeout"):
+        for key in ("collision", "success", "timeout", *COLLISION_KEYS):
             common[key] = flag(host(info[key]))
         per_worker = host(separation).astype(real)
         infos = {ROBOT: common} if ROBOT in names else {}

@@ -33,7 +33,7 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
-from ..models import drop_empty_slots, observation_keys
+from ..models import drop_empty_slots, merge_rows, network_keys, observation_keys
 from ..world import CrowdWorld, transition
 from ..world import observe_robot as robot_observation
 
@@ -102,17 +102,18 @@ def evaluate_value(
     """
     if chunk_frames < 1:
         raise ValueError(f"evaluate_value: chunk_frames must be >= 1, got {chunk_frames}")
-    keys = observation_keys(group)
+    # The three parts, then the extra row groups (obstacles) where observed.
+    extra = network_keys(group)[len(observation_keys(group)) :]
+    keys = [*observation_keys(group), *(k for k in extra if k[-1] in observation)]
     args = [observation[k[-1]] for k in keys]
     lead = args[0].shape[:-1]
     flat = [a.reshape(-1, *a.shape[len(lead) :]) for a in args]  # [M, ...]
 
-    def call(robot_state, workers, worker_mask):  # -> [m]
+    def call(*rows):  # -> [m]
         if isinstance(value_net, TensorDictModuleBase):
-            rows = (robot_state, workers, worker_mask)
-            td = TensorDict(dict(zip(keys, rows)), batch_size=robot_state.shape[:1])
+            td = TensorDict(dict(zip(keys, rows)), batch_size=rows[0].shape[:1])
             return value_net(td).get(value_net.out_keys[0]).squeeze(-1)
-        return value_net(robot_state, workers, worker_mask).squeeze(-1)
+        return value_net(*rows).squeeze(-1)
 
     if flat[0].shape[0] <= chunk_frames:
         return call(*flat).reshape(lead)
@@ -153,7 +154,8 @@ class CompiledValue:
     def __setstate__(self, state: dict) -> None:
         self.__init__(state["net"])
 
-    def __call__(self, robot_state, workers, worker_mask):
+    def __call__(self, robot_state, workers, worker_mask, *extra):
+        workers, worker_mask = merge_rows(workers, worker_mask, *extra)  # obstacle rows
         workers, worker_mask = drop_empty_slots(workers, worker_mask)
         if self.failed is None:
             try:

@@ -39,6 +39,12 @@ class CrowdState(WorkerFields):
         robot_visible: whether humans may react to the robot (``humans_see_robot``).
         time_step: seconds.
         config: the :class:`~casn_marl.config.CrowdConfig`.
+        obstacles: each env's static obstacles as RVO2 processes them
+            (:class:`~casn_marl.orca_obstacles.ObstacleSet` ``[B, V, ...]``), or None: a
+            world without obstacles (policies then take their own or the config
+            layout's, :func:`~casn_marl.humans.policies.policy_polygons`).
+        polygons: ``B`` per-env tuples of the polygons of ``obstacles`` (vertex lists),
+            or None with it.
     """
 
     static: torch.Tensor
@@ -48,6 +54,8 @@ class CrowdState(WorkerFields):
     robot_visible: bool
     time_step: float
     config: Any
+    obstacles: Any = None
+    polygons: Any = None
 
     @property
     def batch_size(self) -> int:

@@ -67,8 +67,10 @@ class ORCAPolicy(HumanPolicy):
             cache (``TORCHINDUCTOR_CACHE_DIR``). Not with ``obstacles``.
         obstacles: static polygons every env's workers avoid, RVO2's way: a list of
             vertex lists ``[(x, y), ...]`` in metres, counter-clockwise (two vertices: a
-            wall segment). None: those of the config's ``layout`` (none for ``open``);
-            empty: none. Without obstacles the solver is the one without.
+            wall segment). None: each env's own where the state carries them
+            (:attr:`CrowdState.obstacles <casn_marl.humans.CrowdState>`, a world with
+            obstacles), else those of the config's ``layout`` (none for ``open``); empty:
+            none. Without obstacles the solver is the one without.
         time_horizon_obst: RVO2's ``timeHorizonObst`` (s) for the obstacles.
     """
 
@@ -107,6 +109,10 @@ class ORCAPolicy(HumanPolicy):
         from ..orca import orca_velocities
 
         cfg = state.config
+        if self.obstacles is None and state.obstacles is not None:
+            obstacles = state.obstacles  # each env's own (the world's layouts)
+        else:
+            obstacles = self.obstacle_set(state.position.dtype, state.position.device, cfg)
         pos, vel, radius, active = _with_robot(state)
         pref = preferred_velocity(state)
         max_speed = state.v_pref
@@ -125,7 +131,7 @@ class ORCAPolicy(HumanPolicy):
             max_neighbors=cfg.max_neighbors,
             time_horizon=cfg.time_horizon,
             compile=self.compile,
-            obstacles=self.obstacle_set(pos.dtype, pos.device, cfg),
+            obstacles=obstacles,
             time_horizon_obst=self.time_horizon_obst,
         )
         return new_v[:, : state.position.shape[1]]

@@ -30,7 +30,9 @@ class RVO2Policy(HumanPolicy):
         config, safety_space: as :class:`~casn_marl.humans.ORCAPolicy`.
         obstacles: polygons every simulator holds (``add_obstacle`` each, then
             ``process_obstacles``), as :class:`~casn_marl.humans.ORCAPolicy` takes them
-            (None: the config's ``layout``'s).
+            (None: each env's own, :attr:`CrowdState.polygons
+            <casn_marl.humans.CrowdState>`, in a world with obstacles, else the config's
+            ``layout``'s).
         time_horizon_obst: RVO2's ``timeHorizonObst`` (s).
     """
 
@@ -66,7 +68,10 @@ class RVO2Policy(HumanPolicy):
                 0.3,
                 1.0,
             )
-            polygons = policy_polygons(self, cfg)
+            if self.obstacles is None and state.polygons is not None:
+                polygons = state.polygons[b]  # the env's own (the world's layouts)
+            else:
+                polygons = policy_polygons(self, cfg)
             for polygon in polygons:
                 sim.add_obstacle(polygon)
             if polygons:

@@ -23,9 +23,16 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, TensorSpec, Un
 
 from ..actions import N_ACTIONS
 from ..config import RANDOM_V_PREF
-from ..metrics import EPISODE_KEYS, STEP_INFO_KEYS
-from ..observations import ROBOT_PARTS, WORKER_PARTS, flatten, robot_flat_dim, worker_flat_dim
-from ..world import ROBOT_STATE_DIM, WORKER_OTHER_DIM, WORKER_OWN_DIM, worker_row_dim
+from ..metrics import COLLISION_KEYS, EPISODE_KEYS, STEP_INFO_KEYS
+from ..observations import (
+    WORKER_PARTS,
+    flatten,
+    robot_flat_dim,
+    robot_part_shapes,
+    robot_parts,
+    worker_flat_dim,
+)
+from ..world import WORKER_OTHER_DIM, WORKER_OWN_DIM
 
 __all__ = ["Entry", "Frame", "Layout", "key_table"]
 
@@ -114,7 +121,7 @@ def key_table(env) -> tuple[list[Entry], dict[tuple[str, ...], tuple[int, ...]]]
     ``config``, ``observation_mode``, ``workers_as_agents``, ``robot_policy``,
     ``info_dtype``, ``dtype``, ``num_envs`` and ``device`` are set): every key in output
     order, and the unbatched shape of every group (``("robot",) -> (1,)``, ...)."""
-    cfg, n, b, dev, f = env.config, env.config.max_humans, env.num_envs, env.device, env.dtype
+    cfg, b, dev, f = env.config, env.num_envs, env.device, env.dtype
     m = env.info_dtype
     one = (1,)  # the robot group: one agent
 
@@ -149,19 +156,23 @@ def key_table(env) -> tuple[list[Entry], dict[tuple[str, ...], tuple[int, ...]]]
 
     # -- the robot group ----------------------------------------------------------------
     robot = ("robot",)
+    obstacles = env.world.obstacles is not None  # a site's obstacle parts too
     if env.observation_mode == "flat":
+        order = robot_parts(cfg, obstacles)
         rows.add(
             ("robot", "observation"),
             "observation",
-            real(*one, robot_flat_dim(cfg)),
-            lambda fr: flatten(fr.obs, ROBOT_PARTS, lead=1).unsqueeze(1),
+            real(*one, robot_flat_dim(cfg, obstacles)),
+            lambda fr: flatten(fr.obs, order, lead=1).unsqueeze(1),
         )
     else:
-        k = worker_row_dim(cfg.observe_worker_type)
         parts = {
-            "robot_state": real(*one, ROBOT_STATE_DIM),
-            "workers": real(*one, n, k),
-            "worker_mask": Binary(n, shape=(*one, n), dtype=torch.bool, device=dev),
+            name: (
+                Binary(shape[0], shape=(*one, *shape), dtype=torch.bool, device=dev)
+                if name.endswith("_mask")
+                else real(*one, *shape)
+            )
+            for name, shape in robot_part_shapes(cfg, obstacles).items()
         }
         rows.each((*robot, "observation"), "observation", parts, _per_robot("obs"))
     info_specs = {
@@ -172,6 +183,7 @@ def key_table(env) -> tuple[list[Entry], dict[tuple[str, ...], tuple[int, ...]]]
         "collision": metric_flag(*one),
         "success": metric_flag(*one),
         "timeout": metric_flag(*one),
+        **{key: metric_flag(*one) for key in COLLISION_KEYS},
     }
     assert tuple(info_specs) == STEP_INFO_KEYS
     worker_info = dict(info_specs) if m is not None else None
@@ -187,6 +199,7 @@ def key_table(env) -> tuple[list[Entry], dict[tuple[str, ...], tuple[int, ...]]]
         "violation_steps": metric_int(*one, 3),
         "violation_separation_sum": metric_real(*one, 3),
         "discounted_return": metric_real(*one),
+        **{key: metric_flag(*one) for key in COLLISION_KEYS},
     }
     assert tuple(episode_specs) == EPISODE_KEYS
     rows.each((*robot, "episode"), "observation", episode_specs, _per_robot("episode"))

@@ -15,7 +15,7 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
-from ..models import observation_keys
+from ..models import network_keys
 from ..robot_policies import ORCARobot
 from ..seeds import DEMONSTRATION_STREAM
 from .base import episode_seed_base, step_discount
@@ -255,11 +255,11 @@ def pretrain_value(value: TensorDictModuleBase, demos: TensorDict, **settings) -
     Returns:
         The mean loss of each epoch.
     """
-    obs_keys = observation_keys()
+    obs_keys = network_keys()  # the obstacle rows where observed
 
     def loss_fn(batch):
         target = batch.get(("robot", "mc_return"))
-        v = value(batch.select(*obs_keys)).get(("robot", "state_value"))
+        v = value(batch.select(*obs_keys, strict=False)).get(("robot", "state_value"))
         return torch.nn.functional.mse_loss(v, target.reshape(v.shape))
 
     return fit([value], demos, loss_fn, optimizer="sgd", **settings)

@@ -43,7 +43,7 @@ from torchrl.objectives import HardUpdate, LossModule
 
 from ..algorithms.sarl import TERMINAL_SCORES, CompiledValue, sarl_lookahead, sarl_value_target
 from ..checks import Bool, ConfigError, Float, OneOf, Positive, check
-from ..models import make_value_module, observation_keys
+from ..models import make_value_module, network_keys
 from ..world import worker_row_dim
 from .base import MAX_BATCH, TrainConfig
 from .envs import make_env
@@ -261,7 +261,7 @@ class SARLValueLoss(LossModule):
     def __init__(self, value_network: TensorDictModuleBase, group: str = "robot"):
         super().__init__()
         self.convert_to_functional(value_network, "value_network", create_target_params=True)
-        self.observation_keys = observation_keys(group)
+        self.observation_keys = network_keys(group)  # the obstacle rows where observed
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass  # no value estimator: the targets are stored with the data
@@ -270,7 +270,7 @@ class SARLValueLoss(LossModule):
         """``tensordict [M]`` with the observation and the stored target ->
         ``loss_value`` (scalar)."""
         with self.value_network_params.to_module(self.value_network):
-            value = self.value_network(tensordict.select(*self.observation_keys))
+            value = self.value_network(tensordict.select(*self.observation_keys, strict=False))
         value = value.get(self.tensor_keys.value)
         target = tensordict.get(self.tensor_keys.value_target).reshape(value.shape)
         loss = torch.nn.functional.mse_loss(value, target)
@@ -370,7 +370,8 @@ class SARLMemory:
     def value_targets(self, transitions: TensorDictBase) -> torch.Tensor:
         """``[M, 1]`` TD targets of flat transitions ``[M]``, with the current target net."""
         nxt = transitions.get("next").get("robot").get("observation")
-        observation = {k: nxt.get(k) for k in ("robot_state", "workers", "worker_mask")}
+        names = [k[-1] for k in network_keys()]  # the obstacle rows where observed
+        observation = {k: nxt.get(k) for k in names if k in nxt.keys()}
         terminal = transitions.get(("next", "robot", "terminated"))[..., 0]
         if self.timeout_target == "zero":
             terminal = terminal | transitions.get(("next", "truncated")).reshape(terminal.shape)

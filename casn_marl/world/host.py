@@ -50,9 +50,13 @@ class HostCrowdWorld(CrowdWorld):
         self._views: dict = {}  # name -> (tensor, its numpy view); see _host
         self._host_state: tuple | None = None  # see state
         #: Whether :meth:`step` runs on numpy views when every env is live (the same rules
-        #: and bits): by default for one env on the CPU. Set False for the torch step.
+        #: and bits): by default for one env on the CPU, in a world without obstacles (whose
+        #: rules are torch-only). Set False for the torch step.
         self.host_step = (
-            self.batch_size == 1 and self.device.type == "cpu" and self.dtype in _HOST_DTYPES
+            self.batch_size == 1
+            and self.device.type == "cpu"
+            and self.dtype in _HOST_DTYPES
+            and self.obstacles is None
         )
 
     # -- numpy views of the tensors ---------------------------------------------------------
@@ -92,7 +96,7 @@ class HostCrowdWorld(CrowdWorld):
     def step(self, robot_action, worker_velocity=None, worker_override=None) -> StepResult:
         """:meth:`CrowdWorld.step <casn_marl.world.CrowdWorld.step>`, on numpy views when
         :attr:`host_step` and every env is live (else the torch step)."""
-        if not self.host_step:
+        if not self.host_step or self.obstacles is not None:
             return super().step(robot_action, worker_velocity, worker_override)
         done = self._host("done")
         if bool(self._host("needs_reset").any()) or bool(done.any()):
@@ -129,7 +133,9 @@ class HostCrowdWorld(CrowdWorld):
         terminated, truncated = ended(
             reached, active, collision, success, timeout, live, self.config
         )
-        info, episode = self._account(step.reward, metrics, collision, success, truncated, live)
+        info, episode = self._account(
+            step.reward, metrics, collision, success, truncated, live, step.collisions
+        )
         self._set_host("done", done | terminated | truncated)
         # Back to tensors, sharing the arrays' memory.
         reward, worker_reward, separation, live, terminated, worker_terminated = _tensors(
@@ -167,6 +173,8 @@ class HostCrowdWorld(CrowdWorld):
         numpy arrays with ``xp`` :data:`~casn_marl.arrays.NUMPY` (the same values)."""
         if xp is TORCH:
             return super().robot_observation()
+        if self.obstacles is not None:  # the obstacle rules are torch-only
+            return {k: v.numpy() for k, v in super().robot_observation().items()}
         return observe_robot(self.state(NUMPY), self._host("zones"), self.config)
 
     def worker_observation(self, xp=TORCH) -> dict:

@@ -35,6 +35,7 @@ from ..arrays import TORCH, host_memo, namespace
 from ..config import CrowdConfig
 from ..geometry import separation_along_step
 from ..metrics import step_metrics
+from .obstacles import lidar, obstacle_parts, obstacle_rows, obstacle_separation
 from .state import WorldState
 
 __all__ = [
@@ -46,6 +47,8 @@ __all__ = [
     "worker_row_dim",
     "Tables",
     "Outcome",
+    "CollisionSplit",
+    "collision_split",
     "Transition",
     "step_outcomes",
     "robot_reward",
@@ -107,8 +110,33 @@ class Outcome(NamedTuple):
     success: torch.Tensor
 
 
+class CollisionSplit(NamedTuple):
+    """What a step's collision hit, each ``[...]`` bool (False on a timeout); the step's
+    ``collision`` is their OR. Keys ``collision_<name>`` of the infos and episodes."""
+
+    worker: torch.Tensor
+    equipment: torch.Tensor
+    obstacle: torch.Tensor
+
+
+def collision_split(separation, obstacle_separation, outcome: Outcome) -> CollisionSplit:
+    """The :class:`CollisionSplit` of a step: a worker (``separation [..., N]``) or an
+    obstacle segment (``obstacle_separation [..., S]``, or None) closer than contact."""
+    xp = namespace(separation)
+    worker = xp.any(separation < 0, -1) & outcome.collision
+    if obstacle_separation is None:
+        obstacle = xp.zeros_like(worker)
+    else:
+        obstacle = xp.any(obstacle_separation < 0, -1) & outcome.collision
+    return CollisionSplit(worker, xp.zeros_like(worker), obstacle)
+
+
 def step_outcomes(
-    state: WorldState, separation, new_robot_position, config: CrowdConfig
+    state: WorldState,
+    separation,
+    new_robot_position,
+    config: CrowdConfig,
+    obstacle_separation=None,
 ) -> Outcome:
     """CrowdNav's outcome of a step, with its precedence timeout > collision > success.
 
@@ -119,6 +147,9 @@ def step_outcomes(
         separation: ``[..., N]`` separations along the step (inf for inactive slots).
         new_robot_position: ``[..., 2]``.
         config: time limit and CrowdNav's timeout margin.
+        obstacle_separation: ``[..., S]`` the robot's separations from the obstacle
+            segments along the step (:func:`~casn_marl.world.obstacles.obstacle_separation`),
+            or None without obstacles.
 
     Returns:
         An :class:`Outcome`, each entry with the broadcast leading dims ``[...]``.
@@ -126,6 +157,8 @@ def step_outcomes(
     xp = namespace(separation)
     timeout = state.time >= config.time_limit - config.timeout_margin - 1e-6
     collision = xp.any(separation < 0, -1) & ~timeout
+    if obstacle_separation is not None:  # an obstacle hit is a collision too
+        collision = collision | (xp.any(obstacle_separation < 0, -1) & ~timeout)
     timeout = xp.expand(timeout, collision.shape)
     distance = xp.norm(new_robot_position - state.robot_goal)
     at_goal = distance < state.robot_radius
@@ -184,12 +217,17 @@ class Transition:
         reward: ``[...]`` the robot's reward (eq. 4).
         next: the :class:`WorldState` after the step (workers' goals, radii, types and
             slots unchanged).
+        collisions: the :class:`CollisionSplit` of the outcome's collision.
+        obstacle_separation: ``[..., S]`` the robot's from the obstacle segments
+            (:func:`~casn_marl.world.obstacles.obstacle_separation`), None without.
     """
 
     separation: torch.Tensor
     outcome: Outcome
     reward: torch.Tensor
     next: WorldState
+    collisions: CollisionSplit
+    obstacle_separation: torch.Tensor | None = None
 
 
 def transition(
@@ -234,7 +272,12 @@ def transition(
     )
     separation = namespace(separation).where(state.active, separation, float("inf"))
     new_robot_position = state.robot_position + robot_velocity * dt
-    outcome = step_outcomes(state, separation, new_robot_position, config)
+    obstacle_sep = None
+    if state.obstacles is not None:  # the world's obstacles (none in the open world)
+        obstacle_sep = obstacle_separation(
+            state.robot_position, robot_velocity, state.robot_radius, state.obstacles, dt
+        )
+    outcome = step_outcomes(state, separation, new_robot_position, config, obstacle_sep)
     reward = robot_reward(state, separation, outcome, config, reward_zones, discomfort_factor)
     # Built field by field: dataclasses.replace costs several times as much, every step.
     next_state = WorldState(
@@ -252,8 +295,10 @@ def transition(
         worker_type=state.worker_type,
         active=state.active,
         time=state.time + dt,
+        obstacles=state.obstacles,
     )
-    return Transition(separation, outcome, reward, next_state)
+    collisions = collision_split(separation, obstacle_sep, outcome)
+    return Transition(separation, outcome, reward, next_state, collisions, obstacle_sep)
 
 
 def observe_robot(state: WorldState, zones, config: CrowdConfig) -> dict[str, torch.Tensor]:
@@ -269,7 +314,10 @@ def observe_robot(state: WorldState, zones, config: CrowdConfig) -> dict[str, to
         ``robot_state [..., 6]``: distance to goal, v_pref, heading (unicycle, else 0),
         radius, vx, vy; ``workers [..., N, k]``: relative px, py, vx, vy, radius, distance,
         radius sum, then (``observe_worker_type``) type one-hot and zone, zero rows for
-        inactive slots; ``worker_mask [..., N]`` bool.
+        inactive slots; ``worker_mask [..., N]`` bool. In a world with obstacles
+        (``state.obstacles``) also ``obstacles [..., K, k]`` + ``obstacle_mask [..., K]``
+        (the K nearest segments as rows of the same columns) and/or ``lidar [..., L]``,
+        per ``config.robot_obstacle_view`` (:mod:`casn_marl.world.obstacles`).
     """
     xp = namespace(state.position)
     robot_position, robot_radius = state.robot_position, state.robot_radius
@@ -309,7 +357,28 @@ def observe_robot(state: WorldState, zones, config: CrowdConfig) -> dict[str, to
     workers = xp.cat([xp.expand(col, (*lead, col.shape[-1])) for col in columns], -1)
     mask = xp.expand(state.active, workers.shape[:-1])
     workers = xp.where(mask[..., None], workers, 0.0)
-    return {"robot_state": robot_state, "workers": workers, "worker_mask": xp.copy(mask)}
+    out = {"robot_state": robot_state, "workers": workers, "worker_mask": xp.copy(mask)}
+    if state.obstacles is not None:  # a site: the obstacles, in the same frame
+        out.update(_observe_obstacles(state, rot, c, s, config))
+    return out
+
+
+def _observe_obstacles(state: WorldState, rot, c, s, config: CrowdConfig) -> dict:
+    """The robot's obstacle parts of :func:`observe_robot` (torch-only):
+    ``obstacles [..., K, k]`` + ``obstacle_mask [..., K]`` and/or ``lidar [..., L]``, as
+    ``config.robot_obstacle_view`` says (:func:`~casn_marl.world.obstacles.obstacle_parts`)."""
+    parts = obstacle_parts(config, worker_row_dim(config.observe_worker_type))
+    out = {}
+    if "obstacles" in parts:
+        out["obstacles"], out["obstacle_mask"] = obstacle_rows(
+            state.robot_position, state.robot_radius, c, s, state.obstacles,
+            config.obstacle_rows, config.observe_worker_type,
+        )  # fmt: skip
+    if "lidar" in parts:
+        out["lidar"] = lidar(
+            state.robot_position, rot, state.obstacles, config.lidar_beams, config.lidar_range
+        )
+    return out
 
 
 def _type_table(zones):

@@ -20,6 +20,7 @@ the name of a :class:`~casn_marl.config.CrowdConfig` attribute) in its metadata.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
+from typing import Any
 
 import torch
 
@@ -88,11 +89,18 @@ class WorldState(WorkerFields):
     robot_radius: torch.Tensor = _tensor(fill="robot_radius")
     robot_v_pref: torch.Tensor = _tensor(fill="robot_v_pref")
     time: torch.Tensor = _tensor()
+    #: The env's obstacle segments (:class:`~casn_marl.world.obstacles.Obstacles`,
+    #: ``[..., S, 2, 2]`` + mask), or None in a world without obstacles (``open``).
+    obstacles: Any = field(default=None, kw_only=True)
 
     def unsqueeze(self, dim: int) -> WorldState:
         """Every field with a new leading dim of size 1 at ``dim`` (``0 <= dim <=`` the
         number of leading dims), e.g. ``[B] -> [B, 1]`` to broadcast against candidates."""
-        return WorldState(**{k: getattr(self, k).unsqueeze(dim) for k in WORLD_STATE_FIELDS})
+        obstacles = None if self.obstacles is None else self.obstacles.unsqueeze(dim)
+        return WorldState(
+            **{k: getattr(self, k).unsqueeze(dim) for k in WORLD_STATE_FIELDS},
+            obstacles=obstacles,
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,6 +127,8 @@ class CrowdWorldState(WorldState):
         sizes = {"N": config.max_humans}
         tensors = {}
         for f in fields(cls):
+            if "shape" not in f.metadata:
+                continue
             spec = f.metadata
             shape = (batch_size, *(sizes.get(d, d) for d in spec["shape"]))
             fill = spec["fill"]
@@ -128,10 +138,15 @@ class CrowdWorldState(WorldState):
         return cls(**tensors)
 
 
+def _tensor_fields(cls) -> tuple[str, ...]:
+    """The tensor fields of ``cls`` (the obstacles are not one of them)."""
+    return tuple(f.name for f in fields(cls) if "shape" in f.metadata)
+
+
 #: Every state tensor of a world, in ``state_dict`` order.
-STATE_FIELDS = tuple(f.name for f in fields(CrowdWorldState))
-#: The fields of :class:`WorldState`.
-WORLD_STATE_FIELDS = tuple(f.name for f in fields(WorldState))
+STATE_FIELDS = _tensor_fields(CrowdWorldState)
+#: The tensor fields of :class:`WorldState` (positional, in order).
+WORLD_STATE_FIELDS = _tensor_fields(WorldState)
 #: The running episode sums (:class:`~casn_marl.metrics.EpisodeAccumulator`), saved under
 #: ``episode.<name>`` in a world's ``state_dict``.
 EPISODE_FIELDS = ("steps", "violation_steps", "violation_separation_sum", "discounted_return")

@@ -11,6 +11,7 @@ Environments that finished stay frozen until they are reset.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import torch
@@ -18,14 +19,16 @@ import torch
 from ..actions import action_table
 from ..arrays import TORCH
 from ..checks import check_device
-from ..config import CrowdConfig
+from ..config import CrowdConfig, layout_spec
 from ..geometry import separation_along_step
 from ..humans import CROWD_STATE_TENSORS, CrowdState, make_human_policy
 from ..metrics import EpisodeAccumulator
 from ..scenarios import layout_robot_start, sample_crowd
 from .bank import STATELESS_POLICIES, CrowdBank, banks_trajectories
 from .memo import TensorMemo
+from .obstacles import WorldObstacles
 from .rules import (
+    CollisionSplit,
     Tables,
     candidate_velocities,
     cap_worker_velocity,
@@ -38,7 +41,11 @@ from .rules import (
 )
 from .state import EPISODE_FIELDS, STATE_FIELDS, WORLD_STATE_FIELDS, CrowdWorldState, WorldState
 
-__all__ = ["CrowdWorld", "StepResult"]
+__all__ = ["CrowdWorld", "StepResult", "OBSTACLE_LAYOUT_KEY"]
+
+#: The ``state_dict`` key of each env's layout (a row of the world's obstacle table),
+#: present only in a world with obstacles.
+OBSTACLE_LAYOUT_KEY = "obstacle_layout"
 
 # What a step moves, in the envs that are live.
 _MOVED = ("robot_position", "robot_velocity", "robot_heading", "position", "velocity", "time")
@@ -130,6 +137,24 @@ def _worker_counts(n_humans, env_ids, config, max_humans: int):
     return n_humans
 
 
+def collision_keys(collisions: CollisionSplit) -> dict:
+    """The step info and episode entries ``collision_worker / _equipment / _obstacle``."""
+    return {f"collision_{k}": v for k, v in zip(CollisionSplit._fields, collisions, strict=True)}
+
+
+def _world_obstacles(config, layouts, batch_size: int, dtype, device):
+    """The :class:`~casn_marl.world.obstacles.WorldObstacles` of a world whose layouts
+    (``config.layout`` first, then ``layouts``) have obstacles, else None."""
+    if isinstance(layouts, str | bytes) or not isinstance(layouts, Sequence):
+        raise ValueError(f"layouts: expected a list of layout names or paths, got {layouts!r}")
+    names = [config.layout]
+    for i, spec in enumerate(layouts):
+        names.append(layout_spec(f"layouts[{i}]", spec))
+    if not WorldObstacles.any_obstacles(names):
+        return None
+    return WorldObstacles(names, batch_size, dtype, device)
+
+
 def _worker_info(workers) -> dict:
     """The :class:`StepResult` ``worker_info`` of a :class:`~casn_marl.world.rules.WorkerStep`."""
     names = ("at_goal", "arrived", "collision_worker", "collision_robot")
@@ -146,6 +171,10 @@ class CrowdWorld:
         dtype: floating dtype of the world.
         human_policy: a registered name, a :class:`~casn_marl.humans.HumanPolicy`, a
             callable, a TensorDict module, or None (all worker actions explicit).
+        layouts: further layout specs the envs' resets may bring (a curriculum's stages':
+            ``reset(config=stage)`` takes ``stage.layout``), besides ``config.layout``.
+            Where any of them has obstacles the world keeps each env's own
+            (:attr:`obstacles`) and the robot sees and can hit them.
 
     The state tensors are public attributes, one per field of
     :class:`~casn_marl.world.state.CrowdWorldState`: ``robot_position [B, 2]``,
@@ -154,6 +183,8 @@ class CrowdWorld:
     ``worker_type [B, N]``, ``active/static/reached [B, N]``, ``time [B]``, ``done [B]``,
     ``seed [B]``, ``needs_reset [B]``. The constant tables are ``zones``,
     ``reward_zones``, ``discomfort_factor`` and ``actions`` (:class:`~casn_marl.world.rules.Tables`).
+    ``obstacles`` is the :class:`~casn_marl.world.obstacles.WorldObstacles` of every env,
+    or None where no layout of the world has obstacles.
     """
 
     #: Whether :meth:`step` runs on numpy views: never here; see
@@ -168,6 +199,7 @@ class CrowdWorld:
         device="cpu",
         dtype=torch.float32,
         human_policy="orca",
+        layouts=(),
         **overrides,
     ):
         if config is None:
@@ -204,6 +236,7 @@ class CrowdWorld:
         # The policy's answer, reused until the state changes (see policy_actions).
         self._policy_memo = TensorMemo(guard_result=True)
         self._worker_tables = TensorMemo()  # see worker_observation
+        self.obstacles = _world_obstacles(config, layouts, batch_size, dtype, self.device)
 
     # -- reset ------------------------------------------------------------------------------
     def reset(self, seeds, env_ids=None, n_humans=None, *, config: CrowdConfig | None = None):
@@ -220,6 +253,12 @@ class CrowdWorld:
         config = self.config if config is None else config
         env_ids, seeds = _env_ids_and_seeds(seeds, env_ids, self.batch_size, self.device)
         n_humans = _worker_counts(n_humans, env_ids, config, self.config.max_humans)
+        if self.obstacles is None and config.layout != self.config.layout:
+            if WorldObstacles.any_obstacles([config.layout]):
+                raise ValueError(
+                    f"config: layout {config.layout!r} has obstacles, and this world was "
+                    f"built without any; give it in CrowdWorld(layouts=[...])"
+                )
         if self.bank is None:
             crowd, banked = sample_crowd(config, seeds, n_humans, dtype=self.dtype), None
         else:
@@ -274,6 +313,8 @@ class CrowdWorld:
         self.needs_reset[env_ids] = False
         self.seed[env_ids] = seeds
         self.episodes.reset(env_ids)
+        if self.obstacles is not None:  # each env its episode's layout's obstacles
+            self.obstacles.write(env_ids, cfg.layout)
         if self.bank is not None:
             self._bank_chunk[env_ids], self._bank_row[env_ids] = banked
             self._bank_ids = set(self._bank_chunk.unique().tolist()) - {-1}
@@ -301,11 +342,16 @@ class CrowdWorld:
         seeds = torch.as_tensor(seeds, device=self.device).to(torch.int64).reshape(-1)
         if self.bank is None:
             self.bank = CrowdBank()
-        exact = simulate and banks_trajectories(self.config, self.human_policy)
+        exact = simulate and self._banks_trajectories()
         horizon = self.config.max_steps if exact else None
         self.bank.prefetch(
             self.config, seeds, n_humans, self.dtype, self.human_policy, horizon, self._bank_ids
         )
+
+    def _banks_trajectories(self) -> bool:
+        """Whether the bank may hold this world's crowd trajectories: never with obstacles
+        (the bank simulates crowds without them; their starts are still banked)."""
+        return self.obstacles is None and banks_trajectories(self.config, self.human_policy)
 
     def prefetched(self, seeds, n_humans=None) -> torch.Tensor:
         """``[E]`` bool: whether :meth:`reset` would take these seeds' crowds from the bank."""
@@ -323,6 +369,8 @@ class CrowdWorld:
         episode sums under ``episode.<name>``, for checkpoints."""
         state = {k: getattr(self, k).clone() for k in STATE_FIELDS}
         state.update({f"episode.{k}": getattr(self.episodes, k).clone() for k in EPISODE_FIELDS})
+        if self.obstacles is not None:  # each env's layout, a row of the obstacle table
+            state[OBSTACLE_LAYOUT_KEY] = self.obstacles.index.clone()
         return state
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
@@ -343,9 +391,17 @@ class CrowdWorld:
                 raise ValueError(
                     f"state_dict: {key} has shape {shape}, this world needs {list(cur.shape)}"
                 )
+        layout_index = None
+        if self.obstacles is not None:  # absent from older checkpoints: the config's layout
+            layout_index = state.get(OBSTACLE_LAYOUT_KEY)
+            if layout_index is None:
+                layout_index = torch.zeros_like(self.obstacles.index)
+            self.obstacles.check_index(layout_index)
         for key, name, owner in owners:
             cur = getattr(owner, name)
             setattr(owner, name, state[key].to(device=cur.device, dtype=cur.dtype).clone())
+        if layout_index is not None:
+            self.obstacles.load_index(layout_index)
         self._bank_chunk.fill_(-1)  # restored episodes move by the live policy
         self._bank_ids = set()
         if self.human_policy is not None:
@@ -364,15 +420,20 @@ class CrowdWorld:
         dims: references to the tensors (``xp``: torch only; see
         :class:`~casn_marl.world.host.HostCrowdWorld` for numpy views)."""
         _check_torch(xp)
-        return WorldState(*map(self.__getattribute__, WORLD_STATE_FIELDS))
+        obstacles = None if self.obstacles is None else self.obstacles.view()
+        return WorldState(*map(self.__getattribute__, WORLD_STATE_FIELDS), obstacles=obstacles)
 
     def crowd_state(self) -> CrowdState:
         """The :class:`~casn_marl.humans.CrowdState` human policies read."""
+        obstacles = {}
+        if self.obstacles is not None:  # each env's own, for ORCA and RVO2
+            obstacles = dict(obstacles=self.obstacles.orca, polygons=self.obstacles.polygons)
         return CrowdState(
             **{k: getattr(self, k) for k in CROWD_STATE_TENSORS},
             robot_visible=self.config.humans_see_robot,
             time_step=self.config.time_step,
             config=self.config,
+            **obstacles,
         )
 
     def separation_now(self, env_ids: torch.Tensor | None = None) -> torch.Tensor:
@@ -426,6 +487,8 @@ class CrowdWorld:
         if type(self.human_policy) not in STATELESS_POLICIES:
             return self._call_policy()
         inputs = [getattr(self, k) for k in CROWD_STATE_TENSORS]
+        if self.obstacles is not None:
+            inputs.append(self.obstacles.index)
         return self._policy_memo.get(inputs, self._call_policy, (self.human_policy, self.config))
 
     def _call_policy(self) -> torch.Tensor:
@@ -453,7 +516,7 @@ class CrowdWorld:
         else the human policy's, read from the bank for envs that play a banked crowd.
         ``banked``: the bank's ``(commands, on_bank)`` if already read."""
         # The policy or config may have been swapped since the prefetch: then live.
-        if banked is None and self._bank_ids and banks_trajectories(self.config, self.human_policy):
+        if banked is None and self._bank_ids and self._banks_trajectories():
             banked = self._bank_commands(live)
             if worker_velocity is None and bool(banked[1].all()):
                 return banked[0]
@@ -496,7 +559,10 @@ class CrowdWorld:
         out = torch.zeros_like(self.velocity)
         if rows.numel():
             state = self.crowd_state()
-            sub = replace(state, **{k: getattr(state, k)[rows] for k in CROWD_STATE_TENSORS})
+            sub = {k: getattr(state, k)[rows] for k in CROWD_STATE_TENSORS}
+            if self.obstacles is not None:
+                sub["obstacles"], sub["polygons"] = self.obstacles.rows(rows)
+            sub = replace(state, **sub)
             out[rows] = self.human_policy(sub).to(dtype=self.dtype, device=self.device)
         return out
 
@@ -530,9 +596,11 @@ class CrowdWorld:
         before = self.state()
         step, metrics = world_step(before, robot_action, command, self.tables, self.config)
         timeout, collision, success = step.outcome
+        collisions = step.collisions
         reward = step.reward
         if not all_live:  # finished envs stay frozen until reset, and report nothing
             collision, success, timeout = collision & live, success & live, timeout & live
+            collisions = CollisionSplit(*(c & live for c in collisions))
             reward = torch.where(live, reward, 0.0)
         for k in _MOVED:
             new = getattr(step.next, k)
@@ -546,18 +614,24 @@ class CrowdWorld:
         terminated, truncated = ended(
             self.reached, self.active, collision, success, timeout, live, self.config
         )
-        info, episode = self._account(reward, metrics, collision, success, truncated, live)
+        info, episode = self._account(
+            reward, metrics, collision, success, truncated, live, collisions
+        )
         self.done = self.done | terminated | truncated
         return StepResult(
             reward, workers.reward, terminated, truncated, step.separation, info, episode, live,
             self.reached & self.active, _worker_info(workers),
         )  # fmt: skip
 
-    def _account(self, reward, metrics, collision, success, timeout, live) -> tuple[dict, dict]:
-        """Add a step to the episode sums: ``(info, episode)`` of :class:`StepResult`."""
+    def _account(
+        self, reward, metrics, collision, success, timeout, live, collisions
+    ) -> tuple[dict, dict]:
+        """Add a step to the episode sums: ``(info, episode)`` of :class:`StepResult`
+        (``collisions``: the step's :class:`~casn_marl.world.rules.CollisionSplit`)."""
         self.episodes.add(reward, metrics, live)
-        info = dict(metrics, collision=collision, success=success, timeout=timeout)
-        episode = self.episodes.episode(success, collision, timeout, self.config.time_step)
+        split = collision_keys(collisions)
+        info = dict(metrics, collision=collision, success=success, timeout=timeout, **split)
+        episode = self.episodes.episode(success, collision, timeout, self.config.time_step, split)
         return info, episode
 
     # -- observations -----------------------------------------------------------------------
