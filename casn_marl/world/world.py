@@ -149,7 +149,10 @@ def _world_obstacles(config, layouts, batch_size: int, dtype, device):
         raise ValueError(f"layouts: expected a list of layout names or paths, got {layouts!r}")
     names = [config.layout]
     for i, spec in enumerate(layouts):
-        names.append(layout_spec(f"layouts[{i}]", spec))
+        try:
+            names.append(layout_spec(f"layouts[{i}]", spec))
+        except ValueError as exc:
+            raise ValueError(f"layouts[{i}]: {exc}") from None
     if not WorldObstacles.any_obstacles(names):
         return None
     return WorldObstacles(names, batch_size, dtype, device)
