@@ -55,7 +55,7 @@ import torch
 
 from .checks import Count, is_int, is_real
 from .config import SCENARIOS
-from .metrics import SUMMARY_INPUT_KEYS, SUMMARY_KEYS, summarize
+from .metrics import COLLISION_KEYS, SUMMARY_INPUT_KEYS, SUMMARY_KEYS, summarize
 from .rng import uniform
 from .shipped import shipped_file
 
@@ -98,8 +98,9 @@ class EpisodeWindow:
     :func:`~casn_marl.metrics.summarize`: what a promotion rule is judged over, and the
     training log's rolling figures.
 
-    Keeps the entries ``summarize`` reads (``SUMMARY_INPUT_KEYS``), on the CPU:
-    ``[E]`` for the flags, times and counts, ``[E, 3]`` for the per-zone ones, ``E <= size``.
+    Keeps the entries ``summarize`` reads (``SUMMARY_INPUT_KEYS``, and the collision
+    split ``COLLISION_KEYS`` where every episode has it), on the CPU: ``[E]`` for the
+    flags, times and counts, ``[E, 3]`` for the per-zone ones, ``E <= size``.
     """
 
     def __init__(self, size: int):
@@ -109,7 +110,17 @@ class EpisodeWindow:
     def add(self, finished) -> None:
         """Append finished episodes (a TensorDict ``[n]`` of ``("robot", "episode")``
         entries, or a dict of ``[n]`` / ``[n, 1]`` / ``[n, 3]`` tensors); the oldest drop out."""
-        for k in SUMMARY_INPUT_KEYS:
+        keys = SUMMARY_INPUT_KEYS
+        # What a collision hit, where given: kept only while every episode held has it.
+        present = finished.keys()
+        if all(k in present for k in COLLISION_KEYS) and (
+            not self.episodes or COLLISION_KEYS[0] in self.episodes
+        ):
+            keys = (*keys, *COLLISION_KEYS)
+        else:
+            for k in COLLISION_KEYS:
+                self.episodes.pop(k, None)
+        for k in keys:
             v = finished.get(k)
             new = v.reshape(v.shape[0], -1).squeeze(-1).cpu()
             old = self.episodes.get(k)

@@ -51,7 +51,7 @@ def bootstrap_values(
     value_key = value.out_keys[0]
     in_keys = value.in_keys
     dims = batch.ndim
-    flat = batch.select(*in_keys).reshape(-1)
+    flat = batch.select(*in_keys, strict=False).reshape(-1)  # optional obstacle rows
     v = value(flat).get(value_key)
     v = v.reshape(*batch.shape, *v.shape[1:])  # [..., T, *value dims]
 
@@ -66,7 +66,7 @@ def bootstrap_values(
     next_v.narrow(dims - 1, 0, t - 1).copy_(v.narrow(dims - 1, 1, t - 1))
     next_v[done] = 0.0
     if bool(needs_next.any()):
-        nxt = batch.get("next").select(*in_keys)[needs_next]
+        nxt = batch.get("next").select(*in_keys, strict=False)[needs_next]
         next_v[needs_next] = value(nxt).get(value_key)
     batch.set(value_key, v)
     batch.set(("next", *((value_key,) if isinstance(value_key, str) else value_key)), next_v)
