@@ -105,6 +105,7 @@ nav:
       - casn_marl.world.host: api/world_host.md
       - casn_marl.world.bank: api/world_bank.md
       - casn_marl.world.memo: api/world_memo.md
+      - casn_marl.world.obstacles: api/world_obstacles.md
       - casn_marl.config: api/config.md
       - casn_marl.checks: api/checks.md
       - casn_marl.worker_types: api/worker_types.md

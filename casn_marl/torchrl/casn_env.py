@@ -15,6 +15,9 @@ etc.), there are no worker infos and no ``("robot", "mask")`` (the robot is alwa
 | ``("robot", "observation", "robot_state")`` | ``[B, 1, 6]`` | float |
 | ``("robot", "observation", "workers")`` | ``[B, 1, N, k]`` | float |
 | ``("robot", "observation", "worker_mask")`` | ``[B, 1, N]`` | bool |
+| ``("robot", "observation", "obstacles")``, a site only | ``[B, 1, K, k]`` | float |
+| ``("robot", "observation", "obstacle_mask")``, a site only | ``[B, 1, K]`` | bool |
+| ``("robot", "observation", "lidar")``, a site with a lidar | ``[B, 1, L]`` | float |
 | ``("robot", "action")`` | ``[B, 1]``, one of 81 | int64 |
 | ``("robot", "reward")`` | ``[B, 1, 1]`` | float |
 | ``("robot", "done" / "terminated" / "truncated")`` | ``[B, 1, 1]`` | bool |
@@ -35,12 +38,18 @@ that writes ``("worker", "action")``, for MARL and ablations.
 
 Per-step info (``("robot", "info", ...)``): ``min_separation [B, 1]``,
 ``violation [B, 1, 3]`` bool (small, medium, large), ``violation_separation [B, 1, 3]``,
-``collision | success | timeout [B, 1]`` bool, ``event [B, 1]``
+``collision | success | timeout [B, 1]`` bool, what a collision hit
+``collision_worker | collision_equipment | collision_obstacle [B, 1]`` bool, ``event [B, 1]``
 (:class:`~casn_marl.metrics.Event`), ``episode_seed [B, 1]``. Per episode
 (``("robot", "episode", ...)``, :data:`~casn_marl.metrics.EPISODE_KEYS`, zeros except
 on the step that ends the episode): ``success | collision | timeout``, ``nav_time`` (s),
 ``steps``, ``violation_steps [3]``, ``violation_separation_sum [3]``,
-``discounted_return``. The paper's table row of a batch of collected data is:
+``discounted_return``, ``collision_worker | collision_equipment | collision_obstacle``.
+On a layout with obstacles (the world's :attr:`~casn_marl.world.CrowdWorld.obstacles`) the
+robot also observes them, as ``config.robot_obstacle_view`` says: the ``K =
+obstacle_rows`` nearest segments as rows of the workers' columns, and/or a lidar of ``L =
+lidar_beams`` ranges (:mod:`casn_marl.world.obstacles`); the flat observation appends them
+in that order (:func:`~casn_marl.observations.robot_part_shapes`). The paper's table row of a batch of collected data is:
 
 ```python
 episodes = data["next", "robot", "episode"][data["next", "done"]]

@@ -8,7 +8,9 @@ opt-in accelerators (the host stepper, the crowd bank).
 * :mod:`casn_marl.world.world`: :class:`CrowdWorld`, B environments stepped as tensors;
 * :mod:`casn_marl.world.host`: :class:`HostCrowdWorld`, one CPU env stepped on numpy views;
 * :mod:`casn_marl.world.bank`: :class:`CrowdBank`, crowds simulated ahead for prefetched seeds;
-* :mod:`casn_marl.world.memo`: :class:`TensorMemo`, results kept while their tensors are unchanged.
+* :mod:`casn_marl.world.memo`: :class:`TensorMemo`, results kept while their tensors are unchanged;
+* :mod:`casn_marl.world.obstacles`: :class:`WorldObstacles`, each env's static obstacles, and
+  the robot's geometry against them.
 """
 
 # state first: casn_marl.humans reads its field declarations.
@@ -16,11 +18,13 @@ from .state import CrowdWorldState, WorkerFields, WorldState  # isort: skip
 from .bank import CrowdBank
 from .host import HostCrowdWorld
 from .memo import TensorMemo
+from .obstacles import Obstacles, WorldObstacles
 from .rules import (
     ROBOT_STATE_DIM,
     WORKER_OTHER_DIM,
     WORKER_OWN_COLUMNS,
     WORKER_OWN_DIM,
+    CollisionSplit,
     Outcome,
     Transition,
     cap_worker_velocity,
@@ -43,6 +47,9 @@ __all__ = [
     "CrowdWorldState",
     "CrowdBank",
     "TensorMemo",
+    "WorldObstacles",
+    "Obstacles",
+    "CollisionSplit",
     "transition",
     "Transition",
     "Outcome",

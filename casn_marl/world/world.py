@@ -158,6 +158,16 @@ def _world_obstacles(config, layouts, batch_size: int, dtype, device):
     return WorldObstacles(names, batch_size, dtype, device)
 
 
+def _check_reset_layout(world, config) -> None:
+    """Refuse a reset's ``config.layout`` with obstacles in a world built without any."""
+    if world.obstacles is None and config.layout != world.config.layout:
+        if WorldObstacles.any_obstacles([config.layout]):
+            raise ValueError(
+                f"config: layout {config.layout!r} has obstacles, and this world was "
+                f"built without any; give it in CrowdWorld(layouts=[...])"
+            )
+
+
 def _worker_info(workers) -> dict:
     """The :class:`StepResult` ``worker_info`` of a :class:`~casn_marl.world.rules.WorkerStep`."""
     names = ("at_goal", "arrived", "collision_worker", "collision_robot")
@@ -256,12 +266,7 @@ class CrowdWorld:
         config = self.config if config is None else config
         env_ids, seeds = _env_ids_and_seeds(seeds, env_ids, self.batch_size, self.device)
         n_humans = _worker_counts(n_humans, env_ids, config, self.config.max_humans)
-        if self.obstacles is None and config.layout != self.config.layout:
-            if WorldObstacles.any_obstacles([config.layout]):
-                raise ValueError(
-                    f"config: layout {config.layout!r} has obstacles, and this world was "
-                    f"built without any; give it in CrowdWorld(layouts=[...])"
-                )
+        _check_reset_layout(self, config)
         if self.bank is None:
             crowd, banked = sample_crowd(config, seeds, n_humans, dtype=self.dtype), None
         else:
