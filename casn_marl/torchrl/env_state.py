@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import torch
 
+from ..metrics import COLLISION_KEYS
+
 __all__ = ["STATE_KEYS", "OPTIONAL_KEYS", "carried_step", "env_state", "load_env_state"]
 
 #: The keys of ``CASNEnv.state_dict()`` (checkpoints written before keep loading).
@@ -59,7 +61,7 @@ def _checked_step(env, step) -> dict | None:
         raise ValueError("state: last_step must hold 'info' and 'episode'")
     out = {}
     for part, entries in want.items():
-        got = step[part]
+        got = _with_collision_split(step[part], entries)
         if not isinstance(got, dict) or set(got) != set(entries):
             raise ValueError(f"state: last_step.{part} must hold {sorted(entries)}")
         for k, v in got.items():
@@ -69,6 +71,19 @@ def _checked_step(env, step) -> dict | None:
                 )
         out[part] = {k: v.to(entries[k].device, entries[k].dtype).clone() for k, v in got.items()}
     return out
+
+
+def _with_collision_split(got, entries: dict):
+    """``got`` with the collision split (:data:`~casn_marl.metrics.COLLISION_KEYS`) where
+    a checkpoint from before it lacks exactly those: only workers could be hit then."""
+    if not isinstance(got, dict) or set(entries) - set(got) != set(COLLISION_KEYS):
+        return got
+    collision = got.get("collision")
+    if not isinstance(collision, torch.Tensor):
+        return got
+    split = {k: torch.zeros_like(collision) for k in COLLISION_KEYS}
+    split["collision_worker"] = collision.clone()
+    return {**got, **split}
 
 
 def load_env_state(env, state: dict, strict: bool = True) -> None:

@@ -115,3 +115,18 @@ def test_an_open_world_model_runs_on_a_site_and_sees_the_obstacle_rows():
     assert actor(td.clone())["robot", "action"].shape == (2, 1)
     open_td = CASNEnv(2, n_humans=4, seed=1).reset()
     assert value(open_td)["robot", "state_value"].shape == (2, 1, 1)
+
+
+def test_a_checkpoint_from_before_the_collision_split_still_loads():
+    env = CASNEnv(3, n_humans=3, seed=0)
+    env.rollout(30, break_when_any_done=False)
+    state = env.state_dict()
+    for part in ("info", "episode"):
+        for key in COLLISION_KEYS:
+            state["last_step"][part].pop(key)
+    resumed = CASNEnv(3, n_humans=3, seed=0)
+    resumed.load_state_dict(state)
+    info = resumed.reset()["robot", "info"]
+    # the repeated last output: every collision then was a worker's
+    assert torch.equal(info["collision_worker"], info["collision"])
+    assert not info["collision_obstacle"].any() and not info["collision_equipment"].any()
