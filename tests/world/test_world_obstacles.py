@@ -305,3 +305,23 @@ def test_the_lookahead_scores_every_candidate_with_the_worlds_own_step():
         step = probe.step(torch.tensor([a, a]))
         assert torch.equal(step.reward, result.reward[:, a]), a
     assert bool((result.reward[0] == config.collision_penalty).any())
+
+
+def test_a_policys_own_obstacles_override_each_envs():
+    from dataclasses import replace
+
+    from casn_marl.humans import ORCAPolicy
+    from casn_marl.layouts import load_layout
+
+    config = CrowdConfig(n_humans=10, layout="corridor")
+    world = CrowdWorld(config, 3)
+    world.reset([7, 8, 9])
+    for _ in range(4):
+        world.step(torch.zeros(3, dtype=torch.long))
+    state = world.crowd_state()
+    assert state.obstacles is not None and len(state.polygons) == 3
+    bare = replace(state, obstacles=None, polygons=None)
+    none = ORCAPolicy(config, obstacles=[])
+    assert torch.equal(none(state), none(bare))
+    walls = list(load_layout("corridor").polygons)
+    assert torch.equal(ORCAPolicy(config)(state), ORCAPolicy(config, obstacles=walls)(bare))
