@@ -170,6 +170,8 @@ class ORCARobot:
             neighbor_dist=cfg.neighbor_dist,
             max_neighbors=cfg.max_neighbors,
             time_horizon=cfg.time_horizon,
+            # On a site the robot avoids each env's obstacles, RVO2's way, as the workers do.
+            obstacles=None if world.obstacles is None else world.obstacles.orca,
         )
         return v[:, -1]
 
