@@ -130,3 +130,15 @@ def test_a_checkpoint_from_before_the_collision_split_still_loads():
     # the repeated last output: every collision then was a worker's
     assert torch.equal(info["collision_worker"], info["collision"])
     assert not info["collision_obstacle"].any() and not info["collision_equipment"].any()
+
+
+def test_the_worker_group_keeps_its_own_collision_worker_event():
+    env = CASNEnv(2, n_humans=3, workers_as_agents=True, info_dtype=torch.float32, seed=0)
+    check_env_specs(env)
+    td = env.rollout(20, break_when_any_done=False)
+    info = td["next", "worker", "info"]
+    robot = set(td["next", "robot", "info"].keys())
+    own = {"at_goal", "arrived", "collision_worker", "collision_robot"}
+    # the robot's infos but its collision split; the worker's own collision_worker instead
+    assert set(info.keys()) == (robot - set(COLLISION_KEYS)) | own
+    assert info["collision_worker"].shape == (2, 20, 3)
