@@ -10,6 +10,7 @@ from os import PathLike, fspath
 
 import numpy as np
 
+from .behaviours import check_worker_behaviour
 from .checks import Apply, Bool, Count, OneOf, Optional, Real, check, is_int, is_real, validate
 from .worker_types import DEFAULT_ZONES
 
@@ -229,6 +230,13 @@ class CrowdConfig:
             ``"corridor"``, ``"room"``, ``"site"``) or a layout TOML file. ``"open"`` is
             today's world; any other places the robot and the workers in its regions
             (``scenario`` aside) and the ORCA humans avoid its obstacles.
+        worker_behaviour: on a site, what each worker type does, overriding the layout's
+            routes: ``{"in_activity": "wander", "load_carrying": "cross"}`` (types
+            ``normal``, ``load_carrying``, ``in_activity``; behaviours ``cross``,
+            ``shuttle``, ``stand``, ``wander``: :mod:`casn_marl.behaviours`). None (the
+            default): each route's ``behaviour``, else the type's default. Under
+            ``episode_end="workers"`` a worker with a plan is done at its last point
+            only: a shuttling or wandering one never is (its episode ends at the timeout).
         obstacle_rows: K, the nearest obstacle segments the robot sees as rows (8).
         robot_obstacle_view: what the robot sees of the obstacles, in a world that has
             some: ``"segments"`` (the K nearest as rows), ``"lidar"``, ``"both"`` or
@@ -288,6 +296,9 @@ class CrowdConfig:
     worker_personal_space_weight: float = _spec(1.0, _WEIGHT)
     episode_end: str = _spec("robot", OneOf(EPISODE_ENDS))
     layout: str = _spec("open", Apply(layout_spec))
+    worker_behaviour: Mapping[str, str] | None = _spec(
+        None, Optional(Apply(check_worker_behaviour))
+    )
     # -- the robot's view of the obstacles (casn_marl.world.obstacles) --
     obstacle_rows: int = _spec(8, Count(low=1, numpy=True, high=LIMITS["obstacle_rows"]))
     robot_obstacle_view: str = _spec("segments", OneOf(ROBOT_OBSTACLE_VIEWS))

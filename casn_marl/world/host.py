@@ -11,7 +11,9 @@ other method is the torch world's.
 
 The PettingZoo and Gymnasium views and ``CASNEnv`` build a ``HostCrowdWorld``; it steps on
 the host when :attr:`~HostCrowdWorld.host_step` is true (by default for one env on the
-CPU in float32 or float64), and on torch otherwise (a batch, a finished env, a GPU).
+CPU in float32 or float64), and on torch otherwise (a batch, a finished env, a GPU). The
+workers' plans (:mod:`casn_marl.world.plans`) advance by the torch rule on tensors that
+share the host arrays' memory.
 """
 
 from __future__ import annotations
@@ -23,7 +25,14 @@ import torch
 
 from ..arrays import NUMPY, TORCH
 from .bank import banks_trajectories
-from .rules import Tables, observe_robot, observe_workers, worker_step, world_step
+from .rules import (
+    Tables,
+    advance_waypoints,
+    observe_robot,
+    observe_workers,
+    worker_step,
+    world_step,
+)
 from .state import WORLD_STATE_FIELDS, WorldState
 from .world import CrowdWorld, StepResult, _worker_info, ended
 
@@ -50,13 +59,11 @@ class HostCrowdWorld(CrowdWorld):
         self._views: dict = {}  # name -> (tensor, its numpy view); see _host
         self._host_state: tuple | None = None  # see state
         #: Whether :meth:`step` runs on numpy views when every env is live (the same rules
-        #: and bits): by default for one env on the CPU, in a world without obstacles (whose
-        #: rules are torch-only). Set False for the torch step.
+        #: and bits): by default for one env on the CPU. Set False for the torch step. A
+        #: world with obstacles steps on torch whatever it says (the obstacle rules are
+        #: torch-only).
         self.host_step = (
-            self.batch_size == 1
-            and self.device.type == "cpu"
-            and self.dtype in _HOST_DTYPES
-            and self.obstacles is None
+            self.batch_size == 1 and self.device.type == "cpu" and self.dtype in _HOST_DTYPES
         )
 
     # -- numpy views of the tensors ---------------------------------------------------------
@@ -124,8 +131,17 @@ class HostCrowdWorld(CrowdWorld):
         else:
             self._set_host("velocity", command)
         reached = self._host("reached")
+        final = None
+        if self._plans:  # the torch world's goal switch, on tensors sharing these arrays
+            goal, index, final, moved = advance_waypoints(
+                self.position, self.radius, self.goal, self.waypoints, self.waypoint_count,
+                self.waypoint_index, self.waypoint_loop, torch.from_numpy(live),
+            )  # fmt: skip
+            if bool(moved.any()):
+                self.goal, self.waypoint_index = goal, index
+            final = final.numpy()
         workers = worker_step(
-            state, new.position, velocity, step.separation, reached, live, self.config
+            state, new.position, velocity, step.separation, reached, live, self.config, final
         )
         reached |= workers.at_goal  # in place: the tensor's memory
         timeout, collision, success = step.outcome

@@ -40,6 +40,7 @@ __all__ = [
     "obstacle_rows",
     "lidar",
     "obstacle_parts",
+    "observe_obstacles",
 ]
 
 
@@ -168,6 +169,18 @@ class WorldObstacles:
                 f"state_dict: obstacle_layout must be [{self.index.shape[0]}] int64 indices "
                 f"into this world's {len(self.names)} layouts"
             )
+
+    def checked_index(self, index) -> torch.Tensor:
+        """A ``state_dict``'s ``obstacle_layout`` checked (:meth:`check_index`); None (a
+        checkpoint from before per-env obstacles) is the config's layout for every env."""
+        if index is None:
+            return torch.zeros_like(self.index)
+        self.check_index(index)
+        return index
+
+    def crowd_fields(self) -> dict:
+        """The :class:`~casn_marl.humans.CrowdState` fields of each env's obstacles."""
+        return {"obstacles": self.orca, "polygons": self.polygons}
 
     def load_index(self, index: torch.Tensor) -> None:
         """Restore every env's layout from table rows ``index [B]`` (a ``state_dict``)."""
@@ -327,3 +340,22 @@ def obstacle_parts(config, row_dim: int) -> dict[str, tuple[int, ...]]:
     if view in ("lidar", "both"):
         parts["lidar"] = (config.lidar_beams,)
     return parts
+
+
+def observe_obstacles(state, rot, c, s, config, row_dim: int) -> dict:
+    """The robot's obstacle parts of :func:`~casn_marl.world.rules.observe_robot`:
+    ``obstacles [..., K, row_dim]`` + ``obstacle_mask [..., K]`` and/or ``lidar [..., L]``,
+    as ``config.robot_obstacle_view`` says (:func:`obstacle_parts`), from ``state``'s
+    obstacles and the goal direction ``rot`` (its cosine ``c`` and sine ``s``) ``[...]``."""
+    parts = obstacle_parts(config, row_dim)
+    out = {}
+    if "obstacles" in parts:
+        out["obstacles"], out["obstacle_mask"] = obstacle_rows(
+            state.robot_position, state.robot_radius, c, s, state.obstacles,
+            config.obstacle_rows, config.observe_worker_type,
+        )  # fmt: skip
+    if "lidar" in parts:
+        out["lidar"] = lidar(
+            state.robot_position, rot, state.obstacles, config.lidar_beams, config.lidar_range
+        )
+    return out

@@ -35,7 +35,7 @@ from ..arrays import TORCH, host_memo, namespace
 from ..config import CrowdConfig
 from ..geometry import separation_along_step
 from ..metrics import step_metrics
-from .obstacles import lidar, obstacle_parts, obstacle_rows, obstacle_separation
+from .obstacles import observe_obstacles, obstacle_separation
 from .state import WorldState
 
 __all__ = [
@@ -58,6 +58,7 @@ __all__ = [
     "world_step",
     "cap_worker_velocity",
     "worker_goal_reward",
+    "advance_waypoints",
     "WorkerStep",
     "worker_step",
     "observe_robot",
@@ -359,25 +360,8 @@ def observe_robot(state: WorldState, zones, config: CrowdConfig) -> dict[str, to
     workers = xp.where(mask[..., None], workers, 0.0)
     out = {"robot_state": robot_state, "workers": workers, "worker_mask": xp.copy(mask)}
     if state.obstacles is not None:  # a site: the obstacles, in the same frame
-        out.update(_observe_obstacles(state, rot, c, s, config))
-    return out
-
-
-def _observe_obstacles(state: WorldState, rot, c, s, config: CrowdConfig) -> dict:
-    """The robot's obstacle parts of :func:`observe_robot` (torch-only):
-    ``obstacles [..., K, k]`` + ``obstacle_mask [..., K]`` and/or ``lidar [..., L]``, as
-    ``config.robot_obstacle_view`` says (:func:`~casn_marl.world.obstacles.obstacle_parts`)."""
-    parts = obstacle_parts(config, worker_row_dim(config.observe_worker_type))
-    out = {}
-    if "obstacles" in parts:
-        out["obstacles"], out["obstacle_mask"] = obstacle_rows(
-            state.robot_position, state.robot_radius, c, s, state.obstacles,
-            config.obstacle_rows, config.observe_worker_type,
-        )  # fmt: skip
-    if "lidar" in parts:
-        out["lidar"] = lidar(
-            state.robot_position, rot, state.obstacles, config.lidar_beams, config.lidar_range
-        )
+        k = worker_row_dim(config.observe_worker_type)
+        out.update(observe_obstacles(state, rot, c, s, config, k))
     return out
 
 
@@ -505,7 +489,38 @@ def cap_worker_velocity(v, v_pref, static, active) -> torch.Tensor:
     return torch.where(still, torch.zeros_like(v), v)
 
 
-def worker_goal_reward(position, goal, radius, active, reached, live, reward: float):
+def advance_waypoints(position, radius, goal, waypoints, count, index, loop, live):
+    """The workers' plans after a step: the one goal switch (torch-only).
+
+    A worker with a plan (``count > 0``) that is at its goal (within its radius, the rule
+    of :func:`worker_goal_reward`) takes the plan's next point as its goal; at the last
+    point a looped plan starts again, and a one-way plan stays there.
+
+    Args:
+        position: ``[B, N, 2]`` the workers' positions after the step.
+        radius: ``[B, N]``; goal ``[B, N, 2]`` the goals of the step.
+        waypoints: ``[B, N, W, 2]`` the plans; count ``[B, N]`` int64 their lengths;
+            index ``[B, N]`` int64 the point each worker walks to; loop ``[B, N]`` bool.
+        live: ``[B]`` bool, the envs that stepped (the others keep their plans).
+
+    Returns:
+        ``(goal [B, N, 2], index [B, N], final [B, N], moved [B, N])``: the goals and
+        indices of the next step, whether being at the goal of this step ends the worker's
+        trip (no plan, or the last point of a one-way plan: a looped plan never ends), and
+        who took a new goal.
+    """
+    has = count > 0
+    last = index >= count - 1
+    final = ~has | (last & ~loop)
+    at_goal = torch.linalg.vector_norm(position - goal, dim=-1) < radius
+    moved = at_goal & has & ~final & live[:, None]
+    index = torch.where(moved, torch.where(last, 0, index + 1), index)
+    pick = index.clamp(0, max(waypoints.shape[2] - 1, 0))[..., None, None]
+    ahead = waypoints.gather(2, pick.expand(*index.shape, 1, 2))[..., 0, :]
+    return torch.where(moved[..., None], ahead, goal), index, final, moved
+
+
+def worker_goal_reward(position, goal, radius, active, reached, live, reward: float, final=None):
     """The workers' goal reward of a step.
 
     Args:
@@ -514,6 +529,9 @@ def worker_goal_reward(position, goal, radius, active, reached, live, reward: fl
         reached: ``[B, N]`` bool, who had reached their goal before this step.
         live: ``[B]`` bool, the envs that stepped.
         reward: the reward of reaching the goal (``config.worker_goal_reward``).
+        final: ``[B, N]`` bool, whose goal ends their trip (:func:`advance_waypoints`;
+            None: everyone's): a worker at a point of its plan short of the end is not at
+            its goal.
 
     Returns:
         ``(worker_reward [B, N], at_goal [B, N])``: ``reward`` for the active workers of
@@ -522,6 +540,8 @@ def worker_goal_reward(position, goal, radius, active, reached, live, reward: fl
     """
     xp = namespace(position)
     at_goal = (xp.norm(position - goal) < radius) & active
+    if final is not None:
+        at_goal = at_goal & final
     first = at_goal & ~reached & live[:, None]
     return xp.like_float(first, position) * reward, at_goal
 
@@ -548,7 +568,9 @@ class WorkerStep(NamedTuple):
     collision_robot: torch.Tensor
 
 
-def worker_step(state: WorldState, position, velocity, separation, reached, live, config):
+def worker_step(
+    state: WorldState, position, velocity, separation, reached, live, config, final=None
+):
     """The workers' reward and events of one step: the one worker reward rule.
 
     ``config.worker_reward`` picks the reward: ``"goal"`` (:func:`worker_goal_reward`:
@@ -567,6 +589,7 @@ def worker_step(state: WorldState, position, velocity, separation, reached, live
         reached: ``[B, N]`` bool, who had reached the goal before the step.
         live: ``[B]`` bool, the envs that stepped.
         config: the :class:`~casn_marl.config.CrowdConfig`.
+        final: ``[B, N]`` bool, whose goal ends their trip (see :func:`worker_goal_reward`).
 
     Returns:
         A :class:`WorkerStep`.
@@ -575,8 +598,9 @@ def worker_step(state: WorldState, position, velocity, separation, reached, live
     active = state.active
     live_slot = active & live[:, None]
     reward, at_goal = worker_goal_reward(
-        position, state.goal, state.radius, active, reached, live, config.worker_goal_reward
-    )
+        position, state.goal, state.radius, active, reached, live, config.worker_goal_reward,
+        final,
+    )  # fmt: skip
     arrived = at_goal & ~reached & live[:, None]
     if config.worker_reward == "goal" and config.episode_end == "robot":
         # CrowdNav's mode reads no worker event: none is computed in its hot path.

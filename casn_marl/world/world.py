@@ -27,9 +27,11 @@ from ..scenarios import layout_robot_start, sample_crowd
 from .bank import STATELESS_POLICIES, CrowdBank, banks_trajectories
 from .memo import TensorMemo
 from .obstacles import WorldObstacles
+from .plans import PLAN_FIELDS, plan_width_of, write_plans
 from .rules import (
     CollisionSplit,
     Tables,
+    advance_waypoints,
     candidate_velocities,
     cap_worker_velocity,
     decode_action,
@@ -39,7 +41,14 @@ from .rules import (
     worker_step,
     world_step,
 )
-from .state import EPISODE_FIELDS, STATE_FIELDS, WORLD_STATE_FIELDS, CrowdWorldState, WorldState
+from .state import (
+    EPISODE_FIELDS,
+    OPTIONAL_STATE_FIELDS,
+    STATE_FIELDS,
+    WORLD_STATE_FIELDS,
+    CrowdWorldState,
+    WorldState,
+)
 
 __all__ = ["CrowdWorld", "StepResult", "OBSTACLE_LAYOUT_KEY"]
 
@@ -158,16 +167,6 @@ def _world_obstacles(config, layouts, batch_size: int, dtype, device):
     return WorldObstacles(names, batch_size, dtype, device)
 
 
-def _check_reset_layout(world, config) -> None:
-    """Refuse a reset's ``config.layout`` with obstacles in a world built without any."""
-    if world.obstacles is None and config.layout != world.config.layout:
-        if WorldObstacles.any_obstacles([config.layout]):
-            raise ValueError(
-                f"config: layout {config.layout!r} has obstacles, and this world was "
-                f"built without any; give it in CrowdWorld(layouts=[...])"
-            )
-
-
 def _worker_info(workers) -> dict:
     """The :class:`StepResult` ``worker_info`` of a :class:`~casn_marl.world.rules.WorkerStep`."""
     names = ("at_goal", "arrived", "collision_worker", "collision_robot")
@@ -184,20 +183,21 @@ class CrowdWorld:
         dtype: floating dtype of the world.
         human_policy: a registered name, a :class:`~casn_marl.humans.HumanPolicy`, a
             callable, a TensorDict module, or None (all worker actions explicit).
-        layouts: further layout specs the envs' resets may bring (a curriculum's stages':
-            ``reset(config=stage)`` takes ``stage.layout``), besides ``config.layout``.
-            Where any of them has obstacles the world keeps each env's own
-            (:attr:`obstacles`) and the robot sees and can hit them.
+        layouts: other layouts a reset's ``config`` (a curriculum stage) may bring; where
+            any has obstacles, each env keeps its own (:attr:`obstacles`). A reset may
+            bring another too (the robot's observation then gains the obstacle parts:
+            views, whose specs are fixed, give every layout here).
 
     The state tensors are public attributes, one per field of
     :class:`~casn_marl.world.state.CrowdWorldState`: ``robot_position [B, 2]``,
     ``robot_velocity [B, 2]``, ``robot_goal [B, 2]``, ``robot_heading [B]``,
     ``robot_radius [B]``, ``position/velocity/goal [B, N, 2]``, ``radius/v_pref [B, N]``,
     ``worker_type [B, N]``, ``active/static/reached [B, N]``, ``time [B]``, ``done [B]``,
-    ``seed [B]``, ``needs_reset [B]``. The constant tables are ``zones``,
+    ``seed [B]``, ``needs_reset [B]``, and the workers' plans ``waypoints [B, N, W, 2]``,
+    ``waypoint_count/waypoint_index [B, N]``, ``waypoint_loop [B, N]``
+    (:mod:`casn_marl.world.plans`). The constant tables are ``zones``,
     ``reward_zones``, ``discomfort_factor`` and ``actions`` (:class:`~casn_marl.world.rules.Tables`).
-    ``obstacles`` is the :class:`~casn_marl.world.obstacles.WorldObstacles` of every env,
-    or None where no layout of the world has obstacles.
+    ``obstacles``: the envs' :class:`~casn_marl.world.obstacles.WorldObstacles` (or None).
     """
 
     #: Whether :meth:`step` runs on numpy views: never here; see
@@ -234,9 +234,12 @@ class CrowdWorld:
         )
         self.discomfort_factor = torch.tensor(config.discomfort_factor, **f)
         self.actions = action_table(config.kinematics, config.robot_v_pref, **f)
-        initial = CrowdWorldState.allocate(batch_size, config, dtype, self.device)
+        initial = CrowdWorldState.allocate(
+            batch_size, config, dtype, self.device, plan_width_of(config)
+        )
         for k in STATE_FIELDS:
             setattr(self, k, getattr(initial, k))
+        self._plans = False  # whether some worker may follow a plan (world/plans.py)
         self.episodes = EpisodeAccumulator(
             batch_size, self.device, dtype, config.gamma ** (config.time_step * config.robot_v_pref)
         )
@@ -266,7 +269,6 @@ class CrowdWorld:
         config = self.config if config is None else config
         env_ids, seeds = _env_ids_and_seeds(seeds, env_ids, self.batch_size, self.device)
         n_humans = _worker_counts(n_humans, env_ids, config, self.config.max_humans)
-        _check_reset_layout(self, config)
         if self.bank is None:
             crowd, banked = sample_crowd(config, seeds, n_humans, dtype=self.dtype), None
         else:
@@ -303,6 +305,7 @@ class CrowdWorld:
             getattr(self, k)[env_ids] = getattr(crowd, k)
         self.velocity[env_ids] = 0
         self.reached[env_ids] = False
+        self._plans = write_plans(self, env_ids, crowd)
         if robot is None:
             f = dict(dtype=self.dtype, device=self.device)
             self.robot_position[env_ids] = torch.tensor(cfg.robot_start, **f)
@@ -321,6 +324,10 @@ class CrowdWorld:
         self.needs_reset[env_ids] = False
         self.seed[env_ids] = seeds
         self.episodes.reset(env_ids)
+        if self.obstacles is None and cfg.layout != self.config.layout:  # obstacles from now?
+            self.obstacles = _world_obstacles(
+                self.config, [cfg.layout], self.batch_size, self.dtype, self.device
+            )
         if self.obstacles is not None:  # each env its episode's layout's obstacles
             self.obstacles.write(env_ids, cfg.layout)
         if self.bank is not None:
@@ -350,16 +357,11 @@ class CrowdWorld:
         seeds = torch.as_tensor(seeds, device=self.device).to(torch.int64).reshape(-1)
         if self.bank is None:
             self.bank = CrowdBank()
-        exact = simulate and self._banks_trajectories()
+        exact = simulate and banks_trajectories(self.config, self.human_policy)
         horizon = self.config.max_steps if exact else None
         self.bank.prefetch(
             self.config, seeds, n_humans, self.dtype, self.human_policy, horizon, self._bank_ids
         )
-
-    def _banks_trajectories(self) -> bool:
-        """Whether the bank may hold this world's crowd trajectories: never with obstacles
-        (the bank simulates crowds without them; their starts are still banked)."""
-        return self.obstacles is None and banks_trajectories(self.config, self.human_policy)
 
     def prefetched(self, seeds, n_humans=None) -> torch.Tensor:
         """``[E]`` bool: whether :meth:`reset` would take these seeds' crowds from the bank."""
@@ -374,8 +376,11 @@ class CrowdWorld:
     # -- checkpoints ------------------------------------------------------------------------
     def state_dict(self) -> dict[str, torch.Tensor]:
         """Every state tensor (copies; :data:`~casn_marl.world.state.STATE_FIELDS`), and the
-        episode sums under ``episode.<name>``, for checkpoints."""
-        state = {k: getattr(self, k).clone() for k in STATE_FIELDS}
+        episode sums under ``episode.<name>``, for checkpoints. The workers' plans are
+        saved where the world has room for them (W > 0): the open world's keys are those
+        of older checkpoints."""
+        skip = () if self.waypoints.shape[2] else PLAN_FIELDS
+        state = {k: getattr(self, k).clone() for k in STATE_FIELDS if k not in skip}
         state.update({f"episode.{k}": getattr(self.episodes, k).clone() for k in EPISODE_FIELDS})
         if self.obstacles is not None:  # each env's layout, a row of the obstacle table
             state[OBSTACLE_LAYOUT_KEY] = self.obstacles.index.clone()
@@ -390,25 +395,25 @@ class CrowdWorld:
         """
         owners = [(k, k, self) for k in STATE_FIELDS]
         owners += [(f"episode.{k}", k, self.episodes) for k in EPISODE_FIELDS]
+        # Fields an older state_dict lacks load at their initial values; plans of any W.
+        state = {k: torch.zeros_like(getattr(self, k)) for k in OPTIONAL_STATE_FIELDS} | dict(state)
         for key, name, owner in owners:
             if key not in state:
                 raise ValueError(f"state_dict: missing {key!r}")
             cur, new = getattr(owner, name), state[key]
-            if not isinstance(new, torch.Tensor) or new.shape != cur.shape:
+            need = list(cur.shape)
+            if key == "waypoints" and isinstance(new, torch.Tensor) and new.dim() == 4:
+                need[2] = new.shape[2]  # plans of any length
+            if not isinstance(new, torch.Tensor) or list(new.shape) != need:
                 shape = list(new.shape) if isinstance(new, torch.Tensor) else type(new).__name__
-                raise ValueError(
-                    f"state_dict: {key} has shape {shape}, this world needs {list(cur.shape)}"
-                )
-        layout_index = None
-        if self.obstacles is not None:  # absent from older checkpoints: the config's layout
-            layout_index = state.get(OBSTACLE_LAYOUT_KEY)
-            if layout_index is None:
-                layout_index = torch.zeros_like(self.obstacles.index)
-            self.obstacles.check_index(layout_index)
+                raise ValueError(f"state_dict: {key} has shape {shape}, this world needs {need}")
+        if self.obstacles is not None:  # checked before anything is written
+            layout_index = self.obstacles.checked_index(state.get(OBSTACLE_LAYOUT_KEY))
         for key, name, owner in owners:
             cur = getattr(owner, name)
             setattr(owner, name, state[key].to(device=cur.device, dtype=cur.dtype).clone())
-        if layout_index is not None:
+        self._plans = bool(self.waypoint_count.any())
+        if self.obstacles is not None:
             self.obstacles.load_index(layout_index)
         self._bank_chunk.fill_(-1)  # restored episodes move by the live policy
         self._bank_ids = set()
@@ -428,20 +433,17 @@ class CrowdWorld:
         dims: references to the tensors (``xp``: torch only; see
         :class:`~casn_marl.world.host.HostCrowdWorld` for numpy views)."""
         _check_torch(xp)
-        obstacles = None if self.obstacles is None else self.obstacles.view()
+        obstacles = self.obstacles and self.obstacles.view()  # None without obstacles
         return WorldState(*map(self.__getattribute__, WORLD_STATE_FIELDS), obstacles=obstacles)
 
     def crowd_state(self) -> CrowdState:
         """The :class:`~casn_marl.humans.CrowdState` human policies read."""
-        obstacles = {}
-        if self.obstacles is not None:  # each env's own, for ORCA and RVO2
-            obstacles = dict(obstacles=self.obstacles.orca, polygons=self.obstacles.polygons)
         return CrowdState(
             **{k: getattr(self, k) for k in CROWD_STATE_TENSORS},
             robot_visible=self.config.humans_see_robot,
             time_step=self.config.time_step,
             config=self.config,
-            **obstacles,
+            **({} if self.obstacles is None else self.obstacles.crowd_fields()),
         )
 
     def separation_now(self, env_ids: torch.Tensor | None = None) -> torch.Tensor:
@@ -524,7 +526,7 @@ class CrowdWorld:
         else the human policy's, read from the bank for envs that play a banked crowd.
         ``banked``: the bank's ``(commands, on_bank)`` if already read."""
         # The policy or config may have been swapped since the prefetch: then live.
-        if banked is None and self._bank_ids and self._banks_trajectories():
+        if banked is None and self._bank_ids and banks_trajectories(self.config, self.human_policy):
             banked = self._bank_commands(live)
             if worker_velocity is None and bool(banked[1].all()):
                 return banked[0]
@@ -615,9 +617,18 @@ class CrowdWorld:
             if not all_live:
                 new = torch.where(live.view(-1, *(1,) * (new.dim() - 1)), new, getattr(self, k))
             setattr(self, k, new)
+        final = None
+        if self._plans:  # workers at a point of their plan take the next one
+            goal, index, final, moved = advance_waypoints(
+                self.position, self.radius, self.goal, self.waypoints, self.waypoint_count,
+                self.waypoint_index, self.waypoint_loop, live,
+            )  # fmt: skip
+            if bool(moved.any()):  # else the goals keep their tensor (and the memos)
+                self.goal, self.waypoint_index = goal, index
         workers = worker_step(
-            before, self.position, self.velocity, step.separation, self.reached, live, self.config
-        )
+            before, self.position, self.velocity, step.separation, self.reached, live,
+            self.config, final,
+        )  # fmt: skip
         self.reached |= workers.at_goal
         terminated, truncated = ended(
             self.reached, self.active, collision, success, timeout, live, self.config
@@ -639,8 +650,9 @@ class CrowdWorld:
         self.episodes.add(reward, metrics, live)
         split = collision_keys(collisions)
         info = dict(metrics, collision=collision, success=success, timeout=timeout, **split)
-        episode = self.episodes.episode(success, collision, timeout, self.config.time_step, split)
-        return info, episode
+        return info, self.episodes.episode(
+            success, collision, timeout, self.config.time_step, split
+        )
 
     # -- observations -----------------------------------------------------------------------
     def robot_observation(self, xp=TORCH) -> dict:

@@ -220,20 +220,28 @@ def test_each_env_has_its_own_layouts_obstacles_bit_for_bit(policy):
     assert not obs["obstacle_mask"][3].any() and not obs["obstacles"][3].any()
 
 
-def test_a_reset_layout_new_to_the_world_is_added_and_one_it_cannot_hold_is_refused():
+def test_a_reset_layout_new_to_the_world_is_added():
     config = CrowdConfig(n_humans=3, layout="corridor")
     world = CrowdWorld(config, 2)
     world.reset([1, 2])
     world.reset([3], [1], config=config.replace(layout="site"))  # grows the table
     assert world.obstacles.names == ["corridor", "site"]
     assert world.obstacles.index.tolist() == [0, 1]
-    open_world = CrowdWorld(CrowdConfig(n_humans=3), 2)
+    # an open world gains obstacles with a site's reset; its open env keeps its bits
+    open_world, twin = (
+        CrowdWorld(CrowdConfig(n_humans=3), 2),
+        CrowdWorld(CrowdConfig(n_humans=3), 1),
+    )
     open_world.reset([1, 2])
-    before = open_world.state_dict()
-    with pytest.raises(ValueError, match="layouts="):
-        open_world.reset([3], [1], config=open_world.config.replace(layout="site"))
-    after = open_world.state_dict()
-    assert all(torch.equal(before[k], after[k]) for k in before)
+    twin.reset([1])
+    assert open_world.obstacles is None
+    open_world.reset([3], [1], config=open_world.config.replace(layout="site"))
+    assert open_world.obstacles.names == ["open", "site"]
+    assert "obstacles" in open_world.robot_observation()
+    for _ in range(10):
+        open_world.step(torch.tensor([4, 4]))
+        twin.step(torch.tensor([4]))
+    assert torch.equal(open_world.position[0], twin.position[0])
     with pytest.raises(ValueError, match=r"layouts\[0\]"):
         CrowdWorld(config, 2, layouts=["no-such-layout"])
 
@@ -258,18 +266,24 @@ def test_state_dict_keeps_each_envs_layout():
     assert "obstacle_layout" not in CrowdWorld(CrowdConfig(n_humans=3), 1).state_dict()
 
 
-def test_the_bank_does_not_bank_trajectories_among_obstacles():
+def test_the_bank_plays_crowds_among_obstacles_exactly():
+    """A chunk simulates its config's layout (the policy avoids that layout's obstacles),
+    the layout the env takes with it: the live policy's bits. An env reset with another
+    layout (a stage) misses the bank and moves live, among its own obstacles."""
     config = CrowdConfig(n_humans=5, layout="corridor")
+    stage = config.replace(layout="room")
     seeds = torch.arange(10, 14)
-    banked = CrowdWorld(config, 4)
+    banked = CrowdWorld(config, 4, layouts=["room"])
     banked.prefetch(seeds)
-    live = CrowdWorld(config, 4)
-    banked.reset(seeds)
-    live.reset(seeds)
-    assert not banked._bank_ids  # starts only: the crowd moves by the live policy
-    for _ in range(15):
-        banked.step(torch.full((4,), 7))
-        live.step(torch.full((4,), 7))
+    live = CrowdWorld(config, 4, layouts=["room"])
+    for w in (banked, live):
+        w.reset(seeds[:3], torch.arange(3))
+        w.reset(seeds[3:], torch.tensor([3]), config=stage)
+    assert banked._bank_chunk.tolist()[:3] != [-1] * 3 and int(banked._bank_chunk[3]) == -1
+    for _ in range(40):
+        a, b = banked.step(torch.full((4,), 7)), live.step(torch.full((4,), 7))
+        assert torch.equal(a.reward, b.reward)
+    assert bool((banked._bank_chunk[:3] >= 0).all())  # played from the bank throughout
     assert torch.equal(banked.position, live.position)
 
 
@@ -277,7 +291,6 @@ def test_the_host_stepper_steps_on_torch_among_obstacles():
     config = CrowdConfig(n_humans=4, layout="room")
     host = HostCrowdWorld(config, 1)
     plain = CrowdWorld(config, 1)
-    assert not host.host_step
     host.reset([9])
     plain.reset([9])
     for _ in range(10):
