@@ -229,8 +229,8 @@ class CASNEnv(EnvBase):
             ``PettingZooWrapper`` gives infos (loggers that average every entry, e.g.
             TorchRL's MAPPO example, need it). ``episode_seed`` then moves to
             ``("robot", "episode_seed")`` (int64: a float cannot hold every seed). With
-            ``workers_as_agents``, the same info entries (but what the robot's collision
-            hit: a worker's own ``collision_worker`` is there) also come as ``("worker",
+            ``workers_as_agents``, the same info entries (a worker's own
+            ``collision_worker`` in place of the robot's) also come as ``("worker",
             "info")`` ``[B, N, ...]`` (each env's values for each of its workers), where
             that example's logging reads its group's infos.
         max_steps: VMAS's horizon (``VmasEnv(max_steps=...)``): every episode times out

@@ -296,11 +296,12 @@ def _worker_rows(rows: _Rows, env, info_specs) -> None:
     )
     rows.groups[(*worker, "info")] = wn
     if info_specs is not None:  # the env's infos as every worker sees them
-        # Not what the robot's collision hit: a worker's own "collision_worker" is below.
+        # The robot's "collision_worker" is not repeated: a worker's own event of that
+        # name (an overlap with another worker) is below.
         specs = {
             name: Unbounded(shape=(*wn, *spec.shape[1:]), dtype=spec.dtype, device=dev)
             for name, spec in info_specs.items()
-            if name not in COLLISION_KEYS
+            if name != "collision_worker"
         }
 
         def seen_by_every_worker(name):

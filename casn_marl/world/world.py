@@ -167,6 +167,14 @@ def _world_obstacles(config, layouts, batch_size: int, dtype, device):
     return WorldObstacles(names, batch_size, dtype, device)
 
 
+def _obstacles_for(world, config):
+    """``world.obstacles``, created when a reset's ``config`` first brings obstacles."""
+    if world.obstacles is None and config.layout != world.config.layout:
+        b, dtype, device = world.batch_size, world.dtype, world.device
+        return _world_obstacles(world.config, [config.layout], b, dtype, device)
+    return world.obstacles
+
+
 def _worker_info(workers) -> dict:
     """The :class:`StepResult` ``worker_info`` of a :class:`~casn_marl.world.rules.WorkerStep`."""
     names = ("at_goal", "arrived", "collision_worker", "collision_robot")
@@ -183,10 +191,9 @@ class CrowdWorld:
         dtype: floating dtype of the world.
         human_policy: a registered name, a :class:`~casn_marl.humans.HumanPolicy`, a
             callable, a TensorDict module, or None (all worker actions explicit).
-        layouts: other layouts a reset's ``config`` (a curriculum stage) may bring; where
-            any has obstacles, each env keeps its own (:attr:`obstacles`). A reset may
-            bring another too (the robot's observation then gains the obstacle parts:
-            views, whose specs are fixed, give every layout here).
+        layouts: other layouts a reset's ``config`` (a stage) may bring; where any has
+            obstacles, each env keeps its own (:attr:`obstacles`). Views, whose specs
+            are fixed, give them all here (a later one adds observation parts).
 
     The state tensors are public attributes, one per field of
     :class:`~casn_marl.world.state.CrowdWorldState`: ``robot_position [B, 2]``,
@@ -324,10 +331,7 @@ class CrowdWorld:
         self.needs_reset[env_ids] = False
         self.seed[env_ids] = seeds
         self.episodes.reset(env_ids)
-        if self.obstacles is None and cfg.layout != self.config.layout:  # obstacles from now?
-            self.obstacles = _world_obstacles(
-                self.config, [cfg.layout], self.batch_size, self.dtype, self.device
-            )
+        self.obstacles = _obstacles_for(self, cfg)
         if self.obstacles is not None:  # each env its episode's layout's obstacles
             self.obstacles.write(env_ids, cfg.layout)
         if self.bank is not None:
@@ -497,8 +501,7 @@ class CrowdWorld:
         if type(self.human_policy) not in STATELESS_POLICIES:
             return self._call_policy()
         inputs = [getattr(self, k) for k in CROWD_STATE_TENSORS]
-        if self.obstacles is not None:
-            inputs.append(self.obstacles.index)
+        inputs += [] if self.obstacles is None else [self.obstacles.index]  # each env's layout
         return self._policy_memo.get(inputs, self._call_policy, (self.human_policy, self.config))
 
     def _call_policy(self) -> torch.Tensor:
@@ -648,11 +651,9 @@ class CrowdWorld:
         """Add a step to the episode sums: ``(info, episode)`` of :class:`StepResult`
         (``collisions``: the step's :class:`~casn_marl.world.rules.CollisionSplit`)."""
         self.episodes.add(reward, metrics, live)
-        split = collision_keys(collisions)
+        split, dt = collision_keys(collisions), self.config.time_step
         info = dict(metrics, collision=collision, success=success, timeout=timeout, **split)
-        return info, self.episodes.episode(
-            success, collision, timeout, self.config.time_step, split
-        )
+        return info, self.episodes.episode(success, collision, timeout, dt, split)
 
     # -- observations -----------------------------------------------------------------------
     def robot_observation(self, xp=TORCH) -> dict:

@@ -125,7 +125,7 @@ def test_pettingzoo_usage(tmp_path):
 def test_mappo(tmp_path):
     stdout, ok = _run_tutorial("mappo", tmp_path)
     assert int(ok["iterations"]) == 2 and ok["frame"] == "480x480"
-    assert int(ok["info"]) == 11  # every info entry averaged: all floats
+    assert int(ok["info"]) == 13  # every info entry averaged: all floats
     assert "{'agents': ['worker_0'" in stdout
     assert 0 <= float(ok["goal_rate"]) <= 1 and float(ok["random_goal_rate"]) < 0.1
     assert (tmp_path / "mappo_curve.png").stat().st_size > 1000

@@ -139,6 +139,15 @@ def test_the_worker_group_keeps_its_own_collision_worker_event():
     info = td["next", "worker", "info"]
     robot = set(td["next", "robot", "info"].keys())
     own = {"at_goal", "arrived", "collision_worker", "collision_robot"}
-    # the robot's infos but its collision split; the worker's own collision_worker instead
-    assert set(info.keys()) == (robot - set(COLLISION_KEYS)) | own
+    # the robot's infos, with the worker's own collision_worker in place of the robot's
+    assert set(info.keys()) == robot | own
+    assert {"collision_obstacle", "collision_equipment"} <= set(info.keys())
     assert info["collision_worker"].shape == (2, 20, 3)
+    # two workers overlapping, the robot far from them: theirs, not the robot's
+    env.reset()
+    world = env.world
+    world.position[0, 1] = world.position[0, 0] + 0.05
+    world.robot_position[0] = world.position[0, 0] + 20.0
+    out = env.step(env.full_action_spec.zero())["next"]
+    assert out["worker", "info", "collision_worker"][0, :2].tolist() == [1.0, 1.0]
+    assert not out["robot", "info", "collision_worker"][0].any()
