@@ -46,8 +46,12 @@ __all__ = [
 TIME_HORIZON_OBST = 5.0
 """CrowdNav's humans' RVO2 ``timeHorizonObst`` (s)."""
 
-# Base-3 digits of a tree-order key (left subtree, node, right subtree) that fit in int64.
+# Base-3 digits of a tree-order key (left subtree, node, right subtree) that fit in int64,
+# and that its float64 matrix form (_tree_keys) computes exactly.
 _MAX_DEPTH = 39
+_EXACT_DEPTH = 33
+# Deepest tree whose order key packs beside a float32 distance into one int64 sort key.
+_PACKED_DEPTH = 19
 
 
 class ObstacleSet(NamedTuple):
@@ -313,28 +317,57 @@ def _gather_edges(t: Tensor, idx: Tensor) -> Tensor:
     return out.reshape(*idx.shape, *t.shape[2:])
 
 
-def _tree_order(obst: ObstacleSet, agent_left: Tensor) -> Tensor:
-    """``[B, N, V]`` int64 key of RVO2's visiting order of the edges for each agent.
+def _tree_keys(obst: ObstacleSet):
+    """RVO2's visiting order of the edges as a linear map of the agent's sides:
+    ``(base [B', V], weights [B', V(node), V(edge)])``, float64, with ``B'`` 1 for a set
+    shared by every env (a broadcast batch-1 set), else ``B``.
 
     ``KdTree::queryObstacleTreeRecursive`` visits a node's subtree on the agent's side
-    first, then the node, then the other subtree: a base-3 digit per depth.
+    first, then the node, then the other subtree: a base-3 digit per depth of the edge's
+    path. The digit is ``c + s * near_left(node)`` (node itself: 1; an edge in its left
+    subtree: 2 - 2 near_left; in its right one: 2 near_left), so an agent's key of every
+    edge is ``base + near_left @ weights``, in exact integers (below 2 ** 53 for a tree at
+    most ``_EXACT_DEPTH`` = 33 deep).
     """
-    b, n, v = agent_left.shape
+    node, side = obst.path_node, obst.path_side
+    if node.shape[0] > 1 and node.stride(0) == 0:  # one set, broadcast to every env
+        node, side = node[:1], side[:1]
+    b, v, d = node.shape
+    place = 3.0 ** torch.arange(d - 1, -1, -1, device=node.device, dtype=torch.float64)
+    c = torch.where(side == 1, 1.0, torch.where(side == 0, 2.0, 0.0)).double() * place
+    s = torch.where(side == 0, -2.0, torch.where(side == 2, 2.0, 0.0)).double() * place
+    weights = torch.zeros((b, v, v), dtype=torch.float64, device=node.device)
+    # weights[b, node[b, e, d], e] += s[b, e, d]
+    weights.scatter_add_(1, node.transpose(1, 2), s.transpose(1, 2))
+    return c.sum(-1), weights
+
+
+def _tree_order(obst: ObstacleSet, near_left: Tensor) -> Tensor:
+    """``[B, N, V]`` int64 key of RVO2's visiting order of the edges for each agent, from
+    ``near_left`` ``[B, N, V]`` (the agent is on the left of, or on, each edge's line)."""
+    b, n, v = near_left.shape
     d = obst.path_node.shape[-1]
-    # [B, N, V * D]: the agent's side of each ancestor of each edge.
-    side_of = torch.gather(agent_left, 2, obst.path_node.reshape(b, 1, v * d).expand(b, n, -1))
-    near_left = side_of.reshape(b, n, v, d)
-    side = obst.path_side[:, None]
-    digit = torch.where(side == 1, 1, 0)
-    digit = torch.where((side == 0) & ~near_left, 2, digit)
-    digit = torch.where((side == 2) & near_left, 2, digit)
-    weights = 3 ** torch.arange(d - 1, -1, -1, device=digit.device, dtype=torch.int64)
-    return (digit * weights).sum(-1)
+    if d > _EXACT_DEPTH:  # the digits one by one, in int64
+        side_of = torch.gather(near_left, 2, obst.path_node.reshape(b, 1, v * d).expand(b, n, -1))
+        near = side_of.reshape(b, n, v, d)
+        side = obst.path_side[:, None]
+        digit = torch.where(side == 1, 1, 0)
+        digit = torch.where((side == 0) & ~near, 2, digit)
+        digit = torch.where((side == 2) & near, 2, digit)
+        weights = 3 ** torch.arange(d - 1, -1, -1, device=digit.device, dtype=torch.int64)
+        return (digit * weights).sum(-1)
+    base, weights = _tree_keys(obst)
+    if weights.shape[0] == 1:
+        key = near_left.reshape(b * n, v).double() @ weights[0] + base
+    else:
+        key = torch.bmm(near_left.double(), weights) + base[:, None]
+    return key.reshape(b, n, v).to(torch.int64)
 
 
 def _neighbors(obst: ObstacleSet, px, py, active, range_sq):
     """RVO2's ``computeObstacleNeighbors``: ``(idx [B, N, K_o], seen [B, N, K_o])``,
-    edges by ascending distance, ties in the kd-tree's visiting order."""
+    edges by ascending distance, ties in the kd-tree's visiting order, ``K_o`` the most
+    neighbours of any agent."""
     p1 = obst.point[:, None]  # [B, 1, V, 2]
     p2 = _gather_edges(obst.point, obst.next)[:, None]
     p1x, p1y, p2x, p2y = p1[..., 0], p1[..., 1], p2[..., 0], p2[..., 1]
@@ -354,11 +387,17 @@ def _neighbors(obst: ObstacleSet, px, py, active, range_sq):
     seen = seen & (dist_sq_line < rs) & (dist_sq < rs)
     k_o = int(seen.sum(-1).max()) if seen.numel() else 0
     order = _tree_order(obst, agent_left >= 0.0)
-    # Stable sorts: by tree order, then by distance (unseen edges last).
-    by_tree = torch.argsort(order, dim=-1, stable=True)
-    key = torch.where(seen, dist_sq, torch.inf).gather(-1, by_tree)
-    by_dist = torch.argsort(key, dim=-1, stable=True)[..., :k_o]
-    idx = by_tree.gather(-1, by_dist)
+    if dist_sq.dtype == torch.float32 and obst.path_node.shape[-1] <= _PACKED_DEPTH:
+        # One sort on (distance, visiting order) packed in an int64: a non-negative
+        # float32's bits order as its value, and the order key is below 3 ** 19 < 2 ** 31.
+        bits = dist_sq.view(torch.int32).to(torch.int64)
+        key = torch.where(seen, (bits << 31) | order, torch.iinfo(torch.int64).max)
+        idx = torch.sort(key, dim=-1).indices[..., :k_o]
+    else:  # stable sorts: by visiting order, then by distance (unseen edges last)
+        by_tree = torch.argsort(order, dim=-1, stable=True)
+        key = torch.where(seen, dist_sq, torch.inf).gather(-1, by_tree)
+        by_dist = torch.argsort(key, dim=-1, stable=True)[..., :k_o]
+        idx = by_tree.gather(-1, by_dist)
     return idx, seen.gather(-1, idx)
 
 
@@ -416,7 +455,8 @@ def obstacle_lines(
         empty = positions.new_zeros((0, 4, m))
         return empty, torch.zeros((0, m), dtype=torch.bool, device=positions.device), num_neighbors
 
-    # Per (agent, slot) the edge's table: p1, p2, directions of p1, p2 and p1's previous.
+    # Per edge what its line needs: p1, p2, the directions of p1, p2 and p1's previous,
+    # the convexity of p1 and p2.
     nxt = obst.next
     table = torch.cat(
         (
@@ -426,13 +466,69 @@ def obstacle_lines(
         ),
         dim=-1,
     )  # fmt: skip
-    e = _gather_edges(table, idx)  # [B, N, K_o, 12]
-    e = e.reshape(m, k_o, 12).permute(2, 1, 0)  # [12, K_o, M]
+    v = table.shape[1]
+    table = table.reshape(b * v, 12)
+    # "Already covered" reads both vertices of every neighbour edge: [4, K_o, M].
+    x, y = px.reshape(m), py.reshape(m)
+    ends = _gather_edges(table.view(b, v, 12)[..., :4], idx).reshape(m, k_o, 4).permute(2, 1, 0)
+    ends = inv_th * (ends - torch.stack((x, y, x, y))[:, None])  # RVO2: invTimeHorizonObst * rel
+    r = radii.reshape(m)
+    agent = torch.stack((x, y, *velocities.reshape(m, 2).unbind(-1), r, inv_th * r))  # [6, M]
+
+    # RVO2's loop over the neighbours, as rounds: each round takes every row's first edge
+    # not yet decided, computes its line, and marks the row's later edges that this line,
+    # if pushed, already covers. A row's pushed lines land in its next free slot, in order.
+    lines = positions.new_zeros((k_o, 4, m))
+    pushed = torch.zeros((k_o, m), dtype=torch.bool, device=positions.device)
+    count = torch.zeros(m, dtype=torch.long, device=positions.device)
+    rows = torch.arange(m, device=positions.device)
+    undecided = seen.reshape(m, k_o).t()  # [K_o, R]
+    edges = (idx.reshape(m, k_o) + (rows // n * v)[:, None]).t()  # rows of table
+    keep = undecided.any(0)
+    while True:
+        if not bool(keep.all()):
+            live = torch.nonzero(keep).squeeze(1)
+            if live.numel() == 0:
+                break
+            rows, undecided, edges = rows[live], undecided[:, live], edges[:, live]
+            ends, agent = ends[..., live], agent[:, live]
+        first = undecided.to(torch.uint8).argmax(0)[None]  # [1, R]
+        e = table.index_select(0, edges.gather(0, first)[0]).t()  # [12, R]
+        dx, dy, qx, qy, push = _edge_line(e, agent, inv_th)
+        undecided = undecided.scatter(0, first, False)
+        # RVO2: det(invTimeHorizonObst * relativePosition - line.point, line.direction)
+        #       - invTimeHorizonObst * radius_ >= -RVO_EPSILON, for both vertices.
+        beyond = ((ends[0::2] - qx) * dy - (ends[1::2] - qy) * dx) - agent[5] >= -RVO_EPSILON
+        undecided = undecided & ~(push & beyond[0] & beyond[1])
+        got = torch.nonzero(push).squeeze(1)
+        if got.numel():
+            slot, at = count.index_select(0, rows.index_select(0, got)), rows.index_select(0, got)
+            line = torch.stack((dx, dy, qx, qy), 1).index_select(0, got)
+            lines.permute(0, 2, 1).index_put_((slot, at), line)
+            pushed.index_put_((slot, at), torch.ones_like(slot, dtype=torch.bool))
+            count.index_add_(0, at, torch.ones_like(slot))
+        keep = undecided.any(0)
+    p = int(count.max())
+    return lines[:p], pushed[:p], num_neighbors
+
+
+def _edge_line(e: Tensor, agent: Tensor, inv_th: float):
+    """One obstacle ORCA line per row: RVO2's ``computeNewVelocity`` for an edge that no
+    earlier line covers.
+
+    Args:
+        e: ``[12, R]`` the edge's p1, p2, directions at p1, p2 and before p1, convexity of
+            p1 and p2 (1 or 0).
+        agent: ``[6, R]`` position, velocity, radius and ``inv_th * radius``.
+        inv_th: ``1 / time_horizon_obst`` rounded as RVO2 does.
+
+    Returns:
+        ``(dx, dy, qx, qy, push)``, ``[R]`` each: the line, and whether RVO2 pushes it.
+    """
     p1x, p1y, p2x, p2y, d1x, d1y, d2x, d2y, dpx, dpy, c1, c2 = e.unbind(0)
     c1, c2 = c1 > 0.0, c2 > 0.0
-    x, y = px.reshape(m), py.reshape(m)
-    vx, vy = velocities.reshape(m, 2).unbind(-1)
-    r = radii.reshape(m)
+    x, y, vx, vy, r, r_inv = agent.unbind(0)
+    dtype = e.dtype
 
     rel1x, rel1y = p1x - x, p1y - y
     rel2x, rel2y = p2x - x, p2y - y
@@ -502,7 +598,6 @@ def obstacle_lines(
     t = torch.where(same, 0.5, (wlx * cvx + wly * cvy) / (cvx * cvx + cvy * cvy))
     t_left = wlx * left_x + wly * left_y
     t_right = wrx * right_x + wry * right_y
-    r_inv = r * inv_th  # RVO2: radius_ * invTimeHorizonObst * v
     on_left_circle = ((t < 0.0) & (t_left < 0.0)) | (same & (t_left < 0.0) & (t_right < 0.0))
     on_right_circle = ~on_left_circle & (t > 1.0) & (t_right < 0.0)
     ulx, uly = _normalized(wlx, wly)
@@ -536,25 +631,9 @@ def obstacle_lines(
     dy = torch.where(hit, hit_dy, torch.where(circle, -uwx, dir_y))
     qx = torch.where(hit, zero, torch.where(circle, cbx + r_inv * uwx, leg_pt_x))
     qy = torch.where(hit, zero, torch.where(circle, cby + r_inv * uwy, leg_pt_y))
-    push = seen.reshape(m, k_o).t() & torch.where(hit, hit_push, ~skip & leg_push)
-
-    # "Already covered" by an earlier pushed line: both cut-off vertices beyond it.
-    r_th = inv_th * r
-    a1x, a1y = inv_th * rel1x, inv_th * rel1y
-    a2x, a2y = inv_th * rel2x, inv_th * rel2y
-    pushed = torch.zeros_like(push)
-    for k in range(k_o):
-        if k:
-            jdx, jdy, jqx, jqy, jok = dx[:k], dy[:k], qx[:k], qy[:k], pushed[:k]
-            beyond1 = ((a1x[k] - jqx) * jdy - (a1y[k] - jqy) * jdx) - r_th >= -RVO_EPSILON
-            beyond2 = ((a2x[k] - jqx) * jdy - (a2y[k] - jqy) * jdx) - r_th >= -RVO_EPSILON
-            covered = (jok & beyond1 & beyond2).any(0)
-            pushed[k] = push[k] & ~covered
-        else:
-            pushed[k] = push[k]
-    lines = torch.stack((dx, dy, qx, qy), dim=1)  # [K_o, 4, M]
-    lines = torch.where(pushed[:, None], lines, zero)  # no NaN from unused branches
-    return lines, pushed, num_neighbors
+    push = torch.where(hit, hit_push, ~skip & leg_push)
+    # Unused branches may hold NaN (no line is made of them).
+    return dx, dy, qx, qy, push
 
 
 # --------------------------------------------------------------------------------------
