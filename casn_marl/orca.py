@@ -677,22 +677,27 @@ def _lp2_closest(lines: Tensor, valid: Tensor, radius: Tensor, pref: Tensor, ali
     return res, line_fail
 
 
-def _lp3(lines: Tensor, valid: Tensor, begin: Tensor, radius: Tensor, res: Tensor) -> Tensor:
-    """``linearProgram3`` (no obstacle lines) on the rows whose 2-D program failed.
+def _lp3(
+    lines: Tensor, valid: Tensor, begin: Tensor, radius: Tensor, res: Tensor, k_obst: int = 0
+) -> Tensor:
+    """``linearProgram3(lines, numObstLines, ...)`` on the rows whose 2-D program failed.
 
     RVO2 loops over the lines ``i >= begin``; for each line still violated by more than the
     current ``distance`` it solves a direction-mode ``linearProgram2`` over the lines
     ``j < i`` projected onto line ``i``. That program's result does not depend on the
     incoming result (it starts from ``optVelocity * radius``), so the candidate of every
     ``(i, row)`` is computed in one batch and only the cheap acceptance scan over ``i``
-    is sequential.
+    is sequential. The first ``k_obst`` slots are obstacle lines, kept hard: every program
+    takes them as they are (RVO2 copies them into ``projLines``) before the projected
+    agent lines.
 
     Args:
-        lines: ``[K, 4, R]`` ORCA lines of those rows.
+        lines: ``[K, 4, R]`` ORCA lines of those rows (obstacle slots first).
         valid: ``[K, R]`` bool.
         begin: ``[R]`` int64, the line the 2-D program failed on.
         radius: ``[R]`` max speeds.
         res: ``[2, R]`` the 2-D program's result.
+        k_obst: obstacle slots (0: none).
 
     Returns:
         ``[2, R]`` results.
@@ -707,11 +712,11 @@ def _lp3(lines: Tensor, valid: Tensor, begin: Tensor, radius: Tensor, res: Tenso
     lj = _take_rows(lines, pr)
     li = torch.gather(lj, 0, pi.view(1, 1, p).expand(1, 4, p))[0]  # [4, P]
     dix, diy, pix, piy = li.unbind(0)
-    djx, djy, pjx, pjy = lj.unbind(1)
+    djx, djy, pjx, pjy = lj[k_obst:].unbind(1)
     determinant = dix * djy - diy * djx
     parallel = determinant.abs() <= RVO_EPSILON
     # Same direction: line j adds nothing to line i (RVO2 skips it); opposite: midpoint.
-    keep = valid.index_select(1, pr) & (slot < pi)
+    keep = valid[k_obst:].index_select(1, pr) & (slot[k_obst:] < pi)
     keep = keep & ~(parallel & ((dix * djx + diy * djy) > 0.0))
     s = (djx * (piy - pjy) - djy * (pix - pjx)) / torch.where(parallel, 1.0, determinant)
     ex = djx - dix
@@ -728,6 +733,9 @@ def _lp3(lines: Tensor, valid: Tensor, begin: Tensor, radius: Tensor, res: Tenso
         ),
         dim=1,
     )
+    if k_obst:  # every obstacle line as it is, whatever i
+        proj = torch.cat((lj[:k_obst], proj))
+        keep = torch.cat((valid[:k_obst].index_select(1, pr), keep))
 
     # linearProgram2 in direction mode: maximise along the left normal of line i.
     rad = radius.index_select(0, pr)
@@ -735,7 +743,7 @@ def _lp3(lines: Tensor, valid: Tensor, begin: Tensor, radius: Tensor, res: Tenso
     opt = torch.stack((-diy, dix))
     cand = opt * rad
     failed = torch.zeros_like(pr, dtype=torch.bool)
-    for k in range(k_slots - 1):
+    for k in range(k_slots if k_obst else k_slots - 1):
         viol = (_violation(proj[k], cand) > 0.0) & keep[k] & ~failed
         sub = torch.nonzero(viol).squeeze(1)
         if sub.numel() == 0:
@@ -1078,7 +1086,7 @@ def orca_with_obstacles(
         ``(velocities [B, N, 2], num_obstacle_neighbors [B, N], needed_lp3 [B, N],
         num_agent_neighbors [B, N], num_agent_lines [B, N])``.
     """
-    from .orca_obstacles import lp3_with_obstacles, obstacle_lines
+    from .orca_obstacles import obstacle_lines
 
     dtype = positions.dtype
     b, n, _ = positions.shape
@@ -1104,8 +1112,8 @@ def orca_with_obstacles(
     needed = line_fail < lines.shape[0]
     rows = torch.nonzero(needed).squeeze(1)
     if rows.numel():
-        res3 = lp3_with_obstacles(
-            lines.index_select(2, rows), valid.index_select(1, rows),
+        res3 = _lp3(
+            _take_rows(lines, rows), valid.index_select(1, rows),
             line_fail.index_select(0, rows), radius.index_select(0, rows),
             res.index_select(1, rows), o_lines.shape[0],
         )  # fmt: skip

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .orca import RVO_EPSILON, _lp1, _sqrt, _violation
+from .orca import RVO_EPSILON, _lp3, _sqrt
 
 __all__ = [
     "ObstacleSet",
@@ -468,46 +468,48 @@ def obstacle_lines(
     )  # fmt: skip
     v = table.shape[1]
     table = table.reshape(b * v, 12)
-    # "Already covered" reads both vertices of every neighbour edge: [4, K_o, M].
     x, y = px.reshape(m), py.reshape(m)
-    ends = _gather_edges(table.view(b, v, 12)[..., :4], idx).reshape(m, k_o, 4).permute(2, 1, 0)
-    ends = inv_th * (ends - torch.stack((x, y, x, y))[:, None])  # RVO2: invTimeHorizonObst * rel
     r = radii.reshape(m)
     agent = torch.stack((x, y, *velocities.reshape(m, 2).unbind(-1), r, inv_th * r))  # [6, M]
+    # Every (row, neighbour) pair, by row and then in RVO2's order: its edge's row of the
+    # table and, for the "already covered" test, both vertices as RVO2 reads them there.
+    pair_row, pair_slot = torch.nonzero(seen.reshape(m, k_o), as_tuple=True)
+    pair_edge = idx.reshape(m, k_o)[pair_row, pair_slot] + pair_row // n * v
+    ends = table[:, :4].index_select(0, pair_edge).t()  # [4, P]
+    here = agent[:2].index_select(1, pair_row).repeat(2, 1)
+    ends = inv_th * (ends - here)  # RVO2: invTimeHorizonObst * relativePosition
 
-    # RVO2's loop over the neighbours, as rounds: each round takes every row's first edge
-    # not yet decided, computes its line, and marks the row's later edges that this line,
+    # RVO2's loop over the neighbours, as rounds: each round computes the line of every
+    # row's first undecided edge, then drops it and the row's later edges that this line,
     # if pushed, already covers. A row's pushed lines land in its next free slot, in order.
     lines = positions.new_zeros((k_o, 4, m))
     pushed = torch.zeros((k_o, m), dtype=torch.bool, device=positions.device)
     count = torch.zeros(m, dtype=torch.long, device=positions.device)
-    rows = torch.arange(m, device=positions.device)
-    undecided = seen.reshape(m, k_o).t()  # [K_o, R]
-    edges = (idx.reshape(m, k_o) + (rows // n * v)[:, None]).t()  # rows of table
-    keep = undecided.any(0)
-    while True:
-        if not bool(keep.all()):
-            live = torch.nonzero(keep).squeeze(1)
-            if live.numel() == 0:
-                break
-            rows, undecided, edges = rows[live], undecided[:, live], edges[:, live]
-            ends, agent = ends[..., live], agent[:, live]
-        first = undecided.to(torch.uint8).argmax(0)[None]  # [1, R]
-        e = table.index_select(0, edges.gather(0, first)[0]).t()  # [12, R]
-        dx, dy, qx, qy, push = _edge_line(e, agent, inv_th)
-        undecided = undecided.scatter(0, first, False)
+    while pair_row.numel():
+        first = torch.ones_like(pair_row, dtype=torch.bool)
+        first[1:] = pair_row[1:] != pair_row[:-1]
+        heads = torch.nonzero(first).squeeze(1)
+        rows = pair_row.index_select(0, heads)
+        e = table.index_select(0, pair_edge.index_select(0, heads)).t()  # [12, R]
+        ag = agent.index_select(1, rows)
+        dx, dy, qx, qy, push = _edge_line(e, ag, inv_th)
         # RVO2: det(invTimeHorizonObst * relativePosition - line.point, line.direction)
         #       - invTimeHorizonObst * radius_ >= -RVO_EPSILON, for both vertices.
-        beyond = ((ends[0::2] - qx) * dy - (ends[1::2] - qy) * dx) - agent[5] >= -RVO_EPSILON
-        undecided = undecided & ~(push & beyond[0] & beyond[1])
+        own = torch.cumsum(first, 0) - 1  # each pair's head
+        line = torch.stack((dx, dy, qx, qy, ag[5], push.to(dx.dtype))).index_select(1, own)
+        ldx, ldy, lqx, lqy, r_th, lpush = line.unbind(0)
+        beyond = ((ends[0::2] - lqx) * ldy - (ends[1::2] - lqy) * ldx) - r_th >= -RVO_EPSILON
+        rest = torch.nonzero(~(first | ((lpush > 0.0) & beyond[0] & beyond[1]))).squeeze(1)
         got = torch.nonzero(push).squeeze(1)
         if got.numel():
-            slot, at = count.index_select(0, rows.index_select(0, got)), rows.index_select(0, got)
-            line = torch.stack((dx, dy, qx, qy), 1).index_select(0, got)
-            lines.permute(0, 2, 1).index_put_((slot, at), line)
+            at = rows.index_select(0, got)
+            slot = count.index_select(0, at)
+            new = torch.stack((dx, dy, qx, qy), 1).index_select(0, got)
+            lines.permute(0, 2, 1).index_put_((slot, at), new)
             pushed.index_put_((slot, at), torch.ones_like(slot, dtype=torch.bool))
             count.index_add_(0, at, torch.ones_like(slot))
-        keep = undecided.any(0)
+        pair_row, pair_edge = pair_row.index_select(0, rest), pair_edge.index_select(0, rest)
+        ends = ends.index_select(1, rest)
     p = int(count.max())
     return lines[:p], pushed[:p], num_neighbors
 
@@ -641,24 +643,6 @@ def _edge_line(e: Tensor, agent: Tensor, inv_th: float):
 # --------------------------------------------------------------------------------------
 
 
-def _project(lines: Tensor, valid: Tensor, li: Tensor):
-    """Lines ``j`` ``[J, 4, R]`` projected onto line ``li`` ``[4, R]`` as in RVO2's
-    ``linearProgram3``; ``(proj [J, 4, R], keep [J, R])``."""
-    dix, diy, pix, piy = li.unbind(0)
-    djx, djy, pjx, pjy = lines.unbind(1)
-    determinant = dix * djy - diy * djx
-    parallel = determinant.abs() <= RVO_EPSILON
-    keep = valid & ~(parallel & ((dix * djx + diy * djy) > 0.0))
-    s = (djx * (piy - pjy) - djy * (pix - pjx)) / torch.where(parallel, 1.0, determinant)
-    ex, ey = djx - dix, djy - diy
-    e_len_sq = ex * ex + ey * ey
-    keep = keep & (e_len_sq > 0.0)
-    inv_e = 1.0 / _sqrt(torch.where(keep, e_len_sq, 1.0))
-    qx = torch.where(parallel, 0.5 * (pix + pjx), pix + s * dix)
-    qy = torch.where(parallel, 0.5 * (piy + pjy), piy + s * diy)
-    return torch.stack((ex * inv_e, ey * inv_e, qx, qy), dim=1), keep
-
-
 def lp3_with_obstacles(
     lines: Tensor, valid: Tensor, begin: Tensor, radius: Tensor, res: Tensor, k_obst: int
 ) -> Tensor:
@@ -678,45 +662,4 @@ def lp3_with_obstacles(
     Returns:
         ``[2, R]`` results.
     """
-    k_slots = lines.shape[0]
-    res = res.clone()
-    rad_sq = radius * radius
-    distance = torch.zeros_like(res[0])
-    if res.shape[1] == 0:
-        return res
-    for i in range(int(begin.min()), k_slots):
-        act = valid[i] & (begin <= i) & (_violation(lines[i], res) > distance)
-        rows = torch.nonzero(act).squeeze(1)
-        if rows.numel() == 0:
-            continue
-        li = lines[i].index_select(1, rows)
-        # All obstacle lines as they are, then the agent lines j < i projected onto line i.
-        proj = lines[:k_obst].index_select(2, rows)
-        keep = valid[:k_obst].index_select(1, rows)
-        if i > k_obst:
-            pj, kj = _project(
-                lines[k_obst:i].index_select(2, rows), valid[k_obst:i].index_select(1, rows), li
-            )
-            proj, keep = torch.cat((proj, pj)), torch.cat((keep, kj))
-        # linearProgram2 in direction mode along the left normal of line i.
-        r_sq = rad_sq.index_select(0, rows)
-        opt = torch.stack((-li[1], li[0]))
-        cand = opt * radius.index_select(0, rows)
-        failed = torch.zeros_like(rows, dtype=torch.bool)
-        for k in range(proj.shape[0]):
-            viol = (_violation(proj[k], cand) > 0.0) & keep[k] & ~failed
-            sub = torch.nonzero(viol).squeeze(1)
-            if sub.numel() == 0:
-                continue
-            ps = proj[: k + 1].index_select(2, sub)
-            ok, new = _lp1(
-                ps[k], ps[:k], keep[:k].index_select(1, sub), r_sq.index_select(0, sub),
-                opt.index_select(1, sub), direction=True,
-            )  # fmt: skip
-            cand.index_copy_(1, sub, torch.where(ok, new, cand.index_select(1, sub)))
-            failed.index_copy_(0, sub, ~ok)
-        # A failed program keeps the previous result (RVO2: floating-point error).
-        new_res = torch.where(failed, res.index_select(1, rows), cand)
-        res.index_copy_(1, rows, new_res)
-        distance.index_copy_(0, rows, _violation(li, new_res))
-    return res
+    return _lp3(lines, valid, begin, radius, res, k_obst)
