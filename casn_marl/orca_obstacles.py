@@ -317,6 +317,44 @@ def _gather_edges(t: Tensor, idx: Tensor) -> Tensor:
     return out.reshape(*idx.shape, *t.shape[2:])
 
 
+# Per-set constants (the edge table, the kd-tree order's matrices) of the last few sets,
+# keyed by their tensors' storage, layout and version: a set reused from step to step (a
+# layout's, or a world's per-env rows written in place) is read once, not per call.
+_CONSTANTS: dict = {}
+_CONSTANTS_KEPT = 8
+
+
+def _per_set(name: str, tensors: tuple, make):
+    """``make()``, cached for ``tensors`` while none of them changes (they are kept
+    alive by the cache, so their storage is not reused while cached)."""
+    key = (name, *((t.data_ptr(), t.shape, t.stride(), t.dtype, t._version) for t in tensors))
+    hit = _CONSTANTS.get(key)
+    if hit is None:
+        if len(_CONSTANTS) >= _CONSTANTS_KEPT:
+            del _CONSTANTS[next(iter(_CONSTANTS))]
+        hit = _CONSTANTS[key] = (tensors, make())
+    return hit[1]
+
+
+def _edge_table(obst: ObstacleSet) -> Tensor:
+    """``[B, V, 12]``: per edge what its line needs: p1, p2, the directions of p1, p2 and
+    p1's previous, the convexity of p1 and p2 (1 or 0)."""
+
+    def make():
+        nxt, dtype = obst.next, obst.point.dtype
+        return torch.cat(
+            (
+                obst.point, _gather_edges(obst.point, nxt), obst.direction,
+                _gather_edges(obst.direction, nxt), _gather_edges(obst.direction, obst.prev),
+                obst.convex[..., None].to(dtype),
+                _gather_edges(obst.convex, nxt)[..., None].to(dtype),
+            ),
+            dim=-1,
+        )  # fmt: skip
+
+    return _per_set("edges", (obst.point, obst.next, obst.prev, obst.direction, obst.convex), make)
+
+
 def _tree_keys(obst: ObstacleSet):
     """RVO2's visiting order of the edges as a linear map of the agent's sides:
     ``(base [B', V], weights [B', V(node), V(edge)])``, float64, with ``B'`` 1 for a set
@@ -332,6 +370,11 @@ def _tree_keys(obst: ObstacleSet):
     node, side = obst.path_node, obst.path_side
     if node.shape[0] > 1 and node.stride(0) == 0:  # one set, broadcast to every env
         node, side = node[:1], side[:1]
+    return _per_set("tree", (node, side), lambda: _tree_matrices(node, side))
+
+
+def _tree_matrices(node: Tensor, side: Tensor):
+    """:func:`_tree_keys` of ``path_node``, ``path_side`` ``[B', V, D]``."""
     b, v, d = node.shape
     place = 3.0 ** torch.arange(d - 1, -1, -1, device=node.device, dtype=torch.float64)
     c = torch.where(side == 1, 1.0, torch.where(side == 0, 2.0, 0.0)).double() * place
@@ -368,9 +411,8 @@ def _neighbors(obst: ObstacleSet, px, py, active, range_sq):
     """RVO2's ``computeObstacleNeighbors``: ``(idx [B, N, K_o], seen [B, N, K_o])``,
     edges by ascending distance, ties in the kd-tree's visiting order, ``K_o`` the most
     neighbours of any agent."""
-    p1 = obst.point[:, None]  # [B, 1, V, 2]
-    p2 = _gather_edges(obst.point, obst.next)[:, None]
-    p1x, p1y, p2x, p2y = p1[..., 0], p1[..., 1], p2[..., 0], p2[..., 1]
+    ends = _edge_table(obst)[:, None, :, :4]  # [B, 1, V, 4]
+    p1x, p1y, p2x, p2y = ends.unbind(-1)
     x, y = px[..., None], py[..., None]  # [B, N, 1]
     ovx, ovy = p2x - p1x, p2y - p1y
     ov_sq = ovx * ovx + ovy * ovy
@@ -455,17 +497,7 @@ def obstacle_lines(
         empty = positions.new_zeros((0, 4, m))
         return empty, torch.zeros((0, m), dtype=torch.bool, device=positions.device), num_neighbors
 
-    # Per edge what its line needs: p1, p2, the directions of p1, p2 and p1's previous,
-    # the convexity of p1 and p2.
-    nxt = obst.next
-    table = torch.cat(
-        (
-            obst.point, _gather_edges(obst.point, nxt), obst.direction,
-            _gather_edges(obst.direction, nxt), _gather_edges(obst.direction, obst.prev),
-            obst.convex[..., None].to(dtype), _gather_edges(obst.convex, nxt)[..., None].to(dtype),
-        ),
-        dim=-1,
-    )  # fmt: skip
+    table = _edge_table(obst)
     v = table.shape[1]
     table = table.reshape(b * v, 12)
     x, y = px.reshape(m), py.reshape(m)
