@@ -18,6 +18,10 @@ Rows (10 ORCA workers, random robot actions, automatic resets, one torch thread)
 * ``CASNEnv(B)``: ``rand_action`` then ``step_and_maybe_reset``, the loop of TorchRL's
   ``rollout`` and collectors (storing the steps left out).
 
+With ``--layout NAME`` (a shipped layout or a TOML file) the PettingZoo view and every
+``CASNEnv(B)`` also run on that layout, beside their rows in the open world, and the
+rates on the layout are printed as ratios to the open ones.
+
 Each row first runs ``--warmup`` seconds untimed (0 times from right after construction
 and the first reset), then the rows run in interleaved slices of about ``--slice``
 seconds, round after round, so that load from elsewhere on a shared machine hits all of
@@ -28,6 +32,7 @@ resets and prefetching) is reported too. Usage::
 
     python benchmarks/env_step.py                      # the table of docs/performance.md
     python benchmarks/env_step.py --batch-sizes 32 1024 4096 --rounds 4 --json out.json
+    python benchmarks/env_step.py --layout site --no-wrapper --clock cpu  # site / open
 """
 
 from __future__ import annotations
@@ -140,8 +145,12 @@ def crowdsim_agreement(checkout: str, n: int, rvo2=None, cases: int = 10):
     return worst, steps, differ
 
 
-def pettingzoo_row(n: int) -> Row:
-    env = CASNParallelEnv(n_humans=n, max_humans=n)
+def _on(layout: str) -> str:
+    return "" if layout == "open" else f" on `{layout}`"
+
+
+def pettingzoo_row(n: int, layout: str = "open") -> Row:
+    env = CASNParallelEnv(n_humans=n, max_humans=n, layout=layout)
     rng = np.random.default_rng(0)
     env.reset(seed=1000)
 
@@ -151,7 +160,7 @@ def pettingzoo_row(n: int) -> Row:
                 env.reset()
             env.step({ROBOT: int(rng.integers(81))})
 
-    return Row("`parallel_env` (PettingZoo view)", 1, run, 20)
+    return Row(f"`parallel_env` (PettingZoo view){_on(layout)}", 1, run, 20)
 
 
 class _ScriptedWorkers(CASNParallelEnv):
@@ -182,8 +191,8 @@ def wrapper_row(n: int) -> Row:
     return Row("`PettingZooWrapper(parallel_env)`", 1, _torchrl_loop(env), 5)
 
 
-def casn_row(b: int, n: int, compile: bool = False) -> tuple[Row, dict]:
-    kwargs = {}
+def casn_row(b: int, n: int, compile: bool = False, layout: str = "open") -> tuple[Row, dict]:
+    kwargs = {} if layout == "open" else {"layout": layout}
     if compile:
         config = CrowdConfig(n_humans=n, max_humans=n)
         kwargs["human_policy"] = ORCAPolicy(config, compile=True)
@@ -198,7 +207,7 @@ def casn_row(b: int, n: int, compile: bool = False) -> tuple[Row, dict]:
         spent["starts"] += CLOCK() - t0
 
     env._start_episodes = timed_start
-    name = "`CASNEnv`, ORCA `compile=True`" if compile else "`CASNEnv`"
+    name = ("`CASNEnv`, ORCA `compile=True`" if compile else "`CASNEnv`") + _on(layout)
     return Row(name, b, run, max(1, 256 // b) if b < 256 else 1), spent
 
 
@@ -232,6 +241,13 @@ def main(argv=None) -> int:
         "left it in, to run CrowdSim on as CrowdNav's users do (default: an installed "
         "rvo2, if any; CrowdSim always runs on the pyrvo stand-in too)",
     )
+    parser.add_argument(
+        "--layout",
+        default="open",
+        metavar="NAME",
+        help="also run the PettingZoo view and CASNEnv on this layout (a shipped name or a "
+        "TOML file), and print their rates as ratios to the open world's",
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument(
         "--clock",
@@ -260,12 +276,19 @@ def main(argv=None) -> int:
             rows.append(own)
         own_label = f"CrowdSim on {_binding(real)}"
     rows.append(pettingzoo_row(n))
+    pairs = []  # (the row on the layout, the same row in the open world)
+    if args.layout != "open":
+        pairs.append((pettingzoo_row(n, args.layout), rows[-1]))
+        rows.append(pairs[-1][0])
     if not args.no_wrapper:
         rows.append(wrapper_row(n))
     spent, by_b = {}, {}
     for b in args.batch_sizes:
         by_b[b], spent[b] = casn_row(b, n)
         rows.append(by_b[b])
+        if args.layout != "open":
+            pairs.append((casn_row(b, n, layout=args.layout)[0], by_b[b]))
+            rows.append(pairs[-1][0])
     compile_seconds = None
     if args.compile:
         t0 = time.perf_counter()
@@ -304,6 +327,10 @@ def main(argv=None) -> int:
     print(f"\nCASNEnv B = {big}: {share:.1%} of the time in starting episodes (resets, prefetch)")
     if compile_seconds is not None:
         print(f"compile=True: {compile_seconds:.0f} s to compile and take 3 steps, untimed")
+    for on_layout, on_open in pairs:
+        print(
+            f"{on_layout.name}, B = {on_layout.b}: {on_layout.rate / on_open.rate:.2f}x the open rate"
+        )
     for name, (worst, steps, differ) in agreement.items():
         print(
             f"The pattern against {name}, same actions, test cases 0-9: {steps} "
@@ -326,6 +353,11 @@ def main(argv=None) -> int:
             ],
             "start_share_at_largest_b": share,
         }
+        if pairs:
+            data["layout"] = args.layout
+            data["layout_vs_open"] = [
+                {"path": a.name, "batch_size": a.b, "ratio": a.rate / o.rate} for a, o in pairs
+            ]
         if own is not None:
             data["crowdsim"] = own.name
             data["crowdsim_agreement"] = {
