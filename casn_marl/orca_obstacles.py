@@ -52,6 +52,8 @@ _MAX_DEPTH = 39
 _EXACT_DEPTH = 33
 # Deepest tree whose order key packs beside a float32 distance into one int64 sort key.
 _PACKED_DEPTH = 19
+# Up to this many (agent, neighbour edge) pairs, every pair's line is computed in one go.
+_LINES_AHEAD = 32768
 
 
 class ObstacleSet(NamedTuple):
@@ -511,9 +513,17 @@ def obstacle_lines(
     here = agent[:2].index_select(1, pair_row).repeat(2, 1)
     ends = inv_th * (ends - here)  # RVO2: invTimeHorizonObst * relativePosition
 
-    # RVO2's loop over the neighbours, as rounds: each round computes the line of every
-    # row's first undecided edge, then drops it and the row's later edges that this line,
-    # if pushed, already covers. A row's pushed lines land in its next free slot, in order.
+    # RVO2's loop over the neighbours, as rounds: each round takes the line of every row's
+    # first undecided edge, then drops it and the row's later edges that this line, if
+    # pushed, already covers. A row's pushed lines land in its next free slot, in order.
+    # Few pairs: every pair's line at once (fewer calls); many: each round's only (less
+    # work: most edges are covered). The lines are elementwise: the same bits either way.
+    ahead = pair_row.numel() <= _LINES_AHEAD
+    if ahead:
+        line = _edge_line(
+            table.index_select(0, pair_edge).t(), agent.index_select(1, pair_row), inv_th
+        )
+        ends = torch.cat((ends, torch.stack(line[:4]), line[4][None].to(dtype)))  # [9, P]
     lines = positions.new_zeros((k_o, 4, m))
     pushed = torch.zeros((k_o, m), dtype=torch.bool, device=positions.device)
     count = torch.zeros(m, dtype=torch.long, device=positions.device)
@@ -522,15 +532,19 @@ def obstacle_lines(
         first[1:] = pair_row[1:] != pair_row[:-1]
         heads = torch.nonzero(first).squeeze(1)
         rows = pair_row.index_select(0, heads)
-        e = table.index_select(0, pair_edge.index_select(0, heads)).t()  # [12, R]
         ag = agent.index_select(1, rows)
-        dx, dy, qx, qy, push = _edge_line(e, ag, inv_th)
+        if ahead:
+            dx, dy, qx, qy, push = ends[4:].index_select(1, heads).unbind(0)
+            push = push > 0.0
+        else:
+            e = table.index_select(0, pair_edge.index_select(0, heads)).t()  # [12, R]
+            dx, dy, qx, qy, push = _edge_line(e, ag, inv_th)
         # RVO2: det(invTimeHorizonObst * relativePosition - line.point, line.direction)
         #       - invTimeHorizonObst * radius_ >= -RVO_EPSILON, for both vertices.
         own = torch.cumsum(first, 0) - 1  # each pair's head
-        line = torch.stack((dx, dy, qx, qy, ag[5], push.to(dx.dtype))).index_select(1, own)
+        line = torch.stack((dx, dy, qx, qy, ag[5], push.to(dtype))).index_select(1, own)
         ldx, ldy, lqx, lqy, r_th, lpush = line.unbind(0)
-        beyond = ((ends[0::2] - lqx) * ldy - (ends[1::2] - lqy) * ldx) - r_th >= -RVO_EPSILON
+        beyond = ((ends[0:4:2] - lqx) * ldy - (ends[1:4:2] - lqy) * ldx) - r_th >= -RVO_EPSILON
         rest = torch.nonzero(~(first | ((lpush > 0.0) & beyond[0] & beyond[1]))).squeeze(1)
         got = torch.nonzero(push).squeeze(1)
         if got.numel():

@@ -83,8 +83,18 @@ def pushed_in_order(lines: torch.Tensor, pushed: torch.Tensor):
     dtype=st.sampled_from([torch.float32, torch.float64]),
     shared=st.booleans(),
     th_obst=st.sampled_from([5.0, 2.0, 0.5]),
+    ahead=st.booleans(),
 )
-def test_fast_obstacle_orca_has_the_reference_bits(seed, b, n, dtype, shared, th_obst):
+def test_fast_obstacle_orca_has_the_reference_bits(seed, b, n, dtype, shared, th_obst, ahead):
+    # Both ways to the lines: all pairs' at once, or round by round.
+    kept, fast._LINES_AHEAD = fast._LINES_AHEAD, (1 << 62) if ahead else 0
+    try:
+        check_against_reference(seed, b, n, dtype, shared, th_obst)
+    finally:
+        fast._LINES_AHEAD = kept
+
+
+def check_against_reference(seed, b, n, dtype, shared, th_obst):
     g = torch.Generator().manual_seed(seed)
     obst, agents = random_state(g, b, n, dtype, shared)
     pos, vel, _, radii, speeds, active = agents
