@@ -50,8 +50,8 @@ TIME_HORIZON_OBST = 5.0
 # and that its float64 matrix form (_tree_keys) computes exactly.
 _MAX_DEPTH = 39
 _EXACT_DEPTH = 33
-# Deepest tree whose order key packs beside a float32 distance into one int64 sort key.
-_PACKED_DEPTH = 19
+# Deepest tree whose order key fits the 29 low bits of a float32 distance widened to float64.
+_PACKED_DEPTH = 18
 # Up to this many (agent, neighbour edge) pairs, every pair's line is computed in one go.
 _LINES_AHEAD = 32768
 
@@ -338,13 +338,23 @@ def _per_set(name: str, tensors: tuple, make):
     return hit[1]
 
 
-def _edge_table(obst: ObstacleSet) -> Tensor:
-    """``[B, V, 12]``: per edge what its line needs: p1, p2, the directions of p1, p2 and
-    p1's previous, the convexity of p1 and p2 (1 or 0)."""
+def _shared(obst: ObstacleSet) -> ObstacleSet:
+    """The batch-1 set ``obst`` broadcasts, if it is one (then a table of it is ``B``
+    times smaller), else ``obst``."""
+    if obst.batch_size > 1 and all(t.stride(0) == 0 for t in obst):
+        return ObstacleSet(*(t[:1] for t in obst))
+    return obst
+
+
+def _edge_table(obst: ObstacleSet) -> tuple[Tensor, Tensor]:
+    """Per edge what its line needs: p1, p2, the directions of p1, p2 and p1's previous,
+    the convexity of p1 and p2 (1 or 0), as rows ``[B' * V, 12]`` and as contiguous
+    planes ``[12, B', 1, V]``, with ``B'`` 1 for a shared set (:func:`_shared`)."""
+    obst = _shared(obst)
 
     def make():
         nxt, dtype = obst.next, obst.point.dtype
-        return torch.cat(
+        table = torch.cat(
             (
                 obst.point, _gather_edges(obst.point, nxt), obst.direction,
                 _gather_edges(obst.direction, nxt), _gather_edges(obst.direction, obst.prev),
@@ -353,6 +363,8 @@ def _edge_table(obst: ObstacleSet) -> Tensor:
             ),
             dim=-1,
         )  # fmt: skip
+        b, v, _ = table.shape
+        return table.reshape(b * v, 12), table.permute(2, 0, 1).reshape(12, b, 1, v).contiguous()
 
     return _per_set("edges", (obst.point, obst.next, obst.prev, obst.direction, obst.convex), make)
 
@@ -413,18 +425,19 @@ def _neighbors(obst: ObstacleSet, px, py, active, range_sq):
     """RVO2's ``computeObstacleNeighbors``: ``(idx [B, N, K_o], seen [B, N, K_o])``,
     edges by ascending distance, ties in the kd-tree's visiting order, ``K_o`` the most
     neighbours of any agent."""
-    ends = _edge_table(obst)[:, None, :, :4]  # [B, 1, V, 4]
-    p1x, p1y, p2x, p2y = ends.unbind(-1)
+    p1x, p1y, p2x, p2y = _edge_table(obst)[1][:4]  # [B', 1, V] each
     x, y = px[..., None], py[..., None]  # [B, N, 1]
     ovx, ovy = p2x - p1x, p2y - p1y
     ov_sq = ovx * ovx + ovy * ovy
-    # queryObstacleTreeRecursive: leftOf(p1, p2, agent), the squared distance to the line.
-    agent_left = (p1x - x) * ovy - (p1y - y) * ovx
+    dx1, dy1 = x - p1x, y - p1y  # [B, N, V]
+    # queryObstacleTreeRecursive: leftOf(p1, p2, agent) = (p1 - x) * ov.y - (p1 - y) * ov.x
+    # (exactly: negation commutes with rounding), the squared distance to the line.
+    agent_left = dy1 * ovx - dx1 * ovy
     dist_sq_line = agent_left * agent_left / ov_sq
     # insertObstacleNeighbor: the squared distance to the segment.
-    r = ((x - p1x) * ovx + (y - p1y) * ovy) / ov_sq
-    ex = torch.where(r < 0.0, x - p1x, torch.where(r > 1.0, x - p2x, x - (p1x + r * ovx)))
-    ey = torch.where(r < 0.0, y - p1y, torch.where(r > 1.0, y - p2y, y - (p1y + r * ovy)))
+    r = (dx1 * ovx + dy1 * ovy) / ov_sq
+    ex = torch.where(r < 0.0, dx1, torch.where(r > 1.0, x - p2x, x - (p1x + r * ovx)))
+    ey = torch.where(r < 0.0, dy1, torch.where(r > 1.0, y - p2y, y - (p1y + r * ovy)))
     dist_sq = ex * ex + ey * ey
     rs = range_sq[..., None]
     seen = obst.valid[:, None] & active[..., None] & (agent_left < 0.0)
@@ -432,10 +445,11 @@ def _neighbors(obst: ObstacleSet, px, py, active, range_sq):
     k_o = int(seen.sum(-1).max()) if seen.numel() else 0
     order = _tree_order(obst, agent_left >= 0.0)
     if dist_sq.dtype == torch.float32 and obst.path_node.shape[-1] <= _PACKED_DEPTH:
-        # One sort on (distance, visiting order) packed in an int64: a non-negative
-        # float32's bits order as its value, and the order key is below 3 ** 19 < 2 ** 31.
-        bits = dist_sq.view(torch.int32).to(torch.int64)
-        key = torch.where(seen, (bits << 31) | order, torch.iinfo(torch.int64).max)
+        # One sort on (distance, visiting order): a float32 widened to float64 has 29 zero
+        # low bits, the order key (below 3 ** 18 < 2 ** 29) goes there, and non-negative
+        # doubles order as their bits.
+        bits = dist_sq.double().view(torch.int64) | order
+        key = torch.where(seen, bits.view(torch.float64), torch.inf)
         idx = torch.sort(key, dim=-1).indices[..., :k_o]
     else:  # stable sorts: by visiting order, then by distance (unseen edges last)
         by_tree = torch.argsort(order, dim=-1, stable=True)
@@ -499,17 +513,18 @@ def obstacle_lines(
         empty = positions.new_zeros((0, 4, m))
         return empty, torch.zeros((0, m), dtype=torch.bool, device=positions.device), num_neighbors
 
-    table = _edge_table(obst)
-    v = table.shape[1]
-    table = table.reshape(b * v, 12)
+    table, planes = _edge_table(obst)
+    per_env, v = planes.shape[1], planes.shape[-1]
     x, y = px.reshape(m), py.reshape(m)
     r = radii.reshape(m)
     agent = torch.stack((x, y, *velocities.reshape(m, 2).unbind(-1), r, inv_th * r))  # [6, M]
     # Every (row, neighbour) pair, by row and then in RVO2's order: its edge's row of the
     # table and, for the "already covered" test, both vertices as RVO2 reads them there.
     pair_row, pair_slot = torch.nonzero(seen.reshape(m, k_o), as_tuple=True)
-    pair_edge = idx.reshape(m, k_o)[pair_row, pair_slot] + pair_row // n * v
-    ends = table[:, :4].index_select(0, pair_edge).t()  # [4, P]
+    pair_edge = idx.reshape(m, k_o)[pair_row, pair_slot]
+    if per_env > 1:
+        pair_edge = pair_edge + pair_row // n * v
+    ends = table[:, :4].index_select(0, pair_edge).t().contiguous()  # [4, P]
     here = agent[:2].index_select(1, pair_row).repeat(2, 1)
     ends = inv_th * (ends - here)  # RVO2: invTimeHorizonObst * relativePosition
 
