@@ -608,38 +608,45 @@ def _edge_line(e: Tensor, agent: Tensor, inv_th: float):
     hit2 = ~hit1 & (s > 1.0) & (dist_sq2 <= radius_sq)
     hit_seg = ~hit1 & ~hit2 & (s >= 0.0) & (s <= 1.0) & (dist_sq_line <= radius_sq)
     hit = hit1 | hit2 | hit_seg
-    n1x, n1y = _normalized(-rel1y, rel1x)
-    n2x, n2y = _normalized(-rel2y, rel2x)
-    hit_dx = torch.where(hit1, n1x, torch.where(hit2, n2x, -d1x))
-    hit_dy = torch.where(hit1, n1y, torch.where(hit2, n2y, -d1y))
-    hit_push = torch.where(
-        hit1, c1, torch.where(hit2, c2 & (rel2x * d2y - rel2y * d2x >= 0.0), True)
-    )
+    # Rare cases (a collision, an oblique view) are computed only when a row has them:
+    # a select on an all-False mask is its other operand, so the bits are the same.
+    any_hit = bool(hit.any())
+    if any_hit:
+        n1x, n1y = _normalized(-rel1y, rel1x)
+        n2x, n2y = _normalized(-rel2y, rel2x)
+        hit_dx = torch.where(hit1, n1x, torch.where(hit2, n2x, -d1x))
+        hit_dy = torch.where(hit1, n1y, torch.where(hit2, n2y, -d1y))
+        hit_push = torch.where(
+            hit1, c1, torch.where(hit2, c2 & (rel2x * d2y - rel2y * d2x >= 0.0), True)
+        )
 
     # No collision: legs. Viewed obliquely, both legs come from one vertex.
     oblique1 = ~hit & (s < 0.0) & (dist_sq_line <= radius_sq)
     oblique2 = ~hit & ~oblique1 & (s > 1.0) & (dist_sq_line <= radius_sq)
+    same = oblique1 | oblique2
+    any_same = bool(same.any())
     leg1 = _sqrt(dist_sq1 - radius_sq)  # NaN where unused (inside the disc)
     leg2 = _sqrt(dist_sq2 - radius_sq)
     l1x, l1y = _leg(rel1x, rel1y, dist_sq1, r, leg1, 1.0)
-    r1x, r1y = _leg(rel1x, rel1y, dist_sq1, r, leg1, -1.0)
-    l2x, l2y = _leg(rel2x, rel2y, dist_sq2, r, leg2, 1.0)
     r2x, r2y = _leg(rel2x, rel2y, dist_sq2, r, leg2, -1.0)
-    left_x = torch.where(oblique2, l2x, torch.where(oblique1 | c1, l1x, -d1x))
-    left_y = torch.where(oblique2, l2y, torch.where(oblique1 | c1, l1y, -d1y))
-    right_x = torch.where(oblique1, r1x, torch.where(oblique2 | c2, r2x, d1x))
-    right_y = torch.where(oblique1, r1y, torch.where(oblique2 | c2, r2y, d1y))
-    # The oblique cases make one vertex both ends: obstacle2 = obstacle1 or the reverse.
-    same = oblique1 | oblique2
-    a_x, a_y = torch.where(oblique2, p2x, p1x), torch.where(oblique2, p2y, p1y)
-    b_x, b_y = torch.where(oblique1, p1x, p2x), torch.where(oblique1, p1y, p2y)
-    a_convex = torch.where(oblique2, c2, c1)
-    b_convex = torch.where(oblique1, c1, c2)
-    a_dx, a_dy = torch.where(oblique2, d2x, d1x), torch.where(oblique2, d2y, d1y)
-    b_dx, b_dy = torch.where(oblique1, d1x, d2x), torch.where(oblique1, d1y, d2y)
-    # obstacle1->previous_: after obstacle1 = obstacle2 it is the original obstacle1.
-    pv_x, pv_y = torch.where(oblique2, d1x, dpx), torch.where(oblique2, d1y, dpy)
-    skip = (oblique1 & ~c1) | (oblique2 & ~c2)  # a non-convex vertex: ignore the obstacle
+    if not any_same:  # left leg from p1, right leg from p2
+        left_x, left_y = torch.where(c1, l1x, -d1x), torch.where(c1, l1y, -d1y)
+        right_x, right_y = torch.where(c2, r2x, d1x), torch.where(c2, r2y, d1y)
+        a_x, a_y, b_x, b_y, a_convex, b_convex = p1x, p1y, p2x, p2y, c1, c2
+        a_dx, a_dy, b_dx, b_dy, pv_x, pv_y = d1x, d1y, d2x, d2y, dpx, dpy
+    else:
+        left_x, left_y, right_x, right_y, a_x, a_y, b_x, b_y = _oblique(
+            oblique1, oblique2, c1, c2, p1x, p1y, p2x, p2y, d1x, d1y,
+            l1x, l1y, _leg(rel1x, rel1y, dist_sq1, r, leg1, -1.0), r2x, r2y,
+            _leg(rel2x, rel2y, dist_sq2, r, leg2, 1.0),
+        )  # fmt: skip
+        a_convex = torch.where(oblique2, c2, c1)
+        b_convex = torch.where(oblique1, c1, c2)
+        a_dx, a_dy = torch.where(oblique2, d2x, d1x), torch.where(oblique2, d2y, d1y)
+        b_dx, b_dy = torch.where(oblique1, d1x, d2x), torch.where(oblique1, d1y, d2y)
+        # obstacle1->previous_: after obstacle1 = obstacle2 it is the original obstacle1.
+        pv_x, pv_y = torch.where(oblique2, d1x, dpx), torch.where(oblique2, d1y, dpy)
+        skip = (oblique1 & ~c1) | (oblique2 & ~c2)  # a non-convex vertex: no line
 
     # Legs never point into a neighbouring edge at a convex vertex: take its cut-off line.
     left_foreign = a_convex & (left_x * (-pv_y) - left_y * (-pv_x) >= 0.0)
@@ -658,17 +665,21 @@ def _edge_line(e: Tensor, agent: Tensor, inv_th: float):
     cvx, cvy = rcx - lcx, rcy - lcy
     wlx, wly = vx - lcx, vy - lcy
     wrx, wry = vx - rcx, vy - rcy
-    t = torch.where(same, 0.5, (wlx * cvx + wly * cvy) / (cvx * cvx + cvy * cvy))
+    t = (wlx * cvx + wly * cvy) / (cvx * cvx + cvy * cvy)
     t_left = wlx * left_x + wly * left_y
     t_right = wrx * right_x + wry * right_y
-    on_left_circle = ((t < 0.0) & (t_left < 0.0)) | (same & (t_left < 0.0) & (t_right < 0.0))
+    on_left_circle = (t < 0.0) & (t_left < 0.0)
+    if any_same:
+        t = torch.where(same, 0.5, t)
+        on_left_circle = ((t < 0.0) & (t_left < 0.0)) | (same & (t_left < 0.0) & (t_right < 0.0))
     on_right_circle = ~on_left_circle & (t > 1.0) & (t_right < 0.0)
     ulx, uly = _normalized(wlx, wly)
     urx, ury = _normalized(wrx, wry)
 
     inf = torch.tensor(torch.inf, dtype=dtype)
     ccx, ccy = vx - (lcx + t * cvx), vy - (lcy + t * cvy)
-    dsq_cut = torch.where((t < 0.0) | (t > 1.0) | same, inf, ccx * ccx + ccy * ccy)
+    off_cut = (t < 0.0) | (t > 1.0)
+    dsq_cut = torch.where(off_cut | same if any_same else off_cut, inf, ccx * ccx + ccy * ccy)
     clx, cly = vx - (lcx + t_left * left_x), vy - (lcy + t_left * left_y)
     dsq_left = torch.where(t_left < 0.0, inf, clx * clx + cly * cly)
     crx, cry = vx - (rcx + t_right * right_x), vy - (rcy + t_right * right_y)
@@ -689,14 +700,33 @@ def _edge_line(e: Tensor, agent: Tensor, inv_th: float):
     cby = torch.where(on_left_circle, lcy, rcy)
     leg_push = circle | on_cut | (on_left & ~left_foreign) | (on_right & ~right_foreign)
 
-    zero = torch.zeros((), dtype=dtype)
-    dx = torch.where(hit, hit_dx, torch.where(circle, uwy, dir_x))
-    dy = torch.where(hit, hit_dy, torch.where(circle, -uwx, dir_y))
-    qx = torch.where(hit, zero, torch.where(circle, cbx + r_inv * uwx, leg_pt_x))
-    qy = torch.where(hit, zero, torch.where(circle, cby + r_inv * uwy, leg_pt_y))
-    push = torch.where(hit, hit_push, ~skip & leg_push)
+    dx = torch.where(circle, uwy, dir_x)
+    dy = torch.where(circle, -uwx, dir_y)
+    qx = torch.where(circle, cbx + r_inv * uwx, leg_pt_x)
+    qy = torch.where(circle, cby + r_inv * uwy, leg_pt_y)
+    push = ~skip & leg_push if any_same else leg_push
+    if any_hit:
+        zero = torch.zeros((), dtype=dtype)
+        dx, dy = torch.where(hit, hit_dx, dx), torch.where(hit, hit_dy, dy)
+        qx, qy = torch.where(hit, zero, qx), torch.where(hit, zero, qy)
+        push = torch.where(hit, hit_push, push)
     # Unused branches may hold NaN (no line is made of them).
     return dx, dy, qx, qy, push
+
+
+def _oblique(o1, o2, c1, c2, p1x, p1y, p2x, p2y, d1x, d1y, l1x, l1y, r1, r2x, r2y, l2):
+    """The legs and cut-off vertices where some rows view the edge obliquely (``o1``: from
+    beyond p1, ``o2``: beyond p2; both legs then come from that vertex, RVO2's
+    ``obstacle2 = obstacle1`` or the reverse): ``(left x, y, right x, y, a x, y, b x, y)``."""
+    (r1x, r1y), (l2x, l2y) = r1, l2
+    return (
+        torch.where(o2, l2x, torch.where(o1 | c1, l1x, -d1x)),
+        torch.where(o2, l2y, torch.where(o1 | c1, l1y, -d1y)),
+        torch.where(o1, r1x, torch.where(o2 | c2, r2x, d1x)),
+        torch.where(o1, r1y, torch.where(o2 | c2, r2y, d1y)),
+        torch.where(o2, p2x, p1x), torch.where(o2, p2y, p1y),
+        torch.where(o1, p1x, p2x), torch.where(o1, p1y, p2y),
+    )  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------
