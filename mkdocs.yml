@@ -117,6 +117,7 @@ nav:
       - casn_marl.humans: api/humans.md
       - casn_marl.orca: api/orca.md
       - casn_marl.orca_obstacles: api/orca_obstacles.md
+      - casn_marl.orca_obstacle_lines: api/orca_obstacle_lines.md
       - casn_marl.layouts: api/layouts.md
       - casn_marl.layout_sampling: api/layout_sampling.md
       - casn_marl.metrics: api/metrics.md

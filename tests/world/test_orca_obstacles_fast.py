@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from casn_marl import orca
-from casn_marl import orca_obstacles as fast
+from casn_marl import orca_obstacle_lines as fast
 from casn_marl.orca_obstacles import build_obstacles
 
 
