@@ -84,14 +84,21 @@ def pushed_in_order(lines: torch.Tensor, pushed: torch.Tensor):
     shared=st.booleans(),
     th_obst=st.sampled_from([5.0, 2.0, 0.5]),
     ahead=st.booleans(),
+    deep=st.booleans(),
 )
-def test_fast_obstacle_orca_has_the_reference_bits(seed, b, n, dtype, shared, th_obst, ahead):
-    # Both ways to the lines: all pairs' at once, or round by round.
-    kept, fast._LINES_AHEAD = fast._LINES_AHEAD, (1 << 62) if ahead else 0
+def test_fast_obstacle_orca_has_the_reference_bits(seed, b, n, dtype, shared, th_obst, ahead, deep):
+    # Both ways to the lines (all pairs' at once, or round by round) and, as for a tree
+    # too deep for the packed sort key and the matrix form of its order, the fallbacks.
+    knobs = ("_LINES_AHEAD", "_PACKED_DEPTH", "_EXACT_DEPTH")
+    kept = [getattr(fast, k) for k in knobs]
+    fast._LINES_AHEAD = (1 << 62) if ahead else 0
+    if deep:
+        fast._PACKED_DEPTH = fast._EXACT_DEPTH = 0
     try:
         check_against_reference(seed, b, n, dtype, shared, th_obst)
     finally:
-        fast._LINES_AHEAD = kept
+        for k, v in zip(knobs, kept, strict=True):
+            setattr(fast, k, v)
 
 
 def check_against_reference(seed, b, n, dtype, shared, th_obst):
