@@ -58,23 +58,26 @@ def _gather_edges(t: Tensor, idx: Tensor) -> Tensor:
     return out.reshape(*idx.shape, *t.shape[2:])
 
 
-# Per-set constants (the edge table, the kd-tree order's matrices) of the last few sets,
-# keyed by their tensors' storage, layout and version: a set reused from step to step (a
-# layout's, or a world's per-env rows written in place) is read once, not per call.
+# Per-set constants (the edge table, the kd-tree order's matrices) of the last few sets:
+# a set reused from step to step (a layout's, or a world's per-env rows) is read once, not
+# per call. An entry is found by its tensors' storage and layout and kept while their
+# values are those it was made of (compared each call, since a write through a numpy view
+# leaves a tensor's version counter as it was).
 _CONSTANTS: dict = {}
 _CONSTANTS_KEPT = 8
 
 
 def _per_set(name: str, tensors: tuple, make):
-    """``make()``, cached for ``tensors`` while none of them changes (they are kept
-    alive by the cache, so their storage is not reused while cached)."""
-    key = (name, *((t.data_ptr(), t.shape, t.stride(), t.dtype, t._version) for t in tensors))
+    """``make()``, cached for ``tensors`` (same storage, layout and values)."""
+    key = (name, *((t.data_ptr(), t.shape, t.stride(), t.dtype, t.device) for t in tensors))
     hit = _CONSTANTS.get(key)
-    if hit is None:
-        if len(_CONSTANTS) >= _CONSTANTS_KEPT:
-            del _CONSTANTS[next(iter(_CONSTANTS))]
-        hit = _CONSTANTS[key] = (tensors, make())
-    return hit[1]
+    if hit is not None and all(map(torch.equal, hit[0], tensors)):
+        return hit[1]
+    if hit is None and len(_CONSTANTS) >= _CONSTANTS_KEPT:
+        del _CONSTANTS[next(iter(_CONSTANTS))]
+    value = make()
+    _CONSTANTS[key] = (tuple(t.clone() for t in tensors), value)
+    return value
 
 
 def _shared(obst: ObstacleSet) -> ObstacleSet:
