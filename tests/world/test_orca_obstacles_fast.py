@@ -153,3 +153,21 @@ def test_fast_obstacle_orca_has_the_reference_bits_on_the_shipped_layouts(layout
         pushed += int(ours[1].sum())
         world.step(torch.zeros(16, dtype=torch.int64))
     assert pushed > 0
+
+
+def test_a_set_written_in_place_is_read_anew():
+    """Per-set constants are cached; a set whose tensors are overwritten (here through
+    numpy views, which leave torch's version counter alone) gives the new set's result."""
+    box = [(0.5, 0.5), (1.5, 0.5), (1.5, 1.5), (0.5, 1.5)]
+    a = build_obstacles([[box]])
+    b = build_obstacles([[[(x - 1.7, y - 0.9) for x, y in box]]])
+    assert all(ta.shape == tb.shape for ta, tb in zip(a, b, strict=True))
+    g = torch.Generator().manual_seed(1)
+    _, agents = random_state(g, 4, 6, torch.float32, shared=True)
+    args = (*agents, 0.25, 10.0, 10, 5.0, 5.0)
+    before = orca.orca_with_obstacles(a.expand(4), *args)[0]
+    for ta, tb in zip(a, b, strict=True):
+        ta.numpy()[...] = tb.numpy()
+    after = orca.orca_with_obstacles(a.expand(4), *args)[0]
+    same_bits(after, ref.orca_with_obstacles(b.expand(4), *args)[0])
+    assert not torch.equal(before, after)
