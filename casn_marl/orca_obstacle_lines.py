@@ -250,6 +250,9 @@ def obstacle_lines(
     inv_th = float(1.0 / torch.tensor(th, dtype=dtype))  # RVO2: 1.0F / timeHorizonObst_
     rng = th * max_speeds + radii  # RVO2: timeHorizonObst_ * maxSpeed_ + radius_
     px, py = positions.unbind(-1)
+    if m == 0:  # no agent: no neighbour, no line
+        none = torch.zeros((0, m), dtype=torch.bool, device=positions.device)
+        return positions.new_zeros((0, 4, m)), none, active.new_zeros((b, n), dtype=torch.long)
     idx, seen = _neighbors(obst, px, py, active, rng * rng)
     k_o = idx.shape[-1]
     num_neighbors = seen.sum(-1)
