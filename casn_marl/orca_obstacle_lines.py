@@ -178,8 +178,9 @@ def _neighbors(obst: ObstacleSet, px, py, active, range_sq):
     dist_sq_line = agent_left * agent_left / ov_sq
     # insertObstacleNeighbor: the squared distance to the segment.
     r = (dx1 * ovx + dy1 * ovy) / ov_sq
-    ex = torch.where(r < 0.0, dx1, torch.where(r > 1.0, x - p2x, x - (p1x + r * ovx)))
-    ey = torch.where(r < 0.0, dy1, torch.where(r > 1.0, y - p2y, y - (p1y + r * ovy)))
+    before, beyond = r < 0.0, r > 1.0
+    ex = torch.where(before, dx1, torch.where(beyond, x - p2x, x - (p1x + r * ovx)))
+    ey = torch.where(before, dy1, torch.where(beyond, y - p2y, y - (p1y + r * ovy)))
     dist_sq = ex * ex + ey * ey
     rs = range_sq[..., None]
     seen = obst.valid[:, None] & active[..., None] & (agent_left < 0.0)
