@@ -1,4 +1,4 @@
-"""The fast obstacle ORCA (casn_marl.orca_obstacles, orca.orca_with_obstacles) against the
+"""The fast obstacle ORCA (casn_marl.orca_obstacle_lines, orca.orca_with_obstacles) against the
 straightforward one it replaced (tests/orca_obstacles_reference.py), bit for bit, on
 random layouts and states: the neighbours, the lines RVO2 pushes, and the velocities."""
 
