@@ -89,6 +89,8 @@ nav:
       - 12. Scaling out: scaling.md
       - 13. Explicit crowds: crowds.md
       - 14. Human policies in training: human_policies.md
+      - 15. Construction sites: sites.md
+      - 16. A custom layout: custom_layout.md
   - Reference:
       - Results: results.md
       - Architecture: architecture.md
@@ -107,6 +109,7 @@ nav:
       - casn_marl.world.memo: api/world_memo.md
       - casn_marl.world.equipment: api/world_equipment.md
       - casn_marl.world.plans: api/world_plans.md
+      - casn_marl.world.obstacles: api/world_obstacles.md
       - casn_marl.config: api/config.md
       - casn_marl.checks: api/checks.md
       - casn_marl.worker_types: api/worker_types.md
@@ -119,6 +122,7 @@ nav:
       - casn_marl.humans: api/humans.md
       - casn_marl.orca: api/orca.md
       - casn_marl.orca_obstacles: api/orca_obstacles.md
+      - casn_marl.orca_obstacle_lines: api/orca_obstacle_lines.md
       - casn_marl.layouts: api/layouts.md
       - casn_marl.layout_sampling: api/layout_sampling.md
       - casn_marl.layout_equipment: api/layout_equipment.md

@@ -10,10 +10,6 @@ One implementation serves the PettingZoo infos, the TorchRL TensorDicts and
 * violation frequency is violating steps over all steps of all episodes;
 * violation distance is the mean, over violating steps, of the smallest separation to a
   worker of that type.
-
-Moving equipment (:mod:`casn_marl.world.equipment`) has its own zone, ``equipment_zone``,
-counted the same way under its own keys (``violation_equipment``, ...,
-``violation_freq_equipment``): not a fourth column of the three zone columns.
 """
 
 from __future__ import annotations
@@ -29,9 +25,14 @@ from .arrays import TORCH, namespace
 __all__ = [
     "Event",
     "SUMMARY_KEYS",
+    "TABLE_KEYS",
+    "COLLISION_KINDS",
+    "COLLISION_KEYS",
+    "COLLISION_RATE_KEYS",
     "SUMMARY_INPUT_KEYS",
     "EPISODE_KEYS",
     "EQUIPMENT_EPISODE_KEYS",
+    "EQUIPMENT_SUMMARY_KEYS",
     "EPISODE_SUMS",
     "STEP_INFO_KEYS",
     "ZONE_KEYS",
@@ -39,6 +40,7 @@ __all__ = [
     "start_metrics",
     "EpisodeAccumulator",
     "summarize",
+    "collision_line",
     "format_markdown_row",
 ]
 
@@ -53,8 +55,8 @@ class Event(IntEnum):
     TIMEOUT = 4
 
 
-#: The keys of :func:`summarize`, in the paper's column order.
-SUMMARY_KEYS = (
+#: The paper's table columns (:func:`format_markdown_row`), in its order.
+TABLE_KEYS = (
     "avg_duration_s",
     "success_rate",
     "collision_rate",
@@ -65,10 +67,24 @@ SUMMARY_KEYS = (
     "violation_dist_small",
     "violation_dist_medium",
     "violation_dist_large",
-    "violation_freq_equipment",
-    "violation_dist_equipment",
     "episodes",
 )
+
+#: What a collision hit: each is a per-step info and episode key ``collision_<name>``
+#: (bool; the step's ``collision`` is their OR) and a summary rate ``collision_rate_<name>``.
+COLLISION_KINDS = ("worker", "equipment", "obstacle")
+#: The per-step info and per-episode entries of :data:`COLLISION_KINDS`.
+COLLISION_KEYS = tuple(f"collision_{k}" for k in COLLISION_KINDS)
+#: The summary's collision rates by what was hit.
+COLLISION_RATE_KEYS = tuple(f"collision_rate_{k}" for k in COLLISION_KINDS)
+
+#: The moving equipment's zone (``equipment_zone``), counted as a worker type's zone is:
+#: violating steps over all steps, and the mean smallest separation on them.
+EQUIPMENT_SUMMARY_KEYS = ("violation_freq_equipment", "violation_dist_equipment")
+
+#: The keys of :func:`summarize`: the table's (:data:`TABLE_KEYS`), then the collision
+#: rates by what was hit, then the equipment zone's figures.
+SUMMARY_KEYS = (*TABLE_KEYS, *COLLISION_RATE_KEYS, *EQUIPMENT_SUMMARY_KEYS)
 
 #: The per-episode entries :func:`summarize` reads (all of ``EPISODE_KEYS`` but the return).
 SUMMARY_INPUT_KEYS = (
@@ -81,9 +97,8 @@ SUMMARY_INPUT_KEYS = (
     "violation_separation_sum",
 )
 
-#: The per-episode entries written on the done step (``collision_equipment``: it ended
-#: in a collision with moving equipment; False without any).
-EPISODE_KEYS = (*SUMMARY_INPUT_KEYS, "discounted_return", "collision_equipment")
+#: The per-episode entries written on the done step.
+EPISODE_KEYS = (*SUMMARY_INPUT_KEYS, "discounted_return", *COLLISION_KEYS)
 #: The per-episode entries of a world with moving equipment only (its ``Q > 0``): the
 #: steps that violated a vehicle's zone, and the sum of their smallest separations.
 #: :func:`summarize` reads them where given; without them its equipment figures are None.
@@ -100,9 +115,9 @@ STEP_INFO_KEYS = (
     "collision",
     "success",
     "timeout",
+    *COLLISION_KEYS,
     "violation_equipment",
     "violation_separation_equipment",
-    "collision_equipment",
 )
 #: Entries with one column per work zone, ``[..., 3]`` (small, medium, large).
 ZONE_KEYS = ("violation", "violation_separation", "violation_steps", "violation_separation_sum")
@@ -171,9 +186,9 @@ def start_metrics(separation: torch.Tensor) -> dict[str, torch.Tensor]:
         "collision": no,
         "success": no.clone(),
         "timeout": no.clone(),
+        **{k: no.clone() for k in COLLISION_KEYS},
         "violation_equipment": no.clone(),
         "violation_separation_equipment": separation.new_zeros(e),
-        "collision_equipment": no.clone(),
     }
 
 
@@ -203,9 +218,9 @@ class EpisodeAccumulator:
         self.steps = z(dt=torch.int64)
         self.violation_steps = z(3, dt=torch.int64)
         self.violation_separation_sum = z(3)
-        self.discounted_return = z()
         self.violation_steps_equipment = z(dt=torch.int64)
         self.violation_separation_sum_equipment = z()
+        self.discounted_return = z()
         self._views = None  # (tensors, their numpy views), see sums
 
     def reset(self, env_ids: torch.Tensor) -> None:
@@ -245,11 +260,9 @@ class EpisodeAccumulator:
         )
         s["steps"] += live_i
 
-    def episode(
-        self, success, collision, timeout, time_step: float, collision_equipment=None
-    ) -> dict:
+    def episode(self, success, collision, timeout, time_step: float, split: Mapping) -> dict:
         """The per-episode entries (``EPISODE_KEYS``) for all B envs as of now, in the
-        array type of ``success`` (``collision_equipment``: the step's, default none), and
+        array type of ``success`` (``split``: the :data:`COLLISION_KEYS` of the step), and
         the :data:`EQUIPMENT_EPISODE_KEYS` (a world without equipment drops them)."""
         xp = namespace(success)
         s = self.sums(xp)
@@ -262,11 +275,7 @@ class EpisodeAccumulator:
             "violation_steps": xp.copy(s["violation_steps"]),
             "violation_separation_sum": xp.copy(s["violation_separation_sum"]),
             "discounted_return": xp.copy(s["discounted_return"]),
-            "collision_equipment": (
-                xp.zeros_like(collision)
-                if collision_equipment is None
-                else xp.copy(collision_equipment)
-            ),
+            **{k: xp.copy(split[k]) for k in COLLISION_KEYS},
             "violation_steps_equipment": xp.copy(s["violation_steps_equipment"]),
             "violation_separation_sum_equipment": xp.copy(s["violation_separation_sum_equipment"]),
         }
@@ -283,13 +292,15 @@ def summarize(episodes) -> dict[str, float | int | None]:
     Args:
         episodes: a mapping (dict or TensorDict) with the ``EPISODE_KEYS`` stacked over
             episodes: ``success/collision/timeout [E]``, ``nav_time [E]``, ``steps [E]``,
-            ``violation_steps [E, 3]``, ``violation_separation_sum [E, 3]``, and
-            optionally the equipment's ``violation_steps_equipment [E]`` and
-            ``violation_separation_sum_equipment [E]`` (without them its figures are None).
+            ``violation_steps [E, 3]``, ``violation_separation_sum [E, 3]``.
 
     Returns:
         A dict with exactly ``SUMMARY_KEYS``. Rates are fractions of episodes; a figure
         with no episode to average over (no success, no violation) is ``None``.
+        Episodes without the ``collision_<kind>`` entries (recorded before the world
+        told what a collision hit, when only workers could be hit) count every
+        collision as a worker's. The equipment zone's figures come from the
+        :data:`EQUIPMENT_EPISODE_KEYS` where given (a site with vehicles), else None.
     """
     missing = [k for k in SUMMARY_INPUT_KEYS if k not in episodes]
     if missing:
@@ -309,13 +320,18 @@ def summarize(episodes) -> dict[str, float | int | None]:
     out["success_rate"] = float(success.double().mean())
     out["collision_rate"] = float(collision.double().mean())
     out["timeout_rate"] = float(timeout.double().mean())
+    for key, rate in zip(COLLISION_KEYS, COLLISION_RATE_KEYS, strict=True):
+        if key in episodes:
+            out[rate] = float(_get(episodes, key).reshape(-1).double().mean())
+        else:  # episodes from before the split: only workers could be hit
+            out[rate] = out["collision_rate"] if key == "collision_worker" else 0.0
     out["avg_duration_s"] = float(nav_time[success].mean()) if bool(success.any()) else None
     total_steps = float(steps.sum())
     for z, name in enumerate(("small", "medium", "large")):
         n_v = float(v_steps[:, z].sum())
         out[f"violation_freq_{name}"] = n_v / total_steps if total_steps > 0 else None
         out[f"violation_dist_{name}"] = float(v_sum[:, z].sum()) / n_v if n_v > 0 else None
-    if "violation_steps_equipment" in episodes and "violation_separation_sum_equipment" in episodes:
+    if all(k in episodes for k in EQUIPMENT_EPISODE_KEYS):  # a site with vehicles
         n_v = float(_get(episodes, "violation_steps_equipment").double().sum())
         v_sum = float(_get(episodes, "violation_separation_sum_equipment").double().sum())
         out["violation_freq_equipment"] = n_v / total_steps if total_steps > 0 else None
@@ -323,12 +339,22 @@ def summarize(episodes) -> dict[str, float | int | None]:
     return out
 
 
+def collision_line(summary: Mapping) -> str:
+    """One line of a :func:`summarize` dict's collision rates by what was hit
+    (:data:`COLLISION_RATE_KEYS`), e.g. ``collisions: workers 0.02, equipment 0.00,
+    obstacles 0.01``."""
+    fmt = lambda v: "—" if v is None else f"{v:.2f}"
+    parts = [f"{k}s {fmt(summary.get(f'collision_rate_{k}'))}" for k in COLLISION_KINDS]
+    return "collisions: " + ", ".join(parts)
+
+
 def format_markdown_row(name: str, summary: Mapping, header: bool = True) -> str:
-    """Render a :func:`summarize` dict as a Markdown table (header optional)."""
+    """Render a :func:`summarize` dict as a Markdown table of the paper's columns
+    (:data:`TABLE_KEYS`; header optional)."""
     fmt = lambda v: "—" if v is None else (f"{v:.2f}" if isinstance(v, float) else str(v))
     lines = []
     if header:
-        lines.append("| model | " + " | ".join(SUMMARY_KEYS) + " |")
-        lines.append("|---" * (len(SUMMARY_KEYS) + 1) + "|")
-    lines.append(f"| {name} | " + " | ".join(fmt(summary[k]) for k in SUMMARY_KEYS) + " |")
+        lines.append("| model | " + " | ".join(TABLE_KEYS) + " |")
+        lines.append("|---" * (len(TABLE_KEYS) + 1) + "|")
+    lines.append(f"| {name} | " + " | ".join(fmt(summary[k]) for k in TABLE_KEYS) + " |")
     return "\n".join(lines)

@@ -14,6 +14,11 @@ group agent dim of 1 as PettingZoo-style TorchRL envs carry).
 
 The per-worker input is CrowdNav's joint state, ``[robot_state (6), worker row (k)]``, with
 ``k = 11`` when the worker type and zone are observed (7 otherwise, CrowdNav's 13 in all).
+
+On a site the robot also observes the nearest obstacle segments as rows of the same
+columns (``obstacles [..., K, k]`` + ``obstacle_mask [..., K]``, :data:`EXTRA_ROW_PARTS`):
+the networks take them as extra rows after the workers', so one set of weights runs in the
+open world (no such rows) and on a site, and learns from them there.
 """
 
 from __future__ import annotations
@@ -27,12 +32,14 @@ from torchrl.data import Categorical, Composite, OneHot, TensorSpec
 from torchrl.modules import OneHotCategorical, ProbabilisticActor, QValueModule, ValueOperator
 
 from .actions import N_ACTIONS
-from .observations import join_rows
 from .world import ROBOT_STATE_DIM, worker_row_dim
 
 __all__ = [
     "OBSERVATION_KEYS",
     "observation_keys",
+    "EXTRA_ROW_PARTS",
+    "network_keys",
+    "merge_rows",
     "group_action_spec",
     "SARLEncoder",
     "SARLNet",
@@ -50,13 +57,34 @@ __all__ = [
 ]
 
 
-def observation_keys(group: str = "robot", extra: Sequence[str] = ()) -> list[tuple[str, str, str]]:
-    """The observation entries of ``group``, in the networks' argument order: the three of
-    every world, then ``extra``, the optional row groups' keys (e.g. ``("equipment",
-    "equipment_mask")``: :func:`~casn_marl.observations.extra_row_keys` of the env's
-    observation spec)."""
-    names = ("robot_state", "workers", "worker_mask", *extra)
-    return [(group, "observation", k) for k in names]
+def observation_keys(group: str = "robot") -> list[tuple[str, str, str]]:
+    """The three observation entries of ``group``, in the networks' argument order."""
+    return [(group, "observation", k) for k in ("robot_state", "workers", "worker_mask")]
+
+
+#: Further row groups the networks take after the workers' rows where present, as
+#: ``(rows, mask)`` observation names: rows ``[..., K, k]`` of the workers' columns.
+EXTRA_ROW_PARTS = (("obstacles", "obstacle_mask"), ("equipment", "equipment_mask"))
+
+
+def network_keys(group: str = "robot") -> list[tuple[str, str, str]]:
+    """Every observation entry the networks read, in their argument order: the three of
+    :func:`observation_keys`, then the optional :data:`EXTRA_ROW_PARTS` (None where an
+    observation lacks them: the open world)."""
+    extra = [(group, "observation", k) for pair in EXTRA_ROW_PARTS for k in pair]
+    return [*observation_keys(group), *extra]
+
+
+def merge_rows(workers: torch.Tensor, worker_mask: torch.Tensor, *extra):
+    """``(rows [..., N + K, k], mask [..., N + K])``: the workers' rows and mask followed
+    by each present ``(rows [..., K, k], mask [..., K])`` pair of ``extra`` (flattened
+    pairs; None entries are absent groups). Unchanged without any."""
+    pairs = [(extra[i], extra[i + 1]) for i in range(0, len(extra), 2) if extra[i] is not None]
+    if not pairs:
+        return workers, worker_mask
+    rows = torch.cat([workers, *(r.to(workers.dtype) for r, _ in pairs)], dim=-2)
+    mask = torch.cat([worker_mask.to(torch.bool), *(m.to(torch.bool) for _, m in pairs)], -1)
+    return rows, mask
 
 
 #: The robot's observation keys in a TorchRL TensorDict.
@@ -142,6 +170,7 @@ class SARLEncoder(nn.Module):
         robot_state: torch.Tensor,
         workers: torch.Tensor,
         worker_mask: torch.Tensor,
+        *extra: torch.Tensor | None,
         return_weights: bool = False,
     ):
         """Encode a crowd.
@@ -150,6 +179,9 @@ class SARLEncoder(nn.Module):
             robot_state: ``[..., 6]``.
             workers: ``[..., N, k]`` rows (any N, including 0).
             worker_mask: ``[..., N]`` bool, the active workers.
+            *extra: further ``rows [..., K, k], mask [..., K]`` pairs taken as extra rows
+                (:data:`EXTRA_ROW_PARTS`: the obstacles); None for an absent pair. The
+                weights then cover ``N + K`` rows.
             return_weights: also return the attention weights.
 
         Returns:
@@ -157,6 +189,7 @@ class SARLEncoder(nn.Module):
             ``return_weights``, also ``[..., N]`` weights (0 on inactive workers, all 0
             when none is active, so the pooled feature is then 0).
         """
+        workers, worker_mask = merge_rows(workers, worker_mask, *extra)
         mask = worker_mask.to(torch.bool)
         n_slots = mask.shape[-1]
         # A 5-worker curriculum stage with room for 20 pays for 5 slots, not 20.
@@ -221,16 +254,12 @@ class SARLNet(nn.Module):
         robot_state: torch.Tensor,
         workers: torch.Tensor,
         worker_mask: torch.Tensor,
-        *extra: torch.Tensor,
+        *extra: torch.Tensor | None,
     ) -> torch.Tensor:
-        """``robot_state [..., 6]``, ``workers [..., N, k]``, ``worker_mask [..., N]`` ->
-        ``[..., out_features]``; ``extra``: the optional row groups' rows ``[..., R, k]``
-        and masks ``[..., R]`` in turn (the moving equipment's), pooled as more rows
-        (:func:`~casn_marl.observations.join_rows`)."""
-        if extra:
-            workers, worker_mask = drop_empty_slots(workers, worker_mask.to(torch.bool))
-            workers, worker_mask = join_rows(workers, worker_mask, *extra)
-        return self.mlp3(self.encoder(robot_state, workers, worker_mask))
+        """``robot_state [..., 6]``, ``workers [..., N, k]``, ``worker_mask [..., N]``
+        (and optional extra row groups, :meth:`SARLEncoder.forward`) ->
+        ``[..., out_features]``."""
+        return self.mlp3(self.encoder(robot_state, workers, worker_mask, *extra))
 
 
 class SARLValueNet(SARLNet):
@@ -260,11 +289,7 @@ class SARLPolicyNet(SARLNet):
 
 # -- TorchRL wrappers --------------------------------------------------------------------------
 def make_value_module(
-    net: nn.Module | None = None,
-    *,
-    worker_dim: int = worker_row_dim(True),
-    group: str = "robot",
-    extra: Sequence[str] = (),
+    net: nn.Module | None = None, *, worker_dim: int = worker_row_dim(True), group: str = "robot"
 ) -> ValueOperator:
     """A :class:`~torchrl.modules.ValueOperator` writing ``(group, "state_value")`` ``[..., 1]``.
 
@@ -272,40 +297,25 @@ def make_value_module(
         net: the value network (default: a fresh :class:`SARLValueNet`).
         worker_dim: k, when ``net`` is built here.
         group: the TensorDict group holding the observation.
-        extra: the optional row groups' keys it reads too (:func:`observation_keys`).
     """
     net = SARLValueNet(worker_dim) if net is None else net
-    keys = observation_keys(group, extra)
-    return ValueOperator(net, in_keys=keys, out_keys=[(group, "state_value")])
+    return ValueOperator(net, in_keys=network_keys(group), out_keys=[(group, "state_value")])
 
 
 def make_qvalue_module(
-    net: nn.Module | None = None,
-    *,
-    worker_dim: int = worker_row_dim(True),
-    group: str = "robot",
-    extra: Sequence[str] = (),
+    net: nn.Module | None = None, *, worker_dim: int = worker_row_dim(True), group: str = "robot"
 ) -> TensorDictModule:
-    """A module writing ``(group, "action_value")`` ``[..., 81]`` from a :class:`SARLQNet`
-    (``extra``: as :func:`make_value_module`)."""
+    """A module writing ``(group, "action_value")`` ``[..., 81]`` from a :class:`SARLQNet`."""
     net = SARLQNet(worker_dim) if net is None else net
-    return TensorDictModule(
-        net, in_keys=observation_keys(group, extra), out_keys=[(group, "action_value")]
-    )
+    return TensorDictModule(net, in_keys=network_keys(group), out_keys=[(group, "action_value")])
 
 
 def make_policy_module(
-    net: nn.Module | None = None,
-    *,
-    worker_dim: int = worker_row_dim(True),
-    group: str = "robot",
-    extra: Sequence[str] = (),
+    net: nn.Module | None = None, *, worker_dim: int = worker_row_dim(True), group: str = "robot"
 ) -> TensorDictModule:
-    """A module writing ``(group, "logits")`` ``[..., 81]`` from a :class:`SARLPolicyNet`
-    (``extra``: as :func:`make_value_module`)."""
+    """A module writing ``(group, "logits")`` ``[..., 81]`` from a :class:`SARLPolicyNet`."""
     net = SARLPolicyNet(worker_dim) if net is None else net
-    keys = observation_keys(group, extra)
-    return TensorDictModule(net, in_keys=keys, out_keys=[(group, "logits")])
+    return TensorDictModule(net, in_keys=network_keys(group), out_keys=[(group, "logits")])
 
 
 def group_action_spec(action_spec: TensorSpec, group: str = "robot") -> Composite:
@@ -345,7 +355,6 @@ def make_qvalue_actor(
     *,
     worker_dim: int = worker_row_dim(True),
     group: str = "robot",
-    extra: Sequence[str] = (),
 ) -> TensorDictSequential:
     """Greedy Q-value actor: SARL Q-network then :class:`~torchrl.modules.QValueModule`.
 
@@ -354,7 +363,6 @@ def make_qvalue_actor(
         net: a Q-network (default: a fresh :class:`SARLQNet` with ``action_spec.n`` outputs).
         worker_dim: k, when ``net`` is built here.
         group: the TensorDict group.
-        extra: the optional row groups' keys it reads too (:func:`observation_keys`).
 
     Returns:
         A module writing ``(group, "action_value")`` ``[..., 81]``, ``(group, "action")``
@@ -366,7 +374,7 @@ def make_qvalue_actor(
     leaf = spec[group, "action"]
     if net is None:
         net = SARLQNet(worker_dim, n_actions=leaf.space.n)
-    qnet = make_qvalue_module(net, group=group, extra=extra)
+    qnet = make_qvalue_module(net, group=group)
     greedy = QValueModule(
         action_space="one_hot" if isinstance(leaf, OneHot) else "categorical",
         action_value_key=(group, "action_value"),
@@ -383,7 +391,6 @@ def make_categorical_actor(
     worker_dim: int = worker_row_dim(True),
     group: str = "robot",
     return_log_prob: bool = True,
-    extra: Sequence[str] = (),
 ) -> ProbabilisticActor:
     """Sampled categorical policy for TRPO/PPO: SARL logits and a
     :class:`~torchrl.modules.ProbabilisticActor`.
@@ -398,7 +405,6 @@ def make_categorical_actor(
         group: the TensorDict group.
         return_log_prob: write ``(group, "action_log_prob")`` (TorchRL 0.15 keeps
             log-probs per group: ``composite_lp_aggregate()`` is False by default).
-        extra: the optional row groups' keys it reads too (:func:`observation_keys`).
 
     Returns:
         An actor writing ``(group, "logits")`` ``[..., 81]``, ``(group, "action")`` and
@@ -410,7 +416,7 @@ def make_categorical_actor(
         net = SARLPolicyNet(worker_dim, n_actions=leaf.space.n)
     one_hot = isinstance(leaf, OneHot)
     return ProbabilisticActor(
-        make_policy_module(net, group=group, extra=extra),
+        make_policy_module(net, group=group),
         in_keys={"logits": (group, "logits")},
         out_keys=[(group, "action")],
         spec=spec,
@@ -421,15 +427,10 @@ def make_categorical_actor(
 
 
 def make_actor_critic(
-    action_spec: TensorSpec,
-    *,
-    worker_dim: int = worker_row_dim(True),
-    group: str = "robot",
-    extra: Sequence[str] = (),
+    action_spec: TensorSpec, *, worker_dim: int = worker_row_dim(True), group: str = "robot"
 ) -> tuple[ProbabilisticActor, ValueOperator]:
-    """A fresh SARL categorical actor and SARL value module (PPO, TRPO); ``extra``: the
-    optional row groups' keys they read too (:func:`observation_keys`)."""
+    """A fresh SARL categorical actor and SARL value module (PPO, TRPO)."""
     return (
-        make_categorical_actor(action_spec, worker_dim=worker_dim, group=group, extra=extra),
-        make_value_module(worker_dim=worker_dim, group=group, extra=extra),
+        make_categorical_actor(action_spec, worker_dim=worker_dim, group=group),
+        make_value_module(worker_dim=worker_dim, group=group),
     )

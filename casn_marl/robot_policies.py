@@ -170,6 +170,8 @@ class ORCARobot:
             neighbor_dist=cfg.neighbor_dist,
             max_neighbors=cfg.max_neighbors,
             time_horizon=cfg.time_horizon,
+            # On a site the robot avoids each env's obstacles, RVO2's way, as the workers do.
+            obstacles=None if world.obstacles is None else world.obstacles.orca,
         )
         return v[:, -1]
 
@@ -284,12 +286,6 @@ def save_policy(path: Path, cfg, env, actor) -> Path:
         "state_dict": actor.state_dict(),
         "run": json.dumps(cfg.to_dict()),
     }
-    from .observations import extra_row_keys
-
-    obs = env.observation_spec["robot", "observation"]
-    extra = extra_row_keys(obs.keys()) if hasattr(obs, "keys") else ()
-    if extra:  # the moving equipment's rows, read beside the workers'
-        blob["extra_rows"] = list(extra)
     return save_checkpoint(path, blob)
 
 
@@ -430,13 +426,12 @@ def _policy_actor(path: Path, blob: dict):
 
     spec = Composite(robot=Composite(action=Categorical(81, shape=(1,)), shape=(1,)))
     k = worker_row_dim(bool(blob.get("observe_worker_type", True)))
-    extra = tuple(blob.get("extra_rows", ()))  # the row groups it read beside the workers'
     if blob["learner"] == "dqn":
-        actor = make_qvalue_actor(spec, worker_dim=k, extra=extra)
+        actor = make_qvalue_actor(spec, worker_dim=k)
     elif blob["learner"] in ("value", "sarl"):
-        actor = make_value_module(worker_dim=k, extra=extra)
+        actor = make_value_module(worker_dim=k)
     else:
-        actor = make_categorical_actor(spec, worker_dim=k, extra=extra)
+        actor = make_categorical_actor(spec, worker_dim=k)
     try:
         actor.load_state_dict(blob["state_dict"])
     except (RuntimeError, KeyError, TypeError) as exc:

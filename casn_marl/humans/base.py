@@ -39,6 +39,12 @@ class CrowdState(WorkerFields):
         robot_visible: whether humans may react to the robot (``humans_see_robot``).
         time_step: seconds.
         config: the :class:`~casn_marl.config.CrowdConfig`.
+        obstacles: each env's static obstacles as RVO2 processes them
+            (:class:`~casn_marl.orca_obstacles.ObstacleSet` ``[B, V, ...]``), or None: a
+            world without obstacles (policies then take their own or the config
+            layout's, :func:`~casn_marl.humans.policies.policy_polygons`).
+        polygons: ``B`` per-env tuples of the polygons of ``obstacles`` (vertex lists),
+            or None with it.
         equipment_position, equipment_velocity: ``[B, Q, 2]`` the moving equipment
             (:mod:`casn_marl.world.equipment`), which yields to no one: the velocity is
             the one it drives in the coming step. None (or ``Q = 0``): no equipment.
@@ -52,6 +58,8 @@ class CrowdState(WorkerFields):
     robot_visible: bool
     time_step: float
     config: Any
+    obstacles: Any = None
+    polygons: Any = None
     equipment_position: torch.Tensor | None = None
     equipment_velocity: torch.Tensor | None = None
     equipment_radius: torch.Tensor | None = None

@@ -15,6 +15,9 @@ etc.), there are no worker infos and no ``("robot", "mask")`` (the robot is alwa
 | ``("robot", "observation", "robot_state")`` | ``[B, 1, 6]`` | float |
 | ``("robot", "observation", "workers")`` | ``[B, 1, N, k]`` | float |
 | ``("robot", "observation", "worker_mask")`` | ``[B, 1, N]`` | bool |
+| ``("robot", "observation", "obstacles")``, a site only | ``[B, 1, K, k]`` | float |
+| ``("robot", "observation", "obstacle_mask")``, a site only | ``[B, 1, K]`` | bool |
+| ``("robot", "observation", "lidar")``, a site with a lidar | ``[B, 1, L]`` | float |
 | ``("robot", "action")`` | ``[B, 1]``, one of 81 | int64 |
 | ``("robot", "reward")`` | ``[B, 1, 1]`` | float |
 | ``("robot", "done" / "terminated" / "truncated")`` | ``[B, 1, 1]`` | bool |
@@ -35,12 +38,18 @@ that writes ``("worker", "action")``, for MARL and ablations.
 
 Per-step info (``("robot", "info", ...)``): ``min_separation [B, 1]``,
 ``violation [B, 1, 3]`` bool (small, medium, large), ``violation_separation [B, 1, 3]``,
-``collision | success | timeout [B, 1]`` bool, ``event [B, 1]``
+``collision | success | timeout [B, 1]`` bool, what a collision hit
+``collision_worker | collision_equipment | collision_obstacle [B, 1]`` bool, ``event [B, 1]``
 (:class:`~casn_marl.metrics.Event`), ``episode_seed [B, 1]``. Per episode
 (``("robot", "episode", ...)``, :data:`~casn_marl.metrics.EPISODE_KEYS`, zeros except
 on the step that ends the episode): ``success | collision | timeout``, ``nav_time`` (s),
 ``steps``, ``violation_steps [3]``, ``violation_separation_sum [3]``,
-``discounted_return``. The paper's table row of a batch of collected data is:
+``discounted_return``, ``collision_worker | collision_equipment | collision_obstacle``.
+On a layout with obstacles (the world's :attr:`~casn_marl.world.CrowdWorld.obstacles`) the
+robot also observes them, as ``config.robot_obstacle_view`` says: the ``K =
+obstacle_rows`` nearest segments as rows of the workers' columns, and/or a lidar of ``L =
+lidar_beams`` ranges (:mod:`casn_marl.world.obstacles`); the flat observation appends them
+in that order (:func:`~casn_marl.observations.robot_part_shapes`). The paper's table row of a batch of collected data is:
 
 ```python
 episodes = data["next", "robot", "episode"][data["next", "done"]]
@@ -64,8 +73,11 @@ worker 0 plays ``seed``'s. When several collector workers build their env with t
 
 Curriculum: pass a :class:`~casn_marl.curriculum.DensityCurriculum` (or a TOML path);
 each reset draws its env's worker count from the curriculum's stage as of that reset, so a
-promotion never touches a running episode. See :mod:`casn_marl.curriculum` for how the
-trainer process decides and tells the env (also through ``MultiSyncCollector``).
+promotion never touches a running episode. A stage may also change the scenario, the type
+mix and the layout: the env's episode then starts from that stage's config (a replay from
+the earlier stage's), and :attr:`CASNEnv.episode_layouts` says which layout each env
+plays. See :mod:`casn_marl.curriculum` for how the trainer process decides and tells the
+env (also through ``MultiSyncCollector``).
 """
 
 from __future__ import annotations
@@ -164,6 +176,26 @@ def _world_config(num_envs, workers_as_agents, robot_policy, curriculum, max_ste
     return cfg, curriculum, robot_policy, stages
 
 
+def _reset_from_curriculum(env, seeds: torch.Tensor, env_ids: torch.Tensor):
+    """Reset ``env_ids`` ``[E]`` with ``seeds`` ``[E]`` at ``env.curriculum``'s stage: each
+    env's count (and, where stages change it, its config: scenario, type mix, layout) from
+    the stage it draws from. Returns ``(stage, source, replay)`` ``[E]``."""
+    cur = env.curriculum
+    counts, source, replay = cur.draw(seeds)
+    stage = torch.full_like(env_ids, cur.stage)
+    if not cur.has_config_overrides:
+        env.world.reset(seeds, env_ids, n_humans=counts)
+        return stage, source, replay
+    # One world reset per source stage, each starting from that stage's config (a loop
+    # over at most the number of stages, never over envs).
+    for s in source.unique().tolist():
+        pick = source == s
+        env.world.reset(
+            seeds[pick], env_ids[pick], n_humans=counts[pick], config=env._stage_configs[s]
+        )
+    return stage, source, replay
+
+
 class CASNEnv(EnvBase):
     """CrowdNav's crossing with construction workers, ``num_envs`` at once, for TorchRL.
 
@@ -220,13 +252,19 @@ class CASNEnv(EnvBase):
             ``PettingZooWrapper`` gives infos (loggers that average every entry, e.g.
             TorchRL's MAPPO example, need it). ``episode_seed`` then moves to
             ``("robot", "episode_seed")`` (int64: a float cannot hold every seed). With
-            ``workers_as_agents``, the same info entries also come as ``("worker",
+            ``workers_as_agents``, the same info entries (a worker's own
+            ``collision_worker`` in place of the robot's) also come as ``("worker",
             "info")`` ``[B, N, ...]`` (each env's values for each of its workers), where
             that example's logging reads its group's infos.
         max_steps: VMAS's horizon (``VmasEnv(max_steps=...)``): every episode times out
             (is truncated) after at most this many steps (an int >= 2), CrowdNav's
             timeout (``config.max_steps``, 97 steps) still applying; it shortens
             ``config.time_limit`` to fit, and :attr:`max_steps` gives the result.
+        layout: the site (:mod:`casn_marl.layouts`): a shipped name (``"open"``, the
+            default, CrowdNav's circle; ``"corridor"``, ``"room"``, ``"site"``) or a layout
+            TOML file; a bad one raises ``ValueError`` naming ``layout`` and the file. A
+            curriculum stage's ``layout`` replaces it for the episodes drawn from that
+            stage (:attr:`episode_layouts`).
         **config: any other :class:`~casn_marl.config.CrowdConfig` field; an unknown
             name raises ``ValueError`` naming it.
 
@@ -259,6 +297,7 @@ class CASNEnv(EnvBase):
         info_dtype: torch.dtype | None = None,
         max_steps: int | None = None,
         worker_group: str = "worker",
+        layout: str | PathLike = "open",
         **config,
     ):
         self.observation_mode = check_observation_mode(observation_mode)
@@ -276,6 +315,7 @@ class CASNEnv(EnvBase):
         self.info_dtype = info_dtype
         self.worker_group = checks.group_name(worker_group)
         world = dict(config, n_humans=n_humans, max_humans=max_humans, reward=reward)
+        world["layout"] = layout
         cfg, curriculum, self.robot_policy, self._stage_configs = _world_config(
             num_envs, workers_as_agents, robot_policy, curriculum, max_steps, world
         )
@@ -309,6 +349,7 @@ class CASNEnv(EnvBase):
         self._terminated = torch.zeros(b, dtype=torch.bool, device=self.device)
         self._truncated = torch.zeros(b, dtype=torch.bool, device=self.device)
         self._stage = torch.zeros(b, **i64)
+        self._source = torch.full((b,), -1, **i64)  # each episode's stage config (-1: none)
         self._n_humans = torch.zeros(b, **i64)
         self._replay = torch.zeros(b, dtype=torch.bool, device=self.device)
         self._last_output: TensorDictBase | None = None
@@ -479,33 +520,19 @@ class CASNEnv(EnvBase):
     def _start_episodes(self, seeds: torch.Tensor, env_ids: torch.Tensor) -> None:
         """Reset the world for ``env_ids`` ``[E]`` with ``seeds`` ``[E]`` (from the crowds
         of :meth:`reset_with_crowds` when it is the caller)."""
-        cur = self.curriculum
-        stage = torch.zeros_like(env_ids)
+        stage, source = torch.zeros_like(env_ids), torch.full_like(env_ids, -1)
         replay = torch.zeros_like(env_ids, dtype=torch.bool)
         crowds = self._pending_crowds
         if crowds is not None:
             self.world.reset_with_crowds(crowds, seeds, env_ids)
-        elif cur is None:
+        elif self.curriculum is None:
             self._prefetch(seeds, env_ids, self.seed_base, self._episode_counter)
             self.world.reset(seeds, env_ids)
         else:
-            counts, source, replay = cur.draw(seeds)
-            stage = torch.full_like(env_ids, cur.stage)
-            if not cur.has_config_overrides:
-                self.world.reset(seeds, env_ids, n_humans=counts)
-            else:
-                # One world reset per source stage, each starting from that stage's config
-                # (a loop over at most the number of stages, never over envs).
-                for s in source.unique().tolist():
-                    pick = source == s
-                    self.world.reset(
-                        seeds[pick],
-                        env_ids[pick],
-                        n_humans=counts[pick],
-                        config=self._stage_configs[s],
-                    )
+            stage, source, replay = _reset_from_curriculum(self, seeds, env_ids)
         # Out of place, so that no earlier output can see the new values.
         self._stage = self._stage.index_put((env_ids,), stage)
+        self._source = self._source.index_put((env_ids,), source)
         self._replay = self._replay.index_put((env_ids,), replay)
         self._n_humans = self._n_humans.index_put((env_ids,), self.world.active[env_ids].sum(1))
         self._terminated = self._terminated.index_put((env_ids,), torch.zeros_like(replay))
@@ -622,6 +649,13 @@ class CASNEnv(EnvBase):
             return HumanPolicyModule(self.world.human_policy, self.config, self.worker_group)
         policy = make_human_policy(policy, self.config)
         return HumanPolicyModule(policy, self.config, self.worker_group)
+
+    @property
+    def episode_layouts(self) -> list[str]:
+        """``[B]`` the layout each env's episode started in: its curriculum stage's (the
+        stage it drew from), else :attr:`config`'s."""
+        stages = self.curriculum.layouts(self.config.layout) if self.curriculum else ()
+        return [stages[s] if s >= 0 else self.config.layout for s in self._source.tolist()]
 
     @property
     def max_steps(self) -> int:

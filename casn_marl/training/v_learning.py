@@ -43,11 +43,10 @@ from torchrl.objectives import HardUpdate, LossModule
 
 from ..algorithms.sarl import TERMINAL_SCORES, CompiledValue, sarl_lookahead, sarl_value_target
 from ..checks import Bool, ConfigError, Float, OneOf, Positive, check
-from ..models import make_value_module, observation_keys
-from ..observations import extra_row_keys
+from ..models import make_value_module, network_keys
 from ..world import worker_row_dim
 from .base import MAX_BATCH, TrainConfig
-from .envs import extra_row_keys_of, make_env
+from .envs import make_env
 from .imitation import demonstrations_for, pretrain_value
 from .loop import Loop
 from .rundir import RunDir
@@ -262,10 +261,7 @@ class SARLValueLoss(LossModule):
     def __init__(self, value_network: TensorDictModuleBase, group: str = "robot"):
         super().__init__()
         self.convert_to_functional(value_network, "value_network", create_target_params=True)
-        # The network's own keys: the three of every world, and any extra row groups.
-        self.observation_keys = [k for k in value_network.in_keys if k[0] == group]
-        if not self.observation_keys:
-            self.observation_keys = observation_keys(group)
+        self.observation_keys = network_keys(group)  # the obstacle rows where observed
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass  # no value estimator: the targets are stored with the data
@@ -274,7 +270,7 @@ class SARLValueLoss(LossModule):
         """``tensordict [M]`` with the observation and the stored target ->
         ``loss_value`` (scalar)."""
         with self.value_network_params.to_module(self.value_network):
-            value = self.value_network(tensordict.select(*self.observation_keys))
+            value = self.value_network(tensordict.select(*self.observation_keys, strict=False))
         value = value.get(self.tensor_keys.value)
         target = tensordict.get(self.tensor_keys.value_target).reshape(value.shape)
         loss = torch.nn.functional.mse_loss(value, target)
@@ -374,8 +370,8 @@ class SARLMemory:
     def value_targets(self, transitions: TensorDictBase) -> torch.Tensor:
         """``[M, 1]`` TD targets of flat transitions ``[M]``, with the current target net."""
         nxt = transitions.get("next").get("robot").get("observation")
-        names = ("robot_state", "workers", "worker_mask", *extra_row_keys(nxt.keys()))
-        observation = {k: nxt.get(k) for k in names}
+        names = [k[-1] for k in network_keys()]  # the obstacle rows where observed
+        observation = {k: nxt.get(k) for k in names if k in nxt.keys()}
         terminal = transitions.get(("next", "robot", "terminated"))[..., 0]
         if self.timeout_target == "zero":
             terminal = terminal | transitions.get(("next", "truncated")).reshape(terminal.shape)
@@ -423,9 +419,7 @@ def train(cfg: ValueConfig, run: RunDir, state: dict | None = None, progress: bo
     t0 = time.time()
     torch.manual_seed(cfg.seed)
     env = make_env(cfg)
-    value = make_value_module(
-        worker_dim=worker_row_dim(env.config.observe_worker_type), extra=extra_row_keys_of(env)
-    )
+    value = make_value_module(worker_dim=worker_row_dim(env.config.observe_worker_type))
     value = value.to(env.device)
     policy = SARLLookaheadPolicy(
         env,

@@ -40,14 +40,11 @@ __all__ = [
     "observe_equipment",
 ]
 
-#: The per-step info entries of the equipment, each ``[B]``: whether the step violated a
-#: vehicle's zone, the smallest separation to a vehicle on such a step (else 0), and
-#: whether the robot hit a vehicle.
-EQUIPMENT_INFO_KEYS = (
-    "violation_equipment",
-    "violation_separation_equipment",
-    "collision_equipment",
-)
+#: The per-step info entries of the equipment's zone, each ``[B]``: whether the step
+#: violated a vehicle's zone, and the smallest separation to a vehicle on such a step
+#: (else 0). A hit is ``collision_equipment``, of the collision split
+#: (:func:`~casn_marl.world.rules.collision_split`).
+EQUIPMENT_INFO_KEYS = ("violation_equipment", "violation_separation_equipment")
 
 # The counter stream of the per-seed phases (casn_marl.rng; the layout streams are 11, 12).
 _S_EQUIPMENT = 21
@@ -269,9 +266,8 @@ def equipment_metrics(separation, active, config, collision, success, timeout) -
 
     Returns:
         ``violation_equipment`` (a vehicle closer than its zone on a step that did not end
-        in success, collision or timeout, as for workers), ``violation_separation_equipment``
-        (the smallest separation to a vehicle on such a step, else 0),
-        ``collision_equipment`` (the robot hit a vehicle; not on a timeout).
+        in success, collision or timeout, as for workers) and ``violation_separation_equipment``
+        (the smallest separation to a vehicle on such a step, else 0).
     """
     xp = namespace(separation)
     nearest = xp.amin_inf(xp.where(active, separation, float("inf")), 1)
@@ -280,7 +276,6 @@ def equipment_metrics(separation, active, config, collision, success, timeout) -
     return {
         "violation_equipment": violation,
         "violation_separation_equipment": xp.where(violation, nearest, 0.0),
-        "collision_equipment": (nearest < 0) & ~timeout,
     }
 
 

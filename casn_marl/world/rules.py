@@ -42,6 +42,7 @@ from .equipment import (
     has_equipment,
     observe_equipment,
 )
+from .obstacles import observe_obstacles, obstacle_separation
 from .state import WorldState
 
 __all__ = [
@@ -53,6 +54,8 @@ __all__ = [
     "worker_row_dim",
     "Tables",
     "Outcome",
+    "CollisionSplit",
+    "collision_split",
     "Transition",
     "step_outcomes",
     "robot_reward",
@@ -115,8 +118,41 @@ class Outcome(NamedTuple):
     success: torch.Tensor
 
 
+class CollisionSplit(NamedTuple):
+    """What a step's collision hit, each ``[...]`` bool (False on a timeout); the step's
+    ``collision`` is their OR. Keys ``collision_<name>`` of the infos and episodes."""
+
+    worker: torch.Tensor
+    equipment: torch.Tensor
+    obstacle: torch.Tensor
+
+
+def collision_split(
+    separation, obstacle_separation, outcome: Outcome, equipment=None
+) -> CollisionSplit:
+    """The :class:`CollisionSplit` of a step: a worker (``separation [..., N]``), a vehicle
+    (``equipment [..., Q]``, or None) or an obstacle segment (``obstacle_separation
+    [..., S]``, or None) closer than contact."""
+    xp = namespace(separation)
+    worker = xp.any(separation < 0, -1) & outcome.collision
+    if obstacle_separation is None:
+        obstacle = xp.zeros_like(worker)
+    else:
+        obstacle = xp.any(obstacle_separation < 0, -1) & outcome.collision
+    if equipment is None:
+        vehicle = xp.zeros_like(worker)
+    else:
+        vehicle = xp.any(equipment < 0, -1) & outcome.collision
+    return CollisionSplit(worker, vehicle, obstacle)
+
+
 def step_outcomes(
-    state: WorldState, separation, new_robot_position, config: CrowdConfig, equipment=None
+    state: WorldState,
+    separation,
+    new_robot_position,
+    config: CrowdConfig,
+    obstacle_separation=None,
+    equipment=None,
 ) -> Outcome:
     """CrowdNav's outcome of a step, with its precedence timeout > collision > success.
 
@@ -127,7 +163,11 @@ def step_outcomes(
         separation: ``[..., N]`` separations along the step (inf for inactive slots).
         new_robot_position: ``[..., 2]``.
         config: time limit and CrowdNav's timeout margin.
-        equipment: ``[..., Q]`` separations to the vehicles (a collision too), or None.
+        obstacle_separation: ``[..., S]`` the robot's separations from the obstacle
+            segments along the step (:func:`~casn_marl.world.obstacles.obstacle_separation`),
+            or None without obstacles.
+        equipment: ``[..., Q]`` the robot's separations from the moving equipment (a
+            collision too), or None without.
 
     Returns:
         An :class:`Outcome`, each entry with the broadcast leading dims ``[...]``.
@@ -135,7 +175,9 @@ def step_outcomes(
     xp = namespace(separation)
     timeout = state.time >= config.time_limit - config.timeout_margin - 1e-6
     collision = xp.any(separation < 0, -1) & ~timeout
-    if equipment is not None:
+    if obstacle_separation is not None:  # an obstacle hit is a collision too
+        collision = collision | (xp.any(obstacle_separation < 0, -1) & ~timeout)
+    if equipment is not None:  # so is a vehicle hit
         collision = collision | (xp.any(equipment < 0, -1) & ~timeout)
     timeout = xp.expand(timeout, collision.shape)
     distance = xp.norm(new_robot_position - state.robot_goal)
@@ -178,8 +220,7 @@ def robot_reward(
     violated = state.active & (separation < zone)
     penalty = xp.where(violated, factor * (separation - zone) * config.time_step, 0.0)
     if equipment is not None:
-        vehicles = equipment_penalty(state, equipment, config)
-        penalty = xp.cat([penalty, vehicles], -1)
+        penalty = xp.cat([penalty, equipment_penalty(state, equipment, config)], -1)
     if penalty.shape[-1] == 0:
         discomfort = xp.sum(penalty, -1)
     elif config.aggregation == "worst":
@@ -200,7 +241,10 @@ class Transition:
         outcome: the step's :class:`Outcome`.
         reward: ``[...]`` the robot's reward (eq. 4).
         next: the :class:`WorldState` after the step (workers' goals, radii, types and
-            slots unchanged; the vehicles moved by their velocities).
+            slots unchanged).
+        collisions: the :class:`CollisionSplit` of the outcome's collision.
+        obstacle_separation: ``[..., S]`` the robot's from the obstacle segments
+            (:func:`~casn_marl.world.obstacles.obstacle_separation`), None without.
         equipment_separation: ``[..., Q]`` the closest approach to each vehicle along the
             step (inf when inactive), or None in a world without equipment.
     """
@@ -209,6 +253,8 @@ class Transition:
     outcome: Outcome
     reward: torch.Tensor
     next: WorldState
+    collisions: CollisionSplit
+    obstacle_separation: torch.Tensor | None = None
     equipment_separation: torch.Tensor | None = None
 
 
@@ -254,8 +300,13 @@ def transition(
     )
     separation = namespace(separation).where(state.active, separation, float("inf"))
     new_robot_position = state.robot_position + robot_velocity * dt
+    obstacle_sep = None
+    if state.obstacles is not None:  # the world's obstacles (none in the open world)
+        obstacle_sep = obstacle_separation(
+            state.robot_position, robot_velocity, state.robot_radius, state.obstacles, dt
+        )
     equipment = equipment_separation(state, robot_velocity, dt) if has_equipment(state) else None
-    outcome = step_outcomes(state, separation, new_robot_position, config, equipment)
+    outcome = step_outcomes(state, separation, new_robot_position, config, obstacle_sep, equipment)
     reward = robot_reward(
         state, separation, outcome, config, reward_zones, discomfort_factor, equipment
     )
@@ -281,8 +332,10 @@ def transition(
         equipment_velocity=state.equipment_velocity,
         equipment_radius=state.equipment_radius,
         equipment_active=state.equipment_active,
+        obstacles=state.obstacles,
     )
-    return Transition(separation, outcome, reward, next_state, equipment)
+    collisions = collision_split(separation, obstacle_sep, outcome, equipment)
+    return Transition(separation, outcome, reward, next_state, collisions, obstacle_sep, equipment)
 
 
 def observe_robot(state: WorldState, zones, config: CrowdConfig) -> dict[str, torch.Tensor]:
@@ -298,9 +351,10 @@ def observe_robot(state: WorldState, zones, config: CrowdConfig) -> dict[str, to
         ``robot_state [..., 6]``: distance to goal, v_pref, heading (unicycle, else 0),
         radius, vx, vy; ``workers [..., N, k]``: relative px, py, vx, vy, radius, distance,
         radius sum, then (``observe_worker_type``) type one-hot and zone, zero rows for
-        inactive slots; ``worker_mask [..., N]`` bool; and, in a world with equipment
-        only, its rows ``equipment [..., Q, k]`` and ``equipment_mask [..., Q]``
-        (:func:`~casn_marl.world.equipment.observe_equipment`).
+        inactive slots; ``worker_mask [..., N]`` bool. In a world with obstacles
+        (``state.obstacles``) also ``obstacles [..., K, k]`` + ``obstacle_mask [..., K]``
+        (the K nearest segments as rows of the same columns) and/or ``lidar [..., L]``,
+        per ``config.robot_obstacle_view`` (:mod:`casn_marl.world.obstacles`).
     """
     xp = namespace(state.position)
     robot_position, robot_radius = state.robot_position, state.robot_radius
@@ -340,10 +394,13 @@ def observe_robot(state: WorldState, zones, config: CrowdConfig) -> dict[str, to
     workers = xp.cat([xp.expand(col, (*lead, col.shape[-1])) for col in columns], -1)
     mask = xp.expand(state.active, workers.shape[:-1])
     workers = xp.where(mask[..., None], workers, 0.0)
-    obs = {"robot_state": robot_state, "workers": workers, "worker_mask": xp.copy(mask)}
-    if has_equipment(state):
-        obs.update(observe_equipment(state, config))
-    return obs
+    out = {"robot_state": robot_state, "workers": workers, "worker_mask": xp.copy(mask)}
+    if state.obstacles is not None:  # a site: the obstacles, in the same frame
+        k = worker_row_dim(config.observe_worker_type)
+        out.update(observe_obstacles(state, rot, c, s, config, k))
+    if has_equipment(state):  # a site with vehicles: their rows, in the same frame
+        out.update(observe_equipment(state, config))
+    return out
 
 
 def _type_table(zones):
@@ -472,7 +529,6 @@ def world_step(
         metrics.update(
             violation_equipment=xp.zeros_like(collision),
             violation_separation_equipment=xp.zeros_like(step.reward),
-            collision_equipment=xp.zeros_like(collision),
         )
     return step, metrics
 

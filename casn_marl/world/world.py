@@ -11,6 +11,7 @@ Environments that finished stay frozen until they are reset.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import torch
@@ -18,7 +19,7 @@ import torch
 from ..actions import action_table
 from ..arrays import TORCH
 from ..checks import check_device
-from ..config import CrowdConfig
+from ..config import CrowdConfig, layout_spec
 from ..geometry import separation_along_step
 from ..humans import CROWD_STATE_TENSORS, CrowdState, make_human_policy
 from ..metrics import EQUIPMENT_EPISODE_KEYS, EpisodeAccumulator
@@ -26,8 +27,10 @@ from ..scenarios import layout_robot_start, sample_crowd
 from .bank import STATELESS_POLICIES, CrowdBank, banks_trajectories
 from .equipment import EQUIPMENT_INFO_KEYS, equipment_motion, equipment_slots, place_equipment
 from .memo import TensorMemo
+from .obstacles import WorldObstacles
 from .plans import PLAN_FIELDS, plan_width_of, write_plans
 from .rules import (
+    CollisionSplit,
     Tables,
     advance_waypoints,
     candidate_velocities,
@@ -49,7 +52,11 @@ from .state import (
     WorldState,
 )
 
-__all__ = ["CrowdWorld", "StepResult"]
+__all__ = ["CrowdWorld", "StepResult", "OBSTACLE_LAYOUT_KEY"]
+
+#: The ``state_dict`` key of each env's layout (a row of the world's obstacle table),
+#: present only in a world with obstacles.
+OBSTACLE_LAYOUT_KEY = "obstacle_layout"
 
 # What a step moves, in the envs that are live.
 _MOVED = ("robot_position", "robot_velocity", "robot_heading", "position", "velocity", "time")
@@ -67,8 +74,9 @@ class StepResult:
         separation: ``[B, N]`` per-worker separation along the step (inf when inactive).
         info: per-step metrics: ``min_separation [B]``, ``violation [B, 3]``,
             ``violation_separation [B, 3]``, ``event [B]``, ``collision``, ``success``,
-            ``timeout`` ``[B]``, and the equipment's ``violation_equipment``,
-            ``violation_separation_equipment``, ``collision_equipment`` ``[B]``
+            ``timeout`` ``[B]``, the collision split ``collision_worker / _equipment /
+            _obstacle`` and the equipment zone's ``violation_equipment``,
+            ``violation_separation_equipment`` ``[B]``
             (:data:`~casn_marl.world.equipment.EQUIPMENT_INFO_KEYS`).
         episode: per-episode entries (:data:`~casn_marl.metrics.EPISODE_KEYS`, and with
             equipment :data:`~casn_marl.metrics.EQUIPMENT_EPISODE_KEYS`) as of this step;
@@ -144,6 +152,35 @@ def _worker_counts(n_humans, env_ids, config, max_humans: int):
     return n_humans
 
 
+def collision_keys(collisions: CollisionSplit) -> dict:
+    """The step info and episode entries ``collision_worker / _equipment / _obstacle``."""
+    return {f"collision_{k}": v for k, v in zip(CollisionSplit._fields, collisions, strict=True)}
+
+
+def _world_obstacles(config, layouts, batch_size: int, dtype, device):
+    """The :class:`~casn_marl.world.obstacles.WorldObstacles` of a world whose layouts
+    (``config.layout`` first, then ``layouts``) have obstacles, else None."""
+    if isinstance(layouts, str | bytes) or not isinstance(layouts, Sequence):
+        raise ValueError(f"layouts: expected a list of layout names or paths, got {layouts!r}")
+    names = [config.layout]
+    for i, spec in enumerate(layouts):
+        try:
+            names.append(layout_spec(f"layouts[{i}]", spec))
+        except ValueError as exc:
+            raise ValueError(f"layouts[{i}]: {exc}") from None
+    if not WorldObstacles.any_obstacles(names):
+        return None
+    return WorldObstacles(names, batch_size, dtype, device)
+
+
+def _obstacles_for(world, config):
+    """``world.obstacles``, created when a reset's ``config`` first brings obstacles."""
+    if world.obstacles is None and config.layout != world.config.layout:
+        b, dtype, device = world.batch_size, world.dtype, world.device
+        return _world_obstacles(world.config, [config.layout], b, dtype, device)
+    return world.obstacles
+
+
 def _worker_info(workers) -> dict:
     """The :class:`StepResult` ``worker_info`` of a :class:`~casn_marl.world.rules.WorkerStep`."""
     names = ("at_goal", "arrived", "collision_worker", "collision_robot")
@@ -160,6 +197,9 @@ class CrowdWorld:
         dtype: floating dtype of the world.
         human_policy: a registered name, a :class:`~casn_marl.humans.HumanPolicy`, a
             callable, a TensorDict module, or None (all worker actions explicit).
+        layouts: other layouts a reset's ``config`` (a stage) may bring; where any has
+            obstacles, each env keeps its own (:attr:`obstacles`). Views, whose specs
+            are fixed, give them all here (a later one adds observation parts).
 
     The state tensors are public attributes, one per field of
     :class:`~casn_marl.world.state.CrowdWorldState`: ``robot_position [B, 2]``,
@@ -170,6 +210,7 @@ class CrowdWorld:
     ``waypoint_count/waypoint_index [B, N]``, ``waypoint_loop [B, N]``
     (:mod:`casn_marl.world.plans`). The constant tables are ``zones``,
     ``reward_zones``, ``discomfort_factor`` and ``actions`` (:class:`~casn_marl.world.rules.Tables`).
+    ``obstacles``: the envs' :class:`~casn_marl.world.obstacles.WorldObstacles` (or None).
     """
 
     #: Whether :meth:`step` runs on numpy views: never here; see
@@ -184,6 +225,7 @@ class CrowdWorld:
         device="cpu",
         dtype=torch.float32,
         human_policy="orca",
+        layouts=(),
         **overrides,
     ):
         if config is None:
@@ -223,6 +265,7 @@ class CrowdWorld:
         # The policy's answer, reused until the state changes (see policy_actions).
         self._policy_memo = TensorMemo(guard_result=True)
         self._worker_tables = TensorMemo()  # see worker_observation
+        self.obstacles = _world_obstacles(config, layouts, batch_size, dtype, self.device)
 
     # -- reset ------------------------------------------------------------------------------
     def reset(self, seeds, env_ids=None, n_humans=None, *, config: CrowdConfig | None = None):
@@ -295,6 +338,9 @@ class CrowdWorld:
         self.needs_reset[env_ids] = False
         self.seed[env_ids] = seeds
         self.episodes.reset(env_ids)
+        self.obstacles = _obstacles_for(self, cfg)
+        if self.obstacles is not None:  # each env its episode's layout's obstacles
+            self.obstacles.write(env_ids, cfg.layout)
         if self.bank is not None:
             self._bank_chunk[env_ids], self._bank_row[env_ids] = banked
             self._bank_ids = set(self._bank_chunk.unique().tolist()) - {-1}
@@ -351,6 +397,8 @@ class CrowdWorld:
         if self.equipment_radius.shape[1] == 0:
             for k in EQUIPMENT_STATE_KEYS:
                 del state[k]
+        if self.obstacles is not None:  # each env's layout, a row of the obstacle table
+            state[OBSTACLE_LAYOUT_KEY] = self.obstacles.index.clone()
         return state
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
@@ -379,10 +427,14 @@ class CrowdWorld:
             if not isinstance(new, torch.Tensor) or list(new.shape) != need:
                 shape = list(new.shape) if isinstance(new, torch.Tensor) else type(new).__name__
                 raise ValueError(f"state_dict: {key} has shape {shape}, this world needs {need}")
+        if self.obstacles is not None:  # checked before anything is written
+            layout_index = self.obstacles.checked_index(state.get(OBSTACLE_LAYOUT_KEY))
         for key, name, owner in owners:
             cur = getattr(owner, name)
             setattr(owner, name, state[key].to(device=cur.device, dtype=cur.dtype).clone())
         self._plans = bool(self.waypoint_count.any())
+        if self.obstacles is not None:
+            self.obstacles.load_index(layout_index)
         self._bank_chunk.fill_(-1)  # restored episodes move by the live policy
         self._bank_ids = set()
         if self.human_policy is not None:
@@ -401,7 +453,8 @@ class CrowdWorld:
         dims: references to the tensors (``xp``: torch only; see
         :class:`~casn_marl.world.host.HostCrowdWorld` for numpy views)."""
         _check_torch(xp)
-        return WorldState(*map(self.__getattribute__, WORLD_STATE_FIELDS))
+        obstacles = self.obstacles and self.obstacles.view()  # None without obstacles
+        return WorldState(*map(self.__getattribute__, WORLD_STATE_FIELDS), obstacles=obstacles)
 
     def crowd_state(self) -> CrowdState:
         """The :class:`~casn_marl.humans.CrowdState` human policies read."""
@@ -410,6 +463,7 @@ class CrowdWorld:
             robot_visible=self.config.humans_see_robot,
             time_step=self.config.time_step,
             config=self.config,
+            **({} if self.obstacles is None else self.obstacles.crowd_fields()),
         )
 
     def separation_now(self, env_ids: torch.Tensor | None = None) -> torch.Tensor:
@@ -463,6 +517,7 @@ class CrowdWorld:
         if type(self.human_policy) not in STATELESS_POLICIES:
             return self._call_policy()
         inputs = [getattr(self, k) for k in CROWD_STATE_TENSORS]
+        inputs += [] if self.obstacles is None else [self.obstacles.index]  # each env's layout
         return self._policy_memo.get(inputs, self._call_policy, (self.human_policy, self.config))
 
     def _call_policy(self) -> torch.Tensor:
@@ -533,7 +588,10 @@ class CrowdWorld:
         out = torch.zeros_like(self.velocity)
         if rows.numel():
             state = self.crowd_state()
-            sub = replace(state, **{k: getattr(state, k)[rows] for k in CROWD_STATE_TENSORS})
+            sub = {k: getattr(state, k)[rows] for k in CROWD_STATE_TENSORS}
+            if self.obstacles is not None:
+                sub["obstacles"], sub["polygons"] = self.obstacles.rows(rows)
+            sub = replace(state, **sub)
             out[rows] = self.human_policy(sub).to(dtype=self.dtype, device=self.device)
         return out
 
@@ -567,9 +625,11 @@ class CrowdWorld:
         before = self.state()
         step, metrics = world_step(before, robot_action, command, self.tables, self.config)
         timeout, collision, success = step.outcome
+        collisions = step.collisions
         reward = step.reward
         if not all_live:  # finished envs stay frozen until reset, and report nothing
             collision, success, timeout = collision & live, success & live, timeout & live
+            collisions = CollisionSplit(*(c & live for c in collisions))
             reward = torch.where(live, reward, 0.0)
         for k in _MOVED:
             new = getattr(step.next, k)
@@ -594,23 +654,26 @@ class CrowdWorld:
         terminated, truncated = ended(
             self.reached, self.active, collision, success, timeout, live, self.config
         )
-        info, episode = self._account(reward, metrics, collision, success, truncated, live)
+        info, episode = self._account(
+            reward, metrics, collision, success, truncated, live, collisions
+        )
         self.done = self.done | terminated | truncated
         return StepResult(
             reward, workers.reward, terminated, truncated, step.separation, info, episode, live,
             self.reached & self.active, _worker_info(workers),
         )  # fmt: skip
 
-    def _account(self, reward, metrics, collision, success, timeout, live) -> tuple[dict, dict]:
-        """Add a step to the episode sums: ``(info, episode)`` of :class:`StepResult`."""
+    def _account(
+        self, reward, metrics, collision, success, timeout, live, collisions
+    ) -> tuple[dict, dict]:
+        """Add a step to the episode sums: ``(info, episode)`` of :class:`StepResult`
+        (``collisions``: the step's :class:`~casn_marl.world.rules.CollisionSplit`)."""
         self.episodes.add(reward, metrics, live)
-        info = dict(metrics, collision=collision, success=success, timeout=timeout)
-        for k in EQUIPMENT_INFO_KEYS:  # after the outcome flags (STEP_INFO_KEYS' order)
+        split, dt = collision_keys(collisions), self.config.time_step
+        info = dict(metrics, collision=collision, success=success, timeout=timeout, **split)
+        for k in EQUIPMENT_INFO_KEYS:  # after the collision split (STEP_INFO_KEYS' order)
             info[k] = info.pop(k)
-        info["collision_equipment"] = info["collision_equipment"] & live
-        episode = self.episodes.episode(
-            success, collision, timeout, self.config.time_step, info["collision_equipment"]
-        )
+        episode = self.episodes.episode(success, collision, timeout, dt, split)
         if self.equipment_radius.shape[1] == 0:  # its sums only where there is equipment
             for k in EQUIPMENT_EPISODE_KEYS:
                 del episode[k]

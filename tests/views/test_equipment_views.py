@@ -9,7 +9,7 @@ import torch
 
 from casn_marl import parallel_env
 from casn_marl.metrics import EQUIPMENT_EPISODE_KEYS, STEP_INFO_KEYS
-from casn_marl.observations import extra_row_keys, join_rows, robot_flat_dim
+from casn_marl.observations import robot_flat_dim
 from casn_marl.world.equipment import EQUIPMENT_INFO_KEYS
 
 
@@ -27,7 +27,8 @@ def test_casn_env_specs_state_the_equipment_rows(mode):
         assert obs["equipment"].shape == (2, 3, 1, 2, 11)
         assert obs["equipment_mask"].all()
     else:
-        assert obs.shape[-1] == robot_flat_dim(env.config) == 6 + (env.config.max_humans + 2) * 12
+        with_vehicles = robot_flat_dim(env.config, True, 2)
+        assert obs.shape[-1] == with_vehicles == robot_flat_dim(env.config, True) + 2 * 12
     for key in EQUIPMENT_INFO_KEYS:
         assert td["next", "robot", "info", key].shape == (2, 3, 1)
     for key in EQUIPMENT_EPISODE_KEYS:
@@ -61,26 +62,25 @@ def test_pettingzoo_spaces_hold_the_equipment_rows_and_infos(mode):
 def test_sarl_networks_pool_the_equipment_rows_with_the_workers():
     from casn_marl import CrowdWorld
     from casn_marl.algorithms.sarl import evaluate_value, sarl_lookahead
-    from casn_marl.models import SARLValueNet, make_value_module
+    from casn_marl.models import SARLValueNet, make_value_module, merge_rows, network_keys
 
     world = CrowdWorld(batch_size=2, n_humans=4, layout="site")
     world.reset(torch.tensor([0, 1]))
     obs = world.robot_observation()
-    assert extra_row_keys(obs) == ("equipment", "equipment_mask")
-    rows, mask = join_rows(
-        obs["workers"], obs["worker_mask"], obs["equipment"], obs["equipment_mask"]
-    )
-    assert rows.shape == (2, 4 + 2, 11) and mask[:, 4:].all()
+    assert ("robot", "observation", "equipment_mask") in network_keys()
+    args = [obs[k[-1]] for k in network_keys()]  # every row group of the site
+    rows, mask = merge_rows(*args[1:])
+    k = obs["workers"].shape[-1]
+    assert rows.shape == (2, 4 + obs["obstacles"].shape[1] + 2, k) and mask[:, -2:].all()
     torch.manual_seed(0)
     net = SARLValueNet()
-    with_rows = evaluate_value(net, obs)
-    module = make_value_module(net, extra=extra_row_keys(obs))
-    torch.testing.assert_close(evaluate_value(module, obs), with_rows)
-    # the same as the workers' rows with the vehicles' appended
-    torch.testing.assert_close(with_rows, net(obs["robot_state"], rows, mask).squeeze(-1))
-    assert not torch.allclose(
-        with_rows, net(obs["robot_state"], obs["workers"], obs["worker_mask"]).squeeze(-1)
-    )
+    value = evaluate_value(net, obs)
+    torch.testing.assert_close(evaluate_value(make_value_module(net), obs), value)
+    # the vehicles' rows are pooled: moving them changes the value
+    moved = dict(obs, equipment=obs["equipment"] + 1.0)
+    assert not torch.allclose(evaluate_value(net, moved), value)
+    without = {k: v for k, v in obs.items() if not k.startswith("equipment")}
+    assert not torch.allclose(evaluate_value(net, without), value)
     # the lookahead scores the vehicles' zone in its reward
     result = sarl_lookahead(world, net)
     assert result.action.shape == (2,)
