@@ -1,0 +1,91 @@
+"""The construction-site table of docs/results.md: robot policies on every site layout.
+
+Each policy plays ``--cases`` test cases per layout at ``--n-humans`` workers, in
+``--blocks`` disjoint blocks of seeds (block ``k`` starts at ``1000 + k * 100_000``), and
+the table gives each figure's mean over the blocks with their lowest and highest value:
+
+    python benchmarks/sites_table.py --policies orca pretrained:casn-trpo pretrained:casn-site \
+        --layouts corridor room site --cases 500 --blocks 3 --out runs/sites_table
+
+It writes ``sites_table.md`` and ``sites_table.json`` under ``--out`` and prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import torch
+
+from casn_marl.compare import seed_summary
+from casn_marl.evaluation import evaluate_policy
+
+# (summary key, column title, digits)
+COLUMNS = (
+    ("success_rate", "success", 3),
+    ("collision_rate_worker", "coll. workers", 3),
+    ("collision_rate_equipment", "coll. equipment", 3),
+    ("collision_rate_obstacle", "coll. obstacles", 3),
+    ("timeout_rate", "timeout", 3),
+    ("avg_duration_s", "duration (s)", 2),
+    ("violation_freq_small", "viol. small", 3),
+    ("violation_freq_medium", "viol. medium", 3),
+    ("violation_freq_large", "viol. large", 3),
+    ("violation_freq_equipment", "viol. equipment", 3),
+)
+
+
+def _cell(summary: dict, key: str, digits: int) -> str:
+    value = summary.get(key)
+    if value is None:
+        return "–"
+    lo, hi = summary.get("seed_range", {}).get(key, (value, value))
+    if summary.get("seeds", 1) == 1 or lo == hi:
+        return f"{value:.{digits}f}"
+    return f"{value:.{digits}f} ({lo:.{digits}f}–{hi:.{digits}f})"
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--policies", nargs="+", default=["orca", "pretrained:casn-trpo"])
+    parser.add_argument("--layouts", nargs="+", default=["corridor", "room", "site"])
+    parser.add_argument("--n-humans", type=int, default=10)
+    parser.add_argument("--cases", type=int, default=500)
+    parser.add_argument("--blocks", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", type=Path, default=Path("runs/sites_table"))
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+
+    results: dict = {}
+    header = "| layout | policy | " + " | ".join(t for _, t, _ in COLUMNS) + " |"
+    lines = [header, "|" + "---|" * (len(COLUMNS) + 2)]
+    for layout in args.layouts:
+        for spec in args.policies:
+            t0 = time.process_time()
+            blocks = [
+                evaluate_policy(
+                    spec, args.n_humans, args.cases, first_seed=1000 + k * 100_000, layout=layout
+                )[1]
+                for k in range(args.blocks)
+            ]
+            summary = seed_summary(blocks)
+            summary["cpu_s"] = time.process_time() - t0
+            results.setdefault(layout, {})[spec] = {"mean": summary, "blocks": blocks}
+            cells = " | ".join(_cell(summary, k, d) for k, _, d in COLUMNS)
+            lines.append(f"| {layout} | `{spec}` | {cells} |")
+            print(lines[-1], f"({summary['cpu_s']:.0f} s CPU)", flush=True)
+    table = "\n".join(lines)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "sites_table.md").write_text(
+        f"{args.cases} test cases per layout and block, {args.blocks} blocks, "
+        f"{args.n_humans} workers; mean (lowest–highest block)\n\n{table}\n"
+    )
+    (args.out / "sites_table.json").write_text(json.dumps(results, indent=1, default=str))
+    print(table)
+
+
+if __name__ == "__main__":
+    main()
