@@ -80,13 +80,16 @@ def _layout(config):
     return load_layout(config.layout)
 
 
-def equipment_slots(config) -> tuple[int, int]:
-    """``(Q, L)``: the vehicles of ``config``'s layout and their most route legs (0, 0
-    without equipment)."""
-    layout = _layout(config)
-    if layout is None or not layout.equipment:
-        return 0, 0
-    return len(layout.equipment), max(len(e.route) for e in layout.equipment)
+def equipment_slots(config, layouts=()) -> tuple[int, int]:
+    """``(Q, L)``: the most vehicles of ``config``'s layout and of ``layouts`` (names or
+    paths a reset may bring), and their most route legs (0, 0 without equipment)."""
+    from ..layouts import load_layout  # late: the layouts read TOML files
+
+    vehicles = [() if name == "open" else load_layout(name).equipment
+                for name in (config.layout, *layouts)]  # fmt: skip
+    q = max(len(v) for v in vehicles)
+    legs = max([len(e.route) for v in vehicles for e in v] + [0])
+    return (q, legs) if q else (0, 0)
 
 
 def equipment_tensors(config, dtype, device) -> EquipmentTensors:
@@ -158,7 +161,8 @@ def place_equipment(world, env_ids: torch.Tensor, seeds: torch.Tensor, config) -
     if q > q_max or w > w_max:
         raise ValueError(
             f"config: layout {config.layout!r} has {q} vehicles with up to {w} route points; "
-            f"this world has {q_max} equipment slots of {w_max} points"
+            f"this world has {q_max} equipment slots of {w_max} points (give the layouts "
+            "its resets may bring as CrowdWorld(layouts=...))"
         )
     if q_max == 0:
         return

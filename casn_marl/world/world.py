@@ -198,8 +198,10 @@ class CrowdWorld:
         human_policy: a registered name, a :class:`~casn_marl.humans.HumanPolicy`, a
             callable, a TensorDict module, or None (all worker actions explicit).
         layouts: other layouts a reset's ``config`` (a stage) may bring; where any has
-            obstacles, each env keeps its own (:attr:`obstacles`). Views, whose specs
-            are fixed, give them all here (a later one adds observation parts).
+            obstacles, each env keeps its own (:attr:`obstacles`), and the world has as
+            many equipment slots as the one with the most vehicles. Views, whose specs
+            are fixed, give them all here (a later one adds observation parts; one with
+            more vehicles than the world has slots is refused at its reset).
 
     The state tensors are public attributes, one per field of
     :class:`~casn_marl.world.state.CrowdWorldState`: ``robot_position [B, 2]``,
@@ -247,8 +249,10 @@ class CrowdWorld:
         )
         self.discomfort_factor = torch.tensor(config.discomfort_factor, **f)
         self.actions = action_table(config.kinematics, config.robot_v_pref, **f)
+        self.obstacles = _world_obstacles(config, layouts, batch_size, dtype, self.device)
+        equipment = equipment_slots(config, layouts)  # the most vehicles of any layout
         initial = CrowdWorldState.allocate(
-            batch_size, config, dtype, self.device, plan_width_of(config), equipment_slots(config)
+            batch_size, config, dtype, self.device, plan_width_of(config), equipment
         )
         for k in STATE_FIELDS:
             setattr(self, k, getattr(initial, k))
@@ -265,7 +269,6 @@ class CrowdWorld:
         # The policy's answer, reused until the state changes (see policy_actions).
         self._policy_memo = TensorMemo(guard_result=True)
         self._worker_tables = TensorMemo()  # see worker_observation
-        self.obstacles = _world_obstacles(config, layouts, batch_size, dtype, self.device)
 
     # -- reset ------------------------------------------------------------------------------
     def reset(self, seeds, env_ids=None, n_humans=None, *, config: CrowdConfig | None = None):

@@ -390,6 +390,13 @@ def test_a_layout_with_more_vehicles_than_the_world_is_refused(tmp_path):
     world = CrowdWorld(batch_size=1, n_humans=5, layout="corridor")
     with pytest.raises(ValueError, match="equipment slots"):
         world.reset(torch.tensor([0]), config=world.config.replace(layout="site"))
+    # a world told the layouts its resets bring has the slots of the one with the most
+    world = CrowdWorld(batch_size=1, n_humans=5, layout="corridor", layouts=["site"])
+    assert world.equipment_radius.shape == (1, 2)
+    world.reset(torch.tensor([0]))
+    assert not bool(world.equipment_active.any())
+    world.reset(torch.tensor([0]), config=world.config.replace(layout="site"))
+    assert bool(world.equipment_active.all())
     # fewer is fine: the spare slots are inactive
     one = _site_file(tmp_path, {"radius": 0.4, "speed": 0.5, "route": [[-3, 2], [3, 2]]})
     two = Path(one).with_name("two.toml")
