@@ -112,12 +112,12 @@ STEP_INFO_KEYS = (
     "violation",
     "violation_separation",
     "event",
+    "violation_equipment",
+    "violation_separation_equipment",
     "collision",
     "success",
     "timeout",
     *COLLISION_KEYS,
-    "violation_equipment",
-    "violation_separation_equipment",
 )
 #: Entries with one column per work zone, ``[..., 3]`` (small, medium, large).
 ZONE_KEYS = ("violation", "violation_separation", "violation_steps", "violation_separation_sum")
@@ -183,12 +183,12 @@ def start_metrics(separation: torch.Tensor) -> dict[str, torch.Tensor]:
         "violation": torch.zeros(e, 3, dtype=torch.bool, device=separation.device),
         "violation_separation": separation.new_zeros(e, 3),
         "event": torch.full((e,), int(Event.NONE), dtype=torch.int64, device=separation.device),
+        "violation_equipment": no.clone(),
+        "violation_separation_equipment": separation.new_zeros(e),
         "collision": no,
         "success": no.clone(),
         "timeout": no.clone(),
         **{k: no.clone() for k in COLLISION_KEYS},
-        "violation_equipment": no.clone(),
-        "violation_separation_equipment": separation.new_zeros(e),
     }
 
 
@@ -210,9 +210,13 @@ class EpisodeAccumulator:
         batch_size: B.
         device, dtype: of the float sums.
         discount_per_step: ``gamma ** (dt * v_pref)``, CrowdNav's per-step discount.
+        equipment: a world with moving equipment (its episodes give its zone's sums).
     """
 
-    def __init__(self, batch_size: int, device, dtype, discount_per_step: float):
+    def __init__(
+        self, batch_size: int, device, dtype, discount_per_step: float, equipment: bool = False
+    ):
+        self.equipment = equipment  # whether episode() gives the EQUIPMENT_EPISODE_KEYS
         self.discount_per_step = discount_per_step
         z = lambda *s, dt=dtype: torch.zeros(batch_size, *s, dtype=dt, device=device)
         self.steps = z(dt=torch.int64)
@@ -263,7 +267,7 @@ class EpisodeAccumulator:
     def episode(self, success, collision, timeout, time_step: float, split: Mapping) -> dict:
         """The per-episode entries (``EPISODE_KEYS``) for all B envs as of now, in the
         array type of ``success`` (``split``: the :data:`COLLISION_KEYS` of the step), and
-        the :data:`EQUIPMENT_EPISODE_KEYS` (a world without equipment drops them)."""
+        with ``equipment`` the :data:`EQUIPMENT_EPISODE_KEYS`."""
         xp = namespace(success)
         s = self.sums(xp)
         return {
@@ -276,8 +280,7 @@ class EpisodeAccumulator:
             "violation_separation_sum": xp.copy(s["violation_separation_sum"]),
             "discounted_return": xp.copy(s["discounted_return"]),
             **{k: xp.copy(split[k]) for k in COLLISION_KEYS},
-            "violation_steps_equipment": xp.copy(s["violation_steps_equipment"]),
-            "violation_separation_sum_equipment": xp.copy(s["violation_separation_sum_equipment"]),
+            **{k: xp.copy(s[k]) for k in (EQUIPMENT_EPISODE_KEYS if self.equipment else ())},
         }
 
 

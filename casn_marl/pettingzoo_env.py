@@ -549,12 +549,12 @@ class CASNParallelEnv(ParallelEnv):
         for z, zone in enumerate(ZONE_NAMES):
             common[f"violation_separation_{zone}"] = violation_separation[z]
         common["event"] = count(host(info["event"]))
-        for key in ("collision", "success", "timeout", *COLLISION_KEYS):
-            common[key] = flag(host(info[key]))
         common["violation_equipment"] = flag(host(info["violation_equipment"]))
         common["violation_separation_equipment"] = real(
             host(info["violation_separation_equipment"])
         )
+        for key in ("collision", "success", "timeout", *COLLISION_KEYS):
+            common[key] = flag(host(info[key]))
         per_worker = host(separation).astype(real)
         infos = {ROBOT: common} if ROBOT in names else {}
         for name in names:

@@ -181,12 +181,12 @@ def key_table(env) -> tuple[list[Entry], dict[tuple[str, ...], tuple[int, ...]]]
         "violation": metric_flag(*one, 3),
         "violation_separation": metric_real(*one, 3),
         "event": metric_int(*one),
+        "violation_equipment": metric_flag(*one),
+        "violation_separation_equipment": metric_real(*one),
         "collision": metric_flag(*one),
         "success": metric_flag(*one),
         "timeout": metric_flag(*one),
         **{key: metric_flag(*one) for key in COLLISION_KEYS},
-        "violation_equipment": metric_flag(*one),
-        "violation_separation_equipment": metric_real(*one),
     }
     assert tuple(info_specs) == STEP_INFO_KEYS
     worker_info = dict(info_specs) if m is not None else None

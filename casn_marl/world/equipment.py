@@ -18,6 +18,7 @@ tensors or numpy arrays (:mod:`casn_marl.arrays`); the motion and the reset are 
 
 from __future__ import annotations
 
+from dataclasses import fields
 from typing import NamedTuple
 
 import torch
@@ -25,6 +26,7 @@ import torch
 from ..arrays import namespace
 from ..geometry import separation_along_step
 from ..rng import uniform
+from .state import EQUIPMENT_STATE_KEYS
 
 __all__ = [
     "EQUIPMENT_INFO_KEYS",
@@ -33,8 +35,10 @@ __all__ = [
     "equipment_tensors",
     "equipment_phase",
     "place_equipment",
+    "advance_equipment",
     "equipment_motion",
     "equipment_separation",
+    "equipment_moved",
     "equipment_penalty",
     "equipment_metrics",
     "observe_equipment",
@@ -152,18 +156,18 @@ def place_equipment(world, env_ids: torch.Tensor, seeds: torch.Tensor, config) -
     """Write the vehicles of ``config``'s layout into the envs ``env_ids [E]`` of
     ``world`` (at time 0, phases by ``seeds [E]``); slots past them are inactive.
 
-    Raises:
-        ValueError: the layout has more vehicles, or longer routes, than the world's slots.
+    A layout with more vehicles (or longer routes) than the world has slots widens every
+    env's equipment fields (the others' spare slots inactive): the robot's observation
+    then gains rows, so views, whose specs are fixed, give the world every layout at
+    construction (``CrowdWorld(layouts=...)``).
     """
-    q_max, w_max = world.equipment_leg_arc.shape[1:]
     t = equipment_tensors(config, world.dtype, world.device)
     q, w = t.leg_arc.shape
+    q_max, w_max = world.equipment_leg_arc.shape[1:]
     if q > q_max or w > w_max:
-        raise ValueError(
-            f"config: layout {config.layout!r} has {q} vehicles with up to {w} route points; "
-            f"this world has {q_max} equipment slots of {w_max} points (give the layouts "
-            "its resets may bring as CrowdWorld(layouts=...))"
-        )
+        _widen(world, max(q, q_max), max(w, w_max))
+        q_max = max(q, q_max)
+    world.episodes.equipment = q_max > 0  # with slots, its episodes give the zone's sums
     if q_max == 0:
         return
     rows = env_ids[:, None]
@@ -188,6 +192,51 @@ def place_equipment(world, env_ids: torch.Tensor, seeds: torch.Tensor, config) -
     position, velocity = equipment_motion(world, world.time[env_ids], env_ids)
     world.equipment_position[env_ids] = position
     world.equipment_velocity[env_ids] = velocity
+
+
+def without_absent(world, entries: dict, keys) -> dict:
+    """``entries`` (a ``state_dict`` or a step's episode entries) without the equipment's
+    ``keys`` in a world without equipment slots, whose entries keep their older set."""
+    if world.equipment_radius.shape[1] == 0:
+        for k in keys:
+            entries.pop(k, None)
+    return entries
+
+
+def with_absent(world, state, owners):
+    """``state`` (a ``state_dict`` being loaded) with the equipment's entries that one
+    saved before the equipment lacks, at zeros, in a world without equipment slots;
+    ``owners``: ``(key, name, owner)`` of every entry."""
+    if world.equipment_radius.shape[1]:
+        return state
+    missing = {
+        key: torch.zeros_like(getattr(owner, name))
+        for key, name, owner in owners
+        if key in EQUIPMENT_STATE_KEYS and key not in state
+    }
+    return {**state, **missing} if missing else state
+
+
+def _widen(world, q: int, legs: int) -> None:
+    """Give ``world`` ``q`` equipment slots of ``legs`` route legs, keeping what it holds."""
+    from .state import CrowdWorldState
+
+    sizes = {"Q": q, "L": legs}
+    for f in fields(CrowdWorldState):
+        if not f.name.startswith("equipment_"):
+            continue
+        old = getattr(world, f.name)
+        shape = (old.shape[0], *(sizes.get(d, d) for d in f.metadata["shape"]))
+        new = torch.full(shape, f.metadata["fill"], dtype=old.dtype, device=old.device)
+        new[tuple(slice(0, n) for n in old.shape)] = old
+        setattr(world, f.name, new)
+
+
+def advance_equipment(world) -> None:
+    """Write ``world``'s vehicles at their point of the loop at its ``time`` (after a
+    step; nothing without equipment)."""
+    if world.equipment_radius.shape[1]:
+        world.equipment_position, world.equipment_velocity = equipment_motion(world, world.time)
 
 
 def _point(world, arc: torch.Tensor, pick) -> torch.Tensor:
@@ -235,7 +284,10 @@ def has_equipment(state) -> bool:
 def equipment_separation(state, robot_velocity, time_step: float):
     """``[..., Q]`` the robot's closest surface-to-surface approach to each vehicle along
     the step (:func:`~casn_marl.geometry.separation_along_step`, the workers' rule, with
-    the vehicles' velocities), inf for inactive slots; negative is a collision."""
+    the vehicles' velocities), inf for inactive slots; negative is a collision. None in a
+    world without equipment."""
+    if not has_equipment(state):
+        return None
     separation = separation_along_step(
         state.robot_position,
         robot_velocity,
@@ -259,20 +311,41 @@ def equipment_penalty(state, separation, config):
     )
 
 
-def equipment_metrics(separation, active, config, collision, success, timeout) -> dict:
-    """The step's equipment entries (:data:`EQUIPMENT_INFO_KEYS`), each ``[B]``.
+def equipment_moved(state, dt: float) -> dict:
+    """The vehicles' fields of the :class:`~casn_marl.world.WorldState` after a step of
+    ``dt``: moved by their velocity, the chord of the step (the world then writes their
+    exact point of the loop, :func:`equipment_motion`)."""
+    return {
+        "equipment_position": state.equipment_position + state.equipment_velocity * dt,
+        "equipment_velocity": state.equipment_velocity,
+        "equipment_radius": state.equipment_radius,
+        "equipment_active": state.equipment_active,
+    }
+
+
+def equipment_metrics(step, active, config) -> dict:
+    """The step's equipment entries (:data:`EQUIPMENT_INFO_KEYS`), each ``[B]``; all False
+    / 0 in a world without equipment.
 
     Args:
-        separation: ``[B, Q]`` from :func:`equipment_separation` (inf when inactive).
+        step: the step's :class:`~casn_marl.world.rules.Transition` (its
+            ``equipment_separation [B, Q]``, inf when inactive, and its outcome).
         active: ``[B, Q]`` bool.
         config: its ``equipment_zone``.
-        collision, success, timeout: ``[B]`` bool outcomes of the step (all causes).
 
     Returns:
         ``violation_equipment`` (a vehicle closer than its zone on a step that did not end
         in success, collision or timeout, as for workers) and ``violation_separation_equipment``
         (the smallest separation to a vehicle on such a step, else 0).
     """
+    timeout, collision, success = step.outcome
+    separation = step.equipment_separation
+    if separation is None:
+        xp = namespace(step.reward)
+        return {
+            "violation_equipment": xp.zeros_like(collision),
+            "violation_separation_equipment": xp.zeros_like(step.reward),
+        }
     xp = namespace(separation)
     nearest = xp.amin_inf(xp.where(active, separation, float("inf")), 1)
     ordinary = ~(collision | success | timeout)

@@ -24,24 +24,17 @@ torch-only.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import torch
 
-from ..actions import robot_velocity
 from ..arrays import TORCH, host_memo, namespace
 from ..config import CrowdConfig
 from ..geometry import separation_along_step
 from ..metrics import step_metrics
-from .equipment import (
-    equipment_metrics,
-    equipment_penalty,
-    equipment_separation,
-    has_equipment,
-    observe_equipment,
-)
+from . import equipment as vehicles
+from .decoding import candidate_velocities, decode_action
 from .obstacles import observe_obstacles, obstacle_separation
 from .state import WorldState
 
@@ -139,11 +132,8 @@ def collision_split(
         obstacle = xp.zeros_like(worker)
     else:
         obstacle = xp.any(obstacle_separation < 0, -1) & outcome.collision
-    if equipment is None:
-        vehicle = xp.zeros_like(worker)
-    else:
-        vehicle = xp.any(equipment < 0, -1) & outcome.collision
-    return CollisionSplit(worker, vehicle, obstacle)
+    vehicle = xp.zeros_like(worker) if equipment is None else xp.any(equipment < 0, -1)
+    return CollisionSplit(worker, vehicle & outcome.collision, obstacle)
 
 
 def step_outcomes(
@@ -175,10 +165,9 @@ def step_outcomes(
     xp = namespace(separation)
     timeout = state.time >= config.time_limit - config.timeout_margin - 1e-6
     collision = xp.any(separation < 0, -1) & ~timeout
-    if obstacle_separation is not None:  # an obstacle hit is a collision too
-        collision = collision | (xp.any(obstacle_separation < 0, -1) & ~timeout)
-    if equipment is not None:  # so is a vehicle hit
-        collision = collision | (xp.any(equipment < 0, -1) & ~timeout)
+    for other in (obstacle_separation, equipment):  # an obstacle or vehicle hit is one too
+        if other is not None:
+            collision = collision | (xp.any(other < 0, -1) & ~timeout)
     timeout = xp.expand(timeout, collision.shape)
     distance = xp.norm(new_robot_position - state.robot_goal)
     at_goal = distance < state.robot_radius
@@ -220,7 +209,7 @@ def robot_reward(
     violated = state.active & (separation < zone)
     penalty = xp.where(violated, factor * (separation - zone) * config.time_step, 0.0)
     if equipment is not None:
-        penalty = xp.cat([penalty, equipment_penalty(state, equipment, config)], -1)
+        penalty = xp.cat([penalty, vehicles.equipment_penalty(state, equipment, config)], -1)
     if penalty.shape[-1] == 0:
         discomfort = xp.sum(penalty, -1)
     elif config.aggregation == "worst":
@@ -305,7 +294,7 @@ def transition(
         obstacle_sep = obstacle_separation(
             state.robot_position, robot_velocity, state.robot_radius, state.obstacles, dt
         )
-    equipment = equipment_separation(state, robot_velocity, dt) if has_equipment(state) else None
+    equipment = vehicles.equipment_separation(state, robot_velocity, dt)  # None without
     outcome = step_outcomes(state, separation, new_robot_position, config, obstacle_sep, equipment)
     reward = robot_reward(
         state, separation, outcome, config, reward_zones, discomfort_factor, equipment
@@ -326,12 +315,7 @@ def transition(
         worker_type=state.worker_type,
         active=state.active,
         time=state.time + dt,
-        # The vehicles' velocity is their chord of this step: where it takes them (the
-        # world writes their exact point of the loop, casn_marl.world.equipment).
-        equipment_position=state.equipment_position + state.equipment_velocity * dt,
-        equipment_velocity=state.equipment_velocity,
-        equipment_radius=state.equipment_radius,
-        equipment_active=state.equipment_active,
+        **vehicles.equipment_moved(state, dt),
         obstacles=state.obstacles,
     )
     collisions = collision_split(separation, obstacle_sep, outcome, equipment)
@@ -398,8 +382,8 @@ def observe_robot(state: WorldState, zones, config: CrowdConfig) -> dict[str, to
     if state.obstacles is not None:  # a site: the obstacles, in the same frame
         k = worker_row_dim(config.observe_worker_type)
         out.update(observe_obstacles(state, rot, c, s, config, k))
-    if has_equipment(state):  # a site with vehicles: their rows, in the same frame
-        out.update(observe_equipment(state, config))
+    if vehicles.has_equipment(state):  # a site with vehicles: their rows, in the same frame
+        out.update(vehicles.observe_equipment(state, config))
     return out
 
 
@@ -427,60 +411,6 @@ class Tables(NamedTuple):
     reward_zones: torch.Tensor
     discomfort_factor: torch.Tensor
     zones: torch.Tensor
-
-
-def to_world_frame(rows, state: WorldState, config: CrowdConfig):
-    """Holonomic action rows ``[B, K, 2]`` rotated from ``state``'s goal frame when
-    ``config.action_frame == "goal"`` (else unchanged)."""
-    if config.action_frame != "goal":
-        return rows
-    xp = namespace(rows)
-    to_goal = state.robot_goal - state.robot_position
-    rot = xp.atan2(to_goal[:, 1], to_goal[:, 0])
-    c, s = xp.cos(rot)[:, None], xp.sin(rot)[:, None]
-    x, y = rows[..., 0], rows[..., 1]
-    return xp.stack([x * c - y * s, x * s + y * c], -1)
-
-
-def decode_action(action, state: WorldState, actions, config: CrowdConfig):
-    """The robot's world velocity ``[B, 2]`` and heading ``[B]`` from an action.
-
-    Discrete actions are indices ``[B]`` into the 81 CrowdNav ``actions [81, 2]``;
-    continuous ones are velocities ``[B, 2]`` (holonomic) or ``(speed, rotation)`` rows
-    (unicycle), clipped to v_pref. With ``action_frame="goal"`` holonomic velocities are
-    in the goal frame (x toward the goal) and are rotated to the world here.
-    """
-    xp = namespace(state.robot_position)
-    if config.robot_action == "discrete":
-        rows = actions[xp.int64(action)]
-    else:
-        rows = xp.like_float(action, state.robot_position)
-        if config.kinematics == "holonomic":
-            speed = xp.norm(rows)[:, None]
-            cap = state.robot_v_pref[:, None]
-            rows = xp.where(speed > cap, rows * cap / xp.clamp_min(speed, 1e-12), rows)
-        else:
-            rows = xp.stack(
-                [
-                    xp.clip(rows[:, 0], 0, config.robot_v_pref),
-                    xp.clip(rows[:, 1], -math.pi / 4, math.pi / 4),
-                ],
-                -1,
-            )
-    rows = to_world_frame(rows[:, None], state, config)[:, 0]
-    return robot_velocity(rows, state.robot_heading, config.kinematics)
-
-
-def candidate_velocities(state: WorldState, actions, config: CrowdConfig):
-    """World velocity ``[B, A, 2]`` and heading ``[B, A]`` of every discrete action of
-    ``actions [A, 2]`` from ``state`` ``[B]`` (torch-only): the decoding of
-    :func:`decode_action`, for all candidates at once."""
-    b, a = state.robot_position.shape[0], actions.shape[0]
-    rows = to_world_frame(actions.expand(b, a, 2), state, config)
-    v, heading = robot_velocity(
-        rows.reshape(b * a, 2), state.robot_heading.repeat_interleave(a), config.kinematics
-    )
-    return v.reshape(b, a, 2), heading.reshape(b, a)
 
 
 def world_step(
@@ -513,23 +443,7 @@ def world_step(
     metrics = step_metrics(
         step.separation, state.worker_type, state.active, tables.zones, collision, success, timeout
     )
-    if step.equipment_separation is not None:
-        metrics.update(
-            equipment_metrics(
-                step.equipment_separation,
-                state.equipment_active,
-                config,
-                collision,
-                success,
-                timeout,
-            )  # fmt: skip
-        )
-    else:  # no equipment: its entries are all False / 0
-        xp = namespace(step.separation)
-        metrics.update(
-            violation_equipment=xp.zeros_like(collision),
-            violation_separation_equipment=xp.zeros_like(step.reward),
-        )
+    metrics.update(vehicles.equipment_metrics(step, state.equipment_active, config))
     return step, metrics
 
 

@@ -166,12 +166,15 @@ class CrowdWorldState(WorldState):
         dtype,
         device,
         plan_width: int = 0,
-        equipment: tuple[int, int] = (0, 0),
+        layouts=(),
     ) -> CrowdWorldState:
         """The initial state of ``batch_size`` envs of ``config`` (float fields ``dtype``;
-        plans of ``plan_width`` points; ``equipment = (Q, L)`` equipment slots of routes of
-        L legs)."""
-        sizes = {"N": config.max_humans, "W": plan_width, "Q": equipment[0], "L": equipment[1]}
+        plans of ``plan_width`` points; equipment slots for the most vehicles of its layout
+        and ``layouts``, :func:`~casn_marl.world.equipment.equipment_slots`)."""
+        from .equipment import equipment_slots  # late: it reads this module
+
+        q, legs = equipment_slots(config, layouts)  # the most vehicles of any layout
+        sizes = {"N": config.max_humans, "W": plan_width, "Q": q, "L": legs}
         tensors = {}
         for f in fields(cls):
             if "shape" not in f.metadata:

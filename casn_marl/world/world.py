@@ -22,10 +22,10 @@ from ..checks import check_device
 from ..config import CrowdConfig, layout_spec
 from ..geometry import separation_along_step
 from ..humans import CROWD_STATE_TENSORS, CrowdState, make_human_policy
-from ..metrics import EQUIPMENT_EPISODE_KEYS, EpisodeAccumulator
+from ..metrics import EpisodeAccumulator
 from ..scenarios import layout_robot_start, sample_crowd
 from .bank import STATELESS_POLICIES, CrowdBank, banks_trajectories
-from .equipment import EQUIPMENT_INFO_KEYS, equipment_motion, equipment_slots, place_equipment
+from .equipment import advance_equipment, place_equipment, with_absent, without_absent
 from .memo import TensorMemo
 from .obstacles import WorldObstacles
 from .plans import PLAN_FIELDS, plan_width_of, write_plans
@@ -198,10 +198,8 @@ class CrowdWorld:
         human_policy: a registered name, a :class:`~casn_marl.humans.HumanPolicy`, a
             callable, a TensorDict module, or None (all worker actions explicit).
         layouts: other layouts a reset's ``config`` (a stage) may bring; where any has
-            obstacles, each env keeps its own (:attr:`obstacles`), and the world has as
-            many equipment slots as the one with the most vehicles. Views, whose specs
-            are fixed, give them all here (a later one adds observation parts; one with
-            more vehicles than the world has slots is refused at its reset).
+            obstacles, each env keeps its own (:attr:`obstacles`); the most vehicles set
+            the equipment slots. Views (fixed specs) give them all (a later one adds parts).
 
     The state tensors are public attributes, one per field of
     :class:`~casn_marl.world.state.CrowdWorldState`: ``robot_position [B, 2]``,
@@ -250,9 +248,8 @@ class CrowdWorld:
         self.discomfort_factor = torch.tensor(config.discomfort_factor, **f)
         self.actions = action_table(config.kinematics, config.robot_v_pref, **f)
         self.obstacles = _world_obstacles(config, layouts, batch_size, dtype, self.device)
-        equipment = equipment_slots(config, layouts)  # the most vehicles of any layout
         initial = CrowdWorldState.allocate(
-            batch_size, config, dtype, self.device, plan_width_of(config), equipment
+            batch_size, config, dtype, self.device, plan_width_of(config), layouts
         )
         for k in STATE_FIELDS:
             setattr(self, k, getattr(initial, k))
@@ -389,20 +386,15 @@ class CrowdWorld:
 
     # -- checkpoints ------------------------------------------------------------------------
     def state_dict(self) -> dict[str, torch.Tensor]:
-        """Every state tensor (copies; :data:`~casn_marl.world.state.STATE_FIELDS`), and the
-        episode sums under ``episode.<name>``, for checkpoints. The workers' plans are
-        saved where the world has room for them (W > 0), the equipment's where it has
-        equipment slots (:data:`~casn_marl.world.state.EQUIPMENT_STATE_KEYS`): the open
-        world's keys are those of older checkpoints."""
+        """Every state tensor (copies; :data:`~casn_marl.world.state.STATE_FIELDS`) and the
+        episode sums (``episode.<name>``), for checkpoints; the plans where there is room
+        (W > 0), the equipment's where it has slots: open keeps older checkpoints' keys."""
         skip = () if self.waypoints.shape[2] else PLAN_FIELDS
         state = {k: getattr(self, k).clone() for k in STATE_FIELDS if k not in skip}
         state.update({f"episode.{k}": getattr(self.episodes, k).clone() for k in EPISODE_FIELDS})
-        if self.equipment_radius.shape[1] == 0:
-            for k in EQUIPMENT_STATE_KEYS:
-                del state[k]
         if self.obstacles is not None:  # each env's layout, a row of the obstacle table
             state[OBSTACLE_LAYOUT_KEY] = self.obstacles.index.clone()
-        return state
+        return without_absent(self, state, EQUIPMENT_STATE_KEYS)
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
         """Restore :meth:`state_dict`; shapes must match this world's ``[B, N]``. Every
@@ -413,11 +405,7 @@ class CrowdWorld:
         """
         owners = [(k, k, self) for k in STATE_FIELDS]
         owners += [(f"episode.{k}", k, self.episodes) for k in EPISODE_FIELDS]
-        if self.equipment_radius.shape[1] == 0:  # saved before the equipment: none to load
-            state = dict(state)
-            for key, name, owner in owners:
-                if key in EQUIPMENT_STATE_KEYS and key not in state:
-                    state[key] = torch.zeros_like(getattr(owner, name))
+        state = with_absent(self, state, owners)  # saved before the equipment: none to load
         # Fields an older state_dict lacks load at their initial values; plans of any W.
         state = {k: torch.zeros_like(getattr(self, k)) for k in OPTIONAL_STATE_FIELDS} | dict(state)
         for key, name, owner in owners:
@@ -639,8 +627,7 @@ class CrowdWorld:
             if not all_live:
                 new = torch.where(live.view(-1, *(1,) * (new.dim() - 1)), new, getattr(self, k))
             setattr(self, k, new)
-        if self.equipment_radius.shape[1]:  # the vehicles' exact point of their loop
-            self.equipment_position, self.equipment_velocity = equipment_motion(self, self.time)
+        advance_equipment(self)  # the vehicles' exact point of their loop, by the time
         final = None
         if self._plans:  # workers at a point of their plan take the next one
             goal, index, final, moved = advance_waypoints(
@@ -674,13 +661,7 @@ class CrowdWorld:
         self.episodes.add(reward, metrics, live)
         split, dt = collision_keys(collisions), self.config.time_step
         info = dict(metrics, collision=collision, success=success, timeout=timeout, **split)
-        for k in EQUIPMENT_INFO_KEYS:  # after the collision split (STEP_INFO_KEYS' order)
-            info[k] = info.pop(k)
-        episode = self.episodes.episode(success, collision, timeout, dt, split)
-        if self.equipment_radius.shape[1] == 0:  # its sums only where there is equipment
-            for k in EQUIPMENT_EPISODE_KEYS:
-                del episode[k]
-        return info, episode
+        return info, self.episodes.episode(success, collision, timeout, dt, split)
 
     # -- observations -----------------------------------------------------------------------
     def robot_observation(self, xp=TORCH) -> dict:
