@@ -108,6 +108,7 @@ nav:
       - casn_marl.world.bank: api/world_bank.md
       - casn_marl.world.memo: api/world_memo.md
       - casn_marl.world.equipment: api/world_equipment.md
+      - casn_marl.world.decoding: api/world_decoding.md
       - casn_marl.world.plans: api/world_plans.md
       - casn_marl.world.obstacles: api/world_obstacles.md
       - casn_marl.config: api/config.md

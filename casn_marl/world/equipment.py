@@ -234,8 +234,8 @@ def _widen(world, q: int, legs: int) -> None:
 
 def advance_equipment(world) -> None:
     """Write ``world``'s vehicles at their point of the loop at its ``time`` (after a
-    step; nothing without equipment)."""
-    if world.equipment_radius.shape[1]:
+    step; nothing without routes: vehicles set by hand stand where they were put)."""
+    if 0 < world.equipment_leg_arc.shape[1] == world.equipment_radius.shape[1]:
         world.equipment_position, world.equipment_velocity = equipment_motion(world, world.time)
 
 

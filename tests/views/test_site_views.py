@@ -45,8 +45,8 @@ def test_the_flat_observation_is_the_dict_parts_in_order():
     kw = dict(n_humans=4, layout="site", robot_obstacle_view="both", seed=5)
     flat = CASNEnv(2, observation_mode="flat", **kw).reset()["robot", "observation"]
     parts = CASNEnv(2, **kw).reset()["robot", "observation"]
-    order = robot_part_shapes(CASNEnv(2, **kw).config, obstacles=True)
-    assert list(order)[3:] == ["obstacles", "obstacle_mask", "lidar"]
+    order = robot_part_shapes(CASNEnv(2, **kw).config, obstacles=True, equipment=2)
+    assert list(order)[3:] == ["obstacles", "obstacle_mask", "lidar", "equipment", "equipment_mask"]
     pieces = [parts[k].reshape(2, 1, -1).to(flat.dtype) for k in order]
     assert torch.equal(flat, torch.cat(pieces, -1))
 

@@ -386,10 +386,17 @@ def test_site_checkpoints_round_trip_and_the_bank_and_host_step_stand_aside(tmp_
     assert not host.host_step
 
 
-def test_a_layout_with_more_vehicles_than_the_world_is_refused(tmp_path):
-    world = CrowdWorld(batch_size=1, n_humans=5, layout="corridor")
-    with pytest.raises(ValueError, match="equipment slots"):
-        world.reset(torch.tensor([0]), config=world.config.replace(layout="site"))
+def test_a_reset_layout_with_more_vehicles_widens_the_equipment_slots(tmp_path):
+    world = CrowdWorld(batch_size=2, n_humans=5, layout="corridor")
+    world.reset(torch.tensor([0, 1]))
+    assert world.equipment_radius.shape == (2, 0) and "equipment" not in world.robot_observation()
+    world.reset(
+        torch.tensor([5]), env_ids=torch.tensor([1]), config=world.config.replace(layout="site")
+    )
+    assert world.equipment_active.tolist() == [[False, False], [True, True]]
+    assert world.robot_observation()["equipment"].shape == (2, 2, 11)
+    world.step(torch.zeros(2, dtype=torch.int64))
+    assert bool((world.equipment_position[0] == 0).all())
     # a world told the layouts its resets bring has the slots of the one with the most
     world = CrowdWorld(batch_size=1, n_humans=5, layout="corridor", layouts=["site"])
     assert world.equipment_radius.shape == (1, 2)

@@ -136,7 +136,8 @@ def test_a_world_with_obstacles_observes_them_and_open_has_no_obstacle_key():
         w = CrowdWorld(CrowdConfig(n_humans=5, layout="site", robot_obstacle_view=view), 2)
         w.reset(torch.tensor([1, 2]))
         obs = w.robot_observation()
-        assert set(obs) == {"robot_state", "workers", "worker_mask", *keys}
+        vehicles = {"equipment", "equipment_mask"}  # the site's moving equipment
+        assert set(obs) == {"robot_state", "workers", "worker_mask", *vehicles, *keys}
         if "lidar" in keys:
             assert obs["lidar"].shape == (2, 16) and bool((obs["lidar"] <= 4.0).all())
 
