@@ -108,7 +108,12 @@ def test_episode_ends_when_every_worker_is_at_its_goal():
 def test_host_stepper_has_the_torch_bits_in_the_multi_agent_mode():
     g = torch.Generator().manual_seed(1)
     kwargs = dict(
-        batch_size=1, n_humans=5, worker_comfort_weight=0.1, worker_personal_space=0.5, **MARL
+        batch_size=1,
+        n_humans=5,
+        worker_comfort_weight=0.1,
+        worker_personal_space=0.5,
+        worker_course_weight=0.5,
+        **MARL,
     )
     host, ref = HostCrowdWorld(**kwargs), CrowdWorld(**kwargs)
     assert host.host_step
@@ -134,6 +139,10 @@ def test_worker_fields_are_validated():
         CrowdConfig(episode_end="never")
     with pytest.raises(ValueError, match="worker_comfort_weight"):
         CrowdConfig(worker_comfort_weight=-1.0)
+    with pytest.raises(ValueError, match="worker_course_weight"):
+        CrowdConfig(worker_course_weight=-0.5)
+    with pytest.raises(ValueError, match="worker_course_horizon"):
+        CrowdConfig(worker_course_horizon=0.0)
 
 
 def test_personal_space_penalty_grows_as_workers_come_closer():
@@ -154,3 +163,47 @@ def test_personal_space_penalty_grows_as_workers_come_closer():
     assert reward(1.0).tolist() == [0.0, 0.0]  # outside: no penalty
     assert reward(0.3).tolist() == pytest.approx([-0.2, -0.2])
     assert reward(0.1).tolist() == pytest.approx([-0.4, -0.4])
+
+
+def _course_rewards(workers, velocity, **cfg):
+    """The course term alone (every other term 0) after one step of two workers."""
+    only = dict(
+        worker_progress_weight=0.0,
+        worker_goal_bonus=0.0,
+        worker_collision_penalty=0.0,
+        worker_robot_collision_penalty=0.0,
+        worker_course_weight=1.0,
+    )
+    w = CrowdWorld(batch_size=1, n_humans=2, human_policy=None, **{**MARL, **only, **cfg})
+    w.reset_with_crowds([{"robot": ROBOT, "workers": workers}], [0])
+    v = torch.tensor([velocity], dtype=torch.float32)
+    return w.step(torch.zeros(1, dtype=torch.int64), v).worker_reward[0].tolist()
+
+
+def _pair(a, b):
+    return [{"position": a, "goal": [5.0, 5.0]}, {"position": b, "goal": [-5.0, 5.0]}]
+
+
+def test_course_penalty_splits_a_predicted_overlap_by_who_closes_in():
+    # Head on, 1.5 m apart after the step, 0.2 m off axis: within 1 s they pass 0.2 m
+    # apart, an overlap depth of 1 - 0.2 / 0.6; each closes at half the speed.
+    head_on = _course_rewards(_pair([-1.0, 0.0], [1.0, 0.2]), [[1.0, 0.0], [-1.0, 0.0]])
+    assert head_on == pytest.approx([-1 / 3, -1 / 3])
+    # Walking into a standing worker: the walker pays the whole depth, the other nothing.
+    into = _course_rewards(_pair([-1.0, 0.0], [0.0, 0.2]), [[1.0, 0.0], [0.0, 0.0]])
+    assert into == pytest.approx([-2 / 3, 0.0])
+    # The same course seen only 0.25 s ahead: still 1 m apart then, no penalty.
+    assert _course_rewards(
+        _pair([-1.0, 0.0], [1.0, 0.2]), [[1.0, 0.0], [-1.0, 0.0]], worker_course_horizon=0.25
+    ) == pytest.approx([0.0, 0.0])
+    # Passing wide, walking apart, or side by side: no course to pay for.
+    wide = _course_rewards(_pair([-1.0, 0.0], [1.0, 0.7]), [[1.0, 0.0], [-1.0, 0.0]])
+    apart = _course_rewards(_pair([-1.0, 0.0], [1.0, 0.0]), [[-1.0, 0.0], [1.0, 0.0]])
+    abreast = _course_rewards(_pair([0.0, 0.0], [0.0, 0.8]), [[1.0, 0.0], [1.0, 0.0]])
+    assert wide == apart == abreast == [0.0, 0.0]
+    # The weight scales it; 0 (the default) leaves the reward as it was.
+    half = _course_rewards(
+        _pair([-1.0, 0.0], [1.0, 0.2]), [[1.0, 0.0], [-1.0, 0.0]], worker_course_weight=0.5
+    )
+    assert half == pytest.approx([-1 / 6, -1 / 6])
+    assert CrowdConfig().worker_course_weight == 0.0
