@@ -582,7 +582,8 @@ def course_penalty(position, velocity, radius, active, horizon: float):
     1 - the closest distance over the radius sum), is split between the two by their
     shares of the closing speed: a worker standing while another walks into it pays
     nothing, one walking into a standing worker pays it all, two walking head on pay
-    half each. Each worker's shares are summed over the others.
+    half each, and two that overlap without closing in (standing, or parting) pay half
+    each of their overlap now. Each worker's shares are summed over the others.
 
     Args:
         position, velocity: ``[B, N, 2]`` the workers' after the step (m, m/s).
@@ -600,7 +601,9 @@ def course_penalty(position, velocity, radius, active, horizon: float):
     other = xp.clamp_min(
         -(velocity[:, None, :, 0] * p[..., 0] + velocity[:, None, :, 1] * p[..., 1]), 0.0
     )
-    share = own / xp.clamp_min(own + other, 1e-12)
+    # Neither closing in (standing, or parting while still overlapping): half each.
+    closing = own + other
+    share = xp.where(closing > 0, own / xp.clamp_min(closing, 1e-12), 0.5)
     pair = active[:, :, None] & active[:, None, :] & (xp.eye(active.shape[-1], position) < 0.5)
     return xp.sum(xp.where(pair, share * depth, 0.0), -1)
 

@@ -201,6 +201,14 @@ def test_course_penalty_splits_a_predicted_overlap_by_who_closes_in():
     apart = _course_rewards(_pair([-1.0, 0.0], [1.0, 0.0]), [[-1.0, 0.0], [1.0, 0.0]])
     abreast = _course_rewards(_pair([0.0, 0.0], [0.0, 0.8]), [[1.0, 0.0], [1.0, 0.0]])
     assert wide == apart == abreast == [0.0, 0.0]
+    # Overlapping without closing in (0.3 m apart: depth 1 - 0.3 / 0.6): half each, the
+    # less the faster they part.
+    standing = _course_rewards(_pair([0.0, 0.0], [0.3, 0.0]), [[0.0, 0.0], [0.0, 0.0]])
+    assert standing == pytest.approx([-0.25, -0.25])
+    parting = _course_rewards(_pair([0.1, 0.0], [0.2, 0.0]), [[-0.4, 0.0], [0.4, 0.0]])
+    assert parting == pytest.approx([-0.25, -0.25])  # 0.3 m apart after the step
+    faster = _course_rewards(_pair([0.1, 0.0], [0.2, 0.0]), [[-0.8, 0.0], [0.8, 0.0]])
+    assert faster == pytest.approx([-1 / 12, -1 / 12])  # 0.5 m apart
     # The weight scales it; 0 (the default) leaves the reward as it was.
     half = _course_rewards(
         _pair([-1.0, 0.0], [1.0, 0.2]), [[1.0, 0.0], [-1.0, 0.0]], worker_course_weight=0.5
