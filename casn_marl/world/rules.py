@@ -57,6 +57,7 @@ __all__ = [
     "worker_goal_reward",
     "WorkerStep",
     "worker_step",
+    "course_penalty",
     "observe_robot",
     "worker_observation_tables",
     "observe_workers",

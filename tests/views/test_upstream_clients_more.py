@@ -330,3 +330,42 @@ def test_render_takes_vmas_keywords():
     ]:
         with pytest.raises(ValueError, match=key):
             env.render(**kwargs)
+
+
+# -- SuperSuit in the multi-agent mode: black_death_v3 --------------------------------------
+def test_supersuit_multi_agent_mode_needs_black_death_and_runs_with_it():
+    """Workers leave ``env.agents`` at their goal, which SuperSuit's Markov vector env
+    refuses; ``black_death_v3`` keeps their rows (zero observations) until the episode
+    ends, as docs/marl.md says."""
+    ss = pytest.importorskip("supersuit")
+
+    def parallel():
+        return ss.pad_observations_v0(
+            casn_marl.parallel_env(
+                n_humans=3,
+                observation_mode="flat",
+                robot_action="continuous",
+                workers_as_agents=True,
+                human_policy=FAST,
+            )
+        )
+
+    def walk(vec):
+        """Step each worker toward its goal until the episode ends: workers finished."""
+        obs, _ = vec.reset(seed=0)
+        assert obs.shape == (4, 6 + 3 * 12)  # robot + 3 workers, at the robot's length
+        finished = 0
+        for _ in range(60):
+            # Each worker's flat row starts px, py, vx, vy, gx, gy: walk to the goal.
+            actions = (obs[:, 4:6] - obs[:, 0:2]).astype(np.float32)
+            obs, _, terminations, truncations, _ = vec.step(actions)
+            finished += int(terminations[1:].sum())
+            if truncations.any() or terminations[0]:
+                break
+        vec.close()
+        return finished
+
+    with pytest.raises(AssertionError, match="black_death"):
+        walk(ss.pettingzoo_env_to_vec_env_v1(parallel()))
+    # Some worker reached its goal, and the vector env went on.
+    assert walk(ss.pettingzoo_env_to_vec_env_v1(ss.black_death_v3(parallel()))) >= 1
