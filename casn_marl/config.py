@@ -216,9 +216,11 @@ class CrowdConfig:
         worker_personal_space: ``"progress"``: metres of surface gap to the other workers
             below which a worker is penalised (0: none).
         worker_personal_space_weight: ``"progress"``: penalty per metre inside that space.
-        worker_course_weight: ``"progress"``: penalty per step and per other worker at
-            the depth (0 to 1) by which the two would overlap at their closest approach
-            within ``worker_course_horizon`` at their current velocities (0: none).
+        worker_course_weight: ``"progress"``: penalty per step on the worker's share of
+            its collision courses (:func:`~casn_marl.world.rules.course_penalty`: per
+            other worker, 0 to 1, the depth by which the two would overlap at their
+            closest approach within ``worker_course_horizon``, split by who closes in);
+            0: none.
         worker_course_horizon: ``"progress"``: seconds ahead that closest approach looks.
         episode_end: ``"robot"`` (CrowdNav) or ``"workers"`` (per-worker termination, the
             multi-agent mode; :data:`EPISODE_ENDS`).
@@ -277,7 +279,7 @@ class CrowdConfig:
     worker_comfort_weight: float = _spec(0.0, _WEIGHT)
     worker_personal_space: float = _spec(0.0, _MARGIN)
     worker_personal_space_weight: float = _spec(1.0, _WEIGHT)
-    worker_course_weight: float = _spec(0.0, _WEIGHT)
+    worker_course_weight: float = _spec(1.0, _WEIGHT)
     worker_course_horizon: float = _spec(1.0, _TIME)
     episode_end: str = _spec("robot", OneOf(EPISODE_ENDS))
     layout: str = _spec("open", Apply(_layout_spec))

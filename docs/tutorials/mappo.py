@@ -84,8 +84,9 @@ assert obs_dim == 12 + 6 * 6
 # --8<-- [start:relative]
 class Relative(nn.Module):
     """The flat worker observation ``[*, 12 + (N + 1) * 6]`` with positions made relative
-    to the worker (its goal and the others' rows; absent rows stay 0), the same size: a
-    small MLP then learns to avoid the others far sooner than from world coordinates."""
+    to the worker (its goal and the others' rows; absent rows stay 0) and the others
+    nearest first, the same size: a small MLP then learns to avoid the others far sooner
+    than from world coordinates in slot order."""
 
     def __init__(self, n_others: int):
         super().__init__()
@@ -100,8 +101,12 @@ class Relative(nn.Module):
             [rows[..., 0:2] - position, rows[..., 2:4] - velocity, rows[..., 4:]], -1
         )
         others = others * seen[..., None]
+        # Nearest first: the row to watch is always the first, whichever slot it is.
+        far = others[..., 0:2].norm(dim=-1).masked_fill(seen < 0.5, float("inf"))
+        order = far.argsort(-1)
+        others = others.gather(-2, order[..., None].expand_as(others))
         goal = own[..., 4:6] - own[..., 0:2]
-        return torch.cat([goal, own[..., 2:], others.flatten(-2), seen], -1)
+        return torch.cat([goal, own[..., 2:], others.flatten(-2), seen.gather(-1, order)], -1)
 
 
 # --8<-- [end:relative]
@@ -185,8 +190,11 @@ optim = torch.optim.Adam(loss.parameters(), 5e-4)
 def evaluate(actor=None, seed=10**6, exploration=ExplorationType.DETERMINISTIC):
     """Goal rate and worker-worker collisions (steps overlapping another worker, per worker
     and episode) over the first episode of each of ``test_envs`` fresh envs (seeds no
-    training episode played); ``actor`` None: uniform random actions."""
+    training episode played); ``actor`` None: uniform random actions, ``"orca"``: the
+    env's ORCA workers."""
     test = make_env(test_envs, seed)
+    if actor == "orca":
+        actor = lambda *_: test.world.policy_actions()  # noqa: E731
     actor = RandomPolicy(test.full_action_spec) if actor is None else actor
     with torch.no_grad(), set_exploration_type(exploration):
         data = test.rollout(test.max_steps, actor, break_when_any_done=False)
@@ -207,6 +215,8 @@ def evaluate(actor=None, seed=10**6, exploration=ExplorationType.DETERMINISTIC):
 
 random_rate, random_collisions = evaluate()
 print(f"random workers: goal rate {random_rate:.3f}, collisions {random_collisions:.3f}")
+orca_rate, orca_collisions = evaluate("orca")
+print(f"ORCA workers: goal rate {orca_rate:.3f}, collisions {orca_collisions:.3f}")
 # --8<-- [end:evaluate]
 
 # %% [markdown]
@@ -215,6 +225,7 @@ print(f"random workers: goal rate {random_rate:.3f}, collisions {random_collisio
 # %%
 # --8<-- [start:loop]
 curve = []  # (frames, goal rate of the episodes that ended in the batch)
+checks = []  # (frames, goal rate, collisions) of evaluate(policy) every 10 iterations
 start = time.perf_counter()
 for i, data in enumerate(collector):
     with torch.no_grad():
@@ -243,8 +254,12 @@ for i, data in enumerate(collector):
         f"iteration {i}: worker reward {data['next', group, 'reward'].mean():.3f}, "
         f"episodes {int(done.sum())}, goal rate {rate:.3f}, "
         f"worker collisions {info['collision_worker']:.4f}, "
-        f"{time.perf_counter() - start:.0f} s"
+        f"{time.perf_counter() - start:.0f} s",
+        flush=True,
     )
+    if (i + 1) % 10 == 0:
+        checks.append(((i + 1) * frames_per_batch, *evaluate(policy)))
+        print(f"  evaluation: goal rate {checks[-1][1]:.3f}, collisions {checks[-1][2]:.3f}")
 # --8<-- [end:loop]
 collector.shutdown()
 wall = time.perf_counter() - start
@@ -256,7 +271,9 @@ print(
 )
 if os.environ.get("CASN_MAPPO_SAVE"):
     torch.save(policy.state_dict(), os.environ["CASN_MAPPO_SAVE"])
-print(f"frames {n_iters * frames_per_batch}, wall time {wall:.0f} s")
+print(
+    f"frames {n_iters * frames_per_batch}, wall time {wall:.0f} s, CPU {time.process_time():.0f} s"
+)
 
 # %% [markdown]
 # ## The learning curve, and a frame of env 0
@@ -270,20 +287,28 @@ if out or not FAST:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.plot([f for f, _ in curve], [r for _, r in curve], label="MAPPO workers (training episodes)")
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 3.6))
+    ax.plot([f for f, _ in curve], [r for _, r in curve], label="training episodes")
+    ax.plot([c[0] for c in checks], [c[1] for c in checks], "o-", label="evaluation")
     ax.axhline(random_rate, color="grey", ls="--", label="random workers")
-    ax.axhline(goal_rate, color="green", ls=":", label=f"trained, evaluation: {goal_rate:.2f}")
     ax.set_xlabel("frames")
     ax.set_ylabel("goal rate")
     ax.set_ylim(0, 1.02)
     ax.legend(loc="lower right")
-    ax.set_title("5 workers, scripted ORCA robot")
+    ax.set_title("MAPPO workers, scripted ORCA robot")
+    bx.plot([c[0] for c in checks], [c[2] for c in checks], "o-", label="MAPPO (evaluation)")
+    bx.axhline(random_collisions, color="grey", ls="--", label="random workers")
+    bx.axhline(orca_collisions, color="black", ls=":", label="ORCA workers")
+    bx.set_xlabel("frames")
+    bx.set_ylabel("steps overlapping a worker")
+    bx.legend(loc="upper right")
+    bx.set_title("worker-worker collisions, per worker and episode")
     fig.tight_layout()
     fig.savefig(picture, dpi=100)
 frame = env.render()
 print(
     f"OK mappo iterations={i + 1} frame={frame.shape[1]}x{frame.shape[0]} info={len(info)} "
     f"goal_rate={goal_rate:.3f} random_goal_rate={random_rate:.3f} "
-    f"collisions={collisions:.3f} random_collisions={random_collisions:.3f}"
+    f"collisions={collisions:.3f} random_collisions={random_collisions:.3f} "
+    f"orca_collisions={orca_collisions:.3f}"
 )

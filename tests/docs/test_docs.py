@@ -65,6 +65,7 @@ TESTED = (
     "curriculum",
     "marl",
     "mappo",
+    "cotrain",
     "gym_vector",
     "crowds",
     "human_policies",
@@ -140,6 +141,17 @@ def test_mappo(tmp_path):
     assert float(rate) >= 0.9
     assert float(trained) > 0 and float(random) > 0  # both measured (trained: not fewer)
     assert (DOCS / "assets" / "mappo_curve.png").exists()
+
+
+@pytest.mark.slow
+def test_cotrain(tmp_path):
+    stdout, ok = _run_tutorial("cotrain", tmp_path)
+    assert int(ok["iterations"]) == 2
+    assert "{'robot': ['robot_0'], 'agents': ['worker_0'" in stdout
+    assert "robot imitation:" in stdout
+    for key in ("goal_rate", "robot_success", "robot_collision"):
+        assert 0 <= float(ok[key]) <= 1, key
+    assert float(ok["collisions"]) >= 0
 
 
 @pytest.mark.slow

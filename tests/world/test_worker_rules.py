@@ -40,7 +40,7 @@ def test_progress_reward_is_dense_under_random_actions():
 
 
 def test_progress_reward_terms():
-    cfg = dict(MARL, worker_goal_bonus=2.0, worker_collision_penalty=-0.5)
+    cfg = dict(MARL, worker_goal_bonus=2.0, worker_collision_penalty=-0.5, worker_course_weight=0.0)
     w = CrowdWorld(batch_size=1, n_humans=3, human_policy=None, **cfg)
     crowd = {
         "robot": ROBOT,
@@ -209,9 +209,13 @@ def test_course_penalty_splits_a_predicted_overlap_by_who_closes_in():
     assert parting == pytest.approx([-0.25, -0.25])  # 0.3 m apart after the step
     faster = _course_rewards(_pair([0.1, 0.0], [0.2, 0.0]), [[-0.8, 0.0], [0.8, 0.0]])
     assert faster == pytest.approx([-1 / 12, -1 / 12])  # 0.5 m apart
-    # The weight scales it; 0 (the default) leaves the reward as it was.
+    # The weight scales it; 0 turns it off.
     half = _course_rewards(
         _pair([-1.0, 0.0], [1.0, 0.2]), [[1.0, 0.0], [-1.0, 0.0]], worker_course_weight=0.5
     )
     assert half == pytest.approx([-1 / 6, -1 / 6])
-    assert CrowdConfig().worker_course_weight == 0.0
+    off = _course_rewards(
+        _pair([-1.0, 0.0], [1.0, 0.2]), [[1.0, 0.0], [-1.0, 0.0]], worker_course_weight=0.0
+    )
+    assert off == [0.0, 0.0]
+    assert CrowdConfig().worker_course_weight == 1.0  # the default: docs/mappo.md's run
