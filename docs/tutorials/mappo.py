@@ -42,7 +42,8 @@ test_envs = 16 if FAST else 200
 #
 # `workers_as_agents=True` makes the workers one group of agents (`worker_group="agents"`
 # names it as VMAS does), each done at its own goal, with a dense reward: progress toward
-# the goal, a bonus there, penalties for collisions with other workers and with the robot.
+# the goal, a bonus there, penalties for collisions with other workers and with the robot,
+# and one for steering into another worker (`worker_course_weight`, 1 by default).
 # `robot_policy="orca"` scripts the robot (its action and reward leave the specs),
 # `observation_mode="flat"` gives one vector per agent for `MultiAgentMLP`, and
 # `info_dtype=torch.float32` makes every info entry a float that a logger can average.

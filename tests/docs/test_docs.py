@@ -139,7 +139,7 @@ def test_mappo(tmp_path):
         re.S,
     ).groups()
     assert float(rate) >= 0.9
-    assert float(trained) > 0 and float(random) > 0  # both measured (trained: not fewer)
+    assert 0 < float(trained) < float(random)  # fewer worker-worker collisions than random
     assert (DOCS / "assets" / "mappo_curve.png").exists()
 
 
