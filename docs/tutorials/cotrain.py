@@ -193,7 +193,6 @@ buffer = TensorDictReplayBuffer(
 
 
 # %%
-# --8<-- [start:evaluate]
 def evaluate(actor, seed=10**6, exploration=ExplorationType.DETERMINISTIC):
     """Over the first episode of ``test_envs`` fresh envs: the workers' goal rate and
     worker-worker collisions (steps overlapping another worker, per worker and episode),
@@ -225,12 +224,10 @@ def evaluate(actor, seed=10**6, exploration=ExplorationType.DETERMINISTIC):
     }
 
 
-# --8<-- [end:evaluate]
 before = evaluate(policy)
 print("before co-training (imitated robot, untrained workers):", before)
 
 # %%
-# --8<-- [start:loop]
 curve = []  # (frames, worker goal rate, robot at its goal) of the episodes that ended
 start = time.perf_counter()
 for i, data in enumerate(collector):
@@ -267,7 +264,6 @@ for i, data in enumerate(collector):
         f"{time.perf_counter() - start:.0f} s",
         flush=True,
     )
-# --8<-- [end:loop]
 collector.shutdown()
 wall = time.perf_counter() - start
 trained = evaluate(policy)
