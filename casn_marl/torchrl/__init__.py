@@ -6,5 +6,6 @@ than for its dependency; the public path ``casn_marl.torchrl.CASNEnv`` is unchan
 """
 
 from .casn_env import INFO_KEYS, CASNEnv, HumanPolicyModule
+from .features import RelativeWorkerObservation
 
-__all__ = ["CASNEnv", "HumanPolicyModule", "INFO_KEYS"]
+__all__ = ["CASNEnv", "HumanPolicyModule", "INFO_KEYS", "RelativeWorkerObservation"]

@@ -26,7 +26,7 @@ from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal, Value
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
 from casn_marl.robot_policies import ORCARobot
-from casn_marl.torchrl import CASNEnv
+from casn_marl.torchrl import CASNEnv, RelativeWorkerObservation
 
 FAST = os.environ.get("CASN_DOCS_FAST") == "1"
 torch.manual_seed(0)
@@ -61,30 +61,6 @@ assert env.action_keys == [("agents", "action"), ("robot", "action")]
 
 # %%
 # --8<-- [start:groups]
-class Relative(nn.Module):
-    """docs/tutorials/mappo.py's preprocessing: the workers' flat observation with the
-    goal and the others made relative to the worker, the others nearest first."""
-
-    def __init__(self, n_others: int):
-        super().__init__()
-        self.k = n_others
-
-    def forward(self, x):
-        own, rows = x[..., :12], x[..., 12 : 12 + 5 * self.k]
-        seen = x[..., 12 + 5 * self.k :]
-        rows = rows.unflatten(-1, (self.k, 5))
-        position, velocity = own[..., None, 0:2], own[..., None, 2:4]
-        others = torch.cat(
-            [rows[..., 0:2] - position, rows[..., 2:4] - velocity, rows[..., 4:]], -1
-        )
-        others = others * seen[..., None]
-        far = others[..., 0:2].norm(dim=-1).masked_fill(seen < 0.5, float("inf"))
-        order = far.argsort(-1)
-        others = others.gather(-2, order[..., None].expand_as(others))
-        goal = own[..., 4:6] - own[..., 0:2]
-        return torch.cat([goal, own[..., 2:], others.flatten(-2), seen.gather(-1, order)], -1)
-
-
 def group_modules(group, pre):
     """A TanhNormal actor and a centralised critic for one group, with its PPO loss."""
     n = len(env.group_map[group])
@@ -137,7 +113,7 @@ def group_modules(group, pre):
     return actor, loss
 
 
-workers, worker_loss = group_modules("agents", Relative(6))
+workers, worker_loss = group_modules("agents", RelativeWorkerObservation(6))
 robot, robot_loss = group_modules("robot", nn.Identity())  # its rows are relative already
 policy = TensorDictSequential(workers, robot)
 # --8<-- [end:groups]

@@ -27,7 +27,7 @@ from torchrl.envs.utils import ExplorationType, RandomPolicy, check_env_specs, s
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
-from casn_marl.torchrl import CASNEnv
+from casn_marl.torchrl import CASNEnv, RelativeWorkerObservation
 
 FAST = os.environ.get("CASN_DOCS_FAST") == "1"
 torch.manual_seed(0)
@@ -83,40 +83,13 @@ assert obs_dim == 12 + 6 * 6
 
 # %%
 # --8<-- [start:relative]
-class Relative(nn.Module):
-    """The flat worker observation ``[*, 12 + (N + 1) * 6]`` with positions made relative
-    to the worker (its goal and the others' rows; absent rows stay 0) and the others
-    nearest first, the same size: a small MLP then learns to avoid the others far sooner
-    than from world coordinates in slot order."""
-
-    def __init__(self, n_others: int):
-        super().__init__()
-        self.k = n_others
-
-    def forward(self, x):
-        own, rows = x[..., :12], x[..., 12 : 12 + 5 * self.k]
-        seen = x[..., 12 + 5 * self.k :]
-        rows = rows.unflatten(-1, (self.k, 5))
-        position, velocity = own[..., None, 0:2], own[..., None, 2:4]
-        others = torch.cat(
-            [rows[..., 0:2] - position, rows[..., 2:4] - velocity, rows[..., 4:]], -1
-        )
-        others = others * seen[..., None]
-        # Nearest first: the row to watch is always the first, whichever slot it is.
-        far = others[..., 0:2].norm(dim=-1).masked_fill(seen < 0.5, float("inf"))
-        order = far.argsort(-1)
-        others = others.gather(-2, order[..., None].expand_as(others))
-        goal = own[..., 4:6] - own[..., 0:2]
-        return torch.cat([goal, own[..., 2:], others.flatten(-2), seen.gather(-1, order)], -1)
-
-
+relative = RelativeWorkerObservation(env.n_agents + 1)  # the other workers and the robot
 # --8<-- [end:relative]
 
 
 # %%
 # --8<-- [start:model]
 action_spec = env.full_action_spec_unbatched[env.action_key]
-relative = Relative(env.n_agents + 1)  # the other workers and the robot
 actor_net = nn.Sequential(
     relative,
     MultiAgentMLP(

@@ -92,3 +92,30 @@ def test_random_workers_get_a_dense_reward_in_the_pettingzoo_view():
         nonzero += sum(r != 0 for r in values)
         total += len(values)
     assert total > 100 and nonzero / total >= 0.5
+
+
+def test_relative_worker_observation_is_relative_and_nearest_first():
+    from casn_marl.torchrl import RelativeWorkerObservation
+
+    k = 3  # two workers and the robot
+    own = torch.tensor([1.0, 2.0, 0.5, 0.0, 4.0, 2.0, 0.3, 1.0, 1.0, 0.0, 0.0, 0.2])
+    rows = torch.tensor(
+        [
+            [0.0, 0.0, 0.0, 0.0, 0.0],  # its own slot: never seen
+            [4.0, 2.0, -1.0, 0.0, 0.3],  # 3 m away
+            [1.0, 3.0, 0.0, 0.0, 0.3],  # 1 m away
+        ]
+    )
+    seen = torch.tensor([0.0, 1.0, 1.0])
+    x = torch.cat([own, rows.flatten(), seen])[None, None]  # [1, 1, 12 + 3 * 6]
+    out = RelativeWorkerObservation(k)(x)[0, 0]
+    assert out.shape == x.shape[-1:]
+    assert out[:2].tolist() == [3.0, 0.0]  # the goal from the worker
+    assert torch.equal(out[2:12], own[2:])
+    others = out[12:27].view(k, 5)
+    assert others[0].tolist() == [0.0, 1.0, -0.5, 0.0, pytest.approx(0.3)]  # nearest
+    assert others[1].tolist() == [3.0, 0.0, -1.5, 0.0, pytest.approx(0.3)]
+    assert others[2].tolist() == [0.0] * 5  # the unseen row, last
+    assert out[27:].tolist() == [1.0, 1.0, 0.0]
+    with pytest.raises(ValueError, match="n_others=4"):
+        RelativeWorkerObservation(4)(x)
