@@ -494,8 +494,8 @@ def worker_step(state: WorldState, position, velocity, separation, reached, live
     ``-worker_course_weight`` times :func:`course_penalty`: the worker's share, summed
     over the other workers, of how deeply they would overlap within
     ``worker_course_horizon`` seconds at their velocities (0 to 1 a pair), a penalty for
-    steering into a collision paid on the step that sets the course. A worker already at its goal before
-    the step gets 0.
+    steering into a collision paid on the step that sets the course. A worker already at
+    its goal before the step gets 0.
 
     Args:
         state: ``[B]`` the world before the step.
