@@ -102,6 +102,7 @@ nav:
       - casn_marl.world.world: api/world_world.md
       - casn_marl.world.state: api/world_state.md
       - casn_marl.world.rules: api/world_rules.md
+      - casn_marl.world.courses: api/world_courses.md
       - casn_marl.world.host: api/world_host.md
       - casn_marl.world.bank: api/world_bank.md
       - casn_marl.world.memo: api/world_memo.md

@@ -218,7 +218,7 @@ class CrowdConfig:
             below which a worker is penalised (0: none).
         worker_personal_space_weight: ``"progress"``: penalty per metre inside that space.
         worker_course_weight: ``"progress"``: penalty per step on the worker's share of
-            its collision courses (:func:`~casn_marl.world.rules.course_penalty`: per
+            its collision courses (:func:`~casn_marl.world.courses.course_penalty`: per
             other worker, 0 to 1, the depth by which the two would overlap at their
             closest approach within ``worker_course_horizon``, split by who closes in);
             0: none.
