@@ -4,7 +4,8 @@ The PettingZoo (and so the Gymnasium) view records each step's moving parts (tim
 robot's and the workers' positions, the separations, the event) and the episode's fixed
 parts once at reset; :class:`EpisodeRecord` turns them into
 :class:`~casn_marl.render.Snapshot` s only when drawn (building them costs more than
-recording a step).
+recording a step). A record also keeps the name (or file) of the layout its episode plays
+in (:attr:`EpisodeRecord.layout`).
 """
 
 from __future__ import annotations
@@ -35,11 +36,20 @@ class EpisodeRecord:
 
     def append(self, world, separation, event: int) -> None:
         """Record ``world``'s state after a step, its ``separation`` ``[1, N]`` and
-        ``event``."""
-        self.steps.append((world.time, world.robot_position, world.position, separation, event))
+        ``event`` (and its moving equipment, where it has any)."""
+        equipment = _moving_equipment(world)
+        self.steps.append(
+            (world.time, world.robot_position, world.position, separation, event, equipment)
+        )
 
     def __len__(self) -> int:
         return len(self.steps)
+
+    @property
+    def layout(self) -> str | None:
+        """The layout of the recorded episode: its config's ``layout``, a shipped name or a
+        layout file (None before the first :meth:`start`)."""
+        return None if self._constants is None else self._constants.layout
 
     def robot_path(self) -> np.ndarray:
         """``[T, 2]`` the robot's positions since the reset (T = steps + 1)."""
@@ -53,10 +63,28 @@ class EpisodeRecord:
         """The :class:`~casn_marl.render.Snapshot` s of the recorded steps from ``start``
         on."""
         frames = []
-        for time, robot_position, position, separation, event in self.steps[start:]:
-            world = self._constants.at(time, robot_position, position)
-            frames.append(snapshot(world, separation, event))
+        layout = self._constants.layout
+        for time, robot_position, position, separation, event, equipment in self.steps[start:]:
+            world = self._constants.at(time, robot_position, position, equipment)
+            frames.append(snapshot(world, separation, event, layout=layout))
         return frames
+
+
+# The equipment state a frame draws, copied each step (the world may update it in place).
+_EQUIPMENT_FIELDS = (
+    "equipment_position",
+    "equipment_velocity",
+    "equipment_radius",
+    "equipment_active",
+)
+
+
+def _moving_equipment(world) -> dict:
+    """``world``'s moving equipment state (empty without any)."""
+    position = getattr(world, "equipment_position", None)
+    if position is None or position.shape[-2] == 0:
+        return {}
+    return {k: getattr(world, k).clone() for k in _EQUIPMENT_FIELDS if hasattr(world, k)}
 
 
 class _EpisodeConstants:
@@ -65,6 +93,7 @@ class _EpisodeConstants:
 
     def __init__(self, world):
         self.config = world.config
+        self.layout = world.config.layout
         self.robot_goal = world.robot_goal.clone()
         self.robot_radius = world.robot_radius.clone()
         self.radius = world.radius.clone()
@@ -75,7 +104,9 @@ class _EpisodeConstants:
     def worker_zone(self):
         return self._zone
 
-    def at(self, time, robot_position, position):
+    def at(self, time, robot_position, position, equipment):
         frame = copy.copy(self)
         frame.time, frame.robot_position, frame.position = time, robot_position, position
+        for k, v in equipment.items():
+            setattr(frame, k, v)
         return frame

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import torch
 
+from ..metrics import COLLISION_KEYS
+
 __all__ = ["STATE_KEYS", "OPTIONAL_KEYS", "carried_step", "env_state", "load_env_state"]
 
 #: The keys of ``CASNEnv.state_dict()`` (checkpoints written before keep loading).
@@ -19,12 +21,14 @@ STATE_KEYS = (
     "truncated",
     "curriculum",
     "last_step",
+    "source",
 )
 #: Keys a checkpoint may lack (written before they existed): the last output's ``info``
-#: and ``episode`` entries, which the resumed run's first output repeats.
-OPTIONAL_KEYS = ("last_step",)
+#: and ``episode`` entries, which the resumed run's first output repeats, and the
+#: curriculum stage each episode's config came from (``CASNEnv.episode_layouts``).
+OPTIONAL_KEYS = ("last_step", "source")
 # The per-env tensors, each the env's attribute of the same name with a leading "_".
-_PER_ENV = ("stage", "replay", "n_humans", "terminated", "truncated")
+_PER_ENV = ("stage", "replay", "n_humans", "terminated", "truncated", "source")
 
 
 def env_state(env) -> dict:
@@ -59,7 +63,7 @@ def _checked_step(env, step) -> dict | None:
         raise ValueError("state: last_step must hold 'info' and 'episode'")
     out = {}
     for part, entries in want.items():
-        got = step[part]
+        got = _with_collision_split(step[part], entries)
         if not isinstance(got, dict) or set(got) != set(entries):
             raise ValueError(f"state: last_step.{part} must hold {sorted(entries)}")
         for k, v in got.items():
@@ -69,6 +73,19 @@ def _checked_step(env, step) -> dict | None:
                 )
         out[part] = {k: v.to(entries[k].device, entries[k].dtype).clone() for k, v in got.items()}
     return out
+
+
+def _with_collision_split(got, entries: dict):
+    """``got`` with the collision split (:data:`~casn_marl.metrics.COLLISION_KEYS`) where
+    a checkpoint from before it lacks exactly those: only workers could be hit then."""
+    if not isinstance(got, dict) or set(entries) - set(got) != set(COLLISION_KEYS):
+        return got
+    collision = got.get("collision")
+    if not isinstance(collision, torch.Tensor):
+        return got
+    split = {k: torch.zeros_like(collision) for k in COLLISION_KEYS}
+    split["collision_worker"] = collision.clone()
+    return {**got, **split}
 
 
 def load_env_state(env, state: dict, strict: bool = True) -> None:
@@ -92,7 +109,8 @@ def load_env_state(env, state: dict, strict: bool = True) -> None:
     env.seed_base = int(state["seed_base"])
     env._episode_counter = state["episode_counter"].to(env.device).clone()
     for name in _PER_ENV:
-        setattr(env, f"_{name}", state[name].to(env.device).clone())
+        if name in state:  # "source" is absent from older checkpoints: "none" (-1)
+            setattr(env, f"_{name}", state[name].to(env.device).clone())
     if env.curriculum is not None and state["curriculum"] is not None:
         env.curriculum.load_state_dict(state["curriculum"])
     env._resume_pending = True
