@@ -34,6 +34,7 @@ from ..config import CrowdConfig
 from ..geometry import separation_along_step
 from ..metrics import step_metrics
 from . import equipment as vehicles
+from .courses import course_penalty
 from .decoding import candidate_velocities, decode_action
 from .obstacles import observe_obstacles, obstacle_separation
 from .state import WorldState
@@ -547,9 +548,14 @@ def worker_step(
     dense reward for multi-agent learners: per step, ``worker_progress_weight`` times the
     distance gained toward the goal (m), ``worker_goal_bonus`` on the first arrival,
     ``worker_collision_penalty`` when overlapping another worker after the step,
-    ``worker_robot_collision_penalty`` on a collision with the robot along the step, and
-    ``-worker_comfort_weight`` times the change of velocity (m/s). A worker already at its
-    goal before the step gets 0.
+    ``worker_robot_collision_penalty`` on a collision with the robot along the step,
+    ``-worker_comfort_weight`` times the change of velocity (m/s),
+    ``-worker_personal_space_weight`` per metre inside the others' personal space, and
+    ``-worker_course_weight`` times :func:`~casn_marl.world.courses.course_penalty`: the
+    worker's share, summed over the other workers, of how deeply they would overlap within
+    ``worker_course_horizon`` seconds at their velocities (0 to 1 a pair), a penalty for
+    steering into a collision paid on the step that sets the course. A worker already at
+    its goal before the step gets 0.
 
     Args:
         state: ``[B]`` the world before the step.
@@ -601,6 +607,11 @@ def worker_step(
             pair = active[:, :, None] & active[:, None, :] & others
             inside = xp.sum(xp.where(pair, inside, 0.0), -1)
             dense = dense - config.worker_personal_space_weight * inside
+        if config.worker_course_weight:
+            course = course_penalty(
+                position, velocity, state.radius, active, config.worker_course_horizon
+            )
+            dense = dense - config.worker_course_weight * course
         reward = xp.where(live_slot & ~reached, dense, 0.0)
     return WorkerStep(reward, at_goal, arrived, collision_worker, collision_robot)
 
