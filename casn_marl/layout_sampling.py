@@ -47,6 +47,9 @@ _S_LAYOUT_WORKER, _S_LAYOUT_ROBOT = 11, 12
 _S_WANDER, _WANDER_ATTEMPTS = 21, 8
 # CrowdNav's discomfort distance: the spacing between placed agents.
 _SPACING = 0.2
+# Candidates tested against the obstacles up front; the rest only where none of these
+# is taken (the first fitting candidate is nearly always among them).
+_HEAD = 4
 # Elements of the largest obstacle test per chunk of envs (candidates x edges).
 _CHUNK_ELEMENTS = 1 << 22
 
@@ -105,7 +108,11 @@ def sample_robot(t: LayoutTensors, seeds: torch.Tensor, radius: float, *, dtype=
         weights = _role_weights(t, torch.tensor(role, device=seeds.device))
         region = _pick(weights.expand(*u.shape[:2], -1), u[..., :1])[..., 0]
         pts = _in_region(t, region, u[..., 1], u[..., 2])
-        ok = clearance(t, pts) > radius
+        ok = torch.zeros(pts.shape[:2], dtype=torch.bool, device=seeds.device)
+        ok[:, :_HEAD] = clearance(t, pts[:, :_HEAD]) > radius
+        rest = (~ok.any(-1)).nonzero()[:, 0]  # rows whose first candidates all fail
+        if rest.numel():
+            ok[rest, _HEAD:] = clearance(t, pts[rest, _HEAD:]) > radius
         if not bool(ok.any(-1).all()):
             raise ValueError(f"layout: no room for the robot's {('start', 'goal')[role]}")
         out.append(pts[torch.arange(pts.shape[0]), ok.to(torch.int8).argmax(-1)])
@@ -196,6 +203,12 @@ def _route_regions(t: LayoutTensors, role_of_route: int):
     return order, area
 
 
+def _fits(t: LayoutTensors, start: torch.Tensor, goal: torch.Tensor, radius: torch.Tensor):
+    """``[...]`` whether the discs of ``radius`` ``[...]`` (m) at ``start`` and ``goal``
+    ``[..., 2]`` both clear the obstacles."""
+    return (clearance(t, start) > radius) & (clearance(t, goal) > radius)
+
+
 def _sample_chunk(
     t, config, seeds, n_humans, robot_start, robot_goal, dtype, behaviours=None
 ) -> LayoutCrowd:
@@ -230,8 +243,10 @@ def _sample_chunk(
         kind = behaviours[worker_type[..., None], route]  # [E, N, A]
         stays = stays | (kind == STAND) | (kind == WANDER)
     goal = torch.where(stays[..., None], start, goal)
-    r = radius[..., None]
-    fits = (clearance(t, start) > r) & (clearance(t, goal) > r)  # [E, N, A]
+    # Whether a candidate's discs clear the obstacles [E, N, A], tested lazily: the first
+    # _HEAD candidates of every slot now, the rest only where the slot's pick needs them.
+    fits = torch.zeros(start.shape[:-1], dtype=torch.bool, device=device)
+    fits[..., :_HEAD] = _fits(t, start[..., :_HEAD, :], goal[..., :_HEAD, :], radius[..., None])
 
     # Accept slot after slot: clear of the robot and of the workers placed before.
     placed_s = [robot_start]
@@ -250,6 +265,13 @@ def _sample_chunk(
         room_g = torch.linalg.vector_norm(g_i[:, :, None] - pg[:, None], dim=-1) - gap
         room = torch.minimum(room_s.amin(-1), room_g.amin(-1))  # [E, A]
         here = active[:, i]
+        # The pick is among the first _HEAD candidates where one of them fits and has
+        # room; elsewhere it needs them all.
+        rest = (here & ~(fits[:, i, :_HEAD] & (room[:, :_HEAD] >= 0)).any(-1)).nonzero()[:, 0]
+        if rest.numel():
+            fits[rest, i, _HEAD:] = _fits(
+                t, s_i[rest, _HEAD:], g_i[rest, _HEAD:], radius[rest, i, None]
+            )
         if bool((here & ~fits[:, i].any(-1)).any()):
             raise ValueError(
                 f"layout: none of {ATTEMPTS} candidates of worker {i} clears the "
