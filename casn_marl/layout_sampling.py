@@ -45,6 +45,7 @@ ATTEMPTS = 48
 _S_LAYOUT_WORKER, _S_LAYOUT_ROBOT = 11, 12
 # The wander points' stream, and the candidates drawn per point.
 _S_WANDER, _WANDER_ATTEMPTS = 21, 8
+_WANDER_HEAD = 2
 # CrowdNav's discomfort distance: the spacing between placed agents.
 _SPACING = 0.2
 # Candidates tested against the obstacles up front; the rest only where none of these
@@ -404,7 +405,16 @@ def _wander_points(t: LayoutTensors, seeds, c: Crowd, reach: torch.Tensor) -> to
         angle = u[..., 1] * (2 * math.pi)
         start = c.position[rows][:, :, None, None]
         cand = start + torch.stack((r * angle.cos(), r * angle.sin()), -1)
-        ok = clearance(t, cand) > c.radius[rows][..., None, None]  # [E, N, P, A]
+        # [E, N, P, A], lazily as the workers' candidates: the rest only where none of
+        # the first _WANDER_HEAD fits.
+        radius = c.radius[rows][..., None, None]
+        ok = torch.zeros(cand.shape[:-1], dtype=torch.bool, device=device)
+        ok[..., :_WANDER_HEAD] = clearance(t, cand[..., :_WANDER_HEAD, :]) > radius
+        rest = (~ok.any(-1)).nonzero(as_tuple=True)
+        if rest[0].numel():
+            ok[(*rest, slice(_WANDER_HEAD, None))] = (
+                clearance(t, cand[rest][:, _WANDER_HEAD:]) > c.radius[rows][rest[:2]][:, None]
+            )
         first = cand.gather(
             3, ok.to(torch.int8).argmax(-1)[..., None, None].expand(*ok.shape[:3], 1, 2)
         )
