@@ -51,6 +51,9 @@ _SPACING = 0.2
 # Candidates tested against the obstacles up front; the rest only where none of these
 # is taken (the first fitting candidate is nearly always among them).
 _HEAD = 4
+# The ranges of candidates tested next, in turn, for a slot none of whose tested ones is
+# taken.
+_TIERS = ((_HEAD, 12), (12, ATTEMPTS))
 # Elements of the largest obstacle test per chunk of envs (candidates x edges).
 _CHUNK_ELEMENTS = 1 << 22
 
@@ -165,9 +168,13 @@ def sample_layout_crowd(
         robot_start = torch.tensor(config.robot_start, **like).expand(e, 2)
     if robot_goal is None:
         robot_goal = torch.tensor(config.robot_goal, **like).expand(e, 2)
-    # Envs are independent: chunks bound the [E, N, A, P, V] obstacle tests' memory.
+    # Envs are independent: chunks bound the memory of the obstacle tests (the first
+    # candidates of every slot [E, N, _HEAD, P, V], the rest of one slot's [E, A, P, V])
+    # and of the candidates' draws [E, N, A, 7].
     edges = max(1, t.vertices.shape[0] * t.vertices.shape[1])
-    chunk = max(1, _CHUNK_ELEMENTS // (max(n, 1) * ATTEMPTS * edges))
+    n1 = max(n, 1)
+    cost = max(n1 * _HEAD * edges, ATTEMPTS * edges, n1 * ATTEMPTS * 8)
+    chunk = max(1, _CHUNK_ELEMENTS // cost)
     parts = [
         _sample_chunk(
             t,
@@ -266,13 +273,15 @@ def _sample_chunk(
         room_g = torch.linalg.vector_norm(g_i[:, :, None] - pg[:, None], dim=-1) - gap
         room = torch.minimum(room_s.amin(-1), room_g.amin(-1))  # [E, A]
         here = active[:, i]
-        # The pick is among the first _HEAD candidates where one of them fits and has
-        # room; elsewhere it needs them all.
-        rest = (here & ~(fits[:, i, :_HEAD] & (room[:, :_HEAD] >= 0)).any(-1)).nonzero()[:, 0]
-        if rest.numel():
-            fits[rest, i, _HEAD:] = _fits(
-                t, s_i[rest, _HEAD:], g_i[rest, _HEAD:], radius[rest, i, None]
-            )
+        # The pick is among the candidates tested so far where one of them fits and has
+        # room; elsewhere the next ones are tested, in the end all of them.
+        for lo, hi in _TIERS:
+            taken_ = fits[:, i, :lo] & (room[:, :lo] >= 0)
+            rest = (here & ~taken_.any(-1)).nonzero()[:, 0]
+            if rest.numel():
+                fits[rest, i, lo:hi] = _fits(
+                    t, s_i[rest, lo:hi], g_i[rest, lo:hi], radius[rest, i, None]
+                )
         if bool((here & ~fits[:, i].any(-1)).any()):
             raise ValueError(
                 f"layout: none of {ATTEMPTS} candidates of worker {i} clears the "
