@@ -217,6 +217,15 @@ def _fits(t: LayoutTensors, start: torch.Tensor, goal: torch.Tensor, radius: tor
     return (clearance(t, start) > radius) & (clearance(t, goal) > radius)
 
 
+def _room(start, goal, placed_start, placed_goal, gap) -> torch.Tensor:
+    """``[E, A]`` how far candidates ``start, goal`` ``[E, A, 2]`` keep clear (m) of the
+    placed agents ``placed_*`` ``[E, P, 2]`` beyond the ``gap`` ``[E, 1, P]`` (their radius
+    sums and the spacing): the nearer of start and goal."""
+    room_s = torch.linalg.vector_norm(start[:, :, None] - placed_start[:, None], dim=-1) - gap
+    room_g = torch.linalg.vector_norm(goal[:, :, None] - placed_goal[:, None], dim=-1) - gap
+    return torch.minimum(room_s.amin(-1), room_g.amin(-1))
+
+
 def _sample_chunk(
     t, config, seeds, n_humans, robot_start, robot_goal, dtype, behaviours=None
 ) -> LayoutCrowd:
@@ -268,10 +277,10 @@ def _sample_chunk(
         s_i, g_i = start[:, i], goal[:, i]  # [E, A, 2]
         ps, pg, pr = torch.stack(placed_s, 1), torch.stack(placed_g, 1), torch.stack(placed_r, 1)
         gap = (radius[:, i, None] + pr + _SPACING)[:, None]  # [E, 1, P]
-        # How far each candidate keeps clear of the placed agents (>= 0: by the spacing).
-        room_s = torch.linalg.vector_norm(s_i[:, :, None] - ps[:, None], dim=-1) - gap
-        room_g = torch.linalg.vector_norm(g_i[:, :, None] - pg[:, None], dim=-1) - gap
-        room = torch.minimum(room_s.amin(-1), room_g.amin(-1))  # [E, A]
+        # How far each candidate keeps clear of the placed agents (>= 0: by the spacing),
+        # like its fit only for the candidates tested (-inf for the others).
+        room = torch.full(fits.shape[::2], -torch.inf, **like)  # [E, A]
+        room[:, :_HEAD] = _room(s_i[:, :_HEAD], g_i[:, :_HEAD], ps, pg, gap)
         here = active[:, i]
         # The pick is among the candidates tested so far where one of them fits and has
         # room; elsewhere the next ones are tested, in the end all of them.
@@ -279,9 +288,9 @@ def _sample_chunk(
             taken_ = fits[:, i, :lo] & (room[:, :lo] >= 0)
             rest = (here & ~taken_.any(-1)).nonzero()[:, 0]
             if rest.numel():
-                fits[rest, i, lo:hi] = _fits(
-                    t, s_i[rest, lo:hi], g_i[rest, lo:hi], radius[rest, i, None]
-                )
+                s_r, g_r = s_i[rest, lo:hi], g_i[rest, lo:hi]
+                fits[rest, i, lo:hi] = _fits(t, s_r, g_r, radius[rest, i, None])
+                room[rest, lo:hi] = _room(s_r, g_r, ps[rest], pg[rest], gap[rest])
         if bool((here & ~fits[:, i].any(-1)).any()):
             raise ValueError(
                 f"layout: none of {ATTEMPTS} candidates of worker {i} clears the "
