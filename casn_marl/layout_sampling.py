@@ -217,6 +217,26 @@ def _fits(t: LayoutTensors, start: torch.Tensor, goal: torch.Tensor, radius: tor
     return (clearance(t, start) > radius) & (clearance(t, goal) > radius)
 
 
+def _candidates(t: LayoutTensors, tables, u: torch.Tensor, worker_type, static):
+    """Candidates from their uniforms ``u`` ``[..., A, 7]``: ``(route [..., A], start
+    [..., A, 2], goal [..., A, 2])`` of workers of ``worker_type`` ``[...]`` (static
+    ``[..., 1]``), by ``tables`` (per type its routes' weights ``[3, Q]``, the routes'
+    spawn and goal regions, the behaviour table or None)."""
+    type_weights, (spawn_idx, spawn_area), (goal_idx, goal_area), behaviours = tables
+    route = _pick(type_weights[worker_type], u[..., 0])
+    k = _pick(spawn_area[route], u[..., 1:2])[..., 0]
+    spawn = spawn_idx[route].gather(-1, k[..., None])[..., 0]
+    k = _pick(goal_area[route], u[..., 4:5])[..., 0]
+    goal_region = goal_idx[route].gather(-1, k[..., None])[..., 0]
+    start = _in_region(t, spawn, u[..., 2], u[..., 3])
+    goal = _in_region(t, goal_region, u[..., 5], u[..., 6])
+    stays = static
+    if behaviours is not None:  # standing and wandering workers stay at their spot
+        kind = behaviours[worker_type[..., None], route]
+        stays = stays | (kind == STAND) | (kind == WANDER)
+    return route, start, torch.where(stays[..., None], start, goal)
+
+
 def _room(start, goal, placed_start, placed_goal, gap) -> torch.Tensor:
     """``[E, A]`` how far candidates ``start, goal`` ``[E, A, 2]`` keep clear (m) of the
     placed agents ``placed_*`` ``[E, P, 2]`` beyond the ``gap`` ``[E, 1, P]`` (their radius
@@ -245,24 +265,17 @@ def _sample_chunk(
     )  # fmt: skip  # [E, N, A, 7]
     own = t.route_type[None] == torch.arange(3, device=device)[:, None]  # [3, Q]
     own = own | ~own.any(-1, keepdim=True)  # a type without routes takes any route
-    type_weights = torch.where(own, t.route_weight.double(), 0.0)[worker_type]  # [E, N, Q]
-    route = _pick(type_weights, u[..., 0])  # [E, N, A]
-    spawn_idx, spawn_area = _route_regions(t, 2)
-    goal_idx, goal_area = _route_regions(t, 3)
-    k = _pick(spawn_area[route], u[..., 1:2])[..., 0]
-    spawn = spawn_idx[route].gather(-1, k[..., None])[..., 0]
-    k = _pick(goal_area[route], u[..., 4:5])[..., 0]
-    goal_region = goal_idx[route].gather(-1, k[..., None])[..., 0]
-    start = _in_region(t, spawn, u[..., 2], u[..., 3])  # [E, N, A, 2]
-    goal = _in_region(t, goal_region, u[..., 5], u[..., 6])
-    stays = static[..., None]
-    if behaviours is not None:  # standing and wandering workers stay at their spot
-        kind = behaviours[worker_type[..., None], route]  # [E, N, A]
-        stays = stays | (kind == STAND) | (kind == WANDER)
-    goal = torch.where(stays[..., None], start, goal)
-    # Whether a candidate's discs clear the obstacles [E, N, A], tested lazily: the first
-    # _HEAD candidates of every slot now, the rest only where the slot's pick needs them.
-    fits = torch.zeros(start.shape[:-1], dtype=torch.bool, device=device)
+    tables = (torch.where(own, t.route_weight.double(), 0.0), _route_regions(t, 2),
+              _route_regions(t, 3), behaviours)  # fmt: skip
+    # Each candidate is made, and tested against the obstacles, lazily: the first _HEAD
+    # of every slot now, the rest only where the slot's pick needs them.
+    route = torch.zeros(u.shape[:-1], dtype=torch.long, device=device)  # [E, N, A]
+    start = torch.zeros((*u.shape[:-1], 2), **like)  # [E, N, A, 2]
+    goal = torch.zeros_like(start)
+    fits = torch.zeros(u.shape[:-1], dtype=torch.bool, device=device)  # [E, N, A]
+    route[..., :_HEAD], start[..., :_HEAD, :], goal[..., :_HEAD, :] = _candidates(
+        t, tables, u[..., :_HEAD, :], worker_type, static[..., None]
+    )
     fits[..., :_HEAD] = _fits(t, start[..., :_HEAD, :], goal[..., :_HEAD, :], radius[..., None])
 
     # Accept slot after slot: clear of the robot and of the workers placed before.
@@ -288,6 +301,9 @@ def _sample_chunk(
             taken_ = fits[:, i, :lo] & (room[:, :lo] >= 0)
             rest = (here & ~taken_.any(-1)).nonzero()[:, 0]
             if rest.numel():
+                route[rest, i, lo:hi], s_i[rest, lo:hi], g_i[rest, lo:hi] = _candidates(
+                    t, tables, u[rest, i, lo:hi], worker_type[rest, i], static[rest, i, None]
+                )
                 s_r, g_r = s_i[rest, lo:hi], g_i[rest, lo:hi]
                 fits[rest, i, lo:hi] = _fits(t, s_r, g_r, radius[rest, i, None])
                 room[rest, lo:hi] = _room(s_r, g_r, ps[rest], pg[rest], gap[rest])
