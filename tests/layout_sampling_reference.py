@@ -13,8 +13,9 @@ from typing import NamedTuple
 
 import torch
 
-from casn_marl.behaviours import BEHAVIOURS, SHUTTLE, STAND, WANDER, WANDER_POINTS, behaviour_codes
+from casn_marl.behaviours import SHUTTLE, STAND, WANDER, WANDER_POINTS
 from casn_marl.config import CrowdConfig
+from casn_marl.layout_sampling import behaviour_table, plan_width
 from casn_marl.layouts import CIRCLE, Layout, LayoutTensors
 from casn_marl.rng import uniform
 from casn_marl.scenarios import Crowd, crowd_attributes
@@ -281,30 +282,6 @@ def _sample_chunk(
 # --------------------------------------------------------------------------------------
 # what the workers do there (casn_marl.behaviours)
 # --------------------------------------------------------------------------------------
-
-
-def plan_width(layout: Layout) -> int:
-    """W, the longest plan a worker of ``layout`` can take: a shuttle over the most
-    waypoints of a route (there and back, ``2 k + 2``), or a wander (0 without routes)."""
-    routes = [r for rs in layout.routes.values() for r in rs]
-    if not routes:
-        return 0
-    k = max(len(r.waypoints) for r in routes)
-    return max(2 * k + 2, WANDER_POINTS + 1)
-
-
-def behaviour_table(layout: Layout, config: CrowdConfig, device=None) -> torch.Tensor:
-    """``[3, Q]`` int64: the behaviour code (:data:`~casn_marl.behaviours.BEHAVIOURS`) of a
-    worker of each type on each route of ``layout``: ``config.worker_behaviour``'s for
-    its type, else the route's ``behaviour``, else the type's default."""
-    routes = [r for rs in layout.routes.values() for r in rs]
-    own = [-1 if r.behaviour is None else BEHAVIOURS.index(r.behaviour) for r in routes]
-    override, default = behaviour_codes(config.worker_behaviour)
-    table = [
-        [o if o >= 0 else (r if r >= 0 else d) for r in own]
-        for o, d in zip(override, default, strict=True)
-    ]
-    return torch.tensor(table, dtype=torch.int64, device=device).reshape(3, len(routes))
 
 
 def worker_plans(layout: Layout, config: CrowdConfig, seeds, placed: LayoutCrowd) -> Crowd:
