@@ -45,6 +45,7 @@ ATTEMPTS = 48
 _S_LAYOUT_WORKER, _S_LAYOUT_ROBOT = 11, 12
 # The wander points' stream, and the candidates drawn per point.
 _S_WANDER, _WANDER_ATTEMPTS = 21, 8
+# The wander candidates tested up front; the rest only where none of these fits.
 _WANDER_HEAD = 2
 # CrowdNav's discomfort distance: the spacing between placed agents.
 _SPACING = 0.2
@@ -298,8 +299,8 @@ def _sample_chunk(
         # The pick is among the candidates tested so far where one of them fits and has
         # room; elsewhere the next ones are tested, in the end all of them.
         for lo, hi in _TIERS:
-            taken_ = fits[:, i, :lo] & (room[:, :lo] >= 0)
-            rest = (here & ~taken_.any(-1)).nonzero()[:, 0]
+            chosen = fits[:, i, :lo] & (room[:, :lo] >= 0)
+            rest = (here & ~chosen.any(-1)).nonzero()[:, 0]
             if rest.numel():
                 route[rest, i, lo:hi], s_i[rest, lo:hi], g_i[rest, lo:hi] = _candidates(
                     t, tables, u[rest, i, lo:hi], worker_type[rest, i], static[rest, i, None]
@@ -439,8 +440,7 @@ def _wander_points(t: LayoutTensors, seeds, c: Crowd, reach: torch.Tensor) -> to
         angle = u[..., 1] * (2 * math.pi)
         start = c.position[rows][:, :, None, None]
         cand = start + torch.stack((r * angle.cos(), r * angle.sin()), -1)
-        # [E, N, P, A], lazily as the workers' candidates: the rest only where none of
-        # the first _WANDER_HEAD fits.
+        # [E, N, P, A], tested lazily (_WANDER_HEAD).
         radius = c.radius[rows][..., None, None]
         ok = torch.zeros(cand.shape[:-1], dtype=torch.bool, device=device)
         ok[..., :_WANDER_HEAD] = clearance(t, cand[..., :_WANDER_HEAD, :]) > radius

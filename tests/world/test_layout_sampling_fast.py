@@ -166,3 +166,8 @@ configs = st.builds(
 @given(layouts, configs, st.integers(0, 2**40))
 def test_drawn_layouts_and_configs_sample_as_the_reference(layout, config, seed):
     check(layout, config, torch.arange(24) + seed)
+
+
+def test_no_envs_and_no_workers_sample_as_the_reference():
+    check(load_layout("site"), CrowdConfig(n_humans=0), torch.arange(5))
+    check(load_layout("site"), CrowdConfig(n_humans=[2, 5]), torch.arange(0))
