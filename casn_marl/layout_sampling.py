@@ -45,8 +45,16 @@ ATTEMPTS = 48
 _S_LAYOUT_WORKER, _S_LAYOUT_ROBOT = 11, 12
 # The wander points' stream, and the candidates drawn per point.
 _S_WANDER, _WANDER_ATTEMPTS = 21, 8
+# The wander candidates tested up front; the rest only where none of these fits.
+_WANDER_HEAD = 2
 # CrowdNav's discomfort distance: the spacing between placed agents.
 _SPACING = 0.2
+# Candidates tested against the obstacles up front; the rest only where none of these
+# is taken (the first fitting candidate is nearly always among them).
+_HEAD = 4
+# The ranges of candidates tested next, in turn, for a slot none of whose tested ones is
+# taken.
+_TIERS = ((_HEAD, 12), (12, ATTEMPTS))
 # Elements of the largest obstacle test per chunk of envs (candidates x edges).
 _CHUNK_ELEMENTS = 1 << 22
 
@@ -105,7 +113,11 @@ def sample_robot(t: LayoutTensors, seeds: torch.Tensor, radius: float, *, dtype=
         weights = _role_weights(t, torch.tensor(role, device=seeds.device))
         region = _pick(weights.expand(*u.shape[:2], -1), u[..., :1])[..., 0]
         pts = _in_region(t, region, u[..., 1], u[..., 2])
-        ok = clearance(t, pts) > radius
+        ok = torch.zeros(pts.shape[:2], dtype=torch.bool, device=seeds.device)
+        ok[:, :_HEAD] = clearance(t, pts[:, :_HEAD]) > radius
+        rest = (~ok.any(-1)).nonzero()[:, 0]  # rows whose first candidates all fail
+        if rest.numel():
+            ok[rest, _HEAD:] = clearance(t, pts[rest, _HEAD:]) > radius
         if not bool(ok.any(-1).all()):
             raise ValueError(f"layout: no room for the robot's {('start', 'goal')[role]}")
         out.append(pts[torch.arange(pts.shape[0]), ok.to(torch.int8).argmax(-1)])
@@ -157,9 +169,13 @@ def sample_layout_crowd(
         robot_start = torch.tensor(config.robot_start, **like).expand(e, 2)
     if robot_goal is None:
         robot_goal = torch.tensor(config.robot_goal, **like).expand(e, 2)
-    # Envs are independent: chunks bound the [E, N, A, P, V] obstacle tests' memory.
+    # Envs are independent: chunks bound the memory of the obstacle tests (the first
+    # candidates of every slot [E, N, _HEAD, P, V], the rest of one slot's [E, A, P, V])
+    # and of the candidates' draws [E, N, A, 7].
     edges = max(1, t.vertices.shape[0] * t.vertices.shape[1])
-    chunk = max(1, _CHUNK_ELEMENTS // (max(n, 1) * ATTEMPTS * edges))
+    n1 = max(n, 1)
+    cost = max(n1 * _HEAD * edges, ATTEMPTS * edges, n1 * ATTEMPTS * 8)
+    chunk = max(1, _CHUNK_ELEMENTS // cost)
     parts = [
         _sample_chunk(
             t,
@@ -196,6 +212,41 @@ def _route_regions(t: LayoutTensors, role_of_route: int):
     return order, area
 
 
+def _fits(t: LayoutTensors, start: torch.Tensor, goal: torch.Tensor, radius: torch.Tensor):
+    """``[...]`` whether the discs of ``radius`` ``[...]`` (m) at ``start`` and ``goal``
+    ``[..., 2]`` both clear the obstacles."""
+    return (clearance(t, start) > radius) & (clearance(t, goal) > radius)
+
+
+def _candidates(t: LayoutTensors, tables, u: torch.Tensor, worker_type, static):
+    """Candidates from their uniforms ``u`` ``[..., A, 7]``: ``(route [..., A], start
+    [..., A, 2], goal [..., A, 2])`` of workers of ``worker_type`` ``[...]`` (static
+    ``[..., 1]``), by ``tables`` (per type its routes' weights ``[3, Q]``, the routes'
+    spawn and goal regions, the behaviour table or None)."""
+    type_weights, (spawn_idx, spawn_area), (goal_idx, goal_area), behaviours = tables
+    route = _pick(type_weights[worker_type], u[..., 0])
+    k = _pick(spawn_area[route], u[..., 1:2])[..., 0]
+    spawn = spawn_idx[route].gather(-1, k[..., None])[..., 0]
+    k = _pick(goal_area[route], u[..., 4:5])[..., 0]
+    goal_region = goal_idx[route].gather(-1, k[..., None])[..., 0]
+    start = _in_region(t, spawn, u[..., 2], u[..., 3])
+    goal = _in_region(t, goal_region, u[..., 5], u[..., 6])
+    stays = static
+    if behaviours is not None:  # standing and wandering workers stay at their spot
+        kind = behaviours[worker_type[..., None], route]
+        stays = stays | (kind == STAND) | (kind == WANDER)
+    return route, start, torch.where(stays[..., None], start, goal)
+
+
+def _room(start, goal, placed_start, placed_goal, gap) -> torch.Tensor:
+    """``[E, A]`` how far candidates ``start, goal`` ``[E, A, 2]`` keep clear (m) of the
+    placed agents ``placed_*`` ``[E, P, 2]`` beyond the ``gap`` ``[E, 1, P]`` (their radius
+    sums and the spacing): the nearer of start and goal."""
+    room_s = torch.linalg.vector_norm(start[:, :, None] - placed_start[:, None], dim=-1) - gap
+    room_g = torch.linalg.vector_norm(goal[:, :, None] - placed_goal[:, None], dim=-1) - gap
+    return torch.minimum(room_s.amin(-1), room_g.amin(-1))
+
+
 def _sample_chunk(
     t, config, seeds, n_humans, robot_start, robot_goal, dtype, behaviours=None
 ) -> LayoutCrowd:
@@ -215,23 +266,18 @@ def _sample_chunk(
     )  # fmt: skip  # [E, N, A, 7]
     own = t.route_type[None] == torch.arange(3, device=device)[:, None]  # [3, Q]
     own = own | ~own.any(-1, keepdim=True)  # a type without routes takes any route
-    type_weights = torch.where(own, t.route_weight.double(), 0.0)[worker_type]  # [E, N, Q]
-    route = _pick(type_weights, u[..., 0])  # [E, N, A]
-    spawn_idx, spawn_area = _route_regions(t, 2)
-    goal_idx, goal_area = _route_regions(t, 3)
-    k = _pick(spawn_area[route], u[..., 1:2])[..., 0]
-    spawn = spawn_idx[route].gather(-1, k[..., None])[..., 0]
-    k = _pick(goal_area[route], u[..., 4:5])[..., 0]
-    goal_region = goal_idx[route].gather(-1, k[..., None])[..., 0]
-    start = _in_region(t, spawn, u[..., 2], u[..., 3])  # [E, N, A, 2]
-    goal = _in_region(t, goal_region, u[..., 5], u[..., 6])
-    stays = static[..., None]
-    if behaviours is not None:  # standing and wandering workers stay at their spot
-        kind = behaviours[worker_type[..., None], route]  # [E, N, A]
-        stays = stays | (kind == STAND) | (kind == WANDER)
-    goal = torch.where(stays[..., None], start, goal)
-    r = radius[..., None]
-    fits = (clearance(t, start) > r) & (clearance(t, goal) > r)  # [E, N, A]
+    tables = (torch.where(own, t.route_weight.double(), 0.0), _route_regions(t, 2),
+              _route_regions(t, 3), behaviours)  # fmt: skip
+    # Each candidate is made, and tested against the obstacles, lazily: the first _HEAD
+    # of every slot now, the rest only where the slot's pick needs them.
+    route = torch.zeros(u.shape[:-1], dtype=torch.long, device=device)  # [E, N, A]
+    start = torch.zeros((*u.shape[:-1], 2), **like)  # [E, N, A, 2]
+    goal = torch.zeros_like(start)
+    fits = torch.zeros(u.shape[:-1], dtype=torch.bool, device=device)  # [E, N, A]
+    route[..., :_HEAD], start[..., :_HEAD, :], goal[..., :_HEAD, :] = _candidates(
+        t, tables, u[..., :_HEAD, :], worker_type, static[..., None]
+    )
+    fits[..., :_HEAD] = _fits(t, start[..., :_HEAD, :], goal[..., :_HEAD, :], radius[..., None])
 
     # Accept slot after slot: clear of the robot and of the workers placed before.
     placed_s = [robot_start]
@@ -245,11 +291,23 @@ def _sample_chunk(
         s_i, g_i = start[:, i], goal[:, i]  # [E, A, 2]
         ps, pg, pr = torch.stack(placed_s, 1), torch.stack(placed_g, 1), torch.stack(placed_r, 1)
         gap = (radius[:, i, None] + pr + _SPACING)[:, None]  # [E, 1, P]
-        # How far each candidate keeps clear of the placed agents (>= 0: by the spacing).
-        room_s = torch.linalg.vector_norm(s_i[:, :, None] - ps[:, None], dim=-1) - gap
-        room_g = torch.linalg.vector_norm(g_i[:, :, None] - pg[:, None], dim=-1) - gap
-        room = torch.minimum(room_s.amin(-1), room_g.amin(-1))  # [E, A]
+        # How far each candidate keeps clear of the placed agents (>= 0: by the spacing),
+        # like its fit only for the candidates tested (-inf for the others).
+        room = torch.full(fits.shape[::2], -torch.inf, **like)  # [E, A]
+        room[:, :_HEAD] = _room(s_i[:, :_HEAD], g_i[:, :_HEAD], ps, pg, gap)
         here = active[:, i]
+        # The pick is among the candidates tested so far where one of them fits and has
+        # room; elsewhere the next ones are tested, in the end all of them.
+        for lo, hi in _TIERS:
+            chosen = fits[:, i, :lo] & (room[:, :lo] >= 0)
+            rest = (here & ~chosen.any(-1)).nonzero()[:, 0]
+            if rest.numel():
+                route[rest, i, lo:hi], s_i[rest, lo:hi], g_i[rest, lo:hi] = _candidates(
+                    t, tables, u[rest, i, lo:hi], worker_type[rest, i], static[rest, i, None]
+                )
+                s_r, g_r = s_i[rest, lo:hi], g_i[rest, lo:hi]
+                fits[rest, i, lo:hi] = _fits(t, s_r, g_r, radius[rest, i, None])
+                room[rest, lo:hi] = _room(s_r, g_r, ps[rest], pg[rest], gap[rest])
         if bool((here & ~fits[:, i].any(-1)).any()):
             raise ValueError(
                 f"layout: none of {ATTEMPTS} candidates of worker {i} clears the "
@@ -382,7 +440,15 @@ def _wander_points(t: LayoutTensors, seeds, c: Crowd, reach: torch.Tensor) -> to
         angle = u[..., 1] * (2 * math.pi)
         start = c.position[rows][:, :, None, None]
         cand = start + torch.stack((r * angle.cos(), r * angle.sin()), -1)
-        ok = clearance(t, cand) > c.radius[rows][..., None, None]  # [E, N, P, A]
+        # [E, N, P, A], tested lazily (_WANDER_HEAD).
+        radius = c.radius[rows][..., None, None]
+        ok = torch.zeros(cand.shape[:-1], dtype=torch.bool, device=device)
+        ok[..., :_WANDER_HEAD] = clearance(t, cand[..., :_WANDER_HEAD, :]) > radius
+        rest = (~ok.any(-1)).nonzero(as_tuple=True)
+        if rest[0].numel():
+            ok[(*rest, slice(_WANDER_HEAD, None))] = (
+                clearance(t, cand[rest][:, _WANDER_HEAD:]) > c.radius[rows][rest[:2]][:, None]
+            )
         first = cand.gather(
             3, ok.to(torch.int8).argmax(-1)[..., None, None].expand(*ok.shape[:3], 1, 2)
         )
