@@ -131,8 +131,8 @@ class ORCARobot:
     robot as slot N.
 
     The baseline runs ORCA towards its goal among workers that do not see it (CrowdNav's
-    test setting, safety space 0), so it gets hit. It sees every active worker with its
-    current velocity; its preferred
+    test setting, safety space 0), so it gets hit. It sees every active worker and any
+    moving equipment with their current velocities, and a site's obstacles; its preferred
     velocity points to the goal capped at unit length (CrowdNav's ORCA policy). Use with
     ``robot_action="continuous"`` and holonomic kinematics.
 
@@ -152,13 +152,27 @@ class ORCARobot:
         to_goal = world.robot_goal - world.robot_position
         dist = torch.linalg.vector_norm(to_goal, dim=-1, keepdim=True)
         pref = torch.where(dist > 1, to_goal / dist.clamp_min(1e-12), to_goal)
-        pos = torch.cat([world.position, world.robot_position[:, None]], dim=1)
-        vel = torch.cat([world.velocity, world.robot_velocity[:, None]], dim=1)
-        prefs = torch.cat([torch.zeros_like(world.velocity), pref[:, None]], dim=1)
-        radius = torch.cat([world.radius, world.robot_radius[:, None]], dim=1)
+        # The others (workers, then any moving equipment), then the robot as the last slot;
+        # only the robot's row of the answer is used.
+        pos, vel, radius = [world.position], [world.velocity], [world.radius]
+        speed, active = [world.v_pref], [world.active]
+        if (
+            getattr(world, "equipment_position", None) is not None
+            and world.equipment_position.shape[1]
+        ):
+            pos.append(world.equipment_position)
+            vel.append(world.equipment_velocity)
+            radius.append(world.equipment_radius)
+            speed.append(torch.linalg.vector_norm(world.equipment_velocity, dim=-1))
+            active.append(world.equipment_active)
+        others = sum(p.shape[1] for p in pos)
+        pos = torch.cat([*pos, world.robot_position[:, None]], dim=1)
+        vel = torch.cat([*vel, world.robot_velocity[:, None]], dim=1)
+        prefs = torch.cat([pos.new_zeros(pos.shape[0], others, 2), pref[:, None]], dim=1)
+        radius = torch.cat([*radius, world.robot_radius[:, None]], dim=1)
         radius = radius + (RADIUS_INFLATION + self.safety_space)
-        speed = torch.cat([world.v_pref, world.robot_v_pref[:, None]], dim=1)
-        active = torch.cat([world.active, torch.ones_like(world.active[:, :1])], dim=1)
+        speed = torch.cat([*speed, world.robot_v_pref[:, None]], dim=1)
+        active = torch.cat([*active, torch.ones_like(world.active[:, :1])], dim=1)
         v = orca_velocities(
             pos,
             vel,
