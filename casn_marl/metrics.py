@@ -347,7 +347,10 @@ def collision_line(summary: Mapping) -> str:
     (:data:`COLLISION_RATE_KEYS`), e.g. ``collisions: workers 0.02, equipment 0.00,
     obstacles 0.01``."""
     fmt = lambda v: "—" if v is None else f"{v:.2f}"
-    parts = [f"{k}s {fmt(summary.get(f'collision_rate_{k}'))}" for k in COLLISION_KINDS]
+    plural = {"worker": "workers", "equipment": "equipment", "obstacle": "obstacles"}
+    parts = [
+        f"{plural.get(k, k)} {fmt(summary.get(f'collision_rate_{k}'))}" for k in COLLISION_KINDS
+    ]
     return "collisions: " + ", ".join(parts)
 
 
