@@ -49,7 +49,6 @@ PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
 #: SHA-256 of each shipped pretrained file. They predate checksummed policy files: a file
 #: without the checksum header loads only when its bytes are one of these.
 SHIPPED_POLICY_SHA256 = {
-    "casn-site.pt": "fad7404d797777f26bba3e252b18d8c8878f1ddfeda3c69e6792464f334667eb",
     "casn-20.pt": "0fd797fb1b1db77f70d2483367761241e5c27465aaa621b48d854aca468311ee",
     "casn-dqn.pt": "469c25ac478ecab39430263ef28140a6f83bd3766eaec63a64a20092aa073d4e",
     "casn-trpo.pt": "71237333fa4ea10bb7affd357606af245f6a806110ddfcccb917796d35c72511",

@@ -127,7 +127,10 @@ def test_pettingzoo_usage(tmp_path):
 def test_mappo(tmp_path):
     stdout, ok = _run_tutorial("mappo", tmp_path)
     assert int(ok["iterations"]) == 2 and ok["frame"] == "480x480"
-    assert int(ok["info"]) == 13  # every info entry averaged: all floats
+    # every info entry averaged, all floats: the robot's step info (STEP_INFO_KEYS, the
+    # equipment zone's two and the collision split's three) less the worker's own
+    # collision_worker, plus the worker's own events
+    assert int(ok["info"]) == 15
     assert "{'agents': ['worker_0'" in stdout
     assert 0 <= float(ok["goal_rate"]) <= 1 and float(ok["random_goal_rate"]) < 0.1
     assert (tmp_path / "mappo_curve.png").stat().st_size > 1000

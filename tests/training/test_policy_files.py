@@ -74,13 +74,18 @@ def test_a_shipped_policy_with_a_flipped_byte_is_refused(tmp_path):
         load_policy(flipped)
 
 
-def test_every_shipped_policy_is_known_by_its_digest_and_loads(tmp_path):
+def test_every_shipped_policy_is_known_by_its_digest_or_sealed_and_loads(tmp_path):
     shipped = sorted(p.name for p in PRETRAINED_DIR.glob("*.pt"))
-    assert shipped == sorted(SHIPPED_POLICY_SHA256)
+    # The files from before checksummed policy files are known by their digest; a policy
+    # shipped since is sealed (its own checksum header), as training writes it.
+    assert set(SHIPPED_POLICY_SHA256) <= set(shipped)
     for name in shipped:
         data = (PRETRAINED_DIR / name).read_bytes()
-        assert not is_sealed(data)
-        assert hashlib.sha256(data).hexdigest() == SHIPPED_POLICY_SHA256[name], name
+        if name in SHIPPED_POLICY_SHA256:
+            assert not is_sealed(data)
+            assert hashlib.sha256(data).hexdigest() == SHIPPED_POLICY_SHA256[name], name
+        else:
+            assert is_sealed(data), name
         shutil.copy(PRETRAINED_DIR / name, tmp_path / name)  # the bytes count, not the place
         _, meta = load_policy(tmp_path / name)
         assert meta["learner"] in ("value", "sarl", "trpo")
