@@ -17,13 +17,14 @@ from __future__ import annotations
 
 import hashlib
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import torch
 from tensordict import TensorDict
 
 from .checkpoint import CheckpointError, is_sealed, load_payload, save_checkpoint, unseal
-from .humans.policies import RADIUS_INFLATION
+from .humans.policies import RADIUS_INFLATION, orca_agents
 
 __all__ = [
     "ORCARobot",
@@ -152,27 +153,18 @@ class ORCARobot:
         to_goal = world.robot_goal - world.robot_position
         dist = torch.linalg.vector_norm(to_goal, dim=-1, keepdim=True)
         pref = torch.where(dist > 1, to_goal / dist.clamp_min(1e-12), to_goal)
-        # The others (workers, then any moving equipment), then the robot as the last slot;
-        # only the robot's row of the answer is used.
-        pos, vel, radius = [world.position], [world.velocity], [world.radius]
-        speed, active = [world.v_pref], [world.active]
-        if (
-            getattr(world, "equipment_position", None) is not None
-            and world.equipment_position.shape[1]
-        ):
-            pos.append(world.equipment_position)
-            vel.append(world.equipment_velocity)
-            radius.append(world.equipment_radius)
-            speed.append(torch.linalg.vector_norm(world.equipment_velocity, dim=-1))
-            active.append(world.equipment_active)
-        others = sum(p.shape[1] for p in pos)
-        pos = torch.cat([*pos, world.robot_position[:, None]], dim=1)
-        vel = torch.cat([*vel, world.robot_velocity[:, None]], dim=1)
-        prefs = torch.cat([pos.new_zeros(pos.shape[0], others, 2), pref[:, None]], dim=1)
-        radius = torch.cat([*radius, world.robot_radius[:, None]], dim=1)
+        # The agents the workers' ORCA sees (workers, then any moving equipment; never a
+        # second copy of the robot), then the robot as the last slot: only its row of the
+        # answer is used, and the others' preferred velocities do not enter it.
+        seen = replace(world.crowd_state(), robot_visible=False)
+        pos, vel, _, radius, speed, active = orca_agents(seen)
+        pos = torch.cat([pos, world.robot_position[:, None]], dim=1)
+        vel = torch.cat([vel, world.robot_velocity[:, None]], dim=1)
+        prefs = torch.cat([torch.zeros_like(vel[:, :-1]), pref[:, None]], dim=1)
+        radius = torch.cat([radius, world.robot_radius[:, None]], dim=1)
         radius = radius + (RADIUS_INFLATION + self.safety_space)
-        speed = torch.cat([*speed, world.robot_v_pref[:, None]], dim=1)
-        active = torch.cat([*active, torch.ones_like(world.active[:, :1])], dim=1)
+        speed = torch.cat([speed, world.robot_v_pref[:, None]], dim=1)
+        active = torch.cat([active, torch.ones_like(active[:, :1])], dim=1)
         v = orca_velocities(
             pos,
             vel,
