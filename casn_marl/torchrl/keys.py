@@ -328,7 +328,7 @@ def _worker_rows(rows: _Rows, env, info_specs) -> None:
 
         return get
 
-    names = ("at_goal", "arrived", "collision_worker", "collision_robot")
+    names = ("at_goal", "arrived", "collision_worker", "collision_robot", "ended")
     rows.each((*worker, "info"), "observation", {k: event() for k in names}, own_event)
 
 

@@ -31,11 +31,12 @@ from .rules import (
     advance_waypoints,
     observe_robot,
     observe_workers,
+    worker_info,
     worker_step,
     world_step,
 )
 from .state import WORLD_STATE_FIELDS, WorldState
-from .world import CrowdWorld, StepResult, _worker_info, ended
+from .world import CrowdWorld, StepResult, ended
 
 __all__ = ["HostCrowdWorld"]
 
@@ -163,11 +164,12 @@ class HostCrowdWorld(CrowdWorld):
         )
         info = dict(zip(info, _tensors(*info.values()), strict=True))
         episode = dict(zip(episode, _tensors(*episode.values()), strict=True))
-        worker_info = _worker_info(workers)
-        worker_info = dict(zip(worker_info, _tensors(*worker_info.values()), strict=True))
+        ends = np.asarray(terminated) | np.asarray(truncated)
+        events = worker_info(workers, ends, reached, active)
+        events = dict(zip(events, _tensors(*events.values()), strict=True))
         return StepResult(
             reward, worker_reward, terminated, info["timeout"], separation, info, episode, live,
-            worker_terminated, worker_info,
+            worker_terminated, events,
         )  # fmt: skip
 
     def _host_commands(self, live, worker_velocity, worker_override):

@@ -61,6 +61,7 @@ __all__ = [
     "worker_goal_reward",
     "advance_waypoints",
     "WorkerStep",
+    "worker_info",
     "worker_step",
     "observe_robot",
     "worker_observation_tables",
@@ -614,6 +615,18 @@ def worker_step(
             dense = dense - config.worker_course_weight * course
         reward = xp.where(live_slot & ~reached, dense, 0.0)
     return WorkerStep(reward, at_goal, arrived, collision_worker, collision_robot)
+
+
+def worker_info(workers, done, reached, active) -> dict:
+    """The :class:`~casn_marl.world.StepResult` ``worker_info`` of a :class:`WorkerStep`,
+    with ``ended``: each worker's outcome is settled in this step (its first arrival, or the
+    env's end, ``done [B]``, for an active worker not arrived; ``reached``: after the step).
+    Once per worker and episode, so a logger's mean of ``arrived`` over that of ``ended``
+    is the goal rate of the worker-episodes that ended."""
+    names = ("at_goal", "arrived", "collision_worker", "collision_robot")
+    info = {k: getattr(workers, k) for k in names}
+    info["ended"] = workers.arrived | (done[:, None] & active & ~reached)
+    return info
 
 
 def worker_observation_tables(state: WorldState, zones, humans_see_robot: bool) -> tuple:

@@ -38,6 +38,7 @@ from .rules import (
     decode_action,
     observe_robot,
     observe_workers,
+    worker_info,
     worker_observation_tables,
     worker_step,
     world_step,
@@ -85,7 +86,7 @@ class StepResult:
         worker_terminated: ``[B, N]`` bool, each worker at its goal (its own end under
             ``config.episode_end="workers"``; never for inactive slots).
         worker_info: per-step ``[B, N]`` bool worker events: ``at_goal``, ``arrived``
-            (first arrival in this step), ``collision_worker``, ``collision_robot``.
+            (first arrival in this step), ``collision_worker``, ``collision_robot``, ``ended``.
     """
 
     reward: torch.Tensor
@@ -179,12 +180,6 @@ def _obstacles_for(world, config):
         b, dtype, device = world.batch_size, world.dtype, world.device
         return _world_obstacles(world.config, [config.layout], b, dtype, device)
     return world.obstacles
-
-
-def _worker_info(workers) -> dict:
-    """The :class:`StepResult` ``worker_info`` of a :class:`~casn_marl.world.rules.WorkerStep`."""
-    names = ("at_goal", "arrived", "collision_worker", "collision_robot")
-    return {k: getattr(workers, k) for k in names}
 
 
 class CrowdWorld:
@@ -650,7 +645,8 @@ class CrowdWorld:
         self.done = self.done | terminated | truncated
         return StepResult(
             reward, workers.reward, terminated, truncated, step.separation, info, episode, live,
-            self.reached & self.active, _worker_info(workers),
+            self.reached & self.active,
+            worker_info(workers, terminated | truncated, self.reached, self.active),
         )  # fmt: skip
 
     def _account(

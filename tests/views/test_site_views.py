@@ -138,7 +138,7 @@ def test_the_worker_group_keeps_its_own_collision_worker_event():
     td = env.rollout(20, break_when_any_done=False)
     info = td["next", "worker", "info"]
     robot = set(td["next", "robot", "info"].keys())
-    own = {"at_goal", "arrived", "collision_worker", "collision_robot"}
+    own = {"at_goal", "arrived", "collision_worker", "collision_robot", "ended"}
     # the robot's infos, with the worker's own collision_worker in place of the robot's
     assert set(info.keys()) == robot | own
     assert {"collision_obstacle", "collision_equipment"} <= set(info.keys())

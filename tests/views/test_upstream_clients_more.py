@@ -285,7 +285,7 @@ def test_mappo_script_finds_every_key_and_shape_it_reads():
     # utils/logging.py: the mean of every ("worker", "info") entry, read at the root: the
     # env's infos as each worker sees them, and each worker's own events.
     info = data["worker", "info"]
-    own = {"at_goal", "arrived", "collision_worker", "collision_robot"}
+    own = {"at_goal", "arrived", "collision_worker", "collision_robot", "ended"}
     assert set(info.keys()) == set(data["robot", "info"].keys()) | own
     for key, value in info.items():
         assert value.dtype == torch.float32, key

@@ -219,3 +219,33 @@ def test_course_penalty_splits_a_predicted_overlap_by_who_closes_in():
     )
     assert off == [0.0, 0.0]
     assert CrowdConfig().worker_course_weight == 1.0  # the default: docs/mappo.md's run
+
+
+@pytest.mark.parametrize("world_class", [CrowdWorld, HostCrowdWorld])
+@pytest.mark.parametrize("episode_end", ["workers", "robot"])
+def test_ended_settles_each_worker_episode_once(world_class, episode_end):
+    """``worker_info["ended"]`` is set once per active worker and episode: on its first
+    arrival, or at the env's end for a worker that has not arrived; so the sum of
+    ``arrived`` over that of ``ended`` is the goal rate of the ended worker-episodes."""
+    b = 1 if world_class is HostCrowdWorld else 8
+    cfg = dict(worker_reward="progress", episode_end=episode_end)
+    world = world_class(batch_size=b, n_humans=4, max_humans=5, human_policy="orca", **cfg)
+    world.reset(torch.arange(b))
+    ended = torch.zeros(b, 5, dtype=torch.int64)
+    arrived_total = ended_total = reached_total = slots_total = 0
+    g = torch.Generator().manual_seed(1)
+    for _ in range(world.config.max_steps + 1):
+        active = world.active.clone()
+        r = world.step(torch.randint(0, 81, (b,), generator=g))
+        info = r.worker_info
+        assert not bool((info["ended"] & ~active).any())  # padded slots never end
+        assert not bool((info["arrived"] & ~info["ended"]).any())
+        ended += info["ended"].long()
+        arrived_total += int(info["arrived"].sum())
+        ended_total += int(info["ended"].sum())
+        if bool(world.done.all()):
+            break
+    assert bool(world.done.all())
+    assert torch.equal(ended, world.active.long())  # once per active worker, none twice
+    reached_total, slots_total = int((world.reached & world.active).sum()), int(world.active.sum())
+    assert 0 < arrived_total == reached_total and ended_total == slots_total
