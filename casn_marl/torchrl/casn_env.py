@@ -646,9 +646,10 @@ class CASNEnv(EnvBase):
                 "with observation_mode='dict'"
             )
         if policy is None:
-            return HumanPolicyModule(self.world.human_policy, self.config, self.worker_group)
-        policy = make_human_policy(policy, self.config)
-        return HumanPolicyModule(policy, self.config, self.worker_group)
+            policy = self.world.human_policy
+        else:
+            policy = make_human_policy(policy, self.config)
+        return HumanPolicyModule(policy, self.config, self.worker_group, self.world)
 
     @property
     def episode_layouts(self) -> list[str]:

@@ -14,6 +14,16 @@ from ..world import WORKER_OWN_DIM, read_worker_own
 __all__ = ["HumanPolicyModule"]
 
 
+# The CrowdState fields of a site, read from the world (each env's own).
+_SITE_FIELDS = (
+    "obstacles",
+    "polygons",
+    "equipment_position",
+    "equipment_velocity",
+    "equipment_radius",
+    "equipment_active",
+)
+
 # What the module reads, under the workers' group.
 _READ = (
     ("observation", "own"),
@@ -31,12 +41,19 @@ class HumanPolicyModule(TensorDictModuleBase):
     ``("worker", "action") [*, N, 2]``. The crowd state is rebuilt from the observation
     exactly (positions, velocities, goals, radii, v_pref, types; the robot from the
     workers' "others" rows), so the velocities equal those the env computes inside
-    ``_step``. Policies with per-episode state (``reset``) are not supported here.
+    ``_step``. On a site (a ``world`` with obstacles or equipment) the state also takes
+    each env's own obstacles and vehicles from the world as they are now (the layout its
+    episode started in, not the config's), as the world's own policy call does; the
+    tensordict's rows must then be the world's ``[B]`` envs. Policies with per-episode
+    state (``reset``) are not supported here.
 
     Args:
         policy: a :class:`~casn_marl.humans.HumanPolicy`.
         config: the env's :class:`~casn_marl.config.CrowdConfig`.
         group: the workers' group name (the env's ``worker_group``; ``"worker"`` above).
+        world: the env's :class:`~casn_marl.world.CrowdWorld`, whose per-env obstacles
+            and equipment the policy sees; None: none (the policy's own or the config
+            layout's obstacles, :func:`~casn_marl.humans.policies.policy_polygons`).
     """
 
     in_keys = [
@@ -47,13 +64,14 @@ class HumanPolicyModule(TensorDictModuleBase):
     ]
     out_keys = [("worker", "action")]
 
-    def __init__(self, policy, config: CrowdConfig, group: str = "worker"):
+    def __init__(self, policy, config: CrowdConfig, group: str = "worker", world=None):
         super().__init__()
         if policy is None:
             raise ValueError("human_policy_module: the env has no scripted human policy")
         self.policy = policy
         self.config = config
         self.group = group
+        self.world = world
         if group != "worker":  # the class's keys, renamed for this instance
             self.in_keys = [(group, *key) for key in _READ]
             self.out_keys = [(group, "action")]
@@ -86,7 +104,25 @@ class HumanPolicyModule(TensorDictModuleBase):
             robot_visible=self.config.humans_see_robot,
             time_step=self.config.time_step,
             config=self.config,
+            **self._site_fields(own.shape[0]),
         )
         action = self.policy(state).to(own.dtype)
         tensordict.set((self.group, "action"), action.reshape(*lead, n, 2))
         return tensordict
+
+    def _site_fields(self, rows: int) -> dict:
+        """The :class:`~casn_marl.humans.CrowdState` fields of each env's obstacles and
+        equipment, from :attr:`world` (none in a world without either: the open world's
+        state is unchanged). ``rows``: the tensordict's flattened batch, which must be the
+        world's B envs."""
+        world = self.world
+        if world is None or (world.obstacles is None and world.equipment_radius.shape[1] == 0):
+            return {}
+        if rows != world.batch_size:
+            raise ValueError(
+                f"human_policy_module: on a site it reads each env's obstacles and equipment "
+                f"from the world, so the tensordict must hold its {world.batch_size} envs "
+                f"(got {rows} rows)"
+            )
+        crowd = world.crowd_state()
+        return {k: getattr(crowd, k) for k in _SITE_FIELDS}

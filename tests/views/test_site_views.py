@@ -151,3 +151,36 @@ def test_the_worker_group_keeps_its_own_collision_worker_event():
     out = env.step(env.full_action_spec.zero())["next"]
     assert out["worker", "info", "collision_worker"][0, :2].tolist() == [1.0, 1.0]
     assert not out["robot", "info", "collision_worker"][0].any()
+
+
+def _open_then(layout: str, replay: float):
+    from casn_marl.curriculum import DensityCurriculum
+
+    stages = [{"name": x, "layout": x, "n_humans": 4} for x in ("open", layout)]
+    return DensityCurriculum.from_dict(
+        {"defaults": {"max_frames": 1, "replay": replay}, "stage": stages}, max_humans=4
+    )
+
+
+@pytest.mark.parametrize("layout", ["room", "site"])
+def test_the_human_policy_module_sees_each_envs_own_obstacles_and_vehicles(layout):
+    """Chained after a robot policy, the module reproduces the scripted env on a stage
+    whose layout is not the config's (open): it reads each env's obstacles and vehicles
+    from the world, as the world's own policy call does."""
+    kw = dict(n_humans=4, max_humans=4, seed=3, robot_action="continuous", layout="open")
+    scripted = CASNEnv(8, curriculum=_open_then(layout, 0.5), **kw)
+    marl = CASNEnv(8, curriculum=_open_then(layout, 0.5), workers_as_agents=True,
+                   episode_end="robot", worker_reward="goal", **kw)  # fmt: skip
+    for env in (scripted, marl):
+        env.set_curriculum_stage(1)
+    east = torch.tensor([0.3, 0.4]).expand(8, 1, 2).clone()
+    a, m = scripted.reset(), marl.reset()
+    assert set(scripted.episode_layouts) == {"open", layout}
+    module = marl.human_policy_module()
+    for _ in range(12):
+        a["robot", "action"], m["robot", "action"] = east, east
+        a, m = scripted.step(a)["next"], marl.step(module(m))["next"]
+        assert torch.equal(scripted.world.position, marl.world.position)
+    assert bool(marl.world.velocity.abs().sum() > 0)
+    with pytest.raises(ValueError, match="human_policy_module: on a site"):
+        module(m[:4])
