@@ -90,37 +90,22 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 
-from ..config import CrowdConfig
 from ..curriculum import DensityCurriculum
 from ..humans import make_human_policy
 from ..metrics import STEP_INFO_KEYS, start_metrics
 from ..observations import check_observation_mode
 from ..seeds import batch_seeds, worker_stream
-from ..world import HostCrowdWorld
 from . import checks
 from .env_state import STATE_KEYS, carried_step, env_state, load_env_state
 from .human_policy import HumanPolicyModule
 from .keys import Frame, Layout, key_table
 from .prefetch import Prefetcher
+from .world_setup import make_world, reset_from_curriculum, world_config
 
 __all__ = ["CASNEnv", "HumanPolicyModule"]
 
 #: Per-step info entries under ``("robot", "info")``: the core's ``StepResult.info`` keys.
 INFO_KEYS = STEP_INFO_KEYS
-
-
-def _default_slots(max_humans, n_humans, curriculum, workers_as_agents: bool):
-    """The worker slots N when ``max_humans`` is None: the largest count asked for (the
-    curriculum's, else ``n_humans``'), at least 10 for the robot alone (its default)."""
-    if max_humans is not None:
-        return max_humans
-    if curriculum is not None:
-        largest = curriculum.max_count
-    else:
-        counts = n_humans if isinstance(n_humans, tuple | list) else (n_humans,)
-        # A bad count is named by the config's own checks.
-        largest = max((n for n in counts if isinstance(n, int)), default=0)
-    return largest if workers_as_agents else max(10, largest)
 
 
 # The functions in which TorchRL's ParallelEnv workers build their env (worker_idx local).
@@ -139,61 +124,6 @@ def parallel_worker_index(depth: int = 40) -> int | None:
             return int(index) if isinstance(index, int) else None
         frame = frame.f_back
     return None
-
-
-def _world_config(num_envs, workers_as_agents, robot_policy, curriculum, max_steps, world):
-    """The world's :class:`~casn_marl.config.CrowdConfig` from :class:`CASNEnv`'s arguments,
-    with the curriculum loaded, the scripted robot resolved and each curriculum stage's
-    config: ``(config, curriculum, robot_policy, stage configs or None)``. ``world`` holds
-    the config's fields (``n_humans``, ``max_humans``, ``reward`` and the rest); the
-    multi-agent mode defaults ``episode_end`` and ``worker_reward``."""
-    n_humans, max_humans = world.pop("n_humans"), world.pop("max_humans")
-    if isinstance(n_humans, list):
-        n_humans = tuple(n_humans)
-    if max_steps is not None:
-        max_steps = checks.check_int("max_steps", max_steps, low=2)
-    if curriculum is not None and not isinstance(curriculum, DensityCurriculum):
-        curriculum = DensityCurriculum.from_file(curriculum, max_humans=max_humans)
-    max_humans = _default_slots(max_humans, n_humans, curriculum, workers_as_agents)
-    if workers_as_agents:
-        world = {"episode_end": "workers", "worker_reward": "progress", **world}
-    cfg = CrowdConfig.from_kwargs(n_humans=n_humans, max_humans=max_humans, **world)
-    if max_steps is not None and max_steps < cfg.max_steps:
-        # A timeout at step max_steps: time (k - 1) * time_step reaches the limit at
-        # k = max_steps, half a step from either side of float rounding.
-        cfg = cfg.replace(time_limit=cfg.timeout_margin + (max_steps - 1.5) * cfg.time_step)
-    robot_policy, cfg = checks.scripted_robot(robot_policy, cfg, workers_as_agents)
-    if curriculum is not None and curriculum.max_count > cfg.max_humans:
-        raise ValueError(
-            f"curriculum: a stage needs {curriculum.max_count} workers, "
-            f"above max_humans={cfg.max_humans}"
-        )
-    cfg.check_batch("num_envs", num_envs)
-    # Worker counts come from the curriculum's stage, with its scenario and type mix.
-    stages = None
-    if curriculum is not None:
-        stages = [cfg.replace(**stage.config_overrides) for stage in curriculum.stages]
-    return cfg, curriculum, robot_policy, stages
-
-
-def _reset_from_curriculum(env, seeds: torch.Tensor, env_ids: torch.Tensor):
-    """Reset ``env_ids`` ``[E]`` with ``seeds`` ``[E]`` at ``env.curriculum``'s stage: each
-    env's count (and, where stages change it, its config: scenario, type mix, layout) from
-    the stage it draws from. Returns ``(stage, source, replay)`` ``[E]``."""
-    cur = env.curriculum
-    counts, source, replay = cur.draw(seeds)
-    stage = torch.full_like(env_ids, cur.stage)
-    if not cur.has_config_overrides:
-        env.world.reset(seeds, env_ids, n_humans=counts)
-        return stage, source, replay
-    # One world reset per source stage, each starting from that stage's config (a loop
-    # over at most the number of stages, never over envs).
-    for s in source.unique().tolist():
-        pick = source == s
-        env.world.reset(
-            seeds[pick], env_ids[pick], n_humans=counts[pick], config=env._stage_configs[s]
-        )
-    return stage, source, replay
 
 
 class CASNEnv(EnvBase):
@@ -316,7 +246,7 @@ class CASNEnv(EnvBase):
         self.worker_group = checks.group_name(worker_group)
         world = dict(config, n_humans=n_humans, max_humans=max_humans, reward=reward)
         world["layout"] = layout
-        cfg, curriculum, self.robot_policy, self._stage_configs = _world_config(
+        cfg, curriculum, self.robot_policy, self._stage_configs = world_config(
             num_envs, workers_as_agents, robot_policy, curriculum, max_steps, world
         )
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
@@ -330,10 +260,7 @@ class CASNEnv(EnvBase):
         # Set by reset_with_crowds for the reset it runs through TorchRL's reset().
         self._pending_crowds: list | None = None
         self.curriculum = curriculum
-        # A batch steps on torch; one CPU env on the host (casn_marl.world.host), same bits.
-        self.world = HostCrowdWorld(
-            cfg, num_envs, device=self.device, dtype=dtype, human_policy=human_policy
-        )
+        self.world = make_world(cfg, curriculum, num_envs, self.device, dtype, human_policy)
         self.config = cfg
         # Banks the crowds of the coming automatic episodes (torchrl/prefetch.py).
         self._prefetch = Prefetcher(self.world, num_envs, self.workers_as_agents)
@@ -529,7 +456,7 @@ class CASNEnv(EnvBase):
             self._prefetch(seeds, env_ids, self.seed_base, self._episode_counter)
             self.world.reset(seeds, env_ids)
         else:
-            stage, source, replay = _reset_from_curriculum(self, seeds, env_ids)
+            stage, source, replay = reset_from_curriculum(self, seeds, env_ids)
         # Out of place, so that no earlier output can see the new values.
         self._stage = self._stage.index_put((env_ids,), stage)
         self._source = self._source.index_put((env_ids,), source)

@@ -184,3 +184,38 @@ def test_the_human_policy_module_sees_each_envs_own_obstacles_and_vehicles(layou
     assert bool(marl.world.velocity.abs().sum() > 0)
     with pytest.raises(ValueError, match="human_policy_module: on a site"):
         module(m[:4])
+
+
+def _stages(first: str, second: str):
+    from casn_marl.curriculum import DensityCurriculum
+
+    stages = [{"name": x, "layout": x, "n_humans": 3} for x in (first, second)]
+    return DensityCurriculum.from_dict(
+        {"defaults": {"max_frames": 1, "replay": 0.0}, "stage": stages}, max_humans=10
+    )
+
+
+@pytest.mark.parametrize("first", ["open", "corridor"])
+def test_specs_fit_a_later_site_stage_from_the_start(first):
+    """A curriculum whose config layout and first stage have fewer obstacles and vehicles
+    than its later ``site`` stage: the specs are the site's from the start (the world knows
+    every stage's layout), constant across the stages, and the site envs fill them."""
+    env = CASNEnv(4, seed=0, curriculum=_stages(first, "site"), layout=first)
+    site = CASNEnv(4, n_humans=3, seed=0, layout="site")
+    specs = env.observation_spec.clone()
+    for key in ("obstacles", "obstacle_mask", "equipment", "equipment_mask"):
+        want = site.observation_spec["robot", "observation", key].shape
+        assert env.observation_spec["robot", "observation", key].shape == want, key
+    assert env.world.equipment_radius.shape == site.world.equipment_radius.shape
+    check_env_specs(env)
+    td = env.reset()
+    assert not td["robot", "observation", "equipment_mask"].any()  # no vehicle in stage 0
+    env.set_curriculum_stage(1)
+    td = env.reset()
+    assert env.episode_layouts == ["site"] * 4 and env.observation_spec == specs
+    assert td["robot", "observation", "equipment_mask"].all()
+    assert td["robot", "observation", "obstacle_mask"].any()
+    for _ in range(3):
+        td = env.rand_step(td)["next"]
+        assert env.observation_spec.is_in(td.select(*env.observation_spec.keys(True, True)))
+    check_env_specs(env)
