@@ -9,7 +9,7 @@ import torch
 
 from .config import CrowdConfig
 from .layouts import layout_beside
-from .metrics import EPISODE_KEYS, EQUIPMENT_EPISODE_KEYS, summarize
+from .metrics import COLLISION_KEYS, EPISODE_KEYS, EQUIPMENT_EPISODE_KEYS, summarize
 from .scenarios import crowd_sizes, given_crowds
 from .seeds import TEST_SEED_OFFSET, TRAIN_SEED_OFFSET, VALIDATION_SEED_OFFSET, case_seeds
 from .world import CrowdWorld, StepResult
@@ -266,7 +266,11 @@ def episode_records(episodes: dict) -> list[dict]:
     """One JSON-ready dict per episode of :attr:`EvalResult.episodes`, in order:
     ``outcome`` (``"success" | "collision" | "timeout"``), ``nav_time`` (s), ``steps``,
     ``violation_steps_{small,medium,large}`` (steps inside each zone),
-    ``violation_separation_sum_{...}``, ``discounted_return`` and ``seed``."""
+    ``violation_separation_sum_{...}``, ``discounted_return``, ``seed``, what a collision
+    hit (``collision_worker``, ``collision_equipment``, ``collision_obstacle``, bools) and,
+    in a world with moving equipment, its zone's ``violation_steps_equipment`` and
+    ``violation_separation_sum_equipment``. An entry that ``episodes`` lacks (a dict of
+    older episodes) is left out."""
     from .worker_types import ZONE_NAMES
 
     outcome = torch.full_like(episodes["steps"], 2)  # timeout unless it ended otherwise
@@ -284,4 +288,10 @@ def episode_records(episodes: dict) -> list[dict]:
         columns[f"violation_separation_sum_{zone}"] = episodes["violation_separation_sum"][
             :, z
         ].tolist()
+    for k in COLLISION_KEYS:
+        if k in episodes:
+            columns[k] = episodes[k].bool().tolist()
+    for k in EQUIPMENT_EPISODE_KEYS:
+        if k in episodes:
+            columns[k] = episodes[k].reshape(-1).tolist()
     return [dict(zip(columns, row, strict=True)) for row in zip(*columns.values(), strict=True)]

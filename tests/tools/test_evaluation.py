@@ -157,3 +157,45 @@ def test_compare_makes_one_row_of_the_seeds_of_a_run_with_their_range(tmp_path):
         "b": 0.90,
     }
     assert (tmp_path / "out" / "reward_curves.png").stat().st_size > 0
+
+
+def _toward_the_first(attr: str):
+    """A continuous robot policy that drives at 1 m/s toward slot 0 of ``attr``."""
+
+    def act(world):
+        d = getattr(world, attr)[:, 0] - world.robot_position
+        return d / d.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+
+    return act
+
+
+@pytest.mark.parametrize(
+    "layout, attr, hit",
+    [("site", "equipment_position", "equipment"), ("corridor", None, "obstacle")],
+)
+def test_episode_records_split_the_collisions_and_keep_the_equipment_zone(layout, attr, hit):
+    """Each per-episode record (``casn evaluate --per-episode``) says what a collision hit,
+    as the episode entries do, and on a site with vehicles the equipment zone's sums."""
+    from casn_marl.evaluation import episode_records
+    from casn_marl.metrics import COLLISION_KEYS, EQUIPMENT_EPISODE_KEYS
+
+    west = lambda w: torch.tensor([-1.0, 0.0]).expand(w.batch_size, 2)  # into the wall
+    act = west if attr is None else _toward_the_first(attr)
+    res = evaluate(act, n_humans=0, episodes=4, layout=layout, robot_action="continuous")
+    records = episode_records(res.episodes)
+    assert [r["outcome"] for r in records] == ["collision"] * 4
+    for r, b in zip(records, range(4), strict=True):
+        assert {k: r[k] for k in COLLISION_KEYS} == {
+            k: bool(res.episodes[k][b]) for k in COLLISION_KEYS
+        }
+        assert r[f"collision_{hit}"] and sum(r[k] for k in COLLISION_KEYS) == 1
+    equipment = layout == "site"
+    assert all((k in records[0]) == equipment for k in EQUIPMENT_EPISODE_KEYS)
+    if equipment:
+        steps = res.episodes["violation_steps_equipment"].reshape(-1).tolist()
+        assert [r["violation_steps_equipment"] for r in records] == steps
+        assert sum(steps) > 0  # the robot drove into a vehicle's zone first
+    # The open world's records say no collision hit any of the three.
+    still = evaluate(lambda w: torch.zeros(w.batch_size, 2), n_humans=0, episodes=2,
+                     robot_action="continuous")  # fmt: skip
+    assert all(not r[k] for r in episode_records(still.episodes) for k in COLLISION_KEYS)
