@@ -224,6 +224,8 @@ class CrowdConfig:
         worker_goal_bonus: ``"progress"``: reward on reaching the goal.
         worker_collision_penalty: ``"progress"``: reward of a step overlapping another worker.
         worker_robot_collision_penalty: ``"progress"``: reward of a collision with the robot.
+        worker_equipment_collision_penalty: ``"progress"``: reward of a collision with a
+            moving vehicle (a layout's equipment).
         worker_comfort_weight: ``"progress"``: penalty per m/s of velocity change (0: none).
         worker_personal_space: ``"progress"``: metres of surface gap to the other workers
             below which a worker is penalised (0: none).
@@ -305,6 +307,7 @@ class CrowdConfig:
     worker_goal_bonus: float = _spec(1.0, _REWARD)
     worker_collision_penalty: float = _spec(-1.0, _REWARD)
     worker_robot_collision_penalty: float = _spec(-1.0, _REWARD)
+    worker_equipment_collision_penalty: float = _spec(-1.0, _REWARD)
     worker_comfort_weight: float = _spec(0.0, _WEIGHT)
     worker_personal_space: float = _spec(0.0, _MARGIN)
     worker_personal_space_weight: float = _spec(1.0, _WEIGHT)

@@ -33,6 +33,7 @@ from ..observations import (
     worker_flat_dim,
 )
 from ..world import WORKER_OTHER_DIM, WORKER_OWN_DIM
+from ..world.rules import WORKER_EVENT_KEYS
 
 __all__ = ["Entry", "Frame", "Layout", "key_table"]
 
@@ -302,12 +303,13 @@ def _worker_rows(rows: _Rows, env, info_specs) -> None:
     )
     rows.groups[(*worker, "info")] = wn
     if info_specs is not None:  # the env's infos as every worker sees them
-        # The robot's "collision_worker" is not repeated: a worker's own event of that
-        # name (an overlap with another worker) is below.
+        # The robot's "collision_worker" and "collision_equipment" are not repeated: a
+        # worker's own events of those names (its overlap with another worker, its hit by
+        # a vehicle) are below.
         specs = {
             name: Unbounded(shape=(*wn, *spec.shape[1:]), dtype=spec.dtype, device=dev)
             for name, spec in info_specs.items()
-            if name != "collision_worker"
+            if name not in WORKER_EVENT_KEYS
         }
 
         def seen_by_every_worker(name):
@@ -328,8 +330,7 @@ def _worker_rows(rows: _Rows, env, info_specs) -> None:
 
         return get
 
-    names = ("at_goal", "arrived", "collision_worker", "collision_robot")
-    rows.each((*worker, "info"), "observation", {k: event() for k in names}, own_event)
+    rows.each((*worker, "info"), "observation", {k: event() for k in WORKER_EVENT_KEYS}, own_event)
 
 
 def _worker_done(env):

@@ -61,6 +61,8 @@ __all__ = [
     "worker_goal_reward",
     "advance_waypoints",
     "WorkerStep",
+    "WORKER_EVENT_KEYS",
+    "worker_equipment_collision",
     "worker_step",
     "observe_robot",
     "worker_observation_tables",
@@ -526,8 +528,10 @@ class WorkerStep(NamedTuple):
         arrived: who reached the goal for the first time in this step.
         collision_worker: who overlaps another active worker after the step.
         collision_robot: who collided with the robot along the step.
+        collision_equipment: who collided with a moving vehicle along the step
+            (:func:`worker_equipment_collision`; all False without equipment).
 
-    The two collisions are computed only where they matter (``worker_reward="progress"``
+    The collisions are computed only where they matter (``worker_reward="progress"``
     or ``episode_end="workers"``), else all False.
     """
 
@@ -536,6 +540,27 @@ class WorkerStep(NamedTuple):
     arrived: torch.Tensor
     collision_worker: torch.Tensor
     collision_robot: torch.Tensor
+    collision_equipment: torch.Tensor
+
+
+#: The workers' own per-step events (:class:`WorkerStep` but its reward), ``[B, N]`` bool:
+#: ``StepResult.worker_info`` and the TorchRL view's ``("worker", "info")`` entries.
+WORKER_EVENT_KEYS = WorkerStep._fields[1:]
+
+
+def worker_equipment_collision(state: WorldState, velocity, time_step: float):
+    """``[B, N]`` bool: who collides with an active vehicle along the step, the closest
+    approach (:func:`~casn_marl.geometry.separation_along_step`) of each worker moving
+    from ``state.position`` at its step's ``velocity [B, N, 2]`` and each vehicle at its
+    own (``state.equipment_*``, ``[B, Q]``) below 0. None without equipment (``Q = 0``)."""
+    if not vehicles.has_equipment(state):
+        return None
+    separation = separation_along_step(
+        state.position, velocity, state.radius, state.equipment_position[:, None],
+        state.equipment_velocity[:, None], state.equipment_radius[:, None], time_step,
+    )  # fmt: skip
+    hit = (separation < 0) & state.equipment_active[:, None]  # [B, N, Q]
+    return namespace(separation).any(hit, -1)
 
 
 def worker_step(
@@ -549,6 +574,8 @@ def worker_step(
     distance gained toward the goal (m), ``worker_goal_bonus`` on the first arrival,
     ``worker_collision_penalty`` when overlapping another worker after the step,
     ``worker_robot_collision_penalty`` on a collision with the robot along the step,
+    ``worker_equipment_collision_penalty`` on one with a moving vehicle along the step
+    (:func:`worker_equipment_collision`; never without equipment),
     ``-worker_comfort_weight`` times the change of velocity (m/s),
     ``-worker_personal_space_weight`` per metre inside the others' personal space, and
     ``-worker_course_weight`` times :func:`~casn_marl.world.courses.course_penalty`: the
@@ -580,7 +607,7 @@ def worker_step(
     if config.worker_reward == "goal" and config.episode_end == "robot":
         # CrowdNav's mode reads no worker event: none is computed in its hot path.
         none = xp.zeros_like(arrived)
-        return WorkerStep(reward, at_goal, arrived, none, none)
+        return WorkerStep(reward, at_goal, arrived, none, none, none)
     # Pairs overlapping after the step: [B, N, N], a worker's own pair excluded.
     gap = xp.norm(position[:, :, None, :] - position[:, None, :, :])
     touching = gap < state.radius[:, :, None] + state.radius[:, None, :]
@@ -588,6 +615,8 @@ def worker_step(
     others = xp.sum(xp.like_float(touching, position), -1) - xp.like_float(active, position)
     collision_worker = (others > 0.5) & live_slot
     collision_robot = (separation < 0) & live_slot
+    vehicle = worker_equipment_collision(state, velocity, config.time_step)
+    collision_equipment = xp.zeros_like(arrived) if vehicle is None else vehicle & live_slot
     if config.worker_reward == "progress":
         progress = xp.norm(state.position - state.goal) - xp.norm(position - state.goal)
         dense = config.worker_progress_weight * progress
@@ -596,6 +625,10 @@ def worker_step(
         dense = dense + config.worker_robot_collision_penalty * xp.like_float(
             collision_robot, position
         )
+        if vehicle is not None:  # a site with vehicles: the open world adds no term
+            dense = dense + config.worker_equipment_collision_penalty * xp.like_float(
+                collision_equipment, position
+            )
         if config.worker_comfort_weight:
             change = xp.norm(velocity - state.velocity)
             dense = dense - config.worker_comfort_weight * change
@@ -613,7 +646,9 @@ def worker_step(
             )
             dense = dense - config.worker_course_weight * course
         reward = xp.where(live_slot & ~reached, dense, 0.0)
-    return WorkerStep(reward, at_goal, arrived, collision_worker, collision_robot)
+    return WorkerStep(
+        reward, at_goal, arrived, collision_worker, collision_robot, collision_equipment
+    )
 
 
 def worker_observation_tables(state: WorldState, zones, humans_see_robot: bool) -> tuple:

@@ -30,6 +30,7 @@ from .memo import TensorMemo
 from .obstacles import WorldObstacles
 from .plans import PLAN_FIELDS, plan_width_of, write_plans
 from .rules import (
+    WORKER_EVENT_KEYS,
     CollisionSplit,
     Tables,
     advance_waypoints,
@@ -85,7 +86,7 @@ class StepResult:
         worker_terminated: ``[B, N]`` bool, each worker at its goal (its own end under
             ``config.episode_end="workers"``; never for inactive slots).
         worker_info: per-step ``[B, N]`` bool worker events: ``at_goal``, ``arrived``
-            (first arrival in this step), ``collision_worker``, ``collision_robot``.
+            (first arrival), ``collision_worker / _robot / _equipment`` (WORKER_EVENT_KEYS).
     """
 
     reward: torch.Tensor
@@ -183,8 +184,7 @@ def _obstacles_for(world, config):
 
 def _worker_info(workers) -> dict:
     """The :class:`StepResult` ``worker_info`` of a :class:`~casn_marl.world.rules.WorkerStep`."""
-    names = ("at_goal", "arrived", "collision_worker", "collision_robot")
-    return {k: getattr(workers, k) for k in names}
+    return {k: getattr(workers, k) for k in WORKER_EVENT_KEYS}
 
 
 class CrowdWorld:

@@ -219,3 +219,23 @@ def test_specs_fit_a_later_site_stage_from_the_start(first):
         td = env.rand_step(td)["next"]
         assert env.observation_spec.is_in(td.select(*env.observation_spec.keys(True, True)))
     check_env_specs(env)
+
+
+def test_the_worker_group_reports_its_own_collisions_with_vehicles():
+    """``("worker", "info", "collision_equipment")`` is each worker's own hit by a vehicle
+    (its progress reward pays for it), not the robot's."""
+    env = CASNEnv(2, n_humans=2, workers_as_agents=True, info_dtype=torch.float32, seed=0,
+                  layout="site", human_policy=None)  # fmt: skip
+    check_env_specs(env)
+    env.reset()
+    world = env.world
+    centre, radius = world.equipment_position[0, 0], float(world.equipment_radius[0, 0])
+    away = world.equipment_velocity[0, 0] / world.equipment_velocity[0, 0].norm()  # ahead
+    world.position[0, 0] = centre + away * (radius + float(world.radius[0, 0]) + 0.1)
+    td = env.full_action_spec.zero()
+    td["worker", "action"][0, 0] = -away  # into the vehicle within the step
+    out = env.step(td)["next"]
+    hit = out["worker", "info", "collision_equipment"]
+    assert hit.tolist() == [[1.0, 0.0], [0.0, 0.0]]
+    assert not out["robot", "info", "collision_equipment"].any()
+    assert out["worker", "reward"][0, 0, 0] < -0.5  # the penalty (-1) outweighs the rest

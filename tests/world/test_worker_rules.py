@@ -219,3 +219,31 @@ def test_course_penalty_splits_a_predicted_overlap_by_who_closes_in():
     )
     assert off == [0.0, 0.0]
     assert CrowdConfig().worker_course_weight == 1.0  # the default: docs/mappo.md's run
+
+
+def _walk_into_the_first_vehicle(penalty: float, layout: str = "site"):
+    """One step of two workers on ``layout``: worker 0 set 0.1 m outside vehicle 0 (on a
+    site) and walking into it, worker 1 standing far from everything; the robot stands."""
+    cfg = dict(MARL, worker_equipment_collision_penalty=penalty, worker_course_weight=0.0)
+    w = CrowdWorld(batch_size=1, n_humans=2, human_policy=None, layout=layout, **cfg)
+    w.reset(torch.tensor([7]))
+    v = torch.zeros(1, 2, 2)
+    if layout != "open":
+        centre, radius = w.equipment_position[0, 0], float(w.equipment_radius[0, 0])
+        away = w.equipment_velocity[0, 0] / w.equipment_velocity[0, 0].norm()  # ahead of it
+        w.position[0, 0] = centre + away * (radius + float(w.radius[0, 0]) + 0.1)
+        v[0, 0] = -away  # 1 m/s into the vehicle: 0.25 m in the step
+        w.position[0, 1] = w.robot_position[0] + torch.tensor([0.0, 1.0])
+    return w.step(torch.zeros(1, dtype=torch.int64), v)
+
+
+def test_a_worker_walking_into_a_vehicle_pays_the_equipment_penalty():
+    hard, soft = _walk_into_the_first_vehicle(-1.0), _walk_into_the_first_vehicle(-0.25)
+    assert hard.worker_info["collision_equipment"][0].tolist() == [True, False]
+    assert not hard.worker_info["collision_robot"].any()
+    gap = hard.worker_reward[0] - soft.worker_reward[0]
+    assert gap.tolist() == pytest.approx([-0.75, 0.0])
+    # The open world has no vehicle: no event, and the penalty changes no reward.
+    a, b = _walk_into_the_first_vehicle(-1.0, "open"), _walk_into_the_first_vehicle(0.0, "open")
+    assert not a.worker_info["collision_equipment"].any()
+    assert torch.equal(a.worker_reward, b.worker_reward)
