@@ -12,6 +12,15 @@ obstacles that keeps farthest from the others is taken: never inside an obstacle
 workers (``static_in_activity``) stand at their start, which is also their goal.
 
 The robot is placed the same way in the layout's robot regions (:func:`sample_robot`).
+
+Moving equipment: a layout's vehicles stand, at time 0, where the world places them at
+reset (:func:`vehicle_starts`, a pure function of the seed). The robot's start and every
+worker's start keep clear of them as of the agents placed before, by the radius sum plus
+the same 0.2 m spacing (not the equipment zone: the starts follow one spacing rule, and
+the zone is the robot's penalty, not a placement rule); a start that no candidate can keep
+clear takes the one that keeps farthest, as above. Goals are not tested against the
+vehicles (they move on). A layout without equipment (``open`` among them) samples as it
+did without vehicles, bit for bit.
 """
 
 from __future__ import annotations
@@ -33,6 +42,7 @@ __all__ = [
     "LayoutCrowd",
     "sample_layout_crowd",
     "sample_robot",
+    "vehicle_starts",
     "clearance",
     "plan_width",
     "behaviour_table",
@@ -93,9 +103,44 @@ def _role_weights(t: LayoutTensors, roles: torch.Tensor) -> torch.Tensor:
     return torch.where(t.region_role == roles[..., None], t.region_area.double(), 0.0)
 
 
-def sample_robot(t: LayoutTensors, seeds: torch.Tensor, radius: float, *, dtype=torch.float32):
+def vehicle_starts(config: CrowdConfig, seeds: torch.Tensor, dtype=torch.float32):
+    """The vehicles of ``config``'s layout at time 0 of the episodes of ``seeds [E]``:
+    ``(position [E, Q, 2], radius [E, Q])`` (m), each the point of its loop at its phase
+    (:func:`~casn_marl.world.equipment.equipment_phase`), where the world's reset puts it;
+    None for a layout without equipment (``open`` among them)."""
+    if config.layout == "open":
+        return None
+    from .world.equipment import equipment_phase, equipment_tensors  # late: a cycle
+
+    t = equipment_tensors(config, dtype, seeds.device)
+    q = t.radius.shape[0]
+    if q == 0:
+        return None
+    arc = equipment_phase(t, seeds)  # [E, Q] metres along each loop
+    slot = torch.arange(q, device=seeds.device)
+    k = ((t.leg_arc <= arc[..., None]).sum(-1) - 1).clamp_min(0)  # the leg it is on
+    start, leg = t.leg_start[slot, k], t.leg[slot, k]  # [E, Q, 2]
+    along = (arc - t.leg_arc[slot, k]) / torch.linalg.vector_norm(leg, dim=-1).clamp_min(1e-12)
+    return start + along.clamp(0.0, 1.0)[..., None] * leg, t.radius.expand(seeds.shape[0], q)
+
+
+def _vehicle_room(points: torch.Tensor, vehicles, radius: torch.Tensor) -> torch.Tensor:
+    """``[E, A]`` how far discs of ``radius [E]`` at ``points [E, A, 2]`` keep clear (m)
+    of the ``vehicles`` (:func:`vehicle_starts`) beyond the radius sums and the spacing."""
+    position, v_radius = vehicles
+    gap = (radius[:, None] + v_radius + _SPACING)[:, None]  # [E, 1, Q]
+    room = torch.linalg.vector_norm(points[:, :, None] - position[:, None], dim=-1) - gap
+    return room.amin(-1)
+
+
+def sample_robot(
+    t: LayoutTensors, seeds: torch.Tensor, radius: float, *, dtype=torch.float32, vehicles=None
+):
     """The robot's start and goal ``[E, 2]`` in the layout's robot regions, by seed, the
-    first of ``ATTEMPTS`` candidates whose disc of ``radius`` clears the obstacles.
+    first of ``ATTEMPTS`` candidates whose disc of ``radius`` clears the obstacles and, for
+    the start, the ``vehicles`` at time 0 (:func:`vehicle_starts`, or None: none) by the
+    spacing; where no start candidate clears the vehicles, the obstacle-clear one that
+    keeps farthest from them.
 
     Raises:
         ValueError: the layout has no robot regions, or no candidate fits.
@@ -113,6 +158,9 @@ def sample_robot(t: LayoutTensors, seeds: torch.Tensor, radius: float, *, dtype=
         weights = _role_weights(t, torch.tensor(role, device=seeds.device))
         region = _pick(weights.expand(*u.shape[:2], -1), u[..., :1])[..., 0]
         pts = _in_region(t, region, u[..., 1], u[..., 2])
+        if role == 0 and vehicles is not None:
+            out.append(_robot_start_clear_of(t, pts, radius, vehicles))
+            continue
         ok = torch.zeros(pts.shape[:2], dtype=torch.bool, device=seeds.device)
         ok[:, :_HEAD] = clearance(t, pts[:, :_HEAD]) > radius
         rest = (~ok.any(-1)).nonzero()[:, 0]  # rows whose first candidates all fail
@@ -122,6 +170,28 @@ def sample_robot(t: LayoutTensors, seeds: torch.Tensor, radius: float, *, dtype=
             raise ValueError(f"layout: no room for the robot's {('start', 'goal')[role]}")
         out.append(pts[torch.arange(pts.shape[0]), ok.to(torch.int8).argmax(-1)])
     return out[0], out[1]
+
+
+def _robot_start_clear_of(t: LayoutTensors, pts: torch.Tensor, radius: float, vehicles):
+    """``[E, 2]`` the robot's start among its candidates ``pts [E, A, 2]``: the first
+    clear of the obstacles and with room from the ``vehicles``, else the obstacle-clear
+    one with the most room (the first ``_HEAD`` tested, the rest where none of them fits)."""
+    e = pts.shape[0]
+    room = _vehicle_room(
+        pts, vehicles, torch.full((e,), radius, dtype=pts.dtype, device=pts.device)
+    )
+    clear = torch.zeros(pts.shape[:2], dtype=torch.bool, device=pts.device)
+    clear[:, :_HEAD] = clearance(t, pts[:, :_HEAD]) > radius
+    ok = clear & (room >= 0)
+    rest = (~ok.any(-1)).nonzero()[:, 0]
+    if rest.numel():
+        clear[rest, _HEAD:] = clearance(t, pts[rest, _HEAD:]) > radius
+        ok[rest, _HEAD:] = clear[rest, _HEAD:] & (room[rest, _HEAD:] >= 0)
+    if not bool(clear.any(-1).all()):
+        raise ValueError("layout: no room for the robot's start")
+    best = torch.where(clear, room, -torch.inf).argmax(-1)
+    pick = torch.where(ok.any(-1), ok.to(torch.int8).argmax(-1), best)
+    return pts[torch.arange(e, device=pts.device), pick]
 
 
 def sample_layout_crowd(
@@ -134,6 +204,7 @@ def sample_layout_crowd(
     robot_goal: torch.Tensor | None = None,
     dtype: torch.dtype = torch.float32,
     behaviours: torch.Tensor | None = None,
+    vehicles=None,
 ) -> LayoutCrowd:
     """Workers of ``E`` environments placed in the layout's routes (module docstring).
 
@@ -149,6 +220,8 @@ def sample_layout_crowd(
         behaviours: ``[3, Q]`` int64 what a worker of each type does on each route
             (:func:`behaviour_table`), or None: workers that stand or wander take their
             start as their goal (their work spot), as static ones do.
+        vehicles: the layout's vehicles at time 0 (:func:`vehicle_starts`), which the
+            workers' starts keep clear of, or None (none).
 
     Returns:
         a :class:`LayoutCrowd` with ``N = config.max_humans`` slots.
@@ -186,9 +259,14 @@ def sample_layout_crowd(
             robot_goal[a : a + chunk],
             dtype,
             behaviours,
+            None if vehicles is None else tuple(v[a : a + chunk] for v in vehicles),
         )  # fmt: skip
         for a in range(0, e, chunk)
-    ] or [_sample_chunk(t, config, seeds, n_humans, robot_start, robot_goal, dtype, behaviours)]
+    ] or [
+        _sample_chunk(
+            t, config, seeds, n_humans, robot_start, robot_goal, dtype, behaviours, vehicles
+        )
+    ]
     crowd = Crowd(
         *(
             None
@@ -238,17 +316,21 @@ def _candidates(t: LayoutTensors, tables, u: torch.Tensor, worker_type, static):
     return route, start, torch.where(stays[..., None], start, goal)
 
 
-def _room(start, goal, placed_start, placed_goal, gap) -> torch.Tensor:
+def _room(start, goal, placed_start, placed_goal, gap, vehicles=None, radius=None):
     """``[E, A]`` how far candidates ``start, goal`` ``[E, A, 2]`` keep clear (m) of the
     placed agents ``placed_*`` ``[E, P, 2]`` beyond the ``gap`` ``[E, 1, P]`` (their radius
-    sums and the spacing): the nearer of start and goal."""
+    sums and the spacing): the nearer of start and goal; and the start of the
+    ``vehicles`` (:func:`vehicle_starts`) for discs of ``radius [E]``, where given."""
     room_s = torch.linalg.vector_norm(start[:, :, None] - placed_start[:, None], dim=-1) - gap
     room_g = torch.linalg.vector_norm(goal[:, :, None] - placed_goal[:, None], dim=-1) - gap
-    return torch.minimum(room_s.amin(-1), room_g.amin(-1))
+    room = torch.minimum(room_s.amin(-1), room_g.amin(-1))
+    if vehicles is None:
+        return room
+    return torch.minimum(room, _vehicle_room(start, vehicles, radius))
 
 
 def _sample_chunk(
-    t, config, seeds, n_humans, robot_start, robot_goal, dtype, behaviours=None
+    t, config, seeds, n_humans, robot_start, robot_goal, dtype, behaviours=None, vehicles=None
 ) -> LayoutCrowd:
     """:func:`sample_layout_crowd` for one chunk of envs."""
     device, e, n = seeds.device, seeds.shape[0], config.max_humans
@@ -294,7 +376,7 @@ def _sample_chunk(
         # How far each candidate keeps clear of the placed agents (>= 0: by the spacing),
         # like its fit only for the candidates tested (-inf for the others).
         room = torch.full(fits.shape[::2], -torch.inf, **like)  # [E, A]
-        room[:, :_HEAD] = _room(s_i[:, :_HEAD], g_i[:, :_HEAD], ps, pg, gap)
+        room[:, :_HEAD] = _room(s_i[:, :_HEAD], g_i[:, :_HEAD], ps, pg, gap, vehicles, radius[:, i])
         here = active[:, i]
         # The pick is among the candidates tested so far where one of them fits and has
         # room; elsewhere the next ones are tested, in the end all of them.
@@ -307,7 +389,10 @@ def _sample_chunk(
                 )
                 s_r, g_r = s_i[rest, lo:hi], g_i[rest, lo:hi]
                 fits[rest, i, lo:hi] = _fits(t, s_r, g_r, radius[rest, i, None])
-                room[rest, lo:hi] = _room(s_r, g_r, ps[rest], pg[rest], gap[rest])
+                near = None if vehicles is None else tuple(v[rest] for v in vehicles)
+                room[rest, lo:hi] = _room(
+                    s_r, g_r, ps[rest], pg[rest], gap[rest], near, radius[rest, i]
+                )
         if bool((here & ~fits[:, i].any(-1)).any()):
             raise ValueError(
                 f"layout: none of {ATTEMPTS} candidates of worker {i} clears the "

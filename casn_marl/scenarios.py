@@ -160,7 +160,8 @@ def sample_crowd(
         A :class:`Crowd` with ``N = config.max_humans`` slots. On a site (``config.layout``
         not ``"open"``) the layout's routes place it instead of the scenario
         (:func:`~casn_marl.layout_sampling.sample_layout_crowd`), clear of the robot's
-        start and goal of :func:`layout_robot`.
+        start and goal of :func:`layout_robot` and, at time 0, of the layout's vehicles
+        (:func:`~casn_marl.layout_sampling.vehicle_starts`).
 
     Raises:
         ValueError: a count above ``max_humans``, counts given to ``mixed`` (which draws
@@ -169,7 +170,12 @@ def sample_crowd(
     """
     seeds = seeds.to(torch.int64)
     if config.layout != "open":  # a site: its regions and obstacles place the crowd
-        from .layout_sampling import behaviour_table, sample_layout_crowd, worker_plans
+        from .layout_sampling import (
+            behaviour_table,
+            sample_layout_crowd,
+            vehicle_starts,
+            worker_plans,
+        )
         from .layouts import load_layout
 
         layout = load_layout(config.layout)
@@ -178,6 +184,7 @@ def sample_crowd(
         placed = sample_layout_crowd(
             t, config, seeds, n_humans, robot_start=start, robot_goal=goal, dtype=dtype,
             behaviours=behaviour_table(layout, config, seeds.device),
+            vehicles=vehicle_starts(config, seeds, dtype),
         )  # fmt: skip
         return worker_plans(layout, config, seeds, placed)  # what each worker does there
     active, worker_type, static, v_pref, radius, still = crowd_attributes(
@@ -192,11 +199,13 @@ def sample_crowd(
 
 def layout_robot(t, config: CrowdConfig, seeds: torch.Tensor, dtype):
     """The robot's start and goal ``[E, 2]`` in a layout (its tensors ``t``): drawn in its
-    robot regions by seed, or the config's where it has none."""
-    from .layout_sampling import sample_robot
+    robot regions by seed, the start clear of the vehicles at time 0, or the config's
+    where it has none."""
+    from .layout_sampling import sample_robot, vehicle_starts
 
     if bool((t.region_role == 0).any()):
-        return sample_robot(t, seeds, config.robot_radius, dtype=dtype)
+        vehicles = vehicle_starts(config, seeds, dtype)
+        return sample_robot(t, seeds, config.robot_radius, dtype=dtype, vehicles=vehicles)
     e = seeds.shape[0]
     like = dict(dtype=dtype, device=seeds.device)
     start = torch.tensor(config.robot_start, **like).expand(e, 2)

@@ -94,9 +94,21 @@ def _role_weights(t: LayoutTensors, roles: torch.Tensor) -> torch.Tensor:
     return torch.where(t.region_role == roles[..., None], t.region_area.double(), 0.0)
 
 
-def sample_robot(t: LayoutTensors, seeds: torch.Tensor, radius: float, *, dtype=torch.float32):
+def vehicle_room(points: torch.Tensor, vehicles, radius: torch.Tensor) -> torch.Tensor:
+    """``[E, A]`` how far discs of ``radius [E]`` at ``points [E, A, 2]`` keep clear of the
+    vehicles ``(position [E, Q, 2], radius [E, Q])`` beyond the radius sums and spacing."""
+    position, v_radius = vehicles
+    gap = (radius[:, None] + v_radius + _SPACING)[:, None]  # [E, 1, Q]
+    return (torch.linalg.vector_norm(points[:, :, None] - position[:, None], dim=-1) - gap).amin(-1)
+
+
+def sample_robot(
+    t: LayoutTensors, seeds: torch.Tensor, radius: float, *, dtype=torch.float32, vehicles=None
+):
     """The robot's start and goal ``[E, 2]`` in the layout's robot regions, by seed, the
-    first of ``ATTEMPTS`` candidates whose disc of ``radius`` clears the obstacles.
+    first of ``ATTEMPTS`` candidates whose disc of ``radius`` clears the obstacles (and,
+    for the start, has room from the ``vehicles`` at time 0; else the obstacle-clear start
+    with the most room).
 
     Raises:
         ValueError: the layout has no robot regions, or no candidate fits.
@@ -114,10 +126,17 @@ def sample_robot(t: LayoutTensors, seeds: torch.Tensor, radius: float, *, dtype=
         weights = _role_weights(t, torch.tensor(role, device=seeds.device))
         region = _pick(weights.expand(*u.shape[:2], -1), u[..., :1])[..., 0]
         pts = _in_region(t, region, u[..., 1], u[..., 2])
-        ok = clearance(t, pts) > radius
-        if not bool(ok.any(-1).all()):
+        clear = clearance(t, pts) > radius
+        if not bool(clear.any(-1).all()):
             raise ValueError(f"layout: no room for the robot's {('start', 'goal')[role]}")
-        out.append(pts[torch.arange(pts.shape[0]), ok.to(torch.int8).argmax(-1)])
+        pick = clear.to(torch.int8).argmax(-1)
+        if role == 0 and vehicles is not None:
+            full = torch.full((pts.shape[0],), radius, dtype=pts.dtype)
+            room = vehicle_room(pts, vehicles, full)
+            ok = clear & (room >= 0)
+            best = torch.where(clear, room, -torch.inf).argmax(-1)
+            pick = torch.where(ok.any(-1), ok.to(torch.int8).argmax(-1), best)
+        out.append(pts[torch.arange(pts.shape[0]), pick])
     return out[0], out[1]
 
 
@@ -131,6 +150,7 @@ def sample_layout_crowd(
     robot_goal: torch.Tensor | None = None,
     dtype: torch.dtype = torch.float32,
     behaviours: torch.Tensor | None = None,
+    vehicles=None,
 ) -> LayoutCrowd:
     """Workers of ``E`` environments placed in the layout's routes (module docstring).
 
@@ -179,9 +199,14 @@ def sample_layout_crowd(
             robot_goal[a : a + chunk],
             dtype,
             behaviours,
+            None if vehicles is None else tuple(v[a : a + chunk] for v in vehicles),
         )  # fmt: skip
         for a in range(0, e, chunk)
-    ] or [_sample_chunk(t, config, seeds, n_humans, robot_start, robot_goal, dtype, behaviours)]
+    ] or [
+        _sample_chunk(
+            t, config, seeds, n_humans, robot_start, robot_goal, dtype, behaviours, vehicles
+        )
+    ]
     crowd = Crowd(
         *(
             None
@@ -206,7 +231,7 @@ def _route_regions(t: LayoutTensors, role_of_route: int):
 
 
 def _sample_chunk(
-    t, config, seeds, n_humans, robot_start, robot_goal, dtype, behaviours=None
+    t, config, seeds, n_humans, robot_start, robot_goal, dtype, behaviours=None, vehicles=None
 ) -> LayoutCrowd:
     """:func:`sample_layout_crowd` for one chunk of envs."""
     device, e, n = seeds.device, seeds.shape[0], config.max_humans
@@ -258,6 +283,8 @@ def _sample_chunk(
         room_s = torch.linalg.vector_norm(s_i[:, :, None] - ps[:, None], dim=-1) - gap
         room_g = torch.linalg.vector_norm(g_i[:, :, None] - pg[:, None], dim=-1) - gap
         room = torch.minimum(room_s.amin(-1), room_g.amin(-1))  # [E, A]
+        if vehicles is not None:  # the starts keep clear of the vehicles at time 0
+            room = torch.minimum(room, vehicle_room(s_i, vehicles, radius[:, i]))
         here = active[:, i]
         if bool((here & ~fits[:, i].any(-1)).any()):
             raise ValueError(

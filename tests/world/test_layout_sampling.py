@@ -121,3 +121,48 @@ def test_layouts_that_cannot_place_workers_are_named():
     tight = Layout("tight", polygons=(block,), kinds=("block",), routes={"normal": (route,)})
     with pytest.raises(ValueError, match="none of 48 candidates of worker 0 clears the obstacles"):
         sample_layout_crowd(tight, CrowdConfig(n_humans=1), torch.arange(4))
+
+
+def _corridor_with_a_vehicle_in_the_lane(tmp_path) -> str:
+    """The corridor with a vehicle driving up and down its west lane, through the
+    workers' spawn regions and past the robot's start (a layout file)."""
+    text = open(load_layout("corridor").source).read().replace('"corridor"', '"lane"', 1)
+    text += (
+        "\n[[equipment]]\nkind = 'forklift'\nradius = 0.3\nspeed = 0.5\n"
+        "route = [[-0.6, -5.0], [-0.6, 5.0]]\n"
+    )
+    path = tmp_path / "lane.toml"
+    path.write_text(text)
+    return str(path)
+
+
+def test_starts_keep_clear_of_the_vehicles_at_time_zero(tmp_path):
+    """The robot's and the workers' starts keep the radius sum plus the 0.2 m spacing
+    from every vehicle where the world places it at reset; the vehicles then move on."""
+    from casn_marl import CrowdWorld
+    from casn_marl.layout_sampling import vehicle_starts
+
+    lane = _corridor_with_a_vehicle_in_the_lane(tmp_path)
+    w = CrowdWorld(None, 300, n_humans=[2, 5], layout=lane, human_policy=None)
+    seeds = torch.arange(300) + 11
+    w.reset(seeds)
+    vehicles, v_radius = vehicle_starts(w.config, seeds)
+    assert torch.allclose(vehicles, w.equipment_position, atol=1e-5)  # where the world puts it
+    d = torch.linalg.vector_norm(w.position[:, :, None] - vehicles[:, None], dim=-1)
+    gap = torch.where(w.active[..., None], d - w.radius[..., None] - v_radius[:, None], 1.0)
+    assert float(gap.min()) >= 0.2 - 1e-5
+    d = torch.linalg.vector_norm(w.robot_position[:, None] - vehicles, dim=-1)
+    assert float((d - w.robot_radius[:, None] - v_radius).min()) >= 0.2 - 1e-5
+    # The lane's vehicle passes the spawn regions: without the rule, starts there would
+    # be drawn where it stands (the same candidates, tested without it).
+    t = load_layout(lane).tensors()
+    blind = sample_layout_crowd(t, w.config, seeds, robot_start=w.robot_position.clone(),
+                                robot_goal=w.robot_goal.clone())  # fmt: skip
+    d = torch.linalg.vector_norm(blind.crowd.position[:, :, None] - vehicles[:, None], dim=-1)
+    hit = (d - blind.crowd.radius[..., None] - v_radius[:, None] < 0) & blind.crowd.active[
+        ..., None
+    ]
+    assert bool(hit.any())
+    # A layout without equipment has none to keep clear of.
+    assert vehicle_starts(CrowdConfig(layout="corridor"), seeds) is None
+    assert vehicle_starts(CrowdConfig(), seeds) is None

@@ -18,6 +18,7 @@ from casn_marl.layout_sampling import (
     behaviour_table,
     sample_layout_crowd,
     sample_robot,
+    vehicle_starts,
     worker_plans,
 )
 from casn_marl.layouts import Layout, Region, Route, load_layout
@@ -48,17 +49,26 @@ def same(reference, fast):
 
 
 def check(layout: Layout, config: CrowdConfig, seeds: torch.Tensor, dtype=torch.float32):
-    """Robot, crowd and plans of ``seeds`` alike in both samplers."""
+    """Robot, crowd and plans of ``seeds`` alike in both samplers, and again with the
+    layout's vehicles at time 0 where it has any."""
+    _check(layout, config, seeds, dtype, None)
+    if layout.equipment:  # a shipped layout, by its file
+        vehicles = vehicle_starts(config.replace(layout=str(layout.source)), seeds, dtype)
+        _check(layout, config, seeds, dtype, vehicles)
+
+
+def _check(layout, config, seeds, dtype, vehicles):
     t = layout.tensors(dtype)
-    robot = same(lambda: ref.sample_robot(t, seeds, 0.3, dtype=dtype),
-                 lambda: sample_robot(t, seeds, 0.3, dtype=dtype))  # fmt: skip
+    robot = same(lambda: ref.sample_robot(t, seeds, 0.3, dtype=dtype, vehicles=vehicles),
+                 lambda: sample_robot(t, seeds, 0.3, dtype=dtype, vehicles=vehicles))  # fmt: skip
     start = goal = None
     if robot is not None:
         (start, goal), fast = robot
         assert torch.equal(start, fast[0]) and torch.equal(goal, fast[1])
     table = behaviour_table(layout, config)
     for behaviours in (None, table):
-        kw = dict(robot_start=start, robot_goal=goal, dtype=dtype, behaviours=behaviours)
+        kw = dict(robot_start=start, robot_goal=goal, dtype=dtype, behaviours=behaviours,
+                  vehicles=vehicles)  # fmt: skip
         out = same(lambda kw=kw: ref.sample_layout_crowd(t, config, seeds, **kw),
                    lambda kw=kw: sample_layout_crowd(t, config, seeds, **kw))  # fmt: skip
         if out is None:
