@@ -86,7 +86,8 @@ class StepResult:
         worker_terminated: ``[B, N]`` bool, each worker at its goal (its own end under
             ``config.episode_end="workers"``; never for inactive slots).
         worker_info: per-step ``[B, N]`` bool worker events: ``at_goal``, ``arrived``
-            (first arrival in this step), ``collision_worker``, ``collision_robot``, ``ended``.
+            (first arrival), ``collision_worker / _robot / _equipment`` (WORKER_EVENT_KEYS),
+            ``ended`` (:func:`~casn_marl.world.rules.worker_info`).
     """
 
     reward: torch.Tensor
