@@ -96,7 +96,7 @@ from ..metrics import STEP_INFO_KEYS, start_metrics
 from ..observations import check_observation_mode
 from ..seeds import batch_seeds, worker_stream
 from . import checks
-from .env_state import STATE_KEYS, carried_step, env_state, load_env_state
+from .env_state import STATE_KEYS, carried_outcomes, carried_step, env_state, load_env_state
 from .human_policy import HumanPolicyModule
 from .keys import Frame, Layout, key_table
 from .prefetch import Prefetcher
@@ -106,8 +106,6 @@ __all__ = ["CASNEnv", "HumanPolicyModule"]
 
 #: Per-step info entries under ``("robot", "info")``: the core's ``StepResult.info`` keys.
 INFO_KEYS = STEP_INFO_KEYS
-
-
 # The functions in which TorchRL's ParallelEnv workers build their env (worker_idx local).
 _PARALLEL_WORKERS = ("_run_worker_pipe_shared_mem", "_run_worker_pipe_direct")
 
@@ -281,6 +279,8 @@ class CASNEnv(EnvBase):
         self._replay = torch.zeros(b, dtype=torch.bool, device=self.device)
         self._last_output: TensorDictBase | None = None
         self._last_step = self._resumed_step = None  # see env_state's last_step
+        self._last_worker_info: dict | None = None  # the last step's worker events
+        self._carry = torch.zeros(0, dtype=torch.int64, device=self.device)  # carried_outcomes
         self._make_specs()
 
     # -- specs ------------------------------------------------------------------------------
@@ -373,6 +373,8 @@ class CASNEnv(EnvBase):
                 seeds = explicit.to(self.device, torch.int64).reshape(b)[env_ids]
             else:
                 seeds = self.next_seeds(env_ids)
+            # Envs whose episode ended: their reset repeats that step's outcomes.
+            self._carry = env_ids[(self._terminated | self._truncated)[env_ids]]
             self._start_episodes(seeds, env_ids)
         return self._output(None, env_ids)
 
@@ -500,8 +502,7 @@ class CASNEnv(EnvBase):
             live = torch.zeros(b, dtype=torch.bool, device=self.device)
             terminated, truncated = self._terminated.clone(), self._truncated.clone()
             frame.reward = frame.worker_reward = None  # TorchRL wants no reward at reset
-            frame.worker_info = None
-            info = self._reset_info(env_ids)
+            info, frame.worker_info = carried_outcomes(self, self._reset_info(env_ids))
             episode = self._episode_template()
         else:
             live = result.live
@@ -514,7 +515,7 @@ class CASNEnv(EnvBase):
                 result.worker_reward,
                 result.info,
             )
-            frame.worker_info = result.worker_info
+            frame.worker_info = self._last_worker_info = result.worker_info
             ended = (terminated | truncated) & live
             episode = {
                 k: torch.where(ended.view(b, *(1,) * (v.ndim - 1)), v, torch.zeros_like(v))

@@ -7,7 +7,16 @@ import torch
 
 from ..metrics import COLLISION_KEYS
 
-__all__ = ["STATE_KEYS", "OPTIONAL_KEYS", "carried_step", "env_state", "load_env_state"]
+__all__ = [
+    "STATE_KEYS",
+    "OPTIONAL_KEYS",
+    "CARRIED_INFO_KEYS",
+    "CARRIED_WORKER_EVENTS",
+    "carried_step",
+    "carried_outcomes",
+    "env_state",
+    "load_env_state",
+]
 
 #: The keys of ``CASNEnv.state_dict()`` (checkpoints written before keep loading).
 STATE_KEYS = (
@@ -134,3 +143,31 @@ def carried_step(last: dict | None, info: dict, episode: dict, env_ids) -> dict:
             merged[env_ids] = v[env_ids]
             out[part][k] = merged
     return out
+
+
+#: The outcome entries a reset repeats from the step that ended the env's episode: the
+#: robot's (``("robot", "info")``) and each worker's own events (``("worker", "info")``).
+CARRIED_INFO_KEYS = ("collision", "success", "timeout", *COLLISION_KEYS)
+CARRIED_WORKER_EVENTS = ("arrived", "ended", "collision_worker", "collision_robot",
+                         "collision_equipment")  # fmt: skip
+
+
+def carried_outcomes(env, info: dict) -> tuple[dict, dict | None]:
+    """A reset's ``info`` and worker events, where the envs of ``env._carry`` (those whose
+    episode ended) repeat the outcomes of the step that ended it
+    (:data:`CARRIED_INFO_KEYS`, :data:`CARRIED_WORKER_EVENTS`; the others keep the
+    start's, no event). A rollout's root entries of step ``t`` are then the
+    ``("next", ...)`` entries of step ``t - 1``, resets included, so a logger that
+    averages the root infos (TorchRL's multi-agent examples) counts each outcome once."""
+    rows, last = env._carry, env._last_step
+    env._carry = rows[:0]
+    workers = last_workers = env._last_worker_info
+    if workers is not None:
+        workers = {k: torch.zeros_like(v) for k, v in last_workers.items()}
+        for k in CARRIED_WORKER_EVENTS:
+            workers[k][rows] = last_workers[k][rows]
+    if last is None or not rows.numel():
+        return info, workers
+    for k in CARRIED_INFO_KEYS:
+        info[k][rows] = last["info"][k][rows].to(info[k].dtype)
+    return info, workers

@@ -640,9 +640,7 @@ class CrowdWorld:
         terminated, truncated = ended(
             self.reached, self.active, collision, success, timeout, live, self.config
         )
-        info, episode = self._account(
-            reward, metrics, collision, success, truncated, live, collisions
-        )
+        info, episode = self._account(reward, metrics, collision, success, truncated, live, collisions)  # fmt: skip
         self.done = self.done | terminated | truncated
         return StepResult(
             reward, workers.reward, terminated, truncated, step.separation, info, episode, live,

@@ -369,3 +369,34 @@ def test_supersuit_multi_agent_mode_needs_black_death_and_runs_with_it():
         walk(ss.pettingzoo_env_to_vec_env_v1(parallel()))
     # Some worker reached its goal, and the vector env went on.
     assert walk(ss.pettingzoo_env_to_vec_env_v1(ss.black_death_v3(parallel()))) >= 1
+
+
+@pytest.mark.parametrize("workers_as_agents", [False, True])
+def test_a_reset_repeats_the_outcomes_of_the_step_that_ended_the_episode(workers_as_agents):
+    """The root infos a logger averages (TorchRL's multi-agent ``log_training`` reads
+    ``("agents", "info")``, not ``("next", ...)``) hold every step's outcomes once: at an
+    automatic reset they are those of the step that ended the episode."""
+    from casn_marl.torchrl.env_state import CARRIED_INFO_KEYS, CARRIED_WORKER_EVENTS
+
+    kw = dict(workers_as_agents=True, robot_policy="orca") if workers_as_agents else {}
+    env = CASNEnv(num_envs=3, n_humans=3, seed=0, info_dtype=torch.float32, **SHORT, **kw)
+    td = env.rollout(30, break_when_any_done=False)
+    done = td["next", "done"][..., 0]
+    assert 2 <= int(done[:, :-1].sum())  # automatic resets inside the rollout
+    groups = [("robot", "info")] if not workers_as_agents else []
+    if workers_as_agents:
+        groups.append(("worker", "info"))
+    for group in groups:
+        names = CARRIED_INFO_KEYS if group[0] == "robot" else CARRIED_WORKER_EVENTS
+        if group[0] == "worker":
+            names = (*CARRIED_INFO_KEYS[:3], *names)  # the robot's, as every worker sees them
+        root, nxt = td[group], td[("next", *group)]
+        for name in names:
+            assert torch.equal(root[name][:, 1:], nxt[name][:, :-1]), (group, name)
+            assert not bool(root[name][:, 0].any())  # the first reset: no outcome yet
+        if group[0] == "worker":  # each worker-episode ends once; the root sees each end
+            assert root["ended"][:, 1:].sum() == nxt["ended"][:, :-1].sum() > 0
+    # Where no episode ended the reset is the start's: min_separation is the new episode's.
+    first = td["robot", "info", "min_separation"][:, 0] if not workers_as_agents else None
+    if first is not None:
+        assert bool((first > 0).all())
