@@ -164,7 +164,9 @@ class ORCARobot:
         radius = torch.cat([radius, world.robot_radius[:, None]], dim=1)
         radius = radius + (RADIUS_INFLATION + self.safety_space)
         speed = torch.cat([speed, world.robot_v_pref[:, None]], dim=1)
-        active = torch.cat([active, torch.ones_like(active[:, :1])], dim=1)
+        # The robot's own row: ``active[:, :1]`` would be empty in a world of 0 slots.
+        robot_row = torch.ones(active.shape[0], 1, dtype=active.dtype, device=active.device)
+        active = torch.cat([active, robot_row], dim=1)
         v = orca_velocities(
             pos,
             vel,

@@ -26,6 +26,19 @@ def test_orca_robot_evaluation_is_batched_and_chunk_invariant():
     assert 0 < whole.summary["collision_rate"] < 1
 
 
+def test_the_orca_robot_runs_without_worker_slots():
+    """``casn evaluate --policy orca --n-humans 0`` gives a world of 0 worker slots: the
+    ORCA robot is then the only agent of its ORCA call (its own row, not an empty one),
+    so it goes straight to its goal, round the walls of a site."""
+    from casn_marl.robot_policies import ORCARobot
+
+    res = evaluate(ORCARobot(), n_humans=0, episodes=3, robot_action="continuous")
+    assert res.summary["success_rate"] == 1.0
+    assert (res.episodes["nav_time"] < 9.0).all()  # 8 m at up to 1 m/s, slowing at the goal
+    walled = evaluate(ORCARobot(), n_humans=0, episodes=3, robot_action="continuous", layout="room")
+    assert walled.summary["success_rate"] == 1.0
+
+
 def test_a_stopped_robot_times_out_at_crowdnavs_limit():
     res = evaluate(lambda w: torch.zeros(w.batch_size, dtype=torch.int64), n_humans=0, episodes=3)
     assert res.summary["timeout_rate"] == 1.0 and res.summary["avg_duration_s"] is None
