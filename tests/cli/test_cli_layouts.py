@@ -168,9 +168,9 @@ def test_a_crowd_file_with_another_layout_is_refused_naming_both(tmp_path, capsy
 
 def test_a_crowd_starting_inside_a_wall_is_refused_naming_the_file_and_field(tmp_path, capsys):
     walled = json.loads(json.dumps(CORRIDOR_CROWD))
-    walled["workers"][0]["position"] = [1.4, 0.0]  # inside the east wall
+    walled["workers"][0]["position"] = [1.4, -0.4]  # inside the east wall, between two bays
     path = _crowd_file(tmp_path, {"layout": "corridor", "crowds": [CORRIDOR_CROWD, walled]})
     assert main(["evaluate", "--crowds", str(path)]) == 2
     _one_error_line(
-        capsys, f"{path}: crowds[1].workers[0].position: [1.4, 0.0] lies inside an obstacle"
+        capsys, f"{path}: crowds[1].workers[0].position: [1.4, -0.4] lies inside an obstacle"
     )

@@ -65,8 +65,8 @@ def test_crowds_clear_of_the_obstacles_play_as_given():
             r"crowds\[1\]\.robot\.position: \[1\.0, -4\.0\] is 0\.250 m from an obstacle of "
             r"layout 'corridor', closer than its radius 0\.3 m",
         ),
-        ({"w1_position": [-1.4, 0.0]}, r"crowds\[1\]\.workers\[1\]\.position: .* lies inside"),
-        ({"w1_goal": [1.5, 2.0]}, r"crowds\[1\]\.workers\[1\]\.goal: \[1\.5, 2\.0\] lies inside"),
+        ({"w1_position": [-1.4, 0.4]}, r"crowds\[1\]\.workers\[1\]\.position: .* lies inside"),
+        ({"w1_goal": [1.5, 2.8]}, r"crowds\[1\]\.workers\[1\]\.goal: \[1\.5, 2\.8\] lies inside"),
         ({"robot_goal": [-1.4, 4.0]}, r"crowds\[1\]\.robot\.goal: .* lies inside"),
     ],
 )
@@ -83,9 +83,9 @@ def test_a_goal_near_a_wall_is_fine_a_start_must_keep_its_disc_clear():
     with pytest.raises(ValueError, match=r"robot\.position"):
         _given("corridor", [_with(robot_position=[1.1, -4.0])])
     # A larger worker radius makes the same start too close.
-    _given("corridor", [_with(w1_position=[-0.8, -2.0])])
+    _given("corridor", [_with(w1_position=[-0.8, -2.8])])
     with pytest.raises(ValueError, match=r"workers\[1\]\.position: .*closer than its radius 0\.5"):
-        _given("corridor", [_with(w1_position=[-0.8, -2.0], w1_radius=0.5)])
+        _given("corridor", [_with(w1_position=[-0.8, -2.8], w1_radius=0.5)])
 
 
 # -- a crowd's own layout --------------------------------------------------------------------------
@@ -163,7 +163,7 @@ def test_parallel_env_checks_a_given_crowd_against_its_layout():
     env.reset(seed=1, options={"crowd": CROWD})
     assert env.world.robot_position[0].tolist() == [0.0, -4.0]
     before = env.world.state_dict()
-    for bad in (_with(w1_position=[1.4, 0.0]), _with(layout="open")):
+    for bad in (_with(w1_position=[1.4, -0.4]), _with(layout="open")):
         with pytest.raises(ValueError, match=r"crowds\[0\]\.(workers\[1\]\.position|layout)"):
             env.reset(seed=2, options={"crowd": bad})
     after = env.world.state_dict()
@@ -176,7 +176,7 @@ def test_casn_env_checks_given_crowds_against_its_layout():
     env.reset_with_crowds([CROWD, _with(layout="corridor")])
     assert torch.equal(env.world.position[1, :2], torch.tensor([[0.4, 3.0], [-0.4, -2.0]]))
     with pytest.raises(ValueError, match=r"crowds\[1\]\.robot\.position: .* lies inside"):
-        env.reset_with_crowds([CROWD, _with(robot_position=[-1.4, -4.0])])
+        env.reset_with_crowds([CROWD, _with(robot_position=[-1.4, -4.6])])
     open_env = CASNEnv(1, n_humans=2, max_humans=4, seed=0)
     with pytest.raises(
         ValueError, match=r"crowds\[0\]\.layout: the crowd is for layout 'corridor'"
