@@ -60,7 +60,7 @@ def test_open_world_specs_have_no_obstacle_part():
 def test_an_obstacle_collision_reaches_the_torchrl_episode_entries():
     env = CASNEnv(2, n_humans=0, layout="corridor", robot_action="continuous", seed=0)
     env.reset()
-    env.world.robot_position[:] = torch.tensor([[-0.8, 0.0], [0.0, 0.0]])
+    env.world.robot_position[:] = torch.tensor([[-0.8, -4.8], [0.0, 0.0]])
     td = env.full_action_spec.zero()
     td["robot", "action"][0, 0] = torch.tensor([-1.0, 0.0])
     out = env.step(td)["next", "robot"]

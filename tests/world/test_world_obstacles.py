@@ -144,8 +144,9 @@ def test_a_world_with_obstacles_observes_them_and_open_has_no_obstacle_key():
 
 def test_driving_into_a_wall_ends_the_episode_as_an_obstacle_collision():
     world = corridor_world()
-    # env 0 beside the west wall (its face at x = -1.25) heading into it, env 1 down the middle
-    world.robot_position[:] = torch.tensor([[-0.8, 0.0], [0.0, 0.0]])
+    # env 0 beside the west wall (its face at x = -1.25, south of the bays) heading into
+    # it, env 1 down the middle
+    world.robot_position[:] = torch.tensor([[-0.8, -4.8], [0.0, 0.0]])
     result = world.step(torch.tensor([[-1.0, 0.0], [0.0, 1.0]]))
     info, episode = result.info, result.episode
     assert info["collision"].tolist() == [True, False]
@@ -157,9 +158,9 @@ def test_driving_into_a_wall_ends_the_episode_as_an_obstacle_collision():
     summary = summarize({k: v[:1] for k, v in episode.items()})
     assert summary["collision_rate_obstacle"] == 1.0 and summary["collision_rate_worker"] == 0.0
     # the closest approach along the step counts: a step through the wall, clear of it at
-    # both ends (at 10 m/s, from x = 0 to x = -2.5 across the wall's -1.55 to -1.25)
+    # both ends (at 10 m/s, from x = 0 to x = -2.5 across the wall's -2.45 to -1.25)
     world = corridor_world(robot_v_pref=10.0)
-    world.robot_position[:] = torch.tensor([[0.0, 0.0], [0.0, 0.0]])
+    world.robot_position[:] = torch.tensor([[0.0, -4.8], [0.0, 0.0]])
     result = world.step(torch.tensor([[-10.0, 0.0], [0.0, 1.0]]))
     assert float(world.robot_position[0, 0]) == pytest.approx(-2.5)
     assert result.info["collision_obstacle"].tolist() == [True, False]
@@ -167,7 +168,7 @@ def test_driving_into_a_wall_ends_the_episode_as_an_obstacle_collision():
 
 def test_a_timeout_takes_precedence_over_an_obstacle_collision():
     world = corridor_world()
-    world.robot_position[:] = torch.tensor([[-0.8, 0.0], [0.0, 0.0]])
+    world.robot_position[:] = torch.tensor([[-0.8, -4.8], [0.0, 0.0]])
     world.time[:] = world.config.time_limit
     result = world.step(torch.tensor([[-1.0, 0.0], [0.0, 1.0]]))
     assert result.info["timeout"].all()
@@ -310,7 +311,7 @@ def test_the_lookahead_scores_every_candidate_with_the_worlds_own_step():
     config = CrowdConfig(n_humans=3, layout="corridor", robot_obstacle_view="both")
     world = CrowdWorld(config, 2)
     world.reset([5, 6])
-    world.robot_position[0] = torch.tensor([-0.95, 0.0])  # beside the wall: some candidates hit it
+    world.robot_position[0] = torch.tensor([-0.95, -4.8])  # beside the wall: some candidates hit it
     result = sarl_lookahead(world, SARLValueNet())
     state = world.state_dict()
     for a in (0, 13, 40, 67, 80):
