@@ -203,11 +203,6 @@ class CrowdConfig:
         neighbor_dist, max_neighbors, time_horizon: ORCA (CrowdNav: 10, 10, 5).
         reward: ``"casn"`` (eq. 4, per-type zones) or ``"uniform"`` (CrowdNav, 0.2 m for all).
         success_reward, collision_penalty: +1 and -0.25.
-        robot_progress_weight: reward per metre a step brings the robot nearer its goal
-            (negative when it moves away), on the steps that do not end the episode; 0
-            (the paper's and CrowdNav's reward, the default) adds nothing. Without it a
-            robot that stands still earns 0 until its timeout, more than it expects from
-            trying while it still collides often: on the sites it learns to stand still.
         discomfort_factor: f of eq. 4 per WorkerType (a number applies to all); None (the
             default) takes the reward's :data:`DISCOMFORT_FACTORS`: (0.5, 1.5, 2.5) under
             ``"casn"``, CrowdNav's 0.5 under ``"uniform"``.
@@ -296,7 +291,6 @@ class CrowdConfig:
     reward: str = _spec("casn", OneOf(REWARDS))
     success_reward: float = _spec(1.0, _REWARD)
     collision_penalty: float = _spec(-0.25, _REWARD)
-    robot_progress_weight: float = _spec(0.0, _WEIGHT)
     discomfort_factor: float | Sequence[float] | None = _spec(None, Optional(Apply(_factors)))
     uniform_zone: float = _spec(0.2, _MARGIN)
     aggregation: str = _spec("worst", OneOf(AGGREGATIONS))

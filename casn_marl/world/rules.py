@@ -53,7 +53,6 @@ __all__ = [
     "Transition",
     "step_outcomes",
     "robot_reward",
-    "progress_reward",
     "transition",
     "decode_action",
     "candidate_velocities",
@@ -223,21 +222,6 @@ def robot_reward(
     return xp.where(outcome.timeout, 0.0, reward)
 
 
-def progress_reward(state: WorldState, new_robot_position, outcome: Outcome, config: CrowdConfig):
-    """``config.robot_progress_weight`` per metre the step brings the robot nearer its goal
-    (``state.robot_position [..., 2]`` to ``new_robot_position [..., 2]``; negative when
-    it moves away), 0 on a step that ends the episode (its outcome's reward stands alone).
-
-    Returns:
-        ``[...]`` rewards, added to :func:`robot_reward`'s by :func:`transition`.
-    """
-    xp = namespace(new_robot_position)
-    before = xp.norm(state.robot_position - state.robot_goal)
-    gained = before - xp.norm(new_robot_position - state.robot_goal)
-    ended = outcome.timeout | outcome.collision | outcome.success
-    return xp.where(ended, 0.0, config.robot_progress_weight * gained)
-
-
 @dataclass(frozen=True, slots=True)
 class Transition:
     """What :func:`transition` returns; leading dims ``[...]`` as its inputs broadcast.
@@ -316,8 +300,6 @@ def transition(
     reward = robot_reward(
         state, separation, outcome, config, reward_zones, discomfort_factor, equipment
     )
-    if config.robot_progress_weight:  # 0 (the paper's reward): eq. 4 alone, its bits kept
-        reward = reward + progress_reward(state, new_robot_position, outcome, config)
     # Built field by field: dataclasses.replace costs several times as much, every step.
     next_state = WorldState(
         robot_position=new_robot_position,

@@ -294,44 +294,6 @@ def test_casn_rewards_default_factor_is_the_trainer_files_per_type_one():
     assert CrowdConfig(discomfort_factor=0.5).replace(n_humans=3).discomfort_factor == (0.5,) * 3
 
 
-def test_the_progress_reward_pays_each_metre_gained_but_not_on_the_last_step():
-    """``robot_progress_weight`` adds its weight per metre the step brings the robot nearer
-    its goal (negative away from it) to eq. 4's reward, in the world's step, the host
-    stepper and the SARL lookahead alike; a success or a timeout keeps its own reward."""
-    from casn_marl.algorithms.sarl import sarl_lookahead
-    from casn_marl.models import SARLValueNet
-    from casn_marl.world import HostCrowdWorld
-
-    base = CrowdConfig(n_humans=2, robot_action="continuous")
-    shaped = base.replace(robot_progress_weight=0.5)
-    plain, world, host = CrowdWorld(base, 3), CrowdWorld(shaped, 3), HostCrowdWorld(shaped, 3)
-    for w in (plain, world, host):
-        w.reset(torch.arange(3))
-    toward, away, sideways = [0.0, 1.0], [0.0, -1.0], [1.0, 0.0]
-    action = torch.tensor([toward, away, sideways])
-    before = torch.linalg.vector_norm(world.robot_goal - world.robot_position, dim=-1)
-    a, b, c = plain.step(action), world.step(action), host.step(action)
-    after = torch.linalg.vector_norm(world.robot_goal - world.robot_position, dim=-1)
-    assert torch.allclose(b.reward - a.reward, 0.5 * (before - after))
-    assert float(b.reward[0] - a.reward[0]) == pytest.approx(0.5 * 0.25)  # 0.25 m nearer
-    assert torch.equal(b.reward, c.reward)
-    # the step that reaches the goal earns the success reward alone, a timeout 0
-    world.robot_position[0] = world.robot_goal[0] - torch.tensor([0.0, 0.4])
-    world.time[1] = shaped.time_limit
-    end = world.step(action)
-    assert end.info["success"][0] and end.info["timeout"][1]
-    assert end.reward[:2].tolist() == [shaped.success_reward, 0.0]
-    # the lookahead scores each candidate with the same reward
-    discrete = CrowdWorld(shaped.replace(robot_action="discrete"), 2)
-    discrete.reset(torch.tensor([5, 6]))
-    result = sarl_lookahead(discrete, SARLValueNet())
-    state = discrete.state_dict()
-    for k in (0, 13, 40, 80):
-        probe = CrowdWorld(discrete.config, 2)
-        probe.load_state_dict(state)
-        assert torch.equal(probe.step(torch.tensor([k, k])).reward, result.reward[:, k]), k
-
-
 def test_uniform_reward_is_crowdnavs_single_zone():
     r = _reward_case([0.25, 0.15], [2, 0], n_humans=2, reward="uniform")
     assert r.item() == pytest.approx(0.5 * (0.15 - 0.2) * 0.25)
