@@ -128,9 +128,10 @@ def test_mappo(tmp_path):
     stdout, ok = _run_tutorial("mappo", tmp_path)
     assert int(ok["iterations"]) == 2 and ok["frame"] == "480x480"
     # every info entry averaged, all floats: the robot's step info (STEP_INFO_KEYS, the
-    # equipment zone's two and the collision split's three) less the worker's own
-    # collision_worker, plus the worker's own events
-    assert int(ok["info"]) == 15
+    # equipment zone's two and the collision split's three: 12) less the two collisions
+    # the worker has of its own (with a worker, with a vehicle), plus the worker's own
+    # events (at_goal, arrived, three collisions, ended: 6)
+    assert int(ok["info"]) == 12 - 2 + 6
     assert "{'agents': ['worker_0'" in stdout
     assert 0 <= float(ok["goal_rate"]) <= 1 and float(ok["random_goal_rate"]) < 0.1
     assert (tmp_path / "mappo_curve.png").stat().st_size > 1000
