@@ -8,7 +8,8 @@ on the CPU: at B = 1 a torch call's dispatch costs more than the handful of numb
 computes, a numpy call's less, and a step is a few hundred such calls.
 
 The numpy namespace gives the bits of the torch one. Element-wise arithmetic, square
-roots, comparisons, ``where`` and min/max reductions are exact in both. The rest is
+roots, comparisons, ``where``, min/max reductions, gathers and stable sorts are exact in
+both. The rest is
 delegated to torch on zero-copy views of the same memory, with the same strides (torch
 itself can give other last bits for a strided operand than for a contiguous one): the
 trigonometric functions and ``pow`` (numpy's own differ from torch's in the last place,
@@ -20,10 +21,17 @@ why this is hand-written.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import torch
 
 __all__ = ["TORCH", "NUMPY", "namespace", "host_memo"]
+
+
+def _but(shape, dim: int) -> tuple:
+    """``shape`` with 1 at ``dim``."""
+    return (*shape[:dim], 1, *shape[dim + 1 :])
 
 
 class _Torch:
@@ -50,7 +58,7 @@ class _Torch:
         return base**exponent
 
     @staticmethod
-    def remainder(x, m: float):
+    def remainder(x, m):
         return torch.remainder(x, m)
 
     @staticmethod
@@ -124,6 +132,30 @@ class _Torch:
     def copy(x):
         return x.clone()
 
+    @staticmethod
+    def zeros(shape, like):
+        return torch.zeros(shape, dtype=like.dtype, device=like.device)
+
+    @staticmethod
+    def arange(n: int, like):
+        return torch.arange(n, dtype=like.dtype, device=like.device)
+
+    @staticmethod
+    def argsort(x, dim: int):
+        # Stable: equal keys keep their order (what numpy's stable sort gives).
+        return torch.sort(x, dim=dim, stable=True).indices
+
+    @staticmethod
+    def take_along(x, index, dim: int):
+        # gather, with ``x`` and ``index`` broadcast against each other but along ``dim``
+        # (numpy's take_along_axis).
+        dim = dim % x.dim()
+        shape = list(torch.broadcast_shapes(_but(x.shape, dim), _but(index.shape, dim)))
+        shape[dim] = x.shape[dim]
+        x = x.expand(shape)
+        shape[dim] = index.shape[dim]
+        return x.gather(dim, index.expand(shape))
+
 
 _HOST_MEMO: dict = {}
 _HOST_MEMO_SIZE = 4096
@@ -146,6 +178,14 @@ def _t(x):
     # The same strides as the torch path's operand: torch picks its kernel (vectorised or
     # not, with different last bits) by layout, so a contiguous copy could change them.
     return torch.from_numpy(x if x.flags.writeable else x.copy())
+
+
+@functools.lru_cache(maxsize=256)
+def _along(n: int, dim: int, ndim: int):
+    """``arange(n)`` laid along ``dim`` of ``ndim`` dims (a fancy index, kept read-only)."""
+    out = np.arange(n).reshape((n,) + (1,) * (ndim - 1 - dim))
+    out.flags.writeable = False
+    return out
 
 
 class _Numpy:
@@ -179,8 +219,9 @@ class _Numpy:
         return compute()
 
     @staticmethod
-    def remainder(x, m: float):
-        return torch.remainder(_t(x), m).numpy()
+    def remainder(x, m):
+        # torch's remainder (x - floor(x / m) * m), not numpy's fmod-based one.
+        return torch.remainder(_t(x), _t(m) if isinstance(m, np.ndarray) else m).numpy()
 
     @staticmethod
     def stack(xs, dim: int):
@@ -266,6 +307,25 @@ class _Numpy:
     @staticmethod
     def copy(x):
         return x.copy()
+
+    @staticmethod
+    def zeros(shape, like):
+        return np.zeros(shape, dtype=like.dtype)
+
+    @staticmethod
+    def arange(n: int, like):
+        return np.arange(n, dtype=like.dtype)
+
+    @staticmethod
+    def argsort(x, dim: int):
+        return np.argsort(x, axis=dim, kind="stable")
+
+    @staticmethod
+    def take_along(x, index, dim: int):
+        # np.take_along_axis's fancy index, without its checks (microseconds).
+        nd = x.ndim
+        dim %= nd
+        return x[tuple(index if d == dim else _along(n, d, nd) for d, n in enumerate(x.shape))]
 
 
 #: The torch namespace (tensors).

@@ -12,8 +12,9 @@ The rules here are the equipment's side of the step, called from
 (:func:`equipment_separation`, the rule of the workers), the zone penalty of eq. 4
 (:func:`equipment_penalty`, zone ``config.equipment_zone``, factor
 ``config.equipment_discomfort_factor``), the step's metrics (:func:`equipment_metrics`)
-and the robot's rows of the vehicles (:func:`observe_equipment`). They run on torch
-tensors or numpy arrays (:mod:`casn_marl.arrays`); the motion and the reset are torch-only.
+and the robot's rows of the vehicles (:func:`observe_equipment`). They and the motion
+(:func:`route_motion`) run on torch tensors or numpy arrays (:mod:`casn_marl.arrays`);
+the reset is torch-only.
 """
 
 from __future__ import annotations
@@ -37,6 +38,9 @@ __all__ = [
     "place_equipment",
     "advance_equipment",
     "equipment_motion",
+    "ROUTE_FIELDS",
+    "has_routes",
+    "route_motion",
     "equipment_separation",
     "equipment_moved",
     "equipment_penalty",
@@ -232,29 +236,60 @@ def _widen(world, q: int, legs: int) -> None:
         setattr(world, f.name, new)
 
 
+#: The world's route fields a vehicle's motion reads, in :func:`route_motion`'s order.
+ROUTE_FIELDS = (
+    "equipment_speed",
+    "equipment_loop",
+    "equipment_phase",
+    "equipment_active",
+    "equipment_leg_start",
+    "equipment_leg",
+    "equipment_leg_arc",
+)
+
+
+def has_routes(world) -> bool:
+    """Whether ``world``'s vehicles move on routes (equipment slots and route legs)."""
+    return 0 < world.equipment_leg_arc.shape[1] == world.equipment_radius.shape[1]
+
+
 def advance_equipment(world) -> None:
     """Write ``world``'s vehicles at their point of the loop at its ``time`` (after a
     step; nothing without routes: vehicles set by hand stand where they were put)."""
-    if 0 < world.equipment_leg_arc.shape[1] == world.equipment_radius.shape[1]:
+    if has_routes(world):
         world.equipment_position, world.equipment_velocity = equipment_motion(world, world.time)
 
 
-def _point(world, arc: torch.Tensor, pick) -> torch.Tensor:
-    """``[E, Q, 2]`` the point ``arc [E, Q]`` metres along each loop of the envs ``pick``."""
-    leg_arc = world.equipment_leg_arc[pick]
-    k = ((leg_arc <= arc[..., None]).sum(-1) - 1).clamp_min(0)  # [E, Q]: the leg it is on
-    start = world.equipment_leg_start[pick].gather(2, k[..., None, None].expand(-1, -1, 1, 2))
-    leg = world.equipment_leg[pick].gather(2, k[..., None, None].expand(-1, -1, 1, 2))
-    start, leg = start[:, :, 0], leg[:, :, 0]
-    length = torch.linalg.vector_norm(leg, dim=-1)
-    along = arc - leg_arc.gather(2, k[..., None])[..., 0]
-    s = (along / length.clamp_min(1e-12)).clamp(0.0, 1.0)
+def _point(leg_start, leg, leg_arc, arc):
+    """``[..., Q, 2]`` the point ``arc [..., Q]`` metres along each loop of legs
+    ``leg_start, leg [..., Q, L, 2]`` starting ``leg_arc [..., Q, L]`` metres along it."""
+    xp = namespace(arc)
+    k = xp.clamp_min((leg_arc <= arc[..., None]).sum(-1) - 1, 0)  # [..., Q]: the leg it is on
+    start = xp.take_along(leg_start, k[..., None, None], -2)[..., 0, :]
+    leg = xp.take_along(leg, k[..., None, None], -2)[..., 0, :]
+    length = xp.norm(leg)
+    along = arc - xp.take_along(leg_arc, k[..., None], -1)[..., 0]
+    s = xp.clip(along / xp.clamp_min(length, 1e-12), 0.0, 1.0)
     return start + s[..., None] * leg
 
 
-def equipment_motion(world, time: torch.Tensor, env_ids=None) -> tuple[torch.Tensor, torch.Tensor]:
+def route_motion(speed, loop, phase, active, leg_start, leg, leg_arc, time, dt: float):
+    """``(position, velocity)`` ``[E, Q, 2]`` of vehicles on their routes (the
+    :data:`ROUTE_FIELDS`, ``[E, Q, ...]``) at ``time [E]`` seconds (see
+    :func:`equipment_motion`); torch tensors or numpy arrays (:mod:`casn_marl.arrays`)."""
+    xp = namespace(speed)
+    # The points now and a step later, in one pass: [E, 2, Q].
+    times = xp.stack([time, time + dt], -1)[..., None]
+    arc = xp.remainder(phase[:, None] + speed[:, None] * times, loop[:, None])
+    at = _point(leg_start[:, None], leg[:, None], leg_arc[:, None], arc)
+    now, nxt = at[:, 0], at[:, 1]
+    keep = active[..., None]
+    return xp.where(keep, now, 0.0), xp.where(keep, (nxt - now) / dt, 0.0)
+
+
+def equipment_motion(world, time, env_ids=None) -> tuple:
     """``(position, velocity)`` ``[E, Q, 2]`` of the vehicles of the envs ``env_ids``
-    (default: all) at ``time [E]`` seconds (torch-only).
+    (default: all) at ``time [E]`` seconds (:func:`route_motion` on ``world``'s fields).
 
     The position is the point ``phase + speed * time`` metres along the loop (modulo
     its length): a pure function of the seed and the time. The velocity is the chord of
@@ -264,13 +299,8 @@ def equipment_motion(world, time: torch.Tensor, env_ids=None) -> tuple[torch.Ten
     slots are 0.
     """
     pick = slice(None) if env_ids is None else env_ids
-    dt = world.config.time_step
-    speed, loop = world.equipment_speed[pick], world.equipment_loop[pick]
-    phase, active = world.equipment_phase[pick], world.equipment_active[pick]
-    now = _point(world, torch.remainder(phase + speed * time[:, None], loop), pick)
-    nxt = _point(world, torch.remainder(phase + speed * (time[:, None] + dt), loop), pick)
-    keep = active[..., None]
-    return torch.where(keep, now, 0.0), torch.where(keep, (nxt - now) / dt, 0.0)
+    routes = (getattr(world, k)[pick] for k in ROUTE_FIELDS)
+    return route_motion(*routes, time, world.config.time_step)
 
 
 # -- the rules ---------------------------------------------------------------------------

@@ -5,16 +5,18 @@ step is a few hundred such calls. :class:`HostCrowdWorld` is a :class:`~casn_mar
 whose :meth:`~HostCrowdWorld.step` and observations run the same rules
 (:mod:`casn_marl.world.rules`) on numpy views of its tensors, through the numpy namespace
 of :mod:`casn_marl.arrays`, which gives the bits of the torch one; the tests in
-``tests/test_fast_paths.py`` pin it to the torch world bit for bit. The tensors stay the
+``tests/world/test_accelerators.py`` (and, on the layouts with obstacles and vehicles,
+``tests/world/test_world_obstacles.py``) pin it to the torch world bit for bit. The tensors stay the
 state: the host step writes fresh arrays back as tensors sharing their memory, and every
 other method is the torch world's.
 
 The PettingZoo and Gymnasium views and ``CASNEnv`` build a ``HostCrowdWorld``; it steps on
 the host when :attr:`~HostCrowdWorld.host_step` is true (by default for one env on the
-CPU in float32 or float64), and on torch otherwise (a batch, a finished env, a GPU, a
-world with moving equipment, whose motion is torch-only: :mod:`casn_marl.world.equipment`).
-The workers' plans (:mod:`casn_marl.world.plans`) advance by the torch rule on tensors
-that share the host arrays' memory.
+CPU in float32 or float64), and on torch otherwise (a batch, a finished env, a GPU). A
+site steps on the host too: its obstacles (:mod:`casn_marl.world.obstacles`) and vehicles
+(:mod:`casn_marl.world.equipment`) are rules of the same kind, and so are the workers'
+plans (:mod:`casn_marl.world.plans`). The workers' live policy (an obstacle ORCA, say)
+runs on torch, on tensors that share the host arrays' memory.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ import torch
 
 from ..arrays import NUMPY, TORCH
 from .bank import banks_trajectories
+from .equipment import ROUTE_FIELDS, has_routes, route_motion
+from .obstacles import Obstacles
 from .rules import (
     Tables,
     advance_waypoints,
@@ -40,6 +44,10 @@ from .world import CrowdWorld, StepResult, _worker_info, ended
 __all__ = ["HostCrowdWorld"]
 
 _HOST_DTYPES = (torch.float32, torch.float64)
+# What advance_waypoints reads after the workers' positions, in its order.
+_PLAN_INPUTS = (
+    "radius", "goal", "waypoints", "waypoint_count", "waypoint_index", "waypoint_loop",
+)  # fmt: skip
 
 
 def _tensors(*arrays) -> list[torch.Tensor]:
@@ -60,14 +68,9 @@ class HostCrowdWorld(CrowdWorld):
         self._views: dict = {}  # name -> (tensor, its numpy view); see _host
         self._host_state: tuple | None = None  # see state
         #: Whether :meth:`step` runs on numpy views when every env is live (the same rules
-        #: and bits): by default for one env on the CPU. Set False for the torch step. A
-        #: world with obstacles or equipment steps on torch whatever it says (their rules
-        #: are torch-only).
+        #: and bits): by default for one env on the CPU. Set False for the torch step.
         self.host_step = (
-            self.batch_size == 1
-            and self.device.type == "cpu"
-            and self.dtype in _HOST_DTYPES
-            and self.equipment_radius.shape[1] == 0
+            self.batch_size == 1 and self.device.type == "cpu" and self.dtype in _HOST_DTYPES
         )
 
     # -- numpy views of the tensors ---------------------------------------------------------
@@ -96,10 +99,16 @@ class HostCrowdWorld(CrowdWorld):
         # Kept while every field is the same tensor (a step replaces several): building it
         # costs a view lookup per field, and a host step reads it three times.
         tensors = tuple(map(self.__dict__.get, WORLD_STATE_FIELDS))
+        table = self.obstacles
+        if table is not None:  # a reset may write them in place or replace them
+            tensors += (table, table.segments, table.segment_mask)
         cached = self._host_state
         if cached is not None and all(map(operator.is_, cached[0], tensors)):
             return cached[1]
-        state = WorldState(*map(self._host, WORLD_STATE_FIELDS))
+        obstacles = None
+        if table is not None:
+            obstacles = Obstacles(table.segments.numpy(), table.segment_mask.numpy())
+        state = WorldState(*map(self._host, WORLD_STATE_FIELDS), obstacles=obstacles)
         self._host_state = (tensors, state)
         return state
 
@@ -107,7 +116,7 @@ class HostCrowdWorld(CrowdWorld):
     def step(self, robot_action, worker_velocity=None, worker_override=None) -> StepResult:
         """:meth:`CrowdWorld.step <casn_marl.world.CrowdWorld.step>`, on numpy views when
         :attr:`host_step` and every env is live (else the torch step)."""
-        if not self.host_step or self.obstacles is not None:
+        if not self.host_step:
             return super().step(robot_action, worker_velocity, worker_override)
         done = self._host("done")
         if bool(self._host("needs_reset").any()) or bool(done.any()):
@@ -130,20 +139,25 @@ class HostCrowdWorld(CrowdWorld):
             self._set_host(k, getattr(new, k))
         if new.robot_heading is not state.robot_heading:
             self._set_host("robot_heading", new.robot_heading)
+        if has_routes(self):  # the vehicles' exact point of their loop, by the time
+            position, velocity = route_motion(
+                *map(self._host, ROUTE_FIELDS), new.time, self.config.time_step
+            )
+            self._set_host("equipment_position", position)
+            self._set_host("equipment_velocity", velocity)
         if isinstance(command, torch.Tensor):
             self.velocity = command
         else:
             self._set_host("velocity", command)
         reached = self._host("reached")
         final = None
-        if self._plans:  # the torch world's goal switch, on tensors sharing these arrays
+        if self._plans:  # workers at a point of their plan take the next one
             goal, index, final, moved = advance_waypoints(
-                self.position, self.radius, self.goal, self.waypoints, self.waypoint_count,
-                self.waypoint_index, self.waypoint_loop, torch.from_numpy(live),
-            )  # fmt: skip
-            if bool(moved.any()):
-                self.goal, self.waypoint_index = goal, index
-            final = final.numpy()
+                new.position, *map(self._host, _PLAN_INPUTS), live
+            )
+            if bool(moved.any()):  # else the goals keep their tensor (and the memos)
+                self._set_host("goal", goal)
+                self._set_host("waypoint_index", index)
         workers = worker_step(
             state, new.position, velocity, step.separation, reached, live, self.config, final
         )
@@ -193,8 +207,6 @@ class HostCrowdWorld(CrowdWorld):
         numpy arrays with ``xp`` :data:`~casn_marl.arrays.NUMPY` (the same values)."""
         if xp is TORCH:
             return super().robot_observation()
-        if self.obstacles is not None or self.equipment_radius.shape[1]:  # torch-only rules
-            return {k: v.numpy() for k, v in super().robot_observation().items()}
         return observe_robot(self.state(NUMPY), self._host("zones"), self.config)
 
     def worker_observation(self, xp=TORCH) -> dict:

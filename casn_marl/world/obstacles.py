@@ -15,7 +15,8 @@ layout its last reset took (``cfg.layout`` of that reset's config):
 obstacles (``open``) keeps none of this: no obstacle tensor exists and no obstacle code
 runs, so the open world keeps its bits.
 
-The geometry functions are torch-only and broadcast over free leading dims (``[B]`` for
+The geometry functions run on torch tensors or numpy arrays (:mod:`casn_marl.arrays`; the
+host step of :mod:`casn_marl.world.host`) and broadcast over free leading dims (``[B]`` for
 the world, ``[B, A]`` for the SARL lookahead's candidates against segments ``[B, 1]``).
 """
 
@@ -27,6 +28,7 @@ from typing import NamedTuple
 
 import torch
 
+from ..arrays import namespace
 from ..config import ROBOT_OBSTACLE_VIEWS
 from ..orca_obstacles import ObstacleSet, build_obstacles
 
@@ -198,7 +200,7 @@ class WorldObstacles:
 
 
 # --------------------------------------------------------------------------------------
-# geometry (torch-only, free leading dims)
+# geometry (torch tensors or numpy arrays, free leading dims)
 # --------------------------------------------------------------------------------------
 
 
@@ -208,15 +210,16 @@ def _cross(u, v):
 
 def _closest_on_segment(p, a, b):
     """The closest point of segments ``a -> b`` ``[..., 2]`` to points ``p``."""
+    xp = namespace(p)
     d = b - a
     dd = (d * d).sum(-1)
-    t = ((p - a) * d).sum(-1) / dd.clamp_min(1e-12)
-    return a + t.clamp(0.0, 1.0)[..., None] * d
+    t = ((p - a) * d).sum(-1) / xp.clamp_min(dd, 1e-12)
+    return a + xp.clip(t, 0.0, 1.0)[..., None] * d
 
 
 def point_segment_distance(p, a, b):
     """``[...]`` distance from points ``p`` to segments ``a -> b`` (all ``[..., 2]``)."""
-    return torch.linalg.vector_norm(p - _closest_on_segment(p, a, b), dim=-1)
+    return namespace(p).norm(p - _closest_on_segment(p, a, b))
 
 
 def obstacle_separation(robot_position, robot_velocity, robot_radius, obstacles, dt: float):
@@ -232,26 +235,29 @@ def obstacle_separation(robot_position, robot_velocity, robot_radius, obstacles,
     Returns:
         ``[..., S]`` metres (inf for padding segments).
     """
+    xp = namespace(robot_position)
     p0 = robot_position[..., None, :]
     p1 = (robot_position + robot_velocity * dt)[..., None, :]
     a, b = obstacles.segments[..., 0, :], obstacles.segments[..., 1, :]
-    p0, p1, a, b = torch.broadcast_tensors(p0, p1, a, b)
-    path, edge = p1 - p0, b - a
+    path, edge = p1 - p0, b - a  # [..., 1, 2] and [..., S, 2]: every result is [..., S]
     # A proper crossing of the path and the segment; touching is caught by the distances.
     crossing = (_cross(path, a - p0) * _cross(path, b - p0) < 0) & (
         _cross(edge, p0 - a) * _cross(edge, p1 - a) < 0
     )
-    gap = torch.stack(
+    # The path's two ends to the segment, the segment's two ends to the path: [..., 2, S]
+    # each (the same per-element arithmetic as four calls).
+    ends = xp.cat(xp.broadcast(p0, p1), -2)[..., None, :]  # [..., 2, 1, 2]
+    corners = obstacles.segments.swapaxes(-3, -2)  # [..., 2, S, 2]
+    gap = xp.cat(
         [
-            point_segment_distance(p0, a, b),
-            point_segment_distance(p1, a, b),
-            point_segment_distance(a, p0, p1),
-            point_segment_distance(b, p0, p1),
+            point_segment_distance(ends, a[..., None, :, :], b[..., None, :, :]),
+            point_segment_distance(corners, p0[..., None, :, :], p1[..., None, :, :]),
         ],
-        -1,
-    ).amin(-1)
-    gap = torch.where(crossing, 0.0, gap) - robot_radius[..., None]
-    return torch.where(obstacles.mask, gap, float("inf"))
+        -2,
+    )
+    gap = xp.amin(gap, -2)
+    gap = xp.where(crossing, 0.0, gap) - robot_radius[..., None]
+    return xp.where(obstacles.mask, gap, float("inf"))
 
 
 def obstacle_rows(robot_position, robot_radius, c, s, obstacles, k: int, type_columns: bool):
@@ -271,30 +277,29 @@ def obstacle_rows(robot_position, robot_radius, c, s, obstacles, k: int, type_co
     Returns:
         ``(rows [..., k, 7 or 11], mask [..., k])``; rows past the valid segments are 0.
     """
+    xp = namespace(robot_position)
     a, b = obstacles.segments[..., 0, :], obstacles.segments[..., 1, :]
     p = robot_position[..., None, :]
     rel = _closest_on_segment(p, a, b) - p  # [..., S, 2]
-    mask = obstacles.mask
-    rel, mask = torch.broadcast_tensors(rel, mask[..., None])
-    mask = mask[..., 0]
-    distance = torch.linalg.vector_norm(rel, dim=-1)
-    order = torch.sort(torch.where(mask, distance, torch.inf), dim=-1, stable=True).indices
-    order = order[..., :k]
-    rel = rel.gather(-2, order[..., None].expand(*order.shape, 2))
-    distance, mask = distance.gather(-1, order), mask.gather(-1, order)
+    distance = xp.norm(rel)
+    mask = xp.expand(obstacles.mask, distance.shape)
+    order = xp.argsort(xp.where(mask, distance, float("inf")), -1)[..., :k]
+    rel = xp.take_along(rel, order[..., None], -2)
+    distance, mask = xp.take_along(distance, order, -1), xp.take_along(mask, order, -1)
     cc, ss = c[..., None], s[..., None]
     x, y = rel[..., 0], rel[..., 1]
-    zero = torch.zeros_like(distance)
-    radius_sum = robot_radius[..., None].expand(distance.shape)
+    zero = xp.zeros_like(distance)
+    radius_sum = xp.expand(robot_radius[..., None], distance.shape)
     columns = [x * cc + y * ss, y * cc - x * ss, zero, zero, zero, distance, radius_sum]
     if type_columns:
         columns += [zero] * 4
-    rows = torch.stack(columns, -1)
-    rows = torch.where(mask[..., None], rows, 0.0)
+    rows = xp.stack(columns, -1)
+    rows = xp.where(mask[..., None], rows, 0.0)
     pad = k - rows.shape[-2]
     if pad > 0:  # fewer segments than rows
-        rows = torch.nn.functional.pad(rows, (0, 0, 0, pad))
-        mask = torch.nn.functional.pad(mask, (0, pad))
+        lead = rows.shape[:-2]
+        rows = xp.cat([rows, xp.zeros((*lead, pad, rows.shape[-1]), rows)], -2)
+        mask = xp.cat([mask, xp.zeros((*lead, pad), mask)], -1)
     return rows, mask
 
 
@@ -312,20 +317,19 @@ def lidar(robot_position, rot, obstacles, beams: int, max_range: float):
     Returns:
         ``[..., beams]`` metres.
     """
-    angles = rot[..., None] + (2 * math.pi / beams) * torch.arange(
-        beams, dtype=rot.dtype, device=rot.device
-    )
-    u = torch.stack([angles.cos(), angles.sin()], -1)[..., :, None, :]  # [..., L, 1, 2]
+    xp = namespace(rot)
+    angles = rot[..., None] + (2 * math.pi / beams) * xp.arange(beams, rot)
+    u = xp.stack([xp.cos(angles), xp.sin(angles)], -1)[..., :, None, :]  # [..., L, 1, 2]
     a = obstacles.segments[..., None, :, 0, :]  # [..., 1, S, 2]
     e = obstacles.segments[..., None, :, 1, :] - a
     w = a - robot_position[..., None, None, :]
     denom = _cross(u, e)
-    safe = torch.where(denom == 0, 1.0, denom)
+    safe = xp.where(denom == 0, 1.0, denom)
     t = _cross(w, e) / safe  # along the ray
     f = _cross(w, u) / safe  # along the segment
     hit = (denom != 0) & (t >= 0) & (f >= 0) & (f <= 1) & obstacles.mask[..., None, :]
-    t = torch.where(hit, t, torch.inf).amin(-1)
-    return t.clamp_max(max_range)
+    t = xp.amin(xp.where(hit, t, float("inf")), -1)
+    return xp.clip(t, None, max_range)
 
 
 def obstacle_parts(config, row_dim: int) -> dict[str, tuple[int, ...]]:

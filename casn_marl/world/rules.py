@@ -460,7 +460,7 @@ def cap_worker_velocity(v, v_pref, static, active) -> torch.Tensor:
 
 
 def advance_waypoints(position, radius, goal, waypoints, count, index, loop, live):
-    """The workers' plans after a step: the one goal switch (torch-only).
+    """The workers' plans after a step: the one goal switch.
 
     A worker with a plan (``count > 0``) that is at its goal (within its radius, the rule
     of :func:`worker_goal_reward`) takes the plan's next point as its goal; at the last
@@ -479,15 +479,16 @@ def advance_waypoints(position, radius, goal, waypoints, count, index, loop, liv
         trip (no plan, or the last point of a one-way plan: a looped plan never ends), and
         who took a new goal.
     """
+    xp = namespace(position)
     has = count > 0
     last = index >= count - 1
     final = ~has | (last & ~loop)
-    at_goal = torch.linalg.vector_norm(position - goal, dim=-1) < radius
+    at_goal = xp.norm(position - goal) < radius
     moved = at_goal & has & ~final & live[:, None]
-    index = torch.where(moved, torch.where(last, 0, index + 1), index)
-    pick = index.clamp(0, max(waypoints.shape[2] - 1, 0))[..., None, None]
-    ahead = waypoints.gather(2, pick.expand(*index.shape, 1, 2))[..., 0, :]
-    return torch.where(moved[..., None], ahead, goal), index, final, moved
+    index = xp.where(moved, xp.where(last, 0, index + 1), index)
+    pick = xp.clip(index, 0, max(waypoints.shape[2] - 1, 0))[..., None, None]
+    ahead = xp.take_along(waypoints, pick, 2)[..., 0, :]
+    return xp.where(moved[..., None], ahead, goal), index, final, moved
 
 
 def worker_goal_reward(position, goal, radius, active, reached, live, reward: float, final=None):

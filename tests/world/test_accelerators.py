@@ -387,6 +387,11 @@ def _play_view(host: bool, steps: int, edit_at: int | None = None, **kwargs):
         {"n_humans": 6, "static_in_activity": True, "randomize_attributes": True},
         {"n_humans": 5, "dtype": torch.float64, "info_dtype": torch.float32},
         {"n_humans": 5, "observation_mode": "flat"},
+        # Sites (obstacles, vehicles, plans), with a cheap crowd; the obstacle ORCA once.
+        {"n_humans": 6, "layout": "corridor", "human_policy": "linear"},
+        {"n_humans": 5, "layout": "room", "robot_obstacle_view": "both", "human_policy": "linear"},
+        {"n_humans": 10, "layout": "site", "human_policy": "linear", "dtype": torch.float64},
+        pytest.param({"n_humans": 10, "layout": "site"}, marks=pytest.mark.slow),
     ],
 )
 def test_host_step_is_the_torch_step_in_the_pettingzoo_view(kwargs):
@@ -509,6 +514,22 @@ def test_numpy_namespace_has_the_torch_bits(pairs, dtype):
     same(NUMPY.all(x > 0, 0), TORCH.all(t > 0, 0))
     same(NUMPY.where(x > 0, x, float("inf")), TORCH.where(t > 0, t, float("inf")))
     same(NUMPY.one_hot(np.arange(3), 3), TORCH.one_hot(torch.arange(3), 3))
+    # torch's remainder by a modulus per element (the vehicles' loops), not numpy's.
+    m = np.abs(x[:, 1]) + 1
+    same(NUMPY.remainder(x[:, 0], m), TORCH.remainder(t[:, 0], torch.from_numpy(m.copy())))
+    # The stable sort (ties and infinities keep their order) and the gathers it feeds,
+    # the index broadcast over the other dims.
+    keys = np.where(x[:, 0] > 0, np.round(x[:, 0] / 100), np.inf)
+    order = NUMPY.argsort(keys, -1)
+    same(order, TORCH.argsort(torch.from_numpy(keys.copy()), -1))
+    index = torch.from_numpy(order)
+    same(NUMPY.take_along(x, order[:, None], 0), TORCH.take_along(t, index[:, None], 0))
+    same(
+        NUMPY.take_along(x[None, None], order[None, :3, None, None], -2),
+        TORCH.take_along(t[None, None], index[None, :3, None, None], -2),
+    )
+    same(NUMPY.arange(5, x), TORCH.arange(5, t))
+    same(NUMPY.zeros((2, 3), x), TORCH.zeros((2, 3), t))
 
 
 @pytest.mark.parametrize("kwargs", [{"n_humans": 10}, {"n_humans": (5, 10), "max_humans": 10}])

@@ -361,9 +361,7 @@ def test_the_open_world_has_no_equipment_state_keys_or_rows():
     world.load_state_dict(state)  # a checkpoint without them loads
 
 
-def test_site_checkpoints_round_trip_and_the_bank_and_host_step_stand_aside(tmp_path):
-    from casn_marl.world.host import HostCrowdWorld
-
+def test_site_checkpoints_round_trip_and_the_bank_stands_aside(tmp_path):
     world = _site_world("orca", batch=2)
     world.reset(torch.tensor([3, 4]))
     for _ in range(3):
@@ -382,8 +380,6 @@ def test_site_checkpoints_round_trip_and_the_bank_and_host_step_stand_aside(tmp_
         other.load_state_dict(saved)
     assert not banks_trajectories(world.config, world.human_policy)
     assert banks_trajectories(CrowdConfig(), ORCAPolicy())
-    host = HostCrowdWorld(batch_size=1, n_humans=5, layout="site")
-    assert not host.host_step
 
 
 def test_a_reset_layout_with_more_vehicles_widens_the_equipment_slots(tmp_path):

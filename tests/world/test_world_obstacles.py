@@ -288,21 +288,47 @@ def test_the_bank_plays_crowds_among_obstacles_exactly():
     assert torch.equal(banked.position, live.position)
 
 
-def test_the_host_stepper_steps_on_torch_among_obstacles():
-    config = CrowdConfig(n_humans=4, layout="room")
-    host = HostCrowdWorld(config, 1)
-    plain = CrowdWorld(config, 1)
-    host.reset([9])
-    plain.reset([9])
-    for _ in range(10):
-        a, b = host.step(torch.tensor([5])), plain.step(torch.tensor([5]))
-        assert torch.equal(a.reward, b.reward)
-    assert torch.equal(host.position, plain.position)
+def _assert_same(a, b, path=""):
+    """Equal values, dtypes and shapes, tensors or numpy arrays, nested in dicts."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for k in a:
+            _assert_same(a[k], b[k], f"{path}/{k}")
+        return
+    a, b = (x.numpy() if isinstance(x, torch.Tensor) else x for x in (a, b))
+    np.testing.assert_array_equal(a, b, err_msg=path, strict=True)
+
+
+@pytest.mark.parametrize("layout", ["corridor", "room", "site"])
+def test_the_host_stepper_is_the_torch_step_among_obstacles_and_vehicles(layout):
+    """One env on numpy views (obstacle rows, lidar, obstacle collisions, the vehicles'
+    motion, zone and collisions, the workers' plans) against the torch world, through
+    resets into the stages' other layouts."""
     from casn_marl.arrays import NUMPY
 
-    numpy_obs = host.robot_observation(NUMPY)
-    for k, v in plain.robot_observation().items():
-        np.testing.assert_array_equal(numpy_obs[k], v.numpy())
+    config = CrowdConfig(n_humans=6, layout=layout, robot_obstacle_view="both")
+    others = ["corridor", "site", "open"]
+    kwargs = dict(layouts=others, human_policy="linear")  # a cheap crowd: the rules count
+    host, plain = HostCrowdWorld(config, 1, **kwargs), CrowdWorld(config, 1, **kwargs)
+    assert host.host_step
+    g = torch.Generator().manual_seed(0)
+    steps = 0
+    for episode, name in enumerate([layout, *others]):
+        for w in (host, plain):
+            w.reset([9 + episode], config=config.replace(layout=name))
+        for _ in range(40):
+            action = torch.randint(0, 81, (1,), generator=g)
+            a, b = host.step(action), plain.step(action)
+            for k in ("reward", "worker_reward", "terminated", "truncated", "separation"):
+                _assert_same(getattr(a, k), getattr(b, k), k)
+            _assert_same(a.info, b.info)
+            _assert_same(a.episode, b.episode)
+            _assert_same(host.robot_observation(NUMPY), plain.robot_observation())
+            steps += 1
+            if bool(a.done[0]):
+                break
+        _assert_same(host.state_dict(), plain.state_dict())
+    assert steps > 40
 
 
 def test_the_lookahead_scores_every_candidate_with_the_worlds_own_step():
