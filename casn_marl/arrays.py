@@ -9,12 +9,12 @@ computes, a numpy call's less, and a step is a few hundred such calls.
 
 The numpy namespace gives the bits of the torch one. Element-wise arithmetic, square
 roots, comparisons, ``where``, min/max reductions, gathers and stable sorts are exact in
-both. The rest is
-delegated to torch on zero-copy views of the same memory, with the same strides (torch
-itself can give other last bits for a strided operand than for a contiguous one): the
-trigonometric functions and ``pow`` (numpy's own differ from torch's in the last place,
-for some values), the 2-norm (torch's is ``sqrt(fma(y, y, x * x))``, not a
-plain sum), and float sums of five or more terms (the two libraries add in other orders).
+both. The rest is delegated to torch on zero-copy views of the same memory, with the same
+strides (torch itself can give other last bits for a strided operand than for a
+contiguous one): the trigonometric functions and ``pow`` (numpy's own differ from torch's
+in the last place, for some values), ``remainder`` (numpy's is fmod-based), the 2-norm
+(torch's is ``sqrt(fma(y, y, x * x))``, not a plain sum), and float sums of five or more
+terms (the two libraries add in other orders).
 Array API libraries (``array-api-compat``) cover the naming but not those bits, which is
 why this is hand-written.
 """
