@@ -29,6 +29,7 @@ import torch
 from ..arrays import NUMPY, TORCH
 from .bank import banks_trajectories
 from .equipment import ROUTE_FIELDS, has_routes, route_motion
+from .memo import TensorMemo
 from .obstacles import Obstacles
 from .rules import (
     Tables,
@@ -36,6 +37,7 @@ from .rules import (
     observe_robot,
     observe_workers,
     worker_info,
+    worker_observation_tables,
     worker_step,
     world_step,
 )
@@ -68,6 +70,7 @@ class HostCrowdWorld(CrowdWorld):
         super().__init__(*args, **kwargs)
         self._views: dict = {}  # name -> (tensor, its numpy view); see _host
         self._host_state: tuple | None = None  # see state
+        self._host_tables = TensorMemo()  # the workers' observation tables, see worker_observation
         #: Whether :meth:`step` runs on numpy views when every env is live (the same rules
         #: and bits): by default for one env on the CPU. Set False for the torch step.
         self.host_step = (
@@ -216,5 +219,12 @@ class HostCrowdWorld(CrowdWorld):
         numpy arrays with ``xp`` :data:`~casn_marl.arrays.NUMPY` (the same values)."""
         if xp is TORCH:
             return super().worker_observation()
-        own_fixed, mask = self._worker_observation_tables()
-        return observe_workers(self.state(NUMPY), own_fixed.numpy(), mask.numpy())
+        # The tables on the host, kept as the torch world keeps its own (their inputs'
+        # tensors unchanged).
+        inputs = (self.goal, self.radius, self.v_pref, self.worker_type, self.active, self.zones)
+        state = self.state(NUMPY)
+        build = lambda: worker_observation_tables(
+            state, self._host("zones"), self.config.humans_see_robot
+        )
+        own_fixed, mask = self._host_tables.get(inputs, build, (self.config,))
+        return observe_workers(state, own_fixed, mask)

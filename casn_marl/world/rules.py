@@ -631,12 +631,13 @@ def worker_info(workers, done, reached, active) -> dict:
 
 
 def worker_observation_tables(state: WorldState, zones, humans_see_robot: bool) -> tuple:
-    """What :func:`observe_workers` reads that stays fixed within an episode
-    (torch-only): the own columns after velocity ``[B, N, 8]`` (:data:`WORKER_OWN_COLUMNS`
+    """What :func:`observe_workers` reads that stays fixed between the workers' goal
+    switches: the own columns after velocity ``[B, N, 8]`` (:data:`WORKER_OWN_COLUMNS`
     from ``goal`` on) and the mask of what each worker sees ``[B, N, N + 1]``."""
-    b, n = state.active.shape
-    one_hot = torch.nn.functional.one_hot(state.worker_type, 3).to(state.radius.dtype)
-    own_fixed = torch.cat(
+    xp = namespace(state.radius)
+    n = state.active.shape[1]
+    one_hot = xp.like_float(xp.one_hot(state.worker_type, 3), state.radius)
+    own_fixed = xp.cat(
         [
             state.goal,
             state.radius[..., None],
@@ -644,12 +645,12 @@ def worker_observation_tables(state: WorldState, zones, humans_see_robot: bool) 
             one_hot,
             zones[state.worker_type][..., None],
         ],
-        dim=-1,
+        -1,
     )
-    seen = torch.cat([state.active, torch.full_like(state.active[:, :1], humans_see_robot)], 1)
-    mask = seen[:, None, :].expand(b, n, n + 1).clone()
-    mask[:, :, :n] &= ~torch.eye(n, dtype=torch.bool, device=mask.device)[None]
-    mask &= state.active[..., None]
+    robot = xp.zeros_like(state.active[:, :1]) | humans_see_robot
+    seen = xp.cat([state.active, robot], 1)  # [B, N + 1]: the slots, then the robot
+    not_self = xp.eye(n + 1, state.radius)[:n] < 0.5  # [N, N + 1]
+    mask = seen[:, None, :] & not_self & state.active[..., None]
     return own_fixed, mask
 
 
