@@ -386,20 +386,24 @@ def equipment_metrics(step, active, config) -> dict:
     }
 
 
-def observe_equipment(state, config) -> dict:
+def observe_equipment(state, config, c=None, s=None) -> dict:
     """The robot's rows of the vehicles, in the column format of its worker rows
     (:func:`~casn_marl.world.rules.observe_robot`, goal frame): relative px, py, vx, vy,
     radius, distance between centres, radius sum, then (``observe_worker_type``) a zero
     type one-hot and the zone ``equipment_zone``.
+
+    ``c, s``: ``[...]`` the cosine and sine of the goal direction, if already computed.
 
     Returns:
         ``equipment [..., Q, k]`` (zero rows for inactive slots) and
         ``equipment_mask [..., Q]`` bool.
     """
     xp = namespace(state.equipment_position)
-    to_goal = state.robot_goal - state.robot_position
-    rot = xp.atan2(to_goal[..., 1], to_goal[..., 0])
-    c, s = xp.cos(rot)[..., None], xp.sin(rot)[..., None]
+    if c is None:
+        to_goal = state.robot_goal - state.robot_position
+        rot = xp.atan2(to_goal[..., 1], to_goal[..., 0])
+        c, s = xp.cos(rot), xp.sin(rot)
+    c, s = c[..., None], s[..., None]
     rel = state.equipment_position - state.robot_position[..., None, :]
     velocity = state.equipment_velocity
     rel, velocity = xp.broadcast(rel, velocity)

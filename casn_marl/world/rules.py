@@ -385,7 +385,7 @@ def observe_robot(state: WorldState, zones, config: CrowdConfig) -> dict[str, to
         k = worker_row_dim(config.observe_worker_type)
         out.update(observe_obstacles(state, rot, c, s, config, k))
     if vehicles.has_equipment(state):  # a site with vehicles: their rows, in the same frame
-        out.update(vehicles.observe_equipment(state, config))
+        out.update(vehicles.observe_equipment(state, config, c, s))
     return out
 
 
