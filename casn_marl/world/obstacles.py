@@ -240,14 +240,16 @@ def obstacle_separation(robot_position, robot_velocity, robot_radius, obstacles,
     p1 = (robot_position + robot_velocity * dt)[..., None, :]
     a, b = obstacles.segments[..., 0, :], obstacles.segments[..., 1, :]
     path, edge = p1 - p0, b - a  # [..., 1, 2] and [..., S, 2]: every result is [..., S]
-    # A proper crossing of the path and the segment; touching is caught by the distances.
-    crossing = (_cross(path, a - p0) * _cross(path, b - p0) < 0) & (
-        _cross(edge, p0 - a) * _cross(edge, p1 - a) < 0
-    )
-    # The path's two ends to the segment, the segment's two ends to the path: [..., 2, S]
-    # each (the same per-element arithmetic as four calls).
-    ends = xp.cat(xp.broadcast(p0, p1), -2)[..., None, :]  # [..., 2, 1, 2]
-    corners = obstacles.segments.swapaxes(-3, -2)  # [..., 2, S, 2]
+    # The path's two ends and the segment's two ends, [..., 2, 1, 2] and [..., 2, S, 2]:
+    # each pair in one pass (the same per-element arithmetic as one at a time).
+    ends = xp.cat(xp.broadcast(p0, p1), -2)[..., None, :]
+    corners = obstacles.segments.swapaxes(-3, -2)
+    # A proper crossing of the path and the segment (each one's ends on either side of the
+    # other); touching is caught by the distances.
+    side = _cross(path[..., None, :, :], corners - p0[..., None, :, :])  # [..., 2, S]
+    turn = _cross(edge[..., None, :, :], ends - a[..., None, :, :])  # [..., 2, S]
+    crossing = (side[..., 0, :] * side[..., 1, :] < 0) & (turn[..., 0, :] * turn[..., 1, :] < 0)
+    # The path's ends to the segment, the segment's ends to the path: [..., 2, S] each.
     gap = xp.cat(
         [
             point_segment_distance(ends, a[..., None, :, :], b[..., None, :, :]),
