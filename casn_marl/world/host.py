@@ -5,10 +5,10 @@ step is a few hundred such calls. :class:`HostCrowdWorld` is a :class:`~casn_mar
 whose :meth:`~HostCrowdWorld.step` and observations run the same rules
 (:mod:`casn_marl.world.rules`) on numpy views of its tensors, through the numpy namespace
 of :mod:`casn_marl.arrays`, which gives the bits of the torch one; the tests in
-``tests/world/test_accelerators.py`` (and, on the layouts with obstacles and vehicles,
-``tests/world/test_world_obstacles.py``) pin it to the torch world bit for bit. The tensors stay the
-state: the host step writes fresh arrays back as tensors sharing their memory, and every
-other method is the torch world's.
+``tests/world/test_accelerators.py`` (and, among obstacles and vehicles,
+``tests/world/test_world_obstacles.py``) pin it to the torch world bit for bit. The
+tensors stay the state: the host step writes fresh arrays back as tensors sharing their
+memory, and every other method is the torch world's.
 
 The PettingZoo and Gymnasium views and ``CASNEnv`` build a ``HostCrowdWorld``; it steps on
 the host when :attr:`~HostCrowdWorld.host_step` is true (by default for one env on the
@@ -102,12 +102,16 @@ class HostCrowdWorld(CrowdWorld):
             return super().state()
         # Kept while every field is the same tensor (a step replaces several): building it
         # costs a view lookup per field, and a host step reads it three times.
-        tensors = tuple(map(self.__dict__.get, WORLD_STATE_FIELDS))
+        # The obstacles too: a reset may bring a first table, or replace its tensors.
         table = self.obstacles
-        if table is not None:  # a reset may write them in place or replace them
-            tensors += (table, table.segments, table.segment_mask)
+        rows = () if table is None else (table.segments, table.segment_mask)
+        tensors = (*map(self.__dict__.get, WORLD_STATE_FIELDS), table, *rows)
         cached = self._host_state
-        if cached is not None and all(map(operator.is_, cached[0], tensors)):
+        if (
+            cached is not None
+            and len(cached[0]) == len(tensors)
+            and all(map(operator.is_, cached[0], tensors))
+        ):
             return cached[1]
         obstacles = None
         if table is not None:

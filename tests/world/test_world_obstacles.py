@@ -331,6 +331,31 @@ def test_the_host_stepper_is_the_torch_step_among_obstacles_and_vehicles(layout)
     assert steps > 40
 
 
+def test_the_host_stepper_takes_the_obstacles_a_reset_first_brings():
+    """A world built on ``open`` gains obstacles at a reset into ``corridor``: the host's
+    kept numpy state must not be the one without them."""
+    from casn_marl.arrays import NUMPY
+
+    config = CrowdConfig(n_humans=3)
+    kwargs = dict(human_policy="linear")
+    host, plain = HostCrowdWorld(config, 1, **kwargs), CrowdWorld(config, 1, **kwargs)
+    for w in (host, plain):
+        w.reset([4])
+        w.step(torch.tensor([3]))
+    assert host.obstacles is None and "obstacles" not in host.robot_observation(NUMPY)
+    stage = config.replace(layout="corridor")
+    for w in (host, plain):
+        w.reset([5], config=stage)
+    _assert_same(host.robot_observation(NUMPY), plain.robot_observation())
+    assert "obstacles" in host.robot_observation(NUMPY)
+    for _ in range(30):  # toward a wall: the obstacle collision ends it
+        a, b = host.step(torch.tensor([20])), plain.step(torch.tensor([20]))
+        _assert_same(a.info, b.info)
+        if bool(a.done[0]):
+            break
+    _assert_same(host.state_dict(), plain.state_dict())
+
+
 def test_the_lookahead_scores_every_candidate_with_the_worlds_own_step():
     """The SARL lookahead runs observe_robot and the obstacle collision on [B, A]."""
     config = CrowdConfig(n_humans=3, layout="corridor", robot_obstacle_view="both")
