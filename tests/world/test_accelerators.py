@@ -458,10 +458,11 @@ def test_host_step_sums_a_crowd_of_violations_as_torch_does():
     assert torch.equal(rewards[0], rewards[1])
 
 
-def test_host_step_is_the_torch_step_in_casn_env():
+@pytest.mark.parametrize("kwargs", [{}, {"layout": "site", "human_policy": "linear"}])
+def test_host_step_is_the_torch_step_in_casn_env(kwargs):
     host, reference = (
-        CASNEnv(num_envs=1, n_humans=5, seed=9),
-        CASNEnv(num_envs=1, n_humans=5, seed=9),
+        CASNEnv(num_envs=1, n_humans=5, seed=9, **kwargs),
+        CASNEnv(num_envs=1, n_humans=5, seed=9, **kwargs),
     )
     reference.world.host_step = False
     assert host.world.host_step
