@@ -394,7 +394,7 @@ def observe_robot(state: WorldState, zones, config: CrowdConfig) -> dict[str, to
         k = worker_row_dim(config.observe_worker_type)
         out.update(observe_obstacles(state, rot, c, s, config, k))
     if vehicles.has_equipment(state):  # a site with vehicles: their rows, in the same frame
-        out.update(vehicles.observe_equipment(state, config))
+        out.update(vehicles.observe_equipment(state, config, c, s))
     return out
 
 
@@ -470,7 +470,7 @@ def cap_worker_velocity(v, v_pref, static, active) -> torch.Tensor:
 
 
 def advance_waypoints(position, radius, goal, waypoints, count, index, loop, live):
-    """The workers' plans after a step: the one goal switch (torch-only).
+    """The workers' plans after a step: the one goal switch.
 
     A worker with a plan (``count > 0``) that is at its goal (within its radius, the rule
     of :func:`worker_goal_reward`) takes the plan's next point as its goal; at the last
@@ -489,24 +489,26 @@ def advance_waypoints(position, radius, goal, waypoints, count, index, loop, liv
         trip (no plan, or the last point of a one-way plan: a looped plan never ends), and
         who took a new goal.
     """
+    xp = namespace(position)
     has = count > 0
     last = index >= count - 1
     final = ~has | (last & ~loop)
-    at_goal = torch.linalg.vector_norm(position - goal, dim=-1) < radius
+    at_goal = xp.norm(position - goal) < radius
     moved = at_goal & has & ~final & live[:, None]
-    index = torch.where(moved, torch.where(last, 0, index + 1), index)
-    pick = index.clamp(0, max(waypoints.shape[2] - 1, 0))[..., None, None]
-    ahead = waypoints.gather(2, pick.expand(*index.shape, 1, 2))[..., 0, :]
-    return torch.where(moved[..., None], ahead, goal), index, final, moved
+    index = xp.where(moved, xp.where(last, 0, index + 1), index)
+    pick = xp.clip(index, 0, max(waypoints.shape[2] - 1, 0))[..., None, None]
+    ahead = xp.take_along(waypoints, pick, 2)[..., 0, :]
+    return xp.where(moved[..., None], ahead, goal), index, final, moved
 
 
 def worker_observation_tables(state: WorldState, zones, humans_see_robot: bool) -> tuple:
-    """What :func:`observe_workers` reads that stays fixed within an episode
-    (torch-only): the own columns after velocity ``[B, N, 8]`` (:data:`WORKER_OWN_COLUMNS`
+    """What :func:`observe_workers` reads that stays fixed between the workers' goal
+    switches: the own columns after velocity ``[B, N, 8]`` (:data:`WORKER_OWN_COLUMNS`
     from ``goal`` on) and the mask of what each worker sees ``[B, N, N + 1]``."""
-    b, n = state.active.shape
-    one_hot = torch.nn.functional.one_hot(state.worker_type, 3).to(state.radius.dtype)
-    own_fixed = torch.cat(
+    xp = namespace(state.radius)
+    n = state.active.shape[1]
+    one_hot = xp.like_float(xp.one_hot(state.worker_type, 3), state.radius)
+    own_fixed = xp.cat(
         [
             state.goal,
             state.radius[..., None],
@@ -514,12 +516,12 @@ def worker_observation_tables(state: WorldState, zones, humans_see_robot: bool) 
             one_hot,
             zones[state.worker_type][..., None],
         ],
-        dim=-1,
+        -1,
     )
-    seen = torch.cat([state.active, torch.full_like(state.active[:, :1], humans_see_robot)], 1)
-    mask = seen[:, None, :].expand(b, n, n + 1).clone()
-    mask[:, :, :n] &= ~torch.eye(n, dtype=torch.bool, device=mask.device)[None]
-    mask &= state.active[..., None]
+    robot = xp.zeros_like(state.active[:, :1]) | humans_see_robot
+    seen = xp.cat([state.active, robot], 1)  # [B, N + 1]: the slots, then the robot
+    not_self = xp.eye(n + 1, state.radius)[:n] < 0.5  # [N, N + 1]
+    mask = seen[:, None, :] & not_self & state.active[..., None]
     return own_fixed, mask
 
 
