@@ -7,18 +7,27 @@ crowds of the seeds a view will play next (:meth:`CrowdWorld.prefetch
 <casn_marl.world.CrowdWorld.prefetch>`) and simulates them block by block, as one batch,
 with the very functions the live step calls: the world's human policy, its velocity cap,
 its position update and its goal switch (the workers' plans on a site:
-:func:`~casn_marl.world.rules.advance_waypoints`). Every row is computed independently of the others (the batched
-ORCA is elementwise over agents), so a banked command has the bits of the live one; the
-tests pin this.
+:func:`~casn_marl.world.rules.advance_waypoints`). On a layout the crowds avoid the
+obstacles the env will hold (the world's row of the layout,
+:meth:`~casn_marl.world.obstacles.WorldObstacles.layout_set`), and the moving equipment,
+whose motion is a pure function of the seed and the time too, drives beside them by the
+live step's rule (:func:`~casn_marl.world.equipment.equipment_routes`,
+:func:`~casn_marl.world.equipment.equipment_motion`), in the world's equipment slots.
+Every row is computed independently of the others (the batched ORCA is elementwise over
+agents), so a banked command has the bits of the live one; the tests pin this.
 
 The world falls back to the live policy, env by env, for seeds it has not prefetched,
 for a worker given an explicit action, for a crowd whose state was edited from outside (it
-compares position and velocity with the bank at every step), after ``load_state_dict``,
+compares the workers' and the vehicles' positions and velocities with the bank at every
+step), for a chunk banked in other equipment slots than the world has now, after
+``load_state_dict``,
 for a human policy swapped in after the prefetch, and always for ``humans_see_robot=True``,
 user and stateful (``rvo2``) policies.
 """
 
 from __future__ import annotations
+
+from types import SimpleNamespace
 
 import torch
 
@@ -27,7 +36,7 @@ from ..config import CrowdConfig
 from ..humans import CrowdState
 from ..humans.policies import ConstantVelocityPolicy, LinearPolicy, ORCAPolicy, StaticPolicy
 from ..scenarios import Crowd, sample_crowd
-from .equipment import equipment_slots
+from .equipment import equipment_motion, equipment_routes
 from .rules import advance_waypoints, cap_worker_velocity
 
 __all__ = [
@@ -50,14 +59,13 @@ _MAX_CHUNKS = 16
 
 def banks_trajectories(config: CrowdConfig, human_policy) -> bool:
     """Whether a crowd under ``human_policy`` is a pure function of seed and config (not
-    with ``episode_end="workers"``, where a worker at its goal stops). Not banked either
-    on a layout with moving equipment: the bank's crowds are simulated without it."""
+    with ``episode_end="workers"``, where a worker at its goal stops). Obstacles and moving
+    equipment keep it so: the bank simulates the vehicles beside the crowd."""
     return (
         not config.humans_see_robot
         and config.episode_end == "robot"
         and human_policy is not None
         and type(human_policy) in STATELESS_POLICIES
-        and equipment_slots(config)[0] == 0
     )
 
 
@@ -112,11 +120,14 @@ class _Chunk:
         seeds: ``[K]`` int64, sorted ascending.
         crowd: the initial :class:`~casn_marl.scenarios.Crowd` ``[K, ...]``.
         commands: ``[K, T, N, 2]`` capped worker velocities of steps ``0 .. t_done - 1``.
-        state: ``[K, T, N, 4]`` position and velocity before each of those steps.
+        state: ``[K, T, N + Q, 4]`` position and velocity of the workers, then of the
+            ``Q`` equipment slots, before each of those steps.
         t_done: steps simulated so far.
     """
 
-    def __init__(self, cid: int, config, seeds, crowd: Crowd, horizon: int | None):
+    def __init__(
+        self, cid: int, config, seeds, crowd: Crowd, horizon: int | None, obstacles, slots
+    ):
         self.cid, self.config, self.seeds, self.crowd = cid, config, seeds, crowd
         self.packed = pack_crowd(crowd)  # [K, N, 9], what a reset gathers
         self.t_done = 0
@@ -128,11 +139,30 @@ class _Chunk:
             k, n = crowd.active.shape
             f = dict(dtype=crowd.position.dtype, device=seeds.device)
             self.commands = torch.zeros(k, horizon, n, 2, **f)
-            self.state = torch.zeros(k, horizon, n, 4, **f)
+            self.state = torch.zeros(k, horizon, n + slots[0], 4, **f)
             self.position = crowd.position.clone()
             self.velocity = torch.zeros_like(crowd.position)
             self.goal = crowd.goal  # replaced as the workers' plans advance
             self.index = torch.zeros_like(crowd.active, dtype=torch.int64)
+            self.scene = {}  # the CrowdState's obstacle and equipment fields
+            if obstacles is not None:  # the set and polygons of the layout's envs
+                self.scene = {"obstacles": obstacles[0].expand(k), "polygons": [obstacles[1]] * k}
+            self.vehicles = None
+            if slots[0]:  # the vehicles, driven as the live step drives them
+                routes = equipment_routes(config, seeds, slots, f["dtype"], seeds.device)
+                self.vehicles = SimpleNamespace(config=config, **routes)
+                self.time = torch.zeros(k, **f)
+                self._drive()
+
+    def _drive(self) -> None:
+        """The vehicles at ``self.time`` (:func:`~casn_marl.world.equipment.equipment_motion`)
+        into the fields of the next :class:`~casn_marl.humans.CrowdState`."""
+        v = self.vehicles
+        position, velocity = equipment_motion(v, self.time)
+        self.scene.update(
+            equipment_position=position, equipment_velocity=velocity,
+            equipment_radius=v.equipment_radius, equipment_active=v.equipment_active,
+        )  # fmt: skip
 
     def trajectories(self, xp=TORCH) -> tuple:
         """``(commands, state)``: the tensors, or numpy views of them (kept: the chunk
@@ -173,15 +203,22 @@ class _Chunk:
                 robot_visible=False,
                 time_step=dt,
                 config=self.config,
+                **self.scene,
             )
             command = cap_worker_velocity(
                 policy(state).to(c.position.dtype), c.v_pref, c.static, c.active
             )
-            self.state[:, t, :, :2] = self.position
-            self.state[:, t, :, 2:] = self.velocity
+            n = self.position.shape[1]
+            self.state[:, t, :n, :2] = self.position
+            self.state[:, t, :n, 2:] = self.velocity
             self.commands[:, t] = command
             self.position = self.position + command * dt  # the live step's update
             self.velocity = command
+            if self.vehicles is not None:  # the live step's time, then the vehicles by it
+                self.state[:, t, n:, :2] = self.scene["equipment_position"]
+                self.state[:, t, n:, 2:] = self.scene["equipment_velocity"]
+                self.time = self.time + dt
+                self._drive()
             if c.waypoints is not None:  # the live step's goal switch
                 self.goal, self.index = advance_waypoints(
                     self.position, c.radius, self.goal, c.waypoints, c.waypoint_count,
@@ -202,12 +239,17 @@ class CrowdBank:
         self.chunks: dict[int, _Chunk] = {}
         self._next_id = 0
 
-    def add(self, config: CrowdConfig, seeds, n_humans, dtype, horizon: int | None) -> _Chunk:
+    def add(
+        self, config: CrowdConfig, seeds, n_humans, dtype, horizon: int | None,
+        obstacles=None, slots=(0, 0),
+    ) -> _Chunk:  # fmt: skip
         """Sample the crowds of ``seeds [K]`` (sorted, unique; ``n_humans [K]`` or None to
         draw them by seed) and, with a ``horizon`` (steps per episode), bank their
-        trajectories, simulated lazily; None keeps the starts only."""
+        trajectories, simulated lazily; None keeps the starts only. ``obstacles``: the
+        ``(ObstacleSet of batch 1, polygons)`` the envs of ``config``'s layout hold (None
+        in a world without obstacles); ``slots``: the world's equipment slots ``(Q, L)``."""
         crowd = sample_crowd(config, seeds, n_humans, dtype=dtype)
-        chunk = _Chunk(self._next_id, config, seeds, crowd, horizon)
+        chunk = _Chunk(self._next_id, config, seeds, crowd, horizon, obstacles, slots)
         chunk.counts_by_seed = n_humans is None
         self.chunks[chunk.cid] = chunk
         self._next_id += 1
@@ -244,12 +286,14 @@ class CrowdBank:
         return cid, row, simulated
 
     def prefetch(
-        self, config: CrowdConfig, seeds, n_humans, dtype, policy, horizon: int | None, in_use
-    ) -> None:
+        self, config: CrowdConfig, seeds, n_humans, dtype, policy, horizon: int | None, in_use,
+        obstacles=None, slots=(0, 0),
+    ) -> None:  # fmt: skip
         """Bank the crowds of ``seeds [K]`` (int64, in any order, repeats ignored;
         ``n_humans [K]`` or None) under ``policy``, with their trajectories up to
-        ``horizon`` steps (None: starts only); first forget the chunks no env of
-        ``in_use`` (chunk ids) plays that are used up (:meth:`drop_unused`)."""
+        ``horizon`` steps (None: starts only), among ``obstacles`` and in equipment
+        ``slots`` (see :meth:`add`); first forget the chunks no env of ``in_use`` (chunk
+        ids) plays that are used up (:meth:`drop_unused`)."""
         seeds, order = seeds.sort()  # a chunk keeps its seeds sorted and unique
         keep = torch.ones_like(seeds, dtype=torch.bool)
         keep[1:] = seeds[1:] != seeds[:-1]
@@ -258,7 +302,7 @@ class CrowdBank:
             n_humans = torch.as_tensor(n_humans, device=seeds.device).to(torch.int64)
             n_humans = n_humans.expand(order.shape)[order][keep]
         self.drop_unused(in_use)
-        self.add(config, seeds, n_humans, dtype, horizon).policy = policy
+        self.add(config, seeds, n_humans, dtype, horizon, obstacles, slots).policy = policy
 
     def take(self, config: CrowdConfig, seeds: torch.Tensor, n_humans, dtype) -> tuple:
         """The crowds of ``seeds [E]`` for a reset: the banked ones where prefetched, the
@@ -301,13 +345,17 @@ class CrowdBank:
         # Crowds banked as starts only move by the live policy.
         return unpack_crowd(packed), (torch.where(simulated, cid, -1), row)
 
-    def commands(self, playing: set[int], chunk, row, t, live, position, velocity, policy, dt):
+    def commands(
+        self, playing: set[int], chunk, row, t, live, position, velocity, policy, dt,
+        equipment=None,
+    ):  # fmt: skip
         """The banked commands of a step, for the envs that play a banked crowd; every
         array a tensor, or every one a numpy array (:mod:`casn_marl.world.host`).
 
         A chunk's trajectories are simulated further when an episode reaches their end so
-        far. An env whose position or velocity is not the bank's (edited from outside), or
-        whose chunk was banked under another policy than ``policy``, leaves the bank.
+        far. An env whose workers' (or, given ``equipment``, vehicles') position or
+        velocity is not the bank's (edited from outside), whose chunk was banked under
+        another policy than ``policy``, or in other equipment slots, leaves the bank.
 
         Args:
             playing: the ids of the chunks the envs play.
@@ -317,19 +365,25 @@ class CrowdBank:
             position, velocity: ``[B, N, 2]`` the workers' now.
             policy: the world's human policy.
             dt: the time step (s).
+            equipment: ``(position, velocity)`` ``[B, Q, 2]`` each, the vehicles' now, or
+                None to compare the workers only.
 
         Returns:
             ``(commands [B, N, 2], on_bank [B], chunk [B])``: the commands (meaningful
             where ``on_bank``) and the envs' chunk ids, -1 for those that left the bank.
         """
         xp = namespace(position)
-        now = xp.cat([position, velocity], -1)  # [B, N, 4]
+        now = xp.cat([position, velocity], -1)  # [B, N, 4], then the vehicles' [B, Q, 4]
+        if equipment is not None and equipment[0].shape[1]:
+            now = xp.cat([now, xp.cat(list(equipment), -1)], 1)
+        n = position.shape[1]
         several = len(playing) > 1
         out = on_bank = None
         for cid in sorted(playing):
             banked = self.chunks[cid]
             mine = chunk == cid
-            if banked.policy is not policy:  # banked under another policy
+            slots_differ = equipment is not None and banked.state.shape[2] != now.shape[1]
+            if banked.policy is not policy or slots_differ:  # another policy, or other slots
                 mine = xp.zeros_like(mine)
             need = int(xp.where(mine & live, t, -1).max()) + 1
             if need > banked.t_done:
@@ -338,7 +392,10 @@ class CrowdBank:
             rows = xp.clip(row, None, banked.seeds.shape[0] - 1) if several else row
             commands, states = banked.trajectories(xp)
             command = commands[rows, step]
-            same = xp.all(xp.reshape(states[rows, step] == now, (now.shape[0], -1)), 1)
+            then, now_ = states[rows, step], now
+            if then.shape[1] != now.shape[1]:  # the workers only (or no env of this chunk)
+                then, now_ = then[:, :n], now[:, :n]
+            same = xp.all(xp.reshape(then == now_, (now.shape[0], -1)), 1)
             mine_ok = mine & same
             out = command if out is None else xp.where(mine_ok[:, None, None], command, out)
             on_bank = mine_ok if on_bank is None else on_bank | mine_ok

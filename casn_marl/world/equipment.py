@@ -34,6 +34,7 @@ __all__ = [
     "equipment_slots",
     "equipment_tensors",
     "equipment_phase",
+    "equipment_routes",
     "place_equipment",
     "advance_equipment",
     "equipment_motion",
@@ -152,6 +153,37 @@ def equipment_phase(t: EquipmentTensors, seeds: torch.Tensor) -> torch.Tensor:
     return torch.remainder(phase, loop).to(t.loop.dtype)
 
 
+def equipment_routes(config, seeds: torch.Tensor, slots: tuple[int, int], dtype, device) -> dict:
+    """The route fields (``equipment_active, _radius, _speed, _loop, _phase, _leg_start,
+    _leg, _leg_arc``) of ``config``'s vehicles in the episodes of ``seeds [E]``, in
+    ``slots = (Q, L)`` padded slots (past the layout's vehicles: inactive, loop 1): what
+    :func:`place_equipment` writes, and what the crowd bank drives its vehicles by."""
+    t = equipment_tensors(config, dtype, device)
+    q, w = t.leg_arc.shape
+    e = seeds.shape[0]
+    f = dict(dtype=dtype, device=device)
+    routes = {
+        "equipment_active": torch.zeros(e, slots[0], dtype=torch.bool, device=device),
+        "equipment_radius": torch.zeros(e, slots[0], **f),
+        "equipment_speed": torch.zeros(e, slots[0], **f),
+        "equipment_loop": torch.ones(e, slots[0], **f),  # inactive slots: any positive loop
+        "equipment_phase": torch.zeros(e, slots[0], **f),
+        "equipment_leg_start": torch.zeros(e, *slots, 2, **f),
+        "equipment_leg": torch.zeros(e, *slots, 2, **f),
+        "equipment_leg_arc": torch.full((e, *slots), torch.inf, **f),
+    }
+    if q:
+        routes["equipment_active"][:, :q] = True
+        routes["equipment_radius"][:, :q] = t.radius
+        routes["equipment_speed"][:, :q] = t.speed
+        routes["equipment_loop"][:, :q] = t.loop
+        routes["equipment_phase"][:, :q] = equipment_phase(t, seeds)
+        routes["equipment_leg_start"][:, :q, :w] = t.leg_start
+        routes["equipment_leg"][:, :q, :w] = t.leg
+        routes["equipment_leg_arc"][:, :q, :w] = t.leg_arc
+    return routes
+
+
 def place_equipment(world, env_ids: torch.Tensor, seeds: torch.Tensor, config) -> None:
     """Write the vehicles of ``config``'s layout into the envs ``env_ids [E]`` of
     ``world`` (at time 0, phases by ``seeds [E]``); slots past them are inactive.
@@ -161,34 +193,17 @@ def place_equipment(world, env_ids: torch.Tensor, seeds: torch.Tensor, config) -
     then gains rows, so views, whose specs are fixed, give the world every layout at
     construction (``CrowdWorld(layouts=...)``).
     """
-    t = equipment_tensors(config, world.dtype, world.device)
-    q, w = t.leg_arc.shape
+    q, w = equipment_tensors(config, world.dtype, world.device).leg_arc.shape
     q_max, w_max = world.equipment_leg_arc.shape[1:]
     if q > q_max or w > w_max:
         _widen(world, max(q, q_max), max(w, w_max))
-        q_max = max(q, q_max)
-    world.episodes.equipment = q_max > 0  # with slots, its episodes give the zone's sums
-    if q_max == 0:
+    slots = tuple(world.equipment_leg_arc.shape[1:])
+    world.episodes.equipment = slots[0] > 0  # with slots, its episodes give the zone's sums
+    if slots[0] == 0:
         return
-    rows = env_ids[:, None]
-    world.equipment_active[env_ids] = False
-    world.equipment_leg_arc[env_ids] = torch.inf
-    world.equipment_leg_start[env_ids] = 0
-    world.equipment_leg[env_ids] = 0
-    world.equipment_speed[env_ids] = 0
-    world.equipment_loop[env_ids] = 1  # inactive slots: any positive loop
-    world.equipment_phase[env_ids] = 0
-    world.equipment_radius[env_ids] = 0
-    if q:
-        slots = torch.arange(q, device=world.device)[None]
-        world.equipment_active[rows, slots] = True
-        world.equipment_radius[rows, slots] = t.radius
-        world.equipment_speed[rows, slots] = t.speed
-        world.equipment_loop[rows, slots] = t.loop
-        world.equipment_phase[rows, slots] = equipment_phase(t, seeds)
-        world.equipment_leg_start[rows, slots, :w] = t.leg_start
-        world.equipment_leg[rows, slots, :w] = t.leg
-        world.equipment_leg_arc[rows, slots, :w] = t.leg_arc
+    routes = equipment_routes(config, seeds, slots, world.dtype, world.device)
+    for name, value in routes.items():
+        getattr(world, name)[env_ids] = value
     position, velocity = equipment_motion(world, world.time[env_ids], env_ids)
     world.equipment_position[env_ids] = position
     world.equipment_velocity[env_ids] = velocity

@@ -192,6 +192,13 @@ class WorldObstacles:
         """The :class:`Obstacles` the rules read, ``[B]``."""
         return Obstacles(self.segments, self.segment_mask)
 
+    def layout_set(self, layout: str) -> tuple[ObstacleSet, tuple]:
+        """``(set, polygons)``: ``layout``'s row of the table as a batch-1
+        :class:`~casn_marl.orca_obstacles.ObstacleSet` (what an env of that layout holds),
+        and its polygons."""
+        i = self.layout_index(layout)
+        return ObstacleSet(*(t[i : i + 1] for t in self._orca)), self._polygons[i]
+
     def rows(self, rows: torch.Tensor) -> tuple[ObstacleSet, list]:
         """The ORCA set and polygons of the envs ``rows [E]`` (for a partial policy call)."""
         return ObstacleSet(*(t[rows] for t in self.orca)), [self.polygons[i] for i in rows.tolist()]

@@ -370,9 +370,11 @@ class CrowdWorld:
             self.bank = CrowdBank()
         exact = simulate and banks_trajectories(self.config, self.human_policy)
         horizon = self.config.max_steps if exact else None
+        scene = self.obstacles and self.obstacles.layout_set(self.config.layout)  # its rows
         self.bank.prefetch(
-            self.config, seeds, n_humans, self.dtype, self.human_policy, horizon, self._bank_ids
-        )
+            self.config, seeds, n_humans, self.dtype, self.human_policy, horizon, self._bank_ids,
+            scene, tuple(self.equipment_leg_arc.shape[1:]),
+        )  # fmt: skip
 
     def prefetched(self, seeds, n_humans=None) -> torch.Tensor:
         """``[E]`` bool: whether :meth:`reset` would take these seeds' crowds from the bank."""
@@ -566,6 +568,7 @@ class CrowdWorld:
         commands, on_bank, self._bank_chunk = self.bank.commands(
             self._bank_ids, self._bank_chunk, self._bank_row, self.episodes.sums()["steps"],
             live, self.position, self.velocity, self.human_policy, self.config.time_step,
+            (self.equipment_position, self.equipment_velocity),
         )  # fmt: skip
         return commands, on_bank
 

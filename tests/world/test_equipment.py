@@ -361,7 +361,7 @@ def test_the_open_world_has_no_equipment_state_keys_or_rows():
     world.load_state_dict(state)  # a checkpoint without them loads
 
 
-def test_site_checkpoints_round_trip_and_the_bank_and_host_step_stand_aside(tmp_path):
+def test_site_checkpoints_round_trip_the_bank_serves_and_the_host_step_stands_aside(tmp_path):
     from casn_marl.world.host import HostCrowdWorld
 
     world = _site_world("orca", batch=2)
@@ -380,7 +380,8 @@ def test_site_checkpoints_round_trip_and_the_bank_and_host_step_stand_aside(tmp_
     del saved["equipment_phase"]
     with pytest.raises(ValueError, match="missing 'equipment_phase'"):
         other.load_state_dict(saved)
-    assert not banks_trajectories(world.config, world.human_policy)
+    # the bank drives the vehicles beside the crowd (tests/world/test_bank_layouts.py)
+    assert banks_trajectories(world.config, world.human_policy)
     assert banks_trajectories(CrowdConfig(), ORCAPolicy())
     host = HostCrowdWorld(batch_size=1, n_humans=5, layout="site")
     assert not host.host_step
