@@ -81,6 +81,7 @@ def orca_velocities(
     compile: bool = False,
     obstacles=None,
     time_horizon_obst: float = 5.0,
+    solve: int | None = None,
 ) -> Tensor | tuple[Tensor, OrcaInfo]:
     """New velocities of one RVO2 ``doStep`` (agent-agent ORCA, optionally with static
     polygon obstacles), batched.
@@ -118,6 +119,13 @@ def orca_velocities(
             times faster for large batches, but the first call for each ``N``,
             ``max_neighbors``, dtype and device compiles for a minute or more; later
             processes reuse inductor's on-disk cache).
+        obstacles: an :class:`~casn_marl.orca_obstacles.ObstacleSet` of batch ``B`` or 1
+            (static polygons, RVO2's obstacle model), or None.
+        time_horizon_obst: RVO2 ``timeHorizonObst`` (s) for the obstacles.
+        solve: with obstacles, only the first ``solve`` agents' velocities are wanted: the
+            others are seen as neighbours only, get no lines of their own and a zero
+            velocity (and no obstacle neighbours in the info). The wanted rows keep
+            their bits. None: every agent's.
 
     Returns:
         ``[B, N, 2]`` new velocities in the dtype of ``positions``; with ``return_info``,
@@ -137,11 +145,13 @@ def orca_velocities(
     time_horizon = _check_positive("time_horizon", time_horizon)
     neighbor_dist = _check_positive("neighbor_dist", neighbor_dist)
     max_neighbors = _check_max_neighbors(max_neighbors)
+    if solve is not None and (isinstance(solve, bool) or not isinstance(solve, int) or solve < 0):
+        raise ValueError(f"solve: expected a non-negative int or None, got {solve!r}")
     if obstacles is not None:
         return _orca_obstacles(
             obstacles, positions, velocities, pref_velocities, radii, max_speeds, active,
             time_step, neighbor_dist, max_neighbors, time_horizon, time_horizon_obst,
-            return_info, compile,
+            return_info, compile, solve,
         )  # fmt: skip
     return _orca(
         positions, velocities, pref_velocities, radii, max_speeds, active, time_step,
@@ -153,7 +163,7 @@ def orca_velocities(
 def _orca_obstacles(
     obstacles, positions, velocities, pref_velocities, radii, max_speeds, active,
     time_step, neighbor_dist, max_neighbors, time_horizon, time_horizon_obst, return_info,
-    compile,
+    compile, solve=None,
 ):  # fmt: skip
     """:func:`orca_velocities` with obstacles (eager only)."""
     if compile:
@@ -162,7 +172,7 @@ def _orca_obstacles(
     time_horizon_obst = _check_positive("time_horizon_obst", time_horizon_obst)
     out, _, needed_lp3, num_neighbors, num_lines = orca_with_obstacles(
         obstacles, positions, velocities, pref_velocities, radii, max_speeds, active,
-        time_step, neighbor_dist, max_neighbors, time_horizon, time_horizon_obst,
+        time_step, neighbor_dist, max_neighbors, time_horizon, time_horizon_obst, solve,
     )  # fmt: skip
     if return_info:
         return out, OrcaInfo(num_neighbors, num_lines, needed_lp3)
@@ -1070,17 +1080,34 @@ def check_obstacles(obstacles, positions: Tensor):
     return obstacles.expand(b)
 
 
+def _pad_agents(obstacle_out, b: int, s: int, n: int) -> tuple:
+    """:func:`~casn_marl.orca_obstacles.obstacle_lines`' ``(lines [K, 4, B * s], pushed
+    [K, B * s], neighbours [B, s])`` of the first ``s`` agents as those of all ``n``: the
+    others have none."""
+    lines, pushed, count = obstacle_out
+    k = lines.shape[0]
+    all_lines = lines.new_zeros((k, 4, b, n))
+    all_lines[..., :s] = lines.reshape(k, 4, b, s)
+    all_pushed = pushed.new_zeros((k, b, n))
+    all_pushed[..., :s] = pushed.reshape(k, b, s)
+    all_count = count.new_zeros((b, n))
+    all_count[:, :s] = count
+    return all_lines.reshape(k, 4, b * n), all_pushed.reshape(k, b * n), all_count
+
+
 def orca_with_obstacles(
     obstacles,
     positions, velocities, pref_velocities, radii, max_speeds, active,
     time_step: float, neighbor_dist: float, max_neighbors: int, time_horizon: float,
-    time_horizon_obst: float,
+    time_horizon_obst: float, solve: int | None = None,
 ):  # fmt: skip
     """:func:`casn_marl.orca.orca_velocities` with obstacles, on validated inputs.
 
     Obstacle lines first, then the agent lines (computed as without obstacles), then
     ``linearProgram2`` over all of them and, where it fails, ``linearProgram3`` with the
-    obstacle lines hard.
+    obstacle lines hard. Past the first ``solve`` agents (None: none) rows are seen only:
+    no obstacle lines, no program, velocity 0 (each row's answer is its own: the others
+    keep their bits).
 
     Returns:
         ``(velocities [B, N, 2], num_obstacle_neighbors [B, N], needed_lp3 [B, N],
@@ -1097,10 +1124,15 @@ def orca_with_obstacles(
     inv_ts = float(one / _in_dtype(time_step, dtype))
     nd = torch.tensor(neighbor_dist, dtype=dtype)
     range_sq = float(nd * nd)
+    wanted, s = active, n if solve is None else min(solve, n)
+    if s < n:  # the seen-only agents get no obstacle lines: computed for the others only
+        wanted = active & (torch.arange(n, device=active.device) < s)
+    few = [t[:, :s].contiguous() for t in (positions, velocities, radii, max_speeds, active)]
     o_lines, o_valid, num_obst = obstacle_lines(
-        obstacles, positions, velocities, radii, max_speeds, active,
-        time_horizon_obst=time_horizon_obst,
-    )  # fmt: skip
+        obstacles, *few, time_horizon_obst=time_horizon_obst
+    )
+    if s < n:  # back to the rows of all n agents
+        o_lines, o_valid, num_obst = _pad_agents((o_lines, o_valid, num_obst), b, s, n)
     a_lines, a_valid, num_neighbors, num_lines = _agent_lines_eager(
         positions, velocities, radii, active, k, range_sq, inv_th, inv_ts
     )
@@ -1108,7 +1140,7 @@ def orca_with_obstacles(
     valid = torch.cat((o_valid, a_valid))
     radius = max_speeds.reshape(m)
     pref = pref_velocities.reshape(m, 2).t().contiguous()
-    res, line_fail = _lp2_closest(lines, valid, radius, pref, active.reshape(m))
+    res, line_fail = _lp2_closest(lines, valid, radius, pref, wanted.reshape(m))
     needed = line_fail < lines.shape[0]
     rows = torch.nonzero(needed).squeeze(1)
     if rows.numel():
@@ -1118,5 +1150,5 @@ def orca_with_obstacles(
             res.index_select(1, rows), o_lines.shape[0],
         )  # fmt: skip
         res = res.index_copy(1, rows, res3)
-    out = torch.where(active[..., None], res.t().reshape(b, n, 2), 0.0)
+    out = torch.where(wanted[..., None], res.t().reshape(b, n, 2), 0.0)
     return out, num_obst, needed.reshape(b, n), num_neighbors, num_lines

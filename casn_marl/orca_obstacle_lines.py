@@ -41,8 +41,13 @@ __all__ = ["obstacle_lines"]
 _EXACT_DEPTH = 33
 # Deepest tree whose order key fits the 29 low bits of a float32 distance widened to float64.
 _PACKED_DEPTH = 18
+# Deepest tree whose keys (and every partial sum of their matrix product, |x| < 3 ** 15 <
+# 2 ** 24) are exact integers in float32: its product then costs half the float64 one.
+_FLOAT32_DEPTH = 15
 # Up to this many (agent, neighbour edge) pairs, every pair's line is computed in one go.
 _LINES_AHEAD = 32768
+# The bits of float64 inf: above those of every finite non-negative double.
+_INF_BITS = int(torch.tensor(torch.inf, dtype=torch.float64).view(torch.int64))
 
 
 # --------------------------------------------------------------------------------------
@@ -113,8 +118,9 @@ def _edge_table(obst: ObstacleSet) -> tuple[Tensor, Tensor]:
 
 def _tree_keys(obst: ObstacleSet):
     """RVO2's visiting order of the edges as a linear map of the agent's sides:
-    ``(base [B', V], weights [B', V(node), V(edge)])``, float64, with ``B'`` 1 for a set
-    shared by every env (a broadcast batch-1 set), else ``B``.
+    ``(base [B', V], weights [B', V(node), V(edge)])``, float64 (float32 for a tree at most
+    ``_FLOAT32_DEPTH`` deep), with ``B'`` 1 for a set shared by every env (a broadcast
+    batch-1 set), else ``B``.
 
     ``KdTree::queryObstacleTreeRecursive`` visits a node's subtree on the agent's side
     first, then the node, then the other subtree: a base-3 digit per depth of the edge's
@@ -138,6 +144,8 @@ def _tree_matrices(node: Tensor, side: Tensor):
     weights = torch.zeros((b, v, v), dtype=torch.float64, device=node.device)
     # weights[b, node[b, e, d], e] += s[b, e, d]
     weights.scatter_add_(1, node.transpose(1, 2), s.transpose(1, 2))
+    if d <= _FLOAT32_DEPTH:  # the same integers
+        return c.sum(-1).float(), weights.float()
     return c.sum(-1), weights
 
 
@@ -156,10 +164,11 @@ def _tree_order(obst: ObstacleSet, near_left: Tensor) -> Tensor:
         weights = 3 ** torch.arange(d - 1, -1, -1, device=digit.device, dtype=torch.int64)
         return (digit * weights).sum(-1)
     base, weights = _tree_keys(obst)
+    near_left = near_left.to(weights.dtype)
     if weights.shape[0] == 1:
-        key = near_left.reshape(b * n, v).double() @ weights[0] + base
+        key = near_left.reshape(b * n, v) @ weights[0] + base
     else:
-        key = torch.bmm(near_left.double(), weights) + base[:, None]
+        key = torch.bmm(near_left, weights) + base[:, None]
     return key.reshape(b, n, v).to(torch.int64)
 
 
@@ -190,9 +199,10 @@ def _neighbors(obst: ObstacleSet, px, py, active, range_sq):
     if dist_sq.dtype == torch.float32 and obst.path_node.shape[-1] <= _PACKED_DEPTH:
         # One sort on (distance, visiting order): a float32 widened to float64 has 29 zero
         # low bits, the order key (below 3 ** 18 < 2 ** 29) goes there, and non-negative
-        # doubles order as their bits.
+        # doubles order as their bits (sorted as int64, faster; unseen edges last, as inf:
+        # the keys of seen edges are distinct, so the order of the seen ones is the one).
         bits = dist_sq.double().view(torch.int64) | order
-        key = torch.where(seen, bits.view(torch.float64), torch.inf)
+        key = torch.where(seen, bits, _INF_BITS)
         idx = torch.sort(key, dim=-1).indices[..., :k_o]
     else:  # stable sorts: by visiting order, then by distance (unseen edges last)
         by_tree = torch.argsort(order, dim=-1, stable=True)

@@ -151,6 +151,7 @@ class ORCAPolicy(HumanPolicy):
             compile=self.compile,
             obstacles=obstacles,
             time_horizon_obst=self.time_horizon_obst,
+            solve=state.position.shape[1],  # the workers; the rest are only seen
         )
         # Contiguous, as RVO2's answer is: the world's velocity cap takes a 2-norm, whose
         # last bits torch computes otherwise for a strided operand (the rows of the seen

@@ -179,7 +179,15 @@ class WorldObstacles:
         return index
 
     def crowd_fields(self) -> dict:
-        """The :class:`~casn_marl.humans.CrowdState` fields of each env's obstacles."""
+        """The :class:`~casn_marl.humans.CrowdState` fields of each env's obstacles. Where
+        every env holds one layout, the set is that layout's row broadcast (the same
+        values: RVO2's obstacle model then reads one set, not ``B`` copies)."""
+        first = int(self.index[0])
+        if bool((self.index == first).all()):
+            return {
+                "obstacles": self._row(first).expand(self.index.shape[0]),
+                "polygons": self.polygons,
+            }
         return {"obstacles": self.orca, "polygons": self.polygons}
 
     def load_index(self, index: torch.Tensor) -> None:
@@ -192,12 +200,16 @@ class WorldObstacles:
         """The :class:`Obstacles` the rules read, ``[B]``."""
         return Obstacles(self.segments, self.segment_mask)
 
+    def _row(self, i: int) -> ObstacleSet:
+        """Row ``i`` of the table as a batch-1 set."""
+        return ObstacleSet(*(t[i : i + 1] for t in self._orca))
+
     def layout_set(self, layout: str) -> tuple[ObstacleSet, tuple]:
         """``(set, polygons)``: ``layout``'s row of the table as a batch-1
         :class:`~casn_marl.orca_obstacles.ObstacleSet` (what an env of that layout holds),
         and its polygons."""
         i = self.layout_index(layout)
-        return ObstacleSet(*(t[i : i + 1] for t in self._orca)), self._polygons[i]
+        return self._row(i), self._polygons[i]
 
     def rows(self, rows: torch.Tensor) -> tuple[ObstacleSet, list]:
         """The ORCA set and polygons of the envs ``rows [E]`` (for a partial policy call)."""
