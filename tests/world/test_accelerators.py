@@ -247,8 +247,14 @@ def test_pettingzoo_view_equals_the_live_view_with_worker_overrides():
     assert fast.world.bank is not None and steps == 250
 
 
-def test_casn_env_rollout_equals_the_live_env():
-    kw = dict(num_envs=4, n_humans=(5, 10), max_humans=10, seed=77)
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(num_envs=4, n_humans=(5, 10), max_humans=10, seed=77),
+        pytest.param(dict(num_envs=3, n_humans=6, layout="site", seed=5), marks=pytest.mark.slow),
+    ],
+)
+def test_casn_env_rollout_equals_the_live_env(kw):
     fast, slow = CASNEnv(**kw), CASNEnv(**kw, human_policy=LiveORCA())
     torch.manual_seed(0)
     a = fast.rollout(150, break_when_any_done=False)

@@ -9,7 +9,6 @@ import torch
 
 from casn_marl import CrowdConfig, CrowdWorld
 from casn_marl.humans import ORCAPolicy
-from casn_marl.torchrl import CASNEnv
 from casn_marl.world.bank import banks_trajectories
 
 
@@ -128,15 +127,3 @@ def test_a_world_of_several_layouts_banks_its_own_and_plays_a_stage_live():
     used = _play(banked, live, seeds, 60, stage=stage)
     assert used > 60
     assert not bool((banked.obstacles.index == 0).all())  # the stage's envs hold site
-
-
-@pytest.mark.slow
-def test_casn_env_rollout_on_a_site_equals_the_live_env():
-    kw = dict(num_envs=3, n_humans=6, layout="site", seed=5)
-    fast, slow = CASNEnv(**kw), CASNEnv(**kw, human_policy=LiveORCA())
-    torch.manual_seed(0)
-    a = fast.rollout(60, break_when_any_done=False)
-    torch.manual_seed(0)
-    b = slow.rollout(60, break_when_any_done=False)
-    assert (a == b).all()
-    assert fast.world.bank.chunks and bool((fast.world._bank_chunk >= 0).any())

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from test_orca_obstacles_fast import random_state
 
 from casn_marl import CrowdConfig, CrowdWorld, orca
 from casn_marl import orca_obstacle_lines as lines_module
@@ -12,22 +13,10 @@ from casn_marl.layouts import load_layout
 from casn_marl.orca_obstacles import build_obstacles
 
 
-def _agents(g, b: int, n: int, dtype=torch.float32):
-    f = dict(generator=g, dtype=dtype)
-    pos = torch.rand(b, n, 2, **f) * 10 - 5
-    vel = torch.randn(b, n, 2, **f) * 0.7
-    pref = torch.randn(b, n, 2, **f)
-    radii = 0.2 + 0.3 * torch.rand(b, n, **f)
-    speeds = 0.3 + 1.5 * torch.rand(b, n, **f)
-    active = torch.rand(b, n, generator=g) < 0.9
-    return pos, vel, pref, radii, speeds, active
-
-
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_seen_only_agents_leave_the_solved_rows_their_bits(dtype):
     g = torch.Generator().manual_seed(3)
-    obst = load_layout("site").obstacles(dtype=dtype).expand(24)
-    agents = _agents(g, 24, 9, dtype)
+    obst, agents = random_state(g, 24, 9, dtype, shared=False)
     kw = dict(time_step=0.25, obstacles=obst, return_info=True)
     every, info = orca.orca_velocities(*agents, **kw)
     for solve in (0, 4, 9, 20):
