@@ -43,7 +43,9 @@ __all__ = [
     "STATELESS_POLICIES",
     "CrowdBank",
     "banks_trajectories",
+    "banked_seeds",
     "pack_crowd",
+    "prefetch_into",
     "unpack_crowd",
 ]
 
@@ -400,3 +402,34 @@ class CrowdBank:
             out = command if out is None else xp.where(mine_ok[:, None, None], command, out)
             on_bank = mine_ok if on_bank is None else on_bank | mine_ok
         return out, on_bank, xp.where(on_bank | ~live, chunk, -1)
+
+
+# -- the world's side (CrowdWorld.prefetch and .prefetched) --------------------------------
+def prefetch_into(world, seeds, n_humans, simulate: bool) -> None:
+    """:meth:`CrowdWorld.prefetch <casn_marl.world.CrowdWorld.prefetch>`: bank ``seeds``
+    (``[K]``; ``n_humans [K]`` or None) under ``world``'s config and human policy, with
+    their trajectories where exact and ``simulate``, among the obstacles its envs of that
+    layout hold and in its equipment slots (the bank is made on first use)."""
+    seeds = torch.as_tensor(seeds, device=world.device).to(torch.int64).reshape(-1)
+    if world.bank is None:
+        world.bank = CrowdBank()
+    exact = simulate and banks_trajectories(world.config, world.human_policy)
+    horizon = world.config.max_steps if exact else None
+    scene = world.obstacles and world.obstacles.layout_set(world.config.layout)  # its rows
+    world.bank.prefetch(
+        world.config, seeds, n_humans, world.dtype, world.human_policy, horizon,
+        world._bank_ids, scene, tuple(world.equipment_leg_arc.shape[1:]),
+    )  # fmt: skip
+
+
+def banked_seeds(world, seeds, n_humans) -> torch.Tensor:
+    """``[E]`` bool: whether ``world``'s resets would take the crowds of ``seeds [E]``
+    (``n_humans [E]`` or None) from its bank
+    (:meth:`CrowdWorld.prefetched <casn_marl.world.CrowdWorld.prefetched>`)."""
+    seeds = torch.as_tensor(seeds, device=world.device).to(torch.int64).reshape(-1)
+    if world.bank is None:
+        return torch.zeros_like(seeds, dtype=torch.bool)
+    if n_humans is not None:
+        n_humans = torch.as_tensor(n_humans, device=world.device).to(torch.int64)
+        n_humans = n_humans.expand(seeds.shape)
+    return world.bank.lookup(world.config, seeds, n_humans)[0] >= 0

@@ -24,7 +24,7 @@ from ..geometry import separation_along_step
 from ..humans import CROWD_STATE_TENSORS, CrowdState, make_human_policy
 from ..metrics import EpisodeAccumulator
 from ..scenarios import layout_robot_start, sample_crowd
-from .bank import STATELESS_POLICIES, CrowdBank, banks_trajectories
+from .bank import STATELESS_POLICIES, CrowdBank, banked_seeds, banks_trajectories, prefetch_into
 from .equipment import advance_equipment, place_equipment, with_absent, without_absent
 from .memo import TensorMemo
 from .obstacles import WorldObstacles
@@ -365,26 +365,11 @@ class CrowdWorld:
             simulate: also bank the trajectories where exact (False: the starts only,
                 for batches large enough that the live policy is as cheap per env).
         """
-        seeds = torch.as_tensor(seeds, device=self.device).to(torch.int64).reshape(-1)
-        if self.bank is None:
-            self.bank = CrowdBank()
-        exact = simulate and banks_trajectories(self.config, self.human_policy)
-        horizon = self.config.max_steps if exact else None
-        scene = self.obstacles and self.obstacles.layout_set(self.config.layout)  # its rows
-        self.bank.prefetch(
-            self.config, seeds, n_humans, self.dtype, self.human_policy, horizon, self._bank_ids,
-            scene, tuple(self.equipment_leg_arc.shape[1:]),
-        )  # fmt: skip
+        prefetch_into(self, seeds, n_humans, simulate)
 
     def prefetched(self, seeds, n_humans=None) -> torch.Tensor:
         """``[E]`` bool: whether :meth:`reset` would take these seeds' crowds from the bank."""
-        seeds = torch.as_tensor(seeds, device=self.device).to(torch.int64).reshape(-1)
-        if self.bank is None:
-            return torch.zeros_like(seeds, dtype=torch.bool)
-        if n_humans is not None:
-            n_humans = torch.as_tensor(n_humans, device=self.device).to(torch.int64)
-            n_humans = n_humans.expand(seeds.shape)
-        return self.bank.lookup(self.config, seeds, n_humans)[0] >= 0
+        return banked_seeds(self, seeds, n_humans)
 
     # -- checkpoints ------------------------------------------------------------------------
     def state_dict(self) -> dict[str, torch.Tensor]:
