@@ -34,10 +34,17 @@ from ..config import CrowdConfig
 from ..geometry import separation_along_step
 from ..metrics import step_metrics
 from . import equipment as vehicles
-from .courses import course_penalty
 from .decoding import candidate_velocities, decode_action
 from .obstacles import observe_obstacles, obstacle_separation
 from .state import WorldState
+from .worker_rules import (
+    WORKER_EVENT_KEYS,
+    WorkerStep,
+    worker_equipment_collision,
+    worker_goal_reward,
+    worker_info,
+    worker_step,
+)
 
 __all__ = [
     "ROBOT_STATE_DIM",
@@ -61,6 +68,9 @@ __all__ = [
     "worker_goal_reward",
     "advance_waypoints",
     "WorkerStep",
+    "worker_info",
+    "WORKER_EVENT_KEYS",
+    "worker_equipment_collision",
     "worker_step",
     "observe_robot",
     "worker_observation_tables",
@@ -488,132 +498,6 @@ def advance_waypoints(position, radius, goal, waypoints, count, index, loop, liv
     pick = index.clamp(0, max(waypoints.shape[2] - 1, 0))[..., None, None]
     ahead = waypoints.gather(2, pick.expand(*index.shape, 1, 2))[..., 0, :]
     return torch.where(moved[..., None], ahead, goal), index, final, moved
-
-
-def worker_goal_reward(position, goal, radius, active, reached, live, reward: float, final=None):
-    """The workers' goal reward of a step.
-
-    Args:
-        position: ``[B, N, 2]`` the workers' positions after the step.
-        goal, radius, active: ``[B, N, 2]``, ``[B, N]``, ``[B, N]`` the workers'.
-        reached: ``[B, N]`` bool, who had reached their goal before this step.
-        live: ``[B]`` bool, the envs that stepped.
-        reward: the reward of reaching the goal (``config.worker_goal_reward``).
-        final: ``[B, N]`` bool, whose goal ends their trip (:func:`advance_waypoints`;
-            None: everyone's): a worker at a point of its plan short of the end is not at
-            its goal.
-
-    Returns:
-        ``(worker_reward [B, N], at_goal [B, N])``: ``reward`` for the active workers of
-        live envs that are at their goal for the first time, and who is at the goal now
-        (to merge into ``reached``).
-    """
-    xp = namespace(position)
-    at_goal = (xp.norm(position - goal) < radius) & active
-    if final is not None:
-        at_goal = at_goal & final
-    first = at_goal & ~reached & live[:, None]
-    return xp.like_float(first, position) * reward, at_goal
-
-
-class WorkerStep(NamedTuple):
-    """The workers' side of a step (:func:`worker_step`), each ``[B, N]``.
-
-    Attributes:
-        reward: each worker's reward (0 for inactive slots, envs that did not step and,
-            under ``worker_reward="progress"``, workers already at their goal).
-        at_goal: who is at the goal now (to merge into ``reached``).
-        arrived: who reached the goal for the first time in this step.
-        collision_worker: who overlaps another active worker after the step.
-        collision_robot: who collided with the robot along the step.
-
-    The two collisions are computed only where they matter (``worker_reward="progress"``
-    or ``episode_end="workers"``), else all False.
-    """
-
-    reward: torch.Tensor
-    at_goal: torch.Tensor
-    arrived: torch.Tensor
-    collision_worker: torch.Tensor
-    collision_robot: torch.Tensor
-
-
-def worker_step(
-    state: WorldState, position, velocity, separation, reached, live, config, final=None
-):
-    """The workers' reward and events of one step: the one worker reward rule.
-
-    ``config.worker_reward`` picks the reward: ``"goal"`` (:func:`worker_goal_reward`:
-    ``worker_goal_reward`` on the first arrival, else 0; the default) or ``"progress"``, a
-    dense reward for multi-agent learners: per step, ``worker_progress_weight`` times the
-    distance gained toward the goal (m), ``worker_goal_bonus`` on the first arrival,
-    ``worker_collision_penalty`` when overlapping another worker after the step,
-    ``worker_robot_collision_penalty`` on a collision with the robot along the step,
-    ``-worker_comfort_weight`` times the change of velocity (m/s),
-    ``-worker_personal_space_weight`` per metre inside the others' personal space, and
-    ``-worker_course_weight`` times :func:`~casn_marl.world.courses.course_penalty`: the
-    worker's share, summed over the other workers, of how deeply they would overlap within
-    ``worker_course_horizon`` seconds at their velocities (0 to 1 a pair), a penalty for
-    steering into a collision paid on the step that sets the course. A worker already at
-    its goal before the step gets 0.
-
-    Args:
-        state: ``[B]`` the world before the step.
-        position, velocity: ``[B, N, 2]`` the workers' after the step.
-        separation: ``[B, N]`` each worker's separation from the robot along the step.
-        reached: ``[B, N]`` bool, who had reached the goal before the step.
-        live: ``[B]`` bool, the envs that stepped.
-        config: the :class:`~casn_marl.config.CrowdConfig`.
-        final: ``[B, N]`` bool, whose goal ends their trip (see :func:`worker_goal_reward`).
-
-    Returns:
-        A :class:`WorkerStep`.
-    """
-    xp = namespace(separation)
-    active = state.active
-    live_slot = active & live[:, None]
-    reward, at_goal = worker_goal_reward(
-        position, state.goal, state.radius, active, reached, live, config.worker_goal_reward,
-        final,
-    )  # fmt: skip
-    arrived = at_goal & ~reached & live[:, None]
-    if config.worker_reward == "goal" and config.episode_end == "robot":
-        # CrowdNav's mode reads no worker event: none is computed in its hot path.
-        none = xp.zeros_like(arrived)
-        return WorkerStep(reward, at_goal, arrived, none, none)
-    # Pairs overlapping after the step: [B, N, N], a worker's own pair excluded.
-    gap = xp.norm(position[:, :, None, :] - position[:, None, :, :])
-    touching = gap < state.radius[:, :, None] + state.radius[:, None, :]
-    touching = touching & active[:, :, None] & active[:, None, :]
-    others = xp.sum(xp.like_float(touching, position), -1) - xp.like_float(active, position)
-    collision_worker = (others > 0.5) & live_slot
-    collision_robot = (separation < 0) & live_slot
-    if config.worker_reward == "progress":
-        progress = xp.norm(state.position - state.goal) - xp.norm(position - state.goal)
-        dense = config.worker_progress_weight * progress
-        dense = dense + config.worker_goal_bonus * xp.like_float(arrived, position)
-        dense = dense + config.worker_collision_penalty * xp.like_float(collision_worker, position)
-        dense = dense + config.worker_robot_collision_penalty * xp.like_float(
-            collision_robot, position
-        )
-        if config.worker_comfort_weight:
-            change = xp.norm(velocity - state.velocity)
-            dense = dense - config.worker_comfort_weight * change
-        if config.worker_personal_space:
-            # Metres inside the others' personal space (surface gap below it), summed.
-            surface = gap - (state.radius[:, :, None] + state.radius[:, None, :])
-            inside = xp.clamp_min(config.worker_personal_space - surface, 0.0)
-            others = xp.eye(gap.shape[-1], gap) < 0.5
-            pair = active[:, :, None] & active[:, None, :] & others
-            inside = xp.sum(xp.where(pair, inside, 0.0), -1)
-            dense = dense - config.worker_personal_space_weight * inside
-        if config.worker_course_weight:
-            course = course_penalty(
-                position, velocity, state.radius, active, config.worker_course_horizon
-            )
-            dense = dense - config.worker_course_weight * course
-        reward = xp.where(live_slot & ~reached, dense, 0.0)
-    return WorkerStep(reward, at_goal, arrived, collision_worker, collision_robot)
 
 
 def worker_observation_tables(state: WorldState, zones, humans_see_robot: bool) -> tuple:

@@ -138,7 +138,7 @@ def test_the_worker_group_keeps_its_own_collision_worker_event():
     td = env.rollout(20, break_when_any_done=False)
     info = td["next", "worker", "info"]
     robot = set(td["next", "robot", "info"].keys())
-    own = {"at_goal", "arrived", "collision_worker", "collision_robot"}
+    own = {"at_goal", "arrived", "collision_worker", "collision_robot", "ended"}
     # the robot's infos, with the worker's own collision_worker in place of the robot's
     assert set(info.keys()) == robot | own
     assert {"collision_obstacle", "collision_equipment"} <= set(info.keys())
@@ -151,3 +151,91 @@ def test_the_worker_group_keeps_its_own_collision_worker_event():
     out = env.step(env.full_action_spec.zero())["next"]
     assert out["worker", "info", "collision_worker"][0, :2].tolist() == [1.0, 1.0]
     assert not out["robot", "info", "collision_worker"][0].any()
+
+
+def _open_then(layout: str, replay: float):
+    from casn_marl.curriculum import DensityCurriculum
+
+    stages = [{"name": x, "layout": x, "n_humans": 4} for x in ("open", layout)]
+    return DensityCurriculum.from_dict(
+        {"defaults": {"max_frames": 1, "replay": replay}, "stage": stages}, max_humans=4
+    )
+
+
+@pytest.mark.parametrize("layout", ["room", "site"])
+def test_the_human_policy_module_sees_each_envs_own_obstacles_and_vehicles(layout):
+    """Chained after a robot policy, the module reproduces the scripted env on a stage
+    whose layout is not the config's (open): it reads each env's obstacles and vehicles
+    from the world, as the world's own policy call does."""
+    kw = dict(n_humans=4, max_humans=4, seed=3, robot_action="continuous", layout="open")
+    scripted = CASNEnv(8, curriculum=_open_then(layout, 0.5), **kw)
+    marl = CASNEnv(8, curriculum=_open_then(layout, 0.5), workers_as_agents=True,
+                   episode_end="robot", worker_reward="goal", **kw)  # fmt: skip
+    for env in (scripted, marl):
+        env.set_curriculum_stage(1)
+    east = torch.tensor([0.3, 0.4]).expand(8, 1, 2).clone()
+    a, m = scripted.reset(), marl.reset()
+    assert set(scripted.episode_layouts) == {"open", layout}
+    module = marl.human_policy_module()
+    for _ in range(12):
+        a["robot", "action"], m["robot", "action"] = east, east
+        a, m = scripted.step(a)["next"], marl.step(module(m))["next"]
+        assert torch.equal(scripted.world.position, marl.world.position)
+    assert bool(marl.world.velocity.abs().sum() > 0)
+    with pytest.raises(ValueError, match="human_policy_module: on a site"):
+        module(m[:4])
+
+
+def _stages(first: str, second: str):
+    from casn_marl.curriculum import DensityCurriculum
+
+    stages = [{"name": x, "layout": x, "n_humans": 3} for x in (first, second)]
+    return DensityCurriculum.from_dict(
+        {"defaults": {"max_frames": 1, "replay": 0.0}, "stage": stages}, max_humans=10
+    )
+
+
+@pytest.mark.parametrize("first", ["open", "corridor"])
+def test_specs_fit_a_later_site_stage_from_the_start(first):
+    """A curriculum whose config layout and first stage have fewer obstacles and vehicles
+    than its later ``site`` stage: the specs are the site's from the start (the world knows
+    every stage's layout), constant across the stages, and the site envs fill them."""
+    env = CASNEnv(4, seed=0, curriculum=_stages(first, "site"), layout=first)
+    site = CASNEnv(4, n_humans=3, seed=0, layout="site")
+    specs = env.observation_spec.clone()
+    for key in ("obstacles", "obstacle_mask", "equipment", "equipment_mask"):
+        want = site.observation_spec["robot", "observation", key].shape
+        assert env.observation_spec["robot", "observation", key].shape == want, key
+    assert env.world.equipment_radius.shape == site.world.equipment_radius.shape
+    check_env_specs(env)
+    td = env.reset()
+    assert not td["robot", "observation", "equipment_mask"].any()  # no vehicle in stage 0
+    env.set_curriculum_stage(1)
+    td = env.reset()
+    assert env.episode_layouts == ["site"] * 4 and env.observation_spec == specs
+    assert td["robot", "observation", "equipment_mask"].all()
+    assert td["robot", "observation", "obstacle_mask"].any()
+    for _ in range(3):
+        td = env.rand_step(td)["next"]
+        assert env.observation_spec.is_in(td.select(*env.observation_spec.keys(True, True)))
+    check_env_specs(env)
+
+
+def test_the_worker_group_reports_its_own_collisions_with_vehicles():
+    """``("worker", "info", "collision_equipment")`` is each worker's own hit by a vehicle
+    (its progress reward pays for it), not the robot's."""
+    env = CASNEnv(2, n_humans=2, workers_as_agents=True, info_dtype=torch.float32, seed=0,
+                  layout="site", human_policy=None)  # fmt: skip
+    check_env_specs(env)
+    env.reset()
+    world = env.world
+    centre, radius = world.equipment_position[0, 0], float(world.equipment_radius[0, 0])
+    away = world.equipment_velocity[0, 0] / world.equipment_velocity[0, 0].norm()  # ahead
+    world.position[0, 0] = centre + away * (radius + float(world.radius[0, 0]) + 0.1)
+    td = env.full_action_spec.zero()
+    td["worker", "action"][0, 0] = -away  # into the vehicle within the step
+    out = env.step(td)["next"]
+    hit = out["worker", "info", "collision_equipment"]
+    assert hit.tolist() == [[1.0, 0.0], [0.0, 0.0]]
+    assert not out["robot", "info", "collision_equipment"].any()
+    assert out["worker", "reward"][0, 0, 0] < -0.5  # the penalty (-1) outweighs the rest

@@ -219,3 +219,61 @@ def test_course_penalty_splits_a_predicted_overlap_by_who_closes_in():
     )
     assert off == [0.0, 0.0]
     assert CrowdConfig().worker_course_weight == 1.0  # the default: docs/mappo.md's run
+
+
+@pytest.mark.parametrize("world_class", [CrowdWorld, HostCrowdWorld])
+@pytest.mark.parametrize("episode_end", ["workers", "robot"])
+def test_ended_settles_each_worker_episode_once(world_class, episode_end):
+    """``worker_info["ended"]`` is set once per active worker and episode: on its first
+    arrival, or at the env's end for a worker that has not arrived; so the sum of
+    ``arrived`` over that of ``ended`` is the goal rate of the ended worker-episodes."""
+    b = 1 if world_class is HostCrowdWorld else 8
+    cfg = dict(worker_reward="progress", episode_end=episode_end)
+    world = world_class(batch_size=b, n_humans=4, max_humans=5, human_policy="orca", **cfg)
+    world.reset(torch.arange(b))
+    ended = torch.zeros(b, 5, dtype=torch.int64)
+    arrived_total = ended_total = reached_total = slots_total = 0
+    g = torch.Generator().manual_seed(1)
+    for _ in range(world.config.max_steps + 1):
+        active = world.active.clone()
+        r = world.step(torch.randint(0, 81, (b,), generator=g))
+        info = r.worker_info
+        assert not bool((info["ended"] & ~active).any())  # padded slots never end
+        assert not bool((info["arrived"] & ~info["ended"]).any())
+        ended += info["ended"].long()
+        arrived_total += int(info["arrived"].sum())
+        ended_total += int(info["ended"].sum())
+        if bool(world.done.all()):
+            break
+    assert bool(world.done.all())
+    assert torch.equal(ended, world.active.long())  # once per active worker, none twice
+    reached_total, slots_total = int((world.reached & world.active).sum()), int(world.active.sum())
+    assert 0 < arrived_total == reached_total and ended_total == slots_total
+
+
+def _walk_into_the_first_vehicle(penalty: float, layout: str = "site"):
+    """One step of two workers on ``layout``: worker 0 set 0.1 m outside vehicle 0 (on a
+    site) and walking into it, worker 1 standing far from everything; the robot stands."""
+    cfg = dict(MARL, worker_equipment_collision_penalty=penalty, worker_course_weight=0.0)
+    w = CrowdWorld(batch_size=1, n_humans=2, human_policy=None, layout=layout, **cfg)
+    w.reset(torch.tensor([7]))
+    v = torch.zeros(1, 2, 2)
+    if layout != "open":
+        centre, radius = w.equipment_position[0, 0], float(w.equipment_radius[0, 0])
+        away = w.equipment_velocity[0, 0] / w.equipment_velocity[0, 0].norm()  # ahead of it
+        w.position[0, 0] = centre + away * (radius + float(w.radius[0, 0]) + 0.1)
+        v[0, 0] = -away  # 1 m/s into the vehicle: 0.25 m in the step
+        w.position[0, 1] = w.robot_position[0] + torch.tensor([0.0, 1.0])
+    return w.step(torch.zeros(1, dtype=torch.int64), v)
+
+
+def test_a_worker_walking_into_a_vehicle_pays_the_equipment_penalty():
+    hard, soft = _walk_into_the_first_vehicle(-1.0), _walk_into_the_first_vehicle(-0.25)
+    assert hard.worker_info["collision_equipment"][0].tolist() == [True, False]
+    assert not hard.worker_info["collision_robot"].any()
+    gap = hard.worker_reward[0] - soft.worker_reward[0]
+    assert gap.tolist() == pytest.approx([-0.75, 0.0])
+    # The open world has no vehicle: no event, and the penalty changes no reward.
+    a, b = _walk_into_the_first_vehicle(-1.0, "open"), _walk_into_the_first_vehicle(0.0, "open")
+    assert not a.worker_info["collision_equipment"].any()
+    assert torch.equal(a.worker_reward, b.worker_reward)
