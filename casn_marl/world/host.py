@@ -202,6 +202,7 @@ class HostCrowdWorld(CrowdWorld):
                 self._bank_ids, self._host("_bank_chunk"), self._host("_bank_row"),
                 self.episodes.sums(NUMPY)["steps"], live, self._host("position"),
                 self._host("velocity"), self.human_policy, self.config.time_step,
+                (self._host("equipment_position"), self._host("equipment_velocity")),
             )  # fmt: skip
             self._set_host("_bank_chunk", chunk)
             if worker_velocity is None and bool(on_bank.all()):

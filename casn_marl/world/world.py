@@ -24,7 +24,7 @@ from ..geometry import separation_along_step
 from ..humans import CROWD_STATE_TENSORS, CrowdState, make_human_policy
 from ..metrics import EpisodeAccumulator
 from ..scenarios import layout_robot_start, sample_crowd
-from .bank import STATELESS_POLICIES, CrowdBank, banks_trajectories
+from .bank import STATELESS_POLICIES, CrowdBank, banked_seeds, banks_trajectories, prefetch_into
 from .equipment import advance_equipment, place_equipment, with_absent, without_absent
 from .memo import TensorMemo
 from .obstacles import WorldObstacles
@@ -361,24 +361,11 @@ class CrowdWorld:
             simulate: also bank the trajectories where exact (False: the starts only,
                 for batches large enough that the live policy is as cheap per env).
         """
-        seeds = torch.as_tensor(seeds, device=self.device).to(torch.int64).reshape(-1)
-        if self.bank is None:
-            self.bank = CrowdBank()
-        exact = simulate and banks_trajectories(self.config, self.human_policy)
-        horizon = self.config.max_steps if exact else None
-        self.bank.prefetch(
-            self.config, seeds, n_humans, self.dtype, self.human_policy, horizon, self._bank_ids
-        )
+        prefetch_into(self, seeds, n_humans, simulate)
 
     def prefetched(self, seeds, n_humans=None) -> torch.Tensor:
         """``[E]`` bool: whether :meth:`reset` would take these seeds' crowds from the bank."""
-        seeds = torch.as_tensor(seeds, device=self.device).to(torch.int64).reshape(-1)
-        if self.bank is None:
-            return torch.zeros_like(seeds, dtype=torch.bool)
-        if n_humans is not None:
-            n_humans = torch.as_tensor(n_humans, device=self.device).to(torch.int64)
-            n_humans = n_humans.expand(seeds.shape)
-        return self.bank.lookup(self.config, seeds, n_humans)[0] >= 0
+        return banked_seeds(self, seeds, n_humans)
 
     # -- checkpoints ------------------------------------------------------------------------
     def state_dict(self) -> dict[str, torch.Tensor]:
@@ -562,6 +549,7 @@ class CrowdWorld:
         commands, on_bank, self._bank_chunk = self.bank.commands(
             self._bank_ids, self._bank_chunk, self._bank_row, self.episodes.sums()["steps"],
             live, self.position, self.velocity, self.human_policy, self.config.time_step,
+            (self.equipment_position, self.equipment_velocity),
         )  # fmt: skip
         return commands, on_bank
 

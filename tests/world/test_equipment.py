@@ -361,7 +361,7 @@ def test_the_open_world_has_no_equipment_state_keys_or_rows():
     world.load_state_dict(state)  # a checkpoint without them loads
 
 
-def test_site_checkpoints_round_trip_and_the_bank_stands_aside(tmp_path):
+def test_site_checkpoints_round_trip_and_the_bank_serves(tmp_path):
     world = _site_world("orca", batch=2)
     world.reset(torch.tensor([3, 4]))
     for _ in range(3):
@@ -378,7 +378,8 @@ def test_site_checkpoints_round_trip_and_the_bank_stands_aside(tmp_path):
     del saved["equipment_phase"]
     with pytest.raises(ValueError, match="missing 'equipment_phase'"):
         other.load_state_dict(saved)
-    assert not banks_trajectories(world.config, world.human_policy)
+    # the bank drives the vehicles beside the crowd (tests/world/test_bank_layouts.py)
+    assert banks_trajectories(world.config, world.human_policy)
     assert banks_trajectories(CrowdConfig(), ORCAPolicy())
 
 
