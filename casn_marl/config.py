@@ -18,7 +18,6 @@ _np_bool = np.bool_
 
 __all__ = [
     "CrowdConfig",
-    "DONE_WORKER_OBSERVATIONS",
     "LIMITS",
     "RANDOM_V_PREF",
     "SCENARIOS",
@@ -52,11 +51,6 @@ WORKER_REWARDS = ("goal", "progress")
 #: episode; ``"workers"``: each worker is done at its goal, and the episode ends when every
 #: worker is done or at the timeout (the multi-agent mode).
 EPISODE_ENDS = ("robot", "workers")
-#: What a worker already done at its goal observes under ``episode_end="workers"``:
-#: ``"state"``, its state as before; ``"zeros"``, all zeros (SuperSuit's "black death"),
-#: which a per-agent critic learns to value at 0 at once, so that a learner which does not
-#: mask done agents out of its loss (TorchRL's ``mappo_ippo.py``) gets no noise from them.
-DONE_WORKER_OBSERVATIONS = ("state", "zeros")
 #: ``randomize_attributes`` draws each worker's v_pref (m/s) uniformly in this range, as
 #: CrowdNav does; its top is the fastest a worker can then be commanded.
 RANDOM_V_PREF = (0.5, 1.5)
@@ -244,8 +238,6 @@ class CrowdConfig:
         worker_course_horizon: ``"progress"``: seconds ahead that closest approach looks.
         episode_end: ``"robot"`` (CrowdNav) or ``"workers"`` (per-worker termination, the
             multi-agent mode; :data:`EPISODE_ENDS`).
-        done_worker_observation: ``"state"`` or ``"zeros"``: what a done worker observes
-            in ``CASNEnv``'s worker group (:data:`DONE_WORKER_OBSERVATIONS`).
         layout: the site (:mod:`casn_marl.layouts`): a shipped name (``"open"``,
             ``"corridor"``, ``"room"``, ``"site"``) or a layout TOML file. ``"open"`` is
             today's world; any other places the robot and the workers in its regions
@@ -322,7 +314,6 @@ class CrowdConfig:
     worker_course_weight: float = _spec(1.0, _WEIGHT)
     worker_course_horizon: float = _spec(1.0, _TIME)
     episode_end: str = _spec("robot", OneOf(EPISODE_ENDS))
-    done_worker_observation: str = _spec("state", OneOf(DONE_WORKER_OBSERVATIONS))
     layout: str = _spec("open", Apply(layout_spec))
     equipment_zone: float = _spec(1.0, _MARGIN)
     equipment_discomfort_factor: float = _spec(2.5, _WEIGHT)

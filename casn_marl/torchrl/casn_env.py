@@ -97,7 +97,6 @@ from ..observations import check_observation_mode
 from ..seeds import batch_seeds, worker_stream
 from . import checks
 from .env_state import STATE_KEYS, carried_outcomes, carried_step, env_state, load_env_state
-from .features import blank_done_workers
 from .human_policy import HumanPolicyModule
 from .keys import Frame, Layout, key_table
 from .prefetch import Prefetcher
@@ -498,8 +497,7 @@ class CASNEnv(EnvBase):
         frame = Frame()
         frame.env = self
         frame.obs = world.robot_observation()
-        wobs = world.worker_observation() if self.workers_as_agents else None
-        frame.wobs = None if wobs is None else blank_done_workers(wobs, world)
+        frame.wobs = world.worker_observation() if self.workers_as_agents else None
         if result is None:
             live = torch.zeros(b, dtype=torch.bool, device=self.device)
             terminated, truncated = self._terminated.clone(), self._truncated.clone()

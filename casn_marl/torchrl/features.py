@@ -7,7 +7,7 @@ from torch import nn
 
 from ..world.rules import WORKER_OTHER_DIM, WORKER_OWN_DIM
 
-__all__ = ["RelativeWorkerObservation", "blank_done_workers"]
+__all__ = ["RelativeWorkerObservation"]
 
 
 class RelativeWorkerObservation(nn.Module):
@@ -51,18 +51,3 @@ class RelativeWorkerObservation(nn.Module):
         others = others.gather(-2, order[..., None].expand_as(others))
         goal = own[..., 4:6] - own[..., 0:2]
         return torch.cat([goal, own[..., 2:], others.flatten(-2), seen.gather(-1, order)], -1)
-
-
-def blank_done_workers(wobs: dict, world) -> dict:
-    """The worker observation parts (``[B, N, ...]`` each) with the rows of the workers
-    done at their goal set to zero, under ``done_worker_observation="zeros"`` and
-    ``episode_end="workers"`` (else ``wobs`` itself)."""
-    config = world.config
-    if config.done_worker_observation != "zeros" or config.episode_end != "workers":
-        return wobs
-    done = world.reached & world.active  # [B, N]
-    out = {}
-    for name, part in wobs.items():
-        keep = ~done.view(*done.shape, *(1,) * (part.dim() - 2))
-        out[name] = torch.where(keep, part, torch.zeros((), dtype=part.dtype))
-    return out

@@ -400,25 +400,3 @@ def test_a_reset_repeats_the_outcomes_of_the_step_that_ended_the_episode(workers
     first = td["robot", "info", "min_separation"][:, 0] if not workers_as_agents else None
     if first is not None:
         assert bool((first > 0).all())
-
-
-def test_done_workers_observe_zeros_when_asked_and_nothing_else_changes():
-    """``done_worker_observation="zeros"``: a worker done at its goal observes zeros (its
-    actions are ignored), every other row and every reward stays as with its state."""
-    kw = dict(num_envs=4, n_humans=4, workers_as_agents=True, robot_policy="orca", seed=3)
-    kw.update(observation_mode="flat")
-    blank, ref = CASNEnv(done_worker_observation="zeros", **kw), CASNEnv(**kw)
-
-    def orca(env):  # the env's ORCA workers: they reach their goals
-        return lambda td: td.set(env.action_key, env.world.policy_actions())
-
-    td = blank.rollout(50, orca(blank), break_when_any_done=False)
-    tr = ref.rollout(50, orca(ref), break_when_any_done=False)
-    done = td["worker", "done"][..., 0]
-    assert int(done.sum()) > 0
-    obs, obs_ref = td["worker", "observation"], tr["worker", "observation"]
-    assert bool((obs[done] == 0).all()) and bool((obs_ref[done] != 0).any())
-    assert torch.equal(obs[~done], obs_ref[~done])
-    assert torch.equal(td["next", "worker", "reward"], tr["next", "worker", "reward"])
-    with pytest.raises(ValueError, match="done_worker_observation"):
-        CASNEnv(done_worker_observation="black", **kw)
