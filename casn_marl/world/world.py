@@ -407,6 +407,7 @@ class CrowdWorld:
             cur = getattr(owner, name)
             setattr(owner, name, state[key].to(device=cur.device, dtype=cur.dtype).clone())
         self._plans = bool(self.waypoint_count.any())
+        self.episodes.equipment = self.equipment_radius.shape[1] > 0  # as a reset sets it
         if self.obstacles is not None:
             self.obstacles.load_index(layout_index)
         self._bank_chunk.fill_(-1)  # restored episodes move by the live policy

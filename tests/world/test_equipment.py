@@ -375,6 +375,10 @@ def test_site_checkpoints_round_trip_and_the_bank_serves(tmp_path):
     assert torch.equal(world.position, other.position)
     assert torch.equal(world.equipment_position, other.equipment_position)
     assert torch.equal(a.reward, b.reward)
+    # a restored world that has not reset yet gives the equipment zone's episode sums too
+    # (a resumed site run: casn train --resume)
+    for key in ("violation_steps_equipment", "violation_separation_sum_equipment"):
+        assert torch.equal(a.episode[key], b.episode[key])
     del saved["equipment_phase"]
     with pytest.raises(ValueError, match="missing 'equipment_phase'"):
         other.load_state_dict(saved)
