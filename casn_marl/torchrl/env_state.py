@@ -6,6 +6,7 @@ from __future__ import annotations
 import torch
 
 from ..metrics import COLLISION_KEYS
+from ..world.rules import WORKER_EVENT_KEYS
 
 __all__ = [
     "STATE_KEYS",
@@ -148,8 +149,7 @@ def carried_step(last: dict | None, info: dict, episode: dict, env_ids) -> dict:
 #: The outcome entries a reset repeats from the step that ended the env's episode: the
 #: robot's (``("robot", "info")``) and each worker's own events (``("worker", "info")``).
 CARRIED_INFO_KEYS = ("collision", "success", "timeout", *COLLISION_KEYS)
-CARRIED_WORKER_EVENTS = ("arrived", "ended", "collision_worker", "collision_robot",
-                         "collision_equipment")  # fmt: skip
+CARRIED_WORKER_EVENTS = tuple(k for k in (*WORKER_EVENT_KEYS, "ended") if k != "at_goal")
 
 
 def carried_outcomes(env, info: dict) -> tuple[dict, dict | None]:
@@ -161,8 +161,8 @@ def carried_outcomes(env, info: dict) -> tuple[dict, dict | None]:
     averages the root infos (TorchRL's multi-agent examples) counts each outcome once."""
     rows, last = env._carry, env._last_step
     env._carry = rows[:0]
-    workers = last_workers = env._last_worker_info
-    if workers is not None:
+    last_workers, workers = env._last_worker_info, None
+    if last_workers is not None:  # at_goal is a state, the new episode's: False
         workers = {k: torch.zeros_like(v) for k, v in last_workers.items()}
         for k in CARRIED_WORKER_EVENTS:
             workers[k][rows] = last_workers[k][rows]
