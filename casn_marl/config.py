@@ -259,6 +259,11 @@ class CrowdConfig:
             ``"none"`` (:data:`ROBOT_OBSTACLE_VIEWS`).
         lidar_beams: L, the lidar's beams (16).
         lidar_range: the lidar's range (4 m).
+        robot_action_mask: the robot also observes ``action_mask [81]``, the discrete
+            actions whose step ends in no collision (with a worker, an obstacle or a
+            vehicle; :func:`~casn_marl.world.rules.safe_actions`), all True where none
+            does. A masked policy (TorchRL's ``MaskedCategorical``) then never picks a
+            colliding action while another exists. Discrete actions only.
 
     Every number is bounded by its physical range in :data:`LIMITS`: coordinates within
     1 km of the origin, sizes up to 1 km, radii and zones up to 10 m, speeds up to 10 m/s,
@@ -325,6 +330,7 @@ class CrowdConfig:
     robot_obstacle_view: str = _spec("segments", OneOf(ROBOT_OBSTACLE_VIEWS))
     lidar_beams: int = _spec(16, Count(low=1, numpy=True, high=LIMITS["lidar_beams"]))
     lidar_range: float = _spec(4.0, _SIZE)
+    robot_action_mask: bool = _spec(False, _FLAG)
     extra: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -359,6 +365,11 @@ class CrowdConfig:
             raise ValueError(
                 "action_frame: 'goal' applies to holonomic kinematics only (unicycle actions "
                 "are already relative to the heading)"
+            )
+        if self.robot_action_mask and self.robot_action != "discrete":
+            raise ValueError(
+                "robot_action_mask: masks the 81 discrete actions; needs robot_action="
+                f"'discrete', got {self.robot_action!r}"
             )
         if self.timeout_margin >= self.time_limit:
             raise ValueError(

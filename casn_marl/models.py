@@ -29,7 +29,14 @@ import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.data import Categorical, Composite, OneHot, TensorSpec
-from torchrl.modules import OneHotCategorical, ProbabilisticActor, QValueModule, ValueOperator
+from torchrl.modules import (
+    MaskedCategorical,
+    MaskedOneHotCategorical,
+    OneHotCategorical,
+    ProbabilisticActor,
+    QValueModule,
+    ValueOperator,
+)
 
 from .actions import N_ACTIONS
 from .world import ROBOT_STATE_DIM, worker_row_dim
@@ -355,6 +362,7 @@ def make_qvalue_actor(
     *,
     worker_dim: int = worker_row_dim(True),
     group: str = "robot",
+    action_mask: bool = False,
 ) -> TensorDictSequential:
     """Greedy Q-value actor: SARL Q-network then :class:`~torchrl.modules.QValueModule`.
 
@@ -363,6 +371,9 @@ def make_qvalue_actor(
         net: a Q-network (default: a fresh :class:`SARLQNet` with ``action_spec.n`` outputs).
         worker_dim: k, when ``net`` is built here.
         group: the TensorDict group.
+        action_mask: the greedy action among those ``(group, "observation",
+            "action_mask")`` allows (QValueModule's ``action_mask_key``), for a world with
+            ``robot_action_mask``.
 
     Returns:
         A module writing ``(group, "action_value")`` ``[..., 81]``, ``(group, "action")``
@@ -380,6 +391,7 @@ def make_qvalue_actor(
         action_value_key=(group, "action_value"),
         out_keys=[(group, "action"), (group, "action_value"), (group, "chosen_action_value")],
         spec=spec,
+        action_mask_key=(group, "observation", "action_mask") if action_mask else None,
     )
     return TensorDictSequential(qnet, greedy)
 
@@ -391,6 +403,7 @@ def make_categorical_actor(
     worker_dim: int = worker_row_dim(True),
     group: str = "robot",
     return_log_prob: bool = True,
+    action_mask: bool = False,
 ) -> ProbabilisticActor:
     """Sampled categorical policy for TRPO/PPO: SARL logits and a
     :class:`~torchrl.modules.ProbabilisticActor`.
@@ -405,6 +418,9 @@ def make_categorical_actor(
         group: the TensorDict group.
         return_log_prob: write ``(group, "action_log_prob")`` (TorchRL 0.15 keeps
             log-probs per group: ``composite_lp_aggregate()`` is False by default).
+        action_mask: sample among the actions ``(group, "observation", "action_mask")``
+            allows (TorchRL's :class:`~torchrl.modules.MaskedCategorical`, or
+            ``MaskedOneHotCategorical``), for a world with ``robot_action_mask``.
 
     Returns:
         An actor writing ``(group, "logits")`` ``[..., 81]``, ``(group, "action")`` and
@@ -415,22 +431,35 @@ def make_categorical_actor(
     if net is None:
         net = SARLPolicyNet(worker_dim, n_actions=leaf.space.n)
     one_hot = isinstance(leaf, OneHot)
+    in_keys = {"logits": (group, "logits")}
+    if action_mask:
+        in_keys["mask"] = (group, "observation", "action_mask")
+        distribution = MaskedOneHotCategorical if one_hot else MaskedCategorical
+    else:
+        distribution = OneHotCategorical if one_hot else torch.distributions.Categorical
     return ProbabilisticActor(
         make_policy_module(net, group=group),
-        in_keys={"logits": (group, "logits")},
+        in_keys=in_keys,
         out_keys=[(group, "action")],
         spec=spec,
-        distribution_class=OneHotCategorical if one_hot else torch.distributions.Categorical,
+        distribution_class=distribution,
         return_log_prob=return_log_prob,
         log_prob_key=(group, "action_log_prob"),
     )
 
 
 def make_actor_critic(
-    action_spec: TensorSpec, *, worker_dim: int = worker_row_dim(True), group: str = "robot"
+    action_spec: TensorSpec,
+    *,
+    worker_dim: int = worker_row_dim(True),
+    group: str = "robot",
+    action_mask: bool = False,
 ) -> tuple[ProbabilisticActor, ValueOperator]:
-    """A fresh SARL categorical actor and SARL value module (PPO, TRPO)."""
+    """A fresh SARL categorical actor (masked with ``action_mask``) and SARL value module
+    (PPO, TRPO)."""
     return (
-        make_categorical_actor(action_spec, worker_dim=worker_dim, group=group),
+        make_categorical_actor(
+            action_spec, worker_dim=worker_dim, group=group, action_mask=action_mask
+        ),
         make_value_module(worker_dim=worker_dim, group=group),
     )

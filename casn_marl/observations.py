@@ -8,7 +8,8 @@ masks as 0.0 / 1.0:
   ``6 + N * (k + 1)`` floats (``k`` from :func:`~casn_marl.world.rules.worker_row_dim`);
   in a world with obstacles then the obstacle parts (:func:`robot_part_shapes`):
   ``obstacles [K * k]``, ``obstacle_mask [K]`` and/or ``lidar [L]``; in a world with
-  ``Q`` equipment slots then ``equipment [Q * k]`` and ``equipment_mask [Q]``;
+  ``Q`` equipment slots then ``equipment [Q * k]`` and ``equipment_mask [Q]``; under
+  ``robot_action_mask`` last ``action_mask [81]``;
 * worker: ``own [12]``, ``others [(N + 1) * 5]``, ``others_mask [N + 1]``;
   ``12 + (N + 1) * 6`` floats.
 
@@ -24,6 +25,7 @@ import math
 
 import torch
 
+from .actions import N_ACTIONS
 from .config import CrowdConfig
 from .world import ROBOT_STATE_DIM, WORKER_OTHER_DIM, WORKER_OWN_DIM, worker_row_dim
 
@@ -82,7 +84,8 @@ def robot_part_shapes(
     :attr:`~casn_marl.world.CrowdWorld.obstacles` is not None) the obstacle parts of
     ``config.robot_obstacle_view`` (:func:`~casn_marl.world.obstacles.obstacle_parts`),
     then in a world of ``equipment`` slots (``Q > 0``, :mod:`casn_marl.world.equipment`)
-    ``equipment [Q, k]`` and ``equipment_mask [Q]``."""
+    ``equipment [Q, k]`` and ``equipment_mask [Q]``, then under ``robot_action_mask``
+    ``action_mask [81]``."""
     from .world.obstacles import obstacle_parts
 
     n, k = config.max_humans, worker_row_dim(config.observe_worker_type)
@@ -91,6 +94,8 @@ def robot_part_shapes(
         shapes.update(obstacle_parts(config, k))
     if equipment:
         shapes.update(equipment=(equipment, k), equipment_mask=(equipment,))
+    if config.robot_action_mask:
+        shapes["action_mask"] = (N_ACTIONS,)
     return shapes
 
 

@@ -81,7 +81,7 @@ INFO_KEYS = tuple(
     for flat in ((f"{key}_{z}" for z in ZONE_NAMES) if key in ZONE_KEYS else (key,))
 )
 # The robot's masks, int8 in dict observations.
-_ROBOT_MASKS = frozenset({"worker_mask", "obstacle_mask", "equipment_mask"})
+_ROBOT_MASKS = frozenset({"worker_mask", "obstacle_mask", "equipment_mask", "action_mask"})
 # Consecutive seeds banked at once (casn_marl.world.bank): the first run, and the most.
 _FIRST_PREFETCH = 32
 _MAX_PREFETCH = 512

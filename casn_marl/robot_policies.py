@@ -434,12 +434,14 @@ def _policy_actor(path: Path, blob: dict):
 
     spec = Composite(robot=Composite(action=Categorical(81, shape=(1,)), shape=(1,)))
     k = worker_row_dim(bool(blob.get("observe_worker_type", True)))
+    # A run in a world with robot_action_mask acts among its safe actions.
+    mask = _run_world(blob).get("robot_action_mask") is True
     if blob["learner"] == "dqn":
-        actor = make_qvalue_actor(spec, worker_dim=k)
+        actor = make_qvalue_actor(spec, worker_dim=k, action_mask=mask)
     elif blob["learner"] in ("value", "sarl"):
         actor = make_value_module(worker_dim=k)
     else:
-        actor = make_categorical_actor(spec, worker_dim=k)
+        actor = make_categorical_actor(spec, worker_dim=k, action_mask=mask)
     try:
         actor.load_state_dict(blob["state_dict"])
     except (RuntimeError, KeyError, TypeError) as exc:

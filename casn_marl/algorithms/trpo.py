@@ -47,13 +47,16 @@ def mean_kl(old, new) -> torch.Tensor:
     to 1e-46), although that term is ~0. Cloned policies have logits down to -1e3, so
     every TRPO step looked infinitely far and the line search shrank it 64-fold (measured
     on CASN-TRPO). From the normalised logits the sum stays finite:
-    ``sum p_old (log p_old - log p_new)``. Other distributions use ``kl_divergence``.
+    ``sum p_old (log p_old - log p_new)``, over the actions ``old`` gives mass (a masked
+    policy's others have no mass). Other distributions use ``kl_divergence``.
     """
     categorical = (torch.distributions.Categorical, torch.distributions.OneHotCategorical)
     if isinstance(old, categorical) and isinstance(new, categorical):
         # OneHotCategorical keeps its normalised logits on an inner Categorical.
         p, q = (getattr(d, "_categorical", d) for d in (old, new))
-        return (p.probs * (p.logits - q.logits)).sum(-1).mean()
+        terms = p.probs * (p.logits - q.logits)
+        # A masked action (MaskedCategorical: logit -inf in both) adds 0, not 0 * NaN.
+        return torch.where(p.probs > 0, terms, 0.0).sum(-1).mean()
     return kl_divergence(old, new).mean()
 
 

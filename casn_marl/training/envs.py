@@ -76,7 +76,9 @@ def actor_critic_for(env):
     from ..world import worker_row_dim
 
     actor, critic = make_actor_critic(
-        env.full_action_spec_unbatched, worker_dim=worker_row_dim(env.config.observe_worker_type)
+        env.full_action_spec_unbatched,
+        worker_dim=worker_row_dim(env.config.observe_worker_type),
+        action_mask=env.config.robot_action_mask,
     )
     return actor.to(env.device), critic.to(env.device)
 

@@ -230,7 +230,11 @@ def pretrain_policy_value(actor, value, demos: TensorDict, **settings) -> list[f
     def loss_fn(batch):
         a = batch.get(("robot", "action"))
         obs = batch.select(("robot", "observation"))
-        loss = -actor.get_dist(obs).log_prob(a).mean()
+        log_prob = actor.get_dist(obs).log_prob(a)
+        # A masked actor (robot_action_mask) gives a demonstration's colliding action
+        # -inf: clone the others.
+        cloned = log_prob.isfinite()
+        loss = -torch.where(cloned, log_prob, 0.0).sum() / cloned.sum().clamp(min=1)
         if value is not None:
             v = value(obs).get(("robot", "state_value"))
             target = batch.get(("robot", "mc_return"))

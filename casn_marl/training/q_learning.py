@@ -80,8 +80,11 @@ def train(cfg: DQNConfig, run: RunDir, state: dict | None = None, progress: bool
     torch.manual_seed(cfg.seed)
     env = make_env(cfg)
     action_spec = env.full_action_spec_unbatched
+    masked = env.config.robot_action_mask  # greedy and random actions among the allowed
     actor = make_qvalue_actor(
-        action_spec, worker_dim=worker_row_dim(env.config.observe_worker_type)
+        action_spec,
+        worker_dim=worker_row_dim(env.config.observe_worker_type),
+        action_mask=masked,
     )
     actor = actor.to(env.device)
     egreedy = EGreedyModule(
@@ -89,6 +92,7 @@ def train(cfg: DQNConfig, run: RunDir, state: dict | None = None, progress: bool
         eps_init=cfg.optim.eps_start,
         eps_end=cfg.optim.eps_end,
         action_key=("robot", "action"),
+        action_mask_key=("robot", "observation", "action_mask") if masked else None,
     )
     policy = TensorDictSequential(actor, egreedy)
     loss = DQNLoss(

@@ -217,7 +217,10 @@ class HostCrowdWorld(CrowdWorld):
         numpy arrays with ``xp`` :data:`~casn_marl.arrays.NUMPY` (the same values)."""
         if xp is TORCH:
             return super().robot_observation()
-        return observe_robot(self.state(NUMPY), self._host("zones"), self.config)
+        obs = observe_robot(self.state(NUMPY), self._host("zones"), self.config)
+        if self.config.robot_action_mask:  # torch-only: the 81 candidates' decoding
+            obs["action_mask"] = self.action_mask().numpy()
+        return obs
 
     def worker_observation(self, xp=TORCH) -> dict:
         """:meth:`CrowdWorld.worker_observation <casn_marl.world.CrowdWorld.worker_observation>`;

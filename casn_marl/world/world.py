@@ -38,6 +38,7 @@ from .rules import (
     decode_action,
     observe_robot,
     observe_workers,
+    safe_actions,
     worker_info,
     worker_observation_tables,
     worker_step,
@@ -650,8 +651,18 @@ class CrowdWorld:
     # -- observations -----------------------------------------------------------------------
     def robot_observation(self, xp=TORCH) -> dict:
         """The robot's observation of every env; see
-        :func:`~casn_marl.world.rules.observe_robot` (``xp``: torch only here)."""
-        return observe_robot(self.state(xp), self.zones, self.config)
+        :func:`~casn_marl.world.rules.observe_robot` (``xp``: torch only here), with
+        ``action_mask [B, 81]`` (:meth:`action_mask`) under ``robot_action_mask``."""
+        obs = observe_robot(self.state(xp), self.zones, self.config)
+        if self.config.robot_action_mask:
+            obs["action_mask"] = self.action_mask()
+        return obs
+
+    def action_mask(self) -> torch.Tensor:
+        """``[B, 81]`` bool: the discrete actions whose next step ends in no collision,
+        every action where none does (:func:`~casn_marl.world.rules.safe_actions`)."""
+        v, _ = self.candidate_actions()
+        return safe_actions(self.state(), v, self.config)
 
     def worker_observation(self, xp=TORCH) -> dict:
         """Each worker's own full state and what it sees of the others; see

@@ -204,8 +204,28 @@ print(data["next", "robot", "reward"].shape)  # [4, 5, 1, 1]
 assert ((starts[:, 0].abs() <= 0.3) & (starts[:, 1] >= -5.0) & (starts[:, 1] <= -4.4)).all()
 assert data["next", "robot", "reward"].shape[:2] == torch.Size([4, 5])
 
+# %% [markdown]
+# ## The robot's safe actions
+#
+# With ``robot_action_mask=True`` the robot observes which of its 81 actions its next
+# step takes without a collision; a policy from ``actor_critic_for`` samples among them.
+
+# %%
+# --8<-- [start:mask]
+from casn_marl.training.envs import actor_critic_for  # noqa: E402
+
+menv = CASNEnv(4, layout=str(path), n_humans=4, robot_action_mask=True, seed=0)
+actor, critic = actor_critic_for(menv)  # TorchRL's MaskedCategorical over the 81 actions
+masked = menv.rollout(20, actor, break_when_any_done=False)
+mask = masked["robot", "observation", "action_mask"]  # [4, 20, 1, 81] bool
+taken = masked["robot", "action"]  # [4, 20, 1]
+print(mask.shape, bool(mask.gather(-1, taken[..., None]).all()))  # ... True
+# --8<-- [end:mask]
+assert mask.shape == (4, 20, 1, 81) and mask.gather(-1, taken[..., None]).all()
+
 print(
     f"OK custom_layout name={bay.name} obstacles={len(bay.polygons)} "
     f"outcomes={','.join(outcomes)} frame={frame.shape[1]}x{frame.shape[0]} "
-    f"episodes={summary['episodes']} success_rate={summary['success_rate']:.2f}"
+    f"episodes={summary['episodes']} success_rate={summary['success_rate']:.2f} "
+    f"masked_rollout={tuple(mask.shape)[1]}"
 )

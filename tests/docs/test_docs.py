@@ -271,7 +271,8 @@ def test_custom_layout(tmp_path):
     )
     outcomes = ok["outcomes"].split(",")
     assert len(outcomes) == 2 and set(outcomes) <= {"success", "collision", "timeout"}
-    assert ok["frame"] == "480x480" and ok["episodes"] == "8"
+    assert ok["frame"] == "480x480" and ok["episodes"] == "8" and ok["masked_rollout"] == "20"
+    assert "torch.Size([4, 20, 1, 81]) True" in stdout
     assert (tmp_path / "loading_bay_frame.png").stat().st_size > 10_000  # a drawn frame
     assert (tmp_path / "loading_bay.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert SUMMARY_COLUMNS in stdout and "| ORCA robot, loading bay |" in stdout

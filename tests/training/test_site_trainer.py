@@ -18,6 +18,7 @@ def test_the_site_trainer_file_trains_casn_trpo_through_the_sites_curriculum():
     assert (cfg.learner, cfg.reward, cfg.algo) == ("trpo", "casn", "casn-trpo")
     assert cfg.env.curriculum == "curricula/sites.toml"
     assert cfg.env.world["layout"] == "site"
+    assert cfg.env.world["robot_action_mask"] is True
     assert cfg.collector.num_envs >= 1024
     assert cfg.eval.n_humans == [10]
     env = make_env(cfg, num_envs=2)
@@ -41,7 +42,9 @@ def test_env_world_layout_reaches_the_env_and_is_checked_on_load(tmp_path):
 def test_a_tiny_run_through_a_curriculum_of_layouts(tmp_path):
     """Two tiny stages, corridor then room: the run is promoted by frames, its episodes
     play both layouts, and the policy file records the run's world layout."""
-    from casn_marl.robot_policies import resolve_policy
+    from torchrl.modules import MaskedCategorical
+
+    from casn_marl.robot_policies import load_policy, policy_file, resolve_policy
     from casn_marl.training import train
 
     curriculum = tmp_path / "tiny_sites.toml"
@@ -58,7 +61,12 @@ def test_a_tiny_run_through_a_curriculum_of_layouts(tmp_path):
             "env.max_humans": 4,
             "env.n_humans": 3,
             "env.human_policy": "linear",
-            "env.world": {"layout": "corridor", "time_limit": 3.0, "timeout_margin": 0.0},
+            "env.world": {
+                "layout": "corridor",
+                "time_limit": 3.0,
+                "timeout_margin": 0.0,
+                "robot_action_mask": True,
+            },
             "collector.num_envs": 4,
             "collector.frames_per_batch": 32,
             "imitation.episodes": 0,
@@ -70,4 +78,9 @@ def test_a_tiny_run_through_a_curriculum_of_layouts(tmp_path):
     assert result.frames >= 128
     assert result.env.curriculum.stage == 1
     assert result.env.episode_layouts == ["room"] * 4  # 3 s episodes: all reset since
-    assert resolve_policy(str(tmp_path / "run")).trained_world()["layout"] == "corridor"
+    policy = resolve_policy(str(tmp_path / "run"))
+    assert policy.trained_world()["layout"] == "corridor"
+    # Trained among its safe actions: it is rebuilt masked, and tested in a masked world.
+    assert policy.trained_world()["robot_action_mask"] is True
+    actor, _ = load_policy(policy_file(str(tmp_path / "run")))
+    assert actor.module[1].distribution_class is MaskedCategorical
