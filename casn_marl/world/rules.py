@@ -25,6 +25,7 @@ torch-only.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import SimpleNamespace
 from typing import NamedTuple
 
 import torch
@@ -298,9 +299,9 @@ def safe_actions(state: WorldState, robot_velocity, config: CrowdConfig):
     state and the robot's command (the workers move on their current velocities within
     it), so the mask is exact: it is the outcome the world's next step gives each action.
 
-    Only the (env, worker) and (env, segment) pairs within the step's reach are measured
-    (each body moves ``|v| dt`` at most, so a farther one cannot be touched), and each
-    env's nearest approach over them goes to :func:`step_outcomes`."""
+    Only the (env, worker), (env, segment) and (env, vehicle) pairs within the step's
+    reach are measured (each body moves ``|v| dt`` at most, so a farther one cannot be
+    touched), and each env's nearest approach over them goes to :func:`step_outcomes`."""
     dt = config.time_step
     b, a = robot_velocity.shape[:2]
     speed = torch.linalg.vector_norm(robot_velocity, dim=-1).amax(-1)  # [B], the fastest
@@ -333,8 +334,21 @@ def safe_actions(state: WorldState, robot_velocity, config: CrowdConfig):
             obstacle_separation(position[env][:, None], robot_velocity[env],
                                 radius[env][:, None], one, dt),
         )  # fmt: skip
+    equipment = None
+    if vehicles.has_equipment(state):
+        gap = torch.linalg.vector_norm(state.equipment_position - position[:, None], dim=-1)
+        gap = gap - radius[:, None] - state.equipment_radius  # [B, Q]
+        reach = (speed[:, None] + torch.linalg.vector_norm(state.equipment_velocity, dim=-1)) * dt
+        env, slot = (state.equipment_active & (gap < reach + 1e-6)).nonzero(as_tuple=True)
+        at = lambda t: t[env, slot][:, None, None]
+        pairs = SimpleNamespace(  # the fields equipment_separation reads, one vehicle a pair
+            robot_position=position[env][:, None],
+            robot_radius=radius[env][:, None],
+            **{f"equipment_{k}": at(getattr(state, f"equipment_{k}"))
+               for k in ("position", "velocity", "radius", "active")},
+        )  # fmt: skip
+        equipment = nearest(env, vehicles.equipment_separation(pairs, robot_velocity[env], dt))
     state = state.unsqueeze(1)  # [B, 1]: against the candidates
-    equipment = vehicles.equipment_separation(state, robot_velocity, dt)  # [B, A, Q] or None
     new_position = state.robot_position + robot_velocity * dt
     outcome = step_outcomes(state, workers, new_position, config, segments, equipment)
     safe = ~outcome.collision

@@ -1,0 +1,58 @@
+"""What ``robot_action_mask`` costs: ``CASNEnv(B)`` steps with and without the mask, in one run.
+
+Both envs play the same layout and seeds with random robot actions and automatic resets
+(``rand_action`` then ``step_and_maybe_reset``, as TorchRL's collectors), in interleaved
+slices of about ``--slice`` seconds of process CPU time, so that load from elsewhere hits
+both alike. It prints each env's steps per CPU second and their ratio::
+
+    python benchmarks/action_mask.py --layout site --num-envs 1024 --rounds 4
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+from casn_marl.torchrl import CASNEnv
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--layout", default="site")
+    parser.add_argument("--num-envs", type=int, default=1024)
+    parser.add_argument("--n-humans", type=int, default=10)
+    parser.add_argument("--rounds", type=int, default=4)
+    parser.add_argument("--slice", type=float, default=3.0, help="CPU seconds per row and round")
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+
+    rows = {}
+    for mask in (False, True):
+        env = CASNEnv(args.num_envs, n_humans=args.n_humans, layout=args.layout, seed=0,
+                      robot_action_mask=mask, validate_inputs=False)  # fmt: skip
+        td = env.reset()
+        for _ in range(20):  # into the episodes: the robots near workers and walls
+            td = env.step_and_maybe_reset(env.rand_action(td))[1]
+        rows[mask] = {"env": env, "td": td, "steps": 0, "cpu": 0.0}
+    for _ in range(args.rounds):
+        for row in rows.values():
+            env, td = row["env"], row["td"]
+            t0 = time.process_time()
+            while time.process_time() - t0 < args.slice:
+                td = env.step_and_maybe_reset(env.rand_action(td))[1]
+                row["steps"] += env.num_envs
+            row["cpu"] += time.process_time() - t0
+            row["td"] = td
+    rate = {mask: row["steps"] / row["cpu"] for mask, row in rows.items()}
+    print(f"CASNEnv({args.num_envs}) on {args.layout!r}, {args.n_humans} workers, "
+          f"{args.threads} torch thread(s), {args.rounds} rounds")  # fmt: skip
+    print(f"  without the mask: {rate[False]:,.0f} env-steps per CPU second")
+    print(f"  with the mask:    {rate[True]:,.0f} env-steps per CPU second")
+    print(f"  ratio with / without: {rate[True] / rate[False]:.3f}")
+
+
+if __name__ == "__main__":
+    main()
