@@ -81,6 +81,8 @@ class RobotPolicy:
         action_frame: the world's ``action_frame`` its action indices mean.
         static_in_activity: whether it was trained among in-activity workers that stand
             still (then it is tested among them too).
+        action_mask: whether it acts among its safe actions (a run with
+            ``robot_action_mask``): its world must give the robot ``action_mask``.
         world: the other :class:`~casn_marl.config.CrowdConfig` fields its run set
             (``[env.world]``: a larger circle, another time limit...), so that it is
             tested in the world it was trained in.
@@ -95,12 +97,14 @@ class RobotPolicy:
         action_frame="world",
         static_in_activity=False,
         world=None,
+        action_mask=False,
     ):
         self.name, self.fn = name, fn
         self.robot_action = robot_action
         self.observe_worker_type = observe_worker_type
         self.action_frame = action_frame
         self.static_in_activity = static_in_activity
+        self.action_mask = bool(action_mask)
         # The evaluation sets the crowd's size and policy itself.
         self.world = {
             k: v
@@ -119,6 +123,7 @@ class RobotPolicy:
             "observe_worker_type": self.observe_worker_type,
             "action_frame": self.action_frame,
             "static_in_activity": self.static_in_activity,
+            "robot_action_mask": self.action_mask,
         }
 
     def trained_world(self) -> dict:
@@ -232,7 +237,14 @@ def resolve_policy(spec: str) -> RobotPolicy:
     else:
         from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+        masked = _run_world(meta).get("robot_action_mask") is True
+
         def act(world):
+            if masked and not world.config.robot_action_mask:
+                raise ValueError(
+                    f"policy: {spec!r} acts among its safe actions: its world needs "
+                    "robot_action_mask=True (policy.world_config() has it)"
+                )
             with set_exploration_type(ExplorationType.DETERMINISTIC):  # greedy / mode
                 return actor(observation_td(world)).get(("robot", "action"))[:, 0]
 
@@ -246,6 +258,7 @@ def resolve_policy(spec: str) -> RobotPolicy:
         frame,
         bool(meta.get("static_in_activity", False)),  # absent from earlier policy files
         {"discomfort_factor": _discomfort_factor(meta), **_run_world(meta)},
+        action_mask=_run_world(meta).get("robot_action_mask") is True,
     )
 
 
@@ -418,6 +431,7 @@ def _check_run_record(path: Path, blob: dict) -> None:
         action_frame=blob.get("action_frame", "world"),
         static_in_activity=blob.get("static_in_activity", False),
         world=cfg.env.world,
+        action_mask=cfg.env.world.get("robot_action_mask") is True,
     ).trained_world()
     try:
         CrowdConfig.from_kwargs(**world)

@@ -173,3 +173,18 @@ def test_a_masked_q_actor_and_its_exploration_pick_allowed_actions():
             rollout = env.rollout(30, policy, break_when_any_done=False)
         assert not rollout[key].all()
         assert rollout[key].gather(-1, rollout["robot", "action"][..., None]).all()
+
+
+def test_the_shipped_site_model_needs_and_names_its_mask():
+    from casn_marl.evaluation import evaluate
+    from casn_marl.robot_policies import resolve_policy
+
+    policy = resolve_policy("pretrained:casn-site")
+    assert policy.world_config()["robot_action_mask"] is True
+    res = evaluate(policy, n_humans=4, episodes=2, layout="site", **policy.world_config())
+    assert res.summary["episodes"] == 2
+    plain = dict(policy.world_config(), robot_action_mask=False)
+    with pytest.raises(ValueError, match="casn-site.*robot_action_mask=True"):
+        evaluate(policy, n_humans=4, episodes=2, layout="site", **plain)
+    # An open-world model needs no mask.
+    assert resolve_policy("pretrained:casn-trpo").world_config()["robot_action_mask"] is False
