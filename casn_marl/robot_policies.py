@@ -237,7 +237,7 @@ def resolve_policy(spec: str) -> RobotPolicy:
     else:
         from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-        masked = _run_world(meta).get("robot_action_mask") is True
+        masked = _masked(meta)  # read once: the record is JSON
 
         def act(world):
             if masked and not world.config.robot_action_mask:
@@ -258,7 +258,7 @@ def resolve_policy(spec: str) -> RobotPolicy:
         frame,
         bool(meta.get("static_in_activity", False)),  # absent from earlier policy files
         {"discomfort_factor": _discomfort_factor(meta), **_run_world(meta)},
-        action_mask=_run_world(meta).get("robot_action_mask") is True,
+        action_mask=_masked(meta),
     )
 
 
@@ -275,6 +275,12 @@ def _run_world(meta: dict) -> dict:
     """``env.world`` of the run a policy file records (``{}`` when it records none)."""
     world = _run_record(meta).get("env", {}).get("world", {})
     return dict(world) if isinstance(world, dict) else {}
+
+
+def _masked(meta: dict) -> bool:
+    """Whether the run a policy file records acted among its safe actions
+    (``env.world.robot_action_mask``)."""
+    return _run_world(meta).get("robot_action_mask") is True
 
 
 def _discomfort_factor(meta: dict):
@@ -431,7 +437,7 @@ def _check_run_record(path: Path, blob: dict) -> None:
         action_frame=blob.get("action_frame", "world"),
         static_in_activity=blob.get("static_in_activity", False),
         world=cfg.env.world,
-        action_mask=cfg.env.world.get("robot_action_mask") is True,
+        action_mask=_masked(blob),
     ).trained_world()
     try:
         CrowdConfig.from_kwargs(**world)
@@ -448,8 +454,7 @@ def _policy_actor(path: Path, blob: dict):
 
     spec = Composite(robot=Composite(action=Categorical(81, shape=(1,)), shape=(1,)))
     k = worker_row_dim(bool(blob.get("observe_worker_type", True)))
-    # A run in a world with robot_action_mask acts among its safe actions.
-    mask = _run_world(blob).get("robot_action_mask") is True
+    mask = _masked(blob)  # a run in a world with robot_action_mask: its safe actions
     if blob["learner"] == "dqn":
         actor = make_qvalue_actor(spec, worker_dim=k, action_mask=mask)
     elif blob["learner"] in ("value", "sarl"):

@@ -25,7 +25,6 @@ torch-only.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from types import SimpleNamespace
 from typing import NamedTuple
 
 import torch
@@ -312,16 +311,20 @@ def safe_actions(state: WorldState, robot_velocity, config: CrowdConfig):
         index = env[:, None].expand(-1, a)
         return out.scatter_reduce_(0, index, separation[..., 0], "amin")[..., None]
 
-    gap = torch.linalg.vector_norm(state.position - position[:, None], dim=-1)
-    gap = gap - radius[:, None] - state.radius  # [B, N]
-    reach = (speed[:, None] + torch.linalg.vector_norm(state.velocity, dim=-1)) * dt
-    env, slot = (state.active & (gap < reach + 1e-6)).nonzero(as_tuple=True)  # [P]
-    at = lambda t: t[env, slot][:, None, None]  # [P, 1, 1, ...]
-    workers = nearest(
-        env,
-        separation_along_step(position[env][:, None], robot_velocity[env], radius[env][:, None],
-                              at(state.position), at(state.velocity), at(state.radius), dt),
-    )  # fmt: skip
+    def bodies(body_position, body_velocity, body_radius, active):  # [B, M, ...]: movers
+        gap = torch.linalg.vector_norm(body_position - position[:, None], dim=-1)
+        gap = gap - radius[:, None] - body_radius  # [B, M]
+        reach = (speed[:, None] + torch.linalg.vector_norm(body_velocity, dim=-1)) * dt
+        env, slot = (active & (gap < reach + 1e-6)).nonzero(as_tuple=True)  # [P]
+        at = lambda t: t[env, slot][:, None, None]  # [P, 1, 1, ...]
+        return nearest(
+            env,
+            separation_along_step(position[env][:, None], robot_velocity[env],
+                                  radius[env][:, None], at(body_position), at(body_velocity),
+                                  at(body_radius), dt),
+        )  # fmt: skip
+
+    workers = bodies(state.position, state.velocity, state.radius, state.active)
     segments = None
     if state.obstacles is not None:
         edges = state.obstacles.segments
@@ -335,19 +338,9 @@ def safe_actions(state: WorldState, robot_velocity, config: CrowdConfig):
                                 radius[env][:, None], one, dt),
         )  # fmt: skip
     equipment = None
-    if vehicles.has_equipment(state):
-        gap = torch.linalg.vector_norm(state.equipment_position - position[:, None], dim=-1)
-        gap = gap - radius[:, None] - state.equipment_radius  # [B, Q]
-        reach = (speed[:, None] + torch.linalg.vector_norm(state.equipment_velocity, dim=-1)) * dt
-        env, slot = (state.equipment_active & (gap < reach + 1e-6)).nonzero(as_tuple=True)
-        at = lambda t: t[env, slot][:, None, None]
-        pairs = SimpleNamespace(  # the fields equipment_separation reads, one vehicle a pair
-            robot_position=position[env][:, None],
-            robot_radius=radius[env][:, None],
-            **{f"equipment_{k}": at(getattr(state, f"equipment_{k}"))
-               for k in ("position", "velocity", "radius", "active")},
-        )  # fmt: skip
-        equipment = nearest(env, vehicles.equipment_separation(pairs, robot_velocity[env], dt))
+    if vehicles.has_equipment(state):  # the vehicles' rule is the workers' (equipment.py)
+        equipment = bodies(state.equipment_position, state.equipment_velocity,
+                           state.equipment_radius, state.equipment_active)  # fmt: skip
     state = state.unsqueeze(1)  # [B, 1]: against the candidates
     new_position = state.robot_position + robot_velocity * dt
     outcome = step_outcomes(state, workers, new_position, config, segments, equipment)
