@@ -6,7 +6,7 @@ A curriculum is a list of stages, read from TOML (the shipped ones are
 ```toml
 name = "density_5_to_10"
 
-[defaults]                    # any stage key but name / n_humans, for every stage
+[defaults]                    # any stage key but name / n_humans / replay_from
 window = 500                  # finished episodes the rule is judged over
 min_frames = 100_000          # frames in the stage before the rule may promote
 max_frames = 2_000_000        # promote anyway after this many frames
@@ -20,6 +20,7 @@ n_humans = 5                  # or [5, 6] (uniform), { min = 5, max = 7 },
 type_mix = { normal = 0.5, load_carrying = 0.3, in_activity = 0.2 }   # optional
 scenario = "circle_crossing"  # optional
 layout = "corridor"           # optional: a shipped layout or a layout TOML file
+replay_from = ["4 workers"]   # optional: the earlier stages a replay draws from (all)
 ```
 
 A stage's ``layout`` (:mod:`casn_marl.layouts`) is a shipped name (``open``, ``corridor``,
@@ -88,6 +89,7 @@ _STAGE_KEYS = (
     "min_frames",
     "max_frames",
     "replay",
+    "replay_from",
 )
 _TYPE_NAMES = ("normal", "load_carrying", "in_activity")
 _OPS = {
@@ -186,6 +188,10 @@ class Stage:
         max_frames: frames after which the stage ends anyway (None: never).
         replay: share of resets that draw their count from an earlier stage.
         layout: a layout name or file (:mod:`casn_marl.layouts`), or None (the env's).
+        replay_from: the indices of the earlier stages a replay draws from, uniformly;
+            None for all of them. A last stage that replays only the hardest earlier
+            stages keeps each of them in the mix at a known share, where a replay over
+            every stage gives each a thin slice.
     """
 
     name: str
@@ -199,6 +205,7 @@ class Stage:
     max_frames: int | None = None
     replay: float = 0.0
     layout: str | None = None
+    replay_from: tuple[int, ...] | None = None
 
     @property
     def config_overrides(self) -> dict[str, Any]:
@@ -243,6 +250,14 @@ class DensityCurriculum:
                         f"{name}: stage {i} ({s.name!r}): n_humans: "
                         f"{max(s.counts)} exceeds max_humans={max_humans}"
                     )
+        for i, s in enumerate(stages):
+            if s.replay_from is not None and (
+                not s.replay_from or not all(0 <= j < i for j in s.replay_from)
+            ):
+                raise ValueError(
+                    f"{name}: stage {i} ({s.name!r}): replay_from: expected earlier stages "
+                    f"(indices 0..{i - 1}), got {list(s.replay_from)}"
+                )
         self.stages = stages
         self.name = name
         self._tables: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
@@ -281,25 +296,21 @@ class DensityCurriculum:
         defaults = data.get("defaults", {})
         if not isinstance(defaults, Mapping):
             raise ValueError(f"{source}: defaults: expected a table")
+        own = ("name", "n_humans", "replay_from")  # each stage's own
         for key in defaults:
-            if key not in _STAGE_KEYS or key in ("name", "n_humans"):
+            if key not in _STAGE_KEYS or key in own:
                 raise ValueError(
                     f"{source}: defaults.{key}: unknown key; expected one of "
-                    f"{[k for k in _STAGE_KEYS if k not in ('name', 'n_humans')]}"
+                    f"{[k for k in _STAGE_KEYS if k not in own]}"
                 )
         raw = data.get("stage", [])
         if not isinstance(raw, list) or not raw:
             raise ValueError(f"{source}: stage: expected at least one [[stage]]")
-        stages = [
-            _parse_stage(
-                dict(defaults, **s) if isinstance(s, Mapping) else s,
-                i,
-                len(raw),
-                max_humans,
-                source,
-            )
-            for i, s in enumerate(raw)
-        ]
+        stages: list[Stage] = []
+        for i, s in enumerate(raw):
+            s = dict(defaults, **s) if isinstance(s, Mapping) else s
+            earlier = [stage.name for stage in stages]
+            stages.append(_parse_stage(s, i, len(raw), max_humans, source, earlier))
         return cls(stages, name=str(data.get("name", Path(source).stem)), max_humans=max_humans)
 
     @classmethod
@@ -342,8 +353,13 @@ class DensityCurriculum:
         k = self.stage
         counts_table, cdf = self._table(seeds.device)
         replay = (uniform(seeds, _S_REPLAY, dtype=torch.float64) < self.current.replay) & (k > 0)
-        earlier = (uniform(seeds, _S_SOURCE, dtype=torch.float64) * max(k, 1)).long()
-        source = torch.where(replay, earlier.clamp_max(max(k - 1, 0)), torch.full_like(seeds, k))
+        choices = self.current.replay_from
+        n_choices = max(k, 1) if choices is None else len(choices)
+        earlier = (uniform(seeds, _S_SOURCE, dtype=torch.float64) * n_choices).long()
+        earlier = earlier.clamp_max(max(n_choices - 1, 0))
+        if choices is not None:
+            earlier = torch.tensor(choices, device=seeds.device)[earlier]
+        source = torch.where(replay, earlier, torch.full_like(seeds, k))
         u = uniform(seeds, _S_COUNT, dtype=torch.float64)
         pick = (u[:, None] >= cdf[source]).sum(1).clamp_max(cdf.shape[1] - 1)
         return counts_table[source, pick], source, replay
@@ -517,7 +533,9 @@ class DensityCurriculum:
 
 
 # -- parsing ----------------------------------------------------------------------------------
-def _parse_stage(raw, index: int, total: int, max_humans: int | None, source: str) -> Stage:
+def _parse_stage(
+    raw, index: int, total: int, max_humans: int | None, source: str, earlier: Sequence[str]
+) -> Stage:
     if not isinstance(raw, Mapping):
         raise ValueError(f"{source}: stage {index}: expected a table")
     name = str(raw.get("name", f"stage {index}"))
@@ -591,6 +609,14 @@ def _parse_stage(raw, index: int, total: int, max_humans: int | None, source: st
     replay = raw.get("replay", 0.0)
     if not is_real(replay) or not 0 <= replay < 1:
         fail("replay", f"expected a share in [0, 1), got {replay!r}")
+    replay_from = raw.get("replay_from")
+    if replay_from is not None:
+        if not isinstance(replay_from, list) or not replay_from:
+            fail("replay_from", f"expected a list of earlier stage names, got {replay_from!r}")
+        for other in replay_from:
+            if other not in earlier:
+                fail("replay_from", f"{other!r} is not an earlier stage; those are {list(earlier)}")
+        replay_from = tuple(list(earlier).index(other) for other in replay_from)
     if index < total - 1 and not rules and max_frames is None:
         fail("promote", "the stage can never end: give a promote rule or max_frames")
     return Stage(
@@ -605,6 +631,7 @@ def _parse_stage(raw, index: int, total: int, max_humans: int | None, source: st
         None if max_frames is None else int(max_frames),
         float(replay),
         layout,
+        replay_from,
     )
 
 

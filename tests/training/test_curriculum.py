@@ -8,7 +8,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from casn_marl.curriculum import DensityCurriculum, EpisodeWindow
+from casn_marl.curriculum import DensityCurriculum, EpisodeWindow, Stage
 from casn_marl.metrics import summarize
 from casn_marl.shipped import DATA_DIR
 from casn_marl.torchrl import CASNEnv
@@ -114,6 +114,20 @@ STAGE = "[[stage]]\nn_humans = 5\nmax_frames = 10\n"
         ),
         ("[[stage]]\nn_humans = 5\nscenario = 'maze'\n", r"stage 0 .*scenario: unknown 'maze'"),
         ("[[stage]]\nn_humans = 5\nreplay = 1.5\n", r"stage 0 .*replay"),
+        (
+            "[[stage]]\nname = 'a'\nn_humans = 5\nmax_frames = 1\n"
+            "[[stage]]\nname = 'b'\nn_humans = 6\nreplay_from = ['a', 'c']\n",
+            r"stage 1 \('b'\): replay_from: 'c' is not an earlier stage; those are \['a'\]",
+        ),
+        (
+            "[[stage]]\nname = 'a'\nn_humans = 5\nreplay_from = ['a']\n",
+            r"stage 0 \('a'\): replay_from: 'a' is not an earlier stage",
+        ),
+        (
+            "[[stage]]\nn_humans = 5\nmax_frames = 1\n[[stage]]\nn_humans = 6\nreplay_from = []\n",
+            r"stage 1 .*replay_from: expected a list of earlier stage names",
+        ),
+        ("[defaults]\nreplay_from = ['a']\n" + STAGE, r"defaults\.replay_from: unknown key"),
         ("[[stage]]\nn_humans = 5\n" + STAGE, r"stage 0 .*promote: the stage can never end"),
         ("[defaults]\nn_humans = 5\n" + STAGE, r"defaults\.n_humans: unknown key"),
         ("[[stage]]\nname = 'a'\n", r"stage 0 \('a'\): n_humans: missing"),
@@ -178,6 +192,26 @@ def test_replay_draws_from_earlier_stages():
     assert replay.double().mean() == pytest.approx(0.25, abs=0.03)
     assert set(source[replay].tolist()) == {0, 1} and (source[~replay] == 2).all()
     assert torch.equal(counts, source + 5)
+
+
+def test_replay_from_names_the_stages_a_replay_draws_from():
+    stages = [{"name": f"{n} workers", "n_humans": n} for n in (5, 6, 7, 8)]
+    stages[3].update(replay=0.6, replay_from=["6 workers", "7 workers"])
+    cur = DensityCurriculum.from_dict({"defaults": {"max_frames": 1}, "stage": stages})
+    assert cur.stages[3].replay_from == (1, 2)
+    cur.set_stage(3)
+    seeds = torch.arange(6000)
+    counts, source, replay = cur.draw(seeds)
+    assert replay.double().mean() == pytest.approx(0.6, abs=0.03)
+    # Only the named stages, each half of the replays; the others never.
+    assert set(source[replay].tolist()) == {1, 2}
+    assert (source[replay] == 1).double().mean() == pytest.approx(0.5, abs=0.03)
+    assert (source[~replay] == 3).all() and torch.equal(counts, source + 5)
+    assert torch.equal(source, cur.draw(seeds)[1])  # a pure function of seed and stage
+    with pytest.raises(ValueError, match=r"stage 1 \('b'\): replay_from: expected earlier"):
+        DensityCurriculum(
+            [Stage("a", (5,), (1.0,), max_frames=1), Stage("b", (6,), (1.0,), replay_from=(1,))]
+        )
 
 
 def test_stage_type_mix_and_scenario_reach_the_env():
