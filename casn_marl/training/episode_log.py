@@ -13,7 +13,7 @@ import torch
 
 from ..checkpoint import CheckpointError
 from ..curriculum import EpisodeWindow
-from ..metrics import EPISODE_KEYS
+from ..metrics import COLLISION_KEYS, EPISODE_KEYS
 from .base import TrainConfig
 from .rundir import RunDir
 
@@ -28,7 +28,8 @@ class EpisodeLog:
 
     Every finished episode (``("next", "done")``) becomes one row: its index, wall time,
     curriculum stage, worker count, episode seed and the per-episode entries of
-    ``("next", "robot", "episode")``. :meth:`summary` is
+    ``("next", "robot", "episode")``, the collision split (worker, equipment, obstacle)
+    last. :meth:`summary` is
     :func:`~casn_marl.metrics.summarize` over the last ``window`` episodes (an
     :class:`~casn_marl.curriculum.EpisodeWindow`, as a curriculum stage judges). On
     resume the file is cut back to the checkpoint's episode count, so rows written after
@@ -61,7 +62,11 @@ class EpisodeLog:
         "violation_sep_small",
         "violation_sep_medium",
         "violation_sep_large",
+        *COLLISION_KEYS,
     )
+    #: The columns of the files written before the collision split: a resumed run keeps
+    #: its file's columns, so its rows stay aligned with its header.
+    COLUMNS_BEFORE_SPLIT = COLUMNS[: -len(COLLISION_KEYS)]
 
     def __init__(
         self,
@@ -76,10 +81,11 @@ class EpisodeLog:
         self.frames = 0
         self.elapsed = 0.0
         self._window = EpisodeWindow(window)
+        self.columns = self.COLUMNS
         if state is not None:
             self.episodes, self.frames, self.elapsed = _checked_counts(state)
             self._window.load_state_dict(state["recent"])
-            self._truncate(self.episodes)
+            self.columns = self._truncate(self.episodes)
         else:
             with open(self.file, "w", newline="") as fh:
                 csv.writer(fh).writerow(self.COLUMNS)
@@ -90,8 +96,9 @@ class EpisodeLog:
 
             self._bar = tqdm(total=total, initial=self.episodes, unit="ep")
 
-    def _truncate(self, rows: int) -> None:
-        """Keep the header and the first ``rows`` complete rows of ``episodes.csv``.
+    def _truncate(self, rows: int) -> tuple[str, ...]:
+        """Keep the header and the first ``rows`` complete rows of ``episodes.csv``;
+        returns the header's columns (:attr:`COLUMNS`, or an older file's).
 
         The bytes are kept as written (CSV's CRLF line ends), so a resumed run's file is
         the uninterrupted run's. Only a regular file is read (a FIFO would block, a link
@@ -122,9 +129,16 @@ class EpisodeLog:
             raise CheckpointError(
                 f"{self.file}: {max(len(kept) - 1, 0)} rows, the checkpoint needs {rows}"
             )
+        header = tuple(kept[0].decode("utf-8", "replace").strip().split(","))
+        if header not in (self.COLUMNS, self.COLUMNS_BEFORE_SPLIT):
+            raise CheckpointError(
+                f"{self.file}: header {','.join(header)[:200]!r} is not an episode log's; "
+                "cannot resume this run"
+            )
         tmp = self.file.with_name(self.file.name + ".tmp")
         tmp.write_bytes(b"".join(kept))
         tmp.replace(self.file)
+        return header
 
     def add(self, batch) -> int:
         """Read a collected batch; returns how many episodes it finished."""
@@ -185,6 +199,7 @@ class EpisodeLog:
         self.elapsed = time.time() - self._t0
         vs = flat["violation_steps"].tolist()
         vsep = flat["violation_separation_sum"].tolist()
+        split = torch.cat([flat[k].reshape(-1, 1) for k in COLLISION_KEYS], 1).int().tolist()
         with open(self.file, "a", newline="") as fh:
             w = csv.writer(fh)
             for i in range(stage.shape[0]):
@@ -203,6 +218,7 @@ class EpisodeLog:
                         f"{float(flat['discounted_return'][i]):.5f}",
                         *vs[i],
                         *(f"{x:.5f}" for x in vsep[i]),
+                        *split[i][: len(self.columns) - len(self.COLUMNS_BEFORE_SPLIT)],
                     ]
                 )
 

@@ -142,3 +142,34 @@ def test_compare_names_a_malformed_episode_log(run, tmp_path, capsys, csv_text, 
     assert main(_compare_argv(run, tmp_path)) == 2
     err = capsys.readouterr().err
     assert str(run / "episodes.csv") in err and needle in err, err
+
+
+def test_the_episode_log_splits_collisions_and_a_resume_keeps_an_older_files_columns(tmp_path):
+    from casn_marl.metrics import COLLISION_KEYS
+    from casn_marl.training.episode_log import EpisodeLog
+
+    # An untrained robot in the corridor, long enough to hit workers.
+    run = tmp_path / "corridor"
+    changes = {"env.world.layout": "corridor", "env.world.time_limit": 12.0}
+    train(tiny_config("casn-trpo", frames=TINY_BATCH * 4, **changes), run, progress=False)
+    log = run / "episodes.csv"
+    lines = log.read_text().splitlines()
+    header = lines[0].split(",")
+    assert tuple(header) == EpisodeLog.COLUMNS and tuple(header[-3:]) == COLLISION_KEYS
+    rows = [dict(zip(header, line.split(","), strict=True)) for line in lines[1:]]
+    hits = {k: sum(int(r[k]) for r in rows) for k in COLLISION_KEYS}
+    assert hits["collision_worker"] > 0, hits
+    for r in rows:  # a collision is one of the kinds, and only a collision is one
+        assert int(r["collision"]) == max(int(r[k]) for k in COLLISION_KEYS)
+
+    # A run written before the split: its resumed rows keep its header's columns.
+    old = [",".join(line.split(",")[:-3]) for line in lines]
+    log.write_bytes(("\r\n".join(old) + "\r\n").encode())
+    train(None, run, resume=True, progress=False, frames=TINY_BATCH * 6, evaluate=False)
+    resumed = log.read_text().splitlines()
+    assert resumed[: len(old)] == old and len(resumed) > len(old)
+    assert all(len(line.split(",")) == len(header) - 3 for line in resumed)
+
+    log.write_bytes(b"episode,seed,score\r\n" + b"".join(b"%d,0,0\r\n" % i for i in range(999)))
+    with pytest.raises(CheckpointError, match="header 'episode,seed,score' is not an episode"):
+        train(None, run, resume=True, progress=False, frames=TINY_BATCH * 8, evaluate=False)
