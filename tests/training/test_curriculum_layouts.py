@@ -42,14 +42,21 @@ def test_sites_curriculum_goes_from_the_open_circle_to_the_site():
     cur = DensityCurriculum.from_file("curricula/sites.toml", max_humans=10)
     assert cur.layouts() == ("open", "corridor", "corridor", "room", "room", "site", "site")
     assert [s.counts for s in cur.stages] == [(5,), (5,), (10,), (5,), (10,), (5,), (10,)]
-    assert all(s.replay == 0.3 for s in cur.stages)
+    assert all(s.replay == 0.3 for s in cur.stages[:-1])
     assert all(s.config_overrides == {"layout": s.layout} for s in cur.stages)
     assert all(s.promote and s.max_frames for s in cur.stages[:-1])  # every stage ends
-    # The last stage replays the earlier ones, with their layouts.
-    cur.set_stage(6)
+    # An earlier stage replays every stage before it, with its layout.
+    cur.set_stage(5)
     _, source, replay = cur.draw(torch.arange(4000))
     assert replay.double().mean() == pytest.approx(0.3, abs=0.03)
-    assert set(source[replay].tolist()) == set(range(6))
+    assert set(source[replay].tolist()) == set(range(5))
+    # The last one plays corridor, room and site at 10 workers, a third each.
+    cur.set_stage(6)
+    counts, source, replay = cur.draw(torch.arange(6000))
+    assert (counts == 10).all() and set(source[replay].tolist()) == {2, 4}
+    layouts = [cur.layouts()[i] for i in source.tolist()]
+    for layout in ("corridor", "room", "site"):
+        assert layouts.count(layout) / 6000 == pytest.approx(1 / 3, abs=0.03)
 
 
 # -- validation ---------------------------------------------------------------------------------
