@@ -2,10 +2,13 @@
 
 Each policy plays ``--cases`` test cases per layout at ``--n-humans`` workers, in
 ``--blocks`` disjoint blocks of seeds (block ``k`` starts at ``1000 + k * 100_000``), and
-the table gives each figure's mean over the blocks with their lowest and highest value:
+the table gives each figure's mean over the blocks with their lowest and highest value.
+A policy given as ``A,B,C`` (the policies of several training seeds) is one row: each
+seed's mean over the blocks, then their mean with the lowest and highest seed:
 
     python benchmarks/sites_table.py --policies orca pretrained:casn-trpo pretrained:casn-site \
         --layouts corridor room site --cases 500 --blocks 3 --out runs/sites_table
+    python benchmarks/sites_table.py --policies runs/s2000,runs/s2001,runs/s2002 --blocks 1
 
 It writes ``sites_table.md`` and ``sites_table.json`` under ``--out`` and prints the table.
 """
@@ -65,15 +68,27 @@ def main(argv=None) -> None:
     for layout in args.layouts:
         for spec in args.policies:
             t0 = time.process_time()
-            blocks = [
-                evaluate_policy(
-                    spec, args.n_humans, args.cases, first_seed=1000 + k * 100_000, layout=layout
-                )[1]
-                for k in range(args.blocks)
-            ]
-            summary = seed_summary(blocks)
+            seeds = []  # per training seed: its blocks
+            for member in spec.split(","):
+                seeds.append(
+                    [
+                        evaluate_policy(
+                            member, args.n_humans, args.cases,
+                            first_seed=1000 + k * 100_000, layout=layout,
+                        )[1]
+                        for k in range(args.blocks)
+                    ]
+                )  # fmt: skip
+            if len(seeds) == 1:  # the spread over the blocks
+                summary = seed_summary(seeds[0])
+            else:  # the spread over the seeds, each the mean of its blocks
+                means = [seed_summary(b) for b in seeds]
+                own = ("seeds", "seed_range")  # the blocks' spread, not the seeds'
+                summary = seed_summary(
+                    [{k: v for k, v in m.items() if k not in own} for m in means]
+                )
             summary["cpu_s"] = time.process_time() - t0
-            results.setdefault(layout, {})[spec] = {"mean": summary, "blocks": blocks}
+            results.setdefault(layout, {})[spec] = {"mean": summary, "blocks": seeds}
             cells = " | ".join(_cell(summary, k, d) for k, _, d in COLUMNS)
             lines.append(f"| {layout} | `{spec}` | {cells} |")
             print(lines[-1], f"({summary['cpu_s']:.0f} s CPU)", flush=True)
