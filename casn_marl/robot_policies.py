@@ -216,6 +216,7 @@ def resolve_policy(spec: str) -> RobotPolicy:
         return RobotPolicy("ORCA", ORCARobot(0.0), robot_action="continuous")
     actor, meta = load_policy(policy_file(spec))
     actor.eval()
+    masked = _masked(meta)  # read once: the record is JSON
     if meta["learner"] in ("value", "sarl"):
         from .algorithms.sarl import TERMINAL_SCORES, CompiledValue, sarl_lookahead
 
@@ -237,8 +238,6 @@ def resolve_policy(spec: str) -> RobotPolicy:
     else:
         from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-        masked = _masked(meta)  # read once: the record is JSON
-
         def act(world):
             if masked and not world.config.robot_action_mask:
                 raise ValueError(
@@ -258,7 +257,7 @@ def resolve_policy(spec: str) -> RobotPolicy:
         frame,
         bool(meta.get("static_in_activity", False)),  # absent from earlier policy files
         {"discomfort_factor": _discomfort_factor(meta), **_run_world(meta)},
-        action_mask=_masked(meta),
+        action_mask=masked,
     )
 
 

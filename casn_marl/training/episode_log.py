@@ -199,7 +199,8 @@ class EpisodeLog:
         self.elapsed = time.time() - self._t0
         vs = flat["violation_steps"].tolist()
         vsep = flat["violation_separation_sum"].tolist()
-        split = torch.cat([flat[k].reshape(-1, 1) for k in COLLISION_KEYS], 1).int().tolist()
+        kinds = self.columns[len(self.COLUMNS_BEFORE_SPLIT) :]  # the header's split, if any
+        split = [[int(flat[k][i]) for k in kinds] for i in range(stage.shape[0])]
         with open(self.file, "a", newline="") as fh:
             w = csv.writer(fh)
             for i in range(stage.shape[0]):
@@ -218,7 +219,7 @@ class EpisodeLog:
                         f"{float(flat['discounted_return'][i]):.5f}",
                         *vs[i],
                         *(f"{x:.5f}" for x in vsep[i]),
-                        *split[i][: len(self.columns) - len(self.COLUMNS_BEFORE_SPLIT)],
+                        *split[i],
                     ]
                 )
 
