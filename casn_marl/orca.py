@@ -82,6 +82,7 @@ def orca_velocities(
     obstacles=None,
     time_horizon_obst: float = 5.0,
     solve: int | None = None,
+    kernel: str = "torch",
 ) -> Tensor | tuple[Tensor, OrcaInfo]:
     """New velocities of one RVO2 ``doStep`` (agent-agent ORCA, optionally with static
     polygon obstacles), batched.
@@ -126,6 +127,10 @@ def orca_velocities(
             others are seen as neighbours only, get no lines of their own and a zero
             velocity (and no obstacle neighbours in the info). The wanted rows keep
             their bits. None: every agent's.
+        kernel: what computes the obstacle lines: ``"torch"`` (the definition) or
+            ``"numba"`` (:mod:`casn_marl.orca_numba`, a loop per agent:
+            the same bits, several times faster; CPU and float32 only, needs numba).
+            No effect without obstacles.
 
     Returns:
         ``[B, N, 2]`` new velocities in the dtype of ``positions``; with ``return_info``,
@@ -147,11 +152,12 @@ def orca_velocities(
     max_neighbors = _check_max_neighbors(max_neighbors)
     if solve is not None and (isinstance(solve, bool) or not isinstance(solve, int) or solve < 0):
         raise ValueError(f"solve: expected a non-negative int or None, got {solve!r}")
+    check_kernel(kernel, positions.device, positions.dtype)
     if obstacles is not None:
         return _orca_obstacles(
             obstacles, positions, velocities, pref_velocities, radii, max_speeds, active,
             time_step, neighbor_dist, max_neighbors, time_horizon, time_horizon_obst,
-            return_info, compile, solve,
+            return_info, compile, solve, kernel,
         )  # fmt: skip
     return _orca(
         positions, velocities, pref_velocities, radii, max_speeds, active, time_step,
@@ -163,7 +169,7 @@ def orca_velocities(
 def _orca_obstacles(
     obstacles, positions, velocities, pref_velocities, radii, max_speeds, active,
     time_step, neighbor_dist, max_neighbors, time_horizon, time_horizon_obst, return_info,
-    compile, solve=None,
+    compile, solve=None, kernel="torch",
 ):  # fmt: skip
     """:func:`orca_velocities` with obstacles (eager only)."""
     if compile:
@@ -173,6 +179,7 @@ def _orca_obstacles(
     out, _, needed_lp3, num_neighbors, num_lines = orca_with_obstacles(
         obstacles, positions, velocities, pref_velocities, radii, max_speeds, active,
         time_step, neighbor_dist, max_neighbors, time_horizon, time_horizon_obst, solve,
+        kernel,
     )  # fmt: skip
     if return_info:
         return out, OrcaInfo(num_neighbors, num_lines, needed_lp3)
@@ -1080,6 +1087,28 @@ def check_obstacles(obstacles, positions: Tensor):
     return obstacles.expand(b)
 
 
+KERNELS = ("torch", "numba")
+"""What may compute the obstacle lines (``kernel=`` of :func:`orca_velocities`)."""
+
+
+def check_kernel(kernel, device, dtype=torch.float32) -> str:
+    """``kernel`` if it can run on ``device`` in ``dtype``, else a ValueError naming it."""
+    if kernel not in KERNELS:
+        raise ValueError(f"kernel: expected one of {KERNELS}, got {kernel!r}")
+    if kernel == "numba":
+        from .orca_numba import available
+
+        if not available():
+            raise ValueError('kernel: "numba" needs numba installed (pip install numba)')
+        if torch.device(device).type != "cpu":
+            raise ValueError(f'kernel: "numba" runs on the CPU, got device {device}')
+        if dtype != torch.float32:
+            # torch's float64 sqrt is not correctly rounded (its float32 one is, via
+            # _sqrt), so a compiled loop could not give the torch bits.
+            raise ValueError(f'kernel: "numba" computes in float32, got {dtype}')
+    return kernel
+
+
 def _pad_agents(obstacle_out, b: int, s: int, n: int) -> tuple:
     """:func:`~casn_marl.orca_obstacles.obstacle_lines`' ``(lines [K, 4, B * s], pushed
     [K, B * s], neighbours [B, s])`` of the first ``s`` agents as those of all ``n``: the
@@ -1099,7 +1128,7 @@ def orca_with_obstacles(
     obstacles,
     positions, velocities, pref_velocities, radii, max_speeds, active,
     time_step: float, neighbor_dist: float, max_neighbors: int, time_horizon: float,
-    time_horizon_obst: float, solve: int | None = None,
+    time_horizon_obst: float, solve: int | None = None, kernel: str = "torch",
 ):  # fmt: skip
     """:func:`casn_marl.orca.orca_velocities` with obstacles, on validated inputs.
 
@@ -1113,7 +1142,10 @@ def orca_with_obstacles(
         ``(velocities [B, N, 2], num_obstacle_neighbors [B, N], needed_lp3 [B, N],
         num_agent_neighbors [B, N], num_agent_lines [B, N])``.
     """
-    from .orca_obstacles import obstacle_lines
+    if kernel == "numba":
+        from .orca_numba import obstacle_lines
+    else:
+        from .orca_obstacles import obstacle_lines
 
     dtype = positions.dtype
     b, n, _ = positions.shape
@@ -1140,9 +1172,14 @@ def orca_with_obstacles(
     valid = torch.cat((o_valid, a_valid))
     radius = max_speeds.reshape(m)
     pref = pref_velocities.reshape(m, 2).t().contiguous()
-    res, line_fail = _lp2_closest(lines, valid, radius, pref, wanted.reshape(m))
+    if kernel == "numba":  # both programs, row by row
+        from .orca_numba import solve
+
+        res, line_fail = solve(lines, valid, radius, pref, wanted.reshape(m), o_lines.shape[0])
+    else:
+        res, line_fail = _lp2_closest(lines, valid, radius, pref, wanted.reshape(m))
     needed = line_fail < lines.shape[0]
-    rows = torch.nonzero(needed).squeeze(1)
+    rows = torch.nonzero(needed).squeeze(1) if kernel == "torch" else needed[:0]
     if rows.numel():
         res3 = _lp3(
             _take_rows(lines, rows), valid.index_select(1, rows),

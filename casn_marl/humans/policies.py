@@ -95,6 +95,9 @@ class ORCAPolicy(HumanPolicy):
             obstacles), else those of the config's ``layout`` (none for ``open``); empty:
             none. Without obstacles the solver is the one without.
         time_horizon_obst: RVO2's ``timeHorizonObst`` (s) for the obstacles.
+        kernel: what computes the obstacle lines, ``"torch"`` (the definition) or
+            ``"numba"`` (the same bits, several times faster on the CPU; see
+            :func:`casn_marl.orca.orca_velocities`).
     """
 
     name = "orca"
@@ -107,7 +110,13 @@ class ORCAPolicy(HumanPolicy):
         compile: bool = False,
         obstacles=None,
         time_horizon_obst: float = TIME_HORIZON_OBST,
+        kernel: str = "torch",
     ):
+        from ..orca import KERNELS
+
+        if kernel not in KERNELS:
+            raise ValueError(f"kernel: expected one of {KERNELS}, got {kernel!r}")
+        self.kernel = kernel
         self.safety_space = _safety_space(config, safety_space)
         self.compile = bool(compile)
         self.obstacles = None if obstacles is None else shared_polygons(obstacles)
@@ -152,6 +161,7 @@ class ORCAPolicy(HumanPolicy):
             obstacles=obstacles,
             time_horizon_obst=self.time_horizon_obst,
             solve=state.position.shape[1],  # the workers; the rest are only seen
+            kernel=self.kernel,
         )
         # Contiguous, as RVO2's answer is: the world's velocity cap takes a 2-norm, whose
         # last bits torch computes otherwise for a strided operand (the rows of the seen

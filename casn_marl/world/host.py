@@ -17,6 +17,10 @@ site steps on the host too: its obstacles (:mod:`casn_marl.world.obstacles`) and
 (:mod:`casn_marl.world.equipment`) are rules of the same kind, and so are the workers'
 plans (:mod:`casn_marl.world.plans`). The workers' live policy (an obstacle ORCA, say)
 runs on torch, on tensors that share the host arrays' memory.
+
+Where such a world builds the workers' ORCA itself (``human_policy="orca"``, the default)
+on the CPU in float32, its obstacle lines and linear programs run on the numba kernel
+(:mod:`casn_marl.orca_numba`, the same bits as torch's), at any batch size.
 """
 
 from __future__ import annotations
@@ -66,8 +70,18 @@ class HostCrowdWorld(CrowdWorld):
     same values as numpy arrays.
     """
 
-    def __init__(self, *args, **kwargs):
-        super().__init__(*args, **kwargs)
+    def __init__(self, *args, human_policy="orca", **kwargs):
+        super().__init__(*args, human_policy=human_policy, **kwargs)
+        if (
+            isinstance(human_policy, str)
+            and human_policy == "orca"
+            and self.device.type == "cpu"
+            and self.dtype == torch.float32
+        ):
+            from ..orca_numba import available
+
+            if available():  # the same bits, faster: see casn_marl.orca_numba
+                self.human_policy.kernel = "numba"
         self._views: dict = {}  # name -> (tensor, its numpy view); see _host
         self._host_state: tuple | None = None  # see state
         self._host_tables = TensorMemo()  # the workers' observation tables, see worker_observation
