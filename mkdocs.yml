@@ -126,6 +126,7 @@ nav:
       - casn_marl.orca: api/orca.md
       - casn_marl.orca_obstacles: api/orca_obstacles.md
       - casn_marl.orca_obstacle_lines: api/orca_obstacle_lines.md
+      - casn_marl.orca_numba: api/orca_numba.md
       - casn_marl.layouts: api/layouts.md
       - casn_marl.layout_sampling: api/layout_sampling.md
       - casn_marl.layout_equipment: api/layout_equipment.md

@@ -8,7 +8,9 @@ solved, in interleaved rounds and on this process's CPU clock (one torch thread)
 * ``open``: the open world's states, without obstacles;
 * ``layout, reference``: the layout's states by the obstacle ORCA as first written
   (``tests/orca_obstacles_reference.py``, the same bits);
-* ``layout``: by :func:`casn_marl.orca.orca_velocities` with the layout's obstacles.
+* ``layout``: by :func:`casn_marl.orca.orca_velocities` with the layout's obstacles;
+* ``layout, numba``: the same with ``kernel="numba"`` (:mod:`casn_marl.orca_numba`, the
+  same bits, checked), where numba is installed.
 
 The ratios to ``open`` are what to read. Usage::
 
@@ -30,7 +32,11 @@ sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 import orca_obstacles_reference as reference  # noqa: E402
 
-from casn_marl import CrowdConfig, CrowdWorld  # noqa: E402
+from casn_marl import (  # noqa: E402
+    CrowdConfig,
+    CrowdWorld,
+    orca_numba,  # noqa: E402
+)
 from casn_marl import orca as orca_module  # noqa: E402
 
 
@@ -65,6 +71,11 @@ def by_reference(args, kwargs):
     return reference.orca_with_obstacles(obst, *args, *(kwargs[k] for k in scalars))[0]
 
 
+def by_kernel(args, kwargs):
+    """The same call on the numba kernel."""
+    return orca_module.orca_velocities(*args, **{**kwargs, "kernel": "numba"})
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 32, 1024, 4096])
@@ -82,10 +93,12 @@ def main(argv=None) -> int:
         f"{args.n_humans} ORCA workers, `{args.layout}` against `open`, {args.steps} recorded "
         f"steps, {args.rounds} rounds, process CPU time, torch {torch.__version__}, 1 thread\n"
     )
+    numba = orca_numba.available()
     print(
-        "| B | open (ms) | layout, reference (ms) | layout (ms) | reference / open | layout / open |"
+        "| B | open (ms) | layout, reference (ms) | layout (ms) | layout, numba (ms) "
+        "| reference / open | layout / open | numba / open |"
     )
-    print("|---:|---:|---:|---:|---:|---:|")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
     for b in args.batch_sizes:
         site = record(args.layout, b, args.n_humans, args.warmup_steps, args.steps)
         free = record("open", b, args.n_humans, args.warmup_steps, args.steps)
@@ -95,9 +108,13 @@ def main(argv=None) -> int:
         }
         if not args.no_reference:
             kernels["reference"] = (site, by_reference)
+        if numba:
+            kernels["numba"] = (site, by_kernel)
         for a, k in site:  # the same bits, or the table would mean nothing
             if not args.no_reference:
                 assert torch.equal(orca_module.orca_velocities(*a, **k), by_reference(a, k))
+            if numba:
+                assert torch.equal(orca_module.orca_velocities(*a, **k), by_kernel(a, k))
         spent = dict.fromkeys(kernels, 0.0)
         for _ in range(args.rounds):
             for name, (calls, solve) in kernels.items():
@@ -106,11 +123,12 @@ def main(argv=None) -> int:
                     solve(a, k)
                 spent[name] += time.process_time() - t0
         ms = {k: 1e3 * v / (args.rounds * len(kernels[k][0])) for k, v in spent.items()}
-        ref = f"{ms['reference']:.2f}" if "reference" in ms else ""
-        ref_ratio = f"{ms['reference'] / ms['open']:.1f}x" if "reference" in ms else ""
+        cell = {k: f"{v:.2f}" for k, v in ms.items()}
+        ratio = {k: f"{v / ms['open']:.1f}x" for k, v in ms.items()}
         print(
-            f"| {b} | {ms['open']:.2f} | {ref} | {ms['layout']:.2f} | {ref_ratio} | "
-            f"{ms['layout'] / ms['open']:.1f}x |"
+            f"| {b} | {cell['open']} | {cell.get('reference', '')} | {cell['layout']} | "
+            f"{cell.get('numba', '')} | {ratio.get('reference', '')} | {ratio['layout']} | "
+            f"{ratio.get('numba', '')} |"
         )
         if args.profile == b:
             import cProfile

@@ -176,6 +176,14 @@ def _orca_obstacles(
         raise ValueError("compile: the compiled ORCA has no obstacles; use compile=False")
     obstacles = check_obstacles(obstacles, positions)
     time_horizon_obst = _check_positive("time_horizon_obst", time_horizon_obst)
+    if kernel == "numba" and not return_info:  # the velocities only
+        from .orca_numba import orca_with_obstacles as rows
+
+        return rows(
+            obstacles, positions, velocities, pref_velocities, radii, max_speeds, active,
+            time_step, neighbor_dist, max_neighbors, time_horizon, time_horizon_obst, solve,
+            info=False,
+        )[0]  # fmt: skip
     out, _, needed_lp3, num_neighbors, num_lines = orca_with_obstacles(
         obstacles, positions, velocities, pref_velocities, radii, max_speeds, active,
         time_step, neighbor_dist, max_neighbors, time_horizon, time_horizon_obst, solve,
@@ -1142,10 +1150,14 @@ def orca_with_obstacles(
         ``(velocities [B, N, 2], num_obstacle_neighbors [B, N], needed_lp3 [B, N],
         num_agent_neighbors [B, N], num_agent_lines [B, N])``.
     """
-    if kernel == "numba":
-        from .orca_numba import obstacle_lines
-    else:
-        from .orca_obstacles import obstacle_lines
+    if kernel == "numba":  # the same, row by row (casn_marl.orca_numba)
+        from .orca_numba import orca_with_obstacles as rows
+
+        return rows(
+            obstacles, positions, velocities, pref_velocities, radii, max_speeds, active,
+            time_step, neighbor_dist, max_neighbors, time_horizon, time_horizon_obst, solve,
+        )  # fmt: skip
+    from .orca_obstacles import obstacle_lines
 
     dtype = positions.dtype
     b, n, _ = positions.shape
@@ -1172,14 +1184,9 @@ def orca_with_obstacles(
     valid = torch.cat((o_valid, a_valid))
     radius = max_speeds.reshape(m)
     pref = pref_velocities.reshape(m, 2).t().contiguous()
-    if kernel == "numba":  # both programs, row by row
-        from .orca_numba import solve
-
-        res, line_fail = solve(lines, valid, radius, pref, wanted.reshape(m), o_lines.shape[0])
-    else:
-        res, line_fail = _lp2_closest(lines, valid, radius, pref, wanted.reshape(m))
+    res, line_fail = _lp2_closest(lines, valid, radius, pref, wanted.reshape(m))
     needed = line_fail < lines.shape[0]
-    rows = torch.nonzero(needed).squeeze(1) if kernel == "torch" else needed[:0]
+    rows = torch.nonzero(needed).squeeze(1)
     if rows.numel():
         res3 = _lp3(
             _take_rows(lines, rows), valid.index_select(1, rows),

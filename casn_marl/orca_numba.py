@@ -1,14 +1,15 @@
 """The obstacle ORCA as compiled loops per agent (numba): an opt-in accelerator.
 
-:func:`obstacle_lines` returns what :func:`casn_marl.orca_obstacle_lines.obstacle_lines`
-returns, and :func:`solve` what :func:`casn_marl.orca._lp2_closest` and
-:func:`casn_marl.orca._lp3` return, bit for bit (``tests/world/test_orca_numba.py`` pins
-them): the same elementwise operations on the same inputs, in float32, without fast-math
-(no contraction into fused multiply-adds). The torch functions define the rules; these
-only run them per agent instead of per tensor. At ``B = 4096`` with 10 workers the
-torch version issues a few hundred tensor calls over ``[B, N, V]`` per step, and most of
-their work is for edges that end up out of range, behind the agent or already covered;
-an agent's own loop skips those.
+:func:`orca_with_obstacles` returns what :func:`casn_marl.orca.orca_with_obstacles` returns
+(its obstacle lines, agent lines, ``linearProgram2`` and ``linearProgram3``), and
+:func:`obstacle_lines` what :func:`casn_marl.orca_obstacle_lines.obstacle_lines` returns,
+bit for bit (``tests/world/test_orca_numba.py`` pins them): the same elementwise
+operations on the same inputs, in float32, without fast-math (no contraction into fused
+multiply-adds), with torch's ``lerp`` where the torch code blends. The torch functions
+define the rules; these only run them per agent instead of per tensor. At ``B = 4096``
+with 10 workers the torch version issues a few hundred tensor calls over ``[B, N, V]`` per
+step, and most of their work is for edges that end up out of range, behind the agent or
+already covered; an agent's own loop skips those.
 
 Why numba and not ``torch.compile``: RVO2's neighbour loop is sequential (each edge is
 tested against the lines pushed before it) with a data-dependent length, which inductor
@@ -24,10 +25,10 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .orca import RVO_EPSILON
+from .orca import RVO_EPSILON, _in_dtype
 from .orca_obstacle_lines import _edge_table, _shared
 
-__all__ = ["available", "obstacle_lines", "solve"]
+__all__ = ["available", "obstacle_lines", "orca_with_obstacles"]
 
 try:
     import numba
@@ -37,140 +38,108 @@ except ImportError:  # pragma: no cover - the optional dependency
 
 def _array(t: Tensor, *shape: int) -> np.ndarray:
     """``t`` as a C-contiguous numpy array (of ``shape`` if given): one array layout, so
-    that numba compiles each kernel once per dtype."""
+    that numba compiles each kernel once."""
     if shape:
         t = t.reshape(shape)
     return np.ascontiguousarray(t.detach().numpy())
 
 
 def available() -> bool:
-    """Whether numba is installed (the kernel can run)."""
+    """Whether numba is installed (the kernels can run)."""
     return numba is not None
 
 
-def _kernel(
-    table, valid, path_node, path_side, per_env, n, pos, vel, radius, max_speed, active, const
-):  # fmt: skip
-    """Per agent row: neighbours, then RVO2's loop over them (see the module docstring).
+# --------------------------------------------------------------------------------------
+# one agent's obstacle lines (casn_marl.orca_obstacle_lines)
+# --------------------------------------------------------------------------------------
 
-    ``const`` = ``(time_horizon_obst, 1 / time_horizon_obst, -RVO_EPSILON, 1, inf)`` in the
-    working dtype. Returns ``(lines [P, 4, M], counts [M], num_neighbors [M])``, ``P`` the
-    most lines of a row.
+
+def _obstacle_row(table, valid, path_node, path_side, env, x, y, vx, vy, r, speed, c, s, out):
+    """RVO2's ``computeObstacleNeighbors`` and the obstacle loop of ``computeNewVelocity``
+    for one agent of env ``env`` (row ``env`` of the per-env tables, 0 for a shared set):
+    its pushed lines into ``out [V, 4]`` in order. ``c`` = ``(time_horizon_obst,
+    1 / time_horizon_obst, -RVO_EPSILON, 1, inf)``; ``s`` = scratch ``(agent_left, near
+    [V] float, key, order [V] int64, place [D] int64)``. Returns ``(neighbours, pushed)``.
     """
-    m = pos.shape[0]
+    th, inv_th, neg_eps, one, inf = c[0], c[1], c[2], c[3], c[4]
+    zero, half = one - one, one / (one + one)
+    agent_left, near, key, order, place = s
     v_count = valid.shape[1]
-    depth = path_node.shape[2]
-    th, inv_th, neg_eps, one, inf = const[0], const[1], const[2], const[3], const[4]
-    zero = one - one
-    half = one / (one + one)
-    lines = np.empty((m, v_count, 4), dtype=pos.dtype)  # row-major scratch
-    counts = np.zeros(m, dtype=np.int64)
-    num_neighbors = np.zeros(m, dtype=np.int64)
-    agent_left = np.empty(v_count, dtype=pos.dtype)
-    near = np.empty(v_count, dtype=pos.dtype)  # the distances of order's edges
-    key = np.empty(v_count, dtype=np.int64)
-    order = np.empty(v_count, dtype=np.int64)
-    place = np.empty(depth, dtype=np.int64)
-    for d in range(depth):
-        place[d] = 3 ** (depth - 1 - d)
-    for row in range(m):
-        if not active[row]:
+    base = env * v_count
+    rng = th * speed + r
+    range_sq = rng * rng
+    # computeObstacleNeighbors: every edge's side, line and segment distance.
+    k = 0
+    for e in range(v_count):
+        i = base + e
+        p1x, p1y, p2x, p2y = table[i, 0], table[i, 1], table[i, 2], table[i, 3]
+        ovx, ovy = p2x - p1x, p2y - p1y
+        dx1, dy1 = x - p1x, y - p1y
+        left = dy1 * ovx - dx1 * ovy
+        agent_left[e] = left
+        if not (valid[env, e] and left < 0.0):  # an edge seen from behind
             continue
-        env = row // n if per_env > 1 else 0
-        base = env * v_count
-        x, y = pos[row, 0], pos[row, 1]
-        vx, vy = vel[row, 0], vel[row, 1]
-        r = radius[row]
-        rng = th * max_speed[row] + r
-        range_sq = rng * rng
-        # computeObstacleNeighbors: every edge's side, line and segment distance.
-        k = 0
-        for e in range(v_count):
-            i = base + e
-            p1x, p1y, p2x, p2y = table[i, 0], table[i, 1], table[i, 2], table[i, 3]
-            ovx, ovy = p2x - p1x, p2y - p1y
-            dx1, dy1 = x - p1x, y - p1y
-            left = dy1 * ovx - dx1 * ovy
-            agent_left[e] = left
-            if not (valid[env, e] and left < 0.0):  # an edge seen from behind
-                continue
-            ov_sq = ovx * ovx + ovy * ovy
-            if not left * left / ov_sq < range_sq:
-                continue
-            s = (dx1 * ovx + dy1 * ovy) / ov_sq
-            if s < 0.0:
-                ex, ey = dx1, dy1
-            elif s > 1.0:
-                ex, ey = x - p2x, y - p2y
-            else:
-                ex, ey = x - (p1x + s * ovx), y - (p1y + s * ovy)
-            dist_sq = ex * ex + ey * ey
-            if dist_sq < range_sq:
-                near[k] = dist_sq
-                order[k] = e
-                k += 1
-        num_neighbors[row] = k
-        if k == 0:
+        ov_sq = ovx * ovx + ovy * ovy
+        if not left * left / ov_sq < range_sq:
             continue
-        # By distance, ties (rare: the two edges of a corner) by the kd-tree's visiting
-        # order: an insertion sort on (distance, key), the keys made only for ties.
-        for j in range(k):
-            key[j] = -1
-        for j in range(1, k):
-            e, d_e, key_e = order[j], near[j], -1
-            i = j - 1
-            while i >= 0:
-                if near[i] < d_e:
+        t = (dx1 * ovx + dy1 * ovy) / ov_sq
+        if t < 0.0:
+            ex, ey = dx1, dy1
+        elif t > 1.0:
+            ex, ey = x - p2x, y - p2y
+        else:
+            ex, ey = x - (p1x + t * ovx), y - (p1y + t * ovy)
+        dist_sq = ex * ex + ey * ey
+        if dist_sq < range_sq:
+            near[k] = dist_sq
+            order[k] = e
+            k += 1
+    if k == 0:
+        return 0, 0
+    # By distance, ties (rare: the two edges of a corner) by the kd-tree's visiting
+    # order: an insertion sort on (distance, key), the keys made only for ties.
+    for j in range(k):
+        key[j] = -1
+    for j in range(1, k):
+        e, d_e, key_e = order[j], near[j], -1
+        i = j - 1
+        while i >= 0:
+            if near[i] < d_e:
+                break
+            if near[i] == d_e:
+                if key[i] < 0:
+                    key[i] = _tree_key(path_node, path_side, env, order[i], agent_left, place)
+                if key_e < 0:
+                    key_e = _tree_key(path_node, path_side, env, e, agent_left, place)
+                if key[i] < key_e:
                     break
-                if near[i] == d_e:
-                    if key[i] < 0:
-                        key[i] = _tree_key(path_node, path_side, env, order[i], agent_left, place)
-                    if key_e < 0:
-                        key_e = _tree_key(path_node, path_side, env, e, agent_left, place)
-                    if key[i] < key_e:
-                        break
-                order[i + 1], near[i + 1], key[i + 1] = order[i], near[i], key[i]
-                i -= 1
-            order[i + 1], near[i + 1], key[i + 1] = e, d_e, key_e
-        # computeNewVelocity's obstacle loop: skip edges the pushed lines already cover.
-        r_th = inv_th * r
-        pushed = 0
-        for j in range(k):
-            i = base + order[j]
-            e1x, e1y = inv_th * (table[i, 0] - x), inv_th * (table[i, 1] - y)
-            e2x, e2y = inv_th * (table[i, 2] - x), inv_th * (table[i, 3] - y)
-            covered = False
-            for q in range(pushed):
-                ldx, ldy, lqx, lqy = (
-                    lines[row, q, 0],
-                    lines[row, q, 1],
-                    lines[row, q, 2],
-                    lines[row, q, 3],
-                )
-                if (((e1x - lqx) * ldy - (e1y - lqy) * ldx) - r_th >= neg_eps) and (
-                    ((e2x - lqx) * ldy - (e2y - lqy) * ldx) - r_th >= neg_eps
-                ):
-                    covered = True
-                    break
-            if covered:
-                continue
-            ok, dx, dy, qx, qy = _edge_line(
-                table, i, x, y, vx, vy, r, r_th, inv_th, one, zero, half, inf
-            )
-            if ok:
-                lines[row, pushed, 0] = dx
-                lines[row, pushed, 1] = dy
-                lines[row, pushed, 2] = qx
-                lines[row, pushed, 3] = qy
-                pushed += 1
-        counts[row] = pushed
-    p = counts.max() if m else 0
-    out = np.zeros((p, 4, m), dtype=pos.dtype)  # slot-major, as the torch version's
-    for row in range(m):
-        for q in range(counts[row]):
-            for c in range(4):
-                out[q, c, row] = lines[row, q, c]
-    return out, counts, num_neighbors
+            order[i + 1], near[i + 1], key[i + 1] = order[i], near[i], key[i]
+            i -= 1
+        order[i + 1], near[i + 1], key[i + 1] = e, d_e, key_e
+    # computeNewVelocity's obstacle loop: skip edges the pushed lines already cover.
+    r_th = inv_th * r
+    pushed = 0
+    for j in range(k):
+        i = base + order[j]
+        e1x, e1y = inv_th * (table[i, 0] - x), inv_th * (table[i, 1] - y)
+        e2x, e2y = inv_th * (table[i, 2] - x), inv_th * (table[i, 3] - y)
+        covered = False
+        for q in range(pushed):
+            ldx, ldy, lqx, lqy = out[q, 0], out[q, 1], out[q, 2], out[q, 3]
+            if (((e1x - lqx) * ldy - (e1y - lqy) * ldx) - r_th >= neg_eps) and (
+                ((e2x - lqx) * ldy - (e2y - lqy) * ldx) - r_th >= neg_eps
+            ):
+                covered = True
+                break
+        if covered:
+            continue
+        ok, dx, dy, qx, qy = _edge_line(
+            table, i, x, y, vx, vy, r, r_th, inv_th, one, zero, half, inf
+        )
+        if ok:
+            out[pushed, 0], out[pushed, 1], out[pushed, 2], out[pushed, 3] = dx, dy, qx, qy
+            pushed += 1
+    return k, pushed
 
 
 def _tree_key(path_node, path_side, env, e, agent_left, place):
@@ -192,11 +161,14 @@ def _tree_key(path_node, path_side, env, e, agent_left, place):
 
 
 def _normalized(x, y, one):
+    """RVO2's ``normalize``: ``v * (1 / abs(v))``."""
     inv = one / np.sqrt(x * x + y * y)
     return x * inv, y * inv
 
 
 def _leg(rx, ry, dist_sq, r, leg, one, left):
+    """A leg direction from a vertex at ``(rx, ry)``, as
+    :func:`casn_marl.orca_obstacle_lines._leg`: left (``left``) or right rotation."""
     inv = one / dist_sq
     if left:
         return (rx * leg - ry * r) * inv, (rx * r + ry * leg) * inv
@@ -310,10 +282,110 @@ def _edge_line(table, i, x, y, vx, vy, r, r_inv, inv_th, one, zero, half, inf):
     return push and not skip, dir_x, dir_y, bx + r_inv * (-dir_y), by + r_inv * dir_x
 
 
-def _lp1(lines, valid, row, k, radius_sq, opt_x, opt_y, direction, eps):
-    """``linearProgram1`` on slot ``k`` of ``lines [K, 4, M]`` column ``row`` against the
-    valid slots before it, as :func:`casn_marl.orca._lp1`: ``(ok, x, y)``."""
-    dkx, dky, pkx, pky = lines[k, 0, row], lines[k, 1, row], lines[k, 2, row], lines[k, 3, row]
+# --------------------------------------------------------------------------------------
+# one agent's agent lines (casn_marl.orca._neighbors and _orca_line)
+# --------------------------------------------------------------------------------------
+
+
+def _lerp(start, end, weight, one):
+    """torch's vectorised CPU ``lerp`` (``coeff * (end - start) + base``; a fused
+    multiply-add there, exact here too for the 0/1 weights the torch code blends with)."""
+    if weight < 0.5:
+        return weight * (end - start) + start
+    return (weight - one) * (end - start) + end
+
+
+def _agent_line(rx, ry, dist_sq, rvx, rvy, vx, vy, r_comb, inv_th, inv_ts, one, zero, half):
+    """:func:`casn_marl.orca._orca_line` for one neighbour: ``(defined, dx, dy, qx, qy)``."""
+    r_comb_sq = r_comb * r_comb
+    collision = one if dist_sq <= r_comb_sq else zero
+    inv = inv_ts if collision > zero else inv_th
+    wx = rvx - inv * rx
+    wy = rvy - inv * ry
+    w_len_sq = wx * wx + wy * wy
+    dot = wx * rx + wy * ry
+    circle = one if (-dot > 0.0 and dot * dot > r_comb_sq * w_len_sq) else zero
+    circle = max(collision, circle)
+    root = np.sqrt(_lerp(dist_sq - r_comb_sq, w_len_sq, circle, one))
+    inv_w = one / (one if root == 0.0 else root)
+    ux = wx * inv_w
+    uy = wy * inv_w
+    s = r_comb * inv - root
+    c_ux = s * ux
+    c_uy = s * uy
+    inv_d = one / (one if dist_sq == 0.0 else dist_sq)
+    leg_s = root if rx * wy - ry * wx > 0.0 else -root
+    l_dx = (rx * leg_s - ry * r_comb) * inv_d
+    l_dy = (rx * r_comb + ry * leg_s) * inv_d
+    rv_dot = rvx * l_dx + rvy * l_dy
+    l_ux = rv_dot * l_dx - rvx
+    l_uy = rv_dot * l_dy - rvy
+    defined = collision == zero or w_len_sq > 0.0
+    dx = _lerp(l_dx, uy, circle, one)
+    dy = _lerp(l_dy, -ux, circle, one)
+    qx = vx + half * _lerp(l_ux, c_ux, circle, one)
+    qy = vy + half * _lerp(l_uy, c_uy, circle, one)
+    return defined, dx, dy, qx, qy
+
+
+def _agent_row(pos, vel, radius, active, first, n, row, k_max, c, nbr, nbr_d, out, valid, start):
+    """RVO2's ``computeAgentNeighbors`` (the ``k_max`` nearest active others closer than
+    ``sqrt(range_sq)``, ties by index) and their ORCA lines for agent ``row`` of the env
+    whose agents are rows ``first .. first + n``: into ``out [start:, 4]`` and ``valid``.
+    ``c`` = ``(range_sq, 1 / time_horizon, 1 / time_step, 1, 0.5)``; ``nbr``, ``nbr_d``
+    scratch. Returns ``(neighbours, lines)``."""
+    range_sq, inv_th, inv_ts, one, half = c[0], c[1], c[2], c[3], c[4]
+    zero = one - one
+    x, y = pos[row, 0], pos[row, 1]
+    k = 0
+    for j in range(first, first + n if k_max > 0 else first):
+        if j == row or not active[j]:
+            continue
+        dx, dy = pos[j, 0] - x, pos[j, 1] - y
+        dsq = dx * dx + dy * dy
+        if not dsq < range_sq:
+            continue
+        # Insertion into the k_max nearest; an equal distance goes after (lower index first).
+        if k < k_max:
+            i = k - 1
+            k += 1
+        elif dsq < nbr_d[k_max - 1]:
+            i = k_max - 2
+        else:
+            continue
+        while i >= 0 and nbr_d[i] > dsq:
+            nbr[i + 1], nbr_d[i + 1] = nbr[i], nbr_d[i]
+            i -= 1
+        nbr[i + 1], nbr_d[i + 1] = j, dsq
+    vx, vy, r = vel[row, 0], vel[row, 1], radius[row]
+    lines = 0
+    for q in range(k):
+        j = nbr[q]
+        rx, ry = pos[j, 0] - x, pos[j, 1] - y
+        ok, dx, dy, qx, qy = _agent_line(
+            rx, ry, rx * rx + ry * ry, vx - vel[j, 0], vy - vel[j, 1], vx, vy,
+            r + radius[j], inv_th, inv_ts, one, zero, half,
+        )  # fmt: skip
+        out[start + q, 0], out[start + q, 1], out[start + q, 2], out[start + q, 3] = dx, dy, qx, qy
+        valid[start + q] = ok
+        lines += ok
+    return k, lines
+
+
+# --------------------------------------------------------------------------------------
+# one agent's linear programs (casn_marl.orca._lp2_closest and _lp3)
+# --------------------------------------------------------------------------------------
+
+
+def _violation(lines, k, x, y):
+    """RVO2's ``det(line.direction, line.point - result)`` of line ``k``: > 0 violated."""
+    return lines[k, 0] * (lines[k, 3] - y) - lines[k, 1] * (lines[k, 2] - x)
+
+
+def _lp1(lines, valid, k, radius_sq, opt_x, opt_y, direction, eps):
+    """``linearProgram1`` on line ``k`` of ``lines [K, 4]`` against the valid lines before
+    it, as :func:`casn_marl.orca._lp1`: ``(ok, x, y)``."""
+    dkx, dky, pkx, pky = lines[k, 0], lines[k, 1], lines[k, 2], lines[k, 3]
     dot = pkx * dkx + pky * dky
     disc = (dot * dot + radius_sq) - (pkx * pkx + pky * pky)
     if not disc >= 0.0:
@@ -322,9 +394,9 @@ def _lp1(lines, valid, row, k, radius_sq, opt_x, opt_y, direction, eps):
     t_left = -dot - sq
     t_right = -dot + sq
     for j in range(k):
-        if not valid[j, row]:
+        if not valid[j]:
             continue
-        djx, djy, pjx, pjy = lines[j, 0, row], lines[j, 1, row], lines[j, 2, row], lines[j, 3, row]
+        djx, djy, pjx, pjy = lines[j, 0], lines[j, 1], lines[j, 2], lines[j, 3]
         denom = dkx * djy - dky * djx
         numer = djx * (pky - pjy) - djy * (pkx - pjx)
         if abs(denom) <= eps:
@@ -346,106 +418,192 @@ def _lp1(lines, valid, row, k, radius_sq, opt_x, opt_y, direction, eps):
     return True, pkx + t * dkx, pky + t * dky
 
 
-def _violation(lines, k, row, x, y):
-    """RVO2's ``det(line.direction, line.point - result)`` of slot ``k``: > 0 violated."""
-    return lines[k, 0, row] * (lines[k, 3, row] - y) - lines[k, 1, row] * (lines[k, 2, row] - x)
+def _solve_row(lines, valid, count, k_obst, r, px, py, c, proj, keep):
+    """``linearProgram2`` (closest point) over ``lines [:count]`` and, where it fails,
+    ``linearProgram3`` with the first ``k_obst`` lines hard, for one agent of max speed
+    ``r`` and preferred velocity ``(px, py)``. ``c`` = ``(RVO_EPSILON, 1, 0.5)``;
+    ``proj``, ``keep`` scratch. Returns ``(x, y, lp3_needed)``."""
+    eps, one, half = c[0], c[1], c[2]
+    radius_sq = r * r
+    pref_sq = px * px + py * py
+    if pref_sq > radius_sq:
+        inv = one / np.sqrt(pref_sq)
+        x, y = (px * inv) * r, (py * inv) * r
+    else:
+        x, y = px, py
+    begin = count
+    for k in range(count):
+        if valid[k] and _violation(lines, k, x, y) > 0.0:
+            ok, nx, ny = _lp1(lines, valid, k, radius_sq, px, py, False, eps)
+            if not ok:
+                begin = k
+                break
+            x, y = nx, ny
+    if begin == count:
+        return x, y, False
+    distance = x - x
+    for i in range(begin, count):
+        if not (valid[i] and _violation(lines, i, x, y) > distance):
+            continue
+        dix, diy, pix, piy = lines[i, 0], lines[i, 1], lines[i, 2], lines[i, 3]
+        for j in range(count):  # projLines: the obstacle lines as they are, then ...
+            keep[j] = False
+            if j < k_obst:
+                if valid[j]:
+                    proj[j, 0], proj[j, 1] = lines[j, 0], lines[j, 1]
+                    proj[j, 2], proj[j, 3] = lines[j, 2], lines[j, 3]
+                    keep[j] = True
+                continue
+            if j >= i or not valid[j]:
+                continue
+            # ... the agent lines j < i projected onto line i.
+            djx, djy, pjx, pjy = lines[j, 0], lines[j, 1], lines[j, 2], lines[j, 3]
+            determinant = dix * djy - diy * djx
+            parallel = abs(determinant) <= eps
+            if parallel and (dix * djx + diy * djy) > 0.0:
+                continue  # the same direction: adds nothing
+            ex, ey = djx - dix, djy - diy
+            e_len_sq = ex * ex + ey * ey
+            if not e_len_sq > 0.0:
+                continue
+            inv_e = one / np.sqrt(e_len_sq)
+            proj[j, 0], proj[j, 1] = ex * inv_e, ey * inv_e
+            if parallel:
+                proj[j, 2], proj[j, 3] = half * (pix + pjx), half * (piy + pjy)
+            else:
+                s = (djx * (piy - pjy) - djy * (pix - pjx)) / determinant
+                proj[j, 2], proj[j, 3] = pix + s * dix, piy + s * diy
+            keep[j] = True
+        # linearProgram2 in direction mode along line i's left normal.
+        ox, oy = -diy, dix
+        cx, cy = ox * r, oy * r
+        ok = True
+        for k in range(count):
+            if keep[k] and _violation(proj, k, cx, cy) > 0.0:
+                ok, nx, ny = _lp1(proj, keep, k, radius_sq, ox, oy, True, eps)
+                if not ok:
+                    break
+                cx, cy = nx, ny
+        if ok:  # else the previous result (RVO2: "should in principle not happen")
+            x, y = cx, cy
+        distance = _violation(lines, i, x, y)
+    return x, y, True
 
 
-def _solve(lines, valid, radius, pref, alive, k_obst, const):
-    """``linearProgram2`` (closest point) for every row and ``linearProgram3`` where it
-    fails, as :func:`casn_marl.orca._lp2_closest` and :func:`casn_marl.orca._lp3`.
+# --------------------------------------------------------------------------------------
+# the kernels
+# --------------------------------------------------------------------------------------
 
-    ``lines [K, 4, M]`` (obstacle slots first), ``valid [K, M]``, ``radius [M]``, ``pref
-    [2, M]``, ``alive [M]``; ``const`` = ``(RVO_EPSILON, 1, 0.5)``. Returns ``(res
-    [2, M], line_fail [M])`` (``K`` where the 2-D program succeeded).
-    """
-    k_slots, _, m = lines.shape
-    eps, one, half = const[0], const[1], const[2]
-    res = np.empty((2, m), dtype=lines.dtype)
-    line_fail = np.full(m, k_slots, dtype=np.int64)
-    proj = np.empty((k_slots, 4, 1), dtype=lines.dtype)
-    keep = np.empty((k_slots, 1), dtype=np.bool_)
+
+def _obstacle_kernel(
+    table, valid, path_node, path_side, per_env, n, pos, vel, radius, speed, active, c
+):
+    """:func:`obstacle_lines` on arrays: ``(lines [P, 4, M], counts [M], neighbours [M])``."""
+    m, v_count = pos.shape[0], valid.shape[1]
+    scratch = _scratch(v_count, path_node.shape[2], pos.dtype)
+    lines = np.empty((m, v_count, 4), dtype=pos.dtype)
+    counts = np.zeros(m, dtype=np.int64)
+    num = np.zeros(m, dtype=np.int64)
     for row in range(m):
-        r = radius[row]
-        radius_sq = r * r
-        px, py = pref[0, row], pref[1, row]
-        pref_sq = px * px + py * py
-        if pref_sq > radius_sq:
-            inv = one / np.sqrt(pref_sq)
-            x, y = (px * inv) * r, (py * inv) * r
-        else:
-            x, y = px, py
-        if alive[row]:
-            for k in range(k_slots):
-                if valid[k, row] and _violation(lines, k, row, x, y) > 0.0:
-                    ok, nx, ny = _lp1(lines, valid, row, k, radius_sq, px, py, False, eps)
-                    if not ok:
-                        line_fail[row] = k
-                        break
-                    x, y = nx, ny
-        begin = line_fail[row]
-        if begin < k_slots:  # linearProgram3 from the line the 2-D program failed on
-            distance = x - x
-            for i in range(begin, k_slots):
-                if not (valid[i, row] and _violation(lines, i, row, x, y) > distance):
-                    continue
-                dix, diy = lines[i, 0, row], lines[i, 1, row]
-                pix, piy = lines[i, 2, row], lines[i, 3, row]
-                for j in range(k_slots):  # projLines: obstacle lines as they are, then ...
-                    keep[j, 0] = False
-                    if j < k_obst:
-                        if valid[j, row]:
-                            for c in range(4):
-                                proj[j, c, 0] = lines[j, c, row]
-                            keep[j, 0] = True
-                        continue
-                    if j >= i or not valid[j, row]:
-                        continue
-                    # ... the agent lines j < i projected onto line i.
-                    djx, djy = lines[j, 0, row], lines[j, 1, row]
-                    pjx, pjy = lines[j, 2, row], lines[j, 3, row]
-                    determinant = dix * djy - diy * djx
-                    parallel = abs(determinant) <= eps
-                    if parallel and (dix * djx + diy * djy) > 0.0:
-                        continue  # same direction: adds nothing
-                    ex, ey = djx - dix, djy - diy
-                    e_len_sq = ex * ex + ey * ey
-                    if not e_len_sq > 0.0:
-                        continue
-                    inv_e = one / np.sqrt(e_len_sq)
-                    proj[j, 0, 0], proj[j, 1, 0] = ex * inv_e, ey * inv_e
-                    if parallel:
-                        proj[j, 2, 0], proj[j, 3, 0] = half * (pix + pjx), half * (piy + pjy)
-                    else:
-                        s = (djx * (piy - pjy) - djy * (pix - pjx)) / determinant
-                        proj[j, 2, 0], proj[j, 3, 0] = pix + s * dix, piy + s * diy
-                    keep[j, 0] = True
-                # linearProgram2 in direction mode along line i's left normal.
-                ox, oy = -diy, dix
-                cx, cy = ox * r, oy * r
-                ok = True
-                for k in range(k_slots if k_obst else k_slots - 1):
-                    if keep[k, 0] and _violation(proj, k, 0, cx, cy) > 0.0:
-                        ok, nx, ny = _lp1(proj, keep, 0, k, radius_sq, ox, oy, True, eps)
-                        if not ok:
-                            break
-                        cx, cy = nx, ny
-                if ok:  # else the previous result (RVO2: "should in principle not happen")
-                    x, y = cx, cy
-                distance = _violation(lines, i, row, x, y)
-        res[0, row], res[1, row] = x, y
-    return res, line_fail
+        if active[row]:
+            env = row // n if per_env > 1 else 0
+            num[row], counts[row] = _obstacle_row(
+                table, valid, path_node, path_side, env, pos[row, 0], pos[row, 1],
+                vel[row, 0], vel[row, 1], radius[row], speed[row], c, scratch, lines[row],
+            )  # fmt: skip
+    p = counts.max() if m else 0
+    out = np.zeros((p, 4, m), dtype=pos.dtype)  # slot-major, as the torch version's
+    for row in range(m):
+        for q in range(counts[row]):
+            for j in range(4):
+                out[q, j, row] = lines[row, q, j]
+    return out, counts, num
+
+
+def _scratch(v_count, depth, dtype):
+    place = np.empty(depth, dtype=np.int64)
+    for d in range(depth):
+        place[d] = 3 ** (depth - 1 - d)
+    f, i = np.empty(v_count, dtype=dtype), np.empty(v_count, dtype=np.int64)
+    return f, np.empty(v_count, dtype=dtype), i, np.empty(v_count, dtype=np.int64), place
+
+
+def _orca_kernel(
+    table, valid, path_node, path_side, per_env, n, solve, k_max, info,
+    pos, vel, pref, radius, speed, active, c_obst, c_agent, c_lp,
+):  # fmt: skip
+    """:func:`orca_with_obstacles` on arrays, row by row: ``(velocity [M, 2], obstacle
+    neighbours, lp3 needed, agent neighbours, agent lines [M])``; without ``info`` the
+    seen-only rows are skipped (their counts stay 0)."""
+    m, v_count = pos.shape[0], valid.shape[1]
+    scratch = _scratch(v_count, path_node.shape[2], pos.dtype)
+    size = v_count + max(k_max, 1)
+    lines = np.empty((size, 4), dtype=pos.dtype)
+    ok = np.zeros(size, dtype=np.bool_)
+    proj = np.empty((size, 4), dtype=pos.dtype)
+    keep = np.empty(size, dtype=np.bool_)
+    nbr = np.empty(max(k_max, 1), dtype=np.int64)
+    nbr_d = np.empty(max(k_max, 1), dtype=pos.dtype)
+    out = np.zeros((m, 2), dtype=pos.dtype)
+    num_obst = np.zeros(m, dtype=np.int64)
+    needed = np.zeros(m, dtype=np.bool_)
+    num_agents = np.zeros(m, dtype=np.int64)
+    num_lines = np.zeros(m, dtype=np.int64)
+    for row in range(m):
+        if not active[row]:
+            continue
+        env, i = row // n, row % n
+        wanted = i < solve
+        if not (wanted or info):
+            continue
+        pushed = 0
+        if wanted:
+            num_obst[row], pushed = _obstacle_row(
+                table, valid, path_node, path_side, env if per_env > 1 else 0,
+                pos[row, 0], pos[row, 1], vel[row, 0], vel[row, 1], radius[row], speed[row],
+                c_obst, scratch, lines,
+            )  # fmt: skip
+            for q in range(pushed):
+                ok[q] = True
+        num_agents[row], num_lines[row] = _agent_row(
+            pos, vel, radius, active, env * n, n, row, k_max, c_agent, nbr, nbr_d, lines, ok,
+            pushed,
+        )  # fmt: skip
+        if wanted:
+            out[row, 0], out[row, 1], needed[row] = _solve_row(
+                lines, ok, pushed + num_agents[row], pushed, speed[row],
+                pref[row, 0], pref[row, 1], c_lp, proj, keep,
+            )  # fmt: skip
+    return out, num_obst, needed, num_agents, num_lines
 
 
 if numba is not None:
-    _tree_key = numba.njit(cache=True, error_model="numpy")(_tree_key)
-    _normalized = numba.njit(cache=True, error_model="numpy")(_normalized)
-    _leg = numba.njit(cache=True, error_model="numpy")(_leg)
-    _edge_line = numba.njit(cache=True, error_model="numpy")(_edge_line)
-    _kernel = numba.njit(cache=True, error_model="numpy")(_kernel)
-    _lp1 = numba.njit(cache=True, error_model="numpy")(_lp1)
-    _violation = numba.njit(cache=True, error_model="numpy")(_violation)
-    _solve = numba.njit(cache=True, error_model="numpy")(_solve)
+    _jit = numba.njit(cache=True, error_model="numpy")
+    _tree_key, _normalized, _leg, _edge_line = map(_jit, (_tree_key, _normalized, _leg, _edge_line))
+    _obstacle_row, _lerp, _agent_line, _agent_row = map(
+        _jit, (_obstacle_row, _lerp, _agent_line, _agent_row)
+    )
+    _violation, _lp1, _solve_row, _scratch = map(_jit, (_violation, _lp1, _solve_row, _scratch))
+    _obstacle_kernel, _orca_kernel = map(_jit, (_obstacle_kernel, _orca_kernel))
+
+
+def _obstacle_arrays(obst) -> tuple:
+    """The kernels' view of an ObstacleSet: ``(table, valid, path_node, path_side,
+    per_env)``, a shared set's tables once."""
+    shared = _shared(obst)
+    table = _edge_table(obst)[0]
+    arrays = map(_array, (table, shared.valid, shared.path_node, shared.path_side))
+    return (*arrays, shared.batch_size)
+
+
+def _check(positions: Tensor) -> None:
+    if numba is None:
+        raise RuntimeError("the obstacle ORCA kernel needs numba: pip install numba")
+    if positions.device.type != "cpu" or positions.dtype != torch.float32:
+        raise ValueError(
+            f"positions: the numba kernel runs in float32 on the CPU, got "
+            f"{positions.dtype} on {positions.device}"
+        )
 
 
 def obstacle_lines(
@@ -459,11 +617,8 @@ def obstacle_lines(
     time_horizon_obst: float,
 ):
     """:func:`casn_marl.orca_obstacle_lines.obstacle_lines` (same arguments, same
-    returns, same bits), one compiled loop per agent. CPU tensors only."""
-    if numba is None:
-        raise RuntimeError("the obstacle ORCA kernel needs numba: pip install numba")
-    if positions.device.type != "cpu":
-        raise ValueError(f"positions: the numba kernel runs on the CPU, got {positions.device}")
+    returns, same bits), one compiled loop per agent."""
+    _check(positions)
     b, n, _ = positions.shape
     m = b * n
     dtype = positions.dtype
@@ -472,47 +627,53 @@ def obstacle_lines(
         none = torch.zeros((0, m), dtype=torch.bool)
         return positions.new_zeros((0, 4, m)), none, active.new_zeros((b, n), dtype=torch.long)
     th = torch.tensor(time_horizon_obst, dtype=dtype)
-    inv_th = 1.0 / th  # RVO2: 1.0F / timeHorizonObst_
-    const = torch.stack(
-        (th, inv_th, torch.tensor(-RVO_EPSILON, dtype=dtype), th / th, torch.tensor(torch.inf))
-    ).to(dtype)
-    shared = _shared(obst)
-    table = _edge_table(obst)[0]
-    per_env = shared.batch_size
-    lines, counts, num_neighbors = _kernel(
-        *map(_array, (table, shared.valid, shared.path_node, shared.path_side)),
-        per_env,
-        n,
-        _array(positions, m, 2),
-        _array(velocities, m, 2),
-        _array(radii, m),
-        _array(max_speeds, m),
-        _array(active, m),
-        _array(const),
+    c = torch.stack((th, 1.0 / th, torch.tensor(-RVO_EPSILON), th / th, torch.tensor(torch.inf)))
+    lines, counts, num = _obstacle_kernel(
+        *_obstacle_arrays(obst), n,
+        _array(positions, m, 2), _array(velocities, m, 2), _array(radii, m),
+        _array(max_speeds, m), _array(active, m), _array(c.to(dtype)),
+    )  # fmt: skip
+    pushed = torch.arange(lines.shape[0])[:, None] < torch.from_numpy(counts)[None]
+    return torch.from_numpy(lines), pushed, torch.from_numpy(num).reshape(b, n)
+
+
+def orca_with_obstacles(
+    obstacles, positions, velocities, pref_velocities, radii, max_speeds, active,
+    time_step: float, neighbor_dist: float, max_neighbors: int, time_horizon: float,
+    time_horizon_obst: float, solve: int | None = None, info: bool = True,
+):  # fmt: skip
+    """:func:`casn_marl.orca.orca_with_obstacles` (same arguments on validated inputs, same
+    returns, same bits), one compiled loop per agent. ``info=False``: only the velocities
+    are wanted (the seen-only agents' neighbour counts are then left 0)."""
+    _check(positions)
+    b, n, _ = positions.shape
+    m = b * n
+    dtype = positions.dtype
+    if m == 0:  # no agent: no line
+        none = [torch.zeros((b, n), dtype=torch.long) for _ in range(3)]
+        needed = torch.zeros((b, n), dtype=torch.bool)
+        return positions.new_zeros((b, n, 2)), none[0], needed, none[1], none[2]
+    k = min(max_neighbors, n - 1) if n > 0 else 0
+    one = torch.tensor(1.0, dtype=dtype)
+    th = torch.tensor(time_horizon_obst, dtype=dtype)
+    c_obst = torch.stack((th, one / th, torch.tensor(-RVO_EPSILON), one, torch.tensor(torch.inf)))
+    nd = torch.tensor(neighbor_dist, dtype=dtype)
+    c_agent = torch.stack(
+        (nd * nd, one / _in_dtype(time_horizon, dtype), one / _in_dtype(time_step, dtype),
+         one, torch.tensor(0.5)),
+    )  # fmt: skip
+    c_lp = torch.tensor([RVO_EPSILON, 1.0, 0.5], dtype=dtype)
+    out, num_obst, needed, num_agents, num_lines = _orca_kernel(
+        *_obstacle_arrays(obstacles.expand(b)), n, n if solve is None else min(solve, n), k, info,
+        _array(positions, m, 2), _array(velocities, m, 2), _array(pref_velocities, m, 2),
+        _array(radii, m), _array(max_speeds, m), _array(active, m),
+        *(_array(c.to(dtype)) for c in (c_obst, c_agent, c_lp)),
+    )  # fmt: skip
+    shape = (b, n)
+    return (
+        torch.from_numpy(out).reshape(b, n, 2),
+        torch.from_numpy(num_obst).reshape(shape),
+        torch.from_numpy(needed).reshape(shape),
+        torch.from_numpy(num_agents).reshape(shape),
+        torch.from_numpy(num_lines).reshape(shape),
     )
-    slots = torch.arange(lines.shape[0])[:, None]
-    pushed = slots < torch.from_numpy(counts)[None]
-    return torch.from_numpy(lines), pushed, torch.from_numpy(num_neighbors).reshape(b, n)
-
-
-def solve(lines: Tensor, valid: Tensor, radius: Tensor, pref: Tensor, alive: Tensor, k_obst: int):
-    """:func:`casn_marl.orca._lp2_closest`, then :func:`casn_marl.orca._lp3` on the rows
-    it failed (the same bits), one compiled loop per row.
-
-    Args:
-        lines: ``[K, 4, M]`` ORCA lines, the first ``k_obst`` slots obstacle lines.
-        valid: ``[K, M]`` bool.
-        radius: ``[M]`` max speeds.
-        pref: ``[2, M]`` preferred velocities.
-        alive: ``[M]`` bool, rows to solve (the others keep the initial result).
-
-    Returns:
-        ``(result [2, M], line_fail [M])``: ``line_fail`` is the line the 2-D program failed
-        on (``K`` where it succeeded).
-    """
-    dtype = lines.dtype
-    const = torch.tensor([RVO_EPSILON, 1.0, 0.5], dtype=dtype)
-    res, line_fail = _solve(
-        *map(_array, (lines, valid, radius, pref, alive)), int(k_obst), _array(const)
-    )
-    return torch.from_numpy(res), torch.from_numpy(line_fail)

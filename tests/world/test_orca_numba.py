@@ -86,6 +86,13 @@ def test_seen_only_agents_and_corner_ties():
         slow, fast = both_kernels(obst, agents, solve=solve)
         for a, c in zip(slow, fast, strict=True):
             same_bits(a, c)
+        # Without the info, the kernel skips the seen-only rows: the same velocities.
+        velocities = [
+            orca.orca_velocities(*agents, time_step=0.25, obstacles=obst, solve=solve, kernel=k)
+            for k in ("torch", "numba")
+        ]
+        same_bits(*velocities)
+        same_bits(velocities[0], slow[0])
     assert (fast[1] >= 2).any()
 
 
