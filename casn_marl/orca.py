@@ -127,10 +127,11 @@ def orca_velocities(
             others are seen as neighbours only, get no lines of their own and a zero
             velocity (and no obstacle neighbours in the info). The wanted rows keep
             their bits. None: every agent's.
-        kernel: what computes the obstacle lines: ``"torch"`` (the definition) or
-            ``"numba"`` (:mod:`casn_marl.orca_numba`, a loop per agent:
-            the same bits, several times faster; CPU and float32 only, needs numba).
-            No effect without obstacles.
+        kernel: what solves the ORCA with obstacles (their lines, the agent lines and
+            both programs): ``"torch"`` (the definition) or ``"numba"``
+            (:mod:`casn_marl.orca_numba`, compiled loops per agent: the same bits,
+            several times faster; CPU and float32 only, needs numba). No effect
+            without obstacles.
 
     Returns:
         ``[B, N, 2]`` new velocities in the dtype of ``positions``; with ``return_info``,
@@ -1096,7 +1097,7 @@ def check_obstacles(obstacles, positions: Tensor):
 
 
 KERNELS = ("torch", "numba")
-"""What may compute the obstacle lines (``kernel=`` of :func:`orca_velocities`)."""
+"""What may solve the ORCA with obstacles (``kernel=`` of :func:`orca_velocities`)."""
 
 
 def check_kernel(kernel, device, dtype=torch.float32) -> str:

@@ -95,9 +95,10 @@ class ORCAPolicy(HumanPolicy):
             obstacles), else those of the config's ``layout`` (none for ``open``); empty:
             none. Without obstacles the solver is the one without.
         time_horizon_obst: RVO2's ``timeHorizonObst`` (s) for the obstacles.
-        kernel: what computes the obstacle lines, ``"torch"`` (the definition) or
-            ``"numba"`` (the same bits, several times faster on the CPU; see
-            :func:`casn_marl.orca.orca_velocities`).
+        kernel: what solves the ORCA with obstacles, ``"torch"`` (the definition) or
+            ``"numba"`` (compiled loops per agent: the same bits, several times faster;
+            CPU and float32; see :func:`casn_marl.orca.orca_velocities`). The views'
+            world picks ``"numba"`` for the policy it builds from the name ``"orca"``.
     """
 
     name = "orca"
