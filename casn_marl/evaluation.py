@@ -12,7 +12,7 @@ from .layouts import layout_beside
 from .metrics import COLLISION_KEYS, EPISODE_KEYS, EQUIPMENT_EPISODE_KEYS, summarize
 from .scenarios import crowd_sizes, given_crowds
 from .seeds import TEST_SEED_OFFSET, TRAIN_SEED_OFFSET, VALIDATION_SEED_OFFSET, case_seeds
-from .world import CrowdWorld, StepResult
+from .world import CrowdWorld, HostCrowdWorld, StepResult
 
 __all__ = [
     "TEST_SEED_OFFSET",
@@ -113,7 +113,9 @@ def evaluate(
     for first in range(0, episodes, batch_size):
         b = min(batch_size, episodes - first)
         if world is None or world.batch_size != b:
-            world = CrowdWorld(cfg, b, device=device, human_policy=human_policy)
+            # The views' world: the same episodes, its accelerators (the workers' obstacle
+            # ORCA compiled, a lone env on numpy) pinned to CrowdWorld's bits by the tests.
+            world = HostCrowdWorld(cfg, b, device=device, human_policy=human_policy)
         seeds = case_seeds(first_seed, first, b, device)
         if crowds is None:
             world.reset(seeds)

@@ -192,3 +192,18 @@ def test_whole_episodes_are_the_same_on_either_kernel(layout):
         for key in tds[0].keys(True, True):
             assert torch.equal(tds[0][key], tds[1][key]), (step, key)
     assert (envs[0].world.seed != first_seeds).float().mean() > 0.25  # many new episodes
+
+
+def test_evaluation_plays_the_same_episodes_on_the_kernel():
+    """``evaluate`` builds the views' world (the kernel); a given ORCAPolicy keeps torch."""
+    from casn_marl import CrowdConfig
+    from casn_marl.evaluation import EvalResult, evaluate_policy
+
+    runs: list[EvalResult] = []
+    for workers in ("orca", ORCAPolicy(CrowdConfig(layout="corridor"))):
+        evaluate_policy("orca", 10, 24, layout="corridor", human_policy=workers, result=runs)
+    fast, slow = runs
+    assert fast.summary == slow.summary
+    for key, value in slow.episodes.items():
+        assert torch.equal(fast.episodes[key], value), key
+    assert float(fast.summary["success_rate"]) < 1.0  # the ORCA robot meets the crowd
