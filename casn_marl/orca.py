@@ -177,18 +177,10 @@ def _orca_obstacles(
         raise ValueError("compile: the compiled ORCA has no obstacles; use compile=False")
     obstacles = check_obstacles(obstacles, positions)
     time_horizon_obst = _check_positive("time_horizon_obst", time_horizon_obst)
-    if kernel == "numba" and not return_info:  # the velocities only
-        from .orca_numba import orca_with_obstacles as rows
-
-        return rows(
-            obstacles, positions, velocities, pref_velocities, radii, max_speeds, active,
-            time_step, neighbor_dist, max_neighbors, time_horizon, time_horizon_obst, solve,
-            info=False,
-        )[0]  # fmt: skip
     out, _, needed_lp3, num_neighbors, num_lines = orca_with_obstacles(
         obstacles, positions, velocities, pref_velocities, radii, max_speeds, active,
         time_step, neighbor_dist, max_neighbors, time_horizon, time_horizon_obst, solve,
-        kernel,
+        kernel, info=return_info,
     )  # fmt: skip
     if return_info:
         return out, OrcaInfo(num_neighbors, num_lines, needed_lp3)
@@ -1138,6 +1130,7 @@ def orca_with_obstacles(
     positions, velocities, pref_velocities, radii, max_speeds, active,
     time_step: float, neighbor_dist: float, max_neighbors: int, time_horizon: float,
     time_horizon_obst: float, solve: int | None = None, kernel: str = "torch",
+    info: bool = True,
 ):  # fmt: skip
     """:func:`casn_marl.orca.orca_velocities` with obstacles, on validated inputs.
 
@@ -1145,18 +1138,20 @@ def orca_with_obstacles(
     ``linearProgram2`` over all of them and, where it fails, ``linearProgram3`` with the
     obstacle lines hard. Past the first ``solve`` agents (None: none) rows are seen only:
     no obstacle lines, no program, velocity 0 (each row's answer is its own: the others
-    keep their bits).
+    keep their bits). ``kernel="numba"`` solves row by row (:mod:`casn_marl.orca_numba`);
+    there ``info=False`` skips the seen-only rows, whose neighbour counts then stay 0.
 
     Returns:
         ``(velocities [B, N, 2], num_obstacle_neighbors [B, N], needed_lp3 [B, N],
         num_agent_neighbors [B, N], num_agent_lines [B, N])``.
     """
-    if kernel == "numba":  # the same, row by row (casn_marl.orca_numba)
+    if kernel == "numba":
         from .orca_numba import orca_with_obstacles as rows
 
         return rows(
             obstacles, positions, velocities, pref_velocities, radii, max_speeds, active,
             time_step, neighbor_dist, max_neighbors, time_horizon, time_horizon_obst, solve,
+            info,
         )  # fmt: skip
     from .orca_obstacles import obstacle_lines
 

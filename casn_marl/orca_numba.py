@@ -334,11 +334,13 @@ def _agent_row(pos, vel, radius, active, first, n, row, k_max, c, nbr, nbr_d, ou
     whose agents are rows ``first .. first + n``: into ``out [start:, 4]`` and ``valid``.
     ``c`` = ``(range_sq, 1 / time_horizon, 1 / time_step, 1, 0.5)``; ``nbr``, ``nbr_d``
     scratch. Returns ``(neighbours, lines)``."""
+    if k_max == 0:
+        return 0, 0
     range_sq, inv_th, inv_ts, one, half = c[0], c[1], c[2], c[3], c[4]
     zero = one - one
     x, y = pos[row, 0], pos[row, 1]
     k = 0
-    for j in range(first, first + n if k_max > 0 else first):
+    for j in range(first, first + n):
         if j == row or not active[j]:
             continue
         dx, dy = pos[j, 0] - x, pos[j, 1] - y
@@ -521,11 +523,13 @@ def _obstacle_kernel(
 
 
 def _scratch(v_count, depth, dtype):
+    """:func:`_obstacle_row`'s scratch: ``(agent_left, near, key, order, place)``."""
     place = np.empty(depth, dtype=np.int64)
     for d in range(depth):
         place[d] = 3 ** (depth - 1 - d)
-    f, i = np.empty(v_count, dtype=dtype), np.empty(v_count, dtype=np.int64)
-    return f, np.empty(v_count, dtype=dtype), i, np.empty(v_count, dtype=np.int64), place
+    agent_left, near = np.empty(v_count, dtype=dtype), np.empty(v_count, dtype=dtype)
+    key, order = np.empty(v_count, dtype=np.int64), np.empty(v_count, dtype=np.int64)
+    return agent_left, near, key, order, place
 
 
 def _orca_kernel(
@@ -596,6 +600,15 @@ def _obstacle_arrays(obst) -> tuple:
     return (*arrays, shared.batch_size)
 
 
+def _obstacle_constants(time_horizon_obst: float, dtype) -> np.ndarray:
+    """:func:`_obstacle_row`'s ``c``: ``(time_horizon_obst, 1 / time_horizon_obst,
+    -RVO_EPSILON, 1, inf)`` in ``dtype``, rounded as the torch version rounds them."""
+    th = torch.tensor(time_horizon_obst, dtype=dtype)
+    one = torch.tensor(1.0, dtype=dtype)
+    c = torch.stack((th, one / th, torch.tensor(-RVO_EPSILON), one, torch.tensor(torch.inf)))
+    return _array(c.to(dtype))
+
+
 def _check(positions: Tensor) -> None:
     if numba is None:
         raise RuntimeError("the obstacle ORCA kernel needs numba: pip install numba")
@@ -626,12 +639,10 @@ def obstacle_lines(
     if m == 0:
         none = torch.zeros((0, m), dtype=torch.bool)
         return positions.new_zeros((0, 4, m)), none, active.new_zeros((b, n), dtype=torch.long)
-    th = torch.tensor(time_horizon_obst, dtype=dtype)
-    c = torch.stack((th, 1.0 / th, torch.tensor(-RVO_EPSILON), th / th, torch.tensor(torch.inf)))
     lines, counts, num = _obstacle_kernel(
         *_obstacle_arrays(obst), n,
         _array(positions, m, 2), _array(velocities, m, 2), _array(radii, m),
-        _array(max_speeds, m), _array(active, m), _array(c.to(dtype)),
+        _array(max_speeds, m), _array(active, m), _obstacle_constants(time_horizon_obst, dtype),
     )  # fmt: skip
     pushed = torch.arange(lines.shape[0])[:, None] < torch.from_numpy(counts)[None]
     return torch.from_numpy(lines), pushed, torch.from_numpy(num).reshape(b, n)
@@ -655,8 +666,6 @@ def orca_with_obstacles(
         return positions.new_zeros((b, n, 2)), none[0], needed, none[1], none[2]
     k = min(max_neighbors, n - 1) if n > 0 else 0
     one = torch.tensor(1.0, dtype=dtype)
-    th = torch.tensor(time_horizon_obst, dtype=dtype)
-    c_obst = torch.stack((th, one / th, torch.tensor(-RVO_EPSILON), one, torch.tensor(torch.inf)))
     nd = torch.tensor(neighbor_dist, dtype=dtype)
     c_agent = torch.stack(
         (nd * nd, one / _in_dtype(time_horizon, dtype), one / _in_dtype(time_step, dtype),
@@ -667,7 +676,7 @@ def orca_with_obstacles(
         *_obstacle_arrays(obstacles.expand(b)), n, n if solve is None else min(solve, n), k, info,
         _array(positions, m, 2), _array(velocities, m, 2), _array(pref_velocities, m, 2),
         _array(radii, m), _array(max_speeds, m), _array(active, m),
-        *(_array(c.to(dtype)) for c in (c_obst, c_agent, c_lp)),
+        _obstacle_constants(time_horizon_obst, dtype), _array(c_agent.to(dtype)), _array(c_lp),
     )  # fmt: skip
     shape = (b, n)
     return (

@@ -200,7 +200,8 @@ class EpisodeLog:
         vs = flat["violation_steps"].tolist()
         vsep = flat["violation_separation_sum"].tolist()
         kinds = self.columns[len(self.COLUMNS_BEFORE_SPLIT) :]  # the header's split, if any
-        split = [[int(flat[k][i]) for k in kinds] for i in range(stage.shape[0])]
+        split = torch.stack([flat[k].reshape(-1) for k in kinds], 1).int().tolist() if kinds else []
+        split = split or [[]] * stage.shape[0]
         with open(self.file, "a", newline="") as fh:
             w = csv.writer(fh)
             for i in range(stage.shape[0]):

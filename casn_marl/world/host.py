@@ -19,7 +19,7 @@ plans (:mod:`casn_marl.world.plans`). The workers' live policy (an obstacle ORCA
 runs on torch, on tensors that share the host arrays' memory.
 
 Where such a world builds the workers' ORCA itself (``human_policy="orca"``, the default)
-on the CPU in float32, its obstacle lines and linear programs run on the numba kernel
+on the CPU in float32, its ORCA with obstacles runs on the numba kernel
 (:mod:`casn_marl.orca_numba`, the same bits as torch's), at any batch size.
 """
 

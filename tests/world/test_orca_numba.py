@@ -8,7 +8,7 @@ import pytest
 import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_orca_obstacles_fast import random_state, same_bits
+from test_orca_obstacles_fast import empty_case, random_state, same_bits
 
 from casn_marl import orca, orca_numba
 from casn_marl import orca_obstacle_lines as torch_lines
@@ -123,14 +123,12 @@ def test_tied_edges_go_in_the_kd_trees_visiting_order():
 
 @pytest.mark.parametrize(("b", "n"), [(0, 3), (2, 0)])
 def test_no_agents_no_lines(b, n):
-    obst = build_obstacles([[[(0.0, 0.0), (1.0, 0.0), (1.0, 1.0)]]]).expand(max(b, 1))
-    if b == 0:
-        obst = type(obst)(*(t[:0] for t in obst))
-    z = torch.zeros(b, n, 2)
-    args = (z, z, torch.full((b, n), 0.3), torch.ones(b, n), torch.ones(b, n, dtype=torch.bool))
-    lines, pushed, num = orca_numba.obstacle_lines(obst, *args, time_horizon_obst=5.0)
+    obst, agents = empty_case(b, n)
+    pos, vel, _, radii, speeds, active = agents
+    lines, pushed, num = orca_numba.obstacle_lines(
+        obst, pos, vel, radii, speeds, active, time_horizon_obst=5.0
+    )
     assert lines.shape == (0, 4, 0) and pushed.shape == (0, 0) and num.shape == (b, n)
-    agents = (z, z, z, *args[2:])
     for a, c in zip(*both_kernels(obst, agents), strict=True):
         same_bits(a, c)
 

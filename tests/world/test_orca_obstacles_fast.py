@@ -173,13 +173,18 @@ def test_a_set_written_in_place_is_read_anew():
     assert not torch.equal(before, after)
 
 
-@pytest.mark.parametrize(("b", "n"), [(0, 3), (2, 0)])
-def test_no_agents_no_lines(b, n):
+def empty_case(b: int, n: int):
+    """A triangle and ``b`` envs of ``n`` agents, one of them 0: ``(obstacles, agents)``."""
     obst = build_obstacles([[[(0.0, 0.0), (1.0, 0.0), (1.0, 1.0)]]]).expand(max(b, 1))
     if b == 0:
         obst = type(obst)(*(t[:0] for t in obst))
     z = torch.zeros(b, n, 2)
-    args = (z, z, z, torch.full((b, n), 0.3), torch.ones(b, n), torch.ones(b, n, dtype=torch.bool))
+    return obst, (z, z, z, torch.full((b, n), 0.3), torch.ones(b, n), torch.ones(b, n, dtype=bool))
+
+
+@pytest.mark.parametrize(("b", "n"), [(0, 3), (2, 0)])
+def test_no_agents_no_lines(b, n):
+    obst, args = empty_case(b, n)
     lines, pushed, num = fast.obstacle_lines(obst, *args[:2], *args[3:], time_horizon_obst=5.0)
     assert lines.shape == (0, 4, 0) and pushed.shape == (0, 0) and num.shape == (b, n)
     out = orca.orca_with_obstacles(obst, *args, 0.25, 10.0, 10, 5.0, 5.0)[0]
