@@ -59,11 +59,11 @@ def _obstacle_row(table, valid, path_node, path_side, env, x, y, vx, vy, r, spee
     for one agent of env ``env`` (row ``env`` of the per-env tables, 0 for a shared set):
     its pushed lines into ``out [V, 4]`` in order. ``c`` = ``(time_horizon_obst,
     1 / time_horizon_obst, -RVO_EPSILON, 1, inf)``; ``s`` = scratch ``(agent_left, near
-    [V] float, key, order [V] int64, place [D] int64)``. Returns ``(neighbours, pushed)``.
+    [V] float, order [V] int64)``. Returns ``(neighbours, pushed)``.
     """
     th, inv_th, neg_eps, one, inf = c[0], c[1], c[2], c[3], c[4]
     zero, half = one - one, one / (one + one)
-    agent_left, near, key, order, place = s
+    agent_left, near, order = s
     v_count = valid.shape[1]
     base = env * v_count
     rng = th * speed + r
@@ -96,26 +96,19 @@ def _obstacle_row(table, valid, path_node, path_side, env, x, y, vx, vy, r, spee
             k += 1
     if k == 0:
         return 0, 0
-    # By distance, ties (rare: the two edges of a corner) by the kd-tree's visiting
-    # order: an insertion sort on (distance, key), the keys made only for ties.
-    for j in range(k):
-        key[j] = -1
+    # By distance, ties (the two edges of a corner seen from beyond it) in the kd-tree's
+    # visiting order: an insertion sort.
     for j in range(1, k):
-        e, d_e, key_e = order[j], near[j], -1
+        e, d_e = order[j], near[j]
         i = j - 1
         while i >= 0:
             if near[i] < d_e:
                 break
-            if near[i] == d_e:
-                if key[i] < 0:
-                    key[i] = _tree_key(path_node, path_side, env, order[i], agent_left, place)
-                if key_e < 0:
-                    key_e = _tree_key(path_node, path_side, env, e, agent_left, place)
-                if key[i] < key_e:
-                    break
-            order[i + 1], near[i + 1], key[i + 1] = order[i], near[i], key[i]
+            if near[i] == d_e and _tree_before(path_node, path_side, env, order[i], e, agent_left):
+                break
+            order[i + 1], near[i + 1] = order[i], near[i]
             i -= 1
-        order[i + 1], near[i + 1], key[i + 1] = e, d_e, key_e
+        order[i + 1], near[i + 1] = e, d_e
     # computeNewVelocity's obstacle loop: skip edges the pushed lines already cover.
     r_th = inv_th * r
     pushed = 0
@@ -142,22 +135,31 @@ def _obstacle_row(table, valid, path_node, path_side, env, x, y, vx, vy, r, spee
     return k, pushed
 
 
-def _tree_key(path_node, path_side, env, e, agent_left, place):
-    """Edge ``e``'s key in RVO2's kd-tree visiting order for an agent with ``agent_left``
-    (as :func:`casn_marl.orca_obstacle_lines._tree_order`): per depth a base-3 digit, the
-    node itself 1, its subtree on the agent's side first (0), the other one 2."""
-    total = 0
+def _tree_digit(side, left):
+    """An edge's digit at one depth of RVO2's kd-tree visiting order (as
+    :func:`casn_marl.orca_obstacle_lines._tree_order`): the node itself 1, the subtree on
+    the agent's side of the node (``left``: its ``agent_left``) 0, the other one 2;
+    0 past the edge's own node (side -1)."""
+    if side == 1:
+        return 1
+    if side == 0:
+        return 0 if left >= 0.0 else 2
+    if side == 2:
+        return 2 if left >= 0.0 else 0
+    return 0
+
+
+def _tree_before(path_node, path_side, env, e1, e2, agent_left):
+    """Whether the kd-tree visits edge ``e1`` before edge ``e2`` for an agent with
+    ``agent_left`` (``e1 != e2``): ``_tree_order``'s keys are base-3 numbers of one digit
+    per depth, so the first depth where the two paths part decides. Down to it both
+    paths pass the same nodes, on the same sides."""
     for d in range(path_node.shape[2]):
-        side = path_side[env, e, d]
-        if side == 1:
-            total += place[d]
-        elif side == 0:
-            if not agent_left[path_node[env, e, d]] >= 0.0:
-                total += 2 * place[d]
-        elif side == 2:
-            if agent_left[path_node[env, e, d]] >= 0.0:
-                total += 2 * place[d]
-    return total
+        s1, s2 = path_side[env, e1, d], path_side[env, e2, d]
+        if s1 != s2:
+            left = agent_left[path_node[env, e1, d]]
+            return _tree_digit(s1, left) < _tree_digit(s2, left)
+    return e1 < e2  # not reached for distinct edges
 
 
 def _normalized(x, y, one):
@@ -502,7 +504,7 @@ def _obstacle_kernel(
 ):
     """:func:`obstacle_lines` on arrays: ``(lines [P, 4, M], counts [M], neighbours [M])``."""
     m, v_count = pos.shape[0], valid.shape[1]
-    scratch = _scratch(v_count, path_node.shape[2], pos.dtype)
+    scratch = _scratch(v_count, pos.dtype)
     lines = np.empty((m, v_count, 4), dtype=pos.dtype)
     counts = np.zeros(m, dtype=np.int64)
     num = np.zeros(m, dtype=np.int64)
@@ -522,14 +524,10 @@ def _obstacle_kernel(
     return out, counts, num
 
 
-def _scratch(v_count, depth, dtype):
-    """:func:`_obstacle_row`'s scratch: ``(agent_left, near, key, order, place)``."""
-    place = np.empty(depth, dtype=np.int64)
-    for d in range(depth):
-        place[d] = 3 ** (depth - 1 - d)
+def _scratch(v_count, dtype):
+    """:func:`_obstacle_row`'s scratch: ``(agent_left, near, order)``."""
     agent_left, near = np.empty(v_count, dtype=dtype), np.empty(v_count, dtype=dtype)
-    key, order = np.empty(v_count, dtype=np.int64), np.empty(v_count, dtype=np.int64)
-    return agent_left, near, key, order, place
+    return agent_left, near, np.empty(v_count, dtype=np.int64)
 
 
 def _orca_kernel(
@@ -540,7 +538,7 @@ def _orca_kernel(
     neighbours, lp3 needed, agent neighbours, agent lines [M])``; without ``info`` the
     seen-only rows are skipped (their counts stay 0)."""
     m, v_count = pos.shape[0], valid.shape[1]
-    scratch = _scratch(v_count, path_node.shape[2], pos.dtype)
+    scratch = _scratch(v_count, pos.dtype)
     size = v_count + max(k_max, 1)
     lines = np.empty((size, 4), dtype=pos.dtype)
     ok = np.zeros(size, dtype=np.bool_)
@@ -583,7 +581,8 @@ def _orca_kernel(
 
 if numba is not None:
     _jit = numba.njit(cache=True, error_model="numpy")
-    _tree_key, _normalized, _leg, _edge_line = map(_jit, (_tree_key, _normalized, _leg, _edge_line))
+    _tree_digit, _tree_before = _jit(_tree_digit), _jit(_tree_before)
+    _normalized, _leg, _edge_line = map(_jit, (_normalized, _leg, _edge_line))
     _obstacle_row, _lerp, _agent_line, _agent_row = map(
         _jit, (_obstacle_row, _lerp, _agent_line, _agent_row)
     )

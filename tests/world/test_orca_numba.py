@@ -97,7 +97,7 @@ def test_seen_only_agents_and_corner_ties():
 
 
 def test_tied_edges_go_in_the_kd_trees_visiting_order():
-    """The keys the kernel makes for ties are those of the torch order, on random sets."""
+    """The kernel's tie-break between two edges is the torch order's, on random sets."""
     g = torch.Generator().manual_seed(8)
     differs = 0
     for _ in range(10):
@@ -107,16 +107,18 @@ def test_tied_edges_go_in_the_kd_trees_visiting_order():
         p1x, p1y, p2x, p2y = left
         agent_left = (pos[..., 1:] - p1y) * (p2x - p1x) - (pos[..., :1] - p1x) * (p2y - p1y)
         order = torch_lines._tree_order(obst, agent_left >= 0.0)  # [B, N, V]
-        depth = obst.path_node.shape[-1]
-        place = 3 ** torch.arange(depth - 1, -1, -1)
         node, side = obst.path_node.numpy(), obst.path_side.numpy()
         for b in range(3):
+            edges = obst.valid[b].nonzero().flatten().tolist()  # the tree's (padding is not)
             for i in range(6):
-                keys = [
-                    orca_numba._tree_key(node, side, b, e, agent_left[b, i].numpy(), place.numpy())
-                    for e in range(order.shape[-1])
-                ]
-                assert keys == order[b, i].tolist()
+                keys = order[b, i].tolist()
+                for e1 in edges:
+                    for e2 in edges:
+                        if e1 != e2:
+                            before = orca_numba._tree_before(
+                                node, side, b, e1, e2, agent_left[b, i].numpy()
+                            )
+                            assert before == (keys[e1] < keys[e2]), (b, i, e1, e2)
                 differs += keys != sorted(keys)
     assert differs > 0  # the visiting order is not the edges' order
 
