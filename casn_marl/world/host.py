@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from ..arrays import NUMPY, TORCH
+from . import obstacles_numba
 from .bank import banks_trajectories
 from .equipment import ROUTE_FIELDS, has_routes, route_motion
 from .memo import TensorMemo
@@ -82,6 +83,12 @@ class HostCrowdWorld(CrowdWorld):
 
             if available():  # the same bits, faster: see casn_marl.orca_numba
                 self.human_policy.kernel = "numba"
+        if (
+            self.device.type == "cpu"
+            and self.dtype == torch.float32
+            and obstacles_numba.available()
+        ):
+            self.obstacle_kernel = "numba"  # the same bits: casn_marl.world.obstacles_numba
         self._views: dict = {}  # name -> (tensor, its numpy view); see _host
         self._host_state: tuple | None = None  # see state
         self._host_tables = TensorMemo()  # the workers' observation tables, see worker_observation
@@ -119,7 +126,7 @@ class HostCrowdWorld(CrowdWorld):
         # The obstacles too: a reset may bring a first table, or replace its tensors.
         table = self.obstacles
         rows = () if table is None else (table.segments, table.segment_mask)
-        tensors = (*map(self.__dict__.get, WORLD_STATE_FIELDS), table, *rows)
+        tensors = (*map(self.__dict__.get, WORLD_STATE_FIELDS), table, *rows, self.obstacle_kernel)
         cached = self._host_state
         if (
             cached is not None
@@ -129,7 +136,8 @@ class HostCrowdWorld(CrowdWorld):
             return cached[1]
         obstacles = None
         if table is not None:
-            obstacles = Obstacles(table.segments.numpy(), table.segment_mask.numpy())
+            segments, mask = table.segments.numpy(), table.segment_mask.numpy()
+            obstacles = Obstacles(segments, mask, self.obstacle_kernel)
         state = WorldState(*map(self._host, WORLD_STATE_FIELDS), obstacles=obstacles)
         self._host_state = (tensors, state)
         return state

@@ -31,6 +31,7 @@ import torch
 from ..arrays import namespace
 from ..config import ROBOT_OBSTACLE_VIEWS
 from ..orca_obstacles import ObstacleSet, build_obstacles
+from . import obstacles_numba
 
 __all__ = [
     "ROBOT_OBSTACLE_VIEWS",
@@ -52,15 +53,20 @@ class Obstacles(NamedTuple):
     Attributes:
         segments: ``[..., S, 2, 2]`` each segment's two end points (m).
         mask: ``[..., S]`` bool, the segment exists (padding is False).
+        kernel: ``"torch"`` (the rules as written) or ``"numba"``: :func:`obstacle_separation`
+            and :func:`obstacle_rows` then run the compiled loops of
+            :mod:`casn_marl.world.obstacles_numba` (the same bits) on the operands those
+            take (one robot per env, float32 on the CPU), and the torch code on any other.
     """
 
     segments: torch.Tensor
     mask: torch.Tensor
+    kernel: str = "torch"
 
     def unsqueeze(self, dim: int) -> Obstacles:
         """A new leading dim of size 1 at ``dim`` (as :meth:`WorldState.unsqueeze
         <casn_marl.world.state.WorldState.unsqueeze>`)."""
-        return Obstacles(self.segments.unsqueeze(dim), self.mask.unsqueeze(dim))
+        return Obstacles(self.segments.unsqueeze(dim), self.mask.unsqueeze(dim), self.kernel)
 
 
 def _polygons(layout: str) -> tuple:
@@ -198,9 +204,9 @@ class WorldObstacles:
         self.index = index.to(device=self.device, dtype=torch.int64).clone()
         self._gather_all()
 
-    def view(self) -> Obstacles:
-        """The :class:`Obstacles` the rules read, ``[B]``."""
-        return Obstacles(self.segments, self.segment_mask)
+    def view(self, kernel: str = "torch") -> Obstacles:
+        """The :class:`Obstacles` the rules read, ``[B]``, computed on ``kernel``."""
+        return Obstacles(self.segments, self.segment_mask, kernel)
 
     def _row(self, i: int) -> ObstacleSet:
         """Row ``i`` of the table as a batch-1 set."""
@@ -254,6 +260,10 @@ def obstacle_separation(robot_position, robot_velocity, robot_radius, obstacles,
     Returns:
         ``[..., S]`` metres (inf for padding segments).
     """
+    if obstacles.kernel == "numba" and obstacles_numba.fits(robot_position, obstacles):
+        return obstacles_numba.obstacle_separation(
+            robot_position, robot_velocity, robot_radius, obstacles, dt
+        )
     xp = namespace(robot_position)
     p0 = robot_position[..., None, :]
     p1 = (robot_position + robot_velocity * dt)[..., None, :]
@@ -298,6 +308,10 @@ def obstacle_rows(robot_position, robot_radius, c, s, obstacles, k: int, type_co
     Returns:
         ``(rows [..., k, 7 or 11], mask [..., k])``; rows past the valid segments are 0.
     """
+    if obstacles.kernel == "numba" and obstacles_numba.fits(robot_position, obstacles):
+        return obstacles_numba.obstacle_rows(
+            robot_position, robot_radius, c, s, obstacles, k, type_columns
+        )
     xp = namespace(robot_position)
     a, b = obstacles.segments[..., 0, :], obstacles.segments[..., 1, :]
     p = robot_position[..., None, :]

@@ -23,6 +23,7 @@ from ..config import CrowdConfig, layout_spec
 from ..geometry import separation_along_step
 from ..humans import CROWD_STATE_TENSORS, CrowdState, make_human_policy
 from ..metrics import EpisodeAccumulator
+from ..orca import check_kernel
 from ..scenarios import layout_robot_start, sample_crowd
 from .bank import STATELESS_POLICIES, CrowdBank, banked_seeds, banks_trajectories, prefetch_into
 from .equipment import advance_equipment, place_equipment, with_absent, without_absent
@@ -245,6 +246,7 @@ class CrowdWorld:
         self.discomfort_factor = torch.tensor(config.discomfort_factor, **f)
         self.actions = action_table(config.kinematics, config.robot_v_pref, **f)
         self.obstacles = _world_obstacles(config, layouts, batch_size, dtype, self.device)
+        self._obstacle_kernel = "torch"
         initial = CrowdWorldState.allocate(
             batch_size, config, dtype, self.device, plan_width_of(config), layouts
         )
@@ -420,6 +422,16 @@ class CrowdWorld:
 
     # -- views of the state ---------------------------------------------------------------
     @property
+    def obstacle_kernel(self) -> str:
+        """What computes the robot's obstacle geometry (:class:`~casn_marl.world.obstacles.Obstacles`):
+        ``"torch"`` (the default), or ``"numba"`` (the same bits; CPU and float32 only)."""
+        return self._obstacle_kernel
+
+    @obstacle_kernel.setter
+    def obstacle_kernel(self, kernel: str) -> None:
+        self._obstacle_kernel = check_kernel(kernel, self.device, self.dtype)
+
+    @property
     def tables(self) -> Tables:
         """The constant :class:`~casn_marl.world.rules.Tables` the rules read."""
         return Tables(self.actions, self.reward_zones, self.discomfort_factor, self.zones)
@@ -429,7 +441,7 @@ class CrowdWorld:
         dims: references to the tensors (``xp``: torch only; see
         :class:`~casn_marl.world.host.HostCrowdWorld` for numpy views)."""
         _check_torch(xp)
-        obstacles = self.obstacles and self.obstacles.view()  # None without obstacles
+        obstacles = self.obstacles and self.obstacles.view(self._obstacle_kernel)  # or None
         return WorldState(*map(self.__getattribute__, WORLD_STATE_FIELDS), obstacles=obstacles)
 
     def crowd_state(self) -> CrowdState:
