@@ -208,6 +208,9 @@ class CrowdConfig:
             ``"casn"``, CrowdNav's 0.5 under ``"uniform"``.
         uniform_zone: the single zone of ``reward="uniform"`` (0.2 m).
         aggregation: ``"worst"`` (the most violated worker) or ``"sum"`` over workers.
+        robot_progress_weight: reward per metre the robot's step gains toward its goal,
+            added on the steps that end no episode (CrowdNav++'s potential reward; 0, the
+            paper's reward, adds nothing).
         worker_goal_reward: reward a worker receives on reaching its goal (0 = none).
         kinematics: ``"holonomic"`` or ``"unicycle"``.
         robot_action: ``"discrete"`` (81 CrowdNav actions) or ``"continuous"`` (a velocity).
@@ -301,6 +304,7 @@ class CrowdConfig:
     discomfort_factor: float | Sequence[float] | None = _spec(None, Optional(Apply(_factors)))
     uniform_zone: float = _spec(0.2, _MARGIN)
     aggregation: str = _spec("worst", OneOf(AGGREGATIONS))
+    robot_progress_weight: float = _spec(0.0, _WEIGHT)
     worker_goal_reward: float = _spec(0.0, _REWARD)
     kinematics: str = _spec("holonomic", OneOf(KINEMATICS))
     robot_action: str = _spec("discrete", OneOf(ROBOT_ACTIONS))

@@ -200,12 +200,15 @@ def robot_reward(
     reward_zones,
     discomfort_factor,
     equipment=None,
+    new_robot_position=None,
 ) -> torch.Tensor:
     """Eq. 4 of the paper, with CrowdNav's precedence; the one reward implementation.
 
     +``success_reward`` on success, ``collision_penalty`` on collision, 0 on timeout, else
     ``f_type * (d_min - zone) * time_step`` over the violated workers, aggregated by
-    ``config.aggregation`` ("worst": the most negative one; "sum").
+    ``config.aggregation`` ("worst": the most negative one; "sum"). With
+    ``config.robot_progress_weight`` w > 0, those steps also get ``w * (|g - p| - |g - p'|)``,
+    the metres the step gained toward the goal (CrowdNav++'s potential reward).
 
     Args:
         state: the state before the step (its worker types and active slots).
@@ -217,6 +220,8 @@ def robot_reward(
         discomfort_factor: ``[3]`` f per type.
         equipment: ``[..., Q]`` separations to the vehicles, or None: each vehicle's zone
             is one more term (:func:`~casn_marl.world.equipment.equipment_penalty`).
+        new_robot_position: ``[..., 2]`` the robot after the step (needed only with a
+            progress weight).
 
     Returns:
         ``[...]`` rewards.
@@ -234,6 +239,10 @@ def robot_reward(
         discomfort = xp.amin(penalty, -1)
     else:
         discomfort = xp.sum(penalty, -1)
+    if config.robot_progress_weight:  # skipped at 0: the paper's reward keeps its bits
+        goal = state.robot_goal
+        gained = xp.norm(goal - state.robot_position) - xp.norm(goal - new_robot_position)
+        discomfort = discomfort + config.robot_progress_weight * gained
     reward = xp.where(outcome.success, config.success_reward, discomfort)
     reward = xp.where(outcome.collision, config.collision_penalty, reward)
     return xp.where(outcome.timeout, 0.0, reward)
@@ -383,8 +392,9 @@ def transition(
     new_robot_position = state.robot_position + robot_velocity * dt
     outcome = step_outcomes(state, separation, new_robot_position, config, obstacle_sep, equipment)
     reward = robot_reward(
-        state, separation, outcome, config, reward_zones, discomfort_factor, equipment
-    )
+        state, separation, outcome, config, reward_zones, discomfort_factor, equipment,
+        new_robot_position,
+    )  # fmt: skip
     # Built field by field: dataclasses.replace costs several times as much, every step.
     next_state = WorldState(
         robot_position=new_robot_position,

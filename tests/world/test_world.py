@@ -532,3 +532,29 @@ def test_state_dict_keys_and_dtypes_are_the_checkpoint_format():
     other.load_state_dict(state)
     for key, value in other.state_dict().items():
         assert torch.equal(value, state[key]), key
+
+
+def test_the_progress_weight_adds_the_metres_gained_on_steps_that_end_nothing():
+    """``robot_progress_weight`` w: a running step's reward gains ``w * (|g - p| - |g - p'|)``
+    over the paper's; steps that end an episode keep theirs; w = 0 is the paper's reward."""
+    worlds = [CrowdWorld(CrowdConfig(n_humans=5, robot_progress_weight=w), 64) for w in (0.0, 0.4)]
+    for world in worlds:
+        world.reset(torch.arange(64))
+    g = torch.Generator().manual_seed(0)
+    gained_any = ended_any = False
+    for _ in range(105):  # past the 25 s timeout
+        action = torch.randint(0, 81, (64,), generator=g)
+        before = torch.linalg.vector_norm(worlds[0].robot_goal - worlds[0].robot_position, dim=-1)
+        paper, shaped = (world.step(action) for world in worlds)
+        after = torch.linalg.vector_norm(worlds[0].robot_goal - worlds[0].robot_position, dim=-1)
+        assert torch.equal(worlds[0].robot_position, worlds[1].robot_position)
+        live = paper.live
+        running = live & ~paper.done
+        expected = paper.reward + 0.4 * (before - after)
+        torch.testing.assert_close(shaped.reward[running], expected[running])
+        assert torch.equal(shaped.reward[live & paper.done], paper.reward[live & paper.done])
+        gained_any |= bool(((before - after)[running] > 0).any())
+        ended_any |= bool((live & paper.done).any())
+    assert gained_any and ended_any
+    with pytest.raises(ValueError, match="robot_progress_weight"):
+        CrowdConfig(robot_progress_weight=-1.0)
