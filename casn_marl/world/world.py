@@ -185,6 +185,16 @@ def _obstacles_for(world, config):
     return world.obstacles
 
 
+def _obstacle_kernel(world) -> str:
+    """What computes a world's obstacle geometry (:class:`~casn_marl.world.obstacles.Obstacles`):
+    ``"torch"`` (the default), or ``"numba"`` (the same bits; CPU and float32 only)."""
+    return world.__dict__.get("_obstacle_kernel", "torch")
+
+
+def _set_obstacle_kernel(world, kernel: str) -> None:
+    world._obstacle_kernel = check_kernel(kernel, world.device, world.dtype)
+
+
 class CrowdWorld:
     """B environments of one robot and up to N workers, stepped as tensors.
 
@@ -246,7 +256,6 @@ class CrowdWorld:
         self.discomfort_factor = torch.tensor(config.discomfort_factor, **f)
         self.actions = action_table(config.kinematics, config.robot_v_pref, **f)
         self.obstacles = _world_obstacles(config, layouts, batch_size, dtype, self.device)
-        self._obstacle_kernel = "torch"
         initial = CrowdWorldState.allocate(
             batch_size, config, dtype, self.device, plan_width_of(config), layouts
         )
@@ -421,15 +430,7 @@ class CrowdWorld:
             )
 
     # -- views of the state ---------------------------------------------------------------
-    @property
-    def obstacle_kernel(self) -> str:
-        """What computes the robot's obstacle geometry (:class:`~casn_marl.world.obstacles.Obstacles`):
-        ``"torch"`` (the default), or ``"numba"`` (the same bits; CPU and float32 only)."""
-        return self._obstacle_kernel
-
-    @obstacle_kernel.setter
-    def obstacle_kernel(self, kernel: str) -> None:
-        self._obstacle_kernel = check_kernel(kernel, self.device, self.dtype)
+    obstacle_kernel = property(_obstacle_kernel, _set_obstacle_kernel)  # (its doc: the getter's)
 
     @property
     def tables(self) -> Tables:
@@ -441,7 +442,7 @@ class CrowdWorld:
         dims: references to the tensors (``xp``: torch only; see
         :class:`~casn_marl.world.host.HostCrowdWorld` for numpy views)."""
         _check_torch(xp)
-        obstacles = self.obstacles and self.obstacles.view(self._obstacle_kernel)  # or None
+        obstacles = self.obstacles and self.obstacles.view(self.obstacle_kernel)  # or None
         return WorldState(*map(self.__getattribute__, WORLD_STATE_FIELDS), obstacles=obstacles)
 
     def crowd_state(self) -> CrowdState:
