@@ -104,27 +104,33 @@ def _separation_kernel(rp, rv, rr, seg, mask, dt, eps, out):
 
 def _rows_kernel(rp, rr, c, s, seg, mask, eps, rows, row_mask, key, order):
     """:func:`obstacle_rows` on arrays: ``rows [B, K, C]`` (zeroed) and ``row_mask
-    [B, K]`` (False) filled; ``key [S]``, ``order [S]`` scratch."""
+    [B, K]`` (False) filled; ``key [K]``, ``order [K]`` scratch."""
     zero, one, inf = eps - eps, eps / eps, np.float32(np.inf)
     n_seg, k = seg.shape[1], rows.shape[1]
     for i in range(rp.shape[0]):
         px, py = rp[i, 0], rp[i, 1]
+        # The k nearest, as the first k of a stable sort: an insertion into the k kept,
+        # a later segment after an equal distance.
+        kept = 0
         for j in range(n_seg):
             ax, ay, bx, by = seg[i, j, 0, 0], seg[i, j, 0, 1], seg[i, j, 1, 0], seg[i, j, 1, 1]
             dx, dy = bx - ax, by - ay
             dd = dx * dx + dy * dy
             t = ((px - ax) * dx + (py - ay) * dy) / max(dd, eps)
             t = min(max(t, zero), one)
-            key[j] = _norm((ax + t * dx) - px, (ay + t * dy) - py) if mask[i, j] else inf
-            order[j] = j
-        for j in range(1, n_seg):  # a stable insertion sort on the distance
-            e, d_e = order[j], key[j]
-            q = j - 1
-            while q >= 0 and key[q] > d_e:
+            d = _norm((ax + t * dx) - px, (ay + t * dy) - py) if mask[i, j] else inf
+            if kept < k:
+                q = kept - 1
+                kept += 1
+            elif d < key[k - 1]:
+                q = k - 2
+            else:
+                continue
+            while q >= 0 and key[q] > d:
                 order[q + 1], key[q + 1] = order[q], key[q]
                 q -= 1
-            order[q + 1], key[q + 1] = e, d_e
-        for q in range(min(k, n_seg)):
+            order[q + 1], key[q + 1] = j, d
+        for q in range(kept):
             j = order[q]
             if not mask[i, j]:
                 continue
@@ -185,9 +191,11 @@ def obstacle_rows(robot_position, robot_radius, c, s, obstacles, k: int, type_co
     b, n_seg = obstacles.segments.shape[:2]
     rows = np.zeros((b, k, 11 if type_columns else 7), dtype=np.float32)
     mask = np.zeros((b, k), dtype=np.bool_)
+    if k == 0:  # no row: nothing to rank (the kernel's insertion needs one slot)
+        return _like(rows, robot_position), _like(mask, robot_position)
     _rows_kernel(
         _host(robot_position), _host(robot_radius), _host(c), _host(s),
         _host(obstacles.segments), _host(obstacles.mask), np.float32(1e-12), rows, mask,
-        np.empty(n_seg, dtype=np.float32), np.empty(n_seg, dtype=np.int64),
+        np.empty(k, dtype=np.float32), np.empty(k, dtype=np.int64),
     )  # fmt: skip
     return _like(rows, robot_position), _like(mask, robot_position)

@@ -143,3 +143,11 @@ def test_whole_episodes_are_the_same_on_either_kernel(layout, b):
     for name in ("robot_position", "position", "time", "seed"):
         assert torch.equal(getattr(envs[0].world, name), getattr(envs[1].world, name)), name
     assert (envs[0].world.seed != first).any()  # episodes ended and new ones began
+
+
+def test_no_rows_asked_none_given():
+    position, velocity, radius, obst, rot = random_case(2, 3, 5, False)
+    fast = Obstacles(obst.segments, obst.mask, "numba")
+    for o in (obst, fast):
+        rows, mask = obstacle_rows(position, radius, rot.cos(), rot.sin(), o, 0, True)
+        assert rows.shape == (3, 0, 11) and mask.shape == (3, 0)
