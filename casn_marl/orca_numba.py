@@ -330,37 +330,34 @@ def _agent_line(rx, ry, dist_sq, rvx, rvy, vx, vy, r_comb, inv_th, inv_ts, one, 
     return defined, dx, dy, qx, qy
 
 
-def _agent_row(pos, vel, radius, active, first, n, row, k_max, c, nbr, nbr_d, out, valid, start):
+def _agent_row(pos, vel, radius, active, first, n, row, k_max, c, nbr, cand, out, valid, start):
     """RVO2's ``computeAgentNeighbors`` (the ``k_max`` nearest active others closer than
     ``sqrt(range_sq)``, ties by index) and their ORCA lines for agent ``row`` of the env
     whose agents are rows ``first .. first + n``: into ``out [start:, 4]`` and ``valid``.
-    ``c`` = ``(range_sq, 1 / time_horizon, 1 / time_step, 1, 0.5)``; ``nbr``, ``nbr_d``
-    scratch. Returns ``(neighbours, lines)``."""
+    ``c`` = ``(range_sq, 1 / time_horizon, 1 / time_step, 1, 0.5)``; ``nbr [k_max]`` and
+    ``cand`` = ``(index [N], distance [N])`` scratch. Returns ``(neighbours, lines)``."""
     if k_max == 0:
         return 0, 0
     range_sq, inv_th, inv_ts, one, half = c[0], c[1], c[2], c[3], c[4]
     zero = one - one
     x, y = pos[row, 0], pos[row, 1]
-    k = 0
+    # The candidates in index order, then each one's rank by (distance, index): the
+    # first k_max of a stable sort, without an insertion's unpredictable branches.
+    cand_i, cand_d = cand
+    m = 0
     for j in range(first, first + n):
-        if j == row or not active[j]:
-            continue
         dx, dy = pos[j, 0] - x, pos[j, 1] - y
         dsq = dx * dx + dy * dy
-        if not dsq < range_sq:
-            continue
-        # Insertion into the k_max nearest; an equal distance goes after (lower index first).
-        if k < k_max:
-            i = k - 1
-            k += 1
-        elif dsq < nbr_d[k_max - 1]:
-            i = k_max - 2
-        else:
-            continue
-        while i >= 0 and nbr_d[i] > dsq:
-            nbr[i + 1], nbr_d[i + 1] = nbr[i], nbr_d[i]
-            i -= 1
-        nbr[i + 1], nbr_d[i + 1] = j, dsq
+        if j != row and active[j] and dsq < range_sq:
+            cand_i[m], cand_d[m] = j, dsq
+            m += 1
+    for a in range(m):
+        d_a, rank = cand_d[a], 0
+        for b in range(m):
+            rank += (cand_d[b] < d_a) | ((cand_d[b] == d_a) & (b < a))
+        if rank < k_max:
+            nbr[rank] = cand_i[a]
+    k = min(m, k_max)
     vx, vy, r = vel[row, 0], vel[row, 1], radius[row]
     lines = 0
     for q in range(k):
@@ -545,7 +542,7 @@ def _orca_kernel(
     proj = np.empty((size, 4), dtype=pos.dtype)
     keep = np.empty(size, dtype=np.bool_)
     nbr = np.empty(max(k_max, 1), dtype=np.int64)
-    nbr_d = np.empty(max(k_max, 1), dtype=pos.dtype)
+    cand = (np.empty(n, dtype=np.int64), np.empty(n, dtype=pos.dtype))
     out = np.zeros((m, 2), dtype=pos.dtype)
     num_obst = np.zeros(m, dtype=np.int64)
     needed = np.zeros(m, dtype=np.bool_)
@@ -568,7 +565,7 @@ def _orca_kernel(
             for q in range(pushed):
                 ok[q] = True
         num_agents[row], num_lines[row] = _agent_row(
-            pos, vel, radius, active, env * n, n, row, k_max, c_agent, nbr, nbr_d, lines, ok,
+            pos, vel, radius, active, env * n, n, row, k_max, c_agent, nbr, cand, lines, ok,
             pushed,
         )  # fmt: skip
         if wanted:
