@@ -1,5 +1,5 @@
 """Helpers of the site tests: distances to polygon obstacles in float64 (independent of
-the library's own clearance code), whole episodes of a world."""
+the library's own clearance code), whole episodes of a world, two envs side by side."""
 
 from __future__ import annotations
 
@@ -59,6 +59,24 @@ def whole_episodes(world, seeds, steps: int = 110) -> torch.Tensor:
         world.step(stand)
         pos.append(world.position.clone())
     return torch.stack(pos)
+
+
+def same_episodes_side_by_side(envs, steps: int, fields) -> float:
+    """Step two ``CASNEnv`` s with the same random actions (resets included) and assert,
+    after every step, every TensorDict entry and the worlds' ``fields`` equal. Returns the
+    share of envs whose episode seed changed (new episodes began)."""
+    tds = [env.reset() for env in envs]
+    first = envs[0].world.seed.clone()
+    for step in range(steps):
+        for i, env in enumerate(envs):
+            torch.manual_seed(step)
+            _, tds[i] = env.step_and_maybe_reset(env.rand_action(tds[i]))
+        a, b = (env.world for env in envs)
+        for name in fields:
+            assert torch.equal(getattr(a, name), getattr(b, name)), (step, name)
+        for key in tds[0].keys(True, True):
+            assert torch.equal(tds[0][key], tds[1][key]), (step, key)
+    return (envs[0].world.seed != first).float().mean().item()
 
 
 def in_regions(regions, point) -> bool:

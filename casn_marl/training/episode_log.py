@@ -200,8 +200,10 @@ class EpisodeLog:
         vs = flat["violation_steps"].tolist()
         vsep = flat["violation_separation_sum"].tolist()
         kinds = self.columns[len(self.COLUMNS_BEFORE_SPLIT) :]  # the header's split, if any
-        split = torch.stack([flat[k].reshape(-1) for k in kinds], 1).int().tolist() if kinds else []
-        split = split or [[]] * stage.shape[0]
+        if kinds:
+            split = torch.stack([flat[k].reshape(-1) for k in kinds], 1).int().tolist()
+        else:
+            split = [[]] * stage.shape[0]
         with open(self.file, "a", newline="") as fh:
             w = csv.writer(fh)
             for i in range(stage.shape[0]):

@@ -73,22 +73,13 @@ class HostCrowdWorld(CrowdWorld):
 
     def __init__(self, *args, human_policy="orca", **kwargs):
         super().__init__(*args, human_policy=human_policy, **kwargs)
-        if (
-            isinstance(human_policy, str)
-            and human_policy == "orca"
-            and self.device.type == "cpu"
-            and self.dtype == torch.float32
-        ):
-            from ..orca_numba import available
-
-            if available():  # the same bits, faster: see casn_marl.orca_numba
+        # The compiled loops (the same bits, faster) run on the CPU in float32.
+        compiled = self.device.type == "cpu" and self.dtype == torch.float32
+        if compiled and obstacles_numba.available():  # numba is installed
+            # The workers' ORCA this world builds (casn_marl.orca_numba), not a given one.
+            if isinstance(human_policy, str) and human_policy == "orca":
                 self.human_policy.kernel = "numba"
-        if (
-            self.device.type == "cpu"
-            and self.dtype == torch.float32
-            and obstacles_numba.available()
-        ):
-            self.obstacle_kernel = "numba"  # the same bits: casn_marl.world.obstacles_numba
+            self.obstacle_kernel = "numba"  # the robot's geometry: world/obstacles_numba.py
         self._views: dict = {}  # name -> (tensor, its numpy view); see _host
         self._host_state: tuple | None = None  # see state
         self._host_tables = TensorMemo()  # the workers' observation tables, see worker_observation

@@ -59,14 +59,21 @@ def _norm(x, y):
     return np.sqrt(_fma(y, y, x * x))
 
 
-def _point_segment(px, py, ax, ay, bx, by, eps, zero, one):
-    """:func:`~casn_marl.world.obstacles.point_segment_distance` for one point and one
-    segment."""
+def _closest(px, py, ax, ay, bx, by, eps, zero, one):
+    """The closest point of segment ``a -> b`` to ``p``, as
+    :func:`~casn_marl.world.obstacles._closest_on_segment`."""
     dx, dy = bx - ax, by - ay
     dd = dx * dx + dy * dy
     t = ((px - ax) * dx + (py - ay) * dy) / max(dd, eps)
     t = min(max(t, zero), one)
-    return _norm(px - (ax + t * dx), py - (ay + t * dy))
+    return ax + t * dx, ay + t * dy
+
+
+def _point_segment(px, py, ax, ay, bx, by, eps, zero, one):
+    """:func:`~casn_marl.world.obstacles.point_segment_distance` for one point and one
+    segment."""
+    cx, cy = _closest(px, py, ax, ay, bx, by, eps, zero, one)
+    return _norm(px - cx, py - cy)
 
 
 def _separation_kernel(rp, rv, rr, seg, mask, dt, eps, out):
@@ -114,11 +121,8 @@ def _rows_kernel(rp, rr, c, s, seg, mask, eps, rows, row_mask, key, order):
         kept = 0
         for j in range(n_seg):
             ax, ay, bx, by = seg[i, j, 0, 0], seg[i, j, 0, 1], seg[i, j, 1, 0], seg[i, j, 1, 1]
-            dx, dy = bx - ax, by - ay
-            dd = dx * dx + dy * dy
-            t = ((px - ax) * dx + (py - ay) * dy) / max(dd, eps)
-            t = min(max(t, zero), one)
-            d = _norm((ax + t * dx) - px, (ay + t * dy) - py) if mask[i, j] else inf
+            cx, cy = _closest(px, py, ax, ay, bx, by, eps, zero, one)
+            d = _norm(cx - px, cy - py) if mask[i, j] else inf
             if kept < k:
                 q = kept - 1
                 kept += 1
@@ -135,11 +139,8 @@ def _rows_kernel(rp, rr, c, s, seg, mask, eps, rows, row_mask, key, order):
             if not mask[i, j]:
                 continue
             ax, ay, bx, by = seg[i, j, 0, 0], seg[i, j, 0, 1], seg[i, j, 1, 0], seg[i, j, 1, 1]
-            dx, dy = bx - ax, by - ay
-            dd = dx * dx + dy * dy
-            t = ((px - ax) * dx + (py - ay) * dy) / max(dd, eps)
-            t = min(max(t, zero), one)
-            x, y = (ax + t * dx) - px, (ay + t * dy) - py
+            cx, cy = _closest(px, py, ax, ay, bx, by, eps, zero, one)
+            x, y = cx - px, cy - py
             rows[i, q, 0] = x * c[i] + y * s[i]
             rows[i, q, 1] = y * c[i] - x * s[i]
             rows[i, q, 5] = key[q]
@@ -157,7 +158,7 @@ if numba is not None:
 
     _jit = numba.njit(cache=True, error_model="numpy")
     _fma = _fma_intrinsic
-    _norm, _point_segment = _jit(_norm), _jit(_point_segment)
+    _norm, _closest, _point_segment = _jit(_norm), _jit(_closest), _jit(_point_segment)
     _separation_kernel, _rows_kernel = _jit(_separation_kernel), _jit(_rows_kernel)
 
 

@@ -12,6 +12,7 @@ import pytest
 import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from site_helpers import same_episodes_side_by_side
 
 from casn_marl import CrowdConfig, CrowdWorld
 from casn_marl.world import HostCrowdWorld, obstacles_numba
@@ -132,17 +133,8 @@ def test_whole_episodes_are_the_same_on_either_kernel(layout, b):
         env = CASNEnv(b, n_humans=10, max_humans=10, seed=5, layout=layout)
         env.world.obstacle_kernel = kernel
         envs.append(env)
-    tds = [env.reset() for env in envs]
-    first = envs[0].world.seed.clone()
-    for step in range(60):
-        for i, env in enumerate(envs):
-            torch.manual_seed(step)
-            _, tds[i] = env.step_and_maybe_reset(env.rand_action(tds[i]))
-        for key in tds[0].keys(True, True):
-            assert torch.equal(tds[0][key], tds[1][key]), (step, key)
-    for name in ("robot_position", "position", "time", "seed"):
-        assert torch.equal(getattr(envs[0].world, name), getattr(envs[1].world, name)), name
-    assert (envs[0].world.seed != first).any()  # episodes ended and new ones began
+    fields = ("robot_position", "position", "time", "seed")
+    assert same_episodes_side_by_side(envs, 60, fields) > 0  # new episodes began
 
 
 def test_no_rows_asked_none_given():

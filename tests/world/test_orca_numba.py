@@ -8,6 +8,7 @@ import pytest
 import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from site_helpers import same_episodes_side_by_side
 from test_orca_obstacles_fast import empty_case, random_state, same_bits
 
 from casn_marl import orca, orca_numba
@@ -180,18 +181,8 @@ def test_whole_episodes_are_the_same_on_either_kernel(layout):
         env = CASNEnv(48, n_humans=10, max_humans=10, seed=3, layout=layout)
         env.world.human_policy.kernel = kernel
         envs.append(env)
-    tds = [env.reset() for env in envs]
-    first_seeds = envs[0].world.seed.clone()
-    for step in range(90):
-        for i, env in enumerate(envs):
-            torch.manual_seed(step)
-            _, tds[i] = env.step_and_maybe_reset(env.rand_action(tds[i]))
-        fast, slow = (env.world for env in envs)
-        for name in ("position", "velocity", "robot_position", "time", "done", "seed"):
-            assert torch.equal(getattr(fast, name), getattr(slow, name)), (step, name)
-        for key in tds[0].keys(True, True):
-            assert torch.equal(tds[0][key], tds[1][key]), (step, key)
-    assert (envs[0].world.seed != first_seeds).float().mean() > 0.25  # many new episodes
+    fields = ("position", "velocity", "robot_position", "time", "done", "seed")
+    assert same_episodes_side_by_side(envs, 90, fields) > 0.25  # many new episodes
 
 
 def test_evaluation_plays_the_same_episodes_on_the_kernel():
