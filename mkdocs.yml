@@ -114,6 +114,7 @@ nav:
       - casn_marl.world.plans: api/world_plans.md
       - casn_marl.world.obstacles: api/world_obstacles.md
       - casn_marl.world.obstacles_numba: api/world_obstacles_numba.md
+      - casn_marl.world.safety: api/world_safety.md
       - casn_marl.config: api/config.md
       - casn_marl.checks: api/checks.md
       - casn_marl.worker_types: api/worker_types.md

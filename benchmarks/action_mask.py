@@ -1,9 +1,11 @@
-"""What ``robot_action_mask`` costs: ``CASNEnv(B)`` steps with and without the mask, in one run.
+"""What ``robot_action_mask`` costs: ``CASNEnv(B)`` steps without the mask, with the
+one-step mask and with the two-step one (``robot_action_mask_steps=2``, each prediction),
+in one run.
 
-Both envs play the same layout and seeds with random robot actions and automatic resets
+The envs play the same layout and seeds with random robot actions and automatic resets
 (``rand_action`` then ``step_and_maybe_reset``, as TorchRL's collectors), in interleaved
 slices of about ``--slice`` seconds of process CPU time, so that load from elsewhere hits
-both alike. It prints each env's steps per CPU second and their ratio::
+them alike. It prints each env's steps per CPU second and its ratio to the unmasked one::
 
     python benchmarks/action_mask.py --layout site --num-envs 1024 --rounds 4
 """
@@ -29,14 +31,23 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
 
+    variants = {
+        "without the mask": {},
+        "one step": {"robot_action_mask": True},
+        "two steps, current velocities": {"robot_action_mask": True,
+                                          "robot_action_mask_steps": 2},
+        "two steps, the policy's commands": {"robot_action_mask": True,
+                                             "robot_action_mask_steps": 2,
+                                             "robot_action_mask_prediction": "policy"},
+    }  # fmt: skip
     rows = {}
-    for mask in (False, True):
+    for name, world in variants.items():
         env = CASNEnv(args.num_envs, n_humans=args.n_humans, layout=args.layout, seed=0,
-                      robot_action_mask=mask, validate_inputs=False)  # fmt: skip
+                      validate_inputs=False, **world)  # fmt: skip
         td = env.reset()
         for _ in range(20):  # into the episodes: the robots near workers and walls
             td = env.step_and_maybe_reset(env.rand_action(td))[1]
-        rows[mask] = {"env": env, "td": td, "steps": 0, "cpu": 0.0}
+        rows[name] = {"env": env, "td": td, "steps": 0, "cpu": 0.0}
     for _ in range(args.rounds):
         for row in rows.values():
             env, td = row["env"], row["td"]
@@ -46,12 +57,12 @@ def main(argv=None) -> None:
                 row["steps"] += env.num_envs
             row["cpu"] += time.process_time() - t0
             row["td"] = td
-    rate = {mask: row["steps"] / row["cpu"] for mask, row in rows.items()}
+    rate = {name: row["steps"] / row["cpu"] for name, row in rows.items()}
     print(f"CASNEnv({args.num_envs}) on {args.layout!r}, {args.n_humans} workers, "
-          f"{args.threads} torch thread(s), {args.rounds} rounds")  # fmt: skip
-    print(f"  without the mask: {rate[False]:,.0f} env-steps per CPU second")
-    print(f"  with the mask:    {rate[True]:,.0f} env-steps per CPU second")
-    print(f"  ratio with / without: {rate[True] / rate[False]:.3f}")
+          f"{args.threads} torch thread(s), {args.rounds} rounds; env-steps per CPU second")  # fmt: skip
+    base = rate["without the mask"]
+    for name, r in rate.items():
+        print(f"  {name:34s} {r:10,.0f}   {r / base:.3f}x")
 
 
 if __name__ == "__main__":

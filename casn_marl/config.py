@@ -264,9 +264,16 @@ class CrowdConfig:
         lidar_range: the lidar's range (4 m).
         robot_action_mask: the robot also observes ``action_mask [81]``, the discrete
             actions whose step ends in no collision (with a worker, an obstacle or a
-            vehicle; :func:`~casn_marl.world.rules.safe_actions`), all True where none
+            vehicle; :func:`~casn_marl.world.safety.safe_actions`), all True where none
             does. A masked policy (TorchRL's ``MaskedCategorical``) then never picks a
             colliding action while another exists. Discrete actions only.
+        robot_action_mask_steps: how far the mask looks: 1 (the coming step, exact) or 2
+            (some action of the step after must not collide either;
+            :func:`~casn_marl.world.safety.safe_actions_two_steps`).
+        robot_action_mask_prediction: the workers' velocities over the mask's second
+            step: ``"current"`` (theirs now, what the robot observes) or ``"policy"`` (the
+            human policy's commands of the coming step: exact for a crowd that ignores
+            the robot, and a prediction where the workers take explicit actions).
 
     Every number is bounded by its physical range in :data:`LIMITS`: coordinates within
     1 km of the origin, sizes up to 1 km, radii and zones up to 10 m, speeds up to 10 m/s,
@@ -335,6 +342,8 @@ class CrowdConfig:
     lidar_beams: int = _spec(16, Count(low=1, numpy=True, high=LIMITS["lidar_beams"]))
     lidar_range: float = _spec(4.0, _SIZE)
     robot_action_mask: bool = _spec(False, _FLAG)
+    robot_action_mask_steps: int = _spec(1, Count(low=1, numpy=True, high=2))
+    robot_action_mask_prediction: str = _spec("current", OneOf(("current", "policy")))
     extra: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:

@@ -10,7 +10,9 @@ opt-in accelerators (the host stepper, the crowd bank).
 * :mod:`casn_marl.world.bank`: :class:`CrowdBank`, crowds simulated ahead for prefetched seeds;
 * :mod:`casn_marl.world.memo`: :class:`TensorMemo`, results kept while their tensors are unchanged;
 * :mod:`casn_marl.world.obstacles`: :class:`WorldObstacles`, each env's static obstacles, and
-  the robot's geometry against them.
+  the robot's geometry against them;
+* :mod:`casn_marl.world.safety`: the robot's safe actions (:func:`safe_actions`), one step
+  ahead or two.
 """
 
 # state first: casn_marl.humans reads its field declarations.
@@ -31,11 +33,11 @@ from .rules import (
     observe_robot,
     read_worker_own,
     robot_reward,
-    safe_actions,
     step_outcomes,
     transition,
     worker_row_dim,
 )
+from .safety import safe_actions, safe_actions_two_steps
 from .world import CrowdWorld, StepResult
 
 # The rest of each module (the step's pieces, the bank's helpers) is imported from it.
@@ -56,6 +58,7 @@ __all__ = [
     "Outcome",
     "step_outcomes",
     "safe_actions",
+    "safe_actions_two_steps",
     "robot_reward",
     "observe_robot",
     "cap_worker_velocity",

@@ -36,10 +36,8 @@ from ..metrics import step_metrics
 from . import equipment as vehicles
 from .decoding import candidate_velocities, decode_action
 from .obstacles import (
-    Obstacles,
     observe_obstacles,
     obstacle_separation,
-    point_segment_distance,
 )
 from .state import WorldState
 from .worker_rules import (
@@ -64,7 +62,6 @@ __all__ = [
     "collision_split",
     "Transition",
     "step_separations",
-    "safe_actions",
     "step_outcomes",
     "robot_reward",
     "transition",
@@ -278,8 +275,8 @@ def step_separations(state: WorldState, robot_velocity, dt: float) -> tuple:
     """The robot's closest approaches along a step of ``robot_velocity`` ``[..., 2]``:
     ``(workers [..., N] (inf when inactive), obstacle segments [..., S] or None,
     vehicles [..., Q] or None)``, with everyone else on their current velocities
-    (CrowdNav's ``CrowdSim.step``). What :func:`transition` and :func:`safe_actions`
-    decide a collision from."""
+    (CrowdNav's ``CrowdSim.step``). What :func:`transition` and the safe actions
+    (:mod:`casn_marl.world.safety`) decide a collision from."""
     separation = separation_along_step(
         state.robot_position,
         robot_velocity,
@@ -297,64 +294,6 @@ def step_separations(state: WorldState, robot_velocity, dt: float) -> tuple:
         )
     equipment = vehicles.equipment_separation(state, robot_velocity, dt)  # None without
     return separation, obstacle_sep, equipment
-
-
-def safe_actions(state: WorldState, robot_velocity, config: CrowdConfig):
-    """``[B, A]`` bool: the candidate commands ``robot_velocity [B, A, 2]`` whose step
-    from ``state`` (``[B]``) ends in no collision, by the step's own rule
-    (:func:`step_separations`' closest approaches, :func:`step_outcomes`); every
-    candidate where none is (torch-only). The step's collision reads only the current
-    state and the robot's command (the workers move on their current velocities within
-    it), so the mask is exact: it is the outcome the world's next step gives each action.
-
-    Only the (env, worker), (env, segment) and (env, vehicle) pairs within the step's
-    reach are measured (each body moves ``|v| dt`` at most, so a farther one cannot be
-    touched), and each env's nearest approach over them goes to :func:`step_outcomes`."""
-    dt = config.time_step
-    b, a = robot_velocity.shape[:2]
-    speed = torch.linalg.vector_norm(robot_velocity, dim=-1).amax(-1)  # [B], the fastest
-    position, radius = state.robot_position, state.robot_radius
-
-    def nearest(env, separation):  # [P, A, 1] per pair -> [B, A, 1] per env
-        out = torch.full((b, a), float("inf"), dtype=separation.dtype, device=separation.device)
-        index = env[:, None].expand(-1, a)
-        return out.scatter_reduce_(0, index, separation[..., 0], "amin")[..., None]
-
-    def bodies(body_position, body_velocity, body_radius, active):  # [B, M, ...]: movers
-        gap = torch.linalg.vector_norm(body_position - position[:, None], dim=-1)
-        gap = gap - radius[:, None] - body_radius  # [B, M]
-        reach = (speed[:, None] + torch.linalg.vector_norm(body_velocity, dim=-1)) * dt
-        env, slot = (active & (gap < reach + 1e-6)).nonzero(as_tuple=True)  # [P]
-        at = lambda t: t[env, slot][:, None, None]  # [P, 1, 1, ...]
-        return nearest(
-            env,
-            separation_along_step(position[env][:, None], robot_velocity[env],
-                                  radius[env][:, None], at(body_position), at(body_velocity),
-                                  at(body_radius), dt),
-        )  # fmt: skip
-
-    workers = bodies(state.position, state.velocity, state.radius, state.active)
-    segments = None
-    if state.obstacles is not None:
-        edges = state.obstacles.segments
-        distance = point_segment_distance(position[:, None], edges[..., 0, :], edges[..., 1, :])
-        near = state.obstacles.mask & (distance < (radius + speed * dt)[:, None] + 1e-6)
-        env, edge = near.nonzero(as_tuple=True)
-        one = Obstacles(edges[env, edge][:, None, None], near[env, edge][:, None, None])
-        segments = nearest(
-            env,
-            obstacle_separation(position[env][:, None], robot_velocity[env],
-                                radius[env][:, None], one, dt),
-        )  # fmt: skip
-    equipment = None
-    if vehicles.has_equipment(state):  # the vehicles' rule is the workers' (equipment.py)
-        equipment = bodies(state.equipment_position, state.equipment_velocity,
-                           state.equipment_radius, state.equipment_active)  # fmt: skip
-    state = state.unsqueeze(1)  # [B, 1]: against the candidates
-    new_position = state.robot_position + robot_velocity * dt
-    outcome = step_outcomes(state, workers, new_position, config, segments, equipment)
-    safe = ~outcome.collision
-    return safe | ~safe.any(-1, keepdim=True)
 
 
 def transition(

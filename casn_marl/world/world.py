@@ -39,12 +39,12 @@ from .rules import (
     decode_action,
     observe_robot,
     observe_workers,
-    safe_actions,
     worker_info,
     worker_observation_tables,
     worker_step,
     world_step,
 )
+from .safety import safe_actions, safe_actions_two_steps
 from .state import (
     EPISODE_FIELDS,
     EQUIPMENT_STATE_KEYS,
@@ -663,27 +663,27 @@ class CrowdWorld:
 
     # -- observations -----------------------------------------------------------------------
     def robot_observation(self, xp=TORCH) -> dict:
-        """The robot's observation of every env; see
-        :func:`~casn_marl.world.rules.observe_robot` (``xp``: torch only here), with
-        ``action_mask [B, 81]`` (:meth:`action_mask`) under ``robot_action_mask``."""
+        """The robot's observation of every env (:func:`~casn_marl.world.rules.observe_robot`;
+        ``xp``: torch only here), with ``action_mask [B, 81]`` under ``robot_action_mask``."""
         obs = observe_robot(self.state(xp), self.zones, self.config)
         if self.config.robot_action_mask:
             obs["action_mask"] = self.action_mask()
         return obs
 
     def action_mask(self) -> torch.Tensor:
-        """``[B, 81]`` bool: the discrete actions whose next step ends in no collision,
-        every action where none does (:func:`~casn_marl.world.rules.safe_actions`)."""
-        v, _ = self.candidate_actions()
-        return safe_actions(self.state(), v, self.config)
+        """``[B, 81]`` bool: the discrete actions whose next step ends in no collision
+        (:func:`~casn_marl.world.safety.safe_actions`), or whose next two steps can
+        (``robot_action_mask_steps=2``: :func:`~casn_marl.world.safety.safe_actions_two_steps`)."""
+        (v, heading), state, cfg = self.candidate_actions(), self.state(), self.config
+        if cfg.robot_action_mask_steps == 1:
+            return safe_actions(state, v, cfg)
+        coming = self.worker_commands() if cfg.robot_action_mask_prediction == "policy" else None
+        return safe_actions_two_steps(state, v, heading, self.actions, cfg, coming)
 
     def worker_observation(self, xp=TORCH) -> dict:
-        """Each worker's own full state and what it sees of the others; see
-        :func:`~casn_marl.world.rules.observe_workers` (``xp``: torch only here).
-
-        Returns:
-            ``own [B, N, 12]``, ``others [B, N, N + 1, 5]``, ``others_mask [B, N, N + 1]``.
-        """
+        """Each worker's own full state and what it sees of the others
+        (:func:`~casn_marl.world.rules.observe_workers`; ``xp``: torch only here): ``own
+        [B, N, 12]``, ``others [B, N, N + 1, 5]``, ``others_mask [B, N, N + 1]``."""
         state = self.state(xp)
         return observe_workers(state, *self._worker_observation_tables())
 

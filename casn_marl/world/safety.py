@@ -1,0 +1,206 @@
+"""The robot's safe actions (``robot_action_mask``): which candidate commands the step's
+own collision rule lets it take, one step ahead (exact) or two (the second step on the
+others' current velocities).
+
+Torch-only: the rules these call (:func:`~casn_marl.world.rules.step_separations`'
+geometry, :func:`~casn_marl.world.rules.step_outcomes`) are the step's, applied to each
+candidate; nothing here re-derives a collision.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ..config import CrowdConfig
+from ..geometry import separation_along_step
+from . import equipment as vehicles
+from .decoding import candidate_velocities
+from .obstacles import Obstacles, obstacle_separation, point_segment_distance
+from .rules import Outcome, step_outcomes
+from .state import WORLD_STATE_FIELDS, WorldState
+
+__all__ = ["candidate_outcomes", "collision_free", "safe_actions", "safe_actions_two_steps"]
+
+
+def candidate_outcomes(state: WorldState, robot_velocity, config: CrowdConfig) -> Outcome:
+    """The :class:`~casn_marl.world.rules.Outcome` ``[B, A]`` of each candidate command
+    ``robot_velocity [B, A, 2]`` from ``state`` (``[B]``), by the step's own rule (the closest
+    approaches of :func:`~casn_marl.world.rules.step_separations`, then
+    :func:`~casn_marl.world.rules.step_outcomes`). The step's collision reads only the
+    current state and the robot's command (the others move on their current velocities
+    within it), so this is the outcome the world's next step gives each action.
+
+    Only the (env, worker), (env, segment) and (env, vehicle) pairs within the step's
+    reach are measured (each body moves ``|v| dt`` at most, so a farther one cannot be
+    touched), and each env's nearest approach over them goes to ``step_outcomes``."""
+    dt = config.time_step
+    b, a = robot_velocity.shape[:2]
+    speed = torch.linalg.vector_norm(robot_velocity, dim=-1).amax(-1)  # [B], the fastest
+    position, radius = state.robot_position, state.robot_radius
+
+    def nearest(env, separation):  # [P, A, 1] per pair -> [B, A, 1] per env
+        out = torch.full((b, a), float("inf"), dtype=separation.dtype, device=separation.device)
+        index = env[:, None].expand(-1, a)
+        return out.scatter_reduce_(0, index, separation[..., 0], "amin")[..., None]
+
+    def bodies(body_position, body_velocity, body_radius, active):  # [B, M, ...]: movers
+        gap = torch.linalg.vector_norm(body_position - position[:, None], dim=-1)
+        gap = gap - radius[:, None] - body_radius  # [B, M]
+        reach = (speed[:, None] + torch.linalg.vector_norm(body_velocity, dim=-1)) * dt
+        env, slot = (active & (gap < reach + 1e-6)).nonzero(as_tuple=True)  # [P]
+        at = lambda t: t[env, slot][:, None, None]  # [P, 1, 1, ...]
+        return nearest(
+            env,
+            separation_along_step(position[env][:, None], robot_velocity[env],
+                                  radius[env][:, None], at(body_position), at(body_velocity),
+                                  at(body_radius), dt),
+        )  # fmt: skip
+
+    workers = bodies(state.position, state.velocity, state.radius, state.active)
+    segments = None
+    if state.obstacles is not None:
+        edges = state.obstacles.segments
+        distance = point_segment_distance(position[:, None], edges[..., 0, :], edges[..., 1, :])
+        near = state.obstacles.mask & (distance < (radius + speed * dt)[:, None] + 1e-6)
+        env, edge = near.nonzero(as_tuple=True)
+        one = Obstacles(edges[env, edge][:, None, None], near[env, edge][:, None, None])
+        segments = nearest(
+            env,
+            obstacle_separation(position[env][:, None], robot_velocity[env],
+                                radius[env][:, None], one, dt),
+        )  # fmt: skip
+    equipment = None
+    if vehicles.has_equipment(state):  # the vehicles' rule is the workers' (equipment.py)
+        equipment = bodies(state.equipment_position, state.equipment_velocity,
+                           state.equipment_radius, state.equipment_active)  # fmt: skip
+    state = state.unsqueeze(1)  # [B, 1]: against the candidates
+    new_position = state.robot_position + robot_velocity * dt
+    return step_outcomes(state, workers, new_position, config, segments, equipment)
+
+
+def collision_free(state: WorldState, robot_velocity, config: CrowdConfig) -> torch.Tensor:
+    """``[B, A]`` bool: the candidates of :func:`candidate_outcomes` that do not collide."""
+    return ~candidate_outcomes(state, robot_velocity, config).collision
+
+
+def safe_actions(state: WorldState, robot_velocity, config: CrowdConfig) -> torch.Tensor:
+    """``[B, A]`` bool: :func:`collision_free`, and every candidate where none is.
+
+    Exact: an allowed action never collides in the coming step, and a masked one always
+    does (where some action is allowed)."""
+    safe = collision_free(state, robot_velocity, config)
+    return safe | ~safe.any(-1, keepdim=True)
+
+
+def _after_one_step(state: WorldState, env, robot_velocity, robot_heading, worker_velocity,
+                    config) -> WorldState:  # fmt: skip
+    """``[P]``: the state of env ``env [P]`` after the robot's step ``robot_velocity
+    [P, 2]`` (new heading ``[P]``), the workers moved on ``worker_velocity [B, N, 2]``
+    and keeping it, the vehicles on their current velocities."""
+    dt = config.time_step
+    after = {k: getattr(state, k)[env] for k in WORLD_STATE_FIELDS}
+    obstacles = state.obstacles
+    if obstacles is not None:
+        obstacles = Obstacles(obstacles.segments[env], obstacles.mask[env], obstacles.kernel)
+    after.update(
+        robot_position=after["robot_position"] + robot_velocity * dt,
+        robot_velocity=robot_velocity,
+        robot_heading=robot_heading,
+        time=after["time"] + dt,
+        position=after["position"] + worker_velocity[env] * dt,
+        velocity=worker_velocity[env],
+        equipment_position=after["equipment_position"] + after["equipment_velocity"] * dt,
+    )
+    return WorldState(**after, obstacles=obstacles)
+
+
+def safe_actions_two_steps(
+    state: WorldState,
+    robot_velocity,
+    robot_heading,
+    actions,
+    config: CrowdConfig,
+    worker_velocity=None,
+) -> torch.Tensor:
+    """``[B, A]`` bool: the candidates that are :func:`collision_free` and after which
+    some candidate of the next step is too (or that reach the goal). Where none is,
+    :func:`safe_actions`.
+
+    The first step is exact. The second reads the workers' velocities of the coming step
+    (``worker_velocity``: they move on them and keep them); the vehicles keep theirs.
+
+    Args:
+        state: ``[B]``.
+        robot_velocity, robot_heading: ``[B, A, 2]`` and ``[B, A]`` the candidates
+            (:func:`~casn_marl.world.decoding.candidate_velocities`).
+        actions: ``[A, 2]`` the discrete actions, decoded again from each next state.
+        worker_velocity: ``[B, N, 2]`` the workers' commands of the coming step, or None
+            for their current velocities (SARL's propagation of the others). With the
+            human policy's commands of a crowd that ignores the robot, the workers' part
+            of the second step is exact too.
+    """
+    outcome = candidate_outcomes(state, robot_velocity, config)
+    first = ~outcome.collision  # [B, A]
+    worker_velocity = state.velocity if worker_velocity is None else worker_velocity
+    # Only the first step's safe candidates need a second (the others are masked), and
+    # only in the envs where something is within two steps' reach (elsewhere every one
+    # of them has a safe next step).
+    near = within_two_steps(state, robot_velocity, worker_velocity, config)
+    env, act = (first & near[:, None]).nonzero(as_tuple=True)  # [P]
+    onward = safe_after(state, env, act, robot_velocity, robot_heading, actions,
+                        worker_velocity, config)  # fmt: skip
+    both = first.clone()
+    both[env, act] = onward | outcome.success[env, act]  # at the goal: no second step
+    either = torch.where(both.any(-1, keepdim=True), both, first)
+    return either | ~either.any(-1, keepdim=True)
+
+
+def safe_after(state, env, act, robot_velocity, robot_heading, actions, worker_velocity, config):
+    """``[P]`` bool: whether some candidate is :func:`collision_free` after candidate
+    ``act [P]`` of env ``env [P]`` (the state of :func:`_after_one_step`).
+
+    Standing still (action 0) is tried first, alone; only the states where it collides
+    try all ``A`` candidates (the same answer, at a fraction of the work)."""
+    v, heading = robot_velocity[env, act], robot_heading[env, act]
+    after = _after_one_step(state, env, v, heading, worker_velocity, config)
+    stop, _ = candidate_velocities(after, actions[:1], config)  # [P, 1, 2]
+    out = collision_free(after, stop, config)[:, 0]
+    rest = (~out).nonzero().squeeze(1)
+    if len(rest):
+        after = _select(after, rest)
+        second_velocity, _ = candidate_velocities(after, actions, config)  # [R, A, 2]
+        out[rest] = collision_free(after, second_velocity, config).any(-1)
+    return out
+
+
+def _select(state: WorldState, rows) -> WorldState:
+    """The rows ``rows [R]`` of a ``[P]`` state."""
+    fields = {k: getattr(state, k)[rows] for k in WORLD_STATE_FIELDS}
+    obstacles = state.obstacles
+    if obstacles is not None:
+        obstacles = Obstacles(obstacles.segments[rows], obstacles.mask[rows], obstacles.kernel)
+    return WorldState(**fields, obstacles=obstacles)
+
+
+def within_two_steps(state: WorldState, robot_velocity, worker_velocity, config) -> torch.Tensor:
+    """``[B]`` bool: envs with a worker or vehicle within two steps' reach of the robot
+    (each body on the faster of its two velocities). Elsewhere standing still is safe after
+    any safe first step: the gap to a body shrinks by at most ``(|v_robot| + |v_body|) dt``
+    a step, and a still robot cannot reach a wall it has not hit."""
+    dt = config.time_step
+    position, radius = state.robot_position, state.robot_radius
+    speed = torch.linalg.vector_norm(robot_velocity, dim=-1).amax(-1)[:, None]  # [B, 1]
+
+    def near(body_position, body_radius, body_speed, active):  # [B, M] -> [B]
+        gap = torch.linalg.vector_norm(body_position - position[:, None], dim=-1)
+        gap = gap - radius[:, None] - body_radius
+        return (active & (gap < 2 * (speed + body_speed) * dt + 1e-6)).any(-1)
+
+    worker_speed = torch.maximum(*(torch.linalg.vector_norm(v, dim=-1)
+                                   for v in (state.velocity, worker_velocity)))  # fmt: skip
+    out = near(state.position, state.radius, worker_speed, state.active)
+    if vehicles.has_equipment(state):
+        out |= near(state.equipment_position, state.equipment_radius,
+                    torch.linalg.vector_norm(state.equipment_velocity, dim=-1),
+                    state.equipment_active)  # fmt: skip
+    return out
