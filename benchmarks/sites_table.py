@@ -9,6 +9,11 @@ seed's mean over the blocks, then their mean with the lowest and highest seed:
     python benchmarks/sites_table.py --policies orca pretrained:casn-trpo pretrained:casn-site \
         --layouts corridor room site --cases 500 --blocks 3 --out runs/sites_table
     python benchmarks/sites_table.py --policies runs/s2000,runs/s2001,runs/s2002 --blocks 1
+    python benchmarks/sites_table.py --policies pretrained:casn-site \
+        --world robot_action_mask_steps=2 robot_action_mask_prediction=policy
+
+``--world KEY=VALUE ...`` sets ``CrowdConfig`` fields over each policy's trained world
+(values read as TOML, else as strings).
 
 It writes ``sites_table.md`` and ``sites_table.json`` under ``--out`` and prints the table.
 """
@@ -18,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+import tomllib
 from pathlib import Path
 
 import torch
@@ -50,6 +56,17 @@ def _cell(summary: dict, key: str, digits: int) -> str:
     return f"{value:.{digits}f} ({lo:.{digits}f}–{hi:.{digits}f})"
 
 
+def _setting(text: str) -> tuple:
+    """``KEY=VALUE`` as ``(key, value)``, the value read as TOML (else kept a string)."""
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"--world: expected KEY=VALUE, got {text!r}")
+    try:
+        return key, tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        return key, value
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--policies", nargs="+", default=["orca", "pretrained:casn-trpo"])
@@ -59,6 +76,7 @@ def main(argv=None) -> None:
     parser.add_argument("--blocks", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, default=Path("runs/sites_table"))
+    parser.add_argument("--world", nargs="*", type=_setting, default=[], metavar="KEY=VALUE")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
 
@@ -75,6 +93,7 @@ def main(argv=None) -> None:
                         evaluate_policy(
                             member, args.n_humans, args.cases,
                             first_seed=1000 + k * 100_000, layout=layout,
+                            world=dict(args.world),
                         )[1]
                         for k in range(args.blocks)
                     ]

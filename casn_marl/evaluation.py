@@ -145,13 +145,16 @@ def evaluate_policy(
     crowds: list | None = None,
     result: list | None = None,
     layout=None,
+    world: dict | None = None,
 ):
     """Evaluate a policy spec (``"orca"``, a run directory, a ``policy.pt``,
     ``"pretrained:NAME"``, or a :class:`~casn_marl.robot_policies.RobotPolicy`) in the world it
     needs; what ``casn evaluate``, ``casn train`` and ``casn compare`` run. ``crowds``
     plays given crowds (see :func:`evaluate`); ``result``, a list, receives the
     :class:`EvalResult`; ``layout`` (a layout name or file) replaces the layout the policy
-    trained in (None keeps it: ``"open"`` for a policy from before layouts).
+    trained in (None keeps it: ``"open"`` for a policy from before layouts); ``world``,
+    ``CrowdConfig`` fields, replaces those of its trained world too (e.g.
+    ``{"robot_action_mask_steps": 2}``: the same weights with the two-step mask).
 
     Returns:
         ``(policy, summary, seconds)``.
@@ -161,7 +164,9 @@ def evaluate_policy(
     from .robot_policies import resolve_policy
 
     policy = resolve_policy(spec) if isinstance(spec, str) else spec
+    overrides = dict(world or {})
     world = policy.trained_world()
+    world.update(overrides)
     if layout is not None:
         world["layout"] = layout
     t0 = time.time()

@@ -136,3 +136,18 @@ def test_the_pettingzoo_view_observes_the_two_step_mask():
         np.testing.assert_array_equal(mask, world.action_mask()[0].numpy())
         allowed = np.flatnonzero(mask)
         obs, *_ = env.step({"robot_0": int(rng.choice(allowed))})
+
+
+def test_evaluate_policy_sets_world_fields_over_the_trained_world():
+    """``evaluate_policy(world=...)``: the same weights in the two-step world, as the plain
+    ``evaluate`` plays them there; a bad field is refused by name."""
+    from casn_marl.evaluation import evaluate, evaluate_policy
+    from casn_marl.robot_policies import resolve_policy
+
+    two = {"robot_action_mask_steps": 2, "robot_action_mask_prediction": "policy"}
+    policy = resolve_policy("pretrained:casn-site")
+    _, got, _ = evaluate_policy(policy, 10, 16, layout="corridor", world=two)
+    world = {**policy.trained_world(), **two, "layout": "corridor"}
+    assert got == evaluate(policy, n_humans=10, episodes=16, first_seed=1000, **world).summary
+    with pytest.raises(ValueError, match="robot_action_mask_steps"):
+        evaluate_policy(policy, 10, 2, layout="corridor", world={"robot_action_mask_steps": 3})
