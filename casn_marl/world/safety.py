@@ -9,6 +9,8 @@ candidate; nothing here re-derives a collision.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import torch
 
 from ..config import CrowdConfig
@@ -97,21 +99,17 @@ def _after_one_step(state: WorldState, env, robot_velocity, robot_heading, worke
     """``[P]``: the state of env ``env [P]`` after the robot's step ``robot_velocity
     [P, 2]`` (new heading ``[P]``), the workers moved on ``worker_velocity [B, N, 2]``
     and keeping it, the vehicles on their current velocities."""
-    dt = config.time_step
-    after = {k: getattr(state, k)[env] for k in WORLD_STATE_FIELDS}
-    obstacles = state.obstacles
-    if obstacles is not None:
-        obstacles = Obstacles(obstacles.segments[env], obstacles.mask[env], obstacles.kernel)
-    after.update(
-        robot_position=after["robot_position"] + robot_velocity * dt,
+    dt, rows, worker_velocity = config.time_step, _select(state, env), worker_velocity[env]
+    return replace(
+        rows,
+        robot_position=rows.robot_position + robot_velocity * dt,
         robot_velocity=robot_velocity,
         robot_heading=robot_heading,
-        time=after["time"] + dt,
-        position=after["position"] + worker_velocity[env] * dt,
-        velocity=worker_velocity[env],
-        equipment_position=after["equipment_position"] + after["equipment_velocity"] * dt,
+        time=rows.time + dt,
+        position=rows.position + worker_velocity * dt,
+        velocity=worker_velocity,
+        equipment_position=rows.equipment_position + rows.equipment_velocity * dt,
     )
-    return WorldState(**after, obstacles=obstacles)
 
 
 def safe_actions_two_steps(
@@ -174,7 +172,7 @@ def safe_after(state, env, act, robot_velocity, robot_heading, actions, worker_v
 
 
 def _select(state: WorldState, rows) -> WorldState:
-    """The rows ``rows [R]`` of a ``[P]`` state."""
+    """The rows ``rows [R]`` of a ``[P]`` state (leading dim only)."""
     fields = {k: getattr(state, k)[rows] for k in WORLD_STATE_FIELDS}
     obstacles = state.obstacles
     if obstacles is not None:
