@@ -164,9 +164,7 @@ def evaluate_policy(
     from .robot_policies import resolve_policy
 
     policy = resolve_policy(spec) if isinstance(spec, str) else spec
-    overrides = dict(world or {})
-    world = policy.trained_world()
-    world.update(overrides)
+    world = {**policy.trained_world(), **(world or {})}
     if layout is not None:
         world["layout"] = layout
     t0 = time.time()
