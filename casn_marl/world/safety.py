@@ -95,11 +95,13 @@ def safe_actions(state: WorldState, robot_velocity, config: CrowdConfig) -> torc
 
 
 def _after_one_step(state: WorldState, env, robot_velocity, robot_heading, worker_velocity,
-                    config) -> WorldState:  # fmt: skip
+                    config, walls=True) -> WorldState:  # fmt: skip
     """``[P]``: the state of env ``env [P]`` after the robot's step ``robot_velocity
     [P, 2]`` (new heading ``[P]``), the workers moved on ``worker_velocity [B, N, 2]``
-    and keeping it, the vehicles on their current velocities."""
-    dt, rows, worker_velocity = config.time_step, _select(state, env), worker_velocity[env]
+    and keeping it, the vehicles on their current velocities; ``walls=False`` leaves the
+    obstacles out (``[P, S]`` copies of them are most of the work at large ``P``)."""
+    rows = _select(state if walls else replace(state, obstacles=None), env)
+    dt, worker_velocity = config.time_step, worker_velocity[env]
     return replace(
         rows,
         robot_position=rows.robot_position + robot_velocity * dt,
@@ -158,14 +160,17 @@ def safe_after(state, env, act, robot_velocity, robot_heading, actions, worker_v
     ``act [P]`` of env ``env [P]`` (the state of :func:`_after_one_step`).
 
     Standing still (action 0) is tried first, alone; only the states where it collides
-    try all ``A`` candidates (the same answer, at a fraction of the work)."""
+    try all ``A`` candidates (the same answer, at a fraction of the work). Standing still
+    is tried without the walls: the robot stays at the end of its first step, which
+    cleared every wall (that end is the first step's own ``p + v dt``, one of the points
+    its closest approach is the least of)."""
     v, heading = robot_velocity[env, act], robot_heading[env, act]
-    after = _after_one_step(state, env, v, heading, worker_velocity, config)
+    after = _after_one_step(state, env, v, heading, worker_velocity, config, walls=False)
     stop, _ = candidate_velocities(after, actions[:1], config)  # [P, 1, 2]
     out = collision_free(after, stop, config)[:, 0]
     rest = (~out).nonzero().squeeze(1)
     if len(rest):
-        after = _select(after, rest)
+        after = replace(_select(after, rest), obstacles=_select_obstacles(state, env[rest]))
         second_velocity, _ = candidate_velocities(after, actions, config)  # [R, A, 2]
         out[rest] = collision_free(after, second_velocity, config).any(-1)
     return out
@@ -174,10 +179,15 @@ def safe_after(state, env, act, robot_velocity, robot_heading, actions, worker_v
 def _select(state: WorldState, rows) -> WorldState:
     """The rows ``rows [R]`` of a ``[P]`` state (leading dim only)."""
     fields = {k: getattr(state, k)[rows] for k in WORLD_STATE_FIELDS}
+    return WorldState(**fields, obstacles=_select_obstacles(state, rows))
+
+
+def _select_obstacles(state: WorldState, rows) -> Obstacles | None:
+    """The obstacles of the rows ``rows [R]`` of ``state`` (None without)."""
     obstacles = state.obstacles
-    if obstacles is not None:
-        obstacles = Obstacles(obstacles.segments[rows], obstacles.mask[rows], obstacles.kernel)
-    return WorldState(**fields, obstacles=obstacles)
+    if obstacles is None:
+        return None
+    return Obstacles(obstacles.segments[rows], obstacles.mask[rows], obstacles.kernel)
 
 
 def within_two_steps(state: WorldState, robot_velocity, worker_velocity, config) -> torch.Tensor:
