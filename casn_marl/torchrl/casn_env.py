@@ -99,6 +99,7 @@ from . import checks
 from .env_state import STATE_KEYS, carried_outcomes, carried_step, env_state, load_env_state
 from .human_policy import HumanPolicyModule
 from .keys import Frame, Layout, key_table
+from .observation_carry import keep_observation, kept_observation, observation_after_reset
 from .prefetch import Prefetcher
 from .world_setup import make_world, reset_from_curriculum, world_config
 
@@ -281,6 +282,7 @@ class CASNEnv(EnvBase):
         self._last_step = self._resumed_step = None  # see env_state's last_step
         self._last_worker_info: dict | None = None  # the last step's worker events
         self._carry = torch.zeros(0, dtype=torch.int64, device=self.device)  # carried_outcomes
+        self._kept_obs = None  # observation_carry
         self._make_specs()
 
     # -- specs ------------------------------------------------------------------------------
@@ -367,6 +369,7 @@ class CASNEnv(EnvBase):
             env_ids = torch.arange(b, device=self.device)
         else:
             env_ids = mask.nonzero().squeeze(1)
+        kept = kept_observation(self.world, self._kept_obs, env_ids)  # before the reset
         if env_ids.numel():
             explicit = None if tensordict is None else tensordict.get("episode_seed", None)
             if explicit is not None:
@@ -376,7 +379,7 @@ class CASNEnv(EnvBase):
             # Envs whose episode ended: their reset repeats that step's outcomes.
             self._carry = env_ids[(self._terminated | self._truncated)[env_ids]]
             self._start_episodes(seeds, env_ids)
-        return self._output(None, env_ids)
+        return self._output(None, env_ids, kept=kept)
 
     def reset_with_seeds(self, seeds, env_ids=None) -> TensorDictBase:
         """Start episodes with explicit seeds (e.g. CrowdNav's test seeds 1000-1499).
@@ -485,18 +488,19 @@ class CASNEnv(EnvBase):
         )
         return self._output(self.world.step(action, worker_velocity))
 
-    def _output(self, result, env_ids=None, resumed=None) -> TensorDictBase:
+    def _output(self, result, env_ids=None, resumed=None, kept=None) -> TensorDictBase:
         """The TensorDict of the world's current state after a step's ``result``, or after
         the reset of ``env_ids`` ``[E]`` (``result`` None), laid out by the key table.
-        ``resumed``: the info and episode entries to repeat (``env_state.last_step``).
+        ``resumed``: the info and episode entries to repeat (``env_state.last_step``);
+        ``kept``: the observation before that reset, still valid for the other envs.
 
         Each output owns its tensors: none aliases the env's state (the world updates
         some of it in place at reset), so collected data never changes afterwards.
         """
-        b, world = self.num_envs, self.world
-        frame = Frame()
+        b, world, frame = self.num_envs, self.world, Frame()
         frame.env = self
-        frame.obs = world.robot_observation()
+        frame.obs = observation_after_reset(world, kept, env_ids)
+        self._kept_obs = keep_observation(world, frame.obs) if b > 1 else None
         frame.wobs = world.worker_observation() if self.workers_as_agents else None
         if result is None:
             live = torch.zeros(b, dtype=torch.bool, device=self.device)

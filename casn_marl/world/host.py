@@ -225,11 +225,14 @@ class HostCrowdWorld(CrowdWorld):
         return self._worker_commands(live, worker_velocity, worker_override, banked)
 
     # -- observations -----------------------------------------------------------------------
-    def robot_observation(self, xp=TORCH) -> dict:
+    def robot_observation(self, xp=TORCH, env_ids=None) -> dict:
         """:meth:`CrowdWorld.robot_observation <casn_marl.world.CrowdWorld.robot_observation>`;
-        numpy arrays with ``xp`` :data:`~casn_marl.arrays.NUMPY` (the same values)."""
+        numpy arrays with ``xp`` :data:`~casn_marl.arrays.NUMPY` (the same values, every
+        env's)."""
         if xp is TORCH:
-            return super().robot_observation()
+            return super().robot_observation(env_ids=env_ids)
+        if env_ids is not None:
+            raise ValueError("env_ids: the numpy observation is of every env")
         obs = observe_robot(self.state(NUMPY), self._host("zones"), self.config)
         if self.config.robot_action_mask:  # torch-only: the 81 candidates' decoding
             obs["action_mask"] = self.action_mask().numpy()

@@ -41,17 +41,29 @@ class TensorMemo:
         """The value for ``tensors`` (compared by identity and version) and ``others``
         (compared by identity): the kept one if still valid, else ``build()`` (kept in
         its place)."""
-        key = ([(id(t), t._version) for t in tensors], [id(x) for x in others])
-        entry = self._entry
-        if entry is not None and entry[0] == key:
-            value = entry[2]
-            if not self.guard_result or value._version == entry[3]:
-                return value
-        value = build()
-        version = value._version if self.guard_result else None
-        self._entry = (key, (tuple(tensors), tuple(others)), value, version)
+        value = self.peek(tensors, others)
+        if value is None:
+            value = build()
+            self.put(tensors, value, others)
         return value
+
+    def peek(self, tensors: Sequence[torch.Tensor], others: Sequence = ()):
+        """The kept value if it is valid for these inputs, else None (nothing is built)."""
+        entry = self._entry
+        if entry is None or entry[0] != _key(tensors, others):
+            return None
+        value = entry[2]
+        return value if not self.guard_result or value._version == entry[3] else None
+
+    def put(self, tensors: Sequence[torch.Tensor], value, others: Sequence = ()) -> None:
+        """Keep ``value`` as the one for these inputs (in place of any other)."""
+        version = value._version if self.guard_result else None
+        self._entry = (_key(tensors, others), (tuple(tensors), tuple(others)), value, version)
 
     def clear(self) -> None:
         """Forget the kept value."""
         self._entry = None
+
+
+def _key(tensors: Sequence[torch.Tensor], others: Sequence) -> tuple:
+    return [(id(t), t._version) for t in tensors], [id(x) for x in others]

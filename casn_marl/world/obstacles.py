@@ -29,7 +29,8 @@ from typing import NamedTuple
 import torch
 
 from ..arrays import namespace
-from ..config import ROBOT_OBSTACLE_VIEWS
+from ..config import ROBOT_OBSTACLE_VIEWS, layout_spec
+from ..orca import check_kernel
 from ..orca_obstacles import ObstacleSet, build_obstacles
 from . import obstacles_numba
 
@@ -67,6 +68,10 @@ class Obstacles(NamedTuple):
         """A new leading dim of size 1 at ``dim`` (as :meth:`WorldState.unsqueeze
         <casn_marl.world.state.WorldState.unsqueeze>`)."""
         return Obstacles(self.segments.unsqueeze(dim), self.mask.unsqueeze(dim), self.kernel)
+
+    def rows(self, rows) -> Obstacles:
+        """The rows ``rows [R]`` of the leading dim."""
+        return Obstacles(self.segments[rows], self.mask[rows], self.kernel)
 
 
 def _polygons(layout: str) -> tuple:
@@ -222,6 +227,45 @@ class WorldObstacles:
     def rows(self, rows: torch.Tensor) -> tuple[ObstacleSet, list]:
         """The ORCA set and polygons of the envs ``rows [E]`` (for a partial policy call)."""
         return ObstacleSet(*(t[rows] for t in self.orca)), [self.polygons[i] for i in rows.tolist()]
+
+
+# --------------------------------------------------------------------------------------
+# a world's obstacles (CrowdWorld's)
+# --------------------------------------------------------------------------------------
+
+
+def world_obstacles(config, layouts, batch_size: int, dtype, device):
+    """The :class:`~casn_marl.world.obstacles.WorldObstacles` of a world whose layouts
+    (``config.layout`` first, then ``layouts``) have obstacles, else None."""
+    if isinstance(layouts, str | bytes) or not isinstance(layouts, Sequence):
+        raise ValueError(f"layouts: expected a list of layout names or paths, got {layouts!r}")
+    names = [config.layout]
+    for i, spec in enumerate(layouts):
+        try:
+            names.append(layout_spec(f"layouts[{i}]", spec))
+        except ValueError as exc:
+            raise ValueError(f"layouts[{i}]: {exc}") from None
+    if not WorldObstacles.any_obstacles(names):
+        return None
+    return WorldObstacles(names, batch_size, dtype, device)
+
+
+def obstacles_for(world, config):
+    """``world.obstacles``, created when a reset's ``config`` first brings obstacles."""
+    if world.obstacles is None and config.layout != world.config.layout:
+        b, dtype, device = world.batch_size, world.dtype, world.device
+        return world_obstacles(world.config, [config.layout], b, dtype, device)
+    return world.obstacles
+
+
+def world_obstacle_kernel(world) -> str:
+    """What computes a world's obstacle geometry (:class:`~casn_marl.world.obstacles.Obstacles`):
+    ``"torch"`` (the default), or ``"numba"`` (the same bits; CPU and float32 only)."""
+    return world.__dict__.get("_obstacle_kernel", "torch")
+
+
+def set_world_obstacle_kernel(world, kernel: str) -> None:
+    world._obstacle_kernel = check_kernel(kernel, world.device, world.dtype)
 
 
 # --------------------------------------------------------------------------------------

@@ -19,7 +19,7 @@ from . import equipment as vehicles
 from .decoding import candidate_velocities
 from .obstacles import Obstacles, obstacle_separation, point_segment_distance
 from .rules import Outcome, step_outcomes
-from .state import WORLD_STATE_FIELDS, WorldState
+from .state import WorldState
 
 __all__ = ["candidate_outcomes", "collision_free", "safe_actions", "safe_actions_two_steps"]
 
@@ -100,7 +100,7 @@ def _after_one_step(state: WorldState, env, robot_velocity, robot_heading, worke
     [P, 2]`` (new heading ``[P]``), the workers moved on ``worker_velocity [B, N, 2]``
     and keeping it, the vehicles on their current velocities; ``walls=False`` leaves the
     obstacles out (``[P, S]`` copies of them are most of the work at large ``P``)."""
-    rows = _select(state if walls else replace(state, obstacles=None), env)
+    rows = (state if walls else replace(state, obstacles=None)).rows(env)
     dt, worker_velocity = config.time_step, worker_velocity[env]
     return replace(
         rows,
@@ -170,24 +170,12 @@ def safe_after(state, env, act, robot_velocity, robot_heading, actions, worker_v
     out = collision_free(after, stop, config)[:, 0]
     rest = (~out).nonzero().squeeze(1)
     if len(rest):
-        after = replace(_select(after, rest), obstacles=_select_obstacles(state, env[rest]))
+        after = replace(
+            after.rows(rest), obstacles=state.obstacles and state.obstacles.rows(env[rest])
+        )
         second_velocity, _ = candidate_velocities(after, actions, config)  # [R, A, 2]
         out[rest] = collision_free(after, second_velocity, config).any(-1)
     return out
-
-
-def _select(state: WorldState, rows) -> WorldState:
-    """The rows ``rows [R]`` of a ``[P]`` state (leading dim only)."""
-    fields = {k: getattr(state, k)[rows] for k in WORLD_STATE_FIELDS}
-    return WorldState(**fields, obstacles=_select_obstacles(state, rows))
-
-
-def _select_obstacles(state: WorldState, rows) -> Obstacles | None:
-    """The obstacles of the rows ``rows [R]`` of ``state`` (None without)."""
-    obstacles = state.obstacles
-    if obstacles is None:
-        return None
-    return Obstacles(obstacles.segments[rows], obstacles.mask[rows], obstacles.kernel)
 
 
 def within_two_steps(state: WorldState, robot_velocity, worker_velocity, config) -> torch.Tensor:

@@ -118,6 +118,12 @@ class WorldState(WorkerFields):
             obstacles=obstacles,
         )
 
+    def rows(self, rows) -> WorldState:
+        """The rows ``rows [R]`` of the leading dim (``[B] -> [R]``)."""
+        obstacles = None if self.obstacles is None else self.obstacles.rows(rows)
+        return WorldState(**{k: getattr(self, k)[rows] for k in WORLD_STATE_FIELDS},
+                          obstacles=obstacles)  # fmt: skip
+
 
 @dataclass(frozen=True, slots=True)
 class CrowdWorldState(WorldState):

@@ -11,7 +11,6 @@ Environments that finished stay frozen until they are reset.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import torch
@@ -19,16 +18,20 @@ import torch
 from ..actions import action_table
 from ..arrays import TORCH
 from ..checks import check_device
-from ..config import CrowdConfig, layout_spec
+from ..config import CrowdConfig
 from ..geometry import separation_along_step
 from ..humans import CROWD_STATE_TENSORS, CrowdState, make_human_policy
 from ..metrics import EpisodeAccumulator
-from ..orca import check_kernel
 from ..scenarios import layout_robot_start, sample_crowd
 from .bank import STATELESS_POLICIES, CrowdBank, banked_seeds, banks_trajectories, prefetch_into
 from .equipment import advance_equipment, place_equipment, with_absent, without_absent
 from .memo import TensorMemo
-from .obstacles import WorldObstacles
+from .obstacles import (
+    obstacles_for,
+    set_world_obstacle_kernel,
+    world_obstacle_kernel,
+    world_obstacles,
+)
 from .plans import PLAN_FIELDS, plan_width_of, write_plans
 from .rules import (
     CollisionSplit,
@@ -161,38 +164,33 @@ def collision_keys(collisions: CollisionSplit) -> dict:
     return {f"collision_{k}": v for k, v in zip(CollisionSplit._fields, collisions, strict=True)}
 
 
-def _world_obstacles(config, layouts, batch_size: int, dtype, device):
-    """The :class:`~casn_marl.world.obstacles.WorldObstacles` of a world whose layouts
-    (``config.layout`` first, then ``layouts``) have obstacles, else None."""
-    if isinstance(layouts, str | bytes) or not isinstance(layouts, Sequence):
-        raise ValueError(f"layouts: expected a list of layout names or paths, got {layouts!r}")
-    names = [config.layout]
-    for i, spec in enumerate(layouts):
-        try:
-            names.append(layout_spec(f"layouts[{i}]", spec))
-        except ValueError as exc:
-            raise ValueError(f"layouts[{i}]: {exc}") from None
-    if not WorldObstacles.any_obstacles(names):
-        return None
-    return WorldObstacles(names, batch_size, dtype, device)
+def _bank_commands(world, live) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(commands [B, N, 2], on_bank [B])`` the bank's commands of this step
+    (:meth:`CrowdBank.commands <casn_marl.world.bank.CrowdBank.commands>`)."""
+    commands, on_bank, world._bank_chunk = world.bank.commands(
+        world._bank_ids, world._bank_chunk, world._bank_row, world.episodes.sums()["steps"],
+        live, world.position, world.velocity, world.human_policy, world.config.time_step,
+        (world.equipment_position, world.equipment_velocity),
+    )  # fmt: skip
+    return commands, on_bank
 
 
-def _obstacles_for(world, config):
-    """``world.obstacles``, created when a reset's ``config`` first brings obstacles."""
-    if world.obstacles is None and config.layout != world.config.layout:
-        b, dtype, device = world.batch_size, world.dtype, world.device
-        return _world_obstacles(world.config, [config.layout], b, dtype, device)
-    return world.obstacles
-
-
-def _obstacle_kernel(world) -> str:
-    """What computes a world's obstacle geometry (:class:`~casn_marl.world.obstacles.Obstacles`):
-    ``"torch"`` (the default), or ``"numba"`` (the same bits; CPU and float32 only)."""
-    return world.__dict__.get("_obstacle_kernel", "torch")
-
-
-def _set_obstacle_kernel(world, kernel: str) -> None:
-    world._obstacle_kernel = check_kernel(kernel, world.device, world.dtype)
+def _policy_rows(world, skip: torch.Tensor | None) -> torch.Tensor:
+    """The human policy's ``[B, N, 2]`` velocities, computed only for the envs not in
+    ``skip [B]`` (zeros there); exact for the policies the bank admits, whose rows are
+    independent of each other."""
+    if skip is None or not bool(skip.any()):
+        return world.policy_actions()
+    rows = (~skip).nonzero().squeeze(1)
+    out = torch.zeros_like(world.velocity)
+    if rows.numel():
+        state = world.crowd_state()
+        sub = {k: getattr(state, k)[rows] for k in CROWD_STATE_TENSORS}
+        if world.obstacles is not None:
+            sub["obstacles"], sub["polygons"] = world.obstacles.rows(rows)
+        sub = replace(state, **sub)
+        out[rows] = world.human_policy(sub).to(dtype=world.dtype, device=world.device)
+    return out
 
 
 class CrowdWorld:
@@ -255,7 +253,7 @@ class CrowdWorld:
         )
         self.discomfort_factor = torch.tensor(config.discomfort_factor, **f)
         self.actions = action_table(config.kinematics, config.robot_v_pref, **f)
-        self.obstacles = _world_obstacles(config, layouts, batch_size, dtype, self.device)
+        self.obstacles = world_obstacles(config, layouts, batch_size, dtype, self.device)
         initial = CrowdWorldState.allocate(
             batch_size, config, dtype, self.device, plan_width_of(config), layouts
         )
@@ -320,6 +318,7 @@ class CrowdWorld:
         ``robot_start`` and ``robot_goal``, or on a site its layout's, by seed);
         ``banked``: each env's ``(chunk id [E], row [E])`` in the bank, or None."""
         cfg = self.config if config is None else config
+        kept = self._policy_memo.peek(self._policy_inputs(), self._policy_of())
         if robot is None and cfg.layout != "open":  # a site places the robot by seed
             robot = layout_robot_start(cfg, seeds, self.dtype)
         for k in ("position", "goal", "radius", "v_pref", "worker_type", "active", "static"):
@@ -346,7 +345,7 @@ class CrowdWorld:
         self.needs_reset[env_ids] = False
         self.seed[env_ids] = seeds
         self.episodes.reset(env_ids)
-        self.obstacles = _obstacles_for(self, cfg)
+        self.obstacles = obstacles_for(self, cfg)
         if self.obstacles is not None:  # each env its episode's layout's obstacles
             self.obstacles.write(env_ids, cfg.layout)
         if self.bank is not None:
@@ -354,6 +353,10 @@ class CrowdWorld:
             self._bank_ids = set(self._bank_chunk.unique().tolist()) - {-1}
         if self.human_policy is not None:
             self.human_policy.reset(self.crowd_state(), env_ids)
+        if kept is not None:  # the other envs' answers stand: each env's crowd is its own
+            reset = torch.zeros_like(self.done).index_fill_(0, env_ids, True)
+            kept = torch.where(reset[:, None, None], _policy_rows(self, ~reset), kept)
+            self._policy_memo.put(self._policy_inputs(), kept, self._policy_of())
 
     def prefetch(self, seeds, n_humans=None, *, simulate: bool = True) -> None:
         """Prepare the crowds of episodes to come, in one batch.
@@ -430,7 +433,9 @@ class CrowdWorld:
             )
 
     # -- views of the state ---------------------------------------------------------------
-    obstacle_kernel = property(_obstacle_kernel, _set_obstacle_kernel)  # (its doc: the getter's)
+    obstacle_kernel = property(
+        world_obstacle_kernel, set_world_obstacle_kernel
+    )  # (its doc: the getter's)
 
     @property
     def tables(self) -> Tables:
@@ -505,9 +510,14 @@ class CrowdWorld:
             return torch.zeros_like(self.velocity)
         if type(self.human_policy) not in STATELESS_POLICIES:
             return self._call_policy()
+        return self._policy_memo.get(self._policy_inputs(), self._call_policy, self._policy_of())
+
+    def _policy_inputs(self) -> list:  # the memo's key: the crowd, and each env's layout
         inputs = [getattr(self, k) for k in CROWD_STATE_TENSORS]
-        inputs += [] if self.obstacles is None else [self.obstacles.index]  # each env's layout
-        return self._policy_memo.get(inputs, self._call_policy, (self.human_policy, self.config))
+        return inputs + ([] if self.obstacles is None else [self.obstacles.index])
+
+    def _policy_of(self) -> tuple:
+        return (self.human_policy, self.config, self.obstacles)
 
     def _call_policy(self) -> torch.Tensor:
         v = self.human_policy(self.crowd_state())
@@ -535,12 +545,12 @@ class CrowdWorld:
         ``banked``: the bank's ``(commands, on_bank)`` if already read."""
         # The policy or config may have been swapped since the prefetch: then live.
         if banked is None and self._bank_ids and banks_trajectories(self.config, self.human_policy):
-            banked = self._bank_commands(live)
+            banked = _bank_commands(self, live)
             if worker_velocity is None and bool(banked[1].all()):
                 return banked[0]
         banked, on_bank = (None, None) if banked is None else banked
         if worker_velocity is None:
-            command = self.clip_worker_velocity(self._policy_rows(on_bank))
+            command = self.clip_worker_velocity(_policy_rows(self, on_bank))
         else:
             override = torch.ones_like(self.active) if worker_override is None else worker_override
             if on_bank is not None:  # explicit actions take an env off its banked crowd
@@ -551,39 +561,12 @@ class CrowdWorld:
                 command = worker_velocity.to(self.dtype)
             else:
                 command = torch.where(
-                    override[..., None], worker_velocity.to(self.dtype), self._policy_rows(on_bank)
+                    override[..., None], worker_velocity.to(self.dtype), _policy_rows(self, on_bank)
                 )
             command = self.clip_worker_velocity(command)
         if on_bank is not None:
             command = torch.where(on_bank[:, None, None], banked, command)
         return command
-
-    def _bank_commands(self, live) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(commands [B, N, 2], on_bank [B])`` the bank's commands of this step
-        (:meth:`CrowdBank.commands <casn_marl.world.bank.CrowdBank.commands>`)."""
-        commands, on_bank, self._bank_chunk = self.bank.commands(
-            self._bank_ids, self._bank_chunk, self._bank_row, self.episodes.sums()["steps"],
-            live, self.position, self.velocity, self.human_policy, self.config.time_step,
-            (self.equipment_position, self.equipment_velocity),
-        )  # fmt: skip
-        return commands, on_bank
-
-    def _policy_rows(self, skip: torch.Tensor | None) -> torch.Tensor:
-        """The human policy's ``[B, N, 2]`` velocities, computed only for the envs not in
-        ``skip [B]`` (zeros there); exact for the policies the bank admits, whose rows are
-        independent of each other."""
-        if skip is None or not bool(skip.any()):
-            return self.policy_actions()
-        rows = (~skip).nonzero().squeeze(1)
-        out = torch.zeros_like(self.velocity)
-        if rows.numel():
-            state = self.crowd_state()
-            sub = {k: getattr(state, k)[rows] for k in CROWD_STATE_TENSORS}
-            if self.obstacles is not None:
-                sub["obstacles"], sub["polygons"] = self.obstacles.rows(rows)
-            sub = replace(state, **sub)
-            out[rows] = self.human_policy(sub).to(dtype=self.dtype, device=self.device)
-        return out
 
     # -- the step ---------------------------------------------------------------------------
     def step(
@@ -662,22 +645,29 @@ class CrowdWorld:
         return info, self.episodes.episode(success, collision, timeout, dt, split)
 
     # -- observations -----------------------------------------------------------------------
-    def robot_observation(self, xp=TORCH) -> dict:
+    def robot_observation(self, xp=TORCH, env_ids=None) -> dict:
         """The robot's observation of every env (:func:`~casn_marl.world.rules.observe_robot`;
-        ``xp``: torch only here), with ``action_mask [B, 81]`` under ``robot_action_mask``."""
-        obs = observe_robot(self.state(xp), self.zones, self.config)
+        ``xp``: torch only here), with ``action_mask [B, 81]`` under ``robot_action_mask``;
+        ``env_ids [E]``: of those envs only (``[E, ...]``, the same bits as their rows)."""
+        state = self.state(xp) if env_ids is None else self.state(xp).rows(env_ids)
+        obs = observe_robot(state, self.zones, self.config)
         if self.config.robot_action_mask:
-            obs["action_mask"] = self.action_mask()
+            obs["action_mask"] = self.action_mask(env_ids)
         return obs
 
-    def action_mask(self) -> torch.Tensor:
-        """``[B, 81]`` bool: the discrete actions whose next step ends in no collision
-        (:func:`~casn_marl.world.safety.safe_actions`), or whose next two steps can
-        (``robot_action_mask_steps=2``: :func:`~casn_marl.world.safety.safe_actions_two_steps`)."""
+    def action_mask(self, env_ids=None) -> torch.Tensor:
+        """``[B, 81]`` bool (``[E, 81]`` of ``env_ids``): the discrete actions whose next
+        step ends in no collision (:func:`~casn_marl.world.safety.safe_actions`), or whose
+        next two steps can (``robot_action_mask_steps=2``:
+        :func:`~casn_marl.world.safety.safe_actions_two_steps`)."""
         (v, heading), state, cfg = self.candidate_actions(), self.state(), self.config
-        if cfg.robot_action_mask_steps == 1:
+        two, policy = cfg.robot_action_mask_steps == 2, cfg.robot_action_mask_prediction
+        coming = self.worker_commands() if two and policy == "policy" else None
+        if env_ids is not None:
+            v, heading, state = v[env_ids], heading[env_ids], state.rows(env_ids)
+            coming = None if coming is None else coming[env_ids]
+        if not two:
             return safe_actions(state, v, cfg)
-        coming = self.worker_commands() if cfg.robot_action_mask_prediction == "policy" else None
         return safe_actions_two_steps(state, v, heading, self.actions, cfg, coming)
 
     def worker_observation(self, xp=TORCH) -> dict:
