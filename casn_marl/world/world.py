@@ -319,6 +319,7 @@ class CrowdWorld:
         ``banked``: each env's ``(chunk id [E], row [E])`` in the bank, or None."""
         cfg = self.config if config is None else config
         kept = self._policy_memo.peek(self._policy_inputs(), self._policy_of())
+        obstacles = self.obstacles
         if robot is None and cfg.layout != "open":  # a site places the robot by seed
             robot = layout_robot_start(cfg, seeds, self.dtype)
         for k in ("position", "goal", "radius", "v_pref", "worker_type", "active", "static"):
@@ -353,7 +354,9 @@ class CrowdWorld:
             self._bank_ids = set(self._bank_chunk.unique().tolist()) - {-1}
         if self.human_policy is not None:
             self.human_policy.reset(self.crowd_state(), env_ids)
-        if kept is not None:  # the other envs' answers stand: each env's crowd is its own
+        # The other envs' answers stand (each env's crowd is its own), unless the reset
+        # brought the world's first obstacles.
+        if kept is not None and self._policy_of()[2] is obstacles:
             reset = torch.zeros_like(self.done).index_fill_(0, env_ids, True)
             kept = torch.where(reset[:, None, None], _policy_rows(self, ~reset), kept)
             self._policy_memo.put(self._policy_inputs(), kept, self._policy_of())
