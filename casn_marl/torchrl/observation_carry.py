@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import torch
 
+from ..world.memo import TensorMemo
 from ..world.state import STATE_FIELDS
 
 __all__ = ["keep_observation", "kept_observation", "observation_after_reset"]
@@ -27,17 +28,17 @@ def _inputs(world, observation: dict) -> list[torch.Tensor]:
     return tensors + ([] if world.obstacles is None else [world.obstacles.index])
 
 
-def _key(world, tensors: list[torch.Tensor]) -> tuple:
-    others = (world.config, world.human_policy, world.obstacles, world.zones)
-    return [(id(t), t._version) for t in tensors], [id(x) for x in others]
+def _others(world) -> tuple:
+    return world.config, world.human_policy, world.obstacles, world.zones
 
 
 def keep_observation(world, observation: dict) -> tuple:
     """What :func:`kept_observation` checks later: ``observation`` (``{key: [B, ...]}``,
-    the world's now) with the key of the world it was computed from. The entry holds
-    references to the tensors of its key, so no other object can take their ids."""
-    tensors = _inputs(world, observation)
-    return observation, tensors, _key(world, tensors)
+    the world's now) in a :class:`~casn_marl.world.memo.TensorMemo` keyed on the world it
+    was computed from and on its own tensors."""
+    memo = TensorMemo()
+    memo.put(_inputs(world, observation), observation, _others(world))
+    return observation, memo
 
 
 def kept_observation(world, kept: tuple | None, env_ids: torch.Tensor) -> dict | None:
@@ -45,8 +46,8 @@ def kept_observation(world, kept: tuple | None, env_ids: torch.Tensor) -> dict |
     [E]`` leaves some env out, else None."""
     if kept is None or env_ids.numel() == world.batch_size:
         return None
-    observation, _, key = kept
-    return observation if _key(world, _inputs(world, observation)) == key else None
+    observation, memo = kept
+    return memo.peek(_inputs(world, observation), _others(world))
 
 
 def observation_after_reset(world, kept: dict | None, env_ids: torch.Tensor) -> dict:

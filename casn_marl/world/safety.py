@@ -170,9 +170,8 @@ def safe_after(state, env, act, robot_velocity, robot_heading, actions, worker_v
     out = collision_free(after, stop, config)[:, 0]
     rest = (~out).nonzero().squeeze(1)
     if len(rest):
-        after = replace(
-            after.rows(rest), obstacles=state.obstacles and state.obstacles.rows(env[rest])
-        )
+        walls = None if state.obstacles is None else state.obstacles.rows(env[rest])
+        after = replace(after.rows(rest), obstacles=walls)
         second_velocity, _ = candidate_velocities(after, actions, config)  # [R, A, 2]
         out[rest] = collision_free(after, second_velocity, config).any(-1)
     return out

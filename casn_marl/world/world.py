@@ -356,7 +356,7 @@ class CrowdWorld:
             self.human_policy.reset(self.crowd_state(), env_ids)
         # The other envs' answers stand (each env's crowd is its own), unless the reset
         # brought the world's first obstacles.
-        if kept is not None and self._policy_of()[2] is obstacles:
+        if kept is not None and self.obstacles is obstacles:
             reset = torch.zeros_like(self.done).index_fill_(0, env_ids, True)
             kept = torch.where(reset[:, None, None], _policy_rows(self, ~reset), kept)
             self._policy_memo.put(self._policy_inputs(), kept, self._policy_of())
@@ -436,9 +436,8 @@ class CrowdWorld:
             )
 
     # -- views of the state ---------------------------------------------------------------
-    obstacle_kernel = property(
-        world_obstacle_kernel, set_world_obstacle_kernel
-    )  # (its doc: the getter's)
+    # Its doc is the getter's.
+    obstacle_kernel = property(world_obstacle_kernel, set_world_obstacle_kernel)
 
     @property
     def tables(self) -> Tables:
