@@ -211,6 +211,9 @@ class CrowdConfig:
         robot_progress_weight: reward per metre the robot's step gains toward its goal,
             added on the steps that end no episode (CrowdNav++'s potential reward; 0, the
             paper's reward, adds nothing).
+        robot_progress_outside_zones: pay the progress term's gains only on steps that
+            violate no zone, a worker's or a vehicle's (its losses on every step), so the
+            term never pays the robot to cut through a work zone.
         worker_goal_reward: reward a worker receives on reaching its goal (0 = none).
         kinematics: ``"holonomic"`` or ``"unicycle"``.
         robot_action: ``"discrete"`` (81 CrowdNav actions) or ``"continuous"`` (a velocity).
@@ -312,6 +315,7 @@ class CrowdConfig:
     uniform_zone: float = _spec(0.2, _MARGIN)
     aggregation: str = _spec("worst", OneOf(AGGREGATIONS))
     robot_progress_weight: float = _spec(0.0, _WEIGHT)
+    robot_progress_outside_zones: bool = _spec(False, _FLAG)
     worker_goal_reward: float = _spec(0.0, _REWARD)
     kinematics: str = _spec("holonomic", OneOf(KINEMATICS))
     robot_action: str = _spec("discrete", OneOf(ROBOT_ACTIONS))

@@ -205,7 +205,9 @@ def robot_reward(
     ``f_type * (d_min - zone) * time_step`` over the violated workers, aggregated by
     ``config.aggregation`` ("worst": the most negative one; "sum"). With
     ``config.robot_progress_weight`` w > 0, those steps also get ``w * (|g - p| - |g - p'|)``,
-    the metres the step gained toward the goal (CrowdNav++'s potential reward).
+    the metres the step gained toward the goal (CrowdNav++'s potential reward); with
+    ``config.robot_progress_outside_zones`` a gain is paid only on a step that violates no
+    zone (a worker's or a vehicle's), and a loss on every step.
 
     Args:
         state: the state before the step (its worker types and active slots).
@@ -239,6 +241,11 @@ def robot_reward(
     if config.robot_progress_weight:  # skipped at 0: the paper's reward keeps its bits
         goal = state.robot_goal
         gained = xp.norm(goal - state.robot_position) - xp.norm(goal - new_robot_position)
+        if config.robot_progress_outside_zones:
+            # A gain inside a zone is not paid, a loss still is: the paid sum stays at most
+            # the distance closed, so no loop in and out of a zone earns anything.
+            inside = xp.any(penalty < 0, -1)
+            gained = xp.where(inside & (gained > 0), 0.0, gained)
         discomfort = discomfort + config.robot_progress_weight * gained
     reward = xp.where(outcome.success, config.success_reward, discomfort)
     reward = xp.where(outcome.collision, config.collision_penalty, reward)

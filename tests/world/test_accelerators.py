@@ -397,6 +397,13 @@ def _play_view(host: bool, steps: int, edit_at: int | None = None, **kwargs):
         {"n_humans": 6, "layout": "corridor", "human_policy": "linear"},
         {"n_humans": 5, "layout": "room", "robot_obstacle_view": "both", "human_policy": "linear"},
         {"n_humans": 10, "layout": "site", "human_policy": "linear", "dtype": torch.float64},
+        {
+            "n_humans": 10,
+            "layout": "site",
+            "human_policy": "linear",
+            "robot_progress_weight": 0.1,
+            "robot_progress_outside_zones": True,
+        },
         pytest.param({"n_humans": 10, "layout": "site"}, marks=pytest.mark.slow),
     ],
 )

@@ -558,3 +558,39 @@ def test_the_progress_weight_adds_the_metres_gained_on_steps_that_end_nothing():
     assert gained_any and ended_any
     with pytest.raises(ValueError, match="robot_progress_weight"):
         CrowdConfig(robot_progress_weight=-1.0)
+
+
+def test_the_progress_gate_withholds_gains_inside_any_zone_and_keeps_every_loss():
+    """``robot_progress_outside_zones``: a running step inside a worker's or a vehicle's zone
+    gets no reward for the metres it gained, but is still charged for those it lost; a step
+    outside every zone gets the whole term."""
+    configs = [
+        CrowdConfig(
+            n_humans=10, layout="site", robot_progress_weight=w, robot_progress_outside_zones=gate
+        )
+        for w, gate in ((0.0, False), (0.4, True))
+    ]
+    worlds = [CrowdWorld(config, 64) for config in configs]
+    for world in worlds:
+        world.reset(torch.arange(64))
+    g = torch.Generator().manual_seed(1)
+    withheld = paid = charged = 0
+    for t in range(60):
+        action = torch.randint(0, 81, (64,), generator=g)
+        before = torch.linalg.vector_norm(worlds[0].robot_goal - worlds[0].robot_position, dim=-1)
+        paper, gated = (world.step(action) for world in worlds)
+        after = torch.linalg.vector_norm(worlds[0].robot_goal - worlds[0].robot_position, dim=-1)
+        assert torch.equal(worlds[0].robot_position, worlds[1].robot_position)
+        running = paper.live & ~paper.done
+        inside = paper.info["violation"].any(-1) | paper.info["violation_equipment"]
+        gained = before - after
+        paid_gain = torch.where(inside & (gained > 0), 0.0, gained)
+        torch.testing.assert_close(gated.reward[running], (paper.reward + 0.4 * paid_gain)[running])
+        withheld += int((running & inside & (gained > 0)).sum())
+        charged += int((running & inside & (gained < 0)).sum())
+        paid += int((running & ~inside & (gained > 0)).sum())
+        for world, result in zip(worlds, (paper, gated)):
+            if bool(result.done.any()):
+                ended = result.done.nonzero().squeeze(1)
+                world.reset(1000 * (t + 1) + ended, ended)
+    assert withheld > 0 and charged > 0 and paid > 0, (withheld, charged, paid)
