@@ -277,6 +277,11 @@ class CrowdConfig:
             step: ``"current"`` (theirs now, what the robot observes) or ``"policy"`` (the
             human policy's commands of the coming step: exact for a crowd that ignores
             the robot, and a prediction where the workers take explicit actions).
+        robot_action_mask_zones: the mask also leaves out, in an env where some allowed
+            action's step keeps out of every work zone (a worker's by its type, a
+            vehicle's), the allowed actions whose step enters one
+            (:func:`~casn_marl.world.safety.outside_zones_where_possible`): a shield for
+            the zones, exact for the coming step, as the collision mask is.
 
     Every number is bounded by its physical range in :data:`LIMITS`: coordinates within
     1 km of the origin, sizes up to 1 km, radii and zones up to 10 m, speeds up to 10 m/s,
@@ -348,6 +353,7 @@ class CrowdConfig:
     robot_action_mask: bool = _spec(False, _FLAG)
     robot_action_mask_steps: int = _spec(1, Count(low=1, numpy=True, high=2))
     robot_action_mask_prediction: str = _spec("current", OneOf(("current", "policy")))
+    robot_action_mask_zones: bool = _spec(False, _FLAG)
     extra: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -387,6 +393,11 @@ class CrowdConfig:
             raise ValueError(
                 "robot_action_mask: masks the 81 discrete actions; needs robot_action="
                 f"'discrete', got {self.robot_action!r}"
+            )
+        if self.robot_action_mask_zones and not self.robot_action_mask:
+            raise ValueError(
+                "robot_action_mask_zones: narrows the robot's action mask; needs "
+                "robot_action_mask=True"
             )
         if self.timeout_margin >= self.time_limit:
             raise ValueError(

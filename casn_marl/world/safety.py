@@ -21,7 +21,14 @@ from .obstacles import Obstacles, obstacle_separation, point_segment_distance
 from .rules import Outcome, step_outcomes
 from .state import WorldState
 
-__all__ = ["candidate_outcomes", "collision_free", "safe_actions", "safe_actions_two_steps"]
+__all__ = [
+    "candidate_outcomes",
+    "collision_free",
+    "outside_zones_where_possible",
+    "safe_actions",
+    "safe_actions_two_steps",
+    "zone_free",
+]
 
 
 def candidate_outcomes(state: WorldState, robot_velocity, config: CrowdConfig) -> Outcome:
@@ -40,24 +47,7 @@ def candidate_outcomes(state: WorldState, robot_velocity, config: CrowdConfig) -
     speed = torch.linalg.vector_norm(robot_velocity, dim=-1).amax(-1)  # [B], the fastest
     position, radius = state.robot_position, state.robot_radius
 
-    def nearest(env, separation):  # [P, A, 1] per pair -> [B, A, 1] per env
-        out = torch.full((b, a), float("inf"), dtype=separation.dtype, device=separation.device)
-        index = env[:, None].expand(-1, a)
-        return out.scatter_reduce_(0, index, separation[..., 0], "amin")[..., None]
-
-    def bodies(body_position, body_velocity, body_radius, active):  # [B, M, ...]: movers
-        gap = torch.linalg.vector_norm(body_position - position[:, None], dim=-1)
-        gap = gap - radius[:, None] - body_radius  # [B, M]
-        reach = (speed[:, None] + torch.linalg.vector_norm(body_velocity, dim=-1)) * dt
-        env, slot = (active & (gap < reach + 1e-6)).nonzero(as_tuple=True)  # [P]
-        at = lambda t: t[env, slot][:, None, None]  # [P, 1, 1, ...]
-        return nearest(
-            env,
-            separation_along_step(position[env][:, None], robot_velocity[env],
-                                  radius[env][:, None], at(body_position), at(body_velocity),
-                                  at(body_radius), dt),
-        )  # fmt: skip
-
+    bodies = lambda *body: _nearest_approach(state, robot_velocity, speed, dt, *body)
     workers = bodies(state.position, state.velocity, state.radius, state.active)
     segments = None
     if state.obstacles is not None:
@@ -66,7 +56,8 @@ def candidate_outcomes(state: WorldState, robot_velocity, config: CrowdConfig) -
         near = state.obstacles.mask & (distance < (radius + speed * dt)[:, None] + 1e-6)
         env, edge = near.nonzero(as_tuple=True)
         one = Obstacles(edges[env, edge][:, None, None], near[env, edge][:, None, None])
-        segments = nearest(
+        segments = _nearest(
+            b,
             env,
             obstacle_separation(position[env][:, None], robot_velocity[env],
                                 radius[env][:, None], one, dt),
@@ -78,6 +69,67 @@ def candidate_outcomes(state: WorldState, robot_velocity, config: CrowdConfig) -
     state = state.unsqueeze(1)  # [B, 1]: against the candidates
     new_position = state.robot_position + robot_velocity * dt
     return step_outcomes(state, workers, new_position, config, segments, equipment)
+
+
+def _nearest(b: int, env, separation) -> torch.Tensor:
+    """``[B, A, 1]``: the least of ``separation [P, A, 1]`` over the pairs of each env
+    ``env [P]`` (inf for an env with none)."""
+    a = separation.shape[1]
+    out = torch.full((b, a), float("inf"), dtype=separation.dtype, device=separation.device)
+    index = env[:, None].expand(-1, a)
+    return out.scatter_reduce_(0, index, separation[..., 0], "amin")[..., None]
+
+
+def _nearest_approach(state, robot_velocity, speed, dt, body_position, body_velocity,
+                      body_radius, active, margin=None) -> torch.Tensor:  # fmt: skip
+    """``[B, A, 1]``: each candidate's least closest approach along the step to the moving
+    bodies ``[B, M, ...]`` less ``margin [B, M]`` (0 if None), over the bodies within the
+    step's reach of that margin (``speed [B]``: the fastest candidate). A body farther
+    off cannot come within its margin: each moves ``|v| dt`` at most."""
+    position, radius = state.robot_position, state.robot_radius
+    gap = torch.linalg.vector_norm(body_position - position[:, None], dim=-1)
+    gap = gap - radius[:, None] - body_radius  # [B, M]
+    reach = (speed[:, None] + torch.linalg.vector_norm(body_velocity, dim=-1)) * dt
+    if margin is not None:
+        reach = reach + margin
+    env, slot = (active & (gap < reach + 1e-6)).nonzero(as_tuple=True)  # [P]
+    at = lambda t: t[env, slot][:, None, None]  # [P, 1, 1, ...]
+    separation = separation_along_step(position[env][:, None], robot_velocity[env],
+                                       radius[env][:, None], at(body_position),
+                                       at(body_velocity), at(body_radius), dt)  # fmt: skip
+    if margin is not None:
+        separation = separation - margin[env, slot][:, None, None]
+    return _nearest(len(position), env, separation)
+
+
+def zone_free(state: WorldState, robot_velocity, zones, config: CrowdConfig) -> torch.Tensor:
+    """``[B, A]`` bool: the candidates ``robot_velocity [B, A, 2]`` whose step keeps out of
+    every work zone (each worker's ``zones [3]`` by its type, each vehicle's
+    ``equipment_zone``), by the metrics' rule (a closest approach along the step below the
+    zone is a violation), or that reach the goal (a step that ends the episode counts no
+    violation)."""
+    dt = config.time_step
+    speed = torch.linalg.vector_norm(robot_velocity, dim=-1).amax(-1)  # [B]
+    zone = torch.where(state.active, zones[state.worker_type], 0.0)  # [B, N]
+    clear = _nearest_approach(state, robot_velocity, speed, dt, state.position, state.velocity,
+                              state.radius, state.active, zone)[..., 0] >= 0  # fmt: skip
+    if vehicles.has_equipment(state):
+        zone = torch.full_like(state.equipment_radius, config.equipment_zone)
+        clear &= _nearest_approach(state, robot_velocity, speed, dt, state.equipment_position,
+                                   state.equipment_velocity, state.equipment_radius,
+                                   state.equipment_active, zone)[..., 0] >= 0  # fmt: skip
+    goal = state.robot_goal[:, None]
+    new_position = state.robot_position[:, None] + robot_velocity * dt
+    at_goal = torch.linalg.vector_norm(new_position - goal, dim=-1) < state.robot_radius[:, None]
+    return clear | at_goal
+
+
+def outside_zones_where_possible(allowed: torch.Tensor, state: WorldState, robot_velocity,
+                                 zones, config: CrowdConfig) -> torch.Tensor:  # fmt: skip
+    """``[B, A]`` bool (``robot_action_mask_zones``): of the ``allowed [B, A]`` candidates,
+    those that are :func:`zone_free`, in the envs where some is; elsewhere ``allowed``."""
+    clear = allowed & zone_free(state, robot_velocity, zones, config)
+    return torch.where(clear.any(-1, keepdim=True), clear, allowed)
 
 
 def collision_free(state: WorldState, robot_velocity, config: CrowdConfig) -> torch.Tensor:
