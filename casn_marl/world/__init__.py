@@ -12,7 +12,7 @@ opt-in accelerators (the host stepper, the crowd bank).
 * :mod:`casn_marl.world.obstacles`: :class:`WorldObstacles`, each env's static obstacles, and
   the robot's geometry against them;
 * :mod:`casn_marl.world.safety`: the robot's safe actions (:func:`safe_actions`), one step
-  ahead or two.
+  ahead or two, and the actions that keep out of every work zone.
 """
 
 # state first: casn_marl.humans reads its field declarations.

@@ -1,6 +1,7 @@
 """The robot's safe actions (``robot_action_mask``): which candidate commands the step's
 own collision rule lets it take, one step ahead (exact) or two (the second step on the
-others' current velocities).
+others' current velocities), and, under ``robot_action_mask_zones``, which of those keep
+out of every work zone (the metrics' rule, exact).
 
 Torch-only: the rules these call (:func:`~casn_marl.world.rules.step_separations`'
 geometry, :func:`~casn_marl.world.rules.step_outcomes`) are the step's, applied to each

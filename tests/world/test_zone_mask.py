@@ -10,7 +10,7 @@ import torch
 
 from casn_marl.config import CrowdConfig
 from casn_marl.world import CrowdWorld
-from casn_marl.world.rules import step_separations
+from casn_marl.world.rules import world_step
 from casn_marl.world.safety import safe_actions, zone_free
 
 
@@ -67,28 +67,32 @@ def test_an_allowed_action_never_enters_a_zone_where_one_could_keep_out(layout, 
 
 
 @pytest.mark.parametrize("layout", ["corridor", "site"])
-def test_the_pruned_zone_check_equals_the_metrics_rule_on_every_body(layout):
-    """``zone_free`` measures only the bodies within reach of their zone; the metrics'
-    rule over every worker and vehicle (closest approach below its zone) gives the same
-    answer, bit for bit."""
+def test_the_zone_check_is_the_steps_own_metric_for_every_action(layout):
+    """``zone_free`` measures only the bodies within reach of their zone. Each of the 81
+    actions taken by the world's own step (:func:`world_step`, its metrics) agrees: on a
+    step that ends nothing, an action is zone-free exactly when the step counts no
+    violation, a worker's or a vehicle's; a step onto the goal is zone-free."""
     _, world = _worlds(layout, b=64, seed=3)
     g = torch.Generator().manual_seed(2)
-    cfg, dt = world.config, world.config.time_step
-    for _ in range(25):
+    cfg, b = world.config, world.batch_size
+    ordinary_seen = inside_seen = 0
+    for _ in range(12):
         v, _ = world.candidate_actions()
-        state = world.state()
-        wide = state.unsqueeze(1)
-        separation, _, equipment = step_separations(wide, v, dt)
-        inside = (wide.active & (separation < world.zones[wide.worker_type])).any(-1)
-        if equipment is not None:
-            inside |= (wide.equipment_active & (equipment < cfg.equipment_zone)).any(-1)
-        at_goal = (
-            torch.linalg.vector_norm(wide.robot_position + v * dt - wide.robot_goal, dim=-1)
-            < wide.robot_radius
-        )
-        assert torch.equal(zone_free(state, v, world.zones, cfg), ~inside | at_goal)
+        state, coming = world.state(), world.worker_commands()
+        free = zone_free(state, v, world.zones, cfg)  # [B, 81]
+        for a in range(81):
+            action = torch.full((b,), a, dtype=torch.long)
+            step, metrics = world_step(state, action, coming, world.tables, cfg)
+            timeout, collision, success = step.outcome
+            violated = metrics["violation"].any(-1) | metrics["violation_equipment"]
+            ordinary = ~(timeout | collision | success)
+            assert torch.equal(free[ordinary, a], ~violated[ordinary])
+            assert bool(free[success & ~timeout, a].all())
+            ordinary_seen += int(ordinary.sum())
+            inside_seen += int(violated.sum())
         world.step(torch.multinomial(safe_actions(state, v, cfg).float(), 1, generator=g)[:, 0])
         _keep_playing((world,), g)
+    assert ordinary_seen > 10_000 and inside_seen > 500, (ordinary_seen, inside_seen)
 
 
 def test_the_zone_shield_needs_the_action_mask():
