@@ -184,9 +184,17 @@ def step_outcomes(
         if other is not None:
             collision = collision | (xp.any(other < 0, -1) & ~timeout)
     timeout = xp.expand(timeout, collision.shape)
-    distance = xp.norm(new_robot_position - state.robot_goal)
-    at_goal = distance < state.robot_radius
+    at_goal = reaches_goal(state, new_robot_position)
     return Outcome(timeout, collision, at_goal & ~timeout & ~collision)
+
+
+def reaches_goal(state: WorldState, new_robot_position):
+    """``[...]`` bool: the robot at ``new_robot_position [..., 2]`` is within its radius of
+    its goal (CrowdNav's success, before the other outcomes take precedence)."""
+    return (
+        namespace(new_robot_position).norm(new_robot_position - state.robot_goal)
+        < state.robot_radius
+    )
 
 
 def robot_reward(

@@ -19,7 +19,7 @@ from ..geometry import separation_along_step
 from . import equipment as vehicles
 from .decoding import candidate_velocities
 from .obstacles import Obstacles, obstacle_separation, point_segment_distance
-from .rules import Outcome, step_outcomes
+from .rules import Outcome, reaches_goal, step_outcomes
 from .state import WorldState
 
 __all__ = [
@@ -44,7 +44,7 @@ def candidate_outcomes(state: WorldState, robot_velocity, config: CrowdConfig) -
     reach are measured (each body moves ``|v| dt`` at most, so a farther one cannot be
     touched), and each env's nearest approach over them goes to ``step_outcomes``."""
     dt = config.time_step
-    b, a = robot_velocity.shape[:2]
+    b = robot_velocity.shape[0]
     speed = torch.linalg.vector_norm(robot_velocity, dim=-1).amax(-1)  # [B], the fastest
     position, radius = state.robot_position, state.robot_radius
 
@@ -111,7 +111,7 @@ def zone_free(state: WorldState, robot_velocity, zones, config: CrowdConfig) -> 
     violation)."""
     dt = config.time_step
     speed = torch.linalg.vector_norm(robot_velocity, dim=-1).amax(-1)  # [B]
-    zone = torch.where(state.active, zones[state.worker_type], 0.0)  # [B, N]
+    zone = zones[state.worker_type]  # [B, N]; inactive slots are never measured
     clear = _nearest_approach(state, robot_velocity, speed, dt, state.position, state.velocity,
                               state.radius, state.active, zone)[..., 0] >= 0  # fmt: skip
     if vehicles.has_equipment(state):
@@ -119,10 +119,8 @@ def zone_free(state: WorldState, robot_velocity, zones, config: CrowdConfig) -> 
         clear &= _nearest_approach(state, robot_velocity, speed, dt, state.equipment_position,
                                    state.equipment_velocity, state.equipment_radius,
                                    state.equipment_active, zone)[..., 0] >= 0  # fmt: skip
-    goal = state.robot_goal[:, None]
-    new_position = state.robot_position[:, None] + robot_velocity * dt
-    at_goal = torch.linalg.vector_norm(new_position - goal, dim=-1) < state.robot_radius[:, None]
-    return clear | at_goal
+    wide = state.unsqueeze(1)  # [B, 1]: against the candidates
+    return clear | reaches_goal(wide, wide.robot_position + robot_velocity * dt)
 
 
 def outside_zones_where_possible(allowed: torch.Tensor, state: WorldState, robot_velocity,
