@@ -61,6 +61,20 @@ def test_workers_start_and_go_inside_their_routes_never_inside_an_obstacle(name,
     assert float(gap[pair].min()) > 0.0
 
 
+@pytest.mark.parametrize("name", ["corridor", "room", "site"])
+def test_no_episode_of_the_test_cases_starts_with_a_worker_on_the_robot(name):
+    """At the tables' 10 workers, on the first test block: every worker's disc starts
+    clear of the robot's (a start drawn inside the robot is a collision before any
+    action; a layout whose goal regions lack room for the spacing draws such starts)."""
+    from casn_marl import CrowdWorld
+
+    w = CrowdWorld(None, 500, n_humans=10, layout=name, human_policy=None)
+    w.reset(torch.arange(500) + 1000)
+    s = w.state()
+    gap = (s.position - s.robot_position[:, None]).norm(dim=-1) - s.radius - s.robot_radius[:, None]
+    assert float(gap[s.active].min()) > 0.0
+
+
 def test_each_crowd_is_a_pure_function_of_its_seed_in_any_batch():
     t = load_layout("site").tensors()
     config = CrowdConfig(n_humans=[5, 8])

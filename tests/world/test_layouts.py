@@ -72,6 +72,23 @@ def test_the_corridor_is_2_to_3_m_wide_and_the_site_has_its_parts():
     assert set(room.kinds) == {"wall"} and len(room.polygons) >= 6  # walls broken by doors
 
 
+def test_the_corridor_walkers_end_past_its_ends_and_the_workers_at_work_in_its_bays():
+    """A corridor is for passing through: no worker ends its walk standing in the passage
+    (where the trained robots timed out beside them), and the in-activity ones stand in
+    the bays off it."""
+    from casn_marl import CrowdWorld
+
+    corridor = load_layout("corridor")
+    wall_end = max(abs(y) for p in corridor.polygons for _, y in p)  # the walls' ends, 5.5 m
+    w = CrowdWorld(None, 200, n_humans=10, layout="corridor", human_policy=None)
+    w.reset(torch.arange(200) + 1000)
+    s = w.state()
+    walker = s.active & (s.worker_type != 2)
+    assert bool(walker.any()) and bool((s.active & (s.worker_type == 2)).any())
+    assert (s.goal[..., 1].abs() - s.radius >= wall_end)[walker].all()
+    assert (s.goal[..., 0].abs() > 1.25)[s.active & ~walker].all()  # past the wall face, in a bay
+
+
 def test_inside_obstacles_is_the_polygons_inside():
     square = ((0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0))
     pts = torch.tensor([[0.5, 0.5], [1.5, 0.5], [1.0, 0.5], [-0.1, 0.0]])
