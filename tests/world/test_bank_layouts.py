@@ -67,7 +67,9 @@ def test_banked_crowds_among_obstacles_and_equipment_are_the_live_ones(layout):
     config = CrowdConfig(n_humans=(5, 10), max_humans=10, layout=layout)
     assert banks_trajectories(config, ORCAPolicy(config))
     banked, live = _pair(config, 3)
-    seeds = torch.arange(40, 52)
+    # 24 cases: under random actions the corridor's first 12 all end within 32 steps
+    # (its walkers pass the robot's start), and the chunk is simulated as far as needed.
+    seeds = torch.arange(40, 64)
     banked.prefetch(seeds)
     used = _play(banked, live, seeds, 130)
     assert used > 300  # most env-steps, episodes after resets included

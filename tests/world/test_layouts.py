@@ -85,7 +85,12 @@ def test_the_corridor_walkers_end_past_its_ends_and_the_workers_at_work_in_its_b
     s = w.state()
     walker = s.active & (s.worker_type != 2)
     assert bool(walker.any()) and bool((s.active & (s.worker_type == 2)).any())
-    assert (s.goal[..., 1].abs() - s.radius >= wall_end)[walker].all()
+    # Where each trip ends: the last point of its plan (its mouth's waypoint, then the goal).
+    last = (w.waypoint_count - 1).clamp(min=0)[..., None, None].expand(-1, -1, 1, 2)
+    end = torch.where(
+        (w.waypoint_count > 0)[..., None], w.waypoints.gather(2, last)[:, :, 0], s.goal
+    )
+    assert (end[..., 1].abs() - s.radius >= wall_end)[walker].all()
     assert (s.goal[..., 0].abs() > 1.25)[s.active & ~walker].all()  # past the wall face, in a bay
 
 
