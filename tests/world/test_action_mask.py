@@ -178,9 +178,18 @@ def test_a_masked_q_actor_and_its_exploration_pick_allowed_actions():
 def test_the_shipped_site_model_needs_and_names_its_mask():
     from casn_marl.evaluation import evaluate
     from casn_marl.robot_policies import resolve_policy
+    from casn_marl.training.loading import load_config
 
     policy = resolve_policy("pretrained:casn-site")
     assert policy.world_config()["robot_action_mask"] is True
+    # It trained, and plays, with the two-step mask and the zone shield of its trainer file.
+    trained = load_config("trainers/casn-site.toml").env.world
+    for key in (
+        "robot_action_mask_steps",
+        "robot_action_mask_prediction",
+        "robot_action_mask_zones",
+    ):
+        assert policy.trained_world()[key] == trained[key], key
     res = evaluate(policy, n_humans=4, episodes=2, layout="site", **policy.world_config())
     assert res.summary["episodes"] == 2
     plain = dict(policy.world_config(), robot_action_mask=False)
