@@ -1,6 +1,6 @@
 """What ``robot_action_mask`` costs: ``CASNEnv(B)`` steps without the mask, with the
-one-step mask and with the two-step one (``robot_action_mask_steps=2``, each prediction),
-in one run.
+one-step mask, with the two-step one (``robot_action_mask_steps=2``, each prediction) and
+with the zone shield over it (``robot_action_mask_zones``, one step and two), in one run.
 
 The envs play the same layout and seeds with random robot actions and automatic resets
 (``rand_action`` then ``step_and_maybe_reset``, as TorchRL's collectors), in interleaved
@@ -39,6 +39,14 @@ def main(argv=None) -> None:
         "two steps, the policy's commands": {"robot_action_mask": True,
                                              "robot_action_mask_steps": 2,
                                              "robot_action_mask_prediction": "policy"},
+        "and the zone shield": {"robot_action_mask": True, "robot_action_mask_steps": 2,
+                                "robot_action_mask_prediction": "policy",
+                                "robot_action_mask_zones": True},
+        "and the two-step zone shield": {"robot_action_mask": True,
+                                         "robot_action_mask_steps": 2,
+                                         "robot_action_mask_prediction": "policy",
+                                         "robot_action_mask_zones": True,
+                                         "robot_action_mask_zone_steps": 2},
     }  # fmt: skip
     rows = {}
     for name, world in variants.items():

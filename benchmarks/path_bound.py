@@ -4,8 +4,8 @@ The workers ignore the robot (``humans_see_robot=False``, the paper's setting), 
 paths do not depend on what the robot does. This script records them for each test case
 (the robot parked far away), then searches every robot path at once on a grid: from the
 robot's start, at most ``v_pref * time_step`` per step in any direction, keeping its disc
-clear of every worker (``--zones``: of every worker's zone too), vehicle and wall at each
-step, until it is within its radius of the goal before the timeout. The fraction of cases
+clear of every worker, vehicle and wall at each step (``--zones``: of every worker's and
+vehicle's zone too), until it is within its radius of the goal before the timeout. The fraction of cases
 with such a path bounds what any robot policy can reach there:
 
     python benchmarks/path_bound.py --layout corridor --n-humans 10 --cases 100
@@ -103,7 +103,8 @@ def path_exists(layout: str, n_humans: int, cases: int, first_seed=1000, grid=0.
         near = torch.cdist(cells.expand(cases, -1, -1), workers[t]) < keep[:, None]
         free = clear & ~(near & active[:, None]).any(-1)
         if vehicles.shape[2]:
-            hit = torch.cdist(cells.expand(cases, -1, -1), vehicles[t]) < (v_radius + r)[:, None]
+            v_keep = v_radius + r + (cfg.equipment_zone if zones else 0.0)  # [E, Q]
+            hit = torch.cdist(cells.expand(cases, -1, -1), vehicles[t]) < v_keep[:, None]
             free &= ~(hit & (v_radius > 0)[:, None]).any(-1)
         grown = F.conv2d(reach.to(cells.dtype).view(cases, 1, len(ys), len(xs)), kernel, padding=k)
         reach = (grown.view(cases, -1) > 0) & free
@@ -130,11 +131,12 @@ def main(argv=None) -> None:
         args.layout, args.n_humans, args.cases, args.first_seed, args.grid, args.zones, args.box
     )
     mean = float(arrival[found].mean()) if bool(found.any()) else float("nan")
+    late = float(arrival[found].quantile(0.95)) if bool(found.any()) else float("nan")
     print(
         f"{args.layout}, {args.n_humans} workers, {args.cases} cases from seed "
         f"{args.first_seed}{', zones kept' if args.zones else ''}: a path in "
         f"{float(found.float().mean()):.3f} of them, arriving at {mean:.2f} s on average "
-        f"({time.process_time() - t0:.0f} s CPU)"
+        f"(95th percentile {late:.2f} s; {time.process_time() - t0:.0f} s CPU)"
     )
 
 

@@ -282,6 +282,10 @@ class CrowdConfig:
             vehicle's), the allowed actions whose step enters one
             (:func:`~casn_marl.world.safety.outside_zones_where_possible`): a shield for
             the zones, exact for the coming step, as the collision mask is.
+        robot_action_mask_zone_steps: how far the zone shield looks: 1 (the coming step)
+            or 2 (prefer the zone-free actions after which some zone-free, collision-free
+            step exists, on the workers' velocities of ``robot_action_mask_prediction``;
+            :func:`~casn_marl.world.safety.outside_zones_two_steps`).
 
     Every number is bounded by its physical range in :data:`LIMITS`: coordinates within
     1 km of the origin, sizes up to 1 km, radii and zones up to 10 m, speeds up to 10 m/s,
@@ -354,6 +358,7 @@ class CrowdConfig:
     robot_action_mask_steps: int = _spec(1, Count(low=1, numpy=True, high=2))
     robot_action_mask_prediction: str = _spec("current", OneOf(("current", "policy")))
     robot_action_mask_zones: bool = _spec(False, _FLAG)
+    robot_action_mask_zone_steps: int = _spec(1, Count(low=1, numpy=True, high=2))
     extra: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -398,6 +403,11 @@ class CrowdConfig:
             raise ValueError(
                 "robot_action_mask_zones: narrows the robot's action mask; needs "
                 "robot_action_mask=True"
+            )
+        if self.robot_action_mask_zone_steps == 2 and not self.robot_action_mask_zones:
+            raise ValueError(
+                "robot_action_mask_zone_steps: how far the zone shield looks; needs "
+                "robot_action_mask_zones=True"
             )
         if self.timeout_margin >= self.time_limit:
             raise ValueError(

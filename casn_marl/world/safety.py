@@ -25,7 +25,10 @@ from .state import WorldState
 __all__ = [
     "candidate_outcomes",
     "collision_free",
+    "needs_worker_commands",
+    "outside_zones_two_steps",
     "outside_zones_where_possible",
+    "robot_action_mask",
     "safe_actions",
     "safe_actions_two_steps",
     "zone_free",
@@ -131,6 +134,40 @@ def outside_zones_where_possible(allowed: torch.Tensor, state: WorldState, robot
     return torch.where(clear.any(-1, keepdim=True), clear, allowed)
 
 
+def outside_zones_two_steps(allowed, state: WorldState, robot_velocity, robot_heading, actions,
+                            zones, config: CrowdConfig, worker_velocity=None):  # fmt: skip
+    """``[B, A]`` bool (``robot_action_mask_zone_steps=2``): of the ``allowed [B, A]``
+    candidates, those that are :func:`zone_free` and after which some candidate of the next
+    step is zone-free and collision-free too (or that reach the goal), in the envs where
+    some is; elsewhere :func:`outside_zones_where_possible`. The second step reads the
+    workers' coming commands ``worker_velocity [B, N, 2]`` (None: their current velocities)
+    as :func:`safe_actions_two_steps` does: a zone can close round a robot in one step
+    that no step-wise choice then leaves."""
+    first = allowed & zone_free(state, robot_velocity, zones, config)  # [B, A]
+    worker_velocity = state.velocity if worker_velocity is None else worker_velocity
+    # Only where a zone is within two steps' reach can a zone-free first step leave no
+    # zone-free second one (elsewhere standing still is).
+    near = within_two_steps(state, robot_velocity, worker_velocity, config, zones)
+    env, act = (first & near[:, None]).nonzero(as_tuple=True)  # [P]
+    v, heading = robot_velocity[env, act], robot_heading[env, act]
+    after = _after_one_step(state, env, v, heading, worker_velocity, config, walls=False)
+    stop, _ = candidate_velocities(after, actions[:1], config)  # [P, 1, 2]
+    onward = zone_free(after, stop, zones, config)[:, 0]  # still, it hits no wall
+    rest = (~onward).nonzero().squeeze(1)
+    if len(rest):
+        walls = None if state.obstacles is None else state.obstacles.rows(env[rest])
+        later = replace(after.rows(rest), obstacles=walls)
+        second, _ = candidate_velocities(later, actions, config)  # [R, A, 2]
+        ok = zone_free(later, second, zones, config) & collision_free(later, second, config)
+        onward[rest] = ok.any(-1)
+    wide = state.unsqueeze(1)
+    goal = reaches_goal(wide, wide.robot_position + robot_velocity * config.time_step)
+    both = first.clone()
+    both[env, act] = onward | goal[env, act]
+    one = torch.where(first.any(-1, keepdim=True), first, allowed)
+    return torch.where(both.any(-1, keepdim=True), both, one)
+
+
 def collision_free(state: WorldState, robot_velocity, config: CrowdConfig) -> torch.Tensor:
     """``[B, A]`` bool: the candidates of :func:`candidate_outcomes` that do not collide."""
     return ~candidate_outcomes(state, robot_velocity, config).collision
@@ -228,25 +265,61 @@ def safe_after(state, env, act, robot_velocity, robot_heading, actions, worker_v
     return out
 
 
-def within_two_steps(state: WorldState, robot_velocity, worker_velocity, config) -> torch.Tensor:
-    """``[B]`` bool: envs with a worker or vehicle within two steps' reach of the robot
-    (each body on the faster of its two velocities). Elsewhere standing still is safe after
-    any safe first step: the gap to a body shrinks by at most ``(|v_robot| + |v_body|) dt``
-    a step, and a still robot cannot reach a wall it has not hit."""
+def within_two_steps(state: WorldState, robot_velocity, worker_velocity, config,
+                     zones=None) -> torch.Tensor:  # fmt: skip
+    """``[B]`` bool: envs with a worker or vehicle (with ``zones [3]``: a worker's zone by
+    its type, a vehicle's ``equipment_zone``) within two steps' reach of the robot (each
+    body on the faster of its two velocities). Elsewhere standing still is safe after any
+    safe first step: the gap to a body shrinks by at most ``(|v_robot| + |v_body|) dt`` a
+    step, and a still robot cannot reach a wall it has not hit."""
     dt = config.time_step
     position, radius = state.robot_position, state.robot_radius
     speed = torch.linalg.vector_norm(robot_velocity, dim=-1).amax(-1)[:, None]  # [B, 1]
 
-    def near(body_position, body_radius, body_speed, active):  # [B, M] -> [B]
+    def near(body_position, body_radius, body_speed, active, margin):  # [B, M] -> [B]
         gap = torch.linalg.vector_norm(body_position - position[:, None], dim=-1)
-        gap = gap - radius[:, None] - body_radius
+        gap = gap - radius[:, None] - body_radius - margin
         return (active & (gap < 2 * (speed + body_speed) * dt + 1e-6)).any(-1)
 
     worker_speed = torch.maximum(*(torch.linalg.vector_norm(v, dim=-1)
                                    for v in (state.velocity, worker_velocity)))  # fmt: skip
-    out = near(state.position, state.radius, worker_speed, state.active)
+    zone = 0.0 if zones is None else zones[state.worker_type]
+    out = near(state.position, state.radius, worker_speed, state.active, zone)
     if vehicles.has_equipment(state):
         out |= near(state.equipment_position, state.equipment_radius,
                     torch.linalg.vector_norm(state.equipment_velocity, dim=-1),
-                    state.equipment_active)  # fmt: skip
+                    state.equipment_active, 0.0 if zones is None else config.equipment_zone)  # fmt: skip
     return out
+
+
+def needs_worker_commands(config: CrowdConfig) -> bool:
+    """Whether :func:`robot_action_mask` reads the workers' coming commands: a second step
+    (of the collision mask or of the zone shield) on ``robot_action_mask_prediction="policy"``."""
+    second = config.robot_action_mask_steps == 2 or (
+        config.robot_action_mask_zones and config.robot_action_mask_zone_steps == 2
+    )
+    return second and config.robot_action_mask_prediction == "policy"
+
+
+def robot_action_mask(state: WorldState, robot_velocity, robot_heading, actions, zones,
+                      config: CrowdConfig, worker_velocity=None) -> torch.Tensor:  # fmt: skip
+    """``[B, A]`` bool: the robot's allowed candidates ``robot_velocity [B, A, 2]`` (headings
+    ``[B, A]``, from ``actions [A, 2]``) by the config's keys: those whose next step ends in
+    no collision (:func:`safe_actions`), or whose next two steps can
+    (``robot_action_mask_steps=2``: :func:`safe_actions_two_steps`); under
+    ``robot_action_mask_zones``, of those, the ones whose step keeps out of every zone
+    where some does (:func:`outside_zones_where_possible`), or that also leave a zone-free
+    step after it (``robot_action_mask_zone_steps=2``: :func:`outside_zones_two_steps`).
+    ``worker_velocity [B, N, 2]``: the workers' coming commands where
+    :func:`needs_worker_commands`, else None."""
+    v, heading = robot_velocity, robot_heading
+    if config.robot_action_mask_steps == 1:
+        mask = safe_actions(state, v, config)
+    else:
+        mask = safe_actions_two_steps(state, v, heading, actions, config, worker_velocity)
+    if not config.robot_action_mask_zones:
+        return mask
+    if config.robot_action_mask_zone_steps == 2:
+        return outside_zones_two_steps(mask, state, v, heading, actions, zones, config,
+                                       worker_velocity)  # fmt: skip
+    return outside_zones_where_possible(mask, state, v, zones, config)

@@ -47,7 +47,7 @@ from .rules import (
     worker_step,
     world_step,
 )
-from .safety import outside_zones_where_possible, safe_actions, safe_actions_two_steps
+from .safety import needs_worker_commands, robot_action_mask
 from .state import (
     EPISODE_FIELDS,
     EQUIPMENT_STATE_KEYS,
@@ -658,25 +658,14 @@ class CrowdWorld:
         return obs
 
     def action_mask(self, env_ids=None) -> torch.Tensor:
-        """``[B, 81]`` bool (``[E, 81]`` of ``env_ids``): the discrete actions whose next
-        step ends in no collision (:func:`~casn_marl.world.safety.safe_actions`), or whose
-        next two steps can (``robot_action_mask_steps=2``:
-        :func:`~casn_marl.world.safety.safe_actions_two_steps`); under
-        ``robot_action_mask_zones``, of those, the ones whose step keeps out of every zone
-        where some does."""
+        """``[B, 81]`` bool (``[E, 81]`` of ``env_ids``): the robot's allowed actions by
+        the config's ``robot_action_mask*`` keys (:func:`~casn_marl.world.safety.robot_action_mask`)."""
         (v, heading), state, cfg = self.candidate_actions(), self.state(), self.config
-        two, policy = cfg.robot_action_mask_steps == 2, cfg.robot_action_mask_prediction
-        coming = self.worker_commands() if two and policy == "policy" else None
+        coming = self.worker_commands() if needs_worker_commands(cfg) else None
         if env_ids is not None:
             v, heading, state = v[env_ids], heading[env_ids], state.rows(env_ids)
             coming = None if coming is None else coming[env_ids]
-        if not two:
-            mask = safe_actions(state, v, cfg)
-        else:
-            mask = safe_actions_two_steps(state, v, heading, self.actions, cfg, coming)
-        if cfg.robot_action_mask_zones:
-            mask = outside_zones_where_possible(mask, state, v, self.zones, cfg)
-        return mask
+        return robot_action_mask(state, v, heading, self.actions, self.zones, cfg, coming)
 
     def worker_observation(self, xp=TORCH) -> dict:
         """Each worker's own full state and what it sees of the others

@@ -11,6 +11,7 @@ import torch
 from casn_marl.torchrl import CASNEnv
 
 TWO_STEPS = {"robot_action_mask_steps": 2, "robot_action_mask_prediction": "policy"}
+SHIELD = {**TWO_STEPS, "robot_action_mask_zones": True, "robot_action_mask_zone_steps": 2}
 
 
 def _env(layout, b=48, **world):
@@ -31,7 +32,8 @@ def _assert_output_is_fresh(td, world):
 
 
 @pytest.mark.parametrize(
-    ("layout", "world"), [("corridor", TWO_STEPS), ("site", TWO_STEPS), ("corridor", {})]
+    ("layout", "world"),
+    [("corridor", TWO_STEPS), ("site", TWO_STEPS), ("corridor", {}), ("site", SHIELD)],
 )
 def test_partial_resets_keep_the_other_envs_observation_exactly(layout, world, monkeypatch):
     import casn_marl.torchrl.casn_env as casn_env
