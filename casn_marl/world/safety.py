@@ -149,17 +149,9 @@ def outside_zones_two_steps(allowed, state: WorldState, robot_velocity, robot_he
     # zone-free second one (elsewhere standing still is).
     near = within_two_steps(state, robot_velocity, worker_velocity, config, zones)
     env, act = (first & near[:, None]).nonzero(as_tuple=True)  # [P]
-    v, heading = robot_velocity[env, act], robot_heading[env, act]
-    after = _after_one_step(state, env, v, heading, worker_velocity, config, walls=False)
-    stop, _ = candidate_velocities(after, actions[:1], config)  # [P, 1, 2]
-    onward = zone_free(after, stop, zones, config)[:, 0]  # still, it hits no wall
-    rest = (~onward).nonzero().squeeze(1)
-    if len(rest):
-        walls = None if state.obstacles is None else state.obstacles.rows(env[rest])
-        later = replace(after.rows(rest), obstacles=walls)
-        second, _ = candidate_velocities(later, actions, config)  # [R, A, 2]
-        ok = zone_free(later, second, zones, config) & collision_free(later, second, config)
-        onward[rest] = ok.any(-1)
+    free = lambda s, v: zone_free(s, v, zones, config) & collision_free(s, v, config)
+    onward = safe_after(state, env, act, robot_velocity, robot_heading, actions,
+                        worker_velocity, config, free)  # fmt: skip
     wide = state.unsqueeze(1)
     goal = reaches_goal(wide, wide.robot_position + robot_velocity * config.time_step)
     both = first.clone()
@@ -243,9 +235,11 @@ def safe_actions_two_steps(
     return either | ~either.any(-1, keepdim=True)
 
 
-def safe_after(state, env, act, robot_velocity, robot_heading, actions, worker_velocity, config):
-    """``[P]`` bool: whether some candidate is :func:`collision_free` after candidate
-    ``act [P]`` of env ``env [P]`` (the state of :func:`_after_one_step`).
+def safe_after(state, env, act, robot_velocity, robot_heading, actions, worker_velocity, config,
+               free=None):  # fmt: skip
+    """``[P]`` bool: whether some candidate is :func:`collision_free` (or ``free(state,
+    robot_velocity) -> [P, A]`` bool, where given) after candidate ``act [P]`` of env
+    ``env [P]`` (the state of :func:`_after_one_step`).
 
     Standing still (action 0) is tried first, alone; only the states where it collides
     try all ``A`` candidates (the same answer, at a fraction of the work). Standing still
@@ -254,14 +248,15 @@ def safe_after(state, env, act, robot_velocity, robot_heading, actions, worker_v
     its closest approach is the least of)."""
     v, heading = robot_velocity[env, act], robot_heading[env, act]
     after = _after_one_step(state, env, v, heading, worker_velocity, config, walls=False)
+    free = free or (lambda s, v: collision_free(s, v, config))
     stop, _ = candidate_velocities(after, actions[:1], config)  # [P, 1, 2]
-    out = collision_free(after, stop, config)[:, 0]
+    out = free(after, stop)[:, 0]
     rest = (~out).nonzero().squeeze(1)
     if len(rest):
         walls = None if state.obstacles is None else state.obstacles.rows(env[rest])
         after = replace(after.rows(rest), obstacles=walls)
         second_velocity, _ = candidate_velocities(after, actions, config)  # [R, A, 2]
-        out[rest] = collision_free(after, second_velocity, config).any(-1)
+        out[rest] = free(after, second_velocity).any(-1)
     return out
 
 
