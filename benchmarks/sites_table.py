@@ -28,8 +28,10 @@ from pathlib import Path
 
 import torch
 
+from casn_marl.algorithms.critic_lookahead import PLAYS
 from casn_marl.compare import seed_summary
 from casn_marl.evaluation import evaluate_policy
+from casn_marl.robot_policies import resolve_policy
 
 # (summary key, column title, digits)
 COLUMNS = (
@@ -77,6 +79,10 @@ def main(argv=None) -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, default=Path("runs/sites_table"))
     parser.add_argument("--world", nargs="*", type=_setting, default=[], metavar="KEY=VALUE")
+    parser.add_argument(
+        "--play", choices=PLAYS, default=None,
+        help="how an actor-critic policy acts (default: its run's eval.play)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
 
@@ -91,7 +97,7 @@ def main(argv=None) -> None:
                 seeds.append(
                     [
                         evaluate_policy(
-                            member, args.n_humans, args.cases,
+                            resolve_policy(member, args.play), args.n_humans, args.cases,
                             first_seed=1000 + k * 100_000, layout=layout,
                             world=dict(args.world),
                         )[1]

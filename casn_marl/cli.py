@@ -216,8 +216,13 @@ def cmd_evaluate(args) -> int:
     elif args.per_episode:
         raise ValueError("--per-episode: needs --crowds FILE.json")
     out: list = []
+    spec = args.policy
+    if args.play is not None:
+        from .robot_policies import resolve_policy
+
+        spec = resolve_policy(args.policy, args.play)
     policy, summary, secs = evaluate_policy(
-        args.policy, args.n_humans, args.cases, args.human_policy, args.device,
+        spec, args.n_humans, args.cases, args.human_policy, args.device,
         args.first_seed, crowds=crowds, result=out, layout=layout,
     )  # fmt: skip
     episodes = args.cases if crowds is None else len(crowds)
@@ -466,12 +471,19 @@ def build_parser() -> argparse.ArgumentParser:
         "  casn evaluate --policy runs/casn-trpo --human-policy social_force --device cuda\n"
         "  casn evaluate --policy orca --crowds crowds.json --per-episode per_episode.jsonl\n"
         "  casn evaluate --policy pretrained:casn-trpo --layout corridor --n-humans 10\n"
+        "  casn evaluate --policy pretrained:casn-site --play actor --n-humans 10\n"
         "  casn evaluate --policy orca --layout my_site.toml --cases 100",
     )
     e.add_argument(
         "--policy", default="orca", help="robot policy: orca | RUN_DIR | policy.pt | "
         "pretrained:NAME (default orca)"
     )  # fmt: skip
+    e.add_argument(
+        "--play",
+        choices=("actor", "lookahead"),
+        help="how a TRPO or PPO policy acts: its actor's mode, or a lookahead on its critic "
+        "with the actor as a prior (default: its run's eval.play)",
+    )
     e.add_argument("--n-humans", type=int, default=5, help="workers (default 5)")
     layout_option(
         e,

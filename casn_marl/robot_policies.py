@@ -210,13 +210,45 @@ def policy_file(spec: str) -> Path:
     return path
 
 
-def resolve_policy(spec: str) -> RobotPolicy:
-    """``"orca"``, a run directory, a ``policy.pt`` path, or ``"pretrained:<algo>"``."""
+def resolve_policy(spec: str, play: str | None = None) -> RobotPolicy:
+    """``"orca"``, a run directory, a ``policy.pt`` path, or ``"pretrained:<algo>"``.
+
+    ``play``: how an actor-critic policy (TRPO, PPO) acts: ``"actor"`` (its mode) or
+    ``"lookahead"`` (:func:`~casn_marl.algorithms.critic_lookahead.critic_lookahead`,
+    on the critic its file holds, with the run's ``eval.lookahead_prior``); None: the
+    run's ``eval.play`` (``"actor"`` for files from before it).
+    """
     if spec == "orca":
+        if play not in (None, "actor"):
+            raise ValueError(f"policy: 'orca' has no critic; play={play!r} needs one")
         return RobotPolicy("ORCA", ORCARobot(0.0), robot_action="continuous")
-    actor, meta = load_policy(policy_file(spec))
+    path = policy_file(spec)
+    actor, meta = load_policy(path)
     actor.eval()
     masked = _masked(meta)  # read once: the record is JSON
+    play, prior = _play(spec, meta, play)
+    if play == "lookahead":
+        from .algorithms.critic_lookahead import critic_lookahead
+
+        critic = _policy_critic(path, meta)
+        critic.eval()
+        gamma = float(_run_record(meta).get("gamma", 0.9))
+
+        def act(world):
+            _check_masked(spec, masked, world)
+            r = critic_lookahead(world, actor, critic, gamma, prior)
+            return r.action, r.worker_velocity
+
+        return RobotPolicy(
+            f"{meta['algo'].upper()} (lookahead)",
+            act,
+            "discrete",
+            meta["observe_worker_type"],
+            meta.get("action_frame", "world"),
+            bool(meta.get("static_in_activity", False)),
+            {"discomfort_factor": _discomfort_factor(meta), **_run_world(meta)},
+            action_mask=masked,
+        )
     if meta["learner"] in ("value", "sarl"):
         from .algorithms.sarl import TERMINAL_SCORES, CompiledValue, sarl_lookahead
 
@@ -239,11 +271,7 @@ def resolve_policy(spec: str) -> RobotPolicy:
         from torchrl.envs.utils import ExplorationType, set_exploration_type
 
         def act(world):
-            if masked and not world.config.robot_action_mask:
-                raise ValueError(
-                    f"policy: {spec!r} acts among its safe actions: its world needs "
-                    "robot_action_mask=True (policy.world_config() has it)"
-                )
+            _check_masked(spec, masked, world)
             with set_exploration_type(ExplorationType.DETERMINISTIC):  # greedy / mode
                 return actor(observation_td(world)).get(("robot", "action"))[:, 0]
 
@@ -259,6 +287,34 @@ def resolve_policy(spec: str) -> RobotPolicy:
         {"discomfort_factor": _discomfort_factor(meta), **_run_world(meta)},
         action_mask=masked,
     )
+
+
+def _check_masked(spec: str, masked: bool, world) -> None:
+    """A policy that acts among its safe actions refuses a world without the mask."""
+    if masked and not world.config.robot_action_mask:
+        raise ValueError(
+            f"policy: {spec!r} acts among its safe actions: its world needs "
+            "robot_action_mask=True (policy.world_config() has it)"
+        )
+
+
+def _play(spec: str, meta: dict, play: str | None) -> tuple[str, float]:
+    """``(play, prior)``: ``play`` or the run's ``eval.play``, and its
+    ``eval.lookahead_prior``; a ValueError naming ``spec`` for an unknown play or a
+    lookahead asked of a file without a critic."""
+    from .algorithms.critic_lookahead import DEFAULT_LOOKAHEAD_PRIOR, PLAYS
+
+    record = _run_record(meta).get("eval")
+    record = record if isinstance(record, dict) else {}
+    play = record.get("play", "actor") if play is None else play
+    if play not in PLAYS:
+        raise ValueError(f"policy: play: unknown {play!r}; choose one of {PLAYS}")
+    if play == "lookahead" and "critic_state_dict" not in meta:
+        raise ValueError(
+            f"policy: {spec!r} holds no critic (a {meta['learner']} policy, or a file "
+            "from before critics were saved): play='lookahead' needs one; use 'actor'"
+        )
+    return play, float(record.get("lookahead_prior", DEFAULT_LOOKAHEAD_PRIOR))
 
 
 def _run_record(meta: dict) -> dict:
@@ -291,7 +347,7 @@ def _discomfort_factor(meta: dict):
     return tuple(factor) if isinstance(factor, list | tuple) else factor
 
 
-def save_policy(path: Path, cfg, env, actor) -> Path:
+def save_policy(path: Path, cfg, env, actor, critic=None) -> Path:
     """The greedy policy's weights plus how to rebuild it, written as a checkpoint is
     (atomic, checksummed, loads with ``weights_only``).
 
@@ -300,6 +356,8 @@ def save_policy(path: Path, cfg, env, actor) -> Path:
         cfg: the run's :class:`~casn_marl.training.base.TrainConfig`.
         env: the training env (its observation layout and action frame).
         actor: the trained module (see :func:`load_policy`).
+        critic: an actor-critic run's value module, kept for ``play = "lookahead"``
+            (:func:`resolve_policy`), or None.
     """
     blob = {
         "format": 1,
@@ -312,6 +370,8 @@ def save_policy(path: Path, cfg, env, actor) -> Path:
         "state_dict": actor.state_dict(),
         "run": json.dumps(cfg.to_dict()),
     }
+    if critic is not None:
+        blob["critic_state_dict"] = critic.state_dict()
     return save_checkpoint(path, blob)
 
 
@@ -396,9 +456,12 @@ def _policy_blob(path: Path, read) -> dict:
         raise ValueError(
             f"policy: {path}: action_frame: expected 'world' or 'goal', got {blob['action_frame']!r}"
         )
-    state = blob["state_dict"]
-    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
-        raise ValueError(f"policy: {path}: state_dict: expected a table of tensors")
+    for key in ("state_dict", "critic_state_dict"):
+        state = blob.get(key, {})
+        if not isinstance(state, dict) or not all(
+            isinstance(v, torch.Tensor) for v in state.values()
+        ):
+            raise ValueError(f"policy: {path}: {key}: expected a table of tensors")
     return blob
 
 
@@ -460,14 +523,28 @@ def _policy_actor(path: Path, blob: dict):
         actor = make_value_module(worker_dim=k)
     else:
         actor = make_categorical_actor(spec, worker_dim=k, action_mask=mask)
-    try:
-        actor.load_state_dict(blob["state_dict"])
-    except (RuntimeError, KeyError, TypeError) as exc:
-        raise ValueError(
-            f"policy: {path}: weights do not fit the {blob['learner']} network"
-        ) from exc
-    if not all(
-        torch.isfinite(v).all() for v in blob["state_dict"].values() if v.is_floating_point()
-    ):
-        raise ValueError(f"policy: {path}: the weights hold NaN or inf")
+    _load_weights(path, actor, blob, "state_dict", f"the {blob['learner']} network")
     return actor
+
+
+def _policy_critic(path: Path, blob: dict):
+    """The critic ``blob`` holds (an actor-critic run's value module), loaded and checked."""
+    from .models import make_value_module
+    from .world import worker_row_dim
+
+    critic = make_value_module(
+        worker_dim=worker_row_dim(bool(blob.get("observe_worker_type", True)))
+    )
+    _load_weights(path, critic, blob, "critic_state_dict", "the critic")
+    return critic
+
+
+def _load_weights(path: Path, module, blob: dict, key: str, what: str) -> None:
+    """``blob[key]`` into ``module``; a ValueError naming ``path`` if they do not fit or
+    are not finite."""
+    try:
+        module.load_state_dict(blob[key])
+    except (RuntimeError, KeyError, TypeError, AttributeError) as exc:
+        raise ValueError(f"policy: {path}: weights do not fit {what}") from exc
+    if not all(torch.isfinite(v).all() for v in blob[key].values() if v.is_floating_point()):
+        raise ValueError(f"policy: {path}: the weights hold NaN or inf")

@@ -193,6 +193,7 @@ def sarl_lookahead(
     group: str = "robot",
     terminal_scores: str = "bootstrap",
     score_explored: bool = True,
+    candidates: torch.Tensor | None = None,
 ) -> LookaheadResult:
     """Choose each env's robot action by SARL's one-step lookahead, for all B envs at once.
 
@@ -219,6 +220,9 @@ def sarl_lookahead(
             epsilon 0.1 a tenth of the lookahead's cost. The RNG draws and every action
             are those of the default; only their ``scores`` and ``greedy_action`` are
             left out (NaN, -1).
+        candidates: ``[B, A]`` bool, the actions to score (default: all): the others
+            score ``-inf`` and never reach the value network (an env with none scores
+            all). The candidates' scores are those of the default, bit for bit.
 
     Returns:
         A :class:`LookaheadResult`.
@@ -261,18 +265,26 @@ def sarl_lookahead(
     )
     reward = step.reward  # [B, A]
     next_observation = robot_observation(step.next, world.zones, cfg)  # leading dims [B, A]
+    scored = None  # [B, A] bool: the (env, action) pairs the value network sees; None: all
     if explore is not None and not score_explored:
-        scored = (~explore).nonzero().squeeze(1)
-        value = torch.full_like(reward, float("nan"))
-        if len(scored):
-            value[scored] = evaluate_value(
-                value_net, {k: v[scored] for k, v in next_observation.items()}, group
-            )
-    else:
+        scored = (~explore)[:, None].expand(b, a)
+    if candidates is not None:
+        candidates = candidates | ~candidates.any(-1, keepdim=True)
+        scored = candidates if scored is None else scored & candidates
+    if scored is None:
         value = evaluate_value(value_net, next_observation, group)  # [B, A], one call
+    else:  # the pairs in row-major order: the default's chunks, so the same values
+        value = torch.full_like(reward, float("nan"))
+        pairs = scored.nonzero(as_tuple=True)
+        if len(pairs[0]):
+            value[pairs] = evaluate_value(
+                value_net, {k: v[pairs] for k, v in next_observation.items()}, group
+            )
     scores = reward + _discount(world, gamma)[:, None] * value
     if terminal_scores == "reward":
         scores = torch.where(step.outcome.collision | step.outcome.success, reward, scores)
+    if candidates is not None:
+        scores = scores.masked_fill(~candidates, -torch.inf)
 
     greedy = scores.argmax(dim=-1)
     action = greedy

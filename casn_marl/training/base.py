@@ -32,6 +32,7 @@ import dataclasses
 import importlib.util
 from dataclasses import dataclass, field
 
+from ..algorithms.critic_lookahead import DEFAULT_LOOKAHEAD_PRIOR, PLAYS
 from ..checks import (
     Apply,
     Bool,
@@ -85,6 +86,9 @@ ALGORITHMS = {
 #: (``casn train-default``): CASN-TRPO, whose warm start is a good robot within minutes
 #: and whose evaluation is quick (the value learner's lookahead is the slowest).
 DEFAULT_ALGO = "casn-trpo"
+
+#: The learners with an actor and a critic (``[eval] play = "lookahead"``).
+CRITIC_LEARNERS = ("trpo", "ppo")
 
 #: Collector backends: this process, K processes on this machine, or K Ray actors.
 BACKENDS = ("single", "multi", "ray")
@@ -307,10 +311,20 @@ class EvalConfig:
     Attributes:
         episodes: CrowdNav's test cases from seed 1000 (500; 0 = none).
         n_humans: the worker counts evaluated.
+        play: how the run's ``policy.pt`` acts, here and wherever it is played:
+            ``"actor"`` (the actor's mode) or ``"lookahead"`` (actor-critic learners:
+            one step of lookahead on the critic, with the actor as a prior;
+            :func:`~casn_marl.algorithms.critic_lookahead.critic_lookahead`).
+        lookahead_prior: under ``play = "lookahead"``, the weight of the actor's
+            log-probabilities in each action's score (0: the critic alone).
     """
 
     episodes: int = field(default=500, metadata=check(Int(low=0, high=MAX_EVAL_EPISODES)))
     n_humans: list = field(default_factory=lambda: [5, 10], metadata=check(_counts))
+    play: str = field(default="actor", metadata=check(OneOf(PLAYS)))
+    lookahead_prior: float = field(
+        default=DEFAULT_LOOKAHEAD_PRIOR, metadata=check(Float(low=0, high=1e6))
+    )
 
 
 @dataclass
@@ -377,6 +391,11 @@ class TrainConfig:
             if field_name in ("n_humans", "max_humans"):
                 prefix = "env."
             raise ConfigError(f"{where}{prefix}{exc}") from None
+        if self.eval.play == "lookahead" and self.learner not in CRITIC_LEARNERS:
+            raise ConfigError(
+                f"{where}eval.play: 'lookahead' plays an actor by its critic; learner "
+                f"{self.learner!r} has none (one of {CRITIC_LEARNERS})"
+            )
         if not self.algo:
             self.algo = next(
                 (a for a, pair in ALGORITHMS.items() if pair == (self.learner, self.reward)),

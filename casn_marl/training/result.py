@@ -44,7 +44,7 @@ class TrainResult:
 
 def finish(cfg: TrainConfig, run: RunDir, env, actor, log: EpisodeLog, t0: float, **parts):
     """Write ``policy.pt`` (the greedy policy) and return the :class:`TrainResult`."""
-    save_policy(run.path / "policy.pt", cfg, env, actor)
+    save_policy(run.path / "policy.pt", cfg, env, actor, critic=parts.get("critic"))
     return TrainResult(
         cfg, run, env, actor, log.episodes, log.frames, log.summary(), time.time() - t0, parts
     )
