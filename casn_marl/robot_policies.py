@@ -227,29 +227,20 @@ def resolve_policy(spec: str, play: str | None = None) -> RobotPolicy:
     actor.eval()
     masked = _masked(meta)  # read once: the record is JSON
     play, prior = _play(spec, meta, play)
+    name = meta["algo"].upper()
     if play == "lookahead":
         from .algorithms.critic_lookahead import critic_lookahead
 
         critic = _policy_critic(path, meta)
         critic.eval()
         gamma = float(_run_record(meta).get("gamma", 0.9))
+        name += " (lookahead)"
 
         def act(world):
             _check_masked(spec, masked, world)
             r = critic_lookahead(world, actor, critic, gamma, prior)
             return r.action, r.worker_velocity
-
-        return RobotPolicy(
-            f"{meta['algo'].upper()} (lookahead)",
-            act,
-            "discrete",
-            meta["observe_worker_type"],
-            meta.get("action_frame", "world"),
-            bool(meta.get("static_in_activity", False)),
-            {"discomfort_factor": _discomfort_factor(meta), **_run_world(meta)},
-            action_mask=masked,
-        )
-    if meta["learner"] in ("value", "sarl"):
+    elif meta["learner"] in ("value", "sarl"):
         from .algorithms.sarl import TERMINAL_SCORES, CompiledValue, sarl_lookahead
 
         loss = _run_record(meta).get("loss")
@@ -278,7 +269,7 @@ def resolve_policy(spec: str, play: str | None = None) -> RobotPolicy:
     # Checkpoints from before action_frame existed used CrowdNav's world frame.
     frame = meta.get("action_frame", "world")
     return RobotPolicy(
-        meta["algo"].upper(),
+        name,
         act,
         "discrete",
         meta["observe_worker_type"],
