@@ -5,7 +5,9 @@ A ``policy.pt`` is written as a checkpoint is (:mod:`casn_marl.checkpoint`): a c
 header, then ``torch.save``'s archive, read with ``weights_only``. Loading one checks, in
 order: its size (:data:`MAX_POLICY_BYTES`), its checksum, that its archive cannot expand,
 its entries, the run record (validated as a trainer file is, and its world as the
-evaluation will build it), then the weights (their shapes, all finite). The rule for files
+evaluation will build it), then the weights (their shapes, all finite; a TRPO or PPO
+run's file also holds its critic, ``critic_state_dict``, checked when a lookahead plays
+it: :func:`resolve_policy`). The rule for files
 without the checksum header, written before policy files carried one: only the shipped
 pretrained policies load so (their SHA-256 is :data:`SHIPPED_POLICY_SHA256`); any other
 such file is refused, and :func:`seal_policy_file` re-writes one you trust with a header.
