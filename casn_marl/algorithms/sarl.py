@@ -222,7 +222,8 @@ def sarl_lookahead(
             left out (NaN, -1).
         candidates: ``[B, A]`` bool, the actions to score (default: all): the others
             score ``-inf`` and never reach the value network (an env with none scores
-            all). The candidates' scores are those of the default, bit for bit.
+            all). The candidates are scored by the default's rule (the value network
+            sees them in smaller batches; a test pins the scores equal on the CPU).
 
     Returns:
         A :class:`LookaheadResult`.
@@ -273,7 +274,7 @@ def sarl_lookahead(
         scored = candidates if scored is None else scored & candidates
     if scored is None:
         value = evaluate_value(value_net, next_observation, group)  # [B, A], one call
-    else:  # the pairs in row-major order: the default's chunks, so the same values
+    else:  # only the scored pairs, in row-major order
         value = torch.full_like(reward, float("nan"))
         pairs = scored.nonzero(as_tuple=True)
         if len(pairs[0]):
